@@ -29,7 +29,7 @@ from twinrotor.model.plant import PARAM_NAMES
 
 __all__ = [
     "STATE_NAMES", "INPUT_NAMES", "DISTURBANCE_NAMES", "NX", "NU", "ND", "NP",
-    "symbols", "energy", "manipulator_terms", "derive_dynamics", "rk4_step",
+    "symbols", "energy", "manipulator_terms", "derive_dynamics", "rk4_step", "rk4_with_rate",
 ]
 
 STATE_NAMES = ("theta", "psi", "theta_dot", "psi_dot")  # rad, rad, rad/s, rad/s
@@ -125,11 +125,25 @@ def rk4_step() -> ca.Function:
     """
     x, u, d, p, P = symbols()
     h = ca.SX.sym("h")
+    x_next, _ = rk4_with_rate()(x, u, d, p, h)
+    return ca.Function("heli_step", [x, u, d, p, h], [x_next],
+                       ["x", "u", "d", "p", "h"], ["x_next"])
+
+
+@functools.lru_cache(maxsize=None)
+def rk4_with_rate() -> ca.Function:
+    """``heli_step_rate(x, u, d, p, h) -> (x_next, xdot)``: an RK4 step and the rate at its start.
+
+    ``xdot`` = heli_ode(x, u, d, p) is RK4's first stage, returned so that the closed loop gets
+    the angular accelerations (for AFC and jerk) without another evaluation.
+    """
+    x, u, d, p, P = symbols()
+    h = ca.SX.sym("h")
     f = derive_dynamics()
     k1 = f(x, u, d, p)
     k2 = f(x + 0.5 * h * k1, u, d, p)
     k3 = f(x + 0.5 * h * k2, u, d, p)
     k4 = f(x + h * k3, u, d, p)
     x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return ca.Function("heli_step", [x, u, d, p, h], [x_next],
-                       ["x", "u", "d", "p", "h"], ["x_next"])
+    return ca.Function("heli_step_rate", [x, u, d, p, h], [x_next, k1],
+                       ["x", "u", "d", "p", "h"], ["x_next", "xdot"])
