@@ -57,7 +57,77 @@ def _parser():
                        description=_DERIVE_HELP)
     _derive_args(p)
     p.set_defaults(func=_cmd_derive_model)
+
+    p = sub.add_parser("simulate", help="simulate one closed-loop run and print its metrics",
+                       description="Simulate a 20 deg pitch and yaw step under one control scheme "
+                                   "and one disturbance; print the step metrics.")
+    _config_args(p)
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--plot", metavar="FILE.png", help="draw pitch and yaw against the reference")
+    p.add_argument("--out", metavar="FILE.csv", help="write every logged signal as CSV")
+    p.add_argument("--list-params", action="store_true",
+                   help="list the keys of --set with defaults and units, and exit")
+    p.set_defaults(func=_cmd_simulate)
     return parser
+
+
+def _config_args(p, controller=True):
+    from twinrotor.params import CONTROLLERS, DISTURBANCE_KINDS
+
+    if controller:
+        p.add_argument("--controller", default="pid-afc", type=_choice(CONTROLLERS, "controller"),
+                       help=f"control scheme: {', '.join(CONTROLLERS)} (default pid-afc)")
+    p.add_argument("--disturbance", default=None,
+                   type=_choice(DISTURBANCE_KINDS, "disturbance"),
+                   help=f"disturbance: {', '.join(DISTURBANCE_KINDS)} (default none; array "
+                        "needs --disturbance-file)")
+    p.add_argument("--disturbance-file", metavar="FILE",
+                   help="user disturbance signal: a .npy or .csv of N or N x 2 values, one per sample")
+    p.add_argument("--seed", type=int, help="seed of the random disturbance")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated time (s, default 30)")
+    p.add_argument("--dt", type=float, metavar="S", help="sampling period and RK4 step (s, default 0.001)")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see --list-params")
+
+
+def _choice(valid, what):
+    def parse(text):
+        if text not in valid:
+            raise argparse.ArgumentTypeError(
+                f"unknown {what} {text!r}; valid: {', '.join(valid)}")
+        return text
+    return parse
+
+
+def _config_from_args(args):
+    from twinrotor.model import load_plant
+    from twinrotor.params import Config
+
+    config = Config(plant=load_plant(args.plant)) if args.plant else Config()
+    pairs = []
+    if args.disturbance is not None:
+        pairs.append(("disturbance.kind", args.disturbance))
+    if args.seed is not None:
+        pairs.append(("disturbance.seed", str(args.seed)))
+    if args.duration is not None:
+        pairs.append(("sim.duration", str(args.duration)))
+    if args.dt is not None:
+        pairs.append(("sim.dt", str(args.dt)))
+    return config.with_overrides(pairs + list(args.set))
+
+
+def _load_disturbance_file(path):
+    import numpy as np
+
+    if path is None:
+        return None
+    try:
+        if str(path).endswith(".npy"):
+            return np.load(path)
+        return np.loadtxt(path, delimiter=",", ndmin=1)
+    except (OSError, ValueError) as exc:
+        raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
 
 
 def _derive_args(p):
@@ -91,6 +161,97 @@ def _cmd_derive_model(args) -> int:
               f"yaw {J[1]:.6g} kg m^2; hover voltages u_theta = {u[0]:.4f} V, "
               f"u_psi = {u[1]:.4f} V")
     return 0
+
+
+def _cmd_simulate(args) -> int:
+    import json
+
+    from twinrotor.params import param_table
+
+    if args.list_params:
+        for key, default, unit, doc in param_table():
+            print(f"{key:32s} {default!s:>22s}  [{unit}]  {doc}")
+        return 0
+    config = _config_from_args(args)
+    w = _load_disturbance_file(args.disturbance_file)
+    if w is not None and config.disturbance.kind != "array":
+        config = config.with_overrides([("disturbance.kind", "array")])
+    from twinrotor.closed_loop import simulate
+
+    tr = simulate(args.controller, config, disturbance=w)
+    result = _metrics_for_output(tr)
+    if args.out:
+        tr.to_csv(_writable(args.out))
+    if args.plot:
+        from twinrotor.plots import plot_responses
+
+        plot_responses([tr], _writable(args.plot),
+                       title=f"{args.controller.upper()}, {config.disturbance.kind} disturbance")
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        _print_metrics(result)
+    return 1 if tr.diverged else 0
+
+
+def _metrics_for_output(tr):
+    """The metrics with steady-state error in degrees, plus run information."""
+    c = tr.config
+    m = tr.metrics
+    out = {}
+    for axis in ("pitch", "yaw"):
+        a = m[axis]
+        if a is None:
+            out[axis] = None
+            continue
+        a = dict(a)
+        a["steady_state_error"] = math.degrees(a["steady_state_error"])
+        out[axis] = a
+    out["run"] = {
+        "controller": tr.controller, "disturbance": c.disturbance.kind,
+        "seed": c.disturbance.seed, "duration_s": c.sim.duration, "dt_s": c.sim.dt,
+        "reference_deg": [math.degrees(c.sim.ref_pitch), math.degrees(c.sim.ref_yaw)],
+        "diverged": m["diverged"], "t_diverged_s": m["t_diverged"],
+        "units": {"settling_time": "s", "overshoot": "%", "peak_time": "s",
+                  "steady_state_error": "deg", "jerk_rms": "rad/s^3", "iae": "rad s",
+                  "ise": "rad^2 s", "itae": "rad s^2", "control_energy": "V^2 s",
+                  "saturation_fraction": "-"},
+    }
+    return out
+
+
+def _print_metrics(result):
+    run = result["run"]
+    print(f"{run['controller']} under {run['disturbance']} disturbance, "
+          f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s")
+    if run["diverged"]:
+        print(f"DIVERGED at t = {run['t_diverged_s']:.3f} s: no metrics")
+        return
+    units = run["units"]
+    keys = ["settling_time", "overshoot", "peak_time", "steady_state_error", "jerk_rms", "iae",
+            "ise", "itae", "control_energy", "saturation_fraction"]
+    print(f"{'metric':28s} {'pitch':>12s} {'yaw':>12s}")
+    for k in keys:
+        label = f"{k} [{units[k]}]"
+        print(f"{label:28s} {result['pitch'][k]:12.5g} {result['yaw'][k]:12.5g}")
+    for axis in ("pitch", "yaw"):
+        if not result[axis]["settled"]:
+            print(f"note: {axis} is outside the settling band at the end of the run")
+
+
+def _writable(path):
+    """``path`` as a Path whose directory exists and is writable, else a TwinrotorInputError."""
+    import os
+
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TwinrotorInputError(f"cannot create directory {parent}: {exc.strerror}") from None
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise TwinrotorInputError(f"cannot write {p}: permission denied")
+    return p
 
 
 if __name__ == "__main__":  # pragma: no cover

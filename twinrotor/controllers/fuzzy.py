@@ -27,8 +27,8 @@ Systems
     levels VS, S, M, L, VL (triangles peaking at -1, -0.5, 0, 0.5, 1, half-width 0.5, shoulders at
     the ends). Outputs, in this order: ``kp_n`` and ``kd_n`` on ``[0, 1]`` with levels S
     (``[0, 0, 1]``) and B (``[0, 1, 1]``), and ``rho`` on ``[1.5, 6.5]`` with levels VS..VL
-    (triangles ``[p - 1, p, p + 1]`` for p = 2..6, cut by the universe). Zhao's scheduling then reads
-    ``Kp = Kp_min + kp_n (Kp_max - Kp_min)``, the same for Kd, and ``Ki = Kp**2 / (rho Kd)``.
+    (triangles ``[p - 1, p, p + 1]`` for p = 2..6, cut by the universe). Zhao's scheduling then
+    reads ``Kp = Kp_min + kp_n (Kp_max - Kp_min)``, the same for Kd, and ``Ki = Kp**2 / (rho Kd)``.
 
     Zhao et al. use seven levels (NB, NM, NS, ZO, PS, PM, PB); the paper uses five, and the tables
     here are Zhao's reduced to five by keeping NB, NM, ZO, PM, PB as VS, S, M, L, VL.
@@ -61,11 +61,13 @@ exact centroid of the resulting polyline.
 :meth:`INEstimatorFuzzy.infer` and :meth:`GainScheduleFuzzy.infer` (and :func:`fl_in_infer`,
 :func:`st_gain_infer`) run ``skfuzzy.control.ControlSystemSimulation`` on numpy arrays: this is
 the reference. skfuzzy vectorises fuzzification and rule firing but defuzzifies one point at a
-time in Python (``np.nditer`` with a Python loop over the universe), about 1.2 s for both 41 x 41
-grids. The tables are therefore built by :func:`_mamdani`, a vectorised evaluation of the same
-skfuzzy objects (universes, membership arrays, rules, weights, ``and_func``/``or_func``,
-``accumulation_method``) that repeats skfuzzy's defuzzification step for step; on the grid nodes
-it agrees with the reference to rounding (about 1e-15), which the tests check.
+time in Python (``np.nditer`` with a Python loop over the universe): about 1.5 s for the two
+41 x 41 grids. The tables are therefore built by :func:`_mamdani`, a vectorised evaluation of
+the same skfuzzy objects (universes, membership arrays, rules, weights, ``and_func``/``or_func``,
+``accumulation_method``) that repeats skfuzzy's defuzzification step for step; on the grid
+nodes it agrees with the reference to rounding (about 1e-15; 3e-14 for ``rho``), which the tests
+check. Building both tables takes about 0.3 s, plus about 0.7 s for the first import of
+``skfuzzy.control`` (networkx), done lazily on first use.
 
 Tables
 ------
@@ -86,6 +88,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from typing import ClassVar
 
 import casadi as ca
@@ -162,26 +165,19 @@ LEVELS_5 = ("VS", "S", "M", "L", "VL")
 LEVELS_SB = ("S", "B")
 """Levels of ``kp_n`` and ``kd_n``: small, big."""
 
-_TRI_3 = ((0.0, 0.0, 0.5), (0.0, 0.5, 1.0), (0.5, 1.0, 1.0))
-_TRI_5 = ((-1.0, -1.0, -0.5), (-1.0, -0.5, 0.0), (-0.5, 0.0, 0.5), (0.0, 0.5, 1.0),
-          (0.5, 1.0, 1.0))
-_TRI_SB = ((0.0, 0.0, 1.0), (0.0, 1.0, 1.0))
-_TRI_RHO = tuple((p - 1.0, p, p + 1.0) for p in (2.0, 3.0, 4.0, 5.0, 6.0))
-
-FL_VARIABLES = (
-    VariableSpec("e_n", 0.0, 1.0, 101, LEVELS_3, _TRI_3),
-    VariableSpec("y_n", 0.0, 1.0, 101, LEVELS_3, _TRI_3),
-    VariableSpec("n", 0.0, 1.0, 101, LEVELS_3, _TRI_3),
-)
+FL_VARIABLES = tuple(
+    VariableSpec(name, 0.0, 1.0, 101, LEVELS_3, ((0.0, 0.0, 0.5), (0.0, 0.5, 1.0), (0.5, 1.0, 1.0)))
+    for name in ("e_n", "y_n", "n"))
 """FL variables: inputs ``e_n``, ``y_n``, then output ``n``."""
 
-ST_VARIABLES = (
-    VariableSpec("e_n", -1.0, 1.0, 201, LEVELS_5, _TRI_5),
-    VariableSpec("de_n", -1.0, 1.0, 201, LEVELS_5, _TRI_5),
-    VariableSpec("kp_n", 0.0, 1.0, 101, LEVELS_SB, _TRI_SB),
-    VariableSpec("kd_n", 0.0, 1.0, 101, LEVELS_SB, _TRI_SB),
-    VariableSpec("rho", 1.5, 6.5, 501, LEVELS_5, _TRI_RHO),
-)
+ST_VARIABLES = tuple(
+    VariableSpec(name, -1.0, 1.0, 201, LEVELS_5,
+                 tuple((max(p - 0.5, -1.0), p, min(p + 0.5, 1.0)) for p in (-1.0, -0.5, 0.0, 0.5, 1.0)))
+    for name in ("e_n", "de_n")) + tuple(
+    VariableSpec(name, 0.0, 1.0, 101, LEVELS_SB, ((0.0, 0.0, 1.0), (0.0, 1.0, 1.0)))
+    for name in ("kp_n", "kd_n")) + (
+    VariableSpec("rho", 1.5, 6.5, 501, LEVELS_5,
+                 tuple((p - 1.0, p, p + 1.0) for p in (2.0, 3.0, 4.0, 5.0, 6.0))),)
 """ST variables: inputs ``e_n``, ``de_n``, then outputs ``kp_n``, ``kd_n``, ``rho``."""
 
 FL_RULES = (("L", "L", "M"),
@@ -260,7 +256,7 @@ class INEstimatorFuzzy:
         numpy.ndarray
             ``n``, of the broadcast shape.
         """
-        return _simulate(self.control_system(), self.inputs, self.outputs, (e_n, y_n))
+        return _simulate(_cached_system("fl", None), self.inputs, self.outputs, (e_n, y_n))
 
     def grid_values(self, n_grid: int = DEFAULT_GRID_POINTS):
         """Table nodes and values.
@@ -307,14 +303,20 @@ class GainScheduleFuzzy:
     def __post_init__(self):
         _check_kd_rules(self.kd_rules)
 
-    def control_system(self):
+    def control_system(self, placeholder: bool = True):
         """Build the skfuzzy definition.
+
+        Parameters
+        ----------
+        placeholder : bool
+            Add the weight-0 rule ``e_n[M] -> rho[VL]`` (default). Without it the outputs are the
+            same, but skfuzzy 0.5.0 can then evaluate the system only one point at a time (its
+            array path fails on the unreached level VL; see the module docstring).
 
         Returns
         -------
         skfuzzy.control.ControlSystem
-            25 rules ``e_n[a] & de_n[b] -> (kp_n[..], kd_n[..], rho[..])`` plus the weight-0
-            placeholder ``e_n[M] -> rho[VL]`` (see the module docstring).
+            25 rules ``e_n[a] & de_n[b] -> (kp_n[..], kd_n[..], rho[..])``, plus the placeholder.
         """
         ctrl = _skfuzzy_control()
         e, de, kp, kd, rho = (_make_variable(ctrl, spec, i >= 2)
@@ -324,7 +326,8 @@ class GainScheduleFuzzy:
                            (kp[ST_KP_RULES[i][j]], kd[kd_table[i][j]], rho[ST_RHO_RULES[i][j]]),
                            and_func=np.fmin, or_func=np.fmax)
                  for i, a in enumerate(LEVELS_5) for j, b in enumerate(LEVELS_5)]
-        rules.append(ctrl.Rule(e["M"], rho["VL"] % 0.0))
+        if placeholder:
+            rules.append(ctrl.Rule(e["M"], rho["VL"] % 0.0))
         return ctrl.ControlSystem(rules)
 
     def infer(self, e_n, de_n) -> np.ndarray:
@@ -340,7 +343,8 @@ class GainScheduleFuzzy:
         numpy.ndarray
             Shape ``(3,) + broadcast shape``: ``kp_n``, ``kd_n``, ``rho``.
         """
-        return _simulate(self.control_system(), self.inputs, self.outputs, (e_n, de_n))
+        return _simulate(_cached_system("st", self.kd_rules), self.inputs, self.outputs,
+                         (e_n, de_n))
 
     def grid_values(self, n_grid: int = DEFAULT_GRID_POINTS):
         """Table nodes and values.
@@ -499,16 +503,27 @@ def _as_inputs(values, specs):
 
 
 def _simulate(system, in_specs, out_specs, values) -> np.ndarray:
-    """Run ``ControlSystemSimulation`` on arrays; returns ``(n_out,) + shape`` (``n`` alone for 1)."""
+    """Run ``ControlSystemSimulation`` on arrays: ``(n_out,) + shape``, or ``shape`` for one."""
     ctrl = _skfuzzy_control()
     arrays = _as_inputs(values, in_specs)
     shape = arrays[0].shape
     sim = ctrl.ControlSystemSimulation(system, clip_to_bounds=True)
     for a, spec in zip(arrays, in_specs):
         sim.input[spec.name] = np.ascontiguousarray(a.reshape(-1))
-    sim.compute()
+    with warnings.catch_warnings():
+        # skfuzzy 0.5.0 calls np.maximum(a, b, out) positionally, once per point (numpy >= 2.4
+        # deprecates it); silenced here only, so the reference does not flood test output.
+        warnings.filterwarnings("ignore", category=DeprecationWarning,
+                                message="Passing more than 2 positional arguments")
+        sim.compute()
     res = np.stack([np.asarray(sim.output[s.name], dtype=float).reshape(shape) for s in out_specs])
     return res[0] if len(out_specs) == 1 else res
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_system(kind: str, kd_rules):
+    """One shared ControlSystem per system (skfuzzy keeps run state per simulation object)."""
+    return _system(kind, kd_rules).control_system()
 
 
 @functools.lru_cache(maxsize=16)
@@ -517,7 +532,7 @@ def _cached_grid(kind: str, n_grid: int, kd_rules):
     grids = tuple(np.linspace(s.lo, s.hi, n_grid) for s in system.inputs)
     mesh = np.meshgrid(*grids, indexing="ij")
     inputs = {s.name: m.ravel() for s, m in zip(system.inputs, mesh)}
-    out = _mamdani(system.control_system(), inputs)
+    out = _mamdani(_cached_system(kind, kd_rules), inputs)
     values = np.stack([out[s.name].reshape(n_grid, n_grid) for s in system.outputs])
     for a in (*grids, values):
         a.flags.writeable = False
@@ -627,7 +642,8 @@ def _clipped_max_centroid(x, reached):
     xs = np.sort(np.concatenate([np.broadcast_to(x, (n_pts, len(x)))] + extra, axis=1), axis=1)
     ys = np.zeros_like(xs)
     for mf, cut in reached:
-        np.maximum(ys, np.minimum(cut[:, None], np.interp(xs, x, mf, left=0.0, right=0.0)), ys)
+        clipped = np.minimum(cut[:, None], np.interp(xs, x, mf, left=0.0, right=0.0))
+        np.maximum(ys, clipped, out=ys)
     x1, x2, y1, y2 = xs[:, :-1], xs[:, 1:], ys[:, :-1], ys[:, 1:]
     dx = x2 - x1
     area = (0.5 * dx * (y1 + y2)).sum(axis=1)

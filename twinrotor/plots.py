@@ -1,0 +1,77 @@
+"""PNG figures with labelled axes and units (angles in degrees at this edge).
+
+Matplotlib runs on the non-interactive Agg backend: nothing opens a window.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["plot_responses", "plot_signals", "plot_jerk"]
+
+_AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
+
+
+def plot_responses(trajectories, path, title=None):
+    """Pitch and yaw (deg) of one or more trajectories against the reference (Figures 11-13)."""
+    trajectories = list(trajectories)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for ax, (sig, label, ref) in zip(axes, _AXES):
+        tr0 = trajectories[0]
+        ax.plot(tr0.t, np.degrees(tr0[ref]), "k--", lw=1, label="reference")
+        for tr in trajectories:
+            ax.plot(tr.t, np.degrees(tr[sig]), lw=1.2, label=tr.controller.upper())
+        ax.set_ylabel(f"{label} angle (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower right", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("Time (s)")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_signals(t, rows, path, title=None):
+    """Stacked panels: ``rows`` is a list of (values, y label with unit, legend label or None)."""
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8, 2.2 * len(rows) + 0.8), sharex=True,
+                             squeeze=False)
+    for ax, (values, ylabel, label) in zip(axes[:, 0], rows):
+        ax.plot(t, values, lw=1, label=label)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        if label:
+            ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("Time (s)")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_jerk(trajectories, labels, path, title=None):
+    """Body jerk (rad/s^3) of pitch and yaw for several runs (Figures 14-15)."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for ax, (sig, label, _) in zip(axes, _AXES):
+        for tr, lab in zip(trajectories, labels):
+            ax.plot(tr.t, tr[f"jerk_{sig}"], lw=0.8, label=lab)
+        ax.set_ylabel(f"{label} jerk (rad/s$^3$)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("Time (s)")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _save(fig, path):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
