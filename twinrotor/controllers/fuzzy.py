@@ -172,7 +172,8 @@ FL_VARIABLES = tuple(
 
 ST_VARIABLES = tuple(
     VariableSpec(name, -1.0, 1.0, 201, LEVELS_5,
-                 tuple((max(p - 0.5, -1.0), p, min(p + 0.5, 1.0)) for p in (-1.0, -0.5, 0.0, 0.5, 1.0)))
+                 tuple((max(p - 0.5, -1.0), p, min(p + 0.5, 1.0))
+                       for p in (-1.0, -0.5, 0.0, 0.5, 1.0)))
     for name in ("e_n", "de_n")) + tuple(
     VariableSpec(name, 0.0, 1.0, 101, LEVELS_SB, ((0.0, 0.0, 1.0), (0.0, 1.0, 1.0)))
     for name in ("kp_n", "kd_n")) + (

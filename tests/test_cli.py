@@ -1,0 +1,120 @@
+"""The command line: outputs, and refused input (exit 2, the bad value named, no traceback)."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+from twinrotor.closed_loop import simulate
+from twinrotor.params import Config
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "twinrotor", *args], capture_output=True,
+                          text=True)
+
+
+def test_simulate_json_matches_api():
+    """--json prints {pitch, yaw, run}; values equal the API's (SSE converted to degrees, 1e-12)."""
+    proc = run("simulate", "--controller", "pid-afc-il", "--disturbance", "pulse",
+               "--duration", "6", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    api = simulate("pid-afc-il", Config().with_overrides(
+        ["disturbance.kind=pulse", "sim.duration=6"]), log=False).metrics
+    for axis in ("pitch", "yaw"):
+        for key in ("settling_time", "overshoot", "peak_time", "jerk_rms", "iae"):
+            assert out[axis][key] == pytest.approx(api[axis][key], rel=1e-12)
+        assert out[axis]["steady_state_error"] == pytest.approx(
+            math.degrees(api[axis]["steady_state_error"]), rel=1e-12)
+    assert out["run"]["units"]["steady_state_error"] == "deg"
+    assert out["run"]["diverged"] is False
+
+
+def test_simulate_plot_and_csv(tmp_path):
+    """--plot writes a PNG and --out a CSV whose header names signals with units and whose rows are the samples."""
+    png, csv = tmp_path / "fig.png", tmp_path / "run.csv"
+    proc = run("simulate", "--controller", "st-pid-afc", "--disturbance", "sine", "--duration", "2",
+               "--plot", str(png), "--out", str(csv))
+    assert proc.returncode == 0, proc.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    lines = csv.read_text().splitlines()
+    assert lines[0].startswith("t [s],theta [rad],psi [rad]")
+    assert len(lines) == 1 + 2000
+
+
+def test_list_params_shows_keys_with_units():
+    """--list-params lists at least afc.inertia_scale, disturbance.gain and plant fields, with units."""
+    proc = run("simulate", "--list-params")
+    assert proc.returncode == 0
+    text = proc.stdout
+    for key, unit in (("afc.inertia_scale", "[-]"), ("disturbance.gain", "[N m]"),
+                      ("plant.m_h", "[kg]"), ("pid.kp_pitch", "[V/rad]")):
+        line = next(l for l in text.splitlines() if l.startswith(key + " "))
+        assert unit in line
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--controller", "lqr"], "pid-afc-il"),
+    (["--disturbance", "gust"], "random"),
+    (["--set", "afc.nope=1"], "afc.inertia_scale"),
+    (["--set", "nope.x=1"], "disturbance"),
+    (["--set", "plant.mass=1"], "plant.m_h"),
+    (["--set", "pid.kp_pitch=abc"], "pid.kp_pitch"),
+    (["--set", "pid.derivative=both"], "measurement"),
+    (["--dt", "0"], "sim.dt"),
+    (["--dt", "-0.001"], "sim.dt"),
+    (["--duration", "-3"], "sim.duration"),
+    (["--duration", "1.0005"], "whole number"),
+    (["--set", "plant.m_h=-2"], "plant.m_h"),
+    (["--disturbance", "array"], "array"),
+])
+def test_bad_input_exits_2(args, needle):
+    """Each refused input exits 2 with a message naming the value and the valid ones, no traceback."""
+    proc = run("simulate", *args)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert needle in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_unwritable_output_exits_2(tmp_path):
+    """An output path in a read-only directory is refused with exit 2."""
+    if os.geteuid() == 0:
+        target = "/proc/forbidden/run.csv"
+    else:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        target = str(ro / "run.csv")
+    proc = run("simulate", "--duration", "1", "--out", target)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_diverged_run_reported_with_time():
+    """A blown-up run prints DIVERGED with its time and exits 1; --json has null metrics, no NaN."""
+    args = ["simulate", "--duration", "2", "--set", "afc.inertia_scale=3", "--set",
+            "plant.u_p_max=1e12", "--set", "plant.u_y_max=1e12"]
+    proc = run(*args)
+    assert proc.returncode == 1 and "DIVERGED at t =" in proc.stdout
+    proc = run(*args, "--json")
+    out = json.loads(proc.stdout)
+    assert out["pitch"] is None and out["run"]["diverged"] is True
+    assert 0 < out["run"]["t_diverged_s"] < 2
+    assert "NaN" not in proc.stdout
+
+
+def test_disturbance_file(tmp_path):
+    """--disturbance-file feeds a user signal (CSV, one value per sample) as kind array."""
+    path = tmp_path / "w.csv"
+    path.write_text("\n".join("5.0" if k > 500 else "0.0" for k in range(1000)))
+    proc = run("simulate", "--controller", "pid", "--duration", "1", "--disturbance-file",
+               str(path), "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["run"]["disturbance"] == "array"
+    bad = tmp_path / "short.csv"
+    bad.write_text("1.0\n2.0\n")
+    proc = run("simulate", "--duration", "1", "--disturbance-file", str(bad))
+    assert proc.returncode == 2 and "samples" in proc.stderr
