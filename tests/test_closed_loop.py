@@ -262,3 +262,16 @@ def test_log_names_cover_the_log():
     tr = simulate("pid-afc-il", _cfg(duration=1))
     assert tr.signals.shape == (len(LOG_NAMES), 1000)
     assert np.allclose(np.diff(tr.t), 1e-3)
+
+
+def test_step_response_metrics_of_arrays_match_reference():
+    """metrics.step_response_metrics on a damped oscillation equals the numpy reference (1e-9)."""
+    from twinrotor.metrics import step_response_metrics
+
+    t = np.arange(5000) * 1e-3
+    y = np.vstack([0.3 * (1 - np.exp(-2 * t) * np.cos(5 * t)), 0.2 * (1 - np.exp(-t))])
+    got = step_response_metrics(t, y, [0.3, 0.2])
+    for axis, i, r in (("pitch", 0, 0.3), ("yaw", 1, 0.2)):
+        ref = step_metrics(t, y[i], r, 0.0)
+        for key in ref:
+            assert got[axis][key] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), (axis, key)

@@ -31,7 +31,8 @@ import math
 import casadi as ca
 import numpy as np
 
-__all__ = ["ACC_FIELDS", "NACC", "metric_step", "metric_init", "finalize", "METRIC_UNITS"]
+__all__ = ["ACC_FIELDS", "NACC", "metric_step", "metric_init", "finalize", "step_response_metrics",
+           "METRIC_UNITS"]
 
 #: Accumulator fields per axis, in order.
 ACC_FIELDS = ("t_out", "peak", "t_peak", "iae", "ise", "itae", "jerk_ss", "energy", "sat_n",
@@ -133,3 +134,26 @@ def finalize(acc, ref, y0, dt: float, n_steps: int) -> dict:
             "saturation_fraction": float(a["sat_n"] / n_steps),
         }
     return res
+
+
+def step_response_metrics(t, y, r, y0=(0.0, 0.0), settle_band: float = 0.02,
+                          sse_window: float = 0.0) -> dict:
+    """The same metrics for sampled step responses given as arrays (e.g. of a linear model).
+
+    ``t`` (N,) uniformly spaced from 0 (s); ``y`` (2, N) pitch and yaw (rad); ``r``, ``y0``
+    references and initial angles (rad). Runs :func:`metric_step` over the samples; the effort
+    metrics (jerk, energy, saturation) are zero here since only the angles are given.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.atleast_2d(np.asarray(y, dtype=float))
+    if y.shape[0] != 2 or y.shape[1] != t.size or t.size < 3:
+        raise ValueError(f"y must have shape (2, {t.size}), got {y.shape}")
+    dt = float(t[1] - t[0])
+    n = t.size
+    F = metric_step().mapaccum(n)
+    zeros = np.zeros((2, n))
+    x_next = np.zeros((4, n))
+    q = [dt, n * dt, settle_band, sse_window]
+    acc = np.array(F(metric_init().call([])[0], np.arange(n), y, np.asarray(r, float),
+                     np.asarray(y0, float), zeros, zeros, zeros, x_next, q))[:, -1]
+    return finalize(acc, r, y0, dt, n)
