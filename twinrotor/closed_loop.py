@@ -35,8 +35,9 @@ from twinrotor.model.derive import NX, rk4_with_rate
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import CONTROLLERS, LAYOUT, Config
 
-__all__ = ["Z_LAYOUT", "LOG_NAMES", "closed_loop_step", "closed_loop_init", "Trajectory",
-           "simulate", "BLOCK"]
+__all__ = ["Z_LAYOUT", "LOG_NAMES", "LOG_UNITS", "NZ", "ACC_SLICE", "closed_loop_step",
+           "closed_loop_init", "step_without_log", "Trajectory", "simulate", "run_vector",
+           "metrics_of_state", "BLOCK"]
 
 #: The closed-loop state z.
 Z_LAYOUT = (("theta", "psi", "theta_dot", "psi_dot") + CTRL_STATE
@@ -50,6 +51,8 @@ _I_RNG = _I_U + 2
 _I_K = _I_RNG + 2
 _I_A = _I_K + 1
 _I_ACC = _I_A + 2
+#: Where the metric accumulators sit in z.
+ACC_SLICE = slice(_I_ACC, NZ)
 
 #: Signals logged at every sample (rows of :attr:`Trajectory.signals`).
 LOG_NAMES = (("theta", "psi", "theta_dot", "psi_dot", "u_theta", "u_psi", "d_theta", "d_psi",
@@ -163,10 +166,7 @@ class Trajectory:
 
 @functools.lru_cache(maxsize=None)
 def _block_function(scheme, build_key, n, with_log):
-    step = closed_loop_step(scheme, build_key)
-    if not with_log:
-        z, w, P = ca.SX.sym("z", NZ), ca.SX.sym("w", 2), ca.SX.sym("P", len(LAYOUT))
-        step = ca.Function("cl_nolog", [z, w, P], [step(z, w, P)[0]])
+    step = closed_loop_step(scheme, build_key) if with_log else _nolog(scheme, build_key)
     return step.mapaccum(f"cl_block_{n}", n)
 
 
@@ -184,14 +184,28 @@ def simulate(controller: str, config: Config | None = None, disturbance=None,
     n = config.n_steps
     W = _external(config, disturbance, n)
     P = config.vector()
+    z, sig = run_vector(controller, P, config.build_key(), W, log)
+    metrics = metrics_of_state(z, P)
+    t = np.arange(n) * config.sim.dt
+    return Trajectory(controller, config, t if log else t[:0], sig, LOG_NAMES, metrics)
+
+
+def run_vector(controller: str, P: np.ndarray, build_key: tuple, W: np.ndarray | None = None,
+               log: bool = False):
+    """Run the loop for one parameter vector P in the CasADi VM, in blocks of :data:`BLOCK`.
+
+    Returns the final loop state z (:data:`Z_LAYOUT`) and the log (signals x samples; empty
+    when ``log`` is False). ``W``: the user disturbance (2 x N), zeros if None.
+    """
+    n = int(P[LAYOUT.index("sim.n_steps")])
+    if W is None:
+        W = np.zeros((2, n))
     z = np.array(closed_loop_init()(P)).ravel()
-    key = config.build_key()
     logs = []
     done = 0
     while done < n:
         b = min(BLOCK, n - done)
-        F = _block_function(controller, key, b, log)
-        out = F(z, W[:, done:done + b], P)
+        out = _block_function(controller, build_key, b, log)(z, W[:, done:done + b], P)
         if log:
             zs, lg = out
             logs.append(np.array(lg))
@@ -199,15 +213,33 @@ def simulate(controller: str, config: Config | None = None, disturbance=None,
             zs = out
         z = np.array(zs)[:, -1]
         done += b
-    dt = config.sim.dt
-    ref = (config.sim.ref_pitch, config.sim.ref_yaw)
-    y0 = (config.sim.theta0, config.sim.psi0)
-    metrics = finalize(z[_I_ACC:], ref, y0, dt, n)
-    if metrics["diverged"]:
-        metrics["pitch"] = metrics["yaw"] = None
-    t = np.arange(n) * dt
-    sig = np.hstack(logs) if log else np.empty((len(LOG_NAMES), 0))
-    return Trajectory(controller, config, t if log else t[:0], sig, LOG_NAMES, metrics)
+    return z, (np.hstack(logs) if log else np.empty((len(LOG_NAMES), 0)))
+
+
+def step_without_log(scheme: str, build_key: tuple = (41, "paper", 41)) -> ca.Function:
+    """``cl_step(z, w_ext, P) -> z_next``: :func:`closed_loop_step` without its log output."""
+    return _nolog(scheme, build_key)
+
+
+@functools.lru_cache(maxsize=None)
+def _nolog(scheme, build_key):
+    step = closed_loop_step(scheme, build_key)
+    z, w, P = ca.SX.sym("z", NZ), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(LAYOUT))
+    return ca.Function("cl_step", [z, w, P], [step(z, w, P)[0]], ["z", "w_ext", "P"], ["z_next"])
+
+
+def metrics_of_state(z, P) -> dict:
+    """The metrics (:func:`twinrotor.metrics.finalize`) of a final loop state z for parameters P.
+
+    Per-axis metrics are None when the run diverged.
+    """
+    P = np.asarray(P, dtype=float)
+    g = lambda n: float(P[LAYOUT.index(n)])
+    m = finalize(np.asarray(z)[ACC_SLICE], (g("sim.ref_pitch"), g("sim.ref_yaw")),
+                 (g("sim.theta0"), g("sim.psi0")), g("sim.dt"), int(g("sim.n_steps")))
+    if m["diverged"]:
+        m["pitch"] = m["yaw"] = None
+    return m
 
 
 def _external(config, disturbance, n):
