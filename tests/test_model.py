@@ -171,3 +171,22 @@ def test_derive_model_check_detects_stale(tmp_path):
     (out / "heli_model.c").write_text((out / "heli_model.c").read_text() + "\n/* edit */\n")
     proc = run("--check")
     assert proc.returncode == 1 and "heli_model.c" in proc.stderr
+
+
+def test_yaw_is_cyclic():
+    """dL/dpsi = 0 at random states (1e-15 absolute): evaluating the derived terms at psi = 0 is exact."""
+    from twinrotor.model.derive import symbols
+
+    x, u, d, p, P = symbols()
+    ke, pe, _ = energy()(x, p)
+    dl = ca.Function("dl", [x, p], [ca.gradient(ke - pe, x[1])])
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        xv = rng.uniform(-3, 3, 4)
+        assert abs(float(dl(xv, Plant().vector()))) < 1e-15
+    # and the terms do not change with psi
+    t = manipulator_terms()
+    a = [np.array(v) for v in t([0.3, 0.0, 0.4, -0.7], Plant().vector())]
+    b = [np.array(v) for v in t([0.3, 2.1, 0.4, -0.7], Plant().vector())]
+    for va, vb in zip(a, b):
+        np.testing.assert_array_equal(va, vb)

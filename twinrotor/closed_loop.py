@@ -225,7 +225,8 @@ def step_without_log(scheme: str, build_key: tuple = (41, "paper", 41)) -> ca.Fu
 def _nolog(scheme, build_key):
     step = closed_loop_step(scheme, build_key)
     z, w, P = ca.SX.sym("z", NZ), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(LAYOUT))
-    return ca.Function("cl_step", [z, w, P], [step(z, w, P)[0]], ["z", "w_ext", "P"], ["z_next"])
+    z_next = ca.cse(step(z, w, P)[0])  # common subexpressions of the composed graph, once
+    return ca.Function("cl_step", [z, w, P], [z_next], ["z", "w_ext", "P"], ["z_next"])
 
 
 def metrics_of_state(z, P) -> dict:

@@ -93,7 +93,10 @@ def manipulator_terms() -> ca.Function:
     tau_g = -ca.gradient(pe, q)
     B = ca.vertcat(ca.horzcat(P["K_pp"], P["K_py"]), ca.horzcat(P["K_yp"], P["K_yy"]))
     D = ca.diag(ca.vertcat(P["D_p"], P["D_y"]))
-    M, Cqd, tau_g = (ca.simplify(e) for e in (M, Cqd, tau_g))
+    # psi is cyclic (the Lagrangian does not depend on it; a test checks dL/dpsi = 0), so the
+    # derived terms are exactly those at psi = 0: substituting it removes sin(psi), cos(psi)
+    # that AD leaves in products that cancel, and keeps the generated code short.
+    M, Cqd, tau_g = ca.substitute([M, Cqd, tau_g], [q[1]], [ca.SX(0)])
     return ca.Function("heli_terms", [x, p], [M, Cqd, tau_g, B, D],
                        ["x", "p"], ["M", "Cqd", "tau_g", "B", "D"])
 

@@ -1,0 +1,189 @@
+"""The whole closed loop as generated C, compiled, and run over many scenarios from Python.
+
+For one control scheme, CasADi generates C for ``cl_init(P) -> z0`` and
+``cl_step(z, w_ext, P) -> z_next`` (plant, controller with its fuzzy lookup tables, disturbance
+generator with its random number generator, metric accumulators: see
+:mod:`twinrotor.closed_loop`). A small C driver written here loops ``cl_step`` over the samples of
+each scenario with the state in place, over a batch of scenarios split across POSIX threads, and
+returns only each scenario's final state (the metrics live in it), so nothing of a trajectory is
+copied out. The library is compiled with pinned flags and cached by content hash
+(:mod:`twinrotor.codegen.build`); Python calls the driver through ctypes, which releases the GIL.
+
+Without a C compiler :func:`compiled_loop` warns once and returns a runner that computes the
+same results in the CasADi virtual machine (:func:`twinrotor.closed_loop.run_vector`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import os
+import threading
+
+import numpy as np
+
+from twinrotor.closed_loop import NZ, closed_loop_init, run_vector, step_without_log
+from twinrotor.codegen.build import build_shared
+from twinrotor.codegen.sources import generate_c
+from twinrotor.params import CONTROLLERS, LAYOUT
+
+__all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads"]
+
+_DRIVER = r"""
+/* twinrotor batch driver: runs cl_step over the samples of each scenario. */
+#include <pthread.h>
+#include <stdlib.h>
+#include <string.h>
+#include "twinrotor_loop.h"
+
+#define TR_NZ {nz}
+#define TR_NP {np_}
+#define TR_I_NSTEPS {i_nsteps}
+
+typedef struct {{ const double* P; double* Z; long lo, hi; int status; }} tr_job;
+
+static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
+
+static void* tr_worker(void* vjob) {{
+  tr_job* job = (tr_job*) vjob;
+  casadi_int na, nr, ni, nw, na2, nr2, ni2, nw2;
+  cl_step_work(&na, &nr, &ni, &nw);
+  cl_init_work(&na2, &nr2, &ni2, &nw2);
+  na = tr_max(tr_max(na, na2), 3); nr = tr_max(tr_max(nr, nr2), 1);
+  ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+  const double** arg = malloc(sizeof(double*) * na);
+  double** res = malloc(sizeof(double*) * nr);
+  casadi_int* iw = malloc(sizeof(casadi_int) * (ni + 1));
+  double* w = malloc(sizeof(double) * (nw + 1));
+  double za[TR_NZ], zb[TR_NZ];
+  const double wext[2] = {{0.0, 0.0}};
+  if (!arg || !res || !iw || !w) {{ job->status = 1; goto done; }}
+  int mem_i = cl_init_checkout(), mem_s = cl_step_checkout();
+  for (long s = job->lo; s < job->hi; ++s) {{
+    const double* P = job->P + s * TR_NP;
+    double *cur = za, *nxt = zb, *tmp;
+    arg[0] = P; res[0] = cur;
+    if (cl_init(arg, res, iw, w, mem_i)) {{ job->status = 2; break; }}
+    long n = (long) P[TR_I_NSTEPS];
+    arg[1] = wext; arg[2] = P;
+    for (long k = 0; k < n; ++k) {{
+      arg[0] = cur; res[0] = nxt;
+      if (cl_step(arg, res, iw, w, mem_s)) {{ job->status = 3; break; }}
+      tmp = cur; cur = nxt; nxt = tmp;
+    }}
+    memcpy(job->Z + s * TR_NZ, cur, sizeof(double) * TR_NZ);
+  }}
+  cl_init_release(mem_i); cl_step_release(mem_s);
+done:
+  free(arg); free(res); free(iw); free(w);
+  return NULL;
+}}
+
+/* Run n_scen scenarios (rows of P, n_scen x TR_NP, C order) on n_threads threads; final states
+   into Z (n_scen x TR_NZ). Returns 0 on success. */
+int tr_run(const double* P, long n_scen, double* Z, int n_threads) {{
+  if (n_threads < 1) n_threads = 1;
+  if (n_threads > n_scen) n_threads = (int) (n_scen > 0 ? n_scen : 1);
+  tr_job* jobs = calloc(n_threads, sizeof(tr_job));
+  pthread_t* th = calloc(n_threads, sizeof(pthread_t));
+  if (!jobs || !th) {{ free(jobs); free(th); return 1; }}
+  long per = n_scen / n_threads, extra = n_scen % n_threads, lo = 0;
+  for (int i = 0; i < n_threads; ++i) {{
+    long cnt = per + (i < extra ? 1 : 0);
+    jobs[i].P = P; jobs[i].Z = Z; jobs[i].lo = lo; jobs[i].hi = lo + cnt; jobs[i].status = 0;
+    lo += cnt;
+  }}
+  for (int i = 1; i < n_threads; ++i) pthread_create(&th[i], NULL, tr_worker, &jobs[i]);
+  tr_worker(&jobs[0]);
+  int status = jobs[0].status;
+  for (int i = 1; i < n_threads; ++i) {{ pthread_join(th[i], NULL); status |= jobs[i].status; }}
+  free(jobs); free(th);
+  return status;
+}}
+
+int tr_nz(void) {{ return TR_NZ; }}
+int tr_np(void) {{ return TR_NP; }}
+"""
+
+
+def default_threads() -> int:
+    """All cores available to this process."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def loop_sources(scheme: str, build_key: tuple) -> dict[str, str]:
+    """``{filename: text}`` of the generated C, its header and the driver, for one scheme."""
+    files = generate_c([closed_loop_init(), step_without_log(scheme, build_key)], "twinrotor_loop")
+    files["tr_driver.c"] = _DRIVER.format(nz=NZ, np_=len(LAYOUT),
+                                          i_nsteps=LAYOUT.index("sim.n_steps"))
+    return files
+
+
+class CompiledLoop:
+    """The compiled closed loop of one scheme: :meth:`run` maps parameter rows to final states."""
+
+    backend = "c"
+
+    def __init__(self, scheme: str, build_key: tuple, lib_path):
+        self.scheme, self.build_key, self.path = scheme, build_key, lib_path
+        self._lib = ctypes.CDLL(str(lib_path))
+        fn = self._lib.tr_run
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_int]
+        if self._lib.tr_nz() != NZ or self._lib.tr_np() != len(LAYOUT):
+            raise RuntimeError(f"{lib_path} was built for another loop layout")
+
+    def run(self, P: np.ndarray, n_threads: int | None = None) -> np.ndarray:
+        """Final loop states (n, NZ) for parameter rows P (n, len(LAYOUT)); all cores by default."""
+        P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64)
+        if P.shape[1] != len(LAYOUT):
+            raise ValueError(f"P must have {len(LAYOUT)} columns, got {P.shape[1]}")
+        Z = np.empty((P.shape[0], NZ))
+        if P.shape[0]:
+            status = self._lib.tr_run(P.ctypes.data, P.shape[0], Z.ctypes.data,
+                                      int(n_threads or default_threads()))
+            if status:
+                raise RuntimeError(f"the compiled loop failed (status {status})")
+        return Z
+
+
+class VMLoop:
+    """The same interface as :class:`CompiledLoop`, computed in the CasADi virtual machine."""
+
+    backend = "vm"
+
+    def __init__(self, scheme: str, build_key: tuple):
+        self.scheme, self.build_key = scheme, build_key
+
+    def run(self, P: np.ndarray, n_threads: int | None = None) -> np.ndarray:
+        P = np.atleast_2d(np.asarray(P, dtype=np.float64))
+        return np.array([run_vector(self.scheme, row, self.build_key)[0] for row in P]).reshape(-1, NZ)
+
+
+_lock = threading.Lock()
+
+
+@functools.lru_cache(maxsize=None)
+def _cached(scheme, build_key, backend):
+    if backend == "vm":
+        return VMLoop(scheme, build_key)
+    files = loop_sources(scheme, build_key)
+    main = files.pop("twinrotor_loop.c")
+    lib = build_shared(main, "twinrotor_loop_" + scheme.replace("-", "_"), extra_sources=files)
+    if lib is None:
+        return VMLoop(scheme, build_key)
+    return CompiledLoop(scheme, build_key, lib)
+
+
+def compiled_loop(scheme: str, build_key: tuple = (41, "paper", 41), backend: str = "c"):
+    """The runner of ``scheme``'s closed loop: compiled C (built or loaded from the cache), or
+    the CasADi VM for ``backend="vm"`` or when no C compiler exists (with a warning)."""
+    if scheme not in CONTROLLERS:
+        raise ValueError(f"unknown controller {scheme!r}; valid: {', '.join(CONTROLLERS)}")
+    if backend not in ("c", "vm"):
+        raise ValueError(f"unknown backend {backend!r}; valid: c, vm")
+    with _lock:
+        return _cached(scheme, tuple(build_key), backend)
