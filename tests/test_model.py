@@ -190,3 +190,17 @@ def test_yaw_is_cyclic():
     b = [np.array(v) for v in t([0.3, 2.1, 0.4, -0.7], Plant().vector())]
     for va, vb in zip(a, b):
         np.testing.assert_array_equal(va, vb)
+
+
+def test_simplified_equals_ad_form():
+    """The SymPy-simplified dynamics equal the raw AD-derived ones at 300 random points (1e-13 relative to 1 + |xdot|)."""
+    fs, fr = derive_dynamics(), derive_dynamics(simplify=False)
+    assert fs.n_instructions() < fr.n_instructions()
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        P = _random_plant(rng)
+        x = rng.uniform(-4, 4, 4)
+        u, d = rng.uniform(-24, 24, 2), rng.uniform(-2, 2, 2)
+        a = np.array(fs(x, u, d, P.vector())).ravel()
+        b = np.array(fr(x, u, d, P.vector())).ravel()
+        assert np.max(np.abs(a - b) / (1 + np.abs(b))) < 1e-13

@@ -78,13 +78,22 @@ def energy() -> ca.Function:
 
 
 @functools.lru_cache(maxsize=None)
-def manipulator_terms() -> ca.Function:
+def manipulator_terms(simplify: bool = True) -> ca.Function:
     """``heli_terms(x, p) -> (M, Cqd, tau_g, B, D)`` of M qdd + C qd = tau_g + B u - D qd + d.
 
     M (2x2, kg m^2) is the Hessian of L in the rates; ``Cqd`` (N m) is the Coriolis/centrifugal
     vector d/dt(dL/dqd) - M qdd - dKE/dq = (d/dq dL/dqd) qd - dKE/dq; ``tau_g`` = -dPE/dq (N m);
     B (N m/V) the thrust-gain matrix; D (N m s/rad) the damping matrix.
+
+    AD leaves the terms unsimplified (sin^2 + cos^2 and products that cancel). With
+    ``simplify`` (default) each entry goes once through SymPy's trigonometric simplification and
+    back into SX (:mod:`twinrotor.model.simplify`; cached on disk), which makes the dynamics about
+    three times cheaper to evaluate; a test checks both forms agree to 1e-13.
     """
+    if simplify:
+        from twinrotor.model.simplify import simplified
+
+        return simplified(manipulator_terms(False))
     x, u, d, p, P, q, qd, ke, pe = _lagrangian()
     lag = ke - pe
     dl_dqd = ca.gradient(lag, qd)
@@ -102,20 +111,23 @@ def manipulator_terms() -> ca.Function:
 
 
 @functools.lru_cache(maxsize=None)
-def derive_dynamics() -> ca.Function:
+def derive_dynamics(simplify: bool = True) -> ca.Function:
     """``heli_ode(x, u, d, p) -> xdot``: the state-space form (eq. 11) of the derived dynamics.
 
     x = [theta, psi, theta_dot, psi_dot] (rad, rad/s), u = [u_theta, u_psi] (V),
-    d = [d_theta, d_psi] disturbance torques (N m), p = :meth:`Plant.vector`.
+    d = [d_theta, d_psi] disturbance torques (N m), p = :meth:`Plant.vector`. ``simplify``: see
+    :func:`manipulator_terms`.
     """
     x, u, d, p, P = symbols()
-    M, Cqd, tau_g, B, D = manipulator_terms()(x, p)
+    M, Cqd, tau_g, B, D = manipulator_terms(simplify)(x, p)
     qd = x[2:]
     rhs = tau_g + ca.mtimes(B, u) - ca.mtimes(D, qd) + d - Cqd
-    # 2x2 solve written out (Cramer) so that the graph stays scalar and generates plain C
-    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    qdd = ca.vertcat(M[1, 1] * rhs[0] - M[0, 1] * rhs[1],
-                     M[0, 0] * rhs[1] - M[1, 0] * rhs[0]) / det
+    if M[0, 1].is_zero() and M[1, 0].is_zero():  # diagonal (the simplified form)
+        qdd = rhs / ca.diag(M)
+    else:  # 2x2 solve written out (Cramer) so that the graph stays scalar
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        qdd = ca.vertcat(M[1, 1] * rhs[0] - M[0, 1] * rhs[1],
+                         M[0, 0] * rhs[1] - M[1, 0] * rhs[0]) / det
     xdot = ca.cse(ca.vertcat(qd, qdd))
     return ca.Function("heli_ode", [x, u, d, p], [xdot], ["x", "u", "d", "p"], ["xdot"])
 

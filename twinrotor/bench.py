@@ -1,0 +1,180 @@
+"""Benchmark of the closed loop: steps per second of each way to run it, measured in one run.
+
+Variants, for one scheme under random disturbance (30 s at 1 ms by default):
+
+- ``python``: :func:`python_loop`, the same closed loop written in plain Python scalars (the
+  way one would write it without code generation; a test checks it agrees with the compiled
+  loop);
+- ``vm``: the CasADi virtual machine (``mapaccum`` in blocks, :func:`twinrotor.closed_loop.run_vector`);
+- ``c-1``: the generated C on one thread (:mod:`twinrotor.codegen.loop`);
+- ``c-all``: the generated C over a batch of scenarios on all cores;
+- ``sweep``: :func:`twinrotor.sweep.run_sweep` of the same batch, Python overhead included.
+
+The machine is shared and noisy: compare the ratios of one run, not absolute figures across runs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from twinrotor.params import CONTROLLERS, Config
+
+__all__ = ["python_loop", "run_benchmark", "format_table"]
+
+
+def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
+    """PID-AFC-IL closed loop (random or no disturbance) in plain Python; returns the final x.
+
+    Written independently of the symbolic code from the equations: eqs (7)-(8) for the plant
+    with RK4, eq. (13)/(16) for the PID and feed-forward, eqs (20)-(21) for AFC, eq. (24) for
+    the learning law, the MINSTD generator for the disturbance. Only the options' defaults
+    (derivative on the error, no filter, no anti-windup) are implemented.
+    """
+    c = config
+    P, nom = c.true_plant(), c.plant
+    pid, afc, il, d, sim = c.pid, c.afc, c.il, c.disturbance, c.sim
+    if (pid.derivative, pid.d_filter, pid.anti_windup) != ("error", 0.0, "off"):
+        raise ValueError("python_loop implements the default PID options only")
+    if d.kind not in ("none", "random"):
+        raise ValueError("python_loop implements the random disturbance only")
+    dt = sim.dt
+    n = c.n_steps if n_steps is None else n_steps
+    m, l, g = P.m_h, P.l_cm, P.g
+    ml2, mgl = m * l * l, m * g * l
+    Jp = P.J_p + ml2
+    Kpp, Kpy, Kyp, Kyy, Dp, Dy = P.K_pp, P.K_py, P.K_yp, P.K_yy, P.D_p, P.D_y
+    umax = (P.u_p_max, P.u_y_max)
+    det = nom.K_pp * nom.K_yy - nom.K_py * nom.K_yp
+    Ki00, Ki01, Ki10, Ki11 = nom.K_yy / det, -nom.K_py / det, -nom.K_yp / det, nom.K_pp / det
+    ff_gain = nom.m_h * nom.g * nom.l_cm / nom.K_pp
+    Jn = nom.inertia(sim.theta0)
+    IN = list(c.inertia_estimates())
+    lims = [(Jn[i] * il.in_min, Jn[i] * il.in_max) for i in range(2)]
+    phi, psi = (il.phi_pitch, il.phi_yaw), (il.psi_pitch, il.psi_yaw)
+    kp, ki, kd = (pid.kp_pitch, pid.kp_yaw), (pid.ki_pitch, pid.ki_yaw), (pid.kd_pitch, pid.kd_yaw)
+    gains = (d.gain, d.gain) if d.gain > 0 else (d.gain_pitch, d.gain_yaw)
+    ref = (sim.ref_pitch, sim.ref_yaw)
+    n_hold = int(math.floor(d.random_hold / dt + 0.5))
+    from twinrotor.params import seed_state
+
+    s_rng, v_rng = seed_state(d.seed), 0.0
+
+    def f(th, ps, thd, psd, u0, u1, d0, d1):
+        sc = math.sin(th) * math.cos(th)
+        thdd = (Kpp * u0 + Kpy * u1 + d0 - Dp * thd - ml2 * psd * psd * sc - mgl * math.cos(th)) / Jp
+        psdd = (Kyp * u0 + Kyy * u1 + d1 - Dy * psd + 2 * ml2 * sc * thd * psd) / (
+            P.J_y + ml2 * math.cos(th) ** 2)
+        return thd, psd, thdd, psdd
+
+    x = [sim.theta0, sim.psi0, 0.0, 0.0]
+    integ = [0.0, 0.0]
+    e_prev = [ref[0] - x[0], ref[1] - x[1]]
+    w_prev = [0.0, 0.0]
+    u_prev = [0.0, 0.0]
+    uff_prev = 0.0
+    active = [True, True]
+    for k in range(n):
+        t = k * dt
+        e = [ref[0] - x[0], ref[1] - x[1]]
+        u_pid = []
+        for i in range(2):
+            integ[i] += e[i] * dt
+            u_pid.append(kp[i] * e[i] + ki[i] * integ[i] + kd[i] * (e[i] - e_prev[i]) / dt)
+        u_ff = pid.k_ff * ff_gain * math.cos(x[0])
+        alpha = [(x[2] - w_prev[0]) / dt, (x[3] - w_prev[1]) / dt]
+        tau = [Kpp * u_prev[0] + Kpy * u_prev[1], Kyp * u_prev[0] + Kyy * u_prev[1]]
+        sub = 1.0 - afc.ff_in_estimate
+        tau[0] -= sub * nom.K_pp * uff_prev
+        tau[1] -= sub * nom.K_yp * uff_prev
+        q0 = afc.weight_pitch * (tau[0] - IN[0] * alpha[0])
+        q1 = afc.weight_yaw * (tau[1] - IN[1] * alpha[1])
+        u = [u_pid[0] + u_ff + Ki00 * q0 + Ki01 * q1, u_pid[1] + Ki10 * q0 + Ki11 * q1]
+        u = [min(max(u[i], -umax[i]), umax[i]) for i in range(2)]
+        for i in range(2):
+            still = active[i] and abs(e[i]) >= il.stop_error and t < il.stop_time
+            if still:
+                IN[i] = IN[i] + phi[i] * e[i] + psi[i] * (e[i] - e_prev[i]) / dt
+            IN[i] = min(max(IN[i], lims[i][0]), lims[i][1])
+            active[i] = still
+        if d.kind == "random" and k % n_hold == 0:
+            s_rng = (16807 * s_rng) % 2147483647
+            v_rng = d.random_low + (d.random_high - d.random_low) * (s_rng - 1) / (2147483647 - 2)
+        dist = v_rng if d.kind == "random" else 0.0
+        d0, d1 = gains[0] * dist, gains[1] * dist
+        k1 = f(*x, *u, d0, d1)
+        k2 = f(*[x[j] + 0.5 * dt * k1[j] for j in range(4)], *u, d0, d1)
+        k3 = f(*[x[j] + 0.5 * dt * k2[j] for j in range(4)], *u, d0, d1)
+        k4 = f(*[x[j] + dt * k3[j] for j in range(4)], *u, d0, d1)
+        w_prev = [x[2], x[3]]
+        x = [x[j] + dt / 6 * (k1[j] + 2 * k2[j] + 2 * k3[j] + k4[j]) for j in range(4)]
+        e_prev, u_prev, uff_prev = e, u, u_ff
+    return np.array(x)
+
+
+def run_benchmark(controller: str = "pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
+                  python_steps: int = 3000, workers: int | None = None) -> dict:
+    """Measure every variant for ``controller`` under random disturbance; returns the figures.
+
+    ``scenarios`` random-seed scenarios of ``duration`` seconds for the all-core variants;
+    ``python_steps`` samples for the pure Python loop (it is slow).
+    """
+    from twinrotor.closed_loop import run_vector
+    from twinrotor.codegen.loop import compiled_loop, default_threads
+    from twinrotor.sweep import Sweep, run_sweep
+
+    if controller not in CONTROLLERS:
+        raise ValueError(controller)
+    base = Config().with_overrides(["disturbance.kind=random", f"sim.duration={duration}"])
+    n = base.n_steps
+    P = np.array([base.with_overrides([f"disturbance.seed={s}"]).vector() for s in range(scenarios)])
+    res = {"controller": controller, "disturbance": "random", "duration_s": duration,
+           "dt_s": base.sim.dt, "scenarios": scenarios, "threads": workers or default_threads()}
+    loop = compiled_loop(controller, base.build_key())
+    res["backend"] = loop.backend
+    rates = {}
+    if controller == "pid-afc-il":
+        t0 = time.perf_counter()
+        python_loop(base, python_steps)
+        rates["python"] = python_steps / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    run_vector(controller, P[0], base.build_key())
+    rates["vm"] = n / (time.perf_counter() - t0)
+    k1 = max(1, min(scenarios, 20))
+    t0 = time.perf_counter()
+    loop.run(P[:k1], 1)
+    rates["c-1"] = k1 * n / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    loop.run(P, workers)
+    el = time.perf_counter() - t0
+    rates["c-all"] = scenarios * n / el
+    res["c_all_seconds"] = el
+    sweep = Sweep(axes=(("controller", (controller,)), ("disturbance.seed", tuple(range(scenarios)))),
+                  base=("disturbance.kind=random", f"sim.duration={duration}"), chunk_size=250)
+    t0 = time.perf_counter()
+    run_sweep(sweep, workers=workers, progress=False)
+    el = time.perf_counter() - t0
+    rates["sweep"] = scenarios * n / el
+    res["sweep_seconds"] = el
+    res["steps_per_second"] = rates
+    ref = rates.get("python", rates["vm"])
+    res["ratio_to"] = "python" if "python" in rates else "vm"
+    res["ratios"] = {k: v / ref for k, v in rates.items()}
+    return res
+
+
+def format_table(results: list[dict]) -> str:
+    """A plain-text table of :func:`run_benchmark` results."""
+    lines = []
+    for r in results:
+        lines.append(f"{r['controller']} under random disturbance, {r['duration_s']:g} s at "
+                     f"{r['dt_s'] * 1e3:g} ms, {r['scenarios']} scenarios, {r['threads']} "
+                     f"threads, backend {r['backend']}")
+        lines.append(f"  {'variant':8s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}")
+        for k, v in r["steps_per_second"].items():
+            lines.append(f"  {k:8s} {v:14,.0f} {r['ratios'][k]:12.1f}")
+        lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
+                     f"cores, {r['sweep_seconds']:.2f} s as a sweep")
+    return "\n".join(lines)

@@ -1,0 +1,451 @@
+"""Sweeps: many closed-loop scenarios through the compiled loop, results as a table.
+
+A :class:`Sweep` is declared by *axes* (a parameter key and its values, as for
+``twinrotor simulate --set``; the axis ``controller`` picks the scheme) and optional Monte-Carlo
+draws of relative plant perturbations (``perturb.<field>`` uniform in +/- a spread). Its
+scenarios are the Cartesian product of the axes (first axis outermost) times the draws
+(innermost); scenario i is decoded from its index, so nothing is listed in memory.
+
+:func:`run_sweep` evaluates the scenarios chunk by chunk with the compiled closed loop
+(:mod:`twinrotor.codegen.loop`) on all cores, or on a Dask cluster, and returns a pandas
+DataFrame: one row per scenario with its axis values and its metrics (SI units, angles in
+radians: see :data:`twinrotor.metrics.METRIC_UNITS`; column names ``pitch_settling_time``,
+...). With an output directory, each chunk is written as it finishes, atomically (a temporary
+file renamed into place), and a rerun of the same sweep skips the chunks on disk; a directory
+holding another sweep's results is refused, and left as it is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from twinrotor.closed_loop import metrics_of_state
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.model.plant import PARAM_NAMES
+from twinrotor.params import CONTROLLERS, Config, param_table
+
+__all__ = ["Sweep", "run_sweep", "load_sweep_toml", "METRIC_COLUMNS", "plot_sweep"]
+
+_AXIS_METRICS = ("settling_time", "settled", "overshoot", "peak_time", "steady_state_error",
+                 "jerk_rms", "iae", "ise", "itae", "control_energy", "saturation_fraction")
+#: Metric columns of the result table, in order.
+METRIC_COLUMNS = tuple(f"{a}_{m}" for a in ("pitch", "yaw") for m in _AXIS_METRICS) + (
+    "diverged", "t_diverged")
+_FORMATS = ("parquet", "csv")
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A declared sweep.
+
+    Parameters
+    ----------
+    axes : tuple of (key, tuple of values)
+        ``("controller", ("pid", "pid-afc"))``, ``("disturbance.kind", ("sine", "pulse"))``,
+        ``("disturbance.gain", (0.05, 0.1))``, ``("perturb.m_h", (-0.1, 0.0, 0.1))``, ... Any
+        key of ``twinrotor simulate --list-params``.
+    base : tuple of str
+        ``KEY=VALUE`` overrides applied to every scenario before the axes.
+    draws : int
+        Monte-Carlo draws per axis combination (0: none).
+    spread : tuple of (plant field, fraction)
+        Each draw sets ``perturb.<field>`` uniform in [-fraction, +fraction].
+    mc_seed : int
+        Seed of the draws (draw j uses ``numpy.random.default_rng([mc_seed, j])``, the same for
+        every axis combination: common random numbers).
+    chunk_size : int
+        Scenarios per chunk (the unit of resumption and of distribution).
+    """
+
+    axes: tuple = (("controller", ("pid-afc",)),)
+    base: tuple = ()
+    draws: int = 0
+    spread: tuple = ()
+    mc_seed: int = 0
+    chunk_size: int = 200
+
+    def __post_init__(self):
+        axes = tuple((str(k), tuple(v)) for k, v in self.axes)
+        object.__setattr__(self, "axes", axes)
+        object.__setattr__(self, "base", tuple(self.base))
+        object.__setattr__(self, "spread", tuple((str(k), float(v)) for k, v in self.spread))
+        keys = [k for k, _ in axes]
+        if len(set(keys)) != len(keys):
+            raise TwinrotorInputError(f"sweep axes repeat a key: {', '.join(keys)}")
+        if "controller" not in keys:
+            raise TwinrotorInputError("a sweep needs a controller axis (controller = [...])")
+        for key, values in axes:
+            if not values:
+                raise TwinrotorInputError(f"sweep axis {key} has no values: the sweep is empty")
+        if not (isinstance(self.draws, int) and self.draws >= 0):
+            raise TwinrotorInputError(f"sweep draws = {self.draws!r}: must be an integer >= 0")
+        if self.draws and not self.spread:
+            raise TwinrotorInputError("Monte-Carlo draws need a spread (e.g. spread m_h = 0.1)")
+        for f, v in self.spread:
+            if f not in PARAM_NAMES:
+                raise TwinrotorInputError(f"unknown spread field {f!r}; valid: {', '.join(PARAM_NAMES)}")
+            if not (math.isfinite(v) and 0 <= v < 1):
+                raise TwinrotorInputError(f"spread {f} = {v}: must be a fraction in [0, 1)")
+            if f"perturb.{f}" in keys:
+                raise TwinrotorInputError(f"perturb.{f} is both an axis and a Monte-Carlo spread")
+        if not (isinstance(self.chunk_size, int) and self.chunk_size >= 1):
+            raise TwinrotorInputError(f"chunk_size = {self.chunk_size!r}: must be a positive integer")
+        # validate every axis value once, against the base configuration
+        base = self.base_config()
+        for key, values in axes:
+            for v in values:
+                if key == "controller":
+                    if v not in CONTROLLERS:
+                        raise TwinrotorInputError(
+                            f"unknown controller {v!r} on the controller axis; valid: {', '.join(CONTROLLERS)}")
+                else:
+                    base.with_overrides([(key, _text(v))])
+
+    # ----------------------------------------------------------------------------------------
+    @property
+    def n_scenarios(self) -> int:
+        n = 1
+        for _, values in self.axes:
+            n *= len(values)
+        return n * max(self.draws, 1)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n_scenarios // self.chunk_size)
+
+    def base_config(self) -> Config:
+        return Config().with_overrides(list(self.base))
+
+    def columns(self) -> list[str]:
+        cols = ["scenario"] + [k for k, _ in self.axes]
+        if self.draws:
+            cols += ["draw"] + [f"perturb.{f}" for f, _ in self.spread]
+        return cols
+
+    def scenario(self, i: int):
+        """(controller, overrides, row of axis values) of scenario ``i``."""
+        if not 0 <= i < self.n_scenarios:
+            raise IndexError(i)
+        draw = i % max(self.draws, 1)
+        rest = i // max(self.draws, 1)
+        idx = []
+        for _, values in reversed(self.axes):
+            idx.append(rest % len(values))
+            rest //= len(values)
+        idx.reverse()
+        row = {"scenario": i}
+        overrides = []
+        controller = None
+        for (key, values), j in zip(self.axes, idx):
+            v = values[j]
+            row[key] = v
+            if key == "controller":
+                controller = v
+            else:
+                overrides.append((key, _text(v)))
+        if self.draws:
+            rng = np.random.default_rng([self.mc_seed, draw])
+            row["draw"] = draw
+            for f, spread in self.spread:
+                v = float(rng.uniform(-spread, spread))
+                row[f"perturb.{f}"] = v
+                overrides.append((f"perturb.{f}", repr(v)))
+        return controller, overrides, row
+
+    def to_dict(self) -> dict:
+        return {"axes": [[k, list(v)] for k, v in self.axes], "base": list(self.base),
+                "draws": self.draws, "spread": [[k, v] for k, v in self.spread],
+                "mc_seed": self.mc_seed, "chunk_size": self.chunk_size}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Sweep":
+        return cls(axes=tuple((k, tuple(v)) for k, v in d["axes"]), base=tuple(d.get("base", ())),
+                   draws=int(d.get("draws", 0)), spread=tuple((k, v) for k, v in d.get("spread", ())),
+                   mc_seed=int(d.get("mc_seed", 0)), chunk_size=int(d.get("chunk_size", 200)))
+
+    def digest(self) -> str:
+        """Identity of the sweep's results (declaration and package version)."""
+        import twinrotor
+
+        text = json.dumps(self.to_dict(), sort_keys=True) + twinrotor.__version__
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load_sweep_toml(path) -> Sweep:
+    """A sweep declared in TOML::
+
+        [axes]
+        controller = ["pid", "pid-afc"]
+        "disturbance.kind" = ["sine", "pulse", "random"]
+        "disturbance.gain" = [0.05, 0.1, 0.2]
+        [base]
+        "sim.duration" = 30
+        [monte_carlo]
+        draws = 100
+        seed = 0
+        spread = { m_h = 0.1, J_p = 0.2 }
+        [sweep]
+        chunk_size = 200
+    """
+    from twinrotor.model.plant import _toml_loads
+
+    path = Path(path)
+    try:
+        data = _toml_loads(path.read_text())
+    except OSError as exc:
+        raise TwinrotorInputError(f"cannot read sweep file {path}: {exc.strerror}") from None
+    except ValueError as exc:
+        raise TwinrotorInputError(f"sweep file {path} is not valid TOML: {exc}") from None
+    unknown = set(data) - {"axes", "base", "monte_carlo", "sweep"}
+    if unknown:
+        raise TwinrotorInputError(f"sweep file {path}: unknown table(s) {', '.join(sorted(unknown))}; "
+                                  "valid: axes, base, monte_carlo, sweep")
+    axes = data.get("axes", {})
+    for k, v in axes.items():
+        if not isinstance(v, list):
+            raise TwinrotorInputError(f"sweep file {path}: axis {k} must be a list of values")
+    mc = data.get("monte_carlo", {})
+    return Sweep(axes=tuple((k, tuple(v)) for k, v in axes.items()),
+                 base=tuple(f"{k}={_text(v)}" for k, v in data.get("base", {}).items()),
+                 draws=int(mc.get("draws", 0)), spread=tuple(mc.get("spread", {}).items()),
+                 mc_seed=int(mc.get("seed", 0)),
+                 chunk_size=int(data.get("sweep", {}).get("chunk_size", 200)))
+
+
+def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str | None = None,
+              backend: str = "c", fmt: str = "parquet", progress: bool | None = None) -> pd.DataFrame:
+    """Run ``sweep``; return the result table (one row per scenario).
+
+    Parameters
+    ----------
+    out : path, optional
+        Directory for the chunk files and ``results.<fmt>``; finished chunks found there are
+        reused (resume).
+    workers : int, optional
+        Threads of the compiled loop (default: all cores).
+    scheduler : str, optional
+        Address of a Dask scheduler: the chunks run on its workers, each building or loading the
+        compiled loop from its own cache.
+    backend : {"c", "vm"}
+        Compiled C (default) or the CasADi virtual machine.
+    progress : bool, optional
+        A progress bar; default: when standard error is a terminal.
+    """
+    if fmt not in _FORMATS:
+        raise TwinrotorInputError(f"unknown format {fmt!r}; valid: {', '.join(_FORMATS)}")
+    if workers is not None and workers < 1:
+        raise TwinrotorInputError(f"workers = {workers}: must be at least 1")
+    store = _Store(Path(out), sweep, fmt) if out is not None else None
+    todo = [c for c in range(sweep.n_chunks) if store is None or not store.has(c)]
+    frames = {} if store is None else None
+    if progress is None:
+        progress = sys.stderr.isatty()
+    from tqdm import tqdm
+
+    bar = tqdm(total=sweep.n_chunks, initial=sweep.n_chunks - len(todo), unit="chunk",
+               disable=not progress, desc="sweep")
+    spec = sweep.to_dict()
+
+    def done(c, df):
+        if store is not None:
+            store.write(c, df)
+        else:
+            frames[c] = df
+        bar.update(1)
+
+    try:
+        if scheduler:
+            _run_dask(scheduler, spec, todo, backend, done)
+        else:
+            for c in todo:
+                done(c, run_chunk(spec, c, backend=backend, threads=workers))
+    finally:
+        bar.close()
+    if store is not None:
+        return store.collect()
+    parts = [frames[c] for c in sorted(frames)]
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=sweep.columns())
+
+
+def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = None) -> pd.DataFrame:
+    """Evaluate chunk ``chunk`` of the sweep ``spec`` (:meth:`Sweep.to_dict`) into a DataFrame.
+
+    A plain function of picklable arguments, so that Dask workers can run it.
+    """
+    from twinrotor.codegen.loop import compiled_loop
+
+    sweep = Sweep.from_dict(spec)
+    base = sweep.base_config()
+    lo = chunk * sweep.chunk_size
+    hi = min(lo + sweep.chunk_size, sweep.n_scenarios)
+    rows, groups = [], {}
+    for i in range(lo, hi):
+        controller, overrides, row = sweep.scenario(i)
+        cfg = base.with_overrides(overrides)
+        groups.setdefault((controller, cfg.build_key()), []).append((len(rows), cfg.vector()))
+        rows.append(row)
+    metrics = [None] * len(rows)
+    for (controller, key), items in groups.items():
+        P = np.array([p for _, p in items])
+        Z = compiled_loop(controller, key, backend).run(P, threads)
+        for (j, p), z in zip(items, Z):
+            metrics[j] = metrics_of_state(z, p)
+    out = []
+    for row, m in zip(rows, metrics):
+        rec = dict(row)
+        for axis in ("pitch", "yaw"):
+            for name in _AXIS_METRICS:
+                rec[f"{axis}_{name}"] = (m[axis][name] if m[axis] is not None
+                                         else (False if name == "settled" else math.nan))
+        rec["diverged"] = m["diverged"]
+        rec["t_diverged"] = m["t_diverged"] if m["t_diverged"] is not None else math.nan
+        out.append(rec)
+    return pd.DataFrame(out, columns=sweep.columns() + list(METRIC_COLUMNS))
+
+
+def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
+    """Draw ``metric`` (a result column) against ``axis`` (a swept key), one line per controller
+    (mean over the other axes, with the min-max range shaded)."""
+    from twinrotor.metrics import METRIC_UNITS
+    from twinrotor.plots import _save, plt
+
+    if metric not in df.columns:
+        raise TwinrotorInputError(f"unknown metric {metric!r}; valid: {', '.join(METRIC_COLUMNS)}")
+    if axis not in df.columns or axis in METRIC_COLUMNS:
+        raise TwinrotorInputError(f"unknown axis {axis!r}; valid: "
+                                  + ", ".join(c for c in df.columns if c not in METRIC_COLUMNS))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    numeric = pd.api.types.is_numeric_dtype(df[axis])
+    for ctrl, g in df.groupby("controller", sort=False):
+        s = g.groupby(axis, sort=True)[metric].agg(["mean", "min", "max"])
+        x = s.index.values if numeric else np.arange(len(s))
+        ax.plot(x, s["mean"], marker="o", label=str(ctrl).upper())
+        ax.fill_between(x, s["min"], s["max"], alpha=0.15)
+        if not numeric:
+            ax.set_xticks(x, [str(v) for v in s.index])
+    base = metric.split("_", 1)[1] if "_" in metric else metric
+    unit = METRIC_UNITS.get(base, "-")
+    ax.set_xlabel(f"{axis} [{_unit_of(axis)}]")
+    ax.set_ylabel(f"{metric} [{unit}]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------------
+def _unit_of(key):
+    for k, _, unit, _ in param_table():
+        if k == key:
+            return unit
+    return "-"
+
+
+def _text(v):
+    return v if isinstance(v, str) else repr(v)
+
+
+def _run_dask(address, spec, todo, backend, done):
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:  # pragma: no cover - dask is a dependency
+        raise TwinrotorInputError("--scheduler needs dask[distributed]") from None
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, TimeoutError) as exc:
+        raise TwinrotorInputError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    try:
+        futures = {client.submit(run_chunk, spec, c, backend, 1, pure=False): c for c in todo}
+        for fut in as_completed(futures):
+            done(futures[fut], fut.result())
+    finally:
+        client.close()
+
+
+class _Store:
+    """A sweep's directory: ``sweep.json``, ``chunks/chunk-NNNNNN.<fmt>``, ``results.<fmt>``."""
+
+    def __init__(self, root: Path, sweep: Sweep, fmt: str):
+        self.root, self.sweep, self.fmt = root, sweep, fmt
+        try:
+            (root / "chunks").mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise TwinrotorInputError(f"cannot create output directory {root}: {exc.strerror}") from None
+        if not os.access(root / "chunks", os.W_OK):
+            raise TwinrotorInputError(f"output directory {root} is not writable")
+        meta = root / "sweep.json"
+        decl = {"digest": sweep.digest(), "format": fmt, "n_scenarios": sweep.n_scenarios,
+                "sweep": sweep.to_dict()}
+        if meta.exists():
+            try:
+                old = json.loads(meta.read_text())
+            except ValueError:
+                raise TwinrotorInputError(f"{meta} is not a sweep declaration; use another --out") from None
+            if old.get("digest") != decl["digest"] or old.get("format") != fmt:
+                raise TwinrotorInputError(
+                    f"{root} holds partial results of a different sweep (digest "
+                    f"{old.get('digest')}, format {old.get('format')}; this sweep: "
+                    f"{decl['digest']}, {fmt}): its files are kept; use another --out or remove it")
+        else:
+            _atomic_write_text(meta, json.dumps(decl, indent=2))
+
+    def path(self, chunk):
+        return self.root / "chunks" / f"chunk-{chunk:06d}.{self.fmt}"
+
+    def has(self, chunk):
+        return self.path(chunk).exists()
+
+    def write(self, chunk, df):
+        target = self.path(chunk)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
+        os.close(fd)
+        try:
+            _write_table(df, tmp, self.fmt)
+            os.replace(tmp, target)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+    def collect(self):
+        parts = [_read_table(self.path(c), self.fmt) for c in range(self.sweep.n_chunks)]
+        df = pd.concat(parts, ignore_index=True)
+        final = self.root / f"results.{self.fmt}"
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=self.root)
+        os.close(fd)
+        try:
+            _write_table(df, tmp, self.fmt)
+            os.replace(tmp, final)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        return df
+
+
+def _write_table(df, path, fmt):
+    if fmt == "parquet":
+        df.to_parquet(path, index=False)
+    else:
+        df.to_csv(path, index=False)
+
+
+def _read_table(path, fmt):
+    return pd.read_parquet(path) if fmt == "parquet" else pd.read_csv(path)
+
+
+def _atomic_write_text(path: Path, text: str):
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
