@@ -68,6 +68,53 @@ def _parser():
     p.add_argument("--list-params", action="store_true",
                    help="list the keys of --set with defaults and units, and exit")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("sweep", help="run many scenarios through the compiled loop",
+                       description="Run a sweep over controllers, disturbances and parameters "
+                                   "(declared in TOML or on the command line) with the compiled "
+                                   "closed loop; results go to DIR, chunk by chunk, and a rerun "
+                                   "resumes.")
+    p.add_argument("file", nargs="?", metavar="SWEEP.toml", help="sweep declaration (TOML)")
+    p.add_argument("--controller", metavar="LIST", help="controller axis, comma-separated")
+    p.add_argument("--disturbance", metavar="LIST", help="disturbance.kind axis, comma-separated")
+    p.add_argument("--axis", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="another axis (repeatable); any key of simulate --list-params")
+    p.add_argument("--seeds", metavar="N|A-B", help="disturbance.seed axis: 0..N-1 or A..B")
+    p.add_argument("--draws", type=int, default=None, help="Monte-Carlo draws per combination")
+    p.add_argument("--spread", action="append", default=[], metavar="FIELD=FRACTION",
+                   help="Monte-Carlo spread of a plant field (uniform +/- fraction; repeatable)")
+    p.add_argument("--mc-seed", type=int, default=None, help="seed of the Monte-Carlo draws")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter in every scenario (repeatable)")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated time per scenario (s)")
+    p.add_argument("--dt", type=float, metavar="S", help="sampling period (s)")
+    p.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default 200)")
+    p.add_argument("--out", metavar="DIR", help="result directory (default sweeps/<digest>)")
+    p.add_argument("--format", default="parquet", type=_choice(("parquet", "csv"), "format"),
+                   help="table format on disk: parquet (default) or csv")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler")
+    p.add_argument("--backend", default="c", type=_choice(("c", "vm"), "backend"),
+                   help="compiled C (default) or the CasADi VM")
+    p.add_argument("--plot", metavar="FILE.png", help="draw a metric against an axis per controller")
+    p.add_argument("--plot-metric", default="pitch_settling_time", help="result column to plot")
+    p.add_argument("--plot-axis", default=None, help="axis for the plot's x (default: the last numeric axis)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("bench", help="benchmark the closed loop (steps per second, ratios)",
+                       description="Closed-loop steps per second of a pure Python loop, the "
+                                   "CasADi VM, the compiled C on one thread and on all cores, "
+                                   "measured in one run.")
+    p.add_argument("--controller", action="append", default=None,
+                   type=_choice(("pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc"), "controller"),
+                   help="scheme to measure (repeatable; default pid-afc-il and st-pid-afc)")
+    p.add_argument("--scenarios", type=int, default=1000, help="scenarios for the all-core runs")
+    p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per scenario")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--quick", action="store_true", help="a few scenarios of 1 s (seconds to run)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 
@@ -237,6 +284,125 @@ def _print_metrics(result):
     for axis in ("pitch", "yaw"):
         if not result[axis]["settled"]:
             print(f"note: {axis} is outside the settling band at the end of the run")
+
+
+def _cmd_sweep(args) -> int:
+    import time
+
+    from twinrotor.model import PARAM_NAMES
+    from twinrotor.sweep import Sweep, load_sweep_toml, plot_sweep, run_sweep
+
+    sw = load_sweep_toml(args.file) if args.file else None
+    axes = dict(sw.axes) if sw else {}
+    base = list(sw.base) if sw else []
+    draws, spread, mc_seed = ((sw.draws, dict(sw.spread), sw.mc_seed) if sw else (0, {}, 0))
+    chunk = sw.chunk_size if sw else 200
+    if args.controller:
+        axes["controller"] = tuple(_split(args.controller))
+    if args.disturbance:
+        axes["disturbance.kind"] = tuple(_split(args.disturbance))
+    if args.seeds:
+        axes["disturbance.seed"] = tuple(_seed_range(args.seeds))
+    for item in args.axis:
+        key, sep, vals = item.partition("=")
+        if not sep or not vals:
+            raise TwinrotorInputError(f"--axis {item!r}: expected KEY=V1,V2,...")
+        axes[key.strip()] = tuple(_number_or_text(v) for v in _split(vals))
+    if "controller" not in axes:
+        axes = {"controller": ("pid-afc",), **axes}
+    else:
+        axes = {"controller": axes.pop("controller"), **axes}
+    if args.duration is not None:
+        base.append(f"sim.duration={args.duration}")
+    if args.dt is not None:
+        base.append(f"sim.dt={args.dt}")
+    base += list(args.set)
+    if args.draws is not None:
+        draws = args.draws
+    for item in args.spread:
+        f, sep, v = item.partition("=")
+        if not sep:
+            raise TwinrotorInputError(f"--spread {item!r}: expected FIELD=FRACTION "
+                                      f"(fields: {', '.join(PARAM_NAMES)})")
+        try:
+            spread[f.strip()] = float(v)
+        except ValueError:
+            raise TwinrotorInputError(f"--spread {item!r}: {v!r} is not a number") from None
+    if args.mc_seed is not None:
+        mc_seed = args.mc_seed
+    if args.chunk_size is not None:
+        chunk = args.chunk_size
+    sweep = Sweep(axes=tuple(axes.items()), base=tuple(base), draws=draws,
+                  spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk)
+    out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
+    if args.plot:
+        _writable(args.plot)
+    print(f"sweep {sweep.digest()}: {sweep.n_scenarios} scenarios in {sweep.n_chunks} chunks "
+          f"-> {out}", file=sys.stderr)
+    t0 = time.perf_counter()
+    df = run_sweep(sweep, out=out, workers=args.workers, scheduler=args.scheduler,
+                   backend=args.backend, fmt=args.format,
+                   progress=None if not args.no_progress else False)
+    elapsed = time.perf_counter() - t0
+    print(f"{len(df)} scenarios, {elapsed:.2f} s; results in {out / ('results.' + args.format)}")
+    summary_keys = [k for k, _ in sweep.axes if k in ("controller", "disturbance.kind")]
+    cols = ["pitch_settling_time", "yaw_settling_time", "pitch_overshoot", "yaw_overshoot"]
+    print(df.groupby(summary_keys)[cols + ["diverged"]].mean().to_string(float_format="%.3f"))
+    if args.plot:
+        axis = args.plot_axis or next(
+            (k for k, v in reversed(sweep.axes) if k != "controller"
+             and all(isinstance(x, (int, float)) for x in v)), None)
+        if axis is None:
+            raise TwinrotorInputError("--plot needs a numeric axis (--plot-axis KEY)")
+        plot_sweep(df, args.plot_metric, axis, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    import json
+
+    from twinrotor.bench import format_table, run_benchmark
+
+    controllers = args.controller or ["pid-afc-il", "st-pid-afc"]
+    n, dur = (20, 1.0) if args.quick else (args.scenarios, args.duration)
+    if n < 1 or not dur > 0:
+        raise TwinrotorInputError("--scenarios must be >= 1 and --duration > 0")
+    results = [run_benchmark(c, scenarios=n, duration=dur, workers=args.workers,
+                             python_steps=500 if args.quick else 3000) for c in controllers]
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        print(format_table(results))
+    return 0
+
+
+def _split(text):
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _number_or_text(v):
+    try:
+        f = float(v)
+    except ValueError:
+        return v
+    return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() else f
+
+
+def _seed_range(text):
+    try:
+        if "-" in text:
+            a, b = text.split("-", 1)
+            a, b = int(a), int(b)
+            if b < a:
+                raise ValueError
+            return range(a, b + 1)
+        n = int(text)
+        if n < 1:
+            raise ValueError
+        return range(n)
+    except ValueError:
+        raise TwinrotorInputError(f"--seeds {text!r}: expected N (seeds 0..N-1) or A-B") from None
 
 
 def _writable(path):

@@ -1,0 +1,315 @@
+"""Stability of the PID-AFC loop against the estimated inertia and the sampling period.
+
+The model
+    The coupled two-axis discrete loop of :func:`twinrotor.analysis.linear.loop_model` with the
+    controller of :func:`afc_controller`: the discrete PID and feed-forward of
+    :func:`~twinrotor.analysis.linear.pid_controller` plus active force control with exactly the
+    timing of :mod:`twinrotor.controllers.schemes`. At sample k, per axis::
+
+        alpha'_k = (w_k - w_{k-1}) / dt                       measured acceleration, one sample old
+        T'_k     = K u_{k-1}                                  measured torque of the previous sample
+        D'_k     = T'_k - (1 - ff_in_estimate) K_nom [u_ff_{k-1}, 0] - IN alpha'_k     eqs (20)-(21)
+        Q*_k     = WF D'_k                                    eq. (19)
+        u_k      = u_pid_k + [u_ff_k, 0] + K_nom^-1 Q*_k      (no saturation)
+
+    with K the true thrust gains (the torque sensor measures the real plant), K_nom, IN, WF the
+    controller's. The plant is the zero-order-hold discretisation of the true plant's
+    linearisation at theta0. Nothing is decoupled: the cross thrust gains, the feed-forward's
+    cross torque and, at theta0 != 0, the inertia coupling all stay in.
+
+The ratio
+    rho = IN / J_true, the estimated over the true effective inertia at theta0 (eqs 7-8), per
+    axis. For ``axis = "pitch"`` (``"yaw"``) the ratio of that axis varies and the other axis
+    keeps its configured IN; for ``"both"`` both axes have the same rho (what ``afc.inertia_scale``
+    sets when the true plant is the nominal one).
+
+    The closed-loop matrix is affine in (IN_pitch, IN_yaw) (IN enters the controller's output
+    equation linearly and neither the plant nor the sensor has a direct feedthrough), so it is
+    built three times and the scan only computes eigenvalues.
+
+Stability criterion
+    Every closed-loop pole strictly inside the unit circle (spectral radius < 1). The interval
+    [low, high] of stable ratios that contains the configured ratio is found by a scan of
+    ``n`` ratios on [0, ``rho_max``] and bisection of both edges to a relative tolerance ``tol``.
+
+    Why there is an upper edge near 2: without damping and PID, with the plant's ZOH update
+    w_{k+1} = w_k + dt tau_k / J, the measured acceleration is alpha'_k = tau_{k-1} / J, so the AFC
+    torque obeys tau_k = WF (1 - rho) tau_{k-1} + (PID): a pole at z = WF (1 - rho), inside the
+    unit circle for 1 - 1/WF < rho < 1 + 1/WF. Damping, the PID and the coupling move the edges
+    (see :func:`inertia_ratio_range`); the one-sample delay is what makes an over-estimated
+    inertia destabilising, at about half the sampling frequency.
+
+The linear analysis ignores voltage saturation; :func:`verify_boundary` checks a predicted edge by
+nonlinear simulation (:func:`twinrotor.closed_loop.simulate`) with unbounded voltages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from twinrotor.analysis.linear import (
+    AXES, _controller_from_equations, at_operating_point, loop_model,
+)
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.params import Config
+
+__all__ = ["RATIO_AXES", "afc_controller", "InertiaModel", "inertia_model", "RatioRange",
+           "inertia_ratio_range", "ratio_range_vs_dt", "BoundaryCheck", "verify_boundary"]
+
+#: Which ratio a scan varies.
+RATIO_AXES = ("pitch", "yaw", "both")
+
+
+def afc_controller(config: Config, theta0: float = 0.0, inertia=None):
+    """The discrete PID-AFC controller (both axes), linearised about ``theta0``, as a StateSpace.
+
+    The PID and feed-forward of :func:`twinrotor.analysis.linear.pid_controller` plus the AFC of
+    the module docstring, with IN = ``inertia`` (kg m^2, per axis; default
+    ``config.inertia_estimates()``), WF = ``afc.weight_*``. Extra states ``w_prev_theta``,
+    ``w_prev_psi`` (rates of the previous sample) and ``u_ff_prev`` (feed-forward of the previous
+    sample). Inputs and outputs as :data:`~twinrotor.analysis.linear.CONTROLLER_INPUTS` /
+    ``CONTROLLER_OUTPUTS``; the measured torques ``tau_*`` come from
+    :func:`~twinrotor.analysis.linear.torque_sensor`.
+    """
+    a = config.afc
+    IN = config.inertia_estimates() if inertia is None else np.asarray(inertia, float)
+    if IN.shape != (2,) or not np.all(np.isfinite(IN)) or np.any(IN < 0):
+        raise TwinrotorInputError(f"inertia = {inertia!r}: must be two finite values >= 0 (kg m^2)")
+    return _controller_from_equations(config, theta0, afc={
+        "IN": IN, "WF": (a.weight_pitch, a.weight_yaw), "ff_in_estimate": a.ff_in_estimate})
+
+
+@dataclasses.dataclass
+class InertiaModel:
+    """The closed-loop matrix of the PID-AFC loop as an affine function of IN.
+
+    A(IN) = A0 + IN_pitch A1 + IN_yaw A2 (exact); ``J_true`` the true effective inertias at
+    theta0 (kg m^2); ``IN_config`` the configured estimate (kg m^2); ``dt`` (s).
+    """
+
+    A0: np.ndarray
+    A1: np.ndarray
+    A2: np.ndarray
+    J_true: np.ndarray
+    IN_config: np.ndarray
+    dt: float
+    theta0: float
+
+    def inertia(self, rho: float, axis: str) -> np.ndarray:
+        """IN (kg m^2) for ratio ``rho`` on ``axis`` (the other axis at its configured IN)."""
+        IN = self.IN_config.copy()
+        if axis in ("pitch", "both"):
+            IN[0] = rho * self.J_true[0]
+        if axis in ("yaw", "both"):
+            IN[1] = rho * self.J_true[1]
+        return IN
+
+    def matrix(self, IN) -> np.ndarray:
+        return self.A0 + IN[0] * self.A1 + IN[1] * self.A2
+
+    def radius(self, rho: float, axis: str) -> float:
+        """Spectral radius of the closed loop at ratio ``rho`` on ``axis``."""
+        return float(np.max(np.abs(np.linalg.eigvals(self.matrix(self.inertia(rho, axis))))))
+
+    @property
+    def ratio_config(self) -> np.ndarray:
+        return self.IN_config / self.J_true
+
+
+def inertia_model(config: Config | None = None, theta0: float = 0.0) -> InertiaModel:
+    """Build :class:`InertiaModel` from three PID-AFC loop models (IN = 0, unit pitch, unit yaw)."""
+    config = at_operating_point(config or Config(), theta0)
+    ms = [loop_model(config, "pid-afc", theta0, inertia=IN)
+          for IN in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))]
+    A0 = ms[0].closed.A
+    return InertiaModel(A0, ms[1].closed.A - A0, ms[2].closed.A - A0, ms[0].inertia_true,
+                        np.asarray(config.inertia_estimates(), float), config.sim.dt, float(theta0))
+
+
+@dataclasses.dataclass
+class RatioRange:
+    """The interval of inertia ratios with a stable closed loop.
+
+    Attributes
+    ----------
+    axis : str
+        ``"pitch"``, ``"yaw"`` or ``"both"`` (see the module docstring).
+    low, high : float or None
+        Edges of the stable interval containing the configured ratio (or the widest one if that
+        ratio is unstable); ``low`` = 0.0 when stable down to rho = 0, ``high`` None when stable up
+        to the scan's end ``rho_max`` (see ``reasons``). None for both if nothing is stable.
+    ratio_config : float
+        The configured ratio on ``axis`` (pitch's for ``"both"``).
+    config_stable : bool
+        Whether the configured ratio lies inside the stable interval.
+    rho, radius : ndarray
+        The scan: ratios and spectral radii.
+    dt : float
+        Sampling period (s).
+    reasons : dict
+    """
+
+    axis: str
+    low: float | None
+    high: float | None
+    ratio_config: float
+    config_stable: bool
+    rho: np.ndarray
+    radius: np.ndarray
+    dt: float
+    reasons: dict
+
+    def as_list(self):
+        return [self.low, self.high]
+
+
+def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis: str = "pitch",
+                        rho_max: float = 5.0, n: int = 1001, tol: float = 1e-7,
+                        model: InertiaModel | None = None) -> RatioRange:
+    """The interval [low, high] of ratios rho = IN / J_true with every closed-loop pole inside the unit circle.
+
+    Scan of ``n`` ratios on [0, ``rho_max``], then bisection of each edge between the last stable
+    and the first unstable scan point until its width is below ``tol`` (relative to the edge).
+    """
+    if axis not in RATIO_AXES:
+        raise TwinrotorInputError(f"axis = {axis!r}: valid values are {', '.join(RATIO_AXES)}")
+    if not (rho_max > 0 and n >= 3):
+        raise TwinrotorInputError(f"rho_max = {rho_max!r}, n = {n!r}: need rho_max > 0, n >= 3")
+    m = model or inertia_model(config, theta0)
+    rho = np.linspace(0.0, rho_max, n)
+    rad = np.array([m.radius(r, axis) for r in rho])
+    stable = rad < 1.0
+    r_cfg = float(m.ratio_config[0 if axis in ("pitch", "both") else 1])
+    reasons = {}
+    runs = _runs(stable)
+    if not runs:
+        reasons["low"] = reasons["high"] = (f"no stable ratio in [0, {rho_max:g}]")
+        return RatioRange(axis, None, None, r_cfg, False, rho, rad, m.dt, reasons)
+    hit = [ab for ab in runs if rho[ab[0]] <= r_cfg <= rho[ab[1]]]
+    i0, i1 = hit[0] if hit else max(runs, key=lambda ab: ab[1] - ab[0])
+
+    def f(r):
+        return m.radius(r, axis) < 1.0
+
+    if i0 == 0:
+        low = 0.0
+        reasons["low"] = "stable down to rho = 0 (IN = 0)"
+    else:
+        low = _bisect(f, rho[i0 - 1], rho[i0], tol)
+    if i1 == n - 1:
+        high = None
+        reasons["high"] = f"stable up to the end of the scan, rho_max = {rho_max:g}"
+    else:
+        high = _bisect(f, rho[i1 + 1], rho[i1], tol)
+    ok = (high is None or r_cfg < high) and r_cfg >= low and f(r_cfg)
+    return RatioRange(axis, low, high, r_cfg, bool(ok), rho, rad, m.dt, reasons)
+
+
+def ratio_range_vs_dt(config: Config | None = None, theta0: float = 0.0, axis: str = "pitch",
+                      dts=(2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2), **kw) -> list:
+    """:func:`inertia_ratio_range` at each sampling period in ``dts`` (s), the gains unchanged."""
+    config = config or Config()
+    out = []
+    for dt in dts:
+        dur = max(config.sim.duration, 10 * dt)
+        dur = round(dur / dt) * dt
+        c = config.with_overrides([("sim.dt", float(dt)), ("sim.duration", float(dur))])
+        out.append(inertia_ratio_range(c, theta0, axis, **kw))
+    return out
+
+
+@dataclasses.dataclass
+class BoundaryCheck:
+    """One nonlinear run at a ratio near a predicted stability edge.
+
+    ``stable_predicted``: the linear prediction; ``diverged`` / ``t_diverged``: simulate's
+    verdict; ``growth``: the ratio of the largest |theta - r|, |psi - r| (rad) over the last fifth
+    of the run to that over the second fifth (> 1 growing); ``settled``: both axes inside their
+    settling band at the end; ``final_error`` (rad): max |e| at the last sample.
+    """
+
+    rho: float
+    axis: str
+    stable_predicted: bool
+    diverged: bool
+    t_diverged: float | None
+    growth: float
+    settled: bool
+    final_error: float
+
+    @property
+    def agrees(self) -> bool:
+        """Whether the nonlinear run confirms the prediction (stable: bounded and settled)."""
+        if self.stable_predicted:
+            return not self.diverged and self.settled
+        return self.diverged or self.growth > 1.0
+
+
+def verify_boundary(config: Config | None, theta0: float, axis: str, rhos, model=None,
+                    duration: float = 5.0, u_max: float = 1e9) -> list:
+    """Simulate PID-AFC at each ratio in ``rhos`` with voltage limits ``u_max`` (V), no disturbance.
+
+    IN is set through ``afc.inertia_pitch``/``afc.inertia_yaw`` as rho times the true effective
+    inertia at theta0 (for ``axis = "both"`` with an unperturbed plant, through
+    ``afc.inertia_scale = rho``, which is the same). The run starts at rest at theta0 with the
+    configured reference steps.
+    """
+    config = at_operating_point(config or Config(), theta0)
+    m = model or inertia_model(config, theta0)
+    base = config.with_overrides([("plant.u_p_max", u_max), ("plant.u_y_max", u_max),
+                                  ("disturbance.kind", "none"), ("sim.duration", float(duration))])
+    from twinrotor.closed_loop import simulate
+
+    out = []
+    for rho in rhos:
+        rho = float(rho)
+        if axis == "both" and not base.perturb:
+            sets = [("afc.inertia_scale", rho), ("afc.inertia_pitch", 0.0), ("afc.inertia_yaw", 0.0)]
+        else:
+            IN = m.inertia(rho, axis)
+            sets = [("afc.inertia_pitch", float(IN[0])), ("afc.inertia_yaw", float(IN[1]))]
+        cfg = base.with_overrides(sets)
+        tr = simulate("pid-afc", cfg)
+        s = cfg.sim
+        err = np.abs(tr.states[:2] - np.array([[s.ref_pitch], [s.ref_yaw]]))
+        n = err.shape[1]
+        with np.errstate(invalid="ignore"):
+            late = np.nanmax(err[:, 4 * n // 5:]) if np.isfinite(err[:, 4 * n // 5:]).any() else math.inf
+            early = np.nanmax(err[:, n // 5:2 * n // 5])
+        growth = float(late / early) if early > 0 else math.inf
+        if not math.isfinite(growth):
+            growth = math.inf
+        settled = (not tr.diverged) and all(tr.metrics[a]["settled"] for a in AXES)
+        fin = float(np.max(err[:, -1])) if np.all(np.isfinite(err[:, -1])) else math.inf
+        out.append(BoundaryCheck(rho, axis, m.radius(rho, axis) < 1.0, tr.diverged,
+                                 tr.metrics["t_diverged"], growth, settled, fin))
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+def _runs(mask):
+    """Index intervals [i0, i1] of consecutive True entries."""
+    out, start = [], None
+    for i, v in enumerate(mask):
+        if v and start is None:
+            start = i
+        elif not v and start is not None:
+            out.append((start, i - 1))
+            start = None
+    if start is not None:
+        out.append((start, len(mask) - 1))
+    return out
+
+
+def _bisect(is_stable, bad, good, tol):
+    """The edge between an unstable ratio ``bad`` and a stable ratio ``good``."""
+    while abs(good - bad) > tol * max(abs(good), abs(bad), 1e-12):
+        mid = 0.5 * (good + bad)
+        if is_stable(mid):
+            good = mid
+        else:
+            bad = mid
+    return 0.5 * (good + bad)
