@@ -307,14 +307,16 @@ def loop_model(config: Config | None = None, controller: str = "pid", theta0: fl
         [*blocks, ctrl], inplist=list(_REFS + DISTURBANCE_NAMES) + ["one"],
         inputs=list(_REFS + DISTURBANCE_NAMES) + ["one"],
         outlist=["theta", "psi", "ctrl.u_theta", "ctrl.u_psi"],
-        outputs=["theta", "psi", "u_theta", "u_psi"], name=f"closed_{controller}")
+        outputs=["theta", "psi", "u_theta", "u_psi"], name=f"closed_{controller}",
+        check_unused=False)
     # broken at the plant inputs: the plant (and the torque sensor) see v, the controller makes u
     plant_v = _renamed_inputs(plant_d, {"u_theta": "v_theta", "u_psi": "v_psi"})
     blocks_v = [plant_v] + ([torque_sensor(true, dt, ("v_theta", "v_psi"))]
                             if controller == "pid-afc" else [])
     go = ct.interconnect([*blocks_v, ctrl], inplist=["v_theta", "v_psi"],
                          inputs=["u_theta", "u_psi"],
-                         outlist=["ctrl.u_theta", "ctrl.u_psi"], outputs=["ret_theta", "ret_psi"])
+                         outlist=["ctrl.u_theta", "ctrl.u_psi"], outputs=["ret_theta", "ret_psi"],
+                         check_unused=False)
     broken = ct.ss(go.A, go.B, -go.C, -go.D, dt, inputs=["u_theta", "u_psi"],
                    outputs=["ret_theta", "ret_psi"], states=list(go.state_labels), name="L")
     J_true = true.inertia(theta0)
@@ -413,12 +415,14 @@ def frequency_grid(dt: float | None, n: int = 4000, w_min: float = 1e-3) -> np.n
 def margins(L, axis: str = "", omega=None) -> Margins:
     """Gain, phase and disk margins, crossovers and peak sensitivity of the SISO loop ``L``.
 
-    Classical margins come from :func:`control.stability_margins` (all crossings, ``returnall``);
+    Classical margins come from :func:`control.stability_margins` (all crossings, ``returnall``)
+    applied to the frequency response of ``L`` on ``omega`` (default :func:`frequency_grid`, 4000
+    log-spaced points up to the Nyquist frequency), computed from the state space;
     each gain-margin candidate 1/|L| at a phase crossover is confirmed as a stability boundary by
     the closed-loop poles of k L just below and above it, so the reported upper (and, for an
     open-loop unstable L, lower) gain margin is the edge of the interval of stable gains that
-    contains k = 1. Disk margins come from :func:`control.disk_margins` on ``omega`` (default
-    :func:`frequency_grid`), peak sensitivity from the same grid. If the nominal closed loop is
+    contains k = 1. Disk margins come from :func:`control.disk_margins` and the peak sensitivity
+    max |1/(1 + L)| from the same grid. If the nominal closed loop is
     unstable, every margin is None with the reason.
     """
     dt = L.dt if L.isdtime() else None
@@ -434,9 +438,14 @@ def margins(L, axis: str = "", omega=None) -> Margins:
                f"{'unit circle' if dt else 'left half-plane'}); a margin measures the distance "
                "to instability of a stable loop")
         return Margins(axis, *([None] * len(keys)), n_unst, False, {k: why for k in keys})
+    # The margins are found on the frequency response evaluated from the state space (solves at
+    # z = exp(j w dt)): converting a discrete loop with poles clustered near z = 1 to a transfer
+    # function, as stability_margins does for an LTI argument, loses every digit at dt = 1 ms.
+    H = ct.frequency_response(L, omega).complex.ravel()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        gm, pm, sm, wpc, wgc, wms = ct.stability_margins(L, returnall=True)
+        gm, pm, sm, wpc, wgc, wms = ct.stability_margins(
+            (np.abs(H), np.degrees(np.unwrap(np.angle(H))), omega), returnall=True)
     gm, pm, wpc, wgc = (np.atleast_1d(np.asarray(a, float)) for a in (gm, pm, wpc, wgc))
     # upper and lower gain margins: edges of the interval of stable gains around k = 1
     up, lo = [], []
@@ -477,7 +486,7 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     for key, v in (("disk_gain_margin_db", dgm), ("disk_phase_margin_deg", dpm)):
         if v is None:
             reasons[key] = "infinite: the disk contains every gain (phase) change"
-    S = _freq(ct.feedback(ct.ss([], [], [], 1.0, L.dt), L), omega)[:, 0, 0]
+    S = 1.0 / (1.0 + H)
     iS = int(np.argmax(np.abs(S)))
     return Margins(axis, gm_db, gm_lo_db, pm_deg, w_gc, w_pc, dm, dgm, dpm,
                    float(abs(S[iS])), float(omega[iS]), n_unst, True, reasons)
@@ -502,8 +511,8 @@ def disk_margin_mimo(L, omega=None, skew: float = 0.0) -> dict:
     """
     dt = L.dt if L.isdtime() else None
     omega = frequency_grid(dt) if omega is None else np.asarray(omega, float)
-    I2 = ct.ss([], [], [], np.eye(2), L.dt)
-    M = _freq(ct.feedback(I2, L), omega) + 0.5 * (skew - 1.0) * np.eye(2)
+    H = np.moveaxis(ct.frequency_response(L, omega).complex, -1, 0)  # (N, 2, 2)
+    M = np.linalg.inv(np.eye(2) + H) + 0.5 * (skew - 1.0) * np.eye(2)
     try:
         from slycot import ab13md  # noqa: F401
         dm, dgm, dpm = ct.disk_margins(L, omega, skew=skew)
@@ -725,21 +734,6 @@ def _closed_stable(L, k):
     p = ct.feedback(k * L, 1).poles()
     dt = L.dt if L.isdtime() else None
     return bool(np.all(np.abs(p) < 1.0)) if dt else bool(np.all(p.real < 0.0))
-
-
-def _freq(sys, omega):
-    """Frequency response (N, ny, nu) of a state-space system, by solves at z = exp(j w dt)."""
-    sys = ct.ss(sys)
-    if sys.isdtime():
-        pts = np.exp(1j * omega * sys.dt)
-    else:
-        pts = 1j * omega
-    n = sys.nstates
-    out = np.empty((omega.size, sys.noutputs, sys.ninputs), complex)
-    I = np.eye(n)
-    for k, z in enumerate(pts):
-        out[k] = sys.D + (sys.C @ np.linalg.solve(z * I - sys.A, sys.B) if n else 0.0)
-    return out
 
 
 def _mu_upper_grid(M):

@@ -1,0 +1,205 @@
+"""Compiled closed loop, sweeps, resumption, Dask and the benchmark's Python loop."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from twinrotor.bench import python_loop
+from twinrotor.closed_loop import ACC_SLICE, run_vector, simulate
+from twinrotor.codegen import build
+from twinrotor.codegen.loop import VMLoop, compiled_loop
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.params import CONTROLLERS, Config
+from twinrotor.sweep import Sweep, run_sweep
+
+HAVE_CC = build.compiler() is not None
+
+
+def _P(kind, seeds, duration=3.0, extra=()):
+    base = Config().with_overrides([f"disturbance.kind={kind}", f"sim.duration={duration}", *extra])
+    return base, np.array([base.with_overrides([f"disturbance.seed={s}"]).vector() for s in seeds])
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+@pytest.mark.parametrize("scheme", CONTROLLERS)
+def test_compiled_equals_vm(scheme):
+    """The compiled loop (2 threads) and the CasADi VM give the same final states to 1e-12, for every controller and disturbance."""
+    for kind in ("sine", "pulse", "random"):
+        base, P = _P(kind, range(3))
+        Z = compiled_loop(scheme, base.build_key()).run(P, 2)
+        for row, z in zip(P, Z):
+            ref, _ = run_vector(scheme, row, base.build_key())
+            np.testing.assert_allclose(z, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_no_compiler_falls_back_to_vm(monkeypatch):
+    """Without a C compiler: a clear warning, and the VM gives the results."""
+    monkeypatch.setattr(build, "compiler", lambda: None)
+    with pytest.warns(build.NoCompilerWarning, match="no C compiler"):
+        assert build.build_shared("int x;", "nothing") is None
+    base, P = _P("pulse", [0], duration=1.0)
+    Z = VMLoop("pid", base.build_key()).run(P)
+    assert np.allclose(Z[0], run_vector("pid", P[0], base.build_key())[0])
+
+
+def test_python_loop_equals_compiled_loop():
+    """The benchmark's plain-Python PID-AFC-IL loop agrees with the symbolic loop (1e-10)."""
+    cfg = Config().with_overrides(["disturbance.kind=random", "sim.duration=2", "disturbance.seed=4"])
+    x = python_loop(cfg)
+    z, _ = run_vector("pid-afc-il", cfg.vector(), cfg.build_key())
+    np.testing.assert_allclose(x, z[:4], rtol=0, atol=1e-10)
+
+
+def _small_sweep(**kw):
+    return Sweep(axes=(("controller", ("pid", "pid-afc-il", "st-pid-afc")),
+                       ("disturbance.kind", ("sine", "random")),
+                       ("disturbance.gain", (0.05, 0.2))),
+                 base=("sim.duration=2",), draws=2, spread=(("m_h", 0.1),), chunk_size=5, **kw)
+
+
+def test_sweep_rows_equal_simulate():
+    """Every row of a sweep equals `simulate` of that scenario (VM path, independent of the compiled batch) to 1e-9."""
+    sw = _small_sweep()
+    df = run_sweep(sw, progress=False)
+    assert len(df) == sw.n_scenarios == 24
+    for i in (0, 7, 13, 23):
+        controller, overrides, row = sw.scenario(i)
+        m = simulate(controller, sw.base_config().with_overrides(overrides), log=False).metrics
+        r = df.iloc[i]
+        assert r["controller"] == controller and r["scenario"] == i
+        for axis in ("pitch", "yaw"):
+            for key in ("settling_time", "overshoot", "peak_time", "jerk_rms", "iae"):
+                assert r[f"{axis}_{key}"] == pytest.approx(m[axis][key], rel=1e-9, abs=1e-12)
+
+
+def test_sweep_writes_resumes_and_refuses_another(tmp_path):
+    """Chunks are written atomically; a rerun reuses them (files untouched); another sweep in the same directory is refused and the files kept."""
+    sw = _small_sweep()
+    out = tmp_path / "sw"
+    df1 = run_sweep(sw, out=out, progress=False)
+    chunks = sorted((out / "chunks").iterdir())
+    assert len(chunks) == sw.n_chunks and not any(p.name.startswith(".tmp") for p in chunks)
+    mtimes = {p: p.stat().st_mtime_ns for p in chunks}
+    victim = chunks[2]
+    victim.unlink()
+    df2 = run_sweep(sw, out=out, progress=False)
+    for p in chunks:
+        if p != victim:
+            assert p.stat().st_mtime_ns == mtimes[p]
+    pd.testing.assert_frame_equal(df1, df2)
+    assert pd.read_parquet(out / "results.parquet").equals(df2)
+    other = Sweep(axes=(("controller", ("pid",)),), base=("sim.duration=2",))
+    with pytest.raises(TwinrotorInputError, match="different sweep"):
+        run_sweep(other, out=out, progress=False)
+    assert all(p.exists() for p in chunks)
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_killed_sweep_resumes(tmp_path):
+    """A sweep killed mid-run keeps its finished chunks; the rerun computes only the rest and equals an uninterrupted run."""
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "twinrotor", "sweep", "--controller", "pid-afc-il",
+            "--seeds", "40", "--disturbance", "random", "--chunk-size", "2", "--duration", "30",
+            "--workers", "1", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        done = list((out / "chunks").glob("chunk-*.parquet")) if (out / "chunks").exists() else []
+        if len(done) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk-*.parquet")}
+    assert 3 <= len(before) < 20
+    rerun = subprocess.run(args, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk-*.parquet")}
+    assert len(after) == 20 and all(after[n] == t for n, t in before.items())
+    resumed = pd.read_parquet(out / "results.parquet")
+    sw = Sweep(axes=(("controller", ("pid-afc-il",)), ("disturbance.kind", ("random",)),
+                     ("disturbance.seed", tuple(range(40)))), base=("sim.duration=30.0",),
+                     chunk_size=2)
+    fresh = run_sweep(sw, progress=False)
+    cols = [c for c in fresh.columns if c != "disturbance.seed"]
+    pd.testing.assert_frame_equal(resumed[cols], fresh[cols])
+
+
+def test_dask_cluster_equals_local(tmp_path):
+    """The same sweep on a local Dask cluster of two worker processes gives the same table as the local run."""
+    from dask.distributed import LocalCluster
+
+    sw = _small_sweep()
+    local = run_sweep(sw, progress=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None, host="127.0.0.1") as cluster:
+        remote = run_sweep(sw, out=tmp_path / "dask", scheduler=cluster.scheduler_address,
+                           progress=False)
+    pd.testing.assert_frame_equal(local, remote)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "twinrotor", *args], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--controller", "pid,lqr"], "lqr"),
+    (["--axis", "afc.bogus=1,2"], "afc.bogus"),
+    (["--axis", "disturbance.gain="], "expected KEY=V1"),
+    (["--axis", "disturbance.kind=sine,gust"], "gust"),
+    (["--seeds", "x"], "--seeds"),
+    (["--draws", "3"], "spread"),
+    (["--spread", "mass=0.1", "--draws", "2"], "mass"),
+    (["--out", "/proc/no/such/dir"], "cannot create"),
+    (["--format", "xlsx"], "format"),
+])
+def test_sweep_bad_input_exits_2(args, needle, tmp_path):
+    """Refused sweep input: exit 2, the bad value named, no traceback."""
+    if "--out" not in args:
+        args = [*args, "--out", str(tmp_path / "o")]
+    proc = _cli("sweep", "--duration", "1", *args)
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_sweep_mismatch_exits_2_and_keeps_results(tmp_path):
+    """A different sweep into an existing result directory: exit 2, the earlier results intact."""
+    out = str(tmp_path / "o")
+    assert _cli("sweep", "--duration", "1", "--seeds", "2", "--out", out).returncode == 0
+    before = sorted(os.listdir(tmp_path / "o" / "chunks"))
+    proc = _cli("sweep", "--duration", "1", "--seeds", "3", "--out", out)
+    assert proc.returncode == 2 and "different sweep" in proc.stderr
+    assert sorted(os.listdir(tmp_path / "o" / "chunks")) == before
+
+
+def test_sweep_toml_and_plot(tmp_path):
+    """A TOML-declared sweep runs from the CLI and --plot draws a PNG."""
+    decl = tmp_path / "s.toml"
+    decl.write_text('[axes]\ncontroller = ["pid", "pid-afc"]\n"disturbance.kind" = ["pulse"]\n'
+                    '"disturbance.gain" = [0.05, 0.1]\n[base]\n"sim.duration" = 2.0\n'
+                    '[sweep]\nchunk_size = 2\n')
+    png = tmp_path / "p.png"
+    proc = _cli("sweep", str(decl), "--out", str(tmp_path / "o"), "--plot", str(png),
+                "--format", "csv")
+    assert proc.returncode == 0, proc.stderr
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    df = pd.read_csv(tmp_path / "o" / "results.csv")
+    assert len(df) == 4 and set(df["controller"]) == {"pid", "pid-afc"}
+
+
+def test_bench_quick_json():
+    """`bench --quick --json` prints steps per second and ratios for every variant."""
+    proc = _cli("bench", "--quick", "--json", "--controller", "pid-afc-il")
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)[0]
+    assert set(res["steps_per_second"]) == {"python", "vm", "c-1", "c-all", "sweep"}
+    assert all(v > 0 for v in res["steps_per_second"].values())
+    assert res["ratios"]["python"] == pytest.approx(1.0)
