@@ -74,7 +74,7 @@ def test_disturbance_signals_match_paper_definitions(kind):
     P = cfg.vector()
     q = np.array([P[LAYOUT.index(n)] for n in DIST_PARAMS])
     f = disturbance_step()
-    rng = np.array([seed_state(7), 0.0])
+    rng = np.array([seed_state(7), 0.0, 0.0, 0.0])
     ks = np.arange(0, 12000)
     got = np.empty(ks.size)
     for i, k in enumerate(ks):
@@ -185,7 +185,7 @@ def _variable_step_run(scheme, cfg):
     q = np.array([P[LAYOUT.index(nm)] for nm in DIST_PARAMS])
     x = np.array([cfg.sim.theta0, cfg.sim.psi0, 0, 0])
     c = np.array(controller_init()(x, P)).ravel()
-    rng = np.array([seed_state(cfg.disturbance.seed), 0.0])
+    rng = np.array([seed_state(cfg.disturbance.seed), 0.0, 0.0, 0.0])
     u_prev = np.zeros(2)
     K = Plant().K
     out = np.empty((4, n))
@@ -275,3 +275,19 @@ def test_step_response_metrics_of_arrays_match_reference():
         ref = step_metrics(t, y[i], r, 0.0)
         for key in ref:
             assert got[axis][key] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), (axis, key)
+
+
+def test_disturbance_smoothing_is_first_order_lag():
+    """disturbance.smoothing = tau: the injected pulse follows the backward-Euler first-order lag (1e-12) and reaches 1 - exp(-t/tau) within 1 %."""
+    tau = 0.05
+    tr = simulate("pid", _cfg("disturbance.kind=pulse", f"disturbance.smoothing={tau}", duration=2))
+    s = tr["s_theta"]
+    raw = disturbance_signal("pulse", np.arange(2000), 1e-3, tr.config.disturbance, 0)
+    ref = np.zeros_like(raw)
+    prev = 0.0
+    for i, v in enumerate(raw):
+        prev = prev + 1e-3 / (tau + 1e-3) * (v - prev)
+        ref[i] = prev
+    np.testing.assert_allclose(s, ref, atol=1e-12)
+    k = 1000 + 100  # 0.1 s after the first edge at t = 1 s
+    assert s[k] == pytest.approx(10 * (1 - math.exp(-0.101 / tau)), rel=0.01)

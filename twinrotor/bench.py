@@ -38,8 +38,8 @@ def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     pid, afc, il, d, sim = c.pid, c.afc, c.il, c.disturbance, c.sim
     if (pid.derivative, pid.d_filter, pid.anti_windup) != ("error", 0.0, "off"):
         raise ValueError("python_loop implements the default PID options only")
-    if d.kind not in ("none", "random"):
-        raise ValueError("python_loop implements the random disturbance only")
+    if d.kind not in ("none", "random") or d.smoothing != 0:
+        raise ValueError("python_loop implements the unsmoothed random disturbance only")
     dt = sim.dt
     n = c.n_steps if n_steps is None else n_steps
     m, l, g = P.m_h, P.l_cm, P.g

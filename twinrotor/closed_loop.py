@@ -41,14 +41,14 @@ __all__ = ["Z_LAYOUT", "LOG_NAMES", "LOG_UNITS", "NZ", "ACC_SLICE", "closed_loop
 
 #: The closed-loop state z.
 Z_LAYOUT = (("theta", "psi", "theta_dot", "psi_dot") + CTRL_STATE
-            + ("u_prev_theta", "u_prev_psi", "rng_state", "rng_value", "k",
+            + ("u_prev_theta", "u_prev_psi", "rng_state", "rng_value", "s_theta", "s_psi", "k",
                "alpha_prev_theta", "alpha_prev_psi")
             + tuple(f"acc_{i}" for i in range(NACC)))
 NZ = len(Z_LAYOUT)
 _NC = len(CTRL_STATE)
 _I_U = NX + _NC
 _I_RNG = _I_U + 2
-_I_K = _I_RNG + 2
+_I_K = _I_RNG + 4
 _I_A = _I_K + 1
 _I_ACC = _I_A + 2
 #: Where the metric accumulators sit in z.
@@ -82,7 +82,7 @@ def closed_loop_init() -> ca.Function:
     P = ca.SX.sym("P", len(LAYOUT))
     x0 = ca.vertcat(param(P, "sim.theta0"), param(P, "sim.psi0"), 0, 0)
     c0 = controller_init()(x0, P)
-    z0 = ca.vertcat(x0, c0, 0, 0, param(P, "disturbance.seed_state"), 0, 0, 0, 0,
+    z0 = ca.vertcat(x0, c0, 0, 0, param(P, "disturbance.seed_state"), 0, 0, 0, 0, 0, 0,
                     metric_init().call([])[0])
     return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
 

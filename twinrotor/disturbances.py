@@ -32,22 +32,29 @@ DIST_PARAMS = ("disturbance.kind_code", "disturbance.gain_pitch", "disturbance.g
                "disturbance.sine_amplitude", "disturbance.sine_frequency",
                "disturbance.pulse_amplitude", "disturbance.pulse_period",
                "disturbance.pulse_width", "disturbance.pulse_delay", "disturbance.random_low",
-               "disturbance.random_high", "disturbance.random_hold", "sim.dt")
+               "disturbance.random_high", "disturbance.random_hold", "disturbance.smoothing",
+               "sim.dt")
 
 
 @functools.lru_cache(maxsize=None)
 def disturbance_step() -> ca.Function:
-    """``disturbance_step(k, rng, w_ext, q) -> (d, rng_next, s)``.
+    """``disturbance_step(k, ds, w_ext, q) -> (d, ds_next, s)``.
 
-    k: sample index (t = k dt); rng = [generator state, current random value]; w_ext: the
-    user's signal at this sample (2 values, used by kind ``array``); q: the values of
-    :data:`DIST_PARAMS`. Returns the torques d (N m), the next generator state and s(t).
+    k: sample index (t = k dt); ds = [generator state, current random value, smoothed signal
+    on the two axes]; w_ext: the user's signal at this sample (2 values, used by kind
+    ``array``); q: the values of :data:`DIST_PARAMS`. Returns the torques d (N m), the next
+    disturbance state and the injected signal s per axis.
+
+    ``disturbance.smoothing`` > 0 passes s(t) through a first-order lag of that time constant
+    (backward Euler at dt) before injection, so that pulse edges and random jumps become finite
+    torque rates; 0 (default) injects s(t) as it is.
     """
     k = ca.SX.sym("k")
-    rng = ca.SX.sym("rng", 2)
+    rng = ca.SX.sym("ds", 4)
     w_ext = ca.SX.sym("w_ext", 2)
     q = ca.SX.sym("q", len(DIST_PARAMS))
-    (kind, g_p, g_y, sa, sf, pa, pT, pw, pd, lo, hi, hold, dt) = (q[i] for i in range(q.numel()))
+    (kind, g_p, g_y, sa, sf, pa, pT, pw, pd, lo, hi, hold, tau, dt) = (
+        q[i] for i in range(q.numel()))
     t = k * dt
     sine = sa * ca.sin(2 * ca.pi * sf * t)
     phase = (t - pd) / pT
@@ -60,9 +67,11 @@ def disturbance_step() -> ca.Function:
     value = ca.if_else(new, lo + (hi - lo) * (s_next - 1) / (_M - 2), rng[1])
     sig = ca.if_else(kind == 1, sine, ca.if_else(kind == 2, pulse, ca.if_else(kind == 3, value, 0)))
     sig2 = ca.if_else(kind == 4, w_ext, ca.vertcat(sig, sig))
-    d = ca.vertcat(g_p, g_y) * sig2
-    return ca.Function("disturbance_step", [k, rng, w_ext, q], [d, ca.vertcat(state, value), sig2],
-                       ["k", "rng", "w_ext", "q"], ["d", "rng_next", "s"])
+    smooth = rng[2:4] + (dt / (tau + dt)) * (sig2 - rng[2:4])
+    d = ca.vertcat(g_p, g_y) * smooth
+    return ca.Function("disturbance_step", [k, rng, w_ext, q],
+                       [d, ca.vertcat(state, value, smooth), smooth],
+                       ["k", "ds", "w_ext", "q"], ["d", "ds_next", "s"])
 
 
 def _minstd(s):

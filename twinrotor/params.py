@@ -181,6 +181,7 @@ class DisturbanceParams:
     random_low: float = _f(-10.0, "-", "lower bound of the uniform random signal")
     random_high: float = _f(10.0, "-", "upper bound of the uniform random signal")
     random_hold: float = _f(0.1, "s", "hold time of each random value")
+    smoothing: float = _f(0.0, "s", "time constant of a first-order lag on the signal (0 = none)")
     seed: int = _f(0, "-", "seed of the random signal")
 
 
@@ -421,7 +422,8 @@ _NON_NEGATIVE = {
     "pid": ("kp_pitch", "ki_pitch", "kd_pitch", "kp_yaw", "ki_yaw", "kd_yaw", "k_ff", "d_filter"),
     "afc": ("inertia_scale", "inertia_pitch", "inertia_yaw"),
     "il": ("stop_time", "in_min"), "fl": ("in_min",), "st": ("kp_min", "kd_min"),
-    "disturbance": ("gain", "gain_pitch", "gain_yaw", "pulse_delay"), "sim": ("sse_window",),
+    "disturbance": ("gain", "gain_pitch", "gain_yaw", "pulse_delay", "smoothing"),
+    "sim": ("sse_window",),
 }
 
 

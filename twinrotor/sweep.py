@@ -76,7 +76,7 @@ class Sweep:
     chunk_size: int = 200
 
     def __post_init__(self):
-        axes = tuple((str(k), tuple(v)) for k, v in self.axes)
+        axes = tuple((str(k), tuple(_plain(x) for x in v)) for k, v in self.axes)
         object.__setattr__(self, "axes", axes)
         object.__setattr__(self, "base", tuple(self.base))
         object.__setattr__(self, "spread", tuple((str(k), float(v)) for k, v in self.spread))
@@ -353,7 +353,15 @@ def _unit_of(key):
     return "-"
 
 
+def _plain(v):
+    """A Python builtin for a numpy scalar (so declarations serialise and compare exactly)."""
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
 def _text(v):
+    v = _plain(v)
     return v if isinstance(v, str) else repr(v)
 
 

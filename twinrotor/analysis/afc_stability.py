@@ -225,10 +225,25 @@ def ratio_range_vs_dt(config: Config | None = None, theta0: float = 0.0, axis: s
 class BoundaryCheck:
     """One nonlinear run at a ratio near a predicted stability edge.
 
-    ``stable_predicted``: the linear prediction; ``diverged`` / ``t_diverged``: simulate's
-    verdict; ``growth``: the ratio of the largest |theta - r|, |psi - r| (rad) over the last fifth
-    of the run to that over the second fifth (> 1 growing); ``settled``: both axes inside their
-    settling band at the end; ``final_error`` (rad): max |e| at the last sample.
+    Attributes
+    ----------
+    rho : float
+        The ratio simulated.
+    axis : str
+        Which ratio (:data:`RATIO_AXES`).
+    stable_predicted : bool
+        The linear prediction (spectral radius < 1).
+    diverged : bool
+        simulate's verdict (a state non-finite or beyond 1e6); ``t_diverged`` (s) when it was seen.
+    growth : float
+        Growth of the oscillation: the largest second difference |y_{k+1} - 2 y_k + y_{k-1}|
+        (rad) of pitch and yaw over the last fifth of the run divided by that over the second
+        fifth (the second difference suppresses the slow PID transient and keeps the fast AFC
+        modes); inf if the run diverged.
+    settled : bool
+        Both axes inside their settling band at the end of the run.
+    final_error : float
+        max |r - y| (rad) at the last sample (inf if diverged).
     """
 
     rho: float
@@ -241,23 +256,38 @@ class BoundaryCheck:
     final_error: float
 
     @property
+    def outcome(self) -> str:
+        """``"diverged"``, ``"growing"`` (oscillation growth > 2) or ``"settled"`` (else ``"bounded"``)."""
+        if self.diverged:
+            return "diverged"
+        if self.growth > 2.0:
+            return "growing"
+        return "settled" if self.settled else "bounded"
+
+    @property
     def agrees(self) -> bool:
-        """Whether the nonlinear run confirms the prediction (stable: bounded and settled)."""
+        """Whether the nonlinear run confirms the prediction (stable: settled and not growing;
+        unstable: diverged or growing)."""
         if self.stable_predicted:
-            return not self.diverged and self.settled
-        return self.diverged or self.growth > 1.0
+            return self.outcome == "settled" and self.growth < 1.0
+        return self.outcome in ("diverged", "growing")
 
 
 def verify_boundary(config: Config | None, theta0: float, axis: str, rhos, model=None,
-                    duration: float = 5.0, u_max: float = 1e9) -> list:
-    """Simulate PID-AFC at each ratio in ``rhos`` with voltage limits ``u_max`` (V), no disturbance.
+                    duration: float = 5.0, step=(math.radians(2.0), math.radians(2.0)),
+                    u_max: float = 1e9) -> list:
+    """Simulate PID-AFC at each ratio in ``rhos``, voltage limits ``u_max`` (V), no disturbance.
 
-    IN is set through ``afc.inertia_pitch``/``afc.inertia_yaw`` as rho times the true effective
-    inertia at theta0 (for ``axis = "both"`` with an unperturbed plant, through
-    ``afc.inertia_scale = rho``, which is the same). The run starts at rest at theta0 with the
-    configured reference steps.
+    The linear analysis ignores saturation, so the voltage limits are lifted (``plant.u_p_max``
+    and ``plant.u_y_max`` = ``u_max``) lest saturation hide an instability. IN is set through
+    ``afc.inertia_pitch``/``afc.inertia_yaw`` as rho times the true effective inertia at theta0
+    (for ``axis = "both"`` with an unperturbed plant through ``afc.inertia_scale = rho``, the
+    same thing). The run starts at rest at theta0 and steps the references by ``step`` (rad): a
+    small step keeps the pitch near theta0, where the yaw inertia, hence the yaw ratio, is the
+    one analysed (J_yaw varies as cos^2 theta). ``duration`` (s): long enough to settle inside
+    the edge (about 5 s); near the lower edge the critical mode grows slowly (take 20 s).
     """
-    config = at_operating_point(config or Config(), theta0)
+    config = at_operating_point(config or Config(), theta0, step)
     m = model or inertia_model(config, theta0)
     base = config.with_overrides([("plant.u_p_max", u_max), ("plant.u_y_max", u_max),
                                   ("disturbance.kind", "none"), ("sim.duration", float(duration))])
@@ -274,16 +304,16 @@ def verify_boundary(config: Config | None, theta0: float, axis: str, rhos, model
         cfg = base.with_overrides(sets)
         tr = simulate("pid-afc", cfg)
         s = cfg.sim
-        err = np.abs(tr.states[:2] - np.array([[s.ref_pitch], [s.ref_yaw]]))
-        n = err.shape[1]
-        with np.errstate(invalid="ignore"):
-            late = np.nanmax(err[:, 4 * n // 5:]) if np.isfinite(err[:, 4 * n // 5:]).any() else math.inf
-            early = np.nanmax(err[:, n // 5:2 * n // 5])
-        growth = float(late / early) if early > 0 else math.inf
-        if not math.isfinite(growth):
-            growth = math.inf
-        settled = (not tr.diverged) and all(tr.metrics[a]["settled"] for a in AXES)
-        fin = float(np.max(err[:, -1])) if np.all(np.isfinite(err[:, -1])) else math.inf
+        y = tr.states[:2]
+        n = y.shape[1]
+        if tr.diverged or not np.all(np.isfinite(y)):
+            growth, settled, fin = math.inf, False, math.inf
+        else:
+            d2 = np.abs(y[:, 2:] - 2.0 * y[:, 1:-1] + y[:, :-2])
+            early, late = np.max(d2[:, n // 5:2 * n // 5]), np.max(d2[:, 4 * n // 5:])
+            growth = float(late / early) if early > 0 else (0.0 if late == 0 else math.inf)
+            settled = all(tr.metrics[a]["settled"] for a in AXES)
+            fin = float(np.max(np.abs(y[:, -1] - [s.ref_pitch, s.ref_yaw])))
         out.append(BoundaryCheck(rho, axis, m.radius(rho, axis) < 1.0, tr.diverged,
                                  tr.metrics["t_diverged"], growth, settled, fin))
     return out

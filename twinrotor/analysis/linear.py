@@ -329,7 +329,7 @@ def loop_transfer(model: LoopModel, axis: str, other: str = "closed") -> ct.Stat
 
     ``other = "closed"``: the other axis' loop stays closed (loop-at-a-time margins of the
     two-axis system); ``"open"``: it is open too (the diagonal entry of the 2x2 L). Uncontrollable
-    and unobservable modes are removed (``ct.minreal``).
+    and unobservable modes are removed (a staircase reduction: ``ct.minreal`` needs slycot).
     """
     i = _axis_index(axis)
     if other not in ("closed", "open"):
@@ -716,18 +716,45 @@ def _controller_from_equations(config, theta0, afc):
                  outputs=list(CONTROLLER_OUTPUTS), name="ctrl")
 
 
-def _minreal(sys):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            return ct.minreal(sys, verbose=False)
-        except Exception:  # pragma: no cover - minreal needs slycot for some forms
-            return sys
+def _minreal(sys, tol=1e-9):
+    """Remove the uncontrollable, then the unobservable modes (orthonormal Krylov bases).
+
+    ``control.minreal`` needs slycot for state-space systems; this is the textbook staircase
+    with a rank tolerance ``tol`` relative to the largest singular value.
+    """
+    A, B, C, D = sys.A, sys.B, sys.C, sys.D
+    Q = _krylov_basis(A, B, tol)
+    A, B, C = Q.T @ A @ Q, Q.T @ B, C @ Q
+    Q = _krylov_basis(A.T, C.T, tol)
+    A, B, C = Q.T @ A @ Q, Q.T @ B, C @ Q
+    return ct.ss(A, B, C, D, sys.dt)
+
+
+def _krylov_basis(A, B, tol):
+    """Orthonormal basis of the controllable subspace span[B, AB, A^2 B, ...]."""
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros((0, 0))
+    scale = max(np.linalg.norm(B), 1e-300)
+
+    def orth(M, Q):
+        if Q is not None and Q.shape[1]:
+            for _ in range(2):  # re-orthogonalise against the basis so far
+                M = M - Q @ (Q.T @ M)
+        U, sv, _ = np.linalg.svd(M, full_matrices=False)
+        return U[:, sv > tol * scale]
+
+    Q = orth(B, None)
+    new = Q
+    while Q.shape[1] < n and new.shape[1]:
+        new = orth(A @ new, Q)
+        Q = np.hstack([Q, new])
+    return Q
 
 
 def _unstable(poles, dt):
     poles = np.asarray(poles)
-    return np.abs(poles) > 1.0 + 1e-9 if dt else poles.real > 1e-9
+    return np.abs(poles) > 1.0 + 1e-6 if dt else poles.real > 1e-6
 
 
 def _closed_stable(L, k):
