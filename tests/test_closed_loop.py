@@ -186,7 +186,9 @@ def _variable_step_run(scheme, cfg):
     x = np.array([cfg.sim.theta0, cfg.sim.psi0, 0, 0])
     c = np.array(controller_init()(x, P)).ravel()
     rng = np.array([seed_state(cfg.disturbance.seed), 0.0, 0.0, 0.0])
-    u_prev = np.zeros(2)
+    from twinrotor.model.plant import hover_voltages
+
+    u_prev = hover_voltages(Plant(), cfg.sim.theta0)  # held in trim before t = 0 (sim.start_trimmed)
     K = Plant().K
     out = np.empty((4, n))
     for k in range(n):

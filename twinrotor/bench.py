@@ -73,8 +73,10 @@ def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     integ = [0.0, 0.0]
     e_prev = [ref[0] - x[0], ref[1] - x[1]]
     w_prev = [0.0, 0.0]
-    u_prev = [0.0, 0.0]
-    uff_prev = 0.0
+    # held at rest by the trim voltages before t = 0 (sim.start_trimmed)
+    trim = sim.start_trimmed * nom.m_h * nom.g * nom.l_cm * math.cos(sim.theta0)
+    u_prev = [Ki00 * trim, Ki10 * trim]
+    uff_prev = sim.start_trimmed * pid.k_ff * ff_gain * math.cos(sim.theta0)
     active = [True, True]
     for k in range(n):
         t = k * dt

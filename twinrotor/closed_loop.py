@@ -78,11 +78,20 @@ def _sub(P, names):
 
 @functools.lru_cache(maxsize=None)
 def closed_loop_init() -> ca.Function:
-    """``cl_init(P) -> z0``: the loop at rest at the initial angles, accumulators empty."""
+    """``cl_init(P) -> z0``: the loop at rest at the initial angles, accumulators empty.
+
+    With ``sim.start_trimmed`` = 1 (default) the previous voltages are the trim voltages, as if
+    the helicopter had been held at rest there before the step; with 0 they are zero.
+    """
     P = ca.SX.sym("P", len(LAYOUT))
     x0 = ca.vertcat(param(P, "sim.theta0"), param(P, "sim.psi0"), 0, 0)
     c0 = controller_init()(x0, P)
-    z0 = ca.vertcat(x0, c0, 0, 0, param(P, "disturbance.seed_state"), 0, 0, 0, 0, 0, 0,
+    # before t = 0 the helicopter is held at rest by the trim voltages of the controller's model
+    # (sim.start_trimmed = 1), so the AFC's first measured torque balances gravity
+    Kinv = ca.reshape(_sub(P, ["nom.Kinv_00", "nom.Kinv_10", "nom.Kinv_01", "nom.Kinv_11"]), 2, 2)
+    mgl = param(P, "nom.ff_gain") * param(P, "nom.K_00")
+    u_trim = param(P, "sim.start_trimmed") * ca.mtimes(Kinv, ca.vertcat(mgl * ca.cos(x0[0]), 0))
+    z0 = ca.vertcat(x0, c0, u_trim, param(P, "disturbance.seed_state"), 0, 0, 0, 0, 0, 0,
                     metric_init().call([])[0])
     return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
 

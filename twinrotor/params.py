@@ -195,6 +195,8 @@ class SimParams:
     ref_yaw: float = _f(math.radians(20.0), "rad", "yaw reference (step at t = 0)")
     theta0: float = _f(0.0, "rad", "initial pitch")
     psi0: float = _f(0.0, "rad", "initial yaw")
+    start_trimmed: float = _f(1.0, "-", "1: held at rest by the trim voltages before t = 0 "
+                              "(the AFC's first measured torque); 0: zero voltages before t = 0")
     settle_band: float = _f(0.02, "-", "settling band, fraction of the step")
     sse_window: float = _f(0.0, "s", "steady-state error: mean |e| over this final window "
                            "(0 = |e| at the final sample)")

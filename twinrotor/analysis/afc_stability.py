@@ -186,7 +186,9 @@ def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis:
     reasons = {}
     runs = _runs(stable)
     if not runs:
-        reasons["low"] = reasons["high"] = (f"no stable ratio in [0, {rho_max:g}]")
+        other = ("" if axis == "both" else
+                 f" with the {'yaw' if axis == 'pitch' else 'pitch'} axis at its configured IN")
+        reasons["low"] = reasons["high"] = f"no stable ratio in [0, {rho_max:g}]{other}"
         return RatioRange(axis, None, None, r_cfg, False, rho, rad, m.dt, reasons)
     hit = [ab for ab in runs if rho[ab[0]] <= r_cfg <= rho[ab[1]]]
     i0, i1 = hit[0] if hit else max(runs, key=lambda ab: ab[1] - ab[0])

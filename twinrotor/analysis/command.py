@@ -142,6 +142,7 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
         im = afc.inertia_model(cfg, theta0)
         ranges = {a: afc.inertia_ratio_range(cfg, theta0, a, model=im) for a in afc.RATIO_AXES}
         extras["ranges"] = ranges
+        extras["inertia_model"] = im
         for ax in lin.AXES:
             report[ax]["inertia_ratio_stable"] = ranges[ax].as_list()
             report[ax]["inertia_ratio_config"] = float(im.ratio_config[lin.AXES.index(ax)])
@@ -255,7 +256,8 @@ def _print_report(r):
     notes = {}
     for ax in ("pitch", "yaw"):
         for k, v in r[ax]["reasons"].items():
-            notes.setdefault(v, []).append(f"{ax} {k}")
+            if not v.startswith("not applicable"):
+                notes.setdefault(v, []).append(f"{ax} {k}")
     for v, where in notes.items():
         print(f"note ({', '.join(where)}): {v}")
 
@@ -272,7 +274,9 @@ def _fmt(v):
 
 def _fmt_range(lh):
     lo, hi = lh
-    return f"[{_fmt(lo)}, {_fmt(hi) if hi is not None else 'inf'}]"
+    if lo is None:
+        return "none"
+    return f"[{lo:.6g}, {f'{hi:.6g}' if hi is not None else 'inf'}]"
 
 
 def _json_safe(obj):
@@ -386,29 +390,36 @@ def _plots(report, extras, outdir):
         paths.append(_save(fig, outdir / f"{tag}_step.png"))
 
     if "ranges" in extras:
-        fig, axes = plt.subplots(2 if "vs_dt" in extras else 1, 1, figsize=(8, 7 if "vs_dt" in extras else 4),
-                                 squeeze=False)
+        im = extras["inertia_model"]
+        two = "vs_dt" in extras
+        fig, axes = plt.subplots(2 if two else 1, 1, figsize=(8, 7.5 if two else 4), squeeze=False)
         a = axes[0, 0]
+        rho = np.logspace(-3, math.log10(5.0), 600)
         for key, rr in extras["ranges"].items():
-            a.plot(rr.rho, rr.radius, lw=1.2, label=f"{key} ratio varied")
-        a.axhline(1.0, color="k", lw=0.8)
+            # slowest decay rate -ln(max|z|)/dt (1/s): > 0 stable, < 0 unstable
+            sig = np.array([-math.log(im.radius(r, key)) / im.dt for r in rho])
+            line, = a.semilogx(rho, sig, lw=1.2, label=f"{key} ratio varied")
+            for edge in (rr.low, rr.high):
+                if edge:
+                    a.axvline(edge, color=line.get_color(), lw=0.6, ls="--")
+        a.axhline(0.0, color="k", lw=0.8)
         for key in ("pitch", "yaw"):
-            a.axvline(extras["ranges"][key].ratio_config, color="0.5", lw=0.8, ls=":")
-        a.set_ylim(0.9, 1.2)
-        a.set_xlabel("Inertia ratio IN / J_true (-); dotted: configured")
-        a.set_ylabel("Spectral radius max |z| (-)")
-        a.set_title("PID-AFC closed loop: stable where max |z| < 1")
-        a.grid(alpha=0.3)
+            a.axvline(extras["ranges"][key].ratio_config, color="0.4", lw=0.8, ls=":")
+        a.set_yscale("symlog", linthresh=0.1)
+        a.set_xlabel("Inertia ratio IN / J_true (-); dotted: configured, dashed: stability edges")
+        a.set_ylabel("Slowest decay rate -ln max|z| / dt (1/s)")
+        a.set_title("PID-AFC closed loop: stable where the decay rate is positive")
+        a.grid(alpha=0.3, which="both")
         a.legend(fontsize=8)
-        if "vs_dt" in extras:
+        if two:
             b = axes[1, 0]
             rows = extras["vs_dt"]
             dts = np.array([r.dt for r in rows])
             lo = np.array([np.nan if r.low is None else r.low for r in rows])
             hi = np.array([np.nan if r.high is None else r.high for r in rows])
             b.fill_between(dts, lo, hi, alpha=0.3, label="stable")
-            b.semilogx(dts, lo, "o-", label="lower edge")
-            b.semilogx(dts, hi, "s-", label="upper edge")
+            b.loglog(dts, lo, "o-", label="lower edge")
+            b.loglog(dts, hi, "s-", label="upper edge")
             b.set_xlabel("Sampling period dt (s)")
             b.set_ylabel("Inertia ratio IN / J_true (-)")
             b.set_title("Stable ratios (both axes) against the sampling period, gains fixed")

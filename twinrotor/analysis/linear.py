@@ -434,9 +434,11 @@ def margins(L, axis: str = "", omega=None) -> Margins:
             "phase_crossover_rad_s", "disk_margin", "disk_gain_margin_db",
             "disk_phase_margin_deg", "peak_sensitivity", "peak_sensitivity_rad_s")
     if not stable:
-        why = (f"undefined: the closed loop is unstable ({n_unst} open-loop pole(s) outside the "
-               f"{'unit circle' if dt else 'left half-plane'}); a margin measures the distance "
-               "to instability of a stable loop")
+        r = float(np.max(np.abs(ct.feedback(L, 1).poles())))
+        why = (f"undefined: the closed loop is unstable (largest closed-loop pole |z| = {r:.6g}"
+               if dt else f"undefined: the closed loop is unstable (largest pole real part {r:.6g}")
+        why += (f", {n_unst} open-loop pole(s) outside the {'unit circle' if dt else 'left half-plane'}"
+                "); a margin measures the distance to instability of a stable loop")
         return Margins(axis, *([None] * len(keys)), n_unst, False, {k: why for k in keys})
     # The margins are found on the frequency response evaluated from the state space (solves at
     # z = exp(j w dt)): converting a discrete loop with poles clustered near z = 1 to a transfer

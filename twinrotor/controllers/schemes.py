@@ -68,9 +68,11 @@ def controller_init() -> ca.Function:
     e0 = r - y0[:2]
     mode = param(P, "pid.derivative")
     s0 = ca.if_else(mode > 0.5, -y0[:2], e0)
+    u_ff0 = param(P, "sim.start_trimmed") * feedforward()(y0[0], param(P, "pid.k_ff"),
+                                                           param(P, "nom.ff_gain"))
     c0 = ca.vertcat(0, s0[0], 0, 0, s0[1], 0, y0[2], y0[3],
                     param(P, "nom.in_pitch"), param(P, "nom.in_yaw"), 1, 1, e0[0], e0[1],
-                    0, 0, 0)
+                    u_ff0, 0, 0)
     return ca.Function("ctrl_init", [y0, P], [c0], ["y0", "P"], ["c0"])
 
 
