@@ -102,6 +102,16 @@ def _parser():
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
 
+    p = sub.add_parser("reproduce", help="reproduce the paper's Tables 5-8 and Figures 10-15",
+                       description="Calibrate the disturbance gain, run all five schemes under the "
+                                   "three disturbances with the compiled loop, and write a "
+                                   "Markdown report with figures beside the published numbers.")
+    p.add_argument("--out", default="reports/paper", metavar="DIR",
+                   help="report directory (default reports/paper)")
+    p.add_argument("--quick", action="store_true", help="coarser grids and fewer seeds (seconds)")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.set_defaults(func=_cmd_reproduce)
+
     p = sub.add_parser("bench", help="benchmark the closed loop (steps per second, ratios)",
                        description="Closed-loop steps per second of a pure Python loop, the "
                                    "CasADi VM, the compiled C on one thread and on all cores, "
@@ -356,6 +366,25 @@ def _cmd_sweep(args) -> int:
             raise TwinrotorInputError("--plot needs a numeric axis (--plot-axis KEY)")
         plot_sweep(df, args.plot_metric, axis, args.plot)
         print(f"wrote {args.plot}")
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from twinrotor.reproduce import reproduce
+
+    out = _writable(Path(args.out) / "report.md").parent
+    res = reproduce(out, quick=args.quick, workers=args.workers)
+    cal = res.calibration
+    afc = res.table[(res.table["scheme"] == "pid-afc")
+                    & (res.table["metric"] != "steady_state_error")]
+    print(f"fitted disturbance gains: pitch {cal.gain_pitch:.4g} N m, yaw {cal.gain_yaw:.4g} N m; "
+          f"PID feed-forward k_ff = {cal.k_ff:g}; AFC IN = {cal.inertia_scale:.3g} x J")
+    print(f"PID-AFC rows: largest difference {100 * afc['rel_diff'].abs().max():.1f} % "
+          f"(settling time, overshoot, peak time)")
+    for _, r in res.headline.iterrows():
+        print(f"jerk improvement of PID-AFC-IL over PID, {r['disturbance']} {r['axis']}: "
+              f"ours {r['ours']:.0f} %, paper {r['paper']:.0f} %")
+    print(f"report written to {res.report} ({res.seconds:.0f} s)")
     return 0
 
 

@@ -166,12 +166,16 @@ class DisturbanceParams:
 
     The paper gives the amplitudes of s(t) in "rad", which is no torque unit: ``gain_pitch`` and
     ``gain_yaw`` (N m per unit of s) make the injection explicit. ``gain`` > 0 sets both axes.
+    Their defaults are the least-squares fit of ``twinrotor reproduce`` to the paper's PID rows
+    of Tables 5 and 6 (0.0761 and 0.0626 N m, rounded here to 0.076 and 0.063).
     """
 
     kind: str = _f("none", "-", "disturbance signal", choices=DISTURBANCE_KINDS)
     gain: float = _f(0.0, "N m", "injection gain for both axes (0 = use gain_pitch, gain_yaw)")
-    gain_pitch: float = _f(0.1, "N m", "injection gain on pitch, per unit of the signal")
-    gain_yaw: float = _f(0.02, "N m", "injection gain on yaw, per unit of the signal")
+    gain_pitch: float = _f(0.076, "N m", "injection gain on pitch, per unit of the signal "
+                           "(fitted to the paper's PID rows)")
+    gain_yaw: float = _f(0.063, "N m", "injection gain on yaw, per unit of the signal "
+                         "(fitted to the paper's PID rows)")
     sine_amplitude: float = _f(5.0, "-", "sine amplitude (the paper's '5 rad')")
     sine_frequency: float = _f(0.08, "Hz", "sine frequency")
     pulse_amplitude: float = _f(10.0, "-", "pulse amplitude (the paper's '10 rad')")

@@ -173,6 +173,23 @@ def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis:
 
     Scan of ``n`` ratios on [0, ``rho_max``], then bisection of each edge between the last stable
     and the first unstable scan point until its width is below ``tol`` (relative to the edge).
+
+    Parameters
+    ----------
+    config : Config, optional
+        As for :func:`~twinrotor.analysis.linear.loop_model` (``sim.dt`` matters).
+    theta0 : float
+        Operating pitch (rad).
+    axis : {"pitch", "yaw", "both"}
+        Which ratio varies (module docstring).
+    rho_max, n, tol : float, int, float
+        Scan range, scan points, relative tolerance of the edges.
+    model : InertiaModel, optional
+        A prebuilt :func:`inertia_model` (then ``config`` and ``theta0`` are not used).
+
+    Returns
+    -------
+    RatioRange
     """
     if axis not in RATIO_AXES:
         raise TwinrotorInputError(f"axis = {axis!r}: valid values are {', '.join(RATIO_AXES)}")

@@ -22,22 +22,26 @@ The discrete loop: what :func:`twinrotor.closed_loop.simulate` does, linearised
       i.e. ``C(z) = Kp + Ki dt z/(z - 1) + Kd (z - 1)/((tf + dt) z - tf)`` from e to u;
     - **gravity feed-forward** (eq. 16), u_ff = k_ff m g l cos(theta) / K_pp of the controller's
       (nominal) model, linearised about theta0: u_ff ~ u_ff(theta0) - k_ff (m g l / K_pp)
-      sin(theta0) (theta - theta0). It is part of the controller (it acts on the measured pitch),
-      so at theta0 != 0 the loop's plant keeps its gravity stiffness m g l sin(theta0) and the
-      controller cancels it; at theta0 = 0 the feed-forward is a constant.
+      sin(theta0) (theta - theta0). It belongs to the controller (it acts on the measured
+      pitch), so the loop's plant keeps its gravity stiffness m g l sin(theta0) (open-loop
+      unstable for theta0 > 0) and the feed-forward's linearisation cancels it in the closed
+      loop, as the nonlinear feed-forward cancels gravity in simulate. At theta0 = 0 both vanish
+      and the pitch plant is a damped double integrator.
 
     Every block works in absolute signals (angles in rad, voltages in V); the affine terms of the
     linearisation (the trim, the feed-forward's constant) enter through a constant input ``one``
-    (= 1), so a linear step response starts from exactly the state simulate starts from (at rest at
-    theta0, integrals zero, derivative memories at the initial error, previous voltage zero).
-    Starting from rest with the derivative memory at the initial error, the derivative on the error
-    and the derivative on minus the measurement give the same response to a reference step (no
-    kick); both are modelled as configured.
+    (= 1), so a linear step response starts from exactly the state simulate starts from
+    (:meth:`LoopModel.initial_state`: at rest at theta0, integrals zero, derivative memories at the
+    initial error, previous rates zero, previous voltages and feed-forward at the trim times
+    ``sim.start_trimmed``). Starting from rest with the derivative memory at the initial error,
+    the derivative on the error and on minus the measurement give the same response to a
+    reference step (no kick); both are modelled as configured.
 
     The feed-forward supplies the pitch gravity torque through u_theta only, so it also puts the
-    cross torque K_yp u_ff(theta0) on yaw, which the yaw integral must cancel: the nonlinear step
-    responses contain that constant yaw disturbance, and so do the linear ones built here (through
-    ``one``), because the loop is linearised about the trim, not about the feed-forward's voltages.
+    cross torque K_yp u_ff on yaw. The yaw PID's integral must cancel it (with PID the step
+    responses contain this yaw disturbance); the AFC measures it in T' and cancels it from the
+    first sample. The linear loops contain it too, through ``one``: they are linearised about the
+    trim, not about the feed-forward's voltages.
 
 Loops and margins (:func:`loop_model`, :func:`margins`, :func:`analyze_loops`)
     The loop is broken at the plant input (the actuator voltage) of one axis; the loop transfer
@@ -108,6 +112,18 @@ def trim(plant: Plant, theta0: float = 0.0) -> np.ndarray:
     Solves K u = [m g l_cm cos(theta0), 0] (the rotors balance gravity on pitch and cancel each
     other's cross torque on yaw).
 
+    Parameters
+    ----------
+    plant : Plant
+        The plant (SI units).
+    theta0 : float
+        Operating pitch (rad).
+
+    Returns
+    -------
+    ndarray
+        [u_theta, u_psi] (V).
+
     Raises
     ------
     TwinrotorInputError
@@ -127,12 +143,24 @@ def trim(plant: Plant, theta0: float = 0.0) -> np.ndarray:
 
 
 def linearize(plant: Plant, theta0: float = 0.0, all_states: bool = False) -> ct.StateSpace:
-    """The continuous linearisation of the plant about the trim at pitch ``theta0`` (rad).
+    """The continuous linearisation of the plant about the trim at pitch ``theta0``.
 
-    Returns a :class:`control.StateSpace` in deviations from the operating point
-    x0 = [theta0, 0, 0, 0], u0 = :func:`trim`, d = 0: states :data:`STATE_NAMES`, inputs
-    ``u_theta, u_psi`` (V) then ``d_theta, d_psi`` (N m), outputs ``theta, psi`` (rad), or every
-    state if ``all_states``. The matrices are the Jacobians of :func:`jacobians`.
+    Parameters
+    ----------
+    plant : Plant
+        The plant (SI units).
+    theta0 : float
+        Operating pitch (rad); refused as by :func:`trim`.
+    all_states : bool
+        Output every state instead of the angles.
+
+    Returns
+    -------
+    control.StateSpace
+        Continuous, in deviations from the operating point x0 = [theta0, 0, 0, 0],
+        u0 = :func:`trim`, d = 0: states :data:`~twinrotor.model.derive.STATE_NAMES`, inputs
+        ``u_theta, u_psi`` (V) then ``d_theta, d_psi`` (N m), outputs ``theta, psi`` (rad) (or
+        every state). A, B and the disturbance matrix are the Jacobians of :func:`jacobians`.
     """
     u0 = trim(plant, theta0)
     A, B, Bd = _jac_at(plant, theta0, u0)
@@ -261,10 +289,20 @@ class LoopModel:
         return bool(np.max(np.abs(self.poles())) < 1.0)
 
     def initial_state(self) -> np.ndarray:
-        """The closed-loop state simulate starts from (at rest at theta0, controller reset)."""
+        """The closed-loop state simulate starts from.
+
+        At rest at theta0; integrals zero; derivative memories at the initial error (or minus the
+        initial angle); previous rates zero; and, as :func:`twinrotor.closed_loop.closed_loop_init`
+        does, the previous voltages and feed-forward those of the trim of the controller's model
+        times ``sim.start_trimmed`` (the helicopter held at rest before t = 0).
+        """
         s = self.config.sim
+        nom, pid = self.config.plant, self.config.pid
         e0 = {"theta": s.ref_pitch - s.theta0, "psi": s.ref_yaw - s.psi0}
-        meas = self.config.pid.derivative == "measurement"
+        meas = pid.derivative == "measurement"
+        mgl = nom.m_h * nom.g * nom.l_cm * math.cos(s.theta0)
+        u_trim = s.start_trimmed * np.linalg.solve(nom.K, [mgl, 0.0])
+        u_ff0 = s.start_trimmed * pid.k_ff * mgl / nom.K_pp
         x0 = np.zeros(self.closed.nstates)
         for i, name in enumerate(self.closed.state_labels):
             if name == "plant_theta":
@@ -274,16 +312,34 @@ class LoopModel:
             elif name.startswith("ctrl_ds_"):
                 ax = name[len("ctrl_ds_"):]
                 x0[i] = -(s.theta0 if ax == "theta" else s.psi0) if meas else e0[ax]
+            elif name == "ctrl_u_ff_prev":
+                x0[i] = u_ff0
+            elif name in ("sensor_u_prev_theta", "sensor_u_prev_psi"):
+                x0[i] = u_trim[0 if name.endswith("theta") else 1]
         return x0
 
 
 def loop_model(config: Config | None = None, controller: str = "pid", theta0: float = 0.0,
                step=None, inertia=None) -> LoopModel:
-    """The linear discrete loop of ``controller`` (``"pid"`` or ``"pid-afc"``) at pitch ``theta0``.
+    """The linear discrete loop of ``controller`` at pitch ``theta0`` (module docstring).
 
-    ``config`` is adapted by :func:`at_operating_point` (``step`` as there). For ``"pid-afc"``,
-    ``inertia`` = (IN_pitch, IN_yaw) in kg m^2 overrides the configured estimate
-    (:func:`twinrotor.analysis.afc_stability.afc_controller`).
+    Parameters
+    ----------
+    config : Config, optional
+        Plant, perturbation of the true plant, gains, AFC settings, ``sim.dt``; adapted by
+        :func:`at_operating_point`.
+    controller : {"pid", "pid-afc"}
+    theta0 : float
+        Operating pitch (rad); refused (:class:`TwinrotorInputError`) outside the pitch range or
+        if the true or the nominal plant cannot hold it within the voltage limits.
+    step : (float, float), optional
+        Reference steps (rad) for :meth:`LoopModel.initial_state` and :func:`step_comparison`.
+    inertia : (float, float), optional
+        For ``"pid-afc"``: IN (kg m^2) overriding the configured estimate.
+
+    Returns
+    -------
+    LoopModel
     """
     config = at_operating_point(config or Config(), theta0, step)
     true = config.true_plant()
@@ -325,11 +381,21 @@ def loop_model(config: Config | None = None, controller: str = "pid", theta0: fl
 
 
 def loop_transfer(model: LoopModel, axis: str, other: str = "closed") -> ct.StateSpace:
-    """The SISO loop transfer function L(z) of ``axis`` (``"pitch"``/``"yaw"``), broken at its plant input.
+    """The SISO loop transfer function L(z) of ``axis``, broken at its plant input.
 
-    ``other = "closed"``: the other axis' loop stays closed (loop-at-a-time margins of the
-    two-axis system); ``"open"``: it is open too (the diagonal entry of the 2x2 L). Uncontrollable
-    and unobservable modes are removed (a staircase reduction: ``ct.minreal`` needs slycot).
+    Parameters
+    ----------
+    model : LoopModel
+    axis : {"pitch", "yaw"}
+    other : {"closed", "open"}
+        ``"closed"``: the other axis' loop stays closed (loop-at-a-time margins of the running
+        two-axis system); ``"open"``: it is open too (the diagonal entry of the 2x2 L).
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete (dt), minimal: uncontrollable and unobservable modes are removed (a staircase
+        reduction; ``ct.minreal`` needs slycot for state space).
     """
     i = _axis_index(axis)
     if other not in ("closed", "open"):
@@ -368,8 +434,8 @@ class Margins:
         Frequencies (rad/s) where |L| = 1 and where arg L = -180 deg (of the upper gain margin).
     disk_margin : float or None
         Balanced disk margin alpha (skew 0, :func:`control.disk_margins`): the closed loop stays
-        stable for every simultaneous gain and phase change in the disk of radius alpha / 2 about 1
-        in the Blight-Nichols parametrisation.
+        stable when L is multiplied by any f = (1 + delta/2) / (1 - delta/2) with complex
+        |delta| < alpha (simultaneous gain and phase changes; Blight, Dailey, Gangsaas 1994).
     disk_gain_margin_db, disk_phase_margin_deg : float or None
         The gain (dB) and phase (deg) margins guaranteed by that disk.
     peak_sensitivity : float or None
@@ -414,6 +480,19 @@ def frequency_grid(dt: float | None, n: int = 4000, w_min: float = 1e-3) -> np.n
 
 def margins(L, axis: str = "", omega=None) -> Margins:
     """Gain, phase and disk margins, crossovers and peak sensitivity of the SISO loop ``L``.
+
+    Parameters
+    ----------
+    L : control.StateSpace
+        SISO loop transfer function, discrete (margins on 0 < omega <= pi/dt) or continuous.
+    axis : str
+        Label stored in the result.
+    omega : array_like, optional
+        Frequency grid (rad/s).
+
+    Returns
+    -------
+    Margins
 
     Classical margins come from :func:`control.stability_margins` (all crossings, ``returnall``)
     applied to the frequency response of ``L`` on ``omega`` (default :func:`frequency_grid`, 4000
@@ -567,9 +646,27 @@ class LoopAnalysis:
 
 
 def analyze_loops(model: LoopModel, other: str = "closed", omega=None) -> LoopAnalysis:
-    """Per-axis margins (:func:`margins` of :func:`loop_transfer`), the two-axis disk margin and
-    the closed-loop poles with damping ratios of ``model``."""
+    """Per-axis margins, the two-axis disk margin and the closed-loop poles of ``model``.
+
+    Parameters
+    ----------
+    model : LoopModel
+    other : {"closed", "open"}
+        The other axis while one is broken (:func:`loop_transfer`).
+    omega : array_like, optional
+        Frequency grid (rad/s, default :func:`frequency_grid`).
+
+    Returns
+    -------
+    LoopAnalysis
+    """
     axes = {ax: margins(loop_transfer(model, ax, other), ax, omega) for ax in AXES}
+    if other == "open":
+        for ax, m in axes.items():
+            if not m.closed_loop_stable:
+                ctx = (f"with the {AXES[1 - AXES.index(ax)]} loop open, closing the {ax} loop alone "
+                       "leaves an unstable or marginal mode: ")
+                axes[ax] = dataclasses.replace(m, reasons={k: ctx + v for k, v in m.reasons.items()})
     two = disk_margin_mimo(model.broken, omega) if model.is_stable() else {
         "disk_margin": None, "reason": "undefined: the closed loop is unstable"}
     poles = model.poles()
@@ -603,8 +700,20 @@ class StepComparison:
 def step_comparison(model: LoopModel, duration: float | None = None) -> StepComparison:
     """Simulate the reference step of ``model.config`` with the linear loop and with simulate.
 
-    Both start at rest at theta0 with the controller reset and step the references at t = 0 (no
-    disturbance); ``duration`` defaults to ``sim.duration``.
+    Both start from the same state (:meth:`LoopModel.initial_state`) and step the references at
+    t = 0, without disturbance. The nonlinear run has the gravity feed-forward, which cancels
+    gravity; the linear loop has its linearisation, which cancels the gravity stiffness of the
+    linearised plant.
+
+    Parameters
+    ----------
+    model : LoopModel
+    duration : float, optional
+        Seconds (default ``sim.duration``).
+
+    Returns
+    -------
+    StepComparison
     """
     from twinrotor.closed_loop import simulate
 
@@ -689,7 +798,8 @@ def _controller_from_equations(config, theta0, afc):
         u.append(kp * e + ki * integral + kd * de)
     # eq. (16) linearised about theta0, the controller's (nominal) model
     ff_gain = pid.k_ff * nom.m_h * nom.g * nom.l_cm / nom.K_pp
-    u_ff = ff_gain * (math.cos(theta0) - math.sin(theta0) * (sig["theta"] - theta0)) * sig["one"]
+    u_ff = ff_gain * ((math.cos(theta0) + math.sin(theta0) * theta0) * sig["one"]
+                      - math.sin(theta0) * sig["theta"])
     u[0] = u[0] + u_ff
     if afc is not None:
         # eqs (19)-(21) with schemes.py's timing: alpha'_k = (w_k - w_{k-1})/dt, T' = K u_{k-1}
