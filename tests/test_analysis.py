@@ -132,7 +132,8 @@ def test_linear_controller_equals_controller_step(scheme, sets):
     P = cfg.vector()
     i_ref = [LAYOUT.index("sim.ref_pitch"), LAYOUT.index("sim.ref_yaw")]
     step = controller_step(scheme)
-    c, y, tau, Ps = ca.SX.sym("c", len(CTRL_STATE)), ca.SX.sym("y", 4), ca.SX.sym("tau", 2), ca.SX.sym("P", len(LAYOUT))
+    c, y = ca.SX.sym("c", len(CTRL_STATE)), ca.SX.sym("y", 4)
+    tau, Ps = ca.SX.sym("tau", 2), ca.SX.sym("P", len(LAYOUT))
     c_next, u, _ = step(c, y, tau, 0, Ps)
     jac = ca.Function("ctrl_partials", [c, y, tau, Ps], [ca.jacobian(u, c), ca.jacobian(u, y),
                                                ca.jacobian(u, tau), ca.jacobian(u, Ps),

@@ -169,7 +169,7 @@ class RatioRange:
 def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis: str = "pitch",
                         rho_max: float = 5.0, n: int = 1001, tol: float = 1e-7,
                         model: InertiaModel | None = None) -> RatioRange:
-    """The interval [low, high] of ratios rho = IN / J_true with every closed-loop pole inside the unit circle.
+    """The interval [low, high] of ratios rho = IN / J_true with every closed-loop pole in |z| < 1.
 
     Scan of ``n`` ratios on [0, ``rho_max``], then bisection of each edge between the last stable
     and the first unstable scan point until its width is below ``tol`` (relative to the edge).

@@ -208,7 +208,8 @@ def _print_report(r):
         print(f"{'AFC stable ratio range':34s} {lo[0]:>12s} {lo[1]:>12s}")
     t = r["two_axis"]
     if t.get("disk_margin") is not None:
-        print(f"two-axis disk margin alpha = {t['disk_margin']:.4g} (gain {_fmt(t['disk_gain_margin_db'])} dB, "
+        print(f"two-axis disk margin alpha = {t['disk_margin']:.4g} "
+              f"(gain {_fmt(t['disk_gain_margin_db'])} dB, "
               f"phase {_fmt(t['disk_phase_margin_deg'])} deg) at {t['frequency_rad_s']:.4g} rad/s; "
               f"{t['method']}")
     else:
