@@ -120,7 +120,8 @@ def closed_loop_step(scheme: str, build_key: tuple = (41, "paper", 41)) -> ca.Fu
     d, rng_next, s = disturbance_step()(k, rng, w_ext, _sub(P, DIST_PARAMS))
     x_next, xdot = rk4_with_rate()(x, u, d, p, dt)
     alpha = xdot[2:4]
-    jerk = (alpha - alpha_prev) / dt  # eq. (12): rate of change of the acceleration
+    # eq. (12): rate of change of the acceleration; undefined at the first sample, logged as 0
+    jerk = ca.if_else(k > 0.5, (alpha - alpha_prev) / dt, ca.DM.zeros(2))
     r = _sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
     y0 = _sub(P, ["sim.theta0", "sim.psi0"])
     sat = ca.fabs(c_next[_NC - 2:_NC])  # the controller flags saturated commands

@@ -57,9 +57,11 @@ def plot_jerk(trajectories, labels, path, title=None):
     """Body jerk (rad/s^3) of pitch and yaw for several runs (Figures 14-15)."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for ax, (sig, label, _) in zip(axes, _AXES):
-        for tr, lab in zip(trajectories, labels):
-            ax.plot(tr.t, tr[f"jerk_{sig}"], lw=0.8, label=lab)
-        ax.set_ylabel(f"{label} jerk (rad/s$^3$)")
+        for i, (tr, lab) in enumerate(zip(trajectories, labels)):
+            ax.plot(tr.t, tr[f"jerk_{sig}"], lw=0.8, label=lab, alpha=1.0 if i == 0 else 0.75,
+                    zorder=3 - i)
+        ax.set_ylabel(f"{label} jerk (rad/s$^3$, symlog)")
+        ax.set_yscale("symlog", linthresh=10.0)  # spikes and the smooth part both visible
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("Time (s)")
