@@ -104,18 +104,22 @@ def test_sweep_writes_resumes_and_refuses_another(tmp_path):
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
 def test_killed_sweep_resumes(tmp_path):
-    """A sweep killed mid-run keeps its finished chunks; the rerun computes only the rest and equals an uninterrupted run."""
+    """A sweep killed mid-run keeps its finished chunks; the rerun computes only the rest and equals an uninterrupted run.
+
+    The killed run uses the VM backend (slower chunks, so the kill lands mid-sweep); the
+    uninterrupted reference uses the compiled loop (equal to 1e-12, see test_compiled_equals_vm).
+    """
     out = tmp_path / "killed"
     args = [sys.executable, "-m", "twinrotor", "sweep", "--controller", "pid-afc-il",
             "--seeds", "40", "--disturbance", "random", "--chunk-size", "2", "--duration", "30",
-            "--workers", "1", "--out", str(out), "--no-progress"]
+            "--workers", "1", "--backend", "vm", "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while time.time() < deadline:
         done = list((out / "chunks").glob("chunk-*.parquet")) if (out / "chunks").exists() else []
         if len(done) >= 3:
             break
-        time.sleep(0.05)
+        time.sleep(0.005)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     before = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk-*.parquet")}

@@ -41,6 +41,11 @@ def _run(func, args) -> int:
     except KeyboardInterrupt:
         print("twinrotor: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into a reader that stopped (e.g. head)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 _DERIVE_HELP = ("Derive the helicopter model symbolically and write the equations (Markdown) and "
@@ -125,6 +130,10 @@ def _parser():
     p.add_argument("--quick", action="store_true", help="a few scenarios of 1 s (seconds to run)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=_cmd_bench)
+
+    from twinrotor.analysis.command import register as register_margins
+
+    register_margins(sub)
     return parser
 
 
