@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from twinrotor.bench import python_loop
+from twinrotor.bench import numpy_loop, python_loop
 from twinrotor.closed_loop import ACC_SLICE, run_vector, simulate
 from twinrotor.codegen import build
 from twinrotor.codegen.loop import VMLoop, compiled_loop
@@ -51,11 +51,11 @@ def test_no_compiler_falls_back_to_vm(monkeypatch):
 
 
 def test_python_loop_equals_compiled_loop():
-    """The benchmark's plain-Python PID-AFC-IL loop agrees with the symbolic loop (1e-10)."""
+    """The benchmark's plain-Python and numpy PID-AFC-IL loops agree with the symbolic loop (1e-10)."""
     cfg = Config().with_overrides(["disturbance.kind=random", "sim.duration=2", "disturbance.seed=4"])
-    x = python_loop(cfg)
     z, _ = run_vector("pid-afc-il", cfg.vector(), cfg.build_key())
-    np.testing.assert_allclose(x, z[:4], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(python_loop(cfg), z[:4], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(numpy_loop(cfg), z[:4], rtol=0, atol=1e-10)
 
 
 def _small_sweep(**kw):
@@ -204,6 +204,6 @@ def test_bench_quick_json():
     proc = _cli("bench", "--quick", "--json", "--controller", "pid-afc-il")
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)[0]
-    assert set(res["steps_per_second"]) == {"python", "vm", "c-1", "c-all", "sweep"}
+    assert set(res["steps_per_second"]) == {"python", "numpy", "vm", "c-1", "c-all", "sweep"}
     assert all(v > 0 for v in res["steps_per_second"].values())
     assert res["ratios"]["python"] == pytest.approx(1.0)

@@ -2,9 +2,11 @@
 
 Variants, for one scheme under random disturbance (30 s at 1 ms by default):
 
-- ``python``: :func:`python_loop`, the same closed loop written in plain Python scalars (the
-  way one would write it without code generation; a test checks it agrees with the compiled
-  loop);
+- ``python``: :func:`python_loop`, the same closed loop written in plain Python scalars, every
+  vector operation unrolled by hand (the fastest pure-Python form; a test checks it agrees with
+  the compiled loop);
+- ``numpy``: :func:`numpy_loop`, the same loop written the usual way, with numpy arrays for the
+  state, voltages and torques (also checked against the compiled loop);
 - ``vm``: the CasADi virtual machine (``mapaccum`` in blocks, :func:`twinrotor.closed_loop.run_vector`);
 - ``c-1``: the generated C on one thread (:mod:`twinrotor.codegen.loop`);
 - ``c-all``: the generated C over a batch of scenarios on all cores;
@@ -22,7 +24,7 @@ import numpy as np
 
 from twinrotor.params import CONTROLLERS, Config
 
-__all__ = ["python_loop", "run_benchmark", "format_table"]
+__all__ = ["python_loop", "numpy_loop", "run_benchmark", "format_table"]
 
 
 def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
@@ -116,6 +118,79 @@ def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     return np.array(x)
 
 
+def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
+    """The loop of :func:`python_loop` written with numpy vectors and matrices; returns the final x."""
+    c = config
+    P, nom = c.true_plant(), c.plant
+    pid, afc, il, d, sim = c.pid, c.afc, c.il, c.disturbance, c.sim
+    if (pid.derivative, pid.d_filter, pid.anti_windup) != ("error", 0.0, "off"):
+        raise ValueError("numpy_loop implements the default PID options only")
+    if d.kind not in ("none", "random") or d.smoothing != 0:
+        raise ValueError("numpy_loop implements the unsmoothed random disturbance only")
+    dt = sim.dt
+    n = c.n_steps if n_steps is None else n_steps
+    ml2, mgl = P.m_h * P.l_cm**2, P.m_h * P.g * P.l_cm
+    K, D = P.K, np.array([P.D_p, P.D_y])
+    Kn = nom.K
+    Kinv = np.linalg.inv(Kn)
+    umax = P.u_max
+    ff_gain = nom.m_h * nom.g * nom.l_cm / nom.K_pp
+    Jn = nom.inertia(sim.theta0)
+    IN = np.array(c.inertia_estimates(), dtype=float)
+    lo, hi = Jn * il.in_min, Jn * il.in_max
+    phi, psi = np.array([il.phi_pitch, il.phi_yaw]), np.array([il.psi_pitch, il.psi_yaw])
+    kp = np.array([pid.kp_pitch, pid.kp_yaw])
+    ki = np.array([pid.ki_pitch, pid.ki_yaw])
+    kd = np.array([pid.kd_pitch, pid.kd_yaw])
+    WF = np.array([afc.weight_pitch, afc.weight_yaw])
+    gains = np.full(2, d.gain) if d.gain > 0 else np.array([d.gain_pitch, d.gain_yaw])
+    r = np.array([sim.ref_pitch, sim.ref_yaw])
+    n_hold = int(math.floor(d.random_hold / dt + 0.5))
+    from twinrotor.params import seed_state
+
+    s_rng, v_rng = seed_state(d.seed), 0.0
+
+    def f(x, u, dist):
+        sn, cs = np.sin(x[0]), np.cos(x[0])
+        tau = K @ u + dist - D * x[2:]
+        acc = np.array([(tau[0] - ml2 * x[3] ** 2 * sn * cs - mgl * cs) / (P.J_p + ml2),
+                        (tau[1] + 2 * ml2 * sn * cs * x[2] * x[3]) / (P.J_y + ml2 * cs**2)])
+        return np.concatenate([x[2:], acc])
+
+    x = np.array([sim.theta0, sim.psi0, 0.0, 0.0])
+    integ = np.zeros(2)
+    e_prev = r - x[:2]
+    w_prev = np.zeros(2)
+    trim = sim.start_trimmed * nom.m_h * nom.g * nom.l_cm * math.cos(sim.theta0)
+    u_prev = Kinv @ np.array([trim, 0.0])
+    uff_prev = sim.start_trimmed * pid.k_ff * ff_gain * math.cos(sim.theta0)
+    active = np.array([True, True])
+    for k in range(n):
+        t = k * dt
+        e = r - x[:2]
+        integ = integ + e * dt
+        u_pid = kp * e + ki * integ + kd * (e - e_prev) / dt
+        u_ff = pid.k_ff * ff_gain * math.cos(x[0])
+        alpha = (x[2:] - w_prev) / dt
+        tau = K @ u_prev - (1.0 - afc.ff_in_estimate) * Kn[:, 0] * uff_prev
+        u = np.clip(u_pid + np.array([u_ff, 0.0]) + Kinv @ (WF * (tau - IN * alpha)), -umax, umax)
+        still = active & (np.abs(e) >= il.stop_error) & (t < il.stop_time)
+        IN = np.clip(np.where(still, IN + phi * e + psi * (e - e_prev) / dt, IN), lo, hi)
+        active = still
+        if d.kind == "random" and k % n_hold == 0:
+            s_rng = (16807 * s_rng) % 2147483647
+            v_rng = d.random_low + (d.random_high - d.random_low) * (s_rng - 1) / (2147483647 - 2)
+        dist = gains * (v_rng if d.kind == "random" else 0.0)
+        k1 = f(x, u, dist)
+        k2 = f(x + 0.5 * dt * k1, u, dist)
+        k3 = f(x + 0.5 * dt * k2, u, dist)
+        k4 = f(x + dt * k3, u, dist)
+        w_prev = x[2:].copy()
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        e_prev, u_prev, uff_prev = e, u, u_ff
+    return x
+
+
 def run_benchmark(controller: str = "pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
                   python_steps: int = 3000, workers: int | None = None) -> dict:
     """Measure every variant for ``controller`` under random disturbance; returns the figures.
@@ -138,9 +213,10 @@ def run_benchmark(controller: str = "pid-afc-il", scenarios: int = 1000, duratio
     res["backend"] = loop.backend
     rates = {}
     if controller == "pid-afc-il":
-        t0 = time.perf_counter()
-        python_loop(base, python_steps)
-        rates["python"] = python_steps / (time.perf_counter() - t0)
+        for name, fn in (("python", python_loop), ("numpy", numpy_loop)):
+            t0 = time.perf_counter()
+            fn(base, python_steps)
+            rates[name] = python_steps / (time.perf_counter() - t0)
     t0 = time.perf_counter()
     run_vector(controller, P[0], base.build_key())
     rates["vm"] = n / (time.perf_counter() - t0)
@@ -164,6 +240,8 @@ def run_benchmark(controller: str = "pid-afc-il", scenarios: int = 1000, duratio
     ref = rates.get("python", rates["vm"])
     res["ratio_to"] = "python" if "python" in rates else "vm"
     res["ratios"] = {k: v / ref for k, v in rates.items()}
+    if "numpy" in rates:
+        res["ratios_to_numpy"] = {k: v / rates["numpy"] for k, v in rates.items()}
     return res
 
 
@@ -174,9 +252,12 @@ def format_table(results: list[dict]) -> str:
         lines.append(f"{r['controller']} under random disturbance, {r['duration_s']:g} s at "
                      f"{r['dt_s'] * 1e3:g} ms, {r['scenarios']} scenarios, {r['threads']} "
                      f"threads, backend {r['backend']}")
-        lines.append(f"  {'variant':8s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}")
+        extra = "ratios_to_numpy" in r
+        lines.append(f"  {'variant':8s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
+                     + (f" {'x numpy':>10s}" if extra else ""))
         for k, v in r["steps_per_second"].items():
-            lines.append(f"  {k:8s} {v:14,.0f} {r['ratios'][k]:12.1f}")
+            lines.append(f"  {k:8s} {v:14,.0f} {r['ratios'][k]:12.1f}"
+                         + (f" {r['ratios_to_numpy'][k]:10.1f}" if extra else ""))
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
                      f"cores, {r['sweep_seconds']:.2f} s as a sweep")
     return "\n".join(lines)

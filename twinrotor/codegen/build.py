@@ -8,6 +8,9 @@ build; a finished build is reused as is.
 
 Flags are pinned and contain no ``-march`` and ``-ffp-contract=off``: the compiled code then
 computes the same bits as the CasADi virtual machine, whatever the CPU's FMA support.
+``-fno-semantic-interposition`` lets the compiler inline CasADi's small helper functions
+(``sq``, ``fabs``, ``sign``), which are global symbols of the library (about 25 % faster, same
+bits).
 
 The cache lives in ``$TWINROTOR_CACHE`` if set, else ``$XDG_CACHE_HOME/twinrotor`` or
 ``~/.cache/twinrotor``.
@@ -32,7 +35,7 @@ __all__ = ["CFLAGS", "cache_dir", "compiler", "build_shared", "load_external", "
 
 #: Pinned compiler flags (bit-for-bit agreement with the CasADi VM; see module docstring).
 CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-std=c99",
-          "-fno-strict-aliasing", "-pthread")
+          "-fno-strict-aliasing", "-fno-semantic-interposition", "-pthread")
 
 
 class NoCompilerWarning(UserWarning):
