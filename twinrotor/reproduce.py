@@ -381,6 +381,18 @@ def _figures(folder, base, cal, ev):
     return figs
 
 
+def _variant_table(df, keys, labels, axes=_AXES):
+    """Markdown rows: the swept values and the step metrics of each variant."""
+    cols = [f"{a}_{m}" for a in axes for m in _FIT_METRICS]
+    names = {"settling_time": "t_s", "overshoot": "overshoot", "peak_time": "t_p"}
+    head = list(labels) + [f"{a} {names[m]}" for a in axes for m in _FIT_METRICS]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, r in df.iterrows():
+        out.append("| " + " | ".join([f"{r[k]:g}" for k in keys] + [_fmt(r[c]) for c in cols]) + " |")
+    out.append("")
+    return out
+
+
 def _fmt(v):
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -586,13 +598,7 @@ def _markdown(res, ev, base, quick):
              "upper bounds of Kp and Kd (times Table 4's gains; paper: pitch 2.8 s / 17.8 % / "
              "1.02 s, yaw 2.1 s / 21.2 % / 0.9 s):")
     L.append("")
-    L.append("| kp_max | kd_max | pitch t_s | pitch overshoot | pitch t_p | yaw t_s | yaw overshoot | yaw t_p |")
-    L.append("|---|---|---|---|---|---|---|---|")
-    for _, r in ev["st"].iterrows():
-        L.append(f"| {r['st.kp_max']:g} | {r['st.kd_max']:g} | " + " | ".join(
-            _fmt(r[c]) for c in ("pitch_settling_time", "pitch_overshoot", "pitch_peak_time",
-                                 "yaw_settling_time", "yaw_overshoot", "yaw_peak_time")) + " |")
-    L.append("")
+    L += _variant_table(ev["st"], ("st.kp_max", "st.kd_max"), ("kp_max", "kd_max"))
     L.append("**D. AFC rows.** The AFC's estimated inertia (and, for IL and FL, the learning "
              "parameters and fuzzy universes) are not given. The reproduction fits IN to the "
              f"PID-AFC rows (IN = {cal.inertia_scale:.3g} J; cost by IN / J: "
@@ -601,32 +607,15 @@ def _markdown(res, ev, base, quick):
              + "). Evidence: PID-AFC under the sine disturbance against IN / J (Table 3's crude "
              "J_p, J_y are 0.44 / 0.47):")
     L.append("")
-    L.append("| IN / J | pitch t_s | pitch overshoot | pitch t_p | yaw t_s | yaw overshoot | yaw t_p |")
-    L.append("|---|---|---|---|---|---|---|")
-    for _, r in ev["inertia"].iterrows():
-        L.append(f"| {r['afc.inertia_scale']:g} | " + " | ".join(
-            _fmt(r[c]) for c in ("pitch_settling_time", "pitch_overshoot", "pitch_peak_time",
-                                 "yaw_settling_time", "yaw_overshoot", "yaw_peak_time")) + " |")
+    L += _variant_table(ev["inertia"], ("afc.inertia_scale",), ("IN / J",))
+    L.append("PID-AFC-IL under the sine disturbance against the pitch learning parameters "
+             "(paper pitch 3.9 s / 9.7 % / 1.2 s):")
     L.append("")
-    L.append("PID-AFC-IL under the sine disturbance against its learning parameters (both axes "
-             "use the pitch values here only for pitch; paper pitch 3.9 s / 9.7 % / 1.2 s):")
-    L.append("")
-    L.append("| phi | psi | pitch t_s | pitch overshoot | pitch t_p |")
-    L.append("|---|---|---|---|---|")
-    for _, r in ev["il"].iterrows():
-        L.append(f"| {r['il.phi_pitch']:g} | {r['il.psi_pitch']:g} | " + " | ".join(
-            _fmt(r[c]) for c in ("pitch_settling_time", "pitch_overshoot", "pitch_peak_time")) + " |")
-    L.append("")
+    L += _variant_table(ev["il"], ("il.phi_pitch", "il.psi_pitch"), ("phi", "psi"), axes=("pitch",))
     L.append("PID-AFC-FL under the sine disturbance against the range of its fuzzy IN (fractions "
              "of J; paper pitch 3.8 s / 9.1 % / 1.2 s, yaw 4.5 s / 11.6 % / 1.6 s):")
     L.append("")
-    L.append("| in_min | in_max | pitch t_s | pitch overshoot | pitch t_p | yaw t_s | yaw overshoot | yaw t_p |")
-    L.append("|---|---|---|---|---|---|---|---|")
-    for _, r in ev["fl"].iterrows():
-        L.append(f"| {r['fl.in_min']:g} | {r['fl.in_max']:g} | " + " | ".join(
-            _fmt(r[c]) for c in ("pitch_settling_time", "pitch_overshoot", "pitch_peak_time",
-                                 "yaw_settling_time", "yaw_overshoot", "yaw_peak_time")) + " |")
-    L.append("")
+    L += _variant_table(ev["fl"], ("fl.in_min", "fl.in_max"), ("in_min", "in_max"))
     L.append("**E. Body jerk.** The pulse edges and the random jumps are torque steps within one "
              "sample: each is a jerk spike of gain x step / (J dt), which the AFC, correcting one "
              "sample later, doubles (a second spike of the opposite sign). With these signals the "

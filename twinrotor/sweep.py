@@ -18,6 +18,7 @@ holding another sweep's results is refused, and left as it is.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -285,7 +286,7 @@ def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = 
     """
     from twinrotor.codegen.loop import compiled_loop
 
-    sweep = Sweep.from_dict(spec)
+    sweep = _sweep_of(json.dumps(spec, sort_keys=True))
     base = sweep.base_config()
     lo = chunk * sweep.chunk_size
     hi = min(lo + sweep.chunk_size, sweep.n_scenarios)
@@ -346,6 +347,12 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
 
 
 # ------------------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=8)
+def _sweep_of(spec_json: str) -> Sweep:
+    """The Sweep of a declaration, validated once per process (not once per chunk)."""
+    return Sweep.from_dict(json.loads(spec_json))
+
+
 def _unit_of(key):
     for k, _, unit, _ in param_table():
         if k == key:
@@ -416,36 +423,28 @@ class _Store:
         return self.path(chunk).exists()
 
     def write(self, chunk, df):
-        target = self.path(chunk)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
-        os.close(fd)
-        try:
-            _write_table(df, tmp, self.fmt)
-            os.replace(tmp, target)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        _write_table(df, self.path(chunk), self.fmt)
 
     def collect(self):
         parts = [_read_table(self.path(c), self.fmt) for c in range(self.sweep.n_chunks)]
         df = pd.concat(parts, ignore_index=True)
-        final = self.root / f"results.{self.fmt}"
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=self.root)
-        os.close(fd)
-        try:
-            _write_table(df, tmp, self.fmt)
-            os.replace(tmp, final)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        _write_table(df, self.root / f"results.{self.fmt}", self.fmt)
         return df
 
 
-def _write_table(df, path, fmt):
-    if fmt == "parquet":
-        df.to_parquet(path, index=False)
-    else:
-        df.to_csv(path, index=False)
+def _write_table(df, target: Path, fmt):
+    """Write ``df`` to ``target`` atomically: a temporary file in the same directory, renamed."""
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
+    os.close(fd)
+    try:
+        if fmt == "parquet":
+            df.to_parquet(tmp, index=False)
+        else:
+            df.to_csv(tmp, index=False)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def _read_table(path, fmt):

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twinrotor.cli import _choice
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["register", "margins_report", "run_margins", "HELP", "DESCRIPTION"]
@@ -295,12 +296,6 @@ def _json_safe(obj):
     return obj
 
 
-def _choice(valid, what):
-    def parse(text):
-        if text not in valid:
-            raise argparse.ArgumentTypeError(f"unknown {what} {text!r}; valid: {', '.join(valid)}")
-        return text
-    return parse
 
 
 def _writable_dir(path):
