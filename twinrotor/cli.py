@@ -17,6 +17,7 @@ __all__ = ["main", "derive_model_main"]
 
 
 def main(argv=None) -> int:
+    """Entry point of the ``twinrotor`` command; returns the exit status."""
     parser = _parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
