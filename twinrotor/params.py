@@ -113,6 +113,12 @@ class ILParams:
     radians, IN clamped to [in_min, in_max] times the model's effective inertia. Stopping
     criterion: learning on an axis stops for good once |e| < ``stop_error`` (or after
     ``stop_time``).
+
+    The paper leaves open whether an "iteration" is a sample or a repeated trial. It is a sample
+    here: the learning acts within the one 30 s run the paper reports. The trial reading, one
+    update of a constant IN per repeated run, amounts to searching IN over runs, which
+    ``twinrotor sweep --axis afc.inertia_scale=...`` does directly (and ``twinrotor reproduce``
+    fits IN that way); it is not offered as a separate law.
     """
 
     phi_pitch: float = _f(2e-4, "kg m^2/rad", "P learning parameter, pitch (per sample)")
