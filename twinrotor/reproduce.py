@@ -196,7 +196,7 @@ def reproduce(out="reports/paper", quick: bool = False, workers=None) -> Reprodu
     base += [f"afc.inertia_scale={scale}"] + list(IL_SETTINGS)
     table = _tables_5_6(base, workers, cal.seeds)
     jerk, headline = _tables_7_8(base, workers)
-    evidence = _evidence(base, table, quick, workers)
+    evidence = _evidence(base, (cal.gain_pitch, cal.gain_yaw), quick, workers)
     figures = _figures(out / "figures", base, cal, evidence)
     report = out / "report.md"
     seconds = time.perf_counter() - t0
@@ -250,7 +250,7 @@ def _tables_7_8(base, workers):
 
 
 # ------------------------------------------------------------------------------------------------
-def _evidence(base, table, quick, workers):
+def _evidence(base, gains, quick, workers):
     ev = {}
     # (a) steady-state error is the error at one instant: how much it moves with the end time
     ends = (29.0, 29.5, 30.0) if quick else (28.0, 28.5, 29.0, 29.5, 30.0)
@@ -308,18 +308,18 @@ def _evidence(base, table, quick, workers):
         parts.append(d)
     ev["fl"] = pd.concat(parts, ignore_index=True)
     # (e) sensitivity of every row to the fitted gain
-    ev["sensitivity"] = _gain_sensitivity(base, workers, quick)
+    ev["sensitivity"] = _gain_sensitivity(base, gains, workers)
     return ev
 
 
-def _gain_sensitivity(base, workers, quick):
-    gp = float(base[0].split("=")[1])
-    gy = float(base[1].split("=")[1])
+def _gain_sensitivity(base, gains, workers):
+    """Every scheme at 0.5, 1 and 2 times the fitted gains (the gains given last win)."""
+    gp, gy = gains
     rows = []
     for scale in (0.5, 1.0, 2.0):
         sweep = Sweep(axes=(("controller", paper.SCHEMES), ("disturbance.kind", paper.DISTURBANCES)),
-                      base=tuple(base[2:]) + (f"disturbance.gain_pitch={gp * scale}",
-                                              f"disturbance.gain_yaw={gy * scale}"), chunk_size=200)
+                      base=tuple(base) + (f"disturbance.gain_pitch={gp * scale}",
+                                          f"disturbance.gain_yaw={gy * scale}"), chunk_size=200)
         df = run_sweep(sweep, workers=workers, progress=False)
         df["gain_scale"] = scale
         rows.append(df)
