@@ -38,10 +38,7 @@ def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     c = config
     P, nom = c.true_plant(), c.plant
     pid, afc, il, d, sim = c.pid, c.afc, c.il, c.disturbance, c.sim
-    if (pid.derivative, pid.d_filter, pid.anti_windup) != ("error", 0.0, "off"):
-        raise ValueError("python_loop implements the default PID options only")
-    if d.kind not in ("none", "random") or d.smoothing != 0:
-        raise ValueError("python_loop implements the unsmoothed random disturbance only")
+    _check_supported(c, "python_loop")
     dt = sim.dt
     n = c.n_steps if n_steps is None else n_steps
     m, l, g = P.m_h, P.l_cm, P.g
@@ -123,10 +120,7 @@ def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     c = config
     P, nom = c.true_plant(), c.plant
     pid, afc, il, d, sim = c.pid, c.afc, c.il, c.disturbance, c.sim
-    if (pid.derivative, pid.d_filter, pid.anti_windup) != ("error", 0.0, "off"):
-        raise ValueError("numpy_loop implements the default PID options only")
-    if d.kind not in ("none", "random") or d.smoothing != 0:
-        raise ValueError("numpy_loop implements the unsmoothed random disturbance only")
+    _check_supported(c, "numpy_loop")
     dt = sim.dt
     n = c.n_steps if n_steps is None else n_steps
     ml2, mgl = P.m_h * P.l_cm**2, P.m_h * P.g * P.l_cm
@@ -243,6 +237,14 @@ def run_benchmark(controller: str = "pid-afc-il", scenarios: int = 1000, duratio
     if "numpy" in rates:
         res["ratios_to_numpy"] = {k: v / rates["numpy"] for k, v in rates.items()}
     return res
+
+
+def _check_supported(c: Config, name: str) -> None:
+    """The reference loops implement the default PID options and the plain random disturbance."""
+    if (c.pid.derivative, c.pid.d_filter, c.pid.anti_windup) != ("error", 0.0, "off"):
+        raise ValueError(f"{name} implements the default PID options only")
+    if c.disturbance.kind not in ("none", "random") or c.disturbance.smoothing != 0:
+        raise ValueError(f"{name} implements the unsmoothed random disturbance only")
 
 
 def format_table(results: list[dict]) -> str:
