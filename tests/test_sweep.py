@@ -207,3 +207,22 @@ def test_bench_quick_json():
     assert set(res["steps_per_second"]) == {"python", "numpy", "vm", "c-1", "c-all", "sweep"}
     assert all(v > 0 for v in res["steps_per_second"].values())
     assert res["ratios"]["python"] == pytest.approx(1.0)
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_concurrent_builds_share_one_cache(tmp_path):
+    """Three processes building the same loop into an empty cache at once all load a complete library (no half builds) and agree exactly."""
+    code = ("import numpy as np, sys; from twinrotor.codegen.loop import compiled_loop; "
+            "from twinrotor.params import Config; "
+            "c = Config().with_overrides(['disturbance.kind=pulse', 'sim.duration=1']); "
+            "z = compiled_loop('pid-afc').run(c.vector()[None, :], 1); "
+            "assert compiled_loop('pid-afc').backend == 'c'; print(repr(float(z[0, 0])))")
+    env = dict(os.environ, TWINROTOR_CACHE=str(tmp_path / "cache"))
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(3)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1][-500:] for o in outs]
+    assert len({o[0] for o in outs}) == 1
+    builds = [p for p in (tmp_path / "cache").iterdir() if p.name.startswith("twinrotor_loop_pid_afc-")]
+    assert len(builds) == 1 and (builds[0] / "libtwinrotor_loop_pid_afc.so").exists()
+    assert not [p for p in (tmp_path / "cache").iterdir() if p.name.startswith(".build-")]
