@@ -164,6 +164,7 @@ def _cli(*args):
     (["--spread", "mass=0.1", "--draws", "2"], "mass"),
     (["--out", "/proc/no/such/dir"], "cannot create"),
     (["--format", "xlsx"], "format"),
+    (["--disturbance", "array"], "cannot be swept"),
 ])
 def test_sweep_bad_input_exits_2(args, needle, tmp_path):
     """Refused sweep input: exit 2, the bad value named, no traceback."""

@@ -104,6 +104,10 @@ class Sweep:
             raise TwinrotorInputError(f"chunk_size = {self.chunk_size!r}: must be a positive integer")
         # validate every axis value once, against the base configuration
         base = self.base_config()
+        kinds = dict(axes).get("disturbance.kind", (base.disturbance.kind,))
+        if "array" in kinds:
+            raise TwinrotorInputError("disturbance.kind = array (a user signal) cannot be swept; "
+                                      "use twinrotor simulate --disturbance-file, or sine, pulse, random")
         for key, values in axes:
             for v in values:
                 if key == "controller":
