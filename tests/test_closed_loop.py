@@ -125,7 +125,7 @@ def test_online_metrics_match_offline_reference():
                 assert got[key] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), (ctrl, axis, key)
             jerk = np.diff(tr[f"alpha_{sig}"]) / tr.config.sim.dt
             assert got["jerk_rms"] == pytest.approx(np.sqrt(np.mean(jerk**2)), rel=1e-9)
-            e_end = r - float(simulate(ctrl, _cfg("disturbance.kind=pulse", duration=8))[sig][-1])
+            e_end = r - float(tr[sig][-1])  # the error at the last logged sample
             assert got["steady_state_error"] == pytest.approx(abs(e_end), rel=1e-9, abs=1e-15)
 
 

@@ -227,3 +227,55 @@ def test_concurrent_builds_share_one_cache(tmp_path):
     builds = [p for p in (tmp_path / "cache").iterdir() if p.name.startswith("twinrotor_loop_pid_afc-")]
     assert len(builds) == 1 and (builds[0] / "libtwinrotor_loop_pid_afc.so").exists()
     assert not [p for p in (tmp_path / "cache").iterdir() if p.name.startswith(".build-")]
+
+
+def test_monte_carlo_draws():
+    """Draws are uniform within +/- spread (range and mean within 4 sigma), the draw index is innermost, and every axis combination sees the same draws."""
+    sw = Sweep(axes=(("controller", ("pid", "pid-afc")), ("disturbance.gain", (0.05, 0.1))),
+               draws=400, spread=(("m_h", 0.1), ("J_p", 0.3)), mc_seed=7)
+    rows = [sw.scenario(i)[2] for i in range(sw.n_scenarios)]
+    for f, spread in (("m_h", 0.1), ("J_p", 0.3)):
+        v = np.array([r[f"perturb.{f}"] for r in rows[:400]])
+        assert v.min() >= -spread and v.max() <= spread
+        assert abs(v.mean()) < 4 * spread / np.sqrt(3 * 400)  # uniform: sd = spread / sqrt(3)
+        assert v.min() < -0.9 * spread and v.max() > 0.9 * spread
+        for j in range(1, 4):  # same draws for every combination (common random numbers)
+            w = np.array([r[f"perturb.{f}"] for r in rows[400 * j:400 * (j + 1)]])
+            np.testing.assert_array_equal(v, w)
+    assert [r["draw"] for r in rows[:3]] == [0, 1, 2]
+    assert rows[399]["disturbance.gain"] == rows[0]["disturbance.gain"] != rows[400]["disturbance.gain"]
+    other = Sweep(axes=sw.axes, draws=400, spread=sw.spread, mc_seed=8)
+    assert other.scenario(0)[2]["perturb.m_h"] != rows[0]["perturb.m_h"]
+
+
+@pytest.mark.parametrize("kw, needle", [
+    (dict(axes=(("controller", ("pid",)), ("sim.duration", (0.3, 1.0)), ("sim.dt", (0.001, 0.003)))),
+     "whole number"),
+    (dict(axes=(("controller", ("pid",)), ("disturbance.kind", ("none", "random")),
+                ("disturbance.random_hold", (0.0005, 0.1)))), "random_hold"),
+    (dict(axes=(("controller", ("pid",)),), draws=2, spread=(("m_h", 0.1),), mc_seed=-1), "mc_seed"),
+    (dict(axes=(("controller", ("pid",)),), draws=2.7, spread=(("m_h", 0.1),)), "draws"),
+    (dict(axes=(("controller", ("pid",)),), draws=2, spread=(("m_h", "a"),)), "spread"),
+    (dict(axes=(("controller", ("st-pid-afc",)), ("pid.kd_yaw", (0.0, 10.0)))), "pid.kd_yaw"),
+])
+def test_sweep_refuses_bad_combinations_before_running(kw, needle):
+    """Combinations of axis values are validated up front: a bad one is refused before any chunk runs."""
+    with pytest.raises(TwinrotorInputError, match=needle):
+        Sweep(**kw)
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('[axes]\ncontroller = ["pid"]\n[monte_carlo]\ndraws = "x"\n', "draws"),
+    ('[axes]\ncontroller = ["pid"]\n[monte_carlo]\ndraws = 2\nspread = 3\n', "spread"),
+    ('axes = 3\n', "axes"),
+    ('[axes]\ncontroller = ["pid"]\n[monte_carlo]\ndraws = 2\nspread = { m_h = "a" }\n', "spread"),
+    ('[axes]\ncontroller = ["pid"]\n[monte_carlo]\ndraws = 2\nseed = -1\nspread = { m_h = 0.1 }\n', "mc_seed"),
+    ('[axes]\ncontroller = ["pid"]\n[sweep]\nchunk_size = "a"\n', "chunk_size"),
+])
+def test_sweep_toml_type_errors_exit_2(tmp_path, text, needle):
+    """Ill-typed sweep declarations: exit 2 with the field named, no traceback."""
+    decl = tmp_path / "bad.toml"
+    decl.write_text(text)
+    proc = _cli("sweep", str(decl), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr and "Traceback" not in proc.stderr

@@ -245,7 +245,7 @@ def _cmd_simulate(args) -> int:
         config = config.with_overrides([("disturbance.kind", "array")])
     from twinrotor.closed_loop import simulate
 
-    tr = simulate(args.controller, config, disturbance=w)
+    tr = simulate(args.controller, config, disturbance=w, log=bool(args.plot or args.out))
     result = _metrics_for_output(tr)
     if args.out:
         tr.to_csv(_writable(args.out))
@@ -355,8 +355,21 @@ def _cmd_sweep(args) -> int:
     sweep = Sweep(axes=tuple(axes.items()), base=tuple(base), draws=draws,
                   spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk)
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
+    plot_axis = None
     if args.plot:
         _writable(args.plot)
+        plot_axis = args.plot_axis or next(
+            (k for k, v in reversed(sweep.axes) if k != "controller"
+             and all(isinstance(x, (int, float)) for x in v)), None)
+        if plot_axis is None:
+            raise TwinrotorInputError("--plot needs a numeric axis (--plot-axis KEY)")
+        if plot_axis not in dict(sweep.axes) and plot_axis != "draw":
+            raise TwinrotorInputError(f"--plot-axis {plot_axis!r} is not an axis of this sweep; "
+                                      f"axes: {', '.join(k for k, _ in sweep.axes)}")
+    kinds = dict(sweep.axes).get("disturbance.kind", (sweep.base_config().disturbance.kind,))
+    if "disturbance.seed" in dict(sweep.axes) and "random" not in kinds:
+        print("twinrotor: warning: the seed axis only changes the random disturbance; with "
+              f"{', '.join(kinds)} its scenarios repeat", file=sys.stderr)
     print(f"sweep {sweep.digest()}: {sweep.n_scenarios} scenarios in {sweep.n_chunks} chunks "
           f"-> {out}", file=sys.stderr)
     t0 = time.perf_counter()
@@ -369,12 +382,7 @@ def _cmd_sweep(args) -> int:
     cols = ["pitch_settling_time", "yaw_settling_time", "pitch_overshoot", "yaw_overshoot"]
     print(df.groupby(summary_keys)[cols + ["diverged"]].mean().to_string(float_format="%.3f"))
     if args.plot:
-        axis = args.plot_axis or next(
-            (k for k, v in reversed(sweep.axes) if k != "controller"
-             and all(isinstance(x, (int, float)) for x in v)), None)
-        if axis is None:
-            raise TwinrotorInputError("--plot needs a numeric axis (--plot-axis KEY)")
-        plot_sweep(df, args.plot_metric, axis, args.plot)
+        plot_sweep(df, args.plot_metric, plot_axis, args.plot)
         print(f"wrote {args.plot}")
     return 0
 

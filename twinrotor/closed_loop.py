@@ -33,7 +33,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.metrics import NACC, finalize, metric_init, metric_step
 from twinrotor.model.derive import NX, rk4_with_rate
 from twinrotor.model.plant import PARAM_NAMES
-from twinrotor.params import CONTROLLERS, LAYOUT, Config
+from twinrotor.params import CONTROLLERS, LAYOUT, ST_POSITIVE, Config
 
 __all__ = ["Z_LAYOUT", "LOG_NAMES", "LOG_UNITS", "NZ", "ACC_SLICE", "closed_loop_step",
            "closed_loop_init", "step_without_log", "Trajectory", "simulate", "run_vector",
@@ -70,6 +70,7 @@ LOG_UNITS = dict(theta="rad", psi="rad", theta_dot="rad/s", psi_dot="rad/s", u_t
 
 #: Samples per mapaccum block in :func:`simulate`.
 BLOCK = 1000
+_MAX_LOG_BYTES = 4e9
 
 
 def _sub(P, names):
@@ -126,7 +127,10 @@ def closed_loop_step(scheme: str, build_key: tuple = (41, "paper", 41)) -> ca.Fu
     y0 = _sub(P, ["sim.theta0", "sim.psi0"])
     sat = ca.fabs(c_next[_NC - 2:_NC])  # the controller flags saturated commands
     q = _sub(P, ["sim.dt", "sim.duration", "sim.settle_band", "sim.sse_window"])
-    acc_next = metric_step()(acc, k, x[:2], r, y0, u, sat, jerk, x_next, q)
+    # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
+    finite = ca.sum1(ca.fabs(w)) < ca.inf
+    x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
+    acc_next = metric_step()(acc, k, x[:2], r, y0, u, sat, jerk, x_check, q)
     z_next = ca.vertcat(x_next, c_next, u, rng_next, k + 1, alpha, acc_next)
     log = ca.vertcat(x, u, d, ca.mtimes(K, u), alpha, jerk, s, r, w)
     name = "cl_" + scheme.replace("-", "_")
@@ -191,7 +195,18 @@ def simulate(controller: str, config: Config | None = None, disturbance=None,
     config = config or Config()
     if controller not in CONTROLLERS:
         raise TwinrotorInputError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
+    if controller == "st-pid-afc":
+        for key in ST_POSITIVE:
+            group, name = key.split(".")
+            if not getattr(getattr(config, group), name) > 0:
+                raise TwinrotorInputError(f"{key} must be positive for st-pid-afc "
+                                          "(Ki = Kp^2 / (rho Kd), eq. 27)")
     n = config.n_steps
+    if log and n * (len(LOG_NAMES) + 1) * 8 > _MAX_LOG_BYTES:
+        raise TwinrotorInputError(
+            f"{n} samples with every signal logged need {n * (len(LOG_NAMES) + 1) * 8 / 1e9:.1f} GB; "
+            f"at most {_MAX_LOG_BYTES / 1e9:.0f} GB: shorten sim.duration, or run without a log "
+            "(metrics only: simulate without --plot/--out, or a sweep)")
     W = _external(config, disturbance, n)
     P = config.vector()
     z, sig = run_vector(controller, P, config.build_key(), W, log)
@@ -208,14 +223,14 @@ def run_vector(controller: str, P: np.ndarray, build_key: tuple, W: np.ndarray |
     when ``log`` is False). ``W``: the user disturbance (2 x N), zeros if None.
     """
     n = int(P[LAYOUT.index("sim.n_steps")])
-    if W is None:
-        W = np.zeros((2, n))
+    zeros = np.zeros((2, BLOCK))
     z = np.array(closed_loop_init()(P)).ravel()
     logs = []
     done = 0
     while done < n:
         b = min(BLOCK, n - done)
-        out = _block_function(controller, build_key, b, log)(z, W[:, done:done + b], P)
+        w = zeros[:, :b] if W is None else W[:, done:done + b]
+        out = _block_function(controller, build_key, b, log)(z, w, P)
         if log:
             zs, lg = out
             logs.append(np.array(lg))
@@ -258,7 +273,7 @@ def _external(config, disturbance, n):
         if disturbance is not None:
             raise TwinrotorInputError("a disturbance array was given but disturbance.kind is "
                                       f"{config.disturbance.kind!r}; set disturbance.kind=array")
-        return np.zeros((2, n))
+        return None
     if disturbance is None:
         raise TwinrotorInputError("disturbance.kind=array needs a disturbance array")
     a = np.asarray(disturbance, dtype=float)

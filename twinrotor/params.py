@@ -27,11 +27,16 @@ from twinrotor.model.plant import PARAM_NAMES, UNITS, Plant
 
 __all__ = [
     "PIDParams", "AFCParams", "ILParams", "FLParams", "STParams", "DisturbanceParams",
-    "SimParams", "Config", "LAYOUT", "DISTURBANCE_KINDS", "CONTROLLERS", "param_table",
+    "SimParams", "Config", "LAYOUT", "DISTURBANCE_KINDS", "CONTROLLERS", "ST_POSITIVE",
+    "MAX_STEPS", "param_table",
 ]
 
 #: The five control schemes of the paper, by CLI name.
 CONTROLLERS = ("pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc")
+#: Keys that must be positive for st-pid-afc, whose Ki = Kp^2 / (rho Kd) divides by Kd.
+ST_POSITIVE = ("pid.kd_pitch", "pid.kd_yaw", "st.kd_min")
+#: At most this many samples in one run (about 28 h at 1 ms).
+MAX_STEPS = 100_000_000
 #: Disturbance kinds; "array" is a user-supplied signal.
 DISTURBANCE_KINDS = ("none", "sine", "pulse", "random", "array")
 
@@ -113,6 +118,10 @@ class ILParams:
     radians, IN clamped to [in_min, in_max] times the model's effective inertia. Stopping
     criterion: learning on an axis stops for good once |e| < ``stop_error`` (or after
     ``stop_time``).
+
+    phi and psi are per-sample gains: the learning rate per second is phi / dt, so they scale
+    with the sampling period. With phi = 0 the D term telescopes to IN_k = IN_0 +
+    (psi / dt)(e_k - e_0) while learning is on.
 
     The paper leaves open whether an "iteration" is a sample or a repeated trial. It is a sample
     here: the learning acts within the one 30 s run the paper reports. The trial reading, one
@@ -273,6 +282,9 @@ class Config:
             raise TwinrotorInputError(
                 f"sim.dt = {s.dt} s: too coarse for this plant and controller; use <= 0.05 s")
         n = s.duration / s.dt
+        if n > MAX_STEPS:
+            raise TwinrotorInputError(
+                f"sim.duration / sim.dt = {n:.3g} samples: at most {MAX_STEPS:.0e} in one run")
         if abs(n - round(n)) > 1e-6 * n:
             raise TwinrotorInputError(
                 f"sim.duration = {s.duration} s is not a whole number of steps of sim.dt = {s.dt} s")
@@ -453,6 +465,10 @@ def _check_positive(group, obj):
             raise TwinrotorInputError(f"disturbance.pulse_width = {obj.pulse_width}: must be in (0, 1)")
         if not obj.random_high > obj.random_low:
             raise TwinrotorInputError("disturbance.random_high must exceed disturbance.random_low")
+    for name in ("ff_in_estimate", "start_trimmed"):
+        if hasattr(obj, name) and not 0 <= getattr(obj, name) <= 1:
+            raise TwinrotorInputError(f"{group}.{name} = {getattr(obj, name)!r}: must be 0 or 1 "
+                                      "(or a blend in between)")
     for lo, hi in (("in_min", "in_max"), ("kp_min", "kp_max"), ("kd_min", "kd_max")):
         if hasattr(obj, lo) and not getattr(obj, lo) <= getattr(obj, hi):
             raise TwinrotorInputError(f"{group}.{lo} must not exceed {group}.{hi}")

@@ -456,7 +456,10 @@ def _markdown(res, ev, base, quick):
         "- **Learning (PID-AFC-IL).** One iteration per sample (eq. 24), PD-type, starting from "
         "the fitted IN, with phi = 0 and psi = 1e-4 kg m^2 s/rad: the D term lowers IN while the "
         "error falls, which is what makes the paper's IL rows slower than its PID-AFC rows; "
-        "learning stops once |e| < 0.4 deg; IN kept within 0.2-1.9 times the effective inertia.",
+        "learning stops once |e| < 0.4 deg; IN kept within 0.2-1.9 times the effective inertia. "
+        "With phi = 0 the per-sample D term telescopes, IN_k = IN_0 + (psi / dt)(e_k - e_0) until "
+        "learning stops, so this setting is a map from the error to IN rather than an "
+        "accumulation; like every per-sample gain it scales with 1/dt.",
         "- **Fuzzy universes (PID-AFC-FL).** |e| and |y| normalised by 20 deg; IN between 0.4 and "
         "1.0 times the effective inertia.",
         "- **Self-tuning (ST-PID-AFC).** e normalised by 20 deg, de/dt by 1 rad/s; Kp in "
@@ -576,16 +579,24 @@ def _markdown(res, ev, base, quick):
     L.append(f"{len(flagged)} of {len(table)} cells differ by more than {TOLERANCE:.0%}: "
              + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())) + ".")
     L.append("")
+    sse = ev["sse"]
+    inside = ((sse["paper"] >= sse["min"]) & (sse["paper"] <= sse["max"]))
+    near = ((sse["paper"] >= sse["min"] / 3) & (sse["paper"] <= sse["max"] * 3))
     L.append("**A. Steady-state error.** It is the error at one instant, the last sample, while the "
-             "disturbance is still acting: it moves by orders of magnitude with the end time of the "
-             "run. Evidence: the same runs ended at "
-             "28-30 s (min - max of the final error, rad):")
+             "disturbance is still acting, so it moves with the end time of the run, by up to two "
+             "orders of magnitude. Evidence: the same runs ended at 28-30 s (min - max of the "
+             "final error, rad). The paper's value lies inside that range in "
+             f"{int(inside.sum())} of {len(sse)} cases and within a factor of 3 of it in "
+             f"{int(near.sum())}; the others are differences of the residual itself (its "
+             "size depends on details the paper does not give, e.g. when the run ends relative "
+             "to the disturbance and how the AFC's measurements are timed), which this "
+             "reproduction leaves unexplained beyond their order of magnitude:")
     L.append("")
-    L.append("| scheme | disturbance | axis | paper | ours, min - max over end times |")
-    L.append("|---|---|---|---|---|")
-    for _, r in ev["sse"].iterrows():
+    L.append("| scheme | disturbance | axis | paper | ours, min - max over end times | paper inside |")
+    L.append("|---|---|---|---|---|---|")
+    for (_, r), ok in zip(sse.iterrows(), inside):
         L.append(f"| {r['scheme']} | {r['disturbance']} | {r['axis']} | {_fmt(r['paper'])} | "
-                 f"{_fmt(r['min'])} - {_fmt(r['max'])} |")
+                 f"{_fmt(r['min'])} - {_fmt(r['max'])} | {'yes' if ok else 'no'} |")
     L.append("")
     L.append("**B. PID rows.** The gain is fitted to these rows, but no single gain per axis "
              "reproduces every cell: the residuals of the calibration table above are what is left. "
@@ -620,8 +631,11 @@ def _markdown(res, ev, base, quick):
              "sample: each is a jerk spike of gain x step / (J dt), which the AFC, correcting one "
              "sample later, doubles (a second spike of the opposite sign). With these signals the "
              "RMS jerk of PID-AFC-IL is above that of PID. Smoothed by a first-order lag (the "
-             "`disturbance.smoothing` option), the spikes give way to the response, and PID-AFC-IL "
-             "improves on PID as the paper reports (![jerk](figures/evidence_jerk_smoothing.png)):")
+             "`disturbance.smoothing` option), the spikes give way to the response and the sign "
+             "turns for pitch under both disturbances and for yaw under the random one (though "
+             "below the paper's figures), but not for yaw under the pulse: the paper's jerk "
+             "improvements are reproduced only in part, and only for smoothed disturbances "
+             "(![jerk](figures/evidence_jerk_smoothing.png)):")
     L.append("")
     L.append("| disturbance | smoothing (s) | pitch PID | pitch IL | pitch improvement | yaw PID | yaw IL | yaw improvement |")
     L.append("|---|---|---|---|---|---|---|---|")

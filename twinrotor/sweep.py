@@ -34,7 +34,7 @@ import pandas as pd
 from twinrotor.closed_loop import metrics_of_state
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.plant import PARAM_NAMES
-from twinrotor.params import CONTROLLERS, Config, param_table
+from twinrotor.params import CONTROLLERS, ST_POSITIVE, Config, param_table
 
 __all__ = ["Sweep", "run_sweep", "load_sweep_toml", "METRIC_COLUMNS", "plot_sweep"]
 
@@ -80,7 +80,17 @@ class Sweep:
         axes = tuple((str(k), tuple(_plain(x) for x in v)) for k, v in self.axes)
         object.__setattr__(self, "axes", axes)
         object.__setattr__(self, "base", tuple(self.base))
-        object.__setattr__(self, "spread", tuple((str(k), float(v)) for k, v in self.spread))
+        spread = []
+        for k, v in self.spread:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise TwinrotorInputError(f"spread {k} = {v!r}: must be a fraction in [0, 1)")
+            spread.append((str(k), float(v)))
+        object.__setattr__(self, "spread", tuple(spread))
+        for name in ("draws", "mc_seed", "chunk_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "chunk_size" else 0):
+                raise TwinrotorInputError(f"sweep {name} = {v!r}: must be an integer >= "
+                                          f"{1 if name == 'chunk_size' else 0}")
         keys = [k for k, _ in axes]
         if len(set(keys)) != len(keys):
             raise TwinrotorInputError(f"sweep axes repeat a key: {', '.join(keys)}")
@@ -102,20 +112,39 @@ class Sweep:
                 raise TwinrotorInputError(f"perturb.{f} is both an axis and a Monte-Carlo spread")
         if not (isinstance(self.chunk_size, int) and self.chunk_size >= 1):
             raise TwinrotorInputError(f"chunk_size = {self.chunk_size!r}: must be a positive integer")
-        # validate every axis value once, against the base configuration
+        self._validate()
+
+    def _validate(self):
+        """Every axis value, and every combination of the axes that can interact, is a valid
+        configuration (so that a sweep never stops half way on bad input)."""
         base = self.base_config()
-        kinds = dict(axes).get("disturbance.kind", (base.disturbance.kind,))
+        axes = dict(self.axes)
+        kinds = axes.get("disturbance.kind", (base.disturbance.kind,))
         if "array" in kinds:
             raise TwinrotorInputError("disturbance.kind = array (a user signal) cannot be swept; "
                                       "use twinrotor simulate --disturbance-file, or sine, pulse, random")
-        for key, values in axes:
-            for v in values:
-                if key == "controller":
-                    if v not in CONTROLLERS:
-                        raise TwinrotorInputError(
-                            f"unknown controller {v!r} on the controller axis; valid: {', '.join(CONTROLLERS)}")
-                else:
+        bad = [v for v in axes["controller"] if v not in CONTROLLERS]
+        if bad:
+            raise TwinrotorInputError(f"unknown controller {bad[0]!r} on the controller axis; "
+                                      f"valid: {', '.join(CONTROLLERS)}")
+        for key, values in self.axes:
+            if key != "controller":
+                for v in values:
                     base.with_overrides([(key, _text(v))])
+        # combinations: the seed cannot interact with anything, the others may (sim.dt and
+        # sim.duration, disturbance.kind and random_hold, ...)
+        rest = [(k, v) for k, v in self.axes if k not in ("controller", "disturbance.seed")
+                and len(v) > 1]
+        if len(rest) > 1 and math.prod(len(v) for _, v in rest) <= 200_000:
+            for combo in itertools.product(*(v for _, v in rest)):
+                base.with_overrides([(k, _text(x)) for (k, _), x in zip(rest, combo)])
+        if "st-pid-afc" in axes["controller"]:
+            for key in ST_POSITIVE:
+                group, name = key.split(".")
+                vals = axes.get(key, (getattr(getattr(base, group), name),))
+                if min(float(v) for v in vals) <= 0:
+                    raise TwinrotorInputError(f"{key} must be positive for st-pid-afc "
+                                              "(Ki = Kp^2 / (rho Kd), eq. 27)")
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -181,9 +210,7 @@ class Sweep:
 
     def digest(self) -> str:
         """Identity of the sweep's results (declaration and package version)."""
-        import twinrotor
-
-        text = json.dumps(self.to_dict(), sort_keys=True) + twinrotor.__version__
+        text = json.dumps(self.to_dict(), sort_keys=True) + _code_identity()
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -216,16 +243,32 @@ def load_sweep_toml(path) -> Sweep:
     if unknown:
         raise TwinrotorInputError(f"sweep file {path}: unknown table(s) {', '.join(sorted(unknown))}; "
                                   "valid: axes, base, monte_carlo, sweep")
-    axes = data.get("axes", {})
+    tables = {}
+    for name in ("axes", "base", "monte_carlo", "sweep"):
+        t = data.get(name, {})
+        if not isinstance(t, dict):
+            raise TwinrotorInputError(f"sweep file {path}: [{name}] must be a table")
+        tables[name] = t
+    axes, mc = tables["axes"], tables["monte_carlo"]
     for k, v in axes.items():
         if not isinstance(v, list):
             raise TwinrotorInputError(f"sweep file {path}: axis {k} must be a list of values")
-    mc = data.get("monte_carlo", {})
-    return Sweep(axes=tuple((k, tuple(v)) for k, v in axes.items()),
-                 base=tuple(f"{k}={_text(v)}" for k, v in data.get("base", {}).items()),
-                 draws=int(mc.get("draws", 0)), spread=tuple(mc.get("spread", {}).items()),
-                 mc_seed=int(mc.get("seed", 0)),
-                 chunk_size=int(data.get("sweep", {}).get("chunk_size", 200)))
+    spread = mc.get("spread", {})
+    if not isinstance(spread, dict):
+        raise TwinrotorInputError(f"sweep file {path}: monte_carlo.spread must be a table "
+                                  "of fractions, e.g. spread = { m_h = 0.1 }")
+    unknown = set(mc) - {"draws", "seed", "spread"}
+    if unknown:
+        raise TwinrotorInputError(f"sweep file {path}: unknown monte_carlo key(s) "
+                                  f"{', '.join(sorted(unknown))}; valid: draws, seed, spread")
+    try:
+        return Sweep(axes=tuple((k, tuple(v)) for k, v in axes.items()),
+                     base=tuple(f"{k}={_text(v)}" for k, v in tables["base"].items()),
+                     draws=mc.get("draws", 0), spread=tuple(spread.items()),
+                     mc_seed=mc.get("seed", 0),
+                     chunk_size=tables["sweep"].get("chunk_size", 200))
+    except TwinrotorInputError as exc:
+        raise TwinrotorInputError(f"sweep file {path}: {exc}") from None
 
 
 def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str | None = None,
@@ -351,6 +394,19 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
 
 
 # ------------------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=None)
+def _code_identity() -> str:
+    """A hash of the package's source: results computed by other code are another sweep."""
+    import twinrotor
+
+    h = hashlib.sha256(twinrotor.__version__.encode())
+    root = Path(twinrotor.__file__).parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 @functools.lru_cache(maxsize=8)
 def _sweep_of(spec_json: str) -> Sweep:
     """The Sweep of a declaration, validated once per process (not once per chunk)."""
@@ -445,6 +501,7 @@ def _write_table(df, target: Path, fmt):
             df.to_parquet(tmp, index=False)
         else:
             df.to_csv(tmp, index=False)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are for everyone who can read DIR
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
@@ -459,4 +516,5 @@ def _atomic_write_text(path: Path, text: str):
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
     with os.fdopen(fd, "w") as fh:
         fh.write(text)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)

@@ -103,6 +103,7 @@ def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None 
                               capture_output=True, text=True, cwd=tmp)
         if proc.returncode != 0:
             raise RuntimeError(f"compiling {name} failed:\n{proc.stderr[-4000:]}")
+        os.chmod(tmp, 0o755)  # mkdtemp makes 0700; the cache may be shared by workers
         try:
             os.rename(tmp, final)
         except OSError:

@@ -93,10 +93,18 @@ int tr_run(const double* P, long n_scen, double* Z, int n_threads) {{
     jobs[i].P = P; jobs[i].Z = Z; jobs[i].lo = lo; jobs[i].hi = lo + cnt; jobs[i].status = 0;
     lo += cnt;
   }}
-  for (int i = 1; i < n_threads; ++i) pthread_create(&th[i], NULL, tr_worker, &jobs[i]);
+  int* started = calloc(n_threads, sizeof(int));
+  if (!started) {{ free(jobs); free(th); return 1; }}
+  for (int i = 1; i < n_threads; ++i)
+    started[i] = pthread_create(&th[i], NULL, tr_worker, &jobs[i]) == 0;
   tr_worker(&jobs[0]);
+  for (int i = 1; i < n_threads; ++i) if (!started[i]) tr_worker(&jobs[i]);  /* no thread: inline */
   int status = jobs[0].status;
-  for (int i = 1; i < n_threads; ++i) {{ pthread_join(th[i], NULL); status |= jobs[i].status; }}
+  for (int i = 1; i < n_threads; ++i) {{
+    if (started[i]) pthread_join(th[i], NULL);
+    status |= jobs[i].status;
+  }}
+  free(started);
   free(jobs); free(th);
   return status;
 }}

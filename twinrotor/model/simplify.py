@@ -42,6 +42,7 @@ def simplified(f: ca.Function) -> ca.Function:
     os.close(fd)
     try:
         g.save(tmp)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
