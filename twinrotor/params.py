@@ -90,7 +90,8 @@ class AFCParams:
     The estimated inertia IN defaults to the crude estimate J_p, J_y of Table 3 (the rotational
     inertias alone, without the m_h l_cm^2 term of the centre of mass): 0.0384 and 0.0432 kg m^2,
     about 44 % and 47 % of the model's effective inertias at theta = 0. ``inertia_scale`` > 0
-    replaces it by that fraction of the model's effective inertias (eqs 7-8 at theta = 0);
+    replaces it by that fraction of the model's effective inertias (eqs 7-8 at the initial pitch
+    ``sim.theta0``, 0 by default);
     ``inertia_pitch``/``inertia_yaw`` > 0 set IN in kg m^2 directly (they win over both).
 
     The AFC estimate contains the gravity torque m g l cos(theta), which the pitch feed-forward
