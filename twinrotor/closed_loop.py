@@ -1,282 +1,443 @@
 """The closed loop of plant, controller, disturbance and metrics, one sample at a time.
 
-:func:`closed_loop_step` composes, for one control scheme, the controller step
-(:mod:`twinrotor.controllers.schemes`), the disturbance generator
-(:mod:`twinrotor.disturbances`), one RK4 step of the derived plant (:mod:`twinrotor.model`) with
-the voltages and disturbances held over the sample, and the metric accumulators
-(:mod:`twinrotor.metrics`) into one SX Function
+:func:`closed_loop` assembles, for one control scheme (and its build options), a
+:class:`ClosedLoop`: the named layouts of the parameter vector ``P``, the loop state ``z`` and the
+log, concatenated from what the components declare (the plant, the scheme, every registered
+disturbance and metric), and one SX Function
 
     ``cl_<scheme>(z, w_ext, P) -> (z_next, log)``
 
-with ``z`` the whole loop state (layout :data:`Z_LAYOUT`), ``w_ext`` a user disturbance sample
-(used by the ``array`` kind), ``P`` the parameter vector (:data:`twinrotor.params.LAYOUT`) and
-``log`` the signals of :data:`LOG_NAMES` at this sample. The same Function is mapped over time
-with ``mapaccum`` in blocks for :func:`simulate`, and exported to C for sweeps
-(:mod:`twinrotor.codegen`).
+with ``w_ext`` a user disturbance sample (the ``array`` kind). The same Function is mapped over
+time with ``mapaccum`` in blocks for :func:`simulate`, and exported to C for sweeps
+(:mod:`twinrotor.codegen`); the controller's own step, :attr:`ClosedLoop.controller`, is what the
+linear analysis differentiates.
+
+Blocks of ``z``: ``x.`` the plant state, ``c.`` the controller state, ``loop.`` the applied
+voltages and saturation flags of the previous sample and the sample index, ``d.`` the
+disturbance state, ``m.`` the metric accumulators.
 
 Timing within a sample k (t = k dt): the controller reads the state x_k (the rates' backward
 difference gives the acceleration measured over the previous sample) and the actuator torque of
-the previous sample, and sets u_k; u_k and d_k are held while RK4 integrates to x_{k+1}.
+the previous sample (the true thrust gains times the voltages applied then, eq. 21), and sets
+u_k; u_k and d_k are held while RK4 integrates to x_{k+1}. Before t = 0 the helicopter is held
+at rest by the trim voltages of the controller's model (``sim.start_trimmed`` = 1), so the AFC's
+first measured torque balances gravity.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
+import math
+from collections.abc import Mapping
 
 import casadi as ca
 import numpy as np
 
-from twinrotor.controllers.schemes import CTRL_STATE, INTERNALS, controller_init, controller_step, param
-from twinrotor.disturbances import DIST_PARAMS, disturbance_step
+from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, Derived, generation
+from twinrotor.controllers.base import InitContext, StepContext
+from twinrotor.controllers.user import resolve_scheme
+from twinrotor.disturbances import (
+    INJECTION_DERIVED, INJECTION_PARAMS, disturbance_function, disturbance_state_names,
+)
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.metrics import NACC, finalize, metric_init, metric_step
-from twinrotor.model.derive import NX, rk4_with_rate
-from twinrotor.model.plant import PARAM_NAMES
-from twinrotor.params import CONTROLLERS, LAYOUT, ST_POSITIVE, Config
+from twinrotor.layout import Layout
+from twinrotor.metrics import finalize, metric_function, metric_log_names, metric_state_names
+from twinrotor.model.derive import NX, STATE_NAMES, rk4_with_rate
+from twinrotor.model.plant import PARAM_NAMES, UNITS
+from twinrotor.params import SIM_PARAMS, Config
+from twinrotor.result import SimulationResult
 
-__all__ = ["Z_LAYOUT", "LOG_NAMES", "LOG_UNITS", "NZ", "ACC_SLICE", "closed_loop_step",
-           "closed_loop_init", "step_without_log", "Trajectory", "simulate", "run_vector",
-           "metrics_of_state", "BLOCK"]
-
-#: The closed-loop state z.
-Z_LAYOUT = (("theta", "psi", "theta_dot", "psi_dot") + CTRL_STATE
-            + ("u_prev_theta", "u_prev_psi", "rng_state", "rng_value", "s_theta", "s_psi", "k",
-               "alpha_prev_theta", "alpha_prev_psi")
-            + tuple(f"acc_{i}" for i in range(NACC)))
-NZ = len(Z_LAYOUT)
-_NC = len(CTRL_STATE)
-_I_U = NX + _NC
-_I_RNG = _I_U + 2
-_I_K = _I_RNG + 4
-_I_A = _I_K + 1
-_I_ACC = _I_A + 2
-#: Where the metric accumulators sit in z.
-ACC_SLICE = slice(_I_ACC, NZ)
-
-#: Signals logged at every sample (rows of :attr:`Trajectory.signals`).
-LOG_NAMES = (("theta", "psi", "theta_dot", "psi_dot", "u_theta", "u_psi", "d_theta", "d_psi",
-              "tau_theta", "tau_psi", "alpha_theta", "alpha_psi", "jerk_theta", "jerk_psi",
-              "s_theta", "s_psi", "ref_theta", "ref_psi") + INTERNALS)
-#: Units of the logged signals.
-LOG_UNITS = dict(theta="rad", psi="rad", theta_dot="rad/s", psi_dot="rad/s", u_theta="V",
-                 u_psi="V", d_theta="N m", d_psi="N m", tau_theta="N m", tau_psi="N m",
-                 alpha_theta="rad/s^2", alpha_psi="rad/s^2", jerk_theta="rad/s^3",
-                 jerk_psi="rad/s^3", s_theta="-", s_psi="-", ref_theta="rad", ref_psi="rad",
-                 IN_theta="kg m^2", IN_psi="kg m^2", kp_theta="V/rad", kp_psi="V/rad",
-                 ki_theta="V/(rad s)", ki_psi="V/(rad s)", kd_theta="V s/rad",
-                 kd_psi="V s/rad", dest_theta="N m", dest_psi="N m", u_pid_theta="V",
-                 u_pid_psi="V", u_ff="V", u_afc_theta="V", u_afc_psi="V")
+__all__ = ["ClosedLoop", "closed_loop", "simulate", "CORE_LOG", "NOMINAL_DERIVED", "BLOCK",
+           "SimulationResult"]
 
 #: Samples per mapaccum block in :func:`simulate`.
 BLOCK = 1000
 _MAX_LOG_BYTES = 4e9
 
 
-def _sub(P, names):
-    return ca.vertcat(*[param(P, n) for n in names])
+def _nominal(config):
+    nom = config.plant
+    Kinv = np.linalg.inv(nom.K)
+    J = nom.inertia(config.value("sim.theta0"))
+    return {"nom.ff_gain": nom.m_h * nom.g * nom.l_cm / nom.K_pp,
+            "nom.mgl": nom.m_h * nom.g * nom.l_cm,
+            "nom.K_00": nom.K_pp, "nom.K_01": nom.K_py, "nom.K_10": nom.K_yp, "nom.K_11": nom.K_yy,
+            "nom.Kinv_00": Kinv[0, 0], "nom.Kinv_01": Kinv[0, 1],
+            "nom.Kinv_10": Kinv[1, 0], "nom.Kinv_11": Kinv[1, 1],
+            "nom.J_pitch": J[0], "nom.J_yaw": J[1]}
 
 
-@functools.lru_cache(maxsize=None)
-def closed_loop_init() -> ca.Function:
-    """``cl_init(P) -> z0``: the loop at rest at the initial angles, accumulators empty.
+_NOM_UNITS = {"nom.ff_gain": "V", "nom.mgl": "N m", "nom.J_pitch": "kg m^2", "nom.J_yaw": "kg m^2"}
+#: The controller's model of the plant as entries of P (what :class:`~twinrotor.controllers.base.Nominal` reads).
+NOMINAL_DERIVED = tuple(
+    Derived(k, _NOM_UNITS.get(k, "N m/V" if ".K_" in k else "V/(N m)"), "controller's model of the plant",
+            functools.partial(lambda key, c: _nominal(c)[key], k))
+    for k in ("nom.ff_gain", "nom.mgl", "nom.K_00", "nom.K_01", "nom.K_10", "nom.K_11",
+              "nom.Kinv_00", "nom.Kinv_01", "nom.Kinv_10", "nom.Kinv_11", "nom.J_pitch", "nom.J_yaw"))
 
-    With ``sim.start_trimmed`` = 1 (default) the previous voltages are the trim voltages, as if
-    the helicopter had been held at rest there before the step; with 0 they are zero.
-    """
-    P = ca.SX.sym("P", len(LAYOUT))
-    x0 = ca.vertcat(param(P, "sim.theta0"), param(P, "sim.psi0"), 0, 0)
-    c0 = controller_init()(x0, P)
-    # before t = 0 the helicopter is held at rest by the trim voltages of the controller's model
-    # (sim.start_trimmed = 1), so the AFC's first measured torque balances gravity
-    Kinv = ca.reshape(_sub(P, ["nom.Kinv_00", "nom.Kinv_10", "nom.Kinv_01", "nom.Kinv_11"]), 2, 2)
-    mgl = param(P, "nom.ff_gain") * param(P, "nom.K_00")
-    u_trim = param(P, "sim.start_trimmed") * ca.mtimes(Kinv, ca.vertcat(mgl * ca.cos(x0[0]), 0))
-    z0 = ca.vertcat(x0, c0, u_trim, param(P, "disturbance.seed_state"), 0, 0, 0, 0, 0, 0,
-                    metric_init().call([])[0])
-    return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
+#: Signals every loop logs, before the metrics' and the controller's, with their units.
+CORE_LOG = (("theta", "rad"), ("psi", "rad"), ("theta_dot", "rad/s"), ("psi_dot", "rad/s"),
+            ("u_theta", "V"), ("u_psi", "V"), ("d_theta", "N m"), ("d_psi", "N m"),
+            ("tau_theta", "N m"), ("tau_psi", "N m"), ("alpha_theta", "rad/s^2"),
+            ("alpha_psi", "rad/s^2"), ("s_theta", "-"), ("s_psi", "-"), ("ref_theta", "rad"),
+            ("ref_psi", "rad"))
+
+_N_STEPS = Derived("sim.n_steps", "-", "samples of the run", lambda c: float(c.n_steps))
 
 
-@functools.lru_cache(maxsize=None)
-def closed_loop_step(scheme: str, build_key: tuple = (41, "paper", 41)) -> ca.Function:
-    """``cl_<scheme>(z, w_ext, P) -> (z_next, log)``: one sample of the closed loop."""
-    if scheme not in CONTROLLERS:
-        raise TwinrotorInputError(f"unknown controller {scheme!r}; valid: {', '.join(CONTROLLERS)}")
-    z = ca.SX.sym("z", NZ)
-    w_ext = ca.SX.sym("w_ext", 2)
-    P = ca.SX.sym("P", len(LAYOUT))
-    x = z[:NX]
-    c = z[NX:_I_U]
-    u_prev = z[_I_U:_I_RNG]
-    rng = z[_I_RNG:_I_K]
-    k = z[_I_K]
-    alpha_prev = z[_I_A:_I_ACC]
-    acc = z[_I_ACC:]
-    p = _sub(P, [f"plant.{n}" for n in PARAM_NAMES])
-    dt = param(P, "sim.dt")
-    # the measured torque of the previous sample: the true plant's thrust gains (eq. 21, I_t K_t)
-    K = ca.reshape(_sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
-    tau_meas = ca.mtimes(K, u_prev)
-    c_next, u, w = controller_step(scheme, build_key)(c, x, tau_meas, k, P)
-    d, rng_next, s = disturbance_step()(k, rng, w_ext, _sub(P, DIST_PARAMS))
-    x_next, xdot = rk4_with_rate()(x, u, d, p, dt)
-    alpha = xdot[2:4]
-    # eq. (12): rate of change of the acceleration; undefined at the first sample, logged as 0
-    jerk = ca.if_else(k > 0.5, (alpha - alpha_prev) / dt, ca.DM.zeros(2))
-    r = _sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
-    y0 = _sub(P, ["sim.theta0", "sim.psi0"])
-    sat = ca.fabs(c_next[_NC - 2:_NC])  # the controller flags saturated commands
-    q = _sub(P, ["sim.dt", "sim.duration", "sim.settle_band", "sim.sse_window"])
-    # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
-    finite = ca.sum1(ca.fabs(w)) < ca.inf
-    x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
-    acc_next = metric_step()(acc, k, x[:2], r, y0, u, sat, jerk, x_check, q)
-    z_next = ca.vertcat(x_next, c_next, u, rng_next, k + 1, alpha, acc_next)
-    log = ca.vertcat(x, u, d, ca.mtimes(K, u), alpha, jerk, s, r, w)
-    name = "cl_" + scheme.replace("-", "_")
-    return ca.Function(name, [z, w_ext, P], [z_next, log], ["z", "w_ext", "P"], ["z_next", "log"])
+class ClosedLoop:
+    """The closed loop of one scheme with given build options (see the module docstring).
 
-
-@dataclasses.dataclass
-class Trajectory:
-    """One simulated run: signals indexed (signal, time), with the run's metrics.
-
-    ``signals[i]`` is the signal ``names[i]`` (units :data:`LOG_UNITS`) at times ``t`` (s).
-    ``metrics`` is :func:`twinrotor.metrics.finalize`'s dict; when ``diverged`` is True the
-    per-axis metrics are None and ``t_diverged`` gives the time.
+    Attributes
+    ----------
+    scheme : Scheme
+    build : tuple
+        ``((key, value), ...)`` of the build parameters.
+    disturbances, metrics : tuple
+        The components in the loop (every registered one, at build time).
+    P, z : Layout
+        The parameter vector and the loop state.
+    log_names, log_units
+        The log's rows and ``{name: unit}``.
     """
 
-    controller: str
-    config: Config
-    t: np.ndarray
-    signals: np.ndarray
-    names: tuple
-    metrics: dict
+    def __init__(self, scheme, build=()):
+        self.scheme = scheme
+        self.build = tuple(build)
+        self.disturbances = tuple(DISTURBANCES)
+        self.metrics = tuple(METRICS)
+        self._P_sources = self._param_sources()
+        self.P = Layout(k for k, _ in self._P_sources)
+        state = tuple(s.name for s in scheme.state)
+        self.c = Layout(state)
+        self.z = Layout.concat([
+            ("x.", STATE_NAMES), ("c.", state),
+            ("loop.", ("u_prev_theta", "u_prev_psi", "sat_theta", "sat_psi", "k")),
+            ("d.", disturbance_state_names(self.disturbances)),
+            ("m.", metric_state_names(self.metrics))])
+        internals = tuple(s.name for s in scheme.internals)
+        mlog = metric_log_names(self.metrics)
+        self.internal_names = internals
+        self.log_names = tuple(n for n, _ in CORE_LOG) + tuple(n for n, _ in mlog) + internals
+        self.log_units = dict(CORE_LOG) | dict(mlog) | {s.name: s.unit for s in scheme.internals}
+        self.frozen = tuple(s.name for s in scheme.state if s.frozen)
 
-    def __getitem__(self, name: str) -> np.ndarray:
+    # ----------------------------------------------------------------------------------------
+    # the parameter vector
+    def _param_sources(self):
+        src = [(f"plant.{n}", ("plant", n)) for n in PARAM_NAMES]
+        src += [(f"nom.{n}", ("nom", n)) for n in PARAM_NAMES]
+        src += [(d.key, ("derived", d)) for d in NOMINAL_DERIVED]
+        params = list(SIM_PARAMS) + list(self.scheme.params) + list(INJECTION_PARAMS)
+        derived = [_N_STEPS] + list(self.scheme.derived) + list(INJECTION_DERIVED)
+        for d in self.disturbances:
+            params += list(d.params)
+            derived += list(d.derived)
+        for m in self.metrics:
+            params += list(m.params)
+            derived += list(m.derived)
+        seen = {k for k, _ in src}
+        for p in params:
+            if p.vector and not p.build and p.key not in seen:
+                src.append((p.key, ("param", p)))
+                seen.add(p.key)
+        for d in derived:
+            if d.key not in seen:
+                src.append((d.key, ("derived", d)))
+                seen.add(d.key)
+        return src
+
+    def vector(self, config: Config) -> np.ndarray:
+        """The parameter vector ``P`` of ``config`` for this loop (layout :attr:`P`)."""
+        true = config.true_plant()
+        out = np.empty(len(self._P_sources))
+        for i, (key, (kind, obj)) in enumerate(self._P_sources):
+            if kind == "plant":
+                out[i] = getattr(true, obj)
+            elif kind == "nom":
+                out[i] = getattr(config.plant, obj)
+            elif kind == "param":
+                out[i] = obj.as_vector_value(config.value(key))
+            else:
+                out[i] = obj.fn(config)
+        return out
+
+    # ----------------------------------------------------------------------------------------
+    # the controller
+    @functools.cached_property
+    def controller(self) -> ca.Function:
+        """``ctrl(c, y, r, tau_meas, sat, k, P) -> (c_next, u_cmd, w)``: the scheme's step."""
+        return self._controller(analysis=False)[0]
+
+    @functools.cached_property
+    def controller_init(self) -> ca.Function:
+        """``ctrl_init(y0, r, P) -> c0``: the controller state at t = 0."""
+        y0, r, P = ca.SX.sym("y0", 4), ca.SX.sym("r", 2), ca.SX.sym("P", len(self.P))
+        ctx = InitContext(self.scheme.name, y0, r, P, self.P, self.build, self.c.names)
+        self._user(lambda: self.scheme.init(ctx), "init")
+        c0 = [ca.SX(ctx.values[s.name]) if s.name in ctx.values else ca.SX(s.init)
+              for s in self.scheme.state]
+        return ca.Function("ctrl_init", [y0, r, P], [ca.vertcat(*c0) if c0 else ca.SX(0, 1)],
+                           ["y0", "r", "P"], ["c0"])
+
+    def controller_analysis(self):
+        """The step with its held values as inputs, for the linear analysis.
+
+        Returns ``(f, held, holds)``: ``f(c, y, r, tau_meas, sat, k, P, h) -> (c_next, u_cmd, w)``,
+        ``held(c, y, r, tau_meas, sat, k, P, h) -> h_expr`` (the held expressions) and ``holds``
+        = ``((name, size), ...)`` in the order of ``h``.
+        """
+        return self._controller(analysis=True)
+
+    @functools.lru_cache(maxsize=2)
+    def _controller(self, analysis):
+        sc = self.scheme
+        c = ca.SX.sym("c", len(self.c))
+        y, r, tau, sat = (ca.SX.sym(n, m) for n, m in (("y", 4), ("r", 2), ("tau_meas", 2), ("sat", 2)))
+        k, P = ca.SX.sym("k"), ca.SX.sym("P", len(self.P))
+        ctx = StepContext(sc.name, c, self.c.names, y, r, tau, sat, k, P, self.P, self.build,
+                          frozen=self.frozen, analysis=analysis)
+        u = self._user(lambda: sc.step(ctx), "step")
+        u = ca.SX(u) if u is not None else None
+        if u is None or u.numel() != 2:
+            raise TwinrotorInputError(f"{self._where()}: step must return the 2 voltages "
+                                      f"[u_theta, u_psi], got {None if u is None else u.shape}")
+        u = ca.vec(u)
+        missing = [s.name for s in sc.state if s.name not in ctx.next]
+        if missing:
+            raise TwinrotorInputError(f"{self._where()}: step does not update state "
+                                      f"{', '.join(missing)} (ctx.update)")
+        extra = sorted(set(ctx.logged) - set(self.internal_names))
+        lacking = [n for n in self.internal_names if n not in ctx.logged]
+        if extra or lacking:
+            raise TwinrotorInputError(
+                f"{self._where()}: internals logged ({', '.join(sorted(ctx.logged)) or 'none'}) "
+                f"differ from those declared ({', '.join(self.internal_names) or 'none'})")
+        c_next = ca.vertcat(*[ca.SX(ctx.next[s.name]) for s in sc.state]) if sc.state else ca.SX(0, 1)
+        w = ca.vertcat(*[ca.SX(ctx.logged[n]) for n in self.internal_names]) if self.internal_names \
+            else ca.SX(0, 1)
+        ins, names = [c, y, r, tau, sat, k, P], ["c", "y", "r", "tau_meas", "sat", "k", "P"]
+        fname = "ctrl_" + _c_ident(sc.name)
+        if not analysis:
+            return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]),)
+        h = ca.vertcat(*[s for _, s, _ in ctx.holds]) if ctx.holds else ca.SX(0, 1)
+        hexpr = ca.vertcat(*[e for _, _, e in ctx.holds]) if ctx.holds else ca.SX(0, 1)
+        f = ca.Function(fname + "_lin", ins + [h], [c_next, u, w], names + ["h"],
+                        ["c_next", "u_cmd", "w"])
+        held = ca.Function(fname + "_held", ins + [h], [hexpr], names + ["h"], ["h_expr"])
+        return f, held, tuple((n, int(s.numel())) for n, s, _ in ctx.holds)
+
+    def _user(self, fn, what):
         try:
-            return self.signals[self.names.index(name)]
-        except ValueError:
-            raise KeyError(f"no signal {name!r}; signals: {', '.join(self.names)}") from None
+            return fn()
+        except TwinrotorInputError as exc:
+            raise TwinrotorInputError(f"{self._where()}: {exc}") from None
+        except Exception as exc:
+            if getattr(self.scheme, "source", None) is None:
+                raise
+            import traceback
 
-    @property
-    def states(self) -> np.ndarray:
-        return self.signals[:4]
+            tb = [f for f in traceback.extract_tb(exc.__traceback__)
+                  if f.filename == self.scheme.source]
+            where = f", line {tb[-1].lineno}" if tb else ""
+            raise TwinrotorInputError(f"{self.scheme.source}{where}: {what} of scheme "
+                                      f"{self.scheme.name!r} failed: {type(exc).__name__}: {exc}") from None
 
-    @property
-    def inputs(self) -> np.ndarray:
-        return self.signals[4:6]
+    def _where(self):
+        src = getattr(self.scheme, "source", None)
+        return f"{src}: scheme {self.scheme.name!r}" if src else f"scheme {self.scheme.name!r}"
 
-    @property
-    def diverged(self) -> bool:
-        return bool(self.metrics["diverged"])
+    # ----------------------------------------------------------------------------------------
+    # the loop
+    @functools.cached_property
+    def _blocks(self):
+        d_init, dist = disturbance_function(self.disturbances, self.P)
+        m_init, met = metric_function(self.metrics, self.P)
+        return d_init, dist, m_init, met
 
-    def to_csv(self, path) -> None:
-        """Write time and every signal as CSV with a header of names and units."""
-        header = ",".join(["t [s]"] + [f"{n} [{LOG_UNITS[n]}]" for n in self.names])
-        np.savetxt(path, np.vstack([self.t, self.signals]).T, delimiter=",", header=header,
-                   comments="", fmt="%.10g")
+    def torque_measurement(self) -> ca.Function:
+        """``tau_meas(u_prev, P) -> tau``: what the AFC measures, the true thrust gains times the
+        voltages applied in the previous sample (eq. 21)."""
+        u_prev, P = ca.SX.sym("u_prev", 2), ca.SX.sym("P", len(self.P))
+        K = ca.reshape(self.P.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
+        return ca.Function("tau_meas", [u_prev, P], [ca.mtimes(K, u_prev)], ["u_prev", "P"], ["tau"])
+
+    @functools.cached_property
+    def init(self) -> ca.Function:
+        """``cl_init(P) -> z0``: the loop at rest at the initial angles, accumulators empty.
+
+        With ``sim.start_trimmed`` = 1 (default) the previous voltages are the trim voltages of
+        the controller's model, as if the helicopter had been held at rest there before the step;
+        with 0 they are zero.
+        """
+        L, P = self.P, ca.SX.sym("P", len(self.P))
+        x0 = ca.vertcat(L.get(P, "sim.theta0"), L.get(P, "sim.psi0"), 0, 0)
+        r = L.sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
+        c0 = self.controller_init(x0, r, P)
+        Kinv = ca.reshape(L.sub(P, ["nom.Kinv_00", "nom.Kinv_10", "nom.Kinv_01", "nom.Kinv_11"]), 2, 2)
+        mgl = L.get(P, "nom.ff_gain") * L.get(P, "nom.K_00")
+        u_trim = L.get(P, "sim.start_trimmed") * ca.mtimes(Kinv, ca.vertcat(mgl * ca.cos(x0[0]), 0))
+        d_init, _, m_init, _ = self._blocks
+        z0 = ca.vertcat(x0, c0, u_trim, 0, 0, 0, d_init(P), m_init.call([])[0])
+        return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
+
+    @functools.cached_property
+    def step(self) -> ca.Function:
+        """``cl_<scheme>(z, w_ext, P) -> (z_next, log)``: one sample of the closed loop."""
+        L, Z = self.P, self.z
+        z, w_ext, P = ca.SX.sym("z", len(Z)), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(L))
+        x, c = Z.part(z, "x."), Z.part(z, "c.")
+        u_prev = Z.sub(z, ["loop.u_prev_theta", "loop.u_prev_psi"])
+        sat_prev = Z.sub(z, ["loop.sat_theta", "loop.sat_psi"])
+        k = Z.get(z, "loop.k")
+        ds, acc = Z.part(z, "d."), Z.part(z, "m.")
+        p = L.sub(P, [f"plant.{n}" for n in PARAM_NAMES])
+        dt = L.get(P, "sim.dt")
+        tau_meas = self.torque_measurement()(u_prev, P)
+        r = L.sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
+        c_next, u_cmd, w = self.controller(c, x, r, tau_meas, sat_prev, k, P)
+        u_max = L.sub(P, ["plant.u_p_max", "plant.u_y_max"])
+        u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
+        sat = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
+        _, dist, _, met = self._blocks
+        d, ds_next, s = dist(k, ds, w_ext, P)
+        x_next, xdot = rk4_with_rate()(x, u, d, p, dt)
+        alpha = xdot[2:4]
+        # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
+        finite = ca.sum1(ca.fabs(ca.vertcat(u_cmd, w))) < ca.inf
+        x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
+        y0 = L.sub(P, ["sim.theta0", "sim.psi0"])
+        acc_next, mlog = met(acc, k, x[:2], r, y0, u, ca.fabs(sat), alpha, x_check, P)
+        z_next = ca.vertcat(x_next, c_next, u, sat, k + 1, ds_next, acc_next)
+        K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
+        log = ca.vertcat(x, u, d, ca.mtimes(K, u), alpha, s, r, mlog, w)
+        return ca.Function("cl_" + _c_ident(self.scheme.name), [z, w_ext, P], [z_next, log],
+                           ["z", "w_ext", "P"], ["z_next", "log"])
+
+    @functools.cached_property
+    def step_without_log(self) -> ca.Function:
+        """``cl_step(z, w_ext, P) -> z_next``: :attr:`step` without its log, common
+        subexpressions of the composed graph eliminated once."""
+        z, w, P = ca.SX.sym("z", len(self.z)), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(self.P))
+        z_next = ca.cse(self.step(z, w, P)[0])
+        return ca.Function("cl_step", [z, w, P], [z_next], ["z", "w_ext", "P"], ["z_next"])
+
+    @functools.lru_cache(maxsize=None)
+    def _block(self, n, with_log):
+        f = self.step if with_log else self.step_without_log
+        return f.mapaccum(f"cl_block_{n}", n)
+
+    def run(self, P, W=None, log: bool = False):
+        """Run one parameter vector in the CasADi VM, in blocks of :data:`BLOCK` samples.
+
+        Returns the final loop state (layout :attr:`z`) and the log (signals x samples; empty
+        when ``log`` is False). ``W``: the user disturbance (2 x N), zeros if None.
+        """
+        P = np.asarray(P, dtype=float)
+        n = int(self.P.get(P, "sim.n_steps"))
+        zeros = np.zeros((2, BLOCK))
+        z = np.array(self.init(P)).ravel()
+        logs, done = [], 0
+        while done < n:
+            b = min(BLOCK, n - done)
+            w = zeros[:, :b] if W is None else W[:, done:done + b]
+            out = self._block(b, log)(z, w, P)
+            if log:
+                zs, lg = out
+                logs.append(np.array(lg))
+            else:
+                zs = out
+            z = np.array(zs)[:, -1]
+            done += b
+        return z, (np.hstack(logs) if log else np.empty((len(self.log_names), 0)))
+
+    def metrics_of(self, z, P) -> dict:
+        """The flat metrics record of a final loop state ``z`` for parameters ``P``."""
+        P = np.asarray(P, dtype=float)
+        g = lambda n: float(self.P.get(P, n))
+        return finalize(self.metrics, self.z.part(np.asarray(z), "m."),
+                        (g("sim.ref_pitch"), g("sim.ref_yaw")), (g("sim.theta0"), g("sim.psi0")),
+                        g("sim.dt"), int(g("sim.n_steps")), dict(zip(self.P.names, P.tolist())))
 
 
-@functools.lru_cache(maxsize=None)
-def _block_function(scheme, build_key, n, with_log):
-    step = closed_loop_step(scheme, build_key) if with_log else _nolog(scheme, build_key)
-    return step.mapaccum(f"cl_block_{n}", n)
-
-
-def simulate(controller: str, config: Config | None = None, disturbance=None,
-             log: bool = True) -> Trajectory:
-    """Simulate one closed-loop run of ``controller`` (a :data:`~twinrotor.params.CONTROLLERS` name).
-
-    ``disturbance``: for ``config.disturbance.kind == "array"``, the user's signal, shape (N,)
-    (both axes) or (N, 2), N = duration / dt samples; it is scaled by the injection gains.
-    ``log=False`` keeps only the metrics (no signals).
-    """
+# ------------------------------------------------------------------------------------------------
+def closed_loop(scheme, config: Config | None = None) -> ClosedLoop:
+    """The :class:`ClosedLoop` of ``scheme`` (a name, a ``.py`` file or a Scheme) for the build
+    options of ``config`` (default: the defaults); cached."""
+    scheme = resolve_scheme(scheme)
     config = config or Config()
-    if controller not in CONTROLLERS:
-        raise TwinrotorInputError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}")
-    if controller == "st-pid-afc":
-        for key in ST_POSITIVE:
-            group, name = key.split(".")
-            if not getattr(getattr(config, group), name) > 0:
-                raise TwinrotorInputError(f"{key} must be positive for st-pid-afc "
-                                          "(Ki = Kp^2 / (rho Kd), eq. 27)")
+    return _loop(scheme, scheme.build_options(config), generation())
+
+
+@functools.lru_cache(maxsize=64)
+def _loop(scheme, build, gen):
+    return ClosedLoop(scheme, build)
+
+
+def simulate(controller, config=None, disturbance=None, log: bool = True) -> SimulationResult:
+    """Simulate one closed-loop run.
+
+    Parameters
+    ----------
+    controller : str or Scheme
+        A registered scheme's name (:data:`twinrotor.components.SCHEMES`), a Python file
+        defining ``SCHEME``, or a Scheme.
+    config : Config or mapping, optional
+        The configuration, or a mapping of overrides of the defaults
+        (``{"disturbance.kind": "sine"}``).
+    disturbance : array_like, optional
+        For ``disturbance.kind == "array"``: the user's signal, shape (N,) (both axes) or (N, 2),
+        N = duration / dt samples; it is scaled by the injection gains.
+    log : bool
+        Keep the signals (False: only the metrics).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    scheme = resolve_scheme(controller)
+    config = _as_config(config)
+    config.validate()
+    scheme.validate(config)
+    loop = closed_loop(scheme, config)
     n = config.n_steps
-    if log and n * (len(LOG_NAMES) + 1) * 8 > _MAX_LOG_BYTES:
+    if log and n * (len(loop.log_names) + 1) * 8 > _MAX_LOG_BYTES:
         raise TwinrotorInputError(
-            f"{n} samples with every signal logged need {n * (len(LOG_NAMES) + 1) * 8 / 1e9:.1f} GB; "
+            f"{n} samples with every signal logged need {n * (len(loop.log_names) + 1) * 8 / 1e9:.1f} GB; "
             f"at most {_MAX_LOG_BYTES / 1e9:.0f} GB: shorten sim.duration, or run without a log "
             "(metrics only: simulate without --plot/--out, or a sweep)")
     W = _external(config, disturbance, n)
-    P = config.vector()
-    z, sig = run_vector(controller, P, config.build_key(), W, log)
-    metrics = metrics_of_state(z, P)
-    t = np.arange(n) * config.sim.dt
-    return Trajectory(controller, config, t if log else t[:0], sig, LOG_NAMES, metrics)
+    P = loop.vector(config)
+    z, sig = loop.run(P, W, log)
+    metrics = loop.metrics_of(z, P)
+    t = np.arange(n) * config.value("sim.dt")
+    return SimulationResult(scheme.name, config, t if log else t[:0], sig,
+                            loop.log_names if log else (), loop.log_units, metrics,
+                            internal_names=loop.internal_names if log else ())
 
 
-def run_vector(controller: str, P: np.ndarray, build_key: tuple, W: np.ndarray | None = None,
-               log: bool = False):
-    """Run the loop for one parameter vector P in the CasADi VM, in blocks of :data:`BLOCK`.
-
-    Returns the final loop state z (:data:`Z_LAYOUT`) and the log (signals x samples; empty
-    when ``log`` is False). ``W``: the user disturbance (2 x N), zeros if None.
-    """
-    n = int(P[LAYOUT.index("sim.n_steps")])
-    zeros = np.zeros((2, BLOCK))
-    z = np.array(closed_loop_init()(P)).ravel()
-    logs = []
-    done = 0
-    while done < n:
-        b = min(BLOCK, n - done)
-        w = zeros[:, :b] if W is None else W[:, done:done + b]
-        out = _block_function(controller, build_key, b, log)(z, w, P)
-        if log:
-            zs, lg = out
-            logs.append(np.array(lg))
-        else:
-            zs = out
-        z = np.array(zs)[:, -1]
-        done += b
-    return z, (np.hstack(logs) if log else np.empty((len(LOG_NAMES), 0)))
-
-
-def step_without_log(scheme: str, build_key: tuple = (41, "paper", 41)) -> ca.Function:
-    """``cl_step(z, w_ext, P) -> z_next``: :func:`closed_loop_step` without its log output."""
-    return _nolog(scheme, build_key)
-
-
-@functools.lru_cache(maxsize=None)
-def _nolog(scheme, build_key):
-    step = closed_loop_step(scheme, build_key)
-    z, w, P = ca.SX.sym("z", NZ), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(LAYOUT))
-    z_next = ca.cse(step(z, w, P)[0])  # common subexpressions of the composed graph, once
-    return ca.Function("cl_step", [z, w, P], [z_next], ["z", "w_ext", "P"], ["z_next"])
-
-
-def metrics_of_state(z, P) -> dict:
-    """The metrics (:func:`twinrotor.metrics.finalize`) of a final loop state z for parameters P.
-
-    Per-axis metrics are None when the run diverged.
-    """
-    P = np.asarray(P, dtype=float)
-    g = lambda n: float(P[LAYOUT.index(n)])
-    m = finalize(np.asarray(z)[ACC_SLICE], (g("sim.ref_pitch"), g("sim.ref_yaw")),
-                 (g("sim.theta0"), g("sim.psi0")), g("sim.dt"), int(g("sim.n_steps")))
-    if m["diverged"]:
-        m["pitch"] = m["yaw"] = None
-    return m
+def _as_config(config) -> Config:
+    if config is None:
+        return Config()
+    if isinstance(config, Config):
+        return config
+    if isinstance(config, Mapping):
+        return Config().with_overrides(config)
+    raise TwinrotorInputError(f"config must be a Config or a mapping of overrides, got {type(config).__name__}")
 
 
 def _external(config, disturbance, n):
-    if config.disturbance.kind != "array":
+    if config.value("disturbance.kind") != "array":
         if disturbance is not None:
             raise TwinrotorInputError("a disturbance array was given but disturbance.kind is "
-                                      f"{config.disturbance.kind!r}; set disturbance.kind=array")
+                                      f"{config.value('disturbance.kind')!r}; set disturbance.kind=array")
         return None
     if disturbance is None:
         raise TwinrotorInputError("disturbance.kind=array needs a disturbance array")
-    a = np.asarray(disturbance, dtype=float)
+    a = np.asarray(disturbance)
+    if not np.issubdtype(a.dtype, np.number) or np.iscomplexobj(a):
+        raise TwinrotorInputError(f"disturbance array has dtype {a.dtype}: expected real numbers")
+    a = a.astype(float)
     if a.ndim == 1:
         a = np.vstack([a, a])
     elif a.ndim == 2 and a.shape[1] == 2:
@@ -288,4 +449,15 @@ def _external(config, disturbance, n):
                                   f"duration / dt = {n}")
     if not np.all(np.isfinite(a)):
         raise TwinrotorInputError("disturbance array contains non-finite values")
-    return a
+    return np.ascontiguousarray(a)
+
+
+def _c_ident(name: str) -> str:
+    out = "".join(ch if ch.isalnum() else "_" for ch in name)
+    return out if out and not out[0].isdigit() else "s_" + out
+
+
+def scheme_names() -> tuple:
+    """The registered schemes' names."""
+    return SCHEMES.names()
+

@@ -1,148 +1,404 @@
 """Step-response and effort metrics, accumulated online inside the closed loop.
 
-The metrics are computed while the loop runs (one accumulator per axis in the loop state), so a
-sweep never keeps trajectories. :func:`metric_step` is that accumulator; :func:`finalize` turns
-its final value into numbers. Definitions, for a step of the reference from y0 to r at t = 0,
-step size S = r - y0 and error e = r - y:
+Each :class:`Metric` carries accumulators in the loop state (per axis for per-axis metrics), so a
+sweep never keeps trajectories: :meth:`Metric.update` is its step, :meth:`Metric.finalize` turns
+the final accumulators into numbers. A run's metrics are one flat record whose keys are those of
+the sweep columns: ``pitch_settling_time``, ``yaw_overshoot``, ..., ``diverged``,
+``t_diverged`` (units :func:`metric_units`; SI, angles in radians). Definitions, for a step of the
+reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
 
-- **settling time** (s): the first sample time after which |e| stays within ``settle_band`` |S|
-  (2 % by default) to the end; ``settled`` is False if the last sample is outside the band;
-- **overshoot** (%): 100 max(0, max_t sign(S) (y - y0) - |S|) / |S|;
-- **peak time** (s): the first time of that maximum;
+- **settling time** (s): the first sample time after which |e| stays within ``sim.settle_band``
+  |S| (2 % by default) to the end; ``settled`` is False if the last sample is outside the band;
+- **overshoot** (%): 100 max(0, max_t sign(S) (y - y0) - |S|) / |S|; **peak time** (s): the first
+  time of that maximum;
 - **steady-state error** (rad): |e| at the final sample, or its mean over the final
-  ``sse_window`` seconds;
+  ``sim.sse_window`` seconds;
 - **body jerk** (eq. 12): jerk_k = (alpha_k - alpha_{k-1}) / dt with alpha_k the angular
   acceleration of the plant at sample k (the model's right-hand side with the voltages and
   disturbance held over the sample), i.e. the rate of change of the sum of torques divided by
   the inertia; ``jerk_rms`` (rad/s^3) is its root mean square (eq. 29) over samples 1..N-1;
 - **IAE, ISE, ITAE**: sums of |e| dt, e^2 dt, t |e| dt (rad s, rad^2 s, rad s^2);
-- **control energy** (V^2 s): sum of u^2 dt; **saturation fraction**: share of samples where
-  the command exceeded the voltage limit.
+- **control energy** (V^2 s): sum of u^2 dt; **saturation fraction**: share of samples where the
+  command exceeded the voltage limit.
 
-A run diverges when a state becomes non-finite or exceeds 1e6 in magnitude; ``t_diverged`` is the
-time at which that was first seen (negative if never).
+A run diverges when a state becomes non-finite or exceeds 1e6 in magnitude (or a command is
+non-finite); ``t_diverged`` is the time at which that was first seen (NaN if never), and the
+per-axis metrics of a diverged run are NaN (``settled`` False).
+
+A new metric is a subclass of :class:`Metric` registered with
+:func:`twinrotor.components.register`; it appears in every run's record and every sweep's columns.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["ACC_FIELDS", "NACC", "metric_step", "metric_init", "finalize", "step_response_metrics",
-           "METRIC_UNITS"]
+from twinrotor.components import METRICS, Component, Output, Signal, State, register
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.layout import AXIS_SUFFIXES, Layout
 
-#: Accumulator fields per axis, in order.
-ACC_FIELDS = ("t_out", "peak", "t_peak", "iae", "ise", "itae", "jerk_ss", "energy", "sat_n",
-              "sse_sum", "sse_n")
-NA = len(ACC_FIELDS)
-#: Size of the whole accumulator: two axes plus the divergence time.
-NACC = 2 * NA + 1
+__all__ = ["Metric", "MetricSignals", "RunInfo", "METRICS", "AXES", "metric_columns",
+           "metric_units", "metric_state_names", "metric_log_names", "metric_function",
+           "finalize", "by_axis", "step_response_metrics"]
 
-#: Units of the reported metrics (in the API; reports may show degrees).
-METRIC_UNITS = {
-    "settling_time": "s", "overshoot": "%", "peak_time": "s", "steady_state_error": "rad",
-    "jerk_rms": "rad/s^3", "iae": "rad s", "ise": "rad^2 s", "itae": "rad s^2",
-    "control_energy": "V^2 s", "saturation_fraction": "-",
-}
+#: Axis labels of per-axis metric keys.
+AXES = ("pitch", "yaw")
 
 
-@functools.lru_cache(maxsize=None)
-def metric_init() -> ca.Function:
-    """``metric_init() -> acc0``: the empty accumulator."""
-    acc = []
-    for _ in range(2):
-        acc += [-1.0, -ca.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-    acc.append(-1.0)
-    return ca.Function("metric_init", [], [ca.vertcat(*acc)], [], ["acc0"])
+class MetricSignals:
+    """What a metric reads at sample k (symbolic); per axis for per-axis metrics.
 
-
-@functools.lru_cache(maxsize=None)
-def metric_step() -> ca.Function:
-    """``metric_step(acc, k, y, r, y0, u, sat, jerk, x_next, q) -> acc_next``.
-
-    k: sample index; y, r, y0: angles, references and initial angles (rad); u: applied voltages
-    (V); sat: 1 where the command saturated; jerk: body jerk at this sample (rad/s^3, ignored at
-    k = 0); x_next: the plant state after the step (divergence check); q = [dt, duration,
-    settle_band, sse_window].
+    Attributes
+    ----------
+    k, t, dt : SX
+    y, r, y0, e, S : SX
+        Angle, reference, initial angle, error r - y and step r - y0 of the axis (rad).
+    u : SX
+        Voltage applied to the plant (V).
+    sat : SX
+        1 where the command exceeded the voltage limit, else 0.
+    alpha : SX
+        Angular acceleration of the axis at the start of the sample (rad/s^2).
+    x_next : SX (4)
+        The plant state after the sample (NaN where a command was non-finite).
     """
-    acc = ca.SX.sym("acc", NACC)
-    k = ca.SX.sym("k")
-    y, r, y0, u, sat, jerk = (ca.SX.sym(n, 2) for n in ("y", "r", "y0", "u", "sat", "jerk"))
-    x_next = ca.SX.sym("x_next", 4)
-    q = ca.SX.sym("q", 4)
-    dt, T, band, win = q[0], q[1], q[2], q[3]
-    t = k * dt
+
+    def __init__(self, metric, **kw):
+        self._metric = metric
+        self._P, self._L = kw.pop("P"), kw.pop("layout")
+        self.__dict__.update(kw)
+        self.logs = {}
+
+    def param(self, key):
+        """The parameter ``key`` (SX)."""
+        if key not in self._L:
+            raise TwinrotorInputError(f"metric {self._metric!r} reads {key!r}, which is not a parameter")
+        return self._L.get(self._P, key)
+
+    def log(self, name, value):
+        """Log a per-sample value (declared in ``logs``)."""
+        self.logs[name] = value
+
+
+class RunInfo:
+    """What :meth:`Metric.finalize` knows of the run: ``dt``, ``n_steps``, the absolute step
+    ``S`` of the axis (rad) and ``p(key)`` (numeric parameters)."""
+
+    def __init__(self, dt, n_steps, S, values):
+        self.dt, self.n_steps, self.S = dt, n_steps, S
+        self._values = values
+
+    def p(self, key):
+        return self._values[key]
+
+
+class Metric(Component):
+    """A metric (see the module docstring).
+
+    Set ``name``, ``outputs`` (:class:`~twinrotor.components.Output`), ``state`` (accumulators,
+    per axis when ``per_axis``), optionally ``logs`` (:class:`~twinrotor.components.Signal`,
+    per-sample values to log, per axis); write :meth:`update` and :meth:`finalize`.
+    """
+
+    kind = "metric"
+    per_axis = True
+    outputs: tuple = ()
+    logs: tuple = ()
+
+    def update(self, acc: dict, s: MetricSignals) -> dict:
+        """The next accumulators ``{state name: SX}`` from ``acc`` and the sample's signals."""
+        raise NotImplementedError
+
+    def finalize(self, acc: dict, run: RunInfo) -> dict:
+        """``{output name: value}`` from the final accumulators (floats)."""
+        raise NotImplementedError
+
+
+class Settling(Metric):
+    name = "settling"
+    description = "settling time into the band sim.settle_band of the step"
+    outputs = (Output("settling_time", "s", "time after which |e| stays within the band"),
+               Output("settled", "-", "inside the band at the end of the run", boolean=True))
+    state = (State("t_out", "s", "last time outside the band", init=-1.0),)
+
+    def update(self, a, s):
+        band = s.param("sim.settle_band")
+        return {"t_out": ca.if_else(ca.fabs(s.e) > band * ca.fabs(s.S), s.t, a["t_out"])}
+
+    def finalize(self, a, run):
+        t_end = (run.n_steps - 1) * run.dt
+        return {"settling_time": float(a["t_out"] + run.dt) if a["t_out"] >= 0 else 0.0,
+                "settled": bool(a["t_out"] < t_end - 0.5 * run.dt)}
+
+
+class Peak(Metric):
+    name = "peak"
+    description = "overshoot and peak time of the step"
+    outputs = (Output("overshoot", "%", "largest excursion beyond the step, percent of the step"),
+               Output("peak_time", "s", "first time of the largest excursion"))
+    state = (State("peak", "rad", "largest progress sign(S) (y - y0)", init=-math.inf),
+             State("t_peak", "s", "its time"))
+
+    def update(self, a, s):
+        prog = ca.sign(s.S) * (s.y - s.y0)
+        better = prog > a["peak"]
+        return {"peak": ca.if_else(better, prog, a["peak"]), "t_peak": ca.if_else(better, s.t, a["t_peak"])}
+
+    def finalize(self, a, run):
+        return {"overshoot": float(max(0.0, (a["peak"] - run.S) / run.S * 100.0)),
+                "peak_time": float(a["t_peak"])}
+
+
+class SteadyStateError(Metric):
+    name = "steady_state_error"
+    description = "|e| at the end of the run (or its mean over sim.sse_window)"
+    outputs = (Output("steady_state_error", "rad", "|e| at the final sample, or its mean over "
+                      "the final sim.sse_window seconds"),)
+    state = (State("sse_sum", "rad", "sum of |e| in the final window"),
+             State("sse_n", "-", "samples in the final window"))
+
+    def update(self, a, s):
+        T, win = s.param("sim.duration"), s.param("sim.sse_window")
+        last = s.t >= T - ca.fmax(win, s.dt) - 0.5 * s.dt
+        return {"sse_sum": a["sse_sum"] + ca.if_else(last, ca.fabs(s.e), 0),
+                "sse_n": a["sse_n"] + ca.if_else(last, 1, 0)}
+
+    def finalize(self, a, run):
+        return {"steady_state_error": float(a["sse_sum"] / a["sse_n"]) if a["sse_n"] > 0 else math.nan}
+
+
+class Jerk(Metric):
+    name = "jerk"
+    description = "RMS body jerk (eqs 12, 29)"
+    outputs = (Output("jerk_rms", "rad/s^3", "RMS of the per-sample jerk (eq. 29)"),)
+    state = (State("jerk_ss", "rad^2/s^6", "sum of squared jerk"),
+             State("alpha_prev", "rad/s^2", "acceleration of the previous sample"))
+    logs = (Signal("jerk", "rad/s^3", "body jerk (eq. 12)"),)
+
+    def update(self, a, s):
+        # eq. (12): rate of change of the acceleration; undefined at the first sample, logged as 0
+        jerk = ca.if_else(s.k > 0.5, (s.alpha - a["alpha_prev"]) / s.dt, 0)
+        s.log("jerk", jerk)
+        return {"jerk_ss": a["jerk_ss"] + ca.if_else(s.k > 0.5, jerk * jerk, 0),
+                "alpha_prev": s.alpha}
+
+    def finalize(self, a, run):
+        return {"jerk_rms": float(math.sqrt(a["jerk_ss"] / max(run.n_steps - 1, 1)))}
+
+
+class ErrorIntegrals(Metric):
+    name = "error_integrals"
+    description = "IAE, ISE, ITAE"
+    outputs = (Output("iae", "rad s", "sum of |e| dt"), Output("ise", "rad^2 s", "sum of e^2 dt"),
+               Output("itae", "rad s^2", "sum of t |e| dt"))
+    state = (State("iae", "rad s", "IAE so far"), State("ise", "rad^2 s", "ISE so far"),
+             State("itae", "rad s^2", "ITAE so far"))
+
+    def update(self, a, s):
+        ae = ca.fabs(s.e)
+        return {"iae": a["iae"] + ae * s.dt, "ise": a["ise"] + s.e * s.e * s.dt,
+                "itae": a["itae"] + s.t * ae * s.dt}
+
+    def finalize(self, a, run):
+        return {k: float(a[k]) for k in ("iae", "ise", "itae")}
+
+
+class ControlEnergy(Metric):
+    name = "control_energy"
+    description = "sum of u^2 dt"
+    outputs = (Output("control_energy", "V^2 s", "sum of u^2 dt"),)
+    state = (State("energy", "V^2 s", "energy so far"),)
+
+    def update(self, a, s):
+        return {"energy": a["energy"] + s.u * s.u * s.dt}
+
+    def finalize(self, a, run):
+        return {"control_energy": float(a["energy"])}
+
+
+class SaturationFraction(Metric):
+    name = "saturation_fraction"
+    description = "share of samples with a saturated command"
+    outputs = (Output("saturation_fraction", "-", "share of samples where the command exceeded "
+                      "the voltage limit"),)
+    state = (State("sat_n", "-", "saturated samples so far"),)
+
+    def update(self, a, s):
+        return {"sat_n": a["sat_n"] + s.sat}
+
+    def finalize(self, a, run):
+        return {"saturation_fraction": float(a["sat_n"] / run.n_steps)}
+
+
+class Divergence(Metric):
+    name = "divergence"
+    description = "whether and when the run diverged"
+    per_axis = False
+    outputs = (Output("diverged", "-", "a state became non-finite or exceeded 1e6", boolean=True),
+               Output("t_diverged", "s", "when it was first seen (NaN if never)"))
+    state = (State("t_div", "s", "time of divergence, -1 if none", init=-1.0),)
+
+    def update(self, a, s):
+        bad = ca.logic_not(ca.mmax(ca.fabs(s.x_next)) < 1e6)
+        return {"t_div": ca.if_else(ca.logic_and(bad, a["t_div"] < 0), s.t + s.dt, a["t_div"])}
+
+    def finalize(self, a, run):
+        t = a["t_div"]
+        return {"diverged": bool(t >= 0), "t_diverged": float(t) if t >= 0 else math.nan}
+
+
+for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ControlEnergy(),
+           SaturationFraction(), Divergence()):
+    register(_m)
+
+
+# ------------------------------------------------------------------------------------------------
+def metric_columns(metrics=None) -> tuple[str, ...]:
+    """The keys of a run's metrics record (sweep columns), in order: per-axis first, then global."""
+    metrics = tuple(METRICS) if metrics is None else metrics
+    cols = [f"{ax}_{o.name}" for ax in AXES for m in metrics if m.per_axis for o in m.outputs]
+    cols += [o.name for m in metrics if not m.per_axis for o in m.outputs]
+    return tuple(cols)
+
+
+def metric_units(metrics=None) -> dict:
+    """``{output name: unit}`` of every metric output (the same for both axes)."""
+    metrics = tuple(METRICS) if metrics is None else metrics
+    return {o.name: o.unit for m in metrics for o in m.outputs}
+
+
+def column_units(metrics=None) -> dict:
+    """``{column: unit}`` for :func:`metric_columns`."""
+    units = metric_units(metrics)
+    return {c: units[c.split("_", 1)[1] if c.split("_", 1)[0] in AXES else c]
+            for c in metric_columns(metrics)}
+
+
+def metric_state_names(metrics) -> tuple[str, ...]:
+    """Accumulator names of ``metrics`` (``name.state_theta``, ..., ``name.state``)."""
     out = []
-    last = t >= T - ca.fmax(win, dt) - 0.5 * dt
-    for i in range(2):
-        a = acc[NA * i:NA * (i + 1)]
-        S = r[i] - y0[i]
-        e = r[i] - y[i]
-        ae = ca.fabs(e)
-        prog = ca.sign(S) * (y[i] - y0[i])
-        better = prog > a[1]
-        out += [
-            ca.if_else(ae > band * ca.fabs(S), t, a[0]),
-            ca.if_else(better, prog, a[1]),
-            ca.if_else(better, t, a[2]),
-            a[3] + ae * dt,
-            a[4] + e * e * dt,
-            a[5] + t * ae * dt,
-            a[6] + ca.if_else(k > 0.5, jerk[i] * jerk[i], 0),
-            a[7] + u[i] * u[i] * dt,
-            a[8] + sat[i],
-            a[9] + ca.if_else(last, ae, 0),
-            a[10] + ca.if_else(last, 1, 0),
-        ]
-    bad = ca.logic_not(ca.mmax(ca.fabs(x_next)) < 1e6)
-    out.append(ca.if_else(ca.logic_and(bad, acc[-1] < 0), t + dt, acc[-1]))
-    return ca.Function("metric_step", [acc, k, y, r, y0, u, sat, jerk, x_next, q],
-                       [ca.vertcat(*out)],
-                       ["acc", "k", "y", "r", "y0", "u", "sat", "jerk", "x_next", "q"],
-                       ["acc_next"])
+    for m in metrics:
+        for s in m.state:
+            if m.per_axis:
+                out += [f"{m.name}.{s.name}{sfx}" for sfx in AXIS_SUFFIXES]
+            else:
+                out.append(f"{m.name}.{s.name}")
+    return tuple(out)
 
 
-def finalize(acc, ref, y0, dt: float, n_steps: int) -> dict:
-    """Metrics from a final accumulator: ``{"pitch": {...}, "yaw": {...}, "diverged": ..., "t_diverged": ...}``.
+def metric_log_names(metrics) -> tuple[tuple[str, str], ...]:
+    """``(name, unit)`` of the per-sample values that ``metrics`` log (``jerk_theta``, ...)."""
+    return tuple((sig.name + sfx, sig.unit) for m in metrics if m.per_axis for sig in m.logs
+                 for sfx in AXIS_SUFFIXES)
 
-    ``ref``, ``y0``: references and initial angles (rad). Angles in radians, see
-    :data:`METRIC_UNITS`.
+
+def metric_function(metrics, P_layout: Layout) -> tuple[ca.Function, ca.Function]:
+    """``(acc_init() -> acc0, met(acc, k, y, r, y0, u, sat, alpha, x_next, P) -> (acc_next, logs))``.
+
+    ``acc`` laid out as :func:`metric_state_names`; ``y, r, y0, u, sat, alpha`` per axis (2);
+    ``logs`` as :func:`metric_log_names`.
     """
-    acc = np.asarray(acc, dtype=float).ravel()
-    t_div = float(acc[-1])
-    res = {"diverged": bool(t_div >= 0) or not np.all(np.isfinite(acc[:-1])),
-           "t_diverged": t_div if t_div >= 0 else None}
-    for i, axis in enumerate(("pitch", "yaw")):
-        a = dict(zip(ACC_FIELDS, acc[NA * i:NA * (i + 1)]))
+    names = metric_state_names(metrics)
+    L = Layout(names)
+    acc = ca.SX.sym("acc", len(names))
+    k = ca.SX.sym("k")
+    y, r, y0, u, sat, alpha = (ca.SX.sym(n, 2) for n in ("y", "r", "y0", "u", "sat", "alpha"))
+    x_next = ca.SX.sym("x_next", 4)
+    P = ca.SX.sym("P", len(P_layout))
+    dt = P_layout.get(P, "sim.dt")
+    t = k * dt
+    nxt, logs = {}, {}
+    for m in metrics:
+        if m.per_axis:
+            for i, sfx in enumerate(AXIS_SUFFIXES):
+                a = {s.name: L.get(acc, f"{m.name}.{s.name}{sfx}") for s in m.state}
+                s = MetricSignals(m.name, P=P, layout=P_layout, k=k, t=t, dt=dt, y=y[i], r=r[i],
+                                  y0=y0[i], e=r[i] - y[i], S=r[i] - y0[i], u=u[i], sat=sat[i],
+                                  alpha=alpha[i], x_next=x_next)
+                out = m.update(a, s)
+                for st in m.state:
+                    nxt[f"{m.name}.{st.name}{sfx}"] = out[st.name]
+                for sig in m.logs:
+                    logs[sig.name + sfx] = s.logs[sig.name]
+        else:
+            a = {s.name: L.get(acc, f"{m.name}.{s.name}") for s in m.state}
+            s = MetricSignals(m.name, P=P, layout=P_layout, k=k, t=t, dt=dt, x_next=x_next)
+            out = m.update(a, s)
+            for st in m.state:
+                nxt[f"{m.name}.{st.name}"] = out[st.name]
+    init = []
+    for m in metrics:
+        init += [s.init for s in m.state for _ in (AXIS_SUFFIXES if m.per_axis else ("",))]
+    log_names = [n for n, _ in metric_log_names(metrics)]
+    f_init = ca.Function("acc_init", [], [ca.DM(init)], [], ["acc0"])
+    f = ca.Function("metrics", [acc, k, y, r, y0, u, sat, alpha, x_next, P],
+                    [ca.vertcat(*[nxt[n] for n in names]), ca.vertcat(*[logs[n] for n in log_names])],
+                    ["acc", "k", "y", "r", "y0", "u", "sat", "alpha", "x_next", "P"],
+                    ["acc_next", "logs"])
+    return f_init, f
+
+
+def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dict:
+    """The flat metrics record of a final accumulator vector (module docstring).
+
+    ``ref``, ``y0``: references and initial angles (rad); ``values``: parameter values by key
+    (for metrics whose finalisation reads parameters).
+    """
+    names = metric_state_names(metrics)
+    a = dict(zip(names, np.asarray(acc, dtype=float).ravel().tolist()))
+    values = values or {}
+    out = {}
+    glob = {}
+    for m in metrics:
+        if not m.per_axis:
+            glob.update(m.finalize({s.name: a[f"{m.name}.{s.name}"] for s in m.state},
+                                   RunInfo(dt, n_steps, None, values)))
+    finite = all(math.isfinite(v) or v == -math.inf for v in a.values())
+    diverged = bool(glob.get("diverged", False)) or not finite
+    if "diverged" in glob:
+        glob["diverged"] = diverged
+    for i, (ax, sfx) in enumerate(zip(AXES, AXIS_SUFFIXES)):
         S = abs(ref[i] - y0[i])
-        t_end = (n_steps - 1) * dt
-        settled = a["t_out"] < t_end - 0.5 * dt
-        res[axis] = {
-            "settling_time": float(a["t_out"] + dt) if a["t_out"] >= 0 else 0.0,
-            "settled": bool(settled),
-            "overshoot": float(max(0.0, (a["peak"] - S) / S * 100.0)),
-            "peak_time": float(a["t_peak"]),
-            "steady_state_error": float(a["sse_sum"] / a["sse_n"]) if a["sse_n"] > 0 else math.nan,
-            "jerk_rms": float(math.sqrt(a["jerk_ss"] / max(n_steps - 1, 1))),
-            "iae": float(a["iae"]),
-            "ise": float(a["ise"]),
-            "itae": float(a["itae"]),
-            "control_energy": float(a["energy"]),
-            "saturation_fraction": float(a["sat_n"] / n_steps),
-        }
-    return res
+        for m in metrics:
+            if not m.per_axis:
+                continue
+            if diverged:
+                res = {o.name: (False if o.boolean else math.nan) for o in m.outputs}
+            else:
+                res = m.finalize({s.name: a[f"{m.name}.{s.name}{sfx}"] for s in m.state},
+                                 RunInfo(dt, n_steps, S, values))
+            for o in m.outputs:
+                out[f"{ax}_{o.name}"] = res[o.name]
+    out.update(glob)
+    return out
+
+
+def by_axis(record: dict) -> dict:
+    """``{"pitch": {metric: value}, "yaw": {...}, **global}`` from a flat record."""
+    out = {ax: {} for ax in AXES}
+    for k, v in record.items():
+        head, _, rest = k.partition("_")
+        if head in AXES:
+            out[head][rest] = v
+        else:
+            out[k] = v
+    return out
+
+
+_STEP_LAYOUT = Layout(["sim.dt", "sim.duration", "sim.settle_band", "sim.sse_window"])
 
 
 def step_response_metrics(t, y, r, y0=(0.0, 0.0), settle_band: float = 0.02,
                           sse_window: float = 0.0) -> dict:
-    """The same metrics for sampled step responses given as arrays (e.g. of a linear model).
+    """The step metrics of sampled responses given as arrays (e.g. of a linear model).
 
     ``t`` (N,) uniformly spaced from 0 (s); ``y`` (2, N) pitch and yaw (rad); ``r``, ``y0``
-    references and initial angles (rad). Runs :func:`metric_step` over the samples; the effort
-    metrics (jerk, energy, saturation) are zero here since only the angles are given.
+    references and initial angles (rad). Runs the registered per-axis step metrics
+    (settling, peak, steady-state error, error integrals) over the samples; returns the flat
+    record of those (``pitch_settling_time``, ...).
     """
     t = np.asarray(t, dtype=float)
     y = np.atleast_2d(np.asarray(y, dtype=float))
@@ -150,10 +406,11 @@ def step_response_metrics(t, y, r, y0=(0.0, 0.0), settle_band: float = 0.02,
         raise ValueError(f"y must have shape (2, {t.size}), got {y.shape}")
     dt = float(t[1] - t[0])
     n = t.size
-    F = metric_step().mapaccum(n)
+    ms = tuple(METRICS[nm] for nm in ("settling", "peak", "steady_state_error", "error_integrals"))
+    f_init, f = metric_function(ms, _STEP_LAYOUT)
+    F = f.mapaccum(n)
     zeros = np.zeros((2, n))
-    x_next = np.zeros((4, n))
-    q = [dt, n * dt, settle_band, sse_window]
-    acc = np.array(F(metric_init().call([])[0], np.arange(n), y, np.asarray(r, float),
-                     np.asarray(y0, float), zeros, zeros, zeros, x_next, q))[:, -1]
-    return finalize(acc, r, y0, dt, n)
+    P = [dt, n * dt, settle_band, sse_window]
+    acc = np.array(F(f_init()["acc0"], np.arange(n), y, np.asarray(r, float), np.asarray(y0, float),
+                     zeros, zeros, zeros, np.zeros((4, n)), P)[0])[:, -1]
+    return finalize(ms, acc, r, y0, dt, n)

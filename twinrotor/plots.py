@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_responses", "plot_signals", "plot_jerk"]
+__all__ = ["plot_responses", "plot_signals", "plot_jerk", "plot_run"]
 
 _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
 
@@ -34,6 +34,52 @@ def plot_responses(trajectories, path, title=None):
     axes[-1].set_xlabel("Time (s)")
     if title:
         fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_run(result, path=None, title=None):
+    """One run as an engineer reads it: angles against the references (deg), the voltages with
+    their limits (V), the disturbance torques (N m) and, for AFC schemes, the estimated
+    disturbance and inertia. Saved as PNG when ``path`` is given (returns the path), else the
+    figure is returned."""
+    names = set(result.names)
+    afc = {"dest_theta", "IN_theta"} <= names
+    n = 4 if afc else 3
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.3 * n + 0.8), sharex=True, squeeze=False)
+    t = result.t
+    plant = result.config.true_plant()
+    for j, (sig, label, ref) in enumerate(_AXES):
+        ax = axes[0, j]
+        ax.plot(t, np.degrees(result[ref]), "k--", lw=1, label="reference")
+        ax.plot(t, np.degrees(result[sig]), lw=1.2, label=result.controller.upper())
+        ax.set_ylabel(f"{label} angle (deg)")
+        ax.legend(fontsize=8, loc="lower right")
+        u = result["u_theta" if j == 0 else "u_psi"]
+        lim = plant.u_p_max if j == 0 else plant.u_y_max
+        ax = axes[1, j]
+        ax.plot(t, u, lw=0.9, color="C1")
+        for s in (-1, 1):
+            ax.axhline(s * lim, color="r", lw=0.8, ls=":")
+        ax.set_ylabel(f"u_{sig} (V); dotted: limits")
+        ax = axes[2, j]
+        ax.plot(t, result[f"d_{sig}"], lw=0.9, color="C2", label="true disturbance")
+        if afc:
+            ax.plot(t, result[f"dest_{sig}"], lw=0.7, color="C3", alpha=0.7, label="AFC estimate D'")
+            ax.legend(fontsize=8)
+        ax.set_ylabel(f"torque on {label.lower()} (N m)")
+        if afc:
+            ax = axes[3, j]
+            ax.plot(t, result[f"IN_{sig}"], lw=1.0, color="C4")
+            ax.set_ylabel(f"IN, {label.lower()} (kg m$^2$)")
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("Time (s)")
+    kind = result.config.value("disturbance.kind")
+    fig.suptitle(title or f"{result.controller.upper()}, disturbance: {kind}")
+    if path is None:
+        fig.tight_layout()
+        return fig
     return _save(fig, path)
 
 

@@ -30,8 +30,9 @@ from pathlib import Path
 import casadi as ca
 
 import twinrotor
+from twinrotor.cache import cache_dir
 
-__all__ = ["CFLAGS", "cache_dir", "compiler", "build_shared", "load_external", "NoCompilerWarning"]
+__all__ = ["CFLAGS", "compiler", "build_shared", "load_external", "NoCompilerWarning"]
 
 #: Pinned compiler flags (bit-for-bit agreement with the CasADi VM; see module docstring).
 CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-std=c99",
@@ -40,17 +41,6 @@ CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-st
 
 class NoCompilerWarning(UserWarning):
     """No C compiler was found: the CasADi virtual machine is used instead (slower, same results)."""
-
-
-def cache_dir() -> Path:
-    """The build cache directory (created if needed)."""
-    env = os.environ.get("TWINROTOR_CACHE")
-    if env:
-        root = Path(env)
-    else:
-        root = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "twinrotor"
-    root.mkdir(parents=True, exist_ok=True)
-    return root
 
 
 @functools.lru_cache(maxsize=None)

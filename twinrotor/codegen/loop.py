@@ -1,16 +1,16 @@
 """The whole closed loop as generated C, compiled, and run over many scenarios from Python.
 
-For one control scheme, CasADi generates C for ``cl_init(P) -> z0`` and
-``cl_step(z, w_ext, P) -> z_next`` (plant, controller with its fuzzy lookup tables, disturbance
-generator with its random number generator, metric accumulators: see
-:mod:`twinrotor.closed_loop`). A small C driver written here loops ``cl_step`` over the samples of
+For one closed loop (:class:`twinrotor.closed_loop.ClosedLoop`: a scheme and its build options),
+CasADi generates C for ``cl_init(P) -> z0`` and ``cl_step(z, w_ext, P) -> z_next`` (plant,
+controller with its fuzzy lookup tables, disturbance generator with its random number generator,
+metric accumulators). A small C driver written here loops ``cl_step`` over the samples of
 each scenario with the state in place, over a batch of scenarios split across POSIX threads, and
 returns only each scenario's final state (the metrics live in it), so nothing of a trajectory is
 copied out. The library is compiled with pinned flags and cached by content hash
 (:mod:`twinrotor.codegen.build`); Python calls the driver through ctypes, which releases the GIL.
 
 Without a C compiler :func:`compiled_loop` warns once and returns a runner that computes the
-same results in the CasADi virtual machine (:func:`twinrotor.closed_loop.run_vector`).
+same results in the CasADi virtual machine (:meth:`twinrotor.closed_loop.ClosedLoop.run`).
 """
 
 from __future__ import annotations
@@ -22,10 +22,9 @@ import threading
 
 import numpy as np
 
-from twinrotor.closed_loop import NZ, closed_loop_init, run_vector, step_without_log
+from twinrotor.closed_loop import ClosedLoop, _c_ident
 from twinrotor.codegen.build import build_shared
 from twinrotor.codegen.sources import generate_c
-from twinrotor.params import CONTROLLERS, LAYOUT
 
 __all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads"]
 
@@ -122,11 +121,11 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def loop_sources(scheme: str, build_key: tuple) -> dict[str, str]:
-    """``{filename: text}`` of the generated C, its header and the driver, for one scheme."""
-    files = generate_c([closed_loop_init(), step_without_log(scheme, build_key)], "twinrotor_loop")
-    files["tr_driver.c"] = _DRIVER.format(nz=NZ, np_=len(LAYOUT),
-                                          i_nsteps=LAYOUT.index("sim.n_steps"))
+def loop_sources(loop: ClosedLoop) -> dict[str, str]:
+    """``{filename: text}`` of the generated C, its header and the driver, for one closed loop."""
+    files = generate_c([loop.init, loop.step_without_log], "twinrotor_loop")
+    files["tr_driver.c"] = _DRIVER.format(nz=len(loop.z), np_=len(loop.P),
+                                          i_nsteps=loop.P.index("sim.n_steps"))
     return files
 
 
@@ -135,21 +134,21 @@ class CompiledLoop:
 
     backend = "c"
 
-    def __init__(self, scheme: str, build_key: tuple, lib_path):
-        self.scheme, self.build_key, self.path = scheme, build_key, lib_path
+    def __init__(self, loop: ClosedLoop, lib_path):
+        self.loop, self.path = loop, lib_path
         self._lib = ctypes.CDLL(str(lib_path))
         fn = self._lib.tr_run
         fn.restype = ctypes.c_int
         fn.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_int]
-        if self._lib.tr_nz() != NZ or self._lib.tr_np() != len(LAYOUT):
+        if self._lib.tr_nz() != len(loop.z) or self._lib.tr_np() != len(loop.P):
             raise RuntimeError(f"{lib_path} was built for another loop layout")
 
     def run(self, P: np.ndarray, n_threads: int | None = None) -> np.ndarray:
-        """Final loop states (n, NZ) for parameter rows P (n, len(LAYOUT)); all cores by default."""
+        """Final loop states (n, len(z)) for parameter rows P (n, len(P)); all cores by default."""
         P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64)
-        if P.shape[1] != len(LAYOUT):
-            raise ValueError(f"P must have {len(LAYOUT)} columns, got {P.shape[1]}")
-        Z = np.empty((P.shape[0], NZ))
+        if P.shape[1] != len(self.loop.P):
+            raise ValueError(f"P must have {len(self.loop.P)} columns, got {P.shape[1]}")
+        Z = np.empty((P.shape[0], len(self.loop.z)))
         if P.shape[0]:
             status = self._lib.tr_run(P.ctypes.data, P.shape[0], Z.ctypes.data,
                                       int(n_threads or default_threads()))
@@ -163,35 +162,38 @@ class VMLoop:
 
     backend = "vm"
 
-    def __init__(self, scheme: str, build_key: tuple):
-        self.scheme, self.build_key = scheme, build_key
+    def __init__(self, loop: ClosedLoop):
+        self.loop = loop
 
     def run(self, P: np.ndarray, n_threads: int | None = None) -> np.ndarray:
+        """Final loop states (n, len(z)) for parameter rows P."""
         P = np.atleast_2d(np.asarray(P, dtype=np.float64))
-        return np.array([run_vector(self.scheme, row, self.build_key)[0] for row in P]).reshape(-1, NZ)
+        return np.array([self.loop.run(row)[0] for row in P]).reshape(-1, len(self.loop.z))
 
 
 _lock = threading.Lock()
 
 
 @functools.lru_cache(maxsize=None)
-def _cached(scheme, build_key, backend):
+def _cached(loop, backend):
     if backend == "vm":
-        return VMLoop(scheme, build_key)
-    files = loop_sources(scheme, build_key)
+        return VMLoop(loop)
+    files = loop_sources(loop)
     main = files.pop("twinrotor_loop.c")
-    lib = build_shared(main, "twinrotor_loop_" + scheme.replace("-", "_"), extra_sources=files)
+    lib = build_shared(main, "twinrotor_loop_" + _c_ident(loop.scheme.name), extra_sources=files)
     if lib is None:
-        return VMLoop(scheme, build_key)
-    return CompiledLoop(scheme, build_key, lib)
+        return VMLoop(loop)
+    return CompiledLoop(loop, lib)
 
 
-def compiled_loop(scheme: str, build_key: tuple = (41, "paper", 41), backend: str = "c"):
-    """The runner of ``scheme``'s closed loop: compiled C (built or loaded from the cache), or
-    the CasADi VM for ``backend="vm"`` or when no C compiler exists (with a warning)."""
-    if scheme not in CONTROLLERS:
-        raise ValueError(f"unknown controller {scheme!r}; valid: {', '.join(CONTROLLERS)}")
+def compiled_loop(loop: ClosedLoop, backend: str = "c"):
+    """The runner of a closed loop (:func:`twinrotor.closed_loop.closed_loop`): compiled C
+    (built or loaded from the cache), or the CasADi VM for ``backend="vm"`` or when no C compiler
+    exists (with a warning)."""
+    if not isinstance(loop, ClosedLoop):
+        raise TypeError(f"compiled_loop takes a ClosedLoop (twinrotor.closed_loop.closed_loop), "
+                        f"got {type(loop).__name__}")
     if backend not in ("c", "vm"):
         raise ValueError(f"unknown backend {backend!r}; valid: c, vm")
     with _lock:
-        return _cached(scheme, tuple(build_key), backend)
+        return _cached(loop, backend)

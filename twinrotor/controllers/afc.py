@@ -1,17 +1,55 @@
 """Active force control (Hewit and Burdess 1981; eqs 17-21) and the iterative learning of its
 estimated inertia (PD-type, eqs 22-24).
 
-Pure steps written with CasADi SX operations. Parameters are documented in
-:class:`twinrotor.params.AFCParams` and :class:`twinrotor.params.ILParams`.
+Pure steps written with CasADi SX operations (:func:`afc_estimate`, :func:`il_update`), and the
+parts that schemes are composed from (:mod:`twinrotor.controllers.base`):
+
+- :class:`AFCPart`: the estimated disturbance D' = T' - IN alpha' (eq. 20) formed from the
+  measured actuator torque T' of the previous sample and the measured angular acceleration
+  alpha', the backward difference of the measured rates over the previous sample (so both
+  measurements are one sample old). Q* = WF D' is added to the PID's torque demand and mapped to
+  voltages through the inverse of the controller's thrust-gain matrix. The estimate contains the
+  gravity torque m g l cos(theta), which the pitch feed-forward also supplies: with
+  ``afc.ff_in_estimate`` = 0 (default) the feed-forward torque of the previous sample is
+  subtracted from T', so gravity is compensated once; with 1, T' is the whole measured torque
+  and the PID's integral absorbs the excess. Parameters: group ``afc`` (:data:`AFC_PARAMS`).
+- the inertia estimators IN: :class:`FixedInertia` (the configured estimate) and
+  :class:`LearntInertia` (eq. 24, group ``il``); the fuzzy one is
+  :class:`twinrotor.controllers.fuzzy.FuzzyInertia`.
+
+The configured estimate (:func:`inertia_estimates`) defaults to the crude J_p, J_y of Table 3
+(the rotational inertias alone, without the m_h l_cm^2 term of the centre of mass): 0.0384 and
+0.0432 kg m^2, about 44 % and 47 % of the model's effective inertias at theta = 0.
+``afc.inertia_scale`` > 0 replaces it by that fraction of the model's effective inertias (eqs
+7-8 at the initial pitch ``sim.theta0``); ``afc.inertia_pitch``/``afc.inertia_yaw`` > 0 set IN in
+kg m^2 directly (they win over both).
+
+The learning law runs one iteration per sample: IN_{k+1} = IN_k + phi e_k + psi (e_k - e_{k-1})
+/ dt per axis, e the tracking error in radians, IN clamped to [in_min, in_max] times the model's
+effective inertia; learning on an axis stops for good once |e| < ``il.stop_error`` (or after
+``il.stop_time``). phi and psi are per-sample gains: the learning rate per second is phi / dt.
+With phi = 0 the D term telescopes to IN_k = IN_0 + (psi / dt)(e_k - e_0) while learning is on.
+The paper leaves open whether an "iteration" is a sample or a repeated trial; it is a sample
+here (the learning acts within the one 30 s run the paper reports). The trial reading amounts to
+searching a constant IN over runs, which ``twinrotor sweep --axis afc.inertia_scale=...`` does.
 """
 
 from __future__ import annotations
 
 import functools
 
-import casadi as ca
+import math
 
-__all__ = ["afc_estimate", "il_update"]
+import casadi as ca
+import numpy as np
+
+from twinrotor.components import Derived, Param, State, axis_params, axis_signals, axis_states
+from twinrotor.controllers.base import Part
+from twinrotor.controllers.pid import feedforward
+from twinrotor.errors import TwinrotorInputError
+
+__all__ = ["afc_estimate", "il_update", "inertia_estimates", "AFC_PARAMS", "IL_PARAMS",
+           "AFCPart", "FixedInertia", "LearntInertia"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -47,3 +85,151 @@ def il_update() -> ca.Function:
                        [IN_next, ca.if_else(still, 1, 0)],
                        ["IN", "active", "e", "e_prev", "t", "gains", "limits", "dt"],
                        ["IN_next", "active_next"])
+
+
+def inertia_estimates(config) -> np.ndarray:
+    """The AFC's configured IN (kg m^2) for pitch and yaw (module docstring)."""
+    J = config.plant.inertia(config.value("sim.theta0"))
+    est = np.array([config.plant.J_p, config.plant.J_y])
+    scale = config.value("afc.inertia_scale")
+    if scale > 0:
+        est = scale * J
+    if config.value("afc.inertia_pitch") > 0:
+        est[0] = config.value("afc.inertia_pitch")
+    if config.value("afc.inertia_yaw") > 0:
+        est[1] = config.value("afc.inertia_yaw")
+    return est
+
+
+#: The AFC's parameters (group ``afc``).
+AFC_PARAMS = (
+    *axis_params("afc.weight", 1.0, "-", "weighting function WF (eq. 19)"),
+    Param("afc.inertia_scale", 0.0, "-", "IN as a fraction of the model's effective inertia "
+          "(0 = use the crude estimate J_p, J_y)", lo=0.0, tunable=True),
+    Param("afc.inertia_pitch", 0.0, "kg m^2", "IN for pitch, explicit (0 = from inertia_scale or crude)",
+          lo=0.0),
+    Param("afc.inertia_yaw", 0.0, "kg m^2", "IN for yaw, explicit (0 = from inertia_scale or crude)",
+          lo=0.0),
+    Param("afc.ff_in_estimate", 0.0, "-", "1: the feed-forward torque stays in T' (gravity "
+          "compensated twice); 0: subtracted from T'", lo=0.0, hi=1.0),
+)
+#: The configured IN as entries of P (kg m^2).
+AFC_DERIVED = (
+    Derived("afc.in_pitch", "kg m^2", "configured IN, pitch", lambda c: inertia_estimates(c)[0]),
+    Derived("afc.in_yaw", "kg m^2", "configured IN, yaw", lambda c: inertia_estimates(c)[1]),
+)
+
+#: The learning law's parameters (group ``il``).
+IL_PARAMS = (
+    Param("il.phi_pitch", 2e-4, "kg m^2/rad", "P learning parameter, pitch (per sample)"),
+    Param("il.psi_pitch", 1e-6, "kg m^2 s/rad", "D learning parameter, pitch (per sample)"),
+    Param("il.phi_yaw", 2e-4, "kg m^2/rad", "P learning parameter, yaw (per sample)"),
+    Param("il.psi_yaw", 1e-6, "kg m^2 s/rad", "D learning parameter, yaw (per sample)"),
+    Param("il.stop_error", math.radians(0.4), "rad", "learning stops once |e| is below this",
+          lo=0.0, lo_open=True),
+    Param("il.stop_time", 30.0, "s", "learning stops at this time at the latest", lo=0.0),
+    Param("il.in_min", 0.2, "-", "lower bound of IN as a fraction of the model's effective inertia",
+          lo=0.0),
+    Param("il.in_max", 1.5, "-", "upper bound of IN as a fraction of the model's effective inertia",
+          lo=0.0, lo_open=True),
+)
+
+
+class FixedInertia(Part):
+    """IN = the configured estimate (:func:`inertia_estimates`)."""
+
+    derived = AFC_DERIVED
+
+    def value(self, ctx):
+        """IN (2-vector, kg m^2)."""
+        return ctx.param("afc.in")
+
+    def update(self, ctx):
+        """No learning."""
+
+
+class LearntInertia(Part):
+    """IN learnt per sample by the PD-type law of eq. (24), from the configured estimate.
+
+    The learnt IN and the learning flags are frozen states: the linear analysis holds them at
+    their initial values (learning stopped).
+    """
+
+    params = IL_PARAMS
+    derived = AFC_DERIVED
+    state = (*axis_states("IN", "kg m^2", "learnt inertia", frozen=True),
+             *axis_states("il_on", "-", "learning still on (1) or stopped for good (0)", init=1.0,
+                          frozen=True))
+
+    def init(self, ctx):
+        ctx.set("IN", ctx.param("afc.in"))
+
+    def value(self, ctx):
+        return ctx.state("IN")
+
+    def update(self, ctx):
+        """Next IN and learning flags (eq. 24)."""
+        ilf = il_update()
+        IN, on, e, e_prev = ctx.state("IN"), ctx.state("il_on"), ctx.e, ctx.state("e_prev")
+        lims = ca.vertcat(ctx.param("il.in_min"), ctx.param("il.in_max"))
+        nxt = []
+        for i, ax in enumerate(("pitch", "yaw")):
+            g = ca.vertcat(ctx.param(f"il.phi_{ax}"), ctx.param(f"il.psi_{ax}"),
+                           ctx.param("il.stop_error"), ctx.param("il.stop_time"))
+            nxt.append(ilf(IN[i], on[i], e[i], e_prev[i], ctx.t, g, ctx.nom.J[i] * lims, ctx.dt))
+        ctx.update("IN", ca.vertcat(nxt[0][0], nxt[1][0]))
+        ctx.update("il_on", ca.vertcat(nxt[0][1], nxt[1][1]))
+
+    def check(self, v):
+        if not v["il.in_min"] <= v["il.in_max"]:
+            raise TwinrotorInputError("il.in_min must not exceed il.in_max")
+
+
+class AFCPart(Part):
+    """Active force control with an inertia estimator (module docstring).
+
+    State: the rates of the previous sample (``w_prev``) and the feed-forward voltage of the
+    previous sample (``u_ff_prev``). The IN it uses is held by the linear analysis under the name
+    ``afc.IN`` (the stability range in IN/J varies it).
+    """
+
+    def __init__(self, inertia=None):
+        self.inertia = inertia or FixedInertia()
+        self.params = AFC_PARAMS + tuple(self.inertia.params)
+        self.derived = tuple(self.inertia.derived)
+        self.state = (*axis_states("w_prev", "rad/s", "measured rate of the previous sample"),
+                      State("u_ff_prev", "V", "feed-forward voltage of the previous sample"),
+                      *self.inertia.state)
+        self.internals = (*axis_signals("IN", "kg m^2", "estimated inertia used by the AFC"),
+                          *axis_signals("dest", "N m", "estimated disturbance D' (eq. 20)"),
+                          *axis_signals("u_afc", "V", "AFC voltage K^-1 Q*"))
+
+    def init(self, ctx, u_ff0):
+        ctx.set("w_prev", ctx.y0[2:4])
+        ctx.set("u_ff_prev", u_ff0)
+        self.inertia.init(ctx)
+
+    def step(self, ctx, u_ff):
+        """The AFC voltages (2-vector, V); ``u_ff`` the feed-forward of this sample (V)."""
+        IN = ctx.hold(self.inertia.value(ctx), "afc.IN")
+        alpha_meas = (ctx.y[2:4] - ctx.state("w_prev")) / ctx.dt  # one sample old
+        ff_torque = ca.mtimes(ctx.nom.K, ca.vertcat(ctx.state("u_ff_prev"), 0))
+        tau_afc = ctx.tau_meas - (1 - ctx.param("afc.ff_in_estimate")) * ff_torque
+        q_star, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
+        self.inertia.update(ctx)
+        ctx.update("w_prev", ctx.y[2:4])
+        ctx.update("u_ff_prev", u_ff)
+        u_afc = ca.mtimes(ctx.nom.Kinv, q_star)
+        ctx.log("IN", IN)
+        ctx.log("dest", d_est)
+        ctx.log("u_afc", u_afc)
+        return u_afc
+
+    def check(self, v):
+        self.inertia.check(v)
+
+
+def initial_feedforward(ctx):
+    """The feed-forward voltage held before t = 0 (``sim.start_trimmed`` times eq. 16 at y0)."""
+    return ctx.param("sim.start_trimmed") * feedforward()(ctx.y0[0], ctx.param("pid.k_ff"),
+                                                        ctx.nom.ff_gain)

@@ -69,6 +69,17 @@ nodes it agrees with the reference to rounding (about 1e-15; 3e-14 for ``rho``),
 check. Building both tables takes about 0.3 s, plus about 0.7 s for the first import of
 ``skfuzzy.control`` (networkx), done lazily on first use.
 
+Parts
+-----
+:class:`FuzzyInertia` (the IN estimator of PID-AFC-FL, group ``fl``) and :class:`FuzzyGains` (the
+gain scheduler of ST-PID-AFC, group ``st``) use the tables inside a scheme
+(:mod:`twinrotor.controllers.base`). FL: |e| and |y| are normalised by ``fl.e_scale`` and
+``fl.y_scale`` and clamped to [0, 1]; the output n maps to IN = J (in_min + n (in_max - in_min)),
+J the model's effective inertia. ST: e and de/dt are normalised by ``st.e_scale`` and
+``st.de_scale`` and clamped to [-1, 1]; kp_n, kd_n map to Kp = Kp4 (kp_min + kp_n (kp_max -
+kp_min)), Kd likewise, with Kp4, Kd4 the Table 4 gains; Ki = Kp^2 / (rho Kd) (eq. 27). The grids
+and the Kd rule set are build options (they shape the generated code).
+
 Tables
 ------
 :func:`fl_in_table` returns the CasADi Function ``fl_in_table(e_n, y_n) -> n`` and
@@ -94,6 +105,8 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
+from twinrotor.components import Param
+from twinrotor.controllers.base import Part
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = [
@@ -117,6 +130,10 @@ __all__ = [
     "ST_RHO_RULES",
     "KD_RULE_SETS",
     "DEFAULT_GRID_POINTS",
+    "FL_PARAMS",
+    "ST_PARAMS",
+    "FuzzyInertia",
+    "FuzzyGains",
 ]
 
 
@@ -650,3 +667,96 @@ def _clipped_max_centroid(x, reached):
     area = (0.5 * dx * (y1 + y2)).sum(axis=1)
     moment = (dx / 6.0 * (x1 * (2.0 * y1 + y2) + x2 * (y1 + 2.0 * y2))).sum(axis=1)
     return moment / np.fmax(area, np.finfo(float).eps)
+
+
+#: The fuzzy inertia estimator's parameters (group ``fl``).
+FL_PARAMS = (
+    Param("fl.e_scale", np.radians(20.0).item(), "rad", "|e| that counts as Large", lo=0.0, lo_open=True),
+    Param("fl.y_scale", np.radians(20.0).item(), "rad", "|y| that counts as Large", lo=0.0, lo_open=True),
+    Param("fl.in_min", 0.4, "-", "IN for the S level, as a fraction of the model's effective inertia",
+          lo=0.0),
+    Param("fl.in_max", 1.0, "-", "IN for the L level, as a fraction of the model's effective inertia",
+          lo=0.0, lo_open=True),
+    Param("fl.grid", DEFAULT_GRID_POINTS, "-", "points per axis of the lookup table (memory grows "
+          "with its square)", integer=True, lo=5, hi=401, build=True),
+)
+
+#: The fuzzy self-tuner's parameters (group ``st``).
+ST_PARAMS = (
+    Param("st.e_scale", np.radians(20.0).item(), "rad", "error that counts as VL", lo=0.0, lo_open=True),
+    Param("st.de_scale", 1.0, "rad/s", "error rate that counts as VL", lo=0.0, lo_open=True),
+    Param("st.kp_min", 0.8, "-", "Kp at level S, times Table 4's Kp", lo=0.0),
+    Param("st.kp_max", 1.6, "-", "Kp at level B, times Table 4's Kp", lo=0.0, lo_open=True),
+    Param("st.kd_min", 0.6, "-", "Kd at level S, times Table 4's Kd", lo=0.0),
+    Param("st.kd_max", 1.2, "-", "Kd at level B, times Table 4's Kd", lo=0.0, lo_open=True),
+    Param("st.kd_rules", "paper", "-", "Kd rule table: the paper's Table 2 or Zhao et al.'s",
+          choices=tuple(KD_RULE_SETS), build=True),
+    Param("st.grid", DEFAULT_GRID_POINTS, "-", "points per axis of the lookup table (memory grows "
+          "with its square)", integer=True, lo=5, hi=401, build=True),
+)
+
+
+class FuzzyInertia(Part):
+    """IN from the Mamdani system of Table 1 (:class:`INEstimatorFuzzy`), per axis."""
+
+    params = FL_PARAMS
+
+    def value(self, ctx):
+        """IN (2-vector, kg m^2) = J (in_min + n(|e|, |y|) (in_max - in_min))."""
+        table = fl_in_table(ctx.build("fl.grid"))
+        lo, hi = ctx.param("fl.in_min"), ctx.param("fl.in_max")
+        ns = [table(ca.fabs(ctx.e[i]) / ctx.param("fl.e_scale"),
+                    ca.fabs(ctx.y[i]) / ctx.param("fl.y_scale")) for i in range(2)]
+        return ctx.nom.J * (lo + ca.vertcat(*ns) * (hi - lo))
+
+    def update(self, ctx):
+        """No state."""
+
+    def check(self, v):
+        if not v["fl.in_min"] <= v["fl.in_max"]:
+            raise TwinrotorInputError("fl.in_min must not exceed fl.in_max")
+
+
+class FuzzyGains(Part):
+    """Kp, Kd, rho scheduled from e and de/dt (Zhao, Tomizuka and Isaka 1993; Table 2), eq. (27).
+
+    The scheduled gains are held by the linear analysis at their values at the operating point
+    (``st.kp``, ``st.ki``, ``st.kd``).
+    """
+
+    params = ST_PARAMS
+
+    def gains(self, ctx):
+        """``(kp, ki, kd)``, each a 2-vector, scheduled from Table 4's gains."""
+        table = st_gain_table(ctx.build("st.grid"), ctx.build("st.kd_rules"))
+        kp4, kd4 = ctx.param("pid.kp"), ctx.param("pid.kd")
+        e, e_prev = ctx.e, ctx.state("e_prev")
+        e_n = e / ctx.param("st.e_scale")
+        de_n = (e - e_prev) / ctx.dt / ctx.param("st.de_scale")
+        kp_min, kp_max = ctx.param("st.kp_min"), ctx.param("st.kp_max")
+        kd_min, kd_max = ctx.param("st.kd_min"), ctx.param("st.kd_max")
+        kps, kds, kis = [], [], []
+        for i in range(2):
+            out = table(e_n[i], de_n[i])
+            kp_n, kd_n, rho = out[0], out[1], out[2]
+            kp_i = kp4[i] * (kp_min + kp_n * (kp_max - kp_min))
+            kd_i = kd4[i] * (kd_min + kd_n * (kd_max - kd_min))
+            kps.append(kp_i)
+            kds.append(kd_i)
+            kis.append(kp_i**2 / (rho * kd_i))  # eq. (27)
+        kp = ctx.hold(ca.vertcat(*kps), "st.kp")
+        kd = ctx.hold(ca.vertcat(*kds), "st.kd")
+        ki = ctx.hold(ca.vertcat(*kis), "st.ki")
+        return kp, ki, kd
+
+    def check(self, v):
+        for lo, hi in (("st.kp_min", "st.kp_max"), ("st.kd_min", "st.kd_max")):
+            if not v[lo] <= v[hi]:
+                raise TwinrotorInputError(f"{lo} must not exceed {hi}")
+
+    def validate(self, config):
+        """Ki = Kp^2 / (rho Kd) divides by Kd: Kd and its lower level must be positive."""
+        for key in ("pid.kd_pitch", "pid.kd_yaw", "st.kd_min"):
+            if not config.value(key) > 0:
+                raise TwinrotorInputError(f"{key} must be positive for the fuzzy self-tuner "
+                                          "(Ki = Kp^2 / (rho Kd), eq. 27)")

@@ -2,7 +2,17 @@
 
 Pure steps written with CasADi SX operations: the same Function serves numeric calls,
 composition into the closed loop (called with SX arguments it inlines) and code generation.
-Parameters are documented in :class:`twinrotor.params.PIDParams`.
+
+:class:`PIDPart` is the PID of both axes with the feed-forward as a part of a scheme
+(:mod:`twinrotor.controllers.base`), with its parameters (group ``pid``, :data:`PID_PARAMS`);
+:class:`TableGains` supplies it with the fixed gains of Table 4.
+
+The derivative is a backward difference at the sampling period, filtered by a first-order lag of
+time constant ``pid.d_filter`` (0 = no filter); it acts on the error (default, as eq. 14) or on
+the measurement. The derivative memory starts from the initial error, so a step applied at t = 0
+gives no derivative kick, like Simulink's Derivative block, whose first output is 0. The integral
+is a forward sum of e dt; anti-windup (stop integrating while the voltage saturates in the
+direction of the error) is off by default, as in the paper.
 """
 
 from __future__ import annotations
@@ -11,7 +21,10 @@ import functools
 
 import casadi as ca
 
-__all__ = ["NC_PID", "pid_step", "feedforward"]
+from twinrotor.components import Param, State, Signal, axis_params, axis_signals, axis_states
+from twinrotor.controllers.base import Part
+
+__all__ = ["NC_PID", "pid_step", "feedforward", "PID_PARAMS", "PIDPart", "TableGains"]
 
 #: PID state per axis: [integral of e (rad s), previous derivative input (rad), filtered derivative (rad/s)]
 NC_PID = 3
@@ -56,3 +69,74 @@ def feedforward() -> ca.Function:
     theta, k_ff, ff_gain = ca.SX.sym("theta"), ca.SX.sym("k_ff"), ca.SX.sym("ff_gain")
     return ca.Function("feedforward", [theta, k_ff, ff_gain], [k_ff * ff_gain * ca.cos(theta)],
                        ["theta", "k_ff", "ff_gain"], ["u_ff"])
+
+
+#: The PID's parameters (group ``pid``): Table 4's gains in volts per radian of error.
+PID_PARAMS = (
+    *axis_params("pid.kp", (55.0, 65.0), "V/rad", "proportional gain (Table 4)", lo=0.0, tunable=True),
+    *axis_params("pid.ki", (30.0, 35.0), "V/(rad s)", "integral gain (Table 4)", lo=0.0, tunable=True),
+    *axis_params("pid.kd", (15.0, 25.0), "V s/rad", "derivative gain (Table 4)", lo=0.0, tunable=True),
+    Param("pid.k_ff", 1.0, "-", "gravity feed-forward gain of eq. (16): 1 on, 0 off", lo=0.0),
+    Param("pid.derivative", "error", "-", "derivative acts on the error or the measurement",
+          choices=("error", "measurement")),
+    Param("pid.d_filter", 0.0, "s", "time constant of the derivative's low-pass filter (0 = none)",
+          lo=0.0),
+    Param("pid.anti_windup", "off", "-", "conditional integration while saturated",
+          choices=("off", "on")),
+)
+
+
+class TableGains(Part):
+    """The fixed gains ``pid.kp_*``, ``pid.ki_*``, ``pid.kd_*`` (Table 4)."""
+
+    def gains(self, ctx):
+        """``(kp, ki, kd)``, each a 2-vector (pitch, yaw)."""
+        return ctx.param("pid.kp"), ctx.param("pid.ki"), ctx.param("pid.kd")
+
+
+class PIDPart(Part):
+    """Parallel PID per axis (eq. 13) with the pitch gravity feed-forward (eq. 16).
+
+    State per axis: the integral of e (``ie``), the previous derivative input (``ds``), the
+    filtered derivative (``df``) and the previous error (``e_prev``, also read by the learning law
+    and the self-tuner).
+    """
+
+    params = PID_PARAMS
+    state = (*axis_states("ie", "rad s", "integral of the error"),
+             *axis_states("ds", "rad", "previous derivative input (error, or minus the angle)"),
+             *axis_states("df", "rad/s", "filtered derivative"),
+             *axis_states("e_prev", "rad", "previous error"))
+    internals = (*axis_signals("u_pid", "V", "PID voltage"),
+                 Signal("u_ff", "V", "gravity feed-forward voltage (eq. 16)"))
+
+    def init(self, ctx):
+        mode = ctx.param("pid.derivative")
+        ctx.set("ds", ca.if_else(mode > 0.5, -ctx.y0[:2], ctx.e0))
+        ctx.set("e_prev", ctx.e0)
+
+    def step(self, ctx, kp, ki, kd):
+        """The PID voltages (2-vector, V) for gains ``kp, ki, kd`` (2-vectors)."""
+        opts = ca.vertcat(ctx.param("pid.derivative"), ctx.param("pid.d_filter"),
+                          ctx.param("pid.anti_windup"), ctx.dt)
+        pid = pid_step()
+        ie, ds, df = ctx.state("ie"), ctx.state("ds"), ctx.state("df")
+        nxt, u = [], []
+        for i in range(2):
+            cn, ui, _ = pid(ca.vertcat(ie[i], ds[i], df[i]), ctx.e[i], ctx.y[i],
+                            ca.vertcat(kp[i], ki[i], kd[i]), opts, ctx.sat[i])
+            nxt.append(cn)
+            u.append(ui)
+        ctx.update("ie", ca.vertcat(nxt[0][0], nxt[1][0]))
+        ctx.update("ds", ca.vertcat(nxt[0][1], nxt[1][1]))
+        ctx.update("df", ca.vertcat(nxt[0][2], nxt[1][2]))
+        ctx.update("e_prev", ctx.e)
+        u_pid = ca.vertcat(*u)
+        ctx.log("u_pid", u_pid)
+        return u_pid
+
+    def feedforward(self, ctx):
+        """u_ff (V) of eq. (16) at the measured pitch."""
+        u_ff = feedforward()(ctx.y[0], ctx.param("pid.k_ff"), ctx.nom.ff_gain)
+        ctx.log("u_ff", u_ff)
+        return u_ff

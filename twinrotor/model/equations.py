@@ -12,8 +12,9 @@ import sympy as sp
 
 from twinrotor.model import derive
 from twinrotor.model.plant import PARAM_NAMES
+from twinrotor.model.simplify import sx_to_sympy
 
-__all__ = ["sx_to_sympy", "equations_markdown"]
+__all__ = ["equations_markdown"]
 
 _LATEX_NAMES = {
     "theta": r"\theta", "psi": r"\psi", "theta_dot": r"\dot\theta", "psi_dot": r"\dot\psi",
@@ -22,46 +23,6 @@ _LATEX_NAMES = {
     "K_yy": r"K_{\psi\psi}", "D_p": r"D_\theta", "D_y": r"D_\psi", "m_h": r"m_h",
     "l_cm": r"l_{cm}", "J_p": r"J_\theta", "J_y": r"J_\psi",
 }
-
-_UNARY = {
-    ca.OP_SIN: sp.sin, ca.OP_COS: sp.cos, ca.OP_TAN: sp.tan, ca.OP_SQRT: sp.sqrt,
-    ca.OP_EXP: sp.exp, ca.OP_LOG: sp.log, ca.OP_NEG: lambda a: -a, ca.OP_SQ: lambda a: a**2,
-    ca.OP_TWICE: lambda a: 2 * a, ca.OP_INV: lambda a: 1 / a, ca.OP_FABS: sp.Abs,
-    ca.OP_ASSIGN: lambda a: a,
-}
-_BINARY = {
-    ca.OP_ADD: lambda a, b: a + b, ca.OP_SUB: lambda a, b: a - b,
-    ca.OP_MUL: lambda a, b: a * b, ca.OP_DIV: lambda a, b: a / b,
-    ca.OP_POW: lambda a, b: a**b, ca.OP_CONSTPOW: lambda a, b: a**b,
-}
-
-
-def sx_to_sympy(expr: ca.SX, names: dict) -> sp.Expr:
-    """Convert a scalar SX expression to SymPy; ``names`` maps SX symbol names to SymPy symbols."""
-    memo = {}
-
-    def walk(e):
-        key = e.__hash__()
-        if key in memo:
-            return memo[key]
-        if e.is_symbolic():
-            out = names[e.name()]
-        elif e.is_constant():
-            v = float(e)
-            out = sp.Integer(int(v)) if v.is_integer() else sp.nsimplify(v, rational=True)
-        else:
-            op = e.op()
-            if op in _UNARY:
-                out = _UNARY[op](walk(e.dep(0)))
-            elif op in _BINARY:
-                out = _BINARY[op](walk(e.dep(0)), walk(e.dep(1)))
-            else:
-                raise NotImplementedError(f"SX operation {op} has no SymPy rendering")
-        memo[key] = out
-        return out
-
-    return walk(expr)
-
 
 def _scalar_symbols():
     """SX scalar symbols with readable names and the matching SymPy symbols."""

@@ -9,13 +9,14 @@ SymPy runs once per machine and version, not at every start.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import tempfile
 
 import casadi as ca
 
-__all__ = ["simplified"]
+__all__ = ["simplified", "sx_to_sympy"]
 
 #: Bumped whenever the simplification recipe changes (part of the cache key).
 _RECIPE = 2
@@ -25,7 +26,7 @@ def simplified(f: ca.Function) -> ca.Function:
     """The Function ``f`` (SX, dense outputs) with every output entry simplified; same signature."""
     import sympy  # noqa: F401  (version in the key)
 
-    from twinrotor.codegen.build import cache_dir
+    from twinrotor.cache import cache_dir
 
     ins = [f.sx_in(i) for i in range(f.n_in())]
     outs = f.call(ins)
@@ -59,8 +60,6 @@ def _sympy_version():
 def _simplify(f, ins, outs):
     import sympy as sp
 
-    from twinrotor.model.equations import sx_to_sympy
-
     scalars = [ins[i][j] for i in range(len(ins)) for j in range(ins[i].numel())]
     names = {s.name(): sp.Symbol(s.name(), real=True) for s in scalars}
     order = [names[s.name()] for s in scalars]
@@ -78,3 +77,51 @@ def _simplify(f, ins, outs):
                 m[i, j] = fn(*scalars)
         new_outs.append(m)
     return ca.Function(f.name(), ins, new_outs, f.name_in(), f.name_out())
+
+
+@functools.lru_cache(maxsize=None)
+def _sympy_ops():
+    import sympy as sp
+
+    unary = {
+        ca.OP_SIN: sp.sin, ca.OP_COS: sp.cos, ca.OP_TAN: sp.tan, ca.OP_SQRT: sp.sqrt,
+        ca.OP_EXP: sp.exp, ca.OP_LOG: sp.log, ca.OP_NEG: lambda a: -a, ca.OP_SQ: lambda a: a**2,
+        ca.OP_TWICE: lambda a: 2 * a, ca.OP_INV: lambda a: 1 / a, ca.OP_FABS: sp.Abs,
+        ca.OP_ASSIGN: lambda a: a,
+    }
+    binary = {
+        ca.OP_ADD: lambda a, b: a + b, ca.OP_SUB: lambda a, b: a - b,
+        ca.OP_MUL: lambda a, b: a * b, ca.OP_DIV: lambda a, b: a / b,
+        ca.OP_POW: lambda a, b: a**b, ca.OP_CONSTPOW: lambda a, b: a**b,
+    }
+    return unary, binary
+
+
+def sx_to_sympy(expr: ca.SX, names: dict):
+    """Convert a scalar SX expression to SymPy; ``names`` maps SX symbol names to SymPy symbols."""
+    import sympy as sp
+
+    _UNARY, _BINARY = _sympy_ops()
+    memo = {}
+
+    def walk(e):
+        key = e.__hash__()
+        if key in memo:
+            return memo[key]
+        if e.is_symbolic():
+            out = names[e.name()]
+        elif e.is_constant():
+            v = float(e)
+            out = sp.Integer(int(v)) if v.is_integer() else sp.nsimplify(v, rational=True)
+        else:
+            op = e.op()
+            if op in _UNARY:
+                out = _UNARY[op](walk(e.dep(0)))
+            elif op in _BINARY:
+                out = _BINARY[op](walk(e.dep(0)), walk(e.dep(1)))
+            else:
+                raise NotImplementedError(f"SX operation {op} has no SymPy rendering")
+        memo[key] = out
+        return out
+
+    return walk(expr)

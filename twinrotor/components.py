@@ -1,0 +1,452 @@
+"""Declarations that components make about themselves, and the registries that collect them.
+
+A *component* (a control scheme, a disturbance, a metric) says which parameters it owns
+(:class:`Param`), which numbers it derives from the configuration (:class:`Derived`), which state
+it carries (:class:`State`) and which signals it exposes (:class:`Signal`). Registering it
+(:func:`register`) adds it to the registry of its kind (:data:`SCHEMES`, :data:`DISTURBANCES`,
+:data:`METRICS`) and its parameters to :data:`PARAMS`; everything else (the configuration and its
+validation, ``--list-params``, the CLI's choices, the layouts of the closed loop, sweep columns,
+the analysis) reads these registries. Adding a component is adding one module that registers it.
+
+Parameter keys are ``group.name`` (``pid.kp_pitch``); per-axis parameters end in ``_pitch`` and
+``_yaw``, per-axis states and signals in ``_theta`` and ``_psi`` (:mod:`twinrotor.layout`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
+
+__all__ = [
+    "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
+    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "generation", "load_plugin",
+    "axis_params", "axis_states", "axis_signals",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """One settable parameter.
+
+    Parameters
+    ----------
+    key : str
+        ``group.name``, e.g. ``"pid.kp_pitch"``.
+    default
+        Default value; its type fixes the parameter's type (float, int or, with ``choices``, str).
+    unit : str
+        SI unit (``"-"`` for none).
+    doc : str
+        One line: what it is, and where it comes from.
+    choices : tuple of str or callable, optional
+        The valid values of a text parameter (a callable is asked each time, e.g. a registry).
+    lo, hi : float, optional
+        Bounds; ``lo_open``/``hi_open`` make them strict.
+    integer : bool
+        An integer parameter.
+    build : bool
+        Changes the structure of the generated loop (a table grid, a rule set): part of the build
+        key, not an entry of ``P``.
+    vector : bool
+        Whether the value is an entry of the parameter vector ``P`` (text values as the index of
+        their choice). Parameters read only through :class:`Derived` entries set it False.
+    tunable : bool
+        A gain that ``twinrotor tune`` may optimise.
+    """
+
+    key: str
+    default: Any
+    unit: str
+    doc: str
+    choices: Any = None
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    integer: bool = False
+    build: bool = False
+    vector: bool = True
+    tunable: bool = False
+
+    def __post_init__(self):
+        if "." not in self.key:
+            raise ValueError(f"parameter key {self.key!r} must be group.name")
+
+    @property
+    def group(self) -> str:
+        return self.key.split(".", 1)[0]
+
+    @property
+    def name(self) -> str:
+        return self.key.split(".", 1)[1]
+
+    def valid_choices(self) -> tuple[str, ...] | None:
+        """The valid values of a text parameter (None for a number)."""
+        if self.choices is None:
+            return None
+        return tuple(self.choices() if callable(self.choices) else self.choices)
+
+    def convert(self, raw):
+        """The typed value of ``raw`` (a string from the command line, or already typed)."""
+        if self.choices is not None:
+            return raw.strip() if isinstance(raw, str) else raw
+        if self.integer:
+            if isinstance(raw, str):
+                try:
+                    f = float(raw)
+                except ValueError:
+                    raise TwinrotorInputError(f"{self.key} = {raw!r}: must be an integer") from None
+                if not f.is_integer():
+                    raise TwinrotorInputError(f"{self.key} = {raw!r}: must be an integer")
+                return int(f)
+            if isinstance(raw, float) and raw.is_integer():
+                return int(raw)
+            return raw
+        if isinstance(raw, str):
+            try:
+                return float(raw)
+            except ValueError:
+                raise TwinrotorInputError(f"{self.key} = {raw!r}: not a number ({self.unit})") from None
+        if isinstance(raw, int) and not isinstance(raw, bool):
+            return float(raw)
+        try:
+            import numpy as np
+
+            if isinstance(raw, np.generic):
+                return raw.item() if not isinstance(raw, np.floating) else float(raw)
+        except ImportError:  # pragma: no cover
+            pass
+        return raw
+
+    def validate(self, value) -> None:
+        """Raise :class:`TwinrotorInputError` naming the key if ``value`` is not valid."""
+        choices = self.valid_choices()
+        if choices is not None:
+            if value not in choices:
+                raise TwinrotorInputError(f"{self.key} = {value!r}: valid values are {', '.join(choices)}")
+            return
+        if self.integer:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TwinrotorInputError(f"{self.key} = {value!r}: must be an integer{self._range_text()}")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise TwinrotorInputError(f"{self.key} = {value!r}: must be a finite number ({self.unit})")
+        ok = True
+        if self.lo is not None:
+            ok &= value > self.lo if self.lo_open else value >= self.lo
+        if self.hi is not None:
+            ok &= value < self.hi if self.hi_open else value <= self.hi
+        if not ok:
+            raise TwinrotorInputError(f"{self.key} = {value!r}: must be{self._range_text()}")
+
+    def _range_text(self) -> str:
+        lo, hi = self.lo, self.hi
+        if lo is None and hi is None:
+            return ""
+        if hi is None:
+            if lo == 0:
+                return " positive" if self.lo_open else " >= 0"
+            return f" {'>' if self.lo_open else '>='} {lo:g}"
+        if lo is None:
+            return f" {'<' if self.hi_open else '<='} {hi:g}"
+        return (f" in {'(' if self.lo_open else '['}{lo:g}, {hi:g}{')' if self.hi_open else ']'}"
+                + (f" ({self.unit})" if self.unit != "-" else ""))
+
+    def as_vector_value(self, value) -> float:
+        """The entry of ``P`` for ``value`` (the index of a text choice)."""
+        choices = self.valid_choices()
+        if choices is not None:
+            return float(choices.index(value))
+        return float(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Derived:
+    """An entry of ``P`` computed from the configuration (e.g. the AFC's estimated inertia).
+
+    ``fn(config) -> float``; ``key`` is ``group.name`` like a parameter's.
+    """
+
+    key: str
+    unit: str
+    doc: str
+    fn: Callable
+
+
+@dataclasses.dataclass(frozen=True)
+class State:
+    """One entry of a component's state.
+
+    Parameters
+    ----------
+    name : str
+        Unique within the loop's state block of the component.
+    unit, doc : str
+    init : float
+        Initial value when the component's ``init`` does not set it.
+    frozen : bool
+        Held at its operating value in the linear analysis (e.g. a learnt inertia): the entry is
+        removed from the linear state and read as a constant.
+    """
+
+    name: str
+    unit: str
+    doc: str
+    init: float = 0.0
+    frozen: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Signal:
+    """A logged signal (a controller's internal, a metric's per-sample value)."""
+
+    name: str
+    unit: str
+    doc: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Output:
+    """One number a metric reports per run (per axis for per-axis metrics)."""
+
+    name: str
+    unit: str
+    doc: str
+    boolean: bool = False
+
+
+def axis_params(stem: str, defaults, unit: str, doc: str, **kw) -> tuple[Param, Param]:
+    """``stem_pitch`` and ``stem_yaw`` parameters (``defaults`` one value or a pair)."""
+    if not isinstance(defaults, (tuple, list)):
+        defaults = (defaults, defaults)
+    return tuple(Param(stem + s, d, unit, f"{doc}, {ax}", **kw)
+                 for s, d, ax in zip(PARAM_SUFFIXES, defaults, ("pitch", "yaw")))
+
+
+def axis_states(stem: str, unit: str, doc: str, init=0.0, frozen: bool = False) -> tuple[State, State]:
+    """``stem_theta`` and ``stem_psi`` states."""
+    if not isinstance(init, (tuple, list)):
+        init = (init, init)
+    return tuple(State(stem + s, unit, f"{doc}, {ax}", i, frozen)
+                 for s, i, ax in zip(AXIS_SUFFIXES, init, ("pitch", "yaw")))
+
+
+def axis_signals(stem: str, unit: str, doc: str) -> tuple[Signal, Signal]:
+    """``stem_theta`` and ``stem_psi`` signals."""
+    return tuple(Signal(stem + s, unit, f"{doc}, {ax}") for s, ax in zip(AXIS_SUFFIXES, ("pitch", "yaw")))
+
+
+class Component:
+    """Base of every registered component: a name, a description and what it declares.
+
+    Subclasses set ``kind`` (``"scheme"``, ``"disturbance"``, ``"metric"``) and fill the
+    declarations; :meth:`check` validates a configuration's values across fields (one line naming
+    the key, :class:`~twinrotor.errors.TwinrotorInputError`).
+    """
+
+    kind: str = ""
+    name: str = ""
+    description: str = ""
+    params: tuple = ()
+    derived: tuple = ()
+    state: tuple = ()
+
+    def check(self, values) -> None:
+        """Cross-field checks of ``values`` (a mapping key -> typed value); default none."""
+
+    def __repr__(self) -> str:
+        return f"<{self.kind} {self.name!r}>"
+
+
+class Registry:
+    """The registered components of one kind, by name, in registration order."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self._items: dict[str, Component] = {}
+
+    def add(self, item: Component, replace: bool = False) -> None:
+        name = item.name
+        if not name or not isinstance(name, str):
+            raise TwinrotorInputError(f"a {self.kind} needs a non-empty name")
+        if name in self._items and self._items[name] is not item and not replace:
+            raise TwinrotorInputError(f"a {self.kind} named {name!r} is already registered")
+        self._items[name] = item
+
+    def __getitem__(self, name: str) -> Component:
+        try:
+            return self._items[name]
+        except KeyError:
+            raise TwinrotorInputError(
+                f"unknown {self.kind} {name!r}; valid: {', '.join(self._items)}") from None
+
+    def get(self, name, default=None):
+        return self._items.get(name, default)
+
+    def __contains__(self, name) -> bool:
+        return name in self._items
+
+    def __iter__(self):
+        return iter(self._items.values())
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def names(self) -> tuple[str, ...]:
+        """Registered names, in order."""
+        return tuple(self._items)
+
+
+class ParamRegistry:
+    """Every declared parameter by key, the derived entries and the cross-field checks."""
+
+    def __init__(self):
+        self.params: dict[str, Param] = {}
+        self.derived: dict[str, Derived] = {}
+        self.checks: list[Callable] = []
+        self.groups: list[str] = []
+
+    def add_params(self, params: Iterable[Param], owner: str = "") -> None:
+        for p in params:
+            old = self.params.get(p.key)
+            if old is not None and old != p:
+                raise TwinrotorInputError(
+                    f"parameter {p.key} is declared twice with different definitions"
+                    + (f" (by {owner})" if owner else ""))
+            self.params[p.key] = p
+            if p.group not in self.groups:
+                self.groups.append(p.group)
+
+    def add_derived(self, derived: Iterable[Derived]) -> None:
+        for d in derived:
+            old = self.derived.get(d.key)
+            if old is not None and old.fn is not d.fn:
+                raise TwinrotorInputError(f"derived entry {d.key} is declared twice")
+            self.derived[d.key] = d
+
+    def add_check(self, fn: Callable) -> None:
+        if fn not in self.checks:
+            self.checks.append(fn)
+
+    def __getitem__(self, key: str) -> Param:
+        return self.params[key]
+
+    def __contains__(self, key) -> bool:
+        return key in self.params
+
+    def in_group(self, group: str) -> list[Param]:
+        """Parameters of ``group``, in declaration order."""
+        return [p for p in self.params.values() if p.group == group]
+
+
+#: Every declared parameter.
+PARAMS = ParamRegistry()
+#: Control schemes by name.
+SCHEMES = Registry("controller")
+#: Disturbances by name.
+DISTURBANCES = Registry("disturbance")
+#: Metrics by name.
+METRICS = Registry("metric")
+
+_KINDS = {"scheme": SCHEMES, "disturbance": DISTURBANCES, "metric": METRICS}
+_generation = [0]
+
+
+def register(component: Component, replace: bool = False) -> Component:
+    """Register ``component`` (a scheme, disturbance or metric) and its parameters; returns it.
+
+    Registering a new component changes the generation (:func:`generation`), so closed loops built
+    before are rebuilt with it.
+    """
+    reg = _KINDS.get(getattr(component, "kind", None))
+    if reg is None:
+        raise TwinrotorInputError(f"{component!r} is not a scheme, disturbance or metric")
+    PARAMS.add_params(component.params, owner=f"{component.kind} {component.name}")
+    PARAMS.add_derived(component.derived)
+    PARAMS.add_check(component.check)
+    reg.add(component, replace=replace)
+    _generation[0] += 1
+    return component
+
+
+def register_params(params: Iterable[Param], derived: Iterable[Derived] = (), check=None) -> None:
+    """Register parameters that belong to no single component (the simulation settings)."""
+    PARAMS.add_params(params)
+    PARAMS.add_derived(derived)
+    if check is not None:
+        PARAMS.add_check(check)
+    _generation[0] += 1
+
+
+def generation() -> int:
+    """A counter that changes whenever a component is registered."""
+    return _generation[0]
+
+
+_LOADED: dict = {}
+
+
+def load_plugin(path) -> dict:
+    """Run a user's Python file and register the components it defines; returns its namespace.
+
+    The file may define ``SCHEME`` (a scheme: what ``--controller FILE.py`` runs) and
+    ``COMPONENTS`` (an iterable of schemes, disturbances and metrics). Loading the same file
+    again (same content) returns the first result; a changed file replaces its components.
+    Every problem (no such file, a syntax error, an exception, a missing or wrong ``SCHEME``) is
+    one :class:`~twinrotor.errors.TwinrotorInputError` naming the file.
+    """
+    import hashlib
+    import importlib.util
+    import sys
+    import traceback
+    from pathlib import Path
+
+    p = Path(path).expanduser()
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise TwinrotorInputError(f"cannot read {path}: {exc.strerror}") from None
+    key = (str(p.resolve()), hashlib.sha256(data).hexdigest())
+    if key in _LOADED:
+        return _LOADED[key]
+    try:
+        source = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise TwinrotorInputError(f"{path}: not a UTF-8 Python file") from None
+    name = f"twinrotor_plugin_{key[1][:16]}"
+    try:
+        code = compile(source, str(p), "exec")
+    except SyntaxError as exc:
+        raise TwinrotorInputError(f"{path}, line {exc.lineno}: syntax error: {exc.msg}") from None
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader=None))
+    module.__file__ = str(p)
+    sys.modules[name] = module
+    try:
+        exec(code, module.__dict__)
+    except TwinrotorInputError as exc:
+        raise TwinrotorInputError(f"{path}: {exc}") from None
+    except Exception as exc:  # the user's code failed: one line, where and what
+        tb = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == str(p)]
+        where = f", line {tb[-1].lineno}" if tb else ""
+        raise TwinrotorInputError(f"{path}{where}: {type(exc).__name__}: {exc}") from None
+    ns = module.__dict__
+    items = list(ns.get("COMPONENTS", ()))
+    if "SCHEME" in ns:
+        items.insert(0, ns["SCHEME"])
+    if not items:
+        raise TwinrotorInputError(f"{path}: defines neither SCHEME (a twinrotor.Scheme) nor "
+                                  "COMPONENTS (schemes, disturbances, metrics)")
+    for item in items:
+        if getattr(item, "kind", None) not in _KINDS or isinstance(item, type):
+            raise TwinrotorInputError(
+                f"{path}: {item!r} is not a scheme, disturbance or metric instance "
+                "(SCHEME = MyScheme(), not the class)")
+        item.source = str(p)
+        register(item, replace=any(getattr(old, "source", None) == str(p)
+                                   for old in _KINDS[item.kind] if old.name == item.name))
+    _LOADED[key] = ns
+    return ns

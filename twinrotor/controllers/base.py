@@ -1,0 +1,256 @@
+"""What a control scheme is: declared parameters, state and internals, and a CasADi step.
+
+A :class:`Scheme` is a component (:mod:`twinrotor.components`) that the closed loop calls once per
+sample. It declares
+
+- ``params``: its :class:`~twinrotor.components.Param` entries (keys ``group.name``);
+- ``state``: its :class:`~twinrotor.components.State` entries (the controller state ``c``);
+- ``internals``: the :class:`~twinrotor.components.Signal` entries it logs at every sample;
+
+and writes ``step(ctx)``, which reads the measurements and its state from a :class:`StepContext`
+with CasADi operations, records the next state (``ctx.update``) and its internals (``ctx.log``),
+and returns the commanded voltages ``u`` (2 values, V). The loop saturates them at the plant's
+voltage limits. ``init(ctx)`` may set initial state values from an :class:`InitContext` (the
+measured state at t = 0); states it leaves alone start at their declared ``init``.
+
+The same step serves numeric calls, the symbolic closed loop, the generated C and the linear
+analysis: ``twinrotor margins`` linearises it by ``ca.jacobian`` at the operating point. Values
+that a scheme schedules or learns (fuzzy gains, a learnt inertia) are marked with
+``ctx.hold(expr, name)`` (and states with ``State(..., frozen=True)``): the analysis holds them
+at their operating values, and may set them (the AFC's stability range in IN sets ``afc.IN``).
+
+Parts (:class:`Part`) are reusable pieces of schemes (the PID, the AFC, the inertia estimators,
+the gain schedulers); a part declares what a scheme does and is composed into one
+(:mod:`twinrotor.controllers.schemes`).
+
+Per-axis names: parameters ``stem_pitch``/``stem_yaw``, states and signals
+``stem_theta``/``stem_psi``; ``ctx.param(stem)``, ``ctx.state(stem)``, ``ctx.update(stem, v)``
+and ``ctx.log(stem, v)`` take the stem for both axes at once (a 2-vector).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from twinrotor.components import Component
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
+
+__all__ = ["Scheme", "Part", "StepContext", "InitContext", "Nominal"]
+
+
+class Scheme(Component):
+    """A control scheme (see the module docstring). Subclass it and set the declarations.
+
+    Attributes
+    ----------
+    name : str
+        The name users select it by (``--controller NAME``).
+    description : str
+        One line.
+    params, derived, state, internals : tuple
+        Declarations (:mod:`twinrotor.components`).
+    """
+
+    kind = "scheme"
+    internals: tuple = ()
+
+    def init(self, ctx: "InitContext") -> None:
+        """Set initial state values (``ctx.set``); the default keeps every declared ``init``."""
+
+    def step(self, ctx: "StepContext"):
+        """One sample: update the state, log the internals, return the voltages u (2, V)."""
+        raise NotImplementedError
+
+    def validate(self, config) -> None:
+        """Refuse configurations the scheme cannot run (default: none)."""
+
+    def build_options(self, config) -> tuple:
+        """``((key, value), ...)`` of this scheme's build parameters (they change its C)."""
+        return tuple((p.key, config.value(p.key)) for p in self.params if p.build)
+
+
+class Part:
+    """A piece of a scheme: its own declarations, composed by the scheme that uses it."""
+
+    params: tuple = ()
+    derived: tuple = ()
+    state: tuple = ()
+    internals: tuple = ()
+
+    def init(self, ctx: "InitContext") -> None:
+        """Set initial values of the part's states (default: the declared ``init``)."""
+
+    def check(self, values) -> None:
+        """Cross-field checks of the part's parameters."""
+
+    def validate(self, config) -> None:
+        """Refuse configurations the part cannot run (default: none)."""
+
+
+class Nominal:
+    """The controller's model of the plant (symbolic): what the controller was designed for.
+
+    Attributes
+    ----------
+    ff_gain : SX
+        m g l_cm / K_pp (V): the gravity feed-forward's gain (eq. 16).
+    mgl : SX
+        m g l_cm (N m).
+    K, Kinv : SX (2 x 2)
+        Thrust-gain matrix (N m/V, eq. 4) and its inverse.
+    J : SX (2)
+        Effective inertias at the initial pitch (kg m^2, eqs 7-8).
+    """
+
+    def __init__(self, P, layout):
+        g = lambda n: layout.get(P, n)
+        self.ff_gain = g("nom.ff_gain")
+        self.mgl = g("nom.mgl")
+        self.K = ca.reshape(layout.sub(P, ["nom.K_00", "nom.K_10", "nom.K_01", "nom.K_11"]), 2, 2)
+        self.Kinv = ca.reshape(layout.sub(P, ["nom.Kinv_00", "nom.Kinv_10", "nom.Kinv_01",
+                                              "nom.Kinv_11"]), 2, 2)
+        self.J = layout.sub(P, ["nom.J_pitch", "nom.J_yaw"])
+        self._P, self._layout = P, layout
+
+    def field(self, name: str):
+        """A field of the nominal plant (``"m_h"``, ``"l_cm"``, ...)."""
+        return self._layout.get(self._P, f"nom.{name}")
+
+
+class _Base:
+    """What both contexts share: parameters and build options by key."""
+
+    def __init__(self, scheme_name, P, P_layout, build, state_names):
+        self._scheme = scheme_name
+        self._P, self._PL = P, P_layout
+        self._build = dict(build)
+        self._state_names = tuple(state_names)
+        self.nom = Nominal(P, P_layout)
+        self.dt = P_layout.get(P, "sim.dt")
+
+    def param(self, key: str):
+        """The parameter ``key`` (SX); a per-axis stem gives both axes (2-vector)."""
+        if key in self._PL:
+            return self._PL.get(self._P, key)
+        pair = [key + s for s in PARAM_SUFFIXES]
+        if all(n in self._PL for n in pair):
+            return self._PL.sub(self._P, pair)
+        raise TwinrotorInputError(
+            f"scheme {self._scheme!r} reads parameter {key!r}, which it does not declare")
+
+    def build(self, key: str):
+        """The value of a build parameter (a Python value: it shapes the generated code)."""
+        try:
+            return self._build[key]
+        except KeyError:
+            raise TwinrotorInputError(
+                f"scheme {self._scheme!r} reads build option {key!r}, which it does not declare") from None
+
+    def _names(self, name):
+        if name in self._state_names:
+            return [name]
+        pair = [name + s for s in AXIS_SUFFIXES]
+        if all(n in self._state_names for n in pair):
+            return pair
+        raise TwinrotorInputError(
+            f"scheme {self._scheme!r} uses state {name!r}, which it does not declare "
+            f"(declared: {', '.join(self._state_names) or 'none'})")
+
+    @staticmethod
+    def _split(name, names, value):
+        v = ca.SX(value) if not isinstance(value, ca.SX) else value
+        if v.numel() != len(names):
+            raise TwinrotorInputError(f"{name}: expected {len(names)} value(s), got shape {v.shape}")
+        return {n: v[i] for i, n in enumerate(names)}
+
+
+class InitContext(_Base):
+    """The symbolic context of :meth:`Scheme.init`.
+
+    Attributes
+    ----------
+    y0 : SX (4)
+        Measured state at t = 0: [theta, psi, theta_dot, psi_dot] (rad, rad/s).
+    r : SX (2)
+        References (rad).
+    e0 : SX (2)
+        r - y0[:2] (rad).
+    nom : Nominal
+    dt : SX
+    """
+
+    def __init__(self, scheme_name, y0, r, P, P_layout, build, state_names):
+        super().__init__(scheme_name, P, P_layout, build, state_names)
+        self.y0, self.r = y0, r
+        self.e0 = r - y0[:2]
+        self.values = {}
+
+    def set(self, name: str, value) -> None:
+        """Set the initial value of state ``name`` (a per-axis stem takes a 2-vector)."""
+        self.values.update(self._split(name, self._names(name), value))
+
+
+class StepContext(_Base):
+    """The symbolic context of :meth:`Scheme.step` at sample k.
+
+    Attributes
+    ----------
+    y : SX (4)
+        Measured state [theta, psi, theta_dot, psi_dot] (rad, rad/s).
+    r, e : SX (2)
+        References and errors r - y[:2] (rad).
+    tau_meas : SX (2)
+        Measured actuator torques of the previous sample (N m, eq. 21).
+    sat : SX (2)
+        +1 / -1 where the previous command saturated high / low, else 0.
+    k, t, dt : SX
+        Sample index, time k dt (s), sampling period (s).
+    nom : Nominal
+        The controller's model of the plant.
+    """
+
+    def __init__(self, scheme_name, c, state_names, y, r, tau_meas, sat, k, P, P_layout, build,
+                 frozen=(), analysis=False):
+        super().__init__(scheme_name, P, P_layout, build, state_names)
+        self.y, self.r, self.tau_meas, self.sat, self.k = y, r, tau_meas, sat, k
+        self.e = r - y[:2]
+        self.t = k * self.dt
+        self.analysis = analysis
+        self.holds = []  # (name, symbol, expression), in order
+        self._c = {n: c[i] for i, n in enumerate(state_names)}
+        if analysis:
+            for n in state_names:
+                if n in frozen:
+                    self._c[n] = self.hold(self._c[n], f"state.{n}")
+        self.next = {}
+        self.logged = {}
+
+    def state(self, name: str):
+        """The current value of state ``name`` (a per-axis stem gives a 2-vector)."""
+        names = self._names(name)
+        return self._c[names[0]] if len(names) == 1 else ca.vertcat(*[self._c[n] for n in names])
+
+    def update(self, name: str, value) -> None:
+        """Set the next value of state ``name``."""
+        self.next.update(self._split(name, self._names(name), value))
+
+    def log(self, name: str, value) -> None:
+        """Record the internal signal ``name`` (declared in ``internals``; a stem for both axes)."""
+        v = ca.SX(value) if not isinstance(value, ca.SX) else value
+        if v.numel() == 2:
+            names = [name + s for s in AXIS_SUFFIXES]
+        elif v.numel() == 1:
+            names = [name]
+        else:
+            raise TwinrotorInputError(f"internal {name}: expected 1 or 2 values, got shape {v.shape}")
+        self.logged.update({n: v[i] for i, n in enumerate(names)})
+
+    def hold(self, expr, name: str):
+        """``expr``, held at its operating value by the linear analysis (and settable there)."""
+        if not self.analysis:
+            return expr
+        expr = ca.SX(expr)
+        sym = ca.SX.sym(f"hold_{name}", expr.numel())
+        self.holds.append((name, sym, expr))
+        return sym

@@ -1,0 +1,128 @@
+"""The result of one simulated run, in the shape of python-control's time responses.
+
+:class:`SimulationResult` holds the logged signals indexed (signal, time), their names and units,
+the run's flat metrics record (the same keys and units as a sweep's columns) and its warnings.
+``states`` (the plant state), ``inputs`` (the voltages and disturbance torques acting on the plant)
+and ``outputs`` (the pitch and yaw angles) are arrays with ``*_labels``;
+:meth:`~SimulationResult.to_response` gives a :class:`control.TimeResponseData`,
+:meth:`~SimulationResult.to_pandas` a DataFrame indexed by time, :meth:`~SimulationResult.plot`
+a figure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+__all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS"]
+
+STATE_LABELS = ("theta", "psi", "theta_dot", "psi_dot")
+INPUT_LABELS = ("u_theta", "u_psi", "d_theta", "d_psi")
+OUTPUT_LABELS = ("theta", "psi")
+
+
+@dataclasses.dataclass
+class SimulationResult:
+    """One simulated run.
+
+    Attributes
+    ----------
+    controller : str
+        The scheme's name.
+    config : Config
+        The configuration it ran with.
+    t : ndarray (N,)
+        Sample times (s); empty when the run kept no log.
+    signals : ndarray (n_signals, N)
+        Every logged signal (rows named by ``names``, units ``units``).
+    names : tuple of str
+    units : dict
+        ``{name: unit}``.
+    metrics : dict
+        The flat metrics record (``pitch_settling_time``, ..., ``diverged``, ``t_diverged``);
+        units :func:`twinrotor.metrics.metric_units`.
+    warnings : list of str
+        What looks wrong with the run although it finished (chattering, saturation, ...).
+    """
+
+    controller: str
+    config: object
+    t: np.ndarray
+    signals: np.ndarray
+    names: tuple
+    units: dict
+    metrics: dict
+    warnings: list = dataclasses.field(default_factory=list)
+    internal_names: tuple = ()
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.signals[self.names.index(name)]
+        except ValueError:
+            raise KeyError(f"no signal {name!r}; signals: {', '.join(self.names)}") from None
+
+    def _rows(self, labels):
+        if not self.names:
+            return np.empty((len(labels), 0))
+        return np.vstack([self[n] for n in labels])
+
+    @property
+    def states(self) -> np.ndarray:
+        """The plant state (4, N): :data:`STATE_LABELS` (rad, rad/s)."""
+        return self._rows(STATE_LABELS)
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """What acts on the plant (4, N): :data:`INPUT_LABELS` (V, V, N m, N m)."""
+        return self._rows(INPUT_LABELS)
+
+    @property
+    def outputs(self) -> np.ndarray:
+        """The angles (2, N): :data:`OUTPUT_LABELS` (rad)."""
+        return self._rows(OUTPUT_LABELS)
+
+    state_labels = STATE_LABELS
+    input_labels = INPUT_LABELS
+    output_labels = OUTPUT_LABELS
+
+    @property
+    def internals(self) -> dict:
+        """The controller's internal signals, ``{name: array (N,)}``."""
+        return {n: self[n] for n in self.internal_names}
+
+    @property
+    def diverged(self) -> bool:
+        return bool(self.metrics["diverged"])
+
+    def to_pandas(self):
+        """Every signal as a DataFrame indexed by time (s), one column per signal."""
+        import pandas as pd
+
+        df = pd.DataFrame(self.signals.T, columns=list(self.names))
+        df.index = pd.Index(self.t, name="t")
+        return df
+
+    def to_response(self):
+        """A :class:`control.TimeResponseData` with labelled states, inputs and outputs."""
+        import control as ct
+
+        return ct.TimeResponseData(self.t, self.outputs, self.states, self.inputs,
+                                   output_labels=list(OUTPUT_LABELS),
+                                   state_labels=list(STATE_LABELS),
+                                   input_labels=list(INPUT_LABELS),
+                                   title=f"{self.controller} closed loop",
+                                   sysname=f"twinrotor {self.controller}")
+
+    def to_csv(self, path) -> None:
+        """Write time and every signal as CSV with a header of names and units."""
+        header = ",".join(["t [s]"] + [f"{n} [{self.units[n]}]" for n in self.names])
+        np.savetxt(path, np.vstack([self.t, self.signals]).T, delimiter=",", header=header,
+                   comments="", fmt="%.10g")
+
+    def plot(self, path=None):
+        """The run as a figure (angles, voltages with limits, disturbance, AFC internals);
+        saved as PNG when ``path`` is given. Returns the figure (or the path)."""
+        from twinrotor.plots import plot_run
+
+        return plot_run(self, path)
