@@ -1,4 +1,79 @@
 """twinrotor: symbolic modelling, analysis, code generation and fast simulation of a 2-DOF
-twin-rotor helicopter under PID and intelligent active force control."""
+twin-rotor helicopter under PID and intelligent active force control.
 
-__version__ = "0.1.0"
+The public API, in python-control's conventions (SI units, radians; results with labelled
+signals)::
+
+    import twinrotor as tr
+
+    r = tr.simulate("pid-afc", {"disturbance.kind": "sine"})
+    r.metrics["pitch_settling_time"], r.to_pandas(), r.to_response(), r.plot("run.png")
+
+    cfg = tr.Config().with_overrides({"pid.kp_pitch": 60.0})
+    df = tr.run_sweep(tr.Sweep(axes=(("controller", ("pid", "pid-afc")),
+                                     ("disturbance.kind", ("sine", "pulse")))))
+    m = tr.margins_report(cfg, "pid-afc")[0]          # or tr.analysis for the pieces
+
+    class MyScheme(tr.Scheme): ...                    # a controller of your own
+    tr.register(MyScheme()); tr.load_scheme("examples/custom_controller.py")
+
+Names are imported on first use, so ``import twinrotor`` stays light.
+"""
+
+__version__ = "0.2.0"
+
+_API = {
+    "simulate": "twinrotor.closed_loop",
+    "closed_loop": "twinrotor.closed_loop",
+    "ClosedLoop": "twinrotor.closed_loop",
+    "SimulationResult": "twinrotor.result",
+    "Config": "twinrotor.params",
+    "param_table": "twinrotor.params",
+    "Sweep": "twinrotor.sweep",
+    "run_sweep": "twinrotor.sweep",
+    "load_sweep_toml": "twinrotor.sweep",
+    "PRESETS": "twinrotor.model.plant",
+    "Plant": "twinrotor.model.plant",
+    "load_plant": "twinrotor.model.plant",
+    "Scheme": "twinrotor.controllers.base",
+    "Part": "twinrotor.controllers.base",
+    "load_scheme": "twinrotor.controllers.user",
+    "Disturbance": "twinrotor.disturbances",
+    "Metric": "twinrotor.metrics",
+    "Param": "twinrotor.components",
+    "State": "twinrotor.components",
+    "Signal": "twinrotor.components",
+    "Output": "twinrotor.components",
+    "Derived": "twinrotor.components",
+    "axis_params": "twinrotor.components",
+    "axis_states": "twinrotor.components",
+    "axis_signals": "twinrotor.components",
+    "register": "twinrotor.components",
+    "load_plugin": "twinrotor.components",
+    "SCHEMES": "twinrotor.components",
+    "DISTURBANCES": "twinrotor.components",
+    "METRICS": "twinrotor.components",
+    "margins_report": "twinrotor.analysis.report",
+    "TwinrotorInputError": "twinrotor.errors",
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name):
+    try:
+        module = _API[name]
+    except KeyError:
+        raise AttributeError(f"module 'twinrotor' has no attribute {name!r}") from None
+    import importlib
+
+    mod = importlib.import_module(module)
+    if module != "twinrotor.params" and name in ("SCHEMES", "DISTURBANCES", "METRICS", "register"):
+        importlib.import_module("twinrotor.params")  # the built-in components, registered
+    value = getattr(mod, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(__all__)

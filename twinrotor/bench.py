@@ -22,7 +22,10 @@ import time
 
 import numpy as np
 
-from twinrotor.params import CONTROLLERS, Config
+from twinrotor.controllers.afc import inertia_estimates
+from twinrotor.controllers.user import resolve_scheme
+from twinrotor.disturbances import seed_state
+from twinrotor.params import Config
 
 __all__ = ["python_loop", "numpy_loop", "run_benchmark", "format_table"]
 
@@ -50,15 +53,13 @@ def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     Ki00, Ki01, Ki10, Ki11 = nom.K_yy / det, -nom.K_py / det, -nom.K_yp / det, nom.K_pp / det
     ff_gain = nom.m_h * nom.g * nom.l_cm / nom.K_pp
     Jn = nom.inertia(sim.theta0)
-    IN = list(c.inertia_estimates())
+    IN = list(inertia_estimates(c))
     lims = [(Jn[i] * il.in_min, Jn[i] * il.in_max) for i in range(2)]
     phi, psi = (il.phi_pitch, il.phi_yaw), (il.psi_pitch, il.psi_yaw)
     kp, ki, kd = (pid.kp_pitch, pid.kp_yaw), (pid.ki_pitch, pid.ki_yaw), (pid.kd_pitch, pid.kd_yaw)
     gains = (d.gain, d.gain) if d.gain > 0 else (d.gain_pitch, d.gain_yaw)
     ref = (sim.ref_pitch, sim.ref_yaw)
     n_hold = int(math.floor(d.random_hold / dt + 0.5))
-    from twinrotor.params import seed_state
-
     s_rng, v_rng = seed_state(d.seed), 0.0
 
     def f(th, ps, thd, psd, u0, u1, d0, d1):
@@ -130,7 +131,7 @@ def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     umax = P.u_max
     ff_gain = nom.m_h * nom.g * nom.l_cm / nom.K_pp
     Jn = nom.inertia(sim.theta0)
-    IN = np.array(c.inertia_estimates(), dtype=float)
+    IN = np.array(inertia_estimates(c), dtype=float)
     lo, hi = Jn * il.in_min, Jn * il.in_max
     phi, psi = np.array([il.phi_pitch, il.phi_yaw]), np.array([il.psi_pitch, il.psi_yaw])
     kp = np.array([pid.kp_pitch, pid.kp_yaw])
@@ -140,8 +141,6 @@ def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     gains = np.full(2, d.gain) if d.gain > 0 else np.array([d.gain_pitch, d.gain_yaw])
     r = np.array([sim.ref_pitch, sim.ref_yaw])
     n_hold = int(math.floor(d.random_hold / dt + 0.5))
-    from twinrotor.params import seed_state
-
     s_rng, v_rng = seed_state(d.seed), 0.0
 
     def f(x, u, dist):
@@ -185,34 +184,37 @@ def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     return x
 
 
-def run_benchmark(controller: str = "pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
+def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
                   python_steps: int = 3000, workers: int | None = None) -> dict:
-    """Measure every variant for ``controller`` under random disturbance; returns the figures.
+    """Measure every variant for ``controller`` (a name, a ``.py`` file or a Scheme) under
+    random disturbance; returns the figures.
 
     ``scenarios`` random-seed scenarios of ``duration`` seconds for the all-core variants;
-    ``python_steps`` samples for the pure Python loop (it is slow).
+    ``python_steps`` samples for the pure Python loop (it is slow; PID-AFC-IL only).
     """
-    from twinrotor.closed_loop import run_vector
+    from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen.loop import compiled_loop, default_threads
     from twinrotor.sweep import Sweep, run_sweep
 
-    if controller not in CONTROLLERS:
-        raise ValueError(controller)
-    base = Config().with_overrides(["disturbance.kind=random", f"sim.duration={duration}"])
+    scheme = resolve_scheme(controller)
+    over = {"disturbance.kind": "random", "sim.duration": float(duration)}
+    base = Config().with_overrides(over)
+    cl = closed_loop(scheme, base)
     n = base.n_steps
-    P = np.array([base.with_overrides([f"disturbance.seed={s}"]).vector() for s in range(scenarios)])
-    res = {"controller": controller, "disturbance": "random", "duration_s": duration,
-           "dt_s": base.sim.dt, "scenarios": scenarios, "threads": workers or default_threads()}
-    loop = compiled_loop(controller, base.build_key())
+    P = np.array([cl.vector(base.with_overrides({"disturbance.seed": s})) for s in range(scenarios)])
+    res = {"controller": scheme.name, "disturbance": "random", "duration_s": duration,
+           "dt_s": base.value("sim.dt"), "scenarios": scenarios,
+           "threads": workers or default_threads()}
+    loop = compiled_loop(cl)
     res["backend"] = loop.backend
     rates = {}
-    if controller == "pid-afc-il":
+    if scheme.name == "pid-afc-il" and getattr(scheme, "source", None) is None:
         for name, fn in (("python", python_loop), ("numpy", numpy_loop)):
             t0 = time.perf_counter()
             fn(base, python_steps)
             rates[name] = python_steps / (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    run_vector(controller, P[0], base.build_key())
+    cl.run(P[0])
     rates["vm"] = n / (time.perf_counter() - t0)
     k1 = max(1, min(scenarios, 20))
     t0 = time.perf_counter()
@@ -223,8 +225,9 @@ def run_benchmark(controller: str = "pid-afc-il", scenarios: int = 1000, duratio
     el = time.perf_counter() - t0
     rates["c-all"] = scenarios * n / el
     res["c_all_seconds"] = el
-    sweep = Sweep(axes=(("controller", (controller,)), ("disturbance.seed", tuple(range(scenarios)))),
-                  base=("disturbance.kind=random", f"sim.duration={duration}"), chunk_size=250)
+    sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
+                        ("disturbance.seed", tuple(range(scenarios)))),
+                  base=tuple(over.items()), chunk_size=250)
     t0 = time.perf_counter()
     run_sweep(sweep, workers=workers, progress=False)
     el = time.perf_counter() - t0

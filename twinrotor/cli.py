@@ -1,12 +1,15 @@
 """The ``twinrotor`` command line: parse, call the library, write files.
 
-Refused input (a bad parameter, file or value) prints one line on standard error and exits with
-status 2, without a traceback.
+Text from the command line (``--set KEY=VALUE``, ``--axis KEY=V1,V2``) is converted here, once, by
+the declared type of each key; the library receives typed values. Refused input (a bad
+parameter, file or value) prints one line on standard error and exits with status 2, without a
+traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -35,6 +38,10 @@ def derive_model_main(argv=None) -> int:
 
 def _run(func, args) -> int:
     try:
+        for path in getattr(args, "plugin", None) or ():
+            from twinrotor.components import load_plugin
+
+            load_plugin(path)
         return int(func(args) or 0)
     except TwinrotorInputError as exc:
         print(f"twinrotor: error: {exc}", file=sys.stderr)
@@ -51,6 +58,19 @@ def _run(func, args) -> int:
 
 _DERIVE_HELP = ("Derive the helicopter model symbolically and write the equations (Markdown) and "
                 "the generated C of heli_ode and heli_step into generated/.")
+_CONTROLLER_HELP = ("control scheme: a registered name (twinrotor simulate --list-controllers) or "
+                    "a Python file defining SCHEME")
+_MARGINS_HELP = "stability margins of the discrete loop of any scheme at an operating point"
+_MARGINS_DESCRIPTION = (
+    "Linearise the helicopter about the trim at pitch THETA0 and the scheme's own controller step "
+    "(ca.jacobian of what simulate runs), build the discrete loop at the sampling period, and "
+    "report per axis the gain and phase margins with their crossover frequencies, the disk margin "
+    "and the peak sensitivity (loop broken at the plant input, the other axis closed unless "
+    "--other open), the two-axis disk margin, the closed-loop poles with damping ratios, the "
+    "linear reference step beside the nonlinear one and, for schemes with AFC, the interval of "
+    "stable estimated-to-true inertia ratios IN/J and its dependence on the sampling period. "
+    "Scheduled gains and learnt inertias are held at their operating values (listed). Exit 0: "
+    "stable; 1: the nominal closed loop is unstable; 2: refused input.")
 
 
 def _parser():
@@ -69,10 +89,12 @@ def _parser():
                                    "and one disturbance; print the step metrics.")
     _config_args(p)
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
-    p.add_argument("--plot", metavar="FILE.png", help="draw pitch and yaw against the reference")
+    p.add_argument("--plot", metavar="FILE.png", help="draw angles, voltages, disturbance (and AFC internals)")
     p.add_argument("--out", metavar="FILE.csv", help="write every logged signal as CSV")
     p.add_argument("--list-params", action="store_true",
                    help="list the keys of --set with defaults and units, and exit")
+    p.add_argument("--list-controllers", action="store_true",
+                   help="list the registered schemes, disturbances and metrics, and exit")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("sweep", help="run many scenarios through the compiled loop",
@@ -81,7 +103,8 @@ def _parser():
                                    "closed loop; results go to DIR, chunk by chunk, and a rerun "
                                    "resumes.")
     p.add_argument("file", nargs="?", metavar="SWEEP.toml", help="sweep declaration (TOML)")
-    p.add_argument("--controller", metavar="LIST", help="controller axis, comma-separated")
+    p.add_argument("--controller", metavar="LIST",
+                   help="controller axis, comma-separated (names or Python files)")
     p.add_argument("--disturbance", metavar="LIST", help="disturbance.kind axis, comma-separated")
     p.add_argument("--axis", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="another axis (repeatable); any key of simulate --list-params")
@@ -106,6 +129,7 @@ def _parser():
     p.add_argument("--plot-metric", default="pitch_settling_time", help="result column to plot")
     p.add_argument("--plot-axis", default=None, help="axis for the plot's x (default: the last numeric axis)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _plugin_arg(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Tables 5-8 and Figures 10-15",
@@ -122,32 +146,53 @@ def _parser():
                        description="Closed-loop steps per second of a pure Python loop, the "
                                    "CasADi VM, the compiled C on one thread and on all cores, "
                                    "measured in one run.")
-    p.add_argument("--controller", action="append", default=None,
-                   type=_choice(("pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc"), "controller"),
+    p.add_argument("--controller", action="append", default=None, metavar="NAME|FILE.py",
                    help="scheme to measure (repeatable; default pid-afc-il and st-pid-afc)")
     p.add_argument("--scenarios", type=int, default=1000, help="scenarios for the all-core runs")
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per scenario")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--quick", action="store_true", help="a few scenarios of 1 s (seconds to run)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    _plugin_arg(p)
     p.set_defaults(func=_cmd_bench)
 
-    from twinrotor.analysis.command import register as register_margins
-
-    register_margins(sub)
+    p = sub.add_parser("margins", help=_MARGINS_HELP, description=_MARGINS_DESCRIPTION)
+    p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (default pid)")
+    p.add_argument("--theta0", type=float, default=0.0, metavar="DEG",
+                   help="operating pitch angle (deg, default 0; within +/- plant.theta_max)")
+    p.add_argument("--dt", type=float, metavar="S", help="sampling period (s, default 0.001)")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--other", default="closed", type=_choice(("closed", "open"), "other"),
+                   help="the other axis' loop while one axis is broken: closed (default) or open")
+    p.add_argument("--step", type=float, metavar="DEG",
+                   help="reference step of both axes for the linear/nonlinear comparison "
+                        "(deg, default the config's 20 deg)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="duration of the step comparison (s, default sim.duration)")
+    p.add_argument("--quick", action="store_true",
+                   help="skip the nonlinear step and the sampling-period table")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="DIR",
+                   help="write Bode, Nyquist, step and (AFC) stability-region PNGs into DIR")
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_margins)
     return parser
 
 
-def _config_args(p, controller=True):
-    from twinrotor.params import CONTROLLERS, DISTURBANCE_KINDS
+def _plugin_arg(p):
+    p.add_argument("--plugin", action="append", default=[], metavar="FILE.py",
+                   help="a Python file registering schemes, disturbances or metrics (repeatable)")
 
-    if controller:
-        p.add_argument("--controller", default="pid-afc", type=_choice(CONTROLLERS, "controller"),
-                       help=f"control scheme: {', '.join(CONTROLLERS)} (default pid-afc)")
-    p.add_argument("--disturbance", default=None,
-                   type=_choice(DISTURBANCE_KINDS, "disturbance"),
-                   help=f"disturbance: {', '.join(DISTURBANCE_KINDS)} (default none; array "
-                        "needs --disturbance-file)")
+
+def _config_args(p):
+    p.add_argument("--controller", default="pid-afc", metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (default pid-afc)")
+    p.add_argument("--disturbance", default=None, metavar="KIND",
+                   help="disturbance.kind: none (default), sine, pulse, random, array (needs "
+                        "--disturbance-file) or a registered one")
     p.add_argument("--disturbance-file", metavar="FILE",
                    help="user disturbance signal: a .npy or .csv of N or N x 2 values, one per sample")
     p.add_argument("--seed", type=int, help="seed of the random disturbance")
@@ -156,6 +201,7 @@ def _config_args(p, controller=True):
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see --list-params")
+    _plugin_arg(p)
 
 
 def _choice(valid, what):
@@ -167,21 +213,28 @@ def _choice(valid, what):
     return parse
 
 
-def _config_from_args(args):
+def _base_config(args):
     from twinrotor.model import load_plant
     from twinrotor.params import Config
 
-    config = Config(plant=load_plant(args.plant)) if args.plant else Config()
-    pairs = []
-    if args.disturbance is not None:
-        pairs.append(("disturbance.kind", args.disturbance))
-    if args.seed is not None:
-        pairs.append(("disturbance.seed", str(args.seed)))
+    return Config(plant=load_plant(args.plant)) if args.plant else Config()
+
+
+def _config_from_args(args):
+    from twinrotor.params import parse_assignments
+
+    config = _base_config(args)
+    over = {}
+    if getattr(args, "disturbance", None) is not None:
+        over["disturbance.kind"] = args.disturbance
+    if getattr(args, "seed", None) is not None:
+        over["disturbance.seed"] = args.seed
     if args.duration is not None:
-        pairs.append(("sim.duration", str(args.duration)))
+        over["sim.duration"] = args.duration
     if args.dt is not None:
-        pairs.append(("sim.dt", str(args.dt)))
-    return config.with_overrides(pairs + list(args.set))
+        over["sim.dt"] = args.dt
+    over.update(parse_assignments(args.set))
+    return config.with_overrides(over)
 
 
 def _load_disturbance_file(path):
@@ -191,9 +244,9 @@ def _load_disturbance_file(path):
         return None
     try:
         if str(path).endswith(".npy"):
-            return np.load(path)
+            return np.load(path, allow_pickle=False)
         return np.loadtxt(path, delimiter=",", ndmin=1)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
 
 
@@ -231,90 +284,95 @@ def _cmd_derive_model(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    import json
-
     from twinrotor.params import param_table
 
     if args.list_params:
         for key, default, unit, doc in param_table():
             print(f"{key:32s} {default!s:>22s}  [{unit}]  {doc}")
         return 0
+    if args.list_controllers:
+        from twinrotor.components import DISTURBANCES, METRICS, SCHEMES
+
+        for title, reg in (("controllers", SCHEMES), ("disturbances", DISTURBANCES),
+                           ("metrics", METRICS)):
+            print(f"{title}:")
+            for c in reg:
+                print(f"  {c.name:20s} {c.description}")
+        return 0
+    from twinrotor.closed_loop import simulate
+    from twinrotor.controllers.user import resolve_scheme
+
+    scheme = resolve_scheme(args.controller)
     config = _config_from_args(args)
     w = _load_disturbance_file(args.disturbance_file)
-    if w is not None and config.disturbance.kind != "array":
-        config = config.with_overrides([("disturbance.kind", "array")])
-    from twinrotor.closed_loop import simulate
-
-    tr = simulate(args.controller, config, disturbance=w, log=bool(args.plot or args.out))
-    result = _metrics_for_output(tr)
-    if args.out:
-        tr.to_csv(_writable(args.out))
-    if args.plot:
-        from twinrotor.plots import plot_responses
-
-        plot_responses([tr], _writable(args.plot),
-                       title=f"{args.controller.upper()}, {config.disturbance.kind} disturbance")
+    if w is not None and config.value("disturbance.kind") != "array":
+        config = config.with_overrides({"disturbance.kind": "array"})
+    out = _writable(args.out) if args.out else None
+    plot = _writable(args.plot) if args.plot else None
+    tr = simulate(scheme, config, disturbance=w, log=bool(plot or out))
+    result = _result_json(tr)
+    if out:
+        tr.to_csv(out)
+    if plot:
+        tr.plot(plot)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(result, indent=2, allow_nan=False))
     else:
         _print_metrics(result)
     return 1 if tr.diverged else 0
 
 
-def _metrics_for_output(tr):
-    """The metrics with steady-state error in degrees, plus run information."""
+def _result_json(tr):
+    """The run as a JSON-ready dict: the flat metrics (SI units, NaN as null), units and run data."""
+    from twinrotor.analysis.report import json_safe
+    from twinrotor.metrics import column_units
+
     c = tr.config
-    m = tr.metrics
-    out = {}
-    for axis in ("pitch", "yaw"):
-        a = m[axis]
-        if a is None:
-            out[axis] = None
-            continue
-        a = dict(a)
-        a["steady_state_error"] = math.degrees(a["steady_state_error"])
-        out[axis] = a
-    out["run"] = {
-        "controller": tr.controller, "disturbance": c.disturbance.kind,
-        "seed": c.disturbance.seed, "duration_s": c.sim.duration, "dt_s": c.sim.dt,
-        "reference_deg": [math.degrees(c.sim.ref_pitch), math.degrees(c.sim.ref_yaw)],
-        "diverged": m["diverged"], "t_diverged_s": m["t_diverged"],
-        "units": {"settling_time": "s", "overshoot": "%", "peak_time": "s",
-                  "steady_state_error": "deg", "jerk_rms": "rad/s^3", "iae": "rad s",
-                  "ise": "rad^2 s", "itae": "rad s^2", "control_energy": "V^2 s",
-                  "saturation_fraction": "-"},
-    }
-    return out
+    return json_safe({
+        "controller": tr.controller,
+        "metrics": dict(tr.metrics),
+        "units": column_units(),
+        "warnings": list(tr.warnings),
+        "run": {"controller": tr.controller, "disturbance": c.value("disturbance.kind"),
+                "seed": c.value("disturbance.seed"), "duration_s": c.value("sim.duration"),
+                "dt_s": c.value("sim.dt"),
+                "reference_rad": [c.value("sim.ref_pitch"), c.value("sim.ref_yaw")],
+                "diverged": tr.diverged, "t_diverged_s": tr.metrics["t_diverged"]},
+    })
 
 
 def _print_metrics(result):
-    run = result["run"]
+    from twinrotor.metrics import AXES
+
+    run, m, units = result["run"], result["metrics"], result["units"]
     print(f"{run['controller']} under {run['disturbance']} disturbance, "
           f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s")
     if run["diverged"]:
         print(f"DIVERGED at t = {run['t_diverged_s']:.3f} s: no metrics")
-        return
-    units = run["units"]
-    keys = ["settling_time", "overshoot", "peak_time", "steady_state_error", "jerk_rms", "iae",
-            "ise", "itae", "control_energy", "saturation_fraction"]
-    print(f"{'metric':28s} {'pitch':>12s} {'yaw':>12s}")
-    for k in keys:
-        label = f"{k} [{units[k]}]"
-        print(f"{label:28s} {result['pitch'][k]:12.5g} {result['yaw'][k]:12.5g}")
-    for axis in ("pitch", "yaw"):
-        if not result[axis]["settled"]:
-            print(f"note: {axis} is outside the settling band at the end of the run")
+    else:
+        keys = [k[len("pitch_"):] for k in m if k.startswith("pitch_") and k != "pitch_settled"]
+        print(f"{'metric':30s} {'pitch':>12s} {'yaw':>12s}")
+        for k in keys:
+            label = f"{k} [{units[f'pitch_{k}']}]"
+            vals = [m[f"{ax}_{k}"] for ax in AXES]
+            print(f"{label:30s} " + " ".join("           -" if v is None else f"{v:12.5g}" for v in vals))
+        for ax in AXES:
+            if not m[f"{ax}_settled"]:
+                print(f"note: {ax} is outside the settling band at the end of the run")
+    for w in result["warnings"]:
+        print(f"warning: {w}")
 
 
 def _cmd_sweep(args) -> int:
     import time
 
     from twinrotor.model import PARAM_NAMES
+    from twinrotor.params import parse_assignments
     from twinrotor.sweep import Sweep, load_sweep_toml, plot_sweep, run_sweep
 
     sw = load_sweep_toml(args.file) if args.file else None
     axes = dict(sw.axes) if sw else {}
-    base = list(sw.base) if sw else []
+    base = dict(sw.base) if sw else {}
     draws, spread, mc_seed = ((sw.draws, dict(sw.spread), sw.mc_seed) if sw else (0, {}, 0))
     chunk = sw.chunk_size if sw else 200
     if args.controller:
@@ -327,16 +385,17 @@ def _cmd_sweep(args) -> int:
         key, sep, vals = item.partition("=")
         if not sep or not vals:
             raise TwinrotorInputError(f"--axis {item!r}: expected KEY=V1,V2,...")
-        axes[key.strip()] = tuple(_number_or_text(v) for v in _split(vals))
+        key = key.strip()
+        axes[key] = tuple(parse_assignments([f"{key}={v}"])[key] for v in _split(vals))
     if "controller" not in axes:
         axes = {"controller": ("pid-afc",), **axes}
     else:
         axes = {"controller": axes.pop("controller"), **axes}
     if args.duration is not None:
-        base.append(f"sim.duration={args.duration}")
+        base["sim.duration"] = args.duration
     if args.dt is not None:
-        base.append(f"sim.dt={args.dt}")
-    base += list(args.set)
+        base["sim.dt"] = args.dt
+    base.update(parse_assignments(args.set))
     if args.draws is not None:
         draws = args.draws
     for item in args.spread:
@@ -352,8 +411,9 @@ def _cmd_sweep(args) -> int:
         mc_seed = args.mc_seed
     if args.chunk_size is not None:
         chunk = args.chunk_size
-    sweep = Sweep(axes=tuple(axes.items()), base=tuple(base), draws=draws,
-                  spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk)
+    sweep = Sweep(axes=tuple(axes.items()), base=tuple(base.items()), draws=draws,
+                  spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk,
+                  plugins=tuple(args.plugin) + (sw.plugins if sw else ()))
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
     plot_axis = None
     if args.plot:
@@ -366,7 +426,7 @@ def _cmd_sweep(args) -> int:
         if plot_axis not in dict(sweep.axes) and plot_axis != "draw":
             raise TwinrotorInputError(f"--plot-axis {plot_axis!r} is not an axis of this sweep; "
                                       f"axes: {', '.join(k for k, _ in sweep.axes)}")
-    kinds = dict(sweep.axes).get("disturbance.kind", (sweep.base_config().disturbance.kind,))
+    kinds = dict(sweep.axes).get("disturbance.kind", (sweep.base_config().value("disturbance.kind"),))
     if "disturbance.seed" in dict(sweep.axes) and "random" not in kinds:
         print("twinrotor: warning: the seed axis only changes the random disturbance; with "
               f"{', '.join(kinds)} its scenarios repeat", file=sys.stderr)
@@ -407,11 +467,10 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    import json
-
     from twinrotor.bench import format_table, run_benchmark
+    from twinrotor.controllers.user import resolve_scheme
 
-    controllers = args.controller or ["pid-afc-il", "st-pid-afc"]
+    controllers = [resolve_scheme(c) for c in (args.controller or ["pid-afc-il", "st-pid-afc"])]
     n, dur = (20, 1.0) if args.quick else (args.scenarios, args.duration)
     if n < 1 or not dur > 0:
         raise TwinrotorInputError("--scenarios must be >= 1 and --duration > 0")
@@ -424,16 +483,45 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_margins(args) -> int:
+    from twinrotor.analysis.report import json_safe, margins_report, print_report, report_figures
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.params import parse_assignments
+
+    scheme = resolve_scheme(args.controller)
+    config = _base_config(args)
+    over = {}
+    if args.dt is not None:
+        if not (math.isfinite(args.dt) and args.dt > 0):
+            raise TwinrotorInputError(f"--dt {args.dt!r}: must be a positive number of seconds")
+        over["sim.dt"] = args.dt
+        if args.duration is None:  # keep the default duration a whole number of samples
+            over["sim.duration"] = max(round(config.value("sim.duration") / args.dt), 10) * args.dt
+    if args.duration is not None:
+        over["sim.duration"] = args.duration
+    over.update(parse_assignments(args.set))
+    config = config.with_overrides(over)
+    if not math.isfinite(args.theta0):
+        raise TwinrotorInputError(f"--theta0 {args.theta0!r}: must be a finite angle (deg)")
+    step = None
+    if args.step is not None:
+        if not (math.isfinite(args.step) and args.step != 0):
+            raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
+        step = (math.radians(args.step), math.radians(args.step))
+    plot_dir = _writable_dir(args.plot) if args.plot else None
+    report, extras = margins_report(config, scheme, math.radians(args.theta0),
+                                    other=args.other, step=step, quick=args.quick)
+    if plot_dir is not None:
+        report["run"]["figures"] = [str(p) for p in report_figures(report, extras, plot_dir)]
+    if args.json:
+        print(json.dumps(json_safe(report), indent=2, allow_nan=False))
+    else:
+        print_report(report)
+    return 0 if report["closed_loop"]["stable"] else 1
+
+
 def _split(text):
     return [t.strip() for t in text.split(",") if t.strip()]
-
-
-def _number_or_text(v):
-    try:
-        f = float(v)
-    except ValueError:
-        return v
-    return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() else f
 
 
 def _seed_range(text):
@@ -464,6 +552,19 @@ def _writable(path):
         raise TwinrotorInputError(f"cannot create directory {parent}: {exc.strerror}") from None
     if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
         raise TwinrotorInputError(f"cannot write {p}: permission denied")
+    return p
+
+
+def _writable_dir(path):
+    import os
+
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TwinrotorInputError(f"--plot {path}: cannot create the directory: {exc.strerror}") from None
+    if not os.access(p, os.W_OK):
+        raise TwinrotorInputError(f"--plot {path}: directory is not writable")
     return p
 
 

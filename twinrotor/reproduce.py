@@ -37,8 +37,8 @@ TOLERANCE = 0.15
 #: Learning settings of the reproduction's PID-AFC-IL, which starts from the fitted
 #: over-estimate of IN: the D term (psi) lowers IN while the error falls; IN is kept below
 #: 1.9 times the effective inertia, inside the AFC loop's stability range.
-IL_SETTINGS = ("il.phi_pitch=0.0", "il.phi_yaw=0.0", "il.psi_pitch=0.0001",
-               "il.psi_yaw=0.0001", "il.in_max=1.9")
+IL_SETTINGS = {"il.phi_pitch": 0.0, "il.phi_yaw": 0.0, "il.psi_pitch": 1e-4, "il.psi_yaw": 1e-4,
+               "il.in_max": 1.9}
 _FIT_METRICS = ("settling_time", "overshoot", "peak_time")
 _AXES = ("pitch", "yaw")
 
@@ -126,7 +126,7 @@ def calibrate_inertia(base, quick: bool = False, workers=None, seeds: int = 10):
 def _inertia_costs(base, scales, seeds, workers):
     sweep = Sweep(axes=(("controller", ("pid-afc",)), ("afc.inertia_scale", scales),
                         ("disturbance.kind", paper.DISTURBANCES),
-                        ("disturbance.seed", tuple(range(seeds)))), base=tuple(base),
+                        ("disturbance.seed", tuple(range(seeds)))), base=base,
                   chunk_size=1000)
     df = run_sweep(sweep, workers=workers, progress=False)
     df = df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)]
@@ -150,8 +150,8 @@ def _pid_runs(gain_pairs, k_ff, seeds, workers):
     for gp, gy in gain_pairs:
         sweep = Sweep(axes=(("controller", ("pid",)), ("disturbance.kind", paper.DISTURBANCES),
                             ("disturbance.seed", tuple(range(seeds)))),
-                      base=(f"pid.k_ff={k_ff}", f"disturbance.gain_pitch={gp}",
-                            f"disturbance.gain_yaw={gy}"), chunk_size=1000)
+                      base={"pid.k_ff": k_ff, "disturbance.gain_pitch": gp,
+                            "disturbance.gain_yaw": gy}, chunk_size=1000)
         df = run_sweep(sweep, workers=workers, progress=False)
         rows.append(df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)])
     return pd.concat(rows, ignore_index=True)
@@ -189,11 +189,11 @@ def reproduce(out="reports/paper", quick: bool = False, workers=None) -> Reprodu
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     cal = calibrate(quick=quick, workers=workers)
-    base = [f"disturbance.gain_pitch={cal.gain_pitch}", f"disturbance.gain_yaw={cal.gain_yaw}",
-            f"pid.k_ff={cal.k_ff}"]
+    base = {"disturbance.gain_pitch": cal.gain_pitch, "disturbance.gain_yaw": cal.gain_yaw,
+            "pid.k_ff": cal.k_ff}
     scale, cost, curve = calibrate_inertia(base, quick=quick, workers=workers, seeds=cal.seeds)
     cal.inertia_scale, cal.inertia_cost, cal.inertia_curve = scale, cost, curve
-    base += [f"afc.inertia_scale={scale}"] + list(IL_SETTINGS)
+    base = {**base, "afc.inertia_scale": scale, **IL_SETTINGS}
     table = _tables_5_6(base, workers, cal.seeds)
     jerk, headline = _tables_7_8(base, workers)
     evidence = _evidence(base, (cal.gain_pitch, cal.gain_yaw), quick, workers)
@@ -205,14 +205,14 @@ def reproduce(out="reports/paper", quick: bool = False, workers=None) -> Reprodu
     return res
 
 
-def _config(base, *extra):
-    return Config().with_overrides(list(base) + list(extra))
+def _config(base, **extra):
+    return Config().with_overrides({**base, **extra})
 
 
 def _tables_5_6(base, workers, seeds):
     sweep = Sweep(axes=(("controller", paper.SCHEMES), ("disturbance.kind", paper.DISTURBANCES),
                         ("disturbance.seed", tuple(range(seeds)))),
-                  base=tuple(base), chunk_size=200)
+                  base=base, chunk_size=200)
     df = run_sweep(sweep, workers=workers, progress=False)
     df = df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)]
     mean = df.groupby(["controller", "disturbance.kind"]).mean(numeric_only=True)
@@ -233,14 +233,14 @@ def _tables_7_8(base, workers):
     for kind in ("pulse", "random"):
         ms = {"pid-none": m_none}
         for case in ("pid", "pid-afc-il"):
-            ms[case] = simulate(case, _config(base, f"disturbance.kind={kind}"), log=False).metrics
+            ms[case] = simulate(case, _config(base, **{"disturbance.kind": kind}), log=False).metrics
         for case, m in ms.items():
             for i, axis in enumerate(_AXES):
                 pub = paper.TABLE_7_8[kind][case][i]
                 rows.append({"disturbance": kind, "case": case, "axis": axis, "paper": pub,
-                             "ours": m[axis]["jerk_rms"]})
+                             "ours": m[f"{axis}_jerk_rms"]})
         for i, axis in enumerate(_AXES):
-            p_pid, p_il = ms["pid"][axis]["jerk_rms"], ms["pid-afc-il"][axis]["jerk_rms"]
+            p_pid, p_il = ms["pid"][f"{axis}_jerk_rms"], ms["pid-afc-il"][f"{axis}_jerk_rms"]
             heads.append({"disturbance": kind, "axis": axis, "paper": paper.HEADLINE[kind][i],
                           "ours": 100 * (p_pid - p_il) / p_pid,
                           "paper_tables": 100 * (paper.TABLE_7_8[kind]["pid"][i]
@@ -255,7 +255,7 @@ def _evidence(base, gains, quick, workers):
     # (a) steady-state error is the error at one instant: how much it moves with the end time
     ends = (29.0, 29.5, 30.0) if quick else (28.0, 28.5, 29.0, 29.5, 30.0)
     sweep = Sweep(axes=(("controller", paper.SCHEMES), ("disturbance.kind", paper.DISTURBANCES),
-                        ("sim.duration", ends)), base=tuple(base), chunk_size=200)
+                        ("sim.duration", ends)), base=base, chunk_size=200)
     df = run_sweep(sweep, workers=workers, progress=False)
     rows = []
     for (c, k), g in df.groupby(["controller", "disturbance.kind"], sort=False):
@@ -267,7 +267,7 @@ def _evidence(base, gains, quick, workers):
     # (b) jerk: how the disturbance's discontinuities dominate it (first-order smoothing)
     taus = (0.0, 0.005, 0.01, 0.02) if quick else (0.0, 0.002, 0.005, 0.01, 0.02, 0.05)
     sweep = Sweep(axes=(("controller", ("pid", "pid-afc-il")), ("disturbance.kind", ("pulse", "random")),
-                        ("disturbance.smoothing", taus)), base=tuple(base), chunk_size=200)
+                        ("disturbance.smoothing", taus)), base=base, chunk_size=200)
     df = run_sweep(sweep, workers=workers, progress=False)
     rows = []
     for (k, tau), g in df.groupby(["disturbance.kind", "disturbance.smoothing"]):
@@ -283,17 +283,17 @@ def _evidence(base, gains, quick, workers):
     kp = (1.2, 1.6, 2.0) if quick else (1.2, 1.4, 1.6, 1.8, 2.0)
     kd = (0.9, 1.2) if quick else (0.9, 1.2, 1.5)
     sweep = Sweep(axes=(("controller", ("st-pid-afc",)), ("st.kp_max", kp), ("st.kd_max", kd),
-                        ("disturbance.kind", ("sine",))), base=tuple(base), chunk_size=200)
+                        ("disturbance.kind", ("sine",))), base=base, chunk_size=200)
     ev["st"] = run_sweep(sweep, workers=workers, progress=False)
     # (d) the AFC's estimated inertia (crude by default) against the AFC rows
     scales = (0.44, 0.7, 1.0, 1.5) if quick else (0.3, 0.44, 0.6, 0.8, 1.0, 1.2, 1.5, 1.8)
     sweep = Sweep(axes=(("controller", ("pid-afc",)), ("afc.inertia_scale", scales),
-                        ("disturbance.kind", ("sine",))), base=tuple(base), chunk_size=200)
+                        ("disturbance.kind", ("sine",))), base=base, chunk_size=200)
     ev["inertia"] = run_sweep(sweep, workers=workers, progress=False)
     # (f) the learning parameters of PID-AFC-IL and (g) the fuzzy IN range of PID-AFC-FL
     sweep = Sweep(axes=(("controller", ("pid-afc-il",)), ("il.phi_pitch", (-2e-4, 0.0, 2e-4)),
                         ("il.psi_pitch", (0.0, 1e-4, 3e-4)), ("disturbance.kind", ("sine",))),
-                  base=tuple(base), chunk_size=200)
+                  base=base, chunk_size=200)
     df = run_sweep(sweep, workers=workers, progress=False)
     ev["il"] = df
     lo = (0.4, 1.0) if quick else (0.4, 0.7, 1.0, 1.3)
@@ -302,7 +302,7 @@ def _evidence(base, gains, quick, workers):
     parts = []
     for a, b in rows:
         sw = Sweep(axes=(("controller", ("pid-afc-fl",)), ("disturbance.kind", ("sine",))),
-                   base=tuple(base) + (f"fl.in_min={a}", f"fl.in_max={b}"), chunk_size=200)
+                   base={**base, "fl.in_min": a, "fl.in_max": b}, chunk_size=200)
         d = run_sweep(sw, workers=workers, progress=False)
         d["fl.in_min"], d["fl.in_max"] = a, b
         parts.append(d)
@@ -318,8 +318,8 @@ def _gain_sensitivity(base, gains, workers):
     rows = []
     for scale in (0.5, 1.0, 2.0):
         sweep = Sweep(axes=(("controller", paper.SCHEMES), ("disturbance.kind", paper.DISTURBANCES)),
-                      base=tuple(base) + (f"disturbance.gain_pitch={gp * scale}",
-                                          f"disturbance.gain_yaw={gy * scale}"), chunk_size=200)
+                      base={**base, "disturbance.gain_pitch": gp * scale,
+                            "disturbance.gain_yaw": gy * scale}, chunk_size=200)
         df = run_sweep(sweep, workers=workers, progress=False)
         df["gain_scale"] = scale
         rows.append(df)
@@ -333,7 +333,7 @@ def _figures(folder, base, cal, ev):
     figs = []
     trajs = {}
     for kind in paper.DISTURBANCES:
-        trajs[kind] = [simulate(c, _config(base, f"disturbance.kind={kind}")) for c in paper.SCHEMES]
+        trajs[kind] = [simulate(c, _config(base, **{"disturbance.kind": kind})) for c in paper.SCHEMES]
     t = trajs["sine"][0].t
     rows = [(trajs[k][0]["d_theta"], f"{k}: pitch torque (N m)", f"{k}, gain {cal.gain_pitch:.4g} N m")
             for k in paper.DISTURBANCES]

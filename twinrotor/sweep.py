@@ -31,18 +31,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from twinrotor.closed_loop import metrics_of_state
+from twinrotor.closed_loop import closed_loop
+from twinrotor.components import PARAMS, load_plugin
+from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.metrics import column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
-from twinrotor.params import CONTROLLERS, ST_POSITIVE, Config, param_table
+from twinrotor.params import Config, param_table
 
-__all__ = ["Sweep", "run_sweep", "load_sweep_toml", "METRIC_COLUMNS", "plot_sweep"]
+__all__ = ["Sweep", "run_sweep", "run_chunk", "load_sweep_toml", "plot_sweep"]
 
-_AXIS_METRICS = ("settling_time", "settled", "overshoot", "peak_time", "steady_state_error",
-                 "jerk_rms", "iae", "ise", "itae", "control_energy", "saturation_fraction")
-#: Metric columns of the result table, in order.
-METRIC_COLUMNS = tuple(f"{a}_{m}" for a in ("pitch", "yaw") for m in _AXIS_METRICS) + (
-    "diverged", "t_diverged")
 _FORMATS = ("parquet", "csv")
 
 
@@ -55,9 +53,10 @@ class Sweep:
     axes : tuple of (key, tuple of values)
         ``("controller", ("pid", "pid-afc"))``, ``("disturbance.kind", ("sine", "pulse"))``,
         ``("disturbance.gain", (0.05, 0.1))``, ``("perturb.m_h", (-0.1, 0.0, 0.1))``, ... Any
-        key of ``twinrotor simulate --list-params``.
-    base : tuple of str
-        ``KEY=VALUE`` overrides applied to every scenario before the axes.
+        key of ``twinrotor simulate --list-params``, typed values (text is converted by the
+        declared type). Controllers are registered names or Python files defining ``SCHEME``.
+    base : mapping or tuple of (key, value)
+        Overrides applied to every scenario before the axes.
     draws : int
         Monte-Carlo draws per axis combination (0: none).
     spread : tuple of (plant field, fraction)
@@ -67,6 +66,9 @@ class Sweep:
         every axis combination: common random numbers).
     chunk_size : int
         Scenarios per chunk (the unit of resumption and of distribution).
+    plugins : tuple of str
+        Python files whose components the sweep uses (loaded on every worker); the files on the
+        controller axis are added by themselves.
     """
 
     axes: tuple = (("controller", ("pid-afc",)),)
@@ -75,32 +77,57 @@ class Sweep:
     spread: tuple = ()
     mc_seed: int = 0
     chunk_size: int = 200
+    plugins: tuple = ()
 
     def __post_init__(self):
-        axes = tuple((str(k), tuple(_plain(x) for x in v)) for k, v in self.axes)
-        object.__setattr__(self, "axes", axes)
-        object.__setattr__(self, "base", tuple(self.base))
+        for name in ("draws", "mc_seed", "chunk_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "chunk_size" else 0):
+                raise TwinrotorInputError(f"sweep {name} = {v!r}: must be an integer >= "
+                                          f"{1 if name == 'chunk_size' else 0}")
+        axes_in = tuple(self.axes)
+        keys = [str(k) for k, _ in axes_in]
+        if len(set(keys)) != len(keys):
+            raise TwinrotorInputError(f"sweep axes repeat a key: {', '.join(keys)}")
+        if "controller" not in keys:
+            raise TwinrotorInputError("a sweep needs a controller axis (controller = [...])")
+        plugins = [str(Path(p)) for p in self.plugins]
+        for path in plugins:
+            load_plugin(path)
+        axes = []
+        for k, values in axes_in:
+            k = str(k)
+            values = tuple(_plain(x) for x in values)
+            if not values:
+                raise TwinrotorInputError(f"sweep axis {k} has no values: the sweep is empty")
+            if k == "controller":
+                for v in values:
+                    resolve_scheme(v)  # a clear error for an unknown name or a broken file
+                    if is_scheme_file(v) and str(v) not in plugins:
+                        plugins.append(str(v))
+            else:
+                values = tuple(_convert(k, x) for x in values)
+            if len(set(map(repr, values))) != len(values):
+                raise TwinrotorInputError(f"sweep axis {k} repeats a value: {', '.join(map(str, values))}")
+            axes.append((k, values))
+        object.__setattr__(self, "axes", tuple(axes))
+        object.__setattr__(self, "plugins", tuple(plugins))
+        base = self.base.items() if isinstance(self.base, dict) else self.base
+        pairs = []
+        for item in base:
+            if isinstance(item, str):
+                if "=" not in item:
+                    raise TwinrotorInputError(f"sweep base {item!r}: expected KEY=VALUE")
+                item = item.split("=", 1)
+            k, v = item
+            pairs.append((str(k).strip(), _convert(str(k).strip(), _plain(v))))
+        object.__setattr__(self, "base", tuple(pairs))
         spread = []
         for k, v in self.spread:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise TwinrotorInputError(f"spread {k} = {v!r}: must be a fraction in [0, 1)")
             spread.append((str(k), float(v)))
         object.__setattr__(self, "spread", tuple(spread))
-        for name in ("draws", "mc_seed", "chunk_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "chunk_size" else 0):
-                raise TwinrotorInputError(f"sweep {name} = {v!r}: must be an integer >= "
-                                          f"{1 if name == 'chunk_size' else 0}")
-        keys = [k for k, _ in axes]
-        if len(set(keys)) != len(keys):
-            raise TwinrotorInputError(f"sweep axes repeat a key: {', '.join(keys)}")
-        if "controller" not in keys:
-            raise TwinrotorInputError("a sweep needs a controller axis (controller = [...])")
-        for key, values in axes:
-            if not values:
-                raise TwinrotorInputError(f"sweep axis {key} has no values: the sweep is empty")
-        if not (isinstance(self.draws, int) and self.draws >= 0):
-            raise TwinrotorInputError(f"sweep draws = {self.draws!r}: must be an integer >= 0")
         if self.draws and not self.spread:
             raise TwinrotorInputError("Monte-Carlo draws need a spread (e.g. spread m_h = 0.1)")
         for f, v in self.spread:
@@ -110,41 +137,32 @@ class Sweep:
                 raise TwinrotorInputError(f"spread {f} = {v}: must be a fraction in [0, 1)")
             if f"perturb.{f}" in keys:
                 raise TwinrotorInputError(f"perturb.{f} is both an axis and a Monte-Carlo spread")
-        if not (isinstance(self.chunk_size, int) and self.chunk_size >= 1):
-            raise TwinrotorInputError(f"chunk_size = {self.chunk_size!r}: must be a positive integer")
         self._validate()
 
     def _validate(self):
         """Every axis value, and every combination of the axes that can interact, is a valid
-        configuration (so that a sweep never stops half way on bad input)."""
+        configuration for every controller (so that a sweep never stops half way on bad input)."""
         base = self.base_config()
         axes = dict(self.axes)
-        kinds = axes.get("disturbance.kind", (base.disturbance.kind,))
+        kinds = axes.get("disturbance.kind", (base.value("disturbance.kind"),))
         if "array" in kinds:
             raise TwinrotorInputError("disturbance.kind = array (a user signal) cannot be swept; "
                                       "use twinrotor simulate --disturbance-file, or sine, pulse, random")
-        bad = [v for v in axes["controller"] if v not in CONTROLLERS]
-        if bad:
-            raise TwinrotorInputError(f"unknown controller {bad[0]!r} on the controller axis; "
-                                      f"valid: {', '.join(CONTROLLERS)}")
+        schemes = [resolve_scheme(v) for v in axes["controller"]]
+        configs = []
         for key, values in self.axes:
             if key != "controller":
-                for v in values:
-                    base.with_overrides([(key, _text(v))])
+                configs += [base.with_overrides({key: v}) for v in values]
         # combinations: the seed cannot interact with anything, the others may (sim.dt and
-        # sim.duration, disturbance.kind and random_hold, ...)
+        # sim.duration, disturbance.kind and random_hold, a scheme's gains, ...)
         rest = [(k, v) for k, v in self.axes if k not in ("controller", "disturbance.seed")
                 and len(v) > 1]
         if len(rest) > 1 and math.prod(len(v) for _, v in rest) <= 200_000:
-            for combo in itertools.product(*(v for _, v in rest)):
-                base.with_overrides([(k, _text(x)) for (k, _), x in zip(rest, combo)])
-        if "st-pid-afc" in axes["controller"]:
-            for key in ST_POSITIVE:
-                group, name = key.split(".")
-                vals = axes.get(key, (getattr(getattr(base, group), name),))
-                if min(float(v) for v in vals) <= 0:
-                    raise TwinrotorInputError(f"{key} must be positive for st-pid-afc "
-                                              "(Ki = Kp^2 / (rho Kd), eq. 27)")
+            configs += [base.with_overrides({k: x for (k, _), x in zip(rest, combo)})
+                        for combo in itertools.product(*(v for _, v in rest))]
+        for scheme in schemes:
+            for cfg in configs or [base]:
+                scheme.validate(cfg)
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -159,16 +177,18 @@ class Sweep:
         return -(-self.n_scenarios // self.chunk_size)
 
     def base_config(self) -> Config:
-        return Config().with_overrides(list(self.base))
+        """The configuration every scenario starts from."""
+        return Config().with_overrides(dict(self.base))
 
     def columns(self) -> list[str]:
+        """The columns of the result table that describe the scenario (before the metrics)."""
         cols = ["scenario"] + [k for k, _ in self.axes]
         if self.draws:
             cols += ["draw"] + [f"perturb.{f}" for f, _ in self.spread]
         return cols
 
     def scenario(self, i: int):
-        """(controller, overrides, row of axis values) of scenario ``i``."""
+        """(controller, overrides {key: typed value}, row of axis values) of scenario ``i``."""
         if not 0 <= i < self.n_scenarios:
             raise IndexError(i)
         draw = i % max(self.draws, 1)
@@ -179,7 +199,7 @@ class Sweep:
             rest //= len(values)
         idx.reverse()
         row = {"scenario": i}
-        overrides = []
+        overrides = {}
         controller = None
         for (key, values), j in zip(self.axes, idx):
             v = values[j]
@@ -187,30 +207,37 @@ class Sweep:
             if key == "controller":
                 controller = v
             else:
-                overrides.append((key, _text(v)))
+                overrides[key] = v
         if self.draws:
             rng = np.random.default_rng([self.mc_seed, draw])
             row["draw"] = draw
             for f, spread in self.spread:
                 v = float(rng.uniform(-spread, spread))
                 row[f"perturb.{f}"] = v
-                overrides.append((f"perturb.{f}", repr(v)))
+                overrides[f"perturb.{f}"] = v
         return controller, overrides, row
 
     def to_dict(self) -> dict:
-        return {"axes": [[k, list(v)] for k, v in self.axes], "base": list(self.base),
+        """The declaration as plain JSON-able data (:meth:`from_dict` inverts it)."""
+        return {"axes": [[k, list(v)] for k, v in self.axes], "base": [[k, v] for k, v in self.base],
                 "draws": self.draws, "spread": [[k, v] for k, v in self.spread],
-                "mc_seed": self.mc_seed, "chunk_size": self.chunk_size}
+                "mc_seed": self.mc_seed, "chunk_size": self.chunk_size,
+                "plugins": list(self.plugins)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Sweep":
-        return cls(axes=tuple((k, tuple(v)) for k, v in d["axes"]), base=tuple(d.get("base", ())),
+        """The sweep of a :meth:`to_dict` declaration."""
+        return cls(axes=tuple((k, tuple(v)) for k, v in d["axes"]),
+                   base=tuple((k, v) for k, v in d.get("base", ())),
                    draws=int(d.get("draws", 0)), spread=tuple((k, v) for k, v in d.get("spread", ())),
-                   mc_seed=int(d.get("mc_seed", 0)), chunk_size=int(d.get("chunk_size", 200)))
+                   mc_seed=int(d.get("mc_seed", 0)), chunk_size=int(d.get("chunk_size", 200)),
+                   plugins=tuple(d.get("plugins", ())))
 
     def digest(self) -> str:
-        """Identity of the sweep's results (declaration and package version)."""
+        """Identity of the sweep's results (declaration, package source, user files)."""
         text = json.dumps(self.to_dict(), sort_keys=True) + _code_identity()
+        for p in self.plugins:
+            text += hashlib.sha256(Path(p).read_bytes()).hexdigest()
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -263,7 +290,7 @@ def load_sweep_toml(path) -> Sweep:
                                   f"{', '.join(sorted(unknown))}; valid: draws, seed, spread")
     try:
         return Sweep(axes=tuple((k, tuple(v)) for k, v in axes.items()),
-                     base=tuple(f"{k}={_text(v)}" for k, v in tables["base"].items()),
+                     base=tuple(tables["base"].items()),
                      draws=mc.get("draws", 0), spread=tuple(spread.items()),
                      mc_seed=mc.get("seed", 0),
                      chunk_size=tables["sweep"].get("chunk_size", 200))
@@ -341,38 +368,30 @@ def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = 
     for i in range(lo, hi):
         controller, overrides, row = sweep.scenario(i)
         cfg = base.with_overrides(overrides)
-        groups.setdefault((controller, cfg.build_key()), []).append((len(rows), cfg.vector()))
+        loop = closed_loop(controller, cfg)
+        groups.setdefault(loop, []).append((len(rows), loop.vector(cfg)))
         rows.append(row)
     metrics = [None] * len(rows)
-    for (controller, key), items in groups.items():
+    for loop, items in groups.items():
         P = np.array([p for _, p in items])
-        Z = compiled_loop(controller, key, backend).run(P, threads)
+        Z = compiled_loop(loop, backend).run(P, threads)
         for (j, p), z in zip(items, Z):
-            metrics[j] = metrics_of_state(z, p)
-    out = []
-    for row, m in zip(rows, metrics):
-        rec = dict(row)
-        for axis in ("pitch", "yaw"):
-            for name in _AXIS_METRICS:
-                rec[f"{axis}_{name}"] = (m[axis][name] if m[axis] is not None
-                                         else (False if name == "settled" else math.nan))
-        rec["diverged"] = m["diverged"]
-        rec["t_diverged"] = m["t_diverged"] if m["t_diverged"] is not None else math.nan
-        out.append(rec)
-    return pd.DataFrame(out, columns=sweep.columns() + list(METRIC_COLUMNS))
+            metrics[j] = loop.metrics_of(z, p)
+    out = [dict(row, **m) for row, m in zip(rows, metrics)]
+    return pd.DataFrame(out, columns=sweep.columns() + list(metric_columns()))
 
 
 def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
     """Draw ``metric`` (a result column) against ``axis`` (a swept key), one line per controller
     (mean over the other axes, with the min-max range shaded)."""
-    from twinrotor.metrics import METRIC_UNITS
     from twinrotor.plots import _save, plt
 
-    if metric not in df.columns:
-        raise TwinrotorInputError(f"unknown metric {metric!r}; valid: {', '.join(METRIC_COLUMNS)}")
-    if axis not in df.columns or axis in METRIC_COLUMNS:
+    cols = metric_columns()
+    if metric not in cols:
+        raise TwinrotorInputError(f"unknown metric {metric!r}; valid: {', '.join(cols)}")
+    if axis not in df.columns or axis in cols:
         raise TwinrotorInputError(f"unknown axis {axis!r}; valid: "
-                                  + ", ".join(c for c in df.columns if c not in METRIC_COLUMNS))
+                                  + ", ".join(c for c in df.columns if c not in cols))
     fig, ax = plt.subplots(figsize=(7, 4.5))
     numeric = pd.api.types.is_numeric_dtype(df[axis])
     for ctrl, g in df.groupby("controller", sort=False):
@@ -382,8 +401,7 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
         ax.fill_between(x, s["min"], s["max"], alpha=0.15)
         if not numeric:
             ax.set_xticks(x, [str(v) for v in s.index])
-    base = metric.split("_", 1)[1] if "_" in metric else metric
-    unit = METRIC_UNITS.get(base, "-")
+    unit = column_units()[metric]
     ax.set_xlabel(f"{axis} [{_unit_of(axis)}]")
     ax.set_ylabel(f"{metric} [{unit}]")
     ax.grid(alpha=0.3)
@@ -427,9 +445,23 @@ def _plain(v):
     return v
 
 
-def _text(v):
-    v = _plain(v)
-    return v if isinstance(v, str) else repr(v)
+def _convert(key, v):
+    """The typed value of an axis or base value of ``key`` (refused with the key named)."""
+    group, _, name = key.partition(".")
+    if group in ("plant", "perturb"):
+        if name not in PARAM_NAMES:
+            raise TwinrotorInputError(f"unknown key {key!r}; valid: "
+                                      + ", ".join(f"{group}.{n}" for n in PARAM_NAMES))
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            raise TwinrotorInputError(f"{key} = {v!r}: not a number") from None
+    from twinrotor.params import _param
+
+    p = _param(key)  # names the key and the valid ones
+    v = p.convert(v)
+    p.validate(v)
+    return v
 
 
 def _run_dask(address, spec, todo, backend, done):

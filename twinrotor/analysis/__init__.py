@@ -1,22 +1,34 @@
-"""Linear analysis of the twin-rotor loops: trim, linearisation, discrete PID and PID-AFC loops,
-stability margins and the AFC's stability range in the estimated inertia (:mod:`.linear`,
-:mod:`.afc_stability`); the ``twinrotor margins`` command (:mod:`.command`)."""
+"""Linear analysis of the twin-rotor loops: trim and linearisation of what runs
+(:mod:`.linearize`), the discrete two-axis loop broken at the plant inputs (:mod:`.loop`), stability
+margins (:mod:`.margins`), the AFC's stability range in the estimated inertia
+(:mod:`.afc_stability`) and the report behind ``twinrotor margins`` (:mod:`.report`).
 
-from twinrotor.analysis.linear import (
-    AXES, LoopAnalysis, LoopModel, Margins, StepComparison, analyze_loops, at_operating_point,
-    discrete_plant, disk_margin_mimo, jacobians, linearize, loop_model, loop_transfer, margins,
-    pid_controller, step_comparison, torque_sensor, trim,
+Correct margins of a discrete loop with python-control: evaluate the frequency response from the
+state space and pass (magnitude, phase, omega) to :func:`control.stability_margins`, as
+:func:`margins` does; ``control.margin(L)`` on the loop object converts it to a transfer function,
+which at dt = 1 ms loses every digit (see :mod:`.margins`).
+"""
+
+from twinrotor.analysis.linearize import (
+    CONTROLLER_INPUTS, ControllerModel, at_operating_point, controller_model, discrete_plant,
+    jacobians, linearize, torque_sensor, trim,
+)
+from twinrotor.analysis.margins import Margins, disk_margin_mimo, frequency_grid, margins
+from twinrotor.analysis.loop import (
+    AXES, LoopAnalysis, LoopModel, StepComparison, analyze_loops, loop_model, loop_transfer,
+    step_comparison,
 )
 from twinrotor.analysis.afc_stability import (
-    BoundaryCheck, InertiaModel, RatioRange, afc_controller, inertia_model, inertia_ratio_range,
+    BoundaryCheck, InertiaModel, RatioRange, has_afc, inertia_model, inertia_ratio_range,
     ratio_range_vs_dt, verify_boundary,
 )
+from twinrotor.analysis.report import margins_report
 
 __all__ = [
-    "AXES", "jacobians", "trim", "linearize", "at_operating_point", "discrete_plant",
-    "torque_sensor", "pid_controller", "LoopModel", "loop_model", "loop_transfer", "Margins",
-    "margins", "disk_margin_mimo", "LoopAnalysis", "analyze_loops", "StepComparison",
-    "step_comparison",
-    "afc_controller", "InertiaModel", "inertia_model", "RatioRange", "inertia_ratio_range",
-    "ratio_range_vs_dt", "BoundaryCheck", "verify_boundary",
+    "AXES", "CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_point",
+    "discrete_plant", "torque_sensor", "ControllerModel", "controller_model", "LoopModel",
+    "loop_model", "loop_transfer", "Margins", "margins", "frequency_grid", "disk_margin_mimo",
+    "LoopAnalysis", "analyze_loops", "StepComparison", "step_comparison", "has_afc",
+    "InertiaModel", "inertia_model", "RatioRange", "inertia_ratio_range", "ratio_range_vs_dt",
+    "BoundaryCheck", "verify_boundary", "margins_report",
 ]

@@ -1,10 +1,9 @@
-"""Stability of the PID-AFC loop against the estimated inertia and the sampling period.
+"""Stability of an AFC loop against the estimated inertia and the sampling period.
 
 The model
-    The coupled two-axis discrete loop of :func:`twinrotor.analysis.linear.loop_model` with the
-    controller of :func:`afc_controller`: the discrete PID and feed-forward of
-    :func:`~twinrotor.analysis.linear.pid_controller` plus active force control with exactly the
-    timing of :mod:`twinrotor.controllers.schemes`. At sample k, per axis::
+    The coupled two-axis discrete loop of :func:`twinrotor.analysis.loop.loop_model` of any
+    scheme with an AFC (one that holds ``afc.IN``): its own step linearised, the IN it uses held
+    and set to each value scanned. For PID-AFC, at sample k, per axis::
 
         alpha'_k = (w_k - w_{k-1}) / dt                       measured acceleration, one sample old
         T'_k     = K u_{k-1}                                  measured torque of the previous sample
@@ -25,7 +24,8 @@ The ratio
 
     The closed-loop matrix is affine in (IN_pitch, IN_yaw) (IN enters the controller's output
     equation linearly and neither the plant nor the sensor has a direct feedthrough), so it is
-    built three times and the scan only computes eigenvalues.
+    built three times and the scan only computes eigenvalues. For PID-AFC-IL the learnt IN is
+    held at its initial value, for PID-AFC-FL the fuzzy IN at its value at the operating point.
 
 Stability criterion
     Every closed-loop pole strictly inside the unit circle (spectral radius < 1). The interval
@@ -50,36 +50,23 @@ import math
 
 import numpy as np
 
-from twinrotor.analysis.linear import (
-    AXES, _controller_from_equations, at_operating_point, loop_model,
-)
+from twinrotor.analysis.linearize import at_operating_point
+from twinrotor.analysis.loop import AXES, loop_model
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
-__all__ = ["RATIO_AXES", "afc_controller", "InertiaModel", "inertia_model", "RatioRange",
-           "inertia_ratio_range", "ratio_range_vs_dt", "BoundaryCheck", "verify_boundary"]
+__all__ = ["RATIO_AXES", "InertiaModel", "inertia_model", "RatioRange", "inertia_ratio_range",
+           "ratio_range_vs_dt", "BoundaryCheck", "verify_boundary", "has_afc"]
 
 #: Which ratio a scan varies.
 RATIO_AXES = ("pitch", "yaw", "both")
 
 
-def afc_controller(config: Config, theta0: float = 0.0, inertia=None):
-    """The discrete PID-AFC controller (both axes), linearised about ``theta0``, as a StateSpace.
+def has_afc(controller, config: Config | None = None) -> bool:
+    """Whether ``controller`` has an AFC whose IN the analysis can set (it holds ``afc.IN``)."""
+    from twinrotor.closed_loop import closed_loop
 
-    The PID and feed-forward of :func:`twinrotor.analysis.linear.pid_controller` plus the AFC of
-    the module docstring, with IN = ``inertia`` (kg m^2, per axis; default
-    ``config.inertia_estimates()``), WF = ``afc.weight_*``. Extra states ``w_prev_theta``,
-    ``w_prev_psi`` (rates of the previous sample) and ``u_ff_prev`` (feed-forward of the previous
-    sample). Inputs and outputs as :data:`~twinrotor.analysis.linear.CONTROLLER_INPUTS` /
-    ``CONTROLLER_OUTPUTS``; the measured torques ``tau_*`` come from
-    :func:`~twinrotor.analysis.linear.torque_sensor`.
-    """
-    a = config.afc
-    IN = config.inertia_estimates() if inertia is None else np.asarray(inertia, float)
-    if IN.shape != (2,) or not np.all(np.isfinite(IN)) or np.any(IN < 0):
-        raise TwinrotorInputError(f"inertia = {inertia!r}: must be two finite values >= 0 (kg m^2)")
-    return _controller_from_equations(config, theta0, afc={
-        "IN": IN, "WF": (a.weight_pitch, a.weight_yaw), "ff_in_estimate": a.ff_in_estimate})
+    return any(n == "afc.IN" for n, _ in closed_loop(controller, config).controller_analysis()[2])
 
 
 @dataclasses.dataclass
@@ -119,14 +106,20 @@ class InertiaModel:
         return self.IN_config / self.J_true
 
 
-def inertia_model(config: Config | None = None, theta0: float = 0.0) -> InertiaModel:
-    """Build :class:`InertiaModel` from three PID-AFC loop models (IN = 0, unit pitch, unit yaw)."""
+def inertia_model(config: Config | None = None, theta0: float = 0.0,
+                  controller="pid-afc") -> InertiaModel:
+    """Build :class:`InertiaModel` of ``controller`` from three loop models (IN = 0, unit pitch,
+    unit yaw); the configured IN is the one the scheme holds at the operating point."""
     config = at_operating_point(config or Config(), theta0)
-    ms = [loop_model(config, "pid-afc", theta0, inertia=IN)
+    if not has_afc(controller, config):
+        raise TwinrotorInputError(f"controller {getattr(controller, 'name', controller)!r} has no "
+                                  "AFC (it holds no afc.IN): no stability range in IN/J")
+    base = loop_model(config, controller, theta0)
+    ms = [loop_model(config, controller, theta0, holds={"afc.IN": IN})
           for IN in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))]
     A0 = ms[0].closed.A
     return InertiaModel(A0, ms[1].closed.A - A0, ms[2].closed.A - A0, ms[0].inertia_true,
-                        np.asarray(config.inertia_estimates(), float), config.sim.dt, float(theta0))
+                        np.asarray(base.inertia, float), config.value("sim.dt"), float(theta0))
 
 
 @dataclasses.dataclass
@@ -168,7 +161,7 @@ class RatioRange:
 
 def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis: str = "pitch",
                         rho_max: float = 5.0, n: int = 1001, tol: float = 1e-7,
-                        model: InertiaModel | None = None) -> RatioRange:
+                        model: InertiaModel | None = None, controller="pid-afc") -> RatioRange:
     """The interval [low, high] of ratios rho = IN / J_true with every closed-loop pole in |z| < 1.
 
     Scan of ``n`` ratios on [0, ``rho_max``], then bisection of each edge between the last stable
@@ -185,7 +178,10 @@ def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis:
     rho_max, n, tol : float, int, float
         Scan range, scan points, relative tolerance of the edges.
     model : InertiaModel, optional
-        A prebuilt :func:`inertia_model` (then ``config`` and ``theta0`` are not used).
+        A prebuilt :func:`inertia_model` (then ``config``, ``theta0`` and ``controller`` are not
+        used).
+    controller : str or Scheme
+        A scheme with an AFC (default ``"pid-afc"``).
 
     Returns
     -------
@@ -195,7 +191,7 @@ def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis:
         raise TwinrotorInputError(f"axis = {axis!r}: valid values are {', '.join(RATIO_AXES)}")
     if not (rho_max > 0 and n >= 3):
         raise TwinrotorInputError(f"rho_max = {rho_max!r}, n = {n!r}: need rho_max > 0, n >= 3")
-    m = model or inertia_model(config, theta0)
+    m = model or inertia_model(config, theta0, controller)
     rho = np.linspace(0.0, rho_max, n)
     rad = np.array([m.radius(r, axis) for r in rho])
     stable = rad < 1.0
@@ -228,15 +224,17 @@ def inertia_ratio_range(config: Config | None = None, theta0: float = 0.0, axis:
 
 
 def ratio_range_vs_dt(config: Config | None = None, theta0: float = 0.0, axis: str = "pitch",
-                      dts=(2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2), **kw) -> list:
+                      dts=(2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2), controller="pid-afc",
+                      **kw) -> list:
     """:func:`inertia_ratio_range` at each sampling period in ``dts`` (s), the gains unchanged."""
     config = config or Config()
     out = []
     for dt in dts:
-        dur = max(config.sim.duration, 10 * dt)
+        dur = max(config.value("sim.duration"), 10 * dt)
         dur = round(dur / dt) * dt
-        c = config.with_overrides([("sim.dt", float(dt)), ("sim.duration", float(dur))])
-        out.append(inertia_ratio_range(c, theta0, axis, **kw))
+        c = config.with_overrides({"sim.dt": float(dt), "sim.duration": float(dur)})
+        out.append(inertia_ratio_range(c, theta0, axis,
+                                       model=inertia_model(c, theta0, controller), **kw))
     return out
 
 
@@ -308,18 +306,18 @@ def verify_boundary(config: Config | None, theta0: float, axis: str, rhos, model
     """
     config = at_operating_point(config or Config(), theta0, step)
     m = model or inertia_model(config, theta0)
-    base = config.with_overrides([("plant.u_p_max", u_max), ("plant.u_y_max", u_max),
-                                  ("disturbance.kind", "none"), ("sim.duration", float(duration))])
+    base = config.with_overrides({"plant.u_p_max": u_max, "plant.u_y_max": u_max,
+                                  "disturbance.kind": "none", "sim.duration": float(duration)})
     from twinrotor.closed_loop import simulate
 
     out = []
     for rho in rhos:
         rho = float(rho)
         if axis == "both" and not base.perturb:
-            sets = [("afc.inertia_scale", rho), ("afc.inertia_pitch", 0.0), ("afc.inertia_yaw", 0.0)]
+            sets = {"afc.inertia_scale": rho, "afc.inertia_pitch": 0.0, "afc.inertia_yaw": 0.0}
         else:
             IN = m.inertia(rho, axis)
-            sets = [("afc.inertia_pitch", float(IN[0])), ("afc.inertia_yaw", float(IN[1]))]
+            sets = {"afc.inertia_pitch": float(IN[0]), "afc.inertia_yaw": float(IN[1])}
         cfg = base.with_overrides(sets)
         tr = simulate("pid-afc", cfg)
         s = cfg.sim
@@ -331,7 +329,7 @@ def verify_boundary(config: Config | None, theta0: float, axis: str, rhos, model
             d2 = np.abs(y[:, 2:] - 2.0 * y[:, 1:-1] + y[:, :-2])
             early, late = np.max(d2[:, n // 5:2 * n // 5]), np.max(d2[:, 4 * n // 5:])
             growth = float(late / early) if early > 0 else (0.0 if late == 0 else math.inf)
-            settled = all(tr.metrics[a]["settled"] for a in AXES)
+            settled = all(tr.metrics[f"{a}_settled"] for a in AXES)
             fin = float(np.max(np.abs(y[:, -1] - [s.ref_pitch, s.ref_yaw])))
         out.append(BoundaryCheck(rho, axis, m.radius(rho, axis) < 1.0, tr.diverged,
                                  tr.metrics["t_diverged"], growth, settled, fin))

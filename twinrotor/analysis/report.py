@@ -1,103 +1,30 @@
-"""The ``twinrotor margins`` command: stability margins of the discrete PID / PID-AFC loops.
+"""The report behind ``twinrotor margins``: the analysis of one scheme at one operating point as
+a JSON-ready dict, its text rendering and its figures.
 
-``register(subparsers)`` adds the command to the ``twinrotor`` parser; the command parses, calls
-:mod:`twinrotor.analysis` and prints a table (or one JSON object) and, with ``--plot DIR``, writes
-PNG figures. Exit status: 0 when the nominal closed loop is stable, 1 when it is not (the
-margins are then reported as undefined, with the reason), 2 for refused input (an operating point
-outside the pitch range, a trim beyond the voltage limits, a bad parameter), without a traceback.
+:func:`margins_report` runs :mod:`twinrotor.analysis` for any registered scheme (or a user's
+file): per-axis margins with crossovers, disk margins and peak sensitivity (loop broken at the
+plant input), the two-axis disk margin, the closed-loop poles with damping, the linear reference
+step beside the nonlinear one and, for schemes with an AFC, the interval of stable estimated-to-true
+inertia ratios IN/J and its dependence on the sampling period. The values the linearisation holds
+(scheduled gains, the IN in use) are reported under ``run.held``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 
-from twinrotor.cli import _choice
+from twinrotor.analysis import afc_stability as afc
+from twinrotor.analysis import loop as lin
+from twinrotor.analysis.margins import frequency_grid
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["register", "margins_report", "run_margins", "HELP", "DESCRIPTION"]
+__all__ = ["margins_report", "print_report", "report_figures", "json_safe", "DT_TABLE"]
 
-HELP = "stability margins of the discrete PID / PID-AFC loops at an operating point"
-DESCRIPTION = (
-    "Linearise the helicopter about the trim at pitch THETA0, build the discrete loop of the "
-    "controller exactly as `twinrotor simulate` runs it (ZOH plant, discrete PID at the sampling "
-    "period, AFC with one-sample-old measurements), and report per axis the gain and phase margins "
-    "with their crossover frequencies, the disk margin and the peak sensitivity (loop broken at "
-    "the plant input, the other axis closed unless --other open), the two-axis disk margin, the "
-    "closed-loop poles with damping ratios, the linear reference step beside the nonlinear one and, "
-    "for pid-afc, the interval of stable estimated-to-true inertia ratios IN/J and its dependence "
-    "on the sampling period. Exit 0: stable; 1: the nominal closed loop is unstable; 2: refused "
-    "input.")
-
-_LOOP_CONTROLLERS = ("pid", "pid-afc")
-_DT_TABLE = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
+#: Sampling periods (s) of the AFC stability table.
+DT_TABLE = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
 _STEP_KEYS = ("settling_time", "settled", "overshoot", "peak_time", "iae")
-
-
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add the ``margins`` command to an argparse ``subparsers`` object; returns its parser."""
-    p = subparsers.add_parser("margins", help=HELP, description=DESCRIPTION)
-    p.add_argument("--controller", default="pid", type=_choice(_LOOP_CONTROLLERS, "controller"),
-                   help="control scheme: pid or pid-afc (default pid)")
-    p.add_argument("--theta0", type=float, default=0.0, metavar="DEG",
-                   help="operating pitch angle (deg, default 0; within +/- plant.theta_max)")
-    p.add_argument("--dt", type=float, metavar="S", help="sampling period (s, default 0.001)")
-    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
-    p.add_argument("--other", default="closed", type=_choice(("closed", "open"), "other"),
-                   help="the other axis' loop while one axis is broken: closed (default) or open")
-    p.add_argument("--step", type=float, metavar="DEG",
-                   help="reference step of both axes for the linear/nonlinear comparison "
-                        "(deg, default the config's 20 deg)")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="duration of the step comparison (s, default sim.duration)")
-    p.add_argument("--quick", action="store_true",
-                   help="skip the nonlinear step and the sampling-period table")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", metavar="DIR",
-                   help="write Bode, Nyquist, step and (pid-afc) stability-region PNGs into DIR")
-    p.set_defaults(func=run_margins)
-    return p
-
-
-def run_margins(args) -> int:
-    """The command: parse ``args`` (the namespace of :func:`register`'s parser), print, plot."""
-    from twinrotor.model import load_plant
-    from twinrotor.params import Config
-
-    config = Config(plant=load_plant(args.plant)) if args.plant else Config()
-    pairs = []
-    if args.dt is not None:
-        if not (math.isfinite(args.dt) and args.dt > 0):
-            raise TwinrotorInputError(f"--dt {args.dt!r}: must be a positive number of seconds")
-        pairs.append(("sim.dt", str(args.dt)))
-        if args.duration is None:  # keep the default duration a whole number of samples
-            pairs.append(("sim.duration", str(max(round(config.sim.duration / args.dt), 10) * args.dt)))
-    if args.duration is not None:
-        pairs.append(("sim.duration", str(args.duration)))
-    config = config.with_overrides(pairs + list(args.set))
-    if not math.isfinite(args.theta0):
-        raise TwinrotorInputError(f"--theta0 {args.theta0!r}: must be a finite angle (deg)")
-    step = None
-    if args.step is not None:
-        if not (math.isfinite(args.step) and args.step != 0):
-            raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
-        step = (math.radians(args.step), math.radians(args.step))
-    plot_dir = _writable_dir(args.plot) if args.plot else None
-    report, extras = margins_report(config, args.controller, math.radians(args.theta0),
-                                    other=args.other, step=step, quick=args.quick)
-    if plot_dir is not None:
-        report["run"]["figures"] = [str(p) for p in _plots(report, extras, plot_dir)]
-    if args.json:
-        print(json.dumps(_json_safe(report), indent=2, allow_nan=False))
-    else:
-        _print_report(report)
-    return 0 if report["closed_loop"]["stable"] else 1
 
 
 def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: str = "closed",
@@ -110,9 +37,6 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
     ``"afc"`` (pid-afc: common-ratio range and the sampling-period table) and ``"run"``.
     Infinite or undefined values are None with a reason under ``reasons``.
     """
-    from twinrotor.analysis import afc_stability as afc
-    from twinrotor.analysis import linear as lin
-
     model = lin.loop_model(config, controller, theta0, step)
     ana = lin.analyze_loops(model, other)
     report = {}
@@ -139,8 +63,8 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
                                   "nonlinear": _step_subset(cmp_.metrics_nonlinear[ax])}
         report["step"] = {"nonlinear_diverged": cmp_.metrics_nonlinear["diverged"],
                           "saturation_fraction": list(cmp_.saturation_fraction)}
-    if controller == "pid-afc":
-        im = afc.inertia_model(cfg, theta0)
+    if afc.has_afc(controller, cfg):
+        im = afc.inertia_model(cfg, theta0, controller)
         ranges = {a: afc.inertia_ratio_range(cfg, theta0, a, model=im) for a in afc.RATIO_AXES}
         extras["ranges"] = ranges
         extras["inertia_model"] = im
@@ -154,19 +78,20 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
                          "inertia_true": [float(v) for v in model.inertia_true],
                          "reasons": {f"both_{k}": v for k, v in ranges["both"].reasons.items()}}
         if not quick:
-            rows = afc.ratio_range_vs_dt(cfg, theta0, "both", dts=_DT_TABLE)
+            rows = afc.ratio_range_vs_dt(cfg, theta0, "both", dts=DT_TABLE, controller=controller)
             extras["vs_dt"] = rows
             report["afc"]["vs_dt"] = [{"dt_s": r.dt, "inertia_ratio_stable_both": r.as_list()}
                                       for r in rows]
     s = cfg.sim
     report["run"] = {
-        "controller": controller, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
+        "controller": model.controller, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
         "other_axis": other, "trim_voltages_v": [float(v) for v in model.u0],
         "step_deg": [math.degrees(s.ref_pitch - s.theta0), math.degrees(s.ref_yaw - s.psi0)],
-        "model": ("discrete loop at dt: ZOH of the linearised true plant, discrete PID "
-                  "(Ki dt z/(z-1), Kd (z-1)/((tf+dt) z - tf)), linearised feed-forward"
-                  + (", AFC with one-sample-old torque and acceleration" if controller == "pid-afc"
-                     else "") + "; loop broken at the plant input"),
+        "model": ("discrete loop at dt: the RK4 step of the true plant and the scheme's own "
+                  "controller step, each linearised (ca.jacobian) at the trim; torque sensor one "
+                  "sample old; loop broken at the plant input"),
+        "held": {k: [float(x) for x in v] for k, v in model.held.items()},
+        "frozen_states": dict(model.frozen),
         "units": {"gain_margin_db": "dB", "phase_margin_deg": "deg", "gain_crossover_rad_s": "rad/s",
                   "phase_crossover_rad_s": "rad/s", "disk_margin": "-", "peak_sensitivity": "-",
                   "settling_time": "s", "overshoot": "%", "peak_time": "s", "iae": "rad s",
@@ -182,7 +107,8 @@ def _step_subset(m):
     return {k: m[k] for k in _STEP_KEYS}
 
 
-def _print_report(r):
+def print_report(r):
+    """Print a :func:`margins_report` as text tables."""
     run = r["run"]
     print(f"{run['controller']} at theta0 = {run['theta0_deg']:g} deg, dt = {run['dt_s']:g} s; "
           f"trim u_theta = {run['trim_voltages_v'][0]:.4g} V, u_psi = {run['trim_voltages_v'][1]:.4g} V")
@@ -255,6 +181,10 @@ def _print_report(r):
             print(f"  {'dt [s]':>10s}  stable IN/J_true (both axes)")
             for row in a["vs_dt"]:
                 print(f"  {row['dt_s']:10.4g}  {_fmt_range(row['inertia_ratio_stable_both'])}")
+    held = r["run"].get("held") or {}
+    if held:
+        print("held at their operating values by the linearisation: " + "; ".join(
+            f"{k} = [{', '.join(f'{x:.4g}' for x in v)}]" for k, v in held.items()))
     notes = {}
     for ax in ("pitch", "yaw"):
         for k, v in r[ax]["reasons"].items():
@@ -281,12 +211,12 @@ def _fmt_range(lh):
     return f"[{lo:.6g}, {f'{hi:.6g}' if hi is not None else 'inf'}]"
 
 
-def _json_safe(obj):
+def json_safe(obj):
     """Replace non-finite floats by None (their reasons are in the report) and numpy scalars by Python."""
     if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
+        return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if isinstance(obj, (bool, np.bool_)):
         return bool(obj)
     if isinstance(obj, (int, np.integer)):
@@ -298,33 +228,19 @@ def _json_safe(obj):
 
 
 
-def _writable_dir(path):
-    import os
-
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise TwinrotorInputError(f"--plot {path}: cannot create the directory: {exc.strerror}") from None
-    if not os.access(p, os.W_OK):
-        raise TwinrotorInputError(f"--plot {path}: directory is not writable")
-    return p
-
-
 # ------------------------------------------------------------------------------------------------
 # figures (angles in degrees at this edge only)
-def _plots(report, extras, outdir):
-    import twinrotor.plots  # noqa: F401  (selects the non-interactive Agg backend)
-    import matplotlib.pyplot as plt
+def report_figures(report, extras, outdir):
+    """Bode, Nyquist, step and (AFC) stability-region PNGs of a report into ``outdir``."""
     import control as ct
 
-    from twinrotor.analysis import linear as lin
+    from twinrotor.plots import plt
 
     model, ana = extras["model"], extras["analysis"]
     ctrl = model.controller
     deg = f"{report['run']['theta0_deg']:g}".replace("-", "m").replace(".", "p")
     tag = f"{ctrl}_theta0_{deg}deg"
-    w = lin.frequency_grid(model.dt, 3000)
+    w = frequency_grid(model.dt, 3000)
     paths = []
     Ls = {ax: lin.loop_transfer(model, ax, ana.other) for ax in lin.AXES}
     H = {ax: ct.frequency_response(L, w).complex.ravel() for ax, L in Ls.items()}

@@ -1,0 +1,291 @@
+"""Trim and linearisation of what runs: the plant's RK4 step and each scheme's own step.
+
+Operating point
+    Pitch ``theta0`` with |theta0| <= ``plant.theta_max``, any yaw (the dynamics do not depend on
+    psi; psi0 = 0 is used), both rates zero. :func:`trim` gives the voltages that hold it.
+
+Continuous plant
+    :func:`jacobians` differentiates ``heli_ode`` (:func:`twinrotor.model.derive_dynamics`) with
+    CasADi's automatic differentiation; :func:`linearize` wraps A, B and the disturbance matrix in
+    a python-control :class:`~control.StateSpace` with labelled signals.
+
+The discrete blocks of the loop, at the sampling period dt (``sim.dt``)
+    - **plant** (:func:`discrete_plant`): the Jacobian of the RK4 step that
+      :func:`twinrotor.closed_loop.simulate` integrates (voltages and disturbance held over the
+      sample), of the *true* plant about the trim. It equals the zero-order-hold discretisation of
+      the continuous linearisation to O(dt^5) per step (about 1e-12 here);
+    - **torque sensor** (:func:`torque_sensor`): the Jacobian of the loop's torque measurement
+      T'_k = K u_{k-1} (the true thrust gains, one sample old; used by AFC schemes);
+    - **controller** (:func:`controller_model`): ``ca.jacobian`` of the scheme's step
+      (:attr:`twinrotor.closed_loop.ClosedLoop.controller`), the very function the simulation
+      and the generated C run, at the operating point: measured state x0, references at the
+      operating point, measured torques K u_trim, no saturation, sample 0, the controller state
+      its initial state there. Values the scheme holds (``ctx.hold``: scheduled gains, the IN the
+      AFC uses) are frozen at their operating values; frozen states (a learnt IN, learning flags)
+      are removed from the linear state and read as constants. Saturation is not modelled
+      (the operating point is inside the voltage limits).
+
+Every block works in absolute signals (angles in rad, voltages in V); the affine terms of the
+linearisation (the trim, the feed-forward's constant) enter through a constant input ``one``
+(= 1), so a linear step response starts from exactly the state simulate starts from.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as ca
+import control as ct
+import numpy as np
+
+from twinrotor.closed_loop import closed_loop
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.model.derive import (
+    DISTURBANCE_NAMES, INPUT_NAMES, NX, STATE_NAMES, derive_dynamics, rk4_with_rate, symbols,
+)
+from twinrotor.model.plant import Plant, hover_voltages
+from twinrotor.params import Config
+
+__all__ = ["CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_point",
+           "discrete_plant", "torque_sensor", "ControllerModel", "controller_model"]
+
+#: Inputs of every discrete controller model: references, measured state, measured torques of the
+#: previous sample (read by AFC schemes), and the constant 1 that carries the affine terms.
+CONTROLLER_INPUTS = ("r_theta", "r_psi") + STATE_NAMES + ("tau_theta", "tau_psi", "one")
+_TORQUES = ("tau_theta", "tau_psi")
+
+
+@functools.lru_cache(maxsize=None)
+def jacobians() -> ca.Function:
+    """``heli_jacobians(x, u, d, p) -> (A, B, Bd)``: Jacobians of ``heli_ode`` by automatic differentiation.
+
+    A = d xdot/dx (4x4), B = d xdot/du (4x2, per volt), Bd = d xdot/dd (4x2, per N m), at any
+    point (not only equilibria); p = :meth:`Plant.vector`.
+    """
+    x, u, d, p, _ = symbols()
+    xdot = derive_dynamics()(x, u, d, p)
+    return ca.Function("heli_jacobians", [x, u, d, p],
+                       [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(xdot, d)],
+                       ["x", "u", "d", "p"], ["A", "B", "Bd"])
+
+
+@functools.lru_cache(maxsize=None)
+def _step_jacobians() -> ca.Function:
+    x, u, d, p, _ = symbols()
+    h = ca.SX.sym("h")
+    x_next, _ = rk4_with_rate()(x, u, d, p, h)
+    return ca.Function("heli_step_jacobians", [x, u, d, p, h],
+                       [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u),
+                        ca.jacobian(x_next, d)], ["x", "u", "d", "p", "h"],
+                       ["x_next", "A", "B", "Bd"])
+
+
+def trim(plant: Plant, theta0: float = 0.0) -> np.ndarray:
+    """The trim voltages (V) that hold pitch ``theta0`` (rad) at rest with zero yaw rate.
+
+    Solves K u = [m g l_cm cos(theta0), 0] (the rotors balance gravity on pitch and cancel each
+    other's cross torque on yaw).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (SI units).
+    theta0 : float
+        Operating pitch (rad).
+
+    Returns
+    -------
+    ndarray
+        [u_theta, u_psi] (V).
+
+    Raises
+    ------
+    TwinrotorInputError
+        naming ``theta0`` if |theta0| exceeds ``plant.theta_max`` or the trim voltages exceed
+        the voltage limits ``plant.u_p_max``, ``plant.u_y_max``.
+    """
+    theta0 = _check_theta0(plant, theta0)
+    u0 = hover_voltages(plant, theta0)
+    over = np.abs(u0) > plant.u_max
+    if np.any(over):
+        names = [f"{INPUT_NAMES[i]} = {u0[i]:.4g} V (limit {plant.u_max[i]:g} V)"
+                 for i in np.nonzero(over)[0]]
+        raise TwinrotorInputError(
+            f"theta0 = {math.degrees(theta0):.4g} deg: the trim needs {', '.join(names)}; "
+            "the plant cannot hold this operating point within its voltage limits")
+    return u0
+
+
+def linearize(plant: Plant, theta0: float = 0.0, all_states: bool = False) -> ct.StateSpace:
+    """The continuous linearisation of the plant about the trim at pitch ``theta0``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (SI units).
+    theta0 : float
+        Operating pitch (rad); refused as by :func:`trim`.
+    all_states : bool
+        Output every state instead of the angles.
+
+    Returns
+    -------
+    control.StateSpace
+        Continuous, in deviations from the operating point x0 = [theta0, 0, 0, 0],
+        u0 = :func:`trim`, d = 0: states :data:`~twinrotor.model.derive.STATE_NAMES`, inputs
+        ``u_theta, u_psi`` (V) then ``d_theta, d_psi`` (N m), outputs ``theta, psi`` (rad) (or
+        every state). A, B and the disturbance matrix are the Jacobians of :func:`jacobians`.
+    """
+    u0 = trim(plant, theta0)
+    A, B, Bd = (np.array(m) for m in jacobians()([theta0, 0.0, 0.0, 0.0], u0, [0.0, 0.0],
+                                                  plant.vector()))
+    outputs = STATE_NAMES if all_states else STATE_NAMES[:2]
+    C = np.eye(NX)[: len(outputs)]
+    return ct.ss(A, np.hstack([B, Bd]), C, np.zeros((len(outputs), 4)),
+                 states=list(STATE_NAMES), inputs=list(INPUT_NAMES + DISTURBANCE_NAMES),
+                 outputs=list(outputs), name=f"heli_lin_{_deg_label(theta0)}")
+
+
+def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config:
+    """``config`` with the simulation started at rest at pitch ``theta0`` and stepped by ``step``.
+
+    ``step`` = (pitch, yaw) step of the references (rad); default the config's own steps
+    (``sim.ref_* - sim.theta0/psi0``, 20 deg each by default). The AFC's IN is then evaluated at
+    theta0 (its configured estimate uses ``sim.theta0``), as the analysis assumes.
+    """
+    v = config.value
+    if step is None:
+        step = (v("sim.ref_pitch") - v("sim.theta0"), v("sim.ref_yaw") - v("sim.psi0"))
+    theta0 = _check_theta0(config.plant, theta0)
+    return config.with_overrides({"sim.theta0": float(theta0), "sim.psi0": 0.0,
+                                  "sim.ref_pitch": float(theta0 + step[0]),
+                                  "sim.ref_yaw": float(step[1])})
+
+
+def discrete_plant(plant: Plant, theta0: float, dt: float) -> ct.StateSpace:
+    """The RK4 step of the plant linearised about the trim at ``theta0``, in absolute signals.
+
+    x_{k+1} = Ad x_k + Bd [u_k; d_k; 1]: states :data:`STATE_NAMES` (absolute rad, rad/s), inputs
+    ``u_theta, u_psi, d_theta, d_psi, one``, outputs every state. The input ``one`` (= 1) carries
+    the affine term x0 - Ad x0 - Bu u0 of the linearisation about x0 = [theta0, 0, 0, 0],
+    u0 = trim.
+    """
+    u0 = trim(plant, theta0)
+    x0 = np.array([theta0, 0.0, 0.0, 0.0])
+    xn, A, B, Bd = (np.array(m) for m in _step_jacobians()(x0, u0, [0.0, 0.0], plant.vector(), dt))
+    c = xn.ravel() - A @ x0 - B @ u0
+    return ct.ss(A, np.column_stack([B, Bd, c]), np.eye(NX), np.zeros((NX, 5)), dt,
+                 states=list(STATE_NAMES), inputs=list(INPUT_NAMES + DISTURBANCE_NAMES) + ["one"],
+                 outputs=list(STATE_NAMES), name="plant")
+
+
+def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES) -> ct.StateSpace:
+    """The AFC's torque measurement T'_k of the loop (:meth:`ClosedLoop.torque_measurement`),
+    linearised: state the voltages of the previous sample, output the measured torques (N m)."""
+    u = ca.SX.sym("u", 2)
+    C = np.array(ca.Function("dtau", [u], [ca.jacobian(loop.torque_measurement()(u, P), u)])(
+        np.zeros(2)))
+    return ct.ss(np.zeros((2, 2)), np.eye(2), C, np.zeros((2, 2)), dt,
+                 states=["u_prev_theta", "u_prev_psi"], inputs=list(inputs),
+                 outputs=list(_TORQUES), name="sensor")
+
+
+class ControllerModel:
+    """A scheme's step linearised at an operating point (:func:`controller_model`).
+
+    Attributes
+    ----------
+    ss : control.StateSpace
+        Discrete (dt): states the scheme's non-frozen states, inputs :data:`CONTROLLER_INPUTS`,
+        outputs ``u_theta, u_psi`` (V, before saturation).
+    held : dict
+        ``{name: values}`` of the held quantities at the operating point (e.g. ``afc.IN``,
+        ``st.kp``), after any override.
+    frozen : dict
+        ``{state: value}`` of the frozen states (read as constants).
+    """
+
+    def __init__(self, ss, held, frozen):
+        self.ss, self.held, self.frozen = ss, held, frozen
+
+
+def controller_model(controller, config: Config, theta0: float = 0.0, holds=None) -> ControllerModel:
+    """``ca.jacobian`` of ``controller``'s step at the operating point (module docstring).
+
+    Parameters
+    ----------
+    controller : str or Scheme
+        A registered scheme, a ``.py`` file defining ``SCHEME``, or a Scheme.
+    config : Config
+        Gains and settings (its ``sim.dt`` is the sampling period).
+    theta0 : float
+        Operating pitch (rad).
+    holds : dict, optional
+        ``{name: values}`` overriding held values (e.g. ``{"afc.IN": [0.08, 0.09]}``, kg m^2).
+
+    Returns
+    -------
+    ControllerModel
+    """
+    loop = closed_loop(controller, config)
+    P = loop.vector(config)
+    true = config.true_plant()
+    u0 = trim(true, theta0)
+    y0 = np.array([theta0, 0.0, 0.0, 0.0])
+    r0 = np.array([theta0, 0.0])
+    tau0 = np.array(loop.torque_measurement()(u0, P)).ravel()
+    c0 = np.array(loop.controller_init(y0, r0, P)).ravel()
+    f, held_fn, holds_meta = loop.controller_analysis()
+    offsets, pos = {}, 0
+    for name, size in holds_meta:
+        offsets[name] = slice(pos, pos + size)
+        pos += size
+    h = np.zeros(pos)
+    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P]
+    for name, _ in holds_meta:  # each held expression depends on the ones before it only
+        h[offsets[name]] = np.array(held_fn(*args, h)).ravel()[offsets[name]]
+    for name, value in (holds or {}).items():
+        if name not in offsets:
+            raise TwinrotorInputError(f"{loop.scheme.name} holds no value {name!r}; it holds: "
+                                      + (", ".join(offsets) or "none"))
+        v = np.asarray(value, float).ravel()
+        if v.size != offsets[name].stop - offsets[name].start or not np.all(np.isfinite(v)):
+            raise TwinrotorInputError(f"{name} = {value!r}: expected "
+                                      f"{offsets[name].stop - offsets[name].start} finite values")
+        h[offsets[name]] = v
+    c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", 8)  # v = [r, y, tau]
+    c_next, u, _ = f(c, vin[2:6], vin[0:2], vin[6:8], np.zeros(2), 0.0, P, h)
+    J = ca.Function("ctrl_jac", [c, vin], [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
+                                           ca.jacobian(u, c), ca.jacobian(u, vin)])
+    v0 = np.concatenate([r0, y0, tau0])
+    cn, uo, A, B, C, D = (np.array(m) for m in J(c0, v0))
+    cn, uo = cn.ravel(), uo.ravel()
+    keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]
+    b = cn - A @ c0 - B @ v0
+    d = uo - C @ c0 - D @ v0
+    A, B, b, C = A[np.ix_(keep, keep)], B[keep], b[keep], C[:, keep]
+    ss = ct.ss(A, np.column_stack([B, b]), C, np.column_stack([D, d]), config.value("sim.dt"),
+               states=[loop.c.names[i] for i in keep], inputs=list(CONTROLLER_INPUTS),
+               outputs=list(INPUT_NAMES), name="ctrl")
+    held = {name: h[offsets[name]].copy() for name, _ in holds_meta
+            if not name.startswith("state.")}
+    frozen = {n: float(c0[i]) for i, n in enumerate(loop.c.names) if n in loop.frozen}
+    return ControllerModel(ss, held, frozen)
+
+
+# ------------------------------------------------------------------------------------------------
+def _check_theta0(plant, theta0):
+    try:
+        theta0 = float(theta0)
+    except (TypeError, ValueError):
+        raise TwinrotorInputError(f"theta0 = {theta0!r}: must be a number (rad)") from None
+    if not math.isfinite(theta0) or abs(theta0) > plant.theta_max * (1 + 1e-12):
+        raise TwinrotorInputError(
+            f"theta0 = {math.degrees(theta0):.4g} deg is outside the pitch range "
+            f"+/-{math.degrees(plant.theta_max):.4g} deg (plant.theta_max)")
+    return theta0
+
+
+def _deg_label(theta0):
+    return f"{math.degrees(theta0):+.3g}deg".replace("+", "p").replace("-", "m").replace(".", "_")

@@ -1,0 +1,393 @@
+"""The linear discrete two-axis loop of a scheme at an operating point, broken at the plant inputs.
+
+:func:`loop_model` interconnects (``control.interconnect``) the blocks of
+:mod:`twinrotor.analysis.linearize`: the plant's RK4 step, the torque sensor and the scheme's own
+step, each linearised at the operating point. The loop is broken at the plant input (the actuator
+voltage) of one axis; the loop transfer function L(z) is minus the transfer from a voltage
+injected there to the controller's output on that axis, with the other axis' loop closed
+(default: loop-at-a-time margins of the running two-axis system) or open. The torque sensor
+(T' = K u of the previous sample) belongs to the plant side of the break: it measures the voltage
+the plant receives.
+
+The feed-forward supplies the pitch gravity torque through u_theta only, so it also puts the cross
+torque K_yp u_ff on yaw. The yaw PID's integral must cancel it (with PID the step responses contain
+this yaw disturbance); the AFC measures it in T' and cancels it from the first sample. The linear
+loops contain it too, through ``one``: they are linearised about the trim, not about the
+feed-forward's voltages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import control as ct
+import numpy as np
+
+from twinrotor.analysis.linearize import (
+    at_operating_point, controller_model, discrete_plant, linearize, torque_sensor, trim,
+)
+from twinrotor.analysis.margins import disk_margin_mimo, margins
+from twinrotor.closed_loop import closed_loop
+from twinrotor.controllers.user import resolve_scheme
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.metrics import by_axis, step_response_metrics
+from twinrotor.model.derive import DISTURBANCE_NAMES, INPUT_NAMES, STATE_NAMES
+from twinrotor.params import Config
+
+__all__ = ["AXES", "LoopModel", "loop_model", "loop_transfer", "LoopAnalysis", "analyze_loops",
+           "StepComparison", "step_comparison"]
+
+#: The two loops, in the order of the signals.
+AXES = ("pitch", "yaw")
+_REFS = ("r_theta", "r_psi")
+
+
+@dataclasses.dataclass
+class LoopModel:
+    """The linear discrete two-axis loop of one controller at one operating point.
+
+    Attributes
+    ----------
+    controller : str
+        The scheme's name.
+    config : Config
+        The configuration at the operating point (:func:`at_operating_point`).
+    theta0, dt : float
+        Operating pitch (rad) and sampling period (s).
+    u0 : ndarray
+        Trim voltages (V).
+    plant : control.StateSpace
+        The continuous linearisation of the true plant (:func:`linearize`).
+    closed : control.StateSpace
+        The closed loop, inputs ``r_theta, r_psi, d_theta, d_psi, one``, outputs ``theta, psi,
+        u_theta, u_psi``, absolute signals.
+    broken : control.StateSpace
+        The loop broken at both plant inputs: inputs ``u_theta, u_psi`` (injected at the plant),
+        outputs ``ret_theta, ret_psi`` = minus the controller's voltages; this is the 2x2 loop
+        transfer function L(z) (return ratio) of the two-axis loop.
+    inertia : ndarray or None
+        The IN (kg m^2) the AFC uses at the operating point (held), None without AFC.
+    inertia_true : ndarray
+        The true plant's effective inertias at theta0 (kg m^2).
+    held : dict
+        Every value held at its operating value (``{name: values}``), e.g. scheduled gains.
+    frozen : dict
+        Frozen controller states and their values.
+    """
+
+    controller: str
+    config: Config
+    theta0: float
+    dt: float
+    u0: np.ndarray
+    plant: ct.StateSpace
+    closed: ct.StateSpace
+    broken: ct.StateSpace
+    inertia: np.ndarray | None
+    inertia_true: np.ndarray
+    held: dict
+    frozen: dict
+
+    @property
+    def ratio(self) -> np.ndarray | None:
+        """rho = IN / J_true per axis (None without AFC)."""
+        return None if self.inertia is None else self.inertia / self.inertia_true
+
+    def poles(self) -> np.ndarray:
+        """Closed-loop poles (z-plane), sorted by decreasing magnitude."""
+        p = np.linalg.eigvals(self.closed.A)
+        return p[np.argsort(-np.abs(p), kind="stable")]
+
+    def is_stable(self) -> bool:
+        """Whether every closed-loop pole is strictly inside the unit circle."""
+        return bool(np.max(np.abs(self.poles())) < 1.0)
+
+    def initial_state(self) -> np.ndarray:
+        """The closed-loop state simulate starts from (its ``cl_init``), by state label."""
+        loop = closed_loop(self.controller, self.config)
+        z0 = dict(zip(loop.z.names, np.array(loop.init(loop.vector(self.config))).ravel()))
+        x0 = np.zeros(self.closed.nstates)
+        for i, name in enumerate(self.closed.state_labels):
+            block, _, rest = name.partition("_")
+            if block == "plant":
+                x0[i] = z0[f"x.{rest}"]
+            elif block == "sensor":
+                x0[i] = z0[f"loop.{rest}"]
+            elif block == "ctrl":
+                x0[i] = z0[f"c.{rest}"]
+            else:  # pragma: no cover - the blocks are the three above
+                raise KeyError(name)
+        return x0
+
+
+def loop_model(config: Config | None = None, controller="pid", theta0: float = 0.0,
+               step=None, holds=None) -> LoopModel:
+    """The linear discrete loop of ``controller`` at pitch ``theta0`` (module docstring).
+
+    Parameters
+    ----------
+    config : Config, optional
+        Plant, perturbation of the true plant, gains, AFC settings, ``sim.dt``; adapted by
+        :func:`at_operating_point`.
+    controller : str or Scheme
+        Any registered scheme, a ``.py`` file defining ``SCHEME``, or a Scheme.
+    theta0 : float
+        Operating pitch (rad); refused (:class:`TwinrotorInputError`) outside the pitch range or
+        if the true or the nominal plant cannot hold it within the voltage limits.
+    step : (float, float), optional
+        Reference steps (rad) for :meth:`LoopModel.initial_state` and :func:`step_comparison`.
+    holds : dict, optional
+        Held values to override (e.g. ``{"afc.IN": (IN_pitch, IN_yaw)}`` in kg m^2).
+
+    Returns
+    -------
+    LoopModel
+    """
+    scheme = resolve_scheme(controller)
+    config = at_operating_point(config or Config(), theta0, step)
+    scheme.validate(config)
+    true = config.true_plant()
+    dt = config.value("sim.dt")
+    u0 = trim(true, theta0)
+    trim(config.plant, theta0)  # the controller's model must be able to hold it too
+    plant_d = discrete_plant(true, theta0, dt)
+    loop = closed_loop(scheme, config)
+    P = loop.vector(config)
+    cm = controller_model(scheme, config, theta0, holds)
+    ctrl = cm.ss
+    closed = ct.interconnect(
+        [plant_d, torque_sensor(loop, P, dt), ctrl], inplist=list(_REFS + DISTURBANCE_NAMES) + ["one"],
+        inputs=list(_REFS + DISTURBANCE_NAMES) + ["one"],
+        outlist=["theta", "psi", "ctrl.u_theta", "ctrl.u_psi"],
+        outputs=["theta", "psi", "u_theta", "u_psi"], name=f"closed_{scheme.name}",
+        check_unused=False)
+    # broken at the plant inputs: the plant (and the torque sensor) see v, the controller makes u
+    plant_v = _renamed_inputs(plant_d, {"u_theta": "v_theta", "u_psi": "v_psi"})
+    go = ct.interconnect([plant_v, torque_sensor(loop, P, dt, ("v_theta", "v_psi")), ctrl],
+                         inplist=["v_theta", "v_psi"], inputs=["u_theta", "u_psi"],
+                         outlist=["ctrl.u_theta", "ctrl.u_psi"], outputs=["ret_theta", "ret_psi"],
+                         check_unused=False)
+    broken = ct.ss(go.A, go.B, -go.C, -go.D, dt, inputs=["u_theta", "u_psi"],
+                   outputs=["ret_theta", "ret_psi"], states=list(go.state_labels), name="L")
+    IN = cm.held.get("afc.IN")
+    return LoopModel(scheme.name, config, float(theta0), dt, u0, linearize(true, theta0), closed,
+                     broken, None if IN is None else np.asarray(IN, float), true.inertia(theta0),
+                     cm.held, cm.frozen)
+
+
+def loop_transfer(model: LoopModel, axis: str, other: str = "closed") -> ct.StateSpace:
+    """The SISO loop transfer function L(z) of ``axis``, broken at its plant input.
+
+    Parameters
+    ----------
+    model : LoopModel
+    axis : {"pitch", "yaw"}
+    other : {"closed", "open"}
+        ``"closed"``: the other axis' loop stays closed (loop-at-a-time margins of the running
+        two-axis system); ``"open"``: it is open too (the diagonal entry of the 2x2 L).
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete (dt), minimal: uncontrollable and unobservable modes are removed (a staircase
+        reduction; ``ct.minreal`` needs slycot for state space).
+    """
+    i = _axis_index(axis)
+    if other not in ("closed", "open"):
+        raise TwinrotorInputError(f"other = {other!r}: valid values are closed, open")
+    L = model.broken
+    if other == "closed":
+        j = 1 - i
+        E = np.zeros((2, 2))
+        E[j, j] = 1.0
+        # the return ratio is -u_c, so closing channel j is u_j = -ret_j: negative feedback
+        L = ct.feedback(L, ct.ss([], [], [], E, model.dt), sign=-1)
+    Li = ct.ss(L.A, L.B[:, [i]], L.C[[i], :], L.D[[i]][:, [i]], model.dt)
+    Li = _minreal(Li)
+    return ct.ss(Li.A, Li.B, Li.C, Li.D, model.dt, inputs=[INPUT_NAMES[i]],
+                 outputs=[f"ret_{STATE_NAMES[i]}"], name=f"L_{axis}")
+
+
+@dataclasses.dataclass
+class LoopAnalysis:
+    """Margins of both loops, the two-axis disk margin and the closed-loop poles.
+
+    Attributes
+    ----------
+    model : LoopModel
+    other : str
+        Whether the other axis was ``"closed"`` or ``"open"`` for the per-axis margins.
+    axes : dict
+        :class:`Margins` per axis (``"pitch"``, ``"yaw"``).
+    two_axis : dict
+        :func:`disk_margin_mimo` of the 2x2 loop.
+    poles : ndarray
+        Closed-loop poles (z), decreasing magnitude.
+    wn, zeta : ndarray
+        Their natural frequencies (rad/s) and damping ratios via s = log(z)/dt (:func:`control.damp`).
+    """
+
+    model: object
+    other: str
+    axes: dict
+    two_axis: dict
+    poles: np.ndarray
+    wn: np.ndarray
+    zeta: np.ndarray
+
+    @property
+    def stable(self) -> bool:
+        return bool(np.max(np.abs(self.poles)) < 1.0)
+
+
+def analyze_loops(model, other: str = "closed", omega=None) -> LoopAnalysis:
+    """Per-axis margins, the two-axis disk margin and the closed-loop poles of ``model``.
+
+    Parameters
+    ----------
+    model : LoopModel
+    other : {"closed", "open"}
+        The other axis while one is broken (:func:`loop_transfer`).
+    omega : array_like, optional
+        Frequency grid (rad/s, default :func:`frequency_grid`).
+
+    Returns
+    -------
+    LoopAnalysis
+    """
+    axes = {ax: margins(loop_transfer(model, ax, other), ax, omega) for ax in AXES}
+    if other == "open":
+        for ax, m in axes.items():
+            if not m.closed_loop_stable:
+                ctx = (f"with the {AXES[1 - AXES.index(ax)]} loop open, closing the {ax} loop alone "
+                       "leaves an unstable or marginal mode: ")
+                axes[ax] = dataclasses.replace(m, reasons={k: ctx + v for k, v in m.reasons.items()})
+    two = disk_margin_mimo(model.broken, omega) if model.is_stable() else {
+        "disk_margin": None, "reason": "undefined: the closed loop is unstable"}
+    poles = model.poles()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.log(poles.astype(complex)) / model.dt
+        wn = np.abs(s)
+        zeta = np.where(wn > 0, -s.real / np.where(wn > 0, wn, 1.0), 1.0)
+    return LoopAnalysis(model, other, axes, two, poles, wn, zeta)
+
+
+# ------------------------------------------------------------------------------------------------
+# step responses, linear beside nonlinear
+@dataclasses.dataclass
+class StepComparison:
+    """The reference step of the linear loop beside that of :func:`twinrotor.closed_loop.simulate`.
+
+    ``t`` (s), ``linear`` and ``nonlinear`` (2, N) pitch and yaw (rad), ``u_linear`` (2, N) (V),
+    and the step metrics of each (:func:`twinrotor.metrics.step_response_metrics`, the nonlinear
+    run's own metrics). The nonlinear run saturates the voltages; the linear one does not.
+    """
+
+    t: np.ndarray
+    linear: np.ndarray
+    nonlinear: np.ndarray
+    u_linear: np.ndarray
+    metrics_linear: dict
+    metrics_nonlinear: dict
+    saturation_fraction: tuple
+
+
+def step_comparison(model: LoopModel, duration: float | None = None) -> StepComparison:
+    """Simulate the reference step of ``model.config`` with the linear loop and with simulate.
+
+    Both start from the same state (:meth:`LoopModel.initial_state`) and step the references at
+    t = 0, without disturbance. The nonlinear run has the gravity feed-forward, which cancels
+    gravity; the linear loop has its linearisation, which cancels the gravity stiffness of the
+    linearised plant.
+
+    Parameters
+    ----------
+    model : LoopModel
+    duration : float, optional
+        Seconds (default ``sim.duration``).
+
+    Returns
+    -------
+    StepComparison
+    """
+    from twinrotor.closed_loop import simulate
+
+    cfg = model.config.with_overrides({"disturbance.kind": "none"})
+    if duration is not None:
+        cfg = cfg.with_overrides({"sim.duration": float(duration)})
+    n = cfg.n_steps
+    s = cfg.sim
+    m0 = dataclasses.replace(model, config=cfg)
+    U = np.zeros((5, n))
+    U[0], U[1], U[4] = s.ref_pitch, s.ref_yaw, 1.0
+    Y = _dsim(model.closed, m0.initial_state(), U)
+    t = np.arange(n) * s.dt
+    ref, y0 = (s.ref_pitch, s.ref_yaw), (s.theta0, s.psi0)
+    m_lin = by_axis(step_response_metrics(t, Y[:2], ref, y0, s.settle_band, s.sse_window))
+    tr = simulate(model.controller, cfg)
+    nl = tr.states[:2]
+    m = by_axis(tr.metrics)
+    sat = tuple(None if tr.diverged else m[a]["saturation_fraction"] for a in AXES)
+    m_nl = {"pitch": None if tr.diverged else m["pitch"],
+            "yaw": None if tr.diverged else m["yaw"], "diverged": tr.diverged}
+    return StepComparison(t, Y[:2], nl, Y[2:4], m_lin, m_nl, sat)
+
+# ------------------------------------------------------------------------------------------------
+def _renamed_inputs(sys, mapping):
+    return ct.ss(sys.A, sys.B, sys.C, sys.D, sys.dt, states=list(sys.state_labels),
+                 inputs=[mapping.get(n, n) for n in sys.input_labels],
+                 outputs=list(sys.output_labels), name=sys.name)
+
+
+def _axis_index(axis):
+    if axis not in AXES:
+        raise TwinrotorInputError(f"axis = {axis!r}: valid values are {', '.join(AXES)}")
+    return AXES.index(axis)
+
+
+def _minreal(sys, tol=1e-9):
+    """Remove the uncontrollable, then the unobservable modes (orthonormal Krylov bases).
+
+    ``control.minreal`` needs slycot for state-space systems; this is the textbook staircase
+    with a rank tolerance ``tol`` relative to the largest singular value.
+    """
+    A, B, C, D = sys.A, sys.B, sys.C, sys.D
+    Q = _krylov_basis(A, B, tol)
+    A, B, C = Q.T @ A @ Q, Q.T @ B, C @ Q
+    Q = _krylov_basis(A.T, C.T, tol)
+    A, B, C = Q.T @ A @ Q, Q.T @ B, C @ Q
+    return ct.ss(A, B, C, D, sys.dt)
+
+
+def _krylov_basis(A, B, tol):
+    """Orthonormal basis of the controllable subspace span[B, AB, A^2 B, ...]."""
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros((0, 0))
+    scale = max(np.linalg.norm(B), 1e-300)
+
+    def orth(M, Q):
+        if Q is not None and Q.shape[1]:
+            for _ in range(2):  # re-orthogonalise against the basis so far
+                M = M - Q @ (Q.T @ M)
+        U, sv, _ = np.linalg.svd(M, full_matrices=False)
+        return U[:, sv > tol * scale]
+
+    Q = orth(B, None)
+    new = Q
+    while Q.shape[1] < n and new.shape[1]:
+        new = orth(A @ new, Q)
+        Q = np.hstack([Q, new])
+    return Q
+
+
+def _dsim(sys, x0, U):
+    """Outputs (ny, N) of a discrete state-space system from x0 under inputs U (nu, N)."""
+    A, B, C, D = sys.A, sys.B, sys.C, sys.D
+    n = U.shape[1]
+    X = np.empty((A.shape[0], n))
+    x = np.asarray(x0, float)
+    for k in range(n):
+        X[:, k] = x
+        x = A @ x + B @ U[:, k]
+    return C @ X + D @ U

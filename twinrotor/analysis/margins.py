@@ -1,0 +1,297 @@
+"""Stability margins of discrete (or continuous) loops: gain, phase and disk margins, peak
+sensitivity, the two-axis disk margin and the closed-loop poles.
+
+For a discrete loop the frequency is omega in (0, pi/dt] rad/s and L is evaluated at
+z = exp(j omega dt); gain and phase margins are those of the Nyquist plot of L(exp(j omega dt))
+against -1 (:func:`control.stability_margins`, applied to the frequency response evaluated from
+the state space), with the Nyquist criterion counting open-loop poles outside the unit circle;
+closed-loop stability means every pole strictly inside it.
+
+Note on python-control: ``control.margin(L)`` / ``control.stability_margins(L)`` called on a
+discrete loop *object* converts it to a transfer function first; with poles clustered near
+z = 1 at dt = 1 ms that conversion loses every digit (for the PID-AFC loop it reports a phase
+margin of -42 deg at 794 rad/s where the loop has 63.8 deg at 32.6 rad/s). :func:`margins`
+passes the frequency response (magnitude, phase, omega) instead, which is what to do when
+calling python-control directly on an exported loop (:func:`twinrotor.analysis.loop_transfer`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import control as ct
+import numpy as np
+
+__all__ = ["Margins", "frequency_grid", "margins", "disk_margin_mimo"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Margins:
+    """Stability margins of one SISO loop L (discrete or continuous).
+
+    A field is None when the margin is infinite or undefined; ``reasons[field]`` then says why.
+
+    Attributes
+    ----------
+    gain_margin_db : float or None
+        Upper gain margin (dB): the smallest loop-gain increase that makes the closed loop unstable.
+    gain_margin_lower_db : float or None
+        Lower gain margin (dB, negative): the gain *reduction* that destabilises; only for loops
+        that are open-loop unstable (conditionally stable).
+    phase_margin_deg : float or None
+        Phase margin (deg) at the gain crossover closest to instability.
+    gain_crossover_rad_s, phase_crossover_rad_s : float or None
+        Frequencies (rad/s) where |L| = 1 and where arg L = -180 deg (of the upper gain margin).
+    disk_margin : float or None
+        Balanced disk margin alpha (skew 0, :func:`control.disk_margins`): the closed loop stays
+        stable when L is multiplied by any f = (1 + delta/2) / (1 - delta/2) with complex
+        |delta| < alpha (simultaneous gain and phase changes; Blight, Dailey, Gangsaas 1994).
+    disk_gain_margin_db, disk_phase_margin_deg : float or None
+        The gain (dB) and phase (deg) margins guaranteed by that disk.
+    peak_sensitivity : float or None
+        Ms = max |1 / (1 + L)| over the frequency grid.
+    peak_sensitivity_rad_s : float or None
+        Its frequency (rad/s).
+    open_loop_unstable : int
+        Open-loop poles outside the unit circle (right half-plane for continuous L).
+    closed_loop_stable : bool
+        Whether 1 / (1 + L) is stable; if not, no margin is defined.
+    reasons : dict
+        Why a field is None.
+    """
+
+    axis: str
+    gain_margin_db: float | None
+    gain_margin_lower_db: float | None
+    phase_margin_deg: float | None
+    gain_crossover_rad_s: float | None
+    phase_crossover_rad_s: float | None
+    disk_margin: float | None
+    disk_gain_margin_db: float | None
+    disk_phase_margin_deg: float | None
+    peak_sensitivity: float | None
+    peak_sensitivity_rad_s: float | None
+    open_loop_unstable: int
+    closed_loop_stable: bool
+    reasons: dict
+
+    def as_dict(self) -> dict:
+        """The fields as a JSON-safe dict (None for infinite or undefined, never NaN)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["reasons"] = dict(self.reasons)
+        return out
+
+
+def frequency_grid(dt: float | None, n: int = 4000, w_min: float = 1e-3) -> np.ndarray:
+    """Log-spaced frequencies (rad/s) from ``w_min`` to the Nyquist frequency pi/dt (or 1e4 rad/s)."""
+    w_max = math.pi / dt if dt else 1e4
+    return np.logspace(math.log10(w_min), math.log10(w_max), n)
+
+
+def margins(L, axis: str = "", omega=None) -> Margins:
+    """Gain, phase and disk margins, crossovers and peak sensitivity of the SISO loop ``L``.
+
+    Parameters
+    ----------
+    L : control.StateSpace
+        SISO loop transfer function, discrete (margins on 0 < omega <= pi/dt) or continuous.
+    axis : str
+        Label stored in the result.
+    omega : array_like, optional
+        Frequency grid (rad/s).
+
+    Returns
+    -------
+    Margins
+
+    Classical margins come from :func:`control.stability_margins` (all crossings, ``returnall``)
+    applied to the frequency response of ``L`` on ``omega`` (default :func:`frequency_grid`, 4000
+    log-spaced points up to the Nyquist frequency), computed from the state space;
+    each gain-margin candidate 1/|L| at a phase crossover is confirmed as a stability boundary by
+    the closed-loop poles of k L just below and above it, so the reported upper (and, for an
+    open-loop unstable L, lower) gain margin is the edge of the interval of stable gains that
+    contains k = 1. Disk margins come from :func:`control.disk_margins` and the peak sensitivity
+    max |1/(1 + L)| from the same grid. If the nominal closed loop is
+    unstable, every margin is None with the reason.
+    """
+    dt = L.dt if L.isdtime() else None
+    omega = frequency_grid(dt) if omega is None else np.asarray(omega, float)
+    n_unst = int(np.sum(_unstable(L.poles(), dt)))
+    reasons = {}
+    stable = _closed_stable(L, 1.0)
+    keys = ("gain_margin_db", "gain_margin_lower_db", "phase_margin_deg", "gain_crossover_rad_s",
+            "phase_crossover_rad_s", "disk_margin", "disk_gain_margin_db",
+            "disk_phase_margin_deg", "peak_sensitivity", "peak_sensitivity_rad_s")
+    if not stable:
+        r = float(np.max(np.abs(ct.feedback(L, 1).poles())))
+        why = (f"undefined: the closed loop is unstable (largest closed-loop pole |z| = {r:.6g}"
+               if dt else f"undefined: the closed loop is unstable (largest pole real part {r:.6g}")
+        why += (f", {n_unst} open-loop pole(s) outside the {'unit circle' if dt else 'left half-plane'}"
+                "); a margin measures the distance to instability of a stable loop")
+        return Margins(axis, *([None] * len(keys)), n_unst, False, {k: why for k in keys})
+    # The margins are found on the frequency response evaluated from the state space (solves at
+    # z = exp(j w dt)): converting a discrete loop with poles clustered near z = 1 to a transfer
+    # function, as stability_margins does for an LTI argument, loses every digit at dt = 1 ms.
+    H = ct.frequency_response(L, omega).complex.ravel()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gm, pm, sm, wpc, wgc, wms = ct.stability_margins(
+            (np.abs(H), np.degrees(np.unwrap(np.angle(H))), omega), returnall=True)
+    gm, pm, wpc, wgc = (np.atleast_1d(np.asarray(a, float)) for a in (gm, pm, wpc, wgc))
+    # upper and lower gain margins: edges of the interval of stable gains around k = 1
+    up, lo = [], []
+    for g, w in zip(gm, wpc):
+        if not (np.isfinite(g) and g > 0) or abs(g - 1.0) < 1e-9:
+            continue
+        below, above = _closed_stable(L, g * (1 - 1e-6)), _closed_stable(L, g * (1 + 1e-6))
+        if g > 1 and below and not above:
+            up.append((g, w))
+        elif g < 1 and above and not below:
+            lo.append((g, w))
+    if up:
+        g, w = min(up)
+        gm_db, w_pc = 20 * math.log10(g), float(w)
+    else:
+        gm_db = w_pc = None
+        reasons["gain_margin_db"] = reasons["phase_crossover_rad_s"] = (
+            "infinite: no phase crossover (arg L = -180 deg) where a gain increase destabilises; "
+            "the closed loop stays stable for every larger loop gain")
+    if lo:
+        g, _ = max(lo)
+        gm_lo_db = 20 * math.log10(g)
+    else:
+        gm_lo_db = None
+        reasons["gain_margin_lower_db"] = (
+            "not applicable: the open loop is stable, reducing the gain never destabilises"
+            if n_unst == 0 else "none found: no phase crossover where a gain reduction destabilises")
+    ok = np.isfinite(pm) & np.isfinite(wgc)
+    if np.any(ok):
+        k = int(np.argmin(np.abs(pm[ok])))
+        pm_deg, w_gc = float(pm[ok][k]), float(wgc[ok][k])
+    else:
+        pm_deg = w_gc = None
+        reasons["phase_margin_deg"] = reasons["gain_crossover_rad_s"] = (
+            "infinite: |L| never crosses 1 on the frequency axis")
+    dm, dgm, dpm = ct.disk_margins(L, omega, skew=0.0)
+    dm, dgm, dpm = (_finite_or_none(v) for v in (dm, dgm, dpm))
+    for key, v in (("disk_gain_margin_db", dgm), ("disk_phase_margin_deg", dpm)):
+        if v is None:
+            reasons[key] = "infinite: the disk contains every gain (phase) change"
+    S = 1.0 / (1.0 + H)
+    iS = int(np.argmax(np.abs(S)))
+    return Margins(axis, gm_db, gm_lo_db, pm_deg, w_gc, w_pc, dm, dgm, dpm,
+                   float(abs(S[iS])), float(omega[iS]), n_unst, True, reasons)
+
+
+def disk_margin_mimo(L, omega=None, skew: float = 0.0) -> dict:
+    """The two-axis (multi-loop) disk margin of the 2x2 loop ``L``: simultaneous, independent disk
+    perturbations of both plant inputs.
+
+    alpha = 1 / max_omega mu(S + (skew - 1)/2 I) with S = (I + L)^-1 and mu the structured
+    singular value for two complex scalar blocks. :func:`control.disk_margins` needs slycot's
+    ``ab13md`` for MIMO loops; it is used when available. Otherwise mu is computed here as the
+    D-scaled upper bound min_d sigma_max(D M D^-1), D = diag(d, 1), which for two complex scalar
+    blocks equals mu (Doyle 1982); the returned ``mu_lower`` at the worst frequency, the maximum
+    over phi of the spectral radius of diag(1, exp(j phi)) M, is a lower bound that confirms it.
+
+    Returns
+    -------
+    dict
+        ``disk_margin``, ``disk_gain_margin_db``, ``disk_phase_margin_deg``, ``frequency_rad_s``
+        (worst frequency), ``method``, ``mu_upper``, ``mu_lower``.
+    """
+    dt = L.dt if L.isdtime() else None
+    omega = frequency_grid(dt) if omega is None else np.asarray(omega, float)
+    H = np.moveaxis(ct.frequency_response(L, omega).complex, -1, 0)  # (N, 2, 2)
+    M = np.linalg.inv(np.eye(2) + H) + 0.5 * (skew - 1.0) * np.eye(2)
+    try:
+        from slycot import ab13md  # noqa: F401
+        dm, dgm, dpm = ct.disk_margins(L, omega, skew=skew)
+        method = "control.disk_margins (slycot ab13md)"
+        dm_all = ct.disk_margins(L, omega, skew=skew, returnall=True)[0]
+        iw = int(np.argmin(dm_all))
+        mu_up = 1.0 / float(dm)
+    except ImportError:
+        mu_all = _mu_upper_grid(M)
+        iw = int(np.argmax(mu_all))
+        mu_up = _mu_upper(M[iw])
+        dm = 1.0 / mu_up
+        dgm, dpm = _disk_gain_phase(dm, skew)
+        method = "D-scaled upper bound of mu (exact for two complex scalar blocks)"
+    return {"disk_margin": float(dm), "disk_gain_margin_db": _finite_or_none(dgm),
+            "disk_phase_margin_deg": _finite_or_none(dpm), "frequency_rad_s": float(omega[iw]),
+            "method": method, "mu_upper": float(mu_up), "mu_lower": _mu_lower(M[iw])}
+
+
+# ------------------------------------------------------------------------------------------------
+def _unstable(poles, dt):
+    poles = np.asarray(poles)
+    return np.abs(poles) > 1.0 + 1e-6 if dt else poles.real > 1e-6
+
+
+def _closed_stable(L, k):
+    p = ct.feedback(k * L, 1).poles()
+    dt = L.dt if L.isdtime() else None
+    return bool(np.all(np.abs(p) < 1.0)) if dt else bool(np.all(p.real < 0.0))
+
+
+def _mu_upper_grid(M):
+    """D-scaled bound sigma_max(D M D^-1) minimised over a grid of d, for every frequency."""
+    d = np.logspace(-6, 6, 241)
+    a, b, c, e = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
+    Ms = np.empty((M.shape[0], d.size, 2, 2), complex)
+    Ms[..., 0, 0] = a[:, None]
+    Ms[..., 0, 1] = b[:, None] * d[None, :]
+    Ms[..., 1, 0] = c[:, None] / d[None, :]
+    Ms[..., 1, 1] = e[:, None]
+    return np.linalg.svd(Ms, compute_uv=False)[..., 0].min(axis=1)
+
+
+def _mu_upper(M):
+    from scipy.optimize import minimize_scalar
+
+    def f(logd):
+        D = np.diag([math.exp(logd), 1.0])
+        return np.linalg.svd(D @ M @ np.linalg.inv(D), compute_uv=False)[0]
+
+    grid = np.linspace(-14, 14, 281)
+    vals = [f(g) for g in grid]
+    g0 = grid[int(np.argmin(vals))]
+    res = minimize_scalar(f, bounds=(g0 - 0.2, g0 + 0.2), method="bounded",
+                          options={"xatol": 1e-10})
+    return float(min(res.fun, min(vals)))
+
+
+def _mu_lower(M):
+    from scipy.optimize import minimize_scalar
+
+    def neg(phi):
+        U = np.diag([1.0, np.exp(1j * phi)])
+        return -np.max(np.abs(np.linalg.eigvals(U @ M)))
+
+    grid = np.linspace(-math.pi, math.pi, 721)
+    vals = [neg(g) for g in grid]
+    g0 = grid[int(np.argmin(vals))]
+    res = minimize_scalar(neg, bounds=(g0 - 0.01, g0 + 0.01), method="bounded",
+                          options={"xatol": 1e-12})
+    return float(-min(res.fun, min(vals)))
+
+
+def _disk_gain_phase(dm, skew):
+    # as control.disk_margins: the real-axis intercepts of the disk
+    g_min = (1 - 0.5 * dm * (1 - skew)) / (1 + 0.5 * dm * (1 + skew))
+    den = 1 - 0.5 * dm * (1 + skew)
+    if den <= 0:
+        return math.inf, 90.0
+    g_max = (1 + 0.5 * dm * (1 - skew)) / den
+    dgm = 20 * math.log10(min(1 / g_min, g_max)) if g_min > 0 else math.inf
+    c = (1 + g_min * g_max) / (g_min + g_max)
+    dpm = math.degrees(math.acos(c)) if abs(c) < 1 else math.inf
+    return dgm, dpm
+
+
+def _finite_or_none(v):
+    v = float(np.asarray(v).ravel()[0]) if np.ndim(v) else float(v)
+    return v if math.isfinite(v) else None
