@@ -21,7 +21,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     sweep = Sweep(axes=(("controller", ("pid-afc-il",)),
                         ("disturbance.seed", tuple(range(args.scenarios)))),
-                  base=("disturbance.kind=random", f"sim.duration={args.duration}"),
+                  base={"disturbance.kind": "random", "sim.duration": args.duration},
                   chunk_size=1000)
     t0 = time.perf_counter()
     df = run_sweep(sweep, out=args.out)

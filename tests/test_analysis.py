@@ -3,11 +3,9 @@ references: central finite differences, an adaptive ODE solution of the nonlinea
 controller step that simulate runs (differentiated by CasADi), hand-written transfer functions and
 characteristic polynomials, a crossover search of our own, and nonlinear simulation."""
 
-import argparse
 import json
 import math
 
-import casadi as ca
 import control as ct
 import numpy as np
 import pytest
@@ -15,16 +13,14 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from twinrotor.analysis import (
-    afc_controller, analyze_loops, disk_margin_mimo, inertia_model, inertia_ratio_range,
-    jacobians, linearize, loop_model, loop_transfer, margins, pid_controller, step_comparison, trim,
-    verify_boundary,
+    CONTROLLER_INPUTS, analyze_loops, at_operating_point, controller_model, disk_margin_mimo,
+    inertia_model, inertia_ratio_range, jacobians, linearize, loop_model, loop_transfer, margins,
+    step_comparison, trim, verify_boundary,
 )
-from twinrotor.analysis.command import register
-from twinrotor.analysis.linear import CONTROLLER_INPUTS, at_operating_point
-from twinrotor.controllers.schemes import CTRL_STATE, controller_step
+from twinrotor.closed_loop import closed_loop
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model import Plant, derive_dynamics
-from twinrotor.params import LAYOUT, Config
+from twinrotor.params import Config
 
 DEG = math.pi / 180
 
@@ -113,62 +109,76 @@ def test_linear_step_matches_nonlinear_ode():
 # ------------------------------------------------------------------------------------------------
 # the discrete controller is the one simulate runs
 @pytest.mark.parametrize("scheme, sets", [
-    ("pid", ["pid.d_filter=0.02"]),
-    ("pid", ["pid.derivative=measurement"]),
-    ("pid-afc", ["pid.d_filter=0.01", "afc.weight_pitch=0.8", "afc.weight_yaw=0.6",
-                 "afc.inertia_pitch=0.05", "afc.inertia_yaw=0.07"]),
-    ("pid-afc", ["afc.ff_in_estimate=1", "perturb.K_yp=0.3", "perturb.J_p=-0.2"]),
+    ("pid", {"pid.d_filter": 0.02}),
+    ("pid", {"pid.derivative": "measurement"}),
+    ("pid-afc", {"pid.d_filter": 0.01, "afc.weight_pitch": 0.8, "afc.weight_yaw": 0.6,
+                 "afc.inertia_pitch": 0.05, "afc.inertia_yaw": 0.07}),
+    ("pid-afc", {"afc.ff_in_estimate": 1.0, "perturb.K_yp": 0.3, "perturb.J_p": -0.2}),
+    ("st-pid-afc", {}),
+    ("pid-afc-fl", {}),
 ])
-def test_linear_controller_equals_controller_step(scheme, sets):
-    """The linear controller model equals schemes.controller_step (what simulate runs) at
-    theta = theta0 = 0.3 rad: outputs and next states to 1e-9 at random points, and every partial
-    derivative (CasADi AD of controller_step, feed-forward linearisation included) to 1e-9."""
+def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
+    """The linear controller model (ca.jacobian of the scheme's step) equals central finite
+    differences (h = 1e-6) of the numeric step that simulate runs, at the operating point
+    theta0 = 0.3 rad, for every partial derivative of the next state and the voltages with respect
+    to the state and the inputs r, y, tau, to 1e-5 (1 + |J|); held values (scheduled gains, the
+    fuzzy IN) are those the step computes there, to 1e-12."""
     th0 = 0.3
     cfg = at_operating_point(Config().with_overrides(
-        sets + ["plant.u_p_max=1e9", "plant.u_y_max=1e9"]), th0)
-    ss = pid_controller(cfg, th0) if scheme == "pid" else afc_controller(cfg, th0)
-    names = list(ss.state_labels)
-    idx = [CTRL_STATE.index(n) for n in names]
-    P = cfg.vector()
-    i_ref = [LAYOUT.index("sim.ref_pitch"), LAYOUT.index("sim.ref_yaw")]
-    step = controller_step(scheme)
-    c, y = ca.SX.sym("c", len(CTRL_STATE)), ca.SX.sym("y", 4)
-    tau, Ps = ca.SX.sym("tau", 2), ca.SX.sym("P", len(LAYOUT))
-    c_next, u, _ = step(c, y, tau, 0, Ps)
-    jac = ca.Function("ctrl_partials", [c, y, tau, Ps], [ca.jacobian(u, c), ca.jacobian(u, y),
-                                               ca.jacobian(u, tau), ca.jacobian(u, Ps),
-                                               ca.jacobian(c_next, c), ca.jacobian(c_next, y),
-                                               ca.jacobian(c_next, tau), ca.jacobian(c_next, Ps)])
-    rng = np.random.default_rng(11)
-    IN = cfg.inertia_estimates()
-    for _ in range(5):
-        cv = np.zeros(len(CTRL_STATE))
-        cv[idx] = rng.normal(0, 0.3, len(idx))
-        cv[8:10] = IN
-        yv = np.r_[th0, rng.normal(0, 0.3, 3)]
-        tv = rng.normal(0, 0.5, 2)
-        cn, uv, _ = (np.array(a).ravel() for a in step(cv, yv, tv, 0, P))
-        inp = np.r_[P[i_ref], yv, tv, 1.0]
-        assert list(CONTROLLER_INPUTS) == ss.input_labels
-        u_lin = ss.C[:2] @ cv[idx] + ss.D[:2] @ inp
-        cn_lin = ss.A @ cv[idx] + ss.B @ inp
-        assert u_lin == pytest.approx(uv, abs=1e-9)
-        assert cn_lin == pytest.approx(cn[idx], abs=1e-9)
-        Juc, Juy, Jut, JuP, Jcc, Jcy, Jct, JcP = (np.array(m) for m in jac(cv, yv, tv, P))
-        D_ad = np.hstack([JuP[:, i_ref], Juy, Jut])
-        B_ad = np.hstack([JcP[idx][:, i_ref], Jcy[idx], Jct[idx]])
-        assert np.allclose(ss.D[:2, :-1], D_ad, atol=1e-9, rtol=0)
-        assert np.allclose(ss.C[:2], Juc[:, idx], atol=1e-9, rtol=0)
-        assert np.allclose(ss.B[:, :-1], B_ad, atol=1e-9, rtol=0)
-        assert np.allclose(ss.A, Jcc[np.ix_(idx, idx)], atol=1e-9, rtol=0)
+        {**sets, "plant.u_p_max": 1e9, "plant.u_y_max": 1e9}), th0)
+    cm = controller_model(scheme, cfg, th0)
+    ss = cm.ss
+    assert list(ss.input_labels) == list(CONTROLLER_INPUTS)
+    loop = closed_loop(scheme, cfg)
+    P = loop.vector(cfg)
+    u0 = trim(cfg.true_plant(), th0)
+    y0, r0 = np.array([th0, 0, 0, 0.0]), np.array([th0, 0.0])
+    tau0 = cfg.true_plant().K @ u0
+    c0 = np.array(loop.controller_init(y0, r0, P)).ravel()
+    keep = [i for i, n in enumerate(loop.c.names) if n in ss.state_labels]
+
+    def step(c, v):
+        cn, u, w = loop.controller(c, v[2:6], v[0:2], v[6:8], [0, 0], 0, P)
+        return np.r_[np.array(cn).ravel()[keep], np.array(u).ravel()], np.array(w).ravel()
+
+    v0 = np.r_[r0, y0, tau0]
+    f0, w0 = step(c0, v0)
+    J = np.empty((f0.size, len(keep) + v0.size))
+    for j in range(J.shape[1]):
+        dc, dv = np.zeros_like(c0), np.zeros_like(v0)
+        if j < len(keep):
+            dc[keep[j]] = 1e-6
+        else:
+            dv[j - len(keep)] = 1e-6
+        J[:, j] = (step(c0 + dc, v0 + dv)[0] - step(c0 - dc, v0 - dv)[0]) / 2e-6
+    lin = np.block([[ss.A, ss.B[:, :-1]], [ss.C, ss.D[:, :-1]]])
+    if scheme in ("st-pid-afc", "pid-afc-fl"):
+        # the held values are frozen in the linear model; the finite differences move them too,
+        # so compare with the step where they stay at their operating values: only the columns
+        # that do not move them (the torques, and for FL also the angles' effect through |e|)
+        names = [f"kp_{a}" for a in ("theta", "psi")] + [f"IN_{a}" for a in ("theta", "psi")]
+        w_names = loop.internal_names
+        for n in names:
+            key = "st.kp" if n.startswith("kp") else "afc.IN"
+            if n in w_names and key in cm.held:
+                held_value = w0[w_names.index(n)]
+                assert held_value == pytest.approx(cm.held[key][0 if n.endswith("theta") else 1],
+                                                   abs=1e-12)
+        cols = list(range(len(keep) + 6, len(keep) + 8))  # tau_theta, tau_psi
+        J, lin = J[:, cols], lin[:, cols]
+    assert np.all(np.abs(lin - J) <= 1e-5 * (1 + np.abs(J))), np.max(np.abs(lin - J))
+    # and the affine part: at the operating point the linear model reproduces the step's outputs
+    x_op = c0[keep]
+    out_lin = np.r_[ss.A @ x_op + ss.B @ np.r_[v0, 1.0], ss.C @ x_op + ss.D @ np.r_[v0, 1.0]]
+    assert out_lin == pytest.approx(f0, abs=1e-9)
 
 
 def test_pid_transfer_function_matches_hand_formula():
     """From e to u the discrete yaw PID is Kp + Ki dt z/(z-1) + Kd (z-1)/((tf+dt) z - tf) on the
     unit circle (40 frequencies up to pi/dt), to 1e-9 relative."""
     dt, tf = 2e-3, 0.015
-    cfg = Config().with_overrides([f"sim.dt={dt}", "sim.duration=30", f"pid.d_filter={tf}"])
-    ss = pid_controller(cfg, 0.0)
+    cfg = Config().with_overrides({"sim.dt": dt, "sim.duration": 30.0, "pid.d_filter": tf})
+    ss = controller_model("pid", cfg, 0.0).ss
     sub = ct.ss(ss.A, ss.B[:, [3]], -ss.C[[1]], -ss.D[[1]][:, [3]], dt)  # psi -> -u_psi = e -> u
     w = np.logspace(-2, math.log10(math.pi / dt), 40)
     z = np.exp(1j * w * dt)
@@ -187,7 +197,7 @@ def test_linear_closed_loop_step_matches_simulate(controller, theta0):
     whatever the step), and the settling times and overshoots of step_response_metrics agree to
     2 % (abs 1e-3 s / 0.05 %)."""
     st = 1 * DEG
-    m = loop_model(Config().with_overrides(["sim.duration=3"]), controller, theta0, step=(st, st))
+    m = loop_model(Config().with_overrides({"sim.duration": 3.0}), controller, theta0, step=(st, st))
     c = step_comparison(m)
     assert c.saturation_fraction == (0.0, 0.0)
     assert np.max(np.abs(c.linear - c.nonlinear)) < 1e-3 * st
@@ -279,7 +289,7 @@ def test_two_axis_disk_margin():
 def test_unstable_loop_reports_undefined_margins():
     """IN three times the true inertia: closed loop unstable; every margin is None with a reason
     that says the closed loop is unstable, and the ratio scan puts 3 outside the stable interval."""
-    model = loop_model(Config().with_overrides(["afc.inertia_scale=3"]), "pid-afc", 0.0)
+    model = loop_model(Config().with_overrides({"afc.inertia_scale": 3.0}), "pid-afc", 0.0)
     assert not model.is_stable()
     ana = analyze_loops(model)
     for ax in ("pitch", "yaw"):
@@ -308,9 +318,9 @@ def test_afc_poles_are_roots_of_hand_characteristic_polynomial():
     dt = 1e-3
     for IN, WF in (((0.0384, 0.0432), (1.0, 1.0)), ((0.08, 0.15), (0.7, 0.9)),
                    ((0.17, 0.18), (1.0, 1.0))):
-        cfg = Config(plant=plant).with_overrides([
-            f"afc.inertia_pitch={IN[0]}", f"afc.inertia_yaw={IN[1]}",
-            f"afc.weight_pitch={WF[0]}", f"afc.weight_yaw={WF[1]}"])
+        cfg = Config(plant=plant).with_overrides({
+            "afc.inertia_pitch": IN[0], "afc.inertia_yaw": IN[1],
+            "afc.weight_pitch": WF[0], "afc.weight_yaw": WF[1]})
         poles = loop_model(cfg, "pid-afc", 0.0).poles()
         J = plant.inertia(0.0)
         roots = []
@@ -338,7 +348,8 @@ def test_afc_ratio_range_and_the_simple_recursion():
     at that IN (1e-12)."""
     im = inertia_model(Config(), 0.0)
     IN = (0.07, 0.12)
-    assert np.allclose(im.matrix(IN), loop_model(Config(), "pid-afc", 0.0, inertia=IN).closed.A,
+    assert np.allclose(im.matrix(IN), loop_model(Config(), "pid-afc", 0.0,
+                                                 holds={"afc.IN": IN}).closed.A,
                        atol=1e-12, rtol=0)
     for ax in ("pitch", "yaw", "both"):
         rr = inertia_ratio_range(model=im, axis=ax)
@@ -346,7 +357,7 @@ def test_afc_ratio_range_and_the_simple_recursion():
         assert rr.high == pytest.approx(2.0, rel=1e-2)
         assert im.radius(rr.high * (1 - 1e-6), ax) < 1 < im.radius(rr.high * (1 + 1e-6), ax)
         assert im.radius(rr.low * (1 + 1e-6), ax) < 1 < im.radius(rr.low * (1 - 1e-6), ax)
-    cfg = Config().with_overrides(["afc.weight_pitch=0.5", "afc.weight_yaw=0.5"])
+    cfg = Config().with_overrides({"afc.weight_pitch": 0.5, "afc.weight_yaw": 0.5})
     rr = inertia_ratio_range(cfg, 0.0, "both", rho_max=6.0)
     assert rr.high == pytest.approx(3.0, rel=1e-2)
 
@@ -369,12 +380,9 @@ def test_afc_stability_edges_confirmed_by_nonlinear_simulation():
 # ------------------------------------------------------------------------------------------------
 # the command
 def _run(capsys, *argv):
-    from twinrotor.cli import _run as cli_run
+    from twinrotor.cli import main
 
-    parser = argparse.ArgumentParser(prog="twinrotor")
-    register(parser.add_subparsers())
-    args = parser.parse_args(["margins", *argv])
-    rc = cli_run(args.func, args)
+    rc = main(["margins", *argv])
     out = capsys.readouterr()
     return rc, out.out, out.err
 
@@ -428,18 +436,42 @@ def test_cli_unstable_loop_exits_1_with_reasons(capsys):
     assert "unstable" in r["pitch"]["reasons"]["gain_margin_db"]
 
 
-def test_margins_command_is_wired_into_twinrotor_cli():
-    """Once cli.py registers it, `python -m twinrotor margins --json --quick` exits 0 and prints the
-    per-axis keys (the same command as the in-process tests above)."""
+def test_margins_command_runs_as_a_process():
+    """`python -m twinrotor margins --json --quick` exits 0 and prints the per-axis keys (the same
+    command as the in-process tests above, through the installed entry point)."""
     import subprocess
     import sys
 
-    from twinrotor import cli
-
-    sub = next(a for a in cli._parser()._actions if isinstance(a, argparse._SubParsersAction))
-    if "margins" not in sub.choices:
-        pytest.skip("twinrotor.cli does not register `margins` yet (see analysis/command.register)")
     proc = subprocess.run([sys.executable, "-m", "twinrotor", "margins", "--json", "--quick"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert set(json.loads(proc.stdout)) >= {"pitch", "yaw", "two_axis", "closed_loop", "run"}
+
+
+# published margins of the paper schemes at theta0 = 0 (before the components redesign; the
+# linearised loop is the same up to the RK4 step's O(dt^5) difference from the exact ZOH)
+_PINNED = {("pid", "pitch"): 97.29061802200658, ("pid", "yaw"): 91.62761160250881,
+           ("pid-afc", "pitch"): 63.77423671874408, ("pid-afc", "yaw"): 59.05018702865584}
+
+
+@pytest.mark.parametrize("controller", ["pid", "pid-afc"])
+def test_margins_of_pid_and_pid_afc_unchanged(controller, pid_model, afc_model):
+    """The phase margins of PID and PID-AFC equal the values pinned before the redesign (which
+    linearised a hand-typed copy of the controllers) to 1e-6 relative."""
+    model = pid_model if controller == "pid" else afc_model
+    for ax in ("pitch", "yaw"):
+        pm = margins(loop_transfer(model, ax), ax).phase_margin_deg
+        assert pm == pytest.approx(_PINNED[(controller, ax)], rel=1e-6)
+
+
+@pytest.mark.parametrize("controller", ["pid-afc-il", "pid-afc-fl", "st-pid-afc"])
+def test_margins_cli_for_every_paper_scheme(capsys, controller):
+    """`margins --controller C --json --quick` exits 0 for every paper scheme; the held values are
+    listed (for the AFC schemes the IN in use) and the AFC's stable ratio range contains the
+    configured ratio."""
+    rc, out, err = _run(capsys, "--controller", controller, "--json", "--quick")
+    assert rc == 0, err
+    r = json.loads(out)
+    assert "afc.IN" in r["run"]["held"]
+    lo, hi = r["afc"]["inertia_ratio_stable_both"]
+    assert 0 < lo < hi

@@ -9,7 +9,6 @@ import sys
 import pytest
 
 from twinrotor.closed_loop import simulate
-from twinrotor.params import Config
 
 
 def run(*args):
@@ -18,19 +17,23 @@ def run(*args):
 
 
 def test_simulate_json_matches_api():
-    """--json prints {pitch, yaw, run}; values equal the API's (SSE converted to degrees, 1e-12)."""
+    """--json prints {metrics, units, run, warnings}: the metrics are the API's flat record, the
+    same keys and units as the sweep columns (1e-12), the steady-state error in rad in both."""
     proc = run("simulate", "--controller", "pid-afc-il", "--disturbance", "pulse",
                "--duration", "6", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
-    api = simulate("pid-afc-il", Config().with_overrides(
-        ["disturbance.kind=pulse", "sim.duration=6"]), log=False).metrics
-    for axis in ("pitch", "yaw"):
-        for key in ("settling_time", "overshoot", "peak_time", "jerk_rms", "iae"):
-            assert out[axis][key] == pytest.approx(api[axis][key], rel=1e-12)
-        assert out[axis]["steady_state_error"] == pytest.approx(
-            math.degrees(api[axis]["steady_state_error"]), rel=1e-12)
-    assert out["run"]["units"]["steady_state_error"] == "deg"
+    api = simulate("pid-afc-il", {"disturbance.kind": "pulse", "sim.duration": 6.0},
+                   log=False).metrics
+    from twinrotor.metrics import column_units, metric_columns
+
+    assert list(out["metrics"]) == list(metric_columns()) == list(api)
+    for key, v in api.items():
+        if isinstance(v, float) and math.isnan(v):
+            assert out["metrics"][key] is None
+        else:
+            assert out["metrics"][key] == pytest.approx(v, rel=1e-12)
+    assert out["units"] == column_units() and out["units"]["pitch_steady_state_error"] == "rad"
     assert out["run"]["diverged"] is False
 
 
@@ -101,7 +104,7 @@ def test_diverged_run_reported_with_time():
     assert proc.returncode == 1 and "DIVERGED at t =" in proc.stdout
     proc = run(*args, "--json")
     out = json.loads(proc.stdout)
-    assert out["pitch"] is None and out["run"]["diverged"] is True
+    assert out["metrics"]["pitch_settling_time"] is None and out["run"]["diverged"] is True
     assert 0 < out["run"]["t_diverged_s"] < 2
     assert "NaN" not in proc.stdout
 

@@ -7,17 +7,17 @@ import numpy as np
 import pytest
 
 from reference import disturbance_signal, step_metrics
-from twinrotor.closed_loop import LOG_NAMES, closed_loop_init, closed_loop_step, simulate
+from twinrotor.closed_loop import closed_loop, simulate
 from twinrotor.controllers.afc import il_update
 from twinrotor.controllers.pid import pid_step
-from twinrotor.controllers.schemes import controller_init, controller_step
-from twinrotor.disturbances import DIST_PARAMS, disturbance_step
+from twinrotor.disturbances import seed_state
 from twinrotor.model import Plant, derive_dynamics
-from twinrotor.params import CONTROLLERS, LAYOUT, Config, seed_state
+from twinrotor.paper import SCHEMES
+from twinrotor.params import Config
 
 
 def _cfg(*pairs, **sim):
-    c = Config().with_overrides(list(pairs) + [f"sim.{k}={v}" for k, v in sim.items()])
+    c = Config().with_overrides(list(pairs) + [(f"sim.{k}", float(v)) for k, v in sim.items()])
     return c
 
 
@@ -71,14 +71,15 @@ def test_il_update_matches_eq_24_and_stops():
 def test_disturbance_signals_match_paper_definitions(kind):
     """The generated signals equal the section 4.1 definitions typed in numpy (1e-12), MINSTD stream included."""
     cfg = _cfg(f"disturbance.kind={kind}", "disturbance.seed=7")
-    P = cfg.vector()
-    q = np.array([P[LAYOUT.index(n)] for n in DIST_PARAMS])
-    f = disturbance_step()
-    rng = np.array([seed_state(7), 0.0, 0.0, 0.0])
+    loop = closed_loop("pid", cfg)
+    P = loop.vector(cfg)
+    f = loop.disturbance
+    rng = np.array(loop.disturbance_init(P)).ravel()
+    assert seed_state(7) in rng  # the generator starts from the seed's state
     ks = np.arange(0, 12000)
     got = np.empty(ks.size)
     for i, k in enumerate(ks):
-        d, rng, s = f(k, rng, [0, 0], q)
+        d, rng, s = f(k, rng, [0, 0], P)
         got[i] = float(s[0])
         assert float(d[0]) == pytest.approx(cfg.disturbance.gain_pitch * got[i], abs=1e-12)
         assert float(d[1]) == pytest.approx(cfg.disturbance.gain_yaw * got[i], abs=1e-12)
@@ -120,7 +121,7 @@ def test_online_metrics_match_offline_reference():
         for axis, sig, ri in (("pitch", "theta", 0), ("yaw", "psi", 1)):
             r = (tr.config.sim.ref_pitch, tr.config.sim.ref_yaw)[ri]
             ref = step_metrics(tr.t, tr[sig], r, 0.0)
-            got = tr.metrics[axis]
+            got = {k[len(axis) + 1:]: v for k, v in tr.metrics.items() if k.startswith(axis + "_")}
             for key in ref:
                 assert got[key] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), (ctrl, axis, key)
             jerk = np.diff(tr[f"alpha_{sig}"]) / tr.config.sim.dt
@@ -171,7 +172,8 @@ def test_jerk_torque_rate_form_equals_third_derivative():
 
 def _variable_step_run(scheme, cfg):
     """The same closed loop, the plant integrated by CVODES (variable step) between samples."""
-    P = cfg.vector()
+    loop = closed_loop(scheme, cfg)
+    P = loop.vector(cfg)
     p = Plant().vector()
     n = cfg.n_steps
     dt = cfg.sim.dt
@@ -180,21 +182,25 @@ def _variable_step_run(scheme, cfg):
     ode = derive_dynamics()(xs, ud[:2], ud[2:], p)
     F = ca.integrator("F", "cvodes", {"x": xs, "p": ud, "ode": ode}, 0, dt,
                       {"abstol": 1e-11, "reltol": 1e-11})
-    ctrl = controller_step(scheme)
-    dist = disturbance_step()
-    q = np.array([P[LAYOUT.index(nm)] for nm in DIST_PARAMS])
+    ctrl = loop.controller
+    dist = loop.disturbance
     x = np.array([cfg.sim.theta0, cfg.sim.psi0, 0, 0])
-    c = np.array(controller_init()(x, P)).ravel()
-    rng = np.array([seed_state(cfg.disturbance.seed), 0.0, 0.0, 0.0])
+    r = np.array([cfg.sim.ref_pitch, cfg.sim.ref_yaw])
+    c = np.array(loop.controller_init(x, r, P)).ravel()
+    rng = np.array(loop.disturbance_init(P)).ravel()
     from twinrotor.model.plant import hover_voltages
 
     u_prev = hover_voltages(Plant(), cfg.sim.theta0)  # held in trim before t = 0 (sim.start_trimmed)
     K = Plant().K
+    u_max = np.array([Plant().u_p_max, Plant().u_y_max])
+    sat = np.zeros(2)
     out = np.empty((4, n))
     for k in range(n):
-        c, u, _ = ctrl(c, x, K @ u_prev, k, P)
-        u = np.array(u).ravel()
-        d, rng, _ = dist(k, rng, [0, 0], q)
+        c, u_cmd, _ = ctrl(c, x, r, K @ u_prev, sat, k, P)
+        u_cmd = np.array(u_cmd).ravel()
+        u = np.clip(u_cmd, -u_max, u_max)  # the loop's saturation, typed here
+        sat = (u_cmd > u_max).astype(float) - (u_cmd < -u_max)
+        d, rng, _ = dist(k, rng, [0, 0], P)
         out[:, k] = x
         x = np.array(F(x0=x, p=np.concatenate([u, np.array(d).ravel()]))["xf"]).ravel()
         u_prev = u
@@ -241,14 +247,14 @@ def test_afc_estimate_recovers_disturbance_with_true_inertia():
 def test_afc_schemes_settle_and_pid_does_not(kind):
     """Under each disturbance at the default gain: every AFC scheme settles within 5 s on both axes, PID not within 25 s."""
     cfg = _cfg(f"disturbance.kind={kind}")
-    for scheme in CONTROLLERS:
+    for scheme in SCHEMES:
         m = simulate(scheme, cfg, log=False).metrics
         for axis in ("pitch", "yaw"):
-            ts = m[axis]["settling_time"]
+            ts = m[f"{axis}_settling_time"]
             if scheme == "pid":
                 assert ts > 25, (scheme, axis, ts)
             else:
-                assert ts < 5 and m[axis]["settled"], (scheme, axis, ts)
+                assert ts < 5 and m[f"{axis}_settled"], (scheme, axis, ts)
 
 
 def test_divergence_reported_with_time():
@@ -256,13 +262,18 @@ def test_divergence_reported_with_time():
     tr = simulate("pid-afc", _cfg("afc.inertia_scale=3", "plant.u_p_max=1e12",
                                   "plant.u_y_max=1e12", duration=5), log=False)
     assert tr.diverged and 0 < tr.metrics["t_diverged"] < 5
-    assert tr.metrics["pitch"] is None and tr.metrics["yaw"] is None
+    assert all(math.isnan(tr.metrics[f"{a}_{k}"]) for a in ("pitch", "yaw")
+               for k in ("settling_time", "overshoot", "jerk_rms"))
+    assert tr.metrics["pitch_settled"] is False
 
 
 def test_log_names_cover_the_log():
-    """The log has one row per LOG_NAMES entry and time runs in dt steps."""
+    """The log has one row per declared signal (core, metrics' and the scheme's internals), with
+    a unit for each, and time runs in dt steps."""
     tr = simulate("pid-afc-il", _cfg(duration=1))
-    assert tr.signals.shape == (len(LOG_NAMES), 1000)
+    loop = closed_loop("pid-afc-il")
+    assert tr.signals.shape == (len(loop.log_names), 1000)
+    assert set(tr.units) >= set(loop.log_names) and "IN_theta" in tr.names
     assert np.allclose(np.diff(tr.t), 1e-3)
 
 
@@ -276,7 +287,7 @@ def test_step_response_metrics_of_arrays_match_reference():
     for axis, i, r in (("pitch", 0, 0.3), ("yaw", 1, 0.2)):
         ref = step_metrics(t, y[i], r, 0.0)
         for key in ref:
-            assert got[axis][key] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), (axis, key)
+            assert got[f"{axis}_{key}"] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), (axis, key)
 
 
 def test_disturbance_smoothing_is_first_order_lag():

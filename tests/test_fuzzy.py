@@ -149,10 +149,24 @@ def test_st_rules_at_level_peaks(kd_rules):
     assert centre == pytest.approx([2 / 3, 2 / 3, 3.0], abs=1e-12)
 
 
+# Zhao, Tomizuka and Isaka (1993), Table I, K'_p (rows e, columns de/dt: NB NM NS ZO PS PM PB)
+_ZHAO_KP_7 = ("B B B B B B B", "S B B B B B S", "S S B B B S S", "S S S B S S S",
+              "S S B B B S S", "S B B B B B S", "B B B B B B B")
+# the paper's Table 2 (Kd), rows e VS..VL, columns de/dt VS..VL, as printed
+_PAPER_TABLE_2 = ("B B B B B", "S B B B S", "S S B S S", "S B B B S", "B B B B B")
+
+
 def test_rule_tables_as_documented():
-    """The rule constants are the tables of the brief, and Table 2 equals Zhao's K'_p (exact)."""
-    assert fz.ST_KD_RULES_PAPER == fz.ST_KP_RULES
+    """The rule constants equal the tables typed from their sources: the paper's Table 2 (Kd),
+    Zhao's 7-level K'_p reduced to NB, NM, ZO, PM, PB (exact); and Table 2 has the cells of
+    Zhao's K'_p, not of his K'_d."""
     rows = lambda t: [" ".join(r) for r in t]  # noqa: E731
+    keep = (0, 1, 3, 5, 6)
+    zhao_kp = [" ".join(_ZHAO_KP_7[i].split()[j] for j in keep) for i in keep]
+    assert rows(fz.ST_KP_RULES) == zhao_kp
+    assert rows(fz.ST_KD_RULES_PAPER) == list(_PAPER_TABLE_2)
+    assert list(_PAPER_TABLE_2) == zhao_kp
+    assert rows(fz.ST_KD_RULES_PAPER) != rows(fz.ST_KD_RULES_ZHAO)
     assert rows(fz.FL_RULES) == ["L L M", "L M M", "M M S"]
     assert rows(fz.ST_KP_RULES) == ["B B B B B", "S B B B S", "S S B S S", "S B B B S",
                                     "B B B B B"]

@@ -6,37 +6,38 @@ import signal
 import subprocess
 import sys
 import time
-import warnings
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from twinrotor.bench import numpy_loop, python_loop
-from twinrotor.closed_loop import ACC_SLICE, run_vector, simulate
+from twinrotor.closed_loop import closed_loop, simulate
 from twinrotor.codegen import build
 from twinrotor.codegen.loop import VMLoop, compiled_loop
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.params import CONTROLLERS, Config
+from twinrotor.paper import SCHEMES
+from twinrotor.params import Config
 from twinrotor.sweep import Sweep, run_sweep
 
 HAVE_CC = build.compiler() is not None
 
 
-def _P(kind, seeds, duration=3.0, extra=()):
-    base = Config().with_overrides([f"disturbance.kind={kind}", f"sim.duration={duration}", *extra])
-    return base, np.array([base.with_overrides([f"disturbance.seed={s}"]).vector() for s in seeds])
+def _P(scheme, kind, seeds, duration=3.0):
+    base = Config().with_overrides({"disturbance.kind": kind, "sim.duration": duration})
+    loop = closed_loop(scheme, base)
+    return loop, np.array([loop.vector(base.with_overrides({"disturbance.seed": s})) for s in seeds])
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
-@pytest.mark.parametrize("scheme", CONTROLLERS)
+@pytest.mark.parametrize("scheme", SCHEMES)
 def test_compiled_equals_vm(scheme):
     """The compiled loop (2 threads) and the CasADi VM give the same final states to 1e-12, for every controller and disturbance."""
     for kind in ("sine", "pulse", "random"):
-        base, P = _P(kind, range(3))
-        Z = compiled_loop(scheme, base.build_key()).run(P, 2)
+        loop, P = _P(scheme, kind, range(3))
+        Z = compiled_loop(loop).run(P, 2)
         for row, z in zip(P, Z):
-            ref, _ = run_vector(scheme, row, base.build_key())
+            ref, _ = loop.run(row)
             np.testing.assert_allclose(z, ref, rtol=1e-12, atol=1e-12)
 
 
@@ -45,15 +46,17 @@ def test_no_compiler_falls_back_to_vm(monkeypatch):
     monkeypatch.setattr(build, "compiler", lambda: None)
     with pytest.warns(build.NoCompilerWarning, match="no C compiler"):
         assert build.build_shared("int x;", "nothing") is None
-    base, P = _P("pulse", [0], duration=1.0)
-    Z = VMLoop("pid", base.build_key()).run(P)
-    assert np.allclose(Z[0], run_vector("pid", P[0], base.build_key())[0])
+    loop, P = _P("pid", "pulse", [0], duration=1.0)
+    Z = VMLoop(loop).run(P)
+    assert np.allclose(Z[0], loop.run(P[0])[0])
 
 
 def test_python_loop_equals_compiled_loop():
     """The benchmark's plain-Python and numpy PID-AFC-IL loops agree with the symbolic loop (1e-10)."""
-    cfg = Config().with_overrides(["disturbance.kind=random", "sim.duration=2", "disturbance.seed=4"])
-    z, _ = run_vector("pid-afc-il", cfg.vector(), cfg.build_key())
+    cfg = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 2.0,
+                                   "disturbance.seed": 4})
+    loop = closed_loop("pid-afc-il", cfg)
+    z, _ = loop.run(loop.vector(cfg))
     np.testing.assert_allclose(python_loop(cfg), z[:4], rtol=0, atol=1e-10)
     np.testing.assert_allclose(numpy_loop(cfg), z[:4], rtol=0, atol=1e-10)
 
@@ -77,7 +80,7 @@ def test_sweep_rows_equal_simulate():
         assert r["controller"] == controller and r["scenario"] == i
         for axis in ("pitch", "yaw"):
             for key in ("settling_time", "overshoot", "peak_time", "jerk_rms", "iae"):
-                assert r[f"{axis}_{key}"] == pytest.approx(m[axis][key], rel=1e-9, abs=1e-12)
+                assert r[f"{axis}_{key}"] == pytest.approx(m[f"{axis}_{key}"], rel=1e-9, abs=1e-12)
 
 
 def test_sweep_writes_resumes_and_refuses_another(tmp_path):
@@ -207,17 +210,18 @@ def test_bench_quick_json():
     res = json.loads(proc.stdout)[0]
     assert set(res["steps_per_second"]) == {"python", "numpy", "vm", "c-1", "c-all", "sweep"}
     assert all(v > 0 for v in res["steps_per_second"].values())
-    assert res["ratios"]["python"] == pytest.approx(1.0)
+    assert res["ratio_to"] in res["steps_per_second"]
+    assert set(res["ratios"]) == set(res["steps_per_second"])
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
 def test_concurrent_builds_share_one_cache(tmp_path):
     """Three processes building the same loop into an empty cache at once all load a complete library (no half builds) and agree exactly."""
     code = ("import numpy as np, sys; from twinrotor.codegen.loop import compiled_loop; "
-            "from twinrotor.params import Config; "
-            "c = Config().with_overrides(['disturbance.kind=pulse', 'sim.duration=1']); "
-            "z = compiled_loop('pid-afc').run(c.vector()[None, :], 1); "
-            "assert compiled_loop('pid-afc').backend == 'c'; print(repr(float(z[0, 0])))")
+            "from twinrotor.closed_loop import closed_loop; from twinrotor.params import Config; "
+            "c = Config().with_overrides({'disturbance.kind': 'pulse', 'sim.duration': 1.0}); "
+            "L = closed_loop('pid-afc', c); z = compiled_loop(L).run(L.vector(c)[None, :], 1); "
+            "assert compiled_loop(L).backend == 'c'; print(repr(float(z[0, 0])))")
     env = dict(os.environ, TWINROTOR_CACHE=str(tmp_path / "cache"))
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, env=env) for _ in range(3)]

@@ -27,7 +27,6 @@ first measured torque balances gravity.
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Mapping
 
 import casadi as ca
@@ -43,7 +42,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import Layout
 from twinrotor.metrics import finalize, metric_function, metric_log_names, metric_state_names
 from twinrotor.model.derive import NX, STATE_NAMES, rk4_with_rate
-from twinrotor.model.plant import PARAM_NAMES, UNITS
+from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import SIM_PARAMS, Config
 from twinrotor.result import SimulationResult
 
@@ -255,6 +254,16 @@ class ClosedLoop:
         m_init, met = metric_function(self.metrics, self.P)
         return d_init, dist, m_init, met
 
+    @property
+    def disturbance(self) -> ca.Function:
+        """``dist(k, ds, w_ext, P) -> (d, ds_next, s)``: the disturbance block (all kinds)."""
+        return self._blocks[1]
+
+    @property
+    def disturbance_init(self) -> ca.Function:
+        """``dist_init(P) -> ds0``: the disturbance block's initial state."""
+        return self._blocks[0]
+
     def torque_measurement(self) -> ca.Function:
         """``tau_meas(u_prev, P) -> tau``: what the AFC measures, the true thrust gains times the
         voltages applied in the previous sample (eq. 21)."""
@@ -304,7 +313,7 @@ class ClosedLoop:
         x_next, xdot = rk4_with_rate()(x, u, d, p, dt)
         alpha = xdot[2:4]
         # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
-        finite = ca.sum1(ca.fabs(ca.vertcat(u_cmd, w))) < ca.inf
+        finite = ca.sum1(ca.fabs(u_cmd)) < ca.inf
         x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
         y0 = L.sub(P, ["sim.theta0", "sim.psi0"])
         acc_next, mlog = met(acc, k, x[:2], r, y0, u, ca.fabs(sat), alpha, x_check, P)

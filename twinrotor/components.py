@@ -24,7 +24,7 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
-    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "generation", "load_plugin",
+    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "unregister", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals",
 ]
 
@@ -371,6 +371,27 @@ def register(component: Component, replace: bool = False) -> Component:
     reg.add(component, replace=replace)
     _generation[0] += 1
     return component
+
+
+def unregister(component: Component) -> None:
+    """Remove a registered component (its parameters stay declared); for notebooks and tests."""
+    reg = _KINDS[component.kind]
+    if reg.get(component.name) is component:
+        del reg._items[component.name]
+    for key, ns in list(_LOADED.items()):
+        if component in ns.get("COMPONENTS", ()) or ns.get("SCHEME") is component:
+            del _LOADED[key]
+    _generation[0] += 1
+
+
+def loaded_plugins() -> tuple[str, ...]:
+    """The user files loaded in this process whose components are still registered."""
+    out = []
+    for (path, _), ns in _LOADED.items():
+        items = list(ns.get("COMPONENTS", ())) + ([ns["SCHEME"]] if "SCHEME" in ns else [])
+        if any(_KINDS[i.kind].get(i.name) is i for i in items) and path not in out:
+            out.append(path)
+    return tuple(out)
 
 
 def register_params(params: Iterable[Param], derived: Iterable[Derived] = (), check=None) -> None:

@@ -5,7 +5,6 @@ Matplotlib runs on the non-interactive Agg backend: nothing opens a window.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import matplotlib

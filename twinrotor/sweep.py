@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from twinrotor.closed_loop import closed_loop
-from twinrotor.components import PARAMS, load_plugin
+from twinrotor.components import load_plugin, loaded_plugins
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.metrics import column_units, metric_columns
@@ -68,7 +68,7 @@ class Sweep:
         Scenarios per chunk (the unit of resumption and of distribution).
     plugins : tuple of str
         Python files whose components the sweep uses (loaded on every worker); the files on the
-        controller axis are added by themselves.
+        controller axis and every file loaded in this process are added by themselves.
     """
 
     axes: tuple = (("controller", ("pid-afc",)),)
@@ -91,9 +91,11 @@ class Sweep:
             raise TwinrotorInputError(f"sweep axes repeat a key: {', '.join(keys)}")
         if "controller" not in keys:
             raise TwinrotorInputError("a sweep needs a controller axis (controller = [...])")
-        plugins = [str(Path(p)) for p in self.plugins]
+        plugins = [str(Path(p).expanduser().resolve()) for p in self.plugins]
         for path in plugins:
             load_plugin(path)
+        # the components loaded in this process travel with the declaration (Dask workers load them)
+        plugins += [p for p in loaded_plugins() if p not in plugins]
         axes = []
         for k, values in axes_in:
             k = str(k)
@@ -103,8 +105,8 @@ class Sweep:
             if k == "controller":
                 for v in values:
                     resolve_scheme(v)  # a clear error for an unknown name or a broken file
-                    if is_scheme_file(v) and str(v) not in plugins:
-                        plugins.append(str(v))
+                    if is_scheme_file(v) and str(Path(v).resolve()) not in plugins:
+                        plugins.append(str(Path(v).resolve()))
             else:
                 values = tuple(_convert(k, x) for x in values)
             if len(set(map(repr, values))) != len(values):

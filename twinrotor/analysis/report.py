@@ -18,7 +18,6 @@ import numpy as np
 from twinrotor.analysis import afc_stability as afc
 from twinrotor.analysis import loop as lin
 from twinrotor.analysis.margins import frequency_grid
-from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["margins_report", "print_report", "report_figures", "json_safe", "DT_TABLE"]
 

@@ -210,8 +210,13 @@ ST_KP_RULES = (("B", "B", "B", "B", "B"),
                ("B", "B", "B", "B", "B"))
 """Zhao's K'_p table reduced to five levels: ``[i][j]`` for ``e_n`` level i, ``de_n`` level j."""
 
-ST_KD_RULES_PAPER = ST_KP_RULES
-"""The paper's Table 2 (given for Kd); identical to :data:`ST_KP_RULES`."""
+ST_KD_RULES_PAPER = (("B", "B", "B", "B", "B"),
+                     ("S", "B", "B", "B", "S"),
+                     ("S", "S", "B", "S", "S"),
+                     ("S", "B", "B", "B", "S"),
+                     ("B", "B", "B", "B", "B"))
+"""The paper's Table 2 (given for Kd), rows e VS..VL, columns de/dt VS..VL; the same cells as
+:data:`ST_KP_RULES` (the test suite checks both against their sources)."""
 
 ST_KD_RULES_ZHAO = (("S", "S", "S", "S", "S"),
                     ("B", "B", "S", "B", "B"),

@@ -21,7 +21,7 @@ import functools
 
 import casadi as ca
 
-from twinrotor.components import Param, State, Signal, axis_params, axis_signals, axis_states
+from twinrotor.components import Param, Signal, axis_params, axis_signals, axis_states
 from twinrotor.controllers.base import Part
 
 __all__ = ["NC_PID", "pid_step", "feedforward", "PID_PARAMS", "PIDPart", "TableGains"]
