@@ -88,8 +88,9 @@ def test_sweep_writes_resumes_and_refuses_another(tmp_path):
     sw = _small_sweep()
     out = tmp_path / "sw"
     df1 = run_sweep(sw, out=out, progress=False)
-    chunks = sorted((out / "chunks").iterdir())
-    assert len(chunks) == sw.n_chunks and not any(p.name.startswith(".tmp") for p in chunks)
+    chunks = sorted((out / "chunks").glob("chunk-*.parquet"))
+    assert len(chunks) == sw.n_chunks and not list((out / "chunks").glob(".tmp*"))
+    assert len(list((out / "chunks").glob("chunk-*.parquet.json"))) == sw.n_chunks
     mtimes = {p: p.stat().st_mtime_ns for p in chunks}
     victim = chunks[2]
     victim.unlink()
@@ -119,13 +120,14 @@ def test_killed_sweep_resumes(tmp_path):
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while time.time() < deadline:
-        done = list((out / "chunks").glob("chunk-*.parquet")) if (out / "chunks").exists() else []
+        done = list((out / "chunks").glob("chunk-*.parquet.json")) if (out / "chunks").exists() else []
         if len(done) >= 3:
             break
         time.sleep(0.005)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    before = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk-*.parquet")}
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk-*.parquet")
+              if p.with_name(p.name + ".json").exists()}  # finished: the manifest vouches
     assert 3 <= len(before) < 20
     rerun = subprocess.run(args, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr

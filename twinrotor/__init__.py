@@ -23,7 +23,7 @@ Names are imported on first use, so ``import twinrotor`` stays light.
 __version__ = "0.2.0"
 
 _API = {
-    "simulate": "twinrotor.closed_loop",
+    "simulate": "twinrotor.diagnostics",
     "closed_loop": "twinrotor.closed_loop",
     "ClosedLoop": "twinrotor.closed_loop",
     "SimulationResult": "twinrotor.result",

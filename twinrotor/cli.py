@@ -36,7 +36,14 @@ def derive_model_main(argv=None) -> int:
     return _run(_cmd_derive_model, parser.parse_args(argv))
 
 
+def _showwarning(message, category, filename, lineno, file=None, line=None):
+    print(f"twinrotor: warning: {message}", file=sys.stderr)
+
+
 def _run(func, args) -> int:
+    import warnings
+
+    warnings.showwarning = _showwarning  # one line per warning, no source excerpt
     try:
         for path in getattr(args, "plugin", None) or ():
             from twinrotor.components import load_plugin
@@ -74,10 +81,13 @@ _MARGINS_DESCRIPTION = (
 
 
 def _parser():
+    import twinrotor
+
     parser = argparse.ArgumentParser(
         prog="twinrotor",
         description="Twin-rotor helicopter: symbolic model, PID and active force control, "
                     "generated C and fast sweeps.")
+    parser.add_argument("--version", action="version", version=f"twinrotor {twinrotor.__version__}")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     p = sub.add_parser("derive-model", help="derive the model and write generated/",
                        description=_DERIVE_HELP)
@@ -238,6 +248,9 @@ def _config_from_args(args):
 
 
 def _load_disturbance_file(path):
+    """The user's signal: a .npy, or a CSV of one or two columns (pitch, yaw), with or without a
+    header; a CSV written by ``simulate --out`` gives its injected signal (``s_theta``,
+    ``s_psi``)."""
     import numpy as np
 
     if path is None:
@@ -245,9 +258,31 @@ def _load_disturbance_file(path):
     try:
         if str(path).endswith(".npy"):
             return np.load(path, allow_pickle=False)
-        return np.loadtxt(path, delimiter=",", ndmin=1)
+        with open(path, encoding="utf-8") as fh:
+            first = fh.readline()
+        cells = [c.strip() for c in first.split(",")]
+        if all(_is_number(c) for c in cells):
+            return np.loadtxt(path, delimiter=",", ndmin=1)
+        import pandas as pd
+
+        df = pd.read_csv(path)
+        names = {c.split(" [")[0].strip(): c for c in df.columns}
+        if "s_theta" in names and "s_psi" in names:
+            return df[[names["s_theta"], names["s_psi"]]].to_numpy(float)
+        if df.shape[1] in (1, 2):
+            return df.to_numpy(float)
+        raise ValueError(f"a CSV with a header needs the columns s_theta and s_psi (as "
+                         f"simulate --out writes) or one or two columns; it has {df.shape[1]}")
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
+
+
+def _is_number(text):
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _derive_args(p):
@@ -264,15 +299,34 @@ def _cmd_derive_model(args) -> int:
     from twinrotor.model import Plant, hover_voltages, load_plant
 
     plant = load_plant(args.plant) if args.plant else Plant()
+    out = Path(args.out)
     if args.check:
-        stale = check_generated(args.out)
-        if stale:
-            print(f"{args.out}/ is stale: {', '.join(stale)} differ from the derivation; "
-                  "run `twinrotor derive-model`", file=sys.stderr)
+        if not out.is_dir():
+            print(f"{out}/ does not exist: nothing to check (run `twinrotor derive-model --out "
+                  f"{out}` to write it)", file=sys.stderr)
             return 1
-        print(f"{args.out}/ matches the derivation")
+        stale = check_generated(out)
+        if stale:
+            missing = [n for n in stale if not (out / n).exists()]
+            differ = [n for n in stale if n not in missing]
+            parts = ([f"{', '.join(differ)} differ from the derivation"] if differ else []) + \
+                ([f"{', '.join(missing)} missing"] if missing else [])
+            print(f"{out}/ is stale: {'; '.join(parts)}; run `twinrotor derive-model`",
+                  file=sys.stderr)
+            return 1
+        print(f"{out}/ matches the derivation")
         return 0
-    names = write_generated(args.out)
+    if out.exists() and not out.is_dir():
+        raise TwinrotorInputError(f"--out {out} is a file: give a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TwinrotorInputError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
+    import os
+
+    if not os.access(out, os.W_OK):
+        raise TwinrotorInputError(f"--out {out}: the directory is not writable")
+    names = write_generated(out)
     print(f"wrote {', '.join(str(Path(args.out) / n) for n in names)}")
     if args.plant:
         J = plant.inertia(0.0)
@@ -299,16 +353,19 @@ def _cmd_simulate(args) -> int:
             for c in reg:
                 print(f"  {c.name:20s} {c.description}")
         return 0
-    from twinrotor.closed_loop import simulate
     from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.diagnostics import simulate
 
     scheme = resolve_scheme(args.controller)
     config = _config_from_args(args)
-    w = _load_disturbance_file(args.disturbance_file)
-    if w is not None and config.value("disturbance.kind") != "array":
+    out = _writable(args.out, ".csv") if args.out else None
+    plot = _writable(args.plot, ".png") if args.plot else None
+    if args.disturbance_file:
+        if args.disturbance not in (None, "array"):
+            raise TwinrotorInputError(f"--disturbance {args.disturbance} and --disturbance-file "
+                                      "exclude each other (the file is the disturbance)")
         config = config.with_overrides({"disturbance.kind": "array"})
-    out = _writable(args.out) if args.out else None
-    plot = _writable(args.plot) if args.plot else None
+    w = _load_disturbance_file(args.disturbance_file)
     tr = simulate(scheme, config, disturbance=w, log=bool(plot or out))
     result = _result_json(tr)
     if out:
@@ -381,11 +438,17 @@ def _cmd_sweep(args) -> int:
         axes["disturbance.kind"] = tuple(_split(args.disturbance))
     if args.seeds:
         axes["disturbance.seed"] = tuple(_seed_range(args.seeds))
+    given = set()
     for item in args.axis:
         key, sep, vals = item.partition("=")
         if not sep or not vals:
             raise TwinrotorInputError(f"--axis {item!r}: expected KEY=V1,V2,...")
         key = key.strip()
+        if key in given or key in ("controller", "disturbance.kind", "disturbance.seed") and (
+                {"controller": args.controller, "disturbance.kind": args.disturbance,
+                 "disturbance.seed": args.seeds}[key]):
+            raise TwinrotorInputError(f"--axis {key} is given twice; give each axis once")
+        given.add(key)
         axes[key] = tuple(parse_assignments([f"{key}={v}"])[key] for v in _split(vals))
     if "controller" not in axes:
         axes = {"controller": ("pid-afc",), **axes}
@@ -417,7 +480,12 @@ def _cmd_sweep(args) -> int:
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
     plot_axis = None
     if args.plot:
-        _writable(args.plot)
+        from twinrotor.metrics import metric_columns
+
+        _writable(args.plot, ".png")
+        if args.plot_metric not in metric_columns():
+            raise TwinrotorInputError(f"--plot-metric {args.plot_metric!r}: valid: "
+                                      + ", ".join(metric_columns()))
         plot_axis = args.plot_axis or next(
             (k for k, v in reversed(sweep.axes) if k != "controller"
              and all(isinstance(x, (int, float)) for x in v)), None)
@@ -441,10 +509,25 @@ def _cmd_sweep(args) -> int:
     summary_keys = [k for k, _ in sweep.axes if k in ("controller", "disturbance.kind")]
     cols = ["pitch_settling_time", "yaw_settling_time", "pitch_overshoot", "yaw_overshoot"]
     print(df.groupby(summary_keys)[cols + ["diverged"]].mean().to_string(float_format="%.3f"))
+    _sweep_warnings(df, sweep)
     if args.plot:
         plot_sweep(df, args.plot_metric, plot_axis, args.plot)
         print(f"wrote {args.plot}")
     return 0
+
+
+def _sweep_warnings(df, sweep):
+    """One line per kind of warning the metrics show, with how many scenarios it concerns."""
+    from twinrotor.diagnostics import metric_findings
+
+    plant = sweep.base_config().true_plant()
+    counts = {}
+    for rec in df.to_dict("records"):
+        for kind in {k for k, _ in metric_findings(rec, plant)}:
+            counts[kind] = counts.get(kind, 0) + 1
+    for kind, n in counts.items():
+        print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind} (simulate one of them "
+              "for the details)", file=sys.stderr)
 
 
 def _cmd_reproduce(args) -> int:
@@ -529,7 +612,7 @@ def _seed_range(text):
         if "-" in text:
             a, b = text.split("-", 1)
             a, b = int(a), int(b)
-            if b < a:
+            if b < a or a < 0:
                 raise ValueError
             return range(a, b + 1)
         n = int(text)
@@ -537,14 +620,22 @@ def _seed_range(text):
             raise ValueError
         return range(n)
     except ValueError:
-        raise TwinrotorInputError(f"--seeds {text!r}: expected N (seeds 0..N-1) or A-B") from None
+        raise TwinrotorInputError(f"--seeds {text!r}: expected N (seeds 0..N-1) or A-B "
+                                  "(whole numbers, A <= B)") from None
 
 
-def _writable(path):
-    """``path`` as a Path whose directory exists and is writable, else a TwinrotorInputError."""
+def _writable(path, suffix=None):
+    """``path`` as a Path of a file that can be written (its directory exists and is writable; it
+    is not a directory; it ends in ``suffix``), else a TwinrotorInputError. Checked before any
+    long work."""
     import os
 
     p = Path(path)
+    if p.is_dir():
+        raise TwinrotorInputError(f"{p} is a directory: give a file name"
+                                  + (f" ending in {suffix}" if suffix else ""))
+    if suffix and p.suffix.lower() != suffix:
+        raise TwinrotorInputError(f"{p}: the file name must end in {suffix}")
     parent = p.parent if str(p.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)

@@ -346,19 +346,21 @@ class ClosedLoop:
         n = int(self.P.get(P, "sim.n_steps"))
         zeros = np.zeros((2, BLOCK))
         z = np.array(self.init(P)).ravel()
-        logs, done = [], 0
+        # the log is filled in place: peak memory is the log plus one block
+        logs = np.empty((len(self.log_names), n if log else 0))
+        done = 0
         while done < n:
             b = min(BLOCK, n - done)
             w = zeros[:, :b] if W is None else W[:, done:done + b]
             out = self._block(b, log)(z, w, P)
             if log:
                 zs, lg = out
-                logs.append(np.array(lg))
+                logs[:, done:done + b] = np.asarray(lg)
             else:
                 zs = out
             z = np.array(zs)[:, -1]
             done += b
-        return z, (np.hstack(logs) if log else np.empty((len(self.log_names), 0)))
+        return z, logs
 
     def metrics_of(self, z, P) -> dict:
         """The flat metrics record of a final loop state ``z`` for parameters ``P``."""

@@ -19,7 +19,9 @@ reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
   the inertia; ``jerk_rms`` (rad/s^3) is its root mean square (eq. 29) over samples 1..N-1;
 - **IAE, ISE, ITAE**: sums of |e| dt, e^2 dt, t |e| dt (rad s, rad^2 s, rad s^2);
 - **control energy** (V^2 s): sum of u^2 dt; **saturation fraction**: share of samples where the
-  command exceeded the voltage limit.
+  command exceeded the voltage limit; **voltage chatter** (V): RMS of the sample-to-sample change
+  u_k - u_{k-1} over samples 1..N-1;
+- **largest |angle|** (rad): max |y| over the run (the pitch range is +/-40.5 deg).
 
 A run diverges when a state becomes non-finite or exceeds 1e6 in magnitude (or a command is
 non-finite); ``t_diverged`` is the time at which that was first seen (NaN if never), and the
@@ -233,6 +235,34 @@ class SaturationFraction(Metric):
         return {"saturation_fraction": float(a["sat_n"] / run.n_steps)}
 
 
+class VoltageChatter(Metric):
+    name = "voltage_chatter"
+    description = "RMS of the sample-to-sample change of the applied voltage"
+    outputs = (Output("voltage_chatter_rms", "V", "RMS of u_k - u_{k-1} over samples 1..N-1"),)
+    state = (State("du_ss", "V^2", "sum of squared voltage changes"),
+             State("u_last", "V", "voltage of the previous sample"))
+
+    def update(self, a, s):
+        du = ca.if_else(s.k > 0.5, s.u - a["u_last"], 0)
+        return {"du_ss": a["du_ss"] + du * du, "u_last": s.u}
+
+    def finalize(self, a, run):
+        return {"voltage_chatter_rms": float(math.sqrt(a["du_ss"] / max(run.n_steps - 1, 1)))}
+
+
+class Excursion(Metric):
+    name = "excursion"
+    description = "largest |angle| over the run"
+    outputs = (Output("max_abs_angle", "rad", "largest |angle| over the run"),)
+    state = (State("y_abs_max", "rad", "largest |angle| so far"),)
+
+    def update(self, a, s):
+        return {"y_abs_max": ca.fmax(a["y_abs_max"], ca.fabs(s.y))}
+
+    def finalize(self, a, run):
+        return {"max_abs_angle": float(a["y_abs_max"])}
+
+
 class Divergence(Metric):
     name = "divergence"
     description = "whether and when the run diverged"
@@ -251,7 +281,7 @@ class Divergence(Metric):
 
 
 for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ControlEnergy(),
-           SaturationFraction(), Divergence()):
+           SaturationFraction(), VoltageChatter(), Excursion(), Divergence()):
     register(_m)
 
 

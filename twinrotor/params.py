@@ -72,6 +72,12 @@ def _check_sim(v):
     if abs(n - round(n)) > 1e-6 * n:
         raise TwinrotorInputError(
             f"sim.duration = {dur} s is not a whole number of steps of sim.dt = {dt} s")
+    lim = v["plant.theta_max"]
+    for key in ("sim.theta0", "sim.ref_pitch"):
+        if abs(v[key]) > lim * (1 + 1e-12):
+            raise TwinrotorInputError(
+                f"{key} = {v[key]:.6g} rad ({math.degrees(v[key]):.4g} deg) is outside the pitch "
+                f"range +/-{lim:.6g} rad (+/-{math.degrees(lim):.4g} deg, plant.theta_max)")
     if v["sim.ref_pitch"] == v["sim.theta0"] or v["sim.ref_yaw"] == v["sim.psi0"]:
         raise TwinrotorInputError("sim.ref_pitch/ref_yaw must differ from the initial angles "
                                   "(the metrics are those of a step)")

@@ -8,11 +8,17 @@ scenarios are the Cartesian product of the axes (first axis outermost) times the
 
 :func:`run_sweep` evaluates the scenarios chunk by chunk with the compiled closed loop
 (:mod:`twinrotor.codegen.loop`) on all cores, or on a Dask cluster, and returns a pandas
-DataFrame: one row per scenario with its axis values and its metrics (SI units, angles in
-radians: see :data:`twinrotor.metrics.METRIC_UNITS`; column names ``pitch_settling_time``,
-...). With an output directory, each chunk is written as it finishes, atomically (a temporary
-file renamed into place), and a rerun of the same sweep skips the chunks on disk; a directory
-holding another sweep's results is refused, and left as it is.
+DataFrame: one row per scenario with its axis values and its metrics (the keys and units of
+every run's record, :func:`twinrotor.metrics.column_units`; SI, angles in radians).
+
+With an output directory the sweep owns it: it must be new or empty, or hold this very sweep
+(``sweep.json``, the marker, names it by its digest); another sweep's directory, or one holding
+files no sweep wrote, is refused and left as it is. A lock (``.lock``) keeps a second run out
+while one runs. Each chunk is written atomically (a temporary file renamed into place) with a
+manifest written after it (the sweep's digest, the chunk's scenario ids, the file's SHA-256); a
+rerun verifies every chunk against its manifest and its contents (readable, the right scenario
+ids) and recomputes those that fail, so a copied, truncated or foreign chunk never enters the
+results. The metric units are stored in ``sweep.json`` and in the Parquet files' metadata.
 """
 
 from __future__ import annotations
@@ -39,9 +45,11 @@ from twinrotor.metrics import column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import Config, param_table
 
-__all__ = ["Sweep", "run_sweep", "run_chunk", "load_sweep_toml", "plot_sweep"]
+__all__ = ["Sweep", "run_sweep", "run_chunk", "load_sweep_toml", "plot_sweep", "MAX_SCENARIOS"]
 
 _FORMATS = ("parquet", "csv")
+#: At most this many scenarios in one sweep.
+MAX_SCENARIOS = 10_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +94,11 @@ class Sweep:
                 raise TwinrotorInputError(f"sweep {name} = {v!r}: must be an integer >= "
                                           f"{1 if name == 'chunk_size' else 0}")
         axes_in = tuple(self.axes)
+        n = math.prod(len(v) for _, v in axes_in) * max(self.draws, 1)
+        if n > MAX_SCENARIOS:
+            raise TwinrotorInputError(
+                f"the sweep has {n:.3g} scenarios: at most {MAX_SCENARIOS:.0e} in one sweep (about "
+                "6 h of 30 s scenarios at 15 M steps/s, and its table in memory); split it")
         keys = [str(k) for k, _ in axes_in]
         if len(set(keys)) != len(keys):
             raise TwinrotorInputError(f"sweep axes repeat a key: {', '.join(keys)}")
@@ -99,6 +112,13 @@ class Sweep:
         axes = []
         for k, values in axes_in:
             k = str(k)
+            if isinstance(values, range):  # kept as a range: a million seeds cost nothing
+                if not values:
+                    raise TwinrotorInputError(f"sweep axis {k} has no values: the sweep is empty")
+                for x in (values[0], values[-1]):
+                    _convert(k, x)
+                axes.append((k, values))
+                continue
             values = tuple(_plain(x) for x in values)
             if not values:
                 raise TwinrotorInputError(f"sweep axis {k} has no values: the sweep is empty")
@@ -154,6 +174,11 @@ class Sweep:
         configs = []
         for key, values in self.axes:
             if key != "controller":
+                # every value is valid on its own (checked above); its configuration is checked
+                # whole for up to 10,000 values, else at both ends and the extremes
+                if isinstance(values, range) or len(values) > 10_000:
+                    numeric = all(isinstance(v, (int, float)) for v in values[:1000])
+                    values = {values[0], values[-1]} | ({min(values), max(values)} if numeric else set())
                 configs += [base.with_overrides({key: v}) for v in values]
         # combinations: the seed cannot interact with anything, the others may (sim.dt and
         # sim.duration, disturbance.kind and random_hold, a scheme's gains, ...)
@@ -221,7 +246,9 @@ class Sweep:
 
     def to_dict(self) -> dict:
         """The declaration as plain JSON-able data (:meth:`from_dict` inverts it)."""
-        return {"axes": [[k, list(v)] for k, v in self.axes], "base": [[k, v] for k, v in self.base],
+        axes = [[k, {"range": [v.start, v.stop, v.step]} if isinstance(v, range) else list(v)]
+                for k, v in self.axes]
+        return {"axes": axes, "base": [[k, v] for k, v in self.base],
                 "draws": self.draws, "spread": [[k, v] for k, v in self.spread],
                 "mc_seed": self.mc_seed, "chunk_size": self.chunk_size,
                 "plugins": list(self.plugins)}
@@ -229,7 +256,8 @@ class Sweep:
     @classmethod
     def from_dict(cls, d: dict) -> "Sweep":
         """The sweep of a :meth:`to_dict` declaration."""
-        return cls(axes=tuple((k, tuple(v)) for k, v in d["axes"]),
+        return cls(axes=tuple((k, range(*v["range"]) if isinstance(v, dict) else tuple(v))
+                              for k, v in d["axes"]),
                    base=tuple((k, v) for k, v in d.get("base", ())),
                    draws=int(d.get("draws", 0)), spread=tuple((k, v) for k, v in d.get("spread", ())),
                    mc_seed=int(d.get("mc_seed", 0)), chunk_size=int(d.get("chunk_size", 200)),
@@ -259,15 +287,10 @@ def load_sweep_toml(path) -> Sweep:
         [sweep]
         chunk_size = 200
     """
-    from twinrotor.model.plant import _toml_loads
+    from twinrotor.model.plant import read_toml
 
     path = Path(path)
-    try:
-        data = _toml_loads(path.read_text())
-    except OSError as exc:
-        raise TwinrotorInputError(f"cannot read sweep file {path}: {exc.strerror}") from None
-    except ValueError as exc:
-        raise TwinrotorInputError(f"sweep file {path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "sweep file")
     unknown = set(data) - {"axes", "base", "monte_carlo", "sweep"}
     if unknown:
         raise TwinrotorInputError(f"sweep file {path}: unknown table(s) {', '.join(sorted(unknown))}; "
@@ -290,12 +313,20 @@ def load_sweep_toml(path) -> Sweep:
     if unknown:
         raise TwinrotorInputError(f"sweep file {path}: unknown monte_carlo key(s) "
                                   f"{', '.join(sorted(unknown))}; valid: draws, seed, spread")
+    unknown = set(tables["sweep"]) - {"chunk_size", "plugins"}
+    if unknown:
+        raise TwinrotorInputError(f"sweep file {path}: unknown [sweep] key(s) "
+                                  f"{', '.join(sorted(unknown))}; valid: chunk_size, plugins")
+    plugins = tables["sweep"].get("plugins", [])
+    if not (isinstance(plugins, list) and all(isinstance(p, str) for p in plugins)):
+        raise TwinrotorInputError(f"sweep file {path}: [sweep] plugins must be a list of file names")
     try:
         return Sweep(axes=tuple((k, tuple(v)) for k, v in axes.items()),
                      base=tuple(tables["base"].items()),
                      draws=mc.get("draws", 0), spread=tuple(spread.items()),
                      mc_seed=mc.get("seed", 0),
-                     chunk_size=tables["sweep"].get("chunk_size", 200))
+                     chunk_size=tables["sweep"].get("chunk_size", 200),
+                     plugins=tuple(str((path.parent / p)) for p in plugins))
     except TwinrotorInputError as exc:
         raise TwinrotorInputError(f"sweep file {path}: {exc}") from None
 
@@ -323,36 +354,42 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
         raise TwinrotorInputError(f"unknown format {fmt!r}; valid: {', '.join(_FORMATS)}")
     if workers is not None and workers < 1:
         raise TwinrotorInputError(f"workers = {workers}: must be at least 1")
+    if scheduler:
+        _dask()  # a clear message before anything runs when the extra is not installed
     store = _Store(Path(out), sweep, fmt) if out is not None else None
-    todo = [c for c in range(sweep.n_chunks) if store is None or not store.has(c)]
-    frames = {} if store is None else None
-    if progress is None:
-        progress = sys.stderr.isatty()
-    from tqdm import tqdm
-
-    bar = tqdm(total=sweep.n_chunks, initial=sweep.n_chunks - len(todo), unit="chunk",
-               disable=not progress, desc="sweep")
-    spec = sweep.to_dict()
-
-    def done(c, df):
-        if store is not None:
-            store.write(c, df)
-        else:
-            frames[c] = df
-        bar.update(1)
-
     try:
-        if scheduler:
-            _run_dask(scheduler, spec, todo, backend, done)
-        else:
-            for c in todo:
-                done(c, run_chunk(spec, c, backend=backend, threads=workers))
+        todo = [c for c in range(sweep.n_chunks) if store is None or not store.has(c)]
+        frames = {} if store is None else None
+        if progress is None:
+            progress = sys.stderr.isatty()
+        from tqdm import tqdm
+
+        bar = tqdm(total=sweep.n_chunks, initial=sweep.n_chunks - len(todo), unit="chunk",
+                   disable=not progress, desc="sweep")
+        spec = sweep.to_dict()
+
+        def done(c, df):
+            if store is not None:
+                store.write(c, df)
+            else:
+                frames[c] = df
+            bar.update(1)
+
+        try:
+            if scheduler:
+                _run_dask(scheduler, spec, todo, backend, done)
+            else:
+                for c in todo:
+                    done(c, run_chunk(spec, c, backend=backend, threads=workers))
+        finally:
+            bar.close()
+        if store is not None:
+            return store.collect()
+        parts = [frames[c] for c in sorted(frames)]
+        return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=sweep.columns())
     finally:
-        bar.close()
-    if store is not None:
-        return store.collect()
-    parts = [frames[c] for c in sorted(frames)]
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=sweep.columns())
+        if store is not None:
+            store.close()
 
 
 def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = None) -> pd.DataFrame:
@@ -466,73 +503,195 @@ def _convert(key, v):
     return v
 
 
-def _run_dask(address, spec, todo, backend, done):
+def _dask():
     try:
         from dask.distributed import Client, as_completed
-    except ImportError:  # pragma: no cover - dask is a dependency
-        raise TwinrotorInputError("--scheduler needs dask[distributed]") from None
+    except ImportError:
+        raise TwinrotorInputError("--scheduler needs Dask: pip install 'twinrotor[cluster]' "
+                                  "(dask[distributed])") from None
+    return Client, as_completed
+
+
+def _run_dask(address, spec, todo, backend, done, worker_timeout: float = 60.0):
+    Client, as_completed = _dask()
     try:
         client = Client(address, timeout="10s")
-    except (OSError, TimeoutError) as exc:
-        raise TwinrotorInputError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise TwinrotorInputError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
     try:
+        try:
+            client.wait_for_workers(1, timeout=worker_timeout)
+        except (TimeoutError, OSError):
+            raise TwinrotorInputError(f"the Dask scheduler at {address} has no worker after "
+                                      f"{worker_timeout:g} s; start workers (dask worker "
+                                      f"{address}) or run without --scheduler") from None
         futures = {client.submit(run_chunk, spec, c, backend, 1, pure=False): c for c in todo}
+        pending = set(futures)
         for fut in as_completed(futures):
             done(futures[fut], fut.result())
+            pending.discard(fut)
+            if pending and not client.scheduler_info().get("workers"):
+                client.wait_for_workers(1, timeout=worker_timeout)
+    except TimeoutError:
+        raise TwinrotorInputError(f"the Dask cluster at {address} lost its last worker and none "
+                                  f"came back within {worker_timeout:g} s; the finished chunks are "
+                                  "kept (rerun to resume)") from None
     finally:
         client.close()
 
 
 class _Store:
-    """A sweep's directory: ``sweep.json``, ``chunks/chunk-NNNNNN.<fmt>``, ``results.<fmt>``."""
+    """A sweep's directory, owned by the sweep that created it (module docstring).
+
+    Layout: ``sweep.json`` (the marker: declaration, digest, format, units), ``.lock``,
+    ``chunks/chunk-NNNNNN.<fmt>`` each with its manifest ``chunk-NNNNNN.<fmt>.json`` (digest,
+    scenario ids, SHA-256 of the chunk file), and ``results.<fmt>``.
+    """
 
     def __init__(self, root: Path, sweep: Sweep, fmt: str):
         self.root, self.sweep, self.fmt = root, sweep, fmt
+        self.digest = sweep.digest()
         try:
-            (root / "chunks").mkdir(parents=True, exist_ok=True)
+            root.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise TwinrotorInputError(f"cannot create output directory {root}: {exc.strerror}") from None
-        if not os.access(root / "chunks", os.W_OK):
-            raise TwinrotorInputError(f"output directory {root} is not writable")
-        meta = root / "sweep.json"
-        decl = {"digest": sweep.digest(), "format": fmt, "n_scenarios": sweep.n_scenarios,
-                "sweep": sweep.to_dict()}
+        if not root.is_dir() or not os.access(root, os.W_OK):
+            raise TwinrotorInputError(f"output directory {root} is not a writable directory")
+        self._lock = _lock(root)
+        try:
+            self._claim()
+        except BaseException:
+            self.close()
+            raise
+        (root / "chunks").mkdir(exist_ok=True)
+        for d in (root, root / "chunks"):  # temporary files of a run that was killed
+            for p in d.glob(".tmp-*"):
+                p.unlink(missing_ok=True)
+
+    def _claim(self):
+        meta = self.root / "sweep.json"
+        decl = {"twinrotor_sweep": 1, "digest": self.digest, "format": self.fmt,
+                "n_scenarios": self.sweep.n_scenarios, "n_chunks": self.sweep.n_chunks,
+                "units": column_units(), "sweep": self.sweep.to_dict()}
         if meta.exists():
             try:
                 old = json.loads(meta.read_text())
-            except ValueError:
-                raise TwinrotorInputError(f"{meta} is not a sweep declaration; use another --out") from None
-            if old.get("digest") != decl["digest"] or old.get("format") != fmt:
+            except (ValueError, UnicodeDecodeError, OSError):
+                old = None
+            if not isinstance(old, dict) or old.get("twinrotor_sweep") != 1:
+                raise TwinrotorInputError(f"{meta} is not a twinrotor sweep declaration; use "
+                                          "another --out (the directory is left as it is)")
+            if old.get("digest") != self.digest:
                 raise TwinrotorInputError(
-                    f"{root} holds partial results of a different sweep (digest "
-                    f"{old.get('digest')}, format {old.get('format')}; this sweep: "
-                    f"{decl['digest']}, {fmt}): its files are kept; use another --out or remove it")
-        else:
-            _atomic_write_text(meta, json.dumps(decl, indent=2))
+                    f"{self.root} holds the results of a different sweep (digest "
+                    f"{old.get('digest')}; this sweep: {self.digest}); its files are kept: use "
+                    "another --out or remove it")
+            if old.get("format") != self.fmt:
+                raise TwinrotorInputError(
+                    f"{self.root} holds this sweep written as {old.get('format')}; rerun with "
+                    f"--format {old.get('format')} or use another --out")
+            return
+        foreign = [p.name for p in self.root.iterdir() if p.name not in (".lock", "chunks")]
+        chunks = self.root / "chunks"
+        if chunks.is_dir():
+            foreign += [f"chunks/{p.name}" for p in chunks.iterdir()]
+        if foreign:
+            raise TwinrotorInputError(
+                f"{self.root} holds files that no twinrotor sweep wrote ({', '.join(sorted(foreign)[:4])}"
+                f"{', ...' if len(foreign) > 4 else ''}); use an empty or new --out")
+        _atomic_write_text(meta, json.dumps(decl, indent=2))
+
+    def close(self):
+        if getattr(self, "_lock", None) is not None:
+            self._lock.close()
+            self._lock = None
 
     def path(self, chunk):
         return self.root / "chunks" / f"chunk-{chunk:06d}.{self.fmt}"
 
-    def has(self, chunk):
-        return self.path(chunk).exists()
+    def _manifest(self, chunk):
+        return self.path(chunk).with_name(self.path(chunk).name + ".json")
+
+    def _ids(self, chunk):
+        lo = chunk * self.sweep.chunk_size
+        return list(range(lo, min(lo + self.sweep.chunk_size, self.sweep.n_scenarios)))
+
+    def has(self, chunk) -> bool:
+        """Whether chunk ``chunk`` is on disk, complete, this sweep's and intact."""
+        return self._load(chunk) is not None
+
+    def _load(self, chunk):
+        path, man = self.path(chunk), self._manifest(chunk)
+        try:
+            m = json.loads(man.read_text())
+            if not (isinstance(m, dict) and m.get("digest") == self.digest
+                    and m.get("chunk") == chunk and m.get("sha256") == _sha256(path)):
+                return None
+            df = _read_table(path, self.fmt)
+        except Exception:  # unreadable, truncated, foreign: recomputed
+            return None
+        if "scenario" not in df.columns or df["scenario"].tolist() != self._ids(chunk):
+            return None
+        return df
 
     def write(self, chunk, df):
-        _write_table(df, self.path(chunk), self.fmt)
+        path = self.path(chunk)
+        _write_table(df, path, self.fmt)
+        man = {"digest": self.digest, "chunk": chunk, "scenarios": [self._ids(chunk)[0],
+                                                                    self._ids(chunk)[-1] + 1],
+               "sha256": _sha256(path)}
+        _atomic_write_text(self._manifest(chunk), json.dumps(man))  # after the chunk: it vouches
 
     def collect(self):
-        parts = [_read_table(self.path(c), self.fmt) for c in range(self.sweep.n_chunks)]
+        parts = []
+        for c in range(self.sweep.n_chunks):
+            df = self._load(c)
+            if df is None:
+                raise RuntimeError(f"chunk {c} of {self.root} changed while the sweep ran")
+            parts.append(df)
         df = pd.concat(parts, ignore_index=True)
         _write_table(df, self.root / f"results.{self.fmt}", self.fmt)
         return df
 
 
+def _lock(root: Path):
+    """An exclusive lock on ``root/.lock`` for the life of the returned file (else an error)."""
+    fh = open(root / ".lock", "a+")
+    try:
+        import fcntl
+
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        pass
+    except OSError:
+        fh.close()
+        raise TwinrotorInputError(f"another sweep is running in {root} (it holds {root / '.lock'}); "
+                                  "wait for it or use another --out") from None
+    return fh
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _write_table(df, target: Path, fmt):
-    """Write ``df`` to ``target`` atomically: a temporary file in the same directory, renamed."""
+    """Write ``df`` to ``target`` atomically (a temporary file in the same directory, renamed);
+    Parquet files carry the metric units in their schema metadata (key ``twinrotor.units``)."""
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
     os.close(fd)
     try:
         if fmt == "parquet":
-            df.to_parquet(tmp, index=False)
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.Table.from_pandas(df, preserve_index=False)
+            meta = dict(table.schema.metadata or {})
+            meta[b"twinrotor.units"] = json.dumps(column_units()).encode()
+            pq.write_table(table.replace_schema_metadata(meta), tmp)
         else:
             df.to_csv(tmp, index=False)
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are for everyone who can read DIR

@@ -151,16 +151,19 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
     """``config`` with the simulation started at rest at pitch ``theta0`` and stepped by ``step``.
 
     ``step`` = (pitch, yaw) step of the references (rad); default the config's own steps
-    (``sim.ref_* - sim.theta0/psi0``, 20 deg each by default). The AFC's IN is then evaluated at
+    (``sim.ref_* - sim.theta0/psi0``, 20 deg each by default). A pitch step that would leave the
+    pitch range is taken downwards instead. The AFC's IN is then evaluated at
     theta0 (its configured estimate uses ``sim.theta0``), as the analysis assumes.
     """
     v = config.value
     if step is None:
         step = (v("sim.ref_pitch") - v("sim.theta0"), v("sim.ref_yaw") - v("sim.psi0"))
     theta0 = _check_theta0(config.plant, theta0)
+    ref = theta0 + step[0]
+    if abs(ref) > config.plant.theta_max:  # a step that would leave the pitch range goes the other way
+        ref = theta0 - step[0]
     return config.with_overrides({"sim.theta0": float(theta0), "sim.psi0": 0.0,
-                                  "sim.ref_pitch": float(theta0 + step[0]),
-                                  "sim.ref_yaw": float(step[1])})
+                                  "sim.ref_pitch": float(ref), "sim.ref_yaw": float(step[1])})
 
 
 def discrete_plant(plant: Plant, theta0: float, dt: float) -> ct.StateSpace:

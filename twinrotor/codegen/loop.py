@@ -19,11 +19,12 @@ import ctypes
 import functools
 import os
 import threading
+import warnings
 
 import numpy as np
 
 from twinrotor.closed_loop import ClosedLoop, _c_ident
-from twinrotor.codegen.build import build_shared
+from twinrotor.codegen.build import BuildFailedWarning, build_shared
 from twinrotor.codegen.sources import generate_c
 
 __all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads"]
@@ -183,7 +184,13 @@ def _cached(loop, backend):
     lib = build_shared(main, "twinrotor_loop_" + _c_ident(loop.scheme.name), extra_sources=files)
     if lib is None:
         return VMLoop(loop)
-    return CompiledLoop(loop, lib)
+    try:
+        return CompiledLoop(loop, lib)
+    except (OSError, RuntimeError, AttributeError) as exc:
+        warnings.warn(f"the compiled loop {lib} cannot be loaded ({exc}): falling back to the "
+                      "CasADi virtual machine (same results, slower)", BuildFailedWarning,
+                      stacklevel=3)
+        return VMLoop(loop)
 
 
 def compiled_loop(loop: ClosedLoop, backend: str = "c"):

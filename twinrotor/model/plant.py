@@ -30,7 +30,7 @@ import numpy as np
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["Plant", "PRESETS", "PARAM_NAMES", "UNITS", "preset", "load_plant", "save_plant",
-           "hover_voltages"]
+           "hover_voltages", "read_toml"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,7 +121,7 @@ def preset(name: str) -> Plant:
     """The preset ``name`` (one of :data:`PRESETS`)."""
     try:
         return PRESETS[name]
-    except KeyError:
+    except (KeyError, TypeError):
         raise TwinrotorInputError(
             f"unknown plant preset {name!r}; valid: {', '.join(PRESETS)}") from None
 
@@ -135,19 +135,16 @@ def load_plant(path) -> Plant:
     :class:`~twinrotor.errors.TwinrotorInputError` naming it.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise TwinrotorInputError(f"cannot read plant file {path}: {exc.strerror}") from None
-    try:
-        data = _toml_loads(text)
-    except ValueError as exc:
-        raise TwinrotorInputError(f"plant file {path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "plant file")
     if "plant" in data and isinstance(data["plant"], dict):
         data = data["plant"]
     base = None
     if "preset" in data:
-        base = preset(data.pop("preset"))
+        name = data.pop("preset")
+        if not isinstance(name, str):
+            raise TwinrotorInputError(f"plant file {path}: preset = {name!r} must be a preset's "
+                                      f"name: {', '.join(PRESETS)}")
+        base = preset(name)
     unknown = sorted(set(data) - set(PARAM_NAMES))
     if unknown:
         raise TwinrotorInputError(
@@ -171,6 +168,22 @@ def save_plant(plant: Plant, path) -> None:
     for n in PARAM_NAMES:
         lines.append(f"{n} = {getattr(plant, n)!r}  # {_UNITS[n]}")
     Path(path).write_text("\n".join(lines) + "\n")
+
+
+def read_toml(path, what: str) -> dict:
+    """The TOML file ``path`` as a dict; any problem (unreadable, not UTF-8, not TOML) is one
+    :class:`TwinrotorInputError` naming ``what`` and the file."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise TwinrotorInputError(f"cannot read {what} {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise TwinrotorInputError(f"{what} {path} is not UTF-8 text (a TOML file is)") from None
+    try:
+        return _toml_loads(text)
+    except ValueError as exc:
+        raise TwinrotorInputError(f"{what} {path} is not valid TOML: {exc}") from None
 
 
 def _toml_loads(text):

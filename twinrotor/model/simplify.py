@@ -1,60 +1,116 @@
 """Trigonometric simplification of derived SX Functions through SymPy, cached on disk.
 
 :func:`simplified` takes an SX Function, converts each output entry to SymPy
-(:func:`twinrotor.model.equations.sx_to_sympy`), applies ``trigsimp`` and converts it back to SX
-with ``sympy.lambdify`` onto CasADi's operations. The result is stored (CasADi serialisation) in
-the build cache under a hash of the input expressions and the CasADi and SymPy versions, so
-SymPy runs once per machine and version, not at every start.
+(:func:`sx_to_sympy`), applies ``trigsimp`` and converts it back to SX with ``sympy.lambdify``
+onto CasADi's operations. The result is stored in the user's private cache
+(:mod:`twinrotor.cache`) under a hash of the input expressions and the CasADi and SymPy versions,
+so SymPy runs once per machine and version, not at every start.
+
+The cached form is the Function's algorithm as plain data (JSON: each instruction's operation
+code, operands and constants), never a CasADi serialisation, which could name an external
+library to load. Loading replays the instructions through ``SX.unary``/``SX.binary`` and accepts
+arithmetic operations only; the replayed Function is then checked against the unsimplified one at
+random points (1e-9 relative), and anything that fails either check is rebuilt.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
-import os
-import tempfile
+import json
 
 import casadi as ca
+import numpy as np
 
-__all__ = ["simplified", "sx_to_sympy"]
+__all__ = ["simplified", "sx_to_sympy", "algorithm_to_data", "algorithm_from_data"]
 
-#: Bumped whenever the simplification recipe changes (part of the cache key).
-_RECIPE = 2
+#: Bumped whenever the simplification recipe or the cached form changes (part of the cache key).
+_RECIPE = 3
+
+_UNARY_OPS = {getattr(ca, n) for n in ("OP_NEG", "OP_SIN", "OP_COS", "OP_TAN", "OP_SQ", "OP_SQRT",
+                                        "OP_TWICE", "OP_INV", "OP_FABS", "OP_EXP", "OP_LOG",
+                                        "OP_ASSIGN", "OP_SIGN")}
+_BINARY_OPS = {getattr(ca, n) for n in ("OP_ADD", "OP_SUB", "OP_MUL", "OP_DIV", "OP_POW",
+                                         "OP_CONSTPOW", "OP_FMIN", "OP_FMAX")}
 
 
 def simplified(f: ca.Function) -> ca.Function:
     """The Function ``f`` (SX, dense outputs) with every output entry simplified; same signature."""
-    import sympy  # noqa: F401  (version in the key)
-
-    from twinrotor.cache import cache_dir
+    from twinrotor.cache import cache_dir, check_private, write_private
 
     ins = [f.sx_in(i) for i in range(f.n_in())]
     outs = f.call(ins)
     text = "|".join(str(o) for o in outs)
     key = hashlib.sha256(f"{text}|{ca.__version__}|{_sympy_version()}|{_RECIPE}".encode()).hexdigest()[:20]
-    path = cache_dir() / f"simplified-{f.name()}-{key}.casadi"
-    if path.exists():
+    path = cache_dir() / f"simplified-{f.name()}-{key}.json"
+    if check_private(path, directory=False) is None:
         try:
-            return ca.Function.load(str(path))
-        except RuntimeError:
-            pass  # a damaged cache entry: rebuild it
+            g = algorithm_from_data(json.loads(path.read_text()))
+            if _agrees(f, g):
+                return g
+        except (OSError, ValueError, KeyError, TypeError, IndexError, RuntimeError):
+            pass  # a damaged or foreign entry: rebuilt below
     g = _simplify(f, ins, outs)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".casadi", dir=path.parent)
-    os.close(fd)
-    try:
-        g.save(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_private(path, json.dumps(algorithm_to_data(g)).encode())
     return g
 
 
-def _sympy_version():
-    import sympy
+def algorithm_to_data(f: ca.Function) -> dict:
+    """The algorithm of an SX Function with dense inputs and outputs, as JSON-able data."""
+    instr = []
+    for k in range(f.n_instructions()):
+        op = int(f.instruction_id(k))
+        entry = [op, [int(i) for i in f.instruction_input(k)], [int(i) for i in f.instruction_output(k)]]
+        if op == ca.OP_CONST:
+            entry.append(float(f.instruction_constant(k)))
+        instr.append(entry)
+    return {"name": f.name(), "name_in": list(f.name_in()), "name_out": list(f.name_out()),
+            "shape_in": [list(f.size_in(i)) for i in range(f.n_in())],
+            "shape_out": [list(f.size_out(i)) for i in range(f.n_out())], "instructions": instr}
 
-    return sympy.__version__
+
+def algorithm_from_data(data: dict) -> ca.Function:
+    """The SX Function of :func:`algorithm_to_data`; refuses anything but arithmetic operations."""
+    ins = [ca.SX.sym(n, *shape) for n, shape in zip(data["name_in"], data["shape_in"])]
+    outs = [ca.SX.zeros(*shape) for shape in data["shape_out"]]
+    w = {}
+    for entry in data["instructions"]:
+        op, a, r = int(entry[0]), entry[1], entry[2]
+        if op == ca.OP_INPUT:
+            w[r[0]] = ins[a[0]].nz[a[1]]
+        elif op == ca.OP_OUTPUT:
+            outs[r[0]].nz[r[1]] = w[a[0]]
+        elif op == ca.OP_CONST:
+            w[r[0]] = ca.SX(float(entry[3]))
+        elif op in _UNARY_OPS:
+            w[r[0]] = ca.SX.unary(op, w[a[0]])
+        elif op in _BINARY_OPS:
+            w[r[0]] = ca.SX.binary(op, w[a[0]], w[a[1]])
+        else:
+            raise ValueError(f"operation {op} is not allowed in a cached expression")
+    return ca.Function(str(data["name"]), ins, outs, list(data["name_in"]), list(data["name_out"]))
+
+
+def _agrees(f, g, n: int = 3) -> bool:
+    """Whether ``g`` has ``f``'s signature and equals it at ``n`` random points (1e-9 relative)."""
+    if (g.name_in() != f.name_in() or g.name_out() != f.name_out()
+            or any(g.size_in(i) != f.size_in(i) for i in range(f.n_in()))
+            or any(g.size_out(i) != f.size_out(i) for i in range(f.n_out()))):
+        return False
+    rng = np.random.default_rng(0)
+    for _ in range(n):
+        args = [rng.uniform(0.5, 1.5, f.size_in(i)) for i in range(f.n_in())]
+        for a, b in zip(f.call(args), g.call(args)):
+            a, b = np.array(a), np.array(b)
+            if not np.all(np.abs(a - b) <= 1e-9 * (1 + np.abs(a))):
+                return False
+    return True
+
+
+def _sympy_version():
+    from importlib.metadata import version
+
+    return version("sympy")
 
 
 def _simplify(f, ins, outs):

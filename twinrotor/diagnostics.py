@@ -1,0 +1,126 @@
+"""Warnings for runs that finish but are not what they look like.
+
+A run can end with a settling time and exit 0 although its voltages chatter between the limits
+every sample, saturate for much of the run, the pitch leaves its mechanical range, the plant
+cannot even hover within the voltage limits, or the AFC's estimated inertia lies outside the
+range in which its loop is stable. :func:`run_warnings` names each, with the number behind it:
+
+- **chattering**: ``*_voltage_chatter_rms`` above :data:`CHATTER_V` (1 V; the paper's schemes
+  stay below 0.6 V under every disturbance at the defaults);
+- **saturation**: ``*_saturation_fraction`` above :data:`SATURATION_FRACTION` (5 % of the samples);
+- **pitch range**: ``pitch_max_abs_angle`` beyond ``plant.theta_max`` (the stops are not
+  modelled: the run is not physical beyond it);
+- **hover**: the true plant's trim voltages at ``sim.theta0`` beyond the voltage limits;
+- **AFC inertia**: for schemes with AFC, the IN in use over the true effective inertia outside
+  the stable interval of the linearised loop (:func:`twinrotor.analysis.inertia_ratio_range`,
+  what ``twinrotor margins`` reports).
+
+:func:`simulate` is :func:`twinrotor.closed_loop.simulate` with these warnings attached
+(``result.warnings``); it is the public ``twinrotor.simulate`` and what ``twinrotor simulate``
+runs.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from twinrotor.closed_loop import simulate as _simulate
+from twinrotor.controllers.user import resolve_scheme
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.metrics import AXES
+from twinrotor.model.plant import hover_voltages
+from twinrotor.params import Config
+
+__all__ = ["CHATTER_V", "SATURATION_FRACTION", "simulate", "run_warnings", "metric_warnings",
+           "metric_findings"]
+
+#: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
+CHATTER_V = 1.0
+#: Share of saturated samples above which a run is flagged.
+SATURATION_FRACTION = 0.05
+
+
+def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True):
+    """:func:`twinrotor.closed_loop.simulate`, with :func:`run_warnings` in ``result.warnings``."""
+    result = _simulate(controller, config, disturbance, log)
+    if check:
+        result.warnings = run_warnings(controller, result.config, result.metrics)
+    return result
+
+
+def metric_warnings(metrics: dict, plant) -> list[str]:
+    """The warnings that a run's metrics record shows by itself (chatter, saturation, pitch
+    range); ``plant`` the true plant."""
+    return [msg for _, msg in metric_findings(metrics, plant)]
+
+
+def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
+    """:func:`metric_warnings` as ``(kind, message)`` pairs, kind one of ``"chatter"``,
+    ``"saturation"``, ``"pitch range"``."""
+    out = []
+    if metrics.get("diverged"):
+        return out
+    for ax in AXES:
+        c = metrics.get(f"{ax}_voltage_chatter_rms", 0.0)
+        if c > CHATTER_V:
+            out.append(("chatter", f"{ax} voltage chatters: its sample-to-sample change has RMS "
+                        f"{c:.3g} V (above {CHATTER_V:g} V); the metrics describe a chattering loop"))
+        s = metrics.get(f"{ax}_saturation_fraction", 0.0)
+        if s > SATURATION_FRACTION:
+            out.append(("saturation", f"{ax} voltage saturated in {100 * s:.3g} % of the samples "
+                        f"(above {100 * SATURATION_FRACTION:g} %)"))
+    a = metrics.get("pitch_max_abs_angle", 0.0)
+    if a > plant.theta_max * (1 + 1e-9):
+        out.append(("pitch range", f"pitch reached {math.degrees(a):.4g} deg, beyond its mechanical "
+                    f"range +/-{math.degrees(plant.theta_max):.4g} deg (the stops are not modelled)"))
+    return out
+
+
+def run_warnings(controller, config: Config, metrics: dict) -> list[str]:
+    """Every warning of :mod:`this module <twinrotor.diagnostics>` for one run."""
+    true = config.true_plant()
+    out = metric_warnings(metrics, true)
+    theta0 = config.value("sim.theta0")
+    u = hover_voltages(true, theta0)
+    over = np.abs(u) > true.u_max
+    if np.any(over):
+        out.append("the plant cannot hover: holding the pitch at "
+                   f"{math.degrees(theta0):.4g} deg needs u = [{u[0]:.4g}, {u[1]:.4g}] V, beyond "
+                   f"the limits [{true.u_p_max:g}, {true.u_y_max:g}] V")
+        return out
+    out += list(_inertia_warnings(resolve_scheme(controller), _key(config)))
+    return out
+
+
+def _key(config):
+    return (config.plant, tuple(sorted(config.perturb.items())),
+            tuple(sorted((k, v) for k, v in config.values.items())))
+
+
+@functools.lru_cache(maxsize=256)
+def _inertia_warnings(scheme, key) -> tuple:
+    from twinrotor.analysis.afc_stability import has_afc, inertia_model, inertia_ratio_range
+
+    plant, perturb, values = key
+    config = Config(plant=plant, perturb=dict(perturb), values=dict(values))
+    theta0 = config.value("sim.theta0")
+    try:
+        if not has_afc(scheme, config):
+            return ()
+        im = inertia_model(config, theta0, scheme)
+    except TwinrotorInputError:
+        return ()
+    out = []
+    radius = float(np.max(np.abs(np.linalg.eigvals(im.matrix(im.IN_config)))))
+    if radius >= 1.0:
+        rr = inertia_ratio_range(model=im, axis="both")
+        span = ("for no common ratio" if rr.low is None else
+                f"for IN/J in [{rr.low:.3g}, {'inf' if rr.high is None else f'{rr.high:.3g}'}] on both axes")
+        r = im.ratio_config
+        out.append(f"AFC: IN/J = {r[0]:.3g} (pitch), {r[1]:.3g} (yaw) makes the linearised loop "
+                   f"unstable (spectral radius {radius:.4g}); it is stable {span} (twinrotor margins "
+                   f"--controller {scheme.name}): expect chattering or divergence")
+    return tuple(out)
