@@ -7,6 +7,7 @@ logged trajectory, the compiled loop against the CasADi VM, python-control's own
 
 import json
 import math
+import os
 import subprocess
 import sys
 import textwrap
@@ -339,3 +340,116 @@ def test_layout_blocks_and_lookup():
         Layout(["a", "a"])
     with pytest.raises(ValueError, match="contiguous"):
         Layout(["x.a", "y.b", "x.c"]).slice("x.")
+
+
+# ------------------------------------------------------------------------------------------------
+# review findings: a user's scheme file behaves like a built-in everywhere
+def test_scheme_file_parameters_settable_without_plugin(tmp_path):
+    """`--controller FILE.py` alone makes the file's parameters known to --set, --axis and
+    --list-params; the sweep table names the scheme, and its declaration stores the file's
+    absolute path (a worker in another directory finds it)."""
+    proc = _cli("simulate", "--controller", EXAMPLE, "--set", "pdi.kp_pitch=30", "--duration", "2",
+                "--json")
+    assert proc.returncode == 0, proc.stderr
+    proc = _cli("simulate", "--controller", EXAMPLE, "--list-params")
+    assert "pdi.kp_pitch" in proc.stdout
+    out = tmp_path / "sw"
+    proc = _cli("sweep", "--controller", "examples/custom_controller.py", "--axis",
+                "pdi.kp_pitch=30,40", "--duration", "1", "--out", out, "--format", "csv",
+                "--no-progress", cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    df = pd.read_csv(out / "results.csv")
+    assert set(df["controller"]) == {"pd-ff-i"} and len(df) == 2
+    spec = json.loads((out / "sweep.json").read_text())["sweep"]
+    assert spec["axes"][0][1] == [str(EXAMPLE.resolve())]
+    from twinrotor.sweep import run_chunk
+
+    here = os.getcwd()
+    try:
+        os.chdir("/")
+        again = run_chunk(spec, 0, threads=1)
+    finally:
+        os.chdir(here)
+    np.testing.assert_allclose(again["pitch_iae"], df["pitch_iae"], rtol=1e-12)
+
+
+def test_changed_scheme_file_replaces_the_old_one(tmp_path):
+    """Loading a file again after its parameter defaults changed registers the new version (no
+    'declared twice' error) and simulate uses the new default."""
+    import twinrotor as tr
+
+    path = tmp_path / "p.py"
+    body = ("import twinrotor as tr\nclass P(tr.Scheme):\n    name = 'reload-p'\n"
+            "    params = tr.axis_params('rp.kp', ({k}, 60.0), 'V/rad', 'gain')\n"
+            "    def step(self, ctx):\n        return ctx.param('rp.kp') * ctx.e\nSCHEME = P()\n")
+    path.write_text(body.format(k=50.0))
+    a = tr.simulate(str(path), {"sim.duration": 0.5}, log=False)
+    path.write_text(body.format(k=20.0))
+    b = tr.simulate(str(path), {"sim.duration": 0.5}, log=False)
+    assert tr.Config()["rp.kp_pitch"] == 20.0
+    assert a.metrics["pitch_iae"] != b.metrics["pitch_iae"]
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("import twinrotor as tr\nclass S(tr.Scheme):\n    name = 'pid'\n"
+     "    def step(self, ctx):\n        return ctx.e\nSCHEME = S()\n", "already registered"),
+    ("import twinrotor as tr\nclass S(tr.Scheme):\n    name = 'my pid'\n"
+     "    def step(self, ctx):\n        return ctx.e\nSCHEME = S()\n", "no spaces or commas"),
+    ("import twinrotor as tr\nclass S(tr.Scheme):\n    name = 'clash'\n"
+     "    internals = (tr.Signal('theta', 'V', 'x'),)\n"
+     "    def step(self, ctx):\n        ctx.log('theta', ctx.e[0])\n        return ctx.e\nSCHEME = S()\n",
+     "name of a signal every loop logs"),
+])
+def test_scheme_name_and_signal_clashes_refused(tmp_path, text, needle):
+    """A scheme file whose name clashes with a built-in, is not a valid name, or logs an internal
+    with a core signal's name: exit 2, one line naming the file."""
+    path = tmp_path / "clash.py"
+    path.write_text(text)
+    proc = _cli("simulate", "--controller", path, "--duration", "1")
+    assert proc.returncode == 2 and needle in proc.stderr and str(path) in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("import casadi as ca\nimport twinrotor as tr\nclass M(tr.Metric):\n    name = 'badm'\n"
+     "    outputs = (tr.Output('bad_out', '-', 'x'),)\n"
+     "    state = (tr.State('a', '-', 'x'), tr.State('b', '-', 'x'))\n"
+     "    def update(self, a, s):\n        return {'a': a['a']}\n"
+     "    def finalize(self, a, run):\n        return {'bad_out': a['a']}\nCOMPONENTS = [M()]\n",
+     "update must return"),
+    ("import twinrotor as tr\nclass M(tr.Metric):\n    name = 'iae2'\n"
+     "    outputs = (tr.Output('iae', 'deg s', 'x'),)\n"
+     "    state = (tr.State('a', '-', 'x'),)\n"
+     "    def update(self, a, s):\n        return {'a': a['a']}\n"
+     "    def finalize(self, a, run):\n        return {'iae': 0.0}\nCOMPONENTS = [M()]\n",
+     "already reported by metric"),
+    ("import twinrotor as tr\nclass D(tr.Disturbance):\n    name = 'badd'\n"
+     "    def signal(self, ctx):\n        ctx.update('nope', 1.0)\n        return 0.0\nCOMPONENTS = [D()]\n",
+     "does not declare"),
+])
+def test_broken_plugin_disturbance_or_metric_one_line(tmp_path, text, needle):
+    """A plugin metric that returns the wrong accumulators or reuses a built-in output name, a
+    disturbance that updates an undeclared state: exit 2, one line naming the file, no traceback."""
+    path = tmp_path / "bad_plugin.py"
+    path.write_text(text)
+    proc = _cli("simulate", "--plugin", path, "--duration", "1")
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr and str(path) in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_metric_with_infinite_accumulator_is_not_divergence(tmp_path):
+    """A plugin metric whose accumulator starts (and stays) at +inf does not make every run
+    'diverged': divergence is the divergence metric's verdict alone."""
+    path = tmp_path / "first.py"
+    path.write_text("import math\nimport casadi as ca\nimport twinrotor as tr\n"
+                    "class First(tr.Metric):\n    name = 'first_big_u'\n"
+                    "    outputs = (tr.Output('t_big_u', 's', 'first time |u| > 100 V'),)\n"
+                    "    state = (tr.State('t', 's', 'x', init=math.inf),)\n"
+                    "    def update(self, a, s):\n"
+                    "        return {'t': ca.if_else(ca.fabs(s.u) > 100, ca.fmin(a['t'], s.t), a['t'])}\n"
+                    "    def finalize(self, a, run):\n        return {'t_big_u': a['t']}\n"
+                    "COMPONENTS = [First()]\n")
+    proc = _cli("simulate", "--plugin", path, "--duration", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads(proc.stdout)["metrics"]
+    assert m["diverged"] is False and m["pitch_settling_time"] is not None

@@ -68,7 +68,8 @@ def __getattr__(name):
     import importlib
 
     mod = importlib.import_module(module)
-    if module != "twinrotor.params" and name in ("SCHEMES", "DISTURBANCES", "METRICS", "register"):
+    if module != "twinrotor.params" and name in ("SCHEMES", "DISTURBANCES", "METRICS", "register",
+                                                  "load_plugin", "load_scheme"):
         importlib.import_module("twinrotor.params")  # the built-in components, registered
     value = getattr(mod, name)
     globals()[name] = value

@@ -36,6 +36,22 @@ def derive_model_main(argv=None) -> int:
     return _run(_cmd_derive_model, parser.parse_args(argv))
 
 
+def _load_user_files(args):
+    """Load ``--plugin`` files and ``--controller`` files first, so that their parameters are
+    known when ``--set``, ``--axis`` and ``--list-params`` are read."""
+    import twinrotor.params  # noqa: F401  (the built-in components first: user files come after)
+    from twinrotor.components import load_plugin
+    from twinrotor.controllers.user import is_scheme_file
+
+    for path in getattr(args, "plugin", None) or ():
+        load_plugin(path)
+    value = getattr(args, "controller", None) or ()
+    values = value if isinstance(value, list) else _split(value) if isinstance(value, str) else ()
+    for v in values:
+        if is_scheme_file(v):
+            load_plugin(v)
+
+
 def _showwarning(message, category, filename, lineno, file=None, line=None):
     print(f"twinrotor: warning: {message}", file=sys.stderr)
 
@@ -45,10 +61,7 @@ def _run(func, args) -> int:
 
     warnings.showwarning = _showwarning  # one line per warning, no source excerpt
     try:
-        for path in getattr(args, "plugin", None) or ():
-            from twinrotor.components import load_plugin
-
-            load_plugin(path)
+        _load_user_files(args)
         return int(func(args) or 0)
     except TwinrotorInputError as exc:
         print(f"twinrotor: error: {exc}", file=sys.stderr)
@@ -132,7 +145,11 @@ def _parser():
     p.add_argument("--format", default="parquet", type=_choice(("parquet", "csv"), "format"),
                    help="table format on disk: parquet (default) or csv")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on this Dask scheduler (needs the cluster extra: pip install "
+                        "'twinrotor[cluster]')")
+    p.add_argument("--scheduler-timeout", type=float, default=60.0, metavar="S",
+                   help="give up when the Dask cluster has had no worker for this long (s, default 60)")
     p.add_argument("--backend", default="c", type=_choice(("c", "vm"), "backend"),
                    help="compiled C (default) or the CasADi VM")
     p.add_argument("--plot", metavar="FILE.png", help="draw a metric against an axis per controller")
@@ -366,7 +383,11 @@ def _cmd_simulate(args) -> int:
                                       "exclude each other (the file is the disturbance)")
         config = config.with_overrides({"disturbance.kind": "array"})
     w = _load_disturbance_file(args.disturbance_file)
-    tr = simulate(scheme, config, disturbance=w, log=bool(plot or out))
+    from tqdm import tqdm
+
+    with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
+              disable=None if config.n_steps > 1_000_000 else True) as bar:
+        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update)
     result = _result_json(tr)
     if out:
         tr.to_csv(out)
@@ -405,7 +426,8 @@ def _print_metrics(result):
     print(f"{run['controller']} under {run['disturbance']} disturbance, "
           f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s")
     if run["diverged"]:
-        print(f"DIVERGED at t = {run['t_diverged_s']:.3f} s: no metrics")
+        t = run["t_diverged_s"]
+        print("DIVERGED" + (f" at t = {t:.3f} s" if t is not None else "") + ": no metrics")
     else:
         keys = [k[len("pitch_"):] for k in m if k.startswith("pitch_") and k != "pitch_settled"]
         print(f"{'metric':30s} {'pitch':>12s} {'yaw':>12s}")
@@ -437,7 +459,7 @@ def _cmd_sweep(args) -> int:
     if args.disturbance:
         axes["disturbance.kind"] = tuple(_split(args.disturbance))
     if args.seeds:
-        axes["disturbance.seed"] = tuple(_seed_range(args.seeds))
+        axes["disturbance.seed"] = _seed_range(args.seeds)  # a range: cheap however long
     given = set()
     for item in args.axis:
         key, sep, vals = item.partition("=")
@@ -494,16 +516,20 @@ def _cmd_sweep(args) -> int:
         if plot_axis not in dict(sweep.axes) and plot_axis != "draw":
             raise TwinrotorInputError(f"--plot-axis {plot_axis!r} is not an axis of this sweep; "
                                       f"axes: {', '.join(k for k, _ in sweep.axes)}")
+    from twinrotor.components import DISTURBANCES
+
     kinds = dict(sweep.axes).get("disturbance.kind", (sweep.base_config().value("disturbance.kind"),))
-    if "disturbance.seed" in dict(sweep.axes) and "random" not in kinds:
-        print("twinrotor: warning: the seed axis only changes the random disturbance; with "
-              f"{', '.join(kinds)} its scenarios repeat", file=sys.stderr)
+    seeded = [k for k in kinds if any(p.key == "disturbance.seed" for p in DISTURBANCES[k].params)]
+    if "disturbance.seed" in dict(sweep.axes) and not seeded:
+        print("twinrotor: warning: the seed axis changes no disturbance of this sweep ("
+              f"{', '.join(kinds)}): its scenarios repeat", file=sys.stderr)
     print(f"sweep {sweep.digest()}: {sweep.n_scenarios} scenarios in {sweep.n_chunks} chunks "
           f"-> {out}", file=sys.stderr)
     t0 = time.perf_counter()
     df = run_sweep(sweep, out=out, workers=args.workers, scheduler=args.scheduler,
                    backend=args.backend, fmt=args.format,
-                   progress=None if not args.no_progress else False)
+                   progress=None if not args.no_progress else False,
+                   scheduler_timeout=args.scheduler_timeout)
     elapsed = time.perf_counter() - t0
     print(f"{len(df)} scenarios, {elapsed:.2f} s; results in {out / ('results.' + args.format)}")
     summary_keys = [k for k, _ in sweep.axes if k in ("controller", "disturbance.kind")]
@@ -534,7 +560,8 @@ def _cmd_reproduce(args) -> int:
     from twinrotor.reproduce import reproduce
 
     out = _writable(Path(args.out) / "report.md").parent
-    res = reproduce(out, quick=args.quick, workers=args.workers)
+    res = reproduce(out, quick=args.quick, workers=args.workers,
+                    progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     cal = res.calibration
     afc = res.table[(res.table["scheme"] == "pid-afc")
                     & (res.table["metric"] != "steady_state_error")]

@@ -32,7 +32,7 @@ from collections.abc import Mapping
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, Derived, generation
+from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, Derived, c_identifier, generation
 from twinrotor.controllers.base import InitContext, StepContext
 from twinrotor.controllers.user import resolve_scheme
 from twinrotor.disturbances import (
@@ -46,7 +46,7 @@ from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import SIM_PARAMS, Config
 from twinrotor.result import SimulationResult
 
-__all__ = ["ClosedLoop", "closed_loop", "simulate", "CORE_LOG", "NOMINAL_DERIVED", "BLOCK",
+__all__ = ["ClosedLoop", "closed_loop", "simulate", "CORE_LOG", "NOMINAL_KEYS", "BLOCK",
            "SimulationResult"]
 
 #: Samples per mapaccum block in :func:`simulate`.
@@ -66,13 +66,11 @@ def _nominal(config):
             "nom.J_pitch": J[0], "nom.J_yaw": J[1]}
 
 
-_NOM_UNITS = {"nom.ff_gain": "V", "nom.mgl": "N m", "nom.J_pitch": "kg m^2", "nom.J_yaw": "kg m^2"}
-#: The controller's model of the plant as entries of P (what :class:`~twinrotor.controllers.base.Nominal` reads).
-NOMINAL_DERIVED = tuple(
-    Derived(k, _NOM_UNITS.get(k, "N m/V" if ".K_" in k else "V/(N m)"), "controller's model of the plant",
-            functools.partial(lambda key, c: _nominal(c)[key], k))
-    for k in ("nom.ff_gain", "nom.mgl", "nom.K_00", "nom.K_01", "nom.K_10", "nom.K_11",
-              "nom.Kinv_00", "nom.Kinv_01", "nom.Kinv_10", "nom.Kinv_11", "nom.J_pitch", "nom.J_yaw"))
+#: The controller's model of the plant as entries of P (what
+#: :class:`~twinrotor.controllers.base.Nominal` reads): computed by :func:`_nominal`.
+NOMINAL_KEYS = ("nom.ff_gain", "nom.mgl", "nom.K_00", "nom.K_01", "nom.K_10", "nom.K_11",
+                "nom.Kinv_00", "nom.Kinv_01", "nom.Kinv_10", "nom.Kinv_11", "nom.J_pitch",
+                "nom.J_yaw")
 
 #: Signals every loop logs, before the metrics' and the controller's, with their units.
 CORE_LOG = (("theta", "rad"), ("psi", "rad"), ("theta_dot", "rad/s"), ("psi_dot", "rad/s"),
@@ -82,6 +80,7 @@ CORE_LOG = (("theta", "rad"), ("psi", "rad"), ("theta_dot", "rad/s"), ("psi_dot"
             ("ref_psi", "rad"))
 
 _N_STEPS = Derived("sim.n_steps", "-", "samples of the run", lambda c: float(c.n_steps))
+_STATES = Layout(STATE_NAMES)
 
 
 class ClosedLoop:
@@ -116,17 +115,23 @@ class ClosedLoop:
             ("m.", metric_state_names(self.metrics))])
         internals = tuple(s.name for s in scheme.internals)
         mlog = metric_log_names(self.metrics)
+        clash = sorted(set(internals) & ({n for n, _ in CORE_LOG} | {n for n, _ in mlog}))
+        if clash:
+            raise TwinrotorInputError(f"{self._where()}: internal signal {clash[0]!r} has the name "
+                                      "of a signal every loop logs; choose another name")
         self.internal_names = internals
-        self.log_names = tuple(n for n, _ in CORE_LOG) + tuple(n for n, _ in mlog) + internals
+        self.log = Layout(tuple(n for n, _ in CORE_LOG) + tuple(n for n, _ in mlog) + internals)
+        self.log_names = self.log.names
         self.log_units = dict(CORE_LOG) | dict(mlog) | {s.name: s.unit for s in scheme.internals}
         self.frozen = tuple(s.name for s in scheme.state if s.frozen)
 
     # ----------------------------------------------------------------------------------------
     # the parameter vector
     def _param_sources(self):
-        src = [(f"plant.{n}", ("plant", n)) for n in PARAM_NAMES]
-        src += [(f"nom.{n}", ("nom", n)) for n in PARAM_NAMES]
-        src += [(d.key, ("derived", d)) for d in NOMINAL_DERIVED]
+        """``[(key, getter(config, true_plant, nominal) -> float)]`` in the order of ``P``."""
+        src = [(f"plant.{n}", lambda c, t, nom, n=n: getattr(t, n)) for n in PARAM_NAMES]
+        src += [(f"nom.{n}", lambda c, t, nom, n=n: getattr(c.plant, n)) for n in PARAM_NAMES]
+        src += [(k, lambda c, t, nom, k=k: nom[k]) for k in NOMINAL_KEYS]
         params = list(SIM_PARAMS) + list(self.scheme.params) + list(INJECTION_PARAMS)
         derived = [_N_STEPS] + list(self.scheme.derived) + list(INJECTION_DERIVED)
         for d in self.disturbances:
@@ -138,28 +143,19 @@ class ClosedLoop:
         seen = {k for k, _ in src}
         for p in params:
             if p.vector and not p.build and p.key not in seen:
-                src.append((p.key, ("param", p)))
+                src.append((p.key, lambda c, t, nom, p=p: p.as_vector_value(
+                    c.values[p.key] if p.key in c.values else p.default)))
                 seen.add(p.key)
         for d in derived:
             if d.key not in seen:
-                src.append((d.key, ("derived", d)))
+                src.append((d.key, lambda c, t, nom, d=d: d.fn(c)))
                 seen.add(d.key)
         return src
 
     def vector(self, config: Config) -> np.ndarray:
         """The parameter vector ``P`` of ``config`` for this loop (layout :attr:`P`)."""
-        true = config.true_plant()
-        out = np.empty(len(self._P_sources))
-        for i, (key, (kind, obj)) in enumerate(self._P_sources):
-            if kind == "plant":
-                out[i] = getattr(true, obj)
-            elif kind == "nom":
-                out[i] = getattr(config.plant, obj)
-            elif kind == "param":
-                out[i] = obj.as_vector_value(config.value(key))
-            else:
-                out[i] = obj.fn(config)
-        return out
+        true, nom = config.true_plant(), _nominal(config)
+        return np.array([get(config, true, nom) for _, get in self._P_sources], dtype=float)
 
     # ----------------------------------------------------------------------------------------
     # the controller
@@ -216,7 +212,7 @@ class ClosedLoop:
         w = ca.vertcat(*[ca.SX(ctx.logged[n]) for n in self.internal_names]) if self.internal_names \
             else ca.SX(0, 1)
         ins, names = [c, y, r, tau, sat, k, P], ["c", "y", "r", "tau_meas", "sat", "k", "P"]
-        fname = "ctrl_" + _c_ident(sc.name)
+        fname = "ctrl_" + c_identifier(sc.name)
         if not analysis:
             return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]),)
         h = ca.vertcat(*[s for _, s, _ in ctx.holds]) if ctx.holds else ca.SX(0, 1)
@@ -230,7 +226,10 @@ class ClosedLoop:
         try:
             return fn()
         except TwinrotorInputError as exc:
-            raise TwinrotorInputError(f"{self._where()}: {exc}") from None
+            msg, src = str(exc), getattr(self.scheme, "source", None)
+            if f"scheme {self.scheme.name!r}" in msg:  # already names the scheme: add the file
+                raise TwinrotorInputError(f"{src}: {msg}" if src else msg) from None
+            raise TwinrotorInputError(f"{self._where()}: {msg}") from None
         except Exception as exc:
             if getattr(self.scheme, "source", None) is None:
                 raise
@@ -250,8 +249,8 @@ class ClosedLoop:
     # the loop
     @functools.cached_property
     def _blocks(self):
-        d_init, dist = disturbance_function(self.disturbances, self.P)
-        m_init, met = metric_function(self.metrics, self.P)
+        d_init, dist = _component_call(self.disturbances, disturbance_function, self.disturbances, self.P)
+        m_init, met = _component_call(self.metrics, metric_function, self.metrics, self.P)
         return d_init, dist, m_init, met
 
     @property
@@ -280,14 +279,18 @@ class ClosedLoop:
         with 0 they are zero.
         """
         L, P = self.P, ca.SX.sym("P", len(self.P))
-        x0 = ca.vertcat(L.get(P, "sim.theta0"), L.get(P, "sim.psi0"), 0, 0)
+        x0 = _STATES.assemble({"theta": L.get(P, "sim.theta0"), "psi": L.get(P, "sim.psi0"),
+                               "theta_dot": 0, "psi_dot": 0})
         r = L.sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
         c0 = self.controller_init(x0, r, P)
         Kinv = ca.reshape(L.sub(P, ["nom.Kinv_00", "nom.Kinv_10", "nom.Kinv_01", "nom.Kinv_11"]), 2, 2)
         mgl = L.get(P, "nom.ff_gain") * L.get(P, "nom.K_00")
-        u_trim = L.get(P, "sim.start_trimmed") * ca.mtimes(Kinv, ca.vertcat(mgl * ca.cos(x0[0]), 0))
+        u_trim = L.get(P, "sim.start_trimmed") * ca.mtimes(Kinv, ca.vertcat(
+            mgl * ca.cos(L.get(P, "sim.theta0")), 0))
         d_init, _, m_init, _ = self._blocks
-        z0 = ca.vertcat(x0, c0, u_trim, 0, 0, 0, d_init(P), m_init.call([])[0])
+        z0 = self.z.assemble({"x.": x0, "c.": c0, "loop.u_prev_theta": u_trim[0],
+                              "loop.u_prev_psi": u_trim[1], "loop.sat_theta": 0, "loop.sat_psi": 0,
+                              "loop.k": 0, "d.": d_init(P), "m.": m_init.call([])[0]})
         return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
 
     @functools.cached_property
@@ -311,16 +314,25 @@ class ClosedLoop:
         _, dist, _, met = self._blocks
         d, ds_next, s = dist(k, ds, w_ext, P)
         x_next, xdot = rk4_with_rate()(x, u, d, p, dt)
-        alpha = xdot[2:4]
+        alpha = _STATES.sub(xdot, ["theta_dot", "psi_dot"])  # d/dt of the rates
         # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
         finite = ca.sum1(ca.fabs(u_cmd)) < ca.inf
         x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
         y0 = L.sub(P, ["sim.theta0", "sim.psi0"])
-        acc_next, mlog = met(acc, k, x[:2], r, y0, u, ca.fabs(sat), alpha, x_check, P)
-        z_next = ca.vertcat(x_next, c_next, u, sat, k + 1, ds_next, acc_next)
+        angles = _STATES.sub(x, ["theta", "psi"])
+        acc_next, mlog = met(acc, k, angles, r, y0, u, ca.fabs(sat), alpha, x_check, P)
+        z_next = Z.assemble({"x.": x_next, "c.": c_next, "loop.u_prev_theta": u[0],
+                             "loop.u_prev_psi": u[1], "loop.sat_theta": sat[0],
+                             "loop.sat_psi": sat[1], "loop.k": k + 1, "d.": ds_next, "m.": acc_next})
         K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
-        log = ca.vertcat(x, u, d, ca.mtimes(K, u), alpha, s, r, mlog, w)
-        return ca.Function("cl_" + _c_ident(self.scheme.name), [z, w_ext, P], [z_next, log],
+        tau = ca.mtimes(K, u)
+        core = dict(zip(STATE_NAMES, ca.vertsplit(x))) | {
+            "u_theta": u[0], "u_psi": u[1], "d_theta": d[0], "d_psi": d[1], "tau_theta": tau[0],
+            "tau_psi": tau[1], "alpha_theta": alpha[0], "alpha_psi": alpha[1], "s_theta": s[0],
+            "s_psi": s[1], "ref_theta": r[0], "ref_psi": r[1]}
+        core |= dict(zip(self.log_names[len(CORE_LOG):], ca.vertsplit(ca.vertcat(mlog, w))))
+        log = self.log.assemble(core)
+        return ca.Function("cl_" + c_identifier(self.scheme.name), [z, w_ext, P], [z_next, log],
                            ["z", "w_ext", "P"], ["z_next", "log"])
 
     @functools.cached_property
@@ -336,11 +348,12 @@ class ClosedLoop:
         f = self.step if with_log else self.step_without_log
         return f.mapaccum(f"cl_block_{n}", n)
 
-    def run(self, P, W=None, log: bool = False):
+    def run(self, P, W=None, log: bool = False, progress=None):
         """Run one parameter vector in the CasADi VM, in blocks of :data:`BLOCK` samples.
 
         Returns the final loop state (layout :attr:`z`) and the log (signals x samples; empty
-        when ``log`` is False). ``W``: the user disturbance (2 x N), zeros if None.
+        when ``log`` is False). ``W``: the user disturbance (2 x N), zeros if None;
+        ``progress``: called with the number of samples of each finished block.
         """
         P = np.asarray(P, dtype=float)
         n = int(self.P.get(P, "sim.n_steps"))
@@ -360,6 +373,8 @@ class ClosedLoop:
                 zs = out
             z = np.array(zs)[:, -1]
             done += b
+            if progress is not None:
+                progress(b)
         return z, logs
 
     def metrics_of(self, z, P) -> dict:
@@ -385,7 +400,8 @@ def _loop(scheme, build, gen):
     return ClosedLoop(scheme, build)
 
 
-def simulate(controller, config=None, disturbance=None, log: bool = True) -> SimulationResult:
+def simulate(controller, config=None, disturbance=None, log: bool = True,
+             progress=None) -> SimulationResult:
     """Simulate one closed-loop run.
 
     Parameters
@@ -401,6 +417,8 @@ def simulate(controller, config=None, disturbance=None, log: bool = True) -> Sim
         N = duration / dt samples; it is scaled by the injection gains.
     log : bool
         Keep the signals (False: only the metrics).
+    progress : callable, optional
+        Called with the number of samples done after each block of :data:`BLOCK`.
 
     Returns
     -------
@@ -419,12 +437,30 @@ def simulate(controller, config=None, disturbance=None, log: bool = True) -> Sim
             "(metrics only: simulate without --plot/--out, or a sweep)")
     W = _external(config, disturbance, n)
     P = loop.vector(config)
-    z, sig = loop.run(P, W, log)
+    z, sig = loop.run(P, W, log, progress)
     metrics = loop.metrics_of(z, P)
     t = np.arange(n) * config.value("sim.dt")
-    return SimulationResult(scheme.name, config, t if log else t[:0], sig,
-                            loop.log_names if log else (), loop.log_units, metrics,
-                            internal_names=loop.internal_names if log else ())
+    return SimulationResult(scheme.name, config, t if log else t[:0], sig, loop.log_names,
+                            loop.log_units, metrics, internal_names=loop.internal_names)
+
+
+def _component_call(components, fn, *args):
+    """``fn(*args)`` (building the blocks of ``components``), a failure named by the component
+    and its file: a user's broken disturbance or metric gives one line, not a traceback."""
+    try:
+        return fn(*args)
+    except TwinrotorInputError:
+        raise
+    except Exception as exc:
+        import traceback
+
+        files = {getattr(c, "source", None) for c in components} - {None}
+        tb = traceback.extract_tb(exc.__traceback__)
+        hit = [f for f in tb if f.filename in files]
+        if not hit:
+            raise
+        raise TwinrotorInputError(f"{hit[-1].filename}, line {hit[-1].lineno}: "
+                                  f"{type(exc).__name__}: {exc}") from None
 
 
 def _as_config(config) -> Config:
@@ -461,11 +497,6 @@ def _external(config, disturbance, n):
     if not np.all(np.isfinite(a)):
         raise TwinrotorInputError("disturbance array contains non-finite values")
     return np.ascontiguousarray(a)
-
-
-def _c_ident(name: str) -> str:
-    out = "".join(ch if ch.isalnum() else "_" for ch in name)
-    return out if out and not out[0].isdigit() else "s_" + out
 
 
 def scheme_names() -> tuple:

@@ -24,7 +24,7 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
-    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "unregister", "generation", "load_plugin", "loaded_plugins",
+    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals",
 ]
 
@@ -93,6 +93,8 @@ class Param:
 
     def convert(self, raw):
         """The typed value of ``raw`` (a string from the command line, or already typed)."""
+        if hasattr(raw, "item") and type(raw).__module__ == "numpy":  # numpy scalars: builtins
+            raw = raw.item()
         if self.choices is not None:
             return raw.strip() if isinstance(raw, str) else raw
         if self.integer:
@@ -114,13 +116,6 @@ class Param:
                 raise TwinrotorInputError(f"{self.key} = {raw!r}: not a number ({self.unit})") from None
         if isinstance(raw, int) and not isinstance(raw, bool):
             return float(raw)
-        try:
-            import numpy as np
-
-            if isinstance(raw, np.generic):
-                return raw.item() if not isinstance(raw, np.floating) else float(raw)
-        except ImportError:  # pragma: no cover
-            pass
         return raw
 
     def validate(self, value) -> None:
@@ -262,6 +257,13 @@ class Component:
         return f"<{self.kind} {self.name!r}>"
 
 
+def describe(component) -> str:
+    """``"<file>: metric 'x'"`` (or without the file for built-ins), for messages."""
+    src = getattr(component, "source", None)
+    what = f"{component.kind} {component.name!r}"
+    return f"{src}: {what}" if src else what
+
+
 class Registry:
     """The registered components of one kind, by name, in registration order."""
 
@@ -310,10 +312,10 @@ class ParamRegistry:
         self.checks: list[Callable] = []
         self.groups: list[str] = []
 
-    def add_params(self, params: Iterable[Param], owner: str = "") -> None:
+    def add_params(self, params: Iterable[Param], owner: str = "", replace: bool = False) -> None:
         for p in params:
             old = self.params.get(p.key)
-            if old is not None and old != p:
+            if old is not None and old != p and not replace:
                 raise TwinrotorInputError(
                     f"parameter {p.key} is declared twice with different definitions"
                     + (f" (by {owner})" if owner else ""))
@@ -356,6 +358,16 @@ _KINDS = {"scheme": SCHEMES, "disturbance": DISTURBANCES, "metric": METRICS}
 _generation = [0]
 
 
+_NAME = __import__("re").compile(r"^[A-Za-z][A-Za-z0-9._+-]*$")
+
+
+def c_identifier(name: str) -> str:
+    """A C identifier for a component's name (runs of other characters become one ``_``)."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_") or "unnamed"
+
+
 def register(component: Component, replace: bool = False) -> Component:
     """Register ``component`` (a scheme, disturbance or metric) and its parameters; returns it.
 
@@ -365,7 +377,18 @@ def register(component: Component, replace: bool = False) -> Component:
     reg = _KINDS.get(getattr(component, "kind", None))
     if reg is None:
         raise TwinrotorInputError(f"{component!r} is not a scheme, disturbance or metric")
-    PARAMS.add_params(component.params, owner=f"{component.kind} {component.name}")
+    name = getattr(component, "name", "")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise TwinrotorInputError(
+            f"{component.kind} name {name!r}: use a letter, then letters, digits, '.', '_', '+' "
+            "or '-' (no spaces or commas: names are typed in comma-separated lists)")
+    if component.kind == "metric":
+        taken = {o.name: m.name for m in METRICS if m.name != name for o in m.outputs}
+        clash = [o.name for o in component.outputs if o.name in taken]
+        if clash:
+            raise TwinrotorInputError(f"metric {name!r}: output {clash[0]!r} is already reported by "
+                                      f"metric {taken[clash[0]]!r}; choose another output name")
+    PARAMS.add_params(component.params, owner=f"{component.kind} {component.name}", replace=replace)
     PARAMS.add_derived(component.derived)
     PARAMS.add_check(component.check)
     reg.add(component, replace=replace)
@@ -382,6 +405,21 @@ def unregister(component: Component) -> None:
         if component in ns.get("COMPONENTS", ()) or ns.get("SCHEME") is component:
             del _LOADED[key]
     _generation[0] += 1
+
+
+def identity(component: Component) -> str:
+    """Text that changes when the component's code or declarations change: the source of its
+    class (for components defined outside twinrotor) and its declarations."""
+    import inspect
+
+    cls = type(component)
+    if cls.__module__.startswith("twinrotor.") and not cls.__module__.startswith("twinrotor_plugin"):
+        return f"{cls.__module__}.{cls.__qualname__}"  # the package's source is hashed as a whole
+    try:
+        text = inspect.getsource(cls)
+    except (OSError, TypeError):
+        text = getattr(component, "source", "") or cls.__qualname__
+    return "\n".join([text, repr(component.params), repr(component.state)])
 
 
 def loaded_plugins() -> tuple[str, ...]:
@@ -434,6 +472,8 @@ def load_plugin(path) -> dict:
     key = (str(p.resolve()), hashlib.sha256(data).hexdigest())
     if key in _LOADED:
         return _LOADED[key]
+    for old in [k for k in _LOADED if k[0] == key[0]]:  # the file changed: its new version wins
+        del _LOADED[old]
     try:
         source = data.decode("utf-8")
     except UnicodeDecodeError:
@@ -461,13 +501,17 @@ def load_plugin(path) -> dict:
     if not items:
         raise TwinrotorInputError(f"{path}: defines neither SCHEME (a twinrotor.Scheme) nor "
                                   "COMPONENTS (schemes, disturbances, metrics)")
+    src = str(p.resolve())
     for item in items:
         if getattr(item, "kind", None) not in _KINDS or isinstance(item, type):
             raise TwinrotorInputError(
                 f"{path}: {item!r} is not a scheme, disturbance or metric instance "
                 "(SCHEME = MyScheme(), not the class)")
-        item.source = str(p)
-        register(item, replace=any(getattr(old, "source", None) == str(p)
-                                   for old in _KINDS[item.kind] if old.name == item.name))
+        item.source = src
+        old = _KINDS[item.kind].get(getattr(item, "name", None))
+        try:
+            register(item, replace=old is not None and getattr(old, "source", None) == src)
+        except TwinrotorInputError as exc:
+            raise TwinrotorInputError(f"{path}: {exc}") from None
     _LOADED[key] = ns
     return ns

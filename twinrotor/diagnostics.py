@@ -43,9 +43,10 @@ CHATTER_V = 1.0
 SATURATION_FRACTION = 0.05
 
 
-def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True):
+def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True,
+             progress=None):
     """:func:`twinrotor.closed_loop.simulate`, with :func:`run_warnings` in ``result.warnings``."""
-    result = _simulate(controller, config, disturbance, log)
+    result = _simulate(controller, config, disturbance, log, progress)
     if check:
         result.warnings = run_warnings(controller, result.config, result.metrics)
     return result

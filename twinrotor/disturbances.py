@@ -34,7 +34,7 @@ from __future__ import annotations
 import casadi as ca
 
 from twinrotor.components import (
-    DISTURBANCES, Component, Derived, Param, State, register, register_params,
+    DISTURBANCES, Component, Derived, Param, State, describe, register, register_params,
 )
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import Layout
@@ -100,11 +100,17 @@ class DisturbanceContext:
 
     def update(self, name, value):
         """Set the next value of state ``name``."""
+        if name not in self._state:
+            raise TwinrotorInputError(f"disturbance {self._name!r} updates state {name!r}, which it "
+                                      f"does not declare (declared: {', '.join(self._state) or 'none'})")
         self.next[name] = value
 
     def set(self, name, value):
         """Set the initial value of state ``name`` (in :meth:`Disturbance.init`)."""
         self.values[name] = value
+
+    def state_names(self):
+        return tuple(self._state)
 
 
 def _check_injection(v):
@@ -253,16 +259,20 @@ def disturbance_function(kinds, P_layout: Layout) -> tuple[ca.Function, ca.Funct
     for d in kinds:
         own = {s.name: L.get(ds, f"{d.name}.{s.name}") for s in d.state}
         ctx = DisturbanceContext(d.name, k, dt, w_ext, own, P, P_layout)
-        s_d = ca.SX(d.signal(ctx))
+        try:
+            s_d = ca.SX(d.signal(ctx))
+        except TwinrotorInputError as exc:
+            raise TwinrotorInputError(f"{describe(d)}: {exc}" if getattr(d, "source", None)
+                                      else str(exc)) from None
         if s_d.numel() == 1:
             s_d = ca.vertcat(s_d, s_d)
         if s_d.numel() != 2:
-            raise TwinrotorInputError(f"disturbance {d.name!r}: signal must be 1 or 2 values, "
+            raise TwinrotorInputError(f"{describe(d)}: signal must be 1 or 2 values, "
                                       f"got shape {s_d.shape}")
         signals.append(s_d)
         for s in d.state:
             nxt[f"{d.name}.{s.name}"] = ctx.next.get(s.name, own[s.name])
-        ictx = DisturbanceContext(d.name, ca.SX(0), dt, ca.SX.zeros(2), {}, P, P_layout)
+        ictx = DisturbanceContext(d.name, ca.SX(0), dt, ca.SX.zeros(2), dict(own), P, P_layout)
         d.init(ictx)
         for s in d.state:
             init[f"{d.name}.{s.name}"] = ictx.values.get(s.name, s.init)

@@ -126,6 +126,26 @@ class Layout:
             raise ValueError(f"vector has {v.size} entries, layout {len(self.names)}")
         return dict(zip(self.names, v.tolist()))
 
+    def assemble(self, parts: Mapping):
+        """The SX vector of this layout from ``parts``: ``{name: scalar}`` and
+        ``{block prefix ending in '.': vector}``; every entry exactly once (else an error)."""
+        values = {}
+        for key, v in parts.items():
+            if key.endswith("."):
+                names = self.names_with(key, strip=False)
+                v = ca.SX(v) if not isinstance(v, ca.SX) else v
+                if v.numel() != len(names):
+                    raise ValueError(f"block {key!r} has {len(names)} entries, got {v.numel()}")
+                values.update({n: v[i] for i, n in enumerate(names)})
+            else:
+                if key not in self._index:
+                    raise KeyError(f"no entry {key!r} in this layout")
+                values[key] = v
+        missing = [n for n in self.names if n not in values]
+        if missing or len(values) != len(self.names):
+            raise ValueError(f"no value for {', '.join(missing)}")
+        return ca.vertcat(*[values[n] for n in self.names])
+
     @classmethod
     def concat(cls, parts: Iterable[tuple[str, Iterable[str]]]) -> "Layout":
         """Join ``(prefix, names)`` parts into one layout; each part becomes the block ``prefix``."""

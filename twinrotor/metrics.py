@@ -38,7 +38,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import METRICS, Component, Output, Signal, State, register
+from twinrotor.components import METRICS, Component, Output, Signal, State, describe, register
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import AXIS_SUFFIXES, Layout
 
@@ -348,7 +348,7 @@ def metric_function(metrics, P_layout: Layout) -> tuple[ca.Function, ca.Function
                 s = MetricSignals(m.name, P=P, layout=P_layout, k=k, t=t, dt=dt, y=y[i], r=r[i],
                                   y0=y0[i], e=r[i] - y[i], S=r[i] - y0[i], u=u[i], sat=sat[i],
                                   alpha=alpha[i], x_next=x_next)
-                out = m.update(a, s)
+                out = _checked(m, m.update(a, s), s)
                 for st in m.state:
                     nxt[f"{m.name}.{st.name}{sfx}"] = out[st.name]
                 for sig in m.logs:
@@ -356,7 +356,7 @@ def metric_function(metrics, P_layout: Layout) -> tuple[ca.Function, ca.Function
         else:
             a = {s.name: L.get(acc, f"{m.name}.{s.name}") for s in m.state}
             s = MetricSignals(m.name, P=P, layout=P_layout, k=k, t=t, dt=dt, x_next=x_next)
-            out = m.update(a, s)
+            out = _checked(m, m.update(a, s), s)
             for st in m.state:
                 nxt[f"{m.name}.{st.name}"] = out[st.name]
     init = []
@@ -369,6 +369,27 @@ def metric_function(metrics, P_layout: Layout) -> tuple[ca.Function, ca.Function
                     ["acc", "k", "y", "r", "y0", "u", "sat", "alpha", "x_next", "P"],
                     ["acc_next", "logs"])
     return f_init, f
+
+
+def _checked(m, out, s):
+    """The accumulators ``update`` returned, checked against the metric's declarations."""
+    if not isinstance(out, dict) or set(out) != {st.name for st in m.state}:
+        got = sorted(out) if isinstance(out, dict) else type(out).__name__
+        raise TwinrotorInputError(f"{describe(m)}: update must return {{state: value}} for exactly "
+                                  f"its states {[st.name for st in m.state]}, got {got}")
+    missing = [sig.name for sig in m.logs if sig.name not in s.logs]
+    if missing:
+        raise TwinrotorInputError(f"{describe(m)}: update does not log {', '.join(missing)}")
+    return out
+
+
+def _finalized(m, acc, run):
+    res = m.finalize(acc, run)
+    if not isinstance(res, dict) or set(res) != {o.name for o in m.outputs}:
+        got = sorted(res) if isinstance(res, dict) else type(res).__name__
+        raise TwinrotorInputError(f"{describe(m)}: finalize must return {{output: value}} for "
+                                  f"exactly its outputs {[o.name for o in m.outputs]}, got {got}")
+    return res
 
 
 def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dict:
@@ -384,12 +405,9 @@ def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dic
     glob = {}
     for m in metrics:
         if not m.per_axis:
-            glob.update(m.finalize({s.name: a[f"{m.name}.{s.name}"] for s in m.state},
+            glob.update(_finalized(m, {s.name: a[f"{m.name}.{s.name}"] for s in m.state},
                                    RunInfo(dt, n_steps, None, values)))
-    finite = all(math.isfinite(v) or v == -math.inf for v in a.values())
-    diverged = bool(glob.get("diverged", False)) or not finite
-    if "diverged" in glob:
-        glob["diverged"] = diverged
+    diverged = bool(glob.get("diverged", False))  # the divergence metric decides (module docstring)
     for i, (ax, sfx) in enumerate(zip(AXES, AXIS_SUFFIXES)):
         S = abs(ref[i] - y0[i])
         for m in metrics:
@@ -398,7 +416,7 @@ def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dic
             if diverged:
                 res = {o.name: (False if o.boolean else math.nan) for o in m.outputs}
             else:
-                res = m.finalize({s.name: a[f"{m.name}.{s.name}{sfx}"] for s in m.state},
+                res = _finalized(m, {s.name: a[f"{m.name}.{s.name}{sfx}"] for s in m.state},
                                  RunInfo(dt, n_steps, S, values))
             for o in m.outputs:
                 out[f"{ax}_{o.name}"] = res[o.name]

@@ -38,7 +38,8 @@ from twinrotor.components import PARAMS, SCHEMES, Param, register_params
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.plant import PARAM_NAMES, UNITS, Plant
 
-__all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "param_table", "parse_assignments"]
+__all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "param_table", "parse_assignments", "convert_value",
+           "param_spec"]
 
 #: At most this many samples in one run (about 28 h at 1 ms).
 MAX_STEPS = 100_000_000
@@ -147,7 +148,7 @@ class Config:
     def __post_init__(self):
         vals = {}
         for key, raw in dict(self.values).items():
-            p = _param(key)
+            p = param_spec(key)
             v = p.convert(raw)
             p.validate(v)
             vals[key] = v
@@ -191,7 +192,7 @@ class Config:
             return getattr(self.plant, name)
         if group == "perturb":
             return self.perturb.get(name, 0.0)
-        return _param(key).default
+        return param_spec(key).default
 
     __getitem__ = value
 
@@ -223,20 +224,14 @@ class Config:
         """
         values, plant_changes, perturb = dict(self.values), {}, dict(self.perturb)
         for key, raw in _items(items):
+            v = convert_value(key, raw)
             group, _, name = key.partition(".")
             if group == "plant":
-                if name not in PARAM_NAMES:
-                    raise TwinrotorInputError(f"unknown key {key!r}; valid plant keys: "
-                                              + ", ".join(f"plant.{n}" for n in PARAM_NAMES))
-                plant_changes[name] = _to_float(key, raw) if isinstance(raw, str) else raw
+                plant_changes[name] = v
             elif group == "perturb":
-                if name not in PARAM_NAMES:
-                    raise TwinrotorInputError(f"unknown key {key!r}; valid: "
-                                              + ", ".join(f"perturb.{n}" for n in PARAM_NAMES))
-                perturb[name] = raw
+                perturb[name] = v
             else:
-                p = _param(key)
-                values[key] = p.convert(raw)
+                values[key] = v
         plant = self.plant.replace(**plant_changes) if plant_changes else self.plant
         return Config(plant=plant, perturb=perturb, values=values)
 
@@ -246,23 +241,24 @@ class Config:
         return cls(plant=plant or Plant()).with_overrides(mapping or {})
 
 
+def convert_value(key: str, raw):
+    """The typed value of ``raw`` for ``key`` (a parameter key, ``plant.<field>`` or
+    ``perturb.<field>``): text converted by the declared type; an unknown key is refused with
+    the valid ones named. The one conversion of text to values."""
+    group, _, name = key.partition(".")
+    if group in ("plant", "perturb"):
+        if name not in PARAM_NAMES:
+            raise TwinrotorInputError(f"unknown key {key!r}; valid {group} keys: "
+                                      + ", ".join(f"{group}.{n}" for n in PARAM_NAMES))
+        if hasattr(raw, "item") and type(raw).__module__ == "numpy":
+            raw = raw.item()
+        return _to_float(key, raw) if isinstance(raw, str) else raw
+    return param_spec(key).convert(raw)
+
+
 def parse_assignments(texts) -> dict:
     """``{key: typed value}`` from ``"KEY=VALUE"`` strings (the command line's ``--set``)."""
-    out = {}
-    for item in texts:
-        if "=" not in item:
-            raise TwinrotorInputError(f"--set {item!r}: expected KEY=VALUE")
-        key, raw = item.split("=", 1)
-        key = key.strip()
-        group, _, name = key.partition(".")
-        if group in ("plant", "perturb"):
-            if name not in PARAM_NAMES:
-                raise TwinrotorInputError(f"unknown key {key!r}; valid: "
-                                          + ", ".join(f"{group}.{n}" for n in PARAM_NAMES))
-            out[key] = _to_float(key, raw)
-        else:
-            out[key] = _param(key).convert(raw)
-    return out
+    return {key: convert_value(key, raw) for key, raw in _items(list(texts))}
 
 
 def param_table(config: Config | None = None):
@@ -283,7 +279,8 @@ def param_table(config: Config | None = None):
 
 
 # ------------------------------------------------------------------------------------------------
-def _param(key: str) -> Param:
+def param_spec(key: str) -> Param:
+    """The declared :class:`~twinrotor.components.Param` of ``key`` (an error names the valid keys)."""
     try:
         return PARAMS[key]
     except KeyError:
@@ -307,7 +304,7 @@ def _items(items):
     for item in items:
         if isinstance(item, str):
             if "=" not in item:
-                raise TwinrotorInputError(f"--set {item!r}: expected KEY=VALUE")
+                raise TwinrotorInputError(f"{item!r}: expected KEY=VALUE")
             key, raw = item.split("=", 1)
             yield key.strip(), raw
         else:

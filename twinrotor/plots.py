@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_responses", "plot_signals", "plot_jerk", "plot_run"]
+__all__ = ["plot_responses", "plot_signals", "plot_jerk", "plot_run", "save_figure"]
 
 _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
 
@@ -33,7 +33,7 @@ def plot_responses(trajectories, path, title=None):
     axes[-1].set_xlabel("Time (s)")
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_run(result, path=None, title=None):
@@ -79,7 +79,7 @@ def plot_run(result, path=None, title=None):
     if path is None:
         fig.tight_layout()
         return fig
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_signals(t, rows, path, title=None):
@@ -95,7 +95,7 @@ def plot_signals(t, rows, path, title=None):
     axes[-1, 0].set_xlabel("Time (s)")
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_jerk(trajectories, labels, path, title=None):
@@ -112,10 +112,11 @@ def plot_jerk(trajectories, labels, path, title=None):
     axes[-1].set_xlabel("Time (s)")
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def _save(fig, path):
+def save_figure(fig, path):
+    """Save ``fig`` as PNG at ``path`` (directories created), close it; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()

@@ -183,20 +183,39 @@ class ReproduceResult:
     seconds: float
 
 
-def reproduce(out="reports/paper", quick: bool = False, workers=None) -> ReproduceResult:
-    """Run the reproduction and write ``report.md`` and the figures into ``out``."""
+def reproduce(out="reports/paper", quick: bool = False, workers=None, progress=None) -> ReproduceResult:
+    """Run the reproduction and write ``report.md`` and the figures into ``out``.
+
+    ``progress``: called with one line of text at the start of each stage (e.g. ``print``).
+    """
     t0 = time.perf_counter()
+    say = progress or (lambda msg: None)
+    stages = iter(["calibrating the disturbance gains on the PID rows",
+                   "fitting the AFC's estimated inertia on the PID-AFC rows",
+                   "Tables 5 and 6: five schemes under three disturbances",
+                   "Tables 7 and 8: body jerk", "evidence for the cells that differ",
+                   "figures and report"])
+
+    def stage():
+        say(f"reproduce: {next(stages)} ({time.perf_counter() - t0:.0f} s)")
+
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
+    stage()
     cal = calibrate(quick=quick, workers=workers)
     base = {"disturbance.gain_pitch": cal.gain_pitch, "disturbance.gain_yaw": cal.gain_yaw,
             "pid.k_ff": cal.k_ff}
+    stage()
     scale, cost, curve = calibrate_inertia(base, quick=quick, workers=workers, seeds=cal.seeds)
     cal.inertia_scale, cal.inertia_cost, cal.inertia_curve = scale, cost, curve
     base = {**base, "afc.inertia_scale": scale, **IL_SETTINGS}
+    stage()
     table = _tables_5_6(base, workers, cal.seeds)
+    stage()
     jerk, headline = _tables_7_8(base, workers)
+    stage()
     evidence = _evidence(base, (cal.gain_pitch, cal.gain_yaw), quick, workers)
+    stage()
     figures = _figures(out / "figures", base, cal, evidence)
     report = out / "report.md"
     seconds = time.perf_counter() - t0
@@ -328,7 +347,7 @@ def _gain_sensitivity(base, gains, workers):
 
 # ------------------------------------------------------------------------------------------------
 def _figures(folder, base, cal, ev):
-    from twinrotor.plots import plot_jerk, plot_responses, plot_signals, plt, _save
+    from twinrotor.plots import plot_jerk, plot_responses, plot_signals, plt, save_figure
 
     figs = []
     trajs = {}
@@ -363,7 +382,7 @@ def _figures(folder, base, cal, ev):
         ax.set_title(f"{axis}: fit to the published PID row")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
-    figs.append(_save(fig, folder / "calibration.png"))
+    figs.append(save_figure(fig, folder / "calibration.png"))
     j = ev["jerk"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, axis in zip(axes, _AXES):
@@ -377,7 +396,7 @@ def _figures(folder, base, cal, ev):
         ax.set_title(axis)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    figs.append(_save(fig, folder / "evidence_jerk_smoothing.png"))
+    figs.append(save_figure(fig, folder / "evidence_jerk_smoothing.png"))
     return figs
 
 

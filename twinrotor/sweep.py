@@ -38,7 +38,7 @@ import numpy as np
 import pandas as pd
 
 from twinrotor.closed_loop import closed_loop
-from twinrotor.components import load_plugin, loaded_plugins
+from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, identity, load_plugin, loaded_plugins
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.metrics import column_units, metric_columns
@@ -123,10 +123,10 @@ class Sweep:
             if not values:
                 raise TwinrotorInputError(f"sweep axis {k} has no values: the sweep is empty")
             if k == "controller":
+                values = tuple(_controller_value(v) for v in values)
                 for v in values:
-                    resolve_scheme(v)  # a clear error for an unknown name or a broken file
-                    if is_scheme_file(v) and str(Path(v).resolve()) not in plugins:
-                        plugins.append(str(Path(v).resolve()))
+                    if is_scheme_file(v) and v not in plugins:
+                        plugins.append(v)
             else:
                 values = tuple(_convert(k, x) for x in values)
             if len(set(map(repr, values))) != len(values):
@@ -233,6 +233,8 @@ class Sweep:
             row[key] = v
             if key == "controller":
                 controller = v
+                if is_scheme_file(v):  # the table shows the scheme's name, the spec its file
+                    row[key] = resolve_scheme(v).name
             else:
                 overrides[key] = v
         if self.draws:
@@ -264,10 +266,15 @@ class Sweep:
                    plugins=tuple(d.get("plugins", ())))
 
     def digest(self) -> str:
-        """Identity of the sweep's results (declaration, package source, user files)."""
+        """Identity of the sweep's results: the declaration, the package's source, the user files
+        and the code of every component the loops contain (the schemes on the controller axis,
+        every registered disturbance and metric)."""
         text = json.dumps(self.to_dict(), sort_keys=True) + _code_identity()
         for p in self.plugins:
             text += hashlib.sha256(Path(p).read_bytes()).hexdigest()
+        comps = [resolve_scheme(v) for v in dict(self.axes)["controller"]]
+        for c in comps + list(DISTURBANCES) + list(METRICS):
+            text += identity(c)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -332,7 +339,8 @@ def load_sweep_toml(path) -> Sweep:
 
 
 def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str | None = None,
-              backend: str = "c", fmt: str = "parquet", progress: bool | None = None) -> pd.DataFrame:
+              backend: str = "c", fmt: str = "parquet", progress: bool | None = None,
+              scheduler_timeout: float = 60.0) -> pd.DataFrame:
     """Run ``sweep``; return the result table (one row per scenario).
 
     Parameters
@@ -349,13 +357,25 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
         Compiled C (default) or the CasADi virtual machine.
     progress : bool, optional
         A progress bar; default: when standard error is a terminal.
+    scheduler_timeout : float
+        Seconds without any Dask worker after which the sweep stops with an error (the finished
+        chunks are kept).
     """
+    if not (scheduler_timeout > 0):
+        raise TwinrotorInputError(f"scheduler timeout {scheduler_timeout!r}: must be positive (s)")
     if fmt not in _FORMATS:
         raise TwinrotorInputError(f"unknown format {fmt!r}; valid: {', '.join(_FORMATS)}")
     if workers is not None and workers < 1:
         raise TwinrotorInputError(f"workers = {workers}: must be at least 1")
-    if scheduler:
-        _dask()  # a clear message before anything runs when the extra is not installed
+    client = _connect(scheduler, scheduler_timeout) if scheduler else None  # before any file
+    try:
+        return _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout):
     store = _Store(Path(out), sweep, fmt) if out is not None else None
     try:
         todo = [c for c in range(sweep.n_chunks) if store is None or not store.has(c)]
@@ -376,8 +396,8 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
             bar.update(1)
 
         try:
-            if scheduler:
-                _run_dask(scheduler, spec, todo, backend, done)
+            if client is not None:
+                _run_dask(client, spec, todo, backend, done, scheduler_timeout)
             else:
                 for c in todo:
                     done(c, run_chunk(spec, c, backend=backend, threads=workers))
@@ -421,9 +441,10 @@ def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = 
 
 
 def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
-    """Draw ``metric`` (a result column) against ``axis`` (a swept key), one line per controller
-    (mean over the other axes, with the min-max range shaded)."""
-    from twinrotor.plots import _save, plt
+    """Draw ``metric`` (a result column) against ``axis`` (a swept key): one panel per
+    disturbance kind (when it is swept), one line per controller; each point is the mean over the
+    scenarios that share that x (the other axes, seeds and draws), the band their min-max."""
+    from twinrotor.plots import plt, save_figure
 
     cols = metric_columns()
     if metric not in cols:
@@ -431,23 +452,32 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
     if axis not in df.columns or axis in cols:
         raise TwinrotorInputError(f"unknown axis {axis!r}; valid: "
                                   + ", ".join(c for c in df.columns if c not in cols))
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    kinds = (list(dict.fromkeys(df["disturbance.kind"])) if "disturbance.kind" in df.columns
+             and axis != "disturbance.kind" else [None])
+    fig, axes = plt.subplots(1, len(kinds), figsize=(5.2 * len(kinds) + 1, 4.5), squeeze=False,
+                             sharey=True)
     numeric = pd.api.types.is_numeric_dtype(df[axis])
-    for ctrl, g in df.groupby("controller", sort=False):
-        s = g.groupby(axis, sort=True)[metric].agg(["mean", "min", "max"])
-        x = s.index.values if numeric else np.arange(len(s))
-        ax.plot(x, s["mean"], marker="o", label=str(ctrl).upper())
-        ax.fill_between(x, s["min"], s["max"], alpha=0.15)
-        if not numeric:
-            ax.set_xticks(x, [str(v) for v in s.index])
-    unit = column_units()[metric]
-    ax.set_xlabel(f"{axis} [{_unit_of(axis)}]")
-    ax.set_ylabel(f"{metric} [{unit}]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    return _save(fig, path)
+    n_per = 0
+    for a, kind in zip(axes[0], kinds):
+        sub = df if kind is None else df[df["disturbance.kind"] == kind]
+        for ctrl, g in sub.groupby("controller", sort=False):
+            s = g.groupby(axis, sort=True)[metric].agg(["mean", "min", "max", "count"])
+            n_per = max(n_per, int(s["count"].max()))
+            x = s.index.values if numeric else np.arange(len(s))
+            line, = a.plot(x, s["mean"], marker="o", label=str(ctrl).upper())
+            a.fill_between(x, s["min"], s["max"], alpha=0.15, color=line.get_color())
+            if not numeric:
+                a.set_xticks(x, [str(v) for v in s.index])
+        a.set_xlabel(f"{axis} [{_unit_of(axis)}]")
+        a.grid(alpha=0.3)
+        if kind is not None:
+            a.set_title(f"disturbance: {kind}")
+    axes[0, 0].set_ylabel(f"{metric} [{column_units()[metric]}]")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle((title + "\n" if title else "")
+                 + f"lines: mean over the {n_per} scenario(s) at each x; band: their min-max",
+                 fontsize=10)
+    return save_figure(fig, path)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -484,60 +514,82 @@ def _plain(v):
     return v
 
 
-def _convert(key, v):
-    """The typed value of an axis or base value of ``key`` (refused with the key named)."""
-    group, _, name = key.partition(".")
-    if group in ("plant", "perturb"):
-        if name not in PARAM_NAMES:
-            raise TwinrotorInputError(f"unknown key {key!r}; valid: "
-                                      + ", ".join(f"{group}.{n}" for n in PARAM_NAMES))
-        try:
-            return float(v)
-        except (TypeError, ValueError):
-            raise TwinrotorInputError(f"{key} = {v!r}: not a number") from None
-    from twinrotor.params import _param
+def _controller_value(v):
+    """A controller axis value as the declaration stores it: a registered name, or the absolute
+    path of a scheme file (a Scheme instance is stored by its name or file)."""
+    if getattr(v, "kind", None) == "scheme":
+        if getattr(v, "source", None):
+            return v.source
+        if SCHEMES.get(v.name) is not v:
+            raise TwinrotorInputError(f"scheme {v.name!r} is not registered: "
+                                      "twinrotor.register(it) first (sweeps name their schemes)")
+        return v.name
+    resolve_scheme(v)  # a clear error for an unknown name or a broken file
+    return str(Path(v).expanduser().resolve()) if is_scheme_file(v) else v
 
-    p = _param(key)  # names the key and the valid ones
-    v = p.convert(v)
-    p.validate(v)
+
+def _convert(key, v):
+    """The typed, validated value of an axis or base value of ``key`` (refused with the key named)."""
+    from twinrotor.params import convert_value, param_spec
+
+    v = convert_value(key, v)
+    if not key.startswith(("plant.", "perturb.")):
+        param_spec(key).validate(v)
+    elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise TwinrotorInputError(f"{key} = {v!r}: must be a finite number")
     return v
 
 
 def _dask():
     try:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client
     except ImportError:
         raise TwinrotorInputError("--scheduler needs Dask: pip install 'twinrotor[cluster]' "
                                   "(dask[distributed])") from None
-    return Client, as_completed
+    return Client
 
 
-def _run_dask(address, spec, todo, backend, done, worker_timeout: float = 60.0):
-    Client, as_completed = _dask()
+def _connect(address, worker_timeout: float):
+    """A Dask client of the scheduler at ``address`` with at least one worker (else an error)."""
+    Client = _dask()
     try:
         client = Client(address, timeout="10s")
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise TwinrotorInputError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
     try:
-        try:
-            client.wait_for_workers(1, timeout=worker_timeout)
-        except (TimeoutError, OSError):
-            raise TwinrotorInputError(f"the Dask scheduler at {address} has no worker after "
-                                      f"{worker_timeout:g} s; start workers (dask worker "
-                                      f"{address}) or run without --scheduler") from None
-        futures = {client.submit(run_chunk, spec, c, backend, 1, pure=False): c for c in todo}
-        pending = set(futures)
-        for fut in as_completed(futures):
-            done(futures[fut], fut.result())
-            pending.discard(fut)
-            if pending and not client.scheduler_info().get("workers"):
-                client.wait_for_workers(1, timeout=worker_timeout)
-    except TimeoutError:
-        raise TwinrotorInputError(f"the Dask cluster at {address} lost its last worker and none "
-                                  f"came back within {worker_timeout:g} s; the finished chunks are "
-                                  "kept (rerun to resume)") from None
-    finally:
+        client.wait_for_workers(1, timeout=worker_timeout)
+    except (TimeoutError, OSError):
         client.close()
+        raise TwinrotorInputError(f"the Dask scheduler at {address} has no worker after "
+                                  f"{worker_timeout:g} s; start workers (dask worker {address}) "
+                                  "or run without --scheduler") from None
+    return client
+
+
+def _run_dask(client, spec, todo, backend, done, worker_timeout: float):
+    """Run the chunks ``todo`` on the cluster; each result goes to ``done`` as it arrives. A
+    cluster without any worker for ``worker_timeout`` seconds stops the sweep with an error."""
+    import time
+
+    from dask.distributed import wait
+
+    futures = {client.submit(run_chunk, spec, c, backend, 1, pure=False): c for c in todo}
+    pending = set(futures)
+    seen = time.monotonic()
+    while pending:
+        try:
+            finished, pending = wait(pending, timeout=min(5.0, worker_timeout),
+                                     return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            finished = set()
+        for fut in finished:
+            done(futures[fut], fut.result())
+        if client.scheduler_info().get("workers"):
+            seen = time.monotonic()
+        elif pending and time.monotonic() - seen > worker_timeout:
+            raise TwinrotorInputError(f"the Dask cluster has had no worker for {worker_timeout:g} s; "
+                                      f"{len(pending)} chunk(s) not run, the finished ones are kept "
+                                      "(rerun to resume)")
 
 
 class _Store:

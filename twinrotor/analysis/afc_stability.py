@@ -292,8 +292,9 @@ class BoundaryCheck:
 
 def verify_boundary(config: Config | None, theta0: float, axis: str, rhos, model=None,
                     duration: float = 5.0, step=(math.radians(2.0), math.radians(2.0)),
-                    u_max: float = 1e9) -> list:
-    """Simulate PID-AFC at each ratio in ``rhos``, voltage limits ``u_max`` (V), no disturbance.
+                    u_max: float = 1e9, controller="pid-afc") -> list:
+    """Simulate ``controller`` (an AFC scheme whose IN is the configured one, PID-AFC by default)
+    at each ratio in ``rhos``, voltage limits ``u_max`` (V), no disturbance.
 
     The linear analysis ignores saturation, so the voltage limits are lifted (``plant.u_p_max``
     and ``plant.u_y_max`` = ``u_max``) lest saturation hide an instability. IN is set through
@@ -319,7 +320,7 @@ def verify_boundary(config: Config | None, theta0: float, axis: str, rhos, model
             IN = m.inertia(rho, axis)
             sets = {"afc.inertia_pitch": float(IN[0]), "afc.inertia_yaw": float(IN[1])}
         cfg = base.with_overrides(sets)
-        tr = simulate("pid-afc", cfg)
+        tr = simulate(controller, cfg)
         s = cfg.sim
         y = tr.states[:2]
         n = y.shape[1]

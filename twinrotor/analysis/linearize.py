@@ -41,6 +41,7 @@ import numpy as np
 
 from twinrotor.closed_loop import closed_loop
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.layout import Layout
 from twinrotor.model.derive import (
     DISTURBANCE_NAMES, INPUT_NAMES, NX, STATE_NAMES, derive_dynamics, rk4_with_rate, symbols,
 )
@@ -53,7 +54,10 @@ __all__ = ["CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_
 #: Inputs of every discrete controller model: references, measured state, measured torques of the
 #: previous sample (read by AFC schemes), and the constant 1 that carries the affine terms.
 CONTROLLER_INPUTS = ("r_theta", "r_psi") + STATE_NAMES + ("tau_theta", "tau_psi", "one")
+#: The time a scheme is linearised at is t = 0 (sample 0): a scheme whose step depends on t is
+#: analysed as it is at the start of a run.
 _TORQUES = ("tau_theta", "tau_psi")
+_REFS = ("r_theta", "r_psi")
 
 
 @functools.lru_cache(maxsize=None)
@@ -257,11 +261,13 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
             raise TwinrotorInputError(f"{name} = {value!r}: expected "
                                       f"{offsets[name].stop - offsets[name].start} finite values")
         h[offsets[name]] = v
-    c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", 8)  # v = [r, y, tau]
-    c_next, u, _ = f(c, vin[2:6], vin[0:2], vin[6:8], np.zeros(2), 0.0, P, h)
+    V = Layout(CONTROLLER_INPUTS[:-1])  # the signal inputs: r, y, tau
+    c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", len(V))
+    c_next, u, _ = f(c, V.sub(vin, STATE_NAMES), V.sub(vin, _REFS), V.sub(vin, _TORQUES),
+                     np.zeros(2), 0.0, P, h)
     J = ca.Function("ctrl_jac", [c, vin], [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
                                            ca.jacobian(u, c), ca.jacobian(u, vin)])
-    v0 = np.concatenate([r0, y0, tau0])
+    v0 = V.pack(dict(zip(_REFS, r0)) | dict(zip(STATE_NAMES, y0)) | dict(zip(_TORQUES, tau0)))
     cn, uo, A, B, C, D = (np.array(m) for m in J(c0, v0))
     cn, uo = cn.ravel(), uo.ravel()
     keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]

@@ -233,7 +233,7 @@ def report_figures(report, extras, outdir):
     """Bode, Nyquist, step and (AFC) stability-region PNGs of a report into ``outdir``."""
     import control as ct
 
-    from twinrotor.plots import plt
+    from twinrotor.plots import plt, save_figure
 
     model, ana = extras["model"], extras["analysis"]
     ctrl = model.controller
@@ -265,7 +265,7 @@ def report_figures(report, extras, outdir):
     a1.legend(fontsize=8)
     fig.suptitle(f"Loop transfer functions, {ctrl.upper()}, theta0 = {report['run']['theta0_deg']:g} deg, "
                  f"other axis {ana.other}")
-    paths.append(_save(fig, outdir / f"{tag}_bode.png"))
+    paths.append(save_figure(fig, outdir / f"{tag}_bode.png"))
 
     # Nyquist (zoomed on the critical point)
     fig, a = plt.subplots(figsize=(6.5, 6))
@@ -283,7 +283,7 @@ def report_figures(report, extras, outdir):
     a.set_ylabel("Im L(exp(j omega dt)) (-)")
     a.legend(fontsize=8)
     a.set_title(f"Nyquist, {ctrl.upper()} (dashed: negative frequencies); + at -1")
-    paths.append(_save(fig, outdir / f"{tag}_nyquist.png"))
+    paths.append(save_figure(fig, outdir / f"{tag}_nyquist.png"))
 
     if "step" in extras:
         c = extras["step"]
@@ -298,7 +298,7 @@ def report_figures(report, extras, outdir):
         axes[0].legend(fontsize=8)
         axes[-1].set_xlabel("Time (s)")
         fig.suptitle(f"Reference step, {ctrl.upper()}: linear loop vs nonlinear simulation")
-        paths.append(_save(fig, outdir / f"{tag}_step.png"))
+        paths.append(save_figure(fig, outdir / f"{tag}_step.png"))
 
     if "ranges" in extras:
         im = extras["inertia_model"]
@@ -336,14 +336,5 @@ def report_figures(report, extras, outdir):
             b.set_title("Stable ratios (both axes) against the sampling period, gains fixed")
             b.grid(alpha=0.3, which="both")
             b.legend(fontsize=8)
-        paths.append(_save(fig, outdir / f"{tag}_afc_ratio.png"))
+        paths.append(save_figure(fig, outdir / f"{tag}_afc_ratio.png"))
     return paths
-
-
-def _save(fig, path):
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

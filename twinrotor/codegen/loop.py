@@ -23,7 +23,8 @@ import warnings
 
 import numpy as np
 
-from twinrotor.closed_loop import ClosedLoop, _c_ident
+from twinrotor.closed_loop import ClosedLoop
+from twinrotor.components import c_identifier
 from twinrotor.codegen.build import BuildFailedWarning, build_shared
 from twinrotor.codegen.sources import generate_c
 
@@ -181,7 +182,7 @@ def _cached(loop, backend):
         return VMLoop(loop)
     files = loop_sources(loop)
     main = files.pop("twinrotor_loop.c")
-    lib = build_shared(main, "twinrotor_loop_" + _c_ident(loop.scheme.name), extra_sources=files)
+    lib = build_shared(main, "twinrotor_loop_" + c_identifier(loop.scheme.name), extra_sources=files)
     if lib is None:
         return VMLoop(loop)
     try:

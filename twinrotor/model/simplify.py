@@ -25,7 +25,7 @@ import numpy as np
 __all__ = ["simplified", "sx_to_sympy", "algorithm_to_data", "algorithm_from_data"]
 
 #: Bumped whenever the simplification recipe or the cached form changes (part of the cache key).
-_RECIPE = 3
+_RECIPE = 4
 
 _UNARY_OPS = {getattr(ca, n) for n in ("OP_NEG", "OP_SIN", "OP_COS", "OP_TAN", "OP_SQ", "OP_SQRT",
                                         "OP_TWICE", "OP_INV", "OP_FABS", "OP_EXP", "OP_LOG",
@@ -56,7 +56,7 @@ def simplified(f: ca.Function) -> ca.Function:
 
 
 def algorithm_to_data(f: ca.Function) -> dict:
-    """The algorithm of an SX Function with dense inputs and outputs, as JSON-able data."""
+    """The algorithm of an SX Function (its sparsities and instructions) as JSON-able data."""
     instr = []
     for k in range(f.n_instructions()):
         op = int(f.instruction_id(k))
@@ -64,15 +64,21 @@ def algorithm_to_data(f: ca.Function) -> dict:
         if op == ca.OP_CONST:
             entry.append(float(f.instruction_constant(k)))
         instr.append(entry)
+    def sp(s):
+        return [s.size1(), s.size2(), [int(i) for i in s.colind()], [int(i) for i in s.row()]]
+
     return {"name": f.name(), "name_in": list(f.name_in()), "name_out": list(f.name_out()),
-            "shape_in": [list(f.size_in(i)) for i in range(f.n_in())],
-            "shape_out": [list(f.size_out(i)) for i in range(f.n_out())], "instructions": instr}
+            "sparsity_in": [sp(f.sparsity_in(i)) for i in range(f.n_in())],
+            "sparsity_out": [sp(f.sparsity_out(i)) for i in range(f.n_out())], "instructions": instr}
 
 
 def algorithm_from_data(data: dict) -> ca.Function:
     """The SX Function of :func:`algorithm_to_data`; refuses anything but arithmetic operations."""
-    ins = [ca.SX.sym(n, *shape) for n, shape in zip(data["name_in"], data["shape_in"])]
-    outs = [ca.SX.zeros(*shape) for shape in data["shape_out"]]
+    def sp(d):
+        return ca.Sparsity(int(d[0]), int(d[1]), [int(i) for i in d[2]], [int(i) for i in d[3]])
+
+    ins = [ca.SX.sym(n, sp(d)) for n, d in zip(data["name_in"], data["sparsity_in"])]
+    outs = [ca.SX(sp(d), 0) for d in data["sparsity_out"]]
     w = {}
     for entry in data["instructions"]:
         op, a, r = int(entry[0]), entry[1], entry[2]
