@@ -262,8 +262,10 @@ def test_resume_recomputes_what_fails_verification(tmp_path, fmt, damage):
             df.to_parquet(c2, index=False)
         else:
             df.to_csv(c2, index=False)
+    (out / "chunks" / ".tmp-orphan").write_text("left by a killed run")
     proc = _cli(*args)
     assert proc.returncode == 0, proc.stderr
+    assert not (out / "chunks" / ".tmp-orphan").exists()  # orphan temporary files are cleaned
     got = read(out / f"results.{fmt}")
     assert got["scenario"].tolist() == list(range(len(ref)))
     pd.testing.assert_frame_equal(got, ref)

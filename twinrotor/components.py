@@ -57,6 +57,8 @@ class Param:
         their choice). Parameters read only through :class:`Derived` entries set it False.
     tunable : bool
         A gain that ``twinrotor tune`` may optimise.
+    why : str
+        Why the bounds are what they are (said when a value is refused).
     """
 
     key: str
@@ -72,6 +74,7 @@ class Param:
     build: bool = False
     vector: bool = True
     tunable: bool = False
+    why: str = ""
 
     def __post_init__(self):
         if "." not in self.key:
@@ -136,7 +139,8 @@ class Param:
         if self.hi is not None:
             ok &= value < self.hi if self.hi_open else value <= self.hi
         if not ok:
-            raise TwinrotorInputError(f"{self.key} = {value!r}: must be{self._range_text()}")
+            raise TwinrotorInputError(f"{self.key} = {value!r}: must be{self._range_text()}"
+                                      + (f" ({self.why})" if self.why else ""))
 
     def _range_text(self) -> str:
         lo, hi = self.lo, self.hi

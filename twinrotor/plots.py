@@ -63,7 +63,10 @@ def plot_run(result, path=None, title=None):
         ax = axes[2, j]
         ax.plot(t, result[f"d_{sig}"], lw=0.9, color="C2", label="true disturbance")
         if afc:
-            ax.plot(t, result[f"dest_{sig}"], lw=0.7, color="C3", alpha=0.7, label="AFC estimate D'")
+            # D' = T' - IN alpha' (eq. 20) is the torque the AFC adds: minus its estimate of the
+            # disturbance (and of the other torques the feed-forward leaves)
+            ax.plot(t, -result[f"dest_{sig}"], lw=0.7, color="C3", alpha=0.7,
+                    label="-D' (AFC's estimate, eq. 20)")
             ax.legend(fontsize=8)
         ax.set_ylabel(f"torque on {label.lower()} (N m)")
         if afc:

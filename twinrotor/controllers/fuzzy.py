@@ -683,7 +683,9 @@ FL_PARAMS = (
     Param("fl.in_max", 1.0, "-", "IN for the L level, as a fraction of the model's effective inertia",
           lo=0.0, lo_open=True),
     Param("fl.grid", DEFAULT_GRID_POINTS, "-", "points per axis of the lookup table (memory grows "
-          "with its square)", integer=True, lo=5, hi=401, build=True),
+          "with its square)", integer=True, lo=5, hi=401, build=True,
+          why="the table's memory and build time grow with the square of the grid; 41 points "
+              "are within 0.012 of the fuzzy system"),
 )
 
 #: The fuzzy self-tuner's parameters (group ``st``).
@@ -697,7 +699,9 @@ ST_PARAMS = (
     Param("st.kd_rules", "paper", "-", "Kd rule table: the paper's Table 2 or Zhao et al.'s",
           choices=tuple(KD_RULE_SETS), build=True),
     Param("st.grid", DEFAULT_GRID_POINTS, "-", "points per axis of the lookup table (memory grows "
-          "with its square)", integer=True, lo=5, hi=401, build=True),
+          "with its square)", integer=True, lo=5, hi=401, build=True,
+          why="the table's memory and build time grow with the square of the grid; 41 points "
+              "are within 0.012 of the fuzzy system"),
 )
 
 
