@@ -138,7 +138,7 @@ def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
     keep = [i for i, n in enumerate(loop.c.names) if n in ss.state_labels]
 
     def step(c, v):
-        cn, u, w = loop.controller(c, v[2:6], v[0:2], v[6:8], [0, 0], 0, P)
+        cn, u, w = loop.controller(c, v[2:6], v[0:2], v[6:8], [0, 0], 0, P, 0, [0, 0], [0, 0])
         return np.r_[np.array(cn).ravel()[keep], np.array(u).ravel()], np.array(w).ravel()
 
     v0 = np.r_[r0, y0, tau0]
@@ -151,7 +151,7 @@ def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
         else:
             dv[j - len(keep)] = 1e-6
         J[:, j] = (step(c0 + dc, v0 + dv)[0] - step(c0 - dc, v0 - dv)[0]) / 2e-6
-    lin = np.block([[ss.A, ss.B[:, :-1]], [ss.C, ss.D[:, :-1]]])
+    lin = np.block([[ss.A, ss.B[:, :8]], [ss.C, ss.D[:, :8]]])  # r, y, tau (not the 'now' inputs)
     if scheme in ("st-pid-afc", "pid-afc-fl"):
         # the held values are frozen in the linear model; the finite differences move them too,
         # so compare with the step where they stay at their operating values: only the columns
@@ -169,7 +169,8 @@ def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
     assert np.all(np.abs(lin - J) <= 1e-5 * (1 + np.abs(J))), np.max(np.abs(lin - J))
     # and the affine part: at the operating point the linear model reproduces the step's outputs
     x_op = c0[keep]
-    out_lin = np.r_[ss.A @ x_op + ss.B @ np.r_[v0, 1.0], ss.C @ x_op + ss.D @ np.r_[v0, 1.0]]
+    v_all = np.r_[v0, np.zeros(2), cfg.true_plant().K @ u0, 1.0]  # the 'now' inputs at rest
+    out_lin = np.r_[ss.A @ x_op + ss.B @ v_all, ss.C @ x_op + ss.D @ v_all]
     assert out_lin == pytest.approx(f0, abs=1e-9)
 
 

@@ -41,7 +41,7 @@ from twinrotor.disturbances import (
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import Layout
 from twinrotor.metrics import finalize, metric_function, metric_log_names, metric_state_names
-from twinrotor.model.derive import NX, STATE_NAMES, rk4_with_rate
+from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_rate
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import SIM_PARAMS, Config
 from twinrotor.result import SimulationResult
@@ -124,6 +124,7 @@ class ClosedLoop:
         self.log_names = self.log.names
         self.log_units = dict(CORE_LOG) | dict(mlog) | {s.name: s.unit for s in scheme.internals}
         self.frozen = tuple(s.name for s in scheme.state if s.frozen)
+        self.n_substeps = int(scheme.n_substeps(dict(self.build)))
 
     # ----------------------------------------------------------------------------------------
     # the parameter vector
@@ -161,8 +162,18 @@ class ClosedLoop:
     # the controller
     @functools.cached_property
     def controller(self) -> ca.Function:
-        """``ctrl(c, y, r, tau_meas, sat, k, P) -> (c_next, u_cmd, w)``: the scheme's step."""
+        """``ctrl(c, y, r, tau_meas, sat, k, P, substep, alpha_now, tau_now) -> (c_next, u_cmd, w)``:
+        the scheme's step (:class:`~twinrotor.controllers.base.StepContext` for the inputs)."""
         return self._controller(analysis=False)[0]
+
+    @functools.cached_property
+    def uses_now(self) -> bool:
+        """Whether the step reads this sample's acceleration or torque (an algebraic loop)."""
+        f = self.controller
+        u = f.call([ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())])[1]
+        ins = [f.sx_in(i) for i in range(f.n_in())]
+        g = ca.Function("u", ins, [f.call(ins)[1]])
+        return bool(any(g.sparsity_jac(i, 0).nnz() for i in (8, 9))) or bool(u is None)
 
     @functools.cached_property
     def controller_init(self) -> ca.Function:
@@ -178,9 +189,9 @@ class ClosedLoop:
     def controller_analysis(self):
         """The step with its held values as inputs, for the linear analysis.
 
-        Returns ``(f, held, holds)``: ``f(c, y, r, tau_meas, sat, k, P, h) -> (c_next, u_cmd, w)``,
-        ``held(c, y, r, tau_meas, sat, k, P, h) -> h_expr`` (the held expressions) and ``holds``
-        = ``((name, size), ...)`` in the order of ``h``.
+        Returns ``(f, held, holds)``: ``f(..., h) -> (c_next, u_cmd, w)`` with the inputs of
+        :attr:`controller` and ``h``, ``held(..., h) -> h_expr`` (the held expressions) and
+        ``holds`` = ``((name, size), ...)`` in the order of ``h``.
         """
         return self._controller(analysis=True)
 
@@ -189,9 +200,11 @@ class ClosedLoop:
         sc = self.scheme
         c = ca.SX.sym("c", len(self.c))
         y, r, tau, sat = (ca.SX.sym(n, m) for n, m in (("y", 4), ("r", 2), ("tau_meas", 2), ("sat", 2)))
-        k, P = ca.SX.sym("k"), ca.SX.sym("P", len(self.P))
+        k, P, j = ca.SX.sym("k"), ca.SX.sym("P", len(self.P)), ca.SX.sym("substep")
+        a_now, t_now = ca.SX.sym("alpha_now", 2), ca.SX.sym("tau_now", 2)
         ctx = StepContext(sc.name, c, self.c.names, y, r, tau, sat, k, P, self.P, self.build,
-                          frozen=self.frozen, analysis=analysis)
+                          frozen=self.frozen, analysis=analysis, alpha_now=a_now, tau_now=t_now,
+                          substep=j, n_substeps=self.n_substeps)
         u = self._user(lambda: sc.step(ctx), "step")
         u = ca.SX(u) if u is not None else None
         if u is None or u.numel() != 2:
@@ -211,7 +224,8 @@ class ClosedLoop:
         c_next = ca.vertcat(*[ca.SX(ctx.next[s.name]) for s in sc.state]) if sc.state else ca.SX(0, 1)
         w = ca.vertcat(*[ca.SX(ctx.logged[n]) for n in self.internal_names]) if self.internal_names \
             else ca.SX(0, 1)
-        ins, names = [c, y, r, tau, sat, k, P], ["c", "y", "r", "tau_meas", "sat", "k", "P"]
+        ins = [c, y, r, tau, sat, k, P, j, a_now, t_now]
+        names = ["c", "y", "r", "tau_meas", "sat", "k", "P", "substep", "alpha_now", "tau_now"]
         fname = "ctrl_" + c_identifier(sc.name)
         if not analysis:
             return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]),)
@@ -293,6 +307,50 @@ class ClosedLoop:
                               "loop.k": 0, "d.": d_init(P), "m.": m_init.call([])[0]})
         return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
 
+    def _sample(self, ctrl, extra=()):
+        """One sample of plant and controller (SX): ``(x, c, u_prev, sat, k, r, d, P, *extra) ->
+        (x_next, c_next, u_last, sat_last, u0, u_cmd0, w0, alpha0, sat0)``, the *0 being those of
+        the first substep (what the log and the metrics see)."""
+        L = self.P
+        x, c = ca.SX.sym("x", 4), ca.SX.sym("c", len(self.c))
+        u_prev, sat, k, r, d = (ca.SX.sym(n, m) for n, m in (("u_prev", 2), ("sat", 2), ("k", 1),
+                                                               ("r", 2), ("d", 2)))
+        P = ca.SX.sym("P", len(L))
+        ins = [x, c, u_prev, sat, k, r, d, P, *extra]
+        p = L.sub(P, [f"plant.{n}" for n in PARAM_NAMES])
+        dt_fast = L.get(P, "sim.dt") / self.n_substeps
+        u_max = L.sub(P, ["plant.u_p_max", "plant.u_y_max"])
+        K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
+        first = None
+        for j in range(self.n_substeps):
+            tau_meas = self.torque_measurement()(u_prev, P)
+            args = [c, x, r, tau_meas, sat, k, P, j]
+            if self.uses_now:
+                # the command that the acceleration and torque it causes imply: the plant's
+                # acceleration is affine in u and the step affine in what it measures, so one
+                # Newton step from u = 0 solves u = ctrl(alpha(u), K u) exactly
+                u_s = ca.SX.sym("u_s", 2)
+                a_u = _STATES.sub(derive_dynamics()(x, u_s, d, p), ["theta_dot", "psi_dot"])
+                F = u_s - ctrl(*args, a_u, ca.mtimes(K, u_s), *extra)[1]
+                J = ca.jacobian(F, u_s)
+                F0 = ca.substitute(F, u_s, ca.DM.zeros(2))
+                J0 = ca.substitute(J, u_s, ca.DM.zeros(2))
+                det = J0[0, 0] * J0[1, 1] - J0[0, 1] * J0[1, 0]
+                u_star = -ca.vertcat(J0[1, 1] * F0[0] - J0[0, 1] * F0[1],
+                                     J0[0, 0] * F0[1] - J0[1, 0] * F0[0]) / det
+                a_now = ca.substitute(a_u, u_s, u_star)
+                t_now = ca.mtimes(K, u_star)
+            else:
+                a_now = t_now = ca.DM.zeros(2)
+            c, u_cmd, w = ctrl(*args, a_now, t_now, *extra)
+            u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
+            sat = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
+            x_next, xdot = rk4_with_rate()(x, u, d, p, dt_fast)
+            if first is None:
+                first = (u, u_cmd, w, _STATES.sub(xdot, ["theta_dot", "psi_dot"]), sat)
+            x, u_prev = x_next, u
+        return ins, (x, c, u_prev, sat, *first)
+
     @functools.cached_property
     def step(self) -> ca.Function:
         """``cl_<scheme>(z, w_ext, P) -> (z_next, log)``: one sample of the closed loop."""
@@ -303,27 +361,23 @@ class ClosedLoop:
         sat_prev = Z.sub(z, ["loop.sat_theta", "loop.sat_psi"])
         k = Z.get(z, "loop.k")
         ds, acc = Z.part(z, "d."), Z.part(z, "m.")
-        p = L.sub(P, [f"plant.{n}" for n in PARAM_NAMES])
-        dt = L.get(P, "sim.dt")
-        tau_meas = self.torque_measurement()(u_prev, P)
         r = L.sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
-        c_next, u_cmd, w = self.controller(c, x, r, tau_meas, sat_prev, k, P)
-        u_max = L.sub(P, ["plant.u_p_max", "plant.u_y_max"])
-        u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
-        sat = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
         _, dist, _, met = self._blocks
         d, ds_next, s = dist(k, ds, w_ext, P)
-        x_next, xdot = rk4_with_rate()(x, u, d, p, dt)
-        alpha = _STATES.sub(xdot, ["theta_dot", "psi_dot"])  # d/dt of the rates
+        ins, outs = self._sample(self.controller)
+        sample = ca.Function("sample", ins, list(outs))
+        x_next, c_next, u_last, sat_last, u, u_cmd, w, alpha, sat = sample(
+            x, c, u_prev, sat_prev, k, r, d, P)
         # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
         finite = ca.sum1(ca.fabs(u_cmd)) < ca.inf
         x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
         y0 = L.sub(P, ["sim.theta0", "sim.psi0"])
         angles = _STATES.sub(x, ["theta", "psi"])
         acc_next, mlog = met(acc, k, angles, r, y0, u, ca.fabs(sat), alpha, x_check, P)
-        z_next = Z.assemble({"x.": x_next, "c.": c_next, "loop.u_prev_theta": u[0],
-                             "loop.u_prev_psi": u[1], "loop.sat_theta": sat[0],
-                             "loop.sat_psi": sat[1], "loop.k": k + 1, "d.": ds_next, "m.": acc_next})
+        z_next = Z.assemble({"x.": x_next, "c.": c_next, "loop.u_prev_theta": u_last[0],
+                             "loop.u_prev_psi": u_last[1], "loop.sat_theta": sat_last[0],
+                             "loop.sat_psi": sat_last[1], "loop.k": k + 1, "d.": ds_next,
+                             "m.": acc_next})
         K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
         tau = ca.mtimes(K, u)
         core = dict(zip(STATE_NAMES, ca.vertsplit(x))) | {
@@ -334,6 +388,15 @@ class ClosedLoop:
         log = self.log.assemble(core)
         return ca.Function("cl_" + c_identifier(self.scheme.name), [z, w_ext, P], [z_next, log],
                            ["z", "w_ext", "P"], ["z_next", "log"])
+
+    def sample_map(self):
+        """The sample map for the linear analysis: ``(f, holds)`` with ``f(x, c, u_prev, sat, k, r,
+        d, P, h) -> (x_next, c_next, u_prev_next, sat_next, ...)`` (:meth:`_sample`, the step with
+        its held values as inputs ``h``)."""
+        f, _, holds = self.controller_analysis()
+        h = ca.SX.sym("h", sum(n for _, n in holds))
+        ins, outs = self._sample(f, (h,))
+        return ca.Function("sample_lin", ins, list(outs)), holds
 
     @functools.cached_property
     def step_without_log(self) -> ca.Function:

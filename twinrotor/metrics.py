@@ -13,10 +13,15 @@ reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
   time of that maximum;
 - **steady-state error** (rad): |e| at the final sample, or its mean over the final
   ``sim.sse_window`` seconds;
-- **body jerk** (eq. 12): jerk_k = (alpha_k - alpha_{k-1}) / dt with alpha_k the angular
-  acceleration of the plant at sample k (the model's right-hand side with the voltages and
-  disturbance held over the sample), i.e. the rate of change of the sum of torques divided by
-  the inertia; ``jerk_rms`` (rad/s^3) is its root mean square (eq. 29) over samples 1..N-1;
+- **body jerk** (eq. 12), the rate of change of the angular acceleration alpha_k of the plant at
+  sample k (the model's right-hand side with the voltages and disturbance held over the sample),
+  i.e. of the sum of torques over the inertia. With ``metrics.jerk_bandwidth`` = 0 it is the
+  per-sample difference (alpha_k - alpha_{k-1}) / dt, which has no limit as dt -> 0 when the
+  torques step (it grows like dt^-1/2 for a step disturbance); with a bandwidth f_c > 0 (Hz) it is
+  the derivative of alpha low-passed by a 2nd-order Butterworth filter of cut-off f_c (the filter
+  in state-space form, discretised exactly for alpha held over each sample, starting at rest at
+  alpha_0), which converges as dt -> 0. ``jerk_rms`` (rad/s^3) is its root mean square (eq. 29)
+  over the samples k >= 1 with t >= ``metrics.jerk_t0``;
 - **IAE, ISE, ITAE**: sums of |e| dt, e^2 dt, t |e| dt (rad s, rad^2 s, rad s^2);
 - **control energy** (V^2 s): sum of u^2 dt; **saturation fraction**: share of samples where the
   command exceeded the voltage limit; **voltage chatter** (V): RMS of the sample-to-sample change
@@ -33,12 +38,15 @@ A new metric is a subclass of :class:`Metric` registered with
 
 from __future__ import annotations
 
+import functools
 import math
 
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import METRICS, Component, Output, Signal, State, describe, register
+from twinrotor.components import (
+    METRICS, Component, Derived, Output, Param, Signal, State, describe, register,
+)
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import AXIS_SUFFIXES, Layout
 
@@ -172,23 +180,77 @@ class SteadyStateError(Metric):
         return {"steady_state_error": float(a["sse_sum"] / a["sse_n"]) if a["sse_n"] > 0 else math.nan}
 
 
+def _jerk_filter(config) -> tuple:
+    """Exact zero-order-hold discretisation at ``sim.dt`` of the 2nd-order Butterworth low-pass
+    of ``metrics.jerk_bandwidth`` (Hz) in state-space form q = [a_f, j_f], j_f = d a_f / dt:
+    ``(phi11, phi12, phi21, phi22, gamma1, gamma2)`` (zeros when the bandwidth is 0)."""
+    bw, dt = config.value("metrics.jerk_bandwidth"), config.value("sim.dt")
+    if not bw > 0:
+        return (0.0,) * 6
+    from scipy.linalg import expm
+
+    w = 2 * math.pi * bw
+    A = np.array([[0.0, 1.0], [-w * w, -math.sqrt(2.0) * w]])
+    B = np.array([0.0, w * w])
+    E = expm(np.block([[A, B[:, None]], [np.zeros((1, 3))]]) * dt)  # [[Phi, Gamma], [0, 1]]
+    return (E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2])
+
+
+_JERK_FILTER_KEYS = ("phi11", "phi12", "phi21", "phi22", "gamma1", "gamma2")
+
+
+def _check_jerk(v):
+    bw, dt = v["metrics.jerk_bandwidth"], v["sim.dt"]
+    if bw > 0.25 / dt:
+        raise TwinrotorInputError(f"metrics.jerk_bandwidth = {bw:g} Hz: at most 0.25 / sim.dt = "
+                                  f"{0.25 / dt:g} Hz (the filter must be slow beside the sampling)")
+    if v["metrics.jerk_t0"] >= v["sim.duration"]:
+        raise TwinrotorInputError(f"metrics.jerk_t0 = {v['metrics.jerk_t0']:g} s: must be before "
+                                  f"the end of the run (sim.duration = {v['sim.duration']:g} s)")
+
+
 class Jerk(Metric):
+    """Body jerk (eq. 12), per sample or band-limited (module docstring)."""
+
     name = "jerk"
-    description = "RMS body jerk (eqs 12, 29)"
-    outputs = (Output("jerk_rms", "rad/s^3", "RMS of the per-sample jerk (eq. 29)"),)
-    state = (State("jerk_ss", "rad^2/s^6", "sum of squared jerk"),
-             State("alpha_prev", "rad/s^2", "acceleration of the previous sample"))
-    logs = (Signal("jerk", "rad/s^3", "body jerk (eq. 12)"),)
+    description = "RMS body jerk (eqs 12, 29), per sample or band-limited"
+    params = (Param("metrics.jerk_bandwidth", 0.0, "Hz", "jerk: 2nd-order Butterworth low-pass of "
+                    "the acceleration before differencing (0 = the per-sample difference)", lo=0.0),
+              Param("metrics.jerk_t0", 0.0, "s", "jerk RMS over t >= this", lo=0.0))
+    derived = tuple(Derived(f"metrics.jerk_{k}", "-", "jerk filter coefficient",
+                            functools.partial(lambda i, c: _jerk_filter(c)[i], i))
+                    for i, k in enumerate(_JERK_FILTER_KEYS))
+    outputs = (Output("jerk_rms", "rad/s^3", "RMS of the jerk over t >= metrics.jerk_t0 (eq. 29)"),)
+    state = (State("jerk_ss", "rad^2/s^6", "sum of squared jerk in the window"),
+             State("jerk_n", "-", "samples in the window"),
+             State("alpha_prev", "rad/s^2", "acceleration of the previous sample"),
+             State("a_f", "rad/s^2", "low-passed acceleration"),
+             State("j_f", "rad/s^3", "its derivative, the band-limited jerk"))
+    logs = (Signal("jerk", "rad/s^3", "body jerk (eq. 12), band-limited when "
+                   "metrics.jerk_bandwidth > 0"),)
+
+    def check(self, v):
+        _check_jerk(v)
 
     def update(self, a, s):
+        first = s.k < 0.5
+        f = [s.param(f"metrics.jerk_{k}") for k in _JERK_FILTER_KEYS]
+        # the filter starts at rest at the first acceleration (as if it had lasted before t = 0)
+        af = ca.if_else(first, s.alpha, a["a_f"])
+        jf = ca.if_else(first, 0, a["j_f"])
         # eq. (12): rate of change of the acceleration; undefined at the first sample, logged as 0
-        jerk = ca.if_else(s.k > 0.5, (s.alpha - a["alpha_prev"]) / s.dt, 0)
+        per_sample = ca.if_else(first, 0, (s.alpha - a["alpha_prev"]) / s.dt)
+        jerk = ca.if_else(s.param("metrics.jerk_bandwidth") > 0, jf, per_sample)
         s.log("jerk", jerk)
-        return {"jerk_ss": a["jerk_ss"] + ca.if_else(s.k > 0.5, jerk * jerk, 0),
-                "alpha_prev": s.alpha}
+        inside = ca.logic_and(s.k > 0.5, s.t >= s.param("metrics.jerk_t0"))
+        return {"jerk_ss": a["jerk_ss"] + ca.if_else(inside, jerk * jerk, 0),
+                "jerk_n": a["jerk_n"] + ca.if_else(inside, 1, 0),
+                "alpha_prev": s.alpha,
+                "a_f": f[0] * af + f[1] * jf + f[4] * s.alpha,
+                "j_f": f[2] * af + f[3] * jf + f[5] * s.alpha}
 
     def finalize(self, a, run):
-        return {"jerk_rms": float(math.sqrt(a["jerk_ss"] / max(run.n_steps - 1, 1)))}
+        return {"jerk_rms": float(math.sqrt(a["jerk_ss"] / a["jerk_n"])) if a["jerk_n"] > 0 else math.nan}
 
 
 class ErrorIntegrals(Metric):

@@ -55,8 +55,9 @@ from twinrotor.analysis.loop import AXES, loop_model
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
-__all__ = ["RATIO_AXES", "InertiaModel", "inertia_model", "RatioRange", "inertia_ratio_range",
-           "ratio_range_vs_dt", "BoundaryCheck", "verify_boundary", "has_afc"]
+__all__ = ["RATIO_AXES", "InertiaModel", "SampleInertiaModel", "inertia_model",
+           "sample_inertia_model", "RatioRange", "inertia_ratio_range", "ratio_range_vs_dt",
+           "BoundaryCheck", "verify_boundary", "has_afc"]
 
 #: Which ratio a scan varies.
 RATIO_AXES = ("pitch", "yaw", "both")
@@ -106,14 +107,74 @@ class InertiaModel:
         return self.IN_config / self.J_true
 
 
+class SampleInertiaModel:
+    """The closed loop's sample map linearised at the operating point, as a function of the IN
+    the AFC uses: the Jacobian of one sample of plant and controller
+    (:meth:`twinrotor.closed_loop.ClosedLoop.sample_map`: every substep, the algebraic loop of a
+    zero-delay AFC solved) with respect to the plant state, the controller's non-frozen state and
+    the previous voltages. For loops that :class:`InertiaModel` does not cover (``afc.delay`` = 0,
+    ``afc.substeps`` > 1); same interface. A matrix that cannot be formed (at IN = 0 the
+    zero-delay loop has no solution) counts as unstable."""
+
+    def __init__(self, jac, args, h, sl, J_true, IN_config, dt, theta0):
+        self._jac, self._args, self._h, self._sl = jac, args, h, sl
+        self.J_true, self.IN_config, self.dt, self.theta0 = J_true, IN_config, dt, theta0
+
+    inertia = InertiaModel.inertia
+    ratio_config = InertiaModel.ratio_config
+
+    def matrix(self, IN) -> np.ndarray:
+        h = self._h.copy()
+        h[self._sl] = IN
+        with np.errstate(all="ignore"):
+            return np.array(self._jac(*self._args, h))
+
+    def radius(self, rho: float, axis: str) -> float:
+        A = self.matrix(self.inertia(rho, axis))
+        if not np.all(np.isfinite(A)):
+            return math.inf
+        return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def sample_inertia_model(config: Config | None = None, theta0: float = 0.0,
+                         controller="pid-afc") -> SampleInertiaModel:
+    """Build :class:`SampleInertiaModel` of ``controller`` at pitch ``theta0``."""
+    import casadi as ca
+
+    from twinrotor.analysis.linearize import operating_point, trim
+
+    config = at_operating_point(config or Config(), theta0)
+    op = operating_point(controller, config, theta0)
+    loop = op.loop
+    f, _ = loop.sample_map()
+    ins = [f.sx_in(i) for i in range(f.n_in())]
+    outs = f.call(ins)
+    keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]
+    x, c, u_prev, sat = ins[0], ins[1], ins[2], ins[3]
+    z_in = ca.vertcat(x, c[keep] if keep else ca.SX(0, 1), u_prev, sat)
+    z_out = ca.vertcat(outs[0], outs[1][keep] if keep else ca.SX(0, 1), outs[2], outs[3])
+    jac = ca.Function("sample_jac", ins, [ca.jacobian(z_out, z_in)])
+    true = config.true_plant()
+    args = [op.y0, op.c0, trim(true, theta0), np.zeros(2), 0.0, op.r0, np.zeros(2), op.P]
+    return SampleInertiaModel(jac, args, op.h, op.offsets["afc.IN"], true.inertia(theta0),
+                              op.held("afc.IN"), config.value("sim.dt"), float(theta0))
+
+
 def inertia_model(config: Config | None = None, theta0: float = 0.0,
-                  controller="pid-afc") -> InertiaModel:
-    """Build :class:`InertiaModel` of ``controller`` from three loop models (IN = 0, unit pitch,
-    unit yaw); the configured IN is the one the scheme holds at the operating point."""
+                  controller="pid-afc"):
+    """The closed loop as a function of the IN the AFC uses: :class:`InertiaModel` (affine, from
+    three loop models: IN = 0, unit pitch, unit yaw) for the one-sample-delay AFC run once per
+    sample, :class:`SampleInertiaModel` otherwise; the configured IN is the one the scheme holds
+    at the operating point."""
+    from twinrotor.closed_loop import closed_loop
+
     config = at_operating_point(config or Config(), theta0)
     if not has_afc(controller, config):
         raise TwinrotorInputError(f"controller {getattr(controller, 'name', controller)!r} has no "
                                   "AFC (it holds no afc.IN): no stability range in IN/J")
+    loop = closed_loop(controller, config)
+    if loop.uses_now or loop.n_substeps > 1:
+        return sample_inertia_model(config, theta0, controller)
     base = loop_model(config, controller, theta0)
     ms = [loop_model(config, controller, theta0, holds={"afc.IN": IN})
           for IN in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))]

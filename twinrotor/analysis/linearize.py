@@ -49,15 +49,20 @@ from twinrotor.model.plant import Plant, hover_voltages
 from twinrotor.params import Config
 
 __all__ = ["CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_point",
-           "discrete_plant", "torque_sensor", "ControllerModel", "controller_model"]
+           "discrete_plant", "torque_sensor", "now_measurement", "OperatingPoint",
+           "operating_point", "ControllerModel", "controller_model"]
 
 #: Inputs of every discrete controller model: references, measured state, measured torques of the
-#: previous sample (read by AFC schemes), and the constant 1 that carries the affine terms.
-CONTROLLER_INPUTS = ("r_theta", "r_psi") + STATE_NAMES + ("tau_theta", "tau_psi", "one")
+#: previous sample (read by AFC schemes), this sample's accelerations and torques (read by a
+#: zero-delay AFC), and the constant 1 that carries the affine terms.
+CONTROLLER_INPUTS = (("r_theta", "r_psi") + STATE_NAMES + ("tau_theta", "tau_psi")
+                     + ("alpha_now_theta", "alpha_now_psi", "tau_now_theta", "tau_now_psi", "one"))
 #: The time a scheme is linearised at is t = 0 (sample 0): a scheme whose step depends on t is
 #: analysed as it is at the start of a run.
 _TORQUES = ("tau_theta", "tau_psi")
 _REFS = ("r_theta", "r_psi")
+_ALPHA_NOW = ("alpha_now_theta", "alpha_now_psi")
+_TAU_NOW = ("tau_now_theta", "tau_now_psi")
 
 
 @functools.lru_cache(maxsize=None)
@@ -198,6 +203,72 @@ def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES) -> ct.StateSpace:
                  outputs=list(_TORQUES), name="sensor")
 
 
+def now_measurement(plant: Plant, theta0: float, dt: float) -> ct.StateSpace:
+    """What a zero-delay AFC measures, linearised at the trim: this sample's accelerations
+    (d/dt of the rates from ``heli_ode`` at the state and the voltages of the sample) and torques
+    K u; a static block (inputs the state and the voltages, outputs ``alpha_now_*``,
+    ``tau_now_*``) with direct feedthrough, closed into an algebraic loop by the controller."""
+    u0 = trim(plant, theta0)
+    x0 = np.array([theta0, 0.0, 0.0, 0.0])
+    A, B, _ = (np.array(m) for m in jacobians()(x0, u0, [0.0, 0.0], plant.vector()))
+    C = np.vstack([A[2:4], np.zeros((2, 4))])
+    D = np.vstack([B[2:4], plant.K])
+    d = np.concatenate([-(A[2:4] @ x0 + B[2:4] @ u0), np.zeros(2)])  # alpha = 0 at the trim
+    return ct.ss(np.zeros((0, 0)), np.zeros((0, 7)), np.zeros((4, 0)), np.column_stack([C, D, d]),
+                 dt, inputs=list(STATE_NAMES + INPUT_NAMES) + ["one"],
+                 outputs=list(_ALPHA_NOW + _TAU_NOW), name="now")
+
+
+class OperatingPoint:
+    """Where a scheme is linearised (:func:`operating_point`): the loop, ``P``, the measured
+    state ``y0``, references ``r0``, torques ``tau0`` (previous sample) and ``tau_now0`` (this
+    sample), the controller's state ``c0``, the held values ``h`` (``offsets`` by name), the
+    analysis step ``f`` and the trim ``u0``."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+    def held(self, name):
+        """The held value ``name`` at the operating point."""
+        return self.h[self.offsets[name]].copy()
+
+
+def operating_point(controller, config: Config, theta0: float = 0.0, holds=None) -> OperatingPoint:
+    """The operating point of the linearisation (module docstring): at rest at ``theta0`` with
+    the references there, the measured torques those of the true plant's trim, no saturation,
+    sample 0, the controller's initial state; each held value evaluated there in order (each
+    depends only on those before it), then ``holds`` (``{name: values}``) applied."""
+    loop = closed_loop(controller, config)
+    P = loop.vector(config)
+    true = config.true_plant()
+    u0 = trim(true, theta0)
+    y0 = np.array([theta0, 0.0, 0.0, 0.0])
+    r0 = np.array([theta0, 0.0])
+    tau0 = np.array(loop.torque_measurement()(u0, P)).ravel()
+    tau_now0 = true.K @ u0  # at rest the torque of this sample is the trim's too
+    c0 = np.array(loop.controller_init(y0, r0, P)).ravel()
+    f, held_fn, holds_meta = loop.controller_analysis()
+    offsets, pos = {}, 0
+    for name, size in holds_meta:
+        offsets[name] = slice(pos, pos + size)
+        pos += size
+    h = np.zeros(pos)
+    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P, 0.0, np.zeros(2), tau_now0]
+    for name, _ in holds_meta:  # each held expression depends on the ones before it only
+        h[offsets[name]] = np.array(held_fn(*args, h)).ravel()[offsets[name]]
+    for name, value in (holds or {}).items():
+        if name not in offsets:
+            raise TwinrotorInputError(f"{loop.scheme.name} holds no value {name!r}; it holds: "
+                                      + (", ".join(offsets) or "none"))
+        v = np.asarray(value, float).ravel()
+        if v.size != offsets[name].stop - offsets[name].start or not np.all(np.isfinite(v)):
+            raise TwinrotorInputError(f"{name} = {value!r}: expected "
+                                      f"{offsets[name].stop - offsets[name].start} finite values")
+        h[offsets[name]] = v
+    return OperatingPoint(loop=loop, P=P, u0=u0, y0=y0, r0=r0, tau0=tau0, tau_now0=tau_now0, c0=c0,
+                          f=f, h=h, offsets=offsets, holds_meta=holds_meta)
+
+
 class ControllerModel:
     """A scheme's step linearised at an operating point (:func:`controller_model`).
 
@@ -235,39 +306,18 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
     -------
     ControllerModel
     """
-    loop = closed_loop(controller, config)
-    P = loop.vector(config)
-    true = config.true_plant()
-    u0 = trim(true, theta0)
-    y0 = np.array([theta0, 0.0, 0.0, 0.0])
-    r0 = np.array([theta0, 0.0])
-    tau0 = np.array(loop.torque_measurement()(u0, P)).ravel()
-    c0 = np.array(loop.controller_init(y0, r0, P)).ravel()
-    f, held_fn, holds_meta = loop.controller_analysis()
-    offsets, pos = {}, 0
-    for name, size in holds_meta:
-        offsets[name] = slice(pos, pos + size)
-        pos += size
-    h = np.zeros(pos)
-    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P]
-    for name, _ in holds_meta:  # each held expression depends on the ones before it only
-        h[offsets[name]] = np.array(held_fn(*args, h)).ravel()[offsets[name]]
-    for name, value in (holds or {}).items():
-        if name not in offsets:
-            raise TwinrotorInputError(f"{loop.scheme.name} holds no value {name!r}; it holds: "
-                                      + (", ".join(offsets) or "none"))
-        v = np.asarray(value, float).ravel()
-        if v.size != offsets[name].stop - offsets[name].start or not np.all(np.isfinite(v)):
-            raise TwinrotorInputError(f"{name} = {value!r}: expected "
-                                      f"{offsets[name].stop - offsets[name].start} finite values")
-        h[offsets[name]] = v
+    op = operating_point(controller, config, theta0, holds)
+    loop, P, h, c0 = op.loop, op.P, op.h, op.c0
+    y0, r0, tau0, tau_now0, f = op.y0, op.r0, op.tau0, op.tau_now0, op.f
+    offsets, holds_meta = op.offsets, op.holds_meta
     V = Layout(CONTROLLER_INPUTS[:-1])  # the signal inputs: r, y, tau
     c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", len(V))
     c_next, u, _ = f(c, V.sub(vin, STATE_NAMES), V.sub(vin, _REFS), V.sub(vin, _TORQUES),
-                     np.zeros(2), 0.0, P, h)
+                     np.zeros(2), 0.0, P, 0.0, V.sub(vin, _ALPHA_NOW), V.sub(vin, _TAU_NOW), h)
     J = ca.Function("ctrl_jac", [c, vin], [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
                                            ca.jacobian(u, c), ca.jacobian(u, vin)])
-    v0 = V.pack(dict(zip(_REFS, r0)) | dict(zip(STATE_NAMES, y0)) | dict(zip(_TORQUES, tau0)))
+    v0 = V.pack(dict(zip(_REFS, r0)) | dict(zip(STATE_NAMES, y0)) | dict(zip(_TORQUES, tau0))
+                | dict(zip(_ALPHA_NOW, np.zeros(2))) | dict(zip(_TAU_NOW, tau_now0)))
     cn, uo, A, B, C, D = (np.array(m) for m in J(c0, v0))
     cn, uo = cn.ravel(), uo.ravel()
     keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]

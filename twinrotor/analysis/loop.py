@@ -24,7 +24,8 @@ import control as ct
 import numpy as np
 
 from twinrotor.analysis.linearize import (
-    at_operating_point, controller_model, discrete_plant, linearize, torque_sensor, trim,
+    at_operating_point, controller_model, discrete_plant, linearize, now_measurement, torque_sensor,
+    trim,
 )
 from twinrotor.analysis.margins import disk_margin_mimo, margins
 from twinrotor.closed_loop import closed_loop
@@ -155,19 +156,37 @@ def loop_model(config: Config | None = None, controller="pid", theta0: float = 0
     P = loop.vector(config)
     cm = controller_model(scheme, config, theta0, holds)
     ctrl = cm.ss
-    closed = ct.interconnect(
-        [plant_d, torque_sensor(loop, P, dt), ctrl], inplist=list(_REFS + DISTURBANCE_NAMES) + ["one"],
-        inputs=list(_REFS + DISTURBANCE_NAMES) + ["one"],
-        outlist=["theta", "psi", "ctrl.u_theta", "ctrl.u_psi"],
-        outputs=["theta", "psi", "u_theta", "u_psi"], name=f"closed_{scheme.name}",
-        check_unused=False)
-    # broken at the plant inputs: the plant (and the torque sensor) see v, the controller makes u
+    if loop.n_substeps > 1:
+        raise TwinrotorInputError(
+            f"{scheme.name} with afc.substeps = {loop.n_substeps} is periodic within a sample: its "
+            "margins are not those of one loop transfer function; its stability and IN/J range "
+            "come from the sample map (twinrotor.analysis.afc_stability.sample_inertia_range)")
+    # broken at the plant inputs: the plant (and what measures it) sees v, the controller makes u
     plant_v = _renamed_inputs(plant_d, {"u_theta": "v_theta", "u_psi": "v_psi"})
-    go = ct.interconnect([plant_v, torque_sensor(loop, P, dt, ("v_theta", "v_psi")), ctrl],
-                         inplist=["v_theta", "v_psi"], inputs=["u_theta", "u_psi"],
+    blocks_v = [plant_v, torque_sensor(loop, P, dt, ("v_theta", "v_psi")), ctrl]
+    if loop.uses_now:  # a zero-delay AFC measures this sample's acceleration and torque: feedthrough
+        blocks_v.append(_renamed_inputs(now_measurement(true, theta0, dt),
+                                        {"u_theta": "v_theta", "u_psi": "v_psi"}))
+        w_in = list(_REFS + DISTURBANCE_NAMES) + ["one"]
+        opened = ct.interconnect(blocks_v, inplist=w_in + ["v_theta", "v_psi"],
+                                 inputs=w_in + ["v_theta", "v_psi"],
+                                 outlist=["plant.theta", "plant.psi", "ctrl.u_theta", "ctrl.u_psi"],
+                                 outputs=["theta", "psi", "u_theta", "u_psi"], check_unused=False)
+        closed = _close_algebraic(opened, len(w_in), dt, f"closed_{scheme.name}")
+    else:
+        closed = ct.interconnect(
+            [plant_d, torque_sensor(loop, P, dt), ctrl],
+            inplist=list(_REFS + DISTURBANCE_NAMES) + ["one"],
+            inputs=list(_REFS + DISTURBANCE_NAMES) + ["one"],
+            outlist=["theta", "psi", "ctrl.u_theta", "ctrl.u_psi"],
+            outputs=["theta", "psi", "u_theta", "u_psi"], name=f"closed_{scheme.name}",
+            check_unused=False)
+    extra = ["one"] if loop.uses_now else []
+    go = ct.interconnect(blocks_v, inplist=["v_theta", "v_psi"] + extra,
+                         inputs=["u_theta", "u_psi"] + extra,
                          outlist=["ctrl.u_theta", "ctrl.u_psi"], outputs=["ret_theta", "ret_psi"],
                          check_unused=False)
-    broken = ct.ss(go.A, go.B, -go.C, -go.D, dt, inputs=["u_theta", "u_psi"],
+    broken = ct.ss(go.A, go.B[:, :2], -go.C, -go.D[:, :2], dt, inputs=["u_theta", "u_psi"],
                    outputs=["ret_theta", "ret_psi"], states=list(go.state_labels), name="L")
     IN = cm.held.get("afc.IN")
     return LoopModel(scheme.name, config, float(theta0), dt, u0, linearize(true, theta0), closed,
@@ -333,6 +352,22 @@ def step_comparison(model: LoopModel, duration: float | None = None) -> StepComp
     return StepComparison(t, Y[:2], nl, Y[2:4], m_lin, m_nl, sat)
 
 # ------------------------------------------------------------------------------------------------
+def _close_algebraic(opened, n_w, dt, name):
+    """Close ``v = u`` (the last two inputs onto the last two outputs) of a system whose command
+    has direct feedthrough from v: u = (I - D_uv)^-1 (C_u x + D_uw w), substituted exactly."""
+    A, B, C, D = opened.A, opened.B, opened.C, opened.D
+    Bw, Bv = B[:, :n_w], B[:, n_w:]
+    Cu, Duw, Duv = C[2:], D[2:, :n_w], D[2:, n_w:]
+    M = np.linalg.inv(np.eye(2) - Duv)
+    Ku, Kw = M @ Cu, M @ Duw  # u = Ku x + Kw w
+    Ac, Bc = A + Bv @ Ku, Bw + Bv @ Kw
+    Cc = np.vstack([C[:2] + D[:2, n_w:] @ Ku, Ku])
+    Dc = np.vstack([D[:2, :n_w] + D[:2, n_w:] @ Kw, Kw])
+    return ct.ss(Ac, Bc, Cc, Dc, dt, states=list(opened.state_labels),
+                 inputs=list(opened.input_labels[:n_w]), outputs=list(opened.output_labels),
+                 name=name)
+
+
 def _renamed_inputs(sys, mapping):
     return ct.ss(sys.A, sys.B, sys.C, sys.D, sys.dt, states=list(sys.state_labels),
                  inputs=[mapping.get(n, n) for n in sys.input_labels],

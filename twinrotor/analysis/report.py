@@ -36,6 +36,10 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
     ``"afc"`` (pid-afc: common-ratio range and the sampling-period table) and ``"run"``.
     Infinite or undefined values are None with a reason under ``reasons``.
     """
+    from twinrotor.closed_loop import closed_loop
+
+    if closed_loop(controller, config).n_substeps > 1:
+        return _periodic_report(config, controller, theta0, other)
     model = lin.loop_model(config, controller, theta0, step)
     ana = lin.analyze_loops(model, other)
     report = {}
@@ -97,6 +101,54 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
                   "inertia_ratio_stable": "IN / J_true"},
     }
     return report, extras
+
+
+_MARGIN_KEYS = ("gain_margin_db", "gain_margin_lower_db", "phase_margin_deg", "gain_crossover_rad_s",
+                "phase_crossover_rad_s", "disk_margin", "disk_gain_margin_db",
+                "disk_phase_margin_deg", "peak_sensitivity", "peak_sensitivity_rad_s")
+
+
+def _periodic_report(config, controller, theta0, other):
+    """The report of a loop whose AFC runs several times per sample: stability and the IN/J
+    ranges from the sample map; no margins (the loop is periodic within a sample)."""
+    from twinrotor.analysis.linearize import at_operating_point, trim
+    from twinrotor.closed_loop import closed_loop
+
+    cfg = at_operating_point(config, theta0)
+    loop = closed_loop(controller, cfg)
+    im = afc.inertia_model(cfg, theta0, controller)
+    why = (f"undefined: with afc.substeps = {loop.n_substeps} the loop is periodic within a sample, "
+           "so no single loop transfer function exists; stability and the IN/J range come from "
+           "the sample map")
+    report = {}
+    ranges = {a: afc.inertia_ratio_range(cfg, theta0, a, model=im) for a in afc.RATIO_AXES}
+    for i, ax in enumerate(lin.AXES):
+        report[ax] = {k: None for k in _MARGIN_KEYS}
+        report[ax]["open_loop_unstable"] = None
+        report[ax]["closed_loop_stable"] = None
+        report[ax]["reasons"] = {k: why for k in _MARGIN_KEYS}
+        report[ax]["inertia_ratio_stable"] = ranges[ax].as_list()
+        report[ax]["inertia_ratio_config"] = float(im.ratio_config[i])
+    A = im.matrix(im.IN_config)
+    poles = np.linalg.eigvals(A)
+    report["two_axis"] = {"disk_margin": None, "reason": why}
+    report["closed_loop"] = {"stable": bool(np.max(np.abs(poles)) < 1.0),
+                             "spectral_radius": float(np.max(np.abs(poles))),
+                             "poles": [{"re": float(z.real), "im": float(z.imag), "abs": float(abs(z)),
+                                        "wn_rad_s": None, "zeta": None}
+                                       for z in poles[np.argsort(-np.abs(poles))] if z.imag >= -1e-12]}
+    report["afc"] = {"inertia_ratio_stable_both": ranges["both"].as_list(),
+                     "inertia": [float(v) for v in im.IN_config],
+                     "inertia_true": [float(v) for v in im.J_true],
+                     "reasons": {f"both_{k}": v for k, v in ranges["both"].reasons.items()}}
+    s = cfg.sim
+    report["run"] = {"controller": loop.scheme.name, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
+                     "other_axis": other, "trim_voltages_v": [float(v) for v in trim(cfg.true_plant(), theta0)],
+                     "step_deg": [math.degrees(s.ref_pitch - s.theta0), math.degrees(s.ref_yaw - s.psi0)],
+                     "model": f"sample map (afc.substeps = {loop.n_substeps}) linearised at the trim",
+                     "held": {"afc.IN": [float(v) for v in im.IN_config]}, "frozen_states": {},
+                     "units": {"inertia_ratio_stable": "IN / J_true"}}
+    return report, {"ranges": ranges, "inertia_model": im}
 
 
 # ------------------------------------------------------------------------------------------------

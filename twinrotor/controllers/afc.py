@@ -5,9 +5,15 @@ Pure steps written with CasADi SX operations (:func:`afc_estimate`, :func:`il_up
 parts that schemes are composed from (:mod:`twinrotor.controllers.base`):
 
 - :class:`AFCPart`: the estimated disturbance D' = T' - IN alpha' (eq. 20) formed from the
-  measured actuator torque T' of the previous sample and the measured angular acceleration
-  alpha', the backward difference of the measured rates over the previous sample (so both
-  measurements are one sample old). Q* = WF D' is added to the PID's torque demand and mapped to
+  measured actuator torque T' and the measured angular acceleration alpha'. Their timing is
+  ``afc.delay``: 1 (default) takes T' of the previous sample and alpha' as the backward
+  difference of the measured rates over the previous sample (both one sample old, what a
+  sampled controller can measure); 0 takes this sample's torque and acceleration, those the
+  command itself causes, as a continuous-time block diagram with an algebraic loop computes
+  them (Simulink's algebraic-loop solver; the acceleration taken at the integrator's input): the
+  closed loop solves that algebraic equation exactly in every step
+  (:mod:`twinrotor.closed_loop`). ``afc.substeps`` = N runs the AFC N times per sample of the
+  PID, with the plant integrated at dt / N (the PID and the learning law keep their sample). Q* = WF D' is added to the PID's torque demand and mapped to
   voltages through the inverse of the controller's thrust-gain matrix. The estimate contains the
   gravity torque m g l cos(theta), which the pitch feed-forward also supplies: with
   ``afc.ff_in_estimate`` = 0 (default) the feed-forward torque of the previous sample is
@@ -112,6 +118,12 @@ AFC_PARAMS = (
           lo=0.0),
     Param("afc.ff_in_estimate", 0.0, "-", "1: the feed-forward torque stays in T' (gravity "
           "compensated twice); 0: subtracted from T'", lo=0.0, hi=1.0),
+    Param("afc.delay", 1, "samples", "age of the AFC's measurements: 1 = the previous sample's "
+          "torque and rate difference; 0 = this sample's (the algebraic loop solved exactly)",
+          integer=True, lo=0, hi=1, build=True),
+    Param("afc.substeps", 1, "-", "the AFC runs this many times per sample of the PID (the plant "
+          "integrated at dt / substeps)", integer=True, lo=1, hi=50, build=True,
+          why="each substep is one more RK4 step in the generated loop"),
 )
 #: The configured IN as entries of P (kg m^2).
 AFC_DERIVED = (
@@ -177,8 +189,8 @@ class LearntInertia(Part):
             g = ca.vertcat(ctx.param(f"il.phi_{ax}"), ctx.param(f"il.psi_{ax}"),
                            ctx.param("il.stop_error"), ctx.param("il.stop_time"))
             nxt.append(ilf(IN[i], on[i], e[i], e_prev[i], ctx.t, g, ctx.nom.J[i] * lims, ctx.dt))
-        ctx.update("IN", ca.vertcat(nxt[0][0], nxt[1][0]))
-        ctx.update("il_on", ca.vertcat(nxt[0][1], nxt[1][1]))
+        ctx.update_slow("IN", ca.vertcat(nxt[0][0], nxt[1][0]))  # one iteration per PID sample
+        ctx.update_slow("il_on", ca.vertcat(nxt[0][1], nxt[1][1]))
 
     def check(self, v):
         if not v["il.in_min"] <= v["il.in_max"]:
@@ -212,9 +224,13 @@ class AFCPart(Part):
     def step(self, ctx, u_ff):
         """The AFC voltages (2-vector, V); ``u_ff`` the feed-forward of this sample (V)."""
         IN = ctx.hold(self.inertia.value(ctx), "afc.IN")
-        alpha_meas = (ctx.y[2:4] - ctx.state("w_prev")) / ctx.dt  # one sample old
-        ff_torque = ca.mtimes(ctx.nom.K, ca.vertcat(ctx.state("u_ff_prev"), 0))
-        tau_afc = ctx.tau_meas - (1 - ctx.param("afc.ff_in_estimate")) * ff_torque
+        if ctx.build("afc.delay") == 0:  # this sample's torque and acceleration (algebraic loop)
+            alpha_meas, tau, u_ff_used = ctx.alpha_now, ctx.tau_now, u_ff
+        else:  # one (sub)sample old
+            alpha_meas = (ctx.y[2:4] - ctx.state("w_prev")) / ctx.dt_fast
+            tau, u_ff_used = ctx.tau_meas, ctx.state("u_ff_prev")
+        ff_torque = ca.mtimes(ctx.nom.K, ca.vertcat(u_ff_used, 0))
+        tau_afc = tau - (1 - ctx.param("afc.ff_in_estimate")) * ff_torque
         q_star, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
         self.inertia.update(ctx)
         ctx.update("w_prev", ctx.y[2:4])

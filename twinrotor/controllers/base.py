@@ -69,6 +69,10 @@ class Scheme(Component):
         """``((key, value), ...)`` of this scheme's build parameters (they change its C)."""
         return tuple((p.key, config.value(p.key)) for p in self.params if p.build)
 
+    def n_substeps(self, build: dict) -> int:
+        """How many times per sample the step runs for these build options (default 1)."""
+        return 1
+
 
 class Part:
     """A piece of a scheme: its own declarations, composed by the scheme that uses it."""
@@ -208,14 +212,33 @@ class StepContext(_Base):
         Sample index, time k dt (s), sampling period (s).
     nom : Nominal
         The controller's model of the plant.
+    alpha_now, tau_now : SX (2)
+        The angular accelerations (rad/s^2) and actuator torques (N m) of *this* sample, those
+        that the command being computed causes (a zero-delay measurement, as an algebraic loop of
+        a continuous block diagram computes it). A step that reads them makes the closed loop
+        solve the loop's algebraic equation for the command (exactly, when the step is affine in
+        them; :mod:`twinrotor.closed_loop`).
+    substep, n_substeps, dt_fast, slow
+        A scheme may run parts of its step faster than the sampling period: with ``n_substeps``
+        = N > 1 (a build option of the scheme) the step is called N times per sample, at
+        ``substep`` = 0 .. N - 1, ``dt_fast`` = dt / N apart; ``slow`` is 1 at substep 0 (the
+        sample of the slow part), else 0. :meth:`update_slow` and :meth:`held` keep the slow
+        part's state and outputs over the substeps.
     """
 
     def __init__(self, scheme_name, c, state_names, y, r, tau_meas, sat, k, P, P_layout, build,
-                 frozen=(), analysis=False):
+                 frozen=(), analysis=False, alpha_now=None, tau_now=None, substep=None,
+                 n_substeps: int = 1):
         super().__init__(scheme_name, P, P_layout, build, state_names)
         self.y, self.r, self.tau_meas, self.sat, self.k = y, r, tau_meas, sat, k
         self.e = r - y[:2]
-        self.t = k * self.dt
+        self.alpha_now = ca.SX.zeros(2) if alpha_now is None else alpha_now
+        self.tau_now = ca.SX.zeros(2) if tau_now is None else tau_now
+        self.n_substeps = int(n_substeps)
+        self.substep = ca.SX(0) if substep is None else substep
+        self.dt_fast = self.dt / self.n_substeps
+        self.slow = ca.SX(1) if self.n_substeps == 1 else (self.substep < 0.5)
+        self.t = k * self.dt + self.substep * self.dt_fast
         self.analysis = analysis
         self.holds = []  # (name, symbol, expression), in order
         self._c = {n: c[i] for i, n in enumerate(state_names)}
@@ -234,6 +257,23 @@ class StepContext(_Base):
     def update(self, name: str, value) -> None:
         """Set the next value of state ``name``."""
         self.next.update(self._split(name, self._names(name), value))
+
+    def update_slow(self, name: str, value) -> None:
+        """Set the next value of state ``name`` at the slow sample; keep it over the substeps."""
+        if self.n_substeps == 1:
+            self.update(name, value)
+        else:
+            self.update(name, ca.if_else(self.slow, value, self.state(name)))
+
+    def held(self, name: str, value):
+        """``value`` at the slow sample, else the state ``name`` (which :meth:`update_slow` keeps):
+        a slow output held over the substeps."""
+        if self.n_substeps == 1:
+            self.update(name, value)
+            return value
+        out = ca.if_else(self.slow, value, self.state(name))
+        self.update(name, out)
+        return out
 
     def log(self, name: str, value) -> None:
         """Record the internal signal ``name`` (declared in ``internals``; a stem for both axes)."""

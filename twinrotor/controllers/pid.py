@@ -106,7 +106,8 @@ class PIDPart(Part):
     state = (*axis_states("ie", "rad s", "integral of the error"),
              *axis_states("ds", "rad", "previous derivative input (error, or minus the angle)"),
              *axis_states("df", "rad/s", "filtered derivative"),
-             *axis_states("e_prev", "rad", "previous error"))
+             *axis_states("e_prev", "rad", "previous error"),
+             *axis_states("u_pid_hold", "V", "PID voltage held over the substeps of a sample"))
     internals = (*axis_signals("u_pid", "V", "PID voltage"),
                  Signal("u_ff", "V", "gravity feed-forward voltage (eq. 16)"))
 
@@ -127,11 +128,12 @@ class PIDPart(Part):
                             ca.vertcat(kp[i], ki[i], kd[i]), opts, ctx.sat[i])
             nxt.append(cn)
             u.append(ui)
-        ctx.update("ie", ca.vertcat(nxt[0][0], nxt[1][0]))
-        ctx.update("ds", ca.vertcat(nxt[0][1], nxt[1][1]))
-        ctx.update("df", ca.vertcat(nxt[0][2], nxt[1][2]))
-        ctx.update("e_prev", ctx.e)
-        u_pid = ca.vertcat(*u)
+        # the PID runs at the sampling period: with substeps its state and voltage are held
+        ctx.update_slow("ie", ca.vertcat(nxt[0][0], nxt[1][0]))
+        ctx.update_slow("ds", ca.vertcat(nxt[0][1], nxt[1][1]))
+        ctx.update_slow("df", ca.vertcat(nxt[0][2], nxt[1][2]))
+        ctx.update_slow("e_prev", ctx.e)
+        u_pid = ctx.held("u_pid_hold", ca.vertcat(*u))
         ctx.log("u_pid", u_pid)
         return u_pid
 

@@ -91,6 +91,10 @@ class PaperScheme(Scheme):
             u = u + self.afc.step(ctx, u_ff)
         return u
 
+    def n_substeps(self, build):
+        """``afc.substeps`` for the AFC schemes, else 1."""
+        return int(build.get("afc.substeps", 1)) if self.afc else 1
+
     def check(self, values):
         for p in self.parts:
             p.check(values)
