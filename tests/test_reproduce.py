@@ -13,7 +13,9 @@ from twinrotor.sweep import Sweep, run_sweep
 
 
 def test_reproduce_quick_writes_report(tmp_path):
-    """`reproduce --quick` writes report.md with Tables 5-8 and every figure; the PID-AFC rows are within 15 % of the paper."""
+    """`reproduce --quick` writes report.md with Tables 5-8, the jerk study and every figure; the
+    PID-AFC rows are within 15 % of the paper; a second run into the same directory rewrites
+    every file byte for byte (nothing run-dependent in the report or the figures)."""
     out = tmp_path / "rep"
     proc = subprocess.run([sys.executable, "-m", "twinrotor", "reproduce", "--quick", "--out",
                            str(out)], capture_output=True, text=True)
@@ -21,10 +23,11 @@ def test_reproduce_quick_writes_report(tmp_path):
     assert f"report written to {out / 'report.md'}" in proc.stdout
     text = (out / "report.md").read_text()
     for heading in ("## Table 5: pitch", "## Table 6: yaw", "## Tables 7 and 8: body jerk",
-                    "## Calibration of the disturbance gain", "## Explanations"):
+                    "## Calibration of the disturbance gain", "## Explanations",
+                    "## The jerk claim examined", "## Fits of the AFC's inertia"):
         assert heading in text
     for name in ("fig10_disturbances", "fig11_sine", "fig12_pulse", "fig13_random",
-                 "fig14_jerk_pulse", "fig15_jerk_random", "calibration"):
+                 "fig14_jerk_pulse", "fig15_jerk_random", "calibration", "learning", "jerk_map"):
         png = out / "figures" / f"{name}.png"
         assert png.read_bytes()[:4] == b"\x89PNG", name
         assert f"figures/{name}.png" in text
@@ -35,6 +38,13 @@ def test_reproduce_quick_writes_report(tmp_path):
         if line.startswith("| PID-AFC |"):
             cells = line.split("|")[2:5]
             assert not any("**" in c for c in cells), line
+    first = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    proc = subprocess.run([sys.executable, "-m", "twinrotor", "reproduce", "--quick", "--out",
+                           str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    second = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert second.keys() == first.keys()
+    assert [p.name for p in first if first[p] != second[p]] == []
 
 
 def test_calibration_recovers_a_known_gain():

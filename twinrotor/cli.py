@@ -156,6 +156,7 @@ def _parser():
     p.add_argument("--plot-metric", default="pitch_settling_time", help="result column to plot")
     p.add_argument("--plot-axis", default=None, help="axis for the plot's x (default: the last numeric axis)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _config_arg(p)
     _plugin_arg(p)
     p.set_defaults(func=_cmd_sweep)
 
@@ -204,6 +205,7 @@ def _parser():
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="DIR",
                    help="write Bode, Nyquist, step and (AFC) stability-region PNGs into DIR")
+    _config_arg(p)
     _plugin_arg(p)
     p.set_defaults(func=_cmd_margins)
     return parser
@@ -228,7 +230,17 @@ def _config_args(p):
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see --list-params")
+    p.add_argument("--seeds", type=int, metavar="N",
+                   help="average the random disturbance over seeds 0..N-1 (mean and sd of every "
+                        "metric; compiled loop)")
+    _config_arg(p)
     _plugin_arg(p)
+
+
+def _config_arg(p):
+    p.add_argument("--config", metavar="NAME|FILE.toml",
+                   help="start from a named configuration (default, paper, paper-il-phi0, "
+                        "paper-per-sample-jerk) or a TOML file (Config.save writes one)")
 
 
 def _choice(valid, what):
@@ -241,10 +253,15 @@ def _choice(valid, what):
 
 
 def _base_config(args):
+    import dataclasses
+
     from twinrotor.model import load_plant
     from twinrotor.params import Config
 
-    return Config(plant=load_plant(args.plant)) if args.plant else Config()
+    config = Config.resolve(args.config) if getattr(args, "config", None) else Config()
+    if args.plant:
+        config = dataclasses.replace(config, plant=load_plant(args.plant))
+    return config
 
 
 def _config_from_args(args):
@@ -383,6 +400,16 @@ def _cmd_simulate(args) -> int:
                                       "exclude each other (the file is the disturbance)")
         config = config.with_overrides({"disturbance.kind": "array"})
     w = _load_disturbance_file(args.disturbance_file)
+    if args.seeds is not None:
+        if plot or out or w is not None:
+            raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out "
+                                      "or --disturbance-file")
+        result = _seeds_json(scheme, config, args.seeds)
+        if args.json:
+            print(json.dumps(result, indent=2, allow_nan=False))
+        else:
+            _print_metrics(result)
+        return 0
     from tqdm import tqdm
 
     with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
@@ -419,12 +446,49 @@ def _result_json(tr):
     })
 
 
+def _seeds_json(scheme, config, n):
+    """The mean and sd of every metric over seeds 0..n-1 of the random disturbance (compiled)."""
+    from twinrotor.analysis.report import json_safe
+    from twinrotor.components import DISTURBANCES
+    from twinrotor.diagnostics import metric_findings
+    from twinrotor.metrics import column_units, metric_columns
+    from twinrotor.sweep import Sweep, run_sweep
+
+    kind = config.value("disturbance.kind")
+    if not any(p.key == "disturbance.seed" for p in DISTURBANCES[kind].params):
+        raise TwinrotorInputError(f"--seeds: the disturbance {kind!r} does not depend on the seed "
+                                  "(use --disturbance random)")
+    if n < 1:
+        raise TwinrotorInputError(f"--seeds {n}: must be at least 1")
+    value = getattr(scheme, "source", None) or scheme.name
+    sweep = Sweep(axes=(("controller", (value,)), ("disturbance.seed", range(n))),
+                  base=tuple(config.overrides().items()), chunk_size=max(n, 1))
+    df = run_sweep(sweep, progress=False)
+    cols = list(metric_columns())
+    mean = {c: float(df[c].astype(float).mean()) for c in cols}
+    sd = {c: float(df[c].astype(float).std(ddof=1)) if n > 1 else 0.0 for c in cols}
+    counts = {}
+    for rec in df.to_dict("records"):
+        for k in {k for k, _ in metric_findings(rec, config.true_plant())}:
+            counts[k] = counts.get(k, 0) + 1
+    return json_safe({
+        "controller": scheme.name, "metrics": mean, "metrics_sd": sd, "units": column_units(),
+        "warnings": [f"{v} of {n} seeds show {k}" for k, v in counts.items()],
+        "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
+                "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),
+                "reference_rad": [config.value("sim.ref_pitch"), config.value("sim.ref_yaw")],
+                "diverged": bool(df["diverged"].any()),
+                "t_diverged_s": None, "note": "mean over the seeds (booleans: the share of seeds); "
+                "metrics_sd: their standard deviation"}})
+
+
 def _print_metrics(result):
     from twinrotor.metrics import AXES
 
     run, m, units = result["run"], result["metrics"], result["units"]
     print(f"{run['controller']} under {run['disturbance']} disturbance, "
-          f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s")
+          f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s"
+          + (f", mean over seeds 0-{run['seeds'] - 1}" if "seeds" in run else ""))
     if run["diverged"]:
         t = run["t_diverged_s"]
         print("DIVERGED" + (f" at t = {t:.3f} s" if t is not None else "") + ": no metrics")
@@ -438,6 +502,8 @@ def _print_metrics(result):
         for ax in AXES:
             if not m[f"{ax}_settled"]:
                 print(f"note: {ax} is outside the settling band at the end of the run")
+            elif m[f"{ax}_settled"] is not True and m[f"{ax}_settled"] < 1:
+                print(f"note: {ax} settled in {100 * m[f'{ax}_settled']:.0f} % of the seeds")
     for w in result["warnings"]:
         print(f"warning: {w}")
 
@@ -451,7 +517,10 @@ def _cmd_sweep(args) -> int:
 
     sw = load_sweep_toml(args.file) if args.file else None
     axes = dict(sw.axes) if sw else {}
-    base = dict(sw.base) if sw else {}
+    from twinrotor.params import Config
+
+    base = Config.resolve(args.config).overrides() if args.config else {}
+    base.update(dict(sw.base) if sw else {})
     draws, spread, mc_seed = ((sw.draws, dict(sw.spread), sw.mc_seed) if sw else (0, {}, 0))
     chunk = sw.chunk_size if sw else 200
     if args.controller:
@@ -570,8 +639,10 @@ def _cmd_reproduce(args) -> int:
     print(f"PID-AFC rows: largest difference {100 * afc['rel_diff'].abs().max():.1f} % "
           f"(settling time, overshoot, peak time)")
     for _, r in res.headline.iterrows():
-        print(f"jerk improvement of PID-AFC-IL over PID, {r['disturbance']} {r['axis']}: "
-              f"ours {r['ours']:.0f} %, paper {r['paper']:.0f} %")
+        bw = (f"jerk band-limited to {r['bandwidth']:g} Hz" if r["bandwidth"] > 0
+              else "per-sample jerk")
+        print(f"jerk improvement of PID-AFC-IL over PID ({bw}), {r['disturbance']} "
+              f"{r['axis']}: ours {r['ours']:.0f} %, paper {r['paper']:.0f} %")
     print(f"report written to {res.report} ({res.seconds:.0f} s)")
     return 0
 

@@ -12,7 +12,8 @@ pulse, 60 % and 54 % under random noise. (The tables' own "Improvement Percentag
 (X - no-disturbance) / X, a different quantity.)
 """
 
-__all__ = ["TABLE_5_6", "TABLE_7_8", "HEADLINE", "METRICS", "DISTURBANCES", "SCHEMES"]
+__all__ = ["TABLE_5_6", "TABLE_7_8", "HEADLINE", "METRICS", "DISTURBANCES", "SCHEMES", "PAPER_CONFIG",
+           "PAPER_VARIANTS"]
 
 METRICS = ("settling_time", "overshoot", "peak_time", "steady_state_error")
 DISTURBANCES = ("sine", "pulse", "random")
@@ -52,3 +53,34 @@ TABLE_7_8 = {
 
 #: The abstract's and section 4.2's improvement of PID-AFC-IL over PID (%), (pitch, yaw).
 HEADLINE = {"pulse": (54.0, 19.0), "random": (60.0, 54.0)}
+
+
+#: The configuration of the reproduction, ``Config.paper()`` and ``--config paper``: every choice
+#: ``twinrotor reproduce`` makes where the paper is silent, at the values it fits (the report's
+#: calibration sections show each fit and its residuals):
+#:
+#: - the disturbance injection gains, least squares on the PID rows of Tables 5-6 (N m per unit);
+#: - the PID without the eq. (16) feed-forward (the PID rows fit it, cost 0.51 against 3.29);
+#: - the AFC's estimated inertia, 1.625 times the effective inertia (PID-AFC rows);
+#: - the learning law (PID-AFC-IL rows, per axis, per-sample phi and psi), IN kept <= 1.9 J;
+#: - the self-tuner's upper Kp and Kd levels per axis (ST-PID-AFC rows);
+#: - the body jerk band-limited at 20 Hz (``metrics.jerk_bandwidth``; the report shows the
+#:   per-sample value too).
+PAPER_CONFIG = {
+    "disturbance.gain_pitch": 0.076076, "disturbance.gain_yaw": 0.062639,
+    "pid.k_ff": 0.0,
+    "afc.inertia_scale": 1.625,
+    "il.phi_pitch": -5e-5, "il.psi_pitch": 1e-4, "il.phi_yaw": -4e-4, "il.psi_yaw": 2e-4,
+    "il.in_max": 1.9,
+    "st.kp_max_pitch": 0.9, "st.kd_max_pitch": 1.2, "st.kp_max_yaw": 2.6, "st.kd_max_yaw": 1.6,
+    "metrics.jerk_bandwidth": 20.0,
+}
+
+#: Named variants of :data:`PAPER_CONFIG`: ``paper-il-phi0`` is the learning law without its P
+#: term (phi = 0, psi = 1e-4 on both axes), with which the per-sample D term telescopes into a
+#: map from the error to IN; ``paper-per-sample-jerk`` the paper's per-sample jerk.
+PAPER_VARIANTS = {
+    "paper-il-phi0": {**PAPER_CONFIG, "il.phi_pitch": 0.0, "il.phi_yaw": 0.0,
+                      "il.psi_pitch": 1e-4, "il.psi_yaw": 1e-4},
+    "paper-per-sample-jerk": {**PAPER_CONFIG, "metrics.jerk_bandwidth": 0.0},
+}

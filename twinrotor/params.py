@@ -34,12 +34,13 @@ import numpy as np
 import twinrotor.controllers.schemes  # noqa: F401
 import twinrotor.disturbances  # noqa: F401
 import twinrotor.metrics  # noqa: F401
+from twinrotor import paper as _paper
 from twinrotor.components import PARAMS, SCHEMES, Param, register_params
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.plant import PARAM_NAMES, UNITS, Plant
 
-__all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "param_table", "parse_assignments", "convert_value",
-           "param_spec"]
+__all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "NAMED_CONFIGS", "param_table", "parse_assignments",
+           "convert_value", "param_spec"]
 
 #: At most this many samples in one run (about 28 h at 1 ms).
 MAX_STEPS = 100_000_000
@@ -239,6 +240,87 @@ class Config:
     def from_mapping(cls, mapping, plant: Plant | None = None) -> "Config":
         """``Config(plant).with_overrides(mapping)``."""
         return cls(plant=plant or Plant()).with_overrides(mapping or {})
+
+    @classmethod
+    def named(cls, name: str) -> "Config":
+        """A named configuration (:data:`NAMED_CONFIGS`): ``"default"``, ``"paper"``, ..."""
+        try:
+            values = NAMED_CONFIGS[name]
+        except KeyError:
+            raise TwinrotorInputError(f"unknown configuration {name!r}; named: "
+                                      f"{', '.join(NAMED_CONFIGS)} (or a .toml file)") from None
+        return cls().with_overrides(values)
+
+    @classmethod
+    def paper(cls) -> "Config":
+        """The configuration of ``twinrotor reproduce`` (:data:`twinrotor.paper.PAPER_CONFIG`)."""
+        return cls.named("paper")
+
+    def overrides(self) -> dict:
+        """Every value that differs from the defaults, as ``{key: value}`` (``plant.*`` for the
+        nominal plant's fields, ``perturb.*``): ``Config().with_overrides(c.overrides()) == c``."""
+        base = Plant()
+        out = {f"plant.{n}": getattr(self.plant, n) for n in PARAM_NAMES
+               if getattr(self.plant, n) != getattr(base, n)}
+        out.update({f"perturb.{k}": v for k, v in self.perturb.items()})
+        out.update(self.values)
+        return out
+
+    def save(self, path) -> None:
+        """Write :meth:`overrides` as a TOML file that :meth:`load` (and ``--config FILE``) reads."""
+        from pathlib import Path
+
+        lines = ["# twinrotor configuration: the values that differ from the defaults (SI units)",
+                 "[config]"]
+        for k, v in self.overrides().items():
+            lines.append(f'"{k}" = {_toml_value(v)}')
+        Path(path).write_text("\n".join(lines) + "\n")
+
+    @classmethod
+    def load(cls, path) -> "Config":
+        """A configuration from a TOML file: keys under ``[config]`` (or at the top level), any
+        key of ``--list-params``; a named configuration under ``base = "paper"`` is applied first."""
+        from twinrotor.model.plant import read_toml
+
+        data = read_toml(path, "configuration file")
+        table = data.get("config", data)
+        if not isinstance(table, dict):
+            raise TwinrotorInputError(f"configuration file {path}: [config] must be a table")
+        table = dict(table)
+        base = table.pop("base", "default")
+        if not isinstance(base, str):
+            raise TwinrotorInputError(f"configuration file {path}: base = {base!r} must be a name")
+        extra = set(data) - {"config"} if "config" in data else set()
+        if extra:
+            raise TwinrotorInputError(f"configuration file {path}: unknown table(s) "
+                                      f"{', '.join(sorted(extra))}; valid: config")
+        try:
+            return cls.named(base).with_overrides(table)
+        except TwinrotorInputError as exc:
+            raise TwinrotorInputError(f"configuration file {path}: {exc}") from None
+
+    @classmethod
+    def resolve(cls, name_or_path) -> "Config":
+        """``--config``: a named configuration or a ``.toml`` file."""
+        if str(name_or_path).endswith(".toml"):
+            return cls.load(name_or_path)
+        return cls.named(str(name_or_path))
+
+
+def _toml_value(v):
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    v = float(v)
+    return "nan" if v != v else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
+
+
+#: Named configurations: ``default`` (the library's defaults), ``paper`` (the reproduction's
+#: choices) and its variants (:data:`twinrotor.paper.PAPER_VARIANTS`).
+NAMED_CONFIGS = {"default": {}, "paper": _paper.PAPER_CONFIG, **_paper.PAPER_VARIANTS}
 
 
 def convert_value(key: str, raw):

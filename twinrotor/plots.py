@@ -13,27 +13,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_responses", "plot_signals", "plot_jerk", "plot_run", "save_figure"]
+__all__ = ["plot_run", "plot_signals", "save_figure"]
 
 _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
-
-
-def plot_responses(trajectories, path, title=None):
-    """Pitch and yaw (deg) of one or more trajectories against the reference (Figures 11-13)."""
-    trajectories = list(trajectories)
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-    for ax, (sig, label, ref) in zip(axes, _AXES):
-        tr0 = trajectories[0]
-        ax.plot(tr0.t, np.degrees(tr0[ref]), "k--", lw=1, label="reference")
-        for tr in trajectories:
-            ax.plot(tr.t, np.degrees(tr[sig]), lw=1.2, label=tr.controller.upper())
-        ax.set_ylabel(f"{label} angle (deg)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="lower right", fontsize=8, ncol=2)
-    axes[-1].set_xlabel("Time (s)")
-    if title:
-        fig.suptitle(title)
-    return save_figure(fig, path)
 
 
 def plot_run(result, path=None, title=None):
@@ -101,28 +83,12 @@ def plot_signals(t, rows, path, title=None):
     return save_figure(fig, path)
 
 
-def plot_jerk(trajectories, labels, path, title=None):
-    """Body jerk (rad/s^3) of pitch and yaw for several runs (Figures 14-15)."""
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-    for ax, (sig, label, _) in zip(axes, _AXES):
-        for i, (tr, lab) in enumerate(zip(trajectories, labels)):
-            ax.plot(tr.t, tr[f"jerk_{sig}"], lw=0.8, label=lab, alpha=1.0 if i == 0 else 0.75,
-                    zorder=3 - i)
-        ax.set_ylabel(f"{label} jerk (rad/s$^3$, symlog)")
-        ax.set_yscale("symlog", linthresh=10.0)  # spikes and the smooth part both visible
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("Time (s)")
-    if title:
-        fig.suptitle(title)
-    return save_figure(fig, path)
-
-
 def save_figure(fig, path):
     """Save ``fig`` as PNG at ``path`` (directories created), close it; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:  # a figure with its own layout (constrained) keeps it
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

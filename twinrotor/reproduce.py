@@ -2,17 +2,23 @@
 
 :func:`reproduce` runs, with the compiled closed loop of :mod:`twinrotor.sweep`:
 
-1. the **calibration** of the disturbance injection (the paper's amplitudes carry no torque
-   unit): a least-squares fit of ``disturbance.gain_pitch`` and ``disturbance.gain_yaw`` against
-   the published PID rows of Tables 5 and 6 (settling time, overshoot, peak time; squared relative
-   residuals; the random rows use the mean over several seeds), for the PID with and without the
-   gravity feed-forward of eq. (16);
-2. all five schemes under the three disturbances at the fitted gains (Tables 5 and 6);
-3. the body-jerk RMS of PID without disturbance, PID and PID-AFC-IL with the pulse and the random
-   disturbance (Tables 7 and 8) and the headline improvements;
-4. variant runs that explain the cells that differ from the paper by more than 15 %;
+1. the **calibration** of what the paper leaves open, each a least-squares fit of its published
+   rows (settling time, overshoot, peak time; squared relative residuals; the random rows use
+   the mean over 10 seeds): the disturbance injection gains (PID rows; the paper's amplitudes
+   carry no torque unit), with and without the eq. (16) feed-forward; the AFC's estimated
+   inertia (PID-AFC rows); the learning law's phi and psi per axis (PID-AFC-IL rows); the
+   self-tuner's upper Kp and Kd levels per axis (ST-PID-AFC rows);
+2. all five schemes under the three disturbances with :meth:`Config.paper` (Tables 5 and 6),
+   which holds those fitted values (the report says where a fit moved from them);
+3. the body-jerk RMS of PID without disturbance, PID and PID-AFC-IL under the pulse and the
+   random disturbance (Tables 7 and 8), per sample and band-limited;
+4. the jerk claim examined: the jerk's convergence as dt -> 0, and the improvement of PID-AFC-IL
+   over PID across the AFC's timing, the jerk's bandwidth, disturbance smoothing and the RMS
+   window, with the settings under which each published number is reproduced;
+5. variant runs that explain the cells that differ from the paper by more than 15 %;
 
-and writes ``report.md`` and PNG figures into the output directory.
+and writes ``report.md`` and PNG figures into the output directory. The report holds no timing
+or other run-dependent text: rerunning on an unchanged tree rewrites the same files.
 """
 
 from __future__ import annotations
@@ -30,15 +36,13 @@ from twinrotor.closed_loop import simulate
 from twinrotor.params import Config
 from twinrotor.sweep import Sweep, run_sweep
 
-__all__ = ["Calibration", "calibrate", "reproduce", "ReproduceResult", "TOLERANCE"]
+__all__ = ["Calibration", "calibrate", "calibrate_inertia", "calibrate_axes", "reproduce",
+           "ReproduceResult", "TOLERANCE", "JERK_BANDWIDTH"]
 
 #: Relative difference above which a cell is explained in the report.
 TOLERANCE = 0.15
-#: Learning settings of the reproduction's PID-AFC-IL, which starts from the fitted
-#: over-estimate of IN: the D term (psi) lowers IN while the error falls; IN is kept below
-#: 1.9 times the effective inertia, inside the AFC loop's stability range.
-IL_SETTINGS = {"il.phi_pitch": 0.0, "il.phi_yaw": 0.0, "il.psi_pitch": 1e-4, "il.psi_yaw": 1e-4,
-               "il.in_max": 1.9}
+#: The jerk bandwidth of the report's jerk (Hz; :data:`twinrotor.paper.PAPER_CONFIG`).
+JERK_BANDWIDTH = paper.PAPER_CONFIG["metrics.jerk_bandwidth"]
 _FIT_METRICS = ("settling_time", "overshoot", "peak_time")
 _AXES = ("pitch", "yaw")
 
@@ -123,6 +127,40 @@ def calibrate_inertia(base, quick: bool = False, workers=None, seeds: int = 10):
     return best, curve[best], dict(sorted(curve.items()))
 
 
+#: Grids of the learning law's fit (per-sample phi, psi; kg m^2/rad, kg m^2 s/rad).
+IL_PHI_GRID = (-1.6e-3, -8e-4, -4e-4, -2e-4, -1e-4, -5e-5, -2e-5, 2e-5, 5e-5, 1e-4, 2e-4)
+IL_PSI_GRID = (0.0, 3e-5, 1e-4, 2e-4, 4e-4)
+#: Grids of the self-tuner's fit (upper levels of Kp and Kd, times Table 4's).
+ST_KP_GRID = (0.8, 0.9, 1.0, 1.1, 1.2, 1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6, 2.8, 3.0, 3.4, 3.8)
+ST_KD_GRID = (0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0)
+
+
+def calibrate_axes(base, scheme, keys, grids, seeds: int = 10, workers=None, quick=False):
+    """Fit two parameters per axis of ``scheme`` to its published rows, axis by axis.
+
+    ``keys``: ``(stem1, stem2)`` (e.g. ``("il.phi", "il.psi")``: the fitted keys are
+    ``stem_pitch``/``stem_yaw``); ``grids``: their values. The cost is the sum of squared
+    relative residuals of settling time, overshoot and peak time of that axis's row under the
+    three disturbances (random: the mean over ``seeds`` seeds), as for the gains. Returns
+    ``{axis: (v1, v2, cost, {(v1, v2): cost})}``.
+    """
+    if quick:
+        grids = tuple(g[::3] if len(g) > 3 else g for g in grids)
+    out = {}
+    for axis, sfx in zip(_AXES, ("_pitch", "_yaw")):
+        k1, k2 = keys[0] + sfx, keys[1] + sfx
+        sweep = Sweep(axes=(("controller", (scheme,)), (k1, grids[0]), (k2, grids[1]),
+                            ("disturbance.kind", paper.DISTURBANCES),
+                            ("disturbance.seed", tuple(range(seeds)))), base=base, chunk_size=2000)
+        df = run_sweep(sweep, workers=workers, progress=False)
+        df = df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)]
+        curve = {(float(a), float(b)): _cost(g, axis, scheme)[0]
+                 for (a, b), g in df.groupby([k1, k2])}
+        (a, b) = min(curve, key=curve.get)
+        out[axis] = (a, b, curve[(a, b)], curve)
+    return out
+
+
 def _inertia_costs(base, scales, seeds, workers):
     sweep = Sweep(axes=(("controller", ("pid-afc",)), ("afc.inertia_scale", scales),
                         ("disturbance.kind", paper.DISTURBANCES),
@@ -175,12 +213,24 @@ class ReproduceResult:
     """What :func:`reproduce` measured (also written into the report)."""
 
     calibration: Calibration
+    fits: dict  # {"il": calibrate_axes(...), "st": ...}
+    fitted: dict  # {key: fitted value} of every fitted parameter
+    config: Config  # Config.paper(): what the tables use
     table: pd.DataFrame  # one row per (axis, disturbance, scheme, metric): paper, ours, rel_diff
     jerk: pd.DataFrame  # Tables 7 and 8 with ours
     headline: pd.DataFrame  # improvements of PID-AFC-IL over PID
+    study: dict  # the jerk study: convergence, ranges, map
     report: Path
     figures: list
     seconds: float
+
+
+_STAGES = ("calibrating the disturbance gains on the PID rows",
+           "fitting the AFC's estimated inertia on the PID-AFC rows",
+           "fitting the learning law (PID-AFC-IL rows) and the self-tuner (ST-PID-AFC rows)",
+           "Tables 5 and 6: five schemes under three disturbances",
+           "Tables 7 and 8: body jerk", "the jerk claim: convergence, timing, the map",
+           "evidence for the cells that differ", "figures and report")
 
 
 def reproduce(out="reports/paper", quick: bool = False, workers=None, progress=None) -> ReproduceResult:
@@ -190,51 +240,63 @@ def reproduce(out="reports/paper", quick: bool = False, workers=None, progress=N
     """
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
-    stages = iter(["calibrating the disturbance gains on the PID rows",
-                   "fitting the AFC's estimated inertia on the PID-AFC rows",
-                   "Tables 5 and 6: five schemes under three disturbances",
-                   "Tables 7 and 8: body jerk", "evidence for the cells that differ",
-                   "figures and report"])
+    stages = iter(enumerate(_STAGES, 1))
 
     def stage():
-        say(f"reproduce: {next(stages)} ({time.perf_counter() - t0:.0f} s)")
+        i, what = next(stages)
+        say(f"reproduce [{i}/{len(_STAGES)}]: {what} ({time.perf_counter() - t0:.0f} s)")
 
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     stage()
     cal = calibrate(quick=quick, workers=workers)
-    base = {"disturbance.gain_pitch": cal.gain_pitch, "disturbance.gain_yaw": cal.gain_yaw,
-            "pid.k_ff": cal.k_ff}
+    base0 = {"disturbance.gain_pitch": cal.gain_pitch, "disturbance.gain_yaw": cal.gain_yaw,
+             "pid.k_ff": cal.k_ff}
     stage()
-    scale, cost, curve = calibrate_inertia(base, quick=quick, workers=workers, seeds=cal.seeds)
+    scale, cost, curve = calibrate_inertia(base0, quick=quick, workers=workers, seeds=cal.seeds)
     cal.inertia_scale, cal.inertia_cost, cal.inertia_curve = scale, cost, curve
-    base = {**base, "afc.inertia_scale": scale, **IL_SETTINGS}
+    stage()
+    b_afc = {**base0, "afc.inertia_scale": scale, "il.in_max": paper.PAPER_CONFIG["il.in_max"]}
+    fits = {"il": calibrate_axes(b_afc, "pid-afc-il", ("il.phi", "il.psi"), (IL_PHI_GRID, IL_PSI_GRID),
+                                 cal.seeds, workers, quick),
+            "st": calibrate_axes(b_afc, "st-pid-afc", ("st.kp_max", "st.kd_max"),
+                                 (ST_KP_GRID, ST_KD_GRID), cal.seeds, workers, quick)}
+    fitted = {**base0, "afc.inertia_scale": scale}
+    for name, stems in (("il", ("il.phi", "il.psi")), ("st", ("st.kp_max", "st.kd_max"))):
+        for axis in _AXES:
+            fitted[f"{stems[0]}_{axis}"], fitted[f"{stems[1]}_{axis}"] = fits[name][axis][:2]
+    config = Config.paper()
+    base = config.overrides()
     stage()
     table = _tables_5_6(base, workers, cal.seeds)
     stage()
-    jerk, headline = _tables_7_8(base, workers)
+    jerk, headline = _tables_7_8(config, workers, cal.seeds)
     stage()
-    evidence = _evidence(base, (cal.gain_pitch, cal.gain_yaw), quick, workers)
+    study = _jerk_study(config, quick, workers, cal.seeds)
     stage()
-    figures = _figures(out / "figures", base, cal, evidence)
+    evidence = _evidence(base, (config.value("disturbance.gain_pitch"),
+                                config.value("disturbance.gain_yaw")), quick, workers, cal.seeds)
+    stage()
+    figures = _figures(out / "figures", config, cal, evidence, jerk, study)
     report = out / "report.md"
-    seconds = time.perf_counter() - t0
-    res = ReproduceResult(cal, table, jerk, headline, report, figures, seconds)
-    report.write_text(_markdown(res, evidence, base, quick))
+    res = ReproduceResult(cal, fits, fitted, config, table, jerk, headline, study, report, figures,
+                          time.perf_counter() - t0)
+    report.write_text(_markdown(res, evidence, quick))
+    res.seconds = time.perf_counter() - t0
     return res
 
 
-def _config(base, **extra):
-    return Config().with_overrides({**base, **extra})
+def _random_mean(df, keys):
+    """Rows of the sine and pulse (seed 0) and of the random disturbance averaged over its seeds."""
+    df = df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)]
+    return df.groupby(keys, sort=False).mean(numeric_only=True)
 
 
 def _tables_5_6(base, workers, seeds):
     sweep = Sweep(axes=(("controller", paper.SCHEMES), ("disturbance.kind", paper.DISTURBANCES),
-                        ("disturbance.seed", tuple(range(seeds)))),
-                  base=base, chunk_size=200)
-    df = run_sweep(sweep, workers=workers, progress=False)
-    df = df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)]
-    mean = df.groupby(["controller", "disturbance.kind"]).mean(numeric_only=True)
+                        ("disturbance.seed", tuple(range(seeds)))), base=base, chunk_size=200)
+    mean = _random_mean(run_sweep(sweep, workers=workers, progress=False),
+                        ["controller", "disturbance.kind"])
     rows = []
     for (c, kind), r in mean.iterrows():
         for axis in _AXES:
@@ -246,30 +308,121 @@ def _tables_5_6(base, workers, seeds):
     return pd.DataFrame(rows)
 
 
-def _tables_7_8(base, workers):
+def _tables_7_8(config, workers, seeds):
+    """The jerk RMS of PID without disturbance, PID and PID-AFC-IL under the pulse and the random
+    disturbance (mean and sd over the seeds), per sample and band-limited."""
+    base = config.overrides()
+    sweep = Sweep(axes=(("controller", ("pid", "pid-afc-il")),
+                        ("disturbance.kind", ("none", "pulse", "random")),
+                        ("metrics.jerk_bandwidth", (0.0, JERK_BANDWIDTH)),
+                        ("disturbance.seed", tuple(range(seeds)))), base=base, chunk_size=400)
+    df = run_sweep(sweep, workers=workers, progress=False)
+    df = df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)]
     rows, heads = [], []
-    m_none = simulate("pid", _config(base), log=False).metrics
-    for kind in ("pulse", "random"):
-        ms = {"pid-none": m_none}
-        for case in ("pid", "pid-afc-il"):
-            ms[case] = simulate(case, _config(base, **{"disturbance.kind": kind}), log=False).metrics
-        for case, m in ms.items():
+    for bw in (0.0, JERK_BANDWIDTH):
+        d = df[df["metrics.jerk_bandwidth"] == bw]
+        none = d[(d["controller"] == "pid") & (d["disturbance.kind"] == "none")]
+        for kind in ("pulse", "random"):
+            cases = {"pid-none": none,
+                     "pid": d[(d["controller"] == "pid") & (d["disturbance.kind"] == kind)],
+                     "pid-afc-il": d[(d["controller"] == "pid-afc-il") & (d["disturbance.kind"] == kind)]}
+            for case, g in cases.items():
+                for i, axis in enumerate(_AXES):
+                    v = g[f"{axis}_jerk_rms"]
+                    rows.append({"bandwidth": bw, "disturbance": kind, "case": case, "axis": axis,
+                                 "paper": paper.TABLE_7_8[kind][case][i], "ours": float(v.mean()),
+                                 "sd": float(v.std(ddof=1)) if len(v) > 1 else 0.0})
+            p = cases["pid"].sort_values("disturbance.seed")
+            il = cases["pid-afc-il"].sort_values("disturbance.seed")
             for i, axis in enumerate(_AXES):
-                pub = paper.TABLE_7_8[kind][case][i]
-                rows.append({"disturbance": kind, "case": case, "axis": axis, "paper": pub,
-                             "ours": m[f"{axis}_jerk_rms"]})
-        for i, axis in enumerate(_AXES):
-            p_pid, p_il = ms["pid"][f"{axis}_jerk_rms"], ms["pid-afc-il"][f"{axis}_jerk_rms"]
-            heads.append({"disturbance": kind, "axis": axis, "paper": paper.HEADLINE[kind][i],
-                          "ours": 100 * (p_pid - p_il) / p_pid,
-                          "paper_tables": 100 * (paper.TABLE_7_8[kind]["pid"][i]
-                                                 - paper.TABLE_7_8[kind]["pid-afc-il"][i])
-                          / paper.TABLE_7_8[kind]["pid"][i]})
+                imp = 100 * (p[f"{axis}_jerk_rms"].values - il[f"{axis}_jerk_rms"].values) \
+                    / p[f"{axis}_jerk_rms"].values
+                heads.append({"bandwidth": bw, "disturbance": kind, "axis": axis,
+                              "paper": paper.HEADLINE[kind][i], "ours": float(imp.mean()),
+                              "sd": float(imp.std(ddof=1)) if len(imp) > 1 else 0.0,
+                              "paper_tables": 100 * (paper.TABLE_7_8[kind]["pid"][i]
+                                                     - paper.TABLE_7_8[kind]["pid-afc-il"][i])
+                              / paper.TABLE_7_8[kind]["pid"][i]})
     return pd.DataFrame(rows), pd.DataFrame(heads)
 
 
 # ------------------------------------------------------------------------------------------------
-def _evidence(base, gains, quick, workers):
+#: The AFC timings of the jerk study: (label, overrides).
+TIMINGS = (("delay 1 (one sample old)", {"afc.delay": 1, "afc.substeps": 1}),
+           ("delay 1, 10x faster (10 substeps)", {"afc.delay": 1, "afc.substeps": 10}),
+           ("delay 0 (algebraic loop)", {"afc.delay": 0, "afc.substeps": 1}))
+#: Within this many percentage points a published improvement counts as reproduced.
+JERK_MATCH_PP = 10.0
+
+
+def _jerk_study(config, quick, workers, seeds):
+    """The jerk claim examined (module docstring, item 4)."""
+    from twinrotor.analysis import inertia_model, inertia_ratio_range
+
+    base = config.overrides()
+    study = {}
+    # (1) convergence as dt -> 0, the learning law's per-sample gains scaled with dt
+    dts = (1e-3, 5e-4, 2.5e-4) if quick else (1e-3, 5e-4, 2.5e-4, 1e-4)
+    rows = []
+    for dt in dts:
+        scaled = {k: config.value(k) * dt / 1e-3 for k in
+                  ("il.phi_pitch", "il.psi_pitch", "il.phi_yaw", "il.psi_yaw")}
+        for label, ctrl, extra in (("PID", "pid", {}), ("PID-AFC-IL, delay 1", "pid-afc-il", {}),
+                                   ("PID-AFC-IL, delay 0", "pid-afc-il", {"afc.delay": 0})):
+            sweep = Sweep(axes=(("controller", (ctrl,)),
+                                ("metrics.jerk_bandwidth", (0.0, JERK_BANDWIDTH))),
+                          base={**base, **scaled, **extra, "sim.dt": dt, "disturbance.kind": "pulse"})
+            for _, r in run_sweep(sweep, workers=workers, progress=False).iterrows():
+                rows.append({"case": label, "dt": dt, "bandwidth": r["metrics.jerk_bandwidth"],
+                             "pitch": r["pitch_jerk_rms"], "yaw": r["yaw_jerk_rms"]})
+    study["convergence"] = pd.DataFrame(rows)
+    # (2) the stable range of IN/J for each timing (the linearised loop, both axes alike)
+    rng = []
+    for label, t in TIMINGS:
+        cfg = config.with_overrides(t)
+        rr = inertia_ratio_range(model=inertia_model(cfg, 0.0, "pid-afc"), axis="both")
+        rng.append({"timing": label, "low": rr.low, "high": rr.high})
+    study["ranges"] = pd.DataFrame(rng)
+    # (3) the map: timing x bandwidth x smoothing x window, pulse and random (mean, sd over seeds)
+    bws = (0.0, 20.0) if quick else (0.0, 5.0, 10.0, 20.0, 50.0)
+    taus = (0.0, 0.02) if quick else (0.0, 0.005, 0.01, 0.02)
+    t0s = (0.0, 1.0)
+    timings = TIMINGS[::2] if quick else TIMINGS
+    n_seeds = 2 if quick else seeds
+    parts = []
+    for label, t in timings:
+        sweep = Sweep(axes=(("controller", ("pid", "pid-afc-il")), ("disturbance.kind", ("pulse", "random")),
+                            ("metrics.jerk_bandwidth", bws), ("disturbance.smoothing", taus),
+                            ("metrics.jerk_t0", t0s), ("disturbance.seed", tuple(range(n_seeds)))),
+                      base={**base, **t}, chunk_size=2000)
+        df = run_sweep(sweep, workers=workers, progress=False)
+        df = df[(df["disturbance.kind"] == "random") | (df["disturbance.seed"] == 0)]
+        df["timing"] = label
+        parts.append(df)
+    df = pd.concat(parts, ignore_index=True)
+    keys = ["timing", "disturbance.kind", "metrics.jerk_bandwidth", "disturbance.smoothing",
+            "metrics.jerk_t0"]
+    out = []
+    for k, g in df.groupby(keys, sort=False):
+        p = g[g["controller"] == "pid"].sort_values("disturbance.seed")
+        il = g[g["controller"] == "pid-afc-il"].sort_values("disturbance.seed")
+        r = dict(zip(keys, k))
+        pub = paper.HEADLINE[r["disturbance.kind"]]
+        for i, axis in enumerate(_AXES):
+            imp = 100 * (p[f"{axis}_jerk_rms"].values - il[f"{axis}_jerk_rms"].values) \
+                / p[f"{axis}_jerk_rms"].values
+            r[axis] = float(imp.mean())
+            r[f"{axis}_sd"] = float(imp.std(ddof=1)) if len(imp) > 1 else 0.0
+            r[f"{axis}_ok"] = abs(r[axis] - pub[i]) <= JERK_MATCH_PP
+        r["both_ok"] = r["pitch_ok"] and r["yaw_ok"]
+        r["deviation"] = max(abs(r["pitch"] - pub[0]), abs(r["yaw"] - pub[1]))
+        out.append(r)
+    study["map"] = pd.DataFrame(out)
+    return study
+
+
+# ------------------------------------------------------------------------------------------------
+def _evidence(base, gains, quick, workers, seeds):
     ev = {}
     # (a) steady-state error is the error at one instant: how much it moves with the end time
     ends = (29.0, 29.5, 30.0) if quick else (28.0, 28.5, 29.0, 29.5, 30.0)
@@ -283,49 +436,28 @@ def _evidence(base, gains, quick, workers):
             rows.append({"scheme": c, "disturbance": k, "axis": axis, "min": v.min(),
                          "max": v.max(), "paper": paper.TABLE_5_6[axis][k][c][3]})
     ev["sse"] = pd.DataFrame(rows)
-    # (b) jerk: how the disturbance's discontinuities dominate it (first-order smoothing)
-    taus = (0.0, 0.005, 0.01, 0.02) if quick else (0.0, 0.002, 0.005, 0.01, 0.02, 0.05)
-    sweep = Sweep(axes=(("controller", ("pid", "pid-afc-il")), ("disturbance.kind", ("pulse", "random")),
-                        ("disturbance.smoothing", taus)), base=base, chunk_size=200)
-    df = run_sweep(sweep, workers=workers, progress=False)
-    rows = []
-    for (k, tau), g in df.groupby(["disturbance.kind", "disturbance.smoothing"]):
-        r = {"disturbance": k, "smoothing_s": tau}
-        for axis in _AXES:
-            pid = float(g[g["controller"] == "pid"][f"{axis}_jerk_rms"].iloc[0])
-            il = float(g[g["controller"] == "pid-afc-il"][f"{axis}_jerk_rms"].iloc[0])
-            r[f"{axis}_pid"], r[f"{axis}_il"] = pid, il
-            r[f"{axis}_improvement"] = 100 * (pid - il) / pid
-        rows.append(r)
-    ev["jerk"] = pd.DataFrame(rows)
-    # (c) the ST-PID-AFC gain ranges (not given in the paper)
-    kp = (1.2, 1.6, 2.0) if quick else (1.2, 1.4, 1.6, 1.8, 2.0)
-    kd = (0.9, 1.2) if quick else (0.9, 1.2, 1.5)
-    sweep = Sweep(axes=(("controller", ("st-pid-afc",)), ("st.kp_max", kp), ("st.kd_max", kd),
-                        ("disturbance.kind", ("sine",))), base=base, chunk_size=200)
-    ev["st"] = run_sweep(sweep, workers=workers, progress=False)
-    # (d) the AFC's estimated inertia (crude by default) against the AFC rows
+    # (b) the AFC's estimated inertia (crude by default) against the AFC rows
     scales = (0.44, 0.7, 1.0, 1.5) if quick else (0.3, 0.44, 0.6, 0.8, 1.0, 1.2, 1.5, 1.8)
     sweep = Sweep(axes=(("controller", ("pid-afc",)), ("afc.inertia_scale", scales),
                         ("disturbance.kind", ("sine",))), base=base, chunk_size=200)
     ev["inertia"] = run_sweep(sweep, workers=workers, progress=False)
-    # (f) the learning parameters of PID-AFC-IL and (g) the fuzzy IN range of PID-AFC-FL
-    sweep = Sweep(axes=(("controller", ("pid-afc-il",)), ("il.phi_pitch", (-2e-4, 0.0, 2e-4)),
-                        ("il.psi_pitch", (0.0, 1e-4, 3e-4)), ("disturbance.kind", ("sine",))),
-                  base=base, chunk_size=200)
-    df = run_sweep(sweep, workers=workers, progress=False)
-    ev["il"] = df
+    # (c) the fuzzy IN range of PID-AFC-FL
     lo = (0.4, 1.0) if quick else (0.4, 0.7, 1.0, 1.3)
     hi = (1.0, 1.7) if quick else (1.0, 1.3, 1.5, 1.7)
-    rows = [(a, b) for a in lo for b in hi if a <= b]
     parts = []
-    for a, b in rows:
+    for a, b in [(a, b) for a in lo for b in hi if a <= b]:
         sw = Sweep(axes=(("controller", ("pid-afc-fl",)), ("disturbance.kind", ("sine",))),
                    base={**base, "fl.in_min": a, "fl.in_max": b}, chunk_size=200)
         d = run_sweep(sw, workers=workers, progress=False)
         d["fl.in_min"], d["fl.in_max"] = a, b
         parts.append(d)
     ev["fl"] = pd.concat(parts, ignore_index=True)
+    # (d) the learning law with phi = 0 (the named variant paper-il-phi0) beside the fitted one
+    variant = Config.named("paper-il-phi0").overrides()
+    sweep = Sweep(axes=(("controller", ("pid-afc-il",)), ("disturbance.kind", paper.DISTURBANCES),
+                        ("disturbance.seed", tuple(range(seeds)))), base=variant, chunk_size=200)
+    ev["il_phi0"] = _random_mean(run_sweep(sweep, workers=workers, progress=False),
+                                 ["disturbance.kind"])
     # (e) sensitivity of every row to the fitted gain
     ev["sensitivity"] = _gain_sensitivity(base, gains, workers)
     return ev
@@ -346,27 +478,35 @@ def _gain_sensitivity(base, gains, workers):
 
 
 # ------------------------------------------------------------------------------------------------
-def _figures(folder, base, cal, ev):
-    from twinrotor.plots import plot_jerk, plot_responses, plot_signals, plt, save_figure
+_STYLE = {"pid": ("k", "-", None), "pid-afc": ("C0", "-", None), "pid-afc-il": ("C1", "--", "o"),
+          "pid-afc-fl": ("C2", ":", "s"), "st-pid-afc": ("C3", "-.", "^")}
+
+
+def _figures(folder, config, cal, ev, jerk, study):
+    from twinrotor.plots import plot_signals, plt, save_figure
+
+    def cfg(**kw):
+        return config.with_overrides(kw)
 
     figs = []
-    trajs = {}
-    for kind in paper.DISTURBANCES:
-        trajs[kind] = [simulate(c, _config(base, **{"disturbance.kind": kind})) for c in paper.SCHEMES]
+    trajs = {kind: [simulate(c, cfg(**{"disturbance.kind": kind})) for c in paper.SCHEMES]
+             for kind in paper.DISTURBANCES}
     t = trajs["sine"][0].t
     rows = [(trajs[k][0]["d_theta"], f"{k}: pitch torque (N m)", f"{k}, gain {cal.gain_pitch:.4g} N m")
             for k in paper.DISTURBANCES]
     figs.append(plot_signals(t, rows, folder / "fig10_disturbances.png",
                              title="Figure 10: the disturbances as injected on pitch"))
     for num, kind in zip((11, 12, 13), paper.DISTURBANCES):
-        figs.append(plot_responses(trajs[kind], folder / f"fig{num}_{kind}.png",
-                                   title=f"Figure {num}: all schemes under the {kind} disturbance"))
-    none = simulate("pid", _config(base))
+        figs.append(_response_figure(trajs[kind], folder / f"fig{num}_{kind}.png",
+                                     f"Figure {num}: all schemes under the {kind} disturbance"))
+    none = simulate("pid", cfg())
     for num, kind in zip((14, 15), ("pulse", "random")):
         runs = [none, trajs[kind][0], trajs[kind][2]]
-        figs.append(plot_jerk(runs, ["PID, no disturbance", "PID", "PID-AFC-IL"],
-                              folder / f"fig{num}_jerk_{kind}.png",
-                              title=f"Figure {num}: body jerk under the {kind} disturbance"))
+        figs.append(_jerk_figure(runs, jerk[jerk["disturbance"] == kind],
+                                 folder / f"fig{num}_jerk_{kind}.png",
+                                 f"Figure {num}: body jerk under the {kind} disturbance",
+                                 _JERK_WINDOW[kind]))
+    # calibration of the gain
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, axis in zip(axes, _AXES):
         for k_ff, style in ((0.0, "-o"), (1.0, "--s")):
@@ -383,21 +523,141 @@ def _figures(folder, base, cal, ev):
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
     figs.append(save_figure(fig, folder / "calibration.png"))
-    j = ev["jerk"]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    figs.append(_learning_figure(config, folder / "learning.png"))
+    figs.append(_map_figure(study["map"], folder / "jerk_map.png"))
+    return figs
+
+
+def _response_figure(trajs, path, title):
+    """Pitch and yaw (deg) of every scheme: the whole run and a 0-6 s zoom where the AFC variants
+    can be told apart (line styles and markers)."""
+    from twinrotor.plots import plt, save_figure
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), gridspec_kw={"width_ratios": [1.4, 1]})
+    for row, (sig, label, ref) in enumerate((("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))):
+        for col, (lo, hi) in enumerate(((0.0, None), (0.0, 6.0))):
+            ax = axes[row, col]
+            t = trajs[0].t
+            sel = slice(None) if hi is None else (t <= hi)
+            ax.plot(t[sel], np.degrees(trajs[0][ref][sel]), color="0.5", lw=1, ls=(0, (2, 2)),
+                    label="reference")
+            for tr in trajs:
+                color, ls, marker = _STYLE[tr.controller]
+                ax.plot(t[sel], np.degrees(tr[sig][sel]), color=color, ls=ls, lw=1.3,
+                        marker=marker, markevery=(0.05 + 0.03 * list(_STYLE).index(tr.controller), 0.25),
+                        ms=4, label=tr.controller.upper())
+            ax.set_ylabel(f"{label} angle (deg)")
+            ax.grid(alpha=0.3)
+            if hi is not None:
+                ax.set_xlim(lo, hi)
+                ax.set_title("zoom on 0-6 s" if row == 0 else "")
+        axes[row, 0].set_xlabel("Time (s)")
+        axes[row, 1].set_xlabel("Time (s)")
+    axes[0, 1].legend(fontsize=8, loc="lower right")
+    fig.suptitle(title)
+    return save_figure(fig, path)
+
+
+#: The time window (s) of the jerk traces of Figures 14-15: one pulse; ten random steps.
+_JERK_WINDOW = {"pulse": (4.8, 6.0), "random": (10.0, 11.0)}
+
+
+def _jerk_figure(runs, table, path, title, window):
+    """Jerk RMS as bars (per sample and band-limited) and the band-limited traces in ``window``
+    (s), where the shape of each response to the disturbance's edges can be seen."""
+    from twinrotor.plots import plt, save_figure
+
+    labels = {"pid-none": "PID, no disturbance", "pid": "PID", "pid-afc-il": "PID-AFC-IL"}
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), gridspec_kw={"width_ratios": [1, 1.6]})
+    for row, axis in enumerate(_AXES):
+        ax = axes[row, 0]
+        x = np.arange(3)
+        for j, (bw, name) in enumerate(((0.0, "per sample"), (JERK_BANDWIDTH, f"{JERK_BANDWIDTH:g} Hz"))):
+            g = table[(table["bandwidth"] == bw) & (table["axis"] == axis)].set_index("case")
+            vals = [g.loc[c, "ours"] for c in labels]
+            sds = [g.loc[c, "sd"] for c in labels]
+            ax.bar(x + (j - 0.5) * 0.38, vals, 0.38, yerr=sds, capsize=3, label=f"ours, {name}")
+        pub = table[(table["bandwidth"] == 0.0) & (table["axis"] == axis)].set_index("case")
+        ax.plot(x, [pub.loc[c, "paper"] for c in labels], "kD", ms=6, label="paper")
+        ax.set_xticks(x, list(labels.values()), fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel(f"{axis} jerk RMS (rad/s$^3$, log)")
+        ax.grid(alpha=0.3, axis="y", which="both")
+        ax.legend(fontsize=7)
+        ax = axes[row, 1]
+        sig = "theta" if axis == "pitch" else "psi"
+        for tr, (case, name) in zip(runs, labels.items()):
+            color, ls, _ = _STYLE.get(case, ("0.6", "-", None)) if case != "pid-none" else ("0.6", "-", None)
+            sel = (tr.t >= window[0]) & (tr.t <= window[1])
+            ax.plot(tr.t[sel], tr[f"jerk_{sig}"][sel], color=color, ls=ls, lw=1.2, label=name)
+        ax.set_xlim(*window)
+        ax.set_ylabel(f"{axis} jerk, {JERK_BANDWIDTH:g} Hz (rad/s$^3$)")
+        if row == 0:
+            ax.set_title(f"band-limited traces, zoom on {window[0]:g}-{window[1]:g} s", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[1, 1].set_xlabel("Time (s)")
+    fig.suptitle(title + " (bars: RMS over the run; random: mean and sd over the seeds)")
+    return save_figure(fig, path)
+
+
+def _learning_figure(config, path):
+    """IN over time in PID-AFC-IL, the fitted law and its phi = 0 variant."""
+    from twinrotor.plots import plt, save_figure
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
+    J = config.plant.inertia(0.0)
+    for name, c in (("fitted phi, psi (--config paper)", config),
+                    ("phi = 0, psi = 1e-4 (--config paper-il-phi0)", Config.named("paper-il-phi0"))):
+        tr = simulate("pid-afc-il", c.with_overrides({"disturbance.kind": "pulse", "sim.duration": 8.0}))
+        for ax, sig, j in zip(axes, ("IN_theta", "IN_psi"), J):
+            ax.plot(tr.t, tr[sig] / j, lw=1.2, label=name)
     for ax, axis in zip(axes, _AXES):
-        for kind in ("pulse", "random"):
-            g = j[j["disturbance"] == kind]
-            ax.plot(g["smoothing_s"] * 1e3, g[f"{axis}_improvement"], "-o", label=f"{kind} (ours)")
-            ax.axhline(paper.HEADLINE[kind][_AXES.index(axis)], ls="--", lw=0.8,
-                       color="C0" if kind == "pulse" else "C1", label=f"{kind} (paper)")
-        ax.set_xlabel("disturbance smoothing time constant (ms)")
-        ax.set_ylabel("jerk RMS improvement of PID-AFC-IL over PID (%)")
-        ax.set_title(axis)
+        ax.set_xlabel("Time (s)")
+        ax.set_ylabel(f"IN / J, {axis} (-)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    figs.append(save_figure(fig, folder / "evidence_jerk_smoothing.png"))
-    return figs
+    fig.suptitle("PID-AFC-IL under the pulse disturbance: the learnt inertia (learning stops for "
+                 "good once |e| < 0.4 deg)")
+    return save_figure(fig, path)
+
+
+def _map_figure(m, path):
+    """The largest deviation (pp) of the two improvements from the paper's, over the map."""
+    from twinrotor.plots import plt, save_figure
+
+    timings = list(dict.fromkeys(m["timing"]))
+    kinds = ("pulse", "random")
+    fig, axes = plt.subplots(len(kinds), len(timings), figsize=(4.6 * len(timings), 7.2),
+                             squeeze=False, layout="constrained")
+    for i, kind in enumerate(kinds):
+        for j, timing in enumerate(timings):
+            g = m[(m["disturbance.kind"] == kind) & (m["timing"] == timing)]
+            bws = sorted(g["metrics.jerk_bandwidth"].unique())
+            ys = sorted({(s, w) for s, w in zip(g["disturbance.smoothing"], g["metrics.jerk_t0"])})
+            Z = np.full((len(ys), len(bws)), np.nan)
+            ax = axes[i, j]
+            for _, r in g.iterrows():
+                yi = ys.index((r["disturbance.smoothing"], r["metrics.jerk_t0"]))
+                xi = bws.index(r["metrics.jerk_bandwidth"])
+                Z[yi, xi] = r["deviation"]
+                ax.text(xi, yi, f"{r['pitch']:.0f}/{r['yaw']:.0f}", ha="center", va="center",
+                        fontsize=6.5, color="k" if r["deviation"] < 40 else "w",
+                        fontweight="bold" if r["both_ok"] else "normal")
+            im = ax.imshow(Z, cmap="viridis_r", vmin=0, vmax=80, aspect="auto", origin="lower")
+            ax.set_xticks(range(len(bws)), ["per sample" if b == 0 else f"{b:g} Hz" for b in bws],
+                          fontsize=7)
+            ax.set_yticks(range(len(ys)), [f"{1e3 * s:g} ms, t>={w:g} s" for s, w in ys], fontsize=7)
+            ax.set_title(f"{kind}: {timing}", fontsize=8)
+            if j == 0:
+                ax.set_ylabel("disturbance smoothing, RMS window")
+            if i == len(kinds) - 1:
+                ax.set_xlabel("jerk bandwidth")
+    fig.colorbar(im, ax=axes, shrink=0.6,
+                 label="largest |ours - paper| of the pitch and yaw improvements (pp)")
+    fig.suptitle("Jerk improvement of PID-AFC-IL over PID, pitch/yaw (%), against the paper's "
+                 "54/19 (pulse) and 60/54 (random)\nbold: both within 10 pp", fontsize=10)
+    return save_figure(fig, path)
 
 
 def _variant_table(df, keys, labels, axes=_AXES):
@@ -431,63 +691,94 @@ _CATEGORY = {
 def _category(row):
     if row["metric"] == "steady_state_error":
         return "A"
-    return _CATEGORY[row["scheme"]]
+    return _CATEGORY.get(row["scheme"], "D")
 
 
-def _markdown(res, ev, base, quick):
+def _command(controller, kind, config="paper", extra=""):
+    seeds = " --seeds 10" if kind == "random" else ""
+    return (f"`twinrotor simulate --config {config} --controller {controller} --disturbance {kind}"
+            f"{seeds}{extra} --json`")
+
+
+def _markdown(res, ev, quick):
     cal, table = res.calibration, res.table
+    P = paper.PAPER_CONFIG
     L = []
     L.append("# Reproduction of Abdelmaksoud, Mailah and Abdallah (2021), Tables 5-8 and Figures 10-15")
     L.append("")
-    L.append(f"Written by `twinrotor reproduce{' --quick' if quick else ''}` in "
-             f"{res.seconds:.0f} s. Every number below is recomputed by that command; the published "
-             "ones are in `twinrotor/paper.py`. Angles: the paper's 20 deg steps; errors in rad; "
-             "jerk in rad/s^3.")
+    L.append(f"Written by `twinrotor reproduce{' --quick' if quick else ''}`. Every number below is "
+             "recomputed by that command with the configuration `Config.paper()` (`--config paper`, "
+             "the values in `twinrotor/paper.py`); the published numbers are in the same file. "
+             "Angles: the paper's 20 deg steps; errors in rad; jerk in rad/s^3. Under each table is "
+             "the command that gives its cells.")
     L.append("")
-    L.append("## Choices this reproduction makes where the paper is silent")
+    L.append("## The configuration, and how each choice was made")
     L.append("")
+    L.append("The paper leaves these open. Each is a parameter; `--config paper` holds the values "
+             "below (the library's own defaults are the physically plain choices: the feed-forward "
+             "on, the crude IN = J_p, J_y of Table 3, a per-sample learning law without a fitted "
+             "rate, the per-sample jerk).")
+    L.append("")
+    L.append("| key | `--config paper` | fitted here | how |")
+    L.append("|---|---|---|---|")
+    how = {"disturbance.gain_pitch": "least squares on the PID rows (N m per unit of the paper's signal)",
+           "disturbance.gain_yaw": "least squares on the PID rows (N m per unit)",
+           "pid.k_ff": "the PID rows fit a PID without the eq. (16) feed-forward",
+           "afc.inertia_scale": "least squares on the PID-AFC rows (IN / effective inertia)",
+           "il.phi_pitch": "least squares on the PID-AFC-IL pitch row (per-sample P gain, kg m^2/rad)",
+           "il.psi_pitch": "with phi (per-sample D gain, kg m^2 s/rad)",
+           "il.phi_yaw": "least squares on the PID-AFC-IL yaw row",
+           "il.psi_yaw": "with phi",
+           "st.kp_max_pitch": "least squares on the ST-PID-AFC pitch row (upper Kp level x Table 4)",
+           "st.kd_max_pitch": "with kp_max (upper Kd level x Table 4)",
+           "st.kp_max_yaw": "least squares on the ST-PID-AFC yaw row",
+           "st.kd_max_yaw": "with kp_max"}
+    moved = []
+    for k, v in P.items():
+        f = res.fitted.get(k)
+        fs = "-" if f is None else f"{f:.6g}"
+        if f is not None and not math.isclose(f, v, rel_tol=1e-3, abs_tol=1e-12):
+            moved.append(k)
+            fs += " (differs)"
+        L.append(f"| `{k}` | {v:g} | {fs} | {how.get(k, _NOTES.get(k, ''))} |")
+    L.append("")
+    if moved:
+        L.append(f"**Note:** the fits of this run differ from `--config paper` for {', '.join(moved)}"
+                 + (" (the quick run's grids are coarse)." if quick else "; update "
+                    "`twinrotor/paper.py` or explain."))
+        L.append("")
     L += [
+        "Further choices, each a parameter with this value in every configuration:",
+        "",
         "- **Disturbance units and injection.** The paper gives the amplitudes in \"rad\" "
-        "(sine 5, pulse 10, random +/-10), which cannot be a torque. They are injected as torques "
-        "d = gain x signal on each axis, with one gain per axis fitted below "
-        f"(pitch {cal.gain_pitch:.4g} N m, yaw {cal.gain_yaw:.4g} N m per unit); the same signal "
-        "drives both axes. The random signal is uniform on [-10, 10], a new value every 0.1 s "
-        "(MINSTD generator); the random rows of every table are means over seeds 0-"
-        f"{cal.seeds - 1} (the figures show seed 0).",
+        "(sine 5, pulse 10, random +/-10), which cannot be a torque; they are injected as torques "
+        "d = gain x signal on each axis, the same signal on both. The random signal is uniform on "
+        "[-10, 10], a new value every 0.1 s (MINSTD generator); the random rows of every table are "
+        f"means over seeds 0-{cal.seeds - 1} (the figures show seed 0).",
         "- **Timing.** The controllers run at 1 ms; the plant is integrated by RK4 at the same step "
         "with the voltages and disturbances held over the sample. Before t = 0 the helicopter is "
-        "held at rest at 0 deg by the trim voltages.",
+        "held at rest at 0 deg by the trim voltages. The AFC's measurements are one sample old "
+        "(`afc.delay = 1`: the torque of the previous sample, the backward difference of the "
+        "rates); the jerk study below varies this.",
         "- **Derivative.** Backward difference of the error at 1 ms, no filter, starting from the "
         "initial error (no kick from the step at t = 0); no anti-windup.",
-        f"- **Feed-forward.** The published PID rows are reproduced by a PID "
-        f"{'without' if cal.k_ff == 0 else 'with'} the gravity feed-forward of eq. (16) "
-        f"(fit cost {cal.cost[(0.0, 'pitch')] + cal.cost[(0.0, 'yaw')]:.3g} without, "
-        f"{cal.cost[(1.0, 'pitch')] + cal.cost[(1.0, 'yaw')]:.3g} with; see the calibration), so "
-        f"k_ff = {cal.k_ff:g} is used for every scheme. In the AFC schemes it makes no difference: "
-        "the AFC loop estimates the gravity torque and the feed-forward's own torque is taken out "
-        "of the AFC's measured torque (`afc.ff_in_estimate = 0`).",
-        f"- **Estimated inertia IN (PID-AFC, and the start of PID-AFC-IL).** The paper calls it "
-        f"a crude approximation and gives no value. Fitted like the gain, to the PID-AFC rows "
-        f"(least squares on settling time, overshoot and peak time, both axes): IN = "
-        f"{cal.inertia_scale:.3g} times the effective inertia (J + m_h l_cm^2; cost "
-        f"{cal.inertia_cost:.3g}), an over-estimate. The library's default stays the crude "
-        f"estimate J_p, J_y of Table 3 (0.44 and 0.47 times); see explanation D.",
-        "- **Learning (PID-AFC-IL).** One iteration per sample (eq. 24), PD-type, starting from "
-        "the fitted IN, with phi = 0 and psi = 1e-4 kg m^2 s/rad: the D term lowers IN while the "
-        "error falls, which is what makes the paper's IL rows slower than its PID-AFC rows; "
-        "learning stops once |e| < 0.4 deg; IN kept within 0.2-1.9 times the effective inertia. "
-        "With phi = 0 the per-sample D term telescopes, IN_k = IN_0 + (psi / dt)(e_k - e_0) until "
-        "learning stops, so this setting is a map from the error to IN rather than an "
-        "accumulation; like every per-sample gain it scales with 1/dt.",
+        "- **Learning (PID-AFC-IL).** One iteration per sample (eq. 24), PD-type, from the fitted "
+        "IN, IN kept within 0.2-1.9 times the effective inertia; learning stops once |e| < 0.4 deg. "
+        "The fitted phi is negative on both axes: IN falls while the error is positive, and the "
+        "law accumulates (the figure `learning.png` shows IN_k). With phi = 0 (`--config "
+        "paper-il-phi0`, the earlier setting) the per-sample D term telescopes, IN_k = IN_0 + "
+        "(psi / dt)(e_k - e_0), a map from the error to IN; both rows are in explanation D.",
         "- **Fuzzy universes (PID-AFC-FL).** |e| and |y| normalised by 20 deg; IN between 0.4 and "
         "1.0 times the effective inertia.",
-        "- **Self-tuning (ST-PID-AFC).** e normalised by 20 deg, de/dt by 1 rad/s; Kp in "
-        "[0.8, 1.6] and Kd in [0.6, 1.2] times Table 4's; rules: Table 2 for Kd, Zhao et al.'s "
-        "Kp and alpha tables reduced to five levels.",
+        "- **Self-tuning (ST-PID-AFC).** e normalised by 20 deg, de/dt by 1 rad/s; lower levels "
+        "Kp 0.8 and Kd 0.6 times Table 4's, upper levels fitted per axis; rules: Table 2 for Kd, "
+        "Zhao et al.'s Kp and alpha tables reduced to five levels.",
         "- **Steady-state error.** |r - y| at the last sample (t = 30 s), in rad.",
-        "- **Body jerk.** (alpha_k - alpha_{k-1}) / dt with alpha the plant's angular acceleration "
-        "at each sample, i.e. the rate of change of the sum of torques over the inertia (eq. 12); "
-        "RMS over the run (eq. 29).",
+        f"- **Body jerk.** The rate of change of the angular acceleration (eq. 12), RMS over the run "
+        f"(eq. 29). As a per-sample difference it has no limit as dt -> 0 (see the jerk section); "
+        f"the report's jerk is band-limited at {JERK_BANDWIDTH:g} Hz (`metrics.jerk_bandwidth`, the "
+        "derivative of the acceleration low-passed by a 2nd-order Butterworth filter), and Tables "
+        "7 and 8 show the per-sample value too (`--config paper-per-sample-jerk`).",
     ]
     L.append("")
     L.append("## Calibration of the disturbance gain")
@@ -508,9 +799,7 @@ def _markdown(res, ev, base, quick):
     L.append("")
     L.append(f"One common gain for both axes would be {cal.single_gain:.4g} N m with a total cost of "
              f"{cal.single_cost:.3g}, against "
-             f"{cal.cost[(cal.k_ff, 'pitch')] + cal.cost[(cal.k_ff, 'yaw')]:.3g} for the two gains: "
-             "the per-axis gains are the documented defaults (`disturbance.gain_pitch`, "
-             "`disturbance.gain_yaw`).")
+             f"{cal.cost[(cal.k_ff, 'pitch')] + cal.cost[(cal.k_ff, 'yaw')]:.3g} for the two gains.")
     L.append("")
     L.append("Residuals of the fitted PID rows (ours - paper) / paper:")
     L.append("")
@@ -530,10 +819,55 @@ def _markdown(res, ev, base, quick):
     for c in paper.SCHEMES:
         for k in paper.DISTURBANCES:
             g = sens[(sens["controller"] == c) & (sens["disturbance.kind"] == k)].sort_values("gain_scale")
-            cells = []
-            for col in ("pitch_settling_time", "pitch_overshoot", "yaw_settling_time", "yaw_overshoot"):
-                cells.append(" / ".join(_fmt(v) for v in g[col]))
+            cells = [" / ".join(_fmt(v) for v in g[col]) for col in
+                     ("pitch_settling_time", "pitch_overshoot", "yaw_settling_time", "yaw_overshoot")]
             L.append(f"| {c} | {k} | " + " | ".join(cells) + " |")
+    L.append("")
+    L.append("## Fits of the AFC's inertia, the learning law and the self-tuner")
+    L.append("")
+    L.append(f"**IN (PID-AFC rows, both axes):** IN = {cal.inertia_scale:.4g} times the effective "
+             f"inertia (cost {cal.inertia_cost:.3g}; cost by IN / J: "
+             + ", ".join(f"{k:g}: {v:.3g}" for k, v in cal.inertia_curve.items()
+                         if abs(k * 10 - round(k * 10)) < 1e-9) + ").")
+    L.append("")
+    L.append("**Learning law and self-tuner, per axis** (grids: phi in "
+             + ", ".join(f"{v:g}" for v in IL_PHI_GRID) + "; psi in "
+             + ", ".join(f"{v:g}" for v in IL_PSI_GRID) + "; kp_max in "
+             + ", ".join(f"{v:g}" for v in ST_KP_GRID) + "; kd_max in "
+             + ", ".join(f"{v:g}" for v in ST_KD_GRID) + "), residuals (ours - paper) / paper of the "
+             "fitted rows:")
+    L.append("")
+    L.append("| scheme | axis | fitted | cost | " + " | ".join(f"{k} {m}" for k in paper.DISTURBANCES
+                                                          for m in _FIT_METRICS) + " |")
+    L.append("|---|---|---|---|" + "---|" * 9)
+    for name, scheme, labels in (("il", "pid-afc-il", ("phi", "psi")), ("st", "st-pid-afc", ("kp_max", "kd_max"))):
+        for axis in _AXES:
+            a, b, cost, _ = res.fits[name][axis]
+            rows = table[(table["scheme"] == scheme) & (table["axis"] == axis)]
+            cells = []
+            for k in paper.DISTURBANCES:
+                for m in _FIT_METRICS:
+                    r = rows[(rows["disturbance"] == k) & (rows["metric"] == m)].iloc[0]
+                    cells.append(f"{100 * r['rel_diff']:+.0f} %")
+            L.append(f"| {scheme} | {axis} | {labels[0]} {a:g}, {labels[1]} {b:g} | {cost:.3g} | "
+                     + " | ".join(cells) + " |")
+    L.append("")
+    phi0 = ev["il_phi0"]
+    L.append("PID-AFC-IL with phi = 0 (`--config paper-il-phi0`) beside the fitted law (settling "
+             "time / overshoot / peak time; paper, fitted, phi = 0):")
+    L.append("")
+    L.append("| disturbance | axis | paper | fitted law | phi = 0 |")
+    L.append("|---|---|---|---|---|")
+    for k in paper.DISTURBANCES:
+        for axis in _AXES:
+            pub = paper.TABLE_5_6[axis][k]["pid-afc-il"]
+            rows = table[(table["scheme"] == "pid-afc-il") & (table["axis"] == axis) & (table["disturbance"] == k)]
+            ours = [rows[rows["metric"] == m]["ours"].iloc[0] for m in _FIT_METRICS]
+            var = [phi0.loc[k, f"{axis}_{m}"] for m in _FIT_METRICS]
+            L.append(f"| {k} | {axis} | {' / '.join(_fmt(v) for v in pub[:3])} | "
+                     f"{' / '.join(_fmt(v) for v in ours)} | {' / '.join(_fmt(v) for v in var)} |")
+    L.append("")
+    L.append("![learning](figures/learning.png)")
     L.append("")
     for num, axis in ((5, "pitch"), (6, "yaw")):
         L.append(f"## Table {num}: {axis}")
@@ -555,6 +889,9 @@ def _markdown(res, ev, base, quick):
                     cells.append(f"{_fmt(r['paper'])} / {_fmt(r['ours'])} ({100 * r['rel_diff']:+.0f} %){mark}")
                 L.append(f"| {c.upper()} | " + " | ".join(cells) + " |")
             L.append("")
+            L.append(f"Each row: {_command('C', kind)} with C the scheme"
+                     + (" (means over seeds 0-9; the sd is in `metrics_sd`)." if kind == "random" else "."))
+            L.append("")
     afc = table[(table["scheme"] == "pid-afc") & (table["metric"].isin(_FIT_METRICS))]
     worst = afc.loc[afc["rel_diff"].abs().idxmax()]
     L.append(f"**PID-AFC rows:** settling time, overshoot and peak time within "
@@ -562,37 +899,209 @@ def _markdown(res, ev, base, quick):
              f"disturbance (largest: {worst['axis']} {worst['metric']} under the "
              f"{worst['disturbance']} disturbance).")
     L.append("")
-    L.append("## Tables 7 and 8: body jerk")
-    L.append("")
-    L.append("| disturbance | case | pitch: paper / ours (rad/s^3) | yaw: paper / ours (rad/s^3) |")
-    L.append("|---|---|---|---|")
-    jt = res.jerk
-    for kind in ("pulse", "random"):
-        for case in ("pid-none", "pid", "pid-afc-il"):
-            g = jt[(jt["disturbance"] == kind) & (jt["case"] == case)]
-            cells = [f"{_fmt(g[g['axis'] == a]['paper'].iloc[0])} / {_fmt(g[g['axis'] == a]['ours'].iloc[0])}"
-                     for a in _AXES]
-            label = {"pid-none": "PID without disturbance", "pid": "PID with disturbance",
-                     "pid-afc-il": "PID-AFC-IL with disturbance"}[case]
-            L.append(f"| {kind} | {label} | " + " | ".join(cells) + " |")
-    L.append("")
-    L.append("Improvement of PID-AFC-IL over PID, (PID - IL) / PID of the jerk RMS:")
-    L.append("")
-    L.append("| disturbance | axis | paper (text) | paper (from its tables) | ours |")
-    L.append("|---|---|---|---|---|")
-    for _, r in res.headline.iterrows():
-        L.append(f"| {r['disturbance']} | {r['axis']} | {r['paper']:.0f} % | {r['paper_tables']:.0f} % | {r['ours']:.0f} % |")
-    L.append("")
-    L.append("See explanation E: with the paper's discontinuous pulse and random signals the "
-             "jerk is dominated by the torque steps of the disturbance itself.")
-    L.append("")
+    L += _jerk_tables(res)
+    L += _jerk_section(res)
     L.append("## Figures")
     L.append("")
     for f in res.figures:
         L.append(f"![{f.stem}](figures/{f.name})")
         L.append("")
-    L.append("## Explanations of the cells that differ by more than 15 %")
+    L += _explanations(res, ev)
+    return "\n".join(L)
+
+
+_NOTES = {"il.in_max": "IN kept below 1.9 times the effective inertia, inside the AFC's stable range",
+          "metrics.jerk_bandwidth": "the report's jerk, band-limited (the jerk section)"}
+
+
+def _jerk_tables(res):
+    jt, hd = res.jerk, res.headline
+    L = ["## Tables 7 and 8: body jerk", "",
+         f"Jerk RMS (rad/s^3), paper / ours per sample / ours band-limited at {JERK_BANDWIDTH:g} Hz "
+         "(random: mean +/- sd over seeds 0-9):", "",
+         "| disturbance | case | pitch | yaw |", "|---|---|---|---|"]
+    label = {"pid-none": "PID without disturbance", "pid": "PID with disturbance",
+             "pid-afc-il": "PID-AFC-IL with disturbance"}
+    for kind in ("pulse", "random"):
+        for case in ("pid-none", "pid", "pid-afc-il"):
+            cells = []
+            for axis in _AXES:
+                g = jt[(jt["disturbance"] == kind) & (jt["case"] == case) & (jt["axis"] == axis)]
+                ps = g[g["bandwidth"] == 0.0].iloc[0]
+                bl = g[g["bandwidth"] == JERK_BANDWIDTH].iloc[0]
+                sd = lambda r: f" +/- {_fmt(r['sd'])}" if kind == "random" and case != "pid-none" else ""  # noqa: E731
+                cells.append(f"{_fmt(ps['paper'])} / {_fmt(ps['ours'])}{sd(ps)} / {_fmt(bl['ours'])}{sd(bl)}")
+            L.append(f"| {kind} | {label[case]} | " + " | ".join(cells) + " |")
     L.append("")
+    L.append("Improvement of PID-AFC-IL over PID, (PID - IL) / PID of the jerk RMS (random: mean "
+             "+/- sd of the per-seed improvement):")
+    L.append("")
+    L.append("| disturbance | axis | paper (text) | paper (from its tables) | ours, per sample | "
+             f"ours, {JERK_BANDWIDTH:g} Hz |")
+    L.append("|---|---|---|---|---|---|")
+    for kind in ("pulse", "random"):
+        for axis in _AXES:
+            g = hd[(hd["disturbance"] == kind) & (hd["axis"] == axis)]
+            ps, bl = g[g["bandwidth"] == 0.0].iloc[0], g[g["bandwidth"] == JERK_BANDWIDTH].iloc[0]
+            sd = lambda r: f" +/- {r['sd']:.0f}" if kind == "random" else ""  # noqa: E731
+            L.append(f"| {kind} | {axis} | {ps['paper']:.0f} % | {ps['paper_tables']:.0f} % | "
+                     f"{ps['ours']:.0f}{sd(ps)} % | {bl['ours']:.0f}{sd(bl)} % |")
+    L.append("")
+    L.append("The cells: " + _command("pid", "pulse") + ", " + _command("pid-afc-il", "pulse")
+             + ", the same with `--disturbance random --seeds 10` and with `--disturbance none`; "
+             "per sample: `--config paper-per-sample-jerk`.")
+    L.append("")
+    return L
+
+
+def _jerk_section(res):
+    st = res.study
+    L = ["## The jerk claim examined", ""]
+    conv = st["convergence"]
+    L.append("**1. The per-sample jerk has no limit; the band-limited one converges.** The pulse "
+             "edges and the random jumps are torque steps within one sample: each is a jerk spike "
+             "of gain x step / (J dt), so the per-sample jerk RMS of a step disturbance grows like "
+             f"dt^-1/2. Band-limited at {JERK_BANDWIDTH:g} Hz it converges as dt -> 0 (pulse "
+             "disturbance; the learning law's per-sample gains scaled with dt so that the law is "
+             "the same in time; jerk RMS pitch / yaw, rad/s^3):")
+    L.append("")
+    dts = sorted(conv["dt"].unique(), reverse=True)
+    L.append("| case | jerk | " + " | ".join(f"dt = {1e3 * d:g} ms" for d in dts) + " | change, last two |")
+    L.append("|---|---|" + "---|" * len(dts) + "---|")
+    for case in dict.fromkeys(conv["case"]):
+        for bw in (0.0, JERK_BANDWIDTH):
+            g = conv[(conv["case"] == case) & (conv["bandwidth"] == bw)].set_index("dt")
+            vals = [f"{_fmt(g.loc[d, 'pitch'])} / {_fmt(g.loc[d, 'yaw'])}" for d in dts]
+            a, b = g.loc[dts[-2]], g.loc[dts[-1]]
+            ch = f"{100 * (b['pitch'] - a['pitch']) / a['pitch']:+.1f} % / {100 * (b['yaw'] - a['yaw']) / a['yaw']:+.1f} %"
+            L.append(f"| {case} | {'per sample' if bw == 0 else f'{bw:g} Hz'} | " + " | ".join(vals) + f" | {ch} |")
+    L.append("")
+    L.append("With the one-sample-old AFC the loop itself changes with dt (its delay is one sample), "
+             "which is why PID-AFC-IL with delay 1 converges more slowly than PID; with delay 0 even "
+             "the per-sample jerk converges, because the AFC cancels the torque steps in the sample "
+             "they occur.")
+    L.append("")
+    rg = st["ranges"]
+    L.append("**2. The AFC's timing.** With a one-sample-old estimate the AFC loop has a pole at "
+             "z = 1 - IN/J per sample: for a step disturbance it cancels the step one sample late "
+             "and adds a second spike of the opposite sign, so with the per-sample jerk PID-AFC-IL "
+             "is above PID whatever IN. Stable ranges of IN/J of the linearised PID-AFC loop "
+             "(`twinrotor margins --controller pid-afc --set afc.delay=... --set afc.substeps=...`; "
+             f"the fitted IN/J is {res.calibration.inertia_scale:.3g}):")
+    L.append("")
+    L.append("| AFC timing | stable for IN/J in |")
+    L.append("|---|---|")
+    for _, r in rg.iterrows():
+        hi = "inf (to the end of the scan, 5)" if r["high"] is None or not np.isfinite(r["high"]) else f"{r['high']:.4g}"
+        L.append(f"| {r['timing']} | [{r['low']:.4g}, {hi}] |")
+    L.append("")
+    m = st["map"]
+    L.append("**3. The map.** The improvement of PID-AFC-IL over PID (pitch / yaw, %) for every "
+             "combination of the AFC's timing, the jerk's bandwidth, the disturbance's smoothing "
+             "(a first-order lag, `disturbance.smoothing`) and the start of the RMS window "
+             "(`metrics.jerk_t0`; t >= 1 s leaves out the start of the step response, before the "
+             "first pulse; later starts change the numbers by less than 1 pp); random: mean over "
+             "the seeds. "
+             f"**Bold**: both within {JERK_MATCH_PP:g} percentage points of the paper's.")
+    L.append("")
+    L.append("![jerk map](figures/jerk_map.png)")
+    L.append("")
+    for kind in ("pulse", "random"):
+        pub = paper.HEADLINE[kind]
+        g = m[m["disturbance.kind"] == kind]
+        bws = sorted(g["metrics.jerk_bandwidth"].unique())
+        L.append(f"*{kind} (paper {pub[0]:.0f} / {pub[1]:.0f} %)*")
+        L.append("")
+        L.append("| AFC timing | smoothing | RMS from | " + " | ".join(
+            "per sample" if b == 0 else f"{b:g} Hz" for b in bws) + " |")
+        L.append("|---|---|---|" + "---|" * len(bws))
+        for (timing, tau, t0), h in g.groupby(["timing", "disturbance.smoothing", "metrics.jerk_t0"], sort=False):
+            cells = []
+            for b in bws:
+                r = h[h["metrics.jerk_bandwidth"] == b].iloc[0]
+                txt = f"{r['pitch']:.0f} / {r['yaw']:.0f}"
+                if kind == "random":
+                    txt += f" (+/- {r['pitch_sd']:.0f} / {r['yaw_sd']:.0f})"
+                cells.append(f"**{txt}**" if r["both_ok"] else txt)
+            L.append(f"| {timing} | {1e3 * tau:g} ms | t >= {t0:g} s | " + " | ".join(cells) + " |")
+        L.append("")
+    L.append("**4. Conclusion.** " + jerk_conclusion(m))
+    L.append("")
+    return L
+
+
+def _setting(r) -> str:
+    """One point of the jerk map in words."""
+    jerk = ("per-sample jerk" if r["metrics.jerk_bandwidth"] == 0
+            else f"jerk band-limited at {r['metrics.jerk_bandwidth']:g} Hz")
+    smooth = (f"disturbance smoothed over {1e3 * r['disturbance.smoothing']:g} ms"
+              if r["disturbance.smoothing"] > 0 else "disturbance as given")
+    return (f"AFC {r['timing']}, {jerk}, {smooth}, RMS from t >= {r['metrics.jerk_t0']:g} s")
+
+
+def jerk_conclusion(m) -> str:
+    """The jerk study's conclusion in plain words, from its map."""
+    parts = []
+    for kind in ("pulse", "random"):
+        pub = paper.HEADLINE[kind]
+        g = m[m["disturbance.kind"] == kind]
+        ok = g[g["both_ok"]]
+        per = g[(g["metrics.jerk_bandwidth"] == 0) & (g["disturbance.smoothing"] == 0)
+                & (g["metrics.jerk_t0"] == 0) & (g["timing"] == TIMINGS[0][0])]
+        head = (f"*{kind.capitalize()}.* The paper reports {pub[0]:.0f} / {pub[1]:.0f} % "
+                "(pitch / yaw).")
+        if len(per):
+            lit = per.iloc[0]
+            head += (f" As literally defined ({_setting(lit)}) we get {lit['pitch']:.0f} / "
+                     f"{lit['yaw']:.0f} %.")
+        if len(ok):
+            best = ok.sort_values("deviation").iloc[0]
+            head += (f" Both numbers are reproduced within {JERK_MATCH_PP:g} pp in {len(ok)} of "
+                     f"{len(g)} settings, all with the per-sample jerk "
+                     if (ok["metrics.jerk_bandwidth"] == 0).all() else
+                     f" Both numbers are reproduced within {JERK_MATCH_PP:g} pp in {len(ok)} of "
+                     f"{len(g)} settings ")
+            head += (f"(closest: {best['pitch']:.0f} / {best['yaw']:.0f} % with {_setting(best)}).")
+        else:
+            best = g.sort_values("deviation").iloc[0]
+            head += (f" No setting of the map reproduces both within {JERK_MATCH_PP:g} pp; the "
+                     f"closest is {best['pitch']:.0f} / {best['yaw']:.0f} % ({_setting(best)}), "
+                     f"off by {best['deviation']:.0f} pp.")
+        for i, axis in enumerate(_AXES):
+            one = g[g[f"{axis}_ok"]]
+            if len(one):
+                b1 = one.iloc[(one[axis] - pub[i]).abs().argsort().iloc[0]]
+                head += (f" The {axis} number alone: in {len(one)} setting{'s' * (len(one) > 1)} (closest "
+                         f"{b1[axis]:.0f} %, {_setting(b1)}).")
+            else:
+                head += f" The {axis} number alone: in no setting."
+        parts.append(head)
+    bl = m[(m["metrics.jerk_bandwidth"] > 0)]
+    share = float((bl["pitch"] > 0).mean() * 100), float((bl["yaw"] > 0).mean() * 100)
+    lo = bl[bl["metrics.jerk_t0"] > 0]
+    parts.append(f"*In general.* Once the jerk is well posed (band-limited), PID-AFC-IL lowers it in "
+                 f"{share[0]:.0f} % (pitch) and {share[1]:.0f} % (yaw) of the settings, by "
+                 f"{lo[['pitch', 'yaw']].min().min():.0f}-{lo[['pitch', 'yaw']].max().max():.0f} % "
+                 "once the start of the step response is left out; the size of the improvement "
+                 "depends on the bandwidth, the window and the disturbance's edges as much as on "
+                 "the controller, so a single percentage, as the paper gives, describes the "
+                 "metric's definition more than the AFC.")
+    raw = m[(m["metrics.jerk_bandwidth"] == 0) & (m["disturbance.smoothing"] == 0)]
+    for timing, h in raw.groupby("timing", sort=False):
+        worse = bool(((h["pitch"] < 0) & (h["yaw"] < 0)).all())
+        better = bool(((h["pitch"] > 0) & (h["yaw"] > 0)).all())
+        if worse or better:
+            parts[-1] += (f" With the per-sample jerk of the disturbance as given and the AFC "
+                          f"{timing}, PID-AFC-IL's jerk is {'higher' if worse else 'lower'} than "
+                          f"PID's on both axes in every window (improvement "
+                          f"{h[['pitch', 'yaw']].min().min():.0f} to "
+                          f"{h[['pitch', 'yaw']].max().max():.0f} %).")
+    return "\n\n".join(parts)
+
+
+def _explanations(res, ev):
+    table = res.table
+    L = ["## Explanations of the cells that differ by more than 15 %", ""]
     flagged = table[table["rel_diff"].abs() > TOLERANCE]
     counts = flagged.apply(_category, axis=1).value_counts().to_dict() if len(flagged) else {}
     L.append(f"{len(flagged)} of {len(table)} cells differ by more than {TOLERANCE:.0%}: "
@@ -606,9 +1115,7 @@ def _markdown(res, ev, base, quick):
              "orders of magnitude. Evidence: the same runs ended at 28-30 s (min - max of the "
              "final error, rad). The paper's value lies inside that range in "
              f"{int(inside.sum())} of {len(sse)} cases and within a factor of 3 of it in "
-             f"{int(near.sum())}; the others are differences of the residual itself (its "
-             "size depends on details the paper does not give, e.g. when the run ends relative "
-             "to the disturbance and how the AFC's measurements are timed), which this "
+             f"{int(near.sum())}; the others are differences of the residual itself, which this "
              "reproduction leaves unexplained beyond their order of magnitude:")
     L.append("")
     L.append("| scheme | disturbance | axis | paper | ours, min - max over end times | paper inside |")
@@ -623,44 +1130,23 @@ def _markdown(res, ev, base, quick):
              "overshoots under the three disturbances pull the gain in different directions "
              "(calibration figure).")
     L.append("")
-    L.append("**C. ST-PID-AFC.** The paper gives neither the gain ranges nor the Kp and rho "
-             "rules of its self-tuning PID. Evidence: the sine-disturbance metrics over a range of "
-             "upper bounds of Kp and Kd (times Table 4's gains; paper: pitch 2.8 s / 17.8 % / "
-             "1.02 s, yaw 2.1 s / 21.2 % / 0.9 s):")
+    st = res.fits["st"]
+    L.append("**C. ST-PID-AFC.** The paper gives neither the gain ranges nor the Kp and rho rules "
+             "of its self-tuning PID. The upper Kp and Kd levels are fitted per axis (pitch "
+             f"kp_max {st['pitch'][0]:g}, kd_max {st['pitch'][1]:g}, cost {st['pitch'][2]:.3g}; yaw "
+             f"kp_max {st['yaw'][0]:g}, kd_max {st['yaw'][1]:g}, cost {st['yaw'][2]:.3g}); the "
+             "residuals are in the fit table above. What is left is the shape of the response the "
+             "unknown rules give: no pair of levels reaches the paper's short settling and peak "
+             "times together with its overshoot on pitch.")
     L.append("")
-    L += _variant_table(ev["st"], ("st.kp_max", "st.kd_max"), ("kp_max", "kd_max"))
     L.append("**D. AFC rows.** The AFC's estimated inertia (and, for IL and FL, the learning "
-             "parameters and fuzzy universes) are not given. The reproduction fits IN to the "
-             f"PID-AFC rows (IN = {cal.inertia_scale:.3g} J; cost by IN / J: "
-             + ", ".join(f"{k:g}: {v:.3g}" for k, v in cal.inertia_curve.items()
-                         if abs(k * 10 - round(k * 10)) < 1e-9)
-             + "). Evidence: PID-AFC under the sine disturbance against IN / J (Table 3's crude "
-             "J_p, J_y are 0.44 / 0.47):")
+             "parameters and fuzzy universes) are not given; IN and the learning law are fitted "
+             "(tables above). Evidence: PID-AFC under the sine disturbance against IN / J (Table "
+             "3's crude J_p, J_y are 0.44 / 0.47):")
     L.append("")
     L += _variant_table(ev["inertia"], ("afc.inertia_scale",), ("IN / J",))
-    L.append("PID-AFC-IL under the sine disturbance against the pitch learning parameters "
-             "(paper pitch 3.9 s / 9.7 % / 1.2 s):")
-    L.append("")
-    L += _variant_table(ev["il"], ("il.phi_pitch", "il.psi_pitch"), ("phi", "psi"), axes=("pitch",))
     L.append("PID-AFC-FL under the sine disturbance against the range of its fuzzy IN (fractions "
              "of J; paper pitch 3.8 s / 9.1 % / 1.2 s, yaw 4.5 s / 11.6 % / 1.6 s):")
     L.append("")
     L += _variant_table(ev["fl"], ("fl.in_min", "fl.in_max"), ("in_min", "in_max"))
-    L.append("**E. Body jerk.** The pulse edges and the random jumps are torque steps within one "
-             "sample: each is a jerk spike of gain x step / (J dt), which the AFC, correcting one "
-             "sample later, doubles (a second spike of the opposite sign). With these signals the "
-             "RMS jerk of PID-AFC-IL is above that of PID. Smoothed by a first-order lag (the "
-             "`disturbance.smoothing` option), the spikes give way to the response and the sign "
-             "turns for pitch under both disturbances and for yaw under the random one (though "
-             "below the paper's figures), but not for yaw under the pulse: the paper's jerk "
-             "improvements are reproduced only in part, and only for smoothed disturbances "
-             "(![jerk](figures/evidence_jerk_smoothing.png)):")
-    L.append("")
-    L.append("| disturbance | smoothing (s) | pitch PID | pitch IL | pitch improvement | yaw PID | yaw IL | yaw improvement |")
-    L.append("|---|---|---|---|---|---|---|---|")
-    for _, r in ev["jerk"].iterrows():
-        L.append(f"| {r['disturbance']} | {r['smoothing_s']:g} | {_fmt(r['pitch_pid'])} | "
-                 f"{_fmt(r['pitch_il'])} | {r['pitch_improvement']:.0f} % | {_fmt(r['yaw_pid'])} | "
-                 f"{_fmt(r['yaw_il'])} | {r['yaw_improvement']:.0f} % |")
-    L.append("")
-    return "\n".join(L)
+    return L

@@ -77,7 +77,8 @@ gain scheduler of ST-PID-AFC, group ``st``) use the tables inside a scheme
 ``fl.y_scale`` and clamped to [0, 1]; the output n maps to IN = J (in_min + n (in_max - in_min)),
 J the model's effective inertia. ST: e and de/dt are normalised by ``st.e_scale`` and
 ``st.de_scale`` and clamped to [-1, 1]; kp_n, kd_n map to Kp = Kp4 (kp_min + kp_n (kp_max -
-kp_min)), Kd likewise, with Kp4, Kd4 the Table 4 gains; Ki = Kp^2 / (rho Kd) (eq. 27). The grids
+kp_min)), Kd likewise, with Kp4, Kd4 the Table 4 gains and the ranges per axis
+(``st.kp_max_pitch``, ...); Ki = Kp^2 / (rho Kd) (eq. 27). The grids
 and the Kd rule set are build options (they shape the generated code).
 
 Tables
@@ -105,7 +106,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import Param
+from twinrotor.components import Param, axis_params
 from twinrotor.controllers.base import Part
 from twinrotor.errors import TwinrotorInputError
 
@@ -692,10 +693,12 @@ FL_PARAMS = (
 ST_PARAMS = (
     Param("st.e_scale", np.radians(20.0).item(), "rad", "error that counts as VL", lo=0.0, lo_open=True),
     Param("st.de_scale", 1.0, "rad/s", "error rate that counts as VL", lo=0.0, lo_open=True),
-    Param("st.kp_min", 0.8, "-", "Kp at level S, times Table 4's Kp", lo=0.0),
-    Param("st.kp_max", 1.6, "-", "Kp at level B, times Table 4's Kp", lo=0.0, lo_open=True),
-    Param("st.kd_min", 0.6, "-", "Kd at level S, times Table 4's Kd", lo=0.0),
-    Param("st.kd_max", 1.2, "-", "Kd at level B, times Table 4's Kd", lo=0.0, lo_open=True),
+    *axis_params("st.kp_min", 0.8, "-", "Kp at level S, times Table 4's Kp", lo=0.0, tunable=True),
+    *axis_params("st.kp_max", 1.6, "-", "Kp at level B, times Table 4's Kp", lo=0.0, lo_open=True,
+                 tunable=True),
+    *axis_params("st.kd_min", 0.6, "-", "Kd at level S, times Table 4's Kd", lo=0.0, tunable=True),
+    *axis_params("st.kd_max", 1.2, "-", "Kd at level B, times Table 4's Kd", lo=0.0, lo_open=True,
+                 tunable=True),
     Param("st.kd_rules", "paper", "-", "Kd rule table: the paper's Table 2 or Zhao et al.'s",
           choices=tuple(KD_RULE_SETS), build=True),
     Param("st.grid", DEFAULT_GRID_POINTS, "-", "points per axis of the lookup table (memory grows "
@@ -742,14 +745,14 @@ class FuzzyGains(Part):
         e, e_prev = ctx.e, ctx.state("e_prev")
         e_n = e / ctx.param("st.e_scale")
         de_n = (e - e_prev) / ctx.dt / ctx.param("st.de_scale")
-        kp_min, kp_max = ctx.param("st.kp_min"), ctx.param("st.kp_max")
+        kp_min, kp_max = ctx.param("st.kp_min"), ctx.param("st.kp_max")  # per axis (2-vectors)
         kd_min, kd_max = ctx.param("st.kd_min"), ctx.param("st.kd_max")
         kps, kds, kis = [], [], []
         for i in range(2):
             out = table(e_n[i], de_n[i])
             kp_n, kd_n, rho = out[0], out[1], out[2]
-            kp_i = kp4[i] * (kp_min + kp_n * (kp_max - kp_min))
-            kd_i = kd4[i] * (kd_min + kd_n * (kd_max - kd_min))
+            kp_i = kp4[i] * (kp_min[i] + kp_n * (kp_max[i] - kp_min[i]))
+            kd_i = kd4[i] * (kd_min[i] + kd_n * (kd_max[i] - kd_min[i]))
             kps.append(kp_i)
             kds.append(kd_i)
             kis.append(kp_i**2 / (rho * kd_i))  # eq. (27)
@@ -759,13 +762,14 @@ class FuzzyGains(Part):
         return kp, ki, kd
 
     def check(self, v):
-        for lo, hi in (("st.kp_min", "st.kp_max"), ("st.kd_min", "st.kd_max")):
-            if not v[lo] <= v[hi]:
-                raise TwinrotorInputError(f"{lo} must not exceed {hi}")
+        for ax in ("pitch", "yaw"):
+            for lo, hi in ((f"st.kp_min_{ax}", f"st.kp_max_{ax}"), (f"st.kd_min_{ax}", f"st.kd_max_{ax}")):
+                if not v[lo] <= v[hi]:
+                    raise TwinrotorInputError(f"{lo} must not exceed {hi}")
 
     def validate(self, config):
         """Ki = Kp^2 / (rho Kd) divides by Kd: Kd and its lower level must be positive."""
-        for key in ("pid.kd_pitch", "pid.kd_yaw", "st.kd_min"):
+        for key in ("pid.kd_pitch", "pid.kd_yaw", "st.kd_min_pitch", "st.kd_min_yaw"):
             if not config.value(key) > 0:
                 raise TwinrotorInputError(f"{key} must be positive for the fuzzy self-tuner "
                                           "(Ki = Kp^2 / (rho Kd), eq. 27)")
