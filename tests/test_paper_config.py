@@ -170,18 +170,26 @@ def test_zero_delay_afc_jerk_below_pid_at_50_hz():
 
 def test_report_states_its_jerk_bandwidth_and_conclusion():
     """The committed report names the jerk bandwidth of every jerk table, shows the convergence
-    table at 1, 0.5, 0.25 and 0.1 ms with the band-limited change below 5 % between the last two
-    and the per-sample one above 20 %, and carries the conclusion; it holds no timing line."""
+    table at 1, 0.5, 0.25 and 0.1 ms (and 0.05) with the band-limited change below 5 % from 0.25 to
+    0.1 ms and the per-sample one above 20 %, and carries the conclusion; it holds no timing line."""
     text = REPORT.read_text()
     conv = text.split("**1. The per-sample jerk has no limit")[1].split("**2.")[0]
-    assert "dt = 0.1 ms" in conv
-    for line in conv.splitlines():
-        if line.startswith("| PID |") or line.startswith("| PID-AFC-IL"):
-            changes = [float(x) for x in re.findall(r"([+-][0-9.]+) %", line.split("|")[-2])]
-            if "per sample" in line and "delay 1" in line or line.startswith("| PID | per sample"):
-                assert min(abs(c) for c in changes) > 20.0, line
-            elif "Hz" in line:
-                assert max(abs(c) for c in changes) < 5.0 + 1e-9, line
+    rows = [line.split("|")[1:-1] for line in conv.splitlines() if line.startswith("| ")]
+    head = [c.strip() for c in rows[0]]
+    assert "dt = 0.1 ms" in head
+    col = head.index("change 0.25 -> 0.1 ms")
+    checked = 0
+    for cells in rows[1:]:
+        case, jerk = cells[0].strip(), cells[1].strip()
+        changes = [abs(float(x)) for x in re.findall(r"([+-][0-9.]+) %", cells[col])]
+        assert len(changes) == 2, cells
+        if jerk.endswith("Hz"):
+            assert max(changes) < 5.05, cells  # printed to 0.1 %
+            checked += 1
+        elif "delay 0" not in case:  # a one-sample-late AFC or none: no limit
+            assert min(changes) > 20.0, cells
+            checked += 1
+    assert checked >= 5
     assert f"band-limited at {paper.PAPER_CONFIG['metrics.jerk_bandwidth']:g} Hz" in text
     assert "**4. Conclusion.**" in text
     assert not re.search(r"\b\d+ s\)\s*$", text, re.M)  # no "(87 s)" run time

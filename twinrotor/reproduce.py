@@ -362,7 +362,7 @@ def _jerk_study(config, quick, workers, seeds):
     base = config.overrides()
     study = {}
     # (1) convergence as dt -> 0, the learning law's per-sample gains scaled with dt
-    dts = (1e-3, 5e-4, 2.5e-4) if quick else (1e-3, 5e-4, 2.5e-4, 1e-4)
+    dts = (1e-3, 5e-4, 2.5e-4) if quick else (1e-3, 5e-4, 2.5e-4, 1e-4, 5e-5)
     rows = []
     for dt in dts:
         scaled = {k: config.value(k) * dt / 1e-3 for k in
@@ -966,15 +966,21 @@ def _jerk_section(res):
              "the same in time; jerk RMS pitch / yaw, rad/s^3):")
     L.append("")
     dts = sorted(conv["dt"].unique(), reverse=True)
-    L.append("| case | jerk | " + " | ".join(f"dt = {1e3 * d:g} ms" for d in dts) + " | change, last two |")
-    L.append("|---|---|" + "---|" * len(dts) + "---|")
+    pairs = [(a, b) for a, b in ((2.5e-4, 1e-4), (1e-4, 5e-5)) if a in dts and b in dts] \
+        or [(dts[-2], dts[-1])]
+    L.append("| case | jerk | " + " | ".join(f"dt = {1e3 * d:g} ms" for d in dts) + " | "
+             + " | ".join(f"change {1e3 * a:g} -> {1e3 * b:g} ms" for a, b in pairs) + " |")
+    L.append("|---|---|" + "---|" * (len(dts) + len(pairs)))
     for case in dict.fromkeys(conv["case"]):
         for bw in (0.0, JERK_BANDWIDTH):
             g = conv[(conv["case"] == case) & (conv["bandwidth"] == bw)].set_index("dt")
             vals = [f"{_fmt(g.loc[d, 'pitch'])} / {_fmt(g.loc[d, 'yaw'])}" for d in dts]
-            a, b = g.loc[dts[-2]], g.loc[dts[-1]]
-            ch = f"{100 * (b['pitch'] - a['pitch']) / a['pitch']:+.1f} % / {100 * (b['yaw'] - a['yaw']) / a['yaw']:+.1f} %"
-            L.append(f"| {case} | {'per sample' if bw == 0 else f'{bw:g} Hz'} | " + " | ".join(vals) + f" | {ch} |")
+            chs = []
+            for da, db in pairs:
+                a, b = g.loc[da], g.loc[db]
+                chs.append(" / ".join(f"{100 * (b[ax] - a[ax]) / a[ax]:+.1f} %" for ax in _AXES))
+            L.append(f"| {case} | {'per sample' if bw == 0 else f'{bw:g} Hz'} | "
+                     + " | ".join(vals + chs) + " |")
     L.append("")
     L.append("With the one-sample-old AFC the loop itself changes with dt (its delay is one sample), "
              "which is why PID-AFC-IL with delay 1 converges more slowly than PID; with delay 0 even "
