@@ -442,8 +442,15 @@ def _result_json(tr):
                 "seed": c.value("disturbance.seed"), "duration_s": c.value("sim.duration"),
                 "dt_s": c.value("sim.dt"),
                 "reference_rad": [c.value("sim.ref_pitch"), c.value("sim.ref_yaw")],
+                **_jerk_settings(c),
                 "diverged": tr.diverged, "t_diverged_s": tr.metrics["t_diverged"]},
     })
+
+
+def _jerk_settings(config):
+    """How the jerk metric of a run is defined (shown with every jerk figure)."""
+    return {"jerk_bandwidth_hz": config.value("metrics.jerk_bandwidth"),
+            "jerk_t0_s": config.value("metrics.jerk_t0")}
 
 
 def _seeds_json(scheme, config, n):
@@ -477,6 +484,7 @@ def _seeds_json(scheme, config, n):
         "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
                 "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),
                 "reference_rad": [config.value("sim.ref_pitch"), config.value("sim.ref_yaw")],
+                **_jerk_settings(config),
                 "diverged": bool(df["diverged"].any()),
                 "t_diverged_s": None, "note": "mean over the seeds (booleans: the share of seeds); "
                 "metrics_sd: their standard deviation"}})
@@ -499,6 +507,9 @@ def _print_metrics(result):
             label = f"{k} [{units[f'pitch_{k}']}]"
             vals = [m[f"{ax}_{k}"] for ax in AXES]
             print(f"{label:30s} " + " ".join("           -" if v is None else f"{v:12.5g}" for v in vals))
+        bw = run["jerk_bandwidth_hz"]
+        print("jerk_rms: " + (f"band-limited at {bw:g} Hz" if bw > 0 else "per sample")
+              + f", RMS from t = {run['jerk_t0_s']:g} s (metrics.jerk_bandwidth, metrics.jerk_t0)")
         for ax in AXES:
             if not m[f"{ax}_settled"]:
                 print(f"note: {ax} is outside the settling band at the end of the run")
