@@ -138,7 +138,8 @@ def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
     keep = [i for i, n in enumerate(loop.c.names) if n in ss.state_labels]
 
     def step(c, v):
-        cn, u, w = loop.controller(c, v[2:6], v[0:2], v[6:8], [0, 0], 0, P, 0, [0, 0], [0, 0])
+        cn, u, w = loop.controller(c, v[2:6], v[0:2], v[6:8], [0, 0], 0, P, 0, [0, 0], [0, 0],
+                                   u0)
         return np.r_[np.array(cn).ravel()[keep], np.array(u).ravel()], np.array(w).ravel()
 
     v0 = np.r_[r0, y0, tau0]
@@ -151,7 +152,7 @@ def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
         else:
             dv[j - len(keep)] = 1e-6
         J[:, j] = (step(c0 + dc, v0 + dv)[0] - step(c0 - dc, v0 - dv)[0]) / 2e-6
-    lin = np.block([[ss.A, ss.B[:, :8]], [ss.C, ss.D[:, :8]]])  # r, y, tau (not the 'now' inputs)
+    lin = np.block([[ss.A, ss.B[:, :8]], [ss.C, ss.D[:, :8]]])  # r, y, tau (not the now/uprev inputs)
     if scheme in ("st-pid-afc", "pid-afc-fl"):
         # the held values are frozen in the linear model; the finite differences move them too,
         # so compare with the step where they stay at their operating values: only the columns
@@ -169,7 +170,7 @@ def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
     assert np.all(np.abs(lin - J) <= 1e-5 * (1 + np.abs(J))), np.max(np.abs(lin - J))
     # and the affine part: at the operating point the linear model reproduces the step's outputs
     x_op = c0[keep]
-    v_all = np.r_[v0, np.zeros(2), cfg.true_plant().K @ u0, 1.0]  # the 'now' inputs at rest
+    v_all = np.r_[v0, np.zeros(2), cfg.true_plant().K @ u0, u0, 1.0]  # 'now', u_prev at rest
     out_lin = np.r_[ss.A @ x_op + ss.B @ v_all, ss.C @ x_op + ss.D @ v_all]
     assert out_lin == pytest.approx(f0, abs=1e-9)
 
@@ -314,7 +315,8 @@ def test_afc_poles_are_roots_of_hand_characteristic_polynomial():
     of the PID-AFC model are the roots of the hand-derived per-axis polynomial (ZOH of
     J w' = -D w + tau, PID, AFC with T' = tau_{k-1} and alpha' = (w_k - w_{k-1})/dt)
     (z - WF)(z-1)^2(z-a) + K (Kp z(z-1) + Ki dt z^2 + Kd/dt (z-1)^2)(h z + g b - h a)
-    + WF IN/dt b (z-1)^3, plus poles at 0; each root matched to 1e-7, for three IN and WF."""
+    + WF IN/dt b (z-1)^3, plus poles at 0 and the two of the controller's (here unused) model of
+    the rotor lag at exp(-dt / afc.lag_model); each root matched to 1e-7, for three IN and WF."""
     plant = Plant().replace(K_py=0.0, K_yp=0.0)
     dt = 1e-3
     for IN, WF in (((0.0384, 0.0432), (1.0, 1.0)), ((0.08, 0.15), (0.7, 0.9)),
@@ -335,10 +337,13 @@ def test_afc_poles_are_roots_of_hand_characteristic_polynomial():
             poly = np.polyadd(poly, K * np.polymul(nc, ng))
             poly = np.polyadd(poly, WF[i] * IN[i] / dt * b * np.array([1, -3, 3, -1]))
             roots += list(np.roots(poly))
+        roots += [math.exp(-dt / 0.05)] * 2  # afc.lag_model: the model's poles
+        left = list(poles)
         for r in roots:
-            assert np.min(np.abs(poles - r)) < 1e-7, (r, poles)
-        rest = sorted(np.abs(poles))[: len(poles) - len(roots)]
-        assert np.all(np.array(rest) < 1e-6)
+            i = int(np.argmin(np.abs(np.array(left) - r)))
+            assert abs(left[i] - r) < 1e-7, (r, poles)
+            left.pop(i)
+        assert np.all(np.abs(left) < 1e-6)
 
 
 def test_afc_ratio_range_and_the_simple_recursion():

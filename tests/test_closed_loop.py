@@ -31,7 +31,7 @@ def test_pid_step_matches_hand_written_discrete_pid():
     c = np.array([0.0, e_seq[0], 0.0])
     integ, prev, dfilt = 0.0, e_seq[0], 0.0
     for e in e_seq:
-        c, u, _ = f(c, e, 0.0, [kp, ki, kd], [0, tf, 0, dt], 0)
+        c, u, _ = f(c, e, 0.0, [kp, ki, kd], [0, tf, 0, dt], 0, 0.0)
         integ += e * dt
         dfilt = (tf * dfilt + (e - prev)) / (tf + dt)
         prev = e
@@ -40,15 +40,15 @@ def test_pid_step_matches_hand_written_discrete_pid():
 
 def test_pid_derivative_on_measurement_ignores_reference_steps():
     """With the derivative on the measurement, a jump of the error at constant y gives no derivative (exact)."""
-    c, u, de = pid_step()([0.0, -0.1, 0.0], 0.5, 0.1, [1, 0, 7], [1, 0, 0, 1e-3], 0)
+    c, u, de = pid_step()([0.0, -0.1, 0.0], 0.5, 0.1, [1, 0, 7], [1, 0, 0, 1e-3], 0, 0.0)
     assert float(de) == 0.0 and float(u) == pytest.approx(0.5, abs=1e-15)
 
 
 def test_anti_windup_holds_integral_when_saturated():
     """Anti-windup on: the integral does not grow while saturated in the error's direction; off: it does."""
     f = pid_step()
-    c_on = f([1.0, 0.2, 0.0], 0.2, 0.0, [1, 1, 0], [0, 0, 1, 1e-3], 1)[0]
-    c_off = f([1.0, 0.2, 0.0], 0.2, 0.0, [1, 1, 0], [0, 0, 0, 1e-3], 1)[0]
+    c_on = f([1.0, 0.2, 0.0], 0.2, 0.0, [1, 1, 0], [0, 0, 1, 1e-3], 1, 0.0)[0]
+    c_off = f([1.0, 0.2, 0.0], 0.2, 0.0, [1, 1, 0], [0, 0, 0, 1e-3], 1, 0.0)[0]
     assert float(c_on[0]) == 1.0 and float(c_off[0]) == pytest.approx(1.0 + 0.2e-3, abs=1e-15)
 
 
@@ -196,7 +196,7 @@ def _variable_step_run(scheme, cfg):
     sat = np.zeros(2)
     out = np.empty((4, n))
     for k in range(n):
-        c, u_cmd, _ = ctrl(c, x, r, K @ u_prev, sat, k, P, 0, [0, 0], [0, 0])
+        c, u_cmd, _ = ctrl(c, x, r, K @ u_prev, sat, k, P, 0, [0, 0], [0, 0], u_prev)
         u_cmd = np.array(u_cmd).ravel()
         u = np.clip(u_cmd, -u_max, u_max)  # the loop's saturation, typed here
         sat = (u_cmd > u_max).astype(float) - (u_cmd < -u_max)

@@ -170,6 +170,21 @@ def _parser():
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.set_defaults(func=_cmd_reproduce)
 
+    p = sub.add_parser("export-controller", help="write the controller alone as C99 (source, "
+                       "header, README) for a real-time loop on the rig",
+                       description="The loop's estimator and the scheme's step, every parameter "
+                                   "baked in, a fixed-size state struct, no allocation: "
+                                   "twinrotor_ctrl_init(s, y0) and twinrotor_ctrl_step(s, y, u).")
+    p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=_CONTROLLER_HELP)
+    p.add_argument("--out", required=True, metavar="DIR", help="directory for the three files")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--json", action="store_true", help="print what was written as JSON")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_export)
+
     p = sub.add_parser("bench", help="benchmark the closed loop (steps per second, ratios)",
                        description="Closed-loop steps per second of a pure Python loop, the "
                                    "CasADi VM, the compiled C on one thread and on all cores, "
@@ -241,6 +256,12 @@ def _config_arg(p):
     p.add_argument("--config", metavar="NAME|FILE.toml",
                    help="start from a named configuration (default, paper, paper-il-phi0, "
                         "paper-per-sample-jerk) or a TOML file (Config.save writes one)")
+    from twinrotor.rig import RIGS
+
+    p.add_argument("--rig", choices=tuple(RIGS), default=None,
+                   help="on a real rig: encoders, rotor lag, pitch stops, start on the stop, the "
+                        "recommended rate estimator, T' from the controller's thrust model "
+                        "(applied after --config, before --set)")
 
 
 def _choice(valid, what):
@@ -261,6 +282,8 @@ def _base_config(args):
     config = Config.resolve(args.config) if getattr(args, "config", None) else Config()
     if args.plant:
         config = dataclasses.replace(config, plant=load_plant(args.plant))
+    if getattr(args, "rig", None):
+        config = config.with_rig(args.rig)
     return config
 
 
@@ -530,7 +553,10 @@ def _cmd_sweep(args) -> int:
     axes = dict(sw.axes) if sw else {}
     from twinrotor.params import Config
 
-    base = Config.resolve(args.config).overrides() if args.config else {}
+    cfg = Config.resolve(args.config) if args.config else Config()
+    if args.rig:
+        cfg = cfg.with_rig(args.rig)
+    base = cfg.overrides()
     base.update(dict(sw.base) if sw else {})
     draws, spread, mc_seed = ((sw.draws, dict(sw.spread), sw.mc_seed) if sw else (0, {}, 0))
     chunk = sw.chunk_size if sw else 200
@@ -655,6 +681,31 @@ def _cmd_reproduce(args) -> int:
         print(f"jerk improvement of PID-AFC-IL over PID ({bw}), {r['disturbance']} "
               f"{r['axis']}: ours {r['ours']:.0f} %, paper {r['paper']:.0f} %")
     print(f"report written to {res.report} ({res.seconds:.0f} s)")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from twinrotor.codegen.controller import controller_functions, export_controller
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.params import parse_assignments
+
+    scheme = resolve_scheme(args.controller)
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise TwinrotorInputError(f"--out {out}: exists and is not a directory")
+    ex = controller_functions(scheme, config)  # refused configurations stop here
+    paths = export_controller(scheme, config, out)
+    if args.json:
+        print(json.dumps({"controller": ex.scheme, "files": [str(p) for p in paths],
+                          "dt_s": ex.dt, "reads_rates": ex.reads_rates,
+                          "state_size": len(ex.names), "state": list(ex.names)}, indent=2))
+    else:
+        for p in paths:
+            print(p)
+        print(f"{ex.scheme}: call twinrotor_ctrl_step every {ex.dt:g} s; "
+              + ("it reads the measured rates y[2], y[3]" if ex.reads_rates
+                 else "it estimates the rates itself (y[2], y[3] ignored)"))
     return 0
 
 

@@ -12,14 +12,23 @@ time with ``mapaccum`` in blocks for :func:`simulate`, and exported to C for swe
 (:mod:`twinrotor.codegen`); the controller's own step, :attr:`ClosedLoop.controller`, is what the
 linear analysis differentiates.
 
-Blocks of ``z``: ``x.`` the plant state, ``c.`` the controller state, ``loop.`` the applied
-voltages and saturation flags of the previous sample and the sample index, ``d.`` the
-disturbance state, ``m.`` the metric accumulators.
+Blocks of ``z``: ``x.`` the plant state, ``act.`` the rotors' thrust voltages (with
+``actuator.model = lag``), ``sens.`` the measurement noise's generator (with ``sensor.model =
+encoder``), ``c.`` the controller state (the scheme's, then the loop estimator's ``est_*``),
+``loop.`` the applied voltages and saturation flags of the previous sample and the sample index,
+``d.`` the disturbance state, ``m.`` the metric accumulators.
 
-Timing within a sample k (t = k dt): the controller reads the state x_k (the rates' backward
-difference gives the acceleration measured over the previous sample) and the actuator torque of
-the previous sample (the true thrust gains times the voltages applied then, eq. 21), and sets
-u_k; u_k and d_k are held while RK4 integrates to x_{k+1}. Before t = 0 the helicopter is held
+The hardware (:mod:`twinrotor.model.hardware`) and the estimator
+(:mod:`twinrotor.controllers.estimators`) are the loop's, not the scheme's: their build options
+(``sensor.model``, ``actuator.model``, ``stops.model``, ``est.kind``) join the scheme's in the
+loop's build key, and every scheme runs behind the same sensors and estimator.
+
+Timing within a sample k (t = k dt): the controller reads the measured state y_k (the exact
+state, or the encoders' angles), its estimator gives the rates and accelerations, it reads the
+actuator torque a sensor would see (the true thrust gains times the voltages of the previous
+sample, eq. 21, or times the thrust voltages with a rotor lag) and the voltages it applied in
+the previous sample, and sets u_k; u_k and d_k are held while RK4 integrates to x_{k+1} (with
+the rotor lag, and then the stops' impact law). Before t = 0 the helicopter is held
 at rest by the trim voltages of the controller's model (``sim.start_trimmed`` = 1), so the AFC's
 first measured torque balances gravity.
 """
@@ -34,20 +43,22 @@ import numpy as np
 
 from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, Derived, c_identifier, generation
 from twinrotor.controllers.base import InitContext, StepContext
+from twinrotor.controllers.estimators import EST_PARAMS, Estimator
 from twinrotor.controllers.user import resolve_scheme
 from twinrotor.disturbances import (
-    INJECTION_DERIVED, INJECTION_PARAMS, disturbance_function, disturbance_state_names,
+    INJECTION_DERIVED, INJECTION_PARAMS, disturbance_function, disturbance_state_names, seed_state,
 )
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import Layout
 from twinrotor.metrics import finalize, metric_function, metric_log_names, metric_state_names
 from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_rate
+from twinrotor.model.hardware import HARDWARE_BUILD, HARDWARE_PARAMS, encoder, plant_step
 from twinrotor.model.plant import PARAM_NAMES
-from twinrotor.params import SIM_PARAMS, Config
+from twinrotor.params import SIM_PARAMS, Config, start_angle, start_trimmed
 from twinrotor.result import SimulationResult
 
 __all__ = ["ClosedLoop", "closed_loop", "simulate", "CORE_LOG", "NOMINAL_KEYS", "BLOCK",
-           "SimulationResult"]
+           "SimulationResult", "LOOP_BUILD", "loop_build_options"]
 
 #: Samples per mapaccum block in :func:`simulate`.
 BLOCK = 1000
@@ -77,9 +88,27 @@ CORE_LOG = (("theta", "rad"), ("psi", "rad"), ("theta_dot", "rad/s"), ("psi_dot"
             ("u_theta", "V"), ("u_psi", "V"), ("d_theta", "N m"), ("d_psi", "N m"),
             ("tau_theta", "N m"), ("tau_psi", "N m"), ("alpha_theta", "rad/s^2"),
             ("alpha_psi", "rad/s^2"), ("s_theta", "-"), ("s_psi", "-"), ("ref_theta", "rad"),
-            ("ref_psi", "rad"))
+            ("ref_psi", "rad"), ("theta_meas", "rad"), ("psi_meas", "rad"), ("v_theta", "V"),
+            ("v_psi", "V"))
+
+#: The loop's own build options (hardware and estimator), after the scheme's.
+LOOP_BUILD = HARDWARE_BUILD + ("est.kind",)
+
+
+def loop_build_options(scheme, config) -> tuple:
+    """The build options of ``scheme``'s loop under ``config``: the scheme's, then
+    :data:`LOOP_BUILD`."""
+    return tuple(scheme.build_options(config)) + tuple((k, config.value(k)) for k in LOOP_BUILD)
 
 _N_STEPS = Derived("sim.n_steps", "-", "samples of the run", lambda c: float(c.n_steps))
+#: ``sim.theta0`` and ``sim.start_trimmed`` as the loop uses them (``sim.start = on-stop``: the
+#: lower stop, unpowered), and the measurement noise's initial generator states.
+_START = (Derived("sim.theta0", "rad", "initial pitch", start_angle),
+          Derived("sim.start_trimmed", "-", "held in trim before t = 0", start_trimmed),
+          Derived("sensor.ns0_a", "-", "noise generator a", lambda c: float(
+              seed_state(2 * c.value("sensor.seed") + 1))),
+          Derived("sensor.ns0_b", "-", "noise generator b", lambda c: float(
+              seed_state(2 * c.value("sensor.seed") + 2))))
 _STATES = Layout(STATE_NAMES)
 
 
@@ -102,18 +131,35 @@ class ClosedLoop:
     def __init__(self, scheme, build=()):
         self.scheme = scheme
         self.build = tuple(build)
+        opts = dict(self.build)
+        for key in LOOP_BUILD:  # a loop built from the scheme's options alone: the defaults
+            opts.setdefault(key, next(p.default for p in HARDWARE_PARAMS + EST_PARAMS if p.key == key))
+        self.build = tuple(opts.items())
+        self.lag = opts["actuator.model"] == "lag"
+        self.encoder = opts["sensor.model"] == "encoder"
+        self.stops = opts["stops.model"] == "on"
+        self.estimator = Estimator(opts["est.kind"])
         self.disturbances = tuple(DISTURBANCES)
         self.metrics = tuple(METRICS)
         self._P_sources = self._param_sources()
         self.P = Layout(k for k, _ in self._P_sources)
-        state = tuple(s.name for s in scheme.state)
+        self._state = tuple(scheme.state) + tuple(self.estimator.state)
+        state = tuple(s.name for s in self._state)
+        dup = sorted({n for n in state if state.count(n) > 1})
+        if dup:
+            raise TwinrotorInputError(f"{self._where()}: state {dup[0]!r} is declared twice "
+                                      "(the loop's estimator uses est_*)")
         self.c = Layout(state)
+        self.act = Layout(("v_theta", "v_psi") if self.lag else ())
+        self.sens = Layout(("ns_a", "ns_b") if self.encoder else ())
         self.z = Layout.concat([
-            ("x.", STATE_NAMES), ("c.", state),
+            ("x.", STATE_NAMES), ("act.", self.act.names), ("sens.", self.sens.names),
+            ("c.", state),
             ("loop.", ("u_prev_theta", "u_prev_psi", "sat_theta", "sat_psi", "k")),
             ("d.", disturbance_state_names(self.disturbances)),
             ("m.", metric_state_names(self.metrics))])
-        internals = tuple(s.name for s in scheme.internals)
+        self._internals = tuple(scheme.internals) + tuple(self.estimator.internals)
+        internals = tuple(s.name for s in self._internals)
         mlog = metric_log_names(self.metrics)
         clash = sorted(set(internals) & ({n for n, _ in CORE_LOG} | {n for n, _ in mlog}))
         if clash:
@@ -122,8 +168,8 @@ class ClosedLoop:
         self.internal_names = internals
         self.log = Layout(tuple(n for n, _ in CORE_LOG) + tuple(n for n, _ in mlog) + internals)
         self.log_names = self.log.names
-        self.log_units = dict(CORE_LOG) | dict(mlog) | {s.name: s.unit for s in scheme.internals}
-        self.frozen = tuple(s.name for s in scheme.state if s.frozen)
+        self.log_units = dict(CORE_LOG) | dict(mlog) | {s.name: s.unit for s in self._internals}
+        self.frozen = tuple(s.name for s in self._state if s.frozen)
         self.n_substeps = int(scheme.n_substeps(dict(self.build)))
 
     # ----------------------------------------------------------------------------------------
@@ -133,15 +179,18 @@ class ClosedLoop:
         src = [(f"plant.{n}", lambda c, t, nom, n=n: getattr(t, n)) for n in PARAM_NAMES]
         src += [(f"nom.{n}", lambda c, t, nom, n=n: getattr(c.plant, n)) for n in PARAM_NAMES]
         src += [(k, lambda c, t, nom, k=k: nom[k]) for k in NOMINAL_KEYS]
-        params = list(SIM_PARAMS) + list(self.scheme.params) + list(INJECTION_PARAMS)
-        derived = [_N_STEPS] + list(self.scheme.derived) + list(INJECTION_DERIVED)
+        params = (list(SIM_PARAMS) + list(HARDWARE_PARAMS) + list(EST_PARAMS)
+                  + list(self.scheme.params) + list(INJECTION_PARAMS))
+        derived = [_N_STEPS, *_START] + list(self.scheme.derived) + list(INJECTION_DERIVED)
         for d in self.disturbances:
             params += list(d.params)
             derived += list(d.derived)
         for m in self.metrics:
             params += list(m.params)
             derived += list(m.derived)
-        seen = {k for k, _ in src}
+        seen = {k for k, _ in src} | {d.key for d in _START}  # the start's overrides come first
+        for d in _START:
+            src.append((d.key, lambda c, t, nom, d=d: d.fn(c)))
         for p in params:
             if p.vector and not p.build and p.key not in seen:
                 src.append((p.key, lambda c, t, nom, p=p: p.as_vector_value(
@@ -162,8 +211,9 @@ class ClosedLoop:
     # the controller
     @functools.cached_property
     def controller(self) -> ca.Function:
-        """``ctrl(c, y, r, tau_meas, sat, k, P, substep, alpha_now, tau_now) -> (c_next, u_cmd, w)``:
-        the scheme's step (:class:`~twinrotor.controllers.base.StepContext` for the inputs)."""
+        """``ctrl(c, y, r, tau_meas, sat, k, P, substep, alpha_now, tau_now, u_prev) -> (c_next,
+        u_cmd, w)``: the loop's estimator and the scheme's step
+        (:class:`~twinrotor.controllers.base.StepContext` for the inputs)."""
         return self._controller(analysis=False)[0]
 
     @functools.cached_property
@@ -181,8 +231,9 @@ class ClosedLoop:
         y0, r, P = ca.SX.sym("y0", 4), ca.SX.sym("r", 2), ca.SX.sym("P", len(self.P))
         ctx = InitContext(self.scheme.name, y0, r, P, self.P, self.build, self.c.names)
         self._user(lambda: self.scheme.init(ctx), "init")
+        self.estimator.init(ctx)
         c0 = [ca.SX(ctx.values[s.name]) if s.name in ctx.values else ca.SX(s.init)
-              for s in self.scheme.state]
+              for s in self._state]
         return ca.Function("ctrl_init", [y0, r, P], [ca.vertcat(*c0) if c0 else ca.SX(0, 1)],
                            ["y0", "r", "P"], ["c0"])
 
@@ -202,16 +253,19 @@ class ClosedLoop:
         y, r, tau, sat = (ca.SX.sym(n, m) for n, m in (("y", 4), ("r", 2), ("tau_meas", 2), ("sat", 2)))
         k, P, j = ca.SX.sym("k"), ca.SX.sym("P", len(self.P)), ca.SX.sym("substep")
         a_now, t_now = ca.SX.sym("alpha_now", 2), ca.SX.sym("tau_now", 2)
+        u_prev = ca.SX.sym("u_prev", 2)
         ctx = StepContext(sc.name, c, self.c.names, y, r, tau, sat, k, P, self.P, self.build,
                           frozen=self.frozen, analysis=analysis, alpha_now=a_now, tau_now=t_now,
-                          substep=j, n_substeps=self.n_substeps)
+                          substep=j, n_substeps=self.n_substeps, u_prev=u_prev)
+        rates, ctx.alpha = self.estimator.step(ctx)  # the measured angles, the estimated rates
+        ctx.y = ca.vertcat(y[0:2], rates)
         u = self._user(lambda: sc.step(ctx), "step")
         u = ca.SX(u) if u is not None else None
         if u is None or u.numel() != 2:
             raise TwinrotorInputError(f"{self._where()}: step must return the 2 voltages "
                                       f"[u_theta, u_psi], got {None if u is None else u.shape}")
         u = ca.vec(u)
-        missing = [s.name for s in sc.state if s.name not in ctx.next]
+        missing = [s.name for s in self._state if s.name not in ctx.next]
         if missing:
             raise TwinrotorInputError(f"{self._where()}: step does not update state "
                                       f"{', '.join(missing)} (ctx.update)")
@@ -221,11 +275,13 @@ class ClosedLoop:
             raise TwinrotorInputError(
                 f"{self._where()}: internals logged ({', '.join(sorted(ctx.logged)) or 'none'}) "
                 f"differ from those declared ({', '.join(self.internal_names) or 'none'})")
-        c_next = ca.vertcat(*[ca.SX(ctx.next[s.name]) for s in sc.state]) if sc.state else ca.SX(0, 1)
+        c_next = ca.vertcat(*[ca.SX(ctx.next[s.name]) for s in self._state]) if self._state \
+            else ca.SX(0, 1)
         w = ca.vertcat(*[ca.SX(ctx.logged[n]) for n in self.internal_names]) if self.internal_names \
             else ca.SX(0, 1)
-        ins = [c, y, r, tau, sat, k, P, j, a_now, t_now]
-        names = ["c", "y", "r", "tau_meas", "sat", "k", "P", "substep", "alpha_now", "tau_now"]
+        ins = [c, y, r, tau, sat, k, P, j, a_now, t_now, u_prev]
+        names = ["c", "y", "r", "tau_meas", "sat", "k", "P", "substep", "alpha_now", "tau_now",
+                 "u_prev"]
         fname = "ctrl_" + c_identifier(sc.name)
         if not analysis:
             return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]),)
@@ -278,11 +334,29 @@ class ClosedLoop:
         return self._blocks[0]
 
     def torque_measurement(self) -> ca.Function:
-        """``tau_meas(u_prev, P) -> tau``: what the AFC measures, the true thrust gains times the
-        voltages applied in the previous sample (eq. 21)."""
-        u_prev, P = ca.SX.sym("u_prev", 2), ca.SX.sym("P", len(self.P))
+        """``tau_meas(u_prev, v, P) -> tau``: what a torque sensor on the rotors reads, the true
+        thrust gains times the voltages applied in the previous sample (eq. 21), or with a rotor
+        lag times the thrust voltages ``v`` now."""
+        u_prev, v, P = ca.SX.sym("u_prev", 2), ca.SX.sym("v", 2), ca.SX.sym("P", len(self.P))
         K = ca.reshape(self.P.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
-        return ca.Function("tau_meas", [u_prev, P], [ca.mtimes(K, u_prev)], ["u_prev", "P"], ["tau"])
+        return ca.Function("tau_meas", [u_prev, v, P], [ca.mtimes(K, v if self.lag else u_prev)],
+                           ["u_prev", "v", "P"], ["tau"])
+
+    def measure(self) -> ca.Function:
+        """``measure(x, ns, P, noisy) -> (y, ns_next)``: what the controller reads of the state x
+        (the encoders' angles with ``sensor.model = encoder``, noise only if ``noisy``; the true
+        rates), and the noise generator's next state."""
+        x, P = ca.SX.sym("x", NX), ca.SX.sym("P", len(self.P))
+        ns, noisy = ca.SX.sym("ns", len(self.sens)), ca.SX.sym("noisy")
+        if not self.encoder:
+            return ca.Function("measure", [x, ns, P, noisy], [x, ns], ["x", "ns", "P", "noisy"],
+                               ["y", "ns_next"])
+        L = self.P
+        g = lambda stem: L.sub(P, [stem + "_pitch", stem + "_yaw"])  # noqa: E731
+        ang, ns_next = encoder()(x[0:2], ns, g("sensor.counts"), noisy * g("sensor.noise"),
+                                 g("sensor.bias"))
+        return ca.Function("measure", [x, ns, P, noisy], [ca.vertcat(ang, x[2:4]), ns_next],
+                           ["x", "ns", "P", "noisy"], ["y", "ns_next"])
 
     @functools.cached_property
     def init(self) -> ca.Function:
@@ -296,42 +370,54 @@ class ClosedLoop:
         x0 = _STATES.assemble({"theta": L.get(P, "sim.theta0"), "psi": L.get(P, "sim.psi0"),
                                "theta_dot": 0, "psi_dot": 0})
         r = L.sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
-        c0 = self.controller_init(x0, r, P)
+        ns0 = L.sub(P, ["sensor.ns0_a", "sensor.ns0_b"]) if self.encoder else ca.SX(0, 1)
+        y0 = self.measure()(x0, ns0, P, 0)[0]  # the encoders at rest, without noise
+        c0 = self.controller_init(y0, r, P)
         Kinv = ca.reshape(L.sub(P, ["nom.Kinv_00", "nom.Kinv_10", "nom.Kinv_01", "nom.Kinv_11"]), 2, 2)
         mgl = L.get(P, "nom.ff_gain") * L.get(P, "nom.K_00")
         u_trim = L.get(P, "sim.start_trimmed") * ca.mtimes(Kinv, ca.vertcat(
-            mgl * ca.cos(L.get(P, "sim.theta0")), 0))
+            mgl * ca.cos(y0[0]), 0))
         d_init, _, m_init, _ = self._blocks
-        z0 = self.z.assemble({"x.": x0, "c.": c0, "loop.u_prev_theta": u_trim[0],
+        z0 = self.z.assemble({"x.": x0, "act.": u_trim if self.lag else ca.SX(0, 1),
+                              "sens.": ns0, "c.": c0, "loop.u_prev_theta": u_trim[0],
                               "loop.u_prev_psi": u_trim[1], "loop.sat_theta": 0, "loop.sat_psi": 0,
                               "loop.k": 0, "d.": d_init(P), "m.": m_init.call([])[0]})
         return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
 
-    def _sample(self, ctrl, extra=()):
-        """One sample of plant and controller (SX): ``(x, c, u_prev, sat, k, r, d, P, *extra) ->
-        (x_next, c_next, u_last, sat_last, u0, u_cmd0, w0, alpha0, sat0)``, the *0 being those of
-        the first substep (what the log and the metrics see)."""
+    def _sample(self, ctrl, extra=(), linear_sensor=False):
+        """One sample of plant and controller (SX): ``(x, c, u_prev, sat, act, ns, k, r, d, P,
+        *extra) -> (x_next, c_next, u_last, sat_last, act_next, ns_next, u0, u_cmd0, w0, alpha0,
+        sat0, y0, v0)``, the *0 being those of the first substep (what the log and the metrics
+        see); ``act`` the thrust voltages (empty without a rotor lag), ``ns`` the measurement
+        noise's generator (empty without encoders). ``linear_sensor``: the encoders read the
+        exact angles (their describing gain is 1; the linear analysis)."""
         L = self.P
         x, c = ca.SX.sym("x", 4), ca.SX.sym("c", len(self.c))
         u_prev, sat, k, r, d = (ca.SX.sym(n, m) for n, m in (("u_prev", 2), ("sat", 2), ("k", 1),
                                                                ("r", 2), ("d", 2)))
+        act, ns = ca.SX.sym("act", len(self.act)), ca.SX.sym("ns", len(self.sens))
         P = ca.SX.sym("P", len(L))
-        ins = [x, c, u_prev, sat, k, r, d, P, *extra]
+        ins = [x, c, u_prev, sat, act, ns, k, r, d, P, *extra]
         p = L.sub(P, [f"plant.{n}" for n in PARAM_NAMES])
         dt_fast = L.get(P, "sim.dt") / self.n_substeps
         u_max = L.sub(P, ["plant.u_p_max", "plant.u_y_max"])
         K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
+        hw = L.sub(P, ["actuator.tau_pitch", "actuator.tau_yaw", "actuator.deadzone_pitch",
+                       "actuator.deadzone_yaw", "stops.restitution"])
+        rig = plant_step(self.lag, self.stops) if (self.lag or self.stops) else None
         first = None
         for j in range(self.n_substeps):
-            tau_meas = self.torque_measurement()(u_prev, P)
-            args = [c, x, r, tau_meas, sat, k, P, j]
+            v = act if self.lag else u_prev  # the thrust voltages now
+            y, ns = (x, ns) if linear_sensor else self.measure()(x, ns, P, 1)
+            tau_meas = self.torque_measurement()(u_prev, v, P)
+            args = [c, y, r, tau_meas, sat, k, P, j]
             if self.uses_now:
                 # the command that the acceleration and torque it causes imply: the plant's
                 # acceleration is affine in u and the step affine in what it measures, so one
                 # Newton step from u = 0 solves u = ctrl(alpha(u), K u) exactly
                 u_s = ca.SX.sym("u_s", 2)
                 a_u = _STATES.sub(derive_dynamics()(x, u_s, d, p), ["theta_dot", "psi_dot"])
-                F = u_s - ctrl(*args, a_u, ca.mtimes(K, u_s), *extra)[1]
+                F = u_s - ctrl(*args, a_u, ca.mtimes(K, u_s), u_prev, *extra)[1]
                 J = ca.jacobian(F, u_s)
                 F0 = ca.substitute(F, u_s, ca.DM.zeros(2))
                 J0 = ca.substitute(J, u_s, ca.DM.zeros(2))
@@ -342,14 +428,20 @@ class ClosedLoop:
                 t_now = ca.mtimes(K, u_star)
             else:
                 a_now = t_now = ca.DM.zeros(2)
-            c, u_cmd, w = ctrl(*args, a_now, t_now, *extra)
+            c, u_cmd, w = ctrl(*args, a_now, t_now, u_prev, *extra)
             u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
             sat = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
-            x_next, xdot = rk4_with_rate()(x, u, d, p, dt_fast)
+            if rig is None:
+                x_next, xdot = rk4_with_rate()(x, u, d, p, dt_fast)
+                v_next = act
+            else:
+                x_next, v_next, xdot = rig(x, v, u, d, p, hw, dt_fast)
+                v_next = v_next if self.lag else act
             if first is None:
-                first = (u, u_cmd, w, _STATES.sub(xdot, ["theta_dot", "psi_dot"]), sat)
-            x, u_prev = x_next, u
-        return ins, (x, c, u_prev, sat, *first)
+                first = (u, u_cmd, w, _STATES.sub(xdot, ["theta_dot", "psi_dot"]), sat, y,
+                         v if self.lag else u)
+            x, u_prev, act = x_next, u, v_next
+        return ins, (x, c, u_prev, sat, act, ns, *first)
 
     @functools.cached_property
     def step(self) -> ca.Function:
@@ -357,6 +449,7 @@ class ClosedLoop:
         L, Z = self.P, self.z
         z, w_ext, P = ca.SX.sym("z", len(Z)), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(L))
         x, c = Z.part(z, "x."), Z.part(z, "c.")
+        act, ns = Z.part(z, "act."), Z.part(z, "sens.")
         u_prev = Z.sub(z, ["loop.u_prev_theta", "loop.u_prev_psi"])
         sat_prev = Z.sub(z, ["loop.sat_theta", "loop.sat_psi"])
         k = Z.get(z, "loop.k")
@@ -366,36 +459,38 @@ class ClosedLoop:
         d, ds_next, s = dist(k, ds, w_ext, P)
         ins, outs = self._sample(self.controller)
         sample = ca.Function("sample", ins, list(outs))
-        x_next, c_next, u_last, sat_last, u, u_cmd, w, alpha, sat = sample(
-            x, c, u_prev, sat_prev, k, r, d, P)
+        x_next, c_next, u_last, sat_last, act_next, ns_next, u, u_cmd, w, alpha, sat, y, v = sample(
+            x, c, u_prev, sat_prev, act, ns, k, r, d, P)
         # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
         finite = ca.sum1(ca.fabs(u_cmd)) < ca.inf
         x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
         y0 = L.sub(P, ["sim.theta0", "sim.psi0"])
         angles = _STATES.sub(x, ["theta", "psi"])
         acc_next, mlog = met(acc, k, angles, r, y0, u, ca.fabs(sat), alpha, x_check, P)
-        z_next = Z.assemble({"x.": x_next, "c.": c_next, "loop.u_prev_theta": u_last[0],
+        z_next = Z.assemble({"x.": x_next, "act.": act_next, "sens.": ns_next, "c.": c_next,
+                             "loop.u_prev_theta": u_last[0],
                              "loop.u_prev_psi": u_last[1], "loop.sat_theta": sat_last[0],
                              "loop.sat_psi": sat_last[1], "loop.k": k + 1, "d.": ds_next,
                              "m.": acc_next})
         K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
-        tau = ca.mtimes(K, u)
+        tau = ca.mtimes(K, v)
         core = dict(zip(STATE_NAMES, ca.vertsplit(x))) | {
             "u_theta": u[0], "u_psi": u[1], "d_theta": d[0], "d_psi": d[1], "tau_theta": tau[0],
             "tau_psi": tau[1], "alpha_theta": alpha[0], "alpha_psi": alpha[1], "s_theta": s[0],
-            "s_psi": s[1], "ref_theta": r[0], "ref_psi": r[1]}
+            "s_psi": s[1], "ref_theta": r[0], "ref_psi": r[1], "theta_meas": y[0],
+            "psi_meas": y[1], "v_theta": v[0], "v_psi": v[1]}
         core |= dict(zip(self.log_names[len(CORE_LOG):], ca.vertsplit(ca.vertcat(mlog, w))))
         log = self.log.assemble(core)
         return ca.Function("cl_" + c_identifier(self.scheme.name), [z, w_ext, P], [z_next, log],
                            ["z", "w_ext", "P"], ["z_next", "log"])
 
     def sample_map(self):
-        """The sample map for the linear analysis: ``(f, holds)`` with ``f(x, c, u_prev, sat, k, r,
-        d, P, h) -> (x_next, c_next, u_prev_next, sat_next, ...)`` (:meth:`_sample`, the step with
-        its held values as inputs ``h``)."""
+        """The sample map for the linear analysis: ``(f, holds)`` with ``f(x, c, u_prev, sat, act,
+        ns, k, r, d, P, h) -> (x_next, c_next, u_prev_next, sat_next, act_next, ...)``
+        (:meth:`_sample`, the step with its held values as inputs ``h``)."""
         f, _, holds = self.controller_analysis()
         h = ca.SX.sym("h", sum(n for _, n in holds))
-        ins, outs = self._sample(f, (h,))
+        ins, outs = self._sample(f, (h,), linear_sensor=True)
         return ca.Function("sample_lin", ins, list(outs)), holds
 
     @functools.cached_property
@@ -455,7 +550,7 @@ def closed_loop(scheme, config: Config | None = None) -> ClosedLoop:
     options of ``config`` (default: the defaults); cached."""
     scheme = resolve_scheme(scheme)
     config = config or Config()
-    return _loop(scheme, scheme.build_options(config), generation())
+    return _loop(scheme, loop_build_options(scheme, config), generation())
 
 
 @functools.lru_cache(maxsize=64)

@@ -22,7 +22,9 @@ reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
   in state-space form, discretised exactly for alpha held over each sample, starting at rest at
   alpha_0), which converges as dt -> 0. ``jerk_rms`` (rad/s^3) is its root mean square (eq. 29)
   over the samples k >= 1 with t >= ``metrics.jerk_t0``;
-- **IAE, ISE, ITAE**: sums of |e| dt, e^2 dt, t |e| dt (rad s, rad^2 s, rad s^2);
+- **IAE, ISE, ITAE**: sums of |e| dt, e^2 dt, t |e| dt (rad s, rad^2 s, rad s^2); **error RMS**
+  (rad): the RMS of e over t >= ``metrics.error_t0`` (the disturbance-rejection error once the
+  step response is over, when that is set);
 - **control energy** (V^2 s): sum of u^2 dt; **saturation fraction**: share of samples where the
   command exceeded the voltage limit; **voltage chatter** (V): RMS of the sample-to-sample change
   u_k - u_{k-1} over samples 1..N-1;
@@ -270,6 +272,29 @@ class ErrorIntegrals(Metric):
         return {k: float(a[k]) for k in ("iae", "ise", "itae")}
 
 
+class ErrorRMS(Metric):
+    name = "error_rms"
+    description = "RMS of the tracking error over a window"
+    params = (Param("metrics.error_t0", 0.0, "s", "error RMS over t >= this", lo=0.0),)
+    outputs = (Output("error_rms", "rad", "RMS of e over t >= metrics.error_t0"),)
+    state = (State("e_ss", "rad^2", "sum of e^2 in the window"),
+             State("e_n", "-", "samples in the window"))
+
+    def check(self, v):
+        if v["metrics.error_t0"] >= v["sim.duration"]:
+            raise TwinrotorInputError(f"metrics.error_t0 = {v['metrics.error_t0']:g} s: must be "
+                                      f"before the end of the run (sim.duration = "
+                                      f"{v['sim.duration']:g} s)")
+
+    def update(self, a, s):
+        inside = s.t >= s.param("metrics.error_t0")
+        return {"e_ss": a["e_ss"] + ca.if_else(inside, s.e * s.e, 0),
+                "e_n": a["e_n"] + ca.if_else(inside, 1, 0)}
+
+    def finalize(self, a, run):
+        return {"error_rms": float(math.sqrt(a["e_ss"] / a["e_n"])) if a["e_n"] > 0 else math.nan}
+
+
 class ControlEnergy(Metric):
     name = "control_energy"
     description = "sum of u^2 dt"
@@ -342,7 +367,7 @@ class Divergence(Metric):
         return {"diverged": bool(t >= 0), "t_diverged": float(t) if t >= 0 else math.nan}
 
 
-for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ControlEnergy(),
+for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ErrorRMS(), ControlEnergy(),
            SaturationFraction(), VoltageChatter(), Excursion(), Divergence()):
     register(_m)
 

@@ -37,6 +37,8 @@ import twinrotor.metrics  # noqa: F401
 from twinrotor import paper as _paper
 from twinrotor.components import PARAMS, SCHEMES, Param, register_params
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.controllers.estimators import EST_PARAMS
+from twinrotor.model.hardware import HARDWARE_PARAMS
 from twinrotor.model.plant import PARAM_NAMES, UNITS, Plant
 
 __all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "NAMED_CONFIGS", "param_table", "parse_assignments",
@@ -56,6 +58,10 @@ SIM_PARAMS = (
     Param("sim.psi0", 0.0, "rad", "initial yaw"),
     Param("sim.start_trimmed", 1.0, "-", "1: held at rest by the trim voltages before t = 0 "
           "(the AFC's first measured torque); 0: zero voltages before t = 0", lo=0.0, hi=1.0),
+    Param("sim.start", "trimmed", "-", "trimmed: at rest at sim.theta0 (as sim.start_trimmed "
+          "says); on-stop: resting on the lower pitch stop, unpowered (pitch -plant.theta_max, no "
+          "voltage before t = 0; needs stops.model = on)", choices=("trimmed", "on-stop"),
+          vector=False),
     Param("sim.settle_band", 0.02, "-", "settling band, fraction of the step", lo=0.0, lo_open=True),
     Param("sim.sse_window", 0.0, "s", "steady-state error: mean |e| over this final window "
           "(0 = |e| at the final sample)", lo=0.0),
@@ -83,9 +89,24 @@ def _check_sim(v):
     if v["sim.ref_pitch"] == v["sim.theta0"] or v["sim.ref_yaw"] == v["sim.psi0"]:
         raise TwinrotorInputError("sim.ref_pitch/ref_yaw must differ from the initial angles "
                                   "(the metrics are those of a step)")
+    if v["sim.start"] == "on-stop" and v["stops.model"] != "on":
+        raise TwinrotorInputError("sim.start = on-stop needs stops.model = on (without the stop "
+                                  "nothing holds the helicopter there)")
 
 
-register_params(SIM_PARAMS, check=_check_sim)
+def start_angle(config) -> float:
+    """The initial pitch (rad): ``sim.theta0``, or the lower stop with ``sim.start = on-stop``."""
+    if config.value("sim.start") == "on-stop":
+        return -config.true_plant().theta_max
+    return config.value("sim.theta0")
+
+
+def start_trimmed(config) -> float:
+    """1 if the helicopter is held at rest by the trim voltages before t = 0, else 0."""
+    return 0.0 if config.value("sim.start") == "on-stop" else config.value("sim.start_trimmed")
+
+
+register_params(SIM_PARAMS + HARDWARE_PARAMS + EST_PARAMS, check=_check_sim)
 
 
 class _Group:
@@ -250,6 +271,17 @@ class Config:
             raise TwinrotorInputError(f"unknown configuration {name!r}; named: "
                                       f"{', '.join(NAMED_CONFIGS)} (or a .toml file)") from None
         return cls().with_overrides(values)
+
+    @classmethod
+    def rig(cls, name: str = "quanser") -> "Config":
+        """The defaults with the rig ``name`` switched on (:mod:`twinrotor.rig`)."""
+        return cls().with_rig(name)
+
+    def with_rig(self, name: str) -> "Config":
+        """This configuration on the rig ``name``: its hardware, estimator and T' source."""
+        from twinrotor.rig import rig_overrides
+
+        return self.with_overrides(rig_overrides(name))
 
     @classmethod
     def paper(cls) -> "Config":

@@ -150,12 +150,14 @@ def sample_inertia_model(config: Config | None = None, theta0: float = 0.0,
     ins = [f.sx_in(i) for i in range(f.n_in())]
     outs = f.call(ins)
     keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]
-    x, c, u_prev, sat = ins[0], ins[1], ins[2], ins[3]
-    z_in = ca.vertcat(x, c[keep] if keep else ca.SX(0, 1), u_prev, sat)
-    z_out = ca.vertcat(outs[0], outs[1][keep] if keep else ca.SX(0, 1), outs[2], outs[3])
+    x, c, u_prev, sat, act = ins[0], ins[1], ins[2], ins[3], ins[4]
+    z_in = ca.vertcat(x, c[keep] if keep else ca.SX(0, 1), u_prev, sat, act)
+    z_out = ca.vertcat(outs[0], outs[1][keep] if keep else ca.SX(0, 1), outs[2], outs[3], outs[4])
     jac = ca.Function("sample_jac", ins, [ca.jacobian(z_out, z_in)])
     true = config.true_plant()
-    args = [op.y0, op.c0, trim(true, theta0), np.zeros(2), 0.0, op.r0, np.zeros(2), op.P]
+    u0 = trim(true, theta0)
+    args = [op.y0, op.c0, u0, np.zeros(2), u0 if loop.lag else np.zeros(0),
+            np.ones(len(loop.sens)), 0.0, op.r0, np.zeros(2), op.P]
     return SampleInertiaModel(jac, args, op.h, op.offsets["afc.IN"], true.inertia(theta0),
                               op.held("afc.IN"), config.value("sim.dt"), float(theta0))
 

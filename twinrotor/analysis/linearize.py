@@ -45,7 +45,7 @@ from twinrotor.layout import Layout
 from twinrotor.model.derive import (
     DISTURBANCE_NAMES, INPUT_NAMES, NX, STATE_NAMES, derive_dynamics, rk4_with_rate, symbols,
 )
-from twinrotor.model.plant import Plant, hover_voltages
+from twinrotor.model.plant import PARAM_NAMES, Plant, hover_voltages
 from twinrotor.params import Config
 
 __all__ = ["CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_point",
@@ -56,13 +56,17 @@ __all__ = ["CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_
 #: previous sample (read by AFC schemes), this sample's accelerations and torques (read by a
 #: zero-delay AFC), and the constant 1 that carries the affine terms.
 CONTROLLER_INPUTS = (("r_theta", "r_psi") + STATE_NAMES + ("tau_theta", "tau_psi")
-                     + ("alpha_now_theta", "alpha_now_psi", "tau_now_theta", "tau_now_psi", "one"))
+                     + ("alpha_now_theta", "alpha_now_psi", "tau_now_theta", "tau_now_psi")
+                     + ("uprev_theta", "uprev_psi", "one"))
 #: The time a scheme is linearised at is t = 0 (sample 0): a scheme whose step depends on t is
 #: analysed as it is at the start of a run.
 _TORQUES = ("tau_theta", "tau_psi")
 _REFS = ("r_theta", "r_psi")
 _ALPHA_NOW = ("alpha_now_theta", "alpha_now_psi")
 _TAU_NOW = ("tau_now_theta", "tau_now_psi")
+_UPREV = ("uprev_theta", "uprev_psi")
+#: The rotors' thrust voltages as states of the plant block (``actuator.model = lag``).
+THRUST_NAMES = ("thrust_theta", "thrust_psi")
 
 
 @functools.lru_cache(maxsize=None)
@@ -175,32 +179,69 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
                                   "sim.ref_pitch": float(ref), "sim.ref_yaw": float(step[1])})
 
 
-def discrete_plant(plant: Plant, theta0: float, dt: float) -> ct.StateSpace:
+def discrete_plant(plant: Plant, theta0: float, dt: float, lag=None) -> ct.StateSpace:
     """The RK4 step of the plant linearised about the trim at ``theta0``, in absolute signals.
 
     x_{k+1} = Ad x_k + Bd [u_k; d_k; 1]: states :data:`STATE_NAMES` (absolute rad, rad/s), inputs
     ``u_theta, u_psi, d_theta, d_psi, one``, outputs every state. The input ``one`` (= 1) carries
     the affine term x0 - Ad x0 - Bu u0 of the linearisation about x0 = [theta0, 0, 0, 0],
     u0 = trim.
+
+    ``lag`` = ``(tau, deadzone)`` (per axis, s and V): the step of the rigid body with the rotors'
+    thrust lag (:func:`twinrotor.model.hardware.plant_step`), states and outputs
+    :data:`STATE_NAMES` + :data:`THRUST_NAMES`; linearised at the trim thrust, where the dead
+    zone has unit slope (u0 = v0 + deadzone sign(v0)).
     """
-    u0 = trim(plant, theta0)
+    v0 = trim(plant, theta0)
     x0 = np.array([theta0, 0.0, 0.0, 0.0])
-    xn, A, B, Bd = (np.array(m) for m in _step_jacobians()(x0, u0, [0.0, 0.0], plant.vector(), dt))
-    c = xn.ravel() - A @ x0 - B @ u0
-    return ct.ss(A, np.column_stack([B, Bd, c]), np.eye(NX), np.zeros((NX, 5)), dt,
-                 states=list(STATE_NAMES), inputs=list(INPUT_NAMES + DISTURBANCE_NAMES) + ["one"],
-                 outputs=list(STATE_NAMES), name="plant")
+    if lag is None:
+        xn, A, B, Bd = (np.array(m) for m in _step_jacobians()(x0, v0, [0.0, 0.0], plant.vector(), dt))
+        c = xn.ravel() - A @ x0 - B @ v0
+        names = STATE_NAMES
+    else:
+        tau, dz = (np.asarray(a, float) for a in lag)
+        u0 = v0 + dz * np.sign(v0)
+        xn, A, B, Bd = (np.array(m) for m in _lag_jacobians()(x0, v0, u0, [0.0, 0.0],
+                                                               plant.vector(), np.r_[tau, dz, 0.0], dt))
+        xa0 = np.r_[x0, v0]
+        c = xn.ravel() - A @ xa0 - B @ u0
+        names = STATE_NAMES + THRUST_NAMES
+    n = len(names)
+    return ct.ss(A, np.column_stack([B, Bd, c]), np.eye(n), np.zeros((n, 5)), dt,
+                 states=list(names), inputs=list(INPUT_NAMES + DISTURBANCE_NAMES) + ["one"],
+                 outputs=list(names), name="plant")
+
+
+@functools.lru_cache(maxsize=None)
+def _lag_jacobians() -> ca.Function:
+    from twinrotor.model.hardware import plant_step
+
+    x, v, u, d = ca.SX.sym("x", 4), ca.SX.sym("v", 2), ca.SX.sym("u", 2), ca.SX.sym("d", 2)
+    p, hw, h = ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("hw", 5), ca.SX.sym("h")
+    x_next, v_next, _ = plant_step(True, False)(x, v, u, d, p, hw, h)
+    xa, xa_next = ca.vertcat(x, v), ca.vertcat(x_next, v_next)
+    return ca.Function("lag_step_jacobians", [x, v, u, d, p, hw, h],
+                       [xa_next, ca.jacobian(xa_next, xa), ca.jacobian(xa_next, u),
+                        ca.jacobian(xa_next, d)])
 
 
 def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES) -> ct.StateSpace:
-    """The AFC's torque measurement T'_k of the loop (:meth:`ClosedLoop.torque_measurement`),
-    linearised: state the voltages of the previous sample, output the measured torques (N m)."""
-    u = ca.SX.sym("u", 2)
-    C = np.array(ca.Function("dtau", [u], [ca.jacobian(loop.torque_measurement()(u, P), u)])(
-        np.zeros(2)))
-    return ct.ss(np.zeros((2, 2)), np.eye(2), C, np.zeros((2, 2)), dt,
-                 states=["u_prev_theta", "u_prev_psi"], inputs=list(inputs),
-                 outputs=list(_TORQUES), name="sensor")
+    """The loop's torque measurement T'_k (:meth:`ClosedLoop.torque_measurement`) and the
+    voltages of the previous sample, linearised: state the voltages of the previous sample,
+    inputs the plant's voltages (and, with a rotor lag, its thrust states), outputs the measured
+    torques (N m) and ``uprev_*`` (V)."""
+    u, v = ca.SX.sym("u", 2), ca.SX.sym("v", 2)
+    tau = loop.torque_measurement()(u, v, P)
+    Cu, Cv = (np.array(ca.Function("dtau", [u, v], [ca.jacobian(tau, a)])(np.zeros(2), np.zeros(2)))
+              for a in (u, v))
+    ins = list(inputs) + (list(THRUST_NAMES) if loop.lag else [])
+    D = np.vstack([np.zeros((2, 2)), np.zeros((2, 2))])
+    if loop.lag:
+        D = np.hstack([D, np.vstack([Cv, np.zeros((2, 2))])])
+    return ct.ss(np.zeros((2, 2)), np.hstack([np.eye(2), np.zeros((2, len(ins) - 2))]),
+                 np.vstack([Cu, np.eye(2)]), D, dt,
+                 states=["u_prev_theta", "u_prev_psi"], inputs=ins,
+                 outputs=list(_TORQUES + _UPREV), name="sensor")
 
 
 def now_measurement(plant: Plant, theta0: float, dt: float) -> ct.StateSpace:
@@ -244,7 +285,7 @@ def operating_point(controller, config: Config, theta0: float = 0.0, holds=None)
     u0 = trim(true, theta0)
     y0 = np.array([theta0, 0.0, 0.0, 0.0])
     r0 = np.array([theta0, 0.0])
-    tau0 = np.array(loop.torque_measurement()(u0, P)).ravel()
+    tau0 = np.array(loop.torque_measurement()(u0, u0, P)).ravel()
     tau_now0 = true.K @ u0  # at rest the torque of this sample is the trim's too
     c0 = np.array(loop.controller_init(y0, r0, P)).ravel()
     f, held_fn, holds_meta = loop.controller_analysis()
@@ -253,7 +294,7 @@ def operating_point(controller, config: Config, theta0: float = 0.0, holds=None)
         offsets[name] = slice(pos, pos + size)
         pos += size
     h = np.zeros(pos)
-    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P, 0.0, np.zeros(2), tau_now0]
+    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P, 0.0, np.zeros(2), tau_now0, u0]
     for name, _ in holds_meta:  # each held expression depends on the ones before it only
         h[offsets[name]] = np.array(held_fn(*args, h)).ravel()[offsets[name]]
     for name, value in (holds or {}).items():
@@ -313,11 +354,13 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
     V = Layout(CONTROLLER_INPUTS[:-1])  # the signal inputs: r, y, tau
     c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", len(V))
     c_next, u, _ = f(c, V.sub(vin, STATE_NAMES), V.sub(vin, _REFS), V.sub(vin, _TORQUES),
-                     np.zeros(2), 0.0, P, 0.0, V.sub(vin, _ALPHA_NOW), V.sub(vin, _TAU_NOW), h)
+                     np.zeros(2), 0.0, P, 0.0, V.sub(vin, _ALPHA_NOW), V.sub(vin, _TAU_NOW),
+                     V.sub(vin, _UPREV), h)
     J = ca.Function("ctrl_jac", [c, vin], [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
                                            ca.jacobian(u, c), ca.jacobian(u, vin)])
     v0 = V.pack(dict(zip(_REFS, r0)) | dict(zip(STATE_NAMES, y0)) | dict(zip(_TORQUES, tau0))
-                | dict(zip(_ALPHA_NOW, np.zeros(2))) | dict(zip(_TAU_NOW, tau_now0)))
+                | dict(zip(_ALPHA_NOW, np.zeros(2))) | dict(zip(_TAU_NOW, tau_now0))
+                | dict(zip(_UPREV, op.u0)))
     cn, uo, A, B, C, D = (np.array(m) for m in J(c0, v0))
     cn, uo = cn.ravel(), uo.ravel()
     keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]

@@ -111,7 +111,8 @@ class LoopModel:
         for i, name in enumerate(self.closed.state_labels):
             block, _, rest = name.partition("_")
             if block == "plant":
-                x0[i] = z0[f"x.{rest}"]
+                x0[i] = z0[f"act.v_{rest[len('thrust_'):]}" if rest.startswith("thrust_")
+                           else f"x.{rest}"]
             elif block == "sensor":
                 x0[i] = z0[f"loop.{rest}"]
             elif block == "ctrl":
@@ -151,8 +152,13 @@ def loop_model(config: Config | None = None, controller="pid", theta0: float = 0
     dt = config.value("sim.dt")
     u0 = trim(true, theta0)
     trim(config.plant, theta0)  # the controller's model must be able to hold it too
-    plant_d = discrete_plant(true, theta0, dt)
     loop = closed_loop(scheme, config)
+    lag = None
+    if loop.lag:
+        v = config.value
+        lag = ((v("actuator.tau_pitch"), v("actuator.tau_yaw")),
+               (v("actuator.deadzone_pitch"), v("actuator.deadzone_yaw")))
+    plant_d = discrete_plant(true, theta0, dt, lag)
     P = loop.vector(config)
     cm = controller_model(scheme, config, theta0, holds)
     ctrl = cm.ss

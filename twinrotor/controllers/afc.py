@@ -23,6 +23,15 @@ parts that schemes are composed from (:mod:`twinrotor.controllers.base`):
   :class:`LearntInertia` (eq. 24, group ``il``); the fuzzy one is
   :class:`twinrotor.controllers.fuzzy.FuzzyInertia`.
 
+The measured torque T' (``afc.torque``, for ``afc.delay = 1``): ``true`` (default) is what a
+torque sensor on the real rotors would read, the true thrust gains times the thrust of the
+previous sample (an idealisation: the rig has no torque sensor); ``command`` is the controller's
+model of it, K_nom times the voltages applied in the previous sample; ``model`` passes those
+voltages through the controller's model of the rotor lag, a first-order lag of time constant
+``afc.lag_model_*`` discretised exactly (v_k = a v_{k-1} + (1 - a) u_{k-1}, a = exp(-h / tau)),
+then K_nom. The acceleration alpha' is the loop estimator's (:mod:`twinrotor.controllers.
+estimators`; by default the backward difference of the exact rates).
+
 The configured estimate (:func:`inertia_estimates`) defaults to the crude J_p, J_y of Table 3
 (the rotational inertias alone, without the m_h l_cm^2 term of the centre of mass): 0.0384 and
 0.0432 kg m^2, about 44 % and 47 % of the model's effective inertias at theta = 0.
@@ -124,6 +133,11 @@ AFC_PARAMS = (
     Param("afc.substeps", 1, "-", "the AFC runs this many times per sample of the PID (the plant "
           "integrated at dt / substeps)", integer=True, lo=1, hi=50, build=True,
           why="each substep is one more RK4 step in the generated loop"),
+    Param("afc.torque", "true", "-", "the AFC's T': true (a torque sensor on the rotors, an "
+          "idealisation), command (K_nom times the applied voltages), model (through the "
+          "controller's model of the rotor lag)", choices=("true", "command", "model")),
+    *axis_params("afc.lag_model", 0.05, "s", "time constant of the controller's model of the "
+                 "rotor lag (afc.torque = model)", lo=0.0, lo_open=True),
 )
 #: The configured IN as entries of P (kg m^2).
 AFC_DERIVED = (
@@ -209,31 +223,38 @@ class AFCPart(Part):
         self.inertia = inertia or FixedInertia()
         self.params = AFC_PARAMS + tuple(self.inertia.params)
         self.derived = tuple(self.inertia.derived)
-        self.state = (*axis_states("w_prev", "rad/s", "measured rate of the previous sample"),
-                      State("u_ff_prev", "V", "feed-forward voltage of the previous sample"),
+        self.state = (State("u_ff_prev", "V", "feed-forward voltage of the previous sample"),
+                      *axis_states("v_model", "V", "the controller's model of the thrust voltage "
+                                   "(afc.torque = model)"),
                       *self.inertia.state)
         self.internals = (*axis_signals("IN", "kg m^2", "estimated inertia used by the AFC"),
                           *axis_signals("dest", "N m", "estimated disturbance D' (eq. 20)"),
                           *axis_signals("u_afc", "V", "AFC voltage K^-1 Q*"))
 
     def init(self, ctx, u_ff0):
-        ctx.set("w_prev", ctx.y0[2:4])
         ctx.set("u_ff_prev", u_ff0)
+        ctx.set("v_model", initial_voltages(ctx))
         self.inertia.init(ctx)
 
     def step(self, ctx, u_ff):
         """The AFC voltages (2-vector, V); ``u_ff`` the feed-forward of this sample (V)."""
         IN = ctx.hold(self.inertia.value(ctx), "afc.IN")
+        # the controller's model of the thrust voltages (afc.torque = model)
+        a = ca.exp(-ctx.dt_fast / ctx.param("afc.lag_model"))
+        v_model = a * ctx.state("v_model") + (1 - a) * ctx.u_prev
+        ctx.update("v_model", v_model)
         if ctx.build("afc.delay") == 0:  # this sample's torque and acceleration (algebraic loop)
             alpha_meas, tau, u_ff_used = ctx.alpha_now, ctx.tau_now, u_ff
         else:  # one (sub)sample old
-            alpha_meas = (ctx.y[2:4] - ctx.state("w_prev")) / ctx.dt_fast
-            tau, u_ff_used = ctx.tau_meas, ctx.state("u_ff_prev")
+            alpha_meas = ctx.alpha
+            src = ctx.param("afc.torque")
+            tau = ca.if_else(src > 1.5, ca.mtimes(ctx.nom.K, v_model),
+                             ca.if_else(src > 0.5, ca.mtimes(ctx.nom.K, ctx.u_prev), ctx.tau_meas))
+            u_ff_used = ctx.state("u_ff_prev")
         ff_torque = ca.mtimes(ctx.nom.K, ca.vertcat(u_ff_used, 0))
         tau_afc = tau - (1 - ctx.param("afc.ff_in_estimate")) * ff_torque
         q_star, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
         self.inertia.update(ctx)
-        ctx.update("w_prev", ctx.y[2:4])
         ctx.update("u_ff_prev", u_ff)
         u_afc = ca.mtimes(ctx.nom.Kinv, q_star)
         ctx.log("IN", IN)
@@ -243,6 +264,19 @@ class AFCPart(Part):
 
     def check(self, v):
         self.inertia.check(v)
+        if v["afc.delay"] == 0 and v["afc.torque"] != "true":
+            raise TwinrotorInputError("afc.delay = 0 (this sample's torque, an algebraic loop) "
+                                      "reads the true torque: afc.torque must be true")
+        if v["afc.delay"] == 0 and v["actuator.model"] != "ideal":
+            raise TwinrotorInputError("afc.delay = 0 is the algebraic loop of a block diagram "
+                                      "without rotor dynamics: it needs actuator.model = ideal")
+
+
+def initial_voltages(ctx):
+    """The voltages held before t = 0: the nominal trim at y0 times ``sim.start_trimmed``."""
+    mgl = ctx.nom.ff_gain * ctx.nom.K[0, 0]
+    return ctx.param("sim.start_trimmed") * ca.mtimes(ctx.nom.Kinv,
+                                                      ca.vertcat(mgl * ca.cos(ctx.y0[0]), 0))
 
 
 def initial_feedforward(ctx):

@@ -205,7 +205,16 @@ class StepContext(_Base):
     r, e : SX (2)
         References and errors r - y[:2] (rad).
     tau_meas : SX (2)
-        Measured actuator torques of the previous sample (N m, eq. 21).
+        The actuator torques a torque sensor would read at this sample (N m, eq. 21): the true
+        thrust gains times the voltages of the previous sample (with a rotor lag, times the
+        thrust voltages now). The AFC's ``afc.torque`` chooses between this idealisation and the
+        controller's model of the thrust.
+    u_prev : SX (2)
+        The voltages applied in the previous sample (V, after saturation): what the controller
+        commanded.
+    alpha : SX (2)
+        The estimated angular accelerations (rad/s^2) of the loop's estimator
+        (:mod:`twinrotor.controllers.estimators`); ``y``'s rates are the estimated rates.
     sat : SX (2)
         +1 / -1 where the previous command saturated high / low, else 0.
     k, t, dt : SX
@@ -228,9 +237,11 @@ class StepContext(_Base):
 
     def __init__(self, scheme_name, c, state_names, y, r, tau_meas, sat, k, P, P_layout, build,
                  frozen=(), analysis=False, alpha_now=None, tau_now=None, substep=None,
-                 n_substeps: int = 1):
+                 n_substeps: int = 1, u_prev=None):
         super().__init__(scheme_name, P, P_layout, build, state_names)
         self.y, self.r, self.tau_meas, self.sat, self.k = y, r, tau_meas, sat, k
+        self.u_prev = ca.SX.zeros(2) if u_prev is None else u_prev
+        self.alpha = ca.SX.zeros(2)
         self.e = r - y[:2]
         self.alpha_now = ca.SX.zeros(2) if alpha_now is None else alpha_now
         self.tau_now = ca.SX.zeros(2) if tau_now is None else tau_now

@@ -744,7 +744,10 @@ class FuzzyGains(Part):
         kp4, kd4 = ctx.param("pid.kp"), ctx.param("pid.kd")
         e, e_prev = ctx.e, ctx.state("e_prev")
         e_n = e / ctx.param("st.e_scale")
-        de_n = (e - e_prev) / ctx.dt / ctx.param("st.de_scale")
+        # de/dt: the backward difference of e, or (pid.derivative = estimate) minus the
+        # estimator's rate
+        de = ca.if_else(ctx.param("pid.derivative") > 1.5, -ctx.y[2:4], (e - e_prev) / ctx.dt)
+        de_n = de / ctx.param("st.de_scale")
         kp_min, kp_max = ctx.param("st.kp_min"), ctx.param("st.kp_max")  # per axis (2-vectors)
         kd_min, kd_max = ctx.param("st.kd_min"), ctx.param("st.kd_max")
         kps, kds, kis = [], [], []

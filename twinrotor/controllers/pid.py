@@ -9,7 +9,9 @@ composition into the closed loop (called with SX arguments it inlines) and code 
 
 The derivative is a backward difference at the sampling period, filtered by a first-order lag of
 time constant ``pid.d_filter`` (0 = no filter); it acts on the error (default, as eq. 14) or on
-the measurement. The derivative memory starts from the initial error, so a step applied at t = 0
+the measurement, or (``pid.derivative = estimate``) is minus the loop estimator's rate
+(:mod:`twinrotor.controllers.estimators`; the references are steps, so de/dt = -dy/dt after
+t = 0), through the same filter. The derivative memory starts from the initial error, so a step applied at t = 0
 gives no derivative kick, like Simulink's Derivative block, whose first output is 0. The integral
 is a forward sum of e dt; anti-windup (stop integrating while the voltage saturates in the
 direction of the error) is off by default, as in the paper.
@@ -32,16 +34,17 @@ NC_PID = 3
 
 @functools.lru_cache(maxsize=None)
 def pid_step() -> ca.Function:
-    """``pid_step(c, e, y, gains, opts, sat) -> (c_next, u, de)`` for one axis.
+    """``pid_step(c, e, y, gains, opts, sat, rate) -> (c_next, u, de)`` for one axis.
 
     c = [integral, previous derivative input, filtered derivative]; e = r - y (rad); y the
     measured angle (rad); gains = [Kp, Ki, Kd] (V/rad, V/(rad s), V s/rad); opts =
-    [derivative mode (0 error, 1 measurement), filter time constant (s), anti-windup (0/1),
-    dt (s)]; sat = the sign (+1, -1) of the previous command if it saturated, else 0.
+    [derivative mode (0 error, 1 measurement, 2 estimate), filter time constant (s),
+    anti-windup (0/1), dt (s)]; sat = the sign (+1, -1) of the previous command if it saturated,
+    else 0; rate the estimated rate of y (rad/s, read in mode 2).
     Returns the next state, the voltage u = Kp e + Ki int(e) + Kd de (V, eq. 14) and de (rad/s).
     """
     c = ca.SX.sym("c", NC_PID)
-    e, y = ca.SX.sym("e"), ca.SX.sym("y")
+    e, y, rate = ca.SX.sym("e"), ca.SX.sym("y"), ca.SX.sym("rate")
     gains = ca.SX.sym("gains", 3)
     opts = ca.SX.sym("opts", 4)
     sat = ca.SX.sym("sat")
@@ -49,15 +52,17 @@ def pid_step() -> ca.Function:
     mode, tf, aw, dt = opts[0], opts[1], opts[2], opts[3]
     # derivative input: the error, or minus the measurement (no kick on reference steps)
     s = ca.if_else(mode > 0.5, -y, e)
-    # backward difference through a first-order lag tf: tf de' + de = ds/dt (backward Euler)
-    de = (tf * c[2] + (s - c[1])) / (tf + dt)
+    # backward difference through a first-order lag tf: tf de' + de = ds/dt (backward Euler);
+    # mode 2: the increment is -rate dt (the estimated rate)
+    incr = ca.if_else(mode > 1.5, -rate * dt, s - c[1])
+    de = (tf * c[2] + incr) / (tf + dt)
     # conditional integration: hold the integral while saturated in the direction of e
     hold = ca.logic_and(aw > 0.5, sat * e > 0)
     integral = c[0] + ca.if_else(hold, 0, e * dt)
     u = kp * e + ki * integral + kd * de
-    return ca.Function("pid_step", [c, e, y, gains, opts, sat],
+    return ca.Function("pid_step", [c, e, y, gains, opts, sat, rate],
                        [ca.vertcat(integral, s, de), u, de],
-                       ["c", "e", "y", "gains", "opts", "sat"], ["c_next", "u", "de"])
+                       ["c", "e", "y", "gains", "opts", "sat", "rate"], ["c_next", "u", "de"])
 
 
 @functools.lru_cache(maxsize=None)
@@ -77,8 +82,9 @@ PID_PARAMS = (
     *axis_params("pid.ki", (30.0, 35.0), "V/(rad s)", "integral gain (Table 4)", lo=0.0, tunable=True),
     *axis_params("pid.kd", (15.0, 25.0), "V s/rad", "derivative gain (Table 4)", lo=0.0, tunable=True),
     Param("pid.k_ff", 1.0, "-", "gravity feed-forward gain of eq. (16): 1 on, 0 off", lo=0.0),
-    Param("pid.derivative", "error", "-", "derivative acts on the error or the measurement",
-          choices=("error", "measurement")),
+    Param("pid.derivative", "error", "-", "derivative: backward difference of the error or of "
+          "the measurement, or the estimator's rate (estimate)",
+          choices=("error", "measurement", "estimate")),
     Param("pid.d_filter", 0.0, "s", "time constant of the derivative's low-pass filter (0 = none)",
           lo=0.0),
     Param("pid.anti_windup", "off", "-", "conditional integration while saturated",
@@ -125,7 +131,7 @@ class PIDPart(Part):
         nxt, u = [], []
         for i in range(2):
             cn, ui, _ = pid(ca.vertcat(ie[i], ds[i], df[i]), ctx.e[i], ctx.y[i],
-                            ca.vertcat(kp[i], ki[i], kd[i]), opts, ctx.sat[i])
+                            ca.vertcat(kp[i], ki[i], kd[i]), opts, ctx.sat[i], ctx.y[2 + i])
             nxt.append(cn)
             u.append(ui)
         # the PID runs at the sampling period: with substeps its state and voltage are held

@@ -1,0 +1,205 @@
+"""`twinrotor export-controller`: the controller alone as C99, compiled warning-free, without
+allocation, and driven in a C closed loop with an independent plant (eqs 7-8 typed in C, RK4,
+the rotor lag, the encoders, the pitch stops): its voltages equal those of `simulate` (1e-12 V)."""
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from twinrotor.closed_loop import simulate
+from twinrotor.codegen.controller import export_controller
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.params import Config
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+
+_CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2"]
+
+# The plant, typed from the paper's equations (7)-(8) with d added to the generalised forces; the
+# rotor lag v' = (u - v) / tau; RK4 on [x, v] with u held; the stops' impact law; the encoders.
+_DRIVER = r"""
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include "twinrotor_ctrl.h"
+
+static const double G = %(g)r, KPP = %(K_pp)r, KPY = %(K_py)r, KYP = %(K_yp)r, KYY = %(K_yy)r;
+static const double DP = %(D_p)r, DY = %(D_y)r, M = %(m_h)r, L = %(l_cm)r, JP = %(J_p)r;
+static const double JY = %(J_y)r, UPMAX = %(u_p_max)r, UYMAX = %(u_y_max)r, TMAX = %(theta_max)r;
+static const double DT = %(dt)r, TAU0 = %(tau0)r, TAU1 = %(tau1)r, REST = %(rest)r;
+static const double COUNTS0 = %(counts0)r, COUNTS1 = %(counts1)r;
+static const int LAG = %(lag)d, STOPS = %(stops)d, ENCODER = %(encoder)d;
+
+static void f(const double *s, const double *u, const double *d, double *ds) {
+  double th = s[0], thd = s[2], psd = s[3];
+  const double *v = LAG ? s + 4 : u;
+  double delta = M * L * L * psd * psd * sin(th) * cos(th);
+  double beta = M * G * L * cos(th);
+  double gamma = 2 * M * L * L * sin(th) * cos(th) * thd * psd;
+  ds[0] = thd;
+  ds[1] = psd;
+  ds[2] = (KPP * v[0] + KPY * v[1] + d[0] - DP * thd - delta - beta) / (JP + M * L * L);
+  ds[3] = (KYP * v[0] + KYY * v[1] + d[1] - DY * psd + gamma) / (JY + M * L * L * cos(th) * cos(th));
+  ds[4] = (u[0] - s[4]) / TAU0;
+  ds[5] = (u[1] - s[5]) / TAU1;
+}
+
+static void measure(const double *s, double *y) {
+  double q0 = 6.283185307179586 / COUNTS0, q1 = 6.283185307179586 / COUNTS1; /* 2 pi */
+  y[0] = ENCODER ? q0 * floor(s[0] / q0 + 0.5) : s[0];
+  y[1] = ENCODER ? q1 * floor(s[1] / q1 + 0.5) : s[1];
+  y[2] = s[2];
+  y[3] = s[3];
+}
+
+int main(int argc, char **argv) {
+  long n = atol(argv[1]), k;
+  int i, j;
+  double s[6] = {%(x0)r, %(x1)r, 0.0, 0.0, %(v0)r, %(v1)r};
+  double y[4], u[2], k1[6], k2[6], k3[6], k4[6], t[6], d[2];
+  FILE *fd = fopen(argv[2], "rb"), *fu = fopen(argv[3], "wb");
+  FILE *fy = argc > 4 ? fopen(argv[4], "rb") : NULL; /* replay: the measurements from a file */
+  twinrotor_ctrl_state ctrl;
+  measure(s, y);
+  twinrotor_ctrl_init(&ctrl, y);
+  for (k = 0; k < n; ++k) {
+    if (fread(d, sizeof(double), 2, fd) != 2) return 1;
+    measure(s, y);
+    if (fy && fread(y, sizeof(double), 4, fy) != 4) return 1;
+    twinrotor_ctrl_step(&ctrl, y, u);
+    fwrite(u, sizeof(double), 2, fu);
+    f(s, u, d, k1);
+    for (i = 0; i < 6; ++i) t[i] = s[i] + 0.5 * DT * k1[i];
+    f(t, u, d, k2);
+    for (i = 0; i < 6; ++i) t[i] = s[i] + 0.5 * DT * k2[i];
+    f(t, u, d, k3);
+    for (i = 0; i < 6; ++i) t[i] = s[i] + DT * k3[i];
+    f(t, u, d, k4);
+    for (j = 0; j < 6; ++j) s[j] = s[j] + (DT / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+    if (STOPS && fabs(s[0]) > TMAX) {
+      int up = s[0] > 0;
+      s[0] = up ? TMAX : -TMAX;
+      if ((up && s[2] > 0) || (!up && s[2] < 0)) s[2] = -REST * s[2];
+    }
+  }
+  fclose(fd);
+  fclose(fu);
+  if (fy) fclose(fy);
+  (void) UPMAX; (void) UYMAX;
+  return 0;
+}
+"""
+
+
+def _run_c(tmp_path, name, config, res, replay=False):
+    """Export, compile with the driver, run over the disturbance of ``res``; the C voltages.
+    ``replay``: the controller reads simulate's measurements instead of the C plant's."""
+    d = tmp_path / name
+    export_controller(name, config, d)
+    c = config
+    lag = c.value("actuator.model") == "lag"
+    x0 = (-c.plant.theta_max if c.value("sim.start") == "on-stop" else c.value("sim.theta0"),
+          c.value("sim.psi0"))
+    v0 = (res["v_theta"][0], res["v_psi"][0])
+    fields = {n: float(getattr(c.plant, n)) for n in ("g", "K_pp", "K_py", "K_yp", "K_yy", "D_p",
+                                                      "D_y", "m_h", "l_cm", "J_p", "J_y",
+                                                      "u_p_max", "u_y_max", "theta_max")}
+    src = _DRIVER % dict(fields, dt=c.value("sim.dt"), tau0=c.value("actuator.tau_pitch"),
+                         tau1=c.value("actuator.tau_yaw"), rest=c.value("stops.restitution"),
+                         counts0=float(c.value("sensor.counts_pitch")),
+                         counts1=float(c.value("sensor.counts_yaw")), lag=int(lag),
+                         stops=int(c.value("stops.model") == "on"),
+                         encoder=int(c.value("sensor.model") == "encoder"),
+                         x0=float(x0[0]), x1=float(x0[1]), v0=float(v0[0]), v1=float(v0[1]))
+    (d / "drive.c").write_text(src)
+    exe = d / "drive"
+    proc = subprocess.run(["cc", *_CFLAGS, "-I", str(d), str(d / "drive.c"),
+                           str(d / "twinrotor_ctrl.c"), "-o", str(exe), "-lm"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    n = len(res.t)
+    np.ascontiguousarray(np.column_stack([res["d_theta"], res["d_psi"]])).tofile(d / "d.bin")
+    extra = []
+    if replay:
+        y = np.column_stack([res["theta_meas"], res["psi_meas"], res["theta_dot"], res["psi_dot"]])
+        np.ascontiguousarray(y).tofile(d / "y.bin")
+        extra = [str(d / "y.bin")]
+    subprocess.run([str(exe), str(n), str(d / "d.bin"), str(d / "u.bin"), *extra], check=True)
+    return np.fromfile(d / "u.bin").reshape(n, 2), d
+
+
+_RIG = Config.rig().with_overrides({"disturbance.kind": "random", "sim.duration": 8.0})
+
+
+@pytest.mark.parametrize("name", ["pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc"])
+def test_exported_controller_matches_simulate_on_the_rig(tmp_path, name):
+    """--rig quanser, random disturbance, 8 s: the exported controller in a C closed loop with the
+    independent plant gives simulate's voltages to 1e-12 V at every sample; the object compiles
+    under -std=c99 -Wall -Wextra -Werror and `nm` lists no malloc, calloc, realloc or free and no
+    writable global data."""
+    res = simulate(name, _RIG)
+    u_c, d = _run_c(tmp_path, name, _RIG, res)
+    u_py = np.column_stack([res["u_theta"], res["u_psi"]])
+    assert np.max(np.abs(u_c - u_py)) <= 1e-12, np.max(np.abs(u_c - u_py))
+    assert np.ptp(u_py[:, 0]) > 1.0  # the controller did work: the comparison is not vacuous
+    obj = d / "ctrl.o"
+    subprocess.run(["cc", *_CFLAGS, "-c", str(d / "twinrotor_ctrl.c"), "-o", str(obj)], check=True)
+    syms = subprocess.run(["nm", str(obj)], capture_output=True, text=True, check=True).stdout
+    undefined = {line.split()[-1] for line in syms.splitlines() if " U " in line}
+    assert not undefined & {"malloc", "calloc", "realloc", "free"}, undefined
+    writable = [line for line in syms.splitlines() if line.split()[-2] in ("B", "b", "D", "d", "C")]
+    assert writable == [], writable
+
+
+def test_exported_controller_without_rig_and_command_torque(tmp_path):
+    """Ideal sensors, afc.torque = command, pulse disturbance, PID-AFC-IL (it reads the exact
+    rates: the exact estimator). Fed simulate's measurements, the C controller gives simulate's
+    voltages to 1e-12 V; in the C closed loop to 5e-12 V (measured 1.4e-12: the estimator
+    differentiates the rates of two independent RK4 plants, whose rounding differs at 1e-16
+    relative, and divides by dt; with the encoders of the rig test that rounding is quantised
+    away)."""
+    cfg = Config().with_overrides({"afc.torque": "command", "disturbance.kind": "pulse",
+                                   "sim.duration": 6.0})
+    res = simulate("pid-afc-il", cfg)
+    u_py = np.column_stack([res["u_theta"], res["u_psi"]])
+    u_rep, d = _run_c(tmp_path, "pid-afc-il", cfg, res, replay=True)
+    assert np.max(np.abs(u_rep - u_py)) <= 1e-12, np.max(np.abs(u_rep - u_py))
+    u_c, _ = _run_c(tmp_path / "loop", "pid-afc-il", cfg, res)
+    assert np.max(np.abs(u_c - u_py)) <= 5e-12, np.max(np.abs(u_c - u_py))
+    assert "The rates are read." in (d / "README.md").read_text()
+
+
+@pytest.mark.parametrize("sets, words", [
+    ({}, "afc.torque = true"),
+    ({"afc.torque": "command", "afc.delay": 0}, "afc.torque must be true"),
+    ({"afc.substeps": 4, "afc.torque": "command"}, "afc.substeps = 4"),
+])
+def test_export_refuses_what_a_rig_cannot_run(tmp_path, sets, words):
+    """A true-torque AFC, a zero-delay AFC and AFC substeps are refused, the reason named, before
+    anything is written."""
+    with pytest.raises(TwinrotorInputError, match=words.replace(".", r"\.")):
+        export_controller("pid-afc", Config().with_overrides(sets), tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+
+
+def test_export_cli(tmp_path):
+    """`twinrotor export-controller --controller pid-afc --rig quanser --out DIR` writes the three
+    files and prints their paths; a refused configuration exits 2 without a traceback."""
+    out = tmp_path / "ctrl"
+    proc = subprocess.run([sys.executable, "-m", "twinrotor", "export-controller", "--controller",
+                           "pid-afc", "--rig", "quanser", "--out", str(out), "--json"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert sorted(p.rsplit("/", 1)[-1] for p in info["files"]) == sorted(
+        ["README.md", "twinrotor_ctrl.c", "twinrotor_ctrl.h"])
+    assert info["reads_rates"] is False and info["dt_s"] == 0.001
+    assert math.isclose(info["state_size"], len(info["state"]))
+    proc = subprocess.run([sys.executable, "-m", "twinrotor", "export-controller", "--controller",
+                           "pid-afc", "--out", str(tmp_path / "y")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "afc.torque" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,272 @@
+"""The controller alone as embedded C99: what runs on the rig's real-time target.
+
+:func:`export_controller` writes, for one scheme and configuration, a self-contained C99 source
+and header (and a README) with the API::
+
+    void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double y0[4]);
+    void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double y[4], double u[2]);
+
+The controller is the loop's own (:attr:`twinrotor.closed_loop.ClosedLoop.controller`): the
+rate/acceleration estimator and the scheme's step (fuzzy tables included), then the saturation at
+the amplifier limits of the configuration's plant. Every parameter is baked in as a constant
+(CasADi folds them into the expressions); the state struct has a fixed size and holds the
+controller's state, the voltages it applied last, the saturation flags, the sample counter, the
+references (set by init to the configured ones; the caller may change them between steps) and
+the work arrays of the generated code, so a step allocates nothing and touches nothing but the
+struct. The generated file comes from CasADi's code generator, its internal symbols prefixed
+``twinrotor_ctrl_``; the only mutable memory is the struct.
+
+What cannot run on a rig is refused before anything is written: a step that reads the true
+rotor torque (``afc.torque = true`` needs a torque sensor; ``command`` or ``model`` compute T'
+from the applied voltages), a zero-delay AFC (``afc.delay = 0``: an algebraic loop through the
+plant model) and an AFC faster than the controller's sample (``afc.substeps`` > 1).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from twinrotor.closed_loop import closed_loop
+from twinrotor.codegen.sources import generate_c
+from twinrotor.errors import TwinrotorInputError
+
+__all__ = ["ControllerExport", "controller_functions", "export_controller", "EXPORT_FILES"]
+
+#: The files :func:`export_controller` writes.
+EXPORT_FILES = ("twinrotor_ctrl.c", "twinrotor_ctrl.h", "README.md")
+_PREFIX = "twinrotor_ctrl"
+
+
+class ControllerExport:
+    """The exported controller's CasADi functions and layout (:func:`controller_functions`).
+
+    Attributes
+    ----------
+    init : casadi.Function
+        ``init(y0) -> z0``.
+    step : casadi.Function
+        ``step(z, y) -> (z_next, u)``.
+    names : tuple
+        The entries of z: the controller state ``c.*``, ``u_prev_*``, ``sat_*``, ``k``, ``r_*``.
+    reads_rates : bool
+        Whether the step reads y's rate entries (only the ``exact`` estimator does).
+    dt : float
+        The sampling period it was built for (s).
+    """
+
+    def __init__(self, init, step, names, reads_rates, dt, scheme, config):
+        self.init, self.step, self.names = init, step, names
+        self.reads_rates, self.dt, self.scheme, self.config = reads_rates, dt, scheme, config
+
+
+def controller_functions(scheme, config) -> ControllerExport:
+    """The exported controller of ``scheme`` under ``config`` as CasADi functions (module
+    docstring); refuses what cannot run on a rig."""
+    config.validate()
+    loop = closed_loop(scheme, config)
+    loop.scheme.validate(config)
+    name = loop.scheme.name
+    if loop.n_substeps > 1:
+        raise TwinrotorInputError(f"{name}: afc.substeps = {loop.n_substeps}: the exported "
+                                  "controller runs once per sample; set afc.substeps = 1")
+    if loop.uses_now:
+        raise TwinrotorInputError(f"{name}: afc.delay = 0 solves an algebraic loop through the "
+                                  "plant model, which a controller alone cannot; set afc.delay = 1")
+    f = loop.controller
+    P = loop.vector(config)
+    ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    args = list(ins)
+    args[6] = ca.DM(P)  # the configuration's parameters: the choices they make are folded in
+    u_of = ca.Function("u_of", ins, [f.call(args)[1]])
+    if u_of.sparsity_jac(3, 0).nnz():
+        raise TwinrotorInputError(
+            f"{name}: its AFC reads the true rotor torque (afc.torque = true), which the rig cannot "
+            "measure; set afc.torque = command or model (--rig quanser sets model)")
+    nc = len(loop.c)
+    names = tuple(f"c.{n}" for n in loop.c.names) + ("u_prev_theta", "u_prev_psi", "sat_theta",
+                                                    "sat_psi", "k", "r_theta", "r_psi")
+    z, y = ca.SX.sym("z", len(names)), ca.SX.sym("y", 4)
+    c, u_prev, sat, k, r = z[:nc], z[nc:nc + 2], z[nc + 2:nc + 4], z[nc + 4], z[nc + 5:nc + 7]
+    zero = ca.DM.zeros(2)
+    c_next, u_cmd, _ = f(c, y, r, zero, sat, k, P, 0, zero, zero, u_prev)
+    u_max = config.plant.u_max
+    u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
+    sat_next = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
+    z_next = ca.vertcat(c_next, u, sat_next, k + 1, r)
+    step = ca.Function(f"{_PREFIX}_step_cs", [z, y], [ca.cse(z_next), ca.cse(u)], ["z", "y"],
+                       ["z_next", "u"])
+    reads_rates = _reads(step, (2, 3))
+    y0 = ca.SX.sym("y0", 4)
+    L = loop.P
+    r0 = np.array([L.get(P, "sim.ref_pitch"), L.get(P, "sim.ref_yaw")])
+    c0 = loop.controller_init(y0, r0, P)
+    nom = config.plant
+    mgl = nom.m_h * nom.g * nom.l_cm
+    u0 = L.get(P, "sim.start_trimmed") * ca.mtimes(np.linalg.inv(nom.K),
+                                                   ca.vertcat(mgl * ca.cos(y0[0]), 0))
+    z0 = ca.vertcat(c0, u0, zero, 0, r0)
+    init = ca.Function(f"{_PREFIX}_init_cs", [y0], [z0], ["y0"], ["z0"])
+    return ControllerExport(init, step, names, reads_rates, config.value("sim.dt"), name, config)
+
+
+def _reads(step, entries) -> bool:
+    """Whether an output of ``step`` depends on the entries ``entries`` of its input y."""
+    cols = set(step.sparsity_jac(1, 0).get_col()) | set(step.sparsity_jac(1, 1).get_col())
+    return any(e in cols for e in entries)
+
+
+def export_controller(scheme, config, out) -> list[Path]:
+    """Write :data:`EXPORT_FILES` into the directory ``out`` (created); returns their paths."""
+    ex = controller_functions(scheme, config)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise TwinrotorInputError(f"--out {out}: exists and is not a directory")
+    code = generate_c([ex.init, ex.step], _PREFIX, with_header=False)[f"{_PREFIX}.c"]
+    sizes = {fn.name(): (fn.sz_arg(), fn.sz_res(), fn.sz_iw(), fn.sz_w()) for fn in (ex.init, ex.step)}
+    files = {f"{_PREFIX}.c": _c_source(code, ex, sizes), f"{_PREFIX}.h": _header(ex, sizes),
+             "README.md": _readme(ex)}
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        paths = []
+        for fname, text in files.items():
+            p = out / fname
+            p.write_text(text)
+            paths.append(p)
+    except OSError as exc:
+        raise TwinrotorInputError(f"--out {out}: cannot write ({exc.strerror})") from None
+    return paths
+
+
+def _clean(code: str) -> str:
+    """CasADi's C, quiet under -Wall -Wextra: unused parameters cast to void."""
+    sig = re.compile(r"^(.*\((?:const )?casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
+                     r"casadi_real\* w, int mem\)\s*\{)$", re.M)
+    code = sig.sub(r"\1\n  (void) iw; (void) w; (void) mem;", code)
+    code = re.sub(r"^(CASADI_SYMBOL_EXPORT void \w+_release\(int mem\)\s*\{)$",
+                  r"\1\n  (void) mem;", code, flags=re.M)
+    return code
+
+
+def _c_source(code, ex, sizes) -> str:
+    n_arg = max(s[0] for s in sizes.values())
+    n_res = max(s[1] for s in sizes.values())
+    return (_banner(ex) + "\n" + _clean(code) + f"""
+
+/* ---- the API (twinrotor_ctrl.h) ---------------------------------------------------------- */
+#include "{_PREFIX}.h"
+
+void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double y0[4]) {{
+  const casadi_real* arg[{n_arg}];
+  casadi_real* res[{n_res}];
+  arg[0] = y0;
+  res[0] = s->z;
+  {_PREFIX}_init_cs(arg, res, s->iw, s->w, 0);
+}}
+
+void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double y[4], double u[2]) {{
+  const casadi_real* arg[{n_arg}];
+  casadi_real* res[{n_res}];
+  int i;
+  arg[0] = s->z;
+  arg[1] = y;
+  res[0] = s->z_next;
+  res[1] = u;
+  {_PREFIX}_step_cs(arg, res, s->iw, s->w, 0);
+  for (i = 0; i < TWINROTOR_CTRL_NZ; ++i) s->z[i] = s->z_next[i];
+}}
+""")
+
+
+def _banner(ex) -> str:
+    return (f"/* twinrotor controller '{ex.scheme}', sampled at {ex.dt:g} s: generated by "
+            f"twinrotor export-controller.\n * Parameters baked in; see README.md. */\n")
+
+
+def _header(ex, sizes) -> str:
+    n_iw = max(s[2] for s in sizes.values())
+    n_w = max(s[3] for s in sizes.values())
+    nz = len(ex.names)
+    idx = {n: i for i, n in enumerate(ex.names)}
+    rates = ("the rate entries y[2], y[3] are read (the exact estimator: give measured rates)"
+             if ex.reads_rates else "y[2], y[3] are ignored (the controller estimates the rates "
+             "from the angles)")
+    return f"""/* twinrotor controller '{ex.scheme}' (C99): one call per sample of {ex.dt:g} s.
+ * y = [theta, psi, theta_dot, psi_dot] (rad, rad/s): {rates}.
+ * u = [u_theta, u_psi] (V), saturated at +/-{ex.config.plant.u_p_max:g} V and
+ * +/-{ex.config.plant.u_y_max:g} V. */
+#ifndef TWINROTOR_CTRL_H
+#define TWINROTOR_CTRL_H
+
+#define TWINROTOR_CTRL_NZ {nz}
+#define TWINROTOR_CTRL_DT {ex.dt!r}
+/* indices into z */
+#define TWINROTOR_CTRL_U_PREV {idx["u_prev_theta"]}
+#define TWINROTOR_CTRL_K {idx["k"]}
+#define TWINROTOR_CTRL_R {idx["r_theta"]}
+
+typedef struct {{
+  double z[TWINROTOR_CTRL_NZ];      /* controller state, last voltages (V), saturation flags,
+                                       sample counter, references (rad) at z[TWINROTOR_CTRL_R] */
+  double z_next[TWINROTOR_CTRL_NZ];
+  long long iw[{max(n_iw, 1)}];               /* work arrays of the generated code */
+  double w[{max(n_w, 1)}];
+}} twinrotor_ctrl_state;
+
+/* At rest, before the first sample: y0 the measured [theta, psi, theta_dot, psi_dot]. */
+void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double y0[4]);
+/* One sample: the measurements in, the voltages out. */
+void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double y[4], double u[2]);
+
+#endif
+"""
+
+
+def _readme(ex) -> str:
+    cfg = ex.config
+    keys = [k for k in sorted(cfg.overrides())]
+    over = ", ".join(f"`{k} = {cfg.overrides()[k]!r}`" for k in keys) or "none (the defaults)"
+    return f"""# twinrotor controller `{ex.scheme}`
+
+Generated by `twinrotor export-controller`. Files: `twinrotor_ctrl.c` (C99, self-contained:
+the controller, its estimator and lookup tables, every parameter a constant) and
+`twinrotor_ctrl.h` (the API).
+
+Configuration (what differs from the library's defaults): {over}.
+
+## Calling it from a {1 / ex.dt:g} Hz loop
+
+```c
+#include "twinrotor_ctrl.h"
+
+static twinrotor_ctrl_state ctrl;      /* fixed size, no allocation anywhere */
+
+void on_start(const double y0[4]) {{     /* at rest, before the first sample */
+    twinrotor_ctrl_init(&ctrl, y0);
+}}
+
+void every_{ex.dt * 1e3:g}_ms(const double y[4], double u[2]) {{
+    twinrotor_ctrl_step(&ctrl, y, u);  /* y: measured angles (rad) and rates; u: volts */
+}}
+```
+
+- Call `twinrotor_ctrl_step` exactly once every {ex.dt:g} s: the estimator, the PID's
+  integral and derivative and the AFC are discretised for that period.
+- `y = [theta, psi, theta_dot, psi_dot]` in rad and rad/s, pitch 0 with the beam horizontal,
+  positive with the front rotor up; yaw positive counter-clockwise seen from above (the signs of
+  the paper's assumptions). {"The rates are read." if ex.reads_rates else "The rates are ignored: the controller estimates them from the angles."}
+  On a Quanser rig with QUARC: the encoder counts times 2 pi / 4096 (pitch) and 2 pi / 8192
+  (yaw), with the pitch offset of the rest position (-40.5 deg on the lower stop) added.
+- `u` is the amplifier command in volts, already limited to +/-{cfg.plant.u_p_max:g} V (pitch)
+  and +/-{cfg.plant.u_y_max:g} V (yaw); divide by the amplifier's gain if it takes a
+  normalised command.
+- The references are `ctrl.z[TWINROTOR_CTRL_R]` (pitch) and `ctrl.z[TWINROTOR_CTRL_R + 1]`
+  (yaw), in rad, set by init to the configured ones; write them between steps to change them.
+- In QUARC or Simulink Coder: compile the two files into an S-function or a C-caller block
+  running at {ex.dt:g} s, or call them from any real-time loop of your own.
+
+Build: `cc -std=c99 -O2 -c twinrotor_ctrl.c` (links against libm only).
+"""

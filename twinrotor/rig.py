@@ -1,0 +1,60 @@
+"""Named rig configurations: the hardware a controller meets on a real laboratory helicopter.
+
+``--rig quanser`` (:meth:`twinrotor.params.Config.rig`) switches on, over any configuration:
+
+=====================  ====================================================================
+``sensor.model``       ``encoder``: 4096 counts/rev on pitch, 8192 on yaw (Quanser 2DOF
+                       Helicopter user manual, Sec. 2.1.4); no added noise or bias
+``actuator.model``     ``lag``: first-order thrust lag, 0.05 s per rotor (an estimate, see
+                       :mod:`twinrotor.model.hardware`); no dead zone
+``stops.model``        ``on``: pitch stops at +/-40.5 deg, inelastic
+``sim.start``          ``on-stop``: the helicopter starts resting on the lower stop, unpowered
+``est.kind``           the estimator that ``twinrotor rig-study`` recommends (the feasibility
+                       map, ``reports/rig/report.md``), at its bandwidth
+``pid.derivative``     ``estimate``: the PID's derivative from the estimated rate (as Quanser's
+                       own controller uses its filtered rate)
+``pid.anti_windup``    ``on``: conditional integration while saturated (Quanser's lab
+                       controller limits its integrators)
+``afc.torque``         ``model``: the rig has no torque sensor; T' is K_nom times the applied
+                       voltages through the controller's model of the rotor lag (0.05 s)
+=====================  ====================================================================
+
+The plant's parameters are the Quanser ones already (Table 3 of the paper is the manual's).
+Without ``--rig`` everything is the paper's idealisation.
+"""
+
+from __future__ import annotations
+
+from twinrotor.errors import TwinrotorInputError
+
+__all__ = ["RIGS", "rig_overrides"]
+
+#: ``{name: overrides}`` of the named rigs.
+RIGS = {
+    "quanser": {
+        "sensor.model": "encoder",
+        "sensor.counts_pitch": 4096,
+        "sensor.counts_yaw": 8192,
+        "actuator.model": "lag",
+        "actuator.tau_pitch": 0.05,
+        "actuator.tau_yaw": 0.05,
+        "stops.model": "on",
+        "stops.restitution": 0.0,
+        "sim.start": "on-stop",
+        "est.kind": "observer",
+        "est.bandwidth": 10.0,
+        "pid.derivative": "estimate",
+        "pid.anti_windup": "on",
+        "afc.torque": "model",
+        "afc.lag_model_pitch": 0.05,
+        "afc.lag_model_yaw": 0.05,
+    },
+}
+
+
+def rig_overrides(name: str) -> dict:
+    """The overrides of the rig ``name`` (:data:`RIGS`)."""
+    try:
+        return dict(RIGS[name])
+    except (KeyError, TypeError):
+        raise TwinrotorInputError(f"unknown rig {name!r}; valid: {', '.join(RIGS)}") from None
