@@ -170,6 +170,22 @@ def _parser():
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.set_defaults(func=_cmd_reproduce)
 
+    p = sub.add_parser("rig-study", help="the AFC's feasibility map on the rig (--rig quanser): "
+                       "estimator bandwidth x IN/J against PID",
+                       description="Sweeps the rate/acceleration estimator and the AFC's IN/J for "
+                                   "the AFC schemes and PID on the rig, under each disturbance; "
+                                   "writes DIR/report.md and its figures.")
+    p.add_argument("--out", default="reports/rig", metavar="DIR",
+                   help="report directory (default reports/rig)")
+    p.add_argument("--quick", action="store_true", help="a coarse grid (about a minute)")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter of the rig configuration (repeatable)")
+    p.add_argument("--config", metavar="NAME|FILE.toml",
+                   help="start from a named configuration or a TOML file (then --rig quanser)")
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_rig_study)
+
     p = sub.add_parser("export-controller", help="write the controller alone as C99 (source, "
                        "header, README) for a real-time loop on the rig",
                        description="The loop's estimator and the scheme's step, every parameter "
@@ -680,6 +696,26 @@ def _cmd_reproduce(args) -> int:
               else "per-sample jerk")
         print(f"jerk improvement of PID-AFC-IL over PID ({bw}), {r['disturbance']} "
               f"{r['axis']}: ours {r['ours']:.0f} %, paper {r['paper']:.0f} %")
+    print(f"report written to {res.report} ({res.seconds:.0f} s)")
+    return 0
+
+
+def _cmd_rig_study(args) -> int:
+    from twinrotor.params import Config, parse_assignments
+    from twinrotor.rig_study import rig_study
+
+    out = _writable(Path(args.out) / "report.md").parent
+    if args.workers is not None and args.workers < 1:
+        raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
+    config = (Config.resolve(args.config) if args.config else Config()).with_rig("quanser")
+    config = config.with_overrides(parse_assignments(args.set))
+    config.validate()
+    res = rig_study(out, quick=args.quick, workers=args.workers, config=config,
+                    progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    rec = res.recommended
+    print(f"recommended: est.kind = {rec['est.kind']}, est.bandwidth = {rec['est.bandwidth']:g} Hz, "
+          f"afc.inertia_scale = {rec['afc.inertia_scale']:g} (PID-AFC "
+          f"{'beats' if rec['beats_pid'] else 'does not beat'} PID there)")
     print(f"report written to {res.report} ({res.seconds:.0f} s)")
     return 0
 

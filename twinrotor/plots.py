@@ -19,30 +19,46 @@ _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
 
 
 def plot_run(result, path=None, title=None):
-    """One run as an engineer reads it: angles against the references (deg), the voltages with
-    their limits (V), the disturbance torques (N m) and, for AFC schemes, the estimated
-    disturbance and inertia. Saved as PNG when ``path`` is given (returns the path), else the
-    figure is returned."""
+    """One run as an engineer reads it: angles against the references (deg; the encoders'
+    reading too when the sensors are encoders), the voltages with their limits (V; the rotors'
+    thrust voltage with a rotor lag), the true and the estimated rates (deg/s), the disturbance
+    torques (N m) and, for AFC schemes, the estimated disturbance and inertia. Saved as PNG when
+    ``path`` is given (returns the path), else the figure is returned."""
     names = set(result.names)
+    cfg = result.config
     afc = {"dest_theta", "IN_theta"} <= names
-    n = 4 if afc else 3
-    fig, axes = plt.subplots(n, 2, figsize=(11, 2.3 * n + 0.8), sharex=True, squeeze=False)
+    encoder = cfg.value("sensor.model") == "encoder"
+    lag = cfg.value("actuator.model") == "lag"
+    n = 5 if afc else 4
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.2 * n + 0.8), sharex=True, squeeze=False)
     t = result.t
-    plant = result.config.true_plant()
+    plant = cfg.true_plant()
     for j, (sig, label, ref) in enumerate(_AXES):
         ax = axes[0, j]
         ax.plot(t, np.degrees(result[ref]), "k--", lw=1, label="reference")
         ax.plot(t, np.degrees(result[sig]), lw=1.2, label=result.controller.upper())
+        if encoder:
+            ax.plot(t, np.degrees(result[f"{sig}_meas"]), lw=0.6, color="C7", alpha=0.8,
+                    label="encoder reading")
         ax.set_ylabel(f"{label} angle (deg)")
         ax.legend(fontsize=8, loc="lower right")
         u = result["u_theta" if j == 0 else "u_psi"]
         lim = plant.u_p_max if j == 0 else plant.u_y_max
         ax = axes[1, j]
-        ax.plot(t, u, lw=0.9, color="C1")
+        ax.plot(t, u, lw=0.9, color="C1", label="command")
+        if lag:
+            ax.plot(t, result[f"v_{sig}"], lw=0.9, color="C5", label="thrust (rotor lag)")
+            ax.legend(fontsize=8)
         for s in (-1, 1):
             ax.axhline(s * lim, color="r", lw=0.8, ls=":")
         ax.set_ylabel(f"u_{sig} (V); dotted: limits")
         ax = axes[2, j]
+        ax.plot(t, np.degrees(result[f"{sig}_dot"]), lw=1.0, color="k", label="true")
+        ax.plot(t, np.degrees(result[f"rate_est_{sig}"]), lw=0.7, color="C0", alpha=0.8,
+                label=f"estimated ({cfg.value('est.kind')})")
+        ax.set_ylabel(f"{label.lower()} rate (deg/s)")
+        ax.legend(fontsize=8)
+        ax = axes[3, j]
         ax.plot(t, result[f"d_{sig}"], lw=0.9, color="C2", label="true disturbance")
         if afc:
             # D' = T' - IN alpha' (eq. 20) is the torque the AFC adds: minus its estimate of the
@@ -52,7 +68,7 @@ def plot_run(result, path=None, title=None):
             ax.legend(fontsize=8)
         ax.set_ylabel(f"torque on {label.lower()} (N m)")
         if afc:
-            ax = axes[3, j]
+            ax = axes[4, j]
             ax.plot(t, result[f"IN_{sig}"], lw=1.0, color="C4")
             ax.set_ylabel(f"IN, {label.lower()} (kg m$^2$)")
     for ax in axes.ravel():

@@ -165,7 +165,8 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
 
     ``step`` = (pitch, yaw) step of the references (rad); default the config's own steps
     (``sim.ref_* - sim.theta0/psi0``, 20 deg each by default). A pitch step that would leave the
-    pitch range is taken downwards instead. The AFC's IN is then evaluated at
+    pitch range is taken downwards instead. The start is at rest in trim (``sim.start =
+    trimmed``), not on a stop. The AFC's IN is then evaluated at
     theta0 (its configured estimate uses ``sim.theta0``), as the analysis assumes.
     """
     v = config.value
@@ -176,7 +177,8 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
     if abs(ref) > config.plant.theta_max:  # a step that would leave the pitch range goes the other way
         ref = theta0 - step[0]
     return config.with_overrides({"sim.theta0": float(theta0), "sim.psi0": 0.0,
-                                  "sim.ref_pitch": float(ref), "sim.ref_yaw": float(step[1])})
+                                  "sim.ref_pitch": float(ref), "sim.ref_yaw": float(step[1]),
+                                  "sim.start": "trimmed"})
 
 
 def discrete_plant(plant: Plant, theta0: float, dt: float, lag=None) -> ct.StateSpace:

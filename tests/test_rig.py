@@ -1,0 +1,285 @@
+"""The rig: encoders, estimators, rotor lag, stops, the start on the stop, the AFC's T' source,
+`--rig quanser`, the analysis of what runs on it, and `rig-study`. Each against an independent
+reference: python-control's c2d, closed forms, the exact lag response, typed impact laws."""
+
+import json
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import control as ct
+import numpy as np
+import pytest
+
+from twinrotor.closed_loop import simulate
+from twinrotor.controllers.estimators import Estimator
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.model.hardware import deadzone, plant_step
+from twinrotor.model.plant import Plant
+from twinrotor.params import Config
+from twinrotor.rig import RIGS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "twinrotor", *args], capture_output=True,
+                          text=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# estimators, as functions of one axis' measured angle
+class _Ctx:
+    """The part of StepContext an estimator reads, for one axis (symbolic)."""
+
+    def __init__(self, kind, h, bw=20.0, zeta=0.85):
+        self.est = Estimator(kind)
+        self.names = [s.name for s in self.est.state if s.name.endswith("_theta")]
+        self.s = ca.SX.sym("s", len(self.names))
+        self.th = ca.SX.sym("th")
+        self.y = ca.vertcat(self.th, self.th, 0, 0)
+        self.dt_fast, self.h = h, h
+        self._p = {"est.bandwidth": bw, "est.zeta": zeta}
+        self.next, self.logged = {}, {}
+
+    def param(self, k):
+        return self._p[k]
+
+    def state(self, stem):
+        v = self.s[self.names.index(stem + "_theta")]
+        return ca.vertcat(v, v)
+
+    def update(self, stem, v):
+        self.next[stem] = v[0]
+
+    def log(self, name, v):
+        self.logged[name] = v[0]
+
+    def function(self):
+        w, a = self.est.step(self)
+        nxt = ca.vertcat(*[self.next[n[:-len("_theta")]] for n in self.names])
+        return ca.Function("est", [self.s, self.th], [nxt, w[0], a[0]])
+
+
+def _linear(f, n):
+    s, th = ca.SX.sym("s", n), ca.SX.sym("th")
+    nxt, w, a = f(s, th)
+    J = ca.Function("J", [s, th], [ca.jacobian(nxt, s), ca.jacobian(nxt, th),
+                                   ca.jacobian(ca.vertcat(w, a), s), ca.jacobian(ca.vertcat(w, a), th)])
+    return [np.array(m) for m in J(np.zeros(n), 0.0)]
+
+
+def test_quanser_filter_is_tustin_of_the_continuous_filter():
+    """The quanser estimator's rate and acceleration, as discrete systems from the angle, equal
+    python-control's c2d(W, h, 'tustin') of W(s) = wc^2 s / (s^2 + 2 zeta wc s + wc^2) and of
+    s W(s), at 30 frequencies up to Nyquist, to 1e-9 relative (20 Hz, zeta 0.85, h = 1 ms)."""
+    h, bw, zeta = 1e-3, 20.0, 0.85
+    ctx = _Ctx("quanser", h, bw, zeta)
+    A, B, C, D = _linear(ctx.function(), len(ctx.names))
+    wc = 2 * math.pi * bw
+    refs = [ct.c2d(ct.ss(ct.tf([wc**2, 0], [1, 2 * zeta * wc, wc**2])), h, "tustin"),
+            ct.c2d(ct.ss(ct.tf([wc**2, 0, 0], [1, 2 * zeta * wc, wc**2])), h, "tustin")]
+    for om in np.linspace(0.5, math.pi / h * 0.99, 30):
+        z = np.exp(1j * om * h)
+        H = C @ np.linalg.solve(z * np.eye(len(A)) - A, B) + D
+        for i, ref in enumerate(refs):
+            r = complex(ref(z))
+            assert abs(H[i, 0] - r) <= 1e-9 * abs(r), (om, i, H[i, 0], r)
+
+
+def test_observer_poles_and_exact_tracking_of_constant_acceleration():
+    """The observer's estimation error has the characteristic polynomial (z - p)^3 with
+    p = exp(-2 pi f h) (coefficients to 1e-12), and it tracks theta = a t^2 / 2 exactly once its
+    transient has died (rate to 1e-8 rad/s, acceleration to 1e-6 rad/s^2 after 2 s at 20 Hz)."""
+    h, bw = 1e-3, 20.0
+    ctx = _Ctx("observer", h, bw)
+    f = ctx.function()
+    A = _linear(f, 3)[0]
+    p = math.exp(-2 * math.pi * bw * h)
+    assert np.allclose(np.poly(A), np.poly([p, p, p]), rtol=0, atol=1e-12)
+    a = 0.7
+    s = np.zeros(3)
+    for k in range(2001):
+        t = k * h
+        s, w, al = f(s, 0.5 * a * t * t)
+        s = np.array(s).ravel()
+    assert float(w) == pytest.approx(a * 2.0, abs=1e-8)
+    assert float(al) == pytest.approx(a, abs=1e-6)
+
+
+def test_difference_estimator_on_a_parabola():
+    """Backward differences of theta = a t^2 / 2: rate a (t - h/2), acceleration a (1e-9)."""
+    h, a = 1e-3, 0.7
+    f = _Ctx("difference", h).function()
+    s = np.array([0.0, 0.0])
+    for k in range(1, 50):
+        s, w, al = f(s, 0.5 * a * (k * h) ** 2)
+        s = np.array(s).ravel()
+    assert float(w) == pytest.approx(a * (49 * h - h / 2), abs=1e-9)
+    assert float(al) == pytest.approx(a, abs=1e-9)
+
+
+# ------------------------------------------------------------------------------------------------
+# hardware
+def test_encoder_quantises_and_noise_has_its_statistics():
+    """With encoders the controller's angles are multiples of q = 2 pi / counts within q/2 of the
+    true ones (exact); with fine counts (1e9) and noise 1e-3 rad plus bias 2e-3 rad the reading
+    minus the truth has mean 2e-3 and standard deviation 1e-3 within 3 % over 20,000 samples."""
+    cfg = Config.rig().with_overrides({"disturbance.kind": "random", "sim.duration": 10.0})
+    tr = simulate("pid", cfg)
+    for sig, counts in (("theta", 4096), ("psi", 8192)):
+        q = 2 * math.pi / counts
+        m = tr[f"{sig}_meas"]
+        assert np.max(np.abs(m / q - np.round(m / q))) < 1e-6
+        assert np.max(np.abs(m - tr[sig])) <= q / 2 * (1 + 1e-9)
+    noisy = cfg.with_overrides({"sensor.counts_pitch": 1e9, "sensor.counts_yaw": 1e9,
+                                "sensor.noise_pitch": 1e-3, "sensor.bias_pitch": 2e-3,
+                                "sim.duration": 20.0})
+    tr = simulate("pid", noisy)
+    err = tr["theta_meas"] - tr["theta"]
+    assert err.mean() == pytest.approx(2e-3, rel=0.03)
+    assert err.std() == pytest.approx(1e-3, rel=0.03)
+
+
+def test_rotor_lag_follows_the_exact_first_order_response():
+    """The thrust voltage of a held step u after n = 200 RK4 steps (tau = 0.05 s, h = 1 ms) is
+    u (1 - R(-h/tau)^n), R the RK4 stability polynomial (1e-12 relative), and the exact
+    u (1 - exp(-t / tau)) to RK4's error (2e-10); the dead zone: sign(u) max(|u| - dz, 0)."""
+    f = plant_step(True, False)
+    x, v = np.array([0.0, 0.0, 0.0, 0.0]), np.zeros(2)
+    u = np.array([10.0, -4.0])
+    p = Plant().vector()
+    for _ in range(200):
+        x, v, _ = f(x, v, u, [0, 0], p, [0.05, 0.05, 0.0, 0.0, 0.0], 1e-3)
+        v = np.array(v).ravel()
+    z = -1e-3 / 0.05
+    R = 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+    assert np.allclose(v, u * (1 - R**200), rtol=1e-12, atol=0)
+    assert np.allclose(v, u * (1 - math.exp(-0.2 / 0.05)), rtol=2e-10, atol=0)
+    dz = np.array(deadzone(ca.DM([3.0, -0.5, -2.0]), 1.0)).ravel()
+    assert dz.tolist() == [2.0, 0.0, -1.0]
+
+
+def test_stops_impact_law_and_rest_on_the_stop():
+    """A step that carries pitch past the upper stop ends on it with the rate reversed and scaled
+    by the restitution (typed law); unpowered (zero gains, no feed-forward) from the lower stop
+    the helicopter stays there exactly; a rig run never leaves +/-40.5 deg."""
+    f = plant_step(False, True)
+    tmax = Plant().theta_max
+    p = Plant().vector()
+    x0 = np.array([tmax - 1e-4, 0.0, 2.0, 0.0])
+    u = np.array([24.0, 0.0])
+    xn, _, _ = f(x0, u, u, [0, 0], p, [0.05, 0.05, 0, 0, 0.5], 1e-3)
+    free = plant_step(False, False)(x0, u, u, [0, 0], p, [0.05, 0.05, 0, 0, 0.5], 1e-3)[0]
+    xn, free = np.array(xn).ravel(), np.array(free).ravel()
+    assert free[0] > tmax and xn[0] == tmax and xn[2] == pytest.approx(-0.5 * free[2], abs=1e-15)
+    assert xn[1] == free[1] and xn[3] == free[3]
+    off = Config.rig().with_overrides({"pid.kp_pitch": 0, "pid.ki_pitch": 0, "pid.kd_pitch": 0,
+                                       "pid.k_ff": 0, "sim.duration": 3.0})
+    tr = simulate("pid", off)
+    assert np.all(tr["theta"] == -tmax) and np.all(tr["theta_dot"] == 0.0)
+    tr = simulate("pid-afc", Config.rig().with_overrides({"disturbance.kind": "pulse",
+                                                          "disturbance.gain": 0.3}))
+    assert np.max(np.abs(tr["theta"])) <= tmax
+
+
+def test_start_on_the_stop_needs_the_stops():
+    """sim.start = on-stop starts at -theta_max, unpowered; without stops it is refused."""
+    tr = simulate("pid", Config.rig().with_overrides({"sim.duration": 1.0}))
+    assert tr["theta"][0] == -Plant().theta_max and tr["u_theta"][0] > 0
+    assert tr["v_theta"][0] == 0.0  # no voltage before t = 0: the thrust starts from 0
+    with pytest.raises(TwinrotorInputError, match="needs stops.model = on"):
+        Config().with_overrides({"sim.start": "on-stop"}).validate()
+
+
+def test_torque_sources_agree_where_they_must():
+    """Ideal actuator and nominal = true plant: T' = K_nom u_prev (command) is the true torque,
+    so the run equals afc.torque = true bit for bit. With the rotor lag and the controller's lag
+    model equal to the plant's, T' from the model and from a torque sensor on the lagging rotors
+    agree to RK4's accuracy: the runs' error RMS within 1e-6 relative."""
+    base = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 6.0})
+    a = simulate("pid-afc", base)
+    b = simulate("pid-afc", base.with_overrides({"afc.torque": "command"}))
+    assert np.array_equal(a["u_theta"], b["u_theta"]) and np.array_equal(a["u_psi"], b["u_psi"])
+    lag = base.with_overrides({"actuator.model": "lag"})
+    t = simulate("pid-afc", lag)
+    m = simulate("pid-afc", lag.with_overrides({"afc.torque": "model"}))
+    for ax in ("pitch", "yaw"):
+        assert m.metrics[f"{ax}_error_rms"] == pytest.approx(t.metrics[f"{ax}_error_rms"], rel=1e-6)
+    c = simulate("pid-afc", lag.with_overrides({"afc.torque": "command"}))  # ignores the lag
+    assert abs(c.metrics["yaw_error_rms"] / t.metrics["yaw_error_rms"] - 1) > 1e-3
+
+
+def test_rig_off_is_the_paper_loop():
+    """Without --rig the hardware is off: the measured angles and thrust voltages logged are the
+    true angles and the applied voltages, bit for bit."""
+    tr = simulate("pid-afc-il", Config().with_overrides({"sim.duration": 3.0,
+                                                         "disturbance.kind": "random"}))
+    assert np.array_equal(tr["theta_meas"], tr["theta"]) and np.array_equal(tr["psi_meas"], tr["psi"])
+    assert np.array_equal(tr["v_theta"], tr["u_theta"])
+    assert np.array_equal(tr["rate_est_theta"], tr["theta_dot"])
+
+
+# ------------------------------------------------------------------------------------------------
+# the analysis of what runs on the rig
+def test_linear_rig_loop_matches_the_nonlinear_step():
+    """The linearised loop with the observer and the rotor lag (encoders read as their exact
+    angles; no stop reached): its step response of 2 deg from trim matches the nonlinear run with
+    encoders of 1e9 counts within 2 % of the step on both axes."""
+    from twinrotor.analysis import loop_model, step_comparison
+
+    cfg = Config.rig().with_overrides({"sensor.counts_pitch": 1e9, "sensor.counts_yaw": 1e9,
+                                       "sim.start": "trimmed", "sim.duration": 6.0,
+                                       "pid.anti_windup": "off"})
+    step = (math.radians(2.0), math.radians(2.0))
+    model = loop_model(cfg, "pid-afc", 0.0, step=step)
+    assert {"plant_thrust_theta", "ctrl_est_x1_theta"} <= set(model.closed.state_labels)
+    cmp = step_comparison(model)
+    for i, ax in enumerate(("pitch", "yaw")):
+        dev = np.max(np.abs(cmp.linear[i] - cmp.nonlinear[i]))
+        assert dev <= 0.02 * step[i], (ax, dev)
+
+
+# ------------------------------------------------------------------------------------------------
+# the rig configuration and the CLI
+def test_rig_cli_reports_chatter_saturation_and_warns_without_a_filter():
+    """`simulate --rig quanser --controller pid-afc --disturbance random --json` reports
+    voltage_chatter_rms and saturation_fraction per axis and no chattering warning with the rig's
+    estimator; with the plain backward differences (est.kind = difference) it warns of
+    chattering."""
+    proc = run("simulate", "--rig", "quanser", "--controller", "pid-afc", "--disturbance",
+               "random", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    for ax in ("pitch", "yaw"):
+        assert out["metrics"][f"{ax}_voltage_chatter_rms"] < 1.0
+        assert 0.0 <= out["metrics"][f"{ax}_saturation_fraction"] <= 1.0
+        assert out["units"][f"{ax}_voltage_chatter_rms"] == "V"
+    assert not any("chatters" in w for w in out["warnings"])
+    proc = run("simulate", "--rig", "quanser", "--controller", "pid-afc", "--disturbance",
+               "random", "--set", "est.kind=difference", "--json")
+    out = json.loads(proc.stdout)
+    assert any("chatters" in w for w in out["warnings"]), out["warnings"]
+    proc = run("simulate", "--rig", "quansr", "--duration", "1")
+    assert proc.returncode == 2 and "quanser" in proc.stderr
+
+
+def test_rig_study_quick_and_the_committed_recommendation(tmp_path):
+    """`rig-study --quick` writes its report and figures; the committed full report's recommended
+    estimator and IN/J are the ones --rig quanser uses."""
+    proc = run("rig-study", "--quick", "--out", str(tmp_path / "r"))
+    assert proc.returncode == 0, proc.stderr
+    text = (tmp_path / "r" / "report.md").read_text()
+    for fig in ("feasibility", "schemes"):
+        assert (tmp_path / "r" / "figures" / f"{fig}.png").read_bytes()[:4] == b"\x89PNG"
+        assert f"figures/{fig}.png" in text
+    committed = (ROOT / "reports" / "rig" / "report.md").read_text()
+    m = re.search(r"The recommended setting, the (\w+) estimator at ([0-9.]+) Hz with IN/J = "
+                  r"([0-9.]+)", committed)
+    assert m, "no recommendation in reports/rig/report.md"
+    rig = RIGS["quanser"]
+    assert (m.group(1), float(m.group(2)), float(m.group(3))) == (
+        rig["est.kind"], rig["est.bandwidth"], rig["afc.inertia_scale"])
