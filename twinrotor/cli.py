@@ -702,6 +702,7 @@ def _cmd_reproduce(args) -> int:
 
 def _cmd_rig_study(args) -> int:
     from twinrotor.params import Config, parse_assignments
+    from twinrotor.rig_report import write_report
     from twinrotor.rig_study import rig_study
 
     out = _writable(Path(args.out) / "report.md").parent
@@ -710,13 +711,14 @@ def _cmd_rig_study(args) -> int:
     config = (Config.resolve(args.config) if args.config else Config()).with_rig("quanser")
     config = config.with_overrides(parse_assignments(args.set))
     config.validate()
-    res = rig_study(out, quick=args.quick, workers=args.workers, config=config,
+    res = rig_study(quick=args.quick, workers=args.workers, config=config,
                     progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    report = write_report(res, out)
     rec = res.recommended
     print(f"recommended: est.kind = {rec['est.kind']}, est.bandwidth = {rec['est.bandwidth']:g} Hz, "
           f"afc.inertia_scale = {rec['afc.inertia_scale']:g} (PID-AFC "
           f"{'beats' if rec['beats_pid'] else 'does not beat'} PID there)")
-    print(f"report written to {res.report} ({res.seconds:.0f} s)")
+    print(f"report written to {report} ({res.seconds:.0f} s)")
     return 0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -56,17 +57,18 @@ def conclusion(res) -> str:
     return text
 
 
-def write_report(res, config, quick):
-    from twinrotor.plots import plt, save_figure  # noqa: F401  (Agg backend)
-
-    out = res.report.parent
+def write_report(res, out) -> Path:
+    """Write ``out/report.md`` and its figures for the study ``res``; returns the report's path."""
+    out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     _map_figure(res, out / "figures" / "feasibility.png")
     _schemes_figure(res, out / "figures" / "schemes.png")
-    res.report.write_text("\n".join(_markdown(res, config, quick)) + "\n")
+    path = out / "report.md"
+    path.write_text("\n".join(_markdown(res, res.quick)) + "\n")
+    return path
 
 
-def _markdown(res, config, quick):
+def _markdown(res, quick):
     rec, v = res.recommended, res.verdict
     L = ["# The AFC on the rig: feasibility map", ""]
     L.append(f"Written by `twinrotor rig-study{' --quick' if quick else ''}` with `--rig quanser` "

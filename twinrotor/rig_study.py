@@ -14,7 +14,7 @@ compiled loop:
   derivative uses the estimated rate: the baseline is the PID a user would run on the rig);
 - the three disturbances of the paper (random: the mean over seeds);
 
-and reports per run the error RMS after the rise from the stop (``metrics.error_t0`` =
+and reports (:mod:`twinrotor.rig_report`) per run the error RMS after the rise from the stop (``metrics.error_t0`` =
 :data:`ERROR_T0`), the settling time, the voltage chatter (RMS of the sample-to-sample voltage
 change), the saturation fraction and divergence, and the linear stability range of IN / J of
 PID-AFC for each estimator setting (:func:`twinrotor.analysis.inertia_ratio_range`: the
@@ -32,8 +32,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 
@@ -60,7 +58,7 @@ class RigStudy:
     ranges: pd.DataFrame  # linear IN/J range of PID-AFC per estimator setting
     recommended: dict  # {"est.kind", "est.bandwidth", "afc.inertia_scale"}
     summary: dict  # the recommended setting's numbers beside PID's
-    report: Path
+    quick: bool
     seconds: float
 
 
@@ -70,12 +68,12 @@ def _grids(quick):
     return (2.0, 5.0, 10.0, 20.0, 40.0, 80.0), (0.25, 0.5, 0.75, 1.0, 1.25, 1.5), tuple(range(5))
 
 
-def rig_study(out="reports/rig", quick: bool = False, workers=None, config: Config | None = None,
+def rig_study(quick: bool = False, workers=None, config: Config | None = None,
               progress=None) -> RigStudy:
-    """Run the study (module docstring); write ``out/report.md`` and its figures."""
+    """Run the study (module docstring); :func:`twinrotor.rig_report.write_report` writes its
+    report."""
     t0 = time.time()
     say = progress or (lambda msg: None)
-    out = Path(out)
     config = (config or Config.rig()).with_overrides({"metrics.error_t0": ERROR_T0})
     bws, ratios, seeds = _grids(quick)
     base = config.overrides()
@@ -107,12 +105,7 @@ def rig_study(out="reports/rig", quick: bool = False, workers=None, config: Conf
     verdict = _verdict(runs)
     rec = recommendation(verdict)
     summary = _summary(runs, rec)
-    from twinrotor.rig_report import write_report
-
-    res = RigStudy(runs, verdict, ranges, rec, summary, out / "report.md", 0.0)
-    write_report(res, config, quick)
-    res.seconds = time.time() - t0
-    return res
+    return RigStudy(runs, verdict, ranges, rec, summary, quick, time.time() - t0)
 
 
 _KEYS = ["controller", "est.kind", "est.bandwidth", "afc.inertia_scale", "disturbance.kind"]
