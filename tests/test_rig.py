@@ -283,3 +283,24 @@ def test_rig_study_quick_and_the_committed_recommendation(tmp_path):
     rig = RIGS["quanser"]
     assert (m.group(1), float(m.group(2)), float(m.group(3))) == (
         rig["est.kind"], rig["est.bandwidth"], rig["afc.inertia_scale"])
+
+
+@pytest.mark.parametrize("kind", ["sine", "random"])
+def test_rig_report_cells_are_what_simulate_gives(kind):
+    """The committed rig report's PID / PID-AFC cells of the recommended setting are what the
+    command it prints gives (`simulate --rig quanser ... --set metrics.error_t0=5`, random with
+    `--seeds 5`), to the printed precision."""
+    from twinrotor.rig_report import _deg
+
+    committed = (ROOT / "reports" / "rig" / "report.md").read_text()
+    rows = {(c[1].strip(), c[2].strip()): c for c in
+            (line.split("|") for line in committed.splitlines() if line.startswith(f"| {kind} |"))}
+    seeds = ("--seeds", "5") if kind == "random" else ()
+    for i, ctrl in enumerate(("pid", "pid-afc")):
+        out = json.loads(run("simulate", "--rig", "quanser", "--controller", ctrl, "--disturbance",
+                             kind, "--set", "metrics.error_t0=5", *seeds, "--json").stdout)
+        m = out["metrics"]
+        for ax in ("pitch", "yaw"):
+            cells = rows[(kind, ax)]
+            assert cells[3].split(" / ")[i].strip() == _deg(m[f"{ax}_error_rms"]), (ctrl, ax)
+            assert cells[5].split(" / ")[i].strip() == f"{m[f'{ax}_voltage_chatter_rms']:.3g}"

@@ -42,11 +42,13 @@ def conclusion(res) -> str:
     kinds = sorted(set(good["est.kind"]))
     bw = good["est.bandwidth"]
     diff = v[(v["controller"] == "pid-afc") & (v["est.kind"] == "difference")]
+    span = lambda a, unit="": (f"at {a.min():g}{unit}" if a.min() == a.max()  # noqa: E731
+                               else f"from {a.min():g} to {a.max():g}{unit}")
     text = (f"On the rig, PID-AFC beats PID (lower error RMS from t = {rs.ERROR_T0:g} s on both "
             f"axes under every disturbance, voltage chatter at most {rs.CHATTER_FACTOR:g} x PID's) "
-            f"in {n_ok} of {n} settings, all with a filtered estimator ({', '.join(kinds)}) between "
-            f"{bw.min():g} and {bw.max():g} Hz and IN/J from {good['afc.inertia_scale'].min():g} to "
-            f"{good['afc.inertia_scale'].max():g}. The recommended setting, the {rec['est.kind']} "
+            f"in {n_ok} of {n} settings, all with a filtered estimator ({', '.join(kinds)}) "
+            f"{span(bw, ' Hz')} and IN/J {span(good['afc.inertia_scale'])}. "
+            f"The recommended setting, the {rec['est.kind']} "
             f"estimator at {rec['est.bandwidth']:g} Hz with IN/J = {rec['afc.inertia_scale']:g} "
             f"(what `--rig quanser` uses), lowers the error RMS by "
             + ", ".join(f"{100 * err[d]:.0f} % ({d})" for d in _DIST if d in err)
@@ -93,7 +95,9 @@ def _markdown(res, quick):
     L.append("")
     L.append(f"Estimator `{rec['est.kind']}` at {rec['est.bandwidth']:g} Hz, PID-AFC with IN/J = "
              f"{rec['afc.inertia_scale']:g}; PID with the same estimator. `twinrotor simulate "
-             f"--rig quanser --controller C --disturbance D --json` gives these runs.")
+             f"--rig quanser --controller C --disturbance D --set metrics.error_t0={rs.ERROR_T0:g} "
+             f"--json` gives these runs (random: with `--seeds {len(_seeds(quick))}`, the mean over "
+             "the seeds).")
     L.append("")
     L.append("Each cell: PID / PID-AFC.")
     L.append("")
