@@ -31,6 +31,9 @@ from dataclasses import field
 import numpy as np
 
 # the built-in components register their parameters on import
+import twinrotor.controllers.adrc  # noqa: F401  (registers adrc)
+import twinrotor.controllers.dob  # noqa: F401  (registers pid-dob)
+import twinrotor.controllers.lqr  # noqa: F401  (registers lqr-i)
 import twinrotor.controllers.schemes  # noqa: F401
 import twinrotor.disturbances  # noqa: F401
 import twinrotor.metrics  # noqa: F401

@@ -85,6 +85,11 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
             extras["vs_dt"] = rows
             report["afc"]["vs_dt"] = [{"dt_s": r.dt, "inertia_ratio_stable_both": r.as_list()}
                                       for r in rows]
+    from twinrotor.controllers.user import resolve_scheme
+
+    design = resolve_scheme(controller).design(cfg)
+    if design:
+        report["design"] = design
     s = cfg.sim
     report["run"] = {
         "controller": model.controller, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
@@ -141,6 +146,11 @@ def _periodic_report(config, controller, theta0, other):
                      "inertia": [float(v) for v in im.IN_config],
                      "inertia_true": [float(v) for v in im.J_true],
                      "reasons": {f"both_{k}": v for k, v in ranges["both"].reasons.items()}}
+    from twinrotor.controllers.user import resolve_scheme
+
+    design = resolve_scheme(controller).design(cfg)
+    if design:
+        report["design"] = design
     s = cfg.sim
     report["run"] = {"controller": loop.scheme.name, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
                      "other_axis": other, "trim_voltages_v": [float(v) for v in trim(cfg.true_plant(), theta0)],
@@ -184,6 +194,12 @@ def print_report(r):
     if "inertia_ratio_stable" in r["pitch"]:
         lo = [_fmt_range(r[a]["inertia_ratio_stable"]) for a in ("pitch", "yaw")]
         print(f"{'AFC stable ratio range':34s} {lo[0]:>12s} {lo[1]:>12s}")
+    if "lqr_gain" in r.get("design", {}):
+        d = r["design"]
+        print(f"LQR gain ({d['method']}); state {', '.join(d['lqr_state'])}:")
+        for row in d["lqr_gain"]:
+            print("  " + " ".join(f"{v:10.4g}" for v in row))
+        print(f"  weights Q = {d['weights']['Q']}, R = {d['weights']['R']}")
     t = r["two_axis"]
     if t.get("disk_margin") is not None:
         print(f"two-axis disk margin alpha = {t['disk_margin']:.4g} "

@@ -253,7 +253,9 @@ class AFCPart(Part):
             u_ff_used = ctx.state("u_ff_prev")
         ff_torque = ca.mtimes(ctx.nom.K, ca.vertcat(u_ff_used, 0))
         tau_afc = tau - (1 - ctx.param("afc.ff_in_estimate")) * ff_torque
-        q_star, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
+        _, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
+        d_used = self.shape(ctx, d_est)
+        q_star = ctx.param("afc.weight") * d_used  # eq. (19)
         self.inertia.update(ctx)
         ctx.update("u_ff_prev", u_ff)
         u_afc = ca.mtimes(ctx.nom.Kinv, q_star)
@@ -261,6 +263,11 @@ class AFCPart(Part):
         ctx.log("dest", d_est)
         ctx.log("u_afc", u_afc)
         return u_afc
+
+    def shape(self, ctx, d_est):
+        """The estimate the AFC feeds back (eq. 19 uses D' itself; a disturbance observer
+        filters it, :mod:`twinrotor.controllers.dob`)."""
+        return d_est
 
     def check(self, v):
         self.inertia.check(v)

@@ -73,6 +73,11 @@ class Scheme(Component):
         """How many times per sample the step runs for these build options (default 1)."""
         return 1
 
+    def design(self, config) -> dict:
+        """What the scheme was designed with under ``config`` (gains computed from the model,
+        weights), as JSON-ready values; ``twinrotor margins`` reports it (default: nothing)."""
+        return {}
+
 
 class Part:
     """A piece of a scheme: its own declarations, composed by the scheme that uses it."""

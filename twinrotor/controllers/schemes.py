@@ -57,13 +57,16 @@ class PaperScheme(Scheme):
     inertia : Part or None
         The AFC's inertia estimator (:class:`FixedInertia`, :class:`LearntInertia`,
         :class:`FuzzyInertia`); None for no AFC.
+    afc : Part, optional
+        An AFC-like part of its own (the disturbance observer of
+        :mod:`twinrotor.controllers.dob`) instead of ``AFCPart(inertia)``.
     """
 
-    def __init__(self, name: str, description: str, gains=None, inertia=None):
+    def __init__(self, name: str, description: str, gains=None, inertia=None, afc=None):
         self.name, self.description = name, description
         self.gains = gains or TableGains()
         self.pid = PIDPart()
-        self.afc = AFCPart(inertia) if inertia is not None else None
+        self.afc = afc if afc is not None else (AFCPart(inertia) if inertia is not None else None)
         parts = [self.pid, self.gains] + ([self.afc] if self.afc else [])
         self.parts = tuple(parts)
         self.params = _union(*(p.params for p in parts))

@@ -1,0 +1,114 @@
+"""The practitioners' baselines: lqr-i (Quanser's design), pid-dob, adrc; each against an
+independent reference (python-control's lqr on a linearisation typed here, PID-AFC sample for
+sample, the ESO's characteristic polynomial)."""
+
+import json
+import math
+import subprocess
+import sys
+
+import control as ct
+import numpy as np
+import pytest
+
+from twinrotor.analysis import controller_model
+from twinrotor.closed_loop import simulate
+from twinrotor.controllers.lqr import lqr_design
+from twinrotor.model.plant import Plant
+from twinrotor.params import Config
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "twinrotor", *args], capture_output=True,
+                          text=True)
+
+
+def _typed_linearisation(P):
+    """Eqs (7)-(8) linearised by hand at the hover trim at theta = 0 (psi_dot = 0, no yaw
+    torque): only the damping and the thrust gains remain, over the effective inertias."""
+    Jp = P.J_p + P.m_h * P.l_cm**2
+    Jy = P.J_y + P.m_h * P.l_cm**2
+    A = np.zeros((6, 6))
+    A[0, 2] = A[1, 3] = 1.0
+    A[2, 2] = -P.D_p / Jp
+    A[3, 3] = -P.D_y / Jy
+    A[4, 0] = A[5, 1] = 1.0
+    B = np.zeros((6, 2))
+    B[2] = [P.K_pp / Jp, P.K_py / Jp]
+    B[3] = [P.K_yp / Jy, P.K_yy / Jy]
+    return A, B
+
+
+def test_lqr_gain_equals_control_lqr_on_a_typed_linearisation():
+    """The lqr-i gain equals control.lqr(A, B, Q, R) on the linearisation typed here, with
+    Quanser's Q = diag(200, 200, 100, 100, 50, 50), R = I, to 1e-8 relative (and for other
+    weights); `margins --controller lqr-i --json` reports that 2 x 6 gain and the weights."""
+    A, B = _typed_linearisation(Plant())
+    K_ref = ct.lqr(A, B, np.diag([200, 200, 100, 100, 50, 50]), np.eye(2))[0]
+    K = lqr_design(Config())
+    assert K.shape == (2, 6)
+    assert np.allclose(K, K_ref, rtol=1e-8, atol=1e-10)
+    cfg = Config().with_overrides({"lqr.q_int_theta": 400.0, "lqr.r_yaw": 0.5})
+    K2 = ct.lqr(A, B, np.diag([200, 200, 100, 100, 400, 50]), np.diag([1, 0.5]))[0]
+    assert np.allclose(lqr_design(cfg), K2, rtol=1e-8, atol=1e-10)
+    proc = run("margins", "--controller", "lqr-i", "--quick", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert np.allclose(out["design"]["lqr_gain"], K_ref, rtol=1e-8)
+    assert out["design"]["weights"] == {"Q": [200.0, 200.0, 100.0, 100.0, 50.0, 50.0],
+                                        "R": [1.0, 1.0]}
+
+
+def test_lqr_integral_limit_holds_the_integral_term():
+    """The integral term's anti-windup: with a limit of 0.5 V the logged integral voltage never
+    exceeds it, and the run with the limit at 1e6 V is the unlimited design."""
+    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 10.0})
+    lim = simulate("lqr-i", cfg.with_overrides({"lqr.int_limit": 0.5}))
+    assert np.max(np.abs(lim["u_int_theta"])) <= 0.5 + 1e-12
+    assert np.max(np.abs(lim["u_int_psi"])) <= 0.5 + 1e-12
+    free = simulate("lqr-i", cfg.with_overrides({"lqr.int_limit": 1e6}))
+    assert np.max(np.abs(free["u_int_psi"])) > 0.5
+
+
+@pytest.mark.parametrize("scale", [0.44, 1.3])
+def test_dob_without_filter_is_pid_afc(scale):
+    """pid-dob with dob.tau = 0 and its nominal inertia equal to the AFC's IN gives PID-AFC's
+    voltages sample for sample (1e-12 V) under the random disturbance."""
+    cfg = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 8.0})
+    dob = simulate("pid-dob", cfg.with_overrides({"dob.tau": 0.0, "dob.inertia_scale": scale}))
+    afc = simulate("pid-afc", cfg.with_overrides({"afc.inertia_scale": scale}))
+    for sig in ("u_theta", "u_psi"):
+        assert np.max(np.abs(dob[sig] - afc[sig])) <= 1e-12
+    filt = simulate("pid-dob", cfg.with_overrides({"dob.tau": 0.02, "dob.inertia_scale": scale}))
+    assert np.max(np.abs(filt["u_theta"] - afc["u_theta"])) > 1e-3  # the filter does something
+
+
+def test_eso_poles_where_its_bandwidth_puts_them():
+    """The ADRC controller model (ca.jacobian of its step) has, on its ESO states, the
+    characteristic polynomial (z - b_pitch)^3 (z - b_yaw)^3, b = exp(-w_o dt) (1e-10)."""
+    cfg = Config().with_overrides({"adrc.wo_pitch": 60.0, "adrc.wo_yaw": 90.0})
+    ss = controller_model("adrc", cfg, 0.0).ss
+    dt = cfg.value("sim.dt")
+    bp, by = math.exp(-60.0 * dt), math.exp(-90.0 * dt)
+    eso = [i for i, n in enumerate(ss.state_labels) if n[:2] in ("z1", "z2", "z3")]
+    assert len(eso) == 6
+    A = ss.A[np.ix_(eso, eso)]
+    assert np.allclose(np.poly(A), np.poly([bp] * 3 + [by] * 3), rtol=0, atol=1e-10)
+    # the ESO evolves on its own (the other states, the loop estimator's memories, do not feed it)
+    rest = [i for i in range(ss.nstates) if i not in eso]
+    assert np.all(ss.A[np.ix_(eso, rest)] == 0)
+
+
+@pytest.mark.parametrize("name", ["lqr-i", "pid-dob", "adrc"])
+def test_baselines_run_and_settle(name):
+    """Each runs under the pulse disturbance (simulate --json); pid-dob and adrc settle within
+    10 s under the paper's sine disturbance on both axes; lqr-i is reported as it is (with
+    Quanser's weights it does not reject it: measured about 3.4 / 8.3 deg error RMS)."""
+    proc = run("simulate", "--controller", name, "--disturbance", "pulse", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["run"]["diverged"] is False
+    m = simulate(name, {"disturbance.kind": "sine"}, log=False).metrics
+    if name == "lqr-i":
+        assert m["pitch_settling_time"] > 10 and m["yaw_settling_time"] > 10
+    else:
+        assert m["pitch_settling_time"] < 10 and m["yaw_settling_time"] < 10
