@@ -301,7 +301,7 @@ def test_two_sweeps_at_once_into_one_directory(tmp_path):
     exit 2 naming the lock; the running one finishes with exit 0."""
     out = tmp_path / "busy"
     slow = subprocess.Popen([sys.executable, "-m", "twinrotor", "sweep", "--controller", "pid-afc-il",
-                             "--seeds", "12", "--disturbance", "random", "--duration", "10",
+                             "--seeds", "40", "--disturbance", "random", "--duration", "30",
                              "--chunk-size", "1", "--backend", "vm", "--workers", "1", "--out",
                              str(out), "--no-progress"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
@@ -309,8 +309,8 @@ def test_two_sweeps_at_once_into_one_directory(tmp_path):
     while not (out / "sweep.json").exists() and time.time() < deadline:
         time.sleep(0.05)
     other = _cli("sweep", "--duration", "1", "--out", out, "--no-progress")
-    same = _cli("sweep", "--controller", "pid-afc-il", "--seeds", "12", "--disturbance", "random",
-                "--duration", "10", "--chunk-size", "1", "--out", out, "--no-progress")
+    same = _cli("sweep", "--controller", "pid-afc-il", "--seeds", "40", "--disturbance", "random",
+                "--duration", "30", "--chunk-size", "1", "--out", out, "--no-progress")
     err = slow.communicate(timeout=300)[1]
     assert slow.returncode == 0, err
     for proc in (other, same):
@@ -496,8 +496,8 @@ def test_disturbance_file_reads_what_out_writes(tmp_path):
 
 
 def test_simulate_plot_shows_voltages_and_afc_internals(tmp_path):
-    """simulate --plot draws angles, voltages with their limits, the disturbance and, for AFC,
-    the estimate D' and IN: eight labelled panels."""
+    """simulate --plot draws angles, voltages with their limits, the true and estimated rates, the
+    disturbance and, for AFC, the estimate D' and IN: ten labelled panels."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -506,6 +506,7 @@ def test_simulate_plot_shows_voltages_and_afc_internals(tmp_path):
     r = tr.simulate("pid-afc", {"disturbance.kind": "pulse", "sim.duration": 3.0})
     fig = r.plot()
     labels = [a.get_ylabel() for a in fig.axes]
-    assert len(fig.axes) == 8
+    assert len(fig.axes) == 10
     assert any("u_theta" in l and "limits" in l for l in labels)
+    assert any("rate (deg/s)" in l for l in labels)
     assert any("IN" in l for l in labels) and any("torque" in l for l in labels)

@@ -186,6 +186,27 @@ def _parser():
     _plugin_arg(p)
     p.set_defaults(func=_cmd_rig_study)
 
+    p = sub.add_parser("compare", help="every registered scheme under the same tests, nominal "
+                       "and Monte-Carlo plants, ranked; the AFC against a disturbance observer",
+                       description="Settling, overshoot, IAE/ITAE, error RMS, effort, chatter, "
+                                   "jerk, saturation and the share of stable, settled runs, mean "
+                                   "+/- sd; writes DIR/compare.md and its figures.")
+    p.add_argument("--out", default="reports/compare", metavar="DIR",
+                   help="report directory (default reports/compare)")
+    p.add_argument("--draws", type=int, default=20, help="Monte-Carlo plants (default 20; 0: none)")
+    p.add_argument("--spread", action="append", default=None, metavar="FIELD=FRAC",
+                   help="plant field and fraction of the Monte-Carlo spread (repeatable; default "
+                        "+/-0.2 on J_p, J_y, m_h, l_cm, K_pp, K_yy, D_p, D_y)")
+    p.add_argument("--controller", default=None, metavar="LIST",
+                   help="comma-separated schemes (default: every registered one)")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--no-dob-study", action="store_true", help="skip the AFC/DOB study")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable)")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_compare)
+
     p = sub.add_parser("export-controller", help="write the controller alone as C99 (source, "
                        "header, README) for a real-time loop on the rig",
                        description="The loop's estimator and the scheme's step, every parameter "
@@ -720,6 +741,48 @@ def _cmd_rig_study(args) -> int:
           f"{'beats' if rec['beats_pid'] else 'does not beat'} PID there)")
     print(f"report written to {report} ({res.seconds:.0f} s)")
     return 0
+
+
+def _cmd_compare(args) -> int:
+    from twinrotor.compare import SPREAD, compare, write_report
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.params import Config, parse_assignments
+
+    out = _writable(Path(args.out) / "compare.md").parent
+    if args.draws < 0:
+        raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
+    if args.workers is not None and args.workers < 1:
+        raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
+    spread = SPREAD
+    if args.spread:
+        spread = tuple((k, float(v)) for k, v in (_split_pair(s, "--spread") for s in args.spread))
+    schemes = None
+    if args.controller:
+        schemes = tuple(resolve_scheme(c.strip()).name for c in args.controller.split(","))
+    config = (Config.resolve(args.config) if args.config else Config())
+    config = config.with_overrides(parse_assignments(args.set))
+    if args.rig:
+        config.with_rig(args.rig).validate()
+    config.validate()
+    res = compare(config, draws=args.draws, spread=spread, workers=args.workers, schemes=schemes,
+                  rig=args.rig, dob=not args.no_dob_study,
+                  progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    path = write_report(res, out)
+    from twinrotor.compare import headline
+
+    print(headline(res))
+    print(f"report written to {path} ({res.seconds:.0f} s)")
+    return 0
+
+
+def _split_pair(text, what):
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise TwinrotorInputError(f"{what} {text!r}: expected FIELD=FRACTION")
+    try:
+        return key.strip(), float(value)
+    except ValueError:
+        raise TwinrotorInputError(f"{what} {text!r}: {value!r} is not a number") from None
 
 
 def _cmd_export(args) -> int:
