@@ -136,7 +136,8 @@ def _run_c(tmp_path, name, config, res, replay=False):
 _RIG = Config.rig().with_overrides({"disturbance.kind": "random", "sim.duration": 8.0})
 
 
-@pytest.mark.parametrize("name", ["pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc"])
+@pytest.mark.parametrize("name", ["pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc",
+                                  "lqr-i", "pid-dob", "adrc"])
 def test_exported_controller_matches_simulate_on_the_rig(tmp_path, name):
     """--rig quanser, random disturbance, 8 s: the exported controller in a C closed loop with the
     independent plant gives simulate's voltages to 1e-12 V at every sample; the object compiles

@@ -207,6 +207,36 @@ def _parser():
     _plugin_arg(p)
     p.set_defaults(func=_cmd_compare)
 
+    p = sub.add_parser("tune", help="optimise a scheme's tunable gains through the compiled loop",
+                       description="Differential evolution (SciPy) over the parameters the scheme "
+                                   "marks tunable; objective a weighted sum of metrics over the "
+                                   "disturbances and Monte-Carlo plants; constraints: stable, "
+                                   "settled, saturation below a bound. Resumable; writes "
+                                   "DIR/tuned.toml (simulate --config DIR/tuned.toml), tune.json "
+                                   "and before_after.png.")
+    p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=_CONTROLLER_HELP)
+    p.add_argument("--objective", default=None, metavar="EXPR",
+                   help="weighted sum of metric names, e.g. 'itae + 0.001*jerk_rms + "
+                        "0.01*effort_rms' (the default); each summed over the axes")
+    p.add_argument("--disturbance", default="sine,pulse,random", metavar="LIST",
+                   help="comma-separated disturbances (default sine,pulse,random)")
+    p.add_argument("--draws", type=int, default=0, help="Monte-Carlo plants per disturbance")
+    p.add_argument("--spread", action="append", default=None, metavar="FIELD=FRAC",
+                   help="Monte-Carlo spread (repeatable; default +/-0.2 on the compare fields)")
+    p.add_argument("--budget", type=float, default=120.0, metavar="S",
+                   help="seconds of search (default 120)")
+    p.add_argument("--max-saturation", type=float, default=0.05,
+                   help="largest saturation fraction allowed in any run (default 0.05)")
+    p.add_argument("--out", default=None, metavar="DIR", help="result directory (default "
+                                                              "tune/<controller>)")
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the search")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter of the starting configuration (repeatable)")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_tune)
+
     p = sub.add_parser("export-controller", help="write the controller alone as C99 (source, "
                        "header, README) for a real-time loop on the rig",
                        description="The loop's estimator and the scheme's step, every parameter "
@@ -317,7 +347,7 @@ def _base_config(args):
     from twinrotor.params import Config
 
     config = Config.resolve(args.config) if getattr(args, "config", None) else Config()
-    if args.plant:
+    if getattr(args, "plant", None):
         config = dataclasses.replace(config, plant=load_plant(args.plant))
     if getattr(args, "rig", None):
         config = config.with_rig(args.rig)
@@ -783,6 +813,40 @@ def _split_pair(text, what):
         return key.strip(), float(value)
     except ValueError:
         raise TwinrotorInputError(f"{what} {text!r}: {value!r} is not a number") from None
+
+
+def _cmd_tune(args) -> int:
+    from twinrotor.compare import SPREAD
+    from twinrotor.components import DISTURBANCES
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.params import parse_assignments
+    from twinrotor.tune import DEFAULT_OBJECTIVE, parse_objective, tune
+
+    scheme = resolve_scheme(args.controller)
+    objective = args.objective or DEFAULT_OBJECTIVE
+    parse_objective(objective)
+    kinds = tuple(k.strip() for k in args.disturbance.split(",") if k.strip())
+    for k in kinds:
+        DISTURBANCES[k]  # unknown names are refused here
+    if args.draws < 0:
+        raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
+    if not (args.budget > 0):
+        raise TwinrotorInputError(f"--budget {args.budget}: must be a positive number of seconds")
+    if args.workers is not None and args.workers < 1:
+        raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
+    spread = SPREAD if args.spread is None else tuple(_split_pair(s, "--spread") for s in args.spread)
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    out = Path(args.out) if args.out else Path("tune") / scheme.name
+    _writable(out / "tune.json")
+    res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
+               args.budget, out, args.max_saturation, args.workers, args.seed,
+               progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    for k in res.keys:
+        print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
+    print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
+          f"({res.evaluations} points, {res.seconds:.0f} s)")
+    print(f"use: twinrotor simulate --config {out / 'tuned.toml'} --controller {res.controller}")
+    return 0
 
 
 def _cmd_export(args) -> int:

@@ -1,0 +1,70 @@
+"""`twinrotor tune`: the optimiser on a known optimum, a tuning of PID-AFC whose objective,
+recomputed one run at a time by simulate (the CasADi VM), is what it reports and below Table 4's,
+the result usable as a configuration, resume and refusal."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.params import Config
+from twinrotor.tune import evaluate, optimise, parse_objective, tune
+
+
+def test_optimiser_finds_a_known_optimum():
+    """Differential evolution, vectorised as tune runs it, finds the minimum of a shifted
+    quadratic bowl with a cross term in 4 dimensions at (0.3, -1.2, 2.0, 0.7) to 1e-3."""
+    target = np.array([0.3, -1.2, 2.0, 0.7])
+    M = np.array([[2, 0.5, 0, 0], [0.5, 1, 0, 0], [0, 0, 3, 0.2], [0, 0, 0.2, 1.0]])
+
+    def f(X):
+        D = X - target
+        return np.einsum("ij,jk,ik->i", D, M, D)
+
+    x, fx, _ = optimise(f, [-3] * 4, [3] * 4, budget=30.0, seed=1)
+    assert np.allclose(x, target, atol=1e-3) and fx < 1e-5
+
+
+def test_tune_pid_afc_lowers_the_objective_and_simulate_agrees(tmp_path):
+    """20 s of tuning PID-AFC (sine and pulse): the tuned objective is below the start (Table 4's
+    gains, the crude IN); recomputed by simulate, one run at a time in the VM, both equal what tune
+    reports (1e-9 relative); tuned.toml runs as --config; the run ends within its budget (+2 s)."""
+    out = tmp_path / "t"
+    res = tune("pid-afc", Config(), disturbances=("sine", "pulse"), budget=20.0, out=out)
+    assert res.seconds <= 22.0
+    assert res.objective_best < res.objective_start
+    tuned = Config.load(out / "tuned.toml")
+    for key, v in res.best.items():
+        assert tuned.value(key) == pytest.approx(v, rel=1e-12)
+    start = Config().with_overrides({"metrics.jerk_bandwidth": 20.0})
+    assert res.start["afc.inertia_scale"] == 0.0  # the crude IN
+    assert evaluate("pid-afc", start, disturbances=("sine", "pulse")) == pytest.approx(
+        res.objective_start, rel=1e-9)
+    assert evaluate("pid-afc", tuned, disturbances=("sine", "pulse")) == pytest.approx(
+        res.objective_best, rel=1e-9)
+    info = json.loads((out / "tune.json").read_text())
+    assert info["objective_tuned"] == res.objective_best and len(info["history"]) >= 1
+    assert (out / "before_after.png").read_bytes()[:4] == b"\x89PNG"
+    # the same settings resume from the saved generation; other settings are refused
+    again = tune("pid-afc", Config(), disturbances=("sine", "pulse"), budget=12.0, out=out)
+    assert len(again.history) > len(res.history) and again.objective_best <= res.objective_best
+    with pytest.raises(TwinrotorInputError, match="other settings"):
+        tune("pid-afc", Config(), disturbances=("sine",), budget=5.0, out=out)
+
+
+def test_objective_and_cli_refusals(tmp_path):
+    """Objective expressions parse into weighted metric names; bad ones, an unknown disturbance
+    or a zero budget exit 2 naming them."""
+    assert parse_objective("itae + 0.001*jerk_rms - 2*pitch_iae") == [
+        (1.0, "itae"), (0.001, "jerk_rms"), (-2.0, "pitch_iae")]
+    with pytest.raises(TwinrotorInputError, match="unknown metric 'speed'"):
+        parse_objective("itae + speed")
+    for args, words in ((("--objective", "2*nope"), "nope"), (("--disturbance", "sin"), "sin"),
+                        (("--budget", "0"), "--budget")):
+        proc = subprocess.run([sys.executable, "-m", "twinrotor", "tune", "--controller",
+                               "pid-afc", *args, "--out", str(tmp_path / "x")],
+                              capture_output=True, text=True)
+        assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,350 @@
+"""``twinrotor tune``: a scheme's gains optimised through the compiled closed loop.
+
+:func:`tune` searches the parameters the scheme marks ``tunable`` (for PID-AFC the PID gains of
+both axes and ``afc.inertia_scale``) with SciPy's differential evolution
+(``scipy.optimize.differential_evolution``, ``vectorized=True``: each generation's whole
+population is one batch of the compiled loop, on all cores), in the logarithm of each gain
+within [``lo``, ``hi``] x its starting value (:data:`RANGE`; a parameter's own bounds win).
+
+The objective (:func:`parse_objective`) is a weighted sum of metric names, each summed over the
+two axes and averaged over the scenarios: the disturbances (default sine, pulse and random, the
+random one over :data:`SEEDS` seeds) times the nominal plant and ``draws`` Monte-Carlo plants.
+Default (:data:`DEFAULT_OBJECTIVE`): ITAE + 0.001 x jerk RMS (band-limited at 20 Hz) + 0.01 x RMS
+voltage. Constraints, on every scenario: no divergence, both axes settled, a saturation
+fraction at most ``max_saturation``; a point that breaks one scores 1e6 plus the size of the
+violation, so the search is pushed back inside.
+
+The search stops at the time ``budget`` (s) or when it converges; every generation is written to
+``out/state.json`` (the population, the history, and a digest of the settings), so a run started
+again with the same settings resumes from the last generation, and one with other settings
+refuses the directory. Results: ``out/tuned.toml`` (``twinrotor simulate --config
+out/tuned.toml``), ``out/tune.json`` (gains, objective before and after, history) and
+``out/before_after.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twinrotor.closed_loop import closed_loop, simulate
+from twinrotor.codegen.loop import compiled_loop
+from twinrotor.controllers.user import resolve_scheme
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.metrics import metric_columns
+from twinrotor.params import Config
+
+__all__ = ["tune", "TuneResult", "parse_objective", "DEFAULT_OBJECTIVE", "evaluate", "optimise"]
+
+DEFAULT_OBJECTIVE = "itae + 0.001*jerk_rms + 0.01*effort_rms"
+SEEDS = 3
+#: Search range of a gain: its starting value times [lo, hi] (log-uniform).
+RANGE = (0.25, 4.0)
+_AX = ("pitch", "yaw")
+
+
+@dataclasses.dataclass
+class TuneResult:
+    """Result of :func:`tune`."""
+
+    controller: str
+    keys: tuple
+    start: dict  # the starting values (the configuration's)
+    best: dict  # the tuned values
+    objective_start: float
+    objective_best: float
+    history: list  # [(generation, seconds, best objective)]
+    evaluations: int
+    seconds: float
+    config: Config  # the configuration with the tuned values
+    out: Path | None
+
+
+def parse_objective(text: str):
+    """``[(weight, metric), ...]`` of ``"w1*name1 + name2 - w3*name3"``; names are metric outputs
+    (summed over the axes, e.g. ``itae``), full columns (``pitch_itae``) or ``effort_rms`` (the RMS
+    voltage)."""
+    if not isinstance(text, str) or not text.strip():
+        raise TwinrotorInputError("--objective: empty; e.g. 'itae + 0.001*jerk_rms'")
+    cols = set(metric_columns())
+    valid = {c.split("_", 1)[1] for c in cols if c.startswith("pitch_")} | {"effort_rms"}
+    terms = []
+    for sign, body in re.findall(r"([+-]?)\s*([^+-]+)", text.replace(" ", "")):
+        w, _, name = body.rpartition("*")
+        try:
+            weight = float(w) if w else 1.0
+        except ValueError:
+            raise TwinrotorInputError(f"--objective: {body!r} is not 'weight*metric'") from None
+        if name not in valid and name not in cols:
+            raise TwinrotorInputError(f"--objective: unknown metric {name!r}; valid: "
+                                      + ", ".join(sorted(valid)))
+        terms.append((-weight if sign == "-" else weight, name))
+    if not terms:
+        raise TwinrotorInputError(f"--objective {text!r}: no terms")
+    return terms
+
+
+def _scenarios(config, disturbances, draws, spread, mc_seed=0):
+    """The configurations the objective averages over."""
+    out = []
+    for kind in disturbances:
+        seeds = range(SEEDS) if kind == "random" else (0,)
+        for s in seeds:
+            base = config.with_overrides({"disturbance.kind": kind, "disturbance.seed": s})
+            out.append(base)
+            for j in range(draws):
+                rng = np.random.default_rng([mc_seed, j])
+                out.append(base.with_overrides({f"perturb.{f}": float(rng.uniform(-v, v))
+                                                for f, v in spread}))
+    return out
+
+
+class _Evaluator:
+    """The objective of parameter points through the compiled loop, one batch per call."""
+
+    def __init__(self, scheme, config, keys, terms, scenarios, max_saturation, workers, backend):
+        self.loop = closed_loop(scheme, config)
+        self.runner = compiled_loop(self.loop, backend)
+        self.keys, self.terms, self.max_sat, self.workers = keys, terms, max_saturation, workers
+        self.P0 = np.array([self.loop.vector(c) for c in scenarios])
+        self.scenarios = scenarios
+        # a key enters P directly when changing it changes its own entry only; otherwise (e.g.
+        # afc.inertia_scale, read through the derived IN) the rows are rebuilt from the config
+        self.idx = {}
+        ref = self.P0[0]
+        for k in keys:
+            v = float(scenarios[0].value(k))
+            moved = self.loop.vector(scenarios[0].with_overrides({k: v * 1.01 + 1e-3})) != ref
+            if k in self.loop.P and list(np.nonzero(moved)[0]) == [self.loop.P.index(k)]:
+                self.idx[k] = self.loop.P.index(k)
+        self.derived = [k for k in keys if k not in self.idx]
+        self.evaluations = 0
+
+    def rows(self, values):
+        """The P rows of one point (every scenario)."""
+        if self.derived:
+            return np.array([self.loop.vector(c.with_overrides(dict(zip(self.keys, values))))
+                             for c in self.scenarios])
+        P = self.P0.copy()
+        for k, v in zip(self.keys, values):
+            P[:, self.idx[k]] = v
+        return P
+
+    def __call__(self, points):
+        """Objective of each point (rows of ``points``)."""
+        points = np.atleast_2d(points)
+        P = np.vstack([self.rows(p) for p in points])
+        Z = self.runner.run(P, self.workers)
+        self.evaluations += len(points)
+        n = len(self.scenarios)
+        out = np.empty(len(points))
+        for i in range(len(points)):
+            recs = [self.loop.metrics_of(Z[i * n + j], P[i * n + j]) for j in range(n)]
+            out[i] = score(recs, self.terms, self.max_sat, self.loop.P.get(P[0], "sim.duration"))
+        return out
+
+
+def score(records, terms, max_saturation, duration):
+    """The objective of metric records (module docstring); 1e6 + violation if a constraint fails."""
+    viol = 0.0
+    for r in records:
+        if r["diverged"]:
+            viol += 10.0
+            continue
+        for a in _AX:
+            viol += 0.0 if r[f"{a}_settled"] else 1.0
+            viol += max(0.0, r[f"{a}_saturation_fraction"] - max_saturation)
+    if viol > 0:
+        return 1e6 + viol
+    total = 0.0
+    for w, name in terms:
+        vals = []
+        for r in records:
+            if name == "effort_rms":
+                vals.append(sum(math.sqrt(r[f"{a}_control_energy"] / duration) for a in _AX))
+            elif name in r:
+                vals.append(float(r[name]))
+            else:
+                vals.append(sum(float(r[f"{a}_{name}"]) for a in _AX))
+        total += w * float(np.mean(vals))
+    return total if math.isfinite(total) else 1e6 + 1.0
+
+
+def evaluate(controller, config, objective=DEFAULT_OBJECTIVE, disturbances=("sine", "pulse", "random"),
+             draws=0, spread=(), max_saturation=0.05) -> float:
+    """The objective of ``config`` recomputed by :func:`twinrotor.closed_loop.simulate` (one run
+    at a time, the CasADi VM): an independent check of what :func:`tune` reports."""
+    terms = parse_objective(objective)
+    cfgs = _scenarios(config, disturbances, draws, spread)
+    recs = [simulate(controller, c, log=False).metrics for c in cfgs]
+    return score(recs, terms, max_saturation, config.value("sim.duration"))
+
+
+def optimise(f, lo, hi, budget, popsize=12, seed=0, init=None, callback=None, maxiter=1000,
+             x0=None):
+    """Differential evolution of the batch objective ``f`` (points as rows) on the box [lo, hi]
+    until ``budget`` seconds or convergence, ``x0`` in the first population; returns
+    ``(x, fx, nit)``."""
+    from scipy.optimize import differential_evolution
+
+    t0 = time.time()
+    last = [t0, 0.0]  # the end of the previous generation, the longest generation so far
+
+    def fv(x):  # scipy passes (n_params, S)
+        return f(np.asarray(x).T)
+
+    def stop(intermediate_result):  # scipy passes the generation's result by this name
+        if callback is not None:
+            callback(intermediate_result)
+        now = time.time()
+        last[1], last[0] = max(last[1], now - last[0]), now
+        return now - t0 + 1.5 * last[1] > budget  # the next generation would not fit
+
+    res = differential_evolution(fv, list(zip(lo, hi)), vectorized=True, updating="deferred",
+                                 popsize=popsize, seed=seed, polish=False, tol=1e-6,
+                                 maxiter=maxiter, init=init if init is not None else "latinhypercube",
+                                 callback=stop, x0=x0 if init is None else None)
+    return res.x, float(res.fun), int(res.nit)
+
+
+def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJECTIVE,
+         disturbances=("sine", "pulse", "random"), draws: int = 0, spread=(), budget: float = 120.0,
+         out=None, max_saturation: float = 0.05, workers=None, seed: int = 0, backend="c",
+         progress=None) -> TuneResult:
+    """Tune ``controller``'s tunable parameters (module docstring)."""
+    t0 = time.time()
+    say = progress or (lambda msg: None)
+    scheme = resolve_scheme(controller)
+    config = (config or Config()).with_overrides({"metrics.jerk_bandwidth": 20.0})
+    config.validate()
+    scheme.validate(config)
+    terms = parse_objective(objective)
+    if not (budget > 0):
+        raise TwinrotorInputError(f"--budget {budget!r}: must be a positive number of seconds")
+    params = [p for p in scheme.params if p.tunable]
+    if not params:
+        raise TwinrotorInputError(f"{scheme.name} marks no parameter tunable")
+    keys = tuple(p.key for p in params)
+    start = {k: float(config.value(k)) for k in keys}
+    center = dict(start)  # the middle of the search range
+    if center.get("afc.inertia_scale") == 0:  # 0 means the crude IN: search around its ratio
+        J = config.plant.inertia(config.value("sim.theta0"))
+        center["afc.inertia_scale"] = float(config.plant.J_p / J[0])
+    lo, hi = [], []
+    for p in params:
+        v = center[p.key]
+        a, b = (v * RANGE[0], v * RANGE[1]) if v > 0 else (1e-3, 1.0)
+        if p.lo is not None:
+            a = max(a, p.lo + (1e-9 if p.lo_open else 0.0))
+        if p.hi is not None:
+            b = min(b, p.hi - (1e-9 if p.hi_open else 0.0))
+        if p.key == "afc.inertia_scale":  # inside the AFC's stable range (twinrotor margins)
+            a, b = max(a, 0.05), min(b, 1.95)
+        lo.append(math.log(a))
+        hi.append(math.log(b))
+    scenarios = _scenarios(config, disturbances, draws, spread)
+    ev = _Evaluator(scheme, config, keys, terms, scenarios, max_saturation, workers, backend)
+    f = lambda X: ev(np.exp(X))  # noqa: E731  (the search runs on log values)
+    obj0 = float(ev(np.array([[start[k] for k in keys]]))[0])
+    say(f"tune: {scheme.name}, {len(keys)} parameters, {len(scenarios)} scenarios per point; "
+        f"objective at the start {obj0:.6g}")
+    settings = {"controller": scheme.name, "keys": keys, "objective": objective,
+                "disturbances": list(disturbances), "draws": draws, "spread": list(spread),
+                "max_saturation": max_saturation, "seed": seed, "config": config.overrides()}
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
+    history, init = [], None
+    out = Path(out) if out else None
+    if out is not None:
+        init, history = _resume(out, digest, len(keys))
+        if init is not None:
+            say(f"tune: resuming from generation {len(history)} in {out}")
+
+    def callback(r):
+        history.append((len(history) + 1, round(time.time() - t0, 3), float(r.fun)))
+        say(f"tune: generation {len(history)}, best {r.fun:.6g} ({time.time() - t0:.0f} s)")
+        if out is not None:
+            _save_state(out, digest, settings, history, r)
+
+    reserve = 3.0 if out is None else 8.0  # the result files and the figure
+    x, fx, _ = optimise(f, lo, hi, budget - (time.time() - t0) - reserve, seed=seed, init=init,
+                        callback=callback, x0=np.log([center[k] for k in keys]))
+    best = {k: float(v) for k, v in zip(keys, np.exp(x))}
+    if fx > obj0:  # never return worse than the start
+        best, fx = dict(start), obj0
+    tuned = config.with_overrides(best)
+    res = TuneResult(scheme.name, keys, start, best, obj0, fx, history, ev.evaluations,
+                     time.time() - t0, tuned, out)
+    if out is not None:
+        _write(res, out, config)
+    return res
+
+
+def _resume(out, digest, n):
+    path = out / "state.json"
+    if not path.exists():
+        return None, []
+    try:
+        state = json.loads(path.read_text())
+        pop = np.asarray(state["population"], float)
+        ok = state.get("digest") == digest and pop.ndim == 2 and pop.shape[1] == n \
+            and np.all(np.isfinite(pop))
+    except (OSError, ValueError, KeyError, TypeError):
+        ok = False
+    if not ok:
+        raise TwinrotorInputError(f"{out}: holds a tuning with other settings (or a damaged "
+                                  "state.json); use another --out or remove it")
+    return pop, [tuple(h) for h in state["history"]]
+
+
+def _save_state(out, digest, settings, history, r):
+    out.mkdir(parents=True, exist_ok=True)
+    pop = getattr(r, "population", None)
+    if pop is None:
+        return
+    tmp = out / "state.json.tmp"
+    tmp.write_text(json.dumps({"digest": digest, "settings": settings, "history": history,
+                               "population": np.asarray(pop).tolist()}, default=str))
+    tmp.replace(out / "state.json")
+
+
+def _write(res, out, base):
+    out.mkdir(parents=True, exist_ok=True)
+    res.config.save(out / "tuned.toml")
+    (out / "tune.json").write_text(json.dumps({
+        "controller": res.controller, "start": res.start, "tuned": res.best,
+        "objective_start": res.objective_start, "objective_tuned": res.objective_best,
+        "evaluations": res.evaluations, "seconds": round(res.seconds, 1),
+        "history": [{"generation": g, "seconds": s, "objective": o} for g, s, o in res.history],
+        "use": f"twinrotor simulate --config {out / 'tuned.toml'} --controller {res.controller}"},
+        indent=2))
+    _figure(res, base, out / "before_after.png")
+
+
+def _figure(res, base, path):
+    from twinrotor.plots import plt, save_figure
+
+    kinds = ("sine", "pulse", "random")
+    fig, axes = plt.subplots(2, len(kinds), figsize=(4.2 * len(kinds), 6.2), squeeze=False,
+                             sharex=True)
+    for j, kind in enumerate(kinds):
+        for cfg, label, ls in ((base, "start", "-"), (res.config, "tuned", "--")):
+            tr = simulate(res.controller, cfg.with_overrides({"disturbance.kind": kind,
+                                                             "sim.duration": 10.0}))
+            for i, sig in enumerate(("theta", "psi")):
+                axes[i, j].plot(tr.t, np.degrees(tr[sig]), ls=ls, lw=1.2, label=label)
+        for i, name in enumerate(("pitch", "yaw")):
+            axes[i, j].set_ylabel(f"{name} angle (deg)")
+            axes[i, j].grid(alpha=0.3)
+        axes[0, j].set_title(f"{kind} disturbance, 0-10 s", fontsize=9)
+        axes[1, j].set_xlabel("Time (s)")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"{res.controller}: objective {res.objective_start:.4g} at the start, "
+                 f"{res.objective_best:.4g} tuned")
+    return save_figure(fig, path)
