@@ -17,10 +17,16 @@ signals)::
     class MyScheme(tr.Scheme): ...                    # a controller of your own
     tr.register(MyScheme()); tr.load_scheme("examples/custom_controller.py")
 
+    rig = tr.Config.rig("quanser")                    # encoders, rotor lag, stops, no torque sensor
+    tr.export_controller("pid-afc", rig, "ctrl/")     # the controller alone as C99
+    res = tr.tune_gains("pid-afc", budget=60.0)       # gains through the compiled loop
+    cmp = tr.compare_schemes(draws=5)                 # every scheme under the same tests
+    study = tr.feasibility_map(quick=True)            # the AFC on the rig
+
 Names are imported on first use, so ``import twinrotor`` stays light.
 """
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 _API = {
     "simulate": "twinrotor.diagnostics",
@@ -54,6 +60,11 @@ _API = {
     "DISTURBANCES": "twinrotor.components",
     "METRICS": "twinrotor.components",
     "margins_report": "twinrotor.analysis.report",
+    "export_controller": "twinrotor.codegen.controller",
+    "feasibility_map": ("twinrotor.rig_study", "rig_study"),
+    "compare_schemes": ("twinrotor.compare", "compare"),
+    "tune_gains": ("twinrotor.tune", "tune"),
+    "RIGS": "twinrotor.rig",
     "TwinrotorInputError": "twinrotor.errors",
 }
 
@@ -67,11 +78,12 @@ def __getattr__(name):
         raise AttributeError(f"module 'twinrotor' has no attribute {name!r}") from None
     import importlib
 
+    module, attr = module if isinstance(module, tuple) else (module, name)  # a module's own name
     mod = importlib.import_module(module)
     if module != "twinrotor.params" and name in ("SCHEMES", "DISTURBANCES", "METRICS", "register",
                                                   "load_plugin", "load_scheme"):
         importlib.import_module("twinrotor.params")  # the built-in components, registered
-    value = getattr(mod, name)
+    value = getattr(mod, attr)
     globals()[name] = value
     return value
 
