@@ -786,6 +786,9 @@ def _cmd_compare(args) -> int:
     spread = SPREAD
     if args.spread:
         spread = tuple((k, float(v)) for k, v in (_split_pair(s, "--spread") for s in args.spread))
+    from twinrotor.sweep import Sweep
+
+    Sweep(axes=(("controller", ("pid",)),), draws=1, spread=tuple(spread))  # checked before the runs
     schemes = None
     if args.controller:
         schemes = tuple(resolve_scheme(c.strip()).name for c in args.controller.split(","))
@@ -835,6 +838,9 @@ def _cmd_tune(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
     spread = SPREAD if args.spread is None else tuple(_split_pair(s, "--spread") for s in args.spread)
+    from twinrotor.sweep import Sweep
+
+    Sweep(axes=(("controller", ("pid",)),), draws=1, spread=tuple(spread))  # checked before the runs
     config = _base_config(args).with_overrides(parse_assignments(args.set))
     out = Path(args.out) if args.out else Path("tune") / scheme.name
     _writable(out / "tune.json")
