@@ -25,9 +25,14 @@ only (its ESO is its estimator of the rates).
 
 from __future__ import annotations
 
+import functools
+import math
+
 import casadi as ca
 
-from twinrotor.components import Param, Signal, axis_params, axis_signals, axis_states, register
+from twinrotor.components import (
+    Derived, Param, Signal, axis_params, axis_signals, axis_states, register,
+)
 from twinrotor.controllers.base import Scheme
 
 __all__ = ["ADRC", "ADRC_PARAMS", "eso_gains"]
@@ -41,6 +46,11 @@ ADRC_PARAMS = (
 )
 
 
+def _eso_pole(axis, config):
+    """b = exp(-w_o dt): computed once, not in every step."""
+    return math.exp(-config.value(f"adrc.wo_{axis}") * config.value("sim.dt"))
+
+
 def eso_gains(b, h):
     """The current-estimator gains that put the ESO's error poles at ``b`` (triple), step ``h``."""
     return 1 - b**3, 3 * (1 - b) ** 2 * (1 + b) / (2 * h), (1 - b) ** 3 / h**2
@@ -52,6 +62,8 @@ class ADRC(Scheme):
     name = "adrc"
     description = "linear ADRC (Gao 2003): extended state observer + PD at the controller bandwidth"
     params = ADRC_PARAMS
+    derived = tuple(Derived(f"adrc.b_{ax}", "-", f"ESO pole exp(-adrc.wo_{ax} dt)",
+                            functools.partial(_eso_pole, ax)) for ax in ("pitch", "yaw"))
     state = (*axis_states("z1", "rad", "ESO: angle"), *axis_states("z2", "rad/s", "ESO: rate"),
              *axis_states("z3", "rad/s^2", "ESO: total disturbance f"))
     internals = (*axis_signals("f_hat", "rad/s^2", "ESO's total disturbance z3"),
@@ -71,7 +83,7 @@ class ADRC(Scheme):
         p1 = z1 + h * z2 + 0.5 * h**2 * z3 + 0.5 * h**2 * a_prev
         p2 = z2 + h * z3 + h * a_prev
         p3 = z3
-        b = ca.exp(-ctx.param("adrc.wo") * h)
+        b = ctx.param("adrc.b")
         l1, l2, l3 = eso_gains(b, h)
         res = y - p1
         z1, z2, z3 = p1 + l1 * res, p2 + l2 * res, p3 + l3 * res

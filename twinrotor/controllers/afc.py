@@ -139,6 +139,16 @@ AFC_PARAMS = (
     *axis_params("afc.lag_model", 0.05, "s", "time constant of the controller's model of the "
                  "rotor lag (afc.torque = model)", lo=0.0, lo_open=True),
 )
+def _lag_coefficient(axis, config):
+    """exp(-h / afc.lag_model_*), h the AFC's (sub)sample: computed once, not in every step."""
+    h = config.value("sim.dt") / config.value("afc.substeps")
+    return math.exp(-h / config.value(f"afc.lag_model_{axis}"))
+
+
+#: The coefficient of the controller's model of the rotor lag, per axis.
+AFC_LAG_DERIVED = tuple(Derived(f"afc.lag_a_{ax}", "-", f"exp(-h / afc.lag_model_{ax})",
+                                functools.partial(_lag_coefficient, ax)) for ax in ("pitch", "yaw"))
+
 #: The configured IN as entries of P (kg m^2).
 AFC_DERIVED = (
     Derived("afc.in_pitch", "kg m^2", "configured IN, pitch", lambda c: inertia_estimates(c)[0]),
@@ -222,7 +232,7 @@ class AFCPart(Part):
     def __init__(self, inertia=None):
         self.inertia = inertia or FixedInertia()
         self.params = AFC_PARAMS + tuple(self.inertia.params)
-        self.derived = tuple(self.inertia.derived)
+        self.derived = AFC_LAG_DERIVED + tuple(self.inertia.derived)
         self.state = (State("u_ff_prev", "V", "feed-forward voltage of the previous sample"),
                       *axis_states("v_model", "V", "the controller's model of the thrust voltage "
                                    "(afc.torque = model)"),
@@ -240,7 +250,7 @@ class AFCPart(Part):
         """The AFC voltages (2-vector, V); ``u_ff`` the feed-forward of this sample (V)."""
         IN = ctx.hold(self.inertia.value(ctx), "afc.IN")
         # the controller's model of the thrust voltages (afc.torque = model)
-        a = ca.exp(-ctx.dt_fast / ctx.param("afc.lag_model"))
+        a = ctx.param("afc.lag_a")
         v_model = a * ctx.state("v_model") + (1 - a) * ctx.u_prev
         ctx.update("v_model", v_model)
         if ctx.build("afc.delay") == 0:  # this sample's torque and acceleration (algebraic loop)

@@ -18,7 +18,7 @@ error against rejection bandwidth, 1 / (2 pi tau) Hz.
 
 from __future__ import annotations
 
-import casadi as ca
+import math
 
 from twinrotor.components import Derived, Param, axis_signals, axis_states, register
 from twinrotor.controllers.afc import AFCPart
@@ -34,6 +34,13 @@ DOB_PARAMS = (
 )
 
 
+def _q_coefficient(config):
+    """a = exp(-h / dob.tau) (0 without a filter), h the AFC's (sub)sample."""
+    tau = config.value("dob.tau")
+    h = config.value("sim.dt") / config.value("afc.substeps")
+    return math.exp(-h / tau) if tau > 0 else 0.0
+
+
 def _nominal_inertia(axis, config):
     J = config.plant.inertia(config.value("sim.theta0"))
     return float(config.value("dob.inertia_scale") * J[axis])
@@ -46,7 +53,8 @@ class NominalInertia(Part):
     derived = (Derived("dob.in_pitch", "kg m^2", "nominal inertia, pitch",
                        lambda c: _nominal_inertia(0, c)),
                Derived("dob.in_yaw", "kg m^2", "nominal inertia, yaw",
-                       lambda c: _nominal_inertia(1, c)))
+                       lambda c: _nominal_inertia(1, c)),
+               Derived("dob.q_a", "-", "Q-filter coefficient exp(-dt / dob.tau)", _q_coefficient))
 
     def value(self, ctx):
         return ctx.param("dob.in")
@@ -64,8 +72,7 @@ class DOBPart(AFCPart):
         self.internals = self.internals + axis_signals("dhat", "N m", "Q-filtered estimate d^")
 
     def shape(self, ctx, d_est):
-        tau = ctx.param("dob.tau")
-        a = ca.if_else(tau > 0, ca.exp(-ctx.dt_fast / ca.fmax(tau, 1e-300)), 0)
+        a = ctx.param("dob.q_a")
         dhat = a * ctx.state("dhat") + (1 - a) * d_est
         ctx.update("dhat", dhat)
         ctx.log("dhat", dhat)
