@@ -8,15 +8,22 @@ Variants, for one scheme under random disturbance (30 s at 1 ms by default):
 - ``numpy``: :func:`numpy_loop`, the same loop written the usual way, with numpy arrays for the
   state, voltages and torques (also checked against the compiled loop);
 - ``vm``: the CasADi virtual machine (``mapaccum`` in blocks, :func:`twinrotor.closed_loop.run_vector`);
-- ``c-1``: the generated C on one thread (:mod:`twinrotor.codegen.loop`);
-- ``c-all``: the generated C over a batch of scenarios on all cores;
+- ``c-scalar-1``: CasADi's generated C of the step, one scenario per call, on one thread;
+- ``c-1``: the loop's C as it runs, the step over scenarios in SIMD lanes
+  (:mod:`twinrotor.codegen.lanes`), on one thread;
+- ``hand-c-1``: :data:`HAND_C`, the same PID-AFC(-IL) loop typed by hand in C, on one thread
+  (without the metrics the generated loop accumulates), PID-AFC and PID-AFC-IL only;
+- ``c-all``: the loop's C over a batch of scenarios on all cores;
 - ``sweep``: :func:`twinrotor.sweep.run_sweep` of the same batch, Python overhead included.
 
-The machine is shared and noisy: compare the ratios of one run, not absolute figures across runs.
+By default ``twinrotor bench`` measures every registered scheme. The machine is shared and
+noisy: compare the ratios of one run, not absolute figures across runs.
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 import time
 
@@ -27,11 +34,12 @@ from twinrotor.controllers.user import resolve_scheme
 from twinrotor.disturbances import seed_state
 from twinrotor.params import Config
 
-__all__ = ["python_loop", "numpy_loop", "run_benchmark", "format_table"]
+__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "run_benchmark", "format_table"]
 
 
-def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
+def python_loop(config: Config, n_steps: int | None = None, learn: bool = True) -> np.ndarray:
     """PID-AFC-IL closed loop (random or no disturbance) in plain Python; returns the final x.
+    With ``learn`` False, PID-AFC (IN fixed at its configured value).
 
     Written independently of the symbolic code from the equations: eqs (7)-(8) for the plant
     with RK4, eq. (13)/(16) for the PID and feed-forward, eqs (20)-(21) for AFC, eq. (24) for
@@ -95,7 +103,7 @@ def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
         q1 = afc.weight_yaw * (tau[1] - IN[1] * alpha[1])
         u = [u_pid[0] + u_ff + Ki00 * q0 + Ki01 * q1, u_pid[1] + Ki10 * q0 + Ki11 * q1]
         u = [min(max(u[i], -umax[i]), umax[i]) for i in range(2)]
-        for i in range(2):
+        for i in range(2 if learn else 0):
             still = active[i] and abs(e[i]) >= il.stop_error and t < il.stop_time
             if still:
                 IN[i] = IN[i] + phi[i] * e[i] + psi[i] * (e[i] - e_prev[i]) / dt
@@ -116,7 +124,7 @@ def python_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     return np.array(x)
 
 
-def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
+def numpy_loop(config: Config, n_steps: int | None = None, learn: bool = True) -> np.ndarray:
     """The loop of :func:`python_loop` written with numpy vectors and matrices; returns the final x."""
     c = config
     P, nom = c.true_plant(), c.plant
@@ -167,9 +175,10 @@ def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
         alpha = (x[2:] - w_prev) / dt
         tau = K @ u_prev - (1.0 - afc.ff_in_estimate) * Kn[:, 0] * uff_prev
         u = np.clip(u_pid + np.array([u_ff, 0.0]) + Kinv @ (WF * (tau - IN * alpha)), -umax, umax)
-        still = active & (np.abs(e) >= il.stop_error) & (t < il.stop_time)
-        IN = np.clip(np.where(still, IN + phi * e + psi * (e - e_prev) / dt, IN), lo, hi)
-        active = still
+        if learn:
+            still = active & (np.abs(e) >= il.stop_error) & (t < il.stop_time)
+            IN = np.clip(np.where(still, IN + phi * e + psi * (e - e_prev) / dt, IN), lo, hi)
+            active = still
         if d.kind == "random" and k % n_hold == 0:
             s_rng = (16807 * s_rng) % 2147483647
             v_rng = d.random_low + (d.random_high - d.random_low) * (s_rng - 1) / (2147483647 - 2)
@@ -184,13 +193,159 @@ def numpy_loop(config: Config, n_steps: int | None = None) -> np.ndarray:
     return x
 
 
+#: The PID-AFC(-IL) closed loop typed by hand in C, for :func:`handwritten_loop`: written from the
+#: equations as :func:`python_loop` is (not from the symbolic code), one scenario after another,
+#: the state in locals; only what the loop needs (no metrics), so it is the speed to aim for.
+HAND_C = r"""
+#include <math.h>
+
+enum { DT, N, M, L, G, JP, JY, KPP, KPY, KYP, KYY, DP, DY, UP, UY, KI00, KI01, KI10, KI11,
+       KFF, IN0P, IN0Y, LOP, HIP, LOY, HIY, PHIP, PHIY, PSIP, PSIY, KPP_, KPY_, KIP, KIY, KDP,
+       KDY, GP, GY, RP, RY, NHOLD, RLO, RHI, TH0, PS0, TRIM, UFF0, SUB, KNPP, KNYP, WFP, WFY,
+       STOPE, STOPT, LEARN, RANDOM, NPRM };
+
+static void rhs(const double* p, const double x[4], double u0, double u1, double d0, double d1,
+                double k[4]) {
+  double s = sin(x[0]), c = cos(x[0]), ml2 = p[M] * p[L] * p[L];
+  k[0] = x[2];
+  k[1] = x[3];
+  k[2] = (p[KPP] * u0 + p[KPY] * u1 + d0 - p[DP] * x[2] - ml2 * x[3] * x[3] * s * c
+          - p[M] * p[G] * p[L] * c) / p[JP];
+  k[3] = (p[KYP] * u0 + p[KYY] * u1 + d1 - p[DY] * x[3] + 2.0 * ml2 * s * c * x[2] * x[3])
+         / (p[JY] + ml2 * c * c);
+}
+
+int tr_hand_nprm(void) { return NPRM; }
+
+/* Final states X (n_scen x 4) of n_scen runs that differ in their generator seed state. */
+void tr_hand_run(const double* p, const long long* seeds, long n_scen, double* X) {
+  const double dt = p[DT];
+  const long n = (long) p[N], nhold = (long) p[NHOLD];
+  for (long sc = 0; sc < n_scen; ++sc) {
+    long long rng = seeds[sc];
+    double v = 0.0;
+    double x[4] = {p[TH0], p[PS0], 0.0, 0.0};
+    double in[2] = {p[IN0P], p[IN0Y]}, integ[2] = {0.0, 0.0};
+    double ep[2] = {p[RP] - x[0], p[RY] - x[1]}, wp[2] = {0.0, 0.0};
+    double up[2] = {p[KI00] * p[TRIM], p[KI10] * p[TRIM]}, uffp = p[UFF0];
+    int act[2] = {1, 1};
+    for (long k = 0; k < n; ++k) {
+      double t = k * dt, e[2] = {p[RP] - x[0], p[RY] - x[1]}, u[2];
+      integ[0] += e[0] * dt;
+      integ[1] += e[1] * dt;
+      double upid0 = p[KPP_] * e[0] + p[KIP] * integ[0] + p[KDP] * (e[0] - ep[0]) / dt;
+      double upid1 = p[KPY_] * e[1] + p[KIY] * integ[1] + p[KDY] * (e[1] - ep[1]) / dt;
+      double uff = p[KFF] * cos(x[0]);
+      double a0 = (x[2] - wp[0]) / dt, a1 = (x[3] - wp[1]) / dt;
+      double t0 = p[KPP] * up[0] + p[KPY] * up[1] - p[SUB] * p[KNPP] * uffp;
+      double t1 = p[KYP] * up[0] + p[KYY] * up[1] - p[SUB] * p[KNYP] * uffp;
+      double q0 = p[WFP] * (t0 - in[0] * a0), q1 = p[WFY] * (t1 - in[1] * a1);
+      u[0] = upid0 + uff + p[KI00] * q0 + p[KI01] * q1;
+      u[1] = upid1 + p[KI10] * q0 + p[KI11] * q1;
+      u[0] = u[0] < -p[UP] ? -p[UP] : (u[0] > p[UP] ? p[UP] : u[0]);
+      u[1] = u[1] < -p[UY] ? -p[UY] : (u[1] > p[UY] ? p[UY] : u[1]);
+      if (p[LEARN] != 0.0) {
+        for (int i = 0; i < 2; ++i) {
+          int still = act[i] && fabs(e[i]) >= p[STOPE] && t < p[STOPT];
+          if (still) in[i] += p[PHIP + i] * e[i] + p[PSIP + i] * (e[i] - ep[i]) / dt;
+          double lo = p[LOP + 2 * i], hi = p[HIP + 2 * i];
+          in[i] = in[i] < lo ? lo : (in[i] > hi ? hi : in[i]);
+          act[i] = still;
+        }
+      }
+      if (p[RANDOM] != 0.0 && k % nhold == 0) {
+        rng = (16807LL * rng) % 2147483647LL;
+        v = p[RLO] + (p[RHI] - p[RLO]) * (double) (rng - 1) / 2147483645.0;
+      }
+      double d0 = p[GP] * v, d1 = p[GY] * v, k1[4], k2[4], k3[4], k4[4], xs[4];
+      rhs(p, x, u[0], u[1], d0, d1, k1);
+      for (int j = 0; j < 4; ++j) xs[j] = x[j] + 0.5 * dt * k1[j];
+      rhs(p, xs, u[0], u[1], d0, d1, k2);
+      for (int j = 0; j < 4; ++j) xs[j] = x[j] + 0.5 * dt * k2[j];
+      rhs(p, xs, u[0], u[1], d0, d1, k3);
+      for (int j = 0; j < 4; ++j) xs[j] = x[j] + dt * k3[j];
+      rhs(p, xs, u[0], u[1], d0, d1, k4);
+      wp[0] = x[2]; wp[1] = x[3];
+      for (int j = 0; j < 4; ++j) x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+      ep[0] = e[0]; ep[1] = e[1]; up[0] = u[0]; up[1] = u[1]; uffp = uff;
+    }
+    for (int j = 0; j < 4; ++j) X[sc * 4 + j] = x[j];
+  }
+}
+"""
+
+
+def _hand_params(config: Config, learn: bool) -> list[float]:
+    """The parameter array of :data:`HAND_C` (its enum order) for ``config``."""
+    c = config
+    P, nom = c.true_plant(), c.plant
+    pid, afc, il, d, sim = c.pid, c.afc, c.il, c.disturbance, c.sim
+    _check_supported(c, "the hand-written C loop")
+    det = nom.K_pp * nom.K_yy - nom.K_py * nom.K_yp
+    ff_gain = nom.m_h * nom.g * nom.l_cm / nom.K_pp
+    Jn = nom.inertia(sim.theta0)
+    IN = inertia_estimates(c)
+    gains = (d.gain, d.gain) if d.gain > 0 else (d.gain_pitch, d.gain_yaw)
+    trim = sim.start_trimmed * nom.m_h * nom.g * nom.l_cm * math.cos(sim.theta0)
+    m, l_ = P.m_h, P.l_cm
+    return [sim.dt, c.n_steps, m, l_, P.g, P.J_p + m * l_ * l_, P.J_y, P.K_pp, P.K_py, P.K_yp,
+            P.K_yy, P.D_p, P.D_y, P.u_p_max, P.u_y_max, nom.K_yy / det, -nom.K_py / det,
+            -nom.K_yp / det, nom.K_pp / det, pid.k_ff * ff_gain, IN[0], IN[1],
+            Jn[0] * il.in_min, Jn[0] * il.in_max, Jn[1] * il.in_min, Jn[1] * il.in_max,
+            il.phi_pitch, il.phi_yaw, il.psi_pitch, il.psi_yaw, pid.kp_pitch, pid.kp_yaw,
+            pid.ki_pitch, pid.ki_yaw, pid.kd_pitch, pid.kd_yaw, gains[0], gains[1],
+            sim.ref_pitch, sim.ref_yaw, int(math.floor(d.random_hold / sim.dt + 0.5)),
+            d.random_low, d.random_high, sim.theta0, sim.psi0, trim,
+            sim.start_trimmed * pid.k_ff * ff_gain * math.cos(sim.theta0),
+            1.0 - afc.ff_in_estimate, nom.K_pp, nom.K_yp, afc.weight_pitch, afc.weight_yaw,
+            il.stop_error, il.stop_time, float(learn), float(d.kind == "random")]
+
+
+@functools.cache
+def _hand_library():
+    from twinrotor.codegen.build import build_shared
+    from twinrotor.codegen.lanes import isa_flags
+
+    lib = build_shared(HAND_C, "twinrotor_hand_pid_afc", extra_flags=isa_flags()[0])
+    if lib is None:
+        return None
+    dll = ctypes.CDLL(str(lib))
+    dll.tr_hand_run.restype = None
+    dll.tr_hand_run.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p]
+    return dll
+
+
+def handwritten_loop(config: Config, seeds=None, learn: bool | None = None) -> np.ndarray | None:
+    """Final plant states (n, 4) of the hand-written C loop (:data:`HAND_C`): PID-AFC, or with
+    ``learn`` PID-AFC-IL (default: learning when ``config`` is PID-AFC-IL's, i.e. always; pass
+    False for PID-AFC), for the disturbance seeds ``seeds`` (default: the config's). None without
+    a C compiler."""
+    dll = _hand_library()
+    if dll is None:
+        return None
+    learn = True if learn is None else learn
+    prm = np.array(_hand_params(config, learn), dtype=np.float64)
+    if dll.tr_hand_nprm() != len(prm):
+        raise RuntimeError("the hand-written loop's parameter list does not match its C")
+    seeds = [config.disturbance.seed] if seeds is None else list(seeds)
+    st = np.array([seed_state(s) for s in seeds], dtype=np.int64)
+    X = np.empty((len(st), 4))
+    dll.tr_hand_run(prm.ctypes.data, st.ctypes.data, len(st), X.ctypes.data)
+    return X
+
+
+#: The schemes with reference loops in Python and hand-written C, and whether IN learns.
+REFERENCE_LOOPS = {"pid-afc-il": True, "pid-afc": False}
+
+
 def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
                   python_steps: int = 3000, workers: int | None = None) -> dict:
     """Measure every variant for ``controller`` (a name, a ``.py`` file or a Scheme) under
     random disturbance; returns the figures.
 
     ``scenarios`` random-seed scenarios of ``duration`` seconds for the all-core variants;
-    ``python_steps`` samples for the pure Python loop (it is slow; PID-AFC-IL only).
+    ``python_steps`` samples for the pure Python loops (they are slow; PID-AFC(-IL) only, like
+    the hand-written C loop, :data:`REFERENCE_LOOPS`).
     """
     from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen.loop import compiled_loop, default_threads
@@ -206,20 +361,30 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
            "dt_s": base.value("sim.dt"), "scenarios": scenarios,
            "threads": workers or default_threads()}
     loop = compiled_loop(cl)
-    res["backend"] = loop.backend
+    scalar = compiled_loop(cl, "c-scalar")
+    res["backend"], res["lanes"] = loop.backend, getattr(loop, "lanes", 1)
+    ref_learn = (REFERENCE_LOOPS.get(scheme.name) if getattr(scheme, "source", None) is None
+                 else None)
     rates = {}
-    if scheme.name == "pid-afc-il" and getattr(scheme, "source", None) is None:
+    if ref_learn is not None:
         for name, fn in (("python", python_loop), ("numpy", numpy_loop)):
             t0 = time.perf_counter()
-            fn(base, python_steps)
+            fn(base, python_steps, learn=ref_learn)
             rates[name] = python_steps / (time.perf_counter() - t0)
     t0 = time.perf_counter()
     cl.run(P[0])
     rates["vm"] = n / (time.perf_counter() - t0)
-    k1 = max(1, min(scenarios, 20))
-    t0 = time.perf_counter()
-    loop.run(P[:k1], 1)
-    rates["c-1"] = k1 * n / (time.perf_counter() - t0)
+    # one core: a whole number of lane batches, the same scenarios for every variant
+    k1 = max(1, min(scenarios, 3 * res["lanes"]))
+    for name, runner in (("c-scalar-1", scalar), ("c-1", loop)):
+        t0 = time.perf_counter()
+        runner.run(P[:k1], 1)
+        rates[name] = k1 * n / (time.perf_counter() - t0)
+    if ref_learn is not None and _hand_library() is not None:
+        t0 = time.perf_counter()
+        handwritten_loop(base, seeds=range(k1), learn=ref_learn)
+        rates["hand-c-1"] = k1 * n / (time.perf_counter() - t0)
+        res["per_core_vs_hand_c"] = rates["c-1"] / rates["hand-c-1"]
     t0 = time.perf_counter()
     loop.run(P, workers)
     el = time.perf_counter() - t0
@@ -258,11 +423,14 @@ def format_table(results: list[dict]) -> str:
                      f"{r['dt_s'] * 1e3:g} ms, {r['scenarios']} scenarios, {r['threads']} "
                      f"threads, backend {r['backend']}")
         extra = "ratios_to_numpy" in r
-        lines.append(f"  {'variant':8s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
+        lines.append(f"  {'variant':10s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
                      + (f" {'x numpy':>10s}" if extra else ""))
         for k, v in r["steps_per_second"].items():
-            lines.append(f"  {k:8s} {v:14,.0f} {r['ratios'][k]:12.1f}"
+            lines.append(f"  {k:10s} {v:14,.0f} {r['ratios'][k]:12.1f}"
                          + (f" {r['ratios_to_numpy'][k]:10.1f}" if extra else ""))
+        if "per_core_vs_hand_c" in r:
+            lines.append(f"  per core, generated loop (with its metrics) / hand-written C loop "
+                         f"(without): {r['per_core_vs_hand_c']:.2f}")
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
-                     f"cores, {r['sweep_seconds']:.2f} s as a sweep")
+                     f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep")
     return "\n".join(lines)

@@ -253,11 +253,11 @@ def _parser():
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("bench", help="benchmark the closed loop (steps per second, ratios)",
-                       description="Closed-loop steps per second of a pure Python loop, the "
-                                   "CasADi VM, the compiled C on one thread and on all cores, "
-                                   "measured in one run.")
+                       description="Closed-loop steps per second of pure Python loops, the "
+                                   "CasADi VM, the compiled C on one thread (CasADi's, in SIMD "
+                                   "lanes, typed by hand) and on all cores, measured in one run.")
     p.add_argument("--controller", action="append", default=None, metavar="NAME|FILE.py",
-                   help="scheme to measure (repeatable; default pid-afc-il and st-pid-afc)")
+                   help="scheme to measure (repeatable; default every registered scheme)")
     p.add_argument("--scenarios", type=int, default=1000, help="scenarios for the all-core runs")
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per scenario")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
@@ -884,7 +884,9 @@ def _cmd_bench(args) -> int:
     from twinrotor.bench import format_table, run_benchmark
     from twinrotor.controllers.user import resolve_scheme
 
-    controllers = [resolve_scheme(c) for c in (args.controller or ["pid-afc-il", "st-pid-afc"])]
+    from twinrotor.closed_loop import scheme_names
+
+    controllers = [resolve_scheme(c) for c in (args.controller or scheme_names())]
     n, dur = (20, 1.0) if args.quick else (args.scenarios, args.duration)
     if n < 1 or not dur > 0:
         raise TwinrotorInputError("--scenarios must be >= 1 and --duration > 0")

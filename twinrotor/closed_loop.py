@@ -463,7 +463,9 @@ class ClosedLoop:
             x, c, u_prev, sat_prev, act, ns, k, r, d, P)
         # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
         finite = ca.sum1(ca.fabs(u_cmd)) < ca.inf
-        x_check = ca.if_else(finite, x_next, ca.DM.nan(NX))
+        # x_next / 0 where not: non-finite, written without a NaN select (which keeps the lane
+        # writer's loops vectorisable)
+        x_check = x_next / ca.if_else(finite, 1, 0)
         y0 = L.sub(P, ["sim.theta0", "sim.psi0"])
         angles = _STATES.sub(x, ["theta", "psi"])
         acc_next, mlog = met(acc, k, angles, r, y0, u, ca.fabs(sat), alpha, x_check, P)

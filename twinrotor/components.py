@@ -25,7 +25,7 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
     "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
-    "axis_params", "axis_states", "axis_signals",
+    "axis_params", "axis_states", "axis_signals", "TABLES", "register_table",
 ]
 
 
@@ -519,3 +519,18 @@ def load_plugin(path) -> dict:
             raise TwinrotorInputError(f"{path}: {exc}") from None
     _LOADED[key] = ns
     return ns
+
+
+#: ``{interpolant name: (grids, values in CasADi's layout, number of outputs)}``: the linear
+#: interpolants on uniform grids (``lookup_mode`` exact) that the loop calls, by the name of the
+#: CasADi Function; the lane writer (:mod:`twinrotor.codegen.lanes`) writes them as index
+#: arithmetic. A name must name one table's data (put the grid and rule set in it).
+TABLES: dict[str, tuple] = {}
+
+
+def register_table(name: str, grids, values, n_out: int) -> None:
+    """Record the data of the linear interpolant ``name`` (see :data:`TABLES`)."""
+    import numpy as np
+
+    TABLES[name] = (tuple(np.asarray(g, dtype=float) for g in grids),
+                    np.asarray(values, dtype=float).ravel(), int(n_out))

@@ -75,7 +75,7 @@ class MetricSignals:
     alpha : SX
         Angular acceleration of the axis at the start of the sample (rad/s^2).
     x_next : SX (4)
-        The plant state after the sample (NaN where a command was non-finite).
+        The plant state after the sample (non-finite where a command was non-finite).
     """
 
     def __init__(self, metric, **kw):
@@ -359,7 +359,10 @@ class Divergence(Metric):
     state = (State("t_div", "s", "time of divergence, -1 if none", init=-1.0),)
 
     def update(self, a, s):
-        bad = ca.logic_not(ca.mmax(ca.fabs(s.x_next)) < 1e6)
+        ok = ca.fabs(s.x_next[0]) < 1e6  # false for NaN, too
+        for i in range(1, s.x_next.numel()):
+            ok = ca.logic_and(ok, ca.fabs(s.x_next[i]) < 1e6)
+        bad = ca.logic_not(ok)
         return {"t_div": ca.if_else(ca.logic_and(bad, a["t_div"] < 0), s.t + s.dt, a["t_div"])}
 
     def finalize(self, a, run):

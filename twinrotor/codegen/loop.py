@@ -26,9 +26,10 @@ import numpy as np
 from twinrotor.closed_loop import ClosedLoop
 from twinrotor.components import c_identifier
 from twinrotor.codegen.build import BuildFailedWarning, build_shared
+from twinrotor.codegen.lanes import isa_flags, lane_step_source, table_definitions
 from twinrotor.codegen.sources import generate_c
 
-__all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads"]
+__all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads", "BACKENDS"]
 
 _DRIVER = r"""
 /* twinrotor batch driver: runs cl_step over the samples of each scenario. */
@@ -40,6 +41,7 @@ _DRIVER = r"""
 #define TR_NZ {nz}
 #define TR_NP {np_}
 #define TR_I_NSTEPS {i_nsteps}
+#define TR_G 1
 
 typedef struct {{ const double* P; double* Z; long lo, hi; int status; }} tr_job;
 
@@ -80,19 +82,24 @@ done:
   return NULL;
 }}
 
+"""
+
+_RUN = r"""
 /* Run n_scen scenarios (rows of P, n_scen x TR_NP, C order) on n_threads threads; final states
    into Z (n_scen x TR_NZ). Returns 0 on success. */
 int tr_run(const double* P, long n_scen, double* Z, int n_threads) {{
+  long nb = (n_scen + TR_G - 1) / TR_G;  /* scenarios go to threads in whole batches of TR_G */
   if (n_threads < 1) n_threads = 1;
-  if (n_threads > n_scen) n_threads = (int) (n_scen > 0 ? n_scen : 1);
+  if (n_threads > nb) n_threads = (int) (nb > 0 ? nb : 1);
   tr_job* jobs = calloc(n_threads, sizeof(tr_job));
   pthread_t* th = calloc(n_threads, sizeof(pthread_t));
   if (!jobs || !th) {{ free(jobs); free(th); return 1; }}
-  long per = n_scen / n_threads, extra = n_scen % n_threads, lo = 0;
+  long per = nb / n_threads, extra = nb % n_threads, lo = 0;
   for (int i = 0; i < n_threads; ++i) {{
-    long cnt = per + (i < extra ? 1 : 0);
-    jobs[i].P = P; jobs[i].Z = Z; jobs[i].lo = lo; jobs[i].hi = lo + cnt; jobs[i].status = 0;
-    lo += cnt;
+    long cnt = (per + (i < extra ? 1 : 0)) * TR_G;
+    long hi = lo + cnt < n_scen ? lo + cnt : n_scen;
+    jobs[i].P = P; jobs[i].Z = Z; jobs[i].lo = lo; jobs[i].hi = hi; jobs[i].status = 0;
+    lo = hi;
   }}
   int* started = calloc(n_threads, sizeof(int));
   if (!started) {{ free(jobs); free(th); return 1; }}
@@ -115,6 +122,72 @@ int tr_np(void) {{ return TR_NP; }}
 """
 
 
+_LANE_DRIVER = r"""
+/* twinrotor batch driver, lanes: TR_L scenarios side by side through tr_step_lanes. */
+#include <pthread.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+#include "twinrotor_loop.h"
+
+#define TR_NZ {nz}
+#define TR_NP {np_}
+#define TR_I_NSTEPS {i_nsteps}
+#define TR_L {lanes}
+#define TR_G TR_L
+
+{tables}
+{step}
+typedef struct {{ const double* P; double* Z; long lo, hi; int status; }} tr_job;
+
+static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
+
+static void* tr_worker(void* vjob) {{
+  tr_job* job = (tr_job*) vjob;
+  casadi_int na, nr, ni, nw;
+  cl_init_work(&na, &nr, &ni, &nw);
+  na = tr_max(na, 1); nr = tr_max(nr, 1);
+  const double** arg = malloc(sizeof(double*) * na);
+  double** res = malloc(sizeof(double*) * nr);
+  casadi_int* iw = malloc(sizeof(casadi_int) * (ni + 1));
+  double* w = malloc(sizeof(double) * (nw + 1));
+  double* buf = malloc(sizeof(double) * (TR_NP * TR_L + 3 * TR_NZ * TR_L + 2 * TR_L + TR_NZ));
+  if (!arg || !res || !iw || !w || !buf) {{ job->status = 1; goto done; }}
+  double *Pl = buf, *za = Pl + TR_NP * TR_L, *zb = za + TR_NZ * TR_L, *wx = zb + TR_NZ * TR_L;
+  double *z0 = wx + 2 * TR_L;
+  memset(wx, 0, sizeof(double) * 2 * TR_L);
+  int mem_i = cl_init_checkout();
+  for (long s0 = job->lo; s0 < job->hi; s0 += TR_L) {{
+    long n_l[TR_L], nmax = 0;
+    for (int l = 0; l < TR_L; ++l) {{
+      long s = s0 + l < job->hi ? s0 + l : job->hi - 1;  /* a short batch repeats its last row */
+      const double* P = job->P + s * TR_NP;
+      for (int i = 0; i < TR_NP; ++i) Pl[i * TR_L + l] = P[i];
+      arg[0] = P; res[0] = z0;
+      if (cl_init(arg, res, iw, w, mem_i)) {{ job->status = 2; goto release; }}
+      for (int i = 0; i < TR_NZ; ++i) za[i * TR_L + l] = z0[i];
+      n_l[l] = (long) P[TR_I_NSTEPS];
+      if (n_l[l] > nmax) nmax = n_l[l];
+      if (n_l[l] <= 0 && s0 + l < job->hi)
+        memcpy(job->Z + (s0 + l) * TR_NZ, z0, sizeof(double) * TR_NZ);
+    }}
+    double *cur = za, *nxt = zb, *tmp;
+    for (long k = 0; k < nmax; ++k) {{
+      tr_step_lanes(cur, wx, Pl, nxt);
+      tmp = cur; cur = nxt; nxt = tmp;
+      for (int l = 0; l < TR_L; ++l)  /* a lane whose run ends here: its final state out */
+        if (n_l[l] == k + 1 && s0 + l < job->hi)
+          for (int i = 0; i < TR_NZ; ++i) job->Z[(s0 + l) * TR_NZ + i] = cur[i * TR_L + l];
+    }}
+  }}
+release:
+  cl_init_release(mem_i);
+done:
+  free(arg); free(res); free(iw); free(w); free(buf);
+  return NULL;
+}}
+"""
+
 def default_threads() -> int:
     """All cores available to this process."""
     try:
@@ -123,11 +196,22 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def loop_sources(loop: ClosedLoop) -> dict[str, str]:
-    """``{filename: text}`` of the generated C, its header and the driver, for one closed loop."""
-    files = generate_c([loop.init, loop.step_without_log], "twinrotor_loop")
-    files["tr_driver.c"] = _DRIVER.format(nz=len(loop.z), np_=len(loop.P),
-                                          i_nsteps=loop.P.index("sim.n_steps"))
+def loop_sources(loop: ClosedLoop, lanes: int | None = None) -> dict[str, str]:
+    """``{filename: text}`` of the generated C, its header and the driver, for one closed loop.
+
+    ``lanes``: the step written for that many scenarios side by side (:mod:`twinrotor.codegen.lanes`);
+    None, or a step the lane writer cannot write:
+    CasADi's C, one scenario per call. The driver file says which (``TR_L`` is defined for lanes).
+    """
+    fmt = {"nz": len(loop.z), "np_": len(loop.P), "i_nsteps": loop.P.index("sim.n_steps")}
+    step = lane_step_source(loop.step_without_log, "tr_step_lanes", lanes) if lanes else None
+    if step is None:
+        files = generate_c([loop.init, loop.step_without_log], "twinrotor_loop")
+        files["tr_driver.c"] = (_DRIVER + _RUN).format(**fmt)
+        return files
+    files = generate_c([loop.init], "twinrotor_loop")
+    files["tr_driver.c"] = (_LANE_DRIVER + _RUN).format(
+        **fmt, lanes=lanes, tables=table_definitions(loop.step_without_log), step=step)
     return files
 
 
@@ -176,22 +260,37 @@ class VMLoop:
 _lock = threading.Lock()
 
 
+#: The backends: ``c`` the step over scenarios in SIMD lanes (:mod:`twinrotor.codegen.lanes`),
+#: ``c-scalar`` CasADi's C, one scenario per call, ``vm`` the CasADi virtual machine; all three
+#: compute the same bits.
+BACKENDS = ("c", "c-scalar", "vm")
+#: Flags added for the lane step (see :mod:`twinrotor.codegen.lanes`): no value changes.
+LANE_FLAGS = ("-fno-trapping-math", "-fno-math-errno", "-fopenmp-simd")
+
+
 @functools.lru_cache(maxsize=None)
 def _cached(loop, backend):
     if backend == "vm":
         return VMLoop(loop)
-    files = loop_sources(loop)
+    isa, lanes = isa_flags()
+    files = loop_sources(loop, None if backend == "c-scalar" else lanes)
     main = files.pop("twinrotor_loop.c")
-    lib = build_shared(main, "twinrotor_loop_" + c_identifier(loop.scheme.name), extra_sources=files)
+    laned = "#define TR_L " in files["tr_driver.c"]
+    lib = build_shared(main, "twinrotor_loop_" + c_identifier(loop.scheme.name)
+                       + ("" if laned else "_scalar"), extra_sources=files,
+                       extra_flags=LANE_FLAGS + isa if laned else ())
     if lib is None:
         return VMLoop(loop)
     try:
-        return CompiledLoop(loop, lib)
+        runner = CompiledLoop(loop, lib)
     except (OSError, RuntimeError, AttributeError) as exc:
         warnings.warn(f"the compiled loop {lib} cannot be loaded ({exc}): falling back to the "
                       "CasADi virtual machine (same results, slower)", BuildFailedWarning,
                       stacklevel=3)
         return VMLoop(loop)
+    runner.backend = backend if laned else "c-scalar"
+    runner.lanes = lanes if laned else 1
+    return runner
 
 
 def compiled_loop(loop: ClosedLoop, backend: str = "c"):
@@ -201,7 +300,7 @@ def compiled_loop(loop: ClosedLoop, backend: str = "c"):
     if not isinstance(loop, ClosedLoop):
         raise TypeError(f"compiled_loop takes a ClosedLoop (twinrotor.closed_loop.closed_loop), "
                         f"got {type(loop).__name__}")
-    if backend not in ("c", "vm"):
-        raise ValueError(f"unknown backend {backend!r}; valid: c, vm")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     with _lock:
         return _cached(loop, backend)

@@ -106,7 +106,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import Param, axis_params
+from twinrotor.components import Param, axis_params, register_table
 from twinrotor.controllers.base import Part
 from twinrotor.errors import TwinrotorInputError
 
@@ -568,9 +568,12 @@ def _cached_table(kind: str, n_grid: int, kd_rules) -> ca.Function:
     system = _system(kind, kd_rules)
     grids, values = _cached_grid(kind, n_grid, kd_rules)
     # CasADi's value layout: output index fastest, then the first grid dimension (Fortran order).
-    interp = ca.interpolant(system.table_name + "_interp", "linear", [list(g) for g in grids],
-                            np.asarray(values).ravel(order="F").tolist(),
+    # named by its data, so that the lane writer (twinrotor.codegen.lanes) finds this table's own
+    flat = np.asarray(values).ravel(order="F")
+    iname = f"{system.table_name}_interp_{n_grid}_{kd_rules or 'paper'}"
+    interp = ca.interpolant(iname, "linear", [list(g) for g in grids], flat.tolist(),
                             {"lookup_mode": ["exact"] * len(grids)})
+    register_table(iname, grids, flat, len(system.outputs))
     names_in = [s.name for s in system.inputs]
     names_out = [s.name for s in system.outputs]
     syms = [ca.SX.sym(n) for n in names_in]

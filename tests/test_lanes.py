@@ -1,0 +1,101 @@
+"""The step written over scenarios in SIMD lanes (twinrotor.codegen.lanes) against the CasADi VM
+and CasADi's own C, and the hand-written C reference loop of the benchmark."""
+
+import ctypes
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from twinrotor.bench import handwritten_loop, numpy_loop, python_loop
+from twinrotor.closed_loop import closed_loop, scheme_names
+from twinrotor.codegen.build import build_shared
+from twinrotor.codegen.lanes import isa_flags, lane_step_source
+from twinrotor.codegen.loop import LANE_FLAGS, compiled_loop
+from twinrotor.params import Config
+
+
+def _rows(cl, n=11):
+    """n scenarios (not a whole number of lane batches), three disturbances, two lengths."""
+    kinds = ("random", "sine", "pulse")
+    cfgs = [Config().with_overrides({"disturbance.kind": kinds[i % 3], "disturbance.seed": i,
+                                     "sim.duration": 0.35 if i % 2 else 0.2})
+            for i in range(n)]
+    return np.array([cl.vector(c) for c in cfgs])
+
+
+@pytest.mark.parametrize("name", scheme_names())
+def test_lane_loop_same_bits_as_casadi_c_and_vm(name):
+    """Every scheme: the lane loop equals CasADi's C bit for bit over 11 scenarios of two lengths
+    (padding and per-lane ends), and the CasADi VM to 1e-12 on two of them."""
+    cl = closed_loop(name, Config())
+    lanes = compiled_loop(cl)
+    assert lanes.backend == "c" and lanes.lanes == isa_flags()[1] > 1
+    P = _rows(cl)
+    Z = lanes.run(P, 2)
+    np.testing.assert_array_equal(Z, compiled_loop(cl, "c-scalar").run(P, 1))
+    np.testing.assert_array_equal(Z, lanes.run(P, 1))  # threads do not change a bit
+    for j in (0, 7):
+        np.testing.assert_allclose(Z[j], cl.run(P[j])[0].ravel(), rtol=1e-12, atol=1e-12)
+
+
+def _lane_eval(f, X, lanes):
+    """Evaluate the lane C of ``f`` (inputs x, y) at the columns of X (2, lanes)."""
+    src = lane_step_source(f, "fl", lanes)
+    assert src is not None
+    driver = ("#include <math.h>\n" + src + "void run(const double* a, const double* b, "
+              "double* o) { fl(a, b, o); }\n")
+    lib = build_shared(driver, f"test_lane_ops_{f.name()}", extra_flags=LANE_FLAGS + isa_flags()[0])
+    dll = ctypes.CDLL(str(lib))
+    x = np.ascontiguousarray(X[0])
+    y = np.ascontiguousarray(X[1])
+    out = np.empty((f.nnz_out(0), lanes))
+    dll.run(ctypes.c_void_p(x.ctypes.data), ctypes.c_void_p(y.ctypes.data),
+            ctypes.c_void_p(out.ctypes.data))
+    return out
+
+
+def test_lane_operations_equal_the_vm_on_special_values():
+    """Each operation the writer knows, at NaN, +-inf, +-0 and ordinary values, gives what the
+    CasADi VM gives (same value; NaN where the VM has NaN)."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    ops = [x + y, x - y, x * y, x / y, -x, x * x, 2 * x, ca.fabs(x), ca.floor(x), ca.ceil(x),
+           ca.sqrt(x), 1 / x, x < y, x <= y, x == y, x != y, ca.logic_not(x),
+           ca.logic_and(x, y), ca.logic_or(x, y), ca.if_else(x, y, 0), ca.fmax(x, y),
+           ca.fmin(x, y), ca.sign(x), ca.sin(x), ca.cos(x), ca.if_else(x > y, ca.sin(y), x)]
+    f = ca.Function("ops", [x, y], [ca.vertcat(*ops)])
+    lanes = isa_flags()[1]
+    vals = [np.nan, np.inf, -np.inf, 0.0, -0.0, 1.5, -2.25, 3.0]
+    pairs = [(a, b) for a in vals for b in vals]
+    for start in range(0, len(pairs), lanes):
+        chunk = pairs[start:start + lanes]
+        chunk += [chunk[-1]] * (lanes - len(chunk))
+        X = np.array(chunk).T
+        got = _lane_eval(f, X, lanes)
+        for j, (a, b) in enumerate(chunk):
+            want = np.asarray(f(a, b)).ravel()
+            np.testing.assert_array_equal(got[:, j], want, err_msg=f"x={a}, y={b}")
+
+
+def test_lane_writer_declines_an_operation_it_does_not_know():
+    """An operation outside its table (atan2) makes the writer return None, and a loop holding
+    one runs in CasADi's C instead."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    assert lane_step_source(ca.Function("f", [x, y], [ca.atan2(x, y)]), "f", 4) is None
+
+
+@pytest.mark.parametrize("name,learn", [("pid-afc", False), ("pid-afc-il", True)])
+def test_handwritten_c_and_python_loops_equal_the_symbolic_loop(name, learn):
+    """The benchmark's hand-written C loop and its Python loops, written from the equations, agree
+    with the symbolic loop to 1e-10 over 3 s of random disturbance, for three seeds."""
+    cfg = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 3.0})
+    cl = closed_loop(name, cfg)
+    seeds = (0, 5, 9)
+    X = handwritten_loop(cfg, seeds=seeds, learn=learn)
+    for s, x in zip(seeds, X, strict=True):
+        c = cfg.with_overrides({"disturbance.seed": s})
+        z = compiled_loop(cl).run(cl.vector(c)[None, :], 1)[0][:4]
+        np.testing.assert_allclose(x, z, rtol=0, atol=1e-10)
+        if s == 0:
+            np.testing.assert_allclose(python_loop(c, learn=learn), z, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(numpy_loop(c, learn=learn), z, rtol=0, atol=1e-10)

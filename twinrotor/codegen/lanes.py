@@ -1,0 +1,235 @@
+"""The closed-loop step as C over a batch of scenarios in SIMD lanes.
+
+CasADi's generated C computes one scenario per call, so its ~600 scalar operations per step run
+one at a time. :func:`lane_step_source` writes the same operations, read from the SX Function's
+instruction list (``instruction_id``/``_input``/``_output``/``_constant``), as the body of a loop
+over ``lanes`` scenarios held side by side (state and parameters as ``[entry][lane]`` arrays),
+which the compiler vectorises: each operation then acts on 2, 4 or 8 scenarios at once (SSE2, AVX2
+or AVX-512, chosen from the CPU this process runs on, :func:`isa_flags`).
+
+Each operation is written as CasADi's virtual machine computes it (``fmin``/``fmax`` with their
+NaN rules, ``sign``, ``if_else_zero``, the logic operators on 0/1 doubles) and the flags keep IEEE
+arithmetic (``-ffp-contract=off``, no fast-math; ``-fno-trapping-math`` and ``-fno-math-errno``
+only let the compiler evaluate both sides of a select and inline ``sqrt``, which changes no
+value). The table lookups (a call of a linear ``interpolant`` on a uniform grid, the fuzzy tables)
+are written as direct index arithmetic with the operations of CasADi's ``casadi_interpn`` in its
+order. Sin and cos are the C library's scalar functions, called lane by lane between vectorised
+segments (glibc's vector variants differ from them by a few ulp), so every result is the same
+bits as the virtual machine's.
+
+An operation this writer does not know makes :func:`lane_step_source` return None: the caller
+then uses CasADi's own C (one scenario per call), which computes the same.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import platform
+
+import casadi as ca
+import numpy as np
+
+from twinrotor.components import TABLES
+
+__all__ = ["isa_flags", "lane_step_source", "table_definitions"]
+
+#: Largest number of operations in one vectorised loop.
+SEGMENT = 10**9
+
+# every comparison and logic operator as a select between doubles (no integer intermediate, so
+# that the vectoriser keeps one vector width)
+_BIN = {ca.OP_ADD: "({0}+{1})", ca.OP_SUB: "({0}-{1})", ca.OP_MUL: "({0}*{1})",
+        ca.OP_DIV: "({0}/{1})",
+        ca.OP_LT: "(({0}<{1})?1.:0.)", ca.OP_LE: "(({0}<={1})?1.:0.)",
+        ca.OP_EQ: "(({0}=={1})?1.:0.)", ca.OP_NE: "(({0}!={1})?1.:0.)",
+        # AND and OR as products of 0/1 doubles (exact): nested selects let the compiler fold them
+        # into boolean selects that it then cannot vectorise
+        ca.OP_AND: "((({0}!=0.)?1.:0.)*(({1}!=0.)?1.:0.))",
+        ca.OP_OR: "(1.-(({0}!=0.)?0.:1.)*(({1}!=0.)?0.:1.))",
+        ca.OP_IF_ELSE_ZERO: "(({0}!=0.)?{1}:0.)",
+        # fmax/fmin as C99 defines them (and the VM computes them): a NaN operand gives the other
+        ca.OP_FMAX: "((({0}>{1})|({1}!={1}))?{0}:{1})",
+        ca.OP_FMIN: "((({0}<{1})|({1}!={1}))?{0}:{1})",
+        ca.OP_COPYSIGN: "copysign({0},{1})"}
+_UN = {ca.OP_ASSIGN: "{0}", ca.OP_NEG: "(-{0})", ca.OP_SQ: "({0}*{0})", ca.OP_TWICE: "(2.*{0})",
+       ca.OP_FABS: "fabs({0})", ca.OP_FLOOR: "floor({0})", ca.OP_CEIL: "ceil({0})",
+       ca.OP_SQRT: "sqrt({0})", ca.OP_INV: "(1./{0})",
+       ca.OP_NOT: "(({0}==0.)?1.:0.)",
+       ca.OP_SIGN: "(({0}<0.)?-1.:(({0}>0.)?1.:{0}))"}
+_TRIG = {ca.OP_SIN: "sin", ca.OP_COS: "cos"}
+
+
+def _const(v: float) -> str:
+    if math.isnan(v):
+        return "NAN"
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "(-INFINITY)"
+    return repr(float(v)) if "e" in repr(float(v)) or "." in repr(float(v)) else f"{v!r}."
+
+
+@functools.lru_cache(maxsize=None)
+def isa_flags() -> tuple[tuple[str, ...], int]:
+    """``(flags, lanes)`` for the widest vector unit of this CPU the compiler can target safely:
+    AVX-512 (8 lanes), AVX2 (4) or the x86-64 baseline SSE2 (2); 4 lanes, no flag, elsewhere."""
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return (), 4
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = next((ln.split(":", 1)[1].split() for ln in fh if ln.startswith("flags")), [])
+    except OSError:
+        flags = []
+    # -mtune=native only schedules instructions (it changes no result, so it needs no place in the
+    # cache key); for generic tuning GCC refuses the gathers of the table lookups
+    if {"avx512f", "avx512dq", "avx512vl", "avx512bw", "avx2"} <= set(flags):
+        return ("-mavx2", "-mavx512f", "-mavx512dq", "-mavx512vl", "-mavx512bw",
+                "-mprefer-vector-width=512", "-mtune=native"), 8
+    if {"avx2", "avx"} <= set(flags):
+        return ("-mavx2", "-mtune=native"), 4
+    return (), 2
+
+
+def lane_step_source(f: ca.Function, name: str, lanes: int, segment: int = SEGMENT) -> str | None:
+    """C text of ``static void name(const double* in0, ..., double* out0, ...)`` computing ``f``
+    (an SX Function, dense inputs and outputs) for ``lanes`` scenarios: every input and output is
+    an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know."""
+    if not f.is_a("SXFunction"):
+        return None
+    exprs = None
+    # segments of vectorised code, split at the scalar sin/cos: each segment is
+    # (records, trig calls after it); a record is (code, work variables read, written)
+    segs: list[tuple[list, list]] = [([], [])]
+    n = f.n_instructions()
+    for k in range(n):
+        op = f.instruction_id(k)
+        o, i = f.instruction_output(k), f.instruction_input(k)
+        recs = segs[-1][0]
+        if op == ca.OP_INPUT:
+            recs.append((f"w{o[0]}=in{i[0]}[{i[1]}*L+l];", (), (o[0],)))
+        elif op == ca.OP_OUTPUT:
+            recs.append((f"out{o[0]}[{o[1]}*L+l]=w{i[0]};", (i[0],), ()))
+        elif op == ca.OP_CONST:
+            recs.append((f"w{o[0]}={_const(f.instruction_constant(k))};", (), (o[0],)))
+        elif op in _BIN:
+            recs.append((f"w{o[0]}=" + _BIN[op].format(f"w{i[0]}", f"w{i[1]}") + ";",
+                         (i[0], i[1]), (o[0],)))
+        elif op in _UN:
+            recs.append((f"w{o[0]}=" + _UN[op].format(f"w{i[0]}") + ";", (i[0],), (o[0],)))
+        elif op in _TRIG:
+            # argument out to an array; the scalar calls run between this segment and the next
+            j = sum(len(c) for _, c in segs)
+            recs.append((f"ta[{j}][l]=w{i[0]};", (i[0],), ()))
+            segs[-1][1].append((j, _TRIG[op], o[0]))
+            if k + 1 < n and f.instruction_id(k + 1) in _TRIG:
+                continue
+            segs.append(([(f"w{o_}=ta[{j_}][l];", (), (o_,)) for j_, _, o_ in segs[-1][1]], []))
+            continue
+        elif op == ca.OP_CALL:
+            if exprs is None:
+                exprs = f.instructions_sx()
+            code = _table_code(exprs[k].which_function().name(), list(i), list(o))
+            if code is None:
+                return None
+            recs.append((code, tuple(i), tuple(o)))
+        else:
+            return None
+        if len(recs) >= segment and k + 1 < n:
+            segs.append(([], []))  # a new loop: the compiler vectorises short ones more reliably
+    return _assemble(name, f, segs, lanes)
+
+
+def _assemble(name, f, segs, lanes):
+    args = ", ".join([f"const double* restrict in{j}" for j in range(f.n_in())]
+                     + [f"double* restrict out{j}" for j in range(f.n_out())])
+    # per segment: variables read before being written there (live in from an earlier segment)
+    # and variables written; a live-in of a later segment is carried in the array cw
+    live_in, written = [], []
+    for recs, _ in segs:
+        li, wr = set(), set()
+        for _, rd, wt in recs:
+            li |= set(rd) - wr
+            wr |= set(wt)
+        live_in.append(li)
+        written.append(wr)
+    n_ta = sum(len(c) for _, c in segs)
+    out = [f"__attribute__((noinline)) static void {name}({args}) {{", f"  enum {{ L = {lanes} }};"]
+    if n_ta:
+        out.append(f"  double ta[{n_ta}][L];")
+    carried = set().union(*live_in[1:]) if len(segs) > 1 else set()
+    if carried:
+        out.append(f"  double cw[{max(carried) + 1}][L];")
+    for s, (recs, calls) in enumerate(segs):
+        out.append('  _Pragma("omp simd")')
+        out.append("  for (int l = 0; l < L; ++l) {")
+        names = sorted(live_in[s] | written[s])
+        if names:
+            out.append("    double " + ", ".join(f"w{v}" for v in names) + ";")
+        out.extend(f"    w{v}=cw[{v}][l];" for v in sorted(live_in[s]))
+        out.extend("    " + code for code, _, _ in recs)
+        later = set().union(*live_in[s + 1:]) if s + 1 < len(segs) else set()
+        out.extend(f"    cw[{v}][l]=w{v};" for v in sorted((written[s] | live_in[s]) & later))
+        out.append("  }")
+        if calls:
+            out.append("  for (int l = 0; l < L; ++l) {")
+            out.extend(f"    ta[{j}][l]={fn}(ta[{j}][l]);" for j, fn, _ in calls)
+            out.append("  }")
+    out.append("}")
+    return "\n".join(out) + "\n"
+
+
+def _table_code(fname: str, ins: list[int], outs: list[int]) -> str | None:
+    """Index arithmetic of a uniform-grid linear interpolant, in casadi_interpn's order."""
+    if fname not in TABLES:
+        return None
+    grids, _, m = TABLES[fname]
+    if len(grids) != 2 or len(ins) != 2 or len(outs) != m:
+        return None
+    for g in grids:
+        if len(g) < 2 or not np.allclose(np.diff(g), (g[-1] - g[0]) / (len(g) - 1), rtol=1e-12,
+                                         atol=0.0):
+            return None
+    tag = f"tb_{fname}"
+    ng0 = len(grids[0])
+    x0, x1 = f"w{ins[0]}", f"w{ins[1]}"
+    lines = []
+    for d, (x, g) in enumerate(((x0, grids[0]), (x1, grids[1]))):
+        ng = len(g)
+        lines.append(f"{{ double g0_{d}={_const(g[0])}, dg_{d}={_const(g[-1] - g[0])}; "
+                     f"int i_{d}=(int)(({x}-g0_{d})*{ng - 1}./dg_{d}); "
+                     f"i_{d}=i_{d}<0?0:i_{d}; i_{d}=i_{d}>{ng - 2}?{ng - 2}:i_{d}; "
+                     f"double a_{d}=({x}-{tag}_g{d}[i_{d}])/({tag}_g{d}[i_{d}+1]-{tag}_g{d}[i_{d}]);")
+    corners = ((0, 0), (1, 0), (0, 1), (1, 1))
+    lines.append("double c00=(1.*(1.-a_0))*(1.-a_1), c10=(1.*a_0)*(1.-a_1), "
+                 "c01=(1.*(1.-a_0))*a_1, c11=(1.*a_0)*a_1;")
+    lines.append(f"int b00=((i_0)+(i_1)*{ng0})*{m}, b10=((i_0+1)+(i_1)*{ng0})*{m}, "
+                 f"b01=((i_0)+(i_1+1)*{ng0})*{m}, b11=((i_0+1)+(i_1+1)*{ng0})*{m};")
+    res = []
+    for j in range(m):
+        terms = "0."
+        for c in corners:
+            cc = f"{c[0]}{c[1]}"
+            terms = f"({terms}+c{cc}*{tag}_v[b{cc}+{j}])"
+        res.append(f"double r{j}={terms};")
+    lines.extend(res)
+    lines.append(" ".join(f"w{o}=r{j};" for j, o in enumerate(outs)) + " } }")
+    return " ".join(lines)
+
+
+def table_definitions(f: ca.Function) -> str:
+    """``static const double`` arrays of the tables ``f`` calls (for :func:`lane_step_source`)."""
+    names = set()
+    if f.is_a("SXFunction"):
+        exprs = None
+        for k in range(f.n_instructions()):
+            if f.instruction_id(k) == ca.OP_CALL:
+                exprs = f.instructions_sx() if exprs is None else exprs
+                names.add(exprs[k].which_function().name())
+    out = []
+    for nm in sorted(names & set(TABLES)):
+        grids, values, _ = TABLES[nm]
+        for d, g in enumerate(grids):
+            out.append(f"static const double tb_{nm}_g{d}[{len(g)}] = {{"
+                       + ",".join(_const(v) for v in g) + "};")
+        out.append(f"static const double tb_{nm}_v[{len(values)}] = {{"
+                   + ",".join(_const(v) for v in values) + "};")
+    return "\n".join(out) + ("\n" if out else "")
