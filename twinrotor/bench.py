@@ -368,9 +368,12 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     rates = {}
     if ref_learn is not None:
         for name, fn in (("python", python_loop), ("numpy", numpy_loop)):
-            t0 = time.perf_counter()
-            fn(base, python_steps, learn=ref_learn)
-            rates[name] = python_steps / (time.perf_counter() - t0)
+            best = math.inf  # the fastest of three: noise only ever slows a run down
+            for _ in range(3):
+                t0 = time.perf_counter()
+                fn(base, python_steps, learn=ref_learn)
+                best = min(best, time.perf_counter() - t0)
+            rates[name] = python_steps / best
     t0 = time.perf_counter()
     cl.run(P[0])
     rates["vm"] = n / (time.perf_counter() - t0)

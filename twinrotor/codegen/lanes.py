@@ -100,6 +100,17 @@ def lane_step_source(f: ca.Function, name: str, lanes: int, segment: int = SEGME
     # (records, trig calls after it); a record is (code, work variables read, written)
     segs: list[tuple[list, list]] = [([], [])]
     n = f.n_instructions()
+    # the value each sin/cos reads: (work slot, how many times it was written before)
+    trig_key, trig_ops, version = {}, {}, {}
+    for k in range(n):
+        op, o = f.instruction_id(k), f.instruction_output(k)
+        if op in _TRIG:
+            a = f.instruction_input(k)[0]
+            trig_key[k] = (a, version.get(a, 0))
+            trig_ops.setdefault(trig_key[k], set()).add(op)
+        for w in (() if op == ca.OP_OUTPUT else o):
+            version[w] = version.get(w, 0) + 1
+    res_of, back, n_arg, n_res = {}, [], 0, 0
     for k in range(n):
         op = f.instruction_id(k)
         o, i = f.instruction_output(k), f.instruction_input(k)
@@ -116,13 +127,24 @@ def lane_step_source(f: ca.Function, name: str, lanes: int, segment: int = SEGME
         elif op in _UN:
             recs.append((f"w{o[0]}=" + _UN[op].format(f"w{i[0]}") + ";", (i[0],), (o[0],)))
         elif op in _TRIG:
-            # argument out to an array; the scalar calls run between this segment and the next
-            j = sum(len(c) for _, c in segs)
-            recs.append((f"ta[{j}][l]=w{i[0]};", (i[0],), ()))
-            segs[-1][1].append((j, _TRIG[op], o[0]))
+            key = trig_key[k]
+            if (key, op) in res_of:  # computed with its partner in an earlier scalar loop
+                recs.append((f"w{o[0]}=tr[{res_of[key, op]}][l];", (), (o[0],)))
+                continue
+            # argument out to an array; the scalar calls run between this segment and the next,
+            # sin and cos of one argument side by side (the compiler makes them one sincos)
+            ja = n_arg
+            n_arg += 1
+            recs.append((f"ta[{ja}][l]=w{i[0]};", (i[0],), ()))
+            for fop in sorted(trig_ops[key]):
+                res_of[key, fop] = n_res
+                segs[-1][1].append((ja, _TRIG[fop], n_res))
+                n_res += 1
+            back.append((o[0], res_of[key, op]))
             if k + 1 < n and f.instruction_id(k + 1) in _TRIG:
                 continue
-            segs.append(([(f"w{o_}=ta[{j_}][l];", (), (o_,)) for j_, _, o_ in segs[-1][1]], []))
+            segs.append(([(f"w{o_}=tr[{j_}][l];", (), (o_,)) for o_, j_ in back], []))
+            back = []
             continue
         elif op == ca.OP_CALL:
             if exprs is None:
@@ -151,10 +173,11 @@ def _assemble(name, f, segs, lanes):
             wr |= set(wt)
         live_in.append(li)
         written.append(wr)
-    n_ta = sum(len(c) for _, c in segs)
+    n_ta = 1 + max((j for _, c in segs for j, _, _ in c), default=-1)
+    n_tr = 1 + max((j for _, c in segs for _, _, j in c), default=-1)
     out = [f"__attribute__((noinline)) static void {name}({args}) {{", f"  enum {{ L = {lanes} }};"]
     if n_ta:
-        out.append(f"  double ta[{n_ta}][L];")
+        out.append(f"  double ta[{n_ta}][L], tr[{n_tr}][L];")
     carried = set().union(*live_in[1:]) if len(segs) > 1 else set()
     if carried:
         out.append(f"  double cw[{max(carried) + 1}][L];")
@@ -171,7 +194,7 @@ def _assemble(name, f, segs, lanes):
         out.append("  }")
         if calls:
             out.append("  for (int l = 0; l < L; ++l) {")
-            out.extend(f"    ta[{j}][l]={fn}(ta[{j}][l]);" for j, fn, _ in calls)
+            out.extend(f"    tr[{jr}][l]={fn}(ta[{ja}][l]);" for ja, fn, jr in calls)
             out.append("  }")
     out.append("}")
     return "\n".join(out) + "\n"
