@@ -8,8 +8,11 @@ place, so concurrent processes (threads, worker processes, Dask workers sharing 
 never load half a build. A finished build is reused only after it is verified: its files are the
 user's own and the library's hash equals its manifest's (a damaged entry is rebuilt).
 
-Flags are pinned and contain no ``-march`` and ``-ffp-contract=off``: the compiled code then
-computes the same bits as the CasADi virtual machine, whatever the CPU's FMA support.
+Flags are pinned and contain ``-ffp-contract=off`` and no ``-march``: the compiled code then
+computes the same bits as the CasADi virtual machine, whatever the CPU's FMA support. The loop's
+lane step (:mod:`twinrotor.codegen.lanes`) adds the vector instruction sets this CPU has, named
+one by one (``-mavx2 -mavx512f ...``, never ``-march=native``), so they are part of the key: a
+cache shared with a machine without them never hands it their build.
 ``-fno-semantic-interposition`` lets the compiler inline CasADi's small helper functions
 (``sq``, ``fabs``, ``sign``), which are global symbols of the library (about 25 % faster, same
 bits).

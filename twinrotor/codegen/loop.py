@@ -3,8 +3,10 @@
 For one closed loop (:class:`twinrotor.closed_loop.ClosedLoop`: a scheme and its build options),
 CasADi generates C for ``cl_init(P) -> z0`` and ``cl_step(z, w_ext, P) -> z_next`` (plant,
 controller with its fuzzy lookup tables, disturbance generator with its random number generator,
-metric accumulators). A small C driver written here loops ``cl_step`` over the samples of
-each scenario with the state in place, over a batch of scenarios split across POSIX threads, and
+metric accumulators). The step that runs is that same step written over a batch of scenarios
+side by side in SIMD lanes (:mod:`twinrotor.codegen.lanes`, same bits; CasADi's ``cl_step`` one
+scenario per call with backend ``c-scalar``). A small C driver written here loops the step over
+the samples of each batch with the state in place, batches split across POSIX threads, and
 returns only each scenario's final state (the metrics live in it), so nothing of a trajectory is
 copied out. The library is compiled with pinned flags and cached by content hash
 (:mod:`twinrotor.codegen.build`); Python calls the driver through ctypes, which releases the GIL.
