@@ -22,7 +22,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
-__all__ = ["cache_dir", "check_private", "CacheWarning", "write_private"]
+__all__ = ["cache_dir", "check_private", "CacheWarning", "sha256_file", "write_private"]
 
 
 class CacheWarning(UserWarning):
@@ -101,3 +101,14 @@ def write_private(path: Path, data: bytes) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def sha256_file(path: Path) -> str:
+    """The SHA-256 (hex) of a file's bytes, read in blocks."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

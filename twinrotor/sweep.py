@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from twinrotor.cache import sha256_file
 from twinrotor.closed_loop import closed_loop
 from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, identity, load_plugin, loaded_plugins
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
@@ -677,7 +678,7 @@ class _Store:
         try:
             m = json.loads(man.read_text())
             if not (isinstance(m, dict) and m.get("digest") == self.digest
-                    and m.get("chunk") == chunk and m.get("sha256") == _sha256(path)):
+                    and m.get("chunk") == chunk and m.get("sha256") == sha256_file(path)):
                 return None
             df = _read_table(path, self.fmt)
         except Exception:  # unreadable, truncated, foreign: recomputed
@@ -691,7 +692,7 @@ class _Store:
         _write_table(df, path, self.fmt)
         man = {"digest": self.digest, "chunk": chunk, "scenarios": [self._ids(chunk)[0],
                                                                     self._ids(chunk)[-1] + 1],
-               "sha256": _sha256(path)}
+               "sha256": sha256_file(path)}
         _atomic_write_text(self._manifest(chunk), json.dumps(man))  # after the chunk: it vouches
 
     def collect(self):
@@ -720,14 +721,6 @@ def _lock(root: Path):
         raise TwinrotorInputError(f"another sweep is running in {root} (it holds {root / '.lock'}); "
                                   "wait for it or use another --out") from None
     return fh
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _write_table(df, target: Path, fmt):

@@ -36,7 +36,7 @@ from pathlib import Path
 import casadi as ca
 
 import twinrotor
-from twinrotor.cache import cache_dir, check_private, write_private
+from twinrotor.cache import cache_dir, check_private, sha256_file, write_private
 
 __all__ = ["CFLAGS", "compiler", "build_key", "build_shared", "load_external",
            "NoCompilerWarning", "BuildFailedWarning"]
@@ -137,7 +137,7 @@ def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None 
         for f in tmp.iterdir():
             if f != built:
                 f.unlink()
-        manifest = {"name": name, "key": key, "library": built.name, "sha256": _sha256(built),
+        manifest = {"name": name, "key": key, "library": built.name, "sha256": sha256_file(built),
                     "compiler": cc[1], "flags": list(flags)}
         write_private(tmp / "manifest.json", json.dumps(manifest, indent=1).encode())
         try:
@@ -156,14 +156,6 @@ def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None 
     return lib
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _verified(entry: Path, lib: Path, key: str) -> bool:
     """Whether a cache entry is complete, the user's own, and its library matches its manifest."""
     manifest = entry / "manifest.json"
@@ -172,7 +164,7 @@ def _verified(entry: Path, lib: Path, key: str) -> bool:
     try:
         m = json.loads(manifest.read_text())
         return (isinstance(m, dict) and m.get("key") == key and m.get("library") == lib.name
-                and m.get("sha256") == _sha256(lib))
+                and m.get("sha256") == sha256_file(lib))
     except (OSError, ValueError, UnicodeDecodeError):
         return False
 

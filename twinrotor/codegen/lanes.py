@@ -34,8 +34,6 @@ from twinrotor.components import TABLES
 
 __all__ = ["isa_flags", "lane_step_source", "table_definitions"]
 
-#: Largest number of operations in one vectorised loop.
-SEGMENT = 10**9
 
 # every comparison and logic operator as a select between doubles (no integer intermediate, so
 # that the vectoriser keeps one vector width)
@@ -65,7 +63,7 @@ def _const(v: float) -> str:
         return "NAN"
     if math.isinf(v):
         return "INFINITY" if v > 0 else "(-INFINITY)"
-    return repr(float(v)) if "e" in repr(float(v)) or "." in repr(float(v)) else f"{v!r}."
+    return repr(float(v))  # shortest round-trip text, always with "." or "e"
 
 
 @functools.lru_cache(maxsize=None)
@@ -89,7 +87,7 @@ def isa_flags() -> tuple[tuple[str, ...], int]:
     return (), 2
 
 
-def lane_step_source(f: ca.Function, name: str, lanes: int, segment: int = SEGMENT) -> str | None:
+def lane_step_source(f: ca.Function, name: str, lanes: int) -> str | None:
     """C text of ``static void name(const double* in0, ..., double* out0, ...)`` computing ``f``
     (an SX Function, dense inputs and outputs) for ``lanes`` scenarios: every input and output is
     an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know."""
@@ -155,8 +153,6 @@ def lane_step_source(f: ca.Function, name: str, lanes: int, segment: int = SEGME
             recs.append((code, tuple(i), tuple(o)))
         else:
             return None
-        if len(recs) >= segment and k + 1 < n:
-            segs.append(([], []))  # a new loop: the compiler vectorises short ones more reliably
     return _assemble(name, f, segs, lanes)
 
 
