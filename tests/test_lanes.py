@@ -10,8 +10,8 @@ import pytest
 from twinrotor.bench import handwritten_loop, numpy_loop, python_loop
 from twinrotor.closed_loop import closed_loop, scheme_names
 from twinrotor.codegen.build import build_shared
-from twinrotor.codegen.lanes import isa_flags, lane_step_source
-from twinrotor.codegen.loop import LANE_FLAGS, compiled_loop
+from twinrotor.codegen.lanes import VECTOR_TRIG, isa_flags, lane_step_source, vector_trig_available
+from twinrotor.codegen.loop import LANE_FLAGS, VECTOR_TRIG_FLAGS, VECTOR_TRIG_LIBS, compiled_loop
 from twinrotor.params import Config
 
 
@@ -25,27 +25,32 @@ def _rows(cl, n=11):
 
 
 @pytest.mark.parametrize("name", scheme_names())
-def test_lane_loop_same_bits_as_casadi_c_and_vm(name):
-    """Every scheme: the lane loop equals CasADi's C bit for bit over 11 scenarios of two lengths
-    (padding and per-lane ends), and the CasADi VM to 1e-12 on two of them."""
+def test_lane_loops_against_casadi_c_and_vm(name):
+    """Every scheme, 11 scenarios of two lengths (a short last batch, per-lane ends): the exact
+    lanes equal CasADi's C bit for bit; the default lanes (libmvec's sin and cos) equal the CasADi
+    VM to 1e-12 and are the same bits on 1 and 2 threads and from run to run."""
     cl = closed_loop(name, Config())
-    lanes = compiled_loop(cl)
-    assert lanes.backend == "c" and lanes.lanes == isa_flags()[1] > 1
+    exact, fast = compiled_loop(cl, "c-exact"), compiled_loop(cl)
+    assert exact.backend == "c-exact" and exact.lanes == isa_flags()[1] > 1
+    assert fast.backend == ("c" if vector_trig_available() else "c-exact")
     P = _rows(cl)
-    Z = lanes.run(P, 2)
-    np.testing.assert_array_equal(Z, compiled_loop(cl, "c-scalar").run(P, 1))
-    np.testing.assert_array_equal(Z, lanes.run(P, 1))  # threads do not change a bit
-    for j in (0, 7):
+    np.testing.assert_array_equal(exact.run(P, 2), compiled_loop(cl, "c-scalar").run(P, 1))
+    Z = fast.run(P, 2)
+    np.testing.assert_array_equal(Z, fast.run(P, 1))
+    np.testing.assert_array_equal(Z, fast.run(P, 2))
+    for j in range(len(P)):
         np.testing.assert_allclose(Z[j], cl.run(P[j])[0].ravel(), rtol=1e-12, atol=1e-12)
 
 
-def _lane_eval(f, X, lanes):
+def _lane_eval(f, X, lanes, vector_trig):
     """Evaluate the lane C of ``f`` (inputs x, y) at the columns of X (2, lanes)."""
-    src = lane_step_source(f, "fl", lanes)
+    src = lane_step_source(f, "fl", lanes, vector_trig)
     assert src is not None
-    driver = ("#include <math.h>\n" + src + "void run(const double* a, const double* b, "
-              "double* o) { fl(a, b, o); }\n")
-    lib = build_shared(driver, f"test_lane_ops_{f.name()}", extra_flags=LANE_FLAGS + isa_flags()[0])
+    driver = ("#include <math.h>\n" + (VECTOR_TRIG if vector_trig else "") + src
+              + "void run(const double* a, const double* b, double* o) { fl(a, b, o); }\n")
+    flags = LANE_FLAGS + isa_flags()[0] + (VECTOR_TRIG_FLAGS if vector_trig else ())
+    lib = build_shared(driver, f"test_lane_ops_{f.name()}", extra_flags=flags,
+                       libs=VECTOR_TRIG_LIBS if vector_trig else ())
     dll = ctypes.CDLL(str(lib))
     x = np.ascontiguousarray(X[0])
     y = np.ascontiguousarray(X[1])
@@ -55,26 +60,37 @@ def _lane_eval(f, X, lanes):
     return out
 
 
-def test_lane_operations_equal_the_vm_on_special_values():
+@pytest.mark.parametrize("vector_trig", [False, True])
+def test_lane_operations_equal_the_vm_on_special_values(vector_trig):
     """Each operation the writer knows, at NaN, +-inf, +-0 and ordinary values, gives what the
-    CasADi VM gives (same value; NaN where the VM has NaN)."""
+    CasADi VM gives: the same value (NaN where the VM has NaN); with libmvec's sin and cos those
+    within 4 ulp."""
+    if vector_trig and not vector_trig_available():
+        pytest.skip("no libmvec on this machine: the loop uses the exact lanes")
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
     ops = [x + y, x - y, x * y, x / y, -x, x * x, 2 * x, ca.fabs(x), ca.floor(x), ca.ceil(x),
            ca.sqrt(x), 1 / x, x < y, x <= y, x == y, x != y, ca.logic_not(x),
            ca.logic_and(x, y), ca.logic_or(x, y), ca.if_else(x, y, 0), ca.fmax(x, y),
            ca.fmin(x, y), ca.sign(x), ca.sin(x), ca.cos(x), ca.if_else(x > y, ca.sin(y), x)]
-    f = ca.Function("ops", [x, y], [ca.vertcat(*ops)])
+    trig = [23, 24, 25]
+    other = [k for k in range(len(ops)) if k not in trig]
+    f = ca.Function("ops_v" if vector_trig else "ops", [x, y], [ca.vertcat(*ops)])
     lanes = isa_flags()[1]
     vals = [np.nan, np.inf, -np.inf, 0.0, -0.0, 1.5, -2.25, 3.0]
     pairs = [(a, b) for a in vals for b in vals]
     for start in range(0, len(pairs), lanes):
         chunk = pairs[start:start + lanes]
         chunk += [chunk[-1]] * (lanes - len(chunk))
-        X = np.array(chunk).T
-        got = _lane_eval(f, X, lanes)
+        got = _lane_eval(f, np.array(chunk).T, lanes, vector_trig)
         for j, (a, b) in enumerate(chunk):
             want = np.asarray(f(a, b)).ravel()
-            np.testing.assert_array_equal(got[:, j], want, err_msg=f"x={a}, y={b}")
+            msg = f"x={a}, y={b}"
+            if vector_trig:
+                np.testing.assert_array_equal(got[other, j], want[other], err_msg=msg)
+                np.testing.assert_allclose(got[trig, j], want[trig], rtol=4 * 2.0**-52,
+                                           atol=0, err_msg=msg)
+            else:
+                np.testing.assert_array_equal(got[:, j], want, err_msg=msg)
 
 
 def test_lane_writer_declines_an_operation_it_does_not_know():

@@ -9,8 +9,10 @@ Variants, for one scheme under random disturbance (30 s at 1 ms by default):
   state, voltages and torques (also checked against the compiled loop);
 - ``vm``: the CasADi virtual machine (``mapaccum`` in blocks, :func:`twinrotor.closed_loop.run_vector`);
 - ``c-scalar-1``: CasADi's generated C of the step, one scenario per call, on one thread;
-- ``c-1``: the loop's C as it runs, the step over scenarios in SIMD lanes
-  (:mod:`twinrotor.codegen.lanes`), on one thread;
+- ``c-exact-1``: the step over scenarios in SIMD lanes (:mod:`twinrotor.codegen.lanes`) with
+  the C library's scalar sin and cos (the VM's bits), on one thread;
+- ``c-1``: the loop's C as it runs, the same lanes with libmvec's vector sin and cos (to about
+  1e-13 of the VM), on one thread;
 - ``hand-c-1``: :data:`HAND_C`, the same PID-AFC(-IL) loop typed by hand in C, on one thread
   (without the metrics the generated loop accumulates), PID-AFC and PID-AFC-IL only;
 - ``c-all``: the loop's C over a batch of scenarios on all cores;
@@ -361,7 +363,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
            "dt_s": base.value("sim.dt"), "scenarios": scenarios,
            "threads": workers or default_threads()}
     loop = compiled_loop(cl)
-    scalar = compiled_loop(cl, "c-scalar")
+    scalar, exact = compiled_loop(cl, "c-scalar"), compiled_loop(cl, "c-exact")
     res["backend"], res["lanes"] = loop.backend, getattr(loop, "lanes", 1)
     ref_learn = (REFERENCE_LOOPS.get(scheme.name) if getattr(scheme, "source", None) is None
                  else None)
@@ -379,7 +381,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     rates["vm"] = n / (time.perf_counter() - t0)
     # one core: a whole number of lane batches, the same scenarios for every variant
     k1 = max(1, min(scenarios, 3 * res["lanes"]))
-    for name, runner in (("c-scalar-1", scalar), ("c-1", loop)):
+    for name, runner in (("c-scalar-1", scalar), ("c-exact-1", exact), ("c-1", loop)):
         t0 = time.perf_counter()
         runner.run(P[:k1], 1)
         rates[name] = k1 * n / (time.perf_counter() - t0)

@@ -69,27 +69,30 @@ class BuildFailedWarning(UserWarning):
     """A library could not be built or stored: the CasADi VM is used instead (same results)."""
 
 
-def build_key(c_source: str, name: str, extra_sources=None, extra_flags=()) -> tuple[str, tuple]:
+def build_key(c_source: str, name: str, extra_sources=None, extra_flags=(),
+              libs=()) -> tuple[str, tuple]:
     """The content hash naming a build, and the flags, for :func:`build_shared`."""
     cc = compiler()
     flags = CFLAGS + tuple(extra_flags)
+    libs = tuple(libs)
     h = hashlib.sha256()
     for part in (c_source, *(f"{k}\0{v}" for k, v in sorted((extra_sources or {}).items())),
-                 cc[1] if cc else "", " ".join(flags), ca.__version__, twinrotor.__version__, name):
+                 cc[1] if cc else "", " ".join(flags + libs), ca.__version__, twinrotor.__version__, name):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:24], flags
 
 
 def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None = None,
-                 extra_flags: tuple[str, ...] = ()) -> Path | None:
+                 extra_flags: tuple[str, ...] = (), libs: tuple[str, ...] = ()) -> Path | None:
     """Compile ``c_source`` (plus ``extra_sources`` {filename: text}) into ``lib<name>.so``, or
     reuse a verified build from the cache.
 
     A cached entry is used only if its directory, library and manifest are the user's own and not
     writable by others, and the library's SHA-256 equals the one its manifest recorded when it was
     built; any other entry (truncated, half-written, without its library, foreign) is removed and
-    rebuilt. Returns the library path, or None with one warning (:class:`NoCompilerWarning`,
+    rebuilt. ``libs`` are linked after the sources (``-lmvec``).
+    Returns the library path, or None with one warning (:class:`NoCompilerWarning`,
     :class:`BuildFailedWarning`) when there is no compiler, the compiler fails or the cache
     cannot be written: the caller then uses the CasADi VM.
     """
@@ -99,7 +102,7 @@ def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None 
                       "virtual machine, which gives the same results more slowly",
                       NoCompilerWarning, stacklevel=2)
         return None
-    key, flags = build_key(c_source, name, extra_sources, extra_flags)
+    key, flags = build_key(c_source, name, extra_sources, extra_flags, libs)
     root = cache_dir()
     final = root / f"{name}-{key}"
     lib = final / f"lib{name}.so"
@@ -121,7 +124,7 @@ def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None 
             (tmp / fname).write_text(text)
         c_files = [str(src)] + [str(tmp / f) for f in (extra_sources or {}) if f.endswith(".c")]
         try:
-            proc = subprocess.run([cc[0], *flags, "-o", str(tmp / f"lib{name}.so"), *c_files, "-lm"],
+            proc = subprocess.run([cc[0], *flags, "-o", str(tmp / f"lib{name}.so"), *c_files, *libs, "-lm"],
                                   capture_output=True, text=True, cwd=tmp, timeout=600)
         except (OSError, subprocess.SubprocessError) as exc:
             proc = None

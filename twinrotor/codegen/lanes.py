@@ -13,9 +13,16 @@ arithmetic (``-ffp-contract=off``, no fast-math; ``-fno-trapping-math`` and ``-f
 only let the compiler evaluate both sides of a select and inline ``sqrt``, which changes no
 value). The table lookups (a call of a linear ``interpolant`` on a uniform grid, the fuzzy tables)
 are written as direct index arithmetic with the operations of CasADi's ``casadi_interpn`` in its
-order. Sin and cos are the C library's scalar functions, called lane by lane between vectorised
-segments (glibc's vector variants differ from them by a few ulp), so every result is the same
-bits as the virtual machine's.
+order. Two ways to evaluate sin and cos:
+
+- ``vector_trig=True``: glibc's vector math library (libmvec, declared by :data:`VECTOR_TRIG`,
+  at most 4 ulp from the scalar functions), in the vectorised loops; the loop then agrees with
+  the virtual machine to about 1e-13 over a 30 s run (not bit for bit) and is the same bits from
+  run to run on one machine;
+- ``vector_trig=False``: the C library's scalar functions, called lane by lane between
+  vectorised loops (the sin and cos of one argument side by side, which the compiler makes one
+  ``sincos``); every result is then the same bits as the virtual machine's, at about half the
+  speed.
 
 An operation this writer does not know makes :func:`lane_step_source` return None: the caller
 then uses CasADi's own C (one scenario per call), which computes the same.
@@ -32,7 +39,14 @@ import numpy as np
 
 from twinrotor.components import TABLES
 
-__all__ = ["isa_flags", "lane_step_source", "table_definitions"]
+__all__ = ["VECTOR_TRIG", "isa_flags", "lane_step_source", "table_definitions",
+           "vector_trig_available"]
+
+#: Declarations that let GCC call libmvec's vector sin and cos from a vectorised loop (with
+#: ``-fno-builtin-sin -fno-builtin-cos``, so that it does not merge them into a scalar sincos).
+VECTOR_TRIG = """__attribute__((simd("notinbranch"), const, nothrow)) double sin(double);
+__attribute__((simd("notinbranch"), const, nothrow)) double cos(double);
+"""
 
 
 # every comparison and logic operator as a select between doubles (no integer intermediate, so
@@ -66,7 +80,15 @@ def _const(v: float) -> str:
     return repr(float(v))  # shortest round-trip text, always with "." or "e"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
+def vector_trig_available() -> bool:
+    """Whether glibc's vector math library (libmvec) is there for :data:`VECTOR_TRIG` (x86-64)."""
+    import ctypes.util
+
+    return platform.machine() in ("x86_64", "AMD64") and ctypes.util.find_library("mvec") is not None
+
+
+@functools.cache
 def isa_flags() -> tuple[tuple[str, ...], int]:
     """``(flags, lanes)`` for the widest vector unit of this CPU the compiler can target safely:
     AVX-512 (8 lanes), AVX2 (4) or the x86-64 baseline SSE2 (2); 4 lanes, no flag, elsewhere."""
@@ -87,7 +109,8 @@ def isa_flags() -> tuple[tuple[str, ...], int]:
     return (), 2
 
 
-def lane_step_source(f: ca.Function, name: str, lanes: int) -> str | None:
+def lane_step_source(f: ca.Function, name: str, lanes: int,
+                     vector_trig: bool = False) -> str | None:
     """C text of ``static void name(const double* in0, ..., double* out0, ...)`` computing ``f``
     (an SX Function, dense inputs and outputs) for ``lanes`` scenarios: every input and output is
     an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know."""
@@ -124,6 +147,10 @@ def lane_step_source(f: ca.Function, name: str, lanes: int) -> str | None:
                          (i[0], i[1]), (o[0],)))
         elif op in _UN:
             recs.append((f"w{o[0]}=" + _UN[op].format(f"w{i[0]}") + ";", (i[0],), (o[0],)))
+        elif op in _TRIG and vector_trig:
+            # a loop ends at each call: GCC 12 if-converts (and so vectorises) no loop with several
+            recs.append((f"w{o[0]}={_TRIG[op]}(w{i[0]});", (i[0],), (o[0],)))
+            segs.append(([], []))
         elif op in _TRIG:
             key = trig_key[k]
             if (key, op) in res_of:  # computed with its partner in an earlier scalar loop

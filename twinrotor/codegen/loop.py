@@ -4,8 +4,8 @@ For one closed loop (:class:`twinrotor.closed_loop.ClosedLoop`: a scheme and its
 CasADi generates C for ``cl_init(P) -> z0`` and ``cl_step(z, w_ext, P) -> z_next`` (plant,
 controller with its fuzzy lookup tables, disturbance generator with its random number generator,
 metric accumulators). The step that runs is that same step written over a batch of scenarios
-side by side in SIMD lanes (:mod:`twinrotor.codegen.lanes`, same bits; CasADi's ``cl_step`` one
-scenario per call with backend ``c-scalar``). A small C driver written here loops the step over
+side by side in SIMD lanes (:mod:`twinrotor.codegen.lanes`; :data:`BACKENDS` for how exact;
+CasADi's ``cl_step`` one scenario per call with backend ``c-scalar``). A small C driver written here loops the step over
 the samples of each batch with the state in place, batches split across POSIX threads, and
 returns only each scenario's final state (the metrics live in it), so nothing of a trajectory is
 copied out. The library is compiled with pinned flags and cached by content hash
@@ -28,7 +28,9 @@ import numpy as np
 from twinrotor.closed_loop import ClosedLoop
 from twinrotor.components import c_identifier
 from twinrotor.codegen.build import BuildFailedWarning, build_shared
-from twinrotor.codegen.lanes import isa_flags, lane_step_source, table_definitions
+from twinrotor.codegen.lanes import (
+    VECTOR_TRIG, isa_flags, lane_step_source, table_definitions, vector_trig_available,
+)
 from twinrotor.codegen.sources import generate_c
 
 __all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads", "BACKENDS"]
@@ -198,22 +200,25 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def loop_sources(loop: ClosedLoop, lanes: int | None = None) -> dict[str, str]:
+def loop_sources(loop: ClosedLoop, lanes: int | None = None,
+                 vector_trig: bool = False) -> dict[str, str]:
     """``{filename: text}`` of the generated C, its header and the driver, for one closed loop.
 
-    ``lanes``: the step written for that many scenarios side by side (:mod:`twinrotor.codegen.lanes`);
-    None, or a step the lane writer cannot write:
+    ``lanes``: the step written for that many scenarios side by side (:mod:`twinrotor.codegen.lanes`,
+    with libmvec's sin and cos if ``vector_trig``); None, or a step the lane writer cannot write:
     CasADi's C, one scenario per call. The driver file says which (``TR_L`` is defined for lanes).
     """
     fmt = {"nz": len(loop.z), "np_": len(loop.P), "i_nsteps": loop.P.index("sim.n_steps")}
-    step = lane_step_source(loop.step_without_log, "tr_step_lanes", lanes) if lanes else None
+    step = (lane_step_source(loop.step_without_log, "tr_step_lanes", lanes, vector_trig) if lanes
+            else None)
     if step is None:
         files = generate_c([loop.init, loop.step_without_log], "twinrotor_loop")
         files["tr_driver.c"] = (_DRIVER + _RUN).format(**fmt)
         return files
     files = generate_c([loop.init], "twinrotor_loop")
     files["tr_driver.c"] = (_LANE_DRIVER + _RUN).format(
-        **fmt, lanes=lanes, tables=table_definitions(loop.step_without_log), step=step)
+        **fmt, lanes=lanes, step=step,
+        tables=(VECTOR_TRIG if vector_trig else "") + table_definitions(loop.step_without_log))
     return files
 
 
@@ -262,12 +267,16 @@ class VMLoop:
 _lock = threading.Lock()
 
 
-#: The backends: ``c`` the step over scenarios in SIMD lanes (:mod:`twinrotor.codegen.lanes`),
-#: ``c-scalar`` CasADi's C, one scenario per call, ``vm`` the CasADi virtual machine; all three
-#: compute the same bits.
-BACKENDS = ("c", "c-scalar", "vm")
+#: The backends: ``c`` the step over scenarios in SIMD lanes (:mod:`twinrotor.codegen.lanes`)
+#: with libmvec's vector sin and cos (to about 1e-13 of the VM over a 30 s run; ``c-exact`` where
+#: there is no libmvec); ``c-exact`` the same lanes with the C library's scalar sin and cos (the
+#: VM's bits, about half the speed); ``c-scalar`` CasADi's C, one scenario per call (the VM's
+#: bits); ``vm`` the CasADi virtual machine.
+BACKENDS = ("c", "c-exact", "c-scalar", "vm")
 #: Flags added for the lane step (see :mod:`twinrotor.codegen.lanes`): no value changes.
 LANE_FLAGS = ("-fno-trapping-math", "-fno-math-errno", "-fopenmp-simd")
+#: Flags and library for libmvec's sin and cos (:data:`twinrotor.codegen.lanes.VECTOR_TRIG`).
+VECTOR_TRIG_FLAGS, VECTOR_TRIG_LIBS = ("-fno-builtin-sin", "-fno-builtin-cos"), ("-lmvec",)
 
 
 @functools.lru_cache(maxsize=None)
@@ -275,12 +284,18 @@ def _cached(loop, backend):
     if backend == "vm":
         return VMLoop(loop)
     isa, lanes = isa_flags()
-    files = loop_sources(loop, None if backend == "c-scalar" else lanes)
+    if backend == "c" and not vector_trig_available():
+        backend = "c-exact"
+    vector = backend == "c"
+    files = loop_sources(loop, None if backend == "c-scalar" else lanes, vector)
     main = files.pop("twinrotor_loop.c")
     laned = "#define TR_L " in files["tr_driver.c"]
-    lib = build_shared(main, "twinrotor_loop_" + c_identifier(loop.scheme.name)
-                       + ("" if laned else "_scalar"), extra_sources=files,
-                       extra_flags=LANE_FLAGS + isa if laned else ())
+    backend = backend if laned else "c-scalar"
+    flags = (LANE_FLAGS + isa + (VECTOR_TRIG_FLAGS if vector else ())) if laned else ()
+    tag = {"c": "", "c-exact": "_exact", "c-scalar": "_scalar"}[backend]
+    lib = build_shared(main, "twinrotor_loop_" + c_identifier(loop.scheme.name) + tag,
+                       extra_sources=files, extra_flags=flags,
+                       libs=VECTOR_TRIG_LIBS if vector and laned else ())
     if lib is None:
         return VMLoop(loop)
     try:
@@ -290,7 +305,7 @@ def _cached(loop, backend):
                       "CasADi virtual machine (same results, slower)", BuildFailedWarning,
                       stacklevel=3)
         return VMLoop(loop)
-    runner.backend = backend if laned else "c-scalar"
+    runner.backend = backend
     runner.lanes = lanes if laned else 1
     return runner
 
