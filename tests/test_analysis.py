@@ -17,6 +17,7 @@ from twinrotor.analysis import (
     inertia_model, inertia_ratio_range, jacobians, linearize, loop_model, loop_transfer, margins,
     step_comparison, trim, verify_boundary,
 )
+from twinrotor.analysis.margins import POLE_TOL
 from twinrotor.closed_loop import closed_loop
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model import Plant, derive_dynamics
@@ -246,28 +247,58 @@ def test_gain_margins_are_stability_boundaries():
     """Scaling the pitch actuator of the full two-axis loop by the reported gain margin +/- 0.01 %
     crosses the stability boundary (closed-loop poles of an independently closed loop); at
     theta0 = 0.3 rad the pitch open loop is unstable (gravity stiffness on the plant side of the
-    break) and the lower gain margin is a boundary too (+/- 1 %)."""
+    break) and the lower gain margin is a boundary too (+/- 1 %). At theta0 = 0 no lower margin is
+    reported, and indeed no gain reduction down to 1e-6 puts a closed-loop pole outside the unit
+    circle by more than POLE_TOL (the pitch double integrator keeps one within it as k -> 0)."""
     for controller, th0 in (("pid", 0.0), ("pid-afc", 0.0), ("pid", 0.3)):
         model = loop_model(Config(), controller, th0)
         m = margins(loop_transfer(model, "pitch"), "pitch")
         edges = [m.gain_margin_db]
+        Lb = model.broken
+
+        def radius(k):
+            cl = ct.feedback(Lb * ct.ss([], [], [], np.diag([k, 1.0]), Lb.dt), np.eye(2))
+            return np.max(np.abs(cl.poles()))
+
         if th0:
             assert m.open_loop_unstable >= 1 and m.gain_margin_lower_db < 0
             edges.append(m.gain_margin_lower_db)
         else:
-            assert m.gain_margin_lower_db is None and "not applicable" in m.reasons["gain_margin_lower_db"]
-        Lb = model.broken
+            assert m.gain_margin_lower_db is None and m.reasons["gain_margin_lower_db"].startswith("none:")
+            worst = max(radius(k) for k in np.logspace(-6, -0.1, 12))
+            assert worst < 1 + POLE_TOL, (controller, worst)
         for gdb in edges:
-            radii = []
             # the lower edge lies at 0.65 rad/s, where a pole crosses |z| = 1 slowly in k
             tol = 1e-4 if gdb > 0 else 1e-2
-            for f in (1 - tol, 1 + tol):
-                k = 10 ** (gdb / 20) * f
-                cl = ct.feedback(Lb * ct.ss([], [], [], np.diag([k, 1.0]), Lb.dt), np.eye(2))
-                radii.append(np.max(np.abs(cl.poles())))
+            radii = [radius(10 ** (gdb / 20) * f) for f in (1 - tol, 1 + tol)]
             inside = radii[0] if gdb > 0 else radii[1]
             outside = radii[1] if gdb > 0 else radii[0]
             assert inside < 1 < outside, (controller, th0, gdb, radii)
+
+
+def test_conditionally_stable_loop_has_a_lower_gain_margin():
+    """An open-loop stable loop that is stable only for gains in an interval,
+    L = 30 (s + 10)^2 / ((s + 1)^3 (s/300 + 1)^2) held at 1 ms: both gain margins are reported and
+    each is a stability boundary by the closed-loop poles of the gain scaled by -/+ 1 %; their
+    values agree with the edges of the stable interval found by bisection on the closed-loop
+    poles (1e-6 relative)."""
+    s = ct.tf("s")
+    L = ct.c2d(ct.ss(30 * (s + 10) ** 2 / ((s + 1) ** 3 * (s / 300 + 1) ** 2)), 1e-3, "zoh")
+    m = margins(L)
+    assert m.open_loop_unstable == 0 and m.closed_loop_stable
+    assert m.gain_margin_lower_db is not None and m.gain_margin_lower_db < 0 < m.gain_margin_db
+
+    def stable(k):
+        return np.max(np.abs(ct.feedback(k * L, 1).poles())) < 1
+
+    for gdb, inside in ((m.gain_margin_lower_db, 1.01), (m.gain_margin_db, 0.99)):
+        g = 10 ** (gdb / 20)
+        assert stable(g * inside) and not stable(g * (2 - inside)), gdb
+        a, b = (g * 0.9, g * 1.1) if gdb < 0 else (g * 1.1, g * 0.9)  # a unstable, b stable
+        for _ in range(60):
+            c = math.sqrt(a * b)
+            a, b = (a, c) if stable(c) else (c, b)
+        assert g == pytest.approx(math.sqrt(a * b), rel=1e-6)
 
 
 def test_two_axis_disk_margin():

@@ -24,7 +24,15 @@ import warnings
 import control as ct
 import numpy as np
 
-__all__ = ["Margins", "frequency_grid", "margins", "disk_margin_mimo"]
+__all__ = ["Margins", "POLE_TOL", "frequency_grid", "margins", "disk_margin_mimo"]
+
+#: A pole within this distance of the stability boundary (| |z| - 1 | for a discrete loop, |Re s|
+#: in 1/s for a continuous one) is on it: marginal, neither stable nor unstable. At dt = 1 ms,
+#: 1e-6 is a time constant of dt / 1e-6 = 1000 s, far beyond any run of the rig, and a hundred
+#: times the round-off seen in the poles of the loops' double pole at z = 1 (1.3e-7: the pitch
+#: double integrator at theta0 = 0 whose eigenvalues LAPACK splits differently on AVX2 and
+#: AVX-512 kernels).
+POLE_TOL = 1e-6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,8 +46,9 @@ class Margins:
     gain_margin_db : float or None
         Upper gain margin (dB): the smallest loop-gain increase that makes the closed loop unstable.
     gain_margin_lower_db : float or None
-        Lower gain margin (dB, negative): the gain *reduction* that destabilises; only for loops
-        that are open-loop unstable (conditionally stable).
+        Lower gain margin (dB, negative): the gain *reduction* that destabilises, for a
+        conditionally stable loop (always so when the open loop is unstable; possible when it is
+        stable).
     phase_margin_deg : float or None
         Phase margin (deg) at the gain crossover closest to instability.
     gain_crossover_rad_s, phase_crossover_rad_s : float or None
@@ -109,10 +118,14 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     Classical margins come from :func:`control.stability_margins` (all crossings, ``returnall``)
     applied to the frequency response of ``L`` on ``omega`` (default :func:`frequency_grid`, 4000
     log-spaced points up to the Nyquist frequency), computed from the state space;
-    each gain-margin candidate 1/|L| at a phase crossover is confirmed as a stability boundary by
-    the closed-loop poles of k L just below and above it, so the reported upper (and, for an
-    open-loop unstable L, lower) gain margin is the edge of the interval of stable gains that
-    contains k = 1. Disk margins come from :func:`control.disk_margins` and the peak sensitivity
+    each gain-margin candidate g = 1/|L| at a phase crossover is confirmed as a stability
+    boundary by the closed-loop poles of k L at k = g (1 -/+ delta): stable on one side and unstable
+    on the other, each by more than :data:`POLE_TOL` from the boundary, at the first of
+    delta = 1e-6, 1e-4, 1e-2 that classifies both sides. A crossing where the poles stay within
+    ``POLE_TOL`` of the boundary (a phase hovering at -180 deg, which round-off splits into a
+    crossing on some machines) is therefore no margin. The reported upper and lower gain margins
+    are the edges of the interval of stable gains that contains k = 1, whatever the open loop's
+    stability: a stable open loop can be conditionally stable and have a lower margin. Disk margins come from :func:`control.disk_margins` and the peak sensitivity
     max |1/(1 + L)| from the same grid. If the nominal closed loop is
     unstable, every margin is None with the reason.
     """
@@ -145,10 +158,10 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     for g, w in zip(gm, wpc):
         if not (np.isfinite(g) and g > 0) or abs(g - 1.0) < 1e-9:
             continue
-        below, above = _closed_stable(L, g * (1 - 1e-6)), _closed_stable(L, g * (1 + 1e-6))
-        if g > 1 and below and not above:
+        below, above = _crossing(L, g, gm[np.isfinite(gm)])
+        if g > 1 and below is True and above is False:
             up.append((g, w))
-        elif g < 1 and above and not below:
+        elif g < 1 and above is True and below is False:
             lo.append((g, w))
     if up:
         g, w = min(up)
@@ -164,8 +177,11 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     else:
         gm_lo_db = None
         reasons["gain_margin_lower_db"] = (
-            "not applicable: the open loop is stable, reducing the gain never destabilises"
-            if n_unst == 0 else "none found: no phase crossover where a gain reduction destabilises")
+            "none: no phase crossover where a gain reduction destabilises; the closed loop stays "
+            "stable for every smaller loop gain" if n_unst == 0 else
+            f"none found: {n_unst} open-loop pole(s) outside the "
+            f"{'unit circle' if dt else 'left half-plane'} but no phase crossover on the grid where "
+            "a gain reduction destabilises")
     ok = np.isfinite(pm) & np.isfinite(wgc)
     if np.any(ok):
         k = int(np.argmin(np.abs(pm[ok])))
@@ -228,7 +244,30 @@ def disk_margin_mimo(L, omega=None, skew: float = 0.0) -> dict:
 # ------------------------------------------------------------------------------------------------
 def _unstable(poles, dt):
     poles = np.asarray(poles)
-    return np.abs(poles) > 1.0 + 1e-6 if dt else poles.real > 1e-6
+    return np.abs(poles) > 1.0 + POLE_TOL if dt else poles.real > POLE_TOL
+
+
+def _crossing(L, g, others):
+    """Stability (True, False, or None for marginal) of the closed loops of g (1 -/+ delta) L, at
+    the first delta of 1e-6, 1e-4, 1e-2, 1e-1 that classifies both sides (see :data:`POLE_TOL`)
+    and keeps both gains closer to g than to any other candidate in ``others``."""
+    room = min((abs(math.log(o / g)) / 2 for o in others if o > 0 and o != g), default=math.inf)
+    below = above = None
+    for delta in (1e-6, 1e-4, 1e-2, 1e-1):
+        if delta >= room:
+            break
+        below, above = (_classify(L, g * f) for f in (1 - delta, 1 + delta))
+        if below is not None and above is not None:
+            break
+    return below, above
+
+
+def _classify(L, k):
+    """True if every closed-loop pole of k L is inside the stability boundary by more than
+    :data:`POLE_TOL`, False if one is outside by more than it, None (marginal) otherwise."""
+    p = ct.feedback(k * L, 1).poles()
+    edge = (np.max(np.abs(p)) - 1.0) if L.isdtime() else np.max(p.real)
+    return True if edge < -POLE_TOL else False if edge > POLE_TOL else None
 
 
 def _closed_stable(L, k):

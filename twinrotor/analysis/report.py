@@ -255,7 +255,7 @@ def print_report(r):
     notes = {}
     for ax in ("pitch", "yaw"):
         for k, v in r[ax]["reasons"].items():
-            if not v.startswith("not applicable"):
+            if not v.startswith(("not applicable", "none: ")):  # the usual case, not a note
                 notes.setdefault(v, []).append(f"{ax} {k}")
     for v, where in notes.items():
         print(f"note ({', '.join(where)}): {v}")
