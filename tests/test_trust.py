@@ -174,6 +174,7 @@ def test_failing_compiler_falls_back_to_the_vm(tmp_path):
 def test_unwritable_cache_falls_back_to_the_vm(tmp_path, monkeypatch):
     """A cache where nothing can be created (the build directory cannot be made): one
     BuildFailedWarning and the VM loop, whose results equal the compiled ones."""
+    from twinrotor import cache as cache_mod
     from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen import build
     from twinrotor.codegen.loop import VMLoop, _cached
@@ -184,9 +185,7 @@ def test_unwritable_cache_falls_back_to_the_vm(tmp_path, monkeypatch):
     def refuse(*a, **k):
         raise PermissionError(13, "Permission denied")
 
-    import types
-
-    monkeypatch.setattr(build, "tempfile", types.SimpleNamespace(mkdtemp=refuse))  # build's only
+    monkeypatch.setattr(cache_mod.Cache, "make_private_dir", refuse)
     cfg = Config().with_overrides({"sim.duration": 1.0, "disturbance.kind": "sine"})
     loop = closed_loop("pid", cfg)
     with pytest.warns(build.BuildFailedWarning, match="cannot be written"):
@@ -194,6 +193,154 @@ def test_unwritable_cache_falls_back_to_the_vm(tmp_path, monkeypatch):
     assert isinstance(runner, VMLoop)
     P = loop.vector(cfg)
     np.testing.assert_array_equal(runner.run(P[None, :])[0], loop.run(P)[0])
+
+
+def _fresh_cache(monkeypatch, **env):
+    """Point the cache at ``env`` (TWINROTOR_CACHE, XDG_*) and forget the resolved one."""
+    from twinrotor import cache as cache_mod
+
+    for k in ("TWINROTOR_CACHE", "XDG_CACHE_HOME", "XDG_RUNTIME_DIR"):
+        monkeypatch.delenv(k, raising=False)
+    for k, v in env.items():
+        monkeypatch.setenv(k, str(v))
+    cache_mod._resolve.cache_clear()
+    return cache_mod
+
+
+_PROBE = "int tr_answer(void) { return 42; }\n"
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler to plant a library")
+def test_cache_exchanged_between_build_and_load_never_runs_the_planted_library(tmp_path, monkeypatch):
+    """The race of the ancestor attack, made deterministic: a test double of the compile step
+    runs the real compiler, then exchanges the cache directory for an attacker's directory that
+    holds the same entry name with a planted library (a constructor that writes a marker, a
+    manifest with its true hash). The library that is loaded is the one just built (its
+    tr_answer returns 42, the planted one's 666), the marker is never written, and the build
+    landed in the original directory."""
+    import ctypes
+    import hashlib
+
+    from twinrotor.codegen import build
+
+    home = tmp_path / "home"
+    cache_mod = _fresh_cache(monkeypatch, TWINROTOR_CACHE=home / "c")
+    key, _ = build.build_key(_PROBE, "trust_probe")
+    marker = tmp_path / "PAYLOAD_RAN"
+    attacker = tmp_path / "attacker"
+    entry = attacker / f"trust_probe-{key}"
+    entry.mkdir(parents=True)
+    src = tmp_path / "payload.c"
+    src.write_text((_PAYLOAD % marker) + "int tr_answer(void) { return 666; }\n")
+    lib = entry / "libtrust_probe.so"
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
+    lib.chmod(0o600)
+    (entry / "manifest.json").write_text(json.dumps(
+        {"name": "trust_probe", "key": key, "library": lib.name,
+         "sha256": hashlib.sha256(lib.read_bytes()).hexdigest()}))
+    real = build._compile
+    swapped = []
+
+    def exchange(argv, dir_fd):
+        proc = real(argv, dir_fd)
+        os.rename(home / "c", home / "moved")
+        os.rename(attacker, home / "c")
+        swapped.append(True)
+        return proc
+
+    monkeypatch.setattr(build, "_compile", exchange)
+    path = build.build_shared(_PROBE, "trust_probe")
+    assert swapped and path is not None
+    assert ctypes.CDLL(str(path)).tr_answer() == 42
+    assert not marker.exists()
+    assert (home / "moved" / f"trust_probe-{key}" / "libtrust_probe.so").exists()
+    assert cache_mod.library_origin(path).startswith(str(home / "c"))
+
+
+def test_cache_with_an_ancestor_others_can_write_falls_back_once_and_reuses_it(tmp_path):
+    """A cache whose parent is mode 777 (not sticky), with a default location under it too: each
+    run warns once ("ancestor ... writable by others"), both runs use the same private
+    fallback ($XDG_RUNTIME_DIR/twinrotor), and no temporary twinrotor-cache-* directory is left
+    in TMPDIR."""
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    (tmp_path / "run").mkdir(mode=0o700)
+    (tmp_path / "tmp").mkdir(mode=0o700)
+    env = {"TWINROTOR_CACHE": str(shared / "c"), "XDG_CACHE_HOME": str(shared),
+           "XDG_RUNTIME_DIR": str(tmp_path / "run"), "TMPDIR": str(tmp_path / "tmp")}
+    used = []
+    for out in ("o1", "o2"):
+        proc = _cli(*_sweep_args(tmp_path / out), env=env)
+        assert proc.returncode == 0, proc.stderr
+        warn = [l for l in proc.stderr.splitlines() if "cache directory" in l]
+        assert len(warn) == 1 and "ancestor" in warn[0] and "writable by others" in warn[0], proc.stderr
+        used.append(warn[0].rsplit("using ", 1)[1].split(" instead")[0])
+    assert used[0] == used[1] == str(tmp_path / "run" / "twinrotor")
+    assert any(p.name.startswith("twinrotor_loop_pid_afc-") for p in Path(used[0]).iterdir())
+    assert not list((tmp_path / "tmp").glob("twinrotor-cache-*"))
+    assert not (shared / "c").exists()
+
+
+def test_read_only_cache_warns_once_and_runs(tmp_path, monkeypatch):
+    """A cache the user cannot write (mode 0500; forced unwritable in-process, since root can
+    write it): one CacheWarning naming it, and the build lands in the private fallback, whose
+    compiled loop gives the VM's results (1e-12)."""
+    from twinrotor.closed_loop import closed_loop
+    from twinrotor.codegen.loop import _cached
+    from twinrotor.params import Config
+
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o700)
+    ro.chmod(0o500)
+    cache_mod = _fresh_cache(monkeypatch, TWINROTOR_CACHE=ro, XDG_CACHE_HOME=tmp_path / "x")
+    real = cache_mod._writable
+    monkeypatch.setattr(cache_mod, "_writable",
+                        lambda fd: real(fd) and os.fstat(fd).st_mode & 0o200 != 0)
+    with pytest.warns(cache_mod.CacheWarning, match="cannot be written") as rec:
+        store = cache_mod.cache()
+    assert len(rec) == 1 and store.path == tmp_path / "x" / "twinrotor"
+    cfg = Config().with_overrides({"sim.duration": 0.5, "disturbance.kind": "sine"})
+    loop = closed_loop("pid", cfg)
+    runner = _cached.__wrapped__(loop, "c-exact")
+    P = loop.vector(cfg)
+    np.testing.assert_allclose(runner.run(P[None, :])[0], loop.run(P)[0], rtol=0, atol=1e-12)
+    assert os.listdir(ro) == []
+
+
+def test_read_only_cache_on_the_command_line_runs(tmp_path):
+    """`simulate` with a mode-0500 cache exits 0 without a traceback and at most one warning line
+    (none as root, who can write it)."""
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o700)
+    ro.chmod(0o500)
+    proc = _cli("simulate", "--duration", "0.5", env={"TWINROTOR_CACHE": str(ro),
+                                                     "XDG_CACHE_HOME": str(tmp_path / "x")})
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    warn = [l for l in proc.stderr.splitlines() if "warning" in l]
+    assert len(warn) == (0 if os.geteuid() == 0 else 1), proc.stderr
+
+
+def test_cache_location_rules(tmp_path, monkeypatch):
+    """An empty XDG_CACHE_HOME counts as unset (~/.cache/twinrotor); a relative TWINROTOR_CACHE is
+    made absolute against the working directory once (a later chdir does not move it); a cache
+    inside the twinrotor package is refused with one warning."""
+    import twinrotor
+
+    monkeypatch.setenv("HOME", str(tmp_path / "h"))
+    cache_mod = _fresh_cache(monkeypatch, XDG_CACHE_HOME="")
+    assert cache_mod.cache().path == tmp_path / "h" / ".cache" / "twinrotor"
+    monkeypatch.chdir(tmp_path)
+    cache_mod = _fresh_cache(monkeypatch, TWINROTOR_CACHE="rel/c")
+    first = cache_mod.cache()
+    monkeypatch.chdir(tmp_path / "h")
+    assert first.path == tmp_path / "rel" / "c" and cache_mod.cache_dir() == tmp_path / "rel" / "c"
+    inside = Path(twinrotor.__file__).parent / "cache-here"
+    cache_mod = _fresh_cache(monkeypatch, TWINROTOR_CACHE=inside, XDG_CACHE_HOME=tmp_path / "x")
+    with pytest.warns(cache_mod.CacheWarning, match="inside the twinrotor package") as rec:
+        assert cache_mod.cache().path == tmp_path / "x" / "twinrotor"
+    assert len(rec) == 1 and not inside.exists()
+    cache_mod._resolve.cache_clear()
 
 
 def test_simplified_model_cache_is_data_and_is_checked(tmp_path, monkeypatch):

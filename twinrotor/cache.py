@@ -1,43 +1,162 @@
-"""The user's private cache of compiled loops and simplified model expressions.
+"""The user's private cache of compiled loops and simplified model expressions, held open as a
+directory handle.
 
-Location: ``$TWINROTOR_CACHE`` if set, else ``$XDG_CACHE_HOME/twinrotor`` or
-``~/.cache/twinrotor``. What is in the cache runs inside this process (a shared library's
-constructors run when it is loaded), so the cache must be the user's own:
+Location: ``$TWINROTOR_CACHE`` if set (a relative path is made absolute once, against the
+working directory of the first use), else ``$XDG_CACHE_HOME/twinrotor`` (an empty or relative
+``XDG_CACHE_HOME`` counts as unset, as the XDG rule says) or ``~/.cache/twinrotor``.
 
-- the directory must be owned by the user and writable by nobody else (no group or other write
-  bit, not a symbolic link); otherwise the tool warns once and uses a private directory
-  instead (the default location if that one is private, else a new temporary directory of mode
-  0700), and never reads the unsafe one;
-- entries are created 0700 (directories) and 0600 (files);
-- every file read back is checked the same way (:func:`check_private`) and, by its user,
-  against a content hash recorded when it was written (:mod:`twinrotor.codegen.build`).
+What is in the cache runs inside this process (a shared library's constructors run when it is
+loaded), so the cache must be the user's own, and stay so while it is used:
+
+- the root is opened once, component by component from ``/`` with ``O_DIRECTORY | O_NOFOLLOW``
+  (missing components are created 0700). Every **ancestor** must be owned by the user or root and
+  not writable by group or others unless it is sticky (``/tmp``); the root itself must be owned
+  by the user, writable by nobody else, not a symbolic link, not inside the twinrotor package,
+  and writable by the user. Every later operation is relative to that handle (``dir_fd=``), so
+  renaming or exchanging a directory on the path afterwards changes nothing for this process;
+- a cache that fails a check is not used: one :class:`CacheWarning` says why, and the cache is
+  the first private one of the default location, ``$XDG_RUNTIME_DIR/twinrotor`` and
+  ``<tmp>/twinrotor-cache-<uid>``, reused by later runs (a new temporary directory only if none of
+  these passes);
+- entries are created 0700 (directories) and 0600 (files); every file read back is opened
+  relative to its verified directory with ``O_NOFOLLOW``, checked on the open descriptor
+  (``fstat``: a regular file, the user's own, not writable by others) and, by its user, against a
+  content hash recorded when it was written (:mod:`twinrotor.codegen.build`). A library is loaded
+  from the very descriptor that was hashed (``/proc/self/fd/N``, :func:`hold_library`).
 """
 
 from __future__ import annotations
 
+import atexit
 import functools
+import hashlib
 import os
+import shutil
 import stat
 import tempfile
 import warnings
 from pathlib import Path
 
-__all__ = ["cache_dir", "check_private", "CacheWarning", "sha256_file", "write_private"]
+__all__ = ["Cache", "CacheWarning", "cache", "cache_dir", "check_private", "hold_library",
+           "library_origin", "sha256_fd", "sha256_file", "write_private"]
+
+_DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
+_FILE_FLAGS = os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
 
 
 class CacheWarning(UserWarning):
     """The configured cache could not be used safely; another (private) one is used."""
 
 
-def _configured() -> Path:
-    env = os.environ.get("TWINROTOR_CACHE")
-    if env:
-        return Path(env).expanduser()
-    return _default()
+class Cache:
+    """The cache root, held open as a directory descriptor ``fd``; ``path`` is for messages."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path, self.fd = path, fd
+
+    # -- files directly in the root or in an entry (``dir_fd`` from :meth:`open_dir`) ----------
+    def open_dir(self, name: str, dir_fd: int | None = None) -> int | None:
+        """A descriptor of the private directory ``name`` (None if absent or not private)."""
+        try:
+            fd = os.open(name, _DIR_FLAGS, dir_fd=self.fd if dir_fd is None else dir_fd)
+        except OSError:
+            return None
+        if _why_not_private(os.fstat(fd), directory=True):
+            os.close(fd)
+            return None
+        return fd
+
+    def open_file(self, name: str, dir_fd: int | None = None) -> int | None:
+        """A read-only descriptor of the private regular file ``name`` (None if absent or not
+        private: a link, another user's, writable by others)."""
+        try:
+            fd = os.open(name, _FILE_FLAGS, dir_fd=self.fd if dir_fd is None else dir_fd)
+        except OSError:
+            return None
+        if _why_not_private(os.fstat(fd), directory=False):
+            os.close(fd)
+            return None
+        return fd
+
+    def read(self, name: str, dir_fd: int | None = None) -> bytes | None:
+        """The bytes of the private file ``name`` (None if absent, not private or unreadable)."""
+        fd = self.open_file(name, dir_fd)
+        if fd is None:
+            return None
+        try:
+            with os.fdopen(fd, "rb") as fh:
+                return fh.read()
+        except OSError:
+            return None
+
+    def write(self, name: str, data: bytes, dir_fd: int | None = None) -> None:
+        """Write ``data`` to ``name`` atomically (a 0600 temporary file, renamed); OSError if the
+        cache cannot be written."""
+        d = self.fd if dir_fd is None else dir_fd
+        tmp = f".tmp-{os.getpid()}-{os.urandom(6).hex()}"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600, dir_fd=d)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.rename(tmp, name, src_dir_fd=d, dst_dir_fd=d)
+        finally:
+            try:
+                os.unlink(tmp, dir_fd=d)
+            except OSError:
+                pass
+
+    def make_private_dir(self, prefix: str) -> tuple[str, int]:
+        """A new 0700 directory ``prefix<random>`` in the root: its name and a descriptor."""
+        for _ in range(100):
+            name = f"{prefix}{os.urandom(6).hex()}"
+            try:
+                os.mkdir(name, 0o700, dir_fd=self.fd)
+            except FileExistsError:
+                continue
+            fd = self.open_dir(name)
+            if fd is None:
+                raise PermissionError(13, "the new build directory is not private", name)
+            return name, fd
+        raise FileExistsError(17, "no free temporary name", prefix)
+
+    def rename(self, src: str, dst: str) -> None:
+        """Rename the root's entry ``src`` to ``dst`` (atomic; fails if ``dst`` is a non-empty
+        directory)."""
+        os.rename(src, dst, src_dir_fd=self.fd, dst_dir_fd=self.fd)
+
+    def remove(self, name: str) -> None:
+        """Remove the root's entry ``name`` (a file or a directory tree), never following a link:
+        moved out of the way atomically first, so nobody sees it half removed."""
+        trash, tfd = self.make_private_dir(".trash-")
+        os.close(tfd)
+        try:
+            os.rename(name, f"{trash}/entry", src_dir_fd=self.fd, dst_dir_fd=self.fd)
+        except OSError:
+            pass
+        shutil.rmtree(trash, dir_fd=self.fd, ignore_errors=True)
+
+    def exists(self, name: str) -> bool:
+        """Whether the root holds an entry ``name`` (of any kind, links included)."""
+        try:
+            os.stat(name, dir_fd=self.fd, follow_symlinks=False)
+            return True
+        except OSError:
+            return False
+
+    def names(self) -> list[str]:
+        """The names in the root."""
+        return os.listdir(self.fd)
 
 
-def _default() -> Path:
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "twinrotor"
+def cache() -> Cache:
+    """The private cache, opened and checked once per configured location (module docstring)."""
+    return _resolve(str(_configured()))
+
+
+def cache_dir() -> Path:
+    """The path of the private cache directory (for messages and listings: operations go through
+    :func:`cache`)."""
+    return cache().path
 
 
 def check_private(path: Path, directory: bool | None = None) -> str | None:
@@ -47,47 +166,45 @@ def check_private(path: Path, directory: bool | None = None) -> str | None:
         st = os.lstat(path)
     except OSError as exc:
         return f"cannot be inspected ({exc.strerror})"
-    if stat.S_ISLNK(st.st_mode):
-        return "is a symbolic link"
-    if directory is True and not stat.S_ISDIR(st.st_mode):
-        return "is not a directory"
-    if directory is False and not stat.S_ISREG(st.st_mode):
-        return "is not a regular file"
-    if hasattr(os, "getuid") and st.st_uid != os.getuid():
-        return f"is owned by another user (uid {st.st_uid})"
-    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
-        return f"is writable by others (mode {stat.S_IMODE(st.st_mode):o})"
-    return None
+    return _why_not_private(st, directory)
 
 
-def _make_private(root: Path) -> str | None:
-    """Create ``root`` (0700) if missing; why it cannot serve as a private cache, or None."""
-    try:
-        root.mkdir(parents=True, exist_ok=True, mode=0o700)
-    except OSError as exc:
-        return f"cannot be created ({exc.strerror})"
-    return check_private(root, directory=True)
+def hold_library(fd: int, origin: str) -> Path:
+    """The path that loads the library open on ``fd``, the descriptor that was hashed:
+    ``/proc/self/fd/N``. The descriptor stays open for the life of the process, so the number is
+    never reused for another file while the library is loaded (the dynamic loader knows a
+    library by its path)."""
+    _HELD[fd] = origin
+    return Path(f"/proc/self/fd/{fd}")
 
 
-def cache_dir() -> Path:
-    """The private build cache directory (created if needed; see the module docstring)."""
-    return _resolve(str(_configured()))
+def library_origin(path) -> str:
+    """Where a library returned by :func:`hold_library` came from (its cache path)."""
+    p = str(path)
+    if p.startswith("/proc/self/fd/"):
+        return _HELD.get(int(p.rsplit("/", 1)[1]), p)
+    return p
 
 
-@functools.lru_cache(maxsize=None)
-def _resolve(configured: str) -> Path:
-    root = Path(configured)
-    why = _make_private(root)
-    if why is None:
-        return root
-    fallback = _default()
-    if fallback != root and _make_private(fallback) is None:
-        chosen = fallback
-    else:
-        chosen = Path(tempfile.mkdtemp(prefix="twinrotor-cache-"))
-    warnings.warn(f"cache directory {root} {why}: not used (code in a cache others can write would "
-                  f"run in this process); using {chosen} instead", CacheWarning, stacklevel=3)
-    return chosen
+def sha256_fd(fd: int) -> str:
+    """The SHA-256 (hex) of the whole file open on ``fd`` (read with ``pread``: the offset stays)."""
+    h = hashlib.sha256()
+    off = 0
+    while True:
+        block = os.pread(fd, 1 << 20, off)
+        if not block:
+            return h.hexdigest()
+        h.update(block)
+        off += len(block)
+
+
+def sha256_file(path: Path) -> str:
+    """The SHA-256 (hex) of a file's bytes, read in blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def write_private(path: Path, data: bytes) -> None:
@@ -103,12 +220,123 @@ def write_private(path: Path, data: bytes) -> None:
             os.unlink(tmp)
 
 
-def sha256_file(path: Path) -> str:
-    """The SHA-256 (hex) of a file's bytes, read in blocks."""
-    import hashlib
+# ------------------------------------------------------------------------------------------------
+_HELD: dict[int, str] = {}
+_ABSOLUTE: dict[str, Path] = {}
 
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+
+def _configured() -> Path:
+    env = os.environ.get("TWINROTOR_CACHE")
+    if env:
+        # made absolute once: a later chdir (a build's, a user's) does not move the cache
+        return _ABSOLUTE.setdefault(env, Path(os.path.abspath(Path(env).expanduser())))
+    return _default()
+
+
+def _default() -> Path:
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    return base / "twinrotor"
+
+
+def _fallbacks() -> list[Path]:
+    out = [_default()]
+    run = os.environ.get("XDG_RUNTIME_DIR", "")
+    if run and os.path.isabs(run):
+        out.append(Path(run) / "twinrotor")
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    out.append(Path(tempfile.gettempdir()) / f"twinrotor-cache-{uid}")
+    return out
+
+
+def _why_not_private(st: os.stat_result, directory: bool | None) -> str | None:
+    if stat.S_ISLNK(st.st_mode):
+        return "is a symbolic link"
+    if directory is True and not stat.S_ISDIR(st.st_mode):
+        return "is not a directory"
+    if directory is False and not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"is owned by another user (uid {st.st_uid})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"is writable by others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _why_not_ancestor(st: os.stat_result) -> str | None:
+    if hasattr(os, "getuid") and st.st_uid not in (os.getuid(), 0):
+        return f"is owned by another user (uid {st.st_uid})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
+        return f"is writable by others and not sticky (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _open_root(root: Path) -> tuple[int | None, str | None]:
+    """Open ``root`` (absolute) from ``/`` one component at a time (``O_NOFOLLOW``), creating
+    missing components 0700 and checking each; the descriptor, or None and why not."""
+    import twinrotor
+
+    if os.path.islink(root):
+        return None, f"{root} is a symbolic link"
+    real = Path(os.path.realpath(root))
+    package = Path(os.path.realpath(Path(twinrotor.__file__).parent))
+    if real == package or package in real.parents:
+        return None, f"{root} is inside the twinrotor package ({package})"
+    fd = os.open("/", _DIR_FLAGS)
+    here = Path("/")
+    try:
+        parts = real.parts[1:]
+        for i, part in enumerate(parts):
+            why = _why_not_ancestor(os.fstat(fd))
+            if why:
+                return None, f"its ancestor {here} {why}"
+            try:
+                nfd = os.open(part, _DIR_FLAGS, dir_fd=fd)
+            except FileNotFoundError:
+                try:
+                    os.mkdir(part, 0o700, dir_fd=fd)
+                    nfd = os.open(part, _DIR_FLAGS, dir_fd=fd)
+                except OSError as exc:
+                    return None, f"{here / part} cannot be created ({exc.strerror})"
+            except OSError as exc:
+                return None, f"{here / part} cannot be opened ({exc.strerror})"
+            os.close(fd)
+            fd, here = nfd, here / part
+        why = _why_not_private(os.fstat(fd), directory=True)
+        if why:
+            return None, f"{root} {why}"
+        if not _writable(fd):
+            return None, f"{root} cannot be written (mode {stat.S_IMODE(os.fstat(fd).st_mode):o})"
+        good, fd = fd, None
+        return good, None
+    finally:
+        if fd is not None:
+            os.close(fd)
+
+
+def _writable(fd: int) -> bool:
+    return os.access(".", os.W_OK | os.X_OK, dir_fd=fd)
+
+
+@functools.lru_cache(maxsize=None)
+def _resolve(configured: str) -> Cache:
+    root = Path(configured)
+    fd, why = _open_root(root)
+    if fd is not None:
+        return Cache(root, fd)
+    for alt in _fallbacks():
+        if alt == root:
+            continue
+        afd, _ = _open_root(alt)
+        if afd is not None:
+            chosen = Cache(alt, afd)
+            break
+    else:
+        tmp = Path(tempfile.mkdtemp(prefix="twinrotor-cache-"))
+        atexit.register(shutil.rmtree, tmp, True)
+        afd, _ = _open_root(tmp)
+        chosen = Cache(tmp, afd if afd is not None else os.open(tmp, _DIR_FLAGS))
+    warnings.warn(f"cache directory {root} not used: {why} (code in a cache others can change "
+                  f"would run in this process); using {chosen.path} instead", CacheWarning,
+                  stacklevel=3)
+    return chosen

@@ -2,11 +2,12 @@
 
 A build is named by the SHA-256 of everything that decides the binary: the C text, the compiler
 identity (``cc --version``), the pinned flags, the CasADi version and the twinrotor version. It is
-compiled in a temporary directory inside the (private, :mod:`twinrotor.cache`) cache, its
-library's SHA-256 is recorded in a manifest written after it, and the directory is renamed into
-place, so concurrent processes (threads, worker processes, Dask workers sharing a file system)
-never load half a build. A finished build is reused only after it is verified: its files are the
-user's own and the library's hash equals its manifest's (a damaged entry is rebuilt).
+compiled in a private temporary directory inside the (private, :mod:`twinrotor.cache`) cache,
+reached only through the cache's directory handle; its library's SHA-256 is recorded in a
+manifest written after it, and the directory is renamed into place, so concurrent processes
+(threads, worker processes, Dask workers sharing a file system) never load half a build. A build,
+new or reused, is loaded only after it is verified from the descriptor that is loaded: its files
+are the user's own and the library's hash equals its manifest's (a damaged entry is rebuilt).
 
 Flags are pinned and contain ``-ffp-contract=off`` and no ``-march``: the compiled code then
 computes the same bits as the CasADi virtual machine, whatever the CPU's FMA support. The loop's
@@ -29,14 +30,13 @@ import json
 import os
 import shutil
 import subprocess
-import tempfile
 import warnings
 from pathlib import Path
 
 import casadi as ca
 
 import twinrotor
-from twinrotor.cache import cache_dir, check_private, sha256_file, write_private
+from twinrotor.cache import cache, hold_library, sha256_fd
 
 __all__ = ["CFLAGS", "compiler", "build_key", "build_shared", "load_external",
            "NoCompilerWarning", "BuildFailedWarning"]
@@ -86,15 +86,19 @@ def build_key(c_source: str, name: str, extra_sources=None, extra_flags=(),
 def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None = None,
                  extra_flags: tuple[str, ...] = (), libs: tuple[str, ...] = ()) -> Path | None:
     """Compile ``c_source`` (plus ``extra_sources`` {filename: text}) into ``lib<name>.so``, or
-    reuse a verified build from the cache.
+    reuse a verified build from the cache; the returned path loads the verified file itself.
 
-    A cached entry is used only if its directory, library and manifest are the user's own and not
-    writable by others, and the library's SHA-256 equals the one its manifest recorded when it was
-    built; any other entry (truncated, half-written, without its library, foreign) is removed and
-    rebuilt. ``libs`` are linked after the sources (``-lmvec``).
-    Returns the library path, or None with one warning (:class:`NoCompilerWarning`,
-    :class:`BuildFailedWarning`) when there is no compiler, the compiler fails or the cache
-    cannot be written: the caller then uses the CasADi VM.
+    Everything goes through the cache's directory handle (:class:`twinrotor.cache.Cache`): the
+    build runs in a private temporary directory under it, which the compiler reaches as
+    ``/proc/self/fd/N`` (inherited), never by a name another user could redirect. After the
+    build, and for a reused entry, the library is opened relative to its verified entry,
+    checked (the user's own, not writable by others), hashed from that descriptor and compared
+    with its manifest; the returned ``/proc/self/fd/N`` (:func:`twinrotor.cache.hold_library`)
+    loads that same descriptor. Any other entry (truncated, half-written, without its library,
+    foreign) is removed and rebuilt. ``libs`` are linked after the sources (``-lmvec``).
+    Returns None with one warning (:class:`NoCompilerWarning`, :class:`BuildFailedWarning`) when
+    there is no compiler, the compiler fails or the cache cannot be written: the caller then
+    uses the CasADi VM.
     """
     cc = compiler()
     if cc is None:
@@ -103,80 +107,98 @@ def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None 
                       NoCompilerWarning, stacklevel=2)
         return None
     key, flags = build_key(c_source, name, extra_sources, extra_flags, libs)
-    root = cache_dir()
-    final = root / f"{name}-{key}"
-    lib = final / f"lib{name}.so"
-    if _verified(final, lib, key):
-        return lib
+    store = cache()
+    entry, libname = f"{name}-{key}", f"lib{name}.so"
+    fd = _open_verified(store, entry, libname, key)
+    if fd is not None:
+        return hold_library(fd, str(store.path / entry / libname))
+    tmp = tfd = None
     try:
-        if os.path.lexists(final):
-            _discard(final, root)
-        tmp = Path(tempfile.mkdtemp(prefix=f".build-{name}-", dir=root))
-    except OSError as exc:
-        warnings.warn(f"the build cache {root} cannot be written ({exc.strerror}): falling back to "
-                      "the CasADi virtual machine (same results, slower)", BuildFailedWarning,
-                      stacklevel=2)
-        return None
-    try:
-        src = tmp / f"{name}.c"
-        src.write_text(c_source)
-        for fname, text in (extra_sources or {}).items():
-            (tmp / fname).write_text(text)
-        c_files = [str(src)] + [str(tmp / f) for f in (extra_sources or {}) if f.endswith(".c")]
+        if store.exists(entry):
+            store.remove(entry)
+        tmp, tfd = store.make_private_dir(f".build-{name}-")
+        here = f"/proc/self/fd/{tfd}"
+        sources = {f"{name}.c": c_source, **(extra_sources or {})}
+        for fname, text in sources.items():
+            store.write(fname, text.encode(), dir_fd=tfd)
+        c_files = [f"{here}/{f}" for f in sources if f.endswith(".c")]
+        err = None
         try:
-            proc = subprocess.run([cc[0], *flags, "-o", str(tmp / f"lib{name}.so"), *c_files, *libs, "-lm"],
-                                  capture_output=True, text=True, cwd=tmp, timeout=600)
+            proc = _compile([cc[0], *flags, "-o", f"{here}/{libname}", *c_files, *libs, "-lm"],
+                            tfd)
         except (OSError, subprocess.SubprocessError) as exc:
-            proc = None
-            err = str(exc)
+            proc, err = None, str(exc)
         if proc is None or proc.returncode != 0:
             err = err if proc is None else (proc.stderr.strip().splitlines() or ["?"])[-1]
             warnings.warn(f"compiling {name} with {cc[0]} failed ({err[:300]}): falling back to the "
                           "CasADi virtual machine (same results, slower)", BuildFailedWarning,
                           stacklevel=2)
             return None
-        built = tmp / f"lib{name}.so"
-        os.chmod(built, 0o600)
-        for f in tmp.iterdir():
-            if f != built:
-                f.unlink()
-        manifest = {"name": name, "key": key, "library": built.name, "sha256": sha256_file(built),
-                    "compiler": cc[1], "flags": list(flags)}
-        write_private(tmp / "manifest.json", json.dumps(manifest, indent=1).encode())
+        for fname in sources:
+            os.unlink(fname, dir_fd=tfd)
+        lfd = os.open(libname, os.O_RDONLY | os.O_NOFOLLOW, dir_fd=tfd)
         try:
-            os.rename(tmp, final)  # the entry appears whole, or not at all
+            os.fchmod(lfd, 0o600)
+            digest = sha256_fd(lfd)
+        finally:
+            os.close(lfd)
+        manifest = {"name": name, "key": key, "library": libname, "sha256": digest,
+                    "compiler": cc[1], "flags": list(flags)}
+        store.write("manifest.json", json.dumps(manifest, indent=1).encode(), dir_fd=tfd)
+        try:
+            store.rename(tmp, entry)  # the entry appears whole, or not at all
+            tmp = None
         except OSError:
-            if not _verified(final, lib, key):  # a rival's entry must pass the same checks
-                raise
+            pass  # a rival's entry: it must pass the same checks below
     except OSError as exc:
-        warnings.warn(f"the build cache {root} cannot be written ({exc.strerror}): falling back to "
-                      "the CasADi virtual machine (same results, slower)", BuildFailedWarning,
-                      stacklevel=2)
+        warnings.warn(f"the build cache {store.path} cannot be written ({exc.strerror}): falling "
+                      "back to the CasADi virtual machine (same results, slower)",
+                      BuildFailedWarning, stacklevel=2)
         return None
     finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    return lib
+        if tfd is not None:
+            os.close(tfd)
+        if tmp is not None:
+            shutil.rmtree(tmp, dir_fd=store.fd, ignore_errors=True)
+    fd = _open_verified(store, entry, libname, key)  # verified again, from the loaded descriptor
+    if fd is None:
+        warnings.warn(f"the library just built for {name} in {store.path} does not match its "
+                      "manifest: not loaded; falling back to the CasADi virtual machine (same "
+                      "results, slower)", BuildFailedWarning, stacklevel=2)
+        return None
+    return hold_library(fd, str(store.path / entry / libname))
 
 
-def _verified(entry: Path, lib: Path, key: str) -> bool:
-    """Whether a cache entry is complete, the user's own, and its library matches its manifest."""
-    manifest = entry / "manifest.json"
-    if any(check_private(p, d) for p, d in ((entry, True), (manifest, False), (lib, False))):
-        return False
+def _compile(argv: list[str], dir_fd: int) -> subprocess.CompletedProcess:
+    """Run the compiler with the build directory's descriptor inherited (the paths in ``argv``
+    name it as ``/proc/self/fd/N``); a test double can stand in for it."""
+    return subprocess.run(argv, capture_output=True, text=True, pass_fds=(dir_fd,),
+                          cwd=f"/proc/self/fd/{dir_fd}", timeout=600)
+
+
+def _open_verified(store, entry: str, libname: str, key: str) -> int | None:
+    """A descriptor of the entry's library if the entry is complete, the user's own and the
+    library's SHA-256 (read from that descriptor) equals its manifest's; else None."""
+    efd = store.open_dir(entry)
+    if efd is None:
+        return None
+    lfd = None
     try:
-        m = json.loads(manifest.read_text())
-        return (isinstance(m, dict) and m.get("key") == key and m.get("library") == lib.name
-                and m.get("sha256") == sha256_file(lib))
+        raw = store.read("manifest.json", dir_fd=efd)
+        m = json.loads(raw) if raw is not None else None
+        if not (isinstance(m, dict) and m.get("key") == key and m.get("library") == libname):
+            return None
+        lfd = store.open_file(libname, dir_fd=efd)
+        if lfd is not None and sha256_fd(lfd) == m.get("sha256"):
+            good, lfd = lfd, None
+            return good
+        return None
     except (OSError, ValueError, UnicodeDecodeError):
-        return False
-
-
-def _discard(entry: Path, root: Path) -> None:
-    """Move a damaged entry out of the way (atomically), then delete it."""
-    trash = Path(tempfile.mkdtemp(prefix=".trash-", dir=root))
-    os.rename(entry, trash / "entry")
-    shutil.rmtree(trash, ignore_errors=True)
+        return None
+    finally:
+        os.close(efd)
+        if lfd is not None:
+            os.close(lfd)
 
 
 def load_external(name: str, lib: Path) -> ca.Function:

@@ -27,6 +27,7 @@ import numpy as np
 
 from twinrotor.closed_loop import ClosedLoop
 from twinrotor.components import c_identifier
+from twinrotor.cache import library_origin
 from twinrotor.codegen.build import BuildFailedWarning, build_shared
 from twinrotor.codegen.lanes import (
     VECTOR_TRIG, isa_flags, lane_step_source, table_definitions, vector_trig_available,
@@ -234,7 +235,7 @@ class CompiledLoop:
         fn.restype = ctypes.c_int
         fn.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_int]
         if self._lib.tr_nz() != len(loop.z) or self._lib.tr_np() != len(loop.P):
-            raise RuntimeError(f"{lib_path} was built for another loop layout")
+            raise RuntimeError(f"{library_origin(lib_path)} was built for another loop layout")
 
     def run(self, P: np.ndarray, n_threads: int | None = None) -> np.ndarray:
         """Final loop states (n, len(z)) for parameter rows P (n, len(P)); all cores by default."""
@@ -301,7 +302,7 @@ def _cached(loop, backend):
     try:
         runner = CompiledLoop(loop, lib)
     except (OSError, RuntimeError, AttributeError) as exc:
-        warnings.warn(f"the compiled loop {lib} cannot be loaded ({exc}): falling back to the "
+        warnings.warn(f"the compiled loop {library_origin(lib)} cannot be loaded ({exc}): falling back to the "
                       "CasADi virtual machine (same results, slower)", BuildFailedWarning,
                       stacklevel=3)
         return VMLoop(loop)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -36,22 +37,28 @@ _BINARY_OPS = {getattr(ca, n) for n in ("OP_ADD", "OP_SUB", "OP_MUL", "OP_DIV", 
 
 def simplified(f: ca.Function) -> ca.Function:
     """The Function ``f`` (SX, dense outputs) with every output entry simplified; same signature."""
-    from twinrotor.cache import cache_dir, check_private, write_private
+    from twinrotor.cache import CacheWarning, cache
 
     ins = [f.sx_in(i) for i in range(f.n_in())]
     outs = f.call(ins)
     text = "|".join(str(o) for o in outs)
     key = hashlib.sha256(f"{text}|{ca.__version__}|{_sympy_version()}|{_RECIPE}".encode()).hexdigest()[:20]
-    path = cache_dir() / f"simplified-{f.name()}-{key}.json"
-    if check_private(path, directory=False) is None:
+    store = cache()
+    name = f"simplified-{f.name()}-{key}.json"
+    raw = store.read(name)
+    if raw is not None:
         try:
-            g = algorithm_from_data(json.loads(path.read_text()))
+            g = algorithm_from_data(json.loads(raw))
             if _agrees(f, g):
                 return g
-        except (OSError, ValueError, KeyError, TypeError, IndexError, RuntimeError):
+        except (ValueError, KeyError, TypeError, IndexError, RuntimeError):
             pass  # a damaged or foreign entry: rebuilt below
     g = _simplify(f, ins, outs)
-    write_private(path, json.dumps(algorithm_to_data(g)).encode())
+    try:
+        store.write(name, json.dumps(algorithm_to_data(g)).encode())
+    except OSError as exc:
+        warnings.warn(f"the simplified model cannot be stored in {store.path} ({exc.strerror}): "
+                      "it is recomputed by the next run", CacheWarning, stacklevel=2)
     return g
 
 
