@@ -31,7 +31,7 @@ def test_lane_loops_against_casadi_c_and_vm(name):
     VM to 1e-12 and are the same bits on 1 and 2 threads and from run to run."""
     cl = closed_loop(name, Config())
     exact, fast = compiled_loop(cl, "c-exact"), compiled_loop(cl)
-    assert exact.backend == "c-exact" and exact.lanes == isa_flags()[1] > 1
+    assert exact.backend == "c-exact" and exact.lanes == isa_flags()[1] >= 1
     assert fast.backend == ("c" if vector_trig_available() else "c-exact")
     P = _rows(cl)
     np.testing.assert_array_equal(exact.run(P, 2), compiled_loop(cl, "c-scalar").run(P, 1))

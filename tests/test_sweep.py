@@ -217,6 +217,9 @@ def test_bench_quick_json():
         res["steps_per_second"]["c-1"] / res["steps_per_second"]["hand-c-1"], rel=1e-12)
     assert res["ratio_to"] in res["steps_per_second"]
     assert set(res["ratios"]) == set(res["steps_per_second"])
+    from twinrotor.codegen.lanes import isa_flags, isa_name
+
+    assert res["isa"] == isa_name() and res["lanes"] == isa_flags()[1] and res["cpu"]
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")

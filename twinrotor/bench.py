@@ -350,6 +350,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     the hand-written C loop, :data:`REFERENCE_LOOPS`).
     """
     from twinrotor.closed_loop import closed_loop
+    from twinrotor.codegen.lanes import isa_name
     from twinrotor.codegen.loop import compiled_loop, default_threads
     from twinrotor.sweep import Sweep, run_sweep
 
@@ -365,6 +366,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     loop = compiled_loop(cl)
     scalar, exact = compiled_loop(cl, "c-scalar"), compiled_loop(cl, "c-exact")
     res["backend"], res["lanes"] = loop.backend, getattr(loop, "lanes", 1)
+    res["isa"], res["cpu"] = isa_name(), _cpu_model()
     ref_learn = (REFERENCE_LOOPS.get(scheme.name) if getattr(scheme, "source", None) is None
                  else None)
     rates = {}
@@ -412,6 +414,20 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     return res
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _check_supported(c: Config, name: str) -> None:
     """The reference loops implement the default PID options and the plain random disturbance."""
     if (c.pid.derivative, c.pid.d_filter, c.pid.anti_windup) != ("error", 0.0, "off"):
@@ -426,7 +442,8 @@ def format_table(results: list[dict]) -> str:
     for r in results:
         lines.append(f"{r['controller']} under random disturbance, {r['duration_s']:g} s at "
                      f"{r['dt_s'] * 1e3:g} ms, {r['scenarios']} scenarios, {r['threads']} "
-                     f"threads, backend {r['backend']}")
+                     f"threads, backend {r['backend']}, {r['isa']} ({r['lanes']} lanes) on "
+                     f"{r['cpu']}")
         extra = "ratios_to_numpy" in r
         lines.append(f"  {'variant':10s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
                      + (f" {'x numpy':>10s}" if extra else ""))

@@ -52,6 +52,13 @@ def _load_user_files(args):
             load_plugin(v)
 
 
+def _check_environment():
+    """Refuse a bad ``TWINROTOR_ISA`` before any work (it decides every build's flags)."""
+    from twinrotor.codegen.lanes import isa_name
+
+    isa_name()
+
+
 def _showwarning(message, category, filename, lineno, file=None, line=None):
     print(f"twinrotor: warning: {message}", file=sys.stderr)
 
@@ -61,6 +68,7 @@ def _run(func, args) -> int:
 
     warnings.showwarning = _showwarning  # one line per warning, no source excerpt
     try:
+        _check_environment()
         _load_user_files(args)
         return int(func(args) or 0)
     except TwinrotorInputError as exc:

@@ -5,7 +5,8 @@ one at a time. :func:`lane_step_source` writes the same operations, read from th
 instruction list (``instruction_id``/``_input``/``_output``/``_constant``), as the body of a loop
 over ``lanes`` scenarios held side by side (state and parameters as ``[entry][lane]`` arrays),
 which the compiler vectorises: each operation then acts on 2, 4 or 8 scenarios at once (SSE2, AVX2
-or AVX-512, chosen from the CPU this process runs on, :func:`isa_flags`).
+or AVX-512, chosen from the CPU this process runs on, or forced by ``TWINROTOR_ISA``:
+:func:`isa_flags`).
 
 Each operation is written as CasADi's virtual machine computes it (``fmin``/``fmax`` with their
 NaN rules, ``sign``, ``if_else_zero``, the logic operators on 0/1 doubles) and the flags keep IEEE
@@ -39,7 +40,7 @@ import numpy as np
 
 from twinrotor.components import TABLES
 
-__all__ = ["VECTOR_TRIG", "isa_flags", "lane_step_source", "table_definitions",
+__all__ = ["ISAS", "VECTOR_TRIG", "isa_flags", "isa_name", "lane_step_source", "table_definitions",
            "vector_trig_available"]
 
 #: Declarations that let GCC call libmvec's vector sin and cos from a vectorised loop (with
@@ -88,25 +89,75 @@ def vector_trig_available() -> bool:
     return platform.machine() in ("x86_64", "AMD64") and ctypes.util.find_library("mvec") is not None
 
 
-@functools.cache
+#: The instruction sets ``TWINROTOR_ISA`` can force: name -> (CPU flags it needs, compiler flags,
+#: lanes). ``scalar`` is one lane with the vectoriser off; ``sse2`` the x86-64 baseline.
+ISAS = {
+    "scalar": ((), ("-fno-tree-vectorize",), 1),
+    "sse2": ((), (), 2),
+    "avx2": (("avx", "avx2"), ("-mavx2",), 4),
+    "avx512": (("avx2", "avx512f", "avx512dq", "avx512vl", "avx512bw"),
+               ("-mavx2", "-mavx512f", "-mavx512dq", "-mavx512vl", "-mavx512bw",
+                "-mprefer-vector-width=512"), 8),
+}
+
+
+def isa_name() -> str:
+    """The instruction set the lanes use: ``TWINROTOR_ISA`` (one of :data:`ISAS`; ``native`` or
+    unset: the widest this CPU has). A set wider than the CPU supports, or an unknown name, raises
+    :class:`~twinrotor.errors.TwinrotorInputError`."""
+    return _isa()[0]
+
+
 def isa_flags() -> tuple[tuple[str, ...], int]:
-    """``(flags, lanes)`` for the widest vector unit of this CPU the compiler can target safely:
-    AVX-512 (8 lanes), AVX2 (4) or the x86-64 baseline SSE2 (2); 4 lanes, no flag, elsewhere."""
-    if platform.machine() not in ("x86_64", "AMD64"):
-        return (), 4
+    """``(flags, lanes)`` for :func:`isa_name`: AVX-512 (8 lanes), AVX2 (4), the x86-64 baseline
+    SSE2 (2) or one scalar lane; 4 lanes, no flag, off x86-64. The flags are part of the build
+    key, so a cache shared between machines (or ISA settings) never hands one the other's build."""
+    return _isa()[1:]
+
+
+@functools.cache
+def _cpu_flags() -> frozenset:
     try:
         with open("/proc/cpuinfo") as fh:
-            flags = next((ln.split(":", 1)[1].split() for ln in fh if ln.startswith("flags")), [])
+            return frozenset(next((ln.split(":", 1)[1].split() for ln in fh
+                                   if ln.startswith("flags")), []))
     except OSError:
-        flags = []
+        return frozenset()
+
+
+def _isa():
+    import os
+
+    from twinrotor.errors import TwinrotorInputError
+
+    want = os.environ.get("TWINROTOR_ISA", "").strip().lower() or "native"
+    return _isa_for(want, TwinrotorInputError)
+
+
+@functools.cache
+def _isa_for(want, error):
+    x86 = platform.machine() in ("x86_64", "AMD64")
+    valid = ", ".join([*ISAS, "native"])
+    if want not in (*ISAS, "native"):
+        raise error(f"TWINROTOR_ISA={want!r} is not an instruction set; valid: {valid}")
+    if not x86:
+        if want in ("native", "scalar"):
+            return ("native", (), 4) if want == "native" else ("scalar", *ISAS["scalar"][1:])
+        raise error(f"TWINROTOR_ISA={want} needs an x86-64 CPU (this is {platform.machine()}); "
+                    "valid here: scalar, native")
     # -mtune=native only schedules instructions (it changes no result, so it needs no place in the
     # cache key); for generic tuning GCC refuses the gathers of the table lookups
-    if {"avx512f", "avx512dq", "avx512vl", "avx512bw", "avx2"} <= set(flags):
-        return ("-mavx2", "-mavx512f", "-mavx512dq", "-mavx512vl", "-mavx512bw",
-                "-mprefer-vector-width=512", "-mtune=native"), 8
-    if {"avx2", "avx"} <= set(flags):
-        return ("-mavx2", "-mtune=native"), 4
-    return (), 2
+    have = _cpu_flags()
+    if want == "native":
+        want = next(n for n in ("avx512", "avx2", "sse2") if set(ISAS[n][0]) <= have)
+    need, flags, lanes = ISAS[want]
+    missing = sorted(set(need) - have)
+    if missing:
+        ok = [n for n, v in ISAS.items() if set(v[0]) <= have]
+        raise error(f"TWINROTOR_ISA={want} needs CPU features this machine lacks "
+                    f"({', '.join(missing)}); valid here: {', '.join(ok + ['native'])}")
+    tune = ("-mtune=native",) if want in ("avx2", "avx512") else ()
+    return (want, flags + tune, lanes)
 
 
 def lane_step_source(f: ca.Function, name: str, lanes: int,
