@@ -547,9 +547,8 @@ def _seeds_json(scheme, config, n):
     """The mean and sd of every metric over seeds 0..n-1 of the random disturbance (compiled)."""
     from twinrotor.analysis.report import json_safe
     from twinrotor.components import DISTURBANCES
-    from twinrotor.diagnostics import metric_findings
-    from twinrotor.metrics import column_units, metric_columns
-    from twinrotor.sweep import Sweep, run_sweep
+    from twinrotor.diagnostics import simulate_seeds
+    from twinrotor.metrics import column_units
 
     kind = config.value("disturbance.kind")
     if not any(p.key == "disturbance.seed" for p in DISTURBANCES[kind].params):
@@ -557,25 +556,15 @@ def _seeds_json(scheme, config, n):
                                   "(use --disturbance random)")
     if n < 1:
         raise TwinrotorInputError(f"--seeds {n}: must be at least 1")
-    value = getattr(scheme, "source", None) or scheme.name
-    sweep = Sweep(axes=(("controller", (value,)), ("disturbance.seed", range(n))),
-                  base=tuple(config.overrides().items()), chunk_size=max(n, 1))
-    df = run_sweep(sweep, progress=False)
-    cols = list(metric_columns())
-    mean = {c: float(df[c].astype(float).mean()) for c in cols}
-    sd = {c: float(df[c].astype(float).std(ddof=1)) if n > 1 else 0.0 for c in cols}
-    counts = {}
-    for rec in df.to_dict("records"):
-        for k in {k for k, _ in metric_findings(rec, config.true_plant())}:
-            counts[k] = counts.get(k, 0) + 1
+    st = simulate_seeds(scheme, config, n)  # chunk by chunk: the memory of one chunk
     return json_safe({
-        "controller": scheme.name, "metrics": mean, "metrics_sd": sd, "units": column_units(),
-        "warnings": [f"{v} of {n} seeds show {k}" for k, v in counts.items()],
+        "controller": scheme.name, "metrics": st.mean, "metrics_sd": st.sd, "units": column_units(),
+        "warnings": [f"{v} of {n} seeds show {k}" for k, v in st.findings.items()],
         "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
                 "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),
                 "reference_rad": [config.value("sim.ref_pitch"), config.value("sim.ref_yaw")],
                 **_jerk_settings(config),
-                "diverged": bool(df["diverged"].any()),
+                "diverged": st.diverged,
                 "t_diverged_s": None, "note": "mean over the seeds (booleans: the share of seeds); "
                 "metrics_sd: their standard deviation"}})
 

@@ -22,6 +22,7 @@ runs.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -34,13 +35,15 @@ from twinrotor.metrics import AXES
 from twinrotor.model.plant import hover_voltages
 from twinrotor.params import Config
 
-__all__ = ["CHATTER_V", "SATURATION_FRACTION", "simulate", "run_warnings", "metric_warnings",
-           "metric_findings"]
+__all__ = ["CHATTER_V", "SATURATION_FRACTION", "SEED_CHUNK", "simulate", "simulate_seeds",
+           "SeedStatistics", "run_warnings", "metric_warnings", "metric_findings"]
 
 #: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
 CHATTER_V = 1.0
 #: Share of saturated samples above which a run is flagged.
 SATURATION_FRACTION = 0.05
+#: Seeds per chunk of :func:`simulate_seeds` (its memory is of the order of one chunk).
+SEED_CHUNK = 1000
 
 
 def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True,
@@ -50,6 +53,69 @@ def simulate(controller, config=None, disturbance=None, log: bool = True, check:
     if check:
         result.warnings = run_warnings(controller, result.config, result.metrics)
     return result
+
+
+@dataclasses.dataclass
+class SeedStatistics:
+    """Result of :func:`simulate_seeds`: every metric's mean and sample sd over the seeds (NaN
+    values left out, as pandas does; booleans as 0/1, so their mean is the share of seeds)."""
+
+    controller: str
+    seeds: int
+    mean: dict
+    sd: dict  # ddof = 1; 0.0 for a single seed, NaN when fewer than two values are finite
+    findings: dict  # metric_findings kind -> number of seeds that show it
+    diverged: bool  # any seed diverged
+
+
+def simulate_seeds(controller, config: Config, seeds: int, chunk_size: int = SEED_CHUNK,
+                   workers: int | None = None, backend: str = "c") -> SeedStatistics:
+    """The mean and sd of every metric over seeds ``0..seeds-1`` of ``config``'s disturbance,
+    through the compiled loop, ``chunk_size`` seeds at a time: memory of the order of one chunk
+    whatever ``seeds`` (the work is checked first, :mod:`twinrotor.limits`). Each chunk's
+    sums are added about the first chunk's mean (shifted data), so the result does not depend
+    on the chunking beyond rounding (one chunk: the bits of pandas' mean and std; a constant
+    metric: its value, sd 0)."""
+    from twinrotor.metrics import metric_columns
+    from twinrotor.sweep import Sweep, run_chunk
+
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise TwinrotorInputError(f"--seeds {seeds!r}: must be a whole number >= 1")
+    scheme = resolve_scheme(controller)
+    value = getattr(scheme, "source", None) or scheme.name
+    sweep = Sweep(axes=(("controller", (value,)), ("disturbance.seed", range(seeds))),
+                  base=tuple(config.overrides().items()), chunk_size=min(chunk_size, seeds))
+    spec, plant = sweep.to_dict(), config.true_plant()
+    cols = list(metric_columns())
+    # shifted sums about each column's first-chunk mean K: exact for a constant column, and for
+    # one chunk the very sums pandas takes (mean = sum / n, var = sum (x - mean)^2 / (n - 1))
+    count, S1, S2 = (np.zeros(len(cols)) for _ in range(3))
+    K = np.full(len(cols), np.nan)
+    findings, diverged = {}, False
+    for c in range(sweep.n_chunks):
+        df = run_chunk(spec, c, backend=backend, threads=workers)
+        X = np.asfortranarray(np.column_stack([df[k].astype(float).to_numpy() for k in cols]))
+        ok = ~np.isnan(X)
+        k = ok.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            first = np.isnan(K) & (k > 0)
+            lo, hi = np.where(ok, X, np.inf).min(axis=0), np.where(ok, X, -np.inf).max(axis=0)
+            mu = np.where(lo == hi, lo, np.where(ok, X, 0.0).sum(axis=0) / k)  # constant: exact
+            K = np.where(first, mu, K)
+            d = np.where(ok, X - K, 0.0)
+        S1 += np.where(first, 0.0, d.sum(axis=0))  # about its own mean: zero but for rounding
+        S2 += (d * d).sum(axis=0)
+        count += k
+        diverged |= bool(df["diverged"].astype(bool).any())
+        for rec in df.to_dict("records"):
+            for kind in {kind for kind, _ in metric_findings(rec, plant)}:
+                findings[kind] = findings.get(kind, 0) + 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, K + S1 / count, np.nan)
+        var = np.where(count > 1, (S2 - S1 * S1 / count) / (count - 1), np.nan)
+        sd = np.sqrt(np.maximum(var, 0.0)) if seeds > 1 else np.zeros(len(cols))
+    return SeedStatistics(scheme.name, seeds, {c: float(v) for c, v in zip(cols, mean)},
+                          {c: float(v) for c, v in zip(cols, sd)}, findings, diverged)
 
 
 def metric_warnings(metrics: dict, plant) -> list[str]:

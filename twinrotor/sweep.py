@@ -42,15 +42,14 @@ from twinrotor.closed_loop import closed_loop
 from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, identity, load_plugin, loaded_plugins
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import Work, check_work
 from twinrotor.metrics import column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import Config, param_table
 
-__all__ = ["Sweep", "run_sweep", "run_chunk", "load_sweep_toml", "plot_sweep", "MAX_SCENARIOS"]
+__all__ = ["Sweep", "run_sweep", "run_chunk", "load_sweep_toml", "plot_sweep"]
 
 _FORMATS = ("parquet", "csv")
-#: At most this many scenarios in one sweep.
-MAX_SCENARIOS = 10_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,11 +94,6 @@ class Sweep:
                 raise TwinrotorInputError(f"sweep {name} = {v!r}: must be an integer >= "
                                           f"{1 if name == 'chunk_size' else 0}")
         axes_in = tuple(self.axes)
-        n = math.prod(len(v) for _, v in axes_in) * max(self.draws, 1)
-        if n > MAX_SCENARIOS:
-            raise TwinrotorInputError(
-                f"the sweep has {n:.3g} scenarios: at most {MAX_SCENARIOS:.0e} in one sweep (about "
-                "6 h of 30 s scenarios at 15 M steps/s, and its table in memory); split it")
         keys = [str(k) for k, _ in axes_in]
         if len(set(keys)) != len(keys):
             raise TwinrotorInputError(f"sweep axes repeat a key: {', '.join(keys)}")
@@ -145,6 +139,8 @@ class Sweep:
             k, v = item
             pairs.append((str(k).strip(), _convert(str(k).strip(), _plain(v))))
         object.__setattr__(self, "base", tuple(pairs))
+        check_work(self.work(), hint="fewer scenarios (seeds, draws, axis values), a smaller "
+                   "chunk_size or a shorter sim.duration")  # one chunk in memory at a time
         spread = []
         for k, v in self.spread:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -199,6 +195,17 @@ class Sweep:
         for _, values in self.axes:
             n *= len(values)
         return n * max(self.draws, 1)
+
+    def work(self, held: int | None = None) -> Work:
+        """The sweep's work (:mod:`twinrotor.limits`): every scenario at the longest
+        ``sim.duration / sim.dt`` of its axes, ``held`` scenarios in memory at once (default one
+        chunk)."""
+        axes, base = dict(self.axes), self.base_config()
+        longest = max(axes.get("sim.duration", (base.value("sim.duration"),)))
+        shortest = min(axes.get("sim.dt", (base.value("sim.dt"),)))
+        n = self.n_scenarios
+        return Work("sweep", n, round(longest / shortest),
+                    held=min(n, self.chunk_size) if held is None else held)
 
     @property
     def n_chunks(self) -> int:
@@ -368,6 +375,8 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
         raise TwinrotorInputError(f"unknown format {fmt!r}; valid: {', '.join(_FORMATS)}")
     if workers is not None and workers < 1:
         raise TwinrotorInputError(f"workers = {workers}: must be at least 1")
+    check_work(sweep.work(held=sweep.n_scenarios),  # the result table is held
+               hint="split the sweep, or fewer scenarios (seeds, draws, axis values)")
     client = _connect(scheduler, scheduler_timeout) if scheduler else None  # before any file
     try:
         return _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout)
