@@ -353,9 +353,16 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     from twinrotor.codegen.loop import compiled_loop, default_threads
     from twinrotor.sweep import Sweep, run_sweep
 
+    from twinrotor.limits import Work, check_work
+
     scheme = resolve_scheme(controller)
     over = {"disturbance.kind": "random", "sim.duration": float(duration)}
     base = Config().with_overrides(over)
+    base.validate()
+    # the scenarios run twice (all cores, then as a sweep), their P rows held
+    check_work(Work(f"bench --scenarios {scenarios} (run twice)", 2 * scenarios, base.n_steps,
+                    held=scenarios),
+               hint="fewer --scenarios or a shorter --duration")
     cl = closed_loop(scheme, base)
     n = base.n_steps
     P = np.array([cl.vector(base.with_overrides({"disturbance.seed": s})) for s in range(scenarios)])

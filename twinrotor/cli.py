@@ -379,9 +379,13 @@ def _load_disturbance_file(path):
 
     if path is None:
         return None
+    from twinrotor.limits import check_csv_file, check_npy_file
+
     try:
         if str(path).endswith(".npy"):
+            check_npy_file(path)  # from its header: nothing allocated for a file that lies
             return np.load(path, allow_pickle=False)
+        check_csv_file(path)  # from its size, before it is parsed
         with open(path, encoding="utf-8") as fh:
             first = fh.readline()
         cells = [c.strip() for c in first.split(",")]
@@ -397,6 +401,8 @@ def _load_disturbance_file(path):
             return df.to_numpy(float)
         raise ValueError(f"a CSV with a header needs the columns s_theta and s_psi (as "
                          f"simulate --out writes) or one or two columns; it has {df.shape[1]}")
+    except TwinrotorInputError:
+        raise
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
 
@@ -661,6 +667,7 @@ def _cmd_sweep(args) -> int:
     sweep = Sweep(axes=tuple(axes.items()), base=tuple(base.items()), draws=draws,
                   spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk,
                   plugins=tuple(args.plugin) + (sw.plugins if sw else ()))
+    sweep.check_table()  # the work limit, before anything is printed or claimed
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
     plot_axis = None
     if args.plot:
@@ -812,7 +819,7 @@ def _cmd_tune(args) -> int:
     from twinrotor.components import DISTURBANCES
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
-    from twinrotor.tune import DEFAULT_OBJECTIVE, parse_objective, tune
+    from twinrotor.tune import DEFAULT_OBJECTIVE, parse_objective, tune, tune_work
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -826,6 +833,8 @@ def _cmd_tune(args) -> int:
         raise TwinrotorInputError(f"--budget {args.budget}: must be a positive number of seconds")
     if args.workers is not None and args.workers < 1:
         raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
+    tune_work(kinds, args.draws, sum(p.tunable for p in scheme.params),  # the work limit, first
+              _base_config(args).with_overrides(parse_assignments(args.set)))
     spread = SPREAD if args.spread is None else tuple(_split_pair(s, "--spread") for s in args.spread)
     from twinrotor.sweep import Sweep
 

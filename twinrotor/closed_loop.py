@@ -50,6 +50,7 @@ from twinrotor.disturbances import (
 )
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import Layout
+from twinrotor.limits import Work, check_work
 from twinrotor.metrics import finalize, metric_function, metric_log_names, metric_state_names
 from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_rate
 from twinrotor.model.hardware import HARDWARE_BUILD, HARDWARE_PARAMS, encoder, plant_step
@@ -62,7 +63,6 @@ __all__ = ["ClosedLoop", "closed_loop", "simulate", "CORE_LOG", "NOMINAL_KEYS", 
 
 #: Samples per mapaccum block in :func:`simulate`.
 BLOCK = 1000
-_MAX_LOG_BYTES = 4e9
 
 
 def _nominal(config):
@@ -590,11 +590,10 @@ def simulate(controller, config=None, disturbance=None, log: bool = True,
     scheme.validate(config)
     loop = closed_loop(scheme, config)
     n = config.n_steps
-    if log and n * (len(loop.log_names) + 1) * 8 > _MAX_LOG_BYTES:
-        raise TwinrotorInputError(
-            f"{n} samples with every signal logged need {n * (len(loop.log_names) + 1) * 8 / 1e9:.1f} GB; "
-            f"at most {_MAX_LOG_BYTES / 1e9:.0f} GB: shorten sim.duration, or run without a log "
-            "(metrics only: simulate without --plot/--out, or a sweep)")
+    check_work(Work("simulate" + (f" with {len(loop.log_names) + 1} signals logged" if log else ""),
+                    1, n, values=n * (len(loop.log_names) + 1) if log else 0),
+               hint="shorten sim.duration, or run without a log (metrics only: simulate "
+                    "without --plot/--out, or a sweep)")
     W = _external(config, disturbance, n)
     P = loop.vector(config)
     z, sig = loop.run(P, W, log, progress)

@@ -32,10 +32,11 @@ import numpy as np
 import pandas as pd
 
 from twinrotor.components import SCHEMES
+from twinrotor.limits import Work, check_work
 from twinrotor.params import Config
 from twinrotor.sweep import Sweep, run_sweep
 
-__all__ = ["compare", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS", "ERROR_T0",
+__all__ = ["compare", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS", "ERROR_T0",
            "DISTURBANCES"]
 
 #: Monte-Carlo spread of the true plant (fractions): the controllers keep the nominal model.
@@ -45,6 +46,10 @@ SEEDS = 5
 ERROR_T0 = 5.0
 DISTURBANCES = ("none", "sine", "pulse", "random")
 _AX = ("pitch", "yaw")
+# the DOB study's grid: Q-filter time constants (s), nominal inertias (x J), sampling periods (s)
+_DOB_TAUS = (0.0, 0.002, 0.005, 0.01, 0.02, 0.05)
+_DOB_SCALES = (0.25, 0.5, 1.0, 1.5)
+_DOB_DTS = (5e-4, 1e-3, 2e-3)
 _METRICS = (("settling_time", "s", "settling time"), ("overshoot", "%", "overshoot"),
             ("iae", "rad s", "IAE"), ("itae", "rad s^2", "ITAE"),
             ("error_rms", "rad", f"error RMS (t >= {ERROR_T0:g} s)"),
@@ -77,6 +82,7 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
     if rig:
         config = config.with_rig(rig)
     schemes = tuple(schemes or SCHEMES.names())
+    compare_work(schemes, draws, config, dob)  # the whole comparison, before any run
     sets = ((("controller", schemes), ("disturbance.kind", DISTURBANCES[:-1])),
             (("controller", schemes), ("disturbance.kind", ("random",)),
              ("disturbance.seed", tuple(range(SEEDS)))))
@@ -101,6 +107,21 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
                            .assign(setting="--rig quanser")], ignore_index=True)
     return Comparison(runs.reset_index(drop=True), table, study, config, draws, rig,
                       time.time() - t0)
+
+
+def compare_work(schemes, draws: int, config: Config, dob: bool = True) -> Work:
+    """The work of :func:`compare` (:mod:`twinrotor.limits`), refused over the limit: each scheme
+    under :data:`DISTURBANCES` (random over :data:`SEEDS` seeds) on the nominal and ``draws``
+    Monte-Carlo plants, every run's row held, and the fixed DOB study (:func:`dob_study`, twice:
+    ideal sensors and the rig; its shortest period is 0.5 ms)."""
+    runs = len(schemes) * (len(DISTURBANCES) - 1 + SEEDS) * (1 + int(draws))
+    study = 2 * len(_DOB_DTS) * 9 * (len(_DOB_TAUS) * len(_DOB_SCALES) + len(_DOB_SCALES) + 1)
+    samples = round(config.value("sim.duration") / min(_DOB_DTS)) if dob else config.n_steps
+    return check_work(Work(f"compare --draws {draws}: {len(schemes)} schemes x "
+                           f"{len(DISTURBANCES) - 1 + SEEDS} disturbance runs x {1 + int(draws):,} "
+                           "plants" + (" + the DOB study" if dob else ""),
+                           runs + (study if dob else 0), samples, held=runs),
+                      hint="fewer --draws or --controller, or a shorter sim.duration")
 
 
 def _derive(runs, duration):
@@ -136,9 +157,7 @@ def dob_study(config, workers=None):
     time constant and nominal inertia, PID-AFC over IN/J, both at three sampling periods, under
     the sine, pulse and random disturbances; the error RMS (mean over the axes and disturbances)
     and the voltage chatter (largest), on the configuration given (nominal plant)."""
-    taus = (0.0, 0.002, 0.005, 0.01, 0.02, 0.05)
-    scales = (0.25, 0.5, 1.0, 1.5)
-    dts = (5e-4, 1e-3, 2e-3)
+    taus, scales, dts = _DOB_TAUS, _DOB_SCALES, _DOB_DTS
     base = config.overrides()
     dist = (("disturbance.kind", ("sine", "pulse", "random")), ("disturbance.seed", (0, 1, 2)))
     rows = []

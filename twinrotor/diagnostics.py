@@ -31,6 +31,7 @@ import numpy as np
 from twinrotor.closed_loop import simulate as _simulate
 from twinrotor.controllers.user import resolve_scheme
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import Work, check_work
 from twinrotor.metrics import AXES
 from twinrotor.model.plant import hover_voltages
 from twinrotor.params import Config
@@ -81,6 +82,8 @@ def simulate_seeds(controller, config: Config, seeds: int, chunk_size: int = SEE
 
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise TwinrotorInputError(f"--seeds {seeds!r}: must be a whole number >= 1")
+    check_work(Work(f"simulate --seeds {seeds}", seeds, config.n_steps, held=min(chunk_size, seeds)),
+               hint="fewer --seeds or a shorter sim.duration")
     scheme = resolve_scheme(controller)
     value = getattr(scheme, "source", None) or scheme.name
     sweep = Sweep(axes=(("controller", (value,)), ("disturbance.seed", range(seeds))),

@@ -35,10 +35,11 @@ import time
 import numpy as np
 import pandas as pd
 
+from twinrotor.limits import Work, check_work
 from twinrotor.params import Config
 from twinrotor.sweep import Sweep, run_sweep
 
-__all__ = ["rig_study", "RigStudy", "CHATTER_FACTOR", "ERROR_T0", "recommendation"]
+__all__ = ["rig_study", "rig_study_work", "RigStudy", "CHATTER_FACTOR", "ERROR_T0", "recommendation"]
 
 #: AFC may chatter at most this many times as much as PID (RMS of the voltage change).
 CHATTER_FACTOR = 2.0
@@ -76,6 +77,7 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
     say = progress or (lambda msg: None)
     config = (config or Config.rig()).with_overrides({"metrics.error_t0": ERROR_T0})
     bws, ratios, seeds = _grids(quick)
+    rig_study_work(quick, config)  # the whole map, before any run
     base = config.overrides()
     est_axes = []
     for kind in _KINDS:
@@ -106,6 +108,17 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
     rec = recommendation(verdict)
     summary = _summary(runs, rec)
     return RigStudy(runs, verdict, ranges, rec, summary, quick, time.time() - t0)
+
+
+def rig_study_work(quick: bool, config: Config) -> Work:
+    """The work of :func:`rig_study` (:mod:`twinrotor.limits`), refused over the limit: per
+    estimator setting, PID and PID-AFC-FL under the three disturbances (random over the seeds)
+    and each AFC scheme also over IN/J, every run's row held."""
+    bws, ratios, seeds = _grids(quick)
+    settings = len(_KINDS) * len(bws) + 1  # + the plain differences
+    n = settings * 3 * len(seeds) * (2 + len(_AFC) * len(ratios))
+    return check_work(Work(f"rig-study{' --quick' if quick else ''}", n, config.n_steps, held=n),
+                      hint="--quick, or a shorter sim.duration")
 
 
 _KEYS = ["controller", "est.kind", "est.bandwidth", "afc.inertia_scale", "disturbance.kind"]

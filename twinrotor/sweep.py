@@ -207,6 +207,12 @@ class Sweep:
         return Work("sweep", n, round(longest / shortest),
                     held=min(n, self.chunk_size) if held is None else held)
 
+    def check_table(self) -> Work:
+        """:meth:`work` with every scenario's row held (what :func:`run_sweep` returns), refused
+        over the limit (:mod:`twinrotor.limits`)."""
+        return check_work(self.work(held=self.n_scenarios),
+                          hint="split the sweep, or fewer scenarios (seeds, draws, axis values)")
+
     @property
     def n_chunks(self) -> int:
         return -(-self.n_scenarios // self.chunk_size)
@@ -375,8 +381,7 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
         raise TwinrotorInputError(f"unknown format {fmt!r}; valid: {', '.join(_FORMATS)}")
     if workers is not None and workers < 1:
         raise TwinrotorInputError(f"workers = {workers}: must be at least 1")
-    check_work(sweep.work(held=sweep.n_scenarios),  # the result table is held
-               hint="split the sweep, or fewer scenarios (seeds, draws, axis values)")
+    sweep.check_table()
     client = _connect(scheduler, scheduler_timeout) if scheduler else None  # before any file
     try:
         return _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout)

@@ -38,13 +38,17 @@ from twinrotor.closed_loop import closed_loop, simulate
 from twinrotor.codegen.loop import compiled_loop
 from twinrotor.controllers.user import resolve_scheme
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import Work, check_work
 from twinrotor.metrics import metric_columns
 from twinrotor.params import Config
 
-__all__ = ["tune", "TuneResult", "parse_objective", "DEFAULT_OBJECTIVE", "evaluate", "optimise"]
+__all__ = ["tune", "TuneResult", "parse_objective", "DEFAULT_OBJECTIVE", "evaluate", "optimise",
+           "tune_work", "POPSIZE"]
 
 DEFAULT_OBJECTIVE = "itae + 0.001*jerk_rms + 0.01*effort_rms"
 SEEDS = 3
+#: Points per parameter in a generation of the differential evolution (SciPy's ``popsize``).
+POPSIZE = 12
 #: Search range of a gain: its starting value times [lo, hi] (log-uniform).
 RANGE = (0.25, 4.0)
 _AX = ("pitch", "yaw")
@@ -89,6 +93,18 @@ def parse_objective(text: str):
     if not terms:
         raise TwinrotorInputError(f"--objective {text!r}: no terms")
     return terms
+
+
+def tune_work(disturbances, draws: int, n_params: int, config: Config) -> Work:
+    """The work of one generation (:mod:`twinrotor.limits`), refused over the limit: its
+    :data:`POPSIZE` x ``n_params`` points x the scenarios per point (the disturbances, random
+    over :data:`SEEDS` seeds, x the nominal and ``draws`` Monte-Carlo plants), all held at once."""
+    per_point = sum(SEEDS if k == "random" else 1 for k in disturbances) * (1 + int(draws))
+    points = POPSIZE * n_params
+    return check_work(
+        Work(f"tune --draws {draws}: one generation of {points} points x {per_point:,} scenarios",
+             points * per_point, config.n_steps, held=points * per_point),
+        hint="fewer --draws or --disturbance, or a shorter sim.duration")
 
 
 def _scenarios(config, disturbances, draws, spread, mc_seed=0):
@@ -187,7 +203,7 @@ def evaluate(controller, config, objective=DEFAULT_OBJECTIVE, disturbances=("sin
     return score(recs, terms, max_saturation, config.value("sim.duration"))
 
 
-def optimise(f, lo, hi, budget, popsize=12, seed=0, init=None, callback=None, maxiter=1000,
+def optimise(f, lo, hi, budget, popsize=POPSIZE, seed=0, init=None, callback=None, maxiter=1000,
              x0=None):
     """Differential evolution of the batch objective ``f`` (points as rows) on the box [lo, hi]
     until ``budget`` seconds or convergence, ``x0`` in the first population; returns
@@ -249,6 +265,7 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
             a, b = max(a, 0.05), min(b, 1.95)
         lo.append(math.log(a))
         hi.append(math.log(b))
+    tune_work(disturbances, draws, len(keys), config)  # before any configuration is built
     scenarios = _scenarios(config, disturbances, draws, spread)
     ev = _Evaluator(scheme, config, keys, terms, scenarios, max_saturation, workers, backend)
     f = lambda X: ev(np.exp(X))  # noqa: E731  (the search runs on log values)
