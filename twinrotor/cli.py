@@ -717,9 +717,10 @@ def _sweep_warnings(df, sweep):
 
     plant = sweep.base_config().true_plant()
     counts = {}
-    for rec in df.to_dict("records"):
-        for kind in {k for k, _ in metric_findings(rec, plant)}:
-            counts[kind] = counts.get(kind, 0) + 1
+    for lo in range(0, len(df), 10_000):  # a slice of records at a time: bounded memory
+        for rec in df.iloc[lo:lo + 10_000].to_dict("records"):
+            for kind in {k for k, _ in metric_findings(rec, plant)}:
+                counts[kind] = counts.get(kind, 0) + 1
     for kind, n in counts.items():
         print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind} (simulate one of them "
               "for the details)", file=sys.stderr)

@@ -32,8 +32,9 @@ __all__ = ["MAX_SAMPLES", "MAX_MEMORY", "SCENARIO_BYTES", "Work", "check_work", 
 MAX_SAMPLES = 3e11
 #: At most this much memory (bytes) implied by one command's scenarios and arrays.
 MAX_MEMORY = 4e9
-#: Memory per scenario held at once (bytes): measured on the result table of a 100,000-scenario
-#: sweep with its chunks (about 1.3 kB a row), rounded up.
+#: Memory per scenario held at once (bytes): a CLI sweep with ``--out`` grew by 0.76 kB per
+#: scenario from 20,000 to 200,000 scenarios (peak RSS 302 -> 439 MB); 2 kB leaves room for
+#: wider tables (more axes, a plugin's metrics) and the parameter rows of a batch.
 SCENARIO_BYTES = 2000
 #: The reference rate of the time estimate in the messages (samples/s, 2 cores).
 _RATE = 15e6
