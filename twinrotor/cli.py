@@ -387,9 +387,13 @@ def _load_disturbance_file(path):
 
     if path is None:
         return None
+    from twinrotor.limits import check_csv_file, check_npy_file
+
     try:
         if str(path).endswith(".npy"):
+            check_npy_file(path)  # from its header: nothing allocated for a file that lies
             return np.load(path, allow_pickle=False)
+        check_csv_file(path)  # from its size, before it is parsed
         with open(path, encoding="utf-8") as fh:
             first = fh.readline()
         cells = [c.strip() for c in first.split(",")]
@@ -405,6 +409,8 @@ def _load_disturbance_file(path):
             return df.to_numpy(float)
         raise ValueError(f"a CSV with a header needs the columns s_theta and s_psi (as "
                          f"simulate --out writes) or one or two columns; it has {df.shape[1]}")
+    except TwinrotorInputError:
+        raise
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
 
@@ -555,9 +561,8 @@ def _seeds_json(scheme, config, n):
     """The mean and sd of every metric over seeds 0..n-1 of the random disturbance (compiled)."""
     from twinrotor.analysis.report import json_safe
     from twinrotor.components import DISTURBANCES
-    from twinrotor.diagnostics import metric_findings
-    from twinrotor.metrics import column_units, metric_columns
-    from twinrotor.sweep import Sweep, run_sweep
+    from twinrotor.diagnostics import simulate_seeds
+    from twinrotor.metrics import column_units
 
     kind = config.value("disturbance.kind")
     if not any(p.key == "disturbance.seed" for p in DISTURBANCES[kind].params):
@@ -565,25 +570,15 @@ def _seeds_json(scheme, config, n):
                                   "(use --disturbance random)")
     if n < 1:
         raise TwinrotorInputError(f"--seeds {n}: must be at least 1")
-    value = getattr(scheme, "source", None) or scheme.name
-    sweep = Sweep(axes=(("controller", (value,)), ("disturbance.seed", range(n))),
-                  base=tuple(config.overrides().items()), chunk_size=max(n, 1))
-    df = run_sweep(sweep, progress=False)
-    cols = list(metric_columns())
-    mean = {c: float(df[c].astype(float).mean()) for c in cols}
-    sd = {c: float(df[c].astype(float).std(ddof=1)) if n > 1 else 0.0 for c in cols}
-    counts = {}
-    for rec in df.to_dict("records"):
-        for k in {k for k, _ in metric_findings(rec, config.true_plant())}:
-            counts[k] = counts.get(k, 0) + 1
+    st = simulate_seeds(scheme, config, n)  # chunk by chunk: the memory of one chunk
     return json_safe({
-        "controller": scheme.name, "metrics": mean, "metrics_sd": sd, "units": column_units(),
-        "warnings": [f"{v} of {n} seeds show {k}" for k, v in counts.items()],
+        "controller": scheme.name, "metrics": st.mean, "metrics_sd": st.sd, "units": column_units(),
+        "warnings": [f"{v} of {n} seeds show {k}" for k, v in st.findings.items()],
         "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
                 "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),
                 "reference_rad": [config.value("sim.ref_pitch"), config.value("sim.ref_yaw")],
                 **_jerk_settings(config),
-                "diverged": bool(df["diverged"].any()),
+                "diverged": st.diverged,
                 "t_diverged_s": None, "note": "mean over the seeds (booleans: the share of seeds); "
                 "metrics_sd: their standard deviation"}})
 
@@ -680,6 +675,7 @@ def _cmd_sweep(args) -> int:
     sweep = Sweep(axes=tuple(axes.items()), base=tuple(base.items()), draws=draws,
                   spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk,
                   plugins=tuple(args.plugin) + (sw.plugins if sw else ()))
+    sweep.check_table()  # the work limit, before anything is printed or claimed
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
     plot_axis = None
     if args.plot:
@@ -729,9 +725,10 @@ def _sweep_warnings(df, sweep):
 
     plant = sweep.base_config().true_plant()
     counts = {}
-    for rec in df.to_dict("records"):
-        for kind in {k for k, _ in metric_findings(rec, plant)}:
-            counts[kind] = counts.get(kind, 0) + 1
+    for lo in range(0, len(df), 10_000):  # a slice of records at a time: bounded memory
+        for rec in df.iloc[lo:lo + 10_000].to_dict("records"):
+            for kind in {k for k, _ in metric_findings(rec, plant)}:
+                counts[kind] = counts.get(kind, 0) + 1
     for kind, n in counts.items():
         print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind} (simulate one of them "
               "for the details)", file=sys.stderr)
@@ -831,7 +828,7 @@ def _cmd_tune(args) -> int:
     from twinrotor.components import DISTURBANCES
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
-    from twinrotor.tune import DEFAULT_OBJECTIVE, parse_objective, tune
+    from twinrotor.tune import DEFAULT_OBJECTIVE, parse_objective, tune, tune_work
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -845,6 +842,8 @@ def _cmd_tune(args) -> int:
         raise TwinrotorInputError(f"--budget {args.budget}: must be a positive number of seconds")
     if args.workers is not None and args.workers < 1:
         raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
+    tune_work(kinds, args.draws, sum(p.tunable for p in scheme.params),  # the work limit, first
+              _base_config(args).with_overrides(parse_assignments(args.set)))
     spread = SPREAD if args.spread is None else tuple(_split_pair(s, "--spread") for s in args.spread)
     from twinrotor.sweep import Sweep
 
