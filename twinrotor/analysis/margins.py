@@ -4,7 +4,9 @@ sensitivity, the two-axis disk margin and the closed-loop poles.
 For a discrete loop the frequency is omega in (0, pi/dt] rad/s and L is evaluated at
 z = exp(j omega dt); gain and phase margins are those of the Nyquist plot of L(exp(j omega dt))
 against -1 (:func:`control.stability_margins`, applied to the frequency response evaluated from
-the state space), with the Nyquist criterion counting open-loop poles outside the unit circle;
+the state space), with the Nyquist criterion counting open-loop poles outside the unit circle
+(by more than :data:`POLE_TOL`; a cluster of poles within :data:`CLUSTER_TOL` is judged by its
+mean);
 closed-loop stability means every pole strictly inside it.
 
 Note on python-control: ``control.margin(L)`` / ``control.stability_margins(L)`` called on a
@@ -33,6 +35,9 @@ __all__ = ["Margins", "POLE_TOL", "frequency_grid", "margins", "disk_margin_mimo
 #: double integrator at theta0 = 0 whose eigenvalues LAPACK splits differently on AVX2 and
 #: AVX-512 kernels).
 POLE_TOL = 1e-6
+#: Poles closer than this (relative to their modulus) are one cluster, judged by its mean: a
+#: multiple eigenvalue that round-off splits by about the square root of the perturbation.
+CLUSTER_TOL = 1e-4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -243,8 +248,26 @@ def disk_margin_mimo(L, omega=None, skew: float = 0.0) -> dict:
 
 # ------------------------------------------------------------------------------------------------
 def _unstable(poles, dt):
-    poles = np.asarray(poles)
-    return np.abs(poles) > 1.0 + POLE_TOL if dt else poles.real > POLE_TOL
+    """Which poles are unstable by more than POLE_TOL, each cluster judged by its mean."""
+    return _cluster_edges(poles, dt) > POLE_TOL
+
+
+def _cluster_edges(poles, dt):
+    """Each pole's distance outside the stability boundary (|z| - 1, or Re s), taken as that of
+    the mean of its cluster: poles within CLUSTER_TOL of each other (a chain) are one multiple
+    eigenvalue split by round-off, and a cluster's mean is far better conditioned than its
+    members (the pitch double integrator at z = 1 splits into 1 +/- 2e-5 on some BLAS kernels)."""
+    p = np.asarray(poles, complex).ravel()
+    label = np.arange(p.size)
+    for i in range(p.size):  # union of chains: tiny n (the loop's states)
+        for j in range(i + 1, p.size):
+            if abs(p[i] - p[j]) < CLUSTER_TOL * max(1.0, abs(p[i])):
+                label[label == label[j]] = label[i]
+    edge = np.empty(p.size)
+    for lab in np.unique(label):
+        m = p[label == lab].mean()
+        edge[label == lab] = abs(m) - 1.0 if dt else m.real
+    return edge
 
 
 def _crossing(L, g, others):
@@ -265,8 +288,7 @@ def _crossing(L, g, others):
 def _classify(L, k):
     """True if every closed-loop pole of k L is inside the stability boundary by more than
     :data:`POLE_TOL`, False if one is outside by more than it, None (marginal) otherwise."""
-    p = ct.feedback(k * L, 1).poles()
-    edge = (np.max(np.abs(p)) - 1.0) if L.isdtime() else np.max(p.real)
+    edge = np.max(_cluster_edges(ct.feedback(k * L, 1).poles(), L.isdtime()))
     return True if edge < -POLE_TOL else False if edge > POLE_TOL else None
 
 
