@@ -142,6 +142,7 @@ def _parser():
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s)")
     p.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default 200)")
     p.add_argument("--out", metavar="DIR", help="result directory (default sweeps/<digest>)")
+    _force_arg(p)
     p.add_argument("--format", default="parquet", type=_choice(("parquet", "csv"), "format"),
                    help="table format on disk: parquet (default) or csv")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
@@ -166,6 +167,7 @@ def _parser():
                                    "Markdown report with figures beside the published numbers.")
     p.add_argument("--out", default="reports/paper", metavar="DIR",
                    help="report directory (default reports/paper)")
+    _force_arg(p)
     p.add_argument("--quick", action="store_true", help="coarser grids and fewer seeds (seconds)")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.set_defaults(func=_cmd_reproduce)
@@ -177,6 +179,7 @@ def _parser():
                                    "writes DIR/report.md and its figures.")
     p.add_argument("--out", default="reports/rig", metavar="DIR",
                    help="report directory (default reports/rig)")
+    _force_arg(p)
     p.add_argument("--quick", action="store_true", help="a coarse grid (about a minute)")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -193,6 +196,7 @@ def _parser():
                                    "+/- sd; writes DIR/compare.md and its figures.")
     p.add_argument("--out", default="reports/compare", metavar="DIR",
                    help="report directory (default reports/compare)")
+    _force_arg(p)
     p.add_argument("--draws", type=int, default=20, help="Monte-Carlo plants (default 20; 0: none)")
     p.add_argument("--spread", action="append", default=None, metavar="FIELD=FRAC",
                    help="plant field and fraction of the Monte-Carlo spread (repeatable; default "
@@ -229,6 +233,7 @@ def _parser():
                    help="largest saturation fraction allowed in any run (default 0.05)")
     p.add_argument("--out", default=None, metavar="DIR", help="result directory (default "
                                                               "tune/<controller>)")
+    _force_arg(p)
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--seed", type=int, default=0, help="seed of the search")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -244,6 +249,7 @@ def _parser():
                                    "twinrotor_ctrl_init(s, y0) and twinrotor_ctrl_step(s, y, u).")
     p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=_CONTROLLER_HELP)
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the three files")
+    _force_arg(p)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
@@ -296,6 +302,22 @@ def _parser():
 def _plugin_arg(p):
     p.add_argument("--plugin", action="append", default=[], metavar="FILE.py",
                    help="a Python file registering schemes, disturbances or metrics (repeatable)")
+
+
+def _force_arg(p):
+    p.add_argument("--force", action="store_true",
+                   help="write into --out although it holds files twinrotor did not write "
+                        "(symbolic links are refused all the same)")
+
+
+def _out_dir(out, command, files, force):
+    """The output directory ``out`` of ``command``, checked before any work
+    (:class:`twinrotor.outdir.OutputDir`: no foreign file unless --force, no symbolic link)."""
+    from twinrotor.outdir import OutputDir
+
+    owner = OutputDir(out, command, files, force=force)
+    owner.check()
+    return owner
 
 
 def _config_args(p):
@@ -614,7 +636,7 @@ def _cmd_sweep(args) -> int:
 
     from twinrotor.model import PARAM_NAMES
     from twinrotor.params import parse_assignments
-    from twinrotor.sweep import Sweep, load_sweep_toml, plot_sweep, run_sweep
+    from twinrotor.sweep import Sweep, check_output, load_sweep_toml, plot_sweep, run_sweep
 
     sw = load_sweep_toml(args.file) if args.file else None
     axes = dict(sw.axes) if sw else {}
@@ -696,13 +718,14 @@ def _cmd_sweep(args) -> int:
     if "disturbance.seed" in dict(sweep.axes) and not seeded:
         print("twinrotor: warning: the seed axis changes no disturbance of this sweep ("
               f"{', '.join(kinds)}): its scenarios repeat", file=sys.stderr)
+    check_output(sweep, out, args.format, args.force)  # before any line: a refusal is one line
     print(f"sweep {sweep.digest()}: {sweep.n_scenarios} scenarios in {sweep.n_chunks} chunks "
           f"-> {out}", file=sys.stderr)
     t0 = time.perf_counter()
     df = run_sweep(sweep, out=out, workers=args.workers, scheduler=args.scheduler,
                    backend=args.backend, fmt=args.format,
                    progress=None if not args.no_progress else False,
-                   scheduler_timeout=args.scheduler_timeout)
+                   scheduler_timeout=args.scheduler_timeout, force=args.force)
     elapsed = time.perf_counter() - t0
     print(f"{len(df)} scenarios, {elapsed:.2f} s; results in {out / ('results.' + args.format)}")
     summary_keys = [k for k, _ in sweep.axes if k in ("controller", "disturbance.kind")]
@@ -730,9 +753,9 @@ def _sweep_warnings(df, sweep):
 
 
 def _cmd_reproduce(args) -> int:
-    from twinrotor.reproduce import reproduce
+    from twinrotor.reproduce import OUTPUT_FILES, reproduce
 
-    out = _writable(Path(args.out) / "report.md").parent
+    out = _out_dir(args.out, "reproduce", OUTPUT_FILES, args.force).create()
     res = reproduce(out, quick=args.quick, workers=args.workers,
                     progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     cal = res.calibration
@@ -753,15 +776,16 @@ def _cmd_reproduce(args) -> int:
 
 def _cmd_rig_study(args) -> int:
     from twinrotor.params import Config, parse_assignments
-    from twinrotor.rig_report import write_report
+    from twinrotor.rig_report import OUTPUT_FILES, write_report
     from twinrotor.rig_study import rig_study
 
-    out = _writable(Path(args.out) / "report.md").parent
+    owner = _out_dir(args.out, "rig-study", OUTPUT_FILES, args.force)
     if args.workers is not None and args.workers < 1:
         raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
     config = (Config.resolve(args.config) if args.config else Config()).with_rig("quanser")
     config = config.with_overrides(parse_assignments(args.set))
     config.validate()
+    out = owner.create()
     res = rig_study(quick=args.quick, workers=args.workers, config=config,
                     progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     report = write_report(res, out)
@@ -774,11 +798,11 @@ def _cmd_rig_study(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from twinrotor.compare import SPREAD, compare, write_report
+    from twinrotor.compare import OUTPUT_FILES, SPREAD, compare, write_report
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import Config, parse_assignments
 
-    out = _writable(Path(args.out) / "compare.md").parent
+    owner = _out_dir(args.out, "compare", OUTPUT_FILES, args.force)
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
     if args.workers is not None and args.workers < 1:
@@ -797,6 +821,7 @@ def _cmd_compare(args) -> int:
     if args.rig:
         config.with_rig(args.rig).validate()
     config.validate()
+    out = owner.create()
     res = compare(config, draws=args.draws, spread=spread, workers=args.workers, schemes=schemes,
                   rig=args.rig, dob=not args.no_dob_study,
                   progress=lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -823,7 +848,7 @@ def _cmd_tune(args) -> int:
     from twinrotor.components import DISTURBANCES
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
-    from twinrotor.tune import DEFAULT_OBJECTIVE, parse_objective, tune
+    from twinrotor.tune import DEFAULT_OBJECTIVE, OUTPUT_FILES, parse_objective, tune
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -842,8 +867,8 @@ def _cmd_tune(args) -> int:
 
     Sweep(axes=(("controller", ("pid",)),), draws=1, spread=tuple(spread))  # checked before the runs
     config = _base_config(args).with_overrides(parse_assignments(args.set))
-    out = Path(args.out) if args.out else Path("tune") / scheme.name
-    _writable(out / "tune.json")
+    out = _out_dir(Path(args.out) if args.out else Path("tune") / scheme.name, "tune",
+                   OUTPUT_FILES, args.force).create()
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
                args.budget, out, args.max_saturation, args.workers, args.seed,
                progress=lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -856,17 +881,15 @@ def _cmd_tune(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from twinrotor.codegen.controller import controller_functions, export_controller
+    from twinrotor.codegen.controller import EXPORT_FILES, controller_functions, export_controller
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
 
     scheme = resolve_scheme(args.controller)
     config = _base_config(args).with_overrides(parse_assignments(args.set))
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise TwinrotorInputError(f"--out {out}: exists and is not a directory")
+    owner = _out_dir(args.out, "export-controller", EXPORT_FILES, args.force)
     ex = controller_functions(scheme, config)  # refused configurations stop here
-    paths = export_controller(scheme, config, out)
+    paths = export_controller(scheme, config, owner.create())
     if args.json:
         print(json.dumps({"controller": ex.scheme, "files": [str(p) for p in paths],
                           "dt_s": ex.dt, "reads_rates": ex.reads_rates,

@@ -32,11 +32,15 @@ import numpy as np
 import pandas as pd
 
 from twinrotor.components import SCHEMES
+from twinrotor.outdir import write_text
 from twinrotor.params import Config
 from twinrotor.sweep import Sweep, run_sweep
 
 __all__ = ["compare", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS", "ERROR_T0",
-           "DISTURBANCES"]
+           "DISTURBANCES", "OUTPUT_FILES"]
+
+#: The names the report writes in its directory (:class:`twinrotor.outdir.OutputDir`).
+OUTPUT_FILES = ("compare.md", "figures/*.png")
 
 #: Monte-Carlo spread of the true plant (fractions): the controllers keep the nominal model.
 SPREAD = (("J_p", 0.2), ("J_y", 0.2), ("m_h", 0.2), ("l_cm", 0.2), ("K_pp", 0.2), ("K_yy", 0.2),
@@ -250,7 +254,7 @@ def write_report(res, out) -> Path:
     if len(res.dob):
         _dob_figure(res, out / "figures" / "dob_vs_afc.png")
     path = out / "compare.md"
-    path.write_text("\n".join(_markdown(res)) + "\n")
+    write_text(path, "\n".join(_markdown(res)) + "\n")
     return path
 
 

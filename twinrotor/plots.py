@@ -13,6 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from twinrotor.outdir import atomic_path  # noqa: E402
+
 __all__ = ["plot_run", "plot_signals", "save_figure"]
 
 _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
@@ -105,6 +107,7 @@ def save_figure(fig, path):
     path.parent.mkdir(parents=True, exist_ok=True)
     if fig.get_layout_engine() is None:  # a figure with its own layout (constrained) keeps it
         fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # a link at path is replaced, never written through
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return path

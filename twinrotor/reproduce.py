@@ -33,11 +33,15 @@ import pandas as pd
 
 from twinrotor import paper
 from twinrotor.closed_loop import simulate
+from twinrotor.outdir import write_text
 from twinrotor.params import Config
 from twinrotor.sweep import Sweep, run_sweep
 
 __all__ = ["Calibration", "calibrate", "calibrate_inertia", "calibrate_axes", "reproduce",
-           "ReproduceResult", "TOLERANCE", "JERK_BANDWIDTH"]
+           "ReproduceResult", "TOLERANCE", "JERK_BANDWIDTH", "OUTPUT_FILES"]
+
+#: The names the report writes in its directory (:class:`twinrotor.outdir.OutputDir`).
+OUTPUT_FILES = ("report.md", "figures/*.png")
 
 #: Relative difference above which a cell is explained in the report.
 TOLERANCE = 0.15
@@ -281,7 +285,7 @@ def reproduce(out="reports/paper", quick: bool = False, workers=None, progress=N
     report = out / "report.md"
     res = ReproduceResult(cal, fits, fitted, config, table, jerk, headline, study, report, figures,
                           time.perf_counter() - t0)
-    report.write_text(_markdown(res, evidence, quick))
+    write_text(report, _markdown(res, evidence, quick))
     res.seconds = time.perf_counter() - t0
     return res
 

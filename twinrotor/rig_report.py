@@ -8,8 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from twinrotor import rig_study as rs
+from twinrotor.outdir import write_text
 
-__all__ = ["write_report", "conclusion"]
+__all__ = ["write_report", "conclusion", "OUTPUT_FILES"]
+
+#: The names the report writes in its directory (:class:`twinrotor.outdir.OutputDir`).
+OUTPUT_FILES = ("report.md", "figures/*.png")
 
 _AX = rs._AXES
 _DIST = ("sine", "pulse", "random")
@@ -66,7 +70,7 @@ def write_report(res, out) -> Path:
     _map_figure(res, out / "figures" / "feasibility.png")
     _schemes_figure(res, out / "figures" / "schemes.png")
     path = out / "report.md"
-    path.write_text("\n".join(_markdown(res, res.quick)) + "\n")
+    write_text(path, "\n".join(_markdown(res, res.quick)) + "\n")
     return path
 
 

@@ -11,10 +11,13 @@ scenarios are the Cartesian product of the axes (first axis outermost) times the
 DataFrame: one row per scenario with its axis values and its metrics (the keys and units of
 every run's record, :func:`twinrotor.metrics.column_units`; SI, angles in radians).
 
-With an output directory the sweep owns it: it must be new or empty, or hold this very sweep
-(``sweep.json``, the marker, names it by its digest); another sweep's directory, or one holding
-files no sweep wrote, is refused and left as it is. A lock (``.lock``) keeps a second run out
-while one runs. Each chunk is written atomically (a temporary file renamed into place) with a
+With an output directory the sweep owns it, under the rule of every command's output
+(:mod:`twinrotor.outdir`: a marker, no foreign file, no symbolic link, ``force`` to write into
+a directory with foreign files anyway): it must be new or empty, or hold this very sweep
+(``sweep.json`` names it by its digest); another sweep's directory, or one holding files no
+sweep wrote, is refused and left as it is. The controllers are built and the directory checked
+before anything is written in it. A lock (``.lock``, never through a link) keeps a second run
+out while one runs. Each chunk is written atomically (a temporary file renamed into place) with a
 manifest written after it (the sweep's digest, the chunk's scenario ids, the file's SHA-256); a
 rerun verifies every chunk against its manifest and its contents (readable, the right scenario
 ids) and recomputes those that fail, so a copied, truncated or foreign chunk never enters the
@@ -44,11 +47,16 @@ from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.metrics import column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
+from twinrotor.outdir import OutputDir, open_nofollow
 from twinrotor.params import Config, param_table
 
-__all__ = ["Sweep", "run_sweep", "run_chunk", "load_sweep_toml", "plot_sweep", "MAX_SCENARIOS"]
+__all__ = ["Sweep", "run_sweep", "check_output", "run_chunk", "load_sweep_toml", "plot_sweep",
+           "MAX_SCENARIOS"]
 
 _FORMATS = ("parquet", "csv")
+#: The names a sweep writes in its directory (:class:`twinrotor.outdir.OutputDir`).
+_FILES = ("sweep.json", ".lock", "results.parquet", "results.csv", "chunks/chunk-*.parquet",
+          "chunks/chunk-*.csv", "chunks/chunk-*.json")
 #: At most this many scenarios in one sweep.
 MAX_SCENARIOS = 10_000_000
 
@@ -341,7 +349,7 @@ def load_sweep_toml(path) -> Sweep:
 
 def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str | None = None,
               backend: str = "c", fmt: str = "parquet", progress: bool | None = None,
-              scheduler_timeout: float = 60.0) -> pd.DataFrame:
+              scheduler_timeout: float = 60.0, force: bool = False) -> pd.DataFrame:
     """Run ``sweep``; return the result table (one row per scenario).
 
     Parameters
@@ -361,6 +369,9 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
     scheduler_timeout : float
         Seconds without any Dask worker after which the sweep stops with an error (the finished
         chunks are kept).
+    force : bool
+        Write into ``out`` although it holds files no sweep wrote, or another sweep's results
+        (symbolic links are refused all the same).
     """
     if not (scheduler_timeout > 0):
         raise TwinrotorInputError(f"scheduler timeout {scheduler_timeout!r}: must be positive (s)")
@@ -370,14 +381,25 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
         raise TwinrotorInputError(f"workers = {workers}: must be at least 1")
     client = _connect(scheduler, scheduler_timeout) if scheduler else None  # before any file
     try:
-        return _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout)
+        return _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout, force)
     finally:
         if client is not None:
             client.close()
 
 
-def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout):
-    store = _Store(Path(out), sweep, fmt) if out is not None else None
+def check_output(sweep: Sweep, out, fmt: str = "parquet", force: bool = False) -> None:
+    """Refuse the output directory ``out`` of ``sweep`` as :func:`run_sweep` would (a broken
+    controller, another sweep's directory, foreign files, a symbolic link), writing nothing."""
+    base = sweep.base_config()
+    for controller in dict(sweep.axes)["controller"]:
+        closed_loop(controller, base).controller  # a broken step is refused before --out is claimed
+    _Store(Path(out), sweep, fmt, force, claim=False)
+
+
+def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout, force=False):
+    if out is not None:
+        check_output(sweep, out, fmt, force)
+    store = _Store(Path(out), sweep, fmt, force) if out is not None else None
     try:
         todo = [c for c in range(sweep.n_chunks) if store is None or not store.has(c)]
         frames = {} if store is None else None
@@ -596,37 +618,40 @@ def _run_dask(client, spec, todo, backend, done, worker_timeout: float):
 class _Store:
     """A sweep's directory, owned by the sweep that created it (module docstring).
 
-    Layout: ``sweep.json`` (the marker: declaration, digest, format, units), ``.lock``,
-    ``chunks/chunk-NNNNNN.<fmt>`` each with its manifest ``chunk-NNNNNN.<fmt>.json`` (digest,
-    scenario ids, SHA-256 of the chunk file), and ``results.<fmt>``.
+    Layout: the marker ``.twinrotor.json`` (:mod:`twinrotor.outdir`), ``sweep.json`` (the
+    declaration, digest, format, units), ``.lock``, ``chunks/chunk-NNNNNN.<fmt>`` each with its
+    manifest ``chunk-NNNNNN.<fmt>.json`` (digest, scenario ids, SHA-256 of the chunk file), and
+    ``results.<fmt>``.
     """
 
-    def __init__(self, root: Path, sweep: Sweep, fmt: str):
-        self.root, self.sweep, self.fmt = root, sweep, fmt
+    def __init__(self, root: Path, sweep: Sweep, fmt: str, force: bool = False, claim: bool = True):
+        self.root, self.sweep, self.fmt, self.force = root, sweep, fmt, force
         self.digest = sweep.digest()
-        try:
-            root.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise TwinrotorInputError(f"cannot create output directory {root}: {exc.strerror}") from None
-        if not root.is_dir() or not os.access(root, os.W_OK):
-            raise TwinrotorInputError(f"output directory {root} is not a writable directory")
+        self.owner = OutputDir(root, "sweep", _FILES, force=force)
+        self._check()  # before anything is created: a refusal leaves no .lock behind
+        if not claim:
+            return
+        self.owner.create()
         self._lock = _lock(root)
         try:
+            self._check()  # again, under the lock
             self._claim()
+            try:
+                (root / "chunks").mkdir(exist_ok=True)
+                for d in (root, root / "chunks"):  # temporary files of a run that was killed
+                    for p in d.glob(".tmp-*"):
+                        p.unlink(missing_ok=True)
+            except OSError as exc:
+                raise TwinrotorInputError(f"cannot use {root / 'chunks'}: {exc.strerror or exc}; "
+                                          "it must be a writable directory") from None
         except BaseException:
             self.close()
             raise
-        (root / "chunks").mkdir(exist_ok=True)
-        for d in (root, root / "chunks"):  # temporary files of a run that was killed
-            for p in d.glob(".tmp-*"):
-                p.unlink(missing_ok=True)
 
-    def _claim(self):
+    def _check(self):
+        """Refuse another sweep's directory, a damaged declaration or foreign files (writes nothing)."""
         meta = self.root / "sweep.json"
-        decl = {"twinrotor_sweep": 1, "digest": self.digest, "format": self.fmt,
-                "n_scenarios": self.sweep.n_scenarios, "n_chunks": self.sweep.n_chunks,
-                "units": column_units(), "sweep": self.sweep.to_dict()}
-        if meta.exists():
+        if not self.force and not self.root.is_symlink() and meta.is_file() and not meta.is_symlink():
             try:
                 old = json.loads(meta.read_text())
             except (ValueError, UnicodeDecodeError, OSError):
@@ -638,21 +663,31 @@ class _Store:
                 raise TwinrotorInputError(
                     f"{self.root} holds the results of a different sweep (digest "
                     f"{old.get('digest')}; this sweep: {self.digest}); its files are kept: use "
-                    "another --out or remove it")
+                    "another --out, remove it, or --force")
             if old.get("format") != self.fmt:
                 raise TwinrotorInputError(
                     f"{self.root} holds this sweep written as {old.get('format')}; rerun with "
                     f"--format {old.get('format')} or use another --out")
-            return
-        foreign = [p.name for p in self.root.iterdir() if p.name not in (".lock", "chunks")]
+        self.owner.check()
         chunks = self.root / "chunks"
-        if chunks.is_dir():
-            foreign += [f"chunks/{p.name}" for p in chunks.iterdir()]
-        if foreign:
-            raise TwinrotorInputError(
-                f"{self.root} holds files that no twinrotor sweep wrote ({', '.join(sorted(foreign)[:4])}"
-                f"{', ...' if len(foreign) > 4 else ''}); use an empty or new --out")
-        _atomic_write_text(meta, json.dumps(decl, indent=2))
+        if os.path.lexists(chunks) and not chunks.is_dir():  # with --force too: it cannot be used
+            raise TwinrotorInputError(f"{chunks} is not a directory: the sweep keeps its chunks "
+                                      "there; remove it or use another --out")
+
+    def _claim(self):
+        meta = self.root / "sweep.json"
+        decl = {"twinrotor_sweep": 1, "digest": self.digest, "format": self.fmt,
+                "n_scenarios": self.sweep.n_scenarios, "n_chunks": self.sweep.n_chunks,
+                "units": column_units(), "sweep": self.sweep.to_dict()}
+        try:
+            old = json.loads(meta.read_text()) if meta.is_file() else None
+        except (ValueError, UnicodeDecodeError, OSError):
+            old = None
+        if old != decl:
+            try:
+                _atomic_write_text(meta, json.dumps(decl, indent=2))
+            except OSError as exc:
+                raise TwinrotorInputError(f"cannot write {meta}: {exc.strerror or exc}") from None
 
     def close(self):
         if getattr(self, "_lock", None) is not None:
@@ -689,11 +724,16 @@ class _Store:
 
     def write(self, chunk, df):
         path = self.path(chunk)
-        _write_table(df, path, self.fmt)
-        man = {"digest": self.digest, "chunk": chunk, "scenarios": [self._ids(chunk)[0],
-                                                                    self._ids(chunk)[-1] + 1],
-               "sha256": sha256_file(path)}
-        _atomic_write_text(self._manifest(chunk), json.dumps(man))  # after the chunk: it vouches
+        try:
+            _write_table(df, path, self.fmt)
+            man = {"digest": self.digest, "chunk": chunk, "scenarios": [self._ids(chunk)[0],
+                                                                        self._ids(chunk)[-1] + 1],
+                   "sha256": sha256_file(path)}
+            _atomic_write_text(self._manifest(chunk), json.dumps(man))  # after the chunk: it vouches
+        except OSError as exc:  # a full disk, a file size limit, a read-only chunks/
+            raise TwinrotorInputError(
+                f"cannot write chunk {chunk} to {path.parent}: {exc.strerror or exc}; the finished "
+                "chunks are kept (rerun to resume)") from None
 
     def collect(self):
         parts = []
@@ -703,13 +743,22 @@ class _Store:
                 raise RuntimeError(f"chunk {c} of {self.root} changed while the sweep ran")
             parts.append(df)
         df = pd.concat(parts, ignore_index=True)
-        _write_table(df, self.root / f"results.{self.fmt}", self.fmt)
+        target = self.root / f"results.{self.fmt}"
+        try:
+            _write_table(df, target, self.fmt)
+        except OSError as exc:
+            raise TwinrotorInputError(f"cannot write {target}: {exc.strerror or exc}; the chunks "
+                                      "are kept (rerun to collect them)") from None
         return df
 
 
 def _lock(root: Path):
-    """An exclusive lock on ``root/.lock`` for the life of the returned file (else an error)."""
-    fh = open(root / ".lock", "a+")
+    """An exclusive lock on ``root/.lock`` for the life of the returned file (else an error); a
+    link at ``.lock`` is refused, never followed."""
+    try:
+        fh = os.fdopen(open_nofollow(root / ".lock"), "a+")
+    except OSError as exc:
+        raise TwinrotorInputError(f"cannot open {root / '.lock'}: {exc.strerror or exc}") from None
     try:
         import fcntl
 
@@ -752,7 +801,11 @@ def _read_table(path, fmt):
 
 def _atomic_write_text(path: Path, text: str):
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)

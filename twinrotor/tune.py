@@ -39,9 +39,15 @@ from twinrotor.codegen.loop import compiled_loop
 from twinrotor.controllers.user import resolve_scheme
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.metrics import metric_columns
+from twinrotor.outdir import atomic_path, write_text
 from twinrotor.params import Config
 
-__all__ = ["tune", "TuneResult", "parse_objective", "DEFAULT_OBJECTIVE", "evaluate", "optimise"]
+__all__ = ["tune", "TuneResult", "parse_objective", "DEFAULT_OBJECTIVE", "evaluate", "optimise",
+           "OUTPUT_FILES"]
+
+#: The names tune writes in its directory (:class:`twinrotor.outdir.OutputDir`); state.json.tmp:
+#: left by earlier versions.
+OUTPUT_FILES = ("tuned.toml", "tune.json", "before_after.png", "state.json", "state.json.tmp")
 
 DEFAULT_OBJECTIVE = "itae + 0.001*jerk_rms + 0.01*effort_rms"
 SEEDS = 3
@@ -308,16 +314,16 @@ def _save_state(out, digest, settings, history, r):
     pop = getattr(r, "population", None)
     if pop is None:
         return
-    tmp = out / "state.json.tmp"
-    tmp.write_text(json.dumps({"digest": digest, "settings": settings, "history": history,
-                               "population": np.asarray(pop).tolist()}, default=str))
-    tmp.replace(out / "state.json")
+    write_text(out / "state.json", json.dumps({"digest": digest, "settings": settings,
+                                               "history": history,
+                                               "population": np.asarray(pop).tolist()}, default=str))
 
 
 def _write(res, out, base):
     out.mkdir(parents=True, exist_ok=True)
-    res.config.save(out / "tuned.toml")
-    (out / "tune.json").write_text(json.dumps({
+    with atomic_path(out / "tuned.toml") as tmp:
+        res.config.save(tmp)
+    write_text(out / "tune.json", json.dumps({
         "controller": res.controller, "start": res.start, "tuned": res.best,
         "objective_start": res.objective_start, "objective_tuned": res.objective_best,
         "evaluations": res.evaluations, "seconds": round(res.seconds, 1),

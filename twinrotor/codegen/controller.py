@@ -33,6 +33,7 @@ import numpy as np
 from twinrotor.closed_loop import closed_loop
 from twinrotor.codegen.sources import generate_c
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.outdir import write_text
 
 __all__ = ["ControllerExport", "controller_functions", "export_controller", "EXPORT_FILES"]
 
@@ -134,7 +135,7 @@ def export_controller(scheme, config, out) -> list[Path]:
         paths = []
         for fname, text in files.items():
             p = out / fname
-            p.write_text(text)
+            write_text(p, text)
             paths.append(p)
     except OSError as exc:
         raise TwinrotorInputError(f"--out {out}: cannot write ({exc.strerror})") from None
