@@ -98,7 +98,8 @@ class OutputDir:
                                       f"`twinrotor {self.command}`; nothing written: use another "
                                       "--out, or --force to write there anyway")
         foreign = sorted(rel for rel, kind in entries
-                         if marked is None and rel != MARKER or not self.owns(rel, kind == "dir"))
+                         if marked is None and rel != MARKER or kind == "other"
+                         or not self.owns(rel, kind == "dir"))
         if foreign:
             more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
             raise TwinrotorInputError(

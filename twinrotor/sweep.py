@@ -628,7 +628,7 @@ class _Store:
         self.root, self.sweep, self.fmt, self.force = root, sweep, fmt, force
         self.digest = sweep.digest()
         self.owner = OutputDir(root, "sweep", _FILES, force=force)
-        self._check()  # before anything is created: a refusal leaves no .lock behind
+        self._check(busy=True)  # before anything is created: a refusal leaves no .lock behind
         if not claim:
             return
         self.owner.create()
@@ -648,9 +648,12 @@ class _Store:
             self.close()
             raise
 
-    def _check(self):
-        """Refuse another sweep's directory, a damaged declaration or foreign files (writes nothing)."""
+    def _check(self, busy=False):
+        """Refuse another sweep's directory, a damaged declaration or foreign files, and with
+        ``busy`` a directory whose lock a running sweep holds (writes nothing)."""
         meta = self.root / "sweep.json"
+        if busy and not self.root.is_symlink():
+            _probe_lock(self.root)
         if not self.force and not self.root.is_symlink() and meta.is_file() and not meta.is_symlink():
             try:
                 old = json.loads(meta.read_text())
@@ -770,6 +773,27 @@ def _lock(root: Path):
         raise TwinrotorInputError(f"another sweep is running in {root} (it holds {root / '.lock'}); "
                                   "wait for it or use another --out") from None
     return fh
+
+
+def _probe_lock(root: Path):
+    """Refuse ``root`` while a sweep holds its ``.lock``; creates nothing (an existing regular
+    ``.lock`` is opened read-only, a link is left to the ownership check)."""
+    try:
+        fd = os.open(root / ".lock", os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK
+                     | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return
+    try:
+        import fcntl
+
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        pass
+    except OSError:
+        raise TwinrotorInputError(f"another sweep is running in {root} (it holds {root / '.lock'}); "
+                                  "wait for it or use another --out") from None
+    finally:
+        os.close(fd)
 
 
 def _write_table(df, target: Path, fmt):
