@@ -360,32 +360,53 @@ def test_unwritable_chunks_as_root_too(tmp_path, capsys, monkeypatch):
 
 
 def test_full_disk_is_one_line_and_resumes(tmp_path):
-    """A file size limit of 20 KiB (``ulimit -f 20``: every chunk file is larger, the declaration
-    smaller) stands in for a full disk: exit 2, one error line saying "File too large", no
-    traceback; every chunk kept matches its manifest's SHA-256 and no temporary file is left;
-    the rerun without the limit exits 0 and its table equals an in-memory run of the same sweep
-    (exactly: the same compiled loop)."""
+    """A file size limit stands in for a full disk. ``ulimit -f 20`` (20 KiB; every chunk file is
+    larger, the declaration smaller): exit 2, one error line saying "File too large", no
+    traceback, no chunk and no temporary file kept. Then a limit between the largest chunk file
+    and the results file: every chunk is written and matches its manifest's SHA-256, writing the
+    results fails with one line. The rerun without a limit reuses those chunks (not rewritten),
+    exits 0, and its table equals an in-memory run of the same sweep exactly (the same compiled
+    loop)."""
+    import twinrotor.sweep as sweep_mod
+
     sw = Sweep(axes=(("controller", ("pid",)), ("disturbance.kind", ("random",)),
-                     ("disturbance.seed", range(8))), base=(("sim.duration", 0.5),), chunk_size=4)
-    ref = run_sweep(sw, progress=False)  # also builds the compiled loop: the limited run only loads it
+                     ("disturbance.seed", range(8))), base=(("sim.duration", 0.5),), chunk_size=2)
+    ref = run_sweep(sw, progress=False)  # also builds the compiled loop: the limited runs only load it
+    m = tmp_path / "measure"
+    m.mkdir()
+    for i in range(4):  # the sizes of the files the sweep will write
+        sweep_mod._write_table(ref.iloc[2 * i:2 * i + 2].reset_index(drop=True), m / f"{i}.parquet", "parquet")
+    sweep_mod._write_table(ref, m / "results.parquet", "parquet")
+    chunk_sizes = [(m / f"{i}.parquet").stat().st_size for i in range(4)]
+    results_size = (m / "results.parquet").stat().st_size
+    between = max(chunk_sizes) + 256
+    assert min(chunk_sizes) > 20 * 1024 and between < results_size  # the premises of the two limits
     out = tmp_path / "sw"
     args = [sys.executable, "-m", "twinrotor", "sweep", "--controller", "pid", "--disturbance",
-            "random", "--seeds", "8", "--chunk-size", "4", "--duration", "0.5", "--no-progress",
+            "random", "--seeds", "8", "--chunk-size", "2", "--duration", "0.5", "--no-progress",
             "--out", str(out)]
-    limit = 20 * 1024
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
-    proc = subprocess.run(args, capture_output=True, text=True, env=env,
-                          preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)))
-    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("twinrotor: error")]
-    assert proc.returncode == 2 and len(errors) == 1 and "File too large" in errors[0], proc.stderr
-    assert "Traceback" not in proc.stderr
+
+    def limited(limit):
+        proc = subprocess.run(args, capture_output=True, text=True, env=env, preexec_fn=lambda:
+                              resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)))
+        errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("twinrotor: error")]
+        assert proc.returncode == 2 and len(errors) == 1 and "File too large" in errors[0], proc.stderr
+        assert "Traceback" not in proc.stderr
+        assert not list(out.rglob(".tmp-*"))
+        return errors[0]
+
+    assert "chunk 0" in limited(20 * 1024)
+    assert not list((out / "chunks").glob("chunk-*"))
+    assert "results.parquet" in limited(between)
     kept = sorted((out / "chunks").glob("chunk-*.parquet"))
+    assert len(kept) == 4
     for p in kept:
-        man = json.loads(p.with_name(p.name + ".json").read_text())
-        assert man["sha256"] == sha256_file(p)
-    assert not [p for p in out.rglob(".tmp-*")]
+        assert json.loads(p.with_name(p.name + ".json").read_text())["sha256"] == sha256_file(p)
+    mtimes = {p: p.stat().st_mtime_ns for p in kept}
     proc = subprocess.run(args, capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stderr
+    assert {p: p.stat().st_mtime_ns for p in kept} == mtimes
     got = pd.read_parquet(out / "results.parquet")
     cols = [c for c in ref.columns if c != "disturbance.seed"]
     pd.testing.assert_frame_equal(got[cols], ref[cols])
