@@ -512,3 +512,56 @@ def test_margins_cli_for_every_paper_scheme(capsys, controller):
     assert "afc.IN" in r["run"]["held"]
     lo, hi = r["afc"]["inertia_ratio_stable_both"]
     assert 0 < lo < hi
+
+
+def test_margins_are_the_same_on_every_blas_kernel():
+    """Machines differ in the BLAS kernel numpy runs (AVX-512, AVX2, AVX, SSE), which is what
+    split the pitch double integrator differently on AVX2 and AVX-512 machines. Forcing OpenBLAS's
+    older kernels (all of them run on any x86-64 CPU): `margins` prints the same text for PID and
+    PID-AFC at theta0 = 0, and every JSON number agrees with the default kernel's to 1e-6
+    relative (the frequency response of the reduced loop carries about 2e-7 of round-off)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import contextlib, io, json; from twinrotor.params import Config\n"
+            "from twinrotor.analysis.report import json_safe, margins_report, print_report\n"
+            "from twinrotor.controllers.user import resolve_scheme\n"
+            "out = {}\n"
+            "for c in ('pid', 'pid-afc'):\n"
+            "    report, _ = margins_report(Config(), resolve_scheme(c), 0.0, quick=True)\n"
+            "    buf = io.StringIO()\n"
+            "    with contextlib.redirect_stdout(buf):\n"
+            "        print_report(report)\n"
+            "    out[c] = buf.getvalue()\n"
+            "    out[c + '--json'] = json.dumps(json_safe(report))\n"
+            "print(json.dumps(out))")
+    runs = {}
+    for kernel in (None, "Nehalem", "SandyBridge"):
+        env = dict(os.environ)
+        if kernel:
+            env["OPENBLAS_CORETYPE"] = kernel
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs[kernel] = json.loads(proc.stdout)
+    ref = runs.pop(None)
+
+    def close(a, b, where):
+        if isinstance(a, dict):
+            assert a.keys() == b.keys(), where
+            for k in a:
+                close(a[k], b[k], f"{where}/{k}")
+        elif isinstance(a, list):
+            assert len(a) == len(b), where
+            for i, (x, y) in enumerate(zip(a, b)):
+                close(x, y, f"{where}[{i}]")
+        elif isinstance(a, float) and isinstance(b, float):
+            assert b == pytest.approx(a, rel=1e-6, abs=1e-9), where
+        else:
+            assert a == b, where
+
+    for kernel, got in runs.items():
+        for c in ("pid", "pid-afc"):
+            assert got[c] == ref[c], (kernel, c)
+            close(json.loads(ref[c + "--json"]), json.loads(got[c + "--json"]), f"{kernel} {c}")
