@@ -19,7 +19,9 @@ cache shared with a machine without them never hands it their build.
 bits).
 
 The cache lives in ``$TWINROTOR_CACHE`` if set, else ``$XDG_CACHE_HOME/twinrotor`` or
-``~/.cache/twinrotor`` (see :mod:`twinrotor.cache` for what makes it trusted).
+``~/.cache/twinrotor`` (see :mod:`twinrotor.cache` for what makes it trusted). Libraries are
+loaded with ``ctypes`` from the verified descriptor (``/proc/self/fd/N``); ``casadi.external``
+is not used, since it opens a library by a name that ends in ``.so``.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import casadi as ca
 import twinrotor
 from twinrotor.cache import cache, hold_library, sha256_fd
 
-__all__ = ["CFLAGS", "compiler", "build_key", "build_shared", "load_external",
+__all__ = ["CFLAGS", "compiler", "build_key", "build_shared",
            "NoCompilerWarning", "BuildFailedWarning"]
 
 #: Pinned compiler flags (bit-for-bit agreement with the CasADi VM; see module docstring).
@@ -199,8 +201,3 @@ def _open_verified(store, entry: str, libname: str, key: str) -> int | None:
         os.close(efd)
         if lfd is not None:
             os.close(lfd)
-
-
-def load_external(name: str, lib: Path) -> ca.Function:
-    """Load the generated Function ``name`` from the shared library ``lib``."""
-    return ca.external(name, str(lib))
