@@ -25,8 +25,17 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
     "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
-    "axis_params", "axis_states", "axis_signals", "TABLES", "register_table",
+    "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
+    "MAX_INTEGER",
 ]
+
+#: A number whose declaration gives no bound is limited to ``|value| <= MAX_MAGNITUDE``: squares
+#: and products of a few such numbers stay finite in double (the built-in parameters all declare
+#: their own, physical, bounds; this is the net under a user's parameters).
+MAX_MAGNITUDE = 1e12
+#: An integer parameter without a declared bound is limited to ``|value| <= MAX_INTEGER`` (2^53:
+#: exact in double, the type of the parameter vector ``P``).
+MAX_INTEGER = 2 ** 53
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +55,10 @@ class Param:
     choices : tuple of str or callable, optional
         The valid values of a text parameter (a callable is asked each time, e.g. a registry).
     lo, hi : float, optional
-        Bounds; ``lo_open``/``hi_open`` make them strict.
+        Bounds; ``lo_open``/``hi_open`` make them strict. Every number is also finite, and a side
+        without a bound is limited to :data:`MAX_MAGNITUDE` (:data:`MAX_INTEGER` for integers) in
+        magnitude. The built-in parameters declare both bounds: the physically sensible range,
+        with magnitudes whose squares and products stay finite in double.
     integer : bool
         An integer parameter.
     build : bool
@@ -130,30 +142,36 @@ class Param:
             return
         if self.integer:
             if isinstance(value, bool) or not isinstance(value, int):
-                raise TwinrotorInputError(f"{self.key} = {value!r}: must be an integer{self._range_text()}")
+                raise TwinrotorInputError(f"{self.key} = {_short(value)}: must be an integer"
+                                          f"{self._range_text()}")
         elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise TwinrotorInputError(f"{self.key} = {value!r}: must be a finite number ({self.unit})")
-        ok = True
-        if self.lo is not None:
-            ok &= value > self.lo if self.lo_open else value >= self.lo
-        if self.hi is not None:
-            ok &= value < self.hi if self.hi_open else value <= self.hi
+            raise TwinrotorInputError(f"{self.key} = {_short(value)}: must be a finite number"
+                                      f"{self._range_text()}")
+        lo, hi = self.bounds()
+        ok = value > lo if self.lo_open and self.lo is not None else value >= lo
+        ok &= value < hi if self.hi_open and self.hi is not None else value <= hi
         if not ok:
-            raise TwinrotorInputError(f"{self.key} = {value!r}: must be{self._range_text()}"
+            raise TwinrotorInputError(f"{self.key} = {_short(value)}: must be{self._range_text()}"
                                       + (f" ({self.why})" if self.why else ""))
 
+    def bounds(self) -> tuple:
+        """``(lo, hi)``: the declared bounds, :data:`MAX_MAGNITUDE` (or :data:`MAX_INTEGER`) in
+        magnitude where none is declared."""
+        cap = MAX_INTEGER if self.integer else MAX_MAGNITUDE
+        return (-cap if self.lo is None else self.lo, cap if self.hi is None else self.hi)
+
+    def range_text(self) -> str:
+        """The valid range as text, e.g. ``"[0, 1e+05] (V/rad)"`` (None for a text parameter)."""
+        if self.valid_choices() is not None:
+            return None
+        lo, hi = self.bounds()
+        return (f"{'(' if self.lo_open and self.lo is not None else '['}{lo:g}, {hi:g}"
+                f"{')' if self.hi_open and self.hi is not None else ']'}")
+
     def _range_text(self) -> str:
-        lo, hi = self.lo, self.hi
-        if lo is None and hi is None:
+        if self.valid_choices() is not None:
             return ""
-        if hi is None:
-            if lo == 0:
-                return " positive" if self.lo_open else " >= 0"
-            return f" {'>' if self.lo_open else '>='} {lo:g}"
-        if lo is None:
-            return f" {'<' if self.hi_open else '<='} {hi:g}"
-        return (f" in {'(' if self.lo_open else '['}{lo:g}, {hi:g}{')' if self.hi_open else ']'}"
-                + (f" ({self.unit})" if self.unit != "-" else ""))
+        return f" in {self.range_text()}" + (f" ({self.unit})" if self.unit != "-" else "")
 
     def as_vector_value(self, value) -> float:
         """The entry of ``P`` for ``value`` (the index of a text choice)."""
@@ -216,6 +234,12 @@ class Output:
     unit: str
     doc: str
     boolean: bool = False
+
+
+def _short(value) -> str:
+    """``repr(value)``, cut to 40 characters (a 400-digit integer stays readable)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}...({len(text)} characters)"
 
 
 def axis_params(stem: str, defaults, unit: str, doc: str, **kw) -> tuple[Param, Param]:

@@ -129,13 +129,13 @@ def _gain(axis):
 INJECTION_PARAMS = (
     Param("disturbance.kind", "none", "-", "disturbance signal", choices=DISTURBANCES.names),
     Param("disturbance.gain", 0.0, "N m", "injection gain for both axes (0 = use gain_pitch, "
-          "gain_yaw)", lo=0.0, vector=False),
+          "gain_yaw)", lo=0.0, hi=1e3, vector=False),
     Param("disturbance.gain_pitch", 0.076, "N m", "injection gain on pitch, per unit of the "
-          "signal (fitted to the paper's PID rows)", lo=0.0, vector=False),
+          "signal (fitted to the paper's PID rows)", lo=0.0, hi=1e3, vector=False),
     Param("disturbance.gain_yaw", 0.063, "N m", "injection gain on yaw, per unit of the signal "
-          "(fitted to the paper's PID rows)", lo=0.0, vector=False),
+          "(fitted to the paper's PID rows)", lo=0.0, hi=1e3, vector=False),
     Param("disturbance.smoothing", 0.0, "s", "time constant of a first-order lag on the signal "
-          "(0 = none)", lo=0.0),
+          "(0 = none)", lo=0.0, hi=100.0),
 )
 INJECTION_DERIVED = (
     Derived("disturbance.torque_gain_pitch", "N m", "injection gain in use, pitch", _gain("pitch")),
@@ -160,8 +160,10 @@ class Sine(Disturbance):
     """s = A sin(2 pi f t)."""
 
     name, description = "sine", "s = A sin(2 pi f t) (section 4.1: A = 5, f = 0.08 Hz)"
-    params = (Param("disturbance.sine_amplitude", 5.0, "-", "sine amplitude (the paper's '5 rad')"),
-              Param("disturbance.sine_frequency", 0.08, "Hz", "sine frequency", lo=0.0, lo_open=True))
+    params = (Param("disturbance.sine_amplitude", 5.0, "-", "sine amplitude (the paper's '5 rad')",
+                    lo=-1e6, hi=1e6),
+              Param("disturbance.sine_frequency", 0.08, "Hz", "sine frequency", lo=0.0, lo_open=True,
+                    hi=1e3))
 
     def signal(self, ctx):
         return ctx.param("disturbance.sine_amplitude") * ca.sin(
@@ -172,11 +174,13 @@ class Pulse(Disturbance):
     """A pulse train (a Simulink Pulse Generator)."""
 
     name, description = "pulse", "pulses of A every period, width x period long, from delay"
-    params = (Param("disturbance.pulse_amplitude", 10.0, "-", "pulse amplitude (the paper's '10 rad')"),
-              Param("disturbance.pulse_period", 2.0, "s", "pulse period", lo=0.0, lo_open=True),
+    params = (Param("disturbance.pulse_amplitude", 10.0, "-", "pulse amplitude (the paper's '10 rad')",
+                    lo=-1e6, hi=1e6),
+              Param("disturbance.pulse_period", 2.0, "s", "pulse period", lo=1e-6, hi=1e6),
               Param("disturbance.pulse_width", 0.3, "-", "pulse width, fraction of the period",
                     lo=0.0, hi=1.0, lo_open=True, hi_open=True),
-              Param("disturbance.pulse_delay", 1.0, "s", "time of the first pulse", lo=0.0))
+              Param("disturbance.pulse_delay", 1.0, "s", "time of the first pulse", lo=0.0,
+                    hi=1e6))
 
     def signal(self, ctx):
         t = ctx.t
@@ -191,12 +195,14 @@ class Random(Disturbance):
     """Uniform random values held over ``random_hold`` (MINSTD generator)."""
 
     name, description = "random", "uniform random values on [low, high], held for random_hold"
-    params = (Param("disturbance.random_low", -10.0, "-", "lower bound of the uniform random signal"),
-              Param("disturbance.random_high", 10.0, "-", "upper bound of the uniform random signal"),
+    params = (Param("disturbance.random_low", -10.0, "-", "lower bound of the uniform random signal",
+                    lo=-1e6, hi=1e6),
+              Param("disturbance.random_high", 10.0, "-", "upper bound of the uniform random signal",
+                    lo=-1e6, hi=1e6),
               Param("disturbance.random_hold", 0.1, "s", "hold time of each random value",
-                    lo=0.0, lo_open=True),
+                    lo=0.0, lo_open=True, hi=1e6),
               Param("disturbance.seed", 0, "-", "seed of the random signal", integer=True, lo=0,
-                    vector=False))
+                    hi=2 ** 31 - 2, vector=False, why="a seed of the MINSTD generator"))
     derived = (Derived("disturbance.seed_state", "-", "initial MINSTD state of the seed",
                        lambda c: float(seed_state(c.value("disturbance.seed")))),)
     state = (State("rng_state", "-", "MINSTD generator state"),

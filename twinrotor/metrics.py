@@ -217,8 +217,9 @@ class Jerk(Metric):
     name = "jerk"
     description = "RMS body jerk (eqs 12, 29), per sample or band-limited"
     params = (Param("metrics.jerk_bandwidth", 0.0, "Hz", "jerk: 2nd-order Butterworth low-pass of "
-                    "the acceleration before differencing (0 = the per-sample difference)", lo=0.0),
-              Param("metrics.jerk_t0", 0.0, "s", "jerk RMS over t >= this", lo=0.0))
+                    "the acceleration before differencing (0 = the per-sample difference)", lo=0.0,
+                    hi=1e4),
+              Param("metrics.jerk_t0", 0.0, "s", "jerk RMS over t >= this", lo=0.0, hi=1e6))
     derived = tuple(Derived(f"metrics.jerk_{k}", "-", "jerk filter coefficient",
                             functools.partial(lambda i, c: _jerk_filter(c)[i], i))
                     for i, k in enumerate(_JERK_FILTER_KEYS))
@@ -275,7 +276,8 @@ class ErrorIntegrals(Metric):
 class ErrorRMS(Metric):
     name = "error_rms"
     description = "RMS of the tracking error over a window"
-    params = (Param("metrics.error_t0", 0.0, "s", "error RMS over t >= this", lo=0.0),)
+    params = (Param("metrics.error_t0", 0.0, "s", "error RMS over t >= this", lo=0.0,
+                    hi=1e6),)
     outputs = (Output("error_rms", "rad", "RMS of e over t >= metrics.error_t0"),)
     state = (State("e_ss", "rad^2", "sum of e^2 in the window"),
              State("e_n", "-", "samples in the window"))

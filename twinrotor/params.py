@@ -42,32 +42,41 @@ from twinrotor.components import PARAMS, SCHEMES, Param, register_params
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.controllers.estimators import EST_PARAMS
 from twinrotor.model.hardware import HARDWARE_PARAMS
-from twinrotor.model.plant import PARAM_NAMES, UNITS, Plant
+from twinrotor.model.plant import PARAM_NAMES, RANGES, UNITS, Plant
 
-__all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "NAMED_CONFIGS", "param_table", "parse_assignments",
+__all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments",
            "convert_value", "param_spec"]
 
 #: At most this many samples in one run (about 28 h at 1 ms).
 MAX_STEPS = 100_000_000
+#: The largest relative perturbation ``perturb.<field>`` (the true field at most 101 times the
+#: nominal; the true plant must also lie in :data:`twinrotor.model.plant.RANGES`).
+MAX_PERTURB = 100.0
+
+_PITCH_RANGE = "the pitch range, +/- plant.theta_max, lies within +/- 90 deg"
 
 #: The simulation settings: a step of the references at t = 0 from rest.
 SIM_PARAMS = (
     Param("sim.dt", 1e-3, "s", "sampling period of the controller and step of RK4",
-          lo=0.0, lo_open=True, hi=0.05),
-    Param("sim.duration", 30.0, "s", "simulated time", lo=0.0, lo_open=True),
-    Param("sim.ref_pitch", math.radians(20.0), "rad", "pitch reference (step at t = 0)"),
-    Param("sim.ref_yaw", math.radians(20.0), "rad", "yaw reference (step at t = 0)"),
-    Param("sim.theta0", 0.0, "rad", "initial pitch"),
-    Param("sim.psi0", 0.0, "rad", "initial yaw"),
+          lo=1e-6, hi=0.05),
+    Param("sim.duration", 30.0, "s", "simulated time", lo=0.0, lo_open=True, hi=1e6),
+    Param("sim.ref_pitch", math.radians(20.0), "rad", "pitch reference (step at t = 0)",
+          lo=-math.pi / 2, hi=math.pi / 2, why=_PITCH_RANGE),
+    Param("sim.ref_yaw", math.radians(20.0), "rad", "yaw reference (step at t = 0)",
+          lo=-100.0, hi=100.0),
+    Param("sim.theta0", 0.0, "rad", "initial pitch", lo=-math.pi / 2, hi=math.pi / 2,
+          why=_PITCH_RANGE),
+    Param("sim.psi0", 0.0, "rad", "initial yaw", lo=-100.0, hi=100.0),
     Param("sim.start_trimmed", 1.0, "-", "1: held at rest by the trim voltages before t = 0 "
           "(the AFC's first measured torque); 0: zero voltages before t = 0", lo=0.0, hi=1.0),
     Param("sim.start", "trimmed", "-", "trimmed: at rest at sim.theta0 (as sim.start_trimmed "
           "says); on-stop: resting on the lower pitch stop, unpowered (pitch -plant.theta_max, no "
           "voltage before t = 0; needs stops.model = on)", choices=("trimmed", "on-stop"),
           vector=False),
-    Param("sim.settle_band", 0.02, "-", "settling band, fraction of the step", lo=0.0, lo_open=True),
+    Param("sim.settle_band", 0.02, "-", "settling band, fraction of the step", lo=0.0, lo_open=True,
+          hi=1.0),
     Param("sim.sse_window", 0.0, "s", "steady-state error: mean |e| over this final window "
-          "(0 = |e| at the final sample)", lo=0.0),
+          "(0 = |e| at the final sample)", lo=0.0, hi=1e6),
 )
 
 
@@ -186,10 +195,16 @@ class Config:
             if isinstance(v, str):
                 v = _to_float(f"perturb.{k}", v)
             if isinstance(v, bool) or not (isinstance(v, (int, float, np.floating))
-                                           and math.isfinite(v) and v > -1.0):
-                raise TwinrotorInputError(f"perturb.{k} = {v!r}: must be a fraction > -1")
+                                           and -1.0 < v <= MAX_PERTURB):
+                raise TwinrotorInputError(f"perturb.{k} = {v!r}: must be a fraction in "
+                                          f"(-1, {MAX_PERTURB:g}] (the true field is times 1 + it)")
             pert[k] = float(v)
         object.__setattr__(self, "perturb", pert)
+        try:
+            self.true_plant()
+        except TwinrotorInputError as exc:  # in range alone, out of range times the nominal field
+            keys = ", ".join(f"perturb.{k} = {v:g}" for k, v in pert.items())
+            raise TwinrotorInputError(f"{keys}: the true plant is out of range: {exc}") from None
         self.validate()
 
     def validate(self) -> None:
@@ -379,18 +394,22 @@ def parse_assignments(texts) -> dict:
 
 
 def param_table(config: Config | None = None):
-    """Rows ``(key, value, unit, doc)`` of every settable parameter."""
+    """Rows ``(key, value, unit, doc)`` of every settable parameter; ``doc`` ends with the valid
+    values (the choices, or ``valid [lo, hi]``: what the validator accepts)."""
     config = config or Config()
-    rows = [(f"plant.{n}", getattr(config.plant, n), UNITS[n], "plant parameter (Table 3)")
-            for n in PARAM_NAMES]
+    rows = [(f"plant.{n}", getattr(config.plant, n), UNITS[n], "plant parameter (Table 3); "
+             f"valid [{RANGES[n][0]:g}, {RANGES[n][1]:g}]") for n in PARAM_NAMES]
     rows += [(f"perturb.{n}", config.perturb.get(n, 0.0), "-",
-              "relative change of the true plant's field (0.1 = +10 %)") for n in PARAM_NAMES]
+              f"relative change of the true plant's field (0.1 = +10 %); valid (-1, {MAX_PERTURB:g}]")
+             for n in PARAM_NAMES]
     for group in PARAMS.groups:
         for p in PARAMS.in_group(group):
             doc = p.doc
             choices = p.valid_choices()
             if choices:
                 doc += f" ({'|'.join(choices)})"
+            else:
+                doc += f"; valid {p.range_text()}"
             rows.append((p.key, config.value(p.key), p.unit, doc))
     return rows
 

@@ -38,11 +38,12 @@ from twinrotor.controllers.base import Scheme
 __all__ = ["ADRC", "ADRC_PARAMS", "eso_gains"]
 
 ADRC_PARAMS = (
-    *axis_params("adrc.wc", 8.0, "rad/s", "controller bandwidth w_c", lo=0.0, lo_open=True,
+    *axis_params("adrc.wc", 8.0, "rad/s", "controller bandwidth w_c", lo=1e-3, hi=1e4,
                  tunable=True),
-    *axis_params("adrc.wo", 80.0, "rad/s", "observer (ESO) bandwidth w_o", lo=0.0, lo_open=True,
+    *axis_params("adrc.wo", 80.0, "rad/s", "observer (ESO) bandwidth w_o", lo=1e-3, hi=1e5,
                  tunable=True),
-    Param("adrc.k_ff", 1.0, "-", "gravity in the known model (1) or left to the ESO (0)", lo=0.0),
+    Param("adrc.k_ff", 1.0, "-", "gravity in the known model (1) or left to the ESO (0)", lo=0.0,
+          hi=10.0),
 )
 
 

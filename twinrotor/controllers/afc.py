@@ -118,13 +118,14 @@ def inertia_estimates(config) -> np.ndarray:
 
 #: The AFC's parameters (group ``afc``).
 AFC_PARAMS = (
-    *axis_params("afc.weight", 1.0, "-", "weighting function WF (eq. 19)"),
+    *axis_params("afc.weight", 1.0, "-", "weighting function WF (eq. 19)", lo=-100.0,
+                 hi=100.0),
     Param("afc.inertia_scale", 0.0, "-", "IN as a fraction of the model's effective inertia "
-          "(0 = use the crude estimate J_p, J_y)", lo=0.0, tunable=True),
+          "(0 = use the crude estimate J_p, J_y)", lo=0.0, hi=100.0, tunable=True),
     Param("afc.inertia_pitch", 0.0, "kg m^2", "IN for pitch, explicit (0 = from inertia_scale or crude)",
-          lo=0.0),
+          lo=0.0, hi=1e3),
     Param("afc.inertia_yaw", 0.0, "kg m^2", "IN for yaw, explicit (0 = from inertia_scale or crude)",
-          lo=0.0),
+          lo=0.0, hi=1e3),
     Param("afc.ff_in_estimate", 0.0, "-", "1: the feed-forward torque stays in T' (gravity "
           "compensated twice); 0: subtracted from T'", lo=0.0, hi=1.0),
     Param("afc.delay", 1, "samples", "age of the AFC's measurements: 1 = the previous sample's "
@@ -137,7 +138,7 @@ AFC_PARAMS = (
           "idealisation), command (K_nom times the applied voltages), model (through the "
           "controller's model of the rotor lag)", choices=("true", "command", "model")),
     *axis_params("afc.lag_model", 0.05, "s", "time constant of the controller's model of the "
-                 "rotor lag (afc.torque = model)", lo=0.0, lo_open=True),
+                 "rotor lag (afc.torque = model)", lo=1e-4, hi=10.0),
 )
 def _lag_coefficient(axis, config):
     """exp(-h / afc.lag_model_*), h the AFC's (sub)sample: computed once, not in every step."""
@@ -157,17 +158,22 @@ AFC_DERIVED = (
 
 #: The learning law's parameters (group ``il``).
 IL_PARAMS = (
-    Param("il.phi_pitch", 2e-4, "kg m^2/rad", "P learning parameter, pitch (per sample)"),
-    Param("il.psi_pitch", 1e-6, "kg m^2 s/rad", "D learning parameter, pitch (per sample)"),
-    Param("il.phi_yaw", 2e-4, "kg m^2/rad", "P learning parameter, yaw (per sample)"),
-    Param("il.psi_yaw", 1e-6, "kg m^2 s/rad", "D learning parameter, yaw (per sample)"),
+    Param("il.phi_pitch", 2e-4, "kg m^2/rad", "P learning parameter, pitch (per sample)",
+          lo=-1.0, hi=1.0),
+    Param("il.psi_pitch", 1e-6, "kg m^2 s/rad", "D learning parameter, pitch (per sample)",
+          lo=-1.0, hi=1.0),
+    Param("il.phi_yaw", 2e-4, "kg m^2/rad", "P learning parameter, yaw (per sample)",
+          lo=-1.0, hi=1.0),
+    Param("il.psi_yaw", 1e-6, "kg m^2 s/rad", "D learning parameter, yaw (per sample)",
+          lo=-1.0, hi=1.0),
     Param("il.stop_error", math.radians(0.4), "rad", "learning stops once |e| is below this",
-          lo=0.0, lo_open=True),
-    Param("il.stop_time", 30.0, "s", "learning stops at this time at the latest", lo=0.0),
+          lo=0.0, lo_open=True, hi=10.0),
+    Param("il.stop_time", 30.0, "s", "learning stops at this time at the latest", lo=0.0,
+          hi=1e6),
     Param("il.in_min", 0.2, "-", "lower bound of IN as a fraction of the model's effective inertia",
-          lo=0.0),
+          lo=0.0, hi=100.0),
     Param("il.in_max", 1.5, "-", "upper bound of IN as a fraction of the model's effective inertia",
-          lo=0.0, lo_open=True),
+          lo=1e-3, hi=100.0),
 )
 
 

@@ -49,8 +49,8 @@ EST_PARAMS = (
           "second-order differentiating filter), observer (alpha-beta-gamma)",
           choices=("exact", "difference", "quanser", "observer"), build=True),
     Param("est.bandwidth", 20.0, "Hz", "cut-off of the quanser filter; pole frequency of the "
-          "observer's estimation error", lo=0.0, lo_open=True),
-    Param("est.zeta", 0.85, "-", "damping ratio of the quanser filter", lo=0.0, lo_open=True),
+          "observer's estimation error", lo=1e-3, hi=1e4),
+    Param("est.zeta", 0.85, "-", "damping ratio of the quanser filter", lo=1e-3, hi=10.0),
 )
 
 _AX = ("_theta", "_psi")

@@ -680,12 +680,14 @@ def _clipped_max_centroid(x, reached):
 
 #: The fuzzy inertia estimator's parameters (group ``fl``).
 FL_PARAMS = (
-    Param("fl.e_scale", np.radians(20.0).item(), "rad", "|e| that counts as Large", lo=0.0, lo_open=True),
-    Param("fl.y_scale", np.radians(20.0).item(), "rad", "|y| that counts as Large", lo=0.0, lo_open=True),
+    Param("fl.e_scale", np.radians(20.0).item(), "rad", "|e| that counts as Large", lo=1e-6,
+          hi=10.0),
+    Param("fl.y_scale", np.radians(20.0).item(), "rad", "|y| that counts as Large", lo=1e-6,
+          hi=10.0),
     Param("fl.in_min", 0.4, "-", "IN for the S level, as a fraction of the model's effective inertia",
-          lo=0.0),
+          lo=0.0, hi=100.0),
     Param("fl.in_max", 1.0, "-", "IN for the L level, as a fraction of the model's effective inertia",
-          lo=0.0, lo_open=True),
+          lo=1e-3, hi=100.0),
     Param("fl.grid", DEFAULT_GRID_POINTS, "-", "points per axis of the lookup table (memory grows "
           "with its square)", integer=True, lo=5, hi=401, build=True,
           why="the table's memory and build time grow with the square of the grid; 41 points "
@@ -694,13 +696,19 @@ FL_PARAMS = (
 
 #: The fuzzy self-tuner's parameters (group ``st``).
 ST_PARAMS = (
-    Param("st.e_scale", np.radians(20.0).item(), "rad", "error that counts as VL", lo=0.0, lo_open=True),
-    Param("st.de_scale", 1.0, "rad/s", "error rate that counts as VL", lo=0.0, lo_open=True),
-    *axis_params("st.kp_min", 0.8, "-", "Kp at level S, times Table 4's Kp", lo=0.0, tunable=True),
-    *axis_params("st.kp_max", 1.6, "-", "Kp at level B, times Table 4's Kp", lo=0.0, lo_open=True,
+    Param("st.e_scale", np.radians(20.0).item(), "rad", "error that counts as VL", lo=1e-6,
+          hi=10.0),
+    Param("st.de_scale", 1.0, "rad/s", "error rate that counts as VL", lo=1e-6,
+          hi=1e3),
+    *axis_params("st.kp_min", 0.8, "-", "Kp at level S, times Table 4's Kp", lo=0.0, hi=100.0,
                  tunable=True),
-    *axis_params("st.kd_min", 0.6, "-", "Kd at level S, times Table 4's Kd", lo=0.0, tunable=True),
+    *axis_params("st.kp_max", 1.6, "-", "Kp at level B, times Table 4's Kp", lo=0.0, lo_open=True,
+                 hi=100.0,
+                 tunable=True),
+    *axis_params("st.kd_min", 0.6, "-", "Kd at level S, times Table 4's Kd", lo=0.0, hi=100.0,
+                 tunable=True),
     *axis_params("st.kd_max", 1.2, "-", "Kd at level B, times Table 4's Kd", lo=0.0, lo_open=True,
+                 hi=100.0,
                  tunable=True),
     Param("st.kd_rules", "paper", "-", "Kd rule table: the paper's Table 2 or Zhao et al.'s",
           choices=tuple(KD_RULE_SETS), build=True),

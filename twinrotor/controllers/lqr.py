@@ -42,21 +42,27 @@ from twinrotor.model.plant import PARAM_NAMES, hover_voltages
 __all__ = ["LQRIntegral", "LQR_PARAMS", "lqr_design", "augmented_model"]
 
 LQR_PARAMS = (
-    Param("lqr.q_theta", 200.0, "1/rad^2", "LQR state weight, pitch angle (Quanser)", lo=0.0),
-    Param("lqr.q_psi", 200.0, "1/rad^2", "LQR state weight, yaw angle (Quanser)", lo=0.0),
-    Param("lqr.q_theta_dot", 100.0, "s^2/rad^2", "LQR state weight, pitch rate (Quanser)", lo=0.0),
-    Param("lqr.q_psi_dot", 100.0, "s^2/rad^2", "LQR state weight, yaw rate (Quanser)", lo=0.0),
+    Param("lqr.q_theta", 200.0, "1/rad^2", "LQR state weight, pitch angle (Quanser)", lo=0.0,
+          hi=1e6),
+    Param("lqr.q_psi", 200.0, "1/rad^2", "LQR state weight, yaw angle (Quanser)", lo=0.0,
+          hi=1e6),
+    Param("lqr.q_theta_dot", 100.0, "s^2/rad^2", "LQR state weight, pitch rate (Quanser)", lo=0.0,
+          hi=1e6),
+    Param("lqr.q_psi_dot", 100.0, "s^2/rad^2", "LQR state weight, yaw rate (Quanser)", lo=0.0,
+          hi=1e6),
     Param("lqr.q_int_theta", 50.0, "1/(rad^2 s^2)", "LQR weight of the pitch error integral "
-          "(Quanser)", lo=0.0),
+          "(Quanser)", lo=0.0, hi=1e6),
     Param("lqr.q_int_psi", 50.0, "1/(rad^2 s^2)", "LQR weight of the yaw error integral (Quanser)",
-          lo=0.0),
-    Param("lqr.r_pitch", 1.0, "1/V^2", "LQR input weight, pitch voltage (Quanser)", lo=0.0,
-          lo_open=True),
-    Param("lqr.r_yaw", 1.0, "1/V^2", "LQR input weight, yaw voltage (Quanser)", lo=0.0, lo_open=True),
+          lo=0.0, hi=1e6),
+    Param("lqr.r_pitch", 1.0, "1/V^2", "LQR input weight, pitch voltage (Quanser)", lo=1e-6,
+          hi=1e6),
+    Param("lqr.r_yaw", 1.0, "1/V^2", "LQR input weight, yaw voltage (Quanser)", lo=1e-6, hi=1e6),
     Param("lqr.int_limit", 5.0, "V", "anti-windup limit of each integral term (Quanser)", lo=0.0,
-          lo_open=True),
-    Param("lqr.theta_design", 0.0, "rad", "pitch of the linearisation the gain is designed at"),
-    Param("lqr.k_ff", 1.0, "-", "gravity feed-forward gain (1: Quanser's feed-forward)", lo=0.0),
+          lo_open=True, hi=1e12),
+    Param("lqr.theta_design", 0.0, "rad", "pitch of the linearisation the gain is designed at",
+          lo=-1.5, hi=1.5),
+    Param("lqr.k_ff", 1.0, "-", "gravity feed-forward gain (1: Quanser's feed-forward)", lo=0.0,
+          hi=10.0),
 )
 
 

@@ -78,15 +78,19 @@ def feedforward() -> ca.Function:
 
 #: The PID's parameters (group ``pid``): Table 4's gains in volts per radian of error.
 PID_PARAMS = (
-    *axis_params("pid.kp", (55.0, 65.0), "V/rad", "proportional gain (Table 4)", lo=0.0, tunable=True),
-    *axis_params("pid.ki", (30.0, 35.0), "V/(rad s)", "integral gain (Table 4)", lo=0.0, tunable=True),
-    *axis_params("pid.kd", (15.0, 25.0), "V s/rad", "derivative gain (Table 4)", lo=0.0, tunable=True),
-    Param("pid.k_ff", 1.0, "-", "gravity feed-forward gain of eq. (16): 1 on, 0 off", lo=0.0),
+    *axis_params("pid.kp", (55.0, 65.0), "V/rad", "proportional gain (Table 4)", lo=0.0, hi=1e5,
+                 tunable=True),
+    *axis_params("pid.ki", (30.0, 35.0), "V/(rad s)", "integral gain (Table 4)", lo=0.0, hi=1e5,
+                 tunable=True),
+    *axis_params("pid.kd", (15.0, 25.0), "V s/rad", "derivative gain (Table 4)", lo=0.0, hi=1e5,
+                 tunable=True),
+    Param("pid.k_ff", 1.0, "-", "gravity feed-forward gain of eq. (16): 1 on, 0 off", lo=0.0,
+          hi=10.0),
     Param("pid.derivative", "error", "-", "derivative: backward difference of the error or of "
           "the measurement, or the estimator's rate (estimate)",
           choices=("error", "measurement", "estimate")),
     Param("pid.d_filter", 0.0, "s", "time constant of the derivative's low-pass filter (0 = none)",
-          lo=0.0),
+          lo=0.0, hi=100.0),
     Param("pid.anti_windup", "off", "-", "conditional integration while saturated",
           choices=("off", "on")),
 )

@@ -56,19 +56,22 @@ SENSOR_PARAMS = (
           "encoder counts (encoder: quantised, with optional noise and bias)",
           choices=("ideal", "encoder"), build=True),
     *axis_params("sensor.counts", QUANSER_COUNTS, "counts/rev", "encoder resolution "
-                 "(Quanser manual 2.1.4)", lo=1.0),
+                 "(Quanser manual 2.1.4)", lo=1.0, hi=1e9),
     *axis_params("sensor.noise", 0.0, "rad", "standard deviation of white measurement noise",
-                 lo=0.0),
-    *axis_params("sensor.bias", 0.0, "rad", "constant measurement offset"),
-    Param("sensor.seed", 0, "-", "seed of the measurement noise", integer=True, lo=0),
+                 lo=0.0, hi=10.0),
+    *axis_params("sensor.bias", 0.0, "rad", "constant measurement offset", lo=-10.0,
+                 hi=10.0),
+    Param("sensor.seed", 0, "-", "seed of the measurement noise", integer=True, lo=0,
+          hi=2 ** 31 - 2, why="a seed of the MINSTD generator"),
 )
 ACTUATOR_PARAMS = (
     Param("actuator.model", "ideal", "-", "thrust follows the voltage instantly (ideal) or "
           "through a first-order lag per rotor (lag), with an optional dead zone",
           choices=("ideal", "lag"), build=True),
     *axis_params("actuator.tau", 0.05, "s", "rotor thrust time constant (estimate, module "
-                 "docstring)", lo=0.0, lo_open=True),
-    *axis_params("actuator.deadzone", 0.0, "V", "half-width of the voltage dead zone", lo=0.0),
+                 "docstring)", lo=1e-4, hi=10.0),
+    *axis_params("actuator.deadzone", 0.0, "V", "half-width of the voltage dead zone", lo=0.0,
+                 hi=1e3),
 )
 STOP_PARAMS = (
     Param("stops.model", "off", "-", "pitch limited to +/- plant.theta_max by mechanical stops "

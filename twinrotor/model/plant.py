@@ -29,7 +29,7 @@ import numpy as np
 
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["Plant", "PRESETS", "PARAM_NAMES", "UNITS", "preset", "load_plant", "save_plant",
+__all__ = ["Plant", "PRESETS", "PARAM_NAMES", "UNITS", "RANGES", "preset", "load_plant", "save_plant",
            "hover_voltages", "read_toml"]
 
 
@@ -58,12 +58,17 @@ class Plant:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
                 raise TwinrotorInputError(
                     f"plant.{f.name} = {v!r}: must be a number ({_UNITS[f.name]})")
-            if not math.isfinite(float(v)):
-                raise TwinrotorInputError(f"plant.{f.name} = {v!r}: must be finite")
-            if f.name in _POSITIVE and float(v) <= 0.0:
+            lo, hi = RANGES[f.name]
+            try:
+                x = float(v)
+            except OverflowError:  # an integer of hundreds of digits
+                x = math.inf
+            if not (math.isfinite(x) and lo <= x <= hi):
+                text = repr(v) if len(repr(v)) <= 40 else f"{repr(v)[:20]}..."
                 raise TwinrotorInputError(
-                    f"plant.{f.name} = {v!r}: must be positive ({_UNITS[f.name]})")
-            object.__setattr__(self, f.name, float(v))
+                    f"plant.{f.name} = {text}: must be {'finite and ' if not math.isfinite(x) else ''}"
+                    f"in [{lo:g}, {hi:g}] ({_UNITS[f.name]})")
+            object.__setattr__(self, f.name, x)
         det = self.K_pp * self.K_yy - self.K_py * self.K_yp
         if det <= 0.0:
             raise TwinrotorInputError(
@@ -101,8 +106,20 @@ class Plant:
 #: Field names in the order of :meth:`Plant.vector`.
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(Plant))
 
-_POSITIVE = {"g", "K_pp", "K_yy", "D_p", "D_y", "m_h", "l_cm", "J_p", "J_y",
-             "u_p_max", "u_y_max", "theta_max"}
+#: The valid range ``(lo, hi)`` of each field, both included: the physical sign, and magnitudes
+#: that cover any bench-top twin-rotor (and generous room around it) while the products the model
+#: forms (m_h l_cm^2, m_h g l_cm, K u_max, D / J) stay finite in double.
+RANGES = {
+    "g": (0.01, 100.0),  # m/s^2: gravity pulls down
+    "K_pp": (1e-6, 100.0), "K_yy": (1e-6, 100.0),  # N m/V: each rotor pushes its own axis
+    "K_py": (-100.0, 100.0), "K_yp": (-100.0, 100.0),  # N m/V: cross torques, either sign
+    "D_p": (1e-6, 1e3), "D_y": (1e-6, 1e3),  # N m s/rad: damping dissipates
+    "m_h": (1e-3, 1e3),  # kg
+    "l_cm": (1e-4, 10.0),  # m: the centre of mass below the pitch axis is a different rig
+    "J_p": (1e-6, 1e3), "J_y": (1e-6, 1e3),  # kg m^2
+    "u_p_max": (1e-3, 1e12), "u_y_max": (1e-3, 1e12),  # V (1e12: never saturated)
+    "theta_max": (1e-3, math.pi / 2),  # rad: the pitch range stays below vertical
+}
 _UNITS = {
     "g": "m/s^2", "K_pp": "N m/V", "K_py": "N m/V", "K_yp": "N m/V", "K_yy": "N m/V",
     "D_p": "N m s/rad", "D_y": "N m s/rad", "m_h": "kg", "l_cm": "m", "J_p": "kg m^2",
