@@ -19,21 +19,46 @@ from twinrotor.errors import TwinrotorInputError
 __all__ = ["main", "derive_model_main"]
 
 
+#: Exit status of an internal error (a bug in twinrotor, not refused input); 2 is refused input,
+#: 1 a result that failed (a diverged run, an unstable loop), 130 an interrupt.
+EXIT_INTERNAL = 3
+
+
 def main(argv=None) -> int:
     """Entry point of the ``twinrotor`` command; returns the exit status."""
+    argv, debug = _debug_flag(sys.argv[1:] if argv is None else argv)
     parser = _parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    args.debug = debug
     return _run(args.func, args)
 
 
 def derive_model_main(argv=None) -> int:
     """Entry point of the ``derive-model`` console script (same as ``twinrotor derive-model``)."""
-    parser = argparse.ArgumentParser(prog="derive-model", description=_DERIVE_HELP)
+    argv, debug = _debug_flag(sys.argv[1:] if argv is None else argv)
+    parser = _Parser(prog="derive-model", description=_DERIVE_HELP)
     _derive_args(parser)
-    return _run(_cmd_derive_model, parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    args.debug = debug
+    return _run(_cmd_derive_model, args)
+
+
+def _debug_flag(argv):
+    """``(argv without --debug, whether it was given)``: ``--debug`` may stand anywhere."""
+    argv = [str(a) for a in argv]
+    return [a for a in argv if a != "--debug"], "--debug" in argv
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error in two lines: the usage (short) and the error."""
+
+    def error(self, message):
+        one = " ".join(str(message).split())
+        self.exit(2, f"usage: {self.prog} [options] (see {self.prog} --help)\n"
+                     f"twinrotor: error: {one}\n")
 
 
 def _load_user_files(args):
@@ -57,15 +82,19 @@ def _showwarning(message, category, filename, lineno, file=None, line=None):
 
 
 def _run(func, args) -> int:
+    """Run a command at the CLI boundary: refused input (TwinrotorInputError) and what the
+    system or the numbers refuse (OSError: a full disk, a read-only directory; OverflowError,
+    LinAlgError, ValueError, MemoryError) are one line on standard error and exit 2; any other
+    exception is a bug in twinrotor: one line and exit :data:`EXIT_INTERNAL`. ``--debug`` prints
+    the traceback before the line."""
     import warnings
+
+    import numpy as np
 
     warnings.showwarning = _showwarning  # one line per warning, no source excerpt
     try:
         _load_user_files(args)
         return int(func(args) or 0)
-    except TwinrotorInputError as exc:
-        print(f"twinrotor: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("twinrotor: interrupted", file=sys.stderr)
         return 130
@@ -74,6 +103,26 @@ def _run(func, args) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except TwinrotorInputError as exc:
+        return _fail(args, f"twinrotor: error: {exc}", 2)
+    except MemoryError as exc:
+        return _fail(args, f"twinrotor: error: out of memory{f' ({exc})' if str(exc) else ''}", 2)
+    except (OSError, OverflowError, np.linalg.LinAlgError, ValueError) as exc:
+        return _fail(args, f"twinrotor: error: {type(exc).__name__}: {exc}", 2)
+    except Exception as exc:  # a genuine bug: say so in one line, the traceback with --debug
+        return _fail(args, f"twinrotor: internal error: {type(exc).__name__}: {exc} (a bug in "
+                           "twinrotor: run again with --debug for the traceback, and report it)",
+                     EXIT_INTERNAL)
+
+
+def _fail(args, message, status) -> int:
+    if getattr(args, "debug", False):
+        import traceback
+
+        traceback.print_exc()
+    one = " ".join(message.split())
+    print(one if len(one) <= 1000 else one[:997] + "...", file=sys.stderr)
+    return status
 
 
 _DERIVE_HELP = ("Derive the helicopter model symbolically and write the equations (Markdown) and "
@@ -96,11 +145,13 @@ _MARGINS_DESCRIPTION = (
 def _parser():
     import twinrotor
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="twinrotor",
         description="Twin-rotor helicopter: symbolic model, PID and active force control, "
                     "generated C and fast sweeps.")
     parser.add_argument("--version", action="version", version=f"twinrotor {twinrotor.__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error, print the traceback too (may stand anywhere)")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     p = sub.add_parser("derive-model", help="derive the model and write generated/",
                        description=_DERIVE_HELP)

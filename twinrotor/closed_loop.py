@@ -44,7 +44,7 @@ import numpy as np
 from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, Derived, c_identifier, generation
 from twinrotor.controllers.base import InitContext, StepContext
 from twinrotor.controllers.estimators import EST_PARAMS, Estimator
-from twinrotor.controllers.user import resolve_scheme
+from twinrotor.controllers.user import resolve_scheme, step_voltages, user_code_error
 from twinrotor.disturbances import (
     INJECTION_DERIVED, INJECTION_PARAMS, disturbance_function, disturbance_state_names, seed_state,
 )
@@ -259,8 +259,7 @@ class ClosedLoop:
                           substep=j, n_substeps=self.n_substeps, u_prev=u_prev)
         rates, ctx.alpha = self.estimator.step(ctx)  # the measured angles, the estimated rates
         ctx.y = ca.vertcat(y[0:2], rates)
-        u = self._user(lambda: sc.step(ctx), "step")
-        u = ca.SX(u) if u is not None else None
+        u = step_voltages(sc, self._user(lambda: sc.step(ctx), "step"))
         if u is None or u.numel() != 2:
             raise TwinrotorInputError(f"{self._where()}: step must return the 2 voltages "
                                       f"[u_theta, u_psi], got {None if u is None else u.shape}")
@@ -303,13 +302,7 @@ class ClosedLoop:
         except Exception as exc:
             if getattr(self.scheme, "source", None) is None:
                 raise
-            import traceback
-
-            tb = [f for f in traceback.extract_tb(exc.__traceback__)
-                  if f.filename == self.scheme.source]
-            where = f", line {tb[-1].lineno}" if tb else ""
-            raise TwinrotorInputError(f"{self.scheme.source}{where}: {what} of scheme "
-                                      f"{self.scheme.name!r} failed: {type(exc).__name__}: {exc}") from None
+            raise user_code_error(self.scheme, what, exc) from None
 
     def _where(self):
         src = getattr(self.scheme, "source", None)
