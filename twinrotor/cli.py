@@ -707,6 +707,7 @@ def _cmd_sweep(args) -> int:
     base.update(parse_assignments(args.set))
     if args.draws is not None:
         draws = args.draws
+    _spread_needs_draws(args.spread, draws)
     for item in args.spread:
         f, sep, v = item.partition("=")
         if not sep:
@@ -832,6 +833,7 @@ def _cmd_compare(args) -> int:
     out = _writable(Path(args.out) / "compare.md").parent
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
+    _spread_needs_draws(args.spread, args.draws)
     if args.workers is not None and args.workers < 1:
         raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
     spread = SPREAD
@@ -859,6 +861,13 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _spread_needs_draws(spread, draws):
+    """``--spread`` without Monte-Carlo draws would be ignored: refused instead."""
+    if spread and not draws:
+        raise TwinrotorInputError(f"--spread {spread[0]} needs --draws N > 0 (the spread is that "
+                                  "of the Monte-Carlo plants; without draws there are none)")
+
+
 def _split_pair(text, what):
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
@@ -874,7 +883,7 @@ def _cmd_tune(args) -> int:
     from twinrotor.components import DISTURBANCES
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
-    from twinrotor.tune import DEFAULT_OBJECTIVE, parse_objective, tune
+    from twinrotor.tune import DEFAULT_OBJECTIVE, check_search, parse_objective, tune
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -882,8 +891,10 @@ def _cmd_tune(args) -> int:
     kinds = tuple(k.strip() for k in args.disturbance.split(",") if k.strip())
     for k in kinds:
         DISTURBANCES[k]  # unknown names are refused here
+    check_search(kinds, args.max_saturation, args.seed)
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
+    _spread_needs_draws(args.spread, args.draws)
     if not (args.budget > 0):
         raise TwinrotorInputError(f"--budget {args.budget}: must be a positive number of seconds")
     if args.workers is not None and args.workers < 1:

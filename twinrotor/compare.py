@@ -190,9 +190,10 @@ def headline(res) -> str:
     best = lambda m: min(s, key=lambda c: s[c][m])  # noqa: E731
     e, ts, ef, ch = best("error_rms"), best("settling_time"), best("effort_rms"), best(
         "voltage_chatter_rms")
+    refs = "".join(f"; {label} {math.degrees(s[c]['error_rms']):.3g}"  # the baselines compared
+                   for c, label in (("pid", "PID"), ("pid-afc", "PID-AFC")) if c in s and c != e)
     txt = (f"Lowest error RMS after the step (mean over the disturbances and axes): {e} "
-           f"({math.degrees(s[e]['error_rms']):.3g} deg; PID {math.degrees(s['pid']['error_rms']):.3g}, "
-           f"PID-AFC {math.degrees(s['pid-afc']['error_rms']):.3g}). Fastest settling: {ts} "
+           f"({math.degrees(s[e]['error_rms']):.3g} deg{refs}). Fastest settling: {ts} "
            f"({s[ts]['settling_time']:.2f} s mean). Least effort: {ef} "
            f"({s[ef]['effort_rms']:.3g} V RMS). Least chatter: {ch}.")
     if res.draws:

@@ -41,7 +41,8 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.metrics import metric_columns
 from twinrotor.params import Config
 
-__all__ = ["tune", "TuneResult", "parse_objective", "DEFAULT_OBJECTIVE", "evaluate", "optimise"]
+__all__ = ["tune", "TuneResult", "parse_objective", "check_search", "DEFAULT_OBJECTIVE", "evaluate",
+           "optimise"]
 
 DEFAULT_OBJECTIVE = "itae + 0.001*jerk_rms + 0.01*effort_rms"
 SEEDS = 3
@@ -75,20 +76,52 @@ def parse_objective(text: str):
         raise TwinrotorInputError("--objective: empty; e.g. 'itae + 0.001*jerk_rms'")
     cols = set(metric_columns())
     valid = {c.split("_", 1)[1] for c in cols if c.startswith("pitch_")} | {"effort_rms"}
-    terms = []
-    for sign, body in re.findall(r"([+-]?)\s*([^+-]+)", text.replace(" ", "")):
-        w, _, name = body.rpartition("*")
+    terms, pos, body = [], 0, text.strip()
+    while pos < len(body):
+        m = _TERM.match(body, pos)
+        if m is None or (terms and not m.group("sign")):
+            raise TwinrotorInputError(f"--objective {text!r}: {body[pos:]!r} is not "
+                                      "'+ weight*metric' (e.g. 'itae + 1e-3*jerk_rms')")
+        sign, w, name = m.group("sign"), m.group("weight"), m.group("name")
         try:
             weight = float(w) if w else 1.0
         except ValueError:
-            raise TwinrotorInputError(f"--objective: {body!r} is not 'weight*metric'") from None
+            raise TwinrotorInputError(f"--objective: weight {w!r} of {name} is not a number") from None
+        if not math.isfinite(weight):
+            raise TwinrotorInputError(f"--objective: weight {w!r} of {name} must be a finite number")
         if name not in valid and name not in cols:
             raise TwinrotorInputError(f"--objective: unknown metric {name!r}; valid: "
                                       + ", ".join(sorted(valid)))
         terms.append((-weight if sign == "-" else weight, name))
+        pos = m.end()
     if not terms:
         raise TwinrotorInputError(f"--objective {text!r}: no terms")
     return terms
+
+
+#: One term of an objective: an optional sign, an optional ``weight*``, a metric name.
+_TERM = re.compile(r"\s*(?P<sign>[+-]?)\s*(?:(?P<weight>[0-9.]+(?:[eE][+-]?[0-9]+)?|[A-Za-z]+)"
+                   r"\s*\*\s*)?(?P<name>[A-Za-z_][A-Za-z0-9_]*)\s*")
+
+
+def check_search(disturbances, max_saturation, seed) -> None:
+    """Refuse a search that could only fail or mean nothing: no disturbance, the user's array
+    (tune runs registered signals), a saturation bound that is not a fraction, a bad seed."""
+    from twinrotor.components import DISTURBANCES
+
+    if not disturbances:
+        raise TwinrotorInputError("--disturbance: no disturbance given (e.g. sine,pulse,random)")
+    for k in disturbances:
+        DISTURBANCES[k]  # an unknown name is refused with the valid ones
+        if k == "array":
+            raise TwinrotorInputError("--disturbance array (a user signal) cannot be tuned over; "
+                                      "use sine, pulse, random, none or a registered disturbance")
+    if isinstance(max_saturation, bool) or not (isinstance(max_saturation, (int, float))
+                                                and 0.0 <= max_saturation <= 1.0):
+        raise TwinrotorInputError(f"--max-saturation {max_saturation!r}: must be a fraction of the "
+                                  "samples in [0, 1]")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 32:
+        raise TwinrotorInputError(f"--seed {seed!r}: must be a whole number in [0, 2^32 - 1]")
 
 
 def _scenarios(config, disturbances, draws, spread, mc_seed=0):
@@ -228,6 +261,7 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     terms = parse_objective(objective)
     if not (budget > 0):
         raise TwinrotorInputError(f"--budget {budget!r}: must be a positive number of seconds")
+    check_search(disturbances, max_saturation, seed)
     params = [p for p in scheme.params if p.tunable]
     if not params:
         raise TwinrotorInputError(f"{scheme.name} marks no parameter tunable")
