@@ -830,10 +830,10 @@ def _cmd_compare(args) -> int:
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import Config, parse_assignments
 
+    _spread_needs_draws(args.spread, args.draws)
     out = _writable(Path(args.out) / "compare.md").parent
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
-    _spread_needs_draws(args.spread, args.draws)
     if args.workers is not None and args.workers < 1:
         raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
     spread = SPREAD

@@ -165,7 +165,8 @@ class Param:
         if self.valid_choices() is not None:
             return None
         lo, hi = self.bounds()
-        return (f"{'(' if self.lo_open and self.lo is not None else '['}{lo:g}, {hi:g}"
+        fmt = (lambda v: str(int(v))) if self.integer else (lambda v: f"{v:g}")  # noqa: E731
+        return (f"{'(' if self.lo_open and self.lo is not None else '['}{fmt(lo)}, {fmt(hi)}"
                 f"{')' if self.hi_open and self.hi is not None else ']'}")
 
     def _range_text(self) -> str:

@@ -1,0 +1,308 @@
+"""Hostile numbers at every input: each is refused in one line with exit 2, or runs to finite
+metrics, or is reported as diverged; never a traceback, never a null metric without the flag.
+
+The fuzz runs every ``--set`` key of ``simulate --list-params`` with each of eight values (NaN,
++-inf, +-1e300, 0, -1, 1e-300) through the command line's boundary (the parser, ``_run``) in this
+process, so that one build of each loop serves every case; the runs are 50 ms long. References:
+the exit status, the lines on standard error, the JSON the command prints, and, for each
+refusal, that the message names the key (so the validator refused it, not a numerical failure
+further down). The other cases of issue 18, section 4 follow, one test each.
+"""
+
+import contextlib
+import io
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from twinrotor import cli
+from twinrotor.components import DISTURBANCES, PARAMS, SCHEMES
+from twinrotor.controllers.estimators import EST_PARAMS
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.model.hardware import HARDWARE_PARAMS
+from twinrotor.params import param_table
+
+ROOT = Path(__file__).resolve().parents[1]
+VALUES = ("nan", "inf", "-inf", "1e300", "-1e300", "0", "-1", "1e-300")
+_HARDWARE = {p.key for p in HARDWARE_PARAMS + EST_PARAMS}
+_PARSER = cli._parser()
+
+
+def _argv(key, value):
+    """``simulate`` of the scheme (and disturbance, and rig) that reads ``key``, 50 ms long."""
+    scheme = next((s.name for s in SCHEMES if key in {p.key for p in s.params}), "pid-afc")
+    argv = ["simulate", "--json", "--controller", scheme]
+    if key != "sim.duration":
+        argv += ["--set", "sim.duration=0.05"]
+    if key.startswith("disturbance."):
+        argv += ["--disturbance", next((d.name for d in DISTURBANCES
+                                        if key in {p.key for p in d.params}), "sine")]
+    if key in _HARDWARE:
+        argv += ["--rig", "quanser"]  # encoders, rotor lag, stops, an estimator: all read
+    return argv + ["--set", f"{key}={value}"]
+
+
+def _call(argv):
+    """``(exit status, stdout, stderr lines other than warnings)`` of the CLI boundary."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            args = _PARSER.parse_args(argv)
+            args.debug = False
+            rc = cli._run(args.func, args)
+        except SystemExit as exc:  # argparse
+            rc = exc.code
+    lines = [ln for ln in err.getvalue().splitlines() if not ln.startswith("twinrotor: warning:")]
+    return rc, out.getvalue(), lines
+
+
+def _verdict(key, value):
+    """None if the case behaves (module docstring), else what went wrong."""
+    try:
+        rc, out, err = _call(_argv(key, value))
+    except BaseException as exc:  # noqa: BLE001  (a traceback past the boundary is the failure)
+        return f"raised {type(exc).__name__}: {exc}"
+    if rc == 2:
+        if len(err) != 1 or not err[0].startswith("twinrotor: error: "):
+            return f"refused in {len(err)} lines: {err}"
+        if key not in err[0] and key.split(".", 1)[1] not in err[0]:
+            return f"refused without naming the key: {err[0]}"
+        return None
+    if rc not in (0, 1):
+        return f"exit {rc}: {err}"
+    res = json.loads(out)
+    if res["run"]["diverged"]:
+        return None if rc == 1 else f"diverged with exit {rc}"
+    bad = [k for k, v in res["metrics"].items() if k != "t_diverged"
+           and (v is None or (isinstance(v, float) and not math.isfinite(v)))]
+    if bad:
+        return f"non-finite metrics without the diverged flag: {bad}"
+    return None if rc == 0 else f"exit {rc} for a run that did not diverge"
+
+
+def test_fuzz_every_key_with_eight_hostile_values():
+    """Every key of --list-params (text choices aside) x the eight values: refused with exit 2 in
+    one line naming the key, or finite metrics with exit 0, or diverged with exit 1."""
+    keys = [row[0] for row in param_table()
+            if not (row[0] in PARAMS.params and PARAMS[row[0]].valid_choices() is not None)]
+    assert len(keys) > 120  # every group: plant, perturb, the schemes', sim, hardware, ...
+    t0 = time.perf_counter()
+    failures = {f"{k}={v}": why for k in keys for v in VALUES if (why := _verdict(k, v))}
+    elapsed = time.perf_counter() - t0
+    assert not failures, failures
+    print(f"{len(keys) * len(VALUES)} cases in {elapsed:.1f} s")
+
+
+def test_every_builtin_parameter_declares_both_bounds():
+    """The validator's ranges are declared, not defaulted: every numeric built-in parameter has
+    a finite lower and upper bound, and the default lies inside them."""
+    for p in PARAMS.params.values():
+        if p.valid_choices() is not None:
+            continue
+        assert p.lo is not None and p.hi is not None, p.key
+        assert math.isfinite(p.lo) and math.isfinite(p.hi) and p.lo <= p.default <= p.hi, p.key
+
+
+def test_undeclared_bound_is_capped():
+    """A user's parameter without bounds is still limited (1e12 in magnitude; 2^53 for an
+    integer): 1e300 is refused naming the key, 1e11 is accepted."""
+    from twinrotor.components import Param
+
+    p = Param("mine.k", 1.0, "-", "a user's gain")
+    p.validate(1e11)
+    with pytest.raises(TwinrotorInputError, match=r"mine\.k = 1e\+300"):
+        p.validate(1e300)
+    q = Param("mine.n", 1, "-", "a user's count", integer=True)
+    with pytest.raises(TwinrotorInputError, match="mine.n"):
+        q.validate(10 ** 400)
+
+
+def test_non_finite_metric_is_diverged():
+    """A record whose states stayed finite but whose yaw ISE overflowed to inf (what
+    sim.ref_yaw = 1e300 did) is reported as diverged at the end of the run, with no metric left
+    as a number that JSON would print as null without the flag."""
+    import numpy as np
+
+    from twinrotor.closed_loop import closed_loop
+    from twinrotor.metrics import finalize, metric_state_names
+    from twinrotor.params import Config
+
+    config = Config().with_overrides({"sim.duration": 0.05})
+    loop = closed_loop("pid", config)
+    P = loop.vector(config)
+    z, _ = loop.run(P)
+    ms, names = loop.metrics, metric_state_names(loop.metrics)
+    acc = np.array(loop.z.part(np.asarray(z), "m."), dtype=float).ravel()
+    args = ((0.349, 0.349), (0.0, 0.0), 1e-3, 50)
+    ref = finalize(ms, acc, *args)
+    assert ref["diverged"] is False and all(math.isfinite(v) for v in ref.values()
+                                            if not isinstance(v, bool) and v == v)
+    acc[names.index("error_integrals.ise_psi")] = math.inf
+    rec = finalize(ms, acc, *args)
+    assert rec["diverged"] is True and rec["t_diverged"] == pytest.approx(0.05, abs=1e-15)
+    assert all(v is False or (isinstance(v, float) and math.isnan(v))
+               for k, v in rec.items() if k not in ("diverged", "t_diverged"))
+
+
+# ------------------------------------------------------------------------------------------------
+# the other cases of the issue, outside --set
+def _cli(*args, cwd=None, limit_file=None):
+    """The installed command in a fresh process (what a user runs)."""
+    pre = None
+    if limit_file is not None:
+        pre = lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit_file, limit_file))  # noqa: E731
+    return subprocess.run([sys.executable, "-m", "twinrotor", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, timeout=300, preexec_fn=pre, env=dict(os.environ))
+
+
+def _one_line_refusal(rc, lines, needle):
+    assert rc == 2, (rc, lines)
+    err = [ln for ln in lines if ln.startswith("twinrotor: error:")]
+    assert len(err) == 1 and needle in err[0], lines
+    assert not any("Traceback" in ln for ln in lines), lines
+
+
+_BIG = "1" * 400
+
+
+@pytest.mark.parametrize("name, text, argv, needle", [
+    ("TOML seed of 400 digits", f'[config]\n"disturbance.seed" = {_BIG}\n',
+     ["simulate", "--config", "{f}"], "disturbance.seed"),
+    ("seed axis of 400 digits", f'[axes]\ncontroller = ["pid"]\n"disturbance.seed" = [{_BIG}]\n',
+     ["sweep", "{f}", "--out", "{d}/o"], "disturbance.seed"),
+    ("sensor seed axis of 400 digits", f'[axes]\ncontroller = ["pid"]\n"sensor.seed" = [{_BIG}]\n',
+     ["sweep", "{f}", "--out", "{d}/o"], "sensor.seed"),
+    ("controller = [{a=1}]", '[axes]\ncontroller = [{a=1}]\n',
+     ["sweep", "{f}", "--out", "{d}/o"], "expected a scheme's name"),
+])
+def test_toml_inputs_are_refused_in_one_line(tmp_path, name, text, argv, needle):
+    """Oversized integers and a table where a controller's name belongs: exit 2, one line naming
+    the key, no sweep directory claimed."""
+    f = tmp_path / ("config.toml" if argv[0] == "simulate" else "sweep.toml")
+    f.write_text(text)
+    rc, _, lines = _call([a.format(f=f, d=tmp_path) for a in argv])
+    _one_line_refusal(rc, lines, needle)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["tune", "--controller", "pid", "--seed", "-1"], "--seed -1"),
+    (["tune", "--controller", "pid", "--disturbance", ",,"], "no disturbance"),
+    (["tune", "--controller", "pid", "--disturbance", "array"], "array"),
+    (["tune", "--controller", "pid", "--objective", "nan*itae"], "finite"),
+    (["tune", "--controller", "pid", "--max-saturation", "nan"], "--max-saturation nan"),
+    (["tune", "--controller", "pid", "--max-saturation", "-1"], "--max-saturation -1"),
+    (["tune", "--controller", "pid", "--spread", "m_h=0.1"], "needs --draws"),
+    (["compare", "--spread", "m_h=0.1", "--draws", "0"], "needs --draws"),
+    (["sweep", "--controller", "pid", "--spread", "m_h=0.1"], "needs --draws"),
+])
+def test_tune_compare_sweep_flags_are_refused_before_any_run(tmp_path, argv, needle):
+    """Each refused before anything runs or is written (the output directory is not created)."""
+    rc, _, lines = _call(argv + ["--out", str(tmp_path / "o")])
+    _one_line_refusal(rc, lines, needle)
+    assert not (tmp_path / "o").exists()
+
+
+def test_objective_in_scientific_notation_is_accepted():
+    """'1e-3*itae' is the weight 0.001 of itae (the reference: the float of the text), and the
+    other spellings of a weighted sum parse to the same terms."""
+    from twinrotor.tune import parse_objective
+
+    assert parse_objective("1e-3*itae") == [(1e-3, "itae")]
+    assert parse_objective("itae + 2.5E+2 * jerk_rms - effort_rms") == [
+        (1.0, "itae"), (250.0, "jerk_rms"), (-1.0, "effort_rms")]
+    for bad in ("itae iae", "inf*itae", "itae +", "x*itae"):
+        with pytest.raises(TwinrotorInputError, match="--objective"):
+            parse_objective(bad)
+
+
+def test_compare_headline_without_pid_afc():
+    """compare --controller pid --draws 0 ranked one scheme and then failed on the missing
+    pid-afc (KeyError after all the runs): the headline names what was compared."""
+    import pandas as pd
+
+    from twinrotor.compare import _METRICS, headline
+
+    row = {f"{a}_{m}": 0.01 for a in ("pitch", "yaw") for m, _, _ in _METRICS}
+    table = pd.DataFrame([dict(row, controller="pid", plant="nominal", stable_settled=1.0)])
+
+    class Res:  # the fields headline reads
+        pass
+
+    res = Res()
+    res.table, res.draws = table, 0
+    text = headline(res)
+    assert "error RMS" in text and "pid (0.573 deg)" in text and "PID-AFC" not in text
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("return 'hello'", "returned 'hello'"),
+    ("if ctx.e[0] > 0:\n            return ca.vertcat(1, 0)\n        return ca.vertcat(0, 0)",
+     "branches on a symbolic value"),
+])
+def test_user_step_mistakes_name_file_line_and_if_else(tmp_path, body, needle):
+    """A step that returns text, or branches with `if` on a symbolic value: one line with the
+    file, the line of the mistake, and the advice to use ca.if_else."""
+    f = tmp_path / "mine.py"
+    f.write_text("import casadi as ca\nimport twinrotor as tr\n\n\nclass Mine(tr.Scheme):\n"
+                 f"    name = 'mine-{len(body)}'\n    description = 'a mistake'\n\n"
+                 f"    def step(self, ctx):\n        {body}\n\n\nSCHEME = Mine()\n")
+    rc, _, lines = _call(["simulate", "--controller", str(f), "--set", "sim.duration=0.05"])
+    _one_line_refusal(rc, lines, needle)
+    assert f"{f}, line 10:" in lines[0] and "ca.if_else" in lines[0]
+
+
+def test_usage_error_is_two_lines():
+    """An argparse error: exit 2, the usage in one line, the error in one line."""
+    for argv in (["simulate", "--bogus"], ["tune"], ["simulate", "--dt", "abc"], ["frob"]):
+        proc = _cli(*argv)
+        lines = proc.stderr.splitlines()
+        assert proc.returncode == 2 and len(lines) == 2, proc.stderr
+        assert lines[0].startswith("usage: twinrotor") and lines[1].startswith("twinrotor: error:")
+
+
+def test_boundary_errors_one_line_and_debug_traceback(monkeypatch):
+    """OverflowError, LinAlgError, ValueError, OSError and MemoryError raised under a command
+    are one line and exit 2; another exception is one line and exit 3 (a bug); --debug adds
+    the traceback."""
+    import argparse
+
+    import numpy as np
+
+    for exc, status in ((OverflowError("x"), 2), (np.linalg.LinAlgError("singular"), 2),
+                        (ValueError("v\nw"), 2), (OSError(27, "File too large"), 2),
+                        (MemoryError(), 2), (KeyError("k"), 3)):
+        def boom(args, exc=exc):
+            raise exc
+
+        for debug in (False, True):
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err):
+                rc = cli._run(boom, argparse.Namespace(debug=debug))
+            lines = err.getvalue().splitlines()
+            assert rc == status, (exc, rc)
+            assert lines[-1].startswith("twinrotor: ") and "Traceback" not in lines[-1]
+            assert (len(lines) == 1) is (not debug), (exc, debug, lines)
+            assert ("Traceback (most recent call last)" in err.getvalue()) is debug
+
+
+def test_sweep_directory_problems_are_one_line(tmp_path):
+    """A regular file named chunks in --out, and a disk that takes no more (a 4 kB file size
+    limit, as ulimit -f): exit 2, one error line, no traceback (the VM: no compiler writes)."""
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "chunks").write_text("mine")
+    base = ("sweep", "--controller", "pid", "--duration", "0.05", "--backend", "vm",
+            "--no-progress", "--out")
+    proc = _cli(*base, out)
+    _one_line_refusal(proc.returncode, proc.stderr.splitlines(), "chunks")
+    assert (out / "chunks").read_text() == "mine"
+    proc = _cli(*base, tmp_path / "full", limit_file=4096)
+    _one_line_refusal(proc.returncode, proc.stderr.splitlines(), "File too large")
