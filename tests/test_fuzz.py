@@ -36,8 +36,13 @@ _PARSER = cli._parser()
 
 
 def _argv(key, value):
-    """``simulate`` of the scheme (and disturbance, and rig) that reads ``key``, 50 ms long."""
-    scheme = next((s.name for s in SCHEMES if key in {p.key for p in s.params}), "pid-afc")
+    """``simulate`` of the scheme (and disturbance, and rig) that reads ``key``, 50 ms long: the
+    scheme's own keys under it; the plant's and the rig's under pid-afc (the AFC's stability
+    check linearises the loop for the plant at hand); the simulation's, the metrics' and the
+    disturbances' under pid (the cheapest run)."""
+    cheap = key.split(".")[0] in ("sim", "metrics", "disturbance")
+    scheme = next((s.name for s in SCHEMES if key in {p.key for p in s.params}),
+                  "pid" if cheap else "pid-afc")
     argv = ["simulate", "--json", "--controller", scheme]
     if key != "sim.duration":
         argv += ["--set", "sim.duration=0.05"]
