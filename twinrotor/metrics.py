@@ -33,8 +33,9 @@ reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
 A run diverges when a state becomes non-finite or exceeds 1e6 in magnitude (or a command is
 non-finite); ``t_diverged`` is the time at which that was first seen (NaN if never), and the
 per-axis metrics of a diverged run are NaN (``settled`` False). A run whose states stayed finite
-but one of whose metrics is not (an integral that overflowed) is diverged too, with
-``t_diverged`` the end of the run: a record never holds a non-finite metric without the flag.
+but one of whose built-in metrics is not (an integral that overflowed) is diverged too, with
+``t_diverged`` the end of the run: a record never holds a non-finite built-in metric without the
+flag (a user's metric may report inf for "never").
 
 A new metric is a subclass of :class:`Metric` registered with
 :func:`twinrotor.components.register`; it appears in every run's record and every sweep's columns.
@@ -515,23 +516,30 @@ def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dic
             for o in m.outputs:
                 out[f"{ax}_{o.name}"] = res[o.name]
     out.update(glob)
-    if not diverged and "diverged" in out and not _all_finite(out):
+    if not diverged and "diverged" in out and not _all_finite(metrics, out):
         # the states stayed finite, but a metric overflowed (e.g. e^2 of a huge step): diverged
         out = {k: (False if isinstance(v, (bool, np.bool_)) else math.nan) for k, v in out.items()}
         out.update(diverged=True, t_diverged=float(n_steps * dt))
     return out
 
 
-def _all_finite(record) -> bool:
-    """Whether every number of ``record`` is finite (booleans and ``t_diverged`` aside)."""
-    for k, v in record.items():
-        if k == "t_diverged" or isinstance(v, (bool, np.bool_)):
+def _all_finite(metrics, record) -> bool:
+    """Whether every number that a built-in metric put in ``record`` is finite (booleans and
+    ``t_diverged`` aside). The built-in metrics are finite by definition, so a non-finite one
+    is an overflow; a user's metric may mean something by inf ("never") and is left alone."""
+    for m in metrics:
+        if not type(m).__module__.startswith("twinrotor.") or m.name == "divergence":
             continue
-        try:
-            if not math.isfinite(float(v)):
-                return False
-        except (TypeError, ValueError, OverflowError):
-            return False
+        for o in m.outputs:
+            if o.boolean:
+                continue
+            for k in ([f"{ax}_{o.name}" for ax in AXES] if m.per_axis else [o.name]):
+                v = record.get(k, 0.0)
+                try:
+                    if not math.isfinite(float(v)):
+                        return False
+                except (TypeError, ValueError, OverflowError):
+                    return False
     return True
 
 
