@@ -93,11 +93,10 @@ def _verdict(key, value):
 
 
 def test_fuzz_every_key_with_eight_hostile_values():
-    """Every key of --list-params (text choices aside) x the eight values: refused with exit 2 in
-    one line naming the key, or finite metrics with exit 0, or diverged with exit 1."""
-    keys = [row[0] for row in param_table()
-            if not (row[0] in PARAMS.params and PARAMS[row[0]].valid_choices() is not None)]
-    assert len(keys) > 120  # every group: plant, perturb, the schemes', sim, hardware, ...
+    """Every key of --list-params x the eight values: refused with exit 2 in one line naming the
+    key, or finite metrics with exit 0, or diverged with exit 1."""
+    keys = [row[0] for row in param_table()]
+    assert len(keys) == len(PARAMS.params) + 28  # every parameter, the plant's 14 and perturb's 14
     t0 = time.perf_counter()
     failures = {f"{k}={v}": why for k in keys for v in VALUES if (why := _verdict(k, v))}
     elapsed = time.perf_counter() - t0
@@ -180,6 +179,10 @@ _BIG = "1" * 400
 @pytest.mark.parametrize("name, text, argv, needle", [
     ("TOML seed of 400 digits", f'[config]\n"disturbance.seed" = {_BIG}\n',
      ["simulate", "--config", "{f}"], "disturbance.seed"),
+    ("duration of 400 digits", f'[config]\n"sim.duration" = {_BIG}\n',
+     ["simulate", "--config", "{f}"], "sim.duration"),
+    ("perturbation of 400 digits", f'[config]\n"perturb.m_h" = {_BIG}\n',
+     ["simulate", "--config", "{f}"], "perturb.m_h"),
     ("seed axis of 400 digits", f'[axes]\ncontroller = ["pid"]\n"disturbance.seed" = [{_BIG}]\n',
      ["sweep", "{f}", "--out", "{d}/o"], "disturbance.seed"),
     ("sensor seed axis of 400 digits", f'[axes]\ncontroller = ["pid"]\n"sensor.seed" = [{_BIG}]\n',

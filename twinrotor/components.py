@@ -130,7 +130,11 @@ class Param:
             except ValueError:
                 raise TwinrotorInputError(f"{self.key} = {raw!r}: not a number ({self.unit})") from None
         if isinstance(raw, int) and not isinstance(raw, bool):
-            return float(raw)
+            try:
+                return float(raw)
+            except OverflowError:  # an integer of hundreds of digits
+                raise TwinrotorInputError(f"{self.key} = {_short(raw)}: must be a finite number"
+                                          f"{self._range_text()}") from None
         return raw
 
     def validate(self, value) -> None:
@@ -138,7 +142,8 @@ class Param:
         choices = self.valid_choices()
         if choices is not None:
             if value not in choices:
-                raise TwinrotorInputError(f"{self.key} = {value!r}: valid values are {', '.join(choices)}")
+                raise TwinrotorInputError(f"{self.key} = {_short(value)}: valid values are "
+                                          f"{', '.join(choices)}")
             return
         if self.integer:
             if isinstance(value, bool) or not isinstance(value, int):

@@ -196,7 +196,8 @@ class Config:
                 v = _to_float(f"perturb.{k}", v)
             if isinstance(v, bool) or not (isinstance(v, (int, float, np.floating))
                                            and -1.0 < v <= MAX_PERTURB):
-                raise TwinrotorInputError(f"perturb.{k} = {v!r}: must be a fraction in "
+                text = repr(v) if len(repr(v)) <= 40 else f"{repr(v)[:20]}..."
+                raise TwinrotorInputError(f"perturb.{k} = {text}: must be a fraction in "
                                           f"(-1, {MAX_PERTURB:g}] (the true field is times 1 + it)")
             pert[k] = float(v)
         object.__setattr__(self, "perturb", pert)
