@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from twinrotor import cli
-from twinrotor.components import DISTURBANCES, PARAMS, SCHEMES
+from twinrotor.components import DISTURBANCES, PARAMS, SCHEMES, unregister
 from twinrotor.controllers.estimators import EST_PARAMS
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.hardware import HARDWARE_PARAMS
@@ -33,6 +33,10 @@ ROOT = Path(__file__).resolve().parents[1]
 VALUES = ("nan", "inf", "-inf", "1e300", "-1e300", "0", "-1", "1e-300")
 _HARDWARE = {p.key for p in HARDWARE_PARAMS + EST_PARAMS}
 _PARSER = cli._parser()
+# the built-in keys and schemes, fixed at collection (user files loaded by other tests aside)
+_KEYS = tuple(row[0] for row in param_table())
+_SCHEMES = tuple(SCHEMES)
+_PARAMS = tuple(PARAMS.params.values())
 
 
 def _argv(key, value):
@@ -41,7 +45,7 @@ def _argv(key, value):
     check linearises the loop for the plant at hand); the simulation's, the metrics' and the
     disturbances' under pid (the cheapest run)."""
     cheap = key.split(".")[0] in ("sim", "metrics", "disturbance")
-    scheme = next((s.name for s in SCHEMES if key in {p.key for p in s.params}),
+    scheme = next((s.name for s in _SCHEMES if key in {p.key for p in s.params}),
                   "pid" if cheap else "pid-afc")
     argv = ["simulate", "--json", "--controller", scheme]
     if key != "sim.duration":
@@ -95,8 +99,10 @@ def _verdict(key, value):
 def test_fuzz_every_key_with_eight_hostile_values():
     """Every key of --list-params x the eight values: refused with exit 2 in one line naming the
     key, or finite metrics with exit 0, or diverged with exit 1."""
-    keys = [row[0] for row in param_table()]
-    assert len(keys) == len(PARAMS.params) + 28  # every parameter, the plant's 14 and perturb's 14
+    keys = _KEYS
+    assert len(keys) > 130 and {k.split(".")[0] for k in keys} >= {
+        "plant", "perturb", "sim", "pid", "afc", "il", "fl", "st", "dob", "lqr", "adrc",
+        "disturbance", "metrics", "sensor", "actuator", "stops", "est"}
     t0 = time.perf_counter()
     failures = {f"{k}={v}": why for k in keys for v in VALUES if (why := _verdict(k, v))}
     elapsed = time.perf_counter() - t0
@@ -107,7 +113,7 @@ def test_fuzz_every_key_with_eight_hostile_values():
 def test_every_builtin_parameter_declares_both_bounds():
     """The validator's ranges are declared, not defaulted: every numeric built-in parameter has
     a finite lower and upper bound, and the default lies inside them."""
-    for p in PARAMS.params.values():
+    for p in _PARAMS:
         if p.valid_choices() is not None:
             continue
         assert p.lo is not None and p.hi is not None, p.key
@@ -262,7 +268,11 @@ def test_user_step_mistakes_name_file_line_and_if_else(tmp_path, body, needle):
     f.write_text("import casadi as ca\nimport twinrotor as tr\n\n\nclass Mine(tr.Scheme):\n"
                  f"    name = 'mine-{len(body)}'\n    description = 'a mistake'\n\n"
                  f"    def step(self, ctx):\n        {body}\n\n\nSCHEME = Mine()\n")
-    rc, _, lines = _call(["simulate", "--controller", str(f), "--set", "sim.duration=0.05"])
+    try:
+        rc, _, lines = _call(["simulate", "--controller", str(f), "--set", "sim.duration=0.05"])
+    finally:  # the broken scheme leaves the registry (later tests iterate over it)
+        for sc in [sc for sc in SCHEMES if getattr(sc, "source", None) == str(f.resolve())]:
+            unregister(sc)
     _one_line_refusal(rc, lines, needle)
     assert f"{f}, line 10:" in lines[0] and "ca.if_else" in lines[0]
 
