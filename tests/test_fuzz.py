@@ -120,6 +120,25 @@ def test_every_builtin_parameter_declares_both_bounds():
         assert math.isfinite(p.lo) and math.isfinite(p.hi) and p.lo <= p.default <= p.hi, p.key
 
 
+def test_list_params_shows_the_range_the_validator_applies():
+    """Each numeric row of --list-params ends with 'valid [lo, hi]' (or open brackets), and the
+    validator accepts the closed ends and refuses a value beyond either end (by 1e-6 of it)."""
+    rows = {r[0]: r[3] for r in param_table()}
+    for p in _PARAMS:
+        if p.valid_choices() is not None:
+            continue
+        assert rows[p.key].endswith(f"; valid {p.range_text()}"), (p.key, rows[p.key])
+        for end, is_open, sign in ((p.lo, p.lo_open, -1), (p.hi, p.hi_open, 1)):
+            if not is_open:
+                p.validate(p.convert(end))
+            beyond = end + sign * max(abs(end) * 1e-6, 1e-12)
+            beyond = (math.floor(beyond) if sign < 0 else math.ceil(beyond)) if p.integer else beyond
+            if p.integer and beyond == end:
+                beyond += sign
+            with pytest.raises(TwinrotorInputError, match=p.key):
+                p.validate(p.convert(beyond))
+
+
 def test_undeclared_bound_is_capped():
     """A user's parameter without bounds is still limited (1e12 in magnitude; 2^53 for an
     integer): 1e300 is refused naming the key, 1e11 is accepted."""
