@@ -41,6 +41,8 @@ from twinrotor.model.plant import PARAM_NAMES, hover_voltages
 
 __all__ = ["LQRIntegral", "LQR_PARAMS", "lqr_design", "augmented_model"]
 
+_INTEGRAL = "the anti-windup inverts the integral gain: weight both integrals (q_int > 0)"
+
 LQR_PARAMS = (
     Param("lqr.q_theta", 200.0, "1/rad^2", "LQR state weight, pitch angle (Quanser)", lo=0.0,
           hi=1e6),
@@ -51,9 +53,9 @@ LQR_PARAMS = (
     Param("lqr.q_psi_dot", 100.0, "s^2/rad^2", "LQR state weight, yaw rate (Quanser)", lo=0.0,
           hi=1e6),
     Param("lqr.q_int_theta", 50.0, "1/(rad^2 s^2)", "LQR weight of the pitch error integral "
-          "(Quanser)", lo=0.0, hi=1e6),
+          "(Quanser)", lo=1e-6, hi=1e6, why=_INTEGRAL),
     Param("lqr.q_int_psi", 50.0, "1/(rad^2 s^2)", "LQR weight of the yaw error integral (Quanser)",
-          lo=0.0, hi=1e6),
+          lo=1e-6, hi=1e6, why=_INTEGRAL),
     Param("lqr.r_pitch", 1.0, "1/V^2", "LQR input weight, pitch voltage (Quanser)", lo=1e-6,
           hi=1e6),
     Param("lqr.r_yaw", 1.0, "1/V^2", "LQR input weight, yaw voltage (Quanser)", lo=1e-6, hi=1e6),
@@ -94,7 +96,16 @@ def lqr_design(config) -> np.ndarray:
     q = tuple(v(f"lqr.q_{n}") for n in ("theta", "psi", "theta_dot", "psi_dot", "int_theta",
                                           "int_psi"))
     r = (v("lqr.r_pitch"), v("lqr.r_yaw"))
-    return _design(config.plant, float(v("lqr.theta_design")), q, r)
+    try:
+        return _design(config.plant, float(v("lqr.theta_design")), q, r)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # no stabilising solution
+        weights = ", ".join(f"{k} = {x:g}" for k, x in zip(
+            ("lqr.q_theta", "lqr.q_psi", "lqr.q_theta_dot", "lqr.q_psi_dot", "lqr.q_int_theta",
+             "lqr.q_int_psi", "lqr.r_pitch", "lqr.r_yaw"), q + r))
+        raise TwinrotorInputError(f"the LQR design fails for {weights} at lqr.theta_design = "
+                                  f"{v('lqr.theta_design'):g} rad ({type(exc).__name__}: "
+                                  f"{' '.join(str(exc).split())[:120]}): weight the angles and "
+                                  "their integrals (q > 0)") from None
 
 
 def _gain_entry(i, j, config):
@@ -102,7 +113,13 @@ def _gain_entry(i, j, config):
 
 
 def _kz_inverse(i, j, config):
-    return float(np.linalg.inv(lqr_design(config)[:, 4:6])[i, j])
+    K = lqr_design(config)
+    try:
+        return float(np.linalg.inv(K[:, 4:6])[i, j])
+    except np.linalg.LinAlgError:
+        raise TwinrotorInputError(f"the LQR's integral gain is singular for lqr.q_int_theta = "
+                                  f"{config.value('lqr.q_int_theta'):g}, lqr.q_int_psi = "
+                                  f"{config.value('lqr.q_int_psi'):g}: {_INTEGRAL}") from None
 
 
 _GAIN = tuple(Derived(f"lqr.k_{i}{j}", "V per state unit", f"LQR gain entry ({i}, {j})",
