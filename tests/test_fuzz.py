@@ -343,3 +343,21 @@ def test_sweep_directory_problems_are_one_line(tmp_path):
     assert (out / "chunks").read_text() == "mine"
     proc = _cli(*base, tmp_path / "full", limit_file=4096)
     _one_line_refusal(proc.returncode, proc.stderr.splitlines(), "File too large")
+
+
+def test_afc_analysis_failure_is_a_warning_not_a_crash(monkeypatch):
+    """The LinAlgError of issue 18 (plant.D_p = 1e100) came from the AFC's stability check, not
+    from the run: should the linear analysis fail on a plant in range, the run still reports its
+    metrics and says in a warning that the check was not made."""
+    import numpy as np
+
+    import twinrotor.analysis.afc_stability as afc_stability
+    from twinrotor.diagnostics import simulate
+
+    def fail(*args, **kw):
+        raise np.linalg.LinAlgError("Array must not contain infs or NaNs")
+
+    monkeypatch.setattr(afc_stability, "inertia_model", fail)
+    r = simulate("pid-afc", {"sim.duration": 0.05, "plant.D_p": 0.81}, log=False)
+    assert not r.diverged and math.isfinite(r.metrics["pitch_iae"])
+    assert any("could not be analysed" in w and "LinAlgError" in w for w in r.warnings), r.warnings

@@ -112,10 +112,13 @@ def _inertia_warnings(scheme, key) -> tuple:
         if not has_afc(scheme, config):
             return ()
         im = inertia_model(config, theta0, scheme)
+        radius = float(np.max(np.abs(np.linalg.eigvals(im.matrix(im.IN_config)))))
     except TwinrotorInputError:
         return ()
+    except (ArithmeticError, ValueError) as exc:  # LinAlgError too: a plant the analysis cannot take
+        return (f"AFC: the linearised loop could not be analysed for this plant "
+                f"({type(exc).__name__}: {' '.join(str(exc).split())[:100]}); no stability check",)
     out = []
-    radius = float(np.max(np.abs(np.linalg.eigvals(im.matrix(im.IN_config)))))
     if radius >= 1.0:
         rr = inertia_ratio_range(model=im, axis="both")
         span = ("for no common ratio" if rr.low is None else
