@@ -3,7 +3,9 @@
 Text from the command line (``--set KEY=VALUE``, ``--axis KEY=V1,V2``) is converted here, once, by
 the declared type of each key; the library receives typed values. Refused input (a bad
 parameter, file or value) prints one line on standard error and exits with status 2, without a
-traceback.
+traceback; so does what the system or the numbers refuse later (OSError, OverflowError,
+LinAlgError, ValueError, MemoryError). Any other exception is a bug: one line, status 3, and the
+traceback with ``--debug``. A usage error is the usage line and one error line (status 2).
 """
 
 from __future__ import annotations
