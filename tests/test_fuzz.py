@@ -9,6 +9,7 @@ refusal, that the message names the key (so the validator refused it, not a nume
 further down). The other cases of issue 18, section 4 follow, one test each.
 """
 
+import collections
 import contextlib
 import io
 import json
@@ -18,7 +19,6 @@ import resource
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
@@ -29,7 +29,6 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.hardware import HARDWARE_PARAMS
 from twinrotor.params import param_table
 
-ROOT = Path(__file__).resolve().parents[1]
 VALUES = ("nan", "inf", "-inf", "1e300", "-1e300", "0", "-1", "1e-300")
 _HARDWARE = {p.key for p in HARDWARE_PARAMS + EST_PARAMS}
 _PARSER = cli._parser()
@@ -73,27 +72,28 @@ def _call(argv):
 
 
 def _verdict(key, value):
-    """None if the case behaves (module docstring), else what went wrong."""
+    """``("refused" | "ran" | "diverged", None)`` if the case behaves (module docstring), else
+    ``(kind, what went wrong)``."""
     try:
         rc, out, err = _call(_argv(key, value))
-    except BaseException as exc:  # noqa: BLE001  (a traceback past the boundary is the failure)
-        return f"raised {type(exc).__name__}: {exc}"
+    except Exception as exc:  # noqa: BLE001  (an exception past the boundary is the failure)
+        return "raised", f"{type(exc).__name__}: {exc}"
     if rc == 2:
         if len(err) != 1 or not err[0].startswith("twinrotor: error: "):
-            return f"refused in {len(err)} lines: {err}"
+            return "refused", f"in {len(err)} lines: {err}"
         if key not in err[0] and key.split(".", 1)[1] not in err[0]:
-            return f"refused without naming the key: {err[0]}"
-        return None
-    if rc not in (0, 1):
-        return f"exit {rc}: {err}"
+            return "refused", f"without naming the key: {err[0]}"
+        return "refused", None
+    if rc not in (0, 1) or err:
+        return "failed", f"exit {rc}: {err}"
     res = json.loads(out)
     if res["run"]["diverged"]:
-        return None if rc == 1 else f"diverged with exit {rc}"
+        return "diverged", None if rc == 1 else f"exit {rc}"
     bad = [k for k, v in res["metrics"].items() if k != "t_diverged"
            and (v is None or (isinstance(v, float) and not math.isfinite(v)))]
     if bad:
-        return f"non-finite metrics without the diverged flag: {bad}"
-    return None if rc == 0 else f"exit {rc} for a run that did not diverge"
+        return "ran", f"non-finite metrics without the diverged flag: {bad}"
+    return "ran", None if rc == 0 else f"exit {rc} for a run that did not diverge"
 
 
 def test_fuzz_every_key_with_eight_hostile_values():
@@ -104,10 +104,13 @@ def test_fuzz_every_key_with_eight_hostile_values():
         "plant", "perturb", "sim", "pid", "afc", "il", "fl", "st", "dob", "lqr", "adrc",
         "disturbance", "metrics", "sensor", "actuator", "stops", "est"}
     t0 = time.perf_counter()
-    failures = {f"{k}={v}": why for k in keys for v in VALUES if (why := _verdict(k, v))}
+    verdicts = {f"{k}={v}": _verdict(k, v) for k in keys for v in VALUES}
     elapsed = time.perf_counter() - t0
+    failures = {case: v for case, v in verdicts.items() if v[1] is not None}
     assert not failures, failures
-    print(f"{len(keys) * len(VALUES)} cases in {elapsed:.1f} s")
+    kinds = collections.Counter(kind for kind, _ in verdicts.values())
+    assert kinds["refused"] and kinds["ran"], kinds  # both branches of the property were taken
+    print(f"{len(verdicts)} cases in {elapsed:.1f} s: {dict(kinds)}")
 
 
 def test_every_builtin_parameter_declares_both_bounds():
@@ -171,8 +174,8 @@ def test_non_finite_metric_is_diverged():
     acc = np.array(loop.z.part(np.asarray(z), "m."), dtype=float).ravel()
     args = ((0.349, 0.349), (0.0, 0.0), 1e-3, 50)
     ref = finalize(ms, acc, *args)
-    assert ref["diverged"] is False and all(math.isfinite(v) for v in ref.values()
-                                            if not isinstance(v, bool) and v == v)
+    assert ref["diverged"] is False and all(math.isfinite(v) for k, v in ref.items()
+                                            if not isinstance(v, bool) and k != "t_diverged")
     acc[names.index("error_integrals.ise_psi")] = math.inf
     rec = finalize(ms, acc, *args)
     assert rec["diverged"] is True and rec["t_diverged"] == pytest.approx(0.05, abs=1e-15)
