@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -111,6 +112,23 @@ def test_fuzz_every_key_with_eight_hostile_values():
     kinds = collections.Counter(kind for kind, _ in verdicts.values())
     assert kinds["refused"] and kinds["ran"], kinds  # both branches of the property were taken
     print(f"{len(verdicts)} cases in {elapsed:.1f} s: {dict(kinds)}")
+
+
+@pytest.mark.parametrize("argv, key", [
+    (["--set", "plant.l_cm=1e160"], "plant.l_cm"),
+    (["--set", "plant.D_p=1e100"], "plant.D_p"),
+    (["--controller", "lqr-i", "--set", "lqr.r_pitch=1e300"], "lqr.r_pitch"),
+    (["--controller", "lqr-i", "--set", "lqr.r_pitch=1e-300"], "lqr.r_pitch"),
+    (["--controller", "st-pid-afc", "--set", "st.kp_max_pitch=1e300"], "st.kp_max_pitch"),
+    (["--rig", "quanser", "--set", "actuator.tau_pitch=1e-300"], "actuator.tau_pitch"),
+    (["--set", "sim.ref_yaw=1e300"], "sim.ref_yaw"),
+])
+def test_the_issues_examples_are_refused_naming_the_key(argv, key):
+    """The tracebacks and the null metrics the issue quotes: each refused by the validator, one
+    line naming the key and its valid range, exit 2."""
+    rc, out, err = _call(["simulate", "--json", "--set", "sim.duration=0.05", *argv])
+    assert rc == 2 and len(err) == 1 and err[0].startswith(f"twinrotor: error: {key} = "), err
+    assert re.search(r"must be (finite and )?in [\[(]", err[0]) and out == "", err
 
 
 def test_every_builtin_parameter_declares_both_bounds():
@@ -364,3 +382,14 @@ def test_afc_analysis_failure_is_a_warning_not_a_crash(monkeypatch):
     r = simulate("pid-afc", {"sim.duration": 0.05, "plant.D_p": 0.81}, log=False)
     assert not r.diverged and math.isfinite(r.metrics["pitch_iae"])
     assert any("could not be analysed" in w and "LinAlgError" in w for w in r.warnings), r.warnings
+
+
+@pytest.mark.slow
+def test_compare_one_scheme_without_draws_end_to_end(tmp_path):
+    """The issue's command itself (about 40 s, so kept out of the default run; the headline test
+    above covers the same property): compare --controller pid --draws 0 exits 0 with its
+    headline naming pid."""
+    proc = _cli("compare", "--controller", "pid", "--draws", "0", "--no-dob-study", "--set",
+                "sim.duration=6", "--out", tmp_path / "c")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Lowest error RMS" in proc.stdout and ": pid (" in proc.stdout
