@@ -384,11 +384,9 @@ def test_afc_analysis_failure_is_a_warning_not_a_crash(monkeypatch):
     assert any("could not be analysed" in w and "LinAlgError" in w for w in r.warnings), r.warnings
 
 
-@pytest.mark.slow
 def test_compare_one_scheme_without_draws_end_to_end(tmp_path):
-    """The issue's command itself (about 40 s, so kept out of the default run; the headline test
-    above covers the same property): compare --controller pid --draws 0 exits 0 with its
-    headline naming pid."""
+    """The issue's command itself, shortened (6 s runs, no DOB study; about 10 s): compare
+    --controller pid --draws 0 exits 0 with its headline naming pid."""
     proc = _cli("compare", "--controller", "pid", "--draws", "0", "--no-dob-study", "--set",
                 "sim.duration=6", "--out", tmp_path / "c")
     assert proc.returncode == 0, proc.stderr[-2000:]
