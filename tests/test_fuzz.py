@@ -251,6 +251,8 @@ def test_toml_inputs_are_refused_in_one_line(tmp_path, name, text, argv, needle)
     (["tune", "--controller", "pid", "--disturbance", ",,"], "no disturbance"),
     (["tune", "--controller", "pid", "--disturbance", "array"], "array"),
     (["tune", "--controller", "pid", "--objective", "nan*itae"], "finite"),
+    # the objective passes (it is checked first): the refusal is the budget's
+    (["tune", "--controller", "pid", "--objective", "1e-3*itae", "--budget", "0"], "--budget 0"),
     (["tune", "--controller", "pid", "--max-saturation", "nan"], "--max-saturation nan"),
     (["tune", "--controller", "pid", "--max-saturation", "-1"], "--max-saturation -1"),
     (["tune", "--controller", "pid", "--spread", "m_h=0.1"], "needs --draws"),
