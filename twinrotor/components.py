@@ -165,8 +165,9 @@ class Param:
         cap = MAX_INTEGER if self.integer else MAX_MAGNITUDE
         return (-cap if self.lo is None else self.lo, cap if self.hi is None else self.hi)
 
-    def range_text(self) -> str:
-        """The valid range as text, e.g. ``"[0, 1e+05] (V/rad)"`` (None for a text parameter)."""
+    def range_text(self) -> str | None:
+        """The valid range as text, e.g. ``"[0, 100000]"``, ``"(0, 1e+06]"`` (None for a text
+        parameter): what ``--list-params`` shows and the validator applies."""
         if self.valid_choices() is not None:
             return None
         lo, hi = self.bounds()
