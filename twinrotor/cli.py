@@ -3,7 +3,9 @@
 Text from the command line (``--set KEY=VALUE``, ``--axis KEY=V1,V2``) is converted here, once, by
 the declared type of each key; the library receives typed values. Refused input (a bad
 parameter, file or value) prints one line on standard error and exits with status 2, without a
-traceback.
+traceback; so does what the system or the numbers refuse later (OSError, OverflowError,
+LinAlgError, ValueError, MemoryError). Any other exception is a bug: one line, status 3, and the
+traceback with ``--debug``. A usage error is the usage line and one error line (status 2).
 """
 
 from __future__ import annotations
@@ -19,21 +21,46 @@ from twinrotor.errors import TwinrotorInputError
 __all__ = ["main", "derive_model_main"]
 
 
+#: Exit status of an internal error (a bug in twinrotor, not refused input); 2 is refused input,
+#: 1 a result that failed (a diverged run, an unstable loop), 130 an interrupt.
+EXIT_INTERNAL = 3
+
+
 def main(argv=None) -> int:
     """Entry point of the ``twinrotor`` command; returns the exit status."""
+    argv, debug = _debug_flag(sys.argv[1:] if argv is None else argv)
     parser = _parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    args.debug = debug
     return _run(args.func, args)
 
 
 def derive_model_main(argv=None) -> int:
     """Entry point of the ``derive-model`` console script (same as ``twinrotor derive-model``)."""
-    parser = argparse.ArgumentParser(prog="derive-model", description=_DERIVE_HELP)
+    argv, debug = _debug_flag(sys.argv[1:] if argv is None else argv)
+    parser = _Parser(prog="derive-model", description=_DERIVE_HELP)
     _derive_args(parser)
-    return _run(_cmd_derive_model, parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    args.debug = debug
+    return _run(_cmd_derive_model, args)
+
+
+def _debug_flag(argv):
+    """``(argv without --debug, whether it was given)``: ``--debug`` may stand anywhere."""
+    argv = [str(a) for a in argv]
+    return [a for a in argv if a != "--debug"], "--debug" in argv
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error in two lines: the usage (short) and the error."""
+
+    def error(self, message):
+        one = " ".join(str(message).split())
+        self.exit(2, f"usage: {self.prog} [options] (see {self.prog} --help)\n"
+                     f"twinrotor: error: {one}\n")
 
 
 def _load_user_files(args):
@@ -64,16 +91,20 @@ def _showwarning(message, category, filename, lineno, file=None, line=None):
 
 
 def _run(func, args) -> int:
+    """Run a command at the CLI boundary: refused input (TwinrotorInputError) and what the
+    system or the numbers refuse (OSError: a full disk, a read-only directory; OverflowError,
+    LinAlgError, ValueError, MemoryError) are one line on standard error and exit 2; any other
+    exception is a bug in twinrotor: one line and exit :data:`EXIT_INTERNAL`. ``--debug`` prints
+    the traceback before the line."""
     import warnings
+
+    import numpy as np
 
     warnings.showwarning = _showwarning  # one line per warning, no source excerpt
     try:
         _check_environment()
         _load_user_files(args)
         return int(func(args) or 0)
-    except TwinrotorInputError as exc:
-        print(f"twinrotor: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("twinrotor: interrupted", file=sys.stderr)
         return 130
@@ -82,6 +113,26 @@ def _run(func, args) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except TwinrotorInputError as exc:
+        return _fail(args, f"twinrotor: error: {exc}", 2)
+    except MemoryError as exc:
+        return _fail(args, f"twinrotor: error: out of memory{f' ({exc})' if str(exc) else ''}", 2)
+    except (OSError, OverflowError, np.linalg.LinAlgError, ValueError) as exc:
+        return _fail(args, f"twinrotor: error: {type(exc).__name__}: {exc}", 2)
+    except Exception as exc:  # a genuine bug: say so in one line, the traceback with --debug
+        return _fail(args, f"twinrotor: internal error: {type(exc).__name__}: {exc} (a bug in "
+                           "twinrotor: run again with --debug for the traceback, and report it)",
+                     EXIT_INTERNAL)
+
+
+def _fail(args, message, status) -> int:
+    if getattr(args, "debug", False):
+        import traceback
+
+        traceback.print_exc()
+    one = " ".join(message.split())
+    print(one if len(one) <= 1000 else one[:997] + "...", file=sys.stderr)
+    return status
 
 
 _DERIVE_HELP = ("Derive the helicopter model symbolically and write the equations (Markdown) and "
@@ -104,11 +155,13 @@ _MARGINS_DESCRIPTION = (
 def _parser():
     import twinrotor
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="twinrotor",
         description="Twin-rotor helicopter: symbolic model, PID and active force control, "
                     "generated C and fast sweeps.")
     parser.add_argument("--version", action="version", version=f"twinrotor {twinrotor.__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error, print the traceback too (may stand anywhere)")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     p = sub.add_parser("derive-model", help="derive the model and write generated/",
                        description=_DERIVE_HELP)
@@ -681,6 +734,7 @@ def _cmd_sweep(args) -> int:
     base.update(parse_assignments(args.set))
     if args.draws is not None:
         draws = args.draws
+    _spread_needs_draws(args.spread, draws)
     for item in args.spread:
         f, sep, v = item.partition("=")
         if not sep:
@@ -807,6 +861,7 @@ def _cmd_compare(args) -> int:
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import Config, parse_assignments
 
+    _spread_needs_draws(args.spread, args.draws)
     owner = _out_dir(args.out, "compare", OUTPUT_FILES, args.force)
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
@@ -842,6 +897,13 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _spread_needs_draws(spread, draws):
+    """``--spread`` without Monte-Carlo draws would be ignored: refused instead."""
+    if spread and not draws:
+        raise TwinrotorInputError(f"--spread {spread[0]} needs --draws N > 0 (the spread is that "
+                                  "of the Monte-Carlo plants; without draws there are none)")
+
+
 def _split_pair(text, what):
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
@@ -857,7 +919,8 @@ def _cmd_tune(args) -> int:
     from twinrotor.components import DISTURBANCES
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
-    from twinrotor.tune import DEFAULT_OBJECTIVE, OUTPUT_FILES, parse_objective, tune, tune_work
+    from twinrotor.tune import (DEFAULT_OBJECTIVE, OUTPUT_FILES, check_search, parse_objective, tune,
+                                tune_work)
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -865,8 +928,10 @@ def _cmd_tune(args) -> int:
     kinds = tuple(k.strip() for k in args.disturbance.split(",") if k.strip())
     for k in kinds:
         DISTURBANCES[k]  # unknown names are refused here
+    check_search(kinds, args.max_saturation, args.seed)
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
+    _spread_needs_draws(args.spread, args.draws)
     if not (args.budget > 0):
         raise TwinrotorInputError(f"--budget {args.budget}: must be a positive number of seconds")
     if args.workers is not None and args.workers < 1:

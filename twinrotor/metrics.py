@@ -32,7 +32,10 @@ reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
 
 A run diverges when a state becomes non-finite or exceeds 1e6 in magnitude (or a command is
 non-finite); ``t_diverged`` is the time at which that was first seen (NaN if never), and the
-per-axis metrics of a diverged run are NaN (``settled`` False).
+per-axis metrics of a diverged run are NaN (``settled`` False). A run whose states stayed finite
+but one of whose built-in metrics is not (an integral that overflowed) is diverged too, with
+``t_diverged`` the end of the run: a record never holds a non-finite built-in metric without the
+flag (a user's metric may report inf for "never").
 
 A new metric is a subclass of :class:`Metric` registered with
 :func:`twinrotor.components.register`; it appears in every run's record and every sweep's columns.
@@ -217,8 +220,9 @@ class Jerk(Metric):
     name = "jerk"
     description = "RMS body jerk (eqs 12, 29), per sample or band-limited"
     params = (Param("metrics.jerk_bandwidth", 0.0, "Hz", "jerk: 2nd-order Butterworth low-pass of "
-                    "the acceleration before differencing (0 = the per-sample difference)", lo=0.0),
-              Param("metrics.jerk_t0", 0.0, "s", "jerk RMS over t >= this", lo=0.0))
+                    "the acceleration before differencing (0 = the per-sample difference)", lo=0.0,
+                    hi=1e4),
+              Param("metrics.jerk_t0", 0.0, "s", "jerk RMS over t >= this", lo=0.0, hi=1e6))
     derived = tuple(Derived(f"metrics.jerk_{k}", "-", "jerk filter coefficient",
                             functools.partial(lambda i, c: _jerk_filter(c)[i], i))
                     for i, k in enumerate(_JERK_FILTER_KEYS))
@@ -275,7 +279,8 @@ class ErrorIntegrals(Metric):
 class ErrorRMS(Metric):
     name = "error_rms"
     description = "RMS of the tracking error over a window"
-    params = (Param("metrics.error_t0", 0.0, "s", "error RMS over t >= this", lo=0.0),)
+    params = (Param("metrics.error_t0", 0.0, "s", "error RMS over t >= this", lo=0.0,
+                    hi=1e6),)
     outputs = (Output("error_rms", "rad", "RMS of e over t >= metrics.error_t0"),)
     state = (State("e_ss", "rad^2", "sum of e^2 in the window"),
              State("e_n", "-", "samples in the window"))
@@ -511,7 +516,31 @@ def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dic
             for o in m.outputs:
                 out[f"{ax}_{o.name}"] = res[o.name]
     out.update(glob)
+    if not diverged and "diverged" in out and not _all_finite(metrics, out):
+        # the states stayed finite, but a metric overflowed (e.g. e^2 of a huge step): diverged
+        out = {k: (False if isinstance(v, (bool, np.bool_)) else math.nan) for k, v in out.items()}
+        out.update(diverged=True, t_diverged=float(n_steps * dt))
     return out
+
+
+def _all_finite(metrics, record) -> bool:
+    """Whether every number that a built-in metric put in ``record`` is finite (booleans and
+    ``t_diverged`` aside). The built-in metrics are finite by definition, so a non-finite one
+    is an overflow; a user's metric may mean something by inf ("never") and is left alone."""
+    for m in metrics:
+        if not type(m).__module__.startswith("twinrotor.") or m.name == "divergence":
+            continue
+        for o in m.outputs:
+            if o.boolean:
+                continue
+            for k in ([f"{ax}_{o.name}" for ax in AXES] if m.per_axis else [o.name]):
+                v = record.get(k, 0.0)
+                try:
+                    if not math.isfinite(float(v)):
+                        return False
+                except (TypeError, ValueError, OverflowError):
+                    return False
+    return True
 
 
 def by_axis(record: dict) -> dict:
