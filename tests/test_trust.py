@@ -552,7 +552,7 @@ CATALOGUE = [
     ("st.grid=1000", lambda t: ["simulate", "--controller", "st-pid-afc", "--set", "st.grid=1000"], "st.grid"),
     ("fl.grid=20000", lambda t: ["simulate", "--controller", "pid-afc-fl", "--set", "fl.grid=20000"], "fl.grid"),
     ("--seeds 1e12", lambda t: ["sweep", "--seeds", "1e12", "--out", t / "o"], "--seeds"),
-    ("--seeds 10^12", lambda t: ["sweep", "--seeds", "1000000000000", "--out", t / "o"], "at most"),
+    ("--seeds 10^12", lambda t: ["sweep", "--seeds", "1000000000000", "--out", t / "o"], "disturbance.seed"),
     ("duplicate axis values", lambda t: ["sweep", "--axis", "disturbance.gain=0.1,0.1", "--out", t / "o"], "repeats a value"),
     ("controller twice", lambda t: ["sweep", "--controller", "pid,pid", "--out", t / "o"], "repeats a value"),
     ("same --axis twice", lambda t: ["sweep", "--axis", "disturbance.gain=0.1", "--axis", "disturbance.gain=0.2", "--out", t / "o"], "given twice"),

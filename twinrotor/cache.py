@@ -37,8 +37,8 @@ import tempfile
 import warnings
 from pathlib import Path
 
-__all__ = ["Cache", "CacheWarning", "cache", "cache_dir", "check_private", "hold_library",
-           "library_origin", "sha256_fd", "sha256_file", "write_private"]
+__all__ = ["Cache", "CacheWarning", "cache", "cache_dir", "hold_library", "library_origin",
+           "sha256_fd", "sha256_file"]
 
 _DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
 _FILE_FLAGS = os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
@@ -57,23 +57,19 @@ class Cache:
     # -- files directly in the root or in an entry (``dir_fd`` from :meth:`open_dir`) ----------
     def open_dir(self, name: str, dir_fd: int | None = None) -> int | None:
         """A descriptor of the private directory ``name`` (None if absent or not private)."""
-        try:
-            fd = os.open(name, _DIR_FLAGS, dir_fd=self.fd if dir_fd is None else dir_fd)
-        except OSError:
-            return None
-        if _why_not_private(os.fstat(fd), directory=True):
-            os.close(fd)
-            return None
-        return fd
+        return self._open(name, _DIR_FLAGS, True, dir_fd)
 
     def open_file(self, name: str, dir_fd: int | None = None) -> int | None:
         """A read-only descriptor of the private regular file ``name`` (None if absent or not
         private: a link, another user's, writable by others)."""
+        return self._open(name, _FILE_FLAGS, False, dir_fd)
+
+    def _open(self, name, flags, directory, dir_fd):
         try:
-            fd = os.open(name, _FILE_FLAGS, dir_fd=self.fd if dir_fd is None else dir_fd)
+            fd = os.open(name, flags, dir_fd=self.fd if dir_fd is None else dir_fd)
         except OSError:
             return None
-        if _why_not_private(os.fstat(fd), directory=False):
+        if _why_not_private(os.fstat(fd), directory=directory):
             os.close(fd)
             return None
         return fd
@@ -159,16 +155,6 @@ def cache_dir() -> Path:
     return cache().path
 
 
-def check_private(path: Path, directory: bool | None = None) -> str | None:
-    """Why ``path`` is not safe to trust (None if it is): it must exist, not be a symbolic link,
-    be owned by this user and not be writable by group or others."""
-    try:
-        st = os.lstat(path)
-    except OSError as exc:
-        return f"cannot be inspected ({exc.strerror})"
-    return _why_not_private(st, directory)
-
-
 def hold_library(fd: int, origin: str) -> Path:
     """The path that loads the library open on ``fd``, the descriptor that was hashed:
     ``/proc/self/fd/N``. The descriptor stays open for the life of the process, so the number is
@@ -205,19 +191,6 @@ def sha256_file(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def write_private(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (a 0600 temporary file in the same directory, renamed)."""
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o600)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 # ------------------------------------------------------------------------------------------------

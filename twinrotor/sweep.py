@@ -48,7 +48,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import Work, check_work
 from twinrotor.metrics import column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
-from twinrotor.outdir import OutputDir, open_nofollow
+from twinrotor.outdir import OutputDir, open_nofollow, write_text
 from twinrotor.params import Config, param_table
 
 __all__ = ["Sweep", "run_sweep", "check_output", "run_chunk", "load_sweep_toml", "plot_sweep"]
@@ -701,7 +701,7 @@ class _Store:
             old = None
         if old != decl:
             try:
-                _atomic_write_text(meta, json.dumps(decl, indent=2))
+                write_text(meta, json.dumps(decl, indent=2))
             except OSError as exc:
                 raise TwinrotorInputError(f"cannot write {meta}: {exc.strerror or exc}") from None
 
@@ -745,7 +745,7 @@ class _Store:
             man = {"digest": self.digest, "chunk": chunk, "scenarios": [self._ids(chunk)[0],
                                                                         self._ids(chunk)[-1] + 1],
                    "sha256": sha256_file(path)}
-            _atomic_write_text(self._manifest(chunk), json.dumps(man))  # after the chunk: it vouches
+            write_text(self._manifest(chunk), json.dumps(man))  # after the chunk: it vouches
         except OSError as exc:  # a full disk, a file size limit, a read-only chunks/
             raise TwinrotorInputError(
                 f"cannot write chunk {chunk} to {path.parent}: {exc.strerror or exc}; the finished "
@@ -834,15 +834,3 @@ def _write_table(df, target: Path, fmt):
 
 def _read_table(path, fmt):
     return pd.read_parquet(path) if fmt == "parquet" else pd.read_csv(path)
-
-
-def _atomic_write_text(path: Path, text: str):
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
