@@ -421,3 +421,29 @@ def test_patterns_stay_within_a_directory(tmp_path):
     assert od.owns("figures/a.png") and od.owns("figures/.tmp-x.png") and od.owns("figures", True)
     assert not od.owns("figures/sub/a.png") and not od.owns("a.png") and not od.owns("figures")
     assert not od.owns("compare.md", True) and od.owns(".tmp-abc") and not od.owns("sub", True)
+
+
+def test_out_that_others_could_redirect_is_refused(tmp_path, capsys):
+    """The race the checks alone cannot stop (another user swapping a link into --out mid-run) is
+    closed by ownership: an --out owned by another user, an --out writable by others, and an --out
+    below a parent writable by others without the sticky bit are each refused in one line before
+    anything is written; under a sticky parent (as /tmp) it is accepted and created 0755."""
+    if os.geteuid() == 0:  # only root can give a directory to another user
+        theirs = tmp_path / "theirs"
+        theirs.mkdir()
+        os.chown(theirs, 65534, 65534)
+        _refused(capsys, [*_SWEEP, "--out", str(theirs)], "owned by another user")
+    open_dir = tmp_path / "open"
+    open_dir.mkdir()
+    open_dir.chmod(0o777)
+    _refused(capsys, [*_SWEEP, "--out", str(open_dir)], "writable by others")
+    _refused(capsys, ["export-controller", "--controller", "pid", "--out", str(open_dir / "x")],
+             "ancestor", "not sticky")
+    assert _tree(open_dir) == {}
+    sticky = tmp_path / "sticky"
+    sticky.mkdir()
+    sticky.chmod(0o1777)
+    capsys.readouterr()
+    assert main(["export-controller", "--controller", "pid", "--out", str(sticky / "a" / "b")]) == 0
+    assert oct((sticky / "a").stat().st_mode & 0o777) == "0o755"
+    assert (sticky / "a" / "b" / "twinrotor_ctrl.c").exists()

@@ -657,3 +657,36 @@ def test_simulate_plot_shows_voltages_and_afc_internals(tmp_path):
     assert any("u_theta" in l and "limits" in l for l in labels)
     assert any("rate (deg/s)" in l for l in labels)
     assert any("IN" in l for l in labels) and any("torque" in l for l in labels)
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler")
+def test_deeply_nested_manifest_is_a_damaged_entry(tmp_path, monkeypatch):
+    """A manifest of 200,000 nested brackets (RecursionError in the JSON decoder) is a damaged
+    entry: the library is rebuilt and loads (its tr_answer returns 42)."""
+    import ctypes
+
+    from twinrotor.codegen import build
+
+    _fresh_cache(monkeypatch, TWINROTOR_CACHE=tmp_path / "c")
+    first = build.build_shared(_PROBE, "trust_nested")
+    (entry,) = [p for p in (tmp_path / "c").iterdir() if p.name.startswith("trust_nested-")]
+    (entry / "manifest.json").write_text("[" * 200_000)
+    _fresh_cache(monkeypatch, TWINROTOR_CACHE=tmp_path / "c")
+    again = build.build_shared(_PROBE, "trust_nested")
+    assert first is not None and again is not None
+    assert ctypes.CDLL(str(again)).tr_answer() == 42
+    assert json.loads((entry / "manifest.json").read_text())["library"] == "libtrust_nested.so"
+
+
+def test_empty_or_relative_home_is_not_used_for_the_cache(tmp_path, monkeypatch):
+    """HOME empty or relative (and no XDG_CACHE_HOME): the cache is under the password
+    database's home directory, never at /.cache or under the working directory."""
+    import pwd
+
+    want = Path(pwd.getpwuid(os.getuid()).pw_dir) / ".cache" / "twinrotor"
+    from twinrotor import cache as cache_mod
+
+    for home in ("", "rel"):
+        monkeypatch.setenv("HOME", home)
+        monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+        assert cache_mod._default() == want, home

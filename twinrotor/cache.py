@@ -37,6 +37,8 @@ import tempfile
 import warnings
 from pathlib import Path
 
+from twinrotor.outdir import why_not_ancestor, why_not_private
+
 __all__ = ["Cache", "CacheWarning", "cache", "cache_dir", "hold_library", "library_origin",
            "sha256_fd", "sha256_file"]
 
@@ -69,7 +71,7 @@ class Cache:
             fd = os.open(name, flags, dir_fd=self.fd if dir_fd is None else dir_fd)
         except OSError:
             return None
-        if _why_not_private(os.fstat(fd), directory=directory):
+        if why_not_private(os.fstat(fd), directory=directory):
             os.close(fd)
             return None
         return fd
@@ -208,8 +210,22 @@ def _configured() -> Path:
 
 def _default() -> Path:
     xdg = os.environ.get("XDG_CACHE_HOME", "")
-    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else _home() / ".cache"
     return base / "twinrotor"
+
+
+def _home() -> Path:
+    """``$HOME`` if absolute, else the user's home from the password database (an empty or
+    relative HOME would put the cache at / or under the working directory)."""
+    home = os.environ.get("HOME", "")
+    if home and os.path.isabs(home):
+        return Path(home)
+    try:
+        import pwd
+
+        return Path(pwd.getpwuid(os.getuid()).pw_dir)
+    except (ImportError, KeyError, OSError):
+        return Path(tempfile.gettempdir())
 
 
 def _fallbacks() -> list[Path]:
@@ -220,28 +236,6 @@ def _fallbacks() -> list[Path]:
     uid = os.getuid() if hasattr(os, "getuid") else "user"
     out.append(Path(tempfile.gettempdir()) / f"twinrotor-cache-{uid}")
     return out
-
-
-def _why_not_private(st: os.stat_result, directory: bool | None) -> str | None:
-    if stat.S_ISLNK(st.st_mode):
-        return "is a symbolic link"
-    if directory is True and not stat.S_ISDIR(st.st_mode):
-        return "is not a directory"
-    if directory is False and not stat.S_ISREG(st.st_mode):
-        return "is not a regular file"
-    if hasattr(os, "getuid") and st.st_uid != os.getuid():
-        return f"is owned by another user (uid {st.st_uid})"
-    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
-        return f"is writable by others (mode {stat.S_IMODE(st.st_mode):o})"
-    return None
-
-
-def _why_not_ancestor(st: os.stat_result) -> str | None:
-    if hasattr(os, "getuid") and st.st_uid not in (os.getuid(), 0):
-        return f"is owned by another user (uid {st.st_uid})"
-    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
-        return f"is writable by others and not sticky (mode {stat.S_IMODE(st.st_mode):o})"
-    return None
 
 
 def _open_root(root: Path) -> tuple[int | None, str | None]:
@@ -260,7 +254,7 @@ def _open_root(root: Path) -> tuple[int | None, str | None]:
     try:
         parts = real.parts[1:]
         for i, part in enumerate(parts):
-            why = _why_not_ancestor(os.fstat(fd))
+            why = why_not_ancestor(os.fstat(fd))
             if why:
                 return None, f"its ancestor {here} {why}"
             try:
@@ -275,7 +269,7 @@ def _open_root(root: Path) -> tuple[int | None, str | None]:
                 return None, f"{here / part} cannot be opened ({exc.strerror})"
             os.close(fd)
             fd, here = nfd, here / part
-        why = _why_not_private(os.fstat(fd), directory=True)
+        why = why_not_private(os.fstat(fd), directory=True)
         if why:
             return None, f"{root} {why}"
         if not _writable(fd):
@@ -297,19 +291,23 @@ def _resolve(configured: str) -> Cache:
     fd, why = _open_root(root)
     if fd is not None:
         return Cache(root, fd)
+    skipped = []
     for alt in _fallbacks():
         if alt == root:
             continue
-        afd, _ = _open_root(alt)
+        afd, alt_why = _open_root(alt)
         if afd is not None:
             chosen = Cache(alt, afd)
             break
+        skipped.append(alt_why)
     else:
         tmp = Path(tempfile.mkdtemp(prefix="twinrotor-cache-"))
         atexit.register(shutil.rmtree, tmp, True)
         afd, _ = _open_root(tmp)
         chosen = Cache(tmp, afd if afd is not None else os.open(tmp, _DIR_FLAGS))
-    warnings.warn(f"cache directory {root} not used: {why} (code in a cache others can change "
-                  f"would run in this process); using {chosen.path} instead", CacheWarning,
-                  stacklevel=3)
+        why += "; no private fallback either (" + "; ".join(skipped) + "), so builds last this run only"
+    risk = (" (code in a cache others can change would run in this process)"
+            if ("others" in why or "another user" in why or "link" in why) else "")
+    warnings.warn(f"cache directory {root} not used: {why}{risk}; using {chosen.path} instead",
+                  CacheWarning, stacklevel=3)
     return chosen

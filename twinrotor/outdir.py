@@ -9,6 +9,9 @@ Every command that writes a directory (``export-controller``, ``tune``, ``compar
   refused before anything is written (:class:`~twinrotor.errors.TwinrotorInputError`, one line
   naming the directory and the foreign file), unless ``force``. A directory another command
   marked is refused the same way.
+- The directory must be the user's own and writable by nobody else, and every ancestor owned by
+  the user or root and not writable by others unless sticky (:func:`unsafe_chain`, the cache's
+  rule): otherwise another local user could swap a link into it mid-run, below the checks.
 - Symbolic links are refused, never followed, even with ``force``: the directory itself, or any
   file, directory or ``.lock`` below it (a dangling link included, so nothing is created through
   it).
@@ -32,7 +35,8 @@ from pathlib import Path, PurePosixPath
 
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["MARKER", "OutputDir", "atomic_path", "write_text", "write_bytes", "open_nofollow"]
+__all__ = ["MARKER", "OutputDir", "atomic_path", "write_text", "write_bytes", "open_nofollow",
+           "unsafe_chain", "why_not_ancestor", "why_not_private"]
 
 #: The file that marks a directory as a command's output: ``{"twinrotor_output": 1, "command": ...}``.
 MARKER = ".twinrotor.json"
@@ -77,6 +81,11 @@ class OutputDir:
         try:
             st = os.lstat(self.root)
         except FileNotFoundError:
+            why = unsafe_chain(self.root)
+            if why:
+                raise TwinrotorInputError(f"--out {self.root}: {why}, so another user could "
+                                          "redirect what is written there; use a directory only "
+                                          "you can write") from None
             return  # a new directory
         except OSError as exc:
             raise TwinrotorInputError(f"--out {self.root}: cannot inspect it ({exc.strerror})") from None
@@ -85,6 +94,10 @@ class OutputDir:
                                       "never followed); give the directory itself")
         if not stat.S_ISDIR(st.st_mode):
             raise TwinrotorInputError(f"--out {self.root}: exists and is not a directory")
+        why = unsafe_chain(self.root)
+        if why:
+            raise TwinrotorInputError(f"--out {self.root}: {why}, so another user could redirect "
+                                      "what is written there; use a directory only you can write")
         entries = self._entries()
         links = [rel for rel, kind in entries if kind == "link"]
         if links:
@@ -111,10 +124,14 @@ class OutputDir:
         directory's path."""
         self.check()
         try:
-            if str(self.root.parent):
-                self.root.parent.mkdir(parents=True, exist_ok=True)
+            missing = [p for p in (self.root, *self.root.parents) if not os.path.lexists(p)]
+            for p in reversed(missing[1:]):
+                try:
+                    os.mkdir(p, 0o755)  # never group-writable, whatever the umask
+                except FileExistsError:
+                    pass
             try:
-                os.mkdir(self.root)  # the last component is never created through a link
+                os.mkdir(self.root, 0o755)  # the last component is never created through a link
             except FileExistsError:
                 pass
             self.check()  # what exists now (a link put there since is refused here)
@@ -193,6 +210,60 @@ def write_bytes(path, data: bytes) -> Path:
 def write_text(path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically (:func:`atomic_path`); returns the path."""
     return write_bytes(path, text.encode("utf-8"))
+
+
+def why_not_private(st: os.stat_result, directory: bool | None) -> str | None:
+    """Why the file or directory of ``st`` (an ``lstat``/``fstat``) is not the user's own: a
+    link, not of the kind asked, another user's, writable by group or others; None if it is."""
+    if stat.S_ISLNK(st.st_mode):
+        return "is a symbolic link"
+    if directory is True and not stat.S_ISDIR(st.st_mode):
+        return "is not a directory"
+    if directory is False and not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"is owned by another user (uid {st.st_uid})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"is writable by others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def why_not_ancestor(st: os.stat_result) -> str | None:
+    """Why a directory of ``st`` cannot hold the user's private files: owned by another user than
+    the user or root, or writable by group or others without the sticky bit; None if it can."""
+    if hasattr(os, "getuid") and st.st_uid not in (os.getuid(), 0):
+        return f"is owned by another user (uid {st.st_uid})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
+        return f"is writable by others and not sticky (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def unsafe_chain(path) -> str | None:
+    """Why another local user could change what ``path`` names: the directory itself (if it
+    exists) must pass :func:`why_not_private`, every existing ancestor of its real path
+    :func:`why_not_ancestor`; None if they do."""
+    path = Path(os.path.abspath(path))
+    try:
+        st = os.lstat(path)
+        why = why_not_private(st, True) if not stat.S_ISLNK(st.st_mode) else None
+        if why:
+            return f"it {why}"
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        return f"it cannot be inspected ({exc.strerror})"
+    real = Path(os.path.realpath(path))
+    for anc in real.parents:
+        try:
+            st = os.stat(anc)
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            return f"its ancestor {anc} cannot be inspected ({exc.strerror})"
+        why = why_not_ancestor(st)
+        if why:
+            return f"its ancestor {anc} {why}"
+    return None
 
 
 def open_nofollow(path, flags: int = os.O_RDWR | os.O_CREAT, mode: int = 0o644) -> int:

@@ -195,7 +195,7 @@ def _open_verified(store, entry: str, libname: str, key: str) -> int | None:
             good, lfd = lfd, None
             return good
         return None
-    except (OSError, ValueError, UnicodeDecodeError):
+    except (OSError, ValueError, UnicodeDecodeError, RecursionError):  # damaged: rebuilt
         return None
     finally:
         os.close(efd)
