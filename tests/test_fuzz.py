@@ -393,3 +393,24 @@ def test_compare_one_scheme_without_draws_end_to_end(tmp_path):
                 "sim.duration=6", "--out", tmp_path / "c")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "Lowest error RMS" in proc.stdout and ": pid (" in proc.stdout
+
+
+def test_printed_bounds_are_accepted():
+    """Every bound that --list-params prints for a plant field, copied as printed, passes the
+    field's range check (bounds are rounded toward the inside: pi/2 prints as 1.57079, not
+    1.5708); a joint rule of several fields (the thrust-gain determinant) may still refuse it,
+    naming that rule, not the field's range."""
+    import re
+
+    from twinrotor.model.plant import RANGES, Plant
+    from twinrotor.params import param_table
+
+    rows = {r[0]: r for r in param_table()}
+    for name in RANGES:
+        text = rows[f"plant.{name}"][-1]
+        lo, hi = re.search(r"valid \[([^,]+), ([^\]]+)\]", text).groups()
+        for v in (float(lo), float(hi)):
+            try:
+                Plant().replace(**{name: v})
+            except TwinrotorInputError as exc:
+                assert not str(exc).startswith(f"plant.{name} ="), exc

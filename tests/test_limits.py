@@ -173,6 +173,38 @@ def test_npy_too_large_for_memory_and_huge_csv_refused_before_reading(tmp_path, 
         cli._load_disturbance_file(str(csv))
 
 
+def test_disturbance_file_of_the_wrong_length_refused_before_reading(tmp_path, monkeypatch):
+    """With the run's duration / dt = 1000 samples known: a complete sparse .npy of 1e8 values
+    (inside the memory limit) and a 41 MB CSV (more than 1000 rows of two 40-character cells can
+    fill) are refused before numpy or pandas reads them, naming the expected length; a 1000-row
+    CSV still loads."""
+    import pandas as pd
+
+    from twinrotor import cli
+
+    n = 10 ** 8
+    big = _lying_npy(tmp_path / "long.npy", (n,), data=b"")
+    with open(big, "r+b") as fh:
+        fh.truncate(os.path.getsize(big) + 8 * n)
+    csv = tmp_path / "long.csv"
+    csv.write_bytes(b"0\n" * 20_500_000)
+    ok = tmp_path / "ok.csv"
+    ok.write_text("\n".join(f"{0.001 * i!r},{-0.002 * i!r}" for i in range(1000)) + "\n")
+    real = np.loadtxt
+
+    def never(*a, **k):
+        raise AssertionError("read although of the wrong length")
+
+    for mod, name in ((np, "load"), (pd, "read_csv")):
+        monkeypatch.setattr(mod, name, never)
+    monkeypatch.setattr(np, "loadtxt", lambda p, *a, **k: never() if str(p) == str(csv) else real(p, *a, **k))
+    with pytest.raises(TwinrotorInputError, match=r"claims shape \(100000000,\); expected \(1000,\)"):
+        cli._load_disturbance_file(str(big), 1000)
+    with pytest.raises(TwinrotorInputError, match="expected duration / dt = 1000 rows"):
+        cli._load_disturbance_file(str(csv), 1000)
+    assert cli._load_disturbance_file(str(ok), 1000).shape == (1000, 2)
+
+
 def test_simulate_seeds_in_chunks_matches_each_seed_run_alone():
     """Mean and sd (ddof 1) of every metric over 10 seeds, run in chunks of 3 (3+3+3+1) through
     the compiled loop, against each seed simulated alone by the CasADi VM and averaged by

@@ -454,10 +454,11 @@ def _config_from_args(args):
     return config.with_overrides(over)
 
 
-def _load_disturbance_file(path):
+def _load_disturbance_file(path, n=None):
     """The user's signal: a .npy, or a CSV of one or two columns (pitch, yaw), with or without a
     header; a CSV written by ``simulate --out`` gives its injected signal (``s_theta``,
-    ``s_psi``)."""
+    ``s_psi``). With ``n`` (duration / dt), a file that cannot hold n samples is refused from its
+    header or size, before it is read."""
     import numpy as np
 
     if path is None:
@@ -466,9 +467,17 @@ def _load_disturbance_file(path):
 
     try:
         if str(path).endswith(".npy"):
-            check_npy_file(path)  # from its header: nothing allocated for a file that lies
+            shape, _ = check_npy_file(path)  # from its header: nothing allocated for a file that lies
+            if n is not None and shape not in ((n,), (n, 2)):
+                raise TwinrotorInputError(f"disturbance file {path}: its header claims shape "
+                                          f"{tuple(shape)}; expected ({n},) or ({n}, 2) "
+                                          f"(duration / dt = {n} samples)")
             return np.load(path, allow_pickle=False)
-        check_csv_file(path)  # from its size, before it is parsed
+        size = check_csv_file(path)  # from its size, before it is parsed
+        if n is not None and size > 4096 + n * 2 * _CSV_CELL:
+            raise TwinrotorInputError(f"disturbance file {path}: {size:,} bytes is more than "
+                                      f"{n:,} rows of two numbers hold ({_CSV_CELL} characters "
+                                      f"each at most); expected duration / dt = {n} rows")
         with open(path, encoding="utf-8") as fh:
             first = fh.readline()
         cells = [c.strip() for c in first.split(",")]
@@ -488,6 +497,10 @@ def _load_disturbance_file(path):
         raise
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
+
+
+#: Characters of one CSV cell at most (a double's repr, a sign, spaces and the separator).
+_CSV_CELL = 40
 
 
 def _is_number(text):
@@ -578,7 +591,7 @@ def _cmd_simulate(args) -> int:
             raise TwinrotorInputError(f"--disturbance {args.disturbance} and --disturbance-file "
                                       "exclude each other (the file is the disturbance)")
         config = config.with_overrides({"disturbance.kind": "array"})
-    w = _load_disturbance_file(args.disturbance_file)
+    w = _load_disturbance_file(args.disturbance_file, config.n_steps)
     if args.seeds is not None:
         if plot or out or w is not None:
             raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out "

@@ -26,6 +26,7 @@ __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
     "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
+    "bound_text",
     "MAX_INTEGER",
 ]
 
@@ -171,8 +172,11 @@ class Param:
         if self.valid_choices() is not None:
             return None
         lo, hi = self.bounds()
-        fmt = (lambda v: str(int(v))) if self.integer else (lambda v: f"{v:g}")  # noqa: E731
-        return (f"{'(' if self.lo_open and self.lo is not None else '['}{fmt(lo)}, {fmt(hi)}"
+        if self.integer:
+            a, b = str(int(lo)), str(int(hi))
+        else:
+            a, b = bound_text(lo, upper=False), bound_text(hi, upper=True)
+        return (f"{'(' if self.lo_open and self.lo is not None else '['}{a}, {b}"
                 f"{')' if self.hi_open and self.hi is not None else ']'}")
 
     def _range_text(self) -> str:
@@ -186,6 +190,19 @@ class Param:
         if choices is not None:
             return float(choices.index(value))
         return float(value)
+
+
+def bound_text(v: float, upper: bool, digits: int = 6) -> str:
+    """``v`` in ``digits`` significant digits, rounded toward the inside of the range it bounds
+    (down for an upper bound, up for a lower one), so that a value copied from the printed range
+    is accepted (pi/2 prints as 1.57079 for an upper bound, not 1.5708)."""
+    if v == 0 or not math.isfinite(v):
+        return f"{v:g}"
+    x = float(f"{v:.{digits}g}")
+    if (x > v) if upper else (x < v):
+        step = 10.0 ** (math.floor(math.log10(abs(v))) - digits + 1)
+        x = float(f"{(x - step) if upper else (x + step):.{digits}g}")
+    return f"{x:.{digits}g}"
 
 
 @dataclasses.dataclass(frozen=True)

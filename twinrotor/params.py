@@ -38,7 +38,7 @@ import twinrotor.controllers.schemes  # noqa: F401
 import twinrotor.disturbances  # noqa: F401
 import twinrotor.metrics  # noqa: F401
 from twinrotor import paper as _paper
-from twinrotor.components import PARAMS, SCHEMES, Param, register_params
+from twinrotor.components import PARAMS, SCHEMES, Param, bound_text, register_params
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.controllers.estimators import EST_PARAMS
 from twinrotor.model.hardware import HARDWARE_PARAMS
@@ -399,7 +399,8 @@ def param_table(config: Config | None = None):
     values (the choices, or ``valid [lo, hi]``: what the validator accepts)."""
     config = config or Config()
     rows = [(f"plant.{n}", getattr(config.plant, n), UNITS[n], "plant parameter (Table 3); "
-             f"valid [{RANGES[n][0]:g}, {RANGES[n][1]:g}]") for n in PARAM_NAMES]
+             f"valid [{bound_text(RANGES[n][0], False)}, {bound_text(RANGES[n][1], True)}]")
+            for n in PARAM_NAMES]
     rows += [(f"perturb.{n}", config.perturb.get(n, 0.0), "-",
               f"relative change of the true plant's field (0.1 = +10 %); valid (-1, {MAX_PERTURB:g}]")
              for n in PARAM_NAMES]

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twinrotor.components import bound_text
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["Plant", "PRESETS", "PARAM_NAMES", "UNITS", "RANGES", "preset", "load_plant", "save_plant",
@@ -67,7 +68,7 @@ class Plant:
                 text = repr(v) if len(repr(v)) <= 40 else f"{repr(v)[:20]}..."
                 raise TwinrotorInputError(
                     f"plant.{f.name} = {text}: must be {'finite and ' if not math.isfinite(x) else ''}"
-                    f"in [{lo:g}, {hi:g}] ({_UNITS[f.name]})")
+                    f"in [{bound_text(lo, False)}, {bound_text(hi, True)}] ({_UNITS[f.name]})")
             object.__setattr__(self, f.name, x)
         det = self.K_pp * self.K_yy - self.K_py * self.K_yp
         if det <= 0.0:
