@@ -474,13 +474,14 @@ def _load_disturbance_file(path, n=None):
                                           f"(duration / dt = {n} samples)")
             return np.load(path, allow_pickle=False)
         size = check_csv_file(path)  # from its size, before it is parsed
-        if n is not None and size > 4096 + n * 2 * _CSV_CELL:
-            raise TwinrotorInputError(f"disturbance file {path}: {size:,} bytes is more than "
-                                      f"{n:,} rows of two numbers hold ({_CSV_CELL} characters "
-                                      f"each at most); expected duration / dt = {n} rows")
         with open(path, encoding="utf-8") as fh:
-            first = fh.readline()
+            first = fh.readline(1 << 20)
         cells = [c.strip() for c in first.split(",")]
+        if n is not None and size > len(first) + n * max(2, len(cells)) * _CSV_CELL:
+            raise TwinrotorInputError(f"disturbance file {path}: {size:,} bytes is more than "
+                                      f"{n:,} rows of {max(2, len(cells))} cells hold "
+                                      f"({_CSV_CELL} characters each at most); expected "
+                                      f"duration / dt = {n} rows")
         if all(_is_number(c) for c in cells):
             return np.loadtxt(path, delimiter=",", ndmin=1)
         import pandas as pd
