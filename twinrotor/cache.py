@@ -141,10 +141,6 @@ class Cache:
         except OSError:
             return False
 
-    def names(self) -> list[str]:
-        """The names in the root."""
-        return os.listdir(self.fd)
-
 
 def cache() -> Cache:
     """The private cache, opened and checked once per configured location (module docstring)."""
@@ -161,7 +157,13 @@ def hold_library(fd: int, origin: str) -> Path:
     """The path that loads the library open on ``fd``, the descriptor that was hashed:
     ``/proc/self/fd/N``. The descriptor stays open for the life of the process, so the number is
     never reused for another file while the library is loaded (the dynamic loader knows a
-    library by its path)."""
+    library by its path); a file already held (the same device and inode) is not held twice."""
+    st = os.fstat(fd)
+    held = _BY_INODE.get((st.st_dev, st.st_ino))
+    if held is not None:
+        os.close(fd)
+        fd = held
+    _BY_INODE[(st.st_dev, st.st_ino)] = fd
     _HELD[fd] = origin
     return Path(f"/proc/self/fd/{fd}")
 
@@ -187,16 +189,17 @@ def sha256_fd(fd: int) -> str:
 
 
 def sha256_file(path: Path) -> str:
-    """The SHA-256 (hex) of a file's bytes, read in blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """The SHA-256 (hex) of a file's bytes (:func:`sha256_fd` of the opened file)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    try:
+        return sha256_fd(fd)
+    finally:
+        os.close(fd)
 
 
 # ------------------------------------------------------------------------------------------------
 _HELD: dict[int, str] = {}
+_BY_INODE: dict[tuple[int, int], int] = {}
 _ABSOLUTE: dict[str, Path] = {}
 
 
