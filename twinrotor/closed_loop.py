@@ -41,7 +41,9 @@ from collections.abc import Mapping
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, Derived, c_identifier, generation
+from twinrotor.components import (
+    DISTURBANCES, METRICS, PARAMS, SCHEMES, Derived, c_identifier, generation,
+)
 from twinrotor.controllers.base import InitContext, StepContext
 from twinrotor.controllers.estimators import EST_PARAMS, Estimator
 from twinrotor.controllers.user import resolve_scheme, step_voltages, user_code_error
@@ -56,6 +58,10 @@ from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_ra
 from twinrotor.model.hardware import HARDWARE_BUILD, HARDWARE_PARAMS, encoder, plant_step
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import SIM_PARAMS, Config, start_angle, start_trimmed
+from twinrotor.references import (
+    N_EXT_REF, REF_BUILD, check_reference, reference_function, reference_kinds, reference_layout,
+    reference_state_names,
+)
 from twinrotor.result import SimulationResult
 
 __all__ = ["ClosedLoop", "closed_loop", "simulate", "CORE_LOG", "NOMINAL_KEYS", "BLOCK",
@@ -92,7 +98,7 @@ CORE_LOG = (("theta", "rad"), ("psi", "rad"), ("theta_dot", "rad/s"), ("psi_dot"
             ("v_psi", "V"))
 
 #: The loop's own build options (hardware and estimator), after the scheme's.
-LOOP_BUILD = HARDWARE_BUILD + ("est.kind",)
+LOOP_BUILD = HARDWARE_BUILD + ("est.kind",) + REF_BUILD
 
 
 def loop_build_options(scheme, config) -> tuple:
@@ -133,12 +139,16 @@ class ClosedLoop:
         self.build = tuple(build)
         opts = dict(self.build)
         for key in LOOP_BUILD:  # a loop built from the scheme's options alone: the defaults
-            opts.setdefault(key, next(p.default for p in HARDWARE_PARAMS + EST_PARAMS if p.key == key))
+            opts.setdefault(key, PARAMS[key].default)
         self.build = tuple(opts.items())
         self.lag = opts["actuator.model"] == "lag"
         self.encoder = opts["sensor.model"] == "encoder"
         self.stops = opts["stops.model"] == "on"
         self.estimator = Estimator(opts["est.kind"])
+        self.references = reference_kinds(opts)
+        #: rows of the external input ``w_ext``: the disturbance samples, then (with the
+        #: ``file`` reference) the reference's r, r_dot, r_ddot
+        self.n_ext = 2 + (N_EXT_REF if any(g.external for g in self.references) else 0)
         self.disturbances = tuple(DISTURBANCES)
         self.metrics = tuple(METRICS)
         self._P_sources = self._param_sources()
@@ -156,6 +166,7 @@ class ClosedLoop:
             ("x.", STATE_NAMES), ("act.", self.act.names), ("sens.", self.sens.names),
             ("c.", state),
             ("loop.", ("u_prev_theta", "u_prev_psi", "sat_theta", "sat_psi", "k")),
+            ("r.", reference_state_names(self.references)),
             ("d.", disturbance_state_names(self.disturbances)),
             ("m.", metric_state_names(self.metrics))])
         self._internals = tuple(scheme.internals) + tuple(self.estimator.internals)
@@ -182,6 +193,9 @@ class ClosedLoop:
         params = (list(SIM_PARAMS) + list(HARDWARE_PARAMS) + list(EST_PARAMS)
                   + list(self.scheme.params) + list(INJECTION_PARAMS))
         derived = [_N_STEPS, *_START] + list(self.scheme.derived) + list(INJECTION_DERIVED)
+        for g in dict.fromkeys(self.references):
+            params += list(g.params)
+            derived += list(g.derived)
         for d in self.disturbances:
             params += list(d.params)
             derived += list(d.derived)
@@ -211,9 +225,10 @@ class ClosedLoop:
     # the controller
     @functools.cached_property
     def controller(self) -> ca.Function:
-        """``ctrl(c, y, r, tau_meas, sat, k, P, substep, alpha_now, tau_now, u_prev) -> (c_next,
-        u_cmd, w)``: the loop's estimator and the scheme's step
-        (:class:`~twinrotor.controllers.base.StepContext` for the inputs)."""
+        """``ctrl(c, y, r, tau_meas, sat, k, P, substep, alpha_now, tau_now, u_prev, r_rate) ->
+        (c_next, u_cmd, w)``: the loop's estimator and the scheme's step
+        (:class:`~twinrotor.controllers.base.StepContext` for the inputs; ``r_rate`` = [r_dot,
+        r_ddot] of both axes)."""
         return self._controller(analysis=False)[0]
 
     @functools.cached_property
@@ -253,10 +268,10 @@ class ClosedLoop:
         y, r, tau, sat = (ca.SX.sym(n, m) for n, m in (("y", 4), ("r", 2), ("tau_meas", 2), ("sat", 2)))
         k, P, j = ca.SX.sym("k"), ca.SX.sym("P", len(self.P)), ca.SX.sym("substep")
         a_now, t_now = ca.SX.sym("alpha_now", 2), ca.SX.sym("tau_now", 2)
-        u_prev = ca.SX.sym("u_prev", 2)
+        u_prev, r_rate = ca.SX.sym("u_prev", 2), ca.SX.sym("r_rate", 4)
         ctx = StepContext(sc.name, c, self.c.names, y, r, tau, sat, k, P, self.P, self.build,
                           frozen=self.frozen, analysis=analysis, alpha_now=a_now, tau_now=t_now,
-                          substep=j, n_substeps=self.n_substeps, u_prev=u_prev)
+                          substep=j, n_substeps=self.n_substeps, u_prev=u_prev, r_rate=r_rate)
         rates, ctx.alpha = self.estimator.step(ctx)  # the measured angles, the estimated rates
         ctx.y = ca.vertcat(y[0:2], rates)
         u = step_voltages(sc, self._user(lambda: sc.step(ctx), "step"))
@@ -278,9 +293,9 @@ class ClosedLoop:
             else ca.SX(0, 1)
         w = ca.vertcat(*[ca.SX(ctx.logged[n]) for n in self.internal_names]) if self.internal_names \
             else ca.SX(0, 1)
-        ins = [c, y, r, tau, sat, k, P, j, a_now, t_now, u_prev]
+        ins = [c, y, r, tau, sat, k, P, j, a_now, t_now, u_prev, r_rate]
         names = ["c", "y", "r", "tau_meas", "sat", "k", "P", "substep", "alpha_now", "tau_now",
-                 "u_prev"]
+                 "u_prev", "r_rate"]
         fname = "ctrl_" + c_identifier(sc.name)
         if not analysis:
             return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]),)
@@ -320,6 +335,27 @@ class ClosedLoop:
     def disturbance(self) -> ca.Function:
         """``dist(k, ds, w_ext, P) -> (d, ds_next, s)``: the disturbance block (all kinds)."""
         return self._blocks[1]
+
+    @functools.cached_property
+    def _reference_blocks(self):
+        return reference_function(self.references)
+
+    @property
+    def reference(self) -> ca.Function:
+        """``ref(k, rs, ext, Pr) -> (r, r_rate, rs_next)``: the reference block
+        (:func:`twinrotor.references.reference_function`; ``Pr`` = :meth:`_ref_params` of P)."""
+        return self._reference_blocks[1]
+
+    @property
+    def reference_init(self) -> ca.Function:
+        """``ref_init(Pr) -> rs0``: the reference block's initial state."""
+        return self._reference_blocks[0]
+
+    def _ref_params(self, P):
+        return self.P.sub(P, list(reference_layout(self.references).names))
+
+    def _ref_ext(self, w_ext):
+        return w_ext[2:2 + N_EXT_REF] if self.n_ext > 2 else ca.DM.zeros(N_EXT_REF)
 
     @property
     def disturbance_init(self) -> ca.Function:
@@ -362,7 +398,10 @@ class ClosedLoop:
         L, P = self.P, ca.SX.sym("P", len(self.P))
         x0 = _STATES.assemble({"theta": L.get(P, "sim.theta0"), "psi": L.get(P, "sim.psi0"),
                                "theta_dot": 0, "psi_dot": 0})
-        r = L.sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
+        rs0 = self.reference_init(self._ref_params(P))
+        ext0 = ca.SX.sym("ext0", N_EXT_REF)  # the file kind's first samples: an input of cl_init
+        r = self.reference(0, rs0, ext0 if self.n_ext > 2 else ca.DM.zeros(N_EXT_REF),
+                           self._ref_params(P))[0]
         ns0 = L.sub(P, ["sensor.ns0_a", "sensor.ns0_b"]) if self.encoder else ca.SX(0, 1)
         y0 = self.measure()(x0, ns0, P, 0)[0]  # the encoders at rest, without noise
         c0 = self.controller_init(y0, r, P)
@@ -374,12 +413,14 @@ class ClosedLoop:
         z0 = self.z.assemble({"x.": x0, "act.": u_trim if self.lag else ca.SX(0, 1),
                               "sens.": ns0, "c.": c0, "loop.u_prev_theta": u_trim[0],
                               "loop.u_prev_psi": u_trim[1], "loop.sat_theta": 0, "loop.sat_psi": 0,
-                              "loop.k": 0, "d.": d_init(P), "m.": m_init.call([])[0]})
+                              "loop.k": 0, "r.": rs0, "d.": d_init(P), "m.": m_init.call([])[0]})
+        if self.n_ext > 2:
+            return ca.Function("cl_init", [P, ext0], [z0], ["P", "ext0"], ["z0"])
         return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
 
     def _sample(self, ctrl, extra=(), linear_sensor=False):
         """One sample of plant and controller (SX): ``(x, c, u_prev, sat, act, ns, k, r, d, P,
-        *extra) -> (x_next, c_next, u_last, sat_last, act_next, ns_next, u0, u_cmd0, w0, alpha0,
+        r_rate, *extra) -> (x_next, c_next, u_last, sat_last, act_next, ns_next, u0, u_cmd0, w0, alpha0,
         sat0, y0, v0)``, the *0 being those of the first substep (what the log and the metrics
         see); ``act`` the thrust voltages (empty without a rotor lag), ``ns`` the measurement
         noise's generator (empty without encoders). ``linear_sensor``: the encoders read the
@@ -389,8 +430,8 @@ class ClosedLoop:
         u_prev, sat, k, r, d = (ca.SX.sym(n, m) for n, m in (("u_prev", 2), ("sat", 2), ("k", 1),
                                                                ("r", 2), ("d", 2)))
         act, ns = ca.SX.sym("act", len(self.act)), ca.SX.sym("ns", len(self.sens))
-        P = ca.SX.sym("P", len(L))
-        ins = [x, c, u_prev, sat, act, ns, k, r, d, P, *extra]
+        P, r_rate = ca.SX.sym("P", len(L)), ca.SX.sym("r_rate", 4)
+        ins = [x, c, u_prev, sat, act, ns, k, r, d, P, r_rate, *extra]
         p = L.sub(P, [f"plant.{n}" for n in PARAM_NAMES])
         dt_fast = L.get(P, "sim.dt") / self.n_substeps
         u_max = L.sub(P, ["plant.u_p_max", "plant.u_y_max"])
@@ -410,7 +451,7 @@ class ClosedLoop:
                 # Newton step from u = 0 solves u = ctrl(alpha(u), K u) exactly
                 u_s = ca.SX.sym("u_s", 2)
                 a_u = _STATES.sub(derive_dynamics()(x, u_s, d, p), ["theta_dot", "psi_dot"])
-                F = u_s - ctrl(*args, a_u, ca.mtimes(K, u_s), u_prev, *extra)[1]
+                F = u_s - ctrl(*args, a_u, ca.mtimes(K, u_s), u_prev, r_rate, *extra)[1]
                 J = ca.jacobian(F, u_s)
                 F0 = ca.substitute(F, u_s, ca.DM.zeros(2))
                 J0 = ca.substitute(J, u_s, ca.DM.zeros(2))
@@ -421,7 +462,7 @@ class ClosedLoop:
                 t_now = ca.mtimes(K, u_star)
             else:
                 a_now = t_now = ca.DM.zeros(2)
-            c, u_cmd, w = ctrl(*args, a_now, t_now, u_prev, *extra)
+            c, u_cmd, w = ctrl(*args, a_now, t_now, u_prev, r_rate, *extra)
             u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
             sat = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
             if rig is None:
@@ -440,20 +481,22 @@ class ClosedLoop:
     def step(self) -> ca.Function:
         """``cl_<scheme>(z, w_ext, P) -> (z_next, log)``: one sample of the closed loop."""
         L, Z = self.P, self.z
-        z, w_ext, P = ca.SX.sym("z", len(Z)), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(L))
+        z, w_ext = ca.SX.sym("z", len(Z)), ca.SX.sym("w_ext", self.n_ext)
+        P = ca.SX.sym("P", len(L))
         x, c = Z.part(z, "x."), Z.part(z, "c.")
         act, ns = Z.part(z, "act."), Z.part(z, "sens.")
         u_prev = Z.sub(z, ["loop.u_prev_theta", "loop.u_prev_psi"])
         sat_prev = Z.sub(z, ["loop.sat_theta", "loop.sat_psi"])
         k = Z.get(z, "loop.k")
         ds, acc = Z.part(z, "d."), Z.part(z, "m.")
-        r = L.sub(P, ["sim.ref_pitch", "sim.ref_yaw"])
+        rs = Z.part(z, "r.")
+        r, r_rate, rs_next = self.reference(k, rs, self._ref_ext(w_ext), self._ref_params(P))
         _, dist, _, met = self._blocks
-        d, ds_next, s = dist(k, ds, w_ext, P)
+        d, ds_next, s = dist(k, ds, w_ext[0:2], P)
         ins, outs = self._sample(self.controller)
         sample = ca.Function("sample", ins, list(outs))
         x_next, c_next, u_last, sat_last, act_next, ns_next, u, u_cmd, w, alpha, sat, y, v = sample(
-            x, c, u_prev, sat_prev, act, ns, k, r, d, P)
+            x, c, u_prev, sat_prev, act, ns, k, r, d, P, r_rate)
         # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
         finite = ca.sum1(ca.fabs(u_cmd)) < ca.inf
         # x_next / 0 where not: non-finite, written without a NaN select (which keeps the lane
@@ -465,7 +508,8 @@ class ClosedLoop:
         z_next = Z.assemble({"x.": x_next, "act.": act_next, "sens.": ns_next, "c.": c_next,
                              "loop.u_prev_theta": u_last[0],
                              "loop.u_prev_psi": u_last[1], "loop.sat_theta": sat_last[0],
-                             "loop.sat_psi": sat_last[1], "loop.k": k + 1, "d.": ds_next,
+                             "loop.sat_psi": sat_last[1], "loop.k": k + 1, "r.": rs_next,
+                             "d.": ds_next,
                              "m.": acc_next})
         K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
         tau = ca.mtimes(K, v)
@@ -481,7 +525,7 @@ class ClosedLoop:
 
     def sample_map(self):
         """The sample map for the linear analysis: ``(f, holds)`` with ``f(x, c, u_prev, sat, act,
-        ns, k, r, d, P, h) -> (x_next, c_next, u_prev_next, sat_next, act_next, ...)``
+        ns, k, r, d, P, r_rate, h) -> (x_next, c_next, u_prev_next, sat_next, act_next, ...)``
         (:meth:`_sample`, the step with its held values as inputs ``h``)."""
         f, _, holds = self.controller_analysis()
         h = ca.SX.sym("h", sum(n for _, n in holds))
@@ -492,7 +536,8 @@ class ClosedLoop:
     def step_without_log(self) -> ca.Function:
         """``cl_step(z, w_ext, P) -> z_next``: :attr:`step` without its log, common
         subexpressions of the composed graph eliminated once."""
-        z, w, P = ca.SX.sym("z", len(self.z)), ca.SX.sym("w_ext", 2), ca.SX.sym("P", len(self.P))
+        z, w = ca.SX.sym("z", len(self.z)), ca.SX.sym("w_ext", self.n_ext)
+        P = ca.SX.sym("P", len(self.P))
         z_next = ca.cse(self.step(z, w, P)[0])
         return ca.Function("cl_step", [z, w, P], [z_next], ["z", "w_ext", "P"], ["z_next"])
 
@@ -505,13 +550,20 @@ class ClosedLoop:
         """Run one parameter vector in the CasADi VM, in blocks of :data:`BLOCK` samples.
 
         Returns the final loop state (layout :attr:`z`) and the log (signals x samples; empty
-        when ``log`` is False). ``W``: the user disturbance (2 x N), zeros if None;
-        ``progress``: called with the number of samples of each finished block.
+        when ``log`` is False). ``W``: the external input (:attr:`n_ext` x N: the user
+        disturbance, then the ``file`` reference's samples), zeros if None; ``progress``: called
+        with the number of samples of each finished block.
         """
         P = np.asarray(P, dtype=float)
         n = int(self.P.get(P, "sim.n_steps"))
-        zeros = np.zeros((2, BLOCK))
-        z = np.array(self.init(P)).ravel()
+        zeros = np.zeros((self.n_ext, BLOCK))
+        if self.n_ext > 2:
+            if W is None or W.shape[0] != self.n_ext:
+                raise TwinrotorInputError("ref.kind = file needs the reference's samples "
+                                          "(--reference-file, or simulate(reference=...))")
+            z = np.array(self.init(P, W[2:, 0])).ravel()
+        else:
+            z = np.array(self.init(P)).ravel()
         # the log is filled in place: peak memory is the log plus one block
         logs = np.empty((len(self.log_names), n if log else 0))
         done = 0

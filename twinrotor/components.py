@@ -24,7 +24,7 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
-    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
+    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
     "bound_text",
     "MAX_INTEGER",
@@ -290,7 +290,7 @@ def axis_signals(stem: str, unit: str, doc: str) -> tuple[Signal, Signal]:
 class Component:
     """Base of every registered component: a name, a description and what it declares.
 
-    Subclasses set ``kind`` (``"scheme"``, ``"disturbance"``, ``"metric"``) and fill the
+    Subclasses set ``kind`` (``"scheme"``, ``"disturbance"``, ``"metric"``, ``"reference"``) and fill the
     declarations; :meth:`check` validates a configuration's values across fields (one line naming
     the key, :class:`~twinrotor.errors.TwinrotorInputError`).
     """
@@ -405,8 +405,11 @@ SCHEMES = Registry("controller")
 DISTURBANCES = Registry("disturbance")
 #: Metrics by name.
 METRICS = Registry("metric")
+#: Reference generators by name.
+REFERENCES = Registry("reference")
 
-_KINDS = {"scheme": SCHEMES, "disturbance": DISTURBANCES, "metric": METRICS}
+_KINDS = {"scheme": SCHEMES, "disturbance": DISTURBANCES, "metric": METRICS,
+          "reference": REFERENCES}
 _generation = [0]
 
 
@@ -428,7 +431,7 @@ def register(component: Component, replace: bool = False) -> Component:
     """
     reg = _KINDS.get(getattr(component, "kind", None))
     if reg is None:
-        raise TwinrotorInputError(f"{component!r} is not a scheme, disturbance or metric")
+        raise TwinrotorInputError(f"{component!r} is not a scheme, disturbance, metric or reference")
     name = getattr(component, "name", "")
     if not isinstance(name, str) or not _NAME.match(name):
         raise TwinrotorInputError(
@@ -557,7 +560,7 @@ def load_plugin(path) -> dict:
     for item in items:
         if getattr(item, "kind", None) not in _KINDS or isinstance(item, type):
             raise TwinrotorInputError(
-                f"{path}: {item!r} is not a scheme, disturbance or metric instance "
+                f"{path}: {item!r} is not a scheme, disturbance, metric or reference instance "
                 "(SCHEME = MyScheme(), not the class)")
         item.source = src
         old = _KINDS[item.kind].get(getattr(item, "name", None))

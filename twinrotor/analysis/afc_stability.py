@@ -157,7 +157,7 @@ def sample_inertia_model(config: Config | None = None, theta0: float = 0.0,
     true = config.true_plant()
     u0 = trim(true, theta0)
     args = [op.y0, op.c0, u0, np.zeros(2), u0 if loop.lag else np.zeros(0),
-            np.ones(len(loop.sens)), 0.0, op.r0, np.zeros(2), op.P]
+            np.ones(len(loop.sens)), 0.0, op.r0, np.zeros(2), op.P, np.zeros(4)]
     return SampleInertiaModel(jac, args, op.h, op.offsets["afc.IN"], true.inertia(theta0),
                               op.held("afc.IN"), config.value("sim.dt"), float(theta0))
 

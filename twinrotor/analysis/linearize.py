@@ -296,7 +296,7 @@ def operating_point(controller, config: Config, theta0: float = 0.0, holds=None)
         offsets[name] = slice(pos, pos + size)
         pos += size
     h = np.zeros(pos)
-    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P, 0.0, np.zeros(2), tau_now0, u0]
+    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P, 0.0, np.zeros(2), tau_now0, u0, np.zeros(4)]
     for name, _ in holds_meta:  # each held expression depends on the ones before it only
         h[offsets[name]] = np.array(held_fn(*args, h)).ravel()[offsets[name]]
     for name, value in (holds or {}).items():
@@ -357,7 +357,7 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
     c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", len(V))
     c_next, u, _ = f(c, V.sub(vin, STATE_NAMES), V.sub(vin, _REFS), V.sub(vin, _TORQUES),
                      np.zeros(2), 0.0, P, 0.0, V.sub(vin, _ALPHA_NOW), V.sub(vin, _TAU_NOW),
-                     V.sub(vin, _UPREV), h)
+                     V.sub(vin, _UPREV), np.zeros(4), h)
     J = ca.Function("ctrl_jac", [c, vin], [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
                                            ca.jacobian(u, c), ca.jacobian(u, vin)])
     v0 = V.pack(dict(zip(_REFS, r0)) | dict(zip(STATE_NAMES, y0)) | dict(zip(_TORQUES, tau0))

@@ -93,7 +93,7 @@ def controller_functions(scheme, config) -> ControllerExport:
     z, y = ca.SX.sym("z", len(names)), ca.SX.sym("y", 4)
     c, u_prev, sat, k, r = z[:nc], z[nc:nc + 2], z[nc + 2:nc + 4], z[nc + 4], z[nc + 5:nc + 7]
     zero = ca.DM.zeros(2)
-    c_next, u_cmd, _ = f(c, y, r, zero, sat, k, P, 0, zero, zero, u_prev)
+    c_next, u_cmd, _ = f(c, y, r, zero, sat, k, P, 0, zero, zero, u_prev, ca.DM.zeros(4))
     u_max = config.plant.u_max
     u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
     sat_next = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)

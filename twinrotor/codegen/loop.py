@@ -320,5 +320,11 @@ def compiled_loop(loop: ClosedLoop, backend: str = "c"):
                         f"got {type(loop).__name__}")
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if loop.n_ext > 2:
+        from twinrotor.errors import TwinrotorInputError
+
+        raise TwinrotorInputError("ref.kind = file (the user's samples) runs in twinrotor "
+                                  "simulate; a sweep, compare, tune or rig study needs a "
+                                  "generator (steps, square, sine, chirp, trapezoid, min-jerk)")
     with _lock:
         return _cached(loop, backend)

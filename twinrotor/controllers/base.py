@@ -209,6 +209,10 @@ class StepContext(_Base):
         Measured state [theta, psi, theta_dot, psi_dot] (rad, rad/s).
     r, e : SX (2)
         References and errors r - y[:2] (rad).
+    r_dot, r_ddot : SX (2)
+        The references' rates (rad/s) and accelerations (rad/s^2) where the generator gives them
+        (``sine``, ``chirp``, ``trapezoid``, ``min-jerk``, ``file``), else 0
+        (:mod:`twinrotor.references`); the exported controller reads them as 0.
     tau_meas : SX (2)
         The actuator torques a torque sensor would read at this sample (N m, eq. 21): the true
         thrust gains times the voltages of the previous sample (with a rotor lag, times the
@@ -242,9 +246,11 @@ class StepContext(_Base):
 
     def __init__(self, scheme_name, c, state_names, y, r, tau_meas, sat, k, P, P_layout, build,
                  frozen=(), analysis=False, alpha_now=None, tau_now=None, substep=None,
-                 n_substeps: int = 1, u_prev=None):
+                 n_substeps: int = 1, u_prev=None, r_rate=None):
         super().__init__(scheme_name, P, P_layout, build, state_names)
         self.y, self.r, self.tau_meas, self.sat, self.k = y, r, tau_meas, sat, k
+        r_rate = ca.SX.zeros(4) if r_rate is None else r_rate
+        self.r_dot, self.r_ddot = r_rate[0:2], r_rate[2:4]
         self.u_prev = ca.SX.zeros(2) if u_prev is None else u_prev
         self.alpha = ca.SX.zeros(2)
         self.e = r - y[:2]
