@@ -140,7 +140,7 @@ def test_linear_controller_matches_finite_differences_of_the_step(scheme, sets):
 
     def step(c, v):
         cn, u, w = loop.controller(c, v[2:6], v[0:2], v[6:8], [0, 0], 0, P, 0, [0, 0], [0, 0],
-                                   u0)
+                                   u0, np.zeros(4))
         return np.r_[np.array(cn).ravel()[keep], np.array(u).ravel()], np.array(w).ravel()
 
     v0 = np.r_[r0, y0, tau0]

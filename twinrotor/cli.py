@@ -389,6 +389,13 @@ def _config_args(p):
                         "--disturbance-file) or a registered one")
     p.add_argument("--disturbance-file", metavar="FILE",
                    help="user disturbance signal: a .npy or .csv of N or N x 2 values, one per sample")
+    p.add_argument("--reference", metavar="KIND",
+                   help="reference generator of both axes (ref.kind_pitch, ref.kind_yaw): step "
+                        "(default), steps, square, sine, chirp, trapezoid, min-jerk, file or a "
+                        "registered one")
+    p.add_argument("--reference-file", metavar="FILE.csv",
+                   help="references of both axes: a CSV t,r_theta,r_psi (s, rad), interpolated "
+                        "at the samples (sets ref.kind_* = file)")
     p.add_argument("--seed", type=int, help="seed of the random disturbance")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time (s, default 30)")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period and RK4 step (s, default 0.001)")
@@ -446,6 +453,13 @@ def _config_from_args(args):
         over["disturbance.kind"] = args.disturbance
     if getattr(args, "seed", None) is not None:
         over["disturbance.seed"] = args.seed
+    if getattr(args, "reference", None) is not None:
+        over["ref.kind_pitch"] = over["ref.kind_yaw"] = args.reference
+    if getattr(args, "reference_file", None):
+        if getattr(args, "reference", None) not in (None, "file"):
+            raise TwinrotorInputError(f"--reference {args.reference} and --reference-file exclude "
+                                      "each other (the file is the reference)")
+        over["ref.kind_pitch"] = over["ref.kind_yaw"] = "file"
     if args.duration is not None:
         over["sim.duration"] = args.duration
     if args.dt is not None:
@@ -498,6 +512,34 @@ def _load_disturbance_file(path, n=None):
         raise
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
+
+
+def _load_reference_file(path, config):
+    """The ``file`` reference: a CSV with the header ``t,r_theta,r_psi`` (s, rad; other columns
+    ignored), size-checked before it is parsed like a disturbance file, then interpolated at the
+    run's samples (:func:`twinrotor.references.file_samples`)."""
+    if path is None:
+        return None
+    from twinrotor.limits import check_csv_file
+    from twinrotor.references import file_samples
+
+    try:
+        check_csv_file(path, "reference file")
+        import pandas as pd
+
+        df = pd.read_csv(path, comment="#")
+        names = {c.split(" [")[0].strip(): c for c in df.columns}
+        missing = [c for c in ("t", "r_theta", "r_psi") if c not in names]
+        if missing:
+            raise ValueError(f"needs the columns t, r_theta, r_psi (s, rad); missing "
+                             f"{', '.join(missing)} (it has {', '.join(map(str, df.columns))})")
+        t = pd.to_numeric(df[names["t"]], errors="coerce").to_numpy(float)
+        v = df[[names["r_theta"], names["r_psi"]]].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+    except TwinrotorInputError:
+        raise
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise TwinrotorInputError(f"cannot read reference file {path}: {exc}") from None
+    return file_samples(t, v, config.n_steps, config.value("sim.dt"), where=f"reference file {path}")
 
 
 #: Characters of one CSV cell at most (a double's repr, a sign, spaces and the separator).
@@ -593,8 +635,9 @@ def _cmd_simulate(args) -> int:
                                       "exclude each other (the file is the disturbance)")
         config = config.with_overrides({"disturbance.kind": "array"})
     w = _load_disturbance_file(args.disturbance_file, config.n_steps)
+    ref = _load_reference_file(args.reference_file, config)
     if args.seeds is not None:
-        if plot or out or w is not None:
+        if plot or out or w is not None or ref is not None:
             raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out "
                                       "or --disturbance-file")
         result = _seeds_json(scheme, config, args.seeds)
@@ -607,7 +650,8 @@ def _cmd_simulate(args) -> int:
 
     with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
               disable=None if config.n_steps > 1_000_000 else True) as bar:
-        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update)
+        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update,
+                      reference=ref)
     result = _result_json(tr)
     if out:
         tr.to_csv(out)

@@ -606,7 +606,7 @@ def _loop(scheme, build, gen):
 
 
 def simulate(controller, config=None, disturbance=None, log: bool = True,
-             progress=None) -> SimulationResult:
+             progress=None, reference=None) -> SimulationResult:
     """Simulate one closed-loop run.
 
     Parameters
@@ -624,6 +624,9 @@ def simulate(controller, config=None, disturbance=None, log: bool = True,
         Keep the signals (False: only the metrics).
     progress : callable, optional
         Called with the number of samples done after each block of :data:`BLOCK`.
+    reference : array_like, optional
+        For ``ref.kind_* == "file"``: the references (rad) at the samples, shape (N, 2) (pitch,
+        yaw), or the :func:`twinrotor.references.file_samples` of a file (6, N).
 
     Returns
     -------
@@ -640,6 +643,10 @@ def simulate(controller, config=None, disturbance=None, log: bool = True,
                hint="shorten sim.duration, or run without a log (metrics only: simulate "
                     "without --plot/--out, or a sweep)")
     W = _external(config, disturbance, n)
+    R = _reference_input(loop, config, reference, n)
+    check_reference(config, R)
+    if R is not None:
+        W = np.vstack([np.zeros((2, n)) if W is None else W, R])
     P = loop.vector(config)
     z, sig = loop.run(P, W, log, progress)
     metrics = loop.metrics_of(z, P)
@@ -701,6 +708,27 @@ def _external(config, disturbance, n):
     if not np.all(np.isfinite(a)):
         raise TwinrotorInputError("disturbance array contains non-finite values")
     return np.ascontiguousarray(a)
+
+
+def _reference_input(loop, config, reference, n):
+    from twinrotor.references import file_samples
+
+    if loop.n_ext == 2:
+        if reference is not None:
+            raise TwinrotorInputError("reference samples were given but no axis has ref.kind = "
+                                      "file; set ref.kind_pitch=file and/or ref.kind_yaw=file")
+        return None
+    if reference is None:
+        raise TwinrotorInputError("ref.kind = file needs the reference's samples "
+                                  "(--reference-file, or simulate(reference=...))")
+    a = np.asarray(reference, dtype=float)
+    if a.shape == (N_EXT_REF, n):
+        return np.ascontiguousarray(a)
+    if a.ndim == 2 and a.shape == (n, 2):
+        dt = config.value("sim.dt")
+        return file_samples(np.arange(n) * dt, a, n, dt)
+    raise TwinrotorInputError(f"reference array has shape {a.shape}: expected ({n}, 2) "
+                              f"(duration / dt samples of pitch and yaw, rad)")
 
 
 def scheme_names() -> tuple:

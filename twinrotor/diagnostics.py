@@ -48,9 +48,9 @@ SEED_CHUNK = 1000
 
 
 def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True,
-             progress=None):
+             progress=None, reference=None):
     """:func:`twinrotor.closed_loop.simulate`, with :func:`run_warnings` in ``result.warnings``."""
-    result = _simulate(controller, config, disturbance, log, progress)
+    result = _simulate(controller, config, disturbance, log, progress, reference)
     if check:
         result.warnings = run_warnings(controller, result.config, result.metrics)
     return result

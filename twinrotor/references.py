@@ -57,7 +57,7 @@ from twinrotor.layout import PARAM_SUFFIXES, Layout
 
 __all__ = ["Reference", "ReferenceContext", "REFERENCES", "REF_BUILD", "MAX_BREAKPOINTS",
            "ScheduleParam", "reference_function", "reference_layout", "reference_vector",
-           "reference_kinds", "check_reference", "reference_signal", "N_EXT_REF"]
+           "reference_kinds", "check_reference", "reference_signal", "file_samples", "N_EXT_REF"]
 
 #: The most (time, value) pairs a schedule holds (its slots are entries of ``P``).
 MAX_BREAKPOINTS = 16
@@ -590,6 +590,37 @@ def reference_signal(config, ext=None) -> np.ndarray:
         rs = np.asarray(rs_all)[:, b - 1] if rs.size else rs
         done += b
     return out
+
+
+def file_samples(t, values, n: int, dt: float, where: str = "reference") -> np.ndarray:
+    """The ``file`` kind's input (:data:`N_EXT_REF` x n): ``values`` (m x 2: pitch, yaw, rad)
+    given at times ``t`` (m, s) interpolated linearly at the samples k dt, k < n, and their rates
+    and accelerations by central differences (one-sided at the ends, ``numpy.gradient``).
+    ``t`` must increase strictly, all finite, and cover [0, (n - 1) dt]."""
+    t = np.asarray(t, dtype=float).ravel()
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] != t.size:
+        raise TwinrotorInputError(f"{where}: expected columns t, r_theta, r_psi (s, rad), got "
+                                  f"{t.size} times and values of shape {v.shape}")
+    if t.size < 2:
+        raise TwinrotorInputError(f"{where}: needs at least 2 rows, has {t.size}")
+    finite = np.isfinite(t) & np.all(np.isfinite(v), axis=1)
+    if not finite.all():
+        raise TwinrotorInputError(f"{where}: row {int(np.argmin(finite)) + 1} is not finite")
+    back = np.diff(t) <= 0
+    if back.any():
+        i = int(np.argmax(back))
+        raise TwinrotorInputError(f"{where}: time must increase strictly (row {i + 2}, t = "
+                                  f"{t[i + 1]:g} s, follows t = {t[i]:g} s)")
+    t_end = (n - 1) * dt
+    if t[0] > 1e-12 or t[-1] < t_end - 1e-9:
+        raise TwinrotorInputError(f"{where}: covers {t[0]:g} to {t[-1]:g} s; the run needs 0 to "
+                                  f"{t_end:g} s (sim.duration - sim.dt)")
+    ts = np.arange(n) * dt
+    r = np.vstack([np.interp(ts, t, v[:, 0]), np.interp(ts, t, v[:, 1])])
+    rd = np.gradient(r, dt, axis=1) if n > 1 else np.zeros_like(r)
+    rdd = np.gradient(rd, dt, axis=1) if n > 1 else np.zeros_like(r)
+    return np.ascontiguousarray(np.vstack([r, rd, rdd]))
 
 
 def check_reference(config, ext=None) -> None:

@@ -15,6 +15,11 @@ t = 0), through the same filter. The derivative memory starts from the initial e
 gives no derivative kick, like Simulink's Derivative block, whose first output is 0. The integral
 is a forward sum of e dt; anti-windup (stop integrating while the voltage saturates in the
 direction of the error) is off by default, as in the paper.
+
+``pid.r_ff`` > 0 adds a feed-forward of the reference's motion (:mod:`twinrotor.references`
+gives r_dot and r_ddot): the voltages K^-1 (J r_ddot) that the controller's model needs for the
+reference's acceleration, and Kd r_dot where the derivative acts on the measurement or the
+estimate. Off (0) by default, which keeps every earlier result.
 """
 
 from __future__ import annotations
@@ -93,6 +98,8 @@ PID_PARAMS = (
           lo=0.0, hi=100.0),
     Param("pid.anti_windup", "off", "-", "conditional integration while saturated",
           choices=("off", "on")),
+    Param("pid.r_ff", 0.0, "-", "gain of the feed-forward of the reference's motion, K^-1 "
+          "(J r_ddot) + Kd r_dot where the derivative does not see r (0 = off)", lo=0.0, hi=10.0),
 )
 
 
@@ -143,9 +150,19 @@ class PIDPart(Part):
         ctx.update_slow("ds", ca.vertcat(nxt[0][1], nxt[1][1]))
         ctx.update_slow("df", ca.vertcat(nxt[0][2], nxt[1][2]))
         ctx.update_slow("e_prev", ctx.e)
-        u_pid = ctx.held("u_pid_hold", ca.vertcat(*u))
+        u_pid = ctx.held("u_pid_hold", ca.vertcat(*u) + self.reference_feedforward(ctx, kd))
         ctx.log("u_pid", u_pid)
         return u_pid
+
+    @staticmethod
+    def reference_feedforward(ctx, kd):
+        """``pid.r_ff`` times the voltages that the reference's motion needs (V, 2-vector): the
+        controller's model's torque K^-1 (J r_ddot), and Kd r_dot where the derivative acts on the
+        measurement or the estimate (on the error, its difference already holds r's change)."""
+        mode = ctx.param("pid.derivative")
+        vel = ca.if_else(mode > 0.5, kd * ctx.r_dot, ca.DM.zeros(2))
+        acc = ca.mtimes(ctx.nom.Kinv, ctx.nom.J * ctx.r_ddot)
+        return ctx.param("pid.r_ff") * (vel + acc)
 
     def feedforward(self, ctx):
         """u_ff (V) of eq. (16) at the measured pitch."""
