@@ -217,7 +217,9 @@ class ClosedLoop:
         return src
 
     def vector(self, config: Config) -> np.ndarray:
-        """The parameter vector ``P`` of ``config`` for this loop (layout :attr:`P`)."""
+        """The parameter vector ``P`` of ``config`` for this loop (layout :attr:`P`); a pitch
+        reference that leaves the pitch range is refused (:func:`~twinrotor.references.check_reference`)."""
+        check_reference(config)
         true, nom = config.true_plant(), _nominal(config)
         return np.array([get(config, true, nom) for _, get in self._P_sources], dtype=float)
 

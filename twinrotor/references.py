@@ -626,9 +626,28 @@ def file_samples(t, values, n: int, dt: float, where: str = "reference") -> np.n
 def check_reference(config, ext=None) -> None:
     """Refuse a pitch reference that leaves +/- ``plant.theta_max``, naming the time at which it
     first does (and a reference that is not finite)."""
-    if all(config.value(k) == "step" for k in REF_BUILD):
+    names = tuple(config.value(k) for k in REF_BUILD)
+    if all(k == "step" for k in names):
         return  # sim.ref_pitch is checked with the other settings
-    sig = reference_signal(config, ext)
+    if ext is None and any(REFERENCES[k].external for k in names):
+        return  # the user's samples are checked where they are given (simulate)
+    key = None
+    if ext is None:
+        key = (names, generation(), reference_vector(config, reference_kinds(
+            dict(zip(REF_BUILD, names)))).tobytes(), config.n_steps, config.true_plant().theta_max)
+        if key in _CHECKED:
+            return
+    _check_signal(config, reference_signal(config, ext))
+    if key is not None:
+        if len(_CHECKED) > 4096:
+            _CHECKED.clear()
+        _CHECKED.add(key)
+
+
+_CHECKED: set = set()
+
+
+def _check_signal(config, sig):
     dt = config.value("sim.dt")
     bad = ~np.all(np.isfinite(sig), axis=0)
     if bad.any():

@@ -194,6 +194,17 @@ class Sweep:
         for scheme in schemes:
             for cfg in configs or [base]:
                 scheme.validate(cfg)
+        from twinrotor.components import REFERENCES
+        from twinrotor.references import check_reference
+
+        for cfg in configs or [base]:
+            for k in ("ref.kind_pitch", "ref.kind_yaw"):
+                if REFERENCES[cfg.value(k)].external:
+                    raise TwinrotorInputError(f"{k} = {cfg.value(k)} (the user's samples) cannot be "
+                                              "swept; use twinrotor simulate --reference-file, or a "
+                                              "generator (steps, square, sine, chirp, trapezoid, "
+                                              "min-jerk)")
+            check_reference(cfg)
 
     # ----------------------------------------------------------------------------------------
     @property
