@@ -195,40 +195,48 @@ class ScheduleParam(Param):
 
 
 def _schedule(config, axis):
-    """``(times, increments)`` of the schedule of ``axis``, padded to :data:`MAX_BREAKPOINTS`:
-    the increments from the start angle (the empty schedule: the step to ``sim.ref_*`` at 0)."""
+    """``(times, increments, values)`` of the schedule of ``axis``, padded to
+    :data:`MAX_BREAKPOINTS`: the increments from the start angle, the values (padding: the last
+    value; the empty schedule: the step to ``sim.ref_*`` at 0)."""
     from twinrotor.params import start_angle
 
     pairs = config.value(f"ref.schedule_{axis}") or ((0.0, config.value(f"sim.ref_{axis}")),)
     y0 = start_angle(config) if axis == "pitch" else config.value("sim.psi0")
-    t = [p[0] for p in pairs] + [_PAD_T] * (MAX_BREAKPOINTS - len(pairs))
+    pad = MAX_BREAKPOINTS - len(pairs)
+    t = [p[0] for p in pairs] + [_PAD_T] * pad
     vals = [y0] + [p[1] for p in pairs]
-    inc = [b - a for a, b in zip(vals, vals[1:])] + [0.0] * (MAX_BREAKPOINTS - len(pairs))
-    return t, inc
+    inc = [b - a for a, b in zip(vals, vals[1:])] + [0.0] * pad
+    return t, inc, vals[1:] + [vals[-1]] * pad
 
 
 def _slot(i, axis, what):
     return f"ref.sched_{what}{i}_{axis}"
 
 
-def _schedule_derived():
+def _schedule_derived(what):
+    """The schedule's slots: times and increments (``what`` = "d") or values ("v")."""
     from twinrotor.components import Derived
 
+    j = {"t": 0, "d": 1, "v": 2}
+    doc = {"t": ("s", "time"), "d": ("rad", "increment"), "v": ("rad", "value")}
     out = []
     for axis in _AXES:
         for i in range(MAX_BREAKPOINTS):
-            out.append(Derived(_slot(i, axis, "t"), "s", f"schedule time {i}, {axis}",
-                               functools.partial(lambda i, a, c: _schedule(c, a)[0][i], i, axis)))
-            out.append(Derived(_slot(i, axis, "d"), "rad", f"schedule increment {i}, {axis}",
-                               functools.partial(lambda i, a, c: _schedule(c, a)[1][i], i, axis)))
+            for w in ("t", what):
+                out.append(Derived(_slot(i, axis, w), doc[w][0], f"schedule {doc[w][1]} {i}, {axis}",
+                                   _SLOT_FNS.setdefault((w, i, axis), functools.partial(
+                                       lambda k, i, a, c: _schedule(c, a)[k][i], j[w], i, axis))))
     return tuple(out)
+
+
+_SLOT_FNS: dict = {}  # one function per slot: derived entries declared twice must be the same
 
 
 _SCHEDULE_PARAMS = tuple(
     ScheduleParam(f"ref.schedule{s}", (), "s:rad", f"setpoint schedule, {a}: (time, value) pairs "
                   "(empty: sim.ref_* at t = 0)", vector=False)
     for s, a in zip(PARAM_SUFFIXES, _AXES))
-_SCHEDULE_DERIVED = _schedule_derived()
+_SCHEDULE_DERIVED = _schedule_derived("d")
 
 
 def _transitions(ctx):
@@ -262,12 +270,12 @@ class Steps(Reference):
 
     name, description = "steps", "setpoints ref.schedule_*: (time, value) pairs"
     params = _SCHEDULE_PARAMS
-    derived = _SCHEDULE_DERIVED
+    derived = _schedule_derived("v")
 
     def value(self, ctx):
-        r = ctx.y0
-        for ti, di in _transitions(ctx):
-            r = r + ca.if_else(ctx.t >= ti, di, 0)
+        r = ctx.y0  # each value exactly (a select, not a sum of increments)
+        for i in range(MAX_BREAKPOINTS):
+            r = ca.if_else(ctx.t >= ctx.param(f"ref.sched_t{i}"), ctx.param(f"ref.sched_v{i}"), r)
         return r
 
 
