@@ -336,8 +336,10 @@ def _parser():
     p = sub.add_parser("margins", help=_MARGINS_HELP, description=_MARGINS_DESCRIPTION)
     p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
                    help=_CONTROLLER_HELP + " (default pid)")
-    p.add_argument("--theta0", type=float, default=0.0, metavar="DEG",
-                   help="operating pitch angle (deg, default 0; within +/- plant.theta_max)")
+    p.add_argument("--theta0", default="0", metavar="DEG|ref-min|ref-mean|ref-max",
+                   help="operating point: the trim at this pitch reference (deg, default 0; "
+                        "within +/- plant.theta_max), or the least, mean or largest value of the "
+                        "configured pitch reference")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s, default 0.001)")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -1074,15 +1076,14 @@ def _cmd_margins(args) -> int:
         over["sim.duration"] = args.duration
     over.update(parse_assignments(args.set))
     config = config.with_overrides(over)
-    if not math.isfinite(args.theta0):
-        raise TwinrotorInputError(f"--theta0 {args.theta0!r}: must be a finite angle (deg)")
+    theta0 = _theta0_arg(args.theta0, config)
     step = None
     if args.step is not None:
         if not (math.isfinite(args.step) and args.step != 0):
             raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
         step = (math.radians(args.step), math.radians(args.step))
     plot_dir = _writable_dir(args.plot) if args.plot else None
-    report, extras = margins_report(config, scheme, math.radians(args.theta0),
+    report, extras = margins_report(config, scheme, theta0,
                                     other=args.other, step=step, quick=args.quick)
     if plot_dir is not None:
         report["run"]["figures"] = [str(p) for p in report_figures(report, extras, plot_dir)]
@@ -1091,6 +1092,29 @@ def _cmd_margins(args) -> int:
     else:
         print_report(report)
     return 0 if report["closed_loop"]["stable"] else 1
+
+
+def _theta0_arg(text, config) -> float:
+    """``--theta0``: degrees, or ``ref-min``/``ref-mean``/``ref-max`` of the configured pitch
+    reference (rad)."""
+    text = str(text).strip()
+    if text in ("ref-min", "ref-mean", "ref-max"):
+        from twinrotor.references import check_reference, reference_signal
+
+        if "file" in (config.value("ref.kind_pitch"), config.value("ref.kind_yaw")):
+            raise TwinrotorInputError(f"--theta0 {text}: the file reference is read by simulate; "
+                                      "give the angle in degrees")
+        check_reference(config)
+        r = reference_signal(config)[0]
+        return float({"ref-min": r.min, "ref-mean": r.mean, "ref-max": r.max}[text]())
+    try:
+        value = float(text)
+    except ValueError:
+        raise TwinrotorInputError(f"--theta0 {text!r}: an angle in degrees, or ref-min, ref-mean, "
+                                  "ref-max") from None
+    if not math.isfinite(value):
+        raise TwinrotorInputError(f"--theta0 {text!r}: must be a finite angle (deg)")
+    return math.radians(value)
 
 
 def _split(text):

@@ -37,6 +37,7 @@ import twinrotor.controllers.lqr  # noqa: F401  (registers lqr-i)
 import twinrotor.controllers.schemes  # noqa: F401
 import twinrotor.disturbances  # noqa: F401
 import twinrotor.metrics  # noqa: F401
+import twinrotor.references  # noqa: F401  (registers the reference generators)
 from twinrotor import paper as _paper
 from twinrotor.components import PARAMS, SCHEMES, Param, bound_text, register_params
 from twinrotor.errors import TwinrotorInputError
@@ -98,9 +99,10 @@ def _check_sim(v):
             raise TwinrotorInputError(
                 f"{key} = {v[key]:.6g} rad ({math.degrees(v[key]):.4g} deg) is outside the pitch "
                 f"range +/-{lim:.6g} rad (+/-{math.degrees(lim):.4g} deg, plant.theta_max)")
-    if v["sim.ref_pitch"] == v["sim.theta0"] or v["sim.ref_yaw"] == v["sim.psi0"]:
-        raise TwinrotorInputError("sim.ref_pitch/ref_yaw must differ from the initial angles "
-                                  "(the metrics are those of a step)")
+    for axis, start in (("pitch", "sim.theta0"), ("yaw", "sim.psi0")):
+        if v[f"ref.kind_{axis}"] == "step" and v[f"sim.ref_{axis}"] == v[start]:
+            raise TwinrotorInputError(f"sim.ref_{axis} must differ from {start} with ref.kind_"
+                                      f"{axis} = step (the metrics are those of a step)")
     if v["sim.start"] == "on-stop" and v["stops.model"] != "on":
         raise TwinrotorInputError("sim.start = on-stop needs stops.model = on (without the stop "
                                   "nothing holds the helicopter there)")
@@ -369,9 +371,21 @@ def _toml_value(v):
     return "nan" if v != v else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
 
 
+#: The lab experiment ``square-lab``: square waves on both axes about level flight, pitch
+#: +/-10 deg and yaw +/-20 deg, period 20 s, for three periods (60 s). Chosen from the rig's
+#: range, not from a published lab sheet: the pitch peaks of every built-in scheme stay within
+#: 16.2 deg (LQR+I with ``--rig quanser``), far from the +/-40.5 deg stops, and each settles into
+#: the 2 % band within 7.0 s of every transition (LQR+I the slowest), so each half period of 10 s
+#: shows a whole transition and its settled tail.
+SQUARE_LAB = {"ref.kind_pitch": "square", "ref.kind_yaw": "square",
+              "ref.amplitude_pitch": math.radians(10.0), "ref.amplitude_yaw": math.radians(20.0),
+              "ref.period_pitch": 20.0, "ref.period_yaw": 20.0, "sim.duration": 60.0}
+
 #: Named configurations: ``default`` (the library's defaults), ``paper`` (the reproduction's
-#: choices) and its variants (:data:`twinrotor.paper.PAPER_VARIANTS`).
-NAMED_CONFIGS = {"default": {}, "paper": _paper.PAPER_CONFIG, **_paper.PAPER_VARIANTS}
+#: choices) and its variants (:data:`twinrotor.paper.PAPER_VARIANTS`), and the lab experiment
+#: ``square-lab`` (:data:`SQUARE_LAB`).
+NAMED_CONFIGS = {"default": {}, "paper": _paper.PAPER_CONFIG, **_paper.PAPER_VARIANTS,
+                 "square-lab": SQUARE_LAB}
 
 
 def convert_value(key: str, raw):

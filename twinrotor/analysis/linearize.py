@@ -166,7 +166,9 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
     ``step`` = (pitch, yaw) step of the references (rad); default the config's own steps
     (``sim.ref_* - sim.theta0/psi0``, 20 deg each by default). A pitch step that would leave the
     pitch range is taken downwards instead. The start is at rest in trim (``sim.start =
-    trimmed``), not on a stop. The AFC's IN is then evaluated at
+    trimmed``), not on a stop, and the references are steps (``ref.kind_* = step``): the
+    operating point is the trim at the reference value theta0, whatever generator the
+    configuration runs (:func:`twinrotor.analysis.report.margins_report` states it). The AFC's IN is then evaluated at
     theta0 (its configured estimate uses ``sim.theta0``), as the analysis assumes.
     """
     v = config.value
@@ -178,7 +180,8 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
         ref = theta0 - step[0]
     return config.with_overrides({"sim.theta0": float(theta0), "sim.psi0": 0.0,
                                   "sim.ref_pitch": float(ref), "sim.ref_yaw": float(step[1]),
-                                  "sim.start": "trimmed"})
+                                  "sim.start": "trimmed", "ref.kind_pitch": "step",
+                                  "ref.kind_yaw": "step"})
 
 
 def discrete_plant(plant: Plant, theta0: float, dt: float, lag=None) -> ct.StateSpace:

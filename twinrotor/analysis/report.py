@@ -94,6 +94,7 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
     report["run"] = {
         "controller": model.controller, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
         "other_axis": other, "trim_voltages_v": [float(v) for v in model.u0],
+        "operating_point": _operating_point_text(config, theta0),
         "step_deg": [math.degrees(s.ref_pitch - s.theta0), math.degrees(s.ref_yaw - s.psi0)],
         "model": ("discrete loop at dt: the RK4 step of the true plant and the scheme's own "
                   "controller step, each linearised (ca.jacobian) at the trim; torque sensor one "
@@ -106,6 +107,23 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
                   "inertia_ratio_stable": "IN / J_true"},
     }
     return report, extras
+
+
+def _operating_point_text(config, theta0):
+    """Where the loop is linearised, and the configured reference it stands for."""
+    from twinrotor.references import reference_signal
+
+    kinds = [config.value("ref.kind_pitch"), config.value("ref.kind_yaw")]
+    out = {"reference_deg": [math.degrees(theta0), 0.0],
+           "what": f"at rest in trim with the pitch reference at {math.degrees(theta0):.4g} deg "
+                   "(yaw 0): a linear controller about that point, no constraint active",
+           "configured_reference": kinds}
+    if kinds != ["step", "step"] and "file" not in kinds:
+        r = reference_signal(config)[0]
+        out["configured_pitch_reference_deg"] = {"min": math.degrees(float(r.min())),
+                                                 "mean": math.degrees(float(r.mean())),
+                                                 "max": math.degrees(float(r.max()))}
+    return out
 
 
 _MARGIN_KEYS = ("gain_margin_db", "gain_margin_lower_db", "phase_margin_deg", "gain_crossover_rad_s",
@@ -175,6 +193,14 @@ def print_report(r):
           f"trim u_theta = {run['trim_voltages_v'][0]:.4g} V, u_psi = {run['trim_voltages_v'][1]:.4g} V")
     print(f"loop broken at the plant input of each axis, the other axis {run['other_axis']}; "
           "discrete margins on 0 < omega <= pi/dt")
+    op = run.get("operating_point")
+    if op:
+        print(f"operating point: {op['what']}")
+        rng = op.get("configured_pitch_reference_deg")
+        if rng:
+            print(f"configured pitch reference ({op['configured_reference'][0]}) spans "
+                  f"{rng['min']:.4g} to {rng['max']:.4g} deg (mean {rng['mean']:.4g}); "
+                  "--theta0 ref-min|ref-mean|ref-max linearises there")
     rows = [("gain margin [dB]", "gain_margin_db"),
             ("  at phase crossover [rad/s]", "phase_crossover_rad_s"),
             ("lower gain margin [dB]", "gain_margin_lower_db"),
