@@ -399,10 +399,25 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
         handwritten_loop(base, seeds=range(k1), learn=ref_learn)
         rates["hand-c-1"] = k1 * n / (time.perf_counter() - t0)
         res["per_core_vs_hand_c"] = rates["c-1"] / rates["hand-c-1"]
-    t0 = time.perf_counter()
-    loop.run(P, workers)
-    el = time.perf_counter() - t0
+    # the same scenarios tracking the square waves of square-lab, side by side with the step:
+    # alternated, the faster of two runs of each (noise only ever slows a run down)
+    from twinrotor.params import SQUARE_LAB
+
+    sq = {k: v for k, v in SQUARE_LAB.items() if k.startswith("ref.")}
+    cl_sq = closed_loop(scheme, base.with_overrides(sq))
+    P_sq = np.array([cl_sq.vector(base.with_overrides({**sq, "disturbance.seed": s}))
+                     for s in range(scenarios)])
+    loop_sq = compiled_loop(cl_sq)
+    best = {"c-all": math.inf, "c-all-square": math.inf}
+    for _ in range(2):
+        for name, runner, rows in (("c-all", loop, P), ("c-all-square", loop_sq, P_sq)):
+            t0 = time.perf_counter()
+            runner.run(rows, workers)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    el = best["c-all"]
     rates["c-all"] = scenarios * n / el
+    rates["c-all-square"] = scenarios * n / best["c-all-square"]
+    res["square_vs_step"] = rates["c-all-square"] / rates["c-all"]
     res["c_all_seconds"] = el
     sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
                         ("disturbance.seed", tuple(range(scenarios)))),
@@ -460,6 +475,9 @@ def format_table(results: list[dict]) -> str:
         if "per_core_vs_hand_c" in r:
             lines.append(f"  per core, generated loop (with its metrics) / hand-written C loop "
                          f"(without): {r['per_core_vs_hand_c']:.2f}")
+        if "square_vs_step" in r:
+            lines.append(f"  square-wave references (square-lab) / step, all cores, same run: "
+                         f"{r['square_vs_step']:.3f}")
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
                      f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep")
     return "\n".join(lines)

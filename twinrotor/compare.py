@@ -418,17 +418,19 @@ def _steps(res, path):
             color, ls = _STYLE.get(c, ("0.5", "-"))
             for i, (sig, ref) in enumerate((("theta", "ref_theta"), ("psi", "ref_psi"))):
                 axes[i, j].plot(tr.t, np.degrees(tr[sig]), color=color, ls=ls, lw=1.1, label=c)
-        for i, (sig, name) in enumerate((("theta", "pitch"), ("psi", "yaw"))):
+        for i, (ref, name) in enumerate((("ref_theta", "pitch"), ("ref_psi", "yaw"))):
             ax = axes[i, j]
-            ax.axhline(math.degrees(res.config.value("sim.ref_pitch" if i == 0 else "sim.ref_yaw")),
-                       color="0.5", lw=0.8, ls=(0, (2, 2)))
+            ax.plot(tr.t, np.degrees(tr[ref]), color="0.5", lw=0.8, ls=(0, (2, 2)))
             ax.set_ylabel(f"{name} angle (deg)")
             ax.grid(alpha=0.3)
             if i == 0:
                 ax.set_title(f"{kind} disturbance, 0-6 s", fontsize=9)
         axes[1, j].set_xlabel("Time (s)")
     axes[0, -1].legend(fontsize=7, loc="lower right", ncol=2)
-    fig.suptitle("The 20 deg step of every scheme (dashed grey: the reference)")
+    kinds = {res.config.value("ref.kind_pitch"), res.config.value("ref.kind_yaw")}
+    what = (f"The {math.degrees(res.config.value('sim.ref_pitch') - res.config.value('sim.theta0')):.3g}"
+            " deg step" if kinds == {"step"} else "The " + "/".join(sorted(kinds)) + " reference")
+    fig.suptitle(f"{what} of every scheme (dashed grey: the reference)")
     return save_figure(fig, path)
 
 

@@ -42,7 +42,7 @@ from twinrotor import paper as _paper
 from twinrotor.components import PARAMS, SCHEMES, Param, bound_text, register_params
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.controllers.estimators import EST_PARAMS
-from twinrotor.model.hardware import HARDWARE_PARAMS
+from twinrotor.model.hardware import HARDWARE_PARAMS, start_angle
 from twinrotor.model.plant import PARAM_NAMES, RANGES, UNITS, Plant
 
 __all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments",
@@ -106,13 +106,6 @@ def _check_sim(v):
     if v["sim.start"] == "on-stop" and v["stops.model"] != "on":
         raise TwinrotorInputError("sim.start = on-stop needs stops.model = on (without the stop "
                                   "nothing holds the helicopter there)")
-
-
-def start_angle(config) -> float:
-    """The initial pitch (rad): ``sim.theta0``, or the lower stop with ``sim.start = on-stop``."""
-    if config.value("sim.start") == "on-stop":
-        return -config.true_plant().theta_max
-    return config.value("sim.theta0")
 
 
 def start_trimmed(config) -> float:

@@ -54,6 +54,7 @@ from twinrotor.components import (
 )
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import PARAM_SUFFIXES, Layout
+from twinrotor.model.hardware import start_angle
 
 __all__ = ["Reference", "ReferenceContext", "REFERENCES", "REF_BUILD", "MAX_BREAKPOINTS",
            "ScheduleParam", "reference_function", "reference_layout", "reference_vector",
@@ -198,8 +199,6 @@ def _schedule(config, axis):
     """``(times, increments, values)`` of the schedule of ``axis``, padded to
     :data:`MAX_BREAKPOINTS`: the increments from the start angle, the values (padding: the last
     value; the empty schedule: the step to ``sim.ref_*`` at 0)."""
-    from twinrotor.params import start_angle
-
     pairs = config.value(f"ref.schedule_{axis}") or ((0.0, config.value(f"sim.ref_{axis}")),)
     y0 = start_angle(config) if axis == "pitch" else config.value("sim.psi0")
     pad = MAX_BREAKPOINTS - len(pairs)
@@ -550,8 +549,6 @@ def _call(g, fn):
 
 def reference_vector(config, kinds) -> np.ndarray:
     """``Pr`` of ``config`` (layout :func:`reference_layout`), as the loop's ``P`` holds it."""
-    from twinrotor.params import start_angle
-
     out = []
     for key in reference_layout(kinds).names:
         if key == "sim.theta0":

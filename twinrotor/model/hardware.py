@@ -45,7 +45,7 @@ from twinrotor.components import Param, axis_params
 from twinrotor.model.derive import derive_dynamics
 from twinrotor.model.plant import PARAM_NAMES
 
-__all__ = ["SENSOR_PARAMS", "ACTUATOR_PARAMS", "STOP_PARAMS", "HARDWARE_PARAMS", "HARDWARE_BUILD",
+__all__ = ["start_angle", "SENSOR_PARAMS", "ACTUATOR_PARAMS", "STOP_PARAMS", "HARDWARE_PARAMS", "HARDWARE_BUILD",
            "QUANSER_COUNTS", "encoder", "deadzone", "plant_step", "apply_stops"]
 
 #: Encoder counts per revolution of the Quanser 2DOF Helicopter (pitch, yaw), user manual 2.1.4.
@@ -163,3 +163,11 @@ def apply_stops(x, theta_max, e):
     into = ca.logic_or(ca.logic_and(hi, w > 0), ca.logic_and(lo, w < 0))
     w_c = ca.if_else(into, -e * w, w)
     return ca.vertcat(th_c, x[1], w_c, x[3])
+
+
+def start_angle(config) -> float:
+    """The initial pitch (rad) of ``config``: ``sim.theta0``, or the lower stop with
+    ``sim.start = on-stop``."""
+    if config.value("sim.start") == "on-stop":
+        return -config.true_plant().theta_max
+    return config.value("sim.theta0")
