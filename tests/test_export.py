@@ -34,6 +34,19 @@ static const double JY = %(J_y)r, UPMAX = %(u_p_max)r, UYMAX = %(u_y_max)r, TMAX
 static const double DT = %(dt)r, TAU0 = %(tau0)r, TAU1 = %(tau1)r, REST = %(rest)r;
 static const double COUNTS0 = %(counts0)r, COUNTS1 = %(counts1)r;
 static const int LAG = %(lag)d, STOPS = %(stops)d, ENCODER = %(encoder)d;
+/* the reference of each axis: offset +/- amplitude, each for half a period, the period shifted by
+ * the phase (rad of the period); a step to OFF is amplitude 0 */
+static const double RA[2] = {%(ra0)r, %(ra1)r}, RT[2] = {%(rt0)r, %(rt1)r};
+static const double RO[2] = {%(ro0)r, %(ro1)r}, RP[2] = {%(rp0)r, %(rp1)r};
+
+static void reference(long k, double *r) {
+  int i;
+  for (i = 0; i < 2; ++i) {
+    double m = fmod(k * DT + RP[i] / 6.283185307179586 * RT[i], RT[i]); /* time in the period */
+    if (m < 0) m += RT[i];
+    r[i] = m < 0.5 * RT[i] ? RO[i] + RA[i] : RO[i] - RA[i];
+  }
+}
 
 static void f(const double *s, const double *u, const double *d, double *ds) {
   double th = s[0], thd = s[2], psd = s[3];
@@ -61,18 +74,22 @@ int main(int argc, char **argv) {
   long n = atol(argv[1]), k;
   int i, j;
   double s[6] = {%(x0)r, %(x1)r, 0.0, 0.0, %(v0)r, %(v1)r};
-  double y[4], u[2], k1[6], k2[6], k3[6], k4[6], t[6], d[2];
-  FILE *fd = fopen(argv[2], "rb"), *fu = fopen(argv[3], "wb");
-  FILE *fy = argc > 4 ? fopen(argv[4], "rb") : NULL; /* replay: the measurements from a file */
+  double y[4], u[2], k1[6], k2[6], k3[6], k4[6], t[6], d[2], r[2], lg[4];
+  FILE *fd = fopen(argv[2], "rb"), *fu = fopen(argv[3], "wb"), *fl = fopen(argv[4], "wb");
+  FILE *fy = argc > 5 ? fopen(argv[5], "rb") : NULL; /* replay: the measurements from a file */
   twinrotor_ctrl_state ctrl;
   measure(s, y);
-  twinrotor_ctrl_init(&ctrl, y);
+  reference(0, r);
+  twinrotor_ctrl_init(&ctrl, r, y);
   for (k = 0; k < n; ++k) {
     if (fread(d, sizeof(double), 2, fd) != 2) return 1;
     measure(s, y);
     if (fy && fread(y, sizeof(double), 4, fy) != 4) return 1;
-    twinrotor_ctrl_step(&ctrl, y, u);
+    reference(k, r);
+    twinrotor_ctrl_step(&ctrl, r, y, u);
     fwrite(u, sizeof(double), 2, fu);
+    lg[0] = s[0]; lg[1] = s[1]; lg[2] = r[0]; lg[3] = r[1]; /* the angles at t = k dt, r */
+    fwrite(lg, sizeof(double), 4, fl);
     f(s, u, d, k1);
     for (i = 0; i < 6; ++i) t[i] = s[i] + 0.5 * DT * k1[i];
     f(t, u, d, k2);
@@ -89,6 +106,7 @@ int main(int argc, char **argv) {
   }
   fclose(fd);
   fclose(fu);
+  fclose(fl);
   if (fy) fclose(fy);
   (void) UPMAX; (void) UYMAX;
   return 0;
@@ -96,8 +114,25 @@ int main(int argc, char **argv) {
 """
 
 
-def _run_c(tmp_path, name, config, res, replay=False):
-    """Export, compile with the driver, run over the disturbance of ``res``; the C voltages.
+def _reference_fields(c):
+    """The driver's square waves for the configured references (``step``: amplitude 0)."""
+    out = {}
+    for i, axis in enumerate(("pitch", "yaw")):
+        kind = c.value(f"ref.kind_{axis}")
+        if kind == "step":
+            vals = (0.0, 1.0, c.value(f"sim.ref_{axis}"), 0.0)
+        elif kind == "square":
+            vals = tuple(c.value(f"ref.{n}_{axis}") for n in ("amplitude", "period", "offset",
+                                                               "phase"))
+        else:
+            raise ValueError(f"the driver generates step and square references, not {kind}")
+        out.update({f"{n}{i}": float(v) for n, v in zip(("ra", "rt", "ro", "rp"), vals)})
+    return out
+
+
+def _run_c(tmp_path, name, config, res, replay=False, log=False):
+    """Export, compile with the driver, run over the disturbance of ``res``; the C voltages
+    (and with ``log`` the array (N, 4) of theta, psi at each sample and the references).
     ``replay``: the controller reads simulate's measurements instead of the C plant's."""
     d = tmp_path / name
     export_controller(name, config, d)
@@ -115,7 +150,8 @@ def _run_c(tmp_path, name, config, res, replay=False):
                          counts1=float(c.value("sensor.counts_yaw")), lag=int(lag),
                          stops=int(c.value("stops.model") == "on"),
                          encoder=int(c.value("sensor.model") == "encoder"),
-                         x0=float(x0[0]), x1=float(x0[1]), v0=float(v0[0]), v1=float(v0[1]))
+                         x0=float(x0[0]), x1=float(x0[1]), v0=float(v0[0]), v1=float(v0[1]),
+                         **_reference_fields(c))
     (d / "drive.c").write_text(src)
     exe = d / "drive"
     proc = subprocess.run(["cc", *_CFLAGS, "-I", str(d), str(d / "drive.c"),
@@ -129,8 +165,12 @@ def _run_c(tmp_path, name, config, res, replay=False):
         y = np.column_stack([res["theta_meas"], res["psi_meas"], res["theta_dot"], res["psi_dot"]])
         np.ascontiguousarray(y).tofile(d / "y.bin")
         extra = [str(d / "y.bin")]
-    subprocess.run([str(exe), str(n), str(d / "d.bin"), str(d / "u.bin"), *extra], check=True)
-    return np.fromfile(d / "u.bin").reshape(n, 2), d
+    subprocess.run([str(exe), str(n), str(d / "d.bin"), str(d / "u.bin"), str(d / "log.bin"),
+                    *extra], check=True)
+    u = np.fromfile(d / "u.bin").reshape(n, 2)
+    if log:
+        return u, np.fromfile(d / "log.bin").reshape(n, 4), d
+    return u, d
 
 
 _RIG = Config.rig().with_overrides({"disturbance.kind": "random", "sim.duration": 8.0})
@@ -204,3 +244,84 @@ def test_export_cli(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "twinrotor", "export-controller", "--controller",
                            "pid-afc", "--out", str(tmp_path / "y")], capture_output=True, text=True)
     assert proc.returncode == 2 and "afc.torque" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def _rms(e):
+    return float(np.sqrt(np.mean(np.square(e))))
+
+
+_SQUARE = Config().with_overrides({
+    "afc.torque": "command", "sim.duration": 20.0,
+    "ref.kind_pitch": "square", "ref.kind_yaw": "square",
+    "ref.amplitude_pitch": math.radians(10.0), "ref.amplitude_yaw": math.radians(10.0),
+    "ref.period_pitch": 8.0, "ref.period_yaw": 8.0})
+
+
+def test_exported_controller_tracks_a_square_wave_given_by_the_caller(tmp_path):
+    """PID-AFC (afc.torque = command, exact sensors: the defaults), square references of 10 deg
+    and 8 s on both axes for 20 s. The C program generates the square wave itself and passes it
+    to twinrotor_ctrl_step(s, r, y, u) at every sample, the independent C plant closing the loop;
+    the RMS tracking error |r - y| of each axis over the run agrees with the one of simulate's
+    logged signals (theta, ref_theta; psi, ref_psi) within 1 % relative."""
+    res = simulate("pid-afc", _SQUARE)
+    u_c, lg, d = _run_c(tmp_path, "pid-afc", _SQUARE, res, log=True)
+    header = (d / "twinrotor_ctrl.h").read_text()
+    assert ("void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], "
+            "const double y[4],") in header
+    assert "TWINROTOR_CTRL_R" not in header
+    # the same experiment: the C square wave is simulate's reference at every sample
+    assert np.array_equal(lg[:, 2], res["ref_theta"]) and np.array_equal(lg[:, 3], res["ref_psi"])
+    assert np.ptp(res["ref_theta"]) == pytest.approx(math.radians(20.0), rel=1e-12)
+    for i, (ang, ref) in enumerate((("theta", "ref_theta"), ("psi", "ref_psi"))):
+        rms_c = _rms(lg[:, 2 + i] - lg[:, i])
+        rms_py = _rms(res[ref] - res[ang])
+        assert abs(rms_c - rms_py) <= 0.01 * rms_py, (ang, rms_c, rms_py)
+        # not vacuous: the reference moved, the helicopter followed it
+        assert 0.005 < rms_py < math.radians(10.0), (ang, rms_py)
+    print("rms C", _rms(lg[:, 2] - lg[:, 0]), _rms(lg[:, 3] - lg[:, 1]),
+          "rms simulate", _rms(res["ref_theta"] - res["theta"]), _rms(res["ref_psi"] - res["psi"]),
+          "max |du| V", np.max(np.abs(u_c - np.column_stack([res["u_theta"], res["u_psi"]]))))
+
+
+_RFF_SCHEME = '''
+import twinrotor as tr
+
+
+class ReferenceFeedForward(tr.Scheme):
+    name = "pd-rff"
+    description = "PD with feed-forward of the reference's rate and acceleration"
+    params = (*tr.axis_params("rff.kp", 40.0, "V/rad", "proportional gain", lo=0.0),
+              *tr.axis_params("rff.kd", 12.0, "V s/rad", "rate gain", lo=0.0),
+              *tr.axis_params("rff.kv", 0.0, "V s/rad", "reference-rate gain", lo=0.0),
+              *tr.axis_params("rff.ka", 0.0, "V s^2/rad", "reference-acceleration gain", lo=0.0))
+
+    def step(self, ctx):
+        return (ctx.param("rff.kp") * ctx.e - ctx.param("rff.kd") * ctx.y[2:4]
+                + ctx.param("rff.kv") * ctx.r_dot + ctx.param("rff.ka") * ctx.r_ddot)
+
+
+SCHEME = ReferenceFeedForward()
+'''
+
+
+@pytest.fixture(scope="module")
+def rff_scheme(tmp_path_factory):
+    from twinrotor.controllers.user import resolve_scheme
+
+    src = tmp_path_factory.mktemp("rff") / "rff.py"
+    src.write_text(_RFF_SCHEME)
+    return resolve_scheme(str(src))  # registers its parameters
+
+
+@pytest.mark.parametrize("sets", [{"rff.kv_pitch": 1.0}, {"rff.ka_yaw": 0.1}])
+def test_export_refuses_a_step_that_reads_the_reference_rate(tmp_path, rff_scheme, sets):
+    """A step whose voltages depend on ctx.r_dot or ctx.r_ddot (CasADi sparsity, the
+    configuration's gains folded in) is refused in one line naming the reference's rate, before
+    anything is written; with those gains 0 the same scheme exports."""
+    with pytest.raises(TwinrotorInputError, match=r"reads the reference's rate or acceleration") \
+            as err:
+        export_controller(rff_scheme, Config().with_overrides(sets), tmp_path / "x")
+    assert "\n" not in str(err.value) and "pid.r_ff" in str(err.value)
+    assert not (tmp_path / "x").exists()
+    paths = export_controller(rff_scheme, Config(), tmp_path / "ok")
+    assert len(paths) == 3

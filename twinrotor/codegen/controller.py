@@ -3,23 +3,33 @@
 :func:`export_controller` writes, for one scheme and configuration, a self-contained C99 source
 and header (and a README) with the API::
 
-    void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double y0[4]);
-    void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double y[4], double u[2]);
+    void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double r0[2], const double y0[4]);
+    void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], const double y[4],
+                             double u[2]);
+
+with ``r`` = [r_theta, r_psi] the references (rad) of this sample, an argument of every step (the
+caller generates them: a setpoint, a square wave, a trajectory), and ``r0`` those of the first
+sample, which init needs because a scheme's initial state may depend on the initial error (the
+loop's own init reads the reference at t = 0 the same way).
 
 The controller is the loop's own (:attr:`twinrotor.closed_loop.ClosedLoop.controller`): the
 rate/acceleration estimator and the scheme's step (fuzzy tables included), then the saturation at
 the amplifier limits of the configuration's plant. Every parameter is baked in as a constant
 (CasADi folds them into the expressions); the state struct has a fixed size and holds the
-controller's state, the voltages it applied last, the saturation flags, the sample counter, the
-references (set by init to the configured ones; the caller may change them between steps) and
+controller's state, the voltages it applied last, the saturation flags, the sample counter and
 the work arrays of the generated code, so a step allocates nothing and touches nothing but the
-struct. The generated file comes from CasADi's code generator, its internal symbols prefixed
+struct (and its arguments). The generated file comes from CasADi's code generator, its internal symbols prefixed
 ``twinrotor_ctrl_``; the only mutable memory is the struct.
 
 What cannot run on a rig is refused before anything is written: a step that reads the true
 rotor torque (``afc.torque = true`` needs a torque sensor; ``command`` or ``model`` compute T'
 from the applied voltages), a zero-delay AFC (``afc.delay = 0``: an algebraic loop through the
-plant model) and an AFC faster than the controller's sample (``afc.substeps`` > 1).
+plant model), an AFC faster than the controller's sample (``afc.substeps`` > 1) and a step that
+reads the reference's rate or acceleration (``ctx.r_dot``, ``ctx.r_ddot``: a reference
+feed-forward such as ``pid.r_ff``): the exported step is given r alone, and the loop's r_rate input
+is held at 0, so such a controller would run without its feed-forward. Whether a step reads them
+is decided by CasADi's sparsity of (c_next, u) in r_rate with the configuration's parameters
+folded in, so a feed-forward whose gain is 0 is accepted.
 """
 
 from __future__ import annotations
@@ -48,11 +58,11 @@ class ControllerExport:
     Attributes
     ----------
     init : casadi.Function
-        ``init(y0) -> z0``.
+        ``init(r0, y0) -> z0``.
     step : casadi.Function
-        ``step(z, y) -> (z_next, u)``.
+        ``step(z, r, y) -> (z_next, u)``.
     names : tuple
-        The entries of z: the controller state ``c.*``, ``u_prev_*``, ``sat_*``, ``k``, ``r_*``.
+        The entries of z: the controller state ``c.*``, ``u_prev_*``, ``sat_*``, ``k``.
     reads_rates : bool
         Whether the step reads y's rate entries (only the ``exact`` estimator does).
     dt : float
@@ -82,41 +92,49 @@ def controller_functions(scheme, config) -> ControllerExport:
     ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
     args = list(ins)
     args[6] = ca.DM(P)  # the configuration's parameters: the choices they make are folded in
-    u_of = ca.Function("u_of", ins, [f.call(args)[1]])
-    if u_of.sparsity_jac(3, 0).nnz():
+    c_of, u_of = f.call(args)[:2]
+    u_of = ca.Function("u_of", ins, [c_of, u_of])
+    if u_of.sparsity_jac(f.index_in("tau_meas"), 1).nnz():
         raise TwinrotorInputError(
             f"{name}: its AFC reads the true rotor torque (afc.torque = true), which the rig cannot "
             "measure; set afc.torque = command or model (--rig quanser sets model)")
+    i_rate = f.index_in("r_rate")
+    if u_of.sparsity_jac(i_rate, 0).nnz() or u_of.sparsity_jac(i_rate, 1).nnz():
+        raise TwinrotorInputError(
+            f"{name}: its step reads the reference's rate or acceleration (ctx.r_dot, ctx.r_ddot: "
+            "a reference feed-forward such as pid.r_ff), which the exported step, given r alone, "
+            "does not have; switch the feed-forward off to export it")
     nc = len(loop.c)
     names = tuple(f"c.{n}" for n in loop.c.names) + ("u_prev_theta", "u_prev_psi", "sat_theta",
-                                                    "sat_psi", "k", "r_theta", "r_psi")
-    z, y = ca.SX.sym("z", len(names)), ca.SX.sym("y", 4)
-    c, u_prev, sat, k, r = z[:nc], z[nc:nc + 2], z[nc + 2:nc + 4], z[nc + 4], z[nc + 5:nc + 7]
+                                                    "sat_psi", "k")
+    z, r, y = ca.SX.sym("z", len(names)), ca.SX.sym("r", 2), ca.SX.sym("y", 4)
+    c, u_prev, sat, k = z[:nc], z[nc:nc + 2], z[nc + 2:nc + 4], z[nc + 4]
     zero = ca.DM.zeros(2)
+    # r_rate = [r_dot, r_ddot] = 0: the exported step is given r alone (refused above if read)
     c_next, u_cmd, _ = f(c, y, r, zero, sat, k, P, 0, zero, zero, u_prev, ca.DM.zeros(4))
     u_max = config.plant.u_max
     u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
     sat_next = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
-    z_next = ca.vertcat(c_next, u, sat_next, k + 1, r)
-    step = ca.Function(f"{_PREFIX}_step_cs", [z, y], [ca.cse(z_next), ca.cse(u)], ["z", "y"],
-                       ["z_next", "u"])
+    z_next = ca.vertcat(c_next, u, sat_next, k + 1)
+    step = ca.Function(f"{_PREFIX}_step_cs", [z, r, y], [ca.cse(z_next), ca.cse(u)],
+                       ["z", "r", "y"], ["z_next", "u"])
     reads_rates = _reads(step, (2, 3))
-    y0 = ca.SX.sym("y0", 4)
+    r0, y0 = ca.SX.sym("r0", 2), ca.SX.sym("y0", 4)
     L = loop.P
-    r0 = np.array([L.get(P, "sim.ref_pitch"), L.get(P, "sim.ref_yaw")])
     c0 = loop.controller_init(y0, r0, P)
     nom = config.plant
     mgl = nom.m_h * nom.g * nom.l_cm
     u0 = L.get(P, "sim.start_trimmed") * ca.mtimes(np.linalg.inv(nom.K),
                                                    ca.vertcat(mgl * ca.cos(y0[0]), 0))
-    z0 = ca.vertcat(c0, u0, zero, 0, r0)
-    init = ca.Function(f"{_PREFIX}_init_cs", [y0], [z0], ["y0"], ["z0"])
+    z0 = ca.vertcat(c0, u0, zero, 0)
+    init = ca.Function(f"{_PREFIX}_init_cs", [r0, y0], [z0], ["r0", "y0"], ["z0"])
     return ControllerExport(init, step, names, reads_rates, config.value("sim.dt"), name, config)
 
 
 def _reads(step, entries) -> bool:
     """Whether an output of ``step`` depends on the entries ``entries`` of its input y."""
-    cols = set(step.sparsity_jac(1, 0).get_col()) | set(step.sparsity_jac(1, 1).get_col())
+    i = step.index_in("y")
+    cols = set(step.sparsity_jac(i, 0).get_col()) | set(step.sparsity_jac(i, 1).get_col())
     return any(e in cols for e in entries)
 
 
@@ -160,20 +178,23 @@ def _c_source(code, ex, sizes) -> str:
 /* ---- the API (twinrotor_ctrl.h) ---------------------------------------------------------- */
 #include "{_PREFIX}.h"
 
-void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double y0[4]) {{
+void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double r0[2], const double y0[4]) {{
   const casadi_real* arg[{n_arg}];
   casadi_real* res[{n_res}];
-  arg[0] = y0;
+  arg[0] = r0;
+  arg[1] = y0;
   res[0] = s->z;
   {_PREFIX}_init_cs(arg, res, s->iw, s->w, 0);
 }}
 
-void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double y[4], double u[2]) {{
+void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], const double y[4],
+                         double u[2]) {{
   const casadi_real* arg[{n_arg}];
   casadi_real* res[{n_res}];
   int i;
   arg[0] = s->z;
-  arg[1] = y;
+  arg[1] = r;
+  arg[2] = y;
   res[0] = s->z_next;
   res[1] = u;
   {_PREFIX}_step_cs(arg, res, s->iw, s->w, 0);
@@ -196,6 +217,8 @@ def _header(ex, sizes) -> str:
              if ex.reads_rates else "y[2], y[3] are ignored (the controller estimates the rates "
              "from the angles)")
     return f"""/* twinrotor controller '{ex.scheme}' (C99): one call per sample of {ex.dt:g} s.
+ * r = [r_theta, r_psi] (rad): the references of this sample (pitch, yaw), given by the caller at
+ * every step; their rates are not used.
  * y = [theta, psi, theta_dot, psi_dot] (rad, rad/s): {rates}.
  * u = [u_theta, u_psi] (V), saturated at +/-{ex.config.plant.u_p_max:g} V and
  * +/-{ex.config.plant.u_y_max:g} V. */
@@ -207,20 +230,21 @@ def _header(ex, sizes) -> str:
 /* indices into z */
 #define TWINROTOR_CTRL_U_PREV {idx["u_prev_theta"]}
 #define TWINROTOR_CTRL_K {idx["k"]}
-#define TWINROTOR_CTRL_R {idx["r_theta"]}
 
 typedef struct {{
   double z[TWINROTOR_CTRL_NZ];      /* controller state, last voltages (V), saturation flags,
-                                       sample counter, references (rad) at z[TWINROTOR_CTRL_R] */
+                                       sample counter */
   double z_next[TWINROTOR_CTRL_NZ];
   long long iw[{max(n_iw, 1)}];               /* work arrays of the generated code */
   double w[{max(n_w, 1)}];
 }} twinrotor_ctrl_state;
 
-/* At rest, before the first sample: y0 the measured [theta, psi, theta_dot, psi_dot]. */
-void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double y0[4]);
-/* One sample: the measurements in, the voltages out. */
-void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double y[4], double u[2]);
+/* At rest, before the first sample: r0 the references of the first sample (rad; the initial
+ * state may depend on the initial error), y0 the measured [theta, psi, theta_dot, psi_dot]. */
+void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double r0[2], const double y0[4]);
+/* One sample: the references r (rad) and the measurements y in, the voltages u (V) out. */
+void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], const double y[4],
+                         double u[2]);
 
 #endif
 """
@@ -245,12 +269,13 @@ Configuration (what differs from the library's defaults): {over}.
 
 static twinrotor_ctrl_state ctrl;      /* fixed size, no allocation anywhere */
 
-void on_start(const double y0[4]) {{     /* at rest, before the first sample */
-    twinrotor_ctrl_init(&ctrl, y0);
+void on_start(const double r0[2], const double y0[4]) {{  /* at rest, before the first sample */
+    twinrotor_ctrl_init(&ctrl, r0, y0);
 }}
 
-void every_{ex.dt * 1e3:g}_ms(const double y[4], double u[2]) {{
-    twinrotor_ctrl_step(&ctrl, y, u);  /* y: measured angles (rad) and rates; u: volts */
+void every_{ex.dt * 1e3:g}_ms(const double r[2], const double y[4], double u[2]) {{
+    twinrotor_ctrl_step(&ctrl, r, y, u);  /* r: references (rad); y: measured angles (rad)
+                                             and rates; u: volts */
 }}
 ```
 
@@ -264,8 +289,12 @@ void every_{ex.dt * 1e3:g}_ms(const double y[4], double u[2]) {{
 - `u` is the amplifier command in volts, already limited to +/-{cfg.plant.u_p_max:g} V (pitch)
   and +/-{cfg.plant.u_y_max:g} V (yaw); divide by the amplifier's gain if it takes a
   normalised command.
-- The references are `ctrl.z[TWINROTOR_CTRL_R]` (pitch) and `ctrl.z[TWINROTOR_CTRL_R + 1]`
-  (yaw), in rad, set by init to the configured ones; write them between steps to change them.
+- `r = [r_theta, r_psi]` are the references of this sample in rad (pitch, yaw; the same signs
+  as y), an argument of every step: a fixed setpoint, a square wave or any trajectory your loop
+  generates. Only r is read, not its rate or acceleration (a controller that would need them, a
+  reference feed-forward, is refused by the export). `r0` of init is the reference of the first
+  sample (the initial state may depend on the initial error r0 - y0). The configuration's
+  `sim.ref_*` and `ref.*` are not baked in: the reference is yours.
 - In QUARC or Simulink Coder: compile the two files into an S-function or a C-caller block
   running at {ex.dt:g} s, or call them from any real-time loop of your own.
 
