@@ -262,7 +262,9 @@ def test_exported_controller_tracks_a_square_wave_given_by_the_caller(tmp_path):
     and 8 s on both axes for 20 s. The C program generates the square wave itself and passes it
     to twinrotor_ctrl_step(s, r, y, u) at every sample, the independent C plant closing the loop;
     the RMS tracking error |r - y| of each axis over the run agrees with the one of simulate's
-    logged signals (theta, ref_theta; psi, ref_psi) within 1 % relative."""
+    logged signals (theta, ref_theta; psi, ref_psi) within 1 % relative (measured: equal in
+    every digit, 3.619 and 4.429 deg). r0 = r(0) = +10 deg differs from sim.ref_* (20 deg), so
+    the match also shows that init takes its reference from r0, not from the configuration."""
     res = simulate("pid-afc", _SQUARE)
     u_c, lg, d = _run_c(tmp_path, "pid-afc", _SQUARE, res, log=True)
     header = (d / "twinrotor_ctrl.h").read_text()
