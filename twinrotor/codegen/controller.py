@@ -293,7 +293,7 @@ void every_{ex.dt * 1e3:g}_ms(const double r[2], const double y[4], double u[2])
   as y), an argument of every step: a fixed setpoint, a square wave or any trajectory your loop
   generates. Only r is read, not its rate or acceleration (a controller that would need them, a
   reference feed-forward, is refused by the export). `r0` of init is the reference of the first
-  sample (the initial state may depend on the initial error r0 - y0). The configuration's
+  sample (the PID schemes start their previous error at r0 - y0). The configuration's
   `sim.ref_*` and `ref.*` are not baked in: the reference is yours.
 - In QUARC or Simulink Coder: compile the two files into an S-function or a C-caller block
   running at {ex.dt:g} s, or call them from any real-time loop of your own.
