@@ -327,3 +327,20 @@ def test_export_refuses_a_step_that_reads_the_reference_rate(tmp_path, rff_schem
     assert not (tmp_path / "x").exists()
     paths = export_controller(rff_scheme, Config(), tmp_path / "ok")
     assert len(paths) == 3
+
+
+def test_export_refuses_the_pid_reference_feed_forward(tmp_path):
+    """PID-AFC with its reference feed-forward on (pid.r_ff, where the tree has it: a non-default
+    choice, or a gain of 1) reads the reference's rate, which the exported step does not have:
+    refused in one line, nothing written."""
+    from twinrotor.components import PARAMS
+
+    if "pid.r_ff" not in PARAMS:
+        pytest.skip("pid.r_ff is not registered in this tree")
+    p = PARAMS["pid.r_ff"]
+    choices = p.valid_choices()
+    on = next(c for c in choices if c != p.default) if choices else 1.0
+    cfg = Config().with_overrides({"afc.torque": "command", "pid.r_ff": on})
+    with pytest.raises(TwinrotorInputError, match=r"reads the reference's rate or acceleration"):
+        export_controller("pid-afc", cfg, tmp_path / "x")
+    assert not (tmp_path / "x").exists()

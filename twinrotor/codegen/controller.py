@@ -103,7 +103,7 @@ def controller_functions(scheme, config) -> ControllerExport:
         raise TwinrotorInputError(
             f"{name}: its step reads the reference's rate or acceleration (ctx.r_dot, ctx.r_ddot: "
             "a reference feed-forward such as pid.r_ff), which the exported step, given r alone, "
-            "does not have; switch the feed-forward off to export it")
+            "does not have; set its gain to 0 (pid.r_ff = 0) to export it")
     nc = len(loop.c)
     names = tuple(f"c.{n}" for n in loop.c.names) + ("u_prev_theta", "u_prev_psi", "sat_theta",
                                                     "sat_psi", "k")
