@@ -18,8 +18,8 @@ the amplifier limits of the configuration's plant. Every parameter is baked in a
 (CasADi folds them into the expressions); the state struct has a fixed size and holds the
 controller's state, the voltages it applied last, the saturation flags, the sample counter and
 the work arrays of the generated code, so a step allocates nothing and touches nothing but the
-struct (and its arguments). The generated file comes from CasADi's code generator, its internal symbols prefixed
-``twinrotor_ctrl_``; the only mutable memory is the struct.
+struct (and its arguments). The generated file comes from CasADi's code generator, its internal
+symbols prefixed ``twinrotor_ctrl_``; the only mutable memory is the struct.
 
 What cannot run on a rig is refused before anything is written: a step that reads the true
 rotor torque (``afc.torque = true`` needs a torque sensor; ``command`` or ``model`` compute T'
