@@ -307,7 +307,7 @@ def _parser():
                        "header, README) for a real-time loop on the rig",
                        description="The loop's estimator and the scheme's step, every parameter "
                                    "baked in, a fixed-size state struct, no allocation: "
-                                   "twinrotor_ctrl_init(s, y0) and twinrotor_ctrl_step(s, y, u).")
+                                   "twinrotor_ctrl_init(s, r0, y0) and twinrotor_ctrl_step(s, r, y, u).")
     p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=_CONTROLLER_HELP)
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the three files")
     _force_arg(p)
