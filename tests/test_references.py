@@ -232,3 +232,35 @@ def test_reference_rate_feed_forward_reduces_the_tracking_error():
     assert rms[1.0][0] < rms[0.0][0] / 3 and rms[1.0][1] < rms[0.0][1] / 3
     np.testing.assert_array_equal(tr.simulate("pid", base).signals,
                                   tr.simulate("pid", dict(base, **{"pid.r_ff": 0.0})).signals)
+
+
+def test_a_schedule_survives_the_configuration_file(tmp_path):
+    """A schedule written by Config.save reads back equal (TOML arrays of pairs), and the run of
+    the file is the run of the configuration, bit for bit."""
+    c = Config().with_overrides({"ref.kind_pitch": "min-jerk", "sim.duration": 4.0,
+                                 "ref.schedule_pitch": "0:0.1,2:0.3",
+                                 "ref.transition_time_pitch": 1.0})
+    c.save(tmp_path / "c.toml")
+    d = Config.load(tmp_path / "c.toml")
+    assert d.value("ref.schedule_pitch") == ((0.0, 0.1), (2.0, 0.3))
+    np.testing.assert_array_equal(tr.simulate("pid", c).signals, tr.simulate("pid", d).signals)
+
+
+def test_a_sweep_over_reference_parameters_equals_single_runs():
+    """A sweep with a reference axis and Monte-Carlo plants (compiled lanes) gives, row by row,
+    the metrics of the same scenario simulated alone in the CasADi VM (1e-9 relative)."""
+    from twinrotor.sweep import Sweep, run_sweep
+
+    sw = Sweep(axes=(("controller", ("pid", "pid-afc")), ("ref.amplitude_pitch", (0.05, 0.15))),
+               base=(("ref.kind_pitch", "square"), ("ref.period_pitch", 1.0),
+                     ("sim.duration", 2.0)), draws=2, spread=(("m_h", 0.1),), mc_seed=1)
+    df = run_sweep(sw, progress=False)
+    assert len(df) == 8
+    for _, row in df.iterrows():
+        cfg = Config().with_overrides({"ref.kind_pitch": "square", "ref.period_pitch": 1.0,
+                                       "sim.duration": 2.0,
+                                       "ref.amplitude_pitch": row["ref.amplitude_pitch"],
+                                       "perturb.m_h": row["perturb.m_h"]})
+        m = tr.simulate(row["controller"], cfg, log=False).metrics
+        for k in ("pitch_iae", "pitch_error_rms", "yaw_iae", "pitch_max_abs_angle"):
+            assert row[k] == pytest.approx(m[k], rel=1e-9)

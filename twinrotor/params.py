@@ -360,6 +360,8 @@ def _toml_value(v):
         return "true" if v else "false"
     if isinstance(v, (int, np.integer)):
         return str(int(v))
+    if isinstance(v, (tuple, list)):  # a schedule: an array of (time, value) pairs
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     v = float(v)
     return "nan" if v != v else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
 
