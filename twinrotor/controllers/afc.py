@@ -186,7 +186,7 @@ class FixedInertia(Part):
         """IN (2-vector, kg m^2)."""
         return ctx.param("afc.in")
 
-    def update(self, ctx):
+    def update(self, ctx, tau=None, alpha=None):
         """No learning."""
 
 
@@ -209,7 +209,7 @@ class LearntInertia(Part):
     def value(self, ctx):
         return ctx.state("IN")
 
-    def update(self, ctx):
+    def update(self, ctx, tau=None, alpha=None):
         """Next IN and learning flags (eq. 24)."""
         ilf = il_update()
         IN, on, e, e_prev = ctx.state("IN"), ctx.state("il_on"), ctx.e, ctx.state("e_prev")
@@ -245,7 +245,8 @@ class AFCPart(Part):
                       *self.inertia.state)
         self.internals = (*axis_signals("IN", "kg m^2", "estimated inertia used by the AFC"),
                           *axis_signals("dest", "N m", "estimated disturbance D' (eq. 20)"),
-                          *axis_signals("u_afc", "V", "AFC voltage K^-1 Q*"))
+                          *axis_signals("u_afc", "V", "AFC voltage K^-1 Q*"),
+                          *self.inertia.internals)
 
     def init(self, ctx, u_ff0):
         ctx.set("u_ff_prev", u_ff0)
@@ -272,7 +273,7 @@ class AFCPart(Part):
         _, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
         d_used = self.shape(ctx, d_est)
         q_star = ctx.param("afc.weight") * d_used  # eq. (19)
-        self.inertia.update(ctx)
+        self.inertia.update(ctx, tau_afc, alpha_meas)  # what the AFC measured, for estimators
         ctx.update("u_ff_prev", u_ff)
         u_afc = ca.mtimes(ctx.nom.Kinv, q_star)
         ctx.log("IN", IN)

@@ -9,6 +9,9 @@
                from e and de/dt (Zhao, Tomizuka and Isaka 1993; Table 2)
 =============  ==========================================================================
 
+and ``pid-afc-rls``, PID-AFC whose IN a recursive least-squares regression of the measured
+torque on the measured acceleration estimates (:mod:`twinrotor.controllers.rls`).
+
 Each is a :class:`PaperScheme`: a gain source (:class:`~twinrotor.controllers.pid.TableGains` or
 :class:`~twinrotor.controllers.fuzzy.FuzzyGains`), the PID with its feed-forward
 (:class:`~twinrotor.controllers.pid.PIDPart`) and, for the AFC schemes, the AFC
@@ -31,6 +34,7 @@ from twinrotor.controllers.afc import AFCPart, FixedInertia, LearntInertia, init
 from twinrotor.controllers.base import Scheme
 from twinrotor.controllers.fuzzy import FuzzyGains, FuzzyInertia
 from twinrotor.controllers.pid import PIDPart, TableGains
+from twinrotor.controllers.rls import RLSInertia
 
 __all__ = ["PaperScheme", "PAPER_SCHEMES", "SCHEMES"]
 
@@ -119,3 +123,8 @@ PAPER_SCHEMES = tuple(register(s) for s in (
     PaperScheme("st-pid-afc", "fuzzy self-tuned PID (Table 2, eq. 27) with AFC",
                 gains=FuzzyGains(), inertia=FixedInertia()),
 ))
+#: PID-AFC whose IN is estimated by a Kalman regression of T' on alpha'
+#: (:mod:`twinrotor.controllers.rls`), not one of the paper's schemes.
+RLS_SCHEME = register(PaperScheme(
+    "pid-afc-rls", "PID-AFC with IN estimated by recursive least squares of T' on alpha'",
+    inertia=RLSInertia()))
