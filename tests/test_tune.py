@@ -68,3 +68,28 @@ def test_objective_and_cli_refusals(tmp_path):
                                "pid-afc", *args, "--out", str(tmp_path / "x")],
                               capture_output=True, text=True)
         assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_search_that_meets_no_constraint_fails_and_writes_no_result(tmp_path):
+    """A settling band no gain reaches (0.01 % of the step in 3 s): tune exits 1 naming the
+    settling constraint and its best violation, writes no tuned.toml (tune.json says
+    infeasible); --allow-infeasible writes it, marked on its first line. The violation equals
+    that of the best point recomputed in the VM (tune.evaluate: 1e6 + violation)."""
+    args = [sys.executable, "-m", "twinrotor", "tune", "--controller", "pid", "--budget", "8",
+            "--disturbance", "sine", "--set", "sim.settle_band=0.0001", "--set", "sim.duration=3"]
+    out = tmp_path / "t"
+    r = subprocess.run(args + ["--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 1, r.stderr
+    assert "no candidate of" in r.stderr and "both axes settled in the band" in r.stderr
+    assert not (out / "tuned.toml").exists()
+    rec = json.loads((out / "tune.json").read_text())
+    assert rec["feasible"] is False and rec["violation"]["settled"] >= 1
+    best = Config().with_overrides({"sim.settle_band": 0.0001, "sim.duration": 3.0,
+                                    "metrics.jerk_bandwidth": 20.0, **rec["tuned"]})
+    assert evaluate("pid", best, disturbances=("sine",)) == pytest.approx(
+        1e6 + sum(rec["violation"].values()), rel=1e-12)
+    out2 = tmp_path / "t2"
+    r = subprocess.run(args + ["--out", str(out2), "--allow-infeasible"], capture_output=True,
+                       text=True)
+    assert r.returncode == 1
+    assert (out2 / "tuned.toml").read_text().startswith("# INFEASIBLE: tune: no candidate")

@@ -297,6 +297,8 @@ def _parser():
     _force_arg(p)
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--seed", type=int, default=0, help="seed of the search")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="write tuned.toml even when no candidate meets the constraints (marked)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter of the starting configuration (repeatable)")
     _config_arg(p)
@@ -1007,11 +1009,20 @@ def _cmd_tune(args) -> int:
                    OUTPUT_FILES, args.force).create()
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
                args.budget, out, args.max_saturation, args.workers, args.seed,
-               progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+               progress=lambda msg: print(msg, file=sys.stderr, flush=True),
+               allow_infeasible=args.allow_infeasible)
     for k in res.keys:
         print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
     print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
           f"({res.evaluations} points, {res.seconds:.0f} s)")
+    if not res.feasible:
+        print(res.failure(), file=sys.stderr)
+        if args.allow_infeasible:
+            print(f"written anyway (--allow-infeasible), marked infeasible: {out / 'tuned.toml'}")
+        else:
+            print(f"tune: no tuned.toml written (--allow-infeasible writes it, marked); the "
+                  f"search is in {out / 'tune.json'}", file=sys.stderr)
+        return 1
     print(f"use: twinrotor simulate --config {out / 'tuned.toml'} --controller {res.controller}")
     return 0
 

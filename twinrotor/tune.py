@@ -12,7 +12,10 @@ random one over :data:`SEEDS` seeds) times the nominal plant and ``draws`` Monte
 Default (:data:`DEFAULT_OBJECTIVE`): ITAE + 0.001 x jerk RMS (band-limited at 20 Hz) + 0.01 x RMS
 voltage. Constraints, on every scenario: no divergence, both axes settled, a saturation
 fraction at most ``max_saturation``; a point that breaks one scores 1e6 plus the size of the
-violation, so the search is pushed back inside.
+violation, so the search is pushed back inside. When no point of the search meets them all, the
+result says so (``feasible`` False, the failing constraints and the best violation):
+``twinrotor tune`` then exits 1 naming them and writes no ``tuned.toml`` unless
+``--allow-infeasible`` (which marks the file as infeasible in its first line).
 
 The search stops at the time ``budget`` (s) or when it converges; every generation is written to
 ``out/state.json`` (the population, the history, and a digest of the settings), so a run started
@@ -74,6 +77,18 @@ class TuneResult:
     seconds: float
     config: Config  # the configuration with the tuned values
     out: Path | None
+    #: whether the result meets every constraint; when not, ``violation`` holds the best
+    #: point's failing constraints ({constraint: violation}, :func:`violations`)
+    feasible: bool = True
+    violation: dict = dataclasses.field(default_factory=dict)
+
+    def failure(self) -> str:
+        """One line naming the constraints no candidate met, with the best violation."""
+        what = {"diverged": "no divergence", "settled": "both axes settled in the band",
+                "saturation": "saturation fraction at most --max-saturation"}
+        parts = [f"{what[k]} (best violation {v:.4g})" for k, v in self.violation.items()]
+        return (f"tune: no candidate of {self.evaluations} met the constraints: "
+                + "; ".join(parts) + f"; best objective {self.objective_best:.6g}")
 
 
 def parse_objective(text: str):
@@ -190,6 +205,12 @@ class _Evaluator:
             P[:, self.idx[k]] = v
         return P
 
+    def records(self, point: dict) -> list:
+        """The metric records of one point ``{key: value}`` on every scenario."""
+        P = self.rows([point[k] for k in self.keys])
+        Z = self.runner.run(P, self.workers)
+        return [self.loop.metrics_of(z, p) for z, p in zip(Z, P)]
+
     def __call__(self, points):
         """Objective of each point (rows of ``points``)."""
         points = np.atleast_2d(points)
@@ -204,18 +225,30 @@ class _Evaluator:
         return out
 
 
-def score(records, terms, max_saturation, duration):
-    """The objective of metric records (module docstring); 1e6 + violation if a constraint fails."""
-    viol = 0.0
+#: An objective at least this is a point that breaks a constraint (1e6 + its violation).
+INFEASIBLE = 1e6
+
+
+def violations(records, max_saturation) -> dict:
+    """``{constraint: violation}`` of metric records, the constraints that fail only: ``diverged``
+    (10 per diverged scenario), ``settled`` (1 per axis outside the band at the end) and
+    ``saturation`` (the saturation fractions above ``max_saturation``, summed)."""
+    v = {"diverged": 0.0, "settled": 0.0, "saturation": 0.0}
     for r in records:
         if r["diverged"]:
-            viol += 10.0
+            v["diverged"] += 10.0
             continue
         for a in _AX:
-            viol += 0.0 if r[f"{a}_settled"] else 1.0
-            viol += max(0.0, r[f"{a}_saturation_fraction"] - max_saturation)
+            v["settled"] += 0.0 if r[f"{a}_settled"] else 1.0
+            v["saturation"] += max(0.0, r[f"{a}_saturation_fraction"] - max_saturation)
+    return {k: x for k, x in v.items() if x > 0}
+
+
+def score(records, terms, max_saturation, duration):
+    """The objective of metric records (module docstring); 1e6 + violation if a constraint fails."""
+    viol = sum(violations(records, max_saturation).values())
     if viol > 0:
-        return 1e6 + viol
+        return INFEASIBLE + viol
     total = 0.0
     for w, name in terms:
         vals = []
@@ -270,8 +303,10 @@ def optimise(f, lo, hi, budget, popsize=POPSIZE, seed=0, init=None, callback=Non
 def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJECTIVE,
          disturbances=("sine", "pulse", "random"), draws: int = 0, spread=(), budget: float = 120.0,
          out=None, max_saturation: float = 0.05, workers=None, seed: int = 0, backend="c",
-         progress=None) -> TuneResult:
-    """Tune ``controller``'s tunable parameters (module docstring)."""
+         progress=None, allow_infeasible: bool = False) -> TuneResult:
+    """Tune ``controller``'s tunable parameters (module docstring). A result that meets no
+    constraint has ``feasible`` False; ``out/tuned.toml`` is then written only with
+    ``allow_infeasible`` (marked as such in its header)."""
     t0 = time.time()
     say = progress or (lambda msg: None)
     scheme = resolve_scheme(controller)
@@ -334,10 +369,12 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     if fx > obj0:  # never return worse than the start
         best, fx = dict(start), obj0
     tuned = config.with_overrides(best)
+    feasible = fx < INFEASIBLE
+    viol = {} if feasible else violations(ev.records(best), max_saturation)
     res = TuneResult(scheme.name, keys, start, best, obj0, fx, history, ev.evaluations,
-                     time.time() - t0, tuned, out)
+                     time.time() - t0, tuned, out, feasible, viol)
     if out is not None:
-        _write(res, out, config)
+        _write(res, out, config, allow_infeasible)
     return res
 
 
@@ -368,12 +405,17 @@ def _save_state(out, digest, settings, history, r):
                                                "population": np.asarray(pop).tolist()}, default=str))
 
 
-def _write(res, out, base):
+def _write(res, out, base, allow_infeasible=False):
     out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out / "tuned.toml") as tmp:
-        res.config.save(tmp)
+    if res.feasible or allow_infeasible:
+        with atomic_path(out / "tuned.toml") as tmp:
+            res.config.save(tmp)
+            if not res.feasible:
+                text = tmp.read_text()
+                tmp.write_text("# INFEASIBLE: " + res.failure() + "\n" + text)
     write_text(out / "tune.json", json.dumps({
-        "controller": res.controller, "start": res.start, "tuned": res.best,
+        "controller": res.controller, "feasible": res.feasible, "violation": res.violation,
+        "start": res.start, "tuned": res.best,
         "objective_start": res.objective_start, "objective_tuned": res.objective_best,
         "evaluations": res.evaluations, "seconds": round(res.seconds, 1),
         "history": [{"generation": g, "seconds": s, "objective": o} for g, s, o in res.history],
