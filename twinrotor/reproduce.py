@@ -354,7 +354,11 @@ def _tables_7_8(config, workers, seeds):
 #: The AFC timings of the jerk study: (label, overrides).
 TIMINGS = (("delay 1 (one sample old)", {"afc.delay": 1, "afc.substeps": 1}),
            ("delay 1, 10x faster (10 substeps)", {"afc.delay": 1, "afc.substeps": 10}),
-           ("delay 0 (algebraic loop)", {"afc.delay": 0, "afc.substeps": 1}))
+           ("delay 0 (non-causal bound)", {"afc.delay": 0, "afc.substeps": 1}))
+#: The timing that is not a controller: ``afc.delay = 0`` solves the algebraic loop through the
+#: plant exactly, so alpha = T_pid / IN and the disturbance vanishes whatever IN is; a bound,
+#: left out of every count and verdict.
+NON_CAUSAL = TIMINGS[2][0]
 #: Within this many percentage points a published improvement counts as reproduced.
 JERK_MATCH_PP = 10.0
 
@@ -372,7 +376,7 @@ def _jerk_study(config, quick, workers, seeds):
         scaled = {k: config.value(k) * dt / 1e-3 for k in
                   ("il.phi_pitch", "il.psi_pitch", "il.phi_yaw", "il.psi_yaw")}
         for label, ctrl, extra in (("PID", "pid", {}), ("PID-AFC-IL, delay 1", "pid-afc-il", {}),
-                                   ("PID-AFC-IL, delay 0", "pid-afc-il", {"afc.delay": 0})):
+                                   ("PID-AFC-IL, delay 0 (non-causal bound)", "pid-afc-il", {"afc.delay": 0})):
             sweep = Sweep(axes=(("controller", (ctrl,)),
                                 ("metrics.jerk_bandwidth", (0.0, JERK_BANDWIDTH))),
                           base={**base, **scaled, **extra, "sim.dt": dt, "disturbance.kind": "pulse"})
@@ -987,9 +991,10 @@ def _jerk_section(res):
                      + " | ".join(vals + chs) + " |")
     L.append("")
     L.append("With the one-sample-old AFC the loop itself changes with dt (its delay is one sample), "
-             "which is why PID-AFC-IL with delay 1 converges more slowly than PID; with delay 0 even "
-             "the per-sample jerk converges, because the AFC cancels the torque steps in the sample "
-             "they occur.")
+             "which is why PID-AFC-IL with delay 1 converges more slowly than PID; with delay 0 (the "
+             "non-causal bound: the algebraic loop solved through the plant) even the per-sample "
+             "jerk converges, because that oracle cancels the torque steps in the sample they "
+             "occur.")
     L.append("")
     rg = st["ranges"]
     L.append("**2. The AFC's timing.** With a one-sample-old estimate the AFC loop has a pole at "
@@ -1050,7 +1055,10 @@ def _setting(r) -> str:
 
 
 def jerk_conclusion(m) -> str:
-    """The jerk study's conclusion in plain words, from its map."""
+    """The jerk study's conclusion in plain words, from its map; the non-causal timing
+    (:data:`NON_CAUSAL`) is left out of the counts and shown as a bound."""
+    bound = m[m["timing"] == NON_CAUSAL]
+    m = m[m["timing"] != NON_CAUSAL]
     parts = []
     for kind in ("pulse", "random"):
         pub = paper.HEADLINE[kind]
@@ -1106,6 +1114,14 @@ def jerk_conclusion(m) -> str:
                           f"PID's on both axes in every window (improvement "
                           f"{h[['pitch', 'yaw']].min().min():.0f} to "
                           f"{h[['pitch', 'yaw']].max().max():.0f} %).")
+    if len(bound):
+        parts.append(f"*The non-causal bound.* With `afc.delay = 0` the loop solves its algebraic "
+                     "equation through the plant model exactly, so alpha = T_pid / IN and the "
+                     "disturbance vanishes whatever IN is: an oracle, not a controller a rig can "
+                     "run. Its settings are left out of every count above; there PID-AFC-IL "
+                     f"lowers the jerk by {bound[['pitch', 'yaw']].min().min():.0f} to "
+                     f"{bound[['pitch', 'yaw']].max().max():.0f} %, an upper bound of what any "
+                     "AFC timing can give.")
     return "\n\n".join(parts)
 
 

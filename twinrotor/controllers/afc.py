@@ -12,7 +12,9 @@ parts that schemes are composed from (:mod:`twinrotor.controllers.base`):
   command itself causes, as a continuous-time block diagram with an algebraic loop computes
   them (Simulink's algebraic-loop solver; the acceleration taken at the integrator's input): the
   closed loop solves that algebraic equation exactly in every step
-  (:mod:`twinrotor.closed_loop`). ``afc.substeps`` = N runs the AFC N times per sample of the
+  (:mod:`twinrotor.closed_loop`). That is a non-causal reference, not a controller: solved,
+  alpha = T_pid / IN exactly, so the disturbance vanishes whatever IN is; the reports show it
+  as a bound and leave it out of every count and verdict. ``afc.substeps`` = N runs the AFC N times per sample of the
   PID, with the plant integrated at dt / N (the PID and the learning law keep their sample). Q* = WF D' is added to the PID's torque demand and mapped to
   voltages through the inverse of the controller's thrust-gain matrix. The estimate contains the
   gravity torque m g l cos(theta), which the pitch feed-forward also supplies: with
@@ -129,7 +131,9 @@ AFC_PARAMS = (
     Param("afc.ff_in_estimate", 0.0, "-", "1: the feed-forward torque stays in T' (gravity "
           "compensated twice); 0: subtracted from T'", lo=0.0, hi=1.0),
     Param("afc.delay", 1, "samples", "age of the AFC's measurements: 1 = the previous sample's "
-          "torque and rate difference; 0 = this sample's (the algebraic loop solved exactly)",
+          "torque and rate difference; 0 = this sample's, a NON-CAUSAL bound (the algebraic loop "
+          "solved through the plant model: the disturbance vanishes whatever IN; not a "
+          "controller a rig can run)",
           integer=True, lo=0, hi=1, build=True),
     Param("afc.substeps", 1, "-", "the AFC runs this many times per sample of the PID (the plant "
           "integrated at dt / substeps)", integer=True, lo=1, hi=50, build=True,
