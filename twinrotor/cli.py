@@ -359,6 +359,55 @@ def _parser():
     _config_arg(p)
     _plugin_arg(p)
     p.set_defaults(func=_cmd_margins)
+
+    p = sub.add_parser("excite", help="run an informative closed-loop experiment and write its "
+                       "log; say which parameters it pins down",
+                       description="Pitch chirp and yaw square wave under a controller (PID by "
+                                   "default) on the rig (--rig quanser), within the pitch range; "
+                                   "writes the log (t, u_theta, u_psi, theta, psi as measured, "
+                                   "r_theta, r_psi) and prints the relative standard errors the "
+                                   "Fisher information of the log predicts per parameter.")
+    p.add_argument("--out", required=True, metavar="LOG.csv", help="the log to write (CSV)")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="experiment length (s, default 60)")
+    p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (default pid)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the yaw square wave's phase")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--json", action="store_true", help="print the prediction as JSON")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_excite)
+
+    p = sub.add_parser("replay", help="run the model on a log's voltages (or references) and "
+                       "report the fit per output",
+                       description="Open loop (default): the model driven by the log's voltages "
+                                   "from the log's initial state; --closed-loop: the log's "
+                                   "references through --controller and the model. Fit per "
+                                   "output: 100 (1 - ||y - y_hat|| / ||y - mean(y)||) %. Logs: "
+                                   "CSV or Parquet with t,u_theta,u_psi,theta,psi (s, V, rad; "
+                                   "theta_meas/psi_meas preferred when present), or a QUARC .mat "
+                                   "matrix (--rows).")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log files (.csv, .parquet, .mat)")
+    p.add_argument("--columns", metavar="NAME=COL,...",
+                   help="map the log's column names, e.g. t=time,theta=pitch")
+    p.add_argument("--rows", metavar="NAME,...",
+                   help="row order of a .mat matrix (default t,u_theta,u_psi,theta,psi)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="replay the log's references (r_theta, r_psi) in closed loop")
+    p.add_argument("--controller", default=None, metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (with --closed-loop; default pid)")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--plot", metavar="DIR", help="write measured against simulated angles, one "
+                                                 "PNG per log, into DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_replay)
     return parser
 
 
@@ -1092,6 +1141,88 @@ def _cmd_margins(args) -> int:
     else:
         print_report(report)
     return 0 if report["closed_loop"]["stable"] else 1
+
+
+def _cmd_excite(args) -> int:
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.ident.excite import experiment, predicted_errors, write_log
+    from twinrotor.params import parse_assignments
+
+    import twinrotor
+
+    scheme = resolve_scheme(args.controller)
+    out = _writable(args.out, ".csv")
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    log, res = experiment(config, scheme, args.duration, args.seed)
+    pred = predicted_errors(log, res.config)
+    over = res.config.overrides()
+    write_log(log, out, [
+        f"twinrotor {twinrotor.__version__} excite: controller {res.controller}, rig "
+        f"{args.rig or 'none'}, duration {args.duration:g} s, dt {res.config.value('sim.dt'):g} s, "
+        f"seed {args.seed}",
+        "columns: t [s], u_theta u_psi [V] applied, theta psi [rad] measured (encoders), "
+        "r_theta r_psi [rad] references",
+        "config: " + ", ".join(f"{k}={v}" for k, v in over.items()),
+        f"plant: {res.config.true_plant()}"])
+    pinned = pred.pinned()
+    if args.json:
+        print(json.dumps({"log": str(out), "samples": log.n, "dt_s": log.dt,
+                          "sigma_rad": [float(s) for s in pred.sigma],
+                          "parameters": {n: {"value": float(v), "rel_se": (float(s) if
+                                                                          math.isfinite(s) else None),
+                                             "pinned": pinned[n]}
+                                         for n, v, s in zip(pred.free, pred.values, pred.rel_se)},
+                          "warnings": list(log.flags)}, indent=2, allow_nan=False))
+    else:
+        print(f"wrote {out}: {log.n} samples at {log.dt:g} s under {res.controller}")
+        print(f"relative standard errors predicted by the Fisher information of this log (noise: "
+              f"encoder quantisation, sigma = {pred.sigma[0]:.3g} rad pitch, {pred.sigma[1]:.3g} "
+              f"rad yaw; m_h, g and the limits fixed):")
+        print(pred.table())
+        bad = [n for n, ok in pinned.items() if not ok]
+        print("not pinned down (rel. s.e. > 1 %): " + (", ".join(bad) if bad else "none"))
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from twinrotor.ident.logs import parse_columns, read_logs
+    from twinrotor.ident.replay import replay
+    from twinrotor.params import parse_assignments
+
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    if args.controller and not args.closed_loop:
+        raise TwinrotorInputError("--controller is for a closed-loop replay (--closed-loop); the "
+                                  "open-loop replay runs the log's voltages")
+    columns = parse_columns(args.columns) if args.columns else None
+    rows = _split(args.rows) if args.rows else None
+    plot_dir = _writable_dir(args.plot) if args.plot else None
+    if args.controller:
+        from twinrotor.controllers.user import resolve_scheme
+
+        resolve_scheme(args.controller)
+    logs = read_logs(args.logs, columns, rows, config.true_plant())
+    reps = [replay(log, config, args.closed_loop, args.controller) for log in logs]
+    figures = []
+    if plot_dir is not None:  # after every replay: a refused log leaves no figure behind
+        for rp in reps:
+            figures.append(str(rp.plot(plot_dir / f"{Path(rp.log.name).stem}_replay.png")))
+    if args.json:
+        recs = [rp.to_dict() for rp in reps]
+        for rec, f in zip(recs, figures or [None] * len(recs)):
+            rec["figure"] = f
+        print(json.dumps({"replays": recs}, indent=2, allow_nan=False))
+    else:
+        for rp in reps:
+            f = rp.fit
+            what = rp.mode + (f" under {rp.controller}" if rp.controller else "")
+            fits = ", ".join(f"{label} {'-' if not math.isfinite(f[k]) else f'{f[k]:.2f}'} %"
+                             for k, label in (("theta", "pitch"), ("psi", "yaw")))
+            print(f"{rp.log.name}: {what} replay, {rp.log.n} samples at {rp.log.dt:g} s: fit {fits}")
+            for note in rp.notes:
+                print(f"note: {note}")
+        for f in figures:
+            print(f"wrote {f}")
+    return 1 if any(rp.diverged for rp in reps) else 0
 
 
 def _theta0_arg(text, config) -> float:

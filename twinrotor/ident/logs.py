@@ -1,19 +1,67 @@
-"""A rig's log: time, the applied voltages and the measured angles.
+"""A rig's log: time, the applied voltages and the measured angles, read and checked.
 
 :class:`Log` is what identification and replay read: ``t`` (N, s, uniform), ``u`` (N x 2, V:
 u_theta, u_psi), ``y`` (N x 2, rad: theta, psi as measured), a name and the sha256 digest of the
-file it came from. :meth:`Log.from_result` makes one from a :func:`twinrotor.simulate` result (the
-encoders' angles ``theta_meas``, ``psi_meas``, which equal the true angles with ideal sensors).
+file it came from; ``r`` (N x 2, rad) the references when the log has them, and ``flags`` the
+warnings its check raised (voltage limit stretches, resampling). :meth:`Log.from_result` makes
+one from a :func:`twinrotor.simulate` result (the encoders' angles ``theta_meas``, ``psi_meas``,
+which equal the true angles with ideal sensors).
+
+:func:`read_logs` reads
+
+- **CSV** with the header ``t,u_theta,u_psi,theta,psi`` (s, V, rad); units in brackets
+  (``t [s]``) are accepted, lines starting with ``#`` are comments, other columns are ignored.
+  Where the file has ``theta_meas`` and ``psi_meas`` (a CSV of ``simulate --out``) they are the
+  measured angles and ``theta``, ``psi`` (the simulated truth) are ignored. References are
+  ``r_theta``, ``r_psi`` (or ``ref_theta``, ``ref_psi`` as ``simulate --out`` writes them).
+  Other names map with ``columns={"t": "time", "theta": "pitch"}`` (``--columns
+  t=time,theta=pitch``).
+- **Parquet** with the same columns.
+- **MATLAB .mat** as QUARC's *To File* block writes it: one matrix whose rows are time then the
+  signals, in the order ``rows`` (default :data:`DEFAULT_ROWS`, ``--rows``).
+
+Every log is checked (:func:`check_log`) before it is returned; what cannot be used is refused
+with a :class:`~twinrotor.errors.TwinrotorInputError` naming the rows, times or column: fewer
+than two rows, a NaN or infinite value, time that does not increase, a gap (a step of more than
+:data:`GAP` sample periods), sample-period jitter beyond :data:`JITTER`, a pitch outside the
+rig's range. A jitter below :data:`JITTER` is resampled onto the uniform grid, a voltage that sits
+at its limit and a yaw that looks like degrees are warnings (``warnings.warn``; also kept in
+:attr:`Log.flags`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
+import os
+import warnings
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Log"]
+from twinrotor.errors import TwinrotorInputError
+
+__all__ = ["Log", "read_logs", "read_log", "check_log", "parse_columns", "CANONICAL",
+           "DEFAULT_ROWS", "JITTER", "GAP", "ANGLE_TOL"]
+
+#: The columns a log is made of (s, V, V, rad, rad, rad, rad); the last two optional.
+CANONICAL = ("t", "u_theta", "u_psi", "theta", "psi", "r_theta", "r_psi")
+_REQUIRED = CANONICAL[:5]
+#: The row order of a QUARC .mat log (To File block: time first, then the signals).
+DEFAULT_ROWS = ("t", "u_theta", "u_psi", "theta", "psi")
+#: Largest sample-period jitter (fraction of dt) that is resampled; beyond it a log is refused.
+JITTER = 0.01
+#: Jitter below this fraction of dt is the rounding of printed times: the grid is taken as is.
+_ROUNDING = 1e-4
+#: A time step longer than GAP x dt is a gap (samples lost): refused.
+GAP = 1.5
+#: Pitch beyond +/- (plant.theta_max + ANGLE_TOL) is outside the rig's range (rad): a few encoder
+#: counts of a log that rests on a stop.
+ANGLE_TOL = 2e-3
+#: The columns that stand in for a canonical one when the file has them (simulate --out).
+_ALIASES = {"theta": ("theta_meas", "theta"), "psi": ("psi_meas", "psi"),
+            "r_theta": ("r_theta", "ref_theta"), "r_psi": ("r_psi", "ref_psi")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,6 +73,8 @@ class Log:
     y: np.ndarray
     name: str = "log"
     digest: str = ""
+    r: np.ndarray | None = None
+    flags: tuple = ()
 
     @property
     def dt(self) -> float:
@@ -35,12 +85,304 @@ class Log:
     def n(self) -> int:
         return int(self.t.size)
 
+    @property
+    def duration(self) -> float:
+        """n dt (s): the duration a simulation of the log runs."""
+        return self.n * self.dt
+
     @classmethod
     def from_result(cls, result, name: str = "simulated") -> "Log":
         """The log a rig would have recorded of a simulated run (applied voltages, measured
-        angles)."""
+        angles, references)."""
         t = np.asarray(result.t, dtype=float)
         u = np.column_stack([result["u_theta"], result["u_psi"]])
         y = np.column_stack([result["theta_meas"], result["psi_meas"]])
+        r = np.column_stack([result["ref_theta"], result["ref_psi"]])
         h = hashlib.sha256(np.ascontiguousarray(np.column_stack([t, u, y])).tobytes()).hexdigest()
-        return cls(t, u, y, name, h)
+        return cls(t, u, y, name, h, r)
+
+
+def read_logs(paths, columns=None, rows=None, plant=None) -> list:
+    """The checked :class:`Log` of each file in ``paths`` (CSV, Parquet or .mat, by suffix).
+
+    Parameters
+    ----------
+    paths : path or sequence of paths
+    columns : mapping, optional
+        ``{canonical: name in the file}`` for CSV and Parquet (canonical names :data:`CANONICAL`).
+    rows : sequence of str, optional
+        The row order of a .mat matrix (default :data:`DEFAULT_ROWS`; may add r_theta, r_psi).
+    plant : Plant, optional
+        The rig's limits (voltages, pitch range) the check uses; default the Quanser preset.
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = list(paths)
+    if not paths:
+        raise TwinrotorInputError("no log given")
+    return [read_log(p, columns, rows, plant) for p in paths]
+
+
+def read_log(path, columns=None, rows=None, plant=None) -> Log:
+    """The checked :class:`Log` of one file (:func:`read_logs`)."""
+    path = Path(path)
+    where = f"log {path}"
+    if not path.is_file():
+        raise TwinrotorInputError(f"{where}: no such file")
+    suffix = path.suffix.lower()
+    if suffix in (".mat",):
+        if columns:
+            raise TwinrotorInputError(f"{where}: --columns maps CSV and Parquet columns; a .mat "
+                                      "matrix is described by --rows")
+        data = _read_mat(path, rows, where)
+    elif suffix in (".parquet", ".pq"):
+        data = _pick(_read_parquet(path, where), columns, where)
+    elif suffix in (".csv", ".txt"):
+        data = _pick(_read_csv(path, where), columns, where)
+    else:
+        raise TwinrotorInputError(f"{where}: unknown format {suffix or '(no suffix)'!r}; valid: "
+                                  ".csv, .parquet, .mat")
+    if rows and suffix != ".mat":
+        raise TwinrotorInputError(f"{where}: --rows describes a .mat matrix; a table names its "
+                                  "columns (--columns)")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    r = np.column_stack([data["r_theta"], data["r_psi"]]) if "r_theta" in data else None
+    return check_log(data["t"], np.column_stack([data["u_theta"], data["u_psi"]]),
+                     np.column_stack([data["theta"], data["psi"]]), path.name, digest, r, plant,
+                     where=where)
+
+
+def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None) -> Log:
+    """A :class:`Log` of the arrays (t (N,), u, y, r (N, 2)), checked (module docstring).
+
+    Rows are numbered from 1 (the first data row; a file's header and comments not counted).
+    """
+    from twinrotor.model.plant import Plant
+
+    plant = plant or Plant()
+    where = where or f"log {name}"
+    t = np.asarray(t, dtype=float).ravel()
+    u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
+    r = None if r is None else np.asarray(r, dtype=float)
+    n = t.size
+    if n == 0:
+        raise TwinrotorInputError(f"{where}: empty (no data rows)")
+    if n == 1:
+        raise TwinrotorInputError(f"{where}: a single row; a log needs at least 2 samples")
+    sig = np.column_stack([t, u, y] + ([r] if r is not None else []))
+    names = list(_REQUIRED) + (["r_theta", "r_psi"] if r is not None else [])
+    bad = ~np.isfinite(sig)
+    if bad.any():
+        rows_bad = np.flatnonzero(bad.any(axis=1))
+        cols = [names[j] for j in np.flatnonzero(bad.any(axis=0))]
+        raise TwinrotorInputError(f"{where}: NaN, infinite or non-numeric values in "
+                                  f"{_rows_text(rows_bad)} (columns {', '.join(cols)})")
+    step = np.diff(t)
+    back = np.flatnonzero(step <= 0)
+    if back.size:
+        i = back[0]
+        what = "repeats" if step[i] == 0 else "goes back"
+        raise TwinrotorInputError(
+            f"{where}: time {what} at {_rows_text(back + 1)} (row {i + 2}: t = {t[i + 1]:.10g} s "
+            f"after t = {t[i]:.10g} s); valid: strictly increasing time")
+    dt = float(np.median(step))
+    gaps = np.flatnonzero(step > GAP * dt)
+    if gaps.size:
+        i = gaps[0]
+        raise TwinrotorInputError(
+            f"{where}: {gaps.size} gap(s) in time, the first from t = {t[i]:.10g} s to "
+            f"{t[i + 1]:.10g} s (rows {i + 1}-{i + 2}, {step[i] / dt:.3g} sample periods of "
+            f"{dt:.6g} s); valid: steps of at most {GAP:g} dt (samples lost cannot be replayed)")
+    flags = []
+    jitter = float(np.max(np.abs(step - dt)) / dt)
+    if jitter <= _ROUNDING:  # printed times: the mean period, to the digits a period is given in
+        dt = float(f"{(t[-1] - t[0]) / (n - 1):.9g}")
+    grid = t[0] + dt * np.arange(n)
+    if jitter > JITTER:
+        i = int(np.argmax(np.abs(step - dt)))
+        raise TwinrotorInputError(
+            f"{where}: the sample period varies by {100 * jitter:.3g} % of dt = {dt:.6g} s (rows "
+            f"{i + 1}-{i + 2}: a step of {step[i]:.6g} s); valid: a uniform period, jitter below "
+            f"{100 * JITTER:g} % (resampled)")
+    if jitter > _ROUNDING:
+        u, y = _interp(grid, t, u), _interp(grid, t, y)
+        r = None if r is None else _interp(grid, t, r)
+        msg = (f"{where}: the sample period jitters by up to {100 * jitter:.3g} % of dt = "
+               f"{dt:.6g} s: resampled linearly onto the uniform grid")
+        warnings.warn(msg, stacklevel=2)
+        flags.append(msg)
+    theta, psi = y[:, 0], y[:, 1]
+    degrees = float(np.max(np.abs(theta))) > math.pi / 2
+    out = np.flatnonzero(np.abs(theta) > plant.theta_max + ANGLE_TOL)
+    if out.size:
+        i = out[0]
+        hint = ("; it looks like degrees: convert to rad" if degrees else "")
+        raise TwinrotorInputError(
+            f"{where}: pitch outside the rig's range +/- {math.degrees(plant.theta_max):.4g} deg "
+            f"(plant.theta_max) from row {i + 1} (t = {t[i]:.10g} s, theta = {theta[i]:.6g} rad) "
+            f"on, in {out.size} rows{hint}")
+    if float(np.max(np.abs(psi))) > 2 * math.pi:
+        j = int(np.argmax(np.abs(psi)))
+        msg = (f"{where}: psi reaches {psi[j]:.6g} rad = {psi[j] / (2 * math.pi):.3g} revolutions "
+               f"at t = {t[j]:.10g} s: it looks like degrees (the log's angles are rad)")
+        warnings.warn(msg, stacklevel=2)
+        flags.append(msg)
+    for k, (axis, lim) in enumerate((("u_theta", plant.u_p_max), ("u_psi", plant.u_y_max))):
+        spans = _spans(np.abs(u[:, k]) >= lim * (1 - 1e-9))
+        if spans:
+            total = sum(b - a + 1 for a, b in spans)
+            a, b = spans[0]
+            msg = (f"{where}: {axis} sits at its limit +/- {lim:g} V in {len(spans)} stretch(es), "
+                   f"{total} samples ({100 * total / n:.3g} %), the first from t = {grid[a]:.10g} "
+                   f"to {grid[b]:.10g} s: the rotor may not follow what the log says")
+            warnings.warn(msg, stacklevel=2)
+            flags.append(msg)
+    return Log(grid, np.ascontiguousarray(u), np.ascontiguousarray(y), str(name), digest,
+               None if r is None else np.ascontiguousarray(r), tuple(flags))
+
+
+def parse_columns(text) -> dict:
+    """``"t=time,theta=pitch"`` (the ``--columns`` option) as ``{"t": "time", "theta": "pitch"}``."""
+    out = {}
+    for item in str(text).split(","):
+        if not item.strip():
+            continue
+        key, sep, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or not key or not value:
+            raise TwinrotorInputError(f"--columns {text!r}: expected NAME=COLUMN,... (names: "
+                                      f"{', '.join(CANONICAL)})")
+        if key not in CANONICAL:
+            raise TwinrotorInputError(f"--columns: unknown name {key!r}; valid: "
+                                      f"{', '.join(CANONICAL)}")
+        out[key] = value
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+def _read_csv(path, where):
+    import pandas as pd
+
+    from twinrotor.limits import check_csv_file
+
+    check_csv_file(path, where)
+    try:
+        df = pd.read_csv(path, comment="#", skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        raise TwinrotorInputError(f"{where}: empty (no header, no data rows)") from None
+    except (ValueError, UnicodeDecodeError, pd.errors.ParserError) as exc:
+        raise TwinrotorInputError(f"{where}: not a readable CSV: {' '.join(str(exc).split())}") \
+            from None
+    return df
+
+
+def _read_parquet(path, where):
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from twinrotor.limits import Work, check_work
+
+    try:
+        meta = pq.ParquetFile(path).metadata
+        check_work(Work(f"{where}", 1, meta.num_rows, values=meta.num_rows * meta.num_columns),
+                   hint="a shorter log")
+        return pd.read_parquet(path)
+    except TwinrotorInputError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise TwinrotorInputError(f"{where}: not a readable Parquet file: "
+                                  f"{' '.join(str(exc).split())}") from None
+
+
+def _pick(df, columns, where):
+    """The canonical columns of a table (module docstring), numeric (a cell that is not a number
+    becomes NaN, refused with its row by :func:`check_log`)."""
+    import pandas as pd
+
+    columns = dict(columns or {})
+    for k in columns:
+        if k not in CANONICAL:
+            raise TwinrotorInputError(f"{where}: --columns: unknown name {k!r}; valid: "
+                                      f"{', '.join(CANONICAL)}")
+    names = {}
+    for c in df.columns:
+        names.setdefault(str(c).split("[")[0].strip(), c)
+    out = {}
+    for key in CANONICAL:
+        if key in columns:
+            want = columns[key]
+            col = names.get(want, want if want in df.columns else None)
+            if col is None:
+                raise TwinrotorInputError(f"{where}: --columns {key}={want}: no column {want!r} "
+                                          f"(it has {', '.join(map(str, df.columns))})")
+        else:
+            col = next((names[a] for a in _ALIASES.get(key, (key,)) if a in names), None)
+        if col is None:
+            if key in _REQUIRED:
+                missing = [k for k in _REQUIRED if k not in columns
+                           and not any(a in names for a in _ALIASES.get(k, (k,)))]
+                raise TwinrotorInputError(
+                    f"{where}: no column {', '.join(missing)}; valid: a header t,u_theta,u_psi,"
+                    f"theta,psi (s, V, rad), or --columns NAME=COLUMN (it has "
+                    f"{', '.join(map(str, df.columns)) or 'no columns'})")
+            continue
+        out[key] = pd.to_numeric(df[col], errors="coerce").to_numpy(float)
+    if ("r_theta" in out) != ("r_psi" in out):
+        out.pop("r_theta", None)
+        out.pop("r_psi", None)
+    return out
+
+
+def _read_mat(path, rows, where):
+    import scipy.io
+
+    from twinrotor.limits import Work, check_work
+
+    rows = tuple(rows or DEFAULT_ROWS)
+    unknown = [r for r in rows if r not in CANONICAL]
+    if unknown or len(set(rows)) != len(rows) or any(r not in rows for r in _REQUIRED):
+        raise TwinrotorInputError(
+            f"--rows {','.join(rows)}: expected each of {', '.join(_REQUIRED)} once (optionally "
+            f"r_theta, r_psi){'; unknown ' + ', '.join(unknown) if unknown else ''}")
+    size = os.path.getsize(path)
+    check_work(Work(f"{where} ({size:,} bytes)", 1, 0, values=size // 8), hint="a shorter log")
+    try:
+        mat = scipy.io.loadmat(path)
+    except (ValueError, TypeError, OSError, NotImplementedError) as exc:
+        raise TwinrotorInputError(f"{where}: not a readable MATLAB file (v4-v7.2; save a v7.3 "
+                                  f"file with -v7): {' '.join(str(exc).split())}") from None
+    arrays = {k: v for k, v in mat.items() if not k.startswith("__")
+              and isinstance(v, np.ndarray) and v.ndim == 2 and np.issubdtype(v.dtype, np.number)}
+    if len(arrays) != 1:
+        raise TwinrotorInputError(
+            f"{where}: expected one numeric matrix (QUARC To File: rows {','.join(rows)}), found "
+            f"{len(arrays)}{': ' + ', '.join(arrays) if arrays else ''}")
+    (var, m), = arrays.items()
+    if m.shape[0] != len(rows):
+        raise TwinrotorInputError(
+            f"{where}: matrix {var!r} has {m.shape[0]} rows (shape {m.shape}); --rows names "
+            f"{len(rows)}: {','.join(rows)} (time first, one row per signal)")
+    m = np.real(m).astype(float)
+    data = {name: m[i] for i, name in enumerate(rows)}
+    return data
+
+
+def _interp(grid, t, a):
+    return np.column_stack([np.interp(grid, t, a[:, j]) for j in range(a.shape[1])])
+
+
+def _spans(mask):
+    """``[(first, last), ...]`` index ranges where ``mask`` is true."""
+    if not mask.any():
+        return []
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+def _rows_text(idx) -> str:
+    """Row numbers (1-based) of 0-based indices, the first few: ``rows 3, 7, 9 (of 12)``."""
+    idx = [int(i) + 1 for i in idx]
+    head = ", ".join(map(str, idx[:5]))
+    return (f"row {head}" if len(idx) == 1 else
+            f"rows {head}" + (f" and {len(idx) - 5} more" if len(idx) > 5 else ""))

@@ -1,0 +1,268 @@
+"""A log replayed against a model: the model's angles beside the measured ones, and the fit.
+
+Open loop (default), the model is driven by the log's voltages: the configuration's plant
+(``config.true_plant()``: ``--plant FILE``, ``plant.*``, ``perturb.*``) through the same RK4 step
+the simulation takes, :func:`twinrotor.model.hardware.plant_step` (with the rotor lag when
+``actuator.model = lag``, the pitch stops when ``stops.model = on``), one step per sample, mapped
+over the log with ``mapaccum``. The initial state is estimated from the log: the angles of the
+first sample, the rates from a least-squares line through the first :data:`RATE_SAMPLES` of
+the log minus the model started there at rest (:func:`initial_state`); the
+rotors' thrust voltages start at the first command, or at zero when the log starts on the lower
+stop (the rig's unpowered start).
+
+An open-loop model integrates its error: the yaw angle has no restoring torque, so a small
+error in a gain or damping becomes a drift that grows along the log, and an unstable operating
+point grows faster. A long log then fits worse than the model is; :class:`Replay` says so in
+``notes`` when the error of the last quarter is much larger than that of the first.
+
+Closed loop (``closed_loop=True``), the log's references run through the controller and the
+model (:func:`twinrotor.simulate` with ``ref.kind_* = file``): the log then needs r_theta, r_psi.
+
+The fit per output is the NRMSE fit of MATLAB's ``compare``:
+``100 (1 - ||y - y_hat|| / ||y - mean(y)||)`` (%; 100 is a perfect fit, 0 no better than the
+mean, negative worse).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.ident.logs import ANGLE_TOL, Log
+
+__all__ = ["Replay", "replay", "fit_percent", "initial_state", "open_loop_angles", "sample_map",
+           "initial_thrust", "hardware_vector", "RATE_SAMPLES"]
+
+#: Samples of the least-squares line that estimates the initial rates.
+RATE_SAMPLES = 20
+_OUTPUTS = (("theta", "pitch"), ("psi", "yaw"))
+
+
+@dataclasses.dataclass
+class Replay:
+    """A log replayed against a model (module docstring).
+
+    Attributes
+    ----------
+    log : Log
+    y_hat : ndarray (N, 2)
+        The model's angles (rad) at the log's samples.
+    fit : dict
+        ``{"theta": %, "psi": %}``, NaN where the model diverged.
+    mode : str
+        ``"open-loop"`` or ``"closed-loop"``.
+    controller : str or None
+    x0 : ndarray (4,)
+        The initial state (open loop: estimated from the log; closed loop: the configuration's).
+    notes : list of str
+    """
+
+    log: Log
+    y_hat: np.ndarray
+    fit: dict
+    mode: str
+    controller: str | None = None
+    x0: np.ndarray | None = None
+    notes: list = dataclasses.field(default_factory=list)
+
+    @property
+    def diverged(self) -> bool:
+        return not bool(np.all(np.isfinite(self.y_hat)))
+
+    def to_dict(self) -> dict:
+        """The replay as a JSON-ready record (fit in %, angles in rad)."""
+        e = self.log.y - self.y_hat
+        return {"log": self.log.name, "digest": self.log.digest, "mode": self.mode,
+                "controller": self.controller, "samples": self.log.n, "dt_s": self.log.dt,
+                "fit_percent": {k: _num(v) for k, v in self.fit.items()},
+                "error_rms_rad": {k: _num(math.sqrt(float(np.mean(e[:, j] ** 2))))
+                                  for j, (k, _) in enumerate(_OUTPUTS)},
+                "x0": None if self.x0 is None else [float(v) for v in self.x0],
+                "diverged": self.diverged, "notes": list(self.notes),
+                "log_flags": list(self.log.flags)}
+
+    def plot(self, path):
+        """Measured against simulated angles, one panel per axis (deg), with the fit; PNG at
+        ``path``; returns the path."""
+        from twinrotor.plots import plt, save_figure
+
+        t = self.log.t
+        fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        for j, ((k, label), ax) in enumerate(zip(_OUTPUTS, axes)):
+            ax.plot(t, np.degrees(self.log.y[:, j]), lw=1.2, color="k", label="measured (log)")
+            ax.plot(t, np.degrees(self.y_hat[:, j]), lw=1.0, color="C1", ls="--",
+                    label=f"model, {self.mode}")
+            ax.set_ylabel(f"{label} {k} (deg)")
+            ax.set_title(f"{label}: fit {self.fit[k]:.2f} %", fontsize=10)
+            ax.legend(fontsize=8, loc="best")
+            ax.grid(alpha=0.3)
+        axes[-1].set_xlabel("time (s)")
+        fig.suptitle(f"replay of {self.log.name}", fontsize=11)
+        return save_figure(fig, path)
+
+
+def fit_percent(y, y_hat) -> float:
+    """NRMSE fit (%) of ``y_hat`` to ``y`` (module docstring); NaN if y_hat is not finite,
+    -inf if y is constant and y_hat differs from it."""
+    y, y_hat = np.asarray(y, float), np.asarray(y_hat, float)
+    if not np.all(np.isfinite(y_hat)):
+        return float("nan")
+    num = float(np.linalg.norm(y - y_hat))
+    den = float(np.linalg.norm(y - np.mean(y)))
+    if den == 0.0:
+        return 100.0 if num == 0.0 else float("-inf")
+    return 100.0 * (1.0 - num / den)
+
+
+def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndarray:
+    """x0 = [theta, psi, theta_dot, psi_dot] of a log (rad, rad/s): the first sample's angles, and
+    the rates as slopes of least-squares lines through the first ``samples`` samples.
+
+    With ``config`` the lines are fitted to the log minus the model's angles from the first
+    sample at rest (the model's own acceleration taken out: a log that starts accelerating, at a
+    voltage limit, gives its initial rate, not half the first samples' mean rate); without, to
+    the log itself.
+    """
+    m = max(2, min(samples, log.n))
+    tt = log.t[:m] - log.t[0]
+    x_rest = np.array([log.y[0, 0], log.y[0, 1], 0.0, 0.0])
+    if config is None:
+        A = np.column_stack([np.ones(m), tt])
+        coef, *_ = np.linalg.lstsq(A, log.y[:m], rcond=None)
+        return np.concatenate([x_rest[:2], coef[1]])
+    head = dataclasses.replace(log, t=log.t[:m], u=log.u[:m], y=log.y[:m],
+                               r=None if log.r is None else log.r[:m])
+    with np.errstate(all="ignore"):
+        res = log.y[:m] - open_loop_angles(head, config, x_rest)
+    if not np.all(np.isfinite(res)):
+        return initial_state(log, None, samples)
+    rate = tt @ res / float(tt @ tt)  # a line through the first sample: its angle is x0's
+    return np.concatenate([x_rest[:2], rate])
+
+
+def open_loop_angles(log: Log, config, x0=None, p=None) -> np.ndarray:
+    """The model's angles (N x 2, rad) driven by the log's voltages from ``x0`` (default
+    :func:`initial_state`); ``p`` the parameter vector (default ``config.true_plant()``)."""
+    plant = config.true_plant()
+    x0 = initial_state(log, config) if x0 is None else np.asarray(x0, float)
+    p = plant.vector() if p is None else np.asarray(p, float)
+    lag = config.value("actuator.model") == "lag"
+    stops = config.value("stops.model") == "on"
+    F = sample_map(lag, stops, log.n - 1)
+    X = F(np.concatenate([x0, initial_thrust(log, config)]), log.u[:-1].T, p,
+          hardware_vector(config), log.dt)
+    X = np.asarray(X)
+    ang = np.vstack([x0[:2], X[0:2].T])
+    return ang
+
+
+def initial_thrust(log: Log, config) -> np.ndarray:
+    """The rotors' thrust voltages (V) at the first sample: zero when the log starts on the lower
+    stop with stops on (the rig starts there unpowered), else the first command (as if held there
+    before the log). Without a rotor lag they are the first command."""
+    lag = config.value("actuator.model") == "lag"
+    stops = config.value("stops.model") == "on"
+    if lag and stops and log.y[0, 0] <= -config.true_plant().theta_max + ANGLE_TOL:
+        return np.zeros(2)
+    return np.asarray(log.u[0], float)
+
+
+def hardware_vector(config) -> list:
+    """``hw`` of :func:`~twinrotor.model.hardware.plant_step`: rotor time constants, dead zones,
+    the stops' restitution."""
+    return [config.value(k) for k in ("actuator.tau_pitch", "actuator.tau_yaw",
+                                      "actuator.deadzone_pitch", "actuator.deadzone_yaw",
+                                      "stops.restitution")]
+
+
+def sample_map(lag: bool, stops: bool, n: int) -> ca.Function:
+    """``replay(xv0, U, p, hw, h) -> XV``: n steps of :func:`~twinrotor.model.hardware.plant_step`
+    (state and thrust voltages, 6) with the voltages ``U`` (2 x n), no disturbance."""
+    from twinrotor.model.hardware import plant_step
+
+    step = plant_step(lag, stops)
+    xv, u = ca.SX.sym("xv", 6), ca.SX.sym("u", 2)
+    p, hw, h = ca.SX.sym("p", step.size1_in(4)), ca.SX.sym("hw", 5), ca.SX.sym("h")
+    x_next, v_next, _ = step(xv[:4], xv[4:], u, ca.DM.zeros(2), p, hw, h)
+    f = ca.Function("replay_step", [xv, u, p, hw, h], [ca.vertcat(x_next, v_next)])
+    return f.mapaccum("replay", n, [0], [0])
+
+
+def replay(log: Log, config=None, closed_loop: bool = False, controller=None) -> Replay:
+    """Replay ``log`` against the model of ``config`` (module docstring)."""
+    from twinrotor.params import Config
+
+    config = config or Config()
+    plant = config.true_plant()
+    notes = []
+    if closed_loop:
+        y_hat, x0, name = _closed_loop(log, config, controller or "pid")
+    else:
+        if controller is not None:
+            raise TwinrotorInputError("--controller is for a closed-loop replay (--closed-loop); "
+                                      "the open-loop replay runs the log's voltages")
+        x0 = initial_state(log, config)
+        with np.errstate(all="ignore"):
+            y_hat = open_loop_angles(log, config, x0)
+        name = None
+        if config.value("stops.model") != "on" and np.any(np.abs(y_hat[:, 0]) > plant.theta_max + ANGLE_TOL):
+            i = int(np.argmax(np.abs(y_hat[:, 0]) > plant.theta_max + ANGLE_TOL))
+            notes.append(f"the model's pitch leaves +/- plant.theta_max at t = {log.t[i]:.4g} s "
+                         "(stops.model = off: the model has no stops; --rig quanser has them)")
+    fit = {k: fit_percent(log.y[:, j], y_hat[:, j]) for j, (k, _) in enumerate(_OUTPUTS)}
+    bad = ~np.all(np.isfinite(y_hat), axis=1)
+    if bad.any():
+        notes.append(f"the model diverged at t = {log.t[int(np.argmax(bad))]:.6g} s: no fit")
+    elif not closed_loop and log.n >= 8:
+        q = log.n // 4
+        for j, (k, label) in enumerate(_OUTPUTS):
+            e = log.y[:, j] - y_hat[:, j]
+            first, last = _rms(e[:q]), _rms(e[-q:])
+            if last > 3 * first and last > 1e-3:
+                notes.append(
+                    f"{label}: the error grows along the log (RMS {math.degrees(first):.3g} deg in "
+                    f"the first quarter, {math.degrees(last):.3g} deg in the last): an open-loop "
+                    "model integrates its error (drift); a closed-loop replay (--closed-loop) or "
+                    "a shorter log separates drift from misfit")
+    return Replay(log, y_hat, fit, "closed-loop" if closed_loop else "open-loop", name, x0, notes)
+
+
+# ------------------------------------------------------------------------------------------------
+def _closed_loop(log, config, controller):
+    from twinrotor.closed_loop import simulate
+    from twinrotor.controllers.user import resolve_scheme
+
+    if log.r is None:
+        raise TwinrotorInputError(f"log {log.name}: a closed-loop replay needs the references: "
+                                  "columns r_theta, r_psi (or ref_theta, ref_psi as simulate "
+                                  "--out writes them)")
+    scheme = resolve_scheme(controller)
+    over = {"ref.kind_pitch": "file", "ref.kind_yaw": "file", "sim.dt": log.dt,
+            "sim.duration": log.duration, "disturbance.kind": "none",
+            "sim.psi0": float(log.y[0, 1])}
+    if config.value("sim.start") != "on-stop":
+        over["sim.theta0"] = float(log.y[0, 0])
+    cfg = config.with_overrides(over)
+    res = simulate(scheme, cfg, reference=log.r)
+    if res.t.size != log.n:  # pragma: no cover - duration = n dt by construction
+        raise TwinrotorInputError(f"log {log.name}: the simulation has {res.t.size} samples, "
+                                  f"the log {log.n}")
+    y_hat = np.column_stack([res["theta_meas"], res["psi_meas"]])
+    x0 = np.array([res["theta"][0], res["psi"][0], res["theta_dot"][0], res["psi_dot"][0]])
+    return y_hat, x0, scheme.name
+
+
+
+
+def _rms(e):
+    return math.sqrt(float(np.mean(np.square(e)))) if e.size else 0.0
+
+
+def _num(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
