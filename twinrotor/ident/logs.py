@@ -183,8 +183,8 @@ def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None) ->
         i = back[0]
         what = "repeats" if step[i] == 0 else "goes back"
         raise TwinrotorInputError(
-            f"{where}: time {what} at {_rows_text(back + 1)} (row {i + 2}: t = {t[i + 1]:.10g} s "
-            f"after t = {t[i]:.10g} s); valid: strictly increasing time")
+            f"{where}: time {what} at {_rows_text(back + 1)} (the first: t = {t[i + 1]:.10g} s "
+            f"after t = {t[i]:.10g} s in row {i + 1}); valid: strictly increasing time")
     dt = float(np.median(step))
     gaps = np.flatnonzero(step > GAP * dt)
     if gaps.size:
@@ -196,7 +196,7 @@ def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None) ->
     flags = []
     jitter = float(np.max(np.abs(step - dt)) / dt)
     if jitter <= _ROUNDING:  # printed times: the mean period, to the digits a period is given in
-        dt = float(f"{(t[-1] - t[0]) / (n - 1):.9g}")
+        dt = float(f"{(t[-1] - t[0]) / (n - 1):.12g}")
     grid = t[0] + dt * np.arange(n)
     if jitter > JITTER:
         i = int(np.argmax(np.abs(step - dt)))

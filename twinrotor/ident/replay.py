@@ -38,8 +38,9 @@ from twinrotor.ident.logs import ANGLE_TOL, Log
 __all__ = ["Replay", "replay", "fit_percent", "initial_state", "open_loop_angles", "sample_map",
            "initial_thrust", "hardware_vector", "RATE_SAMPLES"]
 
-#: Samples of the least-squares line that estimates the initial rates.
-RATE_SAMPLES = 20
+#: Samples of the least-squares line that estimates the initial rates (the model takes out the
+#: acceleration, so the window can be long enough to average the encoders' quantisation).
+RATE_SAMPLES = 50
 _OUTPUTS = (("theta", "pitch"), ("psi", "yaw"))
 
 

@@ -1,0 +1,204 @@
+"""Logs in: CSV (simulate --out too), Parquet, QUARC .mat, and the refusal of bad data (one line,
+exit 2, nothing written) or a warning where the run goes on."""
+
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from twinrotor.cli import main
+from twinrotor.closed_loop import simulate
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.ident.logs import Log, check_log, parse_columns, read_logs
+
+COLS = ["t", "u_theta", "u_psi", "theta", "psi", "r_theta", "r_psi"]
+
+
+@pytest.fixture(scope="module")
+def table():
+    """A clean 1.5 s log (ideal sensors, small steps: no voltage at its limit) as a DataFrame."""
+    res = simulate("pid", {"sim.duration": 1.5, "sim.ref_pitch": 0.05, "sim.ref_yaw": 0.05})
+    log = Log.from_result(res)
+    assert np.max(np.abs(log.u[:, 0])) < 24 and np.max(np.abs(log.u[:, 1])) < 15
+    return pd.DataFrame(np.column_stack([log.t, log.u, log.y, log.r]), columns=COLS)
+
+
+def _csv(df, path, comments=()):
+    text = "".join(f"# {c}\n" for c in comments) + df.to_csv(index=False, float_format="%.10g")
+    path.write_text(text)
+    return path
+
+
+def _replay(capsys, *args):
+    status = main(["replay", *map(str, args)])
+    out = capsys.readouterr()
+    return status, out.out, out.err
+
+
+def test_simulate_out_csv_reads_as_the_run_to_the_printed_digits(tmp_path):
+    """A CSV of `simulate --out` (with `# ` provenance lines put before its header) is a log: u
+    and the *measured* angles (theta_meas, psi_meas: encoders, which differ from theta, psi) are
+    the run's values as printed (%.10g), exactly; t is k dt; r from ref_theta, ref_psi."""
+    out = tmp_path / "run.csv"
+    proc = subprocess.run([sys.executable, "-m", "twinrotor", "simulate", "--controller", "pid",
+                           "--rig", "quanser", "--duration", "1", "--out", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    out.write_text("# twinrotor simulate provenance\n# config: x=1\n" + out.read_text())
+    res = simulate("pid", __import__("twinrotor.params", fromlist=["Config"]).Config.rig(
+        "quanser").with_overrides({"sim.duration": 1.0}))
+    (log,) = read_logs([out], plant=res.config.true_plant())
+
+    def printed(a):
+        return np.array([float(f"{v:.10g}") for v in a])
+
+    for j, name in enumerate(("u_theta", "u_psi")):
+        assert np.array_equal(log.u[:, j], printed(res[name]))
+    for j, name in enumerate(("theta_meas", "psi_meas")):
+        assert np.array_equal(log.y[:, j], printed(res[name]))
+    assert not np.array_equal(log.y[:, 0], printed(res["theta"]))  # the encoders, not the truth
+    assert np.array_equal(log.r[:, 0], printed(res["ref_theta"]))
+    assert log.dt == 0.001 and np.allclose(log.t, np.arange(log.n) * 1e-3, rtol=0, atol=1e-12)
+
+
+def test_units_in_brackets_extra_columns_comments_and_column_map(tmp_path, table):
+    """'t [s]' headers, ignored extra columns, '#' comments, and --columns mapping other names
+    give the same log as the plain header."""
+    plain = _csv(table, tmp_path / "plain.csv")
+    df = table.rename(columns={"t": "time [s]", "theta": "pitch [rad]", "u_psi": "u_psi [V]"})
+    df["extra [-]"] = 1.0
+    mapped = _csv(df, tmp_path / "mapped.csv", ["from the rig", "second comment"])
+    (a,) = read_logs([plain])
+    (b,) = read_logs([mapped], columns=parse_columns("t=time,theta=pitch"))
+    assert np.array_equal(a.u, b.u) and np.array_equal(a.y, b.y) and np.array_equal(a.t, b.t)
+    assert a.name == "plain.csv" and b.name == "mapped.csv" and a.digest != b.digest
+    with pytest.raises(TwinrotorInputError, match="unknown name 'pitch'"):
+        parse_columns("pitch=theta")
+
+
+def test_parquet_and_mat_give_the_csv_log(tmp_path, table):
+    """The same data as Parquet, and as a QUARC To File matrix (rows t, signals; any --rows
+    order), read to the table's arrays (bit for bit: both formats store doubles)."""
+    import scipy.io
+
+    ref = Log(table["t"].to_numpy(), table[["u_theta", "u_psi"]].to_numpy(),
+              table[["theta", "psi"]].to_numpy())
+    table.to_parquet(tmp_path / "a.parquet")
+    pq = read_logs(tmp_path / "a.parquet")[0]
+    m = table[["t", "u_theta", "u_psi", "theta", "psi"]].to_numpy().T
+    scipy.io.savemat(tmp_path / "a.mat", {"heli": m})
+    mat = read_logs(tmp_path / "a.mat")[0]
+    rows = ("t", "theta", "psi", "u_theta", "u_psi")
+    scipy.io.savemat(tmp_path / "b.mat", {"heli": table[list(rows)].to_numpy().T})
+    mat2 = read_logs(tmp_path / "b.mat", rows=rows)[0]
+    for log in (pq, mat, mat2):
+        assert np.array_equal(log.u, ref.u) and np.array_equal(log.y, ref.y)
+    assert mat.r is None and pq.r is not None
+    scipy.io.savemat(tmp_path / "c.mat", {"heli": m[:4]})
+    with pytest.raises(TwinrotorInputError, match="has 4 rows"):
+        read_logs(tmp_path / "c.mat")
+    scipy.io.savemat(tmp_path / "d.mat", {"x": m, "y": m})
+    with pytest.raises(TwinrotorInputError, match="expected one numeric matrix, found 2|found 2"):
+        read_logs(tmp_path / "d.mat")
+
+
+def _bad(table, what):
+    """A copy of the table with one defect."""
+    df = table.copy()
+    if what == "backwards":
+        df.loc[100, "t"] = df.loc[98, "t"]
+    elif what == "duplicate":
+        df.loc[100, "t"] = df.loc[99, "t"]
+    elif what == "nan":
+        df.loc[[10, 11], "u_psi"] = np.nan
+        df.loc[500, "theta"] = np.inf
+    elif what == "gap":
+        df = df.drop(index=range(700, 705)).reset_index(drop=True)
+    elif what == "jitter-large":
+        df.loc[300, "t"] += 0.2e-3
+    elif what == "range":
+        df.loc[400:, "theta"] = 0.9
+    elif what == "degrees":
+        df["theta"] = np.degrees(df["theta"]) + 2.0
+    elif what == "missing":
+        df = df.drop(columns=["u_psi"])
+    elif what == "text":
+        df["psi"] = df["psi"].astype(object)
+        df.loc[7, "psi"] = "oops"
+    return df
+
+
+@pytest.mark.parametrize("what, match", [
+    ("backwards", r"time goes back at row 101 \(the first: t = 0\.098 s after t = 0\.099 s in row 100\)"),
+    ("duplicate", r"time repeats at row 101 \(the first: t = 0\.099 s after t = 0\.099 s in row 100"),
+    ("nan", r"NaN, infinite or non-numeric values in rows 11, 12, 501 \(columns u_psi, theta\)"),
+    ("text", r"non-numeric values in row 8 \(columns psi\)"),
+    ("gap", r"gap\(s\) in time, the first from t = 0\.699 s to 0\.705 s \(rows 700-701"),
+    ("jitter-large", r"sample period varies by 20 % of dt = 0\.001 s \(rows 300-301"),
+    ("range", r"pitch outside the rig's range \+/- 40\.5 deg \(plant.theta_max\) from row 401 "
+              r"\(t = 0\.4 s"),
+    ("degrees", r"pitch outside the rig's range .* it looks like degrees: convert to rad"),
+    ("missing", r"no column u_psi"),
+])
+def test_bad_log_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, table, what, match):
+    """Each defect: replay exits 2 with one line naming the rows, times or column; --plot DIR
+    holds no figure and nothing is printed on standard output."""
+    path = _csv(_bad(table, what), tmp_path / "bad.csv")
+    status, out, err = _replay(capsys, path, "--plot", tmp_path / "figs", "--json")
+    assert status == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("twinrotor: error: log "), err
+    assert __import__("re").search(match, lines[0]), lines[0]
+    assert not any((tmp_path / "figs").iterdir())
+
+
+@pytest.mark.parametrize("body, match", [("", "empty"), ("t,u_theta,u_psi,theta,psi\n", "empty"),
+                                         ("t,u_theta,u_psi,theta,psi\n0,1,1,0,0\n",
+                                          "a single row")])
+def test_empty_and_single_row_logs_are_refused(tmp_path, capsys, body, match):
+    (tmp_path / "e.csv").write_text(body)
+    status, out, err = _replay(capsys, tmp_path / "e.csv")
+    assert status == 2 and out == "" and match in err and len(err.strip().splitlines()) == 1
+
+
+def test_small_jitter_is_resampled_with_a_warning(tmp_path, capsys, table):
+    """A jitter of 0.3 % of dt is resampled onto the uniform grid (a warning); the replay goes on
+    (exit 0) and the resampled voltages are the linear interpolation at k dt."""
+    df = table.copy()
+    df.loc[300, "t"] += 0.003e-3
+    path = _csv(df, tmp_path / "j.csv")
+    with pytest.warns(UserWarning, match=r"jitters by up to 0\.3 % of dt = 0\.001 s: resampled"):
+        (log,) = read_logs(path)
+    assert log.t[300] == pytest.approx(0.3, abs=1e-15)
+    w = 0.003 / 1.003  # t[300] moved late by 0.003 dt: the grid point sits 0.003/1.003 of the way back
+    expect = df.loc[300, "u_theta"] * (1 - w) + df.loc[299, "u_theta"] * w
+    assert log.u[300, 0] == pytest.approx(expect, rel=1e-9)
+    status, out, err = _replay(capsys, path)
+    assert status == 0 and "resampled" in err and "fit pitch" in out
+
+
+def test_voltage_at_its_limit_and_yaw_in_degrees_are_warnings(table):
+    """A stretch at +24 V is flagged with its time span; a yaw beyond a revolution 'looks like
+    degrees'; both are kept in Log.flags and the log is returned."""
+    t, u = table["t"].to_numpy(), table[["u_theta", "u_psi"]].to_numpy().copy()
+    y = table[["theta", "psi"]].to_numpy().copy()
+    u[200:260, 0] = 24.0
+    y[:, 1] = np.degrees(y[:, 1]) * 200
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = check_log(t, u, y, "w")
+    text = [str(c.message) for c in caught]
+    assert any("u_theta sits at its limit +/- 24 V in 1 stretch(es), 60 samples" in m
+               and "from t = 0.2 to 0.259 s" in m for m in text), text
+    assert any("looks like degrees" in m for m in text)
+    assert len(log.flags) == 2 and log.n == len(t)
+
+
+def test_unknown_format_and_missing_file(tmp_path, capsys):
+    (tmp_path / "x.xlsx").write_text("")
+    for p in (tmp_path / "x.xlsx", tmp_path / "none.csv"):
+        status, out, err = _replay(capsys, p)
+        assert status == 2 and len(err.strip().splitlines()) == 1
