@@ -152,7 +152,7 @@ def test_bad_log_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, table,
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("twinrotor: error: log "), err
     assert __import__("re").search(match, lines[0]), lines[0]
-    assert not any((tmp_path / "figs").iterdir())
+    assert not (tmp_path / "figs").exists()
 
 
 @pytest.mark.parametrize("body, match", [("", "empty"), ("t,u_theta,u_psi,theta,psi\n", "empty"),
@@ -195,6 +195,19 @@ def test_voltage_at_its_limit_and_yaw_in_degrees_are_warnings(table):
                and "from t = 0.2 to 0.259 s" in m for m in text), text
     assert any("looks like degrees" in m for m in text)
     assert len(log.flags) == 2 and log.n == len(t)
+
+
+def test_replay_cli_reads_a_mat_log_in_its_row_order(tmp_path, capsys, table):
+    """replay LOG.mat --rows t,theta,psi,u_theta,u_psi: the QUARC matrix in that row order
+    replays (exit 0, the fit printed); a --rows that misses a signal is one line, exit 2."""
+    import scipy.io
+
+    rows = ["t", "theta", "psi", "u_theta", "u_psi"]
+    scipy.io.savemat(tmp_path / "q.mat", {"data": table[rows].to_numpy().T})
+    status, out, err = _replay(capsys, tmp_path / "q.mat", "--rows", ",".join(rows))
+    assert status == 0 and "q.mat: open-loop replay, 1500 samples at 0.001 s: fit pitch" in out
+    status, out, err = _replay(capsys, tmp_path / "q.mat", "--rows", "t,theta,psi,u_theta")
+    assert status == 2 and "expected each of t, u_theta, u_psi, theta, psi once" in err
 
 
 def test_unknown_format_and_missing_file(tmp_path, capsys):

@@ -1195,7 +1195,9 @@ def _cmd_replay(args) -> int:
                                   "open-loop replay runs the log's voltages")
     columns = parse_columns(args.columns) if args.columns else None
     rows = _split(args.rows) if args.rows else None
-    plot_dir = _writable_dir(args.plot) if args.plot else None
+    plot_dir = Path(args.plot) if args.plot else None
+    if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
+        raise TwinrotorInputError(f"--plot {plot_dir}: is a file; give a directory")
     if args.controller:
         from twinrotor.controllers.user import resolve_scheme
 
@@ -1203,9 +1205,13 @@ def _cmd_replay(args) -> int:
     logs = read_logs(args.logs, columns, rows, config.true_plant())
     reps = [replay(log, config, args.closed_loop, args.controller) for log in logs]
     figures = []
-    if plot_dir is not None:  # after every replay: a refused log leaves no figure behind
-        for rp in reps:
-            figures.append(str(rp.plot(plot_dir / f"{Path(rp.log.name).stem}_replay.png")))
+    if plot_dir is not None:  # after every replay: a refused log leaves no figure, no directory
+        plot_dir = _writable_dir(plot_dir)
+        stems = [Path(rp.log.name).stem for rp in reps]
+        for rp, stem in zip(reps, stems):
+            if stems.count(stem) > 1:  # a.csv and a.mat: both figures kept
+                stem = rp.log.name.replace(".", "_")
+            figures.append(str(rp.plot(plot_dir / f"{stem}_replay.png")))
     if args.json:
         recs = [rp.to_dict() for rp in reps]
         for rec, f in zip(recs, figures or [None] * len(recs)):

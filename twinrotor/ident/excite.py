@@ -71,7 +71,7 @@ def experiment_config(config, duration: float = 60.0, seed: int = 0):
 def experiment(config, controller="pid", duration: float = 60.0, seed: int = 0):
     """Run the experiment: ``(log, result)``, the checked :class:`~twinrotor.ident.logs.Log`
     (warnings for voltage-limit stretches) and the :class:`~twinrotor.result.SimulationResult`."""
-    from twinrotor.diagnostics import simulate
+    from twinrotor.closed_loop import simulate
     from twinrotor.ident.logs import check_log
 
     cfg = experiment_config(config, duration, seed)
