@@ -210,6 +210,18 @@ def test_replay_cli_reads_a_mat_log_in_its_row_order(tmp_path, capsys, table):
     assert status == 2 and "expected each of t, u_theta, u_psi, theta, psi once" in err
 
 
+def test_voltage_at_its_limit_warns_and_the_replay_goes_on(tmp_path, capsys, table):
+    """Through the CLI: a stretch of u_psi at -15 V is one warning line with its time span; the
+    replay runs (exit 0) and prints its fit."""
+    df = table.copy()
+    df.loc[500:549, "u_psi"] = -15.0
+    status, out, err = _replay(capsys, _csv(df, tmp_path / "sat.csv"))
+    assert status == 0 and "fit pitch" in out
+    lines = [ln for ln in err.splitlines() if ln.startswith("twinrotor: warning: ")]
+    assert len(lines) == 1 and "u_psi sits at its limit +/- 15 V in 1 stretch(es), 50 samples" \
+        in lines[0] and "from t = 0.5 to 0.549 s" in lines[0], err
+
+
 def test_unknown_format_and_missing_file(tmp_path, capsys):
     (tmp_path / "x.xlsx").write_text("")
     for p in (tmp_path / "x.xlsx", tmp_path / "none.csv"):

@@ -372,7 +372,8 @@ def _parser():
                    help="experiment length (s, default 60)")
     p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
                    help=_CONTROLLER_HELP + " (default pid)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the yaw square wave's phase")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the yaw square wave's phase and of the measurement noise")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")

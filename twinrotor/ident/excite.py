@@ -9,7 +9,8 @@ axes within the pitch range and the voltage limits:
   and inertia over a decade of frequency);
 - yaw: a square wave of amplitude :data:`YAW_AMPLITUDE` and period ``duration / 6`` (the yaw
   inertia and damping from its steps, the cross gains from both axes moving together), its phase
-  drawn from ``seed``.
+  drawn from ``seed`` (which seeds the measurement noise too, ``sensor.seed``, when
+  ``sensor.noise_*`` > 0).
 
 The log (:class:`~twinrotor.ident.logs.Log`, written by :func:`write_log`) holds the applied
 voltages, the encoders' angles and the references.
@@ -65,6 +66,7 @@ def experiment_config(config, duration: float = 60.0, seed: int = 0):
         "ref.chirp_duration_pitch": 0.8 * float(duration),
         "ref.kind_yaw": "square", "ref.amplitude_yaw": YAW_AMPLITUDE,
         "ref.period_yaw": float(duration) / 6.0, "ref.phase_yaw": phase,
+        "sensor.seed": int(seed),
     })
 
 
