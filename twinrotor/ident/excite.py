@@ -40,6 +40,7 @@ import numpy as np
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["experiment", "experiment_config", "write_log", "predicted_errors", "Prediction",
+           "fisher_work",
            "FREE", "PINNED", "PITCH_OFFSET", "PITCH_AMPLITUDE", "YAW_AMPLITUDE", "F0", "F1"]
 
 #: The parameters the experiment is to identify (m_h, g and the limits fixed: module docstring).
@@ -77,6 +78,7 @@ def experiment(config, controller="pid", duration: float = 60.0, seed: int = 0):
     from twinrotor.ident.logs import check_log
 
     cfg = experiment_config(config, duration, seed)
+    fisher_work(cfg.n_steps, len(FREE))  # before the run: the prediction's memory too
     res = simulate(controller, cfg)
     if res.diverged:
         raise TwinrotorInputError(f"the experiment diverged under {res.controller} at t = "
@@ -141,6 +143,17 @@ class Prediction:
         return "\n".join(lines)
 
 
+def fisher_work(n: int, n_free: int):
+    """The work limit (:func:`twinrotor.limits.check_work`) of the sensitivities of ``n``
+    samples to ``n_free`` parameters (the state, 6, and its sensitivities, 6 per parameter, at
+    every sample, held twice: CasADi's output and its copy)."""
+    from twinrotor.limits import Work, check_work
+
+    return check_work(Work(f"the Fisher information of {n:,} samples x {n_free} parameters", 1,
+                           n, values=2 * n * 6 * (1 + n_free)),
+                      hint="a shorter experiment (--duration)")
+
+
 def predicted_errors(log, config, free=FREE, sigma=None) -> Prediction:
     """The Fisher information of ``log`` about the parameters ``free`` of ``config``'s plant,
     and the relative standard errors it predicts (module docstring). ``sigma`` (rad, pitch and
@@ -159,6 +172,7 @@ def predicted_errors(log, config, free=FREE, sigma=None) -> Prediction:
         noise = np.array([config.value(f"sensor.noise_{a}") for a in ("pitch", "yaw")])
         sigma = np.sqrt(q ** 2 / 12.0 + noise ** 2)
     sigma = np.asarray(sigma, float)
+    fisher_work(log.n, len(free))
     plant = config.true_plant()
     p = plant.vector()
     idx = [PARAM_NAMES.index(n) for n in free]
