@@ -1145,11 +1145,10 @@ def _cmd_margins(args) -> int:
 
 
 def _cmd_excite(args) -> int:
+    import twinrotor
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.ident.excite import experiment, predicted_errors, write_log
     from twinrotor.params import parse_assignments
-
-    import twinrotor
 
     scheme = resolve_scheme(args.controller)
     out = _writable(args.out, ".csv")
