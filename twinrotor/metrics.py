@@ -30,12 +30,47 @@ reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
   u_k - u_{k-1} over samples 1..N-1;
 - **largest |angle|** (rad): max |y| over the run (the pitch range is +/-40.5 deg).
 
+Tracking metrics, for a reference r(t) that moves (``ref.kind_*``), over the window of samples
+with t in [``metrics.track_t0``, ``metrics.track_t1``] (s, to half a sample; ``track_t1`` = 0: to
+the end of the run):
+
+- **tracking error** (rad): ``track_rms`` and ``track_max``, the RMS and the largest |r - y|
+  over the window;
+- **delay and amplitude ratio** of a periodic reference (a generator that declares
+  ``ref.period_*``: ``square``, ``sine``), by the first harmonic at w = 2 pi / period: over the
+  largest whole number M >= 1 of periods from ``track_t0`` inside the window, R1 = sum r e^{-i w t}
+  and Y1 = sum y e^{-i w t}; ``track_amplitude_ratio`` (-) = |Y1| / |R1| and ``track_delay`` (s)
+  = (arg R1 - arg Y1) / w wrapped into [0, period). If y(t) = a r(t - d) the two are a and d. The
+  sums run over whole periods, so the offset and the other harmonics of r cancel, exactly when the
+  period is a multiple of ``sim.dt``; otherwise a leakage of relative order dt / (M period)
+  remains. They are NaN (not applicable) for other generators or a window shorter than a period;
+- **transitions** of steps, schedules and square waves: a transition starts at each sample k
+  where the reference jumps, |r_k - r_{k-1}| > ``metrics.jump_threshold`` (rad; r_{-1} is the
+  start angle, so a step at t = 0 is the first transition), and ends where the next starts or at
+  the end of the run. Of each, from the reference before the jump r_a to after it, size
+  S = r_k - r_a and progress sign(S) (y - r_a): the **rise time** (s), from the first sample where
+  the progress reaches 10 % of |S| to the first where it reaches 90 % (a transition that never
+  reaches 90 % counts the time from its 10 % sample, or its start, to its end: a lower bound);
+  the **overshoot** (%), 100 max(0, max progress - |S|) / |S|; the **settling time** (s), from
+  its start to the sample after the last one with |r - y| > ``sim.settle_band`` |S| (its
+  length if it ends outside the band, and then it is not counted in ``transitions_settled``).
+  ``transitions`` counts them; ``*_median`` is the median over the first
+  :data:`MAX_TRANSITIONS` (the slots the loop state holds), ``*_worst`` the largest over all.
+  For the step reference the one transition is the step: its overshoot and settling time are
+  ``overshoot`` and ``settling_time``. The threshold separates jumps from the motion of a
+  continuous reference only while that moves less than it per sample (a sine of amplitude A and
+  period T does when 2 pi A dt / T < ``metrics.jump_threshold``).
+
+Outputs marked ``optional`` (:class:`MetricOutput`) are NaN where they do not apply (no periodic
+reference, no transition); such a NaN does not mark the run diverged.
+
 A run diverges when a state becomes non-finite or exceeds 1e6 in magnitude (or a command is
 non-finite); ``t_diverged`` is the time at which that was first seen (NaN if never), and the
 per-axis metrics of a diverged run are NaN (``settled`` False). A run whose states stayed finite
 but one of whose built-in metrics is not (an integral that overflowed) is diverged too, with
 ``t_diverged`` the end of the run: a record never holds a non-finite built-in metric without the
-flag (a user's metric may report inf for "never").
+flag (a user's metric may report inf for "never"); a NaN of an ``optional`` output means "not
+applicable" and is left alone.
 
 A new metric is a subclass of :class:`Metric` registered with
 :func:`twinrotor.components.register`; it appears in every run's record and every sweep's columns.
@@ -43,6 +78,7 @@ A new metric is a subclass of :class:`Metric` registered with
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -50,17 +86,29 @@ import casadi as ca
 import numpy as np
 
 from twinrotor.components import (
-    METRICS, Component, Derived, Output, Param, Signal, State, describe, register,
+    METRICS, REFERENCES, Component, Derived, Output, Param, Signal, State, describe, register,
 )
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import AXIS_SUFFIXES, Layout
 
-__all__ = ["Metric", "MetricSignals", "RunInfo", "METRICS", "AXES", "metric_columns",
+__all__ = ["Metric", "MetricSignals", "MetricOutput", "RunInfo", "METRICS", "AXES",
+           "MAX_TRANSITIONS", "metric_columns",
            "metric_units", "metric_state_names", "metric_log_names", "metric_function",
            "finalize", "by_axis", "step_response_metrics"]
 
 #: Axis labels of per-axis metric keys.
 AXES = ("pitch", "yaw")
+#: Transitions per axis whose rise time, overshoot and settling time the loop state holds (for
+#: their medians; the worst and the count run over all transitions).
+MAX_TRANSITIONS = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class MetricOutput(Output):
+    """An :class:`~twinrotor.components.Output` that may be NaN: ``optional`` = True means NaN
+    is "not applicable" (e.g. a delay without a periodic reference), not an overflow."""
+
+    optional: bool = False
 
 
 class MetricSignals:
@@ -68,6 +116,8 @@ class MetricSignals:
 
     Attributes
     ----------
+    axis : str
+        ``"pitch"`` or ``"yaw"`` (per-axis metrics).
     k, t, dt : SX
     y, r, y0, e, S : SX
         Angle, reference, initial angle, error r - y and step r - y0 of the axis (rad).
@@ -100,10 +150,11 @@ class MetricSignals:
 
 class RunInfo:
     """What :meth:`Metric.finalize` knows of the run: ``dt``, ``n_steps``, the absolute step
-    ``S`` of the axis (rad) and ``p(key)`` (numeric parameters)."""
+    ``S`` of the axis (rad), the ``axis`` (``"pitch"``, ``"yaw"``; None for a global metric) and
+    ``p(key)`` (numeric parameters)."""
 
-    def __init__(self, dt, n_steps, S, values):
-        self.dt, self.n_steps, self.S = dt, n_steps, S
+    def __init__(self, dt, n_steps, S, values, axis=None):
+        self.dt, self.n_steps, self.S, self.axis = dt, n_steps, S, axis
         self._values = values
 
     def p(self, key):
@@ -375,8 +426,205 @@ class Divergence(Metric):
         return {"diverged": bool(t >= 0), "t_diverged": float(t) if t >= 0 else math.nan}
 
 
+def _check_window(v):
+    t0, t1, T = v["metrics.track_t0"], v["metrics.track_t1"], v["sim.duration"]
+    if t0 >= T:
+        raise TwinrotorInputError(f"metrics.track_t0 = {t0:g} s: must be before the end of the run "
+                                  f"(sim.duration = {T:g} s)")
+    if t1 != 0 and t1 <= t0:
+        raise TwinrotorInputError(f"metrics.track_t1 = {t1:g} s: must be after metrics.track_t0 = "
+                                  f"{t0:g} s (or 0: the end of the run)")
+
+
+def _in_window(s):
+    """1 inside the tracking window [metrics.track_t0, metrics.track_t1] (to half a sample)."""
+    t0, t1 = s.param("metrics.track_t0"), s.param("metrics.track_t1")
+    half = 0.5 * s.dt
+    return ca.logic_and(s.t >= t0 - half, ca.logic_or(t1 <= 0, s.t <= t1 + half))
+
+
+class Tracking(Metric):
+    name = "tracking"
+    description = "RMS and largest |r - y| over the tracking window"
+    params = (Param("metrics.track_t0", 0.0, "s", "tracking metrics over t >= this", lo=0.0,
+                    hi=1e6),
+              Param("metrics.track_t1", 0.0, "s", "tracking metrics over t <= this (0: to the "
+                    "end of the run)", lo=0.0, hi=1e6))
+    outputs = (Output("track_rms", "rad", "RMS of r - y over the tracking window"),
+               Output("track_max", "rad", "largest |r - y| over the tracking window"))
+    state = (State("tr_ss", "rad^2", "sum of e^2 in the window"),
+             State("tr_n", "-", "samples in the window"),
+             State("tr_max", "rad", "largest |e| in the window"))
+
+    def check(self, v):
+        _check_window(v)
+
+    def update(self, a, s):
+        inside = _in_window(s)
+        return {"tr_ss": a["tr_ss"] + ca.if_else(inside, s.e * s.e, 0),
+                "tr_n": a["tr_n"] + ca.if_else(inside, 1, 0),
+                "tr_max": ca.if_else(inside, ca.fmax(a["tr_max"], ca.fabs(s.e)), a["tr_max"])}
+
+    def finalize(self, a, run):
+        if not a["tr_n"] > 0:
+            return {"track_rms": math.nan, "track_max": math.nan}
+        return {"track_rms": float(math.sqrt(a["tr_ss"] / a["tr_n"])),
+                "track_max": float(a["tr_max"])}
+
+
+def _harmonic(config, axis) -> tuple[float, float]:
+    """``(w, t_end)`` of the first-harmonic sums of ``axis``: w = 2 pi / ``ref.period_<axis>``
+    (rad/s) when the axis's generator declares that period, and the end (s, exclusive) of the
+    largest whole number of periods from ``metrics.track_t0`` inside the window; (0, 0) when the
+    reference is not periodic or the window is shorter than a period."""
+    key = f"ref.period_{axis}"
+    gen = REFERENCES[config.value(f"ref.kind_{axis}")]
+    if key not in {p.key for p in gen.params}:
+        return 0.0, 0.0
+    period, dt = config.value(key), config.value("sim.dt")
+    t0, t1 = config.value("metrics.track_t0"), config.value("metrics.track_t1")
+    t_last = config.value("sim.duration") - dt  # the last sample
+    if t1 > 0:
+        t_last = min(t_last, t1)
+    n = math.floor((t_last - t0 + dt) / period + 1e-9)
+    if n < 1:
+        return 0.0, 0.0
+    return 2 * math.pi / period, t0 + n * period
+
+
+class Harmonic(Metric):
+    """Delay and amplitude ratio at the reference's fundamental (module docstring)."""
+
+    name = "harmonic"
+    description = "delay and amplitude ratio of y to a periodic reference (first harmonic)"
+    derived = tuple(Derived(f"metrics.harmonic_{what}_{ax}", unit, doc,
+                            functools.partial(lambda i, ax, c: _harmonic(c, ax)[i], i, ax))
+                    for ax in AXES
+                    for i, (what, unit, doc) in enumerate((
+                        ("w", "rad/s", "fundamental of the periodic reference (0: none)"),
+                        ("t1", "s", "end of the whole periods of the harmonic sums"))))
+    outputs = (MetricOutput("track_delay", "s", "delay of y behind a periodic r at its "
+                            "fundamental, in [0, period) (NaN: not periodic)", optional=True),
+               MetricOutput("track_amplitude_ratio", "-", "|Y1| / |R1| at the fundamental (NaN: "
+                            "not periodic)", optional=True))
+    state = (State("rc", "rad", "sum of r cos(w t)"), State("rs", "rad", "sum of r sin(w t)"),
+             State("yc", "rad", "sum of y cos(w t)"), State("ys", "rad", "sum of y sin(w t)"))
+
+    def update(self, a, s):
+        w, t1 = s.param(f"metrics.harmonic_w_{s.axis}"), s.param(f"metrics.harmonic_t1_{s.axis}")
+        half = 0.5 * s.dt
+        on = ca.logic_and(s.t >= s.param("metrics.track_t0") - half, s.t < t1 - half)
+        c, sn = ca.if_else(on, ca.cos(w * s.t), 0), ca.if_else(on, ca.sin(w * s.t), 0)
+        return {"rc": a["rc"] + s.r * c, "rs": a["rs"] + s.r * sn,
+                "yc": a["yc"] + s.y * c, "ys": a["ys"] + s.y * sn}
+
+    def finalize(self, a, run):
+        w = run.p(f"metrics.harmonic_w_{run.axis}")
+        R1, Y1 = complex(a["rc"], -a["rs"]), complex(a["yc"], -a["ys"])
+        if not (w > 0 and abs(R1) > 0):
+            return {"track_delay": math.nan, "track_amplitude_ratio": math.nan}
+        period = 2 * math.pi / w
+        d = ((np.angle(R1) - np.angle(Y1)) / w) % period
+        return {"track_delay": float(d if d < period else 0.0),
+                "track_amplitude_ratio": float(abs(Y1) / abs(R1))}
+
+
+_TRANSITION_VALUES = ("rise", "overshoot", "settling")
+
+
+def _transition(a, t_end, dt):
+    """``(rise time, overshoot, settling time, settled)`` of the transition whose accumulators
+    are ``a``, ended at ``t_end`` (the next jump's time or the end of the run); SX or floats."""
+    size = ca.fabs(a["size"])
+    t10 = ca.if_else(a["t10"] >= 0, a["t10"], a["t_start"])
+    rise = ca.if_else(a["t90"] >= 0, a["t90"] - t10, t_end - t10)
+    over = ca.fmax(0, (a["peak"] - size) / size * 100.0)
+    settling = ca.if_else(a["t_out"] >= 0, a["t_out"] + dt - a["t_start"], 0)
+    settled = a["t_out"] < t_end - 1.5 * dt
+    return rise, over, settling, settled
+
+
+class Transitions(Metric):
+    """Step metrics of each jump of the reference, their median and worst (module docstring)."""
+
+    name = "transitions"
+    description = "rise time, overshoot and settling time of each jump of the reference"
+    params = (Param("metrics.jump_threshold", math.radians(0.5), "rad", "a transition starts "
+                    "where the reference changes by more than this in one sample", lo=0.0,
+                    lo_open=True, hi=100.0),)
+    outputs = ((Output("transitions", "-", "jumps of the reference (the step at t = 0 included)"),
+                Output("transitions_settled", "-", "transitions inside the band at their end"))
+               + tuple(MetricOutput(f"{stem}_{agg}", unit, f"{doc}, {how} over the transitions",
+                                    optional=True)
+                       for stem, unit, doc in (("rise_time", "s", "10-90 % rise time"),
+                                               ("overshoot", "%", "overshoot"),
+                                               ("settling", "s", "settling time"))
+                       for agg, how in (("median", f"median over the first {MAX_TRANSITIONS}"),
+                                        ("worst", "largest"))))
+    state = ((State("r_prev", "rad", "reference of the previous sample"),
+              State("n", "-", "transitions so far"),
+              State("n_settled", "-", "finished transitions inside the band at their end"),
+              State("t_start", "s", "start of the current transition"),
+              State("base", "rad", "reference before its jump"),
+              State("size", "rad", "its jump"),
+              State("peak", "rad", "its largest progress", init=-math.inf),
+              State("t10", "s", "its first sample at 10 % progress", init=-1.0),
+              State("t90", "s", "its first sample at 90 % progress", init=-1.0),
+              State("t_out", "s", "its last sample outside the band", init=-1.0))
+             + tuple(State(f"worst_{v}", "-", f"largest {v} of the finished transitions",
+                           init=-math.inf) for v in _TRANSITION_VALUES)
+             + tuple(State(f"{v}{j}", "-", f"{v} of transition {j}")
+                     for j in range(MAX_TRANSITIONS) for v in _TRANSITION_VALUES))
+
+    def update(self, a, s):
+        r_prev = ca.if_else(s.k < 0.5, s.y0, a["r_prev"])
+        jump = ca.fabs(s.r - r_prev) > s.param("metrics.jump_threshold")
+        # the transition in progress ends here: its values into its slot and the worst
+        done = ca.logic_and(jump, a["n"] > 0.5)
+        rise, over, settling, settled = _transition(a, s.t, s.dt)
+        vals = dict(zip(_TRANSITION_VALUES, (rise, over, settling)))
+        out = {"r_prev": s.r, "n": a["n"] + ca.if_else(jump, 1, 0),
+               "n_settled": a["n_settled"] + ca.if_else(ca.logic_and(done, settled), 1, 0)}
+        for v in _TRANSITION_VALUES:
+            out[f"worst_{v}"] = ca.if_else(done, ca.fmax(a[f"worst_{v}"], vals[v]), a[f"worst_{v}"])
+        for j in range(MAX_TRANSITIONS):
+            here = ca.logic_and(done, a["n"] == j + 1)
+            for v in _TRANSITION_VALUES:
+                out[f"{v}{j}"] = ca.if_else(here, vals[v], a[f"{v}{j}"])
+        # a new one starts at this sample
+        base = ca.if_else(jump, r_prev, a["base"])
+        size = ca.if_else(jump, s.r - r_prev, a["size"])
+        prog, reach = ca.sign(size) * (s.y - base), ca.fabs(size)
+        t10 = ca.if_else(jump, -1, a["t10"])
+        t90 = ca.if_else(jump, -1, a["t90"])
+        out |= {"t_start": ca.if_else(jump, s.t, a["t_start"]), "base": base, "size": size,
+                "peak": ca.if_else(jump, prog, ca.fmax(a["peak"], prog)),
+                "t10": ca.if_else(ca.logic_and(t10 < 0, prog >= 0.1 * reach), s.t, t10),
+                "t90": ca.if_else(ca.logic_and(t90 < 0, prog >= 0.9 * reach), s.t, t90),
+                "t_out": ca.if_else(ca.fabs(s.e) > s.param("sim.settle_band") * reach, s.t,
+                                    ca.if_else(jump, -1, a["t_out"]))}
+        return out
+
+    def finalize(self, a, run):
+        n = int(round(a["n"]))
+        res = {"transitions": float(n), "transitions_settled": float(a["n_settled"])}
+        if n == 0:
+            return res | {o.name: math.nan for o in self.outputs[2:]}
+        last = [float(x) for x in _transition(a, run.n_steps * run.dt, run.dt)]
+        res["transitions_settled"] += float(last[3])
+        for i, v in enumerate(_TRANSITION_VALUES):
+            kept = [a[f"{v}{j}"] for j in range(min(n - 1, MAX_TRANSITIONS))]
+            if n <= MAX_TRANSITIONS:
+                kept.append(last[i])
+            stem = {"rise": "rise_time"}.get(v, v)
+            res[f"{stem}_median"] = float(np.median(kept))
+            res[f"{stem}_worst"] = float(max(a[f"worst_{v}"], last[i]))
+        return res
+
+
 for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ErrorRMS(), ControlEnergy(),
-           SaturationFraction(), VoltageChatter(), Excursion(), Divergence()):
+           SaturationFraction(), VoltageChatter(), Excursion(), Tracking(), Harmonic(), Transitions(),
+           Divergence()):
     register(_m)
 
 
@@ -440,7 +688,8 @@ def metric_function(metrics, P_layout: Layout) -> tuple[ca.Function, ca.Function
         if m.per_axis:
             for i, sfx in enumerate(AXIS_SUFFIXES):
                 a = {s.name: L.get(acc, f"{m.name}.{s.name}{sfx}") for s in m.state}
-                s = MetricSignals(m.name, P=P, layout=P_layout, k=k, t=t, dt=dt, y=y[i], r=r[i],
+                s = MetricSignals(m.name, P=P, layout=P_layout, axis=AXES[i], k=k, t=t, dt=dt,
+                                  y=y[i], r=r[i],
                                   y0=y0[i], e=r[i] - y[i], S=r[i] - y0[i], u=u[i], sat=sat[i],
                                   alpha=alpha[i], x_next=x_next)
                 out = _checked(m, m.update(a, s), s)
@@ -512,7 +761,7 @@ def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dic
                 res = {o.name: (False if o.boolean else math.nan) for o in m.outputs}
             else:
                 res = _finalized(m, {s.name: a[f"{m.name}.{s.name}{sfx}"] for s in m.state},
-                                 RunInfo(dt, n_steps, S, values))
+                                 RunInfo(dt, n_steps, S, values, ax))
             for o in m.outputs:
                 out[f"{ax}_{o.name}"] = res[o.name]
     out.update(glob)
@@ -533,10 +782,11 @@ def _all_finite(metrics, record) -> bool:
         for o in m.outputs:
             if o.boolean:
                 continue
+            optional = getattr(o, "optional", False)
             for k in ([f"{ax}_{o.name}" for ax in AXES] if m.per_axis else [o.name]):
                 v = record.get(k, 0.0)
                 try:
-                    if not math.isfinite(float(v)):
+                    if not math.isfinite(float(v)) and not (optional and math.isnan(float(v))):
                         return False
                 except (TypeError, ValueError, OverflowError):
                     return False
