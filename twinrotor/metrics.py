@@ -426,6 +426,12 @@ class Divergence(Metric):
         return {"diverged": bool(t >= 0), "t_diverged": float(t) if t >= 0 else math.nan}
 
 
+def _raise_to(m, x, where=1):
+    """max(m, x) where ``where`` holds, else m, as a select on x > m: GCC cannot vectorise the
+    lanes' loop around some fmax (its NaN test becomes a selected boolean); a NaN x keeps m."""
+    return ca.if_else(ca.logic_and(where, x > m), x, m)
+
+
 def _check_window(v):
     t0, t1, T = v["metrics.track_t0"], v["metrics.track_t1"], v["sim.duration"]
     if t0 >= T:
@@ -463,7 +469,7 @@ class Tracking(Metric):
         inside = _in_window(s)
         return {"tr_ss": a["tr_ss"] + ca.if_else(inside, s.e * s.e, 0),
                 "tr_n": a["tr_n"] + ca.if_else(inside, 1, 0),
-                "tr_max": ca.if_else(inside, ca.fmax(a["tr_max"], ca.fabs(s.e)), a["tr_max"])}
+                "tr_max": _raise_to(a["tr_max"], ca.fabs(s.e), inside)}
 
     def finalize(self, a, run):
         if not a["tr_n"] > 0:
@@ -492,31 +498,46 @@ def _harmonic(config, axis) -> tuple[float, float]:
     return 2 * math.pi / period, t0 + n * period
 
 
+def _harmonic_derived(config, axis, what) -> float:
+    w, t1 = _harmonic(config, axis)
+    dt = config.value("sim.dt")
+    return {"w": w, "t1": t1, "cos": math.cos(w * dt), "sin": math.sin(w * dt)}[what]
+
+
 class Harmonic(Metric):
     """Delay and amplitude ratio at the reference's fundamental (module docstring)."""
 
     name = "harmonic"
     description = "delay and amplitude ratio of y to a periodic reference (first harmonic)"
     derived = tuple(Derived(f"metrics.harmonic_{what}_{ax}", unit, doc,
-                            functools.partial(lambda i, ax, c: _harmonic(c, ax)[i], i, ax))
+                            functools.partial(_harmonic_derived, axis=ax, what=what))
                     for ax in AXES
-                    for i, (what, unit, doc) in enumerate((
+                    for what, unit, doc in (
                         ("w", "rad/s", "fundamental of the periodic reference (0: none)"),
-                        ("t1", "s", "end of the whole periods of the harmonic sums"))))
+                        ("t1", "s", "end of the whole periods of the harmonic sums"),
+                        ("cos", "-", "cos(w sim.dt), the phasor's rotation per sample"),
+                        ("sin", "-", "sin(w sim.dt)")))
     outputs = (MetricOutput("track_delay", "s", "delay of y behind a periodic r at its "
                             "fundamental, in [0, period) (NaN: not periodic)", optional=True),
                MetricOutput("track_amplitude_ratio", "-", "|Y1| / |R1| at the fundamental (NaN: "
                             "not periodic)", optional=True))
     state = (State("rc", "rad", "sum of r cos(w t)"), State("rs", "rad", "sum of r sin(w t)"),
-             State("yc", "rad", "sum of y cos(w t)"), State("ys", "rad", "sum of y sin(w t)"))
+             State("yc", "rad", "sum of y cos(w t)"), State("ys", "rad", "sum of y sin(w t)"),
+             State("cos", "-", "cos(w t) of this sample", init=1.0),
+             State("sin", "-", "sin(w t) of this sample"))
 
     def update(self, a, s):
-        w, t1 = s.param(f"metrics.harmonic_w_{s.axis}"), s.param(f"metrics.harmonic_t1_{s.axis}")
+        ax = s.axis
+        t1, cr, sr = (s.param(f"metrics.harmonic_{k}_{ax}") for k in ("t1", "cos", "sin"))
         half = 0.5 * s.dt
         on = ca.logic_and(s.t >= s.param("metrics.track_t0") - half, s.t < t1 - half)
-        c, sn = ca.if_else(on, ca.cos(w * s.t), 0), ca.if_else(on, ca.sin(w * s.t), 0)
-        return {"rc": a["rc"] + s.r * c, "rs": a["rs"] + s.r * sn,
-                "yc": a["yc"] + s.y * c, "ys": a["ys"] + s.y * sn}
+        # cos(w t), sin(w t) by rotating a phasor (no sin or cos in the loop, which would split
+        # the lanes' vectorised loops; rounding drifts its modulus by ~1e-16 a sample)
+        c, sn = a["cos"], a["sin"]
+        cw, sw = ca.if_else(on, c, 0), ca.if_else(on, sn, 0)
+        return {"rc": a["rc"] + s.r * cw, "rs": a["rs"] + s.r * sw,
+                "yc": a["yc"] + s.y * cw, "ys": a["ys"] + s.y * sw,
+                "cos": c * cr - sn * sr, "sin": sn * cr + c * sr}
 
     def finalize(self, a, run):
         w = run.p(f"metrics.harmonic_w_{run.axis}")
@@ -533,12 +554,14 @@ _TRANSITION_VALUES = ("rise", "overshoot", "settling")
 
 
 def _transition(a, t_end, dt):
-    """``(rise time, overshoot, settling time, settled)`` of the transition whose accumulators
-    are ``a``, ended at ``t_end`` (the next jump's time or the end of the run); SX or floats."""
+    """``(rise time, excess, settling time, settled)`` of the transition whose accumulators are
+    ``a``, ended at ``t_end`` (the next jump's time or the end of the run); SX or floats. The
+    excess 100 (max progress - |S|) / |S| (%) is the overshoot before its clamp at 0, which
+    :meth:`Transitions.finalize` applies (an fmax of an fmax stops GCC vectorising the lanes)."""
     size = ca.fabs(a["size"])
     t10 = ca.if_else(a["t10"] >= 0, a["t10"], a["t_start"])
     rise = ca.if_else(a["t90"] >= 0, a["t90"] - t10, t_end - t10)
-    over = ca.fmax(0, (a["peak"] - size) / size * 100.0)
+    over = (a["peak"] - size) / size * 100.0
     settling = ca.if_else(a["t_out"] >= 0, a["t_out"] + dt - a["t_start"], 0)
     settled = a["t_out"] < t_end - 1.5 * dt
     return rise, over, settling, settled
@@ -586,11 +609,11 @@ class Transitions(Metric):
         out = {"r_prev": s.r, "n": a["n"] + ca.if_else(jump, 1, 0),
                "n_settled": a["n_settled"] + ca.if_else(ca.logic_and(done, settled), 1, 0)}
         for v in _TRANSITION_VALUES:
-            out[f"worst_{v}"] = ca.if_else(done, ca.fmax(a[f"worst_{v}"], vals[v]), a[f"worst_{v}"])
-        for j in range(MAX_TRANSITIONS):
+            out[f"worst_{v}"] = _raise_to(a[f"worst_{v}"], vals[v], done)
+        for j in range(MAX_TRANSITIONS):  # each slot is written once, from 0: an addition
             here = ca.logic_and(done, a["n"] == j + 1)
             for v in _TRANSITION_VALUES:
-                out[f"{v}{j}"] = ca.if_else(here, vals[v], a[f"{v}{j}"])
+                out[f"{v}{j}"] = a[f"{v}{j}"] + ca.if_else(here, vals[v], 0)
         # a new one starts at this sample
         base = ca.if_else(jump, r_prev, a["base"])
         size = ca.if_else(jump, s.r - r_prev, a["size"])
@@ -598,7 +621,7 @@ class Transitions(Metric):
         t10 = ca.if_else(jump, -1, a["t10"])
         t90 = ca.if_else(jump, -1, a["t90"])
         out |= {"t_start": ca.if_else(jump, s.t, a["t_start"]), "base": base, "size": size,
-                "peak": ca.if_else(jump, prog, ca.fmax(a["peak"], prog)),
+                "peak": ca.if_else(jump, prog, _raise_to(a["peak"], prog)),
                 "t10": ca.if_else(ca.logic_and(t10 < 0, prog >= 0.1 * reach), s.t, t10),
                 "t90": ca.if_else(ca.logic_and(t90 < 0, prog >= 0.9 * reach), s.t, t90),
                 "t_out": ca.if_else(ca.fabs(s.e) > s.param("sim.settle_band") * reach, s.t,
@@ -616,9 +639,12 @@ class Transitions(Metric):
             kept = [a[f"{v}{j}"] for j in range(min(n - 1, MAX_TRANSITIONS))]
             if n <= MAX_TRANSITIONS:
                 kept.append(last[i])
+            worst = max(a[f"worst_{v}"], last[i])
+            if v == "overshoot":  # the excess, clamped (see _transition)
+                kept, worst = [max(0.0, x) for x in kept], max(0.0, worst)
             stem = {"rise": "rise_time"}.get(v, v)
             res[f"{stem}_median"] = float(np.median(kept))
-            res[f"{stem}_worst"] = float(max(a[f"worst_{v}"], last[i]))
+            res[f"{stem}_worst"] = float(worst)
         return res
 
 
