@@ -64,6 +64,13 @@ the end of the run):
 Outputs marked ``optional`` (:class:`MetricOutput`) are NaN where they do not apply (no periodic
 reference, no transition); such a NaN does not mark the run diverged.
 
+The loop state holds these accumulators in every loop and every SIMD lane, so they are written
+for the lanes' vectoriser: cos(w t) and sin(w t) come from a phasor rotated by cos(w dt),
+sin(w dt) each sample (no sin or cos in the step; rounding drifts its modulus by about 1e-16 a
+sample), maxima are selects rather than nested ``fmax``, and the transitions keep
+:data:`MAX_TRANSITIONS` slots per axis (each slot of three values costs about 1 ns per
+scenario-step in the lanes).
+
 A run diverges when a state becomes non-finite or exceeds 1e6 in magnitude (or a command is
 non-finite); ``t_diverged`` is the time at which that was first seen (NaN if never), and the
 per-axis metrics of a diverged run are NaN (``settled`` False). A run whose states stayed finite
@@ -100,7 +107,7 @@ __all__ = ["Metric", "MetricSignals", "MetricOutput", "RunInfo", "METRICS", "AXE
 AXES = ("pitch", "yaw")
 #: Transitions per axis whose rise time, overshoot and settling time the loop state holds (for
 #: their medians; the worst and the count run over all transitions).
-MAX_TRANSITIONS = 16
+MAX_TRANSITIONS = 8
 
 
 @dataclasses.dataclass(frozen=True)
