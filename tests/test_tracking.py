@@ -96,7 +96,7 @@ def test_sine_delay_and_amplitude_ratio_against_a_least_squares_fit():
     formula shifted; d on a grid of one sample): d to 2 samples, a to 1e-3 relative. The fit is
     not trivial: the delay is more than 10 samples."""
     period, amp = 4.0, math.radians(8.0)
-    res = simulate("pid", {"sim.duration": 18.0, "ref.kind_pitch": "sine",
+    res = simulate("pid", {"sim.duration": 18.0, "ref.kind_pitch": "sine", "metrics.tracking": "full",
                            "ref.period_pitch": period, "ref.amplitude_pitch": amp,
                            "ref.phase_pitch": 0.3, "metrics.track_t0": 6.0})
     dt = res.config.value("sim.dt")
@@ -127,7 +127,7 @@ def test_square_wave_transitions_against_numpy():
     of jumps in the logged reference (5), and each transition's rise time, overshoot and settling
     time, their medians and worst, match the scan of the logged samples (one sample for times,
     1e-9 for the overshoot in %). The yaw axis (a schedule of unequal steps) likewise."""
-    res = simulate("pid", {"sim.duration": 20.0, "ref.kind_pitch": "square",
+    res = simulate("pid", {"sim.duration": 20.0, "ref.kind_pitch": "square", "metrics.tracking": "full",
                            "ref.period_pitch": 8.0, "ref.kind_yaw": "steps",
                            "ref.schedule_yaw": "0:0.2,6:0.5,13:0.1"})
     jumps = np.abs(np.diff(np.concatenate(([res["theta"][0]], res["ref_theta"])))) > 1e-6
@@ -140,17 +140,23 @@ def test_more_transitions_than_slots():
     """With more transitions than the MAX_TRANSITIONS slots (a 1 s square wave over 10 s: 20),
     the count and the worst run over all of them and the median over the first MAX_TRANSITIONS
     (numpy from the logged samples, tolerances as above)."""
-    res = simulate("pid", {"sim.duration": 10.0, "ref.kind_pitch": "square",
+    res = simulate("pid", {"sim.duration": 10.0, "ref.kind_pitch": "square", "metrics.tracking": "full",
                            "ref.period_pitch": 1.0, "ref.amplitude_pitch": math.radians(3.0)})
     counts = _check_transitions(res)
     assert counts[0] == 20 > MAX_TRANSITIONS
 
 
 def test_step_reference_one_transition_the_step_metrics_and_no_delay():
-    """For the step reference the one transition is the step: its overshoot and settling time equal
-    ``overshoot`` and ``settling_time`` (to 1e-12), its rise time matches numpy; the delay and
-    amplitude ratio are NaN (not applicable) and the run is not diverged."""
-    res = simulate("pid-afc", {"sim.duration": 10.0})
+    """A schedule of one step (the default ``steps`` schedule, the step at t = 0) has one
+    transition, the step: its overshoot and settling time equal ``overshoot`` and
+    ``settling_time`` (to 1e-12), its rise time matches numpy; the delay and amplitude ratio are
+    NaN (not applicable) and the run is not diverged. With the ``step`` kind itself (or
+    ``metrics.tracking = basic``) the per-transition outputs are NaN too: not in that loop."""
+    res = simulate("pid-afc", {"sim.duration": 10.0, "ref.kind_pitch": "steps",
+                               "ref.kind_yaw": "steps", "metrics.tracking": "full"})
+    plain = simulate("pid-afc", {"sim.duration": 10.0}).metrics
+    assert not plain["diverged"] and math.isnan(plain["pitch_transitions"])
+    assert plain["pitch_overshoot"] == res.metrics["pitch_overshoot"]
     m = res.metrics
     assert not m["diverged"]
     for ax, _ in AXES:
@@ -168,7 +174,7 @@ def test_compiled_loop_agrees_with_the_vm_on_the_tracking_metrics():
     from twinrotor.codegen.loop import compiled_loop
 
     cfg = Config().with_overrides({"sim.duration": 10.0, "ref.kind_pitch": "square",
-                                   "ref.period_pitch": 3.0, "ref.kind_yaw": "sine",
+                                   "metrics.tracking": "full", "ref.period_pitch": 3.0, "ref.kind_yaw": "sine",
                                    "ref.period_yaw": 2.5, "metrics.track_t0": 1.0})
     vm = simulate("pid", cfg, log=False).metrics
     loop = closed_loop("pid", cfg)

@@ -36,6 +36,7 @@ first measured torque balances gravity.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Mapping
 
 import casadi as ca
@@ -53,7 +54,9 @@ from twinrotor.disturbances import (
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import Layout
 from twinrotor.limits import Work, check_work
-from twinrotor.metrics import finalize, metric_function, metric_log_names, metric_state_names
+from twinrotor.metrics import (
+    finalize, metric_columns, metric_function, metric_log_names, metric_state_names,
+)
 from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_rate
 from twinrotor.model.hardware import HARDWARE_BUILD, HARDWARE_PARAMS, encoder, plant_step
 from twinrotor.model.plant import PARAM_NAMES
@@ -98,7 +101,7 @@ CORE_LOG = (("theta", "rad"), ("psi", "rad"), ("theta_dot", "rad/s"), ("psi_dot"
             ("v_psi", "V"))
 
 #: The loop's own build options (hardware and estimator), after the scheme's.
-LOOP_BUILD = HARDWARE_BUILD + ("est.kind",) + REF_BUILD
+LOOP_BUILD = HARDWARE_BUILD + ("est.kind",) + REF_BUILD + ("metrics.tracking",)
 
 
 def loop_build_options(scheme, config) -> tuple:
@@ -150,7 +153,10 @@ class ClosedLoop:
         #: ``file`` reference) the reference's r, r_dot, r_ddot
         self.n_ext = 2 + (N_EXT_REF if any(g.external for g in self.references) else 0)
         self.disturbances = tuple(DISTURBANCES)
-        self.metrics = tuple(METRICS)
+        #: the metrics in this loop (those active for its build) and those that are not (their
+        #: outputs NaN in the record)
+        self.metrics = tuple(m for m in METRICS if m.active(opts))
+        self.inactive_metrics = tuple(m for m in METRICS if m not in self.metrics)
         self._P_sources = self._param_sources()
         self.P = Layout(k for k, _ in self._P_sources)
         self._state = tuple(scheme.state) + tuple(self.estimator.state)
@@ -588,9 +594,13 @@ class ClosedLoop:
         """The flat metrics record of a final loop state ``z`` for parameters ``P``."""
         P = np.asarray(P, dtype=float)
         g = lambda n: float(self.P.get(P, n))
-        return finalize(self.metrics, self.z.part(np.asarray(z), "m."),
-                        (g("sim.ref_pitch"), g("sim.ref_yaw")), (g("sim.theta0"), g("sim.psi0")),
-                        g("sim.dt"), int(g("sim.n_steps")), dict(zip(self.P.names, P.tolist())))
+        rec = finalize(self.metrics, self.z.part(np.asarray(z), "m."),
+                       (g("sim.ref_pitch"), g("sim.ref_yaw")), (g("sim.theta0"), g("sim.psi0")),
+                       g("sim.dt"), int(g("sim.n_steps")), dict(zip(self.P.names, P.tolist())))
+        if not self.inactive_metrics:
+            return rec
+        rec |= {k: math.nan for k in metric_columns(self.inactive_metrics)}
+        return {k: rec[k] for k in metric_columns()}
 
 
 # ------------------------------------------------------------------------------------------------

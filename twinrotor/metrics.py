@@ -181,6 +181,12 @@ class Metric(Component):
     outputs: tuple = ()
     logs: tuple = ()
 
+    def active(self, build: dict) -> bool:
+        """Whether the metric is in a loop with these build options (default: always). An
+        inactive metric carries no state; its outputs are NaN in the record ("not applicable":
+        they must be optional)."""
+        return True
+
     def update(self, acc: dict, s: MetricSignals) -> dict:
         """The next accumulators ``{state name: SX}`` from ``acc`` and the sample's signals."""
         raise NotImplementedError
@@ -462,7 +468,11 @@ class Tracking(Metric):
     params = (Param("metrics.track_t0", 0.0, "s", "tracking metrics over t >= this", lo=0.0,
                     hi=1e6),
               Param("metrics.track_t1", 0.0, "s", "tracking metrics over t <= this (0: to the "
-                    "end of the run)", lo=0.0, hi=1e6))
+                    "end of the run)", lo=0.0, hi=1e6),
+              Param("metrics.tracking", "basic", "-", "tracking metrics in the loop: basic (RMS "
+                    "and largest error) or full (also the delay and amplitude ratio of periodic "
+                    "references and the step metrics of each jump; they cost steps/s)",
+                    choices=("basic", "full"), build=True))
     outputs = (Output("track_rms", "rad", "RMS of r - y over the tracking window"),
                Output("track_max", "rad", "largest |r - y| over the tracking window"))
     state = (State("tr_ss", "rad^2", "sum of e^2 in the window"),
@@ -533,6 +543,13 @@ class Harmonic(Metric):
              State("cos", "-", "cos(w t) of this sample", init=1.0),
              State("sin", "-", "sin(w t) of this sample"))
 
+    def active(self, build):
+        """With ``metrics.tracking = full``, in loops where an axis's reference declares a
+        period (square, sine)."""
+        return build.get("metrics.tracking", "basic") == "full" and any(f"ref.period_{ax}" in {p.key for p in REFERENCES[build.get(f"ref.kind_{ax}",
+                                                                             "step")].params}
+                   for ax in AXES)
+
     def update(self, a, s):
         ax = s.axis
         t1, cr, sr = (s.param(f"metrics.harmonic_{k}_{ax}") for k in ("t1", "cos", "sin"))
@@ -582,8 +599,10 @@ class Transitions(Metric):
     params = (Param("metrics.jump_threshold", math.radians(0.5), "rad", "a transition starts "
                     "where the reference changes by more than this in one sample", lo=0.0,
                     lo_open=True, hi=100.0),)
-    outputs = ((Output("transitions", "-", "jumps of the reference (the step at t = 0 included)"),
-                Output("transitions_settled", "-", "transitions inside the band at their end"))
+    outputs = ((MetricOutput("transitions", "-", "jumps of the reference (the step at t = 0 "
+                             "included; NaN: a reference without jumps)", optional=True),
+                MetricOutput("transitions_settled", "-", "transitions inside the band at their "
+                             "end", optional=True))
                + tuple(MetricOutput(f"{stem}_{agg}", unit, f"{doc}, {how} over the transitions",
                                     optional=True)
                        for stem, unit, doc in (("rise_time", "s", "10-90 % rise time"),
@@ -605,6 +624,13 @@ class Transitions(Metric):
                            init=-math.inf) for v in _TRANSITION_VALUES)
              + tuple(State(f"{v}{j}", "-", f"{v} of transition {j}")
                      for j in range(MAX_TRANSITIONS) for v in _TRANSITION_VALUES))
+
+    def active(self, build):
+        """In loops where an axis's reference jumps (``Reference.jumps``: steps, square, file);
+        a single step's metrics are the step metrics themselves. With ``metrics.tracking =
+        full`` only."""
+        return build.get("metrics.tracking", "basic") == "full" and any(getattr(REFERENCES[build.get(f"ref.kind_{ax}", "step")], "jumps", False)
+                   for ax in AXES)
 
     def update(self, a, s):
         r_prev = ca.if_else(s.k < 0.5, s.y0, a["r_prev"])

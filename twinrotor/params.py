@@ -371,10 +371,12 @@ def _toml_value(v):
 #: range, not from a published lab sheet: the pitch peaks of every built-in scheme stay within
 #: 16.2 deg (LQR+I with ``--rig quanser``), far from the +/-40.5 deg stops, and each settles into
 #: the 2 % band within 7.0 s of every transition (LQR+I the slowest), so each half period of 10 s
-#: shows a whole transition and its settled tail.
+#: shows a whole transition and its settled tail. Every tracking metric is on (``metrics.tracking
+#: = full``: each transition's rise, overshoot and settling, the delay and amplitude ratio).
 SQUARE_LAB = {"ref.kind_pitch": "square", "ref.kind_yaw": "square",
               "ref.amplitude_pitch": math.radians(10.0), "ref.amplitude_yaw": math.radians(20.0),
-              "ref.period_pitch": 20.0, "ref.period_yaw": 20.0, "sim.duration": 60.0}
+              "ref.period_pitch": 20.0, "ref.period_yaw": 20.0, "sim.duration": 60.0,
+              "metrics.tracking": "full"}
 
 #: Named configurations: ``default`` (the library's defaults), ``paper`` (the reproduction's
 #: choices) and its variants (:data:`twinrotor.paper.PAPER_VARIANTS`), and the lab experiment

@@ -78,6 +78,9 @@ class Reference(Component):
 
     kind = "reference"
     external = False
+    #: whether r jumps (a schedule of steps, a square wave): the loop then measures each
+    #: transition (:class:`twinrotor.metrics.Transitions`)
+    jumps = False
 
     def init(self, ctx: "ReferenceContext") -> None:
         """Set initial state values (``ctx.set``); default: the declared ``init``."""
@@ -268,6 +271,7 @@ class Steps(Reference):
     """A schedule of setpoints."""
 
     name, description = "steps", "setpoints ref.schedule_*: (time, value) pairs"
+    jumps = True
     params = _SCHEDULE_PARAMS
     derived = _schedule_derived("v")
 
@@ -282,6 +286,7 @@ class Square(Reference):
     """A square wave."""
 
     name, description = "square", "offset +/- amplitude, each for half a period"
+    jumps = True
     params = _AMP + _PERIOD + _OFFSET + _PHASE
 
     def value(self, ctx):
@@ -446,6 +451,7 @@ class FileReference(Reference):
 
     name, description = "file", "a CSV t,r_theta,r_psi (--reference-file), interpolated"
     external = True
+    jumps = True
 
     def value(self, ctx):
         return ctx.ext[0], ctx.ext[1], ctx.ext[2]
