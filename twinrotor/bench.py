@@ -403,21 +403,26 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     # alternated, the faster of two runs of each (noise only ever slows a run down)
     from twinrotor.params import SQUARE_LAB
 
+    # (metrics.tracking = basic, as the step's loop; "-full": with every tracking metric)
     sq = {k: v for k, v in SQUARE_LAB.items() if k.startswith("ref.")}
-    cl_sq = closed_loop(scheme, base.with_overrides(sq))
-    P_sq = np.array([cl_sq.vector(base.with_overrides({**sq, "disturbance.seed": s}))
-                     for s in range(scenarios)])
-    loop_sq = compiled_loop(cl_sq)
-    best = {"c-all": math.inf, "c-all-square": math.inf}
+    runs = [("c-all", loop, P)]
+    for name, extra in (("c-all-square", {}), ("c-all-square-full", {"metrics.tracking": "full"})):
+        cfg = base.with_overrides({**sq, **extra})
+        cl_sq = closed_loop(scheme, cfg)
+        P_sq = np.array([cl_sq.vector(cfg.with_overrides({"disturbance.seed": s}))
+                         for s in range(scenarios)])
+        runs.append((name, compiled_loop(cl_sq), P_sq))
+    best = {name: math.inf for name, _, _ in runs}
     for _ in range(2):
-        for name, runner, rows in (("c-all", loop, P), ("c-all-square", loop_sq, P_sq)):
+        for name, runner, rows in runs:
             t0 = time.perf_counter()
             runner.run(rows, workers)
             best[name] = min(best[name], time.perf_counter() - t0)
     el = best["c-all"]
-    rates["c-all"] = scenarios * n / el
-    rates["c-all-square"] = scenarios * n / best["c-all-square"]
+    for name in best:
+        rates[name] = scenarios * n / best[name]
     res["square_vs_step"] = rates["c-all-square"] / rates["c-all"]
+    res["square_full_vs_step"] = rates["c-all-square-full"] / rates["c-all"]
     res["c_all_seconds"] = el
     sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
                         ("disturbance.seed", tuple(range(scenarios)))),
@@ -477,7 +482,8 @@ def format_table(results: list[dict]) -> str:
                          f"(without): {r['per_core_vs_hand_c']:.2f}")
         if "square_vs_step" in r:
             lines.append(f"  square-wave references (square-lab) / step, all cores, same run: "
-                         f"{r['square_vs_step']:.3f}")
+                         f"{r['square_vs_step']:.3f} (with every tracking metric, "
+                         f"metrics.tracking = full: {r['square_full_vs_step']:.3f})")
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
                      f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep")
     return "\n".join(lines)
