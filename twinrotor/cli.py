@@ -475,18 +475,20 @@ def _load_disturbance_file(path, n=None):
             return np.load(path, allow_pickle=False)
         size = check_csv_file(path)  # from its size, before it is parsed
         with open(path, encoding="utf-8") as fh:
-            first = fh.readline(1 << 20)
+            head, first = 0, fh.readline(1 << 20)
+            while first.startswith("#") and head < _CSV_COMMENTS:  # simulate --out's provenance
+                head, first = head + len(first), fh.readline(1 << 20)
         cells = [c.strip() for c in first.split(",")]
-        if n is not None and size > len(first) + n * max(2, len(cells)) * _CSV_CELL:
+        if n is not None and size > head + len(first) + n * max(2, len(cells)) * _CSV_CELL:
             raise TwinrotorInputError(f"disturbance file {path}: {size:,} bytes is more than "
                                       f"{n:,} rows of {max(2, len(cells))} cells hold "
                                       f"({_CSV_CELL} characters each at most); expected "
                                       f"duration / dt = {n} rows")
         if all(_is_number(c) for c in cells):
-            return np.loadtxt(path, delimiter=",", ndmin=1)
+            return np.loadtxt(path, delimiter=",", ndmin=1, comments="#")
         import pandas as pd
 
-        df = pd.read_csv(path)
+        df = pd.read_csv(path, comment="#")
         names = {c.split(" [")[0].strip(): c for c in df.columns}
         if "s_theta" in names and "s_psi" in names:
             return df[[names["s_theta"], names["s_psi"]]].to_numpy(float)
@@ -502,6 +504,8 @@ def _load_disturbance_file(path, n=None):
 
 #: Characters of one CSV cell at most (a double's repr, a sign, spaces and the separator).
 _CSV_CELL = 40
+#: Characters of the comment lines (``#``) at the head of a CSV at most (simulate --out's provenance).
+_CSV_COMMENTS = 1 << 20
 
 
 def _is_number(text):
@@ -568,8 +572,12 @@ def _cmd_simulate(args) -> int:
     from twinrotor.params import param_table
 
     if args.list_params:
-        for key, default, unit, doc in param_table():
-            print(f"{key:32s} {default!s:>22s}  [{unit}]  {doc}")
+        config = _config_from_args(args)
+        changed = config.changed()
+        for key, value, unit, doc in param_table(config):
+            print(f"{key:32s} {'*' if key in changed else ' '} {value!s:>22s}  [{unit}]  {doc}")
+        print(f"* = changed from the defaults by the configuration {config.name} (--config, --rig, "
+              f"--plant, --set): {len(changed)} value(s)")
         return 0
     if args.list_controllers:
         from twinrotor.components import DISTURBANCES, METRICS, SCHEMES
@@ -628,6 +636,7 @@ def _result_json(tr):
     c = tr.config
     return json_safe({
         "controller": tr.controller,
+        "provenance": c.provenance(),
         "metrics": dict(tr.metrics),
         "units": column_units(),
         "warnings": list(tr.warnings),
@@ -661,7 +670,7 @@ def _seeds_json(scheme, config, n):
         raise TwinrotorInputError(f"--seeds {n}: must be at least 1")
     st = simulate_seeds(scheme, config, n)  # chunk by chunk: the memory of one chunk
     return json_safe({
-        "controller": scheme.name, "metrics": st.mean, "metrics_sd": st.sd, "units": column_units(),
+        "controller": scheme.name, "provenance": config.provenance(), "metrics": st.mean, "metrics_sd": st.sd, "units": column_units(),
         "warnings": [f"{v} of {n} seeds show {k}" for k, v in st.findings.items()],
         "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
                 "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),

@@ -173,11 +173,16 @@ class Config:
         ``{plant field: fraction}``: the true plant is ``plant`` with each field times (1 + fraction).
     values : dict
         The parameters that differ from their defaults, ``{key: typed value}``.
+    name : str
+        Where the configuration came from: ``"default"``, a named configuration (``"paper"``),
+        ``"rig:quanser"`` (``+rig:quanser`` after another name) or a TOML file's path. It labels
+        results (:meth:`provenance`) and is not compared: equal values are equal configurations.
     """
 
     plant: Plant = field(default_factory=Plant)
     perturb: dict = field(default_factory=dict)
     values: dict = field(default_factory=dict)
+    name: str = field(default="default", compare=False)
 
     def __post_init__(self):
         vals = {}
@@ -274,7 +279,7 @@ class Config:
             else:
                 values[key] = v
         plant = self.plant.replace(**plant_changes) if plant_changes else self.plant
-        return Config(plant=plant, perturb=perturb, values=values)
+        return Config(plant=plant, perturb=perturb, values=values, name=self.name)
 
     @classmethod
     def from_mapping(cls, mapping, plant: Plant | None = None) -> "Config":
@@ -289,7 +294,7 @@ class Config:
         except KeyError:
             raise TwinrotorInputError(f"unknown configuration {name!r}; named: "
                                       f"{', '.join(NAMED_CONFIGS)} (or a .toml file)") from None
-        return cls().with_overrides(values)
+        return cls(name=name).with_overrides(values)
 
     @classmethod
     def rig(cls, name: str = "quanser") -> "Config":
@@ -300,7 +305,8 @@ class Config:
         """This configuration on the rig ``name``: its hardware, estimator and T' source."""
         from twinrotor.rig import rig_overrides
 
-        return self.with_overrides(rig_overrides(name))
+        label = f"rig:{name}" if self.name == "default" else f"{self.name}+rig:{name}"
+        return dataclasses.replace(self.with_overrides(rig_overrides(name)), name=label)
 
     @classmethod
     def paper(cls) -> "Config":
@@ -315,6 +321,41 @@ class Config:
                if getattr(self.plant, n) != getattr(base, n)}
         out.update({f"perturb.{k}": v for k, v in self.perturb.items()})
         out.update(self.values)
+        return out
+
+    def changed(self) -> dict:
+        """The values that differ from :class:`Config()`'s, ``{key: value}`` (SI): the named
+        configuration's own changes and every override, without those set to their default."""
+        base = Config()
+        return {k: v for k, v in self._canonical().items() if not _same(v, base.value(k))}
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of every parameter value and the nominal plant, canonically serialised
+        (keys sorted, floats by repr, every ``perturb.*`` too): equal configurations have equal
+        digests however they were built; the name is not part of it."""
+        import hashlib
+        import json
+
+        text = json.dumps({k: _canonical_value(v) for k, v in self._canonical().items()},
+                          sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def provenance(self) -> dict:
+        """How a result was made, JSON-ready: ``version`` (of twinrotor), ``config`` (the
+        :attr:`name`), ``changed`` (:meth:`changed`), ``digest`` (:meth:`digest`) and ``seeds``
+        (every parameter whose key ends in ``seed``). Written by every command's results."""
+        import twinrotor
+
+        values = self._canonical()
+        return {"version": twinrotor.__version__, "config": self.name,
+                "changed": self.changed(), "digest": self.digest(),
+                "seeds": {k: v for k, v in values.items() if k.endswith("seed")}}
+
+    def _canonical(self) -> dict:
+        """:meth:`as_dict` with every ``perturb.<field>`` (0 when unset), in a fixed order."""
+        out = {f"plant.{n}": float(getattr(self.plant, n)) for n in PARAM_NAMES}
+        out.update({f"perturb.{n}": float(self.perturb.get(n, 0.0)) for n in PARAM_NAMES})
+        out.update({k: self.value(k) for k in PARAMS.params})
         return out
 
     def save(self, path) -> None:
@@ -346,7 +387,7 @@ class Config:
             raise TwinrotorInputError(f"configuration file {path}: unknown table(s) "
                                       f"{', '.join(sorted(extra))}; valid: config")
         try:
-            return cls.named(base).with_overrides(table)
+            return dataclasses.replace(cls.named(base).with_overrides(table), name=str(path))
         except TwinrotorInputError as exc:
             raise TwinrotorInputError(f"configuration file {path}: {exc}") from None
 
@@ -356,6 +397,24 @@ class Config:
         if str(name_or_path).endswith(".toml"):
             return cls.load(name_or_path)
         return cls.named(str(name_or_path))
+
+
+def _same(a, b) -> bool:
+    """Equal values (NaN equals NaN; 1 and 1.0 are equal)."""
+    if isinstance(a, str) or isinstance(b, str):
+        return a == b
+    return a == b or (a != a and b != b)
+
+
+def _canonical_value(v):
+    """A value as the digest reads it: text as text, numbers by their exact repr."""
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    return repr(float(v))
 
 
 def _toml_value(v):

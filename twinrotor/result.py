@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS"]
+__all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines"]
 
 STATE_LABELS = ("theta", "psi", "theta_dot", "psi_dot")
 INPUT_LABELS = ("u_theta", "u_psi", "d_theta", "d_psi")
@@ -115,9 +115,11 @@ class SimulationResult:
                                    sysname=f"twinrotor {self.controller}")
 
     def to_csv(self, path) -> None:
-        """Write time and every signal as CSV with a header of names and units."""
+        """Write time and every signal as CSV with a header of names and units, after comment
+        lines (``# ``) of the run's provenance (:meth:`twinrotor.params.Config.provenance`)."""
         header = ",".join(["t [s]"] + [f"{n} [{self.units[n]}]" for n in self.names])
-        np.savetxt(path, np.vstack([self.t, self.signals]).T, delimiter=",", header=header,
+        np.savetxt(path, np.vstack([self.t, self.signals]).T, delimiter=",",
+                   header="\n".join(provenance_lines(self.controller, self.config) + [header]),
                    comments="", fmt="%.10g")
 
     def plot(self, path=None):
@@ -126,3 +128,15 @@ class SimulationResult:
         from twinrotor.plots import plot_run
 
         return plot_run(self, path)
+
+
+def provenance_lines(controller, config) -> list[str]:
+    """The provenance of a run as comment lines (``# ``) for the head of a CSV or a report:
+    version, scheme, configuration and digest; the changed values and the seeds as JSON."""
+    import json
+
+    p = config.provenance()
+    return [f"# twinrotor {p['version']}; controller {controller}; config {p['config']}; "
+            f"digest {p['digest']}",
+            f"# changed: {json.dumps(p['changed'], sort_keys=True)}",
+            f"# seeds: {json.dumps(p['seeds'], sort_keys=True)}"]
