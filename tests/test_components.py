@@ -114,7 +114,7 @@ def test_new_components_reach_simulate_and_list_params(plugin_dir, tmp_path):
     assert out["controller"] == "test-pd"
     m = out["metrics"]
     assert out["units"]["pitch_peak_voltage"] == "V"
-    df = pd.read_csv(csv)
+    df = pd.read_csv(csv, comment="#")  # after the provenance's comment lines
     t = df["t [s]"].to_numpy()
     chirp = 4.0 * np.sin(2 * np.pi * (0.1 * t + 0.5 * 0.2 * t**2))
     np.testing.assert_allclose(df["d_theta [N m]"], 0.076 * chirp, rtol=1e-9, atol=1e-15)  # CSV: 10 digits

@@ -637,7 +637,7 @@ def test_disturbance_file_reads_what_out_writes(tmp_path):
     proc = _cli("simulate", "--controller", "pid", "--disturbance-file", a, "--duration", "3",
                 "--out", b)
     assert proc.returncode == 0, proc.stderr
-    da, db = pd.read_csv(a), pd.read_csv(b)
+    da, db = pd.read_csv(a, comment="#"), pd.read_csv(b, comment="#")
     np.testing.assert_allclose(db["d_theta [N m]"], da["d_theta [N m]"], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(db["theta [rad]"], da["theta [rad]"], rtol=1e-7, atol=1e-9)
 

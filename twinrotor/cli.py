@@ -670,7 +670,8 @@ def _seeds_json(scheme, config, n):
         raise TwinrotorInputError(f"--seeds {n}: must be at least 1")
     st = simulate_seeds(scheme, config, n)  # chunk by chunk: the memory of one chunk
     return json_safe({
-        "controller": scheme.name, "provenance": config.provenance(), "metrics": st.mean, "metrics_sd": st.sd, "units": column_units(),
+        "controller": scheme.name, "provenance": config.provenance(), "metrics": st.mean,
+        "metrics_sd": st.sd, "units": column_units(),
         "warnings": [f"{v} of {n} seeds show {k}" for k, v in st.findings.items()],
         "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
                 "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),
@@ -773,7 +774,7 @@ def _cmd_sweep(args) -> int:
         chunk = args.chunk_size
     sweep = Sweep(axes=tuple(axes.items()), base=tuple(base.items()), draws=draws,
                   spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk,
-                  plugins=tuple(args.plugin) + (sw.plugins if sw else ()))
+                  plugins=tuple(args.plugin) + (sw.plugins if sw else ()), config=cfg.name)
     sweep.check_table()  # the work limit, before anything is printed or claimed
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
     plot_axis = None
@@ -814,24 +815,31 @@ def _cmd_sweep(args) -> int:
     print(df.groupby(summary_keys)[cols + ["diverged"]].mean().to_string(float_format="%.3f"))
     _sweep_warnings(df, sweep)
     if args.plot:
-        plot_sweep(df, args.plot_metric, plot_axis, args.plot)
+        from twinrotor.plots import config_label
+
+        plot_sweep(df, args.plot_metric, plot_axis, args.plot,
+                   title=config_label(sweep.base_config()))
         print(f"wrote {args.plot}")
     return 0
 
 
 def _sweep_warnings(df, sweep):
-    """One line per kind of warning the metrics show, with how many scenarios it concerns."""
-    from twinrotor.diagnostics import metric_findings
-
-    plant = sweep.base_config().true_plant()
-    counts = {}
+    """One line per kind of warning in the table's ``warnings`` column: how many scenarios show
+    it, and the first of them named by their axis values."""
+    keys = [k for k, _ in sweep.axes] + (["draw"] if sweep.draws else [])
+    counts, named = {}, {}
     for lo in range(0, len(df), 10_000):  # a slice of records at a time: bounded memory
-        for rec in df.iloc[lo:lo + 10_000].to_dict("records"):
-            for kind in {k for k, _ in metric_findings(rec, plant)}:
+        for rec in df.iloc[lo:lo + 10_000][keys + ["warnings"]].to_dict("records"):
+            for kind in filter(None, str(rec["warnings"] or "").split("; ")):
                 counts[kind] = counts.get(kind, 0) + 1
+                if len(named.setdefault(kind, [])) < 3:
+                    named[kind].append(", ".join(f"{k}={rec[k]}" for k in keys
+                                                 if not (isinstance(rec[k], float) and rec[k] != rec[k])))
     for kind, n in counts.items():
-        print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind} (simulate one of them "
-              "for the details)", file=sys.stderr)
+        more = f" and {n - len(named[kind])} more" if n > len(named[kind]) else ""
+        print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind}: "
+              + "; ".join(f"({s})" for s in named[kind]) + more
+              + " (simulate one of them for the details)", file=sys.stderr)
 
 
 def _cmd_reproduce(args) -> int:

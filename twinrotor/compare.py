@@ -35,6 +35,7 @@ from twinrotor.components import SCHEMES
 from twinrotor.limits import Work, check_work
 from twinrotor.outdir import write_text
 from twinrotor.params import Config
+from twinrotor.result import provenance_text
 from twinrotor.sweep import Sweep, run_sweep
 
 __all__ = ["compare", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS", "ERROR_T0",
@@ -288,7 +289,7 @@ def _cmd(res, ctrl, kind):
 def _markdown(res):
     t = res.table
     L = [f"# Every scheme under the same tests{' on the rig (--rig ' + res.rig + ')' if res.rig else ''}",
-         ""]
+         "", f"Provenance: {provenance_text(res.config)}.", ""]
     L.append(f"Written by `twinrotor compare{' --rig ' + res.rig if res.rig else ''} --draws "
              f"{res.draws}`: {t['controller'].nunique()} schemes, the disturbances "
              f"{', '.join(DISTURBANCES)} (random: mean over seeds 0-{SEEDS - 1}), the nominal plant "
@@ -373,7 +374,7 @@ def _markdown(res):
 
 
 def _pareto(res, path):
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.plots import config_label, plt, save_figure
 
     t = res.table[res.table["plant"] == "nominal"]
     kinds = [k for k in DISTURBANCES if k in set(t["disturbance"]) and k != "none"]
@@ -400,13 +401,14 @@ def _pareto(res, path):
         ax.set_title(f"{kind} disturbance", fontsize=9)
         ax.grid(alpha=0.3, which="both")
     fig.suptitle("Error against effort under each disturbance, nominal plant (lower left is "
-                 "better; the RMS voltage includes the trim that holds the pitch)")
+                 "better; the RMS voltage includes the trim that holds the pitch)\n"
+                 f"{config_label(res.config)}; random: mean over seeds 0-{SEEDS - 1}", fontsize=10)
     return save_figure(fig, path)
 
 
 def _steps(res, path):
     from twinrotor.closed_loop import simulate
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.plots import config_label, plt, save_figure
 
     schemes = list(dict.fromkeys(res.table["controller"]))
     fig, axes = plt.subplots(2, len(DISTURBANCES), figsize=(4.0 * len(DISTURBANCES), 6.4),
@@ -428,7 +430,8 @@ def _steps(res, path):
                 ax.set_title(f"{kind} disturbance, 0-6 s", fontsize=9)
         axes[1, j].set_xlabel("Time (s)")
     axes[0, -1].legend(fontsize=7, loc="lower right", ncol=2)
-    fig.suptitle("The 20 deg step of every scheme (dashed grey: the reference)")
+    fig.suptitle("The 20 deg step of every scheme (dashed grey: the reference)\n"
+                 + config_label(res.config), fontsize=10)
     return save_figure(fig, path)
 
 

@@ -35,14 +35,11 @@ from twinrotor.limits import Work, check_work
 from twinrotor.metrics import AXES
 from twinrotor.model.plant import hover_voltages
 from twinrotor.params import Config
+from twinrotor.result import CHATTER_V, SATURATION_FRACTION, metric_findings  # noqa: F401  (here too)
 
 __all__ = ["CHATTER_V", "SATURATION_FRACTION", "SEED_CHUNK", "simulate", "simulate_seeds",
            "SeedStatistics", "run_warnings", "metric_warnings", "metric_findings"]
 
-#: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
-CHATTER_V = 1.0
-#: Share of saturated samples above which a run is flagged.
-SATURATION_FRACTION = 0.05
 #: Seeds per chunk of :func:`simulate_seeds` (its memory is of the order of one chunk).
 SEED_CHUNK = 1000
 
@@ -125,28 +122,6 @@ def metric_warnings(metrics: dict, plant) -> list[str]:
     """The warnings that a run's metrics record shows by itself (chatter, saturation, pitch
     range); ``plant`` the true plant."""
     return [msg for _, msg in metric_findings(metrics, plant)]
-
-
-def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
-    """:func:`metric_warnings` as ``(kind, message)`` pairs, kind one of ``"chatter"``,
-    ``"saturation"``, ``"pitch range"``."""
-    out = []
-    if metrics.get("diverged"):
-        return out
-    for ax in AXES:
-        c = metrics.get(f"{ax}_voltage_chatter_rms", 0.0)
-        if c > CHATTER_V:
-            out.append(("chatter", f"{ax} voltage chatters: its sample-to-sample change has RMS "
-                        f"{c:.3g} V (above {CHATTER_V:g} V); the metrics describe a chattering loop"))
-        s = metrics.get(f"{ax}_saturation_fraction", 0.0)
-        if s > SATURATION_FRACTION:
-            out.append(("saturation", f"{ax} voltage saturated in {100 * s:.3g} % of the samples "
-                        f"(above {100 * SATURATION_FRACTION:g} %)"))
-    a = metrics.get("pitch_max_abs_angle", 0.0)
-    if a > plant.theta_max * (1 + 1e-9):
-        out.append(("pitch range", f"pitch reached {math.degrees(a):.4g} deg, beyond its mechanical "
-                    f"range +/-{math.degrees(plant.theta_max):.4g} deg (the stops are not modelled)"))
-    return out
 
 
 def run_warnings(controller, config: Config, metrics: dict) -> list[str]:

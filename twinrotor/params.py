@@ -323,6 +323,17 @@ class Config:
         out.update(self.values)
         return out
 
+    def rig_name(self) -> str | None:
+        """The rig this configuration runs on: the one its :attr:`name` names (``rig:quanser``),
+        else the one whose every setting it holds (:data:`twinrotor.rig.RIGS`), else None."""
+        from twinrotor.rig import RIGS
+
+        for rig, values in RIGS.items():
+            if f"rig:{rig}" in self.name.split("+") or all(
+                    _same(self.value(k), v) for k, v in values.items()):
+                return rig
+        return None
+
     def changed(self) -> dict:
         """The values that differ from :class:`Config()`'s, ``{key: value}`` (SI): the named
         configuration's own changes and every override, without those set to their default."""

@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 
 from twinrotor.outdir import atomic_path  # noqa: E402
 
-__all__ = ["plot_run", "plot_signals", "save_figure"]
+__all__ = ["plot_run", "plot_signals", "save_figure", "config_label", "run_title"]
 
 _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
 
@@ -77,12 +77,27 @@ def plot_run(result, path=None, title=None):
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("Time (s)")
-    kind = result.config.value("disturbance.kind")
-    fig.suptitle(title or f"{result.controller.upper()}, disturbance: {kind}")
+    fig.suptitle(title or run_title(result.controller, result.config))
     if path is None:
         fig.tight_layout()
         return fig
     return save_figure(fig, path)
+
+
+def config_label(config) -> str:
+    """The configuration a figure shows, for its title: its name, the rig (if any), the seeds
+    and the digest's first 12 characters (:meth:`twinrotor.params.Config.provenance`)."""
+    p = config.provenance()
+    rig = config.rig_name()
+    seeds = ", ".join(f"{k} {v}" for k, v in p["seeds"].items())
+    return (f"config {p['config']}" + (f", rig {rig}" if rig else ", no rig")
+            + f"; {seeds}; digest {p['digest'][:12]}")
+
+
+def run_title(controller, config) -> str:
+    """The title of one run's figure: the scheme, the disturbance and :func:`config_label`."""
+    return (f"{str(controller).upper()}, disturbance: {config.value('disturbance.kind')}\n"
+            + config_label(config))
 
 
 def plot_signals(t, rows, path, title=None):

@@ -35,6 +35,7 @@ from twinrotor import paper
 from twinrotor.closed_loop import simulate
 from twinrotor.outdir import write_text
 from twinrotor.params import Config
+from twinrotor.result import provenance_text
 from twinrotor.sweep import Sweep, run_sweep
 
 __all__ = ["Calibration", "calibrate", "calibrate_inertia", "calibrate_axes", "reproduce",
@@ -709,6 +710,8 @@ def _markdown(res, ev, quick):
     P = paper.PAPER_CONFIG
     L = []
     L.append("# Reproduction of Abdelmaksoud, Mailah and Abdallah (2021), Tables 5-8 and Figures 10-15")
+    L.append("")
+    L.append(f"Provenance: {provenance_text(res.config)}.")
     L.append("")
     L.append(f"Written by `twinrotor reproduce{' --quick' if quick else ''}`. Every number below is "
              "recomputed by that command with the configuration `Config.paper()` (`--config paper`, "

@@ -12,10 +12,20 @@ a figure.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
-__all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines"]
+from twinrotor.metrics import AXES
+
+__all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
+           "provenance_text",
+           "metric_findings", "CHATTER_V", "SATURATION_FRACTION"]
+
+#: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
+CHATTER_V = 1.0
+#: Share of saturated samples above which a run is flagged.
+SATURATION_FRACTION = 0.05
 
 STATE_LABELS = ("theta", "psi", "theta_dot", "psi_dot")
 INPUT_LABELS = ("u_theta", "u_psi", "d_theta", "d_psi")
@@ -130,13 +140,41 @@ class SimulationResult:
         return plot_run(self, path)
 
 
+def provenance_text(config) -> str:
+    """One line of a result's provenance (:meth:`twinrotor.params.Config.provenance`): the
+    version, the configuration's name and its digest (the head of every written report)."""
+    p = config.provenance()
+    return f"twinrotor {p['version']}; config {p['config']}; digest {p['digest']}"
+
+
 def provenance_lines(controller, config) -> list[str]:
-    """The provenance of a run as comment lines (``# ``) for the head of a CSV or a report:
-    version, scheme, configuration and digest; the changed values and the seeds as JSON."""
+    """The provenance of a run as comment lines (``# ``) for the head of a CSV: version, scheme,
+    configuration and digest; the changed values and the seeds as JSON."""
     import json
 
     p = config.provenance()
-    return [f"# twinrotor {p['version']}; controller {controller}; config {p['config']}; "
-            f"digest {p['digest']}",
+    return [f"# {provenance_text(config)}; controller {controller}",
             f"# changed: {json.dumps(p['changed'], sort_keys=True)}",
             f"# seeds: {json.dumps(p['seeds'], sort_keys=True)}"]
+
+
+def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
+    """:func:`twinrotor.diagnostics.metric_warnings` as ``(kind, message)`` pairs, kind one of ``"chatter"``,
+    ``"saturation"``, ``"pitch range"``."""
+    out = []
+    if metrics.get("diverged"):
+        return out
+    for ax in AXES:
+        c = metrics.get(f"{ax}_voltage_chatter_rms", 0.0)
+        if c > CHATTER_V:
+            out.append(("chatter", f"{ax} voltage chatters: its sample-to-sample change has RMS "
+                        f"{c:.3g} V (above {CHATTER_V:g} V); the metrics describe a chattering loop"))
+        s = metrics.get(f"{ax}_saturation_fraction", 0.0)
+        if s > SATURATION_FRACTION:
+            out.append(("saturation", f"{ax} voltage saturated in {100 * s:.3g} % of the samples "
+                        f"(above {100 * SATURATION_FRACTION:g} %)"))
+    a = metrics.get("pitch_max_abs_angle", 0.0)
+    if a > plant.theta_max * (1 + 1e-9):
+        out.append(("pitch range", f"pitch reached {math.degrees(a):.4g} deg, beyond its mechanical "
+                    f"range +/-{math.degrees(plant.theta_max):.4g} deg (the stops are not modelled)"))
+    return out

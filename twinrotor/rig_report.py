@@ -9,6 +9,7 @@ import numpy as np
 
 from twinrotor import rig_study as rs
 from twinrotor.outdir import write_text
+from twinrotor.result import provenance_text
 
 __all__ = ["write_report", "conclusion", "OUTPUT_FILES"]
 
@@ -77,6 +78,8 @@ def write_report(res, out) -> Path:
 def _markdown(res, quick):
     rec, v = res.recommended, res.verdict
     L = ["# The AFC on the rig: feasibility map", ""]
+    if res.config is not None:
+        L += [f"Provenance: {provenance_text(res.config)}.", ""]
     L.append(f"Written by `twinrotor rig-study{' --quick' if quick else ''}` with `--rig quanser` "
              "(encoders 4096 / 8192 counts/rev, rotor lag 0.05 s, pitch stops at +/-40.5 deg, a "
              "start resting on the lower stop, T' from the controller's model of the thrust, the "

@@ -61,6 +61,7 @@ class RigStudy:
     summary: dict  # the recommended setting's numbers beside PID's
     quick: bool
     seconds: float
+    config: Config | None = None  # the configuration of the study (its provenance heads the report)
 
 
 def _grids(quick):
@@ -107,7 +108,7 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
     verdict = _verdict(runs)
     rec = recommendation(verdict)
     summary = _summary(runs, rec)
-    return RigStudy(runs, verdict, ranges, rec, summary, quick, time.time() - t0)
+    return RigStudy(runs, verdict, ranges, rec, summary, quick, time.time() - t0, config)
 
 
 def rig_study_work(quick: bool, config: Config) -> Work:

@@ -3,13 +3,21 @@
 A :class:`Sweep` is declared by *axes* (a parameter key and its values, as for
 ``twinrotor simulate --set``; the axis ``controller`` picks the scheme) and optional Monte-Carlo
 draws of relative plant perturbations (``perturb.<field>`` uniform in +/- a spread). Its
-scenarios are the Cartesian product of the axes (first axis outermost) times the draws
-(innermost); scenario i is decoded from its index, so nothing is listed in memory.
+scenarios are the Cartesian product of the axes (the controller outermost, then the others in
+their order) times the draws (innermost); scenario i is decoded from its index, so nothing is
+listed in memory. An axis of a scheme's own parameter (a key some registered scheme declares,
+``pid.kp_pitch``, ``afc.inertia_scale``) applies only to the schemes that declare it: the others
+run once for that axis, at the base value, the axis recorded as empty (NaN) in their rows, so a
+scheme is never repeated identically nor drawn against a value it ignores. The keys of the
+loop-wide groups (``sim``, ``plant``, ``perturb``, ``disturbance``, ``sensor``, ``actuator``,
+``stops``, ``est``, ``metrics``: every group that no scheme declares) apply to every scheme.
 
 :func:`run_sweep` evaluates the scenarios chunk by chunk with the compiled closed loop
 (:mod:`twinrotor.codegen.loop`) on all cores, or on a Dask cluster, and returns a pandas
 DataFrame: one row per scenario with its axis values and its metrics (the keys and units of
-every run's record, :func:`twinrotor.metrics.column_units`; SI, angles in radians).
+every run's record, :func:`twinrotor.metrics.column_units`; SI, angles in radians) and a
+``warnings`` column (what the run's metrics show: saturation, chatter, pitch range, an axis
+that did not settle; ``"; "``-separated, empty when none).
 
 With an output directory the sweep owns it, under the rule of every command's output
 (:mod:`twinrotor.outdir`: a marker, no foreign file, no symbolic link, ``force`` to write into
@@ -21,7 +29,9 @@ out while one runs. Each chunk is written atomically (a temporary file renamed i
 manifest written after it (the sweep's digest, the chunk's scenario ids, the file's SHA-256); a
 rerun verifies every chunk against its manifest and its contents (readable, the right scenario
 ids) and recomputes those that fail, so a copied, truncated or foreign chunk never enters the
-results. The metric units are stored in ``sweep.json`` and in the Parquet files' metadata.
+results. The metric units and the base configuration's provenance
+(:meth:`twinrotor.params.Config.provenance`) are stored in ``sweep.json`` and in the Parquet
+files' metadata (keys ``twinrotor.units``, ``twinrotor.provenance``).
 """
 
 from __future__ import annotations
@@ -46,12 +56,14 @@ from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, identity, load_
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import Work, check_work
-from twinrotor.metrics import column_units, metric_columns
+from twinrotor.metrics import AXES, column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.outdir import OutputDir, open_nofollow, write_text
 from twinrotor.params import Config, param_table
+from twinrotor.result import metric_findings
 
-__all__ = ["Sweep", "run_sweep", "check_output", "run_chunk", "load_sweep_toml", "plot_sweep"]
+__all__ = ["Sweep", "run_sweep", "check_output", "run_chunk", "load_sweep_toml", "plot_sweep",
+           "scenario_warnings"]
 
 _FORMATS = ("parquet", "csv")
 #: The names a sweep writes in its directory (:class:`twinrotor.outdir.OutputDir`).
@@ -84,6 +96,9 @@ class Sweep:
     plugins : tuple of str
         Python files whose components the sweep uses (loaded on every worker); the files on the
         controller axis and every file loaded in this process are added by themselves.
+    config : str
+        The name of the configuration ``base`` came from (:attr:`twinrotor.params.Config.name`):
+        it labels the results' provenance and is no part of the declaration or its digest.
     """
 
     axes: tuple = (("controller", ("pid-afc",)),)
@@ -93,6 +108,7 @@ class Sweep:
     mc_seed: int = 0
     chunk_size: int = 200
     plugins: tuple = ()
+    config: str = dataclasses.field(default="default", compare=False)
 
     def __post_init__(self):
         for name in ("draws", "mc_seed", "chunk_size"):
@@ -198,10 +214,27 @@ class Sweep:
     # ----------------------------------------------------------------------------------------
     @property
     def n_scenarios(self) -> int:
-        n = 1
-        for _, values in self.axes:
-            n *= len(values)
-        return n * max(self.draws, 1)
+        return self._layout[-1][3]
+
+    def applies(self, controller, key: str) -> bool:
+        """Whether the axis ``key`` changes the scheme ``controller`` (module docstring): a
+        parameter it declares, or one of a loop-wide group."""
+        group = key.partition(".")[0]
+        own = {p.key for p in resolve_scheme(controller).params}
+        return key in own or group not in _scheme_groups()
+
+    @functools.cached_property
+    def _layout(self):
+        """Per controller value: (value, radices of the other axes (0 where the axis does not
+        apply: one value, the base's), index of its first scenario, index after its last)."""
+        out, lo = [], 0
+        for c in dict(self.axes)["controller"]:
+            radices = tuple(len(v) if self.applies(c, k) else 0
+                            for k, v in self.axes if k != "controller")
+            hi = lo + math.prod(max(r, 1) for r in radices) * max(self.draws, 1)
+            out.append((c, radices, lo, hi))
+            lo = hi
+        return tuple(out)
 
     def work(self, held: int | None = None) -> Work:
         """The sweep's work (:mod:`twinrotor.limits`): every scenario at the longest
@@ -225,8 +258,8 @@ class Sweep:
         return -(-self.n_scenarios // self.chunk_size)
 
     def base_config(self) -> Config:
-        """The configuration every scenario starts from."""
-        return Config().with_overrides(dict(self.base))
+        """The configuration every scenario starts from (named :attr:`config`)."""
+        return dataclasses.replace(Config().with_overrides(dict(self.base)), name=self.config)
 
     def columns(self) -> list[str]:
         """The columns of the result table that describe the scenario (before the metrics)."""
@@ -239,25 +272,28 @@ class Sweep:
         """(controller, overrides {key: typed value}, row of axis values) of scenario ``i``."""
         if not 0 <= i < self.n_scenarios:
             raise IndexError(i)
-        draw = i % max(self.draws, 1)
-        rest = i // max(self.draws, 1)
+        controller, radices, lo, _ = next(L for L in self._layout if L[2] <= i < L[3])
+        draw = (i - lo) % max(self.draws, 1)
+        rest = (i - lo) // max(self.draws, 1)
         idx = []
-        for _, values in reversed(self.axes):
-            idx.append(rest % len(values))
-            rest //= len(values)
+        for r in reversed(radices):
+            idx.append(rest % max(r, 1))
+            rest //= max(r, 1)
         idx.reverse()
         row = {"scenario": i}
         overrides = {}
-        controller = None
-        for (key, values), j in zip(self.axes, idx):
-            v = values[j]
-            row[key] = v
+        others = iter(zip(radices, idx))
+        for key, values in self.axes:
             if key == "controller":
-                controller = v
-                if is_scheme_file(v):  # the table shows the scheme's name, the spec its file
-                    row[key] = resolve_scheme(v).name
-            else:
-                overrides[key] = v
+                # the table shows the scheme's name, the declaration its file
+                row[key] = resolve_scheme(controller).name if is_scheme_file(controller) else controller
+                continue
+            r, j = next(others)
+            if r == 0:  # an axis this scheme does not declare: the base value, recorded as NaN
+                row[key] = math.nan
+                continue
+            row[key] = values[j]
+            overrides[key] = values[j]
         if self.draws:
             rng = np.random.default_rng([self.mc_seed, draw])
             row["draw"] = draw
@@ -459,21 +495,33 @@ def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = 
     base = sweep.base_config()
     lo = chunk * sweep.chunk_size
     hi = min(lo + sweep.chunk_size, sweep.n_scenarios)
-    rows, groups = [], {}
+    rows, groups, configs = [], {}, []
     for i in range(lo, hi):
         controller, overrides, row = sweep.scenario(i)
         cfg = base.with_overrides(overrides)
         loop = closed_loop(controller, cfg)
         groups.setdefault(loop, []).append((len(rows), loop.vector(cfg)))
         rows.append(row)
+        configs.append(cfg)
     metrics = [None] * len(rows)
     for loop, items in groups.items():
         P = np.array([p for _, p in items])
         Z = compiled_loop(loop, backend).run(P, threads)
         for (j, p), z in zip(items, Z):
             metrics[j] = loop.metrics_of(z, p)
-    out = [dict(row, **m) for row, m in zip(rows, metrics)]
-    return pd.DataFrame(out, columns=sweep.columns() + list(metric_columns()))
+    out = [dict(row, **m, warnings="; ".join(scenario_warnings(m, cfg.true_plant())))
+           for row, m, cfg in zip(rows, metrics, configs)]
+    return pd.DataFrame(out, columns=sweep.columns() + list(metric_columns()) + ["warnings"])
+
+
+def scenario_warnings(metrics: dict, plant) -> list[str]:
+    """The warnings one scenario's metrics show (the ``warnings`` column): the kinds of
+    :func:`twinrotor.result.metric_findings` and every axis that did not settle; ``plant`` the
+    true plant. A diverged run has its own column."""
+    if metrics.get("diverged"):
+        return []
+    out = [kind for kind, _ in metric_findings(metrics, plant)]
+    return out + [f"{ax} did not settle" for ax in AXES if not metrics.get(f"{ax}_settled", True)]
 
 
 def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
@@ -498,6 +546,8 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
         sub = df if kind is None else df[df["disturbance.kind"] == kind]
         for ctrl, g in sub.groupby("controller", sort=False):
             s = g.groupby(axis, sort=True)[metric].agg(["mean", "min", "max", "count"])
+            if s.empty:  # the scheme does not declare the axis: drawn as its level below
+                continue
             n_per = max(n_per, int(s["count"].max()))
             x = s.index.values if numeric else np.arange(len(s))
             line, = a.plot(x, s["mean"], marker="o", label=str(ctrl).upper())
@@ -508,6 +558,12 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
         a.grid(alpha=0.3)
         if kind is not None:
             a.set_title(f"disturbance: {kind}")
+    for a, kind in zip(axes[0], kinds):  # a scheme that does not declare the axis: its level
+        sub = df if kind is None else df[df["disturbance.kind"] == kind]
+        flat = sub[sub[axis].isna()] if numeric else sub.iloc[:0]
+        for ctrl, g in flat.groupby("controller", sort=False):
+            a.axhline(g[metric].mean(), ls=":", lw=1.2, color=f"C{len(a.get_lines())}",
+                      label=f"{str(ctrl).upper()} (no {axis})")
     axes[0, 0].set_ylabel(f"{metric} [{column_units()[metric]}]")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle((title + "\n" if title else "")
@@ -528,6 +584,11 @@ def _code_identity() -> str:
         h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()
+
+
+def _scheme_groups() -> set:
+    """The parameter groups the registered schemes declare (the rest are loop-wide)."""
+    return {p.key.partition(".")[0] for s in SCHEMES for p in s.params}
 
 
 @functools.lru_cache(maxsize=8)
@@ -640,6 +701,7 @@ class _Store:
     def __init__(self, root: Path, sweep: Sweep, fmt: str, force: bool = False, claim: bool = True):
         self.root, self.sweep, self.fmt, self.force = root, sweep, fmt, force
         self.digest = sweep.digest()
+        self.provenance = sweep.base_config().provenance()
         self.owner = OutputDir(root, "sweep", _FILES, force=force)
         self._check(busy=True)  # before anything is created: a refusal leaves no .lock behind
         if not claim:
@@ -694,7 +756,8 @@ class _Store:
         meta = self.root / "sweep.json"
         decl = {"twinrotor_sweep": 1, "digest": self.digest, "format": self.fmt,
                 "n_scenarios": self.sweep.n_scenarios, "n_chunks": self.sweep.n_chunks,
-                "units": column_units(), "sweep": self.sweep.to_dict()}
+                "units": column_units(), "provenance": self.sweep.base_config().provenance(),
+                "sweep": self.sweep.to_dict()}
         try:
             old = json.loads(meta.read_text()) if meta.is_file() else None
         except (ValueError, UnicodeDecodeError, OSError):
@@ -741,7 +804,7 @@ class _Store:
     def write(self, chunk, df):
         path = self.path(chunk)
         try:
-            _write_table(df, path, self.fmt)
+            _write_table(df, path, self.fmt, self.provenance)
             man = {"digest": self.digest, "chunk": chunk, "scenarios": [self._ids(chunk)[0],
                                                                         self._ids(chunk)[-1] + 1],
                    "sha256": sha256_file(path)}
@@ -761,7 +824,7 @@ class _Store:
         df = pd.concat(parts, ignore_index=True)
         target = self.root / f"results.{self.fmt}"
         try:
-            _write_table(df, target, self.fmt)
+            _write_table(df, target, self.fmt, self.provenance)
         except OSError as exc:
             raise TwinrotorInputError(f"cannot write {target}: {exc.strerror or exc}; the chunks "
                                       "are kept (rerun to collect them)") from None
@@ -809,9 +872,10 @@ def _probe_lock(root: Path):
         os.close(fd)
 
 
-def _write_table(df, target: Path, fmt):
+def _write_table(df, target: Path, fmt, provenance=None):
     """Write ``df`` to ``target`` atomically (a temporary file in the same directory, renamed);
-    Parquet files carry the metric units in their schema metadata (key ``twinrotor.units``)."""
+    Parquet files carry the metric units in their schema metadata (key ``twinrotor.units``) and
+    the sweep's ``provenance`` (key ``twinrotor.provenance``)."""
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
     os.close(fd)
     try:
@@ -822,6 +886,8 @@ def _write_table(df, target: Path, fmt):
             table = pa.Table.from_pandas(df, preserve_index=False)
             meta = dict(table.schema.metadata or {})
             meta[b"twinrotor.units"] = json.dumps(column_units()).encode()
+            if provenance is not None:
+                meta[b"twinrotor.provenance"] = json.dumps(provenance, sort_keys=True).encode()
             pq.write_table(table.replace_schema_metadata(meta), tmp)
         else:
             df.to_csv(tmp, index=False)

@@ -373,7 +373,9 @@ def _write(res, out, base):
     with atomic_path(out / "tuned.toml") as tmp:
         res.config.save(tmp)
     write_text(out / "tune.json", json.dumps({
-        "controller": res.controller, "start": res.start, "tuned": res.best,
+        "controller": res.controller, "provenance": {"start": base.provenance(),
+                                                     "tuned": res.config.provenance()},
+        "start": res.start, "tuned": res.best,
         "objective_start": res.objective_start, "objective_tuned": res.objective_best,
         "evaluations": res.evaluations, "seconds": round(res.seconds, 1),
         "history": [{"generation": g, "seconds": s, "objective": o} for g, s, o in res.history],
