@@ -418,13 +418,18 @@ def _same(a, b) -> bool:
 
 
 def _canonical_value(v):
-    """A value as the digest reads it: text as text, numbers by their exact repr."""
+    """A value as the digest reads it: text as text, a number by the repr of the float it equals
+    exactly (a default typed 4096 and a value set as 4096.0 are one value), else its digits."""
     if isinstance(v, str):
         return v
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
     if isinstance(v, (int, np.integer)):
-        return int(v)
+        try:
+            f = float(v)
+        except OverflowError:
+            return str(int(v))
+        return repr(f) if f == v else str(int(v))
     return repr(float(v))
 
 
