@@ -44,7 +44,7 @@ def test_simulate_plot_and_csv(tmp_path):
                "--plot", str(png), "--out", str(csv))
     assert proc.returncode == 0, proc.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
-    lines = csv.read_text().splitlines()
+    lines = [l for l in csv.read_text().splitlines() if not l.startswith("# ")]  # provenance
     assert lines[0].startswith("t [s],theta [rad],psi [rad]")
     assert len(lines) == 1 + 2000
 
