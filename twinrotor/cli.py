@@ -825,19 +825,22 @@ def _cmd_sweep(args) -> int:
 
 def _sweep_warnings(df, sweep):
     """One line per kind of warning in the table's ``warnings`` column: how many scenarios show
-    it, and the first of them named by their axis values."""
+    it, and the first of them named by their axis values (an axis that did not settle is a
+    note, as in simulate: a short run need not settle)."""
     keys = [k for k, _ in sweep.axes] + (["draw"] if sweep.draws else [])
     counts, named = {}, {}
     for lo in range(0, len(df), 10_000):  # a slice of records at a time: bounded memory
         for rec in df.iloc[lo:lo + 10_000][keys + ["warnings"]].to_dict("records"):
-            for kind in filter(None, str(rec["warnings"] or "").split("; ")):
+            text = rec["warnings"] if isinstance(rec["warnings"], str) else ""  # CSV: NaN if none
+            for kind in filter(None, text.split("; ")):
                 counts[kind] = counts.get(kind, 0) + 1
                 if len(named.setdefault(kind, [])) < 3:
                     named[kind].append(", ".join(f"{k}={rec[k]}" for k in keys
                                                  if not (isinstance(rec[k], float) and rec[k] != rec[k])))
     for kind, n in counts.items():
         more = f" and {n - len(named[kind])} more" if n > len(named[kind]) else ""
-        print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind}: "
+        level = "note" if kind.endswith(" did not settle") else "warning"
+        print(f"twinrotor: {level}: {n} of {len(df)} scenarios show {kind}: "
               + "; ".join(f"({s})" for s in named[kind]) + more
               + " (simulate one of them for the details)", file=sys.stderr)
 

@@ -520,7 +520,7 @@ def scenario_warnings(metrics: dict, plant) -> list[str]:
     true plant. A diverged run has its own column."""
     if metrics.get("diverged"):
         return []
-    out = [kind for kind, _ in metric_findings(metrics, plant)]
+    out = list(dict.fromkeys(kind for kind, _ in metric_findings(metrics, plant)))
     return out + [f"{ax} did not settle" for ax in AXES if not metrics.get(f"{ax}_settled", True)]
 
 
