@@ -343,10 +343,10 @@ def test_unwritable_chunks_as_root_too(tmp_path, capsys, monkeypatch):
     d, ref = _sweep_dir_without_chunks(tmp_path)
     real = sweep_mod._write_table
 
-    def refuse(df, target, fmt):
+    def refuse(df, target, fmt, *provenance):
         if target.parent.name == "chunks":
             raise PermissionError(13, "Permission denied", str(target))
-        return real(df, target, fmt)
+        return real(df, target, fmt, *provenance)
 
     monkeypatch.setattr(sweep_mod, "_write_table", refuse)
     capsys.readouterr()
@@ -374,9 +374,11 @@ def test_full_disk_is_one_line_and_resumes(tmp_path):
     ref = run_sweep(sw, progress=False)  # also builds the compiled loop: the limited runs only load it
     m = tmp_path / "measure"
     m.mkdir()
+    prov = sw.base_config().provenance()  # in the metadata of every file, as the CLI's sweep writes
     for i in range(4):  # the sizes of the files the sweep will write
-        sweep_mod._write_table(ref.iloc[2 * i:2 * i + 2].reset_index(drop=True), m / f"{i}.parquet", "parquet")
-    sweep_mod._write_table(ref, m / "results.parquet", "parquet")
+        sweep_mod._write_table(ref.iloc[2 * i:2 * i + 2].reset_index(drop=True), m / f"{i}.parquet",
+                               "parquet", prov)
+    sweep_mod._write_table(ref, m / "results.parquet", "parquet", prov)
     chunk_sizes = [(m / f"{i}.parquet").stat().st_size for i in range(4)]
     results_size = (m / "results.parquet").stat().st_size
     between = max(chunk_sizes) + 256
