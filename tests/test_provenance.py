@@ -248,3 +248,23 @@ def test_run_figure_title_names_scheme_config_rig_and_seeds():
     for part in ("PID", "config rig:quanser", "rig quanser", "disturbance.seed 4", "sensor.seed 0",
                  cfg.digest()[:12]):
         assert part in title, (part, title)
+
+
+def test_sweep_warning_summary_names_the_scenarios(tmp_path, capsys):
+    """`sweep` with a saturating PID (kp 400): the warnings column says saturation exactly where
+    a *_saturation_fraction column exceeds 5 %, and the printed summary counts those scenarios
+    and names each by its axis values."""
+    out = tmp_path / "o"
+    status = cli.main(["sweep", "--controller", "pid", "--axis", "disturbance.gain=0.05,0.1",
+                       "--set", "pid.kp_pitch=400", "--duration", "1", "--out", str(out),
+                       "--format", "csv", "--no-progress"])
+    err = capsys.readouterr().err
+    assert status == 0
+    df = pd.read_csv(out / "results.csv")
+    sat = (df[["pitch_saturation_fraction", "yaw_saturation_fraction"]] > 0.05).any(axis=1)
+    assert sat.any()
+    assert list(df["warnings"].fillna("").str.contains("saturation")) == list(sat)
+    line = next(l for l in err.splitlines() if "show saturation" in l)
+    assert line.startswith(f"twinrotor: warning: {int(sat.sum())} of {len(df)} scenarios")
+    for g in df.loc[sat, "disturbance.gain"]:
+        assert f"(controller=pid, disturbance.gain={g})" in line
