@@ -297,6 +297,8 @@ def _parser():
     _force_arg(p)
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--seed", type=int, default=0, help="seed of the search")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="write tuned.toml even when no candidate meets the constraints (marked)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter of the starting configuration (repeatable)")
     _config_arg(p)
@@ -307,7 +309,7 @@ def _parser():
                        "header, README) for a real-time loop on the rig",
                        description="The loop's estimator and the scheme's step, every parameter "
                                    "baked in, a fixed-size state struct, no allocation: "
-                                   "twinrotor_ctrl_init(s, y0) and twinrotor_ctrl_step(s, y, u).")
+                                   "twinrotor_ctrl_init(s, r0, y0) and twinrotor_ctrl_step(s, r, y, u).")
     p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=_CONTROLLER_HELP)
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the three files")
     _force_arg(p)
@@ -336,8 +338,10 @@ def _parser():
     p = sub.add_parser("margins", help=_MARGINS_HELP, description=_MARGINS_DESCRIPTION)
     p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
                    help=_CONTROLLER_HELP + " (default pid)")
-    p.add_argument("--theta0", type=float, default=0.0, metavar="DEG",
-                   help="operating pitch angle (deg, default 0; within +/- plant.theta_max)")
+    p.add_argument("--theta0", default="0", metavar="DEG|ref-min|ref-mean|ref-max",
+                   help="operating point: the trim at this pitch reference (deg, default 0; "
+                        "within +/- plant.theta_max), or the least, mean or largest value of the "
+                        "configured pitch reference")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s, default 0.001)")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -357,6 +361,56 @@ def _parser():
     _config_arg(p)
     _plugin_arg(p)
     p.set_defaults(func=_cmd_margins)
+
+    p = sub.add_parser("excite", help="run an informative closed-loop experiment and write its "
+                       "log; say which parameters it pins down",
+                       description="Pitch chirp and yaw square wave under a controller (PID by "
+                                   "default) on the rig (--rig quanser), within the pitch range; "
+                                   "writes the log (t, u_theta, u_psi, theta, psi as measured, "
+                                   "r_theta, r_psi) and prints the relative standard errors the "
+                                   "Fisher information of the log predicts per parameter.")
+    p.add_argument("--out", required=True, metavar="LOG.csv", help="the log to write (CSV)")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="experiment length (s, default 60)")
+    p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (default pid)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the yaw square wave's phase and of the measurement noise")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--json", action="store_true", help="print the prediction as JSON")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_excite)
+
+    p = sub.add_parser("replay", help="run the model on a log's voltages (or references) and "
+                       "report the fit per output",
+                       description="Open loop (default): the model driven by the log's voltages "
+                                   "from the log's initial state; --closed-loop: the log's "
+                                   "references through --controller and the model. Fit per "
+                                   "output: 100 (1 - ||y - y_hat|| / ||y - mean(y)||) %. Logs: "
+                                   "CSV or Parquet with t,u_theta,u_psi,theta,psi (s, V, rad; "
+                                   "theta_meas/psi_meas preferred when present), or a QUARC .mat "
+                                   "matrix (--rows).")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log files (.csv, .parquet, .mat)")
+    p.add_argument("--columns", metavar="NAME=COL,...",
+                   help="map the log's column names, e.g. t=time,theta=pitch")
+    p.add_argument("--rows", metavar="NAME,...",
+                   help="row order of a .mat matrix (default t,u_theta,u_psi,theta,psi)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="replay the log's references (r_theta, r_psi) in closed loop")
+    p.add_argument("--controller", default=None, metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (with --closed-loop; default pid)")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--plot", metavar="DIR", help="write measured against simulated angles, one "
+                                                 "PNG per log, into DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_replay)
     return parser
 
 
@@ -389,6 +443,13 @@ def _config_args(p):
                         "--disturbance-file) or a registered one")
     p.add_argument("--disturbance-file", metavar="FILE",
                    help="user disturbance signal: a .npy or .csv of N or N x 2 values, one per sample")
+    p.add_argument("--reference", metavar="KIND",
+                   help="reference generator of both axes (ref.kind_pitch, ref.kind_yaw): step "
+                        "(default), steps, square, sine, chirp, trapezoid, min-jerk, file or a "
+                        "registered one")
+    p.add_argument("--reference-file", metavar="FILE.csv",
+                   help="references of both axes: a CSV t,r_theta,r_psi (s, rad), interpolated "
+                        "at the samples (sets ref.kind_* = file)")
     p.add_argument("--seed", type=int, help="seed of the random disturbance")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time (s, default 30)")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period and RK4 step (s, default 0.001)")
@@ -446,6 +507,13 @@ def _config_from_args(args):
         over["disturbance.kind"] = args.disturbance
     if getattr(args, "seed", None) is not None:
         over["disturbance.seed"] = args.seed
+    if getattr(args, "reference", None) is not None:
+        over["ref.kind_pitch"] = over["ref.kind_yaw"] = args.reference
+    if getattr(args, "reference_file", None):
+        if getattr(args, "reference", None) not in (None, "file"):
+            raise TwinrotorInputError(f"--reference {args.reference} and --reference-file exclude "
+                                      "each other (the file is the reference)")
+        over["ref.kind_pitch"] = over["ref.kind_yaw"] = "file"
     if args.duration is not None:
         over["sim.duration"] = args.duration
     if args.dt is not None:
@@ -500,6 +568,34 @@ def _load_disturbance_file(path, n=None):
         raise
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
+
+
+def _load_reference_file(path, config):
+    """The ``file`` reference: a CSV with the header ``t,r_theta,r_psi`` (s, rad; other columns
+    ignored), size-checked before it is parsed like a disturbance file, then interpolated at the
+    run's samples (:func:`twinrotor.references.file_samples`)."""
+    if path is None:
+        return None
+    from twinrotor.limits import check_csv_file
+    from twinrotor.references import file_samples
+
+    try:
+        check_csv_file(path, "reference file")
+        import pandas as pd
+
+        df = pd.read_csv(path, comment="#")
+        names = {c.split(" [")[0].strip(): c for c in df.columns}
+        missing = [c for c in ("t", "r_theta", "r_psi") if c not in names]
+        if missing:
+            raise ValueError(f"needs the columns t, r_theta, r_psi (s, rad); missing "
+                             f"{', '.join(missing)} (it has {', '.join(map(str, df.columns))})")
+        t = pd.to_numeric(df[names["t"]], errors="coerce").to_numpy(float)
+        v = df[[names["r_theta"], names["r_psi"]]].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+    except TwinrotorInputError:
+        raise
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise TwinrotorInputError(f"cannot read reference file {path}: {exc}") from None
+    return file_samples(t, v, config.n_steps, config.value("sim.dt"), where=f"reference file {path}")
 
 
 #: Characters of one CSV cell at most (a double's repr, a sign, spaces and the separator).
@@ -601,8 +697,9 @@ def _cmd_simulate(args) -> int:
                                       "exclude each other (the file is the disturbance)")
         config = config.with_overrides({"disturbance.kind": "array"})
     w = _load_disturbance_file(args.disturbance_file, config.n_steps)
+    ref = _load_reference_file(args.reference_file, config)
     if args.seeds is not None:
-        if plot or out or w is not None:
+        if plot or out or w is not None or ref is not None:
             raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out "
                                       "or --disturbance-file")
         result = _seeds_json(scheme, config, args.seeds)
@@ -615,7 +712,8 @@ def _cmd_simulate(args) -> int:
 
     with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
               disable=None if config.n_steps > 1_000_000 else True) as bar:
-        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update)
+        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update,
+                      reference=ref)
     result = _result_json(tr)
     if out:
         tr.to_csv(out)
@@ -981,11 +1079,20 @@ def _cmd_tune(args) -> int:
                    OUTPUT_FILES, args.force).create()
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
                args.budget, out, args.max_saturation, args.workers, args.seed,
-               progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+               progress=lambda msg: print(msg, file=sys.stderr, flush=True),
+               allow_infeasible=args.allow_infeasible)
     for k in res.keys:
         print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
     print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
           f"({res.evaluations} points, {res.seconds:.0f} s)")
+    if not res.feasible:
+        print(res.failure(), file=sys.stderr)
+        if args.allow_infeasible:
+            print(f"written anyway (--allow-infeasible), marked infeasible: {out / 'tuned.toml'}")
+        else:
+            print(f"tune: no tuned.toml written (--allow-infeasible writes it, marked); the "
+                  f"search is in {out / 'tune.json'}", file=sys.stderr)
+        return 1
     print(f"use: twinrotor simulate --config {out / 'tuned.toml'} --controller {res.controller}")
     return 0
 
@@ -1050,15 +1157,14 @@ def _cmd_margins(args) -> int:
         over["sim.duration"] = args.duration
     over.update(parse_assignments(args.set))
     config = config.with_overrides(over)
-    if not math.isfinite(args.theta0):
-        raise TwinrotorInputError(f"--theta0 {args.theta0!r}: must be a finite angle (deg)")
+    theta0 = _theta0_arg(args.theta0, config)
     step = None
     if args.step is not None:
         if not (math.isfinite(args.step) and args.step != 0):
             raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
         step = (math.radians(args.step), math.radians(args.step))
     plot_dir = _writable_dir(args.plot) if args.plot else None
-    report, extras = margins_report(config, scheme, math.radians(args.theta0),
+    report, extras = margins_report(config, scheme, theta0,
                                     other=args.other, step=step, quick=args.quick)
     if plot_dir is not None:
         report["run"]["figures"] = [str(p) for p in report_figures(report, extras, plot_dir)]
@@ -1067,6 +1173,116 @@ def _cmd_margins(args) -> int:
     else:
         print_report(report)
     return 0 if report["closed_loop"]["stable"] else 1
+
+
+def _cmd_excite(args) -> int:
+    import twinrotor
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.ident.excite import experiment, predicted_errors, write_log
+    from twinrotor.params import parse_assignments
+
+    scheme = resolve_scheme(args.controller)
+    out = _writable(args.out, ".csv")
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    log, res = experiment(config, scheme, args.duration, args.seed)
+    pred = predicted_errors(log, res.config)
+    over = res.config.overrides()
+    write_log(log, out, [
+        f"twinrotor {twinrotor.__version__} excite: controller {res.controller}, rig "
+        f"{args.rig or 'none'}, duration {args.duration:g} s, dt {res.config.value('sim.dt'):g} s, "
+        f"seed {args.seed}",
+        "columns: t [s], u_theta u_psi [V] applied, theta psi [rad] measured (encoders), "
+        "r_theta r_psi [rad] references",
+        "config: " + ", ".join(f"{k}={v}" for k, v in over.items()),
+        f"plant: {res.config.true_plant()}"])
+    pinned = pred.pinned()
+    if args.json:
+        print(json.dumps({"log": str(out), "samples": log.n, "dt_s": log.dt,
+                          "sigma_rad": [float(s) for s in pred.sigma],
+                          "parameters": {n: {"value": float(v), "rel_se": (float(s) if
+                                                                          math.isfinite(s) else None),
+                                             "pinned": pinned[n]}
+                                         for n, v, s in zip(pred.free, pred.values, pred.rel_se)},
+                          "warnings": list(log.flags)}, indent=2, allow_nan=False))
+    else:
+        print(f"wrote {out}: {log.n} samples at {log.dt:g} s under {res.controller}")
+        print(f"relative standard errors predicted by the Fisher information of this log (noise: "
+              f"encoder quantisation, sigma = {pred.sigma[0]:.3g} rad pitch, {pred.sigma[1]:.3g} "
+              f"rad yaw; m_h, g and the limits fixed):")
+        print(pred.table())
+        bad = [n for n, ok in pinned.items() if not ok]
+        print("not pinned down (rel. s.e. > 1 %): " + (", ".join(bad) if bad else "none"))
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from twinrotor.ident.logs import parse_columns, read_logs
+    from twinrotor.ident.replay import replay
+    from twinrotor.params import parse_assignments
+
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    if args.controller and not args.closed_loop:
+        raise TwinrotorInputError("--controller is for a closed-loop replay (--closed-loop); the "
+                                  "open-loop replay runs the log's voltages")
+    columns = parse_columns(args.columns) if args.columns else None
+    rows = _split(args.rows) if args.rows else None
+    plot_dir = Path(args.plot) if args.plot else None
+    if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
+        raise TwinrotorInputError(f"--plot {plot_dir}: is a file; give a directory")
+    if args.controller:
+        from twinrotor.controllers.user import resolve_scheme
+
+        resolve_scheme(args.controller)
+    logs = read_logs(args.logs, columns, rows, config.true_plant())
+    reps = [replay(log, config, args.closed_loop, args.controller) for log in logs]
+    figures = []
+    if plot_dir is not None:  # after every replay: a refused log leaves no figure, no directory
+        plot_dir = _writable_dir(plot_dir)
+        stems = [Path(rp.log.name).stem for rp in reps]
+        for rp, stem in zip(reps, stems):
+            if stems.count(stem) > 1:  # a.csv and a.mat: both figures kept
+                stem = rp.log.name.replace(".", "_")
+            figures.append(str(rp.plot(plot_dir / f"{stem}_replay.png")))
+    if args.json:
+        recs = [rp.to_dict() for rp in reps]
+        for rec, f in zip(recs, figures or [None] * len(recs)):
+            rec["figure"] = f
+        print(json.dumps({"replays": recs}, indent=2, allow_nan=False))
+    else:
+        for rp in reps:
+            f = rp.fit
+            what = rp.mode + (f" under {rp.controller}" if rp.controller else "")
+            fits = ", ".join(f"{label} {'-' if not math.isfinite(f[k]) else f'{f[k]:.2f}'} %"
+                             for k, label in (("theta", "pitch"), ("psi", "yaw")))
+            print(f"{rp.log.name}: {what} replay, {rp.log.n} samples at {rp.log.dt:g} s: fit {fits}")
+            for note in rp.notes:
+                print(f"note: {note}")
+        for f in figures:
+            print(f"wrote {f}")
+    return 1 if any(rp.diverged for rp in reps) else 0
+
+
+def _theta0_arg(text, config) -> float:
+    """``--theta0``: degrees, or ``ref-min``/``ref-mean``/``ref-max`` of the configured pitch
+    reference (rad)."""
+    text = str(text).strip()
+    if text in ("ref-min", "ref-mean", "ref-max"):
+        from twinrotor.references import check_reference, reference_signal
+
+        if "file" in (config.value("ref.kind_pitch"), config.value("ref.kind_yaw")):
+            raise TwinrotorInputError(f"--theta0 {text}: the file reference is read by simulate; "
+                                      "give the angle in degrees")
+        check_reference(config)
+        r = reference_signal(config)[0]
+        return float({"ref-min": r.min, "ref-mean": r.mean, "ref-max": r.max}[text]())
+    try:
+        value = float(text)
+    except ValueError:
+        raise TwinrotorInputError(f"--theta0 {text!r}: an angle in degrees, or ref-min, ref-mean, "
+                                  "ref-max") from None
+    if not math.isfinite(value):
+        raise TwinrotorInputError(f"--theta0 {text!r}: must be a finite angle (deg)")
+    return math.radians(value)
 
 
 def _split(text):

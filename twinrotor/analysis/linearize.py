@@ -166,7 +166,9 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
     ``step`` = (pitch, yaw) step of the references (rad); default the config's own steps
     (``sim.ref_* - sim.theta0/psi0``, 20 deg each by default). A pitch step that would leave the
     pitch range is taken downwards instead. The start is at rest in trim (``sim.start =
-    trimmed``), not on a stop. The AFC's IN is then evaluated at
+    trimmed``), not on a stop, and the references are steps (``ref.kind_* = step``): the
+    operating point is the trim at the reference value theta0, whatever generator the
+    configuration runs (:func:`twinrotor.analysis.report.margins_report` states it). The AFC's IN is then evaluated at
     theta0 (its configured estimate uses ``sim.theta0``), as the analysis assumes.
     """
     v = config.value
@@ -178,7 +180,8 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
         ref = theta0 - step[0]
     return config.with_overrides({"sim.theta0": float(theta0), "sim.psi0": 0.0,
                                   "sim.ref_pitch": float(ref), "sim.ref_yaw": float(step[1]),
-                                  "sim.start": "trimmed"})
+                                  "sim.start": "trimmed", "ref.kind_pitch": "step",
+                                  "ref.kind_yaw": "step"})
 
 
 def discrete_plant(plant: Plant, theta0: float, dt: float, lag=None) -> ct.StateSpace:
@@ -296,7 +299,7 @@ def operating_point(controller, config: Config, theta0: float = 0.0, holds=None)
         offsets[name] = slice(pos, pos + size)
         pos += size
     h = np.zeros(pos)
-    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P, 0.0, np.zeros(2), tau_now0, u0]
+    args = [c0, y0, r0, tau0, np.zeros(2), 0.0, P, 0.0, np.zeros(2), tau_now0, u0, np.zeros(4)]
     for name, _ in holds_meta:  # each held expression depends on the ones before it only
         h[offsets[name]] = np.array(held_fn(*args, h)).ravel()[offsets[name]]
     for name, value in (holds or {}).items():
@@ -357,7 +360,7 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
     c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", len(V))
     c_next, u, _ = f(c, V.sub(vin, STATE_NAMES), V.sub(vin, _REFS), V.sub(vin, _TORQUES),
                      np.zeros(2), 0.0, P, 0.0, V.sub(vin, _ALPHA_NOW), V.sub(vin, _TAU_NOW),
-                     V.sub(vin, _UPREV), h)
+                     V.sub(vin, _UPREV), np.zeros(4), h)
     J = ca.Function("ctrl_jac", [c, vin], [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
                                            ca.jacobian(u, c), ca.jacobian(u, vin)])
     v0 = V.pack(dict(zip(_REFS, r0)) | dict(zip(STATE_NAMES, y0)) | dict(zip(_TORQUES, tau0))
