@@ -49,6 +49,8 @@ def _candidates(key, value):
         return [c for c in choices if c != value]
     if isinstance(value, int) and not isinstance(value, bool):
         return [value + 1, value - 1]
+    if isinstance(value, tuple):  # a schedule of (time, value) pairs
+        return [((0.0, 0.1),), ((0.0, 0.1), (1.0, 0.2))]
     return [v for v in (value * (1 + 1e-9), value * (1 - 1e-9), value + 1e-9, value - 1e-9, 0.5,
                         1.0, 0.0) if v != value]
 

@@ -417,6 +417,8 @@ def _canonical_value(v):
     exactly (a default typed 4096 and a value set as 4096.0 are one value), else its digits."""
     if isinstance(v, str):
         return v
+    if isinstance(v, (tuple, list, np.ndarray)):  # a vector-valued parameter: element by element
+        return [_canonical_value(x) for x in v]
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
     if isinstance(v, (int, np.integer)):
