@@ -543,18 +543,20 @@ def _load_disturbance_file(path, n=None):
             return np.load(path, allow_pickle=False)
         size = check_csv_file(path)  # from its size, before it is parsed
         with open(path, encoding="utf-8") as fh:
-            first = fh.readline(1 << 20)
+            head, first = 0, fh.readline(1 << 20)
+            while first.startswith("#") and head < _CSV_COMMENTS:  # simulate --out's provenance
+                head, first = head + len(first), fh.readline(1 << 20)
         cells = [c.strip() for c in first.split(",")]
-        if n is not None and size > len(first) + n * max(2, len(cells)) * _CSV_CELL:
+        if n is not None and size > head + len(first) + n * max(2, len(cells)) * _CSV_CELL:
             raise TwinrotorInputError(f"disturbance file {path}: {size:,} bytes is more than "
                                       f"{n:,} rows of {max(2, len(cells))} cells hold "
                                       f"({_CSV_CELL} characters each at most); expected "
                                       f"duration / dt = {n} rows")
         if all(_is_number(c) for c in cells):
-            return np.loadtxt(path, delimiter=",", ndmin=1)
+            return np.loadtxt(path, delimiter=",", ndmin=1, comments="#")
         import pandas as pd
 
-        df = pd.read_csv(path)
+        df = pd.read_csv(path, comment="#")
         names = {c.split(" [")[0].strip(): c for c in df.columns}
         if "s_theta" in names and "s_psi" in names:
             return df[[names["s_theta"], names["s_psi"]]].to_numpy(float)
@@ -598,6 +600,8 @@ def _load_reference_file(path, config):
 
 #: Characters of one CSV cell at most (a double's repr, a sign, spaces and the separator).
 _CSV_CELL = 40
+#: Characters of the comment lines (``#``) at the head of a CSV at most (simulate --out's provenance).
+_CSV_COMMENTS = 1 << 20
 
 
 def _is_number(text):
@@ -664,8 +668,12 @@ def _cmd_simulate(args) -> int:
     from twinrotor.params import param_table
 
     if args.list_params:
-        for key, default, unit, doc in param_table():
-            print(f"{key:32s} {default!s:>22s}  [{unit}]  {doc}")
+        config = _config_from_args(args)
+        changed = config.changed()
+        for key, value, unit, doc in param_table(config):
+            print(f"{key:32s} {'*' if key in changed else ' '} {value!s:>22s}  [{unit}]  {doc}")
+        print(f"* = changed from the defaults by the configuration {config.name} (--config, --rig, "
+              f"--plant, --set): {len(changed)} value(s)")
         return 0
     if args.list_controllers:
         from twinrotor.components import DISTURBANCES, METRICS, SCHEMES
@@ -726,6 +734,7 @@ def _result_json(tr):
     c = tr.config
     return json_safe({
         "controller": tr.controller,
+        "provenance": c.provenance(),
         "metrics": dict(tr.metrics),
         "units": column_units(),
         "warnings": list(tr.warnings),
@@ -759,7 +768,8 @@ def _seeds_json(scheme, config, n):
         raise TwinrotorInputError(f"--seeds {n}: must be at least 1")
     st = simulate_seeds(scheme, config, n)  # chunk by chunk: the memory of one chunk
     return json_safe({
-        "controller": scheme.name, "metrics": st.mean, "metrics_sd": st.sd, "units": column_units(),
+        "controller": scheme.name, "provenance": config.provenance(), "metrics": st.mean,
+        "metrics_sd": st.sd, "units": column_units(),
         "warnings": [f"{v} of {n} seeds show {k}" for k, v in st.findings.items()],
         "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
                 "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),
@@ -862,7 +872,7 @@ def _cmd_sweep(args) -> int:
         chunk = args.chunk_size
     sweep = Sweep(axes=tuple(axes.items()), base=tuple(base.items()), draws=draws,
                   spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk,
-                  plugins=tuple(args.plugin) + (sw.plugins if sw else ()))
+                  plugins=tuple(args.plugin) + (sw.plugins if sw else ()), config=cfg.name)
     sweep.check_table()  # the work limit, before anything is printed or claimed
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
     plot_axis = None
@@ -903,24 +913,34 @@ def _cmd_sweep(args) -> int:
     print(df.groupby(summary_keys)[cols + ["diverged"]].mean().to_string(float_format="%.3f"))
     _sweep_warnings(df, sweep)
     if args.plot:
-        plot_sweep(df, args.plot_metric, plot_axis, args.plot)
+        from twinrotor.plots import config_label
+
+        plot_sweep(df, args.plot_metric, plot_axis, args.plot,
+                   title=config_label(sweep.base_config()))
         print(f"wrote {args.plot}")
     return 0
 
 
 def _sweep_warnings(df, sweep):
-    """One line per kind of warning the metrics show, with how many scenarios it concerns."""
-    from twinrotor.diagnostics import metric_findings
-
-    plant = sweep.base_config().true_plant()
-    counts = {}
+    """One line per kind of warning in the table's ``warnings`` column: how many scenarios show
+    it, and the first of them named by their axis values (an axis that did not settle is a
+    note, as in simulate: a short run need not settle)."""
+    keys = [k for k, _ in sweep.axes] + (["draw"] if sweep.draws else [])
+    counts, named = {}, {}
     for lo in range(0, len(df), 10_000):  # a slice of records at a time: bounded memory
-        for rec in df.iloc[lo:lo + 10_000].to_dict("records"):
-            for kind in {k for k, _ in metric_findings(rec, plant)}:
+        for rec in df.iloc[lo:lo + 10_000][keys + ["warnings"]].to_dict("records"):
+            text = rec["warnings"] if isinstance(rec["warnings"], str) else ""  # CSV: NaN if none
+            for kind in filter(None, text.split("; ")):
                 counts[kind] = counts.get(kind, 0) + 1
+                if len(named.setdefault(kind, [])) < 3:
+                    named[kind].append(", ".join(f"{k}={rec[k]}" for k in keys
+                                                 if not (isinstance(rec[k], float) and rec[k] != rec[k])))
     for kind, n in counts.items():
-        print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind} (simulate one of them "
-              "for the details)", file=sys.stderr)
+        more = f" and {n - len(named[kind])} more" if n > len(named[kind]) else ""
+        level = "note" if kind.endswith(" did not settle") else "warning"
+        print(f"twinrotor: {level}: {n} of {len(df)} scenarios show {kind}: "
+              + "; ".join(f"({s})" for s in named[kind]) + more
+              + " (simulate one of them for the details)", file=sys.stderr)
 
 
 def _cmd_reproduce(args) -> int:

@@ -414,7 +414,9 @@ def _write(res, out, base, allow_infeasible=False):
                 text = tmp.read_text()
                 tmp.write_text("# INFEASIBLE: " + res.failure() + "\n" + text)
     write_text(out / "tune.json", json.dumps({
-        "controller": res.controller, "feasible": res.feasible, "violation": res.violation,
+        "controller": res.controller, "provenance": {"start": base.provenance(),
+                                                     "tuned": res.config.provenance()},
+        "feasible": res.feasible, "violation": res.violation,
         "start": res.start, "tuned": res.best,
         "objective_start": res.objective_start, "objective_tuned": res.objective_best,
         "evaluations": res.evaluations, "seconds": round(res.seconds, 1),
