@@ -135,7 +135,9 @@ def test_tune_force_writes(tmp_path, capsys, monkeypatch):
     d = tmp_path / "t"
     d.mkdir()
     (d / "tune.json").write_text('{"mine": true}')
-    argv = [*COMMANDS["tune"][0], "--set", "sim.duration=1", "--out", str(d)]
+    # 1 s runs: a wide band and saturation bound, so that the search has feasible points
+    argv = [*COMMANDS["tune"][0], "--set", "sim.duration=1", "--set", "sim.settle_band=0.9",
+            "--max-saturation", "0.5", "--out", str(d)]
     assert main([*argv, "--force"]) == 0
     got = json.loads((d / "tune.json").read_text())
     assert got["controller"] == "pid" and "mine" not in got

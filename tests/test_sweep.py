@@ -211,7 +211,8 @@ def test_bench_quick_json():
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)[0]
     assert set(res["steps_per_second"]) == {"python", "numpy", "vm", "c-scalar-1", "c-exact-1",
-                                            "c-1", "hand-c-1", "c-all", "sweep"}
+                                            "c-1", "hand-c-1", "c-all", "c-all-square",
+                                            "c-all-square-full", "sweep"}
     assert all(v > 0 for v in res["steps_per_second"].values())
     assert res["per_core_vs_hand_c"] == pytest.approx(
         res["steps_per_second"]["c-1"] / res["steps_per_second"]["hand-c-1"], rel=1e-12)
