@@ -264,3 +264,21 @@ def test_a_sweep_over_reference_parameters_equals_single_runs():
         m = tr.simulate(row["controller"], cfg, log=False).metrics
         for k in ("pitch_iae", "pitch_error_rms", "yaw_iae", "pitch_max_abs_angle"):
             assert row[k] == pytest.approx(m[k], rel=1e-9)
+
+
+def test_the_recorded_configuration_replays_the_run_bit_for_bit(tmp_path):
+    """simulate --rig quanser --config square-lab --record R.toml, then simulate --config R.toml:
+    the same digest, and every metric (tracking metrics included) the same bits."""
+    import json
+
+    rec = tmp_path / "run.toml"
+    run = lambda *a: subprocess.run([sys.executable, "-m", "twinrotor", "simulate", "--controller",
+                                     "pid-afc", "--json", *a], capture_output=True, text=True)
+    a = run("--rig", "quanser", "--config", "square-lab", "--duration", "6", "--record", str(rec))
+    assert a.returncode == 0, a.stderr
+    b = run("--config", str(rec))
+    assert b.returncode == 0, b.stderr
+    ja, jb = json.loads(a.stdout), json.loads(b.stdout)
+    assert ja["provenance"]["digest"] == jb["provenance"]["digest"]
+    assert ja["metrics"] == jb["metrics"]
+    assert ja["metrics"]["pitch_transitions"] == 1 and ja["metrics"]["pitch_track_rms"] > 0

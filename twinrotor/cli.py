@@ -175,6 +175,9 @@ def _parser():
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw angles, voltages, disturbance (and AFC internals)")
     p.add_argument("--out", metavar="FILE.csv", help="write every logged signal as CSV")
+    p.add_argument("--record", metavar="FILE.toml",
+                   help="write the run's whole configuration (every value that differs from the "
+                        "defaults, the plant's too): simulate --config FILE.toml replays the run")
     p.add_argument("--list-params", action="store_true",
                    help="list the keys of --set with defaults and units, and exit")
     p.add_argument("--list-controllers", action="store_true",
@@ -676,10 +679,10 @@ def _cmd_simulate(args) -> int:
               f"--plant, --set): {len(changed)} value(s)")
         return 0
     if args.list_controllers:
-        from twinrotor.components import DISTURBANCES, METRICS, SCHEMES
+        from twinrotor.components import DISTURBANCES, METRICS, REFERENCES, SCHEMES
 
         for title, reg in (("controllers", SCHEMES), ("disturbances", DISTURBANCES),
-                           ("metrics", METRICS)):
+                           ("references", REFERENCES), ("metrics", METRICS)):
             print(f"{title}:")
             for c in reg:
                 print(f"  {c.name:20s} {c.description}")
@@ -691,6 +694,7 @@ def _cmd_simulate(args) -> int:
     config = _config_from_args(args)
     out = _writable(args.out, ".csv") if args.out else None
     plot = _writable(args.plot, ".png") if args.plot else None
+    record = _writable(args.record, ".toml") if getattr(args, "record", None) else None
     if args.disturbance_file:
         if args.disturbance not in (None, "array"):
             raise TwinrotorInputError(f"--disturbance {args.disturbance} and --disturbance-file "
@@ -715,6 +719,12 @@ def _cmd_simulate(args) -> int:
         tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update,
                       reference=ref)
     result = _result_json(tr)
+    if record:
+        from twinrotor.outdir import atomic_path
+
+        with atomic_path(Path(record)) as tmp:
+            tr.config.save(tmp)
+        result["provenance"]["recorded"] = str(record)
     if out:
         tr.to_csv(out)
     if plot:
@@ -741,6 +751,7 @@ def _result_json(tr):
         "run": {"controller": tr.controller, "disturbance": c.value("disturbance.kind"),
                 "seed": c.value("disturbance.seed"), "duration_s": c.value("sim.duration"),
                 "dt_s": c.value("sim.dt"),
+                "reference_kind": [c.value("ref.kind_pitch"), c.value("ref.kind_yaw")],
                 "reference_rad": [c.value("sim.ref_pitch"), c.value("sim.ref_yaw")],
                 **_jerk_settings(c),
                 "diverged": tr.diverged, "t_diverged_s": tr.metrics["t_diverged"]},

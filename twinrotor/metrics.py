@@ -216,7 +216,8 @@ class Settling(Metric):
 class Peak(Metric):
     name = "peak"
     description = "overshoot and peak time of the step"
-    outputs = (Output("overshoot", "%", "largest excursion beyond the step, percent of the step"),
+    outputs = (MetricOutput("overshoot", "%", "largest excursion beyond the step, percent of the "
+                            "step (NaN: no step, sim.ref_* = the start angle)", optional=True),
                Output("peak_time", "s", "first time of the largest excursion"))
     state = (State("peak", "rad", "largest progress sign(S) (y - y0)", init=-math.inf),
              State("t_peak", "s", "its time"))
@@ -227,6 +228,8 @@ class Peak(Metric):
         return {"peak": ca.if_else(better, prog, a["peak"]), "t_peak": ca.if_else(better, s.t, a["t_peak"])}
 
     def finalize(self, a, run):
+        if run.S == 0:  # a reference other than a step may start where sim.ref_* lies
+            return {"overshoot": math.nan, "peak_time": float(a["t_peak"])}
         return {"overshoot": float(max(0.0, (a["peak"] - run.S) / run.S * 100.0)),
                 "peak_time": float(a["t_peak"])}
 
