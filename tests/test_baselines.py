@@ -118,11 +118,16 @@ def test_baselines_run_and_settle(name):
 def test_rls_inertia_estimate_converges_to_the_true_effective_inertia(dist):
     """pid-afc-rls, ideal sensors, true J_p and J_y -30 %, 0 and +50 %: the final estimate is
     within 10 % of the true effective inertia at the final pitch (the plant's own eqs 7-8 at
-    the measured angle: J_p + m_h l_cm^2; J_y + m_h l_cm^2 cos^2 theta)."""
+    the measured angle: J_p + m_h l_cm^2; J_y + m_h l_cm^2 cos^2 theta), reported as the metrics
+    pitch_inertia_estimate and yaw_inertia_estimate (NaN for a scheme without an estimator)."""
+    assert math.isnan(simulate("pid-afc", {"sim.duration": 1.0}).metrics["pitch_inertia_estimate"])
     for pj in (-0.3, 0.0, 0.5):
         c = Config().with_overrides({"disturbance.kind": dist, "perturb.J_p": pj,
                                      "perturb.J_y": pj})
         r = simulate("pid-afc-rls", c)
         true = c.true_plant().inertia(float(r["theta"][-1]))
-        est = np.array([r["J_est_theta"][-1], r["J_est_psi"][-1]])
+        est = np.array([r.metrics["pitch_inertia_estimate"], r.metrics["yaw_inertia_estimate"]])
         np.testing.assert_allclose(est, true, rtol=0.10)
+        # the metrics are the logged estimates of the last sample (the yaw's carried from the
+        # measured pitch of that sample to the final one: 1e-6 relative)
+        np.testing.assert_allclose(est, [r["J_est_theta"][-1], r["J_est_psi"][-1]], rtol=1e-6)

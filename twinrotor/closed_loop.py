@@ -597,6 +597,14 @@ class ClosedLoop:
         rec = finalize(self.metrics, self.z.part(np.asarray(z), "m."),
                        (g("sim.ref_pitch"), g("sim.ref_yaw")), (g("sim.theta0"), g("sim.psi0")),
                        g("sim.dt"), int(g("sim.n_steps")), dict(zip(self.P.names, P.tolist())))
+        if not rec.get("diverged"):
+            extra = self.scheme.final_metrics(dict(zip(self.z.names, np.asarray(z).ravel().tolist())),
+                                              dict(zip(self.P.names, P.tolist())))
+            unknown = sorted(set(extra) - set(rec))
+            if unknown:
+                raise TwinrotorInputError(f"{self._where()}: final_metrics reports {unknown[0]!r}, "
+                                          "which no metric declares")
+            rec |= {k: float(v) for k, v in extra.items()}
         if not self.inactive_metrics:
             return rec
         rec |= {k: math.nan for k in metric_columns(self.inactive_metrics)}

@@ -684,9 +684,28 @@ class Transitions(Metric):
         return res
 
 
+class SchemeEstimates(Metric):
+    """What a scheme estimates, at the end of the run: the effective inertia of an estimator that
+    identifies it (``pid-afc-rls``); NaN for schemes without one. The values come from the
+    scheme's final state (:meth:`twinrotor.controllers.base.Scheme.final_metrics`), not from
+    accumulators."""
+
+    name = "scheme_estimates"
+    description = "final estimates of the scheme (the inertia of pid-afc-rls)"
+    outputs = (MetricOutput("inertia_estimate", "kg m^2", "the scheme's estimate of the effective "
+                            "inertia at the end of the run (NaN: the scheme estimates none)",
+                            optional=True),)
+
+    def update(self, a, s):
+        return {}
+
+    def finalize(self, a, run):
+        return {"inertia_estimate": math.nan}
+
+
 for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ErrorRMS(), ControlEnergy(),
            SaturationFraction(), VoltageChatter(), Excursion(), Tracking(), Harmonic(), Transitions(),
-           Divergence()):
+           SchemeEstimates(), Divergence()):
     register(_m)
 
 

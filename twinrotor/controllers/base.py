@@ -73,6 +73,11 @@ class Scheme(Component):
         """How many times per sample the step runs for these build options (default 1)."""
         return 1
 
+    def final_metrics(self, z: dict, P: dict) -> dict:
+        """Metrics the scheme reports from the loop's final state ``z`` and parameters ``P``
+        (``{name: value}`` by layout name), ``{"pitch_inertia_estimate": ...}``; default none."""
+        return {}
+
     def design(self, config) -> dict:
         """What the scheme was designed with under ``config`` (gains computed from the model,
         weights), as JSON-ready values; ``twinrotor margins`` reports it (default: nothing)."""

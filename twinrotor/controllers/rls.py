@@ -37,6 +37,8 @@ axis is a metric of every run of a scheme with this estimator (``pitch_inertia_e
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 
 from twinrotor.components import Param, State, axis_params, axis_signals
@@ -150,6 +152,15 @@ class RLSInertia(Part):
             ctx.update(f"rls_w_prev_{a}", w)
             J_est.append(th_n[0] * shape)
         ctx.log("J_est", ca.vertcat(*J_est))
+
+    def final_metrics(self, z, P):
+        """``pitch_inertia_estimate``, ``yaw_inertia_estimate`` (kg m^2): the estimates at the
+        end of the run, the yaw's carried to the final pitch by the model's shape."""
+        ml2 = P["nom.m_h"] * P["nom.l_cm"] ** 2
+        c, c0 = math.cos(z["x.theta"]), math.cos(P["sim.theta0"])
+        shape = (P["nom.J_y"] + ml2 * c * c) / (P["nom.J_y"] + ml2 * c0 * c0)
+        return {"pitch_inertia_estimate": z["c.rls_J_theta"],
+                "yaw_inertia_estimate": z["c.rls_J_psi"] * shape}
 
     def check(self, v):
         if not v["rls.in_min"] <= v["rls.in_max"]:

@@ -98,6 +98,11 @@ class PaperScheme(Scheme):
             u = u + self.afc.step(ctx, u_ff)
         return u
 
+    def final_metrics(self, z, P):
+        """The AFC's inertia estimator's final estimates, when it has them."""
+        fm = getattr(getattr(self.afc, "inertia", None), "final_metrics", None)
+        return fm(z, P) if fm else {}
+
     def n_substeps(self, build):
         """``afc.substeps`` for the AFC schemes, else 1."""
         return int(build.get("afc.substeps", 1)) if self.afc else 1
