@@ -610,6 +610,43 @@ def _jerk_figure(runs, table, path, title, window):
     return save_figure(fig, path)
 
 
+def _learning_freeze(config):
+    """When the learning law (as published: it stops for good once |e| < il.stop_error) freezes
+    each axis under the pulse, and its final IN against the true effective inertia, for true
+    J_p, J_y scaled by 0.7, 1 and 1.5: ``[(scale, t_freeze (2), IN_final (2), J_true (2))]``."""
+    from twinrotor.closed_loop import simulate
+
+    rows = []
+    for f in (-0.3, 0.0, 0.5):
+        cfg = config.with_overrides({"disturbance.kind": "pulse", "perturb.J_p": f,
+                                     "perturb.J_y": f})
+        tr = simulate("pid-afc-il", cfg)
+        t_fr, IN = [], []
+        for sig in ("IN_theta", "IN_psi"):
+            x = tr[sig]
+            moved = np.nonzero(np.diff(x) != 0)[0]
+            t_fr.append(float(tr.t[moved[-1] + 1]) if moved.size else 0.0)
+            IN.append(float(x[-1]))
+        rows.append((1 + f, t_fr, IN, [float(v) for v in cfg.true_plant().inertia(
+            float(tr["theta"][-1]))]))
+    return rows
+
+
+def _learning_freeze_text(config) -> str:
+    rows = _learning_freeze(config)
+    spread = max(100 * (max(r[2][a] for r in rows) - min(r[2][a] for r in rows))
+                 / min(r[2][a] for r in rows) for a in (0, 1))
+    cells = "; ".join(f"true J x {s:g}: frozen at {t[0]:.2f} / {t[1]:.2f} s, IN = {i[0]:.4f} / "
+                      f"{i[1]:.4f} kg m^2 against {j[0]:.4f} / {j[1]:.4f}" for s, t, i, j in rows)
+    return ("**The learning law as published does not identify the inertia.** It stops for good "
+            "the first time |e| < `il.stop_error` (0.4 deg), which the step reaches within the "
+            "first second, before the first pulse: under the pulse (pitch / yaw) " + cells + ". "
+            f"While the true inertia spans a factor {rows[-1][0] / rows[0][0]:.2g}, the final IN "
+            f"varies by {spread:.2g} % at most. It stays as published here; "
+            "`pid-afc-rls` (README) estimates the inertia from the measured torque and "
+            "acceleration and converges to it.")
+
+
 def _learning_figure(config, path):
     """IN over time in PID-AFC-IL, the fitted law and its phi = 0 variant."""
     from twinrotor.plots import plt, save_figure
@@ -879,6 +916,8 @@ def _markdown(res, ev, quick):
                      f"{' / '.join(_fmt(v) for v in ours)} | {' / '.join(_fmt(v) for v in var)} |")
     L.append("")
     L.append("![learning](figures/learning.png)")
+    L.append("")
+    L.append(_learning_freeze_text(config))
     L.append("")
     for num, axis in ((5, "pitch"), (6, "yaw")):
         L.append(f"## Table {num}: {axis}")
