@@ -1,0 +1,616 @@
+"""Grey-box output-error estimation of the derived model's parameters from a rig's logs.
+
+The model is the one every other part of twinrotor runs: the Euler-Lagrange dynamics of
+:func:`twinrotor.model.derive.derive_dynamics` integrated by RK4, with the rotors' first-order
+thrust lag of :func:`twinrotor.model.hardware.plant_step` when ``rotor_lag``. Its parameter vector
+is the Function input ``p`` (:data:`twinrotor.model.plant.PARAM_NAMES`); the free entries are
+decision variables, scaled as ratios to their starting values, the others stay at the starting
+plant.
+
+Method (multiple shooting, output error)
+    Each log is cut into shooting intervals of ``interval`` seconds (default 0.05 s). Inside an
+    interval RK4 runs at the log's sample period with the log's voltages held over each sample
+    (zero-order hold), from a node state that is a decision variable (angles, rates and, with the
+    lag, the two thrust voltages). The cost is the sum of squared angle residuals, measured minus
+    model, at every sample; consecutive intervals are joined by continuity constraints. One
+    interval is one CasADi Function mapped over all intervals (``Function.map``), so the graph
+    does not grow with the log's length. IPOPT (shipped with CasADi) solves it. Several logs share
+    one parameter vector and have their own node states. Intervals in which the measured pitch
+    reaches the mechanical stops (within 0.25 deg of ``plant.theta_max``) are left out: the model
+    of the stops is an impact law, not a smooth one, and a body at rest on a stop says nothing of
+    its inertia; the intervals on either side of a gap start free segments.
+
+Identifiability (before optimising)
+    The Fisher information of the free parameters (ratios) is J^T J of the output sensitivities at
+    the starting values, with the node states eliminated interval by interval (the information
+    each interval carries alone, a lower bound of the estimator's). If it is singular or its
+    condition number exceeds :data:`COND_LIMIT`, :func:`identify` refuses, naming the combination
+    that cannot be told apart (the eigenvector of the smallest eigenvalue). The mass ``m_h`` and
+    the centre-of-mass distance ``l_cm`` are fixed by default: inertias, gains, damping and mass
+    scaled together leave the motion unchanged, so one of them must be known (weigh the body,
+    measure the arm).
+
+Standard errors
+    At the optimum, the covariance of the constrained Gauss-Newton problem: the parameter block of
+    K^-1 [J^T S J] K^-1 with K = [[J^T J, G^T], [G, 0]] (J the residuals' Jacobian, G the
+    continuity constraints', S = diag of each output's residual variance sigma_k^2 estimated from
+    the residuals). This is sigma^2 (J^T J)^-1 of the outputs' sensitivities to the parameters and
+    each segment's initial state, computed without integrating sensitivities over a whole log.
+
+Not modelled: the voltage dead zone and Coulomb friction (both absent from the derived model);
+fit them separately if a rig shows them. Residuals of encoder quantisation alone are strongly
+correlated in time, which makes the standard errors optimistic; they hold for white measurement
+noise (``scripts/ident_recovery.py`` measures their coverage).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.model.derive import NX, rk4_step
+from twinrotor.model.hardware import plant_step
+from twinrotor.model.plant import PARAM_NAMES, Plant, RANGES
+
+__all__ = ["DEFAULT_FREE", "ALWAYS_FIXED", "LAG_NAMES", "COND_LIMIT", "STOP_MARGIN", "Estimate",
+           "LogFit", "free_names", "identify", "fisher_information", "identifiability",
+           "fit_percent", "simulate_log"]
+
+#: Free by default: inertias, direct thrust gains and viscous damping of both axes.
+DEFAULT_FREE = ("J_p", "J_y", "K_pp", "K_yy", "D_p", "D_y")
+#: Fields that do not enter the dynamics (limits), never free.
+ALWAYS_FIXED = ("u_p_max", "u_y_max", "theta_max")
+#: The rotor lag's time constants (s), free with ``rotor_lag``, stored as ``actuator.tau_*``.
+LAG_NAMES = ("tau_pitch", "tau_yaw")
+#: The largest condition number of the scaled Fisher information that :func:`identify` accepts.
+COND_LIMIT = 1e10
+#: Intervals whose measured pitch comes this close (rad) to a stop are left out.
+STOP_MARGIN = math.radians(0.25)
+
+_FREEABLE = tuple(n for n in PARAM_NAMES if n not in ALWAYS_FIXED)
+_TAU_BOUNDS = (1e-3, 1.0)  # s
+
+
+@dataclasses.dataclass(frozen=True)
+class LogFit:
+    """The model against one log: the open-loop simulation from the estimated initial state.
+
+    ``fit`` = (pitch, yaw) fit in percent, 100 (1 - ||y - yhat|| / ||y - mean(y)||) as MATLAB's
+    ``compare``; ``t``, ``y`` measured and ``yhat`` simulated angles (rad, N x 2).
+    """
+
+    name: str
+    digest: str
+    t: np.ndarray
+    y: np.ndarray
+    yhat: np.ndarray
+    fit: tuple
+    held_out: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """The result of :func:`identify`.
+
+    ``names`` the free parameters (plant fields, then ``tau_pitch``, ``tau_yaw`` with the lag),
+    ``start`` and ``value`` their starting and estimated values (SI), ``se`` the standard errors,
+    ``corr`` the correlation matrix; ``plant`` the identified plant (fixed fields as started),
+    ``tau`` the rotor time constants (s) or None; ``sigma`` the residual standard deviation per
+    output (rad); ``fits`` one :class:`LogFit` per log (the held-out one last);
+    ``cond`` the condition number of the scaled Fisher information at the start.
+    """
+
+    names: tuple
+    start: np.ndarray
+    value: np.ndarray
+    se: np.ndarray
+    corr: np.ndarray
+    plant: Plant
+    tau: tuple | None
+    sigma: np.ndarray
+    fits: tuple
+    cond: float
+    converged: bool
+    status: str
+    iterations: int
+    seconds: float
+    interval: float
+    n_intervals: int
+    n_left_out: int
+
+    def table(self):
+        """Rows ``(name, start, estimate, se, se %)``."""
+        return [(n, s, v, e, 100.0 * e / abs(v)) for n, s, v, e in
+                zip(self.names, self.start, self.value, self.se)]
+
+
+def free_names(free=(), fix=(), rotor_lag: bool = False) -> tuple:
+    """The free parameters: :data:`DEFAULT_FREE` plus ``free`` minus ``fix`` (plant field names),
+    then :data:`LAG_NAMES` with ``rotor_lag``. An unknown name is refused with the valid ones."""
+    valid = _FREEABLE + LAG_NAMES
+    for opt, keys in (("--free", free), ("--fix", fix)):
+        bad = [k for k in keys if k not in valid]
+        if bad:
+            more = (f" ({', '.join(b for b in bad if b in ALWAYS_FIXED)} do not enter the dynamics)"
+                    if any(b in ALWAYS_FIXED for b in bad) else "")
+            raise TwinrotorInputError(f"{opt}: unknown parameter(s) {', '.join(bad)}{more}; valid: "
+                                      f"{', '.join(valid)}")
+        lag_keys = [k for k in keys if k in LAG_NAMES]
+        if lag_keys and not rotor_lag:
+            raise TwinrotorInputError(f"{opt} {', '.join(lag_keys)}: the rotor lag is estimated "
+                                      "only with --rotor-lag")
+    both = sorted(set(free) & set(fix))
+    if both:
+        raise TwinrotorInputError(f"{', '.join(both)} both in --free and --fix")
+    names = [n for n in _FREEABLE if (n in DEFAULT_FREE or n in free) and n not in fix]
+    if rotor_lag:
+        names += [n for n in LAG_NAMES if n not in fix]
+    if not names:
+        raise TwinrotorInputError("no free parameter left (--fix took them all)")
+    return tuple(names)
+
+
+def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = False,
+             tau0=(0.05, 0.05), validate=None, interval: float = 0.05, cond_limit: float = COND_LIMIT,
+             max_iter: int = 100, threads: int = 1) -> Estimate:
+    """Estimate the free parameters of the derived model from ``logs`` (see the module docstring).
+
+    Parameters
+    ----------
+    logs : sequence of :class:`twinrotor.ident.logs.Log`
+        The experiments; one shared parameter vector.
+    plant : Plant, optional
+        The starting plant (default: the Table-3 preset); the fixed fields stay at its values.
+    free : sequence of str, optional
+        The free parameters (default :func:`free_names` with ``rotor_lag``).
+    rotor_lag : bool
+        Model each rotor's thrust as a first-order lag, time constants starting at ``tau0`` (s).
+    validate : Log, optional
+        A held-out log, simulated open loop from its estimated initial state.
+    interval : float
+        Length of a shooting interval (s).
+    threads : int
+        Threads of the mapped interval Function.
+
+    Raises
+    ------
+    TwinrotorInputError
+        A bad log or option, or free parameters that the logs cannot tell apart (the
+        combination named).
+    """
+    t_start = time.perf_counter()
+    plant = plant or Plant()
+    names = tuple(free) if free is not None else free_names(rotor_lag=rotor_lag)
+    if any(n in LAG_NAMES for n in names) and not rotor_lag:
+        raise TwinrotorInputError("tau_pitch/tau_yaw are free only with rotor_lag")
+    logs = list(logs)
+    if not logs:
+        raise TwinrotorInputError("identify needs at least one log")
+    prob = _Problem(logs, plant, names, rotor_lag, np.asarray(tau0, float), interval, threads)
+    info = fisher_information(prob)
+    cond = identifiability(info, names, cond_limit)
+    sol = prob.solve(max_iter)
+    est, se, corr, sigma = prob.covariance(sol)
+    values = est * prob.start
+    se_phys = se * np.abs(prob.start)
+    new_plant = prob.plant_of(est)
+    tau = prob.tau_of(est) if rotor_lag else None
+    fits = []
+    for j, log in enumerate(logs):
+        x0 = prob.first_node(sol, j)
+        fits.append(_log_fit(log, new_plant, tau, rotor_lag, x0, False))
+    if validate is not None:
+        _check_log(validate, "--validate")
+        x0 = _initial_state(validate, new_plant, tau, rotor_lag, interval)
+        fits.append(_log_fit(validate, new_plant, tau, rotor_lag, x0, True))
+    return Estimate(names=names, start=prob.start.copy(), value=values, se=se_phys, corr=corr,
+                    plant=new_plant, tau=tau, sigma=sigma, fits=tuple(fits), cond=cond,
+                    converged=sol["converged"], status=sol["status"], iterations=sol["iter"],
+                    seconds=time.perf_counter() - t_start, interval=prob.M * prob.h,
+                    n_intervals=prob.n_int, n_left_out=prob.n_left_out)
+
+
+def fisher_information(prob) -> np.ndarray:
+    """The Fisher information (up to the noise variance) of the scaled free parameters at the
+    starting values: the sum over intervals of J_p^T J_p - J_p^T J_x (J_x^T J_x)^-1 J_x^T J_p, J
+    the interval's output sensitivities to the parameters (p) and its node state (x)."""
+    return prob.fisher()
+
+
+def identifiability(info: np.ndarray, names, cond_limit: float = COND_LIMIT) -> float:
+    """The condition number of ``info``; refuses (naming the combination of the eigenvector of
+    the smallest eigenvalue) if it is singular or above ``cond_limit``."""
+    info = 0.5 * (info + info.T)
+    lam, vec = np.linalg.eigh(info)
+    lmax = max(lam[-1], 0.0)
+    cond = math.inf if lam[0] <= lmax * 1e-300 or lmax == 0.0 else lam[-1] / lam[0]
+    if cond > cond_limit:
+        v = vec[:, 0] / np.max(np.abs(vec[:, 0]))
+        v = v if v[np.argmax(np.abs(v))] > 0 else -v
+        part = [(n, c) for n, c in zip(names, v) if abs(c) >= 0.1]
+        which = [n for n, _ in part]
+        listed = which[0] if len(which) == 1 else ", ".join(which[:-1]) + " and " + which[-1]
+        if len(part) == 1:
+            what = f"{listed} does not change the measured angles"
+        elif all(c > 0 for _, c in part):
+            what = f"{listed} scale together"
+        else:
+            what = f"{listed} trade off against each other"
+        comps = ", ".join(f"{n} {c:+.2f}" for n, c in part)
+        ctext = "singular" if math.isinf(cond) else f"condition number {cond:.3g} > {cond_limit:g}"
+        raise TwinrotorInputError(
+            f"the logs cannot tell the free parameters apart: {what} (relative changes {comps} "
+            f"leave the outputs unchanged; Fisher information {ctext}); fix one of them (--fix) or "
+            "log a richer experiment")
+    return float(cond)
+
+
+def fit_percent(y, yhat) -> tuple:
+    """Fit (percent) per column, 100 (1 - ||y - yhat|| / ||y - mean(y)||), as MATLAB's compare."""
+    y, yhat = np.atleast_2d(np.asarray(y, float)), np.atleast_2d(np.asarray(yhat, float))
+    out = []
+    for k in range(y.shape[1]):
+        den = np.linalg.norm(y[:, k] - y[:, k].mean())
+        num = np.linalg.norm(y[:, k] - yhat[:, k])
+        out.append(100.0 * (1.0 - num / den) if den > 0 else (100.0 if num == 0 else -math.inf))
+    return tuple(out)
+
+
+def simulate_log(log, plant: Plant, x0, tau=None) -> np.ndarray:
+    """The model's angles (N x 2, rad) on the voltages of ``log``, open loop from the state ``x0``
+    (angles, rates and, with ``tau`` (s, two rotors), the thrust voltages), with the pitch stops."""
+    lag = tau is not None
+    step = plant_step(lag, True)
+    x0 = np.asarray(x0, float).ravel()
+    hw = np.r_[tau if lag else (0.05, 0.05), 0.0, 0.0, 0.0]
+    x_sym = ca.MX.sym("x", NX + (2 if lag else 0))
+    u_sym = ca.MX.sym("u", 2)
+    xs, vs = x_sym[:NX], (x_sym[NX:] if lag else u_sym)
+    x_next, v_next, _ = step(xs, vs, u_sym, ca.DM.zeros(2), plant.vector(), hw, log.dt)
+    nxt = ca.vertcat(x_next, v_next) if lag else x_next
+    f = ca.Function("sim_step", [x_sym, u_sym], [nxt]).expand()
+    acc = f.mapaccum("sim", log.n - 1)
+    traj = np.asarray(acc(x0, log.u[:-1].T))
+    states = np.column_stack([x0, traj])
+    return states[:2].T
+
+
+# ------------------------------------------------------------------------------------------------
+class _Problem:
+    """The multiple-shooting problem of a set of logs."""
+
+    def __init__(self, logs, plant, names, lag, tau0, interval, threads):
+        for j, log in enumerate(logs):
+            _check_log(log, f"log {j + 1} ({log.name})")
+        h = logs[0].dt
+        for log in logs[1:]:
+            if abs(log.dt - h) > 1e-9 * h:
+                raise TwinrotorInputError(f"log {log.name}: sample period {log.dt:g} s differs from "
+                                          f"{h:g} s of {logs[0].name}; resample to one period")
+        M = max(2, int(round(interval / h)))
+        self.logs, self.plant0, self.names, self.lag, self.h, self.M = logs, plant, names, lag, h, M
+        self.nx = NX + (2 if lag else 0)
+        self.nq = len(names)
+        p0 = plant.vector()
+        self.tau0 = tau0
+        self.start = np.array([tau0[LAG_NAMES.index(n)] if n in LAG_NAMES else
+                               p0[PARAM_NAMES.index(n)] for n in names])
+        if np.any(self.start == 0):
+            zero = [n for n, s in zip(names, self.start) if s == 0]
+            raise TwinrotorInputError(f"free parameter(s) {', '.join(zero)} start at 0: the "
+                                      "estimate is a ratio to the start; start elsewhere (--plant)")
+        self.p0 = p0
+        # intervals: (log index, first sample); kept unless the pitch reaches a stop
+        kept, left_out = [], 0
+        lim = plant.theta_max - STOP_MARGIN
+        for j, log in enumerate(logs):
+            for i in range((log.n - 1) // M):
+                k = i * M
+                if np.any(np.abs(log.y[k:k + M + 1, 0]) >= lim):
+                    left_out += 1
+                    continue
+                kept.append((j, k))
+        if not kept:
+            raise TwinrotorInputError("no interval of the logs is free of the pitch stops: nothing "
+                                      "to identify")
+        self.kept, self.n_left_out, self.n_int = kept, left_out, len(kept)
+        # continuity: interval a ends where interval b starts
+        self.links = [(a, a + 1) for a in range(len(kept) - 1)
+                      if kept[a + 1][0] == kept[a][0] and kept[a + 1][1] == kept[a][1] + M]
+        self.U = np.hstack([logs[j].u[k:k + M].T for j, k in kept])
+        self.Y = np.hstack([logs[j].y[k:k + M].T for j, k in kept])
+        self.threads = threads
+        self._build()
+
+    # the parameter vector of the model from the scaled free parameters s -----------------------
+    def _model_params(self, s):
+        p = [ca.DM(v) for v in self.p0]
+        tau = [ca.DM(v) for v in self.tau0]
+        p, tau = list(p), list(tau)
+        for i, n in enumerate(self.names):
+            if n in LAG_NAMES:
+                tau[LAG_NAMES.index(n)] = s[i] * self.start[i]
+            else:
+                p[PARAM_NAMES.index(n)] = s[i] * self.start[i]
+        return ca.vertcat(*p), ca.vertcat(*tau)
+
+    def plant_of(self, s):
+        vals = {n: float(s[i] * self.start[i]) for i, n in enumerate(self.names) if n in PARAM_NAMES}
+        for n, v in vals.items():
+            lo, hi = RANGES[n]
+            if not lo <= v <= hi:
+                raise TwinrotorInputError(f"the estimate of {n} = {v:g} is outside its range "
+                                          f"[{lo:g}, {hi:g}]: the fit failed")
+        return self.plant0.replace(**vals)
+
+    def tau_of(self, s):
+        tau = list(self.tau0)
+        for i, n in enumerate(self.names):
+            if n in LAG_NAMES:
+                tau[LAG_NAMES.index(n)] = float(s[i] * self.start[i])
+        return tuple(tau)
+
+    def _build(self):
+        M, nx, nq = self.M, self.nx, self.nq
+        x0 = ca.SX.sym("x0", nx)
+        U = ca.SX.sym("U", 2, M)
+        Y = ca.SX.sym("Y", 2, M)
+        s = ca.SX.sym("s", nq)
+        p, tau = self._model_params(s)
+        step = plant_step(True, False) if self.lag else rk4_step()
+        hw = ca.vertcat(tau, 0, 0, 0)
+        x, res = x0, []
+        for k in range(M):
+            res.append(Y[:, k] - x[:2])
+            if self.lag:
+                xn, vn, _ = step(x[:NX], x[NX:], U[:, k], ca.SX.zeros(2), p, hw, self.h)
+                x = ca.vertcat(xn, vn)
+            else:
+                x = step(x, U[:, k], ca.SX.zeros(2), p, self.h)
+        R = ca.vec(ca.horzcat(*res))  # sample by sample: theta, psi
+        z = ca.vertcat(x0, s)
+        jx, jr = ca.jacobian(x, z), ca.jacobian(R, z)
+        self.F = ca.Function("shoot", [x0, U, Y, s], [x, R], ["x0", "U", "Y", "s"], ["x_end", "R"])
+        # its Jacobians, evaluated once per iterate (IPOPT's constraint Jacobian and Hessian
+        # callbacks share them through _Derivatives) instead of by AD through the map in each
+        self.FJ = ca.Function("shoot_jac", [x0, U, Y, s],
+                              [x, R, jx[:, :nx], jx[:, nx:].T, jr[:, :nx], jr[:, nx:].T],
+                              ["x0", "U", "Y", "s"], ["x_end", "R", "Ax", "AsT", "Rx", "RsT"])
+        n = self.n_int
+        mapped = (lambda fn: fn.map(n, "thread", self.threads)) if self.threads > 1 else \
+            (lambda fn: fn.map(n))
+        self.Fm, self.FJm = mapped(self.F), mapped(self.FJ)
+        # the NLP over w = [s, node states]
+        w = ca.MX.sym("w", nq + nx * n)
+        X0 = ca.reshape(w[nq:], nx, n)
+        Xe, Rall = self.Fm(X0, ca.DM(self.U), ca.DM(self.Y), w[:nq])
+        a = [l[0] for l in self.links]
+        b = [l[1] for l in self.links]
+        g = ca.vec(Xe[:, a] - X0[:, b]) if self.links else ca.MX(0, 1)
+        r = ca.vec(Rall)
+        self.w, self.g, self.r = w, g, r
+        self.nlp = {"x": w, "f": 0.5 * ca.sumsqr(r), "g": g}
+        # the Jacobians assembled from the intervals' blocks: the nonzeros of a block-diagonal
+        # matrix of dense blocks, column by column, are the blocks side by side
+        nr = 2 * M
+        Ax, AsT = ca.MX.sym("Ax", nx, nx * n), ca.MX.sym("AsT", nq, nx * n)
+        Rx, RsT = ca.MX.sym("Rx", nr, nx * n), ca.MX.sym("RsT", nq, nr * n)
+        Jr = ca.horzcat(RsT.T, ca.MX(_blockdiag(nr, nx, n), ca.vec(Rx)))
+        if self.links:
+            Sa, Sb = _selector(a, nx, n), _selector(b, nx, n)
+            G = ca.horzcat(ca.mtimes(Sa, AsT.T),
+                           ca.mtimes(Sa, ca.MX(_blockdiag(nx, nx, n), ca.vec(Ax))) - Sb)
+        else:
+            G = ca.MX(0, w.numel())
+        # Gauss-Newton Hessian J^T J of the residuals: positive semi-definite, no second
+        # derivatives of the RK4 chain, exact at a zero-residual optimum
+        self.assemble = ca.Function("assemble", [Ax, AsT, Rx, RsT],
+                                    [G, ca.triu(ca.mtimes(Jr.T, Jr)), Jr],
+                                    ["Ax", "AsT", "Rx", "RsT"], ["G", "triu_H", "Jr"])
+        self.derivs = _Derivatives(self)
+
+    def initial_nodes(self):
+        """Angles measured, rates by a smoothed central difference, thrust voltages = u."""
+        cols = []
+        for j, k in self.kept:
+            log = self.logs[j]
+            a, b = max(0, k - 10), min(log.n - 1, k + 10)
+            rate = (log.y[b] - log.y[a]) / ((b - a) * log.dt)
+            col = [log.y[k, 0], log.y[k, 1], rate[0], rate[1]]
+            if self.lag:
+                col += list(log.u[max(0, k - 1)])
+            cols.append(col)
+        return np.array(cols).T
+
+    def fisher(self):
+        X0 = self.initial_nodes()
+        out = self.FJm(X0, self.U, self.Y, np.ones(self.nq))
+        nr, n = 2 * self.M, self.n_int
+        Jx = np.asarray(out[4]).reshape(nr, self.nx, n, order="F").transpose(2, 0, 1)
+        Js = np.asarray(out[5]).reshape(self.nq, nr, n, order="F").transpose(2, 1, 0)
+        A = np.einsum("nri,nrj->ij", Js, Js)
+        B = np.einsum("nri,nrj->nij", Js, Jx)
+        C = np.einsum("nri,nrj->nij", Jx, Jx)
+        corr = np.einsum("nij,njk,nlk->il", B, np.linalg.pinv(C, rcond=1e-12, hermitian=True), B)
+        return A - corr
+
+    def solve(self, max_iter):
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
+                "ipopt.tol": 1e-10, "ipopt.acceptable_tol": 1e-7,
+                "hess_lag": self.derivs.hess, "jac_g": self.derivs.jac_g}
+        solver = ca.nlpsol("S", "ipopt", self.nlp, opts)
+        lbx = np.full(self.w.numel(), -np.inf)
+        ubx = np.full(self.w.numel(), np.inf)
+        lbx[:self.nq], ubx[:self.nq] = 0.2, 5.0
+        w0 = np.r_[np.ones(self.nq), self.initial_nodes().ravel(order="F")]
+        ng = self.g.numel()
+        res = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=np.zeros(ng), ubg=np.zeros(ng))
+        st = solver.stats()
+        status = st.get("return_status", "unknown")
+        return {"w": np.asarray(res["x"]).ravel(), "status": status,
+                "converged": bool(st.get("success")), "iter": int(st.get("iter_count", -1))}
+
+    def first_node(self, sol, j):
+        idx = next(i for i, (jj, _) in enumerate(self.kept) if jj == j)
+        k = self.kept[idx][1]
+        x = sol["w"][self.nq + idx * self.nx: self.nq + (idx + 1) * self.nx]
+        return x, k
+
+    def covariance(self, sol):
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spl
+
+        w = sol["w"]
+        s = w[:self.nq]
+        d = self.derivs.at(w)
+        Jr, G = _to_scipy(d["Jr"]), _to_scipy(d["G"])
+        r = np.asarray(d["r"]).ravel()
+        nw = w.size
+        ng = G.shape[0]
+        # per-output residual variance, degrees of freedom = residuals - (variables - constraints)
+        dof = r.size - (nw - ng)
+        ssr = np.array([np.sum(r[k::2] ** 2) for k in range(2)])
+        sigma2 = ssr / (r.size / 2.0) * r.size / max(dof, 1)
+        H = (Jr.T @ Jr).tocsc()
+        K = sp.bmat([[H, G.T], [G, None]], format="csc") if ng else H
+        E = np.zeros((K.shape[0], self.nq))
+        E[np.arange(self.nq), np.arange(self.nq)] = 1.0
+        X = spl.splu(K).solve(E)[:nw]
+        wts = np.tile(sigma2, r.size // 2)
+        JX = Jr @ X
+        cov = JX.T @ (wts[:, None] * JX)
+        se = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(se, se)
+        return s, se, corr, np.sqrt(sigma2)
+
+
+def _to_scipy(m):
+    import scipy.sparse as sp
+
+    m = ca.DM(m)
+    rows, cols = m.sparsity().get_triplet()
+    return sp.csc_matrix((np.asarray(m.nonzeros()), (rows, cols)), shape=m.shape)
+
+
+class _Derivatives:
+    """The constraint Jacobian and the Gauss-Newton Hessian of a :class:`_Problem`, from one
+    evaluation of the intervals' Jacobians per iterate (cached on the iterate's bytes)."""
+
+    def __init__(self, prob):
+        self.prob, self._key, self._val = prob, None, None
+        nw, ng = prob.w.numel(), prob.g.numel()
+        sp_g = prob.assemble.sparsity_out("G")
+        sp_h = prob.assemble.sparsity_out("triu_H")
+        derivs = self
+        dense = ca.Sparsity.dense
+
+        class _JacG(ca.Callback):
+            def __init__(self):
+                ca.Callback.__init__(self)
+                self.construct("jac_g", {})
+
+            def get_n_in(self): return 2
+            def get_n_out(self): return 2
+            def get_name_in(self, i): return ("x", "p")[i]
+            def get_name_out(self, i): return ("g", "jac_g_x")[i]
+            def get_sparsity_in(self, i): return (dense(nw, 1), dense(0, 1))[i]
+            def get_sparsity_out(self, i): return (dense(ng, 1), sp_g)[i]
+
+            def eval(self, arg):
+                d = derivs.at(np.asarray(arg[0]).ravel())
+                return [d["g"], d["G"]]
+
+        class _Hess(ca.Callback):
+            def __init__(self):
+                ca.Callback.__init__(self)
+                self.construct("gn_hess", {})
+
+            def get_n_in(self): return 4
+            def get_n_out(self): return 1
+            def get_name_in(self, i): return ("x", "p", "lam_f", "lam_g")[i]
+            def get_name_out(self, i): return "triu_hess"
+            def get_sparsity_in(self, i): return (dense(nw, 1), dense(0, 1), dense(1, 1),
+                                                  dense(ng, 1))[i]
+            def get_sparsity_out(self, i): return sp_h
+
+            def eval(self, arg):
+                return [float(arg[2]) * derivs.at(np.asarray(arg[0]).ravel())["H"]]
+
+        self.jac_g, self.hess = _JacG(), _Hess()
+
+    def at(self, w):
+        key = np.asarray(w, float).tobytes()
+        if key != self._key:
+            p = self.prob
+            X0 = w[p.nq:].reshape(p.nx, p.n_int, order="F")
+            Xe, R, Ax, AsT, Rx, RsT = p.FJm(X0, p.U, p.Y, w[:p.nq])
+            G, H, Jr = p.assemble(Ax, AsT, Rx, RsT)
+            Xe = np.asarray(Xe)
+            a = [l[0] for l in p.links]
+            b = [l[1] for l in p.links]
+            g = (Xe[:, a] - X0[:, b]).ravel(order="F")
+            self._key, self._val = key, {"g": ca.DM(g), "G": G, "H": H, "Jr": Jr,
+                                         "r": np.asarray(R).ravel(order="F")}
+        return self._val
+
+
+def _blockdiag(nr, nc, n):
+    """The sparsity of n dense nr x nc blocks on the diagonal."""
+    i, j, k = np.meshgrid(np.arange(n), np.arange(nc), np.arange(nr), indexing="ij")
+    rows, cols = (i * nr + k).ravel(), (i * nc + j).ravel()  # column by column, block by block
+    return ca.Sparsity.triplet(n * nr, n * nc, rows.tolist(), cols.tolist())
+
+
+def _selector(idx, nx, n):
+    """The constant matrix that picks the node blocks ``idx`` out of n blocks of nx rows."""
+    rows = np.repeat(np.arange(len(idx)) * nx, nx) + np.tile(np.arange(nx), len(idx))
+    cols = np.repeat(np.asarray(idx) * nx, nx) + np.tile(np.arange(nx), len(idx))
+    return ca.DM(ca.Sparsity.triplet(len(idx) * nx, n * nx, rows.tolist(), cols.tolist()),
+                 np.ones(rows.size))
+
+
+def _check_log(log, what):
+    t = np.asarray(log.t, float)
+    if t.ndim != 1 or t.size < 3:
+        raise TwinrotorInputError(f"{what}: needs at least 3 samples")
+    dt = np.diff(t)
+    if not np.all(np.isfinite(log.u)) or not np.all(np.isfinite(log.y)):
+        raise TwinrotorInputError(f"{what}: non-finite voltages or angles")
+    if dt.min() <= 0 or (dt.max() - dt.min()) > 1e-6 * dt.mean():
+        raise TwinrotorInputError(f"{what}: the samples are not uniform in time "
+                                  f"(steps {dt.min():g} to {dt.max():g} s)")
+
+
+def _initial_state(log, plant, tau, lag, interval):
+    """The state at a held-out log's first sample: least squares of the first 0.5 s of angles
+    over the initial state alone (parameters fixed), from the measured angles and rates."""
+    n = min(log.n - 1, max(int(round(0.5 / log.dt)), 2))
+    a, b = 0, min(log.n - 1, 10)
+    rate = (log.y[b] - log.y[a]) / ((b - a) * log.dt)
+    x_init = [log.y[0, 0], log.y[0, 1], rate[0], rate[1]] + (list(log.u[0]) if lag else [])
+    nx = len(x_init)
+    x0 = ca.MX.sym("x0", nx)
+    step = plant_step(lag, False)
+    hw = np.r_[tau if lag else (0.05, 0.05), 0.0, 0.0, 0.0]
+    xs = ca.MX.sym("xs", nx)
+    us = ca.MX.sym("u", 2)
+    xn, vn, _ = step(xs[:NX], xs[NX:] if lag else us, us, ca.DM.zeros(2), plant.vector(), hw, log.dt)
+    f = ca.Function("f", [xs, us], [ca.vertcat(xn, vn) if lag else xn]).expand()
+    traj = f.mapaccum("acc", n)(x0, log.u[:n].T)
+    yhat = ca.horzcat(x0[:2], traj[:2, :-1])
+    r = ca.vec(log.y[:n].T - yhat)
+    solver = ca.nlpsol("S0", "ipopt", {"x": x0, "f": 0.5 * ca.sumsqr(r)},
+                       {"ipopt.print_level": 0, "print_time": False})
+    return np.asarray(solver(x0=x_init)["x"]).ravel(), 0
+
+
+def _log_fit(log, plant, tau, lag, x0k, held_out):
+    x0, k = x0k
+    sub = dataclasses.replace(log, t=log.t[k:], u=log.u[k:], y=log.y[k:]) if k else log
+    yhat = simulate_log(sub, plant, x0, tau if lag else None)
+    return LogFit(log.name, log.digest, sub.t, sub.y, yhat, fit_percent(sub.y, yhat), held_out)
