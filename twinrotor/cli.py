@@ -319,6 +319,30 @@ def _parser():
     _plugin_arg(p)
     p.set_defaults(func=_cmd_export)
 
+    p = sub.add_parser("identify", help="estimate the model's parameters from rig logs "
+                       "(grey-box output error, multiple shooting, IPOPT)",
+                       description="Fit the free parameters of the derived model to logged "
+                                   "voltages and angles; refuse free parameters the logs cannot "
+                                   "tell apart; write DIR/identified.toml (a --config file), "
+                                   "DIR/report.md (estimates +/- s.e., correlation, fit %) and "
+                                   "figures. Exit 1 if the fit did not converge.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log file(s): CSV t,u_theta,u_psi,theta,psi "
+                   "(s, V, V, rad, rad)")
+    p.add_argument("--free", default="", metavar="KEYS", help="plant fields to free besides the "
+                   "default J_p,J_y,K_pp,K_yy,D_p,D_y (comma list)")
+    p.add_argument("--fix", default="", metavar="KEYS", help="fields to hold at the starting plant "
+                   "(comma list; m_h and l_cm are fixed unless --free names them)")
+    p.add_argument("--rotor-lag", action="store_true", help="model a first-order thrust lag per "
+                   "rotor and estimate tau_pitch, tau_yaw (s)")
+    p.add_argument("--validate", metavar="LOG", help="a held-out log: its fit with the identified "
+                   "model, simulated open loop")
+    p.add_argument("--plant", metavar="FILE", help="starting plant TOML file (default: Table 3 preset)")
+    p.add_argument("--interval", type=float, default=0.05, metavar="S",
+                   help="shooting interval (s, default 0.05)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    _force_arg(p)
+    p.set_defaults(func=_cmd_identify)
+
     p = sub.add_parser("bench", help="benchmark the closed loop (steps per second, ratios)",
                        description="Closed-loop steps per second of pure Python loops, the "
                                    "CasADi VM, the compiled C on one thread (CasADi's, in SIMD "
@@ -1037,6 +1061,63 @@ def _cmd_export(args) -> int:
               + ("it reads the measured rates y[2], y[3]" if ex.reads_rates
                  else "it estimates the rates itself (y[2], y[3] ignored)"))
     return 0
+
+
+def _cmd_identify(args) -> int:
+    from twinrotor.ident.estimate import free_names, identify
+    from twinrotor.ident.report import OUTPUT_FILES, write_outputs
+    from twinrotor.model import load_plant
+
+    owner = _out_dir(args.out, "identify", OUTPUT_FILES, args.force)
+    names = free_names(_split(args.free), _split(args.fix), args.rotor_lag)
+    plant = load_plant(args.plant) if args.plant else None
+    logs = [_read_csv_log(path) for path in args.logs]
+    validate = _read_csv_log(args.validate) if args.validate else None
+    est = identify(logs, plant=plant, free=names, rotor_lag=args.rotor_lag, validate=validate,
+                   interval=args.interval)
+    if not est.converged:
+        print(f"twinrotor: identify did not converge ({est.status} after {est.iterations} "
+              "iterations); nothing written", file=sys.stderr)
+        return 1
+    paths = write_outputs(est, owner.create(), logs, validate)
+    for n, s, v, e, ep in est.table():
+        print(f"{n:10s} {v:12.6g} +/- {e:.3g} ({ep:.2g} %)")
+    for f in est.fits:
+        print(f"fit {f.name}{' (held out)' if f.held_out else ''}: pitch {f.fit[0]:.2f} %, "
+              f"yaw {f.fit[1]:.2f} %")
+    print(f"written: {paths['config']}, {paths['report']} ({est.seconds:.1f} s)")
+    return 0
+
+
+def _read_csv_log(path):
+    """A log from a CSV with the header t,u_theta,u_psi,theta,psi (s, V, V, rad, rad).
+
+    A stand-in: replaced by :func:`twinrotor.ident.logs.read_logs` (CSV, Parquet, .mat and its
+    bad-data checks) when the two branches meet."""
+    import hashlib
+
+    import numpy as np
+
+    from twinrotor.ident.logs import Log
+
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise TwinrotorInputError(f"cannot read log {p}: {exc.strerror}") from None
+    lines = raw.decode("utf-8", errors="replace").splitlines()
+    want = ["t", "u_theta", "u_psi", "theta", "psi"]
+    head = [h.strip() for h in (lines[0].split(",") if lines else [])]
+    if head != want:
+        raise TwinrotorInputError(f"log {p}: the header must be {','.join(want)}, not "
+                                  f"{','.join(head) or 'empty'}")
+    try:
+        data = np.array([[float(v) for v in line.split(",")] for line in lines[1:] if line.strip()])
+    except ValueError as exc:
+        raise TwinrotorInputError(f"log {p}: not a number: {exc}") from None
+    if data.ndim != 2 or data.shape[1] != 5 or data.shape[0] < 3:
+        raise TwinrotorInputError(f"log {p}: needs at least 3 rows of 5 values")
+    return Log(data[:, 0], data[:, 1:3], data[:, 3:5], p.name, hashlib.sha256(raw).hexdigest())
 
 
 def _cmd_bench(args) -> int:

@@ -102,7 +102,8 @@ class Estimate:
     ``corr`` the correlation matrix; ``plant`` the identified plant (fixed fields as started),
     ``tau`` the rotor time constants (s) or None; ``sigma`` the residual standard deviation per
     output (rad); ``fits`` one :class:`LogFit` per log (the held-out one last);
-    ``cond`` the condition number of the scaled Fisher information at the start.
+    ``cond`` the condition number of the scaled Fisher information at the start; ``timings``
+    the seconds of each phase (build, fisher, solve, covariance, fits).
     """
 
     names: tuple
@@ -122,6 +123,7 @@ class Estimate:
     interval: float
     n_intervals: int
     n_left_out: int
+    timings: dict = dataclasses.field(default_factory=dict)
 
     def table(self):
         """Rows ``(name, start, estimate, se, se %)``."""
@@ -191,11 +193,22 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
     logs = list(logs)
     if not logs:
         raise TwinrotorInputError("identify needs at least one log")
+    clock = [time.perf_counter()]
+    timings = {}
+
+    def lap(what):
+        clock.append(time.perf_counter())
+        timings[what] = clock[-1] - clock[-2]
+
     prob = _Problem(logs, plant, names, rotor_lag, np.asarray(tau0, float), interval, threads)
+    lap("build")
     info = fisher_information(prob)
     cond = identifiability(info, names, cond_limit)
+    lap("fisher")
     sol = prob.solve(max_iter)
+    lap("solve")
     est, se, corr, sigma = prob.covariance(sol)
+    lap("covariance")
     values = est * prob.start
     se_phys = se * np.abs(prob.start)
     new_plant = prob.plant_of(est)
@@ -208,11 +221,12 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         _check_log(validate, "--validate")
         x0 = _initial_state(validate, new_plant, tau, rotor_lag, interval)
         fits.append(_log_fit(validate, new_plant, tau, rotor_lag, x0, True))
+    lap("fits")
     return Estimate(names=names, start=prob.start.copy(), value=values, se=se_phys, corr=corr,
                     plant=new_plant, tau=tau, sigma=sigma, fits=tuple(fits), cond=cond,
                     converged=sol["converged"], status=sol["status"], iterations=sol["iter"],
                     seconds=time.perf_counter() - t_start, interval=prob.M * prob.h,
-                    n_intervals=prob.n_int, n_left_out=prob.n_left_out)
+                    n_intervals=prob.n_int, n_left_out=prob.n_left_out, timings=timings)
 
 
 def fisher_information(prob) -> np.ndarray:

@@ -1,0 +1,142 @@
+"""Identification (twinrotor.ident.estimate, `twinrotor identify`): recovery of a perturbed plant
+from a simulated rig log, the refusal of parameters the logs cannot tell apart, the outputs.
+
+The reference values are the true plant of the simulation (the nominal one times 1 + perturb),
+not the estimator's own numbers. The coverage of the standard errors over noise seeds and the
+time of a 60 s log are measured by scripts/ident_recovery.py (too long for a test).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import twinrotor as tr
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.ident import estimate as est_mod
+from twinrotor.ident.logs import Log
+
+PERTURB = {"J_p": 0.15, "J_y": -0.10, "K_pp": 0.08, "K_yy": -0.07, "D_p": -0.2, "D_y": 0.2}
+TAU = 0.03
+
+
+def _config(duration, seed=0, noise=1e-3):
+    over = {f"perturb.{k}": v for k, v in PERTURB.items()}
+    over.update({"ref.kind_pitch": "square", "ref.kind_yaw": "square",
+                 "ref.amplitude_pitch": math.radians(10.0), "ref.amplitude_yaw": math.radians(20.0),
+                 "ref.period_pitch": 4.0, "ref.period_yaw": 6.0, "sim.duration": duration,
+                 "sim.start": "trimmed", "actuator.tau_pitch": TAU, "actuator.tau_yaw": TAU,
+                 "sensor.noise_pitch": noise, "sensor.noise_yaw": noise, "sensor.seed": seed})
+    return tr.Config.rig("quanser").with_overrides(over)
+
+
+def _truth(config):
+    true = config.true_plant()
+    out = {n: getattr(true, n) for n in PERTURB}
+    out.update(tau_pitch=TAU, tau_yaw=TAU)
+    return out
+
+
+@pytest.fixture(scope="module")
+def recovered():
+    cfg = _config(10.0, seed=3)
+    log = Log.from_result(tr.simulate("pid", cfg, check=False), name="square-10s")
+    return cfg, log, est_mod.identify([log], rotor_lag=True)
+
+
+def test_recovery_within_3_percent_and_3_se(recovered):
+    """Each free parameter within 3 % of the truth (the rotor lag within 15 %), the truth within
+    3 standard errors; a 10 s log of the rig (encoders with 1 mrad white noise, 30 ms lag)."""
+    cfg, log, est = recovered
+    assert est.converged
+    truth = _truth(cfg)
+    for name, start, value, se, _ in est.table():
+        rel = abs(value / truth[name] - 1.0)
+        assert rel < (0.15 if name.startswith("tau") else 0.03), (name, value, truth[name])
+        assert abs(value - truth[name]) < 3.0 * se, (name, value, truth[name], se)
+    assert np.allclose(np.diag(est.corr), 1.0)
+    assert est.fits[0].fit[0] > 90.0 and est.fits[0].fit[1] > 90.0
+
+
+def test_identified_plant_and_lag_in_configuration(recovered, tmp_path):
+    """identified.toml is a configuration --config reads: the plant fields and actuator.tau_*."""
+    from twinrotor.ident.report import write_outputs
+
+    cfg, log, est = recovered
+    paths = write_outputs(est, tmp_path, [log])
+    back = tr.Config.load(paths["config"])
+    for name, _, value, _, _ in est.table():
+        got = back.value(f"actuator.{name}") if name.startswith("tau") else getattr(back.plant, name)
+        assert got == pytest.approx(value, rel=1e-12)
+    assert back.value("actuator.model") == "lag"
+    text = paths["config"].read_text()
+    assert log.digest in text and tr.__version__ in text
+    assert (tmp_path / "figures" / "fit_1.png").stat().st_size > 1000
+    assert "| J_p |" in paths["report"].read_text()
+
+
+def test_validation_log_fit(recovered):
+    """A held-out log (another seed and references) simulated open loop: fit above 80 %."""
+    cfg, log, est = recovered
+    other = _config(6.0, seed=11).with_overrides({"ref.period_pitch": 3.0, "ref.period_yaw": 5.0})
+    val = Log.from_result(tr.simulate("pid", other, check=False), name="held-out")
+    x0, _ = est_mod._initial_state(val, est.plant, est.tau, True, 0.05)
+    fit = est_mod._log_fit(val, est.plant, est.tau, True, (x0, 0), True)
+    assert min(fit.fit) > 80.0, fit.fit
+
+
+def test_refuses_scale_of_inertias_gains_and_mass():
+    """Inertias, gains, damping and mass scaled together leave the motion unchanged: freeing
+    m_h with every gain is refused before optimising, the combination named."""
+    log = Log.from_result(tr.simulate("pid", _config(2.0, noise=0.0), check=False))
+    names = est_mod.free_names(free=("m_h", "K_py", "K_yp"))
+    with pytest.raises(TwinrotorInputError, match="scale together") as info:
+        est_mod.identify([log], free=names)
+    msg = str(info.value)
+    for n in ("J_p", "J_y", "K_pp", "K_yy", "K_py", "K_yp", "D_p", "D_y", "m_h"):
+        assert n in msg
+    assert "\n" not in msg
+
+
+def test_free_and_fix_names():
+    """Defaults, --free adds, --fix removes; unknown or non-dynamic names refused with the list."""
+    assert est_mod.free_names() == ("K_pp", "K_yy", "D_p", "D_y", "J_p", "J_y")
+    assert est_mod.free_names(free=("m_h",), fix=("D_y",), rotor_lag=True)[-3:] == \
+        ("J_y", "tau_pitch", "tau_yaw")
+    with pytest.raises(TwinrotorInputError, match="valid: g, K_pp"):
+        est_mod.free_names(free=("J_x",))
+    with pytest.raises(TwinrotorInputError, match="do not enter the dynamics"):
+        est_mod.free_names(free=("u_p_max",))
+    with pytest.raises(TwinrotorInputError, match="--rotor-lag"):
+        est_mod.free_names(fix=("tau_yaw",))
+
+
+def test_fit_percent():
+    """MATLAB's compare: an exact model 100 %, the mean of the data 0 %, per column."""
+    y = np.column_stack([np.sin(np.linspace(0, 6, 200)), np.linspace(-1, 1, 200)])
+    assert est_mod.fit_percent(y, y) == pytest.approx((100.0, 100.0))
+    assert est_mod.fit_percent(y, np.tile(y.mean(0), (200, 1))) == pytest.approx((0.0, 0.0))
+    half = y.mean(0) + 0.5 * (y - y.mean(0))
+    assert est_mod.fit_percent(y, half) == pytest.approx((50.0, 50.0))
+
+
+def test_cli_identify(tmp_path):
+    """`twinrotor identify LOG --out DIR` writes the three outputs; an unknown --free name and a
+    bad log header are one line, exit 2."""
+    from twinrotor.cli import main
+
+    r = tr.simulate("pid", _config(3.0, seed=1), check=False)
+    log = Log.from_result(r)
+    csv = tmp_path / "run.csv"
+    csv.write_text("t,u_theta,u_psi,theta,psi\n" + "\n".join(
+        ",".join(repr(float(v)) for v in row)
+        for row in np.column_stack([log.t, log.u, log.y])) + "\n")
+    out = tmp_path / "ident"
+    assert main(["identify", str(csv), "--rotor-lag", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} >= {"identified.toml", "report.md", "figures"}
+    cfg = tr.Config.resolve(str(out / "identified.toml"))
+    assert abs(cfg.plant.J_p / _config(3.0).true_plant().J_p - 1) < 0.05
+    assert main(["identify", str(csv), "--free", "J_q", "--out", str(tmp_path / "x")]) == 2
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,a,b\n1,2,3\n")
+    assert main(["identify", str(bad), "--out", str(tmp_path / "y")]) == 2
