@@ -53,6 +53,7 @@ import casadi as ca
 import numpy as np
 
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import MAX_MEMORY
 from twinrotor.model.derive import NX, rk4_step
 from twinrotor.model.hardware import plant_step
 from twinrotor.model.plant import PARAM_NAMES, Plant, RANGES
@@ -73,7 +74,10 @@ COND_LIMIT = 1e10
 STOP_MARGIN = math.radians(0.25)
 
 _FREEABLE = tuple(n for n in PARAM_NAMES if n not in ALWAYS_FIXED)
-_TAU_BOUNDS = (1e-3, 1.0)  # s
+_TAU_RANGE = (1e-4, 10.0)  # s, as actuator.tau_*
+#: Memory per sample and sensitivity (bytes): the residual Jacobian's nonzeros held as the
+#: intervals' blocks, the assembled sparse matrix, its product and the covariance's copy.
+_BYTES_PER_SAMPLE = 2 * 8 * 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,6 +337,12 @@ class _Problem:
             raise TwinrotorInputError("no interval of the logs is free of the pitch stops: nothing "
                                       "to identify")
         self.kept, self.n_left_out, self.n_int = kept, left_out, len(kept)
+        need = len(kept) * M * _BYTES_PER_SAMPLE * (self.nx + self.nq)
+        if need > MAX_MEMORY:
+            raise TwinrotorInputError(
+                f"{len(kept) * M:,} samples with {self.nx + self.nq} sensitivities each need about "
+                f"{need / 1e9:.1f} GB (over the limit of {MAX_MEMORY / 1e9:g} GB); identify from "
+                "shorter logs or fewer at once")
         # continuity: interval a ends where interval b starts
         self.links = [(a, a + 1) for a in range(len(kept) - 1)
                       if kept[a + 1][0] == kept[a][0] and kept[a + 1][1] == kept[a][1] + M]
@@ -441,16 +451,20 @@ class _Problem:
             cols.append(col)
         return np.array(cols).T
 
+    def w0(self):
+        """The starting iterate: the ratios 1, the initial nodes."""
+        return np.r_[np.ones(self.nq), self.initial_nodes().ravel(order="F")]
+
     def fisher(self):
-        X0 = self.initial_nodes()
-        out = self.FJm(X0, self.U, self.Y, np.ones(self.nq))
+        d = self.derivs.at(self.w0())  # the solver's first iterate: evaluated once for both
         nr, n = 2 * self.M, self.n_int
-        Jx = np.asarray(out[4]).reshape(nr, self.nx, n, order="F").transpose(2, 0, 1)
-        Js = np.asarray(out[5]).reshape(self.nq, nr, n, order="F").transpose(2, 1, 0)
+        Jx = d["Rx"].reshape(nr, self.nx, n, order="F").transpose(2, 0, 1)
+        Js = d["RsT"].reshape(self.nq, nr, n, order="F").transpose(2, 1, 0)
         A = np.einsum("nri,nrj->ij", Js, Js)
         B = np.einsum("nri,nrj->nij", Js, Jx)
         C = np.einsum("nri,nrj->nij", Jx, Jx)
-        corr = np.einsum("nij,njk,nlk->il", B, np.linalg.pinv(C, rcond=1e-12, hermitian=True), B)
+        corr = np.einsum("nij,njk,nlk->il", B, np.linalg.pinv(C, rcond=1e-12, hermitian=True), B,
+                         optimize=True)
         return A - corr
 
     def solve(self, max_iter):
@@ -460,10 +474,12 @@ class _Problem:
         solver = ca.nlpsol("S", "ipopt", self.nlp, opts)
         lbx = np.full(self.w.numel(), -np.inf)
         ubx = np.full(self.w.numel(), np.inf)
-        lbx[:self.nq], ubx[:self.nq] = 0.2, 5.0
-        w0 = np.r_[np.ones(self.nq), self.initial_nodes().ravel(order="F")]
+        for i, n in enumerate(self.names):  # the field's valid range, within 1/50..50 of the start
+            lo, hi = _TAU_RANGE if n in LAG_NAMES else RANGES[n]
+            a, b = sorted((lo / self.start[i], hi / self.start[i]))
+            lbx[i], ubx[i] = max(a, -50.0 if a < 0 else 0.02), min(b, 50.0)
         ng = self.g.numel()
-        res = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=np.zeros(ng), ubg=np.zeros(ng))
+        res = solver(x0=self.w0(), lbx=lbx, ubx=ubx, lbg=np.zeros(ng), ubg=np.zeros(ng))
         st = solver.stats()
         status = st.get("return_status", "unknown")
         return {"w": np.asarray(res["x"]).ravel(), "status": status,
@@ -569,7 +585,8 @@ class _Derivatives:
             b = [l[1] for l in p.links]
             g = (Xe[:, a] - X0[:, b]).ravel(order="F")
             self._key, self._val = key, {"g": ca.DM(g), "G": G, "H": H, "Jr": Jr,
-                                         "r": np.asarray(R).ravel(order="F")}
+                                         "r": np.asarray(R).ravel(order="F"),
+                                         "Rx": np.asarray(Rx), "RsT": np.asarray(RsT)}
         return self._val
 
 
