@@ -85,6 +85,19 @@ def test_validation_log_fit(recovered):
     assert min(fit.fit) > 80.0, fit.fit
 
 
+def test_start_on_the_stop():
+    """A log that starts resting on the lower pitch stop (the rig's start): the intervals at the
+    stop are left out, the parameters still within 3 % (the lag within 15 %)."""
+    cfg = _config(5.0, seed=2).with_overrides({"sim.start": "on-stop"})
+    log = Log.from_result(tr.simulate("pid", cfg, check=False))
+    assert log.y[0, 0] < -math.radians(40.0)
+    est = est_mod.identify([log], rotor_lag=True)
+    assert est.converged and est.n_left_out >= 1
+    truth = _truth(cfg)
+    for name, _, value, _, _ in est.table():
+        assert abs(value / truth[name] - 1.0) < (0.15 if name.startswith("tau") else 0.03), name
+
+
 def test_refuses_scale_of_inertias_gains_and_mass():
     """Inertias, gains, damping and mass scaled together leave the motion unchanged: freeing
     m_h with every gain is refused before optimising, the combination named."""
@@ -125,18 +138,24 @@ def test_cli_identify(tmp_path):
     bad log header are one line, exit 2."""
     from twinrotor.cli import main
 
-    r = tr.simulate("pid", _config(3.0, seed=1), check=False)
-    log = Log.from_result(r)
-    csv = tmp_path / "run.csv"
-    csv.write_text("t,u_theta,u_psi,theta,psi\n" + "\n".join(
-        ",".join(repr(float(v)) for v in row)
-        for row in np.column_stack([log.t, log.u, log.y])) + "\n")
+    csvs = []
+    for seed in (1, 2):  # two logs, one shared parameter vector
+        log = Log.from_result(tr.simulate("pid", _config(2.5, seed=seed), check=False))
+        csv = tmp_path / f"run{seed}.csv"
+        csv.write_text("t,u_theta,u_psi,theta,psi\n" + "\n".join(
+            ",".join(repr(float(v)) for v in row)
+            for row in np.column_stack([log.t, log.u, log.y])) + "\n")
+        csvs.append(str(csv))
     out = tmp_path / "ident"
-    assert main(["identify", str(csv), "--rotor-lag", "--out", str(out)]) == 0
+    assert main(["identify", *csvs, "--rotor-lag", "--out", str(out)]) == 0
     assert {p.name for p in out.iterdir()} >= {"identified.toml", "report.md", "figures"}
+    assert len(list((out / "figures").glob("fit_*.png"))) == 2
     cfg = tr.Config.resolve(str(out / "identified.toml"))
-    assert abs(cfg.plant.J_p / _config(3.0).true_plant().J_p - 1) < 0.05
+    assert abs(cfg.plant.J_p / _config(2.5).true_plant().J_p - 1) < 0.03
+    assert main(["identify", csvs[0], "--rotor-lag", "--out", str(out)]) == 0  # its own: rewritten
     assert main(["identify", str(csv), "--free", "J_q", "--out", str(tmp_path / "x")]) == 2
+    assert main(["identify", str(csv), "--free", "m_h,K_py,K_yp", "--out", str(tmp_path / "z")]) == 2
+    assert not (tmp_path / "z" / "identified.toml").exists()
     bad = tmp_path / "bad.csv"
     bad.write_text("time,a,b\n1,2,3\n")
     assert main(["identify", str(bad), "--out", str(tmp_path / "y")]) == 2

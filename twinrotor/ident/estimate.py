@@ -520,11 +520,7 @@ class _Problem:
 
 
 def _to_scipy(m):
-    import scipy.sparse as sp
-
-    m = ca.DM(m)
-    rows, cols = m.sparsity().get_triplet()
-    return sp.csc_matrix((np.asarray(m.nonzeros()), (rows, cols)), shape=m.shape)
+    return ca.DM(m).tocsc()
 
 
 class _Derivatives:
