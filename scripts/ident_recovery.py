@@ -9,7 +9,7 @@ estimated from the nominal plant and a 50 ms lag; printed: the worst relative er
 parameter, the coverage (share of seeds with the truth within 3 s.e.), the spread of the
 estimates against the mean reported s.e., and the time of one log's identification.
 
-    python scripts/ident_recovery.py                 # 20 seeds of 60 s (about 30 min on 2 cores)
+    python scripts/ident_recovery.py                 # 20 seeds of 60 s (about 15 min)
     python scripts/ident_recovery.py --quick         # 3 seeds of 10 s
 """
 
@@ -42,7 +42,6 @@ def main():
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--noise", type=float, default=1e-3, help="white noise sd (rad)")
-    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     if a.quick:
@@ -55,7 +54,7 @@ def main():
         truth = {n: getattr(true, n) for n in PERTURB} | {"tau_pitch": TAU, "tau_yaw": TAU}
         log = Log.from_result(tr.simulate("pid", cfg, check=False), name=f"seed{seed + 1}")
         t0, c0 = time.perf_counter(), time.process_time()
-        est = identify([log], rotor_lag=True, threads=a.threads)
+        est = identify([log], rotor_lag=True)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         rows.append((est, wall, cpu))
         z = [(v - truth[n]) / e for n, _, v, e, _ in est.table()]
@@ -80,7 +79,7 @@ def main():
     walls = [r[1] for r in rows]
     cpus = [r[2] for r in rows]
     print(f"time per log: wall median {np.median(walls):.1f} s (max {max(walls):.1f}), "
-          f"cpu median {np.median(cpus):.1f} s, threads {a.threads}")
+          f"cpu median {np.median(cpus):.1f} s (one thread)")
 
 
 if __name__ == "__main__":

@@ -339,8 +339,6 @@ def _parser():
     p.add_argument("--plant", metavar="FILE", help="starting plant TOML file (default: Table 3 preset)")
     p.add_argument("--interval", type=float, default=0.05, metavar="S",
                    help="shooting interval (s, default 0.05)")
-    p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="threads evaluating the shooting intervals (default 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     _force_arg(p)
     p.set_defaults(func=_cmd_identify)
@@ -1071,8 +1069,6 @@ def _cmd_identify(args) -> int:
     from twinrotor.model import load_plant
 
     owner = _out_dir(args.out, "identify", OUTPUT_FILES, args.force)
-    if args.workers < 1:
-        raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
     if not 0 < args.interval <= 10:
         raise TwinrotorInputError(f"--interval {args.interval}: must be in (0, 10] s")
     names = free_names(_split(args.free), _split(args.fix), args.rotor_lag)
@@ -1080,7 +1076,7 @@ def _cmd_identify(args) -> int:
     logs = [_read_csv_log(path) for path in args.logs]
     validate = _read_csv_log(args.validate) if args.validate else None
     est = identify(logs, plant=plant, free=names, rotor_lag=args.rotor_lag, validate=validate,
-                   interval=args.interval, threads=args.workers)
+                   interval=args.interval)
     if not est.converged:
         print(f"twinrotor: identify did not converge ({est.status} after {est.iterations} "
               "iterations); nothing written", file=sys.stderr)

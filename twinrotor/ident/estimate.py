@@ -163,7 +163,7 @@ def free_names(free=(), fix=(), rotor_lag: bool = False) -> tuple:
 
 def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = False,
              tau0=(0.05, 0.05), validate=None, interval: float = 0.05, cond_limit: float = COND_LIMIT,
-             max_iter: int = 100, threads: int = 1) -> Estimate:
+             max_iter: int = 100) -> Estimate:
     """Estimate the free parameters of the derived model from ``logs`` (see the module docstring).
 
     Parameters
@@ -180,8 +180,6 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         A held-out log, simulated open loop from its estimated initial state.
     interval : float
         Length of a shooting interval (s).
-    threads : int
-        Threads of the mapped interval Function.
 
     Raises
     ------
@@ -204,7 +202,7 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         clock.append(time.perf_counter())
         timings[what] = clock[-1] - clock[-2]
 
-    prob = _Problem(logs, plant, names, rotor_lag, np.asarray(tau0, float), interval, threads)
+    prob = _Problem(logs, plant, names, rotor_lag, np.asarray(tau0, float), interval)
     lap("build")
     info = fisher_information(prob)
     cond = identifiability(info, names, cond_limit)
@@ -302,7 +300,7 @@ def simulate_log(log, plant: Plant, x0, tau=None) -> np.ndarray:
 class _Problem:
     """The multiple-shooting problem of a set of logs."""
 
-    def __init__(self, logs, plant, names, lag, tau0, interval, threads):
+    def __init__(self, logs, plant, names, lag, tau0, interval):
         for j, log in enumerate(logs):
             _check_log(log, f"log {j + 1} ({log.name})")
         h = logs[0].dt
@@ -348,7 +346,6 @@ class _Problem:
                       if kept[a + 1][0] == kept[a][0] and kept[a + 1][1] == kept[a][1] + M]
         self.U = np.hstack([logs[j].u[k:k + M].T for j, k in kept])
         self.Y = np.hstack([logs[j].y[k:k + M].T for j, k in kept])
-        self.threads = threads
         self._build()
 
     # the parameter vector of the model from the scaled free parameters s -----------------------
@@ -406,9 +403,7 @@ class _Problem:
                               [x, R, jx[:, :nx], jx[:, nx:].T, jr[:, :nx], jr[:, nx:].T],
                               ["x0", "U", "Y", "s"], ["x_end", "R", "Ax", "AsT", "Rx", "RsT"])
         n = self.n_int
-        mapped = (lambda fn: fn.map(n, "thread", self.threads)) if self.threads > 1 else \
-            (lambda fn: fn.map(n))
-        self.Fm, self.FJm = mapped(self.F), mapped(self.FJ)
+        self.Fm, self.FJm = self.F.map(n), self.FJ.map(n)
         # the NLP over w = [s, node states]
         w = ca.MX.sym("w", nq + nx * n)
         X0 = ca.reshape(w[nq:], nx, n)
