@@ -156,6 +156,11 @@ def test_cli_identify(tmp_path):
     assert main(["identify", str(csv), "--free", "J_q", "--out", str(tmp_path / "x")]) == 2
     assert main(["identify", str(csv), "--free", "m_h,K_py,K_yp", "--out", str(tmp_path / "z")]) == 2
     assert not (tmp_path / "z" / "identified.toml").exists()
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("x")
+    assert main(["identify", csvs[0], "--out", str(foreign)]) == 2  # the output-directory rule
+    assert not (foreign / "identified.toml").exists()
     bad = tmp_path / "bad.csv"
     bad.write_text("time,a,b\n1,2,3\n")
     assert main(["identify", str(bad), "--out", str(tmp_path / "y")]) == 2
