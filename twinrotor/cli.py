@@ -297,6 +297,8 @@ def _parser():
     _force_arg(p)
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--seed", type=int, default=0, help="seed of the search")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="write tuned.toml even when no candidate meets the constraints (marked)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter of the starting configuration (repeatable)")
     _config_arg(p)
@@ -326,8 +328,8 @@ def _parser():
                                    "tell apart; write DIR/identified.toml (a --config file), "
                                    "DIR/report.md (estimates +/- s.e., correlation, fit %) and "
                                    "figures. Exit 1 if the fit did not converge.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="log file(s): CSV t,u_theta,u_psi,theta,psi "
-                   "(s, V, V, rad, rad)")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log file(s): CSV or Parquet "
+                   "t,u_theta,u_psi,theta,psi (s, V, V, rad, rad), or a .mat (see replay)")
     p.add_argument("--free", default="", metavar="KEYS", help="plant fields to free besides the "
                    "default J_p,J_y,K_pp,K_yy,D_p,D_y (comma list)")
     p.add_argument("--fix", default="", metavar="KEYS", help="fields to hold at the starting plant "
@@ -383,6 +385,56 @@ def _parser():
     _config_arg(p)
     _plugin_arg(p)
     p.set_defaults(func=_cmd_margins)
+
+    p = sub.add_parser("excite", help="run an informative closed-loop experiment and write its "
+                       "log; say which parameters it pins down",
+                       description="Pitch chirp and yaw square wave under a controller (PID by "
+                                   "default) on the rig (--rig quanser), within the pitch range; "
+                                   "writes the log (t, u_theta, u_psi, theta, psi as measured, "
+                                   "r_theta, r_psi) and prints the relative standard errors the "
+                                   "Fisher information of the log predicts per parameter.")
+    p.add_argument("--out", required=True, metavar="LOG.csv", help="the log to write (CSV)")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="experiment length (s, default 60)")
+    p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (default pid)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the yaw square wave's phase and of the measurement noise")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--json", action="store_true", help="print the prediction as JSON")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_excite)
+
+    p = sub.add_parser("replay", help="run the model on a log's voltages (or references) and "
+                       "report the fit per output",
+                       description="Open loop (default): the model driven by the log's voltages "
+                                   "from the log's initial state; --closed-loop: the log's "
+                                   "references through --controller and the model. Fit per "
+                                   "output: 100 (1 - ||y - y_hat|| / ||y - mean(y)||) %. Logs: "
+                                   "CSV or Parquet with t,u_theta,u_psi,theta,psi (s, V, rad; "
+                                   "theta_meas/psi_meas preferred when present), or a QUARC .mat "
+                                   "matrix (--rows).")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log files (.csv, .parquet, .mat)")
+    p.add_argument("--columns", metavar="NAME=COL,...",
+                   help="map the log's column names, e.g. t=time,theta=pitch")
+    p.add_argument("--rows", metavar="NAME,...",
+                   help="row order of a .mat matrix (default t,u_theta,u_psi,theta,psi)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="replay the log's references (r_theta, r_psi) in closed loop")
+    p.add_argument("--controller", default=None, metavar="NAME|FILE.py",
+                   help=_CONTROLLER_HELP + " (with --closed-loop; default pid)")
+    p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
+    p.add_argument("--plot", metavar="DIR", help="write measured against simulated angles, one "
+                                                 "PNG per log, into DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _config_arg(p)
+    _plugin_arg(p)
+    p.set_defaults(func=_cmd_replay)
     return parser
 
 
@@ -515,18 +567,20 @@ def _load_disturbance_file(path, n=None):
             return np.load(path, allow_pickle=False)
         size = check_csv_file(path)  # from its size, before it is parsed
         with open(path, encoding="utf-8") as fh:
-            first = fh.readline(1 << 20)
+            head, first = 0, fh.readline(1 << 20)
+            while first.startswith("#") and head < _CSV_COMMENTS:  # simulate --out's provenance
+                head, first = head + len(first), fh.readline(1 << 20)
         cells = [c.strip() for c in first.split(",")]
-        if n is not None and size > len(first) + n * max(2, len(cells)) * _CSV_CELL:
+        if n is not None and size > head + len(first) + n * max(2, len(cells)) * _CSV_CELL:
             raise TwinrotorInputError(f"disturbance file {path}: {size:,} bytes is more than "
                                       f"{n:,} rows of {max(2, len(cells))} cells hold "
                                       f"({_CSV_CELL} characters each at most); expected "
                                       f"duration / dt = {n} rows")
         if all(_is_number(c) for c in cells):
-            return np.loadtxt(path, delimiter=",", ndmin=1)
+            return np.loadtxt(path, delimiter=",", ndmin=1, comments="#")
         import pandas as pd
 
-        df = pd.read_csv(path)
+        df = pd.read_csv(path, comment="#")
         names = {c.split(" [")[0].strip(): c for c in df.columns}
         if "s_theta" in names and "s_psi" in names:
             return df[[names["s_theta"], names["s_psi"]]].to_numpy(float)
@@ -570,6 +624,8 @@ def _load_reference_file(path, config):
 
 #: Characters of one CSV cell at most (a double's repr, a sign, spaces and the separator).
 _CSV_CELL = 40
+#: Characters of the comment lines (``#``) at the head of a CSV at most (simulate --out's provenance).
+_CSV_COMMENTS = 1 << 20
 
 
 def _is_number(text):
@@ -636,8 +692,12 @@ def _cmd_simulate(args) -> int:
     from twinrotor.params import param_table
 
     if args.list_params:
-        for key, default, unit, doc in param_table():
-            print(f"{key:32s} {default!s:>22s}  [{unit}]  {doc}")
+        config = _config_from_args(args)
+        changed = config.changed()
+        for key, value, unit, doc in param_table(config):
+            print(f"{key:32s} {'*' if key in changed else ' '} {value!s:>22s}  [{unit}]  {doc}")
+        print(f"* = changed from the defaults by the configuration {config.name} (--config, --rig, "
+              f"--plant, --set): {len(changed)} value(s)")
         return 0
     if args.list_controllers:
         from twinrotor.components import DISTURBANCES, METRICS, SCHEMES
@@ -698,6 +758,7 @@ def _result_json(tr):
     c = tr.config
     return json_safe({
         "controller": tr.controller,
+        "provenance": c.provenance(),
         "metrics": dict(tr.metrics),
         "units": column_units(),
         "warnings": list(tr.warnings),
@@ -731,7 +792,8 @@ def _seeds_json(scheme, config, n):
         raise TwinrotorInputError(f"--seeds {n}: must be at least 1")
     st = simulate_seeds(scheme, config, n)  # chunk by chunk: the memory of one chunk
     return json_safe({
-        "controller": scheme.name, "metrics": st.mean, "metrics_sd": st.sd, "units": column_units(),
+        "controller": scheme.name, "provenance": config.provenance(), "metrics": st.mean,
+        "metrics_sd": st.sd, "units": column_units(),
         "warnings": [f"{v} of {n} seeds show {k}" for k, v in st.findings.items()],
         "run": {"controller": scheme.name, "disturbance": kind, "seeds": n,
                 "duration_s": config.value("sim.duration"), "dt_s": config.value("sim.dt"),
@@ -834,7 +896,7 @@ def _cmd_sweep(args) -> int:
         chunk = args.chunk_size
     sweep = Sweep(axes=tuple(axes.items()), base=tuple(base.items()), draws=draws,
                   spread=tuple(spread.items()), mc_seed=mc_seed, chunk_size=chunk,
-                  plugins=tuple(args.plugin) + (sw.plugins if sw else ()))
+                  plugins=tuple(args.plugin) + (sw.plugins if sw else ()), config=cfg.name)
     sweep.check_table()  # the work limit, before anything is printed or claimed
     out = Path(args.out) if args.out else Path("sweeps") / f"sweep-{sweep.digest()}"
     plot_axis = None
@@ -875,24 +937,34 @@ def _cmd_sweep(args) -> int:
     print(df.groupby(summary_keys)[cols + ["diverged"]].mean().to_string(float_format="%.3f"))
     _sweep_warnings(df, sweep)
     if args.plot:
-        plot_sweep(df, args.plot_metric, plot_axis, args.plot)
+        from twinrotor.plots import config_label
+
+        plot_sweep(df, args.plot_metric, plot_axis, args.plot,
+                   title=config_label(sweep.base_config()))
         print(f"wrote {args.plot}")
     return 0
 
 
 def _sweep_warnings(df, sweep):
-    """One line per kind of warning the metrics show, with how many scenarios it concerns."""
-    from twinrotor.diagnostics import metric_findings
-
-    plant = sweep.base_config().true_plant()
-    counts = {}
+    """One line per kind of warning in the table's ``warnings`` column: how many scenarios show
+    it, and the first of them named by their axis values (an axis that did not settle is a
+    note, as in simulate: a short run need not settle)."""
+    keys = [k for k, _ in sweep.axes] + (["draw"] if sweep.draws else [])
+    counts, named = {}, {}
     for lo in range(0, len(df), 10_000):  # a slice of records at a time: bounded memory
-        for rec in df.iloc[lo:lo + 10_000].to_dict("records"):
-            for kind in {k for k, _ in metric_findings(rec, plant)}:
+        for rec in df.iloc[lo:lo + 10_000][keys + ["warnings"]].to_dict("records"):
+            text = rec["warnings"] if isinstance(rec["warnings"], str) else ""  # CSV: NaN if none
+            for kind in filter(None, text.split("; ")):
                 counts[kind] = counts.get(kind, 0) + 1
+                if len(named.setdefault(kind, [])) < 3:
+                    named[kind].append(", ".join(f"{k}={rec[k]}" for k in keys
+                                                 if not (isinstance(rec[k], float) and rec[k] != rec[k])))
     for kind, n in counts.items():
-        print(f"twinrotor: warning: {n} of {len(df)} scenarios show {kind} (simulate one of them "
-              "for the details)", file=sys.stderr)
+        more = f" and {n - len(named[kind])} more" if n > len(named[kind]) else ""
+        level = "note" if kind.endswith(" did not settle") else "warning"
+        print(f"twinrotor: {level}: {n} of {len(df)} scenarios show {kind}: "
+              + "; ".join(f"({s})" for s in named[kind]) + more
+              + " (simulate one of them for the details)", file=sys.stderr)
 
 
 def _cmd_reproduce(args) -> int:
@@ -1031,11 +1103,20 @@ def _cmd_tune(args) -> int:
                    OUTPUT_FILES, args.force).create()
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
                args.budget, out, args.max_saturation, args.workers, args.seed,
-               progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+               progress=lambda msg: print(msg, file=sys.stderr, flush=True),
+               allow_infeasible=args.allow_infeasible)
     for k in res.keys:
         print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
     print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
           f"({res.evaluations} points, {res.seconds:.0f} s)")
+    if not res.feasible:
+        print(res.failure(), file=sys.stderr)
+        if args.allow_infeasible:
+            print(f"written anyway (--allow-infeasible), marked infeasible: {out / 'tuned.toml'}")
+        else:
+            print(f"tune: no tuned.toml written (--allow-infeasible writes it, marked); the "
+                  f"search is in {out / 'tune.json'}", file=sys.stderr)
+        return 1
     print(f"use: twinrotor simulate --config {out / 'tuned.toml'} --controller {res.controller}")
     return 0
 
@@ -1065,6 +1146,7 @@ def _cmd_export(args) -> int:
 
 def _cmd_identify(args) -> int:
     from twinrotor.ident.estimate import free_names, identify
+    from twinrotor.ident.logs import read_log, read_logs
     from twinrotor.ident.report import OUTPUT_FILES, write_outputs
     from twinrotor.model import load_plant
 
@@ -1073,8 +1155,8 @@ def _cmd_identify(args) -> int:
         raise TwinrotorInputError(f"--interval {args.interval}: must be in (0, 10] s")
     names = free_names(_split(args.free), _split(args.fix), args.rotor_lag)
     plant = load_plant(args.plant) if args.plant else None
-    logs = [_read_csv_log(path) for path in args.logs]
-    validate = _read_csv_log(args.validate) if args.validate else None
+    logs = read_logs(args.logs, plant=plant)
+    validate = read_log(args.validate, plant=plant) if args.validate else None
     est = identify(logs, plant=plant, free=names, rotor_lag=args.rotor_lag, validate=validate,
                    interval=args.interval)
     if not est.converged:
@@ -1089,37 +1171,6 @@ def _cmd_identify(args) -> int:
               f"yaw {f.fit[1]:.2f} %")
     print(f"written: {paths['config']}, {paths['report']} ({est.seconds:.1f} s)")
     return 0
-
-
-def _read_csv_log(path):
-    """A log from a CSV with the header t,u_theta,u_psi,theta,psi (s, V, V, rad, rad).
-
-    A stand-in: replaced by :func:`twinrotor.ident.logs.read_logs` (CSV, Parquet, .mat and its
-    bad-data checks) when the two branches meet."""
-    import hashlib
-
-    import numpy as np
-
-    from twinrotor.ident.logs import Log
-
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise TwinrotorInputError(f"cannot read log {p}: {exc.strerror}") from None
-    lines = raw.decode("utf-8", errors="replace").splitlines()
-    want = ["t", "u_theta", "u_psi", "theta", "psi"]
-    head = [h.strip() for h in (lines[0].split(",") if lines else [])]
-    if head != want:
-        raise TwinrotorInputError(f"log {p}: the header must be {','.join(want)}, not "
-                                  f"{','.join(head) or 'empty'}")
-    try:
-        data = np.array([[float(v) for v in line.split(",")] for line in lines[1:] if line.strip()])
-    except ValueError as exc:
-        raise TwinrotorInputError(f"log {p}: not a number: {exc}") from None
-    if data.ndim != 2 or data.shape[1] != 5 or data.shape[0] < 3:
-        raise TwinrotorInputError(f"log {p}: needs at least 3 rows of 5 values")
-    return Log(data[:, 0], data[:, 1:3], data[:, 3:5], p.name, hashlib.sha256(raw).hexdigest())
 
 
 def _cmd_bench(args) -> int:
@@ -1175,6 +1226,93 @@ def _cmd_margins(args) -> int:
     else:
         print_report(report)
     return 0 if report["closed_loop"]["stable"] else 1
+
+
+def _cmd_excite(args) -> int:
+    import twinrotor
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.ident.excite import experiment, predicted_errors, write_log
+    from twinrotor.params import parse_assignments
+
+    scheme = resolve_scheme(args.controller)
+    out = _writable(args.out, ".csv")
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    log, res = experiment(config, scheme, args.duration, args.seed)
+    pred = predicted_errors(log, res.config)
+    over = res.config.overrides()
+    write_log(log, out, [
+        f"twinrotor {twinrotor.__version__} excite: controller {res.controller}, rig "
+        f"{args.rig or 'none'}, duration {args.duration:g} s, dt {res.config.value('sim.dt'):g} s, "
+        f"seed {args.seed}",
+        "columns: t [s], u_theta u_psi [V] applied, theta psi [rad] measured (encoders), "
+        "r_theta r_psi [rad] references",
+        "config: " + ", ".join(f"{k}={v}" for k, v in over.items()),
+        f"plant: {res.config.true_plant()}"])
+    pinned = pred.pinned()
+    if args.json:
+        print(json.dumps({"log": str(out), "samples": log.n, "dt_s": log.dt,
+                          "sigma_rad": [float(s) for s in pred.sigma],
+                          "parameters": {n: {"value": float(v), "rel_se": (float(s) if
+                                                                          math.isfinite(s) else None),
+                                             "pinned": pinned[n]}
+                                         for n, v, s in zip(pred.free, pred.values, pred.rel_se)},
+                          "warnings": list(log.flags)}, indent=2, allow_nan=False))
+    else:
+        print(f"wrote {out}: {log.n} samples at {log.dt:g} s under {res.controller}")
+        print(f"relative standard errors predicted by the Fisher information of this log (noise: "
+              f"encoder quantisation, sigma = {pred.sigma[0]:.3g} rad pitch, {pred.sigma[1]:.3g} "
+              f"rad yaw; m_h, g and the limits fixed):")
+        print(pred.table())
+        bad = [n for n, ok in pinned.items() if not ok]
+        print("not pinned down (rel. s.e. > 1 %): " + (", ".join(bad) if bad else "none"))
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from twinrotor.ident.logs import parse_columns, read_logs
+    from twinrotor.ident.replay import replay
+    from twinrotor.params import parse_assignments
+
+    config = _base_config(args).with_overrides(parse_assignments(args.set))
+    if args.controller and not args.closed_loop:
+        raise TwinrotorInputError("--controller is for a closed-loop replay (--closed-loop); the "
+                                  "open-loop replay runs the log's voltages")
+    columns = parse_columns(args.columns) if args.columns else None
+    rows = _split(args.rows) if args.rows else None
+    plot_dir = Path(args.plot) if args.plot else None
+    if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
+        raise TwinrotorInputError(f"--plot {plot_dir}: is a file; give a directory")
+    if args.controller:
+        from twinrotor.controllers.user import resolve_scheme
+
+        resolve_scheme(args.controller)
+    logs = read_logs(args.logs, columns, rows, config.true_plant())
+    reps = [replay(log, config, args.closed_loop, args.controller) for log in logs]
+    figures = []
+    if plot_dir is not None:  # after every replay: a refused log leaves no figure, no directory
+        plot_dir = _writable_dir(plot_dir)
+        stems = [Path(rp.log.name).stem for rp in reps]
+        for rp, stem in zip(reps, stems):
+            if stems.count(stem) > 1:  # a.csv and a.mat: both figures kept
+                stem = rp.log.name.replace(".", "_")
+            figures.append(str(rp.plot(plot_dir / f"{stem}_replay.png")))
+    if args.json:
+        recs = [rp.to_dict() for rp in reps]
+        for rec, f in zip(recs, figures or [None] * len(recs)):
+            rec["figure"] = f
+        print(json.dumps({"replays": recs}, indent=2, allow_nan=False))
+    else:
+        for rp in reps:
+            f = rp.fit
+            what = rp.mode + (f" under {rp.controller}" if rp.controller else "")
+            fits = ", ".join(f"{label} {'-' if not math.isfinite(f[k]) else f'{f[k]:.2f}'} %"
+                             for k, label in (("theta", "pitch"), ("psi", "yaw")))
+            print(f"{rp.log.name}: {what} replay, {rp.log.n} samples at {rp.log.dt:g} s: fit {fits}")
+            for note in rp.notes:
+                print(f"note: {note}")
+        for f in figures:
+            print(f"wrote {f}")
+    return 1 if any(rp.diverged for rp in reps) else 0
 
 
 def _theta0_arg(text, config) -> float:

@@ -12,7 +12,9 @@ parts that schemes are composed from (:mod:`twinrotor.controllers.base`):
   command itself causes, as a continuous-time block diagram with an algebraic loop computes
   them (Simulink's algebraic-loop solver; the acceleration taken at the integrator's input): the
   closed loop solves that algebraic equation exactly in every step
-  (:mod:`twinrotor.closed_loop`). ``afc.substeps`` = N runs the AFC N times per sample of the
+  (:mod:`twinrotor.closed_loop`). That is a non-causal reference, not a controller: solved,
+  alpha = T_pid / IN exactly, so the disturbance vanishes whatever IN is; the reports show it
+  as a bound and leave it out of every count and verdict. ``afc.substeps`` = N runs the AFC N times per sample of the
   PID, with the plant integrated at dt / N (the PID and the learning law keep their sample). Q* = WF D' is added to the PID's torque demand and mapped to
   voltages through the inverse of the controller's thrust-gain matrix. The estimate contains the
   gravity torque m g l cos(theta), which the pitch feed-forward also supplies: with
@@ -129,7 +131,9 @@ AFC_PARAMS = (
     Param("afc.ff_in_estimate", 0.0, "-", "1: the feed-forward torque stays in T' (gravity "
           "compensated twice); 0: subtracted from T'", lo=0.0, hi=1.0),
     Param("afc.delay", 1, "samples", "age of the AFC's measurements: 1 = the previous sample's "
-          "torque and rate difference; 0 = this sample's (the algebraic loop solved exactly)",
+          "torque and rate difference; 0 = this sample's, a NON-CAUSAL bound (the algebraic loop "
+          "solved through the plant model: the disturbance vanishes whatever IN; not a "
+          "controller a rig can run)",
           integer=True, lo=0, hi=1, build=True),
     Param("afc.substeps", 1, "-", "the AFC runs this many times per sample of the PID (the plant "
           "integrated at dt / substeps)", integer=True, lo=1, hi=50, build=True,
@@ -186,7 +190,7 @@ class FixedInertia(Part):
         """IN (2-vector, kg m^2)."""
         return ctx.param("afc.in")
 
-    def update(self, ctx):
+    def update(self, ctx, tau=None, alpha=None):
         """No learning."""
 
 
@@ -209,7 +213,7 @@ class LearntInertia(Part):
     def value(self, ctx):
         return ctx.state("IN")
 
-    def update(self, ctx):
+    def update(self, ctx, tau=None, alpha=None):
         """Next IN and learning flags (eq. 24)."""
         ilf = il_update()
         IN, on, e, e_prev = ctx.state("IN"), ctx.state("il_on"), ctx.e, ctx.state("e_prev")
@@ -245,7 +249,8 @@ class AFCPart(Part):
                       *self.inertia.state)
         self.internals = (*axis_signals("IN", "kg m^2", "estimated inertia used by the AFC"),
                           *axis_signals("dest", "N m", "estimated disturbance D' (eq. 20)"),
-                          *axis_signals("u_afc", "V", "AFC voltage K^-1 Q*"))
+                          *axis_signals("u_afc", "V", "AFC voltage K^-1 Q*"),
+                          *self.inertia.internals)
 
     def init(self, ctx, u_ff0):
         ctx.set("u_ff_prev", u_ff0)
@@ -272,7 +277,7 @@ class AFCPart(Part):
         _, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
         d_used = self.shape(ctx, d_est)
         q_star = ctx.param("afc.weight") * d_used  # eq. (19)
-        self.inertia.update(ctx)
+        self.inertia.update(ctx, tau_afc, alpha_meas)  # what the AFC measured, for estimators
         ctx.update("u_ff_prev", u_ff)
         u_afc = ca.mtimes(ctx.nom.Kinv, q_star)
         ctx.log("IN", IN)

@@ -267,14 +267,13 @@ def identifiability(info: np.ndarray, names, cond_limit: float = COND_LIMIT) -> 
 
 
 def fit_percent(y, yhat) -> tuple:
-    """Fit (percent) per column, 100 (1 - ||y - yhat|| / ||y - mean(y)||), as MATLAB's compare."""
-    y, yhat = np.atleast_2d(np.asarray(y, float)), np.atleast_2d(np.asarray(yhat, float))
-    out = []
-    for k in range(y.shape[1]):
-        den = np.linalg.norm(y[:, k] - y[:, k].mean())
-        num = np.linalg.norm(y[:, k] - yhat[:, k])
-        out.append(100.0 * (1.0 - num / den) if den > 0 else (100.0 if num == 0 else -math.inf))
-    return tuple(out)
+    """Fit (percent) per column, 100 (1 - ||y - yhat|| / ||y - mean(y)||), as MATLAB's compare
+    (:func:`twinrotor.ident.replay.fit_percent` of each column)."""
+    from twinrotor.ident.replay import fit_percent as fit_one
+
+    y, yhat = np.asarray(y, float), np.asarray(yhat, float)
+    y, yhat = y.reshape(len(y), -1), yhat.reshape(len(yhat), -1)
+    return tuple(fit_one(y[:, k], yhat[:, k]) for k in range(y.shape[1]))
 
 
 def simulate_log(log, plant: Plant, x0, tau=None) -> np.ndarray:
@@ -633,6 +632,8 @@ def _initial_state(log, plant, tau, lag, interval):
 
 def _log_fit(log, plant, tau, lag, x0k, held_out):
     x0, k = x0k
-    sub = dataclasses.replace(log, t=log.t[k:], u=log.u[k:], y=log.y[k:]) if k else log
+    r = getattr(log, "r", None)
+    sub = dataclasses.replace(log, t=log.t[k:], u=log.u[k:], y=log.y[k:],
+                              **({"r": r[k:]} if r is not None else {})) if k else log
     yhat = simulate_log(sub, plant, x0, tau if lag else None)
     return LogFit(log.name, log.digest, sub.t, sub.y, yhat, fit_percent(sub.y, yhat), held_out)
