@@ -63,7 +63,7 @@ def test_identified_plant_and_lag_in_configuration(recovered, tmp_path):
     from twinrotor.ident.report import write_outputs
 
     cfg, log, est = recovered
-    paths = write_outputs(est, tmp_path, [log])
+    paths = write_outputs(est, tmp_path)
     back = tr.Config.load(paths["config"])
     for name, _, value, _, _ in est.table():
         got = back.value(f"actuator.{name}") if name.startswith("tau") else getattr(back.plant, name)

@@ -1163,7 +1163,7 @@ def _cmd_identify(args) -> int:
         print(f"twinrotor: identify did not converge ({est.status} after {est.iterations} "
               "iterations); nothing written", file=sys.stderr)
         return 1
-    paths = write_outputs(est, owner.create(), logs, validate)
+    paths = write_outputs(est, owner.create())
     for n, s, v, e, ep in est.table():
         print(f"{n:10s} {v:12.6g} +/- {e:.3g} ({ep:.2g} %)")
     for f in est.fits:

@@ -12,7 +12,6 @@ The tables and the figures come from the same :class:`~twinrotor.ident.estimate.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
@@ -41,7 +40,7 @@ def identified_config(est, base=None):
     return cfg
 
 
-def write_outputs(est, out, logs, validate=None) -> dict:
+def write_outputs(est, out) -> dict:
     """Write the three outputs into the directory ``out`` (already claimed); returns their paths."""
     import twinrotor
 
