@@ -153,7 +153,7 @@ def test_rotor_lag_follows_the_exact_first_order_response():
     u = np.array([10.0, -4.0])
     p = Plant().vector()
     for _ in range(200):
-        x, v, _ = f(x, v, u, [0, 0], p, [0.05, 0.05, 0.0, 0.0, 0.0], 1e-3)
+        x, v, _ = f(x, v, u, [0, 0], p, [0.05, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0], 1e-3)
         v = np.array(v).ravel()
     z = -1e-3 / 0.05
     R = 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
@@ -172,8 +172,8 @@ def test_stops_impact_law_and_rest_on_the_stop():
     p = Plant().vector()
     x0 = np.array([tmax - 1e-4, 0.0, 2.0, 0.0])
     u = np.array([24.0, 0.0])
-    xn, _, _ = f(x0, u, u, [0, 0], p, [0.05, 0.05, 0, 0, 0.5], 1e-3)
-    free = plant_step(False, False)(x0, u, u, [0, 0], p, [0.05, 0.05, 0, 0, 0.5], 1e-3)[0]
+    xn, _, _ = f(x0, u, u, [0, 0], p, [0.05, 0.05, 0, 0, 0.5, 0, 0], 1e-3)
+    free = plant_step(False, False)(x0, u, u, [0, 0], p, [0.05, 0.05, 0, 0, 0.5, 0, 0], 1e-3)[0]
     xn, free = np.array(xn).ravel(), np.array(free).ravel()
     assert free[0] > tmax and xn[0] == tmax and xn[2] == pytest.approx(-0.5 * free[2], abs=1e-15)
     assert xn[1] == free[1] and xn[3] == free[3]

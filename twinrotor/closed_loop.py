@@ -58,7 +58,8 @@ from twinrotor.metrics import (
     finalize, metric_columns, metric_function, metric_log_names, metric_state_names,
 )
 from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_rate
-from twinrotor.model.hardware import HARDWARE_BUILD, HARDWARE_PARAMS, encoder, plant_step
+from twinrotor.model.hardware import (HARDWARE_BUILD, HARDWARE_PARAMS, HW_KEYS, coulomb_torque,
+                                      encoder, plant_step)
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.params import SIM_PARAMS, Config, start_angle, start_trimmed
 from twinrotor.references import (
@@ -147,6 +148,7 @@ class ClosedLoop:
         self.lag = opts["actuator.model"] == "lag"
         self.encoder = opts["sensor.model"] == "encoder"
         self.stops = opts["stops.model"] == "on"
+        self.coulomb = opts["friction.model"] == "coulomb"
         self.estimator = Estimator(opts["est.kind"])
         self.references = reference_kinds(opts)
         #: rows of the external input ``w_ext``: the disturbance samples, then (with the
@@ -444,9 +446,9 @@ class ClosedLoop:
         dt_fast = L.get(P, "sim.dt") / self.n_substeps
         u_max = L.sub(P, ["plant.u_p_max", "plant.u_y_max"])
         K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
-        hw = L.sub(P, ["actuator.tau_pitch", "actuator.tau_yaw", "actuator.deadzone_pitch",
-                       "actuator.deadzone_yaw", "stops.restitution"])
-        rig = plant_step(self.lag, self.stops) if (self.lag or self.stops) else None
+        hw = L.sub(P, list(HW_KEYS))
+        rig = (plant_step(self.lag, self.stops, self.coulomb)
+               if (self.lag or self.stops or self.coulomb) else None)
         first = None
         for j in range(self.n_substeps):
             v = act if self.lag else u_prev  # the thrust voltages now
@@ -458,7 +460,8 @@ class ClosedLoop:
                 # acceleration is affine in u and the step affine in what it measures, so one
                 # Newton step from u = 0 solves u = ctrl(alpha(u), K u) exactly
                 u_s = ca.SX.sym("u_s", 2)
-                a_u = _STATES.sub(derive_dynamics()(x, u_s, d, p), ["theta_dot", "psi_dot"])
+                d_all = d + coulomb_torque(x, hw[5:7]) if self.coulomb else d
+                a_u = _STATES.sub(derive_dynamics()(x, u_s, d_all, p), ["theta_dot", "psi_dot"])
                 F = u_s - ctrl(*args, a_u, ca.mtimes(K, u_s), u_prev, r_rate, *extra)[1]
                 J = ca.jacobian(F, u_s)
                 F0 = ca.substitute(F, u_s, ca.DM.zeros(2))

@@ -103,6 +103,12 @@ def _check_sim(v):
         if v[f"ref.kind_{axis}"] == "step" and v[f"sim.ref_{axis}"] == v[start]:
             raise TwinrotorInputError(f"sim.ref_{axis} must differ from {start} with ref.kind_"
                                       f"{axis} = step (the metrics are those of a step)")
+    if v["friction.model"] != "coulomb":
+        for axis in ("pitch", "yaw"):
+            if v[f"friction.coulomb_{axis}"] != 0:
+                raise TwinrotorInputError(
+                    f"friction.coulomb_{axis} = {v[f'friction.coulomb_{axis}']:g} N m needs "
+                    "friction.model = coulomb (the viscous model has no Coulomb torque)")
     if v["sim.start"] == "on-stop" and v["stops.model"] != "on":
         raise TwinrotorInputError("sim.start = on-stop needs stops.model = on (without the stop "
                                   "nothing holds the helicopter there)")

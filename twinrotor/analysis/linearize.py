@@ -207,7 +207,7 @@ def discrete_plant(plant: Plant, theta0: float, dt: float, lag=None) -> ct.State
         tau, dz = (np.asarray(a, float) for a in lag)
         u0 = v0 + dz * np.sign(v0)
         xn, A, B, Bd = (np.array(m) for m in _lag_jacobians()(x0, v0, u0, [0.0, 0.0],
-                                                               plant.vector(), np.r_[tau, dz, 0.0], dt))
+                                                               plant.vector(), np.r_[tau, dz, 0.0, 0.0, 0.0], dt))
         xa0 = np.r_[x0, v0]
         c = xn.ravel() - A @ xa0 - B @ u0
         names = STATE_NAMES + THRUST_NAMES
@@ -219,10 +219,10 @@ def discrete_plant(plant: Plant, theta0: float, dt: float, lag=None) -> ct.State
 
 @functools.lru_cache(maxsize=None)
 def _lag_jacobians() -> ca.Function:
-    from twinrotor.model.hardware import plant_step
+    from twinrotor.model.hardware import HW_KEYS, plant_step
 
     x, v, u, d = ca.SX.sym("x", 4), ca.SX.sym("v", 2), ca.SX.sym("u", 2), ca.SX.sym("d", 2)
-    p, hw, h = ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("hw", 5), ca.SX.sym("h")
+    p, hw, h = ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("hw", len(HW_KEYS)), ca.SX.sym("h")
     x_next, v_next, _ = plant_step(True, False)(x, v, u, d, p, hw, h)
     xa, xa_next = ca.vertcat(x, v), ca.vertcat(x_next, v_next)
     return ca.Function("lag_step_jacobians", [x, v, u, d, p, hw, h],

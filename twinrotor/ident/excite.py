@@ -197,13 +197,13 @@ def _sensitivities(log, config, p, idx, x0):
     replay's step (:func:`twinrotor.model.hardware.plant_step`), from ``x0``."""
     from twinrotor.model.hardware import plant_step
 
-    lag = config.value("actuator.model") == "lag"
-    stops = config.value("stops.model") == "on"
-    step = plant_step(lag, stops)
+    from twinrotor.ident.replay import step_options
+
+    step = plant_step(*step_options(config))
     nf = len(idx)
     xv, u = ca.SX.sym("xv", 6), ca.SX.sym("u", 2)
     pf, pr = ca.SX.sym("pf", nf), ca.SX.sym("p", len(p))
-    hw, h = ca.SX.sym("hw", 5), ca.SX.sym("h")
+    hw, h = ca.SX.sym("hw", step.size1_in(5)), ca.SX.sym("h")
     S = ca.SX.sym("S", 6, nf)
     pfull = ca.vertcat(*[pf[idx.index(i)] if i in idx else pr[i] for i in range(len(p))])
     x_next, v_next, _ = step(xv[:4], xv[4:], u, ca.DM.zeros(2), pfull, hw, h)

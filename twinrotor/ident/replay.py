@@ -2,9 +2,11 @@
 
 Open loop (default), the model is driven by the log's voltages: the configuration's plant
 (``config.true_plant()``: ``--plant FILE``, ``plant.*``, ``perturb.*``) through the same RK4 step
-the simulation takes, :func:`twinrotor.model.hardware.plant_step` (with the rotor lag when
-``actuator.model = lag``, the pitch stops when ``stops.model = on``), one step per sample, mapped
-over the log with ``mapaccum``. The initial state is estimated from the log: the angles of the
+the simulation takes, :func:`twinrotor.model.hardware.plant_step` (with the rotor lag and its dead
+zone when ``actuator.model = lag``, the pitch stops when ``stops.model = on``, the Coulomb friction
+when ``friction.model = coulomb``), one step per sample, mapped over the log with ``mapaccum``.
+:func:`open_loop_angles` is the one open-loop run of a log in twinrotor: ``identify`` fits and
+validates with it too (:mod:`twinrotor.ident.estimate`). The initial state is estimated from the log: the angles of the
 first sample, the rates from a least-squares line through the first :data:`RATE_SAMPLES` of
 the log minus the model started there at rest (:func:`initial_state`); the
 rotors' thrust voltages start at the first command, or at zero when the log starts on the lower
@@ -36,7 +38,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.ident.logs import ANGLE_TOL, Log
 
 __all__ = ["Replay", "replay", "fit_percent", "initial_state", "open_loop_angles", "sample_map",
-           "initial_thrust", "hardware_vector", "RATE_SAMPLES"]
+           "initial_thrust", "hardware_vector", "step_options", "RATE_SAMPLES"]
 
 #: Samples of the least-squares line that estimates the initial rates (the model takes out the
 #: acceleration, so the window can be long enough to average the encoders' quantisation).
@@ -148,15 +150,17 @@ def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndar
 
 def open_loop_angles(log: Log, config, x0=None, p=None) -> np.ndarray:
     """The model's angles (N x 2, rad) driven by the log's voltages from ``x0`` (default
-    :func:`initial_state`); ``p`` the parameter vector (default ``config.true_plant()``)."""
+    :func:`initial_state`); ``p`` the parameter vector (default ``config.true_plant()``).
+
+    ``x0`` = [theta, psi, theta_dot, psi_dot], the thrust voltages then from
+    :func:`initial_thrust`, or with the two thrust voltages appended (6 values; an estimated
+    state, as ``identify``'s shooting nodes)."""
     plant = config.true_plant()
-    x0 = initial_state(log, config) if x0 is None else np.asarray(x0, float)
+    x0 = initial_state(log, config) if x0 is None else np.asarray(x0, float).ravel()
     p = plant.vector() if p is None else np.asarray(p, float)
-    lag = config.value("actuator.model") == "lag"
-    stops = config.value("stops.model") == "on"
-    F = sample_map(lag, stops, log.n - 1)
-    X = F(np.concatenate([x0, initial_thrust(log, config)]), log.u[:-1].T, p,
-          hardware_vector(config), log.dt)
+    xv0 = x0 if x0.size == 6 else np.concatenate([x0, initial_thrust(log, config)])
+    F = sample_map(*step_options(config), log.n - 1)
+    X = F(xv0, log.u[:-1].T, p, hardware_vector(config), log.dt)
     X = np.asarray(X)
     ang = np.vstack([x0[:2], X[0:2].T])
     return ang
@@ -174,21 +178,21 @@ def initial_thrust(log: Log, config) -> np.ndarray:
 
 
 def hardware_vector(config) -> list:
-    """``hw`` of :func:`~twinrotor.model.hardware.plant_step`: rotor time constants, dead zones,
-    the stops' restitution."""
-    return [config.value(k) for k in ("actuator.tau_pitch", "actuator.tau_yaw",
-                                      "actuator.deadzone_pitch", "actuator.deadzone_yaw",
-                                      "stops.restitution")]
+    """``hw`` of :func:`~twinrotor.model.hardware.plant_step` (:data:`~twinrotor.model.hardware.
+    HW_KEYS`): rotor time constants, dead zones, the stops' restitution, Coulomb friction."""
+    from twinrotor.model.hardware import HW_KEYS
+
+    return [config.value(k) for k in HW_KEYS]
 
 
-def sample_map(lag: bool, stops: bool, n: int) -> ca.Function:
+def sample_map(lag: bool, stops: bool, n: int, coulomb: bool = False) -> ca.Function:
     """``replay(xv0, U, p, hw, h) -> XV``: n steps of :func:`~twinrotor.model.hardware.plant_step`
     (state and thrust voltages, 6) with the voltages ``U`` (2 x n), no disturbance."""
     from twinrotor.model.hardware import plant_step
 
-    step = plant_step(lag, stops)
+    step = plant_step(lag, stops, coulomb)
     xv, u = ca.SX.sym("xv", 6), ca.SX.sym("u", 2)
-    p, hw, h = ca.SX.sym("p", step.size1_in(4)), ca.SX.sym("hw", 5), ca.SX.sym("h")
+    p, hw, h = ca.SX.sym("p", step.size1_in(4)), ca.SX.sym("hw", step.size1_in(5)), ca.SX.sym("h")
     x_next, v_next, _ = step(xv[:4], xv[4:], u, ca.DM.zeros(2), p, hw, h)
     f = ca.Function("replay_step", [xv, u, p, hw, h], [ca.vertcat(x_next, v_next)])
     return f.mapaccum("replay", n, [0], [0])
@@ -258,6 +262,12 @@ def _closed_loop(log, config, controller):
     return y_hat, x0, scheme.name
 
 
+
+
+def step_options(config):
+    """The build options of the model's step: (lag, stops, coulomb)."""
+    return (config.value("actuator.model") == "lag", config.value("stops.model") == "on",
+            config.value("friction.model") == "coulomb")
 
 
 def _rms(e):

@@ -1,4 +1,5 @@
-"""The rig's hardware around the rigid-body model: encoders, rotor thrust lag, mechanical stops.
+"""The rig's hardware around the rigid-body model: encoders, rotor thrust lag, mechanical stops,
+Coulomb friction.
 
 Everything here is off by default: the loop then is the paper's (the controller reads the exact
 state, the thrust follows the voltage instantly, pitch is unbounded). Each part is switched on by a
@@ -32,6 +33,14 @@ Mechanical stops (group ``stops``, ``stops.model`` = ``off`` | ``on``)
     rate away from the stop is kept). Resting on a stop with the torque pushing into it is
     therefore exact (the projection holds the angle, the rate is 0), and the law is stable at any
     step. Yaw has no stop (the rig's slip ring lets it turn freely).
+
+Friction (group ``friction``, ``friction.model`` = ``viscous`` | ``coulomb``)
+    ``viscous``: only the plant's damping D_p, D_y. ``coulomb``: besides, a Coulomb friction
+    torque -F_c tanh(w / w_eps) on each axis (``friction.coulomb_*``, N m; w the axis rate,
+    w_eps = :data:`COULOMB_RATE` = 0.01 rad/s, a smooth sign that RK4 and the identification's
+    derivatives can take). It enters the derived model's generalised forces through the
+    disturbance input d of :func:`~twinrotor.model.derive.derive_dynamics` (additive, eq. 5), at
+    every RK4 stage. ``identify --coulomb`` estimates F_c.
 """
 
 from __future__ import annotations
@@ -45,8 +54,9 @@ from twinrotor.components import Param, axis_params
 from twinrotor.model.derive import derive_dynamics
 from twinrotor.model.plant import PARAM_NAMES
 
-__all__ = ["start_angle", "SENSOR_PARAMS", "ACTUATOR_PARAMS", "STOP_PARAMS", "HARDWARE_PARAMS", "HARDWARE_BUILD",
-           "QUANSER_COUNTS", "encoder", "deadzone", "plant_step", "apply_stops"]
+__all__ = ["start_angle", "SENSOR_PARAMS", "ACTUATOR_PARAMS", "STOP_PARAMS", "FRICTION_PARAMS",
+           "HARDWARE_PARAMS", "HARDWARE_BUILD", "HW_KEYS", "COULOMB_RATE", "QUANSER_COUNTS",
+           "encoder", "deadzone", "coulomb_torque", "plant_step", "apply_stops"]
 
 #: Encoder counts per revolution of the Quanser 2DOF Helicopter (pitch, yaw), user manual 2.1.4.
 QUANSER_COUNTS = (4096, 8192)
@@ -79,7 +89,20 @@ STOP_PARAMS = (
     Param("stops.restitution", 0.0, "-", "coefficient of restitution of the pitch stops "
           "(0 inelastic, 1 elastic)", lo=0.0, hi=1.0),
 )
-HARDWARE_PARAMS = SENSOR_PARAMS + ACTUATOR_PARAMS + STOP_PARAMS
+FRICTION_PARAMS = (
+    Param("friction.model", "viscous", "-", "the axes' friction: the plant's viscous damping "
+          "alone (viscous) or with a Coulomb torque -F_c tanh(w / 0.01 rad/s) per axis (coulomb)",
+          choices=("viscous", "coulomb"), build=True),
+    *axis_params("friction.coulomb", 0.0, "N m", "Coulomb friction torque F_c (with "
+                 "friction.model = coulomb)", lo=0.0, hi=1e3),
+)
+HARDWARE_PARAMS = SENSOR_PARAMS + ACTUATOR_PARAMS + STOP_PARAMS + FRICTION_PARAMS
+#: The run-time hardware vector ``hw`` of :func:`plant_step`, in order.
+HW_KEYS = ("actuator.tau_pitch", "actuator.tau_yaw", "actuator.deadzone_pitch",
+           "actuator.deadzone_yaw", "stops.restitution", "friction.coulomb_pitch",
+           "friction.coulomb_yaw")
+#: w_eps of the smooth Coulomb friction -F_c tanh(w / w_eps) (rad/s).
+COULOMB_RATE = 0.01
 #: The build options of the hardware (they shape the generated loop).
 HARDWARE_BUILD = tuple(p.key for p in HARDWARE_PARAMS if p.build)
 
@@ -117,18 +140,29 @@ def deadzone(u, dz):
     return ca.sign(u) * ca.fmax(ca.fabs(u) - dz, 0)
 
 
+def coulomb_torque(x, fc):
+    """The Coulomb friction torques -F_c tanh(w / w_eps) (N m) of a state x (module docstring)."""
+    return -fc * ca.tanh(x[2:4] / COULOMB_RATE)
+
+
 @functools.lru_cache(maxsize=None)
-def plant_step(lag: bool, stops: bool) -> ca.Function:
+def plant_step(lag: bool, stops: bool, coulomb: bool = False) -> ca.Function:
     """``rig_step(x, v, u, d, p, hw, h) -> (x_next, v_next, xdot)``: one RK4 step of the rigid
     body (and, with ``lag``, of the rotors' thrust voltages v) with u held, then the stops.
 
-    ``hw`` = [tau_pitch, tau_yaw, deadzone_pitch, deadzone_yaw, restitution]; without ``lag`` the
-    thrust voltages are u itself (v is passed through). ``xdot`` is RK4's first stage (the
-    accelerations the loop logs).
+    ``hw`` = the values of :data:`HW_KEYS` (tau_pitch, tau_yaw, deadzone_pitch, deadzone_yaw,
+    restitution, coulomb_pitch, coulomb_yaw); without ``lag`` the thrust voltages are u itself (v
+    is passed through) and the dead zone does not act; without ``coulomb`` the Coulomb entries are
+    not read. ``xdot`` is RK4's first stage (the accelerations the loop logs).
     """
     x, v, u, d = ca.SX.sym("x", 4), ca.SX.sym("v", 2), ca.SX.sym("u", 2), ca.SX.sym("d", 2)
-    p, hw, h = ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("hw", 5), ca.SX.sym("h")
-    f = derive_dynamics()
+    p, hw, h = ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("hw", len(HW_KEYS)), ca.SX.sym("h")
+    ode = derive_dynamics()
+    if coulomb:
+        def f(xs, us, ds, ps):  # the friction torque is a generalised force, as d (eq. 5)
+            return ode(xs, us, ds + coulomb_torque(xs, hw[5:7]), ps)
+    else:
+        f = ode
     if lag:
         tau, target = hw[0:2], deadzone(u, hw[2:4])
 
