@@ -15,6 +15,7 @@ import twinrotor as tr
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.ident import estimate as est_mod
 from twinrotor.ident.logs import Log
+from twinrotor.ident.replay import replay
 
 PERTURB = {"J_p": 0.15, "J_y": -0.10, "K_pp": 0.08, "K_yy": -0.07, "D_p": -0.2, "D_y": 0.2}
 TAU = 0.03
@@ -80,9 +81,8 @@ def test_validation_log_fit(recovered):
     cfg, log, est = recovered
     other = _config(6.0, seed=11).with_overrides({"ref.period_pitch": 3.0, "ref.period_yaw": 5.0})
     val = Log.from_result(tr.simulate("pid", other, check=False), name="held-out")
-    x0, _ = est_mod._initial_state(val, est.plant, est.tau, True, 0.05)
-    fit = est_mod._log_fit(val, est.plant, est.tau, True, (x0, 0), True)
-    assert min(fit.fit) > 80.0, fit.fit
+    rp = replay(val, est.config().with_overrides({"stops.model": "on"}))
+    assert min(rp.fit.values()) > 80.0, rp.fit
 
 
 def test_start_on_the_stop():

@@ -339,13 +339,21 @@ def _parser():
                    "(comma list; m_h and l_cm are fixed unless --free names them)")
     p.add_argument("--rotor-lag", action="store_true", help="model a first-order thrust lag per "
                    "rotor and estimate tau_pitch, tau_yaw (s)")
+    p.add_argument("--deadzone", action="store_true", help="estimate the voltage dead zone of "
+                   "each rotor, deadzone_pitch, deadzone_yaw (V; with --rotor-lag, on whose "
+                   "voltage it acts)")
+    p.add_argument("--coulomb", action="store_true", help="model Coulomb friction -F_c tanh(w / "
+                   "0.01 rad/s) per axis and estimate coulomb_pitch, coulomb_yaw (N m)")
     p.add_argument("--validate", metavar="LOG", help="a held-out log: its fit with the identified "
                    "model, simulated open loop")
     p.add_argument("--plant", metavar="FILE", help="starting plant TOML file (default: Table 3 preset)")
     p.add_argument("--interval", type=float, default=0.05, metavar="S",
                    help="shooting interval (s, default 0.05)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter of the rig the logs came from (repeatable)")
     _force_arg(p)
+    _config_arg(p)  # the rig the logs came from: hardware start values, base of identified.toml
     p.set_defaults(func=_cmd_identify)
 
     p = sub.add_parser("bench", help="benchmark the closed loop (steps per second, ratios)",
@@ -1159,17 +1167,20 @@ def _cmd_identify(args) -> int:
     from twinrotor.ident.estimate import free_names, identify
     from twinrotor.ident.logs import read_log, read_logs
     from twinrotor.ident.report import OUTPUT_FILES, write_outputs
-    from twinrotor.model import load_plant
+    from twinrotor.params import parse_assignments
 
     owner = _out_dir(args.out, "identify", OUTPUT_FILES, args.force)
     if not 0 < args.interval <= 10:
         raise TwinrotorInputError(f"--interval {args.interval}: must be in (0, 10] s")
-    names = free_names(_split(args.free), _split(args.fix), args.rotor_lag)
-    plant = load_plant(args.plant) if args.plant else None
+    names = free_names(_split(args.free), _split(args.fix), args.rotor_lag, args.deadzone,
+                       args.coulomb)
+    base = _base_config(args).with_overrides(parse_assignments(args.set))
+    plant = base.plant
     logs = read_logs(args.logs, plant=plant)
     validate = read_log(args.validate, plant=plant) if args.validate else None
     est = identify(logs, plant=plant, free=names, rotor_lag=args.rotor_lag, validate=validate,
-                   interval=args.interval)
+                   interval=args.interval, deadzone=args.deadzone, coulomb=args.coulomb,
+                   base=base)
     if not est.converged:
         print(f"twinrotor: identify did not converge ({est.status} after {est.iterations} "
               "iterations); nothing written", file=sys.stderr)

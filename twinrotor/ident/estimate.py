@@ -1,11 +1,14 @@
 """Grey-box output-error estimation of the derived model's parameters from a rig's logs.
 
 The model is the one every other part of twinrotor runs: the Euler-Lagrange dynamics of
-:func:`twinrotor.model.derive.derive_dynamics` integrated by RK4, with the rotors' first-order
-thrust lag of :func:`twinrotor.model.hardware.plant_step` when ``rotor_lag``. Its parameter vector
-is the Function input ``p`` (:data:`twinrotor.model.plant.PARAM_NAMES`); the free entries are
-decision variables, scaled as ratios to their starting values, the others stay at the starting
-plant.
+:func:`twinrotor.model.derive.derive_dynamics` integrated by RK4 in the rig's step
+:func:`twinrotor.model.hardware.plant_step`, with the rotors' first-order thrust lag when
+``rotor_lag``, the voltage dead zone of that lag (``actuator.deadzone_*``) when ``deadzone``, and
+the Coulomb friction -F_c tanh(w / 0.01 rad/s) per axis (``friction.coulomb_*``) when ``coulomb``.
+Its parameter vector is the Function input ``p`` (:data:`twinrotor.model.plant.PARAM_NAMES`); the
+free entries are decision variables, scaled as ratios to their starting values (the dead zones and
+Coulomb torques, which may start at 0, as multiples of :data:`HW_SCALE`), the others stay at the
+starting plant and hardware.
 
 Method (multiple shooting, output error)
     Each log is cut into shooting intervals of ``interval`` seconds (default 0.05 s). Inside an
@@ -37,8 +40,10 @@ Standard errors
     the residuals). This is sigma^2 (J^T J)^-1 of the outputs' sensitivities to the parameters and
     each segment's initial state, computed without integrating sensitivities over a whole log.
 
-Not modelled: the voltage dead zone and Coulomb friction (both absent from the derived model);
-fit them separately if a rig shows them. Residuals of encoder quantisation alone are strongly
+Open-loop fits (the model on each log from its estimated initial state; a held-out log from the
+initial state of :func:`twinrotor.ident.replay.initial_state`) run
+:func:`twinrotor.ident.replay.open_loop_angles` on :meth:`Estimate.config` with the pitch stops,
+the run ``twinrotor replay --config identified.toml`` makes. Residuals of encoder quantisation alone are strongly
 correlated in time, which makes the standard errors optimistic; they hold for white measurement
 noise (``scripts/ident_recovery.py`` measures their coverage).
 """
@@ -54,13 +59,13 @@ import numpy as np
 
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import MAX_MEMORY
-from twinrotor.model.derive import NX, rk4_step
+from twinrotor.model.derive import NX
 from twinrotor.model.hardware import plant_step
 from twinrotor.model.plant import PARAM_NAMES, Plant, RANGES
 
-__all__ = ["DEFAULT_FREE", "ALWAYS_FIXED", "LAG_NAMES", "COND_LIMIT", "STOP_MARGIN", "Estimate",
-           "LogFit", "free_names", "identify", "fisher_information", "identifiability",
-           "fit_percent", "simulate_log"]
+__all__ = ["DEFAULT_FREE", "ALWAYS_FIXED", "LAG_NAMES", "DEADZONE_NAMES", "COULOMB_NAMES",
+           "HW_SCALE", "COND_LIMIT", "STOP_MARGIN", "Estimate", "LogFit", "free_names", "identify",
+           "fisher_information", "identifiability", "fit_percent"]
 
 #: Free by default: inertias, direct thrust gains and viscous damping of both axes.
 DEFAULT_FREE = ("J_p", "J_y", "K_pp", "K_yy", "D_p", "D_y")
@@ -68,6 +73,17 @@ DEFAULT_FREE = ("J_p", "J_y", "K_pp", "K_yy", "D_p", "D_y")
 ALWAYS_FIXED = ("u_p_max", "u_y_max", "theta_max")
 #: The rotor lag's time constants (s), free with ``rotor_lag``, stored as ``actuator.tau_*``.
 LAG_NAMES = ("tau_pitch", "tau_yaw")
+#: The dead zones' half-widths (V), free with ``deadzone``, stored as ``actuator.deadzone_*``.
+DEADZONE_NAMES = ("deadzone_pitch", "deadzone_yaw")
+#: The Coulomb friction torques (N m), free with ``coulomb``, stored as ``friction.coulomb_*``.
+COULOMB_NAMES = ("coulomb_pitch", "coulomb_yaw")
+#: The unit of the scaled dead zones (V) and Coulomb torques (N m) that start at 0.
+HW_SCALE = {"deadzone_pitch": 0.1, "deadzone_yaw": 0.1, "coulomb_pitch": 0.01,
+            "coulomb_yaw": 0.01}
+#: The configuration key of each hardware parameter.
+HW_KEY = {"tau_pitch": "actuator.tau_pitch", "tau_yaw": "actuator.tau_yaw",
+          "deadzone_pitch": "actuator.deadzone_pitch", "deadzone_yaw": "actuator.deadzone_yaw",
+          "coulomb_pitch": "friction.coulomb_pitch", "coulomb_yaw": "friction.coulomb_yaw"}
 #: The largest condition number of the scaled Fisher information that :func:`identify` accepts.
 COND_LIMIT = 1e10
 #: Intervals whose measured pitch comes this close (rad) to a stop are left out.
@@ -75,6 +91,7 @@ STOP_MARGIN = math.radians(0.25)
 
 _FREEABLE = tuple(n for n in PARAM_NAMES if n not in ALWAYS_FIXED)
 _TAU_RANGE = (1e-4, 10.0)  # s, as actuator.tau_*
+_HW_NAMES = DEADZONE_NAMES + COULOMB_NAMES  # additive: scaled by HW_SCALE, lower bound 0
 #: Memory per sample and sensitivity (bytes): the residual Jacobian's nonzeros held as the
 #: intervals' blocks, the assembled sparse matrix, its product and the covariance's copy.
 _BYTES_PER_SAMPLE = 2 * 8 * 4
@@ -101,10 +118,13 @@ class LogFit:
 class Estimate:
     """The result of :func:`identify`.
 
-    ``names`` the free parameters (plant fields, then ``tau_pitch``, ``tau_yaw`` with the lag),
-    ``start`` and ``value`` their starting and estimated values (SI), ``se`` the standard errors,
-    ``corr`` the correlation matrix; ``plant`` the identified plant (fixed fields as started),
-    ``tau`` the rotor time constants (s) or None; ``sigma`` the residual standard deviation per
+    ``names`` the free parameters (plant fields, then ``tau_pitch``, ``tau_yaw`` with the lag,
+    then the dead zones and Coulomb torques), ``start`` and ``value`` their starting and estimated
+    values (SI), ``se`` the standard errors, ``corr`` the correlation matrix; ``plant`` the
+    identified plant (fixed fields as started), ``tau`` the rotor time constants (s) or None;
+    ``hardware`` the model's hardware as configuration values (``actuator.model``,
+    ``actuator.tau_*``, ``actuator.deadzone_*``, ``friction.model``, ``friction.coulomb_*``:
+    estimated or as started), ``base`` the configuration identify started from; ``sigma`` the residual standard deviation per
     output (rad); ``fits`` one :class:`LogFit` per log (the held-out one last);
     ``cond`` the condition number of the scaled Fisher information at the start; ``timings``
     the seconds of each phase (build, fisher, solve, covariance, fits).
@@ -128,6 +148,18 @@ class Estimate:
     n_intervals: int
     n_left_out: int
     timings: dict = dataclasses.field(default_factory=dict)
+    hardware: dict = dataclasses.field(default_factory=dict)
+    base: object = None
+
+    def config(self, base=None):
+        """The configuration of the identified model: ``base`` (default: :attr:`base`, else the
+        defaults; the rig's sensors, stops and start the logs came from) with the identified
+        plant and :attr:`hardware`. ``--config identified.toml`` is this configuration."""
+        from twinrotor.params import Config
+
+        base = base or self.base or Config()
+        cfg = dataclasses.replace(base, plant=self.plant, perturb={})
+        return cfg.with_overrides(self.hardware)
 
     def table(self):
         """Rows ``(name, start, estimate, se, se %)``."""
@@ -135,10 +167,18 @@ class Estimate:
                 zip(self.names, self.start, self.value, self.se)]
 
 
-def free_names(free=(), fix=(), rotor_lag: bool = False) -> tuple:
+def free_names(free=(), fix=(), rotor_lag: bool = False, deadzone: bool = False,
+               coulomb: bool = False) -> tuple:
     """The free parameters: :data:`DEFAULT_FREE` plus ``free`` minus ``fix`` (plant field names),
-    then :data:`LAG_NAMES` with ``rotor_lag``. An unknown name is refused with the valid ones."""
-    valid = _FREEABLE + LAG_NAMES
+    then :data:`LAG_NAMES` with ``rotor_lag``, :data:`DEADZONE_NAMES` with ``deadzone`` (which
+    needs the lag: the dead zone acts on the lag's voltage, as in
+    :func:`twinrotor.model.hardware.plant_step`), :data:`COULOMB_NAMES` with ``coulomb``. An
+    unknown name is refused with the valid ones."""
+    if deadzone and not rotor_lag:
+        raise TwinrotorInputError("--deadzone: the dead zone acts on the rotors' thrust lag "
+                                  "(actuator.model = lag, as the simulation models it); add "
+                                  "--rotor-lag")
+    valid = _FREEABLE + LAG_NAMES + _HW_NAMES
     for opt, keys in (("--free", free), ("--fix", fix)):
         bad = [k for k in keys if k not in valid]
         if bad:
@@ -146,24 +186,30 @@ def free_names(free=(), fix=(), rotor_lag: bool = False) -> tuple:
                     if any(b in ALWAYS_FIXED for b in bad) else "")
             raise TwinrotorInputError(f"{opt}: unknown parameter(s) {', '.join(bad)}{more}; valid: "
                                       f"{', '.join(valid)}")
-        lag_keys = [k for k in keys if k in LAG_NAMES]
-        if lag_keys and not rotor_lag:
-            raise TwinrotorInputError(f"{opt} {', '.join(lag_keys)}: the rotor lag is estimated "
-                                      "only with --rotor-lag")
+        for group, flag, on in ((LAG_NAMES, "--rotor-lag", rotor_lag),
+                                (DEADZONE_NAMES, "--deadzone", deadzone),
+                                (COULOMB_NAMES, "--coulomb", coulomb)):
+            keys_in = [k for k in keys if k in group]
+            if keys_in and not on:
+                raise TwinrotorInputError(f"{opt} {', '.join(keys_in)}: estimated only with "
+                                          f"{flag}")
     both = sorted(set(free) & set(fix))
     if both:
         raise TwinrotorInputError(f"{', '.join(both)} both in --free and --fix")
     names = [n for n in _FREEABLE if (n in DEFAULT_FREE or n in free) and n not in fix]
-    if rotor_lag:
-        names += [n for n in LAG_NAMES if n not in fix]
+    for group, on in ((LAG_NAMES, rotor_lag), (DEADZONE_NAMES, deadzone),
+                      (COULOMB_NAMES, coulomb)):
+        if on:
+            names += [n for n in group if n not in fix]
     if not names:
         raise TwinrotorInputError("no free parameter left (--fix took them all)")
     return tuple(names)
 
 
 def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = False,
-             tau0=(0.05, 0.05), validate=None, interval: float = 0.05, cond_limit: float = COND_LIMIT,
-             max_iter: int = 100) -> Estimate:
+             tau0=None, validate=None, interval: float = 0.05, cond_limit: float = COND_LIMIT,
+             max_iter: int = 100, deadzone: bool = False, coulomb: bool = False,
+             base=None) -> Estimate:
     """Estimate the free parameters of the derived model from ``logs`` (see the module docstring).
 
     Parameters
@@ -171,11 +217,23 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
     logs : sequence of :class:`twinrotor.ident.logs.Log`
         The experiments; one shared parameter vector.
     plant : Plant, optional
-        The starting plant (default: the Table-3 preset); the fixed fields stay at its values.
+        The starting plant (default: ``base``'s, the Table-3 preset); the fixed fields stay at
+        its values.
     free : sequence of str, optional
-        The free parameters (default :func:`free_names` with ``rotor_lag``).
+        The free parameters (default :func:`free_names` with ``rotor_lag``, ``deadzone``,
+        ``coulomb``).
     rotor_lag : bool
-        Model each rotor's thrust as a first-order lag, time constants starting at ``tau0`` (s).
+        Model each rotor's thrust as a first-order lag, time constants starting at ``tau0`` (s;
+        default ``base``'s ``actuator.tau_*``).
+    deadzone : bool
+        Estimate the voltage dead zones (V, with ``rotor_lag``); without, they stay at
+        ``base``'s ``actuator.deadzone_*`` (0 by default).
+    coulomb : bool
+        Model and estimate the Coulomb friction torques (N m); without, they stay at ``base``'s
+        ``friction.coulomb_*`` (with ``friction.model = coulomb``; else none).
+    base : Config, optional
+        The configuration of the rig the logs came from: the start and fixed values of the
+        hardware, and the base of :meth:`Estimate.config`.
     validate : Log, optional
         A held-out log, simulated open loop from its estimated initial state.
     interval : float
@@ -187,11 +245,25 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         A bad log or option, or free parameters that the logs cannot tell apart (the
         combination named).
     """
+    from twinrotor.params import Config
+
     t_start = time.perf_counter()
-    plant = plant or Plant()
-    names = tuple(free) if free is not None else free_names(rotor_lag=rotor_lag)
-    if any(n in LAG_NAMES for n in names) and not rotor_lag:
-        raise TwinrotorInputError("tau_pitch/tau_yaw are free only with rotor_lag")
+    base = base or Config()
+    plant = plant or base.plant
+    names = (tuple(free) if free is not None else
+             free_names(rotor_lag=rotor_lag, deadzone=deadzone, coulomb=coulomb))
+    if any(n in LAG_NAMES + DEADZONE_NAMES for n in names) and not rotor_lag:
+        raise TwinrotorInputError("tau_pitch/tau_yaw and the dead zones are free only with "
+                                  "rotor_lag")
+    tau0 = tuple(base.value(HW_KEY[n]) for n in LAG_NAMES) if tau0 is None else tuple(tau0)
+    coulomb_on = coulomb or any(n in COULOMB_NAMES for n in names)
+    if base.value("friction.model") == "coulomb":
+        hw0 = {n: base.value(HW_KEY[n]) for n in _HW_NAMES}
+        coulomb_on = True
+    else:
+        hw0 = {n: (base.value(HW_KEY[n]) if n in DEADZONE_NAMES else 0.0) for n in _HW_NAMES}
+    if not rotor_lag:
+        hw0.update({n: 0.0 for n in DEADZONE_NAMES})  # no lag: the dead zone does not act
     logs = list(logs)
     if not logs:
         raise TwinrotorInputError("identify needs at least one log")
@@ -202,7 +274,8 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         clock.append(time.perf_counter())
         timings[what] = clock[-1] - clock[-2]
 
-    prob = _Problem(logs, plant, names, rotor_lag, np.asarray(tau0, float), interval)
+    prob = _Problem(logs, plant, names, rotor_lag, np.asarray(tau0, float), interval, hw0,
+                    coulomb_on)
     lap("build")
     info = fisher_information(prob)
     cond = identifiability(info, names, cond_limit)
@@ -211,24 +284,33 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
     lap("solve")
     est, se, corr, sigma = prob.covariance(sol)
     lap("covariance")
-    values = est * prob.start
-    se_phys = se * np.abs(prob.start)
+    values = est * prob.scale
+    se_phys = se * np.abs(prob.scale)
     new_plant = prob.plant_of(est)
     tau = prob.tau_of(est) if rotor_lag else None
-    fits = []
-    for j, log in enumerate(logs):
-        x0 = prob.first_node(sol, j)
-        fits.append(_log_fit(log, new_plant, tau, rotor_lag, x0, False))
+    hw = prob.hw_of(est)
+    hardware = {"actuator.model": "lag" if rotor_lag else "ideal"}
+    if rotor_lag:
+        hardware.update({HW_KEY[n]: v for n, v in zip(LAG_NAMES, tau)})
+        hardware.update({HW_KEY[n]: hw[n] for n in DEADZONE_NAMES})
+    if coulomb_on:
+        hardware["friction.model"] = "coulomb"
+        hardware.update({HW_KEY[n]: hw[n] for n in COULOMB_NAMES})
+    out = Estimate(names=names, start=prob.start.copy(), value=values, se=se_phys, corr=corr,
+                   plant=new_plant, tau=tau, sigma=sigma, fits=(), cond=cond,
+                   converged=sol["converged"], status=sol["status"], iterations=sol["iter"],
+                   seconds=0.0, interval=prob.M * prob.h, n_intervals=prob.n_int,
+                   n_left_out=prob.n_left_out, timings=timings, hardware=hardware, base=base)
+    # the fits with the model as replay runs it (the pitch stops on: the rig has them)
+    model = out.config().with_overrides({"stops.model": "on"})
+    fits = [_log_fit(log, model, *prob.first_node(sol, j), False) for j, log in enumerate(logs)]
     if validate is not None:
+        from twinrotor.ident.replay import initial_state
+
         _check_log(validate, "--validate")
-        x0 = _initial_state(validate, new_plant, tau, rotor_lag, interval)
-        fits.append(_log_fit(validate, new_plant, tau, rotor_lag, x0, True))
+        fits.append(_log_fit(validate, model, initial_state(validate, model), 0, True))
     lap("fits")
-    return Estimate(names=names, start=prob.start.copy(), value=values, se=se_phys, corr=corr,
-                    plant=new_plant, tau=tau, sigma=sigma, fits=tuple(fits), cond=cond,
-                    converged=sol["converged"], status=sol["status"], iterations=sol["iter"],
-                    seconds=time.perf_counter() - t_start, interval=prob.M * prob.h,
-                    n_intervals=prob.n_int, n_left_out=prob.n_left_out, timings=timings)
+    return dataclasses.replace(out, fits=tuple(fits), seconds=time.perf_counter() - t_start)
 
 
 def fisher_information(prob) -> np.ndarray:
@@ -276,30 +358,11 @@ def fit_percent(y, yhat) -> tuple:
     return tuple(fit_one(y[:, k], yhat[:, k]) for k in range(y.shape[1]))
 
 
-def simulate_log(log, plant: Plant, x0, tau=None) -> np.ndarray:
-    """The model's angles (N x 2, rad) on the voltages of ``log``, open loop from the state ``x0``
-    (angles, rates and, with ``tau`` (s, two rotors), the thrust voltages), with the pitch stops."""
-    lag = tau is not None
-    step = plant_step(lag, True)
-    x0 = np.asarray(x0, float).ravel()
-    hw = np.r_[tau if lag else (0.05, 0.05), 0.0, 0.0, 0.0]
-    x_sym = ca.MX.sym("x", NX + (2 if lag else 0))
-    u_sym = ca.MX.sym("u", 2)
-    xs, vs = x_sym[:NX], (x_sym[NX:] if lag else u_sym)
-    x_next, v_next, _ = step(xs, vs, u_sym, ca.DM.zeros(2), plant.vector(), hw, log.dt)
-    nxt = ca.vertcat(x_next, v_next) if lag else x_next
-    f = ca.Function("sim_step", [x_sym, u_sym], [nxt]).expand()
-    acc = f.mapaccum("sim", log.n - 1)
-    traj = np.asarray(acc(x0, log.u[:-1].T))
-    states = np.column_stack([x0, traj])
-    return states[:2].T
-
-
 # ------------------------------------------------------------------------------------------------
 class _Problem:
     """The multiple-shooting problem of a set of logs."""
 
-    def __init__(self, logs, plant, names, lag, tau0, interval):
+    def __init__(self, logs, plant, names, lag, tau0, interval, hw0, coulomb):
         for j, log in enumerate(logs):
             _check_log(log, f"log {j + 1} ({log.name})")
         h = logs[0].dt
@@ -312,11 +375,16 @@ class _Problem:
         self.nx = NX + (2 if lag else 0)
         self.nq = len(names)
         p0 = plant.vector()
-        self.tau0 = tau0
+        self.tau0, self.hw0, self.coulomb = tau0, dict(hw0), coulomb
         self.start = np.array([tau0[LAG_NAMES.index(n)] if n in LAG_NAMES else
+                               hw0[n] if n in _HW_NAMES else
                                p0[PARAM_NAMES.index(n)] for n in names])
-        if np.any(self.start == 0):
-            zero = [n for n, s in zip(names, self.start) if s == 0]
+        # a ratio to the start; the dead zones and Coulomb torques, which may start at 0, in units
+        self.scale = np.array([HW_SCALE[n] if n in _HW_NAMES and s == 0 else s
+                               for n, s in zip(names, self.start)])
+        self.s0 = self.start / self.scale
+        if np.any(self.scale == 0):
+            zero = [n for n, s in zip(names, self.scale) if s == 0]
             raise TwinrotorInputError(f"free parameter(s) {', '.join(zero)} start at 0: the "
                                       "estimate is a ratio to the start; start elsewhere (--plant)")
         self.p0 = p0
@@ -349,18 +417,21 @@ class _Problem:
 
     # the parameter vector of the model from the scaled free parameters s -----------------------
     def _model_params(self, s):
+        """(p, hw) of :func:`~twinrotor.model.hardware.plant_step` from the scaled s."""
         p = [ca.DM(v) for v in self.p0]
-        tau = [ca.DM(v) for v in self.tau0]
-        p, tau = list(p), list(tau)
+        hw = {**{n: ca.DM(v) for n, v in zip(LAG_NAMES, self.tau0)},
+              **{n: ca.DM(v) for n, v in self.hw0.items()}}
         for i, n in enumerate(self.names):
-            if n in LAG_NAMES:
-                tau[LAG_NAMES.index(n)] = s[i] * self.start[i]
+            if n in hw:
+                hw[n] = s[i] * self.scale[i]
             else:
-                p[PARAM_NAMES.index(n)] = s[i] * self.start[i]
-        return ca.vertcat(*p), ca.vertcat(*tau)
+                p[PARAM_NAMES.index(n)] = s[i] * self.scale[i]
+        hwv = ca.vertcat(*[hw[n] for n in LAG_NAMES + DEADZONE_NAMES], 0, *[hw[n] for n in
+                                                                             COULOMB_NAMES])
+        return ca.vertcat(*p), hwv
 
     def plant_of(self, s):
-        vals = {n: float(s[i] * self.start[i]) for i, n in enumerate(self.names) if n in PARAM_NAMES}
+        vals = {n: float(s[i] * self.scale[i]) for i, n in enumerate(self.names) if n in PARAM_NAMES}
         for n, v in vals.items():
             lo, hi = RANGES[n]
             if not lo <= v <= hi:
@@ -372,8 +443,16 @@ class _Problem:
         tau = list(self.tau0)
         for i, n in enumerate(self.names):
             if n in LAG_NAMES:
-                tau[LAG_NAMES.index(n)] = float(s[i] * self.start[i])
+                tau[LAG_NAMES.index(n)] = float(s[i] * self.scale[i])
         return tuple(tau)
+
+    def hw_of(self, s):
+        """The dead zones and Coulomb torques: estimated or as started."""
+        hw = {n: float(v) for n, v in self.hw0.items()}
+        for i, n in enumerate(self.names):
+            if n in _HW_NAMES:
+                hw[n] = float(s[i] * self.scale[i])
+        return hw
 
     def _build(self):
         M, nx, nq = self.M, self.nx, self.nq
@@ -381,9 +460,8 @@ class _Problem:
         U = ca.SX.sym("U", 2, M)
         Y = ca.SX.sym("Y", 2, M)
         s = ca.SX.sym("s", nq)
-        p, tau = self._model_params(s)
-        step = plant_step(True, False) if self.lag else rk4_step()
-        hw = ca.vertcat(tau, 0, 0, 0)
+        p, hw = self._model_params(s)
+        step = plant_step(self.lag, False, self.coulomb)
         x, res = x0, []
         for k in range(M):
             res.append(Y[:, k] - x[:2])
@@ -391,7 +469,7 @@ class _Problem:
                 xn, vn, _ = step(x[:NX], x[NX:], U[:, k], ca.SX.zeros(2), p, hw, self.h)
                 x = ca.vertcat(xn, vn)
             else:
-                x = step(x, U[:, k], ca.SX.zeros(2), p, self.h)
+                x = step(x, U[:, k], U[:, k], ca.SX.zeros(2), p, hw, self.h)[0]
         R = ca.vec(ca.horzcat(*res))  # sample by sample: theta, psi
         z = ca.vertcat(x0, s)
         jx, jr = ca.jacobian(x, z), ca.jacobian(R, z)
@@ -446,8 +524,8 @@ class _Problem:
         return np.array(cols).T
 
     def w0(self):
-        """The starting iterate: the ratios 1, the initial nodes."""
-        return np.r_[np.ones(self.nq), self.initial_nodes().ravel(order="F")]
+        """The starting iterate: the scaled starts (ratios 1), the initial nodes."""
+        return np.r_[self.s0, self.initial_nodes().ravel(order="F")]
 
     def fisher(self):
         d = self.derivs.at(self.w0())  # the solver's first iterate: evaluated once for both
@@ -469,6 +547,9 @@ class _Problem:
         lbx = np.full(self.w.numel(), -np.inf)
         ubx = np.full(self.w.numel(), np.inf)
         for i, n in enumerate(self.names):  # the field's valid range, within 1/50..50 of the start
+            if n in _HW_NAMES:  # >= 0, at most 50 units (5 V, 0.5 N m from 0)
+                lbx[i], ubx[i] = 0.0, max(50.0, 2.0 * self.s0[i])
+                continue
             lo, hi = _TAU_RANGE if n in LAG_NAMES else RANGES[n]
             a, b = sorted((lo / self.start[i], hi / self.start[i]))
             lbx[i], ubx[i] = max(a, -50.0 if a < 0 else 0.02), min(b, 50.0)
@@ -480,6 +561,7 @@ class _Problem:
                 "converged": bool(st.get("success")), "iter": int(st.get("iter_count", -1))}
 
     def first_node(self, sol, j):
+        """The estimated state at log j's first kept interval, and that interval's sample."""
         idx = next(i for i, (jj, _) in enumerate(self.kept) if jj == j)
         k = self.kept[idx][1]
         x = sol["w"][self.nq + idx * self.nx: self.nq + (idx + 1) * self.nx]
@@ -607,33 +689,13 @@ def _check_log(log, what):
                                   f"(steps {dt.min():g} to {dt.max():g} s)")
 
 
-def _initial_state(log, plant, tau, lag, interval):
-    """The state at a held-out log's first sample: least squares of the first 0.5 s of angles
-    over the initial state alone (parameters fixed), from the measured angles and rates."""
-    n = min(log.n - 1, max(int(round(0.5 / log.dt)), 2))
-    a, b = 0, min(log.n - 1, 10)
-    rate = (log.y[b] - log.y[a]) / ((b - a) * log.dt)
-    x_init = [log.y[0, 0], log.y[0, 1], rate[0], rate[1]] + (list(log.u[0]) if lag else [])
-    nx = len(x_init)
-    x0 = ca.MX.sym("x0", nx)
-    step = plant_step(lag, False)
-    hw = np.r_[tau if lag else (0.05, 0.05), 0.0, 0.0, 0.0]
-    xs = ca.MX.sym("xs", nx)
-    us = ca.MX.sym("u", 2)
-    xn, vn, _ = step(xs[:NX], xs[NX:] if lag else us, us, ca.DM.zeros(2), plant.vector(), hw, log.dt)
-    f = ca.Function("f", [xs, us], [ca.vertcat(xn, vn) if lag else xn]).expand()
-    traj = f.mapaccum("acc", n)(x0, log.u[:n].T)
-    yhat = ca.horzcat(x0[:2], traj[:2, :-1])
-    r = ca.vec(log.y[:n].T - yhat)
-    solver = ca.nlpsol("S0", "ipopt", {"x": x0, "f": 0.5 * ca.sumsqr(r)},
-                       {"ipopt.print_level": 0, "print_time": False})
-    return np.asarray(solver(x0=x_init)["x"]).ravel(), 0
+def _log_fit(log, model, x0, k, held_out):
+    """The open-loop run of ``model`` (a configuration) on ``log`` from its sample k, state x0."""
+    from twinrotor.ident.replay import open_loop_angles
 
-
-def _log_fit(log, plant, tau, lag, x0k, held_out):
-    x0, k = x0k
     r = getattr(log, "r", None)
     sub = dataclasses.replace(log, t=log.t[k:], u=log.u[k:], y=log.y[k:],
                               **({"r": r[k:]} if r is not None else {})) if k else log
-    yhat = simulate_log(sub, plant, x0, tau if lag else None)
+    with np.errstate(all="ignore"):
+        yhat = open_loop_angles(sub, model, x0)
     return LogFit(log.name, log.digest, sub.t, sub.y, yhat, fit_percent(sub.y, yhat), held_out)

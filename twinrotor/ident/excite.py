@@ -216,7 +216,8 @@ def _sensitivities(log, config, p, idx, x0):
     from twinrotor.ident.replay import hardware_vector, initial_thrust
 
     hwv = hardware_vector(config)
-    z0 = np.concatenate([x0, initial_thrust(log, config), np.zeros(6 * nf)])
+    xv0 = x0 if len(x0) == 6 else np.concatenate([x0, initial_thrust(log, config)])
+    z0 = np.concatenate([xv0, np.zeros(6 * nf)])
     Z = np.asarray(F(z0, log.u[:-1].T, p[idx], p, hwv, log.dt))
     Z = np.hstack([z0[:, None], Z])  # (6 + 6 nf) x N
     sens = Z[6:].reshape(nf, 6, -1)  # vec is column-major: column i of S is rows 6i..6i+5

@@ -6,11 +6,11 @@ the simulation takes, :func:`twinrotor.model.hardware.plant_step` (with the roto
 zone when ``actuator.model = lag``, the pitch stops when ``stops.model = on``, the Coulomb friction
 when ``friction.model = coulomb``), one step per sample, mapped over the log with ``mapaccum``.
 :func:`open_loop_angles` is the one open-loop run of a log in twinrotor: ``identify`` fits and
-validates with it too (:mod:`twinrotor.ident.estimate`). The initial state is estimated from the log: the angles of the
-first sample, the rates from a least-squares line through the first :data:`RATE_SAMPLES` of
-the log minus the model started there at rest (:func:`initial_state`); the
-rotors' thrust voltages start at the first command, or at zero when the log starts on the lower
-stop (the rig's unpowered start).
+validates with it too (:mod:`twinrotor.ident.estimate`). The initial state is estimated from
+the log (:func:`initial_state`): the angles of the first sample; the rates and, with the rotor
+lag, the thrust voltages by Gauss-Newton least squares of the first :data:`RATE_SAMPLES` samples
+against the model started there, from rest at the first command; at zero thrust when the log
+starts on the lower stop (the rig's unpowered start).
 
 An open-loop model integrates its error: the yaw angle has no restoring torque, so a small
 error in a gain or damping becomes a drift that grows along the log, and an unstable operating
@@ -60,8 +60,9 @@ class Replay:
     mode : str
         ``"open-loop"`` or ``"closed-loop"``.
     controller : str or None
-    x0 : ndarray (4,)
-        The initial state (open loop: estimated from the log; closed loop: the configuration's).
+    x0 : ndarray (4,) or (6,)
+        The initial state (open loop: estimated from the log, with a rotor lag the thrust
+        voltages appended; closed loop: the configuration's).
     notes : list of str
     """
 
@@ -123,13 +124,18 @@ def fit_percent(y, y_hat) -> float:
 
 
 def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndarray:
-    """x0 = [theta, psi, theta_dot, psi_dot] of a log (rad, rad/s): the first sample's angles, and
-    the rates as slopes of least-squares lines through the first ``samples`` samples.
+    """x0 = [theta, psi, theta_dot, psi_dot] of a log (rad, rad/s) and, with a rotor lag, the two
+    thrust voltages (V): the first sample's angles; the rest by least squares of the first
+    ``samples`` samples' angles.
 
-    With ``config`` the lines are fitted to the log minus the model's angles from the first
-    sample at rest (the model's own acceleration taken out: a log that starts accelerating, at a
-    voltage limit, gives its initial rate, not half the first samples' mean rate); without, to
-    the log itself.
+    With ``config`` the model of ``config`` runs from the first sample (:func:`open_loop_angles`)
+    and the rates (and, with ``actuator.model = lag``, the thrust voltages) are those that fit the
+    first samples best: Gauss-Newton from rest at the thrust of :func:`initial_thrust` (the
+    model's own acceleration taken out: a log that starts accelerating, at a voltage limit, gives
+    its initial rate, not half the first samples' mean rate; a log that starts at hover, its trim
+    thrust, not the first command). A log that starts on the lower stop of a rig with stops and
+    rotor lag starts there at rest, unpowered (the rig's start): rates and thrust zero. Without ``config``, the rates are the slopes of
+    least-squares lines through the first samples.
     """
     m = max(2, min(samples, log.n))
     tt = log.t[:m] - log.t[0]
@@ -138,14 +144,24 @@ def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndar
         A = np.column_stack([np.ones(m), tt])
         coef, *_ = np.linalg.lstsq(A, log.y[:m], rcond=None)
         return np.concatenate([x_rest[:2], coef[1]])
-    head = dataclasses.replace(log, t=log.t[:m], u=log.u[:m], y=log.y[:m],
-                               r=None if log.r is None else log.r[:m])
+    lag = config.value("actuator.model") == "lag"
+    xv = np.concatenate([x_rest, initial_thrust(log, config)])
+    if _starts_unpowered(log, config):  # at rest on the stop, the rotors off
+        return xv
+    free = [2, 3] + ([4, 5] if lag else [])
+    jac = _head_jacobian(log, config, m)
     with np.errstate(all="ignore"):
-        res = log.y[:m] - open_loop_angles(head, config, x_rest)
-    if not np.all(np.isfinite(res)):
-        return initial_state(log, None, samples)
-    rate = tt @ res / float(tt @ tt)  # a line through the first sample: its angle is x0's
-    return np.concatenate([x_rest[:2], rate])
+        for _ in range(4):  # Gauss-Newton: the angles are nearly linear in rates and thrust
+            yhat, J = jac(xv)
+            res = (log.y[:m] - np.asarray(yhat).T).ravel()
+            if not np.all(np.isfinite(res)):
+                return initial_state(log, None, samples)
+            J = np.asarray(J)[:, free]
+            step, *_ = np.linalg.lstsq(J, res, rcond=1e-10)
+            xv[free] += step
+            if np.max(np.abs(step)) < 1e-13:
+                break
+    return xv if lag else xv[:4]
 
 
 def open_loop_angles(log: Log, config, x0=None, p=None) -> np.ndarray:
@@ -159,7 +175,8 @@ def open_loop_angles(log: Log, config, x0=None, p=None) -> np.ndarray:
     x0 = initial_state(log, config) if x0 is None else np.asarray(x0, float).ravel()
     p = plant.vector() if p is None else np.asarray(p, float)
     xv0 = x0 if x0.size == 6 else np.concatenate([x0, initial_thrust(log, config)])
-    F = sample_map(*step_options(config), log.n - 1)
+    lag, stops, coulomb = step_options(config)
+    F = sample_map(lag, stops, log.n - 1, coulomb)
     X = F(xv0, log.u[:-1].T, p, hardware_vector(config), log.dt)
     X = np.asarray(X)
     ang = np.vstack([x0[:2], X[0:2].T])
@@ -170,9 +187,7 @@ def initial_thrust(log: Log, config) -> np.ndarray:
     """The rotors' thrust voltages (V) at the first sample: zero when the log starts on the lower
     stop with stops on (the rig starts there unpowered), else the first command (as if held there
     before the log). Without a rotor lag they are the first command."""
-    lag = config.value("actuator.model") == "lag"
-    stops = config.value("stops.model") == "on"
-    if lag and stops and log.y[0, 0] <= -config.true_plant().theta_max + ANGLE_TOL:
+    if _starts_unpowered(log, config):
         return np.zeros(2)
     return np.asarray(log.u[0], float)
 
@@ -268,6 +283,24 @@ def step_options(config):
     """The build options of the model's step: (lag, stops, coulomb)."""
     return (config.value("actuator.model") == "lag", config.value("stops.model") == "on",
             config.value("friction.model") == "coulomb")
+
+
+def _starts_unpowered(log, config):
+    """The log starts on the lower stop of a rig with stops and rotor lag (thrust zero)."""
+    return (config.value("actuator.model") == "lag" and config.value("stops.model") == "on"
+            and log.y[0, 0] <= -config.true_plant().theta_max + ANGLE_TOL)
+
+
+def _head_jacobian(log, config, m):
+    """``xv -> (angles (2 x m), d vec(angles^T) / d xv)``: the model from the first sample over the
+    first m samples (rows theta, psi sample by sample)."""
+    lag, stops, coulomb = step_options(config)
+    F = sample_map(lag, stops, m - 1, coulomb)
+    xv = ca.MX.sym("xv", 6)
+    X = F(xv, log.u[:m - 1].T, config.true_plant().vector(), hardware_vector(config), log.dt)
+    ang = ca.horzcat(xv[:2], X[0:2, :])
+    f = ca.Function("head", [xv], [ang, ca.jacobian(ca.vec(ang), xv)])
+    return lambda x: [np.asarray(a) for a in f(x)]
 
 
 def _rms(e):

@@ -1,8 +1,11 @@
 """The files of ``twinrotor identify``: the identified configuration, the report and its figures.
 
-- ``identified.toml``: a configuration (:meth:`twinrotor.params.Config.save`) with the identified
-  plant (``plant.*``) and, with a rotor lag, ``actuator.model = "lag"`` and ``actuator.tau_*``;
-  ``--config identified.toml`` reads it. Comments record twinrotor's version, the logs' digests,
+- ``identified.toml``: a configuration (:meth:`twinrotor.params.Config.save`): the rig's
+  configuration identify started from (``identify --config/--rig``: sensors, stops, start) with
+  the identified plant (``plant.*``) and hardware: ``actuator.model`` (``lag`` with
+  ``actuator.tau_*`` and ``actuator.deadzone_*``, or ``ideal``) and, with Coulomb friction,
+  ``friction.model = "coulomb"`` and ``friction.coulomb_*`` (:meth:`~twinrotor.ident.estimate.
+  Estimate.config`); ``--config identified.toml`` alone runs every command on that rig. Comments record twinrotor's version, the logs' digests,
   the fit and the standard errors.
 - ``report.md``: the estimates +/- standard errors, the correlation matrix, the fit per log.
 - ``figures/fit_<k>.png``: measured against simulated angles per axis, and the residuals.
@@ -23,21 +26,15 @@ __all__ = ["OUTPUT_FILES", "identified_config", "write_outputs"]
 #: The files ``identify`` writes (patterns relative to --out).
 OUTPUT_FILES = ("identified.toml", "report.md", "figures/*.png")
 
-_UNITS = dict(UNITS, tau_pitch="s", tau_yaw="s")
+_UNITS = dict(UNITS, tau_pitch="s", tau_yaw="s", deadzone_pitch="V", deadzone_yaw="V",
+              coulomb_pitch="N m", coulomb_yaw="N m")
 
 
 def identified_config(est, base=None):
-    """The configuration of the identified model: ``base`` (default: the defaults) with the
-    identified plant and, with a rotor lag, its time constants."""
-    import dataclasses
-
-    from twinrotor.params import Config
-
-    cfg = dataclasses.replace(base or Config(), plant=est.plant, perturb={})
-    if est.tau is not None:
-        cfg = cfg.with_overrides({"actuator.model": "lag", "actuator.tau_pitch": est.tau[0],
-                                  "actuator.tau_yaw": est.tau[1]})
-    return cfg
+    """The configuration of the identified model (:meth:`~twinrotor.ident.estimate.Estimate.
+    config`): ``base`` (default: the one identify started from) with the identified plant and
+    hardware."""
+    return est.config(base)
 
 
 def write_outputs(est, out) -> dict:
@@ -94,7 +91,8 @@ def _report(est, figs, out) -> str:
     for f, fig in zip(est.fits, figs):
         lines.append(f"| {f.name} | {(f.digest or '-')[:12]} | {'validation' if f.held_out else 'estimation'} "
                      f"| {f.fit[0]:.2f} | {f.fit[1]:.2f} | [{fig.name}](figures/{fig.name}) |")
-    lines += ["", "Not modelled: the voltage dead zone and Coulomb friction.", ""]
+    hw = ", ".join(f"{k} = {v}" for k, v in est.hardware.items())
+    lines += ["", f"The model's hardware (estimated or as started): {hw}.", ""]
     return "\n".join(lines)
 
 
