@@ -10,10 +10,11 @@ import pytest
 from twinrotor.cli import main
 from twinrotor.closed_loop import simulate
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.ident.excite import predicted_errors
+from twinrotor.ident.excite import experiment_config, predicted_errors
 from twinrotor.ident.logs import Log, read_logs
 from twinrotor.ident.replay import fit_percent, initial_state, open_loop_angles, replay
 from twinrotor.params import Config
+from twinrotor.result import provenance_lines
 
 SHORT = {"sim.duration": 3.0}
 
@@ -156,6 +157,9 @@ def test_excite_writes_a_log_and_says_what_it_pins_down(tmp_path, capsys):
     rec = json.loads(capsys.readouterr().out)
     assert status == 0 and out.read_text().startswith("# twinrotor ")
     cfg = Config.rig("quanser")
+    # the provenance lines of simulate --out: version, configuration, digest, changed, seeds
+    head = out.read_text().splitlines()[:3]
+    assert head == provenance_lines("pid", experiment_config(cfg, 4.0, 0)), head
     (log,) = read_logs(out, plant=cfg.true_plant())
     assert log.n == 4000 and log.r is not None
     assert np.max(np.abs(log.y[:, 0])) <= cfg.true_plant().theta_max + 2e-3

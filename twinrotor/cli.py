@@ -1255,6 +1255,7 @@ def _cmd_excite(args) -> int:
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.ident.excite import experiment, predicted_errors, write_log
     from twinrotor.params import parse_assignments
+    from twinrotor.result import provenance_lines
 
     scheme = resolve_scheme(args.controller)
     out = _writable(args.out, ".csv")
@@ -1262,7 +1263,9 @@ def _cmd_excite(args) -> int:
     log, res = experiment(config, scheme, args.duration, args.seed)
     pred = predicted_errors(log, res.config)
     over = res.config.overrides()
-    write_log(log, out, [
+    # the run's provenance as simulate --out writes it (version, config, digest, changed, seeds)
+    prov = [line[2:] for line in provenance_lines(res.controller, res.config)]
+    write_log(log, out, prov + [
         f"twinrotor {twinrotor.__version__} excite: controller {res.controller}, rig "
         f"{args.rig or 'none'}, duration {args.duration:g} s, dt {res.config.value('sim.dt'):g} s, "
         f"seed {args.seed}",
