@@ -6,6 +6,7 @@ not the estimator's own numbers. The coverage of the standard errors over noise 
 time of a 60 s log are measured by scripts/ident_recovery.py (too long for a test).
 """
 
+import json
 import math
 
 import numpy as np
@@ -164,3 +165,82 @@ def test_cli_identify(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("time,a,b\n1,2,3\n")
     assert main(["identify", str(bad), "--out", str(tmp_path / "y")]) == 2
+
+
+HW_TRUTH = {"deadzone_pitch": 0.3, "deadzone_yaw": 0.3, "coulomb_pitch": 0.02, "coulomb_yaw": 0.02}
+
+
+def _hw_config(duration, seed=0):
+    """The rig of _config with a 0.3 V dead zone and 0.02 N m of Coulomb friction per axis."""
+    return _config(duration, seed).with_overrides({
+        "actuator.deadzone_pitch": HW_TRUTH["deadzone_pitch"],
+        "actuator.deadzone_yaw": HW_TRUTH["deadzone_yaw"], "friction.model": "coulomb",
+        "friction.coulomb_pitch": HW_TRUTH["coulomb_pitch"],
+        "friction.coulomb_yaw": HW_TRUTH["coulomb_yaw"]})
+
+
+def test_recovery_of_deadzone_and_coulomb_friction():
+    """A 10 s rig log with a 0.3 V dead zone and 0.02 N m Coulomb friction (-F_c tanh(w / 0.01
+    rad/s)) on both axes, all started at 0: the dead zones and Coulomb torques within 3 % of the
+    truth and 3 standard errors, the other parameters as without them (3 %, the lag 15 %);
+    identified.toml's hardware keys are the estimates."""
+    cfg = _hw_config(10.0, seed=3)
+    log = Log.from_result(tr.simulate("pid", cfg, check=False), name="hw-10s")
+    est = est_mod.identify([log], rotor_lag=True, deadzone=True, coulomb=True)
+    assert est.converged
+    truth = dict(_truth(cfg), **HW_TRUTH)
+    for name, start, value, se, _ in est.table():
+        rel = abs(value / truth[name] - 1.0)
+        assert rel < (0.15 if name.startswith("tau") else 0.03), (name, value, truth[name])
+        if name in HW_TRUTH:
+            assert start == 0.0 and abs(value - truth[name]) < 3.0 * se, (name, value, se)
+    assert min(est.fits[0].fit) > 95.0, est.fits[0].fit
+    back = est.config()
+    assert back.value("friction.model") == "coulomb" and back.value("actuator.model") == "lag"
+    for name, value in zip(est.names, est.value):
+        if name in HW_TRUTH:
+            key = est_mod.HW_KEY[name]
+            assert back.value(key) == value, key
+
+
+def test_deadzone_needs_the_lag_and_the_refusal_still_holds():
+    """--deadzone without --rotor-lag is refused (the simulation's dead zone acts on the lag's
+    voltage); with the dead zones and Coulomb torques free, m_h with every gain is still refused
+    as one scale, before optimising."""
+    with pytest.raises(TwinrotorInputError, match="--rotor-lag"):
+        est_mod.free_names(deadzone=True)
+    with pytest.raises(TwinrotorInputError, match="--coulomb"):
+        est_mod.free_names(free=("coulomb_yaw",))
+    names = est_mod.free_names(free=("m_h", "K_py", "K_yp"), rotor_lag=True, deadzone=True,
+                               coulomb=True)
+    assert names[-4:] == est_mod.DEADZONE_NAMES + est_mod.COULOMB_NAMES
+    log = Log.from_result(tr.simulate("pid", _hw_config(2.0), check=False))
+    with pytest.raises(TwinrotorInputError, match="scale together"):
+        est_mod.identify([log], free=names, rotor_lag=True, coulomb=True)
+
+
+def test_excite_identify_replay_compare_loop(tmp_path, capsys):
+    """The README's loop: excite on a rig with a dead zone and Coulomb friction, identify with
+    --rig, then identified.toml alone: replay fits > 99 % on both axes, compare runs (exit 0)."""
+    from twinrotor.cli import main
+
+    log, ident, cmp = tmp_path / "log.csv", tmp_path / "ident", tmp_path / "cmp"
+    hw = [f"--set={k}={v}" for k, v in (("actuator.deadzone_pitch", 0.3),
+                                        ("actuator.deadzone_yaw", 0.3),
+                                        ("friction.model", "coulomb"),
+                                        ("friction.coulomb_pitch", 0.02),
+                                        ("friction.coulomb_yaw", 0.02), ("perturb.J_p", 0.1))]
+    assert main(["excite", "--rig", "quanser", "--duration", "8", "--out", str(log), *hw]) == 0
+    assert main(["identify", str(log), "--rig", "quanser", "--rotor-lag", "--deadzone",
+                 "--coulomb", "--out", str(ident)]) == 0
+    capsys.readouterr()
+    cfg = tr.Config.resolve(str(ident / "identified.toml"))
+    assert cfg.value("friction.coulomb_pitch") == pytest.approx(0.02, rel=0.03)
+    assert cfg.value("actuator.deadzone_yaw") == pytest.approx(0.3, rel=0.03)
+    assert cfg.value("stops.model") == "on" and cfg.value("sensor.model") == "encoder"
+    assert main(["replay", str(log), "--config", str(ident / "identified.toml"), "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)["replays"][0]["fit_percent"]
+    assert fit["theta"] > 99.0 and fit["psi"] > 99.0, fit
+    assert main(["compare", "--config", str(ident / "identified.toml"), "--draws", "0",
+                 "--controller", "pid,pid-afc", "--no-dob-study", "--out", str(cmp)]) == 0
+    assert (cmp / "compare.md").exists()

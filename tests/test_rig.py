@@ -17,7 +17,7 @@ import pytest
 from twinrotor.closed_loop import simulate
 from twinrotor.controllers.estimators import Estimator
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.model.hardware import deadzone, plant_step
+from twinrotor.model.hardware import COULOMB_RATE, deadzone, plant_step
 from twinrotor.model.plant import Plant
 from twinrotor.params import Config
 from twinrotor.rig import RIGS
@@ -161,6 +161,33 @@ def test_rotor_lag_follows_the_exact_first_order_response():
     assert np.allclose(v, u * (1 - math.exp(-0.2 / 0.05)), rtol=2e-10, atol=0)
     dz = np.array(deadzone(ca.DM([3.0, -0.5, -2.0]), 1.0)).ravel()
     assert dz.tolist() == [2.0, 0.0, -1.0]
+
+
+def test_coulomb_friction_is_a_generalised_force_and_zero_changes_nothing():
+    """friction.model = coulomb: the accelerations differ from the viscous model's by
+    M(q)^-1 (-F_c tanh(w / 0.01 rad/s)), M the derived mass matrix (1e-12); with F_c = 0 a rig
+    run is the viscous one bit for bit (signals and metrics); F_c without the model is refused."""
+    from twinrotor.model.derive import manipulator_terms
+
+    p = Plant().vector()
+    x = np.array([0.3, -0.2, 0.004, -0.7])
+    u, v, fc = np.array([6.0, -3.0]), np.array([5.0, -2.0]), np.array([0.02, 0.03])
+    hw = [0.05, 0.05, 0.0, 0.0, 0.0, *fc]
+    for lag in (False, True):
+        a_c = np.array(plant_step(lag, False, True)(x, v, u, [0, 0], p, hw, 1e-3)[2]).ravel()
+        a_v = np.array(plant_step(lag, False)(x, v, u, [0, 0], p, hw, 1e-3)[2]).ravel()
+        M = np.array(manipulator_terms()(x, p)[0])
+        tau = -fc * np.tanh(x[2:] / COULOMB_RATE)
+        assert np.allclose(a_c[2:] - a_v[2:], np.linalg.solve(M, tau), rtol=1e-12, atol=1e-13)
+    base = Config.rig().with_overrides({"sim.duration": 2.0, "actuator.deadzone_pitch": 0.2})
+    viscous = simulate("pid-afc", base)
+    zero = simulate("pid-afc", base.with_overrides({"friction.model": "coulomb"}))
+    assert np.array_equal(viscous.signals, zero.signals)
+    assert viscous.metrics.keys() == zero.metrics.keys()
+    for k, m in viscous.metrics.items():
+        assert m == zero.metrics[k] or (np.isnan(m) and np.isnan(zero.metrics[k])), k
+    with pytest.raises(TwinrotorInputError, match="friction.model = coulomb"):
+        Config().with_overrides({"friction.coulomb_yaw": 0.01})
 
 
 def test_stops_impact_law_and_rest_on_the_stop():
