@@ -206,8 +206,9 @@ def discrete_plant(plant: Plant, theta0: float, dt: float, lag=None) -> ct.State
     else:
         tau, dz = (np.asarray(a, float) for a in lag)
         u0 = v0 + dz * np.sign(v0)
+        hw = np.r_[tau, dz, 0.0, 0.0, 0.0]  # no restitution, no Coulomb friction
         xn, A, B, Bd = (np.array(m) for m in _lag_jacobians()(x0, v0, u0, [0.0, 0.0],
-                                                               plant.vector(), np.r_[tau, dz, 0.0, 0.0, 0.0], dt))
+                                                               plant.vector(), hw, dt))
         xa0 = np.r_[x0, v0]
         c = xn.ravel() - A @ xa0 - B @ u0
         names = STATE_NAMES + THRUST_NAMES

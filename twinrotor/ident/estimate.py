@@ -24,7 +24,8 @@ Method (multiple shooting, output error)
     its inertia; the intervals on either side of a gap start free segments.
 
 Identifiability (before optimising)
-    The Fisher information of the free parameters (ratios) is J^T J of the output sensitivities at
+    The Fisher information of the free parameters (ratios; dead zones and Coulomb torques in
+    units of :data:`HW_SCALE`) is J^T J of the output sensitivities at
     the starting values, with the node states eliminated interval by interval (the information
     each interval carries alone, a lower bound of the estimator's). If it is singular or its
     condition number exceeds :data:`COND_LIMIT`, :func:`identify` refuses, naming the combination
@@ -43,9 +44,11 @@ Standard errors
 Open-loop fits (the model on each log from its estimated initial state; a held-out log from the
 initial state of :func:`twinrotor.ident.replay.initial_state`) run
 :func:`twinrotor.ident.replay.open_loop_angles` on :meth:`Estimate.config` with the pitch stops,
-the run ``twinrotor replay --config identified.toml`` makes. Residuals of encoder quantisation alone are strongly
-correlated in time, which makes the standard errors optimistic; they hold for white measurement
-noise (``scripts/ident_recovery.py`` measures their coverage).
+the run ``twinrotor replay --config identified.toml`` makes.
+
+Residuals of encoder quantisation alone are strongly correlated in time, which makes the
+standard errors optimistic; they hold for white measurement noise (``scripts/ident_recovery.py``
+measures their coverage).
 """
 
 from __future__ import annotations
@@ -124,8 +127,9 @@ class Estimate:
     identified plant (fixed fields as started), ``tau`` the rotor time constants (s) or None;
     ``hardware`` the model's hardware as configuration values (``actuator.model``,
     ``actuator.tau_*``, ``actuator.deadzone_*``, ``friction.model``, ``friction.coulomb_*``:
-    estimated or as started), ``base`` the configuration identify started from; ``sigma`` the residual standard deviation per
-    output (rad); ``fits`` one :class:`LogFit` per log (the held-out one last);
+    estimated or as started), ``base`` the configuration identify started from; ``sigma`` the
+    residual standard deviation per output (rad); ``fits`` one :class:`LogFit` per log (the
+    held-out one last);
     ``cond`` the condition number of the scaled Fisher information at the start; ``timings``
     the seconds of each phase (build, fisher, solve, covariance, fits).
     """
@@ -431,7 +435,8 @@ class _Problem:
         return ca.vertcat(*p), hwv
 
     def plant_of(self, s):
-        vals = {n: float(s[i] * self.scale[i]) for i, n in enumerate(self.names) if n in PARAM_NAMES}
+        vals = {n: float(s[i] * self.scale[i]) for i, n in enumerate(self.names)
+                if n in PARAM_NAMES}
         for n, v in vals.items():
             lo, hi = RANGES[n]
             if not lo <= v <= hi:

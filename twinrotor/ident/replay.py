@@ -134,8 +134,8 @@ def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndar
     model's own acceleration taken out: a log that starts accelerating, at a voltage limit, gives
     its initial rate, not half the first samples' mean rate; a log that starts at hover, its trim
     thrust, not the first command). A log that starts on the lower stop of a rig with stops and
-    rotor lag starts there at rest, unpowered (the rig's start): rates and thrust zero. Without ``config``, the rates are the slopes of
-    least-squares lines through the first samples.
+    rotor lag starts there at rest, unpowered (the rig's start): rates and thrust zero. Without
+    ``config``, the rates are the slopes of least-squares lines through the first samples.
     """
     m = max(2, min(samples, log.n))
     tt = log.t[:m] - log.t[0]

@@ -5,8 +5,8 @@
   the identified plant (``plant.*``) and hardware: ``actuator.model`` (``lag`` with
   ``actuator.tau_*`` and ``actuator.deadzone_*``, or ``ideal``) and, with Coulomb friction,
   ``friction.model = "coulomb"`` and ``friction.coulomb_*`` (:meth:`~twinrotor.ident.estimate.
-  Estimate.config`); ``--config identified.toml`` alone runs every command on that rig. Comments record twinrotor's version, the logs' digests,
-  the fit and the standard errors.
+  Estimate.config`); ``--config identified.toml`` alone runs every command on that rig.
+  Comments record twinrotor's version, the logs' digests, the fit and the standard errors.
 - ``report.md``: the estimates +/- standard errors, the correlation matrix, the fit per log.
 - ``figures/fit_<k>.png``: measured against simulated angles per axis, and the residuals.
 
