@@ -11,7 +11,7 @@ from twinrotor import rig_study as rs
 from twinrotor.outdir import write_text
 from twinrotor.result import provenance_text
 
-__all__ = ["write_report", "conclusion", "OUTPUT_FILES"]
+__all__ = ["write_report", "conclusion", "schemes_data", "OUTPUT_FILES"]
 
 #: The names the report writes in its directory (:class:`twinrotor.outdir.OutputDir`).
 OUTPUT_FILES = ("report.md", "figures/*.png")
@@ -24,44 +24,60 @@ def _deg(v):
     return f"{math.degrees(v):.3g}"
 
 
+def _setting(kind, bw, rho):
+    bw_txt = "" if kind == "difference" else f" at {bw:g} Hz"
+    return f"the {kind} estimator{bw_txt} with IN/J = {rho:g}"
+
+
 def conclusion(res) -> str:
     """The study's conclusion in plain words, from its numbers."""
     rec, v = res.recommended, res.verdict
     afc = v[v["controller"] == "pid-afc"]
-    n_ok, n = int(afc["beats_pid"].sum()), len(afc)
-    if not rec["beats_pid"]:
-        best = afc.sort_values("error_ratio").iloc[0]
-        return (f"On the rig, PID-AFC beats PID (lower error RMS on both axes under every "
-                f"disturbance, chatter at most {rs.CHATTER_FACTOR:g} x PID's) at none of the {n} "
-                f"settings; the closest is the {best['est.kind']} estimator at "
-                f"{best['est.bandwidth']:g} Hz with IN/J = {best['afc.inertia_scale']:g} (error "
-                f"{100 * (1 - best['error_ratio']):.0f} % below PID's on average, worst case "
-                f"{100 * (best['error_ratio_max'] - 1):+.0f} %, chatter up to "
-                f"{best['chatter_ratio_max']:.1f} x).")
-    s = res.summary
-    err = {d: np.mean([1 - s[d][f"afc_error_rms_{a}"] / s[d][f"pid_error_rms_{a}"] for a in _AX])
-           for d in s}
-    ch = max(s[d][f"afc_voltage_chatter_rms_{a}"] / s[d][f"pid_voltage_chatter_rms_{a}"]
-             for d in s for a in _AX)
-    good = afc[afc["beats_pid"]]
-    kinds = sorted(set(good["est.kind"]))
-    bw = good["est.bandwidth"]
+    n_ok, n_beat, n = int(afc["qualifies"].sum()), int(afc["beats_pid"].sum()), len(afc)
+    cap = f"{100 * rs.SATURATION_CAP:g} %"
+    crit = (f"lower error RMS from t = {rs.ERROR_T0:g} s on both axes under every disturbance, "
+            f"voltage chatter at most {rs.CHATTER_FACTOR:g} x PID's")
+    text = (f"On the rig (true rotor lag {_lag_ms(res)} ms), PID-AFC beats PID ({crit}) in "
+            f"{n_beat} of {n} settings; {n_ok} of them also keep the voltage off its limits in all "
+            f"but {cap} of the samples on both axes, the cap a recommended setting must meet. ")
+    if rec["qualifies"]:
+        text += (f"The recommended setting, {_setting(rec['est.kind'], rec['est.bandwidth'], rec['afc.inertia_scale'])}, "
+                 f"has an error ratio to PID of {rec['error_ratio']:.2f} (geometric mean) and "
+                 f"saturates at most {100 * rec['saturation_max']:.1f} % of the time.")
+    else:
+        text += (f"No setting is recommended: the closest, "
+                 f"{_setting(rec['est.kind'], rec['est.bandwidth'], rec['afc.inertia_scale'])}, "
+                 f"{'beats PID' if rec['beats_pid'] else 'does not beat PID'} with an error "
+                 f"ratio of {rec['error_ratio']:.2f} but saturates "
+                 f"{100 * rec['saturation_max']:.1f} % of the time.")
+    st = res.setting
+    if st is not None:
+        row = afc[(afc["est.kind"] == st["est.kind"]) & (afc["est.bandwidth"] == st["est.bandwidth"])
+                  & (afc["afc.inertia_scale"] == st["afc.inertia_scale"])]
+        if len(row):
+            row = row.iloc[0]
+            text += (f" The setting `--rig quanser` uses, "
+                     f"{_setting(st['est.kind'], st['est.bandwidth'], st['afc.inertia_scale'])}, "
+                     f"{'qualifies' if row['qualifies'] else 'does not qualify'} (error ratio "
+                     f"{row['error_ratio']:.2f}, chatter up to {row['chatter_ratio_max']:.2g} x "
+                     f"PID's, saturated up to {100 * row['saturation_max']:.1f} % of the time).")
+    if res.lags is not None and len(res.lags):
+        t = res.lags[res.lags["chatter_factor"] == rs.CHATTER_FACTOR]
+        text += (" The verdict depends on the true rotor lag and on the chatter threshold "
+                 "(the table below): at the 2 x threshold "
+                 + ", ".join(f"{int(r['n_qualify'])} of {int(r['n'])} settings qualify at "
+                             f"{1e3 * r['lag']:g} ms" for _, r in t.iterrows()) + ".")
     diff = v[(v["controller"] == "pid-afc") & (v["est.kind"] == "difference")]
-    span = lambda a, unit="": (f"at {a.min():g}{unit}" if a.min() == a.max()  # noqa: E731
-                               else f"from {a.min():g} to {a.max():g}{unit}")
-    text = (f"On the rig, PID-AFC beats PID (lower error RMS from t = {rs.ERROR_T0:g} s on both "
-            f"axes under every disturbance, voltage chatter at most {rs.CHATTER_FACTOR:g} x PID's) "
-            f"in {n_ok} of {n} settings, all with a filtered estimator ({', '.join(kinds)}) "
-            f"{span(bw, ' Hz')} and IN/J {span(good['afc.inertia_scale'])}. "
-            f"The recommended setting, the {rec['est.kind']} "
-            f"estimator at {rec['est.bandwidth']:g} Hz with IN/J = {rec['afc.inertia_scale']:g} "
-            f"(what `--rig quanser` uses), lowers the error RMS by "
-            + ", ".join(f"{100 * err[d]:.0f} % ({d})" for d in _DIST if d in err)
-            + f" on average over the axes, with at most {ch:.1f} x PID's chatter.")
     if len(diff):
         text += (f" With plain backward differences of the encoder angles the AFC never qualifies "
                  f"(chatter up to {diff['chatter_ratio_max'].max():.0f} x PID's).")
     return text
+
+
+def _lag_ms(res):
+    if res.config is None:
+        return "50"
+    return f"{1e3 * res.config.value('actuator.tau_pitch'):g}"
 
 
 def write_report(res, out) -> Path:
@@ -77,14 +93,16 @@ def write_report(res, out) -> Path:
 
 def _markdown(res, quick):
     rec, v = res.recommended, res.verdict
+    cap = f"{100 * rs.SATURATION_CAP:g} %"
     L = ["# The AFC on the rig: feasibility map", ""]
     if res.config is not None:
         L += [f"Provenance: {provenance_text(res.config)}.", ""]
     L.append(f"Written by `twinrotor rig-study{' --quick' if quick else ''}` with `--rig quanser` "
-             "(encoders 4096 / 8192 counts/rev, rotor lag 0.05 s, pitch stops at +/-40.5 deg, a "
-             "start resting on the lower stop, T' from the controller's model of the thrust, the "
-             "PID's derivative from the estimated rate, anti-windup on). Errors in degrees at this "
-             "edge, voltages in V.")
+             f"(encoders 4096 / 8192 counts/rev, true rotor lag {_lag_ms(res)} ms and the "
+             "controller's model of it `afc.lag_model_*` at its default, pitch stops at "
+             "+/-40.5 deg, a start resting on the lower stop, T' from the controller's model of "
+             "the thrust, the PID's derivative from the estimated rate, anti-windup on). Errors "
+             "in degrees at this edge, voltages in V.")
     L.append("")
     L.append("## Conclusion")
     L.append("")
@@ -94,14 +112,25 @@ def _markdown(res, quick):
              f"and random disturbances (random: the mean over {len(_seeds(quick))} seeds) and on "
              f"both axes, its error RMS over t >= {rs.ERROR_T0:g} s is below PID's with the same "
              f"estimator, its voltage chatter (RMS of the sample-to-sample voltage change) is at "
-             f"most {rs.CHATTER_FACTOR:g} x PID's, and it does not diverge.")
+             f"most {rs.CHATTER_FACTOR:g} x PID's, and it does not diverge. A setting is "
+             f"**recommended** only if it also saturates (voltage at its limit) in at most {cap} "
+             f"of the samples on either axis under every disturbance (the threshold of the "
+             f"saturation warning, `twinrotor.result.SATURATION_FRACTION`); a smaller error "
+             f"bought with bang-bang voltage is not recommended.")
+    L.append("")
+    L.append("**Causality.** Every AFC run here uses `afc.delay = 1`: the torque and "
+             "acceleration of the previous sample, what a real controller has. `afc.delay = 0` "
+             "(this sample's acceleration, an algebraic loop) is a non-causal bound and is not "
+             "part of the study.")
     L.append("")
     L.append("![feasibility](figures/feasibility.png)")
     L.append("")
-    L.append("## The recommended setting beside PID")
+    L += _lag_section(res)
+    st = res.setting or rec
+    L.append("## The `--rig quanser` setting beside PID")
     L.append("")
-    L.append(f"Estimator `{rec['est.kind']}` at {rec['est.bandwidth']:g} Hz, PID-AFC with IN/J = "
-             f"{rec['afc.inertia_scale']:g}; PID with the same estimator. `twinrotor simulate "
+    L.append(f"Estimator `{st['est.kind']}` at {st['est.bandwidth']:g} Hz, PID-AFC with IN/J = "
+             f"{st['afc.inertia_scale']:g}; PID with the same estimator. `twinrotor simulate "
              f"--rig quanser --controller C --disturbance D --set metrics.error_t0={rs.ERROR_T0:g} "
              f"--json` gives these runs (random: with `--seeds {len(_seeds(quick))}`, the mean over "
              "the seeds).")
@@ -121,17 +150,133 @@ def _markdown(res, quick):
                      f"{100 * s[f'pid_saturation_fraction_{a}']:.1f} / "
                      f"{100 * s[f'afc_saturation_fraction_{a}']:.1f} |")
     L.append("")
-    L.append("Saturation is reported, not part of the criterion: where PID-AFC saturates more "
-             "often than PID, its smaller error comes with voltage at the limits (a run that "
-             "saturates in more than 5 % of its samples carries a warning).")
+    sat = max(s[f"afc_saturation_fraction_{a}"] for s in res.summary.values() for a in _AX)
+    L.append(f"PID-AFC here saturates in up to {100 * sat:.1f} % of the samples "
+             + (f"(above the {cap} cap: not a recommended setting)." if sat > rs.SATURATION_CAP
+                else f"(within the {cap} cap)."))
     L.append("")
-    L.append("## PID-AFC: error and chatter against PID over the estimator and IN/J")
+    L += _map_section(res)
+    L += _lc_section(res)
+    L += _rls_section(res)
+    L.append("## The other AFC schemes")
     L.append("")
+    L.append(f"With the `{_schemes_kind(res)}` estimator, over its bandwidth: per scheme the IN/J "
+             "where it beats PID with the lowest error (else the lowest error; PID-AFC-FL: its "
+             "fuzzy IN), error ratio / chatter ratio at that IN/J, **bold** where it beats PID. "
+             "The figure plots exactly these cells.")
+    L.append("")
+    data = schemes_data(res)
+    bws = sorted({b for rows in data.values() for b in rows["est.bandwidth"]})
+    L.append("| scheme | " + " | ".join(f"{b:g} Hz" for b in bws) + " |")
+    L.append("|---|" + "---|" * len(bws))
+    for ctrl, rows in data.items():
+        cells = []
+        for b in bws:
+            if b not in rows["est.bandwidth"]:
+                cells.append("-")
+                continue
+            i = rows["est.bandwidth"].index(b)
+            rho = rows["afc.inertia_scale"][i]
+            rho = "" if math.isnan(rho) else f" at {rho:g}"
+            txt = f"{rows['error_ratio'][i]:.2f} / {rows['chatter_ratio_max'][i]:.2g}{rho}"
+            cells.append(f"**{txt}**" if rows["beats_pid"][i] else txt)
+        L.append(f"| {ctrl} | " + " | ".join(cells) + " |")
+    L.append("")
+    L.append("![schemes](figures/schemes.png)")
+    L.append("")
+    L.append("## How to rerun")
+    L.append("")
+    L.append("`twinrotor rig-study` (this report; `--quick` for a coarse grid) and, for one run, "
+             "`twinrotor simulate --rig quanser --controller pid-afc --disturbance random --json "
+             "--set est.kind=quanser --set est.bandwidth=20 --set afc.inertia_scale=1` (another "
+             "true rotor lag: `--set actuator.tau_pitch=0.1 --set actuator.tau_yaw=0.1`).")
+    return L
+
+
+def _lag_section(res):
+    t = res.lags
+    if t is None or not len(t):
+        return []
+    cap = f"{100 * rs.SATURATION_CAP:g} %"
+    L = ["## The verdict over the true rotor lag and the chatter threshold", ""]
+    L.append("The true rotor lag (`actuator.tau_pitch` = `actuator.tau_yaw`) is not known on a "
+             "real rig (`twinrotor.model.hardware`); the controller's model of it "
+             "(`afc.lag_model_*`) stays at its default while the true one varies. PID-AFC over "
+             "the same estimator and IN/J grid. Each cell: settings that qualify (beat PID and "
+             f"saturate at most {cap}) / that beat PID / all; then the recommended setting "
+             "(\"none\": none qualifies; the closest is named with its worst saturation).")
+    L.append("")
+    fs = sorted(t["chatter_factor"].unique())
+    L.append("| true rotor lag (ms) | linearly unstable cells | "
+             + " | ".join(f"chatter <= {f:g} x PID's" for f in fs) + " |")
+    L.append("|---|---|" + "---|" * len(fs))
+    for lag, g in t.groupby("lag", sort=True):
+        cells = []
+        for f in fs:
+            r = g[g["chatter_factor"] == f].iloc[0]
+            where = _setting(r["rec_est.kind"], r["rec_est.bandwidth"], r["rec_afc.inertia_scale"])
+            if r["rec_qualifies"]:
+                rec = f"recommended: {where}"
+            else:
+                why = ("beats PID, saturated" if r["rec_beats_pid"]
+                       else "does not beat PID; saturated")
+                rec = f"none (closest: {where}, {why} {100 * r['rec_saturation_max']:.0f} %)"
+            cells.append(f"{int(r['n_qualify'])} / {int(r['n_beats'])} / {int(r['n'])}; {rec}")
+        nu = g.iloc[0].get("n_unstable", math.nan)
+        nu = "-" if nu is None or (isinstance(nu, float) and math.isnan(nu)) else f"{int(nu)}"
+        L.append(f"| {1e3 * lag:g} | {nu} | " + " | ".join(cells) + " |")
+    L.append("")
+    L.append(f"At the {rs.CHATTER_FACTOR:g} x threshold, the setting named per lag against PID "
+             "with the same estimator: error RMS (deg) PID / PID-AFC, and PID-AFC's "
+             "saturation (% of samples), pitch, yaw.")
+    L.append("")
+    L.append("| true rotor lag (ms) | setting | " + " | ".join(f"{d}" for d in _DIST) + " |")
+    L.append("|---|---|" + "---|" * len(_DIST))
+    for _, r in t[t["chatter_factor"] == rs.CHATTER_FACTOR].iterrows():
+        cells = []
+        for d in _DIST:
+            if f"{d}_pid_error_rms_pitch" not in r or (isinstance(r[f"{d}_pid_error_rms_pitch"], float)
+                                                       and math.isnan(r[f"{d}_pid_error_rms_pitch"])):
+                cells.append("-")
+                continue
+            e = "; ".join(f"{_deg(r[f'{d}_pid_error_rms_{a}'])} / {_deg(r[f'{d}_afc_error_rms_{a}'])}"
+                          for a in _AX)
+            sat = ", ".join(f"{100 * r[f'{d}_afc_saturation_fraction_{a}']:.1f}" for a in _AX)
+            cells.append(f"{e} (sat. {sat} %)")
+        tag = "recommended" if r["rec_qualifies"] else "closest, not recommended"
+        where = _setting(r["rec_est.kind"], r["rec_est.bandwidth"], r["rec_afc.inertia_scale"])
+        L.append(f"| {1e3 * r['lag']:g} | {where} ({tag}) | " + " | ".join(cells) + " |")
+    L.append("")
+    return L
+
+
+def _lc(res, kind, bw, rho):
+    lc = res.limit_cycles
+    if lc is None or not len(lc):
+        return None
+    lag = float(res.config.value("actuator.tau_pitch")) if res.config is not None else 0.05
+    g = lc[(lc["lag"] == lag) & (lc["est.kind"] == kind) & (lc["est.bandwidth"] == bw)
+           & (lc["afc.inertia_scale"] == rho)]
+    return g.iloc[0] if len(g) else None
+
+
+def _lc_text(row):
+    a = max(_AX, key=lambda ax: row[f"{ax}_amplitude"])
+    return f"LC {row[f'{a}_amplitude']:.0f} V at {row[f'{a}_frequency']:.2g} Hz ({a})"
+
+
+def _map_section(res):
+    v = res.verdict
+    L = ["## PID-AFC: error and chatter against PID over the estimator and IN/J", ""]
     L.append("Each cell: the error RMS ratio AFC / PID (geometric mean over the axes and "
-             "disturbances) / the largest chatter ratio; **bold** where AFC beats PID. The last "
-             "column is the linear stability range of IN/J of the PID-AFC loop with that "
-             "estimator and the rotor lag (`twinrotor margins --rig quanser --controller pid-afc "
-             "--set est.kind=K --set est.bandwidth=B`).")
+             "disturbances) / the largest chatter ratio / the largest saturation (% of samples); "
+             "**bold** where AFC beats PID, (R) where it also stays within the saturation cap. "
+             "LC: a cell outside the linear stability range is a limit cycle, with its voltage "
+             f"amplitude (V peak to peak over the last {rs.LC_WINDOW:g} s of a logged run under "
+             "the sine disturbance) and frequency (the dominant FFT peak of that voltage), the "
+             "axis of the larger amplitude. The last column is the linear stability range of "
+             "IN/J of the PID-AFC loop with that estimator and the rotor lag (`twinrotor margins "
+             "--rig quanser --controller pid-afc --set est.kind=K --set est.bandwidth=B`).")
     L.append("")
     afc = v[v["controller"] == "pid-afc"]
     rhos = sorted(afc["afc.inertia_scale"].unique())
@@ -142,8 +287,15 @@ def _markdown(res, quick):
         cells = []
         for r in rhos:
             row = g[g["afc.inertia_scale"] == r].iloc[0]
-            txt = f"{row['error_ratio']:.2f} / {row['chatter_ratio_max']:.2g}"
-            cells.append(f"**{txt}**" if row["beats_pid"] else txt)
+            txt = (f"{row['error_ratio']:.2f} / {row['chatter_ratio_max']:.2g} / "
+                   f"{100 * row['saturation_max']:.0f} %")
+            txt = f"**{txt}**" if row["beats_pid"] else txt
+            if row["qualifies"]:
+                txt += " (R)"
+            lc = _lc(res, kind, bw, r)
+            if lc is not None:
+                txt += f"; {_lc_text(lc)}"
+            cells.append(txt)
         rg = res.ranges[(res.ranges["est.kind"] == kind) & (res.ranges["est.bandwidth"] == bw)]
         rng = "-"
         if len(rg):
@@ -153,38 +305,90 @@ def _markdown(res, quick):
         bw_txt = "-" if kind == "difference" else f"{bw:g}"
         L.append(f"| {kind} | {bw_txt} | " + " | ".join(cells) + f" | {rng} |")
     L.append("")
-    L.append("## The other AFC schemes")
-    L.append("")
-    L.append(f"At the recommended estimator kind (`{rec['est.kind']}`), over its bandwidth: the "
-             "best IN/J of each scheme (PID-AFC-FL: its fuzzy IN), error ratio / chatter ratio, "
-             "**bold** where it beats PID.")
-    L.append("")
-    bws = sorted(v[v["est.kind"] == rec["est.kind"]]["est.bandwidth"].unique())
-    L.append("| scheme | " + " | ".join(f"{b:g} Hz" for b in bws) + " |")
-    L.append("|---|" + "---|" * len(bws))
-    for ctrl in ("pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc"):
-        cells = []
-        for b in bws:
-            g = v[(v["controller"] == ctrl) & (v["est.kind"] == rec["est.kind"])
-                  & (v["est.bandwidth"] == b)]
-            if not len(g):
-                cells.append("-")
-                continue
-            ok = g[g["beats_pid"]]
-            row = (ok if len(ok) else g).sort_values("error_ratio").iloc[0]
-            rho = "" if math.isnan(row["afc.inertia_scale"]) else f" at {row['afc.inertia_scale']:g}"
-            txt = f"{row['error_ratio']:.2f} / {row['chatter_ratio_max']:.2g}{rho}"
-            cells.append(f"**{txt}**" if row["beats_pid"] else txt)
-        L.append(f"| {ctrl} | " + " | ".join(cells) + " |")
-    L.append("")
-    L.append("![schemes](figures/schemes.png)")
-    L.append("")
-    L.append("## How to rerun")
-    L.append("")
-    L.append("`twinrotor rig-study` (this report; `--quick` for a coarse grid) and, for one run, "
-             "`twinrotor simulate --rig quanser --controller pid-afc --disturbance random --json "
-             "--set est.kind=quanser --set est.bandwidth=20 --set afc.inertia_scale=1`.")
     return L
+
+
+def _lc_section(res):
+    lc = res.limit_cycles
+    if lc is None:
+        return []
+    L = ["## The limit cycles", ""]
+    if not len(lc):
+        return L + ["No PID-AFC cell of the grid is outside its linear stability range.", ""]
+    L.append(f"Every PID-AFC cell outside its linear stability range, at each true rotor lag, "
+             f"run again with the log under the sine disturbance: the voltage's amplitude (V "
+             f"peak to peak) and frequency (Hz, the dominant peak of its FFT) over the last "
+             f"{rs.LC_WINDOW:g} s, per axis, and the share of the run's samples at the voltage "
+             "limit. These cells oscillate, bounded by the amplifier's saturation; they are not "
+             "a smaller or larger error, they are not a working controller.")
+    L.append("")
+    L.append("| true rotor lag (ms) | estimator | bandwidth (Hz) | IN/J | pitch: V p-p, Hz, "
+             "saturated % | yaw: V p-p, Hz, saturated % |")
+    L.append("|---|---|---|---|---|---|")
+    for _, r in lc.sort_values(["lag", "est.kind", "est.bandwidth", "afc.inertia_scale"]).iterrows():
+        ax = " | ".join(f"{r[f'{a}_amplitude']:.3g}, {r[f'{a}_frequency']:.3g}, "
+                        f"{100 * r[f'{a}_saturation_fraction']:.0f}" for a in _AX)
+        bw = "-" if r["est.kind"] == "difference" else f"{r['est.bandwidth']:g}"
+        L.append(f"| {1e3 * r['lag']:g} | {r['est.kind']} | {bw} | {r['afc.inertia_scale']:g} | {ax} |")
+    L.append("")
+    return L
+
+
+def _rls_section(res):
+    if not res.rls:
+        return []
+    st = res.setting or res.recommended
+    L = ["## PID-AFC-RLS on the rig", ""]
+    L.append(f"PID-AFC-RLS (IN from a Kalman regression of T' on alpha', `twinrotor.controllers."
+             f"rls`), with {_setting(st['est.kind'], st['est.bandwidth'], st['afc.inertia_scale'])} "
+             "as its initial IN, one run per disturbance (random: seed 0): error RMS, voltage "
+             "chatter, saturation, and its final inertia estimates (the logged `J_est_theta`, "
+             "`J_est_psi` at the last sample) against the true effective inertia at the final "
+             "pitch. Reported whatever it does; not part of the verdict.")
+    L.append("")
+    L.append("| disturbance | axis | error RMS (deg) | voltage chatter (V) | saturated (%) | "
+             "J_est (kg m^2) | true J (kg m^2) | J_est / J |")
+    L.append("|---|---|---|---|---|---|---|---|")
+    for d, r in res.rls.items():
+        for a in _AX:
+            div = " (diverged)" if r["diverged"] else ""
+            L.append(f"| {d}{div} | {a} | {_deg(r[f'{a}_error_rms'])} | "
+                     f"{r[f'{a}_voltage_chatter_rms']:.3g} | "
+                     f"{100 * r[f'{a}_saturation_fraction']:.1f} | {r[f'{a}_J_est']:.4g} | "
+                     f"{r[f'{a}_J_true']:.4g} | {r[f'{a}_J_est'] / r[f'{a}_J_true']:.2f} |")
+    L.append("")
+    return L
+
+
+def _schemes_kind(res):
+    return (res.setting or res.recommended)["est.kind"]
+
+
+def schemes_data(res) -> dict:
+    """The cells of the report's "other AFC schemes" table, which :func:`_schemes_figure` plots:
+    ``{scheme: {"est.bandwidth": [...], "afc.inertia_scale": [...], "error_ratio": [...],
+    "chatter_ratio_max": [...], "beats_pid": [...]}}`` for the estimator kind of the setting, per
+    bandwidth the IN/J where the scheme beats PID with the lowest error ratio, else the lowest
+    error ratio."""
+    v = res.verdict
+    kind = _schemes_kind(res)
+    out = {}
+    for ctrl in ("pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc"):
+        rows = {k: [] for k in ("est.bandwidth", "afc.inertia_scale", "error_ratio",
+                                "chatter_ratio_max", "beats_pid")}
+        g = v[(v["controller"] == ctrl) & (v["est.kind"] == kind)]
+        for b in sorted(g["est.bandwidth"].unique()):
+            h = g[g["est.bandwidth"] == b]
+            ok = h[h["beats_pid"]]
+            row = (ok if len(ok) else h).sort_values("error_ratio").iloc[0]
+            rows["est.bandwidth"].append(float(b))
+            rows["afc.inertia_scale"].append(float(row["afc.inertia_scale"]))
+            rows["error_ratio"].append(float(row["error_ratio"]))
+            rows["chatter_ratio_max"].append(float(row["chatter_ratio_max"]))
+            rows["beats_pid"].append(bool(row["beats_pid"]))
+        if rows["est.bandwidth"]:
+            out[ctrl] = rows
+    return out
 
 
 def _seeds(quick):
@@ -242,22 +446,31 @@ def _map_figure(res, path):
 
 
 def _schemes_figure(res, path):
+    """Plot :func:`schemes_data` (the table's cells); returns ``{scheme: (bandwidths, error
+    ratios, chatter ratios)}`` read back from the drawn lines."""
     from twinrotor.plots import plt, save_figure
 
-    v = res.verdict
-    rec = res.recommended
+    data = schemes_data(res)
+    kind = _schemes_kind(res)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     styles = {"pid-afc": "-o", "pid-afc-il": "--s", "pid-afc-fl": ":^", "st-pid-afc": "-.D"}
-    for ctrl, st in styles.items():
-        g = v[(v["controller"] == ctrl) & (v["est.kind"] == rec["est.kind"])]
-        best = g.groupby("est.bandwidth").apply(
-            lambda h: h.sort_values("error_ratio").iloc[0], include_groups=False).reset_index()
-        axes[0].plot(best["est.bandwidth"], best["error_ratio"], st, label=ctrl.upper())
-        axes[1].plot(best["est.bandwidth"], best["chatter_ratio_max"], st, label=ctrl.upper())
+    drawn = {}
+    for ctrl, rows in data.items():
+        st = styles.get(ctrl, "-")
+        le, = axes[0].plot(rows["est.bandwidth"], rows["error_ratio"], st, label=ctrl.upper())
+        lc, = axes[1].plot(rows["est.bandwidth"], rows["chatter_ratio_max"], st,
+                           label=ctrl.upper())
+        for x, y, rho in zip(rows["est.bandwidth"], rows["chatter_ratio_max"],
+                             rows["afc.inertia_scale"]):
+            if not math.isnan(rho):
+                axes[1].annotate(f"{rho:g}", (x, y), fontsize=6, xytext=(3, 3),
+                                 textcoords="offset points")
+        drawn[ctrl] = (np.asarray(le.get_xdata(), float), np.asarray(le.get_ydata(), float),
+                       np.asarray(lc.get_ydata(), float))
     for ax in axes:
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel(f"{rec['est.kind']} estimator bandwidth (Hz)")
+        ax.set_xlabel(f"{kind} estimator bandwidth (Hz)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
     axes[0].axhline(1.0, color="k", lw=0.8)
@@ -265,7 +478,8 @@ def _schemes_figure(res, path):
     axes[0].set_ylabel("error RMS, scheme / PID (-; geometric mean)")
     axes[1].set_ylabel("voltage chatter, scheme / PID (-; largest)")
     axes[0].set_title("below 1: better than PID", fontsize=9)
-    axes[1].set_title(f"dashed: the {rs.CHATTER_FACTOR:g} x limit", fontsize=9)
-    fig.suptitle("The AFC schemes on the rig at their best IN/J, against PID with the same "
-                 "estimator")
-    return save_figure(fig, path)
+    axes[1].set_title(f"dashed: the {rs.CHATTER_FACTOR:g} x limit; labels: IN/J", fontsize=9)
+    fig.suptitle("The AFC schemes on the rig at the IN/J of the report's table, against PID "
+                 "with the same estimator", fontsize=10)
+    save_figure(fig, path)
+    return drawn
