@@ -268,8 +268,9 @@ def test_rig_cli_reports_chatter_saturation_and_warns_without_a_filter():
 
 
 def test_rig_study_quick_and_the_committed_recommendation(tmp_path):
-    """`rig-study --quick` writes its report and figures; the committed full report's recommended
-    estimator and IN/J are the ones --rig quanser uses."""
+    """`rig-study --quick` writes its report and figures; the committed full report names the
+    setting --rig quanser uses (estimator, bandwidth, IN/J), as its recommendation when one
+    qualifies, else as the setting it does not recommend."""
     proc = run("rig-study", "--quick", "--out", str(tmp_path / "r"))
     assert proc.returncode == 0, proc.stderr
     text = (tmp_path / "r" / "report.md").read_text()
@@ -277,12 +278,17 @@ def test_rig_study_quick_and_the_committed_recommendation(tmp_path):
         assert (tmp_path / "r" / "figures" / f"{fig}.png").read_bytes()[:4] == b"\x89PNG"
         assert f"figures/{fig}.png" in text
     committed = (ROOT / "reports" / "rig" / "report.md").read_text()
-    m = re.search(r"The recommended setting, the (\w+) estimator at ([0-9.]+) Hz with IN/J = "
-                  r"([0-9.]+)", committed)
-    assert m, "no recommendation in reports/rig/report.md"
     rig = RIGS["quanser"]
+    m = re.search(r"The setting `--rig quanser` uses, the (\w+) estimator at ([0-9.]+) Hz with "
+                  r"IN/J = ([0-9.]+), (qualifies|does not qualify)", committed)
+    assert m, "reports/rig/report.md does not name the --rig quanser setting"
     assert (m.group(1), float(m.group(2)), float(m.group(3))) == (
         rig["est.kind"], rig["est.bandwidth"], rig["afc.inertia_scale"])
+    r = re.search(r"The recommended setting, the (\w+) estimator at ([0-9.]+) Hz with IN/J = "
+                  r"([0-9.]+)", committed)
+    if m.group(4) == "qualifies":
+        assert r and (r.group(1), float(r.group(2)), float(r.group(3))) == (
+            rig["est.kind"], rig["est.bandwidth"], rig["afc.inertia_scale"])
 
 
 @pytest.mark.parametrize("kind", ["sine", "random"])
@@ -304,3 +310,140 @@ def test_rig_report_cells_are_what_simulate_gives(kind):
             cells = rows[(kind, ax)]
             assert cells[3].split(" / ")[i].strip() == _deg(m[f"{ax}_error_rms"]), (ctrl, ax)
             assert cells[5].split(" / ")[i].strip() == f"{m[f'{ax}_voltage_chatter_rms']:.3g}"
+
+
+# ------------------------------------------------------------------------------------------------
+# rig-study: the verdict over the rotor lag and the chatter threshold, limit cycles, the
+# saturation cap, the schemes figure against its table
+@pytest.fixture(scope="module")
+def quick_study():
+    """The --quick study on 12 s runs (the error from t = 5 s)."""
+    from twinrotor.rig_study import rig_study
+
+    return rig_study(quick=True, config=Config.rig().with_overrides({"sim.duration": 12.0}))
+
+
+def test_verdict_table_covers_every_lag_and_threshold(quick_study, tmp_path):
+    """The verdict table has the 3 x 3 entries (true rotor lag 20, 50, 100 ms x chatter 1.5, 2,
+    3 x PID's), counts that nest (qualify <= beat PID <= all) and a count of settings that beat
+    PID that does not fall as the threshold loosens; the report prints one row per lag."""
+    from twinrotor import rig_study as rs
+    from twinrotor.rig_report import write_report
+
+    t = quick_study.lags
+    assert sorted(zip(t["lag"], t["chatter_factor"])) == sorted(
+        (lag, f) for lag in rs.LAGS for f in rs.CHATTER_FACTORS)
+    assert len(t) == 9
+    assert (t["n_qualify"] <= t["n_beats"]).all() and (t["n_beats"] <= t["n"]).all()
+    for _, g in t.groupby("lag"):
+        assert np.all(np.diff(g.sort_values("chatter_factor")["n_beats"].to_numpy()) >= 0)
+    text = write_report(quick_study, tmp_path / "r").read_text()
+    sec = text.split("## The verdict over the true rotor lag")[1].split("\n\n")[2]
+    assert [line.split("|")[1].strip() for line in sec.splitlines()[2:]] == ["20", "50", "100"]
+
+
+def _crossing_frequency(x, dt):
+    """Frequency (Hz) from the crossings of the mean with a hysteresis of a quarter of the
+    peak-to-peak (a Schmitt trigger: ripple near the mean counts once): crossings / (2 T)."""
+    x = x - x.mean()
+    h = 0.25 * np.ptp(x)
+    state, times = 0, []
+    for k, v in enumerate(x):
+        s = 1 if v > h else (-1 if v < -h else state)
+        if state and s != state:
+            times.append(k * dt)
+        state = s
+    return (len(times) - 1) / (2.0 * (times[-1] - times[0]))
+
+
+def test_limit_cycle_cells_match_an_independent_measurement(quick_study):
+    """Each axis of a limit-cycle cell (outside the linear stability range) of the study: its
+    amplitude is the peak-to-peak voltage over the last LC_WINDOW s of an independent logged run
+    (to 1e-9 V), its frequency the crossing frequency of that voltage (hysteresis of a quarter of
+    the peak-to-peak) within 0.25 Hz (the FFT's resolution over 5 s is 0.2 Hz); and
+    limit_cycle() of a pure 3.7 Hz sine gives 2 x its amplitude and 3.7 Hz within 0.2 Hz."""
+    from twinrotor import rig_study as rs
+
+    lc = quick_study.limit_cycles
+    assert len(lc), "the quick grid has no linearly unstable cell"
+    row = lc[lc["lag"] == 0.05].iloc[0]
+    cfg = quick_study.config.with_overrides({
+        "est.kind": row["est.kind"], "est.bandwidth": row["est.bandwidth"],
+        "afc.inertia_scale": row["afc.inertia_scale"], "disturbance.kind": "sine"})
+    res = simulate("pid-afc", cfg, log=True)
+    dt = cfg.value("sim.dt")
+    w = res.t > res.t[-1] - rs.LC_WINDOW + dt / 2
+    for ax, sig in (("pitch", "u_theta"), ("yaw", "u_psi")):
+        u = res[sig][w]
+        assert row[f"{ax}_amplitude"] == pytest.approx(u.max() - u.min(), abs=1e-9)
+        assert abs(row[f"{ax}_frequency"] - _crossing_frequency(u, dt)) <= 0.25, ax
+    assert row["pitch_amplitude"] > 10.0  # a limit cycle, not a ripple
+    t = np.arange(0, 10, 1e-3)
+    m = rs.limit_cycle(t, np.vstack([3.0 * np.sin(2 * np.pi * 3.7 * t), np.sin(2 * np.pi * 1.1 * t)]))
+    assert m["pitch_amplitude"] == pytest.approx(6.0, rel=1e-4)
+    assert abs(m["pitch_frequency"] - 3.7) <= 0.2 and abs(m["yaw_frequency"] - 1.1) <= 0.2
+
+
+def test_recommended_setting_respects_the_saturation_cap(quick_study):
+    """Every recommended setting of the study (per lag and threshold) saturates at most
+    SATURATION_CAP (= the warning's SATURATION_FRACTION) on both axes under every disturbance,
+    read from the raw runs; and on a planted verdict the lower-error setting that saturates 10 %
+    loses the recommendation to one that saturates 1 %."""
+    import pandas as pd
+
+    from twinrotor import rig_study as rs
+    from twinrotor.result import SATURATION_FRACTION
+
+    assert rs.SATURATION_CAP == SATURATION_FRACTION
+    runs = quick_study.lag_runs
+    n_rec = 0
+    for _, r in quick_study.lags.iterrows():
+        if not r["rec_qualifies"]:
+            continue
+        n_rec += 1
+        g = runs[(runs["lag"] == r["lag"]) & (runs["controller"] == "pid-afc")
+                 & (runs["est.kind"] == r["rec_est.kind"])
+                 & (runs["est.bandwidth"] == r["rec_est.bandwidth"])
+                 & (runs["afc.inertia_scale"] == r["rec_afc.inertia_scale"])]
+        assert len(g) == 3
+        assert g[["pitch_saturation_fraction", "yaw_saturation_fraction"]].to_numpy().max() \
+            <= SATURATION_FRACTION
+    rec = quick_study.recommended
+    assert not rec["qualifies"] or rec["saturation_max"] <= SATURATION_FRACTION
+    v = pd.DataFrame([
+        {"controller": "pid-afc", "est.kind": "observer", "est.bandwidth": 20.0,
+         "afc.inertia_scale": 0.5, "error_ratio": 0.2, "beats_pid": True, "saturation_max": 0.10,
+         "qualifies": False},
+        {"controller": "pid-afc", "est.kind": "observer", "est.bandwidth": 40.0,
+         "afc.inertia_scale": 0.5, "error_ratio": 0.6, "beats_pid": True, "saturation_max": 0.01,
+         "qualifies": True}])
+    got = rs.recommendation(v)
+    assert (got["est.bandwidth"], got["qualifies"]) == (40.0, True)
+    got = rs.recommendation(v.assign(qualifies=False))
+    assert got["qualifies"] is False and got["est.bandwidth"] == 20.0
+
+
+def test_schemes_figure_plots_the_table(quick_study, tmp_path):
+    """The numbers the schemes figure draws (read back from its lines) are the report's "other
+    AFC schemes" table: the same bandwidths, error ratios (to the printed 2 decimals) and chatter
+    ratios (2 significant digits), scheme by scheme; and exactly schemes_data()."""
+    from twinrotor.rig_report import _schemes_figure, schemes_data, write_report
+
+    text = write_report(quick_study, tmp_path / "r").read_text()
+    drawn = _schemes_figure(quick_study, tmp_path / "s.png")
+    sec = text.split("## The other AFC schemes")[1].split("![schemes]")[0]
+    lines = [ln for ln in sec.splitlines() if ln.startswith("| ")]
+    bws = [float(c.strip().split()[0]) for c in lines[0].split("|")[2:-1]]
+    data = schemes_data(quick_study)
+    assert set(drawn) == {ln.split("|")[1].strip() for ln in lines[1:]} == set(data)
+    for ln in lines[1:]:
+        cells = [c.strip().strip("*") for c in ln.split("|")[1:-1]]
+        ctrl, cells = cells[0], cells[1:]
+        x, err, chat = drawn[ctrl]
+        assert list(x) == [b for b, c in zip(bws, cells) if c != "-"]
+        for i, c in enumerate(c for c in cells if c != "-"):
+            e_txt, rest = c.split(" / ")
+            ch_txt = rest.split(" at ")[0]
+            assert f"{err[i]:.2f}" == e_txt and f"{chat[i]:.2g}" == ch_txt, (ctrl, c)
+        assert np.array_equal(err, data[ctrl]["error_ratio"])
+        assert np.array_equal(chat, data[ctrl]["chatter_ratio_max"])

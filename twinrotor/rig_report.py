@@ -346,13 +346,13 @@ def _rls_section(res):
              "`J_est_psi` at the last sample) against the true effective inertia at the final "
              "pitch. Reported whatever it does; not part of the verdict.")
     L.append("")
-    L.append("| disturbance | axis | error RMS (deg) | voltage chatter (V) | saturated (%) | "
+    L.append("| axis | disturbance | error RMS (deg) | voltage chatter (V) | saturated (%) | "
              "J_est (kg m^2) | true J (kg m^2) | J_est / J |")
     L.append("|---|---|---|---|---|---|---|---|")
     for d, r in res.rls.items():
         for a in _AX:
             div = " (diverged)" if r["diverged"] else ""
-            L.append(f"| {d}{div} | {a} | {_deg(r[f'{a}_error_rms'])} | "
+            L.append(f"| {a} | {d}{div} | {_deg(r[f'{a}_error_rms'])} | "
                      f"{r[f'{a}_voltage_chatter_rms']:.3g} | "
                      f"{100 * r[f'{a}_saturation_fraction']:.1f} | {r[f'{a}_J_est']:.4g} | "
                      f"{r[f'{a}_J_true']:.4g} | {r[f'{a}_J_est'] / r[f'{a}_J_true']:.2f} |")
