@@ -992,9 +992,12 @@ def _cmd_rig_study(args) -> int:
                     progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     report = write_report(res, out)
     rec = res.recommended
-    print(f"recommended: est.kind = {rec['est.kind']}, est.bandwidth = {rec['est.bandwidth']:g} Hz, "
+    sat = rec.get("saturation_max")
+    sat = "" if sat is None else f", saturated up to {100 * sat:.1f} % of the time"
+    print(f"{'recommended' if rec.get('qualifies', rec['beats_pid']) else 'no setting qualifies; closest'}: "
+          f"est.kind = {rec['est.kind']}, est.bandwidth = {rec['est.bandwidth']:g} Hz, "
           f"afc.inertia_scale = {rec['afc.inertia_scale']:g} (PID-AFC "
-          f"{'beats' if rec['beats_pid'] else 'does not beat'} PID there)")
+          f"{'beats' if rec['beats_pid'] else 'does not beat'} PID there{sat})")
     print(f"report written to {report} ({res.seconds:.0f} s)")
     return 0
 

@@ -422,6 +422,8 @@ def _map_figure(res, path):
                 Z[yi, xi] = np.exp(np.mean(np.log(np.clip(e, 1e-6, 1e6))))
                 if r["diverged"] > 0:
                     ax.text(xi, yi, "div", ha="center", va="center", fontsize=7, color="k")
+                elif _lc(res, kind, r["est.bandwidth"], r["afc.inertia_scale"]) is not None:
+                    ax.text(xi, yi, "LC", ha="center", va="center", fontsize=7, color="k")
                 elif max(c) > rs.CHATTER_FACTOR:
                     ax.text(xi, yi, "x", ha="center", va="center", fontsize=10, color="k")
             im = ax.imshow(np.log10(Z), cmap="RdYlGn_r", vmin=-1, vmax=1, origin="lower",
@@ -440,8 +442,8 @@ def _map_figure(res, path):
     cb = fig.colorbar(im, ax=axes, shrink=0.7)
     cb.set_label("error RMS, PID-AFC / PID (log10; < 0: AFC better)")
     fig.suptitle(f"PID-AFC against PID on the rig (error RMS over t >= {rs.ERROR_T0:g} s, both "
-                 f"axes); x: chatter > {rs.CHATTER_FACTOR:g} x PID's, div: diverged; framed: AFC "
-                 "beats PID under every disturbance", fontsize=9)
+                 f"axes); x: chatter > {rs.CHATTER_FACTOR:g} x PID's, LC: limit cycle, div: diverged; "
+                 "framed: AFC beats PID under every disturbance", fontsize=9)
     return save_figure(fig, path)
 
 

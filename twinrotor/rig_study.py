@@ -22,9 +22,22 @@ linearised loop includes the estimator and the rotor lag).
 
 **AFC beats PID** at a setting when, under every disturbance and on both axes, its error RMS is
 below PID's (with the same estimator) and its voltage chatter is at most :data:`CHATTER_FACTOR`
-times PID's, without divergence. The **recommended** estimator setting is the one with the most
-such IN / J values for PID-AFC (ties: the larger mean error reduction); ``--rig quanser`` uses it
-(:mod:`twinrotor.rig`), with the best IN / J there.
+times PID's, without divergence. It **qualifies** when it also saturates in at most
+:data:`SATURATION_CAP` of the samples on either axis under every disturbance (the threshold of
+the saturation warning, :data:`twinrotor.result.SATURATION_FRACTION`). The **recommended**
+estimator setting is the one with the most qualifying IN / J values for PID-AFC (ties: the lower
+mean error ratio), with the best IN / J there; if none qualifies there is no recommendation and
+the closest setting is named as such.
+
+The study also gives (all with ``afc.delay = 1``; ``afc.delay = 0`` is a non-causal bound, not
+run):
+
+- the verdict over the true rotor lag (:data:`LAGS`, ``actuator.tau_*``, the controller's model
+  ``afc.lag_model_*`` held) and the chatter threshold (:data:`CHATTER_FACTORS`):
+  :func:`verdict_table`, PID and PID-AFC over the same grid at each lag;
+- the PID-AFC cells outside their linear stability range, run again with the log under the sine
+  disturbance: their limit cycles' amplitude and frequency (:func:`limit_cycle`);
+- PID-AFC-RLS at the configuration's setting, with its final inertia estimates.
 """
 
 from __future__ import annotations
