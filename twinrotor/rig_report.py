@@ -41,7 +41,8 @@ def conclusion(res) -> str:
             f"{n_beat} of {n} settings; {n_ok} of them also keep the voltage off its limits in all "
             f"but {cap} of the samples on both axes, the cap a recommended setting must meet. ")
     if rec["qualifies"]:
-        text += (f"The recommended setting, {_setting(rec['est.kind'], rec['est.bandwidth'], rec['afc.inertia_scale'])}, "
+        where = _setting(rec["est.kind"], rec["est.bandwidth"], rec["afc.inertia_scale"])
+        text += (f"The recommended setting, {where}, "
                  f"has an error ratio to PID of {rec['error_ratio']:.2f} (geometric mean) and "
                  f"saturates at most {100 * rec['saturation_max']:.1f} % of the time.")
     else:
@@ -52,7 +53,8 @@ def conclusion(res) -> str:
                  f"{100 * rec['saturation_max']:.1f} % of the time.")
     st = res.setting
     if st is not None:
-        row = afc[(afc["est.kind"] == st["est.kind"]) & (afc["est.bandwidth"] == st["est.bandwidth"])
+        row = afc[(afc["est.kind"] == st["est.kind"])
+                  & (afc["est.bandwidth"] == st["est.bandwidth"])
                   & (afc["afc.inertia_scale"] == st["afc.inertia_scale"])]
         if len(row):
             row = row.iloc[0]
@@ -235,11 +237,12 @@ def _lag_section(res):
     for _, r in t[t["chatter_factor"] == rs.CHATTER_FACTOR].iterrows():
         cells = []
         for d in _DIST:
-            if f"{d}_pid_error_rms_pitch" not in r or (isinstance(r[f"{d}_pid_error_rms_pitch"], float)
-                                                       and math.isnan(r[f"{d}_pid_error_rms_pitch"])):
+            x = r.get(f"{d}_pid_error_rms_pitch", math.nan)
+            if x is None or (isinstance(x, float) and math.isnan(x)):
                 cells.append("-")
                 continue
-            e = "; ".join(f"{_deg(r[f'{d}_pid_error_rms_{a}'])} / {_deg(r[f'{d}_afc_error_rms_{a}'])}"
+            e = "; ".join(f"{_deg(r[f'{d}_pid_error_rms_{a}'])} / "
+                          f"{_deg(r[f'{d}_afc_error_rms_{a}'])}"
                           for a in _AX)
             sat = ", ".join(f"{100 * r[f'{d}_afc_saturation_fraction_{a}']:.1f}" for a in _AX)
             cells.append(f"{e} (sat. {sat} %)")
@@ -325,7 +328,8 @@ def _lc_section(res):
     L.append("| true rotor lag (ms) | estimator | bandwidth (Hz) | IN/J | pitch: V p-p, Hz, "
              "saturated % | yaw: V p-p, Hz, saturated % |")
     L.append("|---|---|---|---|---|---|")
-    for _, r in lc.sort_values(["lag", "est.kind", "est.bandwidth", "afc.inertia_scale"]).iterrows():
+    order = ["lag", "est.kind", "est.bandwidth", "afc.inertia_scale"]
+    for _, r in lc.sort_values(order).iterrows():
         ax = " | ".join(f"{r[f'{a}_amplitude']:.3g}, {r[f'{a}_frequency']:.3g}, "
                         f"{100 * r[f'{a}_saturation_fraction']:.0f}" for a in _AX)
         bw = "-" if r["est.kind"] == "difference" else f"{r['est.bandwidth']:g}"
@@ -344,7 +348,8 @@ def _rls_section(res):
              "as its initial IN, one run per disturbance (random: seed 0): error RMS, voltage "
              "chatter, saturation, and its final inertia estimates (the logged `J_est_theta`, "
              "`J_est_psi` at the last sample) against the true effective inertia at the final "
-             "pitch. Reported whatever it does; not part of the verdict.")
+             "pitch; the IN it applies is that estimate clamped to [`rls.in_min`, `rls.in_max`] times "
+             "the model's effective inertia. Reported whatever it does; not part of the verdict.")
     L.append("")
     L.append("| axis | disturbance | error RMS (deg) | voltage chatter (V) | saturated (%) | "
              "J_est (kg m^2) | true J (kg m^2) | J_est / J |")

@@ -387,7 +387,8 @@ def recommendation(verdict) -> dict:
     kind, bw = score.iloc[0]["est.kind"], float(score.iloc[0]["est.bandwidth"])
     at = good[(good["est.kind"] == kind) & (good["est.bandwidth"] == bw)]
     best = at.sort_values("error_ratio").iloc[0]
-    return {"est.kind": kind, "est.bandwidth": bw, "afc.inertia_scale": float(best["afc.inertia_scale"]),
+    return {"est.kind": kind, "est.bandwidth": bw,
+            "afc.inertia_scale": float(best["afc.inertia_scale"]),
             "beats_pid": True, "qualifies": True, "saturation_max": float(best["saturation_max"]),
             "error_ratio": float(best["error_ratio"])}
 
