@@ -323,7 +323,9 @@ def _lc_section(res):
              f"peak to peak) and frequency (Hz, the dominant peak of its FFT) over the last "
              f"{rs.LC_WINDOW:g} s, per axis, and the share of the run's samples at the voltage "
              "limit. These cells oscillate, bounded by the amplifier's saturation; they are not "
-             "a smaller or larger error, they are not a working controller.")
+             "a smaller or larger error, they are not a working controller. A frequency of "
+             f"{2 / rs.LC_WINDOW:g} Hz or less (two periods in the window) is not resolved: "
+             "a slow drift rather than a measured cycle.")
     L.append("")
     L.append("| true rotor lag (ms) | estimator | bandwidth (Hz) | IN/J | pitch: V p-p, Hz, "
              "saturated % | yaw: V p-p, Hz, saturated % |")
