@@ -9,8 +9,11 @@
                        :mod:`twinrotor.model.hardware`); no dead zone
 ``stops.model``        ``on``: pitch stops at +/-40.5 deg, inelastic
 ``sim.start``          ``on-stop``: the helicopter starts resting on the lower stop, unpowered
-``est.kind``           the estimator that ``twinrotor rig-study`` recommends (the feasibility
-                       map, ``reports/rig/report.md``), at its bandwidth
+``est.kind``           the observer at 20 Hz (with ``afc.inertia_scale`` 0.5): the rig study's
+                       closest setting at the default 50 ms rotor lag, which beats PID on error
+                       but saturates 19 % of the time, so that no setting qualifies under the
+                       study's 5 % saturation cap there (``reports/rig/report.md``; at a true
+                       lag of 20 ms it is the recommended one)
 ``pid.derivative``     ``estimate``: the PID's derivative from the estimated rate (as Quanser's
                        own controller uses its filtered rate)
 ``pid.anti_windup``    ``on``: conditional integration while saturated (Quanser's lab
