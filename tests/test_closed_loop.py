@@ -196,7 +196,8 @@ def _variable_step_run(scheme, cfg):
     sat = np.zeros(2)
     out = np.empty((4, n))
     for k in range(n):
-        c, u_cmd, _ = ctrl(c, x, r, K @ u_prev, sat, k, P, 0, [0, 0], [0, 0], u_prev)
+        c, u_cmd, _ = ctrl(c, x, r, K @ u_prev, sat, k, P, 0, [0, 0], [0, 0], u_prev,
+                           np.zeros(4))
         u_cmd = np.array(u_cmd).ravel()
         u = np.clip(u_cmd, -u_max, u_max)  # the loop's saturation, typed here
         sat = (u_cmd > u_max).astype(float) - (u_cmd < -u_max)

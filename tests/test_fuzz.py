@@ -90,7 +90,10 @@ def _verdict(key, value):
     res = json.loads(out)
     if res["run"]["diverged"]:
         return "diverged", None if rc == 1 else f"exit {rc}"
-    bad = [k for k, v in res["metrics"].items() if k != "t_diverged"
+    from twinrotor.metrics import optional_columns
+
+    na = optional_columns()  # NaN (null) there is "not applicable"
+    bad = [k for k, v in res["metrics"].items() if k != "t_diverged" and k not in na
            and (v is None or (isinstance(v, float) and not math.isfinite(v)))]
     if bad:
         return "ran", f"non-finite metrics without the diverged flag: {bad}"
@@ -135,7 +138,7 @@ def test_every_builtin_parameter_declares_both_bounds():
     """The validator's ranges are declared, not defaulted: every numeric built-in parameter has
     a finite lower and upper bound, and the default lies inside them."""
     for p in _PARAMS:
-        if p.valid_choices() is not None:
+        if p.valid_choices() is not None or isinstance(p.default, tuple):  # text, a schedule
             continue
         assert p.lo is not None and p.hi is not None, p.key
         assert math.isfinite(p.lo) and math.isfinite(p.hi) and p.lo <= p.default <= p.hi, p.key
@@ -146,7 +149,7 @@ def test_list_params_shows_the_range_the_validator_applies():
     validator accepts the closed ends and refuses a value beyond either end (by 1e-6 of it)."""
     rows = {r[0]: r[3] for r in param_table()}
     for p in _PARAMS:
-        if p.valid_choices() is not None:
+        if p.valid_choices() is not None or isinstance(p.default, tuple):  # text, a schedule
             continue
         assert rows[p.key].endswith(f"; valid {p.range_text()}"), (p.key, rows[p.key])
         for end, is_open, sign in ((p.lo, p.lo_open, -1), (p.hi, p.hi_open, 1)):
@@ -192,8 +195,11 @@ def test_non_finite_metric_is_diverged():
     acc = np.array(loop.z.part(np.asarray(z), "m."), dtype=float).ravel()
     args = ((0.349, 0.349), (0.0, 0.0), 1e-3, 50)
     ref = finalize(ms, acc, *args)
+    from twinrotor.metrics import optional_columns
+
     assert ref["diverged"] is False and all(math.isfinite(v) for k, v in ref.items()
-                                            if not isinstance(v, bool) and k != "t_diverged")
+                                            if not isinstance(v, bool) and k != "t_diverged"
+                                            and k not in optional_columns())
     acc[names.index("error_integrals.ise_psi")] = math.inf
     rec = finalize(ms, acc, *args)
     assert rec["diverged"] is True and rec["t_diverged"] == pytest.approx(0.05, abs=1e-15)

@@ -81,10 +81,12 @@ def test_sweep_over_the_memory_limit_refused(tmp_path):
 
 def test_compare_over_the_limit_refused(tmp_path):
     """``compare --draws 1000000000``: refused in one line before any run, from its count of
-    8 schemes x 8 disturbance runs x (1 + 1e9) plants."""
+    every registered scheme x 8 disturbance runs x (1 + 1e9) plants."""
+    from twinrotor.components import SCHEMES
+
     line = _refused_in_one_line(_cli("compare", "--draws", "1000000000", "--out", tmp_path / "c",
                                      cwd=tmp_path))
-    assert "8 schemes x 8 disturbance runs x 1,000,000,001 plants" in line, line
+    assert f"{len(SCHEMES)} schemes x 8 disturbance runs x 1,000,000,001 plants" in line, line
     assert not list((tmp_path / "c").glob("*"))
 
 

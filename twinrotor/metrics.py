@@ -99,6 +99,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import AXIS_SUFFIXES, Layout
 
 __all__ = ["Metric", "MetricSignals", "MetricOutput", "RunInfo", "METRICS", "AXES",
+           "optional_columns",
            "MAX_TRANSITIONS", "metric_columns",
            "metric_units", "metric_state_names", "metric_log_names", "metric_function",
            "finalize", "by_axis", "step_response_metrics"]
@@ -716,6 +717,18 @@ def metric_columns(metrics=None) -> tuple[str, ...]:
     cols = [f"{ax}_{o.name}" for ax in AXES for m in metrics if m.per_axis for o in m.outputs]
     cols += [o.name for m in metrics if not m.per_axis for o in m.outputs]
     return tuple(cols)
+
+
+def optional_columns(metrics=None) -> frozenset:
+    """The columns of :func:`metric_columns` that may be NaN: "not applicable"
+    (:class:`MetricOutput` with ``optional``)."""
+    metrics = tuple(METRICS) if metrics is None else metrics
+    out = set()
+    for m in metrics:
+        for o in m.outputs:
+            if getattr(o, "optional", False):
+                out |= {f"{ax}_{o.name}" for ax in AXES} if m.per_axis else {o.name}
+    return frozenset(out)
 
 
 def metric_units(metrics=None) -> dict:

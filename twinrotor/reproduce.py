@@ -917,7 +917,7 @@ def _markdown(res, ev, quick):
     L.append("")
     L.append("![learning](figures/learning.png)")
     L.append("")
-    L.append(_learning_freeze_text(config))
+    L.append(_learning_freeze_text(res.config))
     L.append("")
     for num, axis in ((5, "pitch"), (6, "yaw")):
         L.append(f"## Table {num}: {axis}")
