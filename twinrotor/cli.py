@@ -269,6 +269,9 @@ def _parser():
                    help="comma-separated schemes (default: every registered one)")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--no-dob-study", action="store_true", help="skip the AFC/DOB study")
+    p.add_argument("--tune", type=int, default=None, metavar="N",
+                   help="tune every scheme first with the same optimiser, N evaluations and the "
+                        "training set, and rank the tuned results on the held-out set")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable)")
     _config_arg(p)
@@ -1027,10 +1030,11 @@ def _cmd_compare(args) -> int:
     from twinrotor.compare import compare_work
     from twinrotor.components import SCHEMES
 
-    compare_work(schemes or SCHEMES.names(), args.draws, config, not args.no_dob_study)  # before --out
+    compare_work(schemes or SCHEMES.names(), args.draws, config, not args.no_dob_study,
+                 args.tune)  # before --out
     out = owner.create()
     res = compare(config, draws=args.draws, spread=spread, workers=args.workers, schemes=schemes,
-                  rig=args.rig, dob=not args.no_dob_study,
+                  rig=args.rig, dob=not args.no_dob_study, tune=args.tune,
                   progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     path = write_report(res, out)
     from twinrotor.compare import headline

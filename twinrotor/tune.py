@@ -17,7 +17,8 @@ result says so (``feasible`` False, the failing constraints and the best violati
 ``twinrotor tune`` then exits 1 naming them and writes no ``tuned.toml`` unless
 ``--allow-infeasible`` (which marks the file as infeasible in its first line).
 
-The search stops at the time ``budget`` (s) or when it converges; every generation is written to
+The search stops at the time ``budget`` (s), after ``max_evaluations`` points (the start
+included; a generation that would exceed it is not started) or when it converges; every generation is written to
 ``out/state.json`` (the population, the history, and a digest of the settings), so a run started
 again with the same settings resumes from the last generation, and one with other settings
 refuses the directory. Results: ``out/tuned.toml`` (``twinrotor simulate --config
@@ -274,23 +275,47 @@ def evaluate(controller, config, objective=DEFAULT_OBJECTIVE, disturbances=("sin
 
 
 def optimise(f, lo, hi, budget, popsize=POPSIZE, seed=0, init=None, callback=None, maxiter=1000,
-             x0=None):
+             x0=None, max_evaluations=None, population=None):
     """Differential evolution of the batch objective ``f`` (points as rows) on the box [lo, hi]
-    until ``budget`` seconds or convergence, ``x0`` in the first population; returns
-    ``(x, fx, nit)``."""
+    until ``budget`` seconds, ``max_evaluations`` points (a generation that would not fit is not
+    started) or convergence, ``x0`` in the first population; returns ``(x, fx, nit)``.
+
+    ``population`` fixes the number of points per generation (default ``popsize`` x the
+    dimension): with it, problems of different dimension get the same points per generation."""
     from scipy.optimize import differential_evolution
+    from scipy.stats import qmc
 
     t0 = time.time()
     last = [t0, 0.0]  # the end of the previous generation, the longest generation so far
+    used = [0]
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    size = int(population) if population else popsize * len(lo)
+    if max_evaluations is not None:
+        if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) \
+                or max_evaluations < max(size, 5):
+            raise TwinrotorInputError(
+                f"max_evaluations {max_evaluations!r}: must be a whole number of at least one "
+                f"generation ({max(size, 5)} points)")
+    if init is None and population:
+        if size < 5:
+            raise TwinrotorInputError(f"population {population!r}: at least 5 points")
+        init = qmc.scale(qmc.LatinHypercube(d=len(lo), seed=seed).random(size), lo, hi)
+        if x0 is not None:
+            init[0] = np.clip(x0, lo, hi)
+    size = len(init) if init is not None else size
 
     def fv(x):  # scipy passes (n_params, S)
-        return f(np.asarray(x).T)
+        X = np.asarray(x).T
+        used[0] += len(np.atleast_2d(X))
+        return f(X)
 
     def stop(intermediate_result):  # scipy passes the generation's result by this name
         if callback is not None:
             callback(intermediate_result)
         now = time.time()
         last[1], last[0] = max(last[1], now - last[0]), now
+        if max_evaluations is not None and used[0] + size > max_evaluations:
+            return True  # the next generation would exceed the evaluations
         return now - t0 + 1.5 * last[1] > budget  # the next generation would not fit
 
     res = differential_evolution(fv, list(zip(lo, hi)), vectorized=True, updating="deferred",
@@ -303,10 +328,16 @@ def optimise(f, lo, hi, budget, popsize=POPSIZE, seed=0, init=None, callback=Non
 def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJECTIVE,
          disturbances=("sine", "pulse", "random"), draws: int = 0, spread=(), budget: float = 120.0,
          out=None, max_saturation: float = 0.05, workers=None, seed: int = 0, backend="c",
-         progress=None, allow_infeasible: bool = False) -> TuneResult:
+         progress=None, allow_infeasible: bool = False, max_evaluations: int | None = None,
+         population: int | None = None) -> TuneResult:
     """Tune ``controller``'s tunable parameters (module docstring). A result that meets no
     constraint has ``feasible`` False; ``out/tuned.toml`` is then written only with
-    ``allow_infeasible`` (marked as such in its header)."""
+    ``allow_infeasible`` (marked as such in its header).
+
+    ``max_evaluations`` bounds the points evaluated (the start included) as ``budget`` bounds the
+    seconds, whichever comes first; ``population`` the points per generation (default
+    :data:`POPSIZE` x the number of parameters), so schemes of different dimension can be given
+    the same search (:func:`twinrotor.compare.compare` with ``tune``)."""
     t0 = time.time()
     say = progress or (lambda msg: None)
     scheme = resolve_scheme(controller)
@@ -316,6 +347,10 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     terms = parse_objective(objective)
     if not (budget > 0):
         raise TwinrotorInputError(f"--budget {budget!r}: must be a positive number of seconds")
+    if max_evaluations is not None and (isinstance(max_evaluations, bool) or not isinstance(
+            max_evaluations, (int, np.integer)) or max_evaluations < 6):
+        raise TwinrotorInputError(f"--max-evaluations {max_evaluations!r}: must be a whole number "
+                                  "of at least 6 (the start and one generation of 5 points)")
     check_search(disturbances, max_saturation, seed)
     params = [p for p in scheme.params if p.tunable]
     if not params:
@@ -364,7 +399,9 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
 
     reserve = 3.0 if out is None else 8.0  # the result files and the figure
     x, fx, _ = optimise(f, lo, hi, budget - (time.time() - t0) - reserve, seed=seed, init=init,
-                        callback=callback, x0=np.log([center[k] for k in keys]))
+                        callback=callback, x0=np.log([center[k] for k in keys]),
+                        max_evaluations=None if max_evaluations is None else max_evaluations - 1,
+                        population=population)
     best = {k: float(v) for k, v in zip(keys, np.exp(x))}
     if fx > obj0:  # never return worse than the start
         best, fx = dict(start), obj0

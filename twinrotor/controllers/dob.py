@@ -29,7 +29,7 @@ __all__ = ["DOB_PARAMS", "NominalInertia", "DOBPart", "DOB_SCHEME"]
 
 DOB_PARAMS = (
     Param("dob.tau", 0.01, "s", "time constant of the Q-filter (0 = none: the AFC)", lo=0.0,
-          hi=10.0),
+          hi=10.0, tunable=True),
     Param("dob.inertia_scale", 1.0, "-", "nominal inertia J_n as a fraction of the model's "
           "effective inertia", lo=1e-3, hi=100.0, tunable=True),
 )
