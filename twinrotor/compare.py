@@ -663,7 +663,7 @@ def _pareto(res, path):
     t = res.table[(res.table["plant"] == "nominal") & (res.table["variant"] == res.ranked)]
     kinds = [k for k in DISTURBANCES if k in set(t["disturbance"]) and k != "none"]
     style = _style(list(dict.fromkeys(res.table["controller"])))
-    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 5.2), squeeze=False)
     handles = {}
     for ax, kind in zip(axes[0], kinds):
         g = t[t["disturbance"] == kind]
@@ -688,12 +688,12 @@ def _pareto(res, path):
         ax.set_title(f"{kind} disturbance (held out)", fontsize=9)
         ax.grid(alpha=0.3, which="both")
     fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(6, len(handles)),
-               fontsize=8, frameon=False)
+               fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
     fig.suptitle(f"Disturbance-induced error against effort, nominal plant, {_label(res)} "
                  "(lower left is better; the RMS voltage includes the pitch trim)\n"
                  f"{config_label(res.config)}; random: mean over seeds "
                  f"{HELD_OUT_SEEDS[0]}-{HELD_OUT_SEEDS[-1]}", fontsize=10)
-    fig.subplots_adjust(bottom=0.28, top=0.82)
+    fig.subplots_adjust(bottom=0.3, top=0.84, wspace=0.35)
     return save_figure(fig, path)
 
 
@@ -711,7 +711,7 @@ def _steps(res, path):
             ("theta", "ref_theta", "pitch error (deg)", True),
             ("psi", "ref_psi", "yaw error (deg)", True))
     fig, axes = plt.subplots(len(rows), len(DISTURBANCES),
-                             figsize=(4.0 * len(DISTURBANCES), 10.0), squeeze=False, sharex=True)
+                             figsize=(4.0 * len(DISTURBANCES), 10.6), squeeze=False, sharex=True)
     for j, kind in enumerate(DISTURBANCES):
         tr = None
         for c, o in over.items():
@@ -742,7 +742,7 @@ def _steps(res, path):
             " deg step" if kinds == {"step"} else "The " + "/".join(sorted(kinds)) + " reference")
     fig.suptitle(f"{what} of every scheme, {_label(res)} (dashed grey: the reference; rows 3-4: "
                  "the error r - y within +/-3 deg)\n" + config_label(res.config), fontsize=10)
-    fig.subplots_adjust(bottom=0.09, top=0.92)
+    fig.subplots_adjust(bottom=0.11, top=0.92)
     return save_figure(fig, path)
 
 

@@ -318,8 +318,11 @@ def optimise(f, lo, hi, budget, popsize=POPSIZE, seed=0, init=None, callback=Non
             return True  # the next generation would exceed the evaluations
         return now - t0 + 1.5 * last[1] > budget  # the next generation would not fit
 
+    # with a budget of evaluations, every search spends all of it: no stop on convergence
+    # (scipy stops when std <= atol + tol |mean|; a negative atol never holds)
+    tol, atol = (0.0, -1.0) if max_evaluations is not None else (1e-6, 0.0)
     res = differential_evolution(fv, list(zip(lo, hi)), vectorized=True, updating="deferred",
-                                 popsize=popsize, seed=seed, polish=False, tol=1e-6,
+                                 popsize=popsize, seed=seed, polish=False, tol=tol, atol=atol,
                                  maxiter=maxiter, init=init if init is not None else "latinhypercube",
                                  callback=stop, x0=x0 if init is None else None)
     return res.x, float(res.fun), int(res.nit)
