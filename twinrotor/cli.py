@@ -296,6 +296,9 @@ def _parser():
                    help="Monte-Carlo spread (repeatable; default +/-0.2 on the compare fields)")
     p.add_argument("--budget", type=float, default=120.0, metavar="S",
                    help="seconds of search (default 120)")
+    p.add_argument("--max-evaluations", type=int, default=None, metavar="N",
+                   help="stop after N candidate points (the start included), or at --budget "
+                        "seconds, whichever comes first")
     p.add_argument("--max-saturation", type=float, default=0.05,
                    help="largest saturation fraction allowed in any run (default 0.05)")
     p.add_argument("--out", default=None, metavar="DIR", help="result directory (default "
@@ -1095,7 +1098,7 @@ def _cmd_tune(args) -> int:
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
                args.budget, out, args.max_saturation, args.workers, args.seed,
                progress=lambda msg: print(msg, file=sys.stderr, flush=True),
-               allow_infeasible=args.allow_infeasible)
+               allow_infeasible=args.allow_infeasible, max_evaluations=args.max_evaluations)
     for k in res.keys:
         print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
     print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "

@@ -339,7 +339,8 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
 
     ``max_evaluations`` bounds the points evaluated (the start included) as ``budget`` bounds the
     seconds, whichever comes first; ``population`` the points per generation (default
-    :data:`POPSIZE` x the number of parameters), so schemes of different dimension can be given
+    :data:`POPSIZE` x the number of parameters, with ``max_evaluations`` at most a fifth of
+    it), so schemes of different dimension can be given
     the same search (:func:`twinrotor.compare.compare` with ``tune``)."""
     t0 = time.time()
     say = progress or (lambda msg: None)
@@ -376,6 +377,8 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
             a, b = max(a, 0.05), min(b, 1.95)
         lo.append(math.log(a))
         hi.append(math.log(b))
+    if max_evaluations is not None and population is None:  # several generations within it
+        population = min(POPSIZE * len(keys), max(5, (max_evaluations - 1) // 5))
     tune_work(disturbances, draws, len(keys), config)  # before any configuration is built
     scenarios = _scenarios(config, disturbances, draws, spread)
     ev = _Evaluator(scheme, config, keys, terms, scenarios, max_saturation, workers, backend)
