@@ -213,21 +213,34 @@ class _Evaluator:
         return [self.loop.metrics_of(z, p) for z, p in zip(Z, P)]
 
     def __call__(self, points):
-        """Objective of each point (rows of ``points``)."""
+        """Objective of each point (rows of ``points``); a point the scheme refuses (e.g. the
+        self-tuner's ``st.kp_min`` above its ``st.kp_max``) scores :data:`INVALID`."""
         points = np.atleast_2d(points)
-        P = np.vstack([self.rows(p) for p in points])
-        Z = self.runner.run(P, self.workers)
         self.evaluations += len(points)
+        out = np.full(len(points), INVALID)
+        blocks, ok = [], []
+        for i, p in enumerate(points):
+            try:
+                blocks.append(self.rows(p))
+            except TwinrotorInputError:
+                continue
+            ok.append(i)
+        if not ok:
+            return out
+        P = np.vstack(blocks)
+        Z = self.runner.run(P, self.workers)
         n = len(self.scenarios)
-        out = np.empty(len(points))
-        for i in range(len(points)):
-            recs = [self.loop.metrics_of(Z[i * n + j], P[i * n + j]) for j in range(n)]
+        for b, i in enumerate(ok):
+            recs = [self.loop.metrics_of(Z[b * n + j], P[b * n + j]) for j in range(n)]
             out[i] = score(recs, self.terms, self.max_sat, self.loop.P.get(P[0], "sim.duration"))
         return out
 
 
 #: An objective at least this is a point that breaks a constraint (1e6 + its violation).
 INFEASIBLE = 1e6
+#: The objective of a point the scheme refuses as a configuration (worse than any violation
+#: of a run: the search leaves it first).
+INVALID = 2e6
 
 
 def violations(records, max_saturation) -> dict:
