@@ -118,3 +118,15 @@ def test_compare_refuses_bad_input(tmp_path):
                         (("--tune", "3"), "--tune")):
         proc = run("compare", *args, "--out", str(tmp_path / "x"))
         assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_tune_budget_in_evaluations_and_refused_points():
+    """`tune(max_evaluations=11)` evaluates exactly 11 points (the start and two generations of
+    5) for the self-tuner, whose search box holds points it refuses as a configuration
+    (st.kp_min above st.kp_max): those score as invalid (2e6) instead of ending the search."""
+    from twinrotor.tune import INVALID, tune
+
+    res = tune("st-pid-afc", Config().with_overrides({"sim.duration": 4.0}), disturbances=("sine",),
+               budget=600.0, max_evaluations=11)
+    assert res.evaluations == 11
+    assert res.objective_best <= res.objective_start < INVALID

@@ -663,7 +663,8 @@ def _pareto(res, path):
     t = res.table[(res.table["plant"] == "nominal") & (res.table["variant"] == res.ranked)]
     kinds = [k for k in DISTURBANCES if k in set(t["disturbance"]) and k != "none"]
     style = _style(list(dict.fromkeys(res.table["controller"])))
-    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 5.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.6 * len(kinds), 4.8), squeeze=False,
+                             layout="constrained")
     handles = {}
     for ax, kind in zip(axes[0], kinds):
         g = t[t["disturbance"] == kind]
@@ -687,13 +688,12 @@ def _pareto(res, path):
         ax.set_ylabel("disturbance-induced error (deg, mean of the axes, log)")
         ax.set_title(f"{kind} disturbance (held out)", fontsize=9)
         ax.grid(alpha=0.3, which="both")
-    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(6, len(handles)),
-               fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
+    fig.legend(list(handles.values()), list(handles), loc="outside right center", fontsize=8,
+               frameon=False)
     fig.suptitle(f"Disturbance-induced error against effort, nominal plant, {_label(res)} "
                  "(lower left is better; the RMS voltage includes the pitch trim)\n"
                  f"{config_label(res.config)}; random: mean over seeds "
                  f"{HELD_OUT_SEEDS[0]}-{HELD_OUT_SEEDS[-1]}", fontsize=10)
-    fig.subplots_adjust(bottom=0.3, top=0.84, wspace=0.35)
     return save_figure(fig, path)
 
 
@@ -711,7 +711,8 @@ def _steps(res, path):
             ("theta", "ref_theta", "pitch error (deg)", True),
             ("psi", "ref_psi", "yaw error (deg)", True))
     fig, axes = plt.subplots(len(rows), len(DISTURBANCES),
-                             figsize=(4.0 * len(DISTURBANCES), 10.6), squeeze=False, sharex=True)
+                             figsize=(4.4 * len(DISTURBANCES), 10.6), squeeze=False, sharex=True,
+                             layout="constrained")
     for j, kind in enumerate(DISTURBANCES):
         tr = None
         for c, o in over.items():
@@ -735,14 +736,12 @@ def _steps(res, path):
                 ax.set_title(f"{kind} disturbance (held out), 0-6 s", fontsize=9)
         axes[-1, j].set_xlabel("Time (s)")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8,
-               frameon=False)
+    fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
     kinds = {res.config.value("ref.kind_pitch"), res.config.value("ref.kind_yaw")}
     what = (f"The {math.degrees(res.config.value('sim.ref_pitch') - res.config.value('sim.theta0')):.3g}"
             " deg step" if kinds == {"step"} else "The " + "/".join(sorted(kinds)) + " reference")
     fig.suptitle(f"{what} of every scheme, {_label(res)} (dashed grey: the reference; rows 3-4: "
                  "the error r - y within +/-3 deg)\n" + config_label(res.config), fontsize=10)
-    fig.subplots_adjust(bottom=0.11, top=0.92)
     return save_figure(fig, path)
 
 
