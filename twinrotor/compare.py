@@ -81,6 +81,7 @@ _SIG = (("pitch", "theta"), ("yaw", "psi"))
 _DOB_TAUS = (0.0, 0.002, 0.005, 0.01, 0.02, 0.05)
 _DOB_SCALES = (0.25, 0.5, 1.0, 1.5)
 _DOB_DTS = (5e-4, 1e-3, 2e-3)
+_DOB_T0 = 5.0  # s: the DOB study's error RMS starts here
 _METRICS = (("dist_error", "rad", "disturbance-induced error"),
             ("settling_time", "s", "settling time"), ("overshoot", "%", "overshoot"),
             ("iae", "rad s", "IAE"), ("itae", "rad s^2", "ITAE"),
@@ -125,7 +126,7 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
     t0 = time.time()
     say = progress or (lambda msg: None)
     config = (config or Config()).with_overrides({"metrics.jerk_bandwidth": 20.0})
-    plain = config
+    plain = config.with_overrides({"metrics.error_t0": _DOB_T0})  # the DOB study's
     if rig:
         config = config.with_rig(rig)
     train = config
@@ -462,8 +463,8 @@ def dob_paragraph(res) -> str:
             "inertia equal to the AFC's IN, PID-DOB is PID-AFC sample for sample (a test), so "
             "here the AFC is a special case of a DOB, the one whose Q-filter is the one-sample "
             "delay of its measurements. Swept against each other (PID-DOB over tau and J_n/J, "
-            "PID-AFC over IN/J, at three sampling periods; error RMS from t = 5 s, mean over the "
-            "axes and the sine, pulse and random disturbances at the training signals; chatter "
+            f"PID-AFC over IN/J, at three sampling periods; error RMS from t = {_DOB_T0:g} s, mean "
+            "over the axes and the sine, pulse and random disturbances at the training signals; chatter "
             "the largest): " + " ".join(parts))
 
 
