@@ -536,12 +536,13 @@ def _markdown(res):
                  "generation), the same training set and objective "
                  "(`itae + 0.001*jerk_rms + 0.01*effort_rms`, constraints: no divergence, both "
                  "axes settled, saturation <= 5 %).")
-        L += ["", "| scheme | tuned parameters | evaluations | seconds | training objective: "
-              "default -> tuned | result |", "|---|---|---|---|---|---|"]
+        # no seconds: they vary from run to run, and the report stays byte-identical
+        L += ["", "| scheme | tuned parameters | evaluations | training objective: "
+              "default -> tuned | result |", "|---|---|---|---|---|"]
         for c, r in res.tuning.items():
             what = "feasible" if r["feasible"] else f"**no feasible point**: {r['reason']}"
             L.append(f"| {c} | {', '.join(r['keys']) or '-'} | {r['evaluations']} | "
-                     f"{r['seconds']:.0f} | {r['objective_start']:.4g} -> "
+                     f"{r['objective_start']:.4g} -> "
                      f"{r['objective_best']:.4g} | {what} |")
         L.append("")
     L += ["## Headline", "", headline(res), ""]
