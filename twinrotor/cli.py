@@ -269,6 +269,9 @@ def _parser():
                    help="comma-separated schemes (default: every registered one)")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--no-dob-study", action="store_true", help="skip the AFC/DOB study")
+    p.add_argument("--tune", type=int, default=None, metavar="N",
+                   help="tune every scheme first with the same optimiser, N evaluations and the "
+                        "training set, and rank the tuned results on the held-out set")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable)")
     _config_arg(p)
@@ -293,6 +296,9 @@ def _parser():
                    help="Monte-Carlo spread (repeatable; default +/-0.2 on the compare fields)")
     p.add_argument("--budget", type=float, default=120.0, metavar="S",
                    help="seconds of search (default 120)")
+    p.add_argument("--max-evaluations", type=int, default=None, metavar="N",
+                   help="stop after N candidate points (the start included), or at --budget "
+                        "seconds, whichever comes first")
     p.add_argument("--max-saturation", type=float, default=0.05,
                    help="largest saturation fraction allowed in any run (default 0.05)")
     p.add_argument("--out", default=None, metavar="DIR", help="result directory (default "
@@ -1062,10 +1068,11 @@ def _cmd_compare(args) -> int:
     from twinrotor.compare import compare_work
     from twinrotor.components import SCHEMES
 
-    compare_work(schemes or SCHEMES.names(), args.draws, config, not args.no_dob_study)  # before --out
+    compare_work(schemes or SCHEMES.names(), args.draws, config, not args.no_dob_study,
+                 args.tune)  # before --out
     out = owner.create()
     res = compare(config, draws=args.draws, spread=spread, workers=args.workers, schemes=schemes,
-                  rig=args.rig, dob=not args.no_dob_study,
+                  rig=args.rig, dob=not args.no_dob_study, tune=args.tune,
                   progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     path = write_report(res, out)
     from twinrotor.compare import headline
@@ -1126,7 +1133,7 @@ def _cmd_tune(args) -> int:
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
                args.budget, out, args.max_saturation, args.workers, args.seed,
                progress=lambda msg: print(msg, file=sys.stderr, flush=True),
-               allow_infeasible=args.allow_infeasible)
+               allow_infeasible=args.allow_infeasible, max_evaluations=args.max_evaluations)
     for k in res.keys:
         print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
     print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
