@@ -3,6 +3,7 @@ recomputed one run at a time by simulate (the CasADi VM), is what it reports and
 the result usable as a configuration, resume and refusal."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -76,7 +77,8 @@ def test_a_search_that_meets_no_constraint_fails_and_writes_no_result(tmp_path):
     infeasible); --allow-infeasible writes it, marked on its first line. The violation equals
     that of the best point recomputed in the VM (tune.evaluate: 1e6 + violation)."""
     args = [sys.executable, "-m", "twinrotor", "tune", "--controller", "pid", "--budget", "8",
-            "--disturbance", "sine", "--set", "sim.settle_band=0.0001", "--set", "sim.duration=3"]
+            "--disturbance", "sine", "--draws", "0", "--set", "sim.settle_band=0.0001",
+            "--set", "sim.duration=3"]
     out = tmp_path / "t"
     r = subprocess.run(args + ["--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 1, r.stderr
@@ -93,3 +95,39 @@ def test_a_search_that_meets_no_constraint_fails_and_writes_no_result(tmp_path):
                        text=True)
     assert r.returncode == 1
     assert (out2 / "tuned.toml").read_text().startswith("# INFEASIBLE: tune: no candidate")
+
+
+def test_default_constraints_and_the_held_out_check():
+    """The overshoot and chatter limits are constraints by default (a record 10 % over the
+    overshoot limit or 0.5 V over the chatter threshold is infeasible by that amount), the
+    worst-case aggregate takes the largest scenario, and tune reports the start and the result on
+    the held-out set, whose objective equals tune.evaluate's recomputation in the VM with the
+    held-out signals and seeds (1e-9)."""
+    from twinrotor.result import CHATTER_V
+    from twinrotor.tune import HELD_OUT, HELD_OUT_SEEDS, MAX_OVERSHOOT, score, violations
+
+    ok = {"diverged": False, "t_diverged": math.nan}
+    for a in ("pitch", "yaw"):
+        ok |= {f"{a}_settled": True, f"{a}_saturation_fraction": 0.0, f"{a}_overshoot": 5.0,
+               f"{a}_voltage_chatter_rms": 0.1, f"{a}_itae": 1.0}
+    assert violations([ok], 0.05) == {}
+    over = dict(ok, pitch_overshoot=MAX_OVERSHOOT + 10.0, yaw_voltage_chatter_rms=CHATTER_V + 0.5)
+    assert violations([over], 0.05) == pytest.approx({"overshoot": 0.1, "chatter": 0.5})
+    # the two axes summed per scenario (2 and 4), then their mean or their worst
+    assert score([ok, dict(ok, pitch_itae=3.0)], [(1.0, "itae")], 0.05, 1.0) == 3.0
+    assert score([ok, dict(ok, pitch_itae=3.0)], [(1.0, "itae")], 0.05, 1.0,
+                 aggregate="worst") == 4.0
+    cfg = Config().with_overrides({"sim.duration": 2.0, "sim.settle_band": 0.5})
+    res = tune("pid", cfg, disturbances=("random",), budget=5, max_overshoot=None,
+               max_saturation=0.5, max_evaluations=11, population=5)
+    h = res.held_out
+    assert h["scenarios"] == len(HELD_OUT_SEEDS)
+    start = cfg.with_overrides({"metrics.jerk_bandwidth": 20.0, **HELD_OUT})
+    from twinrotor.tune import _scenarios, parse_objective, DEFAULT_OBJECTIVE
+    from twinrotor.closed_loop import simulate
+
+    recs = [simulate("pid", c, log=False).metrics
+            for c in _scenarios(start, ("random",), 0, (), seeds=HELD_OUT_SEEDS)]
+    want = score(recs, parse_objective(DEFAULT_OBJECTIVE), 0.5, 2.0,
+                 {"overshoot": None, "chatter": CHATTER_V})
+    assert h["start"] == pytest.approx(want, rel=1e-9)

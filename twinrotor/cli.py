@@ -291,7 +291,16 @@ def _parser():
                         "0.01*effort_rms' (the default); each summed over the axes")
     p.add_argument("--disturbance", default="sine,pulse,random", metavar="LIST",
                    help="comma-separated disturbances (default sine,pulse,random)")
-    p.add_argument("--draws", type=int, default=0, help="Monte-Carlo plants per disturbance")
+    p.add_argument("--draws", type=int, default=3,
+                   help="Monte-Carlo plants per disturbance, besides the nominal (default 3: the "
+                        "objective is their mean, or with --worst-case their worst)")
+    p.add_argument("--worst-case", action="store_true",
+                   help="each term of the objective at its worst scenario, not the mean")
+    p.add_argument("--max-overshoot", type=float, default=None, metavar="PERCENT",
+                   help="largest overshoot allowed in any run (%%, default 25; 'inf': none)")
+    p.add_argument("--max-chatter", type=float, default=None, metavar="V",
+                   help="largest RMS voltage chatter allowed in any run (V, default the "
+                        "warnings' threshold, 1 V)")
     p.add_argument("--spread", action="append", default=None, metavar="FIELD=FRAC",
                    help="Monte-Carlo spread (repeatable; default +/-0.2 on the compare fields)")
     p.add_argument("--budget", type=float, default=120.0, metavar="S",
@@ -1104,8 +1113,9 @@ def _cmd_tune(args) -> int:
     from twinrotor.components import DISTURBANCES
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
-    from twinrotor.tune import (DEFAULT_OBJECTIVE, OUTPUT_FILES, check_search, parse_objective, tune,
-                                tune_work)
+    from twinrotor.result import CHATTER_V
+    from twinrotor.tune import (DEFAULT_OBJECTIVE, MAX_OVERSHOOT, OUTPUT_FILES, check_search,
+                                parse_objective, tune, tune_work)
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -1133,11 +1143,23 @@ def _cmd_tune(args) -> int:
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
                args.budget, out, args.max_saturation, args.workers, args.seed,
                progress=lambda msg: print(msg, file=sys.stderr, flush=True),
-               allow_infeasible=args.allow_infeasible, max_evaluations=args.max_evaluations)
+               allow_infeasible=args.allow_infeasible,
+               max_overshoot=_limit_arg(args.max_overshoot, "--max-overshoot", MAX_OVERSHOOT),
+               max_chatter=_limit_arg(args.max_chatter, "--max-chatter", CHATTER_V),
+               aggregate="worst" if args.worst_case else "mean", max_evaluations=args.max_evaluations)
     for k in res.keys:
         print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
     print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
           f"({res.evaluations} points, {res.seconds:.0f} s)")
+    if res.held_out:
+        h = res.held_out
+        print(f"held-out set ({h['scenarios']} scenarios: random seeds "
+              f"{h['set']['random seeds'][0]}-{h['set']['random seeds'][-1]}, sine "
+              f"{h['set']['disturbance.sine_frequency']:g} Hz, pulses every "
+              f"{h['set']['disturbance.pulse_period']:g} s, other plants): objective "
+              f"{h['start']:.6g} at the start, {h['tuned']:.6g} tuned"
+              + ("" if h["tuned"] <= h["start"] else " (worse than the start: the search "
+                 "fitted its training set)"))
     if not res.feasible:
         print(res.failure(), file=sys.stderr)
         if args.allow_infeasible:
@@ -1348,6 +1370,16 @@ def _cmd_replay(args) -> int:
         for f in figures:
             print(f"wrote {f}")
     return 1 if any(rp.diverged for rp in reps) else 0
+
+
+def _limit_arg(value, flag, default):
+    """A constraint's limit from the command line: ``default`` when not given, None (no limit)
+    for inf; a negative or NaN value is refused."""
+    if value is None:
+        return default
+    if not value >= 0:
+        raise TwinrotorInputError(f"{flag} {value!r}: must be >= 0 (inf: no limit)")
+    return None if math.isinf(value) else float(value)
 
 
 def _theta0_arg(text, config) -> float:

@@ -63,15 +63,13 @@ OUTPUT_FILES = ("compare.md", "figures/*.png")
 #: Monte-Carlo spread of the true plant (fractions): the controllers keep the nominal model.
 SPREAD = (("J_p", 0.2), ("J_y", 0.2), ("m_h", 0.2), ("l_cm", 0.2), ("K_pp", 0.2), ("K_yy", 0.2),
           ("D_p", 0.2), ("D_y", 0.2))
-#: The random disturbance's seeds: tuning (:data:`twinrotor.tune.SEEDS` of them) and evaluation.
-TRAINING_SEEDS = (0, 1, 2)
-HELD_OUT_SEEDS = (100, 101, 102, 103, 104)
+#: The random disturbance's seeds of tuning and of evaluation, and the evaluation's signals
+#: (the held-out set is tune's own, :data:`twinrotor.tune.HELD_OUT`).
+from twinrotor.tune import HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS  # noqa: E402
+
 SEEDS = len(HELD_OUT_SEEDS)
 #: The disturbances tuning sees: their signals at the configuration's values.
 TRAINING = ("sine", "pulse", "random")
-#: The evaluation's signals, other than the training's (the defaults: 0.08 Hz, 2 s, 1 s).
-HELD_OUT = {"disturbance.sine_frequency": 0.13, "disturbance.pulse_period": 2.7,
-            "disturbance.pulse_delay": 1.6}
 #: The Monte-Carlo error RMS starts this long after the step (s), at most half the run.
 ERROR_AFTER = 10.0
 DISTURBANCES = ("none", "sine", "pulse", "random")
@@ -253,7 +251,8 @@ def _tune_one(scheme, train, budget, population, workers):
 
     try:
         r = run_tune(scheme, train, disturbances=TRAINING, draws=0, budget=math.inf,
-                     max_evaluations=int(budget), population=population, workers=workers)
+                     max_evaluations=int(budget), population=population, workers=workers,
+                     held_out=False)  # compare evaluates on its own held-out set
     except TwinrotorInputError as exc:  # e.g. a plugin that marks nothing tunable
         return {"feasible": False, "reason": str(exc), "evaluations": 0, "keys": (),
                 "best": {}, "seconds": 0.0, "objective_start": math.nan,

@@ -46,6 +46,7 @@ from twinrotor.limits import Work, check_work
 from twinrotor.metrics import metric_columns
 from twinrotor.outdir import atomic_path, write_text
 from twinrotor.params import Config
+from twinrotor.result import CHATTER_V
 
 __all__ = ["tune", "TuneResult", "parse_objective", "check_search", "DEFAULT_OBJECTIVE", "evaluate",
            "optimise", "tune_work", "POPSIZE", "OUTPUT_FILES"]
@@ -56,6 +57,17 @@ OUTPUT_FILES = ("tuned.toml", "tune.json", "before_after.png", "state.json", "st
 
 DEFAULT_OBJECTIVE = "itae + 0.001*jerk_rms + 0.01*effort_rms"
 SEEDS = 3
+#: The random disturbance's seeds of the search (``SEEDS`` of them) and of the held-out check.
+TRAINING_SEEDS = tuple(range(SEEDS))
+HELD_OUT_SEEDS = (100, 101, 102, 103, 104)
+#: The held-out signals, other than the search's (the defaults: 0.08 Hz, 2 s, 1 s).
+HELD_OUT = {"disturbance.sine_frequency": 0.13, "disturbance.pulse_period": 2.7,
+            "disturbance.pulse_delay": 1.6}
+#: The Monte-Carlo draws of the held-out check use this seed (the search's: ``mc_seed`` 0).
+HELD_OUT_MC_SEED = 1
+#: Default limits of the constraints: the overshoot (%) and the voltage chatter (V, the
+#: warnings' threshold :data:`twinrotor.result.CHATTER_V`).
+MAX_OVERSHOOT = 25.0
 #: Points per parameter in a generation of the differential evolution (SciPy's ``popsize``).
 POPSIZE = 12
 #: Search range of a gain: its starting value times [lo, hi] (log-uniform).
@@ -82,11 +94,15 @@ class TuneResult:
     #: point's failing constraints ({constraint: violation}, :func:`violations`)
     feasible: bool = True
     violation: dict = dataclasses.field(default_factory=dict)
+    #: the objective of the start and of the result on the held-out set (``None``: not run)
+    held_out: dict | None = None
 
     def failure(self) -> str:
         """One line naming the constraints no candidate met, with the best violation."""
         what = {"diverged": "no divergence", "settled": "both axes settled in the band",
-                "saturation": "saturation fraction at most --max-saturation"}
+                "saturation": "saturation fraction at most --max-saturation",
+                "overshoot": "overshoot at most --max-overshoot",
+                "chatter": "voltage chatter at most --max-chatter"}
         parts = [f"{what[k]} (best violation {v:.4g})" for k, v in self.violation.items()]
         return (f"tune: no candidate of {self.evaluations} met the constraints: "
                 + "; ".join(parts) + f"; best objective {self.objective_best:.6g}")
@@ -160,12 +176,12 @@ def check_search(disturbances, max_saturation, seed) -> None:
         raise TwinrotorInputError(f"--seed {seed!r}: must be a whole number in [0, 2^32 - 1]")
 
 
-def _scenarios(config, disturbances, draws, spread, mc_seed=0):
-    """The configurations the objective averages over."""
+def _scenarios(config, disturbances, draws, spread, mc_seed=0, seeds=TRAINING_SEEDS):
+    """The configurations the objective averages over (``seeds``: the random disturbance's)."""
     out = []
     for kind in disturbances:
-        seeds = range(SEEDS) if kind == "random" else (0,)
-        for s in seeds:
+        seeds_k = seeds if kind == "random" else (0,)
+        for s in seeds_k:
             base = config.with_overrides({"disturbance.kind": kind, "disturbance.seed": s})
             out.append(base)
             for j in range(draws):
@@ -178,10 +194,12 @@ def _scenarios(config, disturbances, draws, spread, mc_seed=0):
 class _Evaluator:
     """The objective of parameter points through the compiled loop, one batch per call."""
 
-    def __init__(self, scheme, config, keys, terms, scenarios, max_saturation, workers, backend):
+    def __init__(self, scheme, config, keys, terms, scenarios, max_saturation, workers, backend,
+                 limits=None, aggregate="mean"):
         self.loop = closed_loop(scheme, config)
         self.runner = compiled_loop(self.loop, backend)
         self.keys, self.terms, self.max_sat, self.workers = keys, terms, max_saturation, workers
+        self.limits, self.aggregate = limits, aggregate
         self.P0 = np.array([self.loop.vector(c) for c in scenarios])
         self.scenarios = scenarios
         # a key enters P directly when changing it changes its own entry only; otherwise (e.g.
@@ -232,7 +250,8 @@ class _Evaluator:
         n = len(self.scenarios)
         for b, i in enumerate(ok):
             recs = [self.loop.metrics_of(Z[b * n + j], P[b * n + j]) for j in range(n)]
-            out[i] = score(recs, self.terms, self.max_sat, self.loop.P.get(P[0], "sim.duration"))
+            out[i] = score(recs, self.terms, self.max_sat, self.loop.P.get(P[0], "sim.duration"),
+                           self.limits, self.aggregate)
         return out
 
 
@@ -243,11 +262,14 @@ INFEASIBLE = 1e6
 INVALID = 2e6
 
 
-def violations(records, max_saturation) -> dict:
+def violations(records, max_saturation, limits=None) -> dict:
     """``{constraint: violation}`` of metric records, the constraints that fail only: ``diverged``
-    (10 per diverged scenario), ``settled`` (1 per axis outside the band at the end) and
-    ``saturation`` (the saturation fractions above ``max_saturation``, summed)."""
-    v = {"diverged": 0.0, "settled": 0.0, "saturation": 0.0}
+    (10 per diverged scenario), ``settled`` (1 per axis outside the band at the end),
+    ``saturation`` (the saturation fractions above ``max_saturation``, summed), and with
+    ``limits`` = ``{"overshoot": %, "chatter": V}``: ``overshoot`` (the excess over the limit in
+    units of 100 %) and ``chatter`` (the RMS voltage chatter over the limit, V)."""
+    limits = {"overshoot": MAX_OVERSHOOT, "chatter": CHATTER_V} if limits is None else limits
+    v = {"diverged": 0.0, "settled": 0.0, "saturation": 0.0, "overshoot": 0.0, "chatter": 0.0}
     for r in records:
         if r["diverged"]:
             v["diverged"] += 10.0
@@ -255,12 +277,18 @@ def violations(records, max_saturation) -> dict:
         for a in _AX:
             v["settled"] += 0.0 if r[f"{a}_settled"] else 1.0
             v["saturation"] += max(0.0, r[f"{a}_saturation_fraction"] - max_saturation)
+            os_ = r[f"{a}_overshoot"]
+            if limits.get("overshoot") is not None and os_ == os_:  # NaN: no step to overshoot
+                v["overshoot"] += max(0.0, os_ - limits["overshoot"]) / 100.0
+            if limits.get("chatter") is not None:
+                v["chatter"] += max(0.0, r[f"{a}_voltage_chatter_rms"] - limits["chatter"])
     return {k: x for k, x in v.items() if x > 0}
 
 
-def score(records, terms, max_saturation, duration):
-    """The objective of metric records (module docstring); 1e6 + violation if a constraint fails."""
-    viol = sum(violations(records, max_saturation).values())
+def score(records, terms, max_saturation, duration, limits=None, aggregate="mean"):
+    """The objective of metric records (module docstring); 1e6 + violation if a constraint fails.
+    ``aggregate``: each term's ``mean`` over the scenarios, or its ``worst`` (largest)."""
+    viol = sum(violations(records, max_saturation, limits).values())
     if viol > 0:
         return INFEASIBLE + viol
     total = 0.0
@@ -273,18 +301,18 @@ def score(records, terms, max_saturation, duration):
                 vals.append(float(r[name]))
             else:
                 vals.append(sum(float(r[f"{a}_{name}"]) for a in _AX))
-        total += w * float(np.mean(vals))
+        total += w * float(np.max(vals) if aggregate == "worst" else np.mean(vals))
     return total if math.isfinite(total) else 1e6 + 1.0
 
 
 def evaluate(controller, config, objective=DEFAULT_OBJECTIVE, disturbances=("sine", "pulse", "random"),
-             draws=0, spread=(), max_saturation=0.05) -> float:
+             draws=0, spread=(), max_saturation=0.05, limits=None, aggregate="mean") -> float:
     """The objective of ``config`` recomputed by :func:`twinrotor.closed_loop.simulate` (one run
     at a time, the CasADi VM): an independent check of what :func:`tune` reports."""
     terms = parse_objective(objective)
     cfgs = _scenarios(config, disturbances, draws, spread)
     recs = [simulate(controller, c, log=False).metrics for c in cfgs]
-    return score(recs, terms, max_saturation, config.value("sim.duration"))
+    return score(recs, terms, max_saturation, config.value("sim.duration"), limits, aggregate)
 
 
 def optimise(f, lo, hi, budget, popsize=POPSIZE, seed=0, init=None, callback=None, maxiter=1000,
@@ -345,7 +373,9 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
          disturbances=("sine", "pulse", "random"), draws: int = 0, spread=(), budget: float = 120.0,
          out=None, max_saturation: float = 0.05, workers=None, seed: int = 0, backend="c",
          progress=None, allow_infeasible: bool = False, max_evaluations: int | None = None,
-         population: int | None = None) -> TuneResult:
+         population: int | None = None, max_overshoot: float | None = MAX_OVERSHOOT,
+         max_chatter: float | None = CHATTER_V, aggregate: str = "mean",
+         held_out: bool = True) -> TuneResult:
     """Tune ``controller``'s tunable parameters (module docstring). A result that meets no
     constraint has ``feasible`` False; ``out/tuned.toml`` is then written only with
     ``allow_infeasible`` (marked as such in its header).
@@ -354,7 +384,17 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     seconds, whichever comes first; ``population`` the points per generation (default
     :data:`POPSIZE` x the number of parameters, with ``max_evaluations`` at most a fifth of
     it), so schemes of different dimension can be given
-    the same search (:func:`twinrotor.compare.compare` with ``tune``)."""
+    the same search (:func:`twinrotor.compare.compare` with ``tune``).
+
+    Constraints besides stable, settled and saturation: the overshoot at most ``max_overshoot``
+    (%) and the RMS voltage chatter at most ``max_chatter`` (V; default the warnings' threshold
+    :data:`twinrotor.result.CHATTER_V`); None drops either. ``aggregate``: each term's
+    ``mean`` over the scenarios (disturbances x plants), or its ``worst``. ``held_out``:
+    afterwards the start and the result are scored on the held-out set (:data:`HELD_OUT`,
+    :data:`HELD_OUT_SEEDS`, other Monte-Carlo plants), in ``TuneResult.held_out``."""
+    if aggregate not in ("mean", "worst"):
+        raise TwinrotorInputError(f"aggregate {aggregate!r}: mean or worst")
+    limits = {"overshoot": max_overshoot, "chatter": max_chatter}
     t0 = time.time()
     say = progress or (lambda msg: None)
     scheme = resolve_scheme(controller)
@@ -394,14 +434,16 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
         population = min(POPSIZE * len(keys), max(5, (max_evaluations - 1) // 5))
     tune_work(disturbances, draws, len(keys), config)  # before any configuration is built
     scenarios = _scenarios(config, disturbances, draws, spread)
-    ev = _Evaluator(scheme, config, keys, terms, scenarios, max_saturation, workers, backend)
+    ev = _Evaluator(scheme, config, keys, terms, scenarios, max_saturation, workers, backend,
+                    limits, aggregate)
     f = lambda X: ev(np.exp(X))  # noqa: E731  (the search runs on log values)
     obj0 = float(ev(np.array([[start[k] for k in keys]]))[0])
     say(f"tune: {scheme.name}, {len(keys)} parameters, {len(scenarios)} scenarios per point; "
         f"objective at the start {obj0:.6g}")
     settings = {"controller": scheme.name, "keys": keys, "objective": objective,
                 "disturbances": list(disturbances), "draws": draws, "spread": list(spread),
-                "max_saturation": max_saturation, "seed": seed, "config": config.overrides()}
+                "max_saturation": max_saturation, "seed": seed, "config": config.overrides(),
+                "limits": limits, "aggregate": aggregate}
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
     history, init = [], None
     out = Path(out) if out else None
@@ -426,9 +468,21 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
         best, fx = dict(start), obj0
     tuned = config.with_overrides(best)
     feasible = fx < INFEASIBLE
-    viol = {} if feasible else violations(ev.records(best), max_saturation)
+    viol = {} if feasible else violations(ev.records(best), max_saturation, limits)
+    check = None
+    if held_out:
+        hs = _scenarios(config.with_overrides(HELD_OUT), disturbances, draws, spread,
+                        mc_seed=HELD_OUT_MC_SEED, seeds=HELD_OUT_SEEDS)
+        hev = _Evaluator(scheme, config, keys, terms, hs, max_saturation, workers, backend,
+                         limits, aggregate)
+        o_start, o_best = hev(np.array([[start[k] for k in keys], [best[k] for k in keys]]))
+        check = {"start": float(o_start), "tuned": float(o_best), "scenarios": len(hs),
+                 "set": {**HELD_OUT, "random seeds": list(HELD_OUT_SEEDS),
+                         "monte_carlo_seed": HELD_OUT_MC_SEED, "draws": draws}}
+        say(f"tune: held-out set ({len(hs)} scenarios): objective {o_start:.6g} at the start, "
+            f"{o_best:.6g} tuned")
     res = TuneResult(scheme.name, keys, start, best, obj0, fx, history, ev.evaluations,
-                     time.time() - t0, tuned, out, feasible, viol)
+                     time.time() - t0, tuned, out, feasible, viol, check)
     if out is not None:
         _write(res, out, config, allow_infeasible)
     return res
@@ -472,7 +526,7 @@ def _write(res, out, base, allow_infeasible=False):
     write_text(out / "tune.json", json.dumps({
         "controller": res.controller, "provenance": {"start": base.provenance(),
                                                      "tuned": res.config.provenance()},
-        "feasible": res.feasible, "violation": res.violation,
+        "feasible": res.feasible, "violation": res.violation, "held_out": res.held_out,
         "start": res.start, "tuned": res.best,
         "objective_start": res.objective_start, "objective_tuned": res.objective_best,
         "evaluations": res.evaluations, "seconds": round(res.seconds, 1),
