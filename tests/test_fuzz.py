@@ -261,7 +261,7 @@ def test_toml_inputs_are_refused_in_one_line(tmp_path, name, text, argv, needle)
     (["tune", "--controller", "pid", "--objective", "1e-3*itae", "--budget", "0"], "--budget 0"),
     (["tune", "--controller", "pid", "--max-saturation", "nan"], "--max-saturation nan"),
     (["tune", "--controller", "pid", "--max-saturation", "-1"], "--max-saturation -1"),
-    (["tune", "--controller", "pid", "--spread", "m_h=0.1"], "needs --draws"),
+    (["tune", "--controller", "pid", "--spread", "m_h=0.1", "--draws", "0"], "needs --draws"),
     (["compare", "--spread", "m_h=0.1", "--draws", "0"], "needs --draws"),
     (["sweep", "--controller", "pid", "--spread", "m_h=0.1"], "needs --draws"),
 ])
@@ -283,25 +283,6 @@ def test_objective_in_scientific_notation_is_accepted():
     for bad in ("itae iae", "inf*itae", "itae +", "x*itae"):
         with pytest.raises(TwinrotorInputError, match="--objective"):
             parse_objective(bad)
-
-
-def test_compare_headline_without_pid_afc():
-    """compare --controller pid --draws 0 ranked one scheme and then failed on the missing
-    pid-afc (KeyError after all the runs): the headline names what was compared."""
-    import pandas as pd
-
-    from twinrotor.compare import _METRICS, headline
-
-    row = {f"{a}_{m}": 0.01 for a in ("pitch", "yaw") for m, _, _ in _METRICS}
-    table = pd.DataFrame([dict(row, controller="pid", plant="nominal", stable_settled=1.0)])
-
-    class Res:  # the fields headline reads
-        pass
-
-    res = Res()
-    res.table, res.draws = table, 0
-    text = headline(res)
-    assert "error RMS" in text and "pid (0.573 deg)" in text and "PID-AFC" not in text
 
 
 @pytest.mark.parametrize("body, needle", [
@@ -394,11 +375,15 @@ def test_afc_analysis_failure_is_a_warning_not_a_crash(monkeypatch):
 
 def test_compare_one_scheme_without_draws_end_to_end(tmp_path):
     """The issue's command itself, shortened (6 s runs, no DOB study; about 10 s): compare
-    --controller pid --draws 0 exits 0 with its headline naming pid."""
+    --controller pid --draws 0 ranked one scheme and then failed on the missing pid-afc
+    (KeyError after all the runs); now it exits 0 with its headline naming pid, its criterion,
+    and no PID-AFC."""
     proc = _cli("compare", "--controller", "pid", "--draws", "0", "--no-dob-study", "--set",
                 "sim.duration=6", "--out", tmp_path / "c")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "Lowest error RMS" in proc.stdout and ": pid (" in proc.stdout
+    head = [ln for ln in proc.stdout.splitlines() if ln.startswith("Ranked:")][0]
+    assert "Lowest disturbance-induced error" in head and ": pid (" in head
+    assert "pid-afc" not in head.lower()
 
 
 def test_printed_bounds_are_accepted():

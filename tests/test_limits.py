@@ -84,9 +84,10 @@ def test_compare_over_the_limit_refused(tmp_path):
     every registered scheme x 8 disturbance runs x (1 + 1e9) plants."""
     from twinrotor.components import SCHEMES
 
+    builtin = [s for s in SCHEMES if type(s).__module__.startswith("twinrotor.")]  # not tests
     line = _refused_in_one_line(_cli("compare", "--draws", "1000000000", "--out", tmp_path / "c",
                                      cwd=tmp_path))
-    assert f"{len(SCHEMES)} schemes x 8 disturbance runs x 1,000,000,001 plants" in line, line
+    assert f"{len(builtin)} schemes x 8 disturbance runs x 1,000,000,001 plants" in line, line
     assert not list((tmp_path / "c").glob("*"))
 
 

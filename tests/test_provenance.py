@@ -83,8 +83,9 @@ def test_digest_changes_when_any_single_parameter_changes():
         d = cfg.digest()
         assert d not in digests, (key, digests.get(d))
         digests[d] = key
-    # the keys no single change can leave valid (sim.start = on-stop needs stops.model = on)
-    assert refused == ["sim.start"], refused
+    # the keys no single change can leave valid (sim.start = on-stop needs stops.model = on; a
+    # Coulomb torque needs friction.model = coulomb)
+    assert refused == ["sim.start", "friction.coulomb_pitch", "friction.coulomb_yaw"], refused
 
 
 def test_equal_configurations_built_two_ways_have_equal_digests():
