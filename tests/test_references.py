@@ -119,22 +119,22 @@ def test_min_jerk_is_the_quintic_with_its_derivatives():
     np.testing.assert_allclose(s[5][2:-2], _fd(s[3])[2:-2], rtol=0, atol=1e-3)
 
 
-@pytest.mark.parametrize("kind,over", [
-    ("steps", {"ref.schedule_pitch": ((0.05, 0.1), (0.2, -0.1)), "ref.schedule_yaw": ((0.1, 0.2),)}),
-    ("square", {"ref.period_pitch": 0.15, "ref.period_yaw": 0.2, "ref.offset_pitch": 0.1}),
-    ("sine", {"ref.period_pitch": 0.15, "ref.period_yaw": 0.3}),
-    ("chirp", {"ref.f0_pitch": 1.0, "ref.f1_pitch": 8.0, "ref.chirp_duration_pitch": 0.2,
-               "ref.chirp_mode": "log"}),
-    ("trapezoid", {"ref.schedule_pitch": ((0.0, 0.1), (0.25, -0.05)), "ref.rate_max_pitch": 2.0,
-                   "ref.accel_max_pitch": 40.0}),
-    ("min-jerk", {"ref.schedule_pitch": ((0.0, 0.1), (0.2, 0.0)),
-                  "ref.transition_time_pitch": 0.1, "ref.transition_time_yaw": 0.1}),
+@pytest.mark.parametrize("kinds,over", [
+    (("steps", "square"), {"ref.schedule_pitch": ((0.05, 0.1), (0.2, -0.1)),
+                           "ref.period_yaw": 0.2, "ref.offset_yaw": 0.1}),
+    (("chirp", "sine"), {"ref.f0_pitch": 1.0, "ref.f1_pitch": 8.0, "ref.chirp_duration_pitch": 0.2,
+                         "ref.chirp_mode": "log", "ref.period_yaw": 0.15}),
+    (("trapezoid", "min-jerk"), {"ref.schedule_pitch": ((0.0, 0.1), (0.25, -0.05)),
+                                 "ref.rate_max_pitch": 2.0, "ref.accel_max_pitch": 40.0,
+                                 "ref.schedule_yaw": ((0.0, 0.1), (0.2, 0.0)),
+                                 "ref.transition_time_yaw": 0.1}),
 ])
-def test_every_kind_equal_in_the_vm_the_generated_c_and_the_lanes(kind, over):
-    """Every generator in the loop of pid-afc (which reads r through its PID and the learning
-    law), 5 scenarios of 0.4 s: CasADi's C (one scenario per call) equals the exact lanes bit for
-    bit, and the default lanes equal the CasADi VM to 1e-12."""
-    base = Config().with_overrides({"ref.kind_pitch": kind, "ref.kind_yaw": kind,
+def test_every_kind_equal_in_the_vm_the_generated_c_and_the_lanes(kinds, over):
+    """Every generator (two per loop: one on each axis) in the loop of pid-afc (which reads r
+    through its PID and the learning law), 5 scenarios of 0.4 s: CasADi's C (one scenario per
+    call) equals the exact lanes bit for bit, and the default lanes equal the CasADi VM to
+    1e-12; the logged pitch and yaw references are the generators' own signals."""
+    base = Config().with_overrides({"ref.kind_pitch": kinds[0], "ref.kind_yaw": kinds[1],
                                     "sim.duration": 0.4, **over})
     cl = closed_loop("pid-afc", base)
     cfgs = [base.with_overrides({"disturbance.kind": ("sine", "random", "pulse")[i % 3],
@@ -146,8 +146,9 @@ def test_every_kind_equal_in_the_vm_the_generated_c_and_the_lanes(kind, over):
     for j in range(len(P)):
         np.testing.assert_allclose(Z[j], cl.run(P[j])[0].ravel(), rtol=1e-12, atol=1e-12)
     r = cl.run(P[0], log=True)[1]
-    i = cl.log_names.index("ref_theta")
-    np.testing.assert_array_equal(r[i], reference_signal(cfgs[0])[0])
+    sig = reference_signal(cfgs[0])
+    np.testing.assert_array_equal(r[cl.log_names.index("ref_theta")], sig[0])
+    np.testing.assert_array_equal(r[cl.log_names.index("ref_psi")], sig[1])
 
 
 def test_a_pitch_reference_outside_the_range_is_refused_with_its_time():
