@@ -596,13 +596,14 @@ class ClosedLoop:
     def metrics_of(self, z, P) -> dict:
         """The flat metrics record of a final loop state ``z`` for parameters ``P``."""
         P = np.asarray(P, dtype=float)
+        z = np.asarray(z, dtype=float).ravel()
         g = lambda n: float(self.P.get(P, n))
-        rec = finalize(self.metrics, self.z.part(np.asarray(z), "m."),
+        values = dict(zip(self.P.names, P.tolist()))
+        rec = finalize(self.metrics, self.z.part(z, "m."),
                        (g("sim.ref_pitch"), g("sim.ref_yaw")), (g("sim.theta0"), g("sim.psi0")),
-                       g("sim.dt"), int(g("sim.n_steps")), dict(zip(self.P.names, P.tolist())))
+                       g("sim.dt"), int(g("sim.n_steps")), values)
         if not rec.get("diverged"):
-            extra = self.scheme.final_metrics(dict(zip(self.z.names, np.asarray(z).ravel().tolist())),
-                                              dict(zip(self.P.names, P.tolist())))
+            extra = self.scheme.final_metrics(_Named(self.z, z), values)
             unknown = sorted(set(extra) - set(rec))
             if unknown:
                 raise TwinrotorInputError(f"{self._where()}: final_metrics reports {unknown[0]!r}, "
@@ -612,6 +613,23 @@ class ClosedLoop:
             return rec
         rec |= {k: math.nan for k in metric_columns(self.inactive_metrics)}
         return {k: rec[k] for k in metric_columns()}
+
+
+class _Named(Mapping):
+    """A vector read by name through its layout (no dict built: :meth:`ClosedLoop.metrics_of`
+    runs once per scenario of every sweep)."""
+
+    def __init__(self, layout, vec):
+        self._layout, self._vec = layout, vec
+
+    def __getitem__(self, name):
+        return float(self._vec[self._layout.index(name)])
+
+    def __iter__(self):
+        return iter(self._layout.names)
+
+    def __len__(self):
+        return len(self._layout.names)
 
 
 # ------------------------------------------------------------------------------------------------
