@@ -34,6 +34,7 @@ import numpy as np
 import twinrotor.controllers.adrc  # noqa: F401  (registers adrc)
 import twinrotor.controllers.dob  # noqa: F401  (registers pid-dob)
 import twinrotor.controllers.lqr  # noqa: F401  (registers lqr-i)
+import twinrotor.controllers.mpc  # noqa: F401  (registers mpc)
 import twinrotor.controllers.schemes  # noqa: F401
 import twinrotor.disturbances  # noqa: F401
 import twinrotor.metrics  # noqa: F401

@@ -41,6 +41,7 @@ import numpy as np
 
 from twinrotor.closed_loop import closed_loop
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.controllers.user import resolve_scheme
 from twinrotor.layout import Layout
 from twinrotor.model.derive import (
     DISTURBANCE_NAMES, INPUT_NAMES, NX, STATE_NAMES, derive_dynamics, rk4_with_rate, symbols,
@@ -353,6 +354,7 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
     -------
     ControllerModel
     """
+    config = resolve_scheme(controller).analysis_config(config)
     op = operating_point(controller, config, theta0, holds)
     loop, P, h, c0 = op.loop, op.P, op.h, op.c0
     y0, r0, tau0, tau_now0, f = op.y0, op.r0, op.tau0, op.tau_now0, op.f

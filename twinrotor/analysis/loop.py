@@ -146,7 +146,7 @@ def loop_model(config: Config | None = None, controller="pid", theta0: float = 0
     LoopModel
     """
     scheme = resolve_scheme(controller)
-    config = at_operating_point(config or Config(), theta0, step)
+    config = at_operating_point(scheme.analysis_config(config or Config()), theta0, step)
     scheme.validate(config)
     true = config.true_plant()
     dt = config.value("sim.dt")

@@ -78,6 +78,12 @@ class Scheme(Component):
         (``{name: value}`` by layout name), ``{"pitch_inertia_estimate": ...}``; default none."""
         return {}
 
+    def analysis_config(self, config):
+        """The configuration the linear analysis linearises under (default ``config``); a
+        scheme that holds its command over several samples (:meth:`StepContext.every`) returns
+        ``config`` sampled at its own period, at which its loop is time-invariant."""
+        return config
+
     def design(self, config) -> dict:
         """What the scheme was designed with under ``config`` (gains computed from the model,
         weights), as JSON-ready values; ``twinrotor margins`` reports it (default: nothing)."""
@@ -301,6 +307,19 @@ class StepContext(_Base):
         out = ca.if_else(self.slow, value, self.state(name))
         self.update(name, out)
         return out
+
+    def every(self, period):
+        """1 at the samples k = 0, m, 2m, ... (m = round(period / dt)), else 0: a scheme that
+        runs at ``period`` (a multiple of ``sim.dt``, the scheme's :meth:`Scheme.validate`
+        checks it) recomputes there and holds its command and state between them
+        (:meth:`update_at`; return ``ca.if_else(flag, u, ctx.u_prev)``). The linear analysis
+        samples such a loop at ``period`` (:meth:`Scheme.analysis_config`), where the flag is 1."""
+        m = ca.floor(period / self.dt + 0.5)
+        return self.k - m * ca.floor(self.k / m) < 0.5  # k mod m, exact for whole k and m
+
+    def update_at(self, flag, name: str, value) -> None:
+        """Set the next value of state ``name`` where ``flag`` is 1; keep it elsewhere."""
+        self.update(name, ca.if_else(flag, value, self.state(name)))
 
     def log(self, name: str, value) -> None:
         """Record the internal signal ``name`` (declared in ``internals``; a stem for both axes)."""

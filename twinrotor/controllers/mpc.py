@@ -1,0 +1,397 @@
+"""``mpc``: linear model-predictive control with hard voltage limits and soft pitch and rate limits.
+
+The prediction model is the toolkit's own linearisation of the controller's model of the plant
+(:func:`twinrotor.model.derive.derive_dynamics`, by CasADi's Jacobians) at the hover trim at
+``mpc.theta_design`` (0 rad), with the pitch gravity feed-forward u_ff = m g l_cm cos(theta) / K_pp
+(eq. 16) inside it: the MPC decides the voltages on top of the feed-forward, so the model it
+linearises is the one that runs (the feed-forward cancels the gravity torque's pitch dependence).
+It is discretised by a zero-order hold at the MPC's sample period ``mpc.period`` (20 ms) and
+augmented with the integrals of the angle errors, q_{k+1} = q_k + T_s (y_k - r) (rad s): the
+integral states make the tracking offset-free under a constant disturbance (a disturbance observer
+is the alternative; integral states need no second model and read what the loop measures).
+
+Each period the MPC solves, in deviation variables about the steady state of the reference
+(x_s = [r, 0], u_s from the model), the condensed quadratic programme
+
+    min_v  sum_{k<N} x_k' Q x_k + du_k' R du_k + x_N' P x_N  + rho sum over the soft rows of
+           max(0, |z| - z_max)^2
+    s.t.   -u_max <= u_ff + u_s + du_k <= u_max         (hard: the amplifier limits)
+
+over N = ``mpc.horizon`` samples (30: 0.6 s) with the moves blocked into ``mpc.moves`` (4) blocks
+of 1, 2, 4, ... samples (the last to the horizon's end), P the discrete Riccati solution of the
+unconstrained problem (so that without active constraints the MPC is the infinite-horizon LQR of
+its blocked moves), and soft rows z: the predicted pitch within +/- ``mpc.theta_limit`` (35 deg,
+inside the 40.5 deg stops) and the predicted pitch and yaw rates within ``mpc.rate_max_*``, at 10
+points spread over the horizon, with the quadratic exterior penalty ``mpc.rho``.
+
+The weights default to Quanser's LQR weights on the angles and rates (those of ``lqr-i``), with
+heavier integral weights (``mpc.q_int_* = 400``) and lighter voltage weights (``mpc.r_* = 0.2``),
+which put the unconstrained loop's pitch crossover near the paper's PID's (``twinrotor margins``
+prints both).
+
+The solver is an accelerated projected gradient (FISTA) with a fixed number of iterations
+``mpc.iterations`` (10), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
+from the better (by the cost) of the unconstrained solution clipped to the limits and the previous
+period's solution shifted by one block (the warm start). Every iterate is projected onto the
+voltage limits, so the command never exceeds them, converged or not; when the projected-gradient
+residual after the last iteration exceeds ``mpc.tol`` (0.01 V), the last iterate is used and the
+internal ``mpc_converged`` is 0 (the residual is logged as ``mpc_residual``). Without an active
+constraint the unconstrained solution is the exact minimiser and the iterations leave it: the
+MPC is then the linear controller du = K_mpc x (:func:`mpc_design` gives K_mpc), which is what
+``twinrotor margins`` analyses (at its sample period, :meth:`MPC.analysis_config`).
+
+The solver is written in CasADi operations, so it is part of the loop's one expression graph: the
+generated C loop, the SIMD lanes, the sweeps and ``export-controller`` run it as they run every
+scheme (no allocation, a fixed operation count: the worst case is the fixed iteration count).
+CasADi's ``qrqp`` active-set solver generates C too, but as a Function with data-dependent
+iterations it cannot be inlined in the loop's expression graph that the lanes vectorise; the tests
+check this solver's solution against ``qrqp`` on the same QP.
+
+The MPC holds its command between its samples: ``mpc.period`` is a multiple of ``sim.dt``, and the
+step recomputes only at the samples k = 0, m, 2m, ... (m = period / dt), through
+:meth:`twinrotor.controllers.base.StepContext.every`, which any scheme can use.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+
+from twinrotor.components import Derived, Param, Signal, State, axis_signals, axis_states, register
+from twinrotor.controllers.base import Scheme
+from twinrotor.controllers.pid import feedforward
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.model.derive import derive_dynamics
+from twinrotor.model.plant import PARAM_NAMES, hover_voltages
+
+__all__ = ["MPC", "MPC_PARAMS", "mpc_design", "MPCDesign", "MAX_MOVES", "N_POINTS"]
+
+#: Largest number of blocked moves per axis (the state holds the previous solution's moves).
+MAX_MOVES = 6
+#: Points of the horizon at which the soft limits are imposed.
+N_POINTS = 5
+_AUG = ("theta - r_theta", "psi - r_psi", "theta_dot", "psi_dot", "q_theta", "q_psi")
+
+MPC_PARAMS = (
+    Param("mpc.period", 0.02, "s", "MPC sample period: a multiple of sim.dt; the command is held "
+          "between samples", lo=0.0, lo_open=True, hi=1.0),
+    Param("mpc.horizon", 30, "-", "prediction horizon (MPC samples)", lo=10, hi=200, integer=True,
+          build=True),
+    Param("mpc.moves", 4, "-", "blocked moves per axis (blocks of 1, 2, 4, ... samples)", lo=1,
+          hi=MAX_MOVES, integer=True, build=True),
+    Param("mpc.iterations", 10, "-", "fixed iterations of the QP solver per sample (the worst "
+          "case)", lo=1, hi=500, integer=True, build=True),
+    Param("mpc.q_theta", 200.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
+          tunable=True),
+    Param("mpc.q_psi", 200.0, "1/rad^2", "state weight, yaw angle error", lo=0.0, hi=1e6,
+          tunable=True),
+    Param("mpc.q_theta_dot", 100.0, "s^2/rad^2", "state weight, pitch rate", lo=0.0, hi=1e6,
+          tunable=True),
+    Param("mpc.q_psi_dot", 100.0, "s^2/rad^2", "state weight, yaw rate", lo=0.0, hi=1e6,
+          tunable=True),
+    Param("mpc.q_int_theta", 400.0, "1/(rad^2 s^2)", "weight of the pitch error integral",
+          lo=1e-6, hi=1e7, tunable=True, why="the integral states make the tracking offset-free"),
+    Param("mpc.q_int_psi", 400.0, "1/(rad^2 s^2)", "weight of the yaw error integral", lo=1e-6,
+          hi=1e7, tunable=True, why="the integral states make the tracking offset-free"),
+    Param("mpc.r_pitch", 0.2, "1/V^2", "input weight, pitch voltage", lo=1e-6, hi=1e6,
+          tunable=True),
+    Param("mpc.r_yaw", 0.2, "1/V^2", "input weight, yaw voltage", lo=1e-6, hi=1e6, tunable=True),
+    Param("mpc.theta_limit", math.radians(35.0), "rad", "soft limit of the predicted pitch "
+          "(+/-)", lo=0.0, lo_open=True, hi=math.pi / 2),
+    Param("mpc.rate_max_pitch", 3.0, "rad/s", "soft limit of the predicted pitch rate (+/-)",
+          lo=0.0, lo_open=True, hi=1e3),
+    Param("mpc.rate_max_yaw", 3.0, "rad/s", "soft limit of the predicted yaw rate (+/-)",
+          lo=0.0, lo_open=True, hi=1e3),
+    Param("mpc.rho", 1e4, "1/rad^2", "weight of the soft limits' quadratic penalty", lo=0.0,
+          hi=1e9),
+    Param("mpc.int_limit", 10.0, "rad s", "limit of each integral state (+/-)", lo=0.0,
+          lo_open=True, hi=1e6),
+    Param("mpc.tol", 0.01, "V", "residual below which a solve counts as converged", lo=0.0,
+          lo_open=True, hi=1e3),
+    Param("mpc.theta_design", 0.0, "rad", "pitch of the linearisation the MPC predicts with",
+          lo=-1.5, hi=1.5),
+)
+
+
+class MPCDesign:
+    """The condensed QP of :class:`MPC` under one configuration (:func:`mpc_design`).
+
+    Attributes
+    ----------
+    Ts : float
+        Sample period (s).
+    A, B : ndarray
+        Continuous linearisation of the plant with the gravity feed-forward (4 x 4, 4 x 2).
+    Ad, Bd : ndarray
+        The augmented discrete model (6 x 6, 6 x 2), state :data:`_AUG`.
+    blocks : list of int
+        Lengths of the blocked moves (samples).
+    H, F : ndarray
+        The QP's Hessian (n x n) and linear map (n x 6): cost 1/2 v'Hv + (F x)'v, n = 2 moves.
+    K_unc : ndarray
+        -H^-1 F: the unconstrained solution (n x 6); its first two rows are K_mpc.
+    Sx, Sv : ndarray
+        The soft rows z = Sx x + Sv v (3 N_POINTS rows: pitch, pitch rate, yaw rate).
+    inv_L : float
+        Step of the projected gradient, 1 / lambda_max(H + 2 rho Sv'Sv).
+    u_trim : ndarray
+        The steady voltages on top of the feed-forward at theta_design (V).
+    M_r : ndarray
+        d u_s / d r (V/rad, 2 x 2): the steady voltages' change with the reference.
+    P : ndarray
+        The terminal weight (the discrete Riccati solution).
+    """
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+    @property
+    def K_mpc(self) -> np.ndarray:
+        """The unconstrained MPC's gain on the augmented state (2 x 6, V per state unit)."""
+        return self.K_unc[:2]
+
+
+def block_lengths(horizon: int, moves: int) -> list[int]:
+    """Lengths of the blocked moves: 1, 2, 4, ... and the rest of the horizon in the last."""
+    out, left = [], horizon
+    for j in range(moves - 1):
+        n = min(2 ** j, left - (moves - 1 - j))
+        out.append(max(n, 1))
+        left -= out[-1]
+    out.append(left)
+    return out
+
+
+def mpc_design(config) -> MPCDesign:
+    """The MPC's prediction model and condensed QP under ``config`` (module docstring)."""
+    v = config.value
+    key = (config.plant, float(v("mpc.theta_design")), float(v("mpc.period")),
+           int(v("mpc.horizon")), int(v("mpc.moves")),
+           tuple(float(v(f"mpc.q_{n}")) for n in ("theta", "psi", "theta_dot", "psi_dot",
+                                                   "int_theta", "int_psi")),
+           (float(v("mpc.r_pitch")), float(v("mpc.r_yaw"))), float(v("mpc.rho")))
+    return _design(*key)
+
+
+@functools.lru_cache(maxsize=32)
+def _design(plant, theta0, Ts, N, moves, q, r, rho):
+    import scipy.linalg as sla
+
+    x, du, d, p = (ca.SX.sym(n, m) for n, m in (("x", 4), ("du", 2), ("d", 2),
+                                                 ("p", len(PARAM_NAMES))))
+    ff_gain = plant.m_h * plant.g * plant.l_cm / plant.K_pp
+    u = ca.vertcat(ff_gain * ca.cos(x[0]), 0) + du
+    f = derive_dynamics()(x, u, d, p)
+    jac = ca.Function("mpc_jacobians", [x, du, d, p], [ca.jacobian(f, x), ca.jacobian(f, du)])
+    u_trim = hover_voltages(plant, theta0) - np.array([ff_gain * math.cos(theta0), 0.0])
+    A, B = (np.array(m) for m in jac([theta0, 0, 0, 0], u_trim, [0, 0], plant.vector()))
+    # zero-order hold at Ts, then the error integrals (forward sum)
+    M = sla.expm(np.block([[A, B], [np.zeros((2, 6))]]) * Ts)
+    Ad = np.zeros((6, 6))
+    Ad[:4, :4], Ad[4:, 4:] = M[:4, :4], np.eye(2)
+    Ad[4:, :2] = Ts * np.eye(2)
+    Bd = np.vstack([M[:4, 4:], np.zeros((2, 2))])
+    Q, R = np.diag(q), np.diag(r)
+    try:
+        P = sla.solve_discrete_are(Ad, Bd, Q, R)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise TwinrotorInputError(f"the MPC's terminal weight (discrete Riccati equation) has no "
+                                  f"solution for mpc.q_* = {q}, mpc.r_* = {r}: weight the angles "
+                                  f"and their integrals ({type(exc).__name__})") from None
+    blocks = block_lengths(N, moves)
+    n = 2 * moves
+    T = np.zeros((2 * N, n))  # du_k = T v
+    k = 0
+    for j, length in enumerate(blocks):
+        for _ in range(length):
+            T[2 * k:2 * k + 2, 2 * j:2 * j + 2] = np.eye(2)
+            k += 1
+    # predictions x_k = Phi_k x0 + Gam_k du, k = 0..N
+    Phi = [np.eye(6)]
+    Gam = [np.zeros((6, 2 * N))]
+    for k in range(N):
+        Phi.append(Ad @ Phi[-1])
+        G = Ad @ Gam[-1]
+        G[:, 2 * k:2 * k + 2] += Bd
+        Gam.append(G)
+    Hs = np.zeros((2 * N, 2 * N))
+    Fs = np.zeros((2 * N, 6))
+    for k in range(1, N + 1):
+        W = P if k == N else Q
+        Hs += Gam[k].T @ W @ Gam[k]
+        Fs += Gam[k].T @ W @ Phi[k]
+    Hs += np.kron(np.eye(N), R)
+    H = 2.0 * T.T @ Hs @ T
+    F = 2.0 * T.T @ Fs
+    H = 0.5 * (H + H.T)
+    K_unc = -np.linalg.solve(H, F)
+    points = [int(round(N * (i + 1) / N_POINTS)) for i in range(N_POINTS)]
+    rows = [(0, "theta"), (2, "theta_dot"), (3, "psi_dot")]
+    Sx = np.vstack([Phi[kk][i] for i, _ in rows for kk in points])
+    Sv = np.vstack([(Gam[kk] @ T)[i] for i, _ in rows for kk in points])
+    L = float(np.max(np.linalg.eigvalsh(H + 2.0 * rho * Sv.T @ Sv)))
+    # the steady voltages: the accelerations vanish at x = [r, 0]
+    M_r = -np.linalg.solve(B[2:4], A[2:4, 0:2])
+    return MPCDesign(Ts=Ts, A=A, B=B, Ad=Ad, Bd=Bd, blocks=blocks, H=H, F=F, K_unc=K_unc, Sx=Sx,
+                     Sv=Sv, inv_L=1.0 / L, u_trim=u_trim, M_r=M_r, P=P, theta0=theta0,
+                     points=points)
+
+
+def _entry(name, i, j, config):
+    m = getattr(mpc_design(config), name)
+    m = np.atleast_2d(np.asarray(m, float))
+    return float(m[i, j]) if i < m.shape[0] and j < m.shape[1] else 0.0
+
+
+def _scalar(name, config):
+    return float(getattr(mpc_design(config), name))
+
+
+_NV = 2 * MAX_MOVES
+_NZ = 3 * N_POINTS
+_MATRICES = {"H": (_NV, _NV), "F": (_NV, 6), "K_unc": (_NV, 6), "Sx": (_NZ, 6), "Sv": (_NZ, _NV),
+             "u_trim": (1, 2), "M_r": (2, 2)}
+_DERIVED = tuple(
+    Derived(f"mpc.{name}_{i}_{j}", "-", f"MPC design: {name}[{i}, {j}]",
+            functools.partial(_entry, name, i, j))
+    for name, (ni, nj) in _MATRICES.items() for i in range(ni) for j in range(nj)) + (
+    Derived("mpc.inv_L", "-", "step of the projected gradient", functools.partial(_scalar, "inv_L")),
+    Derived("mpc.u_max_pitch", "V", "the controller's pitch voltage limit",
+            lambda c: float(c.plant.u_p_max)),
+    Derived("mpc.u_max_yaw", "V", "the controller's yaw voltage limit",
+            lambda c: float(c.plant.u_y_max)),
+)
+
+
+def _matrix(ctx, name, ni, nj):
+    return ca.vertcat(*[ca.horzcat(*[ctx.param(f"mpc.{name}_{i}_{j}") for j in range(nj)])
+                        for i in range(ni)])
+
+
+class MPC(Scheme):
+    """Linear MPC with hard voltage limits and soft pitch and rate limits (module docstring)."""
+
+    name = "mpc"
+    description = ("linear MPC: condensed QP on the linearised plant with integral states, hard "
+                   "voltage limits, soft pitch and rate limits")
+    params = MPC_PARAMS
+    derived = _DERIVED
+    state = (*axis_states("q", "rad s", "integral of the angle error y - r"),
+             *(State(f"v{j}_{ax}", "V", f"previous solution's move {j} ({ax}), the warm start")
+               for j in range(MAX_MOVES) for ax in ("theta", "psi")))
+    internals = (Signal("u_ff", "V", "gravity feed-forward voltage"),
+                 Signal("mpc_residual", "V", "projected-gradient residual after the last "
+                        "iteration"),
+                 Signal("mpc_converged", "-", "1 when the residual is below mpc.tol, else 0 "
+                        "(the last iterate is used)"),
+                 Signal("mpc_sample", "-", "1 at the MPC's samples, 0 where the command is held"))
+
+    def validate(self, config) -> None:
+        dt, Ts = config.value("sim.dt"), config.value("mpc.period")
+        m = Ts / dt
+        if abs(m - round(m)) > 1e-9 * max(m, 1.0) or round(m) < 1:
+            raise TwinrotorInputError(
+                f"mpc.period = {Ts:g} s must be a whole multiple of sim.dt = {dt:g} s "
+                f"(e.g. {max(round(m), 1) * dt:g} s)")
+        mpc_design(config)
+
+    def analysis_config(self, config):
+        """The configuration the linear analysis uses: the loop sampled at the MPC's period (its
+        command is held over the period, so the loop is linear time-invariant at that period)."""
+        return config.with_overrides({"sim.dt": float(config.value("mpc.period")),
+                                      "mpc.period": float(config.value("mpc.period"))})
+
+    def step(self, ctx):
+        Nu = int(ctx.build("mpc.moves"))
+        iters = int(ctx.build("mpc.iterations"))
+        n = 2 * Nu
+        p = ctx.param
+        slow = ctx.every(p("mpc.period"))
+        Ts = p("mpc.period")
+        H = _matrix(ctx, "H", n, n)
+        F = _matrix(ctx, "F", n, 6)
+        K_unc = _matrix(ctx, "K_unc", n, 6)
+        Sx = _matrix(ctx, "Sx", _NZ, 6)
+        Sv = _matrix(ctx, "Sv", _NZ, n)
+        M_r = _matrix(ctx, "M_r", 2, 2)
+        u_trim = ca.vertcat(p("mpc.u_trim_0_0"), p("mpc.u_trim_0_1"))
+        inv_L, rho = p("mpc.inv_L"), p("mpc.rho")
+        u_max = ca.vertcat(p("mpc.u_max_pitch"), p("mpc.u_max_yaw"))
+        y, r = ctx.y, ctx.r
+        q = ctx.state("q")
+        xa = ca.vertcat(y[0] - r[0], y[1] - r[1], y[2], y[3], q)
+        u_ff = feedforward()(y[0], 1.0, ctx.nom.ff_gain)
+        ctx.log("u_ff", u_ff)
+        u_s = u_trim + ca.mtimes(M_r, r - ca.vertcat(p("mpc.theta_design"), 0))
+        base = ca.vertcat(u_ff, 0) + u_s
+        lo = ca.repmat(-u_max - base, Nu, 1)
+        hi = ca.repmat(u_max - base, Nu, 1)
+        clip = lambda w: ca.fmin(ca.fmax(w, lo), hi)
+        g = ca.mtimes(F, xa)
+        z0 = ca.mtimes(Sx, xa)
+        th_lim, rates = p("mpc.theta_limit"), ca.vertcat(p("mpc.rate_max_pitch"),
+                                                         p("mpc.rate_max_yaw"))
+        z_hi = ca.vertcat(ca.repmat(th_lim - r[0], N_POINTS, 1),
+                          ca.repmat(rates[0], N_POINTS, 1), ca.repmat(rates[1], N_POINTS, 1))
+        z_lo = ca.vertcat(ca.repmat(-th_lim - r[0], N_POINTS, 1),
+                          ca.repmat(-rates[0], N_POINTS, 1), ca.repmat(-rates[1], N_POINTS, 1))
+
+        def excess(w):
+            z = z0 + ca.mtimes(Sv, w)
+            return ca.fmax(z - z_hi, 0) - ca.fmax(z_lo - z, 0)
+
+        def cost(w):
+            e = excess(w)
+            return 0.5 * ca.dot(w, ca.mtimes(H, w)) + ca.dot(g, w) + rho * ca.dot(e, e)
+
+        def grad(w):
+            return ca.mtimes(H, w) + g + 2.0 * rho * ca.mtimes(Sv.T, excess(w))
+
+        v_prev = ca.vertcat(*[ctx.state(f"v{j}_{ax}") for j in range(Nu) for ax in ("theta", "psi")])
+        shifted = ca.vertcat(v_prev[2:], v_prev[n - 2:]) if Nu > 1 else v_prev
+        v_a, v_b = clip(ca.mtimes(K_unc, xa)), clip(shifted)
+        v = ca.if_else(cost(v_a) <= cost(v_b), v_a, v_b)
+        w, t = v, 1.0
+        for _ in range(iters):  # FISTA, its momentum coefficients numbers
+            v_new = clip(w - inv_L * grad(w))
+            t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+            w = v_new + ((t - 1.0) / t_new) * (v_new - v)
+            v, t = v_new, t_new
+        residual = ca.mmax(ca.fabs(v - clip(v - inv_L * grad(v))))
+        ctx.log("mpc_residual", residual)
+        ctx.log("mpc_converged", ca.if_else(residual <= p("mpc.tol"), 1, 0))
+        ctx.log("mpc_sample", slow)
+        u = ca.fmin(ca.fmax(base + v[0:2], -u_max), u_max)
+        lim = p("mpc.int_limit")
+        ctx.update_at(slow, "q", ca.fmin(ca.fmax(q + Ts * (y[0:2] - r), -lim), lim))
+        for j in range(MAX_MOVES):
+            for a, ax in enumerate(("theta", "psi")):
+                name = f"v{j}_{ax}"
+                if j < Nu:
+                    ctx.update_at(slow, name, v[2 * j + a])
+                else:  # a move this build does not use
+                    ctx.update(name, 0)
+        return ca.if_else(slow, u, ctx.u_prev)
+
+    def design(self, config) -> dict:
+        """The prediction model, the blocks and the unconstrained gain (``twinrotor margins``)."""
+        d = mpc_design(config)
+        v = config.value
+        return {"mpc_gain_unconstrained": d.K_mpc.tolist(),
+                "mpc_state": list(_AUG),
+                "blocks": d.blocks, "sample_period_s": d.Ts, "horizon": int(v("mpc.horizon")),
+                "iterations": int(v("mpc.iterations")),
+                "weights": {"Q": [v(f"mpc.q_{n}") for n in ("theta", "psi", "theta_dot",
+                                                             "psi_dot", "int_theta", "int_psi")],
+                            "R": [v("mpc.r_pitch"), v("mpc.r_yaw")]},
+                "method": "linear MPC without an active constraint is the linear controller "
+                          "du = K_mpc x_aug (the unconstrained solution's first move), with "
+                          "the error integrals as its state; linearised at the hover trim at "
+                          f"theta = {v('mpc.theta_design'):g} rad and sampled at "
+                          f"{d.Ts:g} s"}
+
+
+MPC_SCHEME = register(MPC())
