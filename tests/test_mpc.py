@@ -91,3 +91,93 @@ def test_unconstrained_mpc_equals_the_typed_mpc_and_its_margins_python_controls(
     assert m.gain_crossover_rad_s == pytest.approx(float(np.atleast_1d(wcp)[np.argmin(pm)]),
                                                    rel=5e-3)
     assert m.phase_crossover_rad_s == pytest.approx(math.pi / cfg.value("mpc.period"), rel=5e-3)
+
+
+def _step_solution(cfg, y, r):
+    """The moves the MPC's step chooses at sample 0 from rest state c0 (its loop's controller)."""
+    loop = closed_loop("mpc", cfg)
+    P = loop.vector(cfg)
+    c0 = np.array(loop.controller_init(y, r, P)).ravel()
+    c_next, u, w = loop.controller(c0, y, r, np.zeros(2), np.zeros(2), 0.0, P, 0.0, np.zeros(2),
+                                   np.zeros(2), np.zeros(2), np.zeros(4))
+    names = loop.c.names
+    moves = int(cfg.value("mpc.moves"))
+    v = np.array([float(c_next[names.index(f"v{j}_{ax}")]) for j in range(moves)
+                  for ax in ("theta", "psi")])
+    return v, np.array(u).ravel(), dict(zip(loop.internal_names, np.array(w).ravel()))
+
+
+def test_constrained_solution_equals_qrqp():
+    """A 0.5 rad pitch error with the soft pitch limit at 10 deg: the voltage limits and the soft
+    rows are active. The step's moves (mpc.iterations = 300) equal CasADi's qrqp on the same QP
+    written with slack variables (s >= 0, z - z_max <= s, penalty rho s^2) to 1e-4 V, and the
+    command stays within the voltage limits."""
+    cfg = Config().with_overrides({"mpc.iterations": 300, "mpc.theta_limit": math.radians(10)})
+    d = mpc_design(cfg)
+    y, r = np.array([-0.3, 0.1, 0.0, 0.0]), np.array([0.2, 0.0])
+    v_step, u, w = _step_solution(cfg, y, r)
+    assert w["mpc_converged"] == 1.0
+    # the QP in (v, s_hi, s_lo), from the design's matrices
+    xa = np.array([y[0] - r[0], y[1] - r[1], y[2], y[3], 0.0, 0.0])
+    n, nz = d.H.shape[0], 3 * N_POINTS
+    P = cfg.plant
+    u_ff = P.m_h * P.g * P.l_cm / P.K_pp * math.cos(y[0])
+    base = np.array([u_ff, 0.0]) + d.u_trim + d.M_r @ (r - [0.0, 0.0])
+    umax = np.array([P.u_p_max, P.u_y_max])
+    lim, rates = cfg.value("mpc.theta_limit"), [cfg.value("mpc.rate_max_pitch"),
+                                                cfg.value("mpc.rate_max_yaw")]
+    z_hi = np.concatenate([np.full(N_POINTS, lim - r[0]), np.full(N_POINTS, rates[0]),
+                           np.full(N_POINTS, rates[1])])
+    z_lo = np.concatenate([np.full(N_POINTS, -lim - r[0]), np.full(N_POINTS, -rates[0]),
+                           np.full(N_POINTS, -rates[1])])
+    z0 = d.Sx @ xa
+    rho = cfg.value("mpc.rho")
+    Hq = sla.block_diag(d.H, 2 * rho * np.eye(2 * nz))
+    gq = np.concatenate([d.F @ xa, np.zeros(2 * nz)])
+    I = np.eye(nz)
+    A = np.block([[d.Sv, -I, np.zeros((nz, nz))], [-d.Sv, np.zeros((nz, nz)), -I]])
+    ub_a = np.concatenate([z_hi - z0, z0 - z_lo])  # z <= z_hi + s_hi, z >= z_lo - s_lo
+    lbx = np.concatenate([np.tile(-umax - base, n // 2), np.zeros(2 * nz)])
+    ubx = np.concatenate([np.tile(umax - base, n // 2), np.full(2 * nz, np.inf)])
+    solver = ca.conic("qp", "qrqp", {"h": ca.DM(Hq).sparsity(), "a": ca.DM(A).sparsity()},
+                      {"print_iter": False, "print_header": False, "print_info": False})
+    sol = solver(h=Hq, g=gq, a=A, lba=-np.inf, uba=ub_a, lbx=lbx, ubx=ubx)
+    v_ref = np.array(sol["x"]).ravel()[:n]
+    assert np.any(np.isclose(v_ref, np.tile(umax - base, n // 2), atol=1e-6)) or \
+        np.any(np.isclose(v_ref, np.tile(-umax - base, n // 2), atol=1e-6))  # a limit is active
+    np.testing.assert_allclose(v_step, v_ref, atol=1e-4)
+    assert np.all(np.abs(u) <= umax)
+
+
+def test_command_held_between_the_mpc_samples_and_period_checked():
+    """mpc.period = 20 ms at sim.dt = 1 ms: the command changes only at samples 0, 20, 40, ...
+    (mpc_sample = 1 there), and a period that is no multiple of sim.dt is refused naming both."""
+    r = simulate("mpc", {"sim.duration": 0.5, "disturbance.kind": "sine"})
+    k = np.arange(len(r.t))
+    np.testing.assert_array_equal(r["mpc_sample"], (k % 20 == 0).astype(float))
+    du = np.abs(np.diff(r["u_theta"])) + np.abs(np.diff(r["u_psi"]))
+    changed = k[1:][du > 0]
+    assert len(changed) > 5 and np.all(changed % 20 == 0)
+    with pytest.raises(TwinrotorInputError, match=r"mpc.period = 0.0215 s .* sim.dt = 0.001 s"):
+        simulate("mpc", {"mpc.period": 0.0215, "sim.duration": 0.1})
+
+
+def test_square_with_pulses_within_voltage_limits_and_offset_free():
+    """A 15 deg pitch square (period 20 s) under a constant pitch disturbance torque (the pulse
+    kind with its pulse held from 1 s to the end) and pulses on yaw: the command never exceeds
+    the voltage limits (before the loop's saturation), and the steady-state error at the end of
+    each constant stretch is below 0.05 deg on both axes, i.e. zero up to the settling band of
+    the integral states (numpy on the logged signals)."""
+    cfg = {"ref.kind_pitch": "square", "ref.amplitude_pitch": math.radians(15),
+           "ref.period_pitch": 20.0, "sim.duration": 20.0, "disturbance.kind": "pulse",
+           "disturbance.pulse_period": 100.0, "disturbance.pulse_width": 0.99}
+    r = simulate("mpc", cfg)
+    umax = np.array([Config().plant.u_p_max, Config().plant.u_y_max])
+    u = np.column_stack([r["u_theta"], r["u_psi"]])
+    assert np.all(np.abs(u) <= umax)
+    assert np.max(np.abs(u[:, 0])) > 0.9 * umax[0]  # the command came near the limit
+    assert np.max(np.abs(r["d_theta"])) > 0.5  # the disturbance torque is on (N m)
+    for t_end in (9.999, 19.999):
+        i = int(np.searchsorted(r.t, t_end))
+        for ax, ref in (("theta", "ref_theta"), ("psi", "ref_psi")):
+            assert abs(math.degrees(r[ax][i] - r[ref][i])) < 0.05, (ax, t_end)

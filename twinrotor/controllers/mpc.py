@@ -30,7 +30,7 @@ which put the unconstrained loop's pitch crossover near the paper's PID's (``twi
 prints both).
 
 The solver is an accelerated projected gradient (FISTA) with a fixed number of iterations
-``mpc.iterations`` (10), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
+``mpc.iterations`` (20), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
 from the better (by the cost) of the unconstrained solution clipped to the limits and the previous
 period's solution shifted by one block (the warm start). Every iterate is projected onto the
 voltage limits, so the command never exceeds them, converged or not; when the projected-gradient
@@ -82,7 +82,7 @@ MPC_PARAMS = (
           build=True),
     Param("mpc.moves", 4, "-", "blocked moves per axis (blocks of 1, 2, 4, ... samples)", lo=1,
           hi=MAX_MOVES, integer=True, build=True),
-    Param("mpc.iterations", 10, "-", "fixed iterations of the QP solver per sample (the worst "
+    Param("mpc.iterations", 20, "-", "fixed iterations of the QP solver per sample (the worst "
           "case)", lo=1, hi=500, integer=True, build=True),
     Param("mpc.q_theta", 200.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
           tunable=True),
@@ -105,7 +105,7 @@ MPC_PARAMS = (
           lo=0.0, lo_open=True, hi=1e3),
     Param("mpc.rate_max_yaw", 3.0, "rad/s", "soft limit of the predicted yaw rate (+/-)",
           lo=0.0, lo_open=True, hi=1e3),
-    Param("mpc.rho", 1e4, "1/rad^2", "weight of the soft limits' quadratic penalty", lo=0.0,
+    Param("mpc.rho", 1e3, "1/rad^2", "weight of the soft limits' quadratic penalty", lo=0.0,
           hi=1e9),
     Param("mpc.int_limit", 10.0, "rad s", "limit of each integral state (+/-)", lo=0.0,
           lo_open=True, hi=1e6),
@@ -232,12 +232,16 @@ def _design(plant, theta0, Ts, N, moves, q, r, rho):
     rows = [(0, "theta"), (2, "theta_dot"), (3, "psi_dot")]
     Sx = np.vstack([Phi[kk][i] for i, _ in rows for kk in points])
     Sv = np.vstack([(Gam[kk] @ T)[i] for i, _ in rows for kk in points])
-    L = float(np.max(np.linalg.eigvalsh(H + 2.0 * rho * Sv.T @ Sv)))
+    # Jacobi scaling v = D w (boxes stay boxes): the long last block would otherwise dominate
+    # the Hessian; with the defaults it takes the penalised condition number from ~2e3 to ~50
+    Dg = 1.0 / np.sqrt(np.diag(H + 2.0 * rho * Sv.T @ Sv))
+    Hw, Fw, Svw = Dg[:, None] * H * Dg[None, :], Dg[:, None] * F, Sv * Dg[None, :]
+    L = float(np.max(np.linalg.eigvalsh(Hw + 2.0 * rho * Svw.T @ Svw)))
     # the steady voltages: the accelerations vanish at x = [r, 0]
     M_r = -np.linalg.solve(B[2:4], A[2:4, 0:2])
     return MPCDesign(Ts=Ts, A=A, B=B, Ad=Ad, Bd=Bd, blocks=blocks, H=H, F=F, K_unc=K_unc, Sx=Sx,
                      Sv=Sv, inv_L=1.0 / L, u_trim=u_trim, M_r=M_r, P=P, theta0=theta0,
-                     points=points)
+                     points=points, D=Dg[None, :], Hw=Hw, Fw=Fw, Kw=K_unc / Dg[:, None], Svw=Svw)
 
 
 def _entry(name, i, j, config):
@@ -252,8 +256,8 @@ def _scalar(name, config):
 
 _NV = 2 * MAX_MOVES
 _NZ = 3 * N_POINTS
-_MATRICES = {"H": (_NV, _NV), "F": (_NV, 6), "K_unc": (_NV, 6), "Sx": (_NZ, 6), "Sv": (_NZ, _NV),
-             "u_trim": (1, 2), "M_r": (2, 2)}
+_MATRICES = {"Hw": (_NV, _NV), "Fw": (_NV, 6), "Kw": (_NV, 6), "Sx": (_NZ, 6),
+             "Svw": (_NZ, _NV), "D": (1, _NV), "u_trim": (1, 2), "M_r": (2, 2)}
 _DERIVED = tuple(
     Derived(f"mpc.{name}_{i}_{j}", "-", f"MPC design: {name}[{i}, {j}]",
             functools.partial(_entry, name, i, j))
@@ -311,11 +315,12 @@ class MPC(Scheme):
         p = ctx.param
         slow = ctx.every(p("mpc.period"))
         Ts = p("mpc.period")
-        H = _matrix(ctx, "H", n, n)
-        F = _matrix(ctx, "F", n, 6)
-        K_unc = _matrix(ctx, "K_unc", n, 6)
+        H = _matrix(ctx, "Hw", n, n)  # the scaled problem in w, v = D w
+        F = _matrix(ctx, "Fw", n, 6)
+        K_unc = _matrix(ctx, "Kw", n, 6)
         Sx = _matrix(ctx, "Sx", _NZ, 6)
-        Sv = _matrix(ctx, "Sv", _NZ, n)
+        Sv = _matrix(ctx, "Svw", _NZ, n)
+        D = ca.vertcat(*[p(f"mpc.D_0_{j}") for j in range(n)])
         M_r = _matrix(ctx, "M_r", 2, 2)
         u_trim = ca.vertcat(p("mpc.u_trim_0_0"), p("mpc.u_trim_0_1"))
         inv_L, rho = p("mpc.inv_L"), p("mpc.rho")
@@ -327,8 +332,8 @@ class MPC(Scheme):
         ctx.log("u_ff", u_ff)
         u_s = u_trim + ca.mtimes(M_r, r - ca.vertcat(p("mpc.theta_design"), 0))
         base = ca.vertcat(u_ff, 0) + u_s
-        lo = ca.repmat(-u_max - base, Nu, 1)
-        hi = ca.repmat(u_max - base, Nu, 1)
+        lo = ca.repmat(-u_max - base, Nu, 1) / D
+        hi = ca.repmat(u_max - base, Nu, 1) / D
         clip = lambda w: ca.fmin(ca.fmax(w, lo), hi)
         g = ca.mtimes(F, xa)
         z0 = ca.mtimes(Sx, xa)
@@ -352,15 +357,17 @@ class MPC(Scheme):
 
         v_prev = ca.vertcat(*[ctx.state(f"v{j}_{ax}") for j in range(Nu) for ax in ("theta", "psi")])
         shifted = ca.vertcat(v_prev[2:], v_prev[n - 2:]) if Nu > 1 else v_prev
-        v_a, v_b = clip(ca.mtimes(K_unc, xa)), clip(shifted)
-        v = ca.if_else(cost(v_a) <= cost(v_b), v_a, v_b)
-        w, t = v, 1.0
+        w_a, w_b = clip(ca.mtimes(K_unc, xa)), clip(shifted / D)
+        w = ca.if_else(cost(w_a) <= cost(w_b), w_a, w_b)
+        y_k, t = w, 1.0
         for _ in range(iters):  # FISTA, its momentum coefficients numbers
-            v_new = clip(w - inv_L * grad(w))
+            w_new = clip(y_k - inv_L * grad(y_k))
             t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
-            w = v_new + ((t - 1.0) / t_new) * (v_new - v)
-            v, t = v_new, t_new
-        residual = ca.mmax(ca.fabs(v - clip(v - inv_L * grad(v))))
+            y_k = w_new + ((t - 1.0) / t_new) * (w_new - w)
+            w, t = w_new, t_new
+        # the fixed-point residual of the projected gradient, in volts
+        residual = ca.mmax(ca.fabs(D * (w - clip(w - inv_L * grad(w)))))
+        v = D * w
         ctx.log("mpc_residual", residual)
         ctx.log("mpc_converged", ca.if_else(residual <= p("mpc.tol"), 1, 0))
         ctx.log("mpc_sample", slow)
