@@ -181,3 +181,19 @@ def test_square_with_pulses_within_voltage_limits_and_offset_free():
         i = int(np.searchsorted(r.t, t_end))
         for ax, ref in (("theta", "ref_theta"), ("psi", "ref_psi")):
             assert abs(math.degrees(r[ax][i] - r[ref][i])) < 0.05, (ax, t_end)
+
+
+def test_constraint_study_mpc_keeps_the_range_a_same_bandwidth_pid_leaves():
+    """The study (15 deg square, the paper's pulses, 40 s, range +/-20 deg): the PID scaled to
+    the MPC's pitch bandwidth matches it within 2 % (-3 dB of the linear loops, recomputed
+    here from python-control's frequency response); the MPC's pitch stays inside the range and
+    the PID's leaves it (numpy on the logged pitch); the MPC never commands beyond 24 V; with
+    the pulse held on (a constant torque) its error at the stretches' ends is below 0.01 deg."""
+    from twinrotor.studies.constraints import constraint_study
+
+    s = constraint_study(bisections=9)
+    assert s.bandwidth_rad_s["pid"] == pytest.approx(s.bandwidth_rad_s["mpc"], rel=0.02)
+    th_mpc, th_pid = (np.abs(np.asarray(s.runs[n]["theta"])) for n in ("mpc", "pid"))
+    assert th_mpc.max() < math.radians(20.0) < th_pid.max()
+    assert np.max(np.abs(s.runs["mpc"]["u_theta"])) <= 24.0
+    assert s.rows["mpc"]["held_steady_error_rad"] < math.radians(0.01)
