@@ -78,6 +78,11 @@ class Scheme(Component):
         (``{name: value}`` by layout name), ``{"pitch_inertia_estimate": ...}``; default none."""
         return {}
 
+    def export_notes(self, config) -> str:
+        """Lines for the exported controller's header and README (``export-controller``), e.g.
+        a solver's worst-case iteration count (default none)."""
+        return ""
+
     def analysis_config(self, config):
         """The configuration the linear analysis linearises under (default ``config``); a
         scheme that holds its command over several samples (:meth:`StepContext.every`) returns

@@ -302,6 +302,15 @@ class MPC(Scheme):
                 f"(e.g. {max(round(m), 1) * dt:g} s)")
         mpc_design(config)
 
+    def export_notes(self, config) -> str:
+        """The solver's fixed (worst-case) iteration count and the hold, for the export."""
+        v = config.value
+        m = int(round(v("mpc.period") / v("sim.dt")))
+        return (f"MPC: each solve runs exactly {int(v('mpc.iterations'))} projected-gradient "
+                f"iterations (the worst case is the fixed count; no allocation, a fixed operation "
+                f"count), on {2 * int(v('mpc.moves'))} variables; the command is recomputed every "
+                f"{m} samples (mpc.period = {v('mpc.period'):g} s) and held between them.")
+
     def analysis_config(self, config):
         """The configuration the linear analysis uses: the loop sampled at the MPC's period (its
         command is held over the period, so the loop is linear time-invariant at that period)."""
