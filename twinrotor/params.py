@@ -35,6 +35,7 @@ import twinrotor.controllers.adrc  # noqa: F401  (registers adrc)
 import twinrotor.controllers.dob  # noqa: F401  (registers pid-dob)
 import twinrotor.controllers.lqr  # noqa: F401  (registers lqr-i)
 import twinrotor.controllers.schemes  # noqa: F401
+import twinrotor.controllers.smc  # noqa: F401  (registers smc)
 import twinrotor.disturbances  # noqa: F401
 import twinrotor.metrics  # noqa: F401
 import twinrotor.references  # noqa: F401  (registers the reference generators)
