@@ -177,7 +177,7 @@ _RIG = Config.rig().with_overrides({"disturbance.kind": "random", "sim.duration"
 
 
 @pytest.mark.parametrize("name", ["pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc",
-                                  "lqr-i", "pid-dob", "adrc"])
+                                  "lqr-i", "pid-dob", "adrc", "smc"])
 def test_exported_controller_matches_simulate_on_the_rig(tmp_path, name):
     """--rig quanser, random disturbance, 8 s: the exported controller in a C closed loop with the
     independent plant gives simulate's voltages to 1e-12 V at every sample; the object compiles
