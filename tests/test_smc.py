@@ -121,7 +121,7 @@ def test_margins_are_those_of_the_law_inside_the_layer(sets):
     _, pm, _, wgc = ct.margin((fr.magnitude.ravel(), np.degrees(np.unwrap(fr.phase.ravel())), w))
     assert abs(rep["pitch"]["phase_margin_deg"] - pm) <= 1e-3, (rep["pitch"], pm)
     assert abs(rep["pitch"]["gain_crossover_rad_s"] - wgc) <= 1e-4 * wgc
-    assert rep["pitch"]["closed_loop_stable"] is True
+    assert rep["pitch"]["closed_loop_stable"] is True and rep["closed_loop"]["stable"] is True
     L_nyq = complex(L(-1.0))
     assert abs(L_nyq.imag) < 1e-12 and L_nyq.real < 0
     g = 1.0 / abs(L_nyq)

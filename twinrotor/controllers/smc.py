@@ -125,12 +125,12 @@ class SlidingMode(Scheme):
         e, e_dot = ctx.e, -rate
         lam = ctx.param("smc.lambda")
         sigma = e_dot + lam * e
-        w = ctx.state("w_st")
         if kind == "boundary":
             a_sw = ctx.param("smc.k") * ca.fmin(ca.fmax(sigma / ctx.param("smc.phi"), -1), 1)
-            ctx.update("w_st", w)
+            ctx.update("w_st", ca.DM.zeros(2))  # unused: a pole at z = 0, not a held 1
         else:
             sgn = ca.sign(sigma)
+            w = ctx.state("w_st")
             a_sw = ctx.param("smc.k1") * ca.sqrt(ca.fabs(sigma)) * sgn + w
             ctx.update("w_st", w + ctx.dt * ctx.param("smc.k2") * sgn)
         a_d = lam * e_dot + a_sw
