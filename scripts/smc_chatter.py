@@ -5,7 +5,7 @@ for each boundary-layer width phi (both axes) and prints, per phi, the toolkit's
 ``voltage_chatter_rms`` (V, RMS of u_k - u_{k-1}), ``error_rms`` over t >= 1 s (rad, the
 disturbance-rejection error after the step, reported in deg) and ``itae`` (rad s^2) per axis.
 
-    python scripts/smc_chatter.py                    # 5 widths, 30 s each
+    python scripts/smc_chatter.py                    # 6 widths, 30 s each
     python scripts/smc_chatter.py --quick            # 3 widths, 4 s each
     python scripts/smc_chatter.py --phi 0.5 0.05 --json
 """
@@ -18,7 +18,7 @@ import twinrotor as tr
 
 #: The widths of the table (rad/s): from a layer whose pole k/phi is near the PID's crossover to
 #: one narrower than a sample's switching resolves (phi < k dt / 2 = 0.0075 rad/s).
-PHIS = (1.0, 0.3, 0.1, 0.03, 0.003)
+PHIS = (1.0, 0.3, 0.1, 0.03, 0.01, 0.003)
 _KEYS = ("voltage_chatter_rms", "error_rms", "itae")
 
 

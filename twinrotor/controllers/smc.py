@@ -37,31 +37,58 @@ pitch voltage (the PID's and the LQR's). The switching term (``smc.kind``, a bui
 Defaults (``boundary``). The paper's pulse is 10 x 0.076 N m on pitch and 10 x 0.063 N m on yaw:
 8.8 and 6.9 rad/s^2 over the model's effective inertias, and the pitch feed-forward puts a
 further 3.0 rad/s^2 cross torque on yaw; k = 15 rad/s^2 on both axes exceeds these by 1.7 and
-1.5 times (at full switching the yaw asks 19 V, beyond its 15 V, only during the reaching phase
-of the step). lambda = 5 1/s gives the step on the surface a time constant of 0.2 s, the 2 %
-band 0.8 s after reaching it, as fast as the PID of Table 4 settles (its dominant closed-loop
-poles are slower, -2.4 and -0.7 rad/s pitch, but its crossover is 34 rad/s pitch, 20 rad/s yaw).
-phi = 0.1 rad/s puts the layer's pole at k/phi = 150 rad/s, four to eight times the PID's
-crossover, inside the discrete limit k/phi < 2/dt = 2000 rad/s, and holds the pulse's error at
-phi f/(J k lambda) = 0.7 deg pitch.
+1.5 times (at full switching the yaw asks K^-1 J k = 17 V, beyond its 15 V, only in the
+reaching phase of the step). The PID of Table 4 has its pitch (yaw) loop crossover at 34 (20)
+rad/s and closed-loop bandwidth 28 (19) rad/s, with slow dominant poles from its integral
+(-2.4 and -0.7 rad/s pitch). Inside the layer the SMC's loop crosses over near lambda + k/phi
+and its slow pole is -lambda. lambda = 5 1/s gives the step on the surface a time constant of
+0.2 s (the 2 % band 0.8 s after reaching it; measured settling 0.85 / 0.75 s against the PID's
+4.4 / 5.3 s); phi = 0.1 rad/s puts the layer's pole at k/phi = 150 rad/s: crossover 146 rad/s
+(``margins``), four to eight times the PID's, inside the discrete limit k/phi < 2/dt = 2000
+rad/s, with the pulse's error phi f/(J k lambda) = 0.67 deg on pitch. Without an integral, a
+model error is a steady error too: on the +/-20 % Monte-Carlo plants of ``compare`` the
+gravity mismatch leaves the error outside the 2 % band (no plant settles).
 
 Chattering: the layer trades chatter for tracking. ``scripts/smc_chatter.py`` runs the paper's
-pulse (30 s, defaults otherwise) for five widths; on a 2-core AMD EPYC (AVX2):
+pulse (30 s, the defaults otherwise, ideal sensors) for six widths on both axes; measured on a
+2-core AMD EPYC (AVX2):
 
-=========  ==================  ==================  ===============  ===============
-phi rad/s  chatter pitch (V)   chatter yaw (V)     error RMS pitch  error RMS yaw
-=========  ==================  ==================  ===============  ===============
-TABLE
-=========  ==================  ==================  ===============  ===============
+=========  =================  ===============  ===================  =================
+phi rad/s  chatter pitch (V)  chatter yaw (V)  error RMS pitch deg  error RMS yaw deg
+=========  =================  ===============  ===================  =================
+1          0.0083             0.0270           3.034                4.111
+0.3        0.0171             0.0470           0.926                1.248
+0.1        0.0318             0.0820           0.308                0.416
+0.03       0.0658             0.1642           0.092                0.125
+0.01       0.1894             0.4718           0.032                0.042
+0.003      11.06              19.93            0.052                0.040
+=========  =================  ===============  ===================  =================
 
-(``voltage_chatter_rms``: RMS of u_k - u_{k-1}; error RMS over t >= ``metrics.error_t0``.) Below
-phi = k dt / 2 the layer is narrower than one sample's switching can resolve and the voltage
-switches between the limits of sat, the chattering of an ideal sliding mode.
+(``voltage_chatter_rms``: RMS of u_k - u_{k-1}; ``error_rms`` over t >= 1 s, after the step.)
+Down to phi = 0.01 the error falls in proportion to phi and the chatter grows; below
+phi = k dt / 2 = 0.0075 rad/s the layer's pole k/phi passes the discrete limit 2/dt, the
+voltage switches between the limits of sat every sample (the chattering of an ideal sliding
+mode) and the error no longer improves. For comparison the PID of Table 4 under the same pulse
+chatters 0.016 / 0.028 V. On ``--rig quanser`` (50 ms rotor lag, encoders, the observer) the
+default layer's pole, 150 rad/s, is beyond the lag: the linearised loop is unstable (largest
+pole |z| = 1.0022) and the yaw chatters (1.4 V RMS, saturated 47 % of a 30 s pulse run); with
+phi = 0.5 rad/s it is stable (pitch 15.5 dB / 55 deg) at 0.17 / 0.30 V chatter and 1.6 / 2.1
+deg error RMS after t = 5 s (PID there: 0.23 / 0.24 V, 1.2 / 1.9 deg).
+
+The super-twisting gains are not marked tunable: with the default ``boundary`` they have no
+effect, and ``tune`` and ``compare --tune`` would spend evaluations on them. Its sign(sigma)
+switches at sigma ~ 0 every few samples, so round-off decides the switching: the exact lanes
+of the compiled loop reproduce the CasADi VM bit for bit, the default lanes (libmvec's sin and
+cos) within 2e-7 (measured over 0.3 s) rather than 1e-12.
 
 Linear analysis (``twinrotor margins --controller smc``): the operating point is at rest on the
 reference, sigma = 0, inside the boundary layer, where sat(sigma/phi) = sigma/phi is linear;
 the margins are those of the loop linearised within the layer, i.e. of the linear law above
-(valid while |sigma| < phi). The super-twisting term |sigma|^(1/2) has no derivative at sigma =
+(valid while |sigma| < phi). With the defaults the pitch loop has a phase margin of 87.5 deg at
+146 rad/s; with the exact rates the law is a static feedback of the state, whose loop reaches
+-180 deg only at the Nyquist frequency (L(-1) = -0.073): a gain margin of 22.8 dB there, which
+``margins`` reports as infinite (it finds phase crossovers between grid points; a known
+failure in ``tests/test_smc.py``). The super-twisting term |sigma|^(1/2) has no derivative at sigma =
 0 (its gain is unbounded there), so its loop has no linearisation at the operating point:
 ``margins`` refuses ``smc.kind = super-twisting`` in one line.
 """
@@ -91,9 +118,9 @@ SMC_PARAMS = (
     *axis_params("smc.phi", 0.1, "rad/s", "width of the boundary layer of sat(sigma/phi)",
                  lo=0.0, lo_open=True, hi=1e4, tunable=True),
     *axis_params("smc.k1", 15.0, "rad^(1/2)/s^(3/2)", "super-twisting gain of |sigma|^(1/2) "
-                 "sign(sigma)", lo=0.0, hi=1e5, tunable=True),
+                 "sign(sigma)", lo=0.0, hi=1e5),
     *axis_params("smc.k2", 110.0, "rad/s^3", "super-twisting gain of the integral of "
-                 "sign(sigma)", lo=0.0, hi=1e6, tunable=True),
+                 "sign(sigma)", lo=0.0, hi=1e6),
     Param("smc.k_ff", 1.0, "-", "gravity feed-forward gain of eq. (16): 1 on, 0 off", lo=0.0,
           hi=10.0),
 )
