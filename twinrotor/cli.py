@@ -175,6 +175,8 @@ def _parser():
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw angles, voltages, disturbance (and AFC internals)")
     p.add_argument("--out", metavar="FILE.csv", help="write every logged signal as CSV")
+    p.add_argument("--animate", metavar="FILE.gif|FILE.mp4",
+                   help="write the run as an animation (as twinrotor animate does with --out's CSV)")
     p.add_argument("--record", metavar="FILE.toml",
                    help="write the run's whole configuration (every value that differs from the "
                         "defaults, the plant's too): simulate --config FILE.toml replays the run")
@@ -183,6 +185,25 @@ def _parser():
     p.add_argument("--list-controllers", action="store_true",
                    help="list the registered schemes, disturbances and metrics, and exit")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("animate", help="animate a run: the helicopter in 3-D beside its angle "
+                       "and voltage traces (GIF, or MP4 with ffmpeg)",
+                       description="Read the CSV of twinrotor simulate --out and write an "
+                                   "animation: the base, the beam pitching and yawing, the two "
+                                   "rotors with thrust arrows scaled by their voltage, beside the "
+                                   "pitch, yaw (deg) and voltage traces with a moving time cursor. "
+                                   "One frame every SPEED/FPS seconds of the run.")
+    p.add_argument("run", metavar="RUN.csv", help="a run's log, as twinrotor simulate --out writes it")
+    p.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4",
+                   help="the animation: .gif (Pillow) or .mp4 (needs ffmpeg)")
+    p.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="run seconds per second of playback (default 1: real time)")
+    p.add_argument("--start", type=float, default=None, metavar="S",
+                   help="first time shown (s, default the log's start)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="length of the window shown (s, default to the log's end)")
+    p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser("sweep", help="run many scenarios through the compiled loop",
                        description="Run a sweep over controllers, disturbances and parameters "
@@ -742,6 +763,11 @@ def _cmd_simulate(args) -> int:
     out = _writable(args.out, ".csv") if args.out else None
     plot = _writable(args.plot, ".png") if args.plot else None
     record = _writable(args.record, ".toml") if getattr(args, "record", None) else None
+    animate = None
+    if getattr(args, "animate", None):
+        from twinrotor.viz.animate import check_output
+
+        animate = check_output(args.animate, "--animate")
     if args.disturbance_file:
         if args.disturbance not in (None, "array"):
             raise TwinrotorInputError(f"--disturbance {args.disturbance} and --disturbance-file "
@@ -750,9 +776,9 @@ def _cmd_simulate(args) -> int:
     w = _load_disturbance_file(args.disturbance_file, config.n_steps)
     ref = _load_reference_file(args.reference_file, config)
     if args.seeds is not None:
-        if plot or out or w is not None or ref is not None:
-            raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out "
-                                      "or --disturbance-file")
+        if plot or out or animate or w is not None or ref is not None:
+            raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out, "
+                                      "--animate or --disturbance-file")
         result = _seeds_json(scheme, config, args.seeds)
         if args.json:
             print(json.dumps(result, indent=2, allow_nan=False))
@@ -763,7 +789,8 @@ def _cmd_simulate(args) -> int:
 
     with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
               disable=None if config.n_steps > 1_000_000 else True) as bar:
-        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update,
+        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out or animate),
+                      progress=bar.update,
                       reference=ref)
     result = _result_json(tr)
     if record:
@@ -776,11 +803,55 @@ def _cmd_simulate(args) -> int:
         tr.to_csv(out)
     if plot:
         tr.plot(plot)
+    if animate:
+        if tr.diverged:
+            print(f"twinrotor: warning: --animate {animate}: the run diverged; no animation "
+                  "written", file=sys.stderr)
+        else:
+            from twinrotor.plots import run_title
+            from twinrotor.viz.animate import animate_run, log_of_result
+
+            plant = tr.config.true_plant()
+            animate_run(log_of_result(tr), animate, u_max=(plant.u_p_max, plant.u_y_max),
+                        title=run_title(tr.controller, tr.config))
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
     else:
         _print_metrics(result)
     return 1 if tr.diverged else 0
+
+
+def _cmd_animate(args) -> int:
+    from twinrotor.viz.animate import animate_run, check_output, frame_times, read_run
+
+    out = check_output(args.out)
+    log = read_run(args.run)
+    frames = frame_times(log.t, args.fps, args.speed, args.start, args.duration)
+    u_max, title = _recorded_run(log)
+    animate_run(log, out, args.fps, args.speed, args.start, args.duration, u_max=u_max,
+                title=title)
+    print(f"wrote {out}: {len(frames)} frames at {args.fps:g} frames/s, run time "
+          f"{frames[0]:g}-{frames[-1]:g} s at speed {args.speed:g}")
+    return 0
+
+
+def _recorded_run(log):
+    """The voltage limits and the figure title of a logged run, from the configuration its
+    header records (``# changed:``); ``(None, None)`` where that does not rebuild (a key of a
+    plug-in not loaded): the view then scales to the log."""
+    import dataclasses
+
+    from twinrotor.params import Config
+    from twinrotor.plots import run_title
+
+    prov = log.provenance()
+    try:
+        config = Config().with_overrides(prov["changed"])
+    except (TwinrotorInputError, TypeError, ValueError):
+        return None, None
+    config = dataclasses.replace(config, name=prov.get("config", config.name))
+    plant = config.true_plant()
+    return (plant.u_p_max, plant.u_y_max), run_title(prov.get("controller", log.name), config)
 
 
 def _result_json(tr):

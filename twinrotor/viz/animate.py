@@ -148,7 +148,7 @@ def log_of_result(result, header=()) -> RunLog:
     return log
 
 
-def check_output(path) -> Path:
+def check_output(path, flag: str = "--out") -> Path:
     """``path`` as the animation's file: its suffix one of :data:`SUFFIXES` (``.mp4`` only
     where ffmpeg is installed), not a directory, its directory writable. Refused in one line,
     before any work."""
@@ -159,19 +159,19 @@ def check_output(path) -> Path:
     p = Path(path)
     suffix = p.suffix.lower()
     if p.is_dir():
-        raise TwinrotorInputError(f"--out {p} is a directory: give a file name ending in "
+        raise TwinrotorInputError(f"{flag} {p} is a directory: give a file name ending in "
                                   + " or ".join(SUFFIXES))
     if suffix not in SUFFIXES:
-        raise TwinrotorInputError(f"--out {p}: unknown animation format {suffix or '(none)'!r}; "
+        raise TwinrotorInputError(f"{flag} {p}: unknown animation format {suffix or '(none)'!r}; "
                                   f"valid: {', '.join(SUFFIXES)}")
     if suffix == ".mp4" and not animation.writers.is_available("ffmpeg"):
-        raise TwinrotorInputError(f"--out {p}: an MP4 needs ffmpeg, which is not installed (not on "
+        raise TwinrotorInputError(f"{flag} {p}: an MP4 needs ffmpeg, which is not installed (not on "
                                   "PATH); install it, or write a .gif (Pillow)")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
-        raise TwinrotorInputError(f"--out {p}: the directory {parent} does not exist")
+        raise TwinrotorInputError(f"{flag} {p}: the directory {parent} does not exist")
     if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
-        raise TwinrotorInputError(f"--out {p}: cannot write there (permission denied)")
+        raise TwinrotorInputError(f"{flag} {p}: cannot write there (permission denied)")
     return p
 
 
