@@ -644,13 +644,14 @@ def test_disturbance_file_reads_what_out_writes(tmp_path):
 
 def test_simulate_plot_shows_voltages_and_afc_internals(tmp_path):
     """simulate --plot draws angles, voltages with their limits, the true and estimated rates, the
-    disturbance and, for AFC, the estimate D' and IN: ten labelled panels."""
+    disturbance and, for an AFC that learns its IN (PID-AFC-IL), the estimate D' and IN: ten
+    labelled panels."""
     import matplotlib
 
     matplotlib.use("Agg")
     import twinrotor as tr
 
-    r = tr.simulate("pid-afc", {"disturbance.kind": "pulse", "sim.duration": 3.0})
+    r = tr.simulate("pid-afc-il", {"disturbance.kind": "pulse", "sim.duration": 3.0})
     fig = r.plot()
     labels = [a.get_ylabel() for a in fig.axes]
     assert len(fig.axes) == 10

@@ -103,3 +103,96 @@ def test_mp4_without_ffmpeg_is_refused(pitch_step, capsys, monkeypatch):
     rc, _, err = _cli(capsys, "animate", pitch_step / "nope.csv", "--out", pitch_step / "x.mp4")
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "ffmpeg" in err
     assert not (pitch_step / "x.mp4").exists()
+
+
+def test_margins_bode_phase_about_its_reference_and_crossovers_marked():
+    """The margins Bode plot of PID-AFC (whose unwrapped phase starts near 0 and would be drawn
+    about +180 deg): every phase curve lies in [-360, 0] deg, the band about the -180 deg line;
+    at the gain crossover it equals -180 + the reported phase margin (0.5 deg); the phase plot
+    marks the gain crossover there and the phase crossover on -180 deg (to 1e-9)."""
+    from twinrotor.analysis.report import bode_figure, margins_report
+    from twinrotor.params import Config
+    from twinrotor.plots import plt
+
+    rep, ex = margins_report(Config(), "pid-afc", 0.0, quick=True)
+    fig = bode_figure(rep, ex)
+    a2 = fig.axes[1]
+    assert any(abs(y + 180) < 1e-9 for ln in a2.get_lines() for y in np.atleast_1d(ln.get_ydata())
+               if ln.get_linestyle() == "--")  # the reference line
+    curves = {ln.get_label(): ln for ln in a2.get_lines() if ln.get_label() in ("pitch", "yaw")}
+    assert set(curves) == {"pitch", "yaw"}
+    for ax, ln in curves.items():
+        w, ph = np.asarray(ln.get_xdata()), np.asarray(ln.get_ydata())
+        assert ph.min() >= -360 - 1e-6 and ph.max() <= 1e-6, (ax, ph.min(), ph.max())
+        m = rep[ax]
+        at = np.interp(np.log(m["gain_crossover_rad_s"]), np.log(w), ph)
+        assert abs(at - (-180 + m["phase_margin_deg"])) < 0.5, ax
+        marks = [(float(np.atleast_1d(l.get_xdata())[0]), float(np.atleast_1d(l.get_ydata())[0]))
+                 for l in a2.get_lines() if l.get_marker() in ("o", "s")
+                 and l.get_color() == ln.get_color()]
+        assert (m["gain_crossover_rad_s"], -180 + m["phase_margin_deg"]) in marks
+        assert any(abs(x - m["phase_crossover_rad_s"]) < 1e-9 and abs(y + 180) < 1e-9
+                   for x, y in marks), ax
+    _no_power_ticks(fig)
+    plt.close(fig)
+
+
+def _no_power_ticks(fig):
+    """Every tick label of every axis is a plain number: no 'x10', '\\times' or '^'."""
+    fig.canvas.draw()
+    for a in fig.axes:
+        for minor in (False, True):
+            for lab in a.get_xticklabels(minor=minor) + a.get_yticklabels(minor=minor):
+                text = lab.get_text()
+                assert not any(s in text for s in ("times", "x10", "^", "$")), text
+
+
+def test_log_ticks_plain_on_narrow_and_wide_spans():
+    """A log axis over less than one decade (2-9: matplotlib labels its minor ticks 2x10^0 ...)
+    and a symlog axis over -1000..1000, after :func:`plain_log_ticks`: the labels read as the
+    tick values themselves (float(label) equals the tick to 1e-12 relative)."""
+    from twinrotor.plots import plain_log_ticks, plt
+
+    fig, (a, b) = plt.subplots(1, 2)
+    a.semilogx([2, 9], [0, 1])
+    b.plot([-1000, 1000], [0, 1])
+    b.set_xscale("symlog", linthresh=1)
+    plain_log_ticks(fig)
+    _no_power_ticks(fig)
+    for ax in (a, b):
+        shown = 0
+        for lab in ax.get_xticklabels() + ax.get_xticklabels(minor=True):
+            text = lab.get_text().replace("\N{MINUS SIGN}", "-")
+            if text:
+                shown += 1
+                x = lab.get_position()[0]
+                assert float(text) == pytest.approx(x, rel=1e-12, abs=1e-300), text
+        assert shown >= 3
+    plt.close(fig)
+
+
+def test_simulate_figure_panels_and_disturbance_traces():
+    """simulate's figure: a fixed-IN run (PID-AFC, IN constant) has 8 panels and none for IN; a
+    learning one (PID-AFC-IL) has 10 with IN; in the disturbance panels the true torque and the
+    AFC's estimate differ in colour, width and line style (the estimate dashed, thinner)."""
+    import twinrotor as tr
+    from twinrotor.plots import plt
+
+    cfg = {"disturbance.kind": "pulse", "sim.duration": 1.5}
+    fixed = tr.simulate("pid-afc", cfg)
+    assert np.ptp(fixed["IN_theta"]) == 0 and np.ptp(fixed["IN_psi"]) == 0
+    fig = fixed.plot()
+    assert len(fig.axes) == 8 and not any("IN" in a.get_ylabel() for a in fig.axes)
+    for a in fig.axes:
+        if a.get_ylabel().startswith("torque"):
+            true, est = a.get_lines()[:2]
+            assert true.get_label() == "true disturbance" and "estimate" in est.get_label()
+            assert true.get_color() != est.get_color()
+            assert est.get_linewidth() < true.get_linewidth()
+            assert true.get_linestyle() == "-" and est.get_linestyle() != "-"
+    plt.close(fig)
+    learning = tr.simulate("pid-afc-il", cfg)
+    assert np.ptp(learning["IN_theta"]) > 0
+    fig = learning.plot()
+    assert len(fig.axes) == 10 and sum("IN" in a.get_ylabel() for a in fig.axes) == 2
+    plt.close(fig)

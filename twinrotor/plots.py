@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -15,7 +16,8 @@ import numpy as np  # noqa: E402
 
 from twinrotor.outdir import atomic_path  # noqa: E402
 
-__all__ = ["plot_run", "plot_signals", "save_figure", "config_label", "run_title"]
+__all__ = ["plot_run", "plot_signals", "save_figure", "config_label", "run_title",
+           "plain_log_ticks", "PlainLogFormatter"]
 
 _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
 
@@ -24,14 +26,17 @@ def plot_run(result, path=None, title=None):
     """One run as an engineer reads it: angles against the references (deg; the encoders'
     reading too when the sensors are encoders), the voltages with their limits (V; the rotors'
     thrust voltage with a rotor lag), the true and the estimated rates (deg/s), the disturbance
-    torques (N m) and, for AFC schemes, the estimated disturbance and inertia. Saved as PNG when
-    ``path`` is given (returns the path), else the figure is returned."""
+    torques (N m) and, for AFC schemes, the estimated disturbance (dashed, over the true one
+    drawn wide and light) and, where it changes during the run, the inertia IN (a constant IN,
+    the fixed-inertia schemes', gets no panel). Saved as PNG when ``path`` is given (returns
+    the path), else the figure is returned."""
     names = set(result.names)
     cfg = result.config
     afc = {"dest_theta", "IN_theta"} <= names
     encoder = cfg.value("sensor.model") == "encoder"
     lag = cfg.value("actuator.model") == "lag"
-    n = 5 if afc else 4
+    learns = afc and not all(_constant(result[f"IN_{s}"]) for s, _, _ in _AXES)
+    n = 5 if learns else 4
     fig, axes = plt.subplots(n, 2, figsize=(11, 2.2 * n + 0.8), sharex=True, squeeze=False)
     t = result.t
     plant = cfg.true_plant()
@@ -61,15 +66,16 @@ def plot_run(result, path=None, title=None):
         ax.set_ylabel(f"{label.lower()} rate (deg/s)")
         ax.legend(fontsize=8)
         ax = axes[3, j]
-        ax.plot(t, result[f"d_{sig}"], lw=0.9, color="C2", label="true disturbance")
+        ax.plot(t, result[f"d_{sig}"], lw=2.4, color="C2", alpha=0.45, label="true disturbance")
         if afc:
             # D' = T' - IN alpha' (eq. 20) is the torque the AFC adds: minus its estimate of the
-            # disturbance (and of the other torques the feed-forward leaves)
-            ax.plot(t, -result[f"dest_{sig}"], lw=0.7, color="C3", alpha=0.7,
+            # disturbance (and of the other torques the feed-forward leaves); dashed and thin
+            # over the wide true trace, so that both stay visible where they agree
+            ax.plot(t, -result[f"dest_{sig}"], lw=0.8, color="k", ls=(0, (4, 2)),
                     label="-D' (AFC's estimate, eq. 20)")
             ax.legend(fontsize=8)
         ax.set_ylabel(f"torque on {label.lower()} (N m)")
-        if afc:
+        if learns:
             ax = axes[4, j]
             ax.plot(t, result[f"IN_{sig}"], lw=1.0, color="C4")
             ax.set_ylabel(f"IN, {label.lower()} (kg m$^2$)")
@@ -82,6 +88,12 @@ def plot_run(result, path=None, title=None):
         fig.tight_layout()
         return fig
     return save_figure(fig, path)
+
+
+def _constant(x) -> bool:
+    """Whether a logged signal keeps one value (to 1e-12 of its size) over the run."""
+    x = np.asarray(x, float)
+    return x.size == 0 or float(np.ptp(x)) <= 1e-12 * max(float(np.max(np.abs(x))), 1e-300)
 
 
 def config_label(config) -> str:
@@ -116,9 +128,39 @@ def plot_signals(t, rows, path, title=None):
     return save_figure(fig, path)
 
 
+class PlainLogFormatter(matplotlib.ticker.LogFormatter):
+    """Tick labels of a log (or symlog) axis as plain numbers, ``%g``: 0.01, 2, 500, 1e+06,
+    never 2x10^0; the decades always, the other ticks where matplotlib labels them (a span of a
+    few decades)."""
+
+    def __call__(self, x, pos=None):
+        s = super().__call__(abs(x), pos)  # the base class drops the sign (symlog)
+        return self.fix_minus("-" + s) if x < 0 and s else s
+
+    def _num_to_string(self, x, vmin, vmax):
+        return f"{x:g}"
+
+
+def plain_log_ticks(fig_or_ax, which="xy"):
+    """Give every log and symlog axis of a figure (or of one Axes) :class:`PlainLogFormatter`
+    labels, major and minor; ``which``: the axes' ``x``, ``y`` or both. Returns its argument."""
+    axes = fig_or_ax.axes if hasattr(fig_or_ax, "get_axes") and not hasattr(fig_or_ax, "xaxis") \
+        else [fig_or_ax]
+    for ax in axes:
+        for name in which:
+            axis = getattr(ax, f"{name}axis", None)
+            if axis is None or axis.get_scale() not in ("log", "symlog"):
+                continue
+            axis.set_major_formatter(PlainLogFormatter())
+            axis.set_minor_formatter(PlainLogFormatter(labelOnlyBase=False))
+    return fig_or_ax
+
+
 def save_figure(fig, path):
-    """Save ``fig`` as PNG at ``path`` (directories created), close it; returns the path."""
+    """Save ``fig`` as PNG at ``path`` (directories created), close it; returns the path. Log
+    axes are labelled in plain numbers (:func:`plain_log_ticks`)."""
     path = Path(path)
+    plain_log_ticks(fig)
     path.parent.mkdir(parents=True, exist_ok=True)
     if fig.get_layout_engine() is None:  # a figure with its own layout (constrained) keeps it
         fig.tight_layout()

@@ -19,7 +19,8 @@ from twinrotor.analysis import afc_stability as afc
 from twinrotor.analysis import loop as lin
 from twinrotor.analysis.margins import frequency_grid
 
-__all__ = ["margins_report", "print_report", "report_figures", "json_safe", "DT_TABLE"]
+__all__ = ["margins_report", "print_report", "report_figures", "bode_figure", "loop_phase_deg",
+           "json_safe", "DT_TABLE"]
 
 #: Sampling periods (s) of the AFC stability table.
 DT_TABLE = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
@@ -323,6 +324,64 @@ def json_safe(obj):
 
 # ------------------------------------------------------------------------------------------------
 # figures (angles in degrees at this edge only)
+def bode_figure(report, extras, w=None, H=None):
+    """The Bode plot of both axes' loops (``report``, ``extras`` of :func:`margins_report`):
+    |L| (dB) with the gain crossover (circle) and the gain margin (square), and arg L (deg)
+    unwrapped and shifted by whole turns so that the phase at the gain crossover lies in
+    (-360, 0] deg about the -180 deg line it is measured from (:func:`loop_phase_deg`), with the
+    gain crossover at -180 + phase margin (circle) and the phase crossover at -180 (square).
+    Returns the figure."""
+    import control as ct
+
+    from twinrotor.plots import plain_log_ticks, plt
+
+    model, ana = extras["model"], extras["analysis"]
+    if w is None:
+        w = frequency_grid(model.dt, 3000)
+    if H is None:
+        H = {ax: ct.frequency_response(lin.loop_transfer(model, ax, ana.other), w).complex.ravel()
+             for ax in lin.AXES}
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for ax, h in H.items():
+        m = report[ax]
+        line, = a1.semilogx(w, 20 * np.log10(np.abs(h)), lw=1.2, label=f"{ax}")
+        c = line.get_color()
+        a2.semilogx(w, loop_phase_deg(h, w, m["gain_crossover_rad_s"]), lw=1.2, color=c,
+                    label=f"{ax}")
+        if m["gain_crossover_rad_s"]:
+            a1.plot(m["gain_crossover_rad_s"], 0.0, "o", color=c, ms=4)
+            a2.plot(m["gain_crossover_rad_s"], -180.0 + m["phase_margin_deg"], "o", color=c, ms=4)
+        if m["phase_crossover_rad_s"]:
+            a1.plot(m["phase_crossover_rad_s"], -m["gain_margin_db"], "s", color=c, ms=4)
+            a2.plot(m["phase_crossover_rad_s"], -180.0, "s", color=c, ms=4)
+    a1.axhline(0, color="k", lw=0.6)
+    a2.axhline(-180, color="k", lw=0.6, ls="--")
+    a2.set_ylim(-360 - 15, 15)
+    a2.set_yticks(np.arange(-360, 1, 45))
+    for a in (a1, a2):
+        a.axvline(math.pi / model.dt, color="0.5", lw=0.8, ls=":")
+        a.grid(alpha=0.3, which="both")
+    plain_log_ticks(fig)
+    a1.set_ylabel("|L| (dB)")
+    a2.set_ylabel("arg L (deg)")
+    a2.set_xlabel("Frequency (rad/s); dotted: Nyquist frequency pi/dt; o: gain crossover, "
+                  "square: phase crossover")
+    a1.legend(fontsize=8)
+    fig.suptitle(f"Loop transfer functions, {model.controller.upper()}, theta0 = "
+                 f"{report['run']['theta0_deg']:g} deg, other axis {ana.other}")
+    return fig
+
+
+def loop_phase_deg(h, w, w_gc=None) -> np.ndarray:
+    """arg L (deg) of the frequency response ``h`` on ``w``, unwrapped along the frequency and
+    shifted by a whole number of turns so that it lies in (-360, 0] at the gain crossover
+    ``w_gc`` (at the lowest frequency without one): the phase margin is then its distance
+    above -180 deg."""
+    ph = np.degrees(np.unwrap(np.angle(np.asarray(h))))
+    ref = float(np.interp(math.log(w_gc), np.log(w), ph)) if w_gc else float(ph[0])
+    return ph - 360.0 * math.ceil(ref / 360.0)
+
+
 def report_figures(report, extras, outdir):
     """Bode, Nyquist, step and (AFC) stability-region PNGs of a report into ``outdir``."""
     import control as ct
@@ -338,27 +397,7 @@ def report_figures(report, extras, outdir):
     Ls = {ax: lin.loop_transfer(model, ax, ana.other) for ax in lin.AXES}
     H = {ax: ct.frequency_response(L, w).complex.ravel() for ax, L in Ls.items()}
 
-    # Bode
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-    for ax, h in H.items():
-        line, = a1.semilogx(w, 20 * np.log10(np.abs(h)), lw=1.2, label=f"{ax}")
-        a2.semilogx(w, np.degrees(np.unwrap(np.angle(h))), lw=1.2, color=line.get_color())
-        m = report[ax]
-        if m["gain_crossover_rad_s"]:
-            a1.plot(m["gain_crossover_rad_s"], 0.0, "o", color=line.get_color(), ms=4)
-        if m["phase_crossover_rad_s"]:
-            a1.plot(m["phase_crossover_rad_s"], -m["gain_margin_db"], "s", color=line.get_color(), ms=4)
-    a1.axhline(0, color="k", lw=0.6)
-    a2.axhline(-180, color="k", lw=0.6, ls="--")
-    for a in (a1, a2):
-        a.axvline(math.pi / model.dt, color="0.5", lw=0.8, ls=":")
-        a.grid(alpha=0.3, which="both")
-    a1.set_ylabel("|L| (dB)")
-    a2.set_ylabel("arg L (deg)")
-    a2.set_xlabel("Frequency (rad/s); dotted: Nyquist frequency pi/dt")
-    a1.legend(fontsize=8)
-    fig.suptitle(f"Loop transfer functions, {ctrl.upper()}, theta0 = {report['run']['theta0_deg']:g} deg, "
-                 f"other axis {ana.other}")
+    fig = bode_figure(report, extras, w, H)
     paths.append(save_figure(fig, outdir / f"{tag}_bode.png"))
 
     # Nyquist (zoomed on the critical point)
