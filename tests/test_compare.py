@@ -130,3 +130,27 @@ def test_tune_budget_in_evaluations_and_refused_points():
                budget=600.0, max_evaluations=11)
     assert res.evaluations == 11
     assert res.objective_best <= res.objective_start < INVALID
+
+
+def test_report_tables_use_one_angle_unit(tmp_path):
+    """A quick compare (pid-afc, 6 s, no Monte-Carlo plants): every column head of every table
+    of compare.md that names an angle-based unit names it in degrees (deg, deg s, deg s^2,
+    deg/s^3), none in rad; a cell is the table's SI value converted (IAE: degrees(rad s) to the
+    3 printed digits)."""
+    import re
+
+    from twinrotor.compare import _markdown
+
+    res = compare(Config().with_overrides({"sim.duration": 6.0}), draws=0, schemes=("pid-afc",),
+                  dob=False)
+    lines = _markdown(res)
+    heads = [l for l, nxt in zip(lines, lines[1:]) if l.startswith("|") and nxt.startswith("|---")]
+    units = {u for h in heads for u in re.findall(r"\(([^()]*)\)", h)}
+    assert heads and not any("rad" in u for u in units), units
+    assert {"deg", "deg s", "deg s^2", "deg/s^3"} <= units, units
+    head = next(h for h in heads if "ITAE" in h).strip("|").split("|")
+    row = next(l for l in lines if l.startswith("| pid-afc | default | sine |")).strip("|").split("|")
+    cell = row[[c.strip() for c in head].index("IAE (deg s)")]
+    want = res.table[(res.table["disturbance"] == "sine") & (res.table["plant"] == "nominal")]
+    pitch = float(cell.split("/")[0].split("+/-")[0])
+    assert pitch == float(f"{math.degrees(want['pitch_iae'].iloc[0]):.3g}")

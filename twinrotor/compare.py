@@ -32,7 +32,9 @@ The report: the training and held-out sets, the evaluations per scheme, the defa
 tuned results side by side, a ranking on the disturbance-induced error and one on the step
 response, a Pareto figure (error against effort), step-response figures with the error below,
 and the matched-bandwidth study of the AFC against a disturbance observer (:func:`dob_study`).
-:func:`write_report` writes ``compare.md``.
+:func:`write_report` writes ``compare.md``. The units above are those of
+:attr:`Comparison.table` (SI); ``compare.md`` shows every angle-based quantity in degrees (deg,
+deg s, deg s^2, deg/s^3) and fractions in percent, each column head naming its unit.
 """
 
 from __future__ import annotations
@@ -87,6 +89,24 @@ _METRICS = (("dist_error", "rad", "disturbance-induced error"),
             ("effort_rms", "V", "RMS voltage"), ("voltage_chatter_rms", "V", "voltage chatter"),
             ("jerk_rms", "rad/s^3", "jerk RMS (20 Hz)"),
             ("saturation_fraction", "-", "saturation fraction"))
+
+
+#: The report's unit of each metric and the factor from the SI value: every angle-based
+#: quantity in degrees at this edge (deg, deg s, deg s^2, deg/s^3), fractions in percent.
+_EDGE = {"dist_error": ("deg", math.degrees(1.0)), "iae": ("deg s", math.degrees(1.0)),
+         "itae": ("deg s^2", math.degrees(1.0)), "error_rms": ("deg", math.degrees(1.0)),
+         "jerk_rms": ("deg/s^3", math.degrees(1.0)), "saturation_fraction": ("%", 100.0)}
+
+
+def _edge(metric, value):
+    """``value`` (SI) of ``metric`` in the report's unit (:data:`_EDGE`)."""
+    return value * _EDGE.get(metric, (None, 1.0))[1]
+
+
+def _head(metric, label):
+    """A column head: ``label`` and the report's unit of ``metric``."""
+    unit = _EDGE.get(metric, (dict((m, u) for m, u, _ in _METRICS).get(metric, "-"),))[0]
+    return f"{label} ({unit})"
 
 
 @dataclasses.dataclass
@@ -567,17 +587,17 @@ def _markdown(res):
     L.append("Mean over the four disturbances and both axes; each cell default" +
              (" / tuned" if res.budget else "") + f"; (rank) among the {_label(res)} results.")
     L.append("")
-    cols = [("settling_time", "settling (s)"), ("overshoot", "overshoot (%)"),
-            ("iae", "IAE (rad s)"), ("effort_rms", "RMS voltage (V)"),
-            ("voltage_chatter_rms", "chatter (V)"), ("jerk_rms", "jerk 20 Hz (rad/s^3)"),
-            ("saturation_fraction", "saturated (%)")]
+    cols = [("settling_time", "settling"), ("overshoot", "overshoot"), ("iae", "IAE"),
+            ("effort_rms", "RMS voltage"), ("voltage_chatter_rms", "chatter"),
+            ("jerk_rms", "jerk 20 Hz"), ("saturation_fraction", "saturated")]
     mr = {m: {c: i + 1 for i, c in enumerate(sorted(rk, key=lambda c: rk[c][m]))} for m, _ in cols}
-    L += ["| scheme | " + " | ".join(h for _, h in cols) + " |", "|---|" + "---|" * len(cols)]
+    L += ["| scheme | " + " | ".join(_head(m, h) for m, h in cols) + " |",
+          "|---|" + "---|" * len(cols)]
     for c in order:
         cells = []
         for m, _ in cols:
-            f = (lambda x: 100 * x) if m == "saturation_fraction" else (lambda x: x)
-            vals = " / ".join(f"{f(sc[v][c][m]):.3g}" if c in sc[v] else "-" for v in variants)
+            vals = " / ".join(f"{_edge(m, sc[v][c][m]):.3g}" if c in sc[v] else "-"
+                              for v in variants)
             cells.append(vals + (f" ({mr[m][c]})" if c in mr[m] else ""))
         L.append(f"| {c} | " + " | ".join(cells) + " |")
     L.append("")
@@ -619,9 +639,13 @@ def _markdown(res):
                     f"Disturbance error: here the error RMS over t >= {res.error_t0:g} s (after "
                     "the step has settled; the undisturbed run of each plant is not simulated)."))
         L.append("")
-        head = ["scheme", "set", "disturbance", "disturbance error (deg)", "settling (s)",
-                "overshoot (%)", "IAE (rad s)", "ITAE (rad s^2)", "RMS voltage (V)",
-                "chatter (V)", "jerk (rad/s^3)", "saturated (%)", "stable (%)", "settled (%)"]
+        labels = {"dist_error": "disturbance error", "settling_time": "settling",
+                  "overshoot": "overshoot", "iae": "IAE", "itae": "ITAE",
+                  "effort_rms": "RMS voltage", "voltage_chatter_rms": "chatter",
+                  "jerk_rms": "jerk", "saturation_fraction": "saturated"}
+        head = (["scheme", "set", "disturbance"]
+                + [_head(m, labels[m]) for m, _, _ in _METRICS if m != "error_rms"]
+                + ["stable (%)", "settled (%)"])
         L.append("| " + " | ".join(head) + " |")
         L.append("|" + "---|" * len(head))
         for _, r in tp.iterrows():
@@ -629,8 +653,7 @@ def _markdown(res):
             for m, _, _ in _METRICS:
                 if m == "error_rms":
                     continue
-                f = (math.degrees if m == "dist_error" else
-                     (lambda x: 100 * x) if m == "saturation_fraction" else (lambda x: x))
+                f = lambda x, m=m: _edge(m, x)  # noqa: E731
                 cells.append(" / ".join(f"{f(r[f'{a}_{m}']):.3g} +/- {f(r[f'{a}_{m}_sd']):.2g}"
                                         if r[f'{a}_{m}_sd'] > 0 else f"{f(r[f'{a}_{m}']):.3g}"
                                         for a in _AX))
