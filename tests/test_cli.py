@@ -121,3 +121,79 @@ def test_disturbance_file(tmp_path):
     bad.write_text("1.0\n2.0\n")
     proc = run("simulate", "--duration", "1", "--disturbance-file", str(bad))
     assert proc.returncode == 2 and "samples" in proc.stderr
+
+
+def _main(capsys, *argv):
+    from twinrotor.cli import main
+
+    rc = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_angle_values_take_deg_and_rad_suffixes(capsys):
+    """`--set sim.ref_pitch=20deg` runs the run of `0.3490658503988659` (the reference and the
+    digest equal, 1e-15; radians(20) by the math library), `0.35rad` is 0.35; a rate takes
+    deg/s, a schedule's values deg; --theta0 reads a bare number as degrees and 20deg, 0.35rad in
+    their units (1e-15)."""
+    from twinrotor.cli import _theta0_arg
+    from twinrotor.params import Config, parse_assignments
+
+    runs = {}
+    for text in ("20deg", "0.3490658503988659", "20 deg"):
+        rc, out, err = _main(capsys, "simulate", "--controller", "pid", "--duration", "0.5",
+                             "--set", f"sim.ref_pitch={text}", "--json")
+        assert rc == 0, err
+        runs[text] = json.loads(out)
+    refs = [r["run"]["reference_rad"][0] for r in runs.values()]
+    assert all(abs(r - math.radians(20)) <= 1e-15 for r in refs)
+    assert len({r["provenance"]["digest"] for r in runs.values()}) == 1
+    assert parse_assignments(["sim.ref_pitch=0.35rad"])["sim.ref_pitch"] == 0.35
+    got = parse_assignments(["ref.rate_max_pitch=30deg/s", "ref.schedule_pitch=0:5deg,5:0.3",
+                             "plant.theta_max=40deg"])
+    assert abs(got["ref.rate_max_pitch"] - math.radians(30)) <= 1e-15
+    assert got["ref.schedule_pitch"] == ((0.0, math.radians(5)), (5.0, 0.3))
+    assert abs(got["plant.theta_max"] - math.radians(40)) <= 1e-15
+    cfg = Config()
+    for text, want in (("20", math.radians(20)), ("20deg", math.radians(20)), ("0.35rad", 0.35),
+                       ("-5 deg", math.radians(-5))):
+        assert abs(_theta0_arg(text, cfg) - want) <= 1e-15, text
+
+
+@pytest.mark.parametrize("argv, needles", [
+    (["simulate", "--set", "sim.dt=1deg"], ("sim.dt", "in s", "valid")),
+    (["simulate", "--set", "pid.kp_pitch=5deg"], ("pid.kp_pitch", "V/rad", "valid")),
+    (["simulate", "--set", "perturb.J_p=0.1deg"], ("perturb.J_p", "no unit suffix")),
+    (["simulate", "--set", "sim.ref_pitch=20degs"], ("sim.ref_pitch", "in rad", "rad, deg")),
+    (["simulate", "--set", "ref.rate_max_pitch=30deg"], ("ref.rate_max_pitch", "rad/s",
+                                                          "rad/s, deg/s")),
+    (["sweep", "--axis", "sim.ref_pitch=10deg,5volt", "--out", "/nonexistent/x"],
+     ("sim.ref_pitch", "'volt'", "deg")),
+    (["margins", "--theta0", "20degs"], ("--theta0", "deg or rad", "ref-mean")),
+    (["margins", "--step", "1volt"], ("--step", "deg or rad")),
+])
+def test_unit_suffix_refused_in_one_line(capsys, argv, needles):
+    """A unit that does not fit the parameter: exit 2, one line naming the key, its unit and the
+    valid suffixes, no traceback."""
+    rc, out, err = _main(capsys, *argv)
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert all(n in lines[0] for n in needles), (needles, lines[0])
+
+
+def test_seeds_text_prints_mean_and_sd(capsys):
+    """`simulate --seeds 3` in text prints each metric's sd over the seeds beside its mean: the
+    numbers of --json's metrics and metrics_sd (to the printed 5 and 3 digits)."""
+    base = ["simulate", "--controller", "pid", "--disturbance", "random", "--seeds", "3",
+            "--duration", "1"]
+    rc, text, err = _main(capsys, *base)
+    assert rc == 0, err
+    rc, out, err = _main(capsys, *base, "--json")
+    data = json.loads(out)
+    assert "mean and sd over seeds 0-2" in text
+    line = next(l for l in text.splitlines() if l.startswith("overshoot [%]")).split()
+    mp, sp, my, sy = (float(x) for x in line[2:6])
+    m, sd = data["metrics"], data["metrics_sd"]
+    assert sd["pitch_overshoot"] > 0 and sd["yaw_overshoot"] > 0
+    assert (mp, my) == (float(f"{m['pitch_overshoot']:.5g}"), float(f"{m['yaw_overshoot']:.5g}"))
+    assert (sp, sy) == (float(f"{sd['pitch_overshoot']:.3g}"), float(f"{sd['yaw_overshoot']:.3g}"))

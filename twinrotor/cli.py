@@ -410,18 +410,18 @@ def _parser():
     p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
                    help=_CONTROLLER_HELP + " (default pid)")
     p.add_argument("--theta0", default="0", metavar="DEG|ref-min|ref-mean|ref-max",
-                   help="operating point: the trim at this pitch reference (deg, default 0; "
-                        "within +/- plant.theta_max), or the least, mean or largest value of the "
-                        "configured pitch reference")
+                   help="operating point: the trim at this pitch reference (a bare number in deg, "
+                        "default 0, or with a unit: 20deg, 0.35rad; within +/- plant.theta_max), "
+                        "or the least, mean or largest value of the configured pitch reference")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s, default 0.001)")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--other", default="closed", type=_choice(("closed", "open"), "other"),
                    help="the other axis' loop while one axis is broken: closed (default) or open")
-    p.add_argument("--step", type=float, metavar="DEG",
+    p.add_argument("--step", metavar="DEG",
                    help="reference step of both axes for the linear/nonlinear comparison "
-                        "(deg, default the config's 20 deg)")
+                        "(a bare number in deg, or 20deg, 0.35rad; default the config's 20 deg)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="duration of the step comparison (s, default sim.duration)")
     p.add_argument("--quick", action="store_true",
@@ -915,17 +915,28 @@ def _print_metrics(result):
     run, m, units = result["run"], result["metrics"], result["units"]
     print(f"{run['controller']} under {run['disturbance']} disturbance, "
           f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s"
-          + (f", mean over seeds 0-{run['seeds'] - 1}" if "seeds" in run else ""))
+          + (f", mean and sd over seeds 0-{run['seeds'] - 1}" if "seeds" in run else ""))
     if run["diverged"]:
         t = run["t_diverged_s"]
         print("DIVERGED" + (f" at t = {t:.3f} s" if t is not None else "") + ": no metrics")
     else:
         keys = [k[len("pitch_"):] for k in m if k.startswith("pitch_") and k != "pitch_settled"]
-        print(f"{'metric':30s} {'pitch':>12s} {'yaw':>12s}")
+        sd = result.get("metrics_sd")  # --seeds: the sd over the seeds beside each mean
+        if sd is None:
+            print(f"{'metric':30s} {'pitch':>12s} {'yaw':>12s}")
+        else:
+            print(f"{'metric':30s} {'pitch mean':>12s} {'pitch sd':>10s} {'yaw mean':>12s} "
+                  f"{'yaw sd':>10s}")
         for k in keys:
             label = f"{k} [{units[f'pitch_{k}']}]"
-            vals = [m[f"{ax}_{k}"] for ax in AXES]
-            print(f"{label:30s} " + " ".join("           -" if v is None else f"{v:12.5g}" for v in vals))
+            cells = []
+            for ax in AXES:
+                v = m[f"{ax}_{k}"]
+                cells.append("           -" if v is None else f"{v:12.5g}")
+                if sd is not None:
+                    e = sd.get(f"{ax}_{k}")
+                    cells.append("         -" if e is None else f"{e:10.3g}")
+            print(f"{label:30s} " + " ".join(cells))
         bw = run["jerk_bandwidth_hz"]
         print("jerk_rms: " + (f"band-limited at {bw:g} Hz" if bw > 0 else "per sample")
               + f", RMS from t = {run['jerk_t0_s']:g} s (metrics.jerk_bandwidth, metrics.jerk_t0)")
@@ -1338,9 +1349,10 @@ def _cmd_margins(args) -> int:
     theta0 = _theta0_arg(args.theta0, config)
     step = None
     if args.step is not None:
-        if not (math.isfinite(args.step) and args.step != 0):
+        a = _angle_arg("--step", args.step)
+        if a == 0:
             raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
-        step = (math.radians(args.step), math.radians(args.step))
+        step = (a, a)
     plot_dir = _writable_dir(args.plot) if args.plot else None
     report, extras = margins_report(config, scheme, theta0,
                                     other=args.other, step=step, quick=args.quick)
@@ -1466,14 +1478,26 @@ def _theta0_arg(text, config) -> float:
         check_reference(config)
         r = reference_signal(config)[0]
         return float({"ref-min": r.min, "ref-mean": r.mean, "ref-max": r.max}[text]())
+    return _angle_arg("--theta0", text, ", or ref-min, ref-mean, ref-max")
+
+
+def _angle_arg(flag, text, more="") -> float:
+    """An angle option (rad): a bare number is in degrees (``--theta0 20``), a number with the
+    suffix ``deg`` or ``rad`` in that unit (``20deg``, ``0.35rad``); finite."""
+    from twinrotor.components import parse_quantity
+
+    text = str(text).strip()
     try:
-        value = float(text)
+        value = math.radians(float(text))
     except ValueError:
-        raise TwinrotorInputError(f"--theta0 {text!r}: an angle in degrees, or ref-min, ref-mean, "
-                                  "ref-max") from None
+        try:
+            value = parse_quantity(flag, text, "rad")
+        except TwinrotorInputError:
+            raise TwinrotorInputError(f"{flag} {text!r}: an angle in degrees, or a number with "
+                                      f"the unit deg or rad (20deg, 0.35rad){more}") from None
     if not math.isfinite(value):
-        raise TwinrotorInputError(f"--theta0 {text!r}: must be a finite angle (deg)")
-    return math.radians(value)
+        raise TwinrotorInputError(f"{flag} {text!r}: must be a finite angle (deg)")
+    return value
 
 
 def _split(text):

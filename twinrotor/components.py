@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -27,7 +28,7 @@ __all__ = [
     "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
     "bound_text",
-    "MAX_INTEGER",
+    "MAX_INTEGER", "ANGLE_SUFFIXES", "parse_quantity", "valid_suffixes",
 ]
 
 #: A number whose declaration gives no bound is limited to ``|value| <= MAX_MAGNITUDE``: squares
@@ -126,10 +127,7 @@ class Param:
                 return int(raw)
             return raw
         if isinstance(raw, str):
-            try:
-                return float(raw)
-            except ValueError:
-                raise TwinrotorInputError(f"{self.key} = {raw!r}: not a number ({self.unit})") from None
+            return parse_quantity(self.key, raw, self.unit)
         if isinstance(raw, int) and not isinstance(raw, bool):
             try:
                 return float(raw)
@@ -258,6 +256,52 @@ class Output:
     unit: str
     doc: str
     boolean: bool = False
+
+
+#: The unit suffixes a value of an angle parameter may carry, by the declared (SI) unit, with
+#: the factor to it: ``--set sim.ref_pitch=20deg``, ``0.35rad``; a bare number is in the
+#: declared unit.
+ANGLE_SUFFIXES = {
+    "rad": {"rad": 1.0, "deg": math.pi / 180.0},
+    "rad/s": {"rad/s": 1.0, "deg/s": math.pi / 180.0},
+    "rad/s^2": {"rad/s^2": 1.0, "deg/s^2": math.pi / 180.0},
+}
+
+_QUANTITY = re.compile(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(\S.*?)?\s*")
+
+
+def valid_suffixes(unit: str) -> tuple[str, ...]:
+    """The unit suffixes a value declared in ``unit`` accepts: ``deg``/``rad`` and their rates
+    for an angle unit (:data:`ANGLE_SUFFIXES`), else the declared unit itself (none for ``-``)."""
+    if unit in ANGLE_SUFFIXES:
+        return tuple(ANGLE_SUFFIXES[unit])
+    return () if unit in ("-", "") else (unit,)
+
+
+def parse_quantity(key: str, text: str, unit: str) -> float:
+    """The number ``text`` for the parameter ``key`` declared in ``unit``: a bare number is in
+    ``unit``; a number with a suffix of :func:`valid_suffixes` is converted to it (``20deg``,
+    ``20 deg`` -> 0.349... rad). Any other suffix is refused in one line naming the key, its
+    unit and the valid suffixes."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    m = _QUANTITY.fullmatch(text)
+    if not m or m.group(2) is None:
+        raise TwinrotorInputError(f"{key} = {text!r}: not a number ({unit})")
+    number, suffix = float(m.group(1)), m.group(2)
+    if unit in ANGLE_SUFFIXES and suffix in ANGLE_SUFFIXES[unit]:
+        return number * ANGLE_SUFFIXES[unit][suffix]
+    if suffix == unit:
+        return number
+    valid = valid_suffixes(unit)
+    raise TwinrotorInputError(
+        f"{key} = {text!r}: unit {suffix!r} does not fit {key}, which is in {unit}; valid: a bare "
+        + (f"number in {unit} or a suffix {', '.join(valid)}" if valid else
+           "number (no unit suffix)")
+        + ("" if unit in ANGLE_SUFFIXES else
+           "; deg and rad are for the angle parameters (rad, rad/s, rad/s^2)"))
 
 
 def _short(value) -> str:

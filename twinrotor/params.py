@@ -39,7 +39,7 @@ import twinrotor.disturbances  # noqa: F401
 import twinrotor.metrics  # noqa: F401
 import twinrotor.references  # noqa: F401  (registers the reference generators)
 from twinrotor import paper as _paper
-from twinrotor.components import PARAMS, SCHEMES, Param, bound_text, register_params
+from twinrotor.components import PARAMS, SCHEMES, Param, bound_text, parse_quantity, register_params
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.controllers.estimators import EST_PARAMS
 from twinrotor.model.hardware import HARDWARE_PARAMS, start_angle
@@ -479,7 +479,9 @@ def convert_value(key: str, raw):
                                       + ", ".join(f"{group}.{n}" for n in PARAM_NAMES))
         if hasattr(raw, "item") and type(raw).__module__ == "numpy":
             raw = raw.item()
-        return _to_float(key, raw) if isinstance(raw, str) else raw
+        if isinstance(raw, str):
+            return parse_quantity(key, raw, UNITS[name] if group == "plant" else "-")
+        return raw
     return param_spec(key).convert(raw)
 
 

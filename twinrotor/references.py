@@ -50,7 +50,7 @@ import numpy as np
 
 from twinrotor.components import (
     PARAMS, REFERENCES, Component, Param, axis_params, describe, generation, register,
-    register_params,
+    parse_quantity, register_params,
 )
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import PARAM_SUFFIXES, Layout
@@ -139,7 +139,8 @@ class ReferenceContext:
 # ------------------------------------------------------------------------------------------------
 # the schedule: a parameter whose value is a list of (time, value) pairs
 class ScheduleParam(Param):
-    """A schedule of (time s, value rad) pairs: ``"0:0.1,5:0.3"`` on the command line, an array
+    """A schedule of (time s, value rad) pairs: ``"0:0.1,5:0.3"`` (or ``"0:5deg,5:20deg"``) on the
+    command line, an array
     of pairs in TOML; times strictly increasing from 0, values finite; at most
     :data:`MAX_BREAKPOINTS` pairs. Read by the loop through its slots (``ref.sched_t<i>_*``,
     ``ref.sched_v<i>_*``)."""
@@ -155,11 +156,13 @@ class ScheduleParam(Param):
                 if not sep:
                     raise TwinrotorInputError(f"{self.key} = {raw!r}: write time:value pairs "
                                               "separated by commas (s:rad), e.g. 0:0.1,5:0.3")
-                try:
-                    pairs.append((float(t), float(v)))
-                except ValueError:
+                try:  # the value may carry a unit, 5:20deg (parse_quantity)
+                    pairs.append((float(t), parse_quantity(self.key, v.strip(), "rad")))
+                except ValueError as exc:
+                    why = f" ({exc})" if isinstance(exc, TwinrotorInputError) else ""
                     raise TwinrotorInputError(f"{self.key}: {item.strip()!r} is not a time:value "
-                                              "pair of numbers (s:rad)") from None
+                                              f"pair of numbers (s:rad; the value may end in deg "
+                                              f"or rad){why}") from None
             return tuple(pairs)
         try:
             pairs = tuple((float(t), float(v)) for t, v in raw)
