@@ -30,7 +30,6 @@ from __future__ import annotations
 import functools
 
 import casadi as ca
-import control as ct
 import numpy as np
 
 from twinrotor.components import Derived, Param, Signal, axis_signals, axis_states, register
@@ -88,6 +87,8 @@ def augmented_model(plant, theta: float):
 
 @functools.lru_cache(maxsize=64)
 def _design(plant, theta, q, r):
+    import control as ct  # on first design: importing python-control (and SciPy) takes seconds
+
     Aa, Ba = augmented_model(plant, theta)
     K, _, _ = ct.lqr(Aa, Ba, np.diag(q), np.diag(r))
     return np.asarray(K, float)
