@@ -40,7 +40,7 @@ from pathlib import Path
 from twinrotor.outdir import why_not_ancestor, why_not_private
 
 __all__ = ["Cache", "CacheWarning", "cache", "cache_dir", "hold_library", "library_origin",
-           "sha256_fd", "sha256_file"]
+           "read_record", "write_record", "sha256_fd", "sha256_file"]
 
 _DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
 _FILE_FLAGS = os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
@@ -176,6 +176,42 @@ def library_origin(path) -> str:
     return p
 
 
+def read_record(kind: str, key: dict):
+    """The value that :func:`write_record` stored for ``kind`` and ``key`` (a JSON-able dict of
+    everything the value depends on), or None: the entry must be private, hold this very key
+    (compared in full, not only its hash in the name) and the SHA-256 of its value."""
+    import json
+
+    raw = cache().read(_record_name(kind, key))
+    if raw is None:
+        return None
+    try:
+        rec = json.loads(raw)
+        if not (isinstance(rec, dict) and rec.get("kind") == kind
+                and _canonical(rec.get("key")) == _canonical(key) and "value" in rec):
+            return None
+        if hashlib.sha256(_canonical(rec["value"]).encode()).hexdigest() != rec.get("sha256"):
+            return None
+        return rec["value"]
+    except (ValueError, TypeError, RecursionError):  # damaged or foreign: recomputed
+        return None
+
+
+def write_record(kind: str, key: dict, value) -> bool:
+    """Store ``value`` (JSON-able) for :func:`read_record`, atomically; False (and nothing
+    stored) if the cache cannot be written."""
+    import json
+
+    text = json.dumps({"kind": kind, "key": key, "value": value,
+                       "sha256": hashlib.sha256(_canonical(value).encode()).hexdigest()},
+                      sort_keys=True, allow_nan=False)
+    try:
+        cache().write(_record_name(kind, key), text.encode())
+        return True
+    except OSError:
+        return False
+
+
 def sha256_fd(fd: int) -> str:
     """The SHA-256 (hex) of the whole file open on ``fd`` (read with ``pread``: the offset stays)."""
     h = hashlib.sha256()
@@ -201,6 +237,16 @@ def sha256_file(path: Path) -> str:
 _HELD: dict[int, str] = {}
 _BY_INODE: dict[tuple[int, int], int] = {}
 _ABSOLUTE: dict[str, Path] = {}
+
+
+def _canonical(obj) -> str:
+    import json
+
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _record_name(kind: str, key: dict) -> str:
+    return f"record-{kind}-{hashlib.sha256(_canonical(key).encode()).hexdigest()[:24]}.json"
 
 
 def _configured() -> Path:

@@ -785,8 +785,8 @@ def _cmd_simulate(args) -> int:
 
 def _result_json(tr):
     """The run as a JSON-ready dict: the flat metrics (SI units, NaN as null), units and run data."""
-    from twinrotor.analysis.report import json_safe
     from twinrotor.metrics import column_units
+    from twinrotor.result import json_safe
 
     c = tr.config
     return json_safe({
@@ -813,9 +813,9 @@ def _jerk_settings(config):
 
 def _seeds_json(scheme, config, n):
     """The mean and sd of every metric over seeds 0..n-1 of the random disturbance (compiled)."""
-    from twinrotor.analysis.report import json_safe
     from twinrotor.components import DISTURBANCES
     from twinrotor.diagnostics import simulate_seeds
+    from twinrotor.result import json_safe
     from twinrotor.metrics import column_units
 
     kind = config.value("disturbance.kind")

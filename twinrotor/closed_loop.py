@@ -647,8 +647,9 @@ def _loop(scheme, build, gen):
 
 
 def simulate(controller, config=None, disturbance=None, log: bool = True,
-             progress=None, reference=None) -> SimulationResult:
-    """Simulate one closed-loop run.
+             progress=None, reference=None, runner=None) -> SimulationResult:
+    """Simulate one closed-loop run (in the CasADi virtual machine, unless ``runner`` gives
+    another way; :func:`twinrotor.simulate` runs the compiled C).
 
     Parameters
     ----------
@@ -668,6 +669,9 @@ def simulate(controller, config=None, disturbance=None, log: bool = True,
     reference : array_like, optional
         For ``ref.kind_* == "file"``: the references (rad) at the samples, shape (N, 2) (pitch,
         yaw), or the :func:`twinrotor.references.file_samples` of a file (6, N).
+    runner : callable, optional
+        ``runner(loop)``: a function with the signature and results of :meth:`ClosedLoop.run`
+        for the loop, or None for :meth:`ClosedLoop.run` itself (the virtual machine).
 
     Returns
     -------
@@ -689,7 +693,8 @@ def simulate(controller, config=None, disturbance=None, log: bool = True,
     if R is not None:
         W = np.vstack([np.zeros((2, n)) if W is None else W, R])
     P = loop.vector(config)
-    z, sig = loop.run(P, W, log, progress)
+    run = (runner(loop) if runner is not None else None) or loop.run
+    z, sig = run(P, W, log, progress)
     metrics = loop.metrics_of(z, P)
     t = np.arange(n) * config.value("sim.dt")
     return SimulationResult(scheme.name, config, t if log else t[:0], sig, loop.log_names,

@@ -15,6 +15,7 @@ Parameter keys are ``group.name`` (``pid.kp_pitch``); per-axis parameters end in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -24,7 +25,7 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
-    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
+    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "code_identity", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
     "bound_text",
     "MAX_INTEGER",
@@ -477,6 +478,12 @@ def identity(component: Component) -> str:
     return "\n".join([text, repr(component.params), repr(component.state)])
 
 
+def code_identity() -> str:
+    """A hash of the package's source (and version): what the package computes changes only
+    when it changes. Read once per process."""
+    return _code_identity()
+
+
 def loaded_plugins() -> tuple[str, ...]:
     """The user files loaded in this process whose components are still registered."""
     out = []
@@ -585,3 +592,18 @@ def register_table(name: str, grids, values, n_out: int) -> None:
 
     TABLES[name] = (tuple(np.asarray(g, dtype=float) for g in grids),
                     np.asarray(values, dtype=float).ravel(), int(n_out))
+
+
+@functools.lru_cache(maxsize=None)
+def _code_identity() -> str:
+    import hashlib
+    from pathlib import Path
+
+    import twinrotor
+
+    h = hashlib.sha256(twinrotor.__version__.encode())
+    root = Path(twinrotor.__file__).parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()

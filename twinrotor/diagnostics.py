@@ -22,8 +22,8 @@ runs.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
-import functools
 import math
 
 import numpy as np
@@ -38,16 +38,35 @@ from twinrotor.params import Config
 from twinrotor.result import CHATTER_V, SATURATION_FRACTION, metric_findings  # noqa: F401  (here too)
 
 __all__ = ["CHATTER_V", "SATURATION_FRACTION", "SEED_CHUNK", "simulate", "simulate_seeds",
-           "SeedStatistics", "run_warnings", "metric_warnings", "metric_findings"]
+           "SeedStatistics", "run_warnings", "inertia_warnings", "metric_warnings",
+           "metric_findings"]
 
 #: Seeds per chunk of :func:`simulate_seeds` (its memory is of the order of one chunk).
 SEED_CHUNK = 1000
 
 
+def _compiled(loop):
+    from twinrotor.codegen.run import compiled_run
+
+    run = compiled_run(loop)
+    return None if run is None else run.run
+
+
+_BACKENDS = {"c": _compiled, "vm": None}
+
+
 def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True,
-             progress=None, reference=None):
-    """:func:`twinrotor.closed_loop.simulate`, with :func:`run_warnings` in ``result.warnings``."""
-    result = _simulate(controller, config, disturbance, log, progress, reference)
+             progress=None, reference=None, backend: str = "c"):
+    """:func:`twinrotor.closed_loop.simulate`, with :func:`run_warnings` in ``result.warnings``.
+
+    ``backend``: ``"c"`` runs the loop's compiled C (:mod:`twinrotor.codegen.run`, built once and
+    then loaded from the verified cache; the virtual machine's bits, and the virtual machine
+    itself where nothing can be compiled), ``"vm"`` the CasADi virtual machine.
+    """
+    if backend not in _BACKENDS:
+        raise TwinrotorInputError(f"backend {backend!r}; valid: {', '.join(_BACKENDS)}")
+    result = _simulate(controller, config, disturbance, log, progress, reference,
+                       runner=_BACKENDS[backend])
     if check:
         result.warnings = run_warnings(controller, result.config, result.metrics)
     return result
@@ -136,21 +155,80 @@ def run_warnings(controller, config: Config, metrics: dict) -> list[str]:
                    f"{math.degrees(theta0):.4g} deg needs u = [{u[0]:.4g}, {u[1]:.4g}] V, beyond "
                    f"the limits [{true.u_p_max:g}, {true.u_y_max:g}] V")
         return out
-    out += list(_inertia_warnings(resolve_scheme(controller), _key(config)))
+    out += list(inertia_warnings(controller, config))
     return out
 
 
-def _key(config):
-    return (config.plant, tuple(sorted(config.perturb.items())),
-            tuple(sorted((k, v) for k, v in config.values.items())))
+def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
+    """The AFC inertia warning of :func:`run_warnings` (empty for a stable loop or a scheme
+    without AFC), computed once per scheme and configuration digest
+    (:meth:`~twinrotor.params.Config.digest`): kept in this process, and as a record of the
+    cache (:func:`twinrotor.cache.read_record`) keyed by the digest, the scheme's code, the
+    package's source and the versions of the libraries the linearisation uses, so that a new
+    process does not linearise the loop (and import python-control) again."""
+    from twinrotor.components import generation
+
+    scheme = resolve_scheme(controller)
+    digest = config.digest()
+    mem = (scheme, digest, generation())  # a newly registered component: computed again
+    hit = _INERTIA.get(mem)
+    if hit is not None:
+        _INERTIA.move_to_end(mem)
+        return hit
+    from twinrotor.cache import read_record, write_record
+
+    key = _record_key(scheme, digest)
+    stored = read_record("inertia-warnings", key) if key is not None else None
+    if isinstance(stored, list) and all(isinstance(w, str) for w in stored):
+        hit = tuple(stored)
+    else:
+        hit = _inertia_warnings(scheme, config)
+        if key is not None:
+            write_record("inertia-warnings", key, list(hit))
+    _INERTIA[mem] = hit
+    while len(_INERTIA) > 256:
+        _INERTIA.popitem(last=False)
+    return hit
 
 
-@functools.lru_cache(maxsize=256)
-def _inertia_warnings(scheme, key) -> tuple:
+_INERTIA: collections.OrderedDict = collections.OrderedDict()
+
+
+def _record_key(scheme, digest):
+    """Everything the inertia warning depends on besides the configuration, for the cache's
+    record; None when a component's code cannot be named (a class defined in a session, not in
+    twinrotor or a user file): then the warning is kept in this process only."""
+    import hashlib
+    from importlib.metadata import PackageNotFoundError, version
+
+    from twinrotor.components import (
+        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identity, identity,
+    )
+
+    parts = []
+    for c in [scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES]:
+        src = getattr(c, "source", None)
+        if src is not None:
+            try:
+                with open(src, "rb") as fh:
+                    parts.append(f"{c.kind} {c.name} {hashlib.sha256(fh.read()).hexdigest()}")
+            except OSError:
+                return None
+        elif type(c).__module__.startswith("twinrotor."):
+            parts.append(f"{c.kind} {c.name} {identity(c)}")
+        else:
+            return None
+    try:
+        libs = {n: version(n) for n in ("casadi", "numpy", "scipy", "control")}
+    except PackageNotFoundError:
+        return None
+    return {"config": digest, "scheme": scheme.name, "components": parts, "code": code_identity(),
+            "libraries": libs}
+
+
+def _inertia_warnings(scheme, config) -> tuple:
     from twinrotor.analysis.afc_stability import has_afc, inertia_model, inertia_ratio_range
 
-    plant, perturb, values = key
-    config = Config(plant=plant, perturb=dict(perturb), values=dict(values))
     theta0 = config.value("sim.theta0")
     try:
         if not has_afc(scheme, config):

@@ -20,7 +20,7 @@ from twinrotor.metrics import AXES
 
 __all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
            "provenance_text",
-           "metric_findings", "CHATTER_V", "SATURATION_FRACTION"]
+           "metric_findings", "json_safe", "CHATTER_V", "SATURATION_FRACTION"]
 
 #: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
 CHATTER_V = 1.0
@@ -178,3 +178,18 @@ def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
         out.append(("pitch range", f"pitch reached {math.degrees(a):.4g} deg, beyond its mechanical "
                     f"range +/-{math.degrees(plant.theta_max):.4g} deg (the stops are not modelled)"))
     return out
+
+
+def json_safe(obj):
+    """Replace non-finite floats by None (their reasons are in the report) and numpy scalars by Python."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj

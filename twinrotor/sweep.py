@@ -52,7 +52,9 @@ import pandas as pd
 
 from twinrotor.cache import sha256_file
 from twinrotor.closed_loop import closed_loop
-from twinrotor.components import DISTURBANCES, METRICS, SCHEMES, identity, load_plugin, loaded_plugins
+from twinrotor.components import (
+    DISTURBANCES, METRICS, SCHEMES, code_identity, identity, load_plugin, loaded_plugins,
+)
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import Work, check_work
@@ -337,7 +339,7 @@ class Sweep:
         """Identity of the sweep's results: the declaration, the package's source, the user files
         and the code of every component the loops contain (the schemes on the controller axis,
         every registered disturbance and metric)."""
-        text = json.dumps(self.to_dict(), sort_keys=True) + _code_identity()
+        text = json.dumps(self.to_dict(), sort_keys=True) + code_identity()
         for p in self.plugins:
             text += hashlib.sha256(Path(p).read_bytes()).hexdigest()
         comps = [resolve_scheme(v) for v in dict(self.axes)["controller"]]
@@ -584,19 +586,6 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
 
 
 # ------------------------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=None)
-def _code_identity() -> str:
-    """A hash of the package's source: results computed by other code are another sweep."""
-    import twinrotor
-
-    h = hashlib.sha256(twinrotor.__version__.encode())
-    root = Path(twinrotor.__file__).parent
-    for f in sorted(root.rglob("*.py")):
-        h.update(str(f.relative_to(root)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
-
-
 def _scheme_groups() -> set:
     """The parameter groups the registered schemes declare (the rest are loop-wide)."""
     return {p.key.partition(".")[0] for s in SCHEMES for p in s.params}

@@ -18,6 +18,7 @@ import numpy as np
 from twinrotor.analysis import afc_stability as afc
 from twinrotor.analysis import loop as lin
 from twinrotor.analysis.margins import frequency_grid
+from twinrotor.result import json_safe
 
 __all__ = ["margins_report", "print_report", "report_figures", "json_safe", "DT_TABLE"]
 
@@ -302,23 +303,6 @@ def _fmt_range(lh):
     if lo is None:
         return "none"
     return f"[{lo:.6g}, {f'{hi:.6g}' if hi is not None else 'inf'}]"
-
-
-def json_safe(obj):
-    """Replace non-finite floats by None (their reasons are in the report) and numpy scalars by Python."""
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
-
-
 
 
 # ------------------------------------------------------------------------------------------------
