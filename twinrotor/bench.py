@@ -36,7 +36,8 @@ from twinrotor.controllers.user import resolve_scheme
 from twinrotor.disturbances import seed_state
 from twinrotor.params import Config
 
-__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "run_benchmark", "format_table"]
+__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "run_benchmark", "format_table",
+           "machine", "cpu_model"]
 
 
 def python_loop(config: Config, n_steps: int | None = None, learn: bool = True) -> np.ndarray:
@@ -373,7 +374,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     loop = compiled_loop(cl)
     scalar, exact = compiled_loop(cl, "c-scalar"), compiled_loop(cl, "c-exact")
     res["backend"], res["lanes"] = loop.backend, getattr(loop, "lanes", 1)
-    res["isa"], res["cpu"] = isa_name(), _cpu_model()
+    res["isa"], res["cpu"] = isa_name(), cpu_model()
     ref_learn = (REFERENCE_LOOPS.get(scheme.name) if getattr(scheme, "source", None) is None
                  else None)
     rates = {}
@@ -441,7 +442,18 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     return res
 
 
-def _cpu_model() -> str:
+def machine() -> dict:
+    """What a figure was measured on: ``cpu`` (:func:`cpu_model`), ``isa`` and ``lanes`` (the
+    instruction set the loops' lanes use, :func:`twinrotor.codegen.lanes.isa_name`) and ``cores``
+    (available to this process)."""
+    from twinrotor.codegen.lanes import isa_flags, isa_name
+    from twinrotor.codegen.loop import default_threads
+
+    return {"cpu": cpu_model(), "isa": isa_name(), "lanes": isa_flags()[1],
+            "cores": default_threads()}
+
+
+def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
     import platform
 

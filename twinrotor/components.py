@@ -25,7 +25,7 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
-    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "code_identity", "describe", "generation", "load_plugin", "loaded_plugins",
+    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "code_identity", "code_identities", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
     "bound_text",
     "MAX_INTEGER",
@@ -482,6 +482,29 @@ def code_identity() -> str:
     """A hash of the package's source (and version): what the package computes changes only
     when it changes. Read once per process."""
     return _code_identity()
+
+
+def code_identities(components) -> list[str] | None:
+    """``identity`` text per component, for keys of cached results: a component of the package
+    by its class (:func:`code_identity` covers its code), one from a user file by the SHA-256 of
+    that file; None if a component's code cannot be named (a class defined in a session), so
+    that nothing computed with it is cached across processes."""
+    import hashlib
+
+    out = []
+    for c in components:
+        src = getattr(c, "source", None)
+        if src is not None:
+            try:
+                with open(src, "rb") as fh:
+                    out.append(f"{c.kind} {c.name} {hashlib.sha256(fh.read()).hexdigest()}")
+            except OSError:
+                return None
+        elif type(c).__module__.startswith("twinrotor."):
+            out.append(f"{c.kind} {c.name} {identity(c)}")
+        else:
+            return None
+    return out
 
 
 def loaded_plugins() -> tuple[str, ...]:

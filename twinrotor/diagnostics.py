@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -196,34 +197,28 @@ _INERTIA: collections.OrderedDict = collections.OrderedDict()
 
 def _record_key(scheme, digest):
     """Everything the inertia warning depends on besides the configuration, for the cache's
-    record; None when a component's code cannot be named (a class defined in a session, not in
-    twinrotor or a user file): then the warning is kept in this process only."""
-    import hashlib
-    from importlib.metadata import PackageNotFoundError, version
-
+    record; None when a component's code cannot be named
+    (:func:`twinrotor.components.code_identities`): then it is kept in this process only."""
     from twinrotor.components import (
-        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identity, identity,
+        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identities, code_identity,
     )
 
-    parts = []
-    for c in [scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES]:
-        src = getattr(c, "source", None)
-        if src is not None:
-            try:
-                with open(src, "rb") as fh:
-                    parts.append(f"{c.kind} {c.name} {hashlib.sha256(fh.read()).hexdigest()}")
-            except OSError:
-                return None
-        elif type(c).__module__.startswith("twinrotor."):
-            parts.append(f"{c.kind} {c.name} {identity(c)}")
-        else:
-            return None
-    try:
-        libs = {n: version(n) for n in ("casadi", "numpy", "scipy", "control")}
-    except PackageNotFoundError:
+    parts = code_identities([scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES])
+    libs = _library_versions()
+    if parts is None or libs is None:
         return None
     return {"config": digest, "scheme": scheme.name, "components": parts, "code": code_identity(),
             "libraries": libs}
+
+
+@functools.lru_cache(maxsize=None)
+def _library_versions():
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return {n: version(n) for n in ("casadi", "numpy", "scipy", "control")}
+    except PackageNotFoundError:
+        return None
 
 
 def _inertia_warnings(scheme, config) -> tuple:

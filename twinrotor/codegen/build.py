@@ -40,7 +40,7 @@ import casadi as ca
 import twinrotor
 from twinrotor.cache import cache, hold_library, sha256_fd
 
-__all__ = ["CFLAGS", "compiler", "build_key", "build_shared",
+__all__ = ["CFLAGS", "compiler", "build_key", "build_shared", "load_shared",
            "NoCompilerWarning", "BuildFailedWarning"]
 
 #: Pinned compiler flags (bit-for-bit agreement with the CasADi VM; see module docstring).
@@ -169,6 +169,16 @@ def build_shared(c_source: str, name: str, extra_sources: dict[str, str] | None 
                       "results, slower)", BuildFailedWarning, stacklevel=2)
         return None
     return hold_library(fd, str(store.path / entry / libname))
+
+
+def load_shared(name: str, key: str) -> Path | None:
+    """The cache's build ``name`` with key ``key`` (:func:`build_key`), verified as
+    :func:`build_shared` verifies a reused entry (its manifest names this key, its library's
+    SHA-256 equals the manifest's, both the user's own); None if there is no such entry."""
+    store = cache()
+    entry, libname = f"{name}-{key}", f"lib{name}.so"
+    fd = _open_verified(store, entry, libname, key)
+    return None if fd is None else hold_library(fd, str(store.path / entry / libname))
 
 
 def _compile(argv: list[str], dir_fd: int) -> subprocess.CompletedProcess:

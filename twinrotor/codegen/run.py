@@ -9,8 +9,12 @@ numpy array, so a run makes a few ctypes calls (one per block of
 :data:`~twinrotor.closed_loop.BLOCK` samples, for the progress bar) and converts nothing.
 
 The library is built and cached like the sweeps' loops (:func:`twinrotor.codegen.build.build_shared`:
-content hash of the C text, compiler, flags and versions; loaded only from a verified entry). It
-is compiled with the pinned flags alone (no vector instruction set, no vector math library), so it
+content hash of the C text, compiler, flags and versions; loaded only from a verified entry). So
+that a new process need not build the symbolic loop only to hash its C, a record of the cache
+(:func:`twinrotor.cache.read_record`) names the build of the loop's description (the package's
+source, the components' code, the build options, CasADi, the compiler and the flags); the entry
+it names is verified like any reused build before it is loaded. The library is compiled with the
+pinned flags alone (no vector instruction set, no vector math library), so it
 computes the virtual machine's bits: :meth:`CompiledRun.run` returns what ``ClosedLoop.run``
 returns (a test compares them, 1e-12). Without a C compiler, or if the build fails,
 :func:`compiled_run` warns once and returns None: the caller then runs the virtual machine.
@@ -20,14 +24,17 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import re
 import threading
 import warnings
 
 import numpy as np
 
-from twinrotor.cache import library_origin
+from twinrotor.cache import library_origin, read_record, write_record
 from twinrotor.closed_loop import BLOCK, ClosedLoop
-from twinrotor.codegen.build import BuildFailedWarning, build_shared
+from twinrotor.codegen.build import (
+    CFLAGS, BuildFailedWarning, build_key, build_shared, compiler, load_shared,
+)
 from twinrotor.codegen.sources import generate_c
 from twinrotor.components import c_identifier
 from twinrotor.errors import TwinrotorInputError
@@ -183,11 +190,22 @@ _lock = threading.Lock()
 
 @functools.lru_cache(maxsize=64)
 def _cached(loop):
-    files = run_sources(loop)
-    main = files.pop("twinrotor_run.c")
-    lib = build_shared(main, "twinrotor_run_" + c_identifier(loop.scheme.name), extra_sources=files)
+    name = "twinrotor_run_" + c_identifier(loop.scheme.name)
+    desc = _description(loop)
+    rec = read_record("run-library", desc) if desc is not None else None
+    lib = None
+    if (isinstance(rec, dict) and rec.get("name") == name and isinstance(rec.get("key"), str)
+            and re.fullmatch(r"[0-9a-f]{24}", rec["key"])):
+        lib = load_shared(name, rec["key"])  # verified as any reused build
     if lib is None:
-        return None
+        files = run_sources(loop)
+        main = files.pop("twinrotor_run.c")
+        lib = build_shared(main, name, extra_sources=files)
+        if lib is None:
+            return None
+        if desc is not None:
+            write_record("run-library", desc, {"name": name,
+                                               "key": build_key(main, name, files)[0]})
     try:
         return CompiledRun(loop, lib)
     except (OSError, RuntimeError, AttributeError) as exc:
@@ -195,6 +213,25 @@ def _cached(loop):
                       "back to the CasADi virtual machine (same results, slower)",
                       BuildFailedWarning, stacklevel=3)
         return None
+
+
+def _description(loop):
+    """Everything the generated C of ``loop`` depends on, without generating it: the package's
+    source, the code of the components, the build options, CasADi, the compiler and the flags;
+    None when a component's code cannot be named (then the C is generated to find its build)."""
+    import casadi as ca
+
+    from twinrotor.components import (
+        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identities, code_identity,
+    )
+
+    parts = code_identities([loop.scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES])
+    cc = compiler()
+    if parts is None or cc is None:
+        return None
+    return {"code": code_identity(), "scheme": loop.scheme.name, "components": parts,
+            "build": [[repr(k), repr(v)] for k, v in loop.build], "casadi": ca.__version__,
+            "compiler": list(cc), "flags": list(CFLAGS)}
 
 
 def compiled_run(loop: ClosedLoop) -> CompiledRun | None:

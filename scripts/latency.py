@@ -1,0 +1,107 @@
+#!/usr/bin/env python3
+"""Latency of one run, each figure printed next to its goal (a benchmark, not a test):
+
+- ``tr.simulate`` in a warm process: PID-AFC under the sine disturbance, 30 s at 1 kHz with the
+  full log (goal <= 50 ms), median of ``--repeat`` calls; the same in the CasADi VM for scale;
+- ``twinrotor simulate`` from the command line, warm cache: the wall time of the whole process
+  (``--json``; and writing the log as CSV), median of 3 after one warm-up (goal <= 1.0 s);
+- the first run of a scheme with an empty cache (a temporary ``TWINROTOR_CACHE``): the wall time
+  of that process, and of the build of the compiled run inside it (reported, no goal).
+
+    python scripts/latency.py [--controller C] [--repeat N] [--no-cold]
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+_COLD = r"""
+import json, time
+t0 = time.perf_counter()
+import twinrotor as tr
+from twinrotor.closed_loop import closed_loop
+from twinrotor.codegen.run import compiled_run
+t1 = time.perf_counter()
+cfg = tr.Config().with_overrides({"disturbance.kind": "sine"})
+loop = closed_loop(CONTROLLER, cfg)
+t2 = time.perf_counter()
+compiled_run(loop)
+t3 = time.perf_counter()
+tr.simulate(CONTROLLER, cfg)
+t4 = time.perf_counter()
+print(json.dumps({"import": t1 - t0, "build": t3 - t2, "total": t4 - t0}))
+"""
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", default="pid-afc")
+    ap.add_argument("--repeat", type=int, default=10)
+    ap.add_argument("--no-cold", action="store_true", help="skip the empty-cache first build")
+    args = ap.parse_args(argv)
+
+    import twinrotor as tr
+    from twinrotor.bench import machine
+
+    m = machine()
+    print(f"machine: {m['cpu']}, {m['cores']} cores, ISA {m['isa']} ({m['lanes']} lanes); "
+          f"python {sys.version.split()[0]}; twinrotor {tr.__version__}")
+    over = {"disturbance.kind": "sine"}
+    n = tr.Config().with_overrides(over).n_steps
+    rows = []
+
+    for backend, goal in (("c", 0.050), ("vm", None)):
+        tr.simulate(args.controller, over, backend=backend)  # warm: built or loaded once
+        times = []
+        for _ in range(args.repeat if backend == "c" else max(1, args.repeat // 5)):
+            t = time.perf_counter()
+            r = tr.simulate(args.controller, over, backend=backend)
+            times.append(time.perf_counter() - t)
+        assert r.signals.shape[1] == n
+        rows.append((f"tr.simulate({args.controller!r}, sine), backend {backend!r}, warm, "
+                     f"{n} samples, full log ({r.signals.shape[0]} signals)",
+                     statistics.median(times), goal))
+
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = os.path.join(tmp, "run.csv")
+        for what, extra in (("--json", ["--json"]), ("--out run.csv", ["--out", csv])):
+            cmd = [sys.executable, "-m", "twinrotor", "simulate", "--controller", args.controller,
+                   "--disturbance", "sine", *extra]
+            times = []
+            for i in range(4):  # one warm-up, then three measured
+                t = time.perf_counter()
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+                if i:
+                    times.append(time.perf_counter() - t)
+            rows.append((f"twinrotor simulate --controller {args.controller} --disturbance sine "
+                         f"{what}, warm cache, wall (median of 3)", statistics.median(times), 1.0))
+
+        if not args.no_cold:
+            cold = dict(env, TWINROTOR_CACHE=os.path.join(tmp, "empty-cache"))
+            t = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", _COLD.replace(
+                "CONTROLLER", repr(args.controller))], check=True, capture_output=True, text=True,
+                env=cold)
+            wall = time.perf_counter() - t
+            phases = json.loads(out.stdout.strip().splitlines()[-1])
+            rows.append((f"first run of {args.controller} with an empty cache: the process, wall",
+                         wall, None))
+            rows.append(("  of which the compiled run's build (C generated, compiled, verified)",
+                         phases["build"], None))
+
+    width = max(len(r[0]) for r in rows)
+    for what, seconds, goal in rows:
+        verdict = ("" if goal is None else
+                   f"   goal <= {goal * 1e3:.0f} ms: {'met' if seconds <= goal else 'NOT met'}")
+        print(f"{what:{width}s}  {seconds * 1e3:9.1f} ms{verdict}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
