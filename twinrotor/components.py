@@ -15,6 +15,7 @@ Parameter keys are ``group.name`` (``pid.kp_pitch``); per-axis parameters end in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 from collections.abc import Callable, Iterable
@@ -25,7 +26,7 @@ from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
 __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
-    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "describe", "generation", "load_plugin", "loaded_plugins",
+    "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "code_identity", "code_identities", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
     "bound_text",
     "MAX_INTEGER", "ANGLE_SUFFIXES", "parse_quantity", "valid_suffixes",
@@ -521,6 +522,35 @@ def identity(component: Component) -> str:
     return "\n".join([text, repr(component.params), repr(component.state)])
 
 
+def code_identity() -> str:
+    """A hash of the package's source (and version): what the package computes changes only
+    when it changes. Read once per process."""
+    return _code_identity()
+
+
+def code_identities(components) -> list[str] | None:
+    """``identity`` text per component, for keys of cached results: a component of the package
+    by its class (:func:`code_identity` covers its code), one from a user file by the SHA-256 of
+    that file; None if a component's code cannot be named (a class defined in a session), so
+    that nothing computed with it is cached across processes."""
+    import hashlib
+
+    out = []
+    for c in components:
+        src = getattr(c, "source", None)
+        if src is not None:
+            try:
+                with open(src, "rb") as fh:
+                    out.append(f"{c.kind} {c.name} {hashlib.sha256(fh.read()).hexdigest()}")
+            except OSError:
+                return None
+        elif type(c).__module__.startswith("twinrotor."):
+            out.append(f"{c.kind} {c.name} {identity(c)}")
+        else:
+            return None
+    return out
+
+
 def loaded_plugins() -> tuple[str, ...]:
     """The user files loaded in this process whose components are still registered."""
     out = []
@@ -629,3 +659,18 @@ def register_table(name: str, grids, values, n_out: int) -> None:
 
     TABLES[name] = (tuple(np.asarray(g, dtype=float) for g in grids),
                     np.asarray(values, dtype=float).ravel(), int(n_out))
+
+
+@functools.lru_cache(maxsize=None)
+def _code_identity() -> str:
+    import hashlib
+    from pathlib import Path
+
+    import twinrotor
+
+    h = hashlib.sha256(twinrotor.__version__.encode())
+    root = Path(twinrotor.__file__).parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
