@@ -131,12 +131,15 @@ def test_margins_are_those_of_the_law_inside_the_layer(sets):
           "GM at Nyquist dB", 20 * math.log10(g), "margins:", rep["pitch"]["gain_margin_db"])
 
 
-@pytest.mark.xfail(strict=True, reason="margins finds phase crossovers between grid points: a "
-                   "phase of exactly -180 deg at the Nyquist frequency (L(-1) < 0) is not seen")
 def test_margins_reports_the_gain_margin_at_the_nyquist_frequency():
-    """smc's pitch loop has its phase crossover at pi/dt (above): its gain margin is finite."""
+    """smc's pitch loop has its phase crossover at pi/dt, where L(-1) is real and negative: its
+    gain margin is 1/|L(-1)| (python-control's frequency response at z = -1), 1e-6 relative."""
+    from twinrotor.analysis import loop_model, loop_transfer
+
+    L = loop_transfer(loop_model(Config(), "smc", 0.0), "pitch")
     rep, _ = margins_report(Config(), "smc", quick=True)
-    assert rep["pitch"]["gain_margin_db"] is not None
+    g = 1.0 / abs(complex(np.asarray(L(-1.0)).ravel()[0]))
+    assert rep["pitch"]["gain_margin_db"] == pytest.approx(20 * math.log10(g), rel=1e-6)
 
 
 def test_super_twisting_margins_refused_in_one_line():

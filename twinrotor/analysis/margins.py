@@ -158,6 +158,14 @@ def margins(L, axis: str = "", omega=None) -> Margins:
         gm, pm, sm, wpc, wgc, wms = ct.stability_margins(
             (np.abs(H), np.degrees(np.unwrap(np.angle(H))), omega), returnall=True)
     gm, pm, wpc, wgc = (np.atleast_1d(np.asarray(a, float)) for a in (gm, pm, wpc, wgc))
+    if dt:
+        # a real loop's phase at the Nyquist frequency (z = -1) is 0 or -180 deg exactly: a
+        # crossing that ends the grid, which the search between grid points does not see
+        L_nyq = complex(np.asarray(L(-1.0)).ravel()[0])
+        w_nyq = math.pi / dt
+        if (L_nyq.real < 0 and abs(L_nyq.imag) <= 1e-9 * abs(L_nyq)
+                and not np.any(np.isclose(wpc, w_nyq, rtol=1e-6))):
+            gm, wpc = np.append(gm, 1.0 / abs(L_nyq)), np.append(wpc, w_nyq)
     # upper and lower gain margins: edges of the interval of stable gains around k = 1
     up, lo = [], []
     for g, w in zip(gm, wpc):
