@@ -28,12 +28,14 @@ import ctypes
 import functools
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
 from twinrotor.controllers.afc import inertia_estimates
 from twinrotor.controllers.user import resolve_scheme
 from twinrotor.disturbances import seed_state
+from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
 __all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "run_benchmark", "format_table",
@@ -434,12 +436,79 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     rates["sweep"] = scenarios * n / el
     res["sweep_seconds"] = el
     res["steps_per_second"] = rates
+    res["step_time"] = step_times(scheme)
     ref = rates.get("python", rates["vm"])
     res["ratio_to"] = "python" if "python" in rates else "vm"
     res["ratios"] = {k: v / ref for k, v in rates.items()}
     if "numpy" in rates:
         res["ratios_to_numpy"] = {k: v / rates["numpy"] for k, v in rates.items()}
     return res
+
+
+_TIMER_C = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "twinrotor_ctrl.h"
+static twinrotor_ctrl_state s;
+int main(int argc, char **argv) {
+  long n = atol(argv[1]), k;
+  FILE *fy = fopen(argv[2], "rb"), *ft = fopen(argv[3], "wb");
+  double *y = malloc(sizeof(double) * 6 * n), u[2];
+  double *dt = malloc(sizeof(double) * n);
+  struct timespec a, b;
+  if (!fy || !ft || !y || !dt || fread(y, sizeof(double), 6 * n, fy) != (size_t)(6 * n)) return 1;
+  twinrotor_ctrl_init(&s, y + 4, y);
+  for (k = 0; k < n; ++k) {
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    twinrotor_ctrl_step(&s, y + 6 * k + 4, y + 6 * k, u);
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    dt[k] = (b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec);
+  }
+  fwrite(dt, sizeof(double), n, ft);
+  fclose(fy); fclose(ft);
+  return 0;
+}
+"""
+
+
+def step_times(controller, config: Config | None = None) -> dict:
+    """The time of each controller step (ns) in compiled C: the exported controller
+    (``export-controller``, -O2) driven by the measurements and references of a ``simulate``
+    run (default: ``--rig quanser``, the pulse disturbance, 10 s), one ``clock_gettime`` pair around each call; median, p99 and max (for ``mpc``, the
+    solve time per step: the solve runs at every sample, its result held between the MPC's
+    samples). ``None`` where the scheme cannot be exported."""
+    import subprocess
+    import tempfile
+
+    from twinrotor.closed_loop import simulate
+    from twinrotor.codegen.controller import export_controller
+
+    cfg = config or Config.rig().with_overrides({"disturbance.kind": "pulse",
+                                                 "sim.duration": 10.0})
+    try:
+        r = simulate(controller, cfg)
+    except Exception:  # pragma: no cover - reported as not measured
+        return None
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        try:
+            export_controller(resolve_scheme(controller), cfg, d / "ex")
+        except TwinrotorInputError:
+            return None
+        (d / "ex" / "timer.c").write_text(_TIMER_C)
+        subprocess.run(["cc", "-std=c99", "-O2", "-o", str(d / "timer"), str(d / "ex" / "timer.c"),
+                        str(d / "ex" / "twinrotor_ctrl.c"), "-lm"], check=True,
+                       capture_output=True)
+        Y = np.column_stack([r["theta_meas"], r["psi_meas"], r["theta_dot"], r["psi_dot"],
+                             r["ref_theta"], r["ref_psi"]]).astype(float)
+        Y.tofile(d / "y.bin")
+        subprocess.run([str(d / "timer"), str(len(Y)), str(d / "y.bin"), str(d / "t.bin")],
+                       check=True)
+        t = np.fromfile(d / "t.bin")
+    return {"steps": int(len(t)), "median_ns": float(np.median(t)),
+            "p99_ns": float(np.percentile(t, 99)), "max_ns": float(np.max(t))}
 
 
 def machine() -> dict:
@@ -498,4 +567,9 @@ def format_table(results: list[dict]) -> str:
                          f"metrics.tracking = full: {r['square_full_vs_step']:.3f})")
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
                      f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep")
+        st = r.get("step_time")
+        if st:
+            lines.append(f"  controller step in C (exported, -O2, one run of {st['steps']} steps): "
+                         f"median {st['median_ns'] / 1e3:.2f} us, p99 {st['p99_ns'] / 1e3:.2f} us, "
+                         f"max {st['max_ns'] / 1e3:.2f} us")
     return "\n".join(lines)
