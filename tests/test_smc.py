@@ -3,11 +3,11 @@ trade-off of the boundary layer (the toolkit's chatter metric against numpy on t
 voltages), its margins against a python-control model of the law typed here, the C export's step
 metrics against simulate's, and the refusals."""
 
+import functools
 import json
 import math
 import shutil
 import subprocess
-import sys
 
 import control as ct
 import numpy as np
@@ -100,6 +100,11 @@ def _typed_loop(cfg):
     return G, ct.ss(d.A - d.B[:, [1]] @ G[[1]], d.B[:, [0]], G[[0]], 0, dt)
 
 
+@functools.lru_cache(maxsize=None)
+def _report(items):
+    return margins_report(Config().with_overrides(dict(items)), "smc", quick=True)[0]
+
+
 @pytest.mark.parametrize("sets", [{}, {"perturb.J_p": 0.3, "perturb.K_pp": -0.2,
                                        "smc.phi_pitch": 0.02}])
 def test_margins_are_those_of_the_law_inside_the_layer(sets):
@@ -115,7 +120,7 @@ def test_margins_are_those_of_the_law_inside_the_layer(sets):
     ss = controller_model("smc", cfg, 0.0).ss
     cols = [list(ss.input_labels).index(n) for n in ("theta", "psi", "theta_dot", "psi_dot")]
     np.testing.assert_allclose(ss.D[:, cols], -G, rtol=0, atol=1e-9)
-    rep, _ = margins_report(cfg, "smc", quick=True)
+    rep = _report(tuple(sorted(sets.items())))
     w = np.geomspace(1e-2, math.pi / cfg.value("sim.dt"), 4001)
     fr = L.frequency_response(w)
     _, pm, _, wgc = ct.margin((fr.magnitude.ravel(), np.degrees(np.unwrap(fr.phase.ravel())), w))
@@ -135,21 +140,21 @@ def test_margins_are_those_of_the_law_inside_the_layer(sets):
                    "phase of exactly -180 deg at the Nyquist frequency (L(-1) < 0) is not seen")
 def test_margins_reports_the_gain_margin_at_the_nyquist_frequency():
     """smc's pitch loop has its phase crossover at pi/dt (above): its gain margin is finite."""
-    rep, _ = margins_report(Config(), "smc", quick=True)
-    assert rep["pitch"]["gain_margin_db"] is not None
+    assert _report(())["pitch"]["gain_margin_db"] is not None
 
 
-def test_super_twisting_margins_refused_in_one_line():
+def test_super_twisting_margins_refused_in_one_line(capsys):
     """`margins --controller smc --set smc.kind=super-twisting` exits 2 with one line naming
-    smc.kind and why (no derivative of |sigma|^(1/2) at sigma = 0), no traceback; the same
-    configuration simulates."""
-    proc = subprocess.run([sys.executable, "-m", "twinrotor", "margins", "--controller", "smc",
-                           "--quick", "--set", "smc.kind=super-twisting"],
-                          capture_output=True, text=True)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "smc.kind = super-twisting" in lines[0], proc.stderr
-    assert "no derivative" in lines[0] and "Traceback" not in proc.stderr
+    smc.kind and why (no derivative of |sigma|^(1/2) at sigma = 0), no traceback; bad values of
+    smc's parameters are refused naming the key and the valid range."""
+    from twinrotor.cli import main
+
+    assert main(["margins", "--controller", "smc", "--quick", "--set",
+                 "smc.kind=super-twisting"]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "smc.kind = super-twisting" in lines[0], err
+    assert "no derivative" in lines[0] and "Traceback" not in err
     with pytest.raises(TwinrotorInputError, match=r"smc.phi_pitch = 0.0: must be in \(0, 10000\] \(rad/s\)"):
         Config().with_overrides({"smc.phi_pitch": 0.0})
     with pytest.raises(TwinrotorInputError, match="smc.kind = 'twisting': valid values are "
@@ -187,15 +192,33 @@ def test_exported_smc_reproduces_the_step_metrics(tmp_path, kind):
         print(kind, ax, "C", m["settling_time"], m["overshoot"], m["iae"], "simulate", ts, ov, iae)
 
 
-def test_smc_in_the_cli_choices_and_params():
-    """smc is a --controller choice and --list-params lists its parameters with units and ranges."""
-    proc = subprocess.run([sys.executable, "-m", "twinrotor", "simulate", "--list-params"],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+def test_smc_in_the_cli_choices_and_params(capsys):
+    """smc is a --controller choice (simulate --json runs it) and --list-params lists its
+    parameters."""
+    from twinrotor.cli import main
+
+    assert main(["simulate", "--list-params"]) == 0
+    listed = capsys.readouterr().out
     for key in ("smc.kind", "smc.lambda_pitch", "smc.k_yaw", "smc.phi_pitch", "smc.k1_pitch",
                 "smc.k2_yaw"):
-        assert key in proc.stdout, key
-    proc = subprocess.run([sys.executable, "-m", "twinrotor", "simulate", "--controller", "smc",
-                           "--set", "sim.duration=2", "--json"], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["run"]["diverged"] is False
+        assert key in listed, key
+    assert main(["simulate", "--controller", "smc", "--set", "sim.duration=2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["run"]["diverged"] is False
+
+def test_super_twisting_lanes_against_the_vm():
+    """smc.kind = super-twisting (sign, sqrt and fabs in the step), three disturbances, 0.3 s:
+    the exact lanes equal the CasADi VM bit for bit; the default lanes (libmvec's sin and cos)
+    within 1e-6, not 1e-12: sign(sigma) switches at sigma ~ 0, where the last bits of the vector
+    trigonometry decide the switching (measured 1.8e-7)."""
+    from twinrotor.closed_loop import closed_loop
+    from twinrotor.codegen.loop import compiled_loop
+
+    cfgs = [Config().with_overrides({"smc.kind": "super-twisting", "disturbance.kind": k,
+                                     "sim.duration": 0.3}) for k in ("pulse", "random", "sine")]
+    cl = closed_loop("smc", cfgs[0])
+    P = np.array([cl.vector(c) for c in cfgs])
+    vm = [np.asarray(cl.run(p)[0]).ravel() for p in P]
+    exact, fast = compiled_loop(cl, "c-exact").run(P, 2), compiled_loop(cl).run(P, 2)
+    for j in range(len(P)):
+        np.testing.assert_array_equal(exact[j], vm[j])
+        np.testing.assert_allclose(fast[j], vm[j], rtol=0, atol=1e-6)
