@@ -114,7 +114,7 @@ def test_margins_are_those_of_the_law_inside_the_layer(sets):
     1e-4 relative (measured 1e-11), on the nominal plant and on one with J_p +30 %, K_pp -20 %.
     The typed loop's phase is -180 deg only at the Nyquist frequency, where L(-1) < 0: there its
     gain margin is 1/|L(-1)|, which the closed-loop poles confirm (stable at 0.99 times that
-    gain, unstable at 1.01 times)."""
+    gain, unstable at 1.01 times), and `margins` reports it (1e-6 relative; 22.75 dB nominal)."""
     cfg = Config().with_overrides(sets)
     G, L = _typed_loop(cfg)
     ss = controller_model("smc", cfg, 0.0).ss
@@ -132,15 +132,19 @@ def test_margins_are_those_of_the_law_inside_the_layer(sets):
     g = 1.0 / abs(L_nyq)
     rho = [np.max(np.abs(np.linalg.eigvals(L.A - s * g * L.B @ L.C))) for s in (0.99, 1.01)]
     assert rho[0] < 1.0 < rho[1], rho
+    assert rep["pitch"]["gain_margin_db"] == pytest.approx(20 * math.log10(g), rel=1e-6)
     print("pitch PM", rep["pitch"]["phase_margin_deg"], pm, "w_gc", wgc,
           "GM at Nyquist dB", 20 * math.log10(g), "margins:", rep["pitch"]["gain_margin_db"])
 
 
-@pytest.mark.xfail(strict=True, reason="margins finds phase crossovers between grid points: a "
-                   "phase of exactly -180 deg at the Nyquist frequency (L(-1) < 0) is not seen")
 def test_margins_reports_the_gain_margin_at_the_nyquist_frequency():
-    """smc's pitch loop has its phase crossover at pi/dt (above): its gain margin is finite."""
-    assert _report(())["pitch"]["gain_margin_db"] is not None
+    """smc's pitch loop has its phase crossover at pi/dt, where L(-1) is real and negative: its
+    gain margin is 1/|L(-1)| (python-control's frequency response at z = -1), 1e-6 relative."""
+    from twinrotor.analysis import loop_model, loop_transfer
+
+    L = loop_transfer(loop_model(Config(), "smc", 0.0), "pitch")
+    g = 1.0 / abs(complex(np.asarray(L(-1.0)).ravel()[0]))
+    assert _report(())["pitch"]["gain_margin_db"] == pytest.approx(20 * math.log10(g), rel=1e-6)
 
 
 def test_super_twisting_margins_refused_in_one_line(capsys):

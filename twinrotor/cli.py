@@ -175,6 +175,8 @@ def _parser():
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw angles, voltages, disturbance (and AFC internals)")
     p.add_argument("--out", metavar="FILE.csv", help="write every logged signal as CSV")
+    p.add_argument("--animate", metavar="FILE.gif|FILE.mp4",
+                   help="write the run as an animation (as twinrotor animate does with --out's CSV)")
     p.add_argument("--record", metavar="FILE.toml",
                    help="write the run's whole configuration (every value that differs from the "
                         "defaults, the plant's too): simulate --config FILE.toml replays the run")
@@ -183,6 +185,25 @@ def _parser():
     p.add_argument("--list-controllers", action="store_true",
                    help="list the registered schemes, disturbances and metrics, and exit")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("animate", help="animate a run: the helicopter in 3-D beside its angle "
+                       "and voltage traces (GIF, or MP4 with ffmpeg)",
+                       description="Read the CSV of twinrotor simulate --out and write an "
+                                   "animation: the base, the beam pitching and yawing, the two "
+                                   "rotors with thrust arrows scaled by their voltage, beside the "
+                                   "pitch, yaw (deg) and voltage traces with a moving time cursor. "
+                                   "One frame every SPEED/FPS seconds of the run.")
+    p.add_argument("run", metavar="RUN.csv", help="a run's log, as twinrotor simulate --out writes it")
+    p.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4",
+                   help="the animation: .gif (Pillow) or .mp4 (needs ffmpeg)")
+    p.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="run seconds per second of playback (default 1: real time)")
+    p.add_argument("--start", type=float, default=None, metavar="S",
+                   help="first time shown (s, default the log's start)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="length of the window shown (s, default to the log's end)")
+    p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser("sweep", help="run many scenarios through the compiled loop",
                        description="Run a sweep over controllers, disturbances and parameters "
@@ -389,18 +410,18 @@ def _parser():
     p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
                    help=_CONTROLLER_HELP + " (default pid)")
     p.add_argument("--theta0", default="0", metavar="DEG|ref-min|ref-mean|ref-max",
-                   help="operating point: the trim at this pitch reference (deg, default 0; "
-                        "within +/- plant.theta_max), or the least, mean or largest value of the "
-                        "configured pitch reference")
+                   help="operating point: the trim at this pitch reference (a bare number in deg, "
+                        "default 0, or with a unit: 20deg, 0.35rad; within +/- plant.theta_max), "
+                        "or the least, mean or largest value of the configured pitch reference")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s, default 0.001)")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--other", default="closed", type=_choice(("closed", "open"), "other"),
                    help="the other axis' loop while one axis is broken: closed (default) or open")
-    p.add_argument("--step", type=float, metavar="DEG",
+    p.add_argument("--step", metavar="DEG",
                    help="reference step of both axes for the linear/nonlinear comparison "
-                        "(deg, default the config's 20 deg)")
+                        "(a bare number in deg, or 20deg, 0.35rad; default the config's 20 deg)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="duration of the step comparison (s, default sim.duration)")
     p.add_argument("--quick", action="store_true",
@@ -742,6 +763,11 @@ def _cmd_simulate(args) -> int:
     out = _writable(args.out, ".csv") if args.out else None
     plot = _writable(args.plot, ".png") if args.plot else None
     record = _writable(args.record, ".toml") if getattr(args, "record", None) else None
+    animate = None
+    if getattr(args, "animate", None):
+        from twinrotor.viz.animate import check_output
+
+        animate = check_output(args.animate, "--animate")
     if args.disturbance_file:
         if args.disturbance not in (None, "array"):
             raise TwinrotorInputError(f"--disturbance {args.disturbance} and --disturbance-file "
@@ -750,9 +776,9 @@ def _cmd_simulate(args) -> int:
     w = _load_disturbance_file(args.disturbance_file, config.n_steps)
     ref = _load_reference_file(args.reference_file, config)
     if args.seeds is not None:
-        if plot or out or w is not None or ref is not None:
-            raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out "
-                                      "or --disturbance-file")
+        if plot or out or animate or w is not None or ref is not None:
+            raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out, "
+                                      "--animate or --disturbance-file")
         result = _seeds_json(scheme, config, args.seeds)
         if args.json:
             print(json.dumps(result, indent=2, allow_nan=False))
@@ -763,7 +789,8 @@ def _cmd_simulate(args) -> int:
 
     with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
               disable=None if config.n_steps > 1_000_000 else True) as bar:
-        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update,
+        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out or animate),
+                      progress=bar.update,
                       reference=ref)
     result = _result_json(tr)
     if record:
@@ -776,6 +803,17 @@ def _cmd_simulate(args) -> int:
         tr.to_csv(out)
     if plot:
         tr.plot(plot)
+    if animate:
+        if tr.diverged:
+            print(f"twinrotor: warning: --animate {animate}: the run diverged; no animation "
+                  "written", file=sys.stderr)
+        else:
+            from twinrotor.plots import run_title
+            from twinrotor.viz.animate import animate_run, log_of_result
+
+            plant = tr.config.true_plant()
+            animate_run(log_of_result(tr), animate, u_max=(plant.u_p_max, plant.u_y_max),
+                        title=run_title(tr.controller, tr.config))
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
     else:
@@ -783,10 +821,43 @@ def _cmd_simulate(args) -> int:
     return 1 if tr.diverged else 0
 
 
+def _cmd_animate(args) -> int:
+    from twinrotor.viz.animate import animate_run, check_output, frame_times, read_run
+
+    out = check_output(args.out)
+    log = read_run(args.run)
+    frames = frame_times(log.t, args.fps, args.speed, args.start, args.duration)
+    u_max, title = _recorded_run(log)
+    animate_run(log, out, args.fps, args.speed, args.start, args.duration, u_max=u_max,
+                title=title)
+    print(f"wrote {out}: {len(frames)} frames at {args.fps:g} frames/s, run time "
+          f"{frames[0]:g}-{frames[-1]:g} s at speed {args.speed:g}")
+    return 0
+
+
+def _recorded_run(log):
+    """The voltage limits and the figure title of a logged run, from the configuration its
+    header records (``# changed:``); ``(None, None)`` where that does not rebuild (a key of a
+    plug-in not loaded): the view then scales to the log."""
+    import dataclasses
+
+    from twinrotor.params import Config
+    from twinrotor.plots import run_title
+
+    prov = log.provenance()
+    try:
+        config = Config().with_overrides(prov["changed"])
+    except (TwinrotorInputError, TypeError, ValueError):
+        return None, None
+    config = dataclasses.replace(config, name=prov.get("config", config.name))
+    plant = config.true_plant()
+    return (plant.u_p_max, plant.u_y_max), run_title(prov.get("controller", log.name), config)
+
+
 def _result_json(tr):
     """The run as a JSON-ready dict: the flat metrics (SI units, NaN as null), units and run data."""
-    from twinrotor.analysis.report import json_safe
     from twinrotor.metrics import column_units
+    from twinrotor.result import json_safe
 
     c = tr.config
     return json_safe({
@@ -813,9 +884,9 @@ def _jerk_settings(config):
 
 def _seeds_json(scheme, config, n):
     """The mean and sd of every metric over seeds 0..n-1 of the random disturbance (compiled)."""
-    from twinrotor.analysis.report import json_safe
     from twinrotor.components import DISTURBANCES
     from twinrotor.diagnostics import simulate_seeds
+    from twinrotor.result import json_safe
     from twinrotor.metrics import column_units
 
     kind = config.value("disturbance.kind")
@@ -844,17 +915,28 @@ def _print_metrics(result):
     run, m, units = result["run"], result["metrics"], result["units"]
     print(f"{run['controller']} under {run['disturbance']} disturbance, "
           f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s"
-          + (f", mean over seeds 0-{run['seeds'] - 1}" if "seeds" in run else ""))
+          + (f", mean and sd over seeds 0-{run['seeds'] - 1}" if "seeds" in run else ""))
     if run["diverged"]:
         t = run["t_diverged_s"]
         print("DIVERGED" + (f" at t = {t:.3f} s" if t is not None else "") + ": no metrics")
     else:
         keys = [k[len("pitch_"):] for k in m if k.startswith("pitch_") and k != "pitch_settled"]
-        print(f"{'metric':30s} {'pitch':>12s} {'yaw':>12s}")
+        sd = result.get("metrics_sd")  # --seeds: the sd over the seeds beside each mean
+        if sd is None:
+            print(f"{'metric':30s} {'pitch':>12s} {'yaw':>12s}")
+        else:
+            print(f"{'metric':30s} {'pitch mean':>12s} {'pitch sd':>10s} {'yaw mean':>12s} "
+                  f"{'yaw sd':>10s}")
         for k in keys:
             label = f"{k} [{units[f'pitch_{k}']}]"
-            vals = [m[f"{ax}_{k}"] for ax in AXES]
-            print(f"{label:30s} " + " ".join("           -" if v is None else f"{v:12.5g}" for v in vals))
+            cells = []
+            for ax in AXES:
+                v = m[f"{ax}_{k}"]
+                cells.append("           -" if v is None else f"{v:12.5g}")
+                if sd is not None:
+                    e = sd.get(f"{ax}_{k}")
+                    cells.append("         -" if e is None else f"{e:10.3g}")
+            print(f"{label:30s} " + " ".join(cells))
         bw = run["jerk_bandwidth_hz"]
         print("jerk_rms: " + (f"band-limited at {bw:g} Hz" if bw > 0 else "per sample")
               + f", RMS from t = {run['jerk_t0_s']:g} s (metrics.jerk_bandwidth, metrics.jerk_t0)")
@@ -1267,9 +1349,10 @@ def _cmd_margins(args) -> int:
     theta0 = _theta0_arg(args.theta0, config)
     step = None
     if args.step is not None:
-        if not (math.isfinite(args.step) and args.step != 0):
+        a = _angle_arg("--step", args.step)
+        if a == 0:
             raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
-        step = (math.radians(args.step), math.radians(args.step))
+        step = (a, a)
     plot_dir = _writable_dir(args.plot) if args.plot else None
     report, extras = margins_report(config, scheme, theta0,
                                     other=args.other, step=step, quick=args.quick)
@@ -1395,14 +1478,26 @@ def _theta0_arg(text, config) -> float:
         check_reference(config)
         r = reference_signal(config)[0]
         return float({"ref-min": r.min, "ref-mean": r.mean, "ref-max": r.max}[text]())
+    return _angle_arg("--theta0", text, ", or ref-min, ref-mean, ref-max")
+
+
+def _angle_arg(flag, text, more="") -> float:
+    """An angle option (rad): a bare number is in degrees (``--theta0 20``), a number with the
+    suffix ``deg`` or ``rad`` in that unit (``20deg``, ``0.35rad``); finite."""
+    from twinrotor.components import parse_quantity
+
+    text = str(text).strip()
     try:
-        value = float(text)
+        value = math.radians(float(text))
     except ValueError:
-        raise TwinrotorInputError(f"--theta0 {text!r}: an angle in degrees, or ref-min, ref-mean, "
-                                  "ref-max") from None
+        try:
+            value = parse_quantity(flag, text, "rad")
+        except TwinrotorInputError:
+            raise TwinrotorInputError(f"{flag} {text!r}: an angle in degrees, or a number with "
+                                      f"the unit deg or rad (20deg, 0.35rad){more}") from None
     if not math.isfinite(value):
-        raise TwinrotorInputError(f"--theta0 {text!r}: must be a finite angle (deg)")
-    return math.radians(value)
+        raise TwinrotorInputError(f"{flag} {text!r}: must be a finite angle (deg)")
+    return value
 
 
 def _split(text):

@@ -1,0 +1,199 @@
+"""The ``mpc`` scheme against independent references: its unconstrained gain and margins against
+an MPC typed here (the sparse KKT system of the same QP, python-control's margins on a plant
+discretised by scipy), its constrained solution against CasADi's qrqp, its hold between samples,
+and its limits in the closed loop."""
+
+import math
+
+import casadi as ca
+import control as ct
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from twinrotor.analysis import loop_model, loop_transfer, margins
+from twinrotor.closed_loop import closed_loop, simulate
+from twinrotor.controllers.mpc import N_POINTS, block_lengths, mpc_design
+from twinrotor.errors import TwinrotorInputError
+from twinrotor.params import Config
+
+from test_baselines import _typed_linearisation
+
+
+def _typed_mpc(cfg):
+    """The unconstrained MPC typed here: plant (eqs 7-8 linearised by hand at theta = 0), zero-
+    order hold by scipy, error integrals, the terminal weight by scipy's DARE, and the first move
+    of the minimiser found from the sparse KKT system (states and moves both unknowns)."""
+    v = cfg.value
+    Ts, N, moves = v("mpc.period"), int(v("mpc.horizon")), int(v("mpc.moves"))
+    A6, B6 = _typed_linearisation(cfg.plant)
+    A, B = A6[:4, :4], B6[:4]
+    M = sla.expm(np.block([[A, B], [np.zeros((2, 6))]]) * Ts)
+    Ad = np.block([[M[:4, :4], np.zeros((4, 2))], [Ts * np.eye(2), np.zeros((2, 2)), np.eye(2)]])
+    Bd = np.vstack([M[:4, 4:], np.zeros((2, 2))])
+    Q = np.diag([v(f"mpc.q_{n}") for n in ("theta", "psi", "theta_dot", "psi_dot", "int_theta",
+                                           "int_psi")])
+    R = np.diag([v("mpc.r_pitch"), v("mpc.r_yaw")])
+    P = sla.solve_discrete_are(Ad, Bd, Q, R)
+    blocks = block_lengths(N, moves)
+    owner = np.repeat(np.arange(moves), blocks)  # the move block of each sample
+    nx, nv = 6 * (N + 1), 2 * moves
+    # unknowns w = [x_0..x_N, v]; equalities x_0 = x0, x_{k+1} = Ad x_k + Bd v_{owner(k)}
+    Hq = np.zeros((nx + nv, nx + nv))
+    for k in range(1, N + 1):
+        Hq[6 * k:6 * k + 6, 6 * k:6 * k + 6] = 2 * (P if k == N else Q)
+    for k in range(N):
+        j = nx + 2 * owner[k]
+        Hq[j:j + 2, j:j + 2] += 2 * R
+    E = np.zeros((nx, nx + nv))
+    E[:6, :6] = np.eye(6)
+    for k in range(N):
+        E[6 * (k + 1):6 * (k + 2), 6 * (k + 1):6 * (k + 2)] = np.eye(6)
+        E[6 * (k + 1):6 * (k + 2), 6 * k:6 * k + 6] = -Ad
+        E[6 * (k + 1):6 * (k + 2), nx + 2 * owner[k]:nx + 2 * owner[k] + 2] = -Bd
+    KKT = np.block([[Hq, E.T], [E, np.zeros((nx, nx))]])
+    K = np.zeros((2, 6))
+    for i in range(6):
+        rhs = np.zeros(2 * nx + nv)
+        rhs[nx + nv + i] = 1.0  # x_0 = e_i
+        K[:, i] = np.linalg.solve(KKT, rhs)[nx:nx + 2]
+    return Ad, Bd, K
+
+
+def test_unconstrained_mpc_equals_the_typed_mpc_and_its_margins_python_controls():
+    """Without an active constraint the MPC is the linear controller du = K x_aug: its gain equals
+    the typed MPC's to 1e-6 relative, and `margins` (which linearises the running step sampled
+    at mpc.period) gives python-control's margins of the typed MPC's loop (pitch broken, yaw
+    closed) to 0.5 %: gain margin, phase margin and both crossovers."""
+    cfg = Config()
+    Ad, Bd, K = _typed_mpc(cfg)
+    np.testing.assert_allclose(mpc_design(cfg).K_mpc, K, rtol=1e-6, atol=1e-6 * np.abs(K).max())
+    # the typed loop, broken at the pitch voltage: x+ = Ad x + Bd [w; K_yaw x], return -K_pitch x
+    Acl = Ad + np.outer(Bd[:, 1], K[1])
+    L = ct.ss(Acl, Bd[:, :1], -K[:1], 0, cfg.value("mpc.period"))
+    # python-control's margins of its own frequency response of L (on the state space: the
+    # transfer-function form that ct.margin(L) builds loses the digits of the poles near z = 1
+    # and reports crossings that |L| evaluated directly does not have)
+    w = np.logspace(-3, math.log10(math.pi / cfg.value("mpc.period")), 20000)
+    H = ct.frequency_response(L, w).complex.ravel()
+    gm, pm, _, wcg, wcp, _ = ct.stability_margins((np.abs(H), np.degrees(np.unwrap(np.angle(H))),
+                                                   w))
+    # the upper gain margin: the edge of the stable gains above 1, bisected on the typed closed
+    # loop's poles (the crossing is at the Nyquist frequency, where the sampled grid ends)
+    radius = lambda g: np.max(np.abs(np.linalg.eigvals(Acl + g * np.outer(Bd[:, 0], K[0]))))
+    lo, hi = 1.0, 100.0
+    assert radius(lo) < 1 < radius(hi)
+    for _ in range(60):
+        lo, hi = (lo, (lo + hi) / 2) if radius((lo + hi) / 2) > 1 else ((lo + hi) / 2, hi)
+    m = margins(loop_transfer(loop_model(cfg, "mpc", 0.0), "pitch"), "pitch")
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(lo), rel=5e-3)
+    assert m.phase_margin_deg == pytest.approx(float(np.min(pm)), rel=5e-3)
+    assert m.gain_crossover_rad_s == pytest.approx(float(np.atleast_1d(wcp)[np.argmin(pm)]),
+                                                   rel=5e-3)
+    assert m.phase_crossover_rad_s == pytest.approx(math.pi / cfg.value("mpc.period"), rel=5e-3)
+
+
+def _step_solution(cfg, y, r):
+    """The moves the MPC's step chooses at sample 0 from rest state c0 (its loop's controller)."""
+    loop = closed_loop("mpc", cfg)
+    P = loop.vector(cfg)
+    c0 = np.array(loop.controller_init(y, r, P)).ravel()
+    c_next, u, w = loop.controller(c0, y, r, np.zeros(2), np.zeros(2), 0.0, P, 0.0, np.zeros(2),
+                                   np.zeros(2), np.zeros(2), np.zeros(4))
+    names = loop.c.names
+    moves = int(cfg.value("mpc.moves"))
+    v = np.array([float(c_next[names.index(f"v{j}_{ax}")]) for j in range(moves)
+                  for ax in ("theta", "psi")])
+    return v, np.array(u).ravel(), dict(zip(loop.internal_names, np.array(w).ravel()))
+
+
+def test_constrained_solution_equals_qrqp():
+    """A 0.5 rad pitch error with the soft pitch limit at 10 deg: the voltage limits and the soft
+    rows are active. The step's moves (mpc.iterations = 300) equal CasADi's qrqp on the same QP
+    written with slack variables (s >= 0, z - z_max <= s, penalty rho s^2) to 1e-4 V, and the
+    command stays within the voltage limits."""
+    cfg = Config().with_overrides({"mpc.iterations": 300, "mpc.theta_limit": math.radians(10)})
+    d = mpc_design(cfg)
+    y, r = np.array([-0.3, 0.1, 0.0, 0.0]), np.array([0.2, 0.0])
+    v_step, u, w = _step_solution(cfg, y, r)
+    assert w["mpc_converged"] == 1.0
+    # the QP in (v, s_hi, s_lo), from the design's matrices
+    xa = np.array([y[0] - r[0], y[1] - r[1], y[2], y[3], 0.0, 0.0])
+    n, nz = d.H.shape[0], 3 * N_POINTS
+    P = cfg.plant
+    u_ff = P.m_h * P.g * P.l_cm / P.K_pp * math.cos(y[0])
+    base = np.array([u_ff, 0.0]) + d.u_trim + d.M_r @ (r - [0.0, 0.0])
+    umax = np.array([P.u_p_max, P.u_y_max])
+    lim, rates = cfg.value("mpc.theta_limit"), [cfg.value("mpc.rate_max_pitch"),
+                                                cfg.value("mpc.rate_max_yaw")]
+    z_hi = np.concatenate([np.full(N_POINTS, lim - r[0]), np.full(N_POINTS, rates[0]),
+                           np.full(N_POINTS, rates[1])])
+    z_lo = np.concatenate([np.full(N_POINTS, -lim - r[0]), np.full(N_POINTS, -rates[0]),
+                           np.full(N_POINTS, -rates[1])])
+    z0 = d.Sx @ xa
+    rho = cfg.value("mpc.rho")
+    Hq = sla.block_diag(d.H, 2 * rho * np.eye(2 * nz))
+    gq = np.concatenate([d.F @ xa, np.zeros(2 * nz)])
+    I = np.eye(nz)
+    A = np.block([[d.Sv, -I, np.zeros((nz, nz))], [-d.Sv, np.zeros((nz, nz)), -I]])
+    ub_a = np.concatenate([z_hi - z0, z0 - z_lo])  # z <= z_hi + s_hi, z >= z_lo - s_lo
+    lbx = np.concatenate([np.tile(-umax - base, n // 2), np.zeros(2 * nz)])
+    ubx = np.concatenate([np.tile(umax - base, n // 2), np.full(2 * nz, np.inf)])
+    solver = ca.conic("qp", "qrqp", {"h": ca.DM(Hq).sparsity(), "a": ca.DM(A).sparsity()},
+                      {"print_iter": False, "print_header": False, "print_info": False})
+    sol = solver(h=Hq, g=gq, a=A, lba=-np.inf, uba=ub_a, lbx=lbx, ubx=ubx)
+    v_ref = np.array(sol["x"]).ravel()[:n]
+    assert np.any(np.isclose(v_ref, np.tile(umax - base, n // 2), atol=1e-6)) or \
+        np.any(np.isclose(v_ref, np.tile(-umax - base, n // 2), atol=1e-6))  # a limit is active
+    np.testing.assert_allclose(v_step, v_ref, atol=1e-4)
+    assert np.all(np.abs(u) <= umax)
+
+
+def test_command_held_between_the_mpc_samples_and_period_checked():
+    """mpc.period = 20 ms at sim.dt = 1 ms: the command changes only at samples 0, 20, 40, ...
+    (mpc_sample = 1 there), and a period that is no multiple of sim.dt is refused naming both."""
+    r = simulate("mpc", {"sim.duration": 0.5, "disturbance.kind": "sine"})
+    k = np.arange(len(r.t))
+    np.testing.assert_array_equal(r["mpc_sample"], (k % 20 == 0).astype(float))
+    du = np.abs(np.diff(r["u_theta"])) + np.abs(np.diff(r["u_psi"]))
+    changed = k[1:][du > 0]
+    assert len(changed) > 5 and np.all(changed % 20 == 0)
+    with pytest.raises(TwinrotorInputError, match=r"mpc.period = 0.0215 s .* sim.dt = 0.001 s"):
+        simulate("mpc", {"mpc.period": 0.0215, "sim.duration": 0.1})
+
+
+def test_square_with_pulses_within_voltage_limits_and_offset_free():
+    """A 15 deg pitch square (period 20 s) under a constant pitch disturbance torque (the pulse
+    kind with its pulse held from 1 s to the end) and pulses on yaw: the command never exceeds
+    the voltage limits (before the loop's saturation), and the steady-state error at the end of
+    each constant stretch is below 0.05 deg on both axes, i.e. zero up to the settling band of
+    the integral states (numpy on the logged signals)."""
+    cfg = {"ref.kind_pitch": "square", "ref.amplitude_pitch": math.radians(15),
+           "ref.period_pitch": 20.0, "sim.duration": 20.0, "disturbance.kind": "pulse",
+           "disturbance.pulse_period": 100.0, "disturbance.pulse_width": 0.99}
+    r = simulate("mpc", cfg)
+    umax = np.array([Config().plant.u_p_max, Config().plant.u_y_max])
+    u = np.column_stack([r["u_theta"], r["u_psi"]])
+    assert np.all(np.abs(u) <= umax)
+    assert np.max(np.abs(u[:, 0])) > 0.9 * umax[0]  # the command came near the limit
+    assert np.max(np.abs(r["d_theta"])) > 0.5  # the disturbance torque is on (N m)
+    for t_end in (9.999, 19.999):
+        i = int(np.searchsorted(r.t, t_end))
+        for ax, ref in (("theta", "ref_theta"), ("psi", "ref_psi")):
+            assert abs(math.degrees(r[ax][i] - r[ref][i])) < 0.05, (ax, t_end)
+
+
+def test_constraint_study_mpc_keeps_the_range_a_same_bandwidth_pid_leaves():
+    """The study (15 deg square, the paper's pulses, 40 s, range +/-20 deg): the PID scaled to
+    the MPC's pitch bandwidth matches it within 2 % (-3 dB of the linear loops, recomputed
+    here from python-control's frequency response); the MPC's pitch stays inside the range and
+    the PID's leaves it (numpy on the logged pitch); the MPC never commands beyond 24 V; with
+    the pulse held on (a constant torque) its error at the stretches' ends is below 0.01 deg."""
+    from twinrotor.studies.constraints import constraint_study
+
+    s = constraint_study(bisections=9)
+    assert s.bandwidth_rad_s["pid"] == pytest.approx(s.bandwidth_rad_s["mpc"], rel=0.02)
+    th_mpc, th_pid = (np.abs(np.asarray(s.runs[n]["theta"])) for n in ("mpc", "pid"))
+    assert th_mpc.max() < math.radians(20.0) < th_pid.max()
+    assert np.max(np.abs(s.runs["mpc"]["u_theta"])) <= 24.0
+    assert s.rows["mpc"]["held_steady_error_rad"] < math.radians(0.01)
