@@ -86,10 +86,9 @@ reference, sigma = 0, inside the boundary layer, where sat(sigma/phi) = sigma/ph
 the margins are those of the loop linearised within the layer, i.e. of the linear law above
 (valid while |sigma| < phi). With the defaults the pitch loop has a phase margin of 87.5 deg at
 146 rad/s; with the exact rates the law is a static feedback of the state, whose loop reaches
--180 deg only at the Nyquist frequency (L(-1) = -0.073): a gain margin of 22.8 dB there, which
-``margins`` reports as infinite (it finds phase crossovers between grid points; a known
-failure in ``tests/test_smc.py``). The super-twisting term |sigma|^(1/2) has no derivative at sigma =
-0 (its gain is unbounded there), so its loop has no linearisation at the operating point:
+-180 deg only at the Nyquist frequency (L(-1) = -0.073): a gain margin of 22.8 dB there (the
+phase crossover at pi/dt). The super-twisting term |sigma|^(1/2) has no derivative at
+sigma = 0 (its gain is unbounded there), so its loop has no linearisation at the operating point:
 ``margins`` refuses ``smc.kind = super-twisting`` in one line.
 """
 
