@@ -196,3 +196,27 @@ def test_simulate_figure_panels_and_disturbance_traces():
     fig = learning.plot()
     assert len(fig.axes) == 10 and sum("IN" in a.get_ylabel() for a in fig.axes) == 2
     plt.close(fig)
+
+
+def _has_ffmpeg():
+    from matplotlib import animation
+
+    return animation.writers.is_available("ffmpeg")
+
+
+@pytest.mark.skipif(not _has_ffmpeg(), reason="needs ffmpeg")
+def test_animate_mp4_where_ffmpeg_is_installed(pitch_step, capsys):
+    """With ffmpeg: `--out run.mp4 --fps 10` writes an H.264 video of the same 20 frames of
+    768 x 384 pixels (ffmpeg's own count when it decodes the file)."""
+    import re
+    import subprocess
+
+    import matplotlib
+
+    mp4 = pitch_step / "a.mp4"
+    rc, _, err = _cli(capsys, "animate", pitch_step / "run.csv", "--out", mp4, "--fps", 10)
+    assert rc == 0, err
+    proc = subprocess.run([matplotlib.rcParams["animation.ffmpeg_path"], "-i", str(mp4), "-f",
+                           "null", "-"], capture_output=True, text=True)
+    assert "768x384" in proc.stderr
+    assert int(re.findall(r"frame=\s*(\d+)", proc.stderr)[-1]) == 20
