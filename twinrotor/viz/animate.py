@@ -23,6 +23,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+from matplotlib import animation
+from PIL import Image
 
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.plots import plt
@@ -154,8 +156,6 @@ def check_output(path, flag: str = "--out") -> Path:
     before any work."""
     import os
 
-    from matplotlib import animation
-
     p = Path(path)
     suffix = p.suffix.lower()
     if p.is_dir():
@@ -190,10 +190,9 @@ def frame_times(t, fps: float = 20.0, speed: float = 1.0, start=None, duration=N
     if not (math.isfinite(t0) and t[0] - 1e-9 <= t0 < t[-1]):
         raise TwinrotorInputError(f"--start {t0:g} s: must lie within the log, [{t[0]:g}, "
                                   f"{t[-1]:g}) s")
-    t1 = float(t[-1]) if duration is None else t0 + float(duration)
     if duration is not None and not (math.isfinite(float(duration)) and duration > 0):
         raise TwinrotorInputError(f"--duration {duration!r}: must be a positive number of seconds")
-    t1 = min(t1, float(t[-1]))
+    t1 = float(t[-1]) if duration is None else min(t0 + float(duration), float(t[-1]))
     n = int(math.floor((t1 - t0) * fps / speed + 1e-9)) + 1
     if n > MAX_FRAMES:
         raise TwinrotorInputError(
@@ -229,8 +228,6 @@ def animate_run(log: RunLog, path, fps: float = 20.0, speed: float = 1.0, start=
     Path
         ``path``.
     """
-    from matplotlib import animation
-
     from twinrotor.outdir import atomic_path
 
     path = check_output(path)
@@ -258,53 +255,33 @@ def animate_run(log: RunLog, path, fps: float = 20.0, speed: float = 1.0, start=
 
 
 # ------------------------------------------------------------------------------------------------
-def _canvas_rgba(fig):
-    """The canvas as it stands (the blitted frame), RGBA: no second draw of the figure."""
-    from PIL import Image
+class _GifWriter(animation.PillowWriter):
+    """Pillow's GIF writer reading the blitted canvas (no second draw of the figure), every
+    frame mapped to the first frame's palette (one adaptive quantisation, not one per frame)."""
 
-    canvas = fig.canvas
-    return Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw",
-                            "RGBA", 0, 1)
+    def setup(self, fig, outfile, dpi=None):
+        super().setup(fig, outfile, dpi=dpi)
+        self._palette = None
 
+    def grab_frame(self, **savefig_kwargs):
+        canvas = self.fig.canvas
+        im = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw",
+                              "RGBA", 0, 1).convert("RGB")
+        if self._palette is None:
+            self._palette = im.quantize(255, method=Image.Quantize.FASTOCTREE)
+        self._frames.append(im.quantize(palette=self._palette, dither=Image.Dither.NONE))
 
-def _writers():
-    from matplotlib import animation
-    from PIL import Image
-
-    class GifWriter(animation.PillowWriter):
-        """Pillow's GIF writer on the blitted canvas, every frame mapped to the first frame's
-        palette (one adaptive quantisation instead of one per frame)."""
-
-        def setup(self, fig, outfile, dpi=None):
-            super().setup(fig, outfile, dpi=dpi)
-            self._palette = None
-
-        def grab_frame(self, **savefig_kwargs):
-            im = _canvas_rgba(self.fig).convert("RGB")
-            if self._palette is None:
-                self._palette = im.quantize(255, method=Image.Quantize.FASTOCTREE)
-            self._frames.append(im.quantize(palette=self._palette, dither=Image.Dither.NONE))
-
-        def finish(self):
-            self._frames[0].save(self.outfile, format="GIF", save_all=True,
-                                 append_images=self._frames[1:],
-                                 duration=int(round(1000 / self.fps)), loop=0)
-
-    class Mp4Writer(animation.FFMpegWriter):
-        """matplotlib's ffmpeg pipe fed with the blitted canvas (raw RGBA frames)."""
-
-        def grab_frame(self, **savefig_kwargs):
-            self._proc.stdin.write(bytes(self.fig.canvas.buffer_rgba()))
-
-    return GifWriter, Mp4Writer
+    def finish(self):
+        self._frames[0].save(self.outfile, format="GIF", save_all=True,
+                             append_images=self._frames[1:],
+                             duration=int(round(1000 / self.fps)), loop=0)
 
 
-def _GifWriter(**kw):
-    return _writers()[0](**kw)
+class _Mp4Writer(animation.FFMpegWriter):
+    """matplotlib's ffmpeg pipe fed with the blitted canvas (raw RGBA frames)."""
 
-
-def _Mp4Writer(**kw):
-    return _writers()[1](**kw)
+    def grab_frame(self, **savefig_kwargs):
+        self._proc.stdin.write(bytes(self.fig.canvas.buffer_rgba()))
 
 
 def _check_log(log):
@@ -428,7 +405,7 @@ class _View:
         canvas = self.fig.canvas
         canvas.restore_region(self.background)
         for a in self.moving:
-            a.axes.draw_artist(a) if a.axes is not None else self.fig.draw_artist(a)
+            (a.axes or self.fig).draw_artist(a)
         canvas.blit(self.fig.bbox)
 
 
