@@ -81,7 +81,7 @@ def test_animate_gif_frames_size_and_motion(pitch_step, capsys):
     ("window", lambda d: ["animate", d / "run.csv", "--out", d / "x.gif", "--start", "5"],
      "--start"),
     ("frames", lambda d: ["animate", d / "run.csv", "--out", d / "x.gif", "--speed", "1e-4"],
-     "at most 10,000"),
+     "at most 2,400"),
     ("simulate", lambda d: ["simulate", "--animate", d / "x.png"], "--animate"),
 ])
 def test_animate_refuses_bad_input(pitch_step, capsys, what, argv, needle):

@@ -37,8 +37,9 @@ SUFFIXES = (".gif", ".mp4")
 #: Figure size (inches) and resolution (dots per inch): frames of 768 x 384 pixels.
 FIGSIZE = (9.6, 4.8)
 DPI = 80
-#: At most this many frames in one animation (about 8 minutes at 20 frames per second).
-MAX_FRAMES = 10_000
+#: At most this many frames in one animation (2 minutes at 20 frames per second): a GIF's
+#: frames are held until it is written, 295 kB each at 768 x 384 (700 MB at the limit).
+MAX_FRAMES = 2_400
 
 #: The signals the view needs (name, unit in the log).
 _NEEDED = (("theta", "rad"), ("psi", "rad"), ("u_theta", "V"), ("u_psi", "V"))
