@@ -15,10 +15,16 @@ from twinrotor.codegen.loop import LANE_FLAGS, VECTOR_TRIG_FLAGS, VECTOR_TRIG_LI
 from twinrotor.params import Config
 
 
-def _rows(cl, n=11):
+#: Smaller builds of the schemes whose step is long (the same operations, fewer of them): the MPC
+#: with 3 solver iterations on 2 moves per axis (its default build, 20 iterations on 4 moves, is
+#: checked against simulate through export-controller in tests/test_export.py).
+_SMALL = {"mpc": {"mpc.iterations": 3, "mpc.moves": 2}}
+
+
+def _rows(cl, n=11, base=None):
     """n scenarios (not a whole number of lane batches), three disturbances, two lengths."""
     kinds = ("random", "sine", "pulse")
-    cfgs = [Config().with_overrides({"disturbance.kind": kinds[i % 3], "disturbance.seed": i,
+    cfgs = [(base or Config()).with_overrides({"disturbance.kind": kinds[i % 3], "disturbance.seed": i,
                                      "sim.duration": 0.35 if i % 2 else 0.2})
             for i in range(n)]
     return np.array([cl.vector(c) for c in cfgs])
@@ -29,11 +35,12 @@ def test_lane_loops_against_casadi_c_and_vm(name):
     """Every scheme, 11 scenarios of two lengths (a short last batch, per-lane ends): the exact
     lanes equal CasADi's C bit for bit; the default lanes (libmvec's sin and cos) equal the CasADi
     VM to 1e-12 and are the same bits on 1 and 2 threads and from run to run."""
-    cl = closed_loop(name, Config())
+    base = Config().with_overrides(_SMALL.get(name, {}))
+    cl = closed_loop(name, base)
     exact, fast = compiled_loop(cl, "c-exact"), compiled_loop(cl)
     assert exact.backend == "c-exact" and exact.lanes == isa_flags()[1] >= 1
     assert fast.backend == ("c" if vector_trig_available() else "c-exact")
-    P = _rows(cl)
+    P = _rows(cl, base=base)
     np.testing.assert_array_equal(exact.run(P, 2), compiled_loop(cl, "c-scalar").run(P, 1))
     Z = fast.run(P, 2)
     np.testing.assert_array_equal(Z, fast.run(P, 1))
