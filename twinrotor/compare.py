@@ -175,15 +175,22 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
                 + (f" and {draws} Monte-Carlo plants" if draws else "")
                 + f" ({time.time() - t0:.0f} s)")
             for axes in _axes(names):
+                what = (f"{len(names)} scheme(s) x "
+                        f"{', '.join(map(str, dict(axes)['disturbance.kind']))}")
+                say(f"compare [{variant}]:   nominal plant: {what} ({time.time() - t0:.0f} s)")
                 parts.append(run_sweep(Sweep(axes=axes, base=base, chunk_size=500),
                                        workers=workers, progress=False)
                              .assign(plant="nominal", draw=-1, variant=variant))
                 if draws:
+                    say(f"compare [{variant}]:   {draws} Monte-Carlo plants: {what} "
+                        f"({time.time() - t0:.0f} s)")
                     parts.append(run_sweep(Sweep(axes=axes, base=base, draws=draws,
                                                  spread=tuple(spread), chunk_size=2000),
                                            workers=workers, progress=False)
                                  .assign(plant="monte-carlo", variant=variant))
             for c in names:
+                say(f"compare [{variant}]:   {c}: disturbance-induced error and the linear "
+                    f"loop's spectral radius ({time.time() - t0:.0f} s)")
                 cfg = config.with_overrides(over)
                 dist.append(_disturbance_errors(c, cfg).assign(variant=variant))
                 radius[(variant, c)] = _radius(c, cfg)
@@ -193,8 +200,9 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
     study = pd.DataFrame()
     if dob:
         say(f"compare [dob]: the AFC against a disturbance observer ({time.time() - t0:.0f} s)")
-        study = pd.concat([dob_study(plain, workers=workers).assign(setting="ideal sensors"),
-                           dob_study(plain.with_rig("quanser"), workers=workers)
+        ideal = dob_study(plain, workers=workers).assign(setting="ideal sensors")
+        say(f"compare [dob]:   --rig quanser ({time.time() - t0:.0f} s)")
+        study = pd.concat([ideal, dob_study(plain.with_rig("quanser"), workers=workers)
                            .assign(setting="--rig quanser")], ignore_index=True)
     return Comparison(runs.reset_index(drop=True), table, study, config, draws, rig,
                       time.time() - t0, tuning, tune, radius, error_t0,
