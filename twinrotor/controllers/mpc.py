@@ -24,10 +24,12 @@ its blocked moves), and soft rows z: the predicted pitch within +/- ``mpc.theta_
 inside the 40.5 deg stops) and the predicted pitch and yaw rates within ``mpc.rate_max_*``, at 10
 points spread over the horizon, with the quadratic exterior penalty ``mpc.rho``.
 
-The weights default to Quanser's LQR weights on the angles and rates (those of ``lqr-i``), with
-heavier integral weights (``mpc.q_int_* = 400``) and lighter voltage weights (``mpc.r_* = 0.2``),
-which put the unconstrained loop's pitch crossover near the paper's PID's (``twinrotor margins``
-prints both).
+The weights default to Quanser's LQR weights on the angles and rates (those of ``lqr-i``, a design
+lab users know), with heavier integral weights (``mpc.q_int_* = 400``, for offset-free tracking
+within seconds) and lighter voltage weights (``mpc.r_* = 0.2``): a pitch bandwidth of 3.3 rad/s
+(-3 dB of the linear loop's reference-to-angle response, :mod:`twinrotor.studies.constraints`)
+with 17 % overshoot on a 20 deg step, inside the voltage limits. The horizon (0.6 s) covers the
+step's rise; the 20 ms period leaves 20 samples of the 1 kHz loop per solve.
 
 The solver is an accelerated projected gradient (FISTA) with a fixed number of iterations
 ``mpc.iterations`` (20), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
