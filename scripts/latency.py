@@ -30,11 +30,14 @@ t1 = time.perf_counter()
 cfg = tr.Config().with_overrides({"disturbance.kind": "sine"})
 loop = closed_loop(CONTROLLER, cfg)
 t2 = time.perf_counter()
-compiled_run(loop)
+loop.init, loop.step  # the symbolic loop (with an empty cache, the model simplified by SymPy)
 t3 = time.perf_counter()
-tr.simulate(CONTROLLER, cfg)
+compiled_run(loop)
 t4 = time.perf_counter()
-print(json.dumps({"import": t1 - t0, "build": t3 - t2, "total": t4 - t0}))
+tr.simulate(CONTROLLER, cfg)
+t5 = time.perf_counter()
+print(json.dumps({"import": t1 - t0, "symbolic": t3 - t2, "build": t4 - t3,
+                  "simulate": t5 - t4, "total": t5 - t0}))
 """
 
 
@@ -92,8 +95,11 @@ def main(argv=None):
             phases = json.loads(out.stdout.strip().splitlines()[-1])
             rows.append((f"first run of {args.controller} with an empty cache: the process, wall",
                          wall, None))
-            rows.append(("  of which the compiled run's build (C generated, compiled, verified)",
-                         phases["build"], None))
+            for key, what in (("import", "importing twinrotor"),
+                              ("symbolic", "building the symbolic loop (model simplified by SymPy)"),
+                              ("build", "the compiled run's build (C generated, compiled, verified)"),
+                              ("simulate", "then tr.simulate (inertia warning: python-control)")):
+                rows.append((f"  of which {what}", phases[key], None))
 
     width = max(len(r[0]) for r in rows)
     for what, seconds, goal in rows:

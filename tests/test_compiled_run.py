@@ -163,3 +163,30 @@ def test_import_stays_light():
             "{'control', 'scipy', 'matplotlib', 'pandas'}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_only_components_of_known_code_key_a_record(tmp_path):
+    """Property: a cached result is keyed by the code of the components it used: the package's
+    own by name (the package's source hash covers them), a user file's by the SHA-256 of the
+    file; a scheme registered in the session (a class or a construction of its own) names no
+    code, so nothing computed with it is kept across processes (None)."""
+    from twinrotor.components import SCHEMES, code_identities, load_plugin, register, unregister
+    from twinrotor.controllers.afc import FixedInertia
+    from twinrotor.controllers.schemes import PaperScheme
+
+    assert code_identities([SCHEMES["pid-afc"]]) is not None
+    session = register(PaperScheme("session-afc", "a composition of the session",
+                                   inertia=FixedInertia()))
+    try:
+        assert code_identities([SCHEMES["pid-afc"], session]) is None
+    finally:
+        unregister(session)
+    path = tmp_path / "mine.py"
+    path.write_text("from twinrotor.controllers.schemes import PaperScheme\n"
+                    "SCHEME = PaperScheme('file-pid', 'from a file')\n")
+    scheme = load_plugin(path)["SCHEME"]
+    try:
+        (text,) = code_identities([scheme])
+        assert text.endswith(hashlib.sha256(path.read_bytes()).hexdigest())
+    finally:
+        unregister(scheme)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -412,6 +413,8 @@ REFERENCES = Registry("reference")
 _KINDS = {"scheme": SCHEMES, "disturbance": DISTURBANCES, "metric": METRICS,
           "reference": REFERENCES}
 _generation = [0]
+#: The components the package registers itself, by id (:func:`code_identities`).
+_BUILTIN: dict = {}
 
 
 _NAME = __import__("re").compile(r"^[A-Za-z][A-Za-z0-9._+-]*$")
@@ -448,6 +451,9 @@ def register(component: Component, replace: bool = False) -> Component:
     PARAMS.add_derived(component.derived)
     PARAMS.add_check(component.check)
     reg.add(component, replace=replace)
+    caller = sys._getframe(1).f_globals.get("__name__", "")
+    if caller.startswith("twinrotor.") and getattr(component, "source", None) is None:
+        _BUILTIN[id(component)] = component  # registered by the package itself, at its import
     _generation[0] += 1
     return component
 
@@ -485,10 +491,11 @@ def code_identity() -> str:
 
 
 def code_identities(components) -> list[str] | None:
-    """``identity`` text per component, for keys of cached results: a component of the package
-    by its class (:func:`code_identity` covers its code), one from a user file by the SHA-256 of
-    that file; None if a component's code cannot be named (a class defined in a session), so
-    that nothing computed with it is cached across processes."""
+    """``identity`` text per component, for keys of cached results: one the package registered
+    itself by its name and class (:func:`code_identity` covers its code), one from a user file
+    by the SHA-256 of that file; None if a component's code cannot be named (registered in a
+    session: its class or its construction may be the session's), so that nothing computed
+    with it is cached across processes."""
     import hashlib
 
     out = []
@@ -500,7 +507,7 @@ def code_identities(components) -> list[str] | None:
                     out.append(f"{c.kind} {c.name} {hashlib.sha256(fh.read()).hexdigest()}")
             except OSError:
                 return None
-        elif type(c).__module__.startswith("twinrotor."):
+        elif _BUILTIN.get(id(c)) is c:
             out.append(f"{c.kind} {c.name} {identity(c)}")
         else:
             return None

@@ -200,10 +200,10 @@ def _record_key(scheme, digest):
     record; None when a component's code cannot be named
     (:func:`twinrotor.components.code_identities`): then it is kept in this process only."""
     from twinrotor.components import (
-        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identities, code_identity,
+        DISTURBANCES, METRICS, REFERENCES, code_identities, code_identity,
     )
 
-    parts = code_identities([scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES])
+    parts = code_identities([scheme, *DISTURBANCES, *METRICS, *REFERENCES])
     libs = _library_versions()
     if parts is None or libs is None:
         return None

@@ -221,11 +221,10 @@ def _description(loop):
     None when a component's code cannot be named (then the C is generated to find its build)."""
     import casadi as ca
 
-    from twinrotor.components import (
-        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identities, code_identity,
-    )
+    from twinrotor.components import code_identities, code_identity
 
-    parts = code_identities([loop.scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES])
+    parts = code_identities([loop.scheme, *loop.disturbances, *loop.metrics,
+                             *dict.fromkeys(loop.references)])
     cc = compiler()
     if parts is None or cc is None:
         return None
