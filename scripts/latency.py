@@ -45,7 +45,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="pid-afc")
     ap.add_argument("--repeat", type=int, default=10)
-    ap.add_argument("--no-cold", action="store_true", help="skip the empty-cache first build")
+    ap.add_argument("--no-cold", action="store_true", help="skip the empty-cache first run")
     args = ap.parse_args(argv)
 
     import twinrotor as tr
@@ -53,7 +53,8 @@ def main(argv=None):
 
     m = machine()
     print(f"machine: {m['cpu']}, {m['cores']} cores, ISA {m['isa']} ({m['lanes']} lanes); "
-          f"python {sys.version.split()[0]}; twinrotor {tr.__version__}")
+          f"python {sys.version.split()[0]}; twinrotor {tr.__version__}; load average "
+          f"{os.getloadavg()[0]:.2f} at the start (a shared machine: figures scale with it)")
     over = {"disturbance.kind": "sine"}
     n = tr.Config().with_overrides(over).n_steps
     rows = []
@@ -70,23 +71,28 @@ def main(argv=None):
                      f"{n} samples, full log ({r.signals.shape[0]} signals)",
                      statistics.median(times), goal))
 
-    env = dict(os.environ)
+    # Python as installed writes the bytecode of what it imports; with PYTHONDONTWRITEBYTECODE
+    # set, every start compiles the modules that have none (shown apart)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    variants = [("--json", ["--json"], env, 1.0), ("--out run.csv", ["--out", "CSV"], env, 1.0)]
+    if "PYTHONDONTWRITEBYTECODE" in os.environ:
+        variants.append(("--json, PYTHONDONTWRITEBYTECODE set", ["--json"], dict(os.environ), 1.0))
     with tempfile.TemporaryDirectory() as tmp:
         csv = os.path.join(tmp, "run.csv")
-        for what, extra in (("--json", ["--json"]), ("--out run.csv", ["--out", csv])):
+        for what, extra, run_env, goal in variants:
             cmd = [sys.executable, "-m", "twinrotor", "simulate", "--controller", args.controller,
-                   "--disturbance", "sine", *extra]
+                   "--disturbance", "sine", *[csv if a == "CSV" else a for a in extra]]
             times = []
             for i in range(4):  # one warm-up, then three measured
                 t = time.perf_counter()
-                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=run_env)
                 if i:
                     times.append(time.perf_counter() - t)
             rows.append((f"twinrotor simulate --controller {args.controller} --disturbance sine "
-                         f"{what}, warm cache, wall (median of 3)", statistics.median(times), 1.0))
+                         f"{what}, warm cache, wall (median of 3)", statistics.median(times), goal))
 
         if not args.no_cold:
-            cold = dict(env, TWINROTOR_CACHE=os.path.join(tmp, "empty-cache"))
+            cold = dict(os.environ, TWINROTOR_CACHE=os.path.join(tmp, "empty-cache"))
             t = time.perf_counter()
             out = subprocess.run([sys.executable, "-c", _COLD.replace(
                 "CONTROLLER", repr(args.controller))], check=True, capture_output=True, text=True,
@@ -96,11 +102,12 @@ def main(argv=None):
             rows.append((f"first run of {args.controller} with an empty cache: the process, wall",
                          wall, None))
             for key, what in (("import", "importing twinrotor"),
-                              ("symbolic", "building the symbolic loop (model simplified by SymPy)"),
+                              ("symbolic", "building the symbolic loop (and the model's simplification)"),
                               ("build", "the compiled run's build (C generated, compiled, verified)"),
                               ("simulate", "then tr.simulate (inertia warning: python-control)")):
                 rows.append((f"  of which {what}", phases[key], None))
 
+    print(f"load average {os.getloadavg()[0]:.2f} at the end")
     width = max(len(r[0]) for r in rows)
     for what, seconds, goal in rows:
         verdict = ("" if goal is None else

@@ -759,12 +759,15 @@ def _cmd_simulate(args) -> int:
         else:
             _print_metrics(result)
         return 0
-    from tqdm import tqdm
+    if config.n_steps > 1_000_000:  # a progress bar for long runs only (tqdm: 0.1 s to import)
+        from tqdm import tqdm
 
-    with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
-              disable=None if config.n_steps > 1_000_000 else True) as bar:
-        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), progress=bar.update,
-                      reference=ref)
+        with tqdm(total=config.n_steps, unit="sample", desc="simulate", unit_scale=True,
+                  disable=None) as bar:
+            tr = simulate(scheme, config, disturbance=w, log=bool(plot or out),
+                          progress=bar.update, reference=ref)
+    else:
+        tr = simulate(scheme, config, disturbance=w, log=bool(plot or out), reference=ref)
     result = _result_json(tr)
     if record:
         from twinrotor.outdir import atomic_path
