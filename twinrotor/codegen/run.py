@@ -198,7 +198,14 @@ def _cached(loop):
             and re.fullmatch(r"[0-9a-f]{24}", rec["key"])):
         lib = load_shared(name, rec["key"])  # verified as any reused build
     if lib is None:
-        files = run_sources(loop)
+        try:
+            files = run_sources(loop)
+        except (RuntimeError, NotImplementedError) as exc:  # a Function CasADi cannot write as C
+            warnings.warn(f"the loop of {loop.scheme.name} cannot be generated as C "
+                          f"({' '.join(str(exc).split())[:200]}): falling back to the CasADi "
+                          "virtual machine (same results, slower)", BuildFailedWarning,
+                          stacklevel=3)
+            return None
         main = files.pop("twinrotor_run.c")
         lib = build_shared(main, name, extra_sources=files)
         if lib is None:
