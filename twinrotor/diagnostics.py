@@ -26,6 +26,7 @@ import collections
 import dataclasses
 import functools
 import math
+import threading
 
 import numpy as np
 
@@ -172,10 +173,11 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
     scheme = resolve_scheme(controller)
     digest = config.digest()
     mem = (scheme, digest, generation())  # a newly registered component: computed again
-    hit = _INERTIA.get(mem)
-    if hit is not None:
-        _INERTIA.move_to_end(mem)
-        return hit
+    with _INERTIA_LOCK:
+        hit = _INERTIA.get(mem)
+        if hit is not None:
+            _INERTIA.move_to_end(mem)
+            return hit
     from twinrotor.cache import read_record, write_record
 
     key = _record_key(scheme, digest)
@@ -186,13 +188,15 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
         hit = _inertia_warnings(scheme, config)
         if key is not None:
             write_record("inertia-warnings", key, list(hit))
-    _INERTIA[mem] = hit
-    while len(_INERTIA) > 256:
-        _INERTIA.popitem(last=False)
+    with _INERTIA_LOCK:
+        _INERTIA[mem] = hit
+        while len(_INERTIA) > 256:
+            _INERTIA.popitem(last=False)
     return hit
 
 
 _INERTIA: collections.OrderedDict = collections.OrderedDict()
+_INERTIA_LOCK = threading.Lock()
 
 
 def _record_key(scheme, digest):
