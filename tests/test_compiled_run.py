@@ -3,6 +3,7 @@ that let a warm run skip work: the inertia warning's record and the record namin
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 
@@ -154,15 +155,25 @@ def test_inertia_warning_is_recomputed_for_another_configuration(private_cache, 
     assert len(calls) == 5
 
 
-def test_import_stays_light():
+def test_import_stays_light(tmp_path):
     """Property: importing the package, its configuration, the public simulate and the compiled
-    run loads neither python-control, SciPy, matplotlib nor pandas (seconds of start-up)."""
+    run loads neither python-control, SciPy, matplotlib nor pandas (seconds of start-up), and
+    neither does a run of a scheme without AFC, whose inertia warning needs no linearisation
+    (an empty cache: nothing is read from a record); its warnings equal the analysis' (none)."""
     code = ("import sys, twinrotor as tr; tr.Config; import twinrotor.diagnostics, "
             "twinrotor.codegen.run, twinrotor.result; "
-            "print(sorted({m.split('.')[0] for m in sys.modules} & "
-            "{'control', 'scipy', 'matplotlib', 'pandas'}))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
+            "heavy = lambda: sorted({m.split('.')[0] for m in sys.modules} & "
+            "{'control', 'scipy', 'matplotlib', 'pandas'}); print(heavy()); "
+            "r = tr.simulate('pid', {'sim.duration': 0.05}, backend='vm'); "
+            "print(heavy(), [w for w in r.warnings if w.startswith('AFC')])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "TWINROTOR_CACHE": str(tmp_path / "cache")})
+    assert out.stdout.split("\n")[:2] == ["[]", "[] []"]
+    from twinrotor.analysis.afc_stability import has_afc
+
+    assert not has_afc("pid") and has_afc("pid-afc")
+    assert diagnostics._holds_afc_in(tr.SCHEMES["pid"], tr.Config()) is False
+    assert diagnostics._holds_afc_in(tr.SCHEMES["pid-afc"], tr.Config()) is True
 
 
 def test_only_components_of_known_code_key_a_record(tmp_path):

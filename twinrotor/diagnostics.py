@@ -184,6 +184,8 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
     stored = read_record("inertia-warnings", key) if key is not None else None
     if isinstance(stored, list) and all(isinstance(w, str) for w in stored):
         hit = tuple(stored)
+    elif not _holds_afc_in(scheme, config):
+        hit = ()  # no AFC whose IN could destabilise the loop: nothing to linearise
     else:
         hit = _inertia_warnings(scheme, config)
         if key is not None:
@@ -197,6 +199,19 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
 
 _INERTIA: collections.OrderedDict = collections.OrderedDict()
 _INERTIA_LOCK = threading.Lock()
+
+
+def _holds_afc_in(scheme, config) -> bool:
+    """Whether the scheme's step holds an AFC's IN, the value the inertia analysis varies (the
+    test of :func:`twinrotor.analysis.afc_stability.has_afc`, read from the loop's own step
+    without importing the analysis and python-control); True when the step cannot be built,
+    so that the analysis reports it."""
+    from twinrotor.closed_loop import closed_loop
+
+    try:
+        return any(n == "afc.IN" for n, _ in closed_loop(scheme, config).controller_analysis()[2])
+    except TwinrotorInputError:
+        return True
 
 
 def _record_key(scheme, digest):
