@@ -198,7 +198,14 @@ def _cached(loop):
             and re.fullmatch(r"[0-9a-f]{24}", rec["key"])):
         lib = load_shared(name, rec["key"])  # verified as any reused build
     if lib is None:
-        files = run_sources(loop)
+        try:
+            files = run_sources(loop)
+        except (RuntimeError, NotImplementedError) as exc:  # a Function CasADi cannot write as C
+            warnings.warn(f"the loop of {loop.scheme.name} cannot be generated as C "
+                          f"({' '.join(str(exc).split())[:200]}): falling back to the CasADi "
+                          "virtual machine (same results, slower)", BuildFailedWarning,
+                          stacklevel=3)
+            return None
         main = files.pop("twinrotor_run.c")
         lib = build_shared(main, name, extra_sources=files)
         if lib is None:
@@ -221,11 +228,10 @@ def _description(loop):
     None when a component's code cannot be named (then the C is generated to find its build)."""
     import casadi as ca
 
-    from twinrotor.components import (
-        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identities, code_identity,
-    )
+    from twinrotor.components import code_identities, code_identity
 
-    parts = code_identities([loop.scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES])
+    parts = code_identities([loop.scheme, *loop.disturbances, *loop.metrics,
+                             *dict.fromkeys(loop.references)])
     cc = compiler()
     if parts is None or cc is None:
         return None
