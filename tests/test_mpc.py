@@ -197,3 +197,21 @@ def test_constraint_study_mpc_keeps_the_range_a_same_bandwidth_pid_leaves():
     assert th_mpc.max() < math.radians(20.0) < th_pid.max()
     assert np.max(np.abs(s.runs["mpc"]["u_theta"])) <= 24.0
     assert s.rows["mpc"]["held_steady_error_rad"] < math.radians(0.01)
+
+
+def test_generated_c_vm_and_exported_controller_agree_on_a_5_s_run(tmp_path):
+    """5 s under the pulse disturbance: the compiled loop (`tr.simulate`, CasADi's C) and the
+    CasADi VM (`closed_loop.simulate`) log the same voltages and angles to 1e-9, and the exported
+    controller, driven by the independent C plant of tests/test_export.py, gives the same
+    voltages to 1e-9 V."""
+    import twinrotor as tr
+    from test_export import _run_c
+
+    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 5.0})
+    c_run, vm_run = tr.simulate("mpc", cfg), simulate("mpc", cfg)
+    for name in ("u_theta", "u_psi", "theta", "psi"):
+        np.testing.assert_allclose(c_run[name], vm_run[name], rtol=0, atol=1e-9)
+    u_c, _ = _run_c(tmp_path, "mpc", cfg, vm_run)[:2]
+    u_vm = np.column_stack([vm_run["u_theta"], vm_run["u_psi"]])
+    assert np.max(np.abs(u_c - u_vm)) <= 1e-9
+    assert np.ptp(u_vm[:, 0]) > 1.0  # the comparison is not vacuous
