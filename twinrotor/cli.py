@@ -18,7 +18,7 @@ from pathlib import Path
 
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["main", "derive_model_main"]
+__all__ = ["main", "derive_model_main", "parser"]
 
 
 #: Exit status of an internal error (a bug in twinrotor, not refused input); 2 is refused input,
@@ -150,6 +150,24 @@ _MARGINS_DESCRIPTION = (
     "stable estimated-to-true inertia ratios IN/J and its dependence on the sampling period. "
     "Scheduled gains and learnt inertias are held at their operating values (listed). Exit 0: "
     "stable; 1: the nominal closed loop is unstable; 2: refused input.")
+
+
+def parser() -> argparse.ArgumentParser:
+    """The ``twinrotor`` argument parser, every subcommand included.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser that :func:`main` runs; the documentation's command reference is generated
+        from it.
+
+    Examples
+    --------
+    >>> from twinrotor.cli import parser
+    >>> parser().parse_args(["simulate", "--controller", "pid"]).controller
+    'pid'
+    """
+    return _parser()
 
 
 def _parser():

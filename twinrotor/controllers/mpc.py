@@ -11,7 +11,7 @@ integral states make the tracking offset-free under a constant disturbance (a di
 is the alternative; integral states need no second model and read what the loop measures).
 
 Each period the MPC solves, in deviation variables about the steady state of the reference
-(x_s = [r, 0], u_s from the model), the condensed quadratic programme
+(x_s = [r, 0], u_s from the model), the condensed quadratic programme::
 
     min_v  sum_{k<N} x_k' Q x_k + du_k' R du_k + x_N' P x_N  + rho sum over the soft rows of
            max(0, |z| - z_max)^2

@@ -1,13 +1,13 @@
 """The paper's five control schemes, composed from parts, and registered.
 
-=============  ==========================================================================
-``pid``        PID per axis (eq. 13) with the pitch gravity feed-forward (eq. 16)
-``pid-afc``    PID plus active force control with a fixed estimated inertia (eqs 17-21)
-``pid-afc-il`` PID-AFC whose IN is learnt by the PD-type iterative learning law (eqs 22-24)
-``pid-afc-fl`` PID-AFC whose IN is a Mamdani fuzzy function of |e| and |y| (Table 1)
-``st-pid-afc`` PID-AFC whose Kp, Kd, rho (and Ki = Kp^2/(rho Kd), eq. 27) are fuzzy-scheduled
-               from e and de/dt (Zhao, Tomizuka and Isaka 1993; Table 2)
-=============  ==========================================================================
+==============  ==========================================================================
+``pid``         PID per axis (eq. 13) with the pitch gravity feed-forward (eq. 16)
+``pid-afc``     PID plus active force control with a fixed estimated inertia (eqs 17-21)
+``pid-afc-il``  PID-AFC whose IN is learnt by the PD-type iterative learning law (eqs 22-24)
+``pid-afc-fl``  PID-AFC whose IN is a Mamdani fuzzy function of |e| and |y| (Table 1)
+``st-pid-afc``  PID-AFC whose Kp, Kd, rho (and Ki = Kp^2/(rho Kd), eq. 27) are fuzzy-scheduled
+                from e and de/dt (Zhao, Tomizuka and Isaka 1993; Table 2)
+==============  ==========================================================================
 
 and ``pid-afc-rls``, PID-AFC whose IN a recursive least-squares regression of the measured
 torque on the measured acceleration estimates (:mod:`twinrotor.controllers.rls`).

@@ -63,7 +63,7 @@ class RunLog:
     units : dict
         ``{name: unit}``.
     header : list of str
-        The log's comment lines (without the ``# ``): its provenance.
+        The log's comment lines (without their leading ``#``): its provenance.
     name : str
         Where it came from (a file name), for messages.
     """
