@@ -33,3 +33,65 @@ def test_all_lists_existing_names():
     for mod in _modules():
         for name in getattr(mod, "__all__", ()):
             assert hasattr(mod, name), f"{mod.__name__}.{name}"
+
+
+# numpydoc's validation codes a name of ``import twinrotor as tr`` must pass: a docstring with a
+# summary, every parameter documented and none unknown, a Returns section where the function
+# returns something, and an Examples section.
+_REQUIRED = {"GL08", "SS01", "PR01", "PR02", "RT01", "EX01"}
+
+
+def _api_objects():
+    """``(public name, import path)`` of each function and class of ``twinrotor.__all__``."""
+    for name in twinrotor.__all__:
+        obj = getattr(twinrotor, name)
+        if inspect.isfunction(obj) or inspect.isclass(obj):
+            yield name, f"{obj.__module__}.{obj.__qualname__}"
+
+
+def _failures(path):
+    from numpydoc.validate import validate
+
+    return sorted((code, msg) for code, msg in validate(path)["errors"] if code in _REQUIRED)
+
+
+def test_api_docstrings_are_full_numpydoc():
+    """Every function and class of ``import twinrotor as tr`` has a full numpydoc docstring:
+    numpydoc's own validator finds none of the required sections missing."""
+    bad = {name: _failures(path) for name, path in _api_objects()}
+    bad = {name: errs for name, errs in bad.items() if errs}
+    assert not bad, "\n".join(f"tr.{n}: {e}" for n, e in bad.items())
+
+
+def _pointer(controller, config=None):
+    """Run the comparison (module docstring)."""
+
+
+def _full(controller, config=None):
+    """Run one thing.
+
+    Parameters
+    ----------
+    controller : str
+        The scheme.
+    config : Config, optional
+        The configuration.
+
+    Returns
+    -------
+    float
+        A number.
+
+    Examples
+    --------
+    >>> _full("pid")
+    """
+    return 0.0
+
+
+def test_docstring_check_rejects_a_pointer_docstring():
+    """The check above is not vacuous: a docstring that points elsewhere fails it (its
+    parameters undocumented, no Returns, no Examples), and a full one passes."""
+    codes = {code for code, _ in _failures(f"{__name__}._pointer")}
+    assert {"PR01", "EX01"} <= codes
+    assert {code for code, _ in _failures(f"{__name__}._full")} == set()

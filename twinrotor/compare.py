@@ -139,8 +139,56 @@ class Comparison:
 def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, workers=None,
             schemes=None, rig: str | None = None, progress=None, dob: bool = True,
             tune: int | None = None) -> Comparison:
-    """Run the comparison (module docstring); ``tune``: evaluations per scheme of the
-    equal-effort tuning (None: the defaults only)."""
+    """Run every scheme under the same tests on the held-out set and tabulate the metrics.
+
+    Each scheme runs under no disturbance, the held-out sine, pulses and random seeds, on the
+    nominal plant and on ``draws`` Monte-Carlo plants (module docstring). With ``tune``, every
+    scheme is first tuned with the same optimiser, evaluations and training set
+    (:func:`twinrotor.tune.tune`), and the defaults and the tuned are compared side by side.
+
+    Parameters
+    ----------
+    config : Config, optional
+        The base configuration (default: the defaults; ``rig`` overrides it).
+    draws : int, default 20
+        Monte-Carlo plants besides the nominal one.
+    spread : sequence of (str, float)
+        ``(plant field, fraction)``: each draw perturbs the field uniformly within +/- fraction
+        (default +/-20 % on 8 fields).
+    workers : int, optional
+        Threads of the compiled loop (default: all cores).
+    schemes : sequence of str, optional
+        The schemes compared (default: every registered one).
+    rig : str, optional
+        A named rig (``"quanser"``: :data:`twinrotor.rig.RIGS`) for the sensors and actuators.
+    progress : callable, optional
+        Called with a line of text as each stage finishes.
+    dob : bool, default True
+        Also run the matched-bandwidth study of the AFC against a disturbance observer.
+    tune : int, optional
+        Evaluations per scheme of the equal-effort tuning (None: the defaults only).
+
+    Returns
+    -------
+    Comparison
+        ``runs`` (one row per run), ``table`` (per variant, scheme, disturbance and plant set: mean
+        and sd of each metric), ``dob``, the tuning records and the evaluation's configuration.
+
+    Raises
+    ------
+    TwinrotorInputError
+        An unknown scheme, rig or spread field, a negative number of draws, or work over the limit.
+
+    See Also
+    --------
+    twinrotor.compare.write_report : the report ``twinrotor compare`` writes.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> cmp = tr.compare_schemes(draws=0, schemes=["pid", "pid-afc"], dob=False)  # doctest: +SKIP
+    >>> cmp.table[["scheme", "disturbance"]].drop_duplicates()                    # doctest: +SKIP
+    """
     t0 = time.time()
     say = progress or (lambda msg: None)
     config = (config or Config()).with_overrides({"metrics.jerk_bandwidth": 20.0})

@@ -312,7 +312,32 @@ def _short(value) -> str:
 
 
 def axis_params(stem: str, defaults, unit: str, doc: str, **kw) -> tuple[Param, Param]:
-    """``stem_pitch`` and ``stem_yaw`` parameters (``defaults`` one value or a pair)."""
+    """Declare one parameter per axis: ``stem_pitch`` and ``stem_yaw``.
+
+    Parameters
+    ----------
+    stem : str
+        The key without its axis suffix, ``group.name`` (e.g. ``"pdi.kp"``).
+    defaults : float or (float, float)
+        One default for both axes, or ``(pitch, yaw)``.
+    unit : str
+        The unit of both (SI; ``"-"`` for none).
+    doc : str
+        What the parameter is; ``", pitch"`` and ``", yaw"`` are appended.
+    **kw
+        Further fields of :class:`Param` (``lo``, ``hi``, ``tunable``, ...), the same for both.
+
+    Returns
+    -------
+    tuple of Param
+        ``(stem_pitch, stem_yaw)``.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> [p.key for p in tr.axis_params("pdi.kp", (40.0, 50.0), "V/rad", "gain", lo=0.0)]
+    ['pdi.kp_pitch', 'pdi.kp_yaw']
+    """
     if not isinstance(defaults, (tuple, list)):
         defaults = (defaults, defaults)
     return tuple(Param(stem + s, d, unit, f"{doc}, {ax}", **kw)
@@ -320,7 +345,32 @@ def axis_params(stem: str, defaults, unit: str, doc: str, **kw) -> tuple[Param, 
 
 
 def axis_states(stem: str, unit: str, doc: str, init=0.0, frozen: bool = False) -> tuple[State, State]:
-    """``stem_theta`` and ``stem_psi`` states."""
+    """Declare one state entry per axis: ``stem_theta`` and ``stem_psi``.
+
+    Parameters
+    ----------
+    stem : str
+        The name without its axis suffix (e.g. ``"ie"``).
+    unit : str
+        The unit of both.
+    doc : str
+        What the state is; ``", pitch"`` and ``", yaw"`` are appended.
+    init : float or (float, float), default 0.0
+        The initial value, for both axes or ``(pitch, yaw)``.
+    frozen : bool, default False
+        Held at its operating value by the linear analysis (a scheduled or learnt value).
+
+    Returns
+    -------
+    tuple of State
+        ``(stem_theta, stem_psi)``.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> [s.name for s in tr.axis_states("ie", "rad s", "integral of the error")]
+    ['ie_theta', 'ie_psi']
+    """
     if not isinstance(init, (tuple, list)):
         init = (init, init)
     return tuple(State(stem + s, unit, f"{doc}, {ax}", i, frozen)
@@ -328,7 +378,28 @@ def axis_states(stem: str, unit: str, doc: str, init=0.0, frozen: bool = False) 
 
 
 def axis_signals(stem: str, unit: str, doc: str) -> tuple[Signal, Signal]:
-    """``stem_theta`` and ``stem_psi`` signals."""
+    """Declare one logged signal per axis: ``stem_theta`` and ``stem_psi``.
+
+    Parameters
+    ----------
+    stem : str
+        The name without its axis suffix (e.g. ``"u_afc"``).
+    unit : str
+        The unit of both.
+    doc : str
+        What the signal is; ``", pitch"`` and ``", yaw"`` are appended.
+
+    Returns
+    -------
+    tuple of Signal
+        ``(stem_theta, stem_psi)``.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> [s.name for s in tr.axis_signals("u_ff", "V", "feed-forward")]
+    ['u_ff_theta', 'u_ff_psi']
+    """
     return tuple(Signal(stem + s, unit, f"{doc}, {ax}") for s, ax in zip(AXIS_SUFFIXES, ("pitch", "yaw")))
 
 
@@ -469,10 +540,41 @@ def c_identifier(name: str) -> str:
 
 
 def register(component: Component, replace: bool = False) -> Component:
-    """Register ``component`` (a scheme, disturbance or metric) and its parameters; returns it.
+    """Register a component (a scheme, disturbance, metric or reference) and its parameters.
 
     Registering a new component changes the generation (:func:`generation`), so closed loops built
     before are rebuilt with it.
+
+    Parameters
+    ----------
+    component : Component
+        An instance of a :class:`~twinrotor.controllers.base.Scheme`,
+        :class:`~twinrotor.disturbances.Disturbance`, :class:`~twinrotor.metrics.Metric` or
+        :class:`~twinrotor.references.Reference` subclass.
+    replace : bool, default False
+        Replace a registered component of the same kind and name (else refused).
+
+    Returns
+    -------
+    Component
+        ``component`` itself.
+
+    Raises
+    ------
+    TwinrotorInputError
+        Not a component, a name that cannot be typed in a comma-separated list, a name or
+        parameter key already taken (without ``replace``), or a metric output another metric
+        reports.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> class Zero(tr.Disturbance):
+    ...     name, description = "zero-demo", "no torque"
+    ...     def signal(self, ctx):
+    ...         return 0 * ctx.t, 0 * ctx.t
+    >>> tr.register(Zero()).name in tr.DISTURBANCES   # doctest: +SKIP
+    True
     """
     reg = _KINDS.get(getattr(component, "kind", None))
     if reg is None:
@@ -579,13 +681,34 @@ _LOADED: dict = {}
 
 
 def load_plugin(path) -> dict:
-    """Run a user's Python file and register the components it defines; returns its namespace.
+    """Run a user's Python file and register the components it defines.
 
     The file may define ``SCHEME`` (a scheme: what ``--controller FILE.py`` runs) and
-    ``COMPONENTS`` (an iterable of schemes, disturbances and metrics). Loading the same file
-    again (same content) returns the first result; a changed file replaces its components.
-    Every problem (no such file, a syntax error, an exception, a missing or wrong ``SCHEME``) is
-    one :class:`~twinrotor.errors.TwinrotorInputError` naming the file.
+    ``COMPONENTS`` (an iterable of schemes, disturbances, metrics and references). Loading the same
+    file again (same content) returns the first result; a changed file replaces its components.
+
+    Parameters
+    ----------
+    path : str or path
+        The Python file.
+
+    Returns
+    -------
+    dict
+        The file's namespace (its module globals).
+
+    Raises
+    ------
+    TwinrotorInputError
+        No such file, a file that is not UTF-8, a syntax error, an exception while it runs, or a
+        missing or wrong ``SCHEME`` / ``COMPONENTS``: one line naming the file.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> ns = tr.load_plugin("examples/custom_controller.py")
+    >>> ns["SCHEME"].name
+    'pd-ff-i'
     """
     import hashlib
     import importlib.util

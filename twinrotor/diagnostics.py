@@ -58,11 +58,62 @@ _BACKENDS = {"c": _compiled, "vm": None}
 
 def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True,
              progress=None, reference=None, backend: str = "c"):
-    """:func:`twinrotor.closed_loop.simulate`, with :func:`run_warnings` in ``result.warnings``.
+    """Simulate one closed-loop run through the compiled loop and check it for warnings.
 
-    ``backend``: ``"c"`` runs the loop's compiled C (:mod:`twinrotor.codegen.run`, built once and
-    then loaded from the verified cache; the virtual machine's bits, and the virtual machine
-    itself where nothing can be compiled), ``"vm"`` the CasADi virtual machine.
+    The loop is :func:`twinrotor.closed_loop.simulate`'s; by default it runs as the loop's compiled
+    C (:mod:`twinrotor.codegen.run`: built once, then loaded from the verified cache; the virtual
+    machine's bits), and :func:`run_warnings` puts what the run suggests checking into
+    ``result.warnings``.
+
+    Parameters
+    ----------
+    controller : str or Scheme
+        A registered scheme's name (``tr.SCHEMES``: ``"pid"``, ``"pid-afc"``, ...), the path of a
+        Python file defining ``SCHEME``, or a :class:`~twinrotor.controllers.base.Scheme`.
+    config : Config or mapping, optional
+        The configuration, or a mapping of overrides of the defaults by dotted key
+        (``{"disturbance.kind": "sine", "sim.duration": 10.0}``). Default: the defaults.
+    disturbance : array_like, optional
+        For ``disturbance.kind == "array"``: the signal, shape (N,) (both axes) or (N, 2) with
+        N = ``sim.duration / sim.dt`` samples, in N m before the injection gains.
+    log : bool, default True
+        Keep every signal (False: only the metrics, faster and smaller).
+    check : bool, default True
+        Run :func:`run_warnings` (False: ``result.warnings`` is empty).
+    progress : callable, optional
+        Called with the number of samples done after each block (virtual machine only).
+    reference : array_like, optional
+        For ``ref.kind_* == "file"``: the references (rad) at the samples, shape (N, 2).
+    backend : {"c", "vm"}, default "c"
+        ``"c"``: the compiled C (the virtual machine itself where nothing can be compiled);
+        ``"vm"``: the CasADi virtual machine, the reference the tests compare with.
+
+    Returns
+    -------
+    SimulationResult
+        Time, states, inputs, outputs and internals as labelled arrays (signal, time), the metrics
+        as one flat record (``result.metrics``, SI units) and the warnings.
+
+    Raises
+    ------
+    TwinrotorInputError
+        An unknown scheme, key or backend, a value outside its declared range, a disturbance or
+        reference array of the wrong shape, or work over the limit of :mod:`twinrotor.limits`.
+
+    See Also
+    --------
+    twinrotor.closed_loop.simulate : the same run in the virtual machine, without the warnings.
+    twinrotor.run_sweep : many runs, metrics only.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> r = tr.simulate("pid-afc", {"disturbance.kind": "sine", "sim.duration": 5.0})
+    >>> r.metrics["pitch_settling_time"]  # doctest: +SKIP
+    1.93...
+    >>> r.outputs.shape                    # (signal, time)
+    (2, 5001)
+    >>> r.plot("run.png")                  # doctest: +SKIP
     """
     if backend not in _BACKENDS:
         raise TwinrotorInputError(f"backend {backend!r}; valid: {', '.join(_BACKENDS)}")

@@ -493,8 +493,27 @@ def parse_assignments(texts) -> dict:
 
 
 def param_table(config: Config | None = None):
-    """Rows ``(key, value, unit, doc)`` of every settable parameter; ``doc`` ends with the valid
-    values (the choices, or ``valid [lo, hi]``: what the validator accepts)."""
+    """List every settable parameter with its value, unit and valid values.
+
+    Parameters
+    ----------
+    config : Config, optional
+        The configuration whose values are listed (default: the defaults).
+
+    Returns
+    -------
+    list of tuple
+        Rows ``(key, value, unit, doc)``, the plant's fields first (``plant.*``), then each
+        registered component's parameters; ``doc`` ends with the valid values (the choices, or
+        ``valid [lo, hi]``: what the validator accepts), as ``--list-params`` prints them.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> rows = {key: (value, unit) for key, value, unit, _ in tr.param_table()}
+    >>> rows["sim.dt"]
+    (0.001, 's')
+    """
     config = config or Config()
     rows = [(f"plant.{n}", getattr(config.plant, n), UNITS[n], "plant parameter (Table 3); "
              f"valid [{bound_text(RANGES[n][0], False)}, {bound_text(RANGES[n][1], True)}]")

@@ -130,8 +130,41 @@ def _run_map(base, bws, ratios, seeds, controllers, workers, say, t0, what=""):
 
 def rig_study(quick: bool = False, workers=None, config: Config | None = None,
               progress=None) -> RigStudy:
-    """Run the study (module docstring); :func:`twinrotor.rig_report.write_report` writes its
-    report."""
+    """Map the AFC's feasibility on the rig: estimator and bandwidth x IN/J, every AFC scheme
+    against PID.
+
+    The study of ``twinrotor rig-study`` (module docstring); :func:`twinrotor.rig_report.write_report`
+    writes its report.
+
+    Parameters
+    ----------
+    quick : bool, default False
+        A coarse grid and fewer seeds (about 50 s instead of 7 min on 2 cores).
+    workers : int, optional
+        Threads of the compiled loop (default: all cores).
+    config : Config, optional
+        The configuration of the study (default: ``Config.rig("quanser")``).
+    progress : callable, optional
+        Called with a line of text as each stage finishes.
+
+    Returns
+    -------
+    RigStudy
+        The runs, the verdict per scheme, estimator setting and IN/J, the linear IN/J ranges, the
+        recommended setting (``recommended``) and the verdict over the true rotor lag (``lags``).
+
+    Raises
+    ------
+    TwinrotorInputError
+        A configuration that is refused, or work over the limit of :mod:`twinrotor.limits`.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> study = tr.feasibility_map(quick=True)   # doctest: +SKIP
+    >>> study.recommended["qualifies"]            # doctest: +SKIP
+    False
+    """
     t0 = time.time()
     say = progress or (lambda msg: None)
     # afc.delay = 0 (this sample's acceleration) is a non-causal bound: the study runs 1 only

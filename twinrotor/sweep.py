@@ -349,7 +349,27 @@ class Sweep:
 
 
 def load_sweep_toml(path) -> Sweep:
-    """A sweep declared in TOML::
+    """Read a sweep declared in TOML.
+
+    Parameters
+    ----------
+    path : str or path
+        The TOML file: ``[axes]`` (key = list of values), ``[base]`` (key = value),
+        ``[monte_carlo]`` (``draws``, ``seed``, ``spread``), ``[sweep]`` (``chunk_size``).
+
+    Returns
+    -------
+    Sweep
+        The declared sweep, its keys and values checked.
+
+    Raises
+    ------
+    TwinrotorInputError
+        An unknown table, key or value, naming it.
+
+    Examples
+    --------
+    A file such as::
 
         [axes]
         controller = ["pid", "pid-afc"]
@@ -363,6 +383,11 @@ def load_sweep_toml(path) -> Sweep:
         spread = { m_h = 0.1, J_p = 0.2 }
         [sweep]
         chunk_size = 200
+
+    is read and run by
+
+    >>> import twinrotor as tr
+    >>> df = tr.run_sweep(tr.load_sweep_toml("scripts/example_sweep.toml"))   # doctest: +SKIP
     """
     from twinrotor.model.plant import read_toml
 
@@ -411,10 +436,12 @@ def load_sweep_toml(path) -> Sweep:
 def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str | None = None,
               backend: str = "c", fmt: str = "parquet", progress: bool | None = None,
               scheduler_timeout: float = 60.0, force: bool = False) -> pd.DataFrame:
-    """Run ``sweep``; return the result table (one row per scenario).
+    """Run a sweep through the compiled loop and return its result table.
 
     Parameters
     ----------
+    sweep : Sweep
+        The declared sweep (axes, base overrides, Monte-Carlo draws).
     out : path, optional
         Directory for the chunk files and ``results.<fmt>``; finished chunks found there are
         reused (resume).
@@ -423,16 +450,40 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
     scheduler : str, optional
         Address of a Dask scheduler: the chunks run on its workers, each building or loading the
         compiled loop from its own cache.
-    backend : {"c", "vm"}
-        Compiled C (default) or the CasADi virtual machine.
+    backend : {"c", "vm"}, default "c"
+        Compiled C or the CasADi virtual machine.
+    fmt : {"parquet", "csv"}, default "parquet"
+        Format of the files in ``out``.
     progress : bool, optional
         A progress bar; default: when standard error is a terminal.
-    scheduler_timeout : float
+    scheduler_timeout : float, default 60.0
         Seconds without any Dask worker after which the sweep stops with an error (the finished
         chunks are kept).
-    force : bool
+    force : bool, default False
         Write into ``out`` although it holds files no sweep wrote, or another sweep's results
         (symbolic links are refused all the same).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per scenario: the swept values, the draw and seed, and every metric (the keys and
+        units of ``SimulationResult.metrics``).
+
+    Raises
+    ------
+    TwinrotorInputError
+        A bad axis, key or value, an unknown format, an ``out`` directory that another sweep owns,
+        a scheduler that does not answer, or work over the limit of :mod:`twinrotor.limits`.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> sweep = tr.Sweep(axes=(("controller", ("pid", "pid-afc")),
+    ...                        ("disturbance.kind", ("sine", "pulse"))),
+    ...                  base=(("sim.duration", 5.0),))
+    >>> df = tr.run_sweep(sweep)
+    >>> len(df)
+    4
     """
     if not (scheduler_timeout > 0):
         raise TwinrotorInputError(f"scheduler timeout {scheduler_timeout!r}: must be positive (s)")

@@ -376,22 +376,87 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
          population: int | None = None, max_overshoot: float | None = MAX_OVERSHOOT,
          max_chatter: float | None = CHATTER_V, aggregate: str = "mean",
          held_out: bool = True) -> TuneResult:
-    """Tune ``controller``'s tunable parameters (module docstring). A result that meets no
-    constraint has ``feasible`` False; ``out/tuned.toml`` is then written only with
-    ``allow_infeasible`` (marked as such in its header).
+    """Tune a scheme's tunable parameters through the compiled loop.
 
-    ``max_evaluations`` bounds the points evaluated (the start included) as ``budget`` bounds the
-    seconds, whichever comes first; ``population`` the points per generation (default
-    :data:`POPSIZE` x the number of parameters, with ``max_evaluations`` at most a fifth of
-    it), so schemes of different dimension can be given
-    the same search (:func:`twinrotor.compare.compare` with ``tune``).
+    SciPy's differential evolution searches the parameters the scheme declares ``tunable=True``, in
+    log scale within 0.25-4 times their starting value and their declared range; each generation
+    is one batch of the compiled loop over the disturbances and plants (module docstring). The
+    objective is each term's mean (or worst) over the scenarios; a candidate counts only if it is
+    stable, settles both axes, saturates at most ``max_saturation`` of the samples, overshoots at
+    most ``max_overshoot`` and chatters at most ``max_chatter``.
 
-    Constraints besides stable, settled and saturation: the overshoot at most ``max_overshoot``
-    (%) and the RMS voltage chatter at most ``max_chatter`` (V; default the warnings' threshold
-    :data:`twinrotor.result.CHATTER_V`); None drops either. ``aggregate``: each term's
-    ``mean`` over the scenarios (disturbances x plants), or its ``worst``. ``held_out``:
-    afterwards the start and the result are scored on the held-out set (:data:`HELD_OUT`,
-    :data:`HELD_OUT_SEEDS`, other Monte-Carlo plants), in ``TuneResult.held_out``."""
+    Parameters
+    ----------
+    controller : str or Scheme
+        The scheme to tune (a registered name, a user file or a Scheme).
+    config : Config, optional
+        The starting configuration (its values are the start of the search). Default: the
+        defaults.
+    objective : str, default "itae + 0.001*jerk_rms + 0.01*effort_rms"
+        An expression over the per-axis metric names (summed over both axes), e.g.
+        ``"itae + 0.01*overshoot"``.
+    disturbances : sequence of str, default ("sine", "pulse", "random")
+        The training disturbances (registered kinds).
+    draws : int, default 0
+        Monte-Carlo plants besides the nominal one.
+    spread : sequence of (str, float), default ()
+        ``(plant field, fraction)`` pairs: each draw perturbs the field uniformly within
+        +/- fraction.
+    budget : float, default 120.0
+        Seconds of search; the search also stops after ``max_evaluations`` points.
+    out : path, optional
+        Directory for the resumable record and ``tuned.toml`` (for ``--config``).
+    max_saturation : float, default 0.05
+        The largest fraction of samples a voltage may spend at its limit.
+    workers : int, optional
+        Threads of the compiled loop (default: all cores).
+    seed : int, default 0
+        Seed of the optimiser.
+    backend : {"c", "vm"}, default "c"
+        The compiled loop, or the CasADi virtual machine.
+    progress : callable, optional
+        Called with a line of text as the search goes on (None: silent).
+    allow_infeasible : bool, default False
+        Write ``tuned.toml`` (marked on its first line) although no candidate met the constraints.
+    max_evaluations : int, optional
+        At most this many points evaluated, the start included.
+    population : int, optional
+        Points per generation (default :data:`POPSIZE` x the number of parameters, with
+        ``max_evaluations`` at most a fifth of it), so that schemes of different dimension get the
+        same search (:func:`twinrotor.compare.compare` with ``tune``).
+    max_overshoot : float or None, default 25.0
+        Largest overshoot (%) of either axis; None drops the constraint.
+    max_chatter : float or None, default 1.0
+        Largest RMS voltage chatter (V; the warnings' :data:`twinrotor.result.CHATTER_V`); None
+        drops the constraint.
+    aggregate : {"mean", "worst"}, default "mean"
+        Each objective term's mean over the scenarios (disturbances x plants), or its worst.
+    held_out : bool, default True
+        Score the start and the result afterwards on the held-out set (:data:`HELD_OUT`,
+        :data:`HELD_OUT_SEEDS`, other Monte-Carlo plants), in ``result.held_out``.
+
+    Returns
+    -------
+    TuneResult
+        The start and the tuned values (``best``), their objectives, the search history, the
+        tuned configuration (``config``), ``feasible`` and, when infeasible, the best point's
+        ``violation``.
+
+    Raises
+    ------
+    TwinrotorInputError
+        A scheme without tunable parameters, an objective naming an unknown metric, a bad
+        disturbance, spread or budget, work over the limit, or an ``out`` directory that is not
+        the tool's.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> res = tr.tune_gains("pid-afc", budget=60.0)          # doctest: +SKIP
+    >>> res.feasible, res.objective_start, res.objective_best  # doctest: +SKIP
+    (True, 0.824..., 0.41...)
+    >>> tr.simulate("pid-afc", res.config).metrics["pitch_itae"]  # doctest: +SKIP
+    """
     if aggregate not in ("mean", "worst"):
         raise TwinrotorInputError(f"aggregate {aggregate!r}: mean or worst")
     limits = {"overshoot": max_overshoot, "chatter": max_chatter}

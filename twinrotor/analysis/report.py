@@ -30,13 +30,50 @@ _STEP_KEYS = ("settling_time", "settled", "overshoot", "peak_time", "iae")
 
 def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: str = "closed",
                    step=None, quick: bool = False):
-    """The analysis behind the command as a JSON-ready dict, plus the objects the plots need.
+    """Compute the margins of the exact discrete loop of a scheme, as ``twinrotor margins`` does.
 
-    Keys: ``"pitch"``, ``"yaw"`` (each: :class:`~twinrotor.analysis.linear.Margins` fields,
-    ``step`` metrics linear/nonlinear, and for pid-afc ``inertia_ratio_stable`` = [low, high]
-    and ``inertia_ratio_config``), ``"two_axis"`` (disk margin), ``"closed_loop"`` (poles),
-    ``"afc"`` (pid-afc: common-ratio range and the sampling-period table) and ``"run"``.
-    Infinite or undefined values are None with a reason under ``reasons``.
+    The RK4 plant step and the scheme's own controller step are linearised (``ca.jacobian``) about
+    the trim at pitch ``theta0``, and the loop is broken at the plant input.
+
+    Parameters
+    ----------
+    config : Config
+        The configuration (plant, gains, sampling period).
+    controller : str or Scheme, default "pid"
+        The scheme.
+    theta0 : float, default 0.0
+        Pitch of the operating point (rad).
+    other : {"closed", "open"}, default "closed"
+        The other axis's loop closed or open while one axis is broken.
+    step : (float, float), optional
+        Reference steps (rad, pitch and yaw) of the linear-versus-nonlinear step comparison
+        (default: the configured references).
+    quick : bool, default False
+        Leave out the step comparison and the AFC's table over the sampling period.
+
+    Returns
+    -------
+    report : dict
+        JSON-ready: ``"pitch"``, ``"yaw"`` (each the fields of
+        :class:`~twinrotor.analysis.margins.Margins`, ``step`` metrics linear and nonlinear, and
+        for AFC schemes ``inertia_ratio_stable`` = [low, high] and ``inertia_ratio_config``),
+        ``"two_axis"`` (disk margin), ``"closed_loop"`` (poles), ``"afc"`` (the common-ratio range
+        and the sampling-period table) and ``"run"``. Infinite or undefined values are None with a
+        reason under ``reasons``.
+    extras : dict
+        The objects the plots need (the loop models and frequency responses).
+
+    Raises
+    ------
+    TwinrotorInputError
+        An unknown scheme or ``other``, or a refused configuration.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> report, _ = tr.margins_report(tr.Config(), "pid-afc", quick=True)
+    >>> report["closed_loop"]["stable"]
+    True
     """
     from twinrotor.closed_loop import closed_loop
 

@@ -139,7 +139,39 @@ def _reads(step, entries) -> bool:
 
 
 def export_controller(scheme, config, out) -> list[Path]:
-    """Write :data:`EXPORT_FILES` into the directory ``out`` (created); returns their paths."""
+    """Write the controller alone as C99: :data:`EXPORT_FILES` in the directory ``out``.
+
+    ``twinrotor_ctrl_init(s, r0, y0)`` and ``twinrotor_ctrl_step(s, r, y, u)``, with the reference
+    ``r = [pitch, yaw]`` (rad) an argument of each step, the configuration's parameters baked in,
+    a fixed-size state and no allocation; the README in ``out`` lists the sizes and the calls.
+
+    Parameters
+    ----------
+    scheme : str or Scheme
+        The scheme (a registered name, a user file or a Scheme).
+    config : Config
+        The configuration whose parameters are baked in (e.g. ``Config.rig("quanser")``).
+    out : str or path
+        The directory (created if missing).
+
+    Returns
+    -------
+    list of Path
+        The paths written: the C source, its header and the README.
+
+    Raises
+    ------
+    TwinrotorInputError
+        ``out`` exists and is not a directory, or a scheme whose step reads what the exported
+        controller cannot have (the reference's rate or acceleration).
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> paths = tr.export_controller("pid-afc", tr.Config.rig("quanser"), "ctrl")  # doctest: +SKIP
+    >>> [p.name for p in paths]                                                     # doctest: +SKIP
+    ['twinrotor_ctrl.c', 'twinrotor_ctrl.h', 'README.md']
+    """
     ex = controller_functions(scheme, config)
     out = Path(out)
     if out.exists() and not out.is_dir():

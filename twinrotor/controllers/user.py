@@ -28,7 +28,34 @@ def is_scheme_file(value) -> bool:
 
 
 def load_scheme(path):
-    """The scheme defined as ``SCHEME`` in the Python file ``path``, registered."""
+    """Load the scheme a user's Python file defines as ``SCHEME`` and register it.
+
+    Parameters
+    ----------
+    path : str or path
+        A Python file (``.py``) defining ``SCHEME``, an instance of a :class:`twinrotor.Scheme`
+        subclass with a unique ``name``.
+
+    Returns
+    -------
+    Scheme
+        The registered scheme (``tr.SCHEMES[scheme.name]``), accepted wherever a scheme's name is.
+
+    Raises
+    ------
+    TwinrotorInputError
+        No such file, a syntax error or exception in it, a missing or wrong ``SCHEME``, or a step
+        that does not trace (one line naming the file, the line and the problem).
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> scheme = tr.load_scheme("examples/custom_controller.py")
+    >>> scheme.name
+    'pd-ff-i'
+    >>> tr.simulate(scheme, {"sim.duration": 2.0}).metrics["diverged"]
+    False
+    """
     ns = load_plugin(path)
     scheme = ns.get("SCHEME")
     if scheme is None:

@@ -148,9 +148,29 @@ def load_plant(path) -> Plant:
     """Read a plant from a TOML file.
 
     The file holds every field of :class:`Plant` as ``name = value`` (SI units), optionally under
-    a ``[plant]`` table; ``preset = "NAME"`` may stand in for the fields not given. A missing or
-    unknown key, a non-numeric, non-finite or non-positive value raises
-    :class:`~twinrotor.errors.TwinrotorInputError` naming it.
+    a ``[plant]`` table; ``preset = "NAME"`` (:data:`PRESETS`) may stand in for the fields not
+    given.
+
+    Parameters
+    ----------
+    path : str or path
+        The TOML file.
+
+    Returns
+    -------
+    Plant
+        The plant, validated.
+
+    Raises
+    ------
+    TwinrotorInputError
+        A missing or unknown key, or a non-numeric, non-finite or non-positive value, naming it.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> plant = tr.load_plant("my_rig.toml")    # doctest: +SKIP
+    >>> tr.Config(plant=plant).plant.J_p       # doctest: +SKIP
     """
     path = Path(path)
     data = read_toml(path, "plant file")
