@@ -95,3 +95,22 @@ def test_docstring_check_rejects_a_pointer_docstring():
     codes = {code for code, _ in _failures(f"{__name__}._pointer")}
     assert {"PR01", "EX01"} <= codes
     assert {code for code, _ in _failures(f"{__name__}._full")} == set()
+
+
+def test_api_examples_run(monkeypatch, tmp_path):
+    """The Examples of the public API run and print what they show (doctest, ELLIPSIS; examples
+    that need minutes or files of the user's are marked ``+SKIP``)."""
+    import doctest
+    from pathlib import Path
+
+    from twinrotor.cli import parser
+
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # the examples name examples/...
+    objs = [getattr(twinrotor, name) for name, _ in _api_objects()] + [parser]
+    finder = doctest.DocTestFinder(recurse=False)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    for obj in objs:
+        for test in finder.find(obj, obj.__qualname__, globs={}):
+            runner.run(test)
+    result = runner.summarize(verbose=False)
+    assert result.attempted > 40 and result.failed == 0, result

@@ -125,17 +125,31 @@ _STATES = Layout(STATE_NAMES)
 class ClosedLoop:
     """The closed loop of one scheme with given build options (see the module docstring).
 
-    Attributes
+    Build it with :func:`closed_loop` (cached, from a Config's build options) rather than directly.
+
+    Parameters
     ----------
     scheme : Scheme
-    build : tuple
-        ``((key, value), ...)`` of the build parameters.
+        The controller.
+    build : tuple of (str, value), default ()
+        The build parameters (``Param(build=True)``: table grids, the AFC's timing, the hardware
+        models); those not given take their defaults.
+
+    Attributes
+    ----------
     disturbances, metrics : tuple
         The components in the loop (every registered one, at build time).
     P, z : Layout
-        The parameter vector and the loop state.
+        The parameter vector and the loop state, by name.
     log_names, log_units
         The log's rows and ``{name: unit}``.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> loop = tr.closed_loop.closed_loop("pid-afc")
+    >>> loop.log_names[:4]
+    ('theta', 'psi', 'theta_dot', 'psi_dot')
     """
 
     def __init__(self, scheme, build=()):

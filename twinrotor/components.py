@@ -58,10 +58,12 @@ class Param:
     choices : tuple of str or callable, optional
         The valid values of a text parameter (a callable is asked each time, e.g. a registry).
     lo, hi : float, optional
-        Bounds; ``lo_open``/``hi_open`` make them strict. Every number is also finite, and a side
+        Bounds. Every number is also finite, and a side
         without a bound is limited to :data:`MAX_MAGNITUDE` (:data:`MAX_INTEGER` for integers) in
         magnitude. The built-in parameters declare both bounds: the physically sensible range,
         with magnitudes whose squares and products stay finite in double.
+    lo_open, hi_open : bool
+        Make ``lo`` / ``hi`` strict bounds.
     integer : bool
         An integer parameter.
     build : bool
@@ -74,6 +76,14 @@ class Param:
         A gain that ``twinrotor tune`` may optimise.
     why : str
         Why the bounds are what they are (said when a value is refused).
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> p = tr.Param("pdi.kp_pitch", 40.0, "V/rad", "proportional gain, pitch", lo=0.0,
+    ...              tunable=True)
+    >>> p.key, p.unit
+    ('pdi.kp_pitch', 'V/rad')
     """
 
     key: str
@@ -208,7 +218,24 @@ def bound_text(v: float, upper: bool, digits: int = 6) -> str:
 class Derived:
     """An entry of ``P`` computed from the configuration (e.g. the AFC's estimated inertia).
 
-    ``fn(config) -> float``; ``key`` is ``group.name`` like a parameter's.
+    Parameters
+    ----------
+    key : str
+        ``group.name`` like a parameter's.
+    unit : str
+        SI unit.
+    doc : str
+        One line: what it is.
+    fn : callable
+        ``fn(config) -> float``.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> d = tr.Derived("demo.twice_kp", "V/rad", "twice the pitch gain",
+    ...                lambda c: 2 * c.value("pid.kp_pitch"))
+    >>> d.fn(tr.Config().with_overrides({"pid.kp_pitch": 10.0}))
+    20.0
     """
 
     key: str
@@ -231,6 +258,13 @@ class State:
     frozen : bool
         Held at its operating value in the linear analysis (e.g. a learnt inertia): the entry is
         removed from the linear state and read as a constant.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> s = tr.State("in_hat", "kg m^2", "learnt inertia", init=0.04, frozen=True)
+    >>> s.frozen
+    True
     """
 
     name: str
@@ -242,7 +276,23 @@ class State:
 
 @dataclasses.dataclass(frozen=True)
 class Signal:
-    """A logged signal (a controller's internal, a metric's per-sample value)."""
+    """A logged signal (a controller's internal, a metric's per-sample value).
+
+    Parameters
+    ----------
+    name : str
+        Unique among the loop's logged signals.
+    unit : str
+        SI unit (``"-"`` for none).
+    doc : str
+        One line: what it is.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> tr.Signal("u_ff", "V", "gravity feed-forward").name
+    'u_ff'
+    """
 
     name: str
     unit: str
@@ -251,7 +301,25 @@ class Signal:
 
 @dataclasses.dataclass(frozen=True)
 class Output:
-    """One number a metric reports per run (per axis for per-axis metrics)."""
+    """One number a metric reports per run (per axis for per-axis metrics).
+
+    Parameters
+    ----------
+    name : str
+        The metric's key (``pitch_`` / ``yaw_`` are prefixed for per-axis metrics).
+    unit : str
+        SI unit (``"-"`` for none).
+    doc : str
+        One line: what it measures.
+    boolean : bool, default False
+        A yes/no result (stored as 0/1).
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> tr.Output("peak_rate", "rad/s", "largest |rate|").unit
+    'rad/s'
+    """
 
     name: str
     unit: str

@@ -112,7 +112,7 @@ def simulate(controller, config=None, disturbance=None, log: bool = True, check:
     >>> r.metrics["pitch_settling_time"]  # doctest: +SKIP
     1.93...
     >>> r.outputs.shape                    # (signal, time)
-    (2, 5001)
+    (2, 5000)
     >>> r.plot("run.png")                  # doctest: +SKIP
     """
     if backend not in _BACKENDS:

@@ -57,6 +57,17 @@ class Disturbance(Component):
 
     Set ``name``, ``description``, ``params`` (keys ``disturbance.*``), ``state``; write
     :meth:`signal`. ``external = True`` for a kind that reads the user's signal.
+
+    Examples
+    --------
+    A constant torque on pitch, registered from a plug-in file (``COMPONENTS = [Step()]``):
+
+    >>> import twinrotor as tr
+    >>> class Step(tr.Disturbance):
+    ...     name, description = "const-demo", "a constant pitch torque"
+    ...     params = (tr.Param("disturbance.const", 0.05, "N m", "the torque", lo=-1, hi=1),)
+    ...     def signal(self, ctx):
+    ...         return ctx.param("disturbance.const"), 0 * ctx.t
     """
 
     kind = "disturbance"

@@ -8,7 +8,20 @@ __all__ = ["TwinrotorInputError", "DivergedError"]
 
 
 class TwinrotorInputError(ValueError):
-    """Refused input: a bad parameter, file, option or value."""
+    """Refused input: a bad parameter, file, option or value.
+
+    The message names the field or value and what is valid; the CLI prints it in one line and
+    exits with status 2.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> try:
+    ...     tr.simulate("no-such-scheme")
+    ... except tr.TwinrotorInputError as e:
+    ...     print("refused")
+    refused
+    """
 
 
 class DivergedError(RuntimeError):

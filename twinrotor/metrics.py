@@ -175,6 +175,21 @@ class Metric(Component):
     Set ``name``, ``outputs`` (:class:`~twinrotor.components.Output`), ``state`` (accumulators,
     per axis when ``per_axis``), optionally ``logs`` (:class:`~twinrotor.components.Signal`,
     per-sample values to log, per axis); write :meth:`update` and :meth:`finalize`.
+
+    Examples
+    --------
+    The largest absolute rate of each axis:
+
+    >>> import casadi as ca
+    >>> import twinrotor as tr
+    >>> class PeakRate(tr.Metric):
+    ...     name = "peak_rate"
+    ...     outputs = (tr.Output("peak_rate", "rad/s", "largest absolute rate"),)
+    ...     state = (tr.State("peak", "rad/s", "largest absolute rate so far"),)
+    ...     def update(self, acc, s):
+    ...         return {"peak": ca.fmax(acc["peak"], ca.fabs(s.rate))}
+    ...     def finalize(self, acc, run):
+    ...         return {"peak_rate": acc["peak"]}
     """
 
     kind = "metric"

@@ -168,18 +168,32 @@ class _Values(Mapping):
 class Config:
     """Everything a closed-loop run needs besides the controller (see the module docstring).
 
-    Attributes
+    A Config is immutable: :meth:`with_overrides` returns a new one. ``Config.paper()`` is the
+    report's configuration, ``Config.rig("quanser")`` the real rig's.
+
+    Parameters
     ----------
-    plant : Plant
-        The plant the controllers are designed for (their nominal model).
-    perturb : dict
-        ``{plant field: fraction}``: the true plant is ``plant`` with each field times (1 + fraction).
-    values : dict
+    plant : Plant, optional
+        The plant the controllers are designed for (their nominal model); default the Table 3
+        preset.
+    perturb : dict, optional
+        ``{plant field: fraction}``: the true plant is ``plant`` with each field times
+        (1 + fraction).
+    values : dict, optional
         The parameters that differ from their defaults, ``{key: typed value}``.
-    name : str
+    name : str, default "default"
         Where the configuration came from: ``"default"``, a named configuration (``"paper"``),
         ``"rig:quanser"`` (``+rig:quanser`` after another name) or a TOML file's path. It labels
         results (:meth:`provenance`) and is not compared: equal values are equal configurations.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> cfg = tr.Config().with_overrides({"pid.kp_pitch": 60.0, "sim.duration": 5.0})
+    >>> cfg.value("pid.kp_pitch")
+    60.0
+    >>> tr.Config.rig("quanser").name
+    'rig:quanser'
     """
 
     plant: Plant = field(default_factory=Plant)

@@ -34,26 +34,44 @@ OUTPUT_LABELS = ("theta", "psi")
 
 @dataclasses.dataclass
 class SimulationResult:
-    """One simulated run.
+    """One simulated run, as :func:`twinrotor.simulate` returns it.
 
-    Attributes
+    The signals are indexed (signal, time) as in python-control; ``states``, ``inputs``,
+    ``outputs`` and ``internals`` select their rows by name.
+
+    Parameters
     ----------
     controller : str
         The scheme's name.
     config : Config
         The configuration it ran with.
-    t : ndarray (N,)
+    t : ndarray, shape (N,)
         Sample times (s); empty when the run kept no log.
-    signals : ndarray (n_signals, N)
+    signals : ndarray, shape (n_signals, N)
         Every logged signal (rows named by ``names``, units ``units``).
     names : tuple of str
+        The names of the rows of ``signals``.
     units : dict
         ``{name: unit}``.
     metrics : dict
         The flat metrics record (``pitch_settling_time``, ..., ``diverged``, ``t_diverged``);
         units :func:`twinrotor.metrics.metric_units`.
-    warnings : list of str
+    warnings : list of str, optional
         What looks wrong with the run although it finished (chattering, saturation, ...).
+    internal_names : tuple of str, optional
+        The scheme's logged internals among ``names``.
+
+    See Also
+    --------
+    SimulationResult.to_pandas, SimulationResult.to_response, SimulationResult.plot
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> r = tr.simulate("pid", {"sim.duration": 2.0})
+    >>> r.outputs.shape, r.metrics["diverged"]
+    ((2, 2000), False)
+    >>> df = r.to_pandas()          # one column per signal, indexed by time
     """
 
     controller: str

@@ -101,6 +101,15 @@ class Sweep:
     config : str
         The name of the configuration ``base`` came from (:attr:`twinrotor.params.Config.name`):
         it labels the results' provenance and is no part of the declaration or its digest.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> sweep = tr.Sweep(axes=(("controller", ("pid", "pid-afc")),
+    ...                        ("disturbance.gain", (0.05, 0.1))),
+    ...                  base={"sim.duration": 5.0}, draws=3, spread=(("m_h", 0.1),))
+    >>> len(tr.run_sweep(sweep))    # 2 x 2 combinations x (3 draws)  # doctest: +SKIP
+    12
     """
 
     axes: tuple = (("controller", ("pid-afc",)),)

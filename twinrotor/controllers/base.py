@@ -50,6 +50,22 @@ class Scheme(Component):
         One line.
     params, derived, state, internals : tuple
         Declarations (:mod:`twinrotor.components`).
+
+    Examples
+    --------
+    A PD law with gravity feed-forward (``examples/custom_controller.py`` adds an integral):
+
+    >>> import casadi as ca
+    >>> import twinrotor as tr
+    >>> class PD(tr.Scheme):
+    ...     name, description = "pd-demo", "PD on the rates + gravity feed-forward"
+    ...     params = (*tr.axis_params("pdd.kp", (40.0, 50.0), "V/rad", "proportional gain"),
+    ...               *tr.axis_params("pdd.kd", (12.0, 20.0), "V s/rad", "rate gain"))
+    ...     def step(self, ctx):
+    ...         u_ff = ca.vertcat(ctx.nom.ff_gain * ca.cos(ctx.y[0]), 0)
+    ...         return ctx.param("pdd.kp") * ctx.e - ctx.param("pdd.kd") * ctx.y[2:4] + u_ff
+    >>> tr.simulate(tr.register(PD()), {"sim.duration": 2.0}).metrics["diverged"]  # doctest: +SKIP
+    False
     """
 
     kind = "scheme"
@@ -96,7 +112,18 @@ class Scheme(Component):
 
 
 class Part:
-    """A piece of a scheme: its own declarations, composed by the scheme that uses it."""
+    """A piece of a scheme: its own declarations, composed by the scheme that uses it.
+
+    A part declares ``params``, ``derived``, ``state`` and ``internals`` as a scheme does; the scheme
+    that holds it lists it in ``parts``, and the loop concatenates their declarations.
+
+    Examples
+    --------
+    >>> from twinrotor.controllers.base import Part
+    >>> from twinrotor.controllers.pid import Feedforward   # doctest: +SKIP
+    >>> isinstance(Feedforward(), Part)                      # doctest: +SKIP
+    True
+    """
 
     params: tuple = ()
     derived: tuple = ()

@@ -36,7 +36,54 @@ __all__ = ["Plant", "PRESETS", "PARAM_NAMES", "UNITS", "RANGES", "preset", "load
 
 @dataclasses.dataclass(frozen=True)
 class Plant:
-    """Physical parameters of the twin-rotor helicopter (SI units, angles in radians)."""
+    """Physical parameters of the twin-rotor helicopter (SI units, angles in radians).
+
+    The defaults are Table 3 of Abdelmaksoud, Mailah and Abdallah (2021); :data:`PRESETS` holds
+    other rigs' values. Every field is checked against its range (:data:`RANGES`) on construction.
+
+    Parameters
+    ----------
+    g : float, default 9.81
+        Gravitational acceleration (m/s^2).
+    K_pp : float, default 0.2040
+        Thrust torque on pitch from the pitch rotor (N m/V).
+    K_py : float, default 0.0068
+        Cross torque on pitch from the yaw rotor (N m/V).
+    K_yp : float, default 0.0219
+        Cross torque on yaw from the pitch rotor (N m/V).
+    K_yy : float, default 0.0720
+        Thrust torque on yaw from the yaw rotor (N m/V).
+    D_p : float, default 0.8
+        Pitch viscous damping (N m s/rad).
+    D_y : float, default 0.318
+        Yaw viscous damping (N m s/rad).
+    m_h : float, default 1.3872
+        Total moving mass (kg).
+    l_cm : float, default 0.186
+        Centre-of-mass distance from the pitch axis (m).
+    J_p : float, default 0.0384
+        Equivalent moment of inertia about the pitch axis (kg m^2).
+    J_y : float, default 0.0432
+        Equivalent moment of inertia about the yaw axis (kg m^2).
+    u_p_max : float, default 24.0
+        Pitch motor voltage limit, symmetric (V).
+    u_y_max : float, default 15.0
+        Yaw motor voltage limit, symmetric (V).
+    theta_max : float, default radians(40.5)
+        Mechanical pitch range, symmetric (rad).
+
+    Raises
+    ------
+    TwinrotorInputError
+        A field that is not a number, not finite or outside its range, naming it.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> heavier = tr.Plant(m_h=1.5)
+    >>> tr.Config(plant=heavier).plant.m_h
+    1.5
+    """
 
     g: float = 9.81  # m/s^2, gravitational acceleration
     K_pp: float = 0.2040  # N m/V, thrust torque on pitch from the pitch rotor
