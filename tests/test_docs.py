@@ -1,0 +1,105 @@
+"""The documentation site builds with warnings as errors, and its pages hold what they promise.
+
+``sphinx-build -W -b html docs OUT`` (the README's command) runs in a subprocess; the command
+reference is then checked against the parser itself (every subcommand and every option string),
+the API reference against ``twinrotor.__all__``.
+"""
+
+import argparse
+import html
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import twinrotor as tr
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """The built site's directory (the build itself must pass with ``-W``)."""
+    pytest.importorskip("sphinx")
+    out = tmp_path_factory.mktemp("site")
+    proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "-q", "-b", "html",
+                           "-d", str(out / ".doctrees"), str(ROOT / "docs"), str(out / "html")],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "WARNING" not in proc.stderr and "ERROR" not in proc.stderr, proc.stderr
+    return out / "html"
+
+
+def _text(path):
+    return html.unescape(re.sub(r"<[^>]+>", "", path.read_text(encoding="utf-8")))
+
+
+def _subparsers(parser):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices
+    raise AssertionError("the parser has no subcommands")
+
+
+def test_index_links_every_page(site):
+    """The index exists and its table of contents reaches the quickstart, the contract, the
+    API reference, the command reference and the reports."""
+    index = (site / "index.html").read_text(encoding="utf-8")
+    for page in ("quickstart.html", "contract.html", "api/index.html", "cli.html",
+                 "reports.html"):
+        assert f'href="{page}' in index, page
+        assert (site / page).is_file(), page
+
+
+def test_cli_page_documents_every_subcommand_and_option(site):
+    """cli.html has a section per subcommand of twinrotor.cli.parser() and names each of its
+    option strings (the parser is the reference: the page is generated from it)."""
+    from twinrotor.cli import parser
+
+    page = (site / "cli.html").read_text(encoding="utf-8")
+    text = _text(site / "cli.html")
+    subs = _subparsers(parser())
+    assert len(subs) >= 14
+    missing = []
+    for name, sub in subs.items():
+        if f'id="twinrotor-{name}"' not in page and f'id="cli-{name}"' not in page:
+            missing.append(name)
+        for action in sub._actions:
+            if action.help == argparse.SUPPRESS or isinstance(action, argparse._HelpAction):
+                continue  # --help is in every command's usage line, not in its table
+            missing += [f"{name} {o}" for o in action.option_strings if o not in text]
+    assert not missing, missing
+
+
+def test_api_pages_document_the_public_names(site):
+    """Every function and class of twinrotor.__all__ has an entry (an anchor at its home
+    module's path) in the API reference, and the table of public names lists each."""
+    pages = "".join(p.read_text(encoding="utf-8") for p in (site / "api").glob("*.html"))
+    top = _text(site / "api" / "top.html")
+    missing = []
+    for name in tr.__all__:
+        obj = getattr(tr, name)
+        if name != "__version__" and name not in top:
+            missing.append(f"table: {name}")
+        if callable(obj) and hasattr(obj, "__qualname__"):
+            anchor = f'id="{obj.__module__}.{obj.__qualname__}"'
+            if anchor not in pages:
+                missing.append(anchor)
+    assert not missing, missing
+
+
+def test_quickstart_and_reports_are_included(site):
+    """The quickstart carries the README's install command and the reports page the paper's
+    report (its first heading), with its figures copied into the site."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    command = re.search(r"```sh\n(python3 -m venv .venv[^\n]*reproduce)\n```", readme).group(1)
+    assert command in _text(site / "quickstart.html")
+    report = (ROOT / "reports" / "paper" / "report.md").read_text(encoding="utf-8")
+    heading = next(ln for ln in report.splitlines() if ln.startswith("# "))[2:].strip()
+    assert heading in _text(site / "reports" / "paper.html")
+    figures = {p.name for p in (ROOT / "reports" / "paper" / "figures").glob("*.png")}
+    linked = set(re.findall(r'src="\.\./_images/([^"]+\.png)"',
+                            (site / "reports" / "paper.html").read_text(encoding="utf-8")))
+    assert linked and linked <= figures | {p.name for p in (site / "_images").glob("*.png")}
