@@ -31,6 +31,7 @@ numpydoc_show_class_members = False   # members are listed by autodoc's :members
 numpydoc_class_members_toctree = False
 numpydoc_validation_checks = set()    # tests/test_docstrings.py checks the sections
 
+smartquotes = False                   # option names keep their two hyphens
 myst_heading_anchors = 3
 suppress_warnings = ["myst.header"]   # the reports start below a level-1 heading
 

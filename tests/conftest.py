@@ -5,6 +5,8 @@ the end (durations measured with ``--durations``; the order changes nothing else
 #: Tests of 15 s or more on a 2-core machine, longest first.
 LONGEST = (
     "test_reproduce_quick_writes_report",
+    "test_docs_site",
+    "test_notebook_runs_and_prints_what_direct_calls_give",
     "test_killed_sweep_resumes",
     "test_two_sweeps_at_once_into_one_directory",
     "test_rig_study_quick_and_the_committed_recommendation",

@@ -19,11 +19,19 @@ import twinrotor as tr
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def site(tmp_path_factory):
+def test_docs_site(tmp_path):
+    """The site builds with ``-W`` (one build, one test: pytest-xdist would build it once per
+    worker for tests that share a fixture), then each page is checked by the functions below."""
+    site = _build(tmp_path)
+    _index_links_every_page(site)
+    _cli_page_documents_every_subcommand_and_option(site)
+    _api_pages_document_the_public_names(site)
+    _quickstart_and_reports_are_included(site)
+
+
+def _build(out):
     """The built site's directory (the build itself must pass with ``-W``)."""
     pytest.importorskip("sphinx")
-    out = tmp_path_factory.mktemp("site")
     proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "-q", "-b", "html",
                            "-d", str(out / ".doctrees"), str(ROOT / "docs"), str(out / "html")],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
@@ -43,7 +51,7 @@ def _subparsers(parser):
     raise AssertionError("the parser has no subcommands")
 
 
-def test_index_links_every_page(site):
+def _index_links_every_page(site):
     """The index exists and its table of contents reaches the quickstart, the contract, the
     API reference, the command reference and the reports."""
     index = (site / "index.html").read_text(encoding="utf-8")
@@ -53,7 +61,7 @@ def test_index_links_every_page(site):
         assert (site / page).is_file(), page
 
 
-def test_cli_page_documents_every_subcommand_and_option(site):
+def _cli_page_documents_every_subcommand_and_option(site):
     """cli.html has a section per subcommand of twinrotor.cli.parser() and names each of its
     option strings (the parser is the reference: the page is generated from it)."""
     from twinrotor.cli import parser
@@ -71,9 +79,10 @@ def test_cli_page_documents_every_subcommand_and_option(site):
                 continue  # --help is in every command's usage line, not in its table
             missing += [f"{name} {o}" for o in action.option_strings if o not in text]
     assert not missing, missing
+    assert not re.search(r"\u2013[a-z]", text), "an option's -- became a dash in the help text"
 
 
-def test_api_pages_document_the_public_names(site):
+def _api_pages_document_the_public_names(site):
     """Every function and class of twinrotor.__all__ has an entry (an anchor at its home
     module's path) in the API reference, and the table of public names lists each."""
     pages = "".join(p.read_text(encoding="utf-8") for p in (site / "api").glob("*.html"))
@@ -90,7 +99,7 @@ def test_api_pages_document_the_public_names(site):
     assert not missing, missing
 
 
-def test_quickstart_and_reports_are_included(site):
+def _quickstart_and_reports_are_included(site):
     """The quickstart carries the README's install command and the reports page the paper's
     report (its first heading), with its figures copied into the site."""
     readme = (ROOT / "README.md").read_text(encoding="utf-8")

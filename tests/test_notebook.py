@@ -27,8 +27,17 @@ def test_notebook_is_committed_without_outputs():
     assert not dirty, f"code cells {dirty} hold outputs: strip them before committing"
 
 
-@pytest.fixture(scope="module")
-def executed():
+def test_notebook_runs_and_prints_what_direct_calls_give():
+    """The notebook runs (one execution, one test: pytest-xdist would run it once per worker for
+    tests that share a fixture), then each output is checked by the functions below."""
+    executed = _execute()
+    _runs_without_errors(executed)
+    _simulate_matches_a_direct_run(executed)
+    _margins_match_the_analysis(executed)
+    _tables_and_export(executed)
+
+
+def _execute():
     """The notebook executed in ``examples/``, with its text outputs per code cell."""
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
@@ -56,7 +65,7 @@ def _number(texts, pattern):
     raise AssertionError(f"no output matches {pattern!r}")
 
 
-def test_notebook_runs_without_errors(executed):
+def _runs_without_errors(executed):
     """Every cell ran (nbclient raises on an error) and the plot cell drew a figure."""
     texts, nb = executed
     code = [c for c in nb.cells if c.cell_type == "code"]
@@ -66,7 +75,7 @@ def test_notebook_runs_without_errors(executed):
     assert any("image/png" in o.get("data", {}) for c in code for o in c.outputs)
 
 
-def test_notebook_simulate_matches_a_direct_run(executed):
+def _simulate_matches_a_direct_run(executed):
     """The metrics the first cell prints equal those of the same tr.simulate call made here
     (the same compiled loop: relative 1e-12, printed with repr)."""
     texts, _ = executed
@@ -76,7 +85,7 @@ def test_notebook_simulate_matches_a_direct_run(executed):
         assert math.isclose(shown, r.metrics[key], rel_tol=1e-12), (key, shown, r.metrics[key])
 
 
-def test_notebook_margins_match_the_analysis(executed):
+def _margins_match_the_analysis(executed):
     """The pitch phase margin the notebook prints is margins_report's, to its 0.1 deg."""
     texts, _ = executed
     report, _ = tr.margins_report(tr.Config(), "pid-afc", quick=True)
@@ -84,7 +93,7 @@ def test_notebook_margins_match_the_analysis(executed):
     assert abs(shown - report["pitch"]["phase_margin_deg"]) <= 0.05 + 1e-9
 
 
-def test_notebook_tables_and_export(executed):
+def _tables_and_export(executed):
     """The sweep has its 2 x 2 rows, the comparison both schemes, the export its three files."""
     texts, _ = executed
     joined = "\n".join(texts)

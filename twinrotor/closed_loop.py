@@ -123,7 +123,8 @@ _STATES = Layout(STATE_NAMES)
 
 
 class ClosedLoop:
-    """The closed loop of one scheme with given build options (see the module docstring).
+    """The closed loop of one scheme with given build options: its named layouts and CasADi
+    Functions (the module docstring describes the loop).
 
     Build it with :func:`closed_loop` (cached, from a Config's build options) rather than directly.
 

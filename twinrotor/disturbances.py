@@ -53,7 +53,8 @@ def seed_state(seed: int) -> int:
 
 
 class Disturbance(Component):
-    """A disturbance signal (see the module docstring).
+    """A disturbance signal: its declared parameters and state, and the torques of one sample
+    (the module docstring is the contract).
 
     Set ``name``, ``description``, ``params`` (keys ``disturbance.*``), ``state``; write
     :meth:`signal`. ``external = True`` for a kind that reads the user's signal.

@@ -170,7 +170,8 @@ class RunInfo:
 
 
 class Metric(Component):
-    """A metric (see the module docstring).
+    """A metric: accumulators updated each sample and the numbers they give per run (the module
+    docstring is the contract).
 
     Set ``name``, ``outputs`` (:class:`~twinrotor.components.Output`), ``state`` (accumulators,
     per axis when ``per_axis``), optionally ``logs`` (:class:`~twinrotor.components.Signal`,

@@ -166,7 +166,8 @@ class _Values(Mapping):
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """Everything a closed-loop run needs besides the controller (see the module docstring).
+    """Everything a closed-loop run needs besides the controller: the plant, its perturbation and
+    the parameters that differ from their defaults (the module docstring lists the groups).
 
     A Config is immutable: :meth:`with_overrides` returns a new one. ``Config.paper()`` is the
     report's configuration, ``Config.rig("quanser")`` the real rig's.

@@ -31,8 +31,13 @@ def api_rst() -> list[str]:
             ref, doc = f":class:`{name} <{module}.{attr}>`", inspect.getdoc(obj)
         elif inspect.isfunction(obj):
             ref, doc = f":func:`{name} <{module}.{attr}>`", inspect.getdoc(obj)
+        elif isinstance(obj, dict):
+            ref = f"``{name}``"
+            doc = f"a table of :mod:`{module}`, by name: " + ", ".join(f"``{k}``" for k in obj)
         else:
-            ref, doc = f"``{name}``", f"a registry or table of :mod:`{module}`"
+            ref = f"``{name}``"
+            doc = f"{inspect.getdoc(type(obj))} (:mod:`{module}`): " \
+                + ", ".join(f"``{c.name}``" for c in obj)
         first = (doc or "").strip().split("\n\n")[0].replace("\n", " ").removesuffix(":").rstrip(":")
         out += [f"   * - {ref}", f"     - {first}"]
     return out + [""]

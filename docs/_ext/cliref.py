@@ -51,7 +51,8 @@ def _options(parser):
         text = action.help or ""
         if "%(" in text:
             text = text % {**vars(action), "prog": parser.prog}
-        if action.default not in (None, False, argparse.SUPPRESS) and action.option_strings \
+        if action.default not in (None, False, [], (), argparse.SUPPRESS) \
+                and action.option_strings and "default" not in text \
                 and not isinstance(action, argparse._VersionAction):
             text += f" (default: {action.default})"
         rows.append((names, text))

@@ -40,7 +40,10 @@ __all__ = ["Scheme", "Part", "StepContext", "InitContext", "Nominal"]
 
 
 class Scheme(Component):
-    """A control scheme (see the module docstring). Subclass it and set the declarations.
+    """A control scheme: its declared parameters, state and internals, and one sample's step.
+
+    Subclass it, set the declarations and write :meth:`step` (the module docstring is the
+    contract).
 
     Attributes
     ----------
