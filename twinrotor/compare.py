@@ -142,9 +142,10 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
     """Run every scheme under the same tests on the held-out set and tabulate the metrics.
 
     Each scheme runs under no disturbance, the held-out sine, pulses and random seeds, on the
-    nominal plant and on ``draws`` Monte-Carlo plants (module docstring). With ``tune``, every
-    scheme is first tuned with the same optimiser, evaluations and training set
-    (:func:`twinrotor.tune.tune`), and the defaults and the tuned are compared side by side.
+    nominal plant and on ``draws`` Monte-Carlo plants (the sets of :mod:`twinrotor.compare`).
+    With ``tune``, every scheme is first tuned with the same optimiser, evaluations and
+    training set (:func:`twinrotor.tune.tune`), and the defaults and the tuned are compared
+    side by side.
 
     Parameters
     ----------

@@ -144,7 +144,8 @@ class SimulationResult:
 
     def to_csv(self, path) -> None:
         """Write time and every signal as CSV with a header of names and units, after comment
-        lines (each starting with ``#``) of the run's provenance (:meth:`twinrotor.params.Config.provenance`)."""
+        lines (each starting with ``#``) of the run's provenance
+        (:meth:`twinrotor.params.Config.provenance`)."""
         header = ",".join(["t [s]"] + [f"{n} [{self.units[n]}]" for n in self.names])
         np.savetxt(path, np.vstack([self.t, self.signals]).T, delimiter=",",
                    header="\n".join(provenance_lines(self.controller, self.config) + [header]),
@@ -166,8 +167,8 @@ def provenance_text(config) -> str:
 
 
 def provenance_lines(controller, config) -> list[str]:
-    """The provenance of a run as comment lines (each starting with ``#``) for the head of a CSV: version, scheme,
-    configuration and digest; the changed values and the seeds as JSON."""
+    """The provenance of a run as comment lines (each starting with ``#``) for the head of a CSV:
+    version, scheme, configuration and digest; the changed values and the seeds as JSON."""
     import json
 
     p = config.provenance()

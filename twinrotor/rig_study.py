@@ -133,8 +133,8 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
     """Map the AFC's feasibility on the rig: estimator and bandwidth x IN/J, every AFC scheme
     against PID.
 
-    The study of ``twinrotor rig-study`` (module docstring); :func:`twinrotor.rig_report.write_report`
-    writes its report.
+    The study of ``twinrotor rig-study``, described in :mod:`twinrotor.rig_study`;
+    :func:`twinrotor.rig_report.write_report` writes its report.
 
     Parameters
     ----------

@@ -380,10 +380,11 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
 
     SciPy's differential evolution searches the parameters the scheme declares ``tunable=True``, in
     log scale within 0.25-4 times their starting value and their declared range; each generation
-    is one batch of the compiled loop over the disturbances and plants (module docstring). The
-    objective is each term's mean (or worst) over the scenarios; a candidate counts only if it is
-    stable, settles both axes, saturates at most ``max_saturation`` of the samples, overshoots at
-    most ``max_overshoot`` and chatters at most ``max_chatter``.
+    is one batch of the compiled loop over the disturbances and plants (the scenarios of
+    :mod:`twinrotor.tune`). The objective is each term's mean (or worst) over the scenarios; a
+    candidate counts only if it is stable, settles both axes, saturates at most
+    ``max_saturation`` of the samples, overshoots at most ``max_overshoot`` and chatters at most
+    ``max_chatter``.
 
     Parameters
     ----------

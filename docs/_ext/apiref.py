@@ -38,7 +38,7 @@ def api_rst() -> list[str]:
             ref = f"``{name}``"
             doc = f"{inspect.getdoc(type(obj))} (:mod:`{module}`): " \
                 + ", ".join(f"``{c.name}``" for c in obj)
-        first = (doc or "").strip().split("\n\n")[0].replace("\n", " ").removesuffix(":").rstrip(":")
+        first = (doc or "").strip().split("\n\n")[0].replace("\n", " ").rstrip(":")
         out += [f"   * - {ref}", f"     - {first}"]
     return out + [""]
 

@@ -117,15 +117,16 @@ class Scheme(Component):
 class Part:
     """A piece of a scheme: its own declarations, composed by the scheme that uses it.
 
-    A part declares ``params``, ``derived``, ``state`` and ``internals`` as a scheme does; the scheme
-    that holds it lists it in ``parts``, and the loop concatenates their declarations.
+    A part declares ``params``, ``derived``, ``state`` and ``internals`` as a scheme does; the
+    scheme that holds it takes the union of its parts' declarations as its own, as
+    :class:`~twinrotor.controllers.schemes.PaperScheme` does with its PID, gain source and AFC.
 
     Examples
     --------
     >>> from twinrotor.controllers.base import Part
-    >>> from twinrotor.controllers.pid import Feedforward   # doctest: +SKIP
-    >>> isinstance(Feedforward(), Part)                      # doctest: +SKIP
-    True
+    >>> from twinrotor.controllers.pid import PIDPart
+    >>> isinstance(PIDPart(), Part), [p.key for p in PIDPart().params][:2]
+    (True, ['pid.kp_pitch', 'pid.kp_yaw'])
     """
 
     params: tuple = ()

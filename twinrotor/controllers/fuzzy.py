@@ -22,7 +22,8 @@ Systems
         e L    M    M    S
 
 :class:`GainScheduleFuzzy` (the paper's ST-PID-AFC, after Zhao, Tomizuka and Isaka 1993)
-    After "Fuzzy gain scheduling of PID controllers", IEEE Trans. SMC 23(5), 1392-1398. Inputs ``e_n = error / e_scale`` and ``de_n = (d error / dt) / de_scale`` on ``[-1, 1]`` with
+    After "Fuzzy gain scheduling of PID controllers", IEEE Trans. SMC 23(5), 1392-1398.
+    Inputs ``e_n = error / e_scale`` and ``de_n = (d error / dt) / de_scale`` on ``[-1, 1]`` with
     levels VS, S, M, L, VL (triangles peaking at -1, -0.5, 0, 0.5, 1, half-width 0.5, shoulders at
     the ends). Outputs, in this order: ``kp_n`` and ``kd_n`` on ``[0, 1]`` with levels S
     (``[0, 0, 1]``) and B (``[0, 1, 1]``), and ``rho`` on ``[1.5, 6.5]`` with levels VS..VL
