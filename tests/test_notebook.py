@@ -76,13 +76,14 @@ def _runs_without_errors(executed):
 
 
 def _simulate_matches_a_direct_run(executed):
-    """The metrics the first cell prints equal those of the same tr.simulate call made here
-    (the same compiled loop: relative 1e-12, printed with repr)."""
+    """The metrics the notebook prints (with repr) equal those of the same tr.simulate call made
+    here, to a relative 1e-9: the same loop, though this process may hold further registered
+    components (other tests' plug-ins) that the kernel's loop lacks."""
     texts, _ = executed
     r = tr.simulate("pid-afc", {"disturbance.kind": "sine", "sim.duration": 10.0})
     for key in ("pitch_settling_time", "yaw_itae"):
         shown = _number(texts, rf"{key} = ([-+0-9.eE]+)")
-        assert math.isclose(shown, r.metrics[key], rel_tol=1e-12), (key, shown, r.metrics[key])
+        assert math.isclose(shown, r.metrics[key], rel_tol=1e-9), (key, shown, r.metrics[key])
 
 
 def _margins_match_the_analysis(executed):
