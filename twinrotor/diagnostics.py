@@ -26,6 +26,7 @@ import collections
 import dataclasses
 import functools
 import math
+import threading
 
 import numpy as np
 
@@ -223,27 +224,45 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
     scheme = resolve_scheme(controller)
     digest = config.digest()
     mem = (scheme, digest, generation())  # a newly registered component: computed again
-    hit = _INERTIA.get(mem)
-    if hit is not None:
-        _INERTIA.move_to_end(mem)
-        return hit
+    with _INERTIA_LOCK:
+        hit = _INERTIA.get(mem)
+        if hit is not None:
+            _INERTIA.move_to_end(mem)
+            return hit
     from twinrotor.cache import read_record, write_record
 
     key = _record_key(scheme, digest)
     stored = read_record("inertia-warnings", key) if key is not None else None
     if isinstance(stored, list) and all(isinstance(w, str) for w in stored):
         hit = tuple(stored)
+    elif not _holds_afc_in(scheme, config):
+        hit = ()  # no AFC whose IN could destabilise the loop: nothing to linearise
     else:
         hit = _inertia_warnings(scheme, config)
         if key is not None:
             write_record("inertia-warnings", key, list(hit))
-    _INERTIA[mem] = hit
-    while len(_INERTIA) > 256:
-        _INERTIA.popitem(last=False)
+    with _INERTIA_LOCK:
+        _INERTIA[mem] = hit
+        while len(_INERTIA) > 256:
+            _INERTIA.popitem(last=False)
     return hit
 
 
 _INERTIA: collections.OrderedDict = collections.OrderedDict()
+_INERTIA_LOCK = threading.Lock()
+
+
+def _holds_afc_in(scheme, config) -> bool:
+    """Whether the scheme's step holds an AFC's IN, the value the inertia analysis varies (the
+    test of :func:`twinrotor.analysis.afc_stability.has_afc`, read from the loop's own step
+    without importing the analysis and python-control); True when the step cannot be built,
+    so that the analysis reports it."""
+    from twinrotor.closed_loop import closed_loop
+
+    try:
+        return any(n == "afc.IN" for n, _ in closed_loop(scheme, config).controller_analysis()[2])
+    except TwinrotorInputError:
+        return True
 
 
 def _record_key(scheme, digest):
@@ -251,10 +270,10 @@ def _record_key(scheme, digest):
     record; None when a component's code cannot be named
     (:func:`twinrotor.components.code_identities`): then it is kept in this process only."""
     from twinrotor.components import (
-        DISTURBANCES, METRICS, REFERENCES, SCHEMES, code_identities, code_identity,
+        DISTURBANCES, METRICS, REFERENCES, code_identities, code_identity,
     )
 
-    parts = code_identities([scheme, *SCHEMES, *DISTURBANCES, *METRICS, *REFERENCES])
+    parts = code_identities([scheme, *DISTURBANCES, *METRICS, *REFERENCES])
     libs = _library_versions()
     if parts is None or libs is None:
         return None
