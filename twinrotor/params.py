@@ -166,20 +166,35 @@ class _Values(Mapping):
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """Everything a closed-loop run needs besides the controller (see the module docstring).
+    """Everything a closed-loop run needs besides the controller: the plant, its perturbation and
+    the parameters that differ from their defaults (the module docstring lists the groups).
 
-    Attributes
+    A Config is immutable: :meth:`with_overrides` returns a new one. ``Config.paper()`` is the
+    report's configuration, ``Config.rig("quanser")`` the real rig's.
+
+    Parameters
     ----------
-    plant : Plant
-        The plant the controllers are designed for (their nominal model).
-    perturb : dict
-        ``{plant field: fraction}``: the true plant is ``plant`` with each field times (1 + fraction).
-    values : dict
+    plant : Plant, optional
+        The plant the controllers are designed for (their nominal model); default the Table 3
+        preset.
+    perturb : dict, optional
+        ``{plant field: fraction}``: the true plant is ``plant`` with each field times
+        (1 + fraction).
+    values : dict, optional
         The parameters that differ from their defaults, ``{key: typed value}``.
-    name : str
+    name : str, default "default"
         Where the configuration came from: ``"default"``, a named configuration (``"paper"``),
         ``"rig:quanser"`` (``+rig:quanser`` after another name) or a TOML file's path. It labels
         results (:meth:`provenance`) and is not compared: equal values are equal configurations.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> cfg = tr.Config().with_overrides({"pid.kp_pitch": 60.0, "sim.duration": 5.0})
+    >>> cfg.value("pid.kp_pitch")
+    60.0
+    >>> tr.Config.rig("quanser").name
+    'rig:quanser'
     """
 
     plant: Plant = field(default_factory=Plant)
@@ -493,8 +508,27 @@ def parse_assignments(texts) -> dict:
 
 
 def param_table(config: Config | None = None):
-    """Rows ``(key, value, unit, doc)`` of every settable parameter; ``doc`` ends with the valid
-    values (the choices, or ``valid [lo, hi]``: what the validator accepts)."""
+    """List every settable parameter with its value, unit and valid values.
+
+    Parameters
+    ----------
+    config : Config, optional
+        The configuration whose values are listed (default: the defaults).
+
+    Returns
+    -------
+    list of tuple
+        Rows ``(key, value, unit, doc)``, the plant's fields first (``plant.*``), then each
+        registered component's parameters; ``doc`` ends with the valid values (the choices, or
+        ``valid [lo, hi]``: what the validator accepts), as ``--list-params`` prints them.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> rows = {key: (value, unit) for key, value, unit, _ in tr.param_table()}
+    >>> rows["sim.dt"]
+    (0.001, 's')
+    """
     config = config or Config()
     rows = [(f"plant.{n}", getattr(config.plant, n), UNITS[n], "plant parameter (Table 3); "
              f"valid [{bound_text(RANGES[n][0], False)}, {bound_text(RANGES[n][1], True)}]")

@@ -34,26 +34,44 @@ OUTPUT_LABELS = ("theta", "psi")
 
 @dataclasses.dataclass
 class SimulationResult:
-    """One simulated run.
+    """One simulated run, as :func:`twinrotor.simulate` returns it.
 
-    Attributes
+    The signals are indexed (signal, time) as in python-control; ``states``, ``inputs``,
+    ``outputs`` and ``internals`` select their rows by name.
+
+    Parameters
     ----------
     controller : str
         The scheme's name.
     config : Config
         The configuration it ran with.
-    t : ndarray (N,)
+    t : ndarray, shape (N,)
         Sample times (s); empty when the run kept no log.
-    signals : ndarray (n_signals, N)
+    signals : ndarray, shape (n_signals, N)
         Every logged signal (rows named by ``names``, units ``units``).
     names : tuple of str
+        The names of the rows of ``signals``.
     units : dict
         ``{name: unit}``.
     metrics : dict
         The flat metrics record (``pitch_settling_time``, ..., ``diverged``, ``t_diverged``);
         units :func:`twinrotor.metrics.metric_units`.
-    warnings : list of str
+    warnings : list of str, optional
         What looks wrong with the run although it finished (chattering, saturation, ...).
+    internal_names : tuple of str, optional
+        The scheme's logged internals among ``names``.
+
+    See Also
+    --------
+    SimulationResult.to_pandas, SimulationResult.to_response, SimulationResult.plot
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> r = tr.simulate("pid", {"sim.duration": 2.0})
+    >>> r.outputs.shape, r.metrics["diverged"]
+    ((2, 2000), False)
+    >>> df = r.to_pandas()          # one column per signal, indexed by time
     """
 
     controller: str
@@ -126,7 +144,8 @@ class SimulationResult:
 
     def to_csv(self, path) -> None:
         """Write time and every signal as CSV with a header of names and units, after comment
-        lines (``# ``) of the run's provenance (:meth:`twinrotor.params.Config.provenance`)."""
+        lines (each starting with ``#``) of the run's provenance
+        (:meth:`twinrotor.params.Config.provenance`)."""
         header = ",".join(["t [s]"] + [f"{n} [{self.units[n]}]" for n in self.names])
         np.savetxt(path, np.vstack([self.t, self.signals]).T, delimiter=",",
                    header="\n".join(provenance_lines(self.controller, self.config) + [header]),
@@ -148,8 +167,8 @@ def provenance_text(config) -> str:
 
 
 def provenance_lines(controller, config) -> list[str]:
-    """The provenance of a run as comment lines (``# ``) for the head of a CSV: version, scheme,
-    configuration and digest; the changed values and the seeds as JSON."""
+    """The provenance of a run as comment lines (each starting with ``#``) for the head of a CSV:
+    version, scheme, configuration and digest; the changed values and the seeds as JSON."""
     import json
 
     p = config.provenance()
