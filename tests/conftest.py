@@ -28,6 +28,9 @@ LONGEST = (
 #: by module: those of 3.5 s or more in a run of the whole suite with ``--durations``, each
 #: module keeping its cheapest test at least. ``scripts/test`` (CI) runs them all.
 SLOW = {
+    "test_docs": ("test_docs_site",),
+    "test_docstrings": ("test_api_examples_run",),
+    "test_notebook": ("test_notebook_runs_and_prints_what_direct_calls_give",),
     "test_analysis": (
         "test_cli_margins_json",
         "test_gain_margins_are_stability_boundaries",
