@@ -198,20 +198,20 @@ def test_simulate_figure_panels_and_disturbance_traces():
     plt.close(fig)
 
 
-def _has_ffmpeg():
-    from matplotlib import animation
-
-    return animation.writers.is_available("ffmpeg")
-
-
-@pytest.mark.skipif(not _has_ffmpeg(), reason="needs ffmpeg")
-def test_animate_mp4_where_ffmpeg_is_installed(pitch_step, capsys):
-    """With ffmpeg: `--out run.mp4 --fps 10` writes an H.264 video of the same 20 frames of
-    768 x 384 pixels (ffmpeg's own count when it decodes the file)."""
+def test_animate_mp4_where_ffmpeg_is_installed(pitch_step, capsys, monkeypatch):
+    """With ffmpeg (the system's, else the binary of the test extra's imageio-ffmpeg):
+    `--out run.mp4 --fps 10` writes an H.264 video of the same 20 frames of 768 x 384 pixels
+    (ffmpeg's own count when it decodes the file)."""
     import re
+    import shutil
     import subprocess
 
+    import imageio_ffmpeg
     import matplotlib
+
+    if shutil.which(matplotlib.rcParams["animation.ffmpeg_path"]) is None:
+        monkeypatch.setitem(matplotlib.rcParams, "animation.ffmpeg_path",
+                            imageio_ffmpeg.get_ffmpeg_exe())
 
     mp4 = pitch_step / "a.mp4"
     rc, _, err = _cli(capsys, "animate", pitch_step / "run.csv", "--out", mp4, "--fps", 10)
