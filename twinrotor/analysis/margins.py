@@ -101,7 +101,8 @@ class Margins:
 def frequency_grid(dt: float | None, n: int = 4000, w_min: float = 1e-3) -> np.ndarray:
     """Log-spaced frequencies (rad/s) from ``w_min`` to the Nyquist frequency pi/dt (or 1e4 rad/s)."""
     w_max = math.pi / dt if dt else 1e4
-    return np.logspace(math.log10(w_min), math.log10(w_max), n)
+    # logspace's last point may round above pi/dt, where python-control warns
+    return np.minimum(np.logspace(math.log10(w_min), math.log10(w_max), n), w_max)
 
 
 def margins(L, axis: str = "", omega=None) -> Margins:
@@ -161,7 +162,9 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     if dt:
         # a real loop's phase at the Nyquist frequency (z = -1) is 0 or -180 deg exactly: a
         # crossing that ends the grid, which the search between grid points does not see
-        L_nyq = complex(np.asarray(L(-1.0)).ravel()[0])
+        with warnings.catch_warnings():  # z = -1 is the Nyquist frequency itself, not above it
+            warnings.simplefilter("ignore")
+            L_nyq = complex(np.asarray(L(-1.0)).ravel()[0])
         w_nyq = math.pi / dt
         if (L_nyq.real < 0 and abs(L_nyq.imag) <= 1e-9 * abs(L_nyq)
                 and not np.any(np.isclose(wpc, w_nyq, rtol=1e-6))):

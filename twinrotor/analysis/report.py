@@ -265,6 +265,13 @@ def print_report(r):
         for row in d["lqr_gain"]:
             print("  " + " ".join(f"{v:10.4g}" for v in row))
         print(f"  weights Q = {d['weights']['Q']}, R = {d['weights']['R']}")
+    if "mpc_gain_unconstrained" in r.get("design", {}):
+        d = r["design"]
+        print(f"MPC: {d['method']}; the gain K_mpc on {', '.join(d['mpc_state'])}:")
+        for row in d["mpc_gain_unconstrained"]:
+            print("  " + " ".join(f"{v:10.4g}" for v in row))
+        print(f"  weights Q = {d['weights']['Q']}, R = {d['weights']['R']}; horizon "
+              f"{d['horizon']} samples in blocks {d['blocks']}")
     t = r["two_axis"]
     if t.get("disk_margin") is not None:
         print(f"two-axis disk margin alpha = {t['disk_margin']:.4g} "
