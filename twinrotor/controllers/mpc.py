@@ -316,8 +316,11 @@ class MPC(Scheme):
     def analysis_config(self, config):
         """The configuration the linear analysis uses: the loop sampled at the MPC's period (its
         command is held over the period, so the loop is linear time-invariant at that period)."""
-        return config.with_overrides({"sim.dt": float(config.value("mpc.period")),
-                                      "mpc.period": float(config.value("mpc.period"))})
+        Ts = float(config.value("mpc.period"))
+        # the metrics do not enter the linear analysis; the jerk filter must stay slow beside Ts
+        jerk = min(float(config.value("metrics.jerk_bandwidth")), 0.25 / Ts)
+        return config.with_overrides({"sim.dt": Ts, "mpc.period": Ts,
+                                      "metrics.jerk_bandwidth": jerk})
 
     def step(self, ctx):
         Nu = int(ctx.build("mpc.moves"))
