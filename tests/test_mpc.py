@@ -160,6 +160,12 @@ def test_command_held_between_the_mpc_samples_and_period_checked():
     assert len(changed) > 5 and np.all(changed % 20 == 0)
     with pytest.raises(TwinrotorInputError, match=r"mpc.period = 0.0215 s .* sim.dt = 0.001 s"):
         simulate("mpc", {"mpc.period": 0.0215, "sim.duration": 0.1})
+    # the analysis samples the loop at mpc.period whatever the metrics' settings (compare's
+    # 20 Hz jerk filter is faster than 0.25 / 20 ms); its closed-loop poles equal the typed MPC's
+    lm = loop_model(Config().with_overrides({"metrics.jerk_bandwidth": 20.0}), "mpc", 0.0)
+    Ad, Bd, K = _typed_mpc(Config())
+    rho_typed = np.max(np.abs(np.linalg.eigvals(Ad + Bd @ K)))
+    assert lm.dt == 0.02 and np.max(np.abs(lm.poles())) == pytest.approx(rho_typed, rel=1e-4)
 
 
 def test_square_with_pulses_within_voltage_limits_and_offset_free():
