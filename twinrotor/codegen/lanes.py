@@ -168,8 +168,9 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
     if not f.is_a("SXFunction"):
         return None
     exprs = None
-    # segments of vectorised code, split at the scalar sin/cos: each segment is
-    # (records, trig calls after it); a record is (code, work variables read, written)
+    # segments of vectorised code, split at the scalar sin/cos and at the table loads: each
+    # segment is (records, the scalar lines after it: sin/cos calls, table loads); a record is
+    # (code, work variables read, written)
     segs: list[tuple[list, list]] = [([], [])]
     n = f.n_instructions()
     # the value each sin/cos reads: (work slot, how many times it was written before)
@@ -182,7 +183,7 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             trig_ops.setdefault(trig_key[k], set()).add(op)
         for w in (() if op == ca.OP_OUTPUT else o):
             version[w] = version.get(w, 0) + 1
-    res_of, back, n_arg, n_res = {}, [], 0, 0
+    res_of, back, n_arg, n_res, n_tab, n_tq = {}, [], 0, 0, 0, 0
     for k in range(n):
         op = f.instruction_id(k)
         o, i = f.instruction_output(k), f.instruction_input(k)
@@ -214,7 +215,7 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             recs.append((f"ta[{ja}][l]=w{i[0]};", (i[0],), ()))
             for fop in sorted(trig_ops[key]):
                 res_of[key, fop] = n_res
-                segs[-1][1].append((ja, _TRIG[fop], n_res))
+                segs[-1][1].append(f"tr[{n_res}][l]={_TRIG[fop]}(ta[{ja}][l]);")
                 n_res += 1
             back.append((o[0], res_of[key, op]))
             if k + 1 < n and f.instruction_id(k + 1) in _TRIG:
@@ -225,16 +226,23 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
         elif op == ca.OP_CALL:
             if exprs is None:
                 exprs = f.instructions_sx()
-            code = _table_code(exprs[k].which_function().name(), list(i), list(o))
-            if code is None:
+            parts = _table_code(exprs[k].which_function().name(), list(i), list(o), n_tab, n_tq)
+            if parts is None:
                 return None
-            recs.append((code, tuple(i), tuple(o)))
+            # the cell index in this loop, the loads from the table in a scalar loop after it
+            # (no gather: GCC vectorises none for some CPUs' tuning, and then not the loop),
+            # the interpolation in the next loop
+            index, loads, interp, width = parts
+            recs.append((index, tuple(i), ()))
+            segs[-1][1].extend(loads)
+            segs.append(([(interp, tuple(i), tuple(o))], []))
+            n_tab, n_tq = n_tab + 1, n_tq + width
         else:
             return None
-    return _assemble(name, f, segs, lanes)
+    return _assemble(name, f, segs, lanes, (n_arg, n_res, n_tab, n_tq))
 
 
-def _assemble(name, f, segs, lanes):
+def _assemble(name, f, segs, lanes, sizes):
     args = ", ".join([f"const double* restrict in{j}" for j in range(f.n_in())]
                      + [f"double* restrict out{j}" for j in range(f.n_out())])
     # per segment: variables read before being written there (live in from an earlier segment)
@@ -247,11 +255,13 @@ def _assemble(name, f, segs, lanes):
             wr |= set(wt)
         live_in.append(li)
         written.append(wr)
-    n_ta = 1 + max((j for _, c in segs for j, _, _ in c), default=-1)
-    n_tr = 1 + max((j for _, c in segs for _, _, j in c), default=-1)
+    n_ta, n_tr, n_tab, n_tq = sizes
     out = [f"__attribute__((noinline)) static void {name}({args}) {{", f"  enum {{ L = {lanes} }};"]
     if n_ta:
         out.append(f"  double ta[{n_ta}][L], tr[{n_tr}][L];")
+    if n_tab:
+        # per table call: the two cell coordinates, then the loaded grid nodes and values
+        out.append(f"  double ti[{2 * n_tab}][L], tq[{n_tq}][L];")
     carried = set().union(*live_in[1:]) if len(segs) > 1 else set()
     if carried:
         out.append(f"  double cw[{max(carried) + 1}][L];")
@@ -268,14 +278,18 @@ def _assemble(name, f, segs, lanes):
         out.append("  }")
         if calls:
             out.append("  for (int l = 0; l < L; ++l) {")
-            out.extend(f"    tr[{jr}][l]={fn}(ta[{ja}][l]);" for ja, fn, jr in calls)
+            out.extend("    " + code for code in calls)
             out.append("  }")
     out.append("}")
     return "\n".join(out) + "\n"
 
 
-def _table_code(fname: str, ins: list[int], outs: list[int]) -> str | None:
-    """Index arithmetic of a uniform-grid linear interpolant, in casadi_interpn's order."""
+def _table_code(fname: str, ins: list[int], outs: list[int], k: int, base: int):
+    """A call of a uniform-grid linear interpolant as ``(index, loads, interpolation)``, the
+    operations of casadi_interpn in its order: ``index`` (vectorised) writes the clamped cell
+    coordinates to ``ti``; ``loads`` (scalar lines, one lane each) read the cell's grid nodes and
+    corner values into ``tq`` from row ``base`` on; ``interpolation`` (vectorised) weighs them;
+    ``width`` is the number of rows of ``tq`` used. None if the call is not such a table."""
     if fname not in TABLES:
         return None
     grids, _, m = TABLES[fname]
@@ -287,29 +301,42 @@ def _table_code(fname: str, ins: list[int], outs: list[int]) -> str | None:
             return None
     tag = f"tb_{fname}"
     ng0 = len(grids[0])
-    x0, x1 = f"w{ins[0]}", f"w{ins[1]}"
-    lines = []
-    for d, (x, g) in enumerate(((x0, grids[0]), (x1, grids[1]))):
+    index = []
+    for d, g in enumerate(grids):
         ng = len(g)
-        lines.append(f"{{ double g0_{d}={_const(g[0])}, dg_{d}={_const(g[-1] - g[0])}; "
-                     f"int i_{d}=(int)(({x}-g0_{d})*{ng - 1}./dg_{d}); "
-                     f"i_{d}=i_{d}<0?0:i_{d}; i_{d}=i_{d}>{ng - 2}?{ng - 2}:i_{d}; "
-                     f"double a_{d}=({x}-{tag}_g{d}[i_{d}])/({tag}_g{d}[i_{d}+1]-{tag}_g{d}[i_{d}]);")
-    corners = ((0, 0), (1, 0), (0, 1), (1, 1))
-    lines.append("double c00=(1.*(1.-a_0))*(1.-a_1), c10=(1.*a_0)*(1.-a_1), "
-                 "c01=(1.*(1.-a_0))*a_1, c11=(1.*a_0)*a_1;")
-    lines.append(f"int b00=((i_0)+(i_1)*{ng0})*{m}, b10=((i_0+1)+(i_1)*{ng0})*{m}, "
-                 f"b01=((i_0)+(i_1+1)*{ng0})*{m}, b11=((i_0+1)+(i_1+1)*{ng0})*{m};")
-    res = []
+        # casadi_low: (casadi_int) ((x-g0)*(ng-1)/dg), then clamped to [0, ng-2]; the clamp in
+        # double first gives the same cell (a NaN, or a value the 64-bit conversion cannot hold,
+        # converts to the most negative integer on x86-64, clamped to 0), and keeps this loop in
+        # doubles
+        t = f"t_{d}"
+        index.append(f"double {t}=((w{ins[d]}-({_const(g[0])}))*{ng - 1}.)/({_const(g[-1] - g[0])}); "
+                     f"{t}=({t}>=0.)?{t}:0.; {t}=({t}<9223372036854775808.)?{t}:0.; "
+                     f"{t}=({t}<={ng - 2}.)?{t}:{ng - 2}.; ti[{2 * k + d}][l]={t};")
+    index = "{ " + " ".join(index) + " }"
+    def q(j):
+        return f"tq[{base + j}][l]"
+
+    loads = [f"{{ int i_0=(int)ti[{2 * k}][l], i_1=(int)ti[{2 * k + 1}][l], "
+             f"b=(i_0+i_1*{ng0})*{m};",
+             f"  {q(0)}={tag}_g0[i_0]; {q(1)}={tag}_g0[i_0+1]; "
+             f"{q(2)}={tag}_g1[i_1]; {q(3)}={tag}_g1[i_1+1];"]
+    # corners in casadi_interpn's order (the first dimension flips first)
+    offsets = (0, m, ng0 * m, (ng0 + 1) * m)
+    for c, off in enumerate(offsets):
+        loads.append("  " + " ".join(f"{q(4 + c * m + j)}={tag}_v[b+{off + j}];"
+                                     for j in range(m)))
+    loads[-1] += " }"
+    lines = [f"{{ double a_0=(w{ins[0]}-{q(0)})/({q(1)}-{q(0)}), "
+             f"a_1=(w{ins[1]}-{q(2)})/({q(3)}-{q(2)});",
+             "double c_0=(1.*(1.-a_0))*(1.-a_1), c_1=(1.*a_0)*(1.-a_1), "
+             "c_2=(1.*(1.-a_0))*a_1, c_3=(1.*a_0)*a_1;"]
     for j in range(m):
         terms = "0."
-        for c in corners:
-            cc = f"{c[0]}{c[1]}"
-            terms = f"({terms}+c{cc}*{tag}_v[b{cc}+{j}])"
-        res.append(f"double r{j}={terms};")
-    lines.extend(res)
-    lines.append(" ".join(f"w{o}=r{j};" for j, o in enumerate(outs)) + " } }")
-    return " ".join(lines)
+        for c in range(4):
+            terms = f"({terms}+c_{c}*{q(4 + c * m + j)})"
+        lines.append(f"double r{j}={terms};")
+    lines.append(" ".join(f"w{o}=r{j};" for j, o in enumerate(outs)) + " }")
+    return index, loads, " ".join(lines), 4 + 4 * m
 
 
 def table_definitions(f: ca.Function) -> str:
