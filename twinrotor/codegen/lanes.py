@@ -226,16 +226,17 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
         elif op == ca.OP_CALL:
             if exprs is None:
                 exprs = f.instructions_sx()
-            parts = _table_code(exprs[k].which_function().name(), list(i), list(o), n_tab, n_tq)
+            parts = _table_code(exprs[k].which_function().name(), list(i), list(o), 6 * n_tab,
+                                n_tq)
             if parts is None:
                 return None
-            # the cell index in this loop, the loads from the table in a scalar loop after it
-            # (no gather: GCC vectorises none for some CPUs' tuning, and then not the loop),
-            # the interpolation in the next loop
-            index, loads, interp, width = parts
-            recs.append((index, tuple(i), ()))
+            # the cell and its weights in this loop, the loads from the table and their sums in
+            # a scalar loop after it (a gather in a vectorised loop is refused for some CPUs'
+            # tuning, which then leaves the whole loop scalar), the results in the next loop
+            cell, loads, result, width = parts
+            recs.append((cell, tuple(i), ()))
             segs[-1][1].extend(loads)
-            segs.append(([(interp, tuple(i), tuple(o))], []))
+            segs.append(([(result, (), tuple(o))], []))
             n_tab, n_tq = n_tab + 1, n_tq + width
         else:
             return None
@@ -260,8 +261,8 @@ def _assemble(name, f, segs, lanes, sizes):
     if n_ta:
         out.append(f"  double ta[{n_ta}][L], tr[{n_tr}][L];")
     if n_tab:
-        # per table call: the two cell coordinates, then the loaded grid nodes and values
-        out.append(f"  double ti[{2 * n_tab}][L], tq[{n_tq}][L];")
+        # per table call: its cell and corner weights, and its outputs
+        out.append(f"  double ti[{6 * n_tab}][L], tq[{n_tq}][L];")
     carried = set().union(*live_in[1:]) if len(segs) > 1 else set()
     if carried:
         out.append(f"  double cw[{max(carried) + 1}][L];")
@@ -284,59 +285,59 @@ def _assemble(name, f, segs, lanes, sizes):
     return "\n".join(out) + "\n"
 
 
-def _table_code(fname: str, ins: list[int], outs: list[int], k: int, base: int):
-    """A call of a uniform-grid linear interpolant as ``(index, loads, interpolation)``, the
-    operations of casadi_interpn in its order: ``index`` (vectorised) writes the clamped cell
-    coordinates to ``ti``; ``loads`` (scalar lines, one lane each) read the cell's grid nodes and
-    corner values into ``tq`` from row ``base`` on; ``interpolation`` (vectorised) weighs them;
-    ``width`` is the number of rows of ``tq`` used. None if the call is not such a table."""
+def _table_code(fname: str, ins: list[int], outs: list[int], rows: int, base: int):
+    """A call of a linear interpolant on a uniform 2-D grid as ``(cell, loads, result)``, the
+    operations of casadi_interpn in its order.
+
+    ``cell`` (vectorised) finds the cell and the weights of its four corners and writes them to
+    ``ti`` from row ``rows`` on (6 rows); ``loads`` (scalar lines, one lane each) read the corner
+    values and write the weighted sums to ``tq`` from row ``base`` on (one row per output);
+    ``result`` (vectorised) copies those into the outputs. None if the call is not such a table,
+    or if a grid node is not exactly ``g0 + i * step`` in double (the cell's nodes are computed,
+    not loaded).
+    """
     if fname not in TABLES:
         return None
     grids, _, m = TABLES[fname]
     if len(grids) != 2 or len(ins) != 2 or len(outs) != m:
         return None
+    steps = []
     for g in grids:
-        if len(g) < 2 or not np.allclose(np.diff(g), (g[-1] - g[0]) / (len(g) - 1), rtol=1e-12,
-                                         atol=0.0):
+        if len(g) < 2:
             return None
+        step = (g[-1] - g[0]) / (len(g) - 1)
+        if not np.array_equal(np.arange(len(g), dtype=float) * step + g[0], g):
+            return None
+        steps.append(step)
     tag = f"tb_{fname}"
     ng0 = len(grids[0])
-    index = []
-    for d, g in enumerate(grids):
-        ng = len(g)
-        # casadi_low: (casadi_int) ((x-g0)*(ng-1)/dg), then clamped to [0, ng-2]; the clamp in
-        # double first gives the same cell (a NaN, or a value the 64-bit conversion cannot hold,
-        # converts to the most negative integer on x86-64, clamped to 0), and keeps this loop in
-        # doubles
-        t = f"t_{d}"
-        index.append(f"double {t}=((w{ins[d]}-({_const(g[0])}))*{ng - 1}.)/({_const(g[-1] - g[0])}); "
-                     f"{t}=({t}>=0.)?{t}:0.; {t}=({t}<9223372036854775808.)?{t}:0.; "
-                     f"{t}=({t}<={ng - 2}.)?{t}:{ng - 2}.; ti[{2 * k + d}][l]={t};")
-    index = "{ " + " ".join(index) + " }"
-    def q(j):
-        return f"tq[{base + j}][l]"
-
-    loads = [f"{{ int i_0=(int)ti[{2 * k}][l], i_1=(int)ti[{2 * k + 1}][l], "
-             f"b=(i_0+i_1*{ng0})*{m};",
-             f"  {q(0)}={tag}_g0[i_0]; {q(1)}={tag}_g0[i_0+1]; "
-             f"{q(2)}={tag}_g1[i_1]; {q(3)}={tag}_g1[i_1+1];"]
-    # corners in casadi_interpn's order (the first dimension flips first)
+    cell = []
+    for d, (g, step) in enumerate(zip(grids, steps)):
+        ng, x, t, f = len(g), f"w{ins[d]}", f"t_{d}", f"f_{d}"
+        # casadi_low: (casadi_int) ((x-g0)*(ng-1)/dg), then clamped to [0, ng-2]; clamped in
+        # double first, it is the same cell (a NaN, or a value the 64-bit conversion cannot hold,
+        # converts to the most negative integer on x86-64, clamped to 0), and the loop stays in
+        # doubles; then the weight (x-g[j])/(g[j+1]-g[j]) with the nodes g0 + j * step
+        cell.append(f"double {t}=(({x}-({_const(g[0])}))*{ng - 1}.)/({_const(g[-1] - g[0])}); "
+                    f"{t}=({t}>=0.)?{t}:0.; {t}=({t}<9223372036854775808.)?{t}:0.; "
+                    f"{t}=({t}<={ng - 2}.)?{t}:{ng - 2}.; double {f}=floor({t}); "
+                    f"double lo_{d}=({f}*{_const(step)})+({_const(g[0])}), "
+                    f"hi_{d}=(({f}+1.)*{_const(step)})+({_const(g[0])}); "
+                    f"double a_{d}=({x}-lo_{d})/(hi_{d}-lo_{d}); ti[{rows + d}][l]={f};")
+    # corner weights in casadi_interpn's order (the first dimension flips first)
+    cell.append(f"ti[{rows + 2}][l]=(1.*(1.-a_0))*(1.-a_1); ti[{rows + 3}][l]=(1.*a_0)*(1.-a_1); "
+                f"ti[{rows + 4}][l]=(1.*(1.-a_0))*a_1; ti[{rows + 5}][l]=(1.*a_0)*a_1;")
+    cell = "{ " + " ".join(cell) + " }"
+    loads = [f"{{ int b=((int)ti[{rows}][l]+(int)ti[{rows + 1}][l]*{ng0})*{m};"]
     offsets = (0, m, ng0 * m, (ng0 + 1) * m)
-    for c, off in enumerate(offsets):
-        loads.append("  " + " ".join(f"{q(4 + c * m + j)}={tag}_v[b+{off + j}];"
-                                     for j in range(m)))
-    loads[-1] += " }"
-    lines = [f"{{ double a_0=(w{ins[0]}-{q(0)})/({q(1)}-{q(0)}), "
-             f"a_1=(w{ins[1]}-{q(2)})/({q(3)}-{q(2)});",
-             "double c_0=(1.*(1.-a_0))*(1.-a_1), c_1=(1.*a_0)*(1.-a_1), "
-             "c_2=(1.*(1.-a_0))*a_1, c_3=(1.*a_0)*a_1;"]
     for j in range(m):
         terms = "0."
-        for c in range(4):
-            terms = f"({terms}+c_{c}*{q(4 + c * m + j)})"
-        lines.append(f"double r{j}={terms};")
-    lines.append(" ".join(f"w{o}=r{j};" for j, o in enumerate(outs)) + " }")
-    return index, loads, " ".join(lines), 4 + 4 * m
+        for c, off in enumerate(offsets):
+            terms = f"({terms}+ti[{rows + 2 + c}][l]*{tag}_v[b+{off + j}])"
+        loads.append(f"  tq[{base + j}][l]={terms};")
+    loads[-1] += " }"
+    result = " ".join(f"w{o}=tq[{base + j}][l];" for j, o in enumerate(outs))
+    return cell, loads, result, m
 
 
 def table_definitions(f: ca.Function) -> str:
