@@ -206,7 +206,8 @@ def test_sweep_toml_and_plot(tmp_path):
 
 
 def test_bench_quick_json():
-    """`bench --quick --json` prints steps per second and ratios for every variant."""
+    """`bench --quick --json` prints steps per second and ratios for every variant, and the
+    all-core ratio to PID-AFC (measured in the same run)."""
     proc = _cli("bench", "--quick", "--json", "--controller", "pid-afc-il")
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)[0]
@@ -218,6 +219,9 @@ def test_bench_quick_json():
         res["steps_per_second"]["c-1"] / res["steps_per_second"]["hand-c-1"], rel=1e-12)
     assert res["ratio_to"] in res["steps_per_second"]
     assert set(res["ratios"]) == set(res["steps_per_second"])
+    vs = res["vs_reference"]  # PID-AFC's all-core loop, measured alongside
+    assert vs["reference"] == "pid-afc" and vs["c_all"] > 0
+    assert vs["ratio"] == pytest.approx(res["steps_per_second"]["c-all"] / vs["c_all"], rel=1e-12)
     from twinrotor.codegen.lanes import isa_flags, isa_name
 
     assert res["isa"] == isa_name() and res["lanes"] == isa_flags()[1] and res["cpu"]

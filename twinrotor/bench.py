@@ -18,8 +18,10 @@ Variants, for one scheme under random disturbance (30 s at 1 ms by default):
 - ``c-all``: the loop's C over a batch of scenarios on all cores;
 - ``sweep``: :func:`twinrotor.sweep.run_sweep` of the same batch, Python overhead included.
 
-By default ``twinrotor bench`` measures every registered scheme. The machine is shared and
-noisy: compare the ratios of one run, not absolute figures across runs.
+By default ``twinrotor bench`` measures every registered scheme. Each scheme's ``c-all`` is also
+given as a ratio to PID-AFC's (:data:`REFERENCE_SCHEME`): the same scenarios through PID-AFC's
+loop, alternated with the scheme's in its run, so that both see the same load. The machine is
+shared and noisy: compare the ratios of one run, not absolute figures across runs.
 """
 
 from __future__ import annotations
@@ -38,8 +40,8 @@ from twinrotor.disturbances import seed_state
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
-__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "run_benchmark", "format_table",
-           "machine", "cpu_model"]
+__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "REFERENCE_SCHEME",
+           "run_benchmark", "format_table", "machine", "cpu_model"]
 
 
 def python_loop(config: Config, n_steps: int | None = None, learn: bool = True) -> np.ndarray:
@@ -341,16 +343,22 @@ def handwritten_loop(config: Config, seeds=None, learn: bool | None = None) -> n
 
 #: The schemes with reference loops in Python and hand-written C, and whether IN learns.
 REFERENCE_LOOPS = {"pid-afc-il": True, "pid-afc": False}
+#: The scheme every scheme's all-core steps/s is compared with (:func:`run_benchmark`).
+REFERENCE_SCHEME = "pid-afc"
 
 
 def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
-                  python_steps: int = 3000, workers: int | None = None) -> dict:
+                  python_steps: int = 3000, workers: int | None = None,
+                  reference: str | None = REFERENCE_SCHEME) -> dict:
     """Measure every variant for ``controller`` (a name, a ``.py`` file or a Scheme) under
     random disturbance; returns the figures.
 
     ``scenarios`` random-seed scenarios of ``duration`` seconds for the all-core variants;
     ``python_steps`` samples for the pure Python loops (they are slow; PID-AFC(-IL) only, like
-    the hand-written C loop, :data:`REFERENCE_LOOPS`).
+    the hand-written C loop, :data:`REFERENCE_LOOPS`). ``reference`` (default
+    :data:`REFERENCE_SCHEME`; None: none): the same scenarios run through that scheme's loop on
+    all cores, alternated with ``c-all``, give ``vs_reference`` (``reference``, its ``c_all``
+    steps/s and ``ratio``, ``c-all`` over it; 1 for the reference itself).
     """
     from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen.lanes import isa_name
@@ -409,6 +417,12 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     # (metrics.tracking = basic, as the step's loop; "-full": with every tracking metric)
     sq = {k: v for k, v in SQUARE_LAB.items() if k.startswith("ref.")}
     runs = [("c-all", loop, P)]
+    ref = None if reference is None else resolve_scheme(reference)
+    if ref is not None and ref.name != scheme.name:
+        cl_ref = closed_loop(ref, base)
+        P_ref = np.array([cl_ref.vector(base.with_overrides({"disturbance.seed": s}))
+                          for s in range(scenarios)])
+        runs.append(("reference", compiled_loop(cl_ref), P_ref))
     for name, extra in (("c-all-square", {}), ("c-all-square-full", {"metrics.tracking": "full"})):
         cfg = base.with_overrides({**sq, **extra})
         cl_sq = closed_loop(scheme, cfg)
@@ -423,7 +437,12 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
             best[name] = min(best[name], time.perf_counter() - t0)
     el = best["c-all"]
     for name in best:
-        rates[name] = scenarios * n / best[name]
+        if name != "reference":
+            rates[name] = scenarios * n / best[name]
+    if ref is not None:
+        ref_rate = scenarios * n / best.get("reference", el)
+        res["vs_reference"] = {"reference": ref.name, "c_all": ref_rate,
+                               "ratio": rates["c-all"] / ref_rate}
     res["square_vs_step"] = rates["c-all-square"] / rates["c-all"]
     res["square_full_vs_step"] = rates["c-all-square-full"] / rates["c-all"]
     res["c_all_seconds"] = el
@@ -437,9 +456,9 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     res["sweep_seconds"] = el
     res["steps_per_second"] = rates
     res["step_time"] = step_times(scheme)
-    ref = rates.get("python", rates["vm"])
+    base_rate = rates.get("python", rates["vm"])
     res["ratio_to"] = "python" if "python" in rates else "vm"
-    res["ratios"] = {k: v / ref for k, v in rates.items()}
+    res["ratios"] = {k: v / base_rate for k, v in rates.items()}
     if "numpy" in rates:
         res["ratios_to_numpy"] = {k: v / rates["numpy"] for k, v in rates.items()}
     return res
@@ -565,6 +584,11 @@ def format_table(results: list[dict]) -> str:
             lines.append(f"  square-wave references (square-lab) / step, all cores, same run: "
                          f"{r['square_vs_step']:.3f} (with every tracking metric, "
                          f"metrics.tracking = full: {r['square_full_vs_step']:.3f})")
+        vs = r.get("vs_reference")
+        if vs and vs["reference"] != r["controller"]:
+            lines.append(f"  all cores, c-all / {vs['reference']}'s c-all (the same scenarios, "
+                         f"alternated in this run): {vs['ratio']:.3f} ({vs['reference']} "
+                         f"{vs['c_all']:,.0f} steps/s)")
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
                      f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep")
         st = r.get("step_time")
@@ -572,4 +596,12 @@ def format_table(results: list[dict]) -> str:
             lines.append(f"  controller step in C (exported, -O2, one run of {st['steps']} steps): "
                          f"median {st['median_ns'] / 1e3:.2f} us, p99 {st['p99_ns'] / 1e3:.2f} us, "
                          f"max {st['max_ns'] / 1e3:.2f} us")
+    vs = [r for r in results if r.get("vs_reference")]
+    if vs:
+        names = sorted({r["vs_reference"]["reference"] for r in vs})
+        lines.append(f"all cores, each scheme's c-all / {' or '.join(names)}'s c-all, measured "
+                     "alternately in the scheme's run:")
+        for r in vs:
+            lines.append(f"  {r['controller']:18s} {r['steps_per_second']['c-all']:14,.0f} "
+                         f"steps/s {r['vs_reference']['ratio']:8.3f}")
     return "\n".join(lines)

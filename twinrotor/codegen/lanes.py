@@ -13,8 +13,13 @@ NaN rules, ``sign``, ``if_else_zero``, the logic operators on 0/1 doubles) and t
 arithmetic (``-ffp-contract=off``, no fast-math; ``-fno-trapping-math`` and ``-fno-math-errno``
 only let the compiler evaluate both sides of a select and inline ``sqrt``, which changes no
 value). The table lookups (a call of a linear ``interpolant`` on a uniform grid, the fuzzy tables)
-are written as direct index arithmetic with the operations of CasADi's ``casadi_interpn`` in its
-order. Two ways to evaluate sin and cos:
+are written with the operations of CasADi's ``casadi_interpn`` in its order: the cell (clamped in
+double, its nodes computed as ``g0 + i * step``, which the writer checks are the grid's exact
+values) and the corner weights in the vectorised loop; the loads of the four corner values and
+their weighted sums in a short scalar loop after it; the results in the next vectorised loop. A
+load at a computed index in a vectorised loop needs a gather, which GCC refuses under some CPUs'
+tuning (``-mtune=znver3``: AMD Zen 3), and then leaves the whole loop scalar; written this way
+every loop vectorises on every CPU. Two ways to evaluate sin and cos:
 
 - ``vector_trig=True``: glibc's vector math library (libmvec, declared by :data:`VECTOR_TRIG`,
   at most 4 ulp from the scalar functions), in the vectorised loops; the loop then agrees with
@@ -286,21 +291,27 @@ def _assemble(name, f, segs, lanes, sizes):
 
 
 def _table_code(fname: str, ins: list[int], outs: list[int], rows: int, base: int):
-    """A call of a linear interpolant on a uniform 2-D grid as ``(cell, loads, result)``, the
-    operations of casadi_interpn in its order.
+    """A call of a linear interpolant on a uniform 2-D grid as ``(cell, loads, result, rows)``,
+    the operations of casadi_interpn in its order.
 
     ``cell`` (vectorised) finds the cell and the weights of its four corners and writes them to
     ``ti`` from row ``rows`` on (6 rows); ``loads`` (scalar lines, one lane each) read the corner
-    values and write the weighted sums to ``tq`` from row ``base`` on (one row per output);
-    ``result`` (vectorised) copies those into the outputs. None if the call is not such a table,
-    or if a grid node is not exactly ``g0 + i * step`` in double (the cell's nodes are computed,
-    not loaded).
+    values and write the weighted sums to ``tq`` from row ``base`` on, one row per output (an
+    output equal to an earlier one at every node shares its row); ``result`` (vectorised) copies
+    those into the outputs; the last item is the number of ``tq`` rows used. None if the call is
+    not such a table, or if a grid node is not exactly ``g0 + i * step`` in double (the cell's
+    nodes are computed, not loaded).
     """
     if fname not in TABLES:
         return None
-    grids, _, m = TABLES[fname]
+    grids, values, m = TABLES[fname]
     if len(grids) != 2 or len(ins) != 2 or len(outs) != m:
         return None
+    # an output whose values equal an earlier one's (ST's kp_n and kd_n under the paper's rules)
+    # is the same sum of the same products: computed once
+    first = [next(i for i in range(j + 1) if np.array_equal(values[i::m], values[j::m]))
+             for j in range(m)]
+    uniq = sorted(set(first))
     steps = []
     for g in grids:
         if len(g) < 2:
@@ -330,14 +341,14 @@ def _table_code(fname: str, ins: list[int], outs: list[int], rows: int, base: in
     cell = "{ " + " ".join(cell) + " }"
     loads = [f"{{ int b=((int)ti[{rows}][l]+(int)ti[{rows + 1}][l]*{ng0})*{m};"]
     offsets = (0, m, ng0 * m, (ng0 + 1) * m)
-    for j in range(m):
+    for r, j in enumerate(uniq):
         terms = "0."
         for c, off in enumerate(offsets):
             terms = f"({terms}+ti[{rows + 2 + c}][l]*{tag}_v[b+{off + j}])"
-        loads.append(f"  tq[{base + j}][l]={terms};")
+        loads.append(f"  tq[{base + r}][l]={terms};")
     loads[-1] += " }"
-    result = " ".join(f"w{o}=tq[{base + j}][l];" for j, o in enumerate(outs))
-    return cell, loads, result, m
+    result = " ".join(f"w{o}=tq[{base + uniq.index(first[j])}][l];" for j, o in enumerate(outs))
+    return cell, loads, result, len(uniq)
 
 
 def table_definitions(f: ca.Function) -> str:
