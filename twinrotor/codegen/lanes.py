@@ -172,87 +172,122 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
     an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know."""
     if not f.is_a("SXFunction"):
         return None
-    exprs = None
-    # segments of vectorised code, split at the scalar sin/cos and at the table loads: each
-    # segment is (records, the scalar lines after it: sin/cos calls, table loads); a record is
-    # (code, work variables read, written)
-    segs: list[tuple[list, list]] = [([], [])]
     n = f.n_instructions()
-    # the value each sin/cos reads: (work slot, how many times it was written before)
-    trig_key, trig_ops, version = {}, {}, {}
+    ops = [f.instruction_id(k) for k in range(n)]
+    # every value written gets its own name (work slot and how many times it was written before),
+    # so that an operation can move past others without reading a value written after it
+    version, rd, wt = {}, [], []
     for k in range(n):
-        op, o = f.instruction_id(k), f.instruction_output(k)
-        if op in _TRIG:
-            a = f.instruction_input(k)[0]
-            trig_key[k] = (a, version.get(a, 0))
-            trig_ops.setdefault(trig_key[k], set()).add(op)
-        for w in (() if op == ca.OP_OUTPUT else o):
-            version[w] = version.get(w, 0) + 1
-    res_of, back, n_arg, n_res, n_tab, n_tq = {}, [], 0, 0, 0, 0
+        op, o, i = ops[k], f.instruction_output(k), f.instruction_input(k)
+        ins = () if op in (ca.OP_INPUT, ca.OP_CONST) else tuple(i)
+        rd.append(tuple(f"w{a}_{version.get(a, 0)}" for a in ins))
+        outs = () if op == ca.OP_OUTPUT else tuple(o)
+        for a in outs:
+            if a >= 0:
+                version[a] = version.get(a, 0) + 1
+        wt.append(tuple(f"w{a}_{version[a]}" if a >= 0 else None for a in outs))
+    # the functions (sin, cos) taken of each value
+    trig_ops = {}
     for k in range(n):
-        op = f.instruction_id(k)
-        o, i = f.instruction_output(k), f.instruction_input(k)
-        recs = segs[-1][0]
+        if ops[k] in _TRIG:
+            trig_ops.setdefault(rd[k][0], set()).add(ops[k])
+    exprs = None
+    # segments of vectorised code, split at the sin/cos and at the table loads: each segment is
+    # (records, the scalar lines after it: sin/cos calls, table loads); a record is (code, names
+    # read, names written). A table's results arrive only after the scalar loop of the segment
+    # that finds its cell: what depends on them waits in `deferred` for the next segment, and
+    # the rest goes on in this one up to its next split (so that the loads share it)
+    segs: list[tuple[list, list]] = [([], [])]
+    deferred, pending = [], set()
+
+    def split():
+        segs.append((deferred[:], []))
+        deferred.clear()
+        pending.clear()
+
+    def put(rec):
+        if pending.intersection(rec[1]):
+            deferred.append(rec)
+            pending.update(rec[2])
+        else:
+            segs[-1][0].append(rec)
+
+    res_of, res_seg, n_arg, n_res, n_tab, n_tq = {}, {}, 0, 0, 0, 0
+    for k in range(n):
+        op, o, i = ops[k], f.instruction_output(k), f.instruction_input(k)
+        r, w = rd[k], wt[k]
         if op == ca.OP_INPUT:
-            recs.append((f"w{o[0]}=in{i[0]}[{i[1]}*L+l];", (), (o[0],)))
+            put((f"{w[0]}=in{i[0]}[{i[1]}*L+l];", (), w))
         elif op == ca.OP_OUTPUT:
-            recs.append((f"out{o[0]}[{o[1]}*L+l]=w{i[0]};", (i[0],), ()))
+            put((f"out{o[0]}[{o[1]}*L+l]={r[0]};", r, ()))
         elif op == ca.OP_CONST:
-            recs.append((f"w{o[0]}={_const(f.instruction_constant(k))};", (), (o[0],)))
+            put((f"{w[0]}={_const(f.instruction_constant(k))};", (), w))
         elif op in _BIN:
-            recs.append((f"w{o[0]}=" + _BIN[op].format(f"w{i[0]}", f"w{i[1]}") + ";",
-                         (i[0], i[1]), (o[0],)))
+            put((f"{w[0]}=" + _BIN[op].format(r[0], r[1]) + ";", r, w))
         elif op in _UN:
-            recs.append((f"w{o[0]}=" + _UN[op].format(f"w{i[0]}") + ";", (i[0],), (o[0],)))
+            put((f"{w[0]}=" + _UN[op].format(r[0]) + ";", r, w))
         elif op in _TRIG and vector_trig:
             # a loop ends at each call: GCC 12 if-converts (and so vectorises) no loop with several
-            recs.append((f"w{o[0]}={_TRIG[op]}(w{i[0]});", (i[0],), (o[0],)))
-            segs.append(([], []))
+            if pending.intersection(r):
+                split()
+            segs[-1][0].append((f"{w[0]}={_TRIG[op]}({r[0]});", r, w))
+            split()
         elif op in _TRIG:
-            key = trig_key[k]
-            if (key, op) in res_of:  # computed with its partner in an earlier scalar loop
-                recs.append((f"w{o[0]}=tr[{res_of[key, op]}][l];", (), (o[0],)))
+            if (r[0], op) in res_of:  # computed with its partner in a scalar loop
+                rec = (f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w)
+                if res_seg[res_of[r[0], op]] == len(segs) - 1:  # that loop has not run yet
+                    deferred.append(rec)
+                    pending.update(w)
+                else:
+                    put(rec)
                 continue
-            # argument out to an array; the scalar calls run between this segment and the next,
-            # sin and cos of one argument side by side (the compiler makes them one sincos)
+            # argument out to an array; the scalar calls run after this segment, sin and cos of
+            # one argument side by side (the compiler makes them one sincos), and their results
+            # are read in the next segment
+            if pending.intersection(r):
+                split()
             ja = n_arg
             n_arg += 1
-            recs.append((f"ta[{ja}][l]=w{i[0]};", (i[0],), ()))
-            for fop in sorted(trig_ops[key]):
-                res_of[key, fop] = n_res
+            segs[-1][0].append((f"ta[{ja}][l]={r[0]};", r, ()))
+            for fop in sorted(trig_ops[r[0]]):
+                res_of[r[0], fop], res_seg[n_res] = n_res, len(segs) - 1
                 segs[-1][1].append(f"tr[{n_res}][l]={_TRIG[fop]}(ta[{ja}][l]);")
                 n_res += 1
-            back.append((o[0], res_of[key, op]))
-            if k + 1 < n and f.instruction_id(k + 1) in _TRIG:
+            deferred.append((f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w))
+            pending.update(w)
+            if k + 1 < n and ops[k + 1] in _TRIG:
                 continue
-            segs.append(([(f"w{o_}=tr[{j_}][l];", (), (o_,)) for o_, j_ in back], []))
-            back = []
-            continue
+            split()
         elif op == ca.OP_CALL:
             if exprs is None:
                 exprs = f.instructions_sx()
-            parts = _table_code(exprs[k].which_function().name(), list(i), list(o), 6 * n_tab,
+            parts = _table_code(exprs[k].which_function().name(), list(r), list(w), 6 * n_tab,
                                 n_tq)
             if parts is None:
                 return None
             # the cell and its weights in this loop, the loads from the table and their sums in
-            # a scalar loop after it (a gather in a vectorised loop is refused for some CPUs'
+            # the scalar loop after it (a gather in a vectorised loop is refused for some CPUs'
             # tuning, which then leaves the whole loop scalar), the results in the next loop
+            if pending.intersection(r):
+                split()
             cell, loads, result, width = parts
-            recs.append((cell, tuple(i), ()))
+            segs[-1][0].append((cell, r, ()))
             segs[-1][1].extend(loads)
-            segs.append(([(result, (), tuple(o))], []))
+            deferred.append((result, (), tuple(v for v in w if v is not None)))
+            pending.update(w)
             n_tab, n_tq = n_tab + 1, n_tq + width
         else:
             return None
+    if deferred:
+        split()
     return _assemble(name, f, segs, lanes, (n_arg, n_res, n_tab, n_tq))
 
 
 def _assemble(name, f, segs, lanes, sizes):
     args = ", ".join([f"const double* restrict in{j}" for j in range(f.n_in())]
                      + [f"double* restrict out{j}" for j in range(f.n_out())])
-    # per segment: variables read before being written there (live in from an earlier segment)
-    # and variables written; a live-in of a later segment is carried in the array cw
+    # per segment: values read before being written there (live in from an earlier segment)
+    # and values written; a live-in of a later segment is carried in the array cw
     live_in, written = [], []
     for recs, _ in segs:
         li, wr = set(), set()
@@ -268,20 +303,23 @@ def _assemble(name, f, segs, lanes, sizes):
     if n_tab:
         # per table call: its cell and corner weights, and its outputs
         out.append(f"  double ti[{6 * n_tab}][L], tq[{n_tq}][L];")
-    carried = set().union(*live_in[1:]) if len(segs) > 1 else set()
+    carried = sorted(set().union(*live_in[1:]) if len(segs) > 1 else set(), key=_order)
+    slot = {v: j for j, v in enumerate(carried)}
     if carried:
-        out.append(f"  double cw[{max(carried) + 1}][L];")
+        out.append(f"  double cw[{len(carried)}][L];")
     for s, (recs, calls) in enumerate(segs):
-        out.append('  _Pragma("omp simd")')
-        out.append("  for (int l = 0; l < L; ++l) {")
-        names = sorted(live_in[s] | written[s])
-        if names:
-            out.append("    double " + ", ".join(f"w{v}" for v in names) + ";")
-        out.extend(f"    w{v}=cw[{v}][l];" for v in sorted(live_in[s]))
-        out.extend("    " + code for code, _, _ in recs)
         later = set().union(*live_in[s + 1:]) if s + 1 < len(segs) else set()
-        out.extend(f"    cw[{v}][l]=w{v};" for v in sorted((written[s] | live_in[s]) & later))
-        out.append("  }")
+        if recs:
+            out.append('  _Pragma("omp simd")')
+            out.append("  for (int l = 0; l < L; ++l) {")
+            names = sorted(live_in[s] | written[s], key=_order)
+            if names:
+                out.append("    double " + ", ".join(names) + ";")
+            out.extend(f"    {v}=cw[{slot[v]}][l];" for v in sorted(live_in[s], key=_order))
+            out.extend("    " + code for code, _, _ in recs)
+            out.extend(f"    cw[{slot[v]}][l]={v};"
+                       for v in sorted(written[s] & later, key=_order))
+            out.append("  }")
         if calls:
             out.append("  for (int l = 0; l < L; ++l) {")
             out.extend("    " + code for code in calls)
@@ -290,7 +328,13 @@ def _assemble(name, f, segs, lanes, sizes):
     return "\n".join(out) + "\n"
 
 
-def _table_code(fname: str, ins: list[int], outs: list[int], rows: int, base: int):
+def _order(v):
+    """Sort key of a value name ``w<slot>_<version>``."""
+    a, b = v[1:].split("_")
+    return int(a), int(b)
+
+
+def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
     """A call of a linear interpolant on a uniform 2-D grid as ``(cell, loads, result, rows)``,
     the operations of casadi_interpn in its order.
 
@@ -324,7 +368,7 @@ def _table_code(fname: str, ins: list[int], outs: list[int], rows: int, base: in
     ng0 = len(grids[0])
     cell = []
     for d, (g, step) in enumerate(zip(grids, steps)):
-        ng, x, t, f = len(g), f"w{ins[d]}", f"t_{d}", f"f_{d}"
+        ng, x, t, f = len(g), ins[d], f"t_{d}", f"f_{d}"
         # casadi_low: (casadi_int) ((x-g0)*(ng-1)/dg), then clamped to [0, ng-2]; clamped in
         # double first, it is the same cell (a NaN, or a value the 64-bit conversion cannot hold,
         # converts to the most negative integer on x86-64, clamped to 0), and the loop stays in
@@ -347,7 +391,8 @@ def _table_code(fname: str, ins: list[int], outs: list[int], rows: int, base: in
             terms = f"({terms}+ti[{rows + 2 + c}][l]*{tag}_v[b+{off + j}])"
         loads.append(f"  tq[{base + r}][l]={terms};")
     loads[-1] += " }"
-    result = " ".join(f"w{o}=tq[{base + uniq.index(first[j])}][l];" for j, o in enumerate(outs))
+    result = " ".join(f"{o}=tq[{base + uniq.index(first[j])}][l];" for j, o in enumerate(outs)
+                      if o is not None)
     return cell, loads, result, len(uniq)
 
 
