@@ -373,7 +373,11 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
         # double first, it is the same cell (a NaN, or a value the 64-bit conversion cannot hold,
         # converts to the most negative integer on x86-64, clamped to 0), and the loop stays in
         # doubles; then the weight (x-g[j])/(g[j+1]-g[j]) with the nodes g0 + j * step
-        cell.append(f"double {t}=(({x}-({_const(g[0])}))*{ng - 1}.)/({_const(g[-1] - g[0])}); "
+        span = g[-1] - g[0]
+        # dividing by a power of two is multiplying by its inverse, exactly
+        scale = (f"*{_const(1.0 / span)}" if span > 0 and math.frexp(span)[0] == 0.5
+                 else f"/({_const(span)})")
+        cell.append(f"double {t}=(({x}-({_const(g[0])}))*{ng - 1}.){scale}; "
                     f"{t}=({t}>=0.)?{t}:0.; {t}=({t}<9223372036854775808.)?{t}:0.; "
                     f"{t}=({t}<={ng - 2}.)?{t}:{ng - 2}.; double {f}=floor({t}); "
                     f"double lo_{d}=({f}*{_const(step)})+({_const(g[0])}), "
