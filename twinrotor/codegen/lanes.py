@@ -273,8 +273,9 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             cell, loads, result, width = parts
             segs[-1][0].append((cell, r, ()))
             segs[-1][1].extend(loads)
-            deferred.append((result, (), tuple(v for v in w if v is not None)))
-            pending.update(w)
+            outs = tuple(v for v in w if v is not None)  # None: an output nothing reads
+            deferred.append((result, (), outs))
+            pending.update(outs)
             n_tab, n_tq = n_tab + 1, n_tq + width
         else:
             return None
