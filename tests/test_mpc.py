@@ -221,3 +221,25 @@ def test_generated_c_vm_and_exported_controller_agree_on_a_5_s_run(tmp_path):
     u_vm = np.column_stack([vm_run["u_theta"], vm_run["u_psi"]])
     assert np.max(np.abs(u_c - u_vm)) <= 1e-9
     assert np.ptp(u_vm[:, 0]) > 1.0  # the comparison is not vacuous
+
+
+def test_unconverged_solves_counted_and_warned():
+    """mpc.tol = 1e-6 V, 2 iterations and the soft pitch limit at 0.2 rad on a 15 deg square (the
+    limit always active): the metric
+    solver_unconverged_fraction equals the share of MPC samples whose logged mpc_converged is 0
+    (numpy, 1e-12) and, above 5 %, the run warns naming mpc.iterations; the defaults on the same
+    run stay below 5 % and do not warn; a scheme without a solver reports NaN."""
+    import twinrotor as tr
+
+    cfg = {"ref.kind_pitch": "square", "ref.amplitude_pitch": math.radians(15),
+           "ref.period_pitch": 4.0, "sim.duration": 4.0, "disturbance.kind": "pulse"}
+    for over, warned in (({"mpc.tol": 1e-6, "mpc.iterations": 2, "mpc.theta_limit": 0.2}, True),
+                         ({}, False)):
+        r = tr.simulate("mpc", {**cfg, **over})
+        at = np.asarray(r["mpc_sample"]) > 0
+        share = float(np.mean(1 - np.asarray(r["mpc_converged"])[at]))
+        assert r.metrics["solver_unconverged_fraction"] == pytest.approx(share, abs=1e-12)
+        assert (share > 0.05) is warned
+        assert any("mpc.iterations" in w for w in r.warnings) is warned
+    assert math.isnan(tr.simulate("pid", {"sim.duration": 0.5}).metrics[
+        "solver_unconverged_fraction"])

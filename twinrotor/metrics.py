@@ -720,9 +720,28 @@ class SchemeEstimates(Metric):
         return {"inertia_estimate": math.nan}
 
 
+class SolverConvergence(Metric):
+    """How often the scheme's optimiser ended unconverged (``mpc``: solves whose residual stayed
+    above ``mpc.tol``, where the last iterate is used); NaN for schemes without one. From the
+    scheme's final state (:meth:`twinrotor.controllers.base.Scheme.final_metrics`)."""
+
+    name = "solver_convergence"
+    description = "fraction of the scheme's solves that ended above its tolerance"
+    per_axis = False
+    outputs = (MetricOutput("solver_unconverged_fraction", "-", "fraction of the scheme's solves "
+                            "that ended above its tolerance (NaN: the scheme solves nothing)",
+                            optional=True),)
+
+    def update(self, a, s):
+        return {}
+
+    def finalize(self, a, run):
+        return {"solver_unconverged_fraction": math.nan}
+
+
 for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ErrorRMS(), ControlEnergy(),
            SaturationFraction(), VoltageChatter(), Excursion(), Tracking(), Harmonic(), Transitions(),
-           SchemeEstimates(), Divergence()):
+           SchemeEstimates(), Divergence(), SolverConvergence()):
     register(_m)
 
 

@@ -20,12 +20,14 @@ from twinrotor.metrics import AXES
 
 __all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
            "provenance_text",
-           "metric_findings", "json_safe", "CHATTER_V", "SATURATION_FRACTION"]
+           "metric_findings", "json_safe", "CHATTER_V", "SATURATION_FRACTION", "SOLVER_FRACTION"]
 
 #: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
 CHATTER_V = 1.0
 #: Share of saturated samples above which a run is flagged.
 SATURATION_FRACTION = 0.05
+#: Share of a scheme's solves ending above its tolerance (``mpc.tol``) above which a run is flagged.
+SOLVER_FRACTION = 0.05
 
 STATE_LABELS = ("theta", "psi", "theta_dot", "psi_dot")
 INPUT_LABELS = ("u_theta", "u_psi", "d_theta", "d_psi")
@@ -179,7 +181,7 @@ def provenance_lines(controller, config) -> list[str]:
 
 def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
     """:func:`twinrotor.diagnostics.metric_warnings` as ``(kind, message)`` pairs, kind one of ``"chatter"``,
-    ``"saturation"``, ``"pitch range"``."""
+    ``"saturation"``, ``"solver"``, ``"pitch range"``."""
     out = []
     if metrics.get("diverged"):
         return out
@@ -192,6 +194,11 @@ def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
         if s > SATURATION_FRACTION:
             out.append(("saturation", f"{ax} voltage saturated in {100 * s:.3g} % of the samples "
                         f"(above {100 * SATURATION_FRACTION:g} %)"))
+    f = metrics.get("solver_unconverged_fraction", math.nan)
+    if f > SOLVER_FRACTION:
+        out.append(("solver", f"the controller's solver ended above its tolerance in {100 * f:.3g} % "
+                    f"of its solves (above {100 * SOLVER_FRACTION:g} %; the last iterate, within the "
+                    "voltage limits, was applied): raise mpc.iterations"))
     a = metrics.get("pitch_max_abs_angle", 0.0)
     if a > plant.theta_max * (1 + 1e-9):
         out.append(("pitch range", f"pitch reached {math.degrees(a):.4g} deg, beyond its mechanical "

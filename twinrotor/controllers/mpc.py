@@ -287,7 +287,9 @@ class MPC(Scheme):
     derived = _DERIVED
     state = (*axis_states("q", "rad s", "integral of the angle error y - r"),
              *(State(f"v{j}_{ax}", "V", f"previous solution's move {j} ({ax}), the warm start")
-               for j in range(MAX_MOVES) for ax in ("theta", "psi")))
+               for j in range(MAX_MOVES) for ax in ("theta", "psi")),
+             State("mpc_solves", "-", "solves so far"),
+             State("mpc_unconverged", "-", "solves so far that ended above mpc.tol"))
     internals = (Signal("u_ff", "V", "gravity feed-forward voltage"),
                  Signal("mpc_residual", "V", "projected-gradient residual after the last "
                         "iteration"),
@@ -303,6 +305,11 @@ class MPC(Scheme):
                 f"mpc.period = {Ts:g} s must be a whole multiple of sim.dt = {dt:g} s "
                 f"(e.g. {max(round(m), 1) * dt:g} s)")
         mpc_design(config)
+
+    def final_metrics(self, z, P) -> dict:
+        """``solver_unconverged_fraction``: the share of the run's solves that ended above
+        ``mpc.tol`` (a run warns above 5 %)."""
+        return {"solver_unconverged_fraction": z["c.mpc_unconverged"] / max(z["c.mpc_solves"], 1.0)}
 
     def export_notes(self, config) -> str:
         """The solver's fixed (worst-case) iteration count and the hold, for the export."""
@@ -383,7 +390,10 @@ class MPC(Scheme):
         residual = ca.mmax(ca.fabs(D * (w - clip(w - inv_L * grad(w)))))
         v = D * w
         ctx.log("mpc_residual", residual)
-        ctx.log("mpc_converged", ca.if_else(residual <= p("mpc.tol"), 1, 0))
+        converged = ca.if_else(residual <= p("mpc.tol"), 1, 0)
+        ctx.log("mpc_converged", converged)
+        ctx.update_at(slow, "mpc_solves", ctx.state("mpc_solves") + 1)
+        ctx.update_at(slow, "mpc_unconverged", ctx.state("mpc_unconverged") + 1 - converged)
         ctx.log("mpc_sample", slow)
         u = ca.fmin(ca.fmax(base + v[0:2], -u_max), u_max)
         lim = p("mpc.int_limit")
