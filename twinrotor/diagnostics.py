@@ -8,6 +8,8 @@ range in which its loop is stable. :func:`run_warnings` names each, with the num
 - **chattering**: ``*_voltage_chatter_rms`` above :data:`CHATTER_V` (1 V; the paper's schemes
   stay below 0.6 V under every disturbance at the defaults);
 - **saturation**: ``*_saturation_fraction`` above :data:`SATURATION_FRACTION` (5 % of the samples);
+- **solver**: ``solver_unconverged_fraction`` above :data:`~twinrotor.result.SOLVER_FRACTION`
+  (5 % of a scheme's solves ending above its tolerance, ``mpc.tol``);
 - **pitch range**: ``pitch_max_abs_angle`` beyond ``plant.theta_max`` (the stops are not
   modelled: the run is not physical beyond it);
 - **hover**: the true plant's trim voltages at ``sim.theta0`` beyond the voltage limits;
