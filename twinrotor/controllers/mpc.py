@@ -288,8 +288,9 @@ class MPC(Scheme):
     state = (*axis_states("q", "rad s", "integral of the angle error y - r"),
              *(State(f"v{j}_{ax}", "V", f"previous solution's move {j} ({ax}), the warm start")
                for j in range(MAX_MOVES) for ax in ("theta", "psi")),
-             State("mpc_solves", "-", "solves so far"),
-             State("mpc_unconverged", "-", "solves so far that ended above mpc.tol"))
+             # counters, not dynamics: held out of the linear analysis
+             State("mpc_solves", "-", "solves so far", frozen=True),
+             State("mpc_unconverged", "-", "solves so far that ended above mpc.tol", frozen=True))
     internals = (Signal("u_ff", "V", "gravity feed-forward voltage"),
                  Signal("mpc_residual", "V", "projected-gradient residual after the last "
                         "iteration"),
