@@ -253,7 +253,7 @@ def _header(ex, sizes) -> str:
  * every step; their rates are not used.
  * y = [theta, psi, theta_dot, psi_dot] (rad, rad/s): {rates}.
  * u = [u_theta, u_psi] (V), saturated at +/-{ex.config.plant.u_p_max:g} V and
- * +/-{ex.config.plant.u_y_max:g} V.{_notes(ex, " * ")} */
+ * +/-{ex.config.plant.u_y_max:g} V.{_notes(ex, " * ", " * ")} */
 #ifndef TWINROTOR_CTRL_H
 #define TWINROTOR_CTRL_H
 
@@ -282,14 +282,14 @@ void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], const doubl
 """
 
 
-def _notes(ex, prefix) -> str:
-    """The scheme's export notes (:meth:`~twinrotor.controllers.base.Scheme.export_notes`)."""
+def _notes(ex, first, rest) -> str:
+    """The scheme's export notes (:meth:`~twinrotor.controllers.base.Scheme.export_notes`),
+    wrapped, on new lines: the first prefixed ``first``, the others ``rest``."""
     import textwrap
 
     text = closed_loop(ex.scheme, ex.config).scheme.export_notes(ex.config)
-    if not text:
-        return ""
-    return "\n" + "\n".join(prefix + line for line in textwrap.wrap(text, 94 - len(prefix)))
+    lines = textwrap.wrap(text, 94 - len(rest)) if text else []
+    return "".join("\n" + (first if i == 0 else rest) + line for i, line in enumerate(lines))
 
 
 def _readme(ex) -> str:
@@ -322,7 +322,7 @@ void every_{ex.dt * 1e3:g}_ms(const double r[2], const double y[4], double u[2])
 ```
 
 - Call `twinrotor_ctrl_step` exactly once every {ex.dt:g} s: the estimator, the PID's
-  integral and derivative and the AFC are discretised for that period.{_notes(ex, "  ").replace(chr(10) + "  ", chr(10) + "- ", 1) if _notes(ex, "") else ""}
+  integral and derivative and the AFC are discretised for that period.{_notes(ex, "- ", "  ")}
 - `y = [theta, psi, theta_dot, psi_dot]` in rad and rad/s, pitch 0 with the beam horizontal,
   positive with the front rotor up; yaw positive counter-clockwise seen from above (the signs of
   the paper's assumptions). {"The rates are read." if ex.reads_rates else "The rates are ignored: the controller estimates them from the angles."}
