@@ -243,3 +243,36 @@ def test_unconverged_solves_counted_and_warned():
         assert any("mpc.iterations" in w for w in r.warnings) is warned
     assert math.isnan(tr.simulate("pid", {"sim.duration": 0.5}).metrics[
         "solver_unconverged_fraction"])
+
+
+def test_hold_step_equals_the_whole_step_between_the_samples():
+    """The compiled loops run a multirate scheme's step in two builds (StepContext.every): along
+    0.25 s of a pulse run in the CasADi VM, the flag cl_flag is 1 exactly at k % 20 == 0 (numpy,
+    mpc.period / sim.dt = 20) and, wherever it is 0, the hold step's next state and log equal
+    the whole step's bit for bit; the hold computes no solve (under a tenth of the whole step's
+    operations, logged or not), and a scheme without `every` has no hold."""
+    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 0.25})
+    cl = closed_loop("mpc", cfg)
+    P = cl.vector(cfg)
+    z = np.array(cl.init(P)).ravel()
+    w = np.zeros(cl.n_ext)
+    flags, compared = [], 0
+    for k in range(cfg.n_steps):
+        flag = float(cl.sample_flag(z, P))
+        flags.append(flag)
+        z_next, log = (np.array(v).ravel() for v in cl.step(z, w, P))
+        if flag == 0.0:
+            z_h, log_h = (np.array(v).ravel() for v in cl.step_hold(z, w, P))
+            np.testing.assert_array_equal(z_h, z_next)
+            np.testing.assert_array_equal(log_h, log)
+            compared += 1
+        z = z_next
+    k = np.arange(cfg.n_steps)
+    np.testing.assert_array_equal(flags, (k % 20 == 0).astype(float))
+    assert compared == cfg.n_steps - 13
+    for log in (False, True):
+        hold, _ = cl.multirate(log)
+        full = cl.step if log else cl.step_without_log
+        assert 10 * hold.n_instructions() < full.n_instructions()
+    pid = closed_loop("pid-afc", cfg)
+    assert pid.sample_flag is None and pid.step_hold is None and pid.multirate() is None

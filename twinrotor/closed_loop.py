@@ -286,8 +286,18 @@ class ClosedLoop:
         """
         return self._controller(analysis=True)
 
-    @functools.lru_cache(maxsize=2)
-    def _controller(self, analysis):
+    @functools.cached_property
+    def controller_hold(self) -> ca.Function | None:
+        """:attr:`controller` built with every flag of :meth:`StepContext.every` the constant 0:
+        the step of the samples between a multirate scheme's own (which CasADi reduces to the
+        hold); None for a scheme without such flags, or whose flags depend on more than the
+        sample index and the parameters (then every sample runs the whole step)."""
+        if self._controller(analysis=False)[1] is None:
+            return None
+        return self._controller(analysis=False, phase=0)[0]
+
+    @functools.lru_cache(maxsize=3)
+    def _controller(self, analysis, phase=None):
         sc = self.scheme
         c = ca.SX.sym("c", len(self.c))
         y, r, tau, sat = (ca.SX.sym(n, m) for n, m in (("y", 4), ("r", 2), ("tau_meas", 2), ("sat", 2)))
@@ -296,7 +306,8 @@ class ClosedLoop:
         u_prev, r_rate = ca.SX.sym("u_prev", 2), ca.SX.sym("r_rate", 4)
         ctx = StepContext(sc.name, c, self.c.names, y, r, tau, sat, k, P, self.P, self.build,
                           frozen=self.frozen, analysis=analysis, alpha_now=a_now, tau_now=t_now,
-                          substep=j, n_substeps=self.n_substeps, u_prev=u_prev, r_rate=r_rate)
+                          substep=j, n_substeps=self.n_substeps, u_prev=u_prev, r_rate=r_rate,
+                          phase=phase)
         rates, ctx.alpha = self.estimator.step(ctx)  # the measured angles, the estimated rates
         ctx.y = ca.vertcat(y[0:2], rates)
         u = step_voltages(sc, self._user(lambda: sc.step(ctx), "step"))
@@ -321,9 +332,16 @@ class ClosedLoop:
         ins = [c, y, r, tau, sat, k, P, j, a_now, t_now, u_prev, r_rate]
         names = ["c", "y", "r", "tau_meas", "sat", "k", "P", "substep", "alpha_now", "tau_now",
                  "u_prev", "r_rate"]
-        fname = "ctrl_" + c_identifier(sc.name)
+        fname = "ctrl_" + c_identifier(sc.name) + ("_hold" if phase == 0 else "")
         if not analysis:
-            return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]),)
+            flag = None
+            if ctx.flags:
+                try:  # the samples of the scheme's own: where any flag is 1
+                    flag = ca.Function("ctrl_flag", [k, P], [ca.sum1(ca.vertcat(*ctx.flags)) > 0.5],
+                                       ["k", "P"], ["flag"])
+                except RuntimeError:  # a flag of more than k and P (free variables)
+                    flag = None
+            return ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]), flag
         h = ca.vertcat(*[s for _, s, _ in ctx.holds]) if ctx.holds else ca.SX(0, 1)
         hexpr = ca.vertcat(*[e for _, _, e in ctx.holds]) if ctx.holds else ca.SX(0, 1)
         f = ca.Function(fname + "_lin", ins + [h], [c_next, u, w], names + ["h"],
@@ -506,6 +524,27 @@ class ClosedLoop:
     @functools.cached_property
     def step(self) -> ca.Function:
         """``cl_<scheme>(z, w_ext, P) -> (z_next, log)``: one sample of the closed loop."""
+        return self._step(self.controller, "")
+
+    @functools.cached_property
+    def sample_flag(self) -> ca.Function | None:
+        """``cl_flag(z, P) -> flag``: 1 at the samples where a multirate scheme recomputes
+        (:meth:`~twinrotor.controllers.base.StepContext.every`), else 0; None for a scheme that
+        computes at every sample (see :attr:`controller_hold`). Where it is 0, :attr:`step_hold`
+        computes what :attr:`step` computes (the compiled loops run it there)."""
+        if self.controller_hold is None:
+            return None
+        z, P = ca.SX.sym("z", len(self.z)), ca.SX.sym("P", len(self.P))
+        flag = self._controller(analysis=False)[1](self.z.get(z, "loop.k"), P)
+        return ca.Function("cl_flag", [z, P], [flag], ["z", "P"], ["flag"])
+
+    @functools.cached_property
+    def step_hold(self) -> ca.Function | None:
+        """``cl_<scheme>_hold(z, w_ext, P) -> (z_next, log)``: :attr:`step` where
+        :attr:`sample_flag` is 0 (:attr:`controller_hold` in the loop); None without one."""
+        return None if self.controller_hold is None else self._step(self.controller_hold, "_hold")
+
+    def _step(self, controller, suffix):
         L, Z = self.P, self.z
         z, w_ext = ca.SX.sym("z", len(Z)), ca.SX.sym("w_ext", self.n_ext)
         P = ca.SX.sym("P", len(L))
@@ -519,7 +558,7 @@ class ClosedLoop:
         r, r_rate, rs_next = self.reference(k, rs, self._ref_ext(w_ext), self._ref_params(P))
         _, dist, _, met = self._blocks
         d, ds_next, s = dist(k, ds, w_ext[0:2], P)
-        ins, outs = self._sample(self.controller)
+        ins, outs = self._sample(controller)
         sample = ca.Function("sample", ins, list(outs))
         x_next, c_next, u_last, sat_last, act_next, ns_next, u, u_cmd, w, alpha, sat, y, v = sample(
             x, c, u_prev, sat_prev, act, ns, k, r, d, P, r_rate)
@@ -546,8 +585,8 @@ class ClosedLoop:
             "psi_meas": y[1], "v_theta": v[0], "v_psi": v[1]}
         core |= dict(zip(self.log_names[len(CORE_LOG):], ca.vertsplit(ca.vertcat(mlog, w))))
         log = self.log.assemble(core)
-        return ca.Function("cl_" + c_identifier(self.scheme.name), [z, w_ext, P], [z_next, log],
-                           ["z", "w_ext", "P"], ["z_next", "log"])
+        return ca.Function("cl_" + c_identifier(self.scheme.name) + suffix, [z, w_ext, P],
+                           [z_next, log], ["z", "w_ext", "P"], ["z_next", "log"])
 
     def sample_map(self):
         """The sample map for the linear analysis: ``(f, holds)`` with ``f(x, c, u_prev, sat, act,
@@ -562,10 +601,30 @@ class ClosedLoop:
     def step_without_log(self) -> ca.Function:
         """``cl_step(z, w_ext, P) -> z_next``: :attr:`step` without its log, common
         subexpressions of the composed graph eliminated once."""
+        return self._without_log(self.step, "cl_step")
+
+    @functools.cached_property
+    def step_hold_without_log(self) -> ca.Function | None:
+        """``cl_hold(z, w_ext, P) -> z_next``: :attr:`step_hold` without its log; None without
+        one."""
+        return None if self.step_hold is None else self._without_log(self.step_hold, "cl_hold")
+
+    def multirate(self, log: bool = False):
+        """``(hold, flag)`` for the compiled loops: :attr:`step_hold` (``log``) or
+        :attr:`step_hold_without_log` and :attr:`sample_flag`, where the hold step costs at most
+        half the operations of the whole step (what a scheme's log keeps computing at every
+        sample stays in it); else None, and every sample runs the whole step."""
+        hold = self.step_hold if log else self.step_hold_without_log
+        full = self.step if log else self.step_without_log
+        if hold is None or 2 * hold.n_instructions() > full.n_instructions():
+            return None
+        return hold, self.sample_flag
+
+    def _without_log(self, step, name):
         z, w = ca.SX.sym("z", len(self.z)), ca.SX.sym("w_ext", self.n_ext)
         P = ca.SX.sym("P", len(self.P))
-        z_next = ca.cse(self.step(z, w, P)[0])
-        return ca.Function("cl_step", [z, w, P], [z_next], ["z", "w_ext", "P"], ["z_next"])
+        z_next = ca.cse(step(z, w, P)[0])
+        return ca.Function(name, [z, w, P], [z_next], ["z", "w_ext", "P"], ["z_next"])
 
     @functools.lru_cache(maxsize=None)
     def _block(self, n, with_log):

@@ -47,6 +47,7 @@ _DRIVER = r"""
 #define TR_NP {np_}
 #define TR_I_NSTEPS {i_nsteps}
 #define TR_G 1
+#define TR_HOLD {hold}  /* 1: cl_hold between the samples where cl_flag is 1 (a multirate scheme) */
 
 typedef struct {{ const double* P; double* Z; long lo, hi; int status; }} tr_job;
 
@@ -59,6 +60,13 @@ static void* tr_worker(void* vjob) {{
   cl_init_work(&na2, &nr2, &ni2, &nw2);
   na = tr_max(tr_max(na, na2), 3); nr = tr_max(tr_max(nr, nr2), 1);
   ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+#if TR_HOLD
+  cl_hold_work(&na2, &nr2, &ni2, &nw2);
+  na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+  cl_flag_work(&na2, &nr2, &ni2, &nw2);
+  na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+  double flag;
+#endif
   const double** arg = malloc(sizeof(double*) * na);
   double** res = malloc(sizeof(double*) * nr);
   casadi_int* iw = malloc(sizeof(casadi_int) * (ni + 1));
@@ -67,6 +75,9 @@ static void* tr_worker(void* vjob) {{
   const double wext[2] = {{0.0, 0.0}};
   if (!arg || !res || !iw || !w) {{ job->status = 1; goto done; }}
   int mem_i = cl_init_checkout(), mem_s = cl_step_checkout();
+#if TR_HOLD
+  int mem_h = cl_hold_checkout(), mem_f = cl_flag_checkout();
+#endif
   for (long s = job->lo; s < job->hi; ++s) {{
     const double* P = job->P + s * TR_NP;
     double *cur = za, *nxt = zb, *tmp;
@@ -75,13 +86,24 @@ static void* tr_worker(void* vjob) {{
     long n = (long) P[TR_I_NSTEPS];
     arg[1] = wext; arg[2] = P;
     for (long k = 0; k < n; ++k) {{
+#if TR_HOLD
+      arg[0] = cur; arg[1] = P; res[0] = &flag;
+      if (cl_flag(arg, res, iw, w, mem_f)) {{ job->status = 3; break; }}
+      arg[1] = wext; arg[2] = P; res[0] = nxt;
+      if ((flag != 0. ? cl_step(arg, res, iw, w, mem_s) : cl_hold(arg, res, iw, w, mem_h))) {{
+        job->status = 3; break; }}
+#else
       arg[0] = cur; res[0] = nxt;
       if (cl_step(arg, res, iw, w, mem_s)) {{ job->status = 3; break; }}
+#endif
       tmp = cur; cur = nxt; nxt = tmp;
     }}
     memcpy(job->Z + s * TR_NZ, cur, sizeof(double) * TR_NZ);
   }}
   cl_init_release(mem_i); cl_step_release(mem_s);
+#if TR_HOLD
+  cl_hold_release(mem_h); cl_flag_release(mem_f);
+#endif
 done:
   free(arg); free(res); free(iw); free(w);
   return NULL;
@@ -140,6 +162,7 @@ _LANE_DRIVER = r"""
 #define TR_I_NSTEPS {i_nsteps}
 #define TR_L {lanes}
 #define TR_G TR_L
+#define TR_HOLD {hold}  /* 1: tr_hold_lanes at the samples where tr_flag_lanes is 0 in every lane */
 
 {tables}
 {step}
@@ -178,7 +201,15 @@ static void* tr_worker(void* vjob) {{
     }}
     double *cur = za, *nxt = zb, *tmp;
     for (long k = 0; k < nmax; ++k) {{
+#if TR_HOLD
+      double fl[TR_L], any = 0.;
+      tr_flag_lanes(cur, Pl, fl);
+      for (int l = 0; l < TR_L; ++l) any += fl[l] != 0.;
+      if (any != 0.) tr_step_lanes(cur, wx, Pl, nxt);
+      else tr_hold_lanes(cur, wx, Pl, nxt);
+#else
       tr_step_lanes(cur, wx, Pl, nxt);
+#endif
       tmp = cur; cur = nxt; nxt = tmp;
       for (int l = 0; l < TR_L; ++l)  /* a lane whose run ends here: its final state out */
         if (n_l[l] == k + 1 && s0 + l < job->hi)
@@ -210,15 +241,21 @@ def loop_sources(loop: ClosedLoop, lanes: int | None = None,
     CasADi's C, one scenario per call. The driver file says which (``TR_L`` is defined for lanes).
     """
     fmt = {"nz": len(loop.z), "np_": len(loop.P), "i_nsteps": loop.P.index("sim.n_steps")}
+    # a multirate scheme: the step of its own samples, and the hold between them
+    hold = loop.multirate(log=False)
     step = (lane_step_source(loop.step_without_log, "tr_step_lanes", lanes, vector_trig) if lanes
             else None)
     if step is None:
-        files = generate_c([loop.init, loop.step_without_log], "twinrotor_loop")
-        files["tr_driver.c"] = (_DRIVER + _RUN).format(**fmt)
+        files = generate_c([loop.init, loop.step_without_log, *(hold or ())], "twinrotor_loop")
+        files["tr_driver.c"] = (_DRIVER + _RUN).format(**fmt, hold=int(hold is not None))
         return files
+    if hold is not None:
+        parts = (lane_step_source(hold[0], "tr_hold_lanes", lanes, vector_trig),
+                 lane_step_source(hold[1], "tr_flag_lanes", lanes, vector_trig))
+        hold = None if None in parts else parts
     files = generate_c([loop.init], "twinrotor_loop")
     files["tr_driver.c"] = (_LANE_DRIVER + _RUN).format(
-        **fmt, lanes=lanes, step=step,
+        **fmt, lanes=lanes, step=step + "".join(hold or ()), hold=int(hold is not None),
         tables=(VECTOR_TRIG if vector_trig else "") + table_definitions(loop.step_without_log))
     return files
 

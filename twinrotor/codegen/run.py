@@ -51,6 +51,7 @@ _DRIVER = r"""
 #define TR_NP {np_}
 #define TR_NEXT {n_ext}
 #define TR_NLOG {n_log}
+#define TR_HOLD {hold}  /* 1: {step}_hold at the samples where cl_flag is 0 (a multirate scheme) */
 
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
@@ -62,6 +63,12 @@ static int tr_alloc(tr_work* m) {{
   cl_init_work(&na2, &nr2, &ni2, &nw2);
   na = tr_max(tr_max(na, na2), 3); nr = tr_max(tr_max(nr, nr2), 2);
   ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+#if TR_HOLD
+  {step}_hold_work(&na2, &nr2, &ni2, &nw2);
+  na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+  cl_flag_work(&na2, &nr2, &ni2, &nw2);
+  na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+#endif
   m->arg = malloc(sizeof(double*) * na);
   m->res = malloc(sizeof(double*) * nr);
   m->iw = malloc(sizeof(casadi_int) * (ni + 1));
@@ -96,16 +103,31 @@ int tr_run(const double* P, double* z, long n, const double* W, long ldw, double
   int status = tr_alloc(&m) ? 1 : 0;
   if (!status) {{
     int mem = {step}_checkout();
+#if TR_HOLD
+    int mem_h = {step}_hold_checkout(), mem_f = cl_flag_checkout();
+    double flag;
+#endif
     memset(wk, 0, sizeof(wk));
-    m.arg[1] = wk; m.arg[2] = P;
     for (long k = 0; k < n; ++k) {{
       if (W) for (int j = 0; j < TR_NEXT; ++j) wk[j] = W[j * ldw + k];
-      m.arg[0] = cur; m.res[0] = nxt; m.res[1] = lk;
+#if TR_HOLD
+      m.arg[0] = cur; m.arg[1] = P; m.res[0] = &flag;
+      if (cl_flag(m.arg, m.res, m.iw, m.w, mem_f)) {{ status = 3; break; }}
+#endif
+      m.arg[0] = cur; m.arg[1] = wk; m.arg[2] = P; m.res[0] = nxt; m.res[1] = lk;
+#if TR_HOLD
+      if ((flag != 0. ? {step}(m.arg, m.res, m.iw, m.w, mem)
+                      : {step}_hold(m.arg, m.res, m.iw, m.w, mem_h))) {{ status = 3; break; }}
+#else
       if ({step}(m.arg, m.res, m.iw, m.w, mem)) {{ status = 3; break; }}
+#endif
       if (L) for (int i = 0; i < TR_NLOG; ++i) L[i * ldl + k] = lk[i];
       tmp = cur; cur = nxt; nxt = tmp;
     }}
     {step}_release(mem);
+#if TR_HOLD
+    {step}_hold_release(mem_h); cl_flag_release(mem_f);
+#endif
     if (cur != z) memcpy(z, cur, sizeof(double) * TR_NZ);
   }}
   tr_free(&m);
@@ -122,10 +144,11 @@ int tr_nlog(void) {{ return TR_NLOG; }}
 def run_sources(loop: ClosedLoop) -> dict[str, str]:
     """``{filename: text}`` of the generated C of ``cl_init`` and the logged step, its header and
     the driver (:data:`_DRIVER`), for one closed loop."""
-    files = generate_c([loop.init, loop.step], "twinrotor_run")
+    hold = loop.multirate(log=True) or ()
+    files = generate_c([loop.init, loop.step, *hold], "twinrotor_run")
     files["tr_run_driver.c"] = _DRIVER.format(
         step=loop.step.name(), nz=len(loop.z), np_=len(loop.P), n_ext=loop.n_ext,
-        n_log=len(loop.log_names))
+        n_log=len(loop.log_names), hold=int(bool(hold)))
     return files
 
 

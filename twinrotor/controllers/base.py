@@ -293,8 +293,10 @@ class StepContext(_Base):
 
     def __init__(self, scheme_name, c, state_names, y, r, tau_meas, sat, k, P, P_layout, build,
                  frozen=(), analysis=False, alpha_now=None, tau_now=None, substep=None,
-                 n_substeps: int = 1, u_prev=None, r_rate=None):
+                 n_substeps: int = 1, u_prev=None, r_rate=None, phase=None):
         super().__init__(scheme_name, P, P_layout, build, state_names)
+        self.phase = phase  # None: every() symbolic; 0: the step of a sample where it is 0
+        self.flags = []  # the expressions of every() in this step
         self.y, self.r, self.tau_meas, self.sat, self.k = y, r, tau_meas, sat, k
         r_rate = ca.SX.zeros(4) if r_rate is None else r_rate
         self.r_dot, self.r_ddot = r_rate[0:2], r_rate[2:4]
@@ -349,9 +351,15 @@ class StepContext(_Base):
         runs at ``period`` (a multiple of ``sim.dt``, the scheme's :meth:`Scheme.validate`
         checks it) recomputes there and holds its command and state between them
         (:meth:`update_at`; return ``ca.if_else(flag, u, ctx.u_prev)``). The linear analysis
-        samples such a loop at ``period`` (:meth:`Scheme.analysis_config`), where the flag is 1."""
+        samples such a loop at ``period`` (:meth:`Scheme.analysis_config`), where the flag is 1.
+
+        The compiled loops run the step in two builds: the whole step at the samples where a
+        flag is 1, and, between them, the step built with every flag the constant 0, which
+        CasADi reduces to what the hold computes (the recomputation drops out of it)."""
         m = ca.floor(period / self.dt + 0.5)
-        return self.k - m * ca.floor(self.k / m) < 0.5  # k mod m, exact for whole k and m
+        flag = self.k - m * ca.floor(self.k / m) < 0.5  # k mod m, exact for whole k and m
+        self.flags.append(flag)
+        return ca.SX(0) if self.phase == 0 else flag
 
     def update_at(self, flag, name: str, value) -> None:
         """Set the next value of state ``name`` where ``flag`` is 1; keep it elsewhere."""

@@ -32,7 +32,7 @@ with 17 % overshoot on a 20 deg step, inside the voltage limits. The horizon (0.
 step's rise; the 20 ms period leaves 20 samples of the 1 kHz loop per solve.
 
 The solver is an accelerated projected gradient (FISTA) with a fixed number of iterations
-``mpc.iterations`` (20), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
+``mpc.iterations`` (15), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
 from the better (by the cost) of the unconstrained solution clipped to the limits and the previous
 period's solution shifted by one block (the warm start). Every iterate is projected onto the
 voltage limits, so the command never exceeds them, converged or not; when the projected-gradient
@@ -84,7 +84,7 @@ MPC_PARAMS = (
           build=True),
     Param("mpc.moves", 4, "-", "blocked moves per axis (blocks of 1, 2, 4, ... samples)", lo=1,
           hi=MAX_MOVES, integer=True, build=True),
-    Param("mpc.iterations", 20, "-", "fixed iterations of the QP solver per sample (the worst "
+    Param("mpc.iterations", 15, "-", "fixed iterations of the QP solver per sample (the worst "
           "case)", lo=1, hi=500, integer=True, build=True),
     Param("mpc.q_theta", 200.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
           tunable=True),
@@ -139,6 +139,11 @@ class MPCDesign:
         The soft rows z = Sx x + Sv v (3 N_POINTS rows: pitch, pitch rate, yaw rate).
     inv_L : float
         Step of the projected gradient, 1 / lambda_max(H + 2 rho Sv'Sv).
+    Hw, Fw, Kw, Svw, D : ndarray
+        The problem in the Jacobi-scaled variable w, v = D w (the solver's).
+    Mw : ndarray
+        I - inv_L (Hw + 2 rho Svw'Svw) (n x n): the gradient step's linear part in w, so that
+        w - inv_L grad(w) = Mw w - inv_L (Fw x + 2 rho Svw' Sx x) + 2 rho inv_L Svw' clip(z).
     u_trim : ndarray
         The steady voltages on top of the feed-forward at theta_design (V).
     M_r : ndarray
@@ -238,12 +243,15 @@ def _design(plant, theta0, Ts, N, moves, q, r, rho):
     # the Hessian; with the defaults it takes the penalised condition number from ~2e3 to ~50
     Dg = 1.0 / np.sqrt(np.diag(H + 2.0 * rho * Sv.T @ Sv))
     Hw, Fw, Svw = Dg[:, None] * H * Dg[None, :], Dg[:, None] * F, Sv * Dg[None, :]
-    L = float(np.max(np.linalg.eigvalsh(Hw + 2.0 * rho * Svw.T @ Svw)))
+    Hp = Hw + 2.0 * rho * Svw.T @ Svw  # the penalised Hessian with every soft row outside
+    L = float(np.max(np.linalg.eigvalsh(Hp)))
+    Mw = np.eye(n) - Hp / L
     # the steady voltages: the accelerations vanish at x = [r, 0]
     M_r = -np.linalg.solve(B[2:4], A[2:4, 0:2])
     return MPCDesign(Ts=Ts, A=A, B=B, Ad=Ad, Bd=Bd, blocks=blocks, H=H, F=F, K_unc=K_unc, Sx=Sx,
                      Sv=Sv, inv_L=1.0 / L, u_trim=u_trim, M_r=M_r, P=P, theta0=theta0,
-                     points=points, D=Dg[None, :], Hw=Hw, Fw=Fw, Kw=K_unc / Dg[:, None], Svw=Svw)
+                     points=points, D=Dg[None, :], Hw=Hw, Fw=Fw, Kw=K_unc / Dg[:, None], Svw=Svw,
+                     Mw=Mw)
 
 
 def _entry(name, i, j, config):
@@ -258,7 +266,7 @@ def _scalar(name, config):
 
 _NV = 2 * MAX_MOVES
 _NZ = 3 * N_POINTS
-_MATRICES = {"Hw": (_NV, _NV), "Fw": (_NV, 6), "Kw": (_NV, 6), "Sx": (_NZ, 6),
+_MATRICES = {"Hw": (_NV, _NV), "Mw": (_NV, _NV), "Fw": (_NV, 6), "Kw": (_NV, 6), "Sx": (_NZ, 6),
              "Svw": (_NZ, _NV), "D": (1, _NV), "u_trim": (1, 2), "M_r": (2, 2)}
 _DERIVED = tuple(
     Derived(f"mpc.{name}_{i}_{j}", "-", f"MPC design: {name}[{i}, {j}]",
@@ -290,12 +298,16 @@ class MPC(Scheme):
                for j in range(MAX_MOVES) for ax in ("theta", "psi")),
              # counters, not dynamics: held out of the linear analysis
              State("mpc_solves", "-", "solves so far", frozen=True),
-             State("mpc_unconverged", "-", "solves so far that ended above mpc.tol", frozen=True))
+             State("mpc_unconverged", "-", "solves so far that ended above mpc.tol", frozen=True),
+             # the last solve's, logged between the samples (where no solve runs)
+             State("mpc_last_residual", "V", "the last solve's mpc_residual", frozen=True),
+             State("mpc_last_converged", "-", "the last solve's mpc_converged", init=1.0,
+                   frozen=True))
     internals = (Signal("u_ff", "V", "gravity feed-forward voltage"),
-                 Signal("mpc_residual", "V", "projected-gradient residual after the last "
-                        "iteration"),
+                 Signal("mpc_residual", "V", "fixed-point residual of the solve's last "
+                        "projected-gradient step (between the samples: the last solve's)"),
                  Signal("mpc_converged", "-", "1 when the residual is below mpc.tol, else 0 "
-                        "(the last iterate is used)"),
+                        "(the last iterate is used; between the samples: the last solve's)"),
                  Signal("mpc_sample", "-", "1 at the MPC's samples, 0 where the command is held"))
 
     def validate(self, config) -> None:
@@ -366,33 +378,48 @@ class MPC(Scheme):
         z_lo = ca.vertcat(ca.repmat(-th_lim - r[0], N_POINTS, 1),
                           ca.repmat(-rates[0], N_POINTS, 1), ca.repmat(-rates[1], N_POINTS, 1))
 
-        def excess(w):
-            z = z0 + ca.mtimes(Sv, w)
-            return ca.fmax(z - z_hi, 0) - ca.fmax(z_lo - z, 0)
+        def clip_z(z):  # the soft rows' nearest point in their ranges (z_lo < z_hi)
+            return ca.fmin(ca.fmax(z, z_lo), z_hi)
 
-        def cost(w):
-            e = excess(w)
+        def cost(w, z):  # z = z0 + Sv w
+            e = z - clip_z(z)
             return 0.5 * ca.dot(w, ca.mtimes(H, w)) + ca.dot(g, w) + rho * ca.dot(e, e)
 
-        def grad(w):
-            return ca.mtimes(H, w) + g + 2.0 * rho * ca.mtimes(Sv.T, excess(w))
+        # the gradient step w - inv_L grad(w) = M w + c + Bt clip_z(z), z = z0 + Sv w: the
+        # penalty's gradient 2 rho Sv'(z - clip_z(z)) split into its linear part (in M) and the
+        # clipped rows, every scalar folded into M (a parameter), Bt and c (once a sample)
+        M = _matrix(ctx, "Mw", n, n)
+        Bt = (2.0 * rho * inv_L) * Sv.T
+        c = -inv_L * g - ca.mtimes(Bt, z0)
+
+        def gradient_step(w, z):
+            return ca.mtimes(M, w) + c + ca.mtimes(Bt, clip_z(z))
 
         v_prev = ca.vertcat(*[ctx.state(f"v{j}_{ax}") for j in range(Nu) for ax in ("theta", "psi")])
         shifted = ca.vertcat(v_prev[2:], v_prev[n - 2:]) if Nu > 1 else v_prev
         w_a, w_b = clip(ca.mtimes(K_unc, xa)), clip(shifted / D)
-        w = ca.if_else(cost(w_a) <= cost(w_b), w_a, w_b)
+        z_a, z_b = z0 + ca.mtimes(Sv, w_a), z0 + ca.mtimes(Sv, w_b)
+        first = cost(w_a, z_a) <= cost(w_b, z_b)
+        w, z_y = ca.if_else(first, w_a, w_b), ca.if_else(first, z_a, z_b)
         y_k, t = w, 1.0
         for _ in range(iters):  # FISTA, its momentum coefficients numbers
-            w_new = clip(y_k - inv_L * grad(y_k))
+            w_new = clip(gradient_step(y_k, z_y))
+            y_last = y_k
             t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
             y_k = w_new + ((t - 1.0) / t_new) * (w_new - w)
+            z_y = z0 + ca.mtimes(Sv, y_k)
             w, t = w_new, t_new
-        # the fixed-point residual of the projected gradient, in volts
-        residual = ca.mmax(ca.fabs(D * (w - clip(w - inv_L * grad(w)))))
+        # the fixed-point residual of the last projected-gradient step, in volts: how far the
+        # step moved its point (0 at the solution); w is the step's result
+        residual = ca.mmax(ca.fabs(D * (w - y_last)))
         v = D * w
-        ctx.log("mpc_residual", residual)
         converged = ca.if_else(residual <= p("mpc.tol"), 1, 0)
-        ctx.log("mpc_converged", converged)
+        # logged: this sample's solve, or between the samples the last one's (so that the step
+        # between the samples computes no solve, logged or not)
+        ctx.log("mpc_residual", ca.if_else(slow, residual, ctx.state("mpc_last_residual")))
+        ctx.log("mpc_converged", ca.if_else(slow, converged, ctx.state("mpc_last_converged")))
+        ctx.update_at(slow, "mpc_last_residual", residual)
+        ctx.update_at(slow, "mpc_last_converged", converged)
         ctx.update_at(slow, "mpc_solves", ctx.state("mpc_solves") + 1)
         ctx.update_at(slow, "mpc_unconverged", ctx.state("mpc_unconverged") + 1 - converged)
         ctx.log("mpc_sample", slow)
