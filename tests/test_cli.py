@@ -49,6 +49,35 @@ def test_simulate_plot_and_csv(tmp_path):
     assert len(lines) == 1 + 2000
 
 
+def test_csv_rows_are_numpys_savetxt_bytes():
+    """The CSV writer's rows equal np.savetxt(fmt="%.10g") byte for byte on values that exercise
+    every branch: magnitudes 1e-15 .. 1e15, integers, short decimals, rounding ties and carries at
+    ten digits (9.9999999995, 1234567890.5), powers of ten across the exponent range, subnormals,
+    +-0, nan and +-inf."""
+    import io
+
+    import numpy as np
+
+    from twinrotor.result import csv_rows
+
+    rng = np.random.default_rng(7)
+    n = 40_000
+    special = [0.0, -0.0, np.nan, -np.nan, np.inf, -np.inf, 5e-324, 1e-320, 1e300, -1e305,
+               1.7976931348623157e308, 9.9999999995, 9.99999999949, 0.00099999999995, 1e-4,
+               9.9999999999e-5, 1e-5, 1234567890.5, 1234567891.5, 9999999999.5, 1e9, 1e10,
+               123456789012.0, 0.5, 2.5e-5, -1e100, 1e-100]
+    values = np.concatenate([rng.standard_normal(n) * 10.0 ** rng.integers(-15, 16, n),
+                             np.round(rng.standard_normal(n) * 1000, 3),
+                             rng.integers(-10**11, 10**11, n).astype(float),
+                             10.0 ** np.arange(-310, 308, 0.37), special])
+    X = values[: values.size // 7 * 7].reshape(-1, 7)
+    ref = io.BytesIO()
+    np.savetxt(ref, X, fmt="%.10g", delimiter=",")
+    assert csv_rows(X) == ref.getvalue()
+    assert csv_rows(np.array(special).reshape(-1, 1)) == "".join(
+        "%.10g\n" % x for x in special).encode()
+
+
 def test_list_params_shows_keys_with_units():
     """--list-params lists at least afc.inertia_scale, disturbance.gain and plant fields, with units."""
     proc = run("simulate", "--list-params")

@@ -12,13 +12,14 @@ a figure.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
 
 from twinrotor.metrics import AXES
 
-__all__ = ["SimulationResult", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
+__all__ = ["SimulationResult", "csv_rows", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
            "provenance_text",
            "metric_findings", "json_safe", "CHATTER_V", "SATURATION_FRACTION", "SOLVER_FRACTION"]
 
@@ -149,9 +150,10 @@ class SimulationResult:
         lines (each starting with ``#``) of the run's provenance
         (:meth:`twinrotor.params.Config.provenance`)."""
         header = ",".join(["t [s]"] + [f"{n} [{self.units[n]}]" for n in self.names])
-        np.savetxt(path, np.vstack([self.t, self.signals]).T, delimiter=",",
-                   header="\n".join(provenance_lines(self.controller, self.config) + [header]),
-                   comments="", fmt="%.10g")
+        head = "\n".join(provenance_lines(self.controller, self.config) + [header]) + "\n"
+        with open(path, "wb") as fh:
+            fh.write(head.encode())
+            fh.write(csv_rows(np.vstack([self.t, self.signals]).T))
 
     def plot(self, path=None):
         """The run as a figure (angles, voltages with limits, disturbance, AFC internals);
@@ -219,3 +221,105 @@ def json_safe(obj):
     if isinstance(obj, (float, np.floating)):
         return float(obj) if math.isfinite(obj) else None
     return obj
+
+
+# ------------------------------------------------------------------------------------------------
+#: Values formatted per call of :func:`_g10` (bounds the temporary arrays to a few tens of MB).
+_CHUNK = 1 << 14
+
+
+_P0 = 300  # _pow10()[_P0 + k] = 10.0 ** k
+
+
+@functools.lru_cache(maxsize=1)
+def _pow10():
+    return 10.0 ** np.arange(-_P0, _P0 + 1, dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=1)
+def _digits4():
+    """The four ASCII digits of 0 .. 9999 (10000 x 4, uint8) and their trailing zeros (4 for 0)."""
+    k = np.arange(10000)
+    digits = np.stack([k // 1000, k // 100 % 10, k // 10 % 10, k % 10], axis=1)
+    zeros = np.argmax(digits[:, ::-1] != 0, axis=1)
+    zeros[0] = 4
+    return (digits + 48).astype(np.uint8), zeros.astype(np.int64)
+
+
+def csv_rows(X) -> bytes:
+    """The rows of the 2-D array ``X`` as CSV text: each value as ``"%.10g" % value`` (Python's
+    formatting, so ``nan``, ``inf``, ``-0``), separated by commas, each row ended by a newline.
+
+    The same bytes as ``np.savetxt(f, X, fmt="%.10g", delimiter=",")``, faster: the digits of
+    many values are computed at once (the mantissa ``rint(|x| 10^(9 - e))``, exact where it is
+    not within 5e-5 of a rounding tie), those of the few values near a tie or outside
+    1e-290 .. 1e290 from Python's ``"%.9e"`` of each (the same rounding as ``%.10g``)."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2:
+        raise ValueError(f"csv_rows takes a 2-D array, got {X.ndim} dimensions")
+    flat, ncol = np.ascontiguousarray(X).ravel(), X.shape[1]
+    return b"".join(_g10(flat[i:i + _CHUNK], i, ncol) for i in range(0, flat.size, _CHUNK))
+
+
+def _g10(v, start, ncol) -> bytes:
+    """``"%.10g"`` of each of ``v`` followed by "," or (at the end of a row of ``ncol``) "\\n"."""
+    n = v.size
+    a = np.abs(v)
+    finite = np.isfinite(v)
+    num = finite & (a != 0.0)  # a mantissa of ten digits and an exponent
+    fast = num & (a >= 1e-290) & (a <= 1e290)
+    pow10 = _pow10()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        e = np.floor(np.log10(np.where(fast, a, 1.0))).astype(np.int64)
+        p = a * pow10[_P0 + 9 - e]
+        near = np.abs(p - np.floor(p) - 0.5) < 5e-5
+        for _ in range(2):  # log10 may be one off at a power of ten; the rounding may carry
+            m = np.rint(p)
+            step = (fast & (m >= 1e10)).astype(np.int64) - (fast & (m < 1e9))
+            if not step.any():
+                break
+            e += step
+            p = a * pow10[_P0 + 9 - e]
+            near |= np.abs(p - np.floor(p) - 0.5) < 5e-5
+        mant = np.where(fast, np.rint(p), 0.0).astype(np.int64)
+    for i in np.flatnonzero(num & (~fast | near)):  # Python's rounding: "d.ddddddddde+XX"
+        text = "%.9e" % a[i]
+        mant[i], e[i] = int(text[0] + text[2:11]), int(text[12:])
+    # the ten digits D_0 (most significant) .. D_9 as ASCII, four at a time through a table
+    t4, z4 = _digits4()
+    q, low = np.divmod(mant, 10000)
+    high, mid = np.divmod(q, 10000)
+    d_high, d_mid, d_low = t4[high], t4[mid], t4[low]
+    # significant digits: ten less the trailing zeros (1 for 0)
+    sig = 10 - np.where(low != 0, z4[low], 4 + np.where(mid != 0, z4[mid], 4 + z4[high]))
+    sig[mant == 0] = 1
+    sci = num & ((e < -4) | (e >= 10))
+    fixed_int = ~sci & (e >= 0)  # d..d[.d..d], and 0, nan, inf in D_0..D_2
+    fixed_frac = ~sci & (e < 0)  # 0.0..0d..d
+    bad = np.flatnonzero(~finite)
+    if bad.size:  # "nan" or "inf" in D_0 .. D_2
+        e[bad], sig[bad] = 2, 3
+        d_high[bad] = np.where(np.isnan(v[bad])[:, None], np.array([48, 48, 110, 97], np.uint8),
+                               np.array([48, 48, 105, 110], np.uint8))
+        d_mid[bad, 0] = np.where(np.isnan(v[bad]), 110, 102)
+    ex = np.abs(e)
+    W = 32
+    chars, keep = np.empty((n, W), np.uint8), np.empty((n, W), bool)
+    chars[:, 0], keep[:, 0] = 45, np.signbit(v) & ~np.isnan(v)  # "-"
+    chars[:, 1], chars[:, 2], keep[:, 1], keep[:, 2] = 48, 46, fixed_frac, fixed_frac  # "0."
+    for i in range(1, 4):  # the zeros after the point, -e - 1 of them
+        chars[:, 2 + i], keep[:, 2 + i] = 48, fixed_frac & (-e - 1 >= i)
+    for j in range(10):
+        digit = d_high[:, j + 2] if j < 2 else d_mid[:, j - 2] if j < 6 else d_low[:, j - 6]
+        chars[:, 6 + 2 * j], keep[:, 6 + 2 * j] = digit, (j < sig) | (fixed_int & (j <= e))
+        chars[:, 7 + 2 * j] = 46
+        keep[:, 7 + 2 * j] = (fixed_int & (e == j) & (sig > j + 1)) | (sci & (sig > 1) if j == 0
+                                                                    else False)
+    chars[:, 26], keep[:, 26] = 101, sci  # "e", its sign and two or three digits
+    chars[:, 27], keep[:, 27] = np.where(e < 0, 45, 43), sci
+    chars[:, 28], keep[:, 28] = ex // 100 + 48, sci & (ex >= 100)
+    chars[:, 29], keep[:, 29] = ex // 10 % 10 + 48, sci
+    chars[:, 30], keep[:, 30] = ex % 10 + 48, sci
+    last = (np.arange(start, start + n) % ncol) == ncol - 1
+    chars[:, 31], keep[:, 31] = np.where(last, 10, 44), True  # "\\n" or ","
+    return np.compress(keep.ravel(), chars.ravel()).tobytes()

@@ -94,6 +94,7 @@ def write_log(log, path, comments=()) -> None:
     """Write ``log`` as CSV (``# `` comment lines, then ``t [s],u_theta [V],u_psi [V],theta
     [rad],psi [rad]`` and, with references, ``r_theta [rad],r_psi [rad]``; %.10g), atomically."""
     from twinrotor.outdir import atomic_path
+    from twinrotor.result import csv_rows
 
     cols = [log.t, log.u[:, 0], log.u[:, 1], log.y[:, 0], log.y[:, 1]]
     header = "t [s],u_theta [V],u_psi [V],theta [rad],psi [rad]"
@@ -101,9 +102,9 @@ def write_log(log, path, comments=()) -> None:
         cols += [log.r[:, 0], log.r[:, 1]]
         header += ",r_theta [rad],r_psi [rad]"
     text = "".join(f"# {' '.join(str(c).split())}\n" for c in comments) + header
-    with atomic_path(path) as tmp:
-        np.savetxt(tmp, np.column_stack(cols), delimiter=",", header=text, comments="",
-                   fmt="%.10g")
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write((text + "\n").encode())
+        fh.write(csv_rows(np.column_stack(cols)))
 
 
 @dataclasses.dataclass(frozen=True)
