@@ -16,7 +16,7 @@ from twinrotor.params import Config
 
 
 #: Smaller builds of the schemes whose step is long (the same operations, fewer of them): the MPC
-#: with 3 solver iterations on 2 moves per axis (its default build, 20 iterations on 4 moves, is
+#: with 3 solver iterations on 2 moves per axis (its default build, 15 iterations on 4 moves, is
 #: checked against simulate through export-controller in tests/test_export.py).
 _SMALL = {"mpc": {"mpc.iterations": 3, "mpc.moves": 2}}
 

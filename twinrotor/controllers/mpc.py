@@ -35,9 +35,12 @@ The solver is an accelerated projected gradient (FISTA) with a fixed number of i
 ``mpc.iterations`` (15), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
 from the better (by the cost) of the unconstrained solution clipped to the limits and the previous
 period's solution shifted by one block (the warm start). Every iterate is projected onto the
-voltage limits, so the command never exceeds them, converged or not; when the projected-gradient
-residual after the last iteration exceeds ``mpc.tol`` (0.01 V), the last iterate is used and the
-internal ``mpc_converged`` is 0 (the residual is logged as ``mpc_residual``). Without an active
+voltage limits, so the command never exceeds them, converged or not; when the fixed-point
+residual of the last projected-gradient step (how far it moved its point, in volts) exceeds
+``mpc.tol`` (0.01 V), the last iterate is used and the internal ``mpc_converged`` is 0 (the
+residual is logged as ``mpc_residual``). Each gradient step is ``Mw w + c + Bt clip(z)``: the
+penalty's gradient split into its linear part, folded with the step 1/L into ``Mw`` (a derived
+matrix), and the soft rows clipped to their ranges. Without an active
 constraint the unconstrained solution is the exact minimiser and the iterations leave it: the
 MPC is then the linear controller du = K_mpc x (:func:`mpc_design` gives K_mpc), which is what
 ``twinrotor margins`` analyses (at its sample period, :meth:`MPC.analysis_config`).
@@ -51,7 +54,9 @@ check this solver's solution against ``qrqp`` on the same QP.
 
 The MPC holds its command between its samples: ``mpc.period`` is a multiple of ``sim.dt``, and the
 step recomputes only at the samples k = 0, m, 2m, ... (m = period / dt), through
-:meth:`twinrotor.controllers.base.StepContext.every`, which any scheme can use.
+:meth:`twinrotor.controllers.base.StepContext.every`, which any scheme can use; the compiled loops
+run, between the samples, the step built with that flag the constant 0, where no solve is left
+(:attr:`twinrotor.closed_loop.ClosedLoop.step_hold`).
 """
 
 from __future__ import annotations
