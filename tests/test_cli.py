@@ -49,7 +49,7 @@ def test_simulate_plot_and_csv(tmp_path):
     assert len(lines) == 1 + 2000
 
 
-def test_csv_rows_are_numpys_savetxt_bytes():
+def test_csv_rows_are_numpys_savetxt_bytes(tmp_path):
     """The CSV writer's rows equal np.savetxt(fmt="%.10g") byte for byte on values that exercise
     every branch: magnitudes 1e-15 .. 1e15, integers, short decimals, rounding ties and carries at
     ten digits (9.9999999995, 1234567890.5), powers of ten across the exponent range, subnormals,
@@ -76,6 +76,22 @@ def test_csv_rows_are_numpys_savetxt_bytes():
     assert csv_rows(X) == ref.getvalue()
     assert csv_rows(np.array(special).reshape(-1, 1)) == "".join(
         "%.10g\n" % x for x in special).encode()
+    assert csv_rows(np.zeros((3, 0))) == b"\n\n\n"
+    for bad in (np.array([[1 + 2j]]), np.array([["1.5"]]), np.array([[None]])):
+        with pytest.raises(TypeError, match="real numbers"):
+            csv_rows(bad)
+    # write_csv: a block of rows at a time, to a path, a .gz path or an open text file
+    import gzip
+
+    from twinrotor.result import write_csv
+
+    cols = list(X[:5000].T)
+    text = "# head\n" + ref.getvalue().decode()[:len(csv_rows(X[:5000]))]
+    plain, packed, buf = tmp_path / "a.csv", tmp_path / "a.csv.gz", io.StringIO()
+    for target in (plain, packed, buf):
+        write_csv(target, "# head", cols)
+    assert plain.read_text() == gzip.decompress(packed.read_bytes()).decode() == buf.getvalue() \
+        == text
 
 
 def test_list_params_shows_keys_with_units():

@@ -263,8 +263,8 @@ def test_hold_step_equals_the_whole_step_between_the_samples():
         z_next, log = (np.array(v).ravel() for v in cl.step(z, w, P))
         if flag == 0.0:
             z_h, log_h = (np.array(v).ravel() for v in cl.step_hold(z, w, P))
-            np.testing.assert_array_equal(z_h, z_next)
-            np.testing.assert_array_equal(log_h, log)
+            np.testing.assert_array_equal(z_h.view(np.uint64), z_next.view(np.uint64))
+            np.testing.assert_array_equal(log_h.view(np.uint64), log.view(np.uint64))
             compared += 1
         z = z_next
     k = np.arange(cfg.n_steps)

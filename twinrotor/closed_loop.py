@@ -5,7 +5,7 @@
 log, concatenated from what the components declare (the plant, the scheme, every registered
 disturbance and metric), and one SX Function
 
-    ``cl_<scheme>(z, w_ext, P) -> (z_next, log)``
+    ``cl_step_<scheme>(z, w_ext, P) -> (z_next, log)``
 
 with ``w_ext`` a user disturbance sample (the ``array`` kind). The same Function is mapped over
 time with ``mapaccum`` in blocks for :func:`simulate`, and exported to C for sweeps
@@ -523,7 +523,7 @@ class ClosedLoop:
 
     @functools.cached_property
     def step(self) -> ca.Function:
-        """``cl_<scheme>(z, w_ext, P) -> (z_next, log)``: one sample of the closed loop."""
+        """``cl_step_<scheme>(z, w_ext, P) -> (z_next, log)``: one sample of the closed loop."""
         return self._step(self.controller, "")
 
     @functools.cached_property
@@ -540,7 +540,7 @@ class ClosedLoop:
 
     @functools.cached_property
     def step_hold(self) -> ca.Function | None:
-        """``cl_<scheme>_hold(z, w_ext, P) -> (z_next, log)``: :attr:`step` where
+        """``cl_step_<scheme>_hold(z, w_ext, P) -> (z_next, log)``: :attr:`step` where
         :attr:`sample_flag` is 0 (:attr:`controller_hold` in the loop); None without one."""
         return None if self.controller_hold is None else self._step(self.controller_hold, "_hold")
 
@@ -585,7 +585,8 @@ class ClosedLoop:
             "psi_meas": y[1], "v_theta": v[0], "v_psi": v[1]}
         core |= dict(zip(self.log_names[len(CORE_LOG):], ca.vertsplit(ca.vertcat(mlog, w))))
         log = self.log.assemble(core)
-        return ca.Function("cl_" + c_identifier(self.scheme.name) + suffix, [z, w_ext, P],
+        # "cl_step_" + the scheme: no scheme's name makes it "cl_init" or "cl_flag"
+        return ca.Function("cl_step_" + c_identifier(self.scheme.name) + suffix, [z, w_ext, P],
                            [z_next, log], ["z", "w_ext", "P"], ["z_next", "log"])
 
     def sample_map(self):

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 import math
 
 import numpy as np
 
 from twinrotor.metrics import AXES
 
-__all__ = ["SimulationResult", "csv_rows", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
+__all__ = ["SimulationResult", "csv_rows", "write_csv", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
            "provenance_text",
            "metric_findings", "json_safe", "CHATTER_V", "SATURATION_FRACTION", "SOLVER_FRACTION"]
 
@@ -150,10 +151,8 @@ class SimulationResult:
         lines (each starting with ``#``) of the run's provenance
         (:meth:`twinrotor.params.Config.provenance`)."""
         header = ",".join(["t [s]"] + [f"{n} [{self.units[n]}]" for n in self.names])
-        head = "\n".join(provenance_lines(self.controller, self.config) + [header]) + "\n"
-        with open(path, "wb") as fh:
-            fh.write(head.encode())
-            fh.write(csv_rows(np.vstack([self.t, self.signals]).T))
+        head = "\n".join(provenance_lines(self.controller, self.config) + [header])
+        write_csv(path, head, [self.t, *self.signals])
 
     def plot(self, path=None):
         """The run as a figure (angles, voltages with limits, disturbance, AFC internals);
@@ -254,11 +253,39 @@ def csv_rows(X) -> bytes:
     many values are computed at once (the mantissa ``rint(|x| 10^(9 - e))``, exact where it is
     not within 5e-5 of a rounding tie), those of the few values near a tie or outside
     1e-290 .. 1e290 from Python's ``"%.9e"`` of each (the same rounding as ``%.10g``)."""
-    X = np.asarray(X, dtype=np.float64)
+    X = np.asarray(X)
     if X.ndim != 2:
         raise ValueError(f"csv_rows takes a 2-D array, got {X.ndim} dimensions")
-    flat, ncol = np.ascontiguousarray(X).ravel(), X.shape[1]
+    if X.dtype.kind not in "biuf":
+        raise TypeError(f"csv_rows takes real numbers, got dtype {X.dtype}")
+    if X.shape[1] == 0:
+        return b"\n" * X.shape[0]
+    flat, ncol = np.ascontiguousarray(X, dtype=np.float64).ravel(), X.shape[1]
     return b"".join(_g10(flat[i:i + _CHUNK], i, ncol) for i in range(0, flat.size, _CHUNK))
+
+
+def write_csv(path, head: str, columns) -> None:
+    """Write ``head`` (lines, no final newline) then the rows of ``columns`` (equal-length 1-D
+    arrays) as :func:`csv_rows` text to ``path`` (``.gz``: gzip-compressed) or to an open file
+    (text or binary), a block of rows at a time (the text is never held whole)."""
+    import contextlib
+    import gzip
+
+    n = len(columns[0]) if columns else 0
+    rows = max(1, _CHUNK // max(len(columns), 1))
+    with contextlib.ExitStack() as stack:
+        if hasattr(path, "write"):
+            fh = path
+        else:
+            fh = stack.enter_context((gzip.open if str(path).endswith(".gz") else open)(path, "wb"))
+        binary = not isinstance(fh, io.TextIOBase)
+
+        def put(data: bytes):
+            fh.write(data if binary else data.decode())
+
+        put((head + "\n").encode())
+        for a in range(0, n, rows):
+            put(csv_rows(np.stack([np.asarray(c)[a:a + rows] for c in columns], axis=1)))
 
 
 def _g10(v, start, ncol) -> bytes:

@@ -1,7 +1,7 @@
 """One logged run of the closed loop as compiled C: what :func:`twinrotor.simulate` runs.
 
 For one closed loop (:class:`twinrotor.closed_loop.ClosedLoop`), CasADi generates C for
-``cl_init`` and the logged step ``cl_<scheme>(z, w_ext, P) -> (z_next, log)``, the very Functions
+``cl_init`` and the logged step ``cl_step_<scheme>(z, w_ext, P) -> (z_next, log)``, the very Functions
 that :meth:`~twinrotor.closed_loop.ClosedLoop.run` evaluates in the CasADi virtual machine. A
 small driver written here loops the step over the samples with the state in place, reads each
 sample's external input from a column of ``W`` and writes each sample's log into a column of a

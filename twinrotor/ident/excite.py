@@ -94,7 +94,7 @@ def write_log(log, path, comments=()) -> None:
     """Write ``log`` as CSV (``# `` comment lines, then ``t [s],u_theta [V],u_psi [V],theta
     [rad],psi [rad]`` and, with references, ``r_theta [rad],r_psi [rad]``; %.10g), atomically."""
     from twinrotor.outdir import atomic_path
-    from twinrotor.result import csv_rows
+    from twinrotor.result import write_csv
 
     cols = [log.t, log.u[:, 0], log.u[:, 1], log.y[:, 0], log.y[:, 1]]
     header = "t [s],u_theta [V],u_psi [V],theta [rad],psi [rad]"
@@ -102,9 +102,8 @@ def write_log(log, path, comments=()) -> None:
         cols += [log.r[:, 0], log.r[:, 1]]
         header += ",r_theta [rad],r_psi [rad]"
     text = "".join(f"# {' '.join(str(c).split())}\n" for c in comments) + header
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        fh.write((text + "\n").encode())
-        fh.write(csv_rows(np.column_stack(cols)))
+    with atomic_path(path) as tmp:
+        write_csv(tmp, text, cols)
 
 
 @dataclasses.dataclass(frozen=True)
