@@ -20,9 +20,9 @@ import numpy as np
 
 from twinrotor.metrics import AXES
 
-__all__ = ["SimulationResult", "csv_rows", "write_csv", "STATE_LABELS", "INPUT_LABELS", "OUTPUT_LABELS", "provenance_lines",
-           "provenance_text",
-           "metric_findings", "json_safe", "CHATTER_V", "SATURATION_FRACTION", "SOLVER_FRACTION"]
+__all__ = ["SimulationResult", "csv_rows", "write_csv", "STATE_LABELS", "INPUT_LABELS",
+           "OUTPUT_LABELS", "provenance_lines", "provenance_text", "metric_findings", "json_safe",
+           "CHATTER_V", "SATURATION_FRACTION", "SOLVER_FRACTION"]
 
 #: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
 CHATTER_V = 1.0
@@ -223,10 +223,9 @@ def json_safe(obj):
 
 
 # ------------------------------------------------------------------------------------------------
-#: Values formatted per call of :func:`_g10` (bounds the temporary arrays to a few tens of MB).
+#: Values formatted per call of :func:`_g10`: its temporary arrays (about 40 bytes per value)
+#: stay within the CPU's second-level cache.
 _CHUNK = 1 << 14
-
-
 _P0 = 300  # _pow10()[_P0 + k] = 10.0 ** k
 
 
@@ -339,9 +338,10 @@ def _g10(v, start, ncol) -> bytes:
     for j in range(10):
         digit = d_high[:, j + 2] if j < 2 else d_mid[:, j - 2] if j < 6 else d_low[:, j - 6]
         chars[:, 6 + 2 * j], keep[:, 6 + 2 * j] = digit, (j < sig) | (fixed_int & (j <= e))
-        chars[:, 7 + 2 * j] = 46
-        keep[:, 7 + 2 * j] = (fixed_int & (e == j) & (sig > j + 1)) | (sci & (sig > 1) if j == 0
-                                                                    else False)
+        point = fixed_int & (e == j) & (sig > j + 1)  # the point after D_j
+        if j == 0:
+            point |= sci & (sig > 1)
+        chars[:, 7 + 2 * j], keep[:, 7 + 2 * j] = 46, point
     chars[:, 26], keep[:, 26] = 101, sci  # "e", its sign and two or three digits
     chars[:, 27], keep[:, 27] = np.where(e < 0, 45, 43), sci
     chars[:, 28], keep[:, 28] = ex // 100 + 48, sci & (ex >= 100)
