@@ -49,7 +49,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     import twinrotor as tr
-    from twinrotor.bench import machine
+    from twinrotor.engines.bench import machine
 
     m = machine()
     print(f"machine: {m['cpu']}, {m['cores']} cores, ISA {m['isa']} ({m['lanes']} lanes); "

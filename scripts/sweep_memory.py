@@ -10,7 +10,7 @@ import resource
 import sys
 import time
 
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 
 def main(argv=None):

@@ -1,6 +1,6 @@
 """The import layers hold (import-linter contracts in pyproject.toml): model < components <
-configuration < closed loop < codegen < sweep/analysis < reproduce/bench < cli, and no import
-cycle between the modules of any subpackage."""
+configuration < closed loop < codegen < analysis/ident < diagnostics < engines < studies < cli,
+and no import cycle between the modules of any subpackage."""
 
 import subprocess
 import sys

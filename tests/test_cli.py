@@ -181,7 +181,7 @@ def test_angle_values_take_deg_and_rad_suffixes(capsys):
     digest equal, 1e-15; radians(20) by the math library), `0.35rad` is 0.35; a rate takes
     deg/s, a schedule's values deg; --theta0 reads a bare number as degrees and 20deg, 0.35rad in
     their units (1e-15)."""
-    from twinrotor.cli import _theta0_arg
+    from twinrotor.cli.margins import _theta0_arg
     from twinrotor.params import Config, parse_assignments
 
     runs = {}

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 
 from twinrotor.closed_loop import simulate
-from twinrotor.compare import (HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS, compare, tune_population,
+from twinrotor.studies.compare import (HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS, compare, tune_population,
                                write_report)
 from twinrotor.params import Config
 
@@ -124,7 +124,7 @@ def test_tune_budget_in_evaluations_and_refused_points():
     """`tune(max_evaluations=11)` evaluates exactly 11 points (the start and two generations of
     5) for the self-tuner, whose search box holds points it refuses as a configuration
     (st.kp_min above st.kp_max): those score as invalid (2e6) instead of ending the search."""
-    from twinrotor.tune import INVALID, tune
+    from twinrotor.engines.tune import INVALID, tune
 
     res = tune("st-pid-afc", Config().with_overrides({"sim.duration": 4.0}), disturbances=("sine",),
                budget=600.0, max_evaluations=11)
@@ -139,7 +139,7 @@ def test_report_tables_use_one_angle_unit(tmp_path):
     3 printed digits)."""
     import re
 
-    from twinrotor.compare import _markdown
+    from twinrotor.studies.compare import _markdown
 
     res = compare(Config().with_overrides({"sim.duration": 6.0}), draws=0, schemes=("pid-afc",),
                   dob=False)

@@ -362,7 +362,7 @@ def test_scheme_file_parameters_settable_without_plugin(tmp_path):
     assert set(df["controller"]) == {"pd-ff-i"} and len(df) == 2
     spec = json.loads((out / "sweep.json").read_text())["sweep"]
     assert spec["axes"][0][1] == [str(EXAMPLE.resolve())]
-    from twinrotor.sweep import run_chunk
+    from twinrotor.engines.sweep import run_chunk
 
     here = os.getcwd()
     try:

@@ -24,6 +24,7 @@ import time
 import pytest
 
 from twinrotor import cli
+from twinrotor.cli import common as cli_common
 from twinrotor.components import DISTURBANCES, PARAMS, SCHEMES, unregister
 from twinrotor.controllers.estimators import EST_PARAMS
 from twinrotor.errors import TwinrotorInputError
@@ -65,7 +66,7 @@ def _call(argv):
         try:
             args = _PARSER.parse_args(argv)
             args.debug = False
-            rc = cli._run(args.func, args)
+            rc = cli_common.run_command(args.func, args)
         except SystemExit as exc:  # argparse
             rc = exc.code
     lines = [ln for ln in err.getvalue().splitlines() if not ln.startswith("twinrotor: warning:")]
@@ -275,7 +276,7 @@ def test_tune_compare_sweep_flags_are_refused_before_any_run(tmp_path, argv, nee
 def test_objective_in_scientific_notation_is_accepted():
     """'1e-3*itae' is the weight 0.001 of itae (the reference: the float of the text), and the
     other spellings of a weighted sum parse to the same terms."""
-    from twinrotor.tune import parse_objective
+    from twinrotor.engines.tune import parse_objective
 
     assert parse_objective("1e-3*itae") == [(1e-3, "itae")]
     assert parse_objective("itae + 2.5E+2 * jerk_rms - effort_rms") == [
@@ -332,7 +333,7 @@ def test_boundary_errors_one_line_and_debug_traceback(monkeypatch):
         for debug in (False, True):
             err = io.StringIO()
             with contextlib.redirect_stderr(err):
-                rc = cli._run(boom, argparse.Namespace(debug=debug))
+                rc = cli_common.run_command(boom, argparse.Namespace(debug=debug))
             lines = err.getvalue().splitlines()
             assert rc == status, (exc, rc)
             assert lines[-1].startswith("twinrotor: ") and "Traceback" not in lines[-1]
@@ -362,7 +363,7 @@ def test_afc_analysis_failure_is_a_warning_not_a_crash(monkeypatch):
     import numpy as np
 
     import twinrotor.analysis.afc_stability as afc_stability
-    from twinrotor.diagnostics import simulate
+    from twinrotor.engines.run import simulate
 
     def fail(*args, **kw):
         raise np.linalg.LinAlgError("Array must not contain infs or NaNs")

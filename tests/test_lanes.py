@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from twinrotor.bench import handwritten_loop, numpy_loop, python_loop
+from twinrotor.engines.bench import handwritten_loop, numpy_loop, python_loop
 from twinrotor.closed_loop import closed_loop, scheme_names
 from twinrotor.codegen.build import build_shared
 from twinrotor.codegen.lanes import VECTOR_TRIG, isa_flags, lane_step_source, vector_trig_available

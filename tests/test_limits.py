@@ -48,7 +48,7 @@ def test_tune_a_billion_draws_refused_before_any_run(tmp_path, monkeypatch):
     assert f"{scenarios:.3g} scenarios x 30,000 samples = {scenarios * 30000:.3g}" in line, line
     assert not out.exists() and not (tmp_path / "tune").exists()
 
-    import twinrotor.tune as tune_mod
+    import twinrotor.engines.tune as tune_mod
 
     def never(*a, **k):
         raise AssertionError("ran although the work is over the limit")
@@ -94,7 +94,7 @@ def test_compare_over_the_limit_refused(tmp_path):
 def test_compare_work_counts_the_runs_it_makes():
     """compare_work's scenario count equals the rows of what compare then runs (one scheme,
     one draw, no DOB study, 1 s): 8 disturbance runs x 2 plants."""
-    from twinrotor.compare import compare, compare_work
+    from twinrotor.studies.compare import compare, compare_work
     from twinrotor.params import Config
 
     cfg = Config().with_overrides({"sim.duration": 6.0})
@@ -124,7 +124,7 @@ def test_npy_whose_header_lies_refused_without_allocating(tmp_path, monkeypatch)
     """A 200-byte .npy claiming shape (1e11,) (800 GB): refused from its header, numpy.load never
     called (it would try to allocate); on the command line exit 2 in one line naming the shape.
     A complete .npy still loads, value for value."""
-    from twinrotor import cli
+    from twinrotor.cli import simulate as cli_simulate
 
     bad = _lying_npy(tmp_path / "huge.npy", (10 ** 11,))
     assert os.path.getsize(bad) == 200
@@ -140,8 +140,8 @@ def test_npy_whose_header_lies_refused_without_allocating(tmp_path, monkeypatch)
 
     monkeypatch.setattr(np, "load", load)
     with pytest.raises(TwinrotorInputError, match=r"claims shape \(100000000000,\)"):
-        cli._load_disturbance_file(str(bad))
-    assert np.array_equal(cli._load_disturbance_file(str(good)), w)
+        cli_simulate._load_disturbance_file(str(bad))
+    assert np.array_equal(cli_simulate._load_disturbance_file(str(good)), w)
     proc = _cli("simulate", "--disturbance-file", bad, cwd=tmp_path)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "(800 GB) but the file holds 72 B" in proc.stderr, proc.stderr
@@ -153,7 +153,7 @@ def test_npy_too_large_for_memory_and_huge_csv_refused_before_reading(tmp_path, 
     numpy.loadtxt and pandas.read_csv never called."""
     import pandas as pd
 
-    from twinrotor import cli
+    from twinrotor.cli import simulate as cli_simulate
 
     n = 600_000_000
     assert 8 * n > MAX_MEMORY
@@ -171,9 +171,9 @@ def test_npy_too_large_for_memory_and_huge_csv_refused_before_reading(tmp_path, 
     for mod, name in ((np, "load"), (np, "loadtxt"), (pd, "read_csv")):
         monkeypatch.setattr(mod, name, never)
     with pytest.raises(TwinrotorInputError, match="4.8 GB of memory exceeds the limit of 4 GB"):
-        cli._load_disturbance_file(str(big))
+        cli_simulate._load_disturbance_file(str(big))
     with pytest.raises(TwinrotorInputError, match=r"2\.5e\+09 array values x 8 B = 20 GB"):
-        cli._load_disturbance_file(str(csv))
+        cli_simulate._load_disturbance_file(str(csv))
 
 
 def test_disturbance_file_of_the_wrong_length_refused_before_reading(tmp_path, monkeypatch):
@@ -183,7 +183,7 @@ def test_disturbance_file_of_the_wrong_length_refused_before_reading(tmp_path, m
     CSV still loads."""
     import pandas as pd
 
-    from twinrotor import cli
+    from twinrotor.cli import simulate as cli_simulate
 
     n = 10 ** 8
     big = _lying_npy(tmp_path / "long.npy", (n,), data=b"")
@@ -202,10 +202,10 @@ def test_disturbance_file_of_the_wrong_length_refused_before_reading(tmp_path, m
         monkeypatch.setattr(mod, name, never)
     monkeypatch.setattr(np, "loadtxt", lambda p, *a, **k: never() if str(p) == str(csv) else real(p, *a, **k))
     with pytest.raises(TwinrotorInputError, match=r"claims shape \(100000000,\); expected \(1000,\)"):
-        cli._load_disturbance_file(str(big), 1000)
+        cli_simulate._load_disturbance_file(str(big), 1000)
     with pytest.raises(TwinrotorInputError, match="expected duration / dt = 1000 rows"):
-        cli._load_disturbance_file(str(csv), 1000)
-    assert cli._load_disturbance_file(str(ok), 1000).shape == (1000, 2)
+        cli_simulate._load_disturbance_file(str(csv), 1000)
+    assert cli_simulate._load_disturbance_file(str(ok), 1000).shape == (1000, 2)
 
 
 def test_simulate_seeds_in_chunks_matches_each_seed_run_alone():
@@ -215,7 +215,7 @@ def test_simulate_seeds_in_chunks_matches_each_seed_run_alone():
     loop's trigonometry differs from the VM's by about 1e-13). One chunk of 10 gives the same
     numbers to 1e-12."""
     from twinrotor.closed_loop import simulate
-    from twinrotor.diagnostics import simulate_seeds
+    from twinrotor.engines.run import simulate_seeds
     from twinrotor.metrics import metric_columns
     from twinrotor.params import Config
 

@@ -21,7 +21,7 @@ import pytest
 from twinrotor.cache import sha256_file
 from twinrotor.cli import main
 from twinrotor.outdir import MARKER, OutputDir
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 
 def _tree(root):
@@ -128,8 +128,8 @@ def test_tune_force_writes(tmp_path, capsys, monkeypatch):
     """tune --force into a directory holding the user's tune.json replaces it with the tuning's
     own (its controller named), marks the directory, and a rerun without --force resumes there.
     (The before/after figure, six 10 s runs, is replaced by an empty one: not what is checked.)"""
-    import twinrotor.tune as tune_mod
-    from twinrotor.plots import plt, save_figure
+    import twinrotor.engines.tune as tune_mod
+    from twinrotor.viz.plots import plt, save_figure
 
     monkeypatch.setattr(tune_mod, "_figure", lambda res, base, path: save_figure(plt.figure(), path))
     d = tmp_path / "t"
@@ -161,10 +161,10 @@ def test_report_commands_force_writes(command, tmp_path, capsys, monkeypatch):
     report (the minutes of computing replaced by a stub that writes the command's names; the
     real runs are tests/test_compare.py, test_reproduce.py, test_rig.py); the directory is then
     the command's own: a rerun without --force is accepted."""
-    import twinrotor.compare as cmp
-    import twinrotor.reproduce as rep
-    import twinrotor.rig_report as rr
-    import twinrotor.rig_study as rs
+    import twinrotor.studies.compare as cmp
+    import twinrotor.studies.reproduce as rep
+    import twinrotor.studies.rig_report as rr
+    import twinrotor.studies.rig_study as rs
 
     name = "compare.md" if command == "compare" else "report.md"
     if command == "compare":
@@ -199,10 +199,10 @@ def test_report_commands_force_writes(command, tmp_path, capsys, monkeypatch):
 def test_committed_reports_are_their_commands_own():
     """reports/paper, reports/rig, reports/compare(-rig) and reports/tune/pid-afc, the default
     outputs, are accepted as their command's own directories (a marker, no foreign file)."""
-    from twinrotor.compare import OUTPUT_FILES as C
-    from twinrotor.reproduce import OUTPUT_FILES as R
-    from twinrotor.rig_report import OUTPUT_FILES as G
-    from twinrotor.tune import OUTPUT_FILES as T
+    from twinrotor.studies.compare import OUTPUT_FILES as C
+    from twinrotor.studies.reproduce import OUTPUT_FILES as R
+    from twinrotor.studies.rig_report import OUTPUT_FILES as G
+    from twinrotor.engines.tune import OUTPUT_FILES as T
 
     root = os.path.join(os.path.dirname(__file__), "..", "reports")
     for d, cmd, files in (("paper", "reproduce", R), ("rig", "rig-study", G), ("compare", "compare", C),
@@ -340,7 +340,7 @@ def test_unwritable_chunks_as_root_too(tmp_path, capsys, monkeypatch):
     """The refusal a read-only chunks/ gives a user, forced for root too: writing a chunk fails
     with PermissionError (injected where the chunk is written) -> exit 2, one line naming the
     chunk directory; no chunk file is kept; the next run resumes and equals the first run."""
-    import twinrotor.sweep as sweep_mod
+    import twinrotor.engines.sweep as sweep_mod
 
     d, ref = _sweep_dir_without_chunks(tmp_path)
     real = sweep_mod._write_table
@@ -369,7 +369,7 @@ def test_full_disk_is_one_line_and_resumes(tmp_path):
     results fails with one line. The rerun without a limit reuses those chunks (not rewritten),
     exits 0, and its table equals an in-memory run of the same sweep exactly (the same compiled
     loop)."""
-    import twinrotor.sweep as sweep_mod
+    import twinrotor.engines.sweep as sweep_mod
 
     sw = Sweep(axes=(("controller", ("pid",)), ("disturbance.kind", ("random",)),
                      ("disturbance.seed", range(8))), base=(("sim.duration", 0.5),), chunk_size=2)

@@ -16,7 +16,7 @@ from twinrotor import paper
 from twinrotor.closed_loop import simulate
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import NAMED_CONFIGS, Config
-from twinrotor.reproduce import _fmt
+from twinrotor.studies.reproduce import _fmt
 
 REPORT = Path(__file__).resolve().parents[1] / "reports" / "paper" / "report.md"
 _TABLE_METRICS = ("settling_time", "overshoot", "peak_time", "steady_state_error")

@@ -15,13 +15,14 @@ import pytest
 
 import twinrotor
 from twinrotor import cli
+from twinrotor.cli import simulate as cli_simulate
 from twinrotor.components import PARAMS
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.plant import PARAM_NAMES, Plant
 from twinrotor.paper import PAPER_CONFIG
 from twinrotor.params import Config
 from twinrotor.rig import RIGS
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 
 def _differs(a, b):
@@ -181,7 +182,7 @@ def test_simulate_csv_header_records_provenance_and_still_reads(tmp_path, capsys
     names = [c.split(" [")[0] for c in rows[0]]
     ref = np.array([[float(r[names.index("s_theta")]), float(r[names.index("s_psi")])]
                     for r in rows[1:]])
-    w = cli._load_disturbance_file(str(out), 1000)
+    w = cli_simulate._load_disturbance_file(str(out), 1000)
     assert w.shape == (1000, 2) and np.array_equal(w, ref)
     assert cli.main(["simulate", "--controller", "pid", "--disturbance-file", str(out),
                      "--duration", "1", "--json"]) == 0
@@ -241,8 +242,8 @@ def test_list_params_marks_exactly_the_changed_keys(capsys):
 def test_run_figure_title_names_scheme_config_rig_and_seeds():
     """The title of simulate --plot's figure names the scheme, the configuration, the rig and
     the seeds."""
-    from twinrotor.diagnostics import simulate
-    from twinrotor.plots import plot_run, plt
+    from twinrotor.engines.run import simulate
+    from twinrotor.viz.plots import plot_run, plt
 
     cfg = Config.rig("quanser").with_overrides({"sim.duration": 0.1, "disturbance.seed": 4})
     fig = plot_run(simulate("pid", cfg, check=False))

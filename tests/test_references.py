@@ -161,7 +161,7 @@ def test_a_pitch_reference_outside_the_range_is_refused_with_its_time():
     t_out = math.asin(Config().plant.theta_max / 0.9) / (2 * math.pi / 8.0)
     with pytest.raises(TwinrotorInputError, match=f"at t = {math.ceil(t_out / DT) * DT:.6g} s"):
         closed_loop("pid", cfg).vector(cfg)
-    from twinrotor.sweep import Sweep
+    from twinrotor.engines.sweep import Sweep
 
     with pytest.raises(TwinrotorInputError, match="leaves the pitch range"):
         Sweep(axes=(("controller", ("pid",)), ("ref.amplitude_pitch", (0.1, 0.9))),
@@ -250,7 +250,7 @@ def test_a_schedule_survives_the_configuration_file(tmp_path):
 def test_a_sweep_over_reference_parameters_equals_single_runs():
     """A sweep with a reference axis and Monte-Carlo plants (compiled lanes) gives, row by row,
     the metrics of the same scenario simulated alone in the CasADi VM (1e-9 relative)."""
-    from twinrotor.sweep import Sweep, run_sweep
+    from twinrotor.engines.sweep import Sweep, run_sweep
 
     sw = Sweep(axes=(("controller", ("pid", "pid-afc")), ("ref.amplitude_pitch", (0.05, 0.15))),
                base=(("ref.kind_pitch", "square"), ("ref.period_pitch", 1.0),

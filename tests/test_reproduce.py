@@ -8,8 +8,8 @@ import sys
 import pytest
 
 from twinrotor import paper
-from twinrotor.reproduce import calibrate
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.studies.reproduce import calibrate
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 
 def test_reproduce_quick_writes_report(tmp_path):

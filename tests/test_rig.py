@@ -323,7 +323,7 @@ def test_rig_report_cells_are_what_simulate_gives(kind):
     """The committed rig report's PID / PID-AFC cells of the recommended setting are what the
     command it prints gives (`simulate --rig quanser ... --set metrics.error_t0=5`, random with
     `--seeds 5`), to the printed precision."""
-    from twinrotor.rig_report import _deg
+    from twinrotor.studies.rig_report import _deg
 
     committed = (ROOT / "reports" / "rig" / "report.md").read_text()
     rows = {(c[1].strip(), c[2].strip()): c for c in
@@ -345,7 +345,7 @@ def test_rig_report_cells_are_what_simulate_gives(kind):
 @pytest.fixture(scope="module")
 def quick_study():
     """The --quick study on 12 s runs (the error from t = 5 s)."""
-    from twinrotor.rig_study import rig_study
+    from twinrotor.studies.rig_study import rig_study
 
     return rig_study(quick=True, config=Config.rig().with_overrides({"sim.duration": 12.0}))
 
@@ -354,8 +354,8 @@ def test_verdict_table_covers_every_lag_and_threshold(quick_study, tmp_path):
     """The verdict table has the 3 x 3 entries (true rotor lag 20, 50, 100 ms x chatter 1.5, 2,
     3 x PID's), counts that nest (qualify <= beat PID <= all) and a count of settings that beat
     PID that does not fall as the threshold loosens; the report prints one row per lag."""
-    from twinrotor import rig_study as rs
-    from twinrotor.rig_report import write_report
+    from twinrotor.studies import rig_study as rs
+    from twinrotor.studies.rig_report import write_report
 
     t = quick_study.lags
     assert sorted(zip(t["lag"], t["chatter_factor"])) == sorted(
@@ -389,7 +389,7 @@ def test_limit_cycle_cells_match_an_independent_measurement(quick_study):
     (to 1e-9 V), its frequency the crossing frequency of that voltage (hysteresis of a quarter of
     the peak-to-peak) within 0.25 Hz (the FFT's resolution over 5 s is 0.2 Hz); and
     limit_cycle() of a pure 3.7 Hz sine gives 2 x its amplitude and 3.7 Hz within 0.2 Hz."""
-    from twinrotor import rig_study as rs
+    from twinrotor.studies import rig_study as rs
 
     lc = quick_study.limit_cycles
     assert len(lc), "the quick grid has no linearly unstable cell"
@@ -418,7 +418,7 @@ def test_recommended_setting_respects_the_saturation_cap(quick_study):
     loses the recommendation to one that saturates 1 %."""
     import pandas as pd
 
-    from twinrotor import rig_study as rs
+    from twinrotor.studies import rig_study as rs
     from twinrotor.result import SATURATION_FRACTION
 
     assert rs.SATURATION_CAP == SATURATION_FRACTION
@@ -454,7 +454,7 @@ def test_schemes_figure_plots_the_table(quick_study, tmp_path):
     """The numbers the schemes figure draws (read back from its lines) are the report's "other
     AFC schemes" table: the same bandwidths, error ratios (to the printed 2 decimals) and chatter
     ratios (2 significant digits), scheme by scheme; and exactly schemes_data()."""
-    from twinrotor.rig_report import _schemes_figure, schemes_data, write_report
+    from twinrotor.studies.rig_report import _schemes_figure, schemes_data, write_report
 
     text = write_report(quick_study, tmp_path / "r").read_text()
     drawn = _schemes_figure(quick_study, tmp_path / "s.png")

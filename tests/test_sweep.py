@@ -11,14 +11,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from twinrotor.bench import numpy_loop, python_loop
+from twinrotor.engines.bench import numpy_loop, python_loop
 from twinrotor.closed_loop import closed_loop, simulate
 from twinrotor.codegen import build
 from twinrotor.codegen.loop import VMLoop, compiled_loop
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.paper import SCHEMES
 from twinrotor.params import Config
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 HAVE_CC = build.compiler() is not None
 

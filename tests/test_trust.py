@@ -484,7 +484,7 @@ def test_dask_cluster_that_loses_its_last_worker_stops(tmp_path):
     from dask.distributed import LocalCluster
 
     from twinrotor.errors import TwinrotorInputError
-    from twinrotor.sweep import Sweep, run_sweep
+    from twinrotor.engines.sweep import Sweep, run_sweep
 
     sw = Sweep(axes=(("controller", ("pid",)), ("disturbance.seed", tuple(range(8)))),
                base={"sim.duration": 10.0, "disturbance.kind": "random"}, chunk_size=1)

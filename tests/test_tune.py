@@ -12,7 +12,7 @@ import pytest
 
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
-from twinrotor.tune import evaluate, optimise, parse_objective, tune
+from twinrotor.engines.tune import evaluate, optimise, parse_objective, tune
 
 
 def test_optimiser_finds_a_known_optimum():
@@ -104,7 +104,7 @@ def test_default_constraints_and_the_held_out_check():
     the held-out set, whose objective equals tune.evaluate's recomputation in the VM with the
     held-out signals and seeds (1e-9)."""
     from twinrotor.result import CHATTER_V
-    from twinrotor.tune import HELD_OUT, HELD_OUT_SEEDS, MAX_OVERSHOOT, score, violations
+    from twinrotor.engines.tune import HELD_OUT, HELD_OUT_SEEDS, MAX_OVERSHOOT, score, violations
 
     ok = {"diverged": False, "t_diverged": math.nan}
     for a in ("pitch", "yaw"):
@@ -123,7 +123,7 @@ def test_default_constraints_and_the_held_out_check():
     h = res.held_out
     assert h["scenarios"] == len(HELD_OUT_SEEDS)
     start = cfg.with_overrides({"metrics.jerk_bandwidth": 20.0, **HELD_OUT})
-    from twinrotor.tune import _scenarios, parse_objective, DEFAULT_OBJECTIVE
+    from twinrotor.engines.tune import _scenarios, parse_objective, DEFAULT_OBJECTIVE
     from twinrotor.closed_loop import simulate
 
     recs = [simulate("pid", c, log=False).metrics

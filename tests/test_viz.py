@@ -112,7 +112,7 @@ def test_margins_bode_phase_about_its_reference_and_crossovers_marked():
     marks the gain crossover there and the phase crossover on -180 deg (to 1e-9)."""
     from twinrotor.analysis.report import bode_figure, margins_report
     from twinrotor.params import Config
-    from twinrotor.plots import plt
+    from twinrotor.viz.plots import plt
 
     rep, ex = margins_report(Config(), "pid-afc", 0.0, quick=True)
     fig = bode_figure(rep, ex)
@@ -151,7 +151,7 @@ def test_log_ticks_plain_on_narrow_and_wide_spans():
     """A log axis over less than one decade (2-9: matplotlib labels its minor ticks 2x10^0 ...)
     and a symlog axis over -1000..1000, after :func:`plain_log_ticks`: the labels read as the
     tick values themselves (float(label) equals the tick to 1e-12 relative)."""
-    from twinrotor.plots import plain_log_ticks, plt
+    from twinrotor.viz.plots import plain_log_ticks, plt
 
     fig, (a, b) = plt.subplots(1, 2)
     a.semilogx([2, 9], [0, 1])
@@ -176,7 +176,7 @@ def test_simulate_figure_panels_and_disturbance_traces():
     learning one (PID-AFC-IL) has 10 with IN; in the disturbance panels the true torque and the
     AFC's estimate differ in colour, width and line style (the estimate dashed, thinner)."""
     import twinrotor as tr
-    from twinrotor.plots import plt
+    from twinrotor.viz.plots import plt
 
     cfg = {"disturbance.kind": "pulse", "sim.duration": 1.5}
     fixed = tr.simulate("pid-afc", cfg)

@@ -29,15 +29,15 @@ Names are imported on first use, so ``import twinrotor`` stays light.
 __version__ = "0.3.0"
 
 _API = {
-    "simulate": "twinrotor.diagnostics",
+    "simulate": "twinrotor.engines.run",
     "closed_loop": "twinrotor.closed_loop",
     "ClosedLoop": "twinrotor.closed_loop",
     "SimulationResult": "twinrotor.result",
     "Config": "twinrotor.params",
     "param_table": "twinrotor.params",
-    "Sweep": "twinrotor.sweep",
-    "run_sweep": "twinrotor.sweep",
-    "load_sweep_toml": "twinrotor.sweep",
+    "Sweep": "twinrotor.engines.sweep",
+    "run_sweep": "twinrotor.engines.sweep",
+    "load_sweep_toml": "twinrotor.engines.sweep",
     "PRESETS": "twinrotor.model.plant",
     "Plant": "twinrotor.model.plant",
     "load_plant": "twinrotor.model.plant",
@@ -61,9 +61,9 @@ _API = {
     "METRICS": "twinrotor.components",
     "margins_report": "twinrotor.analysis.report",
     "export_controller": "twinrotor.codegen.controller",
-    "feasibility_map": ("twinrotor.rig_study", "rig_study"),
-    "compare_schemes": ("twinrotor.compare", "compare"),
-    "tune_gains": ("twinrotor.tune", "tune"),
+    "feasibility_map": ("twinrotor.studies.rig_study", "rig_study"),
+    "compare_schemes": ("twinrotor.studies.compare", "compare"),
+    "tune_gains": ("twinrotor.engines.tune", "tune"),
     "RIGS": "twinrotor.rig",
     "TwinrotorInputError": "twinrotor.errors",
 }

@@ -157,7 +157,7 @@ class SimulationResult:
     def plot(self, path=None):
         """The run as a figure (angles, voltages with limits, disturbance, AFC internals);
         saved as PNG when ``path`` is given. Returns the figure (or the path)."""
-        from twinrotor.plots import plot_run
+        from twinrotor.viz.plots import plot_run
 
         return plot_run(self, path)
 

@@ -361,7 +361,7 @@ def bode_figure(report, extras, w=None, H=None):
     Returns the figure."""
     import control as ct
 
-    from twinrotor.plots import plain_log_ticks, plt
+    from twinrotor.viz.plots import plain_log_ticks, plt
 
     model, ana = extras["model"], extras["analysis"]
     if w is None:
@@ -414,7 +414,7 @@ def report_figures(report, extras, outdir):
     """Bode, Nyquist, step and (AFC) stability-region PNGs of a report into ``outdir``."""
     import control as ct
 
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     model, ana = extras["model"], extras["analysis"]
     ctrl = model.controller

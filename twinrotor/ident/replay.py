@@ -93,7 +93,7 @@ class Replay:
     def plot(self, path):
         """Measured against simulated angles, one panel per axis (deg), with the fit; PNG at
         ``path``; returns the path."""
-        from twinrotor.plots import plt, save_figure
+        from twinrotor.viz.plots import plt, save_figure
 
         t = self.log.t
         fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)

@@ -1,1 +1,2 @@
-"""Views of a run that move: the helicopter in 3-D beside its traces (:mod:`twinrotor.viz.animate`)."""
+"""Pictures of runs and studies: the PNG figures (:mod:`twinrotor.viz.plots`) and the helicopter
+in 3-D beside its traces (:mod:`twinrotor.viz.animate`)."""

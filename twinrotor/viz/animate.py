@@ -27,7 +27,7 @@ from matplotlib import animation
 from PIL import Image
 
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.plots import plt
+from twinrotor.viz.plots import plt
 
 __all__ = ["RunLog", "read_run", "log_of_result", "check_output", "frame_times", "animate_run",
            "SUFFIXES", "FIGSIZE", "DPI", "MAX_FRAMES"]

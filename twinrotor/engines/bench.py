@@ -16,7 +16,7 @@ Variants, for one scheme under random disturbance (30 s at 1 ms by default):
 - ``hand-c-1``: :data:`HAND_C`, the same PID-AFC(-IL) loop typed by hand in C, on one thread
   (without the metrics the generated loop accumulates), PID-AFC and PID-AFC-IL only;
 - ``c-all``: the loop's C over a batch of scenarios on all cores;
-- ``sweep``: :func:`twinrotor.sweep.run_sweep` of the same batch, Python overhead included.
+- ``sweep``: :func:`twinrotor.engines.sweep.run_sweep` of the same batch, Python overhead included.
 
 By default ``twinrotor bench`` measures every registered scheme. Each scheme's ``c-all`` is also
 given as a ratio to PID-AFC's (:data:`REFERENCE_SCHEME`): the same scenarios through PID-AFC's
@@ -363,7 +363,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen.lanes import isa_name
     from twinrotor.codegen.loop import compiled_loop, default_threads
-    from twinrotor.sweep import Sweep, run_sweep
+    from twinrotor.engines.sweep import Sweep, run_sweep
 
     from twinrotor.limits import Work, check_work
 

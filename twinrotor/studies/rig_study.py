@@ -14,7 +14,7 @@ compiled loop:
   derivative uses the estimated rate: the baseline is the PID a user would run on the rig);
 - the three disturbances of the paper (random: the mean over seeds);
 
-and reports (:mod:`twinrotor.rig_report`) per run the error RMS after the rise from the stop (``metrics.error_t0`` =
+and reports (:mod:`twinrotor.studies.rig_report`) per run the error RMS after the rise from the stop (``metrics.error_t0`` =
 :data:`ERROR_T0`), the settling time, the voltage chatter (RMS of the sample-to-sample voltage
 change), the saturation fraction and divergence, and the linear stability range of IN / J of
 PID-AFC for each estimator setting (:func:`twinrotor.analysis.inertia_ratio_range`: the
@@ -51,7 +51,7 @@ import pandas as pd
 from twinrotor.limits import Work, check_work
 from twinrotor.params import Config
 from twinrotor.result import SATURATION_FRACTION
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 __all__ = ["rig_study", "rig_study_work", "RigStudy", "CHATTER_FACTOR", "CHATTER_FACTORS", "LAGS",
            "ERROR_T0", "SATURATION_CAP", "LC_WINDOW", "recommendation", "limit_cycle",
@@ -133,8 +133,8 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
     """Map the AFC's feasibility on the rig: estimator and bandwidth x IN/J, every AFC scheme
     against PID.
 
-    The study of ``twinrotor rig-study``, described in :mod:`twinrotor.rig_study`;
-    :func:`twinrotor.rig_report.write_report` writes its report.
+    The study of ``twinrotor rig-study``, described in :mod:`twinrotor.studies.rig_study`;
+    :func:`twinrotor.studies.rig_report.write_report` writes its report.
 
     Parameters
     ----------

@@ -381,7 +381,7 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     SciPy's differential evolution searches the parameters the scheme declares ``tunable=True``, in
     log scale within 0.25-4 times their starting value and their declared range; each generation
     is one batch of the compiled loop over the disturbances and plants (the scenarios of
-    :mod:`twinrotor.tune`). The objective is each term's mean (or worst) over the scenarios; a
+    :mod:`twinrotor.engines.tune`). The objective is each term's mean (or worst) over the scenarios; a
     candidate counts only if it is stable, settles both axes, saturates at most
     ``max_saturation`` of the samples, overshoots at most ``max_overshoot`` and chatters at most
     ``max_chatter``.
@@ -424,7 +424,7 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     population : int, optional
         Points per generation (default :data:`POPSIZE` x the number of parameters, with
         ``max_evaluations`` at most a fifth of it), so that schemes of different dimension get the
-        same search (:func:`twinrotor.compare.compare` with ``tune``).
+        same search (:func:`twinrotor.studies.compare.compare` with ``tune``).
     max_overshoot : float or None, default 25.0
         Largest overshoot (%) of either axis; None drops the constraint.
     max_chatter : float or None, default 1.0
@@ -603,7 +603,7 @@ def _write(res, out, base, allow_infeasible=False):
 
 
 def _figure(res, base, path):
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     kinds = ("sine", "pulse", "random")
     fig, axes = plt.subplots(2, len(kinds), figsize=(4.2 * len(kinds), 6.2), squeeze=False,

@@ -601,7 +601,7 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
     """Draw ``metric`` (a result column) against ``axis`` (a swept key): one panel per
     disturbance kind (when it is swept), one line per controller; each point is the mean over the
     scenarios that share that x (the other axes, seeds and draws), the band their min-max."""
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     cols = metric_columns()
     if metric not in cols:

@@ -7,7 +7,7 @@ baselines ``lqr-i``, ``pid-dob``, ``adrc``, and any loaded plugin's) on an evalu
 each of :data:`SPREAD`'s fields uniform within +/- its fraction; the controllers keep the nominal
 model; common random numbers across schemes), plus no disturbance.
 
-With ``tune=N`` every scheme is first tuned (:func:`twinrotor.tune.tune`) with the same
+With ``tune=N`` every scheme is first tuned (:func:`twinrotor.engines.tune.tune`) with the same
 optimiser, the same budget of N evaluations, the same points per generation and the same
 training set (:data:`TRAINING`: sine at the configured frequency, pulses at the configured
 timing, random with seeds 0-2, the nominal plant), and both its defaults and its tuned
@@ -53,7 +53,7 @@ from twinrotor.limits import Work, check_work
 from twinrotor.outdir import write_text
 from twinrotor.params import Config
 from twinrotor.result import provenance_text
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 __all__ = ["compare", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS",
            "ERROR_AFTER", "DISTURBANCES", "OUTPUT_FILES", "TRAINING", "HELD_OUT", "HELD_OUT_SEEDS",
@@ -66,8 +66,8 @@ OUTPUT_FILES = ("compare.md", "figures/*.png")
 SPREAD = (("J_p", 0.2), ("J_y", 0.2), ("m_h", 0.2), ("l_cm", 0.2), ("K_pp", 0.2), ("K_yy", 0.2),
           ("D_p", 0.2), ("D_y", 0.2))
 #: The random disturbance's seeds of tuning and of evaluation, and the evaluation's signals
-#: (the held-out set is tune's own, :data:`twinrotor.tune.HELD_OUT`).
-from twinrotor.tune import HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS  # noqa: E402
+#: (the held-out set is tune's own, :data:`twinrotor.engines.tune.HELD_OUT`).
+from twinrotor.engines.tune import HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS  # noqa: E402
 
 SEEDS = len(HELD_OUT_SEEDS)
 #: The disturbances tuning sees: their signals at the configuration's values.
@@ -142,9 +142,9 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
     """Run every scheme under the same tests on the held-out set and tabulate the metrics.
 
     Each scheme runs under no disturbance, the held-out sine, pulses and random seeds, on the
-    nominal plant and on ``draws`` Monte-Carlo plants (the sets of :mod:`twinrotor.compare`).
+    nominal plant and on ``draws`` Monte-Carlo plants (the sets of :mod:`twinrotor.studies.compare`).
     With ``tune``, every scheme is first tuned with the same optimiser, evaluations and
-    training set (:func:`twinrotor.tune.tune`), and the defaults and the tuned are compared
+    training set (:func:`twinrotor.engines.tune.tune`), and the defaults and the tuned are compared
     side by side.
 
     Parameters
@@ -182,7 +182,7 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
 
     See Also
     --------
-    twinrotor.compare.write_report : the report ``twinrotor compare`` writes.
+    twinrotor.studies.compare.write_report : the report ``twinrotor compare`` writes.
 
     Examples
     --------
@@ -324,7 +324,7 @@ def _axes(names):
 
 
 def _tune_one(scheme, train, budget, population, workers):
-    from twinrotor.tune import tune as run_tune
+    from twinrotor.engines.tune import tune as run_tune
 
     try:
         r = run_tune(scheme, train, disturbances=TRAINING, draws=0, budget=math.inf,
@@ -739,7 +739,7 @@ def _markdown(res):
 
 
 def _pareto(res, path):
-    from twinrotor.plots import config_label, plt, save_figure
+    from twinrotor.viz.plots import config_label, plt, save_figure
 
     t = res.table[(res.table["plant"] == "nominal") & (res.table["variant"] == res.ranked)]
     kinds = [k for k in DISTURBANCES if k in set(t["disturbance"]) and k != "none"]
@@ -780,7 +780,7 @@ def _pareto(res, path):
 
 def _steps(res, path):
     from twinrotor.closed_loop import simulate
-    from twinrotor.plots import config_label, plt, save_figure
+    from twinrotor.viz.plots import config_label, plt, save_figure
 
     schemes = list(dict.fromkeys(res.table["controller"]))
     style = _style(schemes)
@@ -827,7 +827,7 @@ def _steps(res, path):
 
 
 def _dob_figure(res, path):
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     d = res.dob
     settings = list(dict.fromkeys(d["setting"]))

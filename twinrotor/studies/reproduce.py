@@ -1,6 +1,6 @@
 """``twinrotor reproduce``: the paper's Tables 5-8 and Figures 10-15 beside the published numbers.
 
-:func:`reproduce` runs, with the compiled closed loop of :mod:`twinrotor.sweep`:
+:func:`reproduce` runs, with the compiled closed loop of :mod:`twinrotor.engines.sweep`:
 
 1. the **calibration** of what the paper leaves open, each a least-squares fit of its published
    rows (settling time, overshoot, peak time; squared relative residuals; the random rows use
@@ -36,7 +36,7 @@ from twinrotor.closed_loop import simulate
 from twinrotor.outdir import write_text
 from twinrotor.params import Config
 from twinrotor.result import provenance_text
-from twinrotor.sweep import Sweep, run_sweep
+from twinrotor.engines.sweep import Sweep, run_sweep
 
 __all__ = ["Calibration", "calibrate", "calibrate_inertia", "calibrate_axes", "reproduce",
            "ReproduceResult", "TOLERANCE", "JERK_BANDWIDTH", "OUTPUT_FILES"]
@@ -492,7 +492,7 @@ _STYLE = {"pid": ("k", "-", None), "pid-afc": ("C0", "-", None), "pid-afc-il": (
 
 
 def _figures(folder, config, cal, ev, jerk, study):
-    from twinrotor.plots import plot_signals, plt, save_figure
+    from twinrotor.viz.plots import plot_signals, plt, save_figure
 
     def cfg(**kw):
         return config.with_overrides(kw)
@@ -540,7 +540,7 @@ def _figures(folder, config, cal, ev, jerk, study):
 def _response_figure(trajs, path, title):
     """Pitch and yaw (deg) of every scheme: the whole run and a 0-6 s zoom where the AFC variants
     can be told apart (line styles and markers)."""
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 7), gridspec_kw={"width_ratios": [1.4, 1]})
     for row, (sig, label, ref) in enumerate((("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))):
@@ -574,7 +574,7 @@ _JERK_WINDOW = {"pulse": (4.8, 6.0), "random": (10.0, 11.0)}
 def _jerk_figure(runs, table, path, title, window):
     """Jerk RMS as bars (per sample and band-limited) and the band-limited traces in ``window``
     (s), where the shape of each response to the disturbance's edges can be seen."""
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     labels = {"pid-none": "PID, no disturbance", "pid": "PID", "pid-afc-il": "PID-AFC-IL"}
     fig, axes = plt.subplots(2, 2, figsize=(12, 7), gridspec_kw={"width_ratios": [1, 1.6]})
@@ -649,7 +649,7 @@ def _learning_freeze_text(config) -> str:
 
 def _learning_figure(config, path):
     """IN over time in PID-AFC-IL, the fitted law and its phi = 0 variant."""
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
     J = config.plant.inertia(0.0)
@@ -670,7 +670,7 @@ def _learning_figure(config, path):
 
 def _map_figure(m, path):
     """The largest deviation (pp) of the two improvements from the paper's, over the map."""
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     timings = list(dict.fromkeys(m["timing"]))
     kinds = ("pulse", "random")

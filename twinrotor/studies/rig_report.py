@@ -1,4 +1,4 @@
-"""The report of ``twinrotor rig-study`` (:mod:`twinrotor.rig_study`): Markdown and figures."""
+"""The report of ``twinrotor rig-study`` (:mod:`twinrotor.studies.rig_study`): Markdown and figures."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twinrotor import rig_study as rs
+from twinrotor.studies import rig_study as rs
 from twinrotor.outdir import write_text
 from twinrotor.result import provenance_text
 
@@ -403,7 +403,7 @@ def _seeds(quick):
 
 
 def _map_figure(res, path):
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     runs = res.runs
     kinds = [k for k in rs._KINDS if k in set(runs["est.kind"])]
@@ -457,7 +457,7 @@ def _map_figure(res, path):
 def _schemes_figure(res, path):
     """Plot :func:`schemes_data` (the table's cells); returns ``{scheme: (bandwidths, error
     ratios, chatter ratios)}`` read back from the drawn lines."""
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     data = schemes_data(res)
     kind = _schemes_kind(res)

@@ -1,0 +1,240 @@
+"""What the commands of :mod:`twinrotor.cli` share: the parser class, the run boundary (exit
+statuses, one line per error), the arguments of the configuration, output paths and files,
+and the parsers of angles, seeds and ranges."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from twinrotor.errors import TwinrotorInputError
+
+__all__ = [
+    'EXIT_INTERNAL', 'debug_flag', 'Parser', 'load_user_files', 'check_environment',
+    'showwarning', 'run_command', 'fail', 'CONTROLLER_HELP', 'plugin_arg', 'force_arg', 'out_dir',
+    'config_arg', 'choice', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
+    'writable', 'writable_dir',
+]
+
+#: Exit status of an internal error (a bug in twinrotor, not refused input); 2 is refused input,
+#: 1 a result that failed (a diverged run, an unstable loop), 130 an interrupt.
+EXIT_INTERNAL = 3
+
+
+def debug_flag(argv):
+    """``(argv without --debug, whether it was given)``: ``--debug`` may stand anywhere."""
+    argv = [str(a) for a in argv]
+    return [a for a in argv if a != "--debug"], "--debug" in argv
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, with a usage error in two lines: the usage (short) and the error."""
+
+    def error(self, message):
+        one = " ".join(str(message).split())
+        self.exit(2, f"usage: {self.prog} [options] (see {self.prog} --help)\n"
+                     f"twinrotor: error: {one}\n")
+
+
+def load_user_files(args):
+    """Load ``--plugin`` files and ``--controller`` files first, so that their parameters are
+    known when ``--set``, ``--axis`` and ``--list-params`` are read."""
+    import twinrotor.params  # noqa: F401  (the built-in components first: user files come after)
+    from twinrotor.components import load_plugin
+    from twinrotor.controllers.user import is_scheme_file
+
+    for path in getattr(args, "plugin", None) or ():
+        load_plugin(path)
+    value = getattr(args, "controller", None) or ()
+    values = value if isinstance(value, list) else split(value) if isinstance(value, str) else ()
+    for v in values:
+        if is_scheme_file(v):
+            load_plugin(v)
+
+
+def check_environment():
+    """Refuse a bad ``TWINROTOR_ISA`` before any work (it decides every build's flags)."""
+    from twinrotor.codegen.lanes import isa_name
+
+    isa_name()
+
+
+def showwarning(message, category, filename, lineno, file=None, line=None):
+    """A Python warning as one line on standard error (``twinrotor: warning: ...``), no source excerpt."""
+    print(f"twinrotor: warning: {message}", file=sys.stderr)
+
+
+def run_command(func, args) -> int:
+    """Run a command at the CLI boundary: refused input (TwinrotorInputError) and what the
+    system or the numbers refuse (OSError: a full disk, a read-only directory; OverflowError,
+    LinAlgError, ValueError, MemoryError) are one line on standard error and exit 2; any other
+    exception is a bug in twinrotor: one line and exit :data:`EXIT_INTERNAL`. ``--debug`` prints
+    the traceback before the line."""
+    import warnings
+
+    import numpy as np
+
+    warnings.showwarning = showwarning  # one line per warning, no source excerpt
+    try:
+        check_environment()
+        load_user_files(args)
+        return int(func(args) or 0)
+    except KeyboardInterrupt:
+        print("twinrotor: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into a reader that stopped (e.g. head)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except TwinrotorInputError as exc:
+        return fail(args, f"twinrotor: error: {exc}", 2)
+    except MemoryError as exc:
+        return fail(args, f"twinrotor: error: out of memory{f' ({exc})' if str(exc) else ''}", 2)
+    except (OSError, OverflowError, np.linalg.LinAlgError, ValueError) as exc:
+        return fail(args, f"twinrotor: error: {type(exc).__name__}: {exc}", 2)
+    except Exception as exc:  # a genuine bug: say so in one line, the traceback with --debug
+        return fail(args, f"twinrotor: internal error: {type(exc).__name__}: {exc} (a bug in "
+                           "twinrotor: run again with --debug for the traceback, and report it)",
+                     EXIT_INTERNAL)
+
+
+def fail(args, message, status) -> int:
+    """Print ``message`` as one line (at most 1,000 characters) on standard error, the traceback
+    before it with ``--debug``, and return ``status``."""
+    if getattr(args, "debug", False):
+        import traceback
+
+        traceback.print_exc()
+    one = " ".join(message.split())
+    print(one if len(one) <= 1000 else one[:997] + "...", file=sys.stderr)
+    return status
+
+
+CONTROLLER_HELP = ("control scheme: a registered name (twinrotor simulate --list-controllers) or "
+                    "a Python file defining SCHEME")
+
+
+def plugin_arg(p):
+    """Add ``--plugin FILE.py`` (repeatable) to the parser ``p``."""
+    p.add_argument("--plugin", action="append", default=[], metavar="FILE.py",
+                   help="a Python file registering schemes, disturbances or metrics (repeatable)")
+
+
+def force_arg(p):
+    """Add ``--force`` (write into an output directory holding foreign files) to ``p``."""
+    p.add_argument("--force", action="store_true",
+                   help="write into --out although it holds files twinrotor did not write "
+                        "(symbolic links are refused all the same)")
+
+
+def out_dir(out, command, files, force):
+    """The output directory ``out`` of ``command``, checked before any work
+    (:class:`twinrotor.outdir.OutputDir`: no foreign file unless --force, no symbolic link)."""
+    from twinrotor.outdir import OutputDir
+
+    owner = OutputDir(out, command, files, force=force)
+    owner.check()
+    return owner
+
+
+def config_arg(p):
+    """Add ``--config NAME|FILE.toml`` and ``--rig NAME`` to the parser ``p``."""
+    p.add_argument("--config", metavar="NAME|FILE.toml",
+                   help="start from a named configuration (default, paper, paper-il-phi0, "
+                        "paper-per-sample-jerk) or a TOML file (Config.save writes one)")
+    from twinrotor.rig import RIGS
+
+    p.add_argument("--rig", choices=tuple(RIGS), default=None,
+                   help="on a real rig: encoders, rotor lag, pitch stops, start on the stop, the "
+                        "recommended rate estimator, T' from the controller's thrust model "
+                        "(applied after --config, before --set)")
+
+
+def choice(valid, what):
+    """An argparse type that accepts one of ``valid`` and names ``what`` and the valid values
+    otherwise."""
+    def parse(text):
+        if text not in valid:
+            raise argparse.ArgumentTypeError(
+                f"unknown {what} {text!r}; valid: {', '.join(valid)}")
+        return text
+    return parse
+
+
+def base_config(args):
+    """The configuration of ``--config``, ``--plant`` and ``--rig`` (in that order), before
+    ``--set``."""
+    import dataclasses
+
+    from twinrotor.model import load_plant
+    from twinrotor.params import Config
+
+    config = Config.resolve(args.config) if getattr(args, "config", None) else Config()
+    if getattr(args, "plant", None):
+        config = dataclasses.replace(config, plant=load_plant(args.plant))
+    if getattr(args, "rig", None):
+        config = config.with_rig(args.rig)
+    return config
+
+
+def spread_needs_draws(spread, draws):
+    """``--spread`` without Monte-Carlo draws would be ignored: refused instead."""
+    if spread and not draws:
+        raise TwinrotorInputError(f"--spread {spread[0]} needs --draws N > 0 (the spread is that "
+                                  "of the Monte-Carlo plants; without draws there are none)")
+
+
+def split_pair(text, what):
+    """``"FIELD=FRACTION"`` as ``(field, float)``; anything else is refused naming ``what``."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise TwinrotorInputError(f"{what} {text!r}: expected FIELD=FRACTION")
+    try:
+        return key.strip(), float(value)
+    except ValueError:
+        raise TwinrotorInputError(f"{what} {text!r}: {value!r} is not a number") from None
+
+
+def split(text):
+    """A comma-separated list without empty items or surrounding spaces."""
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def writable(path, suffix=None):
+    """``path`` as a Path of a file that can be written (its directory exists and is writable; it
+    is not a directory; it ends in ``suffix``), else a TwinrotorInputError. Checked before any
+    long work."""
+    import os
+
+    p = Path(path)
+    if p.is_dir():
+        raise TwinrotorInputError(f"{p} is a directory: give a file name"
+                                  + (f" ending in {suffix}" if suffix else ""))
+    if suffix and p.suffix.lower() != suffix:
+        raise TwinrotorInputError(f"{p}: the file name must end in {suffix}")
+    parent = p.parent if str(p.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TwinrotorInputError(f"cannot create directory {parent}: {exc.strerror}") from None
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise TwinrotorInputError(f"cannot write {p}: permission denied")
+    return p
+
+
+def writable_dir(path):
+    """The ``--plot`` directory ``path`` (created if missing), refused in one line when it cannot
+    be created or written."""
+    import os
+
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TwinrotorInputError(f"--plot {path}: cannot create the directory: {exc.strerror}") from None
+    if not os.access(p, os.W_OK):
+        raise TwinrotorInputError(f"--plot {path}: directory is not writable")
+    return p
+

@@ -1,0 +1,138 @@
+"""The ``twinrotor tune`` command: its arguments (:func:`add_parser`) and its run (:func:`run`)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+from twinrotor.cli.common import (
+    CONTROLLER_HELP, base_config, config_arg, force_arg, out_dir, plugin_arg, split_pair, spread_needs_draws,
+)
+from twinrotor.errors import TwinrotorInputError
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub):
+    """Add the ``tune`` command to the subparsers ``sub``."""
+    p = sub.add_parser("tune", help="optimise a scheme's tunable gains through the compiled loop",
+                       description="Differential evolution (SciPy) over the parameters the scheme "
+                                   "marks tunable; objective a weighted sum of metrics over the "
+                                   "disturbances and Monte-Carlo plants; constraints: stable, "
+                                   "settled, saturation below a bound. Resumable; writes "
+                                   "DIR/tuned.toml (simulate --config DIR/tuned.toml), tune.json "
+                                   "and before_after.png.")
+    p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=CONTROLLER_HELP)
+    p.add_argument("--objective", default=None, metavar="EXPR",
+                   help="weighted sum of metric names, e.g. 'itae + 0.001*jerk_rms + "
+                        "0.01*effort_rms' (the default); each summed over the axes")
+    p.add_argument("--disturbance", default="sine,pulse,random", metavar="LIST",
+                   help="comma-separated disturbances (default sine,pulse,random)")
+    p.add_argument("--draws", type=int, default=3,
+                   help="Monte-Carlo plants per disturbance, besides the nominal (default 3: the "
+                        "objective is their mean, or with --worst-case their worst)")
+    p.add_argument("--worst-case", action="store_true",
+                   help="each term of the objective at its worst scenario, not the mean")
+    p.add_argument("--max-overshoot", type=float, default=None, metavar="PERCENT",
+                   help="largest overshoot allowed in any run (%%, default 25; 'inf': none)")
+    p.add_argument("--max-chatter", type=float, default=None, metavar="V",
+                   help="largest RMS voltage chatter allowed in any run (V, default the "
+                        "warnings' threshold, 1 V)")
+    p.add_argument("--spread", action="append", default=None, metavar="FIELD=FRAC",
+                   help="Monte-Carlo spread (repeatable; default +/-0.2 on the compare fields)")
+    p.add_argument("--budget", type=float, default=120.0, metavar="S",
+                   help="seconds of search (default 120)")
+    p.add_argument("--max-evaluations", type=int, default=None, metavar="N",
+                   help="stop after N candidate points (the start included), or at --budget "
+                        "seconds, whichever comes first")
+    p.add_argument("--max-saturation", type=float, default=0.05,
+                   help="largest saturation fraction allowed in any run (default 0.05)")
+    p.add_argument("--out", default=None, metavar="DIR", help="result directory (default "
+                                                              "tune/<controller>)")
+    force_arg(p)
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the search")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="write tuned.toml even when no candidate meets the constraints (marked)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter of the starting configuration (repeatable)")
+    config_arg(p)
+    plugin_arg(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """``twinrotor tune``: optimise a scheme's tunable gains through the compiled loop; returns
+    the exit status."""
+    from twinrotor.studies.compare import SPREAD
+    from twinrotor.components import DISTURBANCES
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.params import parse_assignments
+    from twinrotor.result import CHATTER_V
+    from twinrotor.engines.tune import (DEFAULT_OBJECTIVE, MAX_OVERSHOOT, OUTPUT_FILES, check_search,
+                                parse_objective, tune, tune_work)
+
+    scheme = resolve_scheme(args.controller)
+    objective = args.objective or DEFAULT_OBJECTIVE
+    parse_objective(objective)
+    kinds = tuple(k.strip() for k in args.disturbance.split(",") if k.strip())
+    for k in kinds:
+        DISTURBANCES[k]  # unknown names are refused here
+    check_search(kinds, args.max_saturation, args.seed)
+    if args.draws < 0:
+        raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
+    spread_needs_draws(args.spread, args.draws)
+    if not (args.budget > 0):
+        raise TwinrotorInputError(f"--budget {args.budget}: must be a positive number of seconds")
+    if args.workers is not None and args.workers < 1:
+        raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
+    tune_work(kinds, args.draws, sum(p.tunable for p in scheme.params),  # the work limit, first
+              base_config(args).with_overrides(parse_assignments(args.set)))
+    spread = SPREAD if args.spread is None else tuple(split_pair(s, "--spread") for s in args.spread)
+    from twinrotor.engines.sweep import Sweep
+
+    Sweep(axes=(("controller", ("pid",)),), draws=1, spread=tuple(spread))  # checked before the runs
+    config = base_config(args).with_overrides(parse_assignments(args.set))
+    out = out_dir(Path(args.out) if args.out else Path("tune") / scheme.name, "tune",
+                   OUTPUT_FILES, args.force).create()
+    res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
+               args.budget, out, args.max_saturation, args.workers, args.seed,
+               progress=lambda msg: print(msg, file=sys.stderr, flush=True),
+               allow_infeasible=args.allow_infeasible,
+               max_overshoot=_limit_arg(args.max_overshoot, "--max-overshoot", MAX_OVERSHOOT),
+               max_chatter=_limit_arg(args.max_chatter, "--max-chatter", CHATTER_V),
+               aggregate="worst" if args.worst_case else "mean", max_evaluations=args.max_evaluations)
+    for k in res.keys:
+        print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
+    print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
+          f"({res.evaluations} points, {res.seconds:.0f} s)")
+    if res.held_out:
+        h = res.held_out
+        print(f"held-out set ({h['scenarios']} scenarios: random seeds "
+              f"{h['set']['random seeds'][0]}-{h['set']['random seeds'][-1]}, sine "
+              f"{h['set']['disturbance.sine_frequency']:g} Hz, pulses every "
+              f"{h['set']['disturbance.pulse_period']:g} s, other plants): objective "
+              f"{h['start']:.6g} at the start, {h['tuned']:.6g} tuned"
+              + ("" if h["tuned"] <= h["start"] else " (worse than the start: the search "
+                 "fitted its training set)"))
+    if not res.feasible:
+        print(res.failure(), file=sys.stderr)
+        if args.allow_infeasible:
+            print(f"written anyway (--allow-infeasible), marked infeasible: {out / 'tuned.toml'}")
+        else:
+            print(f"tune: no tuned.toml written (--allow-infeasible writes it, marked); the "
+                  f"search is in {out / 'tune.json'}", file=sys.stderr)
+        return 1
+    print(f"use: twinrotor simulate --config {out / 'tuned.toml'} --controller {res.controller}")
+    return 0
+
+
+def _limit_arg(value, flag, default):
+    """A constraint's limit from the command line: ``default`` when not given, None (no limit)
+    for inf; a negative or NaN value is refused."""
+    if value is None:
+        return default
+    if not value >= 0:
+        raise TwinrotorInputError(f"{flag} {value!r}: must be >= 0 (inf: no limit)")
+    return None if math.isinf(value) else float(value)
