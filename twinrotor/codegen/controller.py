@@ -45,11 +45,19 @@ from twinrotor.codegen.sources import generate_c
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.outdir import write_text
 
-__all__ = ["ControllerExport", "controller_functions", "export_controller", "EXPORT_FILES"]
+__all__ = ["ControllerExport", "controller_functions", "controller_files", "export_controller",
+           "EXPORT_FILES", "PRECISIONS", "single_precision"]
 
 #: The files :func:`export_controller` writes.
 EXPORT_FILES = ("twinrotor_ctrl.c", "twinrotor_ctrl.h", "README.md")
+#: The arithmetic of the exported controller: C double (the default, the loop's own bits) or
+#: float (``single``: float32 state and arithmetic, for microcontrollers without a double FPU).
+PRECISIONS = ("double", "single")
 _PREFIX = "twinrotor_ctrl"
+#: C99 <math.h> functions and their float forms (``single``).
+_MATH = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "exp",
+         "log", "log10", "sqrt", "floor", "ceil", "fabs", "fmod", "fmin", "fmax", "pow", "erf",
+         "round", "trunc", "copysign", "hypot", "cbrt", "expm1", "log1p")
 
 
 class ControllerExport:
@@ -138,7 +146,37 @@ def _reads(step, entries) -> bool:
     return any(e in cols for e in entries)
 
 
-def export_controller(scheme, config, out) -> list[Path]:
+def controller_files(ex: ControllerExport, precision: str = "double") -> dict[str, str]:
+    """``{filename: text}`` of :data:`EXPORT_FILES` for the exported controller ``ex`` in the
+    arithmetic ``precision`` (:data:`PRECISIONS`)."""
+    if precision not in PRECISIONS:
+        raise TwinrotorInputError(f"precision {precision!r}: valid: {', '.join(PRECISIONS)}")
+    opts = {"casadi_real": "float"} if precision == "single" else {}
+    code = generate_c([ex.init, ex.step], _PREFIX, with_header=False, options=opts)[f"{_PREFIX}.c"]
+    if precision == "single":
+        code = single_precision(code)
+    sizes = {fn.name(): (fn.sz_arg(), fn.sz_res(), fn.sz_iw(), fn.sz_w()) for fn in (ex.init, ex.step)}
+    return {f"{_PREFIX}.c": _c_source(code, ex, sizes, precision),
+            f"{_PREFIX}.h": _header(ex, sizes, precision), "README.md": _readme(ex, precision)}
+
+
+def single_precision(code: str) -> str:
+    """CasADi's C with ``casadi_real`` float made float throughout: every <math.h> call its
+    float form (``cosf``), every floating literal a float literal (``2.5f``), so that no
+    operation is done in double (``-Wdouble-promotion`` is clean)."""
+    code = re.sub(r"\b(" + "|".join(_MATH) + r")\(", r"\1f(", code)
+    lit = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+    out = []
+    for line in code.splitlines(keepends=True):
+        stripped = line.lstrip()
+        if stripped.startswith(("/*", "*", "#")):
+            out.append(line)
+        else:
+            out.append(lit.sub(r"\1f", line))
+    return "".join(out)
+
+
+def export_controller(scheme, config, out, precision: str = "double") -> list[Path]:
     """Write the controller alone as C99: :data:`EXPORT_FILES` in the directory ``out``.
 
     ``twinrotor_ctrl_init(s, r0, y0)`` and ``twinrotor_ctrl_step(s, r, y, u)``, with the reference
@@ -153,6 +191,10 @@ def export_controller(scheme, config, out) -> list[Path]:
         The configuration whose parameters are baked in (e.g. ``Config.rig("quanser")``).
     out : str or path
         The directory (created if missing).
+    precision : {"double", "single"}
+        The C type of the state and the arithmetic: ``double`` (the loop's own bits) or ``float``
+        (``single``: float32 throughout, for a microcontroller; ``twinrotor.rt.precision``
+        measures its difference over a run).
 
     Returns
     -------
@@ -176,10 +218,7 @@ def export_controller(scheme, config, out) -> list[Path]:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise TwinrotorInputError(f"--out {out}: exists and is not a directory")
-    code = generate_c([ex.init, ex.step], _PREFIX, with_header=False)[f"{_PREFIX}.c"]
-    sizes = {fn.name(): (fn.sz_arg(), fn.sz_res(), fn.sz_iw(), fn.sz_w()) for fn in (ex.init, ex.step)}
-    files = {f"{_PREFIX}.c": _c_source(code, ex, sizes), f"{_PREFIX}.h": _header(ex, sizes),
-             "README.md": _readme(ex)}
+    files = controller_files(ex, precision)
     try:
         out.mkdir(parents=True, exist_ok=True)
         paths = []
@@ -202,15 +241,16 @@ def _clean(code: str) -> str:
     return code
 
 
-def _c_source(code, ex, sizes) -> str:
+def _c_source(code, ex, sizes, precision="double") -> str:
     n_arg = max(s[0] for s in sizes.values())
     n_res = max(s[1] for s in sizes.values())
-    return (_banner(ex) + "\n" + _clean(code) + f"""
+    real = "float" if precision == "single" else "double"
+    return (_banner(ex, precision) + "\n" + _clean(code) + f"""
 
 /* ---- the API (twinrotor_ctrl.h) ---------------------------------------------------------- */
 #include "{_PREFIX}.h"
 
-void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double r0[2], const double y0[4]) {{
+void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const {real} r0[2], const {real} y0[4]) {{
   const casadi_real* arg[{n_arg}];
   casadi_real* res[{n_res}];
   arg[0] = r0;
@@ -219,8 +259,8 @@ void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double r0[2], const doub
   {_PREFIX}_init_cs(arg, res, s->iw, s->w, 0);
 }}
 
-void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], const double y[4],
-                         double u[2]) {{
+void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const {real} r[2], const {real} y[4],
+                         {real} u[2]) {{
   const casadi_real* arg[{n_arg}];
   casadi_real* res[{n_res}];
   int i;
@@ -235,48 +275,56 @@ void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], const doubl
 """)
 
 
-def _banner(ex) -> str:
-    return (f"/* twinrotor controller '{ex.scheme}', sampled at {ex.dt:g} s: generated by "
+def _banner(ex, precision="double") -> str:
+    what = " in single precision (float32)" if precision == "single" else ""
+    return (f"/* twinrotor controller '{ex.scheme}'{what}, sampled at {ex.dt:g} s: generated by "
             f"twinrotor export-controller.\n * Parameters baked in; see README.md. */\n")
 
 
-def _header(ex, sizes) -> str:
+def _header(ex, sizes, precision="double") -> str:
     n_iw = max(s[2] for s in sizes.values())
     n_w = max(s[3] for s in sizes.values())
     nz = len(ex.names)
     idx = {n: i for i, n in enumerate(ex.names)}
+    real = "float" if precision == "single" else "double"
     rates = ("the rate entries y[2], y[3] are read (the exact estimator: give measured rates)"
              if ex.reads_rates else "y[2], y[3] are ignored (the controller estimates the rates "
              "from the angles)")
+    single = ("\n * Single precision: float32 state and arithmetic (the sample counter is exact "
+              "up to 2^24\n * samples, 4.6 h at 1 kHz)." if precision == "single" else "")
     return f"""/* twinrotor controller '{ex.scheme}' (C99): one call per sample of {ex.dt:g} s.
  * r = [r_theta, r_psi] (rad): the references of this sample (pitch, yaw), given by the caller at
  * every step; their rates are not used.
  * y = [theta, psi, theta_dot, psi_dot] (rad, rad/s): {rates}.
  * u = [u_theta, u_psi] (V), saturated at +/-{ex.config.plant.u_p_max:g} V and
- * +/-{ex.config.plant.u_y_max:g} V.{_notes(ex, " * ", " * ")} */
+ * +/-{ex.config.plant.u_y_max:g} V.{_notes(ex, " * ", " * ")}{single} */
 #ifndef TWINROTOR_CTRL_H
 #define TWINROTOR_CTRL_H
 
+#define TWINROTOR_CTRL_NAME "{ex.scheme}"
 #define TWINROTOR_CTRL_NZ {nz}
 #define TWINROTOR_CTRL_DT {ex.dt!r}
 /* indices into z */
 #define TWINROTOR_CTRL_U_PREV {idx["u_prev_theta"]}
+#define TWINROTOR_CTRL_SAT {idx["sat_theta"]}
 #define TWINROTOR_CTRL_K {idx["k"]}
 
+typedef {real} twinrotor_ctrl_real;  /* the controller's arithmetic */
+
 typedef struct {{
-  double z[TWINROTOR_CTRL_NZ];      /* controller state, last voltages (V), saturation flags,
+  {real} z[TWINROTOR_CTRL_NZ];      /* controller state, last voltages (V), saturation flags,
                                        sample counter */
-  double z_next[TWINROTOR_CTRL_NZ];
+  {real} z_next[TWINROTOR_CTRL_NZ];
   long long iw[{max(n_iw, 1)}];               /* work arrays of the generated code */
-  double w[{max(n_w, 1)}];
+  {real} w[{max(n_w, 1)}];
 }} twinrotor_ctrl_state;
 
 /* At rest, before the first sample: r0 the references of the first sample (rad; the initial
  * state may depend on the initial error), y0 the measured [theta, psi, theta_dot, psi_dot]. */
-void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const double r0[2], const double y0[4]);
+void twinrotor_ctrl_init(twinrotor_ctrl_state *s, const {real} r0[2], const {real} y0[4]);
 /* One sample: the references r (rad) and the measurements y in, the voltages u (V) out. */
-void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const double r[2], const double y[4],
-                         double u[2]);
+void twinrotor_ctrl_step(twinrotor_ctrl_state *s, const {real} r[2], const {real} y[4],
+                         {real} u[2]);
 
 #endif
 """
@@ -292,7 +340,7 @@ def _notes(ex, first, rest) -> str:
     return "".join("\n" + (first if i == 0 else rest) + line for i, line in enumerate(lines))
 
 
-def _readme(ex) -> str:
+def _readme(ex, precision="double") -> str:
     cfg = ex.config
     keys = [k for k in sorted(cfg.overrides())]
     over = ", ".join(f"`{k} = {cfg.overrides()[k]!r}`" for k in keys) or "none (the defaults)"
@@ -340,5 +388,16 @@ void every_{ex.dt * 1e3:g}_ms(const double r[2], const double y[4], double u[2])
 - In QUARC or Simulink Coder: compile the two files into an S-function or a C-caller block
   running at {ex.dt:g} s, or call them from any real-time loop of your own.
 
-Build: `cc -std=c99 -O2 -c twinrotor_ctrl.c` (links against libm only).
+Build: `cc -std=c99 -O2 -c twinrotor_ctrl.c` (links against libm only).{_single_note(precision)}
 """
+
+
+def _single_note(precision) -> str:
+    if precision != "single":
+        return ""
+    return ("\n\nSingle precision: `twinrotor_ctrl_real` is `float`; the state, the work arrays "
+            "and every\noperation are float32 (`cosf`, `2.5f`: `-Wdouble-promotion` is clean), "
+            "and the file compiles\nwith `-ffreestanding` (it needs libm's float functions "
+            "only). The sample counter is\nexact up to 2^24 samples (4.6 h at 1 kHz). "
+            "`twinrotor export-controller --precision single`\nprints its difference to the "
+            "double-precision controller over a run.")

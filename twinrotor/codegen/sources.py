@@ -17,10 +17,12 @@ from twinrotor.model import derive
 __all__ = ["generate_c", "model_sources", "generated_files", "write_generated", "check_generated"]
 
 
-def generate_c(functions, basename: str, with_header: bool = True) -> dict[str, str]:
-    """Generate C for ``functions`` into ``{basename}.c`` (and ``.h``); returns {filename: text}."""
+def generate_c(functions, basename: str, with_header: bool = True,
+               options=None) -> dict[str, str]:
+    """Generate C for ``functions`` into ``{basename}.c`` (and ``.h``); returns {filename: text}.
+    ``options``: more options of CasADi's ``CodeGenerator`` (``{"casadi_real": "float"}``)."""
     with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{basename}.c", {"with_header": with_header})
+        cg = ca.CodeGenerator(f"{basename}.c", {"with_header": with_header, **(options or {})})
         for f in functions:
             cg.add(f)
         cg.generate(str(tmp) + "/")
