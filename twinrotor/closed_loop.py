@@ -397,6 +397,21 @@ class ClosedLoop:
     def _ref_params(self, P):
         return self.P.sub(P, list(reference_layout(self.references).names))
 
+    def reference_parameters(self, P):
+        """The entries of ``P`` the reference block reads (its ``Pr``, :attr:`reference`)."""
+        return self._ref_params(P)
+
+    @property
+    def metric(self) -> ca.Function:
+        """``met(acc, k, y, r, y0, u, sat, alpha, x_next, P) -> (acc_next, logs)``: the metric
+        block (:func:`twinrotor.metrics.metric_function`), what the step feeds each sample."""
+        return self._blocks[3]
+
+    @property
+    def metric_init(self) -> ca.Function:
+        """``acc_init() -> acc0``: the metric block's initial accumulators."""
+        return self._blocks[2]
+
     def _ref_ext(self, w_ext):
         return w_ext[2:2 + N_EXT_REF] if self.n_ext > 2 else ca.DM.zeros(N_EXT_REF)
 

@@ -46,7 +46,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.outdir import write_text
 
 __all__ = ["ControllerExport", "controller_functions", "controller_files", "export_controller",
-           "EXPORT_FILES", "PRECISIONS", "single_precision"]
+           "clean_c", "EXPORT_FILES", "PRECISIONS", "single_precision"]
 
 #: The files :func:`export_controller` writes.
 EXPORT_FILES = ("twinrotor_ctrl.c", "twinrotor_ctrl.h", "README.md")
@@ -231,7 +231,7 @@ def export_controller(scheme, config, out, precision: str = "double") -> list[Pa
     return paths
 
 
-def _clean(code: str) -> str:
+def clean_c(code: str) -> str:
     """CasADi's C, quiet under -Wall -Wextra: unused parameters cast to void."""
     sig = re.compile(r"^(.*\((?:const )?casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
                      r"casadi_real\* w, int mem\)\s*\{)$", re.M)
@@ -245,7 +245,7 @@ def _c_source(code, ex, sizes, precision="double") -> str:
     n_arg = max(s[0] for s in sizes.values())
     n_res = max(s[1] for s in sizes.values())
     real = "float" if precision == "single" else "double"
-    return (_banner(ex, precision) + "\n" + _clean(code) + f"""
+    return (_banner(ex, precision) + "\n" + clean_c(code) + f"""
 
 /* ---- the API (twinrotor_ctrl.h) ---------------------------------------------------------- */
 #include "{_PREFIX}.h"

@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from twinrotor.codegen.build import compiler
-from twinrotor.codegen.controller import controller_files, controller_functions
+from twinrotor.codegen.controller import clean_c, controller_files, controller_functions
 from twinrotor.codegen.sources import generate_c
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.rt import runner_c
@@ -62,7 +62,7 @@ def _reference_files(loop, config, P):
     if loop.n_ext > 2:
         raise TwinrotorInputError("ref.kind = file: the runner generates its references itself; "
                                   "choose a generated reference (step, square, sine, ...)")
-    Pr = loop._ref_params(ca.DM(P))
+    Pr = loop.reference_parameters(ca.DM(P))
     nrs = int(loop.reference_init.numel_out(0))
     k, rs = ca.SX.sym("k"), ca.SX.sym("rs", nrs)
     r, _, rs_next = loop.reference(k, rs, ca.DM.zeros(6), Pr)
@@ -92,9 +92,7 @@ void twinrotor_ref_value(long k, double *rs, double r[2]);
 
 #endif
 """
-    from twinrotor.codegen.controller import _clean
-
-    source = _clean(code).replace("(void) iw; (void) w; (void) mem;",
+    source = clean_c(code).replace("(void) iw; (void) w; (void) mem;",
                                   "(void) arg; (void) res; (void) iw; (void) w; (void) mem;") + f"""
 /* ---- the API (twinrotor_ref.h) ---------------------------------------------------------- */
 #include "twinrotor_ref.h"
