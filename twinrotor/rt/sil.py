@@ -330,6 +330,8 @@ def run_sil(controller, config, mode: str = "lockstep", transport: str = "udp",
             server.stop()
             thread.join()
             raise RuntimeError(f"the runner did not finish within {limit:g} s") from None
+        if mode == "realtime":  # the plant's clock may trail the runner's: let it finish
+            thread.join(timeout=2.0 + 0.1 * plant.n * plant.dt)
         server.stop()
         thread.join()
         if not summary_path.exists():
