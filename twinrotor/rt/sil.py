@@ -345,7 +345,7 @@ def run_sil(controller, config, mode: str = "lockstep", transport: str = "udp",
         raise RuntimeError(f"the runner ran no sample (exit {proc.returncode}): "
                            f"{proc.stderr.strip()[-1000:]}")
     result = _merged(scheme, config, plant, run, rlog[:n], summary)
-    from twinrotor.diagnostics import simulate
+    from twinrotor.engines.run import simulate
 
     reference = simulate(scheme, config)
     timing = timing_stats(rlog[:n], plant.dt)
