@@ -259,3 +259,31 @@ def test_runner_safety_limit_latches(runner_dir):
     assert np.all(state[:10] == 0) and np.all(state[10:] == 3) and s["safety_at"] == 10
     assert np.all(log[10:, [COL["u_theta"], COL["u_psi"]]] == 0)
     assert np.any(log[:10, COL["u_theta"]] != 0)
+
+
+def test_single_precision_is_float32_and_its_difference_is_reported(tmp_path):
+    """`precision single`: the controller compiles with -ffreestanding -Wdouble-promotion
+    -Wfloat-conversion -Werror (no double operation) and needs only libm's float functions;
+    closed around the compiled plant, the double-precision controller reproduces `simulate`'s
+    voltages (1e-9: the harness is the loop), and the single-precision run's difference to it
+    is reported, nonzero and bounded (3 s on the rig, lqr-i)."""
+    from twinrotor import simulate
+    from twinrotor.codegen.controller import export_controller
+    from twinrotor.rt.precision import _closed_run, controller_library, precision_difference
+
+    export_controller("lqr-i", CFG, tmp_path, precision="single")
+    proc = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic",
+                           "-ffreestanding", "-Wdouble-promotion", "-Wfloat-conversion", "-c",
+                           "twinrotor_ctrl.c", "-o", "c.o"], cwd=tmp_path, capture_output=True,
+                          text=True)
+    assert proc.returncode == 0, proc.stderr
+    nm = subprocess.run(["nm", "-u", "c.o"], cwd=tmp_path, capture_output=True, text=True).stdout
+    assert {ln.split()[-1] for ln in nm.splitlines()} <= {"cosf", "sinf", "fabsf", "fmaxf",
+                                                          "fminf", "floorf", "sqrtf"}
+    cfg = CFG.with_overrides({"disturbance.kind": "none"})
+    U, _ = _closed_run(controller_library("lqr-i", cfg, "double"), PlantSide(cfg, "lqr-i"))
+    res = simulate("lqr-i", cfg)
+    assert np.max(np.abs(U[:, 0] - res["u_theta"])) < 1e-9
+    d = precision_difference("lqr-i", cfg)
+    assert d.samples == 3000 and 0 < d.du_rms[0] < 1.0 and d.dangle_max[0] < math.radians(0.1)
+    assert "single vs double precision" in d.text()

@@ -42,7 +42,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.rt import runner_c
 from twinrotor.rt.protocol import C_HEADER
 
-__all__ = ["RUNNER_FILES", "runner_files", "write_runner", "build_runner", "runner_library",
+__all__ = ["RUNNER_FILES", "runner_files", "reference_files", "write_runner", "build_runner", "runner_library",
            "SAFETY_MARGIN", "RUN_CFLAGS"]
 
 #: The files :func:`runner_files` adds to the controller's.
@@ -56,7 +56,7 @@ SAFETY_MARGIN = float(np.deg2rad(1.0))
 RUN_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-pedantic")
 
 
-def _reference_files(loop, config, P):
+def reference_files(loop, config, P):
     """The configuration's reference as C: ``twinrotor_ref_init(rs)``, ``twinrotor_ref_peek(k,
     rs, r)`` (r of sample k) and ``twinrotor_ref_value(k, rs, r)`` (r, and the state advanced)."""
     if loop.n_ext > 2:
@@ -143,7 +143,7 @@ def runner_files(scheme, config, precision: str = "double") -> dict[str, str]:
     from twinrotor.closed_loop import closed_loop
 
     loop = closed_loop(ex.scheme, config)
-    files.update(_reference_files(loop, config, loop.vector(config)))
+    files.update(reference_files(loop, config, loop.vector(config)))
     files.update({"twinrotor_runner.c": runner_c.RUNNER_C, "twinrotor_runner.h": runner_c.RUNNER_H,
                   "twinrotor_io.h": runner_c.IO_H, "twinrotor_io_udp.c": runner_c.IO_UDP,
                   "twinrotor_io_serial.c": runner_c.IO_SERIAL, "twinrotor_proto.h": C_HEADER,
