@@ -347,7 +347,7 @@ def run_sil(controller, config, mode: str = "lockstep", transport: str = "udp",
     result = _merged(scheme, config, plant, run, rlog[:n], summary)
     from twinrotor.engines.run import simulate
 
-    reference = simulate(scheme, config)
+    reference = simulate(scheme, result.config)  # as long as the SIL run
     timing = timing_stats(rlog[:n], plant.dt)
     timing["runner"] = {k: summary[k] for k in ("sched_fifo", "mlockall", "rt_requested",
                                                 "watchdog_at", "safety_at", "status", "refused",
@@ -359,12 +359,16 @@ def run_sil(controller, config, mode: str = "lockstep", transport: str = "udp",
 
 def _merged(scheme, config, plant, run, rlog, summary) -> SimulationResult:
     """The run in ``simulate``'s format from the plant's rows and the runner's log."""
-    loop, P = plant.loop, plant.P
+    loop = plant.loop
     n = rlog.shape[0]
     rows = run.rows[:n]
     col = lambda name: rows[:, _ROW[name]]  # noqa: E731
     r = rlog[:, [_COL["ref_theta"], _COL["ref_psi"]]]
     sat = np.abs(rlog[:, [_COL["sat_theta"], _COL["sat_psi"]]])
+    # a run cut short (a real-time plant ended by the runner's STOP) is a run of n samples:
+    # the metrics that depend on the length (the steady-state window) are those of n
+    cfg = config.with_overrides({"sim.duration": n * plant.dt}) if n != plant.n else config
+    P = loop.vector(cfg)
     y0 = loop.P.sub(P, ["sim.theta0", "sim.psi0"])
     acc, mlog = _metrics_over(loop, P, rows, r, np.asarray(y0, dtype=float).ravel(), sat)
     core = {"theta": col("theta"), "psi": col("psi"), "theta_dot": col("theta_dot"),
@@ -387,8 +391,7 @@ def _merged(scheme, config, plant, run, rlog, summary) -> SimulationResult:
     nc = len(loop.c)
     if nc:
         z[loop.z.slice("c.")] = np.asarray(summary["z_final"][:nc], dtype=float)
-    cfg = config.with_overrides({"sim.duration": n * plant.dt}) if n != plant.n else config
-    metrics = loop.metrics_of(z, loop.vector(cfg))
+    metrics = loop.metrics_of(z, P)
     units = {k: u for k, u in CORE_LOG} | {m: u for m, u in metric_log_names(loop.metrics)}
     res = SimulationResult(scheme.name, cfg, np.arange(n) * plant.dt, signals, names, units,
                            metrics)
