@@ -65,6 +65,9 @@ SLOW = {
         "test_compare_report_and_rows",
         "test_equal_effort_tuning_held_out_set_and_disturbance_error",
     ),
+    "test_rt": (
+        "test_sil_command_lockstep_10_s_equals_simulate",
+    ),
     "test_compiled_run": (
         "test_compiled_run_logs_what_the_vm_logs_on_the_rig",
     ),

@@ -287,3 +287,67 @@ def test_single_precision_is_float32_and_its_difference_is_reported(tmp_path):
     d = precision_difference("lqr-i", cfg)
     assert d.samples == 3000 and 0 < d.du_rms[0] < 1.0 and d.dangle_max[0] < math.radians(0.1)
     assert "single vs double precision" in d.text()
+
+
+def test_sil_command_lockstep_10_s_equals_simulate(tmp_path, capsys):
+    """`twinrotor sil --controller pid-afc --rig quanser --duration 10 --lockstep` prints the
+    metrics beside simulate's, says they are equal within 1e-9 and exits 0; it writes sil.csv,
+    sil.json (equal: true) and timing.png into --out."""
+    from twinrotor.cli import main
+
+    out = tmp_path / "sil"
+    status = main(["sil", "--controller", "pid-afc", "--rig", "quanser", "--duration", "10",
+                   "--lockstep", "--out", str(out), "--runner-arg=--no-rt"])
+    text = capsys.readouterr().out
+    assert status == 0 and "equal within 1e-9" in text and "pitch_settling_time" in text
+    d = json.loads((out / "sil.json").read_text())
+    assert d["equal"] is True and d["max_abs_difference"] <= 1e-9
+    assert d["timing"]["samples"] == 10000
+    assert (out / "timing.png").stat().st_size > 1000 and (out / "sil.csv").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["sil", "--controller", "pid-afc", "--duration", "1", "--out", "{tmp}/a"], "afc.torque"),
+    (["sil", "--controller", "pid", "--duration", "-1", "--out", "{tmp}/b"], "--duration"),
+    (["plant-server", "--udp", "localhost"], "HOST:PORT"),
+    (["plant-server", "--set", "disturbance.kind=array"], "array"),
+    (["export-controller", "--controller", "pid"], "--out DIR"),
+    (["export-controller", "--controller", "pid", "--fmu", "{tmp}/c.fmu", "--precision",
+      "single"], "double-precision"),
+    (["export-plant", "--fmu", "{tmp}/p.zip"], ".fmu"),
+])
+def test_rt_commands_refuse_in_one_line(tmp_path, capsys, argv, words):
+    """Refused input to the new commands: exit 2, one line naming the problem, before any
+    build."""
+    from twinrotor.cli import main
+
+    status = main([a.replace("{tmp}", str(tmp_path)) for a in argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and words in err[0], err
+
+
+def test_plant_server_command_serves_a_runner(runner_dir, tmp_path):
+    """`twinrotor plant-server --udp 127.0.0.1:PORT --duration 0.5` as its own process answers the
+    compiled runner for 500 lock-step samples, writes its log and reports its counters; it
+    stops by itself after --duration."""
+    import sys
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = tmp_path / "plant.csv"
+    server = subprocess.Popen([sys.executable, "-m", "twinrotor", "plant-server", "--udp",
+                               f"127.0.0.1:{port}", "--rig", "quanser", "--duration", "0.5",
+                               "--log", str(log)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        runner = subprocess.run([str(runner_dir / "twinrotor_runner"), "--udp",
+                                 f"127.0.0.1:{port}", "--lockstep", "--samples", "500", "--no-rt",
+                                 "--start-timeout", "30"], capture_output=True, text=True,
+                                timeout=60)
+        out, err = server.communicate(timeout=30)
+    finally:
+        server.kill()
+    assert runner.returncode == 0, runner.stderr
+    assert server.returncode == 0 and "served 500 of 500 samples" in out and "refused: none" in out
+    assert len(log.read_text().splitlines()) == 502
