@@ -85,8 +85,10 @@ def test_digest_changes_when_any_single_parameter_changes():
         assert d not in digests, (key, digests.get(d))
         digests[d] = key
     # the keys no single change can leave valid (sim.start = on-stop needs stops.model = on; a
-    # Coulomb torque needs friction.model = coulomb)
-    assert refused == ["sim.start", "friction.coulomb_pitch", "friction.coulomb_yaw"], refused
+    # jitter or a deadline miss needs sim.jitter_model = uniform; a Coulomb torque needs
+    # friction.model = coulomb)
+    assert refused == ["sim.start", "sim.jitter", "sim.jitter_miss", "friction.coulomb_pitch",
+                       "friction.coulomb_yaw"], refused
 
 
 def test_equal_configurations_built_two_ways_have_equal_digests():
@@ -118,7 +120,11 @@ def test_changed_equals_the_keys_that_differ_from_the_defaults():
     assert set(prov["changed"]) == _changed_by_specs(cfg)
     assert "pid.kp_pitch" not in prov["changed"] and prov["changed"]["plant.m_h"] == 1.5
     assert all(prov["changed"][k] == cfg.value(k) for k in prov["changed"])
-    assert prov["seeds"] == {k: cfg.value(k) for k in PARAMS.params if k.endswith("seed")}
+    # the timing generator's seed acts only in a jittered loop
+    assert prov["seeds"] == {k: cfg.value(k) for k in PARAMS.params
+                             if k.endswith("seed") and k != "sim.jitter_seed"}
+    jit = cfg.with_overrides({"sim.jitter_model": "uniform", "sim.jitter_seed": 4})
+    assert jit.provenance()["seeds"]["sim.jitter_seed"] == 4
     assert set(prov) == {"version", "config", "changed", "digest", "seeds"}
     assert prov["version"] == twinrotor.__version__
 

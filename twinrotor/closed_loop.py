@@ -15,8 +15,10 @@ linear analysis differentiates.
 Blocks of ``z``: ``x.`` the plant state, ``act.`` the rotors' thrust voltages (with
 ``actuator.model = lag``), ``sens.`` the measurement noise's generator (with ``sensor.model =
 encoder``), ``c.`` the controller state (the scheme's, then the loop estimator's ``est_*``),
-``loop.`` the applied voltages and saturation flags of the previous sample and the sample index,
-``d.`` the disturbance state, ``m.`` the metric accumulators.
+``loop.`` the controller's voltages and saturation flags of the previous sample and the sample
+index, ``io.`` the loop's timing (the commands on their way to the plant with ``sim.io_delay`` > 0,
+the voltage the plant holds, the timing generator with ``sim.jitter_model = uniform``; empty in
+the ideal loop), ``d.`` the disturbance state, ``m.`` the metric accumulators.
 
 The hardware (:mod:`twinrotor.model.hardware`) and the estimator
 (:mod:`twinrotor.controllers.estimators`) are the loop's, not the scheme's: their build options
@@ -28,7 +30,10 @@ state, or the encoders' angles), its estimator gives the rates and accelerations
 actuator torque a sensor would see (the true thrust gains times the voltages of the previous
 sample, eq. 21, or times the thrust voltages with a rotor lag) and the voltages it applied in
 the previous sample, and sets u_k; u_k and d_k are held while RK4 integrates to x_{k+1} (with
-the rotor lag, and then the stops' impact law). Before t = 0 the helicopter is held
+the rotor lag, and then the stops' impact law). With an I/O delay of d samples the plant holds u_{k-d} instead, and with
+jitter the sample is taken a random latency after t_k (:mod:`twinrotor.model.timing`; the
+controller's previous voltages are then its own last command, the measured torque that of the
+voltage the plant holds). Before t = 0 the helicopter is held
 at rest by the trim voltages of the controller's model (``sim.start_trimmed`` = 1), so the AFC's
 first measured torque balances gravity.
 """
@@ -61,6 +66,8 @@ from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_ra
 from twinrotor.model.hardware import (HARDWARE_BUILD, HARDWARE_PARAMS, HW_KEYS, coulomb_torque,
                                       encoder, plant_step)
 from twinrotor.model.plant import PARAM_NAMES
+from twinrotor.model.timing import (JITTER_SEED_OFFSET, TIMING_BUILD, delay_names, timing_draw,
+                                    timing_state_names)
 from twinrotor.params import SIM_PARAMS, Config, start_angle, start_trimmed
 from twinrotor.references import (
     N_EXT_REF, REF_BUILD, check_reference, reference_function, reference_kinds, reference_layout,
@@ -102,7 +109,7 @@ CORE_LOG = (("theta", "rad"), ("psi", "rad"), ("theta_dot", "rad/s"), ("psi_dot"
             ("v_psi", "V"))
 
 #: The loop's own build options (hardware and estimator), after the scheme's.
-LOOP_BUILD = HARDWARE_BUILD + ("est.kind",) + REF_BUILD + ("metrics.tracking",)
+LOOP_BUILD = HARDWARE_BUILD + ("est.kind",) + REF_BUILD + ("metrics.tracking",) + TIMING_BUILD
 
 
 def loop_build_options(scheme, config) -> tuple:
@@ -118,7 +125,9 @@ _START = (Derived("sim.theta0", "rad", "initial pitch", start_angle),
           Derived("sensor.ns0_a", "-", "noise generator a", lambda c: float(
               seed_state(2 * c.value("sensor.seed") + 1))),
           Derived("sensor.ns0_b", "-", "noise generator b", lambda c: float(
-              seed_state(2 * c.value("sensor.seed") + 2))))
+              seed_state(2 * c.value("sensor.seed") + 2))),
+          Derived("sim.jitter_rng0", "-", "timing generator", lambda c: float(
+              seed_state(c.value("sim.jitter_seed") + JITTER_SEED_OFFSET))))
 _STATES = Layout(STATE_NAMES)
 
 
@@ -165,6 +174,11 @@ class ClosedLoop:
         self.stops = opts["stops.model"] == "on"
         self.coulomb = opts["friction.model"] == "coulomb"
         self.estimator = Estimator(opts["est.kind"])
+        #: the loop's timing (:mod:`twinrotor.model.timing`): the I/O delay in samples, whether
+        #: the sampling instant jitters, and the block ``io.`` of the loop state
+        self.io_delay = int(opts["sim.io_delay"])
+        self.jitter = opts["sim.jitter_model"] != "ideal"
+        self.io = Layout(timing_state_names(self.io_delay, self.jitter))
         self.references = reference_kinds(opts)
         #: rows of the external input ``w_ext``: the disturbance samples, then (with the
         #: ``file`` reference) the reference's r, r_dot, r_ddot
@@ -189,6 +203,7 @@ class ClosedLoop:
             ("x.", STATE_NAMES), ("act.", self.act.names), ("sens.", self.sens.names),
             ("c.", state),
             ("loop.", ("u_prev_theta", "u_prev_psi", "sat_theta", "sat_psi", "k")),
+            ("io.", self.io.names),
             ("r.", reference_state_names(self.references)),
             ("d.", disturbance_state_names(self.disturbances)),
             ("m.", metric_state_names(self.metrics))])
@@ -468,28 +483,37 @@ class ClosedLoop:
         u_trim = L.get(P, "sim.start_trimmed") * ca.mtimes(Kinv, ca.vertcat(
             mgl * ca.cos(y0[0]), 0))
         d_init, _, m_init, _ = self._blocks
+        # the commands on their way and the voltage the plant holds: the trim's, as before t = 0
+        io0 = {n: u_trim[0 if n.endswith("_theta") else 1] for n in self.io.names if n != "jit_rng"}
+        if self.jitter:
+            io0["jit_rng"] = L.get(P, "sim.jitter_rng0")
         z0 = self.z.assemble({"x.": x0, "act.": u_trim if self.lag else ca.SX(0, 1),
                               "sens.": ns0, "c.": c0, "loop.u_prev_theta": u_trim[0],
                               "loop.u_prev_psi": u_trim[1], "loop.sat_theta": 0, "loop.sat_psi": 0,
-                              "loop.k": 0, "r.": rs0, "d.": d_init(P), "m.": m_init.call([])[0]})
+                              "loop.k": 0, "io.": self.io.assemble(io0) if len(self.io) else ca.SX(0, 1),
+                              "r.": rs0, "d.": d_init(P), "m.": m_init.call([])[0]})
         if self.n_ext > 2:
             return ca.Function("cl_init", [P, ext0], [z0], ["P", "ext0"], ["z0"])
         return ca.Function("cl_init", [P], [z0], ["P"], ["z0"])
 
     def _sample(self, ctrl, extra=(), linear_sensor=False):
-        """One sample of plant and controller (SX): ``(x, c, u_prev, sat, act, ns, k, r, d, P,
-        r_rate, *extra) -> (x_next, c_next, u_last, sat_last, act_next, ns_next, u0, u_cmd0, w0, alpha0,
-        sat0, y0, v0)``, the *0 being those of the first substep (what the log and the metrics
-        see); ``act`` the thrust voltages (empty without a rotor lag), ``ns`` the measurement
-        noise's generator (empty without encoders). ``linear_sensor``: the encoders read the
-        exact angles (their describing gain is 1; the linear analysis)."""
+        """One sample of plant and controller (SX): ``(x, c, u_prev, sat, act, ns, io, k, r, d, P,
+        r_rate, *extra) -> (x_next, c_next, u_last, sat_last, act_next, ns_next, io_next, u0,
+        u_cmd0, w0, alpha0, sat0, y0, v0)``, the *0 being those of the first substep (what the log
+        and the metrics see); ``act`` the thrust voltages (empty without a rotor lag), ``ns`` the
+        measurement noise's generator (empty without encoders), ``io`` the loop's timing state
+        (:mod:`twinrotor.model.timing`: the commands on their way to the plant, the voltage it
+        holds, the timing generator; empty for the ideal loop). ``linear_sensor``: the encoders
+        read the exact angles (their describing gain is 1) and the timing is the nominal one
+        (no jitter, no missed deadline; the I/O delay stays): the linear analysis."""
         L = self.P
         x, c = ca.SX.sym("x", 4), ca.SX.sym("c", len(self.c))
         u_prev, sat, k, r, d = (ca.SX.sym(n, m) for n, m in (("u_prev", 2), ("sat", 2), ("k", 1),
                                                                ("r", 2), ("d", 2)))
         act, ns = ca.SX.sym("act", len(self.act)), ca.SX.sym("ns", len(self.sens))
+        io = ca.SX.sym("io", len(self.io))
         P, r_rate = ca.SX.sym("P", len(L)), ca.SX.sym("r_rate", 4)
-        ins = [x, c, u_prev, sat, act, ns, k, r, d, P, r_rate, *extra]
+        ins = [x, c, u_prev, sat, act, ns, io, k, r, d, P, r_rate, *extra]
         p = L.sub(P, [f"plant.{n}" for n in PARAM_NAMES])
         dt_fast = L.get(P, "sim.dt") / self.n_substeps
         u_max = L.sub(P, ["plant.u_p_max", "plant.u_y_max"])
@@ -497,11 +521,37 @@ class ClosedLoop:
         hw = L.sub(P, list(HW_KEYS))
         rig = (plant_step(self.lag, self.stops, self.coulomb)
                if (self.lag or self.stops or self.coulomb) else None)
+        timed = len(self.io) > 0
+        if timed and (self.n_substeps > 1 or self.uses_now):
+            raise TwinrotorInputError(f"{self._where()}: afc.substeps > 1 and afc.delay = 0 run "
+                                      "with the ideal timing only (sim.io_delay = 0, "
+                                      "sim.jitter_model = ideal)")
+        Q = self.io
+        # the voltage the plant held over the previous sample: the last command in the ideal loop
+        u_hold = Q.sub(io, ["u_plant_theta", "u_plant_psi"]) if timed else u_prev
+        chain = [u_prev] + [Q.sub(io, [f"u_delay{i}_theta", f"u_delay{i}_psi"])
+                            for i in range(2, self.io_delay + 1)]  # u_{k-1}, ..., u_{k-d}
+        jitter = self.jitter and not linear_sensor
+        if jitter:
+            lat, missed, rng_next = timing_draw()(Q.get(io, "jit_rng"), L.get(P, "sim.jitter"),
+                                                  L.get(P, "sim.dt"), L.get(P, "sim.jitter_miss"))
+        elif self.jitter:  # the nominal timing: the generator stands still
+            lat, missed, rng_next = 0, 0, Q.get(io, "jit_rng")
+
+        def plant(x, act, u, h):
+            if rig is None:
+                x_next, xdot = rk4_with_rate()(x, u, d, p, h)
+                return x_next, act, xdot
+            x_next, v_next, xdot = rig(x, act if self.lag else u_hold, u, d, p, hw, h)
+            return x_next, (v_next if self.lag else act), xdot
+
         first = None
         for j in range(self.n_substeps):
-            v = act if self.lag else u_prev  # the thrust voltages now
+            if jitter:  # the sample is taken e_k late: until then the plant holds its voltage
+                x, act, _ = plant(x, act, u_hold, lat)
+            v = act if self.lag else u_hold  # the thrust voltages now
             y, ns = (x, ns) if linear_sensor else self.measure()(x, ns, P, 1)
-            tau_meas = self.torque_measurement()(u_prev, v, P)
+            tau_meas = self.torque_measurement()(u_hold, v, P)
             args = [c, y, r, tau_meas, sat, k, P, j]
             if self.uses_now:
                 # the command that the acceleration and torque it causes imply: the plant's
@@ -524,17 +574,24 @@ class ClosedLoop:
             c, u_cmd, w = ctrl(*args, a_now, t_now, u_prev, r_rate, *extra)
             u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
             sat = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
-            if rig is None:
-                x_next, xdot = rk4_with_rate()(x, u, d, p, dt_fast)
-                v_next = act
-            else:
-                x_next, v_next, xdot = rig(x, v, u, d, p, hw, dt_fast)
-                v_next = v_next if self.lag else act
+            u_plant = chain[self.io_delay - 1] if self.io_delay else u  # u_{k-d}
+            if jitter:  # a missed deadline: the command is not written, the plant keeps its own
+                u_plant = ca.if_else(missed, u_hold, u_plant)
+            x_next, v_next, xdot = plant(x, act, u_plant, dt_fast - lat if jitter else dt_fast)
             if first is None:
                 first = (u, u_cmd, w, _STATES.sub(xdot, ["theta_dot", "psi_dot"]), sat, y,
-                         v if self.lag else u)
-            x, u_prev, act = x_next, u, v_next
-        return ins, (x, c, u_prev, sat, act, ns, *first)
+                         v if self.lag else u_plant)
+            x, u_prev, act, u_hold = x_next, u, v_next, u_plant
+            chain = [u] + chain[:-1]
+        io_next = {}
+        if timed:
+            io_next = dict(zip(delay_names(self.io_delay), ca.vertsplit(ca.vertcat(*chain[1:])))) \
+                if self.io_delay > 1 else {}
+            io_next |= {"u_plant_theta": u_hold[0], "u_plant_psi": u_hold[1]}
+            if self.jitter:
+                io_next["jit_rng"] = rng_next
+        io_next = Q.assemble(io_next) if timed else ca.SX(0, 1)
+        return ins, (x, c, u_prev, sat, act, ns, io_next, *first)
 
     @functools.cached_property
     def step(self) -> ca.Function:
@@ -575,8 +632,9 @@ class ClosedLoop:
         d, ds_next, s = dist(k, ds, w_ext[0:2], P)
         ins, outs = self._sample(controller)
         sample = ca.Function("sample", ins, list(outs))
-        x_next, c_next, u_last, sat_last, act_next, ns_next, u, u_cmd, w, alpha, sat, y, v = sample(
-            x, c, u_prev, sat_prev, act, ns, k, r, d, P, r_rate)
+        io = Z.part(z, "io.")
+        (x_next, c_next, u_last, sat_last, act_next, ns_next, io_next, u, u_cmd, w, alpha, sat, y,
+         v) = sample(x, c, u_prev, sat_prev, act, ns, io, k, r, d, P, r_rate)
         # a non-finite command (hidden by the saturation's fmin/fmax) counts as divergence too
         finite = ca.sum1(ca.fabs(u_cmd)) < ca.inf
         # x_next / 0 where not: non-finite, written without a NaN select (which keeps the lane
@@ -588,7 +646,8 @@ class ClosedLoop:
         z_next = Z.assemble({"x.": x_next, "act.": act_next, "sens.": ns_next, "c.": c_next,
                              "loop.u_prev_theta": u_last[0],
                              "loop.u_prev_psi": u_last[1], "loop.sat_theta": sat_last[0],
-                             "loop.sat_psi": sat_last[1], "loop.k": k + 1, "r.": rs_next,
+                             "loop.sat_psi": sat_last[1], "loop.k": k + 1, "io.": io_next,
+                             "r.": rs_next,
                              "d.": ds_next,
                              "m.": acc_next})
         K = ca.reshape(L.sub(P, ["plant.K_pp", "plant.K_yp", "plant.K_py", "plant.K_yy"]), 2, 2)
@@ -606,8 +665,9 @@ class ClosedLoop:
 
     def sample_map(self):
         """The sample map for the linear analysis: ``(f, holds)`` with ``f(x, c, u_prev, sat, act,
-        ns, k, r, d, P, r_rate, h) -> (x_next, c_next, u_prev_next, sat_next, act_next, ...)``
-        (:meth:`_sample`, the step with its held values as inputs ``h``)."""
+        ns, io, k, r, d, P, r_rate, h) -> (x_next, c_next, u_prev_next, sat_next, act_next,
+        ns_next, io_next, ...)`` (:meth:`_sample` with the nominal timing, the step with its held
+        values as inputs ``h``)."""
         f, _, holds = self.controller_analysis()
         h = ca.SX.sym("h", sum(n for _, n in holds))
         ins, outs = self._sample(f, (h,), linear_sensor=True)

@@ -45,9 +45,10 @@ from twinrotor.components import PARAMS, SCHEMES, Param, bound_text, parse_quant
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.controllers.estimators import EST_PARAMS
 from twinrotor.model.hardware import HARDWARE_PARAMS, start_angle
+from twinrotor.model.timing import TIMING_PARAMS, check_timing
 from twinrotor.model.plant import PARAM_NAMES, RANGES, UNITS, Plant
 
-__all__ = ["Config", "SIM_PARAMS", "MAX_STEPS", "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments",
+__all__ = ["Config", "SIM_PARAMS", "DIGEST_OPTIONAL", "MAX_STEPS", "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments",
            "convert_value", "param_spec"]
 
 #: At most this many samples in one run (about 28 h at 1 ms).
@@ -80,7 +81,12 @@ SIM_PARAMS = (
           hi=1.0),
     Param("sim.sse_window", 0.0, "s", "steady-state error: mean |e| over this final window "
           "(0 = |e| at the final sample)", lo=0.0, hi=1e6),
-)
+) + TIMING_PARAMS
+
+#: Keys that :meth:`Config.digest` leaves out while they hold their default: the loop's timing
+#: (:mod:`twinrotor.model.timing`), whose defaults are the ideal loop that results were computed
+#: with before the keys existed, so that those results keep their digest.
+DIGEST_OPTIONAL = tuple(p.key for p in TIMING_PARAMS)
 
 
 def _check_sim(v):
@@ -122,6 +128,7 @@ def start_trimmed(config) -> float:
 
 
 register_params(SIM_PARAMS + HARDWARE_PARAMS + EST_PARAMS, check=_check_sim)
+register_params((), check=check_timing)
 
 
 class _Group:
@@ -360,25 +367,30 @@ class Config:
 
     def digest(self) -> str:
         """SHA-256 (hex) of every parameter value and the nominal plant, canonically serialised
-        (keys sorted, floats by repr, every ``perturb.*`` too): equal configurations have equal
-        digests however they were built; the name is not part of it."""
+        (keys sorted, floats by repr, every ``perturb.*`` too; the keys of
+        :data:`DIGEST_OPTIONAL` only where they differ from their default): equal configurations
+        have equal digests however they were built; the name is not part of it."""
         import hashlib
         import json
 
-        text = json.dumps({k: _canonical_value(v) for k, v in self._canonical().items()},
+        values = {k: v for k, v in self._canonical().items()
+                  if k not in DIGEST_OPTIONAL or not _same(v, PARAMS[k].default)}
+        text = json.dumps({k: _canonical_value(v) for k, v in values.items()},
                           sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
     def provenance(self) -> dict:
         """How a result was made, JSON-ready: ``version`` (of twinrotor), ``config`` (the
         :attr:`name`), ``changed`` (:meth:`changed`), ``digest`` (:meth:`digest`) and ``seeds``
-        (every parameter whose key ends in ``seed``). Written by every command's results."""
+        (every parameter whose key ends in ``seed``; the timing generator's ``sim.jitter_seed``
+        only in a jittered loop, where it acts). Written by every command's results."""
         import twinrotor
 
         values = self._canonical()
+        idle = {"sim.jitter_seed"} if values["sim.jitter_model"] == "ideal" else set()
         return {"version": twinrotor.__version__, "config": self.name,
                 "changed": self.changed(), "digest": self.digest(),
-                "seeds": {k: v for k, v in values.items() if k.endswith("seed")}}
+                "seeds": {k: v for k, v in values.items() if k.endswith("seed") and k not in idle}}
 
     def _canonical(self) -> dict:
         """:meth:`as_dict` with every ``perturb.<field>`` (0 when unset), in a fixed order."""

@@ -11,7 +11,7 @@ which at dt = 1 ms loses every digit (see :mod:`.margins`).
 
 from twinrotor.analysis.linearize import (
     CONTROLLER_INPUTS, ControllerModel, at_operating_point, controller_model, discrete_plant,
-    jacobians, linearize, torque_sensor, trim,
+    command_delay, jacobians, linearize, torque_sensor, trim,
 )
 from twinrotor.analysis.margins import Margins, disk_margin_mimo, frequency_grid, margins
 from twinrotor.analysis.loop import (
@@ -20,15 +20,15 @@ from twinrotor.analysis.loop import (
 )
 from twinrotor.analysis.afc_stability import (
     BoundaryCheck, InertiaModel, RatioRange, has_afc, inertia_model, inertia_ratio_range,
-    ratio_range_vs_dt, verify_boundary,
+    ratio_range_vs_delay, ratio_range_vs_dt, verify_boundary,
 )
 from twinrotor.analysis.report import margins_report
 
 __all__ = [
     "AXES", "CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_point",
-    "discrete_plant", "torque_sensor", "ControllerModel", "controller_model", "LoopModel",
+    "discrete_plant", "torque_sensor", "command_delay", "ControllerModel", "controller_model", "LoopModel",
     "loop_model", "loop_transfer", "Margins", "margins", "frequency_grid", "disk_margin_mimo",
     "LoopAnalysis", "analyze_loops", "StepComparison", "step_comparison", "has_afc",
     "InertiaModel", "inertia_model", "RatioRange", "inertia_ratio_range", "ratio_range_vs_dt",
-    "BoundaryCheck", "verify_boundary", "margins_report",
+    "ratio_range_vs_delay", "BoundaryCheck", "verify_boundary", "margins_report",
 ]

@@ -57,6 +57,7 @@ from twinrotor.params import Config
 
 __all__ = ["RATIO_AXES", "InertiaModel", "SampleInertiaModel", "inertia_model",
            "sample_inertia_model", "RatioRange", "inertia_ratio_range", "ratio_range_vs_dt",
+           "ratio_range_vs_delay",
            "BoundaryCheck", "verify_boundary", "has_afc"]
 
 #: Which ratio a scan varies.
@@ -150,14 +151,17 @@ def sample_inertia_model(config: Config | None = None, theta0: float = 0.0,
     ins = [f.sx_in(i) for i in range(f.n_in())]
     outs = f.call(ins)
     keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]
-    x, c, u_prev, sat, act = ins[0], ins[1], ins[2], ins[3], ins[4]
-    z_in = ca.vertcat(x, c[keep] if keep else ca.SX(0, 1), u_prev, sat, act)
-    z_out = ca.vertcat(outs[0], outs[1][keep] if keep else ca.SX(0, 1), outs[2], outs[3], outs[4])
+    x, c, u_prev, sat, act, io = ins[0], ins[1], ins[2], ins[3], ins[4], ins[6]
+    z_in = ca.vertcat(x, c[keep] if keep else ca.SX(0, 1), u_prev, sat, act, io)
+    z_out = ca.vertcat(outs[0], outs[1][keep] if keep else ca.SX(0, 1), outs[2], outs[3], outs[4],
+                       outs[6])
     jac = ca.Function("sample_jac", ins, [ca.jacobian(z_out, z_in)])
     true = config.true_plant()
     u0 = trim(true, theta0)
+    io0 = [u0[0 if n.endswith("_theta") else 1] if n != "jit_rng" else 1.0 for n in loop.io.names]
     args = [op.y0, op.c0, u0, np.zeros(2), u0 if loop.lag else np.zeros(0),
-            np.ones(len(loop.sens)), 0.0, op.r0, np.zeros(2), op.P, np.zeros(4)]
+            np.ones(len(loop.sens)), np.array(io0, float), 0.0, op.r0, np.zeros(2), op.P,
+            np.zeros(4)]
     return SampleInertiaModel(jac, args, op.h, op.offsets["afc.IN"], true.inertia(theta0),
                               op.held("afc.IN"), config.value("sim.dt"), float(theta0))
 
@@ -299,6 +303,21 @@ def ratio_range_vs_dt(config: Config | None = None, theta0: float = 0.0, axis: s
         out.append(inertia_ratio_range(c, theta0, axis,
                                        model=inertia_model(c, theta0, controller), **kw))
     return out
+
+
+def ratio_range_vs_delay(config: Config | None = None, theta0: float = 0.0, axis: str = "both",
+                         delays=(0, 1, 2, 3, 4, 5), controller="pid-afc", **kw) -> list:
+    """:func:`inertia_ratio_range` at each I/O delay in ``delays`` (samples, ``sim.io_delay``:
+    z^-d states in the loop, :mod:`twinrotor.model.timing`), everything else unchanged.
+
+    Where the AFC's T' is its own command (``afc.torque = command`` or ``model``, as on the rig)
+    the torque it subtracts is d samples ahead of the one the measured acceleration responds to:
+    without damping and PID the AFC torque then obeys tau_k = WF (tau_{k-1} - rho tau_{k-1-d}),
+    whose upper edge at WF = 1 is rho = 2 sin(pi / (2 (2 d + 1))) (2 at d = 0, 1 at d = 1). A
+    torque sensor (``afc.torque = true``) measures the delayed torque itself and keeps that edge."""
+    config = config or Config()
+    return [inertia_ratio_range(c, theta0, axis, model=inertia_model(c, theta0, controller), **kw)
+            for c in (config.with_overrides({"sim.io_delay": int(d)}) for d in delays)]
 
 
 @dataclasses.dataclass

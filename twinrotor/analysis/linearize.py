@@ -16,6 +16,8 @@ The discrete blocks of the loop, at the sampling period dt (``sim.dt``)
       the continuous linearisation to O(dt^5) per step (about 1e-12 here);
     - **torque sensor** (:func:`torque_sensor`): the Jacobian of the loop's torque measurement
       T'_k = K u_{k-1} (the true thrust gains, one sample old; used by AFC schemes);
+    - **I/O delay** (:func:`command_delay`, with ``sim.io_delay`` = d > 0): the chain z^-d of
+      the commands that the loop carries as state, exact (the plant holds u_{k-d});
     - **controller** (:func:`controller_model`): ``ca.jacobian`` of the scheme's step
       (:attr:`twinrotor.closed_loop.ClosedLoop.controller`), the very function the simulation
       and the generated C run, at the operating point: measured state x0, references at the
@@ -47,10 +49,11 @@ from twinrotor.model.derive import (
     DISTURBANCE_NAMES, INPUT_NAMES, NX, STATE_NAMES, derive_dynamics, rk4_with_rate, symbols,
 )
 from twinrotor.model.plant import PARAM_NAMES, Plant, hover_voltages
+from twinrotor.model.timing import delay_names
 from twinrotor.params import Config
 
 __all__ = ["CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_point",
-           "discrete_plant", "torque_sensor", "now_measurement", "OperatingPoint",
+           "discrete_plant", "torque_sensor", "command_delay", "now_measurement", "OperatingPoint",
            "operating_point", "ControllerModel", "controller_model"]
 
 #: Inputs of every discrete controller model: references, measured state, measured torques of the
@@ -232,11 +235,15 @@ def _lag_jacobians() -> ca.Function:
                         ca.jacobian(xa_next, d)])
 
 
-def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES) -> ct.StateSpace:
+def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES, delayed: bool = False) -> ct.StateSpace:
     """The loop's torque measurement T'_k (:meth:`ClosedLoop.torque_measurement`) and the
     voltages of the previous sample, linearised: state the voltages of the previous sample,
     inputs the plant's voltages (and, with a rotor lag, its thrust states), outputs the measured
-    torques (N m) and ``uprev_*`` (V)."""
+    torques (N m) and ``uprev_*`` (V).
+
+    ``delayed`` (a loop with an I/O delay): the state is the voltage the plant held
+    (``u_plant_*``) and the second pair of outputs is ``vprev_*``: the controller's previous
+    command ``uprev_*`` then comes from :func:`command_delay`, on the controller's side."""
     u, v = ca.SX.sym("u", 2), ca.SX.sym("v", 2)
     tau = loop.torque_measurement()(u, v, P)
     Cu, Cv = (np.array(ca.Function("dtau", [u, v], [ca.jacobian(tau, a)])(np.zeros(2), np.zeros(2)))
@@ -245,10 +252,32 @@ def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES) -> ct.StateSpace:
     D = np.vstack([np.zeros((2, 2)), np.zeros((2, 2))])
     if loop.lag:
         D = np.hstack([D, np.vstack([Cv, np.zeros((2, 2))])])
+    states = ["u_plant_theta", "u_plant_psi"] if delayed else ["u_prev_theta", "u_prev_psi"]
     return ct.ss(np.zeros((2, 2)), np.hstack([np.eye(2), np.zeros((2, len(ins) - 2))]),
                  np.vstack([Cu, np.eye(2)]), D, dt,
-                 states=["u_prev_theta", "u_prev_psi"], inputs=ins,
-                 outputs=list(_TORQUES + _UPREV), name="sensor")
+                 states=states, inputs=ins,
+                 outputs=list(_TORQUES + (("vprev_theta", "vprev_psi") if delayed else _UPREV)),
+                 name="sensor")
+
+
+def command_delay(delay: int, dt: float) -> ct.StateSpace:
+    """The loop's I/O delay of ``delay`` >= 1 samples (``sim.io_delay``) as a discrete block: the
+    chain z^-d of the commands, states u_{k-1} (``u_prev_*``), then u_{k-i} (``u_delay<i>_*``,
+    i = 2..d) per axis (V), the states the loop carries (:mod:`twinrotor.model.timing`); input
+    the controller's command ``u_*``, outputs the command that reaches the plant, u_{k-d}
+    (``ud_*``), and the controller's previous command u_{k-1} (``uprev_*``)."""
+    n = 2 * int(delay)
+    A = np.zeros((n, n))
+    for i in range(1, int(delay)):
+        A[2 * i:2 * i + 2, 2 * i - 2:2 * i] = np.eye(2)  # u_{k-i} -> u_{k-i-1}
+    B = np.zeros((n, 2))
+    B[0:2] = np.eye(2)
+    C = np.zeros((4, n))
+    C[0:2, n - 2:] = np.eye(2)
+    C[2:4, 0:2] = np.eye(2)
+    states = ["u_prev_theta", "u_prev_psi"] + list(delay_names(delay))
+    return ct.ss(A, B, C, np.zeros((4, 2)), dt, states=states, inputs=list(INPUT_NAMES),
+                 outputs=["ud_theta", "ud_psi"] + list(_UPREV), name="io")
 
 
 def now_measurement(plant: Plant, theta0: float, dt: float) -> ct.StateSpace:

@@ -24,8 +24,8 @@ import control as ct
 import numpy as np
 
 from twinrotor.analysis.linearize import (
-    at_operating_point, controller_model, discrete_plant, linearize, now_measurement, torque_sensor,
-    trim,
+    at_operating_point, command_delay, controller_model, discrete_plant, linearize,
+    now_measurement, torque_sensor, trim,
 )
 from twinrotor.analysis.margins import disk_margin_mimo, margins
 from twinrotor.closed_loop import closed_loop
@@ -74,6 +74,13 @@ class LoopModel:
         Every value held at its operating value (``{name: values}``), e.g. scheduled gains.
     frozen : dict
         Frozen controller states and their values.
+    io_delay : int
+        The I/O delay d (samples, ``sim.io_delay``): the z^-d chain of the commands is in
+        ``closed`` and ``broken`` (the controller's side of the break).
+    broken_u : control.StateSpace or None
+        With a delay, the loop broken at both plant inputs and returned at the controller's
+        output (before the chain): ``broken`` = z^-d ``broken_u``; :func:`loop_transfer` reduces
+        it and puts the pure delay after the reduction.
     """
 
     controller: str
@@ -88,6 +95,8 @@ class LoopModel:
     inertia_true: np.ndarray
     held: dict
     frozen: dict
+    io_delay: int = 0
+    broken_u: ct.StateSpace | None = None
 
     @property
     def ratio(self) -> np.ndarray | None:
@@ -113,8 +122,8 @@ class LoopModel:
             if block == "plant":
                 x0[i] = z0[f"act.v_{rest[len('thrust_'):]}" if rest.startswith("thrust_")
                            else f"x.{rest}"]
-            elif block == "sensor":
-                x0[i] = z0[f"loop.{rest}"]
+            elif block in ("sensor", "io"):  # the voltages of the previous samples
+                x0[i] = z0[f"loop.{rest}"] if f"loop.{rest}" in z0 else z0[f"io.{rest}"]
             elif block == "ctrl":
                 x0[i] = z0[f"c.{rest}"]
             else:  # pragma: no cover - the blocks are the three above
@@ -179,6 +188,20 @@ def loop_model(config: Config | None = None, controller="pid", theta0: float = 0
                                  outlist=["plant.theta", "plant.psi", "ctrl.u_theta", "ctrl.u_psi"],
                                  outputs=["theta", "psi", "u_theta", "u_psi"], check_unused=False)
         closed = _close_algebraic(opened, len(w_in), dt, f"closed_{scheme.name}")
+    elif loop.io_delay:
+        # the command reaches the plant through the chain z^-d; the controller's previous command
+        # comes from the chain (its side of the break), the measured torque from the plant's
+        io = command_delay(loop.io_delay, dt)
+        blocks_v = [plant_v, torque_sensor(loop, P, dt, ("v_theta", "v_psi"), delayed=True), ctrl,
+                    io]
+        closed = ct.interconnect(
+            [_renamed_inputs(plant_d, {"u_theta": "ud_theta", "u_psi": "ud_psi"}),
+             torque_sensor(loop, P, dt, ("ud_theta", "ud_psi"), delayed=True), ctrl, io],
+            inplist=list(_REFS + DISTURBANCE_NAMES) + ["one"],
+            inputs=list(_REFS + DISTURBANCE_NAMES) + ["one"],
+            outlist=["theta", "psi", "ctrl.u_theta", "ctrl.u_psi"],
+            outputs=["theta", "psi", "u_theta", "u_psi"], name=f"closed_{scheme.name}",
+            check_unused=False)
     else:
         closed = ct.interconnect(
             [plant_d, torque_sensor(loop, P, dt), ctrl],
@@ -188,16 +211,25 @@ def loop_model(config: Config | None = None, controller="pid", theta0: float = 0
             outputs=["theta", "psi", "u_theta", "u_psi"], name=f"closed_{scheme.name}",
             check_unused=False)
     extra = ["one"] if loop.uses_now else []
+    ret = ["io.ud_theta", "io.ud_psi"] if loop.io_delay else ["ctrl.u_theta", "ctrl.u_psi"]
     go = ct.interconnect(blocks_v, inplist=["v_theta", "v_psi"] + extra,
                          inputs=["u_theta", "u_psi"] + extra,
-                         outlist=["ctrl.u_theta", "ctrl.u_psi"], outputs=["ret_theta", "ret_psi"],
+                         outlist=ret, outputs=["ret_theta", "ret_psi"],
                          check_unused=False)
     broken = ct.ss(go.A, go.B[:, :2], -go.C, -go.D[:, :2], dt, inputs=["u_theta", "u_psi"],
                    outputs=["ret_theta", "ret_psi"], states=list(go.state_labels), name="L")
+    broken_u = None
+    if loop.io_delay:
+        gu = ct.interconnect(blocks_v, inplist=["v_theta", "v_psi"], inputs=["u_theta", "u_psi"],
+                             outlist=["ctrl.u_theta", "ctrl.u_psi"],
+                             outputs=["ret_theta", "ret_psi"], check_unused=False)
+        broken_u = ct.ss(gu.A, gu.B, -gu.C, -gu.D, dt, inputs=["u_theta", "u_psi"],
+                         outputs=["ret_theta", "ret_psi"], states=list(gu.state_labels),
+                         name="L_u")
     IN = cm.held.get("afc.IN")
     return LoopModel(scheme.name, config, float(theta0), dt, u0, linearize(true, theta0), closed,
                      broken, None if IN is None else np.asarray(IN, float), true.inertia(theta0),
-                     cm.held, cm.frozen)
+                     cm.held, cm.frozen, loop.io_delay, broken_u)
 
 
 def loop_transfer(model: LoopModel, axis: str, other: str = "closed") -> ct.StateSpace:
@@ -220,17 +252,42 @@ def loop_transfer(model: LoopModel, axis: str, other: str = "closed") -> ct.Stat
     i = _axis_index(axis)
     if other not in ("closed", "open"):
         raise TwinrotorInputError(f"other = {other!r}: valid values are closed, open")
-    L = model.broken
+    d = model.io_delay
+    # with an I/O delay: the return at the controller's output, its structurally unreachable
+    # and unobservable states removed exactly, reduced, then z^-d (the chain is minimal; reduced
+    # as one block with the loop, the other axis' unobservable integrators behind it stayed in
+    # the staircase's round-off)
+    L = model.broken_u if d else model.broken
     if other == "closed":
         j = 1 - i
         E = np.zeros((2, 2))
         E[j, j] = 1.0
         # the return ratio is -u_c, so closing channel j is u_j = -ret_j: negative feedback
-        L = ct.feedback(L, ct.ss([], [], [], E, model.dt), sign=-1)
+        # (through the chain: the plant input is the command of d samples before)
+        K = ct.ss([], [], [], E, model.dt)
+        if d:
+            K = _delay(d, model.dt) * K
+        L = ct.feedback(L, K, sign=-1)
     Li = ct.ss(L.A, L.B[:, [i]], L.C[[i], :], L.D[[i]][:, [i]], model.dt)
-    Li = _minreal(Li)
+    if d:
+        Li = _minreal(_structural(Li))
+        Li = ct.series(Li, _delay(d, model.dt, 1))
+    else:
+        Li = _minreal(Li)
     return ct.ss(Li.A, Li.B, Li.C, Li.D, model.dt, inputs=[INPUT_NAMES[i]],
                  outputs=[f"ret_{STATE_NAMES[i]}"], name=f"L_{axis}")
+
+
+def _delay(d, dt, n=2):
+    """z^-d on each of n channels as a discrete state space (a shift register)."""
+    m = d * n
+    A = np.zeros((m, m))
+    A[n:, :-n] = np.eye(m - n)
+    B = np.zeros((m, n))
+    B[:n] = np.eye(n)
+    C = np.zeros((n, m))
+    C[:, -n:] = np.eye(n)
+    return ct.ss(A, B, C, np.zeros((n, n)), dt)
 
 
 @dataclasses.dataclass
@@ -398,6 +455,29 @@ def _minreal(sys, tol=1e-9):
     Q = _krylov_basis(A.T, C.T, tol)
     A, B, C = Q.T @ A @ Q, Q.T @ B, C @ Q
     return ct.ss(A, B, C, D, sys.dt)
+
+
+def _structural(sys):
+    """``sys`` without the states that no path of nonzero entries of A leads to from the input
+    (B) or from which none leads to the output (C): uncontrollable or unobservable whatever the
+    values, removed exactly before the numerical staircase of :func:`_minreal`."""
+    A, B, C = sys.A, sys.B, sys.C
+    G = A != 0  # G[i, j]: state j drives state i
+
+    def reach(start, graph):
+        seen, todo = set(start), list(start)
+        while todo:
+            j = todo.pop()
+            for i in np.nonzero(graph[:, j])[0]:
+                if int(i) not in seen:
+                    seen.add(int(i))
+                    todo.append(int(i))
+        return seen
+
+    fwd = reach([int(i) for i in np.nonzero(np.any(B != 0, axis=1))[0]], G)
+    back = reach([int(j) for j in np.nonzero(np.any(C != 0, axis=0))[0]], G.T)
+    keep = sorted(fwd & back)
+    return ct.ss(A[np.ix_(keep, keep)], B[keep], C[:, keep], sys.D, sys.dt)
 
 
 def _krylov_basis(A, B, tol):

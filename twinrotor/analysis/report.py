@@ -7,6 +7,13 @@ plant input), the two-axis disk margin, the closed-loop poles with damping, the 
 step beside the nonlinear one and, for schemes with an AFC, the interval of stable estimated-to-true
 inertia ratios IN/J and its dependence on the sampling period. The values the linearisation holds
 (scheduled gains, the IN in use) are reported under ``run.held``.
+
+The loop's timing (:mod:`twinrotor.model.timing`, stated under ``run.timing``): an I/O delay
+(``sim.io_delay``) is in the linear loop exactly, as the z^-d states of the commands that the
+loop carries; for AFC schemes the report then sets the stable IN/J range beside the one without
+the delay (and, unless quick, tabulates it against the delay). The sampling jitter and missed
+deadlines are not in the linear loop: their effect is shown by Monte-Carlo runs of the nonlinear
+step (``jitter_monte_carlo``, unless quick).
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ from twinrotor.analysis.margins import frequency_grid
 from twinrotor.result import json_safe
 
 __all__ = ["margins_report", "print_report", "report_figures", "bode_figure", "loop_phase_deg",
-           "json_safe", "DT_TABLE"]
+           "json_safe", "timing_text", "jitter_monte_carlo", "DT_TABLE", "DELAY_TABLE",
+           "JITTER_RUNS"]
 
 #: Sampling periods (s) of the AFC stability table.
 DT_TABLE = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
@@ -58,8 +66,11 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
         :class:`~twinrotor.analysis.margins.Margins`, ``step`` metrics linear and nonlinear, and
         for AFC schemes ``inertia_ratio_stable`` = [low, high] and ``inertia_ratio_config``),
         ``"two_axis"`` (disk margin), ``"closed_loop"`` (poles), ``"afc"`` (the common-ratio range
-        and the sampling-period table) and ``"run"``. Infinite or undefined values are None with a
-        reason under ``reasons``.
+        and the sampling-period table; with an I/O delay the range without it and, unless quick,
+        the table over the delay), ``"jitter_monte_carlo"`` (with ``sim.jitter_model`` other than
+        ideal, unless quick) and ``"run"`` (``run.timing``: the delay and the jitter, and how
+        each is analysed). Infinite or undefined values are None with a reason under
+        ``reasons``.
     extras : dict
         The objects the plots need (the loop models and frequency responses).
 
@@ -119,17 +130,32 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
                          "inertia": [float(v) for v in model.inertia],
                          "inertia_true": [float(v) for v in model.inertia_true],
                          "reasons": {f"both_{k}": v for k, v in ranges["both"].reasons.items()}}
+        delay = int(cfg.value("sim.io_delay"))
+        if delay:
+            rr0 = afc.inertia_ratio_range(cfg.with_overrides({"sim.io_delay": 0}), theta0,
+                                          "both", controller=controller)
+            report["afc"]["inertia_ratio_stable_both_without_delay"] = rr0.as_list()
+            report["afc"]["io_delay_effect"] = _delay_effect(delay, ranges["both"], rr0)
         if not quick:
             rows = afc.ratio_range_vs_dt(cfg, theta0, "both", dts=DT_TABLE, controller=controller)
             extras["vs_dt"] = rows
             report["afc"]["vs_dt"] = [{"dt_s": r.dt, "inertia_ratio_stable_both": r.as_list()}
                                       for r in rows]
+            if delay:
+                delays = sorted(set(DELAY_TABLE) | {delay})
+                rows = afc.ratio_range_vs_delay(cfg, theta0, "both", delays, controller)
+                report["afc"]["vs_io_delay"] = [
+                    {"io_delay_samples": d, "inertia_ratio_stable_both": r.as_list()}
+                    for d, r in zip(delays, rows)]
     from twinrotor.controllers.user import resolve_scheme
 
     design = resolve_scheme(controller).design(cfg)
     if design:
         report["design"] = design
+    if not quick and cfg.value("sim.jitter_model") != "ideal":
+        report["jitter_monte_carlo"] = jitter_monte_carlo(cfg, controller)
     s = cfg.sim
+    delay = int(cfg.value("sim.io_delay"))
     report["run"] = {
         "controller": model.controller, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
         "other_axis": other, "trim_voltages_v": [float(v) for v in model.u0],
@@ -137,7 +163,11 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
         "step_deg": [math.degrees(s.ref_pitch - s.theta0), math.degrees(s.ref_yaw - s.psi0)],
         "model": ("discrete loop at dt: the RK4 step of the true plant and the scheme's own "
                   "controller step, each linearised (ca.jacobian) at the trim; torque sensor one "
-                  "sample old; loop broken at the plant input"),
+                  "sample old; loop broken at the plant input"
+                  + (f"; the I/O delay of {delay} sample{'s' if delay > 1 else ''} as z^-{delay} "
+                     "states of the commands (exact: the plant holds u_{k-" + str(delay) + "}), on "
+                     "the controller's side of the break" if delay else "")),
+        "timing": timing_text(cfg),
         "held": {k: [float(x) for x in v] for k, v in model.held.items()},
         "frozen_states": dict(model.frozen),
         "units": {"gain_margin_db": "dB", "phase_margin_deg": "deg", "gain_crossover_rad_s": "rad/s",
@@ -146,6 +176,80 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
                   "inertia_ratio_stable": "IN / J_true"},
     }
     return report, extras
+
+
+#: The I/O delays (samples) of the AFC's stability table when the configuration has a delay.
+DELAY_TABLE = (0, 1, 2, 3, 4, 5)
+#: Monte-Carlo runs of the jittered step (:func:`jitter_monte_carlo`).
+JITTER_RUNS = 20
+
+
+def timing_text(config) -> dict:
+    """The loop timing of ``config`` as the margins report states it (JSON-ready): the I/O delay
+    (in the linear loop, exactly) and the jitter (not in it: Monte-Carlo runs)."""
+    v = config.value
+    d, dt = int(v("sim.io_delay")), v("sim.dt")
+    out = {"io_delay_samples": d, "io_delay_s": d * dt,
+           "io_delay": (f"{d} sample{'s' if d > 1 else ''} ({d * dt * 1e3:g} ms) in the linear loop "
+                        f"as z^-{d} states: exact" if d else
+                        "none (sim.io_delay = 0): the command acts in its own sample"),
+           "jitter_model": v("sim.jitter_model")}
+    if v("sim.jitter_model") == "ideal":
+        out["jitter"] = "none (sim.jitter_model = ideal)"
+    else:
+        out |= {"jitter_fraction_of_dt": v("sim.jitter"), "jitter_miss": v("sim.jitter_miss"),
+                "jitter": (f"a wake-up latency uniform on [0, {v('sim.jitter'):g} dt] and deadline "
+                           f"misses with probability {v('sim.jitter_miss'):g}: not in the linear "
+                           "loop (nominal timing); its effect is shown by Monte-Carlo runs of the "
+                           "nonlinear step (jitter_monte_carlo)")}
+    return out
+
+
+def jitter_monte_carlo(config, controller, runs: int = JITTER_RUNS) -> dict:
+    """The reference step of ``config`` (no disturbance) run ``runs`` times in the compiled loop,
+    ``sim.jitter_seed`` = 0 .. runs - 1, beside the same step with the nominal timing
+    (``sim.jitter`` = 0, ``sim.jitter_miss`` = 0): the jitter's effect, by Monte-Carlo."""
+    from twinrotor.closed_loop import closed_loop
+    from twinrotor.codegen.loop import compiled_loop
+    from twinrotor.metrics import by_axis
+
+    cfg = config.with_overrides({"disturbance.kind": "none"})
+    cfgs = [cfg.with_overrides({"sim.jitter_seed": i}) for i in range(runs)]
+    cfgs.append(cfg.with_overrides({"sim.jitter": 0.0, "sim.jitter_miss": 0.0}))
+    loop = closed_loop(controller, cfg)
+    P = np.array([loop.vector(c) for c in cfgs])
+    recs = [loop.metrics_of(z, p) for z, p in zip(compiled_loop(loop).run(P), P)]
+    out = {"what": (f"Monte-Carlo: the nonlinear reference step (no disturbance) with the "
+                    f"configured jitter, {runs} runs of sim.jitter_seed 0-{runs - 1}, and once "
+                    "with the nominal timing; mean and sd of the runs that did not diverge"),
+           "runs": runs, "diverged": int(sum(bool(r["diverged"]) for r in recs[:-1])),
+           "nominal_diverged": bool(recs[-1]["diverged"])}
+    ok = [by_axis(r) for r in recs[:-1] if not r["diverged"]]
+    nom = None if recs[-1]["diverged"] else by_axis(recs[-1])
+    for ax in ("pitch", "yaw"):
+        out[ax] = {}
+        for k in ("settling_time", "overshoot", "iae"):
+            vals = np.array([float(r[ax][k]) for r in ok])
+            out[ax][k] = {"mean": float(vals.mean()) if vals.size else None,
+                          "sd": float(vals.std(ddof=1)) if vals.size > 1 else None,
+                          "nominal": None if nom is None else float(nom[ax][k])}
+    return out
+
+
+def _delay_effect(delay, rr, rr0) -> str:
+    """Whether the AFC's stable IN/J range (both axes) with the I/O delay is narrower than
+    without it, in words."""
+    def width(r):
+        lo, hi = r.as_list()
+        return -1.0 if lo is None else (math.inf if hi is None else hi - lo)
+
+    w, w0 = width(rr), width(rr0)
+    how = ("narrower than" if w < w0 else "as wide as" if w == w0 else "wider than")
+    if rr.low is None:
+        how = "no stable ratio at all, against"
+    return (f"with sim.io_delay = {delay} sample{'s' if delay > 1 else ''} the stable IN/J_true "
+            f"(both axes) is {_fmt_range(rr.as_list())}: {how} {_fmt_range(rr0.as_list())} without "
+            "the delay")
 
 
 def _operating_point_text(config, theta0):
@@ -213,6 +317,7 @@ def _periodic_report(config, controller, theta0, other):
                      "other_axis": other, "trim_voltages_v": [float(v) for v in trim(cfg.true_plant(), theta0)],
                      "step_deg": [math.degrees(s.ref_pitch - s.theta0), math.degrees(s.ref_yaw - s.psi0)],
                      "model": f"sample map (afc.substeps = {loop.n_substeps}) linearised at the trim",
+                     "timing": timing_text(cfg),
                      "held": {"afc.IN": [float(v) for v in im.IN_config]}, "frozen_states": {},
                      "units": {"inertia_ratio_stable": "IN / J_true"}}
     return report, {"ranges": ranges, "inertia_model": im}
@@ -232,6 +337,9 @@ def print_report(r):
           f"trim u_theta = {run['trim_voltages_v'][0]:.4g} V, u_psi = {run['trim_voltages_v'][1]:.4g} V")
     print(f"loop broken at the plant input of each axis, the other axis {run['other_axis']}; "
           "discrete margins on 0 < omega <= pi/dt")
+    tm = run.get("timing")
+    if tm:
+        print(f"timing: I/O delay {tm['io_delay']}; jitter {tm['jitter']}")
     op = run.get("operating_point")
     if op:
         print(f"operating point: {op['what']}")
@@ -316,10 +424,26 @@ def print_report(r):
               f"{_fmt_range(a['inertia_ratio_stable_both'])}; configured IN = "
               f"{a['inertia'][0]:.4g}, {a['inertia'][1]:.4g} kg m^2 (J_true {a['inertia_true'][0]:.4g}, "
               f"{a['inertia_true'][1]:.4g} kg m^2)")
+        if "io_delay_effect" in a:
+            print(f"  {a['io_delay_effect']}")
         if "vs_dt" in a:
             print(f"  {'dt [s]':>10s}  stable IN/J_true (both axes)")
             for row in a["vs_dt"]:
                 print(f"  {row['dt_s']:10.4g}  {_fmt_range(row['inertia_ratio_stable_both'])}")
+        if "vs_io_delay" in a:
+            print(f"  {'I/O delay [samples]':>20s}  stable IN/J_true (both axes)")
+            for row in a["vs_io_delay"]:
+                print(f"  {row['io_delay_samples']:20d}  "
+                      f"{_fmt_range(row['inertia_ratio_stable_both'])}")
+    mc = r.get("jitter_monte_carlo")
+    if mc:
+        print(f"jitter, {mc['what']}: {mc['diverged']} of {mc['runs']} diverged")
+        print(f"  {'':24s} {'pitch mean':>11s} {'sd':>9s} {'nominal':>9s} {'yaw mean':>11s} "
+              f"{'sd':>9s} {'nominal':>9s}")
+        for k, unit in (("settling_time", "s"), ("overshoot", "%"), ("iae", "rad s")):
+            vals = [_fmt(mc[ax][k][q]) for ax in ("pitch", "yaw") for q in ("mean", "sd", "nominal")]
+            print(f"  {k + ' [' + unit + ']':24s} {vals[0]:>11s} {vals[1]:>9s} {vals[2]:>9s} "
+                  f"{vals[3]:>11s} {vals[4]:>9s} {vals[5]:>9s}")
     held = r["run"].get("held") or {}
     if held:
         print("held at their operating values by the linearisation: " + "; ".join(

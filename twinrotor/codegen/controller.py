@@ -16,10 +16,12 @@ The controller is the loop's own (:attr:`twinrotor.closed_loop.ClosedLoop.contro
 rate/acceleration estimator and the scheme's step (fuzzy tables included), then the saturation at
 the amplifier limits of the configuration's plant. Every parameter is baked in as a constant
 (CasADi folds them into the expressions); the state struct has a fixed size and holds the
-controller's state, the voltages it applied last, the saturation flags, the sample counter and
+controller's state, the voltages it commanded last, the saturation flags, the sample counter and
 the work arrays of the generated code, so a step allocates nothing and touches nothing but the
 struct (and its arguments). The generated file comes from CasADi's code generator, its internal
-symbols prefixed ``twinrotor_ctrl_``; the only mutable memory is the struct.
+symbols prefixed ``twinrotor_ctrl_``; the only mutable memory is the struct. The loop's I/O delay
+(``sim.io_delay``) and jitter are the rig's, not the controller's: the README states those the
+controller was simulated with, and how a plant server reproduces the delay.
 
 What cannot run on a rig is refused before anything is written: a step that reads the true
 rotor torque (``afc.torque = true`` needs a torque sensor; ``command`` or ``model`` compute T'
@@ -340,6 +342,33 @@ def _notes(ex, first, rest) -> str:
     return "".join("\n" + (first if i == 0 else rest) + line for i, line in enumerate(lines))
 
 
+def _timing(ex) -> str:
+    """The loop timing the controller was simulated and analysed with (``sim.io_delay``,
+    ``sim.jitter*``: :mod:`twinrotor.model.timing`), for the README."""
+    import textwrap
+
+    v = ex.config.value
+    d = int(v("sim.io_delay"))
+    if d == 0:
+        text = ("Timing: simulated with the ideal loop (`sim.io_delay = 0`): the command returned "
+                "by a step acts on the plant at once, until the next step.")
+    else:
+        text = (f"Timing: simulated and analysed with an I/O delay of {d} "
+                f"sample{'s' if d > 1 else ''} (`sim.io_delay = {d}`, {d * ex.dt * 1e3:g} ms): "
+                f"the command returned by step k reaches the plant at step k + {d}, as the rig's "
+                "I/O does; the controller does not add it (its state holds only its own last "
+                "command). A plant server or test harness that is to reproduce `twinrotor "
+                f"simulate` applies the command of step k over step k + {d}, and before the first "
+                "command arrives the voltages held before t = 0 (the trim voltages, or 0 V from "
+                "rest on the stop).")
+    if v("sim.jitter_model") != "ideal":
+        text += (f" The simulation also jittered the sampling instant (latency uniform on [0, "
+                 f"{v('sim.jitter'):g} dt], deadline misses with probability "
+                 f"{v('sim.jitter_miss'):g}): properties of the loop that runs it, not of this "
+                 "code.")
+    return "\n  ".join(textwrap.wrap(text, 92))
+
+
 def _readme(ex, precision="double") -> str:
     cfg = ex.config
     keys = [k for k in sorted(cfg.overrides())]
@@ -371,6 +400,7 @@ void every_{ex.dt * 1e3:g}_ms(const double r[2], const double y[4], double u[2])
 
 - Call `twinrotor_ctrl_step` exactly once every {ex.dt:g} s: the estimator, the PID's
   integral and derivative and the AFC are discretised for that period.{_notes(ex, "- ", "  ")}
+- {_timing(ex)}
 - `y = [theta, psi, theta_dot, psi_dot]` in rad and rad/s, pitch 0 with the beam horizontal,
   positive with the front rotor up; yaw positive counter-clockwise seen from above (the signs of
   the paper's assumptions). {"The rates are read." if ex.reads_rates else "The rates are ignored: the controller estimates them from the angles."}
