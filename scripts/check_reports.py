@@ -27,8 +27,7 @@ REPORTS = {
     "paper": lambda out: ["twinrotor", "reproduce", "--out", out],
     "rig": lambda out: ["twinrotor", "rig-study", "--out", out],
     "compare": lambda out: ["twinrotor", "compare", "--tune", "150", "--out", out],
-    "compare-rig": lambda out: ["twinrotor", "compare", "--rig", "quanser", "--tune", "150",
-                                "--out", out],
+    "compare-rig": lambda out: ["twinrotor", "compare", "--rig", "quanser", "--out", out],
     "mpc": lambda out: [sys.executable, str(ROOT / "scripts" / "constraint_study.py"), "--out", out],
 }
 

@@ -76,6 +76,7 @@ def test_lockstep_sil_equals_simulate(runner_dir, transport):
 
     s = run_sil("pid-afc", CFG, "lockstep", transport, workdir=runner_dir, runner_args=["--no-rt"])
     assert s.equal and s.max_difference <= 1e-9, s.differences
+    assert s.timing["samples"] == CFG.n_steps == s.result["theta"].size
     for name in ("theta", "psi", "u_theta", "u_psi", "theta_meas", "ref_theta", "d_theta"):
         assert np.max(np.abs(s.result[name] - s.reference[name])) <= 1e-9, name
     assert s.timing["server"]["refused_size"] == 0 and s.timing["runner"]["status"] == 0
@@ -87,6 +88,26 @@ def test_lockstep_sil_equals_simulate(runner_dir, transport):
         log = read_logs(out / "sil.csv", plant=CFG.true_plant())[0]
     assert log.n == 3000  # the CSV's %.10g digits of the voltages
     assert np.allclose(log.u[:, 0], s.result["u_theta"], rtol=1e-9, atol=1e-12)
+
+
+def test_lockstep_sil_with_an_io_delay_equals_simulate(runner_dir):
+    """With sim.io_delay = 2 the plant server holds each command two samples (its queue) and the
+    lock-step run still gives `simulate`'s metrics and signals to 1e-9: the log's voltages are
+    the controller's commands, as the loop's, and the plant's thrust voltages v_* lag them by
+    the delay and the rotors' lag. A lock-step run with jitter is refused in one line (the
+    plant has the nominal timing there)."""
+    from twinrotor.errors import TwinrotorInputError
+
+    cfg = CFG.with_overrides({"sim.io_delay": 2})
+    s = run_sil("pid-afc", cfg, "lockstep", "udp", workdir=runner_dir, runner_args=["--no-rt"])
+    assert s.equal and s.max_difference <= 1e-9, s.differences
+    for name in ("theta", "psi", "u_theta", "u_psi", "v_theta", "v_psi"):
+        assert np.max(np.abs(s.result[name] - s.reference[name])) <= 1e-9, name
+    plain = run_sil("pid-afc", CFG, "lockstep", "udp", workdir=runner_dir, runner_args=["--no-rt"])
+    assert np.max(np.abs(plain.result["theta"] - s.result["theta"])) > 1e-4  # the delay acts
+    with pytest.raises(TwinrotorInputError, match="sim.jitter_model"):
+        run_sil("pid-afc", cfg.with_overrides({"sim.jitter_model": "uniform", "sim.jitter": 0.1}),
+                "lockstep", "udp", workdir=runner_dir)
 
 
 def test_realtime_sil_reports_timing(runner_dir):
@@ -290,16 +311,18 @@ def test_single_precision_is_float32_and_its_difference_is_reported(tmp_path):
 
 
 def test_sil_command_lockstep_10_s_equals_simulate(tmp_path, capsys):
-    """`twinrotor sil --controller pid-afc --rig quanser --duration 10 --lockstep` prints the
-    metrics beside simulate's, says they are equal within 1e-9 and exits 0; it writes sil.csv,
-    sil.json (equal: true) and timing.png into --out."""
+    """`twinrotor sil --controller pid-afc --duration 10 --lockstep` (on --rig quanser, sil's
+    default, with the runner's real-time settings where permitted) prints the metrics beside
+    simulate's, says they are equal within 1e-9 over all 10,000 samples and exits 0; it writes
+    sil.csv, sil.json (equal: true) and timing.png into --out."""
     from twinrotor.cli import main
 
     out = tmp_path / "sil"
-    status = main(["sil", "--controller", "pid-afc", "--rig", "quanser", "--duration", "10",
-                   "--lockstep", "--out", str(out), "--runner-arg=--no-rt"])
+    status = main(["sil", "--controller", "pid-afc", "--duration", "10", "--lockstep", "--out",
+                   str(out)])
     text = capsys.readouterr().out
     assert status == 0 and "equal within 1e-9" in text and "pitch_settling_time" in text
+    assert "--rig quanser (the default of sil" in text
     d = json.loads((out / "sil.json").read_text())
     assert d["equal"] is True and d["max_abs_difference"] <= 1e-9
     assert d["timing"]["samples"] == 10000
@@ -307,7 +330,10 @@ def test_sil_command_lockstep_10_s_equals_simulate(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["sil", "--controller", "pid-afc", "--duration", "1", "--out", "{tmp}/a"], "afc.torque"),
+    (["sil", "--controller", "pid-afc", "--ideal", "--duration", "1", "--out", "{tmp}/a"],
+     "afc.torque"),
+    (["sil", "--controller", "pid", "--ideal", "--rig", "quanser", "--duration", "1", "--out",
+      "{tmp}/a"], "--ideal excludes"),
     (["sil", "--controller", "pid", "--duration", "-1", "--out", "{tmp}/b"], "--duration"),
     (["plant-server", "--udp", "localhost"], "HOST:PORT"),
     (["plant-server", "--set", "disturbance.kind=array"], "array"),

@@ -41,6 +41,10 @@ def add_parser(sub):
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--json", action="store_true", help="print sil.json")
+    p.add_argument("--ideal", action="store_true",
+                   help="the default configuration's ideal loop instead of the rig (without "
+                        "--rig and --config, sil runs --rig quanser: encoders, rotor lag, T' "
+                        "from the command, what an exported controller meets on the rig)")
     force_arg(p)
     config_arg(p)
     plugin_arg(p)
@@ -56,6 +60,12 @@ def run(args) -> int:
     from twinrotor.rt.sil import SIL_FILES, run_sil
 
     scheme = resolve_scheme(args.controller)
+    if args.ideal and (args.rig or args.config):
+        raise TwinrotorInputError("--ideal excludes --rig and --config (it is the default "
+                                  "configuration without a rig)")
+    if not (args.ideal or args.rig or args.config):
+        args.rig = "quanser"  # the rig an exported controller is for (sil's default)
+        print("sil: --rig quanser (the default of sil; --ideal for the ideal loop)")
     if not (args.duration > 0 and math.isfinite(args.duration)):
         raise TwinrotorInputError(f"--duration {args.duration:g}: must be a positive number of seconds")
     config = base_config(args).with_overrides({**parse_assignments(args.set),
@@ -98,7 +108,9 @@ def _print(s, paths):
           f"{'on' if t['runner']['mlockall'] else 'off'}")
     if s.mode == "lockstep":
         print(f"lock-step: the largest metric difference to simulate is {s.max_difference:.3g} "
-              + ("(equal within 1e-9)" if s.equal else "(NOT equal within 1e-9)"))
+              + ("(equal within 1e-9)" if s.equal else "(NOT equal within 1e-9)" if s.complete
+                 else f"over {s.timing['samples']} of {s.timing['runner']['samples_requested']} "
+                      "samples (NOT complete)"))
     else:
         print(f"real time: the largest metric difference to simulate is {s.max_difference:.3g} "
               "(timing, not a fault: the plant ran on its own clock)")

@@ -49,6 +49,8 @@ __all__ = ["PlantServer", "UdpTransport", "SerialTransport", "ServerRun", "serve
            "parse_address", "io_delay"]
 
 MODES = ("lockstep", "realtime")
+#: The columns of a plant row that hold the controller's command.
+_U = [ROW.index("u_theta"), ROW.index("u_psi")]
 #: The reasons a message is refused (the counters ``refused_<reason>``).
 REASONS = ("size", "magic", "kind", "count", "value", "sequence", "peer", "crc")
 
@@ -245,12 +247,16 @@ class PlantServer:
     def _advance(self, u, seq):
         """One plant sample k with the voltages u (applied through the delay queue)."""
         k = self._k
+        command = np.array(u, dtype=float)
         if self.delay:
-            self._queue.append(np.array(u, dtype=float))
+            self._queue.append(command)
             u = self._queue.popleft()
         self._u[:] = u
         self.lib.cmd(self._P, self._zp, self._u, self._w, self._y, self._row)
         self.run.rows[k] = self._row
+        # the log's and the metrics' voltages are the controller's command of this sample, as in
+        # the loop; the plant held the command of d samples ago (v_* with a rotor lag)
+        self.run.rows[k, _U] = command
         self.run.y[k + 1] = self._y
         self.run.applied_seq[k] = seq
         self._k = k + 1

@@ -101,9 +101,16 @@ class SilResult:
         return math.inf if nan_one else max(d, default=0.0)
 
     @property
+    def complete(self) -> bool:
+        """Whether the run has every sample the runner was asked for."""
+        r = self.timing.get("runner", {})
+        return self.timing.get("samples") == r.get("samples_requested", self.timing.get("samples"))
+
+    @property
     def equal(self) -> bool:
-        """Whether every metric is within :attr:`tol` of ``simulate``'s (the lock-step claim)."""
-        return self.max_difference <= self.tol
+        """Whether the run is complete and every metric within :attr:`tol` of ``simulate``'s
+        (the lock-step claim)."""
+        return self.complete and self.max_difference <= self.tol
 
     def to_dict(self) -> dict:
         """The run's metrics beside ``simulate``'s, their differences and the timing."""
@@ -296,6 +303,11 @@ def run_sil(controller, config, mode: str = "lockstep", transport: str = "udp",
     scheme = resolve_scheme(controller)
     config.validate()
     scheme.validate(config)
+    if mode == "lockstep" and config.value("sim.jitter_model") != "ideal":
+        raise TwinrotorInputError(
+            f"sim.jitter_model = {config.value('sim.jitter_model')}: a lock-step run has the "
+            "nominal timing (the plant answers each command before the next sample); the jitter "
+            "of a real loop is what a --realtime run measures (sim.jitter_model = ideal here)")
     plant = PlantSide(config, scheme)
     with contextlib.ExitStack() as stack:
         if workdir is None:
@@ -330,8 +342,9 @@ def run_sil(controller, config, mode: str = "lockstep", transport: str = "udp",
             server.stop()
             thread.join()
             raise RuntimeError(f"the runner did not finish within {limit:g} s") from None
-        if mode == "realtime":  # the plant's clock may trail the runner's: let it finish
-            thread.join(timeout=2.0 + 0.1 * plant.n * plant.dt)
+        # the server may not have read the runner's last datagrams when the runner exits (its
+        # own clock trails the runner's in real time): let it finish, then stop it
+        thread.join(timeout=2.0 + 0.1 * plant.n * plant.dt if mode == "realtime" else 5.0)
         server.stop()
         thread.join()
         if not summary_path.exists():
