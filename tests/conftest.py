@@ -166,6 +166,9 @@ SLOW = {
         "test_sweep_toml_and_plot",
         "test_sweep_toml_type_errors_exit_2",
     ),
+    "test_timing": (
+        "test_timing_study_quick_writes_its_report_and_each_cell_is_two_runs",
+    ),
     "test_tracking": (
         "test_compiled_loop_agrees_with_the_vm_on_the_tracking_metrics",
         "test_sine_delay_and_amplitude_ratio_against_a_least_squares_fit",

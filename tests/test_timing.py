@@ -244,3 +244,42 @@ def test_timing_refused_where_it_cannot_run_and_export_states_the_delay(tmp_path
     export_controller("pid", Config().with_overrides({"sim.io_delay": 2}), tmp_path)
     text = " ".join((tmp_path / "README.md").read_text().split())
     assert "`sim.io_delay = 2`" in text and "applies the command of step k over step k + 2" in text
+
+
+def test_timing_study_quick_writes_its_report_and_each_cell_is_two_runs():
+    """`scripts/timing_study.py --quick` writes its report, table and figures (PNG, linked from
+    the report); a jittered cell of its table (PID-AFC, d = 2, 30 % of dt, seed 0) is the RMS
+    over t >= 10 s of the angles' difference of the two runs it names; reference: the two runs
+    in the CasADi VM (closed_loop.simulate) and the RMS in numpy, 1e-9 relative; the error
+    without delay and jitter is the issue's 0.28 / 0.57 deg to the printed digits."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import pandas as pd
+
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        proc = subprocess.run([sys.executable, str(root / "scripts" / "timing_study.py"),
+                               "--quick", "--out", tmp], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        out = Path(tmp)
+        text = (out / "report.md").read_text()
+        for fig in ("heatmap_pitch", "heatmap_yaw", "delay"):
+            assert (out / "figures" / f"{fig}.png").read_bytes()[:4] == b"\x89PNG"
+            assert f"figures/{fig}.png" in text
+        table = pd.read_csv(out / "timing.csv")
+    assert "Monte-Carlo" in text and len(table) == 4 and table["stable"].all()
+    cfg = tr.Config.rig("quanser").with_overrides({
+        "disturbance.kind": "pulse", "sim.duration": 12.0, "sim.io_delay": 2,
+        "sim.jitter_model": "uniform", "sim.jitter": 0.3, "sim.jitter_seed": 0})
+    hit = simulate("pid-afc", cfg)
+    calm = simulate("pid-afc", cfg.with_overrides({"disturbance.kind": "none"}))
+    late = hit.t >= 10.0 - 1e-9
+    row = table[(table["io_delay"] == 2) & np.isclose(table["jitter"], 0.3)].iloc[0]
+    for ax, sig in (("pitch", "theta"), ("yaw", "psi")):
+        ref = math.degrees(math.sqrt(np.mean((hit[sig] - calm[sig])[late] ** 2)))
+        assert row[f"{ax}_dist_error_deg"] == pytest.approx(ref, rel=1e-9)
+    row = table[(table["io_delay"] == 0) & (table["jitter"] == 0.0)].iloc[0]
+    assert (round(row["pitch_dist_error_deg"], 2), round(row["yaw_dist_error_deg"], 2)) == (0.28, 0.57)

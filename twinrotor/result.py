@@ -21,7 +21,8 @@ import numpy as np
 from twinrotor.metrics import AXES
 
 __all__ = ["SimulationResult", "csv_rows", "write_csv", "STATE_LABELS", "INPUT_LABELS",
-           "OUTPUT_LABELS", "provenance_lines", "provenance_text", "metric_findings", "json_safe",
+           "OUTPUT_LABELS", "provenance_lines", "provenance_text", "disturbance_error",
+           "metric_findings", "json_safe",
            "CHATTER_V", "SATURATION_FRACTION", "SOLVER_FRACTION"]
 
 #: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
@@ -106,7 +107,9 @@ class SimulationResult:
 
     @property
     def inputs(self) -> np.ndarray:
-        """What acts on the plant (4, N): :data:`INPUT_LABELS` (V, V, N m, N m)."""
+        """What acts on the plant (4, N): :data:`INPUT_LABELS` (V, V, N m, N m); with an I/O
+        delay (``sim.io_delay``) the voltages are the commands, which reach the plant that many
+        samples later (``v_theta``, ``v_psi``: :mod:`twinrotor.model.timing`)."""
         return self._rows(INPUT_LABELS)
 
     @property
@@ -160,6 +163,23 @@ class SimulationResult:
         from twinrotor.viz.plots import plot_run
 
         return plot_run(self, path)
+
+
+def disturbance_error(disturbed, undisturbed, t0: float = 0.0) -> dict:
+    """``{pitch_dist_error, yaw_dist_error}`` (rad): the RMS over the samples at t >= ``t0`` (s;
+    0: the whole run) of theta and psi of the disturbed run minus the undisturbed one (two
+    :class:`SimulationResult` of the same configuration but the disturbance, both logged); NaN if
+    either diverged."""
+    out = {}
+    for a, sig in (("pitch", "theta"), ("yaw", "psi")):
+        if disturbed.diverged or undisturbed.diverged:
+            out[f"{a}_dist_error"] = math.nan
+            continue
+        d = np.asarray(disturbed[sig], float) - np.asarray(undisturbed[sig], float)
+        if t0 > 0:
+            d = d[np.asarray(disturbed.t) >= t0 - 1e-9 * max(t0, 1.0)]
+        out[f"{a}_dist_error"] = float(np.sqrt(np.mean(d ** 2)))
+    return out
 
 
 def provenance_text(config) -> str:

@@ -52,7 +52,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import Work, check_work
 from twinrotor.outdir import write_text
 from twinrotor.params import Config
-from twinrotor.result import provenance_text
+from twinrotor.result import disturbance_error, provenance_text
 from twinrotor.engines.sweep import Sweep, run_sweep
 
 __all__ = ["compare", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS",
@@ -76,7 +76,6 @@ TRAINING = ("sine", "pulse", "random")
 ERROR_AFTER = 10.0
 DISTURBANCES = ("none", "sine", "pulse", "random")
 _AX = ("pitch", "yaw")
-_SIG = (("pitch", "theta"), ("yaw", "psi"))
 # the DOB study's grid: Q-filter time constants (s), nominal inertias (x J), sampling periods (s)
 _DOB_TAUS = (0.0, 0.002, 0.005, 0.01, 0.02, 0.05)
 _DOB_SCALES = (0.25, 0.5, 1.0, 1.5)
@@ -262,20 +261,6 @@ def tune_population(budget: int) -> int:
     """Points per generation of the equal-effort tuning: the same for every scheme, about a fifth
     of the budget (at least 5, at most 60), so each scheme gets several generations."""
     return int(max(5, min(60, (int(budget) - 1) // 5)))
-
-
-def disturbance_error(disturbed, undisturbed) -> dict:
-    """``{pitch_dist_error, yaw_dist_error}``: the RMS over time of theta and psi of the
-    disturbed run minus the undisturbed one (two :class:`~twinrotor.result.SimulationResult` of
-    the same configuration but the disturbance); NaN if either diverged."""
-    out = {}
-    for a, sig in _SIG:
-        if disturbed.diverged or undisturbed.diverged:
-            out[f"{a}_dist_error"] = math.nan
-            continue
-        d = np.asarray(disturbed[sig], float) - np.asarray(undisturbed[sig], float)
-        out[f"{a}_dist_error"] = float(np.sqrt(np.mean(d ** 2)))
-    return out
 
 
 def check_sets(train: Config, held: Config) -> None:
