@@ -75,6 +75,8 @@ int main(int argc, char **argv) {
   int i, j;
   double s[6] = {%(x0)r, %(x1)r, 0.0, 0.0, %(v0)r, %(v1)r};
   double y[4], u[2], k1[6], k2[6], k3[6], k4[6], t[6], d[2], r[2], lg[4];
+  double q[2 * %(delay)d + 2], ua[2]; /* sim.io_delay: the commands on their way to the plant */
+  for (i = 0; i < %(delay)d; ++i) { q[2 * i] = %(v0)r; q[2 * i + 1] = %(v1)r; }
   FILE *fd = fopen(argv[2], "rb"), *fu = fopen(argv[3], "wb"), *fl = fopen(argv[4], "wb");
   FILE *fy = argc > 5 ? fopen(argv[5], "rb") : NULL; /* replay: the measurements from a file */
   twinrotor_ctrl_state ctrl;
@@ -90,13 +92,19 @@ int main(int argc, char **argv) {
     fwrite(u, sizeof(double), 2, fu);
     lg[0] = s[0]; lg[1] = s[1]; lg[2] = r[0]; lg[3] = r[1]; /* the angles at t = k dt, r */
     fwrite(lg, sizeof(double), 4, fl);
-    f(s, u, d, k1);
+    ua[0] = u[0]; ua[1] = u[1];
+    if (%(delay)d > 0) { /* the plant holds the command of %(delay)d samples before */
+      ua[0] = q[0]; ua[1] = q[1];
+      for (i = 0; i + 2 < 2 * %(delay)d; ++i) q[i] = q[i + 2];
+      q[2 * %(delay)d - 2] = u[0]; q[2 * %(delay)d - 1] = u[1];
+    }
+    f(s, ua, d, k1);
     for (i = 0; i < 6; ++i) t[i] = s[i] + 0.5 * DT * k1[i];
-    f(t, u, d, k2);
+    f(t, ua, d, k2);
     for (i = 0; i < 6; ++i) t[i] = s[i] + 0.5 * DT * k2[i];
-    f(t, u, d, k3);
+    f(t, ua, d, k3);
     for (i = 0; i < 6; ++i) t[i] = s[i] + DT * k3[i];
-    f(t, u, d, k4);
+    f(t, ua, d, k4);
     for (j = 0; j < 6; ++j) s[j] = s[j] + (DT / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
     if (STOPS && fabs(s[0]) > TMAX) {
       int up = s[0] > 0;
@@ -151,6 +159,7 @@ def _run_c(tmp_path, name, config, res, replay=False, log=False):
                          stops=int(c.value("stops.model") == "on"),
                          encoder=int(c.value("sensor.model") == "encoder"),
                          x0=float(x0[0]), x1=float(x0[1]), v0=float(v0[0]), v1=float(v0[1]),
+                         delay=int(c.value("sim.io_delay")),
                          **_reference_fields(c))
     (d / "drive.c").write_text(src)
     exe = d / "drive"
@@ -180,7 +189,8 @@ _RIG = Config.rig().with_overrides({"disturbance.kind": "random", "sim.duration"
                                   "lqr-i", "pid-dob", "adrc", "mpc", "smc"])
 def test_exported_controller_matches_simulate_on_the_rig(tmp_path, name):
     """--rig quanser, random disturbance, 8 s: the exported controller in a C closed loop with the
-    independent plant gives simulate's voltages to 1e-12 V at every sample; the object compiles
+    independent plant (holding each command over the sample sim.io_delay later, the rig's one)
+    gives simulate's voltages to 1e-12 V at every sample; the object compiles
     under -std=c99 -Wall -Wextra -Werror and `nm` lists no malloc, calloc, realloc or free and no
     writable global data."""
     res = simulate(name, _RIG)

@@ -28,7 +28,9 @@ def _config(duration, seed=0, noise=1e-3):
                  "ref.amplitude_pitch": math.radians(10.0), "ref.amplitude_yaw": math.radians(20.0),
                  "ref.period_pitch": 4.0, "ref.period_yaw": 6.0, "sim.duration": duration,
                  "sim.start": "trimmed", "actuator.tau_pitch": TAU, "actuator.tau_yaw": TAU,
-                 "sensor.noise_pitch": noise, "sensor.noise_yaw": noise, "sensor.seed": seed})
+                 "sensor.noise_pitch": noise, "sensor.noise_yaw": noise, "sensor.seed": seed,
+                 # logs without the rig's I/O delay: the model identified here has none
+                 "sim.io_delay": 0})
     return tr.Config.rig("quanser").with_overrides(over)
 
 
@@ -229,7 +231,8 @@ def test_excite_identify_replay_compare_loop(tmp_path, capsys):
                                         ("actuator.deadzone_yaw", 0.3),
                                         ("friction.model", "coulomb"),
                                         ("friction.coulomb_pitch", 0.02),
-                                        ("friction.coulomb_yaw", 0.02), ("perturb.J_p", 0.1))]
+                                        ("friction.coulomb_yaw", 0.02), ("perturb.J_p", 0.1),
+                                        ("sim.io_delay", 0))]  # the model identified has none
     assert main(["excite", "--rig", "quanser", "--duration", "8", "--out", str(log), *hw]) == 0
     assert main(["identify", str(log), "--rig", "quanser", "--rotor-lag", "--deadzone",
                  "--coulomb", "--out", str(ident)]) == 0

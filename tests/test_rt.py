@@ -145,7 +145,7 @@ def test_plant_server_survives_a_fuzz(tmp_path):
     count, NaN and inf, a command out of sequence, one from another address, random bytes),
     interleaved with 60 valid commands: each is counted under its reason and refused, every
     valid command is answered with the next sample, and the plant's trajectory equals the same
-    60 commands fed to the compiled plant directly."""
+    60 commands fed to the compiled plant directly, through the rig's I/O delay."""
     cfg = CFG.with_overrides({"sim.duration": 1.0})
     plant = PlantSide(cfg, "pid-afc")
     srv = PlantServer(plant, UdpTransport("127.0.0.1", 0), "lockstep")
@@ -202,13 +202,18 @@ def test_plant_server_survives_a_fuzz(tmp_path):
     assert not th.is_alive()
     assert {r: cnt[f"refused_{r}"] for r in expect} == expect
     assert sum(expect.values()) >= 1000 and cnt["received"] == sum(expect.values()) + k + 2
-    # the same commands fed to the compiled plant directly
+    # the same commands fed to the compiled plant directly, each sim.io_delay samples later
+    # (the trim voltages before), the row's u the command of its own sample
     lib, P = plant.compiled(), plant.P
     zp, y, yr, ut = np.zeros(len(plant.zp)), np.zeros(4), np.zeros(4), np.zeros(2)
     lib.start(P, zp, y, yr, ut)
+    d = cfg.value("sim.io_delay")
+    assert d == 1  # the rig's
+    applied = [ut] * d + us
     row = np.zeros(len(ROW))
     for j, u in enumerate(us):
-        lib.cmd(P, zp, np.array(u), np.zeros(2), y, row)
+        lib.cmd(P, zp, np.array(applied[j]), np.zeros(2), y, row)
+        row[[ROW.index("u_theta"), ROW.index("u_psi")]] = u  # within the limits: not clipped
         assert np.array_equal(row, srv.run.rows[j]) and np.array_equal(y, srv.run.y[j + 1])
 
 

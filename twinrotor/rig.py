@@ -20,6 +20,13 @@
                        controller limits its integrators)
 ``afc.torque``         ``model``: the rig has no torque sensor; T' is K_nom times the applied
                        voltages through the controller's model of the rotor lag (0.05 s)
+``sim.io_delay``       ``1``: one sample of I/O delay (1 ms at the 1 kHz usual with QUARC): the
+                       command computed from the encoders' sample k reaches the amplifier at
+                       sample k + 1, the latency typical of a 1 kHz real-time loop
+                       (:mod:`twinrotor.model.timing`; measure yours: a voltage step and the
+                       first encoder count that answers it); the sampling instant is taken as
+                       exact (``sim.jitter_model = ideal``, a hardware-clocked loop); the timing
+                       study (``reports/timing/report.md``) shows what more delay and jitter do
 =====================  ====================================================================
 
 The plant's parameters are the Quanser ones already (Table 3 of the paper is the manual's).
@@ -52,6 +59,7 @@ RIGS = {
         "afc.torque": "model",
         "afc.lag_model_pitch": 0.05,
         "afc.lag_model_yaw": 0.05,
+        "sim.io_delay": 1,
     },
 }
 

@@ -13,6 +13,8 @@ controller's state of that sample, which is how the loop runs it (u_k from y_k).
 disturbance torques ``d_theta``, ``d_psi`` (N m), held over a step; outputs ``theta``, ``psi``,
 ``theta_dot``, ``psi_dot`` (the state), ``theta_meas``, ``psi_meas`` (the encoders' reading, the
 angles themselves with ideal sensors) and ``v_theta``, ``v_psi`` (the rotors' thrust voltages);
+with the configuration's I/O delay (``sim.io_delay`` = d, the rig's: :mod:`twinrotor.model.timing`)
+the voltages set for step k act over step k + d, the initial thrust voltages before;
 ``fmi2DoStep`` integrates one RK4 step of ``sim.dt`` (the loop's own step function,
 :func:`twinrotor.model.hardware.plant_step`). Every parameter the generated code takes as an
 input is a tunable parameter (``plant.*``, ``actuator.*``, ``stops.restitution``,
@@ -223,8 +225,10 @@ def export_plant_fmu(config, path) -> Path:
         "twinrotor_plant_fmu.h"]
     ns0 = (get("sensor.ns0_a"), get("sensor.ns0_b")) if loop.encoder else (0.0, 0.0)
     P0 = n_io  # the first parameter's value reference
+    delay = int(config.value("sim.io_delay"))
     hooks = f"""#include "twinrotor_plant_fmu.h"
-typedef struct {{ double x[4], v[2], ns[2], y[2]; }} model_t;
+#define IO_DELAY {delay}  /* sim.io_delay: an input reaches the plant this many steps later */
+typedef struct {{ double x[4], v[2], ns[2], y[2], q[2 * IO_DELAY + 2]; }} model_t;
 #define VR_P {P0}
 #define VR_HW {P0 + n_p}
 #define VR_SENS {P0 + n_p + n_hw}
@@ -253,6 +257,10 @@ static void model_start(inst_t *c) {{
   c->m.x[2] = c->m.x[3] = 0.0;
   c->m.v[0] = c->v[VR_X0 + 2];
   c->m.v[1] = c->v[VR_X0 + 3];
+  for (int i = 0; i < IO_DELAY; ++i) {{ /* the voltages held before t = 0 are on their way */
+    c->m.q[2 * i] = c->v[VR_X0 + 2];
+    c->m.q[2 * i + 1] = c->v[VR_X0 + 3];
+  }}
   c->m.ns[0] = {ns0[0]!r};
   c->m.ns[1] = {ns0[1]!r};
   measure(c); /* the reading of sample 0, as the loop's first sample reads it */
@@ -269,9 +277,18 @@ static void model_outputs(inst_t *c) {{
 
 static void model_step(inst_t *c) {{
   const double *arg[6];
-  double *res[2], xn[4], vn[2];
+  double *res[2], xn[4], vn[2], ua[2];
   int i;
-  arg[0] = c->m.x; arg[1] = c->m.v; arg[2] = c->v; arg[3] = c->v + 2;
+  ua[0] = c->v[0];
+  ua[1] = c->v[1];
+  if (IO_DELAY > 0) {{ /* the input of IO_DELAY steps before; this one joins the queue */
+    ua[0] = c->m.q[0];
+    ua[1] = c->m.q[1];
+    for (i = 0; i + 2 < 2 * IO_DELAY; ++i) c->m.q[i] = c->m.q[i + 2];
+    c->m.q[2 * IO_DELAY - 2] = c->v[0];
+    c->m.q[2 * IO_DELAY - 1] = c->v[1];
+  }}
+  arg[0] = c->m.x; arg[1] = c->m.v; arg[2] = ua; arg[3] = c->v + 2;
   arg[4] = c->v + VR_P; arg[5] = c->v + VR_HW;
   res[0] = xn; res[1] = vn;
   call(pf_step, arg, res);
@@ -285,7 +302,9 @@ static void model_step(inst_t *c) {{
         raise RuntimeError("the plant's generated code needs larger work arrays")
     hwo = [k for k, _ in loop.build if k.endswith(".model")]
     opts = ", ".join(f"{k} = {config.value(k)}" for k in hwo)
-    desc = (f"twinrotor plant: the derived model of the 2-DOF helicopter, RK4 at {dt:g} s; {opts}")
+    desc = (f"twinrotor plant: the derived model of the 2-DOF helicopter, RK4 at {dt:g} s; {opts}"
+            + (f"; I/O delay {delay} step{'s' if delay > 1 else ''} (sim.io_delay: the voltages of "
+               f"step k act over step k + {delay}, the trim's before)" if delay else ""))
     deps = {n: () for n, c, _, _ in PLANT_IO if c == "output"}
     sources = {"twinrotor_plant_fmu.c": code, "twinrotor_plant_fmu.h": header}
     return _pack(path, "twinrotor_plant", desc, variables, hooks, sources, dt, config, deps,

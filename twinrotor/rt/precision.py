@@ -11,6 +11,7 @@ the rig's model, for this scheme and configuration.
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import dataclasses
 import math
@@ -97,6 +98,9 @@ def controller_library(scheme, config, precision: str = "double"):
 
 
 def _closed_run(lib, plant):
+    """The controller library closed around the compiled plant: the commands (saturated at the
+    amplifier's limits, as the loop logs them) and the angles, sample by sample; the command of
+    sample k reaches the plant at k + ``sim.io_delay`` (the trim voltages before)."""
     c = plant.compiled()
     P = plant.P
     zp, y, y_rest, ut = np.zeros(len(plant.zp)), np.zeros(4), np.zeros(4), np.zeros(2)
@@ -105,10 +109,14 @@ def _closed_run(lib, plant):
     n = plant.n
     U, X = np.empty((n, 2)), np.empty((n, 2))
     u, r, w, row = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(len(ROW))
+    L = plant.loop.P
+    u_max = np.array([P[L.index("plant.u_p_max")], P[L.index("plant.u_y_max")]])
+    queue = collections.deque([ut.copy() for _ in range(int(plant.config.value("sim.io_delay")))])
     for k in range(n):
         lib.tc_step(k, y.ctypes.data, u.ctypes.data, r.ctypes.data)
-        c.cmd(P, zp, u, w, y, row)
-        U[k], X[k] = row[4:6], row[0:2]
+        queue.append(u.copy())
+        c.cmd(P, zp, queue.popleft(), w, y, row)
+        U[k], X[k] = np.fmin(np.fmax(u, -u_max), u_max), row[0:2]
     return U, X
 
 

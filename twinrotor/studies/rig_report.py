@@ -93,6 +93,18 @@ def write_report(res, out) -> Path:
     return path
 
 
+def _delay_text(res):
+    """The study's I/O delay (``sim.io_delay``, the rig's assumption), in words."""
+    from twinrotor.params import Config
+
+    cfg = res.config if res.config is not None else Config.rig("quanser")
+    d, dt = int(cfg.value("sim.io_delay")), cfg.value("sim.dt")
+    if d == 0:
+        return "no I/O delay"
+    return (f"an I/O delay of {d} sample{'s' if d > 1 else ''} ({d * dt * 1e3:g} ms: the command "
+            f"reaches the amplifier {d} sample{'s' if d > 1 else ''} after the encoders' reading)")
+
+
 def _markdown(res, quick):
     rec, v = res.recommended, res.verdict
     cap = f"{100 * rs.SATURATION_CAP:g} %"
@@ -103,8 +115,8 @@ def _markdown(res, quick):
              f"(encoders 4096 / 8192 counts/rev, true rotor lag {_lag_ms(res)} ms and the "
              "controller's model of it `afc.lag_model_*` at its default, pitch stops at "
              "+/-40.5 deg, a start resting on the lower stop, T' from the controller's model of "
-             "the thrust, the PID's derivative from the estimated rate, anti-windup on). Errors "
-             "in degrees at this edge, voltages in V.")
+             "the thrust, the PID's derivative from the estimated rate, anti-windup on, "
+             f"{_delay_text(res)}). Errors in degrees at this edge, voltages in V.")
     L.append("")
     L.append("## Conclusion")
     L.append("")
