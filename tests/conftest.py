@@ -167,6 +167,7 @@ SLOW = {
         "test_sweep_toml_type_errors_exit_2",
     ),
     "test_timing": (
+        "test_sweep_axes_of_the_delay_and_the_jitter_equal_simulate",
         "test_timing_study_quick_writes_its_report_and_each_cell_is_two_runs",
     ),
     "test_tracking": (

@@ -283,3 +283,27 @@ def test_timing_study_quick_writes_its_report_and_each_cell_is_two_runs():
         assert row[f"{ax}_dist_error_deg"] == pytest.approx(ref, rel=1e-9)
     row = table[(table["io_delay"] == 0) & (table["jitter"] == 0.0)].iloc[0]
     assert (round(row["pitch_dist_error_deg"], 2), round(row["yaw_dist_error_deg"], 2)) == (0.28, 0.57)
+
+
+def test_sweep_axes_of_the_delay_and_the_jitter_equal_simulate():
+    """Property: sim.io_delay (a build option: one library per value) and sim.jitter with its
+    seed (run-time) are sweep axes; reference: each row's metrics equal closed_loop.simulate's of
+    the same scenario (the VM), 1e-9 relative; the rows of different delays or seeds differ.
+    PID-AFC on the rig, 0.4 s (the delay-2 library is the one of the engines' test above)."""
+    from twinrotor.engines.sweep import Sweep, run_sweep
+
+    base = {**tr.Config.rig("quanser").overrides(), "sim.duration": 0.4,
+            "sim.jitter_model": "uniform", "disturbance.kind": "pulse",
+            "disturbance.pulse_delay": 0.1}
+    sw = Sweep(axes=(("controller", ("pid-afc",)), ("sim.io_delay", (0, 2)),
+                     ("sim.jitter", (0.0, 0.5)), ("sim.jitter_seed", (0, 1))),
+               base=tuple(base.items()))
+    df = run_sweep(sw, workers=2)
+    assert len(df) == 8 and df["pitch_iae"].nunique() >= 6
+    for _, row in df.iterrows():
+        cfg = Config().with_overrides({**base, "sim.io_delay": int(row["sim.io_delay"]),
+                                       "sim.jitter": float(row["sim.jitter"]),
+                                       "sim.jitter_seed": int(row["sim.jitter_seed"])})
+        m = simulate("pid-afc", cfg, log=False).metrics
+        for k in ("pitch_iae", "yaw_iae", "pitch_overshoot", "yaw_control_energy"):
+            assert row[k] == pytest.approx(m[k], rel=1e-9), k
