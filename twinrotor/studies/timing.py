@@ -255,17 +255,28 @@ def _row(scheme, delay, jitter, got, radius):
     return row
 
 
-def _cell_text(r, ax=None):
-    """A table cell: the error (deg) pitch / yaw, or why there is none."""
-    if not r["stable"]:
-        return "unstable" if r["radius"] >= 1.0 or r["runs_stable"] == 0 else (
-            f"unstable ({100 * r['runs_stable']:.0f} % of runs stable)")
-    axes = _AX if ax is None else (ax,)
+def _cell_text(r):
+    """A table cell: the error (deg) pitch / yaw (± its sd over the seeds), and where the cell
+    is not stable, why: the linearised loop, the share of runs not stable, a diverged run."""
     parts = []
-    for a in axes:
+    for a in _AX:
         m, sd = math.degrees(r[f"{a}_dist_error"]), math.degrees(r[f"{a}_dist_error_sd"])
-        parts.append(f"{m:.3g}" + ("" if math.isnan(sd) else f" ± {sd:.2g}"))
-    return " / ".join(parts)
+        parts.append("diverged" if math.isnan(m) else
+                     f"{m:.3g}" + ("" if math.isnan(sd) else f" ± {sd:.2g}"))
+    text = " / ".join(parts) if parts[0] != "diverged" else "diverged"
+    return text if r["stable"] else f"{text} (**not stable**: {_why(r)})"
+
+
+def _why(r) -> str:
+    """Why a cell is not stable, in words."""
+    why = []
+    if r["radius"] >= 1.0:
+        why.append("linear loop unstable")
+    if r["runs_stable"] < 1.0:
+        n = int(r["runs"])
+        why.append(f"{round(n * (1 - r['runs_stable']))} of {n} run{'s' if n > 1 else ''} "
+                   "unsettled or diverged")
+    return ", ".join(why)
 
 
 def _markdown(study):
@@ -291,9 +302,10 @@ def _markdown(study):
           + "; without jitter one run (the timing is then deterministic).", "",
           "**Stable**: the linearised loop with the delay's z^-d states (`twinrotor margins`' "
           "loop at the reference's pitch, nominal timing) has its spectral radius below 1, and "
-          "in every run neither run diverged and the undisturbed one ended settled; otherwise "
-          "the cell says unstable (with the share of stable runs when the linear loop is "
-          "stable but some runs are not).", ""]
+          "in every run neither run diverged and the undisturbed one ended settled (the "
+          "criterion of `twinrotor compare`); a cell that is not says which part fails. A "
+          "multirate scheme (mpc recomputes every `mpc.period`) is linearised as if it "
+          "recomputed at every sample, so its linear verdict can differ from its runs'.", ""]
     L += _summary(study)
     L += ["", "## Without jitter: the error against the delay", "",
           "| scheme | " + " | ".join(f"d = {d}" for d in study.delays) + " |",
@@ -345,11 +357,23 @@ def _summary(study):
             continue
         score = np.degrees(np.maximum(stable["pitch_dist_error"], stable["yaw_dist_error"]))
         best = stable.iloc[int(np.argmin(score.to_numpy()))]
-        bad = [r["controller"] for _, r in rows.iterrows() if not r["stable"]]
+        bad = [f"{r['controller']} ({_why(r)})" for _, r in rows.iterrows() if not r["stable"]]
         out.append(f"- d = {d} sample{'s' if d != 1 else ''}, no jitter: {len(stable)} of "
                    f"{len(rows)} schemes stable; the lowest error (the larger axis) is "
                    f"{best['controller']}'s, {_cell_text(best)} deg"
-                   + (f"; unstable: {', '.join(bad)}" if bad else "") + ".")
+                   + (f"; not stable: {'; '.join(bad)}" if bad else "") + ".")
+    d0, d1 = min(study.delays), max(study.delays)
+    if d1 > d0 and 0.0 in study.jitters:
+        a = j0[j0["io_delay"] == d0].set_index("controller")
+        b = j0[j0["io_delay"] == d1].set_index("controller")
+        both = [s for s in a.index if a.loc[s, "stable"] and b.loc[s, "stable"]]
+        if both:
+            ch = {s: 100 * (max(b.loc[s, f"{x}_dist_error"] / a.loc[s, f"{x}_dist_error"]
+                                for x in _AX) - 1) for s in both}
+            lo, hi = min(ch, key=ch.get), max(ch, key=ch.get)
+            out.append(f"- from d = {d0} to d = {d1} samples (no jitter), among the schemes stable "
+                       f"at both, the error (the larger change of the two axes) changes by "
+                       f"{ch[lo]:+.1f} % ({lo}) to {ch[hi]:+.1f} % ({hi}).")
     jmax = max(study.jitters)
     if jmax > 0:
         for d in dict.fromkeys((0, rig)):
@@ -364,19 +388,20 @@ def _summary(study):
                              for x in _AX) - 1) for s in both]
             lost = [s for s in a.index if a.loc[s, "stable"] and not b.loc[s, "stable"]]
             out.append(f"- jitter {100 * jmax:g} % of dt at d = {d} (Monte-Carlo): the error of "
-                       f"the stable schemes changes by {min(ch):+.0f} to {max(ch):+.0f} % (the "
+                       f"the stable schemes changes by {min(ch):+.1f} to {max(ch):+.1f} % (the "
                        "larger change of the two axes)"
-                       + (f"; unstable with it: {', '.join(lost)}" if lost else "") + ".")
+                       + (f"; not stable with it: {', '.join(lost)}" if lost else "") + ".")
     return out
 
 
-def _grid(study, s, key):
-    """(jitters x delays) array of ``key`` for scheme ``s``, NaN where the cell is unstable."""
+def _grid(study, s, key, stable_only=True):
+    """(jitters x delays) array of ``key`` (deg) for scheme ``s``, NaN where the cell is not
+    stable (with ``stable_only``) or a run diverged."""
     Z = np.full((len(study.jitters), len(study.delays)), np.nan)
     for i, j in enumerate(study.jitters):
         for k, d in enumerate(study.delays):
             r = study.cell(s, d, j)
-            if r["stable"]:
+            if r["stable"] or not stable_only:
                 Z[i, k] = math.degrees(r[key])
     return Z
 
@@ -384,7 +409,7 @@ def _grid(study, s, key):
 def _heatmaps(study, ax_name, path):
     from matplotlib.colors import LogNorm
 
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     schemes = study.schemes
     n = len(schemes)
@@ -402,13 +427,14 @@ def _heatmaps(study, ax_name, path):
     im = None
     for i, s in enumerate(schemes):
         a = axes[i // cols, i % cols]
-        Z = grids[s]
-        a.set_facecolor("0.55")  # unstable cells: grey
+        Z, raw = grids[s], _grid(study, s, f"{ax_name}_dist_error", stable_only=False)
+        a.set_facecolor("0.55")  # cells that are not stable: grey
         im = a.imshow(np.where(np.isfinite(Z), Z, np.nan), origin="lower", aspect="auto",
                       cmap="viridis", norm=norm)
         for r in range(Z.shape[0]):
             for c in range(Z.shape[1]):
-                txt = "unst." if not np.isfinite(Z[r, c]) else f"{Z[r, c]:.3g}"
+                txt = (f"{Z[r, c]:.3g}" if np.isfinite(Z[r, c]) else
+                       f"{raw[r, c]:.3g}\nnot st." if np.isfinite(raw[r, c]) else "diverged")
                 a.text(c, r, txt, ha="center", va="center", fontsize=7,
                        color="w" if not np.isfinite(Z[r, c]) or Z[r, c] < math.sqrt(lo * hi)
                        else "k")
@@ -422,34 +448,36 @@ def _heatmaps(study, ax_name, path):
     if im is not None:
         fig.colorbar(im, ax=axes, shrink=0.8, label=f"{ax_name} error (deg)")
     fig.suptitle(f"{ax_name.capitalize()} disturbance-induced error (deg, RMS over t >= "
-                 f"{study.error_after:g} s), --rig quanser, pulse\ngrey: unstable; jittered "
+                 f"{study.error_after:g} s), --rig quanser, pulse\ngrey: not stable (its error "
+                 "written in it); jittered "
                  f"cells: Monte-Carlo mean of {study.seeds} seed{'s' if study.seeds > 1 else ''}",
                  fontsize=10)
     return save_figure(fig, path)
 
 
 def _delay_figure(study, path):
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), sharey=True)
     d = np.array(study.delays)
+    colors = plt.cm.tab20(np.linspace(0, 1, 20))[::2].tolist() + [(0.0, 0.0, 0.0, 1.0)]
+    if 0.0 not in study.jitters:
+        raise TwinrotorInputError("the figure of the error against the delay needs jitter 0")
+    row = list(study.jitters).index(0.0)
     for a, ax_name in zip(axes, _AX):
-        for s in study.schemes:
-            y = _grid(study, s, f"{ax_name}_dist_error")[list(study.jitters).index(0.0)] \
-                if 0.0 in study.jitters else None
-            if y is None:
-                continue
-            line, = a.semilogy(d, y, "o-", ms=3, lw=1.2, label=s)
-            bad = ~np.isfinite(y)
-            if bad.any():
-                a.plot(d[bad], np.full(bad.sum(), np.nanmax(y) if np.isfinite(y).any() else 1.0),
-                       "x", color=line.get_color(), ms=7)
+        for i, s in enumerate(study.schemes):
+            y = _grid(study, s, f"{ax_name}_dist_error")[row]
+            raw = _grid(study, s, f"{ax_name}_dist_error", stable_only=False)[row]
+            c = colors[i % len(colors)]
+            a.semilogy(d, y, "o-", ms=3.5, lw=1.3, color=c, label=s)
+            bad = ~np.isfinite(y) & np.isfinite(raw)
+            a.semilogy(d[bad], raw[bad], "x", color=c, ms=7, mew=1.5)
         a.set_xticks(d)
         a.set_xlabel("I/O delay (samples of dt)")
         a.set_title(ax_name)
         a.grid(alpha=0.3, which="both")
     axes[0].set_ylabel(f"disturbance-induced error (deg, RMS t >= {study.error_after:g} s)")
     axes[1].legend(fontsize=7, ncol=2, loc="best")
-    fig.suptitle("Error against the I/O delay without jitter, --rig quanser, pulse "
-                 "(x: unstable, drawn at the axis' largest stable error)")
+    fig.suptitle("Error against the I/O delay without jitter, --rig quanser, pulse (x: the cell "
+                 "is not stable)")
     return save_figure(fig, path)
