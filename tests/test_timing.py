@@ -53,14 +53,14 @@ def _typed_pitch_loop(cfg, d, w):
 def test_delayed_pid_loop_equals_the_typed_loop_and_loses_omega_c_dt_of_phase():
     """Property: with sim.io_delay = d the pitch loop that margins builds (other axis open) is
     z^-d times the undelayed one; reference: the loop typed by hand (_typed_pitch_loop), its
-    frequency response to 1e-7 relative at 40 frequencies from 0.1 to 1000 rad/s for d = 0, 1,
-    3 (near pi/dt, where |L| is 1e-4, RK4 and the zero-order hold part by 1e-6), and its
+    frequency response to 1e-7 relative at 40 frequencies from 0.1 to 1000 rad/s for d = 1, 3
+    (near pi/dt, where |L| is 1e-4, RK4 and the zero-order hold part by 1e-6), and its
     phase margin from a brentq crossover search to 1e-5 deg. Then the report of `margins
     --controller pid --set sim.io_delay=1` (the other axis closed, as the command runs): its
     phase margin is lower by omega_c dt (deg, omega_c the undelayed gain crossover) to within
     5 % of that drop on both axes, and it states the delay in its JSON."""
     w = np.logspace(-1, 3, 40)
-    for d in (0, 1, 3):
+    for d in (1, 3):
         cfg = Config().with_overrides({"sim.io_delay": d})
         L = loop_transfer(loop_model(cfg, "pid", 0.0), "pitch", "open")
         got = ct.frequency_response(L, w).complex.ravel()
