@@ -80,16 +80,19 @@ def test_csv_rows_are_numpys_savetxt_bytes(tmp_path):
     for bad in (np.array([[1 + 2j]]), np.array([["1.5"]]), np.array([[None]])):
         with pytest.raises(TypeError, match="real numbers"):
             csv_rows(bad)
-    # write_csv: a block of rows at a time, to a path, a .gz path or an open text file
+    # write_csv: a block of rows at a time, to a path, a .gz path or an open text file, then
+    # the trailer: the rows and the SHA-256 (hashlib's of the text above it)
     import gzip
+    import hashlib
 
     from twinrotor.result import write_csv
 
     cols = list(X[:5000].T)
-    text = "# head\n" + ref.getvalue().decode()[:len(csv_rows(X[:5000]))]
+    text = "# head\na,b,c,d,e,f,g\n" + ref.getvalue().decode()[:len(csv_rows(X[:5000]))]
+    text += f"# end of twinrotor log: 5000 rows, sha256 {hashlib.sha256(text.encode()).hexdigest()}\n"
     plain, packed, buf = tmp_path / "a.csv", tmp_path / "a.csv.gz", io.StringIO()
     for target in (plain, packed, buf):
-        write_csv(target, "# head", cols)
+        write_csv(target, "# head\na,b,c,d,e,f,g", cols)
     assert plain.read_text() == gzip.decompress(packed.read_bytes()).decode() == buf.getvalue() \
         == text
 

@@ -137,7 +137,7 @@ def test_new_components_reach_sweep_columns_and_margins(plugin_dir, tmp_path):
                 "--disturbance", "chirp,sine", "--duration", "2", "--out", out, "--format", "csv",
                 "--no-progress")
     assert proc.returncode == 0, proc.stderr
-    df = pd.read_csv(out / "results.csv")
+    df = pd.read_csv(out / "results.csv", comment="#")
     assert len(df) == 4 and {"pitch_peak_voltage", "yaw_peak_voltage"} <= set(df.columns)
     assert set(df["disturbance.kind"]) == {"chirp", "sine"}
     assert (df["pitch_peak_voltage"] > 0).all()
@@ -195,7 +195,7 @@ def test_example_controller_in_every_command(tmp_path):
     proc = _cli("sweep", "--controller", f"{EXAMPLE},pid-afc", "--disturbance", "sine",
                 "--duration", "2", "--out", out, "--format", "csv", "--no-progress")
     assert proc.returncode == 0, proc.stderr
-    df = pd.read_csv(out / "results.csv")
+    df = pd.read_csv(out / "results.csv", comment="#")
     assert len(df) == 2
 
 
@@ -358,7 +358,7 @@ def test_scheme_file_parameters_settable_without_plugin(tmp_path):
                 "pdi.kp_pitch=30,40", "--duration", "1", "--out", out, "--format", "csv",
                 "--no-progress", cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
-    df = pd.read_csv(out / "results.csv")
+    df = pd.read_csv(out / "results.csv", comment="#")
     assert set(df["controller"]) == {"pd-ff-i"} and len(df) == 2
     spec = json.loads((out / "sweep.json").read_text())["sweep"]
     assert spec["axes"][0][1] == [str(EXAMPLE.resolve())]

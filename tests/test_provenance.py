@@ -270,7 +270,7 @@ def test_sweep_warning_summary_names_the_scenarios(tmp_path, capsys):
                        "--format", "csv", "--no-progress"])
     err = capsys.readouterr().err
     assert status == 0
-    df = pd.read_csv(out / "results.csv")
+    df = pd.read_csv(out / "results.csv", comment="#")
     sat = (df[["pitch_saturation_fraction", "yaw_saturation_fraction"]] > 0.05).any(axis=1)
     assert sat.any()
     assert list(df["warnings"].fillna("").str.contains("saturation")) == list(sat)

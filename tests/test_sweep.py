@@ -201,7 +201,7 @@ def test_sweep_toml_and_plot(tmp_path):
                 "--format", "csv")
     assert proc.returncode == 0, proc.stderr
     assert png.read_bytes()[:4] == b"\x89PNG"
-    df = pd.read_csv(tmp_path / "o" / "results.csv")
+    df = pd.read_csv(tmp_path / "o" / "results.csv", comment="#")
     assert len(df) == 4 and set(df["controller"]) == {"pid", "pid-afc"}
 
 

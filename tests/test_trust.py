@@ -7,6 +7,7 @@ of the same results, the files on disk before and after, the exit status and sta
 the command line.
 """
 
+import functools
 import json
 import os
 import shutil
@@ -392,7 +393,7 @@ def test_resume_recomputes_what_fails_verification(tmp_path, fmt, damage):
     scenario once, ids 0..n-1)."""
     out, args = _small(tmp_path, fmt)
     assert _cli(*args).returncode == 0
-    read = pd.read_parquet if fmt == "parquet" else pd.read_csv
+    read = pd.read_parquet if fmt == "parquet" else functools.partial(pd.read_csv, comment="#")
     ref = read(out / f"results.{fmt}")
     c1, c2 = out / "chunks" / f"chunk-000001.{fmt}", out / "chunks" / f"chunk-000002.{fmt}"
     if damage == "copied":

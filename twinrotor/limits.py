@@ -15,6 +15,12 @@ valid, when
 A scenario that is run and summarised chunk by chunk (``simulate --seeds``) is not held; a sweep
 holds its whole result table; ``tune`` holds one generation. :func:`check_npy_file` and
 :func:`check_csv_file` refuse a disturbance file from its header or its size, before it is read.
+
+A log (a rig's record, read by ``replay`` and ``identify``) is held with everything a replay
+builds of it: :data:`LOG_SAMPLE_BYTES` per sample (:func:`log_work`), checked from the file's
+header before its data is read or decompressed. Inputs that nest (TOML tables and arrays, JSON)
+are refused deeper than :data:`MAX_DEPTH` levels (:func:`check_depth`, :func:`loads_json`),
+before the code that walks them recurses.
 """
 
 from __future__ import annotations
@@ -25,8 +31,9 @@ import os
 
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["MAX_SAMPLES", "MAX_MEMORY", "SCENARIO_BYTES", "Work", "check_work", "check_npy_file",
-           "check_csv_file", "limit_text"]
+__all__ = ["MAX_SAMPLES", "MAX_MEMORY", "SCENARIO_BYTES", "LOG_SAMPLE_BYTES", "MAX_DEPTH", "Work",
+           "check_work", "check_npy_file", "check_csv_file", "log_work", "limit_text",
+           "nesting_depth", "check_depth", "loads_json"]
 
 #: At most this many closed-loop samples (scenarios x samples per scenario) in one command.
 MAX_SAMPLES = 3e11
@@ -36,6 +43,14 @@ MAX_MEMORY = 4e9
 #: scenario from 20,000 to 200,000 scenarios (peak RSS 302 -> 439 MB); 2 kB leaves room for
 #: wider tables (more axes, a plugin's metrics) and the parameter rows of a batch.
 SCENARIO_BYTES = 2000
+#: Memory per sample of a log (bytes): a replay of a 300,000-sample log (1 kHz, 5 min) peaked at
+#: 894 MB resident, 2.1 kB per sample above the 250 MB of the modules it loads (the log, its
+#: resampled copies, the simulated run and its logged signals); 2.5 kB leaves room for the
+#: references and a closed-loop replay.
+LOG_SAMPLE_BYTES = 2500
+#: The deepest nesting of arrays, tables or objects accepted in a TOML or JSON input (a
+#: configuration is two levels deep, a sweep's declaration three).
+MAX_DEPTH = 32
 #: The reference rate of the time estimate in the messages (samples/s, 2 cores).
 _RATE = 15e6
 
@@ -148,6 +163,59 @@ def check_csv_file(path, what: str = "disturbance file") -> int:
                     values=values),
                hint="a signal of duration / dt samples, one or two columns")
     return size
+
+
+def log_work(where: str, samples: int, values: int = 0) -> Work:
+    """Refuse a log of ``samples`` samples (and ``values`` numbers decoded from its file) whose
+    replay would exceed the memory limit: :data:`LOG_SAMPLE_BYTES` per sample; returns the
+    :class:`Work`. Checked from a file's header, before its data is read."""
+    values = max(int(values), int(samples) * LOG_SAMPLE_BYTES // 8)
+    return check_work(Work(f"{where}: a log of {_n(samples)} samples", 1, 0, values=values),
+                      hint=f"a log of at most {_n(MAX_MEMORY // LOG_SAMPLE_BYTES)} samples "
+                           f"({LOG_SAMPLE_BYTES / 1e3:g} kB each in a replay); split it")
+
+
+def nesting_depth(obj) -> int:
+    """How deeply ``obj`` nests lists, tuples and dicts (0: a scalar), walked without recursion."""
+    depth, stack = 0, [(obj, 1)]
+    while stack:
+        o, d = stack.pop()
+        if isinstance(o, dict):
+            items = o.values()
+        elif isinstance(o, (list, tuple)):
+            items = o
+        else:
+            continue
+        depth = max(depth, d)
+        if d > MAX_DEPTH:
+            return d
+        stack.extend((v, d + 1) for v in items)
+    return depth
+
+
+def check_depth(obj, what: str):
+    """``obj`` if it nests at most :data:`MAX_DEPTH` levels, else a TwinrotorInputError naming
+    ``what``."""
+    d = nesting_depth(obj)
+    if d > MAX_DEPTH:
+        raise TwinrotorInputError(f"{what}: nested more than {MAX_DEPTH} levels deep (arrays or "
+                                  f"tables within each other); valid: at most {MAX_DEPTH}")
+    return obj
+
+
+def loads_json(text, what: str):
+    """``json.loads(text)``, nested at most :data:`MAX_DEPTH` levels; anything else (not JSON,
+    nested too deeply for the parser or the limit) is a TwinrotorInputError naming ``what``."""
+    import json
+
+    try:
+        obj = json.loads(text)
+    except RecursionError:
+        raise TwinrotorInputError(f"{what}: nested more than {MAX_DEPTH} levels deep; valid: "
+                                  f"at most {MAX_DEPTH}") from None
+    except (ValueError, TypeError) as exc:
+        raise TwinrotorInputError(f"{what}: not valid JSON: {exc}") from None
+    return check_depth(obj, what)
 
 
 def _n(x) -> str:

@@ -265,10 +265,15 @@ def csv_rows(X) -> bytes:
 
 def write_csv(path, head: str, columns) -> None:
     """Write ``head`` (lines, no final newline) then the rows of ``columns`` (equal-length 1-D
-    arrays) as :func:`csv_rows` text to ``path`` (``.gz``: gzip-compressed) or to an open file
-    (text or binary), a block of rows at a time (the text is never held whole)."""
+    arrays) as :func:`csv_rows` text, then the trailer (:mod:`twinrotor.trailer`: the rows and
+    the SHA-256 of everything above it), to ``path`` (``.gz``: gzip-compressed; atomically:
+    :func:`twinrotor.outdir.atomic_path`) or to an open file (text or binary), a block of rows at
+    a time (the text is never held whole)."""
     import contextlib
     import gzip
+
+    from twinrotor.outdir import atomic_path
+    from twinrotor.trailer import TrailerHash
 
     n = len(columns[0]) if columns else 0
     rows = max(1, _CHUNK // max(len(columns), 1))
@@ -276,15 +281,19 @@ def write_csv(path, head: str, columns) -> None:
         if hasattr(path, "write"):
             fh = path
         else:
-            fh = stack.enter_context((gzip.open if str(path).endswith(".gz") else open)(path, "wb"))
+            tmp = stack.enter_context(atomic_path(path))
+            fh = stack.enter_context((gzip.open if str(path).endswith(".gz") else open)(tmp, "wb"))
         binary = not isinstance(fh, io.TextIOBase)
+        trailer = TrailerHash()
 
         def put(data: bytes):
+            trailer.update(data)
             fh.write(data if binary else data.decode())
 
         put((head + "\n").encode())
         for a in range(0, n, rows):
             put(csv_rows(np.stack([np.asarray(c)[a:a + rows] for c in columns], axis=1)))
+        fh.write(trailer.line().encode() if binary else trailer.line())
 
 
 def _g10(v, start, ncol) -> bytes:

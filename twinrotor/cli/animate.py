@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-
+from twinrotor.cli.common import force_arg, input_paths, out_file
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["add_parser", "run"]
@@ -20,6 +20,7 @@ def add_parser(sub):
     p.add_argument("run", metavar="RUN.csv", help="a run's log, as twinrotor simulate --out writes it")
     p.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4",
                    help="the animation: .gif (Pillow) or .mp4 (needs ffmpeg)")
+    force_arg(p)
     p.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
     p.add_argument("--speed", type=float, default=1.0,
                    help="run seconds per second of playback (default 1: real time)")
@@ -35,12 +36,15 @@ def run(args) -> int:
     traces (GIF, or MP4 with ffmpeg); returns the exit status."""
     from twinrotor.viz.animate import animate_run, check_output, frame_times, read_run
 
-    out = check_output(args.out)
+    from twinrotor.outdir import write_file
+
+    out = out_file(check_output(args.out), "--out", args.force, None, args)
     log = read_run(args.run)
     frames = frame_times(log.t, args.fps, args.speed, args.start, args.duration)
     u_max, title = _recorded_run(log)
-    animate_run(log, out, args.fps, args.speed, args.start, args.duration, u_max=u_max,
-                title=title)
+    write_file(out, lambda tmp: animate_run(log, tmp, args.fps, args.speed, args.start,
+                                            args.duration, u_max=u_max, title=title),
+               "--out", args.force, inputs=input_paths(args))
     print(f"wrote {out}: {len(frames)} frames at {args.fps:g} frames/s, run time "
           f"{frames[0]:g}-{frames[-1]:g} s at speed {args.speed:g}")
     return 0

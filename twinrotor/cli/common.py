@@ -12,9 +12,9 @@ from twinrotor.errors import TwinrotorInputError
 
 __all__ = [
     'EXIT_INTERNAL', 'debug_flag', 'Parser', 'load_user_files', 'check_environment',
-    'showwarning', 'run_command', 'fail', 'CONTROLLER_HELP', 'plugin_arg', 'force_arg', 'out_dir',
+    'showwarning', 'run_command', 'decoder_errors', 'fail', 'CONTROLLER_HELP', 'plugin_arg', 'force_arg', 'out_dir',
     'config_arg', 'choice', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
-    'writable', 'writable_dir',
+    'out_file', 'input_paths',
 ]
 
 #: Exit status of an internal error (a bug in twinrotor, not refused input); 2 is refused input,
@@ -66,14 +66,18 @@ def showwarning(message, category, filename, lineno, file=None, line=None):
 
 
 def run_command(func, args) -> int:
-    """Run a command at the CLI boundary: refused input (TwinrotorInputError) and what the
-    system or the numbers refuse (OSError: a full disk, a read-only directory; OverflowError,
-    LinAlgError, ValueError, MemoryError) are one line on standard error and exit 2; any other
-    exception is a bug in twinrotor: one line and exit :data:`EXIT_INTERNAL`. ``--debug`` prints
-    the traceback before the line."""
+    """Run a command at the CLI boundary: refused input (TwinrotorInputError), what the system or
+    the numbers refuse (OSError: a full disk, a read-only directory; OverflowError, LinAlgError,
+    ValueError, MemoryError) and what a decoder of an input file raises (:func:`decoder_errors`:
+    corrupt compressed data, a truncated structure) are one line on standard error and exit 2;
+    any other exception is a bug in twinrotor: one line and exit :data:`EXIT_INTERNAL`.
+    ``--debug`` prints the traceback before the line. The output directories' locks the command
+    took are released (:func:`twinrotor.outdir.release_locks`) however it ends."""
     import warnings
 
     import numpy as np
+
+    from twinrotor.outdir import release_locks
 
     warnings.showwarning = showwarning  # one line per warning, no source excerpt
     try:
@@ -92,12 +96,36 @@ def run_command(func, args) -> int:
         return fail(args, f"twinrotor: error: {exc}", 2)
     except MemoryError as exc:
         return fail(args, f"twinrotor: error: out of memory{f' ({exc})' if str(exc) else ''}", 2)
-    except (OSError, OverflowError, np.linalg.LinAlgError, ValueError) as exc:
+    except OverflowError as exc:
+        return fail(args, f"twinrotor: error: a number too large to handle ({exc}); check the "
+                          "values given", 2)
+    except (OSError, np.linalg.LinAlgError, ValueError) as exc:
         return fail(args, f"twinrotor: error: {type(exc).__name__}: {exc}", 2)
-    except Exception as exc:  # a genuine bug: say so in one line, the traceback with --debug
+    except Exception as exc:  # a decoder's error, or a genuine bug: say so in one line
+        if isinstance(exc, decoder_errors()):
+            return fail(args, f"twinrotor: error: cannot decode an input file "
+                              f"({type(exc).__name__}: {exc})", 2)
         return fail(args, f"twinrotor: internal error: {type(exc).__name__}: {exc} (a bug in "
                            "twinrotor: run again with --debug for the traceback, and report it)",
                      EXIT_INTERNAL)
+    finally:
+        release_locks()
+
+
+def decoder_errors() -> tuple:
+    """The exception classes of the decoders of input files (zlib, struct, and those of scipy's
+    MATLAB reader and pyarrow where loaded; h5py raises OSError and ValueError): a file they fail
+    on is refused input."""
+    import struct
+    import zlib
+
+    out = [zlib.error, struct.error, EOFError, UnicodeError]
+    mods = sys.modules
+    if "scipy.io.matlab" in mods:
+        out.append(getattr(mods["scipy.io.matlab"], "MatReadError", EOFError))
+    if "pyarrow" in mods:
+        out.append(getattr(mods["pyarrow"], "ArrowException", EOFError))
+    return tuple(out)
 
 
 def fail(args, message, status) -> int:
@@ -122,11 +150,12 @@ def plugin_arg(p):
                    help="a Python file registering schemes, disturbances or metrics (repeatable)")
 
 
-def force_arg(p):
-    """Add ``--force`` (write into an output directory holding foreign files) to ``p``."""
+def force_arg(p, what="--out"):
+    """Add ``--force`` (write into an output directory holding foreign files, or replace an
+    output file twinrotor did not write; ``what`` names the outputs) to ``p``."""
     p.add_argument("--force", action="store_true",
-                   help="write into --out although it holds files twinrotor did not write "
-                        "(symbolic links are refused all the same)")
+                   help=f"write {what} although twinrotor did not write what is there (symbolic "
+                        "links and the command's own inputs are refused all the same)")
 
 
 def out_dir(out, command, files, force):
@@ -202,39 +231,26 @@ def split(text):
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-def writable(path, suffix=None):
-    """``path`` as a Path of a file that can be written (its directory exists and is writable; it
-    is not a directory; it ends in ``suffix``), else a TwinrotorInputError. Checked before any
-    long work."""
-    import os
+def out_file(path, flag, force=False, suffixes=None, args=None):
+    """The single output file ``path`` of the option ``flag``, checked before any work
+    (:func:`twinrotor.outdir.check_file`: a file twinrotor did not write is refused unless
+    ``force``; a link, a directory or one of the command's inputs (:func:`input_paths` of
+    ``args``) always). Write it with :func:`twinrotor.outdir.write_file`."""
+    from twinrotor.outdir import check_file
 
-    p = Path(path)
-    if p.is_dir():
-        raise TwinrotorInputError(f"{p} is a directory: give a file name"
-                                  + (f" ending in {suffix}" if suffix else ""))
-    if suffix and p.suffix.lower() != suffix:
-        raise TwinrotorInputError(f"{p}: the file name must end in {suffix}")
-    parent = p.parent if str(p.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise TwinrotorInputError(f"cannot create directory {parent}: {exc.strerror}") from None
-    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
-        raise TwinrotorInputError(f"cannot write {p}: permission denied")
-    return p
+    return check_file(path, flag, force, suffixes, input_paths(args))
 
 
-def writable_dir(path):
-    """The ``--plot`` directory ``path`` (created if missing), refused in one line when it cannot
-    be created or written."""
-    import os
-
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise TwinrotorInputError(f"--plot {path}: cannot create the directory: {exc.strerror}") from None
-    if not os.access(p, os.W_OK):
-        raise TwinrotorInputError(f"--plot {path}: directory is not writable")
-    return p
-
+def input_paths(args) -> tuple:
+    """The files a command reads, from its arguments (configuration, plant, controller and
+    plug-in files, disturbance, reference and log files): none of them is ever an output."""
+    if args is None:
+        return ()
+    out = []
+    for name in ("config", "plant", "controller", "disturbance_file", "reference_file", "file",
+                 "run", "validate", "plugin", "logs"):
+        v = getattr(args, name, None)
+        for item in (v if isinstance(v, (list, tuple)) else [v]):
+            if isinstance(item, str) and item:
+                out.extend(split(item) if name == "controller" else [item])
+    return tuple(Path(p) for p in out if Path(p).is_file())

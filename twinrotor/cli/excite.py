@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import math
-from twinrotor.cli.common import CONTROLLER_HELP, base_config, config_arg, plugin_arg, writable
+from twinrotor.cli.common import (
+    CONTROLLER_HELP, base_config, config_arg, force_arg, input_paths, out_file, plugin_arg,
+)
 
 __all__ = ["add_parser", "run"]
 
@@ -19,6 +21,7 @@ def add_parser(sub):
                                    "r_theta, r_psi) and prints the relative standard errors the "
                                    "Fisher information of the log predicts per parameter.")
     p.add_argument("--out", required=True, metavar="LOG.csv", help="the log to write (CSV)")
+    force_arg(p)
     p.add_argument("--duration", type=float, default=60.0, metavar="S",
                    help="experiment length (s, default 60)")
     p.add_argument("--controller", default="pid", metavar="NAME|FILE.py",
@@ -44,21 +47,25 @@ def run(args) -> int:
     from twinrotor.result import provenance_lines
 
     scheme = resolve_scheme(args.controller)
-    out = writable(args.out, ".csv")
+    out = out_file(args.out, "--out", args.force, (".csv",), args)
     config = base_config(args).with_overrides(parse_assignments(args.set))
     log, res = experiment(config, scheme, args.duration, args.seed)
     pred = predicted_errors(log, res.config)
     over = res.config.overrides()
     # the run's provenance as simulate --out writes it (version, config, digest, changed, seeds)
     prov = [line[2:] for line in provenance_lines(res.controller, res.config)]
-    write_log(log, out, prov + [
+    from twinrotor.outdir import write_file
+
+    comments = prov + [
         f"twinrotor {twinrotor.__version__} excite: controller {res.controller}, rig "
         f"{args.rig or 'none'}, duration {args.duration:g} s, dt {res.config.value('sim.dt'):g} s, "
         f"seed {args.seed}",
         "columns: t [s], u_theta u_psi [V] applied, theta psi [rad] measured (encoders), "
         "r_theta r_psi [rad] references",
         "config: " + ", ".join(f"{k}={v}" for k, v in over.items()),
-        f"plant: {res.config.true_plant()}"])
+        f"plant: {res.config.true_plant()}"]
+    write_file(out, lambda tmp: write_log(log, tmp, comments), "--out", args.force,
+               inputs=input_paths(args))
     pinned = pred.pinned()
     if args.json:
         print(json.dumps({"log": str(out), "samples": log.n, "dt_s": log.dt,

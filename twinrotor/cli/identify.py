@@ -62,14 +62,20 @@ def run(args) -> int:
     plant = base.plant
     logs = read_logs(args.logs, plant=plant)
     validate = read_log(args.validate, plant=plant) if args.validate else None
-    est = identify(logs, plant=plant, free=names, rotor_lag=args.rotor_lag, validate=validate,
-                   interval=args.interval, deadzone=args.deadzone, coulomb=args.coulomb,
-                   base=base)
+    out = owner.create()  # claimed (and locked) for the fit: a second identify is refused now
+    try:
+        est = identify(logs, plant=plant, free=names, rotor_lag=args.rotor_lag,
+                       validate=validate, interval=args.interval, deadzone=args.deadzone,
+                       coulomb=args.coulomb, base=base)
+    except BaseException:
+        owner.discard()
+        raise
     if not est.converged:
+        owner.discard()
         print(f"twinrotor: identify did not converge ({est.status} after {est.iterations} "
               "iterations); nothing written", file=sys.stderr)
         return 1
-    paths = write_outputs(est, owner.create())
+    paths = write_outputs(est, out)
     for n, s, v, e, ep in est.table():
         print(f"{n:10s} {v:12.6g} +/- {e:.3g} ({ep:.2g} %)")
     for f in est.fits:

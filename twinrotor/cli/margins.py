@@ -6,11 +6,14 @@ import json
 import math
 
 from twinrotor.cli.common import (
-    CONTROLLER_HELP, base_config, choice, config_arg, plugin_arg, writable_dir,
+    CONTROLLER_HELP, base_config, choice, config_arg, force_arg, out_dir, plugin_arg,
 )
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "PLOT_FILES"]
+
+#: The names ``margins --plot DIR`` writes (:class:`twinrotor.outdir.OutputDir`).
+PLOT_FILES = ("*_bode.png", "*_nyquist.png", "*_step.png", "*_afc_ratio.png")
 
 
 def add_parser(sub):
@@ -38,6 +41,7 @@ def add_parser(sub):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="DIR",
                    help="write Bode, Nyquist, step and (AFC) stability-region PNGs into DIR")
+    force_arg(p, "--plot")
     config_arg(p)
     plugin_arg(p)
     p.set_defaults(func=run)
@@ -70,11 +74,11 @@ def run(args) -> int:
         if a == 0:
             raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
         step = (a, a)
-    plot_dir = writable_dir(args.plot) if args.plot else None
+    owner = out_dir(args.plot, "margins", PLOT_FILES, args.force) if args.plot else None
     report, extras = margins_report(config, scheme, theta0,
                                     other=args.other, step=step, quick=args.quick)
-    if plot_dir is not None:
-        report["run"]["figures"] = [str(p) for p in report_figures(report, extras, plot_dir)]
+    if owner is not None:
+        report["run"]["figures"] = [str(p) for p in report_figures(report, extras, owner.create())]
     if args.json:
         print(json.dumps(json_safe(report), indent=2, allow_nan=False))
     else:

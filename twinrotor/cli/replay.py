@@ -7,11 +7,14 @@ import math
 from pathlib import Path
 
 from twinrotor.cli.common import (
-    CONTROLLER_HELP, base_config, config_arg, plugin_arg, split, writable_dir,
+    CONTROLLER_HELP, base_config, config_arg, force_arg, out_dir, plugin_arg, split,
 )
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "PLOT_FILES"]
+
+#: The names ``replay --plot DIR`` writes (:class:`twinrotor.outdir.OutputDir`).
+PLOT_FILES = ("*_replay.png",)
 
 
 def add_parser(sub):
@@ -39,6 +42,7 @@ def add_parser(sub):
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--plot", metavar="DIR", help="write measured against simulated angles, one "
                                                  "PNG per log, into DIR")
+    force_arg(p, "--plot")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     config_arg(p)
     plugin_arg(p)
@@ -58,9 +62,7 @@ def run(args) -> int:
                                   "open-loop replay runs the log's voltages")
     columns = parse_columns(args.columns) if args.columns else None
     rows = split(args.rows) if args.rows else None
-    plot_dir = Path(args.plot) if args.plot else None
-    if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
-        raise TwinrotorInputError(f"--plot {plot_dir}: is a file; give a directory")
+    owner = out_dir(args.plot, "replay", PLOT_FILES, args.force) if args.plot else None
     if args.controller:
         from twinrotor.controllers.user import resolve_scheme
 
@@ -68,8 +70,8 @@ def run(args) -> int:
     logs = read_logs(args.logs, columns, rows, config.true_plant())
     reps = [replay(log, config, args.closed_loop, args.controller) for log in logs]
     figures = []
-    if plot_dir is not None:  # after every replay: a refused log leaves no figure, no directory
-        plot_dir = writable_dir(plot_dir)
+    if owner is not None:  # after every replay: a refused log leaves no figure, no directory
+        plot_dir = owner.create()
         stems = [Path(rp.log.name).stem for rp in reps]
         for rp, stem in zip(reps, stems):
             if stems.count(stem) > 1:  # a.csv and a.mat: both figures kept

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
-from pathlib import Path
 
-from twinrotor.cli.common import CONTROLLER_HELP, base_config, config_arg, plugin_arg, writable
+from twinrotor.cli.common import (
+    CONTROLLER_HELP, base_config, config_arg, force_arg, input_paths, out_file, plugin_arg,
+)
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["add_parser", "run"]
@@ -26,6 +28,7 @@ def add_parser(sub):
     p.add_argument("--record", metavar="FILE.toml",
                    help="write the run's whole configuration (every value that differs from the "
                         "defaults, the plant's too): simulate --config FILE.toml replays the run")
+    force_arg(p, "--out, --plot, --record or --animate")
     p.add_argument("--list-params", action="store_true",
                    help="list the keys of --set with defaults and units, and exit")
     p.add_argument("--list-controllers", action="store_true",
@@ -60,14 +63,20 @@ def run(args) -> int:
 
     scheme = resolve_scheme(args.controller)
     config = _config_from_args(args)
-    out = writable(args.out, ".csv") if args.out else None
-    plot = writable(args.plot, ".png") if args.plot else None
-    record = writable(args.record, ".toml") if getattr(args, "record", None) else None
+    force = getattr(args, "force", False)
+    out = out_file(args.out, "--out", force, (".csv",), args) if args.out else None
+    plot = out_file(args.plot, "--plot", force, (".png",), args) if args.plot else None
+    record = (out_file(args.record, "--record", force, (".toml",), args)
+              if getattr(args, "record", None) else None)
     animate = None
     if getattr(args, "animate", None):
         from twinrotor.viz.animate import check_output
 
-        animate = check_output(args.animate, "--animate")
+        animate = out_file(check_output(args.animate, "--animate"), "--animate", force, None, args)
+    named = [p for p in (out, plot, record, animate) if p is not None]
+    if len({os.path.abspath(p) for p in named}) < len(named):
+        raise TwinrotorInputError("--out, --plot, --record and --animate name the same file; "
+                                  "give each its own")
     if args.disturbance_file:
         if args.disturbance not in (None, "array"):
             raise TwinrotorInputError(f"--disturbance {args.disturbance} and --disturbance-file "
@@ -96,16 +105,16 @@ def run(args) -> int:
         tr = simulate(scheme, config, disturbance=w, log=bool(plot or out or animate),
                       reference=ref)
     result = _result_json(tr)
-    if record:
-        from twinrotor.outdir import atomic_path
+    from twinrotor.outdir import write_file
 
-        with atomic_path(Path(record)) as tmp:
-            tr.config.save(tmp)
+    inputs = input_paths(args)
+    if record:
+        write_file(record, tr.config.save, "--record", force, inputs=inputs)
         result["provenance"]["recorded"] = str(record)
     if out:
-        tr.to_csv(out)
+        write_file(out, tr.to_csv, "--out", force, inputs=inputs)
     if plot:
-        tr.plot(plot)
+        write_file(plot, tr.plot, "--plot", force, inputs=inputs)
     if animate:
         if tr.diverged:
             print(f"twinrotor: warning: --animate {animate}: the run diverged; no animation "
@@ -115,8 +124,10 @@ def run(args) -> int:
             from twinrotor.viz.animate import animate_run, log_of_result
 
             plant = tr.config.true_plant()
-            animate_run(log_of_result(tr), animate, u_max=(plant.u_p_max, plant.u_y_max),
-                        title=run_title(tr.controller, tr.config))
+            log = log_of_result(tr)
+            write_file(animate, lambda tmp: animate_run(
+                log, tmp, u_max=(plant.u_p_max, plant.u_y_max),
+                title=run_title(tr.controller, tr.config)), "--animate", force, inputs=inputs)
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
     else:
@@ -186,6 +197,7 @@ def _load_disturbance_file(path, n=None):
     if path is None:
         return None
     from twinrotor.limits import check_csv_file, check_npy_file
+    from twinrotor.trailer import check_csv
 
     try:
         if str(path).endswith(".npy"):
@@ -196,6 +208,7 @@ def _load_disturbance_file(path, n=None):
                                           f"(duration / dt = {n} samples)")
             return np.load(path, allow_pickle=False)
         size = check_csv_file(path)  # from its size, before it is parsed
+        check_csv(path, f"disturbance file {path}")  # whole: its trailer
         with open(path, encoding="utf-8") as fh:
             head, first = 0, fh.readline(1 << 20)
             while first.startswith("#") and head < _CSV_COMMENTS:  # simulate --out's provenance
@@ -232,9 +245,11 @@ def _load_reference_file(path, config):
         return None
     from twinrotor.limits import check_csv_file
     from twinrotor.references import file_samples
+    from twinrotor.trailer import check_csv
 
     try:
         check_csv_file(path, "reference file")
+        check_csv(path, f"reference file {path}")  # whole: its trailer
         import pandas as pd
 
         df = pd.read_csv(path, comment="#")

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from twinrotor.cli.common import (
-    choice, config_arg, force_arg, plugin_arg, split, spread_needs_draws, writable,
+    choice, config_arg, force_arg, input_paths, out_file, plugin_arg, split, spread_needs_draws,
 )
 from twinrotor.errors import TwinrotorInputError
 
@@ -129,7 +129,7 @@ def run(args) -> int:
     if args.plot:
         from twinrotor.metrics import metric_columns
 
-        writable(args.plot, ".png")
+        out_file(args.plot, "--plot", args.force, (".png",), args)
         if args.plot_metric not in metric_columns():
             raise TwinrotorInputError(f"--plot-metric {args.plot_metric!r}: valid: "
                                       + ", ".join(metric_columns()))
@@ -165,8 +165,11 @@ def run(args) -> int:
     if args.plot:
         from twinrotor.viz.plots import config_label
 
-        plot_sweep(df, args.plot_metric, plot_axis, args.plot,
-                   title=config_label(sweep.base_config()))
+        from twinrotor.outdir import write_file
+
+        write_file(args.plot, lambda tmp: plot_sweep(df, args.plot_metric, plot_axis, tmp,
+                                                     title=config_label(sweep.base_config())),
+                   "--plot", args.force, inputs=input_paths(args))
         print(f"wrote {args.plot}")
     return 0
 

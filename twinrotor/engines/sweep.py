@@ -44,7 +44,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -57,12 +56,13 @@ from twinrotor.components import (
 )
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.limits import Work, check_work
+from twinrotor.limits import Work, check_work, loads_json
 from twinrotor.metrics import AXES, column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
-from twinrotor.outdir import OutputDir, open_nofollow, write_text
+from twinrotor.outdir import OutputDir, atomic_path, write_text
 from twinrotor.params import Config, param_table
 from twinrotor.result import metric_findings
+from twinrotor.trailer import append_trailer, check_csv
 
 __all__ = ["Sweep", "run_sweep", "check_output", "run_chunk", "load_sweep_toml", "plot_sweep",
            "scenario_warnings"]
@@ -766,9 +766,8 @@ class _Store:
         self._check(busy=True)  # before anything is created: a refusal leaves no .lock behind
         if not claim:
             return
-        self.owner.create()
-        self._lock = _lock(root)
         try:
+            self.owner.create()  # the directory, its lock and the marker
             self._check()  # again, under the lock
             self._claim()
             try:
@@ -788,11 +787,11 @@ class _Store:
         ``busy`` a directory whose lock a running sweep holds (writes nothing)."""
         meta = self.root / "sweep.json"
         if busy and not self.root.is_symlink():
-            _probe_lock(self.root)
+            self.owner.check_lock()
         if not self.force and not self.root.is_symlink() and meta.is_file() and not meta.is_symlink():
             try:
-                old = json.loads(meta.read_text())
-            except (ValueError, UnicodeDecodeError, OSError):
+                old = loads_json(meta.read_text(), str(meta))
+            except (ValueError, OSError):  # TwinrotorInputError, UnicodeDecodeError included
                 old = None
             if not isinstance(old, dict) or old.get("twinrotor_sweep") != 1:
                 raise TwinrotorInputError(f"{meta} is not a twinrotor sweep declaration; use "
@@ -819,8 +818,8 @@ class _Store:
                 "units": column_units(), "provenance": self.sweep.base_config().provenance(),
                 "sweep": self.sweep.to_dict()}
         try:
-            old = json.loads(meta.read_text()) if meta.is_file() else None
-        except (ValueError, UnicodeDecodeError, OSError):
+            old = loads_json(meta.read_text(), str(meta)) if meta.is_file() else None
+        except (ValueError, OSError):
             old = None
         if old != decl:
             try:
@@ -829,9 +828,7 @@ class _Store:
                 raise TwinrotorInputError(f"cannot write {meta}: {exc.strerror or exc}") from None
 
     def close(self):
-        if getattr(self, "_lock", None) is not None:
-            self._lock.close()
-            self._lock = None
+        self.owner.close()
 
     def path(self, chunk):
         return self.root / "chunks" / f"chunk-{chunk:06d}.{self.fmt}"
@@ -891,54 +888,12 @@ class _Store:
         return df
 
 
-def _lock(root: Path):
-    """An exclusive lock on ``root/.lock`` for the life of the returned file (else an error); a
-    link at ``.lock`` is refused, never followed."""
-    try:
-        fh = os.fdopen(open_nofollow(root / ".lock"), "a+")
-    except OSError as exc:
-        raise TwinrotorInputError(f"cannot open {root / '.lock'}: {exc.strerror or exc}") from None
-    try:
-        import fcntl
-
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except ImportError:  # pragma: no cover - not POSIX: no lock
-        pass
-    except OSError:
-        fh.close()
-        raise TwinrotorInputError(f"another sweep is running in {root} (it holds {root / '.lock'}); "
-                                  "wait for it or use another --out") from None
-    return fh
-
-
-def _probe_lock(root: Path):
-    """Refuse ``root`` while a sweep holds its ``.lock``; creates nothing (an existing regular
-    ``.lock`` is opened read-only, a link is left to the ownership check)."""
-    try:
-        fd = os.open(root / ".lock", os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK
-                     | getattr(os, "O_CLOEXEC", 0))
-    except OSError:
-        return
-    try:
-        import fcntl
-
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except ImportError:  # pragma: no cover - not POSIX: no lock
-        pass
-    except OSError:
-        raise TwinrotorInputError(f"another sweep is running in {root} (it holds {root / '.lock'}); "
-                                  "wait for it or use another --out") from None
-    finally:
-        os.close(fd)
-
-
 def _write_table(df, target: Path, fmt, provenance=None):
-    """Write ``df`` to ``target`` atomically (a temporary file in the same directory, renamed);
-    Parquet files carry the metric units in their schema metadata (key ``twinrotor.units``) and
-    the sweep's ``provenance`` (key ``twinrotor.provenance``)."""
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
-    os.close(fd)
-    try:
+    """Write ``df`` to ``target`` atomically (:func:`twinrotor.outdir.atomic_path`: a temporary
+    file in the same directory, flushed, renamed); Parquet files carry the metric units in their
+    schema metadata (key ``twinrotor.units``) and the sweep's ``provenance`` (key
+    ``twinrotor.provenance``), CSV files end with the trailer (:mod:`twinrotor.trailer`)."""
+    with atomic_path(target) as tmp:
         if fmt == "parquet":
             import pyarrow as pa
             import pyarrow.parquet as pq
@@ -951,12 +906,12 @@ def _write_table(df, target: Path, fmt, provenance=None):
             pq.write_table(table.replace_schema_metadata(meta), tmp)
         else:
             df.to_csv(tmp, index=False)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are for everyone who can read DIR
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+            append_trailer(tmp)
 
 
 def _read_table(path, fmt):
-    return pd.read_parquet(path) if fmt == "parquet" else pd.read_csv(path)
+    """A table :func:`_write_table` wrote (a CSV's trailer checked: a damaged one is refused)."""
+    if fmt == "parquet":
+        return pd.read_parquet(path)
+    rows = check_csv(path, f"sweep table {path}").rows
+    return pd.read_csv(path, nrows=rows)  # the trailer after the rows is not read

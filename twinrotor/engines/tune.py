@@ -42,7 +42,7 @@ from twinrotor.closed_loop import closed_loop, simulate
 from twinrotor.codegen.loop import compiled_loop
 from twinrotor.controllers.user import resolve_scheme
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.limits import Work, check_work
+from twinrotor.limits import Work, check_work, loads_json
 from twinrotor.metrics import metric_columns
 from twinrotor.outdir import atomic_path, write_text
 from twinrotor.params import Config
@@ -559,7 +559,7 @@ def _resume(out, digest, n):
     if not path.exists():
         return None, []
     try:
-        state = json.loads(path.read_text())
+        state = loads_json(path.read_text(), str(path))
         pop = np.asarray(state["population"], float)
         ok = state.get("digest") == digest and pop.ndim == 2 and pop.shape[1] == n \
             and np.all(np.isfinite(pop))

@@ -92,8 +92,8 @@ def experiment(config, controller="pid", duration: float = 60.0, seed: int = 0):
 
 def write_log(log, path, comments=()) -> None:
     """Write ``log`` as CSV (``# `` comment lines, then ``t [s],u_theta [V],u_psi [V],theta
-    [rad],psi [rad]`` and, with references, ``r_theta [rad],r_psi [rad]``; %.10g), atomically."""
-    from twinrotor.outdir import atomic_path
+    [rad],psi [rad]`` and, with references, ``r_theta [rad],r_psi [rad]``; %.10g, then the
+    trailer of :mod:`twinrotor.trailer`), atomically."""
     from twinrotor.result import write_csv
 
     cols = [log.t, log.u[:, 0], log.u[:, 1], log.y[:, 0], log.y[:, 1]]
@@ -102,8 +102,7 @@ def write_log(log, path, comments=()) -> None:
         cols += [log.r[:, 0], log.r[:, 1]]
         header += ",r_theta [rad],r_psi [rad]"
     text = "".join(f"# {' '.join(str(c).split())}\n" for c in comments) + header
-    with atomic_path(path) as tmp:
-        write_csv(tmp, text, cols)
+    write_csv(path, text, cols)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -264,8 +264,10 @@ def _read_csv(path, where):
     import pandas as pd
 
     from twinrotor.limits import check_csv_file
+    from twinrotor.trailer import check_csv
 
     check_csv_file(path, where)
+    check_csv(path, where)  # whole: its trailer, or a foreign file's complete last row
     try:
         df = pd.read_csv(path, comment="#", skipinitialspace=True)
     except pd.errors.EmptyDataError:

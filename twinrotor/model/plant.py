@@ -29,6 +29,7 @@ import numpy as np
 
 from twinrotor.components import bound_text
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import MAX_DEPTH, check_depth
 
 __all__ = ["Plant", "PRESETS", "PARAM_NAMES", "UNITS", "RANGES", "preset", "load_plant", "save_plant",
            "hover_voltages", "read_toml"]
@@ -266,9 +267,14 @@ def read_toml(path, what: str) -> dict:
     except UnicodeDecodeError:
         raise TwinrotorInputError(f"{what} {path} is not UTF-8 text (a TOML file is)") from None
     try:
-        return _toml_loads(text)
+        data = _toml_loads(text)
+    except RecursionError:
+        raise TwinrotorInputError(f"{what} {path}: nested more than {MAX_DEPTH} levels deep "
+                                  f"(arrays or tables within each other); valid: at most "
+                                  f"{MAX_DEPTH}") from None
     except ValueError as exc:
         raise TwinrotorInputError(f"{what} {path} is not valid TOML: {exc}") from None
+    return check_depth(data, f"{what} {path}")
 
 
 def _toml_loads(text):

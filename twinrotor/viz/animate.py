@@ -18,7 +18,6 @@ Angles are in rad inside (the log's units); degrees appear only on the labelled 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from matplotlib import animation
 from PIL import Image
 
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import loads_json
 from twinrotor.viz.plots import plt
 
 __all__ = ["RunLog", "read_run", "log_of_result", "check_output", "frame_times", "animate_run",
@@ -81,8 +81,8 @@ class RunLog:
         for line in self.header:
             if line.startswith("changed:"):
                 try:
-                    changed = json.loads(line[len("changed:"):])
-                except ValueError:
+                    changed = loads_json(line[len("changed:"):], "changed")
+                except ValueError:  # not JSON, or nested too deeply: as if absent
                     changed = {}
                 out["changed"] = changed if isinstance(changed, dict) else {}
             elif line.startswith("twinrotor "):
@@ -100,12 +100,17 @@ def read_run(path) -> RunLog:
     column of the view (theta, psi in rad; u_theta, u_psi in V), non-numeric or non-finite
     values, fewer than two rows, time that does not increase."""
     from twinrotor.limits import check_csv_file
+    from twinrotor.trailer import check_csv
 
     path = Path(path)
     if not path.is_file():
         raise TwinrotorInputError(f"{path}: no such file (give the CSV of twinrotor simulate --out)")
+    check_csv_file(path, "run log")
     try:
-        check_csv_file(path, "run log")
+        check_csv(path, f"run log {path}")  # whole: its trailer
+    except OSError as exc:
+        raise TwinrotorInputError(f"{path}: cannot read the run log: {exc.strerror}") from None
+    try:
         header, names, units = [], [], {}
         with open(path, encoding="utf-8") as fh:
             line = fh.readline()
