@@ -10,6 +10,7 @@ the command line.
 import functools
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -462,7 +463,9 @@ def test_two_sweeps_at_once_into_one_directory(tmp_path):
     err = slow.communicate(timeout=300)[1]
     assert slow.returncode == 0, err
     for proc in (other, same):
-        assert proc.returncode == 2 and "another sweep is running" in proc.stderr, proc.stderr
+        assert proc.returncode == 2 and "another twinrotor sweep is running" in proc.stderr, \
+            proc.stderr
+        assert re.search(r"\(pid \d+ holds", proc.stderr), proc.stderr  # the holder's pid
 
 
 def test_units_stored_with_the_results(tmp_path):

@@ -26,7 +26,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
 __all__ = [
-    "Param", "Derived", "State", "Signal", "Output", "Component", "Registry", "ParamRegistry",
+    "Param", "Derived", "State", "Signal", "Output", "Component", "Size", "Registry", "ParamRegistry",
     "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "code_identity", "code_identities", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
     "bound_text",
@@ -472,12 +472,35 @@ def axis_signals(stem: str, unit: str, doc: str) -> tuple[Signal, Signal]:
     return tuple(Signal(stem + s, unit, f"{doc}, {ax}") for s, ax in zip(AXIS_SUFFIXES, ("pitch", "yaw")))
 
 
+@dataclasses.dataclass(frozen=True)
+class Size:
+    """A part of the generated loop that a component accounts for
+    (:meth:`Component.generated_size`).
+
+    Parameters
+    ----------
+    operations : int
+        CasADi instructions it adds to one step of the loop (what the generated C and its
+        compile grow with).
+    table_values : int
+        Numbers of the lookup tables it adds (constant data in the C).
+    driver : str
+        The parameter key whose value makes this part grow (``"mpc.iterations"``), named when a
+        build is refused; ``""`` for a part no parameter drives.
+    """
+
+    operations: int = 0
+    table_values: int = 0
+    driver: str = ""
+
+
 class Component:
     """Base of every registered component: a name, a description and what it declares.
 
     Subclasses set ``kind`` (``"scheme"``, ``"disturbance"``, ``"metric"``, ``"reference"``) and fill the
     declarations; :meth:`check` validates a configuration's values across fields (one line naming
-    the key, :class:`~twinrotor.errors.TwinrotorInputError`).
+    the key, :class:`~twinrotor.errors.TwinrotorInputError`); :meth:`generated_size` estimates
+    what it adds to the generated loop.
     """
 
     kind: str = ""
@@ -486,9 +509,25 @@ class Component:
     params: tuple = ()
     derived: tuple = ()
     state: tuple = ()
+    #: Operations of one step that nothing the component declares makes grow: what the default
+    #: :meth:`generated_size` reports (0: a small step, within the loop's own allowance).
+    operations: int = 0
 
     def check(self, values) -> None:
         """Cross-field checks of ``values`` (a mapping key -> typed value); default none."""
+
+    def generated_size(self, build) -> tuple:
+        """What this component adds to the generated loop under the build options ``build``
+        (``{key: value}``, the ``Param(build=True)`` values), estimated from them alone, before
+        anything is built: a tuple of :class:`Size` parts.
+
+        The default, one part of :attr:`operations`, suits a component whose step does not grow
+        with its parameters. One whose step does (an iteration count, a table grid, a chain of
+        delays, substeps) overrides it, one part per parameter that drives it, so that a build
+        over the limit is refused before it starts, naming that parameter
+        (:mod:`twinrotor.codegen.size`, which also checks the built step's exact count).
+        """
+        return (Size(int(self.operations)),) if self.operations else ()
 
     def __repr__(self) -> str:
         return f"<{self.kind} {self.name!r}>"

@@ -31,7 +31,8 @@ import os
 
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["MAX_SAMPLES", "MAX_MEMORY", "SCENARIO_BYTES", "LOG_SAMPLE_BYTES", "MAX_DEPTH", "Work",
+__all__ = ["MAX_SAMPLES", "MAX_MEMORY", "SCENARIO_BYTES", "LOG_SAMPLE_BYTES", "MAX_DEPTH",
+           "MAX_OPERATIONS", "MAX_TABLE_VALUES", "Work",
            "check_work", "check_npy_file", "check_csv_file", "log_work", "limit_text",
            "nesting_depth", "check_depth", "loads_json"]
 
@@ -48,6 +49,15 @@ SCENARIO_BYTES = 2000
 #: resampled copies, the simulated run and its logged signals); 2.5 kB leaves room for the
 #: references and a closed-loop replay.
 LOG_SAMPLE_BYTES = 2500
+#: At most this many operations (CasADi instructions) in one step of a generated loop, estimated
+#: before the build and counted after it (:mod:`twinrotor.codegen.size`): the loop of
+#: mpc.iterations = 50 (36,724 operations) compiled in 13.5 s with 489 MB of compiler memory,
+#: that of 100 (70,674) in 83 s with 1.06 GB (gcc -O3, 2 cores at load 4): the compile grows
+#: faster than the code.
+MAX_OPERATIONS = 40_000
+#: At most this many numbers of lookup tables in one generated loop (about 25 bytes of C each:
+#: 50 MB): two 401 x 401 fuzzy tables hold 643,204 and compile in seconds.
+MAX_TABLE_VALUES = 2_000_000
 #: The deepest nesting of arrays, tables or objects accepted in a TOML or JSON input (a
 #: configuration is two levels deep, a sweep's declaration three).
 MAX_DEPTH = 32

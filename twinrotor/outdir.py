@@ -362,8 +362,6 @@ def check_file(path, flag: str = "--out", force: bool = False, suffixes=None, in
     Writes nothing."""
     p = Path(path)
     where = f"{flag} {p}"
-    if suffixes and p.suffix.lower() not in tuple(suffixes):
-        raise TwinrotorInputError(f"{where}: the file name must end in {' or '.join(suffixes)}")
     try:
         st = os.lstat(p)
     except FileNotFoundError:
@@ -379,6 +377,9 @@ def check_file(path, flag: str = "--out", force: bool = False, suffixes=None, in
                                       + (f" ending in {' or '.join(suffixes)}" if suffixes else ""))
         if not stat.S_ISREG(st.st_mode):
             raise TwinrotorInputError(f"{where}: exists and is not a regular file")
+    if suffixes and p.suffix.lower() not in tuple(suffixes):
+        raise TwinrotorInputError(f"{where}: the file name must end in {' or '.join(suffixes)}")
+    if st is not None:
         for i in inputs or ():
             try:
                 same = i is not None and os.path.samefile(p, i)

@@ -148,7 +148,7 @@ def run(args) -> int:
     if "disturbance.seed" in dict(sweep.axes) and not seeded:
         print("twinrotor: warning: the seed axis changes no disturbance of this sweep ("
               f"{', '.join(kinds)}): its scenarios repeat", file=sys.stderr)
-    check_output(sweep, out, args.format, args.force)  # before any line: a refusal is one line
+    check_output(sweep, out, args.format, args.force, args.backend)  # before any line
     print(f"sweep {sweep.digest()}: {sweep.n_scenarios} scenarios in {sweep.n_chunks} chunks "
           f"-> {out}", file=sys.stderr)
     t0 = time.perf_counter()

@@ -94,6 +94,9 @@ def run(args) -> int:
 
     Sweep(axes=(("controller", ("pid",)),), draws=1, spread=tuple(spread))  # checked before the runs
     config = base_config(args).with_overrides(parse_assignments(args.set))
+    from twinrotor.codegen.size import check_config
+
+    check_config(scheme, config)  # the generated loop within the size limit, before any run
     out = out_dir(Path(args.out) if args.out else Path("tune") / scheme.name, "tune",
                    OUTPUT_FILES, args.force).create()
     res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),

@@ -43,6 +43,7 @@ import casadi as ca
 import numpy as np
 
 from twinrotor.closed_loop import closed_loop
+from twinrotor.codegen.size import check_function, check_loop
 from twinrotor.codegen.sources import generate_c
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.outdir import write_text
@@ -90,6 +91,7 @@ def controller_functions(scheme, config) -> ControllerExport:
     config.validate()
     loop = closed_loop(scheme, config)
     loop.scheme.validate(config)
+    check_loop(loop)  # from the build options, before anything is built
     name = loop.scheme.name
     if loop.n_substeps > 1:
         raise TwinrotorInputError(f"{name}: afc.substeps = {loop.n_substeps}: the exported "
@@ -128,6 +130,7 @@ def controller_functions(scheme, config) -> ControllerExport:
     z_next = ca.vertcat(c_next, u, sat_next, k + 1)
     step = ca.Function(f"{_PREFIX}_step_cs", [z, r, y], [ca.cse(z_next), ca.cse(u)],
                        ["z", "r", "y"], ["z_next", "u"])
+    check_function(step, f"the exported controller of {name}", loop.scheme, dict(loop.build))
     reads_rates = _reads(step, (2, 3))
     r0, y0 = ca.SX.sym("r0", 2), ca.SX.sym("y0", 4)
     L = loop.P

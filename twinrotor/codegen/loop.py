@@ -32,6 +32,7 @@ from twinrotor.codegen.build import BuildFailedWarning, build_shared
 from twinrotor.codegen.lanes import (
     VECTOR_TRIG, isa_flags, lane_step_source, table_definitions, vector_trig_available,
 )
+from twinrotor.codegen.size import check_function, check_loop
 from twinrotor.codegen.sources import generate_c
 
 __all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads", "BACKENDS"]
@@ -325,6 +326,9 @@ def _cached(loop, backend):
     if backend == "c" and not vector_trig_available():
         backend = "c-exact"
     vector = backend == "c"
+    check_loop(loop)  # from the build options, before anything is built
+    check_function(loop.step_without_log, f"the generated loop of {loop.scheme.name}",
+                   loop.scheme, dict(loop.build))
     files = loop_sources(loop, None if backend == "c-scalar" else lanes, vector)
     main = files.pop("twinrotor_loop.c")
     laned = "#define TR_L " in files["tr_driver.c"]

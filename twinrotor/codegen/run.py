@@ -35,6 +35,7 @@ from twinrotor.closed_loop import BLOCK, ClosedLoop
 from twinrotor.codegen.build import (
     CFLAGS, BuildFailedWarning, build_key, build_shared, compiler, load_shared,
 )
+from twinrotor.codegen.size import check_function, check_loop
 from twinrotor.codegen.sources import generate_c
 from twinrotor.components import c_identifier
 from twinrotor.errors import TwinrotorInputError
@@ -213,6 +214,7 @@ _lock = threading.Lock()
 
 @functools.lru_cache(maxsize=64)
 def _cached(loop):
+    check_loop(loop)  # from the build options, before anything is built
     name = "twinrotor_run_" + c_identifier(loop.scheme.name)
     desc = _description(loop)
     rec = read_record("run-library", desc) if desc is not None else None
@@ -221,6 +223,8 @@ def _cached(loop):
             and re.fullmatch(r"[0-9a-f]{24}", rec["key"])):
         lib = load_shared(name, rec["key"])  # verified as any reused build
     if lib is None:
+        check_function(loop.step, f"the generated run of {loop.scheme.name}", loop.scheme,
+                       dict(loop.build))
         try:
             files = run_sources(loop)
         except (RuntimeError, NotImplementedError) as exc:  # a Function CasADi cannot write as C

@@ -60,7 +60,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import Derived, Param, State, axis_params, axis_signals, axis_states
+from twinrotor.components import Derived, Param, Size, State, axis_params, axis_signals, axis_states
 from twinrotor.controllers.base import Part
 from twinrotor.controllers.pid import feedforward
 from twinrotor.errors import TwinrotorInputError
@@ -251,6 +251,10 @@ class AFCPart(Part):
                           *axis_signals("dest", "N m", "estimated disturbance D' (eq. 20)"),
                           *axis_signals("u_afc", "V", "AFC voltage K^-1 Q*"),
                           *self.inertia.internals)
+
+    def generated_size(self, build):
+        """The AFC's estimate and update (about 100 operations), and its inertia estimator's."""
+        return (Size(200),) + tuple(self.inertia.generated_size(build) if self.inertia else ())
 
     def init(self, ctx, u_ff0):
         ctx.set("u_ff_prev", u_ff0)

@@ -73,6 +73,11 @@ class Scheme(Component):
 
     kind = "scheme"
     internals: tuple = ()
+    #: The operations of a scheme's step that nothing it declares makes grow (the default of
+    #: :meth:`~twinrotor.components.Component.generated_size`): a PID, an LQR or an ADRC step
+    #: adds 100 to 400 to the loop's; a scheme whose step grows with a parameter declares it
+    #: there (:class:`~twinrotor.controllers.mpc.MPC`: ``mpc.iterations``).
+    operations = 500
 
     def init(self, ctx: "InitContext") -> None:
         """Set initial state values (``ctx.set``); the default keeps every declared ``init``."""
@@ -142,6 +147,12 @@ class Part:
 
     def validate(self, config) -> None:
         """Refuse configurations the part cannot run (default: none)."""
+
+    def generated_size(self, build) -> tuple:
+        """What the part adds to the generated loop (as
+        :meth:`~twinrotor.components.Component.generated_size`; the scheme that holds it adds
+        its parts' up): default nothing beyond the scheme's own allowance."""
+        return ()
 
 
 class Nominal:

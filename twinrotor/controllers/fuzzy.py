@@ -106,7 +106,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import Param, axis_params, register_table
+from twinrotor.components import Param, Size, axis_params, register_table
 from twinrotor.controllers.base import Part
 from twinrotor.errors import TwinrotorInputError
 
@@ -724,6 +724,10 @@ class FuzzyInertia(Part):
 
     params = FL_PARAMS
 
+    def generated_size(self, build):
+        """The table of n(|e|, |y|): ``fl.grid`` squared values."""
+        return (Size(100, int(build.get("fl.grid", DEFAULT_GRID_POINTS)) ** 2, "fl.grid"),)
+
     def value(self, ctx):
         """IN (2-vector, kg m^2) = J (in_min + n(|e|, |y|) (in_max - in_min))."""
         table = fl_in_table(ctx.build("fl.grid"))
@@ -748,6 +752,10 @@ class FuzzyGains(Part):
     """
 
     params = ST_PARAMS
+
+    def generated_size(self, build):
+        """The table of (kp_n, kd_n, rho): three times ``st.grid`` squared values."""
+        return (Size(150, 3 * int(build.get("st.grid", DEFAULT_GRID_POINTS)) ** 2, "st.grid"),)
 
     def gains(self, ctx):
         """``(kp, ki, kd)``, each a 2-vector, scheduled from Table 4's gains."""

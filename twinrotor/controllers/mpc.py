@@ -67,7 +67,9 @@ import math
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import Derived, Param, Signal, State, axis_signals, axis_states, register
+from twinrotor.components import (
+    Derived, Param, Signal, Size, State, axis_signals, axis_states, register,
+)
 from twinrotor.controllers.base import Scheme
 from twinrotor.controllers.pid import feedforward
 from twinrotor.errors import TwinrotorInputError
@@ -314,6 +316,18 @@ class MPC(Scheme):
                  Signal("mpc_converged", "-", "1 when the residual is below mpc.tol, else 0 "
                         "(the last iterate is used; between the samples: the last solve's)"),
                  Signal("mpc_sample", "-", "1 at the MPC's samples, 0 where the command is held"))
+
+    def generated_size(self, build):
+        """The solver's operations from its build options: with n = 2 mpc.moves variables, the
+        set-up (the warm starts, their costs, the gradient's constant) about 490 + 150 n + 6 n^2,
+        and each of the ``mpc.iterations`` projected-gradient steps (Mw w + c + Bt clip(z) and
+        the projection) about 30 + 66 n + 2 n^2 (fitted to the built step's count for n = 2 ..
+        12; 5 % added); the horizon does not enter (the QP is condensed)."""
+        n = 2 * int(build.get("mpc.moves", 4))
+        it = int(build.get("mpc.iterations", 15))
+        setup = math.ceil(1.05 * (490 + 150 * n + 6.1 * n * n))
+        per = math.ceil(1.05 * (30 + 66 * n + 2 * n * n))
+        return (Size(setup, driver="mpc.moves"), Size(it * per, driver="mpc.iterations"))
 
     def validate(self, config) -> None:
         dt, Ts = config.value("sim.dt"), config.value("mpc.period")

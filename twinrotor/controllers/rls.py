@@ -41,7 +41,7 @@ import math
 
 import casadi as ca
 
-from twinrotor.components import Param, State, axis_params, axis_signals
+from twinrotor.components import Param, Size, State, axis_params, axis_signals
 from twinrotor.controllers.afc import AFC_DERIVED
 from twinrotor.controllers.base import Part
 from twinrotor.errors import TwinrotorInputError
@@ -111,6 +111,10 @@ class RLSInertia(Part):
                                   *((p, "-", "covariance entry " + p) for p in _P_NAMES),
                                   ("w_prev", "rad/s", "rate of the previous sample")))
     internals = (*axis_signals("J_est", "kg m^2", "estimated effective inertia"),)
+
+    def generated_size(self, build):
+        """The two regressions' updates (about 260 operations a substep)."""
+        return (Size(300),)
 
     def init(self, ctx):
         IN0 = ctx.param("afc.in")

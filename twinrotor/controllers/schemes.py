@@ -29,14 +29,19 @@ from __future__ import annotations
 
 import casadi as ca
 
-from twinrotor.components import SCHEMES, axis_signals, register
+from twinrotor.components import SCHEMES, Size, axis_signals, register
 from twinrotor.controllers.afc import AFCPart, FixedInertia, LearntInertia, initial_feedforward
 from twinrotor.controllers.base import Scheme
 from twinrotor.controllers.fuzzy import FuzzyGains, FuzzyInertia
 from twinrotor.controllers.pid import PIDPart, TableGains
 from twinrotor.controllers.rls import RLSInertia
 
-__all__ = ["PaperScheme", "PAPER_SCHEMES", "SCHEMES"]
+__all__ = ["PaperScheme", "PAPER_SCHEMES", "SCHEMES", "SUBSTEP_OPERATIONS"]
+
+#: Operations of the plant's RK4 step with its sensors and lag, run once more per AFC substep
+#: (``afc.substeps``) with the AFC and its inertia estimator (whose operations are added): one
+#: more substep of PID-AFC adds 435 on the rig, of PID-AFC-RLS 690.
+SUBSTEP_OPERATIONS = 250
 
 
 def _union(*groups):
@@ -106,6 +111,22 @@ class PaperScheme(Scheme):
     def n_substeps(self, build):
         """``afc.substeps`` for the AFC schemes, else 1."""
         return int(build.get("afc.substeps", 1)) if self.afc else 1
+
+    #: The PID and its gain source (its parts add theirs: :meth:`generated_size`).
+    operations = 300
+
+    def generated_size(self, build):
+        """The PID's operations, its parts' (the AFC, an inertia estimator, a fuzzy table) and,
+        per AFC substep beyond the first, :data:`SUBSTEP_OPERATIONS` and the AFC's again (driver
+        ``afc.substeps``)."""
+        out = [Size(self.operations)]
+        for p in self.parts:
+            out.extend(p.generated_size(build))
+        n = self.n_substeps(build)
+        if n > 1:
+            afc = sum(q.operations for q in self.afc.generated_size(build))
+            out.append(Size((SUBSTEP_OPERATIONS + afc) * (n - 1), driver="afc.substeps"))
+        return tuple(out)
 
     def check(self, values):
         for p in self.parts:

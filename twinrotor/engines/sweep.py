@@ -52,7 +52,7 @@ import pandas as pd
 from twinrotor.cache import sha256_file
 from twinrotor.closed_loop import closed_loop
 from twinrotor.components import (
-    DISTURBANCES, METRICS, SCHEMES, code_identity, identity, load_plugin, loaded_plugins,
+    DISTURBANCES, METRICS, PARAMS, SCHEMES, code_identity, identity, load_plugin, loaded_plugins,
 )
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
@@ -64,7 +64,7 @@ from twinrotor.params import Config, param_table
 from twinrotor.result import metric_findings
 from twinrotor.trailer import append_trailer, check_csv
 
-__all__ = ["Sweep", "run_sweep", "check_output", "run_chunk", "load_sweep_toml", "plot_sweep",
+__all__ = ["Sweep", "run_sweep", "check_output", "check_sizes", "run_chunk", "load_sweep_toml", "plot_sweep",
            "scenario_warnings"]
 
 _FORMATS = ("parquet", "csv")
@@ -509,18 +509,43 @@ def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str
             client.close()
 
 
-def check_output(sweep: Sweep, out, fmt: str = "parquet", force: bool = False) -> None:
+def check_output(sweep: Sweep, out, fmt: str = "parquet", force: bool = False,
+                 backend: str = "c") -> None:
     """Refuse the output directory ``out`` of ``sweep`` as :func:`run_sweep` would (a broken
-    controller, another sweep's directory, foreign files, a symbolic link), writing nothing."""
+    controller, a generated loop over the size limit, another sweep's directory, foreign files,
+    a symbolic link), writing nothing."""
     base = sweep.base_config()
     for controller in dict(sweep.axes)["controller"]:
         closed_loop(controller, base).controller  # a broken step is refused before --out is claimed
-    _Store(Path(out), sweep, fmt, force, claim=False)
+    if backend != "vm":
+        check_sizes(sweep)
+    if out is not None:
+        _Store(Path(out), sweep, fmt, force, claim=False)
+
+
+def check_sizes(sweep: Sweep) -> None:
+    """Refuse a sweep any of whose generated loops (each controller with each combination of
+    the build parameters on its axes) exceeds the size limit (:mod:`twinrotor.codegen.size`),
+    before its first chunk."""
+    from twinrotor.closed_loop import loop_build_options
+    from twinrotor.codegen.size import check_estimate
+    from twinrotor.references import reference_kinds
+
+    base = sweep.base_config()
+    axes = dict(sweep.axes)
+    keys = [k for k in axes if k != "controller" and k in PARAMS.params and PARAMS[k].build]
+    for controller in axes["controller"]:
+        scheme = resolve_scheme(controller)
+        build0 = dict(loop_build_options(scheme, base))
+        for combo in itertools.product(*(axes[k] for k in keys)):
+            build = dict(build0, **{k: v for k, v in zip(keys, combo) if k in build0})
+            comps = (*DISTURBANCES, *(m for m in METRICS if m.active(build)),
+                     *dict.fromkeys(reference_kinds(build)))
+            check_estimate(scheme, build, comps)
 
 
 def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout, force=False):
-    if out is not None:
-        check_output(sweep, out, fmt, force)
+    check_output(sweep, out, fmt, force, backend)
     store = _Store(Path(out), sweep, fmt, force) if out is not None else None
     try:
         todo = [c for c in range(sweep.n_chunks) if store is None or not store.has(c)]
@@ -710,7 +735,7 @@ def _connect(address, worker_timeout: float):
     """A Dask client of the scheduler at ``address`` with at least one worker (else an error)."""
     Client = _dask()
     try:
-        client = Client(address, timeout="10s")
+        client = Client(address, timeout=f"{min(10.0, max(worker_timeout, 0.5)):g}s")  # within the timeout
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise TwinrotorInputError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
     try:
@@ -735,8 +760,8 @@ def _run_dask(client, spec, todo, backend, done, worker_timeout: float):
     seen = time.monotonic()
     while pending:
         try:
-            finished, pending = wait(pending, timeout=min(5.0, worker_timeout),
-                                     return_when="FIRST_COMPLETED")
+            finished, pending = wait(pending, timeout=min(1.0, worker_timeout),
+                                     return_when="FIRST_COMPLETED")  # the timeout kept to 1 s
         except TimeoutError:
             finished = set()
         for fut in finished:

@@ -303,6 +303,10 @@ def compare_work(schemes, draws: int, config: Config, dob: bool = True,
                              or tune < 6):
         raise TwinrotorInputError(f"--tune {tune!r}: evaluations per scheme, a whole number of at "
                                   "least 6 (the start and one generation of 5 points)")
+    from twinrotor.codegen.size import check_config
+
+    for scheme in schemes:  # every scheme's generated loop within the size limit, before any run
+        check_config(scheme, config)
     sets = 2 if tune else 1
     runs = sets * len(schemes) * (len(DISTURBANCES) - 1 + SEEDS) * (1 + int(draws))
     tuning = len(schemes) * int(tune or 0) * (len(TRAINING) - 1 + len(TRAINING_SEEDS))

@@ -192,6 +192,9 @@ def frame_times(t, fps: float = 20.0, speed: float = 1.0, start=None, duration=N
             raise TwinrotorInputError(f"{flag} {v!r}: must be a positive number")
     if fps > 100:
         raise TwinrotorInputError(f"--fps {fps:g}: at most 100 frames per second")
+    if fps < 0.01:
+        raise TwinrotorInputError(f"--fps {fps:g}: at least 0.01 frames per second (a GIF "
+                                  "shows a frame for at most 655 s)")
     t0 = float(t[0]) if start is None else float(start)
     if not (math.isfinite(t0) and t[0] - 1e-9 <= t0 < t[-1]):
         raise TwinrotorInputError(f"--start {t0:g} s: must lie within the log, [{t[0]:g}, "
@@ -199,12 +202,15 @@ def frame_times(t, fps: float = 20.0, speed: float = 1.0, start=None, duration=N
     if duration is not None and not (math.isfinite(float(duration)) and duration > 0):
         raise TwinrotorInputError(f"--duration {duration!r}: must be a positive number of seconds")
     t1 = float(t[-1]) if duration is None else min(t0 + float(duration), float(t[-1]))
-    n = int(math.floor((t1 - t0) * fps / speed + 1e-9)) + 1
-    if n > MAX_FRAMES:
+    with np.errstate(over="ignore"):
+        count = float(np.floor((t1 - t0) * np.float64(fps / speed) + 1e-9)) + 1.0
+    if not count <= MAX_FRAMES:  # in floating point: a tiny --speed gives inf, not an integer
+        many = f"{count:,.0f}" if count < 1e9 else f"{count:.3g}" if math.isfinite(count) \
+            else "more than 1e308"
         raise TwinrotorInputError(
-            f"{n:,} frames ({t1 - t0:g} s at --fps {fps:g}, --speed {speed:g}): at most "
+            f"{many} frames ({t1 - t0:g} s at --fps {fps:g}, --speed {speed:g}): at most "
             f"{MAX_FRAMES:,}; raise --speed, lower --fps or shorten --duration")
-    return t0 + np.arange(n) * (speed / fps)
+    return t0 + np.arange(int(count)) * (speed / fps)
 
 
 def animate_run(log: RunLog, path, fps: float = 20.0, speed: float = 1.0, start=None,
