@@ -179,10 +179,15 @@ def log_work(where: str, samples: int, values: int = 0) -> Work:
     """Refuse a log of ``samples`` samples (and ``values`` numbers decoded from its file) whose
     replay would exceed the memory limit: :data:`LOG_SAMPLE_BYTES` per sample; returns the
     :class:`Work`. Checked from a file's header, before its data is read."""
-    values = max(int(values), int(samples) * LOG_SAMPLE_BYTES // 8)
-    return check_work(Work(f"{where}: a log of {_n(samples)} samples", 1, 0, values=values),
-                      hint=f"a log of at most {_n(MAX_MEMORY // LOG_SAMPLE_BYTES)} samples "
-                           f"({LOG_SAMPLE_BYTES / 1e3:g} kB each in a replay); split it")
+    work = Work(where, 1, 0, values=max(int(values), int(samples) * LOG_SAMPLE_BYTES // 8))
+    if work.memory > MAX_MEMORY:
+        most = int(MAX_MEMORY // LOG_SAMPLE_BYTES)
+        raise TwinrotorInputError(
+            f"{where}: a log of {_n(samples)} samples would take about {_bytes(work.memory)} "
+            f"in a replay ({LOG_SAMPLE_BYTES / 1e3:g} kB per sample), over the limit of "
+            f"{_bytes(MAX_MEMORY)}; valid: at most {most:,} samples ({most / 1e3 / 60:.0f} min "
+            "at 1 kHz): split the log")
+    return work
 
 
 def nesting_depth(obj) -> int:

@@ -17,14 +17,18 @@ which equal the true angles with ideal sensors).
   Other names map with ``columns={"t": "time", "theta": "pitch"}`` (``--columns
   t=time,theta=pitch``).
 - **Parquet** with the same columns.
-- **MATLAB .mat** as QUARC's *To File* block writes it: one matrix whose rows are time then the
-  signals, in the order ``rows`` (default :data:`DEFAULT_ROWS`, ``--rows``).
+- **MATLAB .mat** (v4, v5 compressed or not, v7.3) as QUARC's *To File* block writes it: one
+  matrix whose rows are time then the signals, in the order ``rows`` (default
+  :data:`DEFAULT_ROWS`, ``--rows``).
 
 Every log is checked (:func:`check_log`) before it is returned; what cannot be used is refused
 with a :class:`~twinrotor.errors.TwinrotorInputError` naming the rows, times or column: fewer
-than two rows, a NaN or infinite value, time that does not increase, a gap (a step of more than
+than :data:`~twinrotor.ident.bounded.MIN_SAMPLES` rows, a sample period outside ``sim.dt``'s
+range, a NaN or infinite value, time that does not increase, a gap (a step of more than
 :data:`GAP` sample periods), sample-period jitter beyond :data:`JITTER`, a pitch outside the
-rig's range. A jitter below :data:`JITTER` is resampled onto the uniform grid, a voltage that sits
+rig's range. Files are read within bounds (:mod:`twinrotor.ident.bounded`: sized from their
+headers, only the needed columns, complex data refused) and a CSV must be whole
+(:mod:`twinrotor.trailer`). A jitter below :data:`JITTER` is resampled onto the uniform grid, a voltage that sits
 at its limit and a yaw that looks like degrees are warnings (``warnings.warn``; also kept in
 :attr:`Log.flags`).
 """
@@ -136,7 +140,7 @@ def read_log(path, columns=None, rows=None, plant=None) -> Log:
                                       "matrix is described by --rows")
         data = _read_mat(path, rows, where)
     elif suffix in (".parquet", ".pq"):
-        data = _pick(_read_parquet(path, where), columns, where)
+        data = _pick(_read_parquet(path, where, columns), columns, where)
     elif suffix in (".csv", ".txt"):
         data = _pick(_read_csv(path, where), columns, where)
     else:
@@ -157,6 +161,7 @@ def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None) ->
 
     Rows are numbered from 1 (the first data row; a file's header and comments not counted).
     """
+    from twinrotor.ident.bounded import check_sampling
     from twinrotor.model.plant import Plant
 
     plant = plant or Plant()
@@ -186,6 +191,7 @@ def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None) ->
             f"{where}: time {what} at {_rows_text(back + 1)} (the first: t = {t[i + 1]:.10g} s "
             f"after t = {t[i]:.10g} s in row {i + 1}); valid: strictly increasing time")
     dt = float(np.median(step))
+    check_sampling(n, dt, where)  # enough samples, a period sim.dt can take
     gaps = np.flatnonzero(step > GAP * dt)
     if gaps.size:
         i = gaps[0]
@@ -263,11 +269,12 @@ def parse_columns(text) -> dict:
 def _read_csv(path, where):
     import pandas as pd
 
-    from twinrotor.limits import check_csv_file
+    from twinrotor.limits import check_csv_file, log_work
     from twinrotor.trailer import check_csv
 
     check_csv_file(path, where)
-    check_csv(path, where)  # whole: its trailer, or a foreign file's complete last row
+    whole = check_csv(path, where)  # whole: its trailer, or a foreign file's complete last row
+    log_work(where, whole.rows if whole.rows is not None else _lines(path))  # before parsing
     try:
         df = pd.read_csv(path, comment="#", skipinitialspace=True)
     except pd.errors.EmptyDataError:
@@ -278,22 +285,16 @@ def _read_csv(path, where):
     return df
 
 
-def _read_parquet(path, where):
-    import pandas as pd
-    import pyarrow.parquet as pq
+def _read_parquet(path, where, columns=None):
+    """The columns of a Parquet log that :func:`_pick` can use (a canonical name, an alias or a
+    ``--columns`` target), read within bounds (:func:`twinrotor.ident.bounded.read_parquet`)."""
+    from twinrotor.ident.bounded import parquet_columns, read_parquet
 
-    from twinrotor.limits import Work, check_work
-
-    try:
-        meta = pq.ParquetFile(path).metadata
-        check_work(Work(f"{where}", 1, meta.num_rows, values=meta.num_rows * meta.num_columns),
-                   hint="a shorter log")
-        return pd.read_parquet(path)
-    except TwinrotorInputError:
-        raise
-    except (OSError, ValueError) as exc:
-        raise TwinrotorInputError(f"{where}: not a readable Parquet file: "
-                                  f"{' '.join(str(exc).split())}") from None
+    wanted = set(CANONICAL) | {a for v in _ALIASES.values() for a in v} \
+        | set((columns or {}).values())
+    names = parquet_columns(path, where)
+    use = [c for c in names if c in wanted or str(c).split("[")[0].strip() in wanted]
+    return read_parquet(path, where, use)
 
 
 def _pick(df, columns, where):
@@ -336,25 +337,16 @@ def _pick(df, columns, where):
 
 
 def _read_mat(path, rows, where):
-    import scipy.io
-
-    from twinrotor.limits import Work, check_work
-
     rows = tuple(rows or DEFAULT_ROWS)
     unknown = [r for r in rows if r not in CANONICAL]
     if unknown or len(set(rows)) != len(rows) or any(r not in rows for r in _REQUIRED):
         raise TwinrotorInputError(
             f"--rows {','.join(rows)}: expected each of {', '.join(_REQUIRED)} once (optionally "
             f"r_theta, r_psi){'; unknown ' + ', '.join(unknown) if unknown else ''}")
-    size = os.path.getsize(path)
-    check_work(Work(f"{where} ({size:,} bytes)", 1, 0, values=size // 8), hint="a shorter log")
-    try:
-        mat = scipy.io.loadmat(path)
-    except (ValueError, TypeError, OSError, NotImplementedError) as exc:
-        raise TwinrotorInputError(f"{where}: not a readable MATLAB file (v4-v7.2; save a v7.3 "
-                                  f"file with -v7): {' '.join(str(exc).split())}") from None
-    arrays = {k: v for k, v in mat.items() if not k.startswith("__")
-              and isinstance(v, np.ndarray) and v.ndim == 2 and np.issubdtype(v.dtype, np.number)}
+    from twinrotor.ident.bounded import read_mat
+
+    mat = read_mat(path, where)  # sized from its headers, streamed, complex refused
+    arrays = {k: v for k, v in mat.items() if isinstance(v, np.ndarray) and v.ndim == 2}
     if len(arrays) != 1:
         raise TwinrotorInputError(
             f"{where}: expected one numeric matrix (QUARC To File: rows {','.join(rows)}), found "
@@ -364,9 +356,17 @@ def _read_mat(path, rows, where):
         raise TwinrotorInputError(
             f"{where}: matrix {var!r} has {m.shape[0]} rows (shape {m.shape}); --rows names "
             f"{len(rows)}: {','.join(rows)} (time first, one row per signal)")
-    m = np.real(m).astype(float)
     data = {name: m[i] for i, name in enumerate(rows)}
     return data
+
+
+def _lines(path) -> int:
+    """Newlines in the file ``path`` (an upper bound of a CSV's rows), a block at a time."""
+    n = 0
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            n += block.count(b"\n")
+    return n
 
 
 def _interp(grid, t, a):
