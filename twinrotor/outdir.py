@@ -495,22 +495,50 @@ def _png_sign(p):
 _GIF_COMMENT = b"\x21\xfe" + bytes([len(_SIG)]) + _SIG + b"\x00"
 
 
+def _gif_head(fh):
+    """The bytes before a GIF's first block (its header, screen descriptor and colour table)."""
+    head = fh.read(13)
+    if len(head) < 13 or head[:3] != b"GIF":
+        return None
+    return 13 + (3 << ((head[10] & 7) + 1) if head[10] & 0x80 else 0)
+
+
 def _gif_signed(p):
+    """A comment extension with the signature among the extensions before the first image."""
     with open(p, "rb") as fh:
-        if fh.read(3) != b"GIF":
+        pos = _gif_head(fh)
+        if pos is None:
             return False
-        fh.seek(-len(_GIF_COMMENT) - 1, 2)
-        return fh.read() == _GIF_COMMENT + b";"
+        fh.seek(pos)
+        for _ in range(64):
+            intro = fh.read(2)
+            if len(intro) < 2 or intro[0] != 0x21:
+                return False
+            data = []
+            while True:
+                n = fh.read(1)
+                if not n or n == b"\0":
+                    break
+                data.append(fh.read(n[0]))
+            if intro[1] == 0xFE and b"".join(data) == _SIG:
+                return True
+    return False
 
 
 def _gif_sign(p):
-    """A comment extension before the trailer byte ``;``."""
-    with open(p, "r+b") as fh:
-        fh.seek(-1, 2)
-        if fh.read(1) != b";":
+    """A comment extension after the header (where readers look), the file copied a block at a
+    time into a temporary file beside it."""
+    with open(p, "rb") as fh:
+        pos = _gif_head(fh)
+        if pos is None:
             return
-        fh.seek(-1, 2)
-        fh.write(_GIF_COMMENT + b";")
+        fh.seek(0)
+        tmp = Path(str(p) + ".sig")
+        with open(tmp, "wb") as out:
+            out.write(fh.read(pos) + _GIF_COMMENT)
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                out.write(block)
+    os.replace(tmp, p)
 
 
 _FREE = (8 + len(_SIG)).to_bytes(4, "big") + b"free" + _SIG
@@ -546,7 +574,7 @@ def _mp4_sign(p):
 
 def _toml_signed(p):
     with open(p, "rb") as fh:
-        return fh.read(12) == b"# twinrotor "
+        return fh.read(12) in (b"# twinrotor ", b"# twinrotor:")
 
 
 def _toml_sign(p):

@@ -27,6 +27,7 @@ from PIL import Image
 
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import loads_json
+from twinrotor.outdir import SIGNATURE
 from twinrotor.viz.plots import plt
 
 __all__ = ["RunLog", "read_run", "log_of_result", "check_output", "frame_times", "animate_run",
@@ -286,7 +287,8 @@ class _GifWriter(animation.PillowWriter):
     def finish(self):
         self._frames[0].save(self.outfile, format="GIF", save_all=True,
                              append_images=self._frames[1:],
-                             duration=int(round(1000 / self.fps)), loop=0)
+                             duration=int(round(1000 / self.fps)), loop=0,
+                             comment=SIGNATURE)  # the tool's own (twinrotor.outdir)
 
 
 class _Mp4Writer(animation.FFMpegWriter):
