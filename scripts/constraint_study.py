@@ -8,6 +8,7 @@ import json
 import math
 from pathlib import Path
 
+from twinrotor.outdir import write_text
 from twinrotor.studies.constraints import constraint_study, study_figure
 
 
@@ -29,10 +30,10 @@ def main():
             "`python scripts/constraint_study.py`.\n\n" + s.table() +
             f"\nMPC solves that ended above mpc.tol: "
             f"{100 * s.rows['mpc']['unconverged_fraction']:.2f} %.\n\n![both runs](constraints.png)\n")
-    (out / "report.md").write_text(text)
-    (out / "study.json").write_text(json.dumps({"bandwidth_rad_s": s.bandwidth_rad_s,
-                                                "pid_scale": s.pid_scale, "rows": s.rows},
-                                               indent=1))
+    write_text(out / "report.md", text)  # atomically, as every output
+    write_text(out / "study.json", json.dumps({"bandwidth_rad_s": s.bandwidth_rad_s,
+                                               "pid_scale": s.pid_scale, "rows": s.rows},
+                                              indent=1))
     print(text)
 
 

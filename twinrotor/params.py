@@ -400,14 +400,17 @@ class Config:
         return out
 
     def save(self, path) -> None:
-        """Write :meth:`overrides` as a TOML file that :meth:`load` (and ``--config FILE``) reads."""
+        """Write :meth:`overrides` as a TOML file that :meth:`load` (and ``--config FILE``) reads
+        (atomically: :func:`twinrotor.outdir.write_text`)."""
         from pathlib import Path
+
+        from twinrotor.outdir import write_text
 
         lines = ["# twinrotor configuration: the values that differ from the defaults (SI units)",
                  "[config]"]
         for k, v in self.overrides().items():
             lines.append(f'"{k}" = {_toml_value(v)}')
-        Path(path).write_text("\n".join(lines) + "\n")
+        write_text(Path(path), "\n".join(lines) + "\n")  # atomically
 
     @classmethod
     def load(cls, path) -> "Config":

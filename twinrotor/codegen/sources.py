@@ -48,8 +48,10 @@ def write_generated(directory) -> list[str]:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     files = generated_files()
+    from twinrotor.outdir import write_text
+
     for name, text in files.items():
-        (directory / name).write_text(text)
+        write_text(directory / name, text)  # atomically
     return sorted(files)
 
 

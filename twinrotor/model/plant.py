@@ -253,7 +253,9 @@ def save_plant(plant: Plant, path) -> None:
     lines = ["# twinrotor plant parameters, SI units", "[plant]"]
     for n in PARAM_NAMES:
         lines.append(f"{n} = {getattr(plant, n)!r}  # {_UNITS[n]}")
-    Path(path).write_text("\n".join(lines) + "\n")
+    from twinrotor.outdir import write_text
+
+    write_text(Path(path), "\n".join(lines) + "\n")  # atomically
 
 
 def read_toml(path, what: str) -> dict:

@@ -183,5 +183,8 @@ def study_figure(study: ConstraintStudy, path) -> None:
     ax[1].legend(loc="upper right", fontsize=8)
     ax[0].set_title("MPC and a PID of the same pitch bandwidth: 15 deg square, pulse disturbance")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    from twinrotor.outdir import atomic_path
+
+    with atomic_path(path) as tmp:  # whole or absent
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
