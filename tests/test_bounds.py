@@ -12,8 +12,8 @@ Properties and their references:
   not wildly above it), so the estimate is a bound; mpc.iterations at its maximum is refused
   before any C is generated, naming the parameter and the largest value that fits, which the
   exact count confirms;
-- TOML and JSON nested beyond the limit, and 300+ mutated .mat, Parquet and CSV logs through
-  ``replay``, exit 0, 1 or 2 with at most one error line: never 3, never a traceback.
+- TOML and JSON nested beyond the limit exit 2 in one line, never 3 (the fuzz of mutated log
+  files is in tests/test_fuzz.py).
 """
 
 import contextlib
@@ -185,7 +185,8 @@ def test_parquet_reads_only_the_needed_columns(tmp_path, monkeypatch):
 def test_size_estimate_bounds_every_schemes_built_step():
     """For every registered scheme at its defaults on the rig (its largest loop: encoders, rotor
     lag, stops, an estimator), and at the extremes that drive its size (mpc's moves and
-    iterations, the AFC's substeps): the estimate is at least the built step's exact operation
+    iterations, the AFC's substeps, the loop's I/O delay and jitter): the estimate is at least
+    the built step's exact operation
     count (CasADi's n_instructions) and at most 2.5 times it plus 1,000."""
     from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen.size import estimate
@@ -199,7 +200,8 @@ def test_size_estimate_bounds_every_schemes_built_step():
                                                             if SCHEMES[n].__module__ == "__main__"}
     cases += [("mpc", {"mpc.moves": 1, "mpc.iterations": 40}, True),
               ("mpc", {"mpc.moves": 6, "mpc.iterations": 25}, True),
-              ("pid-afc-rls", {"afc.substeps": 20}, True)]
+              ("pid-afc-rls", {"afc.substeps": 20}, True),
+              ("pid-afc-rls", {"sim.io_delay": 50, "sim.jitter_model": "uniform"}, True)]
     for name, over, rig in cases:
         cfg = (Config.rig("quanser") if rig else Config()).with_overrides(over)
         loop = closed_loop(name, cfg)
@@ -268,75 +270,3 @@ def test_deeply_nested_changed_line_is_ignored_by_animate(tmp_path):
               + "\nt [s],theta [rad],psi [rad],u_theta [V],u_psi [V]", [t, z, z, z + 1, z + 1])
     rc, lines = _call(["animate", p, "--out", tmp_path / "a.gif", "--fps", "5"])
     assert rc == 0 and not lines, lines
-
-
-# ------------------------------------------------------------------------------------------------
-# the fuzz of the log formats: mutated files through replay
-def _bases(d):
-    """One valid log of each format (300 samples)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from twinrotor.result import write_csv
-
-    m = _matrix()
-    names = ("t", "u_theta", "u_psi", "theta", "psi")
-    out = {}
-    for fmt, comp in (("4", False), ("5", False), ("5", True)):
-        out[f"v{fmt}{'z' if comp else ''}.mat"] = d / f"v{fmt}{'z' if comp else ''}.mat"
-        scipy.io.savemat(out[f"v{fmt}{'z' if comp else ''}.mat"], {"data": m}, format=fmt,
-                         do_compression=comp)
-    out["v73.mat"] = _v73(d / "v73.mat", m)
-    out["log.parquet"] = d / "log.parquet"
-    pq.write_table(pa.table({k: m[i] for i, k in enumerate(names)}), out["log.parquet"])
-    out["tool.csv"] = d / "tool.csv"
-    write_csv(out["tool.csv"], "# twinrotor 0; config default\n" + ",".join(f"{k} [x]" for k in names),
-              list(m))
-    out["rig.csv"] = d / "rig.csv"
-    pd.DataFrame(m.T, columns=names).to_csv(out["rig.csv"], index=False)
-    return out
-
-
-def _mutants(data: bytes, rng, n):
-    """``n`` mutations of ``data``: bytes flipped, the file cut, a block repeated or removed,
-    32-bit fields overwritten with extreme integers."""
-    out = []
-    extremes = [0, 1, 0x7FFFFFFF, 0xFFFFFFFF, 0x80000000, 2_000_000_000, 15, 14]
-    for k in range(n):
-        b = bytearray(data)
-        kind = k % 5
-        if kind == 0:
-            for _ in range(int(rng.integers(1, 9))):
-                b[int(rng.integers(len(b)))] ^= int(rng.integers(1, 256))
-        elif kind == 1:
-            b = b[:int(rng.integers(1, len(b)))]
-        elif kind == 2:
-            i, j = sorted(int(x) for x in rng.integers(0, len(b), 2))
-            b = b[:j] + b[i:j] + b[j:] if k % 2 else b[:i] + b[j:]
-        else:
-            for _ in range(int(rng.integers(1, 4))):
-                i = int(rng.integers(0, max(len(b) - 4, 1)))
-                b[i:i + 4] = struct.pack("<I", extremes[int(rng.integers(len(extremes)))])
-        out.append(bytes(b))
-    return out
-
-
-def test_fuzz_mutated_logs_never_exit_3(tmp_path):
-    """378 mutated logs (54 of each: .mat v4, v5, compressed v5 and v7.3, Parquet, a tool-written
-    CSV and a foreign one) through replay: each exits 0, 1 or 2, with one error line when 2, and
-    nothing escapes the command's boundary. Both outcomes occur (refused and replayed)."""
-    rng = np.random.default_rng(34)
-    outcomes = {}
-    for name, base in _bases(tmp_path).items():
-        for i, data in enumerate(_mutants(base.read_bytes(), rng, 54)):
-            f = tmp_path / f"{i:03d}-{name}"
-            f.write_bytes(data)
-            rc, lines = _call(["replay", f])
-            assert rc in (0, 1, 2), (f.name, rc, lines)
-            assert rc != 2 or (len(lines) == 1 and lines[0].startswith("twinrotor: error:")), \
-                (f.name, lines)
-            assert not any("Traceback" in ln or "internal error" in ln for ln in lines), lines
-            outcomes[rc] = outcomes.get(rc, 0) + 1
-            f.unlink()
-    assert sum(outcomes.values()) == 378 and outcomes.get(2) and outcomes.get(0), outcomes
-    print(f"378 mutated logs: exit status counts {dict(sorted(outcomes.items()))}")

@@ -6,7 +6,8 @@ The fuzz runs every ``--set`` key of ``simulate --list-params`` with each of eig
 process, so that one build of each loop serves every case; the runs are 50 ms long. References:
 the exit status, the lines on standard error, the JSON the command prints, and, for each
 refusal, that the message names the key (so the validator refused it, not a numerical failure
-further down). The other cases of issue 18, section 4 follow, one test each.
+further down). The other cases of issue 18, section 4 follow, one test each, and last the log
+formats: mutated .mat, Parquet and CSV files through ``replay``.
 """
 
 import collections
@@ -17,10 +18,12 @@ import math
 import os
 import re
 import resource
+import struct
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from twinrotor import cli
@@ -406,3 +409,89 @@ def test_printed_bounds_are_accepted():
                 Plant().replace(**{name: v})
             except TwinrotorInputError as exc:
                 assert not str(exc).startswith(f"plant.{name} ="), exc
+
+
+# ------------------------------------------------------------------------------------------------
+# the log formats: mutated .mat, Parquet and CSV files through replay
+def _log_matrix(n=300, dt=1e-3):
+    t = np.arange(n) * dt
+    return np.vstack([t, np.sin(5 * t), np.cos(3 * t), 0.05 * np.sin(2 * t), 0.05 * np.cos(t)])
+
+
+def _bases(d):
+    """One valid log of each format (300 samples)."""
+    import h5py
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    import scipy.io
+
+    from twinrotor.result import write_csv
+
+    m = _log_matrix()
+    names = ("t", "u_theta", "u_psi", "theta", "psi")
+    out = {}
+    for fmt, comp in (("4", False), ("5", False), ("5", True)):
+        out[f"v{fmt}{'z' if comp else ''}.mat"] = d / f"v{fmt}{'z' if comp else ''}.mat"
+        scipy.io.savemat(out[f"v{fmt}{'z' if comp else ''}.mat"], {"data": m}, format=fmt,
+                         do_compression=comp)
+    out["v73.mat"] = d / "v73.mat"
+    with h5py.File(out["v73.mat"], "w", userblock_size=512) as f:
+        ds = f.create_dataset("data", data=m.T, chunks=True, compression="gzip")
+        ds.attrs["MATLAB_class"] = np.bytes_("double")
+    with open(out["v73.mat"], "r+b") as fh:  # MATLAB's text header in the user block
+        fh.write(b"MATLAB 7.3 MAT-file".ljust(116, b" ") + b"\0" * 8 + b"\x00\x02IM")
+    out["log.parquet"] = d / "log.parquet"
+    pq.write_table(pa.table({k: m[i] for i, k in enumerate(names)}), out["log.parquet"])
+    out["tool.csv"] = d / "tool.csv"
+    write_csv(out["tool.csv"], "# twinrotor 0; config default\n" + ",".join(f"{k} [x]" for k in names),
+              list(m))
+    out["rig.csv"] = d / "rig.csv"
+    pd.DataFrame(m.T, columns=names).to_csv(out["rig.csv"], index=False)
+    return out
+
+
+def _mutants(data: bytes, rng, n):
+    """``n`` mutations of ``data``: bytes flipped, the file cut, a block repeated or removed,
+    32-bit fields overwritten with extreme integers."""
+    out = []
+    extremes = [0, 1, 0x7FFFFFFF, 0xFFFFFFFF, 0x80000000, 2_000_000_000, 15, 14]
+    for k in range(n):
+        b = bytearray(data)
+        kind = k % 5
+        if kind == 0:
+            for _ in range(int(rng.integers(1, 9))):
+                b[int(rng.integers(len(b)))] ^= int(rng.integers(1, 256))
+        elif kind == 1:
+            b = b[:int(rng.integers(1, len(b)))]
+        elif kind == 2:
+            i, j = sorted(int(x) for x in rng.integers(0, len(b), 2))
+            b = b[:j] + b[i:j] + b[j:] if k % 2 else b[:i] + b[j:]
+        else:
+            for _ in range(int(rng.integers(1, 4))):
+                i = int(rng.integers(0, max(len(b) - 4, 1)))
+                b[i:i + 4] = struct.pack("<I", extremes[int(rng.integers(len(extremes)))])
+        out.append(bytes(b))
+    return out
+
+
+def test_fuzz_mutated_logs_never_exit_3(tmp_path):
+    """378 mutated logs (54 of each: .mat v4, v5, compressed v5 and v7.3, Parquet, a tool-written
+    CSV and a foreign one) through replay: each exits 0, 1 or 2, with one error line when 2, and
+    nothing escapes the command's boundary. Both outcomes occur (refused and replayed); the long
+    fuzz is ``python scripts/fuzz_logs.py`` (3,500 mutants)."""
+    rng = np.random.default_rng(34)
+    outcomes = {}
+    for name, base in _bases(tmp_path).items():
+        for i, data in enumerate(_mutants(base.read_bytes(), rng, 54)):
+            f = tmp_path / f"{i:03d}-{name}"
+            f.write_bytes(data)
+            rc, out, lines = _call(["replay", str(f)])
+            assert rc in (0, 1, 2), (f.name, rc, lines)
+            assert rc != 2 or (len(lines) == 1 and lines[0].startswith("twinrotor: error:")), \
+                (f.name, lines)
+            assert not any("Traceback" in ln or "internal error" in ln for ln in lines), lines
+            outcomes[rc] = outcomes.get(rc, 0) + 1
+            f.unlink()
+    assert sum(outcomes.values()) == 378 and outcomes.get(2) and outcomes.get(0), outcomes
+    print(f"378 mutated logs: exit status counts {dict(sorted(outcomes.items()))}")

@@ -376,4 +376,5 @@ def test_plant_server_command_serves_a_runner(runner_dir, tmp_path):
         server.kill()
     assert runner.returncode == 0, runner.stderr
     assert server.returncode == 0 and "served 500 of 500 samples" in out and "refused: none" in out
-    assert len(log.read_text().splitlines()) == 502
+    lines = log.read_text().splitlines()  # its provenance, the header, 500 rows, the trailer
+    assert len(lines) == 503 and lines[-1].startswith("# end of twinrotor log: 500 rows")

@@ -223,7 +223,8 @@ def test_replay_plot_directory_is_owned(tmp_path, capsys, run_csv):
 def test_signatures_read_back_by_independent_readers(tmp_path):
     """write_file signs each format; Pillow reads the PNG's and the GIF's comment (so their
     chunk and extension are well formed, the PNG's CRC included), tomllib reads the TOML as it
-    was, the MP4's boxes still tile the file; a file without the signature is not the tool's."""
+    was, the MP4's boxes still tile the file, zipfile reads an FMU's comment and tests its
+    members; a file without the signature is not the tool's."""
     import tomllib
 
     import matplotlib.pyplot as plt
@@ -249,7 +250,17 @@ def test_signatures_read_back_by_independent_readers(tmp_path):
         kinds.append(data[pos + 4:pos + 8])
         pos += n
     assert pos == len(data) and kinds == [b"ftyp", b"mdat", b"free"]
-    for p in (png, gif, toml, mp4):
+    import zipfile
+
+    def zipped(tmp):
+        with zipfile.ZipFile(tmp, "w") as zf:
+            zf.writestr("modelDescription.xml", "<fmiModelDescription/>")
+
+    fmu = write_file(tmp_path / "a.fmu", zipped, "--fmu")
+    with zipfile.ZipFile(fmu) as zf:
+        assert zf.comment == SIGNATURE.encode() and zf.testzip() is None
+        assert zf.read("modelDescription.xml") == b"<fmiModelDescription/>"
+    for p in (png, gif, toml, mp4, fmu):
         assert is_signed(p)
         plain = tmp_path / ("plain" + p.suffix)
         plain.write_bytes(b"x" * 64)

@@ -19,7 +19,8 @@ disk or a kill leaves the earlier file byte for byte as it was (and no temporary
   another command marked is refused the same way.
 - A single file is new, or carries the tool's signature (:data:`SIGNATURES`, by suffix): the CSV
   trailer (:mod:`twinrotor.trailer`), a PNG ``tEXt`` chunk, a GIF comment, an MP4 ``free`` box,
-  a TOML file's first comment line ``# twinrotor``; :func:`write_file` adds it as it writes. An
+  a TOML file's first comment line ``# twinrotor``, a zip archive's (an FMU's) comment;
+  :func:`write_file` adds it as it writes. An
   existing file without it is the user's: refused unless ``force``. An output that is one of the
   command's input files is refused, ``force`` or not.
 
@@ -582,6 +583,27 @@ def _toml_sign(p):
     Path(p).write_bytes(b"# twinrotor: " + _SIG + b"\n" + data)
 
 
+def _zip_signed(p):
+    size = os.path.getsize(p)
+    with open(p, "rb") as fh:
+        fh.seek(max(size - 22 - len(_SIG), 0))
+        tail = fh.read()
+    i = tail.rfind(b"PK\x05\x06")
+    return i >= 0 and tail[i + 20:i + 22] == len(_SIG).to_bytes(2, "little") \
+        and tail[i + 22:] == _SIG
+
+
+def _zip_sign(p):
+    """The archive's comment (the end of its central directory), when it has none."""
+    with open(p, "r+b") as fh:
+        fh.seek(-22, 2)
+        eocd = fh.read(22)
+        if eocd[:4] != b"PK\x05\x06" or eocd[20:22] != b"\0\0":
+            return
+        fh.seek(-2, 2)
+        fh.write(len(_SIG).to_bytes(2, "little") + _SIG)
+
+
 def _csv_signed(p):
     from twinrotor.trailer import read_trailer
 
@@ -597,7 +619,8 @@ def _csv_sign(p):
 #: ``{suffix: (check, sign)}``: how the tool recognises and marks a single file it wrote.
 SIGNATURES = {".csv": (_csv_signed, _csv_sign), ".png": (_png_signed, _png_sign),
               ".gif": (_gif_signed, _gif_sign), ".mp4": (_mp4_signed, _mp4_sign),
-              ".toml": (_toml_signed, _toml_sign)}
+              ".toml": (_toml_signed, _toml_sign), ".fmu": (_zip_signed, _zip_sign),
+              ".zip": (_zip_signed, _zip_sign)}
 
 
 # ------------------------------------------------------------------------------------------------

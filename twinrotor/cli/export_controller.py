@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from twinrotor.cli.common import (
-    CONTROLLER_HELP, base_config, config_arg, force_arg, out_dir, plugin_arg, writable,
+    CONTROLLER_HELP, base_config, config_arg, force_arg, input_paths, out_dir, out_file, plugin_arg,
 )
 from twinrotor.errors import TwinrotorInputError
 
@@ -59,7 +59,7 @@ def run(args) -> int:
                                   "--precision single with --out alone")
     scheme = resolve_scheme(args.controller)
     config = base_config(args).with_overrides(parse_assignments(args.set))
-    fmu = writable(args.fmu, ".fmu") if args.fmu else None
+    fmu = out_file(args.fmu, "--fmu", args.force, (".fmu",), args) if args.fmu else None
     if fmu:
         from twinrotor.rt.fmu import fmi_headers
 
@@ -82,7 +82,10 @@ def run(args) -> int:
     if fmu:
         from twinrotor.rt.fmu import export_controller_fmu
 
-        paths.append(export_controller_fmu(scheme, config, fmu))
+        from twinrotor.outdir import write_file
+
+        paths.append(write_file(fmu, lambda tmp: export_controller_fmu(scheme, config, tmp),
+                                "--fmu", args.force, inputs=input_paths(args)))
     diff = None
     if args.precision == "single":
         from twinrotor.rt.precision import precision_difference

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from twinrotor.cli.common import base_config, config_arg, writable
+from twinrotor.cli.common import base_config, config_arg, force_arg, input_paths, out_file
 
 __all__ = ["add_parser", "run"]
 
@@ -21,6 +21,7 @@ def add_parser(sub):
                                    "hardware's parameters tunable. Needs FMPy (the FMI headers): "
                                    "pip install 'twinrotor[fmi]'.")
     p.add_argument("--fmu", required=True, metavar="FILE.fmu", help="the FMU to write")
+    force_arg(p, "--fmu")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
@@ -34,11 +35,14 @@ def run(args) -> int:
     from twinrotor.params import parse_assignments
     from twinrotor.rt.fmu import export_plant_fmu, fmi_headers
 
-    path = writable(args.fmu, ".fmu")
+    path = out_file(args.fmu, "--fmu", args.force, (".fmu",), args)
     config = base_config(args).with_overrides(parse_assignments(args.set))
     config.validate()
     fmi_headers()  # refused in one line without FMPy, before the build
-    export_plant_fmu(config, path)
+    from twinrotor.outdir import write_file
+
+    write_file(path, lambda tmp: export_plant_fmu(config, tmp), "--fmu", args.force,
+               inputs=input_paths(args))
     dt = config.value("sim.dt")
     if args.json:
         print(json.dumps({"fmu": str(path), "step_s": dt, "fmi": "2.0 co-simulation"}, indent=2))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from twinrotor.cli.common import base_config, config_arg, writable
+from twinrotor.cli.common import base_config, config_arg, force_arg, input_paths, out_file
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["add_parser", "run"]
@@ -40,6 +40,7 @@ def add_parser(sub):
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
     p.add_argument("--log", metavar="FILE.csv", help="write the plant's log at the end")
+    force_arg(p, "--log")
     p.add_argument("--json", action="store_true", help="print the counters as JSON at the end")
     config_arg(p)
     p.set_defaults(func=run)
@@ -56,7 +57,7 @@ def run(args) -> int:
     from twinrotor.rt.plant import ROW, PlantSide
     from twinrotor.rt.server import PlantServer, SerialTransport, UdpTransport, parse_address
 
-    log = writable(args.log, ".csv") if args.log else None
+    log = out_file(args.log, "--log", args.force, (".csv",), args) if args.log else None
     over = parse_assignments(args.set)
     if args.duration is not None:
         if not args.duration > 0:
@@ -97,15 +98,15 @@ def run(args) -> int:
             os.close(fd)
     c = server.counters
     if log:
-        from twinrotor.outdir import atomic_path
+        from twinrotor.outdir import write_file
         from twinrotor.result import write_csv
 
         n = result.samples
         head = ",".join(["k"] + list(ROW) + ["theta_meas", "psi_meas", "applied_seq"])
-        with atomic_path(log) as tmp:
-            write_csv(tmp, f"# twinrotor plant-server log ({args.mode})\n{head}",
-                      [list(range(n)), *result.rows[:n].T, result.y[:n, 0], result.y[:n, 1],
-                       result.applied_seq[:n]])
+        write_file(log, lambda tmp: write_csv(
+            tmp, f"# twinrotor plant-server log ({args.mode})\n{head}",
+            [list(range(n)), *result.rows[:n].T, result.y[:n, 0], result.y[:n, 1],
+             result.applied_seq[:n]]), "--log", args.force, inputs=input_paths(args))
     refused = {k[len("refused_"):]: v for k, v in c.items() if k.startswith("refused_") and v}
     if args.json:
         print(json.dumps({"samples": result.samples, "counters": c}, indent=2))

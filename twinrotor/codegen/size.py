@@ -8,7 +8,8 @@ each build is bounded twice:
 1. :func:`check_estimate`, from the build options alone (nothing built, a fraction of a
    millisecond): :func:`estimate` adds the loop's own :data:`LOOP_OPERATIONS` (the plant's RK4
    step, the sensors and actuators, the estimator, the built-in references, disturbances and
-   metrics) and what every component in the loop declares it adds
+   metrics), what its timing adds (:data:`LOOP_PARTS`: the I/O delay chain, the jitter) and
+   what every component in the loop declares it adds
    (:meth:`twinrotor.components.Component.generated_size`: the scheme, with its substeps and its
    tables, a plug-in's disturbance or metric). Over :data:`~twinrotor.limits.MAX_OPERATIONS`
    operations or :data:`~twinrotor.limits.MAX_TABLE_VALUES` table values, the build is refused in
@@ -27,7 +28,7 @@ from twinrotor.components import PARAMS, Size
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import MAX_OPERATIONS, MAX_TABLE_VALUES
 
-__all__ = ["LOOP_OPERATIONS", "estimate", "check_estimate", "check_config", "check_loop",
+__all__ = ["LOOP_OPERATIONS", "LOOP_PARTS", "estimate", "check_estimate", "check_config", "check_loop",
            "check_function"]
 
 #: The loop's own operations with every built-in reference, disturbance and metric, on the rig
@@ -36,12 +37,26 @@ __all__ = ["LOOP_OPERATIONS", "estimate", "check_estimate", "check_config", "che
 LOOP_OPERATIONS = 1200
 
 
+def _loop_parts():
+    from twinrotor.model.timing import timing_size
+
+    return (timing_size,)
+
+
+#: What the loop itself adds beyond :data:`LOOP_OPERATIONS` under its build options: functions
+#: ``build -> tuple of Size`` (the timing's I/O delay chain and jitter); a part of the loop that
+#: grows with a build option adds its function here.
+LOOP_PARTS = _loop_parts()
+
+
 def estimate(scheme, build, components=()) -> tuple:
     """The parts of the loop of ``scheme`` under the build options ``build`` (``{key: value}``)
     with the other components ``components`` (disturbances, metrics, references): a tuple of
     :class:`~twinrotor.components.Size`, the loop's own first."""
     build = dict(build)
     parts = [Size(LOOP_OPERATIONS)]
+    for part in LOOP_PARTS:
+        parts.extend(part(build))
     for c in (scheme, *components):
         hook = getattr(c, "generated_size", None)
         if hook is not None:

@@ -46,10 +46,11 @@ import functools
 
 import casadi as ca
 
-from twinrotor.components import Param
+from twinrotor.components import Param, Size
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["TIMING_PARAMS", "TIMING_BUILD", "MAX_IO_DELAY", "check_timing", "timing_state_names",
+__all__ = ["TIMING_PARAMS", "TIMING_BUILD", "MAX_IO_DELAY", "check_timing", "timing_size",
+           "timing_state_names",
            "delay_names", "timing_draw", "JITTER_SEED_OFFSET"]
 
 #: The largest I/O delay (samples): each sample of delay is two more states of the loop.
@@ -98,6 +99,18 @@ def check_timing(v) -> None:
         raise TwinrotorInputError(
             "afc.delay = 0 (this sample's torque, a non-causal bound) runs with the ideal timing "
             "only; set sim.io_delay = 0 and sim.jitter_model = ideal, or afc.delay = 1")
+
+
+def timing_size(build) -> tuple:
+    """What the timing adds to the generated loop under the build options ``build``
+    (:meth:`twinrotor.components.Component.generated_size`'s parts): the chain of
+    ``sim.io_delay`` commands (about 4 operations a sample of delay: 200 at 50 on the rig) and,
+    with jitter, a second RK4 step and the generator (about 310)."""
+    d = int(build.get("sim.io_delay", 0))
+    out = (Size(6 * d + (20 if d else 0), driver="sim.io_delay"),) if d else ()
+    if build.get("sim.jitter_model", "ideal") != "ideal":
+        out += (Size(400, driver="sim.jitter_model"),)
+    return out
 
 
 def delay_names(delay: int) -> tuple[str, ...]:
