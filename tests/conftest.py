@@ -41,9 +41,6 @@ SLOW = {
         "test_margins_of_pid_and_pid_afc_unchanged",
         "test_two_axis_disk_margin",
     ),
-    "test_bounds": (
-        "test_size_estimate_bounds_every_schemes_built_step",
-    ),
     "test_baselines": (
         "test_baselines_run_and_settle",
         "test_lqr_gain_equals_control_lqr_on_a_typed_linearisation",
@@ -94,6 +91,7 @@ SLOW = {
     "test_fuzz": (
         "test_compare_one_scheme_without_draws_end_to_end",
         "test_fuzz_every_key_with_eight_hostile_values",
+        "test_fuzz_mutated_logs_never_exit_3",
         "test_sweep_directory_problems_are_one_line",
     ),
     "test_fuzzy": (
@@ -195,9 +193,7 @@ SLOW = {
         "test_tune_pid_afc_lowers_the_objective_and_simulate_agrees",
     ),
     "test_whole": (
-        "test_every_reader_refuses_a_damaged_tool_written_csv",
         "test_single_file_follows_the_directory_rule",
-        "test_full_disk_during_simulate_out_keeps_the_earlier_file",
     ),
     "test_viz": (
         "test_animate_gif_frames_size_and_motion",

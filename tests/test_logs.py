@@ -39,15 +39,16 @@ def _replay(capsys, *args):
 
 
 def test_simulate_out_csv_reads_as_the_run_to_the_printed_digits(tmp_path):
-    """A CSV of `simulate --out` (with `# ` provenance lines put before its header) is a log: u
-    and the *measured* angles (theta_meas, psi_meas: encoders, which differ from theta, psi) are
-    the run's values as printed (%.10g), exactly; t is k dt; r from ref_theta, ref_psi."""
+    """A CSV of `simulate --out` (`# ` provenance lines before its header, its trailer after
+    the rows) is a log: u and the *measured* angles (theta_meas, psi_meas: encoders, which
+    differ from theta, psi) are the run's values as printed (%.10g), exactly; t is k dt; r from
+    ref_theta, ref_psi."""
     out = tmp_path / "run.csv"
     proc = subprocess.run([sys.executable, "-m", "twinrotor", "simulate", "--controller", "pid",
                            "--rig", "quanser", "--duration", "1", "--out", str(out)],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    out.write_text("# twinrotor simulate provenance\n# config: x=1\n" + out.read_text())
+    assert out.read_text().startswith("# twinrotor ")  # its provenance lines, then the header
     res = simulate("pid", __import__("twinrotor.params", fromlist=["Config"]).Config.rig(
         "quanser").with_overrides({"sim.duration": 1.0}))
     (log,) = read_logs([out], plant=res.config.true_plant())
