@@ -124,14 +124,14 @@ def cases(d: Path):
     pq.write_table(table, p, compression="zstd")
     out.append(("Parquet, unused 1 MB string column", p,
                 "1000 rows, a dictionary column of one 1 MB string (1 GB if read)"))
-    rows = 200_000_000
     chunk = pa.table({c: pa.array(np.zeros(1 << 22)) for c in ("t", "u_theta", "u_psi", "theta",
                                                               "psi")})
     p = d / "many_rows.parquet"
     with pq.ParquetWriter(p, chunk.schema, compression="zstd") as w:
-        for _ in range(rows // (1 << 22)):
+        for _ in range(47):
             w.write_table(chunk)
-    out.append(("Parquet, 2e8 rows of zeros", p, "2e8 rows (8 GB of doubles) in a small file"))
+    out.append(("Parquet, 1.97e8 rows of zeros", p,
+                "47 x 2^22 rows (7.9 GB of doubles) in a small file"))
     p = d / "wide_strings.parquet"
     pq.write_table(pa.table({"t": pa.array([big] * 300).dictionary_encode(),
                              "u_theta": np.zeros(300), "u_psi": np.zeros(300),
