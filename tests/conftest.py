@@ -91,6 +91,7 @@ SLOW = {
     "test_fuzz": (
         "test_compare_one_scheme_without_draws_end_to_end",
         "test_fuzz_every_key_with_eight_hostile_values",
+        "test_fuzz_mutated_logs_never_exit_3",
         "test_sweep_directory_problems_are_one_line",
     ),
     "test_fuzzy": (
@@ -194,6 +195,9 @@ SLOW = {
         "test_a_search_that_meets_no_constraint_fails_and_writes_no_result",
         "test_objective_and_cli_refusals",
         "test_tune_pid_afc_lowers_the_objective_and_simulate_agrees",
+    ),
+    "test_whole": (
+        "test_single_file_follows_the_directory_rule",
     ),
     "test_viz": (
         "test_animate_gif_frames_size_and_motion",

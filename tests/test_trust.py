@@ -7,8 +7,10 @@ of the same results, the files on disk before and after, the exit status and sta
 the command line.
 """
 
+import functools
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -392,7 +394,7 @@ def test_resume_recomputes_what_fails_verification(tmp_path, fmt, damage):
     scenario once, ids 0..n-1)."""
     out, args = _small(tmp_path, fmt)
     assert _cli(*args).returncode == 0
-    read = pd.read_parquet if fmt == "parquet" else pd.read_csv
+    read = pd.read_parquet if fmt == "parquet" else functools.partial(pd.read_csv, comment="#")
     ref = read(out / f"results.{fmt}")
     c1, c2 = out / "chunks" / f"chunk-000001.{fmt}", out / "chunks" / f"chunk-000002.{fmt}"
     if damage == "copied":
@@ -461,7 +463,9 @@ def test_two_sweeps_at_once_into_one_directory(tmp_path):
     err = slow.communicate(timeout=300)[1]
     assert slow.returncode == 0, err
     for proc in (other, same):
-        assert proc.returncode == 2 and "another sweep is running" in proc.stderr, proc.stderr
+        assert proc.returncode == 2 and "another twinrotor sweep is running" in proc.stderr, \
+            proc.stderr
+        assert re.search(r"\(pid \d+ holds", proc.stderr), proc.stderr  # the holder's pid
 
 
 def test_units_stored_with_the_results(tmp_path):

@@ -29,6 +29,7 @@ import numpy as np
 
 from twinrotor.components import bound_text
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import MAX_DEPTH, check_depth
 
 __all__ = ["Plant", "PRESETS", "PARAM_NAMES", "UNITS", "RANGES", "preset", "load_plant", "save_plant",
            "hover_voltages", "read_toml"]
@@ -252,7 +253,9 @@ def save_plant(plant: Plant, path) -> None:
     lines = ["# twinrotor plant parameters, SI units", "[plant]"]
     for n in PARAM_NAMES:
         lines.append(f"{n} = {getattr(plant, n)!r}  # {_UNITS[n]}")
-    Path(path).write_text("\n".join(lines) + "\n")
+    from twinrotor.outdir import write_text
+
+    write_text(Path(path), "\n".join(lines) + "\n")  # atomically
 
 
 def read_toml(path, what: str) -> dict:
@@ -266,9 +269,14 @@ def read_toml(path, what: str) -> dict:
     except UnicodeDecodeError:
         raise TwinrotorInputError(f"{what} {path} is not UTF-8 text (a TOML file is)") from None
     try:
-        return _toml_loads(text)
+        data = _toml_loads(text)
+    except RecursionError:
+        raise TwinrotorInputError(f"{what} {path}: nested more than {MAX_DEPTH} levels deep "
+                                  f"(arrays or tables within each other); valid: at most "
+                                  f"{MAX_DEPTH}") from None
     except ValueError as exc:
         raise TwinrotorInputError(f"{what} {path} is not valid TOML: {exc}") from None
+    return check_depth(data, f"{what} {path}")
 
 
 def _toml_loads(text):

@@ -18,7 +18,6 @@ Angles are in rad inside (the log's units); degrees appear only on the labelled 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -27,6 +26,8 @@ from matplotlib import animation
 from PIL import Image
 
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import loads_json
+from twinrotor.outdir import SIGNATURE
 from twinrotor.viz.plots import plt
 
 __all__ = ["RunLog", "read_run", "log_of_result", "check_output", "frame_times", "animate_run",
@@ -81,8 +82,8 @@ class RunLog:
         for line in self.header:
             if line.startswith("changed:"):
                 try:
-                    changed = json.loads(line[len("changed:"):])
-                except ValueError:
+                    changed = loads_json(line[len("changed:"):], "changed")
+                except ValueError:  # not JSON, or nested too deeply: as if absent
                     changed = {}
                 out["changed"] = changed if isinstance(changed, dict) else {}
             elif line.startswith("twinrotor "):
@@ -100,12 +101,17 @@ def read_run(path) -> RunLog:
     column of the view (theta, psi in rad; u_theta, u_psi in V), non-numeric or non-finite
     values, fewer than two rows, time that does not increase."""
     from twinrotor.limits import check_csv_file
+    from twinrotor.trailer import check_csv
 
     path = Path(path)
     if not path.is_file():
         raise TwinrotorInputError(f"{path}: no such file (give the CSV of twinrotor simulate --out)")
+    check_csv_file(path, "run log")
     try:
-        check_csv_file(path, "run log")
+        check_csv(path, f"run log {path}")  # whole: its trailer
+    except OSError as exc:
+        raise TwinrotorInputError(f"{path}: cannot read the run log: {exc.strerror}") from None
+    try:
         header, names, units = [], [], {}
         with open(path, encoding="utf-8") as fh:
             line = fh.readline()
@@ -187,6 +193,9 @@ def frame_times(t, fps: float = 20.0, speed: float = 1.0, start=None, duration=N
             raise TwinrotorInputError(f"{flag} {v!r}: must be a positive number")
     if fps > 100:
         raise TwinrotorInputError(f"--fps {fps:g}: at most 100 frames per second")
+    if fps < 0.01:
+        raise TwinrotorInputError(f"--fps {fps:g}: at least 0.01 frames per second (a GIF "
+                                  "shows a frame for at most 655 s)")
     t0 = float(t[0]) if start is None else float(start)
     if not (math.isfinite(t0) and t[0] - 1e-9 <= t0 < t[-1]):
         raise TwinrotorInputError(f"--start {t0:g} s: must lie within the log, [{t[0]:g}, "
@@ -194,12 +203,15 @@ def frame_times(t, fps: float = 20.0, speed: float = 1.0, start=None, duration=N
     if duration is not None and not (math.isfinite(float(duration)) and duration > 0):
         raise TwinrotorInputError(f"--duration {duration!r}: must be a positive number of seconds")
     t1 = float(t[-1]) if duration is None else min(t0 + float(duration), float(t[-1]))
-    n = int(math.floor((t1 - t0) * fps / speed + 1e-9)) + 1
-    if n > MAX_FRAMES:
+    with np.errstate(over="ignore"):
+        count = float(np.floor((t1 - t0) * np.float64(fps / speed) + 1e-9)) + 1.0
+    if not count <= MAX_FRAMES:  # in floating point: a tiny --speed gives inf, not an integer
+        many = f"{count:,.0f}" if count < 1e9 else f"{count:.3g}" if math.isfinite(count) \
+            else "more than 1e308"
         raise TwinrotorInputError(
-            f"{n:,} frames ({t1 - t0:g} s at --fps {fps:g}, --speed {speed:g}): at most "
+            f"{many} frames ({t1 - t0:g} s at --fps {fps:g}, --speed {speed:g}): at most "
             f"{MAX_FRAMES:,}; raise --speed, lower --fps or shorten --duration")
-    return t0 + np.arange(n) * (speed / fps)
+    return t0 + np.arange(int(count)) * (speed / fps)
 
 
 def animate_run(log: RunLog, path, fps: float = 20.0, speed: float = 1.0, start=None,
@@ -275,7 +287,8 @@ class _GifWriter(animation.PillowWriter):
     def finish(self):
         self._frames[0].save(self.outfile, format="GIF", save_all=True,
                              append_images=self._frames[1:],
-                             duration=int(round(1000 / self.fps)), loop=0)
+                             duration=int(round(1000 / self.fps)), loop=0,
+                             comment=SIGNATURE)  # the tool's own (twinrotor.outdir)
 
 
 class _Mp4Writer(animation.FFMpegWriter):
