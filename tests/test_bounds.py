@@ -200,7 +200,7 @@ def test_size_estimate_bounds_every_schemes_built_step():
                                                             if SCHEMES[n].__module__ == "__main__"}
     cases += [("mpc", {"mpc.moves": 1, "mpc.iterations": 40}, True),
               ("mpc", {"mpc.moves": 6, "mpc.iterations": 25}, True),
-              ("pid-afc-rls", {"afc.substeps": 20}, True),
+              ("pid-afc-rls", {"afc.substeps": 20, "sim.io_delay": 0}, True),  # ideal timing only
               ("pid-afc-rls", {"sim.io_delay": 50, "sim.jitter_model": "uniform"}, True)]
     for name, over, rig in cases:
         cfg = (Config.rig("quanser") if rig else Config()).with_overrides(over)
