@@ -110,6 +110,27 @@ def test_lockstep_sil_with_an_io_delay_equals_simulate(runner_dir):
                 "lockstep", "udp", workdir=runner_dir)
 
 
+def test_runner_log_ends_with_the_trailer(runner_dir, tmp_path):
+    """The runner's own log ends with the trailer of every CSV twinrotor writes: its SHA-256
+    (computed in the runner's C) equals hashlib's of the bytes above it, its row count the rows;
+    a copy cut at a row boundary is refused by the log's reader in one line."""
+    import hashlib
+
+    from twinrotor.errors import TwinrotorInputError
+
+    s = run_sil("pid", CFG.with_overrides({"sim.duration": 0.2}), "lockstep", "udp",
+                workdir=tmp_path / "w", runner_args=["--no-rt"])
+    path = tmp_path / "w" / "runner_log.csv"
+    data = path.read_bytes()
+    body, last = data[:data.rstrip(b"\n").rfind(b"\n") + 1], data.splitlines()[-1].decode()
+    assert last == (f"# end of twinrotor log: {s.runner_log.shape[0]} rows, sha256 "
+                    f"{hashlib.sha256(body).hexdigest()}")
+    cut = tmp_path / "cut.csv"
+    cut.write_bytes(b"".join(body.splitlines(keepends=True)[:-5]))
+    with pytest.raises(TwinrotorInputError, match="cut short"):
+        read_runner_log(cut)
+
+
 def test_realtime_sil_reports_timing(runner_dir):
     """A real-time run of 1.5 s on loopback (both sides on their clocks): the runner reports the
     period's p50/p99/max, the jitter, the deadline misses and whether SCHED_FIFO and mlockall

@@ -233,7 +233,9 @@ def _readme(ex, config) -> str:
   reference, voltages and saturation flags, the state (0 run, 1 hold, 2 watchdog, 3 safety), the
   wake-up time and its latency behind the planned time, the compute time, the time the command
   was sent and its round trip (until a measurement acknowledges it), the period since the last
-  wake-up, and a deadline miss (1: the sample's work ended after the next wake-up time).
+  wake-up, and a deadline miss (1: the sample's work ended after the next wake-up time). Its
+  last line is the trailer of every CSV twinrotor writes (the row count and the SHA-256 of the
+  bytes above it), so that twinrotor's readers refuse a log cut short.
 - **Watchdog.** No new measurement: the last voltages are held; none for longer than
   `--watchdog` s (0.05): zero voltages, latched until the end of the run.
 - **Safety.** A pitch beyond +/-{limit:.4g} deg (the stops + 1 deg; `--theta-limit` in rad) or a

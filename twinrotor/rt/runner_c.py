@@ -463,6 +463,7 @@ RUNNER_C = r"""/* twinrotor runner: the exported controller (twinrotor_ctrl.c) i
 #include <math.h>
 #include <sched.h>
 #include <signal.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -671,18 +672,100 @@ static int number(const char *flag, const char *text, double lo, double hi, doub
   return 0;
 }
 
+/* SHA-256 (FIPS 180-4) of the log as it is written, for its trailer line: the same last line as
+ * every CSV twinrotor writes, "# end of twinrotor log: N rows, sha256 HEX" over every byte
+ * before it, so that a log cut short (a full disk, an interrupted copy) is refused by readers. */
+typedef struct { uint32_t h[8]; unsigned char b[64]; uint64_t len; size_t nb; } log_sha;
+
+static uint32_t sha_rotr(uint32_t x, int n) { return (x >> n) | (x << (32 - n)); }
+
+static void sha_block(log_sha *s, const unsigned char *p) {
+  static const uint32_t K[64] = {
+    0x428a2f98u, 0x71374491u, 0xb5c0fbcfu, 0xe9b5dba5u, 0x3956c25bu, 0x59f111f1u, 0x923f82a4u,
+    0xab1c5ed5u, 0xd807aa98u, 0x12835b01u, 0x243185beu, 0x550c7dc3u, 0x72be5d74u, 0x80deb1feu,
+    0x9bdc06a7u, 0xc19bf174u, 0xe49b69c1u, 0xefbe4786u, 0x0fc19dc6u, 0x240ca1ccu, 0x2de92c6fu,
+    0x4a7484aau, 0x5cb0a9dcu, 0x76f988dau, 0x983e5152u, 0xa831c66du, 0xb00327c8u, 0xbf597fc7u,
+    0xc6e00bf3u, 0xd5a79147u, 0x06ca6351u, 0x14292967u, 0x27b70a85u, 0x2e1b2138u, 0x4d2c6dfcu,
+    0x53380d13u, 0x650a7354u, 0x766a0abbu, 0x81c2c92eu, 0x92722c85u, 0xa2bfe8a1u, 0xa81a664bu,
+    0xc24b8b70u, 0xc76c51a3u, 0xd192e819u, 0xd6990624u, 0xf40e3585u, 0x106aa070u, 0x19a4c116u,
+    0x1e376c08u, 0x2748774cu, 0x34b0bcb5u, 0x391c0cb3u, 0x4ed8aa4au, 0x5b9cca4fu, 0x682e6ff3u,
+    0x748f82eeu, 0x78a5636fu, 0x84c87814u, 0x8cc70208u, 0x90befffau, 0xa4506cebu, 0xbef9a3f7u,
+    0xc67178f2u};
+  uint32_t w[64], a, b, c, d, e, f, g, h, t1, t2;
+  int i;
+  for (i = 0; i < 16; ++i)
+    w[i] = (uint32_t) p[4 * i] << 24 | (uint32_t) p[4 * i + 1] << 16 | (uint32_t) p[4 * i + 2] << 8 | p[4 * i + 3];
+  for (i = 16; i < 64; ++i)
+    w[i] = (sha_rotr(w[i - 2], 17) ^ sha_rotr(w[i - 2], 19) ^ (w[i - 2] >> 10)) + w[i - 7] +
+           (sha_rotr(w[i - 15], 7) ^ sha_rotr(w[i - 15], 18) ^ (w[i - 15] >> 3)) + w[i - 16];
+  a = s->h[0]; b = s->h[1]; c = s->h[2]; d = s->h[3]; e = s->h[4]; f = s->h[5]; g = s->h[6]; h = s->h[7];
+  for (i = 0; i < 64; ++i) {
+    t1 = h + (sha_rotr(e, 6) ^ sha_rotr(e, 11) ^ sha_rotr(e, 25)) + ((e & f) ^ (~e & g)) + K[i] + w[i];
+    t2 = (sha_rotr(a, 2) ^ sha_rotr(a, 13) ^ sha_rotr(a, 22)) + ((a & b) ^ (a & c) ^ (b & c));
+    h = g; g = f; f = e; e = d + t1; d = c; c = b; b = a; a = t1 + t2;
+  }
+  s->h[0] += a; s->h[1] += b; s->h[2] += c; s->h[3] += d; s->h[4] += e; s->h[5] += f; s->h[6] += g; s->h[7] += h;
+}
+
+static void sha_init(log_sha *s) {
+  static const uint32_t H0[8] = {0x6a09e667u, 0xbb67ae85u, 0x3c6ef372u, 0xa54ff53au,
+                                 0x510e527fu, 0x9b05688cu, 0x1f83d9abu, 0x5be0cd19u};
+  memcpy(s->h, H0, sizeof H0);
+  s->len = 0;
+  s->nb = 0;
+}
+
+static void sha_update(log_sha *s, const char *data, size_t n) {
+  const unsigned char *p = (const unsigned char *) data;
+  s->len += n;
+  while (n--) {
+    s->b[s->nb++] = *p++;
+    if (s->nb == 64) { sha_block(s, s->b); s->nb = 0; }
+  }
+}
+
+static void sha_hex(log_sha *s, char out[65]) {
+  uint64_t bits = s->len * 8;
+  int i;
+  unsigned char pad = 0x80, zero = 0, len[8];
+  sha_update(s, (const char *) &pad, 1);
+  while (s->nb != 56) sha_update(s, (const char *) &zero, 1);
+  for (i = 0; i < 8; ++i) len[i] = (unsigned char) (bits >> (56 - 8 * i));
+  sha_update(s, (const char *) len, 8);
+  for (i = 0; i < 8; ++i) sprintf(out + 8 * i, "%08lx", (unsigned long) s->h[i]);
+}
+
+/* fputs that also hashes: the log's every byte before its trailer */
+static int log_put(FILE *f, log_sha *s, const char *text) {
+  size_t n = strlen(text);
+  sha_update(s, text, n);
+  return fwrite(text, 1, n, f) == n ? 0 : -1;
+}
+
 static int write_log(const char *path, const double *log, long n) {
   FILE *f = fopen(path, "w");
+  log_sha sha;
+  char line[128], hex[65];
   long k;
-  int c;
+  int c, bad = 0;
   if (!f) { perror(path); return -1; }
-  fprintf(f, "# twinrotor_runner log: %s, sampled at %.17g s\n", TWINROTOR_CTRL_NAME, TWINROTOR_CTRL_DT);
-  for (c = 0; c < TWINROTOR_NCOL; ++c) fprintf(f, "%s%s", c ? "," : "", COLUMNS[c]);
-  fputc('\n', f);
+  sha_init(&sha);
+  snprintf(line, sizeof line, "# twinrotor runner log: %s, sampled at %.17g s\n", TWINROTOR_CTRL_NAME,
+           TWINROTOR_CTRL_DT);
+  bad |= log_put(f, &sha, line);
+  for (c = 0; c < TWINROTOR_NCOL; ++c) {
+    bad |= log_put(f, &sha, c ? "," : "");
+    bad |= log_put(f, &sha, COLUMNS[c]);
+  }
+  bad |= log_put(f, &sha, "\n");
   for (k = 0; k < n; ++k)
-    for (c = 0; c < TWINROTOR_NCOL; ++c)
-      fprintf(f, "%.17g%c", log[k * TWINROTOR_NCOL + c], c + 1 < TWINROTOR_NCOL ? ',' : '\n');
-  return fclose(f) == 0 ? 0 : -1;
+    for (c = 0; c < TWINROTOR_NCOL; ++c) {
+      snprintf(line, sizeof line, "%.17g%c", log[k * TWINROTOR_NCOL + c], c + 1 < TWINROTOR_NCOL ? ',' : '\n');
+      bad |= log_put(f, &sha, line);
+    }
+  sha_hex(&sha, hex);
+  fprintf(f, "# end of twinrotor log: %ld rows, sha256 %s\n", n, hex);
+  return fclose(f) == 0 && !bad ? 0 : -1;
 }
 
 static int write_summary(const char *path, const twinrotor_run_summary *s, const twinrotor_run_opts *o) {

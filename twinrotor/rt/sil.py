@@ -155,7 +155,11 @@ class SilResult:
 
 def read_runner_log(path) -> np.ndarray:
     """The runner's CSV log (``--log``) as an array (samples x
-    :data:`~twinrotor.rt.runner_c.LOG_COLUMNS`)."""
+    :data:`~twinrotor.rt.runner_c.LOG_COLUMNS`), after its trailer is checked
+    (:func:`twinrotor.trailer.check_csv`: a log cut short or edited is refused in one line)."""
+    from twinrotor.trailer import check_csv
+
+    check_csv(path, f"runner log {path}")
     with open(path) as fh:
         lines = [ln for ln in fh if not ln.startswith("#")]
     if len(lines) < 1:
