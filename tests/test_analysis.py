@@ -529,7 +529,7 @@ def test_margins_are_the_same_on_every_blas_kernel():
             "from twinrotor.controllers.user import resolve_scheme\n"
             "out = {}\n"
             "for c in ('pid', 'pid-afc'):\n"
-            "    report, _ = margins_report(Config(), resolve_scheme(c), 0.0, quick=True)\n"
+            "    report, _ = margins_report(resolve_scheme(c), Config(), quick=True)\n"
             "    buf = io.StringIO()\n"
             "    with contextlib.redirect_stdout(buf):\n"
             "        print_report(report)\n"

@@ -245,3 +245,54 @@ def test_seeds_text_prints_mean_and_sd(capsys):
     assert sd["pitch_overshoot"] > 0 and sd["yaw_overshoot"] > 0
     assert (mp, my) == (float(f"{m['pitch_overshoot']:.5g}"), float(f"{m['yaw_overshoot']:.5g}"))
     assert (sp, sy) == (float(f"{sd['pitch_overshoot']:.3g}"), float(f"{sd['yaw_overshoot']:.3g}"))
+
+
+def _table(text):
+    """The lines of the metrics table of ``simulate``'s text: from the header to the last row."""
+    lines = text.splitlines()
+    i = next(k for k, l in enumerate(lines) if l.startswith("metric "))
+    j = next((k for k in range(i, len(lines))
+              if lines[k].startswith(("(", "jerk_rms:", "note:", "warning:"))), len(lines))
+    return lines[i:j]
+
+
+def test_simulate_prints_the_metrics_of_its_reference(capsys):
+    """A step run prints the single-step metrics and no tracking metric; a sine reference the
+    tracking metrics and no single-step one; ``--all-metrics`` every per-axis output of the
+    metric registry. The title says "no disturbance" (not "none disturbance"), and every row of
+    the table ends at the same column (right-aligned numbers)."""
+    from twinrotor.metrics import metric_units
+
+    rc, step, err = _main(capsys, "simulate", "--controller", "pid", "--duration", "1")
+    assert rc == 0, err
+    assert step.splitlines()[0] == "pid, no disturbance, step reference, 1 s at dt = 0.001 s"
+    rows = _table(step)
+    names = {l.split(" [")[0] for l in rows[1:]}
+    assert {"settling_time", "overshoot", "iae"} <= names and not names & {"track_rms",
+                                                                           "track_max"}
+    assert len({len(l) for l in rows}) == 1, rows
+    rc, sine, err = _main(capsys, "simulate", "--controller", "pid", "--duration", "1",
+                          "--reference", "sine", "--disturbance", "pulse")
+    assert rc == 0, err
+    assert sine.splitlines()[0].startswith("pid, pulse disturbance, sine reference")
+    names = {l.split(" [")[0] for l in _table(sine)[1:]}
+    assert "track_rms" in names and not names & {"settling_time", "overshoot", "peak_time"}
+    assert "--all-metrics adds the single-step metrics" in sine
+    rc, every, err = _main(capsys, "simulate", "--controller", "pid", "--duration", "1",
+                           "--reference", "sine", "--all-metrics")
+    rows = _table(every)
+    names = {l.split(" [")[0] for l in rows[1:]}
+    assert set(metric_units()) - {"settled", "diverged", "t_diverged",
+                                  "solver_unconverged_fraction"} <= names
+    assert len({len(l) for l in rows}) == 1
+
+
+def test_text_table_aligns_any_name_length():
+    """text_table: every column as wide as its widest cell (a 40-character name included),
+    numbers right-aligned to one column end, names left-aligned from the margin."""
+    from twinrotor.text import text_table
+
+    long = "x" * 40
+    out = text_table([("a", "1.5"), (long, "-12.25")], header=("name", "value")).splitlines()
+    assert out == ["name" + " " * 36 + "   value", "a" + " " * 39 + "     1.5",
+                   long + "  -12.25"]

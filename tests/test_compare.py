@@ -11,8 +11,8 @@ import sys
 import numpy as np
 
 from twinrotor.closed_loop import simulate
-from twinrotor.studies.compare import (HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS, compare, tune_population,
-                               write_report)
+from twinrotor.studies.compare import (HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS, compare_schemes,
+                                      tune_population, write_report)
 from twinrotor.params import Config
 
 SHORT = {"sim.duration": 12.0}
@@ -40,7 +40,7 @@ def test_compare_report_and_rows(tmp_path):
         assert part in text, part
     for fig in ("pareto", "steps"):
         assert (out / "figures" / f"{fig}.png").read_bytes()[:4] == b"\x89PNG"
-    res = compare(Config().with_overrides(SHORT), draws=2, schemes=("pid", "pid-afc"), dob=False)
+    res = compare_schemes(("pid", "pid-afc"), Config().with_overrides(SHORT), draws=2, dob=False)
     row = res.table[(res.table["controller"] == "pid-afc") & (res.table["disturbance"] == "sine")
                     & (res.table["plant"] == "nominal")].iloc[0]
     sets = [a for k, v in HELD_OUT.items() for a in ("--set", f"{k}={v:g}")]
@@ -56,7 +56,7 @@ def test_compare_report_and_rows(tmp_path):
 
 
 def test_equal_effort_tuning_held_out_set_and_disturbance_error(tmp_path):
-    """`compare(tune=40)` with pid and pid-afc, 12 s runs, 1 draw: every scheme is tuned with the
+    """`compare_schemes(tune=40)` with pid and pid-afc, 12 s runs, 1 draw: every scheme is tuned with the
     same 40-evaluation budget and spends the same evaluations (the start and 5 generations of
     tune_population(40) = 7 points: 36, recorded in the report); the training and held-out
     seeds and signals are disjoint and both listed; the tables have the disturbance-induced
@@ -64,8 +64,8 @@ def test_equal_effort_tuning_held_out_set_and_disturbance_error(tmp_path):
     rows and the report names why. The disturbance-induced error of the tuned pid-afc's held-out
     sine cell equals two independent simulate runs (disturbed and undisturbed), numpy RMS of
     the difference of theta and psi, to 1e-9."""
-    res = compare(Config().with_overrides(SHORT), draws=1, schemes=("pid", "pid-afc"), dob=False,
-                  tune=40)
+    res = compare_schemes(("pid", "pid-afc"), Config().with_overrides(SHORT), draws=1, dob=False,
+                          tune=40)
     path = write_report(res, tmp_path / "c")
     text = path.read_text()
     pop = tune_population(40)
@@ -121,13 +121,13 @@ def test_compare_refuses_bad_input(tmp_path):
 
 
 def test_tune_budget_in_evaluations_and_refused_points():
-    """`tune(max_evaluations=11)` evaluates exactly 11 points (the start and two generations of
+    """`tune_gains(max_evaluations=11)` evaluates exactly 11 points (the start and two generations of
     5) for the self-tuner, whose search box holds points it refuses as a configuration
     (st.kp_min above st.kp_max): those score as invalid (2e6) instead of ending the search."""
-    from twinrotor.engines.tune import INVALID, tune
+    from twinrotor.engines.tune import INVALID, tune_gains
 
-    res = tune("st-pid-afc", Config().with_overrides({"sim.duration": 4.0}), disturbances=("sine",),
-               budget=600.0, max_evaluations=11)
+    res = tune_gains("st-pid-afc", Config().with_overrides({"sim.duration": 4.0}),
+                     disturbances=("sine",), budget=600.0, max_evaluations=11)
     assert res.evaluations == 11
     assert res.objective_best <= res.objective_start < INVALID
 
@@ -141,8 +141,8 @@ def test_report_tables_use_one_angle_unit(tmp_path):
 
     from twinrotor.studies.compare import _markdown
 
-    res = compare(Config().with_overrides({"sim.duration": 6.0}), draws=0, schemes=("pid-afc",),
-                  dob=False)
+    res = compare_schemes(("pid-afc",), Config().with_overrides({"sim.duration": 6.0}), draws=0,
+                          dob=False)
     lines = _markdown(res)
     heads = [l for l, nxt in zip(lines, lines[1:]) if l.startswith("|") and nxt.startswith("|---")]
     units = {u for h in heads for u in re.findall(r"\(([^()]*)\)", h)}

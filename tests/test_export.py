@@ -143,7 +143,7 @@ def _run_c(tmp_path, name, config, res, replay=False, log=False):
     (and with ``log`` the array (N, 4) of theta, psi at each sample and the references).
     ``replay``: the controller reads simulate's measurements instead of the C plant's."""
     d = tmp_path / name
-    export_controller(name, config, d)
+    export_controller(name, config, out=d)
     c = config
     lag = c.value("actuator.model") == "lag"
     x0 = (-c.plant.theta_max if c.value("sim.start") == "on-stop" else c.value("sim.theta0"),
@@ -234,7 +234,7 @@ def test_export_refuses_what_a_rig_cannot_run(tmp_path, sets, words):
     """A true-torque AFC, a zero-delay AFC and AFC substeps are refused, the reason named, before
     anything is written."""
     with pytest.raises(TwinrotorInputError, match=words.replace(".", r"\.")):
-        export_controller("pid-afc", Config().with_overrides(sets), tmp_path / "x")
+        export_controller("pid-afc", Config().with_overrides(sets), out=tmp_path / "x")
     assert not (tmp_path / "x").exists()
 
 
@@ -332,10 +332,10 @@ def test_export_refuses_a_step_that_reads_the_reference_rate(tmp_path, rff_schem
     anything is written; with those gains 0 the same scheme exports."""
     with pytest.raises(TwinrotorInputError, match=r"reads the reference's rate or acceleration") \
             as err:
-        export_controller(rff_scheme, Config().with_overrides(sets), tmp_path / "x")
+        export_controller(rff_scheme, Config().with_overrides(sets), out=tmp_path / "x")
     assert "\n" not in str(err.value) and "pid.r_ff" in str(err.value)
     assert not (tmp_path / "x").exists()
-    paths = export_controller(rff_scheme, Config(), tmp_path / "ok")
+    paths = export_controller(rff_scheme, Config(), out=tmp_path / "ok")
     assert len(paths) == 3
 
 
@@ -352,5 +352,5 @@ def test_export_refuses_the_pid_reference_feed_forward(tmp_path):
     on = next(c for c in choices if c != p.default) if choices else 1.0
     cfg = Config().with_overrides({"afc.torque": "command", "pid.r_ff": on})
     with pytest.raises(TwinrotorInputError, match=r"reads the reference's rate or acceleration"):
-        export_controller("pid-afc", cfg, tmp_path / "x")
+        export_controller("pid-afc", cfg, out=tmp_path / "x")
     assert not (tmp_path / "x").exists()

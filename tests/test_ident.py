@@ -8,6 +8,8 @@ time of a 60 s log are measured by scripts/ident_recovery.py (too long for a tes
 
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -247,3 +249,22 @@ def test_excite_identify_replay_compare_loop(tmp_path, capsys):
     assert main(["compare", "--config", str(ident / "identified.toml"), "--draws", "0",
                  "--controller", "pid,pid-afc", "--no-dob-study", "--out", str(cmp)]) == 0
     assert (cmp / "compare.md").exists()
+
+
+def test_ipopt_prints_nothing_with_the_identification_options():
+    """The first IPOPT solve of a process prints its banner ("This program contains Ipopt")
+    unless told not to: with ``IPOPT_QUIET``, what identify passes, a fresh process solving a
+    small NLP writes nothing to stdout or stderr (and the same NLP without the options does,
+    so the check can fail)."""
+    code = ("import casadi as ca, json, sys\n"
+            "from twinrotor.ident.estimate import IPOPT_QUIET\n"
+            "x = ca.SX.sym('x', 2)\n"
+            "opts = IPOPT_QUIET if sys.argv[1] == 'quiet' else {}\n"
+            "S = ca.nlpsol('S', 'ipopt', {'x': x, 'f': ca.sumsqr(x - 1)}, opts)\n"
+            "assert abs(float(S(x0=[0, 0])['x'][0]) - 1) < 1e-8\n")
+    quiet = subprocess.run([sys.executable, "-c", code, "quiet"], capture_output=True, text=True,
+                           check=True)
+    loud = subprocess.run([sys.executable, "-c", code, "loud"], capture_output=True, text=True,
+                          check=True)
+    assert "Ipopt" in loud.stdout + loud.stderr
+    assert quiet.stdout + quiet.stderr == ""

@@ -56,7 +56,7 @@ def test_tune_a_billion_draws_refused_before_any_run(tmp_path, monkeypatch):
     monkeypatch.setattr(tune_mod, "_scenarios", never)
     monkeypatch.setattr(tune_mod, "_Evaluator", never)
     with pytest.raises(TwinrotorInputError, match="exceeds the limit"):
-        tune_mod.tune("pid", draws=10 ** 9, spread=(("m_h", 0.1),), budget=1.0)
+        tune_mod.tune_gains("pid", draws=10 ** 9, spread=(("m_h", 0.1),), budget=1.0)
 
 
 def test_sweep_over_the_sample_limit_refused(tmp_path):
@@ -94,12 +94,12 @@ def test_compare_over_the_limit_refused(tmp_path):
 def test_compare_work_counts_the_runs_it_makes():
     """compare_work's scenario count equals the rows of what compare then runs (one scheme,
     one draw, no DOB study, 1 s): 8 disturbance runs x 2 plants."""
-    from twinrotor.studies.compare import compare, compare_work
+    from twinrotor.studies.compare import compare_schemes, compare_work
     from twinrotor.params import Config
 
     cfg = Config().with_overrides({"sim.duration": 6.0})
     work = compare_work(("pid",), 1, cfg, dob=False)
-    res = compare(cfg, draws=1, schemes=("pid",), dob=False)
+    res = compare_schemes(("pid",), cfg, draws=1, dob=False)
     assert work.scenarios == len(res.runs) == 16 and work.samples == 6000
 
 

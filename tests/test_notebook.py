@@ -89,7 +89,7 @@ def _simulate_matches_a_direct_run(executed):
 def _margins_match_the_analysis(executed):
     """The pitch phase margin the notebook prints is margins_report's, to its 0.1 deg."""
     texts, _ = executed
-    report, _ = tr.margins_report(tr.Config(), "pid-afc", quick=True)
+    report, _ = tr.margins_report("pid-afc", quick=True)
     shown = _number(texts, r"pitch: gain margin [-0-9.]+ dB, phase margin ([-0-9.]+) deg")
     assert abs(shown - report["pitch"]["phase_margin_deg"]) <= 0.05 + 1e-9
 

@@ -168,11 +168,11 @@ def test_report_commands_force_writes(command, tmp_path, capsys, monkeypatch):
 
     name = "compare.md" if command == "compare" else "report.md"
     if command == "compare":
-        monkeypatch.setattr(cmp, "compare", lambda *a, **k: types.SimpleNamespace(seconds=0.0))
+        monkeypatch.setattr(cmp, "compare_schemes", lambda *a, **k: types.SimpleNamespace(seconds=0.0))
         monkeypatch.setattr(cmp, "write_report", _fake_report(name))
         monkeypatch.setattr(cmp, "headline", lambda res: "headline")
     elif command == "rig-study":
-        monkeypatch.setattr(rs, "rig_study", lambda **k: types.SimpleNamespace(
+        monkeypatch.setattr(rs, "feasibility_map", lambda *a, **k: types.SimpleNamespace(
             seconds=0.0, recommended={"est.kind": "x", "est.bandwidth": 1.0,
                                       "afc.inertia_scale": 1.0, "beats_pid": True}))
         monkeypatch.setattr(rr, "write_report", _fake_report(name))

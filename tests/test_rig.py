@@ -345,9 +345,9 @@ def test_rig_report_cells_are_what_simulate_gives(kind):
 @pytest.fixture(scope="module")
 def quick_study():
     """The --quick study on 12 s runs (the error from t = 5 s)."""
-    from twinrotor.studies.rig_study import rig_study
+    from twinrotor.studies.rig_study import feasibility_map
 
-    return rig_study(quick=True, config=Config.rig().with_overrides({"sim.duration": 12.0}))
+    return feasibility_map(Config.rig().with_overrides({"sim.duration": 12.0}), quick=True)
 
 
 def test_verdict_table_covers_every_lag_and_threshold(quick_study, tmp_path):

@@ -318,7 +318,7 @@ def test_single_precision_is_float32_and_its_difference_is_reported(tmp_path):
     from twinrotor.codegen.controller import export_controller
     from twinrotor.rt.precision import _closed_run, controller_library, precision_difference
 
-    export_controller("lqr-i", CFG, tmp_path, precision="single")
+    export_controller("lqr-i", CFG, out=tmp_path, precision="single")
     proc = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic",
                            "-ffreestanding", "-Wdouble-promotion", "-Wfloat-conversion", "-c",
                            "twinrotor_ctrl.c", "-o", "c.o"], cwd=tmp_path, capture_output=True,

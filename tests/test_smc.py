@@ -102,7 +102,7 @@ def _typed_loop(cfg):
 
 @functools.lru_cache(maxsize=None)
 def _report(items):
-    return margins_report(Config().with_overrides(dict(items)), "smc", quick=True)[0]
+    return margins_report("smc", Config().with_overrides(dict(items)), quick=True)[0]
 
 
 @pytest.mark.parametrize("sets", [{}, {"perturb.J_p": 0.3, "perturb.K_pp": -0.2,

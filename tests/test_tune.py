@@ -12,7 +12,7 @@ import pytest
 
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
-from twinrotor.engines.tune import evaluate, optimise, parse_objective, tune
+from twinrotor.engines.tune import evaluate, optimise, parse_objective, tune_gains
 
 
 def test_optimiser_finds_a_known_optimum():
@@ -34,7 +34,7 @@ def test_tune_pid_afc_lowers_the_objective_and_simulate_agrees(tmp_path):
     gains, the crude IN); recomputed by simulate, one run at a time in the VM, both equal what tune
     reports (1e-9 relative); tuned.toml runs as --config; the run ends within its budget (+2 s)."""
     out = tmp_path / "t"
-    res = tune("pid-afc", Config(), disturbances=("sine", "pulse"), budget=20.0, out=out)
+    res = tune_gains("pid-afc", Config(), disturbances=("sine", "pulse"), budget=20.0, out=out)
     assert res.seconds <= 22.0
     assert res.objective_best < res.objective_start
     tuned = Config.load(out / "tuned.toml")
@@ -50,10 +50,10 @@ def test_tune_pid_afc_lowers_the_objective_and_simulate_agrees(tmp_path):
     assert info["objective_tuned"] == res.objective_best and len(info["history"]) >= 1
     assert (out / "before_after.png").read_bytes()[:4] == b"\x89PNG"
     # the same settings resume from the saved generation; other settings are refused
-    again = tune("pid-afc", Config(), disturbances=("sine", "pulse"), budget=12.0, out=out)
+    again = tune_gains("pid-afc", Config(), disturbances=("sine", "pulse"), budget=12.0, out=out)
     assert len(again.history) > len(res.history) and again.objective_best <= res.objective_best
     with pytest.raises(TwinrotorInputError, match="other settings"):
-        tune("pid-afc", Config(), disturbances=("sine",), budget=5.0, out=out)
+        tune_gains("pid-afc", Config(), disturbances=("sine",), budget=5.0, out=out)
 
 
 def test_objective_and_cli_refusals(tmp_path):
@@ -118,8 +118,8 @@ def test_default_constraints_and_the_held_out_check():
     assert score([ok, dict(ok, pitch_itae=3.0)], [(1.0, "itae")], 0.05, 1.0,
                  aggregate="worst") == 4.0
     cfg = Config().with_overrides({"sim.duration": 2.0, "sim.settle_band": 0.5})
-    res = tune("pid", cfg, disturbances=("random",), budget=5, max_overshoot=None,
-               max_saturation=0.5, max_evaluations=11, population=5)
+    res = tune_gains("pid", cfg, disturbances=("random",), budget=5, max_overshoot=None,
+                     max_saturation=0.5, max_evaluations=11, population=5)
     h = res.held_out
     assert h["scenarios"] == len(HELD_OUT_SEEDS)
     start = cfg.with_overrides({"metrics.jerk_bandwidth": 20.0, **HELD_OUT})

@@ -114,7 +114,7 @@ def test_margins_bode_phase_about_its_reference_and_crossovers_marked():
     from twinrotor.params import Config
     from twinrotor.viz.plots import plt
 
-    rep, ex = margins_report(Config(), "pid-afc", 0.0, quick=True)
+    rep, ex = margins_report("pid-afc", Config(), quick=True)
     fig = bode_figure(rep, ex)
     a2 = fig.axes[1]
     assert any(abs(y + 180) < 1e-9 for ln in a2.get_lines() for y in np.atleast_1d(ln.get_ydata())

@@ -12,18 +12,21 @@ signals)::
     cfg = tr.Config().with_overrides({"pid.kp_pitch": 60.0})
     df = tr.run_sweep(tr.Sweep(axes=(("controller", ("pid", "pid-afc")),
                                      ("disturbance.kind", ("sine", "pulse")))))
-    m = tr.margins_report(cfg, "pid-afc")[0]          # or tr.analysis for the pieces
+    m = tr.margins_report("pid-afc", cfg)[0]          # or tr.analysis for the pieces
 
     class MyScheme(tr.Scheme): ...                    # a controller of your own
     tr.register(MyScheme()); tr.load_scheme("examples/custom_controller.py")
 
     rig = tr.Config.rig("quanser")                    # encoders, rotor lag, stops, no torque sensor
-    tr.export_controller("pid-afc", rig, "ctrl/")     # the controller alone as C99
+    tr.export_controller("pid-afc", rig, out="ctrl/") # the controller alone as C99
     res = tr.tune_gains("pid-afc", budget=60.0)       # gains through the compiled loop
-    cmp = tr.compare_schemes(draws=5)                 # every scheme under the same tests
-    study = tr.feasibility_map(quick=True)            # the AFC on the rig
+    cmp = tr.compare_schemes(["pid", "pid-afc"], draws=5)   # the schemes under the same tests
+    study = tr.feasibility_map(rig, quick=True)       # the AFC on the rig
 
-Names are imported on first use, so ``import twinrotor`` stays light.
+Every function takes the controller first, then the configuration (a :class:`Config`, a mapping
+of overrides by dotted key, or None for the defaults), then its options by keyword. Angles are
+in radians; where a function also takes degrees it says so with ``deg=True``. Names are
+imported on first use, so ``import twinrotor`` stays light.
 """
 
 __version__ = "0.3.0"
@@ -61,9 +64,9 @@ _API = {
     "METRICS": "twinrotor.components",
     "margins_report": "twinrotor.analysis.report",
     "export_controller": "twinrotor.codegen.controller",
-    "feasibility_map": ("twinrotor.studies.rig_study", "rig_study"),
-    "compare_schemes": ("twinrotor.studies.compare", "compare"),
-    "tune_gains": ("twinrotor.engines.tune", "tune"),
+    "feasibility_map": "twinrotor.studies.rig_study",
+    "compare_schemes": "twinrotor.studies.compare",
+    "tune_gains": "twinrotor.engines.tune",
     "RIGS": "twinrotor.rig",
     "TwinrotorInputError": "twinrotor.errors",
 }
@@ -78,12 +81,11 @@ def __getattr__(name):
         raise AttributeError(f"module 'twinrotor' has no attribute {name!r}") from None
     import importlib
 
-    module, attr = module if isinstance(module, tuple) else (module, name)  # a module's own name
     mod = importlib.import_module(module)
     if module != "twinrotor.params" and name in ("SCHEMES", "DISTURBANCES", "METRICS", "register",
                                                   "load_plugin", "load_scheme"):
         importlib.import_module("twinrotor.params")  # the built-in components, registered
-    value = getattr(mod, attr)
+    value = getattr(mod, name)
     globals()[name] = value
     return value
 

@@ -828,7 +828,7 @@ def simulate(controller, config=None, disturbance=None, log: bool = True,
     SimulationResult
     """
     scheme = resolve_scheme(controller)
-    config = _as_config(config)
+    config = Config.of(config)
     config.validate()
     scheme.validate(config)
     loop = closed_loop(scheme, config)
@@ -868,16 +868,6 @@ def _component_call(components, fn, *args):
             raise
         raise TwinrotorInputError(f"{hit[-1].filename}, line {hit[-1].lineno}: "
                                   f"{type(exc).__name__}: {exc}") from None
-
-
-def _as_config(config) -> Config:
-    if config is None:
-        return Config()
-    if isinstance(config, Config):
-        return config
-    if isinstance(config, Mapping):
-        return Config().with_overrides(config)
-    raise TwinrotorInputError(f"config must be a Config or a mapping of overrides, got {type(config).__name__}")
 
 
 def _external(config, disturbance, n):

@@ -79,6 +79,11 @@ but one of whose built-in metrics is not (an integral that overflowed) is diverg
 flag (a user's metric may report inf for "never"); a NaN of an ``optional`` output means "not
 applicable" and is left alone.
 
+In the JSON of ``simulate --json`` a NaN is written as ``null``: a null metric is not applicable to the run (an ``optional`` output without its
+reference, ``t_diverged`` of a run that did not diverge, ``solver_unconverged_fraction`` of a
+scheme without a solver) or undefined because the run diverged (``diverged`` is then true). The
+Parquet and CSV tables of a sweep keep NaN.
+
 A new metric is a subclass of :class:`Metric` registered with
 :func:`twinrotor.components.register`; it appears in every run's record and every sweep's columns.
 """
@@ -99,7 +104,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import AXIS_SUFFIXES, Layout
 
 __all__ = ["Metric", "MetricSignals", "MetricOutput", "RunInfo", "METRICS", "AXES",
-           "optional_columns",
+           "optional_columns", "reference_of_outputs",
            "MAX_TRANSITIONS", "metric_columns",
            "metric_units", "metric_state_names", "metric_log_names", "metric_function",
            "finalize", "by_axis", "step_response_metrics"]
@@ -197,6 +202,11 @@ class Metric(Component):
     per_axis = True
     outputs: tuple = ()
     logs: tuple = ()
+    #: The reference its outputs describe: ``"step"`` (the single step of ``sim.ref_*`` at
+    #: t = 0: settling time, overshoot, ...), ``"moving"`` (a reference that moves: the tracking
+    #: metrics) or ``"any"``. ``simulate`` prints a metric only for its kind of reference
+    #: (``--all-metrics``: every one); the record holds every metric whatever the reference.
+    reference = "any"
 
     def active(self, build: dict) -> bool:
         """Whether the metric is in a loop with these build options (default: always). An
@@ -215,6 +225,7 @@ class Metric(Component):
 
 class Settling(Metric):
     name = "settling"
+    reference = "step"
     description = "settling time into the band sim.settle_band of the step"
     outputs = (Output("settling_time", "s", "time after which |e| stays within the band"),
                Output("settled", "-", "inside the band at the end of the run", boolean=True))
@@ -232,6 +243,7 @@ class Settling(Metric):
 
 class Peak(Metric):
     name = "peak"
+    reference = "step"
     description = "overshoot and peak time of the step"
     outputs = (MetricOutput("overshoot", "%", "largest excursion beyond the step, percent of the "
                             "step (NaN: no step, sim.ref_* = the start angle)", optional=True),
@@ -253,6 +265,7 @@ class Peak(Metric):
 
 class SteadyStateError(Metric):
     name = "steady_state_error"
+    reference = "step"
     description = "|e| at the end of the run (or its mean over sim.sse_window)"
     outputs = (Output("steady_state_error", "rad", "|e| at the final sample, or its mean over "
                       "the final sim.sse_window seconds"),)
@@ -484,6 +497,7 @@ def _in_window(s):
 
 class Tracking(Metric):
     name = "tracking"
+    reference = "moving"
     description = "RMS and largest |r - y| over the tracking window"
     params = (Param("metrics.track_t0", 0.0, "s", "tracking metrics over t >= this", lo=0.0,
                     hi=1e6),
@@ -545,6 +559,7 @@ class Harmonic(Metric):
     """Delay and amplitude ratio at the reference's fundamental (module docstring)."""
 
     name = "harmonic"
+    reference = "moving"
     description = "delay and amplitude ratio of y to a periodic reference (first harmonic)"
     derived = tuple(Derived(f"metrics.harmonic_{what}_{ax}", unit, doc,
                             functools.partial(_harmonic_derived, axis=ax, what=what))
@@ -615,6 +630,7 @@ class Transitions(Metric):
     """Step metrics of each jump of the reference, their median and worst (module docstring)."""
 
     name = "transitions"
+    reference = "moving"
     description = "rise time, overshoot and settling time of each jump of the reference"
     params = (Param("metrics.jump_threshold", math.radians(0.5), "rad", "a transition starts "
                     "where the reference changes by more than this in one sample", lo=0.0,
@@ -764,6 +780,13 @@ def optional_columns(metrics=None) -> frozenset:
             if getattr(o, "optional", False):
                 out |= {f"{ax}_{o.name}" for ax in AXES} if m.per_axis else {o.name}
     return frozenset(out)
+
+
+def reference_of_outputs(metrics=None) -> dict:
+    """``{output name: "step" | "moving" | "any"}``: the reference each metric output describes
+    (:attr:`Metric.reference`)."""
+    metrics = tuple(METRICS) if metrics is None else metrics
+    return {o.name: m.reference for m in metrics for o in m.outputs}
 
 
 def metric_units(metrics=None) -> dict:

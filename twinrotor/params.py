@@ -151,8 +151,15 @@ class _Group:
     def __setattr__(self, attr, value):
         raise AttributeError("configuration groups are read-only; use Config.with_overrides")
 
+    def __dir__(self):
+        return list(self._values)  # what IPython completes after ``config.pid.``
+
     def __repr__(self):
         return f"{self._name}({', '.join(f'{k}={v!r}' for k, v in self._values.items())})"
+
+
+#: What a dict has and a Config has not: named in the error of ``config.get(...)``.
+_MAPPING_METHODS = ("get", "keys", "items", "update", "setdefault", "pop", "copy")
 
 
 class _Values(Mapping):
@@ -248,10 +255,21 @@ class Config:
     def __getattr__(self, group):
         if group.startswith("_") or group in ("plant", "perturb", "values"):
             raise AttributeError(group)
+        if group in _MAPPING_METHODS:
+            raise AttributeError(
+                f"Config has no method {group!r}: it is not a dict; read a value with "
+                "config.value(key) or config[key] (config.pid.kp_pitch by group), every value "
+                "with config.as_dict(), the changed ones with config.overrides(); change values "
+                "with config.with_overrides({key: value})")
         if group not in PARAMS.groups:
-            raise AttributeError(f"Config has no parameter group {group!r}; groups: "
+            raise AttributeError(f"Config has no attribute or parameter group {group!r}; groups: "
                                  + ", ".join(PARAMS.groups))
         return _Group(group, {p.name: self.value(p.key) for p in PARAMS.in_group(group)})
+
+    def __dir__(self):
+        # the methods and fields, then the parameter groups (config.pid, config.sim, ...), so
+        # that IPython completes both
+        return sorted(set(object.__dir__(self)) | set(PARAMS.groups))
 
     def value(self, key: str):
         """The value of ``key`` (a parameter key, ``plant.<field>`` or ``perturb.<field>``)."""
@@ -305,6 +323,26 @@ class Config:
                 values[key] = v
         plant = self.plant.replace(**plant_changes) if plant_changes else self.plant
         return Config(plant=plant, perturb=perturb, values=values, name=self.name)
+
+    @classmethod
+    def of(cls, config) -> "Config":
+        """The configuration a public function was given: ``None`` (the defaults), a
+        :class:`Config` (itself) or a mapping of overrides of the defaults by dotted key.
+
+        Examples
+        --------
+        >>> import twinrotor as tr
+        >>> tr.Config.of({"sim.duration": 5.0}).value("sim.duration")
+        5.0
+        """
+        if config is None:
+            return cls()
+        if isinstance(config, cls):
+            return config
+        if isinstance(config, Mapping):
+            return cls().with_overrides(config)
+        raise TwinrotorInputError("config must be a Config, a mapping of overrides by dotted key "
+                                  f"or None, got {type(config).__name__}")
 
     @classmethod
     def from_mapping(cls, mapping, plant: Plant | None = None) -> "Config":

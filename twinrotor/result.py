@@ -51,7 +51,8 @@ class SimulationResult:
     config : Config
         The configuration it ran with.
     t : ndarray, shape (N,)
-        Sample times (s); empty when the run kept no log.
+        Sample times (s); empty when the run kept no log. ``time`` is the same array, by
+        python-control's name.
     signals : ndarray, shape (n_signals, N)
         Every logged signal (rows named by ``names``, units ``units``).
     names : tuple of str
@@ -76,6 +77,8 @@ class SimulationResult:
     >>> r = tr.simulate("pid", {"sim.duration": 2.0})
     >>> r.outputs.shape, r.metrics["diverged"]
     ((2, 2000), False)
+    >>> r.time is r.t               # python-control's name beside the short one
+    True
     >>> df = r.to_pandas()          # one column per signal, indexed by time
     """
 
@@ -99,6 +102,11 @@ class SimulationResult:
         if not self.names:
             return np.empty((len(labels), 0))
         return np.vstack([self[n] for n in labels])
+
+    @property
+    def time(self) -> np.ndarray:
+        """The sample times (s), :attr:`t` by python-control's name (``TimeResponseData.time``)."""
+        return self.t
 
     @property
     def states(self) -> np.ndarray:

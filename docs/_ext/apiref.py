@@ -23,8 +23,7 @@ def api_rst() -> list[str]:
         if name == "__version__":
             continue
         obj = getattr(twinrotor, name)
-        home = twinrotor._API[name]
-        module, attr = home if isinstance(home, tuple) else (home, name)
+        module, attr = twinrotor._API[name], name
         if inspect.ismodule(obj):
             ref, doc = f":mod:`{obj.__name__}`", inspect.getdoc(obj)
         elif inspect.isclass(obj):

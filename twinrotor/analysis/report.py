@@ -36,8 +36,8 @@ DT_TABLE = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
 _STEP_KEYS = ("settling_time", "settled", "overshoot", "peak_time", "iae")
 
 
-def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: str = "closed",
-                   step=None, quick: bool = False):
+def margins_report(controller, config=None, *, theta0: float = 0.0, other: str = "closed",
+                   step=None, quick: bool = False, deg: bool = False):
     """Compute the margins of the exact discrete loop of a scheme, as ``twinrotor margins`` does.
 
     The RK4 plant step and the scheme's own controller step are linearised (``ca.jacobian``) about
@@ -45,19 +45,21 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
 
     Parameters
     ----------
-    config : Config
-        The configuration (plant, gains, sampling period).
-    controller : str or Scheme, default "pid"
-        The scheme.
+    controller : str or Scheme
+        The scheme: a registered name (``"pid"``, ``"pid-afc"``, ...), a user file or a Scheme.
+    config : Config or mapping, optional
+        The configuration (plant, gains, sampling period); default the defaults.
     theta0 : float, default 0.0
-        Pitch of the operating point (rad).
+        Pitch of the operating point (rad; degrees with ``deg=True``).
     other : {"closed", "open"}, default "closed"
         The other axis's loop closed or open while one axis is broken.
     step : (float, float), optional
-        Reference steps (rad, pitch and yaw) of the linear-versus-nonlinear step comparison
-        (default: the configured references).
+        Reference steps (rad, pitch and yaw; degrees with ``deg=True``) of the
+        linear-versus-nonlinear step comparison (default: the configured references).
     quick : bool, default False
         Leave out the step comparison and the AFC's table over the sampling period.
+    deg : bool, default False
+        ``theta0`` and ``step`` are in degrees (as ``twinrotor margins --theta0`` takes them).
 
     Returns
     -------
@@ -82,11 +84,19 @@ def margins_report(config, controller: str = "pid", theta0: float = 0.0, other: 
     Examples
     --------
     >>> import twinrotor as tr
-    >>> report, _ = tr.margins_report(tr.Config(), "pid-afc", quick=True)
+    >>> report, _ = tr.margins_report("pid-afc", quick=True)
     >>> report["closed_loop"]["stable"]
     True
+    >>> tr.margins_report("pid", theta0=10, deg=True, quick=True)[0]["run"]["theta0_deg"]
+    10.0
     """
     from twinrotor.closed_loop import closed_loop
+    from twinrotor.params import Config
+
+    config = Config.of(config)
+    if deg:
+        theta0 = math.radians(theta0)
+        step = None if step is None else tuple(math.radians(a) for a in step)
 
     if closed_loop(controller, config).n_substeps > 1:
         return _periodic_report(config, controller, theta0, other)
@@ -519,7 +529,7 @@ def bode_figure(report, extras, w=None, H=None):
     a2.set_xlabel("Frequency (rad/s); dotted: Nyquist frequency pi/dt; o: gain crossover, "
                   "square: phase crossover")
     a1.legend(fontsize=8)
-    fig.suptitle(f"Loop transfer functions, {model.controller.upper()}, theta0 = "
+    fig.suptitle(f"Loop transfer functions of {model.controller}, theta0 = "
                  f"{report['run']['theta0_deg']:g} deg, other axis {ana.other}")
     return fig
 
@@ -567,7 +577,7 @@ def report_figures(report, extras, outdir):
     a.set_xlabel("Re L(exp(j omega dt)) (-)")
     a.set_ylabel("Im L(exp(j omega dt)) (-)")
     a.legend(fontsize=8)
-    a.set_title(f"Nyquist, {ctrl.upper()} (dashed: negative frequencies); + at -1")
+    a.set_title(f"Nyquist, {ctrl} (dashed: negative frequencies); + at -1")
     paths.append(save_figure(fig, outdir / f"{tag}_nyquist.png"))
 
     if "step" in extras:
@@ -582,7 +592,7 @@ def report_figures(report, extras, outdir):
             a.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
         axes[-1].set_xlabel("Time (s)")
-        fig.suptitle(f"Reference step, {ctrl.upper()}: linear loop vs nonlinear simulation")
+        fig.suptitle(f"Reference step, {ctrl}: linear loop vs nonlinear simulation")
         paths.append(save_figure(fig, outdir / f"{tag}_step.png"))
 
     if "ranges" in extras:

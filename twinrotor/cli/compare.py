@@ -44,7 +44,7 @@ def run(args) -> int:
     """``twinrotor compare``: every registered scheme under the same tests, nominal and
     Monte-Carlo plants, ranked; the AFC against a disturbance observer; returns the exit
     status."""
-    from twinrotor.studies.compare import OUTPUT_FILES, SPREAD, compare, write_report
+    from twinrotor.studies.compare import OUTPUT_FILES, SPREAD, compare_schemes, write_report
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import Config, parse_assignments
 
@@ -74,8 +74,8 @@ def run(args) -> int:
     compare_work(schemes or SCHEMES.names(), args.draws, config, not args.no_dob_study,
                  args.tune)  # before --out
     out = owner.create()
-    res = compare(config, draws=args.draws, spread=spread, workers=args.workers, schemes=schemes,
-                  rig=args.rig, dob=not args.no_dob_study, tune=args.tune,
+    res = compare_schemes(schemes, config, draws=args.draws, spread=spread, workers=args.workers,
+                          rig=args.rig, dob=not args.no_dob_study, tune=args.tune,
                   progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     path = write_report(res, out)
     from twinrotor.studies.compare import headline

@@ -78,7 +78,7 @@ def run(args) -> int:
 
             paths += write_runner(scheme, config, owner.create(), args.precision)
         else:
-            paths += export_controller(scheme, config, owner.create(), args.precision)
+            paths += export_controller(scheme, config, out=owner.create(), precision=args.precision)
     if fmu:
         from twinrotor.rt.fmu import export_controller_fmu
 

@@ -76,8 +76,11 @@ def run(args) -> int:
               "iterations); nothing written", file=sys.stderr)
         return 1
     paths = write_outputs(est, out)
-    for n, s, v, e, ep in est.table():
-        print(f"{n:10s} {v:12.6g} +/- {e:.3g} ({ep:.2g} %)")
+    from twinrotor.text import text_table
+
+    print(text_table([(n, f"{v:.6g}", f"+/- {e:.3g}", f"({ep:.2g} %)")
+                      for n, s, v, e, ep in est.table()],
+                     header=("parameter", "estimate", "s.e.", "rel. s.e.")))
     for f in est.fits:
         print(f"fit {f.name}{' (held out)' if f.held_out else ''}: pitch {f.fit[0]:.2f} %, "
               f"yaw {f.fit[1]:.2f} %")

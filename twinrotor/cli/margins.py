@@ -75,8 +75,8 @@ def run(args) -> int:
             raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
         step = (a, a)
     owner = out_dir(args.plot, "margins", PLOT_FILES, args.force) if args.plot else None
-    report, extras = margins_report(config, scheme, theta0,
-                                    other=args.other, step=step, quick=args.quick)
+    report, extras = margins_report(scheme, config, theta0=theta0, other=args.other, step=step,
+                                    quick=args.quick)
     if owner is not None:
         report["run"]["figures"] = [str(p) for p in report_figures(report, extras, owner.create())]
     if args.json:

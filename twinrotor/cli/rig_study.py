@@ -35,7 +35,7 @@ def run(args) -> int:
     bandwidth x IN/J against PID; returns the exit status."""
     from twinrotor.params import Config, parse_assignments
     from twinrotor.studies.rig_report import OUTPUT_FILES, write_report
-    from twinrotor.studies.rig_study import rig_study
+    from twinrotor.studies.rig_study import feasibility_map
 
     owner = out_dir(args.out, "rig-study", OUTPUT_FILES, args.force)
     if args.workers is not None and args.workers < 1:
@@ -44,8 +44,8 @@ def run(args) -> int:
     config = config.with_overrides(parse_assignments(args.set))
     config.validate()
     out = owner.create()
-    res = rig_study(quick=args.quick, workers=args.workers, config=config,
-                    progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    res = feasibility_map(config, quick=args.quick, workers=args.workers,
+                          progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     report = write_report(res, out)
     rec = res.recommended
     sat = rec.get("saturation_max")

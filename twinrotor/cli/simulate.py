@@ -29,6 +29,10 @@ def add_parser(sub):
                    help="write the run's whole configuration (every value that differs from the "
                         "defaults, the plant's too): simulate --config FILE.toml replays the run")
     force_arg(p, "--out, --plot, --record or --animate")
+    p.add_argument("--all-metrics", action="store_true",
+                   help="print every metric (default: those of the run's kind of reference, the "
+                        "single-step ones for a step and the tracking ones for a reference that "
+                        "moves, and only where they apply; --json always holds every metric)")
     p.add_argument("--list-params", action="store_true",
                    help="list the keys of --set with defaults and units, and exit")
     p.add_argument("--list-controllers", action="store_true",
@@ -43,20 +47,23 @@ def run(args) -> int:
 
     if args.list_params:
         config = _config_from_args(args)
+        from twinrotor.text import text_table
+
         changed = config.changed()
-        for key, value, unit, doc in param_table(config):
-            print(f"{key:32s} {'*' if key in changed else ' '} {value!s:>22s}  [{unit}]  {doc}")
+        print(text_table([(key, "*" if key in changed else "", value, f"[{unit}]", doc)
+                          for key, value, unit, doc in param_table(config)], align="<<><<"))
         print(f"* = changed from the defaults by the configuration {config.name} (--config, --rig, "
               f"--plant, --set): {len(changed)} value(s)")
         return 0
     if args.list_controllers:
         from twinrotor.components import DISTURBANCES, METRICS, REFERENCES, SCHEMES
 
+        from twinrotor.text import text_table
+
         for title, reg in (("controllers", SCHEMES), ("disturbances", DISTURBANCES),
                            ("references", REFERENCES), ("metrics", METRICS)):
             print(f"{title}:")
-            for c in reg:
-                print(f"  {c.name:20s} {c.description}")
+            print(text_table([(c.name, c.description) for c in reg], align="<<", indent="  "))
         return 0
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.engines.run import simulate
@@ -92,7 +99,7 @@ def run(args) -> int:
         if args.json:
             print(json.dumps(result, indent=2, allow_nan=False))
         else:
-            _print_metrics(result)
+            _print_metrics(result, config, args.all_metrics)
         return 0
     if config.n_steps > 1_000_000:  # a progress bar for long runs only (tqdm: 0.1 s to import)
         from tqdm import tqdm
@@ -131,7 +138,7 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
     else:
-        _print_metrics(result)
+        _print_metrics(result, tr.config, args.all_metrics)
     return 1 if tr.diverged else 0
 
 
@@ -338,38 +345,56 @@ def _seeds_json(scheme, config, n):
                 "metrics_sd: their standard deviation"}})
 
 
-def _print_metrics(result):
-    from twinrotor.metrics import AXES
+def _print_metrics(result, config, all_metrics=False):
+    """The run's metrics as a table: those of its kind of reference (the single-step ones for a
+    step, the tracking ones for a reference that moves) that apply to it; every metric with
+    ``all_metrics`` (``--all-metrics``), "-" where one does not apply."""
+    from twinrotor.metrics import AXES, reference_of_outputs
+    from twinrotor.text import run_words, text_table
 
     run, m, units = result["run"], result["metrics"], result["units"]
-    print(f"{run['controller']} under {run['disturbance']} disturbance, "
-          f"{run['duration_s']:g} s at dt = {run['dt_s']:g} s"
+    print(run_words(run["controller"], config) + f", {run['duration_s']:g} s at dt = "
+          f"{run['dt_s']:g} s"
           + (f", mean and sd over seeds 0-{run['seeds'] - 1}" if "seeds" in run else ""))
     if run["diverged"]:
         t = run["t_diverged_s"]
         print("DIVERGED" + (f" at t = {t:.3f} s" if t is not None else "") + ": no metrics")
     else:
+        # per axis: "step" for the step reference, "moving" for any other
+        moves = ["step" if config.value(f"ref.kind_{ax}") == "step" else "moving"
+                 for ax in AXES]
+        of = reference_of_outputs()
         keys = [k[len("pitch_"):] for k in m if k.startswith("pitch_") and k != "pitch_settled"]
         sd = result.get("metrics_sd")  # --seeds: the sd over the seeds beside each mean
-        if sd is None:
-            print(f"{'metric':30s} {'pitch':>12s} {'yaw':>12s}")
-        else:
-            print(f"{'metric':30s} {'pitch mean':>12s} {'pitch sd':>10s} {'yaw mean':>12s} "
-                  f"{'yaw sd':>10s}")
+        rows, hidden = [], set()
         for k in keys:
-            label = f"{k} [{units[f'pitch_{k}']}]"
-            cells = []
-            for ax in AXES:
-                v = m[f"{ax}_{k}"]
-                cells.append("           -" if v is None else f"{v:12.5g}")
+            kind = of.get(k, "any")
+            vals = [m[f"{ax}_{k}"] if all_metrics or kind in ("any", mv) else None
+                    for ax, mv in zip(AXES, moves)]
+            if not all_metrics and all(v is None for v in vals):
+                hidden.add("single-step" if kind == "step" and "step" not in moves else
+                           "tracking" if kind == "moving" and "moving" not in moves else "n/a")
+                continue
+            cells = [f"{k} [{units[f'pitch_{k}']}]"]
+            for ax, v in zip(AXES, vals):
+                cells.append("-" if v is None else f"{v:.5g}")
                 if sd is not None:
-                    e = sd.get(f"{ax}_{k}")
-                    cells.append("         -" if e is None else f"{e:10.3g}")
-            print(f"{label:30s} " + " ".join(cells))
+                    e = sd.get(f"{ax}_{k}") if v is not None else None
+                    cells.append("-" if e is None else f"{e:.3g}")
+            rows.append(cells)
+        head = ("metric", "pitch", "yaw") if sd is None else \
+            ("metric", "pitch mean", "pitch sd", "yaw mean", "yaw sd")
+        print(text_table(rows, header=head))
+        if hidden:
+            what = [f"the {w} metrics" for w in ("single-step", "tracking") if w in hidden]
+            what += ["those that do not apply to this run"] if "n/a" in hidden else []
+            print(f"(--all-metrics adds {' and '.join(what)})")
         bw = run["jerk_bandwidth_hz"]
         print("jerk_rms: " + (f"band-limited at {bw:g} Hz" if bw > 0 else "per sample")
               + f", RMS from t = {run['jerk_t0_s']:g} s (metrics.jerk_bandwidth, metrics.jerk_t0)")
-        for ax in AXES:
+        for ax, mv in zip(AXES, moves):
+            if mv == "moving" and not all_metrics:
+                continue  # the single-step band says nothing of a reference that moves
             if not m[f"{ax}_settled"]:
                 print(f"note: {ax} is outside the settling band at the end of the run")
             elif m[f"{ax}_settled"] is not True and m[f"{ax}_settled"] < 1:

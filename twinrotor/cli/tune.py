@@ -71,7 +71,7 @@ def run(args) -> int:
     from twinrotor.params import parse_assignments
     from twinrotor.result import CHATTER_V
     from twinrotor.engines.tune import (DEFAULT_OBJECTIVE, MAX_OVERSHOOT, OUTPUT_FILES, check_search,
-                                parse_objective, tune, tune_work)
+                                parse_objective, tune_gains, tune_work)
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -99,8 +99,9 @@ def run(args) -> int:
     check_config(scheme, config)  # the generated loop within the size limit, before any run
     out = out_dir(Path(args.out) if args.out else Path("tune") / scheme.name, "tune",
                    OUTPUT_FILES, args.force).create()
-    res = tune(scheme, config, objective, kinds, args.draws, spread if args.draws else (),
-               args.budget, out, args.max_saturation, args.workers, args.seed,
+    res = tune_gains(scheme, config, objective=objective, disturbances=kinds, draws=args.draws,
+                     spread=spread if args.draws else (), budget=args.budget, out=out,
+                     max_saturation=args.max_saturation, workers=args.workers, seed=args.seed,
                progress=lambda msg: print(msg, file=sys.stderr, flush=True),
                allow_infeasible=args.allow_infeasible,
                max_overshoot=_limit_arg(args.max_overshoot, "--max-overshoot", MAX_OVERSHOOT),

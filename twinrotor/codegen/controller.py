@@ -181,7 +181,7 @@ def single_precision(code: str) -> str:
     return "".join(out)
 
 
-def export_controller(scheme, config, out, precision: str = "double") -> list[Path]:
+def export_controller(controller, config=None, *, out, precision: str = "double") -> list[Path]:
     """Write the controller alone as C99: :data:`EXPORT_FILES` in the directory ``out``.
 
     ``twinrotor_ctrl_init(s, r0, y0)`` and ``twinrotor_ctrl_step(s, r, y, u)``, with the reference
@@ -190,12 +190,13 @@ def export_controller(scheme, config, out, precision: str = "double") -> list[Pa
 
     Parameters
     ----------
-    scheme : str or Scheme
+    controller : str or Scheme
         The scheme (a registered name, a user file or a Scheme).
-    config : Config
-        The configuration whose parameters are baked in (e.g. ``Config.rig("quanser")``).
+    config : Config or mapping, optional
+        The configuration whose parameters are baked in (e.g. ``Config.rig("quanser")``;
+        default: the defaults, the paper's idealised loop).
     out : str or path
-        The directory (created if missing).
+        The directory (created if missing); keyword only.
     precision : {"double", "single"}
         The C type of the state and the arithmetic: ``double`` (the loop's own bits) or ``float``
         (``single``: float32 throughout, for a microcontroller; ``twinrotor.rt.precision``
@@ -215,11 +216,13 @@ def export_controller(scheme, config, out, precision: str = "double") -> list[Pa
     Examples
     --------
     >>> import twinrotor as tr
-    >>> paths = tr.export_controller("pid-afc", tr.Config.rig("quanser"), "ctrl")  # doctest: +SKIP
-    >>> [p.name for p in paths]                                                     # doctest: +SKIP
+    >>> paths = tr.export_controller("pid-afc", tr.Config.rig("quanser"), out="ctrl")  # doctest: +SKIP
+    >>> [p.name for p in paths]                                                         # doctest: +SKIP
     ['twinrotor_ctrl.c', 'twinrotor_ctrl.h', 'README.md']
     """
-    ex = controller_functions(scheme, config)
+    from twinrotor.params import Config
+
+    ex = controller_functions(controller, Config.of(config))
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise TwinrotorInputError(f"--out {out}: exists and is not a directory")

@@ -513,7 +513,7 @@ def step_times(controller, config: Config | None = None) -> dict:
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         try:
-            export_controller(resolve_scheme(controller), cfg, d / "ex")
+            export_controller(resolve_scheme(controller), cfg, out=d / "ex")
         except TwinrotorInputError:
             return None
         (d / "ex" / "timer.c").write_text(_TIMER_C)

@@ -38,7 +38,7 @@ def _compiled(loop):
 _BACKENDS = {"c": _compiled, "vm": None}
 
 
-def simulate(controller, config=None, disturbance=None, log: bool = True, check: bool = True,
+def simulate(controller, config=None, *, disturbance=None, log: bool = True, check: bool = True,
              progress=None, reference=None, backend: str = "c"):
     """Simulate one closed-loop run through the compiled loop and check it for warnings.
 

@@ -442,9 +442,10 @@ def load_sweep_toml(path) -> Sweep:
         raise TwinrotorInputError(f"sweep file {path}: {exc}") from None
 
 
-def run_sweep(sweep: Sweep, out=None, workers: int | None = None, scheduler: str | None = None,
-              backend: str = "c", fmt: str = "parquet", progress: bool | None = None,
-              scheduler_timeout: float = 60.0, force: bool = False) -> pd.DataFrame:
+def run_sweep(sweep: Sweep, *, out=None, workers: int | None = None,
+              scheduler: str | None = None, backend: str = "c", fmt: str = "parquet",
+              progress: bool | None = None, scheduler_timeout: float = 60.0,
+              force: bool = False) -> pd.DataFrame:
     """Run a sweep through the compiled loop and return its result table.
 
     Parameters
@@ -648,7 +649,7 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
                 continue
             n_per = max(n_per, int(s["count"].max()))
             x = s.index.values if numeric else np.arange(len(s))
-            line, = a.plot(x, s["mean"], marker="o", label=str(ctrl).upper())
+            line, = a.plot(x, s["mean"], marker="o", label=str(ctrl))
             a.fill_between(x, s["min"], s["max"], alpha=0.15, color=line.get_color())
             if not numeric:
                 a.set_xticks(x, [str(v) for v in s.index])
@@ -661,7 +662,7 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
         flat = sub[sub[axis].isna()] if numeric else sub.iloc[:0]
         for ctrl, g in flat.groupby("controller", sort=False):
             a.axhline(g[metric].mean(), ls=":", lw=1.2, color=f"C{len(a.get_lines())}",
-                      label=f"{str(ctrl).upper()} (no {axis})")
+                      label=f"{ctrl} (no {axis})")
     axes[0, 0].set_ylabel(f"{metric} [{column_units()[metric]}]")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle((title + "\n" if title else "")

@@ -1,6 +1,6 @@
 """``twinrotor tune``: a scheme's gains optimised through the compiled closed loop.
 
-:func:`tune` searches the parameters the scheme marks ``tunable`` (for PID-AFC the PID gains of
+:func:`tune_gains` searches the parameters the scheme marks ``tunable`` (for PID-AFC the PID gains of
 both axes and ``afc.inertia_scale``) with SciPy's differential evolution
 (``scipy.optimize.differential_evolution``, ``vectorized=True``: each generation's whole
 population is one batch of the compiled loop, on all cores), in the logarithm of each gain
@@ -48,7 +48,7 @@ from twinrotor.outdir import atomic_path, write_text
 from twinrotor.params import Config
 from twinrotor.result import CHATTER_V
 
-__all__ = ["tune", "TuneResult", "parse_objective", "check_search", "DEFAULT_OBJECTIVE", "evaluate",
+__all__ = ["tune_gains", "TuneResult", "parse_objective", "check_search", "DEFAULT_OBJECTIVE", "evaluate",
            "optimise", "tune_work", "POPSIZE", "OUTPUT_FILES"]
 
 #: The names tune writes in its directory (:class:`twinrotor.outdir.OutputDir`); state.json.tmp:
@@ -77,7 +77,7 @@ _AX = ("pitch", "yaw")
 
 @dataclasses.dataclass
 class TuneResult:
-    """Result of :func:`tune`."""
+    """Result of :func:`tune_gains`."""
 
     controller: str
     keys: tuple
@@ -308,7 +308,7 @@ def score(records, terms, max_saturation, duration, limits=None, aggregate="mean
 def evaluate(controller, config, objective=DEFAULT_OBJECTIVE, disturbances=("sine", "pulse", "random"),
              draws=0, spread=(), max_saturation=0.05, limits=None, aggregate="mean") -> float:
     """The objective of ``config`` recomputed by :func:`twinrotor.closed_loop.simulate` (one run
-    at a time, the CasADi VM): an independent check of what :func:`tune` reports."""
+    at a time, the CasADi VM): an independent check of what :func:`tune_gains` reports."""
     terms = parse_objective(objective)
     cfgs = _scenarios(config, disturbances, draws, spread)
     recs = [simulate(controller, c, log=False).metrics for c in cfgs]
@@ -369,13 +369,13 @@ def optimise(f, lo, hi, budget, popsize=POPSIZE, seed=0, init=None, callback=Non
     return res.x, float(res.fun), int(res.nit)
 
 
-def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJECTIVE,
-         disturbances=("sine", "pulse", "random"), draws: int = 0, spread=(), budget: float = 120.0,
-         out=None, max_saturation: float = 0.05, workers=None, seed: int = 0, backend="c",
-         progress=None, allow_infeasible: bool = False, max_evaluations: int | None = None,
-         population: int | None = None, max_overshoot: float | None = MAX_OVERSHOOT,
-         max_chatter: float | None = CHATTER_V, aggregate: str = "mean",
-         held_out: bool = True) -> TuneResult:
+def tune_gains(controller, config: Config | None = None, *, objective: str = DEFAULT_OBJECTIVE,
+               disturbances=("sine", "pulse", "random"), draws: int = 0, spread=(),
+               budget: float = 120.0, out=None, max_saturation: float = 0.05, workers=None,
+               seed: int = 0, backend="c", progress=None, allow_infeasible: bool = False,
+               max_evaluations: int | None = None, population: int | None = None,
+               max_overshoot: float | None = MAX_OVERSHOOT, max_chatter: float | None = CHATTER_V,
+               aggregate: str = "mean", held_out: bool = True) -> TuneResult:
     """Tune a scheme's tunable parameters through the compiled loop.
 
     SciPy's differential evolution searches the parameters the scheme declares ``tunable=True``, in
@@ -390,7 +390,7 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     ----------
     controller : str or Scheme
         The scheme to tune (a registered name, a user file or a Scheme).
-    config : Config, optional
+    config : Config or mapping, optional
         The starting configuration (its values are the start of the search). Default: the
         defaults.
     objective : str, default "itae + 0.001*jerk_rms + 0.01*effort_rms"
@@ -424,7 +424,7 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     population : int, optional
         Points per generation (default :data:`POPSIZE` x the number of parameters, with
         ``max_evaluations`` at most a fifth of it), so that schemes of different dimension get the
-        same search (:func:`twinrotor.studies.compare.compare` with ``tune``).
+        same search (:func:`twinrotor.studies.compare.compare_schemes` with ``tune``).
     max_overshoot : float or None, default 25.0
         Largest overshoot (%) of either axis; None drops the constraint.
     max_chatter : float or None, default 1.0
@@ -464,7 +464,7 @@ def tune(controller, config: Config | None = None, objective: str = DEFAULT_OBJE
     t0 = time.time()
     say = progress or (lambda msg: None)
     scheme = resolve_scheme(controller)
-    config = (config or Config()).with_overrides({"metrics.jerk_bandwidth": 20.0})
+    config = Config.of(config).with_overrides({"metrics.jerk_bandwidth": 20.0})
     config.validate()
     scheme.validate(config)
     terms = parse_objective(objective)

@@ -68,7 +68,11 @@ from twinrotor.model.plant import PARAM_NAMES, Plant, RANGES
 
 __all__ = ["DEFAULT_FREE", "ALWAYS_FIXED", "LAG_NAMES", "DEADZONE_NAMES", "COULOMB_NAMES",
            "HW_SCALE", "COND_LIMIT", "STOP_MARGIN", "Estimate", "LogFit", "free_names", "identify",
-           "fisher_information", "identifiability", "fit_percent"]
+           "fisher_information", "identifiability", "fit_percent", "IPOPT_QUIET"]
+
+#: IPOPT's options for silence: no iteration log, no banner (``sb``: "This program contains
+#: Ipopt ..." on the first solve of a process), no timing table; the command prints its own.
+IPOPT_QUIET = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
 
 #: Free by default: inertias, direct thrust gains and viscous damping of both axes.
 DEFAULT_FREE = ("J_p", "J_y", "K_pp", "K_yy", "D_p", "D_y")
@@ -545,8 +549,8 @@ class _Problem:
         return A - corr
 
     def solve(self, max_iter):
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
-                "ipopt.tol": 1e-10, "ipopt.acceptable_tol": 1e-7,
+        opts = {**IPOPT_QUIET, "ipopt.max_iter": max_iter, "ipopt.tol": 1e-10,
+                "ipopt.acceptable_tol": 1e-7,
                 "hess_lag": self.derivs.hess, "jac_g": self.derivs.jac_g}
         solver = ca.nlpsol("S", "ipopt", self.nlp, opts)
         lbx = np.full(self.w.numel(), -np.inf)

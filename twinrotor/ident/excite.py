@@ -134,12 +134,12 @@ class Prediction:
 
     def table(self) -> str:
         """One line per parameter: value, predicted rel. s.e., pinned down or not."""
-        lines = [f"{'parameter':10s} {'value':>12s} {'rel. s.e.':>11s}"]
-        for n, v, s in zip(self.free, self.values, self.rel_se):
-            mark = "" if s <= PINNED else "  not pinned down"
-            se = f"{100 * s:10.3g}%" if math.isfinite(s) else "       inf"
-            lines.append(f"{n:10s} {v:12.6g} {se}{mark}")
-        return "\n".join(lines)
+        from twinrotor.text import text_table
+
+        rows = [(n, f"{v:.6g}", f"{100 * s:.3g} %" if math.isfinite(s) else "inf",
+                 "" if s <= PINNED else "not pinned down")
+                for n, v, s in zip(self.free, self.values, self.rel_se)]
+        return text_table(rows, header=("parameter", "value", "rel. s.e.", ""), align="<>><")
 
 
 def fisher_work(n: int, n_free: int):

@@ -1,13 +1,13 @@
 """``twinrotor compare``: every registered scheme under the same tests, ranked.
 
-:func:`compare` runs, with the compiled sweep, every registered scheme (the paper's five, the
+:func:`compare_schemes` runs, with the compiled sweep, every registered scheme (the paper's five, the
 baselines ``lqr-i``, ``pid-dob``, ``adrc``, and any loaded plugin's) on an evaluation set that is
 *held out* from tuning (:data:`HELD_OUT`: the random disturbance over seeds 100-104, a sine of
 0.13 Hz instead of 0.08, pulses of another period and delay, and ``draws`` Monte-Carlo plants,
 each of :data:`SPREAD`'s fields uniform within +/- its fraction; the controllers keep the nominal
 model; common random numbers across schemes), plus no disturbance.
 
-With ``tune=N`` every scheme is first tuned (:func:`twinrotor.engines.tune.tune`) with the same
+With ``tune=N`` every scheme is first tuned (:func:`twinrotor.engines.tune.tune_gains`) with the same
 optimiser, the same budget of N evaluations, the same points per generation and the same
 training set (:data:`TRAINING`: sine at the configured frequency, pulses at the configured
 timing, random with seeds 0-2, the nominal plant), and both its defaults and its tuned
@@ -55,7 +55,7 @@ from twinrotor.params import Config
 from twinrotor.result import disturbance_error, provenance_text
 from twinrotor.engines.sweep import Sweep, run_sweep
 
-__all__ = ["compare", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS",
+__all__ = ["compare_schemes", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS",
            "ERROR_AFTER", "DISTURBANCES", "OUTPUT_FILES", "TRAINING", "HELD_OUT", "HELD_OUT_SEEDS",
            "TRAINING_SEEDS", "disturbance_error", "headline"]
 
@@ -110,7 +110,7 @@ def _head(metric, label):
 
 @dataclasses.dataclass
 class Comparison:
-    """Result of :func:`compare`."""
+    """Result of :func:`compare_schemes`."""
 
     runs: pd.DataFrame  # one row per run (variant, scheme, disturbance, seed, draw)
     table: pd.DataFrame  # per variant, scheme, disturbance and plant set: mean and sd per metric
@@ -135,20 +135,22 @@ class Comparison:
         return "tuned" if self.budget else "default"
 
 
-def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, workers=None,
-            schemes=None, rig: str | None = None, progress=None, dob: bool = True,
-            tune: int | None = None) -> Comparison:
+def compare_schemes(controllers=None, config: Config | None = None, *, draws: int = 20,
+                    spread=SPREAD, workers=None, rig: str | None = None, progress=None,
+                    dob: bool = True, tune: int | None = None) -> Comparison:
     """Run every scheme under the same tests on the held-out set and tabulate the metrics.
 
     Each scheme runs under no disturbance, the held-out sine, pulses and random seeds, on the
     nominal plant and on ``draws`` Monte-Carlo plants (the sets of :mod:`twinrotor.studies.compare`).
     With ``tune``, every scheme is first tuned with the same optimiser, evaluations and
-    training set (:func:`twinrotor.engines.tune.tune`), and the defaults and the tuned are compared
+    training set (:func:`twinrotor.engines.tune.tune_gains`), and the defaults and the tuned are compared
     side by side.
 
     Parameters
     ----------
-    config : Config, optional
+    controllers : str or sequence of str, optional
+        The schemes compared, by registered name (default: every registered one).
+    config : Config or mapping, optional
         The base configuration (default: the defaults; ``rig`` overrides it).
     draws : int, default 20
         Monte-Carlo plants besides the nominal one.
@@ -157,8 +159,6 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
         (default +/-20 % on 8 fields).
     workers : int, optional
         Threads of the compiled loop (default: all cores).
-    schemes : sequence of str, optional
-        The schemes compared (default: every registered one).
     rig : str, optional
         A named rig (``"quanser"``: :data:`twinrotor.rig.RIGS`) for the sensors and actuators.
     progress : callable, optional
@@ -186,12 +186,12 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
     Examples
     --------
     >>> import twinrotor as tr
-    >>> cmp = tr.compare_schemes(draws=0, schemes=["pid", "pid-afc"], dob=False)  # doctest: +SKIP
+    >>> cmp = tr.compare_schemes(["pid", "pid-afc"], draws=0, dob=False)  # doctest: +SKIP
     >>> cmp.table[["scheme", "disturbance"]].drop_duplicates()                    # doctest: +SKIP
     """
     t0 = time.time()
     say = progress or (lambda msg: None)
-    config = (config or Config()).with_overrides({"metrics.jerk_bandwidth": 20.0})
+    config = Config.of(config).with_overrides({"metrics.jerk_bandwidth": 20.0})
     plain = config.with_overrides({"metrics.error_t0": _DOB_T0})  # the DOB study's
     if rig:
         config = config.with_rig(rig)
@@ -199,7 +199,9 @@ def compare(config: Config | None = None, draws: int = 20, spread=SPREAD, worker
     error_t0 = min(ERROR_AFTER, 0.5 * config.value("sim.duration"))
     config = config.with_overrides({**HELD_OUT, "metrics.error_t0": error_t0})
     check_sets(train, config)
-    schemes = tuple(schemes or SCHEMES.names())
+    if isinstance(controllers, str):
+        controllers = (controllers,)
+    schemes = tuple(controllers or SCHEMES.names())
     compare_work(schemes, draws, config, dob, tune)  # the whole comparison, before any run
     variants = {"default": {c: {} for c in schemes}}
     tuning = {}
@@ -279,7 +281,7 @@ def check_sets(train: Config, held: Config) -> None:
 
 def compare_work(schemes, draws: int, config: Config, dob: bool = True,
                  tune: int | None = None) -> Work:
-    """The work of :func:`compare` (:mod:`twinrotor.limits`), refused over the limit: each scheme
+    """The work of :func:`compare_schemes` (:mod:`twinrotor.limits`), refused over the limit: each scheme
     under :data:`DISTURBANCES` (random over :data:`SEEDS` seeds) on the nominal and ``draws``
     Monte-Carlo plants (twice with ``tune``: the defaults and the tuned), every run's row held,
     the tuning (``tune`` points per scheme, each on the training set's 5 runs) and the fixed DOB
@@ -313,12 +315,12 @@ def _axes(names):
 
 
 def _tune_one(scheme, train, budget, population, workers):
-    from twinrotor.engines.tune import tune as run_tune
+    from twinrotor.engines.tune import tune_gains
 
     try:
-        r = run_tune(scheme, train, disturbances=TRAINING, draws=0, budget=math.inf,
-                     max_evaluations=int(budget), population=population, workers=workers,
-                     held_out=False)  # compare evaluates on its own held-out set
+        r = tune_gains(scheme, train, disturbances=TRAINING, draws=0, budget=math.inf,
+                       max_evaluations=int(budget), population=population, workers=workers,
+                       held_out=False)  # compare evaluates on its own held-out set
     except TwinrotorInputError as exc:  # e.g. a plugin that marks nothing tunable
         return {"feasible": False, "reason": str(exc), "evaluations": 0, "keys": (),
                 "best": {}, "seconds": 0.0, "objective_start": math.nan,

@@ -3,7 +3,7 @@
 On the rig (``--rig quanser``: encoders, rotor lag, stops, a start on the lower stop, T' from
 the controller's thrust model) the AFC's acceleration comes from an estimator whose bandwidth
 trades the encoders' quantisation noise (a rate quantum of q / dt, an acceleration quantum of
-q / dt^2) against the delay that destabilises the AFC loop. :func:`rig_study` sweeps, with the
+q / dt^2) against the delay that destabilises the AFC loop. :func:`feasibility_map` sweeps, with the
 compiled loop:
 
 - the estimator (``est.kind``: ``quanser``, Quanser's differentiating filter, and ``observer``,
@@ -53,7 +53,7 @@ from twinrotor.params import Config
 from twinrotor.result import SATURATION_FRACTION
 from twinrotor.engines.sweep import Sweep, run_sweep
 
-__all__ = ["rig_study", "rig_study_work", "RigStudy", "CHATTER_FACTOR", "CHATTER_FACTORS", "LAGS",
+__all__ = ["feasibility_map", "rig_study_work", "RigStudy", "CHATTER_FACTOR", "CHATTER_FACTORS", "LAGS",
            "ERROR_T0", "SATURATION_CAP", "LC_WINDOW", "recommendation", "limit_cycle",
            "verdict_table"]
 
@@ -78,7 +78,7 @@ _AFC = ("pid-afc", "pid-afc-il", "st-pid-afc")
 
 @dataclasses.dataclass
 class RigStudy:
-    """Result of :func:`rig_study`."""
+    """Result of :func:`feasibility_map`."""
 
     runs: pd.DataFrame  # one row per scenario (means over the random seeds)
     verdict: pd.DataFrame  # per scheme, estimator setting and IN/J: beats PID, ratios
@@ -128,8 +128,8 @@ def _run_map(base, bws, ratios, seeds, controllers, workers, say, t0, what=""):
     return _mean_over_seeds(pd.concat(parts, ignore_index=True))
 
 
-def rig_study(quick: bool = False, workers=None, config: Config | None = None,
-              progress=None) -> RigStudy:
+def feasibility_map(config: Config | None = None, *, quick: bool = False, workers=None,
+                    progress=None) -> RigStudy:
     """Map the AFC's feasibility on the rig: estimator and bandwidth x IN/J, every AFC scheme
     against PID.
 
@@ -138,12 +138,12 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
 
     Parameters
     ----------
+    config : Config or mapping, optional
+        The configuration of the study (default: ``Config.rig("quanser")``).
     quick : bool, default False
         A coarse grid and fewer seeds (about 50 s instead of 7 min on 2 cores).
     workers : int, optional
         Threads of the compiled loop (default: all cores).
-    config : Config, optional
-        The configuration of the study (default: ``Config.rig("quanser")``).
     progress : callable, optional
         Called with a line of text as each stage finishes.
 
@@ -168,7 +168,7 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
     t0 = time.time()
     say = progress or (lambda msg: None)
     # afc.delay = 0 (this sample's acceleration) is a non-causal bound: the study runs 1 only
-    config = (config or Config.rig()).with_overrides({"metrics.error_t0": ERROR_T0,
+    config = (Config.rig() if config is None else Config.of(config)).with_overrides({"metrics.error_t0": ERROR_T0,
                                                       "afc.delay": 1})
     bws, ratios, seeds = _grids(quick)
     rig_study_work(quick, config)  # the whole map, before any run
@@ -212,7 +212,7 @@ def rig_study(quick: bool = False, workers=None, config: Config | None = None,
 
 
 def rig_study_work(quick: bool, config: Config) -> Work:
-    """The work of :func:`rig_study` (:mod:`twinrotor.limits`), refused over the limit: per
+    """The work of :func:`feasibility_map` (:mod:`twinrotor.limits`), refused over the limit: per
     estimator setting, PID and PID-AFC-FL under the three disturbances (random over the seeds)
     and each AFC scheme also over IN/J, every run's row held; then PID and PID-AFC at the
     other rotor lags."""

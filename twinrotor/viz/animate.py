@@ -312,7 +312,7 @@ def _check_log(log):
 
 def _title(log):
     p = log.provenance()
-    parts = [p.get("controller", log.name).upper()]
+    parts = [str(p.get("controller", log.name))]
     if "config" in p:
         parts.append(f"config {p['config']}")
     if "digest" in p:

@@ -43,7 +43,7 @@ def plot_run(result, path=None, title=None):
     for j, (sig, label, ref) in enumerate(_AXES):
         ax = axes[0, j]
         ax.plot(t, np.degrees(result[ref]), "k--", lw=1, label="reference")
-        ax.plot(t, np.degrees(result[sig]), lw=1.2, label=result.controller.upper())
+        ax.plot(t, np.degrees(result[sig]), lw=1.2, label=str(result.controller))
         if encoder:
             ax.plot(t, np.degrees(result[f"{sig}_meas"]), lw=0.6, color="C7", alpha=0.8,
                     label="encoder reading")
@@ -107,9 +107,12 @@ def config_label(config) -> str:
 
 
 def run_title(controller, config) -> str:
-    """The title of one run's figure: the scheme, the disturbance and :func:`config_label`."""
-    return (f"{str(controller).upper()}, disturbance: {config.value('disturbance.kind')}\n"
-            + config_label(config))
+    """The title of one run's figure: the scheme, the disturbance and the reference in words
+    (:func:`twinrotor.text.run_words`; the scheme's name as registered), then
+    :func:`config_label`."""
+    from twinrotor.text import run_words
+
+    return run_words(controller, config) + "\n" + config_label(config)
 
 
 def plot_signals(t, rows, path, title=None):
