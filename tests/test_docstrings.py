@@ -98,19 +98,24 @@ def test_docstring_check_rejects_a_pointer_docstring():
 
 
 def test_api_examples_run(monkeypatch, tmp_path):
-    """The Examples of the public API run and print what they show (doctest, ELLIPSIS; examples
-    that need minutes or files of the user's are marked ``+SKIP``)."""
+    """The Examples of every docstring of the package, those the API reference shows, run and
+    print what they show (doctest, ELLIPSIS; examples that need minutes or files of the user's
+    are marked ``+SKIP``): the public API's classes and functions and every module's names."""
     import doctest
     from pathlib import Path
 
-    from twinrotor.cli import parser
-
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # the examples name examples/...
-    objs = [getattr(twinrotor, name) for name, _ in _api_objects()] + [parser]
-    finder = doctest.DocTestFinder(recurse=False)
+    finder = doctest.DocTestFinder()
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    for obj in objs:
-        for test in finder.find(obj, obj.__qualname__, globs={}):
-            runner.run(test)
+    names = set()
+    for mod in _modules():
+        for test in finder.find(mod, mod.__name__, globs={}):
+            if test.examples and test.name not in names:
+                names.add(test.name)
+                runner.run(test)
     result = runner.summarize(verbose=False)
-    assert result.attempted > 40 and result.failed == 0, result
+    assert result.attempted > 60 and result.failed == 0, result
+    # the public API's own examples are among them
+    public = {f"{obj.__module__}.{obj.__qualname__}" for obj in
+              (getattr(twinrotor, n) for n, _ in _api_objects())}
+    assert {"twinrotor.engines.run.simulate", "twinrotor.params.Config"} <= public & names

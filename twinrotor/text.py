@@ -37,6 +37,7 @@ def text_table(rows, header=None, align=None, indent: str = "", gap: int = 2) ->
 
     Examples
     --------
+    >>> from twinrotor.text import text_table
     >>> print(text_table([("a", "1.5"), ("long_name", "10")], header=("name", "value")))
     name       value
     a            1.5
@@ -77,6 +78,7 @@ def run_words(controller, config) -> str:
     Examples
     --------
     >>> import twinrotor as tr
+    >>> from twinrotor.text import run_words
     >>> run_words("pid-afc", tr.Config())
     'pid-afc, no disturbance, step reference'
     >>> run_words("pid", tr.Config().with_overrides({"disturbance.kind": "sine",

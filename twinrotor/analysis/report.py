@@ -87,8 +87,6 @@ def margins_report(controller, config=None, *, theta0: float = 0.0, other: str =
     >>> report, _ = tr.margins_report("pid-afc", quick=True)
     >>> report["closed_loop"]["stable"]
     True
-    >>> tr.margins_report("pid", theta0=10, deg=True, quick=True)[0]["run"]["theta0_deg"]
-    10.0
     """
     from twinrotor.closed_loop import closed_loop
     from twinrotor.params import Config

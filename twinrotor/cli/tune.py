@@ -107,8 +107,10 @@ def run(args) -> int:
                max_overshoot=_limit_arg(args.max_overshoot, "--max-overshoot", MAX_OVERSHOOT),
                max_chatter=_limit_arg(args.max_chatter, "--max-chatter", CHATTER_V),
                aggregate="worst" if args.worst_case else "mean", max_evaluations=args.max_evaluations)
-    for k in res.keys:
-        print(f"{k}: {res.start[k]:.6g} -> {res.best[k]:.6g}")
+    from twinrotor.text import text_table
+
+    print(text_table([(k, f"{res.start[k]:.6g}", "->", f"{res.best[k]:.6g}") for k in res.keys],
+                     header=("parameter", "start", "", "tuned")))
     print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
           f"({res.evaluations} points, {res.seconds:.0f} s)")
     if res.held_out:

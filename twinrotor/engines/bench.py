@@ -601,7 +601,9 @@ def format_table(results: list[dict]) -> str:
         names = sorted({r["vs_reference"]["reference"] for r in vs})
         lines.append(f"all cores, each scheme's c-all / {' or '.join(names)}'s c-all, measured "
                      "alternately in the scheme's run:")
-        for r in vs:
-            lines.append(f"  {r['controller']:18s} {r['steps_per_second']['c-all']:14,.0f} "
-                         f"steps/s {r['vs_reference']['ratio']:8.3f}")
+        from twinrotor.text import text_table
+
+        lines.append(text_table([(r["controller"], f"{r['steps_per_second']['c-all']:,.0f}",
+                                  "steps/s", f"{r['vs_reference']['ratio']:.3f}") for r in vs],
+                                indent="  ", align="<><>"))
     return "\n".join(lines)
