@@ -88,12 +88,12 @@ def _print(s, paths):
 
     r, ref = s.result.metrics, s.reference.metrics
     print(f"{s.result.controller}: {s.mode} over {s.transport}, {s.timing['samples']} samples")
-    print(f"{'metric':30s} {'sil':>12s} {'simulate':>12s} {'difference':>12s}")
+    from twinrotor.text import text_table
+
     keys = [k for k in r if k.split("_", 1)[0] in AXES and isinstance(r[k], float)
             and not (math.isnan(r[k]) and math.isnan(ref.get(k, math.nan)))]
-    for k in keys:
-        d = s.differences.get(k, math.nan)
-        print(f"{k:30s} {r[k]:12.6g} {ref[k]:12.6g} {d:12.3g}")
+    print(text_table([(k, f"{r[k]:.6g}", f"{ref[k]:.6g}", f"{s.differences.get(k, math.nan):.3g}")
+                      for k in keys], header=("metric", "sil", "simulate", "difference")))
     t = s.timing
     per, jit = t["period"], t["jitter"]
     us = lambda v: "-" if v is None else f"{v * 1e6:.2f}"  # noqa: E731
