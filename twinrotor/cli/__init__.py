@@ -14,8 +14,8 @@ import argparse
 import sys
 
 from twinrotor.cli import (
-    animate, bench, compare, derive_model, excite, export_controller, export_plant, identify,
-    margins, plant_server, replay, reproduce, rig_study, sil, simulate, sweep, tune,
+    animate, bench, compare, completion, derive_model, excite, export_controller, export_plant,
+    identify, margins, plant_server, replay, reproduce, rig_study, sil, simulate, sweep, tune,
 )
 from twinrotor.cli.common import EXIT_INTERNAL, Parser, debug_flag, run_command
 
@@ -25,7 +25,7 @@ __all__ = ["main", "derive_model_main", "parser", "COMMANDS", "EXIT_INTERNAL"]
 #: and ``run(args)``.
 COMMANDS = (derive_model, simulate, animate, sweep, reproduce, rig_study, compare, tune,
             export_controller, export_plant, plant_server, sil, identify, bench, margins, excite,
-            replay)
+            replay, completion)
 
 
 def main(argv=None) -> int:
