@@ -18,10 +18,11 @@ extensions = [
     "myst_parser",
     "cliref",
     "apiref",
+    "benchref",
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build"]
+exclude_patterns = ["_build", "_commands.md", "benchmarks/*.json"]
 root_doc = "index"
 
 autodoc_member_order = "bysource"
@@ -35,8 +36,11 @@ smartquotes = False                   # option names keep their two hyphens
 myst_heading_anchors = 3
 suppress_warnings = ["myst.header"]   # the reports start below a level-1 heading
 
-html_theme = "alabaster"
+html_theme = "furo"                   # a maintained theme: readable code blocks, a search, dark mode
+html_title = f"twinrotor {release}"
 html_static_path = []
+pygments_style = "sphinx"
+pygments_dark_style = "monokai"
 
 
 def _escape_bars(app, what, name, obj, options, lines):

@@ -6,6 +6,7 @@ import pytest
 
 #: Tests of 15 s or more on a 2-core machine, longest first.
 LONGEST = (
+    "test_page_code_runs",
     "test_reproduce_quick_writes_report",
     "test_docs_site",
     "test_notebook_runs_and_prints_what_direct_calls_give",
@@ -29,6 +30,7 @@ LONGEST = (
 #: module keeping its cheapest test at least. ``scripts/test`` (CI) runs them all.
 SLOW = {
     "test_docs": ("test_docs_site",),
+    "test_docs_code": ("test_page_code_runs",),
     "test_docstrings": ("test_api_examples_run",),
     "test_notebook": ("test_notebook_runs_and_prints_what_direct_calls_give",),
     "test_analysis": (

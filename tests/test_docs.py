@@ -26,7 +26,10 @@ def test_docs_site(tmp_path):
     _index_links_every_page(site)
     _cli_page_documents_every_subcommand_and_option(site)
     _api_pages_document_the_public_names(site)
-    _quickstart_and_reports_are_included(site)
+    _reports_are_included(site)
+    _gallery_shows_every_shipped_figure(site)
+    _glossary_defines_the_terms(site)
+    _benchmarks_tables_come_from_the_records(site)
 
 
 def _build(out):
@@ -52,11 +55,14 @@ def _subparsers(parser):
 
 
 def _index_links_every_page(site):
-    """The index exists and its table of contents reaches the quickstart, the contract, the
-    API reference, the command reference and the reports."""
+    """The index exists, is built with the furo theme, and its tables of contents reach the
+    tutorials, the gallery, the glossary, the contract, the references and the reports."""
     index = (site / "index.html").read_text(encoding="utf-8")
-    for page in ("quickstart.html", "contract.html", "api/index.html", "cli.html",
-                 "reports.html"):
+    assert "furo" in index
+    for page in ("tutorials/rig-owner.html", "tutorials/researcher.html",
+                 "tutorials/own-controller.html", "gallery.html", "glossary.html",
+                 "contract.html", "api/index.html", "cli.html", "python-api.html",
+                 "benchmarks.html", "conventions.html", "reports.html", "changelog.html"):
         assert f'href="{page}' in index, page
         assert (site / page).is_file(), page
 
@@ -99,12 +105,9 @@ def _api_pages_document_the_public_names(site):
     assert not missing, missing
 
 
-def _quickstart_and_reports_are_included(site):
-    """The quickstart carries the README's install command and the reports page the paper's
-    report (its first heading), with its figures copied into the site."""
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    command = re.search(r"```sh\n(python3 -m venv .venv[^\n]*reproduce)\n```", readme).group(1)
-    assert command in _text(site / "quickstart.html")
+def _reports_are_included(site):
+    """The reports page carries the paper's report (its first heading), with its figures
+    copied into the site."""
     report = (ROOT / "reports" / "paper" / "report.md").read_text(encoding="utf-8")
     heading = next(ln for ln in report.splitlines() if ln.startswith("# "))[2:].strip()
     assert heading in _text(site / "reports" / "paper.html")
@@ -112,3 +115,42 @@ def _quickstart_and_reports_are_included(site):
     linked = set(re.findall(r'src="\.\./_images/([^"]+\.png)"',
                             (site / "reports" / "paper.html").read_text(encoding="utf-8")))
     assert linked and linked <= figures | {p.name for p in (site / "_images").glob("*.png")}
+
+
+def _gallery_shows_every_shipped_figure(site):
+    """Every PNG committed under reports/ is an image of the gallery, with the command that
+    writes its directory beside it."""
+    page = (site / "gallery.html").read_text(encoding="utf-8")
+    shown = len(re.findall(r"<img [^>]*src=\"_images/", page))
+    shipped = sorted((ROOT / "reports").rglob("*.png"))
+    assert shown == len(shipped) > 15, (shown, len(shipped))
+    source = (ROOT / "docs" / "gallery.md").read_text(encoding="utf-8")
+    for png in shipped:
+        assert f"../{png.relative_to(ROOT).as_posix()}" in source, png
+    text = _text(site / "gallery.html")
+    for cmd in ("twinrotor reproduce", "twinrotor rig-study", "twinrotor compare --tune 150"):
+        assert cmd in text
+
+
+def _glossary_defines_the_terms(site):
+    """The glossary defines the terms a newcomer meets first, each as a term of the page."""
+    page = (site / "glossary.html").read_text(encoding="utf-8")
+    for term in ("J_p, J_y", "effective inertia", "J_true", "IN/J", "afc.inertia_scale",
+                 "the crude J_p", "not applicable", "tracking metrics"):
+        assert re.search(r'<dt id="term-[^"]*">' + re.escape(html.escape(term, quote=False)),
+                         page), term
+
+
+def _benchmarks_tables_come_from_the_records(site):
+    """The benchmarks page has one table per record of docs/benchmarks/, headed by its machine
+    and date, holding each scheme's all-core figure as the record gives it."""
+    import json
+
+    text = _text(site / "benchmarks.html")
+    records = sorted((ROOT / "docs" / "benchmarks").glob("*.json"))
+    assert records
+    for path in records:
+        rec = json.loads(path.read_text())
+        assert rec["machine"]["cpu"] in text and rec["date"] in text
+        for r in rec["results"]:
+            assert f"{r['steps_per_second']['c-all'] / 1e6:.4g} M" in text, r["controller"]
