@@ -246,8 +246,8 @@ def test_list_params_marks_exactly_the_changed_keys(capsys):
 
 
 def test_run_figure_title_names_scheme_config_rig_and_seeds():
-    """The title of simulate --plot's figure names the scheme, the configuration, the rig and
-    the seeds."""
+    """The title of simulate --plot's figure names the scheme (as registered, not upper-cased),
+    the disturbance and the reference in words, the configuration, the rig and the seeds."""
     from twinrotor.engines.run import simulate
     from twinrotor.viz.plots import plot_run, plt
 
@@ -255,7 +255,8 @@ def test_run_figure_title_names_scheme_config_rig_and_seeds():
     fig = plot_run(simulate("pid", cfg, check=False))
     title = fig._suptitle.get_text()
     plt.close(fig)
-    for part in ("PID", "config rig:quanser", "rig quanser", "disturbance.seed 4", "sensor.seed 0",
+    assert title.startswith("pid, no disturbance, step reference\n"), title
+    for part in ("config rig:quanser", "rig quanser", "disturbance.seed 4", "sensor.seed 0",
                  cfg.digest()[:12]):
         assert part in title, (part, title)
 

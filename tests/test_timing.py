@@ -69,8 +69,8 @@ def test_delayed_pid_loop_equals_the_typed_loop_and_loses_omega_c_dt_of_phase():
         wc = brentq(lambda x: abs(_typed_pitch_loop(cfg, d, [x])[0]) - 1, 1.0, 300.0, xtol=1e-12)
         pm = 180.0 + math.degrees(np.angle(_typed_pitch_loop(cfg, d, [wc])[0]))
         assert margins(L, "pitch").phase_margin_deg == pytest.approx(pm, abs=1e-5)
-    r0, _ = margins_report(Config(), "pid", quick=True)
-    r1, _ = margins_report(Config().with_overrides({"sim.io_delay": 1}), "pid", quick=True)
+    r0, _ = margins_report("pid", Config(), quick=True)
+    r1, _ = margins_report("pid", Config().with_overrides({"sim.io_delay": 1}), quick=True)
     assert r1["run"]["timing"]["io_delay_samples"] == 1 and "z^-1" in r1["run"]["model"]
     for ax in ("pitch", "yaw"):
         drop = r0[ax]["phase_margin_deg"] - r1[ax]["phase_margin_deg"]
@@ -221,7 +221,7 @@ def test_afc_stable_range_shrinks_with_the_delay_and_margins_says_so():
     sensor = inertia_ratio_range(model=inertia_model(Config().with_overrides({"sim.io_delay": 3}),
                                                      0.0, "pid-afc"), axis="both")
     assert sensor.high == pytest.approx(2.0, rel=0.01)
-    r, _ = margins_report(base.with_overrides({"sim.io_delay": 2}), "pid-afc", quick=True)
+    r, _ = margins_report("pid-afc", base.with_overrides({"sim.io_delay": 2}), quick=True)
     assert r["afc"]["inertia_ratio_stable_both_without_delay"] == pytest.approx(
         ranges[0].as_list())
     assert "narrower than" in r["afc"]["io_delay_effect"]
@@ -241,7 +241,7 @@ def test_timing_refused_where_it_cannot_run_and_export_states_the_delay(tmp_path
         assert needle in str(exc.value)
     assert Config().with_overrides({"sim.io_delay": 0}).digest() == Config().digest()
     assert Config().with_overrides({"sim.io_delay": 1}).digest() != Config().digest()
-    export_controller("pid", Config().with_overrides({"sim.io_delay": 2}), tmp_path)
+    export_controller("pid", Config().with_overrides({"sim.io_delay": 2}), out=tmp_path)
     text = " ".join((tmp_path / "README.md").read_text().split())
     assert "`sim.io_delay = 2`" in text and "applies the command of step k over step k + 2" in text
 
