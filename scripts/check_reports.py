@@ -47,9 +47,14 @@ def differences(committed: Path, made: Path) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("reports", nargs="*", default=["paper", "mpc"], choices=sorted(REPORTS),
-                    metavar="REPORT", help=f"any of {', '.join(REPORTS)} (default paper mpc)")
+    ap.add_argument("reports", nargs="*", metavar="REPORT",
+                    help=f"any of {', '.join(REPORTS)} (default paper mpc)")
     a = ap.parse_args(argv)
+    # checked here: argparse refuses an empty list (and a list default) against choices
+    a.reports = a.reports or ["paper", "mpc"]
+    for name in a.reports:
+        if name not in REPORTS:
+            ap.error(f"unknown report {name!r}; valid: {', '.join(REPORTS)}")
     bad = 0
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.reports:
