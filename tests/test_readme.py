@@ -22,15 +22,19 @@ MAX_LINES = 250
 
 
 def test_readme_is_at_most_250_lines_and_has_both_commands():
-    """At most :data:`MAX_LINES` lines; one shell block holds ``twinrotor reproduce`` and
-    ``scripts/test``, the two commands, and the install command is the one .ci/run runs."""
+    """At most :data:`MAX_LINES` lines; the quickstart's two commands each install and run: one
+    ends in ``twinrotor reproduce``, the other in ``scripts/test`` and is, character for
+    character, the command .ci/run runs."""
     assert len(README.splitlines()) <= MAX_LINES, len(README.splitlines())
-    blocks = [body for info, body, _ in fenced_blocks(README) if info == "sh"]
-    assert any(re.search(r"^twinrotor reproduce(\s|$)", b, re.M)
-               and re.search(r"^scripts/test(\s|$)", b, re.M) for b in blocks)
-    ci = (ROOT / ".ci" / "run").read_text()
-    install = next(b for b in blocks if "pip install" in b).strip()
-    assert install.replace("pip install -e .", "pip install -q -e '.[test]'") in ci
+    lines = [ln.strip() for info, body, _ in fenced_blocks(README) if info == "sh"
+             for ln in body.splitlines()]
+    venv = "python3 -m venv .venv && . .venv/bin/activate && pip install -q -e "
+    assert venv + ". && twinrotor reproduce" in lines
+    test = venv + "'.[test]' && scripts/test"
+    assert test in lines
+    ci = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()
+          if ln.strip() and not ln.startswith("#")]
+    assert ci[-1] == test
 
 
 def test_every_readme_command_exists_in_the_parser():
