@@ -29,7 +29,8 @@ import scipy.io
 from twinrotor import cli
 from twinrotor.cli import common as cli_common
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.ident.bounded import MIN_SAMPLES, read_mat, read_parquet
+from twinrotor.bounded import read_mat, read_parquet
+from twinrotor.ident.bounded import MIN_SAMPLES
 
 _PARSER = cli._parser()
 
@@ -110,7 +111,7 @@ def test_claims_beyond_the_file_or_the_limit_are_refused_before_allocating(tmp_p
     head = struct.pack("<5i", 0, 5, 2_000_000_000, 0, 5) + b"data\0"
     p4.write_bytes(head + bytes(105 - len(head)))
     p5 = _v5_compressed_header(tmp_path / "bomb.mat", (5, 50_000_000))
-    import twinrotor.ident.bounded as bounded
+    import twinrotor.bounded as bounded
 
     def never(*a, **k):
         raise AssertionError("data read or inflated")
@@ -146,11 +147,11 @@ def test_complex_short_and_mis_sampled_logs_are_refused(tmp_path):
         read_logs(tmp_path / "short.mat")
     with pytest.raises(TwinrotorInputError):
         Config().with_overrides({"sim.dt": 1e-300})  # the range the log's period is held to
-    for dt in (1e-300, 0.1):
+    for dt in (1e-300, 0.1):  # 0.1 declared in s: undeclared, steps of 0.1 are read as ms
         scipy.io.savemat(tmp_path / "dt.mat", {"data": _matrix(300, dt)})
         with pytest.raises(TwinrotorInputError, match=r"a sample period of .* s; valid: 1e-06 to "
                                                       r"0.05 s \(the range of sim.dt"):
-            read_logs(tmp_path / "dt.mat")
+            read_logs(tmp_path / "dt.mat", rows=["t [s]", "u_theta", "u_psi", "theta", "psi"])
 
 
 def test_parquet_reads_only_the_needed_columns(tmp_path, monkeypatch):

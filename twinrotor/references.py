@@ -58,7 +58,8 @@ from twinrotor.model.hardware import start_angle
 
 __all__ = ["Reference", "ReferenceContext", "REFERENCES", "REF_BUILD", "MAX_BREAKPOINTS",
            "ScheduleParam", "reference_function", "reference_layout", "reference_vector",
-           "reference_kinds", "check_reference", "reference_signal", "file_samples", "N_EXT_REF"]
+           "reference_kinds", "check_reference", "reference_signal", "file_samples",
+           "read_reference_file", "N_EXT_REF"]
 
 #: The most (time, value) pairs a schedule holds (its slots are entries of ``P``).
 MAX_BREAKPOINTS = 16
@@ -635,6 +636,27 @@ def file_samples(t, values, n: int, dt: float, where: str = "reference") -> np.n
     rd = np.gradient(r, dt, axis=1) if n > 1 else np.zeros_like(r)
     rdd = np.gradient(rd, dt, axis=1) if n > 1 else np.zeros_like(r)
     return np.ascontiguousarray(np.vstack([r, rd, rdd]))
+
+
+def read_reference_file(path, n: int, dt: float, columns=None, rows=None) -> np.ndarray:
+    """The ``file`` kind's input (:func:`file_samples`) of a file ``t, r_theta, r_psi`` (s, rad;
+    ``ref_theta``, ``ref_psi`` as ``simulate --out`` writes them; other columns ignored), read by
+    the one log reader :func:`twinrotor.logfile.read_signals` (CSV, Parquet, .mat; ``columns``
+    and ``rows`` as ``--columns``, ``--rows``; units honoured: ``r_theta [deg]`` is converted to
+    rad), then interpolated at the run's n samples of dt."""
+    from twinrotor.logfile import parse_columns, read_signals
+
+    need = ("t", "r_theta", "r_psi")
+    if isinstance(columns, str):
+        columns = parse_columns(columns, need)
+    if isinstance(rows, str):
+        rows = [r.strip() for r in rows.split(",") if r.strip()]
+    sig = read_signals(path, columns, rows or need, need=need,
+                       aliases={"r_theta": ("r_theta", "ref_theta"), "r_psi": ("r_psi", "ref_psi")},
+                       kinds={"t": "time", "r_theta": "angle", "r_psi": "angle"},
+                       what="reference file")
+    values = np.column_stack([sig["r_theta"], sig["r_psi"]])
+    return file_samples(sig["t"], values, n, dt, where=f"reference file {path}")
 
 
 def check_reference(config, ext=None) -> None:

@@ -2,31 +2,37 @@
 
 :class:`Log` is what identification and replay read: ``t`` (N, s, uniform), ``u`` (N x 2, V:
 u_theta, u_psi), ``y`` (N x 2, rad: theta, psi as measured), a name and the sha256 digest of the
-file it came from; ``r`` (N x 2, rad) the references when the log has them, and ``flags`` the
-warnings its check raised (voltage limit stretches, resampling). :meth:`Log.from_result` makes
-one from a :func:`twinrotor.simulate` result (the encoders' angles ``theta_meas``, ``psi_meas``,
-which equal the true angles with ideal sensors).
+file it came from; ``r`` (N x 2, rad) the references when the log has them, ``flags`` the
+warnings its check raised (voltage limit stretches, resampling) and ``notes`` what the reader
+converted (units). :meth:`Log.from_result` makes one from a :func:`twinrotor.simulate` result
+(the encoders' angles ``theta_meas``, ``psi_meas``, which equal the true angles with ideal
+sensors).
 
-:func:`read_logs` reads
+:func:`read_logs` reads each file through :func:`twinrotor.logfile.read_signals`, the one reader
+of every command's logs:
 
-- **CSV** with the header ``t,u_theta,u_psi,theta,psi`` (s, V, rad); units in brackets
-  (``t [s]``) are accepted, lines starting with ``#`` are comments, other columns are ignored.
-  Where the file has ``theta_meas`` and ``psi_meas`` (a CSV of ``simulate --out``) they are the
-  measured angles and ``theta``, ``psi`` (the simulated truth) are ignored. References are
-  ``r_theta``, ``r_psi`` (or ``ref_theta``, ``ref_psi`` as ``simulate --out`` writes them).
-  Other names map with ``columns={"t": "time", "theta": "pitch"}`` (``--columns
-  t=time,theta=pitch``).
+- **CSV** with the header ``t,u_theta,u_psi,theta,psi`` (s, V, rad); lines starting with ``#``
+  are comments, other columns are ignored. Where the file has ``theta_meas`` and ``psi_meas`` (a
+  CSV of ``simulate --out``) they are the measured angles and ``theta``, ``psi`` (the simulated
+  truth) are ignored. References are ``r_theta``, ``r_psi`` (or ``ref_theta``, ``ref_psi`` as
+  ``simulate --out`` writes them). Other names map with ``columns={"t": "time", "theta":
+  "pitch"}`` (``--columns t=time,theta=pitch``).
 - **Parquet** with the same columns.
 - **MATLAB .mat** (v4, v5 compressed or not, v7.3) as QUARC's *To File* block writes it: one
   matrix whose rows are time then the signals, in the order ``rows`` (default
   :data:`DEFAULT_ROWS`, ``--rows``).
+
+Units in the header (``theta [deg]``, ``t [ms]``), in ``columns`` (``theta=pitch[deg]``) or in
+``rows`` (``t[ms]``) are honoured: converted to SI and stated in one line (:attr:`Log.notes`); a
+time column without a unit whose sample period is that of a log in milliseconds is read as ms,
+and said so (:mod:`twinrotor.logfile`).
 
 Every log is checked (:func:`check_log`) before it is returned; what cannot be used is refused
 with a :class:`~twinrotor.errors.TwinrotorInputError` naming the rows, times or column: fewer
 than :data:`~twinrotor.ident.bounded.MIN_SAMPLES` rows, a sample period outside ``sim.dt``'s
 range, a NaN or infinite value, time that does not increase, a gap (a step of more than
 :data:`GAP` sample periods), sample-period jitter beyond :data:`JITTER`, a pitch outside the
-rig's range. Files are read within bounds (:mod:`twinrotor.ident.bounded`: sized from their
+rig's range. Files are read within bounds (:mod:`twinrotor.bounded`: sized from their
 headers, only the needed columns, complex data refused) and a CSV must be whole
 (:mod:`twinrotor.trailer`). A jitter below :data:`JITTER` is resampled onto the uniform grid, a voltage that sits
 at its limit and a yaw that looks like degrees are warnings (``warnings.warn``; also kept in
@@ -40,11 +46,11 @@ import hashlib
 import math
 import os
 import warnings
-from pathlib import Path
 
 import numpy as np
 
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.logfile import DEFAULT_ROWS
 
 __all__ = ["Log", "read_logs", "read_log", "check_log", "parse_columns", "CANONICAL",
            "DEFAULT_ROWS", "JITTER", "GAP", "ANGLE_TOL"]
@@ -52,8 +58,8 @@ __all__ = ["Log", "read_logs", "read_log", "check_log", "parse_columns", "CANONI
 #: The columns a log is made of (s, V, V, rad, rad, rad, rad); the last two optional.
 CANONICAL = ("t", "u_theta", "u_psi", "theta", "psi", "r_theta", "r_psi")
 _REQUIRED = CANONICAL[:5]
-#: The row order of a QUARC .mat log (To File block: time first, then the signals).
-DEFAULT_ROWS = ("t", "u_theta", "u_psi", "theta", "psi")
+_KINDS = {"t": "time", "u_theta": "voltage", "u_psi": "voltage", "theta": "angle",
+          "psi": "angle", "r_theta": "angle", "r_psi": "angle"}
 #: Largest sample-period jitter (fraction of dt) that is resampled; beyond it a log is refused.
 JITTER = 0.01
 #: Jitter below this fraction of dt is the rounding of printed times: the grid is taken as is.
@@ -70,7 +76,36 @@ _ALIASES = {"theta": ("theta_meas", "theta"), "psi": ("psi_meas", "psi"),
 
 @dataclasses.dataclass(frozen=True)
 class Log:
-    """One experiment (see the module docstring)."""
+    """One experiment on the rig: the applied voltages and the measured angles at uniform times.
+
+    Parameters
+    ----------
+    t : ndarray (N,)
+        Sample times (s), uniform.
+    u : ndarray (N, 2)
+        The applied voltages u_theta, u_psi (V).
+    y : ndarray (N, 2)
+        The measured angles theta, psi (rad).
+    name : str
+        Where it came from (a file name).
+    digest : str
+        The sha256 of the file it was read from ("" for arrays).
+    r : ndarray (N, 2) or None
+        The references (rad) when logged: the log is then closed-loop data.
+    flags : tuple of str
+        The warnings its check raised (voltage limits, resampling).
+    notes : tuple of str
+        What the reader converted (units), one line each.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from twinrotor.ident.logs import check_log
+    >>> t = np.arange(5) * 1e-3
+    >>> log = check_log(t, np.zeros((5, 2)), np.zeros((5, 2)), name="still")
+    >>> log.n, log.dt
+    (5, 0.001)
+    """
 
     t: np.ndarray
     u: np.ndarray
@@ -79,6 +114,19 @@ class Log:
     digest: str = ""
     r: np.ndarray | None = None
     flags: tuple = ()
+    notes: tuple = ()
+
+    @property
+    def closed_loop(self) -> bool:
+        """The log has references: its voltages came from a controller reading its angles."""
+        return self.r is not None
+
+    def slice(self, start: int = 0, stop: int | None = None, name: str | None = None) -> "Log":
+        """Samples ``start`` to ``stop`` (exclusive) as a log of their own (times kept)."""
+        sl = slice(start, stop)
+        return dataclasses.replace(self, t=self.t[sl], u=self.u[sl], y=self.y[sl],
+                                   r=None if self.r is None else self.r[sl],
+                                   name=self.name if name is None else name)
 
     @property
     def dt(self) -> float:
@@ -113,11 +161,23 @@ def read_logs(paths, columns=None, rows=None, plant=None) -> list:
     ----------
     paths : path or sequence of paths
     columns : mapping, optional
-        ``{canonical: name in the file}`` for CSV and Parquet (canonical names :data:`CANONICAL`).
+        ``{canonical: name in the file}`` for CSV and Parquet (canonical names :data:`CANONICAL`;
+        a name may carry its unit, ``"pitch [deg]"``).
     rows : sequence of str, optional
-        The row order of a .mat matrix (default :data:`DEFAULT_ROWS`; may add r_theta, r_psi).
+        The row order of a .mat matrix (default :data:`DEFAULT_ROWS`; may add r_theta, r_psi;
+        each may carry its unit, ``"t [ms]"``).
     plant : Plant, optional
         The rig's limits (voltages, pitch range) the check uses; default the Quanser preset.
+
+    Returns
+    -------
+    list of Log
+        One per file, in order; units converted to SI (:attr:`Log.notes` says which).
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> logs = tr.read_logs(["rig_run.csv"], columns={"theta": "pitch [deg]"})  # doctest: +SKIP
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
@@ -128,35 +188,28 @@ def read_logs(paths, columns=None, rows=None, plant=None) -> list:
 
 
 def read_log(path, columns=None, rows=None, plant=None) -> Log:
-    """The checked :class:`Log` of one file (:func:`read_logs`)."""
-    path = Path(path)
-    where = f"log {path}"
-    if not path.is_file():
-        raise TwinrotorInputError(f"{where}: no such file")
-    suffix = path.suffix.lower()
-    if suffix in (".mat",):
-        if columns:
-            raise TwinrotorInputError(f"{where}: --columns maps CSV and Parquet columns; a .mat "
-                                      "matrix is described by --rows")
-        data = _read_mat(path, rows, where)
-    elif suffix in (".parquet", ".pq"):
-        data = _pick(_read_parquet(path, where, columns), columns, where)
-    elif suffix in (".csv", ".txt"):
-        data = _pick(_read_csv(path, where), columns, where)
-    else:
-        raise TwinrotorInputError(f"{where}: unknown format {suffix or '(no suffix)'!r}; valid: "
-                                  ".csv, .parquet, .mat")
-    if rows and suffix != ".mat":
-        raise TwinrotorInputError(f"{where}: --rows describes a .mat matrix; a table names its "
-                                  "columns (--columns)")
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    r = np.column_stack([data["r_theta"], data["r_psi"]]) if "r_theta" in data else None
+    """The checked :class:`Log` of one file (:func:`read_logs`), read by
+    :func:`twinrotor.logfile.read_signals` (time in ms detected from its sample period)."""
+    from twinrotor.logfile import read_signals
+
+    if isinstance(columns, str):
+        columns = parse_columns(columns)
+    if isinstance(rows, str):
+        rows = [r.strip() for r in rows.split(",") if r.strip()]
+    sig = read_signals(path, columns, rows, need=_REQUIRED, optional=CANONICAL[5:],
+                       aliases=_ALIASES, kinds=_KINDS, detect_ms=True, what="log",
+                       keep_all=False)
+    data = sig.data
+    r = None
+    if "r_theta" in data and "r_psi" in data:
+        r = np.column_stack([data["r_theta"], data["r_psi"]])
     return check_log(data["t"], np.column_stack([data["u_theta"], data["u_psi"]]),
-                     np.column_stack([data["theta"], data["psi"]]), path.name, digest, r, plant,
-                     where=where)
+                     np.column_stack([data["theta"], data["psi"]]), sig.name, sig.digest, r, plant,
+                     where=f"log {sig.path}", notes=sig.notes)
 
 
-def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None) -> Log:
+def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None,
+              notes=()) -> Log:
     """A :class:`Log` of the arrays (t (N,), u, y, r (N, 2)), checked (module docstring).
 
     Rows are numbered from 1 (the first data row; a file's header and comments not counted).
@@ -244,131 +297,18 @@ def check_log(t, u, y, name="log", digest="", r=None, plant=None, where=None) ->
             warnings.warn(msg, stacklevel=2)
             flags.append(msg)
     return Log(grid, np.ascontiguousarray(u), np.ascontiguousarray(y), str(name), digest,
-               None if r is None else np.ascontiguousarray(r), tuple(flags))
+               None if r is None else np.ascontiguousarray(r), tuple(flags), tuple(notes))
 
 
 def parse_columns(text) -> dict:
-    """``"t=time,theta=pitch"`` (the ``--columns`` option) as ``{"t": "time", "theta": "pitch"}``."""
-    out = {}
-    for item in str(text).split(","):
-        if not item.strip():
-            continue
-        key, sep, value = item.partition("=")
-        key, value = key.strip(), value.strip()
-        if not sep or not key or not value:
-            raise TwinrotorInputError(f"--columns {text!r}: expected NAME=COLUMN,... (names: "
-                                      f"{', '.join(CANONICAL)})")
-        if key not in CANONICAL:
-            raise TwinrotorInputError(f"--columns: unknown name {key!r}; valid: "
-                                      f"{', '.join(CANONICAL)}")
-        out[key] = value
-    return out
+    """``"t=time,theta=pitch"`` (the ``--columns`` option) as ``{"t": "time", "theta": "pitch"}``
+    (:func:`twinrotor.logfile.parse_columns` with the names :data:`CANONICAL`)."""
+    from twinrotor.logfile import parse_columns as parse
+
+    return parse(text, CANONICAL)
 
 
 # ------------------------------------------------------------------------------------------------
-def _read_csv(path, where):
-    import pandas as pd
-
-    from twinrotor.limits import check_csv_file, log_work
-    from twinrotor.trailer import check_csv
-
-    check_csv_file(path, where)
-    whole = check_csv(path, where)  # whole: its trailer, or a foreign file's complete last row
-    log_work(where, whole.rows if whole.rows is not None else _lines(path))  # before parsing
-    try:
-        df = pd.read_csv(path, comment="#", skipinitialspace=True)
-    except pd.errors.EmptyDataError:
-        raise TwinrotorInputError(f"{where}: empty (no header, no data rows)") from None
-    except (ValueError, UnicodeDecodeError, pd.errors.ParserError) as exc:
-        raise TwinrotorInputError(f"{where}: not a readable CSV: {' '.join(str(exc).split())}") \
-            from None
-    return df
-
-
-def _read_parquet(path, where, columns=None):
-    """The columns of a Parquet log that :func:`_pick` can use (a canonical name, an alias or a
-    ``--columns`` target), read within bounds (:func:`twinrotor.ident.bounded.read_parquet`)."""
-    from twinrotor.ident.bounded import parquet_columns, read_parquet
-
-    wanted = set(CANONICAL) | {a for v in _ALIASES.values() for a in v} \
-        | set((columns or {}).values())
-    names = parquet_columns(path, where)
-    use = [c for c in names if c in wanted or str(c).split("[")[0].strip() in wanted]
-    return read_parquet(path, where, use)
-
-
-def _pick(df, columns, where):
-    """The canonical columns of a table (module docstring), numeric (a cell that is not a number
-    becomes NaN, refused with its row by :func:`check_log`)."""
-    import pandas as pd
-
-    columns = dict(columns or {})
-    for k in columns:
-        if k not in CANONICAL:
-            raise TwinrotorInputError(f"{where}: --columns: unknown name {k!r}; valid: "
-                                      f"{', '.join(CANONICAL)}")
-    names = {}
-    for c in df.columns:
-        names.setdefault(str(c).split("[")[0].strip(), c)
-    out = {}
-    for key in CANONICAL:
-        if key in columns:
-            want = columns[key]
-            col = names.get(want, want if want in df.columns else None)
-            if col is None:
-                raise TwinrotorInputError(f"{where}: --columns {key}={want}: no column {want!r} "
-                                          f"(it has {', '.join(map(str, df.columns))})")
-        else:
-            col = next((names[a] for a in _ALIASES.get(key, (key,)) if a in names), None)
-        if col is None:
-            if key in _REQUIRED:
-                missing = [k for k in _REQUIRED if k not in columns
-                           and not any(a in names for a in _ALIASES.get(k, (k,)))]
-                raise TwinrotorInputError(
-                    f"{where}: no column {', '.join(missing)}; valid: a header t,u_theta,u_psi,"
-                    f"theta,psi (s, V, rad), or --columns NAME=COLUMN (it has "
-                    f"{', '.join(map(str, df.columns)) or 'no columns'})")
-            continue
-        out[key] = pd.to_numeric(df[col], errors="coerce").to_numpy(float)
-    if ("r_theta" in out) != ("r_psi" in out):
-        out.pop("r_theta", None)
-        out.pop("r_psi", None)
-    return out
-
-
-def _read_mat(path, rows, where):
-    rows = tuple(rows or DEFAULT_ROWS)
-    unknown = [r for r in rows if r not in CANONICAL]
-    if unknown or len(set(rows)) != len(rows) or any(r not in rows for r in _REQUIRED):
-        raise TwinrotorInputError(
-            f"--rows {','.join(rows)}: expected each of {', '.join(_REQUIRED)} once (optionally "
-            f"r_theta, r_psi){'; unknown ' + ', '.join(unknown) if unknown else ''}")
-    from twinrotor.ident.bounded import read_mat
-
-    mat = read_mat(path, where)  # sized from its headers, streamed, complex refused
-    arrays = {k: v for k, v in mat.items() if isinstance(v, np.ndarray) and v.ndim == 2}
-    if len(arrays) != 1:
-        raise TwinrotorInputError(
-            f"{where}: expected one numeric matrix (QUARC To File: rows {','.join(rows)}), found "
-            f"{len(arrays)}{': ' + ', '.join(arrays) if arrays else ''}")
-    (var, m), = arrays.items()
-    if m.shape[0] != len(rows):
-        raise TwinrotorInputError(
-            f"{where}: matrix {var!r} has {m.shape[0]} rows (shape {m.shape}); --rows names "
-            f"{len(rows)}: {','.join(rows)} (time first, one row per signal)")
-    data = {name: m[i] for i, name in enumerate(rows)}
-    return data
-
-
-def _lines(path) -> int:
-    """Newlines in the file ``path`` (an upper bound of a CSV's rows), a block at a time."""
-    n = 0
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            n += block.count(b"\n")
-    return n
-
-
 def _interp(grid, t, a):
     return np.column_stack([np.interp(grid, t, a[:, j]) for j in range(a.shape[1])])
 

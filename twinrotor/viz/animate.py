@@ -44,6 +44,9 @@ MAX_FRAMES = 2_400
 
 #: The signals the view needs (name, unit in the log).
 _NEEDED = (("theta", "rad"), ("psi", "rad"), ("u_theta", "V"), ("u_psi", "V"))
+#: The references, drawn where the log has them.
+_OPTIONAL = ("ref_theta", "ref_psi")
+_KIND = {"rad": "angle", "V": "voltage"}
 # the rig drawn to scale of its own (m): pivot height, beam ends, rotor radius, arrow length
 _PIVOT_Z = 0.45
 _FRONT, _BACK = 0.42, 0.42
@@ -67,6 +70,8 @@ class RunLog:
         The log's comment lines (without their leading ``#``): its provenance.
     name : str
         Where it came from (a file name), for messages.
+    notes : tuple of str
+        What the reader converted (units), one line each.
     """
 
     t: np.ndarray
@@ -74,6 +79,7 @@ class RunLog:
     units: dict
     header: list = dataclasses.field(default_factory=list)
     name: str = "run"
+    notes: tuple = ()
 
     def provenance(self) -> dict:
         """What the header says: ``controller``, ``config``, ``digest`` (text, where given) and
@@ -94,55 +100,33 @@ class RunLog:
         return out
 
 
-def read_run(path) -> RunLog:
-    """The CSV that ``twinrotor simulate --out`` writes: ``# `` provenance lines, then a header
-    of ``name [unit]`` columns (``t [s]`` first) and one row per sample. Refused in one line
+def read_run(path, columns=None, rows=None) -> RunLog:
+    """A run's log, as ``twinrotor simulate --out`` writes it (``# `` provenance lines, then a
+    header of ``name [unit]`` columns, one row per sample), or any log the one reader reads
+    (:func:`twinrotor.logfile.read_signals`: CSV, Parquet, .mat with ``rows``; ``columns`` maps
+    names; units honoured, converted to SI). Refused in one line
     (:class:`~twinrotor.errors.TwinrotorInputError`): a missing or unreadable file, a missing
-    column of the view (theta, psi in rad; u_theta, u_psi in V), non-numeric or non-finite
-    values, fewer than two rows, time that does not increase."""
-    from twinrotor.limits import check_csv_file
-    from twinrotor.trailer import check_csv
+    column of the view (t in s; theta, psi in rad; u_theta, u_psi in V), non-numeric or
+    non-finite values, fewer than two rows, time that does not increase."""
+    from twinrotor.logfile import parse_columns, read_signals
 
-    path = Path(path)
-    if not path.is_file():
-        raise TwinrotorInputError(f"{path}: no such file (give the CSV of twinrotor simulate --out)")
-    check_csv_file(path, "run log")
-    try:
-        check_csv(path, f"run log {path}")  # whole: its trailer
-    except OSError as exc:
-        raise TwinrotorInputError(f"{path}: cannot read the run log: {exc.strerror}") from None
-    try:
-        header, names, units = [], [], {}
-        with open(path, encoding="utf-8") as fh:
-            line = fh.readline()
-            while line.startswith("#"):
-                header.append(line[1:].strip())
-                line = fh.readline()
-            for cell in line.strip().split(","):
-                name, _, unit = cell.strip().partition(" [")
-                names.append(name.strip())
-                units[name.strip()] = unit.rstrip("]").strip() if unit else "-"
-            data = np.loadtxt(fh, delimiter=",", ndmin=2)
-    except UnicodeDecodeError:
-        raise TwinrotorInputError(f"{path}: not a UTF-8 text file (give the CSV of twinrotor "
-                                  "simulate --out)") from None
-    except (OSError, ValueError) as exc:
-        raise TwinrotorInputError(f"{path}: cannot read the run log: "
-                                  f"{' '.join(str(exc).split())}") from None
-    if not names or names[0] != "t":
-        raise TwinrotorInputError(f"{path}: the first column must be t [s] (as twinrotor "
-                                  f"simulate --out writes); it is {names[0] if names else 'none'!r}")
-    missing = [f"{n} [{u}]" for n, u in _NEEDED if n not in units or units[n] != u]
-    if missing:
-        raise TwinrotorInputError(f"{path}: needs the columns {', '.join(missing)} (as twinrotor "
-                                  "simulate --out writes); it has "
-                                  + ", ".join(f"{n} [{units[n]}]" for n in names[:12])
-                                  + (", ..." if len(names) > 12 else ""))
-    if data.shape[1] != len(names) or data.shape[0] < 2:
-        raise TwinrotorInputError(f"{path}: {data.shape[0]} row(s) of {data.shape[1]} values under "
-                                  f"{len(names)} columns; expected at least two samples")
-    log = RunLog(data[:, 0].copy(), {n: data[:, i].copy() for i, n in enumerate(names) if i},
-                 units, header, path.name)
+    need = ("t",) + tuple(n for n, _ in _NEEDED)
+    if isinstance(columns, str):
+        columns = parse_columns(columns, need + _OPTIONAL)
+    if isinstance(rows, str):
+        rows = [r.strip() for r in rows.split(",") if r.strip()]
+    sig = read_signals(path, columns, rows, need=need, optional=_OPTIONAL,
+                       aliases={"ref_theta": ("ref_theta", "r_theta"),
+                                "ref_psi": ("ref_psi", "r_psi")},
+                       kinds={"t": "time", "ref_theta": "angle", "ref_psi": "angle",
+                              **{n: _KIND[u] for n, u in _NEEDED}},
+                       detect_ms=True, what="run log")
+    signals = {n: np.asarray(v, float) for n, v in sig.data.items() if n != "t"}
+    t = np.asarray(sig.data["t"], float)
+    if t.size < 2:
+        raise TwinrotorInputError(f"{path}: {t.size} row(s); expected at least two samples")
+    log = RunLog(t, signals, {n: u for n, u in sig.units.items() if n != "t"},
+                 list(sig.header), sig.name, tuple(sig.notes))
     _check_log(log)
     return log
 
