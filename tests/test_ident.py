@@ -138,33 +138,48 @@ def test_fit_percent():
     assert est_mod.fit_percent(y, half) == pytest.approx((50.0, 50.0))
 
 
-def test_cli_identify(tmp_path):
-    """`twinrotor identify LOG --out DIR` writes the three outputs; an unknown --free name and a
-    bad log header are one line, exit 2."""
+def test_cli_identify(tmp_path, capsys):
+    """`twinrotor identify LOG --out DIR` writes the three outputs; logs with other column
+    names and units (time in ms, angles in deg) read through --columns; --json has the
+    estimates, both standard errors, the residual tests and the unit note; an unknown --free
+    name and a bad log header are one line, exit 2."""
     from twinrotor.cli import main
 
     csvs = []
     for seed in (1, 2):  # two logs, one shared parameter vector
         log = Log.from_result(tr.simulate("pid", _config(2.5, seed=seed), check=False))
         csv = tmp_path / f"run{seed}.csv"
-        csv.write_text("t,u_theta,u_psi,theta,psi\n" + "\n".join(
-            ",".join(repr(float(v)) for v in row)
-            for row in np.column_stack([log.t, log.u, log.y])) + "\n")
+        data = np.column_stack([log.t * 1e3, log.u, np.degrees(log.y)])
+        csv.write_text("time [ms],v1,v2,pitch [deg],yaw [deg]\n" + "\n".join(
+            ",".join(repr(float(v)) for v in row) for row in data) + "\n")
         csvs.append(str(csv))
+    cols = ["--columns", "t=time,u_theta=v1,u_psi=v2,theta=pitch,psi=yaw"]
     out = tmp_path / "ident"
-    assert main(["identify", *csvs, "--rotor-lag", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["identify", *csvs, *cols, "--rotor-lag", "--holdout", "0", "--json", "--out",
+                 str(out)]) == 0
+    rec = json.loads(capsys.readouterr().out)
     assert {p.name for p in out.iterdir()} >= {"identified.toml", "report.md", "figures"}
     assert len(list((out / "figures").glob("fit_*.png"))) == 2
+    assert (out / "figures" / "residuals.png").stat().st_size > 1000
     cfg = tr.Config.resolve(str(out / "identified.toml"))
     assert abs(cfg.plant.J_p / _config(2.5).true_plant().J_p - 1) < 0.03
-    assert main(["identify", csvs[0], "--rotor-lag", "--out", str(out)]) == 0  # its own: rewritten
+    assert rec["parameters"]["J_p"]["value"] == pytest.approx(cfg.plant.J_p, rel=1e-12)
+    assert {"se", "se_gn"} <= set(rec["parameters"]["J_p"]) and len(rec["residual_tests"]) == 6
+    assert any("t [ms] -> s" in n or "t ms -> s" in n for n in rec["notes"]), rec["notes"]
+    assert all("theta, psi deg -> rad" in n for n in rec["notes"]), rec["notes"]
+    assert main(["identify", csvs[0], *cols, "--rotor-lag", "--holdout", "0", "--out",
+                 str(out)]) == 0  # its own: rewritten
+    assert main(["identify", csvs[0], "--out", str(tmp_path / "w")]) == 2  # no --columns
+    assert "no column t" in capsys.readouterr().err
     assert main(["identify", str(csv), "--free", "J_q", "--out", str(tmp_path / "x")]) == 2
-    assert main(["identify", str(csv), "--free", "m_h,K_py,K_yp", "--out", str(tmp_path / "z")]) == 2
+    assert main(["identify", str(csv), *cols, "--free", "m_h,K_py,K_yp", "--out",
+                 str(tmp_path / "z")]) == 2
     assert not (tmp_path / "z" / "identified.toml").exists()
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("x")
-    assert main(["identify", csvs[0], "--out", str(foreign)]) == 2  # the output-directory rule
+    assert main(["identify", csvs[0], *cols, "--out", str(foreign)]) == 2  # the output rule
     assert not (foreign / "identified.toml").exists()
     bad = tmp_path / "bad.csv"
     bad.write_text("time,a,b\n1,2,3\n")

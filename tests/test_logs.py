@@ -228,3 +228,112 @@ def test_unknown_format_and_missing_file(tmp_path, capsys):
     for p in (tmp_path / "x.xlsx", tmp_path / "none.csv"):
         status, out, err = _replay(capsys, p)
         assert status == 2 and len(err.strip().splitlines()) == 1
+
+
+# ---- units, the ms time column, --columns and --rows through the one reader ------------------
+def _fit(out):
+    import json
+
+    return json.loads(out)["replays"][0]["fit_percent"]
+
+
+@pytest.mark.parametrize("header, scale, note", [
+    ({"theta": "theta [deg]", "psi": "psi [deg]"}, {"theta": 180 / np.pi, "psi": 180 / np.pi},
+     "theta, psi deg -> rad"),
+    ({"t": "t [ms]"}, {"t": 1e3}, "t ms -> s"),
+    ({"u_theta": "u_theta [mV]", "u_psi": "u_psi [mV]"}, {"u_theta": 1e3, "u_psi": 1e3},
+     "u_theta, u_psi mV -> V"),
+    ({"theta": "theta (mrad)"}, {"theta": 1e3}, "theta mrad -> rad"),
+    ({"theta": "theta [degrees]", "t": "t [sec]"}, {"theta": 180 / np.pi}, "theta degrees -> rad"),
+])
+def test_header_units_are_honoured_and_said(tmp_path, capsys, table, header, scale, note):
+    """A log whose header gives its units (deg, ms, mV, mrad, in brackets or parentheses,
+    synonyms) replays through the CLI to the same fit as the log in SI units (the values
+    converted back to s, V, rad), and one line says what was converted."""
+    plain = _csv(table, tmp_path / "si.csv")
+    status, out, _ = _replay(capsys, plain, "--json")
+    assert status == 0
+    ref = _fit(out)
+    df = table.copy()
+    for c, k in scale.items():
+        df[c] = df[c] * k
+    path = _csv(df.rename(columns=header), tmp_path / "units.csv")
+    status, out, err = _replay(capsys, path, "--json")
+    assert status == 0, err
+    got = _fit(out)
+    assert got["theta"] == pytest.approx(ref["theta"], abs=1e-6)
+    assert got["psi"] == pytest.approx(ref["psi"], abs=1e-6)
+    notes = [ln for ln in err.splitlines() if ln.startswith("twinrotor: note: ")]
+    assert len(notes) == 1 and "units converted to SI" in notes[0] and note in notes[0], err
+
+
+@pytest.mark.parametrize("header, match", [
+    ("theta [furlong]", r"theta \[furlong\]: unknown unit for a angle; valid: rad, deg, mrad"),
+    ("theta [V]", r"theta \[V\] is a voltage, not a angle; valid: rad, deg"),
+    ("u_theta [deg]", r"u_theta \[deg\] is a angle, not a voltage"),
+])
+def test_a_unit_of_the_wrong_kind_is_refused(tmp_path, capsys, table, header, match):
+    path = _csv(table.rename(columns={header.split()[0]: header}), tmp_path / "bad.csv")
+    status, out, err = _replay(capsys, path)
+    assert status == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert __import__("re").search(match, err), err
+
+
+def test_undeclared_ms_time_column_is_read_from_its_sample_period(tmp_path, capsys, table):
+    """t without a unit stepping by 1 (ms at 1 kHz, or 1 Hz in s) is read as ms, said in one
+    line, and replays as the log in s; steps of 0.07 are refused as ambiguous, of 100 as
+    neither, each naming the fix (declare t [s] or t [ms])."""
+    status, out, _ = _replay(capsys, _csv(table, tmp_path / "s.csv"), "--json")
+    ref = _fit(out)
+    df = table.copy()
+    df["t"] = np.round(df["t"] * 1e3, 6)
+    status, out, err = _replay(capsys, _csv(df, tmp_path / "ms.csv"), "--json")
+    assert status == 0 and _fit(out) == pytest.approx(ref, abs=1e-6)
+    assert "t has no unit and steps of 1 (a 1 Hz log in seconds): read as ms (1000 Hz)" in err
+    for step, match in ((0.07, "seconds .* or milliseconds .*declare it in the header: t \\[s\\]"),
+                        (100.0, "neither seconds nor milliseconds")):
+        df["t"] = np.arange(len(df)) * step
+        status, out, err = _replay(capsys, _csv(df, tmp_path / "x.csv"))
+        assert status == 2 and __import__("re").search(match, err), err
+
+
+def test_columns_and_rows_carry_units(tmp_path, capsys, table):
+    """--columns NAME=COLUMN[UNIT] on a table and --rows NAME[UNIT] on a .mat matrix convert as a
+    header would; the three give the log in SI units."""
+    import scipy.io
+
+    (ref,) = read_logs(_csv(table, tmp_path / "si.csv"))
+    df = table.rename(columns={"t": "time", "theta": "pitch", "psi": "yaw"})
+    df["time"] *= 1e3
+    df["pitch"] = np.degrees(df["pitch"])
+    (a,) = read_logs(_csv(df, tmp_path / "c.csv"),
+                     columns=parse_columns("t=time[ms],theta=pitch [deg],psi=yaw"))
+    m = np.vstack([table["t"] * 1e3, table["u_theta"], table["u_psi"],
+                   np.degrees(table["theta"]), table["psi"]])
+    scipy.io.savemat(tmp_path / "m.mat", {"heli": m})
+    (b,) = read_logs(tmp_path / "m.mat", rows=["t[ms]", "u_theta", "u_psi", "theta[deg]", "psi"])
+    for log in (a, b):  # to the 10 digits the CSV prints
+        assert np.allclose(log.y, ref.y, rtol=1e-9, atol=1e-15)
+        assert np.allclose(log.t, ref.t, rtol=0, atol=1e-12) and log.notes
+
+
+def test_reference_file_and_animate_read_through_the_one_reader(tmp_path, table):
+    """simulate --reference-file with --columns (a unit too) and animate's reader with
+    --columns read what the one reader reads: the reference in deg under other names is the
+    one in rad."""
+    from twinrotor.references import read_reference_file
+    from twinrotor.viz.animate import read_run
+
+    df = pd.DataFrame({"time": table["t"], "pitch_ref": np.degrees(table["r_theta"]),
+                       "yaw_ref": table["r_psi"]})
+    path = _csv(df, tmp_path / "ref.csv")
+    got = read_reference_file(path, 1000, 1e-3, "t=time,r_theta=pitch_ref[deg],r_psi=yaw_ref")
+    assert np.allclose(got[0], table["r_theta"][:1000], rtol=1e-9, atol=1e-15)
+    assert np.allclose(got[1], table["r_psi"][:1000], rtol=1e-9, atol=1e-15)
+    run = table.rename(columns={"theta": "pitch", "u_theta": "v1"})
+    log = read_run(_csv(run, tmp_path / "run.csv"), "theta=pitch,u_theta=v1")
+    assert np.allclose(log.signals["theta"], table["theta"], rtol=1e-9, atol=1e-15)
+    status = main(["simulate", "--controller", "pid", "--duration", "1", "--reference-file",
+                   str(path), "--columns", "t=time,r_theta=pitch_ref[deg],r_psi=yaw_ref",
+                   "--json"])
+    assert status == 0

@@ -23,6 +23,11 @@ signals)::
     cmp = tr.compare_schemes(["pid", "pid-afc"], draws=5)   # the schemes under the same tests
     study = tr.feasibility_map(rig, quick=True)       # the AFC on the rig
 
+    exp = tr.excite("pid", rig, duration=60.0)        # an experiment within the voltage limits
+    est = tr.identify(tr.read_logs(["log.csv"]), rotor_lag=True, delay=True)
+    est.headline, est.residual_tests, est.to_config() # held-out fit, checks, the identified rig
+    tr.replay(exp.log, est.to_config()).fit           # the model on a log
+
 Every function takes the controller first, then the configuration (a :class:`Config`, a mapping
 of overrides by dotted key, or None for the defaults), then its options by keyword. Angles are
 in radians; where a function also takes degrees it says so with ``deg=True``. Names are
@@ -68,6 +73,11 @@ _API = {
     "compare_schemes": "twinrotor.studies.compare",
     "tune_gains": "twinrotor.engines.tune",
     "RIGS": "twinrotor.rig",
+    "read_logs": "twinrotor.ident.logs",
+    "Log": "twinrotor.ident.logs",
+    "identify": "twinrotor.ident.estimate",
+    "excite": "twinrotor.ident.excite",
+    "replay": "twinrotor.ident.replay",
     "TwinrotorInputError": "twinrotor.errors",
 }
 

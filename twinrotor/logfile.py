@@ -123,7 +123,8 @@ class Signals:
 
 
 def read_signals(path, columns=None, rows=None, need=(), optional=(), aliases=None, kinds=None,
-                 detect_ms=False, what="log", time="t", keep_all: bool = True) -> Signals:
+                 detect_ms=False, what="log", time="t", default_rows=DEFAULT_ROWS,
+                 keep_all: bool = True) -> Signals:
     """The columns of the file ``path`` (module docstring).
 
     Parameters
@@ -134,8 +135,7 @@ def read_signals(path, columns=None, rows=None, need=(), optional=(), aliases=No
         ``{name: column in the file}`` (a column may carry its unit: ``"pitch [deg]"``); the
         names must be among ``need`` and ``optional``.
     rows : sequence of str, optional
-        The row names of a .mat matrix, each with an optional unit (default
-        :data:`DEFAULT_ROWS`).
+        The row names of a .mat matrix, each with an optional unit (default ``default_rows``).
     need, optional : sequence of str
         The signals the caller needs and those it takes when present.
     aliases : mapping, optional
@@ -152,6 +152,8 @@ def read_signals(path, columns=None, rows=None, need=(), optional=(), aliases=No
     keep_all : bool
         Keep every column (False: only the signals asked for are decoded from a Parquet file,
         and :attr:`Signals.data` holds only them).
+    default_rows : sequence of str
+        The rows of a .mat matrix when ``rows`` is not given (:data:`DEFAULT_ROWS`).
 
     Returns
     -------
@@ -185,7 +187,7 @@ def read_signals(path, columns=None, rows=None, need=(), optional=(), aliases=No
         raise TwinrotorInputError(f"{where}: --rows describes a .mat matrix; a table names its "
                                   "columns (--columns)")
     if fmt == "mat":
-        rows = [split_unit(r) for r in (rows or DEFAULT_ROWS)]
+        rows = [split_unit(r) for r in (rows or default_rows)]
         names = [n for n, _ in rows]
         unknown = [n for n in names if wanted and n not in wanted]
         if unknown or len(set(names)) != len(names) or any(n not in names for n in need):

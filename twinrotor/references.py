@@ -651,7 +651,7 @@ def read_reference_file(path, n: int, dt: float, columns=None, rows=None) -> np.
         columns = parse_columns(columns, need)
     if isinstance(rows, str):
         rows = [r.strip() for r in rows.split(",") if r.strip()]
-    sig = read_signals(path, columns, rows or need, need=need,
+    sig = read_signals(path, columns, rows, need=need, default_rows=need,
                        aliases={"r_theta": ("r_theta", "ref_theta"), "r_psi": ("r_psi", "ref_psi")},
                        kinds={"t": "time", "r_theta": "angle", "r_psi": "angle"},
                        what="reference file")

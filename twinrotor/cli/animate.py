@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from twinrotor.cli.common import force_arg, input_paths, out_file
+from twinrotor.cli.common import force_arg, input_paths, log_args, log_notes, out_file
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["add_parser", "run"]
@@ -17,7 +17,9 @@ def add_parser(sub):
                                    "rotors with thrust arrows scaled by their voltage, beside the "
                                    "pitch, yaw (deg) and voltage traces with a moving time cursor. "
                                    "One frame every SPEED/FPS seconds of the run.")
-    p.add_argument("run", metavar="RUN.csv", help="a run's log, as twinrotor simulate --out writes it")
+    p.add_argument("run", metavar="RUN.csv", help="a run's log, as twinrotor simulate --out writes "
+                   "it (or any log with t, theta, psi, u_theta, u_psi: CSV, Parquet, .mat)")
+    log_args(p)
     p.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4",
                    help="the animation: .gif (Pillow) or .mp4 (needs ffmpeg)")
     force_arg(p)
@@ -39,7 +41,8 @@ def run(args) -> int:
     from twinrotor.outdir import write_file
 
     out = out_file(check_output(args.out), "--out", args.force, None, args)
-    log = read_run(args.run)
+    log = read_run(args.run, args.columns, args.rows)
+    log_notes([log])
     frames = frame_times(log.t, args.fps, args.speed, args.start, args.duration)
     u_max, title = _recorded_run(log)
     write_file(out, lambda tmp: animate_run(log, tmp, args.fps, args.speed, args.start,

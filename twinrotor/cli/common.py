@@ -14,7 +14,7 @@ __all__ = [
     'EXIT_INTERNAL', 'debug_flag', 'Parser', 'load_user_files', 'check_environment',
     'showwarning', 'run_command', 'decoder_errors', 'fail', 'CONTROLLER_HELP', 'plugin_arg', 'force_arg', 'out_dir',
     'config_arg', 'choice', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
-    'out_file', 'input_paths',
+    'out_file', 'input_paths', 'log_args', 'log_notes',
 ]
 
 #: Exit status of an internal error (a bug in twinrotor, not refused input); 2 is refused input,
@@ -166,6 +166,26 @@ def out_dir(out, command, files, force):
     owner = OutputDir(out, command, files, force=force)
     owner.check()
     return owner
+
+
+def log_args(p, what="the log's"):
+    """``--columns`` and ``--rows``: how every command that reads logs maps the file's names and
+    units (:func:`twinrotor.logfile.read_signals`)."""
+    p.add_argument("--columns", metavar="NAME=COL,...",
+                   help=f"map {what} column names, with an optional unit: e.g. "
+                        "t=time,theta=pitch[deg] (units in the header, as theta [deg] or t [ms], "
+                        "are honoured too)")
+    p.add_argument("--rows", metavar="NAME,...",
+                   help=f"row order of {what} .mat matrix, each with an optional unit (default "
+                        "t,u_theta,u_psi,theta,psi; e.g. t[ms],u_theta,u_psi,theta[deg],psi[deg])")
+
+
+def log_notes(logs):
+    """Say what the reader converted in each log (units): one ``twinrotor: note:`` line each on
+    standard error (standard output stays the command's, JSON included)."""
+    for log in logs:
+        for note in getattr(log, "notes", ()):
+            print(f"twinrotor: note: {note}", file=sys.stderr)
 
 
 def config_arg(p):

@@ -7,7 +7,8 @@ import math
 from pathlib import Path
 
 from twinrotor.cli.common import (
-    CONTROLLER_HELP, base_config, config_arg, force_arg, out_dir, plugin_arg, split,
+    CONTROLLER_HELP, base_config, config_arg, force_arg, log_args, log_notes, out_dir, plugin_arg,
+    split,
 )
 from twinrotor.errors import TwinrotorInputError
 
@@ -29,10 +30,7 @@ def add_parser(sub):
                                    "theta_meas/psi_meas preferred when present), or a QUARC .mat "
                                    "matrix (--rows).")
     p.add_argument("logs", nargs="+", metavar="LOG", help="log files (.csv, .parquet, .mat)")
-    p.add_argument("--columns", metavar="NAME=COL,...",
-                   help="map the log's column names, e.g. t=time,theta=pitch")
-    p.add_argument("--rows", metavar="NAME,...",
-                   help="row order of a .mat matrix (default t,u_theta,u_psi,theta,psi)")
+    log_args(p)
     p.add_argument("--closed-loop", action="store_true",
                    help="replay the log's references (r_theta, r_psi) in closed loop")
     p.add_argument("--controller", default=None, metavar="NAME|FILE.py",
@@ -68,6 +66,7 @@ def run(args) -> int:
 
         resolve_scheme(args.controller)
     logs = read_logs(args.logs, columns, rows, config.true_plant())
+    log_notes(logs)
     reps = [replay(log, config, args.closed_loop, args.controller) for log in logs]
     figures = []
     if owner is not None:  # after every replay: a refused log leaves no figure, no directory
@@ -79,8 +78,9 @@ def run(args) -> int:
             figures.append(str(rp.plot(plot_dir / f"{stem}_replay.png")))
     if args.json:
         recs = [rp.to_dict() for rp in reps]
-        for rec, f in zip(recs, figures or [None] * len(recs)):
+        for rec, f, log in zip(recs, figures or [None] * len(recs), logs):
             rec["figure"] = f
+            rec["log_notes"] = list(log.notes)
         print(json.dumps({"replays": recs}, indent=2, allow_nan=False))
     else:
         for rp in reps:

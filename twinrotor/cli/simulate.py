@@ -7,7 +7,8 @@ import os
 import sys
 
 from twinrotor.cli.common import (
-    CONTROLLER_HELP, base_config, config_arg, force_arg, input_paths, out_file, plugin_arg,
+    CONTROLLER_HELP, base_config, config_arg, force_arg, input_paths, log_args, out_file,
+    plugin_arg,
 )
 from twinrotor.errors import TwinrotorInputError
 
@@ -90,7 +91,10 @@ def run(args) -> int:
                                       "exclude each other (the file is the disturbance)")
         config = config.with_overrides({"disturbance.kind": "array"})
     w = _load_disturbance_file(args.disturbance_file, config.n_steps)
-    ref = _load_reference_file(args.reference_file, config)
+    ref = _load_reference_file(args.reference_file, config, args.columns, args.rows)
+    if (args.columns or args.rows) and not args.reference_file:
+        raise TwinrotorInputError("--columns and --rows describe --reference-file; "
+                                  "give it")
     if args.seeds is not None:
         if plot or out or animate or w is not None or ref is not None:
             raise TwinrotorInputError("--seeds averages metrics over runs: it takes no --plot, --out, "
@@ -155,8 +159,10 @@ def _config_args(p):
                         "(default), steps, square, sine, chirp, trapezoid, min-jerk, file or a "
                         "registered one")
     p.add_argument("--reference-file", metavar="FILE.csv",
-                   help="references of both axes: a CSV t,r_theta,r_psi (s, rad), interpolated "
-                        "at the samples (sets ref.kind_* = file)")
+                   help="references of both axes: a log with t, r_theta, r_psi (s, rad; CSV, "
+                        "Parquet or .mat; ref_theta, ref_psi as --out writes them; units in the "
+                        "header honoured), interpolated at the samples (sets ref.kind_* = file)")
+    log_args(p, "the reference file's")
     p.add_argument("--seed", type=int, help="seed of the random disturbance")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time (s, default 30)")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period and RK4 step (s, default 0.001)")
@@ -244,34 +250,14 @@ def _load_disturbance_file(path, n=None):
         raise TwinrotorInputError(f"cannot read disturbance file {path}: {exc}") from None
 
 
-def _load_reference_file(path, config):
-    """The ``file`` reference: a CSV with the header ``t,r_theta,r_psi`` (s, rad; other columns
-    ignored), size-checked before it is parsed like a disturbance file, then interpolated at the
-    run's samples (:func:`twinrotor.references.file_samples`)."""
+def _load_reference_file(path, config, columns=None, rows=None):
+    """The ``file`` reference, read by the one log reader
+    (:func:`twinrotor.references.read_reference_file`), interpolated at the run's samples."""
     if path is None:
         return None
-    from twinrotor.limits import check_csv_file
-    from twinrotor.references import file_samples
-    from twinrotor.trailer import check_csv
+    from twinrotor.references import read_reference_file
 
-    try:
-        check_csv_file(path, "reference file")
-        check_csv(path, f"reference file {path}")  # whole: its trailer
-        import pandas as pd
-
-        df = pd.read_csv(path, comment="#")
-        names = {c.split(" [")[0].strip(): c for c in df.columns}
-        missing = [c for c in ("t", "r_theta", "r_psi") if c not in names]
-        if missing:
-            raise ValueError(f"needs the columns t, r_theta, r_psi (s, rad); missing "
-                             f"{', '.join(missing)} (it has {', '.join(map(str, df.columns))})")
-        t = pd.to_numeric(df[names["t"]], errors="coerce").to_numpy(float)
-        v = df[[names["r_theta"], names["r_psi"]]].apply(pd.to_numeric, errors="coerce").to_numpy(float)
-    except TwinrotorInputError:
-        raise
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
-        raise TwinrotorInputError(f"cannot read reference file {path}: {exc}") from None
-    return file_samples(t, v, config.n_steps, config.value("sim.dt"), where=f"reference file {path}")
+    return read_reference_file(path, config.n_steps, config.value("sim.dt"), columns, rows)
 
 
 #: Characters of one CSV cell at most (a double's repr, a sign, spaces and the separator).

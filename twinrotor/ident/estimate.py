@@ -1,14 +1,15 @@
-"""Grey-box output-error estimation of the derived model's parameters from a rig's logs.
+"""Grey-box output-error estimation of the derived model's parameters from a rig's logs, with the
+checks that say when the result is not to be trusted.
 
 The model is the one every other part of twinrotor runs: the Euler-Lagrange dynamics of
 :func:`twinrotor.model.derive.derive_dynamics` integrated by RK4 in the rig's step
 :func:`twinrotor.model.hardware.plant_step`, with the rotors' first-order thrust lag when
-``rotor_lag``, the voltage dead zone of that lag (``actuator.deadzone_*``) when ``deadzone``, and
-the Coulomb friction -F_c tanh(w / 0.01 rad/s) per axis (``friction.coulomb_*``) when ``coulomb``.
-Its parameter vector is the Function input ``p`` (:data:`twinrotor.model.plant.PARAM_NAMES`); the
-free entries are decision variables, scaled as ratios to their starting values (the dead zones and
-Coulomb torques, which may start at 0, as multiples of :data:`HW_SCALE`), the others stay at the
-starting plant and hardware.
+``rotor_lag``, the voltage dead zone of that lag (``actuator.deadzone_*``) when ``deadzone``, the
+Coulomb friction -F_c tanh(w / 0.01 rad/s) per axis (``friction.coulomb_*``) when ``coulomb``,
+and a transport delay per input when ``delay``. Its parameter vector is the Function input ``p``
+(:data:`twinrotor.model.plant.PARAM_NAMES`); the free entries are decision variables, scaled as
+ratios to their starting values (the dead zones, Coulomb torques and delays, which may start at
+0, as multiples of :data:`HW_SCALE`), the others stay at the starting plant and hardware.
 
 Method (multiple shooting, output error)
     Each log is cut into shooting intervals of ``interval`` seconds (default 0.05 s). Inside an
@@ -23,39 +24,70 @@ Method (multiple shooting, output error)
     of the stops is an impact law, not a smooth one, and a body at rest on a stop says nothing of
     its inertia; the intervals on either side of a gap start free segments.
 
+Input delay (``delay``)
+    The plant holds each voltage ``delay_pitch`` (u_theta) or ``delay_yaw`` (u_psi) seconds
+    late: the held input of sample k is sum_j K(s - j) u[k - j], s = delay / dt, K the
+    Catmull-Rom kernel of :func:`twinrotor.ident.replay.delayed_inputs` (a whole number of
+    samples is an exact shift, as the loop's ``sim.io_delay``; between them an interpolation of
+    the held samples, differentiable in the delay). The delays are estimated with the other
+    parameters, between -1 sample and ``delay_max``; ``identified.toml`` gets what the loop can
+    simulate (:func:`twinrotor.ident.replay.io_delay_overrides`), the report the estimates in s.
+
+Validation on data not fitted
+    By default the last :data:`HOLDOUT` (30 %) of each log is held out: the parameters come from
+    the first 70 %, and the model then runs open loop on the rest from an initial state estimated
+    from it (:func:`twinrotor.ident.replay.initial_state`); with ``validate`` (a log of its own)
+    nothing is held out of the estimation logs. The held-out fit is the headline figure
+    (:attr:`Estimate.headline`).
+
 Identifiability (before optimising)
-    The Fisher information of the free parameters (ratios; dead zones and Coulomb torques in
-    units of :data:`HW_SCALE`) is J^T J of the output sensitivities at
-    the starting values, with the node states eliminated interval by interval (the information
-    each interval carries alone, a lower bound of the estimator's). If it is singular or its
-    condition number exceeds :data:`COND_LIMIT`, :func:`identify` refuses, naming the combination
-    that cannot be told apart (the eigenvector of the smallest eigenvalue). The mass ``m_h`` and
-    the centre-of-mass distance ``l_cm`` are fixed by default: inertias, gains, damping and mass
-    scaled together leave the motion unchanged, so one of them must be known (weigh the body,
-    measure the arm).
+    The Fisher information of the free parameters (ratios; dead zones, Coulomb torques and delays
+    in units of :data:`HW_SCALE`) is J^T J of the output sensitivities at the starting values,
+    with the node states eliminated interval by interval (the information each interval carries
+    alone, a lower bound of the estimator's). If it is singular or its condition number exceeds
+    :data:`COND_LIMIT`, :func:`identify` refuses, naming the combination that cannot be told
+    apart (the eigenvector of the smallest eigenvalue). The mass ``m_h`` and the centre-of-mass
+    distance ``l_cm`` are fixed by default: inertias, gains, damping and mass scaled together
+    leave the motion unchanged, so one of them must be known (weigh the body, measure the arm).
 
 Standard errors
-    At the optimum, the covariance of the constrained Gauss-Newton problem: the parameter block of
-    K^-1 [J^T S J] K^-1 with K = [[J^T J, G^T], [G, 0]] (J the residuals' Jacobian, G the
-    continuity constraints', S = diag of each output's residual variance sigma_k^2 estimated from
-    the residuals). This is sigma^2 (J^T J)^-1 of the outputs' sensitivities to the parameters and
-    each segment's initial state, computed without integrating sensitivities over a whole log.
+    **Gauss-Newton** (``se_gn``): at the optimum, the covariance of the constrained Gauss-Newton
+    problem, the parameter block of K^-1 [J^T S J] K^-1 with K = [[J^T J, G^T], [G, 0]] (J the
+    residuals' Jacobian, G the continuity constraints', S = diag of each output's residual
+    variance sigma_k^2 estimated from the residuals). It holds for white residuals. **Robust**
+    (``se``, the default, ``se_robust``): the sandwich covariance of the same linearised
+    estimator with the residuals' correlation in time: the estimate's linear response to the
+    residuals, delta s = sum_t psi_t with psi_t the contribution of sample t, has the covariance
+    of a sum of correlated terms, its long-run covariance
+    (:func:`twinrotor.ident.resid.long_run_covariance`, the Bartlett estimate of the spectrum of
+    psi at frequency zero). With white residuals both agree; with correlated ones (encoder
+    quantisation, a model error) the robust one is the larger. Neither covers the bias of a wrong
+    model class: that is what the residual tests are for.
 
-Open-loop fits (the model on each log from its estimated initial state; a held-out log from the
-initial state of :func:`twinrotor.ident.replay.initial_state`) run
-:func:`twinrotor.ident.replay.open_loop_angles` on :meth:`Estimate.config` with the pitch stops,
-the run ``twinrotor replay --config identified.toml`` makes.
+Checks (:attr:`Estimate.warnings`, each also a ``warnings.warn``)
+    - **residual tests** (:func:`twinrotor.ident.resid.residual_tests`): the residuals' whiteness
+      and their independence of the inputs' past (of the references in closed loop);
+    - **bounds**: an estimate within :data:`BOUND_TOL` (1 %) of a bound of its search range (of
+      the bound's value, or of the parameter's unit where the bound is 0) is a failure
+      (:attr:`Estimate.at_bound`): ``identify`` exits 1 and writes no ``identified.toml`` unless
+      ``--allow-bound``;
+    - **correlations**: a pair of estimates whose correlation exceeds :data:`CORR_LIMIT` (0.99) in
+      magnitude cannot be told apart by the logs;
+    - **closed loop** (:func:`twinrotor.ident.resid.feedback_test`): stated, since an output-error
+      estimate from closed-loop data is consistent only for a correct model class.
 
-Residuals of encoder quantisation alone are strongly correlated in time, which makes the
-standard errors optimistic; they hold for white measurement noise (``scripts/ident_recovery.py``
-measures their coverage).
+Open-loop fits (the model on each log from its estimated initial state) run
+:func:`twinrotor.ident.replay.open_loop_angles` on :meth:`Estimate.to_config` with the pitch stops,
+the run ``twinrotor replay --config identified.toml`` makes, with the delays as estimated.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -67,8 +99,9 @@ from twinrotor.model.hardware import plant_step
 from twinrotor.model.plant import PARAM_NAMES, Plant, RANGES
 
 __all__ = ["DEFAULT_FREE", "ALWAYS_FIXED", "LAG_NAMES", "DEADZONE_NAMES", "COULOMB_NAMES",
-           "HW_SCALE", "COND_LIMIT", "STOP_MARGIN", "Estimate", "LogFit", "free_names", "identify",
-           "fisher_information", "identifiability", "fit_percent", "IPOPT_QUIET"]
+           "DELAY_NAMES", "HW_SCALE", "COND_LIMIT", "STOP_MARGIN", "HOLDOUT", "DELAY_MAX",
+           "BOUND_TOL", "CORR_LIMIT", "UNITS", "Estimate", "LogFit", "Bound", "free_names",
+           "identify", "fisher_information", "identifiability", "fit_percent", "IPOPT_QUIET"]
 
 #: IPOPT's options for silence: no iteration log, no banner (``sb``: "This program contains
 #: Ipopt ..." on the first solve of a process), no timing table; the command prints its own.
@@ -84,9 +117,11 @@ LAG_NAMES = ("tau_pitch", "tau_yaw")
 DEADZONE_NAMES = ("deadzone_pitch", "deadzone_yaw")
 #: The Coulomb friction torques (N m), free with ``coulomb``, stored as ``friction.coulomb_*``.
 COULOMB_NAMES = ("coulomb_pitch", "coulomb_yaw")
-#: The unit of the scaled dead zones (V) and Coulomb torques (N m) that start at 0.
+#: The transport delays (s) of u_theta and u_psi, free with ``delay``.
+DELAY_NAMES = ("delay_pitch", "delay_yaw")
+#: The unit of the scaled dead zones (V), Coulomb torques (N m) and delays (s) that start at 0.
 HW_SCALE = {"deadzone_pitch": 0.1, "deadzone_yaw": 0.1, "coulomb_pitch": 0.01,
-            "coulomb_yaw": 0.01}
+            "coulomb_yaw": 0.01, "delay_pitch": 1e-3, "delay_yaw": 1e-3}
 #: The configuration key of each hardware parameter.
 HW_KEY = {"tau_pitch": "actuator.tau_pitch", "tau_yaw": "actuator.tau_yaw",
           "deadzone_pitch": "actuator.deadzone_pitch", "deadzone_yaw": "actuator.deadzone_yaw",
@@ -95,6 +130,15 @@ HW_KEY = {"tau_pitch": "actuator.tau_pitch", "tau_yaw": "actuator.tau_yaw",
 COND_LIMIT = 1e10
 #: Intervals whose measured pitch comes this close (rad) to a stop are left out.
 STOP_MARGIN = math.radians(0.25)
+#: The fraction of each log held out for validation when no validation log is given.
+HOLDOUT = 0.3
+#: The largest delay searched (s).
+DELAY_MAX = 0.02
+#: An estimate this close to a bound (a fraction of the bound, or of the unit where it is 0)
+#: sits at it.
+BOUND_TOL = 0.01
+#: Pairs of estimates correlated beyond this (in magnitude) are flagged.
+CORR_LIMIT = 0.99
 
 _FREEABLE = tuple(n for n in PARAM_NAMES if n not in ALWAYS_FIXED)
 _TAU_RANGE = (1e-4, 10.0)  # s, as actuator.tau_*
@@ -104,12 +148,24 @@ _HW_NAMES = DEADZONE_NAMES + COULOMB_NAMES  # additive: scaled by HW_SCALE, lowe
 _BYTES_PER_SAMPLE = 2 * 8 * 4
 
 
+def _units():
+    from twinrotor.model.plant import UNITS as PLANT_UNITS
+
+    return dict(PLANT_UNITS, tau_pitch="s", tau_yaw="s", deadzone_pitch="V", deadzone_yaw="V",
+                coulomb_pitch="N m", coulomb_yaw="N m", delay_pitch="s", delay_yaw="s")
+
+
+#: The unit of every parameter identify can free.
+UNITS = _units()
+
+
 @dataclasses.dataclass(frozen=True)
 class LogFit:
     """The model against one log: the open-loop simulation from the estimated initial state.
 
     ``fit`` = (pitch, yaw) fit in percent, 100 (1 - ||y - yhat|| / ||y - mean(y)||) as MATLAB's
-    ``compare``; ``t``, ``y`` measured and ``yhat`` simulated angles (rad, N x 2).
+    ``compare``; ``t``, ``y`` measured and ``yhat`` simulated angles (rad, N x 2);
+    ``held_out`` true for data the estimation did not see.
     """
 
     name: str
@@ -120,22 +176,87 @@ class LogFit:
     fit: tuple
     held_out: bool = False
 
+    def to_dict(self) -> dict:
+        """A JSON-ready record (fit in %)."""
+        return {"log": self.name, "digest": self.digest, "held_out": self.held_out,
+                "samples": int(self.t.size), "t0_s": float(self.t[0]), "t1_s": float(self.t[-1]),
+                "fit_percent": {"theta": _num(self.fit[0]), "psi": _num(self.fit[1])}}
+
+
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """An estimate at a bound of its search range.
+
+    ``name``, ``value`` and ``bound`` (SI), ``side`` "lower" or "upper"."""
+
+    name: str
+    value: float
+    bound: float
+    side: str
+
+    def line(self) -> str:
+        """One line: what sits where and what to do."""
+        unit = UNITS.get(self.name, "")
+        hint = {"delay_pitch": "raise delay_max (--delay-max)",
+                "delay_yaw": "raise delay_max (--delay-max)"}.get(
+            self.name, "the model class is likely wrong (check the residual tests), or fix it "
+                       "(--fix) at a value you know")
+        if self.bound == 0.0 and self.side == "lower":
+            hint = (f"the logs show none, or the model wants a negative one: fix it at 0 (--fix "
+                    f"{self.name}) or drop the option that freed it")
+        return (f"{self.name} = {self.value:.6g} {unit} sits at its {self.side} bound "
+                f"{self.bound:.6g} {unit}: not an estimate; {hint}")
+
 
 @dataclasses.dataclass(frozen=True)
 class Estimate:
-    """The result of :func:`identify`.
+    """The result of :func:`identify`: estimates, their error bars and the checks of their model.
 
-    ``names`` the free parameters (plant fields, then ``tau_pitch``, ``tau_yaw`` with the lag,
-    then the dead zones and Coulomb torques), ``start`` and ``value`` their starting and estimated
-    values (SI), ``se`` the standard errors, ``corr`` the correlation matrix; ``plant`` the
-    identified plant (fixed fields as started), ``tau`` the rotor time constants (s) or None;
-    ``hardware`` the model's hardware as configuration values (``actuator.model``,
-    ``actuator.tau_*``, ``actuator.deadzone_*``, ``friction.model``, ``friction.coulomb_*``:
-    estimated or as started), ``base`` the configuration identify started from; ``sigma`` the
-    residual standard deviation per output (rad); ``fits`` one :class:`LogFit` per log (the
-    held-out one last);
-    ``cond`` the condition number of the scaled Fisher information at the start; ``timings``
-    the seconds of each phase (build, fisher, solve, covariance, fits).
+    Attributes
+    ----------
+    names : tuple of str
+        The free parameters: plant fields, then ``tau_pitch``, ``tau_yaw`` with the lag, the
+        dead zones, the Coulomb torques, the delays ``delay_pitch``, ``delay_yaw``.
+    start, value : ndarray
+        Their starting and estimated values (SI, :data:`UNITS`).
+    se : ndarray
+        The robust standard errors (residuals correlated in time allowed for; the default).
+    se_gn : ndarray
+        The Gauss-Newton standard errors (white residuals).
+    corr, corr_gn : ndarray
+        The correlation matrices of the robust and the Gauss-Newton covariance.
+    plant : Plant
+        The identified plant (fixed fields as started).
+    tau : tuple or None
+        The rotor time constants (s).
+    delay : tuple or None
+        The estimated delays of u_theta, u_psi (s), with ``delay``.
+    sigma : ndarray
+        The residual standard deviation per output (rad).
+    fits : tuple of LogFit
+        Each estimation log, then the held-out data.
+    residual_tests : tuple of ResidualTest
+        :func:`twinrotor.ident.resid.residual_tests` of the estimation residuals.
+    feedback : Feedback
+        Whether the logs are closed-loop data.
+    at_bound : tuple of Bound
+        The estimates at a bound of their search range (a failure).
+    warnings : tuple of str
+        Every check that failed, one line each.
+    cond : float
+        The condition number of the scaled Fisher information at the start.
+    converged, status, iterations
+        IPOPT's verdict.
+    seconds, timings
+        The wall time in all and per phase (build, fisher, solve, covariance, fits).
+    interval, n_intervals, n_left_out
+        The shooting intervals (s, kept, left out at the stops).
+    bandwidth : int
+        The robust covariance's window (samples); ``bandwidth_capped`` when held at its limit.
+    hardware : dict
+        The model's hardware as configuration values (estimated or as started).
+    base : Config
+        The configuration identify started from.
     """
 
     names: tuple
@@ -158,35 +279,131 @@ class Estimate:
     timings: dict = dataclasses.field(default_factory=dict)
     hardware: dict = dataclasses.field(default_factory=dict)
     base: object = None
+    se_gn: np.ndarray | None = None
+    corr_gn: np.ndarray | None = None
+    delay: tuple | None = None
+    residual_tests: tuple = ()
+    feedback: object = None
+    at_bound: tuple = ()
+    warnings: tuple = ()
+    bandwidth: int = 1
+    bandwidth_capped: bool = False
+    dt: float = 0.0
 
-    def config(self, base=None):
+    @property
+    def se_robust(self) -> np.ndarray:
+        """The robust standard errors (the same as :attr:`se`)."""
+        return self.se
+
+    @property
+    def headline(self) -> tuple:
+        """The fit (pitch, yaw, %) on data the estimation did not see: the mean over the
+        held-out fits; the estimation logs' where nothing was held out (:attr:`headline_kind`)."""
+        fits = [f.fit for f in self.fits if f.held_out] or [f.fit for f in self.fits]
+        return tuple(float(np.mean([f[j] for f in fits])) for j in range(2))
+
+    @property
+    def headline_kind(self) -> str:
+        """``"held-out"`` or ``"estimation"``: which data :attr:`headline` is of."""
+        return "held-out" if any(f.held_out for f in self.fits) else "estimation"
+
+    @property
+    def residuals_white(self) -> bool:
+        """Every residual test passed."""
+        return all(t.passed for t in self.residual_tests)
+
+    @property
+    def failed(self) -> tuple:
+        """The reasons not to write the result (an estimate at a bound, no convergence)."""
+        out = [] if self.converged else [f"the fit did not converge ({self.status} after "
+                                         f"{self.iterations} iterations)"]
+        return tuple(out + [b.line() for b in self.at_bound])
+
+    def to_config(self, base=None):
         """The configuration of the identified model: ``base`` (default: :attr:`base`, else the
         defaults; the rig's sensors, stops and start the logs came from) with the identified
-        plant and :attr:`hardware`. ``--config identified.toml`` is this configuration."""
+        plant, :attr:`hardware` and the delay the loop can simulate
+        (:func:`twinrotor.ident.replay.io_delay_overrides`). ``--config identified.toml`` is this
+        configuration.
+
+        Parameters
+        ----------
+        base : Config, optional
+            The rig's configuration to put the identified model in.
+
+        Returns
+        -------
+        Config
+        """
         from twinrotor.params import Config
 
         base = base or self.base or Config()
         cfg = dataclasses.replace(base, plant=self.plant, perturb={})
-        return cfg.with_overrides(self.hardware)
+        return cfg.with_overrides({**self.hardware, **self.delay_overrides(cfg)[0]})
+
+    config = to_config
+
+    def delay_overrides(self, base=None) -> tuple:
+        """``(overrides, note)`` of the estimated delays (:func:`twinrotor.ident.replay.
+        io_delay_overrides`); ``({}, "")`` without ``delay``."""
+        from twinrotor.ident.replay import io_delay_overrides
+
+        if self.delay is None:
+            return {}, ""
+        return io_delay_overrides(self.delay, base or self.base or _default_config())
 
     def table(self):
-        """Rows ``(name, start, estimate, se, se %)``."""
-        return [(n, s, v, e, 100.0 * e / abs(v)) for n, s, v, e in
+        """Rows ``(name, start, estimate, se, se %)`` with the robust s.e."""
+        return [(n, s, v, e, 100.0 * e / abs(v) if v else math.inf) for n, s, v, e in
                 zip(self.names, self.start, self.value, self.se)]
+
+    def to_dict(self) -> dict:
+        """The result as a JSON-ready record (SI units; the checks with their values)."""
+        ov, note = self.delay_overrides()
+        return {
+            "parameters": {n: {"unit": UNITS.get(n, ""), "start": float(s), "value": float(v),
+                               "se": _num(e), "se_gn": _num(g),
+                               "se_percent": _num(100 * e / abs(v)) if v else None}
+                           for n, s, v, e, g in zip(self.names, self.start, self.value, self.se,
+                                                    self.se_gn if self.se_gn is not None
+                                                    else self.se)},
+            "correlation": {"names": list(self.names), "robust": _matrix(self.corr),
+                            "gauss_newton": _matrix(self.corr_gn)},
+            "delay_s": None if self.delay is None else [float(d) for d in self.delay],
+            "delay_config": ov, "delay_note": note,
+            "headline_fit_percent": {"data": self.headline_kind,
+                                     "theta": _num(self.headline[0]),
+                                     "psi": _num(self.headline[1])},
+            "fits": [f.to_dict() for f in self.fits],
+            "residual_tests": [t.to_dict() for t in self.residual_tests],
+            "residuals_white": self.residuals_white,
+            "closed_loop": None if self.feedback is None else {
+                "closed_loop": self.feedback.closed_loop, "references": self.feedback.references,
+                "feedback_detected": self.feedback.detected,
+                "F": [_num(v) for v in self.feedback.f], "p": [_num(v) for v in self.feedback.p],
+                "text": self.feedback.text()},
+            "at_bound": [dataclasses.asdict(b) for b in self.at_bound],
+            "warnings": list(self.warnings), "failed": list(self.failed),
+            "sigma_rad": [float(v) for v in self.sigma], "condition_number": _num(self.cond),
+            "converged": self.converged, "status": self.status, "iterations": self.iterations,
+            "seconds": self.seconds, "interval_s": self.interval, "intervals": self.n_intervals,
+            "intervals_left_out": self.n_left_out, "robust_bandwidth_samples": self.bandwidth,
+            "robust_bandwidth_capped": self.bandwidth_capped, "hardware": dict(self.hardware),
+        }
 
 
 def free_names(free=(), fix=(), rotor_lag: bool = False, deadzone: bool = False,
-               coulomb: bool = False) -> tuple:
+               coulomb: bool = False, delay: bool = False) -> tuple:
     """The free parameters: :data:`DEFAULT_FREE` plus ``free`` minus ``fix`` (plant field names),
     then :data:`LAG_NAMES` with ``rotor_lag``, :data:`DEADZONE_NAMES` with ``deadzone`` (which
     needs the lag: the dead zone acts on the lag's voltage, as in
-    :func:`twinrotor.model.hardware.plant_step`), :data:`COULOMB_NAMES` with ``coulomb``. An
-    unknown name is refused with the valid ones."""
+    :func:`twinrotor.model.hardware.plant_step`), :data:`COULOMB_NAMES` with ``coulomb``,
+    :data:`DELAY_NAMES` with ``delay``. An unknown name is refused with the valid ones."""
     if deadzone and not rotor_lag:
         raise TwinrotorInputError("--deadzone: the dead zone acts on the rotors' thrust lag "
                                   "(actuator.model = lag, as the simulation models it); add "
                                   "--rotor-lag")
-    valid = _FREEABLE + LAG_NAMES + _HW_NAMES
+    valid = _FREEABLE + LAG_NAMES + _HW_NAMES + DELAY_NAMES
     for opt, keys in (("--free", free), ("--fix", fix)):
         bad = [k for k in keys if k not in valid]
         if bad:
@@ -196,7 +413,8 @@ def free_names(free=(), fix=(), rotor_lag: bool = False, deadzone: bool = False,
                                       f"{', '.join(valid)}")
         for group, flag, on in ((LAG_NAMES, "--rotor-lag", rotor_lag),
                                 (DEADZONE_NAMES, "--deadzone", deadzone),
-                                (COULOMB_NAMES, "--coulomb", coulomb)):
+                                (COULOMB_NAMES, "--coulomb", coulomb),
+                                (DELAY_NAMES, "--delay", delay)):
             keys_in = [k for k in keys if k in group]
             if keys_in and not on:
                 raise TwinrotorInputError(f"{opt} {', '.join(keys_in)}: estimated only with "
@@ -206,7 +424,7 @@ def free_names(free=(), fix=(), rotor_lag: bool = False, deadzone: bool = False,
         raise TwinrotorInputError(f"{', '.join(both)} both in --free and --fix")
     names = [n for n in _FREEABLE if (n in DEFAULT_FREE or n in free) and n not in fix]
     for group, on in ((LAG_NAMES, rotor_lag), (DEADZONE_NAMES, deadzone),
-                      (COULOMB_NAMES, coulomb)):
+                      (COULOMB_NAMES, coulomb), (DELAY_NAMES, delay)):
         if on:
             names += [n for n in group if n not in fix]
     if not names:
@@ -217,22 +435,35 @@ def free_names(free=(), fix=(), rotor_lag: bool = False, deadzone: bool = False,
 def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = False,
              tau0=None, validate=None, interval: float = 0.05, cond_limit: float = COND_LIMIT,
              max_iter: int = 100, deadzone: bool = False, coulomb: bool = False,
-             base=None) -> Estimate:
-    """Estimate the free parameters of the derived model from ``logs`` (see the module docstring).
+             base=None, delay: bool = False, delay_max: float = DELAY_MAX, holdout=None,
+             lags=None, columns=None, rows=None) -> Estimate:
+    """Estimate the free parameters of the derived model from ``logs`` and check the result (see
+    the module docstring).
 
     Parameters
     ----------
-    logs : sequence of :class:`twinrotor.ident.logs.Log`
-        The experiments; one shared parameter vector.
+    logs : sequence of Log or of paths
+        The experiments (:class:`twinrotor.ident.logs.Log`, or files read by
+        :func:`twinrotor.ident.logs.read_logs`); one shared parameter vector.
     plant : Plant, optional
         The starting plant (default: ``base``'s, the Table-3 preset); the fixed fields stay at
         its values.
     free : sequence of str, optional
         The free parameters (default :func:`free_names` with ``rotor_lag``, ``deadzone``,
-        ``coulomb``).
+        ``coulomb``, ``delay``).
     rotor_lag : bool
         Model each rotor's thrust as a first-order lag, time constants starting at ``tau0`` (s;
         default ``base``'s ``actuator.tau_*``).
+    tau0 : sequence of float, optional
+        The lags' starting values (s).
+    validate : Log or path, optional
+        A log of its own for validation (then nothing is held out of ``logs``).
+    interval : float
+        Length of a shooting interval (s).
+    cond_limit : float
+        The largest condition number of the Fisher information accepted.
+    max_iter : int
+        IPOPT's iteration limit.
     deadzone : bool
         Estimate the voltage dead zones (V, with ``rotor_lag``); without, they stay at
         ``base``'s ``actuator.deadzone_*`` (0 by default).
@@ -241,28 +472,63 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         ``friction.coulomb_*`` (with ``friction.model = coulomb``; else none).
     base : Config, optional
         The configuration of the rig the logs came from: the start and fixed values of the
-        hardware, and the base of :meth:`Estimate.config`.
-    validate : Log, optional
-        A held-out log, simulated open loop from its estimated initial state.
-    interval : float
-        Length of a shooting interval (s).
+        hardware, and the base of :meth:`Estimate.to_config`.
+    delay : bool
+        Estimate a transport delay per input (s), from -1 sample to ``delay_max``.
+    delay_max : float
+        The largest delay searched (s).
+    holdout : float, optional
+        The fraction of each log held out for validation (default :data:`HOLDOUT` without
+        ``validate``, 0 with it).
+    lags : int, optional
+        The lags of the residual tests (samples; default 0.1 s of samples, at least 25).
+    columns, rows : optional
+        How to read ``logs`` given as paths (:func:`twinrotor.ident.logs.read_logs`).
+
+    Returns
+    -------
+    Estimate
+        The estimates with both standard errors, the fits (held-out last), the residual tests
+        and the checks; :attr:`Estimate.failed` says why it is not a result (bound, no
+        convergence), :attr:`Estimate.warnings` what not to trust.
 
     Raises
     ------
     TwinrotorInputError
         A bad log or option, or free parameters that the logs cannot tell apart (the
         combination named).
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> log = tr.Log.from_result(tr.simulate("pid", tr.Config.rig("quanser")))  # doctest: +SKIP
+    >>> est = tr.identify([log], rotor_lag=True)                                  # doctest: +SKIP
+    >>> est.headline, est.residuals_white, est.to_config()                        # doctest: +SKIP
     """
+    from twinrotor.ident import resid
     from twinrotor.params import Config
 
     t_start = time.perf_counter()
     base = base or Config()
     plant = plant or base.plant
+    logs = _as_logs(logs, columns, rows, plant)
+    if not logs:
+        raise TwinrotorInputError("identify needs at least one log")
+    if validate is not None and not hasattr(validate, "u"):
+        validate = _as_logs([validate], columns, rows, plant)[0]
     names = (tuple(free) if free is not None else
-             free_names(rotor_lag=rotor_lag, deadzone=deadzone, coulomb=coulomb))
+             free_names(rotor_lag=rotor_lag, deadzone=deadzone, coulomb=coulomb, delay=delay))
     if any(n in LAG_NAMES + DEADZONE_NAMES for n in names) and not rotor_lag:
         raise TwinrotorInputError("tau_pitch/tau_yaw and the dead zones are free only with "
                                   "rotor_lag")
+    delay = delay or any(n in DELAY_NAMES for n in names)
+    if not (math.isfinite(delay_max) and delay_max > 0):
+        raise TwinrotorInputError(f"--delay-max {delay_max!r}: must be a positive number of "
+                                  "seconds")
+    if holdout is None:
+        holdout = 0.0 if validate is not None else HOLDOUT
+    if not (0.0 <= float(holdout) < 0.9):
+        raise TwinrotorInputError(f"--holdout {holdout!r}: must be a fraction in [0, 0.9)")
     tau0 = tuple(base.value(HW_KEY[n]) for n in LAG_NAMES) if tau0 is None else tuple(tau0)
     coulomb_on = coulomb or any(n in COULOMB_NAMES for n in names)
     if base.value("friction.model") == "coulomb":
@@ -272,9 +538,14 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         hw0 = {n: (base.value(HW_KEY[n]) if n in DEADZONE_NAMES else 0.0) for n in _HW_NAMES}
     if not rotor_lag:
         hw0.update({n: 0.0 for n in DEADZONE_NAMES})  # no lag: the dead zone does not act
-    logs = list(logs)
-    if not logs:
-        raise TwinrotorInputError("identify needs at least one log")
+    from twinrotor.ident.replay import io_delay_seconds
+
+    d0 = io_delay_seconds(base)
+    hw0.update({n: d0 for n in DELAY_NAMES})
+    for j, log in enumerate(logs):
+        _check_log(log, f"log {j + 1} ({log.name})")
+    splits = _splits(logs, float(holdout), interval)
+    fit_logs = [log.slice(0, k) if k < log.n else log for log, k in zip(logs, splits)]
     clock = [time.perf_counter()]
     timings = {}
 
@@ -282,18 +553,18 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
         clock.append(time.perf_counter())
         timings[what] = clock[-1] - clock[-2]
 
-    prob = _Problem(logs, plant, names, rotor_lag, np.asarray(tau0, float), interval, hw0,
-                    coulomb_on)
+    prob = _Problem(fit_logs, plant, names, rotor_lag, np.asarray(tau0, float), interval, hw0,
+                    coulomb_on, delay, float(delay_max))
     lap("build")
     info = fisher_information(prob)
     cond = identifiability(info, names, cond_limit)
     lap("fisher")
     sol = prob.solve(max_iter)
     lap("solve")
-    est, se, corr, sigma = prob.covariance(sol)
+    cov = prob.covariance(sol)
     lap("covariance")
+    est = cov["s"]
     values = est * prob.scale
-    se_phys = se * np.abs(prob.scale)
     new_plant = prob.plant_of(est)
     tau = prob.tau_of(est) if rotor_lag else None
     hw = prob.hw_of(est)
@@ -304,21 +575,52 @@ def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = Fals
     if coulomb_on:
         hardware["friction.model"] = "coulomb"
         hardware.update({HW_KEY[n]: hw[n] for n in COULOMB_NAMES})
-    out = Estimate(names=names, start=prob.start.copy(), value=values, se=se_phys, corr=corr,
-                   plant=new_plant, tau=tau, sigma=sigma, fits=(), cond=cond,
-                   converged=sol["converged"], status=sol["status"], iterations=sol["iter"],
-                   seconds=0.0, interval=prob.M * prob.h, n_intervals=prob.n_int,
-                   n_left_out=prob.n_left_out, timings=timings, hardware=hardware, base=base)
-    # the fits with the model as replay runs it (the pitch stops on: the rig has them)
-    model = out.config().with_overrides({"stops.model": "on"})
-    fits = [_log_fit(log, model, *prob.first_node(sol, j), False) for j, log in enumerate(logs)]
-    if validate is not None:
-        from twinrotor.ident.replay import initial_state
+    delays = tuple(hw[n] for n in DELAY_NAMES) if delay else None
+    # the residual tests, of the estimation residuals, segment by segment
+    segs = cov["segments"]
+    refs = all(log.closed_loop for log in fit_logs)
+    fb = resid.feedback_test(np.vstack([log.u for log in fit_logs]),
+                             np.vstack([log.y for log in fit_logs]), refs)
+    signals = [(fit_logs[j].r if refs else fit_logs[j].u)[a:b] for j, a, b, _ in segs]
+    tests = resid.residual_tests([e for _, _, _, e in segs], signals,
+                                 ("r_theta", "r_psi") if refs else ("u_theta", "u_psi"),
+                                 prob.h, lags, skip_zero=fb.closed_loop and not refs)
+    lap("tests")
+    out = Estimate(names=names, start=prob.start.copy(), value=values,
+                   se=cov["se"] * np.abs(prob.scale), corr=cov["corr"], plant=new_plant, tau=tau,
+                   sigma=cov["sigma"], fits=(), cond=cond, converged=sol["converged"],
+                   status=sol["status"], iterations=sol["iter"], seconds=0.0,
+                   interval=prob.M * prob.h, n_intervals=prob.n_int, n_left_out=prob.n_left_out,
+                   timings=timings, hardware=hardware, base=base,
+                   se_gn=cov["se_gn"] * np.abs(prob.scale), corr_gn=cov["corr_gn"],
+                   delay=delays, residual_tests=tests, feedback=fb,
+                   at_bound=prob.at_bounds(est), bandwidth=cov["bandwidth"],
+                   bandwidth_capped=cov["capped"], dt=prob.h)
+    # the fits with the model as replay runs it (the pitch stops on: the rig has them), the
+    # delays as estimated
+    model = out.to_config().with_overrides({"stops.model": "on"})
+    fits = [_log_fit(log, model, *prob.first_node(sol, j), False, delays)
+            for j, log in enumerate(fit_logs)]
+    from twinrotor.ident.replay import initial_state
 
+    for j, (log, k) in enumerate(zip(logs, splits)):
+        if k >= log.n:
+            continue
+        # the held-out part from the estimated state where the estimation's last interval ends
+        x_end, e = prob.last_state(sol, j)
+        if k - e > prob.M:  # that interval was left out (at a stop): from the held-out data
+            x_end, e = initial_state(log, model, delay=delays, start=k), k
+        fits.append(_log_fit(log, model, x_end, e, True, delays, keep=k))
+    if validate is not None:
         _check_log(validate, "--validate")
-        fits.append(_log_fit(validate, model, initial_state(validate, model), 0, True))
+        fits.append(_log_fit(validate, model, initial_state(validate, model, delay=delays), 0,
+                             True, delays))
     lap("fits")
-    return dataclasses.replace(out, fits=tuple(fits), seconds=time.perf_counter() - t_start)
+    out = dataclasses.replace(out, fits=tuple(fits))
+    lines = _warnings(out)
+    for line in lines:
+        warnings.warn(line, stacklevel=2)
+    return dataclasses.replace(out, warnings=tuple(lines), seconds=time.perf_counter() - t_start)
 
 
 def fisher_information(prob) -> np.ndarray:
@@ -370,7 +672,10 @@ def fit_percent(y, yhat) -> tuple:
 class _Problem:
     """The multiple-shooting problem of a set of logs."""
 
-    def __init__(self, logs, plant, names, lag, tau0, interval, hw0, coulomb):
+    def __init__(self, logs, plant, names, lag, tau0, interval, hw0, coulomb, delay=False,
+                 delay_max=DELAY_MAX):
+        from twinrotor.ident.replay import delay_taps
+
         for j, log in enumerate(logs):
             _check_log(log, f"log {j + 1} ({log.name})")
         h = logs[0].dt
@@ -383,19 +688,25 @@ class _Problem:
         self.nx = NX + (2 if lag else 0)
         self.nq = len(names)
         p0 = plant.vector()
-        self.tau0, self.hw0, self.coulomb = tau0, dict(hw0), coulomb
+        self.tau0, self.hw0, self.coulomb, self.delay = tau0, dict(hw0), coulomb, delay
+        self.delay_max = delay_max
         self.start = np.array([tau0[LAG_NAMES.index(n)] if n in LAG_NAMES else
-                               hw0[n] if n in _HW_NAMES else
+                               hw0[n] if n in _HW_NAMES + DELAY_NAMES else
                                p0[PARAM_NAMES.index(n)] for n in names])
-        # a ratio to the start; the dead zones and Coulomb torques, which may start at 0, in units
-        self.scale = np.array([HW_SCALE[n] if n in _HW_NAMES and s == 0 else s
-                               for n, s in zip(names, self.start)])
+        # a ratio to the start; the dead zones and Coulomb torques, which may start at 0, and the
+        # delays in units
+        self.scale = np.array([HW_SCALE[n] if (n in _HW_NAMES and s == 0) or n in DELAY_NAMES
+                               else s for n, s in zip(names, self.start)])
         self.s0 = self.start / self.scale
         if np.any(self.scale == 0):
             zero = [n for n, s in zip(names, self.scale) if s == 0]
             raise TwinrotorInputError(f"free parameter(s) {', '.join(zero)} start at 0: the "
                                       "estimate is a ratio to the start; start elsewhere (--plant)")
         self.p0 = p0
+        # the taps of the delayed inputs: from -1 sample to delay_max
+        self.taps = delay_taps(-1.0, delay_max / h) if delay else (0, 0)
+        jlo, jhi = self.taps
+        self.W = M + jhi - jlo
         # intervals: (log index, first sample); kept unless the pitch reaches a stop
         kept, left_out = [], 0
         lim = plant.theta_max - STOP_MARGIN
@@ -419,13 +730,17 @@ class _Problem:
         # continuity: interval a ends where interval b starts
         self.links = [(a, a + 1) for a in range(len(kept) - 1)
                       if kept[a + 1][0] == kept[a][0] and kept[a + 1][1] == kept[a][1] + M]
-        self.U = np.hstack([logs[j].u[k:k + M].T for j, k in kept])
+        # each interval's voltages: its M samples, or with a delay the window of samples
+        # k - jhi .. k + M - 1 - jlo its delayed inputs read (the log's ends repeated)
+        self.U = np.hstack([logs[j].u[np.clip(np.arange(k - jhi, k - jhi + self.W), 0,
+                                              logs[j].n - 1)].T for j, k in kept])
         self.Y = np.hstack([logs[j].y[k:k + M].T for j, k in kept])
         self._build()
 
     # the parameter vector of the model from the scaled free parameters s -----------------------
     def _model_params(self, s):
-        """(p, hw) of :func:`~twinrotor.model.hardware.plant_step` from the scaled s."""
+        """(p, hw, delays) of the model from the scaled s: ``p`` and ``hw`` of
+        :func:`~twinrotor.model.hardware.plant_step`, the delays (s) of u_theta and u_psi."""
         p = [ca.DM(v) for v in self.p0]
         hw = {**{n: ca.DM(v) for n, v in zip(LAG_NAMES, self.tau0)},
               **{n: ca.DM(v) for n, v in self.hw0.items()}}
@@ -436,7 +751,7 @@ class _Problem:
                 p[PARAM_NAMES.index(n)] = s[i] * self.scale[i]
         hwv = ca.vertcat(*[hw[n] for n in LAG_NAMES + DEADZONE_NAMES], 0, *[hw[n] for n in
                                                                              COULOMB_NAMES])
-        return ca.vertcat(*p), hwv
+        return ca.vertcat(*p), hwv, ca.vertcat(*[hw[n] for n in DELAY_NAMES])
 
     def plant_of(self, s):
         vals = {n: float(s[i] * self.scale[i]) for i, n in enumerate(self.names)
@@ -456,29 +771,43 @@ class _Problem:
         return tuple(tau)
 
     def hw_of(self, s):
-        """The dead zones and Coulomb torques: estimated or as started."""
+        """The dead zones, Coulomb torques and delays: estimated or as started."""
         hw = {n: float(v) for n, v in self.hw0.items()}
         for i, n in enumerate(self.names):
-            if n in _HW_NAMES:
+            if n in _HW_NAMES + DELAY_NAMES:
                 hw[n] = float(s[i] * self.scale[i])
         return hw
 
     def _build(self):
+        from twinrotor.ident.replay import delay_kernel
+
         M, nx, nq = self.M, self.nx, self.nq
         x0 = ca.SX.sym("x0", nx)
-        U = ca.SX.sym("U", 2, M)
+        U = ca.SX.sym("U", 2, self.W)
         Y = ca.SX.sym("Y", 2, M)
         s = ca.SX.sym("s", nq)
-        p, hw = self._model_params(s)
+        p, hw, dly = self._model_params(s)
         step = plant_step(self.lag, False, self.coulomb)
+        if self.delay:  # u_eff[k] = sum_j K(d / h - j) u[k - j], the window's column k - j + jhi
+            jlo, jhi = self.taps
+            wts = {j: ca.vertcat(delay_kernel(dly[0] / self.h - j), delay_kernel(dly[1] / self.h - j))
+                   for j in range(jlo, jhi + 1)}
+
+            def held(k):
+                return sum((wts[j] * U[:, k - j + jhi] for j in range(jlo, jhi + 1)),
+                           ca.SX.zeros(2))
+        else:
+            def held(k):
+                return U[:, k]
         x, res = x0, []
         for k in range(M):
             res.append(Y[:, k] - x[:2])
+            uk = held(k)
             if self.lag:
-                xn, vn, _ = step(x[:NX], x[NX:], U[:, k], ca.SX.zeros(2), p, hw, self.h)
+                xn, vn, _ = step(x[:NX], x[NX:], uk, ca.SX.zeros(2), p, hw, self.h)
                 x = ca.vertcat(xn, vn)
             else:
-                x = step(x, U[:, k], U[:, k], ca.SX.zeros(2), p, hw, self.h)[0]
+                x = step(x, uk, uk, ca.SX.zeros(2), p, hw, self.h)[0]
         R = ca.vec(ca.horzcat(*res))  # sample by sample: theta, psi
         z = ca.vertcat(x0, s)
         jx, jr = ca.jacobian(x, z), ca.jacobian(R, z)
@@ -548,6 +877,39 @@ class _Problem:
                          optimize=True)
         return A - corr
 
+    def bounds(self):
+        """The scaled search range of each free parameter: its field's valid range within 1/50
+        to 50 times the start; dead zones and Coulomb torques 0 to 50 units; delays -1 sample to
+        delay_max."""
+        lo, hi = np.empty(self.nq), np.empty(self.nq)
+        for i, n in enumerate(self.names):
+            if n in DELAY_NAMES:
+                lo[i], hi[i] = -self.h / self.scale[i], self.delay_max / self.scale[i]
+                continue
+            if n in _HW_NAMES:  # >= 0, at most 50 units (5 V, 0.5 N m from 0)
+                lo[i], hi[i] = 0.0, max(50.0, 2.0 * self.s0[i])
+                continue
+            a_, b_ = _TAU_RANGE if n in LAG_NAMES else RANGES[n]
+            a, b = sorted((a_ / self.start[i], b_ / self.start[i]))
+            lo[i], hi[i] = max(a, -50.0 if a < 0 else 0.02), min(b, 50.0)
+        return lo, hi
+
+    def at_bounds(self, s) -> tuple:
+        """The estimates within :data:`BOUND_TOL` of a bound (module docstring)."""
+        lo, hi = self.bounds()
+        out = []
+        for i, n in enumerate(self.names):
+            v = float(s[i] * self.scale[i])
+            unit = HW_SCALE.get(n, abs(float(self.start[i])) or 1.0)
+            for side, b in (("lower", lo[i]), ("upper", hi[i])):
+                b = float(b * self.scale[i])
+                if self.scale[i] < 0:
+                    side = "upper" if side == "lower" else "lower"
+                tol = BOUND_TOL * (abs(b) if b != 0 else unit)
+                if abs(v - b) <= tol:
+                    out.append(Bound(n, v, b, side))
+        return tuple(out)
+
     def solve(self, max_iter):
         opts = {**IPOPT_QUIET, "ipopt.max_iter": max_iter, "ipopt.tol": 1e-10,
                 "ipopt.acceptable_tol": 1e-7,
@@ -555,13 +917,7 @@ class _Problem:
         solver = ca.nlpsol("S", "ipopt", self.nlp, opts)
         lbx = np.full(self.w.numel(), -np.inf)
         ubx = np.full(self.w.numel(), np.inf)
-        for i, n in enumerate(self.names):  # the field's valid range, within 1/50..50 of the start
-            if n in _HW_NAMES:  # >= 0, at most 50 units (5 V, 0.5 N m from 0)
-                lbx[i], ubx[i] = 0.0, max(50.0, 2.0 * self.s0[i])
-                continue
-            lo, hi = _TAU_RANGE if n in LAG_NAMES else RANGES[n]
-            a, b = sorted((lo / self.start[i], hi / self.start[i]))
-            lbx[i], ubx[i] = max(a, -50.0 if a < 0 else 0.02), min(b, 50.0)
+        lbx[:self.nq], ubx[:self.nq] = self.bounds()
         ng = self.g.numel()
         res = solver(x0=self.w0(), lbx=lbx, ubx=ubx, lbg=np.zeros(ng), ubg=np.zeros(ng))
         st = solver.stats()
@@ -576,9 +932,36 @@ class _Problem:
         x = sol["w"][self.nq + idx * self.nx: self.nq + (idx + 1) * self.nx]
         return x, k
 
+    def last_state(self, sol, j):
+        """The estimated state at the end of log j's last kept interval, and that sample."""
+        idx = max(i for i, (jj, _) in enumerate(self.kept) if jj == j)
+        k = self.kept[idx][1]
+        x = sol["w"][self.nq + idx * self.nx: self.nq + (idx + 1) * self.nx]
+        xe, _ = self.F(x, self.U[:, idx * self.W:(idx + 1) * self.W],
+                       self.Y[:, idx * self.M:(idx + 1) * self.M], sol["w"][:self.nq])
+        return np.asarray(xe).ravel(), k + self.M
+
+    def segments(self):
+        """The contiguous runs of kept intervals: ``[(log index, first sample, end sample,
+        first interval, intervals), ...]``."""
+        out, i = [], 0
+        while i < self.n_int:
+            j, k = self.kept[i]
+            m = 1
+            while (i + m < self.n_int and self.kept[i + m][0] == j
+                   and self.kept[i + m][1] == k + m * self.M):
+                m += 1
+            out.append((j, k, k + m * self.M, i, m))
+            i += m
+        return out
+
     def covariance(self, sol):
+        """The estimate's Gauss-Newton and robust covariance (module docstring), and the
+        residuals by segment."""
         import scipy.sparse as sp
         import scipy.sparse.linalg as spl
+
+        from twinrotor.ident.resid import long_run_covariance
 
         w = sol["w"]
         s = w[:self.nq]
@@ -597,11 +980,26 @@ class _Problem:
         E[np.arange(self.nq), np.arange(self.nq)] = 1.0
         X = spl.splu(K).solve(E)[:nw]
         wts = np.tile(sigma2, r.size // 2)
-        JX = Jr @ X
-        cov = JX.T @ (wts[:, None] * JX)
-        se = np.sqrt(np.diag(cov))
-        corr = cov / np.outer(se, se)
-        return s, se, corr, np.sqrt(sigma2)
+        JX = np.asarray(Jr @ X)
+        cov_gn = JX.T @ (wts[:, None] * JX)
+        # the linearised estimator: delta s = JX^T r = sum over samples of psi_t
+        psi = (JX.reshape(-1, 2, self.nq) * r.reshape(-1, 2, 1)).sum(axis=1)
+        res = r.reshape(-1, 2)
+        segs, resid_segs, psi_segs = self.segments(), [], []
+        for j, a, b, i0, m in segs:
+            rows = slice(i0 * self.M, (i0 + m) * self.M)
+            resid_segs.append(res[rows])
+            psi_segs.append(psi[rows])
+        cov_rob, bw, capped = long_run_covariance(psi_segs)
+        out = {"s": s, "sigma": np.sqrt(sigma2), "r": r, "bandwidth": bw, "capped": capped,
+               "segments": [(j, a, b, e) for (j, a, b, _, _), e in zip(segs, resid_segs)]}
+        for key, cov in (("gn", cov_gn), ("rob", cov_rob)):
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                corr = cov / np.outer(se, se)
+            out["se_gn" if key == "gn" else "se"] = se
+            out["corr_gn" if key == "gn" else "corr"] = corr
+        return out
 
 
 def _to_scipy(m):
@@ -698,13 +1096,90 @@ def _check_log(log, what):
                                   f"(steps {dt.min():g} to {dt.max():g} s)")
 
 
-def _log_fit(log, model, x0, k, held_out):
-    """The open-loop run of ``model`` (a configuration) on ``log`` from its sample k, state x0."""
+def _log_fit(log, model, x0, k, held_out, delay=None, keep=None):
+    """The open-loop run of ``model`` (a configuration) on ``log`` from its sample k, state x0
+    (the inputs before k feed the delays), scored from sample ``keep`` (default k) on."""
     from twinrotor.ident.replay import open_loop_angles
 
-    r = getattr(log, "r", None)
-    sub = dataclasses.replace(log, t=log.t[k:], u=log.u[k:], y=log.y[k:],
-                              **({"r": r[k:]} if r is not None else {})) if k else log
     with np.errstate(all="ignore"):
-        yhat = open_loop_angles(sub, model, x0)
-    return LogFit(log.name, log.digest, sub.t, sub.y, yhat, fit_percent(sub.y, yhat), held_out)
+        yhat = open_loop_angles(log, model, x0, delay=delay, start=k)
+    keep = k if keep is None else keep
+    yhat = yhat[keep - k:]
+    return LogFit(log.name, log.digest, log.t[keep:], log.y[keep:], yhat,
+                  fit_percent(log.y[keep:], yhat), held_out)
+
+
+def _as_logs(logs, columns, rows, plant):
+    """Logs, the paths among them read (:func:`twinrotor.ident.logs.read_logs`)."""
+    from twinrotor.ident.logs import read_logs
+
+    if isinstance(logs, (str, os.PathLike)) or hasattr(logs, "u"):
+        logs = [logs]
+    out = []
+    for item in logs:
+        out += [item] if hasattr(item, "u") else read_logs([item], columns, rows, plant)
+    return out
+
+
+def _splits(logs, holdout, interval):
+    """The first held-out sample of each log (n where nothing is held out); a held-out part
+    needs at least two shooting intervals and so does the part estimated from."""
+    out = []
+    for log in logs:
+        if holdout <= 0:
+            out.append(log.n)
+            continue
+        k = int(round((1.0 - holdout) * log.n))
+        need = 2 * max(2, int(round(interval / log.dt))) + 1
+        if k < need or log.n - k < need:
+            raise TwinrotorInputError(
+                f"log {log.name}: {log.n} samples are too few to hold {100 * holdout:.0f} % out "
+                f"for validation (each part needs {need}: two shooting intervals); a longer log, "
+                "--holdout 0 or --validate LOG")
+        out.append(k)
+    return out
+
+
+def _warnings(est) -> list:
+    """The lines of every check that failed (module docstring)."""
+    lines = [t.line() for t in est.residual_tests if not t.passed]
+    n = len(est.names)
+    for name, corr in (("", est.corr), (" (Gauss-Newton)", est.corr_gn)):
+        if corr is None:
+            continue
+        for i in range(n):
+            for j in range(i + 1, n):
+                c = corr[i, j]
+                if np.isfinite(c) and abs(c) > CORR_LIMIT and not (
+                        name and abs(est.corr[i, j]) > CORR_LIMIT):
+                    lines.append(f"{est.names[i]} and {est.names[j]} are correlated {c:+.4f}"
+                                 f"{name}: the logs cannot tell them apart; fix one (--fix) or "
+                                 "log a richer experiment")
+    lines += [b.line() for b in est.at_bound]
+    if est.bandwidth_capped:
+        lines.append(f"the residuals are correlated over more than a fifth of the logs: the "
+                     f"robust standard errors (window {est.bandwidth} samples) are themselves "
+                     "uncertain")
+    if not est.converged:
+        lines.append(f"the fit did not converge ({est.status} after {est.iterations} iterations)")
+    note = est.delay_overrides()[1]
+    if note:
+        lines.append(note)
+    return lines
+
+
+def _default_config():
+    from twinrotor.params import Config
+
+    return Config()
+
+
+def _num(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _matrix(m):
+    if m is None:
+        return None
+    return [[_num(v) for v in row] for row in np.asarray(m)]

@@ -1,16 +1,29 @@
-"""An informative closed-loop experiment on the rig, and what it will pin down.
+"""An informative closed-loop experiment on the rig, designed within the voltage limits, and what
+it will pin down.
 
-:func:`experiment` runs the configuration (``--rig quanser``: encoders, rotor lag, stops, the
-start on the lower stop) under a controller (PID by default) with references that excite both
-axes within the pitch range and the voltage limits:
+:func:`excite` runs the configuration (``--rig quanser``: encoders, rotor lag, stops, the start on
+the lower stop) under a controller (PID by default) with references that excite both axes within
+the pitch range, ``signal``:
 
-- pitch: a chirp about :data:`PITCH_OFFSET` of amplitude :data:`PITCH_AMPLITUDE`, from
-  :data:`F0` to :data:`F1` Hz over the first 80 % of the run (gravity at several angles, damping
-  and inertia over a decade of frequency);
-- yaw: a square wave of amplitude :data:`YAW_AMPLITUDE` and period ``duration / 6`` (the yaw
-  inertia and damping from its steps, the cross gains from both axes moving together), its phase
-  drawn from ``seed`` (which seeds the measurement noise too, ``sensor.seed``, when
-  ``sensor.noise_*`` > 0).
+- ``"chirp"`` (default): pitch a chirp about :data:`PITCH_OFFSET` of amplitude
+  :data:`PITCH_AMPLITUDE` from :data:`F0` to :data:`F1` Hz, yaw a chirp of amplitude
+  :data:`YAW_AMPLITUDE` from :data:`YAW_F0` to :data:`YAW_F1` Hz, both over the first 80 % of the
+  run and then at their last frequency (gravity at several angles, damping and inertia over a
+  decade of frequency, the cross gains from both axes moving at different frequencies);
+- ``"multisine"``: periodic multisines for a frequency response (:mod:`twinrotor.ident.frf`): a
+  period of ``duration / 6`` (2 to 10 s) repeated, pitch on the odd harmonics of the period up to
+  :data:`MULTISINE_F1` Hz, yaw on the even ones up to :data:`MULTISINE_YAW_F1` Hz (zippered:
+  each frequency excites one axis), amplitudes falling as 1 / f (the voltages then about flat in
+  frequency above the loop's bandwidth), Schroeder's phases (a low crest factor), faded in over
+  the first second; the peaks :data:`PITCH_AMPLITUDE` and :data:`YAW_AMPLITUDE`. Run as the
+  ``file`` reference kind (the log holds it: ``simulate --reference-file LOG`` runs it again).
+
+**Within the voltage limits**: the run is simulated, and while an axis's voltage sits at its
+limit in more than :data:`SATURATION` (1 %) of the samples after the first :data:`SETTLE`
+seconds (the lift-off from the stop saturates whatever the amplitude), that axis's amplitude is
+scaled by :data:`SHRINK` and the run repeated, at most :data:`DESIGN_RUNS` times
+(:attr:`Experiment.scale`, :attr:`Experiment.saturated`). ``seed`` seeds the measurement noise
+(``sensor.seed``, when ``sensor.noise_*`` > 0) and the multisine's phases' offsets.
 
 The log (:class:`~twinrotor.ident.logs.Log`, written by :func:`write_log`) holds the applied
 voltages, the encoders' angles and the references.
@@ -39,10 +52,13 @@ import numpy as np
 
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["experiment", "experiment_config", "write_log", "predicted_errors", "Prediction",
-           "fisher_work",
-           "FREE", "PINNED", "PITCH_OFFSET", "PITCH_AMPLITUDE", "YAW_AMPLITUDE", "F0", "F1"]
+__all__ = ["excite", "Experiment", "experiment_config", "multisine_reference", "write_log",
+           "predicted_errors", "Prediction", "fisher_work", "SIGNALS", "FREE", "PINNED",
+           "PITCH_OFFSET", "PITCH_AMPLITUDE", "YAW_AMPLITUDE", "F0", "F1", "YAW_F0", "YAW_F1",
+           "MULTISINE_F1", "MULTISINE_YAW_F1", "SATURATION", "SETTLE", "SHRINK", "DESIGN_RUNS"]
 
+#: The experiments :func:`excite` designs.
+SIGNALS = ("chirp", "multisine")
 #: The parameters the experiment is to identify (m_h, g and the limits fixed: module docstring).
 FREE = ("K_pp", "K_py", "K_yp", "K_yy", "D_p", "D_y", "l_cm", "J_p", "J_y")
 #: Relative standard error above which a parameter is not pinned down.
@@ -50,44 +66,208 @@ PINNED = 0.01
 PITCH_OFFSET = math.radians(0.0)  # rad
 PITCH_AMPLITUDE = math.radians(20.0)  # rad
 YAW_AMPLITUDE = math.radians(15.0)  # rad
-F0, F1 = 0.05, 0.8  # Hz
+F0, F1 = 0.05, 0.8  # Hz, the pitch chirp
+YAW_F0, YAW_F1 = 0.03, 0.4  # Hz, the yaw chirp
+MULTISINE_F1, MULTISINE_YAW_F1 = 5.0, 5.0  # Hz, the multisines' highest lines
+#: The largest share of samples an axis's voltage may sit at its limit (after SETTLE).
+SATURATION = 0.01
+#: The first seconds (the lift-off from the stop) are not counted by the design.
+SETTLE = 1.0
+#: The factor an axis's amplitude is scaled by while its voltage saturates too often.
+SHRINK = 0.75
+#: The most runs of the design.
+DESIGN_RUNS = 6
 
 
-def experiment_config(config, duration: float = 60.0, seed: int = 0):
-    """``config`` with the experiment's references and ``duration`` (module docstring)."""
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """The result of :func:`excite`.
+
+    Attributes
+    ----------
+    log : Log
+        The log a rig would have recorded (applied voltages, encoders' angles, references).
+    result : SimulationResult
+        The run.
+    config : Config
+        Its configuration (``sim.duration``, the references, ``sensor.seed``).
+    signal : str
+        ``"chirp"`` or ``"multisine"``.
+    scale : tuple of float
+        The amplitudes' scale per axis (pitch, yaw) the design settled on (1: as designed).
+    amplitude : tuple of float
+        The references' peak amplitudes (rad).
+    saturated : tuple of float
+        The share of samples each voltage sits at its limit, over the whole log.
+    saturated_after_settle : tuple of float
+        The same after the first :data:`SETTLE` seconds (what the design bounds).
+    runs : int
+        The simulations the design took.
+    reference : ndarray or None
+        The multisine's samples (N x 2, rad), passed to the loop as the ``file`` reference.
+    """
+
+    log: object
+    result: object
+    config: object
+    signal: str
+    scale: tuple
+    amplitude: tuple
+    saturated: tuple
+    saturated_after_settle: tuple
+    runs: int
+    reference: np.ndarray | None = None
+
+    @property
+    def within_limits(self) -> bool:
+        """Each voltage at its limit in at most :data:`SATURATION` of the samples after the
+        lift-off."""
+        return all(s <= SATURATION for s in self.saturated_after_settle)
+
+    def summary(self) -> str:
+        """One line: the signal, the amplitudes, the saturation."""
+        return (f"{self.signal} references, peak {math.degrees(self.amplitude[0]):.3g} deg pitch, "
+                f"{math.degrees(self.amplitude[1]):.3g} deg yaw (scale {self.scale[0]:.3g}, "
+                f"{self.scale[1]:.3g}; {self.runs} design run(s)); voltage at its limit in "
+                f"{100 * self.saturated[0]:.2g} % (u_theta), {100 * self.saturated[1]:.2g} % "
+                f"(u_psi) of the samples ({100 * self.saturated_after_settle[0]:.2g} %, "
+                f"{100 * self.saturated_after_settle[1]:.2g} % after the first {SETTLE:g} s; "
+                f"target at most {100 * SATURATION:g} %)")
+
+
+def experiment_config(config, duration: float = 60.0, seed: int = 0, signal: str = "chirp",
+                      scale=(1.0, 1.0)):
+    """``config`` with the experiment's references and ``duration`` (module docstring); the
+    amplitudes scaled by ``scale`` (pitch, yaw)."""
     if not (math.isfinite(duration) and duration > 0):
         raise TwinrotorInputError(f"--duration {duration!r}: must be a positive number of seconds")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise TwinrotorInputError(f"--seed {seed!r}: must be a whole number >= 0")
-    phase = float(np.random.default_rng(int(seed)).uniform(0.0, 2.0 * math.pi))
-    return config.with_overrides({
-        "sim.duration": float(duration),
-        "ref.kind_pitch": "chirp", "ref.offset_pitch": PITCH_OFFSET,
-        "ref.amplitude_pitch": PITCH_AMPLITUDE, "ref.f0_pitch": F0, "ref.f1_pitch": F1,
-        "ref.chirp_duration_pitch": 0.8 * float(duration),
-        "ref.kind_yaw": "square", "ref.amplitude_yaw": YAW_AMPLITUDE,
-        "ref.period_yaw": float(duration) / 6.0, "ref.phase_yaw": phase,
-        "sensor.seed": int(seed),
-    })
+    if signal not in SIGNALS:
+        raise TwinrotorInputError(f"--signal {signal!r}: unknown; valid: {', '.join(SIGNALS)}")
+    over = {"sim.duration": float(duration), "sensor.seed": int(seed)}
+    if signal == "chirp":
+        over.update({
+            "ref.kind_pitch": "chirp", "ref.offset_pitch": PITCH_OFFSET,
+            "ref.amplitude_pitch": PITCH_AMPLITUDE * scale[0], "ref.f0_pitch": F0,
+            "ref.f1_pitch": F1, "ref.chirp_duration_pitch": 0.8 * float(duration),
+            "ref.kind_yaw": "chirp", "ref.offset_yaw": 0.0,
+            "ref.amplitude_yaw": YAW_AMPLITUDE * scale[1], "ref.f0_yaw": YAW_F0,
+            "ref.f1_yaw": YAW_F1, "ref.chirp_duration_yaw": 0.8 * float(duration)})
+    else:
+        over.update({"ref.kind_pitch": "file", "ref.kind_yaw": "file"})
+    return config.with_overrides(over)
 
 
-def experiment(config, controller="pid", duration: float = 60.0, seed: int = 0):
-    """Run the experiment: ``(log, result)``, the checked :class:`~twinrotor.ident.logs.Log`
-    (warnings for voltage-limit stretches) and the :class:`~twinrotor.result.SimulationResult`."""
+def multisine_reference(n: int, dt: float, seed: int = 0, scale=(1.0, 1.0)) -> np.ndarray:
+    """The multisine references (n x 2, rad) of ``signal="multisine"`` (module docstring)."""
+    duration = n * dt
+    period = min(10.0, max(2.0, duration / 6.0))
+    period = max(2, int(round(period / dt))) * dt
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(int(seed))
+    out = np.empty((n, 2))
+    for i, (odd, f1, peak) in enumerate(((True, MULTISINE_F1, PITCH_AMPLITUDE),
+                                         (False, MULTISINE_YAW_F1, YAW_AMPLITUDE))):
+        k = np.arange(1 if odd else 2, int(f1 * period) + 1, 2)
+        m = k.size
+        phase = -math.pi * np.arange(m) * (np.arange(m) + 1) / m + rng.uniform(0, 2 * math.pi)
+        amp = 1.0 / k
+        r = (amp[:, None] * np.sin(2 * math.pi * k[:, None] / period * t[None, :]
+                                   + phase[:, None])).sum(axis=0)
+        one = (amp[:, None] * np.sin(2 * math.pi * k[:, None] / period
+                                     * np.arange(int(round(period / dt)))[None, :] * dt
+                                     + phase[:, None])).sum(axis=0)
+        r *= peak * scale[i] / np.max(np.abs(one))
+        fade = np.clip(t / SETTLE, 0.0, 1.0)
+        out[:, i] = r * (0.5 - 0.5 * np.cos(math.pi * fade))
+    out[:, 0] += PITCH_OFFSET
+    return out
+
+
+def excite(config=None, controller="pid", duration: float = 60.0, seed: int = 0,
+           signal: str = "chirp") -> Experiment:
+    """Design and run the experiment within the voltage limits (module docstring).
+
+    Parameters
+    ----------
+    config : Config, optional
+        The rig (default ``Config.rig("quanser")``).
+    controller : str or Scheme
+        The controller that flies it (default PID).
+    duration : float
+        Its length (s).
+    seed : int
+        The measurement noise's seed and the multisine's phases.
+    signal : str
+        ``"chirp"`` or ``"multisine"``.
+
+    Returns
+    -------
+    Experiment
+        The log, the run, the design's scale and saturation.
+
+    Raises
+    ------
+    TwinrotorInputError
+        A bad option, or a run that diverged.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> exp = tr.excite(duration=5.0)
+    >>> exp.log.n, exp.signal
+    (5000, 'chirp')
+    """
     from twinrotor.closed_loop import simulate
     from twinrotor.ident.logs import check_log
+    from twinrotor.params import Config
 
-    cfg = experiment_config(config, duration, seed)
-    fisher_work(cfg.n_steps, len(FREE))  # before the run: the prediction's memory too
-    res = simulate(controller, cfg)
-    if res.diverged:
-        raise TwinrotorInputError(f"the experiment diverged under {res.controller} at t = "
-                                  f"{res.metrics['t_diverged']:.4g} s: no log")
-    t = res.t
-    log = check_log(t, np.column_stack([res["u_theta"], res["u_psi"]]),
-                    np.column_stack([res["theta_meas"], res["psi_meas"]]), "excite", "",
-                    np.column_stack([res["ref_theta"], res["ref_psi"]]), cfg.true_plant())
-    return log, res
+    config = Config.rig("quanser") if config is None else config
+    scale = [1.0, 1.0]
+    experiment_config(config, duration, seed, signal, scale)  # the options, before any run
+    for run in range(1, DESIGN_RUNS + 1):
+        cfg = experiment_config(config, duration, seed, signal, scale)
+        fisher_work(cfg.n_steps, len(FREE))  # before the run: the prediction's memory too
+        ref = (multisine_reference(cfg.n_steps, cfg.value("sim.dt"), seed, scale)
+               if signal == "multisine" else None)
+        res = simulate(controller, cfg, reference=ref)
+        if res.diverged:
+            raise TwinrotorInputError(f"the experiment diverged under {res.controller} at t = "
+                                      f"{res.metrics['t_diverged']:.4g} s: no log")
+        plant = cfg.true_plant()
+        u = np.column_stack([res["u_theta"], res["u_psi"]])
+        at = np.abs(u) >= np.array([plant.u_p_max, plant.u_y_max]) * (1 - 1e-9)
+        late = res.t >= SETTLE
+        sat = tuple(float(v) for v in at.mean(axis=0))
+        sat_late = tuple(float(v) for v in (at[late].mean(axis=0) if late.any()
+                                             else np.zeros(2)))
+        over = [i for i in range(2) if sat_late[i] > SATURATION]
+        if not over or run == DESIGN_RUNS:
+            break
+        for i in over:
+            scale[i] *= SHRINK
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = check_log(res.t, u, np.column_stack([res["theta_meas"], res["psi_meas"]]),
+                        "excite", "", np.column_stack([res["ref_theta"], res["ref_psi"]]),
+                        cfg.true_plant())
+    # a voltage that saturates only while lifting off the stop: in the design's summary, not a
+    # warning about the log
+    lift_off = [f"{name} sits at its limit" for i, name in enumerate(("u_theta", "u_psi"))
+                if not at[late, i].any()]
+    for w in caught:
+        if not any(text in str(w.message) for text in lift_off):
+            warnings.warn(w.message, stacklevel=2)
+    amp = (PITCH_AMPLITUDE * scale[0], YAW_AMPLITUDE * scale[1])
+    if any(v > SATURATION for v in sat_late):
+        warnings.warn(f"excite: after {run} design runs a voltage still sits at its limit in "
+                      f"{100 * max(sat_late):.2g} % of the samples after the lift-off (target "
+                      f"{100 * SATURATION:g} %): a gentler controller or a smaller experiment",
+                      stacklevel=2)
+    return Experiment(log, res, cfg, signal, tuple(scale), amp, sat, sat_late, run, ref)
 
 
 def write_log(log, path, comments=()) -> None:

@@ -38,12 +38,17 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.ident.logs import ANGLE_TOL, Log
 
 __all__ = ["Replay", "replay", "fit_percent", "initial_state", "open_loop_angles", "sample_map",
-           "initial_thrust", "hardware_vector", "step_options", "RATE_SAMPLES"]
+           "initial_thrust", "hardware_vector", "step_options", "delayed_inputs", "delay_kernel",
+           "delay_taps", "io_delay_supported", "io_delay_seconds", "io_delay_overrides",
+           "IO_DELAY_KEY", "RATE_SAMPLES"]
 
 #: Samples of the least-squares line that estimates the initial rates (the model takes out the
 #: acceleration, so the window can be long enough to average the encoders' quantisation).
 RATE_SAMPLES = 50
 _OUTPUTS = (("theta", "pitch"), ("psi", "yaw"))
+#: The loop's transport delay on the command path, in whole samples of ``sim.dt`` (the plant
+#: holds u_{k-d}); a configuration key of the closed loop where this version has it.
+IO_DELAY_KEY = "sim.io_delay"
 
 
 @dataclasses.dataclass
@@ -123,7 +128,8 @@ def fit_percent(y, y_hat) -> float:
     return 100.0 * (1.0 - num / den)
 
 
-def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndarray:
+def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES, delay=None,
+                  start: int = 0) -> np.ndarray:
     """x0 = [theta, psi, theta_dot, psi_dot] of a log (rad, rad/s) and, with a rotor lag, the two
     thrust voltages (V): the first sample's angles; the rest by least squares of the first
     ``samples`` samples' angles.
@@ -136,26 +142,32 @@ def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndar
     thrust, not the first command). A log that starts on the lower stop of a rig with stops and
     rotor lag starts there at rest, unpowered (the rig's start): rates and thrust zero. Without
     ``config``, the rates are the slopes of least-squares lines through the first samples.
+
+    ``start``: the state at that sample instead of the first (a held-out part of a log: the
+    inputs before it feed the delay); ``delay``: the inputs' delays (s, :func:`delayed_inputs`;
+    default the configuration's, :func:`io_delay_seconds`).
     """
-    m = max(2, min(samples, log.n))
-    tt = log.t[:m] - log.t[0]
-    x_rest = np.array([log.y[0, 0], log.y[0, 1], 0.0, 0.0])
+    m = max(2, min(samples, log.n - start))
+    tt = log.t[start:start + m] - log.t[start]
+    ys = log.y[start:start + m]
+    x_rest = np.array([ys[0, 0], ys[0, 1], 0.0, 0.0])
     if config is None:
         A = np.column_stack([np.ones(m), tt])
-        coef, *_ = np.linalg.lstsq(A, log.y[:m], rcond=None)
+        coef, *_ = np.linalg.lstsq(A, ys, rcond=None)
         return np.concatenate([x_rest[:2], coef[1]])
     lag = config.value("actuator.model") == "lag"
-    xv = np.concatenate([x_rest, initial_thrust(log, config)])
-    if _starts_unpowered(log, config):  # at rest on the stop, the rotors off
+    u = _model_inputs(log, config, delay)
+    xv = np.concatenate([x_rest, initial_thrust(log, config, start, u)])
+    if start == 0 and _starts_unpowered(log, config):  # at rest on the stop, the rotors off
         return xv
     free = [2, 3] + ([4, 5] if lag else [])
-    jac = _head_jacobian(log, config, m)
+    jac = _head_jacobian(u[start:start + m], log.dt, config, m)
     with np.errstate(all="ignore"):
         for _ in range(4):  # Gauss-Newton: the angles are nearly linear in rates and thrust
             yhat, J = jac(xv)
-            res = (log.y[:m] - np.asarray(yhat).T).ravel()
+            res = (ys - np.asarray(yhat).T).ravel()
             if not np.all(np.isfinite(res)):
-                return initial_state(log, None, samples)
+                return initial_state(log.slice(start), None, samples)
             J = np.asarray(J)[:, free]
             step, *_ = np.linalg.lstsq(J, res, rcond=1e-10)
             xv[free] += step
@@ -164,32 +176,118 @@ def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES) -> np.ndar
     return xv if lag else xv[:4]
 
 
-def open_loop_angles(log: Log, config, x0=None, p=None) -> np.ndarray:
-    """The model's angles (N x 2, rad) driven by the log's voltages from ``x0`` (default
-    :func:`initial_state`); ``p`` the parameter vector (default ``config.true_plant()``).
+def open_loop_angles(log: Log, config, x0=None, p=None, delay=None, start: int = 0) -> np.ndarray:
+    """The model's angles (rad) driven by the log's voltages from ``x0`` (default
+    :func:`initial_state`) at sample ``start``: (N - start) x 2; ``p`` the parameter vector
+    (default ``config.true_plant()``).
 
     ``x0`` = [theta, psi, theta_dot, psi_dot], the thrust voltages then from
     :func:`initial_thrust`, or with the two thrust voltages appended (6 values; an estimated
-    state, as ``identify``'s shooting nodes)."""
+    state, as ``identify``'s shooting nodes). The plant holds the voltages of ``delay`` seconds
+    earlier (per input, :func:`delayed_inputs`; default the configuration's
+    :func:`io_delay_seconds`), the log's first voltage before its start."""
     plant = config.true_plant()
-    x0 = initial_state(log, config) if x0 is None else np.asarray(x0, float).ravel()
+    u = _model_inputs(log, config, delay)
+    if x0 is None:
+        x0 = initial_state(log, config, delay=delay, start=start)
+    x0 = np.asarray(x0, float).ravel()
     p = plant.vector() if p is None else np.asarray(p, float)
-    xv0 = x0 if x0.size == 6 else np.concatenate([x0, initial_thrust(log, config)])
+    xv0 = x0 if x0.size == 6 else np.concatenate([x0, initial_thrust(log, config, start, u)])
     lag, stops, coulomb = step_options(config)
-    F = sample_map(lag, stops, log.n - 1, coulomb)
-    X = F(xv0, log.u[:-1].T, p, hardware_vector(config), log.dt)
+    n = log.n - start
+    if n < 2:
+        return x0[None, :2].copy()
+    F = sample_map(lag, stops, n - 1, coulomb)
+    X = F(xv0, u[start:-1].T, p, hardware_vector(config), log.dt)
     X = np.asarray(X)
     ang = np.vstack([x0[:2], X[0:2].T])
     return ang
 
 
-def initial_thrust(log: Log, config) -> np.ndarray:
-    """The rotors' thrust voltages (V) at the first sample: zero when the log starts on the lower
-    stop with stops on (the rig starts there unpowered), else the first command (as if held there
-    before the log). Without a rotor lag they are the first command."""
-    if _starts_unpowered(log, config):
+def delay_kernel(x):
+    """The weight of a tap ``x`` samples away in the delayed input (Keys' cubic convolution
+    kernel, a = -1/2: Catmull-Rom): 1 at x = 0, 0 at the other whole samples, zero beyond 2
+    samples, continuously differentiable. CasADi expressions or numbers."""
+    ax = ca.fabs(x)
+    return ca.if_else(ax < 1, (1.5 * ax - 2.5) * ax * ax + 1,
+                      ca.if_else(ax < 2, ((-0.5 * ax + 2.5) * ax - 4) * ax + 2, 0))
+
+
+def delay_taps(s_min: float, s_max: float) -> tuple:
+    """``(first, last)`` tap (samples) the delayed input reads for delays of ``s_min`` to
+    ``s_max`` samples."""
+    return int(math.floor(s_min)) - 1, int(math.ceil(s_max)) + 1
+
+
+def delayed_inputs(u, delay, dt: float) -> np.ndarray:
+    """The voltages the plant holds (N x 2, V) when the log's ``u`` (N x 2) reach it ``delay``
+    seconds late (per input; sub-sample by interpolation of the held samples,
+    u_eff[k] = sum_j K(s - j) u[k - j], s = delay / dt, K :func:`delay_kernel`: a whole number of
+    samples is an exact shift, u[k - s], as the loop's ``sim.io_delay``); before the log's start
+    the first voltage, after its end the last."""
+    u = np.asarray(u, float)
+    delay = np.broadcast_to(np.asarray(delay, float), (u.shape[1],))
+    if not np.any(delay):
+        return u
+    n = u.shape[0]
+    out = np.empty_like(u)
+    k = np.arange(n)
+    for i, d in enumerate(delay):
+        s = d / dt
+        if abs(s - round(s)) < 1e-9:  # a whole number of samples: the shift itself
+            out[:, i] = u[np.clip(k - int(round(s)), 0, n - 1), i]
+            continue
+        lo, hi = delay_taps(s, s)
+        js = np.arange(lo, hi + 1)
+        w = [float(delay_kernel(ca.DM(float(s - j)))) for j in js]
+        out[:, i] = sum(wj * u[np.clip(k - j, 0, n - 1), i] for wj, j in zip(w, js) if wj)
+    return out
+
+
+def io_delay_supported() -> bool:
+    """This version's loop simulates a transport delay on the command path (:data:`IO_DELAY_KEY`)."""
+    from twinrotor.components import PARAMS
+
+    return IO_DELAY_KEY in PARAMS.params
+
+
+def io_delay_seconds(config) -> float:
+    """The configuration's delay on the command path (s): ``sim.io_delay`` samples of
+    ``sim.dt`` (0 where the loop has no such key)."""
+    if not io_delay_supported():
+        return 0.0
+    return float(config.value(IO_DELAY_KEY)) * float(config.value("sim.dt"))
+
+
+def io_delay_overrides(delay, config) -> tuple:
+    """``(overrides, note)``: the configuration values that make the loop simulate the delays
+    ``delay`` (s, per input) -- ``sim.io_delay``, one whole number of samples of ``sim.dt`` for
+    both inputs, the mean rounded -- and a line saying what was rounded or what cannot be
+    simulated ("" when the delays are simulated as estimated)."""
+    delay = np.asarray(delay, float).ravel()
+    dt = float(config.value("sim.dt"))
+    samples = np.maximum(delay, 0.0) / dt
+    whole = int(round(float(np.mean(samples))))
+    text = ", ".join(f"{1e3 * d:.3g} ms" for d in delay)
+    if not io_delay_supported():
+        return {}, (f"the estimated delays ({text}) are not simulated: this version's loop has no "
+                    f"{IO_DELAY_KEY}")
+    note = ""
+    if np.any(np.abs(samples - whole) > 0.25):
+        note = (f"{IO_DELAY_KEY} = {whole} samples of {dt:g} s simulates the estimated delays "
+                f"({text}) rounded to one whole number of samples for both inputs")
+    return {IO_DELAY_KEY: whole}, note
+
+
+def initial_thrust(log: Log, config, start: int = 0, u=None) -> np.ndarray:
+    """The rotors' thrust voltages (V) at sample ``start``: zero when the log starts on the lower
+    stop with stops on (the rig starts there unpowered), else the command the plant holds there
+    (``u``, the delayed inputs; default the log's; as if held there before the log). Without a
+    rotor lag they are that command."""
+    if start == 0 and _starts_unpowered(log, config):
         return np.zeros(2)
-    return np.asarray(log.u[0], float)
+    u = log.u if u is None else u
+    return np.asarray(u[start], float)
 
 
 def hardware_vector(config) -> list:
@@ -213,11 +311,45 @@ def sample_map(lag: bool, stops: bool, n: int, coulomb: bool = False) -> ca.Func
     return f.mapaccum("replay", n, [0], [0])
 
 
-def replay(log: Log, config=None, closed_loop: bool = False, controller=None) -> Replay:
-    """Replay ``log`` against the model of ``config`` (module docstring)."""
+def replay(log, config=None, closed_loop: bool = False, controller=None, columns=None,
+           rows=None) -> Replay:
+    """Replay a log against the model of ``config`` (module docstring).
+
+    Parameters
+    ----------
+    log : Log or path
+        The log (:class:`~twinrotor.ident.logs.Log`), or a file read by
+        :func:`twinrotor.ident.logs.read_logs` with ``columns`` and ``rows``.
+    config : Config, optional
+        The model (default the defaults; ``Estimate.to_config()`` for an identified one).
+    closed_loop : bool
+        Run the log's references through ``controller`` and the model instead of its voltages.
+    controller : str or Scheme, optional
+        The closed loop's controller (default PID).
+    columns, rows : optional
+        How to read a path (``--columns``, ``--rows``).
+
+    Returns
+    -------
+    Replay
+        The model's angles beside the measured ones, the fit per output, notes.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> cfg = tr.Config().with_overrides({"sim.duration": 1.0})
+    >>> log = tr.Log.from_result(tr.simulate("pid", cfg))
+    >>> rp = tr.replay(log, cfg)
+    >>> rp.fit["theta"] > 99.0
+    True
+    """
     from twinrotor.params import Config
 
     config = config or Config()
+    if not hasattr(log, "u"):
+        from twinrotor.ident.logs import read_log
+
+        log = read_log(log, columns, rows, config.true_plant())
     plant = config.true_plant()
     notes = []
     if closed_loop:
@@ -291,16 +423,24 @@ def _starts_unpowered(log, config):
             and log.y[0, 0] <= -config.true_plant().theta_max + ANGLE_TOL)
 
 
-def _head_jacobian(log, config, m):
+def _head_jacobian(u, dt, config, m):
     """``xv -> (angles (2 x m), d vec(angles^T) / d xv)``: the model from the first sample over the
-    first m samples (rows theta, psi sample by sample)."""
+    first m samples of the inputs ``u`` (rows theta, psi sample by sample)."""
     lag, stops, coulomb = step_options(config)
     F = sample_map(lag, stops, m - 1, coulomb)
     xv = ca.MX.sym("xv", 6)
-    X = F(xv, log.u[:m - 1].T, config.true_plant().vector(), hardware_vector(config), log.dt)
+    X = F(xv, u[:m - 1].T, config.true_plant().vector(), hardware_vector(config), dt)
     ang = ca.horzcat(xv[:2], X[0:2, :])
     f = ca.Function("head", [xv], [ang, ca.jacobian(ca.vec(ang), xv)])
     return lambda x: [np.asarray(a) for a in f(x)]
+
+
+def _model_inputs(log, config, delay=None):
+    """The voltages the model's plant holds: the log's, ``delay`` seconds late (default the
+    configuration's delay on the command path)."""
+    if delay is None:
+        delay = io_delay_seconds(config)
+    return delayed_inputs(log.u, delay, log.dt)
 
 
 def _rms(e):
