@@ -15,7 +15,8 @@ case  log                                                                    ide
 3     solve_ivp, 50 ms lag + 4 ms delay, 0.03 deg noise                       --rotor-lag
 4     the same log                                                           --rotor-lag --delay
 5     40 ms lag + 0.02 N m yaw Coulomb friction, 0.5 mrad noise              --rotor-lag
-6     solve_ivp, 50 ms lag + 4 ms delay + 0.02 N m yaw Coulomb friction      --rotor-lag --delay
+6     solve_ivp, 50 ms lag + 4 ms delay + 0.02 N m yaw Coulomb friction      --rotor-lag
+7     the same log                                                           --rotor-lag --delay
 ====  =====================================================================  ==================
 
 For each: per parameter the error, the Gauss-Newton and the robust s.e. and the error in units of
@@ -31,7 +32,7 @@ from the nominal plant and a 50 ms lag over ``--seeds`` seeds: the worst error p
 coverage of 3 Gauss-Newton and 3 robust s.e., the spread of the estimates against the mean s.e.,
 the share of seeds whose residual tests fired, the time per log.
 
-    python scripts/ident_recovery.py                       # the six mismatch cases (~15 min)
+    python scripts/ident_recovery.py                       # the seven mismatch cases (~20 min)
     python scripts/ident_recovery.py --cases 1,2           # some of them
     python scripts/ident_recovery.py --study exact         # 20 seeds of 60 s (about 15 min)
     python scripts/ident_recovery.py --quick               # 10 s logs (both studies: 3 seeds)
@@ -71,6 +72,9 @@ CASES = {
     5: (dict(tau=(0.04, 0.04), coulomb=(0.0, 0.02), noise=(5e-4, 5e-4)), dict(rotor_lag=True),
         "40 ms lag + 0.02 N m yaw Coulomb (not freed), 0.5 mrad noise"),
     6: (dict(tau=(0.05, 0.05), delay=0.004, coulomb=(0.0, 0.02), integrator="ivp"),
+        dict(rotor_lag=True),
+        "solve_ivp, 50 ms lag + 4 ms delay + 0.02 N m yaw Coulomb (not freed), no --delay"),
+    7: (dict(tau=(0.05, 0.05), delay=0.004, coulomb=(0.0, 0.02), integrator="ivp"),
         dict(rotor_lag=True, delay=True),
         "solve_ivp, 50 ms lag + 4 ms delay + 0.02 N m yaw Coulomb (not freed), --delay"),
 }
@@ -183,7 +187,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--study", choices=("mismatch", "exact"), default="mismatch")
     ap.add_argument("--cases", default=",".join(map(str, CASES)),
-                    help="mismatch cases (comma list of 1-6)")
+                    help="mismatch cases (comma list of 1-7)")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--noise", type=float, default=1e-3, help="white noise sd (rad), exact study")

@@ -99,6 +99,10 @@ SLOW = {
     "test_fuzzy": (
         "test_st_table_vs_direct_inference_off_grid",
     ),
+    "test_ident_trust": (
+        "test_an_estimate_at_its_bound_is_a_failure_and_writes_no_configuration",
+        "test_delay_recovered_jointly_and_the_residuals_then_pass",
+    ),
     "test_ident": (
         "test_cli_identify",
         "test_excite_identify_replay_compare_loop",

@@ -59,9 +59,9 @@ def _index_links_every_page(site):
     tutorials, the gallery, the glossary, the contract, the references and the reports."""
     index = (site / "index.html").read_text(encoding="utf-8")
     assert "furo" in index
-    for page in ("tutorials/rig-owner.html", "tutorials/researcher.html",
-                 "tutorials/own-controller.html", "gallery.html", "glossary.html",
-                 "contract.html", "api/index.html", "cli.html", "python-api.html",
+    for page in ("tutorials/rig-owner.html", "tutorials/identification.html",
+                 "tutorials/researcher.html", "tutorials/own-controller.html", "gallery.html",
+                 "glossary.html", "contract.html", "api/index.html", "cli.html", "python-api.html",
                  "benchmarks.html", "conventions.html", "reports.html", "changelog.html"):
         assert f'href="{page}' in index, page
         assert (site / page).is_file(), page

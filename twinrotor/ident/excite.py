@@ -15,7 +15,7 @@ the pitch range, ``signal``:
   :data:`MULTISINE_F1` Hz, yaw on the even ones up to :data:`MULTISINE_YAW_F1` Hz (zippered:
   each frequency excites one axis), amplitudes falling as 1 / f (the voltages then about flat in
   frequency above the loop's bandwidth), Schroeder's phases (a low crest factor), faded in over
-  the first second; the peaks :data:`PITCH_AMPLITUDE` and :data:`YAW_AMPLITUDE`. Run as the
+  the first second; the peaks :data:`PITCH_AMPLITUDE` and :data:`MULTISINE_YAW_AMPLITUDE`. Run as the
   ``file`` reference kind (the log holds it: ``simulate --reference-file LOG`` runs it again).
 
 **Within the voltage limits**: the run is simulated, and while an axis's voltage sits at its
@@ -54,7 +54,8 @@ from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["excite", "Experiment", "experiment_config", "multisine_reference", "write_log",
            "predicted_errors", "Prediction", "fisher_work", "SIGNALS", "FREE", "PINNED",
-           "PITCH_OFFSET", "PITCH_AMPLITUDE", "YAW_AMPLITUDE", "F0", "F1", "YAW_F0", "YAW_F1",
+           "PITCH_OFFSET", "PITCH_AMPLITUDE", "YAW_AMPLITUDE", "MULTISINE_YAW_AMPLITUDE", "F0",
+           "F1", "YAW_F0", "YAW_F1",
            "MULTISINE_F1", "MULTISINE_YAW_F1", "SATURATION", "SETTLE", "SHRINK", "DESIGN_RUNS"]
 
 #: The experiments :func:`excite` designs.
@@ -65,7 +66,8 @@ FREE = ("K_pp", "K_py", "K_yp", "K_yy", "D_p", "D_y", "l_cm", "J_p", "J_y")
 PINNED = 0.01
 PITCH_OFFSET = math.radians(0.0)  # rad
 PITCH_AMPLITUDE = math.radians(20.0)  # rad
-YAW_AMPLITUDE = math.radians(15.0)  # rad
+YAW_AMPLITUDE = math.radians(40.0)  # rad, the chirp (yaw has no stops)
+MULTISINE_YAW_AMPLITUDE = math.radians(20.0)  # rad, the multisine's peak
 F0, F1 = 0.05, 0.8  # Hz, the pitch chirp
 YAW_F0, YAW_F1 = 0.03, 0.4  # Hz, the yaw chirp
 MULTISINE_F1, MULTISINE_YAW_F1 = 5.0, 5.0  # Hz, the multisines' highest lines
@@ -168,7 +170,7 @@ def multisine_reference(n: int, dt: float, seed: int = 0, scale=(1.0, 1.0)) -> n
     rng = np.random.default_rng(int(seed))
     out = np.empty((n, 2))
     for i, (odd, f1, peak) in enumerate(((True, MULTISINE_F1, PITCH_AMPLITUDE),
-                                         (False, MULTISINE_YAW_F1, YAW_AMPLITUDE))):
+                                         (False, MULTISINE_YAW_F1, MULTISINE_YAW_AMPLITUDE))):
         k = np.arange(1 if odd else 2, int(f1 * period) + 1, 2)
         m = k.size
         phase = -math.pi * np.arange(m) * (np.arange(m) + 1) / m + rng.uniform(0, 2 * math.pi)
@@ -261,7 +263,8 @@ def excite(config=None, controller="pid", duration: float = 60.0, seed: int = 0,
     for w in caught:
         if not any(text in str(w.message) for text in lift_off):
             warnings.warn(w.message, stacklevel=2)
-    amp = (PITCH_AMPLITUDE * scale[0], YAW_AMPLITUDE * scale[1])
+    amp = (PITCH_AMPLITUDE * scale[0],
+           (YAW_AMPLITUDE if signal == "chirp" else MULTISINE_YAW_AMPLITUDE) * scale[1])
     if any(v > SATURATION for v in sat_late):
         warnings.warn(f"excite: after {run} design runs a voltage still sits at its limit in "
                       f"{100 * max(sat_late):.2g} % of the samples after the lift-off (target "

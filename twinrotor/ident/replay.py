@@ -397,8 +397,9 @@ def _closed_loop(log, config, controller):
     over = {"ref.kind_pitch": "file", "ref.kind_yaw": "file", "sim.dt": log.dt,
             "sim.duration": log.duration, "disturbance.kind": "none",
             "sim.psi0": float(log.y[0, 1])}
-    if config.value("sim.start") != "on-stop":
-        over["sim.theta0"] = float(log.y[0, 0])
+    if config.value("sim.start") != "on-stop":  # a few encoder counts beyond a stop: on it
+        th = config.true_plant().theta_max
+        over["sim.theta0"] = float(np.clip(log.y[0, 0], -th, th))
     cfg = config.with_overrides(over)
     res = simulate(scheme, cfg, reference=log.r)
     if res.t.size != log.n:  # pragma: no cover - duration = n dt by construction
