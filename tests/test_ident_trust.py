@@ -132,7 +132,8 @@ def test_an_estimate_at_its_bound_is_a_failure_and_writes_no_configuration(no_de
                                                                           capsys):
     """identify --deadzone on a rig without one: a dead zone within 1 % of its bound 0 (of its
     unit, 0.1 V) is named, identify exits 1 and writes no identified.toml; --allow-bound writes
-    it, its first line saying so (exit 0)."""
+    it, its first line saying so (exit 0; with --frf the frequency responses in the report, the
+    figure and the JSON)."""
     from twinrotor.cli import main
     from twinrotor.ident.excite import write_log
 
@@ -146,11 +147,15 @@ def test_an_estimate_at_its_bound_is_a_failure_and_writes_no_configuration(no_de
     assert not (out / "identified.toml").exists() and (out / "report.md").exists()
     assert "Not a result" in (out / "report.md").read_text()
     rc = main(["identify", str(path), "--rotor-lag", "--deadzone", "--holdout", "0", "--out",
-               str(out), "--allow-bound", "--json"])
+               str(out), "--allow-bound", "--json", "--frf"])
     assert rc == 0
+    rec = __import__("json").loads(capsys.readouterr().out)
+    assert rec["at_bound"] and rec["written"]["config"] and len(rec["frf"][0]["axes"]) == 2
     first = (out / "identified.toml").read_text().splitlines()[0]
     assert first.startswith("# AT A BOUND") and "deadzone_" in first
     tr.Config.load(out / "identified.toml")  # still a configuration
+    assert (out / "figures" / "frf_1.png").stat().st_size > 1000
+    assert "## Frequency response" in (out / "report.md").read_text()
 
 
 def test_bound_rule_against_the_search_range():

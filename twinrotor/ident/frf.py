@@ -97,18 +97,20 @@ class AxisResponse:
         return math.isfinite(self.corr) and abs(self.corr) <= 0.99
 
     def to_dict(self) -> dict:
-        """A JSON-ready record (frequencies in Hz, magnitudes in rad/V, phases in deg)."""
+        """A JSON-ready record (frequencies in Hz, magnitudes in rad/V, phases in deg wrapped to
+        +/-180; null where not finite, as at 0 Hz)."""
         def num(v):
             return float(v) if math.isfinite(v) else None
 
+        def nums(a):
+            return [num(v) for v in a]
+
         return {"axis": self.axis, "input": self.input, "output": self.output,
-                "f_hz": [float(v) for v in self.f],
-                "magnitude": [float(v) for v in np.abs(self.H)],
-                "phase_deg": [float(v) for v in np.degrees(np.unwrap(np.angle(self.H)))],
-                "coherence": [float(v) for v in self.coherence],
-                "model_magnitude": [float(v) for v in np.abs(self.H_model)],
-                "model_phase_deg": [float(v) for v in
-                                    np.degrees(np.unwrap(np.angle(self.H_model)))],
+                "f_hz": nums(self.f), "magnitude": nums(np.abs(self.H)),
+                "phase_deg": nums(np.degrees(np.angle(self.H))),
+                "coherence": nums(self.coherence),
+                "model_magnitude": nums(np.abs(self.H_model)),
+                "model_phase_deg": nums(np.degrees(np.angle(self.H_model))),
                 "used": [bool(v) for v in self.used],
                 "tau_s": num(self.tau), "tau_se_s": num(self.tau_se),
                 "delay_s": num(self.delay), "delay_se_s": num(self.delay_se),
