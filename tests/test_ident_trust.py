@@ -72,6 +72,47 @@ def test_replay_with_the_logs_delay_fits_the_independent_simulator():
         assert np.all(e[d] < (1e-6 if tol is None else tol * e[0.0])), (d, e)
 
 
+@pytest.mark.parametrize("start", ["on-stop", "trimmed"])
+def test_replay_of_a_log_of_the_delayed_loop_is_the_loop(start):
+    """A log of the package's own loop with sim.io_delay = 4 (the plant holds the command of 4
+    samples before; before the log, the loop's commands on their way: zero on the stop, the trim
+    when trimmed), replayed from the loop's true state with that configuration: the true angles
+    exactly (the same RK4 on the same held voltages); without the delay, not."""
+    from twinrotor.closed_loop import simulate
+    from twinrotor.ident.logs import Log
+
+    cfg = tr.Config.rig("quanser").with_overrides({
+        "sim.io_delay": 4, "sim.duration": 2.0, "sim.start": start, "ref.kind_pitch": "sine",
+        "ref.kind_yaw": "sine"})
+    res = simulate("pid", cfg)
+    log = Log.from_result(res)
+    x0 = np.array([res[n][0] for n in ("theta", "psi", "theta_dot", "psi_dot", "v_theta",
+                                       "v_psi")])
+    truth = np.column_stack([res["theta"], res["psi"]])
+    assert np.max(np.abs(open_loop_angles(log, cfg, x0) - truth)) < 1e-12
+    assert np.max(np.abs(open_loop_angles(log, cfg, x0, delay=0.0) - truth)) > 1e-4
+
+
+def test_a_known_delay_is_in_the_model_without_estimating_it():
+    """The rig's delay given in the configuration identify starts from (sim.io_delay = 4) and
+    not freed: the model holds the voltages 4 samples late, J_p and J_y come out within 0.5 %
+    and no cross-correlation test fails; identified.toml keeps sim.io_delay = 4."""
+    from twinrotor.closed_loop import simulate
+    from twinrotor.ident.logs import Log
+
+    rig = tr.Config.rig("quanser").with_overrides({"sim.io_delay": 4, "perturb.J_p": 0.1,
+                                                   "sensor.noise_pitch": 1e-3,
+                                                   "sensor.noise_yaw": 1e-3})
+    exp = tr.excite(rig, duration=5.0, signal="multisine")
+    base = tr.Config.rig("quanser").with_overrides({"sim.io_delay": 4})
+    est, _ = _identify(exp.log, rotor_lag=True, base=base)
+    assert est.delay is None and est.to_config().value("sim.io_delay") == 4
+    truth = rig.true_plant()
+    for n in ("J_p", "J_y"):
+        assert abs(est.value[est.names.index(n)] / getattr(truth, n) - 1) < 0.005, n
+    assert all(t.passed for t in est.residual_tests if t.input is not None)
+
+
 @pytest.fixture(scope="module")
 def delayed():
     """8 s of the independent simulator: 40 ms rotor lags, a 4 ms delay, 1 mrad noise."""
@@ -82,7 +123,7 @@ def test_delay_recovered_jointly_and_the_residuals_then_pass(delayed):
     """identify --rotor-lag --delay on the delayed log: each delay within 1 ms of 4 ms, J_p and
     J_y within 1 %, the lags within 10 %, the truth within 3 robust s.e.; every
     cross-correlation test passes, no estimate at a bound; identified.toml's delay is what the
-    loop can simulate (or says it cannot)."""
+    loop simulates, sim.io_delay = 4 samples."""
     est, caught = _identify(delayed, rotor_lag=True, delay=True)
     truth = dict(rigsim.TABLE3, tau_pitch=0.04, tau_yaw=0.04, delay_pitch=0.004, delay_yaw=0.004)
     assert est.converged and not est.at_bound and not est.failed
@@ -93,8 +134,8 @@ def test_delay_recovered_jointly_and_the_residuals_then_pass(delayed):
         assert abs(v - truth[n]) < 3 * e, (n, v, e)
     assert all(t.passed for t in est.residual_tests if t.test == "cross-correlation"), \
         [t.line() for t in est.residual_tests if not t.passed]
-    ov, note = est.delay_overrides()
-    assert ov == {"sim.io_delay": 4} or "not simulated" in note
+    assert est.delay_overrides()[0] == {"sim.io_delay": 4}
+    assert est.to_config().value("sim.io_delay") == 4
     assert est.feedback.closed_loop and "closed-loop data" in est.feedback.text()
 
 

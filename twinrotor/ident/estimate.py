@@ -350,7 +350,9 @@ class Estimate:
 
         if self.delay is None:
             return {}, ""
-        return io_delay_overrides(self.delay, base or self.base or _default_config())
+        se = [e for n, e in zip(self.names, self.se) if n in DELAY_NAMES]
+        return io_delay_overrides(self.delay, base or self.base or _default_config(),
+                                  se if len(se) == len(self.delay) else None)
 
     def table(self):
         """Rows ``(name, start, estimate, se, se %)`` with the robust s.e."""
@@ -704,7 +706,11 @@ class _Problem:
                                       "estimate is a ratio to the start; start elsewhere (--plant)")
         self.p0 = p0
         # the taps of the delayed inputs: from -1 sample to delay_max
-        self.taps = delay_taps(-1.0, delay_max / h) if delay else (0, 0)
+        # a delay that is not free but known (the rig's sim.io_delay) is in the model all the same
+        fixed = [hw0[n] / h for n in DELAY_NAMES]
+        self.delayed = bool(delay) or any(abs(d) > 0 for d in fixed)
+        self.taps = (delay_taps(-1.0, max(delay_max / h, *fixed)) if delay else
+                     delay_taps(min(fixed), max(fixed)) if self.delayed else (0, 0))
         jlo, jhi = self.taps
         self.W = M + jhi - jlo
         # intervals: (log index, first sample); kept unless the pitch reaches a stop
@@ -788,7 +794,7 @@ class _Problem:
         s = ca.SX.sym("s", nq)
         p, hw, dly = self._model_params(s)
         step = plant_step(self.lag, False, self.coulomb)
-        if self.delay:  # u_eff[k] = sum_j K(d / h - j) u[k - j], the window's column k - j + jhi
+        if self.delayed:  # u_eff[k] = sum_j K(d / h - j) u[k - j], the window's column k - j + jhi
             jlo, jhi = self.taps
             wts = {j: ca.vertcat(delay_kernel(dly[0] / self.h - j), delay_kernel(dly[1] / self.h - j))
                    for j in range(jlo, jhi + 1)}

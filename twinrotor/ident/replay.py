@@ -39,7 +39,7 @@ from twinrotor.ident.logs import ANGLE_TOL, Log
 
 __all__ = ["Replay", "replay", "fit_percent", "initial_state", "open_loop_angles", "sample_map",
            "initial_thrust", "hardware_vector", "step_options", "delayed_inputs", "delay_kernel",
-           "delay_taps", "io_delay_supported", "io_delay_seconds", "io_delay_overrides",
+           "delay_taps", "io_delay_seconds", "io_delay_overrides",
            "IO_DELAY_KEY", "RATE_SAMPLES"]
 
 #: Samples of the least-squares line that estimates the initial rates (the model takes out the
@@ -185,12 +185,16 @@ def open_loop_angles(log: Log, config, x0=None, p=None, delay=None, start: int =
     :func:`initial_thrust`, or with the two thrust voltages appended (6 values; an estimated
     state, as ``identify``'s shooting nodes). The plant holds the voltages of ``delay`` seconds
     earlier (per input, :func:`delayed_inputs`; default the configuration's
-    :func:`io_delay_seconds`), the log's first voltage before its start."""
+    :func:`io_delay_seconds`); before the log's start, the thrust voltages of a 6-value ``x0``
+    with the lag (the loop holds the trim before a trimmed start), zero on the stop unpowered,
+    else the first voltage."""
     plant = config.true_plant()
-    u = _model_inputs(log, config, delay)
     if x0 is None:
         x0 = initial_state(log, config, delay=delay, start=start)
     x0 = np.asarray(x0, float).ravel()
+    lag = config.value("actuator.model") == "lag"
+    # before the log the plant held what its rotors give at the start (the lag's steady state)
+    u = _model_inputs(log, config, delay, x0[4:6] if lag and x0.size == 6 and start == 0 else None)
     p = plant.vector() if p is None else np.asarray(p, float)
     xv0 = x0 if x0.size == 6 else np.concatenate([x0, initial_thrust(log, config, start, u)])
     lag, stops, coulomb = step_options(config)
@@ -219,59 +223,54 @@ def delay_taps(s_min: float, s_max: float) -> tuple:
     return int(math.floor(s_min)) - 1, int(math.ceil(s_max)) + 1
 
 
-def delayed_inputs(u, delay, dt: float) -> np.ndarray:
+def delayed_inputs(u, delay, dt: float, before=None) -> np.ndarray:
     """The voltages the plant holds (N x 2, V) when the log's ``u`` (N x 2) reach it ``delay``
     seconds late (per input; sub-sample by interpolation of the held samples,
     u_eff[k] = sum_j K(s - j) u[k - j], s = delay / dt, K :func:`delay_kernel`: a whole number of
     samples is an exact shift, u[k - s], as the loop's ``sim.io_delay``); before the log's start
-    the first voltage, after its end the last."""
+    ``before`` (the voltages held then; default the first), after its end the last."""
     u = np.asarray(u, float)
     delay = np.broadcast_to(np.asarray(delay, float), (u.shape[1],))
     if not np.any(delay):
         return u
     n = u.shape[0]
+    pad = int(math.ceil(max(np.max(delay) / dt, 0.0))) + 2
+    first = u[0] if before is None else np.asarray(before, float)
+    ext = np.vstack([np.tile(first, (pad, 1)), u])  # ext[k + pad] = u[k]; the held before
     out = np.empty_like(u)
-    k = np.arange(n)
+    k = np.arange(n) + pad
     for i, d in enumerate(delay):
         s = d / dt
         if abs(s - round(s)) < 1e-9:  # a whole number of samples: the shift itself
-            out[:, i] = u[np.clip(k - int(round(s)), 0, n - 1), i]
+            out[:, i] = ext[np.clip(k - int(round(s)), 0, n + pad - 1), i]
             continue
         lo, hi = delay_taps(s, s)
         js = np.arange(lo, hi + 1)
         w = [float(delay_kernel(ca.DM(float(s - j)))) for j in js]
-        out[:, i] = sum(wj * u[np.clip(k - j, 0, n - 1), i] for wj, j in zip(w, js) if wj)
+        out[:, i] = sum(wj * ext[np.clip(k - j, 0, n + pad - 1), i] for wj, j in zip(w, js) if wj)
     return out
-
-
-def io_delay_supported() -> bool:
-    """This version's loop simulates a transport delay on the command path (:data:`IO_DELAY_KEY`)."""
-    from twinrotor.components import PARAMS
-
-    return IO_DELAY_KEY in PARAMS.params
 
 
 def io_delay_seconds(config) -> float:
     """The configuration's delay on the command path (s): ``sim.io_delay`` samples of
-    ``sim.dt`` (0 where the loop has no such key)."""
-    if not io_delay_supported():
-        return 0.0
+    ``sim.dt``."""
     return float(config.value(IO_DELAY_KEY)) * float(config.value("sim.dt"))
 
 
-def io_delay_overrides(delay, config) -> tuple:
+def io_delay_overrides(delay, config, se=None) -> tuple:
     """``(overrides, note)``: the configuration values that make the loop simulate the delays
     ``delay`` (s, per input) -- ``sim.io_delay``, one whole number of samples of ``sim.dt`` for
-    both inputs, the mean rounded -- and a line saying what was rounded or what cannot be
-    simulated ("" when the delays are simulated as estimated)."""
+    both inputs, their mean (weighted by 1 / se^2 where the standard errors ``se`` are given)
+    rounded -- and a line saying what was rounded ("" when the delays are simulated within a
+    quarter sample of each estimate)."""
     delay = np.asarray(delay, float).ravel()
     dt = float(config.value("sim.dt"))
     samples = np.maximum(delay, 0.0) / dt
-    whole = int(round(float(np.mean(samples))))
+    w = np.ones_like(samples)
+    if se is not None and np.all(np.asarray(se, float) > 0):
+        w = 1.0 / np.asarray(se, float) ** 2
+    whole = int(round(float(np.sum(w * samples) / np.sum(w))))
     text = ", ".join(f"{1e3 * d:.3g} ms" for d in delay)
-    if not io_delay_supported():
-        return {}, (f"the estimated delays ({text}) are not simulated: this version's loop has no "
-                    f"{IO_DELAY_KEY}")
     note = ""
     if np.any(np.abs(samples - whole) > 0.25):
         note = (f"{IO_DELAY_KEY} = {whole} samples of {dt:g} s simulates the estimated delays "
@@ -436,12 +435,16 @@ def _head_jacobian(u, dt, config, m):
     return lambda x: [np.asarray(a) for a in f(x)]
 
 
-def _model_inputs(log, config, delay=None):
+def _model_inputs(log, config, delay=None, before=None):
     """The voltages the model's plant holds: the log's, ``delay`` seconds late (default the
-    configuration's delay on the command path)."""
+    configuration's delay on the command path); before the log ``before``, else zero when it
+    starts unpowered on the stop (as the loop's commands on their way start), else its first
+    voltage."""
     if delay is None:
         delay = io_delay_seconds(config)
-    return delayed_inputs(log.u, delay, log.dt)
+    if before is None and _starts_unpowered(log, config):
+        before = np.zeros(2)
+    return delayed_inputs(log.u, delay, log.dt, before)
 
 
 def _rms(e):
