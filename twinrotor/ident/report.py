@@ -184,7 +184,7 @@ def _report(est, figs, resid_fig, frf, frf_figs, logs, written, allow_bound) -> 
                   f"{int(np.argmax(est.residual_tests[-1].tested))}..M (the input leading; "
                   "independence of its past). A test fails when a lag lies outside its limit "
                   "(Bonferroni over the lags tested, 1 % in all).", "",
-                  "| test | N | M | largest |corr| | at lag | its limit | lags outside | result |",
+                  "| test | N | M | largest magnitude | at lag | its limit | lags outside | result |",
                   "|---|---|---|---|---|---|---|---|"]
         for t in est.residual_tests:
             i = int(np.argmax(np.where(t.tested, np.abs(t.values) / t.limit, 0)))
