@@ -24,7 +24,8 @@ each; which residual tests fired; the estimates at a bound; the exit status ``id
 when an estimate sits at a bound or the fit did not converge, identified.toml then not written).
 
 **Exact model class** (``--study exact``): the package's own rig model (``--rig quanser``,
-encoders, 30 ms rotor lag, stops) started trimmed at level flight, PID on square references
+encoders, 30 ms rotor lag, stops; no I/O delay, as the model identified) started trimmed at
+level flight, PID on square references
 (pitch +/-10 deg every 4 s, yaw +/-20 deg every 6 s), the true plant the Table-3 one with J_p
 +15 %, J_y -10 %, K_pp +8 %, K_yy -7 %, D_p -20 %, D_y +20 %, white noise of ``--noise`` rad
 before the encoders (``sensor.seed`` varies; ``--noise 0`` for quantisation alone), estimated
@@ -135,7 +136,8 @@ def exact_config(duration, seed, noise):
                  "ref.amplitude_pitch": math.radians(10.0), "ref.amplitude_yaw": math.radians(20.0),
                  "ref.period_pitch": 4.0, "ref.period_yaw": 6.0, "sim.duration": duration,
                  "sim.start": "trimmed", "actuator.tau_pitch": TAU, "actuator.tau_yaw": TAU,
-                 "sensor.noise_pitch": noise, "sensor.noise_yaw": noise, "sensor.seed": seed})
+                 "sensor.noise_pitch": noise, "sensor.noise_yaw": noise, "sensor.seed": seed,
+                 "sim.io_delay": 0})  # the model identified has no delay: the class is exact
     return tr.Config.rig("quanser").with_overrides(over)
 
 

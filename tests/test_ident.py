@@ -240,7 +240,8 @@ def test_deadzone_needs_the_lag_and_the_refusal_still_holds():
 
 def test_excite_identify_replay_compare_loop(tmp_path, capsys):
     """The README's loop: excite on a rig with a dead zone and Coulomb friction, identify with
-    --rig, then identified.toml alone: replay fits > 99 % on both axes, compare runs (exit 0)."""
+    --rig (the rig's one sample of I/O delay known to the model), then identified.toml alone:
+    replay fits > 99 % on both axes, compare runs (exit 0)."""
     from twinrotor.cli import main
 
     log, ident, cmp = tmp_path / "log.csv", tmp_path / "ident", tmp_path / "cmp"
@@ -248,8 +249,7 @@ def test_excite_identify_replay_compare_loop(tmp_path, capsys):
                                         ("actuator.deadzone_yaw", 0.3),
                                         ("friction.model", "coulomb"),
                                         ("friction.coulomb_pitch", 0.02),
-                                        ("friction.coulomb_yaw", 0.02), ("perturb.J_p", 0.1),
-                                        ("sim.io_delay", 0))]  # the model identified has none
+                                        ("friction.coulomb_yaw", 0.02), ("perturb.J_p", 0.1))]
     assert main(["excite", "--rig", "quanser", "--duration", "8", "--out", str(log), *hw]) == 0
     assert main(["identify", str(log), "--rig", "quanser", "--rotor-lag", "--deadzone",
                  "--coulomb", "--out", str(ident)]) == 0
@@ -258,6 +258,7 @@ def test_excite_identify_replay_compare_loop(tmp_path, capsys):
     assert cfg.value("friction.coulomb_pitch") == pytest.approx(0.02, rel=0.03)
     assert cfg.value("actuator.deadzone_yaw") == pytest.approx(0.3, rel=0.03)
     assert cfg.value("stops.model") == "on" and cfg.value("sensor.model") == "encoder"
+    assert cfg.value("sim.io_delay") == 1
     assert main(["replay", str(log), "--config", str(ident / "identified.toml"), "--json"]) == 0
     fit = json.loads(capsys.readouterr().out)["replays"][0]["fit_percent"]
     assert fit["theta"] > 99.0 and fit["psi"] > 99.0, fit

@@ -376,7 +376,8 @@ def predicted_errors(log, config, free=FREE, sigma=None) -> Prediction:
 # ------------------------------------------------------------------------------------------------
 def _sensitivities(log, config, p, idx, x0):
     """d (theta, psi) / d p[idx] at each sample (N x 2 x nf): forward sensitivities through the
-    replay's step (:func:`twinrotor.model.hardware.plant_step`), from ``x0``."""
+    replay's step (:func:`twinrotor.model.hardware.plant_step`) on the voltages it holds (the
+    configuration's delay), from ``x0``."""
     from twinrotor.model.hardware import plant_step
 
     from twinrotor.ident.replay import step_options
@@ -395,12 +396,12 @@ def _sensitivities(log, config, p, idx, x0):
     f = ca.Function("sens_step", [z, u, pf, pr, hw, h],
                     [ca.vertcat(xv_next, ca.vec(S_next))])
     F = f.mapaccum("sens", log.n - 1, [0], [0])
-    from twinrotor.ident.replay import hardware_vector, initial_thrust
+    from twinrotor.ident.replay import hardware_vector, start_and_inputs
 
     hwv = hardware_vector(config)
-    xv0 = x0 if len(x0) == 6 else np.concatenate([x0, initial_thrust(log, config)])
+    xv0, u_held = start_and_inputs(log, config, x0)  # the replay's start and held voltages
     z0 = np.concatenate([xv0, np.zeros(6 * nf)])
-    Z = np.asarray(F(z0, log.u[:-1].T, p[idx], p, hwv, log.dt))
+    Z = np.asarray(F(z0, u_held[:-1].T, p[idx], p, hwv, log.dt))
     Z = np.hstack([z0[:, None], Z])  # (6 + 6 nf) x N
     sens = Z[6:].reshape(nf, 6, -1)  # vec is column-major: column i of S is rows 6i..6i+5
     return np.transpose(sens[:, 0:2, :], (2, 1, 0))

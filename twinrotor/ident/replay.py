@@ -39,7 +39,8 @@ from twinrotor.ident.logs import ANGLE_TOL, Log
 
 __all__ = ["Replay", "replay", "fit_percent", "initial_state", "open_loop_angles", "sample_map",
            "initial_thrust", "hardware_vector", "step_options", "delayed_inputs", "delay_kernel",
-           "delay_taps", "io_delay_seconds", "io_delay_overrides",
+           "delay_taps", "model_inputs", "start_and_inputs", "io_delay_seconds",
+           "io_delay_overrides",
            "IO_DELAY_KEY", "RATE_SAMPLES"]
 
 #: Samples of the least-squares line that estimates the initial rates (the model takes out the
@@ -156,7 +157,7 @@ def initial_state(log: Log, config=None, samples: int = RATE_SAMPLES, delay=None
         coef, *_ = np.linalg.lstsq(A, ys, rcond=None)
         return np.concatenate([x_rest[:2], coef[1]])
     lag = config.value("actuator.model") == "lag"
-    u = _model_inputs(log, config, delay)
+    u = model_inputs(log, config, delay)
     xv = np.concatenate([x_rest, initial_thrust(log, config, start, u)])
     if start == 0 and _starts_unpowered(log, config):  # at rest on the stop, the rotors off
         return xv
@@ -192,11 +193,8 @@ def open_loop_angles(log: Log, config, x0=None, p=None, delay=None, start: int =
     if x0 is None:
         x0 = initial_state(log, config, delay=delay, start=start)
     x0 = np.asarray(x0, float).ravel()
-    lag = config.value("actuator.model") == "lag"
-    # before the log the plant held what its rotors give at the start (the lag's steady state)
-    u = _model_inputs(log, config, delay, x0[4:6] if lag and x0.size == 6 and start == 0 else None)
+    xv0, u = start_and_inputs(log, config, x0, delay, start)
     p = plant.vector() if p is None else np.asarray(p, float)
-    xv0 = x0 if x0.size == 6 else np.concatenate([x0, initial_thrust(log, config, start, u)])
     lag, stops, coulomb = step_options(config)
     n = log.n - start
     if n < 2:
@@ -206,6 +204,19 @@ def open_loop_angles(log: Log, config, x0=None, p=None, delay=None, start: int =
     X = np.asarray(X)
     ang = np.vstack([x0[:2], X[0:2].T])
     return ang
+
+
+def start_and_inputs(log: Log, config, x0, delay=None, start: int = 0):
+    """``(xv0, u)``: the model's state and thrust voltages at sample ``start`` (``x0``, the
+    thrust voltages appended from :func:`initial_thrust` when it has 4 values) and the voltages
+    its plant holds at every sample (:func:`model_inputs`; before the log, what its rotors give
+    at the start with the lag -- the lag's steady state, as the loop holds the trim before a
+    trimmed start)."""
+    x0 = np.asarray(x0, float).ravel()
+    lag = config.value("actuator.model") == "lag"
+    u = model_inputs(log, config, delay, x0[4:6] if lag and x0.size == 6 and start == 0 else None)
+    xv0 = x0 if x0.size == 6 else np.concatenate([x0, initial_thrust(log, config, start, u)])
+    return xv0, u
 
 
 def delay_kernel(x):
@@ -435,7 +446,7 @@ def _head_jacobian(u, dt, config, m):
     return lambda x: [np.asarray(a) for a in f(x)]
 
 
-def _model_inputs(log, config, delay=None, before=None):
+def model_inputs(log, config, delay=None, before=None):
     """The voltages the model's plant holds: the log's, ``delay`` seconds late (default the
     configuration's delay on the command path); before the log ``before``, else zero when it
     starts unpowered on the stop (as the loop's commands on their way start), else its first
