@@ -101,10 +101,10 @@ class Log:
     --------
     >>> import numpy as np
     >>> from twinrotor.ident.logs import check_log
-    >>> t = np.arange(5) * 1e-3
-    >>> log = check_log(t, np.zeros((5, 2)), np.zeros((5, 2)), name="still")
+    >>> t = np.arange(200) * 1e-3
+    >>> log = check_log(t, np.zeros((200, 2)), np.zeros((200, 2)), name="still")
     >>> log.n, log.dt
-    (5, 0.001)
+    (200, 0.001)
     """
 
     t: np.ndarray
