@@ -13,6 +13,8 @@ import twinrotor as tr
 #: The names a controller argument has (one scheme, or the schemes compared).
 CONTROLLER = ("controller", "controllers")
 CONFIG = ("config",)
+#: The names of the data a function works on, which come before its controller (a log).
+DATA = ("log", "logs")
 
 
 def _functions():
@@ -37,10 +39,14 @@ def test_every_public_function_shows_its_own_name_in_help():
 def test_controller_first_then_config_then_options_by_keyword():
     """Each function of ``tr.__all__`` that takes a controller or a configuration takes the
     controller first, the configuration next (or first, without a controller) and every other
-    argument by keyword only; a function with neither takes no argument named like them."""
+    argument by keyword only -- after the data it works on, where it has some (a log:
+    ``tr.replay(log, controller, config, ...)``); a function with neither takes no argument
+    named like them."""
     wrong = []
     for name, obj in _functions():
         params = list(inspect.signature(obj).parameters.values())
+        if params and params[0].name in DATA:  # the data the function works on come first
+            params = params[1:]
         names = [p.name for p in params]
         takes = [n for n in names if n in CONTROLLER + CONFIG]
         if not takes:

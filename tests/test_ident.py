@@ -86,7 +86,7 @@ def test_validation_log_fit(recovered):
     cfg, log, est = recovered
     other = _config(6.0, seed=11).with_overrides({"ref.period_pitch": 3.0, "ref.period_yaw": 5.0})
     val = Log.from_result(tr.simulate("pid", other, check=False), name="held-out")
-    rp = replay(val, est.config().with_overrides({"stops.model": "on"}))
+    rp = replay(val, config=est.config().with_overrides({"stops.model": "on"}))
     assert min(rp.fit.values()) > 80.0, rp.fit
 
 

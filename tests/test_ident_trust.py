@@ -103,7 +103,7 @@ def test_a_known_delay_is_in_the_model_without_estimating_it():
     rig = tr.Config.rig("quanser").with_overrides({"sim.io_delay": 4, "perturb.J_p": 0.1,
                                                    "sensor.noise_pitch": 1e-3,
                                                    "sensor.noise_yaw": 1e-3})
-    exp = tr.excite(rig, duration=5.0, signal="multisine")
+    exp = tr.excite("pid", rig, duration=5.0, signal="multisine")
     base = tr.Config.rig("quanser").with_overrides({"sim.io_delay": 4})
     est, _ = _identify(exp.log, rotor_lag=True, base=base)
     assert est.delay is None and est.to_config().value("sim.io_delay") == 4
@@ -297,7 +297,7 @@ def test_feedback_detected_in_closed_loop_and_not_in_open_loop():
 def test_default_experiment_saturates_at_most_1_percent():
     """excite's default (chirps) on the rig for 20 s: each voltage at its limit in at most 1 % of
     the samples (the lift-off from the stop included)."""
-    exp = tr.excite(tr.Config.rig("quanser"), duration=20.0)
+    exp = tr.excite("pid", tr.Config.rig("quanser"), duration=20.0)
     assert exp.within_limits and max(exp.saturated) <= 0.01, exp.summary()
     u = exp.log.u
     assert np.mean(np.abs(u[:, 1]) >= 15.0 * (1 - 1e-9)) == pytest.approx(exp.saturated[1])
@@ -319,7 +319,7 @@ def test_multisine_is_zippered_and_the_design_shrinks_what_saturates():
     assert np.all(k[strong[:, 0]] % 2 == 1) and np.all(k[strong[:, 1]] % 2 == 0)
     assert k[strong[:, 0]].max() == 9 and k[strong[:, 1]].max() == 10  # 5 Hz at 0.5 Hz steps
     cfg = tr.Config.rig("quanser").with_overrides({"pid.kp_yaw": 200.0, "pid.kd_yaw": 60.0})
-    exp = tr.excite(cfg, duration=12.0, signal="multisine")
+    exp = tr.excite("pid", cfg, duration=12.0, signal="multisine")
     assert exp.scale[1] < 1.0 and exp.runs > 1 and exp.saturated_after_settle[1] <= SATURATION
 
 

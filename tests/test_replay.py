@@ -48,7 +48,7 @@ def test_open_loop_replay_of_the_true_plant_fits(ideal):
     """Ideal sensors, the true plant: the replay (initial rates estimated from the log) equals
     the simulated angles to 1e-9 rad and fits > 99 % (it is 100 % to rounding)."""
     cfg, log = ideal
-    rp = replay(log, cfg)
+    rp = replay(log, config=cfg)
     assert rp.fit["theta"] > 99 and rp.fit["psi"] > 99, rp.fit
     assert np.max(np.abs(rp.y_hat - log.y)) < 1e-9
     assert rp.notes == [] and rp.mode == "open-loop"
@@ -59,8 +59,8 @@ def test_open_loop_replay_with_a_wrong_plant_fits_worse_and_says_so(capsys, tmp_
     lower pitch fit, reported by the CLI; the true model still fits > 99 %."""
     truth = Config().with_overrides({**SHORT, "perturb.J_p": 0.3})
     log = Log.from_result(simulate("pid", truth))
-    nominal = replay(log, Config().with_overrides(SHORT))
-    exact = replay(log, truth)
+    nominal = replay(log, config=Config().with_overrides(SHORT))
+    exact = replay(log, config=truth)
     assert exact.fit["theta"] > 99 and exact.fit["psi"] > 99
     assert nominal.fit["theta"] < 98, nominal.fit
     assert nominal.fit["theta"] < exact.fit["theta"] - 1
@@ -78,7 +78,7 @@ def test_rig_log_replays_with_rotor_lag_and_stops(rig):
     the rig's configuration fits > 99 % on both axes; the model's error is of the order of the
     encoder resolution (2 pi / 4096 rad pitch, 2 pi / 8192 yaw) times a few."""
     cfg, log = rig
-    rp = replay(log, cfg)
+    rp = replay(log, config=cfg)
     assert rp.fit["theta"] > 99 and rp.fit["psi"] > 99, rp.fit
     e = np.max(np.abs(rp.y_hat - log.y), axis=0)
     assert e[0] < 4 * 2 * np.pi / 4096 and e[1] < 4 * 2 * np.pi / 8192, e
@@ -98,12 +98,12 @@ def test_closed_loop_replay_of_the_references(rig, capsys, tmp_path):
     """--closed-loop runs the log's references (file kind) through the controller: the same
     controller and rig reproduce the log (fit > 99.9 %); a log without references is refused."""
     cfg, log = rig
-    rp = replay(log, cfg, closed_loop=True, controller="pid")
+    rp = replay(log, "pid", cfg, closed_loop=True)
     assert rp.fit["theta"] > 99.9 and rp.fit["psi"] > 99.9, rp.fit
     import dataclasses
 
     with pytest.raises(TwinrotorInputError, match="needs the references: columns r_theta, r_psi"):
-        replay(dataclasses.replace(log, r=None), cfg, closed_loop=True)
+        replay(dataclasses.replace(log, r=None), config=cfg, closed_loop=True)
     assert main(["replay", str(tmp_path / "x.csv"), "--controller", "pid"]) == 2
     assert "--controller is for a closed-loop replay" in capsys.readouterr().err
 

@@ -26,7 +26,7 @@ signals)::
     exp = tr.excite("pid", rig, duration=60.0)        # an experiment within the voltage limits
     est = tr.identify(tr.read_logs(["log.csv"]), rotor_lag=True, delay=True)
     est.headline, est.residual_tests, est.to_config() # held-out fit, checks, the identified rig
-    tr.replay(exp.log, est.to_config()).fit           # the model on a log
+    tr.replay(exp.log, config=est.to_config()).fit    # the model on a log
 
 Every function takes the controller first, then the configuration (a :class:`Config`, a mapping
 of overrides by dotted key, or None for the defaults), then its options by keyword. Angles are

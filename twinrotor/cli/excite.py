@@ -57,7 +57,7 @@ def run(args) -> int:
     scheme = resolve_scheme(args.controller)
     out = out_file(args.out, "--out", args.force, (".csv",), args)
     config = base_config(args).with_overrides(parse_assignments(args.set))
-    exp = excite(config, scheme, args.duration, args.seed, args.signal)
+    exp = excite(scheme, config, duration=args.duration, seed=args.seed, signal=args.signal)
     log, res = exp.log, exp.result
     pred = predicted_errors(log, res.config)
     over = res.config.overrides()

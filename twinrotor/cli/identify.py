@@ -100,8 +100,9 @@ def run(args) -> int:
     plant = base.plant
     columns = parse_columns(args.columns) if args.columns else None
     rows = split(args.rows) if args.rows else None
-    logs = read_logs(args.logs, columns, rows, plant=plant)
-    validate = read_log(args.validate, columns, rows, plant=plant) if args.validate else None
+    logs = read_logs(args.logs, columns=columns, rows=rows, plant=plant)
+    validate = read_log(args.validate, columns=columns, rows=rows,
+                                                         plant=plant) if args.validate else None
     log_notes(logs + ([validate] if validate is not None else []))
     out = owner.create()  # claimed (and locked) for the fit: a second identify is refused now
     try:

@@ -65,9 +65,9 @@ def run(args) -> int:
         from twinrotor.controllers.user import resolve_scheme
 
         resolve_scheme(args.controller)
-    logs = read_logs(args.logs, columns, rows, config.true_plant())
+    logs = read_logs(args.logs, columns=columns, rows=rows, plant=config.true_plant())
     log_notes(logs)
-    reps = [replay(log, config, args.closed_loop, args.controller) for log in logs]
+    reps = [replay(log, args.controller, config, closed_loop=args.closed_loop) for log in logs]
     figures = []
     if owner is not None:  # after every replay: a refused log leaves no figure, no directory
         plot_dir = owner.create()

@@ -434,7 +434,7 @@ def free_names(free=(), fix=(), rotor_lag: bool = False, deadzone: bool = False,
     return tuple(names)
 
 
-def identify(logs, plant: Plant | None = None, free=None, rotor_lag: bool = False,
+def identify(logs, *, plant: Plant | None = None, free=None, rotor_lag: bool = False,
              tau0=None, validate=None, interval: float = 0.05, cond_limit: float = COND_LIMIT,
              max_iter: int = 100, deadzone: bool = False, coulomb: bool = False,
              base=None, delay: bool = False, delay_max: float = DELAY_MAX, holdout=None,
@@ -1123,7 +1123,8 @@ def _as_logs(logs, columns, rows, plant):
         logs = [logs]
     out = []
     for item in logs:
-        out += [item] if hasattr(item, "u") else read_logs([item], columns, rows, plant)
+        out += [item] if hasattr(item, "u") else read_logs([item], columns=columns, rows=rows,
+                                                             plant=plant)
     return out
 
 

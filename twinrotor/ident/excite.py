@@ -187,16 +187,16 @@ def multisine_reference(n: int, dt: float, seed: int = 0, scale=(1.0, 1.0)) -> n
     return out
 
 
-def excite(config=None, controller="pid", duration: float = 60.0, seed: int = 0,
+def excite(controller="pid", config=None, *, duration: float = 60.0, seed: int = 0,
            signal: str = "chirp") -> Experiment:
     """Design and run the experiment within the voltage limits (module docstring).
 
     Parameters
     ----------
-    config : Config, optional
-        The rig (default ``Config.rig("quanser")``).
     controller : str or Scheme
         The controller that flies it (default PID).
+    config : Config, optional
+        The rig (default ``Config.rig("quanser")``).
     duration : float
         Its length (s).
     seed : int

@@ -154,7 +154,7 @@ class Log:
         return cls(t, u, y, name, h, r)
 
 
-def read_logs(paths, columns=None, rows=None, plant=None) -> list:
+def read_logs(paths, *, columns=None, rows=None, plant=None) -> list:
     """The checked :class:`Log` of each file in ``paths`` (CSV, Parquet or .mat, by suffix).
 
     Parameters
@@ -184,10 +184,10 @@ def read_logs(paths, columns=None, rows=None, plant=None) -> list:
     paths = list(paths)
     if not paths:
         raise TwinrotorInputError("no log given")
-    return [read_log(p, columns, rows, plant) for p in paths]
+    return [read_log(p, columns=columns, rows=rows, plant=plant) for p in paths]
 
 
-def read_log(path, columns=None, rows=None, plant=None) -> Log:
+def read_log(path, *, columns=None, rows=None, plant=None) -> Log:
     """The checked :class:`Log` of one file (:func:`read_logs`), read by
     :func:`twinrotor.logfile.read_signals` (time in ms detected from its sample period)."""
     from twinrotor.logfile import read_signals

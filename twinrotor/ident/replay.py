@@ -321,7 +321,7 @@ def sample_map(lag: bool, stops: bool, n: int, coulomb: bool = False) -> ca.Func
     return f.mapaccum("replay", n, [0], [0])
 
 
-def replay(log, config=None, closed_loop: bool = False, controller=None, columns=None,
+def replay(log, controller=None, config=None, *, closed_loop: bool = False, columns=None,
            rows=None) -> Replay:
     """Replay a log against the model of ``config`` (module docstring).
 
@@ -330,12 +330,12 @@ def replay(log, config=None, closed_loop: bool = False, controller=None, columns
     log : Log or path
         The log (:class:`~twinrotor.ident.logs.Log`), or a file read by
         :func:`twinrotor.ident.logs.read_logs` with ``columns`` and ``rows``.
+    controller : str or Scheme, optional
+        The closed loop's controller (with ``closed_loop``; default PID).
     config : Config, optional
         The model (default the defaults; ``Estimate.to_config()`` for an identified one).
     closed_loop : bool
         Run the log's references through ``controller`` and the model instead of its voltages.
-    controller : str or Scheme, optional
-        The closed loop's controller (default PID).
     columns, rows : optional
         How to read a path (``--columns``, ``--rows``).
 
@@ -349,7 +349,7 @@ def replay(log, config=None, closed_loop: bool = False, controller=None, columns
     >>> import twinrotor as tr
     >>> cfg = tr.Config().with_overrides({"sim.duration": 1.0})
     >>> log = tr.Log.from_result(tr.simulate("pid", cfg))
-    >>> rp = tr.replay(log, cfg)
+    >>> rp = tr.replay(log, config=cfg)
     >>> rp.fit["theta"] > 99.0
     True
     """
@@ -359,7 +359,7 @@ def replay(log, config=None, closed_loop: bool = False, controller=None, columns
     if not hasattr(log, "u"):
         from twinrotor.ident.logs import read_log
 
-        log = read_log(log, columns, rows, config.true_plant())
+        log = read_log(log, columns=columns, rows=rows, plant=config.true_plant())
     plant = config.true_plant()
     notes = []
     if closed_loop:
