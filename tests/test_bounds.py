@@ -197,8 +197,9 @@ def test_size_estimate_bounds_every_schemes_built_step():
     cases = [(s, {}, rig) for s in ("pid", "pid-afc", "pid-afc-il", "pid-afc-fl", "st-pid-afc",
                                     "pid-afc-rls", "pid-dob", "lqr-i", "mpc", "smc", "adrc")
              for rig in (True,)]
-    assert {c[0] for c in cases} == set(SCHEMES.names()) - {n for n in SCHEMES.names()
-                                                            if SCHEMES[n].__module__ == "__main__"}
+    # the built-in schemes (a user's, registered by another test in this process, left out)
+    assert {c[0] for c in cases} == {n for n in SCHEMES.names()
+                                     if SCHEMES[n].__module__.startswith("twinrotor.")}
     cases += [("mpc", {"mpc.moves": 1, "mpc.iterations": 40}, True),
               ("mpc", {"mpc.moves": 6, "mpc.iterations": 25}, True),
               ("pid-afc-rls", {"afc.substeps": 20, "sim.io_delay": 0}, True),  # ideal timing only
