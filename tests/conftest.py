@@ -148,6 +148,9 @@ SLOW = {
         "test_the_file_reference_is_interpolated_and_checked",
         "test_the_recorded_configuration_replays_the_run_bit_for_bit",
     ),
+    "test_rls": (
+        "test_rls_estimate_on_the_rig_for_every_inertia",
+    ),
     "test_reproduce": (
         "test_reproduce_quick_writes_report",
     ),

@@ -240,6 +240,32 @@ def test_torque_sources_agree_where_they_must():
     assert abs(c.metrics["yaw_error_rms"] / t.metrics["yaw_error_rms"] - 1) > 1e-3
 
 
+def test_the_lag_model_follows_the_plant_unless_set():
+    """afc.lag_model_* = 0 (default) takes actuator.tau_*: on a plant whose rotors lag by 20 ms
+    (not the 50 ms default) T' from the controller's model equals a torque sensor on the lagging
+    rotors to RK4's accuracy (error RMS within 1e-6 relative), and its coefficient is
+    exp(-dt / 0.02); set explicitly to 50 ms the model is wrong and the run differs."""
+    from twinrotor.closed_loop import closed_loop
+    from twinrotor.controllers.afc import lag_model_tau
+
+    lag = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 6.0,
+                                   "actuator.model": "lag", "actuator.tau_pitch": 0.02,
+                                   "actuator.tau_yaw": 0.03})
+    assert lag_model_tau(lag) == (0.02, 0.03)
+    cfg = lag.with_overrides({"afc.torque": "model"})
+    P = closed_loop("pid-afc", cfg).vector(cfg)
+    L = closed_loop("pid-afc", cfg).P
+    assert L.get(P, "afc.lag_a_pitch") == pytest.approx(math.exp(-1e-3 / 0.02), rel=1e-15)
+    assert L.get(P, "afc.lag_a_yaw") == pytest.approx(math.exp(-1e-3 / 0.03), rel=1e-15)
+    t = simulate("pid-afc", lag)
+    m = simulate("pid-afc", cfg)
+    w = simulate("pid-afc", cfg.with_overrides({"afc.lag_model_pitch": 0.05,
+                                                "afc.lag_model_yaw": 0.05}))
+    for ax in ("pitch", "yaw"):
+        assert m.metrics[f"{ax}_error_rms"] == pytest.approx(t.metrics[f"{ax}_error_rms"], rel=1e-6)
+        assert abs(w.metrics[f"{ax}_error_rms"] / t.metrics[f"{ax}_error_rms"] - 1) > 1e-3
+
+
 def test_rig_off_is_the_paper_loop():
     """Without --rig the hardware is off: the measured angles and thrust voltages logged are the
     true angles and the applied voltages, bit for bit."""

@@ -727,13 +727,20 @@ class SchemeEstimates(Metric):
     description = "final estimates of the scheme (the inertia of pid-afc-rls)"
     outputs = (MetricOutput("inertia_estimate", "kg m^2", "the scheme's estimate of the effective "
                             "inertia at the end of the run (NaN: the scheme estimates none)",
-                            optional=True),)
+                            optional=True),
+               MetricOutput("inertia_estimate_std", "kg m^2", "the standard deviation of that "
+                            "estimate (NaN: the scheme estimates none)", optional=True),
+               MetricOutput("inertia_estimate_residual", "-", "the variance of the estimator's "
+                            "residual over the variance it assumes (above 1: something it does "
+                            "not model moves the axis; NaN: the scheme estimates none)",
+                            optional=True))
 
     def update(self, a, s):
         return {}
 
     def finalize(self, a, run):
-        return {"inertia_estimate": math.nan}
+        return {"inertia_estimate": math.nan, "inertia_estimate_std": math.nan,
+                "inertia_estimate_residual": math.nan}
 
 
 class SolverConvergence(Metric):

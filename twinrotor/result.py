@@ -210,7 +210,7 @@ def provenance_lines(controller, config) -> list[str]:
 
 def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
     """:func:`twinrotor.diagnostics.metric_warnings` as ``(kind, message)`` pairs, kind one of ``"chatter"``,
-    ``"saturation"``, ``"solver"``, ``"pitch range"``."""
+    ``"saturation"``, ``"estimate"``, ``"solver"``, ``"pitch range"``."""
     out = []
     if metrics.get("diverged"):
         return out
@@ -223,6 +223,13 @@ def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
         if s > SATURATION_FRACTION:
             out.append(("saturation", f"{ax} voltage saturated in {100 * s:.3g} % of the samples "
                         f"(above {100 * SATURATION_FRACTION:g} %)"))
+    for ax in AXES:
+        r = metrics.get(f"{ax}_inertia_estimate_residual", math.nan)
+        if r > 1:
+            out.append(("estimate", f"{ax} inertia estimate: the regression's residual has {r:.3g} "
+                        "times the variance it assumes (rls.noise): a torque it does not model "
+                        "moves the axis, and the estimate and its standard deviation are not to "
+                        "be trusted"))
     f = metrics.get("solver_unconverged_fraction", math.nan)
     if f > SOLVER_FRACTION:
         out.append(("solver", f"the controller's solver ended above its tolerance in {100 * f:.3g} % "

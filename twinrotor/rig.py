@@ -19,7 +19,9 @@
 ``pid.anti_windup``    ``on``: conditional integration while saturated (Quanser's lab
                        controller limits its integrators)
 ``afc.torque``         ``model``: the rig has no torque sensor; T' is K_nom times the applied
-                       voltages through the controller's model of the rotor lag (0.05 s)
+                       voltages through the controller's model of the rotor lag, whose time
+                       constant ``afc.lag_model_*`` follows ``actuator.tau_*`` (0.05 s; set
+                       ``actuator.tau_*`` to your rig's and the model follows)
 ``sim.io_delay``       ``1``: one sample of I/O delay (1 ms at the 1 kHz usual with QUARC): the
                        command computed from the encoders' sample k reaches the amplifier at
                        sample k + 1, the latency typical of a 1 kHz real-time loop
@@ -57,8 +59,6 @@ RIGS = {
         "pid.derivative": "estimate",
         "pid.anti_windup": "on",
         "afc.torque": "model",
-        "afc.lag_model_pitch": 0.05,
-        "afc.lag_model_yaw": 0.05,
         "sim.io_delay": 1,
     },
 }

@@ -30,8 +30,13 @@ torque sensor on the real rotors would read, the true thrust gains times the thr
 previous sample (an idealisation: the rig has no torque sensor); ``command`` is the controller's
 model of it, K_nom times the voltages applied in the previous sample; ``model`` passes those
 voltages through the controller's model of the rotor lag, a first-order lag of time constant
-``afc.lag_model_*`` discretised exactly (v_k = a v_{k-1} + (1 - a) u_{k-1}, a = exp(-h / tau)),
-then K_nom. The acceleration alpha' is the loop estimator's (:mod:`twinrotor.controllers.
+tau discretised exactly (v_k = a v_{k-1} + (1 - a) u_{k-1}, a = exp(-h / tau)), then K_nom. The
+time constant follows the plant in use: ``afc.lag_model_*`` = 0 (default) takes the
+configuration's ``actuator.tau_*`` (the rotor lag the simulation integrates, or the identified
+one of ``--config DIR/identified.toml``); a value > 0 sets the model's own, e.g. to study a
+wrong model (:func:`lag_model_tau`). The voltages are those applied, after the saturation: in
+saturation T' is the torque the rotors give, not the one the controller asked for, and the
+AFC's estimate does not wind up. The acceleration alpha' is the loop estimator's (:mod:`twinrotor.controllers.
 estimators`; by default the backward difference of the exact rates).
 
 The configured estimate (:func:`inertia_estimates`) defaults to the crude J_p, J_y of Table 3
@@ -44,7 +49,9 @@ kg m^2 directly (they win over both).
 The learning law runs one iteration per sample: IN_{k+1} = IN_k + phi e_k + psi (e_k - e_{k-1})
 / dt per axis, e the tracking error in radians, IN clamped to [in_min, in_max] times the model's
 effective inertia; learning on an axis stops for good once |e| < ``il.stop_error`` (or after
-``il.stop_time``). phi and psi are per-sample gains: the learning rate per second is phi / dt.
+``il.stop_time``), and it pauses while the axis's previous command saturated when anti-windup is
+on (``pid.anti_windup`` on or back-calculation). phi and psi are per-sample gains: the learning
+rate per second is phi / dt.
 With phi = 0 the D term telescopes to IN_k = IN_0 + (psi / dt)(e_k - e_0) while learning is on.
 The paper leaves open whether an "iteration" is a sample or a repeated trial; it is a sample
 here (the learning acts within the one 30 s run the paper reports). The trial reading amounts to
@@ -65,8 +72,8 @@ from twinrotor.controllers.base import Part
 from twinrotor.controllers.pid import feedforward
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["afc_estimate", "il_update", "inertia_estimates", "AFC_PARAMS", "IL_PARAMS",
-           "AFCPart", "FixedInertia", "LearntInertia"]
+__all__ = ["afc_estimate", "il_update", "inertia_estimates", "lag_model_tau", "AFC_PARAMS",
+           "IL_PARAMS", "AFCPart", "FixedInertia", "LearntInertia"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -141,18 +148,34 @@ AFC_PARAMS = (
     Param("afc.torque", "true", "-", "the AFC's T': true (a torque sensor on the rotors, an "
           "idealisation), command (K_nom times the applied voltages), model (through the "
           "controller's model of the rotor lag)", choices=("true", "command", "model")),
-    *axis_params("afc.lag_model", 0.05, "s", "time constant of the controller's model of the "
-                 "rotor lag (afc.torque = model)", lo=1e-4, hi=10.0),
+    *axis_params("afc.lag_model", 0.0, "s", "time constant of the controller's model of the "
+                 "rotor lag (afc.torque = model); 0 = the configuration's actuator.tau_*",
+                 lo=0.0, hi=10.0),
 )
+
+
+def lag_model_tau(config) -> tuple[float, float]:
+    """The time constants (s, pitch and yaw) of the controller's model of the rotor lag:
+    ``afc.lag_model_*`` where set (> 0), else the configuration's ``actuator.tau_*`` (module
+    docstring)."""
+    out = []
+    for ax in ("pitch", "yaw"):
+        tau = config.value(f"afc.lag_model_{ax}")
+        out.append(float(tau) if tau > 0 else float(config.value(f"actuator.tau_{ax}")))
+    return out[0], out[1]
+
+
 def _lag_coefficient(axis, config):
-    """exp(-h / afc.lag_model_*), h the AFC's (sub)sample: computed once, not in every step."""
+    """exp(-h / tau), tau of :func:`lag_model_tau`, h the AFC's (sub)sample: computed once, not
+    in every step."""
     h = config.value("sim.dt") / config.value("afc.substeps")
-    return math.exp(-h / config.value(f"afc.lag_model_{axis}"))
+    return math.exp(-h / lag_model_tau(config)[("pitch", "yaw").index(axis)])
 
 
 #: The coefficient of the controller's model of the rotor lag, per axis.
-AFC_LAG_DERIVED = tuple(Derived(f"afc.lag_a_{ax}", "-", f"exp(-h / afc.lag_model_{ax})",
-                                functools.partial(_lag_coefficient, ax)) for ax in ("pitch", "yaw"))
+AFC_LAG_DERIVED = tuple(Derived(f"afc.lag_a_{ax}", "-", "exp(-h / tau), tau the model's rotor "
+                                f"lag, {ax}", functools.partial(_lag_coefficient, ax))
+                        for ax in ("pitch", "yaw"))
 
 #: The configured IN as entries of P (kg m^2).
 AFC_DERIVED = (
@@ -190,7 +213,7 @@ class FixedInertia(Part):
         """IN (2-vector, kg m^2)."""
         return ctx.param("afc.in")
 
-    def update(self, ctx, tau=None, alpha=None):
+    def update(self, ctx, tau=None, alpha=None, torque=None):
         """No learning."""
 
 
@@ -198,7 +221,8 @@ class LearntInertia(Part):
     """IN learnt per sample by the PD-type law of eq. (24), from the configured estimate.
 
     The learnt IN and the learning flags are frozen states: the linear analysis holds them at
-    their initial values (learning stopped).
+    their initial values (learning stopped). With anti-windup (``pid.anti_windup`` not off) the
+    learning pauses on an axis while its previous command saturated.
     """
 
     params = IL_PARAMS
@@ -213,16 +237,20 @@ class LearntInertia(Part):
     def value(self, ctx):
         return ctx.state("IN")
 
-    def update(self, ctx, tau=None, alpha=None):
+    def update(self, ctx, tau=None, alpha=None, torque=None):
         """Next IN and learning flags (eq. 24)."""
         ilf = il_update()
         IN, on, e, e_prev = ctx.state("IN"), ctx.state("il_on"), ctx.e, ctx.state("e_prev")
         lims = ca.vertcat(ctx.param("il.in_min"), ctx.param("il.in_max"))
+        # anti-windup (pid.anti_windup on or back-calculation): no learning while the axis's
+        # previous command saturated (its error is then the saturation's, not the inertia's)
+        paused = ca.logic_and(ctx.param("pid.anti_windup") > 0.5, ctx.sat != 0)
         nxt = []
         for i, ax in enumerate(("pitch", "yaw")):
             g = ca.vertcat(ctx.param(f"il.phi_{ax}"), ctx.param(f"il.psi_{ax}"),
                            ctx.param("il.stop_error"), ctx.param("il.stop_time"))
-            nxt.append(ilf(IN[i], on[i], e[i], e_prev[i], ctx.t, g, ctx.nom.J[i] * lims, ctx.dt))
+            n_IN, n_on = ilf(IN[i], on[i], e[i], e_prev[i], ctx.t, g, ctx.nom.J[i] * lims, ctx.dt)
+            nxt.append((ca.if_else(paused[i], IN[i], n_IN), ca.if_else(paused[i], on[i], n_on)))
         ctx.update_slow("IN", ca.vertcat(nxt[0][0], nxt[1][0]))  # one iteration per PID sample
         ctx.update_slow("il_on", ca.vertcat(nxt[0][1], nxt[1][1]))
 
@@ -281,7 +309,8 @@ class AFCPart(Part):
         _, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
         d_used = self.shape(ctx, d_est)
         q_star = ctx.param("afc.weight") * d_used  # eq. (19)
-        self.inertia.update(ctx, tau_afc, alpha_meas)  # what the AFC measured, for estimators
+        # what the AFC measured, for estimators: T' less the feed-forward, alpha', the whole T'
+        self.inertia.update(ctx, tau_afc, alpha_meas, tau)
         ctx.update("u_ff_prev", u_ff)
         u_afc = ca.mtimes(ctx.nom.Kinv, q_star)
         ctx.log("IN", IN)

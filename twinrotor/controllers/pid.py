@@ -13,8 +13,13 @@ the measurement, or (``pid.derivative = estimate``) is minus the loop estimator'
 (:mod:`twinrotor.controllers.estimators`; the references are steps, so de/dt = -dy/dt after
 t = 0), through the same filter. The derivative memory starts from the initial error, so a step applied at t = 0
 gives no derivative kick, like Simulink's Derivative block, whose first output is 0. The integral
-is a forward sum of e dt; anti-windup (stop integrating while the voltage saturates in the
-direction of the error) is off by default, as in the paper.
+is a forward sum of e dt. Anti-windup (``pid.anti_windup``) is off by default, as in the paper;
+``on`` is conditional integration (the integral holds while the previous command saturated in
+the direction of the error); ``back-calculation`` feeds the difference between the saturated and
+the unsaturated command of this sample back into the integral with the tracking time constant
+``pid.aw_tracking_*`` (:func:`back_calculation`: the whole command, feed-forward and AFC
+included, saturated at the controller's model of the voltage limits). Either also holds the AFC's
+inertia learning while its axis saturates (:mod:`twinrotor.controllers.afc`).
 
 ``pid.r_ff`` > 0 adds a feed-forward of the reference's motion (:mod:`twinrotor.references`
 gives r_dot and r_ddot): the voltages K^-1 (J r_ddot) that the controller's model needs for the
@@ -30,8 +35,10 @@ import casadi as ca
 
 from twinrotor.components import Param, Signal, axis_params, axis_signals, axis_states
 from twinrotor.controllers.base import Part
+from twinrotor.layout import AXIS_SUFFIXES
 
-__all__ = ["NC_PID", "pid_step", "feedforward", "PID_PARAMS", "PIDPart", "TableGains"]
+__all__ = ["NC_PID", "pid_step", "back_calculation", "feedforward", "PID_PARAMS", "PIDPart",
+           "TableGains"]
 
 #: PID state per axis: [integral of e (rad s), previous derivative input (rad), filtered derivative (rad/s)]
 NC_PID = 3
@@ -44,8 +51,10 @@ def pid_step() -> ca.Function:
     c = [integral, previous derivative input, filtered derivative]; e = r - y (rad); y the
     measured angle (rad); gains = [Kp, Ki, Kd] (V/rad, V/(rad s), V s/rad); opts =
     [derivative mode (0 error, 1 measurement, 2 estimate), filter time constant (s),
-    anti-windup (0/1), dt (s)]; sat = the sign (+1, -1) of the previous command if it saturated,
-    else 0; rate the estimated rate of y (rad/s, read in mode 2).
+    anti-windup (0 off, 1 conditional integration, 2 back-calculation: the integral here is the
+    plain forward sum, :func:`back_calculation` corrects it), dt (s)]; sat = the sign (+1, -1) of
+    the previous command if it saturated, else 0; rate the estimated rate of y (rad/s, read in
+    mode 2).
     Returns the next state, the voltage u = Kp e + Ki int(e) + Kd de (V, eq. 14) and de (rad/s).
     """
     c = ca.SX.sym("c", NC_PID)
@@ -61,13 +70,40 @@ def pid_step() -> ca.Function:
     # mode 2: the increment is -rate dt (the estimated rate)
     incr = ca.if_else(mode > 1.5, -rate * dt, s - c[1])
     de = (tf * c[2] + incr) / (tf + dt)
-    # conditional integration: hold the integral while saturated in the direction of e
-    hold = ca.logic_and(aw > 0.5, sat * e > 0)
+    # conditional integration (aw = 1): hold the integral while saturated in the direction of e
+    hold = ca.logic_and(ca.logic_and(aw > 0.5, aw < 1.5), sat * e > 0)
     integral = c[0] + ca.if_else(hold, 0, e * dt)
     u = kp * e + ki * integral + kd * de
     return ca.Function("pid_step", [c, e, y, gains, opts, sat, rate],
                        [ca.vertcat(integral, s, de), u, de],
                        ["c", "e", "y", "gains", "opts", "sat", "rate"], ["c_next", "u", "de"])
+
+
+@functools.lru_cache(maxsize=None)
+def back_calculation() -> ca.Function:
+    """``back_calculation(ie, e, v, u_max, gains, tt, dt) -> ie_next`` for one axis: the integral's
+    next value under back-calculation anti-windup (Astrom and Hagglund, *Advanced PID Control*,
+    2006, sec. 3.5): the integral term I = Ki int(e) obeys I' = Ki e + (u - v) / T_t, v the whole
+    command (V) of this sample, u = v saturated at +/- ``u_max`` (the controller's model of the
+    voltage limit, V), so
+
+        ie_next = ie + dt (e + (u - v) / (Ki T_t))   (forward Euler, as the plain integral).
+
+    gains = [Kp, Ki, Kd]; the tracking time constant T_t = ``tt`` (s) where > 0, else the rule
+    T_t = sqrt(T_i T_d) = sqrt(Kd / Ki) (T_i = Kp / Ki where Kd = 0), at least dt. Without an
+    integral (Ki <= 0) the correction is 0.
+    """
+    ie, e, v, u_max, tt, dt = (ca.SX.sym(n) for n in ("ie", "e", "v", "u_max", "tt", "dt"))
+    gains = ca.SX.sym("gains", 3)
+    kp, ki, kd = gains[0], gains[1], gains[2]
+    ki_pos = ca.fmax(ki, 1e-300)
+    rule = ca.if_else(kd > 0, ca.sqrt(ca.fmax(kd, 0) / ki_pos), kp / ki_pos)
+    t_t = ca.fmax(ca.if_else(tt > 0, tt, rule), dt)
+    u = ca.fmin(ca.fmax(v, -u_max), u_max)
+    corr = ca.if_else(ki > 0, (u - v) / (ki_pos * t_t), 0)
+    return ca.Function("back_calculation", [ie, e, v, u_max, gains, tt, dt],
+                       [ie + dt * (e + corr)],
+                       ["ie", "e", "v", "u_max", "gains", "tt", "dt"], ["ie_next"])
 
 
 @functools.lru_cache(maxsize=None)
@@ -96,8 +132,13 @@ PID_PARAMS = (
           choices=("error", "measurement", "estimate")),
     Param("pid.d_filter", 0.0, "s", "time constant of the derivative's low-pass filter (0 = none)",
           lo=0.0, hi=100.0),
-    Param("pid.anti_windup", "off", "-", "conditional integration while saturated",
-          choices=("off", "on")),
+    Param("pid.anti_windup", "off", "-", "anti-windup of the integrators: off, on (conditional "
+          "integration: the integral holds while the command saturates in the error's "
+          "direction), back-calculation (the integral tracks the saturated command with time "
+          "constant pid.aw_tracking_*); on and back-calculation also hold the AFC's inertia "
+          "learning while saturated", choices=("off", "on", "back-calculation")),
+    *axis_params("pid.aw_tracking", 0.0, "s", "tracking time constant of back-calculation "
+                 "(0 = sqrt(Ti Td) = sqrt(Kd / Ki) of the gains in use)", lo=0.0, hi=1e3),
     Param("pid.r_ff", 0.0, "-", "gain of the feed-forward of the reference's motion, K^-1 "
           "(J r_ddot) + Kd r_dot where the derivative does not see r (0 = off)", lo=0.0, hi=10.0),
 )
@@ -134,7 +175,8 @@ class PIDPart(Part):
         ctx.set("e_prev", ctx.e0)
 
     def step(self, ctx, kp, ki, kd):
-        """The PID voltages (2-vector, V) for gains ``kp, ki, kd`` (2-vectors)."""
+        """The PID voltages (2-vector, V) for gains ``kp, ki, kd`` (2-vectors). The scheme then
+        calls :meth:`anti_windup` with its whole command."""
         opts = ca.vertcat(ctx.param("pid.derivative"), ctx.param("pid.d_filter"),
                           ctx.param("pid.anti_windup"), ctx.dt)
         pid = pid_step()
@@ -153,6 +195,20 @@ class PIDPart(Part):
         u_pid = ctx.held("u_pid_hold", ca.vertcat(*u) + self.reference_feedforward(ctx, kd))
         ctx.log("u_pid", u_pid)
         return u_pid
+
+    def anti_windup(self, ctx, kp, ki, kd, u_cmd):
+        """With ``pid.anti_windup = back-calculation``, the integral's next value from the whole
+        command ``u_cmd`` of this sample (2-vector, V; the PID's, the feed-forward's and the
+        AFC's) saturated at the controller's model of the voltage limits
+        (:func:`back_calculation`); the other modes keep :meth:`step`'s."""
+        aw, bc = ctx.param("pid.anti_windup"), back_calculation()
+        u_max = ca.vertcat(ctx.nom.field("u_p_max"), ctx.nom.field("u_y_max"))
+        tt = ctx.param("pid.aw_tracking")
+        ie = ctx.state("ie")
+        nxt = [bc(ie[i], ctx.e[i], u_cmd[i], u_max[i], ca.vertcat(kp[i], ki[i], kd[i]), tt[i],
+                  ctx.dt) for i in range(2)]
+        planned = ca.vertcat(*[ctx.next["ie" + a] for a in AXIS_SUFFIXES])  # step's
+        ctx.update_slow("ie", ca.if_else(aw > 1.5, ca.vertcat(*nxt), planned))
 
     @staticmethod
     def reference_feedforward(ctx, kd):

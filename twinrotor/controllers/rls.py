@@ -1,63 +1,104 @@
-"""An inertia estimator that converges: the AFC's IN from a Kalman (recursive least-squares)
-regression of the measured torque on the measured acceleration.
+"""An inertia estimator that holds on the rig: the AFC's IN from a recursive least-squares
+regression of the measured torque on the filtered motion, with the same state-variable filter
+on both sides.
 
-The AFC measures, for the interval [t_{k-1}, t_k], the actuator torque T' (less the feed-forward
-torque, as eq. 20 uses it) and the acceleration alpha' = (w_k - w_{k-1}) / h. Per axis the rigid
-body gives (eqs 7-8)
+The regression. Per axis the rigid body gives (eqs 7-8, the centre-of-mass terms of the
+controller's model, ml^2 = m_h l_cm^2)
 
-    T'_k = J alpha'_k + D w_bar_k + c_k,     w_bar_k = (w_k + w_{k-1}) / 2,
+    pitch:  T_p = J_p theta'' + D_p theta' + G cos(theta) + ml^2 psi'^2 sin(theta) cos(theta) - d_p
+    yaw:    T_y = d/dt((J_y + ml^2 cos^2 theta) psi') + D_y psi' - d_y
 
-with J the effective inertia, D the viscous damping and c_k everything else: the gravity torque
-the feed-forward does not cancel, the disturbance, the cross-coupling and gyroscopic terms. The
-yaw's inertia varies with the pitch (eq. 8: J_y + m_h l_cm^2 cos^2 theta): its regressor is
-alpha' j(theta), j the controller's model's ratio of the yaw inertia at the measured pitch to
-that at ``sim.theta0``, so the estimate is the inertia at the initial pitch, carried to the
-pitch of the moment by the model's shape (the reported estimate is at the final pitch). The
-estimator treats theta = [J, D, c] as the state of a Kalman filter: J and D constant, c a random
-walk of ``rls.drift`` N m per square-root second (the disturbance as a jointly estimated, slowly
-varying term), the residual a white noise of ``rls.noise`` N m. An innovation beyond ``rls.gate`` standard
-deviations is a jump of c (a pulse's edge, which no regression on alpha' explains): it moves c
-alone, else such jumps drag J towards the correlation of alpha' with the disturbance. With ``rls.forgetting`` < 1 the
-covariance is also inflated by 1 / lambda each sample (exponential forgetting). This is the
-recursive least-squares estimate of [J, D] with a drifting offset.
+with T the actuator torques, J_p the effective pitch inertia (J_p + m_h l_cm^2 of Table 3), J_y
+the yaw's own inertia (its effective inertia is J_y + ml^2 cos^2 theta: the yaw equation written
+in its momentum form, exact where the pitch moves) and G = m_h g l_cm the gravity torque. Both
+sides pass through one linear filter F(s) = H(s)^2 W(s): two first-order high-passes H(s) = s /
+(s + w_h) (``rls.highpass``; backward Euler) and a second-order low-pass W(s) = w_f^2 / (s^2 +
+2 zeta w_f s + w_f^2) (``rls.bandwidth``, zeta = :data:`ZETA`; the trapezoidal rule), whose
+state gives the filtered signal, its rate and its acceleration (a state-variable filter). F
+commutes with the derivatives, so
 
-The AFC then uses IN = ``rls.scale`` x J_hat, clamped to [``rls.in_min``, ``rls.in_max``] times
-the controller's model of the effective inertia (the AFC's stable range with one sample of
-delay is 0 < IN / J < 2). The estimate starts at the configured IN (:func:`~twinrotor.controllers.
-afc.inertia_estimates`) with a standard deviation of ``rls.p0`` times it.
+    pitch:  F[T_p] - ml^2 F[psi'^2 s c] = J_p s^2 F[theta] + D_p s F[theta] + G F[cos theta]
+    yaw:    F[T_y] - ml^2 s F[cos^2(theta) psi'] = J_y s^2 F[psi] + D_y s F[psi]
 
-Assumptions: the regression is exact for the rigid body when the sensors are exact (``est.kind =
-exact``) and the torque is measured (``afc.torque``); J is identifiable only while the motion
-excites it (persistent excitation: the step, a square-wave reference, pulses), and c absorbs the
-rest only if it varies slowly beside the excitation. Without excitation the estimate stays where
-it is (the covariance of J does not grow: no forgetting by default). The final estimate of each
-axis is a metric of every run of a scheme with this estimator (``pitch_inertia_estimate``,
-``yaw_inertia_estimate``, kg m^2; not applicable, NaN, for other schemes).
+hold for the filtered signals up to the filtered disturbance, and [J_p, D_p, G] and [J_y, D_y]
+are the regression's unknowns: gravity and damping are in the regressor, not in an offset. The
+angles are the measured ones (``y``), never the loop estimator's rates or accelerations (the
+estimate does not depend on ``est.*``); psi' in the two known terms is the backward difference of
+the measured angle (its quantisation noise passes the low-pass). The torque is the AFC's T'
+(``afc.torque``: on the rig the controller's model of the thrust through its lag model of the
+rotors, ``afc.lag_model_*``, times K_nom) of the applied voltages, so it holds while the command
+saturates; the feed-forward torque is not subtracted (gravity is a regressor).
+
+Why these choices: the high-pass removes what the regression cannot model (a slowly varying
+disturbance, the offset of the trim) and the low-pass the encoders' quantisation noise, which
+in an acceleration regressor biases the estimate towards zero (errors in variables); the same
+filter on both sides makes the estimate independent of the filter's phase. At rest on a pitch
+stop (a measured pitch within one count of +/-``plant.theta_max`` with the net torque T_p - G
+cos theta pressing into it) the stop's reaction balances the torques: the pitch equation holds
+there with T_p, cos theta and the gyroscopic term multiplied by 0 (and theta' = theta'' = 0), so
+those inputs are masked, and the filter runs through the contact without a transient.
+
+The estimator is a Kalman filter of the constant unknowns (recursive least squares), the
+residual white with standard deviation ``rls.noise`` (N m, in the filtered domain). The
+disturbance the regression does not model enters its residual: a step of it (a pulse's edge)
+shows as an innovation beyond ``rls.gate`` standard deviations, after which the update pauses for
+``rls.hold`` seconds, the filter's memory of the step (a slowly varying one the high-pass
+removes). With ``rls.forgetting`` < 1 the covariance is inflated by 1 / lambda at each update.
+
+The AFC then uses IN = ``rls.scale`` x the estimated effective inertia at the measured pitch,
+clamped to [``rls.in_min``, ``rls.in_max``] times the controller's model of the effective
+inertia (the AFC's stable range with one sample of delay is 0 < IN / J < 2). The estimate starts
+at the configured IN (:func:`~twinrotor.controllers.afc.inertia_estimates`; the yaw's own part at
+the same fraction of the model's) with a standard deviation of ``rls.p0`` times it; the damping
+and the gravity torque at the controller's model's values, with standard deviations of the model's
+damping and a quarter of its gravity torque.
+
+What it reports: the logged ``J_est_*`` (the effective inertias at the measured pitch) and
+``J_std_*``, their standard deviations: the regression's covariance scaled by the mean
+normalised innovation squared of its updates (the a-posteriori variance factor of least squares,
+1 when the residual is as ``rls.noise`` says). The final values are the metrics
+``pitch_inertia_estimate``, ``yaw_inertia_estimate`` and ``*_inertia_estimate_std`` (kg m^2;
+NaN for other schemes), the yaw's carried to the final pitch. The standard deviation holds for
+the model class: a white residual. A disturbance correlated with the motion biases the estimate
+beyond it; that is what the gate and the high-pass are for, and ``scripts/rls_inertia.py`` measures
+the estimate against the truth on the rig.
+
+Assumptions: J is identifiable only while the motion excites it (the rise from the stop, a
+reference step, the pulses' responses); without excitation the estimate stays where it is (no
+forgetting by default).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import casadi as ca
 
-from twinrotor.components import Param, Size, State, axis_params, axis_signals
+from twinrotor.components import Param, Size, State, axis_signals
 from twinrotor.controllers.afc import AFC_DERIVED
 from twinrotor.controllers.base import Part
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["RLS_PARAMS", "RLSInertia", "rls_update"]
+__all__ = ["RLS_PARAMS", "ZETA", "RLSInertia", "rls_update", "svf_step", "variance_factor"]
+
+#: Damping ratio of the regression filter's low-pass.
+ZETA = 0.85
 
 RLS_PARAMS = (
     Param("rls.scale", 1.0, "-", "IN = scale x the estimated inertia", lo=0.0, hi=10.0,
           tunable=True),
-    Param("rls.noise", 0.02, "N m", "standard deviation of the torque regression's residual",
+    Param("rls.bandwidth", 2.0, "Hz", "cut-off of the regression filter's low-pass (the same "
+          "filter on the torque and on the angles)", lo=0.01, hi=1e3),
+    Param("rls.highpass", 0.5, "Hz", "corner of the regression filter's two high-passes (they "
+          "remove slowly varying torques the regression does not model)", lo=1e-3, hi=1e3),
+    Param("rls.noise", 0.02, "N m", "standard deviation of the filtered regression's residual",
           lo=1e-9, hi=1e3),
-    Param("rls.drift", 0.5, "N m/s^0.5", "random-walk rate of the offset c (the disturbance "
-          "and the torques the regression does not model)", lo=0.0, hi=1e3),
-    Param("rls.gate", 3.0, "-", "an innovation beyond this many standard deviations moves the "
-          "offset c alone (a jump of the disturbance)", lo=0.5, hi=1e6),
-    Param("rls.forgetting", 1.0, "-", "forgetting factor per sample (1 = none)", lo=0.9,
+    Param("rls.gate", 3.0, "-", "an innovation beyond this many standard deviations is a step "
+          "of the unmodelled torque: the update pauses for rls.hold", lo=0.5, hi=1e6),
+    Param("rls.hold", 1.0, "s", "the update's pause after a step of the unmodelled torque",
+          lo=0.0, hi=1e3),
+    Param("rls.forgetting", 1.0, "-", "forgetting factor per update (1 = none)", lo=0.9,
           hi=1.0),
     Param("rls.p0", 1.0, "-", "initial standard deviation of the inertia, a fraction of the "
           "configured IN", lo=1e-6, hi=100.0),
@@ -67,50 +108,118 @@ RLS_PARAMS = (
           lo=1e-3, hi=100.0),
 )
 
-#: Per axis: the estimate [J, D, c] and the upper triangle of its covariance.
-_P_NAMES = ("p_jj", "p_jd", "p_jc", "p_dd", "p_dc", "p_cc")
+#: The regression filter's state per filtered signal: the high-pass's previous input, the two
+#: high-passes' outputs, the low-pass's filtered value and rate.
+_SVF = ("in", "h1", "h2", "x1", "x2")
+#: The filtered signals per axis: the angle, the (masked) torque, and the known terms.
+_SIGNALS = {"theta": ("ang", "tq", "cs", "gy"), "psi": ("ang", "tq", "cw")}
+#: The unknowns per axis and their units.
+_UNKNOWNS = {"theta": (("J", "kg m^2", "effective inertia J_p + m_h l_cm^2"),
+                       ("D", "N m s/rad", "damping"), ("G", "N m", "gravity torque m_h g l_cm")),
+             "psi": (("J", "kg m^2", "own inertia J_y (without m_h l_cm^2 cos^2 theta)"),
+                     ("D", "N m s/rad", "damping"))}
 
 
-def rls_update(theta, P, phi, y, noise_var, q_c, lam, gate):
-    """One Kalman step of the regression y = phi' theta + v (module docstring): returns the
-    next (theta, P); P a symmetric 3 x 3 (SX). An innovation beyond ``gate`` standard
-    deviations (a jump of the unmodelled torque: a pulse's edge) moves the offset c alone."""
-    Pp = P / lam
-    Pp[2, 2] = Pp[2, 2] + q_c
-    Pphi = ca.mtimes(Pp, phi)
+def _cov_names(n):
+    return tuple(f"p{r}{c}" for r in range(n) for c in range(r, n))
+
+
+@functools.lru_cache(maxsize=None)
+def svf_step() -> ca.Function:
+    """``svf_step(s, x, first, a_hp, w_f, zeta, h) -> (s_next, y)``: one sample of the regression
+    filter F(s) = (s / (s + w_h))^2 w_f^2 / (s^2 + 2 zeta w_f s + w_f^2) (module docstring).
+
+    s = [previous input, first and second high-pass outputs, low-pass value, low-pass rate];
+    x the input; ``first`` = 1 at the first sample (the input then counts as constant before
+    it: the filter starts at rest); a_hp = 1 / (1 + w_h h) (each high-pass by backward Euler,
+    y_k = a_hp (y_{k-1} + x_k - x_{k-1})); the low-pass by the trapezoidal rule. Returns the next
+    state and y = [F x, s F x, s^2 F x] (the filtered value, rate and acceleration).
+    """
+    s, x, first = ca.SX.sym("s", 5), ca.SX.sym("x"), ca.SX.sym("first")
+    a, wf, zeta, h = (ca.SX.sym(n) for n in ("a_hp", "w_f", "zeta", "h"))
+    x_prev = ca.if_else(first > 0.5, x, s[0])
+    h1 = a * (s[1] + x - x_prev)
+    h2 = a * (s[2] + h1 - s[1])
+    # trapezoidal rule on x1' = x2, x2' = wf^2 (u - x1) - 2 zeta wf x2 with u = h2
+    a21, a22, b2 = -wf * wf, -2 * zeta * wf, wf * wf
+    r1 = s[3] + 0.5 * h * s[4]
+    r2 = s[4] + 0.5 * h * (a21 * s[3] + a22 * s[4]) + 0.5 * h * b2 * (s[2] + h2)
+    m12, m21, m22 = -0.5 * h, -0.5 * h * a21, 1 - 0.5 * h * a22
+    det = m22 - m12 * m21
+    x1 = (m22 * r1 - m12 * r2) / det
+    x2 = (r2 - m21 * r1) / det
+    acc = a21 * x1 + a22 * x2 + b2 * h2
+    return ca.Function("svf_step", [s, x, first, a, wf, zeta, h],
+                       [ca.vertcat(x, h1, h2, x1, x2), ca.vertcat(x1, x2, acc)],
+                       ["s", "x", "first", "a_hp", "w_f", "zeta", "h"], ["s_next", "y"])
+
+
+def rls_update(theta, P, phi, y, noise_var, lam, gate, paused):
+    """One Kalman step of the regression y = phi' theta + v, v white of variance ``noise_var``
+    (module docstring), for n unknowns (SX, P symmetric n x n).
+
+    Returns ``(theta_next, P_next, step, updated, nu)``: ``step`` = 1 where the innovation lies
+    beyond ``gate`` standard deviations (a step of the unmodelled torque: no update), ``updated``
+    = 1 where the estimate was updated, ``nu`` the normalised innovation (the innovation over its
+    predicted standard deviation). ``paused`` > 0.5: no update, no step.
+    """
+    Pphi = ca.mtimes(P, phi) / lam
     s = ca.mtimes(phi.T, Pphi) + noise_var
-    g = Pphi / s
     innov = y - ca.mtimes(phi.T, theta)
-    jump = innov * innov > gate * gate * s
-    theta_next = ca.if_else(jump, theta + ca.vertcat(0, 0, innov), theta + g * innov)
-    P_next = ca.if_else(jump, Pp, Pp - ca.mtimes(g, Pphi.T))
-    return theta_next, 0.5 * (P_next + P_next.T)
+    nu = innov / ca.sqrt(s)
+    step = ca.logic_and(paused < 0.5, nu * nu > gate * gate)
+    upd = ca.logic_and(paused < 0.5, ca.logic_not(step))
+    g = Pphi / s
+    theta_next = ca.if_else(upd, theta + g * innov, theta)
+    P_new = P / lam - ca.mtimes(g, Pphi.T)
+    P_next = ca.if_else(upd, 0.5 * (P_new + P_new.T), P)
+    return theta_next, P_next, step, upd, nu
 
 
-def _yaw_shape(ctx):
-    """j(theta) = J_yaw(theta) / J_yaw(theta0) of the controller's model (eq. 8: J_y + m_h l_cm^2
-    cos^2 theta) at the measured pitch: the yaw inertia is estimated at the initial pitch and
-    carried to the pitch of the moment by the model's shape."""
-    ml2 = ctx.nom.field("m_h") * ctx.nom.field("l_cm") ** 2
-    Jy = ctx.nom.field("J_y")
-    c, c0 = ca.cos(ctx.y[0]), ca.cos(ctx.param("sim.theta0"))
-    return (Jy + ml2 * c * c) / (Jy + ml2 * c0 * c0)
+def variance_factor(nis_sum, lag1_sum, count):
+    """The factor on the regression's covariance that its residual implies: the mean normalised
+    innovation squared (the a-posteriori variance factor of least squares) times (1 + rho) /
+    (1 - rho), rho the lag-one correlation of consecutive normalised innovations clamped to
+    [0, 0.999] (the effective-sample-size factor of an AR(1) residual: the filtered residual is
+    far from white). 1 before any update. Works on numbers and SX alike."""
+    n = ca.fmax(count, 1)
+    rho = ca.fmin(ca.fmax(lag1_sum / ca.fmax(nis_sum, 1e-300), 0), 0.999)
+    return ca.if_else(count > 0.5, nis_sum / n * (1 + rho) / (1 - rho), 1)
 
 
 class RLSInertia(Part):
-    """IN from the regression of T' on alpha' (module docstring). Its states are frozen for the
-    linear analysis (held at the configured IN)."""
+    """IN from the filtered regression of the torque on the motion (module docstring). Its
+    states are frozen for the linear analysis (held at the configured IN)."""
 
     params = RLS_PARAMS
     derived = AFC_DERIVED
-    state = tuple(State(f"rls_{n}_{a}", u, f"{d}, {ax}", frozen=True)
-                  for a, ax in (("theta", "pitch"), ("psi", "yaw"))
-                  for n, u, d in (("J", "kg m^2", "estimated effective inertia"),
-                                  ("D", "N m s/rad", "estimated damping"),
-                                  ("c", "N m", "estimated offset torque"),
-                                  *((p, "-", "covariance entry " + p) for p in _P_NAMES),
-                                  ("w_prev", "rad/s", "rate of the previous sample")))
-    internals = (*axis_signals("J_est", "kg m^2", "estimated effective inertia"),)
+
+    def __init__(self):
+        st = []
+        for a, ax in (("theta", "pitch"), ("psi", "yaw")):
+            unk = _UNKNOWNS[a]
+            st += [State(f"rls_{n}_{a}", u, f"estimated {d}, {ax}", frozen=True)
+                   for n, u, d in unk]
+            st += [State(f"rls_{p}_{a}", "-", f"covariance entry {p} of the estimate, {ax}",
+                         frozen=True) for p in _cov_names(len(unk))]
+            st += [State(f"rls_{sig}_{k}_{a}", "-", f"regression filter state {k} of {sig}, {ax}",
+                         frozen=True) for sig in _SIGNALS[a] for k in _SVF]
+            st += [State(f"rls_prev_{a}", "rad", f"measured angle of the previous sample, {ax}",
+                         frozen=True),
+                   State(f"rls_hold_{a}", "s", f"remaining pause of the update, {ax}",
+                         frozen=True),
+                   State(f"rls_nis_{a}", "-", f"sum of the normalised innovations squared, {ax}",
+                         frozen=True),
+                   State(f"rls_lag1_{a}", "-", "sum of the products of consecutive normalised "
+                         f"innovations, {ax}", frozen=True),
+                   State(f"rls_nu_{a}", "-", f"normalised innovation of the last update, {ax}",
+                         frozen=True),
+                   State(f"rls_n_{a}", "-", f"number of updates, {ax}", frozen=True)]
+        self.state = tuple(st)
+
+    internals = (*axis_signals("J_est", "kg m^2", "estimated effective inertia"),
+                 *axis_signals("J_std", "kg m^2", "standard deviation of the estimated effective "
+                               "inertia (the regression's covariance, scaled by the residual)"))
 
     def generated_size(self, build):
         """The two regressions' updates (about 260 operations a substep)."""
@@ -119,52 +228,118 @@ class RLSInertia(Part):
     def init(self, ctx):
         IN0 = ctx.param("afc.in")
         p0 = ctx.param("rls.p0")
+        nom = ctx.nom
+        # the yaw's own inertia at the configured IN's fraction of the model's effective inertia
+        Jy0 = IN0[1] / nom.J[1] * nom.field("J_y")
+        prior = {"theta": ((IN0[0], p0 * IN0[0]), (nom.field("D_p"), nom.field("D_p")),
+                           (nom.mgl, 0.25 * nom.mgl)),
+                 "psi": ((Jy0, p0 * Jy0), (nom.field("D_y"), nom.field("D_y")))}
         for i, a in enumerate(("theta", "psi")):
-            ctx.set(f"rls_J_{a}", IN0[i])
-            ctx.set(f"rls_p_jj_{a}", (p0 * IN0[i]) ** 2)
-            ctx.set(f"rls_p_dd_{a}", 1.0)  # (N m s/rad)^2: the damping is of order 1
-            ctx.set(f"rls_p_cc_{a}", 1.0)  # (N m)^2
-            ctx.set(f"rls_w_prev_{a}", ctx.y0[2 + i])
+            for (n, _, _), (v, sd) in zip(_UNKNOWNS[a], prior[a]):
+                ctx.set(f"rls_{n}_{a}", v)
+            for j, (_, sd) in enumerate(prior[a]):
+                ctx.set(f"rls_p{j}{j}_{a}", sd * sd)
+            ctx.set(f"rls_prev_{a}", ctx.y0[i])
+
+    def _effective(self, ctx, J_y, theta):
+        ml2 = ctx.nom.field("m_h") * ctx.nom.field("l_cm") ** 2
+        return J_y + ml2 * ca.cos(theta) ** 2
 
     def value(self, ctx):
-        J = ca.vertcat(ctx.state("rls_J_theta"), ctx.state("rls_J_psi") * _yaw_shape(ctx))
+        J = ca.vertcat(ctx.state("rls_J_theta"),
+                       self._effective(ctx, ctx.state("rls_J_psi"), ctx.y[0]))
         lo, hi = ctx.param("rls.in_min") * ctx.nom.J, ctx.param("rls.in_max") * ctx.nom.J
         return ca.fmin(ca.fmax(ctx.param("rls.scale") * J, lo), hi)
 
-    def update(self, ctx, tau=None, alpha=None):
-        """The next estimate from the torque ``tau`` and acceleration ``alpha`` the AFC used."""
-        if tau is None:
-            raise TwinrotorInputError("RLSInertia.update needs the AFC's torque and acceleration")
+    def update(self, ctx, tau=None, alpha=None, torque=None):
+        """The next estimate from the AFC's measured torque ``torque`` (N m, the whole T', the
+        feed-forward's share included) and the measured angles."""
+        if torque is None:
+            raise TwinrotorInputError("RLSInertia.update needs the AFC's measured torque")
+        nom, h = ctx.nom, ctx.dt_fast
+        ml2 = nom.field("m_h") * nom.field("l_cm") ** 2
+        f = svf_step()
+        a_hp = 1 / (1 + 2 * math.pi * ctx.param("rls.highpass") * h)
+        wf = 2 * math.pi * ctx.param("rls.bandwidth")
+        first = ctx.k + ctx.substep < 0.5
+        th, ps = ctx.y[0], ctx.y[1]
+        th_prev, ps_prev = ctx.state("rls_prev_theta"), ctx.state("rls_prev_psi")
+        th_mid = 0.5 * (th + th_prev)
+        w_psi = (ps - ps_prev) / h  # backward difference of the measured yaw
+        # at rest on a pitch stop the stop's reaction balances the torques (module docstring)
+        if ctx.build("stops.model") == "on":
+            q = 2 * math.pi / ctx.param("sensor.counts_pitch")
+            net = torque[0] - nom.mgl * ca.cos(th)
+            free = 1 - ca.logic_and(ca.fabs(th) >= nom.field("theta_max") - q,
+                                    ca.sign(th) * net >= 0)
+        else:
+            free = 1
+        inputs = {"theta": {"ang": th, "tq": free * torque[0], "cs": free * ca.cos(th),
+                            "gy": free * w_psi ** 2 * ca.sin(th_mid) * ca.cos(th_mid)},
+                  "psi": {"ang": ps, "tq": torque[1], "cw": ca.cos(th_mid) ** 2 * w_psi}}
         nv = ctx.param("rls.noise") ** 2
-        q_c = ctx.param("rls.drift") ** 2 * ctx.dt_fast
-        lam = ctx.param("rls.forgetting")
-        J_est = []
-        for i, a in enumerate(("theta", "psi")):
-            s = lambda n: ctx.state(f"rls_{n}_{a}")  # noqa: E731
-            th = ca.vertcat(s("J"), s("D"), s("c"))
-            P = ca.SX(3, 3)
-            for (r, c), n in zip(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), _P_NAMES):
-                P[r, c] = P[c, r] = s(n)
-            w = ctx.y[2 + i]
-            shape = 1 if i == 0 else _yaw_shape(ctx)
-            phi = ca.vertcat(alpha[i] * shape, 0.5 * (w + s("w_prev")), 1)
-            th_n, P_n = rls_update(th, P, phi, tau[i], nv, q_c, lam, ctx.param("rls.gate"))
-            for k, n in enumerate(("J", "D", "c")):
-                ctx.update(f"rls_{n}_{a}", th_n[k])
-            for (r, c), n in zip(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), _P_NAMES):
-                ctx.update(f"rls_{n}_{a}", P_n[r, c])
-            ctx.update(f"rls_w_prev_{a}", w)
-            J_est.append(th_n[0] * shape)
-        ctx.log("J_est", ca.vertcat(*J_est))
+        lam, gate = ctx.param("rls.forgetting"), ctx.param("rls.gate")
+        J_eff, J_std = [], []
+        for a in ("theta", "psi"):
+            st = lambda n: ctx.state(f"rls_{n}_{a}")  # noqa: E731
+            out = {}
+            for sig, x in inputs[a].items():
+                s = ca.vertcat(*[st(f"{sig}_{k}") for k in _SVF])
+                s_next, out[sig] = f(s, x, first, a_hp, wf, ZETA, h)
+                for k, name in enumerate(_SVF):
+                    ctx.update(f"rls_{sig}_{name}_{a}", s_next[k])
+            ang = out["ang"]
+            if a == "theta":
+                phi = ca.vertcat(ang[2], ang[1], out["cs"][0])
+                y = out["tq"][0] - ml2 * out["gy"][0]
+            else:
+                phi = ca.vertcat(ang[2], ang[1])
+                y = out["tq"][0] - ml2 * out["cw"][1]
+            names = [n for n, _, _ in _UNKNOWNS[a]]
+            n = len(names)
+            theta = ca.vertcat(*[st(m) for m in names])
+            P = ca.SX(n, n)
+            for r in range(n):
+                for c in range(r, n):
+                    P[r, c] = P[c, r] = st(f"p{r}{c}")
+            hold = st("hold")
+            th_n, P_n, step, upd, nu = rls_update(theta, P, phi, y, nv, lam, gate,
+                                                  hold > 0.5 * h)
+            for k, m in enumerate(names):
+                ctx.update(f"rls_{m}_{a}", th_n[k])
+            for r in range(n):
+                for c in range(r, n):
+                    ctx.update(f"rls_p{r}{c}_{a}", P_n[r, c])
+            ctx.update(f"rls_hold_{a}", ca.if_else(step, ctx.param("rls.hold"),
+                                                   ca.fmax(hold - h, 0)))
+            nu = ca.if_else(upd, nu, 0)
+            nis_sum, lag1 = st("nis") + nu * nu, st("lag1") + nu * st("nu")
+            count = st("n") + ca.if_else(upd, 1, 0)
+            ctx.update(f"rls_nis_{a}", nis_sum)
+            ctx.update(f"rls_lag1_{a}", lag1)
+            ctx.update(f"rls_nu_{a}", ca.if_else(upd, nu, st("nu")))
+            ctx.update(f"rls_n_{a}", count)
+            J_eff.append(th_n[0] if a == "theta" else self._effective(ctx, th_n[0], th))
+            J_std.append(ca.sqrt(ca.fmax(P_n[0, 0], 0) * variance_factor(nis_sum, lag1, count)))
+        ctx.update("rls_prev_theta", th)
+        ctx.update("rls_prev_psi", ps)
+        ctx.log("J_est", ca.vertcat(*J_eff))
+        ctx.log("J_std", ca.vertcat(*J_std))
 
     def final_metrics(self, z, P):
         """``pitch_inertia_estimate``, ``yaw_inertia_estimate`` (kg m^2): the estimates at the
-        end of the run, the yaw's carried to the final pitch by the model's shape."""
+        end of the run, the yaw's at the final pitch (J_y + m_h l_cm^2 cos^2 theta), their
+        standard deviations ``*_inertia_estimate_std`` and ``*_inertia_estimate_residual``, the
+        mean normalised innovation squared of the updates (module docstring)."""
         ml2 = P["nom.m_h"] * P["nom.l_cm"] ** 2
-        c, c0 = math.cos(z["x.theta"]), math.cos(P["sim.theta0"])
-        shape = (P["nom.J_y"] + ml2 * c * c) / (P["nom.J_y"] + ml2 * c0 * c0)
-        return {"pitch_inertia_estimate": z["c.rls_J_theta"],
-                "yaw_inertia_estimate": z["c.rls_J_psi"] * shape}
+        out = {"pitch_inertia_estimate": z["c.rls_J_theta"],
+               "yaw_inertia_estimate": z["c.rls_J_psi"] + ml2 * math.cos(z["x.theta"]) ** 2}
+        for ax, a in (("pitch", "theta"), ("yaw", "psi")):
+            n, nis = z[f"c.rls_n_{a}"], z[f"c.rls_nis_{a}"]
+            f = float(variance_factor(nis, z[f"c.rls_lag1_{a}"], n))
+            out[f"{ax}_inertia_estimate_std"] = math.sqrt(max(z[f"c.rls_p00_{a}"], 0.0) * f)
+            out[f"{ax}_inertia_estimate_residual"] = nis / n if n > 0 else math.nan
+        return out
 
     def check(self, v):
         if not v["rls.in_min"] <= v["rls.in_max"]:

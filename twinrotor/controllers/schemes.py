@@ -10,7 +10,7 @@
 ==============  ==========================================================================
 
 and ``pid-afc-rls``, PID-AFC whose IN a recursive least-squares regression of the measured
-torque on the measured acceleration estimates (:mod:`twinrotor.controllers.rls`).
+torque on the filtered motion estimates (:mod:`twinrotor.controllers.rls`).
 
 Each is a :class:`PaperScheme`: a gain source (:class:`~twinrotor.controllers.pid.TableGains` or
 :class:`~twinrotor.controllers.fuzzy.FuzzyGains`), the PID with its feed-forward
@@ -101,6 +101,7 @@ class PaperScheme(Scheme):
         u = u_pid + ca.vertcat(u_ff, 0)
         if self.afc:
             u = u + self.afc.step(ctx, u_ff)
+        self.pid.anti_windup(ctx, kp, ki, kd, u)  # the integral tracks the whole command
         return u
 
     def final_metrics(self, z, P):
@@ -149,8 +150,8 @@ PAPER_SCHEMES = tuple(register(s) for s in (
     PaperScheme("st-pid-afc", "fuzzy self-tuned PID (Table 2, eq. 27) with AFC",
                 gains=FuzzyGains(), inertia=FixedInertia()),
 ))
-#: PID-AFC whose IN is estimated by a Kalman regression of T' on alpha'
-#: (:mod:`twinrotor.controllers.rls`), not one of the paper's schemes.
+#: PID-AFC whose IN is estimated by a recursive least-squares regression of T' on the filtered
+#: motion (:mod:`twinrotor.controllers.rls`), not one of the paper's schemes.
 RLS_SCHEME = register(PaperScheme(
-    "pid-afc-rls", "PID-AFC with IN estimated by recursive least squares of T' on alpha'",
-    inertia=RLSInertia()))
+    "pid-afc-rls", "PID-AFC with IN estimated by recursive least squares of T' on the filtered "
+    "motion", inertia=RLSInertia()))

@@ -113,7 +113,7 @@ def _markdown(res, quick):
         L += [f"Provenance: {provenance_text(res.config)}.", ""]
     L.append(f"Written by `twinrotor rig-study{' --quick' if quick else ''}` with `--rig quanser` "
              f"(encoders 4096 / 8192 counts/rev, true rotor lag {_lag_ms(res)} ms and the "
-             "controller's model of it `afc.lag_model_*` at its default, pitch stops at "
+             "controller's model of it `afc.lag_model_*` following it, pitch stops at "
              "+/-40.5 deg, a start resting on the lower stop, T' from the controller's model of "
              "the thrust, the PID's derivative from the estimated rate, anti-windup on, "
              f"{_delay_text(res)}). Errors in degrees at this edge, voltages in V.")
@@ -215,7 +215,8 @@ def _lag_section(res):
     L = ["## The verdict over the true rotor lag and the chatter threshold", ""]
     L.append("The true rotor lag (`actuator.tau_pitch` = `actuator.tau_yaw`) is not known on a "
              "real rig (`twinrotor.model.hardware`); the controller's model of it "
-             "(`afc.lag_model_*`) stays at its default while the true one varies. PID-AFC over "
+             f"(`afc.lag_model_*`) is held at the configuration's {_lag_ms(res)} ms while the true "
+             "one varies. PID-AFC over "
              "the same estimator and IN/J grid. Each cell: settings that qualify (beat PID and "
              f"saturate at most {cap}) / that beat PID / all; then the recommended setting "
              "(\"none\": none qualifies; the closest is named with its worst saturation).")
@@ -357,24 +358,27 @@ def _rls_section(res):
         return []
     st = res.setting or res.recommended
     L = ["## PID-AFC-RLS on the rig", ""]
-    L.append(f"PID-AFC-RLS (IN from a Kalman regression of T' on alpha', `twinrotor.controllers."
-             f"rls`), with {_setting(st['est.kind'], st['est.bandwidth'], st['afc.inertia_scale'])} "
+    L.append(f"PID-AFC-RLS (IN from a least-squares regression of the torque on the filtered "
+             f"motion, `twinrotor.controllers.rls`), with "
+             f"{_setting(st['est.kind'], st['est.bandwidth'], st['afc.inertia_scale'])} "
              "as its initial IN, one run per disturbance (random: seed 0): error RMS, voltage "
              "chatter, saturation, and its final inertia estimates (the logged `J_est_theta`, "
-             "`J_est_psi` at the last sample) against the true effective inertia at the final "
-             "pitch; the IN it applies is that estimate clamped to [`rls.in_min`, `rls.in_max`] times "
-             "the model's effective inertia. Reported whatever it does; not part of the verdict.")
+             "`J_est_psi` at the last sample, with their standard deviations `J_std_*`) against "
+             "the true effective inertia at the final pitch; the IN it applies is that estimate "
+             "clamped to [`rls.in_min`, `rls.in_max`] times the model's effective inertia. "
+             "Reported whatever it does; not part of the verdict.")
     L.append("")
     L.append("| axis | disturbance | error RMS (deg) | voltage chatter (V) | saturated (%) | "
-             "J_est (kg m^2) | true J (kg m^2) | J_est / J |")
-    L.append("|---|---|---|---|---|---|---|---|")
+             "J_est (kg m^2) | std (kg m^2) | true J (kg m^2) | J_est / J |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
     for d, r in res.rls.items():
         for a in _AX:
             div = " (diverged)" if r["diverged"] else ""
             L.append(f"| {a} | {d}{div} | {_deg(r[f'{a}_error_rms'])} | "
                      f"{r[f'{a}_voltage_chatter_rms']:.3g} | "
                      f"{100 * r[f'{a}_saturation_fraction']:.1f} | {r[f'{a}_J_est']:.4g} | "
-                     f"{r[f'{a}_J_true']:.4g} | {r[f'{a}_J_est'] / r[f'{a}_J_true']:.2f} |")
+                     f"{r.get(f'{a}_J_std', math.nan):.2g} | {r[f'{a}_J_true']:.4g} | "
+                     f"{r[f'{a}_J_est'] / r[f'{a}_J_true']:.2f} |")
     L.append("")
     return L
 

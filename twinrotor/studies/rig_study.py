@@ -48,6 +48,7 @@ import time
 import numpy as np
 import pandas as pd
 
+from twinrotor.controllers.afc import lag_model_tau
 from twinrotor.limits import Work, check_work
 from twinrotor.params import Config
 from twinrotor.result import SATURATION_FRACTION
@@ -62,7 +63,8 @@ CHATTER_FACTOR = 2.0
 #: The chatter thresholds the verdict is also given for (the verdict hangs on the threshold).
 CHATTER_FACTORS = (1.5, 2.0, 3.0)
 #: The true rotor lags (s, ``actuator.tau_pitch`` = ``actuator.tau_yaw``) the verdict is given
-#: for; the controller's model of the lag (``afc.lag_model_*``) stays at the configuration's.
+#: for; the controller's model of the lag (``afc.lag_model_*``) is held at the configuration's
+#: (which by default follows ``actuator.tau_*``: here it does not, the true lag being unknown).
 LAGS = (0.02, 0.05, 0.1)
 #: A recommended setting saturates at most this share of the samples, on either axis and under
 #: every disturbance (the threshold of the saturation warning).
@@ -187,18 +189,20 @@ def feasibility_map(config: Config | None = None, *, quick: bool = False, worker
         setting = {k: rec[k] for k in ("est.kind", "est.bandwidth", "afc.inertia_scale")}
     # the verdict over the true rotor lag (the controller's model of it held) and the threshold
     tau0 = (config.value("actuator.tau_pitch"), config.value("actuator.tau_yaw"))
+    held = dict(zip(("afc.lag_model_pitch", "afc.lag_model_yaw"), lag_model_tau(config)))
     lag_parts, lc_parts, range_parts = [], [], []
     for lag in LAGS:
         if tau0 == (lag, lag):
             lr, rg = runs[runs["controller"].isin(("pid", "pid-afc"))], ranges
         else:
-            cfg = config.with_overrides({"actuator.tau_pitch": lag, "actuator.tau_yaw": lag})
+            cfg = config.with_overrides({"actuator.tau_pitch": lag, "actuator.tau_yaw": lag,
+                                         **held})
             lr = _run_map(cfg.overrides(), bws, ratios, seeds, (("pid", False), ("pid-afc", True)),
                           workers, say, t0, f" (true rotor lag {1e3 * lag:g} ms)")
             rg = _ranges(cfg, bws)
         lag_parts.append(lr.assign(lag=lag))
         range_parts.append(rg.assign(lag=lag))
-        cfg = config.with_overrides({"actuator.tau_pitch": lag, "actuator.tau_yaw": lag})
+        cfg = config.with_overrides({"actuator.tau_pitch": lag, "actuator.tau_yaw": lag, **held})
         say(f"rig-study: limit cycles at {1e3 * lag:g} ms ({time.time() - t0:.0f} s)")
         lc_parts.append(_limit_cycles(cfg, rg, ratios).assign(lag=lag))
     lag_runs = pd.concat(lag_parts, ignore_index=True)
@@ -315,7 +319,8 @@ def _limit_cycles(config, ranges, ratios, disturbance="sine"):
 def _rls(config, setting, runs):
     """pid-afc-rls at the configuration's estimator (IN starting at its IN/J) under each
     disturbance (random: the first seed), logged: error RMS, chatter, saturation and the final
-    inertia estimates (J_est_* at the last sample) against the true effective inertia."""
+    inertia estimates (J_est_* at the last sample, their standard deviations J_std_*) against
+    the true effective inertia."""
     from twinrotor.closed_loop import simulate
 
     out = {}
@@ -330,6 +335,7 @@ def _rls(config, setting, runs):
             for m in ("error_rms", "voltage_chatter_rms", "saturation_fraction"):
                 r[f"{ax}_{m}"] = float(res.metrics[f"{ax}_{m}"])
             r[f"{ax}_J_est"] = float(res[f"J_est_{sig}"][-1])
+            r[f"{ax}_J_std"] = float(res[f"J_std_{sig}"][-1])
             r[f"{ax}_J_true"] = float(J[i])
         out[d] = r
     return out

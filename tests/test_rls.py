@@ -1,0 +1,89 @@
+"""pid-afc-rls's inertia estimate (twinrotor.controllers.rls): its filter against scipy's
+discretisation of the typed F(s), its regression against the true effective inertias on the rig
+(J_p + m_h l_cm^2, J_y + m_h l_cm^2 cos^2 theta: the plant's own eqs 7-8, Plant.inertia), its
+independence from the loop estimator's bandwidth, and its reported standard deviation."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.signal as sig
+
+from twinrotor.closed_loop import simulate
+from twinrotor.controllers.rls import ZETA, svf_step, variance_factor
+from twinrotor.params import Config
+
+
+def test_regression_filter_is_the_discretised_filter():
+    """svf_step's outputs [F x, s F x, s^2 F x] equal scipy's discretisation of the typed
+    F(s) = (s / (s + w_h))^2 w_f^2 / (s^2 + 2 zeta w_f s + w_f^2) (the high-passes by backward
+    differences, the low-pass and its derivatives by the bilinear transform) on a random input,
+    to 1e-9 relative to the signal; the filter starts at rest at the first input."""
+    h, fh, ff = 1e-3, 0.5, 2.0
+    wh, wf = 2 * math.pi * fh, 2 * math.pi * ff
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.normal(size=4000)) * 0.01 + 0.3
+    f = svf_step()
+    s, out = np.zeros(5), []
+    for k, xk in enumerate(x):
+        s, y = f(s, xk, 1.0 if k == 0 else 0.0, 1 / (1 + wh * h), wf, ZETA, h)
+        s = np.array(s).ravel()
+        out.append(np.array(y).ravel())
+    out = np.array(out)
+    bh, ah, _ = sig.cont2discrete(([1.0, 0.0], [1.0, wh]), h, method="backward_diff")
+    den = [1.0, 2 * ZETA * wf, wf * wf]
+    xd = x - x[0]  # at rest at x[0] before the first sample
+    for i, num in enumerate(([wf * wf], [wf * wf, 0.0], [wf * wf, 0.0, 0.0])):
+        bw, aw, _ = sig.cont2discrete((num, den), h, method="bilinear")
+        ref = sig.lfilter(np.ravel(bw), aw, sig.lfilter(np.ravel(bh), ah,
+                                                         sig.lfilter(np.ravel(bh), ah, xd)))
+        scale = np.max(np.abs(ref))
+        assert np.max(np.abs(out[:, i] - ref)) < 1e-9 * scale, i
+
+
+def test_variance_factor_is_the_ar1_effective_sample_factor():
+    """For an AR(1) sequence of lag-one correlation 0.9 and unit innovation variance the factor is
+    var(nu) (1 + rho) / (1 - rho) = (1 / (1 - 0.81)) x 19 within 3 %; 1 before any update."""
+    rng = np.random.default_rng(0)
+    nu = sig.lfilter([1.0], [1.0, -0.9], rng.normal(size=400_000))
+    f = float(variance_factor(float(np.sum(nu**2)), float(np.sum(nu[1:] * nu[:-1])), nu.size))
+    assert f == pytest.approx(1 / (1 - 0.81) * 19, rel=0.03)
+    assert float(variance_factor(0.0, 0.0, 0)) == 1.0
+
+
+def _rig_estimates(dist, jp, jy, **extra):
+    c = Config.rig("quanser").with_overrides({"disturbance.kind": dist, "perturb.J_p": jp,
+                                              "perturb.J_y": jy, **extra})
+    r = simulate("pid-afc-rls", c)
+    true = c.true_plant().inertia(float(r["theta"][-1]))
+    m = r.metrics
+    est = np.array([m["pitch_inertia_estimate"], m["yaw_inertia_estimate"]])
+    std = np.array([m["pitch_inertia_estimate_std"], m["yaw_inertia_estimate_std"]])
+    return est, true, std, r
+
+
+def test_rls_estimate_on_the_rig_pulse_and_its_covariance():
+    """On --rig quanser under the pulse, nominal plant: the final estimates are within 10 % of the
+    true effective inertias; the reported standard deviations are positive, finite, the logged
+    J_std of the last sample, and the errors lie within 4 of them; changing only the observer's
+    bandwidth (10 and 40 Hz against 20) moves the estimate by less than 3 %."""
+    est, true, std, r = _rig_estimates("pulse", 0.0, 0.0)
+    np.testing.assert_allclose(est, true, rtol=0.10)
+    assert np.all(np.isfinite(std)) and np.all(std > 0)
+    np.testing.assert_allclose(std, [r["J_std_theta"][-1], r["J_std_psi"][-1]], rtol=1e-6)
+    assert np.all(np.abs(est - true) < 4 * std)
+    for bw in (10.0, 40.0):
+        other = _rig_estimates("pulse", 0.0, 0.0, **{"est.bandwidth": bw})[0]
+        np.testing.assert_allclose(other, est, rtol=0.03)
+
+
+@pytest.mark.parametrize("dist", ["sine", "pulse"])
+def test_rls_estimate_on_the_rig_for_every_inertia(dist):
+    """On --rig quanser (encoders, rotor lag in the plant and in T', stops, the start on the
+    stop, the observer in the loop) under the sine and the pulse, the true J_p and J_y each at
+    -30 %, 0 and +50 % (all nine pairs): the final estimates are within 10 % of the true
+    effective inertias at the final pitch (Plant.inertia of the true plant)."""
+    for jp in (-0.3, 0.0, 0.5):
+        for jy in (-0.3, 0.0, 0.5):
+            est, true, _, _ = _rig_estimates(dist, jp, jy)
+            np.testing.assert_allclose(est, true, rtol=0.10, err_msg=f"{dist} J_p {jp} J_y {jy}")
