@@ -161,6 +161,9 @@ SLOW = {
         "test_schemes_figure_plots_the_table",
         "test_verdict_table_covers_every_lag_and_threshold",
     ),
+    "test_schedule": (
+        "test_margins_at_every_trim_and_its_poles",
+    ),
     "test_smc": (
         "test_margins_are_those_of_the_law_inside_the_layer",
         "test_super_twisting_lanes_against_the_vm",

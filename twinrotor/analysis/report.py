@@ -28,8 +28,8 @@ from twinrotor.analysis.margins import frequency_grid
 from twinrotor.result import json_safe
 
 __all__ = ["margins_report", "print_report", "report_figures", "bode_figure", "loop_phase_deg",
-           "json_safe", "timing_text", "jitter_monte_carlo", "DT_TABLE", "DELAY_TABLE",
-           "JITTER_RUNS"]
+           "schedule_margins", "json_safe", "timing_text", "jitter_monte_carlo", "DT_TABLE",
+           "DELAY_TABLE", "JITTER_RUNS"]
 
 #: Sampling periods (s) of the AFC stability table.
 DT_TABLE = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
@@ -157,11 +157,15 @@ def margins_report(controller, config=None, *, theta0: float = 0.0, other: str =
                     for d, r in zip(delays, rows)]
     from twinrotor.controllers.user import resolve_scheme
 
-    design = resolve_scheme(controller).design(cfg)
+    scheme = resolve_scheme(controller)
+    design = scheme.design(cfg)
     if design:
         report["design"] = design
     if not quick and cfg.value("sim.jitter_model") != "ideal":
         report["jitter_monte_carlo"] = jitter_monte_carlo(cfg, controller)
+    trims = scheme.schedule_trims(config)
+    if trims:
+        report["schedule"] = schedule_margins(config, controller, trims, other)
     s = cfg.sim
     delay = int(cfg.value("sim.io_delay"))
     report["run"] = {
@@ -258,6 +262,26 @@ def _delay_effect(delay, rr, rr0) -> str:
     return (f"with sim.io_delay = {delay} sample{'s' if delay > 1 else ''} the stable IN/J_true "
             f"(both axes) is {_fmt_range(rr.as_list())}: {how} {_fmt_range(rr0.as_list())} without "
             "the delay")
+
+
+def schedule_margins(config, controller, trims, other: str = "closed") -> list:
+    """The margins of a gain-scheduled scheme at each trim of its schedule
+    (:meth:`~twinrotor.controllers.base.Scheme.schedule_trims`): per trim ``{"theta0_deg",
+    "stable", "spectral_radius", "pitch": {...}, "yaw": {...}}``, each axis the gain and phase
+    margins with their crossovers and the disk margin, the loop linearised at that trim with the
+    scheduled values held there."""
+    keys = ("gain_margin_db", "phase_margin_deg", "gain_crossover_rad_s",
+            "phase_crossover_rad_s", "disk_margin")
+    out = []
+    for th in trims:
+        ana = lin.analyze_loops(lin.loop_model(config, controller, th), other)
+        row = {"theta0_deg": math.degrees(th), "stable": ana.stable,
+               "spectral_radius": float(np.max(np.abs(ana.poles)))}
+        for ax in lin.AXES:
+            m = ana.axes[ax].as_dict()
+            row[ax] = {k: m[k] for k in keys}
+        out.append(row)
+    return out
 
 
 def _operating_point_text(config, theta0):
@@ -388,6 +412,16 @@ def print_report(r):
             print("  " + " ".join(f"{v:10.4g}" for v in row))
         print(f"  weights Q = {d['weights']['Q']}, R = {d['weights']['R']}; horizon "
               f"{d['horizon']} samples in blocks {d['blocks']}")
+    if r.get("schedule"):
+        print("gain schedule: the margins at each trim of its grid (the scheduled gains held there)")
+        print(f"  {'trim [deg]':>10s} {'pitch PM [deg]':>15s} {'GM [dB]':>8s} {'wc [rad/s]':>11s} "
+              f"{'yaw PM [deg]':>13s} {'GM [dB]':>8s} {'wc [rad/s]':>11s} {'stable':>7s}")
+        for row in r["schedule"]:
+            p, y = row["pitch"], row["yaw"]
+            print(f"  {row['theta0_deg']:10.4g} {_fmt(p['phase_margin_deg']):>15s} "
+                  f"{_fmt(p['gain_margin_db']):>8s} {_fmt(p['gain_crossover_rad_s']):>11s} "
+                  f"{_fmt(y['phase_margin_deg']):>13s} {_fmt(y['gain_margin_db']):>8s} "
+                  f"{_fmt(y['gain_crossover_rad_s']):>11s} {_fmt(row['stable']):>7s}")
     t = r["two_axis"]
     if t.get("disk_margin") is not None:
         print(f"two-axis disk margin alpha = {t['disk_margin']:.4g} "

@@ -113,6 +113,11 @@ class Scheme(Component):
         ``config`` sampled at its own period, at which its loop is time-invariant."""
         return config
 
+    def schedule_trims(self, config) -> tuple:
+        """The trims (pitch angles, rad) at which a gain-scheduled scheme is designed under
+        ``config``; ``twinrotor margins`` reports the margins at each (default: none)."""
+        return ()
+
     def design(self, config) -> dict:
         """What the scheme was designed with under ``config`` (gains computed from the model,
         weights), as JSON-ready values; ``twinrotor margins`` reports it (default: nothing)."""

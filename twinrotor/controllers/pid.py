@@ -30,6 +30,7 @@ estimate. Off (0) by default, which keeps every earlier result.
 from __future__ import annotations
 
 import functools
+import math
 
 import casadi as ca
 
@@ -37,8 +38,9 @@ from twinrotor.components import Param, Signal, axis_params, axis_signals, axis_
 from twinrotor.controllers.base import Part
 from twinrotor.layout import AXIS_SUFFIXES
 
-__all__ = ["NC_PID", "pid_step", "back_calculation", "feedforward", "PID_PARAMS", "PIDPart",
-           "TableGains"]
+__all__ = ["NC_PID", "pid_step", "back_calculation", "feedforward", "PID_PARAMS",
+           "SCHEDULE_PARAMS", "trim_model", "scheduled_gains", "schedule_grid", "schedule_table",
+           "PIDPart", "TableGains"]
 
 #: PID state per axis: [integral of e (rad s), previous derivative input (rad), filtered derivative (rad/s)]
 NC_PID = 3
@@ -144,12 +146,134 @@ PID_PARAMS = (
 )
 
 
+#: The gain schedule's parameters (group ``pid``; read by :class:`TableGains`).
+SCHEDULE_PARAMS = (
+    Param("pid.schedule", "off", "-", "gain scheduling over the pitch: off (Table 4's gains), "
+          "pitch (the gains designed at a grid of pitch trims, interpolated on the measured "
+          "pitch)", choices=("off", "pitch"), build=True),
+    Param("pid.schedule_points", 9, "-", "trims of the schedule's grid, evenly over +/- "
+          "plant.theta_max", integer=True, lo=2, hi=41, build=True,
+          why="each point is one more design in the generated step"),
+    Param("pid.schedule_ref", 0.0, "rad", "the pitch trim at which Table 4's gains are the "
+          "design; the schedule keeps their closed-loop poles at every trim",
+          lo=-math.pi / 2, hi=math.pi / 2),
+)
+
+
+def trim_model(theta, nom, k_ff):
+    """The controller's model of each axis linearised at rest at pitch ``theta`` (eqs 7-8, the
+    other axis at rest, the cross gains left out: the PID is decentralised): ``(J, D, K, k)``
+    per axis (pitch, yaw), J delta'' + D delta' + k delta = K delta u, with the stiffness k of
+    gravity less the feed-forward's share (eq. 16 with gain ``k_ff`` cancels it), k_pitch =
+    (k_ff - 1) m_h g l_cm sin(theta), k_yaw = 0. ``nom(name)`` reads a field of the model;
+    numbers or SX alike."""
+    ml2 = nom("m_h") * nom("l_cm") ** 2
+    mgl = nom("m_h") * nom("g") * nom("l_cm")
+    c = ca.cos(theta)
+    J = (nom("J_p") + ml2, nom("J_y") + ml2 * c * c)
+    k = ((k_ff - 1) * mgl * ca.sin(theta), 0)
+    return J, (nom("D_p"), nom("D_y")), (nom("K_pp"), nom("K_yy")), k
+
+
+def scheduled_gains(model, model_ref, gains_ref):
+    """The PID gains ``(kp, ki, kd)`` of one axis at a trim whose linearised model is ``model`` =
+    (J, D, K, k) that give the closed-loop characteristic polynomial J s^3 + (D + K Kd) s^2 +
+    (k + K Kp) s + K Ki the roots that ``gains_ref`` = (Kp0, Ki0, Kd0) give at the reference
+    trim's model ``model_ref``: the polynomial there times J / J_ref, so
+
+        K Kd = r (D + K Kd0) - D,   K Kp = r (k_ref + K Kp0) - k,   Ki = r Ki0,   r = J / J_ref,
+
+    (the same damping model at both trims), Kp and Kd at least 0. Numbers or SX alike."""
+    J, D, K, k = model
+    J0, D0, K0, k0 = model_ref
+    kp0, ki0, kd0 = gains_ref
+    r = J / J0
+    kd = ca.fmax((r * (D0 + K0 * kd0) - D) / K, 0)
+    kp = ca.fmax((r * (k0 + K0 * kp0) - k) / K, 0)
+    return kp, r * K0 * ki0 / K, kd
+
+
+def schedule_grid(theta_max, n: int):
+    """The schedule's trims: ``n`` pitch angles evenly over [-theta_max, theta_max]."""
+    return [-theta_max + 2 * theta_max * i / (n - 1) for i in range(n)]
+
+
+def schedule_table(config):
+    """The schedule of ``config`` as numbers: ``{"trims_rad": [...], "kp": [[pitch...],
+    [yaw...]], "ki": ..., "kd": ...}`` (the designs :class:`TableGains` interpolates)."""
+    nom = lambda n: getattr(config.plant, n)  # noqa: E731
+    k_ff = config.value("pid.k_ff")
+    ref = trim_model(config.value("pid.schedule_ref"), nom, k_ff)
+    g0 = [[config.value(f"pid.{g}_{ax}") for g in ("kp", "ki", "kd")] for ax in ("pitch", "yaw")]
+    trims = schedule_grid(config.plant.theta_max, config.value("pid.schedule_points"))
+    out = {"trims_rad": trims, "kp": [[], []], "ki": [[], []], "kd": [[], []]}
+    for th in trims:
+        m = trim_model(th, nom, k_ff)
+        for i in range(2):
+            g = scheduled_gains(tuple(x[i] for x in m), tuple(x[i] for x in ref), g0[i])
+            for name, v in zip(("kp", "ki", "kd"), g):
+                out[name][i].append(float(v))
+    return out
+
+
 class TableGains(Part):
-    """The fixed gains ``pid.kp_*``, ``pid.ki_*``, ``pid.kd_*`` (Table 4)."""
+    """The fixed gains ``pid.kp_*``, ``pid.ki_*``, ``pid.kd_*`` (Table 4), or (``pid.schedule =
+    pitch``) the gains designed at a grid of pitch trims and interpolated on the measured pitch.
+
+    The schedule's design at each trim (:func:`scheduled_gains`) places the closed-loop poles of
+    the controller's model linearised there (:func:`trim_model`) where Table 4's gains place
+    them at ``pid.schedule_ref``: the yaw's inertia changes with cos^2 of the pitch (by 22 % over
+    the range) and, without the feed-forward, gravity's stiffness with its sine. The grid has
+    ``pid.schedule_points`` trims over +/- ``plant.theta_max``; between them the gains are
+    interpolated linearly in the measured pitch (held at the ends). The linear analysis holds
+    the scheduled gains at their operating values (``pid.schedule.kp``, ...), and ``twinrotor
+    margins`` reports the margins at every trim of the grid.
+    """
+
+    params = SCHEDULE_PARAMS
 
     def gains(self, ctx):
         """``(kp, ki, kd)``, each a 2-vector (pitch, yaw)."""
-        return ctx.param("pid.kp"), ctx.param("pid.ki"), ctx.param("pid.kd")
+        kp0, ki0, kd0 = ctx.param("pid.kp"), ctx.param("pid.ki"), ctx.param("pid.kd")
+        if ctx.build("pid.schedule") == "off":
+            return kp0, ki0, kd0
+        nom, k_ff = ctx.nom.field, ctx.param("pid.k_ff")
+        ref = trim_model(ctx.param("pid.schedule_ref"), nom, k_ff)
+        tmax = nom("theta_max")
+        n = int(ctx.build("pid.schedule_points"))
+        th = ca.fmin(ca.fmax(ctx.y[0], -tmax), tmax)
+        step = 2 * tmax / (n - 1)
+        out = [[ca.SX(0), ca.SX(0)] for _ in range(3)]
+        for th_i in schedule_grid(tmax, n):
+            w = ca.fmax(1 - ca.fabs(th - th_i) / step, 0)  # the linear interpolation's hat
+            m = trim_model(th_i, nom, k_ff)
+            for i in range(2):
+                g = scheduled_gains(tuple(x[i] for x in m), tuple(x[i] for x in ref),
+                                    (kp0[i], ki0[i], kd0[i]))
+                for j in range(3):
+                    out[j][i] = out[j][i] + w * g[j]
+        return tuple(ctx.hold(ca.vertcat(*out[j]), f"pid.schedule.{name}")
+                     for j, name in enumerate(("kp", "ki", "kd")))
+
+    def schedule_trims(self, config):
+        """The trims of the schedule's grid (rad); none without a schedule."""
+        if config.value("pid.schedule") == "off":
+            return ()
+        return tuple(schedule_grid(config.plant.theta_max, config.value("pid.schedule_points")))
+
+    def design(self, config):
+        """The schedule's designs (:func:`schedule_table`, the trims in degrees) where on."""
+        if config.value("pid.schedule") == "off":
+            return {}
+        t = schedule_table(config)
+        return {"gain_schedule": {"trims_deg": [math.degrees(x) for x in t.pop("trims_rad")],
+                                  "reference_trim_deg": math.degrees(
+                                      config.value("pid.schedule_ref")),
+                                  "method": "PID gains placing the closed-loop poles of the "
+                                            "model linearised at each trim where Table 4's "
+                                            "place them at the reference trim; linear in the "
+                                            "measured pitch between trims",
+                                  **{k: v for k, v in t.items()}}}
 
 
 class PIDPart(Part):

@@ -104,6 +104,16 @@ class PaperScheme(Scheme):
         self.pid.anti_windup(ctx, kp, ki, kd, u)  # the integral tracks the whole command
         return u
 
+    def schedule_trims(self, config):
+        """The pitch trims (rad) of the gain source's schedule (``pid.schedule``); none without."""
+        f = getattr(self.gains, "schedule_trims", None)
+        return tuple(f(config)) if f else ()
+
+    def design(self, config):
+        """The gain source's design (the schedule's gains at its trims), when it has one."""
+        f = getattr(self.gains, "design", None)
+        return f(config) if f else {}
+
     def final_metrics(self, z, P):
         """The AFC's inertia estimator's final estimates, when it has them."""
         fm = getattr(getattr(self.afc, "inertia", None), "final_metrics", None)
