@@ -108,6 +108,38 @@ def test_anti_windup_removes_the_overshoot_of_windup():
     assert over["on"] < 0.1 * over["off"] and over["back-calculation"] < 0.1 * over["off"]
 
 
+def _afc_torque(r, K):
+    """The AFC's T' from the log: D' + IN alpha' + the feed-forward torque it subtracted."""
+    return np.vstack([r["dest_theta"] + r["IN_theta"] * r["alpha_est_theta"],
+                      r["dest_psi"] + r["IN_psi"] * r["alpha_est_psi"]])
+
+
+def _lag(x, a, K, delay=0):
+    """K_nom times v_k = a v_{k-1} + (1 - a) x_{k-1-delay} (x before t = 0: 0)."""
+    x = np.hstack([np.zeros((2, delay)), x])[:, :x.shape[1]]
+    out, v = np.empty_like(x), np.zeros(2)
+    for k in range(x.shape[1]):
+        out[:, k] = v
+        v = a * v + (1 - a) * x[:, k]
+    return K @ out
+
+
+def test_afc_torque_under_io_delay_is_that_of_the_voltage_the_plant_holds():
+    """With sim.io_delay = 2 (the plant holds the command of two samples ago) the AFC's T' on
+    the rig is K_nom times its lag model over the commands delayed by 2 samples (1e-9 relative),
+    the feed-forward it subtracts delayed alike; over the undelayed commands it would differ."""
+    cfg = _windup_config("on").with_overrides({"sim.duration": 2.0, "sim.io_delay": 2})
+    r = simulate("pid-afc", cfg)
+    K = cfg.plant.K
+    a = math.exp(-cfg.value("sim.dt") / cfg.value("actuator.tau_pitch"))
+    u = np.vstack([r["u_theta"], r["u_psi"]])
+    ff = np.r_[0.0, 0.0, 0.0, r["u_ff"][:-3]]  # before t = 0 unpowered
+    T = _afc_torque(r, K) + np.outer(K[:, 0], ff)
+    scale = np.max(np.abs(T))
+    assert np.max(np.abs(T - _lag(u, a, K, delay=2))) < 1e-9 * scale
+    assert np.max(np.abs(T - _lag(u, a, K))) > 1e-2 * scale
+
+
 def test_afc_estimate_reads_the_saturated_lagged_command_and_learning_holds():
     """pid-afc-il on the rig, saturating: the AFC's T' (D' + IN alpha' + the previous
     feed-forward torque, from the log) equals K_nom times the lag model run here over the
@@ -121,21 +153,12 @@ def test_afc_estimate_reads_the_saturated_lagged_command_and_learning_holds():
     v_cmd = np.vstack([r["u_pid_theta"] + r["u_ff"], r["u_pid_psi"]]) + np.vstack(
         [r["u_afc_theta"], r["u_afc_psi"]])
     ff_prev = np.r_[0.0, r["u_ff"][:-1]]  # on the stop, unpowered, before t = 0
-
-    def lag(x):
-        out, v = np.empty_like(x), np.zeros(2)
-        for k in range(x.shape[1]):
-            out[:, k] = v
-            v = a * v + (1 - a) * x[:, k]
-        return K @ out
-
-    T = np.vstack([r["dest_theta"] + r["IN_theta"] * r["alpha_est_theta"],
-                   r["dest_psi"] + r["IN_psi"] * r["alpha_est_psi"]]) + np.outer(K[:, 0], ff_prev)
+    T = _afc_torque(r, K) + np.outer(K[:, 0], ff_prev)
     sat = np.abs(u[0]) >= 14.0 - 1e-12
     assert sat.mean() > 0.05
     scale = np.max(np.abs(T))
-    assert np.max(np.abs(T - lag(u))) < 1e-9 * scale
-    assert np.max(np.abs(T - lag(v_cmd))) > 1e-2 * scale
+    assert np.max(np.abs(T - _lag(u, a, K))) < 1e-9 * scale
+    assert np.max(np.abs(T - _lag(v_cmd, a, K))) > 1e-2 * scale
     # the step at sample k (IN[k] -> IN[k + 1]) reads whether the command of k - 1 saturated
     step = np.diff(r["IN_theta"])[1:]
     assert np.all(step[sat[:-2]] == 0.0) and np.any(step[~sat[:-2]] != 0.0)

@@ -66,7 +66,8 @@ def test_rls_estimate_on_the_rig_pulse_and_its_covariance():
     """On --rig quanser under the pulse, nominal plant: the final estimates are within 10 % of the
     true effective inertias; the reported standard deviations are positive, finite, the logged
     J_std of the last sample, and the errors lie within 4 of them; changing only the observer's
-    bandwidth (10 and 40 Hz against 20) moves the estimate by less than 3 %."""
+    bandwidth (10 and 40 Hz against 20) moves the estimate by less than 3 %, an I/O delay of two
+    samples (T' then of the voltage the plant holds) by less than 0.3 %."""
     est, true, std, r = _rig_estimates("pulse", 0.0, 0.0)
     np.testing.assert_allclose(est, true, rtol=0.10)
     assert np.all(np.isfinite(std)) and np.all(std > 0)
@@ -75,6 +76,9 @@ def test_rls_estimate_on_the_rig_pulse_and_its_covariance():
     for bw in (10.0, 40.0):
         other = _rig_estimates("pulse", 0.0, 0.0, **{"est.bandwidth": bw})[0]
         np.testing.assert_allclose(other, est, rtol=0.03)
+    # with an I/O delay T' is the torque of the command the plant holds: the same estimate
+    delayed = _rig_estimates("pulse", 0.0, 0.0, **{"sim.io_delay": 2})[0]
+    np.testing.assert_allclose(delayed, est, rtol=0.003)
 
 
 @pytest.mark.parametrize("dist", ["sine", "pulse"])

@@ -204,23 +204,24 @@ def test_generated_c_lanes_and_vm_agree_with_delay_and_jitter():
 
 
 def test_afc_stable_range_shrinks_with_the_delay_and_margins_says_so():
-    """Property: where the AFC's T' is its own command (afc.torque = command) the stable IN/J
-    range narrows with each sample of I/O delay; reference: the recursion tau_k = WF (tau_{k-1}
-    - rho tau_{k-1-d}) without damping and PID, whose upper edge at WF = 1 is rho = 1 for d = 1
-    (|z|^2 = rho), to 2 % (the PID and damping move it); the ranges of d = 0..3 nested, each
-    narrower. With a torque sensor (afc.torque = true) the recursion is tau_k = WF (1 - rho)
-    tau_{k-1-d}: the upper edge stays at 2 (1 %). The margins report states the range without
-    the delay beside it."""
+    """Property: the stable IN/J range narrows with each sample of I/O delay (the ranges of
+    d = 0..3 nested, each narrower). The AFC's T' is the torque of the command the plant holds
+    (with afc.torque = command its own command of d samples before the previous one, as a torque
+    sensor, afc.torque = true, reads it), so its recursion without damping and PID is tau_k = WF
+    (1 - rho) tau_{k-1-d}, stable for 0 < rho < 2 at WF = 1 whatever d: the upper edge stays at
+    2 (1 %) and the PID moves the lower one; both sources give the same ranges (1e-9). The
+    margins report states the range without the delay beside it."""
     base = Config().with_overrides({"afc.torque": "command"})
     ranges = [inertia_ratio_range(model=inertia_model(base.with_overrides({"sim.io_delay": d}),
                                                       0.0, "pid-afc"), axis="both")
               for d in range(4)]
-    assert ranges[1].high == pytest.approx(1.0, rel=0.02)
     for a, b in zip(ranges, ranges[1:]):
-        assert a.low <= b.low and b.high < a.high
+        assert a.low < b.low and b.high < a.high
+    assert ranges[3].high == pytest.approx(2.0, rel=0.01)
     sensor = inertia_ratio_range(model=inertia_model(Config().with_overrides({"sim.io_delay": 3}),
                                                      0.0, "pid-afc"), axis="both")
     assert sensor.high == pytest.approx(2.0, rel=0.01)
+    np.testing.assert_allclose(sensor.as_list(), ranges[3].as_list(), rtol=1e-9)
     r, _ = margins_report("pid-afc", base.with_overrides({"sim.io_delay": 2}), quick=True)
     assert r["afc"]["inertia_ratio_stable_both_without_delay"] == pytest.approx(
         ranges[0].as_list())

@@ -190,7 +190,9 @@ class ClosedLoop:
         self.inactive_metrics = tuple(m for m in METRICS if m not in self.metrics)
         self._P_sources = self._param_sources()
         self.P = Layout(k for k, _ in self._P_sources)
-        self._state = tuple(scheme.state) + tuple(self.estimator.state)
+        own = getattr(scheme, "loop_state", None)
+        self._state = (tuple(own(self.build)) if own else tuple(scheme.state)) + tuple(
+            self.estimator.state)
         state = tuple(s.name for s in self._state)
         dup = sorted({n for n in state if state.count(n) > 1})
         if dup:

@@ -36,7 +36,12 @@ configuration's ``actuator.tau_*`` (the rotor lag the simulation integrates, or 
 one of ``--config DIR/identified.toml``); a value > 0 sets the model's own, e.g. to study a
 wrong model (:func:`lag_model_tau`). The voltages are those applied, after the saturation: in
 saturation T' is the torque the rotors give, not the one the controller asked for, and the
-AFC's estimate does not wind up. The acceleration alpha' is the loop estimator's (:mod:`twinrotor.controllers.
+AFC's estimate does not wind up. With an I/O delay of d samples (``sim.io_delay``) the voltage the
+plant held over the previous sample is the controller's own command of d samples before the
+previous one: the AFC keeps its last d commands and feed-forward voltages
+(:meth:`AFCPart.loop_state`), and T' (``command``, ``model``) and the feed-forward torque it
+subtracts are those of the held command, which the measured acceleration answers. The
+acceleration alpha' is the loop estimator's (:mod:`twinrotor.controllers.
 estimators`; by default the backward difference of the exact rates).
 
 The configured estimate (:func:`inertia_estimates`) defaults to the crude J_p, J_y of Table 3
@@ -213,7 +218,7 @@ class FixedInertia(Part):
         """IN (2-vector, kg m^2)."""
         return ctx.param("afc.in")
 
-    def update(self, ctx, tau=None, alpha=None, torque=None):
+    def update(self, ctx, tau=None, alpha=None, torque=None, saturated=None):
         """No learning."""
 
 
@@ -237,14 +242,16 @@ class LearntInertia(Part):
     def value(self, ctx):
         return ctx.state("IN")
 
-    def update(self, ctx, tau=None, alpha=None, torque=None):
-        """Next IN and learning flags (eq. 24)."""
+    def update(self, ctx, tau=None, alpha=None, torque=None, saturated=None):
+        """Next IN and learning flags (eq. 24); ``saturated`` (2 flags) whether the command the
+        plant held over the previous sample saturated (default ``ctx.sat``)."""
         ilf = il_update()
         IN, on, e, e_prev = ctx.state("IN"), ctx.state("il_on"), ctx.e, ctx.state("e_prev")
         lims = ca.vertcat(ctx.param("il.in_min"), ctx.param("il.in_max"))
         # anti-windup (pid.anti_windup on or back-calculation): no learning while the axis's
         # previous command saturated (its error is then the saturation's, not the inertia's)
-        paused = ca.logic_and(ctx.param("pid.anti_windup") > 0.5, ctx.sat != 0)
+        sat = ctx.sat if saturated is None else saturated
+        paused = ca.logic_and(ctx.param("pid.anti_windup") > 0.5, sat != 0)
         nxt = []
         for i, ax in enumerate(("pitch", "yaw")):
             g = ca.vertcat(ctx.param(f"il.phi_{ax}"), ctx.param(f"il.psi_{ax}"),
@@ -284,17 +291,40 @@ class AFCPart(Part):
         """The AFC's estimate and update (about 100 operations), and its inertia estimator's."""
         return (Size(200),) + tuple(self.inertia.generated_size(build) if self.inertia else ())
 
+    def loop_state(self, build) -> tuple:
+        """The states of a loop with I/O delay d = ``sim.io_delay`` > 0: the commands and
+        feed-forward voltages of the last d samples on their way to the plant (the controller's
+        own copy of them: its T' is the torque of the voltage the plant holds)."""
+        d = int(dict(build).get("sim.io_delay", 0))
+        return tuple(x for i in range(1, d + 1) for x in (
+            *axis_states(f"u_sent{i}", "V", f"the command of {i} samples before the previous one"),
+            State(f"u_ff_sent{i}", "V", f"the feed-forward of {i} samples before the previous one")))
+
     def init(self, ctx, u_ff0):
         ctx.set("u_ff_prev", u_ff0)
         ctx.set("v_model", initial_voltages(ctx))
+        for i in range(1, _io_delay(ctx) + 1):  # before t = 0 the trim's, as the loop's chain
+            ctx.set(f"u_sent{i}", initial_voltages(ctx))
+            ctx.set(f"u_ff_sent{i}", u_ff0)
         self.inertia.init(ctx)
 
     def step(self, ctx, u_ff):
         """The AFC voltages (2-vector, V); ``u_ff`` the feed-forward of this sample (V)."""
         IN = ctx.hold(self.inertia.value(ctx), "afc.IN")
+        # the command the plant held over the previous sample and its feed-forward: with an I/O
+        # delay of d samples the controller's own of d samples before the previous one
+        d = _io_delay(ctx)
+        u_held, ff_held = ctx.u_prev, ctx.state("u_ff_prev")
+        if d:
+            u_held, ff_held = ctx.state(f"u_sent{d}"), ctx.state(f"u_ff_sent{d}")
+            for i in range(d, 1, -1):
+                ctx.update(f"u_sent{i}", ctx.state(f"u_sent{i - 1}"))
+                ctx.update(f"u_ff_sent{i}", ctx.state(f"u_ff_sent{i - 1}"))
+            ctx.update("u_sent1", ctx.u_prev)
+            ctx.update("u_ff_sent1", ctx.state("u_ff_prev"))
         # the controller's model of the thrust voltages (afc.torque = model)
         a = ctx.param("afc.lag_a")
-        v_model = a * ctx.state("v_model") + (1 - a) * ctx.u_prev
+        v_model = a * ctx.state("v_model") + (1 - a) * u_held
         ctx.update("v_model", v_model)
         if ctx.build("afc.delay") == 0:  # this sample's torque and acceleration (algebraic loop)
             alpha_meas, tau, u_ff_used = ctx.alpha_now, ctx.tau_now, u_ff
@@ -302,15 +332,18 @@ class AFCPart(Part):
             alpha_meas = ctx.alpha
             src = ctx.param("afc.torque")
             tau = ca.if_else(src > 1.5, ca.mtimes(ctx.nom.K, v_model),
-                             ca.if_else(src > 0.5, ca.mtimes(ctx.nom.K, ctx.u_prev), ctx.tau_meas))
-            u_ff_used = ctx.state("u_ff_prev")
+                             ca.if_else(src > 0.5, ca.mtimes(ctx.nom.K, u_held), ctx.tau_meas))
+            u_ff_used = ff_held
         ff_torque = ca.mtimes(ctx.nom.K, ca.vertcat(u_ff_used, 0))
         tau_afc = tau - (1 - ctx.param("afc.ff_in_estimate")) * ff_torque
         _, d_est = afc_estimate()(tau_afc, alpha_meas, IN, ctx.param("afc.weight"))
         d_used = self.shape(ctx, d_est)
         q_star = ctx.param("afc.weight") * d_used  # eq. (19)
-        # what the AFC measured, for estimators: T' less the feed-forward, alpha', the whole T'
-        self.inertia.update(ctx, tau_afc, alpha_meas, tau)
+        # what the AFC measured, for estimators: T' less the feed-forward, alpha', the whole T',
+        # and whether the command the plant held saturated (the controller's model of the limits)
+        u_max = ca.vertcat(ctx.nom.field("u_p_max"), ctx.nom.field("u_y_max"))
+        held_sat = ctx.sat if not d else ca.fabs(u_held) >= u_max
+        self.inertia.update(ctx, tau_afc, alpha_meas, tau, saturated=held_sat)
         ctx.update("u_ff_prev", u_ff)
         u_afc = ca.mtimes(ctx.nom.Kinv, q_star)
         ctx.log("IN", IN)
@@ -331,6 +364,14 @@ class AFCPart(Part):
         if v["afc.delay"] == 0 and v["actuator.model"] != "ideal":
             raise TwinrotorInputError("afc.delay = 0 is the algebraic loop of a block diagram "
                                       "without rotor dynamics: it needs actuator.model = ideal")
+
+
+def _io_delay(ctx) -> int:
+    """The loop's I/O delay in samples (``sim.io_delay``, a build option; 0 without one)."""
+    try:
+        return int(ctx.build("sim.io_delay"))
+    except TwinrotorInputError:
+        return 0
 
 
 def initial_voltages(ctx):

@@ -89,6 +89,12 @@ class Scheme(Component):
     def validate(self, config) -> None:
         """Refuse configurations the scheme cannot run (default: none)."""
 
+    def loop_state(self, build) -> tuple:
+        """The scheme's state in a loop of the build options ``build`` (``((key, value), ...)``,
+        the loop's own among them): its declared ``state`` (default), and what a build adds
+        (a chain of commands as long as the loop's I/O delay)."""
+        return tuple(self.state)
+
     def build_options(self, config) -> tuple:
         """``((key, value), ...)`` of this scheme's build parameters (they change its C)."""
         return tuple((p.key, config.value(p.key)) for p in self.params if p.build)

@@ -60,7 +60,7 @@ class NominalInertia(Part):
     def value(self, ctx):
         return ctx.param("dob.in")
 
-    def update(self, ctx, tau=None, alpha=None, torque=None):
+    def update(self, ctx, tau=None, alpha=None, torque=None, saturated=None):
         """A fixed nominal model."""
 
 

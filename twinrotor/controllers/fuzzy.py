@@ -736,7 +736,7 @@ class FuzzyInertia(Part):
                     ca.fabs(ctx.y[i]) / ctx.param("fl.y_scale")) for i in range(2)]
         return ctx.nom.J * (lo + ca.vertcat(*ns) * (hi - lo))
 
-    def update(self, ctx, tau=None, alpha=None, torque=None):
+    def update(self, ctx, tau=None, alpha=None, torque=None, saturated=None):
         """No state."""
 
     def check(self, v):

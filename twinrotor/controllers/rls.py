@@ -251,7 +251,7 @@ class RLSInertia(Part):
         lo, hi = ctx.param("rls.in_min") * ctx.nom.J, ctx.param("rls.in_max") * ctx.nom.J
         return ca.fmin(ca.fmax(ctx.param("rls.scale") * J, lo), hi)
 
-    def update(self, ctx, tau=None, alpha=None, torque=None):
+    def update(self, ctx, tau=None, alpha=None, torque=None, saturated=None):
         """The next estimate from the AFC's measured torque ``torque`` (N m, the whole T', the
         feed-forward's share included) and the measured angles."""
         if torque is None:

@@ -104,6 +104,11 @@ class PaperScheme(Scheme):
         self.pid.anti_windup(ctx, kp, ki, kd, u)  # the integral tracks the whole command
         return u
 
+    def loop_state(self, build):
+        """The declared state and the AFC's chain of commands under an I/O delay."""
+        extra = self.afc.loop_state(build) if self.afc else ()
+        return tuple(self.state) + tuple(extra)
+
     def schedule_trims(self, config):
         """The pitch trims (rad) of the gain source's schedule (``pid.schedule``); none without."""
         f = getattr(self.gains, "schedule_trims", None)
