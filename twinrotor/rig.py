@@ -14,6 +14,7 @@
                        but saturates 19 % of the time, so that no setting qualifies under the
                        study's 5 % saturation cap there (``reports/rig/report.md``; at a true
                        lag of 20 ms it is the recommended one)
+``rls.scale``          0.5: ``pid-afc-rls`` applies the same IN/J to its estimated inertia
 ``pid.derivative``     ``estimate``: the PID's derivative from the estimated rate (as Quanser's
                        own controller uses its filtered rate)
 ``pid.anti_windup``    ``on``: conditional integration while saturated (Quanser's lab
@@ -56,6 +57,7 @@ RIGS = {
         "est.kind": "observer",
         "est.bandwidth": 20.0,
         "afc.inertia_scale": 0.5,
+        "rls.scale": 0.5,
         "pid.derivative": "estimate",
         "pid.anti_windup": "on",
         "afc.torque": "model",

@@ -19,7 +19,9 @@ the direction of the error); ``back-calculation`` feeds the difference between t
 the unsaturated command of this sample back into the integral with the tracking time constant
 ``pid.aw_tracking_*`` (:func:`back_calculation`: the whole command, feed-forward and AFC
 included, saturated at the controller's model of the voltage limits). Either also holds the AFC's
-inertia learning while its axis saturates (:mod:`twinrotor.controllers.afc`).
+inertia learning while its axis saturates (:mod:`twinrotor.controllers.afc`). With an I/O delay
+(``sim.io_delay``) the command saturates as it reaches the plant, as it would have when computed
+(the saturation has no memory): both act on the controller's own command, when it is computed.
 
 ``pid.r_ff`` > 0 adds a feed-forward of the reference's motion (:mod:`twinrotor.references`
 gives r_dot and r_ddot): the voltages K^-1 (J r_ddot) that the controller's model needs for the

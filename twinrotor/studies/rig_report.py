@@ -203,7 +203,9 @@ def _markdown(res, quick):
     L.append("`twinrotor rig-study` (this report; `--quick` for a coarse grid) and, for one run, "
              "`twinrotor simulate --rig quanser --controller pid-afc --disturbance random --json "
              "--set est.kind=quanser --set est.bandwidth=20 --set afc.inertia_scale=1` (another "
-             "true rotor lag: `--set actuator.tau_pitch=0.1 --set actuator.tau_yaw=0.1`).")
+             "true rotor lag with the controller's model of it held, as the lag table does: "
+             "`--set actuator.tau_pitch=0.1 --set actuator.tau_yaw=0.1 --set "
+             "afc.lag_model_pitch=0.05 --set afc.lag_model_yaw=0.05`).")
     return L
 
 
