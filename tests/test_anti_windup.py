@@ -140,28 +140,32 @@ def test_afc_torque_under_io_delay_is_that_of_the_voltage_the_plant_holds():
     assert np.max(np.abs(T - _lag(u, a, K))) > 1e-2 * scale
 
 
-def test_afc_estimate_reads_the_saturated_lagged_command_and_learning_holds():
-    """pid-afc-il on the rig, saturating: the AFC's T' (D' + IN alpha' + the previous
-    feed-forward torque, from the log) equals K_nom times the lag model run here over the
-    *applied* voltages (1e-9 relative), not over the unsaturated command; with anti-windup on the
-    learnt IN does not move at the samples after a saturated one, and without it, it does."""
-    cfg = _windup_config("on").with_overrides({"sim.duration": 3.0})
+@pytest.mark.parametrize("delay", [0, 1])
+def test_afc_estimate_reads_the_saturated_lagged_command_and_learning_holds(delay):
+    """pid-afc-il on the rig, saturating, with 0 and 1 sample of I/O delay: the AFC's T' (D' + IN
+    alpha' + the feed-forward torque it subtracted, from the log) equals K_nom times the lag
+    model run here over the *applied* voltages held by the plant (1e-9 relative), not over the
+    unsaturated command; with anti-windup on the learnt IN does not move at the samples after
+    one whose held command saturated, and without it, it does."""
+    cfg = _windup_config("on").with_overrides({"sim.duration": 3.0, "sim.io_delay": delay})
     r = simulate("pid-afc-il", cfg)
     K = cfg.plant.K
     a = math.exp(-cfg.value("sim.dt") / cfg.value("actuator.tau_pitch"))
     u = np.vstack([r["u_theta"], r["u_psi"]])
     v_cmd = np.vstack([r["u_pid_theta"] + r["u_ff"], r["u_pid_psi"]]) + np.vstack(
         [r["u_afc_theta"], r["u_afc_psi"]])
-    ff_prev = np.r_[0.0, r["u_ff"][:-1]]  # on the stop, unpowered, before t = 0
-    T = _afc_torque(r, K) + np.outer(K[:, 0], ff_prev)
+    ff_held = np.r_[np.zeros(1 + delay), r["u_ff"][:-1 - delay]]  # unpowered before t = 0
+    T = _afc_torque(r, K) + np.outer(K[:, 0], ff_held)
     sat = np.abs(u[0]) >= 14.0 - 1e-12
     assert sat.mean() > 0.05
     scale = np.max(np.abs(T))
-    assert np.max(np.abs(T - _lag(u, a, K))) < 1e-9 * scale
-    assert np.max(np.abs(T - _lag(v_cmd, a, K))) > 1e-2 * scale
-    # the step at sample k (IN[k] -> IN[k + 1]) reads whether the command of k - 1 saturated
-    step = np.diff(r["IN_theta"])[1:]
-    assert np.all(step[sat[:-2]] == 0.0) and np.any(step[~sat[:-2]] != 0.0)
+    assert np.max(np.abs(T - _lag(u, a, K, delay))) < 1e-9 * scale
+    assert np.max(np.abs(T - _lag(v_cmd, a, K, delay))) > 1e-2 * scale
+    # the step at sample k (IN[k] -> IN[k + 1]) reads whether the command the plant held over
+    # the previous sample, k - 1 - delay, saturated
+    n = 2 + delay
+    step = np.diff(r["IN_theta"])[n - 1:]
+    assert np.all(step[sat[:-n]] == 0.0) and np.any(step[~sat[:-n]] != 0.0)
     off = simulate("pid-afc-il", cfg.with_overrides({"pid.anti_windup": "off"}))
     sat_off = np.abs(off["u_theta"]) >= 14.0 - 1e-12
-    assert np.any(np.diff(off["IN_theta"])[1:][sat_off[:-2]] != 0.0)
+    assert np.any(np.diff(off["IN_theta"])[n - 1:][sat_off[:-n]] != 0.0)
