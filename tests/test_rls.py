@@ -84,10 +84,10 @@ def test_rls_estimate_on_the_rig_pulse_and_its_covariance():
 @pytest.mark.parametrize("dist", ["sine", "pulse"])
 def test_rls_estimate_on_the_rig_for_every_inertia(dist):
     """On --rig quanser (encoders, rotor lag in the plant and in T', stops, the start on the
-    stop, the observer in the loop) under the sine and the pulse, the true J_p and J_y each at
-    -30 %, 0 and +50 % (all nine pairs): the final estimates are within 10 % of the true
+    stop, one sample of I/O delay, the observer in the loop) under the sine and the pulse, the
+    true J_p and J_y each at -30 %, 0 and +50 % (together, and crossed at the extremes;
+    scripts/rls_inertia.py runs all nine pairs): the final estimates are within 10 % of the true
     effective inertias at the final pitch (Plant.inertia of the true plant)."""
-    for jp in (-0.3, 0.0, 0.5):
-        for jy in (-0.3, 0.0, 0.5):
-            est, true, _, _ = _rig_estimates(dist, jp, jy)
-            np.testing.assert_allclose(est, true, rtol=0.10, err_msg=f"{dist} J_p {jp} J_y {jy}")
+    for jp, jy in ((-0.3, -0.3), (0.0, 0.0), (0.5, 0.5), (-0.3, 0.5), (0.5, -0.3)):
+        est, true, _, _ = _rig_estimates(dist, jp, jy)
+        np.testing.assert_allclose(est, true, rtol=0.10, err_msg=f"{dist} J_p {jp} J_y {jy}")

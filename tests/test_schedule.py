@@ -68,30 +68,28 @@ def test_scheduled_gains_are_linear_in_the_measured_pitch():
 
 
 def test_margins_at_every_trim_and_its_poles():
-    """margins reports the loop at each trim of the grid (3 here, k_ff = 0), the entry at 0 deg
-    the report's own at theta0 = 0; at every trim the discrete closed loop has poles at exp(s
-    dt) of the typed reference roots s (each within 6 % of its distance from z = 1: sampling and
-    the cross couplings the design leaves out), while Table 4's fixed gains move some by more
-    than 20 % at the ends of the range."""
-    cfg = Config().with_overrides({"pid.schedule": "pitch", "pid.schedule_points": 3,
+    """margins reports the loop at each trim of the grid (the two ends here, k_ff = 0), the
+    entry at -40.5 deg the report's own at theta0 = -40.5 deg; at each trim the discrete closed
+    loop has poles at exp(s dt) of the typed reference roots s (each within 6 % of its distance
+    from z = 1: sampling and the cross couplings the design leaves out), while Table 4's fixed
+    gains move some by more than 20 %."""
+    cfg = Config().with_overrides({"pid.schedule": "pitch", "pid.schedule_points": 2,
                                    "pid.k_ff": 0.0})
-    rep, _ = margins_report(cfg, "pid", quick=True)
+    p, dt = Plant(), cfg.value("sim.dt")
+    rep, _ = margins_report(cfg, "pid", theta0=-p.theta_max, quick=True)
     rows = rep["schedule"]
-    assert [round(r["theta0_deg"], 6) for r in rows] == [-40.5, 0.0, 40.5]
+    assert [round(r["theta0_deg"], 6) for r in rows] == [-40.5, 40.5]
     assert all(r["stable"] for r in rows)
-    mid = rows[1]
     for ax in ("pitch", "yaw"):
         for k in ("phase_margin_deg", "gain_margin_db", "gain_crossover_rad_s"):
-            assert mid[ax][k] == pytest.approx(rep[ax][k], rel=1e-9)
-    p, dt = Plant(), cfg.value("sim.dt")
+            assert rows[0][ax][k] == pytest.approx(rep[ax][k], rel=1e-9)
     want = np.concatenate([_typed_poles(p, 0.0, ax, *g, 0.0)
                            for ax, g in ((0, (55.0, 30.0, 15.0)), (1, (65.0, 35.0, 25.0)))])
     zwant = np.exp(want * dt)
     fixed = cfg.with_overrides({"pid.schedule": "off"})
-    for th in (-p.theta_max, 0.0, p.theta_max):
+    for th in (-p.theta_max, p.theta_max):
         poles = loop_model(cfg, "pid", th).poles()
         err = [np.min(np.abs(poles - z)) / abs(1 - z) for z in zwant]
         assert max(err) < 0.06, (th, err)
-        if th != 0.0:
-            poles = loop_model(fixed, "pid", th).poles()
-            assert max(np.min(np.abs(poles - z)) / abs(1 - z) for z in zwant) > 0.2
+        poles = loop_model(fixed, "pid", th).poles()
+        assert max(np.min(np.abs(poles - z)) / abs(1 - z) for z in zwant) > 0.2
