@@ -76,7 +76,7 @@ def test_margins_at_every_trim_and_its_poles():
     cfg = Config().with_overrides({"pid.schedule": "pitch", "pid.schedule_points": 2,
                                    "pid.k_ff": 0.0})
     p, dt = Plant(), cfg.value("sim.dt")
-    rep, _ = margins_report(cfg, "pid", theta0=-p.theta_max, quick=True)
+    rep, _ = margins_report("pid", cfg, theta0=-p.theta_max, quick=True)
     rows = rep["schedule"]
     assert [round(r["theta0_deg"], 6) for r in rows] == [-40.5, 40.5]
     assert all(r["stable"] for r in rows)

@@ -165,7 +165,7 @@ def margins_report(controller, config=None, *, theta0: float = 0.0, other: str =
         report["jitter_monte_carlo"] = jitter_monte_carlo(cfg, controller)
     trims = scheme.schedule_trims(config)
     if trims:
-        report["schedule"] = schedule_margins(config, controller, trims, other)
+        report["schedule"] = schedule_margins(controller, config, trims, other)
     s = cfg.sim
     delay = int(cfg.value("sim.io_delay"))
     report["run"] = {
@@ -264,7 +264,7 @@ def _delay_effect(delay, rr, rr0) -> str:
             "the delay")
 
 
-def schedule_margins(config, controller, trims, other: str = "closed") -> list:
+def schedule_margins(controller, config, trims, other: str = "closed") -> list:
     """The margins of a gain-scheduled scheme at each trim of its schedule
     (:meth:`~twinrotor.controllers.base.Scheme.schedule_trims`): per trim ``{"theta0_deg",
     "stable", "spectral_radius", "pitch": {...}, "yaw": {...}}``, each axis the gain and phase

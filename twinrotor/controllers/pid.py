@@ -36,7 +36,7 @@ import math
 
 import casadi as ca
 
-from twinrotor.components import Param, Signal, axis_params, axis_signals, axis_states
+from twinrotor.components import Param, Signal, Size, axis_params, axis_signals, axis_states
 from twinrotor.controllers.base import Part
 from twinrotor.layout import AXIS_SUFFIXES
 
@@ -256,6 +256,14 @@ class TableGains(Part):
                     out[j][i] = out[j][i] + w * g[j]
         return tuple(ctx.hold(ca.vertcat(*out[j]), f"pid.schedule.{name}")
                      for j, name in enumerate(("kp", "ki", "kd")))
+
+    def generated_size(self, build):
+        """The schedule's designs and interpolation: about 65 operations per trim of its grid
+        (driver ``pid.schedule_points``); nothing with the schedule off."""
+        if dict(build).get("pid.schedule", "off") == "off":
+            return ()
+        return (Size(65 * int(dict(build).get("pid.schedule_points", 9)) + 20,
+                     driver="pid.schedule_points"),)
 
     def schedule_trims(self, config):
         """The trims of the schedule's grid (rad); none without a schedule."""

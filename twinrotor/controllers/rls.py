@@ -222,8 +222,9 @@ class RLSInertia(Part):
                                "inertia (the regression's covariance, scaled by the residual)"))
 
     def generated_size(self, build):
-        """The two regressions' updates (about 260 operations a substep)."""
-        return (Size(300),)
+        """The seven state-variable filters and the two regressions' updates (about 770
+        operations a substep)."""
+        return (Size(800),)
 
     def init(self, ctx):
         IN0 = ctx.param("afc.in")
