@@ -148,6 +148,9 @@ SLOW = {
         "test_the_file_reference_is_interpolated_and_checked",
         "test_the_recorded_configuration_replays_the_run_bit_for_bit",
     ),
+    "test_rls": (
+        "test_rls_estimate_on_the_rig_for_every_inertia",
+    ),
     "test_reproduce": (
         "test_reproduce_quick_writes_report",
     ),
@@ -157,6 +160,9 @@ SLOW = {
         "test_rig_study_quick_and_the_committed_recommendation",
         "test_schemes_figure_plots_the_table",
         "test_verdict_table_covers_every_lag_and_threshold",
+    ),
+    "test_schedule": (
+        "test_margins_at_every_trim_and_its_poles",
     ),
     "test_smc": (
         "test_margins_are_those_of_the_law_inside_the_layer",

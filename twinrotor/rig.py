@@ -14,12 +14,15 @@
                        but saturates 19 % of the time, so that no setting qualifies under the
                        study's 5 % saturation cap there (``reports/rig/report.md``; at a true
                        lag of 20 ms it is the recommended one)
+``rls.scale``          0.5: ``pid-afc-rls`` applies the same IN/J to its estimated inertia
 ``pid.derivative``     ``estimate``: the PID's derivative from the estimated rate (as Quanser's
                        own controller uses its filtered rate)
 ``pid.anti_windup``    ``on``: conditional integration while saturated (Quanser's lab
                        controller limits its integrators)
 ``afc.torque``         ``model``: the rig has no torque sensor; T' is K_nom times the applied
-                       voltages through the controller's model of the rotor lag (0.05 s)
+                       voltages through the controller's model of the rotor lag, whose time
+                       constant ``afc.lag_model_*`` follows ``actuator.tau_*`` (0.05 s; set
+                       ``actuator.tau_*`` to your rig's and the model follows)
 ``sim.io_delay``       ``1``: one sample of I/O delay (1 ms at the 1 kHz usual with QUARC): the
                        command computed from the encoders' sample k reaches the amplifier at
                        sample k + 1, the latency typical of a 1 kHz real-time loop
@@ -54,11 +57,10 @@ RIGS = {
         "est.kind": "observer",
         "est.bandwidth": 20.0,
         "afc.inertia_scale": 0.5,
+        "rls.scale": 0.5,
         "pid.derivative": "estimate",
         "pid.anti_windup": "on",
         "afc.torque": "model",
-        "afc.lag_model_pitch": 0.05,
-        "afc.lag_model_yaw": 0.05,
         "sim.io_delay": 1,
     },
 }

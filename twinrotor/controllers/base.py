@@ -89,6 +89,12 @@ class Scheme(Component):
     def validate(self, config) -> None:
         """Refuse configurations the scheme cannot run (default: none)."""
 
+    def loop_state(self, build) -> tuple:
+        """The scheme's state in a loop of the build options ``build`` (``((key, value), ...)``,
+        the loop's own among them): its declared ``state`` (default), and what a build adds
+        (a chain of commands as long as the loop's I/O delay)."""
+        return tuple(self.state)
+
     def build_options(self, config) -> tuple:
         """``((key, value), ...)`` of this scheme's build parameters (they change its C)."""
         return tuple((p.key, config.value(p.key)) for p in self.params if p.build)
@@ -112,6 +118,11 @@ class Scheme(Component):
         scheme that holds its command over several samples (:meth:`StepContext.every`) returns
         ``config`` sampled at its own period, at which its loop is time-invariant."""
         return config
+
+    def schedule_trims(self, config) -> tuple:
+        """The trims (pitch angles, rad) at which a gain-scheduled scheme is designed under
+        ``config``; ``twinrotor margins`` reports the margins at each (default: none)."""
+        return ()
 
     def design(self, config) -> dict:
         """What the scheme was designed with under ``config`` (gains computed from the model,
