@@ -9,7 +9,7 @@ import math
 from pathlib import Path
 
 from twinrotor.outdir import write_text
-from twinrotor.studies.constraints import constraint_study, study_figure
+from twinrotor.studies.constraints import UNLIMITED, constraint_study, study_figure
 
 
 def main():
@@ -19,6 +19,7 @@ def main():
     ap.add_argument("--margin", type=float, default=3.0, help="the MPC's margin inside it, deg")
     a = ap.parse_args()
     s = constraint_study(range_deg=a.range, margin_deg=a.margin)
+    peak = math.degrees(s.rows["mpc"]["pitch_peak_rad"])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     study_figure(s, out / "constraints.png")
@@ -28,9 +29,13 @@ def main():
             f"{a.range - a.margin:g} deg; the PID is Table 4's scaled by lambda = "
             f"{s.pid_scale:.4g} (k_d lambda, k_p lambda^2, k_i lambda^3). Produced by "
             "`python scripts/constraint_study.py`.\n\n" + s.table() +
-            f"\nMPC solves that ended above mpc.tol: "
-            f"{100 * s.rows['mpc']['unconverged_fraction']:.2f} %.\n\n![both runs](constraints.png)\n")
-    write_text(out / "report.md", text)  # atomically, as every output
+            f"\nThe MPC's peak {peak:.2f} deg against its soft limit {a.range - a.margin:g} deg "
+            f"plus 0.5 deg: {'within' if peak <= a.range - a.margin + 0.5 else 'BEYOND'} (without "
+            f"the limit {math.degrees(s.rows[UNLIMITED]['pitch_peak_rad']):.2f} deg). "
+            "MPC solves that ended above mpc.tol: "
+            f"{100 * s.rows['mpc']['unconverged_fraction']:.2f} %.\n\n"
+            "![the runs](constraints.png)\n")
+    write_text(out / "report.md", text)
     write_text(out / "study.json", json.dumps({"bandwidth_rad_s": s.bandwidth_rad_s,
                                                "pid_scale": s.pid_scale, "rows": s.rows},
                                               indent=1))

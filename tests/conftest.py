@@ -45,7 +45,7 @@ SLOW = {
     ),
     "test_baselines": (
         "test_baselines_run_and_settle",
-        "test_lqr_gain_equals_control_lqr_on_a_typed_linearisation",
+        "test_margins_reports_the_lqr_design",
         "test_rls_inertia_estimate_converges_to_the_true_effective_inertia",
     ),
     "test_cli": (

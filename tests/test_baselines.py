@@ -14,7 +14,6 @@ import pytest
 from twinrotor.analysis import controller_model
 from twinrotor.closed_loop import simulate
 from twinrotor.controllers.lqr import lqr_design
-from twinrotor.model.plant import Plant
 from twinrotor.params import Config
 
 
@@ -39,24 +38,27 @@ def _typed_linearisation(P):
     return A, B
 
 
-def test_lqr_gain_equals_control_lqr_on_a_typed_linearisation():
-    """The lqr-i gain equals control.lqr(A, B, Q, R) on the linearisation typed here, with
-    Quanser's Q = diag(200, 200, 100, 100, 50, 50), R = I, to 1e-8 relative (and for other
-    weights); `margins --controller lqr-i --json` reports that 2 x 6 gain and the weights."""
-    A, B = _typed_linearisation(Plant())
-    K_ref = ct.lqr(A, B, np.diag([200, 200, 100, 100, 50, 50]), np.eye(2))[0]
-    K = lqr_design(Config())
-    assert K.shape == (2, 6)
-    assert np.allclose(K, K_ref, rtol=1e-8, atol=1e-10)
-    cfg = Config().with_overrides({"lqr.q_int_theta": 400.0, "lqr.r_yaw": 0.5})
-    K2 = ct.lqr(A, B, np.diag([200, 200, 100, 100, 400, 50]), np.diag([1, 0.5]))[0]
-    assert np.allclose(lqr_design(cfg), K2, rtol=1e-8, atol=1e-10)
-    proc = run("margins", "--controller", "lqr-i", "--quick", "--json")
+def test_margins_reports_the_lqr_design():
+    """`margins --controller lqr-i --json` reports the gain lqr_design computes (its DARE is
+    checked against scipy on a typed model in tests/test_design.py) on the design model's
+    states, the weights, the design model (its states; with --rig quanser the thrust states of
+    the rotor lag) and the Kalman filter's gain on the filter's states."""
+    from twinrotor.controllers.lqr import lqr_filter
+
+    proc = run("margins", "--controller", "lqr-i", "--quick", "--json", "--rig", "quanser")
     assert proc.returncode == 0, proc.stderr
-    out = json.loads(proc.stdout)
-    assert np.allclose(out["design"]["lqr_gain"], K_ref, rtol=1e-8)
-    assert out["design"]["weights"] == {"Q": [200.0, 200.0, 100.0, 100.0, 50.0, 50.0],
-                                        "R": [1.0, 1.0]}
+    out = json.loads(proc.stdout)["design"]
+    cfg = Config.rig("quanser")
+    d = lqr_design(cfg)
+    assert np.allclose(out["lqr_gain"], d.K_model, rtol=1e-12)
+    assert out["lqr_state"] == list(d.names)
+    assert out["design_model"]["states"] == ["theta", "psi", "theta_dot", "psi_dot",
+                                             "thrust_theta", "thrust_psi"]
+    assert out["design_model"]["rotor_lag"] is True
+    assert out["weights"]["Q"] == [cfg.value(f"lqr.q_{n}") for n in (
+        "theta", "psi", "theta_dot", "psi_dot", "int_theta", "int_psi")]
+    assert np.allclose(out["kalman_gain"], lqr_filter(cfg)[1], rtol=1e-12)
+    assert out["kalman_state"][-2:] == ["d_theta", "d_psi"]
 
 
 def test_lqr_integral_limit_holds_the_integral_term():
@@ -101,17 +103,15 @@ def test_eso_poles_where_its_bandwidth_puts_them():
 
 @pytest.mark.parametrize("name", ["lqr-i", "pid-dob", "adrc"])
 def test_baselines_run_and_settle(name):
-    """Each runs under the pulse disturbance (simulate --json); pid-dob and adrc settle within
-    10 s under the paper's sine disturbance on both axes; lqr-i is reported as it is (with
-    Quanser's weights it does not reject it: measured about 3.4 / 8.3 deg error RMS)."""
+    """Each runs under the pulse disturbance (simulate --json) and settles within 10 s under the
+    paper's sine disturbance on both axes (lqr-i through its filter's disturbance estimate; with
+    Quanser's lab weights and no estimate, lqr.observer = loop, it does not: about 3.4 / 7.8 deg
+    error RMS)."""
     proc = run("simulate", "--controller", name, "--disturbance", "pulse", "--json")
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["run"]["diverged"] is False
     m = simulate(name, {"disturbance.kind": "sine"}, log=False).metrics
-    if name == "lqr-i":
-        assert m["pitch_settling_time"] > 10 and m["yaw_settling_time"] > 10
-    else:
-        assert m["pitch_settling_time"] < 10 and m["yaw_settling_time"] < 10
+    assert m["pitch_settling_time"] < 10 and m["yaw_settling_time"] < 10
 
 
 @pytest.mark.parametrize("dist", ["sine", "pulse"])

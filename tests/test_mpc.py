@@ -1,7 +1,8 @@
 """The ``mpc`` scheme against independent references: its unconstrained gain and margins against
 an MPC typed here (the sparse KKT system of the same QP, python-control's margins on a plant
-discretised by scipy), its constrained solution against CasADi's qrqp, its hold between samples,
-and its limits in the closed loop."""
+discretised by scipy; with ``mpc.observer = loop``, the exact state the typed MPC feeds back),
+its constrained solution against CasADi's qrqp, the pitch's soft rows at every sample of the
+horizon, its hold between samples, and its limits in the closed loop."""
 
 import math
 
@@ -13,11 +14,15 @@ import scipy.linalg as sla
 
 from twinrotor.analysis import loop_model, loop_transfer, margins
 from twinrotor.closed_loop import closed_loop, simulate
-from twinrotor.controllers.mpc import N_POINTS, block_lengths, mpc_design
+from twinrotor.controllers.mpc import N_RATE_POINTS, block_lengths, mpc_design
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
 from test_baselines import _typed_linearisation
+
+#: The MPC on the exact state (the loop's estimator, no disturbance estimate) with weighted
+#: integral states: the MPC typed here.
+_LOOP = {"mpc.observer": "loop", "mpc.q_int_theta": 400.0, "mpc.q_int_psi": 400.0}
 
 
 def _typed_mpc(cfg):
@@ -64,8 +69,9 @@ def test_unconstrained_mpc_equals_the_typed_mpc_and_its_margins_python_controls(
     """Without an active constraint the MPC is the linear controller du = K x_aug: its gain equals
     the typed MPC's to 1e-6 relative, and `margins` (which linearises the running step sampled
     at mpc.period) gives python-control's margins of the typed MPC's loop (pitch broken, yaw
-    closed) to 0.5 %: gain margin, phase margin and both crossovers."""
-    cfg = Config()
+    closed) to 0.5 %: gain margin, phase margin and both crossovers (the MPC on the exact state
+    with integral states, :data:`_LOOP`)."""
+    cfg = Config().with_overrides(_LOOP)
     Ad, Bd, K = _typed_mpc(cfg)
     np.testing.assert_allclose(mpc_design(cfg).K_mpc, K, rtol=1e-6, atol=1e-6 * np.abs(K).max())
     # the typed loop, broken at the pitch voltage: x+ = Ad x + Bd [w; K_yaw x], return -K_pitch x
@@ -111,25 +117,32 @@ def test_constrained_solution_equals_qrqp():
     """A 0.5 rad pitch error with the soft pitch limit at 10 deg: the voltage limits and the soft
     rows are active. The step's moves (mpc.iterations = 300) equal CasADi's qrqp on the same QP
     written with slack variables (s >= 0, z - z_max <= s, penalty rho s^2) to 1e-4 V, and the
-    command stays within the voltage limits."""
-    cfg = Config().with_overrides({"mpc.iterations": 300, "mpc.theta_limit": math.radians(10)})
+    command stays within the voltage limits (the exact state, :data:`_LOOP`; a softer
+    penalty than the default, mpc.rho = 1000, so that 300 iterations reach 1e-4 V)."""
+    cfg = Config().with_overrides({"mpc.iterations": 300, "mpc.theta_limit": math.radians(10),
+                                   "mpc.rho": 1e3, **_LOOP})
     d = mpc_design(cfg)
     y, r = np.array([-0.3, 0.1, 0.0, 0.0]), np.array([0.2, 0.0])
     v_step, u, w = _step_solution(cfg, y, r)
     assert w["mpc_converged"] == 1.0
-    # the QP in (v, s_hi, s_lo), from the design's matrices
-    xa = np.array([y[0] - r[0], y[1] - r[1], y[2], y[3], 0.0, 0.0])
-    n, nz = d.H.shape[0], 3 * N_POINTS
+    # the QP in (v, s_hi, s_lo), from the design's matrices, about the steady state that holds r
     P = cfg.plant
-    u_ff = P.m_h * P.g * P.l_cm / P.K_pp * math.cos(y[0])
-    base = np.array([u_ff, 0.0]) + d.u_trim + d.M_r @ (r - [0.0, 0.0])
+    assert d.names == ("theta", "psi", "theta_dot", "psi_dot", "q_theta", "q_psi")
+    xa = np.array([y[0] - r[0], y[1] - r[1], y[2], y[3], 0.0, 0.0])
+    ff = P.m_h * P.g * P.l_cm / P.K_pp
+    u_s = np.linalg.solve(P.K, [P.m_h * P.g * P.l_cm * math.cos(r[0]), 0.0])
+    base = np.array([ff * (math.cos(y[0]) - math.cos(r[0])), 0.0]) + u_s
+    n = d.H.shape[0]
+    N = int(cfg.value("mpc.horizon"))
+    nz = N + 2 * N_RATE_POINTS
+    assert d.Sx.shape[0] == nz and d.points == list(range(1, N + 1))
     umax = np.array([P.u_p_max, P.u_y_max])
     lim, rates = cfg.value("mpc.theta_limit"), [cfg.value("mpc.rate_max_pitch"),
                                                 cfg.value("mpc.rate_max_yaw")]
-    z_hi = np.concatenate([np.full(N_POINTS, lim - r[0]), np.full(N_POINTS, rates[0]),
-                           np.full(N_POINTS, rates[1])])
-    z_lo = np.concatenate([np.full(N_POINTS, -lim - r[0]), np.full(N_POINTS, -rates[0]),
-                           np.full(N_POINTS, -rates[1])])
+    z_hi = np.concatenate([np.full(N, lim - r[0]), np.full(N_RATE_POINTS, rates[0]),
+                           np.full(N_RATE_POINTS, rates[1])])
+    z_lo = np.concatenate([np.full(N, -lim - r[0]), np.full(N_RATE_POINTS, -rates[0]),
+                           np.full(N_RATE_POINTS, -rates[1])])
     z0 = d.Sx @ xa
     rho = cfg.value("mpc.rho")
     Hq = sla.block_diag(d.H, 2 * rho * np.eye(2 * nz))
@@ -149,10 +162,31 @@ def test_constrained_solution_equals_qrqp():
     assert np.all(np.abs(u) <= umax)
 
 
+def test_pitch_soft_rows_at_every_sample_of_the_horizon():
+    """The soft pitch rows are the predicted pitch at every sample k = 1..N of the horizon: row
+    k of (Sx, Sv) is the pitch of the augmented model propagated k samples with the blocked
+    moves (numpy: A^k and the sum of A^(k-1-j) B over the moves' samples, 1e-12 relative), for
+    the rotor-lag model and a horizon of 25."""
+    cfg = Config().with_overrides({"actuator.model": "lag", "mpc.horizon": 25})
+    d = mpc_design(cfg)
+    N = 25
+    assert d.points == list(range(1, N + 1)) and len(d.rate_points) == N_RATE_POINTS
+    owner = np.repeat(np.arange(len(d.blocks)), d.blocks)
+    i = d.names.index("theta")
+    for k in range(1, N + 1):
+        ref_x = np.linalg.matrix_power(d.Ad, k)[i]
+        ref_v = np.zeros(2 * len(d.blocks))
+        for j in range(k):
+            g = (np.linalg.matrix_power(d.Ad, k - 1 - j) @ d.Bd)[i]
+            ref_v[2 * owner[j]:2 * owner[j] + 2] += g
+        np.testing.assert_allclose(d.Sx[k - 1], ref_x, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(d.Sv[k - 1], ref_v, rtol=1e-12, atol=1e-14)
+
+
 def test_command_held_between_the_mpc_samples_and_period_checked():
     """mpc.period = 20 ms at sim.dt = 1 ms: the command changes only at samples 0, 20, 40, ...
     (mpc_sample = 1 there), and a period that is no multiple of sim.dt is refused naming both."""
-    r = simulate("mpc", {"sim.duration": 0.5, "disturbance.kind": "sine"})
+    r = simulate("mpc", {"sim.duration": 0.5, "disturbance.kind": "sine", "mpc.period": 0.02})
     k = np.arange(len(r.t))
     np.testing.assert_array_equal(r["mpc_sample"], (k % 20 == 0).astype(float))
     du = np.abs(np.diff(r["u_theta"])) + np.abs(np.diff(r["u_psi"]))
@@ -162,8 +196,9 @@ def test_command_held_between_the_mpc_samples_and_period_checked():
         simulate("mpc", {"mpc.period": 0.0215, "sim.duration": 0.1})
     # the analysis samples the loop at mpc.period whatever the metrics' settings (compare's
     # 20 Hz jerk filter is faster than 0.25 / 20 ms); its closed-loop poles equal the typed MPC's
-    lm = loop_model(Config().with_overrides({"metrics.jerk_bandwidth": 20.0}), "mpc", 0.0)
-    Ad, Bd, K = _typed_mpc(Config())
+    cfg = Config().with_overrides({**_LOOP, "mpc.period": 0.02})
+    lm = loop_model(cfg.with_overrides({"metrics.jerk_bandwidth": 20.0}), "mpc", 0.0)
+    Ad, Bd, K = _typed_mpc(cfg)
     rho_typed = np.max(np.abs(np.linalg.eigvals(Ad + Bd @ K)))
     assert lm.dt == 0.02 and np.max(np.abs(lm.poles())) == pytest.approx(rho_typed, rel=1e-4)
 
@@ -192,15 +227,17 @@ def test_square_with_pulses_within_voltage_limits_and_offset_free():
 def test_constraint_study_mpc_keeps_the_range_a_same_bandwidth_pid_leaves():
     """The study (15 deg square, the paper's pulses, 40 s, range +/-20 deg): the PID scaled to
     the MPC's pitch bandwidth matches it within 2 % (-3 dB of the linear loops, recomputed
-    here from python-control's frequency response); the MPC's pitch stays inside the range and
-    the PID's leaves it (numpy on the logged pitch); the MPC never commands beyond 24 V; with
-    the pulse held on (a constant torque) its error at the stretches' ends is below 0.01 deg."""
+    here from python-control's frequency response); the MPC's pitch stays within its soft limit
+    (17 deg) plus 0.5 deg and the PID's leaves the range (numpy on the logged pitch); the MPC
+    never commands beyond 24 V; with the pulse held on (a constant torque) its error at the
+    stretches' ends is below 0.01 deg."""
     from twinrotor.studies.constraints import constraint_study
 
     s = constraint_study(bisections=9)
     assert s.bandwidth_rad_s["pid"] == pytest.approx(s.bandwidth_rad_s["mpc"], rel=0.02)
     th_mpc, th_pid = (np.abs(np.asarray(s.runs[n]["theta"])) for n in ("mpc", "pid"))
-    assert th_mpc.max() < math.radians(20.0) < th_pid.max()
+    assert th_mpc.max() <= s.range_rad - s.margin_rad + math.radians(0.5)
+    assert th_pid.max() > s.range_rad
     assert np.max(np.abs(s.runs["mpc"]["u_theta"])) <= 24.0
     assert s.rows["mpc"]["held_steady_error_rad"] < math.radians(0.01)
 
@@ -251,7 +288,8 @@ def test_hold_step_equals_the_whole_step_between_the_samples():
     mpc.period / sim.dt = 20) and, wherever it is 0, the hold step's next state and log equal
     the whole step's bit for bit; the hold computes no solve (under a tenth of the whole step's
     operations, logged or not), and a scheme without `every` has no hold."""
-    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 0.25})
+    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 0.25,
+                                   "mpc.period": 0.02})
     cl = closed_loop("mpc", cfg)
     P = cl.vector(cfg)
     z = np.array(cl.init(P)).ravel()

@@ -160,6 +160,9 @@ def margins_report(controller, config=None, *, theta0: float = 0.0, other: str =
     design = resolve_scheme(controller).design(cfg)
     if design:
         report["design"] = design
+        if design.get("schedule"):  # a scheduled design: the loop at each of its trims too
+            report["schedule"] = [_trim_margins(config, controller, t, other)
+                                  for t in design["schedule"]["trims_rad"]]
     if not quick and cfg.value("sim.jitter_model") != "ideal":
         report["jitter_monte_carlo"] = jitter_monte_carlo(cfg, controller)
     s = cfg.sim
@@ -258,6 +261,19 @@ def _delay_effect(delay, rr, rr0) -> str:
     return (f"with sim.io_delay = {delay} sample{'s' if delay > 1 else ''} the stable IN/J_true "
             f"(both axes) is {_fmt_range(rr.as_list())}: {how} {_fmt_range(rr0.as_list())} without "
             "the delay")
+
+
+def _trim_margins(config, controller, theta0, other):
+    """The margins and the stability of the loop linearised at the trim ``theta0`` (rad): one row
+    of a scheduled design's table."""
+    ana = lin.analyze_loops(lin.loop_model(config, controller, theta0), other)
+    row = {"theta0_deg": math.degrees(theta0), "stable": ana.stable,
+           "spectral_radius": float(np.max(np.abs(ana.poles)))}
+    for ax in lin.AXES:
+        m = ana.axes[ax]
+        row[ax] = {k: getattr(m, k) for k in ("gain_margin_db", "phase_margin_deg",
+                                               "gain_crossover_rad_s", "disk_margin")}
+    return row
 
 
 def _operating_point_text(config, theta0):
@@ -388,6 +404,26 @@ def print_report(r):
             print("  " + " ".join(f"{v:10.4g}" for v in row))
         print(f"  weights Q = {d['weights']['Q']}, R = {d['weights']['R']}; horizon "
               f"{d['horizon']} samples in blocks {d['blocks']}")
+    d = r.get("design", {})
+    if "design_model" in d:
+        m = d["design_model"]
+        print(f"design model: {m['built_from']}; states {', '.join(m['states'])}"
+              + (f", and {m['past_commands']} past command(s) (I/O delay)" if m["past_commands"]
+                 else ""))
+    if "kalman_state" in d:
+        print(f"Kalman filter on {', '.join(d['kalman_state'])} from the measured angles; "
+              "steady-state gain (rows the states, columns pitch, yaw):")
+        for name, row in zip(d["kalman_state"], d["kalman_gain"]):
+            print(f"  {name:14s}" + " ".join(f"{v:10.4g}" for v in row))
+    if r.get("schedule"):
+        print(f"gain schedule ({d['schedule']['parameter']}): the loop at each grid trim")
+        print(f"  {'theta0 [deg]':>12s} {'stable':>7s} {'GM pitch':>9s} {'PM pitch':>9s} "
+              f"{'GM yaw':>9s} {'PM yaw':>9s}   (dB, deg)")
+        for row in r["schedule"]:
+            print(f"  {row['theta0_deg']:12.4g} {_fmt(row['stable']):>7s} "
+                  f"{_fmt(row['pitch']['gain_margin_db']):>9s} "
+                  f"{_fmt(row['pitch']['phase_margin_deg']):>9s} "
+                  f"{_fmt(row['yaw']['gain_margin_db']):>9s} {_fmt(row['yaw']['phase_margin_deg']):>9s}")
     t = r["two_axis"]
     if t.get("disk_margin") is not None:
         print(f"two-axis disk margin alpha = {t['disk_margin']:.4g} "

@@ -1,178 +1,338 @@
-"""``lqr-i``: Quanser's own lab design for the 2-DOF helicopter, gravity feed-forward + LQR + I.
+"""``lqr-i``: Quanser's lab design for the 2-DOF helicopter, gravity feed-forward + LQR + I, designed
+on the plant in use and fed by a Kalman filter with a disturbance estimate (LQG).
 
-From Quanser's HELI2D lab files (``d_heli_2d_lqr_i.m``, ``setup_heli_2d_configuration.m``):
+The structure is Quanser's (HELI2D lab files ``d_heli_2d_lqr_i.m``,
+``setup_heli_2d_configuration.m``): the gravity feed-forward u_ff = ``lqr.k_ff`` m g l_cm
+cos(theta) / K_pp on pitch, an LQR on the state and on the integrals of the angle errors
+z_{k+1} = z_k + (y_k - r) dt, and a 5 V limit on each integral term (``lqr.int_limit``). What the
+rig needs besides:
 
-- the state x = [theta, psi, theta_dot, psi_dot] and the integrals of the angle errors
-  z = int (y - r) dt, the augmented model x_a' = A_a x_a + B_a u with
-  A_a = [[A, 0], [C, 0]], B_a = [[B], [0]], C the angle outputs, A and B the continuous
-  linearisation of the nominal plant at the hover trim at ``lqr.theta_design`` (0 rad): here the
-  Jacobians of the derived dynamics (:mod:`twinrotor.model.derive`) by CasADi's automatic
-  differentiation;
-- the gain of the continuous LQR, ``control.lqr(A_a, B_a, Q, R)`` (python-control), with
-  Q = diag(200, 200, 100, 100, 50, 50) and R = diag(1, 1) (``lqr.q_*``, ``lqr.r_*``);
-- u = u_ff - K_x [theta - r_theta, psi - r_psi, theta_dot, psi_dot] - K_z z, with the gravity
-  feed-forward u_ff = ``lqr.k_ff`` m g l_cm cos(theta) / K_pp on pitch (Quanser's);
-- the integral terms' anti-windup limit of 5 V (``lqr.int_limit``): each component of -K_z z is
-  kept within +/-5 V, the integrator state held where the limit binds (set back to the state
-  that gives the limited output);
-- the rates are the loop estimator's (:mod:`twinrotor.controllers.estimators`); Quanser
-  differentiates the encoder angles through a 20 Hz, zeta = 0.85 second-order filter, which is
-  ``est.kind = quanser`` (``--rig quanser`` uses the observer the rig study recommends).
+- **the design model** is the configuration's plant (:mod:`twinrotor.controllers.design`):
+  ``ca.jacobian`` of the simulation's own plant step at ``sim.dt`` at the hover trim at
+  ``lqr.theta_design``, with the rotors' thrust lag (``actuator.tau_*``, when
+  ``actuator.model = lag``: ``--rig quanser``, an identified configuration) and the I/O delay
+  (``sim.io_delay`` samples: the last commands as states), the feed-forward's Jacobian inside;
+  the gain is the discrete LQR of that model augmented with the integrals (scipy's DARE), the
+  weights times dt (the continuous design's cost sampled), no weight on the thrust and the
+  past commands, and an optional weight ``lqr.r_rate_*`` on the command's rate
+  (u_k - u_{k-1}) / dt;
+- **the state** is the Kalman filter's (``lqr.observer = kalman``,
+  :mod:`twinrotor.controllers.kalman`): the angles, rates, thrust voltages and the input
+  disturbance torques d from the encoders' angles. The disturbance estimate sets the steady
+  state the LQR regulates to, the voltages u_s = -K^-1 (tau_g(r) + d) that hold the reference
+  against it in the nominal plant (offset-free at once, not only through the slow integrals).
+  ``lqr.observer = loop`` feeds the LQR the loop estimator's rates, the thrust of the lag model
+  and no disturbance estimate (the idealised lab design);
+- **anti-windup by back-calculation** (``lqr.anti_windup``): where the command u exceeds the
+  nominal voltage limits, the integrals are driven back by
+  z_{k+1} = z_k + dt (y_k - r) - (dt / T_t) K_z^-1 (sat(u) - u), T_t = ``lqr.aw_time``, so the
+  integral term follows the command the amplifier delivers; the 5 V limit of the integral term
+  holds besides (the state set back to the limited term where it binds). T_t = 5 s lies between
+  the design's T_d = K_rate / K_angle (about 0.17 s) and T_i = K_angle / K_z (6-9 s), toward
+  T_i: the integrals absorb only a small share of a saturation caused by the angle and rate
+  terms (Astrom and Hagglund's sqrt(T_i T_d), about 1.1 s here, left the 150 deg yaw step of
+  the tests undershooting for seconds);
+- **gain scheduling over pitch** (``lqr.schedule = on``): designs at the trims of
+  :data:`SCHEDULE_DEG`, each gain entry interpolated linearly on the measured pitch (held at the
+  grid's ends); the filter and the steady state stay those of the design pitch (the filter's
+  gravity is the derived model's at every pitch, d absorbs the rest).
 
-The controller runs at the loop's sampling period with the continuous gain (as Quanser's
-discrete-time implementation of its continuous design does); the forward-sum integral is
-z_{k+1} = z_k + (y_k - r) dt. With Quanser's weights the design is not built to reject the
-paper's disturbances (its integral weight is small): ``twinrotor compare`` reports it as it is.
+The law at sample k, from the filter's x_k|k = [x, d]::
+
+    u = [u_ff(theta_meas), 0] + (u_s - [u_ff(r_theta), 0]) - K_x (x - x_s) - K_c (c - u_s) - K_z z
+
+with x_s = [r, 0, 0, u_s] and c the past commands (:data:`~twinrotor.controllers.kalman.CHAIN`).
+
+The weights: Quanser's lab design has Q = diag(200, 200, 100, 100) on [theta, psi, theta_dot,
+psi_dot], 50 on the integrals and R = I, a slow loop that rejects little of the paper's
+disturbances (``--set lqr.observer=loop`` with those weights: about 3.4 / 7.8 deg error RMS under
+the sine, never settling). The defaults here are heavier on the angles and lighter on the
+voltages (Q = diag(6500, 16000, 300, 250), 200 on the integrals, R = diag(0.75, 1.8)) with the
+filter's process noise ``lqr.kf_dist_*`` = 0.3, 0.8 N m/s^0.5 and ``lqr.kf_torque_*`` = 0.004,
+0.005 N m s^0.5: chosen on ``--rig quanser`` under the pulse disturbance for the smallest
+disturbance-induced error with at most 5 % of the samples saturated
+(``python scripts/rig_disturbance.py``: the yaw's 15 V limit, of which the pulse alone needs
+about 12.5 V, is what bounds it). ``twinrotor margins --controller lqr-i`` reports the gain, the
+design model's states and the filter; with the schedule, the margins at each grid trim.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import Derived, Param, Signal, axis_signals, axis_states, register
+from twinrotor.components import Param, Signal, axis_params, axis_signals, axis_states, register
 from twinrotor.controllers.base import Scheme
+from twinrotor.controllers.design import (
+    MAX_PAST, PLANT_STATES, config_model, dlqr, embed, io_delay, kalman_design, matrix_derived,
+    per_config, read_matrix,
+)
+from twinrotor.controllers.kalman import CHAIN, ModelObserver, target
 from twinrotor.controllers.pid import feedforward
-from twinrotor.model.derive import derive_dynamics
-from twinrotor.model.plant import PARAM_NAMES, hover_voltages
+from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["LQRIntegral", "LQR_PARAMS", "lqr_design", "augmented_model"]
+__all__ = ["LQRIntegral", "LQR_PARAMS", "lqr_design", "lqr_filter", "LQRDesign", "SCHEDULE_DEG",
+           "GAIN_STATES"]
 
 _INTEGRAL = "the anti-windup inverts the integral gain: weight both integrals (q_int > 0)"
+#: The trims of the gain schedule (deg of pitch).
+SCHEDULE_DEG = (-40.0, -20.0, 0.0, 20.0, 40.0)
+#: The columns of the gain in its fixed layout: the plant states, the past commands, the integrals.
+GAIN_STATES = PLANT_STATES + CHAIN + ("q_theta", "q_psi")
+_NK = len(GAIN_STATES)
+_NG = len(SCHEDULE_DEG)
 
 LQR_PARAMS = (
-    Param("lqr.q_theta", 200.0, "1/rad^2", "LQR state weight, pitch angle (Quanser)", lo=0.0,
-          hi=1e6, tunable=True),
-    Param("lqr.q_psi", 200.0, "1/rad^2", "LQR state weight, yaw angle (Quanser)", lo=0.0,
-          hi=1e6, tunable=True),
-    Param("lqr.q_theta_dot", 100.0, "s^2/rad^2", "LQR state weight, pitch rate (Quanser)", lo=0.0,
-          hi=1e6, tunable=True),
-    Param("lqr.q_psi_dot", 100.0, "s^2/rad^2", "LQR state weight, yaw rate (Quanser)", lo=0.0,
-          hi=1e6, tunable=True),
-    Param("lqr.q_int_theta", 50.0, "1/(rad^2 s^2)", "LQR weight of the pitch error integral "
-          "(Quanser)", lo=1e-6, hi=1e6, why=_INTEGRAL,
-          tunable=True),
-    Param("lqr.q_int_psi", 50.0, "1/(rad^2 s^2)", "LQR weight of the yaw error integral (Quanser)",
-          lo=1e-6, hi=1e6, why=_INTEGRAL,
-          tunable=True),
-    Param("lqr.r_pitch", 1.0, "1/V^2", "LQR input weight, pitch voltage (Quanser)", lo=1e-6,
-          hi=1e6, tunable=True),
-    Param("lqr.r_yaw", 1.0, "1/V^2", "LQR input weight, yaw voltage (Quanser)", lo=1e-6, hi=1e6,
-          tunable=True),
-    Param("lqr.int_limit", 5.0, "V", "anti-windup limit of each integral term (Quanser)", lo=0.0,
+    Param("lqr.q_theta", 6500.0, "1/rad^2", "LQR state weight, pitch angle (Quanser's lab: 200)",
+          lo=0.0, hi=1e6, tunable=True),
+    Param("lqr.q_psi", 16000.0, "1/rad^2", "LQR state weight, yaw angle (Quanser's lab: 200)",
+          lo=0.0, hi=1e6, tunable=True),
+    Param("lqr.q_theta_dot", 300.0, "s^2/rad^2", "LQR state weight, pitch rate (Quanser's lab: "
+          "100)", lo=0.0, hi=1e6, tunable=True),
+    Param("lqr.q_psi_dot", 250.0, "s^2/rad^2", "LQR state weight, yaw rate (Quanser's lab: 100)",
+          lo=0.0, hi=1e6, tunable=True),
+    Param("lqr.q_int_theta", 200.0, "1/(rad^2 s^2)", "LQR weight of the pitch error integral "
+          "(Quanser's lab: 50)", lo=1e-6, hi=1e6, why=_INTEGRAL, tunable=True),
+    Param("lqr.q_int_psi", 200.0, "1/(rad^2 s^2)", "LQR weight of the yaw error integral "
+          "(Quanser's lab: 50)", lo=1e-6, hi=1e6, why=_INTEGRAL, tunable=True),
+    Param("lqr.r_pitch", 0.75, "1/V^2", "LQR input weight, pitch voltage (Quanser's lab: 1)",
+          lo=1e-6, hi=1e6, tunable=True),
+    Param("lqr.r_yaw", 1.8, "1/V^2", "LQR input weight, yaw voltage (Quanser's lab: 1)",
+          lo=1e-6, hi=1e6, tunable=True),
+    *axis_params("lqr.r_rate", 0.0, "s^2/V^2", "LQR weight of the command's rate (a roll-off "
+                 "against the encoders' quantisation)", lo=0.0, hi=1e6, tunable=True),
+    Param("lqr.int_limit", 5.0, "V", "limit of each integral term (Quanser)", lo=0.0,
           lo_open=True, hi=1e12),
-    Param("lqr.theta_design", 0.0, "rad", "pitch of the linearisation the gain is designed at",
-          lo=-1.5, hi=1.5),
+    Param("lqr.anti_windup", "back-calculation", "-", "the integrals while the command "
+          "saturates: back-calculation (driven back by the excess, time constant lqr.aw_time) "
+          "or off (the integral-term limit alone)", choices=("back-calculation", "off")),
+    Param("lqr.aw_time", 5.0, "s", "tracking time constant T_t of the back-calculation",
+          lo=1e-6, hi=1e6),
+    Param("lqr.schedule", "off", "-", "gain scheduling over the measured pitch: off (one design "
+          "at lqr.theta_design) or on (designs at -40, -20, 0, 20, 40 deg, interpolated)",
+          choices=("off", "on"), build=True),
+    Param("lqr.theta_design", 0.0, "rad", "pitch of the trim the gain (without the schedule) "
+          "and the filter are designed at", lo=-1.5, hi=1.5),
     Param("lqr.k_ff", 1.0, "-", "gravity feed-forward gain (1: Quanser's feed-forward)", lo=0.0,
           hi=10.0),
 )
 
 
-def augmented_model(plant, theta: float):
-    """``(A_a, B_a)`` of the continuous linearisation at the hover trim at pitch ``theta``,
-    augmented with the integrals of the two angles (module docstring)."""
-    x, u, d, p = (ca.SX.sym(n, m) for n, m in (("x", 4), ("u", 2), ("d", 2),
-                                                ("p", len(PARAM_NAMES))))
-    f = derive_dynamics()(x, u, d, p)
-    jac = ca.Function("lqr_jacobians", [x, u, d, p], [ca.jacobian(f, x), ca.jacobian(f, u)])
-    A, B = (np.array(m) for m in jac([theta, 0, 0, 0], hover_voltages(plant, theta), [0, 0],
-                                     plant.vector()))
-    C = np.eye(4)[:2]
-    Aa = np.block([[A, np.zeros((4, 2))], [C, np.zeros((2, 2))]])
-    Ba = np.vstack([B, np.zeros((2, 2))])
-    return Aa, Ba
+@dataclasses.dataclass(frozen=True, eq=False)
+class LQRDesign:
+    """One LQR design (:func:`lqr_design`).
+
+    Attributes
+    ----------
+    K : ndarray (2, 18)
+        The gain on :data:`GAIN_STATES` (V per state unit; zero on states the model lacks).
+    K_model : ndarray
+        The gain on the model's own augmented state ``names``.
+    names : tuple of str
+        The augmented model's states.
+    model : DesignModel
+    Q, R : ndarray
+        The weights of the DARE (the configured ones times dt).
+    """
+
+    K: np.ndarray
+    K_model: np.ndarray
+    names: tuple
+    model: object
+    Q: np.ndarray
+    R: np.ndarray
 
 
-@functools.lru_cache(maxsize=64)
-def _design(plant, theta, q, r):
-    import control as ct  # on first design: importing python-control (and SciPy) takes seconds
-
-    Aa, Ba = augmented_model(plant, theta)
-    K, _, _ = ct.lqr(Aa, Ba, np.diag(q), np.diag(r))
-    return np.asarray(K, float)
-
-
-def lqr_design(config) -> np.ndarray:
-    """The 2 x 6 LQR gain of ``config`` (nominal plant, weights, design pitch)."""
+def _weights(config):
     v = config.value
-    q = tuple(v(f"lqr.q_{n}") for n in ("theta", "psi", "theta_dot", "psi_dot", "int_theta",
-                                          "int_psi"))
-    r = (v("lqr.r_pitch"), v("lqr.r_yaw"))
+    q = tuple(float(v(f"lqr.q_{n}")) for n in ("theta", "psi", "theta_dot", "psi_dot",
+                                                 "int_theta", "int_psi"))
+    return q, (float(v("lqr.r_pitch")), float(v("lqr.r_yaw")))
+
+
+@per_config
+def lqr_design(config, theta: float | None = None) -> LQRDesign:
+    """The LQR design of ``config`` at the trim at ``theta`` (default ``lqr.theta_design``)."""
+    v = config.value
+    theta = float(v("lqr.theta_design")) if theta is None else float(theta)
+    model = config_model(config, theta, k_ff=float(v("lqr.k_ff")))
+    q, r = _weights(config)
+    s = (float(v("lqr.r_rate_pitch")), float(v("lqr.r_rate_yaw")))
     try:
-        return _design(config.plant, float(v("lqr.theta_design")), q, r)
+        return _design(model, q, r, s)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # no stabilising solution
         weights = ", ".join(f"{k} = {x:g}" for k, x in zip(
             ("lqr.q_theta", "lqr.q_psi", "lqr.q_theta_dot", "lqr.q_psi_dot", "lqr.q_int_theta",
              "lqr.q_int_psi", "lqr.r_pitch", "lqr.r_yaw"), q + r))
-        raise TwinrotorInputError(f"the LQR design fails for {weights} at lqr.theta_design = "
-                                  f"{v('lqr.theta_design'):g} rad ({type(exc).__name__}: "
+        raise TwinrotorInputError(f"the LQR design fails for {weights} at pitch {theta:g} rad "
+                                  f"({type(exc).__name__}: "
                                   f"{' '.join(str(exc).split())[:120]}): weight the angles and "
                                   "their integrals (q > 0)") from None
 
 
-def _gain_entry(i, j, config):
-    return float(lqr_design(config)[i, j])
+@functools.lru_cache(maxsize=64)
+def _design(model, q, r, s):
+    Aa, Ba, names = model.augmented(integrals=True, min_past=1)
+    w = {"theta": q[0], "psi": q[1], "theta_dot": q[2], "psi_dot": q[3], "q_theta": q[4],
+         "q_psi": q[5]}
+    dt = model.Ts
+    Q = np.diag([w.get(n, 0.0) for n in names]) * dt
+    R = np.diag(r) * dt
+    # the command's rate (u_k - u_{k-1}) / dt weighted by s: u_k - c_1 = [F, 0.., -I, 0..] x + du
+    E = np.zeros((2, len(names)))
+    E[:, :model.n] = model.F
+    E[:, model.n:model.n + 2] = -np.eye(2)
+    S = np.diag(s) / dt
+    K, _ = dlqr(Aa, Ba, Q + E.T @ S @ E, R + S, E.T @ S)
+    return LQRDesign(K=embed(K, names, GAIN_STATES), K_model=K, names=names, model=model, Q=Q,
+                     R=R)
 
 
-def _kz_inverse(i, j, config):
-    K = lqr_design(config)
+@per_config
+def lqr_filter(config):
+    """``(model, Kf)``: the design model the Kalman filter runs on and its steady-state gain
+    (:func:`~twinrotor.controllers.design.kalman_design`)."""
+    model = config_model(config, float(config.value("lqr.theta_design")),
+                         k_ff=float(config.value("lqr.k_ff")))
+    return model, kalman_design(config, model, "lqr")[0]
+
+
+def _gain(config):
+    return lqr_design(config).K
+
+
+def _kz_inverse(config):
+    K = lqr_design(config).K
     try:
-        return float(np.linalg.inv(K[:, 4:6])[i, j])
+        return np.linalg.inv(K[:, _NK - 2:])
     except np.linalg.LinAlgError:
         raise TwinrotorInputError(f"the LQR's integral gain is singular for lqr.q_int_theta = "
                                   f"{config.value('lqr.q_int_theta'):g}, lqr.q_int_psi = "
                                   f"{config.value('lqr.q_int_psi'):g}: {_INTEGRAL}") from None
 
 
-_GAIN = tuple(Derived(f"lqr.k_{i}{j}", "V per state unit", f"LQR gain entry ({i}, {j})",
-                      functools.partial(_gain_entry, i, j)) for i in range(2) for j in range(6))
-_KZINV = tuple(Derived(f"lqr.kzinv_{i}{j}", "state units per V", "inverse of the integral gain",
-                       functools.partial(_kz_inverse, i, j)) for i in range(2) for j in range(2))
+def _grid_gain(g, config):
+    return lqr_design(config, math.radians(SCHEDULE_DEG[g])).K
+
+
+_OBSERVER = ModelObserver("lqr", lqr_filter, dist=(0.3, 0.8), torque=(0.004, 0.005))
+_DERIVED = (matrix_derived("lqr", "K", (2, _NK), _gain, "LQR gain")
+            + matrix_derived("lqr", "Kzinv", (2, 2), _kz_inverse, "inverse of the integral gain")
+            + tuple(d for g in range(_NG)
+                    for d in matrix_derived("lqr", f"K{g}", (2, _NK),
+                                            functools.partial(_grid_gain, g),
+                                            f"LQR gain at {SCHEDULE_DEG[g]:g} deg"))
+            + _OBSERVER.derived)
 
 
 class LQRIntegral(Scheme):
-    """Gravity feed-forward + LQR + I (module docstring)."""
+    """Gravity feed-forward + LQR + I on the Kalman filter's state (module docstring)."""
 
     name = "lqr-i"
-    description = "Quanser's lab design: gravity feed-forward + LQR on the state + error integrals"
-    params = LQR_PARAMS
-    derived = _GAIN + _KZINV
-    state = axis_states("z", "rad s", "integral of the angle error y - r")
+    description = ("Quanser's lab design: gravity feed-forward + LQR on the state + error "
+                   "integrals, on the Kalman filter's state and disturbance estimate")
+    params = LQR_PARAMS + _OBSERVER.params
+    derived = _DERIVED
+    state = axis_states("z", "rad s", "integral of the angle error y - r") + _OBSERVER.state
     internals = (Signal("u_ff", "V", "gravity feed-forward voltage"),
-                 *axis_signals("u_int", "V", "integral term (after its anti-windup limit)"))
+                 *axis_signals("u_int", "V", "integral term (after its limit)"),
+                 *axis_signals("d_hat", "N m", "Kalman filter's disturbance torque estimate"))
+
+    def validate(self, config) -> None:
+        d = io_delay(config)
+        if d > MAX_PAST:
+            raise TwinrotorInputError(f"sim.io_delay = {d}: lqr-i's design holds at most "
+                                      f"{MAX_PAST} past commands (samples)")
+        lqr_design(config)
+        lqr_filter(config)
+
+    def init(self, ctx):
+        _OBSERVER.init(ctx)
 
     def step(self, ctx):
-        K = ca.reshape(ca.vertcat(*[ctx.param(f"lqr.k_{i}{j}") for j in range(6) for i in range(2)]),
-                       2, 6)
-        Kzinv = ca.reshape(ca.vertcat(*[ctx.param(f"lqr.kzinv_{i}{j}") for j in range(2)
-                                        for i in range(2)]), 2, 2)
-        y, r = ctx.y, ctx.r
-        z = ctx.state("z") + (y[0:2] - r) * ctx.dt
-        u_int = -ca.mtimes(K[:, 4:6], z)
-        lim = ctx.param("lqr.int_limit")
-        u_int_c = ca.fmin(ca.fmax(u_int, -lim), lim)
-        clipped = ca.logic_or(ca.fabs(u_int[0]) > lim, ca.fabs(u_int[1]) > lim)
-        ctx.update("z", ca.if_else(clipped, -ca.mtimes(Kzinv, u_int_c), z))
-        xt = ca.vertcat(y[0] - r[0], y[1] - r[1], y[2], y[3])
-        u_ff = feedforward()(y[0], ctx.param("lqr.k_ff"), ctx.nom.ff_gain)
+        y, r, dt, p = ctx.y, ctx.r, ctx.dt, ctx.param
+        post = _OBSERVER.correct(ctx)
+        x_hat, d_hat = post[0:6], post[6:8]
+        ctx.log("d_hat", d_hat)
+        u_s, x_s = target(ctx, r, d_hat)
+        if ctx.build("lqr.schedule") == "on":
+            K = _scheduled(ctx, y[0])
+        else:
+            K = read_matrix(ctx, "lqr", "K", (2, _NK))
+        Kz = K[:, _NK - 2:]
+        z = ctx.state("z")
+        c = _OBSERVER.chain(ctx)
+        dev = ca.vertcat(x_hat - x_s, c - ca.repmat(u_s, MAX_PAST, 1))
+        u_ff = feedforward()(y[0], p("lqr.k_ff"), ctx.nom.ff_gain)
+        u_ff_r = feedforward()(r[0], p("lqr.k_ff"), ctx.nom.ff_gain)
         ctx.log("u_ff", u_ff)
-        ctx.log("u_int", u_int_c)
-        return ca.vertcat(u_ff, 0) - ca.mtimes(K[:, 0:4], xt) + u_int_c
+        lim = p("lqr.int_limit")
+        u_int = ca.fmin(ca.fmax(-ca.mtimes(Kz, z), -lim), lim)
+        ctx.log("u_int", u_int)
+        u = (ca.vertcat(u_ff - u_ff_r, 0) + u_s - ca.mtimes(K[:, :_NK - 2], dev) + u_int)
+        u_max = ca.vertcat(ctx.nom.field("u_p_max"), ctx.nom.field("u_y_max"))
+        u_app = ca.fmin(ca.fmax(u, -u_max), u_max)
+        # back-calculation: the integral term driven toward the command the amplifier delivers
+        Kzinv = _inverse(Kz) if ctx.build("lqr.schedule") == "on" else \
+            read_matrix(ctx, "lqr", "Kzinv", (2, 2))
+        aw = ca.if_else(p("lqr.anti_windup") < 0.5, dt / p("lqr.aw_time"), 0.0)
+        z_next = z + (y[0:2] - r) * dt - aw * ca.mtimes(Kzinv, u_app - u)
+        # the integral-term limit: the state set back to the one that gives the limited term
+        u_next = -ca.mtimes(Kz, z_next)
+        over = ca.logic_or(ca.fabs(u_next[0]) > lim, ca.fabs(u_next[1]) > lim)
+        ctx.update("z", ca.if_else(over, -ca.mtimes(Kzinv, ca.fmin(ca.fmax(u_next, -lim), lim)),
+                                   z_next))
+        nxt, chain = _OBSERVER.predict(ctx, post, u_app)
+        _OBSERVER.update(ctx, nxt, chain)
+        return u
 
     def design(self, config) -> dict:
-        """The gain and the weights it was designed with (``twinrotor margins`` reports them)."""
+        """The gain, the design model's states, the filter and the weights (``twinrotor
+        margins`` reports them)."""
         v = config.value
-        return {"lqr_gain": lqr_design(config).tolist(),
-                "lqr_state": ["theta - r_theta", "psi - r_psi", "theta_dot", "psi_dot",
-                              "int (theta - r_theta)", "int (psi - r_psi)"],
-                "weights": {"Q": [v(f"lqr.q_{n}") for n in ("theta", "psi", "theta_dot",
-                                                             "psi_dot", "int_theta", "int_psi")],
-                            "R": [v("lqr.r_pitch"), v("lqr.r_yaw")]},
-                "method": "control.lqr on the continuous linearisation at the hover trim at "
-                          f"theta = {v('lqr.theta_design'):g} rad, augmented with the angle "
-                          "integrals (Quanser HELI2D lab design)"}
+        d = lqr_design(config)
+        model, Kf = lqr_filter(config)
+        out = {"lqr_gain": d.K_model.tolist(), "lqr_state": list(d.names),
+               "design_model": d.model.describe(),
+               "weights": {"Q": [v(f"lqr.q_{n}") for n in ("theta", "psi", "theta_dot",
+                                                            "psi_dot", "int_theta", "int_psi")],
+                           "R": [v("lqr.r_pitch"), v("lqr.r_yaw")]},
+               "method": "discrete LQR (scipy DARE, weights times dt) on the design model at "
+                         f"theta = {d.model.theta0:g} rad augmented with the angle-error "
+                         "integrals, the feed-forward inside"}
+        if v("lqr.observer") == "kalman":
+            out["kalman_gain"] = Kf.tolist()
+            out["kalman_state"] = list(model.states) + ["d_theta", "d_psi"]
+        if v("lqr.schedule") == "on":
+            out["schedule"] = {"parameter": "lqr.schedule",
+                               "trims_rad": [math.radians(t) for t in SCHEDULE_DEG],
+                               "gains": [lqr_design(config, math.radians(t)).K_model.tolist()
+                                         for t in SCHEDULE_DEG]}
+        return out
+
+
+def _scheduled(ctx, theta):
+    """The gain interpolated linearly on ``theta`` between the grid's designs (held at its ends)."""
+    grid = [math.radians(t) for t in SCHEDULE_DEG]
+    th = ca.fmin(ca.fmax(theta, grid[0]), grid[-1])
+    K = 0
+    for g, tg in enumerate(grid):
+        lo = grid[g - 1] if g > 0 else tg
+        hi = grid[g + 1] if g + 1 < len(grid) else tg
+        w_up = (th - lo) / (tg - lo) if g > 0 else 1.0
+        w_dn = (hi - th) / (hi - tg) if g + 1 < len(grid) else 1.0
+        w = ca.fmax(0, ca.if_else(th <= tg, w_up, w_dn))
+        K = K + w * read_matrix(ctx, "lqr", f"K{g}", (2, _NK))
+    return K
+
+
+def _inverse(M):
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    return ca.vertcat(ca.horzcat(M[1, 1], -M[0, 1]), ca.horzcat(-M[1, 0], M[0, 0])) / det
 
 
 LQR_SCHEME = register(LQRIntegral())

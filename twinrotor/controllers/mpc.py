@@ -1,35 +1,49 @@
-"""``mpc``: linear model-predictive control with hard voltage limits and soft pitch and rate limits.
+"""``mpc``: linear model-predictive control with hard voltage limits, soft pitch and rate limits, on
+the plant in use, offset-free through a Kalman filter's disturbance estimate.
 
-The prediction model is the toolkit's own linearisation of the controller's model of the plant
-(:func:`twinrotor.model.derive.derive_dynamics`, by CasADi's Jacobians) at the hover trim at
-``mpc.theta_design`` (0 rad), with the pitch gravity feed-forward u_ff = m g l_cm cos(theta) / K_pp
-(eq. 16) inside it: the MPC decides the voltages on top of the feed-forward, so the model it
-linearises is the one that runs (the feed-forward cancels the gravity torque's pitch dependence).
-It is discretised by a zero-order hold at the MPC's sample period ``mpc.period`` (20 ms) and
-augmented with the integrals of the angle errors, q_{k+1} = q_k + T_s (y_k - r) (rad s): the
-integral states make the tracking offset-free under a constant disturbance (a disturbance observer
-is the alternative; integral states need no second model and read what the loop measures).
+The prediction model is the design model of :mod:`twinrotor.controllers.design`: ``ca.jacobian``
+of the simulation's own plant step (RK4, with the rotors' thrust lag ``actuator.tau_*`` when
+``actuator.model = lag``, as under ``--rig quanser`` or an identified configuration) of the
+configuration's nominal plant at the hover trim at ``mpc.theta_design`` (0 rad), composed over
+the MPC's period ``mpc.period`` (10 ms) with the I/O delay (``sim.io_delay``, up to one period:
+the last command as a state), the pitch gravity feed-forward u_ff = m g l_cm cos(theta) / K_pp
+(eq. 16) inside it (the MPC decides the voltages on top of the feed-forward), and, where
+``mpc.q_int_*`` weight them, augmented with the integrals of the angle errors,
+q_{k+1} = q_k + T_s (y_k - r) (rad s).
 
-Each period the MPC solves, in deviation variables about the steady state of the reference
-(x_s = [r, 0], u_s from the model), the condensed quadratic programme::
+The state comes from the Kalman filter of :mod:`twinrotor.controllers.kalman` run at the MPC's
+samples (``mpc.observer = kalman``): angles, rates, thrust voltages and the input disturbance
+torques d from the encoders' angles. The steady state the MPC regulates to holds the reference
+against the estimated torques in the nominal plant, u_s = -K^-1 (tau_g(r) + d), x_s = [r, 0,
+0, u_s]: the prediction includes the disturbance, and the tracking is offset-free without
+integral states (their slow mode, which nothing else needs, is left out by default:
+``mpc.q_int_* = 0``). ``mpc.observer = loop`` uses the loop estimator's rates, the thrust of the
+lag model and no disturbance estimate (then weight the integrals).
+
+Each period the MPC solves, in deviation variables about that steady state, the condensed
+quadratic programme::
 
     min_v  sum_{k<N} x_k' Q x_k + du_k' R du_k + x_N' P x_N  + rho sum over the soft rows of
            max(0, |z| - z_max)^2
     s.t.   -u_max <= u_ff + u_s + du_k <= u_max         (hard: the amplifier limits)
 
-over N = ``mpc.horizon`` samples (30: 0.6 s) with the moves blocked into ``mpc.moves`` (4) blocks
+over N = ``mpc.horizon`` samples (20: 0.2 s) with the moves blocked into ``mpc.moves`` (4) blocks
 of 1, 2, 4, ... samples (the last to the horizon's end), P the discrete Riccati solution of the
 unconstrained problem (so that without active constraints the MPC is the infinite-horizon LQR of
 its blocked moves), and soft rows z: the predicted pitch within +/- ``mpc.theta_limit`` (35 deg,
-inside the 40.5 deg stops) and the predicted pitch and yaw rates within ``mpc.rate_max_*``, at 10
-points spread over the horizon, with the quadratic exterior penalty ``mpc.rho``.
+inside the 40.5 deg stops) at every one of the N samples of the horizon, and the predicted pitch
+and yaw rates within ``mpc.rate_max_*`` at :data:`N_RATE_POINTS` (5) samples spread over it,
+with the quadratic exterior penalty ``mpc.rho``.
 
-The weights default to Quanser's LQR weights on the angles and rates (those of ``lqr-i``, a design
-lab users know), with heavier integral weights (``mpc.q_int_* = 400``, for offset-free tracking
-within seconds) and lighter voltage weights (``mpc.r_* = 0.2``): a pitch bandwidth of 3.3 rad/s
-(-3 dB of the linear loop's reference-to-angle response, :mod:`twinrotor.studies.constraints`)
-with 17 % overshoot on a 20 deg step, inside the voltage limits. The horizon (0.6 s) covers the
-step's rise; the 20 ms period leaves 20 samples of the 1 kHz loop per solve.
+The weights, Q = diag(12000, 5500, 30, 100) on [theta, psi, theta_dot, psi_dot] (none on the
+thrust and the past command), R = diag(0.11, 0.3), the filter's process noise
+``mpc.kf_dist_*`` = 0.85, 0.9 N m/s^0.5, ``mpc.kf_torque_*`` = 0.0005, 0.004 N m s^0.5, the
+10 ms period and the soft penalty rho = 1e4 (stiff enough that the pitch limit holds, the
+constraint study) were chosen on ``--rig quanser`` under the pulse disturbance for the
+smallest disturbance-induced error with a voltage chatter below 0.8 V
+(``python scripts/rig_disturbance.py``); at 20 ms the same search ended at about 0.72 deg of
+yaw error. The horizon with the Riccati terminal weight covers the closed loop's settling of a
+disturbance; the 10 ms period leaves 10 samples of the 1 kHz loop per solve.
 
 The solver is an accelerated projected gradient (FISTA) with a fixed number of iterations
 ``mpc.iterations`` (15), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
@@ -42,8 +56,8 @@ residual is logged as ``mpc_residual``). Each gradient step is ``Mw w + c + Bt c
 penalty's gradient split into its linear part, folded with the step 1/L into ``Mw`` (a derived
 matrix), and the soft rows clipped to their ranges. Without an active
 constraint the unconstrained solution is the exact minimiser and the iterations leave it: the
-MPC is then the linear controller du = K_mpc x (:func:`mpc_design` gives K_mpc), which is what
-``twinrotor margins`` analyses (at its sample period, :meth:`MPC.analysis_config`).
+MPC is then the linear controller du = K_mpc x (:func:`mpc_design` gives K_mpc), which with the
+filter is what ``twinrotor margins`` analyses (at its sample period, :meth:`MPC.analysis_config`).
 
 The solver is written in CasADi operations, so it is part of the loop's one expression graph: the
 generated C loop, the SIMD lanes, the sweeps and ``export-controller`` run it as they run every
@@ -53,10 +67,10 @@ iterations it cannot be inlined in the loop's expression graph that the lanes ve
 check this solver's solution against ``qrqp`` on the same QP.
 
 The MPC holds its command between its samples: ``mpc.period`` is a multiple of ``sim.dt``, and the
-step recomputes only at the samples k = 0, m, 2m, ... (m = period / dt), through
-:meth:`twinrotor.controllers.base.StepContext.every`, which any scheme can use; the compiled loops
-run, between the samples, the step built with that flag the constant 0, where no solve is left
-(:attr:`twinrotor.closed_loop.ClosedLoop.step_hold`).
+step recomputes (the filter, the target, the solve) only at the samples k = 0, m, 2m, ...
+(m = period / dt), through :meth:`twinrotor.controllers.base.StepContext.every`, which any scheme
+can use; the compiled loops run, between the samples, the step built with that flag the constant
+0, where no solve and no filter update is left (:attr:`twinrotor.closed_loop.ClosedLoop.step_hold`).
 """
 
 from __future__ import annotations
@@ -71,50 +85,62 @@ from twinrotor.components import (
     Derived, Param, Signal, Size, State, axis_signals, axis_states, register,
 )
 from twinrotor.controllers.base import Scheme
+from twinrotor.controllers.design import (
+    config_model, embed, io_delay, kalman_design, matrix_derived, per_config, read_matrix,
+)
+from twinrotor.controllers.design import PLANT_STATES
+from twinrotor.controllers.kalman import ModelObserver, chain_names, target
 from twinrotor.controllers.pid import feedforward
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.model.derive import derive_dynamics
-from twinrotor.model.plant import PARAM_NAMES, hover_voltages
 
-__all__ = ["MPC", "MPC_PARAMS", "mpc_design", "MPCDesign", "MAX_MOVES", "N_POINTS"]
+__all__ = ["MPC", "MPC_PARAMS", "mpc_design", "mpc_filter", "MPCDesign", "MAX_MOVES", "MAX_HORIZON",
+           "N_RATE_POINTS", "block_lengths"]
 
 #: Largest number of blocked moves per axis (the state holds the previous solution's moves).
 MAX_MOVES = 6
-#: Points of the horizon at which the soft limits are imposed.
-N_POINTS = 5
-_AUG = ("theta - r_theta", "psi - r_psi", "theta_dot", "psi_dot", "q_theta", "q_psi")
+#: Largest horizon (MPC samples): the pitch's soft rows are one per sample of it.
+MAX_HORIZON = 100
+#: Samples of the horizon at which the rates' soft limits are imposed (each rate).
+N_RATE_POINTS = 5
+#: The past commands the MPC holds: one period (an I/O delay up to mpc.period).
+MPC_PAST = 1
+#: The state of the prediction (columns of the QP's maps): the plant, the past command, the
+#: integrals.
+_AUG = PLANT_STATES + chain_names(MPC_PAST) + ("q_theta", "q_psi")
+_NX = len(_AUG)
 
 MPC_PARAMS = (
-    Param("mpc.period", 0.02, "s", "MPC sample period: a multiple of sim.dt; the command is held "
+    Param("mpc.period", 0.01, "s", "MPC sample period: a multiple of sim.dt; the command is held "
           "between samples", lo=0.0, lo_open=True, hi=1.0),
-    Param("mpc.horizon", 30, "-", "prediction horizon (MPC samples)", lo=10, hi=200, integer=True,
-          build=True),
+    Param("mpc.horizon", 20, "-", "prediction horizon (MPC samples)", lo=10, hi=MAX_HORIZON,
+          integer=True, build=True),
     Param("mpc.moves", 4, "-", "blocked moves per axis (blocks of 1, 2, 4, ... samples)", lo=1,
           hi=MAX_MOVES, integer=True, build=True),
     Param("mpc.iterations", 15, "-", "fixed iterations of the QP solver per sample (the worst "
           "case)", lo=1, hi=500, integer=True, build=True),
-    Param("mpc.q_theta", 200.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
+    Param("mpc.q_theta", 12000.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
           tunable=True),
-    Param("mpc.q_psi", 200.0, "1/rad^2", "state weight, yaw angle error", lo=0.0, hi=1e6,
+    Param("mpc.q_psi", 5500.0, "1/rad^2", "state weight, yaw angle error", lo=0.0, hi=1e6,
           tunable=True),
-    Param("mpc.q_theta_dot", 100.0, "s^2/rad^2", "state weight, pitch rate", lo=0.0, hi=1e6,
+    Param("mpc.q_theta_dot", 30.0, "s^2/rad^2", "state weight, pitch rate", lo=0.0, hi=1e6,
           tunable=True),
     Param("mpc.q_psi_dot", 100.0, "s^2/rad^2", "state weight, yaw rate", lo=0.0, hi=1e6,
           tunable=True),
-    Param("mpc.q_int_theta", 400.0, "1/(rad^2 s^2)", "weight of the pitch error integral",
-          lo=1e-6, hi=1e7, tunable=True, why="the integral states make the tracking offset-free"),
-    Param("mpc.q_int_psi", 400.0, "1/(rad^2 s^2)", "weight of the yaw error integral", lo=1e-6,
-          hi=1e7, tunable=True, why="the integral states make the tracking offset-free"),
-    Param("mpc.r_pitch", 0.2, "1/V^2", "input weight, pitch voltage", lo=1e-6, hi=1e6,
+    Param("mpc.q_int_theta", 0.0, "1/(rad^2 s^2)", "weight of the pitch error integral (0 for "
+          "both: no integral states; the disturbance estimate makes the tracking offset-free)",
+          lo=0.0, hi=1e7),
+    Param("mpc.q_int_psi", 0.0, "1/(rad^2 s^2)", "weight of the yaw error integral (0 for "
+          "both: no integral states)", lo=0.0, hi=1e7),
+    Param("mpc.r_pitch", 0.11, "1/V^2", "input weight, pitch voltage", lo=1e-6, hi=1e6,
           tunable=True),
-    Param("mpc.r_yaw", 0.2, "1/V^2", "input weight, yaw voltage", lo=1e-6, hi=1e6, tunable=True),
+    Param("mpc.r_yaw", 0.3, "1/V^2", "input weight, yaw voltage", lo=1e-6, hi=1e6, tunable=True),
     Param("mpc.theta_limit", math.radians(35.0), "rad", "soft limit of the predicted pitch "
           "(+/-)", lo=0.0, lo_open=True, hi=math.pi / 2),
     Param("mpc.rate_max_pitch", 3.0, "rad/s", "soft limit of the predicted pitch rate (+/-)",
           lo=0.0, lo_open=True, hi=1e3),
     Param("mpc.rate_max_yaw", 3.0, "rad/s", "soft limit of the predicted yaw rate (+/-)",
           lo=0.0, lo_open=True, hi=1e3),
-    Param("mpc.rho", 1e3, "1/rad^2", "weight of the soft limits' quadratic penalty", lo=0.0,
+    Param("mpc.rho", 1e4, "1/rad^2", "weight of the soft limits' quadratic penalty", lo=0.0,
           hi=1e9),
     Param("mpc.int_limit", 10.0, "rad s", "limit of each integral state (+/-)", lo=0.0,
           lo_open=True, hi=1e6),
@@ -132,18 +158,24 @@ class MPCDesign:
     ----------
     Ts : float
         Sample period (s).
-    A, B : ndarray
-        Continuous linearisation of the plant with the gravity feed-forward (4 x 4, 4 x 2).
+    model : DesignModel
+        The prediction's design model (:mod:`twinrotor.controllers.design`).
+    names : tuple of str
+        The augmented model's states (the plant's, the past commands, the integrals).
     Ad, Bd : ndarray
-        The augmented discrete model (6 x 6, 6 x 2), state :data:`_AUG`.
+        The augmented discrete model with the feed-forward inside (state ``names``).
     blocks : list of int
         Lengths of the blocked moves (samples).
     H, F : ndarray
-        The QP's Hessian (n x n) and linear map (n x 6): cost 1/2 v'Hv + (F x)'v, n = 2 moves.
+        The QP's Hessian (n x n) and linear map (n x len(names)): cost 1/2 v'Hv + (F x)'v,
+        n = 2 moves.
     K_unc : ndarray
-        -H^-1 F: the unconstrained solution (n x 6); its first two rows are K_mpc.
+        -H^-1 F: the unconstrained solution; its first two rows are K_mpc.
     Sx, Sv : ndarray
-        The soft rows z = Sx x + Sv v (3 N_POINTS rows: pitch, pitch rate, yaw rate).
+        The soft rows z = Sx x + Sv v: the pitch at every sample of the horizon, then the pitch
+        rate and the yaw rate at each of ``rate_points``.
+    points, rate_points : list of int
+        The horizon samples of the pitch rows (1 .. N) and of the rate rows.
     inv_L : float
         Step of the projected gradient, 1 / lambda_max(H + 2 rho Sv'Sv).
     Hw, Fw, Kw, Svw, D : ndarray
@@ -151,12 +183,11 @@ class MPCDesign:
     Mw : ndarray
         I - inv_L (Hw + 2 rho Svw'Svw) (n x n): the gradient step's linear part in w, so that
         w - inv_L grad(w) = Mw w - inv_L (Fw x + 2 rho Svw' Sx x) + 2 rho inv_L Svw' clip(z).
-    u_trim : ndarray
-        The steady voltages on top of the feed-forward at theta_design (V).
-    M_r : ndarray
-        d u_s / d r (V/rad, 2 x 2): the steady voltages' change with the reference.
     P : ndarray
         The terminal weight (the discrete Riccati solution).
+    Fx, Kx, Sxx : ndarray
+        F, -H^-1 F (scaled: Kw) and Sx in the fixed layout of the step's state
+        (the plant's states, the past command, the integrals).
     """
 
     def __init__(self, **kw):
@@ -164,7 +195,8 @@ class MPCDesign:
 
     @property
     def K_mpc(self) -> np.ndarray:
-        """The unconstrained MPC's gain on the augmented state (2 x 6, V per state unit)."""
+        """The unconstrained MPC's gain on the augmented state ``names`` (2 x n, V per state
+        unit)."""
         return self.K_unc[:2]
 
 
@@ -179,11 +211,12 @@ def block_lengths(horizon: int, moves: int) -> list[int]:
     return out
 
 
+@per_config
 def mpc_design(config) -> MPCDesign:
     """The MPC's prediction model and condensed QP under ``config`` (module docstring)."""
     v = config.value
-    key = (config.plant, float(v("mpc.theta_design")), float(v("mpc.period")),
-           int(v("mpc.horizon")), int(v("mpc.moves")),
+    model = config_model(config, float(v("mpc.theta_design")), Ts=float(v("mpc.period")))
+    key = (model, int(v("mpc.horizon")), int(v("mpc.moves")),
            tuple(float(v(f"mpc.q_{n}")) for n in ("theta", "psi", "theta_dot", "psi_dot",
                                                    "int_theta", "int_psi")),
            (float(v("mpc.r_pitch")), float(v("mpc.r_yaw"))), float(v("mpc.rho")))
@@ -191,24 +224,17 @@ def mpc_design(config) -> MPCDesign:
 
 
 @functools.lru_cache(maxsize=32)
-def _design(plant, theta0, Ts, N, moves, q, r, rho):
+def _design(model, N, moves, q, r, rho):
     import scipy.linalg as sla
 
-    x, du, d, p = (ca.SX.sym(n, m) for n, m in (("x", 4), ("du", 2), ("d", 2),
-                                                 ("p", len(PARAM_NAMES))))
-    ff_gain = plant.m_h * plant.g * plant.l_cm / plant.K_pp
-    u = ca.vertcat(ff_gain * ca.cos(x[0]), 0) + du
-    f = derive_dynamics()(x, u, d, p)
-    jac = ca.Function("mpc_jacobians", [x, du, d, p], [ca.jacobian(f, x), ca.jacobian(f, du)])
-    u_trim = hover_voltages(plant, theta0) - np.array([ff_gain * math.cos(theta0), 0.0])
-    A, B = (np.array(m) for m in jac([theta0, 0, 0, 0], u_trim, [0, 0], plant.vector()))
-    # zero-order hold at Ts, then the error integrals (forward sum)
-    M = sla.expm(np.block([[A, B], [np.zeros((2, 6))]]) * Ts)
-    Ad = np.zeros((6, 6))
-    Ad[:4, :4], Ad[4:, 4:] = M[:4, :4], np.eye(2)
-    Ad[4:, :2] = Ts * np.eye(2)
-    Bd = np.vstack([M[:4, 4:], np.zeros((2, 2))])
-    Q, R = np.diag(q), np.diag(r)
+    Ts = model.Ts
+    # the integral states only where they are weighted (unweighted, their pole at 1 would be
+    # neither controlled nor stable)
+    Ad, Bd, names = model.augmented(integrals=q[4] + q[5] > 0)
+    nx = len(names)
+    w = {"theta": q[0], "psi": q[1], "theta_dot": q[2], "psi_dot": q[3], "q_theta": q[4],
+         "q_psi": q[5]}
+    Q, R = np.diag([w.get(n, 0.0) for n in names]), np.diag(r)
     try:
         P = sla.solve_discrete_are(Ad, Bd, Q, R)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -224,15 +250,15 @@ def _design(plant, theta0, Ts, N, moves, q, r, rho):
             T[2 * k:2 * k + 2, 2 * j:2 * j + 2] = np.eye(2)
             k += 1
     # predictions x_k = Phi_k x0 + Gam_k du, k = 0..N
-    Phi = [np.eye(6)]
-    Gam = [np.zeros((6, 2 * N))]
+    Phi = [np.eye(nx)]
+    Gam = [np.zeros((nx, 2 * N))]
     for k in range(N):
         Phi.append(Ad @ Phi[-1])
         G = Ad @ Gam[-1]
         G[:, 2 * k:2 * k + 2] += Bd
         Gam.append(G)
     Hs = np.zeros((2 * N, 2 * N))
-    Fs = np.zeros((2 * N, 6))
+    Fs = np.zeros((2 * N, nx))
     for k in range(1, N + 1):
         W = P if k == N else Q
         Hs += Gam[k].T @ W @ Gam[k]
@@ -242,10 +268,12 @@ def _design(plant, theta0, Ts, N, moves, q, r, rho):
     F = 2.0 * T.T @ Fs
     H = 0.5 * (H + H.T)
     K_unc = -np.linalg.solve(H, F)
-    points = [int(round(N * (i + 1) / N_POINTS)) for i in range(N_POINTS)]
-    rows = [(0, "theta"), (2, "theta_dot"), (3, "psi_dot")]
-    Sx = np.vstack([Phi[kk][i] for i, _ in rows for kk in points])
-    Sv = np.vstack([(Gam[kk] @ T)[i] for i, _ in rows for kk in points])
+    points = list(range(1, N + 1))
+    rate_points = [int(round(N * (i + 1) / N_RATE_POINTS)) for i in range(N_RATE_POINTS)]
+    i_th, i_thd, i_psd = (names.index(s) for s in ("theta", "theta_dot", "psi_dot"))
+    rows = [(i_th, kk) for kk in points] + [(i, kk) for i in (i_thd, i_psd) for kk in rate_points]
+    Sx = np.vstack([Phi[kk][i] for i, kk in rows])
+    Sv = np.vstack([(Gam[kk] @ T)[i] for i, kk in rows])
     # Jacobi scaling v = D w (boxes stay boxes): the long last block would otherwise dominate
     # the Hessian; with the defaults it takes the penalised condition number from ~2e3 to ~50
     Dg = 1.0 / np.sqrt(np.diag(H + 2.0 * rho * Sv.T @ Sv))
@@ -253,52 +281,72 @@ def _design(plant, theta0, Ts, N, moves, q, r, rho):
     Hp = Hw + 2.0 * rho * Svw.T @ Svw  # the penalised Hessian with every soft row outside
     L = float(np.max(np.linalg.eigvalsh(Hp)))
     Mw = np.eye(n) - Hp / L
-    # the steady voltages: the accelerations vanish at x = [r, 0]
-    M_r = -np.linalg.solve(B[2:4], A[2:4, 0:2])
-    return MPCDesign(Ts=Ts, A=A, B=B, Ad=Ad, Bd=Bd, blocks=blocks, H=H, F=F, K_unc=K_unc, Sx=Sx,
-                     Sv=Sv, inv_L=1.0 / L, u_trim=u_trim, M_r=M_r, P=P, theta0=theta0,
-                     points=points, D=Dg[None, :], Hw=Hw, Fw=Fw, Kw=K_unc / Dg[:, None], Svw=Svw,
-                     Mw=Mw)
-
-
-def _entry(name, i, j, config):
-    m = getattr(mpc_design(config), name)
-    m = np.atleast_2d(np.asarray(m, float))
-    return float(m[i, j]) if i < m.shape[0] and j < m.shape[1] else 0.0
+    Kw = K_unc / Dg[:, None]
+    return MPCDesign(Ts=Ts, model=model, names=names, Ad=Ad, Bd=Bd, blocks=blocks, H=H, F=F,
+                     K_unc=K_unc, Sx=Sx, Sv=Sv, inv_L=1.0 / L, P=P, points=points,
+                     rate_points=rate_points, D=Dg[None, :], Hw=Hw, Fw=Fw, Kw=Kw, Svw=Svw,
+                     Mw=Mw, Fx=embed(Fw, names, _AUG), Kx=embed(Kw, names, _AUG),
+                     Sxx=embed(Sx, names, _AUG))
 
 
 def _scalar(name, config):
     return float(getattr(mpc_design(config), name))
 
 
+@per_config
+def mpc_filter(config):
+    """``(model, Kf)``: the design model the Kalman filter runs on and its steady-state gain
+    (:func:`~twinrotor.controllers.design.kalman_design`)."""
+    model = mpc_design(config).model
+    return model, kalman_design(config, model, "mpc")[0]
+
+
 _NV = 2 * MAX_MOVES
-_NZ = 3 * N_POINTS
-_MATRICES = {"Hw": (_NV, _NV), "Mw": (_NV, _NV), "Fw": (_NV, 6), "Kw": (_NV, 6), "Sx": (_NZ, 6),
-             "Svw": (_NZ, _NV), "D": (1, _NV), "u_trim": (1, 2), "M_r": (2, 2)}
+_NZ = MAX_HORIZON + 2 * N_RATE_POINTS
+#: The QP's matrices as derived entries ``mpc.<name>_<i>_<j>``: attribute of the design, shape.
+_MATRICES = {"Hw": ("Hw", (_NV, _NV)), "Mw": ("Mw", (_NV, _NV)), "Fw": ("Fx", (_NV, _NX)),
+             "Kw": ("Kx", (_NV, _NX)), "Svw": ("Svw", (_NZ, _NV)), "D": ("D", (1, _NV))}
+_OBSERVER = ModelObserver("mpc", mpc_filter, dist=(0.85, 0.9), torque=(0.0005, 0.004),
+                          n_past=MPC_PAST)
+
+
+@per_config
+def _rows_matrix(config, name):
+    """A soft-row matrix in the fixed layout: the pitch rows padded to MAX_HORIZON, then the
+    rate rows."""
+    d = mpc_design(config)
+    M = getattr(d, name)
+    N = len(d.points)
+    out = np.zeros((_NZ, M.shape[1]))
+    out[:N], out[MAX_HORIZON:] = M[:N], M[N:]
+    return out
+
+
 _DERIVED = tuple(
-    Derived(f"mpc.{name}_{i}_{j}", "-", f"MPC design: {name}[{i}, {j}]",
-            functools.partial(_entry, name, i, j))
-    for name, (ni, nj) in _MATRICES.items() for i in range(ni) for j in range(nj)) + (
-    Derived("mpc.inv_L", "-", "step of the projected gradient", functools.partial(_scalar, "inv_L")),
-    Derived("mpc.u_max_pitch", "V", "the controller's pitch voltage limit",
-            lambda c: float(c.plant.u_p_max)),
-    Derived("mpc.u_max_yaw", "V", "the controller's yaw voltage limit",
-            lambda c: float(c.plant.u_y_max)),
-)
-
-
-def _matrix(ctx, name, ni, nj):
-    return ca.vertcat(*[ca.horzcat(*[ctx.param(f"mpc.{name}_{i}_{j}") for j in range(nj)])
-                        for i in range(ni)])
+    d for key, (attr, shape) in _MATRICES.items() if key != "Svw"
+    for d in matrix_derived("mpc", key, shape, lambda c, attr=attr: getattr(mpc_design(c), attr),
+                            f"MPC design: {attr}")) + (
+    matrix_derived("mpc", "Sx", (_NZ, _NX), lambda c: _rows_matrix(c, "Sxx"),
+                   "MPC design: soft rows' state map")
+    + matrix_derived("mpc", "Svw", (_NZ, _NV), lambda c: _rows_matrix(c, "Svw"),
+                     "MPC design: soft rows' move map")
+    + (Derived("mpc.inv_L", "-", "step of the projected gradient",
+               functools.partial(_scalar, "inv_L")),
+       Derived("mpc.u_max_pitch", "V", "the controller's pitch voltage limit",
+               lambda c: float(c.plant.u_p_max)),
+       Derived("mpc.u_max_yaw", "V", "the controller's yaw voltage limit",
+               lambda c: float(c.plant.u_y_max)))
+    + _OBSERVER.derived)
 
 
 class MPC(Scheme):
     """Linear MPC with hard voltage limits and soft pitch and rate limits (module docstring)."""
 
     name = "mpc"
-    description = ("linear MPC: condensed QP on the linearised plant with integral states, hard "
-                   "voltage limits, soft pitch and rate limits")
-    params = MPC_PARAMS
+    description = ("linear MPC: condensed QP on the design model (rotor lag, delay) with a Kalman "
+                   "filter's disturbance estimate and integral states, hard voltage limits, soft "
+                   "pitch and rate limits")
+    params = MPC_PARAMS + _OBSERVER.params
     derived = _DERIVED
     state = (*axis_states("q", "rad s", "integral of the angle error y - r"),
              *(State(f"v{j}_{ax}", "V", f"previous solution's move {j} ({ax}), the warm start")
@@ -309,13 +357,16 @@ class MPC(Scheme):
              # the last solve's, logged between the samples (where no solve runs)
              State("mpc_last_residual", "V", "the last solve's mpc_residual", frozen=True),
              State("mpc_last_converged", "-", "the last solve's mpc_converged", init=1.0,
-                   frozen=True))
+                   frozen=True),
+             *_OBSERVER.state)
     internals = (Signal("u_ff", "V", "gravity feed-forward voltage"),
                  Signal("mpc_residual", "V", "fixed-point residual of the solve's last "
                         "projected-gradient step (between the samples: the last solve's)"),
                  Signal("mpc_converged", "-", "1 when the residual is below mpc.tol, else 0 "
                         "(the last iterate is used; between the samples: the last solve's)"),
-                 Signal("mpc_sample", "-", "1 at the MPC's samples, 0 where the command is held"))
+                 Signal("mpc_sample", "-", "1 at the MPC's samples, 0 where the command is held"),
+                 *axis_signals("d_hat", "N m", "Kalman filter's disturbance torque estimate "
+                               "(between the samples: the last one's)"))
 
     def generated_size(self, build):
         """The solver's operations from its build options: with n = 2 mpc.moves variables, the
@@ -336,7 +387,15 @@ class MPC(Scheme):
             raise TwinrotorInputError(
                 f"mpc.period = {Ts:g} s must be a whole multiple of sim.dt = {dt:g} s "
                 f"(e.g. {max(round(m), 1) * dt:g} s)")
+        if io_delay(config) > MPC_PAST * round(m):
+            raise TwinrotorInputError(f"sim.io_delay = {io_delay(config)}: the MPC's design holds "
+                                      f"one past command, so the delay may be at most one period "
+                                      f"(mpc.period / sim.dt = {round(m)} samples)")
         mpc_design(config)
+        mpc_filter(config)
+
+    def init(self, ctx):
+        _OBSERVER.init(ctx)
 
     def final_metrics(self, z, P) -> dict:
         """``solver_unconverged_fraction``: the share of the run's solves that ended above
@@ -349,8 +408,9 @@ class MPC(Scheme):
         m = int(round(v("mpc.period") / v("sim.dt")))
         return (f"MPC: each solve runs exactly {int(v('mpc.iterations'))} projected-gradient "
                 f"iterations (the worst case is the fixed count; no allocation, a fixed operation "
-                f"count), on {2 * int(v('mpc.moves'))} variables; the command is recomputed every "
-                f"{m} samples (mpc.period = {v('mpc.period'):g} s) and held between them.")
+                f"count), on {2 * int(v('mpc.moves'))} variables; the command (and its Kalman "
+                f"filter) is recomputed every {m} samples (mpc.period = {v('mpc.period'):g} s) "
+                "and held between them.")
 
     def analysis_config(self, config):
         """The configuration the linear analysis uses: the loop sampled at the MPC's period (its
@@ -363,28 +423,37 @@ class MPC(Scheme):
 
     def step(self, ctx):
         Nu = int(ctx.build("mpc.moves"))
+        N = int(ctx.build("mpc.horizon"))
         iters = int(ctx.build("mpc.iterations"))
         n = 2 * Nu
         p = ctx.param
         slow = ctx.every(p("mpc.period"))
         Ts = p("mpc.period")
-        H = _matrix(ctx, "Hw", n, n)  # the scaled problem in w, v = D w
-        F = _matrix(ctx, "Fw", n, 6)
-        K_unc = _matrix(ctx, "Kw", n, 6)
-        Sx = _matrix(ctx, "Sx", _NZ, 6)
-        Sv = _matrix(ctx, "Svw", _NZ, n)
+
+        def matrix(name, ni, nj, rows=None):
+            M = read_matrix(ctx, "mpc", name, (_NZ if rows else ni, nj))
+            return ca.vertcat(M[:N, :], M[MAX_HORIZON:, :]) if rows else M
+
+        H = matrix("Hw", n, n)  # the scaled problem in w, v = D w
+        F = matrix("Fw", n, _NX)
+        K_unc = matrix("Kw", n, _NX)
+        Sx = matrix("Sx", None, _NX, rows=True)
+        Sv = matrix("Svw", None, n, rows=True)
         D = ca.vertcat(*[p(f"mpc.D_0_{j}") for j in range(n)])
-        M_r = _matrix(ctx, "M_r", 2, 2)
-        u_trim = ca.vertcat(p("mpc.u_trim_0_0"), p("mpc.u_trim_0_1"))
         inv_L, rho = p("mpc.inv_L"), p("mpc.rho")
         u_max = ca.vertcat(p("mpc.u_max_pitch"), p("mpc.u_max_yaw"))
         y, r = ctx.y, ctx.r
         q = ctx.state("q")
-        xa = ca.vertcat(y[0] - r[0], y[1] - r[1], y[2], y[3], q)
+        post = _OBSERVER.correct(ctx)
+        x_hat, d_hat = post[0:6], post[6:8]
+        ctx.log("d_hat", ca.if_else(slow, d_hat, ca.vertcat(ctx.state("kf_d_theta"),
+                                                            ctx.state("kf_d_psi"))))
+        u_s, x_s = target(ctx, r, d_hat)
+        chain = _OBSERVER.chain(ctx)
+        xa = ca.vertcat(x_hat - x_s, chain - ca.repmat(u_s, MPC_PAST, 1), q)
         u_ff = feedforward()(y[0], 1.0, ctx.nom.ff_gain)
         ctx.log("u_ff", u_ff)
-        u_s = u_trim + ca.mtimes(M_r, r - ca.vertcat(p("mpc.theta_design"), 0))
-        base = ca.vertcat(u_ff, 0) + u_s
+        base = ca.vertcat(u_ff - feedforward()(r[0], 1.0, ctx.nom.ff_gain), 0) + u_s
         lo = ca.repmat(-u_max - base, Nu, 1) / D
         hi = ca.repmat(u_max - base, Nu, 1) / D
         clip = lambda w: ca.fmin(ca.fmax(w, lo), hi)
@@ -392,10 +461,12 @@ class MPC(Scheme):
         z0 = ca.mtimes(Sx, xa)
         th_lim, rates = p("mpc.theta_limit"), ca.vertcat(p("mpc.rate_max_pitch"),
                                                          p("mpc.rate_max_yaw"))
-        z_hi = ca.vertcat(ca.repmat(th_lim - r[0], N_POINTS, 1),
-                          ca.repmat(rates[0], N_POINTS, 1), ca.repmat(rates[1], N_POINTS, 1))
-        z_lo = ca.vertcat(ca.repmat(-th_lim - r[0], N_POINTS, 1),
-                          ca.repmat(-rates[0], N_POINTS, 1), ca.repmat(-rates[1], N_POINTS, 1))
+        z_hi = ca.vertcat(ca.repmat(th_lim - r[0], N, 1),
+                          ca.repmat(rates[0], N_RATE_POINTS, 1),
+                          ca.repmat(rates[1], N_RATE_POINTS, 1))
+        z_lo = ca.vertcat(ca.repmat(-th_lim - r[0], N, 1),
+                          ca.repmat(-rates[0], N_RATE_POINTS, 1),
+                          ca.repmat(-rates[1], N_RATE_POINTS, 1))
 
         def clip_z(z):  # the soft rows' nearest point in their ranges (z_lo < z_hi)
             return ca.fmin(ca.fmax(z, z_lo), z_hi)
@@ -407,14 +478,15 @@ class MPC(Scheme):
         # the gradient step w - inv_L grad(w) = M w + c + Bt clip_z(z), z = z0 + Sv w: the
         # penalty's gradient 2 rho Sv'(z - clip_z(z)) split into its linear part (in M) and the
         # clipped rows, every scalar folded into M (a parameter), Bt and c (once a sample)
-        M = _matrix(ctx, "Mw", n, n)
+        M = matrix("Mw", n, n)
         Bt = (2.0 * rho * inv_L) * Sv.T
         c = -inv_L * g - ca.mtimes(Bt, z0)
 
         def gradient_step(w, z):
             return ca.mtimes(M, w) + c + ca.mtimes(Bt, clip_z(z))
 
-        v_prev = ca.vertcat(*[ctx.state(f"v{j}_{ax}") for j in range(Nu) for ax in ("theta", "psi")])
+        v_prev = ca.vertcat(*[ctx.state(f"v{j}_{ax}") for j in range(Nu)
+                              for ax in ("theta", "psi")])
         shifted = ca.vertcat(v_prev[2:], v_prev[n - 2:]) if Nu > 1 else v_prev
         w_a, w_b = clip(ca.mtimes(K_unc, xa)), clip(shifted / D)
         z_a, z_b = z0 + ca.mtimes(Sv, w_a), z0 + ca.mtimes(Sv, w_b)
@@ -452,24 +524,34 @@ class MPC(Scheme):
                     ctx.update_at(slow, name, v[2 * j + a])
                 else:  # a move this build does not use
                     ctx.update(name, 0)
-        return ca.if_else(slow, u, ctx.u_prev)
+        nxt, chain_next = _OBSERVER.predict(ctx, post, u)
+        _OBSERVER.update(ctx, nxt, chain_next, at=slow)
+        # between the samples the last command (the chain's newest: what was computed, not
+        # what the I/O delay lets through)
+        return ca.if_else(slow, u, chain[0:2])
 
     def design(self, config) -> dict:
-        """The prediction model, the blocks and the unconstrained gain (``twinrotor margins``)."""
+        """The prediction model, the blocks, the unconstrained gain and the filter (``twinrotor
+        margins``)."""
         d = mpc_design(config)
         v = config.value
-        return {"mpc_gain_unconstrained": d.K_mpc.tolist(),
-                "mpc_state": list(_AUG),
-                "blocks": d.blocks, "sample_period_s": d.Ts, "horizon": int(v("mpc.horizon")),
-                "iterations": int(v("mpc.iterations")),
-                "weights": {"Q": [v(f"mpc.q_{n}") for n in ("theta", "psi", "theta_dot",
-                                                             "psi_dot", "int_theta", "int_psi")],
-                            "R": [v("mpc.r_pitch"), v("mpc.r_yaw")]},
-                "method": "linear MPC without an active constraint is the linear controller "
-                          "du = K_mpc x_aug (the unconstrained solution's first move), with "
-                          "the error integrals as its state; linearised at the hover trim at "
-                          f"theta = {v('mpc.theta_design'):g} rad and sampled at "
-                          f"{d.Ts:g} s"}
+        out = {"mpc_gain_unconstrained": d.K_mpc.tolist(),
+               "mpc_state": list(d.names), "design_model": d.model.describe(),
+               "blocks": d.blocks, "sample_period_s": d.Ts, "horizon": int(v("mpc.horizon")),
+               "iterations": int(v("mpc.iterations")),
+               "soft_rows": {"pitch_at_samples": d.points, "rates_at_samples": d.rate_points},
+               "weights": {"Q": [v(f"mpc.q_{n}") for n in ("theta", "psi", "theta_dot",
+                                                            "psi_dot", "int_theta", "int_psi")],
+                           "R": [v("mpc.r_pitch"), v("mpc.r_yaw")]},
+               "method": "linear MPC without an active constraint is the linear controller "
+                         "du = K_mpc x_aug (the unconstrained solution's first move), with "
+                         "the error integrals as its state; on the design model at the hover "
+                         f"trim at theta = {v('mpc.theta_design'):g} rad sampled at "
+                         f"{d.Ts:g} s"}
+        if v("mpc.observer") == "kalman":
+            out["kalman_gain"] = mpc_filter(config)[1].tolist()
+            out["kalman_state"] = list(d.model.states) + ["d_theta", "d_psi"]
+        return out
 
 
 MPC_SCHEME = register(MPC())

@@ -5,9 +5,12 @@ The bandwidth of a scheme is the -3 dB frequency of its linear loop's pitch refe
 response (:func:`pitch_bandwidth`, :mod:`twinrotor.analysis.loop`, at the hover trim). The PID
 of the same bandwidth keeps the shape of Table 4's gains and scales their frequency by lambda
 (k_d lambda, k_p lambda^2, k_i lambda^3 on both axes), lambda found by bisection. The MPC keeps
-its prediction inside ``range - margin`` (``mpc.theta_limit``). The study reports, per run, the
+its prediction inside ``range - margin`` (``mpc.theta_limit``, a soft limit at every sample of its
+horizon); its peak is to stay within that soft limit plus 0.5 deg. The study reports, per run, the
 pitch peak, the time outside the range, the largest commanded voltage against the limit and the
-steady-state error at the end of each constant stretch of the reference, and draws both runs.
+steady-state error at the end of each constant stretch of the reference, and draws the runs; a
+third run, the same MPC without its pitch limit (:data:`UNLIMITED`), shows how far the limit
+moved the peak.
 """
 
 from __future__ import annotations
@@ -22,14 +25,20 @@ from twinrotor.closed_loop import simulate
 from twinrotor.params import Config
 
 __all__ = ["pitch_bandwidth", "same_bandwidth_pid", "ConstraintStudy", "constraint_study",
-           "study_figure", "SCENARIO", "STUDY_MPC"]
+           "study_figure", "SCENARIO", "STUDY_MPC", "UNLIMITED"]
 
 #: The study's scenario: a 15 deg pitch square (period 20 s) under the paper's pulses, 40 s.
 SCENARIO = {"ref.kind_pitch": "square", "ref.amplitude_pitch": math.radians(15.0),
             "ref.period_pitch": 20.0, "disturbance.kind": "pulse", "sim.duration": 40.0}
-#: The MPC's weights in the study: a faster pitch loop than the defaults (bandwidth about 7 rad/s
-#: against 3.3), so that it rejects the pulses; the PID is then scaled to the same bandwidth.
-STUDY_MPC = {"mpc.q_theta": 2000.0, "mpc.r_pitch": 0.005, "mpc.q_int_theta": 4000.0}
+#: The MPC's settings in the study: a lighter pitch voltage weight and a heavier integral than
+#: the defaults, so that the unconstrained step would overshoot the soft limit (the constraint is
+#: active), and a faster pitch disturbance estimate (the study's sensors are exact, so the filter
+#: need not average out the encoders' quantisation); the PID is then scaled to the same bandwidth.
+STUDY_MPC = {"mpc.q_theta": 2000.0, "mpc.r_pitch": 0.005, "mpc.q_int_theta": 1000.0,
+             "mpc.kf_dist_pitch": 3.0}
+#: The name of the study's third run: the same MPC without its pitch limit (how far the
+#: constraint moved the peak).
+UNLIMITED = "mpc, no pitch limit"
 #: The constant disturbance of the steady-state check: the pulse held on from 1 s to the end.
 HELD_PULSE = {"disturbance.pulse_period": 1e4, "disturbance.pulse_width": 0.999}
 
@@ -74,11 +83,12 @@ class ConstraintStudy:
     range_rad, margin_rad : float
         The pitch range to keep (+/-, rad) and the MPC's margin inside it (rad).
     bandwidth_rad_s : dict
-        ``{"mpc": ..., "pid": ...}``: the pitch bandwidths (rad/s).
+        ``{"mpc": ..., "pid": ..., UNLIMITED: ...}``: the pitch bandwidths (rad/s; the
+        unconstrained MPC's is the MPC's: the same linear loop).
     pid_scale : float
         lambda of the PID's gains.
     runs : dict
-        ``{"mpc": SimulationResult, "pid": SimulationResult}``.
+        ``{"mpc": SimulationResult, "pid": SimulationResult, UNLIMITED: SimulationResult}``.
     rows : dict
         Per run: ``pitch_peak_rad``, ``time_outside_s``, ``u_cmd_max_V`` (largest |command|,
         before the loop's saturation), ``u_limit_V``, ``steady_error_rad`` (largest |r - y| at
@@ -123,9 +133,12 @@ def constraint_study(config: Config | None = None, range_deg: float = 20.0,
     pid_over, lam = same_bandwidth_pid(base, bw_mpc, bisections)
     pid_cfg = base.with_overrides(pid_over)
     bw_pid = pitch_bandwidth(pid_cfg, "pid")
-    runs = {"mpc": simulate("mpc", mpc_cfg), "pid": simulate("pid", pid_cfg)}
-    held = {name: simulate(name, c.with_overrides(HELD_PULSE), log=True)
-            for name, c in (("mpc", mpc_cfg), ("pid", pid_cfg))}
+    free_cfg = mpc_cfg.with_overrides({"mpc.theta_limit": math.pi / 2})
+    runs = {"mpc": simulate("mpc", mpc_cfg), "pid": simulate("pid", pid_cfg),
+            UNLIMITED: simulate("mpc", free_cfg)}
+    held = {name: simulate("pid" if name == "pid" else "mpc", c.with_overrides(HELD_PULSE),
+                           log=True)
+            for name, c in (("mpc", mpc_cfg), ("pid", pid_cfg), (UNLIMITED, free_cfg))}
     umax = base.plant.u_p_max
     rows = {}
     for name, r in runs.items():
@@ -139,8 +152,9 @@ def constraint_study(config: Config | None = None, range_deg: float = 20.0,
                       "steady_error_rad": float(err),
                       "held_steady_error_rad": _ends_error(held[name], base),
                       "unconverged_fraction": (float(np.mean(1 - np.asarray(r["mpc_converged"])[
-                          np.asarray(r["mpc_sample"]) > 0])) if name == "mpc" else 0.0)}
-    return ConstraintStudy(rng, margin, {"mpc": bw_mpc, "pid": bw_pid}, lam, runs, rows)
+                          np.asarray(r["mpc_sample"]) > 0])) if name != "pid" else 0.0)}
+    return ConstraintStudy(rng, margin, {"mpc": bw_mpc, "pid": bw_pid, UNLIMITED: bw_mpc}, lam,
+                           runs, rows)
 
 
 def _ends_error(r, config):
@@ -153,15 +167,13 @@ def _ends_error(r, config):
 
 
 def study_figure(study: ConstraintStudy, path) -> None:
-    """Both runs: pitch against the range and the MPC's limit, and the voltages against the
-    limit (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The runs: pitch against the range and the MPC's limit, and the voltages against the
+    limit (PNG; the MPC without its limit dashed)."""
+    from twinrotor.plots import plt, save_figure
 
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     for name, style in (("pid", dict(color="tab:orange", lw=1.2)),
+                        (UNLIMITED, dict(color="tab:green", lw=0.9, ls="--")),
                         ("mpc", dict(color="tab:blue", lw=1.2))):
         r = study.runs[name]
         ax[0].plot(r.t, np.degrees(r["theta"]), label=f"{name} "
@@ -182,9 +194,4 @@ def study_figure(study: ConstraintStudy, path) -> None:
     ax[0].legend(loc="upper right", fontsize=8)
     ax[1].legend(loc="upper right", fontsize=8)
     ax[0].set_title("MPC and a PID of the same pitch bandwidth: 15 deg square, pulse disturbance")
-    fig.tight_layout()
-    from twinrotor.outdir import atomic_path
-
-    with atomic_path(path) as tmp:  # whole or absent
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
