@@ -106,6 +106,50 @@ def test_lqr_gain_with_lag_states_equals_scipy_dare_on_the_typed_model():
     np.testing.assert_allclose(got, K_ref, rtol=0, atol=1e-6 * np.abs(K_ref).max())
 
 
+def test_io_delay_in_the_design_models():
+    """With sim.io_delay = D the design holds the last commands: lqr-i's gain (D = 2 at 1 ms)
+    equals scipy's DARE on the typed model augmented with the chain c1 = u_{k-1}, c2 = u_{k-2}
+    driving the plant and the integrals (1e-6 of its largest entry); the MPC's model over its
+    10 ms period with D = 3 splits the input into the previous period's command over the first
+    3 ms and this period's over the rest, the typed model's zero-order holds of those intervals
+    (1e-7); a delay beyond what a design holds is refused naming sim.io_delay."""
+    from twinrotor.errors import TwinrotorInputError
+
+    dt = 0.001
+    cfg = _LAG.with_overrides({"sim.io_delay": 2})
+    Ad, Bd, _ = _typed(cfg.plant, (0.05, 0.03), dt)
+    # state [x (6), c1 (2), c2 (2), z (2)]: x+ = Ad x + Bd c2, c1+ = u, c2+ = c1, z+ = z + dt Cx
+    A = np.zeros((12, 12))
+    A[:6, :6], A[:6, 8:10] = Ad, Bd
+    A[8:10, 6:8] = np.eye(2)
+    A[10:12, :2], A[10:12, 10:12] = dt * np.eye(2), np.eye(2)
+    B = np.zeros((12, 2))
+    B[6:8] = np.eye(2)
+    q, qi, r = _weights(cfg)
+    Q = np.diag(q + [0.0] * 6 + qi) * dt
+    R = np.diag(r) * dt
+    X = sla.solve_discrete_are(A, B, Q, R)
+    K_ref = np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+    K = lqr_design(cfg).K
+    cols = [GAIN_STATES.index(n) for n in ("theta", "psi", "theta_dot", "psi_dot",
+                                           "thrust_theta", "thrust_psi", "c1_theta", "c1_psi",
+                                           "c2_theta", "c2_psi", "q_theta", "q_psi")]
+    np.testing.assert_allclose(K[:, cols], K_ref, rtol=0, atol=1e-6 * np.abs(K_ref).max())
+    assert lqr_design(cfg).model.n_past == 2
+    # the MPC: 10 samples per period, the command arrives 3 samples into it
+    model = config_model(_LAG.with_overrides({"sim.io_delay": 3}), 0.0, Ts=0.01)
+    assert model.n_past == 1
+    P = _LAG.plant
+    A_first, B_first, _ = _typed(P, (0.05, 0.03), 0.003)
+    A_rest, B_rest, _ = _typed(P, (0.05, 0.03), 0.007)
+    for got, ref in ((model.B[1], A_rest @ B_first), (model.B[0], B_rest),
+                     (model.A, A_rest @ A_first)):
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
+    for name, over in (("lqr-i", {"sim.io_delay": 6}), ("mpc", {"sim.io_delay": 11})):
+        with pytest.raises(TwinrotorInputError, match="sim.io_delay"):
+            simulate(name, _LAG.with_overrides({**over, "sim.duration": 0.1}))
+
+
 def test_kalman_gain_equals_scipy_dare_on_the_typed_model():
     """The filter's steady-state gain equals the one of the typed model augmented with the
     disturbance torques as a random walk (d+ = d), measured angles, process noise
