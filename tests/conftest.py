@@ -89,6 +89,7 @@ SLOW = {
     "test_export": (
         "test_exported_controller_matches_simulate_on_the_rig",
         "test_exported_controller_without_rig_and_command_torque",
+        "test_exported_model_based_controllers_with_their_filters_and_the_io_delay",
     ),
     "test_fuzz": (
         "test_compare_one_scheme_without_draws_end_to_end",

@@ -207,6 +207,25 @@ def test_exported_controller_matches_simulate_on_the_rig(tmp_path, name):
     assert writable == [], writable
 
 
+@pytest.mark.parametrize("name", ["lqr-i", "mpc"])
+def test_exported_model_based_controllers_with_their_filters_and_the_io_delay(tmp_path, name):
+    """lqr-i and mpc with their Kalman filters, --rig quanser, the pulse disturbance and
+    sim.io_delay = 2 (the C plant loop delays its commands by two samples too), 6 s: the
+    exported controller's voltages equal simulate's to 1e-9 V and the RMS tracking error of
+    each axis over the run agrees within 1 % relative (the disturbance acts: the filter's
+    estimate of the pitch torque, logged, rises above 0.5 N m)."""
+    cfg = Config.rig().with_overrides({"disturbance.kind": "pulse", "sim.duration": 6.0,
+                                       "sim.io_delay": 2})
+    res = simulate(name, cfg)
+    u_c, lg, _ = _run_c(tmp_path, name, cfg, res, log=True)
+    u_py = np.column_stack([res["u_theta"], res["u_psi"]])
+    assert np.max(np.abs(u_c - u_py)) <= 1e-9, np.max(np.abs(u_c - u_py))
+    for i, (ang, ref) in enumerate((("theta", "ref_theta"), ("psi", "ref_psi"))):
+        rms_c, rms_py = _rms(lg[:, 2 + i] - lg[:, i]), _rms(res[ref] - res[ang])
+        assert abs(rms_c - rms_py) <= 0.01 * rms_py, (ang, rms_c, rms_py)
+    assert np.max(res["d_hat_theta"]) > 0.5
+
+
 def test_exported_controller_without_rig_and_command_torque(tmp_path):
     """Ideal sensors, afc.torque = command, pulse disturbance, PID-AFC-IL (it reads the exact
     rates: the exact estimator). Fed simulate's measurements, the C controller gives simulate's

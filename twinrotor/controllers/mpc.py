@@ -27,7 +27,7 @@ quadratic programme::
            max(0, |z| - z_max)^2
     s.t.   -u_max <= u_ff + u_s + du_k <= u_max         (hard: the amplifier limits)
 
-over N = ``mpc.horizon`` samples (20: 0.2 s) with the moves blocked into ``mpc.moves`` (4) blocks
+over N = ``mpc.horizon`` samples (15: 0.15 s) with the moves blocked into ``mpc.moves`` (4) blocks
 of 1, 2, 4, ... samples (the last to the horizon's end), P the discrete Riccati solution of the
 unconstrained problem (so that without active constraints the MPC is the infinite-horizon LQR of
 its blocked moves), and soft rows z: the predicted pitch within +/- ``mpc.theta_limit`` (35 deg,
@@ -46,7 +46,7 @@ yaw error. The horizon with the Riccati terminal weight covers the closed loop's
 disturbance; the 10 ms period leaves 10 samples of the 1 kHz loop per solve.
 
 The solver is an accelerated projected gradient (FISTA) with a fixed number of iterations
-``mpc.iterations`` (15), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
+``mpc.iterations`` (12), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
 from the better (by the cost) of the unconstrained solution clipped to the limits and the previous
 period's solution shifted by one block (the warm start). Every iterate is projected onto the
 voltage limits, so the command never exceeds them, converged or not; when the fixed-point
@@ -112,11 +112,11 @@ _NX = len(_AUG)
 MPC_PARAMS = (
     Param("mpc.period", 0.01, "s", "MPC sample period: a multiple of sim.dt; the command is held "
           "between samples", lo=0.0, lo_open=True, hi=1.0),
-    Param("mpc.horizon", 20, "-", "prediction horizon (MPC samples)", lo=10, hi=MAX_HORIZON,
+    Param("mpc.horizon", 15, "-", "prediction horizon (MPC samples)", lo=10, hi=MAX_HORIZON,
           integer=True, build=True),
     Param("mpc.moves", 4, "-", "blocked moves per axis (blocks of 1, 2, 4, ... samples)", lo=1,
           hi=MAX_MOVES, integer=True, build=True),
-    Param("mpc.iterations", 15, "-", "fixed iterations of the QP solver per sample (the worst "
+    Param("mpc.iterations", 12, "-", "fixed iterations of the QP solver per sample (the worst "
           "case)", lo=1, hi=500, integer=True, build=True),
     Param("mpc.q_theta", 12000.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
           tunable=True),
@@ -332,6 +332,9 @@ _DERIVED = tuple(
                      "MPC design: soft rows' move map")
     + (Derived("mpc.inv_L", "-", "step of the projected gradient",
                functools.partial(_scalar, "inv_L")),
+       Derived("mpc.integrals", "-", "1 where the design has the integral states (mpc.q_int_* "
+               "weighted), else 0: unweighted, they stay 0",
+               lambda c: float("q_theta" in mpc_design(c).names)),
        Derived("mpc.u_max_pitch", "V", "the controller's pitch voltage limit",
                lambda c: float(c.plant.u_p_max)),
        Derived("mpc.u_max_yaw", "V", "the controller's yaw voltage limit",
@@ -516,7 +519,8 @@ class MPC(Scheme):
         ctx.log("mpc_sample", slow)
         u = ca.fmin(ca.fmax(base + v[0:2], -u_max), u_max)
         lim = p("mpc.int_limit")
-        ctx.update_at(slow, "q", ca.fmin(ca.fmax(q + Ts * (y[0:2] - r), -lim), lim))
+        ctx.update_at(slow, "q", p("mpc.integrals") * ca.fmin(ca.fmax(q + Ts * (y[0:2] - r), -lim),
+                                                             lim))
         for j in range(MAX_MOVES):
             for a, ax in enumerate(("theta", "psi")):
                 name = f"v{j}_{ax}"

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from twinrotor.analysis import loop_model
-from twinrotor.closed_loop import simulate
+from twinrotor.engines.run import simulate
 from twinrotor.params import Config
 
 __all__ = ["pitch_bandwidth", "same_bandwidth_pid", "ConstraintStudy", "constraint_study",
@@ -93,7 +93,8 @@ class ConstraintStudy:
         Per run: ``pitch_peak_rad``, ``time_outside_s``, ``u_cmd_max_V`` (largest |command|,
         before the loop's saturation), ``u_limit_V``, ``steady_error_rad`` (largest |r - y| at
         the ends of the reference's constant stretches, both axes), ``held_steady_error_rad``
-        (the same with the pulse held on: a constant disturbance torque), ``unconverged_fraction``
+        (the same with the pulse held on: a constant disturbance torque; NaN for the MPC without
+        its limit, which is not run so), ``unconverged_fraction``
         (MPC samples whose solve ended above ``mpc.tol``).
     """
 
@@ -113,10 +114,12 @@ class ConstraintStudy:
                 "|---|---|---|---|---|---|---|\n")
         lines = []
         for name, row in self.rows.items():
+            h = row["held_steady_error_rad"]
+            held = "-" if math.isnan(h) else f"{math.degrees(h):.4f}"
             lines.append(f"| {name} | {self.bandwidth_rad_s[name]:.3g} | "
                          f"{math.degrees(row['pitch_peak_rad']):.2f} | {row['time_outside_s']:.3f} "
                          f"| {row['u_cmd_max_V']:.2f} | {math.degrees(row['steady_error_rad']):.4f} "
-                         f"| {math.degrees(row['held_steady_error_rad']):.4f} |")
+                         f"| {held} |")
         return head + "\n".join(lines) + "\n"
 
 
@@ -136,9 +139,8 @@ def constraint_study(config: Config | None = None, range_deg: float = 20.0,
     free_cfg = mpc_cfg.with_overrides({"mpc.theta_limit": math.pi / 2})
     runs = {"mpc": simulate("mpc", mpc_cfg), "pid": simulate("pid", pid_cfg),
             UNLIMITED: simulate("mpc", free_cfg)}
-    held = {name: simulate("pid" if name == "pid" else "mpc", c.with_overrides(HELD_PULSE),
-                           log=True)
-            for name, c in (("mpc", mpc_cfg), ("pid", pid_cfg), (UNLIMITED, free_cfg))}
+    held = {name: simulate(name, c.with_overrides(HELD_PULSE), log=True)
+            for name, c in (("mpc", mpc_cfg), ("pid", pid_cfg))}
     umax = base.plant.u_p_max
     rows = {}
     for name, r in runs.items():
@@ -150,7 +152,8 @@ def constraint_study(config: Config | None = None, range_deg: float = 20.0,
                       "time_outside_s": float(np.sum(np.abs(th) > rng) * dt),
                       "u_cmd_max_V": float(np.max(np.abs(u_cmd[:, 0]))), "u_limit_V": umax,
                       "steady_error_rad": float(err),
-                      "held_steady_error_rad": _ends_error(held[name], base),
+                      "held_steady_error_rad": (_ends_error(held[name], base) if name in held
+                                                else math.nan),
                       "unconverged_fraction": (float(np.mean(1 - np.asarray(r["mpc_converged"])[
                           np.asarray(r["mpc_sample"]) > 0])) if name != "pid" else 0.0)}
     return ConstraintStudy(rng, margin, {"mpc": bw_mpc, "pid": bw_pid, UNLIMITED: bw_mpc}, lam,
@@ -169,7 +172,7 @@ def _ends_error(r, config):
 def study_figure(study: ConstraintStudy, path) -> None:
     """The runs: pitch against the range and the MPC's limit, and the voltages against the
     limit (PNG; the MPC without its limit dashed)."""
-    from twinrotor.plots import plt, save_figure
+    from twinrotor.viz.plots import plt, save_figure
 
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     for name, style in (("pid", dict(color="tab:orange", lw=1.2)),

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from twinrotor.closed_loop import simulate
+from twinrotor.engines.run import simulate
 from twinrotor.params import Config
 from twinrotor.result import disturbance_error
 
