@@ -360,9 +360,15 @@ def matrix_derived(prefix: str, name: str, shape, fn, doc: str) -> tuple:
                  for i in range(shape[0]) for j in range(shape[1]))
 
 
-def read_matrix(ctx, prefix: str, name: str, shape):
-    """The SX matrix of :func:`matrix_derived`'s entries in a step."""
+def read_matrix(ctx, prefix: str, name: str, shape, rows=None, cols=None):
+    """The SX matrix of :func:`matrix_derived`'s entries in a step; with ``rows`` or ``cols``
+    (indices) only those entries are read, the others structural zeros (entries the build's
+    structure leaves at 0, e.g. the thrust states without a rotor lag: the step then neither
+    reads nor multiplies them)."""
+    rows = range(shape[0]) if rows is None else set(rows)
+    cols = range(shape[1]) if cols is None else set(cols)
     return ca.vertcat(*[ca.horzcat(*[ctx.param(f"{prefix}.{name}_{i}_{j}")
+                                     if i in rows and j in cols else ca.SX(1, 1)
                                      for j in range(shape[1])]) for i in range(shape[0])])
 
 

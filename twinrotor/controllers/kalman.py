@@ -141,9 +141,17 @@ class ModelObserver(Part):
     def _matrix(self, name, config):
         return _observer_cached(self._design, config, self.n_past)[name]
 
-    def m(self, ctx, name):
-        """A matrix of the observer (SX)."""
-        return read_matrix(ctx, self.prefix, f"kf_{name}", self._shapes[name])
+    def m(self, ctx, name, rows=None, cols=None):
+        """A matrix of the observer (SX; ``rows``, ``cols``: the entries read,
+        :func:`~twinrotor.controllers.design.read_matrix`)."""
+        return read_matrix(ctx, self.prefix, f"kf_{name}", self._shapes[name], rows, cols)
+
+    @staticmethod
+    def active(ctx):
+        """The indices of :data:`FILTER_STATES` the build's model has: the thrust voltages only
+        with the rotor lag (``actuator.model = lag``; without it they stay at the trim)."""
+        lag = ctx.build("actuator.model") == "lag"
+        return [i for i, n in enumerate(FILTER_STATES) if lag or not n.startswith("thrust")]
 
     def init(self, ctx):
         """At rest at the measured angles, the thrust at the loop's initial voltages (those
@@ -174,11 +182,15 @@ class ModelObserver(Part):
         """x_k|k from the measured angles (``{prefix}.observer``)."""
         prior = self.prior(ctx)
         if self.kalman(ctx):
-            return prior + ca.mtimes(self.m(ctx, "Lf"), ctx.y[0:2] - prior[0:2])
+            return prior + ca.mtimes(self.m(ctx, "Lf", rows=self.active(ctx)),
+                                     ctx.y[0:2] - prior[0:2])
         return ca.vertcat(ctx.y[0:4], prior[4:6], 0, 0)
 
-    def predict(self, ctx, post, u_app):
-        """``(x_k+1|k, chain_next)`` after the command ``u_app`` (V, applied)."""
+    def predict(self, ctx, post, u_app, n_used: int | None = None):
+        """``(x_k+1|k, chain_next)`` after the command ``u_app`` (V, applied); ``n_used``: the
+        past commands the model reads (the build's delay; default all the chain)."""
+        n_used = self.n_past if n_used is None else int(n_used)
+        act = self.active(ctx)
         xt = ca.vec(self.m(ctx, "xt"))
         ut = ca.vec(self.m(ctx, "ut"))
         c = self.chain(ctx)
@@ -186,8 +198,9 @@ class ModelObserver(Part):
         th, th0 = post[0], ctx.param(f"{self.prefix}.kf_theta0_0_0")
         tau_c = gravity_torque(ctx, th) - gravity_torque(ctx, th0)
         tau_c[0] -= ctx.param(f"{self.prefix}.kf_dtau_0_0") * (th - th0)
-        nxt = xt + ca.mtimes(self.m(ctx, "Af"), post - xt) + ca.mtimes(self.m(ctx, "Bf"), dv) \
-            + ca.mtimes(self.m(ctx, "Gf"), tau_c)
+        Bf = self.m(ctx, "Bf", rows=act, cols=range(2 * (n_used + 1)))
+        nxt = (xt + ca.mtimes(self.m(ctx, "Af", rows=act, cols=act), post - xt)
+               + ca.mtimes(Bf, dv) + ca.mtimes(self.m(ctx, "Gf", rows=act), tau_c))
         return nxt, ca.vertcat(u_app, c[:-2])
 
     def update(self, ctx, nxt, chain, at=None):

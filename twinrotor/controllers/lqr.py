@@ -259,10 +259,14 @@ class LQRIntegral(Scheme):
         x_hat, d_hat = post[0:6], post[6:8]
         ctx.log("d_hat", d_hat)
         u_s, x_s = target(ctx, r, d_hat)
+        # the gain's columns the build's model has: the thrust voltages only with the rotor lag,
+        # the past commands up to the I/O delay (c1 at least: the command-rate weight's)
+        delay = int(ctx.build("sim.io_delay"))
+        cols = _columns(ctx.build("actuator.model") == "lag", delay)
         if ctx.build("lqr.schedule") == "on":
-            K = _scheduled(ctx, y[0])
+            K = _scheduled(ctx, y[0], cols)
         else:
-            K = read_matrix(ctx, "lqr", "K", (2, _NK))
+            K = read_matrix(ctx, "lqr", "K", (2, _NK), cols=cols)
         Kz = K[:, _NK - 2:]
         z = ctx.state("z")
         c = _OBSERVER.chain(ctx)
@@ -286,7 +290,7 @@ class LQRIntegral(Scheme):
         over = ca.logic_or(ca.fabs(u_next[0]) > lim, ca.fabs(u_next[1]) > lim)
         ctx.update("z", ca.if_else(over, -ca.mtimes(Kzinv, ca.fmin(ca.fmax(u_next, -lim), lim)),
                                    z_next))
-        nxt, chain = _OBSERVER.predict(ctx, post, u_app)
+        nxt, chain = _OBSERVER.predict(ctx, post, u_app, delay)
         _OBSERVER.update(ctx, nxt, chain)
         return u
 
@@ -315,8 +319,16 @@ class LQRIntegral(Scheme):
         return out
 
 
-def _scheduled(ctx, theta):
-    """The gain interpolated linearly on ``theta`` between the grid's designs (held at its ends)."""
+def _columns(lag: bool, delay: int) -> list:
+    """The indices of :data:`GAIN_STATES` a build's design can weight."""
+    past = {f"c{ell}_{ax}" for ell in range(1, max(delay, 1) + 1) for ax in ("theta", "psi")}
+    return [j for j, s in enumerate(GAIN_STATES) if (lag or not s.startswith("thrust"))
+            and (not s.startswith("c") or s in past)]
+
+
+def _scheduled(ctx, theta, cols):
+    """The gain interpolated linearly on ``theta`` between the grid's designs (held at its ends;
+    the columns ``cols`` read)."""
     grid = [math.radians(t) for t in SCHEDULE_DEG]
     th = ca.fmin(ca.fmax(theta, grid[0]), grid[-1])
     K = 0
@@ -326,7 +338,7 @@ def _scheduled(ctx, theta):
         w_up = (th - lo) / (tg - lo) if g > 0 else 1.0
         w_dn = (hi - th) / (hi - tg) if g + 1 < len(grid) else 1.0
         w = ca.fmax(0, ca.if_else(th <= tg, w_up, w_dn))
-        K = K + w * read_matrix(ctx, "lqr", f"K{g}", (2, _NK))
+        K = K + w * read_matrix(ctx, "lqr", f"K{g}", (2, _NK), cols=cols)
     return K
 
 

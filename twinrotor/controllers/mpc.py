@@ -32,7 +32,7 @@ of 1, 2, 4, ... samples (the last to the horizon's end), P the discrete Riccati 
 unconstrained problem (so that without active constraints the MPC is the infinite-horizon LQR of
 its blocked moves), and soft rows z: the predicted pitch within +/- ``mpc.theta_limit`` (35 deg,
 inside the 40.5 deg stops) at every one of the N samples of the horizon, and the predicted pitch
-and yaw rates within ``mpc.rate_max_*`` at :data:`N_RATE_POINTS` (5) samples spread over it,
+and yaw rates within ``mpc.rate_max_*`` at :data:`N_RATE_POINTS` (3) samples spread over it,
 with the quadratic exterior penalty ``mpc.rho``.
 
 The weights, Q = diag(12000, 5500, 30, 100) on [theta, psi, theta_dot, psi_dot] (none on the
@@ -101,7 +101,7 @@ MAX_MOVES = 6
 #: Largest horizon (MPC samples): the pitch's soft rows are one per sample of it.
 MAX_HORIZON = 100
 #: Samples of the horizon at which the rates' soft limits are imposed (each rate).
-N_RATE_POINTS = 5
+N_RATE_POINTS = 3
 #: The past commands the MPC holds: one period (an I/O delay up to mpc.period).
 MPC_PAST = 1
 #: The state of the prediction (columns of the QP's maps): the plant, the past command, the
@@ -304,7 +304,7 @@ def mpc_filter(config):
 _NV = 2 * MAX_MOVES
 _NZ = MAX_HORIZON + 2 * N_RATE_POINTS
 #: The QP's matrices as derived entries ``mpc.<name>_<i>_<j>``: attribute of the design, shape.
-_MATRICES = {"Hw": ("Hw", (_NV, _NV)), "Mw": ("Mw", (_NV, _NV)), "Fw": ("Fx", (_NV, _NX)),
+_MATRICES = {"Mw": ("Mw", (_NV, _NV)), "Fw": ("Fx", (_NV, _NX)),
              "Kw": ("Kx", (_NV, _NX)), "Svw": ("Svw", (_NZ, _NV)), "D": ("D", (1, _NV))}
 _OBSERVER = ModelObserver("mpc", mpc_filter, dist=(0.85, 0.9), torque=(0.0005, 0.004),
                           n_past=MPC_PAST)
@@ -433,14 +433,22 @@ class MPC(Scheme):
         slow = ctx.every(p("mpc.period"))
         Ts = p("mpc.period")
 
-        def matrix(name, ni, nj, rows=None):
-            M = read_matrix(ctx, "mpc", name, (_NZ if rows else ni, nj))
+        # the columns of the prediction's state the build's model has: the thrust voltages only
+        # with the rotor lag, the past command only with an I/O delay (structural zeros else)
+        lag, delayed = ctx.build("actuator.model") == "lag", int(ctx.build("sim.io_delay")) > 0
+        cols = [j for j, s in enumerate(_AUG) if (lag or not s.startswith("thrust"))
+                and (delayed or not s.startswith("c1"))]
+
+        def matrix(name, ni, nj, rows=None, state=False):
+            M = read_matrix(ctx, "mpc", name, (_NZ if rows else ni, nj),
+                            rows=(list(range(N)) + list(range(MAX_HORIZON, _NZ))) if rows
+                            else None, cols=cols if state else None)
             return ca.vertcat(M[:N, :], M[MAX_HORIZON:, :]) if rows else M
 
-        H = matrix("Hw", n, n)  # the scaled problem in w, v = D w
-        F = matrix("Fw", n, _NX)
-        K_unc = matrix("Kw", n, _NX)
-        Sx = matrix("Sx", None, _NX, rows=True)
+        # the scaled problem in w, v = D w
+        F = matrix("Fw", n, _NX, state=True)
+        K_unc = matrix("Kw", n, _NX, state=True)
+        Sx = matrix("Sx", None, _NX, rows=True, state=True)
         Sv = matrix("Svw", None, n, rows=True)
         D = ca.vertcat(*[p(f"mpc.D_0_{j}") for j in range(n)])
         inv_L, rho = p("mpc.inv_L"), p("mpc.rho")
@@ -474,9 +482,10 @@ class MPC(Scheme):
         def clip_z(z):  # the soft rows' nearest point in their ranges (z_lo < z_hi)
             return ca.fmin(ca.fmax(z, z_lo), z_hi)
 
-        def cost(w, z):  # z = z0 + Sv w
-            e = z - clip_z(z)
-            return 0.5 * ca.dot(w, ca.mtimes(H, w)) + ca.dot(g, w) + rho * ca.dot(e, e)
+        def cost(w, z):  # z = z0 + Sv w; w'Hw w = w'(I - M) w / inv_L - 2 rho |Sv w|^2
+            e, s = z - clip_z(z), z - z0
+            quad = (ca.dot(w, w) - ca.dot(w, ca.mtimes(M, w))) / inv_L - 2.0 * rho * ca.dot(s, s)
+            return 0.5 * quad + ca.dot(g, w) + rho * ca.dot(e, e)
 
         # the gradient step w - inv_L grad(w) = M w + c + Bt clip_z(z), z = z0 + Sv w: the
         # penalty's gradient 2 rho Sv'(z - clip_z(z)) split into its linear part (in M) and the
@@ -528,7 +537,7 @@ class MPC(Scheme):
                     ctx.update_at(slow, name, v[2 * j + a])
                 else:  # a move this build does not use
                     ctx.update(name, 0)
-        nxt, chain_next = _OBSERVER.predict(ctx, post, u)
+        nxt, chain_next = _OBSERVER.predict(ctx, post, u, 1 if delayed else 0)
         _OBSERVER.update(ctx, nxt, chain_next, at=slow)
         # between the samples the last command (the chain's newest: what was computed, not
         # what the I/O delay lets through)
