@@ -7,7 +7,6 @@ import math
 import subprocess
 import sys
 
-import control as ct
 import numpy as np
 import pytest
 

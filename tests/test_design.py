@@ -145,7 +145,7 @@ def test_io_delay_in_the_design_models():
     for got, ref in ((model.B[1], A_rest @ B_first), (model.B[0], B_rest),
                      (model.A, A_rest @ A_first)):
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
-    for name, over in (("lqr-i", {"sim.io_delay": 6}), ("mpc", {"sim.io_delay": 11})):
+    for name, over in (("lqr-i", {"sim.io_delay": 6}), ("mpc", {"sim.io_delay": 21})):
         with pytest.raises(TwinrotorInputError, match="sim.io_delay"):
             simulate(name, _LAG.with_overrides({**over, "sim.duration": 0.1}))
 
@@ -204,13 +204,17 @@ def test_gain_schedule_interpolates_the_grid_designs():
 
 
 def test_back_calculation_keeps_a_saturating_step_from_overshooting():
-    """A 150 deg yaw step with the rotor lag saturates the yaw voltage for about half a second
-    (the integral-term limit lifted, lqr.int_limit = 1000 V, so that only the anti-windup acts):
-    with the back-calculation (T_t = lqr.aw_time) the yaw overshoots the reference by under 1 deg
-    and settles within 2 s; with lqr.anti_windup = off the integral winds up while saturated
-    and the yaw overshoots by over 5 deg (numpy on the logged signals)."""
-    base = _LAG.with_overrides({"sim.ref_yaw": math.radians(150.0), "sim.duration": 8.0,
-                                "lqr.int_limit": 1e3})
+    """A 150 deg yaw step with the rotor lag and the rig's LQR weights (--rig quanser's lqr.*)
+    saturates the yaw voltage for about half a second (the integral-term limit lifted,
+    lqr.int_limit = 1000 V, so that only the anti-windup acts): with the back-calculation
+    (T_t = lqr.aw_time) the yaw overshoots the reference by under 1 deg and settles within 2 s;
+    with lqr.anti_windup = off the integral winds up while saturated and the yaw overshoots by
+    over 5 deg (numpy on the logged signals)."""
+    from twinrotor.rig import RIGS
+
+    weights = {k: v for k, v in RIGS["quanser"].items() if k.startswith("lqr.")}
+    base = _LAG.with_overrides({**weights, "sim.ref_yaw": math.radians(150.0),
+                                "sim.duration": 8.0, "lqr.int_limit": 1e3})
     runs = {aw: simulate("lqr-i", base.with_overrides({"lqr.anti_windup": aw}))
             for aw in ("back-calculation", "off")}
     over = {aw: math.degrees(np.max(r["psi"] - r["ref_psi"])) for aw, r in runs.items()}

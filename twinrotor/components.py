@@ -77,6 +77,10 @@ class Param:
         A gain that ``twinrotor tune`` may optimise.
     why : str
         Why the bounds are what they are (said when a value is refused).
+    digest_optional : bool
+        Left out of the configuration's digest (:meth:`twinrotor.params.Config.digest`) while it
+        holds its default: a key added after results were computed with the behaviour its
+        default gives, so that those results keep their digest.
 
     Examples
     --------
@@ -101,6 +105,7 @@ class Param:
     vector: bool = True
     tunable: bool = False
     why: str = ""
+    digest_optional: bool = False
 
     def __post_init__(self):
         if "." not in self.key:

@@ -89,6 +89,11 @@ SIM_PARAMS = (
 DIGEST_OPTIONAL = tuple(p.key for p in TIMING_PARAMS)
 
 
+def _digest_optional(key: str) -> bool:
+    p = PARAMS.params.get(key)
+    return bool(p is not None and p.digest_optional)
+
+
 def _check_sim(v):
     dt, dur = v["sim.dt"], v["sim.duration"]
     if dur < 10 * dt:
@@ -406,13 +411,15 @@ class Config:
     def digest(self) -> str:
         """SHA-256 (hex) of every parameter value and the nominal plant, canonically serialised
         (keys sorted, floats by repr, every ``perturb.*`` too; the keys of
-        :data:`DIGEST_OPTIONAL` only where they differ from their default): equal configurations
+        :data:`DIGEST_OPTIONAL` and those declared ``digest_optional`` only where they differ
+        from their default): equal configurations
         have equal digests however they were built; the name is not part of it."""
         import hashlib
         import json
 
         values = {k: v for k, v in self._canonical().items()
-                  if k not in DIGEST_OPTIONAL or not _same(v, PARAMS[k].default)}
+                  if not (k in DIGEST_OPTIONAL or _digest_optional(k))
+                  or not _same(v, PARAMS[k].default)}
         text = json.dumps({k: _canonical_value(v) for k, v in values.items()},
                           sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()

@@ -27,6 +27,12 @@
                        first encoder count that answers it); the sampling instant is taken as
                        exact (``sim.jitter_model = ideal``, a hardware-clocked loop); the timing
                        study (``reports/timing/report.md``) shows what more delay and jitter do
+``lqr.*``, ``mpc.*``   the model-based designs' weights for the rig (their Kalman filters and
+                       design models are on by default): ``lqr-i`` heavier on the angles,
+                       ``mpc`` at 10 ms with 15 samples of horizon, 12 iterations, no
+                       integral states and a stiffer soft penalty; chosen under the pulse
+                       disturbance for the smallest disturbance-induced error with at most 5 %
+                       of the samples saturated (``scripts/rig_disturbance.py``)
 =====================  ====================================================================
 
 The plant's parameters are the Quanser ones already (Table 3 of the paper is the manual's).
@@ -60,6 +66,15 @@ RIGS = {
         "afc.lag_model_pitch": 0.05,
         "afc.lag_model_yaw": 0.05,
         "sim.io_delay": 1,
+        # lqr-i (Quanser's lab weights are the defaults: 200, 200, 100, 100, 50, 50; R = I)
+        "lqr.q_theta": 6500.0, "lqr.q_psi": 16000.0, "lqr.q_theta_dot": 300.0,
+        "lqr.q_psi_dot": 250.0, "lqr.q_int_theta": 200.0, "lqr.q_int_psi": 200.0,
+        "lqr.r_pitch": 0.75, "lqr.r_yaw": 1.8,
+        # mpc
+        "mpc.period": 0.01, "mpc.horizon": 15, "mpc.iterations": 12, "mpc.rho": 1e4,
+        "mpc.q_theta": 12000.0, "mpc.q_psi": 5500.0, "mpc.q_theta_dot": 30.0,
+        "mpc.q_psi_dot": 100.0, "mpc.q_int_theta": 0.0, "mpc.q_int_psi": 0.0,
+        "mpc.r_pitch": 0.11, "mpc.r_yaw": 0.3,
     },
 }
 

@@ -28,7 +28,7 @@ import numpy as np
 from twinrotor.closed_loop import ClosedLoop
 from twinrotor.components import c_identifier
 from twinrotor.cache import library_origin
-from twinrotor.codegen.build import BuildFailedWarning, build_shared
+from twinrotor.codegen.build import BuildFailedWarning, build_shared, compiler
 from twinrotor.codegen.lanes import (
     VECTOR_TRIG, isa_flags, lane_step_source, table_definitions, vector_trig_available,
 )
@@ -316,6 +316,15 @@ BACKENDS = ("c", "c-exact", "c-scalar", "vm")
 LANE_FLAGS = ("-fno-trapping-math", "-fno-math-errno", "-fopenmp-simd")
 #: Flags and library for libmvec's sin and cos (:data:`twinrotor.codegen.lanes.VECTOR_TRIG`).
 VECTOR_TRIG_FLAGS, VECTOR_TRIG_LIBS = ("-fno-builtin-sin", "-fno-builtin-cos"), ("-lmvec",)
+#: GCC's flag for the lane step of a large scheme (an MPC's solve): GCC leaves a loop with more
+#: than 1000 memory references (its ``loop-max-datarefs-for-datadeps``) scalar; no value changes.
+GCC_LANE_FLAGS = ("--param=loop-max-datarefs-for-datadeps=4000",)
+
+
+def _lane_flags() -> tuple:
+    """:data:`LANE_FLAGS`, and :data:`GCC_LANE_FLAGS` unless the compiler is clang."""
+    cc = compiler()
+    return LANE_FLAGS + (() if cc is None or "clang" in cc[1].lower() else GCC_LANE_FLAGS)
 
 
 @functools.lru_cache(maxsize=None)
@@ -333,7 +342,7 @@ def _cached(loop, backend):
     main = files.pop("twinrotor_loop.c")
     laned = "#define TR_L " in files["tr_driver.c"]
     backend = backend if laned else "c-scalar"
-    flags = (LANE_FLAGS + isa + (VECTOR_TRIG_FLAGS if vector else ())) if laned else ()
+    flags = (_lane_flags() + isa + (VECTOR_TRIG_FLAGS if vector else ())) if laned else ()
     tag = {"c": "", "c-exact": "_exact", "c-scalar": "_scalar"}[backend]
     lib = build_shared(main, "twinrotor_loop_" + c_identifier(loop.scheme.name) + tag,
                        extra_sources=files, extra_flags=flags,

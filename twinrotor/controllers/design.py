@@ -73,12 +73,13 @@ def observer_params(prefix: str, dist, torque) -> tuple:
               "filter of angles, rates, thrust and input disturbance torques from the encoder "
               "angles) or loop (the loop estimator's rates, the thrust of the lag model, no "
               "disturbance estimate: the idealised lab design)", choices=("kalman", "loop"),
-              build=True),
+              build=True, digest_optional=True),
         *axis_params(f"{prefix}.kf_dist", tuple(dist), "N m/s^0.5", "Kalman filter: intensity "
                      "of the input disturbance torque's random walk (process noise)", lo=1e-9,
-                     hi=1e6),
+                     hi=1e6, digest_optional=True),
         *axis_params(f"{prefix}.kf_torque", tuple(torque), "N m s^0.5", "Kalman filter: "
-                     "intensity of a white torque on the axis (process noise)", lo=0.0, hi=1e6),
+                     "intensity of a white torque on the axis (process noise)", lo=0.0, hi=1e6,
+                     digest_optional=True),
     )
 
 

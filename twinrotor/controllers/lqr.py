@@ -28,10 +28,10 @@ rig needs besides:
   z_{k+1} = z_k + dt (y_k - r) - (dt / T_t) K_z^-1 (sat(u) - u), T_t = ``lqr.aw_time``, so the
   integral term follows the command the amplifier delivers; the 5 V limit of the integral term
   holds besides (the state set back to the limited term where it binds). T_t = 5 s lies between
-  the design's T_d = K_rate / K_angle (about 0.17 s) and T_i = K_angle / K_z (6-9 s), toward
-  T_i: the integrals absorb only a small share of a saturation caused by the angle and rate
-  terms (Astrom and Hagglund's sqrt(T_i T_d), about 1.1 s here, left the 150 deg yaw step of
-  the tests undershooting for seconds);
+  the rig design's T_d = K_rate / K_angle (about 0.17 s) and T_i = K_angle / K_z (6-9 s),
+  toward T_i: the integrals absorb only a small share of a saturation caused by the angle and
+  rate terms (Astrom and Hagglund's sqrt(T_i T_d), about 1.1 s there, left the 150 deg yaw step
+  of the tests undershooting for seconds);
 - **gain scheduling over pitch** (``lqr.schedule = on``): designs at the trims of
   :data:`SCHEDULE_DEG`, each gain entry interpolated linearly on the measured pitch (held at the
   grid's ends); the filter and the steady state stay those of the design pitch (the filter's
@@ -43,13 +43,14 @@ The law at sample k, from the filter's x_k|k = [x, d]::
 
 with x_s = [r, 0, 0, u_s] and c the past commands (:data:`~twinrotor.controllers.kalman.CHAIN`).
 
-The weights: Quanser's lab design has Q = diag(200, 200, 100, 100) on [theta, psi, theta_dot,
-psi_dot], 50 on the integrals and R = I, a slow loop that rejects little of the paper's
-disturbances (``--set lqr.observer=loop`` with those weights: about 3.4 / 7.8 deg error RMS under
-the sine, never settling). The defaults here are heavier on the angles and lighter on the
-voltages (Q = diag(6500, 16000, 300, 250), 200 on the integrals, R = diag(0.75, 1.8)) with the
-filter's process noise ``lqr.kf_dist_*`` = 0.3, 0.8 N m/s^0.5 and ``lqr.kf_torque_*`` = 0.004,
-0.005 N m s^0.5: chosen on ``--rig quanser`` under the pulse disturbance for the smallest
+The weights are Quanser's by default: Q = diag(200, 200, 100, 100) on [theta, psi, theta_dot,
+psi_dot], 50 on the integrals, R = I, a slow loop that rejects little of the paper's
+disturbances (with ``lqr.observer = loop``: about 3.4 / 7.8 deg error RMS under the sine, never
+settling; the filter's disturbance estimate makes it settle). ``--rig quanser``
+(:mod:`twinrotor.rig`) sets the rig's, heavier on the angles and lighter on the voltages
+(Q = diag(6500, 16000, 300, 250), 200 on the integrals, R = diag(0.75, 1.8)), with the filter's
+process noise ``lqr.kf_dist_*`` = 0.3, 0.8 N m/s^0.5 and ``lqr.kf_torque_*`` = 0.004,
+0.005 N m s^0.5 (the defaults): chosen under the pulse disturbance for the smallest
 disturbance-induced error with at most 5 % of the samples saturated
 (``python scripts/rig_disturbance.py``: the yaw's 15 V limit, of which the pulse alone needs
 about 12.5 V, is what bounds it). ``twinrotor margins --controller lqr-i`` reports the gain, the
@@ -87,34 +88,35 @@ _NK = len(GAIN_STATES)
 _NG = len(SCHEDULE_DEG)
 
 LQR_PARAMS = (
-    Param("lqr.q_theta", 6500.0, "1/rad^2", "LQR state weight, pitch angle (Quanser's lab: 200)",
+    Param("lqr.q_theta", 200.0, "1/rad^2", "LQR state weight, pitch angle (Quanser)",
           lo=0.0, hi=1e6, tunable=True),
-    Param("lqr.q_psi", 16000.0, "1/rad^2", "LQR state weight, yaw angle (Quanser's lab: 200)",
+    Param("lqr.q_psi", 200.0, "1/rad^2", "LQR state weight, yaw angle (Quanser)",
           lo=0.0, hi=1e6, tunable=True),
-    Param("lqr.q_theta_dot", 300.0, "s^2/rad^2", "LQR state weight, pitch rate (Quanser's lab: "
-          "100)", lo=0.0, hi=1e6, tunable=True),
-    Param("lqr.q_psi_dot", 250.0, "s^2/rad^2", "LQR state weight, yaw rate (Quanser's lab: 100)",
+    Param("lqr.q_theta_dot", 100.0, "s^2/rad^2", "LQR state weight, pitch rate (Quanser)",
           lo=0.0, hi=1e6, tunable=True),
-    Param("lqr.q_int_theta", 200.0, "1/(rad^2 s^2)", "LQR weight of the pitch error integral "
-          "(Quanser's lab: 50)", lo=1e-6, hi=1e6, why=_INTEGRAL, tunable=True),
-    Param("lqr.q_int_psi", 200.0, "1/(rad^2 s^2)", "LQR weight of the yaw error integral "
-          "(Quanser's lab: 50)", lo=1e-6, hi=1e6, why=_INTEGRAL, tunable=True),
-    Param("lqr.r_pitch", 0.75, "1/V^2", "LQR input weight, pitch voltage (Quanser's lab: 1)",
+    Param("lqr.q_psi_dot", 100.0, "s^2/rad^2", "LQR state weight, yaw rate (Quanser)",
+          lo=0.0, hi=1e6, tunable=True),
+    Param("lqr.q_int_theta", 50.0, "1/(rad^2 s^2)", "LQR weight of the pitch error integral "
+          "(Quanser)", lo=1e-6, hi=1e6, why=_INTEGRAL, tunable=True),
+    Param("lqr.q_int_psi", 50.0, "1/(rad^2 s^2)", "LQR weight of the yaw error integral "
+          "(Quanser)", lo=1e-6, hi=1e6, why=_INTEGRAL, tunable=True),
+    Param("lqr.r_pitch", 1.0, "1/V^2", "LQR input weight, pitch voltage (Quanser)",
           lo=1e-6, hi=1e6, tunable=True),
-    Param("lqr.r_yaw", 1.8, "1/V^2", "LQR input weight, yaw voltage (Quanser's lab: 1)",
+    Param("lqr.r_yaw", 1.0, "1/V^2", "LQR input weight, yaw voltage (Quanser)",
           lo=1e-6, hi=1e6, tunable=True),
     *axis_params("lqr.r_rate", 0.0, "s^2/V^2", "LQR weight of the command's rate (a roll-off "
-                 "against the encoders' quantisation)", lo=0.0, hi=1e6, tunable=True),
+                 "against the encoders' quantisation)", lo=0.0, hi=1e6, digest_optional=True),
     Param("lqr.int_limit", 5.0, "V", "limit of each integral term (Quanser)", lo=0.0,
           lo_open=True, hi=1e12),
     Param("lqr.anti_windup", "back-calculation", "-", "the integrals while the command "
           "saturates: back-calculation (driven back by the excess, time constant lqr.aw_time) "
-          "or off (the integral-term limit alone)", choices=("back-calculation", "off")),
+          "or off (the integral-term limit alone)", choices=("back-calculation", "off"),
+          digest_optional=True),
     Param("lqr.aw_time", 5.0, "s", "tracking time constant T_t of the back-calculation",
-          lo=1e-6, hi=1e6),
+          lo=1e-6, hi=1e6, digest_optional=True),
     Param("lqr.schedule", "off", "-", "gain scheduling over the measured pitch: off (one design "
           "at lqr.theta_design) or on (designs at -40, -20, 0, 20, 40 deg, interpolated)",
-          choices=("off", "on"), build=True),
+          choices=("off", "on"), build=True, digest_optional=True),
     Param("lqr.theta_design", 0.0, "rad", "pitch of the trim the gain (without the schedule) "
           "and the filter are designed at", lo=-1.5, hi=1.5),
     Param("lqr.k_ff", 1.0, "-", "gravity feed-forward gain (1: Quanser's feed-forward)", lo=0.0,

@@ -5,7 +5,7 @@ The prediction model is the design model of :mod:`twinrotor.controllers.design`:
 of the simulation's own plant step (RK4, with the rotors' thrust lag ``actuator.tau_*`` when
 ``actuator.model = lag``, as under ``--rig quanser`` or an identified configuration) of the
 configuration's nominal plant at the hover trim at ``mpc.theta_design`` (0 rad), composed over
-the MPC's period ``mpc.period`` (10 ms) with the I/O delay (``sim.io_delay``, up to one period:
+the MPC's period ``mpc.period`` (20 ms) with the I/O delay (``sim.io_delay``, up to one period:
 the last command as a state), the pitch gravity feed-forward u_ff = m g l_cm cos(theta) / K_pp
 (eq. 16) inside it (the MPC decides the voltages on top of the feed-forward), and, where
 ``mpc.q_int_*`` weight them, augmented with the integrals of the angle errors,
@@ -16,9 +16,9 @@ samples (``mpc.observer = kalman``): angles, rates, thrust voltages and the inpu
 torques d from the encoders' angles. The steady state the MPC regulates to holds the reference
 against the estimated torques in the nominal plant, u_s = -K^-1 (tau_g(r) + d), x_s = [r, 0,
 0, u_s]: the prediction includes the disturbance, and the tracking is offset-free without
-integral states (their slow mode, which nothing else needs, is left out by default:
-``mpc.q_int_* = 0``). ``mpc.observer = loop`` uses the loop estimator's rates, the thrust of the
-lag model and no disturbance estimate (then weight the integrals).
+integral states (``mpc.q_int_* = 0`` leaves them out, and with them their slow mode, which the
+rig's settings do). ``mpc.observer = loop`` uses the loop estimator's rates, the thrust of the
+lag model and no disturbance estimate (then the integrals make it offset-free).
 
 Each period the MPC solves, in deviation variables about that steady state, the condensed
 quadratic programme::
@@ -27,7 +27,7 @@ quadratic programme::
            max(0, |z| - z_max)^2
     s.t.   -u_max <= u_ff + u_s + du_k <= u_max         (hard: the amplifier limits)
 
-over N = ``mpc.horizon`` samples (15: 0.15 s) with the moves blocked into ``mpc.moves`` (4) blocks
+over N = ``mpc.horizon`` samples (30: 0.6 s) with the moves blocked into ``mpc.moves`` (4) blocks
 of 1, 2, 4, ... samples (the last to the horizon's end), P the discrete Riccati solution of the
 unconstrained problem (so that without active constraints the MPC is the infinite-horizon LQR of
 its blocked moves), and soft rows z: the predicted pitch within +/- ``mpc.theta_limit`` (35 deg,
@@ -35,18 +35,20 @@ inside the 40.5 deg stops) at every one of the N samples of the horizon, and the
 and yaw rates within ``mpc.rate_max_*`` at :data:`N_RATE_POINTS` (3) samples spread over it,
 with the quadratic exterior penalty ``mpc.rho``.
 
-The weights, Q = diag(12000, 5500, 30, 100) on [theta, psi, theta_dot, psi_dot] (none on the
-thrust and the past command), R = diag(0.11, 0.3), the filter's process noise
-``mpc.kf_dist_*`` = 0.85, 0.9 N m/s^0.5, ``mpc.kf_torque_*`` = 0.0005, 0.004 N m s^0.5, the
-10 ms period and the soft penalty rho = 1e4 (stiff enough that the pitch limit holds, the
-constraint study) were chosen on ``--rig quanser`` under the pulse disturbance for the
-smallest disturbance-induced error with a voltage chatter below 0.8 V
-(``python scripts/rig_disturbance.py``); at 20 ms the same search ended at about 0.72 deg of
-yaw error. The horizon with the Riccati terminal weight covers the closed loop's settling of a
-disturbance; the 10 ms period leaves 10 samples of the 1 kHz loop per solve.
+The default weights are Quanser's LQR weights on the angles and rates (those of ``lqr-i``'s lab
+design), heavier integral weights (``mpc.q_int_* = 400``) and lighter voltage weights
+(``mpc.r_* = 0.2``), none on the thrust and the past command; the filter's process noise
+``mpc.kf_dist_*`` = 0.85, 0.9 N m/s^0.5, ``mpc.kf_torque_*`` = 0.0005, 0.004 N m s^0.5.
+``--rig quanser`` (:mod:`twinrotor.rig`) sets the rig's: Q = diag(12000, 5500, 30, 100),
+R = diag(0.11, 0.3), no integral states, a 10 ms period, 15 samples of horizon (0.15 s, with
+the Riccati terminal weight), 12 iterations and rho = 1e4, chosen under the pulse disturbance
+for the smallest disturbance-induced error with a voltage chatter below 0.8 V
+(``python scripts/rig_disturbance.py``; at 20 ms the same search ended at about 0.72 deg of yaw
+error). The soft limits hold with a stiff penalty: the constraint study keeps the pitch within
+its soft limit plus 0.5 deg with rho = 1e5, and the default 1e3 lets it pass by 2 deg.
 
 The solver is an accelerated projected gradient (FISTA) with a fixed number of iterations
-``mpc.iterations`` (12), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
+``mpc.iterations`` (15), step 1/L with L the largest eigenvalue of the penalised Hessian. It starts
 from the better (by the cost) of the unconstrained solution clipped to the limits and the previous
 period's solution shifted by one block (the warm start). Every iterate is projected onto the
 voltage limits, so the command never exceeds them, converged or not; when the fixed-point
@@ -110,37 +112,37 @@ _AUG = PLANT_STATES + chain_names(MPC_PAST) + ("q_theta", "q_psi")
 _NX = len(_AUG)
 
 MPC_PARAMS = (
-    Param("mpc.period", 0.01, "s", "MPC sample period: a multiple of sim.dt; the command is held "
+    Param("mpc.period", 0.02, "s", "MPC sample period: a multiple of sim.dt; the command is held "
           "between samples", lo=0.0, lo_open=True, hi=1.0),
-    Param("mpc.horizon", 15, "-", "prediction horizon (MPC samples)", lo=10, hi=MAX_HORIZON,
+    Param("mpc.horizon", 30, "-", "prediction horizon (MPC samples)", lo=10, hi=MAX_HORIZON,
           integer=True, build=True),
     Param("mpc.moves", 4, "-", "blocked moves per axis (blocks of 1, 2, 4, ... samples)", lo=1,
           hi=MAX_MOVES, integer=True, build=True),
-    Param("mpc.iterations", 12, "-", "fixed iterations of the QP solver per sample (the worst "
+    Param("mpc.iterations", 15, "-", "fixed iterations of the QP solver per sample (the worst "
           "case)", lo=1, hi=500, integer=True, build=True),
-    Param("mpc.q_theta", 12000.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
+    Param("mpc.q_theta", 200.0, "1/rad^2", "state weight, pitch angle error", lo=0.0, hi=1e6,
           tunable=True),
-    Param("mpc.q_psi", 5500.0, "1/rad^2", "state weight, yaw angle error", lo=0.0, hi=1e6,
+    Param("mpc.q_psi", 200.0, "1/rad^2", "state weight, yaw angle error", lo=0.0, hi=1e6,
           tunable=True),
-    Param("mpc.q_theta_dot", 30.0, "s^2/rad^2", "state weight, pitch rate", lo=0.0, hi=1e6,
+    Param("mpc.q_theta_dot", 100.0, "s^2/rad^2", "state weight, pitch rate", lo=0.0, hi=1e6,
           tunable=True),
     Param("mpc.q_psi_dot", 100.0, "s^2/rad^2", "state weight, yaw rate", lo=0.0, hi=1e6,
           tunable=True),
-    Param("mpc.q_int_theta", 0.0, "1/(rad^2 s^2)", "weight of the pitch error integral (0 for "
+    Param("mpc.q_int_theta", 400.0, "1/(rad^2 s^2)", "weight of the pitch error integral (0 for "
           "both: no integral states; the disturbance estimate makes the tracking offset-free)",
-          lo=0.0, hi=1e7),
-    Param("mpc.q_int_psi", 0.0, "1/(rad^2 s^2)", "weight of the yaw error integral (0 for "
-          "both: no integral states)", lo=0.0, hi=1e7),
-    Param("mpc.r_pitch", 0.11, "1/V^2", "input weight, pitch voltage", lo=1e-6, hi=1e6,
+          lo=0.0, hi=1e7, tunable=True),
+    Param("mpc.q_int_psi", 400.0, "1/(rad^2 s^2)", "weight of the yaw error integral (0 for "
+          "both: no integral states)", lo=0.0, hi=1e7, tunable=True),
+    Param("mpc.r_pitch", 0.2, "1/V^2", "input weight, pitch voltage", lo=1e-6, hi=1e6,
           tunable=True),
-    Param("mpc.r_yaw", 0.3, "1/V^2", "input weight, yaw voltage", lo=1e-6, hi=1e6, tunable=True),
+    Param("mpc.r_yaw", 0.2, "1/V^2", "input weight, yaw voltage", lo=1e-6, hi=1e6, tunable=True),
     Param("mpc.theta_limit", math.radians(35.0), "rad", "soft limit of the predicted pitch "
           "(+/-)", lo=0.0, lo_open=True, hi=math.pi / 2),
     Param("mpc.rate_max_pitch", 3.0, "rad/s", "soft limit of the predicted pitch rate (+/-)",
           lo=0.0, lo_open=True, hi=1e3),
     Param("mpc.rate_max_yaw", 3.0, "rad/s", "soft limit of the predicted yaw rate (+/-)",
           lo=0.0, lo_open=True, hi=1e3),
-    Param("mpc.rho", 1e4, "1/rad^2", "weight of the soft limits' quadratic penalty", lo=0.0,
+    Param("mpc.rho", 1e3, "1/rad^2", "weight of the soft limits' quadratic penalty", lo=0.0,
           hi=1e9),
     Param("mpc.int_limit", 10.0, "rad s", "limit of each integral state (+/-)", lo=0.0,
           lo_open=True, hi=1e6),

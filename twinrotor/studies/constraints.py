@@ -30,12 +30,14 @@ __all__ = ["pitch_bandwidth", "same_bandwidth_pid", "ConstraintStudy", "constrai
 #: The study's scenario: a 15 deg pitch square (period 20 s) under the paper's pulses, 40 s.
 SCENARIO = {"ref.kind_pitch": "square", "ref.amplitude_pitch": math.radians(15.0),
             "ref.period_pitch": 20.0, "disturbance.kind": "pulse", "sim.duration": 40.0}
-#: The MPC's settings in the study: a lighter pitch voltage weight and a heavier integral than
-#: the defaults, so that the unconstrained step would overshoot the soft limit (the constraint is
-#: active), and a faster pitch disturbance estimate (the study's sensors are exact, so the filter
-#: need not average out the encoders' quantisation); the PID is then scaled to the same bandwidth.
+#: The MPC's settings in the study: a heavier pitch weight, a lighter pitch voltage weight and a
+#: heavier pitch integral than the defaults, so that the unconstrained step would overshoot the
+#: soft limit (the constraint is active; no yaw integral: the disturbance estimate makes it
+#: offset-free), a faster pitch disturbance estimate (the study's sensors are exact, so the
+#: filter need not average out the encoders' quantisation) and a soft penalty stiff enough to
+#: hold the limit (mpc.rho = 1e5); the PID is then scaled to the same bandwidth.
 STUDY_MPC = {"mpc.q_theta": 2000.0, "mpc.r_pitch": 0.005, "mpc.q_int_theta": 1000.0,
-             "mpc.kf_dist_pitch": 3.0}
+             "mpc.q_int_psi": 0.0, "mpc.kf_dist_pitch": 3.0, "mpc.rho": 1e5}
 #: The name of the study's third run: the same MPC without its pitch limit (how far the
 #: constraint moved the peak).
 UNLIMITED = "mpc, no pitch limit"
