@@ -31,6 +31,7 @@ LONGEST = (
 SLOW = {
     "test_docs": ("test_docs_site",),
     "test_docs_code": ("test_page_code_runs",),
+    "test_design": ("test_rig_pulse_rejection_within_the_bounds",),
     "test_docstrings": ("test_api_examples_run",),
     "test_notebook": ("test_notebook_runs_and_prints_what_direct_calls_give",),
     "test_analysis": (

@@ -223,3 +223,28 @@ def test_back_calculation_keeps_a_saturating_step_from_overshooting():
     assert over["back-calculation"] < 1.0 and runs["back-calculation"].metrics[
         "yaw_settling_time"] < 2.0, over
     assert over["off"] > 5.0, over
+
+
+@pytest.mark.parametrize("name", ["lqr-i", "mpc"])
+def test_rig_pulse_rejection_within_the_bounds(name):
+    """On --rig quanser under the pulse disturbance the disturbance-induced error (RMS over
+    t >= 10 s of the disturbed minus the undisturbed run's angles; numpy on two runs of the
+    compiled loop, and studies.disturbance's figure equal to it, 1e-12) is at most 0.7 deg on
+    each axis with at most 5 % of the samples saturated (the loop's saturation metric; the
+    MPC's command, which it keeps within the limits itself, sits on a limit in under 8 %)."""
+    import twinrotor as tr
+    from twinrotor.studies.disturbance import disturbance_rejection
+
+    cfg = Config.rig("quanser")
+    on = tr.simulate(name, cfg.with_overrides({"disturbance.kind": "pulse"}))
+    off = tr.simulate(name, cfg.with_overrides({"disturbance.kind": "none"}))
+    keep = on.t >= 10.0
+    err = [math.degrees(np.sqrt(np.mean((on[s][keep] - off[s][keep]) ** 2)))
+           for s in ("theta", "psi")]
+    r = disturbance_rejection(name, cfg)
+    np.testing.assert_allclose([math.degrees(r["pitch_dist_error"]),
+                                math.degrees(r["yaw_dist_error"])], err, rtol=1e-12)
+    assert max(err) <= 0.7, err
+    assert max(r["pitch_saturation_fraction"], r["yaw_saturation_fraction"]) <= 0.05
+    assert max(r["pitch_at_limit_fraction"], r["yaw_at_limit_fraction"]) < 0.08
+    assert r["diverged"] is False

@@ -44,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import warnings
 import weakref
 
 import casadi as ca
@@ -262,7 +263,9 @@ def dlqr(A, B, Q, R, N=None):
     import scipy.linalg as sla
 
     N = np.zeros(B.shape) if N is None else N
-    P = sla.solve_discrete_are(A, B, Q, R, s=N)
+    with warnings.catch_warnings():  # a degenerate weight: the caller reports the failure
+        warnings.simplefilter("ignore", RuntimeWarning)
+        P = sla.solve_discrete_are(A, B, Q, R, s=N)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T)
     return K, P
 
@@ -298,7 +301,9 @@ def kalman_gain(model: DesignModel, R, dist, torque):
     Q, Rn = kalman_noise(model, dist, torque), np.asarray(R, float)
     import scipy.linalg as sla
 
-    P = sla.solve_discrete_are(Af.T, Cf.T, Q, Rn)
+    with warnings.catch_warnings():  # a degenerate noise: the caller reports the failure
+        warnings.simplefilter("ignore", RuntimeWarning)
+        P = sla.solve_discrete_are(Af.T, Cf.T, Q, Rn)
     Kf = P @ Cf.T @ np.linalg.inv(Cf @ P @ Cf.T + Rn)
     return Kf, P
 

@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -238,11 +239,17 @@ def _design(model, N, moves, q, r, rho):
          "q_psi": q[5]}
     Q, R = np.diag([w.get(n, 0.0) for n in names]), np.diag(r)
     try:
-        P = sla.solve_discrete_are(Ad, Bd, Q, R)
+        with warnings.catch_warnings():  # a degenerate weight: the failure is reported below
+            warnings.simplefilter("ignore", RuntimeWarning)
+            P = sla.solve_discrete_are(Ad, Bd, Q, R)
     except (ValueError, np.linalg.LinAlgError) as exc:
+        weights = ", ".join(f"mpc.{k} = {x:g}" for k, x in zip(
+            ("q_theta", "q_psi", "q_theta_dot", "q_psi_dot", "q_int_theta", "q_int_psi",
+             "r_pitch", "r_yaw"), tuple(q) + tuple(r)))
         raise TwinrotorInputError(f"the MPC's terminal weight (discrete Riccati equation) has no "
-                                  f"solution for mpc.q_* = {q}, mpc.r_* = {r}: weight the angles "
-                                  f"and their integrals ({type(exc).__name__})") from None
+                                  f"solution for {weights}: weight the angles, and the integrals "
+                                  f"either well above 0 or not at all (0 for both) "
+                                  f"({type(exc).__name__})") from None
     blocks = block_lengths(N, moves)
     n = 2 * moves
     T = np.zeros((2 * N, n))  # du_k = T v
