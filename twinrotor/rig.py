@@ -72,7 +72,7 @@ RIGS = {
         "lqr.r_pitch": 0.75, "lqr.r_yaw": 1.8,
         # mpc
         "mpc.period": 0.01, "mpc.horizon": 15, "mpc.iterations": 12, "mpc.rho": 1e4,
-        "mpc.q_theta": 12000.0, "mpc.q_psi": 5500.0, "mpc.q_theta_dot": 30.0,
+        "mpc.q_theta": 12000.0, "mpc.q_psi": 8800.0, "mpc.q_theta_dot": 30.0,
         "mpc.q_psi_dot": 100.0, "mpc.q_int_theta": 0.0, "mpc.q_int_psi": 0.0,
         "mpc.r_pitch": 0.11, "mpc.r_yaw": 0.3,
     },

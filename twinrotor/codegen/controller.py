@@ -128,7 +128,10 @@ def controller_functions(scheme, config) -> ControllerExport:
     u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
     sat_next = ca.if_else(u_cmd > u_max, 1, 0) - ca.if_else(u_cmd < -u_max, 1, 0)
     z_next = ca.vertcat(c_next, u, sat_next, k + 1)
-    step = ca.Function(f"{_PREFIX}_step_cs", [z, r, y], [ca.cse(z_next), ca.cse(u)],
+    # one common-subexpression pass over both outputs: u and z_next share the step (a pass per
+    # output would write the shared part twice)
+    both = ca.cse(ca.vertcat(z_next, u))
+    step = ca.Function(f"{_PREFIX}_step_cs", [z, r, y], [both[:len(names)], both[len(names):]],
                        ["z", "r", "y"], ["z_next", "u"])
     check_function(step, f"the exported controller of {name}", loop.scheme, dict(loop.build))
     reads_rates = _reads(step, (2, 3))

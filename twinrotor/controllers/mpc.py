@@ -39,7 +39,7 @@ The default weights are Quanser's LQR weights on the angles and rates (those of 
 design), heavier integral weights (``mpc.q_int_* = 400``) and lighter voltage weights
 (``mpc.r_* = 0.2``), none on the thrust and the past command; the filter's process noise
 ``mpc.kf_dist_*`` = 0.85, 0.9 N m/s^0.5, ``mpc.kf_torque_*`` = 0.0005, 0.004 N m s^0.5.
-``--rig quanser`` (:mod:`twinrotor.rig`) sets the rig's: Q = diag(12000, 5500, 30, 100),
+``--rig quanser`` (:mod:`twinrotor.rig`) sets the rig's: Q = diag(12000, 8800, 30, 100),
 R = diag(0.11, 0.3), no integral states, a 10 ms period, 15 samples of horizon (0.15 s, with
 the Riccati terminal weight), 12 iterations and rho = 1e4, chosen under the pulse disturbance
 for the smallest disturbance-induced error with a voltage chatter below 0.8 V
@@ -381,16 +381,19 @@ class MPC(Scheme):
                                "(between the samples: the last one's)"))
 
     def generated_size(self, build):
-        """The solver's operations from its build options: with n = 2 mpc.moves variables, the
-        set-up (the warm starts, their costs, the gradient's constant) about 490 + 150 n + 6 n^2,
-        and each of the ``mpc.iterations`` projected-gradient steps (Mw w + c + Bt clip(z) and
-        the projection) about 30 + 66 n + 2 n^2 (fitted to the built step's count for n = 2 ..
-        12; 5 % added); the horizon does not enter (the QP is condensed)."""
+        """The step's operations from its build options: with n = 2 ``mpc.moves`` variables and
+        nz = ``mpc.horizon`` + 2 :data:`N_RATE_POINTS` soft rows, the set-up (the filter, the
+        steady state, the warm starts and their costs, the gradient's constant) about
+        500 + 85 n + 5 n^2 + 46 nz + 6 nz n, and each of the ``mpc.iterations``
+        projected-gradient steps (Mw w + c + Bt clip(z), z = z0 + Sv w and the projection)
+        1 + 5 n + 2 n^2 + 2 nz + 4 nz n (fitted to the built step's count on the rig for
+        n = 2 .. 12 and horizons of 10 .. 60; 5 % added)."""
         n = 2 * int(build.get("mpc.moves", 4))
+        nz = int(build.get("mpc.horizon", 30)) + 2 * N_RATE_POINTS
         it = int(build.get("mpc.iterations", 15))
-        setup = math.ceil(1.05 * (490 + 150 * n + 6.1 * n * n))
-        per = math.ceil(1.05 * (30 + 66 * n + 2 * n * n))
-        return (Size(setup, driver="mpc.moves"), Size(it * per, driver="mpc.iterations"))
+        setup = math.ceil(1.05 * (500 + 85 * n + 5 * n * n + 46 * nz + 6 * nz * n))
+        per = math.ceil(1.05 * (1 + 5 * n + 2 * n * n + 2 * nz + 4 * nz * n))
+        return (Size(setup, driver="mpc.horizon"), Size(it * per, driver="mpc.iterations"))
 
     def validate(self, config) -> None:
         dt, Ts = config.value("sim.dt"), config.value("mpc.period")
@@ -426,12 +429,17 @@ class MPC(Scheme):
 
     def analysis_config(self, config):
         """The configuration the linear analysis uses: the loop sampled at the MPC's period (its
-        command is held over the period, so the loop is linear time-invariant at that period)."""
-        Ts = float(config.value("mpc.period"))
+        command is held over the period, so the loop is linear time-invariant at that period).
+        An I/O delay of d samples of ``sim.dt`` becomes ceil(d dt / Ts) whole periods there (the
+        analysed loop's delay is at least the run's: a bound, not the exact fraction of a
+        period, which the sampled loop cannot hold)."""
+        Ts, dt = float(config.value("mpc.period")), float(config.value("sim.dt"))
+        m = int(round(Ts / dt))
         # the metrics do not enter the linear analysis; the jerk filter must stay slow beside Ts
         jerk = min(float(config.value("metrics.jerk_bandwidth")), 0.25 / Ts)
         return config.with_overrides({"sim.dt": Ts, "mpc.period": Ts,
-                                      "metrics.jerk_bandwidth": jerk})
+                                      "metrics.jerk_bandwidth": jerk,
+                                      "sim.io_delay": -(-io_delay(config) // m)})
 
     def step(self, ctx):
         Nu = int(ctx.build("mpc.moves"))
