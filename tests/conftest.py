@@ -31,6 +31,7 @@ LONGEST = (
 SLOW = {
     "test_docs": ("test_docs_site",),
     "test_docs_code": ("test_page_code_runs",),
+    "test_design": ("test_rig_pulse_rejection_within_the_bounds",),
     "test_docstrings": ("test_api_examples_run",),
     "test_notebook": ("test_notebook_runs_and_prints_what_direct_calls_give",),
     "test_analysis": (
@@ -45,7 +46,7 @@ SLOW = {
     ),
     "test_baselines": (
         "test_baselines_run_and_settle",
-        "test_lqr_gain_equals_control_lqr_on_a_typed_linearisation",
+        "test_margins_reports_the_lqr_design",
         "test_rls_inertia_estimate_converges_to_the_true_effective_inertia",
     ),
     "test_cli": (
@@ -89,6 +90,7 @@ SLOW = {
     "test_export": (
         "test_exported_controller_matches_simulate_on_the_rig",
         "test_exported_controller_without_rig_and_command_torque",
+        "test_exported_model_based_controllers_with_their_filters_and_the_io_delay",
     ),
     "test_fuzz": (
         "test_compare_one_scheme_without_draws_end_to_end",

@@ -412,6 +412,17 @@ def print_report(r):
             print("  " + " ".join(f"{v:10.4g}" for v in row))
         print(f"  weights Q = {d['weights']['Q']}, R = {d['weights']['R']}; horizon "
               f"{d['horizon']} samples in blocks {d['blocks']}")
+    d = r.get("design", {})
+    if "design_model" in d:
+        m = d["design_model"]
+        print(f"design model: {m['built_from']}; states {', '.join(m['states'])}"
+              + (f", and {m['past_commands']} past command(s) (I/O delay)" if m["past_commands"]
+                 else ""))
+    if "kalman_state" in d:
+        print(f"Kalman filter on {', '.join(d['kalman_state'])} from the measured angles; "
+              "steady-state gain (rows the states, columns pitch, yaw):")
+        for name, row in zip(d["kalman_state"], d["kalman_gain"]):
+            print(f"  {name:14s}" + " ".join(f"{v:10.4g}" for v in row))
     if r.get("schedule"):
         print("gain schedule: the margins at each trim of its grid (the scheduled gains held there)")
         print(f"  {'trim [deg]':>10s} {'pitch PM [deg]':>15s} {'GM [dB]':>8s} {'wc [rad/s]':>11s} "
