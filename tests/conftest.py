@@ -6,6 +6,7 @@ import pytest
 
 #: Tests of 15 s or more on a 2-core machine, longest first.
 LONGEST = (
+    "test_every_built_in_scheme_has_a_feasible_tuning",
     "test_page_code_runs",
     "test_reproduce_quick_writes_report",
     "test_docs_site",
@@ -65,7 +66,8 @@ SLOW = {
     "test_compare": (
         "test_compare_refuses_bad_input",
         "test_compare_report_and_rows",
-        "test_equal_effort_tuning_held_out_set_and_disturbance_error",
+        "test_equal_effort_tuning_held_out_set_and_the_score",
+        "test_report_tables_use_one_angle_unit_and_unsettled_runs_are_no_time",
     ),
     "test_rt": (
         "test_sil_command_lockstep_10_s_equals_simulate",
@@ -199,8 +201,13 @@ SLOW = {
     ),
     "test_tune": (
         "test_a_search_that_meets_no_constraint_fails_and_writes_no_result",
+        "test_every_built_in_scheme_has_a_feasible_tuning",
         "test_objective_and_cli_refusals",
         "test_tune_pid_afc_lowers_the_objective_and_simulate_agrees",
+        "test_tuned_file_bound_and_hint_for_a_controller_file",
+    ),
+    "test_robustness": (
+        "test_margin_spread_nominal_and_three_draws_by_independent_computation",
     ),
     "test_whole": (
         "test_single_file_follows_the_directory_rule",

@@ -54,3 +54,26 @@ def disturbance_signal(kind, k, dt, p, seed_state):
                 for s in draws]
         return np.array([vals[int(ki) // n_hold] for ki in k])
     return np.zeros_like(t)
+
+
+def typed_eqs_7_8(x, u, d, P):
+    """Equations (7)-(8) of the paper, typed independently, with d added to the generalised
+    forces: the state derivative of x = [theta, psi, theta_dot, psi_dot] (SI)."""
+    th, ps, thd, psd = x
+    m, l, g = P.m_h, P.l_cm, P.g
+    delta = m * l**2 * psd**2 * math.sin(th) * math.cos(th)
+    beta = m * g * l * math.cos(th)
+    gamma = 2 * m * l**2 * math.sin(th) * math.cos(th) * thd * psd
+    thdd = (P.K_pp * u[0] + P.K_py * u[1] + d[0] - P.D_p * thd - delta - beta) / (P.J_p + m * l**2)
+    psdd = (P.K_yp * u[0] + P.K_yy * u[1] + d[1] - P.D_y * psd + gamma) / (
+        P.J_y + m * l**2 * math.cos(th) ** 2)
+    return np.array([thd, psd, thdd, psdd])
+
+
+def rk4(f, x, h):
+    """One classical Runge-Kutta step of x' = f(x)."""
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)

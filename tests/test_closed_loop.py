@@ -128,6 +128,19 @@ def test_online_metrics_match_offline_reference():
             assert got["jerk_rms"] == pytest.approx(np.sqrt(np.mean(jerk**2)), rel=1e-9)
             e_end = r - float(tr[sig][-1])  # the error at the last logged sample
             assert got["steady_state_error"] == pytest.approx(abs(e_end), rel=1e-9, abs=1e-15)
+            band = tr.config.sim.settle_band * abs(r)
+            assert got["settle_rms"] == pytest.approx(abs(e_end) / band, rel=1e-9, abs=1e-12)
+
+
+def test_settle_rms_over_the_final_window():
+    """settle_rms with sim.sse_window = 1 s of a 3 s run: the RMS of r - y over the samples with
+    t >= 2 s (numpy on the logged angles) in units of the 2 % band of the 20 deg step (1e-9)."""
+    tr = simulate("pid", _cfg("sim.sse_window=1", duration=3))
+    for axis, sig, r in (("pitch", "theta", tr.config.sim.ref_pitch),
+                         ("yaw", "psi", tr.config.sim.ref_yaw)):
+        e = r - tr[sig][tr.t >= 2.0 - 1e-9]
+        want = np.sqrt(np.mean(e ** 2)) / (0.02 * abs(r))
+        assert tr.metrics[f"{axis}_settle_rms"] == pytest.approx(want, rel=1e-9)
 
 
 def test_jerk_torque_rate_form_equals_third_derivative():

@@ -37,14 +37,15 @@ def _refused_in_one_line(proc):
 
 
 def test_tune_a_billion_draws_refused_before_any_run(tmp_path, monkeypatch):
-    """``tune --draws 1000000000``: exit 2, one line giving 72 points (12 x PID's 6 gains) x
-    5 x (1 + 1e9) scenarios x 30,000 samples; nothing written. In the library the scenarios
-    are never built and the loop never runs (both replaced by functions that fail)."""
+    """``tune --draws 1000000000``: exit 2, one line giving 36 points (6 x PID's 6 gains) x
+    6 x (1 + 1e9) scenarios (5 disturbed runs and the undisturbed one) x 30,000 samples; nothing
+    written. In the library the scenarios are never built and the loop never runs (both replaced
+    by functions that fail)."""
     out = tmp_path / "t"
     proc = _cli("tune", "--controller", "pid", "--budget", "1", "--draws", "1000000000",
                 "--out", out, cwd=tmp_path)
     line = _refused_in_one_line(proc)
-    scenarios = 12 * 6 * 5 * (1 + 10 ** 9)  # sine, pulse, 3 random seeds; nominal + draws
+    scenarios = 6 * 6 * 6 * (1 + 10 ** 9)  # none, sine, pulse, 3 random seeds; nominal + draws
     assert f"{scenarios:.3g} scenarios x 30,000 samples = {scenarios * 30000:.3g}" in line, line
     assert not out.exists() and not (tmp_path / "tune").exists()
 
@@ -53,7 +54,7 @@ def test_tune_a_billion_draws_refused_before_any_run(tmp_path, monkeypatch):
     def never(*a, **k):
         raise AssertionError("ran although the work is over the limit")
 
-    monkeypatch.setattr(tune_mod, "_scenarios", never)
+    monkeypatch.setattr(tune_mod, "scenarios", never)
     monkeypatch.setattr(tune_mod, "_Evaluator", never)
     with pytest.raises(TwinrotorInputError, match="exceeds the limit"):
         tune_mod.tune_gains("pid", draws=10 ** 9, spread=(("m_h", 0.1),), budget=1.0)

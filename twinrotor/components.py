@@ -75,6 +75,9 @@ class Param:
         their choice). Parameters read only through :class:`Derived` entries set it False.
     tunable : bool
         A gain that ``twinrotor tune`` may optimise.
+    tune_range : (float, float), optional
+        The factors of its starting value that ``twinrotor tune`` searches between (log-uniform;
+        default :data:`twinrotor.tune.RANGE`, 0.25-4), inside ``lo`` and ``hi``.
     why : str
         Why the bounds are what they are (said when a value is refused).
 
@@ -101,6 +104,7 @@ class Param:
     vector: bool = True
     tunable: bool = False
     why: str = ""
+    tune_range: tuple | None = None
 
     def __post_init__(self):
         if "." not in self.key:

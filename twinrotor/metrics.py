@@ -12,7 +12,9 @@ reference from y0 to r at t = 0, step size S = r - y0 and error e = r - y:
 - **overshoot** (%): 100 max(0, max_t sign(S) (y - y0) - |S|) / |S|; **peak time** (s): the first
   time of that maximum;
 - **steady-state error** (rad): |e| at the final sample, or its mean over the final
-  ``sim.sse_window`` seconds;
+  ``sim.sse_window`` seconds; **settle_rms** (-): the RMS of e over that final stretch in units
+  of the settling band ``sim.settle_band`` |S| (1 at the band's edge): how far the run is from
+  settled, graded (a tuning's constraint, :mod:`twinrotor.tune`);
 - **body jerk** (eq. 12), the rate of change of the angular acceleration alpha_k of the plant at
   sample k (the model's right-hand side with the voltages and disturbance held over the sample),
   i.e. of the sum of torques over the inertia. With ``metrics.jerk_bandwidth`` = 0 it is the
@@ -266,27 +268,46 @@ class Peak(Metric):
 class SteadyStateError(Metric):
     name = "steady_state_error"
     reference = "step"
-    description = "|e| at the end of the run (or its mean over sim.sse_window)"
+    description = "|e| at the end of the run (or its mean over sim.sse_window), and its RMS in band widths"
     outputs = (Output("steady_state_error", "rad", "|e| at the final sample, or its mean over "
-                      "the final sim.sse_window seconds"),)
+                      "the final sim.sse_window seconds"),
+               MetricOutput("settle_rms", "-", "RMS of e over the final sim.sse_window seconds "
+                            "(|e| at the final sample when 0) over the settling band "
+                            "sim.settle_band |S|: 1 at the band's edge (NaN: no step)",
+                            optional=True))
     state = (State("sse_sum", "rad", "sum of |e| in the final window"),
+             State("sse_sq", "rad^2", "sum of e^2 in the final window"),
              State("sse_n", "-", "samples in the final window"))
 
     def update(self, a, s):
         T, win = s.param("sim.duration"), s.param("sim.sse_window")
         last = s.t >= T - ca.fmax(win, s.dt) - 0.5 * s.dt
         return {"sse_sum": a["sse_sum"] + ca.if_else(last, ca.fabs(s.e), 0),
+                "sse_sq": a["sse_sq"] + ca.if_else(last, s.e * s.e, 0),
                 "sse_n": a["sse_n"] + ca.if_else(last, 1, 0)}
 
     def finalize(self, a, run):
-        return {"steady_state_error": float(a["sse_sum"] / a["sse_n"]) if a["sse_n"] > 0 else math.nan}
+        n = a["sse_n"]
+        try:
+            band = run.p("sim.settle_band") * abs(run.S)
+        except KeyError:  # records of arrays that name no band
+            band = 0.0
+        rms = math.sqrt(a["sse_sq"] / n) if n > 0 else math.nan
+        return {"steady_state_error": float(a["sse_sum"] / n) if n > 0 else math.nan,
+                "settle_rms": float(rms / band) if band > 0 and n > 0 else math.nan}
 
 
 def _jerk_filter(config) -> tuple:
     """Exact zero-order-hold discretisation at ``sim.dt`` of the 2nd-order Butterworth low-pass
     of ``metrics.jerk_bandwidth`` (Hz) in state-space form q = [a_f, j_f], j_f = d a_f / dt:
     ``(phi11, phi12, phi21, phi22, gamma1, gamma2)`` (zeros when the bandwidth is 0)."""
-    bw, dt = config.value("metrics.jerk_bandwidth"), config.value("sim.dt")
+    return _jerk_coefficients(float(config.value("metrics.jerk_bandwidth")),
+                              float(config.value("sim.dt")))
+
+
+@functools.lru_cache(maxsize=256)
+def _jerk_coefficients(bw, dt):
+    """:func:`_jerk_filter` of a bandwidth and a period (one matrix exponential per pair)."""
     if not bw > 0:
         return (0.0,) * 6
     from scipy.linalg import expm

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["RIGS", "rig_overrides"]
+__all__ = ["RIGS", "rig_overrides", "MEASUREMENT", "measurement_overrides", "measurement_text"]
 
 #: ``{name: overrides}`` of the named rigs.
 RIGS = {
@@ -62,6 +62,65 @@ RIGS = {
         "sim.io_delay": 1,
     },
 }
+
+
+#: The measurement chain that ``twinrotor compare`` and ``twinrotor tune`` put every scheme
+#: through by default (``--ideal-sensors``: none, the paper's exact state): the rig's
+#: quadrature encoders (4096 counts/rev on pitch, 8192 on yaw: a quantum of 0.0879 / 0.0439 deg,
+#: a quantisation error of q / sqrt(12) = 0.0254 / 0.0127 deg RMS while the angle moves; no
+#: analogue noise is added: an optical encoder has none), one rate and acceleration estimator
+#: for every scheme that reads the loop's (Quanser's second-order differentiating filter of the
+#: encoder angle at 20 Hz, zeta 0.85, :mod:`twinrotor.controllers.estimators`), the PID's
+#: derivative from that filtered rate (the derivative filter), and no torque sensor (the AFC's
+#: T' is K_nom times its own previous command). A scheme with an estimator of its own
+#: (:attr:`twinrotor.controllers.base.Scheme.own_estimator`) reads the same encoders.
+MEASUREMENT = {
+    "sensor.model": "encoder",
+    "sensor.counts_pitch": 4096,
+    "sensor.counts_yaw": 8192,
+    "sensor.noise_pitch": 0.0,
+    "sensor.noise_yaw": 0.0,
+    "sensor.bias_pitch": 0.0,
+    "sensor.bias_yaw": 0.0,
+    "est.kind": "quanser",
+    "est.bandwidth": 20.0,
+    "est.zeta": 0.85,
+    "pid.derivative": "estimate",
+    "afc.torque": "command",
+}
+
+
+def measurement_overrides(config=None) -> dict:
+    """The overrides of :data:`MEASUREMENT` that ``config`` does not set itself (a key the
+    configuration overrides, from a file, ``--set`` or a named configuration, keeps its value)."""
+    own = config.overrides() if config is not None else {}
+    return {k: v for k, v in MEASUREMENT.items() if k not in own}
+
+
+def measurement_text(config) -> str:
+    """One line: the measurement chain ``config`` runs (sensors, estimator, torque)."""
+    v = config.value
+    if v("sensor.model") == "encoder":
+        q = [360.0 / v(f"sensor.counts_{a}") for a in ("pitch", "yaw")]
+        noise = [v(f"sensor.noise_{a}") for a in ("pitch", "yaw")]
+        sens = (f"encoders of {v('sensor.counts_pitch'):g} / {v('sensor.counts_yaw'):g} counts/rev "
+                f"(quantum {q[0]:.4g} / {q[1]:.4g} deg)" +
+                (f", white noise {noise[0]:g} / {noise[1]:g} rad" if any(noise) else
+                 ", no added noise"))
+    else:
+        sens = "ideal angles (no quantisation, no noise)"
+    kind = v("est.kind")
+    est = {"exact": "the exact rates (an idealisation)",
+           "difference": "backward differences of the measured angle",
+           "quanser": f"Quanser's differentiating filter at {v('est.bandwidth'):g} Hz "
+                      f"(zeta {v('est.zeta'):g})",
+           "observer": f"an alpha-beta-gamma observer at {v('est.bandwidth'):g} Hz"}[kind]
+    torque = {"true": "a torque sensor (an idealisation)",
+              "command": "K_nom times the previous command (no torque sensor)",
+              "model": "K_nom times the command through a model of the rotor lag"}[
+        v("afc.torque")]
+    return (f"sensors: {sens}; rates and accelerations: {est}; PID derivative: "
+            f"{v('pid.derivative')}; the AFC's torque T': {torque}")
 
 
 def rig_overrides(name: str) -> dict:

@@ -53,7 +53,8 @@ from twinrotor.model.timing import delay_names
 from twinrotor.params import Config
 
 __all__ = ["CONTROLLER_INPUTS", "jacobians", "trim", "linearize", "at_operating_point",
-           "discrete_plant", "torque_sensor", "command_delay", "now_measurement", "OperatingPoint",
+           "discrete_plant", "torque_sensor", "command_delay", "command_memory",
+           "now_measurement", "OperatingPoint",
            "operating_point", "ControllerModel", "controller_model"]
 
 #: Inputs of every discrete controller model: references, measured state, measured torques of the
@@ -235,11 +236,13 @@ def _lag_jacobians() -> ca.Function:
                         ca.jacobian(xa_next, d)])
 
 
-def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES, delayed: bool = False) -> ct.StateSpace:
+def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES, delayed: bool = False,
+                  memory: bool = True) -> ct.StateSpace:
     """The loop's torque measurement T'_k (:meth:`ClosedLoop.torque_measurement`) and the
     voltages of the previous sample, linearised: state the voltages of the previous sample,
     inputs the plant's voltages (and, with a rotor lag, its thrust states), outputs the measured
-    torques (N m) and ``uprev_*`` (V).
+    torques (N m) and, with ``memory``, ``uprev_*`` (V; else :func:`command_memory` supplies
+    them, on the controller's side of a break at the plant input).
 
     ``delayed`` (a loop with an I/O delay): the state is the voltage the plant held
     (``u_plant_*``) and the second pair of outputs is ``vprev_*``: the controller's previous
@@ -249,15 +252,26 @@ def torque_sensor(loop, P, dt: float, inputs=INPUT_NAMES, delayed: bool = False)
     Cu, Cv = (np.array(ca.Function("dtau", [u, v], [ca.jacobian(tau, a)])(np.zeros(2), np.zeros(2)))
               for a in (u, v))
     ins = list(inputs) + (list(THRUST_NAMES) if loop.lag else [])
-    D = np.vstack([np.zeros((2, 2)), np.zeros((2, 2))])
+    second = (("vprev_theta", "vprev_psi") if delayed else _UPREV) if (memory or delayed) else ()
+    rows = 2 + len(second)
+    D = np.zeros((rows, 2))
     if loop.lag:
-        D = np.hstack([D, np.vstack([Cv, np.zeros((2, 2))])])
+        D = np.hstack([D, np.vstack([Cv, np.zeros((rows - 2, 2))])])
+    C = np.vstack([Cu, np.eye(2)]) if second else Cu
     states = ["u_plant_theta", "u_plant_psi"] if delayed else ["u_prev_theta", "u_prev_psi"]
-    return ct.ss(np.zeros((2, 2)), np.hstack([np.eye(2), np.zeros((2, len(ins) - 2))]),
-                 np.vstack([Cu, np.eye(2)]), D, dt,
-                 states=states, inputs=ins,
-                 outputs=list(_TORQUES + (("vprev_theta", "vprev_psi") if delayed else _UPREV)),
-                 name="sensor")
+    return ct.ss(np.zeros((2, 2)), np.hstack([np.eye(2), np.zeros((2, len(ins) - 2))]), C, D, dt,
+                 states=states, inputs=ins, outputs=list(_TORQUES + tuple(second)), name="sensor")
+
+
+def command_memory(dt: float) -> ct.StateSpace:
+    """The controller's own command of the previous sample, ``uprev_*`` (V), from its outputs
+    ``u_theta, u_psi``: what a scheme's step reads as ``ctx.u_prev`` (the AFC's T' with
+    ``afc.torque`` = command or model, an observer's input), on the controller's side of a break
+    at the plant input; the torque sensor's T' (``afc.torque`` = true) measures the plant's side.
+    (With an I/O delay :func:`command_delay` supplies it.)"""
+    return ct.ss(np.zeros((2, 2)), np.eye(2), np.eye(2), np.zeros((2, 2)), dt,
+                 states=["u_cmd_prev_theta", "u_cmd_prev_psi"], inputs=list(INPUT_NAMES),
+                 outputs=list(_UPREV), name="memory")
 
 
 def command_delay(delay: int, dt: float) -> ct.StateSpace:
@@ -386,19 +400,14 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
     config = resolve_scheme(controller).analysis_config(config)
     op = operating_point(controller, config, theta0, holds)
     loop, P, h, c0 = op.loop, op.P, op.h, op.c0
-    y0, r0, tau0, tau_now0, f = op.y0, op.r0, op.tau0, op.tau_now0, op.f
+    y0, r0, tau0, tau_now0 = op.y0, op.r0, op.tau0, op.tau_now0
     offsets, holds_meta = op.offsets, op.holds_meta
     V = Layout(CONTROLLER_INPUTS[:-1])  # the signal inputs: r, y, tau
-    c, vin = ca.SX.sym("c", len(c0)), ca.SX.sym("v", len(V))
-    c_next, u, _ = f(c, V.sub(vin, STATE_NAMES), V.sub(vin, _REFS), V.sub(vin, _TORQUES),
-                     np.zeros(2), 0.0, P, 0.0, V.sub(vin, _ALPHA_NOW), V.sub(vin, _TAU_NOW),
-                     V.sub(vin, _UPREV), np.zeros(4), h)
-    J = ca.Function("ctrl_jac", [c, vin], [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
-                                           ca.jacobian(u, c), ca.jacobian(u, vin)])
+    J = _controller_jacobian(loop, len(h))
     v0 = V.pack(dict(zip(_REFS, r0)) | dict(zip(STATE_NAMES, y0)) | dict(zip(_TORQUES, tau0))
                 | dict(zip(_ALPHA_NOW, np.zeros(2))) | dict(zip(_TAU_NOW, tau_now0))
                 | dict(zip(_UPREV, op.u0)))
-    cn, uo, A, B, C, D = (np.array(m) for m in J(c0, v0))
+    cn, uo, A, B, C, D = (np.array(m) for m in J(c0, v0, P, h))
     cn, uo = cn.ravel(), uo.ravel()
     keep = [i for i, n in enumerate(loop.c.names) if n not in loop.frozen]
     b = cn - A @ c0 - B @ v0
@@ -411,6 +420,23 @@ def controller_model(controller, config: Config, theta0: float = 0.0, holds=None
             if not name.startswith("state.")}
     frozen = {n: float(c0[i]) for i, n in enumerate(loop.c.names) if n in loop.frozen}
     return ControllerModel(ss, held, frozen)
+
+
+@functools.lru_cache(maxsize=64)
+def _controller_jacobian(loop, n_held):
+    """``ctrl_jac(c, v, P, h) -> (c_next, u, dc/dc, dc/dv, du/dc, du/dv)`` of ``loop``'s analysis
+    step (signal inputs ``v`` as :data:`CONTROLLER_INPUTS` without ``one``), built once per loop:
+    each operating point (a tuning's every candidate) is then one numeric call."""
+    f = loop.controller_analysis()[0]
+    V = Layout(CONTROLLER_INPUTS[:-1])
+    c, vin = ca.SX.sym("c", len(loop.c)), ca.SX.sym("v", len(V))
+    P, h = ca.SX.sym("P", len(loop.P)), ca.SX.sym("h", n_held)
+    c_next, u, _ = f(c, V.sub(vin, STATE_NAMES), V.sub(vin, _REFS), V.sub(vin, _TORQUES),
+                     np.zeros(2), 0.0, P, 0.0, V.sub(vin, _ALPHA_NOW), V.sub(vin, _TAU_NOW),
+                     V.sub(vin, _UPREV), np.zeros(4), h)
+    return ca.Function("ctrl_jac", [c, vin, P, h],
+                       [c_next, u, ca.jacobian(c_next, c), ca.jacobian(c_next, vin),
+                        ca.jacobian(u, c), ca.jacobian(u, vin)])
 
 
 # ------------------------------------------------------------------------------------------------

@@ -5,9 +5,13 @@
 step, each linearised at the operating point. The loop is broken at the plant input (the actuator
 voltage) of one axis; the loop transfer function L(z) is minus the transfer from a voltage
 injected there to the controller's output on that axis, with the other axis' loop closed
-(default: loop-at-a-time margins of the running two-axis system) or open. The torque sensor
-(T' = K u of the previous sample) belongs to the plant side of the break: it measures the voltage
-the plant receives.
+(default: loop-at-a-time margins of the running two-axis system) or open. Where the AFC's
+measured torque comes from decides which side of the break it is on: the torque sensor
+(``afc.torque = true``: T' = K u of the previous sample, measured) belongs to the plant side, it
+measures the voltage the plant receives; the controller's own previous command (``ctx.u_prev``:
+the AFC's T' with ``afc.torque = command`` or ``model``, an observer's input) belongs to the
+controller's side, it is what the controller sent. The two give the same closed loop and
+different loop transfer functions (``twinrotor margins`` states which one it analyses).
 
 The feed-forward supplies the pitch gravity torque through u_theta only, so it also puts the cross
 torque K_yp u_ff on yaw. The yaw PID's integral must cancel it (with PID the step responses contain
@@ -19,13 +23,14 @@ feed-forward's voltages.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import control as ct
 import numpy as np
 
 from twinrotor.analysis.linearize import (
-    at_operating_point, command_delay, controller_model, discrete_plant, linearize,
-    now_measurement, torque_sensor, trim,
+    at_operating_point, command_delay, command_memory, controller_model, discrete_plant,
+    linearize, now_measurement, torque_sensor, trim,
 )
 from twinrotor.analysis.margins import disk_margin_mimo, margins
 from twinrotor.closed_loop import closed_loop
@@ -35,12 +40,17 @@ from twinrotor.metrics import by_axis, step_response_metrics
 from twinrotor.model.derive import DISTURBANCE_NAMES, INPUT_NAMES, STATE_NAMES
 from twinrotor.params import Config
 
-__all__ = ["AXES", "LoopModel", "loop_model", "loop_transfer", "LoopAnalysis", "analyze_loops",
+__all__ = ["AXES", "NOISE_INPUTS", "LoopBlocks", "LoopModel", "loop_blocks", "sensitivity_system",
+           "loop_model", "loop_transfer", "LoopAnalysis", "analyze_loops",
            "StepComparison", "step_comparison"]
 
 #: The two loops, in the order of the signals.
 AXES = ("pitch", "yaw")
 _REFS = ("r_theta", "r_psi")
+#: Inputs of :func:`sensitivity_system`: voltages added at the plant inputs (V) and noise on the
+#: measured pitch and yaw (rad).
+_DU = ("du_theta", "du_psi")
+NOISE_INPUTS = ("n_theta", "n_psi")
 
 
 @dataclasses.dataclass
@@ -81,6 +91,8 @@ class LoopModel:
         With a delay, the loop broken at both plant inputs and returned at the controller's
         output (before the chain): ``broken`` = z^-d ``broken_u``; :func:`loop_transfer` reduces
         it and puts the pure delay after the reduction.
+    blocks : LoopBlocks
+        The linearised blocks the loop is made of (:func:`loop_blocks`).
     """
 
     controller: str
@@ -97,6 +109,12 @@ class LoopModel:
     frozen: dict
     io_delay: int = 0
     broken_u: ct.StateSpace | None = None
+    blocks: "LoopBlocks | None" = None
+
+    @functools.cached_property
+    def sensitivity(self) -> ct.StateSpace | None:
+        """:func:`sensitivity_system` of the loop's blocks (None for a zero-delay AFC)."""
+        return None if self.blocks is None else sensitivity_system(self.blocks)
 
     @property
     def ratio(self) -> np.ndarray | None:
@@ -124,6 +142,8 @@ class LoopModel:
                            else f"x.{rest}"]
             elif block in ("sensor", "io"):  # the voltages of the previous samples
                 x0[i] = z0[f"loop.{rest}"] if f"loop.{rest}" in z0 else z0[f"io.{rest}"]
+            elif block == "memory":  # the same applied voltages, the controller's copy
+                x0[i] = z0[f"loop.u_prev_{rest[len('u_cmd_prev_'):]}"]
             elif block == "ctrl":
                 x0[i] = z0[f"c.{rest}"]
             else:  # pragma: no cover - the blocks are the three above
@@ -154,31 +174,14 @@ def loop_model(config: Config | None = None, controller="pid", theta0: float = 0
     -------
     LoopModel
     """
-    scheme = resolve_scheme(controller)
-    config = at_operating_point(scheme.analysis_config(config or Config()), theta0, step)
-    scheme.validate(config)
-    true = config.true_plant()
-    dt = config.value("sim.dt")
-    u0 = trim(true, theta0)
-    trim(config.plant, theta0)  # the controller's model must be able to hold it too
-    loop = closed_loop(scheme, config)
-    lag = None
-    if loop.lag:
-        v = config.value
-        lag = ((v("actuator.tau_pitch"), v("actuator.tau_yaw")),
-               (v("actuator.deadzone_pitch"), v("actuator.deadzone_yaw")))
-    plant_d = discrete_plant(true, theta0, dt, lag)
-    P = loop.vector(config)
-    cm = controller_model(scheme, config, theta0, holds)
+    b = loop_blocks(config, controller, theta0, step, holds)
+    scheme, config, loop, dt, true, P = b.scheme, b.config, b.loop, b.dt, b.true, b.P
+    plant_d, cm = b.plant, b.ctrl
     ctrl = cm.ss
-    if loop.n_substeps > 1:
-        raise TwinrotorInputError(
-            f"{scheme.name} with afc.substeps = {loop.n_substeps} is periodic within a sample: its "
-            "margins are not those of one loop transfer function; its stability and IN/J range "
-            "come from the sample map (twinrotor.analysis.afc_stability.sample_inertia_range)")
     # broken at the plant inputs: the plant (and what measures it) sees v, the controller makes u
     plant_v = _renamed_inputs(plant_d, {"u_theta": "v_theta", "u_psi": "v_psi"})
-    blocks_v = [plant_v, torque_sensor(loop, P, dt, ("v_theta", "v_psi")), ctrl]
+    blocks_v = [plant_v, torque_sensor(loop, P, dt, ("v_theta", "v_psi"), memory=False),
+                b.memory, ctrl]
     if loop.uses_now:  # a zero-delay AFC measures this sample's acceleration and torque: feedthrough
         blocks_v.append(_renamed_inputs(now_measurement(true, theta0, dt),
                                         {"u_theta": "v_theta", "u_psi": "v_psi"}))
@@ -227,9 +230,99 @@ def loop_model(config: Config | None = None, controller="pid", theta0: float = 0
                          outputs=["ret_theta", "ret_psi"], states=list(gu.state_labels),
                          name="L_u")
     IN = cm.held.get("afc.IN")
-    return LoopModel(scheme.name, config, float(theta0), dt, u0, linearize(true, theta0), closed,
-                     broken, None if IN is None else np.asarray(IN, float), true.inertia(theta0),
-                     cm.held, cm.frozen, loop.io_delay, broken_u)
+    return LoopModel(scheme.name, config, float(theta0), dt, b.u0, linearize(true, theta0),
+                     closed, broken, None if IN is None else np.asarray(IN, float),
+                     true.inertia(theta0), cm.held, cm.frozen, loop.io_delay, broken_u, b)
+
+
+@dataclasses.dataclass
+class LoopBlocks:
+    """The linearised blocks of one scheme's loop at one operating point (:func:`loop_blocks`):
+    ``plant`` (:func:`discrete_plant` of the true plant), ``sensor`` (:func:`torque_sensor`:
+    the measured torques, on the plant's side of a break at the plant input), ``memory``
+    (:func:`command_memory`: the controller's own previous command, on its side), ``ctrl``
+    (:func:`controller_model`), with the ``scheme``, the ``config`` at the operating point, the
+    ``loop``, its parameter vector ``P``, ``dt``, the ``true`` plant, the trim ``u0`` and
+    ``theta0``."""
+
+    scheme: object
+    config: Config
+    loop: object
+    P: np.ndarray
+    dt: float
+    true: object
+    u0: np.ndarray
+    theta0: float
+    plant: ct.StateSpace
+    sensor: ct.StateSpace
+    memory: ct.StateSpace
+    ctrl: object
+
+
+def loop_blocks(config: Config | None = None, controller="pid", theta0: float = 0.0,
+                step=None, holds=None) -> LoopBlocks:
+    """The blocks :func:`loop_model` interconnects (its parameters; the same refusals)."""
+    scheme = resolve_scheme(controller)
+    config = at_operating_point(scheme.analysis_config(config or Config()), theta0, step)
+    scheme.validate(config)
+    true = config.true_plant()
+    dt = config.value("sim.dt")
+    u0 = trim(true, theta0)
+    trim(config.plant, theta0)  # the controller's model must be able to hold it too
+    loop = closed_loop(scheme, config)
+    lag = None
+    if loop.lag:
+        v = config.value
+        lag = ((v("actuator.tau_pitch"), v("actuator.tau_yaw")),
+               (v("actuator.deadzone_pitch"), v("actuator.deadzone_yaw")))
+    if loop.n_substeps > 1:
+        raise TwinrotorInputError(
+            f"{scheme.name} with afc.substeps = {loop.n_substeps} is periodic within a sample: its "
+            "margins are not those of one loop transfer function; its stability and IN/J range "
+            "come from the sample map (twinrotor.analysis.afc_stability.sample_inertia_range)")
+    P = loop.vector(config)
+    return LoopBlocks(scheme, config, loop, P, dt, true, u0, float(theta0),
+                      discrete_plant(true, theta0, dt, lag),
+                      torque_sensor(loop, P, dt, memory=False), command_memory(dt),
+                      controller_model(scheme, config, theta0, holds))
+
+
+def sensitivity_system(blocks: LoopBlocks) -> ct.StateSpace | None:
+    """The closed loop seen from the two places robustness is measured: inputs ``du_theta,
+    du_psi`` (V, added to the voltages the plant and its torque sensor receive) and ``n_theta,
+    n_psi`` (rad, added to the angles the controller reads, before the loop's estimator: the
+    measurement noise); outputs the voltages that reach the plant from the loop, ``ud_theta,
+    ud_psi`` (the commands, through the I/O delay's chain when there is one), then the
+    controller's voltages ``u_theta, u_psi`` (V).
+
+    With H its response, the input sensitivity is (I + L)^-1 = I + H[ud, du] (L the two-axis
+    return ratio broken at the plant inputs; its diagonal entry i is 1 / (1 + L_i) of the loop
+    of axis i broken with the other closed, :func:`loop_transfer`) and the noise-to-control
+    transfer K S is H[u, n]. Its states are the closed loop's. None for a zero-delay AFC (an
+    algebraic loop: a bound, not a controller)."""
+    loop, dt = blocks.loop, blocks.dt
+    if loop.uses_now:
+        return None
+    ins = list(_DU + NOISE_INPUTS)
+    if loop.io_delay:
+        plant = _renamed_inputs(blocks.plant, {"u_theta": "ud_theta", "u_psi": "ud_psi"})
+        sensor = torque_sensor(loop, blocks.P, dt, ("ud_theta", "ud_psi"), delayed=True)
+        return ct.interconnect(
+            [plant, sensor, blocks.ctrl.ss, command_delay(loop.io_delay, dt)],
+            inplist=[["plant.ud_theta", "sensor.ud_theta"], ["plant.ud_psi", "sensor.ud_psi"],
+                     "ctrl.theta", "ctrl.psi"], inputs=ins,
+            outlist=["io.ud_theta", "io.ud_psi", "ctrl.u_theta", "ctrl.u_psi"],
+            outputs=["ud_theta", "ud_psi", "u_theta", "u_psi"],
+            name=f"sensitivity_{blocks.scheme.name}", check_unused=False)
+    sys = ct.interconnect(
+        [blocks.plant, blocks.sensor, blocks.memory, blocks.ctrl.ss],
+        inplist=[["plant.u_theta", "sensor.u_theta"], ["plant.u_psi", "sensor.u_psi"],
+                 "ctrl.theta", "ctrl.psi"], inputs=ins,
+        outlist=["ctrl.u_theta", "ctrl.u_psi"], outputs=["u_theta", "u_psi"], check_unused=False)
+    return ct.ss(sys.A, sys.B, np.vstack([sys.C, sys.C]), np.vstack([sys.D, sys.D]), dt,
+                 states=list(sys.state_labels), inputs=ins,
+                 outputs=["ud_theta", "ud_psi", "u_theta", "u_psi"],
+                 name=f"sensitivity_{blocks.scheme.name}")
 
 
 def loop_transfer(model: LoopModel, axis: str, other: str = "closed") -> ct.StateSpace:
@@ -269,11 +362,11 @@ def loop_transfer(model: LoopModel, axis: str, other: str = "closed") -> ct.Stat
             K = _delay(d, model.dt) * K
         L = ct.feedback(L, K, sign=-1)
     Li = ct.ss(L.A, L.B[:, [i]], L.C[[i], :], L.D[[i]][:, [i]], model.dt)
+    # the states no path reaches or leaves (the controller's copy of its command for a scheme
+    # that does not read it, the other axis' integrators) removed exactly, then the staircase
+    Li = _minreal(_structural(Li))
     if d:
-        Li = _minreal(_structural(Li))
         Li = ct.series(Li, _delay(d, model.dt, 1))
-    else:
-        Li = _minreal(Li)
     return ct.ss(Li.A, Li.B, Li.C, Li.D, model.dt, inputs=[INPUT_NAMES[i]],
                  outputs=[f"ret_{STATE_NAMES[i]}"], name=f"L_{axis}")
 

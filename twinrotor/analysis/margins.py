@@ -3,8 +3,8 @@ sensitivity, the two-axis disk margin and the closed-loop poles.
 
 For a discrete loop the frequency is omega in (0, pi/dt] rad/s and L is evaluated at
 z = exp(j omega dt); gain and phase margins are those of the Nyquist plot of L(exp(j omega dt))
-against -1 (:func:`control.stability_margins`, applied to the frequency response evaluated from
-the state space), with the Nyquist criterion counting open-loop poles outside the unit circle
+against -1 (as :func:`control.stability_margins` finds them on the frequency response evaluated
+from the state space), with the Nyquist criterion counting open-loop poles outside the unit circle
 (by more than :data:`POLE_TOL`; a cluster of poles within :data:`CLUSTER_TOL` is judged by its
 mean);
 closed-loop stability means every pole strictly inside it.
@@ -13,8 +13,9 @@ Note on python-control: ``control.margin(L)`` / ``control.stability_margins(L)``
 discrete loop *object* converts it to a transfer function first; with poles clustered near
 z = 1 at dt = 1 ms that conversion loses every digit (for the PID-AFC loop it reports a phase
 margin of -42 deg at 794 rad/s where the loop has 63.8 deg at 32.6 rad/s). :func:`margins`
-passes the frequency response (magnitude, phase, omega) instead, which is what to do when
-calling python-control directly on an exported loop (:func:`twinrotor.analysis.loop_transfer`).
+works on the frequency response evaluated from the state space instead (passing magnitude,
+phase and omega to :func:`control.stability_margins` is what to do when calling python-control
+directly on an exported loop, :func:`twinrotor.analysis.loop_transfer`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ import warnings
 import control as ct
 import numpy as np
 
-__all__ = ["Margins", "POLE_TOL", "frequency_grid", "margins", "disk_margin_mimo"]
+__all__ = ["Margins", "POLE_TOL", "Response", "frequency_grid", "margins", "refine_peak",
+           "disk_margin_mimo"]
 
 #: A pole within this distance of the stability boundary (| |z| - 1 | for a discrete loop, |Re s|
 #: in 1/s for a continuous one) is on it: marginal, neither stable nor unstable. At dt = 1 ms,
@@ -121,9 +123,12 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     -------
     Margins
 
-    Classical margins come from :func:`control.stability_margins` (all crossings, ``returnall``)
-    applied to the frequency response of ``L`` on ``omega`` (default :func:`frequency_grid`, 4000
-    log-spaced points up to the Nyquist frequency), computed from the state space;
+    The frequency response of ``L`` is evaluated from the state space (:class:`Response`) on
+    ``omega`` (default :func:`frequency_grid`, 4000 log-spaced points up to the Nyquist
+    frequency). Classical margins: every crossing of the grid (arg L = -180 deg where L is on the
+    negative real axis, |L| = 1) is located by Brent's method on the exact L, as
+    :func:`control.stability_margins` (``returnall``) locates them on an interpolation of the
+    grid, with the same definitions of the gain margin 1/|L| and the phase margin;
     each gain-margin candidate g = 1/|L| at a phase crossover is confirmed as a stability
     boundary by the closed-loop poles of k L at k = g (1 -/+ delta): stable on one side and unstable
     on the other, each by more than :data:`POLE_TOL` from the boundary, at the first of
@@ -131,8 +136,10 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     ``POLE_TOL`` of the boundary (a phase hovering at -180 deg, which round-off splits into a
     crossing on some machines) is therefore no margin. The reported upper and lower gain margins
     are the edges of the interval of stable gains that contains k = 1, whatever the open loop's
-    stability: a stable open loop can be conditionally stable and have a lower margin. Disk margins come from :func:`control.disk_margins` and the peak sensitivity
-    max |1/(1 + L)| from the same grid. If the nominal closed loop is
+    stability: a stable open loop can be conditionally stable and have a lower margin. The disk
+    margin is :func:`control.disk_margins`' balanced one (skew 0), 1 / max |S - 1/2| with
+    S = 1/(1 + L), and the peak sensitivity Ms = max |S|; each maximum is refined between the grid
+    points around it (:func:`refine_peak`). If the nominal closed loop is
     unstable, every margin is None with the reason.
     """
     dt = L.dt if L.isdtime() else None
@@ -153,18 +160,15 @@ def margins(L, axis: str = "", omega=None) -> Margins:
     # The margins are found on the frequency response evaluated from the state space (solves at
     # z = exp(j w dt)): converting a discrete loop with poles clustered near z = 1 to a transfer
     # function, as stability_margins does for an LTI argument, loses every digit at dt = 1 ms.
-    H = ct.frequency_response(L, omega).complex.ravel()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        gm, pm, sm, wpc, wgc, wms = ct.stability_margins(
-            (np.abs(H), np.degrees(np.unwrap(np.angle(H))), omega), returnall=True)
-    gm, pm, wpc, wgc = (np.atleast_1d(np.asarray(a, float)) for a in (gm, pm, wpc, wgc))
+    resp = Response(L)
+    H = resp(omega)[:, 0, 0]
+    gm, pm, wpc, wgc = _crossings(resp, H, omega)
     if dt:
         # a real loop's phase at the Nyquist frequency (z = -1) is 0 or -180 deg exactly: a
         # crossing that ends the grid, which the search between grid points does not see
         with warnings.catch_warnings():  # z = -1 is the Nyquist frequency itself, not above it
             warnings.simplefilter("ignore")
-            L_nyq = complex(np.asarray(L(-1.0)).ravel()[0])
+            L_nyq = complex(resp.at_z(-1.0)[0, 0])
         w_nyq = math.pi / dt
         if (L_nyq.real < 0 and abs(L_nyq.imag) <= 1e-9 * abs(L_nyq)
                 and not np.any(np.isclose(wpc, w_nyq, rtol=1e-6))):
@@ -206,15 +210,20 @@ def margins(L, axis: str = "", omega=None) -> Margins:
         pm_deg = w_gc = None
         reasons["phase_margin_deg"] = reasons["gain_crossover_rad_s"] = (
             "infinite: |L| never crosses 1 on the frequency axis")
-    dm, dgm, dpm = ct.disk_margins(L, omega, skew=0.0)
+    # balanced disk margin (skew 0): 1 / max |S - 1/2| (control.disk_margins' definition),
+    # and Ms = max |S|; each maximum refined between the grid points around it
+    S = 1.0 / (1.0 + H)
+    one = lambda w: 1.0 / (1.0 + resp.at(w)[0, 0])  # noqa: E731
+    d_max, _ = refine_peak(lambda w: abs(one(w) - 0.5), omega, np.abs(S - 0.5))
+    dm = 1.0 / d_max
+    dgm, dpm = _disk_gain_phase(dm, 0.0)
     dm, dgm, dpm = (_finite_or_none(v) for v in (dm, dgm, dpm))
     for key, v in (("disk_gain_margin_db", dgm), ("disk_phase_margin_deg", dpm)):
         if v is None:
             reasons[key] = "infinite: the disk contains every gain (phase) change"
-    S = 1.0 / (1.0 + H)
-    iS = int(np.argmax(np.abs(S)))
-    return Margins(axis, gm_db, gm_lo_db, pm_deg, w_gc, w_pc, dm, dgm, dpm,
-                   float(abs(S[iS])), float(omega[iS]), n_unst, True, reasons)
+    ms, w_ms = refine_peak(lambda w: abs(one(w)), omega, np.abs(S))
+    return Margins(axis, gm_db, gm_lo_db, pm_deg, w_gc, w_pc, dm, dgm, dpm, float(ms),
+                   float(w_ms), n_unst, True, reasons)
 
 
 def disk_margin_mimo(L, omega=None, skew: float = 0.0) -> dict:
@@ -236,7 +245,7 @@ def disk_margin_mimo(L, omega=None, skew: float = 0.0) -> dict:
     """
     dt = L.dt if L.isdtime() else None
     omega = frequency_grid(dt) if omega is None else np.asarray(omega, float)
-    H = np.moveaxis(ct.frequency_response(L, omega).complex, -1, 0)  # (N, 2, 2)
+    H = Response(L)(omega)  # (N, 2, 2)
     M = np.linalg.inv(np.eye(2) + H) + 0.5 * (skew - 1.0) * np.eye(2)
     try:
         from slycot import ab13md  # noqa: F401
@@ -255,6 +264,136 @@ def disk_margin_mimo(L, omega=None, skew: float = 0.0) -> dict:
     return {"disk_margin": float(dm), "disk_gain_margin_db": _finite_or_none(dgm),
             "disk_phase_margin_deg": _finite_or_none(dpm), "frequency_rad_s": float(omega[iw]),
             "method": method, "mu_upper": float(mu_up), "mu_lower": _mu_lower(M[iw])}
+
+
+class Response:
+    """The frequency response of a state-space system, evaluated from its matrices.
+
+    ``Response(sys)(omega)`` is H(exp(j omega dt)) (discrete) or H(j omega) (continuous) at every
+    frequency, shape (N, outputs, inputs): the system is brought to upper Hessenberg form once
+    (an orthogonal similarity, :func:`scipy.linalg.hessenberg`) and (z I - H) x = Q^T B is solved
+    at all frequencies at once by Gaussian elimination with partial pivoting, vectorised across
+    them (the Hessenberg method of Laub 1981: O(n^2) per frequency instead of O(n^3)).
+    :meth:`at` evaluates one frequency with a dense solve (for root finding and peaks).
+    """
+
+    def __init__(self, sys):
+        from scipy.linalg import hessenberg
+
+        self.dt = sys.dt if sys.isdtime() else None
+        A, B = np.asarray(sys.A, float), np.asarray(sys.B, float)
+        self.C, self.D = np.asarray(sys.C, float), np.asarray(sys.D, float)
+        self.A, self.B = A, B
+        if A.shape[0]:
+            self.Hm, Q = hessenberg(A, calc_q=True)
+            self.QB, self.CQ = Q.T @ B, self.C @ Q
+        else:
+            self.Hm, self.QB, self.CQ = A, B, self.C
+
+    def point(self, w):
+        """z = exp(j w dt), or s = j w."""
+        w = np.asarray(w, float)
+        return np.exp(1j * w * self.dt) if self.dt else 1j * w
+
+    def __call__(self, omega) -> np.ndarray:
+        z = self.point(np.atleast_1d(np.asarray(omega, float)))
+        n, m = self.QB.shape
+        if n == 0:
+            return np.broadcast_to(self.D, (z.size, *self.D.shape)).astype(complex)
+        out = np.empty((z.size, *self.D.shape), complex)
+        for lo in range(0, z.size, 2048):  # bounded memory: N x n x (n + m) at a time
+            zz = z[lo:lo + 2048]
+            W = np.empty((zz.size, n, n + m), complex)
+            W[:, :, :n] = -self.Hm
+            W[:, np.arange(n), np.arange(n)] += zz[:, None]
+            W[:, :, n:] = self.QB
+            for k in range(n - 1):  # eliminate the subdiagonal, pivoting between rows k, k+1
+                swap = np.abs(W[:, k + 1, k]) > np.abs(W[:, k, k])
+                if swap.any():
+                    top = W[swap, k, k:].copy()
+                    W[swap, k, k:] = W[swap, k + 1, k:]
+                    W[swap, k + 1, k:] = top
+                f = W[:, k + 1, k] / W[:, k, k]
+                W[:, k + 1, k:] -= f[:, None] * W[:, k, k:]
+            X = np.empty((zz.size, n, m), complex)
+            for k in range(n - 1, -1, -1):
+                acc = W[:, k, n:] - np.einsum("ij,ijk->ik", W[:, k, k + 1:n], X[:, k + 1:, :])
+                X[:, k, :] = acc / W[:, k, k][:, None]
+            out[lo:lo + zz.size] = np.einsum("ij,njk->nik", self.CQ, X) + self.D
+        return out
+
+    def at(self, w) -> np.ndarray:
+        """H at one frequency ``w`` (rad/s), (outputs, inputs)."""
+        return self.at_z(complex(self.point(float(w))))
+
+    def at_z(self, z) -> np.ndarray:
+        """H at one point ``z`` of the complex plane (z, or s for a continuous system)."""
+        n = self.A.shape[0]
+        if n == 0:
+            return self.D.astype(complex)
+        return self.C @ np.linalg.solve(z * np.eye(n) - self.A, self.B) + self.D
+
+
+def refine_peak(f, omega, values, candidates: int = 3):
+    """The largest value of the positive function ``f(w)`` and where: its grid ``values`` (on
+    ``omega``) locate the ``candidates`` largest local maxima, each then refined between its
+    neighbouring grid points (bounded Brent search on log w, 1e-12 in log w), so the value does
+    not depend on the grid's spacing for a peak the grid sees. Returns ``(value, w)`` with w the
+    grid frequency of the peak found: a maximum's location is ill-conditioned (round-off of
+    relative size e in f moves it by about sqrt(e)), its value is not."""
+    from scipy.optimize import minimize_scalar
+
+    v = np.asarray(values, float)
+    n = v.size
+    if n < 3:
+        i = int(np.argmax(v))
+        return float(v[i]), float(omega[i])
+    inner = np.nonzero((v[1:-1] >= v[:-2]) & (v[1:-1] >= v[2:]))[0] + 1
+    ends = [i for i, j in ((0, 1), (n - 1, n - 2)) if v[i] >= v[j]]
+    idx = sorted(set(inner.tolist()) | set(ends), key=lambda i: -v[i])[:candidates]
+    best_v, best_w = float(v[idx[0]]), float(omega[idx[0]])
+    lw = np.log(omega)
+    for i in idx:
+        a, b = lw[max(i - 1, 0)], lw[min(i + 1, n - 1)]
+        if not b > a:
+            continue
+        r = minimize_scalar(lambda x: -f(math.exp(x)), bounds=(a, b), method="bounded",
+                            options={"xatol": 1e-12})
+        if -r.fun > best_v:
+            best_v, best_w = float(-r.fun), float(omega[i])
+    return best_v, best_w
+
+
+def _crossings(resp, H, omega):
+    """Every phase crossover (arg L = -180 deg) and gain crossover (|L| = 1) of the SISO response
+    ``H`` on ``omega``, each located between grid points by Brent's method on the exact L (as
+    :func:`control.stability_margins` finds them on an interpolation of the grid): ``(gain
+    margins, phase margins (deg), phase crossovers, gain crossovers)``."""
+    from scipy.optimize import brentq
+
+    one = lambda w: complex(resp.at(w)[0, 0])  # noqa: E731
+    arg = lambda w: float(np.angle(-one(w)))  # noqa: E731
+    mod = lambda w: abs(one(w)) - 1.0  # noqa: E731
+    def roots(f, idx):
+        out = []
+        for i in idx:  # the exact L decides: a change of sign the grid's rounding made is none
+            a, b = omega[i], omega[i + 1]
+            fa, fb = f(a), f(b)
+            if fa == 0.0:
+                out.append(a)
+            elif fa * fb < 0.0:
+                out.append(brentq(f, a, b, xtol=1e-14))
+        return np.array(out)
+
+    a = np.angle(-H)
+    idx = np.nonzero(np.diff(np.sign(a)))[0]
+    idx = idx[H[idx].real <= 0]  # a sign change of arg(-L) where L is on the negative real axis
+    w180 = roots(arg, idx)
+    wc = roots(mod, np.nonzero(np.diff(np.sign(np.abs(H) - 1.0)))[0])
+    with np.errstate(all="ignore"):  # |L| = 0 is fine: an infinite margin
+        gm = np.array([1.0 / abs(one(w)) for w in w180])
+    pm = np.array([np.remainder(np.angle(one(w), deg=True), 360.0) - 180.0 for w in wc])
+    return gm, pm, w180, wc
 
 
 # ------------------------------------------------------------------------------------------------

@@ -29,7 +29,7 @@ from twinrotor.result import json_safe
 
 __all__ = ["margins_report", "print_report", "report_figures", "bode_figure", "loop_phase_deg",
            "json_safe", "timing_text", "jitter_monte_carlo", "DT_TABLE", "DELAY_TABLE",
-           "JITTER_RUNS"]
+           "JITTER_RUNS", "afc_break_text", "print_spread", "spread_figure"]
 
 #: Sampling periods (s) of the AFC stability table.
 DT_TABLE = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
@@ -125,6 +125,7 @@ def margins_report(controller, config=None, *, theta0: float = 0.0, other: str =
         report["step"] = {"nonlinear_diverged": cmp_.metrics_nonlinear["diverged"],
                           "saturation_fraction": list(cmp_.saturation_fraction)}
     if afc.has_afc(controller, cfg):
+        report["run"] = {"afc_break": afc_break_text(cfg)}
         im = afc.inertia_model(cfg, theta0, controller)
         ranges = {a: afc.inertia_ratio_range(cfg, theta0, a, model=im) for a in afc.RATIO_AXES}
         extras["ranges"] = ranges
@@ -165,13 +166,15 @@ def margins_report(controller, config=None, *, theta0: float = 0.0, other: str =
     s = cfg.sim
     delay = int(cfg.value("sim.io_delay"))
     report["run"] = {
+        **report.get("run", {}),
         "controller": model.controller, "theta0_deg": math.degrees(theta0), "dt_s": s.dt,
         "other_axis": other, "trim_voltages_v": [float(v) for v in model.u0],
         "operating_point": _operating_point_text(config, theta0),
         "step_deg": [math.degrees(s.ref_pitch - s.theta0), math.degrees(s.ref_yaw - s.psi0)],
         "model": ("discrete loop at dt: the RK4 step of the true plant and the scheme's own "
-                  "controller step, each linearised (ca.jacobian) at the trim; torque sensor one "
-                  "sample old; loop broken at the plant input"
+                  "controller step, each linearised (ca.jacobian) at the trim; loop broken at the "
+                  "plant input: the torque sensor (one sample old) on the plant's side, the "
+                  "controller's own previous command on its side"
                   + (f"; the I/O delay of {delay} sample{'s' if delay > 1 else ''} as z^-{delay} "
                      "states of the commands (exact: the plant holds u_{k-" + str(delay) + "}), on "
                      "the controller's side of the break" if delay else "")),
@@ -258,6 +261,17 @@ def _delay_effect(delay, rr, rr0) -> str:
     return (f"with sim.io_delay = {delay} sample{'s' if delay > 1 else ''} the stable IN/J_true "
             f"(both axes) is {_fmt_range(rr.as_list())}: {how} {_fmt_range(rr0.as_list())} without "
             "the delay")
+def afc_break_text(config) -> str:
+    """Where the AFC's measured torque T' sits relative to a break at the plant input, for the
+    configuration's ``afc.torque``."""
+    src = config.value("afc.torque")
+    if src == "true":
+        return ("afc.torque = true: T' from a torque sensor, measured on the plant's side of the "
+                "break (--afc-torque command analyses T' from the controller's own command)")
+    return (f"afc.torque = {src}: T' from the controller's own previous command"
+            + (" through its model of the rotor lag" if src == "model" else "")
+            + ", on the controller's side of the break (--afc-torque true analyses a torque "
+              "sensor's loop; the closed loops are the same, the loop transfer functions not)")
 
 
 def _operating_point_text(config, theta0):
@@ -348,6 +362,8 @@ def print_report(r):
     tm = run.get("timing")
     if tm:
         print(f"timing: I/O delay {tm['io_delay']}; jitter {tm['jitter']}")
+    if run.get("afc_break"):
+        print(f"AFC break point: {run['afc_break']}")
     op = run.get("operating_point")
     if op:
         print(f"operating point: {op['what']}")
@@ -631,3 +647,73 @@ def report_figures(report, extras, outdir):
             b.legend(fontsize=8)
         paths.append(save_figure(fig, outdir / f"{tag}_afc_ratio.png"))
     return paths
+
+
+# ------------------------------------------------------------------------------------------------
+# margins over a spread of plants (twinrotor margins --draws)
+def print_spread(sp):
+    """Print the summary of a :class:`~twinrotor.analysis.robustness.MarginSpread`."""
+    from twinrotor.analysis.robustness import SPREAD_QUANTITIES
+
+    st = sp["settings"]
+    rng = st["pitch_range_deg"]
+    print(f"over {st['draws']} Monte-Carlo plants (mc seed {st['mc_seed']}; "
+          + ", ".join(f"{k} +/-{100 * v:g} %" for k, v in st["spread"].items())
+          + (f"; pitch uniform in [{rng[0]:g}, {rng[1]:g}] deg" if rng else
+             f"; pitch {st['theta0_deg']:g} deg") + "): "
+          f"{100 * sp['summary']['unstable_fraction']:.3g} % unstable, spectral radius worst "
+          f"{sp['summary']['spectral_radius']['worst']:.6f}")
+    print(f"{'':28s} {'nominal':>9s} {'worst':>9s} {'5th pct':>9s} {'median':>9s}   "
+          "(Ms: worst = largest, 95th pct)")
+    for ax in ("pitch", "yaw"):
+        for key, unit, what, worse in SPREAD_QUANTITIES:
+            s = sp["summary"][ax][key]
+            pct = s["p5"] if worse == "low" else s["p95"]
+            print(f"{ax + ' ' + what + ' [' + unit + ']':28s} {_fmt(sp['nominal'][ax][key]):>9s} "
+                  f"{_fmt(s['worst']):>9s} {_fmt(pct):>9s} {_fmt(s['median']):>9s}")
+
+
+def spread_figure(sp, path):
+    """Empirical CDFs of the margins over the Monte-Carlo plants (a JSON-ready
+    :meth:`MarginSpread.as_dict`), per axis and quantity, the nominal loop's value dashed;
+    an unstable plant at a margin of 0, an infinite margin counted in the panel's note."""
+    from twinrotor.analysis.robustness import SPREAD_QUANTITIES
+    from twinrotor.viz.plots import plt, save_figure
+
+    n = len(SPREAD_QUANTITIES)
+    fig, axes = plt.subplots(2, n + 1, figsize=(3.3 * (n + 1), 6.4), squeeze=False,
+                             layout="constrained")
+    draws = sp["draws"]
+    for i, ax_name in enumerate(("pitch", "yaw")):
+        for j, (key, unit, what, _) in enumerate(SPREAD_QUANTITIES):
+            a = axes[i, j]
+            vals = [(0.0 if key != "peak_sensitivity" else math.inf) if not d["stable"] else
+                    (math.inf if d[ax_name][key] is None else d[ax_name][key]) for d in draws]
+            fin = np.sort([v for v in vals if math.isfinite(v)])
+            if fin.size:
+                a.step(fin, np.arange(1, fin.size + 1) / len(vals), where="post", lw=1.4)
+            nom = sp["nominal"][ax_name][key]
+            if nom is not None:
+                a.axvline(nom, color="k", ls="--", lw=0.9, label="nominal")
+            inf = len(vals) - fin.size
+            a.set_title(f"{ax_name}: {what}" + (f" ({inf} infinite)" if inf else ""), fontsize=9)
+            a.set_xlabel(f"{what} ({unit})")
+            a.set_ylabel("fraction of the plants")
+            a.set_ylim(0, 1.02)
+            a.grid(alpha=0.3)
+        axes[i, n].axis("off")
+    a = axes[0, n]
+    a.axis("on")
+    rho = np.sort([d["spectral_radius"] for d in draws])
+    a.step(rho, np.arange(1, rho.size + 1) / rho.size, where="post", lw=1.4)
+    a.axvline(sp["nominal"]["spectral_radius"], color="k", ls="--", lw=0.9)
+    a.axvline(1.0, color="r", ls=":", lw=0.9)
+    a.set_title("spectral radius (dotted: 1, unstable beyond)", fontsize=9)
+    a.set_xlabel("largest |closed-loop pole| (-)")
+    a.set_ylabel("fraction of the plants")
+    a.grid(alpha=0.3)
+    st = sp["settings"]
+    fig.suptitle(f"Margins of {sp['controller']} over {st['draws']} Monte-Carlo plants "
+                 f"(dashed: the nominal plant), loop broken at each plant input, other axis "
+                 f"{st['other_axis']}", fontsize=10)
+    return save_figure(fig, path)

@@ -14,7 +14,7 @@ __all__ = [
     'EXIT_INTERNAL', 'debug_flag', 'Parser', 'load_user_files', 'check_environment',
     'showwarning', 'run_command', 'decoder_errors', 'fail', 'CONTROLLER_HELP', 'plugin_arg', 'force_arg', 'out_dir',
     'config_arg', 'choice', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
-    'out_file', 'input_paths', 'log_args', 'log_notes',
+    'out_file', 'input_paths', 'log_args', 'log_notes', 'protocol_args', 'protocol_of',
 ]
 
 #: Exit status of an internal error (a bug in twinrotor, not refused input); 2 is refused input,
@@ -274,3 +274,47 @@ def input_paths(args) -> tuple:
             if isinstance(item, str) and item:
                 out.extend(split(item) if name == "controller" else [item])
     return tuple(Path(p) for p in out if Path(p).is_file())
+
+
+def protocol_args(p):
+    """The arguments of the tuning protocol (:class:`twinrotor.engines.tune.Protocol`): the
+    measurement chain and the robustness bounds, shared by ``tune`` and ``compare``."""
+    from twinrotor.engines.tune import MAX_MS, MAX_NOISE_GAIN, MIN_DISK_MARGIN
+
+    p.add_argument("--ideal-sensors", action="store_true",
+                   help="no common measurement chain: the configuration's own sensors (the "
+                        "defaults' exact angles and rates, the paper's idealisation) instead "
+                        "of the rig's encoders and one 20 Hz rate filter for every scheme")
+    p.add_argument("--max-ms", default=None, metavar="MS",
+                   help=f"largest peak sensitivity of either loop (default {MAX_MS:g}; 'inf': none)")
+    p.add_argument("--min-disk-margin", default=None, metavar="ALPHA",
+                   help=f"smallest balanced disk margin of either loop (default "
+                        f"{MIN_DISK_MARGIN:g}; 0: none)")
+    p.add_argument("--max-noise-gain", default=None, metavar="V/RAD",
+                   help=f"largest noise-to-control gain ||K S||inf, V/rad (default "
+                        f"{MAX_NOISE_GAIN:,.0f}; 'inf': none)")
+
+
+def protocol_of(args):
+    """The :class:`twinrotor.engines.tune.Protocol` of :func:`protocol_args`' arguments."""
+    import math
+
+    from twinrotor.engines.tune import MAX_MS, MAX_NOISE_GAIN, MIN_DISK_MARGIN, Protocol
+
+    def bound(text, flag, default, none_at):
+        if text is None:
+            return default
+        try:
+            v = float(text)
+        except ValueError:
+            raise TwinrotorInputError(f"{flag} {text!r}: not a number ('inf' or 0: no bound)") from None
+        if math.isnan(v):
+            raise TwinrotorInputError(f"{flag} {text!r}: not a number")
+        return None if v == none_at else v
+
+    return Protocol(sensors=not args.ideal_sensors,
+                    max_ms=bound(args.max_ms, "--max-ms", MAX_MS, math.inf),
+                    min_disk_margin=bound(args.min_disk_margin, "--min-disk-margin",
+                                          MIN_DISK_MARGIN, 0.0),
+                    max_noise_gain=bound(args.max_noise_gain, "--max-noise-gain", MAX_NOISE_GAIN,
+                                         math.inf))

@@ -5,7 +5,8 @@ from __future__ import annotations
 import sys
 
 from twinrotor.cli.common import (
-    config_arg, force_arg, out_dir, plugin_arg, split_pair, spread_needs_draws,
+    config_arg, force_arg, out_dir, plugin_arg, protocol_args, protocol_of, split_pair,
+    spread_needs_draws,
 )
 from twinrotor.errors import TwinrotorInputError
 
@@ -16,9 +17,14 @@ def add_parser(sub):
     """Add the ``compare`` command to the subparsers ``sub``."""
     p = sub.add_parser("compare", help="every registered scheme under the same tests, nominal "
                        "and Monte-Carlo plants, ranked; the AFC against a disturbance observer",
-                       description="Settling, overshoot, IAE/ITAE, error RMS, effort, chatter, "
-                                   "jerk, saturation and the share of stable, settled runs, mean "
-                                   "+/- sd; writes DIR/compare.md and its figures.")
+                       description="Every scheme through the rig's encoders and one rate filter "
+                                   "(--ideal-sensors: the exact state), held to the same "
+                                   "robustness bounds; optionally tuned first with the same "
+                                   "effort per parameter on the score it is ranked by (the "
+                                   "disturbance-induced error). Score, margins over the plants, "
+                                   "settling, overshoot, IAE/ITAE, effort, chatter, jerk, "
+                                   "saturation and the share of stable, settled runs, mean +/- "
+                                   "sd; writes DIR/compare.md and its figures.")
     p.add_argument("--out", default="reports/compare", metavar="DIR",
                    help="report directory (default reports/compare)")
     force_arg(p)
@@ -30,9 +36,12 @@ def add_parser(sub):
                    help="comma-separated schemes (default: every registered one)")
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--no-dob-study", action="store_true", help="skip the AFC/DOB study")
-    p.add_argument("--tune", type=int, default=None, metavar="N",
-                   help="tune every scheme first with the same optimiser, N evaluations and the "
-                        "training set, and rank the tuned results on the held-out set")
+    p.add_argument("--tune", type=int, default=None, nargs="?", const=150, metavar="N",
+                   help="tune every scheme first with the same optimiser, N evaluations per "
+                        "tuned parameter (N / 6 generations of 6 points per parameter; --tune "
+                        "alone: 150, 25 generations), the training set and the protocol, and rank "
+                        "the tuned results on the held-out set")
+    protocol_args(p)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable)")
     config_arg(p)
@@ -71,12 +80,14 @@ def run(args) -> int:
     from twinrotor.studies.compare import compare_work
     from twinrotor.components import SCHEMES
 
+    protocol = protocol_of(args)
     compare_work(schemes or SCHEMES.names(), args.draws, config, not args.no_dob_study,
                  args.tune)  # before --out
     out = owner.create()
     res = compare_schemes(schemes, config, draws=args.draws, spread=spread, workers=args.workers,
                           rig=args.rig, dob=not args.no_dob_study, tune=args.tune,
-                  progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+                          protocol=protocol,
+                          progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     path = write_report(res, out)
     from twinrotor.studies.compare import headline
 

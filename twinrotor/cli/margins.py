@@ -7,13 +7,14 @@ import math
 
 from twinrotor.cli.common import (
     CONTROLLER_HELP, base_config, choice, config_arg, force_arg, out_dir, plugin_arg,
+    split_pair,
 )
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["add_parser", "run", "PLOT_FILES"]
 
 #: The names ``margins --plot DIR`` writes (:class:`twinrotor.outdir.OutputDir`).
-PLOT_FILES = ("*_bode.png", "*_nyquist.png", "*_step.png", "*_afc_ratio.png")
+PLOT_FILES = ("*_bode.png", "*_nyquist.png", "*_step.png", "*_afc_ratio.png", "margins_spread.png")
 
 
 def add_parser(sub):
@@ -38,9 +39,25 @@ def add_parser(sub):
                    help="duration of the step comparison (s, default sim.duration)")
     p.add_argument("--quick", action="store_true",
                    help="skip the nonlinear step and the sampling-period table")
+    p.add_argument("--afc-torque", default=None, type=choice(("true", "command", "model"),
+                                                               "afc-torque"),
+                   help="where the AFC's T' comes from (sets afc.torque): true, a torque sensor "
+                        "on the plant's side of the break; command or model, the controller's "
+                        "own command on its side (default: the configuration's)")
+    p.add_argument("--draws", type=int, default=0, metavar="N",
+                   help="also the margins of N Monte-Carlo plants: worst, 5th percentile, "
+                        "median, fraction unstable (with --spread)")
+    p.add_argument("--spread", action="append", default=[], metavar="FIELD=FRAC",
+                   help="Monte-Carlo spread of a plant field, uniform +/- FRAC (repeatable)")
+    p.add_argument("--pitch-range", default=None, metavar="LO,HI",
+                   help="each draw's pitch uniform in [LO, HI] deg, e.g. --pitch-range=-20,30 "
+                        "(default: --theta0)")
+    p.add_argument("--mc-seed", type=int, default=0,
+                   help="seed of the draws (the draws of sweep --draws, default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="DIR",
-                   help="write Bode, Nyquist, step and (AFC) stability-region PNGs into DIR")
+                   help="write Bode, Nyquist, step and (AFC) stability-region PNGs into DIR "
+                        "(with --draws, the margins' CDF over the plants too)")
     force_arg(p, "--plot")
     config_arg(p)
     plugin_arg(p)
@@ -66,8 +83,11 @@ def run(args) -> int:
     if args.duration is not None:
         over["sim.duration"] = args.duration
     over.update(parse_assignments(args.set))
+    if args.afc_torque is not None:
+        over["afc.torque"] = args.afc_torque
     config = config.with_overrides(over)
     theta0 = _theta0_arg(args.theta0, config)
+    spread = _spread_args(args, config)
     step = None
     if args.step is not None:
         a = _angle_arg("--step", args.step)
@@ -77,13 +97,53 @@ def run(args) -> int:
     owner = out_dir(args.plot, "margins", PLOT_FILES, args.force) if args.plot else None
     report, extras = margins_report(scheme, config, theta0=theta0, other=args.other, step=step,
                                     quick=args.quick)
+    if spread is not None:
+        from twinrotor.analysis.robustness import margin_spread
+
+        report["spread"] = json_safe(margin_spread(config, scheme, args.draws, spread[0], theta0,
+                                                   spread[1], args.mc_seed, args.other).as_dict())
     if owner is not None:
-        report["run"]["figures"] = [str(p) for p in report_figures(report, extras, owner.create())]
+        plot_dir = owner.create()
+        report["run"]["figures"] = [str(p) for p in report_figures(report, extras, plot_dir)]
+        if spread is not None:
+            from twinrotor.analysis.report import spread_figure
+
+            report["run"]["figures"].append(str(spread_figure(report["spread"],
+                                                              plot_dir / "margins_spread.png")))
     if args.json:
         print(json.dumps(json_safe(report), indent=2, allow_nan=False))
     else:
         print_report(report)
+        if spread is not None:
+            from twinrotor.analysis.report import print_spread
+
+            print_spread(report["spread"])
     return 0 if report["closed_loop"]["stable"] else 1
+
+
+def _spread_args(args, config):
+    """``(spread, pitch range)`` of ``--draws``, ``--spread``, ``--pitch-range``; None without
+    draws (refused when a spread or a range is given without them)."""
+    if args.draws < 0:
+        raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
+    if not args.draws:
+        if args.spread or args.pitch_range:
+            raise TwinrotorInputError("--spread and --pitch-range need --draws N > 0 (the "
+                                      "Monte-Carlo plants they spread)")
+        return None
+    if not args.spread:
+        raise TwinrotorInputError("--draws needs --spread FIELD=FRAC (e.g. --spread J_p=0.2)")
+    spread = tuple(split_pair(s, "--spread") for s in args.spread)
+    from twinrotor.engines.sweep import Sweep
+
+    Sweep(axes=(("controller", ("pid",)),), draws=1, spread=spread)  # fields and fractions checked
+    rng = None
+    if args.pitch_range:
+        parts = [p.strip() for p in str(args.pitch_range).split(",")]
+        if len(parts) != 2:
+            raise TwinrotorInputError(f"--pitch-range {args.pitch_range!r}: LO,HI in degrees")
+        rng = tuple(_angle_arg("--pitch-range", p) for p in parts)
+    return spread, rng
 
 
 _MARGINS_HELP = "stability margins of the discrete loop of any scheme at an operating point"

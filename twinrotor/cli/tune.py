@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from twinrotor.cli.common import (
-    CONTROLLER_HELP, base_config, config_arg, force_arg, out_dir, plugin_arg, split_pair, spread_needs_draws,
+    CONTROLLER_HELP, base_config, config_arg, force_arg, out_dir, plugin_arg, protocol_args,
+    protocol_of, split_pair, spread_needs_draws,
 )
 from twinrotor.errors import TwinrotorInputError
 
@@ -18,19 +19,25 @@ def add_parser(sub):
     """Add the ``tune`` command to the subparsers ``sub``."""
     p = sub.add_parser("tune", help="optimise a scheme's tunable gains through the compiled loop",
                        description="Differential evolution (SciPy) over the parameters the scheme "
-                                   "marks tunable; objective a weighted sum of metrics over the "
-                                   "disturbances and Monte-Carlo plants; constraints: stable, "
-                                   "settled, saturation below a bound. Resumable; writes "
-                                   "DIR/tuned.toml (simulate --config DIR/tuned.toml), tune.json "
-                                   "and before_after.png.")
+                                   "marks tunable, every scheme through the rig's encoders and one "
+                                   "rate filter (--ideal-sensors: the exact state); objective the "
+                                   "disturbance-induced error (or a weighted sum of metrics) over "
+                                   "the disturbances and Monte-Carlo plants; constraints, each "
+                                   "graded: robustness of the linearised loop (Ms, disk margin, "
+                                   "noise-to-control gain), the step settled and within the "
+                                   "overshoot bound, no divergence, saturation and chatter below "
+                                   "bounds. Resumable; writes DIR/tuned.toml (simulate --config "
+                                   "DIR/tuned.toml), tune.json and before_after.png.")
     p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=CONTROLLER_HELP)
     p.add_argument("--objective", default=None, metavar="EXPR",
-                   help="weighted sum of metric names, e.g. 'itae + 0.001*jerk_rms + "
-                        "0.01*effort_rms' (the default); each summed over the axes")
+                   help="weighted sum of metric names, e.g. 'itae + 0.001*jerk_rms', each summed "
+                        "over the axes, or dist_error (the default: the disturbance-induced "
+                        "error, the mean of the axes, the score compare ranks)")
     p.add_argument("--disturbance", default="sine,pulse,random", metavar="LIST",
                    help="comma-separated disturbances (default sine,pulse,random)")
-    p.add_argument("--draws", type=int, default=3,
-                   help="Monte-Carlo plants per disturbance, besides the nominal (default 3: the "
+    p.add_argument("--draws", type=int, default=0,
+                   help="Monte-Carlo plants per disturbance, besides the nominal (default 0: the "
+                        "robustness constraints stand for the plant's spread; with N > 0 the "
                         "objective is their mean, or with --worst-case their worst)")
     p.add_argument("--worst-case", action="store_true",
                    help="each term of the objective at its worst scenario, not the mean")
@@ -48,6 +55,7 @@ def add_parser(sub):
                         "seconds, whichever comes first")
     p.add_argument("--max-saturation", type=float, default=0.05,
                    help="largest saturation fraction allowed in any run (default 0.05)")
+    protocol_args(p)
     p.add_argument("--out", default=None, metavar="DIR", help="result directory (default "
                                                               "tune/<controller>)")
     force_arg(p)
@@ -70,8 +78,9 @@ def run(args) -> int:
     from twinrotor.controllers.user import resolve_scheme
     from twinrotor.params import parse_assignments
     from twinrotor.result import CHATTER_V
-    from twinrotor.engines.tune import (DEFAULT_OBJECTIVE, MAX_OVERSHOOT, OUTPUT_FILES, check_search,
-                                parse_objective, tune_gains, tune_work)
+    from twinrotor.engines.tune import (DEFAULT_OBJECTIVE, MAX_OVERSHOOT, OUTPUT_FILES,
+                                        check_search, held_out_text, objective_text,
+                                        parse_objective, tune_gains, tune_work)
 
     scheme = resolve_scheme(args.controller)
     objective = args.objective or DEFAULT_OBJECTIVE
@@ -87,6 +96,7 @@ def run(args) -> int:
         raise TwinrotorInputError(f"--budget {args.budget}: must be a positive number of seconds")
     if args.workers is not None and args.workers < 1:
         raise TwinrotorInputError(f"--workers {args.workers}: must be at least 1")
+    protocol = protocol_of(args)
     tune_work(kinds, args.draws, sum(p.tunable for p in scheme.params),  # the work limit, first
               base_config(args).with_overrides(parse_assignments(args.set)))
     spread = SPREAD if args.spread is None else tuple(split_pair(s, "--spread") for s in args.spread)
@@ -99,29 +109,35 @@ def run(args) -> int:
     check_config(scheme, config)  # the generated loop within the size limit, before any run
     out = out_dir(Path(args.out) if args.out else Path("tune") / scheme.name, "tune",
                    OUTPUT_FILES, args.force).create()
-    res = tune_gains(scheme, config, objective=objective, disturbances=kinds, draws=args.draws,
-                     spread=spread if args.draws else (), budget=args.budget, out=out,
-                     max_saturation=args.max_saturation, workers=args.workers, seed=args.seed,
-               progress=lambda msg: print(msg, file=sys.stderr, flush=True),
-               allow_infeasible=args.allow_infeasible,
-               max_overshoot=_limit_arg(args.max_overshoot, "--max-overshoot", MAX_OVERSHOOT),
-               max_chatter=_limit_arg(args.max_chatter, "--max-chatter", CHATTER_V),
-               aggregate="worst" if args.worst_case else "mean", max_evaluations=args.max_evaluations)
+    res = tune_gains(args.controller, config, objective=objective, disturbances=kinds,
+                     draws=args.draws, spread=spread if args.draws else (), budget=args.budget,
+                     out=out, max_saturation=args.max_saturation, workers=args.workers,
+                     seed=args.seed, progress=lambda msg: print(msg, file=sys.stderr, flush=True),
+                     allow_infeasible=args.allow_infeasible,
+                     max_overshoot=_limit_arg(args.max_overshoot, "--max-overshoot",
+                                              MAX_OVERSHOOT),
+                     max_chatter=_limit_arg(args.max_chatter, "--max-chatter", CHATTER_V),
+                     aggregate="worst" if args.worst_case else "mean",
+                     max_evaluations=args.max_evaluations, protocol=protocol)
     from twinrotor.text import text_table
 
     print(text_table([(k, f"{res.start[k]:.6g}", "->", f"{res.best[k]:.6g}") for k in res.keys],
                      header=("parameter", "start", "", "tuned")))
-    print(f"objective: {res.objective_start:.6g} -> {res.objective_best:.6g} "
-          f"({res.evaluations} points, {res.seconds:.0f} s)")
+    print(f"objective ({objective}): {objective_text(res.objective_start)} -> "
+          f"{objective_text(res.objective_best)} ({res.evaluations} points, "
+          f"{res.generations} generations of {res.population}, {res.seconds:.0f} s)")
+    if res.at_bound:
+        print(f"tune: {res.bound_text()}", file=sys.stderr)
     if res.held_out:
         h = res.held_out
-        print(f"held-out set ({h['scenarios']} scenarios: random seeds "
-              f"{h['set']['random seeds'][0]}-{h['set']['random seeds'][-1]}, sine "
-              f"{h['set']['disturbance.sine_frequency']:g} Hz, pulses every "
-              f"{h['set']['disturbance.pulse_period']:g} s, other plants): objective "
-              f"{h['start']:.6g} at the start, {h['tuned']:.6g} tuned"
-              + ("" if h["tuned"] <= h["start"] else " (worse than the start: the search "
-                 "fitted its training set)"))
+        print(f"held-out set ({h['scenarios']} runs: {held_out_text(h['set'])}): "
+              f"{objective_text(h['start'])} at the start, {objective_text(h['tuned'])} tuned"
+              + ("" if h["tuned"] <= h["start"] or not h["feasible"] else
+                 " (worse than the start: the search fitted its training set)"))
+        if not h["feasible"]:
+            print("twinrotor: warning: the tuned point breaks the constraints on the held-out "
+                  "set: " + "; ".join(f"{k} {v:.4g}" for k, v in h["violation"].items()),
+                  file=sys.stderr)
     if not res.feasible:
         print(res.failure(), file=sys.stderr)
         if args.allow_infeasible:
@@ -130,7 +146,7 @@ def run(args) -> int:
             print(f"tune: no tuned.toml written (--allow-infeasible writes it, marked); the "
                   f"search is in {out / 'tune.json'}", file=sys.stderr)
         return 1
-    print(f"use: twinrotor simulate --config {out / 'tuned.toml'} --controller {res.controller}")
+    print(f"use: twinrotor simulate --config {out / 'tuned.toml'} --controller {res.spec}")
     return 0
 
 

@@ -62,6 +62,7 @@ class ADRC(Scheme):
 
     name = "adrc"
     description = "linear ADRC (Gao 2003): extended state observer + PD at the controller bandwidth"
+    own_estimator = "its extended state observer (adrc.wo_*) on the measured angles"
     params = ADRC_PARAMS
     derived = tuple(Derived(f"adrc.b_{ax}", "-", f"ESO pole exp(-adrc.wo_{ax} dt)",
                             functools.partial(_eso_pole, ax)) for ax in ("pitch", "yaw"))

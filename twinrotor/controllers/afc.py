@@ -121,7 +121,7 @@ def inertia_estimates(config) -> np.ndarray:
 #: The AFC's parameters (group ``afc``).
 AFC_PARAMS = (
     *axis_params("afc.weight", 1.0, "-", "weighting function WF (eq. 19)", lo=-100.0,
-                 hi=100.0),
+                 hi=100.0, tunable=True, tune_range=(0.02, 1.0)),
     Param("afc.inertia_scale", 0.0, "-", "IN as a fraction of the model's effective inertia "
           "(0 = use the crude estimate J_p, J_y)", lo=0.0, hi=100.0, tunable=True),
     Param("afc.inertia_pitch", 0.0, "kg m^2", "IN for pitch, explicit (0 = from inertia_scale or crude)",

@@ -78,6 +78,11 @@ class Scheme(Component):
     #: adds 100 to 400 to the loop's; a scheme whose step grows with a parameter declares it
     #: there (:class:`~twinrotor.controllers.mpc.MPC`: ``mpc.iterations``).
     operations = 500
+    #: What the scheme estimates the rates with when it does not read the loop's estimator
+    #: (:mod:`twinrotor.controllers.estimators`: ``ctx.y[2:4]``, ``ctx.alpha``), e.g. its own
+    #: observer; empty: it reads the loop's (the common measurement chain of
+    #: :data:`twinrotor.rig.MEASUREMENT` then applies to it).
+    own_estimator: str = ""
 
     def init(self, ctx: "InitContext") -> None:
         """Set initial state values (``ctx.set``); the default keeps every declared ``init``."""

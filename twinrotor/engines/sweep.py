@@ -64,8 +64,8 @@ from twinrotor.params import Config, param_table
 from twinrotor.result import metric_findings
 from twinrotor.trailer import append_trailer, check_csv
 
-__all__ = ["Sweep", "run_sweep", "check_output", "check_sizes", "run_chunk", "load_sweep_toml", "plot_sweep",
-           "scenario_warnings"]
+__all__ = ["Sweep", "run_sweep", "check_output", "check_sizes", "run_chunk", "load_sweep_toml",
+           "plot_sweep", "sweep_figure", "scenario_warnings"]
 
 _FORMATS = ("parquet", "csv")
 #: The names a sweep writes in its directory (:class:`twinrotor.outdir.OutputDir`).
@@ -624,10 +624,22 @@ def scenario_warnings(metrics: dict, plant) -> list[str]:
 
 
 def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
-    """Draw ``metric`` (a result column) against ``axis`` (a swept key): one panel per
-    disturbance kind (when it is swept), one line per controller; each point is the mean over the
-    scenarios that share that x (the other axes, seeds and draws), the band their min-max."""
-    from twinrotor.viz.plots import plt, save_figure
+    """Draw ``metric`` (a result column) against ``axis`` (a swept key) and save it as PNG at
+    ``path`` (:func:`sweep_figure`); returns the path."""
+    from twinrotor.viz.plots import save_figure
+
+    return save_figure(sweep_figure(df, metric, axis, title), path)
+
+
+def sweep_figure(df: pd.DataFrame, metric: str, axis: str, title=None):
+    """``metric`` (a result column) against ``axis`` (a swept key): one panel per disturbance kind
+    (when it is swept), one line per controller, each its own colour, line style and marker
+    (:func:`twinrotor.viz.plots.scheme_styles`), the legend beside the panels; each point is the
+    mean over the scenarios that share that x (the other axes, seeds and draws), the band their
+    min-max. A settling time counts only where its axis settled: the runs that did not are left
+    out of the mean and the band and marked at the top of the panel (an x, "k of n not
+    settled"), never drawn as a time. Returns the figure."""
+    from twinrotor.viz.plots import legend_outside, plt, scheme_styles
 
     cols = metric_columns()
     if metric not in cols:
@@ -637,20 +649,37 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
                                   + ", ".join(c for c in df.columns if c not in cols))
     kinds = (list(dict.fromkeys(df["disturbance.kind"])) if "disturbance.kind" in df.columns
              and axis != "disturbance.kind" else [None])
-    fig, axes = plt.subplots(1, len(kinds), figsize=(5.2 * len(kinds) + 1, 4.5), squeeze=False,
-                             sharey=True)
+    fig, axes = plt.subplots(1, len(kinds), figsize=(5.2 * len(kinds) + 2.4, 4.5), squeeze=False,
+                             sharey=True, layout="constrained")
     numeric = pd.api.types.is_numeric_dtype(df[axis])
-    n_per = 0
+    style = scheme_styles(list(dict.fromkeys(df["controller"])))
+    settle = (metric.endswith("_settling_time")
+              and f"{metric[:-len('_settling_time')]}_settled" in df.columns)
+    flag = f"{metric[:-len('_settling_time')]}_settled" if settle else None
+    n_per, unsettled = 0, 0
     for a, kind in zip(axes[0], kinds):
         sub = df if kind is None else df[df["disturbance.kind"] == kind]
         for ctrl, g in sub.groupby("controller", sort=False):
-            s = g.groupby(axis, sort=True)[metric].agg(["mean", "min", "max", "count"])
-            if s.empty:  # the scheme does not declare the axis: drawn as its level below
+            colour, ls, marker = style[ctrl]
+            ok = g[g[flag].astype(bool)] if settle else g
+            s = ok.groupby(axis, sort=True)[metric].agg(["mean", "min", "max", "count"])
+            if settle:  # the runs that did not settle, per x: counted, not drawn as a time
+                bad = g[~g[flag].astype(bool)].groupby(axis, sort=True).size()
+                tot = g.groupby(axis, sort=True).size()
+                for xv, k in bad.items():
+                    xi = xv if numeric else list(tot.index).index(xv)
+                    a.plot([xi], [1.0], marker="x", color=colour, ms=8, ls="none",
+                           transform=a.get_xaxis_transform(), clip_on=False)
+                    a.annotate(f"{k} of {tot[xv]} not settled", (xi, 1.0),
+                               xycoords=a.get_xaxis_transform(), fontsize=6, color=colour,
+                               rotation=90, va="bottom", ha="center")
+                    unsettled += int(k)
+            if s.empty:  # the scheme does not declare the axis (or nothing settled)
                 continue
             n_per = max(n_per, int(s["count"].max()))
             x = s.index.values if numeric else np.arange(len(s))
-            line, = a.plot(x, s["mean"], marker="o", label=str(ctrl))
-            a.fill_between(x, s["min"], s["max"], alpha=0.15, color=line.get_color())
+            a.plot(x, s["mean"], marker=marker, color=colour, ls=ls, label=str(ctrl))
+            a.fill_between(x, s["min"], s["max"], alpha=0.15, color=colour)
             if not numeric:
                 a.set_xticks(x, [str(v) for v in s.index])
         a.set_xlabel(f"{axis} [{_unit_of(axis)}]")
@@ -661,14 +690,23 @@ def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
         sub = df if kind is None else df[df["disturbance.kind"] == kind]
         flat = sub[sub[axis].isna()] if numeric else sub.iloc[:0]
         for ctrl, g in flat.groupby("controller", sort=False):
-            a.axhline(g[metric].mean(), ls=":", lw=1.2, color=f"C{len(a.get_lines())}",
-                      label=f"{ctrl} (no {axis})")
+            if settle:
+                g = g[g[flag].astype(bool)]
+            if len(g):
+                colour, ls, _ = style[ctrl]
+                a.axhline(g[metric].mean(), ls=ls, lw=1.2, color=colour,
+                          label=f"{str(ctrl)} (no {axis})")
     axes[0, 0].set_ylabel(f"{metric} [{column_units()[metric]}]")
-    axes[0, 0].legend(fontsize=8)
+    handles, labels = {}, []
+    for a in axes[0]:
+        for h, lab in zip(*a.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    legend_outside(fig, list(handles.values()), list(handles))
     fig.suptitle((title + "\n" if title else "")
-                 + f"lines: mean over the {n_per} scenario(s) at each x; band: their min-max",
-                 fontsize=10)
-    return save_figure(fig, path)
+                 + f"lines: mean over the {n_per} scenario(s) at each x; band: their min-max"
+                 + (f"; x at the top: {unsettled} run(s) that did not settle, not counted"
+                    if unsettled else ""), fontsize=10)
+    return fig
 
 
 # ------------------------------------------------------------------------------------------------

@@ -1,40 +1,57 @@
-"""``twinrotor compare``: every registered scheme under the same tests, ranked.
+"""``twinrotor compare``: every registered scheme under the same tests and the same protocol,
+ranked on the score its tuning minimised.
 
-:func:`compare_schemes` runs, with the compiled sweep, every registered scheme (the paper's five, the
-baselines ``lqr-i``, ``pid-dob``, ``adrc``, and any loaded plugin's) on an evaluation set that is
-*held out* from tuning (:data:`HELD_OUT`: the random disturbance over seeds 100-104, a sine of
-0.13 Hz instead of 0.08, pulses of another period and delay, and ``draws`` Monte-Carlo plants,
-each of :data:`SPREAD`'s fields uniform within +/- its fraction; the controllers keep the nominal
-model; common random numbers across schemes), plus no disturbance.
+:func:`compare_schemes` runs every registered scheme (the paper's five, the baselines ``lqr-i``,
+``pid-dob``, ``adrc``, ``mpc``, ``smc``, and any loaded plugin's; ``pid`` always, the baseline
+every ranked table carries) on an evaluation set that is *held out* from tuning
+(:data:`HELD_OUT`: the random disturbance over seeds 100-104, a sine of 0.13 Hz instead of 0.08,
+pulses of another period and delay, and ``draws`` Monte-Carlo plants, each of :data:`SPREAD`'s
+fields uniform within +/- its fraction; the controllers keep the nominal model; common random
+numbers across schemes), plus no disturbance, under the tuning protocol
+(:class:`twinrotor.engines.tune.Protocol`): every scheme reads the rig's encoders through one
+rate estimator with a derivative filter (:data:`twinrotor.rig.MEASUREMENT`; ``--ideal-sensors``:
+the exact state, as the paper), and is held to the robustness constraints (Ms, disk margin,
+noise-to-control gain of its exact discrete loop) and the graded constraints of the runs.
 
 With ``tune=N`` every scheme is first tuned (:func:`twinrotor.engines.tune.tune_gains`) with the same
-optimiser, the same budget of N evaluations, the same points per generation and the same
-training set (:data:`TRAINING`: sine at the configured frequency, pulses at the configured
-timing, random with seeds 0-2, the nominal plant), and both its defaults and its tuned
-parameters are evaluated on the held-out set; the ranking is then that of the tuned ("equal
-effort") results. A scheme whose tuning meets no constraint has no tuned result, and the report
-names why.
+optimiser, the same training set (:data:`TRAINING`: sine at the configured frequency, pulses at
+the configured timing, random with seeds 0-2, the nominal plant), the same protocol, the same
+objective, the disturbance-induced error (``dist_error``), and the same effort per parameter:
+:data:`twinrotor.engines.tune.POPSIZE` points per parameter and generation, N evaluations per
+parameter (N / POPSIZE generations: 25 at N = 150). Its defaults and its tuned parameters are
+then evaluated on the held-out set, and the ranking is that of the tuned ("equal effort")
+results on the same objective, computed by the same function on the held-out runs. A scheme
+whose tuning meets no constraint has no tuned result, and the report names why.
 
-Per scheme, parameter set ("default" or "tuned") and disturbance, as mean +/- sd over the runs:
+Per scheme, parameter set ("default" or "tuned") and disturbance, as mean +/- sd over the runs
+(each run a compiled logged run, :func:`twinrotor.codegen.run.compiled_run`, which computes the
+bits of :func:`twinrotor.closed_loop.simulate`):
 
 - the disturbance-induced error (rad): the RMS over time of the outputs (theta, psi) of the
-  disturbed run minus those of the same run without the disturbance (nominal plant, from the
-  logged signals of :func:`twinrotor.closed_loop.simulate`); on the Monte-Carlo plants the error
-  RMS over t >= ``metrics.error_t0`` (:data:`ERROR_AFTER` s after the step, when it has settled);
-- settling time (s), overshoot (%), IAE (rad s), ITAE (rad s^2): the step response;
+  disturbed run minus those of the same run without the disturbance (the same plant, nominal or
+  Monte-Carlo);
+- settling time (s), overshoot (%), IAE (rad s), ITAE (rad s^2): the step response; a settling
+  time counts only where the axis ended inside the band (an unsettled run is counted, never
+  averaged as a time);
 - effort, the RMS voltage (V), and the voltage chatter (V); the jerk RMS (20 Hz, rad/s^3);
 - the saturation fraction;
 - "stable": the share of runs that did not diverge, and 0 when the linearised loop (nominal
-  plant, :func:`twinrotor.analysis.loop.loop_model`) has a pole on or outside the unit circle;
-  "settled": the share of runs whose both axes end in the settling band (a separate column).
+  plant, at the pitch reference) has a pole on or outside the unit circle; "settled": the share
+  of runs whose both axes end in the settling band (a separate column);
 
-The report: the training and held-out sets, the evaluations per scheme, the defaults and the
-tuned results side by side, a ranking on the disturbance-induced error and one on the step
-response, a Pareto figure (error against effort), step-response figures with the error below,
-and the matched-bandwidth study of the AFC against a disturbance observer (:func:`dob_study`).
-:func:`write_report` writes ``compare.md``. The units above are those of
-:attr:`Comparison.table` (SI); ``compare.md`` shows every angle-based quantity in degrees (deg,
-deg s, deg s^2, deg/s^3) and fractions in percent, each column head naming its unit.
+and per scheme and parameter set the robustness of the exact discrete loop at the pitch
+reference (:func:`twinrotor.analysis.robustness.robustness`: Ms and disk margin per axis, the
+noise-to-control gain) on the nominal plant and on each Monte-Carlo plant (the worst disk margin
+and its 5th percentile over the plants).
+
+The report: the protocol (sensors, bounds, evaluations and generations per scheme), the training
+and held-out sets, the defaults and the tuned results side by side, a ranking on the
+disturbance-induced error (with the margins) and one on the step response, a Pareto figure
+(error against effort), step-response figures with the error below, and the matched-bandwidth
+study of the AFC against a disturbance observer (:func:`dob_study`). :func:`write_report` writes
+``compare.md``. The units above are those of :attr:`Comparison.table` (SI); ``compare.md`` shows
+every angle-based quantity in degrees (deg, deg s, deg s^2, deg/s^3) and fractions in percent,
+each column head naming its unit.
 """
 
 from __future__ import annotations
@@ -57,7 +74,7 @@ from twinrotor.engines.sweep import Sweep, run_sweep
 
 __all__ = ["compare_schemes", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS",
            "ERROR_AFTER", "DISTURBANCES", "OUTPUT_FILES", "TRAINING", "HELD_OUT", "HELD_OUT_SEEDS",
-           "TRAINING_SEEDS", "disturbance_error", "headline"]
+           "TRAINING_SEEDS", "disturbance_error", "headline", "tuning_budget", "BASELINE"]
 
 #: The names the report writes in its directory (:class:`twinrotor.outdir.OutputDir`).
 OUTPUT_FILES = ("compare.md", "figures/*.png")
@@ -67,14 +84,21 @@ SPREAD = (("J_p", 0.2), ("J_y", 0.2), ("m_h", 0.2), ("l_cm", 0.2), ("K_pp", 0.2)
           ("D_p", 0.2), ("D_y", 0.2))
 #: The random disturbance's seeds of tuning and of evaluation, and the evaluation's signals
 #: (the held-out set is tune's own, :data:`twinrotor.engines.tune.HELD_OUT`).
-from twinrotor.engines.tune import HELD_OUT, HELD_OUT_SEEDS, TRAINING_SEEDS  # noqa: E402
+from twinrotor.engines.tune import (  # noqa: E402
+    HELD_OUT, HELD_OUT_MC_SEED, HELD_OUT_SEEDS, POPSIZE, TRAINING_SEEDS, Protocol, _Evaluator,
+    objective_text, objective_value, parse_objective, scenarios, violations,
+)
 
 SEEDS = len(HELD_OUT_SEEDS)
+#: The scheme every comparison includes and every ranked table carries.
+BASELINE = "pid"
 #: The disturbances tuning sees: their signals at the configuration's values.
 TRAINING = ("sine", "pulse", "random")
-#: The Monte-Carlo error RMS starts this long after the step (s), at most half the run.
+#: The error RMS (``error_rms``) starts this long after the step, at most half the run.
 ERROR_AFTER = 10.0
 DISTURBANCES = ("none", "sine", "pulse", "random")
+#: The objective of the equal-effort tuning, and the ranked score.
+OBJECTIVE = "dist_error"
 _AX = ("pitch", "yaw")
 # the DOB study's grid: Q-filter time constants (s), nominal inertias (x J), sampling periods (s)
 _DOB_TAUS = (0.0, 0.002, 0.005, 0.01, 0.02, 0.05)
@@ -112,22 +136,30 @@ def _head(metric, label):
 class Comparison:
     """Result of :func:`compare_schemes`."""
 
-    runs: pd.DataFrame  # one row per run (variant, scheme, disturbance, seed, draw)
+    runs: pd.DataFrame  # one row per run (variant, scheme, disturbance, seed, plant, draw)
     table: pd.DataFrame  # per variant, scheme, disturbance and plant set: mean and sd per metric
     dob: pd.DataFrame  # the matched-bandwidth study
-    config: Config  # the evaluation's configuration (held-out signals)
+    config: Config  # the evaluation's configuration (held-out signals, the protocol's chain)
     draws: int
     rig: str | None
     seconds: float
-    #: per scheme: the tuning's record (evaluations, feasible, reason, parameters); empty
-    #: without ``tune``
+    #: per scheme: the tuning's record (evaluations, generations, feasible, reason, parameters);
+    #: empty without ``tune``
     tuning: dict = dataclasses.field(default_factory=dict)
-    budget: int | None = None  # evaluations per scheme (``tune``), None: defaults only
+    budget: int | None = None  # evaluations per parameter (``tune``), None: defaults only
     #: per (variant, scheme): the linearised loop's spectral radius (nominal plant; NaN: none)
     radius: dict = dataclasses.field(default_factory=dict)
     error_t0: float = ERROR_AFTER
     #: the training set's signal parameters (the keys of :data:`HELD_OUT`)
     training: dict = dataclasses.field(default_factory=dict)
+    #: the protocol (:class:`twinrotor.engines.tune.Protocol`)
+    protocol: Protocol = dataclasses.field(default_factory=Protocol)
+    #: per (variant, scheme): the ranked score, the objective on the held-out nominal runs (rad)
+    scores: dict = dataclasses.field(default_factory=dict)
+    #: per (variant, scheme): the held-out nominal runs' failing constraints ({} when met)
+    held_out_violation: dict = dataclasses.field(default_factory=dict)
+    #: per (variant, scheme): the robustness of the loop, nominal and over the plants (:func:`_margins`)
+    margins: dict = dataclasses.field(default_factory=dict)
 
     @property
     def ranked(self) -> str:
@@ -137,19 +169,22 @@ class Comparison:
 
 def compare_schemes(controllers=None, config: Config | None = None, *, draws: int = 20,
                     spread=SPREAD, workers=None, rig: str | None = None, progress=None,
-                    dob: bool = True, tune: int | None = None) -> Comparison:
+                    dob: bool = True, tune: int | None = None,
+                    protocol: Protocol | None = None) -> Comparison:
     """Run every scheme under the same tests on the held-out set and tabulate the metrics.
 
     Each scheme runs under no disturbance, the held-out sine, pulses and random seeds, on the
-    nominal plant and on ``draws`` Monte-Carlo plants (the sets of :mod:`twinrotor.studies.compare`).
-    With ``tune``, every scheme is first tuned with the same optimiser, evaluations and
-    training set (:func:`twinrotor.engines.tune.tune_gains`), and the defaults and the tuned are compared
-    side by side.
+    nominal plant and on ``draws`` Monte-Carlo plants (the sets of
+    :mod:`twinrotor.studies.compare`), under ``protocol``. With ``tune``, every scheme is first
+    tuned with the same optimiser, effort per parameter, training set, protocol and objective
+    (:func:`twinrotor.engines.tune.tune_gains`), and the defaults and the tuned are compared side by
+    side.
 
     Parameters
     ----------
     controllers : str or sequence of str, optional
-        The schemes compared, by registered name (default: every registered one).
+        The schemes compared, by registered name (default: every registered one);
+        :data:`BASELINE` is added when missing.
     config : Config or mapping, optional
         The base configuration (default: the defaults; ``rig`` overrides it).
     draws : int, default 20
@@ -158,21 +193,25 @@ def compare_schemes(controllers=None, config: Config | None = None, *, draws: in
         ``(plant field, fraction)``: each draw perturbs the field uniformly within +/- fraction
         (default +/-20 % on 8 fields).
     workers : int, optional
-        Threads of the compiled loop (default: all cores).
+        Threads of the compiled runs (default: all cores).
     rig : str, optional
-        A named rig (``"quanser"``: :data:`twinrotor.rig.RIGS`) for the sensors and actuators.
+        A named rig (``"quanser"``: :data:`twinrotor.rig.RIGS`) for the sensors and actuators
+        (its settings win over the protocol's measurement chain).
     progress : callable, optional
         Called with a line of text as each stage finishes.
     dob : bool, default True
         Also run the matched-bandwidth study of the AFC against a disturbance observer.
     tune : int, optional
-        Evaluations per scheme of the equal-effort tuning (None: the defaults only).
+        Evaluations per tuned parameter of the equal-effort tuning (None: the defaults only).
+    protocol : Protocol, optional
+        The measurement chain and the robustness bounds (default :class:`Protocol`).
 
     Returns
     -------
     Comparison
         ``runs`` (one row per run), ``table`` (per variant, scheme, disturbance and plant set: mean
-        and sd of each metric), ``dob``, the tuning records and the evaluation's configuration.
+        and sd of each metric), ``scores``, ``margins``, ``dob``, the tuning records and the
+        evaluation's configuration.
 
     Raises
     ------
@@ -191,8 +230,10 @@ def compare_schemes(controllers=None, config: Config | None = None, *, draws: in
     """
     t0 = time.time()
     say = progress or (lambda msg: None)
+    protocol = Protocol() if protocol is None else protocol
     config = Config.of(config).with_overrides({"metrics.jerk_bandwidth": 20.0})
-    plain = config.with_overrides({"metrics.error_t0": _DOB_T0})  # the DOB study's
+    plain = config  # the DOB study's (its own sensor settings)
+    config = protocol.apply(config)
     if rig:
         config = config.with_rig(rig)
     train = config
@@ -202,67 +243,56 @@ def compare_schemes(controllers=None, config: Config | None = None, *, draws: in
     if isinstance(controllers, str):
         controllers = (controllers,)
     schemes = tuple(controllers or SCHEMES.names())
+    if BASELINE not in schemes:
+        schemes = (BASELINE,) + schemes
     compare_work(schemes, draws, config, dob, tune)  # the whole comparison, before any run
     variants = {"default": {c: {} for c in schemes}}
     tuning = {}
     if tune:
         variants["tuned"] = {}
-        pop = tune_population(tune)
         for i, c in enumerate(schemes):
-            say(f"compare [tune {i + 1}/{len(schemes)}]: {c}, {tune} evaluations "
+            n, total = tuning_budget(c, tune)
+            say(f"compare [tune {i + 1}/{len(schemes)}]: {c}, {n} parameters, {total} evaluations "
                 f"({time.time() - t0:.0f} s)")
-            tuning[c] = _tune_one(c, train, tune, pop, workers)
+            tuning[c] = _tune_one(c, train, tune, workers, protocol)
             if tuning[c]["feasible"]:
                 variants["tuned"][c] = tuning[c]["best"]
-    parts, dist, radius = [], [], {}
+    parts, radius, scores, held, margins = [], {}, {}, {}, {}
     for variant, per in variants.items():
-        groups = [(tuple(per), {})] if variant == "default" else [((c,), v) for c, v in per.items()]
-        for names, over in groups:
-            if not names:
-                continue
-            base = {**config.overrides(), **over}
-            say(f"compare [{variant}]: {', '.join(names)} on the nominal plant"
+        for c, over in per.items():
+            say(f"compare [{variant}]: {c} on the nominal plant"
                 + (f" and {draws} Monte-Carlo plants" if draws else "")
-                + f" ({time.time() - t0:.0f} s)")
-            for axes in _axes(names):
-                what = (f"{len(names)} scheme(s) x "
-                        f"{', '.join(map(str, dict(axes)['disturbance.kind']))}")
-                say(f"compare [{variant}]:   nominal plant: {what} ({time.time() - t0:.0f} s)")
-                parts.append(run_sweep(Sweep(axes=axes, base=base, chunk_size=500),
-                                       workers=workers, progress=False)
-                             .assign(plant="nominal", draw=-1, variant=variant))
-                if draws:
-                    say(f"compare [{variant}]:   {draws} Monte-Carlo plants: {what} "
-                        f"({time.time() - t0:.0f} s)")
-                    parts.append(run_sweep(Sweep(axes=axes, base=base, draws=draws,
-                                                 spread=tuple(spread), chunk_size=2000),
-                                           workers=workers, progress=False)
-                                 .assign(plant="monte-carlo", variant=variant))
-            for c in names:
-                say(f"compare [{variant}]:   {c}: disturbance-induced error and the linear "
-                    f"loop's spectral radius ({time.time() - t0:.0f} s)")
-                cfg = config.with_overrides(over)
-                dist.append(_disturbance_errors(c, cfg).assign(variant=variant))
-                radius[(variant, c)] = _radius(c, cfg)
+                + f", and its loop's robustness ({time.time() - t0:.0f} s)")
+            ev = _evaluate(c, config.with_overrides(over), draws, spread, workers, protocol)
+            parts.append(ev["runs"].assign(variant=variant))
+            scores[(variant, c)] = ev["score"]
+            held[(variant, c)] = ev["violation"]
+            margins[(variant, c)] = ev["margins"]
+            radius[(variant, c)] = ev["margins"]["spectral_radius"]
     runs = pd.concat(parts, ignore_index=True)
     runs = _derive(runs, config.value("sim.duration"), radius)
-    table = _table(runs, pd.concat(dist, ignore_index=True))
+    table = _table(runs)
     study = pd.DataFrame()
     if dob:
         say(f"compare [dob]: the AFC against a disturbance observer ({time.time() - t0:.0f} s)")
+        plain = plain.with_overrides({"metrics.error_t0": _DOB_T0})
         ideal = dob_study(plain, workers=workers).assign(setting="ideal sensors")
         say(f"compare [dob]:   --rig quanser ({time.time() - t0:.0f} s)")
         study = pd.concat([ideal, dob_study(plain.with_rig("quanser"), workers=workers)
                            .assign(setting="--rig quanser")], ignore_index=True)
     return Comparison(runs.reset_index(drop=True), table, study, config, draws, rig,
                       time.time() - t0, tuning, tune, radius, error_t0,
-                      {k: float(train.value(k)) for k in HELD_OUT})
+                      {k: float(train.value(k)) for k in HELD_OUT}, protocol, scores, held,
+                      margins)
 
 
-def tune_population(budget: int) -> int:
-    """Points per generation of the equal-effort tuning: the same for every scheme, about a fifth
-    of the budget (at least 5, at most 60), so each scheme gets several generations."""
-    return int(max(5, min(60, (int(budget) - 1) // 5)))
+def tuning_budget(scheme, per_param: int) -> tuple:
+    """``(parameters, evaluations)`` of one scheme's equal-effort tuning: ``per_param``
+    evaluations per tunable parameter, and the start."""
+    from twinrotor.controllers.user import resolve_scheme
+
+    n = sum(p.tunable for p in resolve_scheme(scheme).params)
+    return n, 1 + int(per_param) * n
 
 
 def check_sets(train: Config, held: Config) -> None:
@@ -284,19 +314,22 @@ def compare_work(schemes, draws: int, config: Config, dob: bool = True,
     """The work of :func:`compare_schemes` (:mod:`twinrotor.limits`), refused over the limit: each scheme
     under :data:`DISTURBANCES` (random over :data:`SEEDS` seeds) on the nominal and ``draws``
     Monte-Carlo plants (twice with ``tune``: the defaults and the tuned), every run's row held,
-    the tuning (``tune`` points per scheme, each on the training set's 5 runs) and the fixed DOB
-    study (:func:`dob_study`, twice: ideal sensors and the rig; its shortest period is 0.5 ms)."""
+    the tuning (``tune`` evaluations per parameter of each scheme, each on the training set's 5
+    runs and the undisturbed one) and the fixed DOB study (:func:`dob_study`, twice: ideal
+    sensors and the rig; its shortest period is 0.5 ms)."""
     if tune is not None and (isinstance(tune, bool) or not isinstance(tune, (int, np.integer))
-                             or tune < 6):
-        raise TwinrotorInputError(f"--tune {tune!r}: evaluations per scheme, a whole number of at "
-                                  "least 6 (the start and one generation of 5 points)")
+                             or tune < 2 * POPSIZE):
+        raise TwinrotorInputError(f"--tune {tune!r}: evaluations per tuned parameter, a whole "
+                                  f"number of at least {2 * POPSIZE} (the first population and "
+                                  f"one generation of {POPSIZE} points per parameter)")
     from twinrotor.codegen.size import check_config
 
     for scheme in schemes:  # every scheme's generated loop within the size limit, before any run
         check_config(scheme, config)
     sets = 2 if tune else 1
     runs = sets * len(schemes) * (len(DISTURBANCES) - 1 + SEEDS) * (1 + int(draws))
-    tuning = len(schemes) * int(tune or 0) * (len(TRAINING) - 1 + len(TRAINING_SEEDS))
+    tuning = sum(tuning_budget(c, tune)[1] for c in schemes) * (
+        len(TRAINING) + len(TRAINING_SEEDS)) if tune else 0
     study = 2 * len(_DOB_DTS) * 9 * (len(_DOB_TAUS) * len(_DOB_SCALES) + len(_DOB_SCALES) + 1)
     samples = round(config.value("sim.duration") / min(_DOB_DTS)) if dob else config.n_steps
     return check_work(Work(f"compare --draws {draws}{f' --tune {tune}' if tune else ''}: "
@@ -308,55 +341,85 @@ def compare_work(schemes, draws: int, config: Config, dob: bool = True,
                       hint="fewer --draws, --tune or --controller, or a shorter sim.duration")
 
 
-def _axes(names):
-    return ((("controller", names), ("disturbance.kind", DISTURBANCES[:-1])),
-            (("controller", names), ("disturbance.kind", ("random",)),
-             ("disturbance.seed", HELD_OUT_SEEDS)))
-
-
-def _tune_one(scheme, train, budget, population, workers):
+def _tune_one(scheme, train, per_param, workers, protocol):
     from twinrotor.engines.tune import tune_gains
 
+    n, total = tuning_budget(scheme, per_param)
     try:
-        r = tune_gains(scheme, train, disturbances=TRAINING, draws=0, budget=math.inf,
-                       max_evaluations=int(budget), population=population, workers=workers,
-                       held_out=False)  # compare evaluates on its own held-out set
+        r = tune_gains(scheme, train, objective=OBJECTIVE, disturbances=TRAINING, draws=0,
+                     budget=math.inf, max_evaluations=total, population=max(5, POPSIZE * n),
+                     workers=workers, held_out=False,  # compare evaluates on its own held-out set
+                     protocol=protocol)
     except TwinrotorInputError as exc:  # e.g. a plugin that marks nothing tunable
         return {"feasible": False, "reason": str(exc), "evaluations": 0, "keys": (),
                 "best": {}, "seconds": 0.0, "objective_start": math.nan,
-                "objective_best": math.nan}
+                "objective_best": math.nan, "generations": 0, "population": 0, "at_bound": []}
     return {"feasible": r.feasible, "reason": "" if r.feasible else r.failure(),
             "evaluations": r.evaluations, "keys": r.keys, "best": r.best, "start": r.start,
             "seconds": r.seconds, "objective_start": r.objective_start,
-            "objective_best": r.objective_best}
+            "objective_best": r.objective_best, "generations": r.generations,
+            "population": r.population, "at_bound": r.at_bound,
+            "note": r.protocol.get("robustness", "")}
 
 
-def _disturbance_errors(scheme, config):
-    """Rows of the disturbance-induced error on the nominal plant: every disturbed run of the
-    evaluation set against the same run without the disturbance (the VM's logged signals)."""
-    from twinrotor.closed_loop import simulate
+def _evaluate(scheme, config, draws, spread, workers, protocol):
+    """Every held-out run of one scheme and parameter set (records with the disturbance-induced
+    error, through tune's evaluator), the ranked score (the tuning objective on the nominal
+    runs), the nominal runs' failing constraints and the loop's robustness (:func:`_margins`)."""
+    from twinrotor.controllers.user import resolve_scheme
 
-    calm = simulate(scheme, config.with_overrides({"disturbance.kind": "none"}))
-    rows = []
-    for kind in DISTURBANCES[1:]:
-        for seed in (HELD_OUT_SEEDS if kind == "random" else (0,)):
-            tr = simulate(scheme, config.with_overrides({"disturbance.kind": kind,
-                                                         "disturbance.seed": seed}))
-            rows.append({"controller": scheme, "disturbance.kind": kind,
-                         "disturbance.seed": seed, **disturbance_error(tr, calm)})
-    return pd.DataFrame(rows)
+    sch = resolve_scheme(scheme)
+    terms = parse_objective(OBJECTIVE)
+    scens = scenarios(config, DISTURBANCES[1:], draws, spread, mc_seed=HELD_OUT_MC_SEED,
+                      seeds=HELD_OUT_SEEDS, calm=True)
+    ev = _Evaluator(sch, config, (), terms, scens, 0.05, workers, "c")
+    recs = ev.records({})
+    duration = config.value("sim.duration")
+    rows = [{"controller": sch.name, "disturbance.kind": s.kind, "disturbance.seed": s.seed,
+             "plant": "nominal" if s.plant == 0 else "monte-carlo", "draw": s.plant - 1, **r}
+            for s, r in zip(scens, recs)]
+    nom = [i for i, s in enumerate(scens) if s.plant == 0]
+    rn, sn = [recs[i] for i in nom], [scens[i] for i in nom]
+    return {"runs": pd.DataFrame(rows), "score": objective_value(rn, terms, duration, "mean", sn),
+            "violation": violations(rn, 0.05, None, duration, sn),
+            "margins": _margins(sch, config, draws, spread, protocol)}
 
 
-def _radius(scheme, config):
-    """The spectral radius of the linearised loop at the start's pitch, nominal plant; NaN where
-    the analysis does not apply (its reason is not needed: the column then says n/a)."""
-    from twinrotor.analysis.loop import loop_model
+def _margins(scheme, config, draws, spread, protocol):
+    """The robustness of the loop at the pitch reference on the nominal plant and on each of the
+    held-out Monte-Carlo plants: ``nominal`` (:meth:`Robustness.as_dict`, None: not analysable,
+    with ``reason``), ``disk_margins`` (the smaller of the axes per plant; 0 for an unstable
+    loop), ``worst`` and ``p5`` of them, ``worst_ms``, ``unstable`` (plants), the nominal
+    ``spectral_radius`` (NaN: not analysable) and the protocol's verdict ``robust_violation``."""
+    from twinrotor.analysis.robustness import robustness, spread_draws
+    from twinrotor.engines.tune import robust_violations
 
+    out = {"nominal": None, "reason": "", "disk_margins": [], "worst": math.nan, "p5": math.nan,
+           "worst_ms": math.nan, "unstable": 0, "spectral_radius": math.nan,
+           "robust_violation": {}}
     try:
-        m = loop_model(config, scheme, theta0=config.value("sim.theta0"))
-        return float(np.max(np.abs(m.poles())))
-    except Exception:  # noqa: BLE001 - a scheme the linear analysis cannot take
-        return math.nan
+        nom = robustness(config, scheme)
+    except TwinrotorInputError as exc:  # a loop the linear analysis cannot take
+        out["reason"] = str(exc)
+        return out
+    out["nominal"] = nom.as_dict()
+    out["spectral_radius"] = nom.spectral_radius
+    out["robust_violation"] = robust_violations(nom, protocol) if protocol.robust else {}
+    dms, mss = [], []
+    for over in [{}] + spread_draws(spread, draws, HELD_OUT_MC_SEED):
+        try:
+            r = robustness(config.with_overrides(over), scheme) if over else nom
+        except TwinrotorInputError:
+            continue
+        dms.append(min(r.disk_margin) if r.stable else 0.0)
+        mss.append(max(r.peak_sensitivity) if r.stable else math.inf)
+        out["unstable"] += not r.stable
+    if dms:
+        out["disk_margins"] = dms
+        out["worst"] = float(np.min(dms))
+        out["p5"] = float(np.percentile(dms, 5, method="lower"))
+        out["worst_ms"] = float(np.max(mss))
+    return out
 
 
 def _derive(runs, duration, radius):
@@ -374,7 +437,7 @@ def _derive(runs, duration, radius):
     return runs
 
 
-def _table(runs, dist):
+def _table(runs):
     rows = []
     for (variant, ctrl, kind, plant), g in runs.groupby(
             ["variant", "controller", "disturbance.kind", "plant"], sort=False):
@@ -383,17 +446,13 @@ def _table(runs, dist):
              "settled": float(g["settled"].mean()),
              "diverged": float(g["diverged"].astype(float).mean())}
         fine = g[~g["diverged"].astype(bool)]
-        d = dist[(dist["variant"] == variant) & (dist["controller"] == ctrl)
-                 & (dist["disturbance.kind"] == kind)] if plant == "nominal" else dist.iloc[:0]
         for m, _, _ in _METRICS:
             for a in _AX:
-                if m == "dist_error":
-                    v = (d[f"{a}_dist_error"].astype(float).dropna() if plant == "nominal"
-                         else fine[f"{a}_error_rms"].astype(float))
-                    if kind == "none":
-                        v = v.iloc[:0] if plant == "monte-carlo" else pd.Series([0.0])
-                else:
-                    v = fine[f"{a}_{m}"].astype(float)
+                v = fine[f"{a}_{m}"].astype(float)
+                if m == "settling_time":  # a time only where the axis ended in the band
+                    ok = fine[f"{a}_settled"].astype(bool)
+                    r[f"{a}_unsettled"] = int((~ok).sum())
+                    v = v[ok]
                 r[f"{a}_{m}"] = float(v.mean()) if len(v) else math.nan
                 r[f"{a}_{m}_sd"] = float(v.std(ddof=1)) if len(v) > 1 else 0.0
         rows.append(r)
@@ -435,67 +494,79 @@ def dob_study(config, workers=None):
 
 # ------------------------------------------------------------------------------------------------
 # the report
-_COLORS = ("k", "C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9")
-_LINES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 1)), (0, (8, 2)),
-          (0, (3, 1, 1, 1)), (0, (6, 2, 2, 2)), (0, (2, 3)))
-_MARKERS = ("o", "s", "^", "v", "D", "P", "X", "*", "<", ">")
-
-
-def _style(schemes):
-    """{scheme: (colour, line style, marker)}: each scheme its own colour, line and marker."""
-    return {c: (_COLORS[i % len(_COLORS)], _LINES[i % len(_LINES)], _MARKERS[i % len(_MARKERS)])
-            for i, c in enumerate(schemes)}
-
-
 def _score(table, plant, variant):
-    """Per scheme: the mean over the disturbances (the disturbance-induced error: over sine,
-    pulse and random) and the axes of each metric, and the stable and settled shares."""
+    """Per scheme: the mean over the disturbances (the disturbance-induced error and the error
+    RMS: over sine, pulse and random; the step's settling, overshoot, IAE and ITAE: of the
+    undisturbed run; the others over all four) and the axes of each metric, the stable and
+    settled shares and the axes not settled in the undisturbed runs (``unsettled``)."""
     t = table[(table["plant"] == plant) & (table["variant"] == variant)]
     out = {}
     for ctrl, g in t.groupby("controller", sort=False):
-        gd = g[g["disturbance"] != "none"]
-        out[ctrl] = {m: float(np.mean([(gd if m in ("dist_error", "error_rms") else g)[f"{a}_{m}"]
-                                       .mean() for a in _AX])) for m, _, _ in _METRICS}
+        gd, gn = g[g["disturbance"] != "none"], g[g["disturbance"] == "none"]
+        rows = {"dist_error": gd, "error_rms": gd, "settling_time": gn, "overshoot": gn,
+                "iae": gn, "itae": gn}
+        out[ctrl] = {m: float(np.nanmean([rows.get(m, g)[f"{a}_{m}"].mean() for a in _AX]))
+                     if not all(np.isnan(rows.get(m, g)[f"{a}_{m}"].mean()) for a in _AX)
+                     else math.nan for m, _, _ in _METRICS}
         out[ctrl]["stable"] = float(g["stable"].mean())
         out[ctrl]["settled"] = float(g["settled"].mean())
+        out[ctrl]["unsettled"] = [a for a in _AX if int(gn[f"{a}_unsettled"].sum()) > 0]
     return out
 
 
 def _label(res, variant=None):
     variant = variant or res.ranked
-    return (f"equal-effort tuned ({res.budget} evaluations each)" if variant == "tuned"
+    return (f"equal-effort tuned ({res.budget} evaluations per parameter)" if variant == "tuned"
             else "default parameters")
+
+
+def _ranked_scores(res, variant=None):
+    """``{scheme: score}`` of a parameter set (the ranked set by default), rad."""
+    variant = variant or res.ranked
+    return {c: s for (v, c), s in res.scores.items() if v == variant}
 
 
 def headline(res) -> str:
     """Which scheme wins what, in one paragraph with numbers, each with its criterion."""
     v = res.ranked
+    sc = _ranked_scores(res)
     s = _score(res.table, "nominal", v)
-    if not s:
+    if not sc:
         return "No scheme has a result to rank (every tuning was infeasible)."
-    nan_last = lambda m: (lambda c: (math.isnan(s[c][m]), s[c][m]))  # noqa: E731
-    best = lambda m: min(s, key=nan_last(m))  # noqa: E731
-    e, ts, ef = best("dist_error"), best("settling_time"), best("effort_rms")
-    txt = (f"Ranked: the {_label(res)} results on the held-out set. Lowest disturbance-induced "
-           "error (RMS over time of the disturbed minus the undisturbed theta and psi, nominal "
-           f"plant, mean over the sine, pulse and random disturbances and both axes): {e} "
-           f"({math.degrees(s[e]['dist_error']):.3g} deg"
-           + "".join(f"; {c} {math.degrees(s[c]['dist_error']):.3g}"
-                     for c in ("pid", "pid-afc") if c in s and c != e)
-           + f"). Fastest settling of the step (mean settling time over the disturbances and "
-           f"axes): {ts} ({s[ts]['settling_time']:.2f} s). Least effort (RMS voltage): {ef} "
-           f"({s[ef]['effort_rms']:.3g} V).")
-    if res.draws:
-        m = _score(res.table, "monte-carlo", v)
-        rob = sorted(m, key=lambda c: (-m[c]["stable"], -m[c]["settled"]))
-        txt += (f" Over {res.draws} plants within +/-20 % (stable = not diverged and a stable "
-                "linearised nominal loop; settled = both axes in the band at the end): "
-                + ", ".join(f"{c} {100 * m[c]['stable']:.0f} % stable, "
-                            f"{100 * m[c]['settled']:.0f} % settled" for c in rob) + ".")
+    order = sorted(sc, key=lambda c: (math.isnan(sc[c]), sc[c]))
+    e = order[0]
+    settled = {c: s[c]["settling_time"] for c in s if not s[c]["unsettled"]}
+    ts = min(settled, key=settled.get) if settled else None
+    ef = min(s, key=lambda c: (math.isnan(s[c]["effort_rms"]), s[c]["effort_rms"]))
+    txt = (f"Ranked: the {_label(res)} results on the held-out set, under the protocol "
+           f"({'the rig encoders and one 20 Hz rate filter for every scheme' if res.protocol.sensors else 'ideal sensors'}"
+           f", Ms <= {_b(res.protocol.max_ms)}, disk margin >= {_b(res.protocol.min_disk_margin)}, "
+           f"noise gain <= {_b(res.protocol.max_noise_gain, ',.0f')} V/rad). Lowest "
+           "disturbance-induced error (the tuning objective: RMS over time of the disturbed minus "
+           "the undisturbed theta and psi, nominal plant, mean over the sine, pulse and random "
+           f"disturbances and both axes): {e} ({math.degrees(sc[e]):.3g} deg"
+           + "".join(f"; {c} {math.degrees(sc[c]):.3g}, rank {order.index(c) + 1}"
+                     for c in (BASELINE, "pid-afc") if c in sc and c != e)
+           + ")."
+           + (f" Fastest settling of the step (the undisturbed run, mean of the axes): {ts} "
+              f"({s[ts]['settling_time']:.2f} s)." if ts else "")
+           + f" Least effort (RMS voltage): {ef} ({s[ef]['effort_rms']:.3g} V).")
+    m = {c: res.margins.get((v, c), {}) for c in sc}
+    rob = [c for c in order if math.isfinite(m[c].get("worst", math.nan))]
+    if rob and res.draws:
+        worst = min(rob, key=lambda c: m[c]["worst"])
+        txt += (f" Smallest disk margin over the nominal and {res.draws} Monte-Carlo plants: "
+                f"{worst} ({m[worst]['worst']:.3g}); largest: "
+                f"{max(rob, key=lambda c: m[c]['worst'])} "
+                f"({max(m[c]['worst'] for c in rob):.3g}).")
     bad = [c for c, t in res.tuning.items() if not t["feasible"]]
     if bad:
         txt += " No feasible tuning (not ranked): " + ", ".join(bad) + "."
     return txt
+
+
+def _b(v, fmt="g"):
+    return "none" if v is None else format(v, fmt)
 
 
 def dob_paragraph(res) -> str:
@@ -549,8 +620,26 @@ def write_report(res, out) -> Path:
 
 
 def _held_sets(res):
-    return " ".join(f"--set {k}={v:g}" for k, v in HELD_OUT.items()) + \
-        f" --set metrics.jerk_bandwidth=20 --set metrics.error_t0={res.error_t0:g}"
+    chain = {k: res.config.value(k) for k in _chain_keys(res)}
+    return (" ".join(f"--set {k}={v:g}" for k, v in HELD_OUT.items())
+            + f" --set metrics.jerk_bandwidth=20 --set metrics.error_t0={res.error_t0:g}"
+            + "".join(f" --set {k}={v:g}" if isinstance(v, (int, float)) else f" --set {k}={v}"
+                      for k, v in chain.items()))
+
+
+def _chain_keys(res):
+    """The keys of the configuration the protocol set (the chain and the settled window)."""
+    from twinrotor.rig import MEASUREMENT
+
+    keys = list(MEASUREMENT) if res.protocol.sensors else []
+    keys = [k for k in keys if not res.rig or k not in _rig_keys(res.rig)]
+    return keys + ["sim.sse_window"]
+
+
+def _rig_keys(rig):
+    from twinrotor.rig import rig_overrides
+
+    return set(rig_overrides(rig))
 
 
 def _cmd(res, ctrl, kind):
@@ -572,86 +661,206 @@ def _sets(res):
         f"first at {c.value('disturbance.pulse_delay'):g} s |",
         f"| random | seeds {', '.join(map(str, TRAINING_SEEDS))} | seeds "
         f"{', '.join(map(str, HELD_OUT_SEEDS))} |",
-        "| none | - | the step alone |",
+        "| none | the step alone (the undisturbed run of each plant) | the step alone |",
         f"| plants | the nominal plant | the nominal plant and {res.draws} Monte-Carlo plants "
         "(" + ", ".join(f"{f} +/-{100 * v:g} %" for f, v in SPREAD) + ") |"]
+
+
+def _protocol_lines(res):
+    """The protocol section: what every scheme is held to, and its effort."""
+    p = res.protocol
+    L = ["## Protocol", "",
+         "Every scheme, its defaults and its tuning alike:", ""]
+    L += p.lines(res.config)
+    own = [c for c in dict.fromkeys(res.table["controller"]) if _own_estimator(c)]
+    L.append("- schemes with an estimator of their own (they read the same encoders): "
+             + (", ".join(f"{c} ({_own_estimator(c)})" for c in own) if own else "none"))
+    L.append("- the AFC's break point: with T' from the controller's own previous command "
+             "(`afc.torque = command`, no torque sensor) the T' path is on the controller's side "
+             "of a break at the plant input; `twinrotor margins --afc-torque true` analyses the "
+             "torque-sensor loop, whose T' measures the plant's side (the same closed loop, "
+             "another loop transfer function)")
+    if res.budget:
+        L.append(f"- tuning: differential evolution over the logarithms of the tunable "
+                 f"parameters (each within [0.25, 4] x its default, the AFC's weight within "
+                 f"[0.02, 1]), {POPSIZE} points per parameter and generation, "
+                 f"{res.budget} evaluations per parameter ({res.budget // POPSIZE} generations, "
+                 "the first population included), "
+                 f"the objective `{OBJECTIVE}` (the disturbance-induced error) on the training "
+                 "set; the ranked score is the same objective, computed by the same function, on "
+                 "the held-out runs")
+    else:
+        L.append("- no tuning: the defaults (`--tune N` tunes every scheme first with N "
+                 "evaluations per parameter)")
+    L.append("")
+    return L
+
+
+def _why_lines(res):
+    """Why the protocol is what it is: what each part changes in a ranking."""
+    return [
+        "## Why this protocol", "",
+        "An earlier version of this comparison gave every scheme the exact state (ideal angles, "
+        "exact rates, an unfiltered derivative, a torque sensor for the AFC), tuned each on the "
+        "step's ITAE with pass/fail constraints (a flat 1e6 penalty plus a count of failures), "
+        "judged settling by one sample at the end of a run under a disturbance still acting, "
+        "and ranked on the disturbance-induced error that the tuning never saw. It ranked the "
+        "AFC schemes and PID-DOB first and left PID, LQR+I and MPC unranked. Each part of the "
+        "protocol above answers one of its faults:", "",
+        "- the same sensors: bandwidth is no longer free. With ideal sensors a derivative or an "
+        "acceleration costs nothing, so the schemes with the most of it (the AFC's one-sample "
+        "disturbance observer, PID-AFC's gains x J/IN) win by construction; through the rig's "
+        "encoders and one 20 Hz filter it costs voltage noise, and the noise-gain bound prices "
+        "it for every scheme alike. The AFC's acceleration through that filter makes its loop "
+        "unstable at the paper's weight WF = 1, which the tuning may lower (`afc.weight_*`, "
+        "0.02-1);",
+        "- the robustness bounds (Ms, disk margin, noise gain) of the exact linearised loop: a "
+        "tuning cannot buy rejection with a fragile loop; the margins over the Monte-Carlo "
+        "plants (the ranking table) show what the nominal bounds leave;",
+        "- graded constraints: the settled constraint is the error RMS over the undisturbed "
+        "step's last stretch in band widths, overshoot and saturation their excess, a "
+        "divergence how early it came; the search climbs towards feasibility instead of "
+        "sampling a flat penalty, and a disturbance still acting at the end of a run is no "
+        "failure to settle;",
+        "- the objective is the score: each scheme is tuned on the disturbance-induced error it "
+        "is ranked by (the step enters as a constraint and the second ranked table), so a "
+        "tuning can no longer make a scheme's score worse;",
+        "- the same effort per parameter (6 points per parameter and generation, the same "
+        "number of generations), and PID always in the ranked tables: a built-in scheme without "
+        "a feasible tuning is a failure of the protocol, which a test guards.", ""]
+
+
+def _own_estimator(c):
+    from twinrotor.controllers.user import resolve_scheme
+
+    try:
+        return resolve_scheme(c).own_estimator
+    except TwinrotorInputError:  # pragma: no cover - a scheme compared is registered
+        return ""
+
+
+def _settling_cell(r, a):
+    """A settling time of the table, or 'not settled': never a time for an unsettled run."""
+    v, n, k = r[f"{a}_settling_time"], int(r["runs"]), int(r[f"{a}_unsettled"])
+    if k == n or not np.isfinite(v):
+        return "not settled"
+    txt = f"{v:.3g}" + (f" +/- {r[f'{a}_settling_time_sd']:.2g}" if r[f"{a}_settling_time_sd"] > 0
+                        else "")
+    return txt + (f" ({k} of {n} not settled)" if k else "")
 
 
 def _markdown(res):
     t = res.table
     rig = ' --rig ' + res.rig if res.rig else ''
     tune = f" --tune {res.budget}" if res.budget else ""
+    ideal = " --ideal-sensors" if not res.protocol.sensors else ""
     variants = ["default"] + (["tuned"] if res.budget else [])
     L = [f"# Every scheme under the same tests{' on the rig (--rig ' + res.rig + ')' if res.rig else ''}",
          "", f"Provenance: {provenance_text(res.config)}.", ""]
-    L.append(f"Written by `twinrotor compare{rig} --draws {res.draws}{tune}`: "
+    L.append(f"Written by `twinrotor compare{rig}{ideal} --draws {res.draws}{tune}`: "
              f"{t['controller'].nunique()} schemes, the disturbances {', '.join(DISTURBANCES)}, "
-             f"on the held-out set below. Ranked: the **{_label(res)}** results"
-             + (" (the defaults are shown beside them, not ranked)." if res.budget else
-                " (no tuning: `--tune N` ranks the schemes after the same tuning effort).")
-             + " Angles in degrees at this edge.")
-    L += ["", "## Training and held-out sets", ""]
+             f"on the held-out set below, under one protocol. Ranked: the **{_label(res)}** "
+             "results" + (" (the defaults are shown beside them, not ranked)." if res.budget else
+                          " (no tuning: `--tune N` ranks the schemes after the same tuning "
+                          "effort).") + " Angles in degrees at this edge.")
+    L += [""] + _protocol_lines(res) + _why_lines(res)
+    L += ["## Training and held-out sets", ""]
     L.append("Tuning sees only the training set; every result of this report is on the held-out "
              "set (disjoint: other sine frequency, other pulse timing, other random seeds, other "
              "plants).")
     L += [""] + _sets(res) + [""]
     if res.budget:
         L += ["## Equal-effort tuning", ""]
-        L.append(f"Every scheme: the same optimiser (differential evolution over the logarithms "
-                 f"of its tunable parameters, each within [0.25, 4] x its default), the same "
-                 f"budget of {res.budget} evaluations (points; {tune_population(res.budget)} per "
-                 "generation), the same training set and objective "
-                 "(`itae + 0.001*jerk_rms + 0.01*effort_rms`, constraints: no divergence, both "
-                 "axes settled, saturation <= 5 %).")
+        L.append(f"Every scheme: the same optimiser, the same protocol, the same training set and "
+                 f"objective (`{OBJECTIVE}`), {res.budget} evaluations per tuned parameter and "
+                 f"{POPSIZE} points per parameter in a generation (so {res.budget // POPSIZE} "
+                 "generations, the first population included, whatever the dimension). "
+                 "Objectives in degrees where feasible.")
         # no seconds: they vary from run to run, and the report stays byte-identical
-        L += ["", "| scheme | tuned parameters | evaluations | training objective: "
-              "default -> tuned | result |", "|---|---|---|---|---|"]
+        L += ["", "| scheme | tuned parameters | evaluations | generations x points | "
+              "training objective: default -> tuned | at a search bound | result |",
+              "|---|---|---|---|---|---|---|"]
         for c, r in res.tuning.items():
             what = "feasible" if r["feasible"] else f"**no feasible point**: {r['reason']}"
+            if r.get("note"):
+                what += f" ({r['note']})"
+            bound = ", ".join(f"{k} ({s})" for k, s, _ in r.get("at_bound", ())) or "-"
             L.append(f"| {c} | {', '.join(r['keys']) or '-'} | {r['evaluations']} | "
-                     f"{r['objective_start']:.4g} -> "
-                     f"{r['objective_best']:.4g} | {what} |")
+                     f"{r.get('generations', 0)} x {r.get('population', 0)} | "
+                     f"{_objective_deg(r['objective_start'])} -> "
+                     f"{_objective_deg(r['objective_best'])} | {bound} | {what} |")
         L.append("")
     L += ["## Headline", "", headline(res), ""]
     L += ["## Ranking: disturbance rejection (nominal plant)", ""]
-    L.append("The disturbance-induced error: the RMS over the whole run of the disturbed theta and "
-             "psi minus those of the same run without the disturbance; mean over both axes and "
-             "the held-out sine, pulse and random (5 seeds) disturbances. Rank among the "
-             f"{_label(res)} results.")
+    L.append("The score: the disturbance-induced error, the RMS over the whole run of the disturbed "
+             "theta and psi minus those of the same run without the disturbance; mean over both "
+             "axes and the held-out sine, pulse and random (5 seeds) disturbances: the tuning "
+             "objective on the held-out runs. Rank among the "
+             f"{_label(res)} results. Held-out constraints: the protocol's constraints of the runs "
+             "on these runs (met, or the failing ones). Margins of the exact discrete loop at the "
+             "pitch reference: Ms and the disk margin the worse of the axes, nominal plant; the "
+             "worst disk margin and its 5th percentile over the nominal and the "
+             f"{res.draws} Monte-Carlo plants (0: an unstable loop). A score that breaks the "
+             "protocol names in brackets what it breaks (robustness of the nominal loop, or the "
+             "constraints of the held-out runs): the defaults are not tuned to it and may buy "
+             "their score that way.")
     L.append("")
-    sc = {v: _score(t, "nominal", v) for v in variants}
+    sc = {v: _ranked_scores(res, v) for v in variants}
     rk = sc[res.ranked]
-    order = sorted(sc["default"], key=lambda c: (c not in rk, rk.get(c, {}).get("dist_error",
-                                                                                 math.inf)))
-    ranks = {c: i + 1 for i, c in enumerate(sorted(rk, key=lambda c: rk[c]["dist_error"]))}
-    heads = ["scheme"] + [f"{v} (deg)" for v in variants] + ["rank"]
+    order = sorted(sc["default"], key=lambda c: (c not in rk, rk.get(c, math.inf)))
+    ranks = {c: i + 1 for i, c in enumerate(sorted(rk, key=lambda c: rk[c]))}
+    heads = (["scheme"] + [f"{v} (deg)" for v in variants] + ["rank", "held-out constraints",
+                                                            "Ms", "disk margin",
+                                                            "worst disk margin", "5th percentile",
+                                                            "noise gain (V/rad)"])
     L += ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     for c in order:
-        cells = [f"{math.degrees(sc[v][c]['dist_error']):.3g}" if c in sc[v] else
-                 "no feasible tuning" for v in variants]
-        L.append(f"| {c} | " + " | ".join(cells) + f" | {ranks.get(c, '-')} |")
+        cells = [(f"{math.degrees(sc[v][c]):.3g}" + _breaks(res, v, c)) if c in sc[v]
+                 else "no feasible tuning" for v in variants]
+        v = res.ranked if c in rk else "default"
+        m = res.margins.get((v, c), {})
+        viol = res.held_out_violation.get((v, c), {})
+        cells += [str(ranks.get(c, "-")), "met" if not viol else
+                  "; ".join(f"{k} {x:.3g}" for k, x in viol.items())]
+        cells += _margin_cells(m)
+        L.append(f"| {c} | " + " | ".join(cells) + " |")
     L.append("")
     L += ["## Ranking: step response and effort (nominal plant)", ""]
-    L.append("Mean over the four disturbances and both axes; each cell default" +
-             (" / tuned" if res.budget else "") + f"; (rank) among the {_label(res)} results.")
+    L.append("Settling, overshoot and IAE: the step of the undisturbed run (mean of the axes; "
+             "'not settled': an axis outside the band at the end, never counted as a time); "
+             "RMS voltage, chatter, jerk and saturation: mean over the four disturbances and "
+             "both axes. Each cell default" + (" / tuned" if res.budget else "")
+             + f"; (rank) among the {_label(res)} results.")
     L.append("")
     cols = [("settling_time", "settling"), ("overshoot", "overshoot"), ("iae", "IAE"),
             ("effort_rms", "RMS voltage"), ("voltage_chatter_rms", "chatter"),
             ("jerk_rms", "jerk 20 Hz"), ("saturation_fraction", "saturated")]
-    mr = {m: {c: i + 1 for i, c in enumerate(sorted(rk, key=lambda c: rk[c][m]))} for m, _ in cols}
+    st = {v: _score(t, "nominal", v) for v in variants}
+    srk = st[res.ranked]
+    mr = {}
+    for m, _ in cols:
+        ok = [c for c in srk if np.isfinite(srk[c][m]) and not (m == "settling_time"
+                                                                and srk[c]["unsettled"])]
+        mr[m] = {c: i + 1 for i, c in enumerate(sorted(ok, key=lambda c: srk[c][m]))}
     L += ["| scheme | " + " | ".join(_head(m, h) for m, h in cols) + " |",
           "|---|" + "---|" * len(cols)]
     for c in order:
         cells = []
         for m, _ in cols:
-            vals = " / ".join(f"{_edge(m, sc[v][c][m]):.3g}" if c in sc[v] else "-"
-                              for v in variants)
-            cells.append(vals + (f" ({mr[m][c]})" if c in mr[m] else ""))
+            vals = []
+            for v in variants:
+                if c not in st[v]:
+                    vals.append("-")
+                elif m == "settling_time" and st[v][c]["unsettled"]:
+                    vals.append("not settled (" + ", ".join(st[v][c]["unsettled"]) + ")")
+                else:
+                    vals.append(f"{_edge(m, st[v][c][m]):.3g}")
+            cells.append(" / ".join(vals) + (f" ({mr[m][c]})" if c in mr[m] else ""))
         L.append(f"| {c} | " + " | ".join(cells) + " |")
     L.append("")
     L += ["## Stable and settled", ""]
     L.append("Stable: the run did not diverge and the linearised loop of the scheme on the "
-             "nominal plant (at the start's pitch) has every pole inside the unit circle "
+             "nominal plant (at the pitch reference) has every pole inside the unit circle "
              "(spectral radius < 1; n/a: the linear analysis does not take the scheme, the "
              "simulation alone decides). Settled: both axes end inside the settling band. "
              "Shares of the runs (all disturbances).")
@@ -663,11 +872,11 @@ def _markdown(res):
     mc = {v: _score(t, "monte-carlo", v) for v in variants} if res.draws else {}
     for c in order:
         for v in variants:
-            if c not in sc[v]:
+            if c not in st[v]:
                 continue
             rad = res.radius.get((v, c), math.nan)
             row = [c, v, "n/a" if math.isnan(rad) else f"{rad:.6f}",
-                   f"{100 * sc[v][c]['stable']:.0f}", f"{100 * sc[v][c]['settled']:.0f}"]
+                   f"{100 * st[v][c]['stable']:.0f}", f"{100 * st[v][c]['settled']:.0f}"]
             if res.draws:
                 row += [f"{100 * mc[v][c]['stable']:.0f}", f"{100 * mc[v][c]['settled']:.0f}"]
             L.append("| " + " | ".join(row) + " |")
@@ -681,11 +890,10 @@ def _markdown(res):
         L.append("")
         L.append("Each cell: pitch / yaw, mean +/- sd over the runs (random seeds"
                  + (", plant draws" if plant != "nominal" else "") + "); diverged runs excluded "
-                 "from the means and counted in the stable column. "
-                 + ("Disturbance error: the disturbance-induced error (disturbed minus undisturbed "
-                    "outputs, RMS over time)." if plant == "nominal" else
-                    f"Disturbance error: here the error RMS over t >= {res.error_t0:g} s (after "
-                    "the step has settled; the undisturbed run of each plant is not simulated)."))
+                 "from the means and counted in the stable column; a settling time only of the "
+                 "runs whose axis ended in the band (the others counted, 'not settled'). "
+                 "Disturbance error: the disturbance-induced error (disturbed minus undisturbed "
+                 "outputs of the same plant, RMS over time).")
         L.append("")
         labels = {"dist_error": "disturbance error", "settling_time": "settling",
                   "overshoot": "overshoot", "iae": "IAE", "itae": "ITAE",
@@ -700,6 +908,9 @@ def _markdown(res):
             cells = []
             for m, _, _ in _METRICS:
                 if m == "error_rms":
+                    continue
+                if m == "settling_time":
+                    cells.append(" / ".join(_settling_cell(r, a) for a in _AX))
                     continue
                 f = lambda x, m=m: _edge(m, x)  # noqa: E731
                 cells.append(" / ".join(f"{f(r[f'{a}_{m}']):.3g} +/- {f(r[f'{a}_{m}_sd']):.2g}"
@@ -722,20 +933,55 @@ def _markdown(res):
              "the disturbance (random: add `--set disturbance.seed=S` for S in "
              f"{', '.join(map(str, HELD_OUT_SEEDS))}); tuned rows: add the tuned values of the "
              "equal-effort table's scheme as `--set KEY=VALUE`. Monte-Carlo rows: `twinrotor "
-             "sweep --controller C --disturbance D --draws N "
-             + " ".join(f"--spread {f}={v:g}" for f, v in SPREAD) + f" {_held_sets(res)}`"
-             + (f" `--rig {res.rig}`" if res.rig else "") + ". The whole report: `twinrotor "
-             f"compare{rig}{tune}`.")
+             "sweep --controller C --disturbance D --draws N --mc-seed "
+             f"{HELD_OUT_MC_SEED} " + " ".join(f"--spread {f}={v:g}" for f, v in SPREAD)
+             + f" {_held_sets(res)}`" + (f" `--rig {res.rig}`" if res.rig else "")
+             + ". The margins: `twinrotor margins --controller C --theta0 "
+             f"{math.degrees(res.config.value('sim.ref_pitch')):g}` with the same `--set` values "
+             f"(over the plants: add `--draws {res.draws} --mc-seed {HELD_OUT_MC_SEED}` and the "
+             "`--spread` values). The whole report: `twinrotor "
+             f"compare{rig}{ideal}{tune}`.")
     return L
 
 
+def _breaks(res, variant, c):
+    """`` (breaks: ...)`` naming what a parameter set's loop or held-out runs break, or ""."""
+    what = list(res.margins.get((variant, c), {}).get("robust_violation", {}))
+    what += [k for k in res.held_out_violation.get((variant, c), {}) if k not in what]
+    return f" (breaks: {', '.join(what)})" if what else ""
+
+
+def _objective_deg(v):
+    """A tuning objective for the report: degrees where feasible, else its tier in words."""
+    if v != v:
+        return "-"
+    return f"{math.degrees(v):.4g} deg" if v < 1e6 else objective_text(v)
+
+
+def _margin_cells(m):
+    nom = m.get("nominal") if m else None
+    if not nom:
+        why = "n/a" if m else "-"
+        return [why] * 5
+    if not nom["stable"]:
+        return ["unstable"] * 2 + [f"{m['worst']:.3g}", f"{m['p5']:.3g}", "-"]
+    return [f"{max(nom['peak_sensitivity']):.3g}", f"{min(nom['disk_margin']):.3g}",
+            f"{m['worst']:.3g}", f"{m['p5']:.3g}", f"{nom['noise_gain']:,.0f}"]
+
+
 def _pareto(res, path):
-    from twinrotor.viz.plots import config_label, plt, save_figure
+    from twinrotor.viz.plots import save_figure
+
+    return save_figure(_pareto_figure(res), path)
+
+
+def _pareto_figure(res):
+    from twinrotor.viz.plots import config_label, legend_outside, plt, scheme_styles
 
     t = res.table[(res.table["plant"] == "nominal") & (res.table["variant"] == res.ranked)]
     kinds = [k for k in DISTURBANCES if k in set(t["disturbance"]) and k != "none"]
-    style = _style(list(dict.fromkeys(res.table["controller"])))
-    fig, axes = plt.subplots(1, len(kinds), figsize=(4.6 * len(kinds), 4.8), squeeze=False,
+    style = scheme_styles(list(dict.fromkeys(res.table["controller"])))
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.6 * len(kinds) + 1.8, 4.8), squeeze=False,
                              layout="constrained")
     handles = {}
     for ax, kind in zip(axes[0], kinds):
@@ -746,35 +992,44 @@ def _pareto(res, path):
             u = np.mean([r[f"{a}_effort_rms"] for a in _AX])
             color, _, marker = style[r["controller"]]
             # a legend, not labels at the points: points of close schemes do not hide each other
-            handles[r["controller"]], = ax.plot(u, e, marker, color=color, ms=7, ls="none",
-                                                mfc="none" if marker in "os^vD<>" else color,
+            handles[r["controller"]], = ax.plot(u, e, marker=marker, color=color, ms=7, ls="none",
+                                                mfc="none" if marker in "os^vD<>ph8Hd" else color,
                                                 mew=1.5, label=r["controller"])
             if np.isfinite(e):
                 pts.append((u, e))
         front = sorted(p for p in pts if not any(q[0] <= p[0] and q[1] <= p[1] and q != p
                                                  for q in pts))
         if front:
-            handles["Pareto front"], = ax.plot(*zip(*front), "k--", lw=0.8, label="Pareto front")
+            handles["Pareto front"], = ax.plot(*zip(*front), color="0.5", ls=(0, (1, 2)), lw=0.8,
+                                               label="Pareto front")
         ax.set_yscale("log")
         ax.set_xlabel("effort: RMS voltage (V, mean of the axes)")
         ax.set_ylabel("disturbance-induced error (deg, mean of the axes, log)")
         ax.set_title(f"{kind} disturbance (held out)", fontsize=9)
         ax.grid(alpha=0.3, which="both")
-    fig.legend(list(handles.values()), list(handles), loc="outside right center", fontsize=8,
-               frameon=False)
+    legend_outside(fig, list(handles.values()), list(handles))
     fig.suptitle(f"Disturbance-induced error against effort, nominal plant, {_label(res)} "
                  "(lower left is better; the RMS voltage includes the pitch trim)\n"
                  f"{config_label(res.config)}; random: mean over seeds "
                  f"{HELD_OUT_SEEDS[0]}-{HELD_OUT_SEEDS[-1]}", fontsize=10)
-    return save_figure(fig, path)
+    return fig
 
 
 def _steps(res, path):
-    from twinrotor.closed_loop import simulate
-    from twinrotor.viz.plots import config_label, plt, save_figure
+    from twinrotor.viz.plots import save_figure
 
+    return save_figure(_steps_figure(res), path)
+
+
+def _steps_figure(res, run=None):
+    """The steps of every scheme under each disturbance; ``run(scheme, config)`` gives a run
+    with ``t`` and the logged signals (default :func:`twinrotor.closed_loop.simulate`)."""
+    from twinrotor.closed_loop import simulate
+    from twinrotor.viz.plots import config_label, legend_outside, plt, scheme_styles
+
+    run = run or simulate
     schemes = list(dict.fromkeys(res.table["controller"]))
-    style = _style(schemes)
+    style = scheme_styles(schemes)
     over = {c: {} for c in schemes}
     if res.budget:
         over = {c: res.tuning[c]["best"] for c in schemes if res.tuning.get(c, {}).get("feasible")}
@@ -783,14 +1038,14 @@ def _steps(res, path):
             ("theta", "ref_theta", "pitch error (deg)", True),
             ("psi", "ref_psi", "yaw error (deg)", True))
     fig, axes = plt.subplots(len(rows), len(DISTURBANCES),
-                             figsize=(4.4 * len(DISTURBANCES), 10.6), squeeze=False, sharex=True,
-                             layout="constrained")
+                             figsize=(4.4 * len(DISTURBANCES) + 1.8, 10.6), squeeze=False,
+                             sharex=True, layout="constrained")
     for j, kind in enumerate(DISTURBANCES):
         tr = None
         for c, o in over.items():
-            tr = simulate(c, res.config.with_overrides({**o, "disturbance.kind": kind,
-                                                        "sim.duration": 6.0,
-                                                        "metrics.error_t0": 0.0}))
+            tr = run(c, res.config.with_overrides({**o, "disturbance.kind": kind,
+                                                   "sim.duration": 6.0, "metrics.error_t0": 0.0,
+                                                   "sim.sse_window": 0.0}))
             color, ls, _ = style[c]
             for i, (sig, ref, _, err) in enumerate(rows):
                 y = np.degrees(tr[ref] - tr[sig]) if err else np.degrees(tr[sig])
@@ -807,25 +1062,25 @@ def _steps(res, path):
             if i == 0:
                 ax.set_title(f"{kind} disturbance (held out), 0-6 s", fontsize=9)
         axes[-1, j].set_xlabel("Time (s)")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False)
+    legend_outside(fig)
     kinds = {res.config.value("ref.kind_pitch"), res.config.value("ref.kind_yaw")}
     what = (f"The {math.degrees(res.config.value('sim.ref_pitch') - res.config.value('sim.theta0')):.3g}"
             " deg step" if kinds == {"step"} else "The " + "/".join(sorted(kinds)) + " reference")
     fig.suptitle(f"{what} of every scheme, {_label(res)} (dashed grey: the reference; rows 3-4: "
                  "the error r - y within +/-3 deg)\n" + config_label(res.config), fontsize=10)
-    return save_figure(fig, path)
+    return fig
 
 
 def _dob_figure(res, path):
-    from twinrotor.viz.plots import plt, save_figure
+    from twinrotor.viz.plots import legend_outside, plt, save_figure
 
     d = res.dob
     settings = list(dict.fromkeys(d["setting"]))
-    fig, axes_all = plt.subplots(len(settings), 2, figsize=(11, 3.8 * len(settings)),
-                                 squeeze=False)
+    fig, axes_all = plt.subplots(len(settings), 2, figsize=(13, 3.8 * len(settings)),
+                                 squeeze=False, layout="constrained")
     for axes, setting in zip(axes_all, settings):
         _dob_panels(axes, d[d["setting"] == setting], setting)
+    legend_outside(fig)
     fig.suptitle("PID-DOB at its best nominal inertia against tau; dotted: the best PID-AFC at "
                  "the same dt")
     return save_figure(fig, path)
@@ -846,7 +1101,6 @@ def _dob_panels(axes, d, setting):
         ax.set_xscale("log")
         ax.set_xlabel("Q-filter time constant tau (ms; 0 drawn at 0.5)")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
         ax.set_title(setting, fontsize=9)
     axes[0].set_yscale("log")
     axes[0].set_ylabel("error RMS (deg, mean of axes and disturbances)")

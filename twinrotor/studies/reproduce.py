@@ -669,11 +669,17 @@ def _learning_figure(config, path):
 
 
 def _map_figure(m, path):
-    """The largest deviation (pp) of the two improvements from the paper's, over the map."""
+    """The jerk improvement of PID-AFC-IL over PID over the map: each cell coloured by the mean
+    of its pitch and yaw improvements (%) on a diverging scale centred at zero (blue: less jerk
+    than PID, red: more), annotated pitch/yaw, bold where both are within 10 pp of the paper's."""
+    from matplotlib.colors import TwoSlopeNorm
+
     from twinrotor.viz.plots import plt, save_figure
 
     timings = list(dict.fromkeys(m["timing"]))
     kinds = ("pulse", "random")
+    top = max(1.0, float(np.nanmax(np.abs(0.5 * (m["pitch"] + m["yaw"])))))
+    norm = TwoSlopeNorm(vmin=-top, vcenter=0.0, vmax=top)
     fig, axes = plt.subplots(len(kinds), len(timings), figsize=(4.6 * len(timings), 7.2),
                              squeeze=False, layout="constrained")
     for i, kind in enumerate(kinds):
@@ -686,11 +692,11 @@ def _map_figure(m, path):
             for _, r in g.iterrows():
                 yi = ys.index((r["disturbance.smoothing"], r["metrics.jerk_t0"]))
                 xi = bws.index(r["metrics.jerk_bandwidth"])
-                Z[yi, xi] = r["deviation"]
+                Z[yi, xi] = 0.5 * (r["pitch"] + r["yaw"])
                 ax.text(xi, yi, f"{r['pitch']:.0f}/{r['yaw']:.0f}", ha="center", va="center",
-                        fontsize=6.5, color="k" if r["deviation"] < 40 else "w",
+                        fontsize=6.5, color="w" if abs(Z[yi, xi]) > 0.6 * top else "k",
                         fontweight="bold" if r["both_ok"] else "normal")
-            im = ax.imshow(Z, cmap="viridis_r", vmin=0, vmax=80, aspect="auto", origin="lower")
+            im = ax.imshow(Z, cmap="RdBu", norm=norm, aspect="auto", origin="lower")
             ax.set_xticks(range(len(bws)), ["per sample" if b == 0 else f"{b:g} Hz" for b in bws],
                           fontsize=7)
             ax.set_yticks(range(len(ys)), [f"{1e3 * s:g} ms, t>={w:g} s" for s, w in ys], fontsize=7)
@@ -700,7 +706,8 @@ def _map_figure(m, path):
             if i == len(kinds) - 1:
                 ax.set_xlabel("jerk bandwidth")
     fig.colorbar(im, ax=axes, shrink=0.6,
-                 label="largest |ours - paper| of the pitch and yaw improvements (pp)")
+                 label="jerk improvement over PID, mean of pitch and yaw (%): blue less jerk, "
+                       "red more, 0 white")
     fig.suptitle("Jerk improvement of PID-AFC-IL over PID, pitch/yaw (%), against the paper's "
                  "54/19 (pulse) and 60/54 (random)\nbold: both within 10 pp", fontsize=10)
     return save_figure(fig, path)

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 from twinrotor.outdir import atomic_path  # noqa: E402
 
 __all__ = ["plot_run", "plot_signals", "save_figure", "config_label", "run_title",
-           "plain_log_ticks", "PlainLogFormatter"]
+           "plain_log_ticks", "PlainLogFormatter", "scheme_styles", "legend_outside"]
 
 _AXES = (("theta", "Pitch", "ref_theta"), ("psi", "Yaw", "ref_psi"))
 
@@ -37,7 +37,8 @@ def plot_run(result, path=None, title=None):
     lag = cfg.value("actuator.model") == "lag"
     learns = afc and not all(_constant(result[f"IN_{s}"]) for s, _, _ in _AXES)
     n = 5 if learns else 4
-    fig, axes = plt.subplots(n, 2, figsize=(11, 2.2 * n + 0.8), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 2, figsize=(13, 2.2 * n + 0.8), sharex=True, squeeze=False,
+                             layout="constrained")
     t = result.t
     plant = cfg.true_plant()
     for j, (sig, label, ref) in enumerate(_AXES):
@@ -48,14 +49,14 @@ def plot_run(result, path=None, title=None):
             ax.plot(t, np.degrees(result[f"{sig}_meas"]), lw=0.6, color="C7", alpha=0.8,
                     label="encoder reading")
         ax.set_ylabel(f"{label} angle (deg)")
-        ax.legend(fontsize=8, loc="lower right")
+        _side_legend(ax)
         u = result["u_theta" if j == 0 else "u_psi"]
         lim = plant.u_p_max if j == 0 else plant.u_y_max
         ax = axes[1, j]
         ax.plot(t, u, lw=0.9, color="C1", label="command")
         if lag:
             ax.plot(t, result[f"v_{sig}"], lw=0.9, color="C5", label="thrust (rotor lag)")
-            ax.legend(fontsize=8)
+            _side_legend(ax)
         for s in (-1, 1):
             ax.axhline(s * lim, color="r", lw=0.8, ls=":")
         ax.set_ylabel(f"u_{sig} (V); dotted: limits")
@@ -64,7 +65,7 @@ def plot_run(result, path=None, title=None):
         ax.plot(t, np.degrees(result[f"rate_est_{sig}"]), lw=0.7, color="C0", alpha=0.8,
                 label=f"estimated ({cfg.value('est.kind')})")
         ax.set_ylabel(f"{label.lower()} rate (deg/s)")
-        ax.legend(fontsize=8)
+        _side_legend(ax)
         ax = axes[3, j]
         ax.plot(t, result[f"d_{sig}"], lw=2.4, color="C2", alpha=0.45, label="true disturbance")
         if afc:
@@ -73,7 +74,7 @@ def plot_run(result, path=None, title=None):
             # over the wide true trace, so that both stay visible where they agree
             ax.plot(t, -result[f"dest_{sig}"], lw=0.8, color="k", ls=(0, (4, 2)),
                     label="-D' (AFC's estimate, eq. 20)")
-            ax.legend(fontsize=8)
+            _side_legend(ax)
         ax.set_ylabel(f"torque on {label.lower()} (N m)")
         if learns:
             ax = axes[4, j]
@@ -85,9 +86,59 @@ def plot_run(result, path=None, title=None):
         ax.set_xlabel("Time (s)")
     fig.suptitle(title or run_title(result.controller, result.config))
     if path is None:
-        fig.tight_layout()
         return fig
     return save_figure(fig, path)
+
+
+def _side_legend(ax):
+    """A panel's legend beside it, on the right: never on the traces."""
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+              frameon=False)
+
+
+#: Colours, line styles and markers of :func:`scheme_styles`, each list without repeats; past
+#: its end each is generated (hues along the golden angle, dash patterns, star polygons).
+_COLOURS = ("k", "C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9", "#7f0000", "#1a237e",
+            "#2e7d32", "#e65100", "#880e4f", "#006064", "#827717", "#4a148c", "#795548", "#546e7a")
+_LINES = ("-", "--", ":", "-.", (0, (6, 1.5, 1, 1.5)), (0, (1, 1)), (0, (8, 2)),
+          (0, (3, 1, 1, 1, 1, 1)), (0, (6, 2, 2, 2)), (0, (2, 3)), (0, (10, 2, 2, 2, 2, 2)),
+          (0, (4, 4)), (0, (1, 3)), (0, (8, 2, 1, 2)), (0, (12, 3)), (0, (5, 1, 5, 3)))
+_MARKERS = ("o", "s", "^", "v", "D", "P", "X", "*", "<", ">", "p", "h", "d", "H", "8", "+", "x")
+
+
+def scheme_styles(names) -> dict:
+    """``{name: (colour, line style, marker)}``: every scheme its own colour, its own line style
+    and its own marker (no two schemes share any of the three, for any number of schemes), in
+    the order given, so a figure's legend tells them apart by each alone."""
+    import colorsys
+
+    out, used = {}, set()
+    for i, name in enumerate(dict.fromkeys(names)):
+        if i < len(_COLOURS):
+            colour = _COLOURS[i]
+        else:  # hues along the golden angle, alternating lightness, never one used before
+            j, colour = i - len(_COLOURS), None
+            while colour is None or colour in used:
+                r, g, b = colorsys.hsv_to_rgb((0.61803398875 * j) % 1.0, 0.85,
+                                              0.55 + 0.3 * (j % 2))
+                colour = f"#{round(255 * r):02x}{round(255 * g):02x}{round(255 * b):02x}"
+                j += 7919  # another hue when two rounded to the same colour
+        used.add(colour)
+        line = _LINES[i] if i < len(_LINES) else (0, (2 + i - len(_LINES), 1.5))
+        marker = _MARKERS[i] if i < len(_MARKERS) else (5 + i - len(_MARKERS), 1, 0)
+        out[name] = (colour, line, marker)
+    return out
+
+
+def legend_outside(fig, handles=None, labels=None, **kw):
+    """A figure legend beside the axes, on the right (never on the data); ``handles`` and
+    ``labels`` default to those of the first axes."""
+    if handles is None:
+        handles, labels = fig.axes[0].get_legend_handles_labels()
+    if fig.get_layout_engine() is None:  # "outside" places it in the constrained layout
+        fig.set_layout_engine("constrained")
+    kw = {"loc": "outside right center", "fontsize": 8, "frameon": False, **kw}
+    return fig.legend(handles, labels, **kw)
 
 
 def _constant(x) -> bool:
