@@ -219,6 +219,9 @@ def test_bench_quick_json():
         res["steps_per_second"]["c-1"] / res["steps_per_second"]["hand-c-1"], rel=1e-12)
     assert res["ratio_to"] in res["steps_per_second"]
     assert set(res["ratios"]) == set(res["steps_per_second"])
+    assert res["sweep_vs_c_all"] == pytest.approx(
+        res["steps_per_second"]["sweep"] / res["steps_per_second"]["c-all"], rel=1e-12)
+    assert res["sweep_equals_c_all"] is True  # the sweep's table: the compiled loop's bits
     vs = res["vs_reference"]  # PID-AFC's all-core loop, measured alongside
     assert vs["reference"] == "pid-afc" and vs["c_all"] > 0
     assert vs["ratio"] == pytest.approx(res["steps_per_second"]["c-all"] / vs["c_all"], rel=1e-12)
@@ -296,3 +299,99 @@ def test_sweep_toml_type_errors_exit_2(tmp_path, text, needle):
     proc = _cli("sweep", str(decl), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2, proc.stderr
     assert needle in proc.stderr and "Traceback" not in proc.stderr
+
+
+# ------------------------------------------------------------------------------------------------
+# a sweep at the loop's speed: configurations, parameter rows and metrics of many scenarios at once
+_VARIANTS = [{}, {"disturbance.seed": 7}, {"disturbance.seed": 3, "perturb.m_h": 0.08},
+             {"plant.J_y": 0.033, "disturbance.kind": "sine"}, {"sim.dt": 0.002},
+             {"pid.kp_pitch": 55.0, "afc.inertia_scale": 1.3}, {"sim.ref_pitch": 0.1},
+             {"ref.kind_pitch": "square", "metrics.tracking": "full"},
+             {"disturbance.gain": 0.2, "perturb.J_p": -0.1, "disturbance.seed": 1}]
+
+
+@pytest.mark.parametrize("scheme", ["pid-afc", "mpc", "lqr-i", "pid-afc-rls"])
+def test_variant_rows_equal_full_vectors(scheme):
+    """`Variants.config` is `with_overrides` (equal configurations) and `ClosedLoop.vectors`
+    gives every entry of `vector` bit for bit, over seeds, perturbations, nominal-plant fields,
+    the step, the scheme's gains and build options (the independent reference: each scenario's
+    configuration and vector computed whole)."""
+    from twinrotor.params import Variants
+
+    base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 2.0})
+    v = Variants(base)
+    for over in _VARIANTS:
+        over = {k: x for k, x in over.items() if not k.startswith(("pid.", "afc."))
+                or k in {p.key for p in closed_loop(scheme).scheme.params}}
+        full = base.with_overrides(over)
+        cfg = v.config(over)
+        assert cfg == full
+        loop = closed_loop(scheme, full)
+        row = loop.vectors(v, [(cfg, v.changed(over))])[0]
+        np.testing.assert_array_equal(row.view(np.int64), loop.vector(full).view(np.int64))
+
+
+@pytest.mark.parametrize("over, needle", [
+    ({"sim.dt": 0.0007}, "whole number"), ({"perturb.m_h": -1.5}, "perturb.m_h"),
+    ({"pid.kd_yaw": -1.0}, "pid.kd_yaw"), ({"plant.theta_max": 0.1}, "pitch range"),
+    ({"disturbance.random_hold": 0.0001}, "random_hold")])
+def test_variant_refuses_what_with_overrides_refuses(over, needle):
+    """An invalid scenario is refused by `Variants.config` with the message `with_overrides` gives."""
+    from twinrotor.params import Variants
+
+    base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 3.0})
+    with pytest.raises(TwinrotorInputError, match=needle) as full:
+        base.with_overrides(over)
+    with pytest.raises(TwinrotorInputError, match=needle) as inc:
+        Variants(base).config(over)
+    assert str(inc.value) == str(full.value)
+
+
+def test_metrics_many_equal_metrics_of_each_run():
+    """The metrics of a batch of runs (`metrics_many`, the batched finalisation) equal
+    `metrics_of` run by run, value for value and type for type, a diverged run and one whose
+    integral overflowed (diverged at the end) among them; and `metrics_of` equals the scalar
+    arithmetic of the definitions (settling time, peak time, RMS of a window) on its own
+    accumulators."""
+    import math
+
+    base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 1.0})
+    loop = closed_loop("pid-afc", base)
+    P = np.array([loop.vector(base.with_overrides({"disturbance.seed": s})) for s in range(4)])
+    Z = compiled_loop(loop).run(P, 2)
+    Z[1, loop.z.index("m.divergence.t_div")] = 0.5      # diverged at 0.5 s
+    Z[2, loop.z.index("m.error_integrals.ise_psi")] = math.inf   # an overflow
+    cols = loop.metrics_many(Z, P)
+    for j in range(len(Z)):
+        rec = loop.metrics_of(Z[j], P[j])
+        assert list(rec) == list(cols)
+        for k, v in rec.items():
+            w = cols[k][j]
+            assert type(v) in (bool, float) and (v == w or (math.isnan(v) and math.isnan(w))), k
+    assert cols["diverged"].tolist() == [False, True, True, False]
+    assert cols["t_diverged"][2] == pytest.approx(1.0, abs=1e-15)
+    rec = loop.metrics_of(Z[0], P[0])
+    acc = lambda n: float(Z[0, loop.z.index(f"m.{n}")])
+    assert rec["pitch_settling_time"] == (acc("settling.t_out_theta") + 1e-3
+                                          if acc("settling.t_out_theta") >= 0 else 0.0)
+    assert rec["yaw_jerk_rms"] == math.sqrt(acc("jerk.jerk_ss_psi") / acc("jerk.jerk_n_psi"))
+    assert rec["pitch_peak_time"] == acc("peak.t_peak_theta")
+
+
+def test_sweep_equals_the_compiled_loop_bit_for_bit():
+    """A sweep's table (its chunks overlapped with the compiled loop) holds, bit for bit, the
+    metrics of the compiled loop run on the scenarios' full vectors, for several schemes and
+    axes (controllers, seeds, a plant field, Monte-Carlo draws)."""
+    sw = Sweep(axes=(("controller", ("pid-afc", "mpc")), ("disturbance.seed", (0, 1, 2)),
+                     ("plant.J_y", (0.032, 0.034))),
+               base=("sim.duration=1", "disturbance.kind=random"), draws=2,
+               spread=(("m_h", 0.1),), chunk_size=5)
+    df = run_sweep(sw, progress=False)
+    for i in range(sw.n_scenarios):
+        controller, overrides, _ = sw.scenario(i)
+        cfg = sw.base_config().with_overrides(overrides)
+        loop = closed_loop(controller, cfg)
+        P = loop.vector(cfg)
+        m = loop.metrics_of(compiled_loop(loop).run(P[None, :], 1)[0], P)
+        for k, v in m.items():
+            assert df[k].iloc[i] == v or (np.isnan(v) and np.isnan(df[k].iloc[i])), (i, k)

@@ -50,7 +50,7 @@ import numpy as np
 from twinrotor.components import (
     DISTURBANCES, METRICS, PARAMS, SCHEMES, Derived, c_identifier, generation,
 )
-from twinrotor.controllers.base import InitContext, StepContext
+from twinrotor.controllers.base import InitContext, Scheme, StepContext
 from twinrotor.controllers.estimators import EST_PARAMS, Estimator
 from twinrotor.controllers.user import resolve_scheme, step_voltages, user_code_error
 from twinrotor.disturbances import (
@@ -60,7 +60,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import Layout
 from twinrotor.limits import Work, check_work
 from twinrotor.metrics import (
-    finalize, metric_columns, metric_function, metric_log_names, metric_state_names,
+    finalize_many, metric_columns, metric_function, record_of, metric_log_names, metric_state_names,
 )
 from twinrotor.model.derive import NX, STATE_NAMES, derive_dynamics, rk4_with_rate
 from twinrotor.model.hardware import (HARDWARE_BUILD, HARDWARE_PARAMS, HW_KEYS, coulomb_torque,
@@ -68,7 +68,7 @@ from twinrotor.model.hardware import (HARDWARE_BUILD, HARDWARE_PARAMS, HW_KEYS, 
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.model.timing import (JITTER_SEED_OFFSET, TIMING_BUILD, delay_names, timing_draw,
                                     timing_state_names)
-from twinrotor.params import SIM_PARAMS, Config, start_angle, start_trimmed
+from twinrotor.params import SIM_PARAMS, WHOLE, Config, Variants, stale, start_angle, start_trimmed
 from twinrotor.references import (
     N_EXT_REF, REF_BUILD, check_reference, reference_function, reference_kinds, reference_layout,
     reference_state_names,
@@ -243,11 +243,15 @@ class ClosedLoop:
         seen = {k for k, _ in src} | {d.key for d in _START}  # the start's overrides come first
         for d in _START:
             src.append((d.key, lambda c, t, nom, d=d: d.fn(c)))
+        own = set()
         for p in params:
             if p.vector and not p.build and p.key not in seen:
                 src.append((p.key, lambda c, t, nom, p=p: p.as_vector_value(
                     c.values[p.key] if p.key in c.values else p.default)))
                 seen.add(p.key)
+                own.add(p.key)
+        #: the entries that read their own key's value alone (:meth:`vectors`)
+        self._P_own = frozenset(own)
         for d in derived:
             if d.key not in seen:
                 src.append((d.key, lambda c, t, nom, d=d: d.fn(c)))
@@ -260,6 +264,53 @@ class ClosedLoop:
         check_reference(config)
         true, nom = config.true_plant(), _nominal(config)
         return np.array([get(config, true, nom) for _, get in self._P_sources], dtype=float)
+
+    def vectors(self, variants: Variants, configs) -> np.ndarray:
+        """The parameter vectors (rows, n x len(P)) of ``configs``, each made by
+        ``variants.config(overrides)`` (:class:`~twinrotor.params.Variants`) and given with
+        ``variants.changed(overrides)`` as ``(config, changed)`` pairs: row j equals
+        :meth:`vector` of config j, bit for bit (and refuses what it refuses), but an entry
+        that reads none of the changed keys (:meth:`~twinrotor.params.Variants.reads`) keeps
+        the base configuration's value, so a sweep over seeds computes two entries a scenario."""
+        configs = list(configs)
+        base_row, deps, by_key, every, ref_reads, nom_reads = variants.memo(
+            ("vector", self), lambda: self._vector_template(variants))
+        rows = np.tile(base_row, (len(configs), 1))
+        todo = {}
+        for j, (cfg, changed) in enumerate(configs):
+            if not changed:
+                continue
+            if stale(ref_reads, changed):
+                check_reference(cfg)
+            idx = todo.get(changed)
+            if idx is None:
+                idx = todo[changed] = sorted(every.union(*(by_key.get(k, ()) for k in changed)))
+            if idx:
+                true, nom = ((cfg.true_plant(), _nominal(cfg)) if stale(nom_reads, changed)
+                             else variants.memo(("nominal",), lambda: (
+                                 variants.base.true_plant(), _nominal(variants.base))))
+                for i in idx:
+                    rows[j, i] = self._P_sources[i][1](cfg, true, nom)
+        return rows
+
+    def _vector_template(self, variants):
+        """The base's row, the keys each entry reads, which entries read each key, those that
+        read everything, and the keys the reference check and the plant models read."""
+        base = variants.base
+        row = self.vector(base)
+        nom_reads = variants.reads(("nominal",), lambda c: (c.true_plant(), _nominal(c)))
+        ref_reads = variants.reads(("check_reference",), check_reference)
+        true, nom = base.true_plant(), _nominal(base)
+        deps, by_key, every = [], {}, set()
+        for i, (key, get) in enumerate(self._P_sources):
+            reads = (frozenset({key}) if key in self._P_own else
+                     nom_reads | variants.evaluate(lambda c, get=get: get(c, true, nom))[1])
+            deps.append(reads)
+            if stale(reads, WHOLE):
+                every.add(i)
+            for k in reads:
+                by_key.setdefault(k, set()).add(i)
+        return row, deps, by_key, frozenset(every), ref_reads, nom_reads
 
     # ----------------------------------------------------------------------------------------
     # the controller
@@ -745,24 +796,57 @@ class ClosedLoop:
 
     def metrics_of(self, z, P) -> dict:
         """The flat metrics record of a final loop state ``z`` for parameters ``P``."""
-        P = np.asarray(P, dtype=float)
-        z = np.asarray(z, dtype=float).ravel()
-        g = lambda n: float(self.P.get(P, n))
-        values = dict(zip(self.P.names, P.tolist()))
-        rec = finalize(self.metrics, self.z.part(z, "m."),
-                       (g("sim.ref_pitch"), g("sim.ref_yaw")), (g("sim.theta0"), g("sim.psi0")),
-                       g("sim.dt"), int(g("sim.n_steps")), values)
-        if not rec.get("diverged"):
-            extra = self.scheme.final_metrics(_Named(self.z, z), values)
-            unknown = sorted(set(extra) - set(rec))
-            if unknown:
-                raise TwinrotorInputError(f"{self._where()}: final_metrics reports {unknown[0]!r}, "
-                                          "which no metric declares")
-            rec |= {k: float(v) for k, v in extra.items()}
+        cols = self.metrics_many(np.asarray(z, dtype=float).reshape(1, -1),
+                                 np.asarray(P, dtype=float).reshape(1, -1))
+        return record_of(cols, 0)
+
+    def metrics_many(self, Z, P) -> dict:
+        """The metrics records of many runs as columns, ``{key: array or list}`` in the order of
+        :meth:`metrics_of`'s record (:func:`twinrotor.metrics.finalize_many`): Z (n, len(z))
+        the final loop states, P (n, len(P)) their parameters; row j is
+        ``metrics_of(Z[j], P[j])``, value for value."""
+        Z = np.asarray(Z, dtype=float).reshape(-1, len(self.z))
+        P = np.asarray(P, dtype=float).reshape(len(Z), len(self.P))
+        c = lambda n: P[:, self.P.index(n)]
+        rec = finalize_many(self.metrics, Z[:, self.z.slice("m.")],
+                            np.column_stack([c("sim.ref_pitch"), c("sim.ref_yaw")]),
+                            np.column_stack([c("sim.theta0"), c("sim.psi0")]),
+                            c("sim.dt"), np.floor(c("sim.n_steps")), _Columns(self.P, P))
+        if type(self.scheme).final_metrics is not Scheme.final_metrics:
+            diverged = rec.get("diverged")
+            for j in range(len(Z)):
+                if diverged is not None and diverged[j]:
+                    continue
+                extra = self.scheme.final_metrics(_Named(self.z, Z[j]), _Named(self.P, P[j]))
+                unknown = sorted(set(extra) - set(rec))
+                if unknown:
+                    raise TwinrotorInputError(f"{self._where()}: final_metrics reports "
+                                              f"{unknown[0]!r}, which no metric declares")
+                for k, v in extra.items():
+                    col = rec[k]
+                    if isinstance(col, np.ndarray) and col.dtype != float:
+                        col = rec[k] = col.astype(object)
+                    col[j] = float(v)
         if not self.inactive_metrics:
             return rec
-        rec |= {k: math.nan for k in metric_columns(self.inactive_metrics)}
+        rec |= {k: np.full(len(Z), math.nan) for k in metric_columns(self.inactive_metrics)}
         return {k: rec[k] for k in metric_columns()}
+
+
+class _Columns(Mapping):
+    """The columns of parameter rows by name (``{key: (n,) array}``, no dict built)."""
+
+    def __init__(self, layout, rows):
+        self._layout, self._rows = layout, rows
+
+    def __getitem__(self, name):
+        return self._rows[:, self._layout.index(name)]
+
+    def __iter__(self):
+        return iter(self._layout.names)
+
+    def __len__(self):
+        return len(self._layout.names)
 
 
 class _Named(Mapping):

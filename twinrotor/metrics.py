@@ -93,6 +93,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Mapping
 
 import casadi as ca
 import numpy as np
@@ -107,7 +108,7 @@ __all__ = ["Metric", "MetricSignals", "MetricOutput", "RunInfo", "METRICS", "AXE
            "optional_columns", "reference_of_outputs",
            "MAX_TRANSITIONS", "metric_columns",
            "metric_units", "metric_state_names", "metric_log_names", "metric_function",
-           "finalize", "by_axis", "step_response_metrics"]
+           "finalize", "finalize_many", "record_of", "by_axis", "step_response_metrics"]
 
 #: Axis labels of per-axis metric keys.
 AXES = ("pitch", "yaw")
@@ -207,6 +208,12 @@ class Metric(Component):
     #: metrics) or ``"any"``. ``simulate`` prints a metric only for its kind of reference
     #: (``--all-metrics``: every one); the record holds every metric whatever the reference.
     reference = "any"
+    #: True: :meth:`finalize` takes the accumulators of many runs at once (each a numpy array,
+    #: one entry per run; ``run.dt``, ``run.n_steps``, ``run.S`` and ``run.p(key)`` arrays too)
+    #: and returns an array per output, computed element by element (the built-in metrics, so
+    #: that a sweep finalises a chunk in a few array operations); False (the default): it is
+    #: called once per run with floats.
+    batched = False
 
     def active(self, build: dict) -> bool:
         """Whether the metric is in a loop with these build options (default: always). An
@@ -219,8 +226,38 @@ class Metric(Component):
         raise NotImplementedError
 
     def finalize(self, acc: dict, run: RunInfo) -> dict:
-        """``{output name: value}`` from the final accumulators (floats)."""
+        """``{output name: value}`` from the final accumulators (floats; arrays of runs when
+        :attr:`batched`)."""
         raise NotImplementedError
+
+
+def _where(cond, a, b) -> np.ndarray:
+    """``a`` where ``cond``, else ``b``, element by element, as float (both sides computed)."""
+    return np.where(cond, a, b).astype(float)
+
+
+def _num(x) -> np.ndarray:
+    """``x`` as a float array (a batched metric's output)."""
+    return np.asarray(x, dtype=float)
+
+
+def _complex(re, im_neg) -> np.ndarray:
+    """``re - i im_neg`` with exactly these parts (``complex(re, -im_neg)`` of each run)."""
+    out = np.empty(np.shape(re), dtype=complex)
+    out.real, out.imag = re, -np.asarray(im_neg, dtype=float)
+    return out
+
+
+def _ratio(num, den):
+    """``num / den`` where ``den > 0``, else NaN (a batched metric's mean over a window)."""
+    with np.errstate(all="ignore"):
+        return _where(den > 0, num / den, math.nan)
+
+
+def _rms(ss, n):
+    """``sqrt(ss / n)`` where ``n > 0``, else NaN."""
+    with np.errstate(all="ignore"):
+        return _where(n > 0, np.sqrt(ss / n), math.nan)
 
 
 class Settling(Metric):
@@ -235,10 +272,12 @@ class Settling(Metric):
         band = s.param("sim.settle_band")
         return {"t_out": ca.if_else(ca.fabs(s.e) > band * ca.fabs(s.S), s.t, a["t_out"])}
 
+    batched = True
+
     def finalize(self, a, run):
         t_end = (run.n_steps - 1) * run.dt
-        return {"settling_time": float(a["t_out"] + run.dt) if a["t_out"] >= 0 else 0.0,
-                "settled": bool(a["t_out"] < t_end - 0.5 * run.dt)}
+        return {"settling_time": _where(a["t_out"] >= 0, a["t_out"] + run.dt, 0.0),
+                "settled": np.asarray(a["t_out"] < t_end - 0.5 * run.dt, dtype=bool)}
 
 
 class Peak(Metric):
@@ -256,11 +295,14 @@ class Peak(Metric):
         better = prog > a["peak"]
         return {"peak": ca.if_else(better, prog, a["peak"]), "t_peak": ca.if_else(better, s.t, a["t_peak"])}
 
+    batched = True
+
     def finalize(self, a, run):
-        if run.S == 0:  # a reference other than a step may start where sim.ref_* lies
-            return {"overshoot": math.nan, "peak_time": float(a["t_peak"])}
-        return {"overshoot": float(max(0.0, (a["peak"] - run.S) / run.S * 100.0)),
-                "peak_time": float(a["t_peak"])}
+        with np.errstate(all="ignore"):
+            excess = (a["peak"] - run.S) / run.S * 100.0
+        # a reference other than a step may start where sim.ref_* lies (S = 0): NaN
+        return {"overshoot": _where(run.S == 0, math.nan, _where(excess > 0.0, excess, 0.0)),
+                "peak_time": _num(a["t_peak"])}
 
 
 class SteadyStateError(Metric):
@@ -278,8 +320,10 @@ class SteadyStateError(Metric):
         return {"sse_sum": a["sse_sum"] + ca.if_else(last, ca.fabs(s.e), 0),
                 "sse_n": a["sse_n"] + ca.if_else(last, 1, 0)}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"steady_state_error": float(a["sse_sum"] / a["sse_n"]) if a["sse_n"] > 0 else math.nan}
+        return {"steady_state_error": _ratio(a["sse_sum"], a["sse_n"])}
 
 
 def _jerk_filter(config) -> tuple:
@@ -352,8 +396,10 @@ class Jerk(Metric):
                 "a_f": f[0] * af + f[1] * jf + f[4] * s.alpha,
                 "j_f": f[2] * af + f[3] * jf + f[5] * s.alpha}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"jerk_rms": float(math.sqrt(a["jerk_ss"] / a["jerk_n"])) if a["jerk_n"] > 0 else math.nan}
+        return {"jerk_rms": _rms(a["jerk_ss"], a["jerk_n"])}
 
 
 class ErrorIntegrals(Metric):
@@ -369,8 +415,10 @@ class ErrorIntegrals(Metric):
         return {"iae": a["iae"] + ae * s.dt, "ise": a["ise"] + s.e * s.e * s.dt,
                 "itae": a["itae"] + s.t * ae * s.dt}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {k: float(a[k]) for k in ("iae", "ise", "itae")}
+        return {k: _num(a[k]) for k in ("iae", "ise", "itae")}
 
 
 class ErrorRMS(Metric):
@@ -393,8 +441,10 @@ class ErrorRMS(Metric):
         return {"e_ss": a["e_ss"] + ca.if_else(inside, s.e * s.e, 0),
                 "e_n": a["e_n"] + ca.if_else(inside, 1, 0)}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"error_rms": float(math.sqrt(a["e_ss"] / a["e_n"])) if a["e_n"] > 0 else math.nan}
+        return {"error_rms": _rms(a["e_ss"], a["e_n"])}
 
 
 class ControlEnergy(Metric):
@@ -406,8 +456,10 @@ class ControlEnergy(Metric):
     def update(self, a, s):
         return {"energy": a["energy"] + s.u * s.u * s.dt}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"control_energy": float(a["energy"])}
+        return {"control_energy": _num(a["energy"])}
 
 
 class SaturationFraction(Metric):
@@ -420,8 +472,10 @@ class SaturationFraction(Metric):
     def update(self, a, s):
         return {"sat_n": a["sat_n"] + s.sat}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"saturation_fraction": float(a["sat_n"] / run.n_steps)}
+        return {"saturation_fraction": _num(a["sat_n"] / run.n_steps)}
 
 
 class VoltageChatter(Metric):
@@ -435,8 +489,10 @@ class VoltageChatter(Metric):
         du = ca.if_else(s.k > 0.5, s.u - a["u_last"], 0)
         return {"du_ss": a["du_ss"] + du * du, "u_last": s.u}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"voltage_chatter_rms": float(math.sqrt(a["du_ss"] / max(run.n_steps - 1, 1)))}
+        return {"voltage_chatter_rms": np.sqrt(a["du_ss"] / np.maximum(run.n_steps - 1, 1))}
 
 
 class Excursion(Metric):
@@ -448,8 +504,10 @@ class Excursion(Metric):
     def update(self, a, s):
         return {"y_abs_max": ca.fmax(a["y_abs_max"], ca.fabs(s.y))}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"max_abs_angle": float(a["y_abs_max"])}
+        return {"max_abs_angle": _num(a["y_abs_max"])}
 
 
 class Divergence(Metric):
@@ -467,9 +525,11 @@ class Divergence(Metric):
         bad = ca.logic_not(ok)
         return {"t_div": ca.if_else(ca.logic_and(bad, a["t_div"] < 0), s.t + s.dt, a["t_div"])}
 
+    batched = True
+
     def finalize(self, a, run):
         t = a["t_div"]
-        return {"diverged": bool(t >= 0), "t_diverged": float(t) if t >= 0 else math.nan}
+        return {"diverged": np.asarray(t >= 0, dtype=bool), "t_diverged": _where(t >= 0, t, math.nan)}
 
 
 def _raise_to(m, x, where=1):
@@ -522,11 +582,11 @@ class Tracking(Metric):
                 "tr_n": a["tr_n"] + ca.if_else(inside, 1, 0),
                 "tr_max": _raise_to(a["tr_max"], ca.fabs(s.e), inside)}
 
+    batched = True
+
     def finalize(self, a, run):
-        if not a["tr_n"] > 0:
-            return {"track_rms": math.nan, "track_max": math.nan}
-        return {"track_rms": float(math.sqrt(a["tr_ss"] / a["tr_n"])),
-                "track_max": float(a["tr_max"])}
+        return {"track_rms": _rms(a["tr_ss"], a["tr_n"]),
+                "track_max": _where(a["tr_n"] > 0, a["tr_max"], math.nan)}
 
 
 def _harmonic(config, axis) -> tuple[float, float]:
@@ -598,15 +658,18 @@ class Harmonic(Metric):
                 "yc": a["yc"] + s.y * cw, "ys": a["ys"] + s.y * sw,
                 "cos": c * cr - sn * sr, "sin": sn * cr + c * sr}
 
+    batched = True
+
     def finalize(self, a, run):
         w = run.p(f"metrics.harmonic_w_{run.axis}")
-        R1, Y1 = complex(a["rc"], -a["rs"]), complex(a["yc"], -a["ys"])
-        if not (w > 0 and abs(R1) > 0):
-            return {"track_delay": math.nan, "track_amplitude_ratio": math.nan}
-        period = 2 * math.pi / w
-        d = ((np.angle(R1) - np.angle(Y1)) / w) % period
-        return {"track_delay": float(d if d < period else 0.0),
-                "track_amplitude_ratio": float(abs(Y1) / abs(R1))}
+        R1, Y1 = _complex(a["rc"], a["rs"]), _complex(a["yc"], a["ys"])
+        ok = (w > 0) & (np.abs(R1) > 0)
+        with np.errstate(all="ignore"):
+            period = 2 * math.pi / w
+            d = np.remainder((np.angle(R1) - np.angle(Y1)) / w, period)
+            ratio = np.abs(Y1) / np.abs(R1)
+        return {"track_delay": _where(ok, _where(d < period, d, 0.0), math.nan),
+                "track_amplitude_ratio": _where(ok, ratio, math.nan)}
 
 
 _TRANSITION_VALUES = ("rise", "overshoot", "settling")
@@ -732,8 +795,10 @@ class SchemeEstimates(Metric):
     def update(self, a, s):
         return {}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"inertia_estimate": math.nan}
+        return {"inertia_estimate": np.full(np.shape(run.dt), math.nan)}
 
 
 class SolverConvergence(Metric):
@@ -751,8 +816,10 @@ class SolverConvergence(Metric):
     def update(self, a, s):
         return {}
 
+    batched = True
+
     def finalize(self, a, run):
-        return {"solver_unconverged_fraction": math.nan}
+        return {"solver_unconverged_fraction": np.full(np.shape(run.dt), math.nan)}
 
 
 for _m in (Settling(), Peak(), SteadyStateError(), Jerk(), ErrorIntegrals(), ErrorRMS(), ControlEnergy(),
@@ -892,42 +959,111 @@ def finalize(metrics, acc, ref, y0, dt: float, n_steps: int, values=None) -> dic
     """The flat metrics record of a final accumulator vector (module docstring).
 
     ``ref``, ``y0``: references and initial angles (rad); ``values``: parameter values by key
-    (for metrics whose finalisation reads parameters).
+    (for metrics whose finalisation reads parameters). One run of :func:`finalize_many`, its
+    values as Python scalars.
     """
-    names = metric_state_names(metrics)
-    a = dict(zip(names, np.asarray(acc, dtype=float).ravel().tolist()))
-    values = values or {}
+    cols = finalize_many(metrics, np.asarray(acc, dtype=float).reshape(1, -1), [ref], [y0], dt,
+                         n_steps, _OneRun(values or {}))
+    return record_of(cols, 0)
+
+
+def record_of(columns: dict, j: int) -> dict:
+    """Row ``j`` of :func:`finalize_many`'s columns as a record of Python scalars (a NaN as
+    ``math.nan`` itself, so that records of equal runs compare equal)."""
     out = {}
-    glob = {}
-    for m in metrics:
-        if not m.per_axis:
-            glob.update(_finalized(m, {s.name: a[f"{m.name}.{s.name}"] for s in m.state},
-                                   RunInfo(dt, n_steps, None, values)))
-    diverged = bool(glob.get("diverged", False))  # the divergence metric decides (module docstring)
-    for i, (ax, sfx) in enumerate(zip(AXES, AXIS_SUFFIXES)):
-        S = abs(ref[i] - y0[i])
-        for m in metrics:
-            if not m.per_axis:
-                continue
-            if diverged:
-                res = {o.name: (False if o.boolean else math.nan) for o in m.outputs}
-            else:
-                res = _finalized(m, {s.name: a[f"{m.name}.{s.name}{sfx}"] for s in m.state},
-                                 RunInfo(dt, n_steps, S, values, ax))
-            for o in m.outputs:
-                out[f"{ax}_{o.name}"] = res[o.name]
-    out.update(glob)
-    if not diverged and "diverged" in out and not _all_finite(metrics, out):
-        # the states stayed finite, but a metric overflowed (e.g. e^2 of a huge step): diverged
-        out = {k: (False if isinstance(v, (bool, np.bool_)) else math.nan) for k, v in out.items()}
-        out.update(diverged=True, t_diverged=float(n_steps * dt))
+    for k, v in columns.items():
+        x = v[j].item() if isinstance(v, np.ndarray) else v[j]
+        out[k] = math.nan if isinstance(x, float) and x != x else x
     return out
 
 
-def _all_finite(metrics, record) -> bool:
-    """Whether every number that a built-in metric put in ``record`` is finite (booleans and
-    ``t_diverged`` aside). The built-in metrics are finite by definition, so a non-finite one
-    is an overflow; a user's metric may mean something by inf ("never") and is left alone."""
+def finalize_many(metrics, acc, ref, y0, dt, n_steps, values=None) -> dict:
+    """The metrics records of many runs at once, as columns (a sweep's chunk).
+
+    ``acc`` (n, accumulators): each run's final accumulators (:func:`metric_state_names`);
+    ``ref``, ``y0`` (n, 2): references and initial angles (rad); ``dt``, ``n_steps``: scalars
+    or (n,); ``values``: ``{key: (n,) array}`` of parameter values. Returns ``{key: column}``
+    in the order of a record (:func:`finalize`): a float or bool array for a metric that is
+    :attr:`Metric.batched` (one call for every run), a list for one that is not (a call per
+    run). Row j is the record :func:`finalize` gives for run j, value for value.
+    """
+    names = metric_state_names(metrics)
+    ref = np.asarray(ref, dtype=float).reshape(-1, 2)
+    y0 = np.asarray(y0, dtype=float).reshape(-1, 2)
+    n = len(ref)
+    acc = np.asarray(acc, dtype=float).reshape(n, len(names))
+    col = {nm: acc[:, i] for i, nm in enumerate(names)}
+    dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))
+    steps = np.broadcast_to(np.asarray(n_steps, dtype=float), (n,))
+    values = values if values is not None else {}
+    none = np.zeros(n, dtype=bool)
+
+    def outputs(m, sfx, S, ax, skip):
+        a = {s.name: col[f"{m.name}.{s.name}{sfx}"] for s in m.state}
+        if m.batched:
+            res = _finalized(m, a, RunInfo(dt, steps, S, values, ax))
+            out = {}
+            for o in m.outputs:
+                v = np.broadcast_to(np.asarray(res[o.name], dtype=bool if o.boolean else float),
+                                    (n,))
+                out[o.name] = np.where(skip, False if o.boolean else math.nan, v)
+            return out
+        out = {o.name: [] for o in m.outputs}
+        for j in range(n):
+            if skip[j]:
+                res = {o.name: (False if o.boolean else math.nan) for o in m.outputs}
+            else:
+                res = _finalized(m, {k: float(v[j]) for k, v in a.items()},
+                                 RunInfo(float(dt[j]), int(steps[j]),
+                                         None if S is None else float(S[j]), _Row(values, j), ax))
+            for o in m.outputs:
+                out[o.name].append(res[o.name])
+        return out
+
+    glob = {}
+    for m in metrics:
+        if not m.per_axis:
+            glob.update(outputs(m, "", None, None, none))
+    # the divergence metric decides (module docstring)
+    diverged = (np.array([bool(v) for v in glob["diverged"]], dtype=bool) if "diverged" in glob
+                else none)
+    out = {}
+    for i, (ax, sfx) in enumerate(zip(AXES, AXIS_SUFFIXES)):
+        S = np.abs(ref[:, i] - y0[:, i])
+        for m in metrics:
+            if m.per_axis:
+                for k, v in outputs(m, sfx, S, ax, diverged).items():
+                    out[f"{ax}_{k}"] = v
+    out.update(glob)
+    if "diverged" in out:
+        # the states stayed finite, but a metric overflowed (e.g. e^2 of a huge step): diverged
+        bad = ~diverged & ~_finite_runs(metrics, out, n)
+        if bad.any():
+            for k, v in out.items():
+                if isinstance(v, np.ndarray):
+                    out[k] = np.where(bad, False if v.dtype == bool else math.nan, v)
+                else:
+                    out[k] = [(False if isinstance(x, (bool, np.bool_)) else math.nan) if b else x
+                              for x, b in zip(v, bad)]
+            out["diverged"] = _set_where(out["diverged"], bad, True)
+            out["t_diverged"] = _set_where(out["t_diverged"], bad, steps * dt)
+    return out
+
+
+def _set_where(column, where, value):
+    """``column`` (an array or a list) with ``value`` (a scalar or an array) where ``where``."""
+    value = np.broadcast_to(value, where.shape)
+    if isinstance(column, np.ndarray):
+        return np.where(where, value, column).astype(column.dtype)
+    return [value[j].item() if w else x for j, (x, w) in enumerate(zip(column, where))]
+
+
+def _finite_runs(metrics, record, n) -> np.ndarray:
+    """Per run, whether every number that a built-in metric put in ``record`` is finite
+    (booleans and ``t_diverged`` aside; an optional output may be NaN). The built-in metrics
+    are finite by definition, so a non-finite one is an overflow; a user's metric may mean
+    something by inf ("never") and is left alone."""
+    ok = np.ones(n, dtype=bool)
     for m in metrics:
         if not type(m).__module__.startswith("twinrotor.") or m.name == "divergence":
             continue
@@ -936,13 +1072,54 @@ def _all_finite(metrics, record) -> bool:
                 continue
             optional = getattr(o, "optional", False)
             for k in ([f"{ax}_{o.name}" for ax in AXES] if m.per_axis else [o.name]):
-                v = record.get(k, 0.0)
-                try:
-                    if not math.isfinite(float(v)) and not (optional and math.isnan(float(v))):
-                        return False
-                except (TypeError, ValueError, OverflowError):
-                    return False
-    return True
+                v = record.get(k)
+                if v is None:
+                    continue
+                if isinstance(v, np.ndarray):
+                    fin = np.isfinite(v)
+                    ok &= fin | (np.isnan(v) if optional else False)
+                else:
+                    ok &= np.array([_finite(x, optional) for x in v], dtype=bool)
+    return ok
+
+
+def _finite(v, optional) -> bool:
+    try:
+        return math.isfinite(float(v)) or (optional and math.isnan(float(v)))
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
+class _Row(Mapping):
+    """Run ``j`` of ``{key: (n,) array}``, its values as floats (a metric that is not batched)."""
+
+    def __init__(self, columns, j):
+        self._c, self._j = columns, j
+
+    def __getitem__(self, key):
+        return float(self._c[key][self._j])
+
+    def __iter__(self):
+        return iter(self._c)
+
+    def __len__(self):
+        return len(self._c)
+
+
+class _OneRun(Mapping):
+    """``{key: value}`` of one run read as ``{key: (1,) array}`` (:func:`finalize`)."""
+
+    def __init__(self, values):
+        self._v = values
+
+    def __getitem__(self, key):
+        return np.asarray([self._v[key]], dtype=float)
+
+    def __iter__(self):
+        return iter(self._v)
+
+    def __len__(self):
+        return len(self._v)
 
 
 def by_axis(record: dict) -> dict:

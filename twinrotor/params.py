@@ -48,7 +48,7 @@ from twinrotor.model.hardware import HARDWARE_PARAMS, start_angle
 from twinrotor.model.timing import TIMING_PARAMS, check_timing
 from twinrotor.model.plant import PARAM_NAMES, RANGES, UNITS, Plant
 
-__all__ = ["Config", "SIM_PARAMS", "DIGEST_OPTIONAL", "MAX_STEPS", "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments",
+__all__ = ["Config", "Variants", "WHOLE", "stale", "SIM_PARAMS", "DIGEST_OPTIONAL", "MAX_STEPS", "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments",
            "convert_value", "param_spec"]
 
 #: At most this many samples in one run (about 28 h at 1 ms).
@@ -217,33 +217,17 @@ class Config:
     name: str = field(default="default", compare=False)
 
     def __post_init__(self):
-        vals = {}
-        for key, raw in dict(self.values).items():
-            p = param_spec(key)
-            v = p.convert(raw)
-            p.validate(v)
-            vals[key] = v
-        object.__setattr__(self, "values", vals)
-        pert = {}
-        for k, v in dict(self.perturb).items():
-            if k not in PARAM_NAMES:
-                raise TwinrotorInputError(
-                    f"unknown key perturb.{k}; valid: perturb.<plant field> ({', '.join(PARAM_NAMES)})")
-            if isinstance(v, str):
-                v = _to_float(f"perturb.{k}", v)
-            if isinstance(v, bool) or not (isinstance(v, (int, float, np.floating))
-                                           and -1.0 < v <= MAX_PERTURB):
-                text = repr(v) if len(repr(v)) <= 40 else f"{repr(v)[:20]}..."
-                raise TwinrotorInputError(f"perturb.{k} = {text}: must be a fraction in "
-                                          f"(-1, {MAX_PERTURB:g}] (the true field is times 1 + it)")
-            pert[k] = float(v)
-        object.__setattr__(self, "perturb", pert)
+        object.__setattr__(self, "values", _checked_values(self.values))
+        object.__setattr__(self, "perturb", _checked_perturb(self.perturb))
+        self._check_true_plant()
+        self.validate()
+
+    def _check_true_plant(self):
         try:
             self.true_plant()
         except TwinrotorInputError as exc:  # in range alone, out of range times the nominal field
-            keys = ", ".join(f"perturb.{k} = {v:g}" for k, v in pert.items())
+            keys = ", ".join(f"perturb.{k} = {v:g}" for k, v in self.perturb.items())
             raise TwinrotorInputError(f"{keys}: the true plant is out of range: {exc}") from None
-        self.validate()
 
     def validate(self) -> None:
         """Run every registered cross-field check (each names the key at fault)."""
@@ -481,6 +465,136 @@ class Config:
         return cls.named(str(name_or_path))
 
 
+#: What :meth:`Variants.reads` records besides parameter keys: a field read whole.
+_FIELDS = ("plant", "perturb", "values", "__dict__")
+#: Reads that depend on every key (a field read whole): stale after any change.
+WHOLE = frozenset({"@values", "@__dict__"})
+
+
+def stale(reads, changed) -> bool:
+    """Whether something that read the keys ``reads`` (:meth:`Variants.reads`) may differ
+    after the keys ``changed`` (:meth:`Variants.changed`) changed."""
+    return bool(changed) and not (reads.isdisjoint(changed) and reads.isdisjoint(WHOLE))
+
+
+class _Recording(Config):
+    """A Config that records what is read of it (:meth:`Variants.evaluate`): every parameter key
+    read through :meth:`Config.value` (which groups, ``Config.n_steps``, the checks' views and
+    every other reader go through), ``@plant`` and ``@perturb`` for the plant models, and
+    ``@values`` or ``@__dict__`` when the stored values are read whole."""
+
+    def __getattribute__(self, name):
+        if name in _FIELDS:
+            object.__getattribute__(self, "_reads").add("@" + name)
+        return object.__getattribute__(self, name)
+
+    def value(self, key):
+        object.__getattribute__(self, "_reads").add(key)
+        return Config.value(self, key)
+
+    __getitem__ = value
+
+
+class Variants:
+    """Configurations that differ from one base configuration in a few keys (the scenarios of a
+    sweep), built and checked incrementally.
+
+    :meth:`config` is ``base.with_overrides(overrides)``: the same values, the same refusals
+    (every value converted and validated, the true plant checked when the plant or its
+    perturbation changes), but of the cross-field checks it runs only those that read a changed
+    key. :meth:`reads` tells which keys a function of the configuration reads, evaluated once on
+    the base, so that a caller recomputes only what a change can reach
+    (:meth:`twinrotor.closed_loop.ClosedLoop.vectors`). Both rest on one fact: a deterministic
+    function of the configuration that reads none of the changed keys takes the path it took on
+    the base, read by read, and returns what it returned; reading a stored field whole
+    (:data:`WHOLE`) counts as reading every key.
+
+    Examples
+    --------
+    >>> import twinrotor as tr
+    >>> from twinrotor.params import Variants
+    >>> v = Variants(tr.Config())
+    >>> c = v.config({"disturbance.seed": 3})
+    >>> c == tr.Config().with_overrides({"disturbance.seed": 3})
+    True
+    >>> "disturbance.seed" in v.reads("n", lambda c: c.n_steps)
+    False
+    """
+
+    def __init__(self, base: Config):
+        self.base = base
+        self._memo = {}
+        self._checks = tuple((check, self.evaluate(lambda c, check=check: check(_Values(c)))[1])
+                             for check in PARAMS.checks)
+
+    @staticmethod
+    def changed(overrides) -> frozenset:
+        """The keys ``overrides`` (a mapping, or ``KEY=VALUE`` items) changes, as :meth:`reads`
+        names them."""
+        out = set()
+        for key, _ in _items(overrides):
+            out.add(key)
+            group = key.partition(".")[0]
+            if group in ("plant", "perturb"):
+                out.add("@" + group)
+        return frozenset(out)
+
+    def config(self, overrides) -> Config:
+        """``base.with_overrides(overrides)`` (``overrides`` a mapping of typed values or
+        text), checked incrementally (class docstring)."""
+        values, plant_changes, perturb = {}, {}, {}
+        for key, raw in _items(overrides):
+            v = convert_value(key, raw)
+            group, _, name = key.partition(".")
+            if group == "plant":
+                plant_changes[name] = v
+            elif group == "perturb":
+                perturb[name] = v
+            else:
+                values[key] = v
+        base = self.base
+        cfg = object.__new__(Config)
+        object.__setattr__(cfg, "plant", base.plant.replace(**plant_changes) if plant_changes
+                           else base.plant)
+        object.__setattr__(cfg, "values", {**base.values, **_checked_values(values)})
+        object.__setattr__(cfg, "perturb", {**base.perturb, **_checked_perturb(perturb)})
+        object.__setattr__(cfg, "name", base.name)
+        if plant_changes or perturb:
+            cfg._check_true_plant()
+        changed = self.changed(overrides)
+        checks = self._memo.get(("checks", changed))
+        if checks is None:
+            checks = self._memo[("checks", changed)] = tuple(
+                check for check, reads in self._checks if stale(reads, changed))
+        view = _Values(cfg)
+        for check in checks:
+            check(view)
+        return cfg
+
+    def evaluate(self, fn):
+        """``(fn(base), keys it read)``: ``fn`` called with the base configuration, every read
+        of it recorded (:class:`_Recording`)."""
+        rec = object.__new__(_Recording)
+        base = self.base
+        for f in ("plant", "perturb", "values", "name"):
+            object.__setattr__(rec, f, object.__getattribute__(base, f))
+        object.__setattr__(rec, "_reads", set())
+        value = fn(rec)
+        return value, frozenset(object.__getattribute__(rec, "_reads"))
+
+    def reads(self, key, fn) -> frozenset:
+        """The keys ``fn`` reads of the base configuration (:meth:`evaluate`), kept by ``key``."""
+        return self.memo(("reads", key), lambda: self.evaluate(fn)[1])
+
+    def memo(self, key, make):
+        """``make()``, computed once per ``key`` for this base (a caller's derived tables)."""
+        try:
+            return self._memo[key]
+        except KeyError:
+            value = self._memo[key] = make()
+            return value
+
+
 def _same(a, b) -> bool:
     """Equal values (NaN equals NaN; 1 and 1.0 are equal)."""
     if isinstance(a, str) or isinstance(b, str):
@@ -616,6 +730,35 @@ def param_spec(key: str) -> Param:
     raise TwinrotorInputError(
         f"unknown key {key!r}; keys start with one of: "
         + ", ".join(["plant", "perturb", *PARAMS.groups]) + " (see --list-params)") from None
+
+
+def _checked_values(values) -> dict:
+    """``{key: typed value}`` of parameter values, each converted and validated (naming it)."""
+    vals = {}
+    for key, raw in dict(values).items():
+        p = param_spec(key)
+        v = p.convert(raw)
+        p.validate(v)
+        vals[key] = v
+    return vals
+
+
+def _checked_perturb(perturb) -> dict:
+    """``{plant field: fraction}`` of perturbations, each checked (naming it)."""
+    pert = {}
+    for k, v in dict(perturb).items():
+        if k not in PARAM_NAMES:
+            raise TwinrotorInputError(
+                f"unknown key perturb.{k}; valid: perturb.<plant field> ({', '.join(PARAM_NAMES)})")
+        if isinstance(v, str):
+            v = _to_float(f"perturb.{k}", v)
+        if isinstance(v, bool) or not (isinstance(v, (int, float, np.floating))
+                                       and -1.0 < v <= MAX_PERTURB):
+            text = repr(v) if len(repr(v)) <= 40 else f"{repr(v)[:20]}..."
+            raise TwinrotorInputError(f"perturb.{k} = {text}: must be a fraction in "
+                                      f"(-1, {MAX_PERTURB:g}] (the true field is times 1 + it)")
+        pert[k] = float(v)
+    return pert
 
 
 def _items(items):

@@ -50,7 +50,17 @@ _DRIVER = r"""
 #define TR_G 1
 #define TR_HOLD {hold}  /* 1: cl_hold between the samples where cl_flag is 1 (a multirate scheme) */
 
-typedef struct {{ const double* P; double* Z; long lo, hi; int status; }} tr_job;
+/* a thread's share: the batches of TR_G scenarios it takes from the shared counter *next
+   (dynamic, so a thread slowed by other work takes fewer), each [lo, hi) of n */
+typedef struct {{ const double* P; double* Z; long lo, hi, n; long* next; int status; }} tr_job;
+
+static int tr_take(tr_job* job) {{
+  long b = __atomic_fetch_add(job->next, 1, __ATOMIC_RELAXED);
+  job->lo = b * TR_G;
+  if (job->lo >= job->n) return 0;
+  job->hi = job->lo + TR_G < job->n ? job->lo + TR_G : job->n;
+  return 1;
+}}
 
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
@@ -79,7 +89,8 @@ static void* tr_worker(void* vjob) {{
 #if TR_HOLD
   int mem_h = cl_hold_checkout(), mem_f = cl_flag_checkout();
 #endif
-  for (long s = job->lo; s < job->hi; ++s) {{
+  while (tr_take(job)) {{
+    long s = job->lo;
     const double* P = job->P + s * TR_NP;
     double *cur = za, *nxt = zb, *tmp;
     arg[0] = P; res[0] = cur;
@@ -100,6 +111,7 @@ static void* tr_worker(void* vjob) {{
       tmp = cur; cur = nxt; nxt = tmp;
     }}
     memcpy(job->Z + s * TR_NZ, cur, sizeof(double) * TR_NZ);
+    if (job->status) break;
   }}
   cl_init_release(mem_i); cl_step_release(mem_s);
 #if TR_HOLD
@@ -117,17 +129,14 @@ _RUN = r"""
    into Z (n_scen x TR_NZ). Returns 0 on success. */
 int tr_run(const double* P, long n_scen, double* Z, int n_threads) {{
   long nb = (n_scen + TR_G - 1) / TR_G;  /* scenarios go to threads in whole batches of TR_G */
+  long next = 0;
   if (n_threads < 1) n_threads = 1;
   if (n_threads > nb) n_threads = (int) (nb > 0 ? nb : 1);
   tr_job* jobs = calloc(n_threads, sizeof(tr_job));
   pthread_t* th = calloc(n_threads, sizeof(pthread_t));
   if (!jobs || !th) {{ free(jobs); free(th); return 1; }}
-  long per = nb / n_threads, extra = nb % n_threads, lo = 0;
   for (int i = 0; i < n_threads; ++i) {{
-    long cnt = (per + (i < extra ? 1 : 0)) * TR_G;
-    long hi = lo + cnt < n_scen ? lo + cnt : n_scen;
-    jobs[i].P = P; jobs[i].Z = Z; jobs[i].lo = lo; jobs[i].hi = hi; jobs[i].status = 0;
-    lo = hi;
+    jobs[i].P = P; jobs[i].Z = Z; jobs[i].n = n_scen; jobs[i].next = &next; jobs[i].status = 0;
   }}
   int* started = calloc(n_threads, sizeof(int));
   if (!started) {{ free(jobs); free(th); return 1; }}
@@ -167,7 +176,17 @@ _LANE_DRIVER = r"""
 
 {tables}
 {step}
-typedef struct {{ const double* P; double* Z; long lo, hi; int status; }} tr_job;
+/* a thread's share: the batches of TR_G scenarios it takes from the shared counter *next
+   (dynamic, so a thread slowed by other work takes fewer), each [lo, hi) of n */
+typedef struct {{ const double* P; double* Z; long lo, hi, n; long* next; int status; }} tr_job;
+
+static int tr_take(tr_job* job) {{
+  long b = __atomic_fetch_add(job->next, 1, __ATOMIC_RELAXED);
+  job->lo = b * TR_G;
+  if (job->lo >= job->n) return 0;
+  job->hi = job->lo + TR_G < job->n ? job->lo + TR_G : job->n;
+  return 1;
+}}
 
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
@@ -186,8 +205,8 @@ static void* tr_worker(void* vjob) {{
   double *z0 = wx + 2 * TR_L;
   memset(wx, 0, sizeof(double) * 2 * TR_L);
   int mem_i = cl_init_checkout();
-  for (long s0 = job->lo; s0 < job->hi; s0 += TR_L) {{
-    long n_l[TR_L], nmax = 0;
+  while (tr_take(job)) {{
+    long s0 = job->lo, n_l[TR_L], nmax = 0;
     for (int l = 0; l < TR_L; ++l) {{
       long s = s0 + l < job->hi ? s0 + l : job->hi - 1;  /* a short batch repeats its last row */
       const double* P = job->P + s * TR_NP;

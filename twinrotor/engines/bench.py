@@ -429,16 +429,29 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
         P_sq = np.array([cl_sq.vector(cfg.with_overrides({"disturbance.seed": s}))
                          for s in range(scenarios)])
         runs.append((name, compiled_loop(cl_sq), P_sq))
+    # the sweep of the same scenarios (Python, chunks and table included), alternated with the
+    # compiled loop too; its table is checked against the compiled loop's states, bit for bit
+    sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
+                        ("disturbance.seed", tuple(range(scenarios)))),
+                  base=tuple(over.items()), chunk_size=250)
     best = {name: math.inf for name, _, _ in runs}
+    best["sweep"] = math.inf
     for _ in range(2):
         for name, runner, rows in runs:
             t0 = time.perf_counter()
-            runner.run(rows, workers)
+            Z = runner.run(rows, workers)
             best[name] = min(best[name], time.perf_counter() - t0)
+            if name == "c-all":
+                Z_all = Z
+        t0 = time.perf_counter()
+        table = run_sweep(sweep, workers=workers, progress=False)
+        best["sweep"] = min(best["sweep"], time.perf_counter() - t0)
     el = best["c-all"]
     for name in best:
         if name != "reference":
             rates[name] = scenarios * n / best[name]
+    res["sweep_vs_c_all"] = rates["sweep"] / rates["c-all"]
+    res["sweep_equals_c_all"] = _same_metrics(table, cl.metrics_many(Z_all, P))
     if ref is not None:
         ref_rate = scenarios * n / best.get("reference", el)
         res["vs_reference"] = {"reference": ref.name, "c_all": ref_rate,
@@ -446,14 +459,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     res["square_vs_step"] = rates["c-all-square"] / rates["c-all"]
     res["square_full_vs_step"] = rates["c-all-square-full"] / rates["c-all"]
     res["c_all_seconds"] = el
-    sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
-                        ("disturbance.seed", tuple(range(scenarios)))),
-                  base=tuple(over.items()), chunk_size=250)
-    t0 = time.perf_counter()
-    run_sweep(sweep, workers=workers, progress=False)
-    el = time.perf_counter() - t0
-    rates["sweep"] = scenarios * n / el
-    res["sweep_seconds"] = el
+    res["sweep_seconds"] = best["sweep"]
     res["steps_per_second"] = rates
     res["step_time"] = step_times(scheme)
     base_rate = rates.get("python", rates["vm"])
@@ -462,6 +468,21 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     if "numpy" in rates:
         res["ratios_to_numpy"] = {k: v / rates["numpy"] for k, v in rates.items()}
     return res
+
+
+def _same_metrics(table, columns) -> bool:
+    """Whether every metric column of a sweep's ``table`` equals ``columns`` (the compiled
+    loop's metrics of the same scenarios) value for value, NaN where NaN."""
+    for k, v in columns.items():
+        a, b = table[k].to_numpy(), np.asarray(v)
+        if a.shape != b.shape:
+            return False
+        same = a == b
+        if a.dtype.kind == "f" and b.dtype.kind == "f":
+            same |= np.isnan(a) & np.isnan(b)
+        if not bool(np.all(same)):
+            return False
+    return True
 
 
 _TIMER_C = r"""
@@ -572,10 +593,10 @@ def format_table(results: list[dict]) -> str:
                      f"threads, backend {r['backend']}, {r['isa']} ({r['lanes']} lanes) on "
                      f"{r['cpu']}")
         extra = "ratios_to_numpy" in r
-        lines.append(f"  {'variant':10s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
+        lines.append(f"  {'variant':18s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
                      + (f" {'x numpy':>10s}" if extra else ""))
         for k, v in r["steps_per_second"].items():
-            lines.append(f"  {k:10s} {v:14,.0f} {r['ratios'][k]:12.1f}"
+            lines.append(f"  {k:18s} {v:14,.0f} {r['ratios'][k]:12.1f}"
                          + (f" {r['ratios_to_numpy'][k]:10.1f}" if extra else ""))
         if "per_core_vs_hand_c" in r:
             lines.append(f"  per core, generated loop (with its metrics) / hand-written C loop "
@@ -590,7 +611,10 @@ def format_table(results: list[dict]) -> str:
                          f"alternated in this run): {vs['ratio']:.3f} ({vs['reference']} "
                          f"{vs['c_all']:,.0f} steps/s)")
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
-                     f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep")
+                     f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep: sweep / "
+                     f"c-all {r['sweep_vs_c_all']:.3f} (alternated in this run; its table "
+                     f"{'equals' if r['sweep_equals_c_all'] else 'DIFFERS FROM'} the compiled "
+                     "loop's metrics bit for bit)")
         st = r.get("step_time")
         if st:
             lines.append(f"  controller step in C (exported, -O2, one run of {st['steps']} steps): "
@@ -600,10 +624,11 @@ def format_table(results: list[dict]) -> str:
     if vs:
         names = sorted({r["vs_reference"]["reference"] for r in vs})
         lines.append(f"all cores, each scheme's c-all / {' or '.join(names)}'s c-all, measured "
-                     "alternately in the scheme's run:")
+                     "alternately in the scheme's run, and its sweep / its c-all:")
         from twinrotor.text import text_table
 
         lines.append(text_table([(r["controller"], f"{r['steps_per_second']['c-all']:,.0f}",
-                                  "steps/s", f"{r['vs_reference']['ratio']:.3f}") for r in vs],
-                                indent="  ", align="<><>"))
+                                  "steps/s", f"{r['vs_reference']['ratio']:.3f}", "sweep",
+                                  f"{r['sweep_vs_c_all']:.3f}") for r in vs],
+                                indent="  ", align="<><><>"))
     return "\n".join(lines)

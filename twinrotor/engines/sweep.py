@@ -44,6 +44,7 @@ import json
 import math
 import os
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -570,8 +571,7 @@ def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout,
             if client is not None:
                 _run_dask(client, spec, todo, backend, done, scheduler_timeout)
             else:
-                for c in todo:
-                    done(c, run_chunk(spec, c, backend=backend, threads=workers))
+                _run_local(spec, todo, backend, workers, done)
         finally:
             bar.close()
         if store is not None:
@@ -586,31 +586,156 @@ def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout,
 def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = None) -> pd.DataFrame:
     """Evaluate chunk ``chunk`` of the sweep ``spec`` (:meth:`Sweep.to_dict`) into a DataFrame.
 
-    A plain function of picklable arguments, so that Dask workers can run it.
+    A plain function of picklable arguments, so that Dask workers can run it. In three steps,
+    which a local sweep overlaps (:func:`_run_local`): the scenarios' parameter rows
+    (:func:`_prepare_chunk`), the compiled loop over them (:func:`_compute_chunk`, outside the
+    GIL) and the table of their metrics (:func:`_finish_chunk`).
     """
-    from twinrotor.codegen.loop import compiled_loop
+    job = _prepare_chunk(spec, chunk, backend)
+    return _finish_chunk(job, _compute_chunk(job, threads))
 
-    sweep = _sweep_of(json.dumps(spec, sort_keys=True))
-    base = sweep.base_config()
+
+def _run_local(spec, todo, backend, threads, done):
+    """Run the chunks ``todo`` in this process, the compiled loop of one chunk (which releases
+    the GIL) alongside the preparation of the next and the table of the one before; each
+    result goes to ``done`` in order."""
+    if not todo:
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1, thread_name_prefix="twinrotor-loop") as pool:
+        job = _prepare_chunk(spec, todo[0], backend)
+        running = pool.submit(_compute_chunk, job, threads)
+        for k, c in enumerate(todo):
+            nxt = _prepare_chunk(spec, todo[k + 1], backend) if k + 1 < len(todo) else None
+            Z = running.result()
+            if nxt is not None:
+                running = pool.submit(_compute_chunk, nxt, threads)
+            done(c, _finish_chunk(job, Z))
+            job = nxt
+
+
+class _Chunk:
+    """A chunk's scenarios ready to run: their table rows, true plants and, per closed loop,
+    the row indices, parameter rows and runner."""
+
+    __slots__ = ("sweep", "rows", "plants", "groups")
+
+    def __init__(self, sweep, rows, plants, groups):
+        self.sweep, self.rows, self.plants, self.groups = sweep, rows, plants, groups
+
+
+@functools.lru_cache(maxsize=8)
+def _variants_of(spec_json: str):
+    """The :class:`~twinrotor.params.Variants` of a sweep's base configuration (per process)."""
+    from twinrotor.params import Variants
+
+    return Variants(_sweep_of(spec_json).base_config())
+
+
+def _prepare_chunk(spec: dict, chunk: int, backend: str) -> _Chunk:
+    """The scenarios of chunk ``chunk``: each configuration built from the base's by its
+    overrides (:class:`~twinrotor.params.Variants`: the checks and parameter entries a changed
+    key can reach, recomputed), grouped by closed loop, with their parameter rows."""
+    from twinrotor.closed_loop import loop_build_options
+    from twinrotor.codegen.loop import compiled_loop
+    from twinrotor.params import stale
+
+    key = json.dumps(spec, sort_keys=True)
+    sweep, variants = _sweep_of(key), _variants_of(key)
     lo = chunk * sweep.chunk_size
     hi = min(lo + sweep.chunk_size, sweep.n_scenarios)
-    rows, groups, configs = [], {}, []
+    rows, plants, groups = [], [], {}
     for i in range(lo, hi):
         controller, overrides, row = sweep.scenario(i)
-        cfg = base.with_overrides(overrides)
-        loop = closed_loop(controller, cfg)
-        groups.setdefault(loop, []).append((len(rows), loop.vector(cfg)))
+        changed = variants.changed(overrides)
+        cfg = variants.config(overrides)
+        scheme = resolve_scheme(controller)
+        build = variants.reads(("build", controller),
+                               lambda c, scheme=scheme: loop_build_options(scheme, c))
+        loop = (closed_loop(scheme, cfg) if stale(build, changed) else
+                variants.memo(("loop", controller),
+                              lambda scheme=scheme: closed_loop(scheme, variants.base)))
+        groups.setdefault(loop, []).append((len(rows), cfg, changed))
         rows.append(row)
-        configs.append(cfg)
-    metrics = [None] * len(rows)
-    for loop, items in groups.items():
-        P = np.array([p for _, p in items])
-        Z = compiled_loop(loop, backend).run(P, threads)
-        for (j, p), z in zip(items, Z):
-            metrics[j] = loop.metrics_of(z, p)
-    out = [dict(row, **m, warnings="; ".join(scenario_warnings(m, cfg.true_plant())))
-           for row, m, cfg in zip(rows, metrics, configs)]
-    return pd.DataFrame(out, columns=sweep.columns() + list(metric_columns()) + ["warnings"])
+        plants.append(cfg.true_plant())
+    return _Chunk(sweep, rows, plants, [
+        ([j for j, _, _ in items], loop.vectors(variants, [(c, ch) for _, c, ch in items]),
+         loop, compiled_loop(loop, backend)) for loop, items in groups.items()])
+
+
+def _compute_chunk(job: _Chunk, threads: int | None) -> list:
+    """The final loop states of a prepared chunk, one array per closed loop."""
+    return [runner.run(P, threads) for _, P, _, runner in job.groups]
+
+
+def _finish_chunk(job: _Chunk, Zs: list) -> pd.DataFrame:
+    """The table of a chunk: its rows' axis values, each scenario's metrics
+    (:meth:`~twinrotor.closed_loop.ClosedLoop.metrics_many`, a loop's scenarios at once) and
+    warnings."""
+    n = len(job.rows)
+    names = list(metric_columns())
+    parts = [(idx, loop.metrics_many(Z, P)) for (idx, P, loop, _), Z in zip(job.groups, Zs)]
+    metrics = {}
+    for k in names:
+        cols = [rec[k] for _, rec in parts]
+        if all(isinstance(c, np.ndarray) for c in cols) and len({c.dtype for c in cols}) == 1:
+            if len(parts) == 1:
+                metrics[k] = cols[0]
+                continue
+            col = np.empty(n, dtype=cols[0].dtype)
+        else:  # values as a list, their type found as a table of records finds it
+            col, cols = [None] * n, [list(c) if isinstance(c, np.ndarray) else c for c in cols]
+        for (idx, _), c in zip(parts, cols):
+            for j, v in zip(idx, c):
+                col[j] = v
+        metrics[k] = col
+    if len(parts) == 1 and parts[0][0] != list(range(n)):  # pragma: no cover - one group is in order
+        raise RuntimeError("a chunk's rows are out of order")
+    lists = _Lists(metrics)
+    warn = ["; ".join(scenario_warnings(_RecordRow(lists, j), plant))
+            for j, plant in enumerate(job.plants)]
+    table = {c: [r[c] for r in job.rows] for c in job.sweep.columns()}
+    table.update(metrics)
+    table["warnings"] = warn
+    return pd.DataFrame(table, columns=job.sweep.columns() + names + ["warnings"])
+
+
+class _Lists(Mapping):
+    """A chunk's metric columns as Python lists, each converted when first read."""
+
+    def __init__(self, columns):
+        self._c, self._lists = columns, {}
+
+    def __getitem__(self, key):
+        try:
+            return self._lists[key]
+        except KeyError:
+            col = self._c[key]
+            out = self._lists[key] = col.tolist() if isinstance(col, np.ndarray) else col
+            return out
+
+    def __iter__(self):
+        return iter(self._c)
+
+    def __len__(self):
+        return len(self._c)
+
+
+class _RecordRow(Mapping):
+    """Row ``j`` of a chunk's metric columns, read as the scenario's record."""
+
+    def __init__(self, columns, j):
+        self._c, self._j = columns, j
+
+    def __getitem__(self, key):
+        return self._c[key][self._j]
+
+    def __iter__(self):
+        return iter(self._c)
+
+    def __len__(self):
+        return len(self._c)
 
 
 def scenario_warnings(metrics: dict, plant) -> list[str]:
