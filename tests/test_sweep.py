@@ -222,6 +222,12 @@ def test_bench_quick_json():
     assert res["sweep_vs_c_all"] == pytest.approx(
         res["steps_per_second"]["sweep"] / res["steps_per_second"]["c-all"], rel=1e-12)
     assert res["sweep_equals_c_all"] is True  # the sweep's table: the compiled loop's bits
+    ops, pk = res["operations_per_step"], res["peak"]
+    assert ops["total"] == ops["arithmetic"] + ops["compare_select"] + ops["trig"] + ops["table"]
+    assert res["ops_per_second"] == pytest.approx(ops["total"] * res["steps_per_second"]["c-all"])
+    assert pk["peak_ops"] == pytest.approx(pk["cores"] * pk["lanes"] * pk["fp_pipes"]
+                                           * pk["clock_hz"], rel=1e-12)
+    assert res["fraction_of_peak"] == pytest.approx(res["ops_per_second"] / pk["peak_ops"])
     vs = res["vs_reference"]  # PID-AFC's all-core loop, measured alongside
     assert vs["reference"] == "pid-afc" and vs["c_all"] > 0
     assert vs["ratio"] == pytest.approx(res["steps_per_second"]["c-all"] / vs["c_all"], rel=1e-12)
@@ -395,3 +401,52 @@ def test_sweep_equals_the_compiled_loop_bit_for_bit():
         m = loop.metrics_of(compiled_loop(loop).run(P[None, :], 1)[0], P)
         for k, v in m.items():
             assert df[k].iloc[i] == v or (np.isnan(v) and np.isnan(df[k].iloc[i])), (i, k)
+
+
+def test_operation_counts_of_a_known_function():
+    """The lanes' operation count of an SX Function whose operations are known by hand: x * y +
+    sin(x) - fmax(x, y) / 2 has 4 arithmetic operations (a product, a sum, a difference and the
+    halving), one select (fmax) and one sin; inputs, outputs, constants and copies count nothing;
+    a closed loop's count is its step's."""
+    import casadi as ca
+
+    from twinrotor.codegen.lanes import operation_counts
+
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    f = ca.Function("f", [x, y], [x * y + ca.sin(x) - ca.fmax(x, y) / 2, x])
+    c = operation_counts(f)
+    assert (c["arithmetic"], c["compare_select"], c["trig"], c["table"]) == (4, 1, 1, 0)
+    assert c["total"] == 6
+    from twinrotor.engines.peak import operation_counts as loop_counts
+
+    loop = closed_loop("pid-afc")
+    assert loop_counts(loop) == operation_counts(loop.step_without_log)
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_peak_kernels_compute_what_they_count():
+    """The peak's kernels do the work they are counted for: the clock's chain adds 50 a pass
+    (its count of cycles), the vector additions' 16 chains each add c n times (the sum equal to
+    numpy's, summed in the kernel's order)."""
+    import platform
+
+    from twinrotor.engines.peak import _library
+
+    if platform.machine() != "x86_64":
+        pytest.skip("the clock kernel is x86-64 assembly")
+    dll = _library()
+    assert dll.tr_peak(0, 1234) == 50 * 1234
+    from twinrotor.codegen.lanes import isa_flags
+
+    L, n = isa_flags()[1], 1000
+    b = 1.0 + 1e-12 * np.arange(1, L + 1)
+    s = np.zeros(L)
+    for i in range(16):
+        a = b * (1.0 + 1e-3 * i)
+        for _ in range(n):
+            a = a + 1e-12
+        s = s + a
+    t = 0.0
+    for v in s:
+        t += v
+    assert dll.tr_peak(1, n) == t

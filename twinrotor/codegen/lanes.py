@@ -45,8 +45,8 @@ import numpy as np
 
 from twinrotor.components import TABLES
 
-__all__ = ["ISAS", "VECTOR_TRIG", "isa_flags", "isa_name", "lane_step_source", "table_definitions",
-           "vector_trig_available"]
+__all__ = ["ISAS", "VECTOR_TRIG", "isa_flags", "isa_name", "lane_step_source", "operation_counts",
+           "table_definitions", "vector_trig_available"]
 
 #: Declarations that let GCC call libmvec's vector sin and cos from a vectorised loop (with
 #: ``-fno-builtin-sin -fno-builtin-cos``, so that it does not merge them into a scalar sincos).
@@ -282,6 +282,46 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
     if deferred:
         split()
     return _assemble(name, f, segs, lanes, (n_arg, n_res, n_tab, n_tq))
+
+
+#: The operations :func:`operation_counts` counts as comparisons and selects (the rest of
+#: :data:`_BIN` and :data:`_UN` is arithmetic).
+_SELECTS = {ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR, ca.OP_IF_ELSE_ZERO,
+            ca.OP_FMAX, ca.OP_FMIN, ca.OP_NOT, ca.OP_SIGN}
+#: Operations of one table lookup as :func:`_table_code` writes it: the cell and weight of each
+#: of the 2 dimensions (18: the scaled position, its 3 clamps, floor, the 2 nodes, the weight),
+#: the 4 corner weights (12), and per distinct output 4 products and 4 sums.
+_LOOKUP_OPS, _LOOKUP_OPS_PER_OUTPUT = 2 * 18 + 12, 8
+
+
+def operation_counts(f: ca.Function) -> dict:
+    """The operations of one evaluation of ``f`` (an SX Function) as :func:`lane_step_source`
+    writes them: ``arithmetic`` (+ - * / sqrt fabs floor ...), ``compare_select``
+    (comparisons, logic, selects, fmin/fmax, sign), ``trig`` (sin and cos calls), ``table``
+    (the operations of the ``lookups`` table lookups) and ``total`` (their sum, each sin or cos
+    one); inputs, outputs, constants and copies are not operations."""
+    counts = {"arithmetic": 0, "compare_select": 0, "trig": 0, "table": 0, "lookups": 0}
+    exprs = None
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        if op in (ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_ASSIGN):
+            continue
+        if op in _TRIG:
+            counts["trig"] += 1
+        elif op == ca.OP_CALL:
+            exprs = f.instructions_sx() if exprs is None else exprs
+            fname = exprs[k].which_function().name()
+            values, m = TABLES[fname][1:] if fname in TABLES else ((), 1)
+            distinct = len({np.asarray(values[j::m]).tobytes() for j in range(m)}) or m
+            counts["lookups"] += 1
+            counts["table"] += _LOOKUP_OPS + _LOOKUP_OPS_PER_OUTPUT * distinct
+        elif op in _SELECTS:
+            counts["compare_select"] += 1
+        else:
+            counts["arithmetic"] += 1
+    counts["total"] = (counts["arithmetic"] + counts["compare_select"] + counts["trig"]
+                       + counts["table"])
+    return counts
 
 
 def _assemble(name, f, segs, lanes, sizes):

@@ -16,7 +16,15 @@ Variants, for one scheme under random disturbance (30 s at 1 ms by default):
 - ``hand-c-1``: :data:`HAND_C`, the same PID-AFC(-IL) loop typed by hand in C, on one thread
   (without the metrics the generated loop accumulates), PID-AFC and PID-AFC-IL only;
 - ``c-all``: the loop's C over a batch of scenarios on all cores;
-- ``sweep``: :func:`twinrotor.engines.sweep.run_sweep` of the same batch, Python overhead included.
+- ``sweep``: :func:`twinrotor.engines.sweep.run_sweep` of the same batch, Python overhead
+  included, alternated with ``c-all`` (``sweep_vs_c_all``), its table checked against the
+  compiled loop's metrics bit for bit (``sweep_equals_c_all``).
+
+Beside the speeds, the distance to the machine's limit (:mod:`twinrotor.engines.peak`): each
+scheme's operations per step counted from the code the lanes run, the operations per second
+achieved on all cores, and the machine's peak for the lanes' instruction set (cores x lanes x
+FP pipes x clock, the pipes and the clock measured), so that ``fraction_of_peak`` says how much
+of the machine the loop uses.
 
 By default ``twinrotor bench`` measures every registered scheme. Each scheme's ``c-all`` is also
 given as a ratio to PID-AFC's (:data:`REFERENCE_SCHEME`): the same scenarios through PID-AFC's
@@ -41,7 +49,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
 __all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "REFERENCE_SCHEME",
-           "run_benchmark", "format_table", "machine", "cpu_model"]
+           "run_benchmark", "format_table", "format_peak", "machine", "cpu_model"]
 
 
 def python_loop(config: Config, n_steps: int | None = None, learn: bool = True) -> np.ndarray:
@@ -461,6 +469,16 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     res["c_all_seconds"] = el
     res["sweep_seconds"] = best["sweep"]
     res["steps_per_second"] = rates
+    # the distance to the machine's limit: operations per step from the generated code, the
+    # operations per second achieved on all cores, the machine's measured peak
+    from twinrotor.engines.peak import machine_peak, operation_counts
+
+    ops = operation_counts(cl, base)
+    res["operations_per_step"] = ops
+    res["ops_per_second"] = ops["total"] * rates["c-all"]
+    peak = machine_peak()
+    res["peak"] = peak
+    res["fraction_of_peak"] = None if peak is None else res["ops_per_second"] / peak["peak_ops"]
     res["step_time"] = step_times(scheme)
     base_rate = rates.get("python", rates["vm"])
     res["ratio_to"] = "python" if "python" in rates else "vm"
@@ -576,6 +594,17 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def format_peak(pk: dict) -> str:
+    """The factors of :func:`twinrotor.engines.peak.machine_peak`'s peak, each stated."""
+    kinds = ", ".join(f"{k} {v:.2f}" for k, v in pk["pipes_by_kind"].items())
+    fma = ("" if pk["fma_pipes"] is None else
+           f"; with FMA, {pk['fma_pipes']:.2f} a cycle counted twice: "
+           f"{pk['peak_flops_fma'] / 1e9:,.0f} G flops/s")
+    return (f"{pk['cores']} cores x {pk['lanes']} lanes ({pk['isa']}) x {pk['fp_pipes']:.2f} "
+            f"FP pipes (measured, vector instructions a cycle: {kinds}) x "
+            f"{pk['clock_hz'] / 1e9:.2f} GHz (measured: dependent integer additions){fma}")
+
+
 def _check_supported(c: Config, name: str) -> None:
     """The reference loops implement the default PID options and the plain random disturbance."""
     if (c.pid.derivative, c.pid.d_filter, c.pid.anti_windup) != ("error", 0.0, "off"):
@@ -615,6 +644,21 @@ def format_table(results: list[dict]) -> str:
                      f"c-all {r['sweep_vs_c_all']:.3f} (alternated in this run; its table "
                      f"{'equals' if r['sweep_equals_c_all'] else 'DIFFERS FROM'} the compiled "
                      "loop's metrics bit for bit)")
+        ops = r.get("operations_per_step")
+        if ops:
+            lines.append(f"  operations per step (from the generated code): {ops['total']:,.0f} "
+                         f"({ops['arithmetic']:,.0f} arithmetic, {ops['compare_select']:,.0f} "
+                         f"comparisons and selects, {ops['trig']:.0f} sin/cos, "
+                         f"{ops['table']:,.0f} in {ops['lookups']:.0f} table lookups)"
+                         + (f"; the step at {100 * ops['sample_fraction']:.1f} % of the samples "
+                            f"{ops['step']['total']:,.0f}, the hold between them "
+                            f"{ops['hold']['total']:,.0f}" if "step" in ops else ""))
+            pk = r.get("peak")
+            line = f"  achieved on all cores: {r['ops_per_second'] / 1e9:,.1f} G operations/s"
+            if pk:
+                line += (f" = {100 * r['fraction_of_peak']:.1f} % of this machine's peak "
+                         f"{pk['peak_ops'] / 1e9:,.0f} G operations/s ({format_peak(pk)})")
+            lines.append(line)
         st = r.get("step_time")
         if st:
             lines.append(f"  controller step in C (exported, -O2, one run of {st['steps']} steps): "
@@ -629,6 +673,8 @@ def format_table(results: list[dict]) -> str:
 
         lines.append(text_table([(r["controller"], f"{r['steps_per_second']['c-all']:,.0f}",
                                   "steps/s", f"{r['vs_reference']['ratio']:.3f}", "sweep",
-                                  f"{r['sweep_vs_c_all']:.3f}") for r in vs],
-                                indent="  ", align="<><><>"))
+                                  f"{r['sweep_vs_c_all']:.3f}",
+                                  "" if r.get("fraction_of_peak") is None else
+                                  f"{100 * r['fraction_of_peak']:.1f} % of peak") for r in vs],
+                                indent="  ", align="<><><>>"))
     return "\n".join(lines)
