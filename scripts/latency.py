@@ -6,7 +6,11 @@
 - ``twinrotor simulate`` from the command line, warm cache: the wall time of the whole process
   (``--json``; and writing the log as CSV), median of 3 after one warm-up (goal <= 1.0 s);
 - the first run of a scheme with an empty cache (a temporary ``TWINROTOR_CACHE``): the wall time
-  of that process, and of the build of the compiled run inside it (reported, no goal).
+  of a process that imports twinrotor and calls ``tr.simulate`` once (goal <= 1.5 s), with the
+  CPU time it and its compiler took (less sensitive to a loaded machine: on an idle one the
+  wall time is about the CPU time less what ran in parallel); then, in a second such process,
+  the phases one at a time (no goal): import, the symbolic loop, the build, the run with its
+  warnings.
 
     python scripts/latency.py [--controller C] [--repeat N] [--no-cold]
 """
@@ -19,6 +23,17 @@ import subprocess
 import sys
 import tempfile
 import time
+
+_FIRST = r"""
+import json, resource, time
+t0 = time.perf_counter()
+import twinrotor as tr
+r = tr.simulate(CONTROLLER, {"disturbance.kind": "sine"})
+t1 = time.perf_counter()
+own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({"in_process": t1 - t0, "cpu": own.ru_utime + own.ru_stime,
+                  "cpu_compiler": kids.ru_utime + kids.ru_stime}))
+"""
 
 _COLD = r"""
 import json, time
@@ -92,6 +107,17 @@ def main(argv=None):
                          f"{what}, warm cache, wall (median of 3)", statistics.median(times), goal))
 
         if not args.no_cold:
+            cold = dict(os.environ, TWINROTOR_CACHE=os.path.join(tmp, "empty-first"))
+            t = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", _FIRST.replace(
+                "CONTROLLER", repr(args.controller))], check=True, capture_output=True, text=True,
+                env=cold)
+            wall = time.perf_counter() - t
+            first = json.loads(out.stdout.strip().splitlines()[-1])
+            rows.append((f"first tr.simulate({args.controller!r}, sine) with an empty cache: the "
+                         "process (start, import, build, run, warnings), wall", wall, 1.5))
+            rows.append(("  its CPU time: the process (all its threads)", first["cpu"], None))
+            rows.append(("  its CPU time: the C compiler", first["cpu_compiler"], None))
             cold = dict(os.environ, TWINROTOR_CACHE=os.path.join(tmp, "empty-cache"))
             t = time.perf_counter()
             out = subprocess.run([sys.executable, "-c", _COLD.replace(
@@ -99,8 +125,8 @@ def main(argv=None):
                 env=cold)
             wall = time.perf_counter() - t
             phases = json.loads(out.stdout.strip().splitlines()[-1])
-            rows.append((f"first run of {args.controller} with an empty cache: the process, wall",
-                         wall, None))
+            rows.append((f"the same, phase by phase, in another process with an empty cache: "
+                         "the process, wall", wall, None))
             for key, what in (("import", "importing twinrotor"),
                               ("symbolic", "building the symbolic loop (and the model's simplification)"),
                               ("build", "the compiled run's build (C generated, compiled, verified)"),

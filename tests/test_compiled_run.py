@@ -201,3 +201,23 @@ def test_only_components_of_known_code_key_a_record(tmp_path):
         assert text.endswith(hashlib.sha256(path.read_bytes()).hexdigest())
     finally:
         unregister(scheme)
+
+
+def test_first_run_imports_no_sympy_and_loads_the_analysis_beside_the_build(tmp_path):
+    """A first run with an empty cache (what `scripts/latency.py` times): the model comes from
+    the shipped simplification (SymPy is never imported), the AFC warning's analysis is imported
+    in a background thread started before the build (for an AFC scheme only), and the run's
+    warnings are those the analysis gives when called directly in this process."""
+    code = ("import sys, threading, twinrotor as tr\n"
+            "names = []\nstart = threading.Thread.start\n"
+            "def spy(self): names.append(self.name); return start(self)\n"
+            "threading.Thread.start = spy\n"
+            "cfg = tr.Config().with_overrides({'sim.duration': 0.5, 'afc.inertia_scale': 2.5})\n"
+            "r = tr.simulate('pid-afc', cfg); p = tr.simulate('pid', cfg)\n"
+            "print('sympy' in sys.modules, names, [w for w in r.warnings if w.startswith('AFC')])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "TWINROTOR_CACHE": str(tmp_path / "cache")})
+    line = out.stdout.strip().splitlines()[-1]
+    cfg = tr.Config().with_overrides({"sim.duration": 0.5, "afc.inertia_scale": 2.5})
+    direct = list(diagnostics._inertia_warnings(tr.SCHEMES["pid-afc"], cfg))
+    assert direct and line == f"False ['twinrotor-import-analysis'] {direct!r}"

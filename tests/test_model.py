@@ -204,3 +204,28 @@ def test_simplified_equals_ad_form():
         a = np.array(fs(x, u, d, P.vector())).ravel()
         b = np.array(fr(x, u, d, P.vector())).ravel()
         assert np.max(np.abs(a - b) / (1 + np.abs(b))) < 1e-13
+
+
+def test_shipped_simplification_is_the_models():
+    """The package ships the simplification of the model it derives (a first run needs no
+    SymPy): the file for the current expressions exists, is what `simplified` returns, and equals
+    the raw AD-derived terms at 200 random points (1e-13 relative to 1 + |value|). After a change
+    of the model: `simplify.write_shipped([manipulator_terms(False)])`."""
+    import numpy as np
+
+    from twinrotor.model import simplify
+    from twinrotor.model.derive import manipulator_terms
+
+    raw = manipulator_terms(False)
+    outs = raw.call([raw.sx_in(i) for i in range(raw.n_in())])
+    path = simplify._shipped_path(raw, "|".join(str(o) for o in outs))
+    assert path.is_file(), "stale: run simplify.write_shipped([derive.manipulator_terms(False)])"
+    shipped = simplify.algorithm_from_data(__import__("json").loads(path.read_text()))
+    g = simplify.simplified(raw)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        args = [rng.uniform(-2, 2, raw.size_in(i)) for i in range(raw.n_in())]
+        for a, b, c in zip(raw.call(args), shipped.call(args), g.call(args)):
+            a, b, c = (np.array(v) for v in (a, b, c))
+            np.testing.assert_array_equal(b, c)
+            assert np.all(np.abs(a - b) <= 1e-13 * (1 + np.abs(a)))

@@ -37,7 +37,7 @@ from twinrotor.params import Config
 from twinrotor.result import CHATTER_V, SATURATION_FRACTION, metric_findings  # noqa: F401  (here too)
 
 __all__ = ["CHATTER_V", "SATURATION_FRACTION", "run_warnings", "inertia_warnings",
-           "metric_warnings", "metric_findings"]
+           "metric_warnings", "metric_findings", "prefetch_inertia_warnings"]
 
 def metric_warnings(metrics: dict, plant) -> list[str]:
     """The warnings that a run's metrics record shows by itself (chatter, saturation, pitch
@@ -99,6 +99,41 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
 
 _INERTIA: collections.OrderedDict = collections.OrderedDict()
 _INERTIA_LOCK = threading.Lock()
+
+
+def prefetch_inertia_warnings(controller, config: Config) -> None:
+    """Start importing what :func:`inertia_warnings` will need, in a background thread, when
+    it will linearise the loop (an AFC scheme and a configuration met neither in this process
+    nor in the cache's record): python-control and SciPy's signal processing, about a second of
+    a first run, then load while the run's C compiles and runs (which release the GIL). The
+    import is all it does: the analysis itself stays in the caller's thread."""
+    from twinrotor.components import generation
+
+    scheme = resolve_scheme(controller)
+    digest = config.digest()
+    with _INERTIA_LOCK:
+        if (scheme, digest, generation()) in _INERTIA:
+            return
+    import sys
+
+    if "twinrotor.analysis.afc_stability" in sys.modules:
+        return
+    from twinrotor.cache import read_record
+
+    key = _record_key(scheme, digest)
+    if key is not None and isinstance(read_record("inertia-warnings", key), list):
+        return
+    if not _holds_afc_in(scheme, config):
+        return
+    threading.Thread(target=_import_analysis, name="twinrotor-import-analysis",
+                     daemon=True).start()
+
+
+def _import_analysis():
+    try:
+        import twinrotor.analysis.afc_stability  # noqa: F401
+    except Exception:  # pragma: no cover - reported where it is imported again, in the caller
+        pass
 
 
 def _holds_afc_in(scheme, config) -> bool:

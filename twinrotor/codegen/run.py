@@ -16,7 +16,9 @@ source, the components' code, the build options, CasADi, the compiler and the fl
 it names is verified like any reused build before it is loaded. The library is compiled with the
 pinned flags alone (no vector instruction set, no vector math library), so it
 computes the virtual machine's bits: :meth:`CompiledRun.run` returns what ``ClosedLoop.run``
-returns (a test compares them, 1e-12). Without a C compiler, or if the build fails,
+returns (a test compares them, 1e-12). It is optimised at ``-O1`` (:data:`RUN_FLAGS`), which
+changes no value (no contraction, no fast math at any level) and halves the compiler's time on a
+first run, for a logged run of about the same speed (the sweeps' loops keep ``-O3``). Without a C compiler, or if the build fails,
 :func:`compiled_run` warns once and returns None: the caller then runs the virtual machine.
 """
 
@@ -40,7 +42,10 @@ from twinrotor.codegen.sources import generate_c
 from twinrotor.components import c_identifier
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["CompiledRun", "compiled_run", "run_sources"]
+__all__ = ["CompiledRun", "compiled_run", "run_sources", "RUN_FLAGS"]
+
+#: Added to the pinned flags for the logged run's library (module docstring).
+RUN_FLAGS = ("-O1",)
 
 _DRIVER = r"""
 /* twinrotor single-run driver: cl_init, then {step} over the samples, the log written in place. */
@@ -234,12 +239,13 @@ def _cached(loop):
                           stacklevel=3)
             return None
         main = files.pop("twinrotor_run.c")
-        lib = build_shared(main, name, extra_sources=files)
+        lib = build_shared(main, name, extra_sources=files, extra_flags=RUN_FLAGS)
         if lib is None:
             return None
         if desc is not None:
             write_record("run-library", desc, {"name": name,
-                                               "key": build_key(main, name, files)[0]})
+                                               "key": build_key(main, name, files,
+                                                                RUN_FLAGS)[0]})
     try:
         return CompiledRun(loop, lib)
     except (OSError, RuntimeError, AttributeError) as exc:
@@ -264,7 +270,7 @@ def _description(loop):
         return None
     return {"code": code_identity(), "scheme": loop.scheme.name, "components": parts,
             "build": [[repr(k), repr(v)] for k, v in loop.build], "casadi": ca.__version__,
-            "compiler": list(cc), "flags": list(CFLAGS)}
+            "compiler": list(cc), "flags": list(CFLAGS + RUN_FLAGS)}
 
 
 def compiled_run(loop: ClosedLoop) -> CompiledRun | None:

@@ -4,7 +4,11 @@
 (:func:`sx_to_sympy`), applies ``trigsimp`` and converts it back to SX with ``sympy.lambdify``
 onto CasADi's operations. The result is stored in the user's private cache
 (:mod:`twinrotor.cache`) under a hash of the input expressions and the CasADi and SymPy versions,
-so SymPy runs once per machine and version, not at every start.
+so SymPy runs once per machine and version, not at every start. The package ships the
+simplification of the model it derives (``twinrotor/model/simplified/``, written by
+:func:`write_shipped`), keyed by the input expressions and the recipe alone: a first run with an
+empty cache needs no SymPy, and every machine runs the same simplified model; a model whose
+expressions differ from the shipped ones is simplified by SymPy as before.
 
 The cached form is the Function's algorithm as plain data (JSON: each instruction's operation
 code, operands and constants), never a CasADi serialisation, which could name an external
@@ -19,11 +23,13 @@ import functools
 import hashlib
 import json
 import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["simplified", "sx_to_sympy", "algorithm_to_data", "algorithm_from_data"]
+__all__ = ["simplified", "sx_to_sympy", "algorithm_to_data", "algorithm_from_data",
+           "write_shipped", "SHIPPED"]
 
 #: Bumped whenever the simplification recipe or the cached form changes (part of the cache key).
 _RECIPE = 4
@@ -35,24 +41,29 @@ _BINARY_OPS = {getattr(ca, n) for n in ("OP_ADD", "OP_SUB", "OP_MUL", "OP_DIV", 
                                          "OP_CONSTPOW", "OP_FMIN", "OP_FMAX")}
 
 
+#: Where the package keeps the simplifications it ships (:func:`write_shipped`).
+SHIPPED = Path(__file__).parent / "simplified"
+
+
 def simplified(f: ca.Function) -> ca.Function:
-    """The Function ``f`` (SX, dense outputs) with every output entry simplified; same signature."""
+    """The Function ``f`` (SX, dense outputs) with every output entry simplified; same signature:
+    the shipped simplification of these expressions (:data:`SHIPPED`), else the cache's, else
+    SymPy's (then cached); what is loaded is checked against ``f`` at random points."""
     from twinrotor.cache import CacheWarning, cache
 
     ins = [f.sx_in(i) for i in range(f.n_in())]
     outs = f.call(ins)
     text = "|".join(str(o) for o in outs)
+    shipped = _shipped_path(f, text)
+    g = _load(shipped.read_bytes() if shipped.is_file() else None, f)
+    if g is not None:
+        return g
     key = hashlib.sha256(f"{text}|{ca.__version__}|{_sympy_version()}|{_RECIPE}".encode()).hexdigest()[:20]
     store = cache()
     name = f"simplified-{f.name()}-{key}.json"
-    raw = store.read(name)
-    if raw is not None:
-        try:
-            g = algorithm_from_data(json.loads(raw))
-            if _agrees(f, g):
-                return g
-        except (ValueError, KeyError, TypeError, IndexError, RuntimeError):
-            pass  # a damaged or foreign entry: rebuilt below
+    g = _load(store.read(name), f)
+    if g is not None:
+        return g
     g = _simplify(f, ins, outs)
     try:
         store.write(name, json.dumps(algorithm_to_data(g)).encode())
@@ -60,6 +71,40 @@ def simplified(f: ca.Function) -> ca.Function:
         warnings.warn(f"the simplified model cannot be stored in {store.path} ({exc.strerror}): "
                       "it is recomputed by the next run", CacheWarning, stacklevel=2)
     return g
+
+
+def write_shipped(functions) -> list:
+    """Write the simplification of each Function of ``functions`` (the model's:
+    ``[twinrotor.model.derive.manipulator_terms(False)]``) into :data:`SHIPPED`, where
+    :func:`simplified` finds it first; returns the paths written. Run after a change of the
+    model (a test says when the shipped one no longer matches)."""
+    out = []
+    SHIPPED.mkdir(exist_ok=True)
+    for f in functions:
+        ins = [f.sx_in(i) for i in range(f.n_in())]
+        outs = f.call(ins)
+        path = _shipped_path(f, "|".join(str(o) for o in outs))
+        for old in SHIPPED.glob(f"simplified-{f.name()}-*.json"):
+            old.unlink()
+        path.write_text(json.dumps(algorithm_to_data(_simplify(f, ins, outs))) + "\n")
+        out.append(path)
+    return out
+
+
+def _shipped_path(f, text) -> Path:
+    key = hashlib.sha256(f"{text}|{_RECIPE}".encode()).hexdigest()[:20]
+    return SHIPPED / f"simplified-{f.name()}-{key}.json"
+
+
+def _load(raw, f):
+    """The Function of a stored simplification if it is readable and agrees with ``f``."""
+    if raw is None:
+        return None
+    try:
+        g = algorithm_from_data(json.loads(raw))
+        return g if _agrees(f, g) else None
+    except (ValueError, KeyError, TypeError, IndexError, RuntimeError):
+        return None  # a damaged or foreign entry: rebuilt
 
 
 def algorithm_to_data(f: ca.Function) -> dict:
