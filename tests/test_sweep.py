@@ -206,9 +206,11 @@ def test_sweep_toml_and_plot(tmp_path):
 
 
 def test_bench_quick_json():
-    """`bench --quick --json` prints steps per second and ratios for every variant, and the
-    all-core ratio to PID-AFC (measured in the same run)."""
-    proc = _cli("bench", "--quick", "--json", "--controller", "pid-afc-il")
+    """`bench --quick --json --peers` prints steps per second and ratios for every variant, the
+    all-core ratio to PID-AFC (measured in the same run), and the same loop in numba and JAX
+    (typed from the equations), whose final states equal the compiled loop's (generated from the
+    symbolic loop) to 1e-9."""
+    proc = _cli("bench", "--quick", "--json", "--peers", "--controller", "pid-afc-il")
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)[0]
     assert set(res["steps_per_second"]) == {"python", "numpy", "vm", "c-scalar-1", "c-exact-1",
@@ -222,6 +224,11 @@ def test_bench_quick_json():
     assert res["sweep_vs_c_all"] == pytest.approx(
         res["steps_per_second"]["sweep"] / res["steps_per_second"]["c-all"], rel=1e-12)
     assert res["sweep_equals_c_all"] is True  # the sweep's table: the compiled loop's bits
+    pe = res["peers"]
+    assert set(pe["steps_per_second"]) == {"c-all", "numba", "jax"} and pe["equal"] is True
+    assert all(d <= 1e-9 for d in pe["max_difference"].values())
+    assert pe["c_all_over"]["jax"] == pytest.approx(
+        pe["steps_per_second"]["c-all"] / pe["steps_per_second"]["jax"], rel=1e-12)
     ops, pk = res["operations_per_step"], res["peak"]
     assert ops["total"] == ops["arithmetic"] + ops["compare_select"] + ops["trig"] + ops["table"]
     assert res["ops_per_second"] == pytest.approx(ops["total"] * res["steps_per_second"]["c-all"])
@@ -450,3 +457,4 @@ def test_peak_kernels_compute_what_they_count():
     for v in s:
         t += v
     assert dll.tr_peak(1, n) == t
+

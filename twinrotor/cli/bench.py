@@ -23,6 +23,9 @@ def add_parser(sub):
     p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     p.add_argument("--quick", action="store_true", help="a few scenarios of 1 s (seconds to run)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--peers", action="store_true",
+                   help="also the same loop in numba and JAX (PID-AFC and PID-AFC-IL; the "
+                        "optional extra peers: pip install 'twinrotor[peers]')")
     plugin_arg(p)
     p.set_defaults(func=run)
 
@@ -39,8 +42,20 @@ def run(args) -> int:
     n, dur = (20, 1.0) if args.quick else (args.scenarios, args.duration)
     if n < 1 or not dur > 0:
         raise TwinrotorInputError("--scenarios must be >= 1 and --duration > 0")
+    if args.peers:
+        from twinrotor.engines.bench import REFERENCE_LOOPS
+        from twinrotor.engines.peers import available
+
+        missing = [why for why in available().values() if why]
+        if missing:
+            raise TwinrotorInputError(f"--peers: {missing[0]}")
+        if not any(c.name in REFERENCE_LOOPS and getattr(c, "source", None) is None
+                   for c in controllers):
+            raise TwinrotorInputError(f"--peers: the peers are written for "
+                                      f"{', '.join(REFERENCE_LOOPS)}; add --controller pid-afc")
     results = [run_benchmark(c, scenarios=n, duration=dur, workers=args.workers,
-                             python_steps=500 if args.quick else 3000) for c in controllers]
+                             python_steps=500 if args.quick else 3000, peers=args.peers)
+               for c in controllers]
     if args.json:
         print(json.dumps(results, indent=2))
     else:

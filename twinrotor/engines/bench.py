@@ -48,7 +48,7 @@ from twinrotor.disturbances import seed_state
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
-__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "REFERENCE_SCHEME",
+__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "hand_parameters", "HAND_C", "REFERENCE_SCHEME",
            "run_benchmark", "format_table", "format_peak", "machine", "cpu_model"]
 
 
@@ -290,7 +290,7 @@ void tr_hand_run(const double* p, const long long* seeds, long n_scen, double* X
 """
 
 
-def _hand_params(config: Config, learn: bool) -> list[float]:
+def hand_parameters(config: Config, learn: bool) -> list[float]:
     """The parameter array of :data:`HAND_C` (its enum order) for ``config``."""
     c = config
     P, nom = c.true_plant(), c.plant
@@ -339,7 +339,7 @@ def handwritten_loop(config: Config, seeds=None, learn: bool | None = None) -> n
     if dll is None:
         return None
     learn = True if learn is None else learn
-    prm = np.array(_hand_params(config, learn), dtype=np.float64)
+    prm = np.array(hand_parameters(config, learn), dtype=np.float64)
     if dll.tr_hand_nprm() != len(prm):
         raise RuntimeError("the hand-written loop's parameter list does not match its C")
     seeds = [config.disturbance.seed] if seeds is None else list(seeds)
@@ -357,7 +357,7 @@ REFERENCE_SCHEME = "pid-afc"
 
 def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
                   python_steps: int = 3000, workers: int | None = None,
-                  reference: str | None = REFERENCE_SCHEME) -> dict:
+                  reference: str | None = REFERENCE_SCHEME, peers: bool = False) -> dict:
     """Measure every variant for ``controller`` (a name, a ``.py`` file or a Scheme) under
     random disturbance; returns the figures.
 
@@ -366,7 +366,10 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     the hand-written C loop, :data:`REFERENCE_LOOPS`). ``reference`` (default
     :data:`REFERENCE_SCHEME`; None: none): the same scenarios run through that scheme's loop on
     all cores, alternated with ``c-all``, give ``vs_reference`` (``reference``, its ``c_all``
-    steps/s and ``ratio``, ``c-all`` over it; 1 for the reference itself).
+    steps/s and ``ratio``, ``c-all`` over it; 1 for the reference itself). ``peers``: the same
+    loop in numba and JAX too (:mod:`twinrotor.engines.peers`, PID-AFC(-IL) only, like the
+    hand-written C), checked against the compiled loop and timed alternately with it
+    (``peers``: their steps/s, ``c_all / peer`` and largest difference of the final states).
     """
     from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen.lanes import isa_name
@@ -458,6 +461,8 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     for name in best:
         if name != "reference":
             rates[name] = scenarios * n / best[name]
+    if peers and ref_learn is not None:
+        res["peers"] = _run_peers(base, loop, P, ref_learn, workers, Z_all[:, :4])
     res["sweep_vs_c_all"] = rates["sweep"] / rates["c-all"]
     res["sweep_equals_c_all"] = _same_metrics(table, cl.metrics_many(Z_all, P))
     if ref is not None:
@@ -486,6 +491,36 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     if "numpy" in rates:
         res["ratios_to_numpy"] = {k: v / rates["numpy"] for k, v in rates.items()}
     return res
+
+
+def _run_peers(base, loop, P, learn, workers, X_ref) -> dict:
+    """The loop in each of :data:`twinrotor.engines.peers.PEERS`, compiled first, then run
+    alternately with the compiled loop (the fastest of two runs each); their final plant
+    states against the compiled loop's ``X_ref``."""
+    from twinrotor.engines.peers import PEERS, compiled_peer
+
+    p = np.array(hand_parameters(base, learn), dtype=np.float64)
+    seeds = np.array([seed_state(s) for s in range(len(P))], dtype=np.int64)
+    runs = {name: compiled_peer(name, p, seeds) for name in PEERS}
+    runs = {"c-all": lambda: loop.run(P, workers)[:, :4], **runs}
+    best, diff = {k: math.inf for k in runs}, {}
+    for _ in range(2):
+        for name, run in runs.items():
+            t0 = time.perf_counter()
+            X = run()
+            best[name] = min(best[name], time.perf_counter() - t0)
+            if name != "c-all":
+                diff[name] = float(np.max(np.abs(X - X_ref)))
+    steps = len(P) * base.n_steps
+    rates = {k: steps / v for k, v in best.items()}
+    return {"steps_per_second": rates,
+            "c_all_over": {k: rates["c-all"] / v for k, v in rates.items() if k != "c-all"},
+            "max_difference": diff, "tolerance": PEER_TOLERANCE,
+            "equal": all(d <= PEER_TOLERANCE for d in diff.values())}
+
+
+#: The largest difference of a peer's final plant states from the compiled loop's (rad, rad/s).
+PEER_TOLERANCE = 1e-9
 
 
 def _same_metrics(table, columns) -> bool:
@@ -644,6 +679,23 @@ def format_table(results: list[dict]) -> str:
                      f"c-all {r['sweep_vs_c_all']:.3f} (alternated in this run; its table "
                      f"{'equals' if r['sweep_equals_c_all'] else 'DIFFERS FROM'} the compiled "
                      "loop's metrics bit for bit)")
+        pe = r.get("peers")
+        if pe:
+            sp = r["steps_per_second"]
+            lines.append(f"  the same loop in its peers, {r['scenarios']} x {r['duration_s']:g} s, "
+                         "alternated with c-all in this run (M steps/s, c-all / it):")
+            rows = [("generated C, SIMD lanes, all cores (c-all)", pe["steps_per_second"]["c-all"]),
+                    ("numba prange, all cores", pe["steps_per_second"]["numba"]),
+                    ("JAX vmap + lax.scan", pe["steps_per_second"]["jax"])]
+            rows += [(what, sp[k]) for k, what in (("c-1", "generated C, one core (c-1)*"),
+                                                   ("hand-c-1", "hand-written C, one core*"),
+                                                   ("python", "pure Python, one core*")) if k in sp]
+            for what, v in rows:
+                lines.append(f"    {what:44s} {v / 1e6:10.2f} {pe['steps_per_second']['c-all'] / v:8.1f}")
+            d = ", ".join(f"{k} {v:.1e}" for k, v in pe["max_difference"].items())
+            lines.append(f"    (* measured earlier in this run.) Final states against the compiled "
+                         f"loop's: largest difference {d}: "
+                         f"{'equal' if pe['equal'] else 'NOT equal'} to {pe['tolerance']:g}")
         ops = r.get("operations_per_step")
         if ops:
             lines.append(f"  operations per step (from the generated code): {ops['total']:,.0f} "
