@@ -48,8 +48,9 @@ from twinrotor.disturbances import seed_state
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
-__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "hand_parameters", "HAND_C", "REFERENCE_SCHEME",
-           "run_benchmark", "format_table", "format_peak", "machine", "cpu_model"]
+__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "hand_parameters", "hand_index",
+           "HAND_C", "REFERENCE_SCHEME", "run_benchmark", "format_table", "format_peak", "machine",
+           "cpu_model"]
 
 
 def python_loop(config: Config, n_steps: int | None = None, learn: bool = True) -> np.ndarray:
@@ -290,6 +291,14 @@ void tr_hand_run(const double* p, const long long* seeds, long n_scen, double* X
 """
 
 
+def hand_index() -> dict:
+    """The entries of :func:`hand_parameters`' vector by name: the enum of :data:`HAND_C`."""
+    import re
+
+    names = re.search(r"enum \{(.*?)\};", HAND_C, re.S).group(1)
+    return {n.strip(): i for i, n in enumerate(names.split(",")) if n.strip()}
+
+
 def hand_parameters(config: Config, learn: bool) -> list[float]:
     """The parameter array of :data:`HAND_C` (its enum order) for ``config``."""
     c = config
@@ -501,7 +510,7 @@ def _run_peers(base, loop, P, learn, workers, X_ref) -> dict:
 
     p = np.array(hand_parameters(base, learn), dtype=np.float64)
     seeds = np.array([seed_state(s) for s in range(len(P))], dtype=np.int64)
-    runs = {name: compiled_peer(name, p, seeds) for name in PEERS}
+    runs = {name: compiled_peer(name, p, seeds, hand_index()) for name in PEERS}
     runs = {"c-all": lambda: loop.run(P, workers)[:, :4], **runs}
     best, diff = {k: math.inf for k in runs}, {}
     for _ in range(2):

@@ -4,7 +4,8 @@ compares with the usual ways of writing a fast simulation in Python.
 Both are the loop of :data:`twinrotor.engines.bench.HAND_C` (PID-AFC, or PID-AFC-IL with the
 learning law; RK4 plant, the MINSTD random disturbance; no metrics), written from the same
 equations, operation for operation, and read the same parameter vector
-(:func:`twinrotor.engines.bench.hand_parameters`):
+(:func:`twinrotor.engines.bench.hand_parameters`), whose entries ``index`` names
+(:func:`twinrotor.engines.bench.hand_index`):
 
 - :func:`numba_loop`: ``numba.njit(parallel=True)``, the scenarios in a ``prange`` over all
   cores, each scenario's state in scalars;
@@ -19,7 +20,6 @@ Their final plant states agree with the compiled loop's to about 1e-12 (the benc
 from __future__ import annotations
 
 import functools
-import re
 
 import numpy as np
 
@@ -41,29 +41,21 @@ def available() -> dict:
     return out
 
 
-@functools.cache
-def _index() -> dict:
-    """The parameter vector's entries by name: the enum of :data:`HAND_C`, in its order."""
-    from twinrotor.engines.bench import HAND_C
-
-    names = re.search(r"enum \{(.*?)\};", HAND_C, re.S).group(1)
-    return {n.strip(): i for i, n in enumerate(names.split(",")) if n.strip()}
-
-
-def numba_loop(p: np.ndarray, seeds: np.ndarray) -> np.ndarray:
-    """Final plant states (n, 4) of the loop for the parameter vector ``p`` and the generator
-    states ``seeds`` (n,), one scenario per iteration of a ``prange`` over all cores."""
+def numba_loop(p: np.ndarray, seeds: np.ndarray, index: dict) -> np.ndarray:
+    """Final plant states (n, 4) of the loop for the parameter vector ``p`` (its entries named
+    by ``index``) and the generator states ``seeds`` (n,), one scenario per iteration of a
+    ``prange`` over all cores."""
     X = np.empty((len(seeds), 4))
-    _numba_kernel()(np.ascontiguousarray(p, dtype=np.float64),
-                    np.ascontiguousarray(seeds, dtype=np.int64), X)
+    _numba_kernel(tuple(index.items()))(np.ascontiguousarray(p, dtype=np.float64),
+                                        np.ascontiguousarray(seeds, dtype=np.int64), X)
     return X
 
 
-def jax_loop(p: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+def jax_loop(p: np.ndarray, seeds: np.ndarray, index: dict) -> np.ndarray:
     """Final plant states (n, 4) of the loop, ``lax.scan`` over the samples and ``vmap`` over
     the scenarios (the parameters and the number of samples are compiled in)."""
     jnp = _jax_numpy()
-    run = _jax_kernel(tuple(float(v) for v in p))
+    run = _jax_kernel(tuple(float(v) for v in p), tuple(index.items()))
     return np.asarray(run(jnp.asarray(np.asarray(seeds, dtype=np.int64))))
 
 
@@ -78,25 +70,25 @@ def _jax_numpy():
     return jnp
 
 
-def compiled_peer(name: str, p: np.ndarray, seeds: np.ndarray):
+def compiled_peer(name: str, p: np.ndarray, seeds: np.ndarray, index: dict):
     """A function of no argument that runs peer ``name`` (:data:`PEERS`) on ``p`` and ``seeds``
     and returns its final states, compiled before it is returned (numba's JIT by a run of one
     scenario, JAX's by lowering for these shapes), so that timing it times the loop alone."""
     if name == "numba":
-        numba_loop(p, seeds[:1])
-        return lambda: numba_loop(p, seeds)
+        numba_loop(p, seeds[:1], index)
+        return lambda: numba_loop(p, seeds, index)
     if name == "jax":
         s = _jax_numpy().asarray(np.asarray(seeds, dtype=np.int64))
-        run = _jax_kernel(tuple(float(v) for v in p)).lower(s).compile()
+        run = _jax_kernel(tuple(float(v) for v in p), tuple(index.items())).lower(s).compile()
         return lambda: np.asarray(run(s))
     raise ValueError(f"unknown peer {name!r}; valid: {', '.join(PEERS)}")
 
 
-@functools.cache
-def _numba_kernel():
+@functools.lru_cache(maxsize=4)
+def _numba_kernel(index: tuple):
     import numba
 
-    I = _index()
+    I = dict(index)
     DT, N, M, L, G, JP, JY = (I[k] for k in ("DT", "N", "M", "L", "G", "JP", "JY"))
     KPP, KPY, KYP, KYY, DP, DY = (I[k] for k in ("KPP", "KPY", "KYP", "KYY", "DP", "DY"))
     UP, UY, KI00, KI01, KI10, KI11 = (I[k] for k in ("UP", "UY", "KI00", "KI01", "KI10", "KI11"))
@@ -179,14 +171,13 @@ def _numba_kernel():
 
 
 @functools.lru_cache(maxsize=4)
-def _jax_kernel(p: tuple):
+def _jax_kernel(p: tuple, index: tuple):
     import jax
     from jax import lax
 
     jnp = _jax_numpy()
 
-    I = _index()
-    q = {k: p[i] for k, i in I.items() if i < len(p)}
+    q = {k: p[i] for k, i in index if i < len(p)}
     dt, n, nhold = q["DT"], int(q["N"]), int(q["NHOLD"])
     ml2 = q["M"] * q["L"] * q["L"]
     lo, hi = jnp.array([q["LOP"], q["LOY"]]), jnp.array([q["HIP"], q["HIY"]])
