@@ -15,11 +15,14 @@ only let the compiler evaluate both sides of a select and inline ``sqrt``, which
 value). The table lookups (a call of a linear ``interpolant`` on a uniform grid, the fuzzy tables)
 are written with the operations of CasADi's ``casadi_interpn`` in its order: the cell (clamped in
 double, its nodes computed as ``g0 + i * step``, which the writer checks are the grid's exact
-values) and the corner weights in the vectorised loop; the loads of the four corner values and
-their weighted sums in a short scalar loop after it; the results in the next vectorised loop. A
+values) and the corner weights in the vectorised loop; in a short scalar loop after it, the
+copy of the cell's values, which a cell-major copy of the table keeps contiguous (the four
+corners of each distinct output: one or two cache lines a lane, copied as a block into a
+lane-major buffer); the weighted sums, in casadi_interpn's order, in the next vectorised loop. A
 load at a computed index in a vectorised loop needs a gather, which GCC refuses under some CPUs'
-tuning (``-mtune=znver3``: AMD Zen 3), and then leaves the whole loop scalar; written this way
-every loop vectorises on every CPU. Two ways to evaluate sin and cos:
+tuning (``-mtune=znver3``: AMD Zen 3), and then leaves the whole loop scalar (and where it is
+allowed, on AMD Zen 5, it was slower than the copy); written this way every loop vectorises on
+every CPU. Two ways to evaluate sin and cos:
 
 - ``vector_trig=True``: glibc's vector math library (libmvec, declared by :data:`VECTOR_TRIG`,
   at most 4 ulp from the scalar functions), in the vectorised loops; the loop then agrees with
@@ -213,6 +216,7 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             segs[-1][0].append(rec)
 
     res_of, res_seg, n_arg, n_res, n_tab, n_tq = {}, {}, 0, 0, 0, 0
+    widths = []
     for k in range(n):
         op, o, i = ops[k], f.instruction_output(k), f.instruction_input(k)
         r, w = rd[k], wt[k]
@@ -277,21 +281,18 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             deferred.append((result, (), outs))
             pending.update(outs)
             n_tab, n_tq = n_tab + 1, n_tq + width
+            widths.append(width)
         else:
             return None
     if deferred:
         split()
-    return _assemble(name, f, segs, lanes, (n_arg, n_res, n_tab, n_tq))
+    return _assemble(name, f, segs, lanes, (n_arg, n_res, n_tab, widths))
 
 
 #: The operations :func:`operation_counts` counts as comparisons and selects (the rest of
 #: :data:`_BIN` and :data:`_UN` is arithmetic).
 _SELECTS = {ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR, ca.OP_IF_ELSE_ZERO,
             ca.OP_FMAX, ca.OP_FMIN, ca.OP_NOT, ca.OP_SIGN}
-#: Operations of one table lookup as :func:`_table_code` writes it: the cell and weight of each
-#: of the 2 dimensions (18: the scaled position, its 3 clamps, floor, the 2 nodes, the weight),
-#: the 4 corner weights (12), and per distinct output 4 products and 4 sums.
-_LOOKUP_OPS, _LOOKUP_OPS_PER_OUTPUT = 2 * 18 + 12, 8
 
 
 def operation_counts(f: ca.Function) -> dict:
@@ -311,10 +312,8 @@ def operation_counts(f: ca.Function) -> dict:
         elif op == ca.OP_CALL:
             exprs = f.instructions_sx() if exprs is None else exprs
             fname = exprs[k].which_function().name()
-            values, m = TABLES[fname][1:] if fname in TABLES else ((), 1)
-            distinct = len({np.asarray(values[j::m]).tobytes() for j in range(m)}) or m
             counts["lookups"] += 1
-            counts["table"] += _LOOKUP_OPS + _LOOKUP_OPS_PER_OUTPUT * distinct
+            counts["table"] += _lookup_ops(fname) if fname in TABLES else 0
         elif op in _SELECTS:
             counts["compare_select"] += 1
         else:
@@ -337,13 +336,15 @@ def _assemble(name, f, segs, lanes, sizes):
             wr |= set(wt)
         live_in.append(li)
         written.append(wr)
-    n_ta, n_tr, n_tab, n_tq = sizes
+    n_ta, n_tr, n_tab, widths = sizes
     out = [f"__attribute__((noinline)) static void {name}({args}) {{", f"  enum {{ L = {lanes} }};"]
     if n_ta:
         out.append(f"  double ta[{n_ta}][L], tr[{n_tr}][L];")
     if n_tab:
         # per table call: its cell and corner weights, and its outputs
-        out.append(f"  double ti[{6 * n_tab}][L], tq[{n_tq}][L];")
+        out.append(f"  double ti[{6 * n_tab}][L];")
+        out.extend(f"  double tc{i}[L][{w}] __attribute__((aligned(64)));"
+                   for i, w in enumerate(widths))
     carried = sorted(set().union(*live_in[1:]) if len(segs) > 1 else set(), key=_order)
     slot = {v: j for j, v in enumerate(carried)}
     if carried:
@@ -379,24 +380,21 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
     """A call of a linear interpolant on a uniform 2-D grid as ``(cell, loads, result, rows)``,
     the operations of casadi_interpn in its order.
 
-    ``cell`` (vectorised) finds the cell and the weights of its four corners and writes them to
-    ``ti`` from row ``rows`` on (6 rows); ``loads`` (scalar lines, one lane each) read the corner
-    values and write the weighted sums to ``tq`` from row ``base`` on, one row per output (an
-    output equal to an earlier one at every node shares its row); ``result`` (vectorised) copies
-    those into the outputs; the last item is the number of ``tq`` rows used. None if the call is
-    not such a table, or if a grid node is not exactly ``g0 + i * step`` in double (the cell's
-    nodes are computed, not loaded).
+    ``cell`` (vectorised) finds the cell, the index of its first value in the cell-major table
+    (:func:`_cell_major`; a whole number, exact in double) and the weights of its four corners
+    and writes them to ``ti`` from row ``rows`` on (6 rows); ``loads`` (scalar lines, one lane
+    each) copy the cell's values, four corners per distinct output (an output equal to an
+    earlier one at every node shares them), into the lane-major buffer ``tc<rows / 6>[l][..]``;
+    ``result`` (vectorised) takes the weighted sums into the outputs; the last item is the
+    buffer's width. None if the call is not such a table, or if a grid node is not exactly
+    ``g0 + i * step`` in double (the cell's nodes are computed, not loaded).
     """
     if fname not in TABLES:
         return None
     grids, values, m = TABLES[fname]
     if len(grids) != 2 or len(ins) != 2 or len(outs) != m:
         return None
-    # an output whose values equal an earlier one's (ST's kp_n and kd_n under the paper's rules)
-    # is the same sum of the same products: computed once
-    first = [next(i for i in range(j + 1) if np.array_equal(values[i::m], values[j::m]))
-             for j in range(m)]
-    uniq = sorted(set(first))
+    first, uniq = _distinct(values, m)
     steps = []
     for g in grids:
         if len(g) < 2:
@@ -418,27 +416,70 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
         # dividing by a power of two is multiplying by its inverse, exactly
         scale = (f"*{_const(1.0 / span)}" if span > 0 and math.frexp(span)[0] == 0.5
                  else f"/({_const(span)})")
+        # the nodes f step + g0: with g0 = 0 the addition changes nothing (f step >= +0), and
+        # is left out
+        origin = "" if g[0] == 0.0 else f"+({_const(g[0])})"
         cell.append(f"double {t}=(({x}-({_const(g[0])}))*{ng - 1}.){scale}; "
                     f"{t}=({t}>=0.)?{t}:0.; {t}=({t}<9223372036854775808.)?{t}:0.; "
                     f"{t}=({t}<={ng - 2}.)?{t}:{ng - 2}.; double {f}=floor({t}); "
-                    f"double lo_{d}=({f}*{_const(step)})+({_const(g[0])}), "
-                    f"hi_{d}=(({f}+1.)*{_const(step)})+({_const(g[0])}); "
-                    f"double a_{d}=({x}-lo_{d})/(hi_{d}-lo_{d}); ti[{rows + d}][l]={f};")
+                    f"double lo_{d}=({f}*{_const(step)}){origin}, "
+                    f"hi_{d}=(({f}+1.)*{_const(step)}){origin}; "
+                    f"double a_{d}=({x}-lo_{d})/(hi_{d}-lo_{d});")
+    # the cell's first value in the cell-major table (exact: whole numbers far below 2^53); the
     # corner weights in casadi_interpn's order (the first dimension flips first)
-    cell.append(f"ti[{rows + 2}][l]=(1.*(1.-a_0))*(1.-a_1); ti[{rows + 3}][l]=(1.*a_0)*(1.-a_1); "
+    width = 4 * len(uniq)
+    cell.append(f"ti[{rows}][l]=(f_0+f_1*{ng0 - 1}.)*{width}.; "
+                f"ti[{rows + 2}][l]=(1.*(1.-a_0))*(1.-a_1); ti[{rows + 3}][l]=(1.*a_0)*(1.-a_1); "
                 f"ti[{rows + 4}][l]=(1.*(1.-a_0))*a_1; ti[{rows + 5}][l]=(1.*a_0)*a_1;")
     cell = "{ " + " ".join(cell) + " }"
-    loads = [f"{{ int b=((int)ti[{rows}][l]+(int)ti[{rows + 1}][l]*{ng0})*{m};"]
-    offsets = (0, m, ng0 * m, (ng0 + 1) * m)
-    for r, j in enumerate(uniq):
-        terms = "0."
-        for c, off in enumerate(offsets):
-            terms = f"({terms}+ti[{rows + 2 + c}][l]*{tag}_v[b+{off + j}])"
-        loads.append(f"  tq[{base + r}][l]={terms};")
+    # the cell's values are contiguous (table_definitions): one copy of `width` doubles a lane
+    buf = f"tc{rows // 6}"
+    loads = [f"{{ const double* c=&{tag}_c[(long)ti[{rows}][l]];"]
+    loads += [f"  {buf}[l][{k}]=c[{k}];" for k in range(width)]
     loads[-1] += " }"
-    result = " ".join(f"{o}=tq[{base + uniq.index(first[j])}][l];" for j, o in enumerate(outs)
-                      if o is not None)
-    return cell, loads, result, len(uniq)
+    sums = []
+    for r in range(len(uniq)):
+        terms = "0."
+        for c in range(4):
+            terms = f"({terms}+ti[{rows + 2 + c}][l]*{buf}[l][{4 * r + c}])"
+        sums.append(f"double s_{r}={terms};")
+    result = "{ " + " ".join(sums + [f"{o}=s_{uniq.index(first[j])};" for j, o in enumerate(outs)
+                                    if o is not None]) + " }"
+    return cell, loads, result, width
+
+
+def _distinct(values, m):
+    """``(first, uniq)`` of a table's ``m`` interleaved outputs: the first output equal to each
+    at every node, and those that are distinct (ST's kp_n and kd_n are equal under the paper's
+    rules: the same sum of the same products, computed once)."""
+    first = [next(i for i in range(j + 1) if np.array_equal(values[i::m], values[j::m]))
+             for j in range(m)]
+    return first, sorted(set(first))
+
+
+def _cell_major(grids, values, m) -> np.ndarray:
+    """The table's values by cell (the first dimension fastest), each cell's four corners of
+    each distinct output contiguous (output, then corner in casadi_interpn's order): what one
+    lookup reads, in one or two cache lines."""
+    values = np.asarray(values, dtype=float)
+    n0, n1 = len(grids[0]), len(grids[1])
+    _, uniq = _distinct(values, m)
+    out = []
+    for f1 in range(n1 - 1):
+        for f0 in range(n0 - 1):
+            for j in uniq:
+                for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                    out.append(values[((f0 + dx) + (f1 + dy) * n0) * m + j])
+    return np.array(out)
+
+
+def _lookup_ops(fname: str) -> int:
+    """The operations :func:`_table_code` writes for one lookup of the table ``fname``: per
+    dimension 18 (the scaled position, its 3 clamps, floor, the 2 nodes with the grid's origin,
+    the weight; 16 for an origin at 0), 3 for the first corner's index, 12 for the corner
+    weights and 8 (4 products, 4 sums) per distinct output."""
+    grids, values, m = TABLES[fname]
+    return sum(16 if g[0] == 0.0 else 18 for g in grids) + 3 + 12 + 8 * len(_distinct(values, m)[1])
 
 
 def table_definitions(f: ca.Function) -> str:
@@ -452,10 +493,10 @@ def table_definitions(f: ca.Function) -> str:
                 names.add(exprs[k].which_function().name())
     out = []
     for nm in sorted(names & set(TABLES)):
-        grids, values, _ = TABLES[nm]
-        for d, g in enumerate(grids):
-            out.append(f"static const double tb_{nm}_g{d}[{len(g)}] = {{"
-                       + ",".join(_const(v) for v in g) + "};")
-        out.append(f"static const double tb_{nm}_v[{len(values)}] = {{"
-                   + ",".join(_const(v) for v in values) + "};")
+        grids, values, m = TABLES[nm]
+        if len(grids) != 2:
+            continue
+        cells = _cell_major(grids, values, m)
+        out.append(f"static const double tb_{nm}_c[{len(cells)}] __attribute__((aligned(64))) = {{"
+                   + ",".join(_const(v) for v in cells) + "};")
     return "\n".join(out) + ("\n" if out else "")
