@@ -398,9 +398,16 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     cl = closed_loop(scheme, base)
     n = base.n_steps
     P = np.array([cl.vector(base.with_overrides({"disturbance.seed": s})) for s in range(scenarios)])
+    import datetime
+    import os
+
+    import twinrotor
+
     res = {"controller": scheme.name, "disturbance": "random", "duration_s": duration,
            "dt_s": base.value("sim.dt"), "scenarios": scenarios,
-           "threads": workers or default_threads()}
+           "threads": workers or default_threads(),
+           "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "twinrotor": twinrotor.__version__, "load_average": [os.getloadavg()[0]]}
     loop = compiled_loop(cl)
     scalar, exact = compiled_loop(cl, "c-scalar"), compiled_loop(cl, "c-exact")
     res["backend"], res["lanes"] = loop.backend, getattr(loop, "lanes", 1)
@@ -494,6 +501,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     res["peak"] = peak
     res["fraction_of_peak"] = None if peak is None else res["ops_per_second"] / peak["peak_ops"]
     res["step_time"] = step_times(scheme)
+    res["load_average"].append(os.getloadavg()[0])  # at the start and at the end
     base_rate = rates.get("python", rates["vm"])
     res["ratio_to"] = "python" if "python" in rates else "vm"
     res["ratios"] = {k: v / base_rate for k, v in rates.items()}
@@ -661,10 +669,12 @@ def format_table(results: list[dict]) -> str:
     """A plain-text table of :func:`run_benchmark` results."""
     lines = []
     for r in results:
+        load = r.get("load_average", [])
         lines.append(f"{r['controller']} under random disturbance, {r['duration_s']:g} s at "
                      f"{r['dt_s'] * 1e3:g} ms, {r['scenarios']} scenarios, {r['threads']} "
                      f"threads, backend {r['backend']}, {r['isa']} ({r['lanes']} lanes) on "
-                     f"{r['cpu']}")
+                     f"{r['cpu']}" + (f", {r['date']}, load average "
+                                      f"{' -> '.join(f'{x:.1f}' for x in load)}" if load else ""))
         extra = "ratios_to_numpy" in r
         lines.append(f"  {'variant':18s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
                      + (f" {'x numpy':>10s}" if extra else ""))

@@ -53,7 +53,8 @@ import pandas as pd
 from twinrotor.cache import sha256_file
 from twinrotor.closed_loop import closed_loop
 from twinrotor.components import (
-    DISTURBANCES, METRICS, PARAMS, SCHEMES, code_identity, identity, load_plugin, loaded_plugins,
+    DISTURBANCES, METRICS, PARAMS, SCHEMES, code_identity, generation, identity, load_plugin,
+    loaded_plugins,
 )
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
@@ -626,8 +627,9 @@ class _Chunk:
 
 
 @functools.lru_cache(maxsize=8)
-def _variants_of(spec_json: str):
-    """The :class:`~twinrotor.params.Variants` of a sweep's base configuration (per process)."""
+def _variants_of(spec_json: str, gen: int):
+    """The :class:`~twinrotor.params.Variants` of a sweep's base configuration (per process and
+    generation of the registries: a component registered since builds its loops again)."""
     from twinrotor.params import Variants
 
     return Variants(_sweep_of(spec_json).base_config())
@@ -642,7 +644,7 @@ def _prepare_chunk(spec: dict, chunk: int, backend: str) -> _Chunk:
     from twinrotor.params import stale
 
     key = json.dumps(spec, sort_keys=True)
-    sweep, variants = _sweep_of(key), _variants_of(key)
+    sweep, variants = _sweep_of(key), _variants_of(key, generation())
     lo = chunk * sweep.chunk_size
     hi = min(lo + sweep.chunk_size, sweep.n_scenarios)
     rows, plants, groups = [], [], {}
