@@ -160,6 +160,7 @@ SLOW = {
     ),
     "test_sweep": (
         "test_bench_quick_json",
+        "test_cluster_bench_script_finds_the_tables_equal",
         "test_compiled_equals_vm",
         "test_concurrent_builds_share_one_cache",
         "test_dask_cluster_equals_local",

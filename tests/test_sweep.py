@@ -458,3 +458,18 @@ def test_peak_kernels_compute_what_they_count():
         t += v
     assert dll.tr_peak(1, n) == t
 
+
+
+def test_cluster_bench_script_finds_the_tables_equal():
+    """`scripts/cluster_bench.py` (the cluster benchmark) on a small sweep: the same sweep on
+    local threads and on a Dask LocalCluster of two worker processes gives the same table, value
+    for value (its check, exit 0), and it reports both times and their ratio."""
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "cluster_bench.py"
+    proc = subprocess.run([sys.executable, str(script), "--scenarios", "12", "--duration", "0.5",
+                           "--chunk-size", "3", "--workers", "2"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout[-1000:] + proc.stderr[-1000:]
+    assert "tables equal, value for value: True" in proc.stdout
+    assert "cluster / local time:" in proc.stdout
