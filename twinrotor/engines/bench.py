@@ -703,17 +703,19 @@ def format_table(results: list[dict]) -> str:
             sp = r["steps_per_second"]
             lines.append(f"  the same loop in its peers, {r['scenarios']} x {r['duration_s']:g} s, "
                          "alternated with c-all in this run (M steps/s, c-all / it):")
-            rows = [("generated C, SIMD lanes, all cores (c-all)", pe["steps_per_second"]["c-all"]),
-                    ("numba prange, all cores", pe["steps_per_second"]["numba"]),
-                    ("JAX vmap + lax.scan", pe["steps_per_second"]["jax"])]
-            rows += [(what, sp[k]) for k, what in (("c-1", "generated C, one core (c-1)*"),
-                                                   ("hand-c-1", "hand-written C, one core*"),
-                                                   ("python", "pure Python, one core*")) if k in sp]
-            for what, v in rows:
-                lines.append(f"    {what:44s} {v / 1e6:10.2f} {pe['steps_per_second']['c-all'] / v:8.1f}")
+            c_all = pe["steps_per_second"]["c-all"]
+            rows = [("generated C, SIMD lanes, all cores (c-all)", c_all, c_all),
+                    ("numba prange, all cores", pe["steps_per_second"]["numba"], c_all),
+                    ("JAX vmap + lax.scan", pe["steps_per_second"]["jax"], c_all)]
+            rows += [(what, sp[k], sp["c-all"]) for k, what in (
+                ("sweep", "the sweep engine, all cores*"), ("c-1", "generated C, one core (c-1)*"),
+                ("hand-c-1", "hand-written C, one core*"), ("python", "pure Python, one core*"))
+                if k in sp]
+            for what, v, ref in rows:
+                lines.append(f"    {what:44s} {v / 1e6:10.2f} {ref / v:8.1f}")
             d = ", ".join(f"{k} {v:.1e}" for k, v in pe["max_difference"].items())
-            lines.append(f"    (* measured earlier in this run.) Final states against the compiled "
-                         f"loop's: largest difference {d}: "
+            lines.append(f"    (* measured earlier in this run, against the c-all of then.) Final "
+                         f"states against the compiled loop's: largest difference {d}: "
                          f"{'equal' if pe['equal'] else 'NOT equal'} to {pe['tolerance']:g}")
         ops = r.get("operations_per_step")
         if ops:
