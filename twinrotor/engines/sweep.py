@@ -13,7 +13,12 @@ loop-wide groups (``sim``, ``plant``, ``perturb``, ``disturbance``, ``sensor``, 
 ``stops``, ``est``, ``metrics``: every group that no scheme declares) apply to every scheme.
 
 :func:`run_sweep` evaluates the scenarios chunk by chunk with the compiled closed loop
-(:mod:`twinrotor.codegen.loop`) on all cores, or on a Dask cluster, and returns a pandas
+(:mod:`twinrotor.codegen.loop`) on all cores (the loop of one chunk beside the Python of the
+next and of the one before: each scenario's configuration and parameter row built from the
+base's by what its overrides change, :class:`twinrotor.params.Variants`, and a chunk's metrics
+finalised in array operations, :meth:`twinrotor.closed_loop.ClosedLoop.metrics_many`; the
+profile of ``scripts/sweep_profile.py`` says where the rest goes), or on a Dask cluster
+(``docs/cluster.md``), and returns a pandas
 DataFrame: one row per scenario with its axis values and its metrics (the keys and units of
 every run's record, :func:`twinrotor.metrics.column_units`; SI, angles in radians) and a
 ``warnings`` column (what the run's metrics show: saturation, chatter, pitch range, an axis
