@@ -72,6 +72,7 @@ SLOW = {
     ),
     "test_compiled_run": (
         "test_compiled_run_logs_what_the_vm_logs_on_the_rig",
+        "test_first_run_imports_no_sympy_and_loads_the_analysis_beside_the_build",
     ),
     "test_components": (
         "test_api_one_liner_from_a_fresh_process",
