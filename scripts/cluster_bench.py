@@ -46,8 +46,8 @@ def main(argv=None):
     sweep = Sweep(axes=(("controller", (args.controller,)),
                         ("disturbance.seed", range(args.scenarios))),
                   base=base, chunk_size=args.chunk_size)
-    warm = Sweep(axes=(("controller", (args.controller,)), ("disturbance.seed", range(4 * workers))),
-                 base=base, chunk_size=4)
+    warm = Sweep(axes=(("controller", (args.controller,)),
+                       ("disturbance.seed", range(4 * workers))), base=base, chunk_size=4)
     n_steps = sweep.base_config().n_steps
     run_sweep(warm, progress=False)  # the loop built and loaded here
     t0 = time.perf_counter()

@@ -349,7 +349,8 @@ def test_variant_rows_equal_full_vectors(scheme):
     ({"pid.kd_yaw": -1.0}, "pid.kd_yaw"), ({"plant.theta_max": 0.1}, "pitch range"),
     ({"disturbance.random_hold": 0.0001}, "random_hold")])
 def test_variant_refuses_what_with_overrides_refuses(over, needle):
-    """An invalid scenario is refused by `Variants.config` with the message `with_overrides` gives."""
+    """An invalid scenario is refused by `Variants.config` with the message that
+    `with_overrides` gives."""
     from twinrotor.params import Variants
 
     base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 3.0})

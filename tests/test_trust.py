@@ -354,7 +354,7 @@ def test_simplified_model_cache_is_data_and_is_checked(tmp_path, monkeypatch):
     from twinrotor.model import derive, simplify
 
     monkeypatch.setenv("TWINROTOR_CACHE", str(tmp_path / "c"))
-    monkeypatch.setattr(simplify, "SHIPPED", tmp_path / "none")  # the cache's path, not the package's
+    monkeypatch.setattr(simplify, "SHIPPED", tmp_path / "none")  # the cache's path is tested
     raw = derive.manipulator_terms(False)
     fresh = simplify.simplified(raw)
     (path,) = (tmp_path / "c").glob("simplified-*.json")

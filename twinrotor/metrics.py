@@ -529,7 +529,8 @@ class Divergence(Metric):
 
     def finalize(self, a, run):
         t = a["t_div"]
-        return {"diverged": np.asarray(t >= 0, dtype=bool), "t_diverged": _where(t >= 0, t, math.nan)}
+        return {"diverged": np.asarray(t >= 0, dtype=bool),
+                "t_diverged": _where(t >= 0, t, math.nan)}
 
 
 def _raise_to(m, x, where=1):

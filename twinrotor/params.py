@@ -48,8 +48,9 @@ from twinrotor.model.hardware import HARDWARE_PARAMS, start_angle
 from twinrotor.model.timing import TIMING_PARAMS, check_timing
 from twinrotor.model.plant import PARAM_NAMES, RANGES, UNITS, Plant
 
-__all__ = ["Config", "Variants", "WHOLE", "stale", "SIM_PARAMS", "DIGEST_OPTIONAL", "MAX_STEPS", "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments",
-           "convert_value", "param_spec"]
+__all__ = ["Config", "Variants", "WHOLE", "stale", "SIM_PARAMS", "DIGEST_OPTIONAL", "MAX_STEPS",
+           "MAX_PERTURB", "NAMED_CONFIGS", "param_table", "parse_assignments", "convert_value",
+           "param_spec"]
 
 #: At most this many samples in one run (about 28 h at 1 ms).
 MAX_STEPS = 100_000_000

@@ -18,8 +18,9 @@ pinned flags alone (no vector instruction set, no vector math library), so it
 computes the virtual machine's bits: :meth:`CompiledRun.run` returns what ``ClosedLoop.run``
 returns (a test compares them, 1e-12). It is optimised at ``-O1`` (:data:`RUN_FLAGS`), which
 changes no value (no contraction, no fast math at any level) and halves the compiler's time on a
-first run, for a logged run of about the same speed (the sweeps' loops keep ``-O3``). Without a C compiler, or if the build fails,
-:func:`compiled_run` warns once and returns None: the caller then runs the virtual machine.
+first run, for a logged run of about the same speed (the sweeps' loops keep ``-O3``). Without a
+C compiler, or if the build fails, :func:`compiled_run` warns once and returns None: the caller
+then runs the virtual machine.
 """
 
 from __future__ import annotations

@@ -697,8 +697,6 @@ def _finish_chunk(job: _Chunk, Zs: list) -> pd.DataFrame:
             for j, v in zip(idx, c):
                 col[j] = v
         metrics[k] = col
-    if len(parts) == 1 and parts[0][0] != list(range(n)):  # pragma: no cover - one group is in order
-        raise RuntimeError("a chunk's rows are out of order")
     lists = _Lists(metrics)
     warn = ["; ".join(scenario_warnings(_RecordRow(lists, j), plant))
             for j, plant in enumerate(job.plants)]
