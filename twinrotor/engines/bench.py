@@ -28,8 +28,11 @@ of the machine the loop uses.
 
 By default ``twinrotor bench`` measures every registered scheme. Each scheme's ``c-all`` is also
 given as a ratio to PID-AFC's (:data:`REFERENCE_SCHEME`): the same scenarios through PID-AFC's
-loop, alternated with the scheme's in its run, so that both see the same load. The machine is
-shared and noisy: compare the ratios of one run, not absolute figures across runs.
+loop, alternated with the scheme's in its run, so that both see the same load. The all-core
+variants run in :data:`ROUNDS` rounds (the reference, ``c-all``, the sweep, the square waves);
+a speed is the fastest of its runs, a ratio the median over the rounds of the ratio of two
+neighbouring runs. The machine is shared and noisy: compare the ratios of one run, not absolute
+figures across runs.
 """
 
 from __future__ import annotations
@@ -358,6 +361,8 @@ def handwritten_loop(config: Config, seeds=None, learn: bool | None = None) -> n
     return X
 
 
+#: Rounds of the all-core measurements (:func:`run_benchmark`).
+ROUNDS = 3
 #: The schemes with reference loops in Python and hand-written C, and whether IN learns.
 REFERENCE_LOOPS = {"pid-afc-il": True, "pid-afc": False}
 #: The scheme every scheme's all-core steps/s is compared with (:func:`run_benchmark`).
@@ -437,19 +442,19 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
         handwritten_loop(base, seeds=range(k1), learn=ref_learn)
         rates["hand-c-1"] = k1 * n / (time.perf_counter() - t0)
         res["per_core_vs_hand_c"] = rates["c-1"] / rates["hand-c-1"]
-    # the same scenarios tracking the square waves of square-lab, side by side with the step:
-    # alternated, the faster of two runs of each (noise only ever slows a run down)
+    # the same scenarios tracking the square waves of square-lab, side by side with the step
     from twinrotor.params import SQUARE_LAB
 
     # (metrics.tracking = basic, as the step's loop; "-full": with every tracking metric)
     sq = {k: v for k, v in SQUARE_LAB.items() if k.startswith("ref.")}
-    runs = [("c-all", loop, P)]
+    runs = []
     ref = None if reference is None else resolve_scheme(reference)
     if ref is not None and ref.name != scheme.name:
         cl_ref = closed_loop(ref, base)
         P_ref = np.array([cl_ref.vector(base.with_overrides({"disturbance.seed": s}))
                           for s in range(scenarios)])
         runs.append(("reference", compiled_loop(cl_ref), P_ref))
+    runs.append(("c-all", loop, P))  # right after the reference, right before the sweep
     for name, extra in (("c-all-square", {}), ("c-all-square-full", {"metrics.tracking": "full"})):
         cfg = base.with_overrides({**sq, **extra})
         cl_sq = closed_loop(scheme, cfg)
@@ -461,30 +466,41 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
                         ("disturbance.seed", tuple(range(scenarios)))),
                   base=tuple(over.items()), chunk_size=250)
+    # three rounds, each: the reference, c-all, the sweep, the square waves; the speeds are the
+    # fastest of each (noise only ever slows a run down), the ratios the median over the rounds
+    # of the ratio of two neighbouring runs (which see about the same load)
     best = {name: math.inf for name, _, _ in runs}
     best["sweep"] = math.inf
-    for _ in range(2):
+    pairs = {"sweep": [], "reference": []}
+    for _ in range(ROUNDS):
+        took = {}
         for name, runner, rows in runs:
             t0 = time.perf_counter()
             Z = runner.run(rows, workers)
-            best[name] = min(best[name], time.perf_counter() - t0)
+            took[name] = time.perf_counter() - t0
+            best[name] = min(best[name], took[name])
             if name == "c-all":
                 Z_all = Z
-        t0 = time.perf_counter()
-        table = run_sweep(sweep, workers=workers, progress=False)
-        best["sweep"] = min(best["sweep"], time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                table = run_sweep(sweep, workers=workers, progress=False)
+                took["sweep"] = time.perf_counter() - t0
+                best["sweep"] = min(best["sweep"], took["sweep"])
+        pairs["sweep"].append(took["c-all"] / took["sweep"])
+        if "reference" in took:
+            pairs["reference"].append(took["reference"] / took["c-all"])
     el = best["c-all"]
     for name in best:
         if name != "reference":
             rates[name] = scenarios * n / best[name]
     if peers and ref_learn is not None:
         res["peers"] = _run_peers(base, loop, P, ref_learn, workers, Z_all[:, :4])
-    res["sweep_vs_c_all"] = rates["sweep"] / rates["c-all"]
+    res["sweep_vs_c_all"] = float(np.median(pairs["sweep"]))
     res["sweep_equals_c_all"] = _same_metrics(table, cl.metrics_many(Z_all, P))
     if ref is not None:
         ref_rate = scenarios * n / best.get("reference", el)
         res["vs_reference"] = {"reference": ref.name, "c_all": ref_rate,
-                               "ratio": rates["c-all"] / ref_rate}
+                               "ratio": (float(np.median(pairs["reference"])) if pairs["reference"]
+                                         else 1.0)}
     res["square_vs_step"] = rates["c-all-square"] / rates["c-all"]
     res["square_full_vs_step"] = rates["c-all-square-full"] / rates["c-all"]
     res["c_all_seconds"] = el
