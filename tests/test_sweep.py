@@ -221,8 +221,9 @@ def test_bench_quick_json():
         res["steps_per_second"]["c-1"] / res["steps_per_second"]["hand-c-1"], rel=1e-12)
     assert res["ratio_to"] in res["steps_per_second"]
     assert set(res["ratios"]) == set(res["steps_per_second"])
-    assert res["sweep_vs_c_all"] == pytest.approx(
-        res["steps_per_second"]["sweep"] / res["steps_per_second"]["c-all"], rel=1e-12)
+    # each ratio: the median over the rounds of two neighbouring runs' ratio
+    assert len(res["sweep_vs_c_all_rounds"]) == 3
+    assert res["sweep_vs_c_all"] == pytest.approx(np.median(res["sweep_vs_c_all_rounds"]))
     assert res["sweep_equals_c_all"] is True  # the sweep's table: the compiled loop's bits
     pe = res["peers"]
     assert set(pe["steps_per_second"]) == {"c-all", "numba", "jax"} and pe["equal"] is True
@@ -237,7 +238,7 @@ def test_bench_quick_json():
     assert res["fraction_of_peak"] == pytest.approx(res["ops_per_second"] / pk["peak_ops"])
     vs = res["vs_reference"]  # PID-AFC's all-core loop, measured alongside
     assert vs["reference"] == "pid-afc" and vs["c_all"] > 0
-    assert vs["ratio"] == pytest.approx(res["steps_per_second"]["c-all"] / vs["c_all"], rel=1e-12)
+    assert len(vs["rounds"]) == 3 and vs["ratio"] == pytest.approx(np.median(vs["rounds"]))
     from twinrotor.codegen.lanes import isa_flags, isa_name
 
     assert res["isa"] == isa_name() and res["lanes"] == isa_flags()[1] and res["cpu"]

@@ -495,12 +495,13 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     if peers and ref_learn is not None:
         res["peers"] = _run_peers(base, loop, P, ref_learn, workers, Z_all[:, :4])
     res["sweep_vs_c_all"] = float(np.median(pairs["sweep"]))
+    res["sweep_vs_c_all_rounds"] = pairs["sweep"]
     res["sweep_equals_c_all"] = _same_metrics(table, cl.metrics_many(Z_all, P))
     if ref is not None:
         ref_rate = scenarios * n / best.get("reference", el)
         res["vs_reference"] = {"reference": ref.name, "c_all": ref_rate,
                                "ratio": (float(np.median(pairs["reference"])) if pairs["reference"]
-                                         else 1.0)}
+                                         else 1.0), "rounds": pairs["reference"]}
     res["square_vs_step"] = rates["c-all-square"] / rates["c-all"]
     res["square_full_vs_step"] = rates["c-all-square-full"] / rates["c-all"]
     res["c_all_seconds"] = el
