@@ -602,23 +602,36 @@ def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = 
 
 
 def _run_local(spec, todo, backend, threads, done):
-    """Run the chunks ``todo`` in this process, the compiled loop of one chunk (which releases
-    the GIL) alongside the preparation of the next and the table of the one before; each
-    result goes to ``done`` in order."""
+    """Run the chunks ``todo`` in this process: the compiled loop of a chunk (which releases the
+    GIL) runs while the next chunks are prepared and the table of the one before is made, and
+    the next chunk's loop is already running when a chunk's last batches finish (two in flight,
+    so that no core waits at a chunk's end); each result goes to ``done`` in order."""
     if not todo:
         return
+    import collections
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(1, thread_name_prefix="twinrotor-loop") as pool:
-        job = _prepare_chunk(spec, todo[0], backend)
-        running = pool.submit(_compute_chunk, job, threads)
-        for k, c in enumerate(todo):
-            nxt = _prepare_chunk(spec, todo[k + 1], backend) if k + 1 < len(todo) else None
+    with ThreadPoolExecutor(_IN_FLIGHT, thread_name_prefix="twinrotor-loop") as pool:
+        flight = collections.deque()
+        nxt = iter(todo)
+
+        def launch():
+            c = next(nxt, None)
+            if c is not None:
+                job = _prepare_chunk(spec, c, backend)
+                flight.append((c, job, pool.submit(_compute_chunk, job, threads)))
+
+        for _ in range(_IN_FLIGHT):
+            launch()
+        while flight:
+            c, job, running = flight.popleft()
             Z = running.result()
-            if nxt is not None:
-                running = pool.submit(_compute_chunk, nxt, threads)
+            launch()
             done(c, _finish_chunk(job, Z))
-            job = nxt
+
+
+#: Chunks whose compiled loops run at once in a local sweep (:func:`_run_local`).
+_IN_FLIGHT = 2
 
 
 class _Chunk:
