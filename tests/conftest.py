@@ -75,6 +75,7 @@ SLOW = {
     ),
     "test_compiled_run": (
         "test_compiled_run_logs_what_the_vm_logs_on_the_rig",
+        "test_first_run_imports_no_sympy_and_loads_the_analysis_beside_the_build",
     ),
     "test_components": (
         "test_api_one_liner_from_a_fresh_process",
@@ -174,6 +175,7 @@ SLOW = {
     ),
     "test_sweep": (
         "test_bench_quick_json",
+        "test_cluster_bench_script_finds_the_tables_equal",
         "test_compiled_equals_vm",
         "test_concurrent_builds_share_one_cache",
         "test_dask_cluster_equals_local",

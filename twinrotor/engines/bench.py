@@ -16,12 +16,23 @@ Variants, for one scheme under random disturbance (30 s at 1 ms by default):
 - ``hand-c-1``: :data:`HAND_C`, the same PID-AFC(-IL) loop typed by hand in C, on one thread
   (without the metrics the generated loop accumulates), PID-AFC and PID-AFC-IL only;
 - ``c-all``: the loop's C over a batch of scenarios on all cores;
-- ``sweep``: :func:`twinrotor.engines.sweep.run_sweep` of the same batch, Python overhead included.
+- ``sweep``: :func:`twinrotor.engines.sweep.run_sweep` of the same batch, Python overhead
+  included, alternated with ``c-all`` (``sweep_vs_c_all``), its table checked against the
+  compiled loop's metrics bit for bit (``sweep_equals_c_all``).
+
+Beside the speeds, the distance to the machine's limit (:mod:`twinrotor.engines.peak`): each
+scheme's operations per step counted from the code the lanes run, the operations per second
+achieved on all cores, and the machine's peak for the lanes' instruction set (cores x lanes x
+FP pipes x clock, the pipes and the clock measured), so that ``fraction_of_peak`` says how much
+of the machine the loop uses.
 
 By default ``twinrotor bench`` measures every registered scheme. Each scheme's ``c-all`` is also
 given as a ratio to PID-AFC's (:data:`REFERENCE_SCHEME`): the same scenarios through PID-AFC's
-loop, alternated with the scheme's in its run, so that both see the same load. The machine is
-shared and noisy: compare the ratios of one run, not absolute figures across runs.
+loop, alternated with the scheme's in its run, so that both see the same load. The all-core
+variants run in :data:`ROUNDS` rounds (the reference, ``c-all``, the sweep, the square waves);
+a speed is the fastest of its runs, a ratio the median over the rounds of the ratio of two
+neighbouring runs. The machine is shared and noisy: compare the ratios of one run, not absolute
+figures across runs.
 """
 
 from __future__ import annotations
@@ -40,8 +51,9 @@ from twinrotor.disturbances import seed_state
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
-__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "HAND_C", "REFERENCE_SCHEME",
-           "run_benchmark", "format_table", "machine", "cpu_model"]
+__all__ = ["python_loop", "numpy_loop", "handwritten_loop", "hand_parameters", "hand_index",
+           "HAND_C", "REFERENCE_SCHEME", "run_benchmark", "format_table", "format_peak", "machine",
+           "cpu_model"]
 
 
 def python_loop(config: Config, n_steps: int | None = None, learn: bool = True) -> np.ndarray:
@@ -282,7 +294,15 @@ void tr_hand_run(const double* p, const long long* seeds, long n_scen, double* X
 """
 
 
-def _hand_params(config: Config, learn: bool) -> list[float]:
+def hand_index() -> dict:
+    """The entries of :func:`hand_parameters`' vector by name: the enum of :data:`HAND_C`."""
+    import re
+
+    names = re.search(r"enum \{(.*?)\};", HAND_C, re.S).group(1)
+    return {n.strip(): i for i, n in enumerate(names.split(",")) if n.strip()}
+
+
+def hand_parameters(config: Config, learn: bool) -> list[float]:
     """The parameter array of :data:`HAND_C` (its enum order) for ``config``."""
     c = config
     P, nom = c.true_plant(), c.plant
@@ -331,7 +351,7 @@ def handwritten_loop(config: Config, seeds=None, learn: bool | None = None) -> n
     if dll is None:
         return None
     learn = True if learn is None else learn
-    prm = np.array(_hand_params(config, learn), dtype=np.float64)
+    prm = np.array(hand_parameters(config, learn), dtype=np.float64)
     if dll.tr_hand_nprm() != len(prm):
         raise RuntimeError("the hand-written loop's parameter list does not match its C")
     seeds = [config.disturbance.seed] if seeds is None else list(seeds)
@@ -341,6 +361,8 @@ def handwritten_loop(config: Config, seeds=None, learn: bool | None = None) -> n
     return X
 
 
+#: Rounds of the all-core measurements (:func:`run_benchmark`).
+ROUNDS = 3
 #: The schemes with reference loops in Python and hand-written C, and whether IN learns.
 REFERENCE_LOOPS = {"pid-afc-il": True, "pid-afc": False}
 #: The scheme every scheme's all-core steps/s is compared with (:func:`run_benchmark`).
@@ -349,7 +371,7 @@ REFERENCE_SCHEME = "pid-afc"
 
 def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
                   python_steps: int = 3000, workers: int | None = None,
-                  reference: str | None = REFERENCE_SCHEME) -> dict:
+                  reference: str | None = REFERENCE_SCHEME, peers: bool = False) -> dict:
     """Measure every variant for ``controller`` (a name, a ``.py`` file or a Scheme) under
     random disturbance; returns the figures.
 
@@ -358,7 +380,10 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     the hand-written C loop, :data:`REFERENCE_LOOPS`). ``reference`` (default
     :data:`REFERENCE_SCHEME`; None: none): the same scenarios run through that scheme's loop on
     all cores, alternated with ``c-all``, give ``vs_reference`` (``reference``, its ``c_all``
-    steps/s and ``ratio``, ``c-all`` over it; 1 for the reference itself).
+    steps/s and ``ratio``, ``c-all`` over it; 1 for the reference itself). ``peers``: the same
+    loop in numba and JAX too (:mod:`twinrotor.engines.peers`, PID-AFC(-IL) only, like the
+    hand-written C), checked against the compiled loop and timed alternately with it
+    (``peers``: their steps/s, ``c_all / peer`` and largest difference of the final states).
     """
     from twinrotor.closed_loop import closed_loop
     from twinrotor.codegen.lanes import isa_name
@@ -378,9 +403,16 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     cl = closed_loop(scheme, base)
     n = base.n_steps
     P = np.array([cl.vector(base.with_overrides({"disturbance.seed": s})) for s in range(scenarios)])
+    import datetime
+    import os
+
+    import twinrotor
+
     res = {"controller": scheme.name, "disturbance": "random", "duration_s": duration,
            "dt_s": base.value("sim.dt"), "scenarios": scenarios,
-           "threads": workers or default_threads()}
+           "threads": workers or default_threads(),
+           "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "twinrotor": twinrotor.__version__, "load_average": [os.getloadavg()[0]]}
     loop = compiled_loop(cl)
     scalar, exact = compiled_loop(cl, "c-scalar"), compiled_loop(cl, "c-exact")
     res["backend"], res["lanes"] = loop.backend, getattr(loop, "lanes", 1)
@@ -410,58 +442,134 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
         handwritten_loop(base, seeds=range(k1), learn=ref_learn)
         rates["hand-c-1"] = k1 * n / (time.perf_counter() - t0)
         res["per_core_vs_hand_c"] = rates["c-1"] / rates["hand-c-1"]
-    # the same scenarios tracking the square waves of square-lab, side by side with the step:
-    # alternated, the faster of two runs of each (noise only ever slows a run down)
+    # the same scenarios tracking the square waves of square-lab, side by side with the step
     from twinrotor.params import SQUARE_LAB
 
     # (metrics.tracking = basic, as the step's loop; "-full": with every tracking metric)
     sq = {k: v for k, v in SQUARE_LAB.items() if k.startswith("ref.")}
-    runs = [("c-all", loop, P)]
+    runs = []
     ref = None if reference is None else resolve_scheme(reference)
     if ref is not None and ref.name != scheme.name:
         cl_ref = closed_loop(ref, base)
         P_ref = np.array([cl_ref.vector(base.with_overrides({"disturbance.seed": s}))
                           for s in range(scenarios)])
         runs.append(("reference", compiled_loop(cl_ref), P_ref))
+    runs.append(("c-all", loop, P))  # right after the reference, right before the sweep
     for name, extra in (("c-all-square", {}), ("c-all-square-full", {"metrics.tracking": "full"})):
         cfg = base.with_overrides({**sq, **extra})
         cl_sq = closed_loop(scheme, cfg)
         P_sq = np.array([cl_sq.vector(cfg.with_overrides({"disturbance.seed": s}))
                          for s in range(scenarios)])
         runs.append((name, compiled_loop(cl_sq), P_sq))
+    # the sweep of the same scenarios (Python, chunks and table included), alternated with the
+    # compiled loop too; its table is checked against the compiled loop's states, bit for bit
+    sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
+                        ("disturbance.seed", tuple(range(scenarios)))),
+                  base=tuple(over.items()), chunk_size=250)
+    # three rounds, each: the reference, c-all, the sweep, the square waves; the speeds are the
+    # fastest of each (noise only ever slows a run down), the ratios the median over the rounds
+    # of the ratio of two neighbouring runs (which see about the same load)
     best = {name: math.inf for name, _, _ in runs}
-    for _ in range(2):
+    best["sweep"] = math.inf
+    pairs = {"sweep": [], "reference": []}
+    for _ in range(ROUNDS):
+        took = {}
         for name, runner, rows in runs:
             t0 = time.perf_counter()
-            runner.run(rows, workers)
-            best[name] = min(best[name], time.perf_counter() - t0)
+            Z = runner.run(rows, workers)
+            took[name] = time.perf_counter() - t0
+            best[name] = min(best[name], took[name])
+            if name == "c-all":
+                Z_all = Z
+                t0 = time.perf_counter()
+                table = run_sweep(sweep, workers=workers, progress=False)
+                took["sweep"] = time.perf_counter() - t0
+                best["sweep"] = min(best["sweep"], took["sweep"])
+        pairs["sweep"].append(took["c-all"] / took["sweep"])
+        if "reference" in took:
+            pairs["reference"].append(took["reference"] / took["c-all"])
     el = best["c-all"]
     for name in best:
         if name != "reference":
             rates[name] = scenarios * n / best[name]
+    if peers and ref_learn is not None:
+        res["peers"] = _run_peers(base, loop, P, ref_learn, workers, Z_all[:, :4])
+    res["sweep_vs_c_all"] = float(np.median(pairs["sweep"]))
+    res["sweep_vs_c_all_rounds"] = pairs["sweep"]
+    res["sweep_equals_c_all"] = _same_metrics(table, cl.metrics_many(Z_all, P))
     if ref is not None:
         ref_rate = scenarios * n / best.get("reference", el)
         res["vs_reference"] = {"reference": ref.name, "c_all": ref_rate,
-                               "ratio": rates["c-all"] / ref_rate}
+                               "ratio": (float(np.median(pairs["reference"])) if pairs["reference"]
+                                         else 1.0), "rounds": pairs["reference"]}
     res["square_vs_step"] = rates["c-all-square"] / rates["c-all"]
     res["square_full_vs_step"] = rates["c-all-square-full"] / rates["c-all"]
     res["c_all_seconds"] = el
-    sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
-                        ("disturbance.seed", tuple(range(scenarios)))),
-                  base=tuple(over.items()), chunk_size=250)
-    t0 = time.perf_counter()
-    run_sweep(sweep, workers=workers, progress=False)
-    el = time.perf_counter() - t0
-    rates["sweep"] = scenarios * n / el
-    res["sweep_seconds"] = el
+    res["sweep_seconds"] = best["sweep"]
     res["steps_per_second"] = rates
+    # the distance to the machine's limit: operations per step from the generated code, the
+    # operations per second achieved on all cores, the machine's measured peak
+    from twinrotor.engines.peak import machine_peak, operation_counts
+
+    ops = operation_counts(cl, base)
+    res["operations_per_step"] = ops
+    res["ops_per_second"] = ops["total"] * rates["c-all"]
+    peak = machine_peak()
+    res["peak"] = peak
+    res["fraction_of_peak"] = None if peak is None else res["ops_per_second"] / peak["peak_ops"]
     res["step_time"] = step_times(scheme)
+    res["load_average"].append(os.getloadavg()[0])  # at the start and at the end
     base_rate = rates.get("python", rates["vm"])
     res["ratio_to"] = "python" if "python" in rates else "vm"
     res["ratios"] = {k: v / base_rate for k, v in rates.items()}
     if "numpy" in rates:
         res["ratios_to_numpy"] = {k: v / rates["numpy"] for k, v in rates.items()}
     return res
+
+
+def _run_peers(base, loop, P, learn, workers, X_ref) -> dict:
+    """The loop in each of :data:`twinrotor.engines.peers.PEERS`, compiled first, then run
+    alternately with the compiled loop (the fastest of two runs each); their final plant
+    states against the compiled loop's ``X_ref``."""
+    from twinrotor.engines.peers import PEERS, compiled_peer
+
+    p = np.array(hand_parameters(base, learn), dtype=np.float64)
+    seeds = np.array([seed_state(s) for s in range(len(P))], dtype=np.int64)
+    runs = {name: compiled_peer(name, p, seeds, hand_index()) for name in PEERS}
+    runs = {"c-all": lambda: loop.run(P, workers)[:, :4], **runs}
+    best, diff = {k: math.inf for k in runs}, {}
+    for _ in range(2):
+        for name, run in runs.items():
+            t0 = time.perf_counter()
+            X = run()
+            best[name] = min(best[name], time.perf_counter() - t0)
+            if name != "c-all":
+                diff[name] = float(np.max(np.abs(X - X_ref)))
+    steps = len(P) * base.n_steps
+    rates = {k: steps / v for k, v in best.items()}
+    return {"steps_per_second": rates,
+            "c_all_over": {k: rates["c-all"] / v for k, v in rates.items() if k != "c-all"},
+            "max_difference": diff, "tolerance": PEER_TOLERANCE,
+            "equal": all(d <= PEER_TOLERANCE for d in diff.values())}
+
+
+#: The largest difference of a peer's final plant states from the compiled loop's (rad, rad/s).
+PEER_TOLERANCE = 1e-9
+
+
+def _same_metrics(table, columns) -> bool:
+    """Whether every metric column of a sweep's ``table`` equals ``columns`` (the compiled
+    loop's metrics of the same scenarios) value for value, NaN where NaN."""
+    for k, v in columns.items():
+        a, b = table[k].to_numpy(), np.asarray(v)
+        if a.shape != b.shape:
+            return False
+        same = a == b
+        if a.dtype.kind == "f" and b.dtype.kind == "f":
+            same |= np.isnan(a) & np.isnan(b)
+        if not bool(np.all(same)):
+            return False
+    return True
 
 
 _TIMER_C = r"""
@@ -555,6 +663,17 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def format_peak(pk: dict) -> str:
+    """The factors of :func:`twinrotor.engines.peak.machine_peak`'s peak, each stated."""
+    kinds = ", ".join(f"{k} {v:.2f}" for k, v in pk["pipes_by_kind"].items())
+    fma = ("" if pk["fma_pipes"] is None else
+           f"; with FMA, {pk['fma_pipes']:.2f} a cycle counted twice: "
+           f"{pk['peak_flops_fma'] / 1e9:,.0f} G flops/s")
+    return (f"{pk['cores']} cores x {pk['lanes']} lanes ({pk['isa']}) x {pk['fp_pipes']:.2f} "
+            f"FP pipes (measured, vector instructions a cycle: {kinds}) x "
+            f"{pk['clock_hz'] / 1e9:.2f} GHz (measured: dependent integer additions){fma}")
+
+
 def _check_supported(c: Config, name: str) -> None:
     """The reference loops implement the default PID options and the plain random disturbance."""
     if (c.pid.derivative, c.pid.d_filter, c.pid.anti_windup) != ("error", 0.0, "off"):
@@ -567,15 +686,17 @@ def format_table(results: list[dict]) -> str:
     """A plain-text table of :func:`run_benchmark` results."""
     lines = []
     for r in results:
+        load = r.get("load_average", [])
         lines.append(f"{r['controller']} under random disturbance, {r['duration_s']:g} s at "
                      f"{r['dt_s'] * 1e3:g} ms, {r['scenarios']} scenarios, {r['threads']} "
                      f"threads, backend {r['backend']}, {r['isa']} ({r['lanes']} lanes) on "
-                     f"{r['cpu']}")
+                     f"{r['cpu']}" + (f", {r['date']}, load average "
+                                      f"{' -> '.join(f'{x:.1f}' for x in load)}" if load else ""))
         extra = "ratios_to_numpy" in r
-        lines.append(f"  {'variant':10s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
+        lines.append(f"  {'variant':18s} {'steps/s':>14s} {'x ' + r['ratio_to']:>12s}"
                      + (f" {'x numpy':>10s}" if extra else ""))
         for k, v in r["steps_per_second"].items():
-            lines.append(f"  {k:10s} {v:14,.0f} {r['ratios'][k]:12.1f}"
+            lines.append(f"  {k:18s} {v:14,.0f} {r['ratios'][k]:12.1f}"
                          + (f" {r['ratios_to_numpy'][k]:10.1f}" if extra else ""))
         if "per_core_vs_hand_c" in r:
             lines.append(f"  per core, generated loop (with its metrics) / hand-written C loop "
@@ -590,7 +711,44 @@ def format_table(results: list[dict]) -> str:
                          f"alternated in this run): {vs['ratio']:.3f} ({vs['reference']} "
                          f"{vs['c_all']:,.0f} steps/s)")
         lines.append(f"  {r['scenarios']} scenarios: {r['c_all_seconds']:.2f} s compiled on all "
-                     f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep")
+                     f"cores ({r['lanes']} lanes), {r['sweep_seconds']:.2f} s as a sweep: sweep / "
+                     f"c-all {r['sweep_vs_c_all']:.3f} (alternated in this run; its table "
+                     f"{'equals' if r['sweep_equals_c_all'] else 'DIFFERS FROM'} the compiled "
+                     "loop's metrics bit for bit)")
+        pe = r.get("peers")
+        if pe:
+            sp = r["steps_per_second"]
+            lines.append(f"  the same loop in its peers, {r['scenarios']} x {r['duration_s']:g} s, "
+                         "alternated with c-all in this run (M steps/s, c-all / it):")
+            c_all = pe["steps_per_second"]["c-all"]
+            rows = [("generated C, SIMD lanes, all cores (c-all)", c_all, c_all),
+                    ("numba prange, all cores", pe["steps_per_second"]["numba"], c_all),
+                    ("JAX vmap + lax.scan", pe["steps_per_second"]["jax"], c_all)]
+            rows += [(what, sp[k], sp["c-all"]) for k, what in (
+                ("sweep", "the sweep engine, all cores*"), ("c-1", "generated C, one core (c-1)*"),
+                ("hand-c-1", "hand-written C, one core*"), ("python", "pure Python, one core*"))
+                if k in sp]
+            for what, v, ref in rows:
+                lines.append(f"    {what:44s} {v / 1e6:10.2f} {ref / v:8.1f}")
+            d = ", ".join(f"{k} {v:.1e}" for k, v in pe["max_difference"].items())
+            lines.append(f"    (* measured earlier in this run, against the c-all of then.) Final "
+                         f"states against the compiled loop's: largest difference {d}: "
+                         f"{'equal' if pe['equal'] else 'NOT equal'} to {pe['tolerance']:g}")
+        ops = r.get("operations_per_step")
+        if ops:
+            lines.append(f"  operations per step (from the generated code): {ops['total']:,.0f} "
+                         f"({ops['arithmetic']:,.0f} arithmetic, {ops['compare_select']:,.0f} "
+                         f"comparisons and selects, {ops['trig']:.0f} sin/cos, "
+                         f"{ops['table']:,.0f} in {ops['lookups']:.0f} table lookups)"
+                         + (f"; the step at {100 * ops['sample_fraction']:.1f} % of the samples "
+                            f"{ops['step']['total']:,.0f}, the hold between them "
+                            f"{ops['hold']['total']:,.0f}" if "step" in ops else ""))
+            pk = r.get("peak")
+            line = f"  achieved on all cores: {r['ops_per_second'] / 1e9:,.1f} G operations/s"
+            if pk:
+                line += (f" = {100 * r['fraction_of_peak']:.1f} % of this machine's peak "
+                         f"{pk['peak_ops'] / 1e9:,.0f} G operations/s ({format_peak(pk)})")
+            lines.append(line)
         st = r.get("step_time")
         if st:
             lines.append(f"  controller step in C (exported, -O2, one run of {st['steps']} steps): "
@@ -600,10 +758,13 @@ def format_table(results: list[dict]) -> str:
     if vs:
         names = sorted({r["vs_reference"]["reference"] for r in vs})
         lines.append(f"all cores, each scheme's c-all / {' or '.join(names)}'s c-all, measured "
-                     "alternately in the scheme's run:")
+                     "alternately in the scheme's run, and its sweep / its c-all:")
         from twinrotor.text import text_table
 
         lines.append(text_table([(r["controller"], f"{r['steps_per_second']['c-all']:,.0f}",
-                                  "steps/s", f"{r['vs_reference']['ratio']:.3f}") for r in vs],
-                                indent="  ", align="<><>"))
+                                  "steps/s", f"{r['vs_reference']['ratio']:.3f}", "sweep",
+                                  f"{r['sweep_vs_c_all']:.3f}",
+                                  "" if r.get("fraction_of_peak") is None else
+                                  f"{100 * r['fraction_of_peak']:.1f} % of peak") for r in vs],
+                                indent="  ", align="<><><>>"))
     return "\n".join(lines)

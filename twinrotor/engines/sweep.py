@@ -13,7 +13,12 @@ loop-wide groups (``sim``, ``plant``, ``perturb``, ``disturbance``, ``sensor``, 
 ``stops``, ``est``, ``metrics``: every group that no scheme declares) apply to every scheme.
 
 :func:`run_sweep` evaluates the scenarios chunk by chunk with the compiled closed loop
-(:mod:`twinrotor.codegen.loop`) on all cores, or on a Dask cluster, and returns a pandas
+(:mod:`twinrotor.codegen.loop`) on all cores (the loop of one chunk beside the Python of the
+next and of the one before: each scenario's configuration and parameter row built from the
+base's by what its overrides change, :class:`twinrotor.params.Variants`, and a chunk's metrics
+finalised in array operations, :meth:`twinrotor.closed_loop.ClosedLoop.metrics_many`; the
+profile of ``scripts/sweep_profile.py`` says where the rest goes), or on a Dask cluster
+(``docs/cluster.md``), and returns a pandas
 DataFrame: one row per scenario with its axis values and its metrics (the keys and units of
 every run's record, :func:`twinrotor.metrics.column_units`; SI, angles in radians) and a
 ``warnings`` column (what the run's metrics show: saturation, chatter, pitch range, an axis
@@ -44,6 +49,7 @@ import json
 import math
 import os
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +58,8 @@ import pandas as pd
 from twinrotor.cache import sha256_file
 from twinrotor.closed_loop import closed_loop
 from twinrotor.components import (
-    DISTURBANCES, METRICS, PARAMS, SCHEMES, code_identity, identity, load_plugin, loaded_plugins,
+    DISTURBANCES, METRICS, PARAMS, SCHEMES, code_identity, generation, identity, load_plugin,
+    loaded_plugins,
 )
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
@@ -570,8 +577,7 @@ def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout,
             if client is not None:
                 _run_dask(client, spec, todo, backend, done, scheduler_timeout)
             else:
-                for c in todo:
-                    done(c, run_chunk(spec, c, backend=backend, threads=workers))
+                _run_local(spec, todo, backend, workers, done)
         finally:
             bar.close()
         if store is not None:
@@ -586,31 +592,168 @@ def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout,
 def run_chunk(spec: dict, chunk: int, backend: str = "c", threads: int | None = None) -> pd.DataFrame:
     """Evaluate chunk ``chunk`` of the sweep ``spec`` (:meth:`Sweep.to_dict`) into a DataFrame.
 
-    A plain function of picklable arguments, so that Dask workers can run it.
+    A plain function of picklable arguments, so that Dask workers can run it. In three steps,
+    which a local sweep overlaps (:func:`_run_local`): the scenarios' parameter rows
+    (:func:`_prepare_chunk`), the compiled loop over them (:func:`_compute_chunk`, outside the
+    GIL) and the table of their metrics (:func:`_finish_chunk`).
     """
-    from twinrotor.codegen.loop import compiled_loop
+    job = _prepare_chunk(spec, chunk, backend)
+    return _finish_chunk(job, _compute_chunk(job, threads))
 
-    sweep = _sweep_of(json.dumps(spec, sort_keys=True))
-    base = sweep.base_config()
+
+def _run_local(spec, todo, backend, threads, done):
+    """Run the chunks ``todo`` in this process: the compiled loop of a chunk (which releases the
+    GIL) runs while the next chunks are prepared and the table of the one before is made, and
+    the next chunk's loop is already running when a chunk's last batches finish (two in flight,
+    so that no core waits at a chunk's end); each result goes to ``done`` in order."""
+    if not todo:
+        return
+    import collections
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(_IN_FLIGHT, thread_name_prefix="twinrotor-loop") as pool:
+        flight = collections.deque()
+        nxt = iter(todo)
+
+        def launch():
+            c = next(nxt, None)
+            if c is not None:
+                job = _prepare_chunk(spec, c, backend)
+                flight.append((c, job, pool.submit(_compute_chunk, job, threads)))
+
+        for _ in range(_IN_FLIGHT):
+            launch()
+        while flight:
+            c, job, running = flight.popleft()
+            Z = running.result()
+            launch()
+            done(c, _finish_chunk(job, Z))
+
+
+#: Chunks whose compiled loops run at once in a local sweep (:func:`_run_local`).
+_IN_FLIGHT = 2
+
+
+class _Chunk:
+    """A chunk's scenarios ready to run: their table rows, true plants and, per closed loop,
+    the row indices, parameter rows and runner."""
+
+    __slots__ = ("sweep", "rows", "plants", "groups")
+
+    def __init__(self, sweep, rows, plants, groups):
+        self.sweep, self.rows, self.plants, self.groups = sweep, rows, plants, groups
+
+
+@functools.lru_cache(maxsize=8)
+def _variants_of(spec_json: str, gen: int):
+    """The :class:`~twinrotor.params.Variants` of a sweep's base configuration (per process and
+    generation of the registries: a component registered since builds its loops again)."""
+    from twinrotor.params import Variants
+
+    return Variants(_sweep_of(spec_json).base_config())
+
+
+def _prepare_chunk(spec: dict, chunk: int, backend: str) -> _Chunk:
+    """The scenarios of chunk ``chunk``: each configuration built from the base's by its
+    overrides (:class:`~twinrotor.params.Variants`: the checks and parameter entries a changed
+    key can reach, recomputed), grouped by closed loop, with their parameter rows."""
+    from twinrotor.closed_loop import loop_build_options
+    from twinrotor.codegen.loop import compiled_loop
+    from twinrotor.params import stale
+
+    key = json.dumps(spec, sort_keys=True)
+    sweep, variants = _sweep_of(key), _variants_of(key, generation())
     lo = chunk * sweep.chunk_size
     hi = min(lo + sweep.chunk_size, sweep.n_scenarios)
-    rows, groups, configs = [], {}, []
+    rows, plants, groups = [], [], {}
     for i in range(lo, hi):
         controller, overrides, row = sweep.scenario(i)
-        cfg = base.with_overrides(overrides)
-        loop = closed_loop(controller, cfg)
-        groups.setdefault(loop, []).append((len(rows), loop.vector(cfg)))
+        changed = variants.changed(overrides)
+        cfg = variants.config(overrides)
+        scheme = resolve_scheme(controller)
+        build = variants.reads(("build", controller),
+                               lambda c, scheme=scheme: loop_build_options(scheme, c))
+        loop = (closed_loop(scheme, cfg) if stale(build, changed) else
+                variants.memo(("loop", controller),
+                              lambda scheme=scheme: closed_loop(scheme, variants.base)))
+        groups.setdefault(loop, []).append((len(rows), cfg, changed))
         rows.append(row)
-        configs.append(cfg)
-    metrics = [None] * len(rows)
-    for loop, items in groups.items():
-        P = np.array([p for _, p in items])
-        Z = compiled_loop(loop, backend).run(P, threads)
-        for (j, p), z in zip(items, Z):
-            metrics[j] = loop.metrics_of(z, p)
-    out = [dict(row, **m, warnings="; ".join(scenario_warnings(m, cfg.true_plant())))
-           for row, m, cfg in zip(rows, metrics, configs)]
-    return pd.DataFrame(out, columns=sweep.columns() + list(metric_columns()) + ["warnings"])
+        plants.append(cfg.true_plant())
+    return _Chunk(sweep, rows, plants, [
+        ([j for j, _, _ in items], loop.vectors(variants, [(c, ch) for _, c, ch in items]),
+         loop, compiled_loop(loop, backend)) for loop, items in groups.items()])
+
+
+def _compute_chunk(job: _Chunk, threads: int | None) -> list:
+    """The final loop states of a prepared chunk, one array per closed loop."""
+    return [runner.run(P, threads) for _, P, _, runner in job.groups]
+
+
+def _finish_chunk(job: _Chunk, Zs: list) -> pd.DataFrame:
+    """The table of a chunk: its rows' axis values, each scenario's metrics
+    (:meth:`~twinrotor.closed_loop.ClosedLoop.metrics_many`, a loop's scenarios at once) and
+    warnings."""
+    n = len(job.rows)
+    names = list(metric_columns())
+    parts = [(idx, loop.metrics_many(Z, P)) for (idx, P, loop, _), Z in zip(job.groups, Zs)]
+    metrics = {}
+    for k in names:
+        cols = [rec[k] for _, rec in parts]
+        if all(isinstance(c, np.ndarray) for c in cols) and len({c.dtype for c in cols}) == 1:
+            if len(parts) == 1:
+                metrics[k] = cols[0]
+                continue
+            col = np.empty(n, dtype=cols[0].dtype)
+        else:  # values as a list, their type found as a table of records finds it
+            col, cols = [None] * n, [list(c) if isinstance(c, np.ndarray) else c for c in cols]
+        for (idx, _), c in zip(parts, cols):
+            for j, v in zip(idx, c):
+                col[j] = v
+        metrics[k] = col
+    lists = _Lists(metrics)
+    warn = ["; ".join(scenario_warnings(_RecordRow(lists, j), plant))
+            for j, plant in enumerate(job.plants)]
+    table = {c: [r[c] for r in job.rows] for c in job.sweep.columns()}
+    table.update(metrics)
+    table["warnings"] = warn
+    return pd.DataFrame(table, columns=job.sweep.columns() + names + ["warnings"])
+
+
+class _Lists(Mapping):
+    """A chunk's metric columns as Python lists, each converted when first read."""
+
+    def __init__(self, columns):
+        self._c, self._lists = columns, {}
+
+    def __getitem__(self, key):
+        try:
+            return self._lists[key]
+        except KeyError:
+            col = self._c[key]
+            out = self._lists[key] = col.tolist() if isinstance(col, np.ndarray) else col
+            return out
+
+    def __iter__(self):
+        return iter(self._c)
+
+    def __len__(self):
+        return len(self._c)
+
+
+class _RecordRow(Mapping):
+    """Row ``j`` of a chunk's metric columns, read as the scenario's record."""
+
+    def __init__(self, columns, j):
+        self._c, self._j = columns, j
+
+    def __getitem__(self, key):
+        return self._c[key][self._j]
+
+    def __iter__(self):
+        return iter(self._c)
+
+    def __len__(self):
+        return len(self._c)
 
 
 def scenario_warnings(metrics: dict, plant) -> list[str]:
