@@ -840,7 +840,7 @@ def sweep_figure(df: pd.DataFrame, metric: str, axis: str, title=None):
                 a.axhline(g[metric].mean(), ls=ls, lw=1.2, color=colour,
                           label=f"{str(ctrl)} (no {axis})")
     axes[0, 0].set_ylabel(f"{metric} [{column_units()[metric]}]")
-    handles, labels = {}, []
+    handles = {}
     for a in axes[0]:
         for h, lab in zip(*a.get_legend_handles_labels()):
             handles.setdefault(lab, h)

@@ -893,7 +893,6 @@ def tune_gains(controller, config: Config | None = None, *, objective: str = DEF
         if max_evaluations is not None:  # at least 25 generations within it, when it allows
             population = min(population, max(5, (max_evaluations - 1) // 25))
     tune_work(disturbances, draws, len(keys), config, population)  # before any run is built
-    traj = needs_trajectories(terms)
     scens = scenarios(config, disturbances, draws, spread, calm=True)
     ev = _Evaluator(scheme, config, keys, terms, scens, max_saturation, workers, backend,
                     limits, aggregate, protocol)
