@@ -85,6 +85,24 @@ def test_page_code_runs(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")
     namespace = {"__name__": "__docs__"}
+    from twinrotor.components import (DISTURBANCES, METRICS, REFERENCES, SCHEMES, register,
+                                      unregister)
+
+    regs = (SCHEMES, DISTURBANCES, METRICS, REFERENCES)
+    before = [{n: r[n] for n in r.names()} for r in regs]
+    try:
+        _run_page(page, tmp_path, namespace)
+    finally:  # the page's plug-ins leave the registries as they were (the next test's own names)
+        for r, b in zip(regs, before):
+            for n in r.names():
+                if b.get(n) is not r[n]:
+                    unregister(r[n])
+                    if n in b:
+                        register(b[n], replace=True)
+
+
+def _run_page(page, tmp_path, namespace):
+    """Each block of ``page`` in order (the test's docstring)."""
     for lang, body, caption, line in _blocks(page):
         where = f"{page.relative_to(DOCS)}:{line}"
         if caption:
