@@ -156,12 +156,13 @@ def test_inertia_warning_is_recomputed_for_another_configuration(private_cache, 
 
 
 def test_import_stays_light(tmp_path):
-    """Property: importing the package, its configuration, the public simulate and the compiled
-    run loads neither python-control, SciPy, matplotlib nor pandas (seconds of start-up), and
+    """Property: importing the package, its configuration, the public simulate, the compiled
+    run and the command line's parser (every command's arguments) loads neither python-control, SciPy, matplotlib nor pandas (seconds of start-up), and
     neither does a run of a scheme without AFC, whose inertia warning needs no linearisation
     (an empty cache: nothing is read from a record); its warnings equal the analysis' (none)."""
     code = ("import sys, twinrotor as tr; tr.Config; import twinrotor.diagnostics, "
             "twinrotor.codegen.run, twinrotor.result; "
+            "from twinrotor.cli import parser; parser(); "
             "heavy = lambda: sorted({m.split('.')[0] for m in sys.modules} & "
             "{'control', 'scipy', 'matplotlib', 'pandas'}); print(heavy()); "
             "r = tr.simulate('pid', {'sim.duration': 0.05}, backend='vm'); "

@@ -63,7 +63,6 @@ from pathlib import Path
 
 import numpy as np
 
-from twinrotor.analysis.robustness import robustness
 from twinrotor.closed_loop import closed_loop, simulate
 from twinrotor.codegen.loop import compiled_loop, default_threads
 from twinrotor.codegen.run import compiled_run
@@ -442,6 +441,8 @@ class _Evaluator:
 
     def robustness(self, values):
         """:func:`twinrotor.analysis.robustness.robustness` of one point on the nominal plant."""
+        from twinrotor.analysis.robustness import robustness  # python-control: when a run needs it
+
         return robustness(self.config.with_overrides(dict(zip(self.keys, values))), self.scheme)
 
     def robust_violation(self, values):
@@ -679,6 +680,8 @@ def evaluate(controller, config, objective=DEFAULT_OBJECTIVE, disturbances=("sin
     config = _evaluation_config(Config.of(config), protocol)
     terms = parse_objective(objective)
     if protocol.robust:
+        from twinrotor.analysis.robustness import robustness
+
         rv = robust_violations(robustness(config, controller), protocol)
         if rv:
             return NOT_ROBUST + sum(rv.values())
