@@ -301,16 +301,8 @@ class Config:
         type), or an iterable of ``"KEY=VALUE"`` strings or ``(key, value)`` pairs. Keys are
         parameter keys, ``plant.<field>`` (the nominal plant) or ``perturb.<field>``.
         """
-        values, plant_changes, perturb = dict(self.values), {}, dict(self.perturb)
-        for key, raw in _items(items):
-            v = convert_value(key, raw)
-            group, _, name = key.partition(".")
-            if group == "plant":
-                plant_changes[name] = v
-            elif group == "perturb":
-                perturb[name] = v
-            else:
-                values[key] = v
+        values, plant_changes, perturb = _split_overrides(items)
+        values, perturb = {**self.values, **values}, {**self.perturb, **perturb}
         plant = self.plant.replace(**plant_changes) if plant_changes else self.plant
         return Config(plant=plant, perturb=perturb, values=values, name=self.name)
 
@@ -550,16 +542,7 @@ class Variants:
     def config(self, overrides) -> Config:
         """``base.with_overrides(overrides)`` (``overrides`` a mapping of typed values or
         text), checked incrementally (class docstring)."""
-        values, plant_changes, perturb = {}, {}, {}
-        for key, raw in _items(overrides):
-            v = convert_value(key, raw)
-            group, _, name = key.partition(".")
-            if group == "plant":
-                plant_changes[name] = v
-            elif group == "perturb":
-                perturb[name] = v
-            else:
-                values[key] = v
+        values, plant_changes, perturb = _split_overrides(overrides)
         base = self.base
         cfg = object.__new__(Config)
         object.__setattr__(cfg, "plant", base.plant.replace(**plant_changes) if plant_changes
@@ -767,6 +750,22 @@ def _checked_perturb(perturb) -> dict:
                                       f"(-1, {MAX_PERTURB:g}] (the true field is times 1 + it)")
         pert[k] = float(v)
     return pert
+
+
+def _split_overrides(items) -> tuple[dict, dict, dict]:
+    """``(values, plant changes, perturbations)`` of overrides (:meth:`Config.with_overrides`'s
+    ``items``), each value converted by its declaration, in the order given."""
+    values, plant_changes, perturb = {}, {}, {}
+    for key, raw in _items(items):
+        v = convert_value(key, raw)
+        group, _, name = key.partition(".")
+        if group == "plant":
+            plant_changes[name] = v
+        elif group == "perturb":
+            perturb[name] = v
+        else:
+            values[key] = v
+    return values, plant_changes, perturb
 
 
 def _items(items):

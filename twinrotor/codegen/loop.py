@@ -37,6 +37,20 @@ from twinrotor.codegen.sources import generate_c
 
 __all__ = ["CompiledLoop", "VMLoop", "compiled_loop", "loop_sources", "default_threads", "BACKENDS"]
 
+#: The threads' work sharing, the same in both drivers (inserted as ``{take}``).
+_TAKE = r"""/* a thread's share: the batches of TR_G scenarios it takes from the shared counter *next
+   (dynamic, so a thread slowed by other work takes fewer), each [lo, hi) of n */
+typedef struct { const double* P; double* Z; long lo, hi, n; long* next; int status; } tr_job;
+
+static int tr_take(tr_job* job) {
+  long b = __atomic_fetch_add(job->next, 1, __ATOMIC_RELAXED);
+  job->lo = b * TR_G;
+  if (job->lo >= job->n) return 0;
+  job->hi = job->lo + TR_G < job->n ? job->lo + TR_G : job->n;
+  return 1;
+}
+"""
+
 _DRIVER = r"""
 /* twinrotor batch driver: runs cl_step over the samples of each scenario. */
 #include <pthread.h>
@@ -50,18 +64,7 @@ _DRIVER = r"""
 #define TR_G 1
 #define TR_HOLD {hold}  /* 1: cl_hold between the samples where cl_flag is 1 (a multirate scheme) */
 
-/* a thread's share: the batches of TR_G scenarios it takes from the shared counter *next
-   (dynamic, so a thread slowed by other work takes fewer), each [lo, hi) of n */
-typedef struct {{ const double* P; double* Z; long lo, hi, n; long* next; int status; }} tr_job;
-
-static int tr_take(tr_job* job) {{
-  long b = __atomic_fetch_add(job->next, 1, __ATOMIC_RELAXED);
-  job->lo = b * TR_G;
-  if (job->lo >= job->n) return 0;
-  job->hi = job->lo + TR_G < job->n ? job->lo + TR_G : job->n;
-  return 1;
-}}
-
+{take}
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
 static void* tr_worker(void* vjob) {{
@@ -176,18 +179,7 @@ _LANE_DRIVER = r"""
 
 {tables}
 {step}
-/* a thread's share: the batches of TR_G scenarios it takes from the shared counter *next
-   (dynamic, so a thread slowed by other work takes fewer), each [lo, hi) of n */
-typedef struct {{ const double* P; double* Z; long lo, hi, n; long* next; int status; }} tr_job;
-
-static int tr_take(tr_job* job) {{
-  long b = __atomic_fetch_add(job->next, 1, __ATOMIC_RELAXED);
-  job->lo = b * TR_G;
-  if (job->lo >= job->n) return 0;
-  job->hi = job->lo + TR_G < job->n ? job->lo + TR_G : job->n;
-  return 1;
-}}
-
+{take}
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
 static void* tr_worker(void* vjob) {{
@@ -260,7 +252,8 @@ def loop_sources(loop: ClosedLoop, lanes: int | None = None,
     with libmvec's sin and cos if ``vector_trig``); None, or a step the lane writer cannot write:
     CasADi's C, one scenario per call. The driver file says which (``TR_L`` is defined for lanes).
     """
-    fmt = {"nz": len(loop.z), "np_": len(loop.P), "i_nsteps": loop.P.index("sim.n_steps")}
+    fmt = {"nz": len(loop.z), "np_": len(loop.P), "i_nsteps": loop.P.index("sim.n_steps"),
+           "take": _TAKE}
     # a multirate scheme: the step of its own samples, and the hold between them
     hold = loop.multirate(log=False)
     step = (lane_step_source(loop.step_without_log, "tr_step_lanes", lanes, vector_trig) if lanes
