@@ -47,7 +47,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import os
 import re
 from pathlib import Path
 

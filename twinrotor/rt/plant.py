@@ -31,7 +31,6 @@ import ctypes
 import functools
 
 import casadi as ca
-import numpy as np
 
 from twinrotor.closed_loop import closed_loop
 from twinrotor.codegen.build import build_shared

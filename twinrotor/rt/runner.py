@@ -25,10 +25,7 @@ and :func:`runner_library` the same loop as a shared library without ``main``, w
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import os
-import shutil
 import subprocess
 from pathlib import Path
 

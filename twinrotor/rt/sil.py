@@ -29,11 +29,9 @@ import os
 import subprocess
 import tempfile
 import threading
-import time
 import tty
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
 from twinrotor.closed_loop import BLOCK, CORE_LOG
