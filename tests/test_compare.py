@@ -243,3 +243,24 @@ def test_protocol_applies_the_chain_only_where_unset():
     paper = Config.resolve("paper")
     ideal = Protocol(sensors=False).apply(paper)
     assert {k: v for k, v in ideal.overrides().items() if k != "sim.sse_window"} == paper.overrides()
+
+
+def test_a_winner_that_breaks_the_protocol_is_said_so():
+    """The lowest score whose loop breaks a robustness bound (or whose held-out runs break a
+    constraint) gets a warning naming what it breaks and the lowest score that meets the
+    protocol; a winner that meets it gets none (a hand-made set of scores)."""
+    from types import SimpleNamespace
+
+    from twinrotor.studies.compare import protocol_warning
+
+    res = SimpleNamespace(ranked="tuned", scores={("tuned", "a"): 1e-3, ("tuned", "b"): 3e-3,
+                                                  ("tuned", "c"): 2e-3, ("default", "b"): 1e-4},
+                          margins={("tuned", "a"): {"robust_violation": {"ms": 0.4}}},
+                          held_out_violation={("tuned", "c"): {"chatter": 0.1}})
+    assert protocol_warning(res) == ("the lowest score, a's, breaks the protocol (ms); the lowest "
+                                     "that meets it: b (rank 3)")
+    res.margins = {}
+    assert protocol_warning(res) == ""  # a meets it: c's broken chatter is not the winner's
+    res.held_out_violation = {("tuned", "a"): {"settled": 1.0}, ("tuned", "b"): {"ms": 1.0},
+                              ("tuned", "c"): {"chatter": 0.1}}
+    assert protocol_warning(res).endswith("no scheme meets it")

@@ -89,8 +89,10 @@ def run(args) -> int:
                           protocol=protocol,
                           progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     path = write_report(res, out)
-    from twinrotor.studies.compare import headline
+    from twinrotor.studies.compare import headline, protocol_warning
 
     print(headline(res))
+    if protocol_warning(res):
+        print(f"twinrotor: warning: {protocol_warning(res)}", file=sys.stderr)
     print(f"report written to {path} ({res.seconds:.0f} s)")
     return 0

@@ -72,7 +72,8 @@ from twinrotor.params import Config
 from twinrotor.result import disturbance_error, provenance_text
 from twinrotor.engines.sweep import Sweep, run_sweep
 
-__all__ = ["compare_schemes", "compare_work", "Comparison", "write_report", "dob_study", "SPREAD", "SEEDS",
+__all__ = ["compare_schemes", "compare_work", "Comparison", "write_report", "dob_study",
+           "protocol_warning", "SPREAD", "SEEDS",
            "ERROR_AFTER", "DISTURBANCES", "OUTPUT_FILES", "TRAINING", "HELD_OUT", "HELD_OUT_SEEDS",
            "TRAINING_SEEDS", "disturbance_error", "headline", "tuning_budget", "BASELINE"]
 
@@ -538,16 +539,25 @@ def headline(res) -> str:
     settled = {c: s[c]["settling_time"] for c in s if not s[c]["unsettled"]}
     ts = min(settled, key=settled.get) if settled else None
     ef = min(s, key=lambda c: (math.isnan(s[c]["effort_rms"]), s[c]["effort_rms"]))
+    sensors = ("the rig encoders and one 20 Hz rate filter for every scheme"
+               if res.protocol.sensors else "no common measurement chain (--ideal-sensors): "
+               "each run's own sensors")
+    meets = [c for c in order if not _breaks(res, v, c)]
     txt = (f"Ranked: the {_label(res)} results on the held-out set, under the protocol "
-           f"({'the rig encoders and one 20 Hz rate filter for every scheme' if res.protocol.sensors else 'ideal sensors'}"
-           f", Ms <= {_b(res.protocol.max_ms)}, disk margin >= {_b(res.protocol.min_disk_margin)}, "
+           f"({sensors}, Ms <= {_b(res.protocol.max_ms)}, disk margin >= "
+           f"{_b(res.protocol.min_disk_margin)}, "
            f"noise gain <= {_b(res.protocol.max_noise_gain, ',.0f')} V/rad). Lowest "
            "disturbance-induced error (the tuning objective: RMS over time of the disturbed minus "
            "the undisturbed theta and psi, nominal plant, mean over the sine, pulse and random "
            f"disturbances and both axes): {e} ({math.degrees(sc[e]):.3g} deg"
+           + (f", breaks: {_breaks(res, v, e)[len(' (breaks: '):-1]}" if e not in meets else "")
            + "".join(f"; {c} {math.degrees(sc[c]):.3g}, rank {order.index(c) + 1}"
                      for c in (BASELINE, "pid-afc") if c in sc and c != e)
            + ")."
+           + ("" if e in meets else
+              (f" The lowest that meets the protocol: {meets[0]} ({math.degrees(sc[meets[0]]):.3g}"
+               f" deg, rank {order.index(meets[0]) + 1})." if meets else
+               " No scheme meets the protocol."))
            + (f" Fastest settling of the step (the undisturbed run, mean of the axes): {ts} "
               f"({s[ts]['settling_time']:.2f} s)." if ts else "")
            + f" Least effort (RMS voltage): {ef} ({s[ef]['effort_rms']:.3g} V).")
@@ -563,6 +573,20 @@ def headline(res) -> str:
     if bad:
         txt += " No feasible tuning (not ranked): " + ", ".join(bad) + "."
     return txt
+
+
+def protocol_warning(res) -> str:
+    """One line when the lowest ranked score breaks the protocol (what it breaks, and the lowest
+    that meets it), else ""."""
+    sc = _ranked_scores(res)
+    order = sorted(sc, key=lambda c: (math.isnan(sc[c]), sc[c]))
+    if not order or not _breaks(res, res.ranked, order[0]):
+        return ""
+    meets = [c for c in order if not _breaks(res, res.ranked, c)]
+    what = _breaks(res, res.ranked, order[0])[len(" (breaks: "):-1]
+    return (f"the lowest score, {order[0]}'s, breaks the protocol ({what}); "
+            + (f"the lowest that meets it: {meets[0]} (rank {order.index(meets[0]) + 1})"
+               if meets else "no scheme meets it"))
 
 
 def _b(v, fmt="g"):
