@@ -36,7 +36,8 @@ def add_parser(sub):
     p.add_argument("--serial", action="store_true", help="over a pty pair with the serial frames "
                    "instead of UDP")
     p.add_argument("--runner-arg", action="append", default=[], metavar="ARG",
-                   help="an option for the runner (repeatable), e.g. --runner-arg=--no-rt")
+                   help="an option for the runner (repeatable), e.g. --runner-arg=--no-rt or "
+                        "--runner-arg=--theta-limit=0.8")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter (repeatable); see `twinrotor simulate --list-params`")
     p.add_argument("--plant", metavar="FILE", help="plant TOML file (default: Table 3 preset)")
@@ -70,11 +71,12 @@ def run(args) -> int:
         raise TwinrotorInputError(f"--duration {args.duration:g}: must be a positive number of seconds")
     config = base_config(args).with_overrides({**parse_assignments(args.set),
                                                "sim.duration": args.duration})
+    runner_args = _runner_args(args.runner_arg)
     owner = out_dir(args.out, "sil", SIL_FILES, args.force)
     controller_functions(scheme, config)  # what cannot be exported is refused before any work
     out = owner.create()
     s = run_sil(scheme, config, args.mode, "serial" if args.serial else "udp",
-                workdir=out / "runner", runner_args=tuple(args.runner_arg))
+                workdir=out / "runner", runner_args=runner_args)
     paths = s.write(out)
     if args.json:
         print(json.dumps(s.to_dict(), indent=2, allow_nan=False))
@@ -122,3 +124,38 @@ def _print(s, paths):
         print(f"warning: {w}")
     for p in paths:
         print(f"wrote {p}")
+
+
+#: Runner options ``sil`` sets itself (its transport, length, files and mode).
+_SIL_SETS = ("--udp", "--bind", "--serial", "--log", "--summary", "--samples", "--duration",
+             "--lockstep")
+#: Runner options that take a value (twinrotor.rt.runner_c's option parser).
+_RUNNER_VALUES = ("--baud", "--timeout", "--budget", "--watchdog", "--theta-limit",
+                  "--start-timeout", "--priority")
+_RUNNER_FLAGS = ("--no-rt",)
+
+
+def _runner_args(items) -> tuple:
+    """The runner's argv from ``--runner-arg`` items: ``--opt=value`` split in two, a value
+    option followed by its value as the next item; ``sil``'s own options and unknown ones
+    refused in one line."""
+    out, it = [], iter(items)
+    for item in it:
+        name, eq, value = item.partition("=")
+        if name in _SIL_SETS:
+            raise TwinrotorInputError(f"--runner-arg {item!r}: sil sets {name} itself (use sil's "
+                                      "own --duration, --serial, --lockstep/--realtime)")
+        if name in _RUNNER_FLAGS and not eq:
+            out.append(name)
+        elif name in _RUNNER_VALUES:
+            if not eq:
+                value = next(it, None)
+                if value is None:
+                    raise TwinrotorInputError(f"--runner-arg {name}: needs a value "
+                                              f"(--runner-arg={name}=VALUE)")
+            out += [name, value]
+        else:
+            raise TwinrotorInputError(f"--runner-arg {item!r}: not an option of the runner; valid: "
+                                      + ", ".join(_RUNNER_FLAGS + tuple(f"{v}=VALUE" for v in
+                                                                        _RUNNER_VALUES)))
+    return tuple(out)

@@ -350,6 +350,9 @@ def run_sil(controller, config, mode: str = "lockstep", transport: str = "udp",
         server.stop()
         thread.join()
         if not summary_path.exists():
+            if proc.returncode == 2:  # the runner refused its options or a value: the user's
+                raise TwinrotorInputError("the runner refused its options: "
+                                          + proc.stderr.strip().splitlines()[0][:500])
             raise RuntimeError(f"the runner failed (exit {proc.returncode}): "
                                f"{proc.stderr.strip()[-1000:]}")
         summary = json.loads(summary_path.read_text())
