@@ -268,6 +268,11 @@ def test_toml_inputs_are_refused_in_one_line(tmp_path, name, text, argv, needle)
     (["tune", "--controller", "pid", "--spread", "m_h=0.1", "--draws", "0"], "needs --draws"),
     (["compare", "--spread", "m_h=0.1", "--draws", "0"], "needs --draws"),
     (["sweep", "--controller", "pid", "--spread", "m_h=0.1"], "needs --draws"),
+    (["tune", "--controller", "pid", "--objective=-1*itae"], "positive weight"),
+    (["tune", "--controller", "pid", "--min-disk-margin", "5"], "in (0, 2)"),
+    (["compare", "--min-disk-margin", "2"], "in (0, 2)"),
+    (["compare", "--max-ms", "abc"], "(inf: no bound)"),
+    (["compare", "--max-noise-gain", "0"], "above 0"),
 ])
 def test_tune_compare_sweep_flags_are_refused_before_any_run(tmp_path, argv, needle):
     """Each refused before anything runs or is written (the output directory is not created)."""

@@ -167,3 +167,23 @@ def test_margin_spread_nominal_and_three_draws_by_independent_computation():
         assert sp.summary[ax]["disk_margin"]["worst"] == min(d[ax]["disk_margin"]
                                                              for d in sp.draws)
     assert sp.summary["unstable_fraction"] == 0.0
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--draws", "1000000000", "--spread", "J_p=0.2"], "[1, 20,000]"),
+    (["--draws", "2", "--mc-seed", "-1", "--spread", "J_p=0.2"], "--mc-seed -1"),
+    (["--draws", "2", "--spread", "J_p=0.2", "--spread", "J_p=0.3"], "--spread J_p: given more"),
+    (["--draws", "2", "--spread", "J_p=0.2", "--plot", "{file}"], "--plot "),
+])
+def test_margins_spread_refusals_are_one_line_before_any_analysis(tmp_path, capsys, argv, needle):
+    """margins refuses a draw count beyond its bound, a negative seed, a field spread twice and a
+    --plot that is a file: exit 2, one line naming the option, nothing analysed (no stdout)."""
+    from twinrotor.cli import main
+
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    rc = main(["margins", "--controller", "pid", "--quick"]
+              + [a.replace("{file}", str(f)) for a in argv])
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and needle in lines[0] and not out.strip(), (rc, err)

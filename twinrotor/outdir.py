@@ -96,8 +96,9 @@ class OutputDir:
     closes on exit.
     """
 
-    def __init__(self, root, command: str, files, force: bool = False):
+    def __init__(self, root, command: str, files, force: bool = False, flag: str = "--out"):
         self.root = Path(root)
+        self.flag = str(flag)  # the option that named it, in every message
         self.command = str(command)
         self.files = tuple(str(f) for f in files)
         self.force = bool(force)
@@ -136,27 +137,27 @@ class OutputDir:
         except FileNotFoundError:
             why = unsafe_chain(self.root)
             if why:
-                raise TwinrotorInputError(f"--out {self.root}: {why}, so another user could "
+                raise TwinrotorInputError(f"{self.flag} {self.root}: {why}, so another user could "
                                           "redirect what is written there; use a directory only "
                                           "you can write") from None
             anc = _existing_ancestor(self.root)
             if not os.path.isdir(anc) or not os.access(anc, os.W_OK | os.X_OK):
-                raise TwinrotorInputError(f"--out {self.root}: cannot create it: {anc} is not a "
+                raise TwinrotorInputError(f"{self.flag} {self.root}: cannot create it: {anc} is not a "
                                           "writable directory; use a directory you can write")
             return  # a new directory
         except OSError as exc:
-            raise TwinrotorInputError(f"--out {self.root}: cannot inspect it ({exc.strerror})") from None
+            raise TwinrotorInputError(f"{self.flag} {self.root}: cannot inspect it ({exc.strerror})") from None
         if stat.S_ISLNK(st.st_mode):
-            raise TwinrotorInputError(f"--out {self.root} is a symbolic link: refused (links are "
+            raise TwinrotorInputError(f"{self.flag} {self.root} is a symbolic link: refused (links are "
                                       "never followed); give the directory itself")
         if not stat.S_ISDIR(st.st_mode):
-            raise TwinrotorInputError(f"--out {self.root}: exists and is not a directory")
+            raise TwinrotorInputError(f"{self.flag} {self.root}: exists and is not a directory")
         why = unsafe_chain(self.root)
         if why:
-            raise TwinrotorInputError(f"--out {self.root}: {why}, so another user could redirect "
+            raise TwinrotorInputError(f"{self.flag} {self.root}: {why}, so another user could redirect "
                                       "what is written there; use a directory only you can write")
         if not os.access(self.root, os.W_OK | os.X_OK):
-            raise TwinrotorInputError(f"--out {self.root}: the directory is not writable")
+            raise TwinrotorInputError(f"{self.flag} {self.root}: the directory is not writable")
         entries = self._entries()
         links = [rel for rel, kind in entries if kind == "link"]
         if links:
@@ -316,7 +317,7 @@ class OutputDir:
                 with os.scandir(d) as it:
                     items = list(it)
             except OSError as exc:
-                raise TwinrotorInputError(f"--out {self.root}: cannot read {d} ({exc.strerror})") from None
+                raise TwinrotorInputError(f"{self.flag} {self.root}: cannot read {d} ({exc.strerror})") from None
             for e in items:
                 rel = prefix + e.name
                 if e.is_symlink():

@@ -42,8 +42,11 @@ from twinrotor.analysis.margins import Response, frequency_grid, margins, refine
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["Robustness", "robustness", "robustness_of", "MarginSpread", "margin_spread",
-           "spread_draws", "SPREAD_QUANTITIES", "GRID_POINTS"]
+           "spread_draws", "SPREAD_QUANTITIES", "GRID_POINTS", "MAX_DRAWS", "check_spread"]
 
+#: The most Monte-Carlo plants :func:`margin_spread` analyses (each a linearisation and a
+#: frequency response of about 25 ms on one core: 20,000 take some 8 minutes).
+MAX_DRAWS = 20_000
 #: Points of the frequency grid :func:`robustness` locates its peaks on (then refined).
 GRID_POINTS = 1500
 #: The quantities of :func:`margin_spread`, per axis: (key, unit, what, the worse direction).
@@ -180,6 +183,24 @@ def spread_draws(spread, draws: int, mc_seed: int = 0) -> list:
     return out
 
 
+def check_spread(draws, spread, mc_seed=0) -> None:
+    """Refuse, in one line naming the option, what :func:`margin_spread` cannot run: ``draws``
+    outside [1, :data:`MAX_DRAWS`], a negative ``mc_seed``, no ``spread`` or a field in it
+    twice."""
+    if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or not (
+            1 <= draws <= MAX_DRAWS):
+        raise TwinrotorInputError(f"--draws {draws!r}: a whole number of Monte-Carlo plants in "
+                                  f"[1, {MAX_DRAWS:,}] (each a linearisation of about 25 ms)")
+    if isinstance(mc_seed, bool) or not isinstance(mc_seed, (int, np.integer)) or mc_seed < 0:
+        raise TwinrotorInputError(f"--mc-seed {mc_seed!r}: must be a whole number >= 0")
+    if not spread:
+        raise TwinrotorInputError("--draws needs --spread FIELD=FRAC (which plant fields vary)")
+    fields = [f for f, _ in spread]
+    if len(set(fields)) < len(fields):
+        dup = next(f for f in fields if fields.count(f) > 1)
+        raise TwinrotorInputError(f"--spread {dup}: given more than once; give each field once")
+
+
 def margin_spread(config, controller="pid", draws: int = 200, spread=(), theta0: float = 0.0,
                   pitch_range=None, mc_seed: int = 0, other: str = "closed",
                   progress=None) -> MarginSpread:
@@ -210,11 +231,7 @@ def margin_spread(config, controller="pid", draws: int = 200, spread=(), theta0:
     -------
     MarginSpread
     """
-    if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or draws < 1:
-        raise TwinrotorInputError(f"--draws {draws!r}: a whole number of at least 1 Monte-Carlo "
-                                  "plants")
-    if not spread:
-        raise TwinrotorInputError("--draws needs --spread FIELD=FRAC (which plant fields vary)")
+    check_spread(draws, spread, mc_seed)
     if pitch_range is not None:
         lo, hi = (float(v) for v in pitch_range)
         tmax = config.plant.theta_max

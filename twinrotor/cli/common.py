@@ -158,12 +158,13 @@ def force_arg(p, what="--out"):
                         "links and the command's own inputs are refused all the same)")
 
 
-def out_dir(out, command, files, force):
-    """The output directory ``out`` of ``command``, checked before any work
-    (:class:`twinrotor.outdir.OutputDir`: no foreign file unless --force, no symbolic link)."""
+def out_dir(out, command, files, force, flag="--out"):
+    """The output directory ``out`` of ``command`` (given by the option ``flag``), checked before
+    any work (:class:`twinrotor.outdir.OutputDir`: no foreign file unless --force, no symbolic
+    link)."""
     from twinrotor.outdir import OutputDir
 
-    owner = OutputDir(out, command, files, force=force)
+    owner = OutputDir(out, command, files, force=force, flag=flag)
     owner.check()
     return owner
 
@@ -305,9 +306,10 @@ def protocol_of(args):
         if text is None:
             return default
         try:
-            v = float(text)
+            v = float(str(text).replace(",", "").replace("_", ""))  # 15,000 as the help writes it
         except ValueError:
-            raise TwinrotorInputError(f"{flag} {text!r}: not a number ('inf' or 0: no bound)") from None
+            raise TwinrotorInputError(f"{flag} {text!r}: not a number "
+                                      f"({'0' if none_at == 0 else 'inf'}: no bound)") from None
         if math.isnan(v):
             raise TwinrotorInputError(f"{flag} {text!r}: not a number")
         return None if v == none_at else v

@@ -94,7 +94,7 @@ def run(args) -> int:
         if a == 0:
             raise TwinrotorInputError(f"--step {args.step!r}: must be a nonzero angle (deg)")
         step = (a, a)
-    owner = out_dir(args.plot, "margins", PLOT_FILES, args.force) if args.plot else None
+    owner = out_dir(args.plot, "margins", PLOT_FILES, args.force, "--plot") if args.plot else None
     report, extras = margins_report(scheme, config, theta0=theta0, other=args.other, step=step,
                                     quick=args.quick)
     if spread is not None:
@@ -124,6 +124,8 @@ def run(args) -> int:
 def _spread_args(args, config):
     """``(spread, pitch range)`` of ``--draws``, ``--spread``, ``--pitch-range``; None without
     draws (refused when a spread or a range is given without them)."""
+    from twinrotor.analysis.robustness import check_spread
+
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
     if not args.draws:
@@ -134,6 +136,7 @@ def _spread_args(args, config):
     if not args.spread:
         raise TwinrotorInputError("--draws needs --spread FIELD=FRAC (e.g. --spread J_p=0.2)")
     spread = tuple(split_pair(s, "--spread") for s in args.spread)
+    check_spread(args.draws, spread, args.mc_seed)  # before the long work
     from twinrotor.engines.sweep import Sweep
 
     Sweep(axes=(("controller", ("pid",)),), draws=1, spread=spread)  # fields and fractions checked

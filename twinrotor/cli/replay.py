@@ -60,7 +60,7 @@ def run(args) -> int:
                                   "open-loop replay runs the log's voltages")
     columns = parse_columns(args.columns) if args.columns else None
     rows = split(args.rows) if args.rows else None
-    owner = out_dir(args.plot, "replay", PLOT_FILES, args.force) if args.plot else None
+    owner = out_dir(args.plot, "replay", PLOT_FILES, args.force, "--plot") if args.plot else None
     if args.controller:
         from twinrotor.controllers.user import resolve_scheme
 

@@ -143,12 +143,17 @@ class Protocol:
     settle_window: float = SETTLE_WINDOW
 
     def __post_init__(self):
-        for name, v, lo, off in (("--max-ms", self.max_ms, 1.0, "inf"),
-                                 ("--min-disk-margin", self.min_disk_margin, 0.0, "0"),
-                                 ("--max-noise-gain", self.max_noise_gain, 0.0, "inf")):
+        # a balanced disk margin alpha = 1 / max |S - 1/2| is at most 2 wherever S reaches 0 or
+        # 1 (integral action at zero frequency, a loop gain that vanishes): a bound of 2 or more
+        # is one no loop with an integrator meets
+        for name, v, lo, hi, off in (("--max-ms", self.max_ms, 1.0, math.inf, "inf"),
+                                     ("--min-disk-margin", self.min_disk_margin, 0.0, 2.0, "0"),
+                                     ("--max-noise-gain", self.max_noise_gain, 0.0, math.inf,
+                                      "inf")):
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                                  or not math.isfinite(v) or v <= lo):
-                raise TwinrotorInputError(f"{name} {v!r}: must be a finite number above {lo:g} "
+                                  or not math.isfinite(v) or not lo < v < hi):
+                within = f"above {lo:g}" if hi == math.inf else f"in ({lo:g}, {hi:g})"
+                raise TwinrotorInputError(f"{name} {v!r}: must be a finite number {within} "
                                           f"({off}: no such constraint)")
         if not (isinstance(self.settle_window, (int, float)) and self.settle_window >= 0):
             raise TwinrotorInputError(f"settle_window {self.settle_window!r}: seconds >= 0")
@@ -292,6 +297,10 @@ def parse_objective(text: str):
         pos = m.end()
     if not terms:
         raise TwinrotorInputError(f"--objective {text!r}: no terms")
+    if not any(w > 0 for w, _ in terms):
+        raise TwinrotorInputError(f"--objective {text!r}: no term with a positive weight, so "
+                                  "the search would maximise the errors; the objective is "
+                                  "minimised (e.g. 'dist_error', 'itae - 0.1*overshoot')")
     return terms
 
 
