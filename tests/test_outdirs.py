@@ -171,6 +171,7 @@ def test_report_commands_force_writes(command, tmp_path, capsys, monkeypatch):
         monkeypatch.setattr(cmp, "compare_schemes", lambda *a, **k: types.SimpleNamespace(seconds=0.0))
         monkeypatch.setattr(cmp, "write_report", _fake_report(name))
         monkeypatch.setattr(cmp, "headline", lambda res: "headline")
+        monkeypatch.setattr(cmp, "protocol_warning", lambda res: "")
     elif command == "rig-study":
         monkeypatch.setattr(rs, "feasibility_map", lambda *a, **k: types.SimpleNamespace(
             seconds=0.0, recommended={"est.kind": "x", "est.bandwidth": 1.0,
