@@ -905,6 +905,17 @@ def tune_gains(controller, config: Config | None = None, *, objective: str = DEF
         if max_evaluations is not None:  # at least 25 generations within it, when it allows
             population = min(population, max(5, (max_evaluations - 1) // 25))
     tune_work(disturbances, draws, len(keys), config, population)  # before any run is built
+    settings = {"controller": scheme.name, "keys": keys, "objective": objective,
+                "disturbances": list(disturbances), "draws": draws, "spread": list(spread),
+                "max_saturation": max_saturation, "seed": seed, "config": config.overrides(),
+                "limits": limits, "aggregate": aggregate, "protocol": protocol.as_dict(),
+                "population": population}
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
+    history, init = [], None
+    out = Path(out) if out else None
+    if out is not None:
+        init, history = _resume(out, digest, len(keys))
+        # (another tuning's directory refused before the start is evaluated)
     scens = scenarios(config, disturbances, draws, spread, calm=True)
     ev = _Evaluator(scheme, config, keys, terms, scens, max_saturation, workers, backend,
                     limits, aggregate, protocol)
@@ -923,18 +934,8 @@ def tune_gains(controller, config: Config | None = None, *, objective: str = DEF
         max_evaluations = 0
     say(f"tune: {scheme.name}, {len(keys)} parameters, {population} points per generation, "
         f"{len(scens)} runs per point; at the start: {objective_text(obj0)}")
-    settings = {"controller": scheme.name, "keys": keys, "objective": objective,
-                "disturbances": list(disturbances), "draws": draws, "spread": list(spread),
-                "max_saturation": max_saturation, "seed": seed, "config": config.overrides(),
-                "limits": limits, "aggregate": aggregate, "protocol": protocol.as_dict(),
-                "population": population}
-    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
-    history, init = [], None
-    out = Path(out) if out else None
-    if out is not None:
-        init, history = _resume(out, digest, len(keys))
-        if init is not None:
-            say(f"tune: resuming from generation {len(history)} in {out}")
+    if out is not None and init is not None:
+        say(f"tune: resuming from generation {len(history)} in {out}")
 
     def callback(r):
         history.append((len(history) + 1, round(time.time() - t0, 3), float(r.fun)))
