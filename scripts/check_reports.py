@@ -26,8 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 REPORTS = {
     "paper": lambda out: ["twinrotor", "reproduce", "--out", out],
     "rig": lambda out: ["twinrotor", "rig-study", "--out", out],
-    "compare": lambda out: ["twinrotor", "compare", "--tune", "150", "--out", out],
-    "compare-rig": lambda out: ["twinrotor", "compare", "--rig", "quanser", "--out", out],
+    "compare": lambda out: ["twinrotor", "compare", "--draws", "20", "--tune", "150", "--out", out],
+    "compare-rig": lambda out: ["twinrotor", "compare", "--rig", "quanser", "--draws", "20",
+                                "--out", out],
     "mpc": lambda out: [sys.executable, str(ROOT / "scripts" / "constraint_study.py"), "--out", out],
 }
 

@@ -264,3 +264,22 @@ def test_a_winner_that_breaks_the_protocol_is_said_so():
     res.held_out_violation = {("tuned", "a"): {"settled": 1.0}, ("tuned", "b"): {"ms": 1.0},
                               ("tuned", "c"): {"chatter": 0.1}}
     assert protocol_warning(res).endswith("no scheme meets it")
+
+
+def test_the_report_names_the_options_it_was_run_with(tmp_path, capsys):
+    """The report's own command and its rerun commands carry the options that shaped it
+    (--controller, --no-dob-study, --set), so that a row rerun is the row's run; an empty
+    --controller is refused in one line."""
+    from twinrotor.cli import main
+
+    out = tmp_path / "c"
+    assert main(["compare", "--draws", "0", "--controller", "pid", "--no-dob-study", "--set",
+                 "sim.duration=2", "--out", str(out)]) == 0
+    text = (out / "compare.md").read_text()
+    mine = "--draws 0 --controller pid --no-dob-study --set sim.duration=2"
+    assert f"Written by `twinrotor compare {mine}`" in text
+    assert f"The whole report: `twinrotor compare {mine}`" in text
+    assert "`twinrotor simulate --controller C --disturbance D --set sim.duration=2 " in text
+    capsys.readouterr()
+    assert main(["compare", "--controller", "", "--out", str(tmp_path / "d")]) == 2
+    assert "--controller '': empty" in capsys.readouterr().err

@@ -70,7 +70,10 @@ def run(args) -> int:
 
     Sweep(axes=(("controller", ("pid",)),), draws=1, spread=tuple(spread))  # checked before the runs
     schemes = None
-    if args.controller:
+    if args.controller is not None:
+        if not args.controller.strip():
+            raise TwinrotorInputError("--controller '': empty; a comma-separated list of schemes "
+                                      "(leave it out for every registered one)")
         schemes = tuple(resolve_scheme(c.strip()).name for c in args.controller.split(","))
     config = (Config.resolve(args.config) if args.config else Config())
     config = config.with_overrides(parse_assignments(args.set))
@@ -88,6 +91,7 @@ def run(args) -> int:
                           rig=args.rig, dob=not args.no_dob_study, tune=args.tune,
                           protocol=protocol,
                           progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    res.options = _options(args, schemes)  # the report's rerun commands
     path = write_report(res, out)
     from twinrotor.studies.compare import headline, protocol_warning
 
@@ -96,3 +100,26 @@ def run(args) -> int:
         print(f"twinrotor: warning: {protocol_warning(res)}", file=sys.stderr)
     print(f"report written to {path} ({res.seconds:.0f} s)")
     return 0
+
+
+def _options(args, schemes) -> tuple:
+    """The options of this command line that shape the comparison, as words (the report's rerun
+    commands): those beyond --rig, --ideal-sensors, --draws and --tune, which it writes itself."""
+    out = []
+    if args.config:
+        out += ["--config", args.config]
+    if schemes:
+        out += ["--controller", ",".join(schemes)]
+    for s in args.spread or ():
+        out += ["--spread", s]
+    for flag, v in (("--max-ms", args.max_ms), ("--min-disk-margin", args.min_disk_margin),
+                    ("--max-noise-gain", args.max_noise_gain)):
+        if v is not None:
+            out += [flag, str(v)]
+    if args.no_dob_study:
+        out.append("--no-dob-study")
+    for s in args.set or ():
+        out += ["--set", s]
+    for f in getattr(args, "plugin", None) or ():
+        out += ["--plugin", str(f)]
+    return tuple(out)

@@ -161,6 +161,10 @@ class Comparison:
     held_out_violation: dict = dataclasses.field(default_factory=dict)
     #: per (variant, scheme): the robustness of the loop, nominal and over the plants (:func:`_margins`)
     margins: dict = dataclasses.field(default_factory=dict)
+    #: the command line's options beyond --rig, --ideal-sensors, --draws and --tune that shaped
+    #: the comparison (--config, --controller, --spread, the bounds, --no-dob-study, --set,
+    #: --plugin), as words, for the report's rerun commands (``twinrotor compare`` sets them)
+    options: tuple = ()
 
     @property
     def ranked(self) -> str:
@@ -643,9 +647,19 @@ def write_report(res, out) -> Path:
     return path
 
 
+def _own(res, names=("--config", "--set", "--plugin")) -> str:
+    """The user's own options among ``names`` (``res.options``), as words for a rerun."""
+    opts, out = list(res.options), []
+    for i, w in enumerate(opts[:-1]):
+        if w in names:
+            out.append(f" {w} {opts[i + 1]}")
+    return "".join(out)
+
+
 def _held_sets(res):
     chain = {k: res.config.value(k) for k in _chain_keys(res)}
-    return (" ".join(f"--set {k}={v:g}" for k, v in HELD_OUT.items())
+    return (_own(res).lstrip() + (" " if res.options and _own(res) else "")
+            + " ".join(f"--set {k}={v:g}" for k, v in HELD_OUT.items())
             + f" --set metrics.jerk_bandwidth=20 --set metrics.error_t0={res.error_t0:g}"
             + "".join(f" --set {k}={v:g}" if isinstance(v, (int, float)) else f" --set {k}={v}"
                       for k, v in chain.items()))
@@ -781,7 +795,8 @@ def _markdown(res):
     variants = ["default"] + (["tuned"] if res.budget else [])
     L = [f"# Every scheme under the same tests{' on the rig (--rig ' + res.rig + ')' if res.rig else ''}",
          "", f"Provenance: {provenance_text(res.config)}.", ""]
-    L.append(f"Written by `twinrotor compare{rig}{ideal} --draws {res.draws}{tune}`: "
+    opts = "".join(f" {w}" for w in res.options)
+    L.append(f"Written by `twinrotor compare{rig}{ideal} --draws {res.draws}{tune}{opts}`: "
              f"{t['controller'].nunique()} schemes, the disturbances {', '.join(DISTURBANCES)}, "
              f"on the held-out set below, under one protocol. Ranked: the **{_label(res)}** "
              "results" + (" (the defaults are shown beside them, not ranked)." if res.budget else
@@ -964,7 +979,7 @@ def _markdown(res):
              f"{math.degrees(res.config.value('sim.ref_pitch')):g}` with the same `--set` values "
              f"(over the plants: add `--draws {res.draws} --mc-seed {HELD_OUT_MC_SEED}` and the "
              "`--spread` values). The whole report: `twinrotor "
-             f"compare{rig}{ideal}{tune}`.")
+             f"compare{rig}{ideal} --draws {res.draws}{tune}{opts}`.")
     return L
 
 
