@@ -174,10 +174,11 @@ def test_margin_spread_nominal_and_three_draws_by_independent_computation():
     (["--draws", "2", "--mc-seed", "-1", "--spread", "J_p=0.2"], "--mc-seed -1"),
     (["--draws", "2", "--spread", "J_p=0.2", "--spread", "J_p=0.3"], "--spread J_p: given more"),
     (["--draws", "2", "--spread", "J_p=0.2", "--plot", "{file}"], "--plot "),
+    (["--step", "-100"], "--step -100 deg"),
 ])
 def test_margins_spread_refusals_are_one_line_before_any_analysis(tmp_path, capsys, argv, needle):
-    """margins refuses a draw count beyond its bound, a negative seed, a field spread twice and a
-    --plot that is a file: exit 2, one line naming the option, nothing analysed (no stdout)."""
+    """margins refuses a draw count beyond its bound, a negative seed, a field spread twice, a
+    --plot that is a file and a step that leaves the pitch range either way: exit 2, one line naming the option, nothing analysed (no stdout)."""
     from twinrotor.cli import main
 
     f = tmp_path / "a_file"

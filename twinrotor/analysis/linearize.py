@@ -183,6 +183,12 @@ def at_operating_point(config: Config, theta0: float = 0.0, step=None) -> Config
     ref = theta0 + step[0]
     if abs(ref) > config.plant.theta_max:  # a step that would leave the pitch range goes the other way
         ref = theta0 - step[0]
+    if abs(ref) > config.plant.theta_max:
+        tm = math.degrees(config.plant.theta_max)
+        raise TwinrotorInputError(
+            f"--step {math.degrees(step[0]):g} deg: from theta0 = {math.degrees(theta0):g} deg a "
+            f"pitch step of that size leaves the pitch range +/-{tm:.4g} deg both upwards and "
+            f"downwards; valid: at most {tm + abs(math.degrees(theta0)):.4g} deg")
     return config.with_overrides({"sim.theta0": float(theta0), "sim.psi0": 0.0,
                                   "sim.ref_pitch": float(ref), "sim.ref_yaw": float(step[1]),
                                   "sim.start": "trimmed", "ref.kind_pitch": "step",
