@@ -83,11 +83,18 @@ def run(args) -> int:
                                         parse_objective, tune_gains, tune_work)
 
     scheme = resolve_scheme(args.controller)
-    objective = args.objective or DEFAULT_OBJECTIVE
-    parse_objective(objective)
-    kinds = tuple(k.strip() for k in args.disturbance.split(",") if k.strip())
+    objective = DEFAULT_OBJECTIVE if args.objective is None else args.objective
+    parse_objective(objective)  # an empty one refused
+    words = [k.strip() for k in args.disturbance.split(",")]
+    kinds = tuple(k for k in words if k)
+    if kinds and len(kinds) < len(words):
+        raise TwinrotorInputError(f"--disturbance {args.disturbance!r}: an empty name in the "
+                                  "list; e.g. --disturbance sine,pulse")
     for k in kinds:
         DISTURBANCES[k]  # unknown names are refused here
+        if kinds.count(k) > 1:
+            raise TwinrotorInputError(f"--disturbance {args.disturbance!r}: {k} given more than "
+                                      "once (it would count twice in the objective)")
     check_search(kinds, args.max_saturation, args.seed)
     if args.draws < 0:
         raise TwinrotorInputError(f"--draws {args.draws}: must be >= 0")
