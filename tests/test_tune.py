@@ -77,7 +77,7 @@ def test_a_search_that_meets_no_constraint_fails_and_writes_no_result(tmp_path):
     settling constraint and its best violation (graded: far more than one band), writes no
     tuned.toml (tune.json says infeasible); --allow-infeasible writes it, marked on its first
     line. The violation equals that of the best point recomputed in the VM (tune.evaluate: 1e6 +
-    violation)."""
+    violation); tune.json says the tier in words and names its units."""
     args = [sys.executable, "-m", "twinrotor", "tune", "--controller", "pid", "--budget", "8",
             "--disturbance", "sine", "--draws", "0", "--set", "sim.settle_band=0.0001",
             "--set", "sim.duration=3"]
@@ -92,6 +92,9 @@ def test_a_search_that_meets_no_constraint_fails_and_writes_no_result(tmp_path):
                                     **rec["tuned"]})
     assert evaluate("pid", best, disturbances=("sine",)) == pytest.approx(
         1e6 + sum(rec["violation"].values()), rel=1e-12)
+    # the tier is said in words beside the number, and the file names its units
+    assert rec["objective_tuned_text"].startswith("infeasible (violation ")
+    assert rec["units"]["robustness.*.noise_gain"] == "V/rad"
     out2 = tmp_path / "t2"
     r = subprocess.run(args + ["--out", str(out2), "--allow-infeasible"], capture_output=True,
                        text=True)

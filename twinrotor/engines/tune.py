@@ -1087,11 +1087,28 @@ def _write(res, out, base, allow_infeasible=False):
         "at_bound": [{"key": k, "side": s, "factor_of_start": f} for k, s, f in res.at_bound],
         "start": res.start, "tuned": res.best,
         "objective_start": res.objective_start, "objective_tuned": res.objective_best,
+        # in words: a value of 1e6 or more is a constraint's tier plus its violation, no score
+        "objective_start_text": objective_text(res.objective_start),
+        "objective_tuned_text": objective_text(res.objective_best),
         "evaluations": res.evaluations, "seconds": round(res.seconds, 1),
+        "units": TUNE_JSON_UNITS,
         "history": [{"generation": g, "seconds": s, "objective": o} for g, s, o in res.history],
         "use": f"twinrotor simulate --config {out / 'tuned.toml'} --controller {spec}"},
         indent=2, default=str))
     _figure(res, base, out / "before_after.png")
+
+
+#: The units of tune.json's values (SI; per-axis lists are [pitch, yaw]).
+TUNE_JSON_UNITS = {
+    "objective_start, objective_tuned, held_out, history.objective": (
+        "the objective's own: rad for dist_error (the default), a weighted sum in its terms' "
+        "units; 1e6 and above a constraint's tier plus its violation (objective_*_text)"),
+    "robustness.*.theta0": "rad", "robustness.*.peak_sensitivity": "- [pitch, yaw]",
+    "robustness.*.disk_margin": "- [pitch, yaw]", "robustness.*.noise_gain": "V/rad",
+    "robustness.*.noise_gain_rad_s": "rad/s", "robustness.*.spectral_radius": "-",
+    "protocol.max_noise_gain": "V/rad", "protocol.settle_window": "s",
+    "seconds, history.seconds": "s", "start, tuned": "each key's declared unit (--list-params)",
+}
 
 
 def _figure(res, base, path):
