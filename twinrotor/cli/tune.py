@@ -27,7 +27,10 @@ def add_parser(sub):
                                    "noise-to-control gain), the step settled and within the "
                                    "overshoot bound, no divergence, saturation and chatter below "
                                    "bounds. Resumable; writes DIR/tuned.toml (simulate --config "
-                                   "DIR/tuned.toml), tune.json and before_after.png.")
+                                   "DIR/tuned.toml), tune.json and before_after.png. Exit "
+                                   "status 0: a feasible point found; 1: none met the "
+                                   "constraints (no tuned.toml unless --allow-infeasible); 2: "
+                                   "refused input.")
     p.add_argument("--controller", required=True, metavar="NAME|FILE.py", help=CONTROLLER_HELP)
     p.add_argument("--objective", default=None, metavar="EXPR",
                    help="weighted sum of metric names, e.g. 'itae + 0.001*jerk_rms', each summed "
@@ -52,7 +55,9 @@ def add_parser(sub):
                    help="seconds of search (default 120)")
     p.add_argument("--max-evaluations", type=int, default=None, metavar="N",
                    help="stop after N candidate points (the start included), or at --budget "
-                        "seconds, whichever comes first")
+                        "seconds, whichever comes first; a small N also shrinks the population "
+                        "(6 points per parameter down to N / 25, at least 5) so that about 25 "
+                        "generations fit")
     p.add_argument("--max-saturation", type=float, default=0.05,
                    help="largest saturation fraction allowed in any run (default 0.05)")
     protocol_args(p)
