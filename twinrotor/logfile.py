@@ -55,7 +55,7 @@ import numpy as np
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["Signals", "read_signals", "parse_columns", "split_unit", "UNITS", "KIND_UNITS",
-           "DEFAULT_ROWS", "MS_STEPS", "SUFFIXES"]
+           "DEFAULT_ROWS", "MS_STEPS", "SUFFIXES", "is_number"]
 
 #: ``{unit: (quantity, factor to SI, SI unit)}`` of the units honoured (synonyms included).
 UNITS = {
@@ -204,7 +204,7 @@ def read_signals(path, columns=None, rows=None, need=(), optional=(), aliases=No
         table = [(n, u, values) for (n, u), (_, values) in zip(rows, raw)]
     else:
         table = [split_unit(str(c)) + (values,) for c, values in raw]
-        if table and all(_is_number(n) for n, _, _ in table):
+        if table and all(is_number(n) for n, _, _ in table):
             raise TwinrotorInputError(f"{where}: no header line: the first line must name the "
                                       f"columns ({', '.join(need) or 'the signals'})")
     by_name = {}
@@ -413,7 +413,8 @@ def _listing(table):
     return ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
 
 
-def _is_number(text):
+def is_number(text) -> bool:
+    """Whether ``text`` reads as a number (a data row's cell, not a header's name)."""
     try:
         float(text)
     except ValueError:

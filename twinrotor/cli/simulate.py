@@ -232,7 +232,9 @@ def _load_disturbance_file(path, n=None):
                                       f"{n:,} rows of {max(2, len(cells))} cells hold "
                                       f"({_CSV_CELL} characters each at most); expected "
                                       f"duration / dt = {n} rows")
-        if all(_is_number(c) for c in cells):
+        from twinrotor.logfile import is_number
+
+        if all(is_number(c) for c in cells):
             return np.loadtxt(path, delimiter=",", ndmin=1, comments="#")
         import pandas as pd
 
@@ -266,14 +268,6 @@ _CSV_CELL = 40
 
 #: Characters of the comment lines (``#``) at the head of a CSV at most (simulate --out's provenance).
 _CSV_COMMENTS = 1 << 20
-
-
-def _is_number(text):
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _result_json(tr):
