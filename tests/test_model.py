@@ -18,20 +18,9 @@ import pytest
 from twinrotor.model import PARAM_NAMES, Plant, derive_dynamics, energy, manipulator_terms, rk4_step
 from twinrotor.model.plant import hover_voltages
 
+from reference import typed_eqs_7_8  # the paper's eqs (7)-(8), typed independently
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def typed_eqs_7_8(x, u, d, P):
-    """Equations (7)-(8) of the paper, typed independently, with d added to the generalised forces."""
-    th, ps, thd, psd = x
-    m, l, g = P.m_h, P.l_cm, P.g
-    delta = m * l**2 * psd**2 * math.sin(th) * math.cos(th)
-    beta = m * g * l * math.cos(th)
-    gamma = 2 * m * l**2 * math.sin(th) * math.cos(th) * thd * psd
-    thdd = (P.K_pp * u[0] + P.K_py * u[1] + d[0] - P.D_p * thd - delta - beta) / (P.J_p + m * l**2)
-    psdd = (P.K_yp * u[0] + P.K_yy * u[1] + d[1] - P.D_y * psd + gamma) / (
-        P.J_y + m * l**2 * math.cos(th) ** 2)
-    return np.array([thd, psd, thdd, psdd])
 
 
 def _random_plant(rng):
