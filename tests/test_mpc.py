@@ -314,3 +314,62 @@ def test_hold_step_equals_the_whole_step_between_the_samples():
         assert 10 * hold.n_instructions() < full.n_instructions()
     pid = closed_loop("pid-afc", cfg)
     assert pid.sample_flag is None and pid.step_hold is None and pid.multirate() is None
+
+
+def test_shortcut_step_equals_the_whole_step_where_no_limit_is_active():
+    """Where the unconstrained solution is within the voltage limits with every soft row in its
+    range it is the QP's minimiser, and the step built with that condition the constant 1
+    (StepContext.shortcut) computes no iteration: along 1 s of a 15 deg pitch step under the
+    pulse disturbance in the CasADi VM, at every MPC sample where the whole step logs
+    mpc_unconstrained = 1 the shortcut step's next state and log equal the whole step's bit for
+    bit and its second output says 1, where it logs 0 the shortcut's says 0 (both occur: the
+    pitch's soft limit at 17 deg is active on the way up). The solution it takes is the minimiser: at a small
+    error the command equals the typed MPC's unconstrained first move (its KKT system, 1e-9 V).
+    The compiled loop (lanes) runs the shortcut build where every lane's condition is 1 and
+    the whole step elsewhere, counted per group, with the same final states as the VM."""
+    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 1.0,
+                                   "sim.ref_pitch": math.radians(15.0),
+                                   "mpc.theta_limit": math.radians(17.0)})
+    cl = closed_loop("mpc", cfg)
+    P = cl.vector(cfg)
+    z = np.array(cl.init(P)).ravel()
+    w = np.zeros(cl.n_ext)
+    i = cl.shortcut_index
+    seen = {0.0: 0, 1.0: 0}
+    for k in range(cfg.n_steps):
+        z_next, log = (np.array(v).ravel() for v in cl.step(z, w, P))
+        if float(cl.sample_flag(z, P)):
+            z_s, log_s = (np.array(v).ravel() for v in cl.step_shortcut(z, w, P))
+            z_2, flag = (np.array(v).ravel() for v in cl.step_shortcut_without_log(z, w, P))
+            assert flag[0] == log[i] == log_s[i]
+            seen[float(log[i])] += 1
+            if log[i] == 1.0:
+                np.testing.assert_array_equal(z_s.view(np.uint64), z_next.view(np.uint64))
+                np.testing.assert_array_equal(log_s.view(np.uint64), log.view(np.uint64))
+                np.testing.assert_array_equal(z_2.view(np.uint64), z_next.view(np.uint64))
+        else:
+            assert log[i] == 0.0
+        z = z_next
+    assert seen[0.0] >= 1 and seen[1.0] >= 20, seen
+    assert 10 * cl.step_shortcut_without_log.n_instructions() < cl.step_without_log.n_instructions()
+    # the minimiser: the typed MPC's first move on the exact state at a small error
+    lcfg = Config().with_overrides(_LOOP)
+    _, _, K = _typed_mpc(lcfg)
+    y, r = np.array([0.01, -0.02, 0.003, 0.0]), np.zeros(2)
+    v_step, _, wint = _step_solution(lcfg, y, r)
+    assert wint["mpc_unconstrained"] == 1.0 and wint["mpc_residual"] == 0.0
+    xa = np.array([y[0], y[1], y[2], y[3], 0.0, 0.0])
+    np.testing.assert_allclose(v_step[:2], K @ xa, rtol=0, atol=1e-9)
+    # the compiled loop's choice per group of lanes
+    from twinrotor.codegen.loop import compiled_loop
+
+    loop = compiled_loop(cl)
+    rows = np.array([cl.vector(cfg.with_overrides({"disturbance.seed": s})) for s in range(3)])
+    loop.step_counts()
+    Z = loop.run(rows, 1)
+    counts = loop.step_counts()
+    samples = cfg.n_steps // 20
+    assert counts["shortcut"] >= 1 and counts["whole"] >= 1
+    assert counts["shortcut"] + counts["whole"] == samples * -(-len(rows) // getattr(loop, "lanes", 1))
+    for j in range(len(rows)):
+        np.testing.assert_allclose(Z[j], cl.run(rows[j])[0].ravel(), rtol=1e-12, atol=1e-12)

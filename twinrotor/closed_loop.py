@@ -364,7 +364,22 @@ class ClosedLoop:
             return None
         return self._controller(analysis=False, phase=0)[0]
 
-    @functools.lru_cache(maxsize=3)
+    @functools.cached_property
+    def controller_shortcut(self) -> ca.Function | None:
+        """:attr:`controller` built with every condition of :meth:`StepContext.shortcut` the
+        constant 1: the step of the samples where the conditions hold, which computes there what
+        the whole step computes with less work; None for a scheme without them, or without
+        :attr:`controller_hold` (the conditions are evaluated only at a multirate scheme's
+        samples)."""
+        names = self._controller(analysis=False)[2]
+        if self.controller_hold is None or not names:
+            return None
+        if len(names) > 1:
+            raise TwinrotorInputError(f"{self._where()}: one shortcut() condition per step, got "
+                                      f"{len(names)} ({', '.join(names)}): combine them")
+        return self._controller(analysis=False, phase=1)[0]
+
+    @functools.lru_cache(maxsize=4)
     def _controller(self, analysis, phase=None):
         sc = self.scheme
         c = ca.SX.sym("c", len(self.c))
@@ -400,7 +415,7 @@ class ClosedLoop:
         ins = [c, y, r, tau, sat, k, P, j, a_now, t_now, u_prev, r_rate]
         names = ["c", "y", "r", "tau_meas", "sat", "k", "P", "substep", "alpha_now", "tau_now",
                  "u_prev", "r_rate"]
-        fname = "ctrl_" + c_identifier(sc.name) + ("_hold" if phase == 0 else "")
+        fname = "ctrl_" + c_identifier(sc.name) + {0: "_hold", 1: "_shortcut"}.get(phase, "")
         if not analysis:
             flag = None
             if ctx.flags:
@@ -409,7 +424,8 @@ class ClosedLoop:
                                        ["k", "P"], ["flag"])
                 except RuntimeError:  # a flag of more than k and P (free variables)
                     flag = None
-            return ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]), flag
+            return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]), flag,
+                    tuple(n for n, _ in ctx.shortcuts))
         h = ca.vertcat(*[s for _, s, _ in ctx.holds]) if ctx.holds else ca.SX(0, 1)
         hexpr = ca.vertcat(*[e for _, _, e in ctx.holds]) if ctx.holds else ca.SX(0, 1)
         f = ca.Function(fname + "_lin", ins + [h], [c_next, u, w], names + ["h"],
@@ -668,6 +684,46 @@ class ClosedLoop:
         """``cl_step_<scheme>_hold(z, w_ext, P) -> (z_next, log)``: :attr:`step` where
         :attr:`sample_flag` is 0 (:attr:`controller_hold` in the loop); None without one."""
         return None if self.controller_hold is None else self._step(self.controller_hold, "_hold")
+
+    @functools.cached_property
+    def step_shortcut(self) -> ca.Function | None:
+        """``cl_step_<scheme>_shortcut(z, w_ext, P) -> (z_next, log)``: :attr:`step` built with the
+        scheme's :meth:`~twinrotor.controllers.base.StepContext.shortcut` condition the constant 1
+        (:attr:`controller_shortcut` in the loop): where the condition, which its log holds at
+        :attr:`shortcut_index`, is 1, it computes what :attr:`step` computes; None without one."""
+        return None if self.controller_shortcut is None else self._step(self.controller_shortcut,
+                                                                     "_shortcut")
+
+    @functools.cached_property
+    def shortcut_index(self) -> int | None:
+        """The row of the log that holds the scheme's shortcut() condition; None without one."""
+        names = self._controller(analysis=False)[2]
+        return None if self.controller_shortcut is None else self.log_names.index(names[0])
+
+    @functools.cached_property
+    def step_shortcut_without_log(self) -> ca.Function | None:
+        """``cl_shortcut_step(z, w_ext, P) -> (z_next, shortcut)``: :attr:`step_shortcut`'s next state
+        and its shortcut() condition (1: z_next is :attr:`step`'s, else run :attr:`step`)."""
+        if self.step_shortcut is None:
+            return None
+        z, w = ca.SX.sym("z", len(self.z)), ca.SX.sym("w_ext", self.n_ext)
+        P = ca.SX.sym("P", len(self.P))
+        z_next, log = self.step_shortcut(z, w, P)
+        out = ca.cse(ca.vertcat(z_next, log[self.shortcut_index]))
+        return ca.Function("cl_shortcut_step", [z, w, P], [out[:-1], out[-1]],
+                           ["z", "w_ext", "P"], ["z_next", "shortcut"])
+
+    def shortcut_path(self, log: bool = False):
+        """:attr:`step_shortcut` (``log``) or :attr:`step_shortcut_without_log` for the compiled
+        loops, which run it first at a multirate scheme's samples and the whole step only where
+        its condition is 0 (in any lane of a group), when it costs at most half the operations
+        of the whole step; else None."""
+        fast = self.step_shortcut if log else self.step_shortcut_without_log
+        full = self.step if log else self.step_without_log
+        if self.multirate(log) is None or fast is None \
+                or 2 * fast.n_instructions() > full.n_instructions():
+            return None
+        return fast
 
     def _step(self, controller, suffix):
         L, Z = self.P, self.z

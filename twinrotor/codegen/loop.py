@@ -51,6 +51,20 @@ static int tr_take(tr_job* job) {
 }
 """
 
+#: The steps each build ran, summed over the threads (inserted as ``{counts}``): 0 the hold, 1
+#: the shortcut() build, 2 the whole step; per call of cl_step in the scalar driver, per group of
+#: lanes in the lanes' (:attr:`CompiledLoop.step_counts` reads and resets them).
+_COUNTS = r"""static long tr_counts[3];
+
+static void tr_count_add(const long* c) {
+  for (int i = 0; i < 3; ++i) __atomic_fetch_add(&tr_counts[i], c[i], __ATOMIC_RELAXED);
+}
+
+void tr_step_counts(long* out) {
+  for (int i = 0; i < 3; ++i) out[i] = __atomic_exchange_n(&tr_counts[i], 0, __ATOMIC_RELAXED);
+}
+"""
+
 _DRIVER = r"""
 /* twinrotor batch driver: runs cl_step over the samples of each scenario. */
 #include <pthread.h>
@@ -63,8 +77,10 @@ _DRIVER = r"""
 #define TR_I_NSTEPS {i_nsteps}
 #define TR_G 1
 #define TR_HOLD {hold}  /* 1: cl_hold between the samples where cl_flag is 1 (a multirate scheme) */
+#define TR_SHORTCUT {shortcut}  /* 1: cl_shortcut_step first at the samples, cl_step where its shortcut is 0 */
 
 {take}
+{counts}
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
 static void* tr_worker(void* vjob) {{
@@ -81,6 +97,12 @@ static void* tr_worker(void* vjob) {{
   na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
   double flag;
 #endif
+#if TR_SHORTCUT
+  cl_shortcut_step_work(&na2, &nr2, &ni2, &nw2);
+  na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+  double exact;
+#endif
+  long cnt[3] = {{0, 0, 0}};
   const double** arg = malloc(sizeof(double*) * na);
   double** res = malloc(sizeof(double*) * nr);
   casadi_int* iw = malloc(sizeof(casadi_int) * (ni + 1));
@@ -91,6 +113,9 @@ static void* tr_worker(void* vjob) {{
   int mem_i = cl_init_checkout(), mem_s = cl_step_checkout();
 #if TR_HOLD
   int mem_h = cl_hold_checkout(), mem_f = cl_flag_checkout();
+#endif
+#if TR_SHORTCUT
+  int mem_x = cl_shortcut_step_checkout();
 #endif
   while (tr_take(job)) {{
     long s = job->lo;
@@ -105,11 +130,26 @@ static void* tr_worker(void* vjob) {{
       arg[0] = cur; arg[1] = P; res[0] = &flag;
       if (cl_flag(arg, res, iw, w, mem_f)) {{ job->status = 3; break; }}
       arg[1] = wext; arg[2] = P; res[0] = nxt;
+#if TR_SHORTCUT
+      int v = 0;
+      if (flag == 0.) {{
+        if (cl_hold(arg, res, iw, w, mem_h)) {{ job->status = 3; break; }}
+      }} else {{
+        res[1] = &exact;
+        if (cl_shortcut_step(arg, res, iw, w, mem_x)) {{ job->status = 3; break; }}
+        v = exact != 0. ? 1 : 2;
+        if (v == 2 && cl_step(arg, res, iw, w, mem_s)) {{ job->status = 3; break; }}
+      }}
+      ++cnt[v];
+#else
       if ((flag != 0. ? cl_step(arg, res, iw, w, mem_s) : cl_hold(arg, res, iw, w, mem_h))) {{
         job->status = 3; break; }}
+      ++cnt[flag != 0. ? 2 : 0];
+#endif
 #else
       arg[0] = cur; res[0] = nxt;
       if (cl_step(arg, res, iw, w, mem_s)) {{ job->status = 3; break; }}
+      ++cnt[2];
 #endif
       tmp = cur; cur = nxt; nxt = tmp;
     }}
@@ -120,6 +160,10 @@ static void* tr_worker(void* vjob) {{
 #if TR_HOLD
   cl_hold_release(mem_h); cl_flag_release(mem_f);
 #endif
+#if TR_SHORTCUT
+  cl_shortcut_step_release(mem_x);
+#endif
+  tr_count_add(cnt);
 done:
   free(arg); free(res); free(iw); free(w);
   return NULL;
@@ -176,10 +220,13 @@ _LANE_DRIVER = r"""
 #define TR_L {lanes}
 #define TR_G TR_L
 #define TR_HOLD {hold}  /* 1: tr_hold_lanes at the samples where tr_flag_lanes is 0 in every lane */
+#define TR_SHORTCUT {shortcut}  /* 1: tr_shortcut_step_lanes first at the samples, tr_step_lanes where its
+                             shortcut is 0 in any lane */
 
 {tables}
 {step}
 {take}
+{counts}
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
 static void* tr_worker(void* vjob) {{
@@ -196,6 +243,7 @@ static void* tr_worker(void* vjob) {{
   double *Pl = buf, *za = Pl + TR_NP * TR_L, *zb = za + TR_NZ * TR_L, *wx = zb + TR_NZ * TR_L;
   double *z0 = wx + 2 * TR_L;
   memset(wx, 0, sizeof(double) * 2 * TR_L);
+  long cnt[3] = {{0, 0, 0}};
   int mem_i = cl_init_checkout();
   while (tr_take(job)) {{
     long s0 = job->lo, n_l[TR_L], nmax = 0;
@@ -215,12 +263,24 @@ static void* tr_worker(void* vjob) {{
     for (long k = 0; k < nmax; ++k) {{
 #if TR_HOLD
       double fl[TR_L], any = 0.;
+      int v = 2;
       tr_flag_lanes(cur, Pl, fl);
       for (int l = 0; l < TR_L; ++l) any += fl[l] != 0.;
-      if (any != 0.) tr_step_lanes(cur, wx, Pl, nxt);
-      else tr_hold_lanes(cur, wx, Pl, nxt);
+      if (any == 0.) v = 0;
+#if TR_SHORTCUT
+      else {{
+        double all = 0.;
+        tr_shortcut_step_lanes(cur, wx, Pl, nxt, fl);
+        for (int l = 0; l < TR_L; ++l) all += fl[l] != 0.;
+        if (all == TR_L) v = 1;
+      }}
+#endif
+      if (v == 0) tr_hold_lanes(cur, wx, Pl, nxt);
+      else if (v == 2) tr_step_lanes(cur, wx, Pl, nxt);
+      ++cnt[v];
 #else
       tr_step_lanes(cur, wx, Pl, nxt);
+      ++cnt[2];
 #endif
       tmp = cur; cur = nxt; nxt = tmp;
       for (int l = 0; l < TR_L; ++l)  /* a lane whose run ends here: its final state out */
@@ -230,6 +290,7 @@ static void* tr_worker(void* vjob) {{
   }}
 release:
   cl_init_release(mem_i);
+  tr_count_add(cnt);
 done:
   free(arg); free(res); free(iw); free(w); free(buf);
   return NULL;
@@ -253,22 +314,30 @@ def loop_sources(loop: ClosedLoop, lanes: int | None = None,
     CasADi's C, one scenario per call. The driver file says which (``TR_L`` is defined for lanes).
     """
     fmt = {"nz": len(loop.z), "np_": len(loop.P), "i_nsteps": loop.P.index("sim.n_steps"),
-           "take": _TAKE}
-    # a multirate scheme: the step of its own samples, and the hold between them
+           "take": _TAKE, "counts": _COUNTS}
+    # a multirate scheme: the step of its own samples, and the hold between them; and the step
+    # of the samples where the scheme's shortcut() conditions hold
     hold = loop.multirate(log=False)
+    exact = loop.shortcut_path(log=False) if hold else None
     step = (lane_step_source(loop.step_without_log, "tr_step_lanes", lanes, vector_trig) if lanes
             else None)
     if step is None:
-        files = generate_c([loop.init, loop.step_without_log, *(hold or ())], "twinrotor_loop")
-        files["tr_driver.c"] = (_DRIVER + _RUN).format(**fmt, hold=int(hold is not None))
+        files = generate_c([loop.init, loop.step_without_log, *(hold or ()),
+                            *([exact] if exact else [])], "twinrotor_loop")
+        files["tr_driver.c"] = (_DRIVER + _RUN).format(**fmt, hold=int(hold is not None),
+                                                       shortcut=int(exact is not None))
         return files
     if hold is not None:
         parts = (lane_step_source(hold[0], "tr_hold_lanes", lanes, vector_trig),
                  lane_step_source(hold[1], "tr_flag_lanes", lanes, vector_trig))
         hold = None if None in parts else parts
+    if exact is not None:
+        exact = None if hold is None else lane_step_source(exact, "tr_shortcut_step_lanes", lanes,
+                                                            vector_trig)
     files = generate_c([loop.init], "twinrotor_loop")
     files["tr_driver.c"] = (_LANE_DRIVER + _RUN).format(
-        **fmt, lanes=lanes, step=step + "".join(hold or ()), hold=int(hold is not None),
+        **fmt, lanes=lanes, step=step + "".join(hold or ()) + (exact or ""),
+        hold=int(hold is not None), shortcut=int(exact is not None),
         tables=(VECTOR_TRIG if vector_trig else "") + table_definitions(loop.step_without_log))
     return files
 
@@ -299,6 +368,15 @@ class CompiledLoop:
             if status:
                 raise RuntimeError(f"the compiled loop failed (status {status})")
         return Z
+
+    def step_counts(self) -> dict:
+        """The steps each build ran since the last call (and resets them): ``hold`` (between a
+        multirate scheme's samples), ``shortcut`` (the build of its
+        :meth:`~twinrotor.controllers.base.StepContext.shortcut` conditions) and ``whole``; counted
+        per group of lanes (one scenario each in the scalar driver)."""
+        out = (ctypes.c_long * 3)()
+        self._lib.tr_step_counts(out)
+        return dict(zip(("hold", "shortcut", "whole"), (int(v) for v in out)))
 
 
 class VMLoop:

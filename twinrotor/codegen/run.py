@@ -59,6 +59,9 @@ _DRIVER = r"""
 #define TR_NEXT {n_ext}
 #define TR_NLOG {n_log}
 #define TR_HOLD {hold}  /* 1: {step}_hold at the samples where cl_flag is 0 (a multirate scheme) */
+#define TR_SHORTCUT {shortcut}  /* 1: {step}_shortcut first at the samples, {step} where its log's row
+                             TR_SHORTCUT_I (its shortcut() condition) is 0 */
+#define TR_SHORTCUT_I {shortcut_i}
 
 static casadi_int tr_max(casadi_int a, casadi_int b) {{ return a > b ? a : b; }}
 
@@ -74,6 +77,10 @@ static int tr_alloc(tr_work* m) {{
   {step}_hold_work(&na2, &nr2, &ni2, &nw2);
   na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
   cl_flag_work(&na2, &nr2, &ni2, &nw2);
+  na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
+#endif
+#if TR_SHORTCUT
+  {step}_shortcut_work(&na2, &nr2, &ni2, &nw2);
   na = tr_max(na, na2); nr = tr_max(nr, nr2); ni = tr_max(ni, ni2); nw = tr_max(nw, nw2);
 #endif
   m->arg = malloc(sizeof(double*) * na);
@@ -114,6 +121,9 @@ int tr_run(const double* P, double* z, long n, const double* W, long ldw, double
     int mem_h = {step}_hold_checkout(), mem_f = cl_flag_checkout();
     double flag;
 #endif
+#if TR_SHORTCUT
+    int mem_x = {step}_shortcut_checkout();
+#endif
     memset(wk, 0, sizeof(wk));
     for (long k = 0; k < n; ++k) {{
       if (W) for (int j = 0; j < TR_NEXT; ++j) wk[j] = W[j * ldw + k];
@@ -122,7 +132,14 @@ int tr_run(const double* P, double* z, long n, const double* W, long ldw, double
       if (cl_flag(m.arg, m.res, m.iw, m.w, mem_f)) {{ status = 3; break; }}
 #endif
       m.arg[0] = cur; m.arg[1] = wk; m.arg[2] = P; m.res[0] = nxt; m.res[1] = lk;
-#if TR_HOLD
+#if TR_SHORTCUT
+      if (flag == 0.) {{
+        if ({step}_hold(m.arg, m.res, m.iw, m.w, mem_h)) {{ status = 3; break; }}
+      }} else {{
+        if ({step}_shortcut(m.arg, m.res, m.iw, m.w, mem_x)) {{ status = 3; break; }}
+        if (lk[TR_SHORTCUT_I] == 0. && {step}(m.arg, m.res, m.iw, m.w, mem)) {{ status = 3; break; }}
+      }}
+#elif TR_HOLD
       if ((flag != 0. ? {step}(m.arg, m.res, m.iw, m.w, mem)
                       : {step}_hold(m.arg, m.res, m.iw, m.w, mem_h))) {{ status = 3; break; }}
 #else
@@ -134,6 +151,9 @@ int tr_run(const double* P, double* z, long n, const double* W, long ldw, double
     {step}_release(mem);
 #if TR_HOLD
     {step}_hold_release(mem_h); cl_flag_release(mem_f);
+#endif
+#if TR_SHORTCUT
+    {step}_shortcut_release(mem_x);
 #endif
     if (cur != z) memcpy(z, cur, sizeof(double) * TR_NZ);
   }}
@@ -152,10 +172,12 @@ def run_sources(loop: ClosedLoop) -> dict[str, str]:
     """``{filename: text}`` of the generated C of ``cl_init`` and the logged step, its header and
     the driver (:data:`_DRIVER`), for one closed loop."""
     hold = loop.multirate(log=True) or ()
-    files = generate_c([loop.init, loop.step, *hold], "twinrotor_run")
+    exact = loop.shortcut_path(log=True) if hold else None
+    files = generate_c([loop.init, loop.step, *hold, *([exact] if exact else [])], "twinrotor_run")
     files["tr_run_driver.c"] = _DRIVER.format(
         step=loop.step.name(), nz=len(loop.z), np_=len(loop.P), n_ext=loop.n_ext,
-        n_log=len(loop.log_names), hold=int(bool(hold)))
+        n_log=len(loop.log_names), hold=int(bool(hold)), shortcut=int(exact is not None),
+        shortcut_i=loop.shortcut_index if exact is not None else -1)
     return files
 
 

@@ -322,8 +322,11 @@ class StepContext(_Base):
                  frozen=(), analysis=False, alpha_now=None, tau_now=None, substep=None,
                  n_substeps: int = 1, u_prev=None, r_rate=None, phase=None):
         super().__init__(scheme_name, P, P_layout, build, state_names)
-        self.phase = phase  # None: every() symbolic; 0: the step of a sample where it is 0
+        # None: every() and shortcut() symbolic; 0: the step of a sample where every() is 0;
+        # 1: the step where every shortcut() condition is 1
+        self.phase = phase
         self.flags = []  # the expressions of every() in this step
+        self.shortcuts = []  # (internal signal, condition) of shortcut() in this step
         self.y, self.r, self.tau_meas, self.sat, self.k = y, r, tau_meas, sat, k
         r_rate = ca.SX.zeros(4) if r_rate is None else r_rate
         self.r_dot, self.r_ddot = r_rate[0:2], r_rate[2:4]
@@ -387,6 +390,19 @@ class StepContext(_Base):
         flag = self.k - m * ca.floor(self.k / m) < 0.5  # k mod m, exact for whole k and m
         self.flags.append(flag)
         return ca.SX(0) if self.phase == 0 else flag
+
+    def shortcut(self, cond, name: str):
+        """``cond`` (1 or 0), logged as the declared internal signal ``name``: the scheme's
+        promise that where ``cond`` is 1 its step computes what the step built with ``cond`` the
+        constant 1 computes, which the scheme keeps by selecting with it, ``ca.if_else(cond,
+        cheap, whole)`` (the MPC: the unconstrained solution where no limit is active, the
+        iterations elsewhere). The compiled loops evaluate the conditions at the samples of
+        :meth:`every` and run the build with them 1 for a group of lanes where they are 1 in
+        every lane (:attr:`twinrotor.closed_loop.ClosedLoop.step_shortcut`); the result is the same
+        bit for bit, the work is the cheap branch's."""
+        self.log(name, cond)
+        self.shortcuts.append((name, cond))
+        return ca.SX(1) if self.phase == 1 else cond
 
     def update_at(self, flag, name: str, value) -> None:
         """Set the next value of state ``name`` where ``flag`` is 1; keep it elsewhere."""

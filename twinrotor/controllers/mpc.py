@@ -188,9 +188,10 @@ class MPCDesign:
         w - inv_L grad(w) = Mw w - inv_L (Fw x + 2 rho Svw' Sx x) + 2 rho inv_L Svw' clip(z).
     P : ndarray
         The terminal weight (the discrete Riccati solution).
-    Fx, Kx, Sxx : ndarray
-        F, -H^-1 F (scaled: Kw) and Sx in the fixed layout of the step's state
-        (the plant's states, the past command, the integrals).
+    Fx, Kx, Sxx, Szx : ndarray
+        F, -H^-1 F (scaled: Kw), Sx and Sx + Svw Kw (the soft rows under the unconstrained
+        solution) in the fixed layout of the step's state (the plant's states, the past command,
+        the integrals).
     """
 
     def __init__(self, **kw):
@@ -295,7 +296,7 @@ def _design(model, N, moves, q, r, rho):
                      K_unc=K_unc, Sx=Sx, Sv=Sv, inv_L=1.0 / L, P=P, points=points,
                      rate_points=rate_points, D=Dg[None, :], Hw=Hw, Fw=Fw, Kw=Kw, Svw=Svw,
                      Mw=Mw, Fx=embed(Fw, names, _AUG), Kx=embed(Kw, names, _AUG),
-                     Sxx=embed(Sx, names, _AUG))
+                     Sxx=embed(Sx, names, _AUG), Szx=embed(Sx + Svw @ Kw, names, _AUG))
 
 
 def _scalar(name, config):
@@ -339,6 +340,8 @@ _DERIVED = tuple(
                    "MPC design: soft rows' state map")
     + matrix_derived("mpc", "Svw", (_NZ, _NV), lambda c: _rows_matrix(c, "Svw"),
                      "MPC design: soft rows' move map")
+    + matrix_derived("mpc", "Sz", (_NZ, _NX), lambda c: _rows_matrix(c, "Szx"),
+                     "MPC design: soft rows' state map under the unconstrained solution")
     + (Derived("mpc.inv_L", "-", "step of the projected gradient",
                functools.partial(_scalar, "inv_L")),
        Derived("mpc.integrals", "-", "1 where the design has the integral states (mpc.q_int_* "
@@ -377,21 +380,26 @@ class MPC(Scheme):
                  Signal("mpc_converged", "-", "1 when the residual is below mpc.tol, else 0 "
                         "(the last iterate is used; between the samples: the last solve's)"),
                  Signal("mpc_sample", "-", "1 at the MPC's samples, 0 where the command is held"),
+                 Signal("mpc_unconstrained", "-", "1 where no limit is active at the solution "
+                        "(the unconstrained solution, within the voltage limits and every soft "
+                        "row within its range: the QP's minimiser, used exactly without "
+                        "iterations), else 0 (and 0 between the samples)"),
                  *axis_signals("d_hat", "N m", "Kalman filter's disturbance torque estimate "
                                "(between the samples: the last one's)"))
 
     def generated_size(self, build):
         """The step's operations from its build options: with n = 2 ``mpc.moves`` variables and
         nz = ``mpc.horizon`` + 2 :data:`N_RATE_POINTS` soft rows, the set-up (the filter, the
-        steady state, the warm starts and their costs, the gradient's constant) about
-        500 + 85 n + 5 n^2 + 46 nz + 6 nz n, and each of the ``mpc.iterations``
+        steady state, the warm starts and their costs, the gradient's constant, the test of the
+        unconstrained solution) about 500 + 85 n + 5 n^2 + 70 nz + 6 nz n, and each of the
+        ``mpc.iterations``
         projected-gradient steps (Mw w + c + Bt clip(z), z = z0 + Sv w and the projection)
         1 + 5 n + 2 n^2 + 2 nz + 4 nz n (fitted to the built step's count on the rig for
         n = 2 .. 12 and horizons of 10 .. 60; 5 % added)."""
         n = 2 * int(build.get("mpc.moves", 4))
         nz = int(build.get("mpc.horizon", 30)) + 2 * N_RATE_POINTS
         it = int(build.get("mpc.iterations", 15))
-        setup = math.ceil(1.05 * (500 + 85 * n + 5 * n * n + 46 * nz + 6 * nz * n))
+        setup = math.ceil(1.05 * (500 + 85 * n + 5 * n * n + 70 * nz + 6 * nz * n))
         per = math.ceil(1.05 * (1 + 5 * n + 2 * n * n + 2 * nz + 4 * nz * n))
         return (Size(setup, driver="mpc.horizon"), Size(it * per, driver="mpc.iterations"))
 
@@ -517,7 +525,13 @@ class MPC(Scheme):
         v_prev = ca.vertcat(*[ctx.state(f"v{j}_{ax}") for j in range(Nu)
                               for ax in ("theta", "psi")])
         shifted = ca.vertcat(v_prev[2:], v_prev[n - 2:]) if Nu > 1 else v_prev
-        w_a, w_b = clip(ca.mtimes(K_unc, xa)), clip(shifted / D)
+        # the unconstrained solution within the voltage limits with every soft row within its
+        # range is the QP's minimiser: the command is it, exactly, and no iteration runs
+        w_unc = ca.mtimes(K_unc, xa)
+        z_unc = ca.mtimes(matrix("Sz", None, _NX, rows=True, state=True), xa)
+        free = ctx.shortcut(ca.logic_and(slow, ca.mmax(ca.vertcat(
+            lo - w_unc, w_unc - hi, z_lo - z_unc, z_unc - z_hi)) <= 0), "mpc_unconstrained")
+        w_a, w_b = clip(w_unc), clip(shifted / D)
         z_a, z_b = z0 + ca.mtimes(Sv, w_a), z0 + ca.mtimes(Sv, w_b)
         first = cost(w_a, z_a) <= cost(w_b, z_b)
         w, z_y = ca.if_else(first, w_a, w_b), ca.if_else(first, z_a, z_b)
@@ -531,8 +545,8 @@ class MPC(Scheme):
             w, t = w_new, t_new
         # the fixed-point residual of the last projected-gradient step, in volts: how far the
         # step moved its point (0 at the solution); w is the step's result
-        residual = ca.mmax(ca.fabs(D * (w - y_last)))
-        v = D * w
+        residual = ca.if_else(free, 0, ca.mmax(ca.fabs(D * (w - y_last))))
+        v = D * ca.if_else(free, w_unc, w)
         converged = ca.if_else(residual <= p("mpc.tol"), 1, 0)
         # logged: this sample's solve, or between the samples the last one's (so that the step
         # between the samples computes no solve, logged or not)
