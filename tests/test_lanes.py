@@ -2,6 +2,7 @@
 and CasADi's own C, and the hand-written C reference loop of the benchmark."""
 
 import ctypes
+import re
 
 import casadi as ca
 import numpy as np
@@ -122,3 +123,24 @@ def test_handwritten_c_and_python_loops_equal_the_symbolic_loop(name, learn):
         if s == 0:
             np.testing.assert_allclose(python_loop(c, learn=learn), z, rtol=0, atol=1e-10)
             np.testing.assert_allclose(numpy_loop(c, learn=learn), z, rtol=0, atol=1e-10)
+
+
+def test_passthrough_rows_are_the_rows_a_function_copies():
+    """`passthrough_rows` names the rows of the first output that are the same row of the first
+    input unchanged (typed here: rows 0 and 2 copied, row 1 changed, row 3 the input's row 2,
+    not its own), and the lanes' hold of the MPC (its held moves and filter) leaves exactly
+    those rows of its step unwritten: its C text writes every other row of out0 and none of
+    them."""
+    from twinrotor.codegen.lanes import passthrough_rows
+
+    z, p = ca.SX.sym("z", 4), ca.SX.sym("p")
+    f = ca.Function("f", [z, p], [ca.vertcat(z[0], z[1] + p, z[2], z[2])])
+    assert passthrough_rows(f) == (0, 2)
+    cl = closed_loop("mpc", Config().with_overrides(_SMALL["mpc"]))
+    hold = cl.multirate()[0]
+    rows = passthrough_rows(hold)
+    names = [cl.z.names[i] for i in rows]
+    assert "c.v0_theta" in names and "x.theta" not in names
+    src = lane_step_source(hold, "h", 8, False, rows)
+    written = {int(m) for m in re.findall(r"out0\[(\d+)\*L\+l\]=", src)}
+    assert written == set(range(len(cl.z))) - set(rows)

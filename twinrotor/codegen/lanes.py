@@ -168,13 +168,26 @@ def _isa_for(want, error):
     return (want, flags + tune, lanes)
 
 
+def passthrough_rows(f: ca.Function) -> tuple[int, ...]:
+    """The rows of ``f``'s first output that are the same row of its first input, unchanged (a
+    state a step holds)."""
+    ins = [ca.SX.sym(f"i{j}", f.sparsity_in(j)) for j in range(f.n_in())]
+    out = f(*ins)
+    out = out[0] if isinstance(out, (list, tuple)) else out
+    n = min(out.numel(), ins[0].numel())
+    return tuple(i for i in range(n) if ca.is_equal(out[i], ins[0][i]))
+
+
 def lane_step_source(f: ca.Function, name: str, lanes: int,
-                     vector_trig: bool = False) -> str | None:
+                     vector_trig: bool = False, skip_rows=()) -> str | None:
     """C text of ``static void name(const double* in0, ..., double* out0, ...)`` computing ``f``
     (an SX Function, dense inputs and outputs) for ``lanes`` scenarios: every input and output is
-    an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know."""
+    an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know.
+    ``skip_rows``: rows of the first output left unwritten (:func:`passthrough_rows`: the caller
+    keeps them)."""
     if not f.is_a("SXFunction"):
         return None
+    skip_rows = frozenset(skip_rows)
     n = f.n_instructions()
     ops = [f.instruction_id(k) for k in range(n)]
     # every value written gets its own name (work slot and how many times it was written before),
@@ -223,7 +236,8 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
         if op == ca.OP_INPUT:
             put((f"{w[0]}=in{i[0]}[{i[1]}*L+l];", (), w))
         elif op == ca.OP_OUTPUT:
-            put((f"out{o[0]}[{o[1]}*L+l]={r[0]};", r, ()))
+            if not (o[0] == 0 and o[1] in skip_rows):
+                put((f"out{o[0]}[{o[1]}*L+l]={r[0]};", r, ()))
         elif op == ca.OP_CONST:
             put((f"{w[0]}={_const(f.instruction_constant(k))};", (), w))
         elif op in _BIN:

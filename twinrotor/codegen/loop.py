@@ -30,7 +30,8 @@ from twinrotor.components import c_identifier
 from twinrotor.cache import library_origin
 from twinrotor.codegen.build import BuildFailedWarning, build_shared, compiler
 from twinrotor.codegen.lanes import (
-    VECTOR_TRIG, isa_flags, lane_step_source, table_definitions, vector_trig_available,
+    VECTOR_TRIG, isa_flags, lane_step_source, passthrough_rows, table_definitions,
+    vector_trig_available,
 )
 from twinrotor.codegen.size import check_function, check_loop
 from twinrotor.codegen.sources import generate_c
@@ -222,6 +223,10 @@ _LANE_DRIVER = r"""
 #define TR_HOLD {hold}  /* 1: tr_hold_lanes at the samples where tr_flag_lanes is 0 in every lane */
 #define TR_SHORTCUT {shortcut}  /* 1: tr_shortcut_step_lanes first at the samples, tr_step_lanes where its
                              shortcut is 0 in any lane */
+/* the states tr_hold_lanes holds (and does not write): after any other step they are copied to
+   the buffer the next step writes, so that both buffers hold them */
+#define TR_NPASS {n_pass}
+static const int tr_pass[TR_NPASS + 1] = {{{passthrough}}};
 
 {tables}
 {step}
@@ -260,6 +265,7 @@ static void* tr_worker(void* vjob) {{
         memcpy(job->Z + (s0 + l) * TR_NZ, z0, sizeof(double) * TR_NZ);
     }}
     double *cur = za, *nxt = zb, *tmp;
+    memcpy(zb, za, sizeof(double) * TR_NZ * TR_L);
     for (long k = 0; k < nmax; ++k) {{
 #if TR_HOLD
       double fl[TR_L], any = 0.;
@@ -276,7 +282,11 @@ static void* tr_worker(void* vjob) {{
       }}
 #endif
       if (v == 0) tr_hold_lanes(cur, wx, Pl, nxt);
-      else if (v == 2) tr_step_lanes(cur, wx, Pl, nxt);
+      else {{
+        if (v == 2) tr_step_lanes(cur, wx, Pl, nxt);
+        for (int j = 0; j < TR_NPASS; ++j)
+          memcpy(cur + tr_pass[j] * TR_L, nxt + tr_pass[j] * TR_L, sizeof(double) * TR_L);
+      }}
       ++cnt[v];
 #else
       tr_step_lanes(cur, wx, Pl, nxt);
@@ -327,17 +337,21 @@ def loop_sources(loop: ClosedLoop, lanes: int | None = None,
         files["tr_driver.c"] = (_DRIVER + _RUN).format(**fmt, hold=int(hold is not None),
                                                        shortcut=int(exact is not None))
         return files
+    passing = ()
     if hold is not None:
-        parts = (lane_step_source(hold[0], "tr_hold_lanes", lanes, vector_trig),
+        passing = passthrough_rows(hold[0])
+        parts = (lane_step_source(hold[0], "tr_hold_lanes", lanes, vector_trig, passing),
                  lane_step_source(hold[1], "tr_flag_lanes", lanes, vector_trig))
         hold = None if None in parts else parts
+        passing = passing if hold is not None else ()
     if exact is not None:
         exact = None if hold is None else lane_step_source(exact, "tr_shortcut_step_lanes", lanes,
                                                             vector_trig)
     files = generate_c([loop.init], "twinrotor_loop")
     files["tr_driver.c"] = (_LANE_DRIVER + _RUN).format(
         **fmt, lanes=lanes, step=step + "".join(hold or ()) + (exact or ""),
-        hold=int(hold is not None), shortcut=int(exact is not None),
+        hold=int(hold is not None), shortcut=int(exact is not None), n_pass=len(passing),
+        passthrough=", ".join(map(str, passing)) or "0",
         tables=(VECTOR_TRIG if vector_trig else "") + table_definitions(loop.step_without_log))
     return files
 

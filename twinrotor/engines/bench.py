@@ -511,7 +511,8 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     # operations per second achieved on all cores, the machine's measured peak
     from twinrotor.engines.peak import machine_peak, operation_counts
 
-    ops = operation_counts(cl, base)
+    ops = operation_counts(cl, base, runs=loop.step_counts() if hasattr(loop, "step_counts")
+                           else None)
     res["operations_per_step"] = ops
     res["ops_per_second"] = ops["total"] * rates["c-all"]
     peak = machine_peak()
@@ -742,7 +743,10 @@ def format_table(results: list[dict]) -> str:
                          f"{ops['table']:,.0f} in {ops['lookups']:.0f} table lookups)"
                          + (f"; the step at {100 * ops['sample_fraction']:.1f} % of the samples "
                             f"{ops['step']['total']:,.0f}, the hold between them "
-                            f"{ops['hold']['total']:,.0f}" if "step" in ops else ""))
+                            f"{ops['hold']['total']:,.0f}" if "step" in ops else "")
+                         + (f"; the shortcut build ({ops['shortcut']['total']:,.0f}) sufficed at "
+                            f"{100 * ops['shortcut_fraction']:.1f} % of the samples (per group of "
+                            f"lanes)" if "shortcut" in ops else ""))
             pk = r.get("peak")
             line = f"  achieved on all cores: {r['ops_per_second'] / 1e9:,.1f} G operations/s"
             if pk:

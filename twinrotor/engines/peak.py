@@ -96,22 +96,36 @@ int tr_peak_fma(void) {
 """
 
 
-def operation_counts(loop, config=None) -> dict:
+def operation_counts(loop, config=None, runs=None) -> dict:
     """The operations of one step of ``loop`` (a :class:`~twinrotor.closed_loop.ClosedLoop`) as
     the lanes run it (module docstring): ``arithmetic``, ``compare_select``, ``trig`` (sin and
     cos calls), ``table`` (the lookups' operations), ``lookups`` and ``total``; for a multirate
     scheme also ``step`` and ``hold`` (each such a dict) and ``sample_fraction`` (the share of
-    samples that run the step, under ``config``'s parameters), the totals their average."""
+    samples that run the step, under ``config``'s parameters), the totals their average (the
+    sample flag's operations, at every sample, included). With a shortcut build
+    (:meth:`~twinrotor.closed_loop.ClosedLoop.shortcut_path`) every sample of the scheme's runs
+    it, and the whole step follows where its condition fails: ``runs`` (the compiled loop's
+    :meth:`~twinrotor.codegen.loop.CompiledLoop.step_counts`) gives the share of those,
+    ``shortcut_fraction``; without it every sample counts as one that needs the whole step."""
     from twinrotor.codegen.lanes import operation_counts as count
 
     step = count(loop.step_without_log)
     hold = loop.multirate(log=False)
     if hold is None:
         return step
-    hold_counts = count(hold[0])
+    hold_counts, flag = count(hold[0]), count(hold[1])
     frac = _sample_fraction(loop, hold[1], config)
-    mean = {k: step[k] * frac + hold_counts[k] * (1.0 - frac) for k in step}
-    return {**mean, "step": step, "hold": hold_counts, "sample_fraction": frac}
+    short = loop.shortcut_path(log=False)
+    out = {"step": step, "hold": hold_counts, "flag": flag, "sample_fraction": frac}
+    if short is None:
+        mean = {k: step[k] * frac + hold_counts[k] * (1.0 - frac) + flag[k] for k in step}
+        return {**mean, **out}
+    short_counts = count(short)
+    n_s, n_w = (runs or {}).get("shortcut", 0), (runs or {}).get("whole", 0)
+    ok = n_s / (n_s + n_w) if n_s + n_w else 0.0
+    mean = {k: (short_counts[k] + (1.0 - ok) * step[k]) * frac + hold_counts[k] * (1.0 - frac)
+            + flag[k] for k in step}
+    return {**mean, **out, "shortcut": short_counts, "shortcut_fraction": ok}
 
 
 def _sample_fraction(loop, flag, config):
