@@ -248,3 +248,20 @@ def test_rig_pulse_rejection_within_the_bounds(name):
     assert max(r["pitch_saturation_fraction"], r["yaw_saturation_fraction"]) <= 0.05
     assert max(r["pitch_at_limit_fraction"], r["yaw_at_limit_fraction"]) < 0.08
     assert r["diverged"] is False
+
+
+@pytest.mark.parametrize("theta0", [-0.4, 0.0, 0.3])
+def test_observer_gravity_torque_at_the_trim_is_eq7s(theta0):
+    """The observer's prediction subtracts the gravity torque at its trim, read from the design
+    (``tau0``) instead of computed at every sample: it is eq. (7)'s typed gravity torque
+    -m_h g l_cm cos(theta0) on pitch and 0 on yaw, of the controller's model, to 1e-12 N m, and
+    the step that reads it reads the same value as the observer's own tau_g at that pitch."""
+    from twinrotor.controllers.kalman import observer_matrices
+
+    cfg = Config().with_overrides({"perturb.m_h": 0.05})  # the model's mass, not the plant's
+    model = config_model(cfg, theta0)
+    P = cfg.plant
+    np.testing.assert_allclose(model.tau_g0, [-P.m_h * P.g * P.l_cm * math.cos(theta0), 0.0],
+                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(observer_matrices(model, np.zeros((8, 2)))["tau0"],
+                                  [model.tau_g0])

@@ -115,6 +115,8 @@ class DesignModel:
         The trim voltages (V).
     dtau_g : float
         d tau_g,theta / d theta at the trim (N m/rad): the gravity torque's slope that A holds.
+    tau_g0 : tuple of float
+        tau_g at the trim (N m, eq. 7's gravity torques, pitch and yaw).
     """
 
     Ts: float
@@ -133,6 +135,7 @@ class DesignModel:
     x_trim: np.ndarray
     u_trim: np.ndarray
     dtau_g: float
+    tau_g0: tuple = (0.0, 0.0)
 
     @property
     def n(self) -> int:
@@ -251,9 +254,14 @@ def design_model(plant, tau, theta0: float, dt: float, m: int, delay: int,
     x_trim = np.r_[x0, u0] if lag else x0
     # the gravity torque's slope at the trim (tau_g = -m g l_cm cos theta, eq. 7)
     dtau_g = plant.m_h * plant.g * plant.l_cm * math.sin(theta0)
+    # tau_g at the trim by the same function the observer's prediction evaluates at the state
+    from twinrotor.model.derive import manipulator_terms
+
+    tau_g0 = tuple(float(t) for t in np.array(manipulator_terms()(
+        np.array([theta0, 0.0, 0.0, 0.0]), plant.vector())[2]).ravel())
     return DesignModel(Ts=m * dt, dt=dt, m=m, delay=int(delay), n_past=L, theta0=theta0, lag=lag,
                        states=states, A=A, B=B, G=G, C=C, F=F, x_trim=x_trim, u_trim=u0,
-                       dtau_g=dtau_g)
+                       dtau_g=dtau_g, tau_g0=tau_g0)
 
 
 def dlqr(A, B, Q, R, N=None):

@@ -60,7 +60,8 @@ _NF = len(FILTER_STATES)
 def observer_matrices(model, Kf, n_past: int = MAX_PAST) -> dict:
     """The observer's matrices in its fixed layout (:data:`FILTER_STATES`) from a design model
     and its Kalman gain: ``Af`` (8 x 8), ``Bf`` (8 x 2 (n_past + 1): [B_0 .. B_n_past]),
-    ``Gf`` (8 x 2), ``Lf`` (8 x 2), ``xt`` (1 x 8), ``ut`` (1 x 2), ``dtau`` and ``theta0``."""
+    ``Gf`` (8 x 2), ``Lf`` (8 x 2), ``xt`` (1 x 8), ``ut`` (1 x 2), ``dtau``, ``theta0`` and
+    ``tau0`` (1 x 2: the gravity torques at the trim, so that no step computes them again)."""
     names = model.states + ("d_theta", "d_psi")
     Af, Gf, _ = model.filter_model()
     Af = embed(embed(Af, names, FILTER_STATES, 1), names, FILTER_STATES, 0)
@@ -76,12 +77,13 @@ def observer_matrices(model, Kf, n_past: int = MAX_PAST) -> dict:
     if not model.lag:  # the inert thrust states sit at the trim voltages
         xt[0, 4:6] = model.u_trim
     return {"Af": Af, "Bf": Bf, "Gf": Gf, "Lf": Lf, "xt": xt, "ut": model.u_trim[None, :],
-            "dtau": np.array([[model.dtau_g]]), "theta0": np.array([[model.theta0]])}
+            "dtau": np.array([[model.dtau_g]]), "theta0": np.array([[model.theta0]]),
+            "tau0": np.array([model.tau_g0])}
 
 
 def _shapes(n_past):
     return {"Af": (_NF, _NF), "Bf": (_NF, 2 * (n_past + 1)), "Gf": (_NF, 2), "Lf": (_NF, 2),
-            "xt": (1, _NF), "ut": (1, 2), "dtau": (1, 1), "theta0": (1, 1)}
+            "xt": (1, _NF), "ut": (1, 2), "dtau": (1, 1), "theta0": (1, 1), "tau0": (1, 2)}
 
 
 def gravity_torque(ctx, theta):
@@ -196,7 +198,7 @@ class ModelObserver(Part):
         c = self.chain(ctx)
         dv = ca.vertcat(u_app, c) - ca.repmat(ut, self.n_past + 1, 1)
         th, th0 = post[0], ctx.param(f"{self.prefix}.kf_theta0_0_0")
-        tau_c = gravity_torque(ctx, th) - gravity_torque(ctx, th0)
+        tau_c = gravity_torque(ctx, th) - ca.vec(self.m(ctx, "tau0"))
         tau_c[0] -= ctx.param(f"{self.prefix}.kf_dtau_0_0") * (th - th0)
         Bf = self.m(ctx, "Bf", rows=act, cols=range(2 * (n_used + 1)))
         nxt = (xt + ca.mtimes(self.m(ctx, "Af", rows=act, cols=act), post - xt)
