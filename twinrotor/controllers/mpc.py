@@ -57,9 +57,17 @@ residual of the last projected-gradient step (how far it moved its point, in vol
 residual is logged as ``mpc_residual``). Each gradient step is ``Mw w + c + Bt clip(z)``: the
 penalty's gradient split into its linear part, folded with the step 1/L into ``Mw`` (a derived
 matrix), and the soft rows clipped to their ranges. Without an active
-constraint the unconstrained solution is the exact minimiser and the iterations leave it: the
-MPC is then the linear controller du = K_mpc x (:func:`mpc_design` gives K_mpc), which with the
-filter is what ``twinrotor margins`` analyses (at its sample period, :meth:`MPC.analysis_config`).
+constraint the unconstrained solution is the exact minimiser: where it lies within the voltage
+limits with every soft row within its range (the internal ``mpc_unconstrained`` is 1; one matrix
+product, Sx + Svw Kw, gives its soft rows) the command is it, exactly, with no iteration and a
+residual of 0, and the MPC is the linear controller du = K_mpc x (:func:`mpc_design` gives
+K_mpc), which with the filter is what ``twinrotor margins`` analyses (at its sample period,
+:meth:`MPC.analysis_config`). The compiled loops run, at the samples, the step built with that
+condition the constant 1 (:meth:`twinrotor.controllers.base.StepContext.shortcut`), and the
+whole step only for a group of lanes where a lane's limit is active: the same result bit for
+bit, without the iterations' work where no limit binds (about 94 % of the samples of the
+benchmark's random disturbance). The exported controller runs the whole step (its worst case
+is the fixed count).
 
 The solver is written in CasADi operations, so it is part of the loop's one expression graph: the
 generated C loop, the SIMD lanes, the sweeps and ``export-controller`` run it as they run every
