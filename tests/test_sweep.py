@@ -222,7 +222,9 @@ def test_bench_quick_json():
     assert res["ratio_to"] in res["steps_per_second"]
     assert set(res["ratios"]) == set(res["steps_per_second"])
     # each ratio: the median over the rounds of two neighbouring runs' ratio
-    assert len(res["sweep_vs_c_all_rounds"]) == 3
+    from twinrotor.engines.bench import ROUNDS
+
+    assert len(res["sweep_vs_c_all_rounds"]) == ROUNDS
     assert res["sweep_vs_c_all"] == pytest.approx(np.median(res["sweep_vs_c_all_rounds"]))
     assert res["sweep_equals_c_all"] is True  # the sweep's table: the compiled loop's bits
     pe = res["peers"]
@@ -238,7 +240,7 @@ def test_bench_quick_json():
     assert res["fraction_of_peak"] == pytest.approx(res["ops_per_second"] / pk["peak_ops"])
     vs = res["vs_reference"]  # PID-AFC's all-core loop, measured alongside
     assert vs["reference"] == "pid-afc" and vs["c_all"] > 0
-    assert len(vs["rounds"]) == 3 and vs["ratio"] == pytest.approx(np.median(vs["rounds"]))
+    assert len(vs["rounds"]) == ROUNDS and vs["ratio"] == pytest.approx(np.median(vs["rounds"]))
     from twinrotor.codegen.lanes import isa_flags, isa_name
 
     assert res["isa"] == isa_name() and res["lanes"] == isa_flags()[1] and res["cpu"]
@@ -430,6 +432,19 @@ def test_operation_counts_of_a_known_function():
 
     loop = closed_loop("pid-afc")
     assert loop_counts(loop) == operation_counts(loop.step_without_log)
+    # a multirate scheme with a shortcut build: the mean over the samples, typed here from the
+    # builds' own counts (the flag at every sample; at the MPC's samples the shortcut build, and
+    # the whole step after it where the shortcut's condition failed)
+    mpc = closed_loop("mpc")
+    runs = {"hold": 950, "shortcut": 40, "whole": 10}
+    c = loop_counts(mpc, runs=runs)
+    frac, ok = c["sample_fraction"], 40 / 50
+    hold, flag = mpc.multirate()
+    expected = (operation_counts(hold)["total"] * (1 - frac) + operation_counts(flag)["total"]
+                + frac * (operation_counts(mpc.shortcut_path())["total"]
+                          + (1 - ok) * operation_counts(mpc.step_without_log)["total"]))
+    assert frac == pytest.approx(0.05, abs=1e-12) and c["shortcut_fraction"] == ok
+    assert c["total"] == pytest.approx(expected, rel=1e-12)
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")

@@ -362,7 +362,7 @@ def handwritten_loop(config: Config, seeds=None, learn: bool | None = None) -> n
 
 
 #: Rounds of the all-core measurements (:func:`run_benchmark`).
-ROUNDS = 3
+ROUNDS = 5
 #: The schemes with reference loops in Python and hand-written C, and whether IN learns.
 REFERENCE_LOOPS = {"pid-afc-il": True, "pid-afc": False}
 #: The scheme every scheme's all-core steps/s is compared with (:func:`run_benchmark`).
@@ -466,7 +466,7 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
                         ("disturbance.seed", tuple(range(scenarios)))),
                   base=tuple(over.items()), chunk_size=250)
-    # three rounds, each: the reference, c-all, the sweep, the square waves; the speeds are the
+    # ROUNDS rounds, each: the reference, c-all, the sweep, the square waves; the speeds are the
     # fastest of each (noise only ever slows a run down), the ratios the median over the rounds
     # of the ratio of two neighbouring runs (which see about the same load)
     best = {name: math.inf for name, _, _ in runs}
