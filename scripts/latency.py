@@ -130,7 +130,7 @@ def main(argv=None):
             for key, what in (("import", "importing twinrotor"),
                               ("symbolic", "building the symbolic loop (and the model's simplification)"),
                               ("build", "the compiled run's build (C generated, compiled, verified)"),
-                              ("simulate", "then tr.simulate (inertia warning: python-control)")):
+                              ("simulate", "then tr.simulate (the run, its warnings)")):
                 rows.append((f"  of which {what}", phases[key], None))
 
     print(f"load average {os.getloadavg()[0]:.2f} at the end")

@@ -204,21 +204,26 @@ def test_only_components_of_known_code_key_a_record(tmp_path):
         unregister(scheme)
 
 
-def test_first_run_imports_no_sympy_and_loads_the_analysis_beside_the_build(tmp_path):
+def test_first_run_imports_no_sympy_and_no_python_control_for_a_stable_loop(tmp_path):
     """A first run with an empty cache (what `scripts/latency.py` times): the model comes from
-    the shipped simplification (SymPy is never imported), the AFC warning's analysis is imported
-    in a background thread started before the build (for an AFC scheme only), and the run's
-    warnings are those the analysis gives when called directly in this process."""
+    the shipped simplification (SymPy is never imported), a stable AFC loop's check runs on the
+    loop's sample map (python-control is not imported, no thread started), and an unstable one's
+    warning is the one the analysis gives when called directly in this process (then
+    python-control is imported, for the stable range it names)."""
     code = ("import sys, threading, twinrotor as tr\n"
             "names = []\nstart = threading.Thread.start\n"
             "def spy(self): names.append(self.name); return start(self)\n"
             "threading.Thread.start = spy\n"
+            "ok = tr.simulate('pid-afc', {'sim.duration': 0.5})\n"
+            "print('sympy' in sys.modules, 'control' in sys.modules, names,\n"
+            "      [w for w in ok.warnings if w.startswith('AFC')])\n"
             "cfg = tr.Config().with_overrides({'sim.duration': 0.5, 'afc.inertia_scale': 2.5})\n"
             "r = tr.simulate('pid-afc', cfg); p = tr.simulate('pid', cfg)\n"
-            "print('sympy' in sys.modules, names, [w for w in r.warnings if w.startswith('AFC')])")
+            "print('sympy' in sys.modules, [w for w in r.warnings if w.startswith('AFC')])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "TWINROTOR_CACHE": str(tmp_path / "cache")})
-    line = out.stdout.strip().splitlines()[-1]
+    first, line = out.stdout.strip().splitlines()[-2:]
+    assert first == "False False [] []"
     cfg = tr.Config().with_overrides({"sim.duration": 0.5, "afc.inertia_scale": 2.5})
     direct = list(diagnostics._inertia_warnings(tr.SCHEMES["pid-afc"], cfg))
-    assert direct and line == f"False ['twinrotor-import-analysis'] {direct!r}"
+    assert direct and line == f"False {direct!r}"

@@ -380,6 +380,8 @@ def test_afc_analysis_failure_is_a_warning_not_a_crash(monkeypatch):
     def fail(*args, **kw):
         raise np.linalg.LinAlgError("Array must not contain infs or NaNs")
 
+    # both linearisations of the check: the sample map's and the loop model's
+    monkeypatch.setattr(afc_stability, "sample_inertia_model", fail)
     monkeypatch.setattr(afc_stability, "inertia_model", fail)
     r = simulate("pid-afc", {"sim.duration": 0.05, "plant.D_p": 0.81}, log=False)
     assert not r.diverged and math.isfinite(r.metrics["pitch_iae"])

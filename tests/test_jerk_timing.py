@@ -149,3 +149,24 @@ def test_zero_delay_afc_has_no_upper_inertia_limit():
     assert m["pitch_settled"] and not m["diverged"]
     m1 = tr.simulate("pid-afc", _free({"afc.inertia_scale": 3.0, "sim.duration": 5.0}), log=False).metrics
     assert m1["diverged"]
+
+
+@pytest.mark.parametrize("name, over", [
+    ("pid-afc", {}), ("pid-afc", {"afc.inertia_scale": 2.5}), ("st-pid-afc", {}),
+    ("pid-afc-fl", {"sim.io_delay": 2}), ("pid-afc-rls", {"afc.inertia_scale": 0.3})])
+def test_sample_map_radius_equals_blockwise_radius(name, over):
+    """A run's stability check reads the spectral radius of the loop's own sample map at the
+    configured IN (diagnostics.STABLE_RADIUS): it equals the radius of the blockwise
+    interconnection (python-control's loop model) to 1e-12, stable and unstable settings alike,
+    on the rig's configuration (encoders, lag) and the default one."""
+    from twinrotor.analysis import inertia_model
+    from twinrotor.analysis.afc_stability import sample_inertia_model
+
+    for base in (tr.Config(), tr.Config.rig("quanser")):
+        cfg = base.with_overrides(over)
+        theta0 = cfg.value("sim.theta0")
+        im, sm = inertia_model(cfg, theta0, name), sample_inertia_model(cfg, theta0, name)
+        r_block = np.max(np.abs(np.linalg.eigvals(im.matrix(im.IN_config))))
+        r_sample = np.max(np.abs(np.linalg.eigvals(sm.matrix(sm.IN_config))))
+        assert abs(r_sample - r_block) < 1e-12, (name, over, r_sample, r_block)
+

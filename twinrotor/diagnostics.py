@@ -15,7 +15,8 @@ range in which its loop is stable. :func:`run_warnings` names each, with the num
 - **hover**: the true plant's trim voltages at ``sim.theta0`` beyond the voltage limits;
 - **AFC inertia**: for schemes with AFC, the IN in use over the true effective inertia outside
   the stable interval of the linearised loop (:func:`twinrotor.analysis.inertia_ratio_range`,
-  what ``twinrotor margins`` reports).
+  what ``twinrotor margins`` reports; the spectral radius of the loop's sample map at the IN in
+  use decides first, without python-control).
 
 The public ``twinrotor.simulate`` (:func:`twinrotor.engines.run.simulate`) attaches them to
 every run (``result.warnings``).
@@ -37,7 +38,7 @@ from twinrotor.params import Config
 from twinrotor.result import CHATTER_V, SATURATION_FRACTION, metric_findings  # noqa: F401  (here too)
 
 __all__ = ["CHATTER_V", "SATURATION_FRACTION", "run_warnings", "inertia_warnings",
-           "metric_warnings", "metric_findings", "prefetch_inertia_warnings"]
+           "metric_warnings", "metric_findings"]
 
 def metric_warnings(metrics: dict, plant) -> list[str]:
     """The warnings that a run's metrics record shows by itself (chatter, saturation, pitch
@@ -67,7 +68,10 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
     (:meth:`~twinrotor.params.Config.digest`): kept in this process, and as a record of the
     cache (:func:`twinrotor.cache.read_record`) keyed by the digest, the scheme's code, the
     package's source and the versions of the libraries the linearisation uses, so that a new
-    process does not linearise the loop (and import python-control) again."""
+    process does not linearise the loop again. The check itself linearises the loop's own sample
+    map (CasADi); only a loop that is not clearly stable there (spectral radius at least
+    :data:`STABLE_RADIUS`) is analysed with python-control, for the stable range the warning
+    names."""
     from twinrotor.components import generation
 
     scheme = resolve_scheme(controller)
@@ -99,41 +103,6 @@ def inertia_warnings(controller, config: Config) -> tuple[str, ...]:
 
 _INERTIA: collections.OrderedDict = collections.OrderedDict()
 _INERTIA_LOCK = threading.Lock()
-
-
-def prefetch_inertia_warnings(controller, config: Config) -> None:
-    """Start importing what :func:`inertia_warnings` will need, in a background thread, when
-    it will linearise the loop (an AFC scheme and a configuration met neither in this process
-    nor in the cache's record): python-control and SciPy's signal processing, about a second of
-    a first run, then load while the run's C compiles and runs (which release the GIL). The
-    import is all it does: the analysis itself stays in the caller's thread."""
-    from twinrotor.components import generation
-
-    scheme = resolve_scheme(controller)
-    digest = config.digest()
-    with _INERTIA_LOCK:
-        if (scheme, digest, generation()) in _INERTIA:
-            return
-    import sys
-
-    if "twinrotor.analysis.afc_stability" in sys.modules:
-        return
-    from twinrotor.cache import read_record
-
-    key = _record_key(scheme, digest)
-    if key is not None and isinstance(read_record("inertia-warnings", key), list):
-        return
-    if not _holds_afc_in(scheme, config):
-        return
-    threading.Thread(target=_import_analysis, name="twinrotor-import-analysis",
-                     daemon=True).start()
-
-
-def _import_analysis():
-    try:
-        import twinrotor.analysis.afc_stability  # noqa: F401
-    except Exception:  # pragma: no cover - reported where it is imported again, in the caller
-        pass
 
 
 def _holds_afc_in(scheme, config) -> bool:
@@ -175,13 +144,26 @@ def _library_versions():
         return None
 
 
+#: Below this spectral radius of the loop's sample map (:func:`_inertia_warnings`) the loop is
+#: stable without a second look: the python-control loop model agrees with it to about 1e-14.
+STABLE_RADIUS = 1.0 - 1e-9
+
+
 def _inertia_warnings(scheme, config) -> tuple:
-    from twinrotor.analysis.afc_stability import has_afc, inertia_model, inertia_ratio_range
+    from twinrotor.analysis.afc_stability import has_afc, sample_inertia_model
 
     theta0 = config.value("sim.theta0")
     try:
         if not has_afc(scheme, config):
             return ()
+        # the closed loop's own sample map linearised at the configured IN (CasADi, no
+        # python-control): a loop clearly stable there needs nothing more
+        sm = sample_inertia_model(config, theta0, scheme)
+        A = sm.matrix(sm.IN_config)
+        if np.all(np.isfinite(A)) and np.max(np.abs(np.linalg.eigvals(A))) < STABLE_RADIUS:
+            return ()
+        from twinrotor.analysis.afc_stability import inertia_model, inertia_ratio_range
+
         im = inertia_model(config, theta0, scheme)
         radius = float(np.max(np.abs(np.linalg.eigvals(im.matrix(im.IN_config)))))
     except TwinrotorInputError:

@@ -38,7 +38,7 @@ import functools
 import math
 
 import casadi as ca
-import control as ct
+from twinrotor.analysis.lazy import ct
 import numpy as np
 
 from twinrotor.closed_loop import closed_loop

@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import control as ct
+from twinrotor.analysis.lazy import ct
 import numpy as np
 
 from twinrotor.analysis.linearize import (

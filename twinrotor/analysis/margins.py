@@ -24,7 +24,7 @@ import dataclasses
 import math
 import warnings
 
-import control as ct
+from twinrotor.analysis.lazy import ct
 import numpy as np
 
 __all__ = ["Margins", "POLE_TOL", "Response", "frequency_grid", "margins", "refine_peak",

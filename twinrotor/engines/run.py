@@ -16,7 +16,7 @@ import numpy as np
 
 from twinrotor.closed_loop import simulate as _simulate
 from twinrotor.controllers.user import resolve_scheme
-from twinrotor.diagnostics import prefetch_inertia_warnings, run_warnings
+from twinrotor.diagnostics import run_warnings
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import Work, check_work
 from twinrotor.params import Config
@@ -103,8 +103,6 @@ def simulate(controller, config=None, *, disturbance=None, log: bool = True, che
     config, compiled = Config.of(config), _BACKENDS[backend]
 
     def runner(loop):
-        if check:  # the warnings' analysis imported while the C builds and runs (a first run)
-            prefetch_inertia_warnings(scheme, config)
         return compiled(loop) if compiled is not None else None
 
     result = _simulate(scheme, config, disturbance, log, progress, reference, runner=runner)
