@@ -380,9 +380,16 @@ def test_afc_analysis_failure_is_a_warning_not_a_crash(monkeypatch):
     def fail(*args, **kw):
         raise np.linalg.LinAlgError("Array must not contain infs or NaNs")
 
-    # both linearisations of the check: the sample map's and the loop model's
+    import collections
+
+    from twinrotor import diagnostics
+
+    # both linearisations of the check: the sample map's and the loop model's; and no result
+    # of an earlier check (in this process or the cache's record) stands in for it
     monkeypatch.setattr(afc_stability, "sample_inertia_model", fail)
     monkeypatch.setattr(afc_stability, "inertia_model", fail)
+    monkeypatch.setattr(diagnostics, "_INERTIA", collections.OrderedDict())
+    monkeypatch.setattr(diagnostics, "_record_key", lambda *a: None)
     r = simulate("pid-afc", {"sim.duration": 0.05, "plant.D_p": 0.81}, log=False)
     assert not r.diverged and math.isfinite(r.metrics["pitch_iae"])
     assert any("could not be analysed" in w and "LinAlgError" in w for w in r.warnings), r.warnings
