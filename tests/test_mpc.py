@@ -322,11 +322,14 @@ def test_shortcut_step_equals_the_whole_step_where_no_limit_is_active():
     (StepContext.shortcut) computes no iteration: along 1 s of a 15 deg pitch step under the
     pulse disturbance in the CasADi VM, at every MPC sample where the whole step logs
     mpc_unconstrained = 1 the shortcut step's next state and log equal the whole step's bit for
-    bit and its second output says 1, where it logs 0 the shortcut's says 0 (both occur: the
-    pitch's soft limit at 17 deg is active on the way up). The solution it takes is the minimiser: at a small
-    error the command equals the typed MPC's unconstrained first move (its KKT system, 1e-9 V).
-    The compiled loop (lanes) runs the shortcut build where every lane's condition is 1 and
-    the whole step elsewhere, counted per group, with the same final states as the VM."""
+    bit and its second output (mpc_shortcut) says 1, where it logs 0 the shortcut's says 0 (both
+    occur: the pitch's soft limit at 17 deg is active on the way up); between the samples
+    mpc_shortcut is 1 (no solve is used there) and the shortcut step equals the whole step too.
+    The solution it takes is the minimiser: at a small error the command equals the typed MPC's
+    unconstrained first move (its KKT system, 1e-9 V). The compiled loop (lanes) runs the
+    shortcut build where every lane's condition is 1 and the whole step elsewhere, counted per
+    group, with the same final states as the VM, also for lanes of different mpc.period in one
+    group (their samples fall apart: mostly the shortcut build still)."""
     cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 1.0,
                                    "sim.ref_pitch": math.radians(15.0),
                                    "mpc.theta_limit": math.radians(17.0)})
@@ -334,21 +337,23 @@ def test_shortcut_step_equals_the_whole_step_where_no_limit_is_active():
     P = cl.vector(cfg)
     z = np.array(cl.init(P)).ravel()
     w = np.zeros(cl.n_ext)
-    i = cl.shortcut_index
+    i, u = cl.shortcut_index, cl.log_names.index("mpc_unconstrained")
     seen = {0.0: 0, 1.0: 0}
     for k in range(cfg.n_steps):
         z_next, log = (np.array(v).ravel() for v in cl.step(z, w, P))
         if float(cl.sample_flag(z, P)):
             z_s, log_s = (np.array(v).ravel() for v in cl.step_shortcut(z, w, P))
-            z_2, flag = (np.array(v).ravel() for v in cl.step_shortcut_without_log(z, w, P))
-            assert flag[0] == log[i] == log_s[i]
+            _, flag = (np.array(v).ravel() for v in cl.step_shortcut_without_log(z, w, P))
+            assert flag[0] == log[i] == log_s[i] == log[u]
             seen[float(log[i])] += 1
-            if log[i] == 1.0:
-                np.testing.assert_array_equal(z_s.view(np.uint64), z_next.view(np.uint64))
-                np.testing.assert_array_equal(log_s.view(np.uint64), log.view(np.uint64))
-                np.testing.assert_array_equal(z_2.view(np.uint64), z_next.view(np.uint64))
-        else:
-            assert log[i] == 0.0
+        else:  # between the samples the shortcut holds (no solve is used there)
+            z_s, log_s = (np.array(v).ravel() for v in cl.step_shortcut(z, w, P))
+            assert log[i] == 1.0 and log[u] == 0.0
+        if log[i] == 1.0:
+            z_2, flag = (np.array(v).ravel() for v in cl.step_shortcut_without_log(z, w, P))
+            np.testing.assert_array_equal(z_s.view(np.uint64), z_next.view(np.uint64))
+            np.testing.assert_array_equal(log_s.view(np.uint64), log.view(np.uint64))
+            np.testing.assert_array_equal(z_2.view(np.uint64), z_next.view(np.uint64))
         z = z_next
     assert seen[0.0] >= 1 and seen[1.0] >= 20, seen
     assert 10 * cl.step_shortcut_without_log.n_instructions() < cl.step_without_log.n_instructions()
@@ -373,3 +378,11 @@ def test_shortcut_step_equals_the_whole_step_where_no_limit_is_active():
     assert counts["shortcut"] + counts["whole"] == samples * -(-len(rows) // getattr(loop, "lanes", 1))
     for j in range(len(rows)):
         np.testing.assert_allclose(Z[j], cl.run(rows[j])[0].ravel(), rtol=1e-12, atol=1e-12)
+    mixed = np.array([cl.vector(cfg.with_overrides({"mpc.period": T, "disturbance.seed": 1}))
+                      for T in (0.02, 0.01, 0.005)])
+    loop.step_counts()
+    Z = loop.run(mixed, 1)
+    counts = loop.step_counts()
+    assert counts["whole"] < counts["shortcut"], counts
+    for j in range(len(mixed)):
+        np.testing.assert_allclose(Z[j], cl.run(mixed[j])[0].ravel(), rtol=1e-12, atol=1e-12)

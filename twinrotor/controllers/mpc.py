@@ -392,6 +392,9 @@ class MPC(Scheme):
                         "(the unconstrained solution, within the voltage limits and every soft "
                         "row within its range: the QP's minimiser, used exactly without "
                         "iterations), else 0 (and 0 between the samples)"),
+                 Signal("mpc_shortcut", "-", "1 where the step computes no iteration: between "
+                        "the samples, and at a sample where mpc_unconstrained is 1 (the compiled "
+                        "loops' shortcut build, StepContext.shortcut)"),
                  *axis_signals("d_hat", "N m", "Kalman filter's disturbance torque estimate "
                                "(between the samples: the last one's)"))
 
@@ -537,8 +540,11 @@ class MPC(Scheme):
         # range is the QP's minimiser: the command is it, exactly, and no iteration runs
         w_unc = ca.mtimes(K_unc, xa)
         z_unc = ca.mtimes(matrix("Sz", None, _NX, rows=True, state=True), xa)
-        free = ctx.shortcut(ca.logic_and(slow, ca.mmax(ca.vertcat(
-            lo - w_unc, w_unc - hi, z_lo - z_unc, z_unc - z_hi)) <= 0), "mpc_unconstrained")
+        within = ca.mmax(ca.vertcat(lo - w_unc, w_unc - hi, z_lo - z_unc, z_unc - z_hi)) <= 0
+        ctx.log("mpc_unconstrained", ca.if_else(slow, within, 0))
+        # the step needs no iteration between the samples either (nothing of the solve is used
+        # there), so that a group of lanes whose samples fall apart takes the shortcut too
+        free = ctx.shortcut(ca.if_else(slow, within, 1), "mpc_shortcut")
         w_a, w_b = clip(w_unc), clip(shifted / D)
         z_a, z_b = z0 + ca.mtimes(Sv, w_a), z0 + ca.mtimes(Sv, w_b)
         first = cost(w_a, z_a) <= cost(w_b, z_b)
