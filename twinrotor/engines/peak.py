@@ -115,17 +115,18 @@ def operation_counts(loop, config=None, runs=None) -> dict:
         return step
     hold_counts, flag = count(hold[0]), count(hold[1])
     frac = _sample_fraction(loop, hold[1], config)
-    short = loop.shortcut_path(log=False)
     out = {"step": step, "hold": hold_counts, "flag": flag, "sample_fraction": frac}
-    if short is None:
-        mean = {k: step[k] * frac + hold_counts[k] * (1.0 - frac) + flag[k] for k in step}
-        return {**mean, **out}
-    short_counts = count(short)
-    n_s, n_w = (runs or {}).get("shortcut", 0), (runs or {}).get("whole", 0)
-    ok = n_s / (n_s + n_w) if n_s + n_w else 0.0
+    short = loop.shortcut_path(log=False)
+    # at a sample: the shortcut build (none without one), then the whole step where it failed
+    ok, short_counts = 0.0, dict.fromkeys(step, 0)
+    if short is not None:
+        short_counts = count(short)
+        n_s, n_w = (runs or {}).get("shortcut", 0), (runs or {}).get("whole", 0)
+        ok = n_s / (n_s + n_w) if n_s + n_w else 0.0
+        out |= {"shortcut": short_counts, "shortcut_fraction": ok}
     mean = {k: (short_counts[k] + (1.0 - ok) * step[k]) * frac + hold_counts[k] * (1.0 - frac)
             + flag[k] for k in step}
-    return {**mean, **out, "shortcut": short_counts, "shortcut_fraction": ok}
+    return {**mean, **out}
 
 
 def _sample_fraction(loop, flag, config):
