@@ -11,6 +11,7 @@ inertias of the true plant at the final pitch (J_p + m_h l_cm^2, J_y + m_h l_cm^
     python scripts/rls_inertia.py                    # sine and pulse, 30 s runs
     python scripts/rls_inertia.py --disturbance sine pulse random none
     python scripts/rls_inertia.py --quick            # the nominal plant and the extremes, 10 s
+    python scripts/rls_inertia.py --set rls.period=0.001   # the regression at every sample
 """
 
 import argparse
@@ -23,10 +24,12 @@ BANDWIDTHS = (10.0, 20.0, 40.0)
 
 
 def estimate_rows(disturbances=("sine", "pulse"), fractions=FRACTIONS, bandwidths=BANDWIDTHS,
-                  duration=30.0):
+                  duration=30.0, overrides=None):
     """One row per run: ``{"disturbance", "J_p", "J_y", "est.bandwidth", "pitch", "yaw"}``,
-    ``pitch``/``yaw`` = {"estimate", "std", "true", "ratio"} (kg m^2, ratio estimate / true)."""
-    base = tr.Config.rig("quanser").with_overrides({"sim.duration": float(duration)})
+    ``pitch``/``yaw`` = {"estimate", "std", "true", "ratio"} (kg m^2, ratio estimate / true);
+    ``overrides``: more settings of every run (``{"rls.period": 0.001}``)."""
+    base = tr.Config.rig("quanser").with_overrides({"sim.duration": float(duration),
+                                                    **(overrides or {})})
     cases = [(d, jp, jy, 20.0) for d in disturbances for jp in fractions for jy in fractions]
     cases += [(d, 0.0, 0.0, bw) for d in disturbances for bw in bandwidths if bw != 20.0]
     rows = []
@@ -52,11 +55,23 @@ def main():
     ap.add_argument("--duration", type=float, default=30.0, help="run length (s)")
     ap.add_argument("--quick", action="store_true", help="J at -30 %% and +50 %%, 10 s runs")
     ap.add_argument("--json", action="store_true", help="the rows as JSON")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a setting of every run (repeatable), e.g. rls.period=0.001")
     a = ap.parse_args()
+    overrides = {}
+    for item in a.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set {item!r}: expected KEY=VALUE")
+        overrides[key.strip()] = value.strip()
     fractions = FRACTIONS
     if a.quick:
         fractions, a.duration = (-0.3, 0.5), 10.0
-    rows = estimate_rows(a.disturbance, fractions, duration=a.duration)
+    try:
+        tr.Config.rig("quanser").with_overrides(overrides)
+    except tr.TwinrotorInputError as exc:
+        ap.error(str(exc))
+    rows = estimate_rows(a.disturbance, fractions, duration=a.duration, overrides=overrides)
     if a.json:
         print(json.dumps(rows, indent=1))
         return

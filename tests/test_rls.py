@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import scipy.signal as sig
 
-from twinrotor.closed_loop import simulate
-from twinrotor.controllers.rls import ZETA, svf_step, variance_factor
+from twinrotor.closed_loop import closed_loop, simulate
+from twinrotor.controllers.rls import ZETA, stencils, svf_step, variance_factor
 from twinrotor.params import Config
 
 
@@ -67,7 +67,8 @@ def test_rls_estimate_on_the_rig_pulse_and_its_covariance():
     true effective inertias; the reported standard deviations are positive, finite, the logged
     J_std of the last sample, and the errors lie within 4 of them; changing only the observer's
     bandwidth (10 and 40 Hz against 20) moves the estimate by less than 3 %, an I/O delay of two
-    samples (T' then of the voltage the plant holds) by less than 0.3 %."""
+    samples (T' then of the voltage the plant holds) by less than 0.5 % (0.35 % measured at the
+    regression's 20 ms: the delayed loop's motion, and so the excitation, differs)."""
     est, true, std, r = _rig_estimates("pulse", 0.0, 0.0)
     np.testing.assert_allclose(est, true, rtol=0.10)
     assert np.all(np.isfinite(std)) and np.all(std > 0)
@@ -78,7 +79,7 @@ def test_rls_estimate_on_the_rig_pulse_and_its_covariance():
         np.testing.assert_allclose(other, est, rtol=0.03)
     # with an I/O delay T' is the torque of the command the plant holds: the same estimate
     delayed = _rig_estimates("pulse", 0.0, 0.0, **{"sim.io_delay": 2})[0]
-    np.testing.assert_allclose(delayed, est, rtol=0.003)
+    np.testing.assert_allclose(delayed, est, rtol=0.005)
 
 
 @pytest.mark.parametrize("dist", ["sine", "pulse"])
@@ -91,3 +92,85 @@ def test_rls_estimate_on_the_rig_for_every_inertia(dist):
     for jp, jy in ((-0.3, -0.3), (0.0, 0.0), (0.5, 0.5), (-0.3, 0.5), (0.5, -0.3)):
         est, true, _, _ = _rig_estimates(dist, jp, jy)
         np.testing.assert_allclose(est, true, rtol=0.10, err_msg=f"{dist} J_p {jp} J_y {jy}")
+
+
+def test_stencils_are_the_derivatives_of_a_sinusoid():
+    """The five-point central differences of samples of sin(w t), h apart, equal its first and
+    second derivatives at the centre within their truncation errors (w h)^4 / 30 and
+    (w h)^4 / 90 relative (typed Taylor bounds, with 10 % margin), for w h from 0.01 to 0.3."""
+    for wh in (0.01, 0.05, 0.1, 0.3):
+        h, w, t0 = 0.02, wh / 0.02, 0.37
+        g = [math.sin(w * (t0 - j * h)) for j in range(5)]  # g_k, ..., g_(k-4)
+        acc, rate = (float(v) for v in stencils(g, h))
+        tc = t0 - 2 * h
+        assert abs(rate - w * math.cos(w * tc)) <= 1.1 * wh ** 4 / 30 * w + 1e-12 * w
+        assert abs(acc + w * w * math.sin(w * tc)) <= 1.1 * wh ** 4 / 90 * w * w + 1e-9 * w * w
+
+
+def test_decimated_regression_is_consistent():
+    """On the ideal plant (no sensor noise, no delay, no lag) without disturbance, where only the
+    model's own mismatch biases the estimate, the regression at 20 ms and 5 ms (means of the
+    samples, the filter at the regression's period, five-point differences) gives the estimate
+    of the regression at every sample within 0.3 % (0.1 % measured; the known terms from the
+    window's means); and on the rig under the pulse both stay within 3 % of the true effective
+    inertias."""
+    c = Config().with_overrides({"disturbance.kind": "none"})
+    est = {}
+    for H in (0.001, 0.005, 0.02):
+        r = simulate("pid-afc-rls", c.with_overrides({"rls.period": H}))
+        est[H] = np.array([r.metrics["pitch_inertia_estimate"], r.metrics["yaw_inertia_estimate"]])
+    for H in (0.005, 0.02):
+        np.testing.assert_allclose(est[H], est[0.001], rtol=3e-3, err_msg=f"rls.period {H}")
+    for H in (0.001, 0.02):
+        e, true, _, _ = _rig_estimates("pulse", 0.0, 0.0, **{"rls.period": H})
+        np.testing.assert_allclose(e, true, rtol=0.03, err_msg=f"rls.period {H}")
+
+
+def test_sample_build_equals_the_whole_step_and_runs_in_the_lanes():
+    """pid-afc-rls runs its regression every rls.period: between its samples the loop's hold
+    build (only the means' sums) and at them the build with every flag 1 (the selects between
+    the two drop out) compute bit for bit what the whole step computes, over 0.2 s on the rig;
+    the compiled lanes (ideal sensors) run only those two builds for aligned lanes (counted),
+    with the VM's final states (1e-12), and for lanes of different rls.period in one group the
+    whole step where their samples fall apart."""
+    cfg = Config.rig("quanser").with_overrides({"disturbance.kind": "pulse", "sim.duration": 0.2})
+    cl = closed_loop("pid-afc-rls", cfg)
+    P = cl.vector(cfg)
+    z = np.array(cl.init(P)).ravel()
+    w = np.zeros(cl.n_ext)
+    assert cl.shortcut_index is None and cl.shortcut_path(log=True) is None
+    flags = []
+    for _ in range(cfg.n_steps):
+        z_next, log = (np.array(v).ravel() for v in cl.step(z, w, P))
+        flag = float(cl.sample_flag(z, P))
+        flags.append(flag)
+        other = cl.step_shortcut if flag else cl.step_hold
+        z_o, log_o = (np.array(v).ravel() for v in other(z, w, P))
+        np.testing.assert_array_equal(z_o.view(np.uint64), z_next.view(np.uint64))
+        np.testing.assert_array_equal(log_o.view(np.uint64), log.view(np.uint64))
+        if flag:
+            _, cond = (np.array(v).ravel() for v in cl.step_shortcut_without_log(z, w, P))
+            assert cond[0] == 1.0
+        z = z_next
+    np.testing.assert_array_equal(flags, (np.arange(cfg.n_steps) % 20 == 0).astype(float))
+    from twinrotor.codegen.loop import compiled_loop
+
+    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 0.2})
+    cl = closed_loop("pid-afc-rls", cfg)
+    loop = compiled_loop(cl)
+    assert getattr(loop, "lanes", 1) > 1
+    rows = np.array([cl.vector(cfg.with_overrides({"disturbance.seed": s})) for s in range(3)])
+    loop.step_counts()
+    Z = loop.run(rows, 1)
+    counts = loop.step_counts()
+    groups = 1
+    assert counts == {"hold": 190 * groups, "shortcut": 10 * groups, "whole": 0}, counts
+    for j in range(len(rows)):
+        np.testing.assert_allclose(Z[j], cl.run(rows[j])[0].ravel(), rtol=1e-12, atol=1e-12)
+    mixed = np.array([cl.vector(cfg.with_overrides({"rls.period": T, "disturbance.seed": 1}))
+                      for T in (0.02, 0.01, 0.005)])
+    loop.step_counts()
+    Z = loop.run(mixed, 1)
+    assert loop.step_counts()["whole"] > 0
+    for j in range(len(mixed)):
+        np.testing.assert_allclose(Z[j], cl.run(mixed[j])[0].ravel(), rtol=1e-12, atol=1e-12)

@@ -80,6 +80,13 @@ __all__ = ["ClosedLoop", "closed_loop", "simulate", "CORE_LOG", "NOMINAL_KEYS", 
 
 #: Samples per mapaccum block in :func:`simulate`.
 BLOCK = 1000
+#: The largest share of the whole step's instructions at which the compiled loops run a multirate
+#: scheme's hold between its samples (:meth:`ClosedLoop.multirate`): above it the flag's test
+#: costs about what the hold saves.
+HOLD_SHARE = 0.75
+#: The largest share of the whole step's instructions at which they run the shortcut build first
+#: at the samples (:meth:`ClosedLoop.shortcut_path`).
+SHORTCUT_SHARE = 0.9
 
 
 def _nominal(config):
@@ -368,16 +375,18 @@ class ClosedLoop:
     def controller_shortcut(self) -> ca.Function | None:
         """:attr:`controller` built with every condition of :meth:`StepContext.shortcut` the
         constant 1: the step of the samples where the conditions hold, which computes there what
-        the whole step computes with less work; None for a scheme without them, or without
+        the whole step computes with less work. A multirate scheme without such a condition:
+        built with every flag of :meth:`StepContext.every` the constant 1 (the step of its own
+        samples, whose condition is then :attr:`sample_flag`). None without
         :attr:`controller_hold` (the conditions are evaluated only at a multirate scheme's
         samples)."""
         names = self._controller(analysis=False)[2]
-        if self.controller_hold is None or not names:
+        if self.controller_hold is None:
             return None
         if len(names) > 1:
             raise TwinrotorInputError(f"{self._where()}: one shortcut() condition per step, got "
                                       f"{len(names)} ({', '.join(names)}): combine them")
-        return self._controller(analysis=False, phase=1)[0]
+        return self._controller(analysis=False, phase=1 if names else 2)[0]
 
     @functools.lru_cache(maxsize=4)
     def _controller(self, analysis, phase=None):
@@ -415,7 +424,8 @@ class ClosedLoop:
         ins = [c, y, r, tau, sat, k, P, j, a_now, t_now, u_prev, r_rate]
         names = ["c", "y", "r", "tau_meas", "sat", "k", "P", "substep", "alpha_now", "tau_now",
                  "u_prev", "r_rate"]
-        fname = "ctrl_" + c_identifier(sc.name) + {0: "_hold", 1: "_shortcut"}.get(phase, "")
+        fname = "ctrl_" + c_identifier(sc.name) + {0: "_hold", 1: "_shortcut",
+                                                    2: "_sample"}.get(phase, "")
         if not analysis:
             flag = None
             if ctx.flags:
@@ -690,7 +700,8 @@ class ClosedLoop:
         """``cl_step_<scheme>_shortcut(z, w_ext, P) -> (z_next, log)``: :attr:`step` built with the
         scheme's :meth:`~twinrotor.controllers.base.StepContext.shortcut` condition the constant 1
         (:attr:`controller_shortcut` in the loop): where the condition, which its log holds at
-        :attr:`shortcut_index`, is 1, it computes what :attr:`step` computes; None without one."""
+        :attr:`shortcut_index` (without one: where :attr:`sample_flag` is 1), is 1, it computes
+        what :attr:`step` computes; None without :attr:`controller_shortcut`."""
         return None if self.controller_shortcut is None else self._step(self.controller_shortcut,
                                                                      "_shortcut")
 
@@ -698,30 +709,37 @@ class ClosedLoop:
     def shortcut_index(self) -> int | None:
         """The row of the log that holds the scheme's shortcut() condition; None without one."""
         names = self._controller(analysis=False)[2]
-        return None if self.controller_shortcut is None else self.log_names.index(names[0])
+        return None if self.controller_shortcut is None or not names \
+            else self.log_names.index(names[0])
 
     @functools.cached_property
     def step_shortcut_without_log(self) -> ca.Function | None:
         """``cl_shortcut_step(z, w_ext, P) -> (z_next, shortcut)``: :attr:`step_shortcut`'s next state
-        and its shortcut() condition (1: z_next is :attr:`step`'s, else run :attr:`step`)."""
+        and its condition (1: z_next is :attr:`step`'s, else run :attr:`step`): the shortcut()
+        condition, or without one :attr:`sample_flag`."""
         if self.step_shortcut is None:
             return None
         z, w = ca.SX.sym("z", len(self.z)), ca.SX.sym("w_ext", self.n_ext)
         P = ca.SX.sym("P", len(self.P))
         z_next, log = self.step_shortcut(z, w, P)
-        out = ca.cse(ca.vertcat(z_next, log[self.shortcut_index]))
+        cond = (log[self.shortcut_index] if self.shortcut_index is not None
+                else self.sample_flag(z, P))
+        out = ca.cse(ca.vertcat(z_next, cond))
         return ca.Function("cl_shortcut_step", [z, w, P], [out[:-1], out[-1]],
                            ["z", "w_ext", "P"], ["z_next", "shortcut"])
 
     def shortcut_path(self, log: bool = False):
-        """:attr:`step_shortcut` (``log``) or :attr:`step_shortcut_without_log` for the compiled
-        loops, which run it first at a multirate scheme's samples and the whole step only where
-        its condition is 0 (in any lane of a group), when it costs at most half the operations
-        of the whole step; else None."""
+        """:attr:`step_shortcut` (``log``; only with a shortcut() condition, which the log holds)
+        or :attr:`step_shortcut_without_log` for the compiled loops, which run it first at a
+        multirate scheme's samples and the whole step only where its condition is 0 (in any lane
+        of a group), when it costs at most :data:`SHORTCUT_SHARE` of the whole step's
+        instructions; else None."""
+        if log and self.shortcut_index is None:
+            return None
         fast = self.step_shortcut if log else self.step_shortcut_without_log
         full = self.step if log else self.step_without_log
         if self.multirate(log) is None or fast is None \
-                or 2 * fast.n_instructions() > full.n_instructions():
+                or fast.n_instructions() > SHORTCUT_SHARE * full.n_instructions():
             return None
         return fast
 
@@ -797,11 +815,12 @@ class ClosedLoop:
     def multirate(self, log: bool = False):
         """``(hold, flag)`` for the compiled loops: :attr:`step_hold` (``log``) or
         :attr:`step_hold_without_log` and :attr:`sample_flag`, where the hold step costs at most
-        half the operations of the whole step (what a scheme's log keeps computing at every
-        sample stays in it); else None, and every sample runs the whole step."""
+        three quarters of the operations of the whole step (:data:`HOLD_SHARE`; what a scheme's
+        log keeps computing at every sample stays in it); else None, and every sample runs the
+        whole step."""
         hold = self.step_hold if log else self.step_hold_without_log
         full = self.step if log else self.step_without_log
-        if hold is None or 2 * hold.n_instructions() > full.n_instructions():
+        if hold is None or hold.n_instructions() > HOLD_SHARE * full.n_instructions():
             return None
         return hold, self.sample_flag
 

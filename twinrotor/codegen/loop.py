@@ -23,6 +23,7 @@ import os
 import threading
 import warnings
 
+import casadi as ca
 import numpy as np
 
 from twinrotor.closed_loop import ClosedLoop
@@ -220,7 +221,8 @@ _LANE_DRIVER = r"""
 #define TR_I_NSTEPS {i_nsteps}
 #define TR_L {lanes}
 #define TR_G TR_L
-#define TR_HOLD {hold}  /* 1: tr_hold_lanes at the samples where tr_flag_lanes is 0 in every lane */
+#define TR_HOLD {hold}  /* 1: tr_hold_lanes at the samples where the flag is 0 in every lane (each
+                         step writes the next sample's flags; tr_flag_lanes those of the first) */
 #define TR_SHORTCUT {shortcut}  /* 1: tr_shortcut_step_lanes first at the samples, tr_step_lanes where its
                              shortcut is 0 in any lane */
 /* the states tr_hold_lanes holds (and does not write): after any other step they are copied to
@@ -266,24 +268,28 @@ static void* tr_worker(void* vjob) {{
     }}
     double *cur = za, *nxt = zb, *tmp;
     memcpy(zb, za, sizeof(double) * TR_NZ * TR_L);
+#if TR_HOLD
+    /* the flags of the first sample; each step then writes those of the next */
+    double fl[TR_L], sc[TR_L];
+    tr_flag_lanes(cur, Pl, fl);
+#endif
     for (long k = 0; k < nmax; ++k) {{
 #if TR_HOLD
-      double fl[TR_L], any = 0.;
+      double any = 0.;
       int v = 2;
-      tr_flag_lanes(cur, Pl, fl);
       for (int l = 0; l < TR_L; ++l) any += fl[l] != 0.;
       if (any == 0.) v = 0;
 #if TR_SHORTCUT
       else {{
         double all = 0.;
-        tr_shortcut_step_lanes(cur, wx, Pl, nxt, fl);
-        for (int l = 0; l < TR_L; ++l) all += fl[l] != 0.;
+        tr_shortcut_step_lanes(cur, wx, Pl, nxt, sc, fl);
+        for (int l = 0; l < TR_L; ++l) all += sc[l] != 0.;
         if (all == TR_L) v = 1;
       }}
 #endif
-      if (v == 0) tr_hold_lanes(cur, wx, Pl, nxt);
+      if (v == 0) tr_hold_lanes(cur, wx, Pl, nxt, fl);
       else {{
-        if (v == 2) tr_step_lanes(cur, wx, Pl, nxt);
+        if (v == 2) tr_step_lanes(cur, wx, Pl, nxt, fl);
         for (int j = 0; j < TR_NPASS; ++j)
           memcpy(cur + tr_pass[j] * TR_L, nxt + tr_pass[j] * TR_L, sizeof(double) * TR_L);
       }}
@@ -329,8 +335,8 @@ def loop_sources(loop: ClosedLoop, lanes: int | None = None,
     # of the samples where the scheme's shortcut() conditions hold
     hold = loop.multirate(log=False)
     exact = loop.shortcut_path(log=False) if hold else None
-    step = (lane_step_source(loop.step_without_log, "tr_step_lanes", lanes, vector_trig) if lanes
-            else None)
+    step = (lane_step_source(loop.step_without_log, "tr_step_lanes", lanes, vector_trig)
+            if lanes else None)
     if step is None:
         files = generate_c([loop.init, loop.step_without_log, *(hold or ()),
                             *([exact] if exact else [])], "twinrotor_loop")
@@ -339,14 +345,22 @@ def loop_sources(loop: ClosedLoop, lanes: int | None = None,
         return files
     passing = ()
     if hold is not None:
+        # every step of a multirate scheme's lanes also writes the flags of the next sample
+        # (computed among its operations, not alone after it)
         passing = passthrough_rows(hold[0])
-        parts = (lane_step_source(hold[0], "tr_hold_lanes", lanes, vector_trig, passing),
-                 lane_step_source(hold[1], "tr_flag_lanes", lanes, vector_trig))
-        hold = None if None in parts else parts
+        flag = hold[1]
+        parts = (lane_step_source(_with_next_flag(hold[0], flag), "tr_hold_lanes", lanes,
+                                  vector_trig, passing),
+                 lane_step_source(flag, "tr_flag_lanes", lanes, vector_trig),
+                 lane_step_source(_with_next_flag(loop.step_without_log, flag), "tr_step_lanes",
+                                  lanes, vector_trig))
+        hold = None if None in parts else parts[:2]
+        if hold is not None:
+            step = parts[2]
         passing = passing if hold is not None else ()
-    if exact is not None:
-        exact = None if hold is None else lane_step_source(exact, "tr_shortcut_step_lanes", lanes,
-                                                            vector_trig)
+        if exact is not None:
+            exact = None if hold is None else lane_step_source(
+                _with_next_flag(exact, flag), "tr_shortcut_step_lanes", lanes, vector_trig)
     files = generate_c([loop.init], "twinrotor_loop")
     files["tr_driver.c"] = (_LANE_DRIVER + _RUN).format(
         **fmt, lanes=lanes, step=step + "".join(hold or ()) + (exact or ""),
@@ -354,6 +368,15 @@ def loop_sources(loop: ClosedLoop, lanes: int | None = None,
         passthrough=", ".join(map(str, passing)) or "0",
         tables=(VECTOR_TRIG if vector_trig else "") + table_definitions(loop.step_without_log))
     return files
+
+
+def _with_next_flag(f: ca.Function, flag: ca.Function) -> ca.Function:
+    """``f(z, w_ext, P) -> (z_next, ...)`` with one more output: ``flag(z_next, P)``, the flag of
+    the next sample."""
+    ins = [ca.SX.sym(f.name_in(j), f.sparsity_in(j)) for j in range(f.n_in())]
+    outs = f(*ins)
+    outs = list(outs) if isinstance(outs, (list, tuple)) else [outs]
+    return ca.Function(f.name(), ins, outs + [flag(outs[0], ins[2])])
 
 
 class CompiledLoop:

@@ -323,7 +323,8 @@ class StepContext(_Base):
                  n_substeps: int = 1, u_prev=None, r_rate=None, phase=None):
         super().__init__(scheme_name, P, P_layout, build, state_names)
         # None: every() and shortcut() symbolic; 0: the step of a sample where every() is 0;
-        # 1: the step where every shortcut() condition is 1
+        # 1: the step where every shortcut() condition is 1; 2: the step where every every() is 1
+        # (a multirate scheme without shortcut() conditions, at its own samples)
         self.phase = phase
         self.flags = []  # the expressions of every() in this step
         self.shortcuts = []  # (internal signal, condition) of shortcut() in this step
@@ -385,11 +386,14 @@ class StepContext(_Base):
 
         The compiled loops run the step in two builds: the whole step at the samples where a
         flag is 1, and, between them, the step built with every flag the constant 0, which
-        CasADi reduces to what the hold computes (the recomputation drops out of it)."""
+        CasADi reduces to what the hold computes (the recomputation drops out of it). A scheme
+        without :meth:`shortcut` conditions has a third: the step built with every flag the
+        constant 1 (its selects between the sample and the hold drop out), which they run for a
+        group of lanes at the samples of every lane."""
         m = ca.floor(period / self.dt + 0.5)
         flag = self.k - m * ca.floor(self.k / m) < 0.5  # k mod m, exact for whole k and m
         self.flags.append(flag)
-        return ca.SX(0) if self.phase == 0 else flag
+        return ca.SX(0) if self.phase == 0 else ca.SX(1) if self.phase == 2 else flag
 
     def shortcut(self, cond, name: str):
         """``cond`` (1 or 0), logged as the declared internal signal ``name``: the scheme's

@@ -10,21 +10,32 @@ controller's model, ml^2 = m_h l_cm^2)
 
 with T the actuator torques, J_p the effective pitch inertia (J_p + m_h l_cm^2 of Table 3), J_y
 the yaw's own inertia (its effective inertia is J_y + ml^2 cos^2 theta: the yaw equation written
-in its momentum form, exact where the pitch moves) and G = m_h g l_cm the gravity torque. Both
-sides pass through one linear filter F(s) = H(s)^2 W(s): two first-order high-passes H(s) = s /
-(s + w_h) (``rls.highpass``; backward Euler) and a second-order low-pass W(s) = w_f^2 / (s^2 +
-2 zeta w_f s + w_f^2) (``rls.bandwidth``, zeta = :data:`ZETA`; the trapezoidal rule), whose
-state gives the filtered signal, its rate and its acceleration (a state-variable filter). F
-commutes with the derivatives, so
+in its momentum form, exact where the pitch moves) and G = m_h g l_cm the gravity torque.
 
-    pitch:  F[T_p] - ml^2 F[psi'^2 s c] = J_p s^2 F[theta] + D_p s F[theta] + G F[cos theta]
-    yaw:    F[T_y] - ml^2 s F[cos^2(theta) psi'] = J_y s^2 F[psi] + D_y s F[psi]
+The regression runs at its own period h_r = ``rls.period`` (20 ms: 10 times the low-pass's
+cut-off below its Nyquist rate), a whole multiple of the loop's samples. Each of its samples
+takes the mean of each input over the loop's samples since the last (this one included: a
+moving sum, the only work between the regression's samples), so every signal below is the mean
+B[x] over the window; the mean of the yaw's backward differences is its difference over the
+window (exact), and the known terms take it with the window's mean cos(theta) and the sample's
+pitch. Both sides pass through one linear filter F(s) = H(s)^2 W(s) at h_r: two first-order
+high-passes H(s) = s / (s + w_h) (``rls.highpass``; backward Euler) and a second-order low-pass
+W(s) = w_f^2 / (s^2 + 2 zeta w_f s + w_f^2) (``rls.bandwidth``, zeta = :data:`ZETA`; the
+trapezoidal rule). The mean and F are linear and time-invariant, so they commute with the
+derivatives, and
 
-hold for the filtered signals up to the filtered disturbance, and [J_p, D_p, G] and [J_y, D_y]
-are the regression's unknowns: gravity and damping are in the regressor, not in an offset. The
+    pitch:  F[T_p - ml^2 psi'^2 s c] = J_p D^2 F[theta] + D_p D F[theta] + G F[cos theta]
+    yaw:    F[T_y] - ml^2 D F[cos^2(theta) psi'] = J_y D^2 F[psi] + D_y D F[psi]
+
+hold for the filtered signals up to the filtered disturbance, with D and D^2 the five-point
+central differences of the filtered samples (:func:`stencils`: within (w h_r)^4 / 30 of the
+derivatives at frequency w, 2e-5 at the cut-off), centred two regression samples back, where
+the other signals enter. [J_p, D_p, G] and [J_y, D_y] are the regression's unknowns: gravity and
+damping are in the regressor, not in an offset. ``rls.period = sim.dt`` runs it at every
+sample; what the period costs in accuracy ``scripts/rls_inertia.py --set rls.period=...``
+measures (the docs' estimator page has the figures). The
 angles are the measured ones (``y``), never the loop estimator's rates or accelerations (the
-estimate does not depend on ``est.*``); psi' in the two known terms is the backward difference of
-the measured angle (its quantisation noise passes the low-pass). The torque is the AFC's T'
+estimate does not depend on ``est.*``). The torque is the AFC's T'
 (``afc.torque``: on the rig the controller's model of the thrust through its lag model of the
 rotors, ``afc.lag_model_*``, times K_nom) of the applied voltages, so it holds while the command
 saturates; the feed-forward torque is not subtracted (gravity is a regressor).
@@ -80,7 +91,8 @@ from twinrotor.controllers.afc import AFC_DERIVED
 from twinrotor.controllers.base import Part
 from twinrotor.errors import TwinrotorInputError
 
-__all__ = ["RLS_PARAMS", "ZETA", "RLSInertia", "rls_update", "svf_step", "variance_factor"]
+__all__ = ["RLS_PARAMS", "ZETA", "RLSInertia", "rls_update", "stencils", "svf_step",
+           "variance_factor"]
 
 #: Damping ratio of the regression filter's low-pass.
 ZETA = 0.85
@@ -106,13 +118,22 @@ RLS_PARAMS = (
           lo=0.0, hi=100.0),
     Param("rls.in_max", 1.8, "-", "largest IN, a fraction of the model's effective inertia",
           lo=1e-3, hi=100.0),
+    Param("rls.period", 0.02, "s", "sample period of the regression (a whole multiple of "
+          "sim.dt): its filter and update run on the means of the samples since the last",
+          lo=1e-5, hi=1.0),
 )
 
 #: The regression filter's state per filtered signal: the high-pass's previous input, the two
 #: high-passes' outputs, the low-pass's filtered value and rate.
 _SVF = ("in", "h1", "h2", "x1", "x2")
 #: The filtered signals per axis: the angle, the (masked) torque, and the known terms.
-_SIGNALS = {"theta": ("ang", "tq", "cs", "gy"), "psi": ("ang", "tq", "cw")}
+_SIGNALS = {"theta": ("ang", "tq", "cs"), "psi": ("ang", "tq", "cw")}
+#: The filtered signals a regressor differentiates (the five-point stencils over the last four
+#: filtered values and this one); the others enter at the stencils' centre, two samples back.
+_STENCIL = ("ang", "cw")
+#: The signals summed at every sample for the regression's means (per axis; ``fr`` the pitch
+#: stop's mask, 1 where the pitch moves freely); the known terms are formed from the means.
+_SUMMED = {"theta": ("ang", "tq", "cs", "fr", "co"), "psi": ("ang", "tq")}
 #: The unknowns per axis and their units.
 _UNKNOWNS = {"theta": (("J", "kg m^2", "effective inertia J_p + m_h l_cm^2"),
                        ("D", "N m s/rad", "damping"), ("G", "N m", "gravity torque m_h g l_cm")),
@@ -122,6 +143,13 @@ _UNKNOWNS = {"theta": (("J", "kg m^2", "effective inertia J_p + m_h l_cm^2"),
 
 def _cov_names(n):
     return tuple(f"p{r}{c}" for r in range(n) for c in range(r, n))
+
+
+def reciprocal(x):
+    """1 / x, written 2 / (2 x) (the same double: doubling is exact) so that CasADi keeps a
+    product by it as a product (it rewrites x * (1 / y) as x / y): one division shared by the
+    products instead of one division each."""
+    return 2 / (2 * x)
 
 
 @functools.lru_cache(maxsize=None)
@@ -145,9 +173,9 @@ def svf_step() -> ca.Function:
     r1 = s[3] + 0.5 * h * s[4]
     r2 = s[4] + 0.5 * h * (a21 * s[3] + a22 * s[4]) + 0.5 * h * b2 * (s[2] + h2)
     m12, m21, m22 = -0.5 * h, -0.5 * h * a21, 1 - 0.5 * h * a22
-    det = m22 - m12 * m21
-    x1 = (m22 * r1 - m12 * r2) / det
-    x2 = (r2 - m21 * r1) / det
+    inv_det = reciprocal(m22 - m12 * m21)  # one division (the same for every signal filtered)
+    x1 = (m22 * r1 - m12 * r2) * inv_det
+    x2 = (r2 - m21 * r1) * inv_det
     acc = a21 * x1 + a22 * x2 + b2 * h2
     return ca.Function("svf_step", [s, x, first, a, wf, zeta, h],
                        [ca.vertcat(x, h1, h2, x1, x2), ca.vertcat(x1, x2, acc)],
@@ -163,16 +191,23 @@ def rls_update(theta, P, phi, y, noise_var, lam, gate, paused):
     = 1 where the estimate was updated, ``nu`` the normalised innovation (the innovation over its
     predicted standard deviation). ``paused`` > 0.5: no update, no step.
     """
-    Pphi = ca.mtimes(P, phi) / lam
+    inv_lam = reciprocal(lam)
+    Pphi = ca.mtimes(P, phi) * inv_lam
     s = ca.mtimes(phi.T, Pphi) + noise_var
+    inv_s = reciprocal(s)  # the update's one division by data (products by its reciprocal)
     innov = y - ca.mtimes(phi.T, theta)
-    nu = innov / ca.sqrt(s)
+    nu = innov * ca.sqrt(inv_s)
     step = ca.logic_and(paused < 0.5, nu * nu > gate * gate)
     upd = ca.logic_and(paused < 0.5, ca.logic_not(step))
-    g = Pphi / s
+    g = Pphi * inv_s
     theta_next = ca.if_else(upd, theta + g * innov, theta)
-    P_new = P / lam - ca.mtimes(g, Pphi.T)
-    P_next = ca.if_else(upd, 0.5 * (P_new + P_new.T), P)
+    # the upper triangle (the covariance is symmetric), mirrored
+    n = P.shape[0]
+    P_new = ca.SX(n, n)
+    for r in range(n):
+        for c in range(r, n):
+            P_new[r, c] = P_new[c, r] = P[r, c] * inv_lam - g[r] * Pphi[c]
+    P_next = ca.if_else(upd, P_new, P)
     return theta_next, P_next, step, upd, nu
 
 
@@ -185,6 +220,16 @@ def variance_factor(nis_sum, lag1_sum, count):
     n = ca.fmax(count, 1)
     rho = ca.fmin(ca.fmax(lag1_sum / ca.fmax(nis_sum, 1e-300), 0), 0.999)
     return ca.if_else(count > 0.5, nis_sum / n * (1 + rho) / (1 - rho), 1)
+
+
+def stencils(g, H):
+    """``(acc, rate)``: the five-point central differences of the samples ``g`` = [g_k, g_(k-1),
+    ..., g_(k-4)], H apart, at their centre k - 2: (-g_k + 16 g_(k-1) - 30 g_(k-2) + 16 g_(k-3)
+    - g_(k-4)) / (12 H^2) and (-g_k + 8 g_(k-1) - 8 g_(k-3) + g_(k-4)) / (12 H), exact for a
+    quartic, for a sinusoid of frequency w within (w H)^4 / 90 and (w H)^4 / 30 relative."""
+    acc = (-g[0] + 16 * g[1] - 30 * g[2] + 16 * g[3] - g[4]) * reciprocal(12 * H * H)
+    rate = (-g[0] + 8 * g[1] - 8 * g[3] + g[4]) * reciprocal(12 * H)
+    return acc, rate
 
 
 class RLSInertia(Part):
@@ -204,9 +249,12 @@ class RLSInertia(Part):
                          frozen=True) for p in _cov_names(len(unk))]
             st += [State(f"rls_{sig}_{k}_{a}", "-", f"regression filter state {k} of {sig}, {ax}",
                          frozen=True) for sig in _SIGNALS[a] for k in _SVF]
-            st += [State(f"rls_prev_{a}", "rad", f"measured angle of the previous sample, {ax}",
-                         frozen=True),
-                   State(f"rls_hold_{a}", "s", f"remaining pause of the update, {ax}",
+            st += [State(f"rls_{sig}_sum_{a}", "-", f"sum of {sig} over the samples since the "
+                         f"regression's last, {ax}", frozen=True) for sig in _SUMMED[a]]
+            st += [State(f"rls_{sig}_g{i}_{a}", "-", f"filtered {sig} of {i} regression samples "
+                         f"before, {ax}", frozen=True)
+                   for sig in _SIGNALS[a] for i in range(1, 5 if sig in _STENCIL else 3)]
+            st += [State(f"rls_hold_{a}", "s", f"remaining pause of the update, {ax}",
                          frozen=True),
                    State(f"rls_nis_{a}", "-", f"sum of the normalised innovations squared, {ax}",
                          frozen=True),
@@ -215,6 +263,10 @@ class RLSInertia(Part):
                    State(f"rls_nu_{a}", "-", f"normalised innovation of the last update, {ax}",
                          frozen=True),
                    State(f"rls_n_{a}", "-", f"number of updates, {ax}", frozen=True)]
+        st += [State("rls_count", "-", "samples summed since the regression's last sample",
+                     frozen=True),
+               State("rls_prev_psi", "rad", "measured yaw at the regression's last sample",
+                     frozen=True)]
         self.state = tuple(st)
 
     internals = (*axis_signals("J_est", "kg m^2", "estimated effective inertia"),
@@ -235,12 +287,12 @@ class RLSInertia(Part):
         prior = {"theta": ((IN0[0], p0 * IN0[0]), (nom.field("D_p"), nom.field("D_p")),
                            (nom.mgl, 0.25 * nom.mgl)),
                  "psi": ((Jy0, p0 * Jy0), (nom.field("D_y"), nom.field("D_y")))}
-        for i, a in enumerate(("theta", "psi")):
+        for a in ("theta", "psi"):
             for (n, _, _), (v, sd) in zip(_UNKNOWNS[a], prior[a]):
                 ctx.set(f"rls_{n}_{a}", v)
             for j, (_, sd) in enumerate(prior[a]):
                 ctx.set(f"rls_p{j}{j}_{a}", sd * sd)
-            ctx.set(f"rls_prev_{a}", ctx.y0[i])
+        ctx.set("rls_prev_psi", ctx.y0[1])
 
     def _effective(self, ctx, J_y, theta):
         ml2 = ctx.nom.field("m_h") * ctx.nom.field("l_cm") ** 2
@@ -258,15 +310,15 @@ class RLSInertia(Part):
         if torque is None:
             raise TwinrotorInputError("RLSInertia.update needs the AFC's measured torque")
         nom, h = ctx.nom, ctx.dt_fast
+        H = ctx.param("rls.period")  # the regression's sample period
         ml2 = nom.field("m_h") * nom.field("l_cm") ** 2
         f = svf_step()
-        a_hp = 1 / (1 + 2 * math.pi * ctx.param("rls.highpass") * h)
+        a_hp = reciprocal(1 + 2 * math.pi * ctx.param("rls.highpass") * H)
         wf = 2 * math.pi * ctx.param("rls.bandwidth")
         first = ctx.k + ctx.substep < 0.5
+        # the regression's samples: every rls.period, at the first substep of the sample
+        at = ctx.every(H) if ctx.n_substeps == 1 else ctx.every(H) * ctx.slow
         th, ps = ctx.y[0], ctx.y[1]
-        th_prev, ps_prev = ctx.state("rls_prev_theta"), ctx.state("rls_prev_psi")
-        th_mid = 0.5 * (th + th_prev)
-        w_psi = (ps - ps_prev) / h  # backward difference of the measured yaw
         # at rest on a pitch stop the stop's reaction balances the torques (module docstring)
         if ctx.build("stops.model") == "on":
             q = 2 * math.pi / ctx.param("sensor.counts_pitch")
@@ -275,27 +327,54 @@ class RLSInertia(Part):
                                     ca.sign(th) * net >= 0)
         else:
             free = 1
-        inputs = {"theta": {"ang": th, "tq": free * torque[0], "cs": free * ca.cos(th),
-                            "gy": free * w_psi ** 2 * ca.sin(th_mid) * ca.cos(th_mid)},
-                  "psi": {"ang": ps, "tq": torque[1], "cw": ca.cos(th_mid) ** 2 * w_psi}}
+        summed = {"theta": {"ang": th, "tq": free * torque[0], "cs": free * ca.cos(th),
+                            "fr": free, "co": ca.cos(th)},
+                  "psi": {"ang": ps, "tq": torque[1]}}
+        count = ctx.state("rls_count")
+        ctx.update("rls_count", ca.if_else(at, 0, count + 1))
         nv = ctx.param("rls.noise") ** 2
         lam, gate = ctx.param("rls.forgetting"), ctx.param("rls.gate")
         J_eff, J_std = [], []
+        # the means of the samples since the regression's last sample, this one included
+        n_win = count + 1
+        inv_n = reciprocal(n_win)
+        means = {}
+        for a in ("theta", "psi"):
+            for sig, x in summed[a].items():
+                total = ctx.state(f"rls_{sig}_sum_{a}") + x
+                means[a, sig] = total * inv_n
+                ctx.update(f"rls_{sig}_sum_{a}", ca.if_else(at, 0, total))
+        # the known terms from the means: the window's mean yaw rate is the measured yaw's
+        # difference over it (the sum of its backward differences), at the window's mean pitch
+        ps_prev = ctx.state("rls_prev_psi")
+        ctx.update_at(at, "rls_prev_psi", ps)
+        w_psi = (ps - ps_prev) * (inv_n * reciprocal(h))
+        # the pitch's known gyroscopic term enters its torque before the filter (one filter of
+        # the difference: the filter is linear)
+        gy = means["theta", "fr"] * w_psi ** 2 * ca.sin(th) * ca.cos(th)
+        inputs = {"theta": {"ang": means["theta", "ang"], "tq": means["theta", "tq"] - ml2 * gy,
+                            "cs": means["theta", "cs"]},
+                  "psi": {"ang": means["psi", "ang"], "tq": means["psi", "tq"],
+                          "cw": means["theta", "co"] ** 2 * w_psi}}
         for a in ("theta", "psi"):
             st = lambda n: ctx.state(f"rls_{n}_{a}")  # noqa: E731
-            out = {}
-            for sig, x in inputs[a].items():
+            g = {}
+            for sig, mean in inputs[a].items():
                 s = ca.vertcat(*[st(f"{sig}_{k}") for k in _SVF])
-                s_next, out[sig] = f(s, x, first, a_hp, wf, ZETA, h)
+                s_next, y = f(s, mean, first, a_hp, wf, ZETA, H)
                 for k, name in enumerate(_SVF):
-                    ctx.update(f"rls_{sig}_{name}_{a}", s_next[k])
-            ang = out["ang"]
+                    ctx.update_at(at, f"rls_{sig}_{name}_{a}", s_next[k])
+                hist = [y[0]] + [st(f"{sig}_g{i}") for i in range(1, 5 if sig in _STENCIL else 3)]
+                for i in range(1, len(hist)):
+                    ctx.update_at(at, f"rls_{sig}_g{i}_{a}", hist[i - 1])
+                g[sig] = hist
+            acc, rate = stencils(g["ang"], H)
             if a == "theta":
-                phi = ca.vertcat(ang[2], ang[1], out["cs"][0])
-                y = out["tq"][0] - ml2 * out["gy"][0]
+                phi = ca.vertcat(acc, rate, g["cs"][2])
+                y = g["tq"][2]
             else:
-                phi = ca.vertcat(ang[2], ang[1])
-                y = out["tq"][0] - ml2 * out["cw"][1]
+                phi = ca.vertcat(acc, rate)
+                y = g["tq"][2] - ml2 * stencils(g["cw"], H)[1]
             names = [n for n, _, _ in _UNKNOWNS[a]]
             n = len(names)
             theta = ca.vertcat(*[st(m) for m in names])
@@ -305,25 +384,26 @@ class RLSInertia(Part):
                     P[r, c] = P[c, r] = st(f"p{r}{c}")
             hold = st("hold")
             th_n, P_n, step, upd, nu = rls_update(theta, P, phi, y, nv, lam, gate,
-                                                  hold > 0.5 * h)
+                                                  hold > 0.5 * H)
+            th_n = ca.if_else(at, th_n, theta)
+            P_n = ca.if_else(at, P_n, P)
+            upd = at * upd  # 0/1 (a product, which the hold's build folds to 0)
             for k, m in enumerate(names):
                 ctx.update(f"rls_{m}_{a}", th_n[k])
             for r in range(n):
                 for c in range(r, n):
                     ctx.update(f"rls_p{r}{c}_{a}", P_n[r, c])
-            ctx.update(f"rls_hold_{a}", ca.if_else(step, ctx.param("rls.hold"),
-                                                   ca.fmax(hold - h, 0)))
+            ctx.update_at(at, f"rls_hold_{a}", ca.if_else(step, ctx.param("rls.hold"),
+                                                          ca.fmax(hold - H, 0)))
             nu = ca.if_else(upd, nu, 0)
             nis_sum, lag1 = st("nis") + nu * nu, st("lag1") + nu * st("nu")
-            count = st("n") + ca.if_else(upd, 1, 0)
+            n_upd = st("n") + ca.if_else(upd, 1, 0)
             ctx.update(f"rls_nis_{a}", nis_sum)
             ctx.update(f"rls_lag1_{a}", lag1)
             ctx.update(f"rls_nu_{a}", ca.if_else(upd, nu, st("nu")))
-            ctx.update(f"rls_n_{a}", count)
+            ctx.update(f"rls_n_{a}", n_upd)
             J_eff.append(th_n[0] if a == "theta" else self._effective(ctx, th_n[0], th))
-            J_std.append(ca.sqrt(ca.fmax(P_n[0, 0], 0) * variance_factor(nis_sum, lag1, count)))
-        ctx.update("rls_prev_theta", th)
-        ctx.update("rls_prev_psi", ps)
+            J_std.append(ca.sqrt(ca.fmax(P_n[0, 0], 0) * variance_factor(nis_sum, lag1, n_upd)))
         ctx.log("J_est", ca.vertcat(*J_eff))
         ctx.log("J_std", ca.vertcat(*J_std))
 
@@ -345,3 +425,11 @@ class RLSInertia(Part):
     def check(self, v):
         if not v["rls.in_min"] <= v["rls.in_max"]:
             raise TwinrotorInputError("rls.in_min must not exceed rls.in_max")
+
+    def validate(self, config):
+        dt, H = config.value("sim.dt"), config.value("rls.period")
+        m = H / dt
+        if abs(m - round(m)) > 1e-9 * max(m, 1.0) or round(m) < 1:
+            raise TwinrotorInputError(
+                f"rls.period = {H:g} s must be a whole multiple of sim.dt = {dt:g} s "
+                f"(e.g. {max(round(m), 1) * dt:g} s)")
