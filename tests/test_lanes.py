@@ -71,16 +71,18 @@ def _lane_eval(f, X, lanes, vector_trig):
 @pytest.mark.parametrize("vector_trig", [False, True])
 def test_lane_operations_equal_the_vm_on_special_values(vector_trig):
     """Each operation the writer knows, at NaN, +-inf, +-0 and ordinary values, gives what the
-    CasADi VM gives: the same value (NaN where the VM has NaN); with libmvec's sin and cos those
-    within 4 ulp."""
+    CasADi VM gives: the same value (NaN where the VM has NaN); with libmvec's sin, cos, exp and
+    log those within 4 ulp (the same infinities and NaNs: exp(-inf) = 0, log(0) = -inf, log of
+    a negative value NaN)."""
     if vector_trig and not vector_trig_available():
         pytest.skip("no libmvec on this machine: the loop uses the exact lanes")
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
     ops = [x + y, x - y, x * y, x / y, -x, x * x, 2 * x, ca.fabs(x), ca.floor(x), ca.ceil(x),
            ca.sqrt(x), 1 / x, x < y, x <= y, x == y, x != y, ca.logic_not(x),
            ca.logic_and(x, y), ca.logic_or(x, y), ca.if_else(x, y, 0), ca.fmax(x, y),
-           ca.fmin(x, y), ca.sign(x), ca.sin(x), ca.cos(x), ca.if_else(x > y, ca.sin(y), x)]
-    trig = [23, 24, 25]
+           ca.fmin(x, y), ca.sign(x), ca.sin(x), ca.cos(x), ca.if_else(x > y, ca.sin(y), x),
+           ca.exp(x), ca.log(x)]
+    trig = [23, 24, 25, 26, 27]
     other = [k for k in range(len(ops)) if k not in trig]
     f = ca.Function("ops_v" if vector_trig else "ops", [x, y], [ca.vertcat(*ops)])
     lanes = isa_flags()[1]

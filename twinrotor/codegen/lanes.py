@@ -22,7 +22,7 @@ lane-major buffer); the weighted sums, in casadi_interpn's order, in the next ve
 load at a computed index in a vectorised loop needs a gather, which GCC refuses under some CPUs'
 tuning (``-mtune=znver3``: AMD Zen 3), and then leaves the whole loop scalar (and where it is
 allowed, on AMD Zen 5, it was slower than the copy); written this way every loop vectorises on
-every CPU. Two ways to evaluate sin and cos:
+every CPU. Two ways to evaluate sin and cos (and exp and log, which the rig's loops call):
 
 - ``vector_trig=True``: glibc's vector math library (libmvec, declared by :data:`VECTOR_TRIG`,
   at most 4 ulp from the scalar functions), in the vectorised loops; the loop then agrees with
@@ -55,6 +55,8 @@ __all__ = ["ISAS", "VECTOR_TRIG", "isa_flags", "isa_name", "lane_step_source", "
 #: ``-fno-builtin-sin -fno-builtin-cos``, so that it does not merge them into a scalar sincos).
 VECTOR_TRIG = """__attribute__((simd("notinbranch"), const, nothrow)) double sin(double);
 __attribute__((simd("notinbranch"), const, nothrow)) double cos(double);
+__attribute__((simd("notinbranch"), const, nothrow)) double exp(double);
+__attribute__((simd("notinbranch"), const, nothrow)) double log(double);
 """
 
 
@@ -78,7 +80,9 @@ _UN = {ca.OP_ASSIGN: "{0}", ca.OP_NEG: "(-{0})", ca.OP_SQ: "({0}*{0})", ca.OP_TW
        ca.OP_SQRT: "sqrt({0})", ca.OP_INV: "(1./{0})",
        ca.OP_NOT: "(({0}==0.)?1.:0.)",
        ca.OP_SIGN: "(({0}<0.)?-1.:(({0}>0.)?1.:{0}))"}
-_TRIG = {ca.OP_SIN: "sin", ca.OP_COS: "cos"}
+#: The C library's functions the step calls (written as sin and cos are: a loop ends at each; on
+#: the rig, the exp of a filter's coefficient and the log of the sensor noise's random numbers)
+_TRIG = {ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_EXP: "exp", ca.OP_LOG: "log"}
 
 
 def _const(v: float) -> str:
@@ -312,7 +316,8 @@ _SELECTS = {ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR, ca.OP_I
 def operation_counts(f: ca.Function) -> dict:
     """The operations of one evaluation of ``f`` (an SX Function) as :func:`lane_step_source`
     writes them: ``arithmetic`` (+ - * / sqrt fabs floor ...), ``compare_select``
-    (comparisons, logic, selects, fmin/fmax, sign), ``trig`` (sin and cos calls), ``table``
+    (comparisons, logic, selects, fmin/fmax, sign), ``trig`` (sin, cos, exp and log calls),
+    ``table``
     (the operations of the ``lookups`` table lookups) and ``total`` (their sum, each sin or cos
     one); inputs, outputs, constants and copies are not operations."""
     counts = {"arithmetic": 0, "compare_select": 0, "trig": 0, "table": 0, "lookups": 0}

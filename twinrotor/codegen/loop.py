@@ -441,8 +441,9 @@ _lock = threading.Lock()
 BACKENDS = ("c", "c-exact", "c-scalar", "vm")
 #: Flags added for the lane step (see :mod:`twinrotor.codegen.lanes`): no value changes.
 LANE_FLAGS = ("-fno-trapping-math", "-fno-math-errno", "-fopenmp-simd")
-#: Flags and library for libmvec's sin and cos (:data:`twinrotor.codegen.lanes.VECTOR_TRIG`).
-VECTOR_TRIG_FLAGS, VECTOR_TRIG_LIBS = ("-fno-builtin-sin", "-fno-builtin-cos"), ("-lmvec",)
+#: Flags and library for libmvec's sin, cos, exp and log (:data:`twinrotor.codegen.lanes.VECTOR_TRIG`).
+VECTOR_TRIG_FLAGS = ("-fno-builtin-sin", "-fno-builtin-cos", "-fno-builtin-exp", "-fno-builtin-log")
+VECTOR_TRIG_LIBS = ("-lmvec",)
 #: GCC's flag for the lane step of a large scheme (an MPC's solve): GCC leaves a loop with more
 #: than 1000 memory references (its ``loop-max-datarefs-for-datadeps``) scalar; no value changes.
 GCC_LANE_FLAGS = ("--param=loop-max-datarefs-for-datadeps=4000",)

@@ -739,7 +739,7 @@ def format_table(results: list[dict]) -> str:
         if ops:
             lines.append(f"  operations per step (from the generated code): {ops['total']:,.0f} "
                          f"({ops['arithmetic']:,.0f} arithmetic, {ops['compare_select']:,.0f} "
-                         f"comparisons and selects, {ops['trig']:.0f} sin/cos, "
+                         f"comparisons and selects, {ops['trig']:.0f} sin/cos/exp/log, "
                          f"{ops['table']:,.0f} in {ops['lookups']:.0f} table lookups)"
                          + (f"; the step at {100 * ops['sample_fraction']:.1f} % of the samples "
                             f"{ops['step']['total']:,.0f}, the hold between them "
