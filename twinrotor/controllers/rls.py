@@ -274,8 +274,9 @@ class RLSInertia(Part):
                                "inertia (the regression's covariance, scaled by the residual)"))
 
     def generated_size(self, build):
-        """The seven state-variable filters and the two regressions' updates (about 770
-        operations a substep)."""
+        """The means' sums (about 25 operations a sample) and, at the regression's samples, its
+        six filters, differences and two updates (about 450 operations; the whole step's
+        allowance)."""
         return (Size(800),)
 
     def init(self, ctx):

@@ -744,7 +744,8 @@ def format_table(results: list[dict]) -> str:
                          + (f"; the step at {100 * ops['sample_fraction']:.1f} % of the samples "
                             f"{ops['step']['total']:,.0f}, the hold between them "
                             f"{ops['hold']['total']:,.0f}" if "step" in ops else "")
-                         + (f"; the shortcut build ({ops['shortcut']['total']:,.0f}) sufficed at "
+                         + (f"; the shortcut build (its shortcut() conditions 1, or without them "
+                            f"its flags: {ops['shortcut']['total']:,.0f}) sufficed at "
                             f"{100 * ops['shortcut_fraction']:.1f} % of the samples (per group of "
                             f"lanes)" if "shortcut" in ops else ""))
             pk = r.get("peak")
