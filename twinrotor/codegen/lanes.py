@@ -280,7 +280,7 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             if exprs is None:
                 exprs = f.instructions_sx()
             parts = _table_code(exprs[k].which_function().name(), list(r), list(w), 6 * n_tab,
-                                n_tq)
+                                n_tq, lanes)
             if parts is None:
                 return None
             # the cell and its weights in this loop, the loads from the table and their sums in
@@ -290,7 +290,7 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
                 split()
             cell, loads, result, width = parts
             segs[-1][0].append((cell, r, ()))
-            segs[-1][1].extend(loads)
+            segs[-1][1].append(loads)
             outs = tuple(v for v in w if v is not None)  # None: an output nothing reads
             deferred.append((result, (), outs))
             pending.update(outs)
@@ -357,7 +357,8 @@ def _assemble(name, f, segs, lanes, sizes):
     if n_tab:
         # per table call: its cell and corner weights, and its outputs
         out.append(f"  double ti[{6 * n_tab}][L];")
-        out.extend(f"  double tc{i}[L][{w}] __attribute__((aligned(64)));"
+        shape = "[{w}][L]" if lanes == 8 else "[L][{w}]"  # value-major with 8 lanes
+        out.extend(f"  double tc{i}{shape.format(w=w)} __attribute__((aligned(64)));"
                    for i, w in enumerate(widths))
     carried = sorted(set().union(*live_in[1:]) if len(segs) > 1 else set(), key=_order)
     slot = {v: j for j, v in enumerate(carried)}
@@ -376,12 +377,24 @@ def _assemble(name, f, segs, lanes, sizes):
             out.extend(f"    cw[{slot[v]}][l]={v};"
                        for v in sorted(written[s] & later, key=_order))
             out.append("  }")
-        if calls:
-            out.append("  for (int l = 0; l < L; ++l) {")
-            out.extend("    " + code for code in calls)
-            out.append("  }")
+        # the scalar lines after it, lane by lane (consecutive ones in one loop), and blocks
+        run = []
+        for item in [*calls, None]:
+            if isinstance(item, list):
+                run.extend(item)
+            elif isinstance(item, str) and not isinstance(item, _Block):
+                run.append(item)
+            else:
+                if run:
+                    out.append("  for (int l = 0; l < L; ++l) {")
+                    out.extend("    " + code for code in run)
+                    out.append("  }")
+                    run = []
+                if item is not None:
+                    out.append(item)
     out.append("}")
-    return "\n".join(out) + "\n"
+    head = _TRANSPOSE8 if n_tab and lanes == 8 else ""
+    return head + "\n".join(out) + "\n"
 
 
 def _order(v):
@@ -390,7 +403,7 @@ def _order(v):
     return int(a), int(b)
 
 
-def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
+def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int, lanes: int = 0):
     """A call of a linear interpolant on a uniform 2-D grid as ``(cell, loads, result, rows)``,
     the operations of casadi_interpn in its order.
 
@@ -446,20 +459,93 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
                 f"ti[{rows + 2}][l]=(1.*(1.-a_0))*(1.-a_1); ti[{rows + 3}][l]=(1.*a_0)*(1.-a_1); "
                 f"ti[{rows + 4}][l]=(1.*(1.-a_0))*a_1; ti[{rows + 5}][l]=(1.*a_0)*a_1;")
     cell = "{ " + " ".join(cell) + " }"
-    # the cell's values are contiguous (table_definitions): one copy of `width` doubles a lane
+    # the cell's values are contiguous (table_definitions): one copy of `width` doubles a lane;
+    # with 8 lanes transposed in registers into the value-major buffer (_transpose_block)
     buf = f"tc{rows // 6}"
-    loads = [f"{{ const double* c=&{tag}_c[(long)ti[{rows}][l]];"]
-    loads += [f"  {buf}[l][{k}]=c[{k}];" for k in range(width)]
-    loads[-1] += " }"
+    if lanes == 8:
+        loads = _Block(_transpose_block(f"{tag}_c", f"ti[{rows}]", buf, width))
+        at = "{0}[{1}][l]"
+    else:
+        loads = [f"{{ const double* c=&{tag}_c[(long)ti[{rows}][l]];"]
+        loads += [f"  {buf}[l][{k}]=c[{k}];" for k in range(width)]
+        loads[-1] += " }"
+        at = "{0}[l][{1}]"
     sums = []
     for r in range(len(uniq)):
         terms = "0."
         for c in range(4):
-            terms = f"({terms}+ti[{rows + 2 + c}][l]*{buf}[l][{4 * r + c}])"
+            terms = f"({terms}+ti[{rows + 2 + c}][l]*{at.format(buf, 4 * r + c)})"
         sums.append(f"double s_{r}={terms};")
     result = "{ " + " ".join(sums + [f"{o}=s_{uniq.index(first[j])};" for j, o in enumerate(outs)
                                     if o is not None]) + " }"
     return cell, loads, result, width
+
+
+class _Block(str):
+    """C text a segment runs after its vectorised loop as it is (not inside a loop over the
+    lanes)."""
+
+
+#: With AVX-512: the 8 lanes' rows of a table lookup (each ``width`` contiguous doubles, a
+#: multiple of 4) loaded whole and transposed in registers into the value-major buffer (value,
+#: then lane), which the next vectorised loop reads contiguously; copies only, so every value is
+#: the same bits. Without AVX-512: the same copy, value by value.
+_TRANSPOSE8 = """#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+"""
+
+
+def _transpose_block(table: str, index: str, buf: str, width: int) -> str:
+    """C block copying ``table[(long) index[l] + k]`` to ``buf[k][l]`` for 8 lanes ``l`` and
+    ``k < width`` (a multiple of 4): an 8 x 8 transpose (24 shuffles) per 8 values and an 8 x 4
+    one (4 unpacks, 4 two-source permutes) for a last 4, with AVX-512; else lane by lane."""
+    out = ["  {", f"    const double* c_[8];",
+           f"    for (int l = 0; l < 8; ++l) c_[l] = &{table}[(long){index}[l]];",
+           "#if defined(__AVX512F__)"]
+    k = 0
+    while k < width:
+        if width - k >= 8:
+            out.append("    {")
+            out += [f"      __m512d r{i} = _mm512_loadu_pd(c_[{i}] + {k});" for i in range(8)]
+            out += [f"      __m512d t{2 * i} = _mm512_unpacklo_pd(r{2 * i}, r{2 * i + 1}), "
+                    f"t{2 * i + 1} = _mm512_unpackhi_pd(r{2 * i}, r{2 * i + 1});"
+                    for i in range(4)]
+            # u0: values 0/4 of lanes 0-3, u1: 2/6, u2: 1/5, u3: 3/7; u4-u7 the same of lanes 4-7
+            for h in (0, 4):
+                out.append(
+                    f"      __m512d u{h} = _mm512_shuffle_f64x2(t{h}, t{h + 2}, 0x88), "
+                    f"u{h + 1} = _mm512_shuffle_f64x2(t{h}, t{h + 2}, 0xdd), "
+                    f"u{h + 2} = _mm512_shuffle_f64x2(t{h + 1}, t{h + 3}, 0x88), "
+                    f"u{h + 3} = _mm512_shuffle_f64x2(t{h + 1}, t{h + 3}, 0xdd);")
+            for u, (lo, hi) in enumerate(((0, 4), (2, 6), (1, 5), (3, 7))):
+                out.append(f"      _mm512_store_pd({buf}[{k + lo}], "
+                           f"_mm512_shuffle_f64x2(u{u}, u{u + 4}, 0x88)); "
+                           f"_mm512_store_pd({buf}[{k + hi}], "
+                           f"_mm512_shuffle_f64x2(u{u}, u{u + 4}, 0xdd));")
+            out.append("    }")
+            k += 8
+        else:
+            out.append("    {")
+            # z_i: the 4 values of lane i, then of lane i + 4
+            out += [f"      __m512d z{i} = _mm512_insertf64x4(_mm512_castpd256_pd512("
+                    f"_mm256_loadu_pd(c_[{i}] + {k})), _mm256_loadu_pd(c_[{i + 4}] + {k}), 1);"
+                    for i in range(4)]
+            out.append("      __m512d t0 = _mm512_unpacklo_pd(z0, z1), t1 = _mm512_unpackhi_pd(z0, z1), "
+                       "t2 = _mm512_unpacklo_pd(z2, z3), t3 = _mm512_unpackhi_pd(z2, z3);")
+            out.append("      const __m512i p0 = _mm512_set_epi64(13, 12, 5, 4, 9, 8, 1, 0), "
+                       "p1 = _mm512_set_epi64(15, 14, 7, 6, 11, 10, 3, 2);")
+            out.append(f"      _mm512_store_pd({buf}[{k}], _mm512_permutex2var_pd(t0, p0, t2)); "
+                       f"_mm512_store_pd({buf}[{k + 2}], _mm512_permutex2var_pd(t0, p1, t2)); "
+                       f"_mm512_store_pd({buf}[{k + 1}], _mm512_permutex2var_pd(t1, p0, t3)); "
+                       f"_mm512_store_pd({buf}[{k + 3}], _mm512_permutex2var_pd(t1, p1, t3));")
+            out.append("    }")
+            k += 4
+    out.append("#else")
+    out.append(f"    for (int l = 0; l < 8; ++l) for (int k = 0; k < {width}; ++k) "
+               f"{buf}[k][l] = c_[l][k];")
+    out += ["#endif", "  }"]
+    return "\n".join(out)
 
 
 def _distinct(values, m):
