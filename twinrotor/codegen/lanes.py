@@ -179,12 +179,13 @@ def passthrough_rows(f: ca.Function) -> tuple[int, ...]:
 
 
 def lane_step_source(f: ca.Function, name: str, lanes: int,
-                     vector_trig: bool = False, skip_rows=()) -> str | None:
+                     vector_trig: bool = False, skip_rows=(), schedule: bool = True) -> str | None:
     """C text of ``static void name(const double* in0, ..., double* out0, ...)`` computing ``f``
     (an SX Function, dense inputs and outputs) for ``lanes`` scenarios: every input and output is
     an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know.
     ``skip_rows``: rows of the first output left unwritten (:func:`passthrough_rows`: the caller
-    keeps them)."""
+    keeps them). ``schedule``: values carried between the vectorised loops made fewer
+    (:func:`_schedule`; the same operations on the same values, so the same results)."""
     if not f.is_a("SXFunction"):
         return None
     skip_rows = frozenset(skip_rows)
@@ -210,7 +211,8 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
     exprs = None
     # segments of vectorised code, split at the sin/cos and at the table loads: each segment is
     # (records, the scalar lines after it: sin/cos calls, table loads); a record is (code, names
-    # read, names written). A table's results arrive only after the scalar loop of the segment
+    # read, names written, kind: "in", "out", "const", "op" (an arithmetic or select operation,
+    # which _schedule may move) or "" (sin, cos and the tables' parts, which stay)). A table's results arrive only after the scalar loop of the segment
     # that finds its cell: what depends on them waits in `deferred` for the next segment, and
     # the rest goes on in this one up to its next split (so that the loads share it)
     segs: list[tuple[list, list]] = [([], [])]
@@ -234,25 +236,25 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
         op, o, i = ops[k], f.instruction_output(k), f.instruction_input(k)
         r, w = rd[k], wt[k]
         if op == ca.OP_INPUT:
-            put((f"{w[0]}=in{i[0]}[{i[1]}*L+l];", (), w))
+            put((f"{w[0]}=in{i[0]}[{i[1]}*L+l];", (), w, "in"))
         elif op == ca.OP_OUTPUT:
             if not (o[0] == 0 and o[1] in skip_rows):
-                put((f"out{o[0]}[{o[1]}*L+l]={r[0]};", r, ()))
+                put((f"out{o[0]}[{o[1]}*L+l]={r[0]};", r, (), "out"))
         elif op == ca.OP_CONST:
-            put((f"{w[0]}={_const(f.instruction_constant(k))};", (), w))
+            put((f"{w[0]}={_const(f.instruction_constant(k))};", (), w, "const"))
         elif op in _BIN:
-            put((f"{w[0]}=" + _BIN[op].format(r[0], r[1]) + ";", r, w))
+            put((f"{w[0]}=" + _BIN[op].format(r[0], r[1]) + ";", r, w, "op"))
         elif op in _UN:
-            put((f"{w[0]}=" + _UN[op].format(r[0]) + ";", r, w))
+            put((f"{w[0]}=" + _UN[op].format(r[0]) + ";", r, w, "op"))
         elif op in _TRIG and vector_trig:
             # a loop ends at each call: GCC 12 if-converts (and so vectorises) no loop with several
             if pending.intersection(r):
                 split()
-            segs[-1][0].append((f"{w[0]}={_TRIG[op]}({r[0]});", r, w))
+            segs[-1][0].append((f"{w[0]}={_TRIG[op]}({r[0]});", r, w, ""))
             split()
         elif op in _TRIG:
             if (r[0], op) in res_of:  # computed with its partner in a scalar loop
-                rec = (f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w)
+                rec = (f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w, "")
                 if res_seg[res_of[r[0], op]] == len(segs) - 1:  # that loop has not run yet
                     deferred.append(rec)
                     pending.update(w)
@@ -266,12 +268,12 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
                 split()
             ja = n_arg
             n_arg += 1
-            segs[-1][0].append((f"ta[{ja}][l]={r[0]};", r, ()))
+            segs[-1][0].append((f"ta[{ja}][l]={r[0]};", r, (), ""))
             for fop in sorted(trig_ops[r[0]]):
                 res_of[r[0], fop], res_seg[n_res] = n_res, len(segs) - 1
                 segs[-1][1].append(f"tr[{n_res}][l]={_TRIG[fop]}(ta[{ja}][l]);")
                 n_res += 1
-            deferred.append((f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w))
+            deferred.append((f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w, ""))
             pending.update(w)
             if k + 1 < n and ops[k + 1] in _TRIG:
                 continue
@@ -289,10 +291,10 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             if pending.intersection(r):
                 split()
             cell, loads, result, width = parts
-            segs[-1][0].append((cell, r, ()))
+            segs[-1][0].append((cell, r, (), ""))
             segs[-1][1].append(loads)
             outs = tuple(v for v in w if v is not None)  # None: an output nothing reads
-            deferred.append((result, (), outs))
+            deferred.append((result, (), outs, ""))
             pending.update(outs)
             n_tab, n_tq = n_tab + 1, n_tq + width
             widths.append(width)
@@ -300,6 +302,8 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             return None
     if deferred:
         split()
+    if schedule:
+        segs = _schedule(segs)
     return _assemble(name, f, segs, lanes, (n_arg, n_res, n_tab, widths))
 
 
@@ -337,6 +341,91 @@ def operation_counts(f: ca.Function) -> dict:
     return counts
 
 
+#: The relative costs of a value carried between two loops (:func:`_schedule`): its store to
+#: ``cw`` in the loop that computes it, its load in each later loop that reads it.
+_STORE, _LOAD = 2, 1
+
+
+def _schedule(segs):
+    """The segments with fewer values carried between them: the same records, some moved.
+
+    Every value has one name and one record writing it (until the copies below), so a record can
+    move to a later segment as long as it stays before the records reading it. Three moves:
+
+    - an output is written in the segment that computes its value (not carried to the last);
+    - an operation whose value is read only in later segments moves (in reverse order, its
+      readers placed first) to the first of them, when that saves at least what it costs
+      (its value's store and load against its operands' new stores and loads, :data:`_STORE`,
+      :data:`_LOAD`);
+    - an input or a constant read in a segment that does not compute it is read (or written)
+      again there instead of being carried.
+
+    Nothing is computed differently: the results are the same bits.
+    """
+    recs = [rec for rs, _ in segs for rec in rs]
+    seg, start = [], []
+    for s, (rs, _) in enumerate(segs):
+        start.append(len(seg))
+        seg.extend([s] * len(rs))
+    prod, readers = {}, {}
+    for j, (_, rd, wt, _) in enumerate(recs):
+        for v in rd:
+            readers.setdefault(v, []).append(j)
+        for v in wt:
+            prod[v] = j
+    # outputs right after the record computing their value
+    after = {}
+    for j, (_, rd, _, kind) in enumerate(recs):
+        if kind == "out" and rd[0] in prod:
+            p = prod[rd[0]]
+            after.setdefault(p, []).append(j)
+            seg[j] = seg[p]
+    # operations sunk towards their readers, the last first
+    front = [[] for _ in segs]
+    for j in range(len(recs) - 1, -1, -1):
+        _, rd, wt, kind = recs[j]
+        if kind != "op":
+            continue
+        uses = {seg[r] for v in wt for r in readers.get(v, ())}
+        if not uses or seg[j] in uses:
+            continue
+        t = min(uses)
+        gain = _LOAD + (_STORE if max(uses) == t else 0)
+        for v in set(rd):
+            p = prod[v]
+            there = {seg[r] for r in readers[v] if r != j} | {seg[p]}
+            if t in there or recs[p][3] == "const":
+                continue
+            gain -= _LOAD + (0 if recs[p][3] == "in" or max(there) > seg[p] else _STORE)
+        if gain >= 0:
+            seg[j] = t
+            front[t].append(j)
+    placed = {j for fr in front for j in fr} | {j for js in after.values() for j in js}
+    order = [[] for _ in segs]
+    for s in range(len(segs)):
+        order[s].extend(reversed(front[s]))
+    for j in range(len(recs)):
+        if j not in placed:
+            order[seg[j]].append(j)
+    order = [[i for j in ids for i in (j, *after.get(j, ()))] for ids in order]
+    # inputs and constants read again where they are read
+    out = []
+    for s, ids in enumerate(order):
+        have = {v for j in ids for v in recs[j][2]}
+        copies = []
+        for j in ids:
+            for v in recs[j][1]:
+                if v not in have and recs[prod[v]][3] in ("in", "const"):
+                    have.add(v)
+                    copies.append(recs[prod[v]])
+        out.append(copies + [recs[j] for j in ids])
+    # an input or a constant no segment reads where it was first written: dropped there
+    for s, rs in enumerate(out):
+        read = {v for rec in rs for v in rec[1]}
+        out[s] = [rec for rec in rs if rec[3] not in ("in", "const") or read.intersection(rec[2])]
+    return [(rs, calls) for rs, (_, calls) in zip(out, segs)]
+
+
 def _assemble(name, f, segs, lanes, sizes):
     args = ", ".join([f"const double* restrict in{j}" for j in range(f.n_in())]
                      + [f"double* restrict out{j}" for j in range(f.n_out())])
@@ -345,7 +434,7 @@ def _assemble(name, f, segs, lanes, sizes):
     live_in, written = [], []
     for recs, _ in segs:
         li, wr = set(), set()
-        for _, rd, wt in recs:
+        for _, rd, wt, _ in recs:
             li |= set(rd) - wr
             wr |= set(wt)
         live_in.append(li)
@@ -373,7 +462,7 @@ def _assemble(name, f, segs, lanes, sizes):
             if names:
                 out.append("    double " + ", ".join(names) + ";")
             out.extend(f"    {v}=cw[{slot[v]}][l];" for v in sorted(live_in[s], key=_order))
-            out.extend("    " + code for code, _, _ in recs)
+            out.extend("    " + rec[0] for rec in recs)
             out.extend(f"    cw[{slot[v]}][l]={v};"
                        for v in sorted(written[s] & later, key=_order))
             out.append("  }")
