@@ -232,7 +232,8 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
 
     res_of, res_seg, n_arg, n_res, n_tab, n_tq = {}, {}, 0, 0, 0, 0
     widths = []
-    for k in range(n):
+    seq = _lookups_first(ops, rd, wt) if schedule else list(range(n))
+    for pos, k in enumerate(seq):
         op, o, i = ops[k], f.instruction_output(k), f.instruction_input(k)
         r, w = rd[k], wt[k]
         if op == ca.OP_INPUT:
@@ -275,7 +276,7 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
                 n_res += 1
             deferred.append((f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w, ""))
             pending.update(w)
-            if k + 1 < n and ops[k + 1] in _TRIG:
+            if pos + 1 < n and ops[seq[pos + 1]] in _TRIG:
                 continue
             split()
         elif op == ca.OP_CALL:
@@ -339,6 +340,31 @@ def operation_counts(f: ca.Function) -> dict:
     counts["total"] = (counts["arithmetic"] + counts["compare_select"] + counts["trig"]
                        + counts["table"])
     return counts
+
+
+def _lookups_first(ops, rd, wt) -> list[int]:
+    """The instructions in an order that computes each table lookup, and its operands, as early
+    as their inputs allow: by level (the sin, cos and lookups a value waits for, one after
+    another), and in each level the lookups and their operands first, then the rest, each
+    group in the original order (a topological order: a value's level is at least its
+    operands')."""
+    n = len(ops)
+    prod = {v: k for k in range(n) for v in wt[k] if v is not None}
+    level = [0] * n
+    for k in range(n):
+        for v in rd[k]:
+            p = prod[v]
+            level[k] = max(level[k], level[p] + (ops[p] in _TRIG or ops[p] == ca.OP_CALL))
+    cone = [False] * n
+    for k in range(n - 1, -1, -1):
+        if ops[k] == ca.OP_CALL:
+            cone[k] = True
+        if cone[k]:
+            for v in rd[k]:
+                p = prod[v]
+                if level[p] == level[k]:
+                    cone[p] = True
+    return sorted(range(n), key=lambda k: (level[k], not cone[k], k))
 
 
 #: The relative costs of a value carried between two loops (:func:`_schedule`): its store to
