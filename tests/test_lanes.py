@@ -11,7 +11,9 @@ import pytest
 from twinrotor.engines.bench import handwritten_loop, numpy_loop, python_loop
 from twinrotor.closed_loop import closed_loop, scheme_names
 from twinrotor.codegen.build import build_shared
-from twinrotor.codegen.lanes import VECTOR_TRIG, isa_flags, lane_step_source, vector_trig_available
+from twinrotor.codegen.lanes import (
+    VECTOR_TRIG, isa_flags, lane_step_source, table_definitions, vector_trig_available,
+)
 from twinrotor.codegen.loop import LANE_FLAGS, VECTOR_TRIG_FLAGS, VECTOR_TRIG_LIBS, compiled_loop
 from twinrotor.params import Config
 
@@ -99,6 +101,104 @@ def test_lane_operations_equal_the_vm_on_special_values(vector_trig):
                                            atol=0, err_msg=msg)
             else:
                 np.testing.assert_array_equal(got[:, j], want, err_msg=msg)
+
+
+def _lanes_of(f, inputs, lanes, vector_trig=False, schedule=True, tag="fl"):
+    """Evaluate the lane C of ``f`` (its tables included) on ``inputs``, one ``(nnz, lanes)``
+    array per input; its outputs as such arrays."""
+    src = lane_step_source(f, "fl", lanes, vector_trig, schedule=schedule)
+    assert src is not None
+    args = ", ".join([f"in[{j}]" for j in range(f.n_in())] + [f"out[{j}]" for j in range(f.n_out())])
+    driver = ("#include <math.h>\n" + (VECTOR_TRIG if vector_trig else "") + table_definitions(f)
+              + src + f"void run(const double** in, double** out) {{ fl({args}); }}\n")
+    flags = LANE_FLAGS + isa_flags()[0] + (VECTOR_TRIG_FLAGS if vector_trig else ())
+    lib = build_shared(driver, f"test_lanes_{tag}", extra_flags=flags,
+                       libs=VECTOR_TRIG_LIBS if vector_trig else ())
+    ins = [np.ascontiguousarray(a, dtype=float) for a in inputs]
+    outs = [np.empty((f.nnz_out(j), lanes)) for j in range(f.n_out())]
+    pin = (ctypes.c_void_p * len(ins))(*[a.ctypes.data for a in ins])
+    pout = (ctypes.c_void_p * len(outs))(*[a.ctypes.data for a in outs])
+    ctypes.CDLL(str(lib)).run(pin, pout)
+    return outs
+
+
+def _same_bits(got, want, msg=""):
+    """Equal values, NaN where NaN, and the same sign of every zero."""
+    np.testing.assert_array_equal(got, want, err_msg=msg)
+    ok = ~np.isnan(want)
+    np.testing.assert_array_equal(np.signbit(got[ok]), np.signbit(want[ok]), err_msg=msg)
+
+
+@pytest.mark.parametrize("lanes", sorted({isa_flags()[1], 2}))
+@pytest.mark.parametrize("schedule", [True, False])
+def test_table_lookups_equal_the_vm_at_special_values(lanes, schedule):
+    """A lookup in two uniform 2-D tables (an origin at -1 with a span of 2, a power of two,
+    and one at 0 with a span of 3; three outputs, distinct in the first (12 values a cell) and
+    all equal in the second (4 values a cell)) written over lanes (with 8 lanes its cells
+    transposed in registers, 8 and 4 values at a time) gives the CasADi VM's bits at NaN,
+    +-inf, +-0, the grids' ends and nodes, just outside them, and values far out (beyond 2^63
+    once scaled to the grid): the cell clamps, the weights and the sums in casadi_interpn's
+    order."""
+    from twinrotor.components import register_table
+
+    rng = np.random.default_rng(3)
+    ga, gb = np.arange(41) * 0.05 - 1.0, np.arange(7) * 0.5
+    gc = np.arange(5) * 0.25
+    calls, x, y = [], ca.SX.sym("x"), ca.SX.sym("y")
+    for name, grids in (("test_lanes_tab_a", (ga, gb)), ("test_lanes_tab_b", (gb, gc))):
+        v = rng.normal(size=(3, len(grids[0]), len(grids[1])))
+        if name.endswith("b"):
+            v[1:] = v[0]
+        flat = v.ravel(order="F")  # output fastest, then the first dimension
+        interp = ca.interpolant(name, "linear", [list(g) for g in grids], flat.tolist(),
+                                {"lookup_mode": ["exact"] * 2})
+        register_table(name, grids, flat, 3)
+        calls.append(interp(ca.vertcat(x, y)))
+    f = ca.Function("tabs", [x, y], [ca.vertcat(*calls)])
+    vals = [np.nan, np.inf, -np.inf, 0.0, -0.0, -1.0, 1.0, 3.0, 0.05, 0.7, -1.0000001, 1.0000001,
+            3.0000001, 2.4999999, 4.6e17, 1e19, -1e19, 1e300, -1e300]
+    pairs = [(a, b) for a in vals for b in vals]
+    for start in range(0, len(pairs), lanes):
+        chunk = pairs[start:start + lanes]
+        chunk += [chunk[-1]] * (lanes - len(chunk))
+        X = np.array(chunk).T
+        got = _lanes_of(f, [X[:1], X[1:]], lanes, schedule=schedule, tag=f"tabs_{lanes}")[0]
+        want = np.column_stack([np.asarray(f(a, b)).ravel() for a, b in chunk])
+        _same_bits(got, want, f"pairs {chunk}")
+
+
+def _segments(src):
+    return src.count('_Pragma("omp simd")'), int((re.search(r"double cw\[(\d+)\]", src)
+                                                     or [0, 0])[1])
+
+
+def test_scheduled_lanes_carry_fewer_values_and_compute_the_same():
+    """The scheduled step (lookups and their operands first, outputs where computed, operations
+    sunk towards their readers, inputs read again) of a fuzzy scheme has fewer loops in the exact
+    lanes (st-pid-afc: 6 -> 3) and carries fewer values between them in both (with libmvec:
+    147 -> 87), and one step of 8 scenarios (states spread over the gain tables' cells) gives
+    the CasADi VM's bits, scheduled and not (every scheme's whole runs:
+    test_lane_loops_against_casadi_c_and_vm)."""
+    name = "st-pid-afc"
+    cl = closed_loop(name)
+    f = cl.step_without_log
+    for vt in (False, True):
+        new = _segments(lane_step_source(f, "s", 8, vt))
+        old = _segments(lane_step_source(f, "s", 8, vt, schedule=False))
+        assert new[1] < old[1], (vt, new, old)
+        assert new[0] <= old[0] and (vt or new[0] < old[0]), (vt, new, old)
+    lanes = isa_flags()[1]
+    rng = np.random.default_rng(1)
+    P = np.column_stack([cl.vector(Config().with_overrides({"disturbance.seed": s}))
+                         for s in range(lanes)])
+    Z = np.column_stack([np.asarray(cl.init(P[:, j])).ravel() for j in range(lanes)])
+    Z[:4] += rng.uniform(-0.6, 0.6, size=(4, lanes))  # angles and rates: errors over the tables
+    W = rng.normal(scale=0.01, size=(2, lanes))
+    want = np.column_stack([np.asarray(f(Z[:, j], W[:, j], P[:, j])).ravel()
+                            for j in range(lanes)])
+    for schedule in (True, False):
+        got = _lanes_of(f, [Z, W, P], lanes, schedule=schedule, tag=f"sched_{name}")[0]
+        _same_bits(got, want, f"schedule={schedule}")
 
 
 def test_lane_writer_declines_an_operation_it_does_not_know():

@@ -276,7 +276,9 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
                 n_res += 1
             deferred.append((f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w, ""))
             pending.update(w)
-            if pos + 1 < n and ops[seq[pos + 1]] in _TRIG:
+            if schedule or pos + 1 < n and ops[seq[pos + 1]] in _TRIG:
+                # scheduled, the loop goes on (what reads the results waits in `deferred`), so
+                # that the sin and cos of one level share its scalar loop
                 continue
             split()
         elif op == ca.OP_CALL:
@@ -561,9 +563,13 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int, la
         # the nodes f step + g0: with g0 = 0 the addition changes nothing (f step >= +0), and
         # is left out
         origin = "" if g[0] == 0.0 else f"+({_const(g[0])})"
+        # the three clamps (t >= 0, else 0; t < 2^63, else 0; t <= ng - 2, else ng - 2) in
+        # the reverse order, each testing t itself (so that the tests run side by side): the
+        # same value for every t (NaN, +-0 and +-inf included)
         cell.append(f"double {t}=(({x}-({_const(g[0])}))*{ng - 1}.){scale}; "
-                    f"{t}=({t}>=0.)?{t}:0.; {t}=({t}<9223372036854775808.)?{t}:0.; "
-                    f"{t}=({t}<={ng - 2}.)?{t}:{ng - 2}.; double {f}=floor({t}); "
+                    f"double m_{d}=({t}<={ng - 2}.)?{t}:{ng - 2}.; "
+                    f"m_{d}=({t}<9223372036854775808.)?m_{d}:0.; {t}=({t}>=0.)?m_{d}:0.; "
+                    f"double {f}=floor({t}); "
                     f"double lo_{d}=({f}*{_const(step)}){origin}, "
                     f"hi_{d}=(({f}+1.)*{_const(step)}){origin}; "
                     f"double a_{d}=({x}-lo_{d})/(hi_{d}-lo_{d});")
