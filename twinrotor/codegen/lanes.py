@@ -18,7 +18,8 @@ double, its nodes computed as ``g0 + i * step``, which the writer checks are the
 values) and the corner weights in the vectorised loop; in a short scalar loop after it, the
 copy of the cell's values, which a cell-major copy of the table keeps contiguous (the four
 corners of each distinct output: one or two cache lines a lane, copied as a block into a
-lane-major buffer); the weighted sums, in casadi_interpn's order, in the next vectorised loop. A
+lane-major buffer; with 8 lanes and AVX-512 loaded whole and transposed in registers into a
+value-major one); the weighted sums, in casadi_interpn's order, in the next vectorised loop. A
 load at a computed index in a vectorised loop needs a gather, which GCC refuses under some CPUs'
 tuning (``-mtune=znver3``: AMD Zen 3), and then leaves the whole loop scalar (and where it is
 allowed, on AMD Zen 5, it was slower than the copy); written this way every loop vectorises on
@@ -32,6 +33,11 @@ every CPU. Two ways to evaluate sin and cos:
   vectorised loops (the sin and cos of one argument side by side, which the compiler makes one
   ``sincos``); every result is then the same bits as the virtual machine's, at about half the
   speed.
+
+The instructions are scheduled first (``schedule``, the default): the lookups and their operands
+as early as their inputs allow, outputs written where their values are computed, operations moved
+towards the loops that read them, inputs and constants read again rather than carried between
+loops; only the order changes, never an operation, so the results are the same bits.
 
 An operation this writer does not know makes :func:`lane_step_source` return None: the caller
 then uses CasADi's own C (one scenario per call), which computes the same.
