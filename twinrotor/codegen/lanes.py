@@ -18,7 +18,8 @@ double, its nodes computed as ``g0 + i * step``, which the writer checks are the
 values) and the corner weights in the vectorised loop; in a short scalar loop after it, the
 copy of the cell's values, which a cell-major copy of the table keeps contiguous (the four
 corners of each distinct output: one or two cache lines a lane, copied as a block into a
-lane-major buffer); the weighted sums, in casadi_interpn's order, in the next vectorised loop. A
+lane-major buffer; with 8 lanes and AVX-512 loaded whole and transposed in registers into a
+value-major one); the weighted sums, in casadi_interpn's order, in the next vectorised loop. A
 load at a computed index in a vectorised loop needs a gather, which GCC refuses under some CPUs'
 tuning (``-mtune=znver3``: AMD Zen 3), and then leaves the whole loop scalar (and where it is
 allowed, on AMD Zen 5, it was slower than the copy); written this way every loop vectorises on
@@ -32,6 +33,11 @@ every CPU. Two ways to evaluate sin and cos (and exp and log, which the rig's lo
   vectorised loops (the sin and cos of one argument side by side, which the compiler makes one
   ``sincos``); every result is then the same bits as the virtual machine's, at about half the
   speed.
+
+The instructions are scheduled first (``schedule``, the default): the lookups and their operands
+as early as their inputs allow, outputs written where their values are computed, operations moved
+towards the loops that read them, inputs and constants read again rather than carried between
+loops; only the order changes, never an operation, so the results are the same bits.
 
 An operation this writer does not know makes :func:`lane_step_source` return None: the caller
 then uses CasADi's own C (one scenario per call), which computes the same.
@@ -183,12 +189,13 @@ def passthrough_rows(f: ca.Function) -> tuple[int, ...]:
 
 
 def lane_step_source(f: ca.Function, name: str, lanes: int,
-                     vector_trig: bool = False, skip_rows=()) -> str | None:
+                     vector_trig: bool = False, skip_rows=(), schedule: bool = True) -> str | None:
     """C text of ``static void name(const double* in0, ..., double* out0, ...)`` computing ``f``
     (an SX Function, dense inputs and outputs) for ``lanes`` scenarios: every input and output is
     an ``[nonzero][lane]`` array. None if ``f`` holds an operation this writer does not know.
     ``skip_rows``: rows of the first output left unwritten (:func:`passthrough_rows`: the caller
-    keeps them)."""
+    keeps them). ``schedule``: values carried between the vectorised loops made fewer
+    (:func:`_schedule`; the same operations on the same values, so the same results)."""
     if not f.is_a("SXFunction"):
         return None
     skip_rows = frozenset(skip_rows)
@@ -214,7 +221,8 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
     exprs = None
     # segments of vectorised code, split at the sin/cos and at the table loads: each segment is
     # (records, the scalar lines after it: sin/cos calls, table loads); a record is (code, names
-    # read, names written). A table's results arrive only after the scalar loop of the segment
+    # read, names written, kind: "in", "out", "const", "op" (an arithmetic or select operation,
+    # which _schedule may move) or "" (sin, cos and the tables' parts, which stay)). A table's results arrive only after the scalar loop of the segment
     # that finds its cell: what depends on them waits in `deferred` for the next segment, and
     # the rest goes on in this one up to its next split (so that the loads share it)
     segs: list[tuple[list, list]] = [([], [])]
@@ -234,29 +242,30 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
 
     res_of, res_seg, n_arg, n_res, n_tab, n_tq = {}, {}, 0, 0, 0, 0
     widths = []
-    for k in range(n):
+    seq = _lookups_first(ops, rd, wt) if schedule else list(range(n))
+    for pos, k in enumerate(seq):
         op, o, i = ops[k], f.instruction_output(k), f.instruction_input(k)
         r, w = rd[k], wt[k]
         if op == ca.OP_INPUT:
-            put((f"{w[0]}=in{i[0]}[{i[1]}*L+l];", (), w))
+            put((f"{w[0]}=in{i[0]}[{i[1]}*L+l];", (), w, "in"))
         elif op == ca.OP_OUTPUT:
             if not (o[0] == 0 and o[1] in skip_rows):
-                put((f"out{o[0]}[{o[1]}*L+l]={r[0]};", r, ()))
+                put((f"out{o[0]}[{o[1]}*L+l]={r[0]};", r, (), "out"))
         elif op == ca.OP_CONST:
-            put((f"{w[0]}={_const(f.instruction_constant(k))};", (), w))
+            put((f"{w[0]}={_const(f.instruction_constant(k))};", (), w, "const"))
         elif op in _BIN:
-            put((f"{w[0]}=" + _BIN[op].format(r[0], r[1]) + ";", r, w))
+            put((f"{w[0]}=" + _BIN[op].format(r[0], r[1]) + ";", r, w, "op"))
         elif op in _UN:
-            put((f"{w[0]}=" + _UN[op].format(r[0]) + ";", r, w))
+            put((f"{w[0]}=" + _UN[op].format(r[0]) + ";", r, w, "op"))
         elif op in _TRIG and vector_trig:
             # a loop ends at each call: GCC 12 if-converts (and so vectorises) no loop with several
             if pending.intersection(r):
                 split()
-            segs[-1][0].append((f"{w[0]}={_TRIG[op]}({r[0]});", r, w))
+            segs[-1][0].append((f"{w[0]}={_TRIG[op]}({r[0]});", r, w, ""))
             split()
         elif op in _TRIG:
             if (r[0], op) in res_of:  # computed with its partner in a scalar loop
-                rec = (f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w)
+                rec = (f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w, "")
                 if res_seg[res_of[r[0], op]] == len(segs) - 1:  # that loop has not run yet
                     deferred.append(rec)
                     pending.update(w)
@@ -270,21 +279,23 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
                 split()
             ja = n_arg
             n_arg += 1
-            segs[-1][0].append((f"ta[{ja}][l]={r[0]};", r, ()))
+            segs[-1][0].append((f"ta[{ja}][l]={r[0]};", r, (), ""))
             for fop in sorted(trig_ops[r[0]]):
                 res_of[r[0], fop], res_seg[n_res] = n_res, len(segs) - 1
                 segs[-1][1].append(f"tr[{n_res}][l]={_TRIG[fop]}(ta[{ja}][l]);")
                 n_res += 1
-            deferred.append((f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w))
+            deferred.append((f"{w[0]}=tr[{res_of[r[0], op]}][l];", (), w, ""))
             pending.update(w)
-            if k + 1 < n and ops[k + 1] in _TRIG:
+            if schedule or pos + 1 < n and ops[seq[pos + 1]] in _TRIG:
+                # scheduled, the loop goes on (what reads the results waits in `deferred`), so
+                # that the sin and cos of one level share its scalar loop
                 continue
             split()
         elif op == ca.OP_CALL:
             if exprs is None:
                 exprs = f.instructions_sx()
             parts = _table_code(exprs[k].which_function().name(), list(r), list(w), 6 * n_tab,
-                                n_tq)
+                                n_tq, lanes)
             if parts is None:
                 return None
             # the cell and its weights in this loop, the loads from the table and their sums in
@@ -293,10 +304,10 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             if pending.intersection(r):
                 split()
             cell, loads, result, width = parts
-            segs[-1][0].append((cell, r, ()))
-            segs[-1][1].extend(loads)
+            segs[-1][0].append((cell, r, (), ""))
+            segs[-1][1].append(loads)
             outs = tuple(v for v in w if v is not None)  # None: an output nothing reads
-            deferred.append((result, (), outs))
+            deferred.append((result, (), outs, ""))
             pending.update(outs)
             n_tab, n_tq = n_tab + 1, n_tq + width
             widths.append(width)
@@ -304,6 +315,8 @@ def lane_step_source(f: ca.Function, name: str, lanes: int,
             return None
     if deferred:
         split()
+    if schedule:
+        segs = _schedule(segs)
     return _assemble(name, f, segs, lanes, (n_arg, n_res, n_tab, widths))
 
 
@@ -342,6 +355,116 @@ def operation_counts(f: ca.Function) -> dict:
     return counts
 
 
+def _lookups_first(ops, rd, wt) -> list[int]:
+    """The instructions in an order that computes each table lookup, and its operands, as early
+    as their inputs allow: by level (the sin, cos and lookups a value waits for, one after
+    another), and in each level the lookups and their operands first, then the rest, each
+    group in the original order (a topological order: a value's level is at least its
+    operands')."""
+    n = len(ops)
+    prod = {v: k for k in range(n) for v in wt[k] if v is not None}
+    level = [0] * n
+    for k in range(n):
+        for v in rd[k]:
+            p = prod[v]
+            level[k] = max(level[k], level[p] + (ops[p] in _TRIG or ops[p] == ca.OP_CALL))
+    cone = [False] * n
+    for k in range(n - 1, -1, -1):
+        if ops[k] == ca.OP_CALL:
+            cone[k] = True
+        if cone[k]:
+            for v in rd[k]:
+                p = prod[v]
+                if level[p] == level[k]:
+                    cone[p] = True
+    return sorted(range(n), key=lambda k: (level[k], not cone[k], k))
+
+
+#: The relative costs of a value carried between two loops (:func:`_schedule`): its store to
+#: ``cw`` in the loop that computes it, its load in each later loop that reads it.
+_STORE, _LOAD = 2, 1
+
+
+def _schedule(segs):
+    """The segments with fewer values carried between them: the same records, some moved.
+
+    Every value has one name and one record writing it (until the copies below), so a record can
+    move to a later segment as long as it stays before the records reading it. Three moves:
+
+    - an output is written in the segment that computes its value (not carried to the last);
+    - an operation whose value is read only in later segments moves (in reverse order, its
+      readers placed first) to the first of them, when that saves at least what it costs
+      (its value's store and load against its operands' new stores and loads, :data:`_STORE`,
+      :data:`_LOAD`);
+    - an input or a constant read in a segment that does not compute it is read (or written)
+      again there instead of being carried.
+
+    Nothing is computed differently: the results are the same bits.
+    """
+    recs = [rec for rs, _ in segs for rec in rs]
+    seg, start = [], []
+    for s, (rs, _) in enumerate(segs):
+        start.append(len(seg))
+        seg.extend([s] * len(rs))
+    prod, readers = {}, {}
+    for j, (_, rd, wt, _) in enumerate(recs):
+        for v in rd:
+            readers.setdefault(v, []).append(j)
+        for v in wt:
+            prod[v] = j
+    # outputs right after the record computing their value
+    after = {}
+    for j, (_, rd, _, kind) in enumerate(recs):
+        if kind == "out" and rd[0] in prod:
+            p = prod[rd[0]]
+            after.setdefault(p, []).append(j)
+            seg[j] = seg[p]
+    # operations sunk towards their readers, the last first
+    front = [[] for _ in segs]
+    for j in range(len(recs) - 1, -1, -1):
+        _, rd, wt, kind = recs[j]
+        if kind != "op":
+            continue
+        uses = {seg[r] for v in wt for r in readers.get(v, ())}
+        if not uses or seg[j] in uses:
+            continue
+        t = min(uses)
+        gain = _LOAD + (_STORE if max(uses) == t else 0)
+        for v in set(rd):
+            p = prod[v]
+            there = {seg[r] for r in readers[v] if r != j} | {seg[p]}
+            if t in there or recs[p][3] == "const":
+                continue
+            gain -= _LOAD + (0 if recs[p][3] == "in" or max(there) > seg[p] else _STORE)
+        if gain >= 0:
+            seg[j] = t
+            front[t].append(j)
+    placed = {j for fr in front for j in fr} | {j for js in after.values() for j in js}
+    order = [[] for _ in segs]
+    for s in range(len(segs)):
+        order[s].extend(reversed(front[s]))
+    for j in range(len(recs)):
+        if j not in placed:
+            order[seg[j]].append(j)
+    order = [[i for j in ids for i in (j, *after.get(j, ()))] for ids in order]
+    # inputs and constants read again where they are read
+    out = []
+    for s, ids in enumerate(order):
+        have = {v for j in ids for v in recs[j][2]}
+        copies = []
+        for j in ids:
+            for v in recs[j][1]:
+                if v not in have and recs[prod[v]][3] in ("in", "const"):
+                    have.add(v)
+                    copies.append(recs[prod[v]])
+        out.append(copies + [recs[j] for j in ids])
+    # an input or a constant no segment reads where it was first written: dropped there
+    for s, rs in enumerate(out):
+        read = {v for rec in rs for v in rec[1]}
+        out[s] = [rec for rec in rs if rec[3] not in ("in", "const") or read.intersection(rec[2])]
+    return [(rs, calls) for rs, (_, calls) in zip(out, segs)]
+
+
 def _assemble(name, f, segs, lanes, sizes):
     args = ", ".join([f"const double* restrict in{j}" for j in range(f.n_in())]
                      + [f"double* restrict out{j}" for j in range(f.n_out())])
@@ -350,7 +473,7 @@ def _assemble(name, f, segs, lanes, sizes):
     live_in, written = [], []
     for recs, _ in segs:
         li, wr = set(), set()
-        for _, rd, wt in recs:
+        for _, rd, wt, _ in recs:
             li |= set(rd) - wr
             wr |= set(wt)
         live_in.append(li)
@@ -362,7 +485,8 @@ def _assemble(name, f, segs, lanes, sizes):
     if n_tab:
         # per table call: its cell and corner weights, and its outputs
         out.append(f"  double ti[{6 * n_tab}][L];")
-        out.extend(f"  double tc{i}[L][{w}] __attribute__((aligned(64)));"
+        shape = "[{w}][L]" if lanes == 8 else "[L][{w}]"  # value-major with 8 lanes
+        out.extend(f"  double tc{i}{shape.format(w=w)} __attribute__((aligned(64)));"
                    for i, w in enumerate(widths))
     carried = sorted(set().union(*live_in[1:]) if len(segs) > 1 else set(), key=_order)
     slot = {v: j for j, v in enumerate(carried)}
@@ -377,16 +501,28 @@ def _assemble(name, f, segs, lanes, sizes):
             if names:
                 out.append("    double " + ", ".join(names) + ";")
             out.extend(f"    {v}=cw[{slot[v]}][l];" for v in sorted(live_in[s], key=_order))
-            out.extend("    " + code for code, _, _ in recs)
+            out.extend("    " + rec[0] for rec in recs)
             out.extend(f"    cw[{slot[v]}][l]={v};"
                        for v in sorted(written[s] & later, key=_order))
             out.append("  }")
-        if calls:
-            out.append("  for (int l = 0; l < L; ++l) {")
-            out.extend("    " + code for code in calls)
-            out.append("  }")
+        # the scalar lines after it, lane by lane (consecutive ones in one loop), and blocks
+        run = []
+        for item in [*calls, None]:
+            if isinstance(item, list):
+                run.extend(item)
+            elif isinstance(item, str) and not isinstance(item, _Block):
+                run.append(item)
+            else:
+                if run:
+                    out.append("  for (int l = 0; l < L; ++l) {")
+                    out.extend("    " + code for code in run)
+                    out.append("  }")
+                    run = []
+                if item is not None:
+                    out.append(item)
     out.append("}")
-    return "\n".join(out) + "\n"
+    head = _TRANSPOSE8 if n_tab and lanes == 8 else ""
+    return head + "\n".join(out) + "\n"
 
 
 def _order(v):
@@ -395,7 +531,7 @@ def _order(v):
     return int(a), int(b)
 
 
-def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
+def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int, lanes: int = 0):
     """A call of a linear interpolant on a uniform 2-D grid as ``(cell, loads, result, rows)``,
     the operations of casadi_interpn in its order.
 
@@ -438,9 +574,13 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
         # the nodes f step + g0: with g0 = 0 the addition changes nothing (f step >= +0), and
         # is left out
         origin = "" if g[0] == 0.0 else f"+({_const(g[0])})"
+        # the three clamps (t >= 0, else 0; t < 2^63, else 0; t <= ng - 2, else ng - 2) in
+        # the reverse order, each testing t itself (so that the tests run side by side): the
+        # same value for every t (NaN, +-0 and +-inf included)
         cell.append(f"double {t}=(({x}-({_const(g[0])}))*{ng - 1}.){scale}; "
-                    f"{t}=({t}>=0.)?{t}:0.; {t}=({t}<9223372036854775808.)?{t}:0.; "
-                    f"{t}=({t}<={ng - 2}.)?{t}:{ng - 2}.; double {f}=floor({t}); "
+                    f"double m_{d}=({t}<={ng - 2}.)?{t}:{ng - 2}.; "
+                    f"m_{d}=({t}<9223372036854775808.)?m_{d}:0.; {t}=({t}>=0.)?m_{d}:0.; "
+                    f"double {f}=floor({t}); "
                     f"double lo_{d}=({f}*{_const(step)}){origin}, "
                     f"hi_{d}=(({f}+1.)*{_const(step)}){origin}; "
                     f"double a_{d}=({x}-lo_{d})/(hi_{d}-lo_{d});")
@@ -451,20 +591,93 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int):
                 f"ti[{rows + 2}][l]=(1.*(1.-a_0))*(1.-a_1); ti[{rows + 3}][l]=(1.*a_0)*(1.-a_1); "
                 f"ti[{rows + 4}][l]=(1.*(1.-a_0))*a_1; ti[{rows + 5}][l]=(1.*a_0)*a_1;")
     cell = "{ " + " ".join(cell) + " }"
-    # the cell's values are contiguous (table_definitions): one copy of `width` doubles a lane
+    # the cell's values are contiguous (table_definitions): one copy of `width` doubles a lane;
+    # with 8 lanes transposed in registers into the value-major buffer (_transpose_block)
     buf = f"tc{rows // 6}"
-    loads = [f"{{ const double* c=&{tag}_c[(long)ti[{rows}][l]];"]
-    loads += [f"  {buf}[l][{k}]=c[{k}];" for k in range(width)]
-    loads[-1] += " }"
+    if lanes == 8:
+        loads = _Block(_transpose_block(f"{tag}_c", f"ti[{rows}]", buf, width))
+        at = "{0}[{1}][l]"
+    else:
+        loads = [f"{{ const double* c=&{tag}_c[(long)ti[{rows}][l]];"]
+        loads += [f"  {buf}[l][{k}]=c[{k}];" for k in range(width)]
+        loads[-1] += " }"
+        at = "{0}[l][{1}]"
     sums = []
     for r in range(len(uniq)):
         terms = "0."
         for c in range(4):
-            terms = f"({terms}+ti[{rows + 2 + c}][l]*{buf}[l][{4 * r + c}])"
+            terms = f"({terms}+ti[{rows + 2 + c}][l]*{at.format(buf, 4 * r + c)})"
         sums.append(f"double s_{r}={terms};")
     result = "{ " + " ".join(sums + [f"{o}=s_{uniq.index(first[j])};" for j, o in enumerate(outs)
                                     if o is not None]) + " }"
     return cell, loads, result, width
+
+
+class _Block(str):
+    """C text a segment runs after its vectorised loop as it is (not inside a loop over the
+    lanes)."""
+
+
+#: With AVX-512: the 8 lanes' rows of a table lookup (each ``width`` contiguous doubles, a
+#: multiple of 4) loaded whole and transposed in registers into the value-major buffer (value,
+#: then lane), which the next vectorised loop reads contiguously; copies only, so every value is
+#: the same bits. Without AVX-512: the same copy, value by value.
+_TRANSPOSE8 = """#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+"""
+
+
+def _transpose_block(table: str, index: str, buf: str, width: int) -> str:
+    """C block copying ``table[(long) index[l] + k]`` to ``buf[k][l]`` for 8 lanes ``l`` and
+    ``k < width`` (a multiple of 4): an 8 x 8 transpose (24 shuffles) per 8 values and an 8 x 4
+    one (4 unpacks, 4 two-source permutes) for a last 4, with AVX-512; else lane by lane."""
+    out = ["  {", f"    const double* c_[8];",
+           f"    for (int l = 0; l < 8; ++l) c_[l] = &{table}[(long){index}[l]];",
+           "#if defined(__AVX512F__)"]
+    k = 0
+    while k < width:
+        if width - k >= 8:
+            out.append("    {")
+            out += [f"      __m512d r{i} = _mm512_loadu_pd(c_[{i}] + {k});" for i in range(8)]
+            out += [f"      __m512d t{2 * i} = _mm512_unpacklo_pd(r{2 * i}, r{2 * i + 1}), "
+                    f"t{2 * i + 1} = _mm512_unpackhi_pd(r{2 * i}, r{2 * i + 1});"
+                    for i in range(4)]
+            # u0: values 0/4 of lanes 0-3, u1: 2/6, u2: 1/5, u3: 3/7; u4-u7 the same of lanes 4-7
+            for h in (0, 4):
+                out.append(
+                    f"      __m512d u{h} = _mm512_shuffle_f64x2(t{h}, t{h + 2}, 0x88), "
+                    f"u{h + 1} = _mm512_shuffle_f64x2(t{h}, t{h + 2}, 0xdd), "
+                    f"u{h + 2} = _mm512_shuffle_f64x2(t{h + 1}, t{h + 3}, 0x88), "
+                    f"u{h + 3} = _mm512_shuffle_f64x2(t{h + 1}, t{h + 3}, 0xdd);")
+            for u, (lo, hi) in enumerate(((0, 4), (2, 6), (1, 5), (3, 7))):
+                out.append(f"      _mm512_store_pd({buf}[{k + lo}], "
+                           f"_mm512_shuffle_f64x2(u{u}, u{u + 4}, 0x88)); "
+                           f"_mm512_store_pd({buf}[{k + hi}], "
+                           f"_mm512_shuffle_f64x2(u{u}, u{u + 4}, 0xdd));")
+            out.append("    }")
+            k += 8
+        else:
+            out.append("    {")
+            # z_i: the 4 values of lane i, then of lane i + 4
+            out += [f"      __m512d z{i} = _mm512_insertf64x4(_mm512_castpd256_pd512("
+                    f"_mm256_loadu_pd(c_[{i}] + {k})), _mm256_loadu_pd(c_[{i + 4}] + {k}), 1);"
+                    for i in range(4)]
+            out.append("      __m512d t0 = _mm512_unpacklo_pd(z0, z1), t1 = _mm512_unpackhi_pd(z0, z1), "
+                       "t2 = _mm512_unpacklo_pd(z2, z3), t3 = _mm512_unpackhi_pd(z2, z3);")
+            out.append("      const __m512i p0 = _mm512_set_epi64(13, 12, 5, 4, 9, 8, 1, 0), "
+                       "p1 = _mm512_set_epi64(15, 14, 7, 6, 11, 10, 3, 2);")
+            out.append(f"      _mm512_store_pd({buf}[{k}], _mm512_permutex2var_pd(t0, p0, t2)); "
+                       f"_mm512_store_pd({buf}[{k + 2}], _mm512_permutex2var_pd(t0, p1, t2)); "
+                       f"_mm512_store_pd({buf}[{k + 1}], _mm512_permutex2var_pd(t1, p0, t3)); "
+                       f"_mm512_store_pd({buf}[{k + 3}], _mm512_permutex2var_pd(t1, p1, t3));")
+            out.append("    }")
+            k += 4
+    out.append("#else")
+    out.append(f"    for (int l = 0; l < 8; ++l) for (int k = 0; k < {width}; ++k) "
+               f"{buf}[k][l] = c_[l][k];")
+    out += ["#endif", "  }"]
+    return "\n".join(out)
 
 
 def _distinct(values, m):
