@@ -632,7 +632,7 @@ def _transpose_block(table: str, index: str, buf: str, width: int) -> str:
     """C block copying ``table[(long) index[l] + k]`` to ``buf[k][l]`` for 8 lanes ``l`` and
     ``k < width`` (a multiple of 4): an 8 x 8 transpose (24 shuffles) per 8 values and an 8 x 4
     one (4 unpacks, 4 two-source permutes) for a last 4, with AVX-512; else lane by lane."""
-    out = ["  {", f"    const double* c_[8];",
+    out = ["  {", "    const double* c_[8];",
            f"    for (int l = 0; l < 8; ++l) c_[l] = &{table}[(long){index}[l]];",
            "#if defined(__AVX512F__)"]
     k = 0
