@@ -5,6 +5,7 @@ independence from the loop estimator's bandwidth, and its reported standard devi
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 import scipy.signal as sig
@@ -49,6 +50,14 @@ def test_variance_factor_is_the_ar1_effective_sample_factor():
     f = float(variance_factor(float(np.sum(nu**2)), float(np.sum(nu[1:] * nu[:-1])), nu.size))
     assert f == pytest.approx(1 / (1 - 0.81) * 19, rel=0.03)
     assert float(variance_factor(0.0, 0.0, 0)) == 1.0
+    # numbers take plain floats, the SX the CasADi operations: the same values (NaN included)
+    x = [ca.SX.sym(n) for n in ("nis", "lag1", "n")]
+    f_sx = ca.Function("vf", x, [variance_factor(*x)])
+    for args in ((3.0, 2.5, 4.0), (0.0, 0.0, 0.0), (1e-320, 1.0, 1.0), (5.0, -2.0, 7.0),
+                 (2.0, 10.0, 3.0), (math.nan, 1.0, 2.0), (1.0, math.nan, 2.0), (1.0, 1.0, math.nan)):
+        want = float(f_sx(*args))
+        got = variance_factor(*args)
+        assert (got == want) or (math.isnan(got) and math.isnan(want)), (args, got, want)
 
 
 def _rig_estimates(dist, jp, jy, **extra):

@@ -211,12 +211,28 @@ def rls_update(theta, P, phi, y, noise_var, lam, gate, paused):
     return theta_next, P_next, step, upd, nu
 
 
+def _fmax(a, b):
+    """C99's fmax on floats (as CasADi computes it): a NaN operand gives the other."""
+    return a if (a > b or b != b) else b
+
+
+def _fmin(a, b):
+    """C99's fmin on floats: a NaN operand gives the other."""
+    return a if (a < b or b != b) else b
+
+
 def variance_factor(nis_sum, lag1_sum, count):
     """The factor on the regression's covariance that its residual implies: the mean normalised
     innovation squared (the a-posteriori variance factor of least squares) times (1 + rho) /
     (1 - rho), rho the lag-one correlation of consecutive normalised innovations clamped to
     [0, 0.999] (the effective-sample-size factor of an AR(1) residual: the filtered residual is
-    far from white). 1 before any update. Works on numbers and SX alike."""
+    far from white). 1 before any update. Works on numbers (in plain floats, the same operations:
+    a run's final metrics, row by row) and SX alike."""
+    if all(isinstance(v, (int, float)) for v in (nis_sum, lag1_sum, count)):
+        nis_sum, lag1_sum, count = float(nis_sum), float(lag1_sum), float(count)
+        n = _fmax(count, 1.0)
+        rho = _fmin(_fmax(lag1_sum / _fmax(nis_sum, 1e-300), 0.0), 0.999)
+        return nis_sum / n * (1 + rho) / (1 - rho) if count > 0.5 else 1.0
     n = ca.fmax(count, 1)
     rho = ca.fmin(ca.fmax(lag1_sum / ca.fmax(nis_sum, 1e-300), 0), 0.999)
     return ca.if_else(count > 0.5, nis_sum / n * (1 + rho) / (1 - rho), 1)
