@@ -183,3 +183,91 @@ def test_sample_build_equals_the_whole_step_and_runs_in_the_lanes():
     assert loop.step_counts()["whole"] > 0
     for j in range(len(mixed)):
         np.testing.assert_allclose(Z[j], cl.run(mixed[j])[0].ravel(), rtol=1e-12, atol=1e-12)
+
+
+def test_regression_period_must_be_a_whole_multiple_of_the_sample():
+    """rls.period not a whole multiple of sim.dt (1.5 ms, 0.4 ms) is refused, naming the key and a
+    valid value, by the API and by the command line (exit 2, one line, no traceback)."""
+    import subprocess
+    import sys
+
+    from twinrotor.errors import TwinrotorInputError
+
+    for T in (0.0015, 0.0004):
+        with pytest.raises(TwinrotorInputError, match=r"rls.period = .* whole multiple of sim.dt"):
+            simulate("pid-afc-rls", {"rls.period": T, "sim.duration": 0.1})
+    proc = subprocess.run([sys.executable, "-m", "twinrotor", "simulate", "--controller",
+                           "pid-afc-rls", "--set", "rls.period=0.0015"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "rls.period" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+_TWO_RATES = '''
+import casadi as ca
+import twinrotor as tr
+
+N = 200
+
+
+class TwoRates(tr.Scheme):
+    name = "two-rates-test"
+    description = "a PD command every 5 ms, a bank of averages every 20 ms"
+    state = (*tr.axis_states("a", "V", "held PD command"),
+             *(tr.State(f"f{i}", "rad", f"average {i}") for i in range(N)),
+             *(tr.State(f"g{i}", "rad", f"fast average {i}") for i in range(N)))
+
+    def step(self, ctx):
+        fast, slow = ctx.every(0.005), ctx.every(0.02)
+        e, acc = ctx.e, 0
+        for i in range(N):
+            f, g = ctx.state(f"f{i}"), ctx.state(f"g{i}")
+            ctx.update_at(slow, f"f{i}", 0.9 * f + 0.1 * e[0] * (1 + 0.001 * i))
+            ctx.update_at(fast, f"g{i}", 0.9 * g + 0.1 * e[1] * (1 + 0.001 * i))
+            acc = acc + f * (1.0 / N)
+        a = ca.vertcat(40, 50) * e - ca.vertcat(12, 20) * ctx.y[2:4]
+        ctx.update_at(fast, "a", a)
+        return (ca.if_else(fast, a, ctx.state("a")) + ca.vertcat(20 * acc, 0)
+                + ca.vertcat(ctx.nom.ff_gain * ca.cos(ctx.y[0]), 0))
+
+
+SCHEME = TwoRates()
+'''
+
+
+def test_samples_build_of_a_scheme_of_two_periods_runs_only_where_both_sample(tmp_path):
+    """A scheme of two periods (5 and 20 ms) without shortcut() conditions: the build with
+    every flag 1 equals the whole step where both flags are 1, and its condition is 0 where only
+    the faster one is (there it would also run the slower part); the compiled exact lanes then
+    run it at every fourth sample of the fast period and the whole step at the others, with the
+    VM's final states bit for bit."""
+    import twinrotor as tr
+    from twinrotor.codegen.loop import compiled_loop
+
+    path = tmp_path / "two_rates.py"
+    path.write_text(_TWO_RATES)
+    scheme = tr.load_scheme(str(path))
+    cfg = Config().with_overrides({"disturbance.kind": "pulse", "sim.duration": 0.3})
+    cl = closed_loop(scheme, cfg)
+    assert cl.shortcut_path() is not None and cl.shortcut_index is None
+    P = cl.vector(cfg)
+    z = np.array(cl.init(P)).ravel()
+    w = np.zeros(cl.n_ext)
+    for k in range(45):
+        z_next = np.array(cl.step(z, w, P)[0]).ravel()
+        z_s, cond = (np.array(v).ravel() for v in cl.step_shortcut_without_log(z, w, P))
+        assert cond[0] == (1.0 if k % 20 == 0 else 0.0), k
+        if cond[0]:
+            np.testing.assert_array_equal(z_s.view(np.uint64), z_next.view(np.uint64))
+        z = z_next
+    loop = compiled_loop(cl, "c-exact")
+    rows = np.array([cl.vector(cfg.with_overrides({"disturbance.seed": s})) for s in range(8)])
+    loop.step_counts()
+    Z = loop.run(rows, 1)
+    n = cfg.n_steps
+    assert loop.step_counts() == {"hold": n - n // 5, "shortcut": n // 20,
+                                  "whole": n // 5 - n // 20}
+    for j in range(len(rows)):
+        np.testing.assert_array_equal(Z[j].view(np.uint64),
+                                      cl.run(rows[j])[0].ravel().view(np.uint64))

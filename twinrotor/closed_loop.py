@@ -427,15 +427,18 @@ class ClosedLoop:
         fname = "ctrl_" + c_identifier(sc.name) + {0: "_hold", 1: "_shortcut",
                                                     2: "_sample"}.get(phase, "")
         if not analysis:
-            flag = None
+            flag = every = None
             if ctx.flags:
-                try:  # the samples of the scheme's own: where any flag is 1
-                    flag = ca.Function("ctrl_flag", [k, P], [ca.sum1(ca.vertcat(*ctx.flags)) > 0.5],
-                                       ["k", "P"], ["flag"])
+                try:  # the samples of the scheme's own: where any flag is 1; and where all are
+                    fl = ca.vertcat(*ctx.flags)
+                    flag = ca.Function("ctrl_flag", [k, P], [ca.sum1(fl) > 0.5], ["k", "P"],
+                                       ["flag"])
+                    every = ca.Function("ctrl_flag_all", [k, P], [ca.sum1(fl) > fl.numel() - 0.5],
+                                        ["k", "P"], ["flag"])
                 except RuntimeError:  # a flag of more than k and P (free variables)
-                    flag = None
+                    flag = every = None
             return (ca.Function(fname, ins, [c_next, u, w], names, ["c_next", "u_cmd", "w"]), flag,
-                    tuple(n for n, _ in ctx.shortcuts))
+                    tuple(n for n, _ in ctx.shortcuts), every)
         h = ca.vertcat(*[s for _, s, _ in ctx.holds]) if ctx.holds else ca.SX(0, 1)
         hexpr = ca.vertcat(*[e for _, _, e in ctx.holds]) if ctx.holds else ca.SX(0, 1)
         f = ca.Function(fname + "_lin", ins + [h], [c_next, u, w], names + ["h"],
@@ -700,7 +703,7 @@ class ClosedLoop:
         """``cl_step_<scheme>_shortcut(z, w_ext, P) -> (z_next, log)``: :attr:`step` built with the
         scheme's :meth:`~twinrotor.controllers.base.StepContext.shortcut` condition the constant 1
         (:attr:`controller_shortcut` in the loop): where the condition, which its log holds at
-        :attr:`shortcut_index` (without one: where :attr:`sample_flag` is 1), is 1, it computes
+        :attr:`shortcut_index` (without one: where every flag of its samples is 1), is 1, it computes
         what :attr:`step` computes; None without :attr:`controller_shortcut`."""
         return None if self.controller_shortcut is None else self._step(self.controller_shortcut,
                                                                      "_shortcut")
@@ -716,14 +719,17 @@ class ClosedLoop:
     def step_shortcut_without_log(self) -> ca.Function | None:
         """``cl_shortcut_step(z, w_ext, P) -> (z_next, shortcut)``: :attr:`step_shortcut`'s next state
         and its condition (1: z_next is :attr:`step`'s, else run :attr:`step`): the shortcut()
-        condition, or without one :attr:`sample_flag`."""
+        condition, or without one where every flag of :meth:`StepContext.every` is 1 (all of a
+        scheme's periods at their sample; :attr:`sample_flag` is 1 where any is)."""
         if self.step_shortcut is None:
             return None
         z, w = ca.SX.sym("z", len(self.z)), ca.SX.sym("w_ext", self.n_ext)
         P = ca.SX.sym("P", len(self.P))
         z_next, log = self.step_shortcut(z, w, P)
-        cond = (log[self.shortcut_index] if self.shortcut_index is not None
-                else self.sample_flag(z, P))
+        if self.shortcut_index is not None:
+            cond = log[self.shortcut_index]
+        else:  # the build with every flag 1: where every flag is 1 (a scheme of several periods)
+            cond = self._controller(analysis=False)[3](self.z.get(z, "loop.k"), P)
         out = ca.cse(ca.vertcat(z_next, cond))
         return ca.Function("cl_shortcut_step", [z, w, P], [out[:-1], out[-1]],
                            ["z", "w_ext", "P"], ["z_next", "shortcut"])

@@ -435,7 +435,9 @@ _lock = threading.Lock()
 
 #: The backends: ``c`` the step over scenarios in SIMD lanes (:mod:`twinrotor.codegen.lanes`)
 #: with libmvec's vector sin and cos (to about 1e-13 of the VM over a 30 s run; ``c-exact`` where
-#: there is no libmvec); ``c-exact`` the same lanes with the C library's scalar sin and cos (the
+#: there is no libmvec, and for a loop that reads quantised encoders, ``sensor.model = encoder``,
+#: which amplifies those last bits into its figures); ``c-exact`` the same lanes with the C
+#: library's scalar sin and cos (the
 #: VM's bits, about half the speed); ``c-scalar`` CasADi's C, one scenario per call (the VM's
 #: bits); ``vm`` the CasADi virtual machine.
 BACKENDS = ("c", "c-exact", "c-scalar", "vm")
@@ -460,7 +462,10 @@ def _cached(loop, backend):
     if backend == "vm":
         return VMLoop(loop)
     isa, lanes = isa_flags()
-    if backend == "c" and not vector_trig_available():
+    # a loop that reads quantised encoders turns the vector functions' last bits into visible
+    # figures (a count one way or the other): its sweeps compute the VM's bits, so that every
+    # cell of a rig study is what simulate gives
+    if backend == "c" and (not vector_trig_available() or loop.encoder):
         backend = "c-exact"
     vector = backend == "c"
     check_loop(loop)  # from the build options, before anything is built

@@ -365,6 +365,10 @@ class AFCPart(Part):
             raise TwinrotorInputError("afc.delay = 0 is the algebraic loop of a block diagram "
                                       "without rotor dynamics: it needs actuator.model = ideal")
 
+    def validate(self, config):
+        if self.inertia is not None:
+            self.inertia.validate(config)
+
 
 def _io_delay(ctx) -> int:
     """The loop's I/O delay in samples (``sim.io_delay``, a build option; 0 without one)."""
