@@ -465,6 +465,11 @@ def _schedule(segs):
     return [(rs, calls) for rs, (_, calls) in zip(out, segs)]
 
 
+#: The alignment of the arrays of rows the vectorised loops read and write: one 64-byte line a
+#: row of 8 lanes (a row across two lines costs both).
+_ALIGN = " __attribute__((aligned(64)))"
+
+
 def _assemble(name, f, segs, lanes, sizes):
     args = ", ".join([f"const double* restrict in{j}" for j in range(f.n_in())]
                      + [f"double* restrict out{j}" for j in range(f.n_out())])
@@ -481,17 +486,17 @@ def _assemble(name, f, segs, lanes, sizes):
     n_ta, n_tr, n_tab, widths = sizes
     out = [f"__attribute__((noinline)) static void {name}({args}) {{", f"  enum {{ L = {lanes} }};"]
     if n_ta:
-        out.append(f"  double ta[{n_ta}][L], tr[{n_tr}][L];")
+        out.append(f"  double ta[{n_ta}][L]{_ALIGN}, tr[{n_tr}][L]{_ALIGN};")
     if n_tab:
         # per table call: its cell and corner weights, and its outputs
-        out.append(f"  double ti[{6 * n_tab}][L];")
+        out.append(f"  double ti[{6 * n_tab}][L]{_ALIGN};")
         shape = "[{w}][L]" if lanes == 8 else "[L][{w}]"  # value-major with 8 lanes
         out.extend(f"  double tc{i}{shape.format(w=w)} __attribute__((aligned(64)));"
                    for i, w in enumerate(widths))
     carried = sorted(set().union(*live_in[1:]) if len(segs) > 1 else set(), key=_order)
     slot = {v: j for j, v in enumerate(carried)}
     if carried:
-        out.append(f"  double cw[{len(carried)}][L];")
+        out.append(f"  double cw[{len(carried)}][L]{_ALIGN};")
     for s, (recs, calls) in enumerate(segs):
         later = set().union(*live_in[s + 1:]) if s + 1 < len(segs) else set()
         if recs:

@@ -210,6 +210,7 @@ int tr_np(void) {{ return TR_NP; }}
 
 _LANE_DRIVER = r"""
 /* twinrotor batch driver, lanes: TR_L scenarios side by side through tr_step_lanes. */
+#define _POSIX_C_SOURCE 200112L  /* posix_memalign */
 #include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
@@ -245,7 +246,12 @@ static void* tr_worker(void* vjob) {{
   double** res = malloc(sizeof(double*) * nr);
   casadi_int* iw = malloc(sizeof(casadi_int) * (ni + 1));
   double* w = malloc(sizeof(double) * (nw + 1));
-  double* buf = malloc(sizeof(double) * (TR_NP * TR_L + 3 * TR_NZ * TR_L + 2 * TR_L + TR_NZ));
+  /* every [entry][lane] row on its own 64-byte line (malloc aligns to 16: a row of 8 doubles then
+     straddles two lines, and how often depended on where the heap put the buffer) */
+  double* buf = NULL;
+  if (posix_memalign((void**) &buf, 64,
+                     sizeof(double) * (TR_NP * TR_L + 3 * TR_NZ * TR_L + 2 * TR_L + TR_NZ)))
+    buf = NULL;
   if (!arg || !res || !iw || !w || !buf) {{ job->status = 1; goto done; }}
   double *Pl = buf, *za = Pl + TR_NP * TR_L, *zb = za + TR_NZ * TR_L, *wx = zb + TR_NZ * TR_L;
   double *z0 = wx + 2 * TR_L;
@@ -270,7 +276,7 @@ static void* tr_worker(void* vjob) {{
     memcpy(zb, za, sizeof(double) * TR_NZ * TR_L);
 #if TR_HOLD
     /* the flags of the first sample; each step then writes those of the next */
-    double fl[TR_L], sc[TR_L];
+    double fl[TR_L] __attribute__((aligned(64))), sc[TR_L] __attribute__((aligned(64)));
     tr_flag_lanes(cur, Pl, fl);
 #endif
     for (long k = 0; k < nmax; ++k) {{
