@@ -85,6 +85,7 @@ def test_page_code_runs(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")
     namespace = {"__name__": "__docs__"}
+    import twinrotor.closed_loop  # noqa: F401 - the built-in components registered before the snapshot
     from twinrotor.components import (DISTURBANCES, METRICS, REFERENCES, SCHEMES, register,
                                       unregister)
 
