@@ -36,7 +36,20 @@ from twinrotor.components import Component
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.layout import AXIS_SUFFIXES, PARAM_SUFFIXES
 
-__all__ = ["Scheme", "Part", "StepContext", "InitContext", "Nominal"]
+__all__ = ["Scheme", "Part", "StepContext", "InitContext", "Nominal", "sample_multiple"]
+
+
+def sample_multiple(config, key: str) -> int:
+    """The samples of ``sim.dt`` in the period ``key`` (s) of a multirate part
+    (:meth:`StepContext.every`); a period that is not a whole multiple of at least one sample is
+    refused, naming the key and a valid value."""
+    dt, period = config.value("sim.dt"), config.value(key)
+    m = period / dt
+    if abs(m - round(m)) > 1e-9 * max(m, 1.0) or round(m) < 1:
+        raise TwinrotorInputError(
+            f"{key} = {period:g} s must be a whole multiple of sim.dt = {dt:g} s "
+            f"(e.g. {max(round(m), 1) * dt:g} s)")
+    return round(m)
 
 
 class Scheme(Component):

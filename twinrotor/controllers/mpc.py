@@ -95,7 +95,7 @@ import numpy as np
 from twinrotor.components import (
     Derived, Param, Signal, Size, State, axis_signals, axis_states, register,
 )
-from twinrotor.controllers.base import Scheme
+from twinrotor.controllers.base import Scheme, sample_multiple
 from twinrotor.controllers.design import (
     config_model, embed, io_delay, kalman_design, matrix_derived, per_config, read_matrix,
 )
@@ -415,16 +415,11 @@ class MPC(Scheme):
         return (Size(setup, driver="mpc.horizon"), Size(it * per, driver="mpc.iterations"))
 
     def validate(self, config) -> None:
-        dt, Ts = config.value("sim.dt"), config.value("mpc.period")
-        m = Ts / dt
-        if abs(m - round(m)) > 1e-9 * max(m, 1.0) or round(m) < 1:
-            raise TwinrotorInputError(
-                f"mpc.period = {Ts:g} s must be a whole multiple of sim.dt = {dt:g} s "
-                f"(e.g. {max(round(m), 1) * dt:g} s)")
-        if io_delay(config) > MPC_PAST * round(m):
+        m = sample_multiple(config, "mpc.period")
+        if io_delay(config) > MPC_PAST * m:
             raise TwinrotorInputError(f"sim.io_delay = {io_delay(config)}: the MPC's design holds "
                                       f"one past command, so the delay may be at most one period "
-                                      f"(mpc.period / sim.dt = {round(m)} samples)")
+                                      f"(mpc.period / sim.dt = {m} samples)")
         mpc_design(config)
         mpc_filter(config)
 

@@ -88,7 +88,7 @@ import casadi as ca
 
 from twinrotor.components import Param, Size, State, axis_signals
 from twinrotor.controllers.afc import AFC_DERIVED
-from twinrotor.controllers.base import Part
+from twinrotor.controllers.base import Part, sample_multiple
 from twinrotor.errors import TwinrotorInputError
 
 __all__ = ["RLS_PARAMS", "ZETA", "RLSInertia", "rls_update", "stencils", "svf_step",
@@ -444,9 +444,4 @@ class RLSInertia(Part):
             raise TwinrotorInputError("rls.in_min must not exceed rls.in_max")
 
     def validate(self, config):
-        dt, H = config.value("sim.dt"), config.value("rls.period")
-        m = H / dt
-        if abs(m - round(m)) > 1e-9 * max(m, 1.0) or round(m) < 1:
-            raise TwinrotorInputError(
-                f"rls.period = {H:g} s must be a whole multiple of sim.dt = {dt:g} s "
-                f"(e.g. {max(round(m), 1) * dt:g} s)")
+        sample_multiple(config, "rls.period")
