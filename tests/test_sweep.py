@@ -490,3 +490,111 @@ def test_cluster_bench_script_finds_the_tables_equal():
     assert proc.returncode == 0, proc.stdout[-1000:] + proc.stderr[-1000:]
     assert "tables equal, value for value: True" in proc.stdout
     assert "cluster / local time:" in proc.stdout
+
+
+def test_scenarios_enumerate_the_axes_and_draws_in_order():
+    """`Sweep.scenarios(lo, hi)` and `scenario(i)` against a table built here by
+    itertools.product: per controller, its axes in order (one NaN where a scheme does not
+    declare the key, its value not overridden), the draws innermost, each draw's perturbations
+    uniform from the generator seeded [mc_seed, draw] in the order of `spread`."""
+    import itertools
+    import math
+
+    sw = Sweep(axes=(("controller", ("pid", "pid-afc")), ("afc.inertia_scale", (0.5, 1.5)),
+                     ("disturbance.gain", (0.05, 0.1, 0.2))),
+               draws=3, spread=(("m_h", 0.1), ("J_p", 0.2)), mc_seed=11)
+    ref = []
+    for c in ("pid", "pid-afc"):
+        scales = (0.5, 1.5) if c == "pid-afc" else (math.nan,)
+        for s, g, d in itertools.product(scales, (0.05, 0.1, 0.2), range(3)):
+            rng = np.random.default_rng([11, d])
+            dm, dj = float(rng.uniform(-0.1, 0.1)), float(rng.uniform(-0.2, 0.2))
+            over = {"disturbance.gain": g, "perturb.m_h": dm, "perturb.J_p": dj}
+            if not math.isnan(s):
+                over["afc.inertia_scale"] = s
+            ref.append((c, over, {"scenario": len(ref), "controller": c, "afc.inertia_scale": s,
+                                  "disturbance.gain": g, "draw": d, "perturb.m_h": dm,
+                                  "perturb.J_p": dj}))
+    assert sw.n_scenarios == len(ref) == 27
+    for lo, hi in ((0, 27), (0, 1), (8, 10), (9, 14), (26, 40), (-3, 2)):
+        got = list(sw.scenarios(lo, hi))
+        want = ref[max(lo, 0):min(hi, 27)]
+        assert len(got) == len(want)
+        for (c, o, r), (c2, o2, r2) in zip(got, want):
+            assert c == c2 and o == o2 and r.keys() == r2.keys()
+            assert all(r[k] == r2[k] or (r[k] != r[k] and r2[k] != r2[k]) for k in r)
+    assert sw.scenario(13)[1] == ref[13][1]
+    with pytest.raises(IndexError):
+        sw.scenario(27)
+
+
+def test_warnings_on_whole_columns_equal_the_rules_row_by_row():
+    """`metric_findings_many` (dense and sparse), `metric_findings` and the sweep's warnings
+    column against the rules written out here for one record: chatter RMS > 1 V, saturation >
+    5 %, an estimate's residual > 1, unconverged solves > 5 %, pitch beyond theta_max (1 + 1e-9),
+    nothing for a diverged run, then each axis that did not settle; on 600 random rows with
+    values on both sides of every threshold, NaN, and tables that lack a column."""
+    import math
+
+    from twinrotor.engines.sweep import scenario_warnings, warnings_column
+    from twinrotor.result import metric_findings, metric_findings_many
+
+    rng = np.random.default_rng(5)
+    n = 600
+    plant = Config().true_plant()
+
+    def pick(values):
+        v = np.array(values, dtype=float)[rng.integers(0, len(values), n)]
+        return np.where(rng.random(n) < 0.05, np.nan, v)
+
+    cols = {"diverged": rng.random(n) < 0.1,
+            "solver_unconverged_fraction": pick([0.0, 0.05, 0.0500001, 0.3]),
+            "pitch_max_abs_angle": pick([0.1, plant.theta_max, plant.theta_max * (1 + 5e-10),
+                                         plant.theta_max * (1 + 2e-9), 2.0])}
+    for ax in ("pitch", "yaw"):
+        cols[f"{ax}_voltage_chatter_rms"] = pick([0.2, 1.0, 1.0000001, 3.0])
+        cols[f"{ax}_saturation_fraction"] = pick([0.0, 0.05, 0.06, 0.9])
+        cols[f"{ax}_inertia_estimate_residual"] = pick([0.5, 1.0, 1.01, 7.0])
+        cols[f"{ax}_settled"] = rng.random(n) < 0.7
+
+    def rules(rec):
+        if rec.get("diverged"):
+            return [], []
+        kinds = []
+        for ax in ("pitch", "yaw"):
+            if rec.get(f"{ax}_voltage_chatter_rms", 0.0) > 1.0:
+                kinds.append("chatter")
+            if rec.get(f"{ax}_saturation_fraction", 0.0) > 0.05:
+                kinds.append("saturation")
+        for ax in ("pitch", "yaw"):
+            if rec.get(f"{ax}_inertia_estimate_residual", math.nan) > 1:
+                kinds.append("estimate")
+        if rec.get("solver_unconverged_fraction", math.nan) > 0.05:
+            kinds.append("solver")
+        if rec.get("pitch_max_abs_angle", 0.0) > plant.theta_max * (1 + 1e-9):
+            kinds.append("pitch range")
+        unsettled = [f"{ax} did not settle" for ax in ("pitch", "yaw")
+                     if not rec.get(f"{ax}_settled", True)]
+        return kinds, list(dict.fromkeys(kinds)) + unsettled
+
+    for drop in ((), ("solver_unconverged_fraction", "yaw_settled", "pitch_inertia_estimate_residual")):
+        table = {k: v for k, v in cols.items() if k not in drop}
+        records = [{k: v[j].item() for k, v in table.items()} for j in range(n)]
+        dense = metric_findings_many(table, [plant.theta_max] * n)
+        sparse = metric_findings_many(table, [plant.theta_max] * n, sparse=True)
+        column = warnings_column(table, [plant] * n)
+        seen = set()
+        for j, rec in enumerate(records):
+            kinds, warns = rules(rec)
+            assert [k for k, _ in dense[j]] == kinds, (j, rec)
+            assert sparse.get(j, []) == dense[j]
+            assert metric_findings(rec, plant) == dense[j]
+            assert scenario_warnings(rec, plant) == warns
+            assert column[j] == "; ".join(warns)
+            seen.update(kinds)
+        assert seen == {"chatter", "saturation", "estimate", "solver", "pitch range"} - (
+            {"solver"} if drop else set())
+    # the messages carry the row's value
+    j = next(j for j in range(n) if [k for k, _ in dense[j]][:1] == ["chatter"])
+    ax = "pitch" if cols["pitch_voltage_chatter_rms"][j] > 1 else "yaw"
+    assert f"RMS {cols[f'{ax}_voltage_chatter_rms'][j]:.3g} V" in dense[j][0][1]

@@ -539,20 +539,24 @@ class Variants:
                 out.add("@" + group)
         return frozenset(out)
 
-    def config(self, overrides) -> Config:
+    def config(self, overrides, changed: frozenset | None = None) -> Config:
         """``base.with_overrides(overrides)`` (``overrides`` a mapping of typed values or
-        text), checked incrementally (class docstring)."""
+        text), checked incrementally (class docstring); ``changed`` is :meth:`changed` of
+        ``overrides`` when the caller has it."""
         values, plant_changes, perturb = _split_overrides(overrides)
+        for key, v in values.items():  # converted by _split_overrides: validated here
+            param_spec(key).validate(v)
         base = self.base
         cfg = object.__new__(Config)
         object.__setattr__(cfg, "plant", base.plant.replace(**plant_changes) if plant_changes
                            else base.plant)
-        object.__setattr__(cfg, "values", {**base.values, **_checked_values(values)})
+        object.__setattr__(cfg, "values", {**base.values, **values})
         object.__setattr__(cfg, "perturb", {**base.perturb, **_checked_perturb(perturb)})
         object.__setattr__(cfg, "name", base.name)
         if plant_changes or perturb:
             cfg._check_true_plant()
-        changed = self.changed(overrides)
+        if changed is None:
+            changed = self.changed(overrides)
         checks = self._memo.get(("checks", changed))
         if checks is None:
             checks = self._memo[("checks", changed)] = tuple(

@@ -22,7 +22,7 @@ from twinrotor.metrics import AXES
 
 __all__ = ["SimulationResult", "csv_rows", "write_csv", "STATE_LABELS", "INPUT_LABELS",
            "OUTPUT_LABELS", "provenance_lines", "provenance_text", "disturbance_error",
-           "metric_findings", "json_safe",
+           "metric_findings", "metric_findings_many", "json_safe",
            "CHATTER_V", "SATURATION_FRACTION", "SOLVER_FRACTION"]
 
 #: Voltage chatter (RMS of the sample-to-sample change, V) above which a run is flagged.
@@ -210,36 +210,63 @@ def provenance_lines(controller, config) -> list[str]:
 
 def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
     """:func:`twinrotor.diagnostics.metric_warnings` as ``(kind, message)`` pairs, kind one of ``"chatter"``,
-    ``"saturation"``, ``"estimate"``, ``"solver"``, ``"pitch range"``."""
-    out = []
-    if metrics.get("diverged"):
-        return out
+    ``"saturation"``, ``"estimate"``, ``"solver"``, ``"pitch range"``: :func:`metric_findings_many`
+    of one record."""
+    return metric_findings_many({k: (metrics[k],) for k in _FINDING_KEYS if k in metrics},
+                                (plant.theta_max,), sparse=True).get(0, [])
+
+
+#: The metrics :func:`metric_findings_many` reads.
+_FINDING_KEYS = ("diverged", "solver_unconverged_fraction", "pitch_max_abs_angle",
+                 *(f"{ax}_{m}" for ax in AXES for m in ("voltage_chatter_rms", "saturation_fraction",
+                                                         "inertia_estimate_residual")))
+
+
+def metric_findings_many(columns, theta_max, sparse: bool = False):
+    """:func:`metric_findings` of every row of a table: ``columns`` maps a metric key to its
+    column (an array or a sequence, one value a row; a key it lacks reads as it would in one
+    record: no finding), ``theta_max`` the true plants' pitch ranges (rad), one a row. A list
+    of each row's findings; with ``sparse``, ``{row: its findings}`` of the rows that have any.
+    The thresholds are compared on whole columns and only the rows that show a finding are
+    written out, so a table of many quiet runs costs a few array operations."""
+    theta_max = np.asarray(theta_max, dtype=float)
+    n = theta_max.shape[0]
+
+    def col(key, default):
+        return np.asarray(columns[key], dtype=float) if key in columns else np.full(n, default)
+
+    live = (~np.asarray(columns["diverged"], dtype=bool) if "diverged" in columns
+            else np.ones(n, dtype=bool))
+    checks = []  # (kind, rows that show it, message of a row), in the order a row reports them
     for ax in AXES:
-        c = metrics.get(f"{ax}_voltage_chatter_rms", 0.0)
-        if c > CHATTER_V:
-            out.append(("chatter", f"{ax} voltage chatters: its sample-to-sample change has RMS "
-                        f"{c:.3g} V (above {CHATTER_V:g} V); the metrics describe a chattering loop"))
-        s = metrics.get(f"{ax}_saturation_fraction", 0.0)
-        if s > SATURATION_FRACTION:
-            out.append(("saturation", f"{ax} voltage saturated in {100 * s:.3g} % of the samples "
-                        f"(above {100 * SATURATION_FRACTION:g} %)"))
+        c = col(f"{ax}_voltage_chatter_rms", 0.0)
+        checks.append(("chatter", c > CHATTER_V, lambda j, ax=ax, c=c: (
+            f"{ax} voltage chatters: its sample-to-sample change has RMS {float(c[j]):.3g} V "
+            f"(above {CHATTER_V:g} V); the metrics describe a chattering loop")))
+        s = col(f"{ax}_saturation_fraction", 0.0)
+        checks.append(("saturation", s > SATURATION_FRACTION, lambda j, ax=ax, s=s: (
+            f"{ax} voltage saturated in {100 * float(s[j]):.3g} % of the samples "
+            f"(above {100 * SATURATION_FRACTION:g} %)")))
     for ax in AXES:
-        r = metrics.get(f"{ax}_inertia_estimate_residual", math.nan)
-        if r > 1:
-            out.append(("estimate", f"{ax} inertia estimate: the regression's residual has {r:.3g} "
-                        "times the variance it assumes (rls.noise): a torque it does not model "
-                        "moves the axis, and the estimate and its standard deviation are not to "
-                        "be trusted"))
-    f = metrics.get("solver_unconverged_fraction", math.nan)
-    if f > SOLVER_FRACTION:
-        out.append(("solver", f"the controller's solver ended above its tolerance in {100 * f:.3g} % "
-                    f"of its solves (above {100 * SOLVER_FRACTION:g} %; the last iterate, within the "
-                    "voltage limits, was applied): raise mpc.iterations"))
-    a = metrics.get("pitch_max_abs_angle", 0.0)
-    if a > plant.theta_max * (1 + 1e-9):
-        out.append(("pitch range", f"pitch reached {math.degrees(a):.4g} deg, beyond its mechanical "
-                    f"range +/-{math.degrees(plant.theta_max):.4g} deg (the stops are not modelled)"))
-    return out
+        r = col(f"{ax}_inertia_estimate_residual", math.nan)
+        checks.append(("estimate", r > 1, lambda j, ax=ax, r=r: (
+            f"{ax} inertia estimate: the regression's residual has {float(r[j]):.3g} times the "
+            "variance it assumes (rls.noise): a torque it does not model moves the axis, and the "
+            "estimate and its standard deviation are not to be trusted")))
+    f = col("solver_unconverged_fraction", math.nan)
+    checks.append(("solver", f > SOLVER_FRACTION, lambda j: (
+        f"the controller's solver ended above its tolerance in {100 * float(f[j]):.3g} % of its "
+        f"solves (above {100 * SOLVER_FRACTION:g} %; the last iterate, within the voltage limits, "
+        "was applied): raise mpc.iterations")))
+    a = col("pitch_max_abs_angle", 0.0)
+    checks.append(("pitch range", a > theta_max * (1 + 1e-9), lambda j: (
+        f"pitch reached {math.degrees(float(a[j])):.4g} deg, beyond its mechanical range "
+        f"+/-{math.degrees(float(theta_max[j])):.4g} deg (the stops are not modelled)")))
+    out = {}
+    for kind, rows, message in checks:
+        for j in np.flatnonzero(rows & live).tolist():
+            out.setdefault(j, []).append((kind, message(j)))
+    return out if sparse else [out.get(j, []) for j in range(n)]
 
 
 def json_safe(obj):

@@ -49,7 +49,6 @@ import json
 import math
 import os
 import sys
-from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -68,11 +67,11 @@ from twinrotor.metrics import AXES, column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.outdir import OutputDir, atomic_path, write_text
 from twinrotor.params import Config, param_table
-from twinrotor.result import metric_findings
+from twinrotor.result import metric_findings_many
 from twinrotor.trailer import append_trailer, check_csv
 
 __all__ = ["Sweep", "run_sweep", "check_output", "check_sizes", "run_chunk", "load_sweep_toml",
-           "plot_sweep", "sweep_figure", "scenario_warnings"]
+           "plot_sweep", "sweep_figure", "scenario_warnings", "warnings_column"]
 
 _FORMATS = ("parquet", "csv")
 #: The names a sweep writes in its directory (:class:`twinrotor.outdir.OutputDir`).
@@ -301,36 +300,47 @@ class Sweep:
         """(controller, overrides {key: typed value}, row of axis values) of scenario ``i``."""
         if not 0 <= i < self.n_scenarios:
             raise IndexError(i)
-        controller, radices, lo, _ = next(L for L in self._layout if L[2] <= i < L[3])
-        draw = (i - lo) % max(self.draws, 1)
-        rest = (i - lo) // max(self.draws, 1)
-        idx = []
-        for r in reversed(radices):
-            idx.append(rest % max(r, 1))
-            rest //= max(r, 1)
-        idx.reverse()
-        row = {"scenario": i}
-        overrides = {}
-        others = iter(zip(radices, idx))
-        for key, values in self.axes:
-            if key == "controller":
-                # the table shows the scheme's name, the declaration its file
-                row[key] = resolve_scheme(controller).name if is_scheme_file(controller) else controller
+        return next(self.scenarios(i, i + 1))
+
+    def scenarios(self, lo: int, hi: int):
+        """:meth:`scenario` of ``lo``, ``lo + 1``, ... ``hi - 1`` (an iterator)."""
+        lo, hi = max(lo, 0), min(hi, self.n_scenarios)
+        draws = max(self.draws, 1)
+        drawn = {}  # draw -> its perturbations, in the order of self.spread
+        for controller, radices, first, last in self._layout:
+            if last <= lo or first >= hi:
                 continue
-            r, j = next(others)
-            if r == 0:  # an axis this scheme does not declare: the base value, recorded as NaN
-                row[key] = math.nan
-                continue
-            row[key] = values[j]
-            overrides[key] = values[j]
-        if self.draws:
-            rng = np.random.default_rng([self.mc_seed, draw])
-            row["draw"] = draw
-            for f, spread in self.spread:
-                v = float(rng.uniform(-spread, spread))
-                row[f"perturb.{f}"] = v
-                overrides[f"perturb.{f}"] = v
-        return controller, overrides, row
+            # the table shows the scheme's name, the declaration its file
+            name = resolve_scheme(controller).name if is_scheme_file(controller) else controller
+            for i in range(max(lo, first), min(hi, last)):
+                draw, rest = (i - first) % draws, (i - first) // draws
+                idx = []
+                for r in reversed(radices):
+                    idx.append(rest % max(r, 1))
+                    rest //= max(r, 1)
+                idx.reverse()
+                row = {"scenario": i}
+                overrides = {}
+                others = iter(zip(radices, idx))
+                for key, values in self.axes:
+                    if key == "controller":
+                        row[key] = name
+                        continue
+                    r, j = next(others)
+                    if r == 0:  # an axis this scheme does not declare: the base value, as NaN
+                        row[key] = math.nan
+                        continue
+                    row[key] = overrides[key] = values[j]
+                if self.draws:
+                    values = drawn.get(draw)
+                    if values is None:
+                        rng = np.random.default_rng([self.mc_seed, draw])
+                        values = drawn[draw] = [float(rng.uniform(-spread, spread))
+                                                for _, spread in self.spread]
+                    row["draw"] = draw
+                    for (f, _), v in zip(self.spread, values):
+                        row[f"perturb.{f}"] = overrides[f"perturb.{f}"] = v
+                yield controller, overrides, row
 
     def to_dict(self) -> dict:
         """The declaration as plain JSON-able data (:meth:`from_dict` inverts it)."""
@@ -666,16 +676,24 @@ def _prepare_chunk(spec: dict, chunk: int, backend: str) -> _Chunk:
     lo = chunk * sweep.chunk_size
     hi = min(lo + sweep.chunk_size, sweep.n_scenarios)
     rows, plants, groups = [], [], {}
-    for i in range(lo, hi):
-        controller, overrides, row = sweep.scenario(i)
-        changed = variants.changed(overrides)
-        cfg = variants.config(overrides)
-        scheme = resolve_scheme(controller)
-        build = variants.reads(("build", controller),
-                               lambda c, scheme=scheme: loop_build_options(scheme, c))
-        loop = (closed_loop(scheme, cfg) if stale(build, changed) else
-                variants.memo(("loop", controller),
-                              lambda scheme=scheme: closed_loop(scheme, variants.base)))
+    shared = {}  # (controller, changed keys) -> its closed loop where they leave it the base's
+    changes = {}  # the keys overridden -> Variants.changed of them
+    for controller, overrides, row in sweep.scenarios(lo, hi):
+        keys = tuple(overrides)
+        changed = changes.get(keys)
+        if changed is None:
+            changed = changes[keys] = variants.changed(overrides)
+        cfg = variants.config(overrides, changed)
+        loop = shared.get((controller, changed))
+        if loop is None:
+            scheme = resolve_scheme(controller)
+            build = variants.reads(("build", controller),
+                                   lambda c, scheme=scheme: loop_build_options(scheme, c))
+            if stale(build, changed):
+                loop = closed_loop(scheme, cfg)
+            else:
+                loop = shared[controller, changed] = variants.memo(
+                    ("loop", controller), lambda scheme=scheme: closed_loop(scheme, variants.base))
         groups.setdefault(loop, []).append((len(rows), cfg, changed))
         rows.append(row)
         plants.append(cfg.true_plant())
@@ -710,60 +728,45 @@ def _finish_chunk(job: _Chunk, Zs: list) -> pd.DataFrame:
             for j, v in zip(idx, c):
                 col[j] = v
         metrics[k] = col
-    lists = _Lists(metrics)
-    warn = ["; ".join(scenario_warnings(_RecordRow(lists, j), plant))
-            for j, plant in enumerate(job.plants)]
+    warn = warnings_column(metrics, job.plants)
     table = {c: [r[c] for r in job.rows] for c in job.sweep.columns()}
     table.update(metrics)
     table["warnings"] = warn
     return pd.DataFrame(table, columns=job.sweep.columns() + names + ["warnings"])
 
 
-class _Lists(Mapping):
-    """A chunk's metric columns as Python lists, each converted when first read."""
-
-    def __init__(self, columns):
-        self._c, self._lists = columns, {}
-
-    def __getitem__(self, key):
-        try:
-            return self._lists[key]
-        except KeyError:
-            col = self._c[key]
-            out = self._lists[key] = col.tolist() if isinstance(col, np.ndarray) else col
-            return out
-
-    def __iter__(self):
-        return iter(self._c)
-
-    def __len__(self):
-        return len(self._c)
-
-
-class _RecordRow(Mapping):
-    """Row ``j`` of a chunk's metric columns, read as the scenario's record."""
-
-    def __init__(self, columns, j):
-        self._c, self._j = columns, j
-
-    def __getitem__(self, key):
-        return self._c[key][self._j]
-
-    def __iter__(self):
-        return iter(self._c)
-
-    def __len__(self):
-        return len(self._c)
-
-
 def scenario_warnings(metrics: dict, plant) -> list[str]:
-    """The warnings one scenario's metrics show (the ``warnings`` column): the kinds of
-    :func:`twinrotor.result.metric_findings` and every axis that did not settle; ``plant`` the
-    true plant. A diverged run has its own column."""
-    if metrics.get("diverged"):
-        return []
-    out = list(dict.fromkeys(kind for kind, _ in metric_findings(metrics, plant)))
-    return out + [f"{ax} did not settle" for ax in AXES if not metrics.get(f"{ax}_settled", True)]
+    """The warnings one scenario's metrics show (the ``warnings`` column, joined by ``"; "``):
+    the kinds of :func:`twinrotor.result.metric_findings` and every axis that did not settle;
+    ``plant`` the true plant. A diverged run has its own column."""
+    return _warning_rows({k: (v,) for k, v in metrics.items()}, (plant,)).get(0, [])
+
+
+def warnings_column(columns, plants) -> list[str]:
+    """The ``warnings`` column of a table (``columns`` a metric key's column, ``plants`` the
+    rows' true plants): each row's :func:`scenario_warnings` joined by ``"; "``, ``""`` where it
+    has none; computed on whole columns (:func:`twinrotor.result.metric_findings_many`), so a
+    table of quiet runs costs a few array operations."""
+    out = [""] * len(plants)
+    for j, w in _warning_rows(columns, plants).items():
+        out[j] = "; ".join(w)
+    return out
+
+
+def _warning_rows(columns, plants) -> dict[int, list[str]]:
+    """``{row: its warnings}`` of the rows that have any (:func:`warnings_column`)."""
+    n = len(plants)
+    out = {j: list(dict.fromkeys(kind for kind, _ in found)) for j, found in
+           metric_findings_many(columns, [p.theta_max for p in plants], sparse=True).items()}
+    if n:
+        live = (~np.asarray(columns["diverged"], dtype=bool) if "diverged" in columns
+                else np.ones(n, dtype=bool))
+        for ax in AXES:
+            key = f"{ax}_settled"
+            if key in columns:
+                for j in np.flatnonzero(live & ~np.asarray(columns[key], dtype=bool)).tolist():
+                    out.setdefault(j, []).append(f"{ax} did not settle")
+    return out
 
 
 def plot_sweep(df: pd.DataFrame, metric: str, axis: str, path, title=None):
