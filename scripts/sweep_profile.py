@@ -3,7 +3,7 @@
 
 The bench's scenarios by default (``twinrotor bench``: PID-AFC under the random disturbance,
 1,000 seeds of 30 s at 1 ms): the compiled loop on all cores (``c-all``, the parameter rows
-ready) and ``run_sweep`` of the same scenarios (chunks of 250), alternated ``--repeat`` times,
+ready) and ``run_sweep`` of the same scenarios (chunks of 200, the sweep's default), alternated ``--repeat`` times,
 the fastest of each and their ratio; then one sweep taken apart, its phases timed one after
 another (no overlap): the scenarios' configurations and parameter rows, the compiled loop, the
 metrics and the table, writing each chunk as Parquet; and the largest Python costs of the
@@ -30,7 +30,7 @@ def main(argv=None):
     ap.add_argument("--controller", default="pid-afc")
     ap.add_argument("--scenarios", type=int, default=1000)
     ap.add_argument("--duration", type=float, default=30.0)
-    ap.add_argument("--chunk-size", type=int, default=250)
+    ap.add_argument("--chunk-size", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args(argv)
 

@@ -35,7 +35,7 @@ def add_parser(sub):
                    help="override a parameter in every scenario (repeatable)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time per scenario (s)")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s)")
-    p.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default 200)")
+    p.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default 200; a multiple of 8 keeps every SIMD lane busy)")
     p.add_argument("--out", metavar="DIR", help="result directory (default sweeps/<digest>)")
     force_arg(p)
     p.add_argument("--format", default="parquet", type=choice(("parquet", "csv"), "format"),

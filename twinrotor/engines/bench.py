@@ -461,11 +461,12 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
         P_sq = np.array([cl_sq.vector(cfg.with_overrides({"disturbance.seed": s}))
                          for s in range(scenarios)])
         runs.append((name, compiled_loop(cl_sq), P_sq))
-    # the sweep of the same scenarios (Python, chunks and table included), alternated with the
-    # compiled loop too; its table is checked against the compiled loop's states, bit for bit
+    # the sweep of the same scenarios (Python, chunks and table included; the sweep's default
+    # chunk size, as a user's sweep runs), alternated with the compiled loop too; its table is
+    # checked against the compiled loop's states, bit for bit
     sweep = Sweep(axes=(("controller", (getattr(scheme, "source", None) or scheme.name,)),
                         ("disturbance.seed", tuple(range(scenarios)))),
-                  base=tuple(over.items()), chunk_size=250)
+                  base=tuple(over.items()))
     # ROUNDS rounds, each: the reference, c-all, the sweep, the square waves; the speeds are the
     # fastest of each (noise only ever slows a run down), the ratios the median over the rounds
     # of the ratio of two neighbouring runs (which see about the same load)

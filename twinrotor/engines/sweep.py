@@ -100,7 +100,10 @@ class Sweep:
         Seed of the draws (draw j uses ``numpy.random.default_rng([mc_seed, j])``, the same for
         every axis combination: common random numbers).
     chunk_size : int
-        Scenarios per chunk (the unit of resumption and of distribution).
+        Scenarios per chunk (the unit of resumption and of distribution). The compiled loop
+        runs a chunk's scenarios in groups of the SIMD lanes (8 with AVX-512, 4 with AVX2): a
+        multiple of 8 leaves no lane of a chunk's last group idle (250 scenarios run 32 groups
+        for 31.25 groups' work).
     plugins : tuple of str
         Python files whose components the sweep uses (loaded on every worker); the files on the
         controller axis and every file loaded in this process are added by themselves.
