@@ -347,6 +347,31 @@ def test_variant_rows_equal_full_vectors(scheme):
         np.testing.assert_array_equal(row.view(np.int64), loop.vector(full).view(np.int64))
 
 
+@pytest.mark.parametrize("scheme", ["mpc", "lqr-i", "pid-afc"])
+def test_entries_reads_on_one_recording_equal_each_on_its_own(scheme):
+    """The keys each parameter entry reads (`ClosedLoop.vectors`' template, all entries on one
+    recording configuration, a design remembered for it and its reads counted again for each
+    entry that uses it) equal the keys found evaluating each entry on a recording of its own
+    (no memo shared)."""
+    from twinrotor.closed_loop import _nominal
+    from twinrotor.params import Variants
+
+    base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 2.0})
+    v = Variants(base)
+    loop = closed_loop(scheme, base)
+    _, deps, _, _, _, nom_reads = loop._vector_template(v)
+    true, nom = base.true_plant(), _nominal(base)
+    derived = 0
+    for i, (key, get) in enumerate(loop._P_sources):
+        if key in loop._P_own:
+            assert deps[i] == {key}
+            continue
+        alone = nom_reads | v.evaluate(lambda c, get=get: get(c, true, nom))[1]
+        assert deps[i] == alone, key
+        derived += 1
+    assert derived > (100 if scheme == "mpc" else 5)
+
+
 @pytest.mark.parametrize("over, needle", [
     ({"sim.dt": 0.0007}, "whole number"), ({"perturb.m_h": -1.5}, "perturb.m_h"),
     ({"pid.kd_yaw": -1.0}, "pid.kd_yaw"), ({"plant.theta_max": 0.1}, "pitch range"),

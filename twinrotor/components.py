@@ -29,7 +29,7 @@ __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Size", "Registry", "ParamRegistry",
     "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "code_identity", "code_identities", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
-    "bound_text",
+    "bound_text", "remember_reads", "replay_reads",
     "MAX_INTEGER", "ANGLE_SUFFIXES", "parse_quantity", "valid_suffixes",
 ]
 
@@ -920,3 +920,27 @@ def _code_identity() -> str:
         h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()
+
+
+def remember_reads(config, compute):
+    """``(compute(), keys of config it read)`` where ``config`` records its reads (its type says
+    ``_records_reads``: :meth:`twinrotor.params.Variants.evaluate`; the keys are also counted as
+    read there), else ``(compute(), None)``: for a memo of results per configuration object,
+    which gives the keys back with :func:`replay_reads` when it returns a remembered result."""
+    if not getattr(type(config), "_records_reads", False):
+        return compute(), None
+    outer = object.__getattribute__(config, "_reads")
+    inner = set()
+    object.__setattr__(config, "_reads", inner)
+    try:
+        value = compute()
+    finally:
+        object.__setattr__(config, "_reads", outer)
+    outer |= inner
+    return value, frozenset(inner)
+
+
+def replay_reads(config, reads) -> None:
+    """Count ``reads`` (:func:`remember_reads`) as read of ``config`` when it records its reads."""
+    if reads and getattr(type(config), "_records_reads", False):
+        object.__getattribute__(config, "_reads").update(reads)

@@ -483,6 +483,8 @@ class _Recording(Config):
     every other reader go through), ``@plant`` and ``@perturb`` for the plant models, and
     ``@values`` or ``@__dict__`` when the stored values are read whole."""
 
+    _records_reads = True  # (twinrotor.components.remember_reads)
+
     def __getattribute__(self, name):
         if name in _FIELDS:
             object.__getattribute__(self, "_reads").add("@" + name)
@@ -569,13 +571,23 @@ class Variants:
     def evaluate(self, fn):
         """``(fn(base), keys it read)``: ``fn`` called with the base configuration, every read
         of it recorded (:class:`_Recording`)."""
+        return self.evaluate_each([fn])[0]
+
+    def evaluate_each(self, fns) -> list:
+        """:meth:`evaluate` of each of ``fns``, on one recording configuration (its reads
+        counted afresh for each): a result remembered for that configuration object
+        (:func:`twinrotor.components.remember_reads`, e.g. a design shared by many parameter entries) is computed
+        once and its reads counted for every function that uses it."""
         rec = object.__new__(_Recording)
         base = self.base
         for f in ("plant", "perturb", "values", "name"):
             object.__setattr__(rec, f, object.__getattribute__(base, f))
-        object.__setattr__(rec, "_reads", set())
-        value = fn(rec)
-        return value, frozenset(object.__getattribute__(rec, "_reads"))
+        out = []
+        for fn in fns:
+            object.__setattr__(rec, "_reads", set())
+            value = fn(rec)
+            out.append((value, frozenset(object.__getattribute__(rec, "_reads"))))
+        return out
 
     def reads(self, key, fn) -> frozenset:
         """The keys ``fn`` reads of the base configuration (:meth:`evaluate`), kept by ``key``."""

@@ -50,7 +50,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import PARAMS, Derived, Param, axis_params
+from twinrotor.components import PARAMS, Derived, Param, axis_params, remember_reads, replay_reads
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.plant import PARAM_NAMES, hover_voltages
 
@@ -389,7 +389,9 @@ def read_matrix(ctx, prefix: str, name: str, shape, rows=None, cols=None):
 def per_config(fn):
     """``fn(config, *args)`` remembered for the configuration object itself (and ``args``): the
     derived entries of a parameter vector all read one design, which is computed once per
-    configuration (a :class:`~twinrotor.params.Config` is immutable)."""
+    configuration (a :class:`~twinrotor.params.Config` is immutable). On a configuration that
+    records its reads (:meth:`twinrotor.params.Variants.evaluate_each`) a remembered result
+    counts again the keys its computation read (:func:`~twinrotor.components.remember_reads`)."""
     memo = {}
 
     @functools.wraps(fn)
@@ -397,11 +399,12 @@ def per_config(fn):
         key = (id(config),) + args
         hit = memo.get(key)
         if hit is not None and hit[0]() is config:
+            replay_reads(config, hit[2])  # what computing it read, for Variants.evaluate_each
             return hit[1]
-        out = fn(config, *args)
+        out, reads = remember_reads(config, lambda: fn(config, *args))
         if len(memo) >= 256:
             memo.clear()
-        memo[key] = (weakref.ref(config), out)
+        memo[key] = (weakref.ref(config), out, reads)
         return out
 
     return wrapper

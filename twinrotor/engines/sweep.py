@@ -578,6 +578,7 @@ def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout,
         bar = tqdm(total=sweep.n_chunks, initial=sweep.n_chunks - len(todo), unit="chunk",
                    disable=not progress, desc="sweep")
         spec = sweep.to_dict()
+        _remember(sweep, json.dumps(spec, sort_keys=True))  # validated: not again per process
 
         def done(c, df):
             if store is not None:
@@ -864,10 +865,25 @@ def _scheme_groups() -> set:
     return {p.key.partition(".")[0] for s in SCHEMES for p in s.params}
 
 
-@functools.lru_cache(maxsize=8)
+#: Declarations (their JSON) -> their Sweep, validated once per process (:func:`_sweep_of`).
+_SWEEPS: dict = {}
+
+
 def _sweep_of(spec_json: str) -> Sweep:
-    """The Sweep of a declaration, validated once per process (not once per chunk)."""
-    return Sweep.from_dict(json.loads(spec_json))
+    """The Sweep of a declaration, validated once per process (not once per chunk): the one
+    :func:`run_sweep` was given, or built from the declaration (on a Dask worker)."""
+    sweep = _SWEEPS.get(spec_json)
+    if sweep is None:
+        sweep = _remember(Sweep.from_dict(json.loads(spec_json)), spec_json)
+    return sweep
+
+
+def _remember(sweep: Sweep, spec_json: str) -> Sweep:
+    """Keep ``sweep`` (validated when it was made) as the Sweep of its declaration ``spec_json``."""
+    if spec_json not in _SWEEPS and len(_SWEEPS) >= 8:
+        _SWEEPS.pop(next(iter(_SWEEPS)))
+    _SWEEPS[spec_json] = sweep
+    return sweep
 
 
 def _unit_of(key):
