@@ -623,3 +623,21 @@ def test_warnings_on_whole_columns_equal_the_rules_row_by_row():
     j = next(j for j in range(n) if [k for k, _ in dense[j]][:1] == ["chatter"])
     ax = "pitch" if cols["pitch_voltage_chatter_rms"][j] > 1 else "yaw"
     assert f"RMS {cols[f'{ax}_voltage_chatter_rms'][j]:.3g} V" in dense[j][0][1]
+
+
+def test_seed_statistics_count_each_finding_once_a_seed():
+    """`simulate_seeds`' findings of a saturating PID (kp 400) under the random disturbance:
+    the number of seeds whose table row has a saturation fraction above 5 % on either axis (the
+    rule applied here to the sweep of the same seeds), each seed counted once however many axes
+    saturate."""
+    from twinrotor.engines.run import simulate_seeds
+
+    cfg = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 1.0,
+                                   "pid.kp_pitch": 400.0, "pid.kp_yaw": 300.0})
+    stats = simulate_seeds("pid", cfg, 12, chunk_size=5)
+    df = run_sweep(Sweep(axes=(("controller", ("pid",)), ("disturbance.seed", range(12))),
+                         base=tuple(cfg.overrides().items())), progress=False)
+    sat = (df[["pitch_saturation_fraction", "yaw_saturation_fraction"]] > 0.05).any(axis=1)
+    both = (df[["pitch_saturation_fraction", "yaw_saturation_fraction"]] > 0.05).all(axis=1)
+    assert sat.sum() > 0 and both.sum() > 0
+    assert stats.findings.get("saturation", 0) == int(sat.sum())

@@ -20,7 +20,7 @@ from twinrotor.diagnostics import run_warnings
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.limits import Work, check_work
 from twinrotor.params import Config
-from twinrotor.result import metric_findings
+from twinrotor.result import metric_findings_many
 
 __all__ = ["SEED_CHUNK", "simulate", "simulate_seeds", "SeedStatistics"]
 
@@ -165,8 +165,8 @@ def simulate_seeds(controller, config: Config, seeds: int, chunk_size: int = SEE
         S2 += (d * d).sum(axis=0)
         count += k
         diverged |= bool(df["diverged"].astype(bool).any())
-        for rec in df.to_dict("records"):
-            for kind in {kind for kind, _ in metric_findings(rec, plant)}:
+        for found in metric_findings_many(df, [plant.theta_max] * len(df), sparse=True).values():
+            for kind in {kind for kind, _ in found}:
                 findings[kind] = findings.get(kind, 0) + 1
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(count > 0, K + S1 / count, np.nan)
