@@ -348,11 +348,13 @@ def test_variant_rows_equal_full_vectors(scheme):
 
 
 @pytest.mark.parametrize("scheme", ["mpc", "lqr-i", "pid-afc"])
-def test_entries_reads_on_one_recording_equal_each_on_its_own(scheme):
-    """The keys each parameter entry reads (`ClosedLoop.vectors`' template, all entries on one
-    recording configuration, a design remembered for it and its reads counted again for each
-    entry that uses it) equal the keys found evaluating each entry on a recording of its own
-    (no memo shared)."""
+def test_entries_reads_with_a_shared_design_equal_each_on_its_own(scheme):
+    """The keys each parameter entry reads (`ClosedLoop.vectors`' template: the entries share
+    the design `per_config` remembers for the base, its reads counted again for each entry)
+    equal the keys found evaluating each entry on a copy of the base of its own (an equal but
+    distinct configuration, so that no memo is shared)."""
+    import dataclasses
+
     from twinrotor.closed_loop import _nominal
     from twinrotor.params import Variants
 
@@ -366,7 +368,9 @@ def test_entries_reads_on_one_recording_equal_each_on_its_own(scheme):
         if key in loop._P_own:
             assert deps[i] == {key}
             continue
-        alone = nom_reads | v.evaluate(lambda c, get=get: get(c, true, nom))[1]
+        own = Variants(dataclasses.replace(base))
+        assert own.base == base and own.base is not base
+        alone = nom_reads | own.evaluate(lambda c, get=get: get(c, true, nom))[1]
         assert deps[i] == alone, key
         derived += 1
     assert derived > (100 if scheme == "mpc" else 5)
@@ -378,15 +382,19 @@ def test_entries_reads_on_one_recording_equal_each_on_its_own(scheme):
     ({"disturbance.random_hold": 0.0001}, "random_hold")])
 def test_variant_refuses_what_with_overrides_refuses(over, needle):
     """An invalid scenario is refused by `Variants.config` with the message that
-    `with_overrides` gives."""
+    `with_overrides` gives (with a second bad value beside it too: the same one named)."""
     from twinrotor.params import Variants
 
     base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 3.0})
-    with pytest.raises(TwinrotorInputError, match=needle) as full:
-        base.with_overrides(over)
-    with pytest.raises(TwinrotorInputError, match=needle) as inc:
-        Variants(base).config(over)
-    assert str(inc.value) == str(full.value)
+    for extra in ({}, {"plant.m_h": -1.0}, {"disturbance.gain": -1.0}):
+        both = {**over, **extra}
+        with pytest.raises(TwinrotorInputError) as full:
+            base.with_overrides(both)
+        with pytest.raises(TwinrotorInputError) as inc:
+            Variants(base).config(both)
+        assert str(inc.value) == str(full.value)
+        if not extra:
+            assert needle in str(full.value)
 
 
 def test_metrics_many_equal_metrics_of_each_run():
@@ -619,6 +627,16 @@ def test_warnings_on_whole_columns_equal_the_rules_row_by_row():
             seen.update(kinds)
         assert seen == {"chatter", "saturation", "estimate", "solver", "pitch range"} - (
             {"solver"} if drop else set())
+    # None reads as NaN (no finding), text is refused naming the metric, a diverged record
+    # has no finding whatever else it holds
+    assert metric_findings({"pitch_saturation_fraction": None}, plant) == []
+    assert metric_findings_many({"pitch_saturation_fraction": [None, 0.5]}, [1.0, 1.0]) == [
+        [], [("saturation", "pitch voltage saturated in 50 % of the samples (above 5 %)")]]
+    with pytest.raises(TypeError, match="solver_unconverged_fraction"):
+        metric_findings({"solver_unconverged_fraction": "0.3"}, plant)
+    with pytest.raises(TypeError, match="yaw_saturation_fraction"):
+        metric_findings_many({"yaw_saturation_fraction": [0.1, "x"]}, [1.0, 1.0])
+    assert metric_findings({"diverged": True, "pitch_saturation_fraction": "x"}, plant) == []
     # the messages carry the row's value
     j = next(j for j in range(n) if [k for k, _ in dense[j]][:1] == ["chatter"])
     ax = "pitch" if cols["pitch_voltage_chatter_rms"][j] > 1 else "yaw"
@@ -641,3 +659,85 @@ def test_seed_statistics_count_each_finding_once_a_seed():
     both = (df[["pitch_saturation_fraction", "yaw_saturation_fraction"]] > 0.05).all(axis=1)
     assert sat.sum() > 0 and both.sum() > 0
     assert stats.findings.get("saturation", 0) == int(sat.sum())
+
+
+_MEMO_SCHEME = '''
+import weakref
+
+import casadi as ca
+import twinrotor as tr
+
+_memo = {}
+
+
+def design(config):  # remembered per configuration object, as a user might
+    hit = _memo.get(id(config))
+    if hit is not None and hit[0]() is config:
+        return hit[1]
+    out = (2.0 * config.value("memo.kp"), 3.0 * config.value("memo.kp"))
+    _memo[id(config)] = (weakref.ref(config), out)
+    return out
+
+
+class MemoPD(tr.Scheme):
+    name = "memo-pd"
+    description = "PD whose gains come from a remembered design"
+    params = (tr.Param("memo.kp", 10.0, "V/rad", "design gain", lo=0.0),)
+    derived = (tr.Derived("memo.g1", "V/rad", "gain 1", lambda c: design(c)[0]),
+               tr.Derived("memo.g2", "V/rad", "gain 2", lambda c: design(c)[1]))
+
+    def step(self, ctx):
+        return ca.vertcat(ctx.param("memo.g1") * ctx.e[0] - 5 * ctx.y[2] + 4.0,
+                          ctx.param("memo.g2") * ctx.e[1] - 5 * ctx.y[3])
+
+
+SCHEME = MemoPD()
+'''
+
+
+def test_a_users_memo_per_configuration_keeps_every_entry_of_a_sweep(tmp_path):
+    """A user's scheme whose two derived gains (2 kp, 3 kp) share a design remembered per
+    configuration object: a sweep's parameter rows (`vectors`, each entry's reads found on the
+    base) equal `vector` of each scenario's whole configuration (40 and 60 at kp = 20; the
+    second entry must not take the base's 30)."""
+    from twinrotor.params import Variants
+
+    path = tmp_path / "memo_scheme.py"
+    path.write_text(_MEMO_SCHEME)
+    base = Config().with_overrides({"sim.duration": 1.0})
+    loop = closed_loop(str(path), base)
+    v = Variants(base)
+    over = {"memo.kp": 20.0}
+    row = loop.vectors(v, [(v.config(over), v.changed(over))])[0]
+    want = loop.vector(base.with_overrides(over))
+    i1, i2 = loop.P.index("memo.g1"), loop.P.index("memo.g2")
+    assert (row[i1], row[i2]) == (want[i1], want[i2]) == (40.0, 60.0)
+
+
+def test_a_sweep_is_checked_again_when_its_file_changed_before_it_runs(tmp_path):
+    """A scheme file edited between making a Sweep and running it (its validate now refusing
+    a value on the axis): run_sweep refuses the sweep with the file's message, as a Sweep made
+    anew refuses it, and writes nothing."""
+    src = '''import casadi as ca, twinrotor as tr
+class S(tr.Scheme):
+    name = "edit-pd"
+    description = "PD"
+    params = (tr.Param("ed.kp", 10.0, "V/rad", "gain", lo=0.0),)
+    def validate(self, config):
+        if config.value("ed.kp") > LIMIT:
+            raise tr.TwinrotorInputError(f"ed.kp = {config.value('ed.kp')}: at most {LIMIT}")
+    def step(self, ctx):
+        return ca.vertcat(ctx.param("ed.kp") * ctx.e[0] - 5 * ctx.y[2] + 4.0,
+                          10 * ctx.e[1] - 5 * ctx.y[3])
+SCHEME = S()
+'''
+    path = tmp_path / "edit_scheme.py"
+    path.write_text("LIMIT = 100\n" + src)
+    sw = Sweep(axes=(("controller", (str(path),)), ("ed.kp", (10.0, 20.0))),
+               base=(("sim.duration", 1.0),))
+    path.write_text("LIMIT = 15\n" + src)
+    with pytest.raises(TwinrotorInputError, match="ed.kp = 20.0: at most 15"):
+        run_sweep(sw, out=tmp_path / "o", progress=False)
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(TwinrotorInputError, match="ed.kp = 20.0: at most 15"):
+        Sweep(axes=sw.axes, base=sw.base)

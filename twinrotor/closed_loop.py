@@ -311,11 +311,9 @@ class ClosedLoop:
         ref_reads = variants.reads(("check_reference",), check_reference)
         true, nom = base.true_plant(), _nominal(base)
         deps, by_key, every = [], {}, set()
-        derived = [i for i, (key, _) in enumerate(self._P_sources) if key not in self._P_own]
-        found = dict(zip(derived, variants.evaluate_each(
-            [lambda c, get=self._P_sources[i][1]: get(c, true, nom) for i in derived])))
         for i, (key, get) in enumerate(self._P_sources):
-            reads = frozenset({key}) if key in self._P_own else nom_reads | found[i][1]
+            reads = (frozenset({key}) if key in self._P_own else
+                     nom_reads | variants.evaluate(lambda c, get=get: get(c, true, nom))[1])
             deps.append(reads)
             if stale(reads, WHOLE):
                 every.add(i)

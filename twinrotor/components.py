@@ -29,7 +29,7 @@ __all__ = [
     "Param", "Derived", "State", "Signal", "Output", "Component", "Size", "Registry", "ParamRegistry",
     "PARAMS", "SCHEMES", "DISTURBANCES", "METRICS", "REFERENCES", "register", "register_params", "unregister", "c_identifier", "identity", "code_identity", "code_identities", "describe", "generation", "load_plugin", "loaded_plugins",
     "axis_params", "axis_states", "axis_signals", "TABLES", "register_table", "MAX_MAGNITUDE",
-    "bound_text", "remember_reads", "replay_reads",
+    "bound_text", "recorded_config", "remember_reads", "replay_reads",
     "MAX_INTEGER", "ANGLE_SUFFIXES", "parse_quantity", "valid_suffixes",
 ]
 
@@ -130,7 +130,9 @@ class Param:
         return tuple(self.choices() if callable(self.choices) else self.choices)
 
     def convert(self, raw):
-        """The typed value of ``raw`` (a string from the command line, or already typed)."""
+        """The typed value of ``raw`` (a string from the command line, or already typed). A
+        typed value converts to itself (a configuration converts its stored values again when
+        it is made), so an override may be converted once or twice with the same result."""
         if hasattr(raw, "item") and type(raw).__module__ == "numpy":  # numpy scalars: builtins
             raw = raw.item()
         if self.choices is not None:
@@ -922,11 +924,23 @@ def _code_identity() -> str:
     return h.hexdigest()
 
 
+def recorded_config(config):
+    """The configuration ``config`` records the reads of (:meth:`twinrotor.params.Variants.evaluate`
+    makes a new recording for each function it evaluates), else ``config`` itself: the object
+    whose identity a memo of results per configuration keys them by, with
+    :func:`remember_reads` and :func:`replay_reads` (so that a result computed once counts its
+    reads in every recording that uses it)."""
+    if getattr(type(config), "_records_reads", False):
+        return object.__getattribute__(config, "_records")
+    return config
+
+
 def remember_reads(config, compute):
     """``(compute(), keys of config it read)`` where ``config`` records its reads (its type says
     ``_records_reads``: :meth:`twinrotor.params.Variants.evaluate`; the keys are also counted as
-    read there), else ``(compute(), None)``: for a memo of results per configuration object,
-    which gives the keys back with :func:`replay_reads` when it returns a remembered result."""
+    read there), else ``(compute(), None)``: for a memo of results per configuration
+    (:func:`recorded_config`), which gives the keys back with :func:`replay_reads` when it
+    returns a remembered result."""
     if not getattr(type(config), "_records_reads", False):
         return compute(), None
     outer = object.__getattribute__(config, "_reads")

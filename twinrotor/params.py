@@ -483,7 +483,7 @@ class _Recording(Config):
     every other reader go through), ``@plant`` and ``@perturb`` for the plant models, and
     ``@values`` or ``@__dict__`` when the stored values are read whole."""
 
-    _records_reads = True  # (twinrotor.components.remember_reads)
+    _records_reads = True  # (twinrotor.components.remember_reads); _records: the configuration
 
     def __getattribute__(self, name):
         if name in _FIELDS:
@@ -543,15 +543,16 @@ class Variants:
 
     def config(self, overrides, changed: frozenset | None = None) -> Config:
         """``base.with_overrides(overrides)`` (``overrides`` a mapping of typed values or
-        text), checked incrementally (class docstring); ``changed`` is :meth:`changed` of
-        ``overrides`` when the caller has it."""
+        text), checked incrementally (class docstring). ``changed``, when the caller has it,
+        must be :meth:`changed` of ``overrides`` (the cross-field checks run are those that
+        read it)."""
         values, plant_changes, perturb = _split_overrides(overrides)
-        for key, v in values.items():  # converted by _split_overrides: validated here
-            param_spec(key).validate(v)
         base = self.base
         cfg = object.__new__(Config)
         object.__setattr__(cfg, "plant", base.plant.replace(**plant_changes) if plant_changes
                            else base.plant)
+        for key, v in values.items():  # converted by _split_overrides (Param.convert is
+            param_spec(key).validate(v)  # idempotent): validated, in the order of with_overrides
         object.__setattr__(cfg, "values", {**base.values, **values})
         object.__setattr__(cfg, "perturb", {**base.perturb, **_checked_perturb(perturb)})
         object.__setattr__(cfg, "name", base.name)
@@ -570,24 +571,18 @@ class Variants:
 
     def evaluate(self, fn):
         """``(fn(base), keys it read)``: ``fn`` called with the base configuration, every read
-        of it recorded (:class:`_Recording`)."""
-        return self.evaluate_each([fn])[0]
-
-    def evaluate_each(self, fns) -> list:
-        """:meth:`evaluate` of each of ``fns``, on one recording configuration (its reads
-        counted afresh for each): a result remembered for that configuration object
-        (:func:`twinrotor.components.remember_reads`, e.g. a design shared by many parameter entries) is computed
-        once and its reads counted for every function that uses it."""
+        of it recorded (:class:`_Recording`: a new one for each call, so that no memo keyed by
+        a configuration object returns a result without its reads; those of
+        :func:`twinrotor.controllers.design.per_config` count them again,
+        :func:`twinrotor.components.remember_reads`)."""
         rec = object.__new__(_Recording)
         base = self.base
         for f in ("plant", "perturb", "values", "name"):
             object.__setattr__(rec, f, object.__getattribute__(base, f))
-        out = []
-        for fn in fns:
-            object.__setattr__(rec, "_reads", set())
-            value = fn(rec)
-            out.append((value, frozenset(object.__getattribute__(rec, "_reads"))))
-        return out
+        object.__setattr__(rec, "_records", base)
+        object.__setattr__(rec, "_reads", set())
+        value = fn(rec)
+        return value, frozenset(object.__getattribute__(rec, "_reads"))
 
     def reads(self, key, fn) -> frozenset:
         """The keys ``fn`` reads of the base configuration (:meth:`evaluate`), kept by ``key``."""

@@ -211,7 +211,9 @@ def provenance_lines(controller, config) -> list[str]:
 def metric_findings(metrics: dict, plant) -> list[tuple[str, str]]:
     """:func:`twinrotor.diagnostics.metric_warnings` as ``(kind, message)`` pairs, kind one of ``"chatter"``,
     ``"saturation"``, ``"estimate"``, ``"solver"``, ``"pitch range"``: :func:`metric_findings_many`
-    of one record."""
+    of one record (none for a diverged run)."""
+    if metrics.get("diverged"):
+        return []
     return metric_findings_many({k: (metrics[k],) for k in _FINDING_KEYS if k in metrics},
                                 (plant.theta_max,), sparse=True).get(0, [])
 
@@ -224,8 +226,8 @@ _FINDING_KEYS = ("diverged", "solver_unconverged_fraction", "pitch_max_abs_angle
 
 def metric_findings_many(columns, theta_max, sparse: bool = False):
     """:func:`metric_findings` of every row of a table: ``columns`` maps a metric key to its
-    column (an array or a sequence, one value a row; a key it lacks reads as it would in one
-    record: no finding), ``theta_max`` the true plants' pitch ranges (rad), one a row. A list
+    column (an array or a sequence of numbers, one a row; None reads as NaN, text is refused; a
+    key it lacks reads as no finding), ``theta_max`` the true plants' pitch ranges (rad), one a row. A list
     of each row's findings; with ``sparse``, ``{row: its findings}`` of the rows that have any.
     The thresholds are compared on whole columns and only the rows that show a finding are
     written out, so a table of many quiet runs costs a few array operations."""
@@ -233,7 +235,17 @@ def metric_findings_many(columns, theta_max, sparse: bool = False):
     n = theta_max.shape[0]
 
     def col(key, default):
-        return np.asarray(columns[key], dtype=float) if key in columns else np.full(n, default)
+        if key not in columns:
+            return np.full(n, default)
+        a = np.asarray(columns[key])
+        if a.dtype.kind == "O":
+            a = np.array([math.nan if v is None else v for v in a.ravel()], dtype=object)
+            bad = [v for v in a if not isinstance(v, (int, float, np.number, np.bool_))]
+            if bad:
+                raise TypeError(f"metric {key}: its values must be numbers, got {bad[0]!r}")
+        elif a.dtype.kind not in "biuf":
+            raise TypeError(f"metric {key}: its values must be numbers, got dtype {a.dtype}")
+        return a.astype(float)
 
     live = (~np.asarray(columns["diverged"], dtype=bool) if "diverged" in columns
             else np.ones(n, dtype=bool))

@@ -50,7 +50,9 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from twinrotor.components import PARAMS, Derived, Param, axis_params, remember_reads, replay_reads
+from twinrotor.components import (
+    PARAMS, Derived, Param, axis_params, recorded_config, remember_reads, replay_reads,
+)
 from twinrotor.errors import TwinrotorInputError
 from twinrotor.model.plant import PARAM_NAMES, hover_voltages
 
@@ -390,21 +392,26 @@ def per_config(fn):
     """``fn(config, *args)`` remembered for the configuration object itself (and ``args``): the
     derived entries of a parameter vector all read one design, which is computed once per
     configuration (a :class:`~twinrotor.params.Config` is immutable). On a configuration that
-    records its reads (:meth:`twinrotor.params.Variants.evaluate_each`) a remembered result
-    counts again the keys its computation read (:func:`~twinrotor.components.remember_reads`)."""
+    records its reads (:meth:`twinrotor.params.Variants.evaluate`) the result remembered for the
+    configuration it records is returned and the keys its computation read are counted again
+    (:func:`~twinrotor.components.remember_reads`)."""
     memo = {}
 
     @functools.wraps(fn)
     def wrapper(config, *args):
-        key = (id(config),) + args
+        # a recording of a configuration (Variants.evaluate) shares the configuration's entry,
+        # its reads counted again; an entry made without recording is made again with it
+        of = recorded_config(config)
+        recording = of is not config
+        key = (id(of),) + args
         hit = memo.get(key)
-        if hit is not None and hit[0]() is config:
-            replay_reads(config, hit[2])  # what computing it read, for Variants.evaluate_each
+        if hit is not None and hit[0]() is of and (hit[2] is not None or not recording):
+            replay_reads(config, hit[2])
             return hit[1]
         out, reads = remember_reads(config, lambda: fn(config, *args))
         if len(memo) >= 256:
             memo.clear()
-        memo[key] = (weakref.ref(config), out, reads)
+        memo[key] = (weakref.ref(of), out, reads)
         return out
 
     return wrapper

@@ -200,6 +200,7 @@ class Sweep:
             if f"perturb.{f}" in keys:
                 raise TwinrotorInputError(f"perturb.{f} is both an axis and a Monte-Carlo spread")
         self._validate()
+        object.__setattr__(self, "_valid_at", generation())  # the components it was checked with
 
     def _validate(self):
         """Every axis value, and every combination of the axes that can interact, is a valid
@@ -566,6 +567,10 @@ def check_sizes(sweep: Sweep) -> None:
 
 
 def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout, force=False):
+    for path in sweep.plugins:
+        load_plugin(path)  # a file changed since the sweep was made: its components again
+    if sweep._valid_at != generation():  # components registered since: checked again with them
+        sweep = dataclasses.replace(sweep)
     check_output(sweep, out, fmt, force, backend)
     store = _Store(Path(out), sweep, fmt, force) if out is not None else None
     try:
@@ -578,7 +583,7 @@ def _run(sweep, out, workers, client, backend, fmt, progress, scheduler_timeout,
         bar = tqdm(total=sweep.n_chunks, initial=sweep.n_chunks - len(todo), unit="chunk",
                    disable=not progress, desc="sweep")
         spec = sweep.to_dict()
-        _remember(sweep, json.dumps(spec, sort_keys=True))  # validated: not again per process
+        _remember(sweep, json.dumps(spec, sort_keys=True))  # checked with these components
 
         def done(c, df):
             if store is not None:
@@ -870,10 +875,11 @@ _SWEEPS: dict = {}
 
 
 def _sweep_of(spec_json: str) -> Sweep:
-    """The Sweep of a declaration, validated once per process (not once per chunk): the one
-    :func:`run_sweep` was given, or built from the declaration (on a Dask worker)."""
+    """The Sweep of a declaration, validated once per process and generation of the registries
+    (not once per chunk): the one :func:`run_sweep` was given, or built from the declaration (on
+    a Dask worker)."""
     sweep = _SWEEPS.get(spec_json)
-    if sweep is None:
+    if sweep is None or sweep._valid_at != generation():  # checked with other components
         sweep = _remember(Sweep.from_dict(json.loads(spec_json)), spec_json)
     return sweep
 
