@@ -131,13 +131,13 @@ def _same_bits(got, want, msg=""):
     np.testing.assert_array_equal(np.signbit(got[ok]), np.signbit(want[ok]), err_msg=msg)
 
 
-@pytest.mark.parametrize("lanes", sorted({isa_flags()[1], 2}))
+@pytest.mark.parametrize("lanes", sorted({isa_flags()[1], 2, 4}))
 @pytest.mark.parametrize("schedule", [True, False])
 def test_table_lookups_equal_the_vm_at_special_values(lanes, schedule):
     """A lookup in two uniform 2-D tables (an origin at -1 with a span of 2, a power of two,
     and one at 0 with a span of 3; three outputs, distinct in the first (12 values a cell) and
     all equal in the second (4 values a cell)) written over lanes (with 8 lanes its cells
-    transposed in registers, 8 and 4 values at a time) gives the CasADi VM's bits at NaN,
+    transposed in registers, 8 and 4 values at a time, with 4 lanes 4 at a time) gives the CasADi VM's bits at NaN,
     +-inf, +-0, the grids' ends and nodes, just outside them, and values far out (beyond 2^63
     once scaled to the grid): the cell clamps, the weights and the sums in casadi_interpn's
     order."""

@@ -490,7 +490,7 @@ def _assemble(name, f, segs, lanes, sizes):
     if n_tab:
         # per table call: its cell and corner weights, and its outputs
         out.append(f"  double ti[{6 * n_tab}][L]{_ALIGN};")
-        shape = "[{w}][L]" if lanes == 8 else "[L][{w}]"  # value-major with 8 lanes
+        shape = "[{w}][L]" if lanes in _TRANSPOSED else "[L][{w}]"  # value-major: transposed
         out.extend(f"  double tc{i}{shape.format(w=w)} __attribute__((aligned(64)));"
                    for i, w in enumerate(widths))
     carried = sorted(set().union(*live_in[1:]) if len(segs) > 1 else set(), key=_order)
@@ -526,7 +526,7 @@ def _assemble(name, f, segs, lanes, sizes):
                 if item is not None:
                     out.append(item)
     out.append("}")
-    head = _TRANSPOSE8 if n_tab and lanes == 8 else ""
+    head = _TRANSPOSE_HEAD if n_tab and lanes in _TRANSPOSED else ""
     return head + "\n".join(out) + "\n"
 
 
@@ -597,10 +597,10 @@ def _table_code(fname: str, ins: list[str], outs: list, rows: int, base: int, la
                 f"ti[{rows + 4}][l]=(1.*(1.-a_0))*a_1; ti[{rows + 5}][l]=(1.*a_0)*a_1;")
     cell = "{ " + " ".join(cell) + " }"
     # the cell's values are contiguous (table_definitions): one copy of `width` doubles a lane;
-    # with 8 lanes transposed in registers into the value-major buffer (_transpose_block)
+    # with 8 or 4 lanes transposed in registers into the value-major buffer (_transpose_block)
     buf = f"tc{rows // 6}"
-    if lanes == 8:
-        loads = _Block(_transpose_block(f"{tag}_c", f"ti[{rows}]", buf, width))
+    if lanes in _TRANSPOSED:
+        loads = _Block(_transpose_block(f"{tag}_c", f"ti[{rows}]", buf, width, lanes))
         at = "{0}[{1}][l]"
     else:
         loads = [f"{{ const double* c=&{tag}_c[(long)ti[{rows}][l]];"]
@@ -623,23 +623,46 @@ class _Block(str):
     lanes)."""
 
 
-#: With AVX-512: the 8 lanes' rows of a table lookup (each ``width`` contiguous doubles, a
-#: multiple of 4) loaded whole and transposed in registers into the value-major buffer (value,
-#: then lane), which the next vectorised loop reads contiguously; copies only, so every value is
-#: the same bits. Without AVX-512: the same copy, value by value.
-_TRANSPOSE8 = """#if defined(__AVX512F__)
+#: With AVX-512 (8 lanes) or AVX (4): the lanes' rows of a table lookup (each ``width``
+#: contiguous doubles, a multiple of 4) loaded whole and transposed in registers into the
+#: value-major buffer (value, then lane), which the next vectorised loop reads contiguously;
+#: copies only, so every value is the same bits. Without those instructions: the same copy,
+#: value by value.
+_TRANSPOSE_HEAD = """#if defined(__AVX512F__) || defined(__AVX__)
 #include <immintrin.h>
 #endif
 """
+#: The lane counts whose table lookups are transposed so (:func:`_transpose_block`).
+_TRANSPOSED = (4, 8)
 
 
-def _transpose_block(table: str, index: str, buf: str, width: int) -> str:
-    """C block copying ``table[(long) index[l] + k]`` to ``buf[k][l]`` for 8 lanes ``l`` and
-    ``k < width`` (a multiple of 4): an 8 x 8 transpose (24 shuffles) per 8 values and an 8 x 4
-    one (4 unpacks, 4 two-source permutes) for a last 4, with AVX-512; else lane by lane."""
-    out = ["  {", "    const double* c_[8];",
-           f"    for (int l = 0; l < 8; ++l) c_[l] = &{table}[(long){index}[l]];",
-           "#if defined(__AVX512F__)"]
+def _transpose_block(table: str, index: str, buf: str, width: int, lanes: int = 8) -> str:
+    """C block copying ``table[(long) index[l] + k]`` to ``buf[k][l]`` for ``lanes`` (8 or 4)
+    lanes ``l`` and ``k < width`` (a multiple of 4). With 8 lanes and AVX-512: an 8 x 8
+    transpose (24 shuffles) per 8 values and an 8 x 4 one (4 unpacks, 4 two-source permutes)
+    for a last 4; with 4 lanes and AVX: a 4 x 4 transpose (4 unpacks, 4 lane permutes) per 4
+    values; else lane by lane."""
+    out = ["  {", f"    const double* c_[{lanes}];",
+           f"    for (int l = 0; l < {lanes}; ++l) c_[l] = &{table}[(long){index}[l]];"]
+    if lanes == 4:
+        out.append("#if defined(__AVX__)")
+        for k in range(0, width, 4):
+            out.append("    {")
+            out += [f"      __m256d r{i} = _mm256_loadu_pd(c_[{i}] + {k});" for i in range(4)]
+            # t0: values 0/2 of lanes 0-1, t1: 1/3 of lanes 0-1; t2, t3 the same of lanes 2-3
+            out.append("      __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1), "
+                       "t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);")
+            out.append(f"      _mm256_store_pd({buf}[{k}], _mm256_permute2f128_pd(t0, t2, 0x20)); "
+                       f"_mm256_store_pd({buf}[{k + 1}], _mm256_permute2f128_pd(t1, t3, 0x20)); "
+                       f"_mm256_store_pd({buf}[{k + 2}], _mm256_permute2f128_pd(t0, t2, 0x31)); "
+                       f"_mm256_store_pd({buf}[{k + 3}], _mm256_permute2f128_pd(t1, t3, 0x31));")
+            out.append("    }")
+        out.append("#else")
+        out.append(f"    for (int l = 0; l < 4; ++l) for (int k = 0; k < {width}; ++k) "
+                   f"{buf}[k][l] = c_[l][k];")
+        out += ["#endif", "  }"]
+        return "\n".join(out)
+    out.append("#if defined(__AVX512F__)")
     k = 0
     while k < width:
         if width - k >= 8:
