@@ -483,8 +483,9 @@ def test_operation_counts_of_a_known_function():
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
 def test_peak_kernels_compute_what_they_count():
     """The peak's kernels do the work they are counted for: the clock's chain adds 50 a pass
-    (its count of cycles), the vector additions' 16 chains each add c n times (the sum equal to
-    numpy's, summed in the kernel's order)."""
+    (its count of cycles), the vector additions' chains (16 with AVX-512's 32 registers, 12
+    with 16 registers) each add c n times (the sum equal to numpy's, summed in the kernel's
+    order)."""
     import platform
 
     from twinrotor.engines.peak import _library
@@ -496,9 +497,10 @@ def test_peak_kernels_compute_what_they_count():
     from twinrotor.codegen.lanes import isa_flags
 
     L, n = isa_flags()[1], 1000
+    assert dll.tr_peak_chains() == (16 if L == 8 else 12)
     b = 1.0 + 1e-12 * np.arange(1, L + 1)
     s = np.zeros(L)
-    for i in range(16):
+    for i in range(dll.tr_peak_chains()):
         a = b * (1.0 + 1e-3 * i)
         for _ in range(n):
             a = a + 1e-12

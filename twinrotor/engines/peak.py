@@ -30,16 +30,31 @@ import numpy as np
 __all__ = ["operation_counts", "machine_peak", "PEAK_C"]
 
 #: The kernels of :func:`machine_peak`: ``tr_peak(kind, n)`` runs kernel ``kind`` n times (0:
-#: 50 dependent integer additions; 1, 2, 3: 16 independent vector additions, multiplications,
-#: 8 of each; 4: 16 fused multiply-adds) and returns a value that depends on every result.
+#: 50 dependent integer additions; 1, 2, 3: ``tr_peak_chains()`` independent vector additions,
+#: multiplications, half of each; 4: as many fused multiply-adds) and returns a value that
+#: depends on every result. The chains are 16 with AVX-512's 32 vector registers and 12 with the
+#: 16 of AVX2 and SSE2 (16 chains and their two operands would not fit: the spills measured a
+#: third of the pipes), each enough to cover a pipe's latency on every pipe.
 PEAK_C = r"""
 #include <stddef.h>
 #ifndef TR_L
 #define TR_L 1
 #endif
+#if TR_L == 1  /* a plain double: GCC keeps a vector of one double in memory */
+typedef double v_t;
+#define EL(v, l) (v)
+#else
 typedef double v_t __attribute__((vector_size(8 * TR_L)));
+#define EL(v, l) (v)[l]
+#endif
 
+#if defined(__AVX512F__)
+#define TR_CHAINS 16
 #define R16(X) X(0) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11) X(12) X(13) X(14) X(15)
+#else
+#define TR_CHAINS 12
+#define R16(X) X(0) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11)
+#endif
 #define DECL(i) v_t a##i = b * (1.0 + 1e-3 * i);
 #define ADD(i) a##i = a##i + c;
 #define MUL(i) a##i = a##i * b;
@@ -49,7 +64,7 @@ typedef double v_t __attribute__((vector_size(8 * TR_L)));
 
 double tr_peak(int kind, long n) {
   v_t b, c, s;
-  for (int l = 0; l < TR_L; ++l) { b[l] = 1.0 + 1e-12 * (l + 1); c[l] = 1e-12; s[l] = 0.0; }
+  for (int l = 0; l < TR_L; ++l) { EL(b, l) = 1.0 + 1e-12 * (l + 1); EL(c, l) = 1e-12; EL(s, l) = 0.0; }
   if (kind == 0) {
     long x = 0;
     for (long i = 0; i < n; ++i) {
@@ -73,18 +88,19 @@ double tr_peak(int kind, long n) {
     return (double) x;
   }
   R16(DECL)
-  for (long i = 0; i < n; ++i) {
-    if (kind == 1) { R16(ADD) }
-    else if (kind == 2) { R16(MUL) }
-    else if (kind == 3) { R16(MIX) }
-    else { R16(FMA) }
-    __asm__ volatile("" : : : "memory");
-  }
+  /* one loop per kernel: a test of kind inside the loop costs instructions beside the chains */
+#define LOOP(OP) for (long i = 0; i < n; ++i) { R16(OP) __asm__ volatile("" : : : "memory"); }
+  if (kind == 1) { LOOP(ADD) }
+  else if (kind == 2) { LOOP(MUL) }
+  else if (kind == 3) { LOOP(MIX) }
+  else { LOOP(FMA) }
   R16(SUM)
   double t = 0.0;
-  for (int l = 0; l < TR_L; ++l) t += s[l];
+  for (int l = 0; l < TR_L; ++l) t += EL(s, l);
   return t;
 }
+
+int tr_peak_chains(void) { return TR_CHAINS; }
 
 int tr_peak_fma(void) {
 #if defined(__FMA__)
@@ -202,14 +218,15 @@ def machine_peak(repeat: int = 40) -> dict | None:
     n_clock, n_vec = 100_000, 50_000
     t_clock = _fastest(dll, 0, n_clock, repeat)
     clock = 50 * n_clock / t_clock
+    chains = dll.tr_peak_chains()
     per_cycle = {}
     for kind, name in ((1, "add"), (2, "mul"), (3, "add+mul")):
         t = _fastest(dll, kind, n_vec, repeat)
-        per_cycle[name] = 16 * n_vec / t / clock
+        per_cycle[name] = chains * n_vec / t / clock
     pipes = max(per_cycle.values())
     fma = None
     if dll.tr_peak_fma():
-        fma = 16 * n_vec / _fastest(dll, 4, n_vec, repeat) / clock
+        fma = chains * n_vec / _fastest(dll, 4, n_vec, repeat) / clock
     cores = default_threads()
     return {"cores": cores, "lanes": lanes, "isa": isa_name(), "clock_hz": clock,
             "fp_pipes": pipes, "pipes_by_kind": per_cycle, "fma_pipes": fma,
