@@ -642,27 +642,35 @@ def _transpose_block(table: str, index: str, buf: str, width: int, lanes: int = 
     transpose (24 shuffles) per 8 values and an 8 x 4 one (4 unpacks, 4 two-source permutes)
     for a last 4; with 4 lanes and AVX: a 4 x 4 transpose (4 unpacks, 4 lane permutes) per 4
     values; else lane by lane."""
-    out = ["  {", f"    const double* c_[{lanes}];",
-           f"    for (int l = 0; l < {lanes}; ++l) c_[l] = &{table}[(long){index}[l]];"]
-    if lanes == 4:
-        out.append("#if defined(__AVX__)")
-        for k in range(0, width, 4):
-            out.append("    {")
-            out += [f"      __m256d r{i} = _mm256_loadu_pd(c_[{i}] + {k});" for i in range(4)]
-            # t0: values 0/2 of lanes 0-1, t1: 1/3 of lanes 0-1; t2, t3 the same of lanes 2-3
-            out.append("      __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1), "
-                       "t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);")
-            out.append(f"      _mm256_store_pd({buf}[{k}], _mm256_permute2f128_pd(t0, t2, 0x20)); "
-                       f"_mm256_store_pd({buf}[{k + 1}], _mm256_permute2f128_pd(t1, t3, 0x20)); "
-                       f"_mm256_store_pd({buf}[{k + 2}], _mm256_permute2f128_pd(t0, t2, 0x31)); "
-                       f"_mm256_store_pd({buf}[{k + 3}], _mm256_permute2f128_pd(t1, t3, 0x31));")
-            out.append("    }")
-        out.append("#else")
-        out.append(f"    for (int l = 0; l < 4; ++l) for (int k = 0; k < {width}; ++k) "
-                   f"{buf}[k][l] = c_[l][k];")
-        out += ["#endif", "  }"]
-        return "\n".join(out)
-    out.append("#if defined(__AVX512F__)")
+    guard = "__AVX__" if lanes == 4 else "__AVX512F__"
+    body = _transpose4(buf, width) if lanes == 4 else _transpose8(buf, width)
+    return "\n".join(["  {", f"    const double* c_[{lanes}];",
+                      f"    for (int l = 0; l < {lanes}; ++l) c_[l] = &{table}[(long){index}[l]];",
+                      f"#if defined({guard})", *body, "#else",
+                      f"    for (int l = 0; l < {lanes}; ++l) for (int k = 0; k < {width}; ++k) "
+                      f"{buf}[k][l] = c_[l][k];", "#endif", "  }"])
+
+
+def _transpose4(buf: str, width: int) -> list[str]:
+    """The AVX lines of :func:`_transpose_block` for 4 lanes."""
+    out = []
+    for k in range(0, width, 4):
+        out.append("    {")
+        out += [f"      __m256d r{i} = _mm256_loadu_pd(c_[{i}] + {k});" for i in range(4)]
+        # t0: values 0/2 of lanes 0-1, t1: 1/3 of lanes 0-1; t2, t3 the same of lanes 2-3
+        out.append("      __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1), "
+                   "t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);")
+        out.append(f"      _mm256_store_pd({buf}[{k}], _mm256_permute2f128_pd(t0, t2, 0x20)); "
+                   f"_mm256_store_pd({buf}[{k + 1}], _mm256_permute2f128_pd(t1, t3, 0x20)); "
+                   f"_mm256_store_pd({buf}[{k + 2}], _mm256_permute2f128_pd(t0, t2, 0x31)); "
+                   f"_mm256_store_pd({buf}[{k + 3}], _mm256_permute2f128_pd(t1, t3, 0x31));")
+        out.append("    }")
+    return out
+
+
+def _transpose8(buf: str, width: int) -> list[str]:
+    """The AVX-512 lines of :func:`_transpose_block` for 8 lanes."""
+    out = []
     k = 0
     while k < width:
         if width - k >= 8:
@@ -701,11 +709,7 @@ def _transpose_block(table: str, index: str, buf: str, width: int, lanes: int = 
                        f"_mm512_store_pd({buf}[{k + 3}], _mm512_permutex2var_pd(t1, p1, t3));")
             out.append("    }")
             k += 4
-    out.append("#else")
-    out.append(f"    for (int l = 0; l < 8; ++l) for (int k = 0; k < {width}; ++k) "
-               f"{buf}[k][l] = c_[l][k];")
-    out += ["#endif", "  }"]
-    return "\n".join(out)
+    return out
 
 
 def _distinct(values, m):
