@@ -246,3 +246,29 @@ def test_passthrough_rows_are_the_rows_a_function_copies():
     src = lane_step_source(hold, "h", 8, False, rows)
     written = {int(m) for m in re.findall(r"out0\[(\d+)\*L\+l\]=", src)}
     assert written == set(range(len(cl.z))) - set(rows)
+
+
+def test_lookup_bench_variants_compute_the_built_loops_values():
+    """`scripts/lookup_bench.py` (ST-PID-AFC's lookups' copies and divisions written other ways)
+    on a small run: every variant it times is built from a rewrite that matched the generated C
+    (with 8 lanes the two other copies and the doubled divisions, otherwise the doubled
+    divisions; a rewrite that no longer matches prints "not built") and computes the built
+    loop's final states bit for bit (its check, exit 0), so that its ratios compare the same
+    work written differently."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "lookup_bench.py"
+    proc = subprocess.run([sys.executable, str(script), "--reference", "st-pid-afc",
+                           "--scenarios", "9", "--duration", "0.2", "--rounds", "1"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-1000:] + proc.stderr[-1000:]
+    assert "not built (the generated C" not in proc.stdout
+    assert "every variant's final states equal the built loop's" in proc.stdout
+    lines = proc.stdout.splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.startswith("variant "))
+    timed = {ln.split()[0] for ln in lines[head + 1:]}
+    eight = isa_flags()[1] == 8
+    assert timed == {"reference", "built", "divisions-twice",
+                     *(("copy-8x4", "copy-gather") if eight else ())}

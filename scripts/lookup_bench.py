@@ -1,0 +1,183 @@
+#!/usr/bin/env python3
+"""A fuzzy scheme's compiled step with its table lookups' copies and its divisions written other
+ways, checked equal and timed side by side (a benchmark, not a test).
+
+The scheme's compiled loop (the default backend, this machine's lanes) is built as it is and in
+variants of its generated C that compute the same values; each variant's final states are
+checked equal, bit for bit, to the built loop's, and each is timed against the reference scheme's
+loop in paired rounds (the reference, then every variant; one thread by default, so that the
+other core's load does not enter a pair). The variants are built in a temporary cache, removed at
+the end, never in the user's.
+
+- ``built``: the loop as ``twinrotor bench`` runs it (with 8 lanes, each lookup's cells loaded
+  whole and transposed in registers: 8 x 8);
+- ``copy-8x4`` (8 lanes): the same copies as two 8 x 4 transposes, half rows inserted from memory;
+- ``copy-gather`` (8 lanes): each of a cell's values gathered across the lanes
+  (``_mm512_i64gather_pd``) instead;
+- ``divisions-twice``: every division ``a/b`` written ``(a/b)*(b/b)`` (the same value wherever
+  ``b`` is finite and not zero, which the equality check confirms): what the divider adds.
+
+Each line gives the median over the rounds of reference time / variant time, and its quartiles.
+
+    python scripts/lookup_bench.py [--scheme st-pid-afc] [--reference pid-afc] [--rounds 9]
+                                   [--scenarios 800] [--duration 30] [--threads 1]
+"""
+
+import argparse
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+
+#: A lookup's copy block with 8 lanes, as twinrotor.codegen.lanes._transpose_block writes it.
+_COPY8 = re.compile(r"\n  \{\n    const double\* c_\[8\];.*?\n#endif\n  \}", re.S)
+
+
+def _gather(text):
+    def one(m):
+        blk = m.group(0)
+        table, row = re.search(r"c_\[l\] = &(\w+)\[\(long\)ti\[(\d+)\]\[l\]\]", blk).groups()
+        buf = re.search(r"_mm512_store_pd\((tc\d+)\[", blk).group(1)
+        ks = sorted({int(k) for k in re.findall(re.escape(buf) + r"\[(\d+)\]", blk)})
+        lines = ["\n  {", f"    __m512i ix_ = _mm512_cvttpd_epi64(_mm512_load_pd(ti[{row}]));"]
+        lines += [f"    _mm512_store_pd({buf}[{k}], _mm512_i64gather_pd(ix_, {table} + {k}, 8));"
+                  for k in ks]
+        return "\n".join(lines) + "\n  }"
+
+    return _COPY8.subn(one, text)
+
+
+def _divisions_twice(text):
+    out, n = re.subn(r"^(\s+w\d+_\d+=)\((w\d+_\d+)/(w\d+_\d+)\);$", r"\1((\2/\3)*(\3/\3));",
+                     text, flags=re.M)
+    out, k = re.subn(r"\)/\((hi_\d-lo_\d)\)", r")/(\1)*((\1)/(\1))", out)
+    return out, n + k
+
+
+def _transpose8_by4(lanes_mod):
+    """lanes._transpose8 writing every 4 values with its 8 x 4 path."""
+    t8 = lanes_mod._transpose8
+
+    def by4(buf, width):
+        out = []
+        for k in range(0, width, 4):
+            for ln in t8(buf, 4):
+                ln = ln.replace("+ 0)", f"+ {k})")
+                out.append(re.sub(re.escape(buf) + r"\[(\d)\]",
+                                  lambda m: f"{buf}[{int(m.group(1)) + k}]", ln))
+        return out
+
+    return by4
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scheme", default="st-pid-afc")
+    ap.add_argument("--reference", default="pid-afc")
+    ap.add_argument("--rounds", type=int, default=9)
+    ap.add_argument("--scenarios", type=int, default=800)
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds of each scenario")
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args(argv)
+    for name in ("rounds", "scenarios", "threads"):
+        if getattr(a, name) < 1:
+            print(f"lookup_bench: --{name} must be at least 1, got {getattr(a, name)}",
+                  file=sys.stderr)
+            return 2
+    if not a.duration > 0:
+        print(f"lookup_bench: --duration must be positive seconds, got {a.duration}",
+              file=sys.stderr)
+        return 2
+    cache = tempfile.mkdtemp(prefix="twinrotor-lookup-bench-")
+    os.environ["TWINROTOR_CACHE"] = cache
+    try:
+        return _run(a)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+def _run(a) -> int:
+    import numpy as np
+
+    import twinrotor.codegen.lanes as lanes_mod
+    import twinrotor.codegen.loop as loop_mod
+    from twinrotor.closed_loop import closed_loop
+    from twinrotor.errors import TwinrotorInputError
+    from twinrotor.params import Config
+
+    base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": a.duration})
+    try:
+        ref_loop, loop = closed_loop(a.reference, base), closed_loop(a.scheme, base)
+    except (TwinrotorInputError, KeyError, ValueError) as exc:
+        print(f"lookup_bench: {exc}", file=sys.stderr)
+        return 2
+
+    def rows(cl):
+        return np.array([cl.vector(base.with_overrides({"disturbance.seed": i}))
+                         for i in range(a.scenarios)])
+
+    P_ref, P = rows(ref_loop), rows(loop)
+    runners = {"reference": loop_mod.compiled_loop(ref_loop), "built": loop_mod.compiled_loop(loop)}
+    lanes = runners["built"].lanes
+    sources, transpose8 = loop_mod.loop_sources, lanes_mod._transpose8
+
+    def variant(name, transform=None, t8=None):
+        changed = []
+
+        def edited(*args, **kw):
+            files = sources(*args, **kw)
+            if transform is not None:
+                files["tr_driver.c"], n = transform(files["tr_driver.c"])
+                changed.append(n)
+            return files
+
+        loop_mod.loop_sources = edited
+        lanes_mod._transpose8 = t8 or transpose8
+        loop_mod._cached.cache_clear()
+        try:
+            runner = loop_mod.compiled_loop(loop)
+        finally:
+            loop_mod.loop_sources, lanes_mod._transpose8 = sources, transpose8
+            loop_mod._cached.cache_clear()
+        if transform is not None and not any(changed):
+            print(f"{name}: not built (the generated C has nothing it rewrites)")
+            return
+        runners[name] = runner
+
+    if lanes == 8:
+        variant("copy-8x4", t8=_transpose8_by4(lanes_mod))
+        variant("copy-gather", _gather)
+    else:
+        print(f"copy-8x4, copy-gather: not built (they need 8 lanes, AVX-512; this build has "
+              f"{lanes})")
+    variant("divisions-twice", _divisions_twice)
+    Z = runners["built"].run(P, a.threads)
+    for name, r in runners.items():
+        if name not in ("reference", "built"):
+            same = np.array_equal(r.run(P, a.threads), Z, equal_nan=True)
+            if not same:
+                print(f"lookup_bench: {name} computes other values than the built loop; its "
+                      "timing would compare other work", file=sys.stderr)
+                return 1
+    took = {k: [] for k in runners}
+    for _ in range(a.rounds):
+        for k, r in runners.items():
+            t0 = time.perf_counter()
+            r.run(P_ref if k == "reference" else P, a.threads)
+            took[k].append(time.perf_counter() - t0)
+    ref = np.array(took["reference"])
+    print(f"{a.scheme} against {a.reference}: {a.scenarios} scenarios x {a.duration:g} s, "
+          f"{a.threads} thread(s), {a.rounds} paired rounds, {lanes} lanes; every variant's "
+          "final states equal the built loop's")
+    print(f"{'variant':<16} {'reference / variant':>20}  {'quartiles':>13}  {'fastest run':>11}")
+    for k in runners:
+        r = ref / np.array(took[k])
+        q1, q3 = np.percentile(r, [25, 75])
+        print(f"{k:<16} {np.median(r):>20.3f}  {q1:>6.3f}-{q3:.3f}  {min(took[k]):>9.3f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
