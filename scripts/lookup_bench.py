@@ -15,9 +15,11 @@ the end, never in the user's.
 - ``copy-gather`` (8 lanes): each of a cell's values gathered across the lanes
   (``_mm512_i64gather_pd``) instead;
 - ``divisions-twice``: every division ``a/b`` written ``(a/b)*(b/b)`` (the same value wherever
-  ``b`` is finite and not zero, which the equality check confirms): what the divider adds.
+  ``b`` is finite and not zero; the compiler computes ``b/b`` once for each distinct divisor,
+  and the script prints how many there are): what the divider adds.
 
 Each line gives the median over the rounds of reference time / variant time, and its quartiles.
+A variant whose C is the built loop's, or that could not be compiled, is reported and not timed.
 
     python scripts/lookup_bench.py [--scheme st-pid-afc] [--reference pid-afc] [--rounds 9]
                                    [--scenarios 800] [--duration 30] [--threads 1]
@@ -49,11 +51,22 @@ def _gather(text):
     return _COPY8.subn(one, text)
 
 
+_DIVISION = re.compile(r"^(\s+w\d+_\d+=)\((w\d+_\d+)/(w\d+_\d+)\);$", re.M)
+_CELL_DIVISION = re.compile(r"\)/\((hi_\d-lo_\d)\)")
+
+
 def _divisions_twice(text):
-    out, n = re.subn(r"^(\s+w\d+_\d+=)\((w\d+_\d+)/(w\d+_\d+)\);$", r"\1((\2/\3)*(\3/\3));",
-                     text, flags=re.M)
-    out, k = re.subn(r"\)/\((hi_\d-lo_\d)\)", r")/(\1)*((\1)/(\1))", out)
+    out, n = _DIVISION.subn(r"\1((\2/\3)*(\3/\3));", text)
+    out, k = _CELL_DIVISION.subn(r")/(\1)*((\1)/(\1))", out)
     return out, n + k
+
+
+def _divisions(text) -> tuple[int, int]:
+    """The divisions :func:`_divisions_twice` rewrites in ``text`` and their distinct divisors
+    (a cell's ``hi - lo`` counted once per lookup)."""
+    values = [m.group(3) for m in _DIVISION.finditer(text)]
+    cells = len(_CELL_DIVISION.findall(text))
+    return len(values) + cells, len(set(values)) + cells
 
 
 def _transpose8_by4(lanes_mod):
@@ -90,12 +103,47 @@ def main(argv=None) -> int:
         print(f"lookup_bench: --duration must be positive seconds, got {a.duration}",
               file=sys.stderr)
         return 2
-    cache = tempfile.mkdtemp(prefix="twinrotor-lookup-bench-")
-    os.environ["TWINROTOR_CACHE"] = cache
+    tmp = tempfile.mkdtemp(prefix="twinrotor-lookup-bench-")
+    before = os.environ.get("TWINROTOR_CACHE")
+    os.environ["TWINROTOR_CACHE"] = tmp
+    try:
+        return _in_cache(a, tmp)
+    finally:
+        if before is None:
+            os.environ.pop("TWINROTOR_CACHE", None)
+        else:
+            os.environ["TWINROTOR_CACHE"] = before
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _in_cache(a, tmp) -> int:
+    """:func:`_run` with the builds in the temporary cache ``tmp`` (refused if the cache checks
+    would put them anywhere else), the cache forgotten afterwards."""
+    import warnings
+    from pathlib import Path
+
+    from twinrotor import cache as cache_mod
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", cache_mod.CacheWarning)
+        try:
+            c = cache_mod.cache()
+        except cache_mod.CacheWarning as exc:
+            print(f"lookup_bench: the temporary cache {tmp} is not usable ({exc}); nothing was "
+                  "built", file=sys.stderr)
+            return 2
+    if Path(c.path) != Path(tmp):
+        print(f"lookup_bench: the builds would go to {c.path}, not the temporary {tmp}; "
+              "nothing was built", file=sys.stderr)
+        return 2
     try:
         return _run(a)
     finally:
-        shutil.rmtree(cache, ignore_errors=True)
+        import twinrotor.codegen.loop as loop_mod
+
+        loop_mod._cached.cache_clear()
+        cache_mod._resolve.cache_clear()
+        os.close(c.fd)
 
 
 def _run(a) -> int:
@@ -107,44 +155,58 @@ def _run(a) -> int:
     from twinrotor.errors import TwinrotorInputError
     from twinrotor.params import Config
 
-    base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": a.duration})
     try:
+        base = Config().with_overrides({"disturbance.kind": "random",
+                                        "sim.duration": a.duration})
         ref_loop, loop = closed_loop(a.reference, base), closed_loop(a.scheme, base)
+        runners = {"reference": loop_mod.compiled_loop(ref_loop),
+                   "built": loop_mod.compiled_loop(loop)}
     except (TwinrotorInputError, KeyError, ValueError) as exc:
         print(f"lookup_bench: {exc}", file=sys.stderr)
         return 2
+    for name, r in runners.items():
+        if not isinstance(r, loop_mod.CompiledLoop):
+            print(f"lookup_bench: the {name} loop was not compiled (no C compiler, or its build "
+                  "failed): nothing to time", file=sys.stderr)
+            return 1
 
     def rows(cl):
         return np.array([cl.vector(base.with_overrides({"disturbance.seed": i}))
                          for i in range(a.scenarios)])
 
     P_ref, P = rows(ref_loop), rows(loop)
-    runners = {"reference": loop_mod.compiled_loop(ref_loop), "built": loop_mod.compiled_loop(loop)}
     lanes = runners["built"].lanes
     sources, transpose8 = loop_mod.loop_sources, lanes_mod._transpose8
+
+    built_c = []
 
     def variant(name, transform=None, t8=None):
         changed = []
 
         def edited(*args, **kw):
+            lanes_mod._transpose8 = transpose8
+            text = sources(*args, **kw)["tr_driver.c"]
+            built_c.append(text)
+            lanes_mod._transpose8 = t8 or transpose8
             files = sources(*args, **kw)
             if transform is not None:
-                files["tr_driver.c"], n = transform(files["tr_driver.c"])
-                changed.append(n)
+                files["tr_driver.c"], _ = transform(files["tr_driver.c"])
+            changed.append(files["tr_driver.c"] != text)
             return files
 
         loop_mod.loop_sources = edited
-        lanes_mod._transpose8 = t8 or transpose8
         loop_mod._cached.cache_clear()
         try:
             runner = loop_mod.compiled_loop(loop)
         finally:
             loop_mod.loop_sources, lanes_mod._transpose8 = sources, transpose8
             loop_mod._cached.cache_clear()
-        if transform is not None and not any(changed):
+        if not any(changed):
             print(f"{name}: not built (the generated C has nothing it rewrites)")
-            return
-        runners[name] = runner
+        elif not isinstance(runner, loop_mod.CompiledLoop):
+            print(f"{name}: not timed (its C did not compile)")
+        else:
+            runners[name] = runner
 
     if lanes == 8:
         variant("copy-8x4", t8=_transpose8_by4(lanes_mod))
@@ -153,10 +215,14 @@ def _run(a) -> int:
         print(f"copy-8x4, copy-gather: not built (they need 8 lanes, AVX-512; this build has "
               f"{lanes})")
     variant("divisions-twice", _divisions_twice)
-    Z = runners["built"].run(P, a.threads)
+    if "divisions-twice" in runners and built_c:
+        n, distinct = _divisions(built_c[-1])
+        print(f"divisions-twice: {n} divisions rewritten, {distinct} distinct divisors")
+    Z = runners["built"].run(P, a.threads).view(np.uint64)
+    runners["reference"].run(P_ref[:8], a.threads)  # its first call, untimed
     for name, r in runners.items():
         if name not in ("reference", "built"):
-            same = np.array_equal(r.run(P, a.threads), Z, equal_nan=True)
+            same = np.array_equal(r.run(P, a.threads).view(np.uint64), Z)
             if not same:
                 print(f"lookup_bench: {name} computes other values than the built loop; its "
                       "timing would compare other work", file=sys.stderr)
@@ -170,7 +236,7 @@ def _run(a) -> int:
     ref = np.array(took["reference"])
     print(f"{a.scheme} against {a.reference}: {a.scenarios} scenarios x {a.duration:g} s, "
           f"{a.threads} thread(s), {a.rounds} paired rounds, {lanes} lanes; every variant's "
-          "final states equal the built loop's")
+          "final states equal the built loop's, bit for bit")
     print(f"{'variant':<16} {'reference / variant':>20}  {'quartiles':>13}  {'fastest run':>11}")
     for k in runners:
         r = ref / np.array(took[k])

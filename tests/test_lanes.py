@@ -250,11 +250,12 @@ def test_passthrough_rows_are_the_rows_a_function_copies():
 
 def test_lookup_bench_variants_compute_the_built_loops_values():
     """`scripts/lookup_bench.py` (ST-PID-AFC's lookups' copies and divisions written other ways)
-    on a small run: every variant it times is built from a rewrite that matched the generated C
-    (with 8 lanes the two other copies and the doubled divisions, otherwise the doubled
-    divisions; a rewrite that no longer matches prints "not built") and computes the built
-    loop's final states bit for bit (its check, exit 0), so that its ratios compare the same
-    work written differently."""
+    on a small run: every variant it times is C that differs from the built loop's (with 8
+    lanes the two other copies and the doubled divisions, otherwise the doubled divisions; a
+    rewrite that no longer changes the C prints "not built"), the doubled divisions are as many
+    as the step's operation list has (its divisions and each lookup's two weights), and every
+    variant computes the built loop's final states bit for bit (its check, exit 0), so that its
+    ratios compare the same work written differently."""
     import subprocess
     import sys
     from pathlib import Path
@@ -264,8 +265,17 @@ def test_lookup_bench_variants_compute_the_built_loops_values():
                            "--scenarios", "9", "--duration", "0.2", "--rounds", "1"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-1000:] + proc.stderr[-1000:]
-    assert "not built (the generated C" not in proc.stdout
-    assert "every variant's final states equal the built loop's" in proc.stdout
+    assert "not built (the generated C" not in proc.stdout and "not timed" not in proc.stdout
+    # the doubled divisions: every division of the step (its operation list) rewritten
+    from twinrotor.codegen.lanes import operation_counts
+
+    cfg = Config().with_overrides({"disturbance.kind": "random", "sim.duration": 0.2})
+    f = closed_loop("st-pid-afc", cfg).step_without_log
+    n_div = sum(f.instruction_id(k) == ca.OP_DIV for k in range(f.n_instructions()))
+    n_div += 2 * operation_counts(f)["lookups"]  # each lookup's two weights
+    m = re.search(r"divisions-twice: (\d+) divisions rewritten, (\d+) distinct divisors",
+                  proc.stdout)
+    assert m and int(m.group(1)) == n_div and 0 < int(m.group(2)) <= n_div, proc.stdout
     lines = proc.stdout.splitlines()
     head = next(i for i, ln in enumerate(lines) if ln.startswith("variant "))
     timed = {ln.split()[0] for ln in lines[head + 1:]}
