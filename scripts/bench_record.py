@@ -19,36 +19,70 @@ import platform
 import re
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _refuse(msg: str) -> int:
+    print(f"bench_record: {msg}", file=sys.stderr)
+    return 2
+
+
+def _check_out(out: Path, force: bool) -> str | None:
+    """Why the record cannot be written to ``out`` (None if it can), checked before the bench
+    runs."""
+    if out.is_dir():
+        return f"--out {out} is a directory; give the record's file name"
+    if out.exists() and not force:
+        return f"--out {out} exists; --force replaces it"
+    try:  # its folder made, and a file written there and removed: as the record will be
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=".bench-record-"):
+            pass
+    except OSError as exc:
+        return f"--out {out}: cannot write there ({exc.strerror or exc})"
+    return None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, help="record file (default docs/benchmarks/DATE-CPU.json)")
+    ap.add_argument("--force", action="store_true", help="replace an existing record file")
     ap.add_argument("--note", default="", help="a line about the conditions of the run")
     args, bench_args = ap.parse_known_args(argv)
-    cmd = ["twinrotor", "bench", "--json", *bench_args]
-    load0 = os.getloadavg()
+    from twinrotor.engines.bench import cpu_model
+
+    cpu = cpu_model() or platform.processor() or "unknown-cpu"
     start = datetime.datetime.now(datetime.timezone.utc)
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    slug = re.sub(r"[^a-z0-9]+", "-", cpu.lower()).strip("-")[:40]
+    out = args.out or ROOT / "docs" / "benchmarks" / f"{start.strftime('%Y-%m-%d')}-{slug}.json"
+    why = _check_out(out, args.force)
+    if why:
+        return _refuse(why)
+    cmd = [sys.executable, "-m", "twinrotor", "bench", "--json", *bench_args]
+    load0 = os.getloadavg()
+    # the bench's messages (its warnings, a refusal) go to this terminal; its figures to the record
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
     load1 = os.getloadavg()
+    if proc.returncode != 0:
+        print(f"bench_record: twinrotor bench exited {proc.returncode}; no record written",
+              file=sys.stderr)
+        return proc.returncode
     results = json.loads(proc.stdout)
-    cpu = results[0]["cpu"] if results else platform.processor()
     record = {
         "date": start.strftime("%Y-%m-%d"),
-        "machine": {"cpu": cpu, "cores": os.cpu_count(), "isa": results[0].get("isa"),
-                    "lanes": results[0].get("lanes"), "python": platform.python_version(),
-                    "system": platform.system()},
+        "machine": {"cpu": results[0]["cpu"] if results else cpu, "cores": os.cpu_count(),
+                    "isa": results[0].get("isa") if results else None,
+                    "lanes": results[0].get("lanes") if results else None,
+                    "python": platform.python_version(), "system": platform.system()},
         "load_average": {"before": [round(v, 2) for v in load0],
                          "after": [round(v, 2) for v in load1]},
-        "command": " ".join(cmd),
+        "command": " ".join(["twinrotor", "bench", "--json", *bench_args]),
         "note": args.note,
         "results": results,
     }
-    slug = re.sub(r"[^a-z0-9]+", "-", cpu.lower()).strip("-")[:40]
-    out = args.out or ROOT / "docs" / "benchmarks" / f"{record['date']}-{slug}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(record, indent=1) + "\n")

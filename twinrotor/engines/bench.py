@@ -52,7 +52,7 @@ from twinrotor.errors import TwinrotorInputError
 from twinrotor.params import Config
 
 __all__ = ["python_loop", "numpy_loop", "handwritten_loop", "hand_parameters", "hand_index",
-           "HAND_C", "REFERENCE_SCHEME", "run_benchmark", "format_table", "format_peak", "machine",
+           "HAND_C", "REFERENCE_SCHEME", "check_benchmark", "run_benchmark", "format_table", "format_peak", "machine",
            "cpu_model"]
 
 
@@ -369,6 +369,47 @@ REFERENCE_LOOPS = {"pid-afc-il": True, "pid-afc": False}
 REFERENCE_SCHEME = "pid-afc"
 
 
+def check_benchmark(controllers, scenarios: int, duration: float,
+                    workers: int | None = None) -> list:
+    """What :func:`run_benchmark` refuses, for every one of ``controllers`` before any is
+    measured: the sizes (a TwinrotorInputError naming the option), the work's limits and each
+    scheme's closed loop (traced, so that a scheme file's error comes before the first
+    figure). Returns the schemes."""
+    from twinrotor.closed_loop import closed_loop
+    from twinrotor.limits import Work, check_work
+
+    if not isinstance(scenarios, (int, np.integer)) or scenarios < 1:
+        raise TwinrotorInputError(f"--scenarios = {scenarios}: must be a whole number >= 1")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise TwinrotorInputError(f"--duration = {duration}: must be a finite number of "
+                                  "seconds > 0")
+    if workers is not None and workers < 1:
+        raise TwinrotorInputError(f"--workers = {workers}: must be at least 1 (default: all "
+                                  "cores)")
+    schemes = [resolve_scheme(c) for c in controllers]
+    seen = set()
+    for sc in schemes:
+        key = (sc.name, getattr(sc, "source", None))
+        if key in seen:
+            raise TwinrotorInputError(f"--controller {sc.name} is given twice: each scheme is "
+                                      "measured once")
+        seen.add(key)
+    base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": float(duration)})
+    base.validate()
+    for sc in schemes:
+        cl = closed_loop(sc, base)
+        cl.step_without_log  # traced here: a scheme file's error before any figure
+        check_work(Work(f"bench --scenarios {scenarios} of {sc.name} (run twice)", 2 * scenarios,
+                        base.n_steps, held=scenarios, values=_HELD_ROWS * scenarios * len(cl.P)),
+                   hint="fewer --scenarios or a shorter --duration")
+    return schemes
+
+
+#: Parameter rows (len(P) values a scenario) :func:`run_benchmark` holds at once: the scheme's,
+#: its two square-wave runs' and the reference's.
+_HELD_ROWS = 4
+
+
 def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: float = 30.0,
                   python_steps: int = 3000, workers: int | None = None,
                   reference: str | None = REFERENCE_SCHEME, peers: bool = False) -> dict:
@@ -396,11 +437,11 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     over = {"disturbance.kind": "random", "sim.duration": float(duration)}
     base = Config().with_overrides(over)
     base.validate()
+    cl = closed_loop(scheme, base)
     # the scenarios run twice (all cores, then as a sweep), their P rows held
     check_work(Work(f"bench --scenarios {scenarios} (run twice)", 2 * scenarios, base.n_steps,
-                    held=scenarios),
+                    held=scenarios, values=_HELD_ROWS * scenarios * len(cl.P)),
                hint="fewer --scenarios or a shorter --duration")
-    cl = closed_loop(scheme, base)
     n = base.n_steps
     P = np.array([cl.vector(base.with_overrides({"disturbance.seed": s})) for s in range(scenarios)])
     import datetime
@@ -498,6 +539,14 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     res["sweep_vs_c_all"] = float(np.median(pairs["sweep"]))
     res["sweep_vs_c_all_rounds"] = pairs["sweep"]
     res["sweep_equals_c_all"] = _same_metrics(table, cl.metrics_many(Z_all, P))
+    # what the measured runs did (a scheme that diverges or saturates is timed all the same);
+    # an axis that did not settle under the random disturbance is what some schemes do there
+    diverged = np.asarray(table["diverged"], dtype=bool) if "diverged" in table else np.zeros(0)
+    found = [[k.strip() for k in w.split(";") if k.strip() and "did not settle" not in k]
+             for w in (table["warnings"] if "warnings" in table else [])]
+    res["scenario_findings"] = {"diverged": int(diverged.sum()),
+                                "with_warnings": sum(1 for f in found if f),
+                                "kinds": sorted({k for f in found for k in f})[:5]}
     if ref is not None:
         ref_rate = scenarios * n / best.get("reference", el)
         res["vs_reference"] = {"reference": ref.name, "c_all": ref_rate,
@@ -607,11 +656,13 @@ def step_times(controller, config: Config | None = None) -> dict:
     (``export-controller``, -O2) driven by the measurements and references of a ``simulate``
     run (default: ``--rig quanser``, the pulse disturbance, 10 s), one ``clock_gettime`` pair around each call; median, p99 and max (for ``mpc``, the
     solve time per step: the solve runs at every sample, its result held between the MPC's
-    samples). ``None`` where the scheme cannot be exported."""
+    samples). ``None`` where the scheme cannot be exported, or there is no C compiler (``$CC``,
+    ``cc``, ``gcc`` or ``clang``) or its build fails."""
     import subprocess
     import tempfile
 
     from twinrotor.closed_loop import simulate
+    from twinrotor.codegen.build import compiler
     from twinrotor.codegen.controller import export_controller
 
     cfg = config or Config.rig().with_overrides({"disturbance.kind": "pulse",
@@ -627,14 +678,20 @@ def step_times(controller, config: Config | None = None) -> dict:
         except TwinrotorInputError:
             return None
         (d / "ex" / "timer.c").write_text(_TIMER_C)
-        subprocess.run(["cc", "-std=c99", "-O2", "-o", str(d / "timer"), str(d / "ex" / "timer.c"),
-                        str(d / "ex" / "twinrotor_ctrl.c"), "-lm"], check=True,
-                       capture_output=True)
+        cc = compiler()
+        if cc is None:
+            return None
         Y = np.column_stack([r["theta_meas"], r["psi_meas"], r["theta_dot"], r["psi_dot"],
                              r["ref_theta"], r["ref_psi"]]).astype(float)
         Y.tofile(d / "y.bin")
-        subprocess.run([str(d / "timer"), str(len(Y)), str(d / "y.bin"), str(d / "t.bin")],
-                       check=True)
+        try:
+            subprocess.run([cc[0], "-std=c99", "-O2", "-o", str(d / "timer"),
+                            str(d / "ex" / "timer.c"), str(d / "ex" / "twinrotor_ctrl.c"), "-lm"],
+                           check=True, capture_output=True)
+            subprocess.run([str(d / "timer"), str(len(Y)), str(d / "y.bin"), str(d / "t.bin")],
+                           check=True, capture_output=True)
+        except (OSError, subprocess.CalledProcessError):  # reported as not measured
+            return None
         t = np.fromfile(d / "t.bin")
     return {"steps": int(len(t)), "median_ns": float(np.median(t)),
             "p99_ns": float(np.percentile(t, 99)), "max_ns": float(np.max(t))}
@@ -755,6 +812,13 @@ def format_table(results: list[dict]) -> str:
                 line += (f" = {100 * r['fraction_of_peak']:.1f} % of this machine's peak "
                          f"{pk['peak_ops'] / 1e9:,.0f} G operations/s ({format_peak(pk)})")
             lines.append(line)
+        f = r.get("scenario_findings")
+        if f and (f["diverged"] or f["with_warnings"]):
+            lines.append(f"  warning: of the {r['scenarios']} scenarios timed, {f['diverged']} "
+                         f"diverged and {f['with_warnings']} show "
+                         + ("; ".join(f["kinds"]) if f["kinds"] else "warnings")
+                         + " (the warnings a sweep of them gives): the speeds are of runs that "
+                         "do that")
         st = r.get("step_time")
         if st:
             lines.append(f"  controller step in C (exported, -O2, one run of {st['steps']} steps): "
