@@ -205,6 +205,102 @@ def test_sweep_toml_and_plot(tmp_path):
     assert len(df) == 4 and set(df["controller"]) == {"pid", "pid-afc"}
 
 
+@pytest.mark.parametrize("args, needle", [
+    (["--scenarios", "0"], "--scenarios = 0"),
+    (["--scenarios", "16", "--duration", "nan"], "--duration = nan"),
+    (["--workers", "0", "--scenarios", "16", "--duration", "0.5"], "--workers = 0"),
+    (["--quick", "--scenarios", "5"], "--quick sets its own size"),
+    (["--controller", "pid", "--controller", "pid"], "--controller pid is given twice"),
+    (["--controller", "pid", "--controller", "BAD", "--scenarios", "16", "--duration", "0.5"],
+     "branches on a symbolic value"),
+])
+def test_bench_refuses_before_measuring(tmp_path, args, needle):
+    """`bench` checks every scheme (its step traced) and every size before it measures the
+    first: a bad value, or a scheme file whose step branches on a symbol given after a good
+    scheme, exits 2 naming it, with nothing measured (no figure printed)."""
+    bad = tmp_path / "bad.py"
+    bad.write_text("import twinrotor as tr\n\n"
+                   "class Bad(tr.Scheme):\n"
+                   "    name = 'bad-step'\n"
+                   "    description = 'its step branches on a symbol'\n\n"
+                   "    def step(self, ctx):\n"
+                   "        if ctx.e[0] > 0:\n"
+                   "            return ctx.e\n"
+                   "        return -ctx.e\n\n"
+                   "SCHEME = Bad()\n")
+    proc = _cli("bench", *[str(bad) if a == "BAD" else a for a in args])
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+    assert proc.stdout == "" and "Traceback" not in proc.stderr
+
+
+def test_bench_keeps_what_it_measured_when_a_later_scheme_fails(monkeypatch, capsys):
+    """A scheme that fails during its measurement (here: the second, by a stand-in
+    run_benchmark) leaves the first scheme's figures printed, and says how far the run got;
+    the error still ends the command."""
+    import argparse
+
+    from twinrotor.cli import bench as cli_bench
+    from twinrotor.engines import bench as eng
+
+    calls = []
+
+    def fake(c, **kw):
+        calls.append(c.name)
+        if len(calls) == 2:
+            raise RuntimeError("boom")
+        return {"controller": c.name, "figure": 1.5}
+
+    monkeypatch.setattr(eng, "run_benchmark", fake)
+    args = argparse.Namespace(controller=["pid", "pid-afc"], scenarios=16, duration=0.5,
+                              workers=None, quick=False, json=True, peers=False)
+    with pytest.raises(RuntimeError, match="boom"):
+        cli_bench.run(args)
+    out, err = capsys.readouterr()
+    assert json.loads(out) == [{"controller": "pid", "figure": 1.5}]
+    assert "stopped after 1 of 2 schemes (pid measured)" in err
+
+
+def test_bench_warns_where_the_timed_runs_misbehave():
+    """`format_table` prints the warning line exactly when the timed scenarios diverged or
+    show a finding other than an axis that did not settle (`scenario_findings`)."""
+    from twinrotor.engines.bench import format_table
+
+    base = {"controller": "x", "duration_s": 1.0, "dt_s": 1e-3, "scenarios": 16, "threads": 2,
+            "backend": "c", "isa": "avx512", "lanes": 8, "cpu": "cpu", "ratio_to": "vm",
+            "steps_per_second": {"vm": 1.0}, "ratios": {"vm": 1.0}, "c_all_seconds": 0.1,
+            "sweep_seconds": 0.11, "sweep_vs_c_all": 0.9, "sweep_equals_c_all": True,
+            "operations_per_step": {"total": 1, "arithmetic": 1, "compare_select": 0,
+                                    "trig": 0, "table": 0, "lookups": 0},
+            "ops_per_second": 1.0}
+    quiet = format_table([{**base, "scenario_findings": {"diverged": 0, "with_warnings": 0,
+                                                         "kinds": []}}])
+    loud = format_table([{**base, "scenario_findings": {"diverged": 2, "with_warnings": 3,
+                                                        "kinds": ["saturation"]}}])
+    assert "warning:" not in quiet
+    assert "of the 16 scenarios timed, 2 diverged and 3 show saturation" in loud
+
+
+def test_bench_record_checks_its_output_before_the_bench(tmp_path):
+    """`scripts/bench_record.py` refuses an --out that is a directory, an existing file
+    (unless --force) or under a file, with exit 2 and before the bench runs (no record, no
+    bench output); a refusal of the bench itself comes back with its own message and status."""
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bench_record.py"
+    (tmp_path / "afile").write_text("kept")
+    for out, needle in ((tmp_path, "is a directory"), (tmp_path / "afile", "--force"),
+                        (tmp_path / "afile" / "x.json", "cannot write there")):
+        proc = subprocess.run([sys.executable, str(script), "--out", str(out)],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+        assert proc.stdout == ""
+    assert (tmp_path / "afile").read_text() == "kept"
+    proc = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "r.json"),
+                           "--scenarios", "0"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--scenarios = 0" in proc.stderr
+    assert "no record written" in proc.stderr and not (tmp_path / "r.json").exists()
+
+
 def test_bench_quick_json():
     """`bench --quick --json --peers` prints steps per second and ratios for every variant, the
     all-core ratio to PID-AFC (measured in the same run), and the same loop in numba and JAX
