@@ -20,15 +20,28 @@ import pickle
 import sys
 import time
 
+from twinrotor.cli.common import seconds, whole
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="pid-afc")
-    ap.add_argument("--scenarios", type=int, default=12000)
-    ap.add_argument("--duration", type=float, default=30.0)
-    ap.add_argument("--chunk-size", type=int, default=500)
-    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--scenarios", type=whole(1), default=12000)
+    ap.add_argument("--duration", type=seconds, default=30.0)
+    ap.add_argument("--chunk-size", type=whole(1), default=500)
+    ap.add_argument("--workers", type=whole(1, 64), default=None,
+                    help="Dask worker processes, and local threads (default: all cores)")
     args = ap.parse_args(argv)
+    from twinrotor.errors import TwinrotorInputError
+
+    try:
+        return _main(args)
+    except TwinrotorInputError as exc:
+        print(f"cluster_bench: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(args):
 
     import pandas as pd
     from dask.distributed import LocalCluster
@@ -45,7 +58,7 @@ def main(argv=None):
     base = (("disturbance.kind", "random"), ("sim.duration", args.duration))
     sweep = Sweep(axes=(("controller", (args.controller,)),
                         ("disturbance.seed", range(args.scenarios))),
-                  base=base, chunk_size=args.chunk_size)
+                  base=base, chunk_size=args.chunk_size)  # checked here, before anything runs
     warm = Sweep(axes=(("controller", (args.controller,)),
                        ("disturbance.seed", range(4 * workers))), base=base, chunk_size=4)
     n_steps = sweep.base_config().n_steps
@@ -77,7 +90,7 @@ def main(argv=None):
           f"{steps / t_cluster / 1e6:8.1f} M steps/s")
     print(f"  cluster / local time: {t_cluster / t_local:.3f}")
     print(f"  a task moves {sent / 1e3:.1f} kB to its worker (the declaration, a chunk index) "
-          f"and {returned / 1e3:.1f} kB back (the chunk's table: {returned / args.chunk_size:.0f} "
+          f"and {returned / 1e3:.1f} kB back (the chunk's table: {returned / min(args.chunk_size, args.scenarios):.0f} "
           "bytes a scenario)")
     per_task = (t_cluster - t_local) * workers / sweep.n_chunks
     print(f"  overhead per task against the local run: {1e3 * per_task:.1f} ms "

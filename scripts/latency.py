@@ -24,6 +24,8 @@ import sys
 import tempfile
 import time
 
+from twinrotor.cli.common import whole
+
 _FIRST = r"""
 import json, resource, time
 t0 = time.perf_counter()
@@ -59,9 +61,21 @@ print(json.dumps({"import": t1 - t0, "symbolic": t3 - t2, "build": t4 - t3,
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="pid-afc")
-    ap.add_argument("--repeat", type=int, default=10)
+    ap.add_argument("--repeat", type=whole(1, 1000), default=10)
     ap.add_argument("--no-cold", action="store_true", help="skip the empty-cache first run")
     args = ap.parse_args(argv)
+    import twinrotor.closed_loop  # noqa: F401 - the built-in schemes registered
+    from twinrotor.controllers.user import resolve_scheme
+    from twinrotor.errors import TwinrotorInputError
+
+    try:  # the scheme and the instruction set, before anything is timed
+        resolve_scheme(args.controller)
+        from twinrotor.codegen.lanes import isa_name
+
+        isa_name()
+    except TwinrotorInputError as exc:
+        print(f"latency: {exc}", file=sys.stderr)
+        return 2
 
     import twinrotor as tr
     from twinrotor.engines.bench import machine

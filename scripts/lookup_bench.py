@@ -29,6 +29,7 @@ import argparse
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -103,6 +104,7 @@ def main(argv=None) -> int:
         print(f"lookup_bench: --duration must be positive seconds, got {a.duration}",
               file=sys.stderr)
         return 2
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # the temporary cache removed
     tmp = tempfile.mkdtemp(prefix="twinrotor-lookup-bench-")
     before = os.environ.get("TWINROTOR_CACHE")
     os.environ["TWINROTOR_CACHE"] = tmp
@@ -153,12 +155,18 @@ def _run(a) -> int:
     import twinrotor.codegen.loop as loop_mod
     from twinrotor.closed_loop import closed_loop
     from twinrotor.errors import TwinrotorInputError
+    from twinrotor.limits import Work, check_work
     from twinrotor.params import Config
 
     try:
         base = Config().with_overrides({"disturbance.kind": "random",
                                         "sim.duration": a.duration})
         ref_loop, loop = closed_loop(a.reference, base), closed_loop(a.scheme, base)
+        # five loops timed each round, four runs more for the equality check
+        check_work(Work(f"lookup_bench --scenarios {a.scenarios} --rounds {a.rounds}",
+                        a.scenarios * (5 * a.rounds + 4), base.n_steps, held=2 * a.scenarios,
+                        values=a.scenarios * (len(loop.P) + len(ref_loop.P))),
+                   hint="fewer --scenarios or --rounds, or a shorter --duration")
         runners = {"reference": loop_mod.compiled_loop(ref_loop),
                    "built": loop_mod.compiled_loop(loop)}
     except (TwinrotorInputError, KeyError, ValueError) as exc:

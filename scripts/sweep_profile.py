@@ -24,15 +24,27 @@ import tempfile
 import time
 from pathlib import Path
 
+from twinrotor.cli.common import seconds, whole
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="pid-afc")
-    ap.add_argument("--scenarios", type=int, default=1000)
-    ap.add_argument("--duration", type=float, default=30.0)
-    ap.add_argument("--chunk-size", type=int, default=200)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--scenarios", type=whole(1), default=1000)
+    ap.add_argument("--duration", type=seconds, default=30.0)
+    ap.add_argument("--chunk-size", type=whole(1), default=200)
+    ap.add_argument("--repeat", type=whole(1, 1000), default=5)
     args = ap.parse_args(argv)
+    from twinrotor.errors import TwinrotorInputError
+
+    try:
+        return _main(args)
+    except TwinrotorInputError as exc:
+        print(f"sweep_profile: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(args):
 
     import numpy as np
 
@@ -47,7 +59,7 @@ def main(argv=None):
           f"twinrotor {tr.__version__}; load average {os.getloadavg()[0]:.2f} at the start")
     over = {"disturbance.kind": "random", "sim.duration": args.duration}
     sweep = sw.Sweep(axes=(("controller", (args.controller,)),
-                           ("disturbance.seed", tuple(range(args.scenarios)))),
+                           ("disturbance.seed", range(args.scenarios))),
                      base=tuple(over.items()), chunk_size=args.chunk_size)
     base = sweep.base_config()
     loop = closed_loop(args.controller, base)

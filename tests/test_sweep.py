@@ -623,6 +623,29 @@ def test_cluster_bench_script_finds_the_tables_equal():
     assert "cluster / local time:" in proc.stdout
 
 
+@pytest.mark.parametrize("script, args, needle", [
+    ("cluster_bench.py", ["--chunk-size", "0"], "--chunk-size"),
+    ("cluster_bench.py", ["--workers", "0"], "--workers"),
+    ("cluster_bench.py", ["--duration", "nan"], "--duration"),
+    ("cluster_bench.py", ["--controller", "nosuch"], "unknown controller 'nosuch'"),
+    ("sweep_profile.py", ["--repeat", "0"], "--repeat"),
+    ("sweep_profile.py", ["--scenarios", "50000000", "--repeat", "1"], "exceeds the limit"),
+    ("latency.py", ["--repeat", "0"], "--repeat"),
+    ("latency.py", ["--controller", "nosuch", "--no-cold"], "unknown controller 'nosuch'"),
+    ("lookup_bench.py", ["--scenarios", "100000000"], "exceeds the limit"),
+])
+def test_benchmark_scripts_refuse_bad_arguments_with_exit_2(script, args, needle):
+    """The benchmark scripts refuse a bad size, a scheme that does not exist and work over the
+    limits with exit 2 and one message naming it (no traceback), before anything runs."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / script
+    proc = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr[-800:]
+    assert "Traceback" not in proc.stderr
+
+
 def test_scenarios_enumerate_the_axes_and_draws_in_order():
     """`Sweep.scenarios(lo, hi)` and `scenario(i)` against a table built here by
     itertools.product: per controller, its axes in order (one NaN where a scheme does not

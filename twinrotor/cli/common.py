@@ -13,7 +13,7 @@ from twinrotor.errors import TwinrotorInputError
 __all__ = [
     'EXIT_INTERNAL', 'debug_flag', 'Parser', 'load_user_files', 'check_environment',
     'showwarning', 'run_command', 'decoder_errors', 'fail', 'CONTROLLER_HELP', 'plugin_arg', 'force_arg', 'out_dir',
-    'config_arg', 'choice', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
+    'config_arg', 'choice', 'whole', 'seconds', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
     'out_file', 'input_paths', 'log_args', 'log_notes', 'protocol_args', 'protocol_of',
 ]
 
@@ -211,6 +211,34 @@ def choice(valid, what):
                 f"unknown {what} {text!r}; valid: {', '.join(valid)}")
         return text
     return parse
+
+
+def whole(low: int = 1, high: int | None = None):
+    """An argparse type: a whole number from ``low`` (to ``high``); argparse names the option
+    and exits 2 otherwise."""
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if v < low or (high is not None and v > high):
+            span = f"from {low}" + (f" to {high}" if high is not None else "")
+            raise argparse.ArgumentTypeError(f"{v} is out of range: a whole number {span}")
+        return v
+    return parse
+
+
+def seconds(text):
+    """An argparse type: a finite number of seconds above 0."""
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text}: must be a finite number of seconds above 0")
+    return v
 
 
 def base_config(args):
