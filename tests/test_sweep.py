@@ -233,6 +233,18 @@ def test_bench_refuses_before_measuring(tmp_path, args, needle):
     assert proc.stdout == "" and "Traceback" not in proc.stderr
 
 
+def test_bench_refuses_without_a_c_compiler(tmp_path):
+    """With no C compiler on PATH (and no $CC), `bench` exits 2 saying so before it measures
+    anything (it would time the CasADi VM under the compiled loop's names)."""
+    env = {k: v for k, v in os.environ.items() if k != "CC"}
+    env["PATH"] = str(tmp_path)  # nothing there
+    proc = subprocess.run([sys.executable, "-m", "twinrotor", "bench", "--controller", "pid",
+                           "--scenarios", "16", "--duration", "0.5"], capture_output=True,
+                          text=True, env=env, timeout=120)
+    assert proc.returncode == 2 and "no C compiler was found" in proc.stderr, proc.stderr
+    assert proc.stdout == ""
+
+
 def test_bench_keeps_what_it_measured_when_a_later_scheme_fails(monkeypatch, capsys):
     """A scheme that fails during its measurement (here: the second, by a stand-in
     run_benchmark) leaves the first scheme's figures printed, and says how far the run got;

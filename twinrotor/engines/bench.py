@@ -372,7 +372,8 @@ REFERENCE_SCHEME = "pid-afc"
 def check_benchmark(controllers, scenarios: int, duration: float,
                     workers: int | None = None) -> list:
     """What :func:`run_benchmark` refuses, for every one of ``controllers`` before any is
-    measured: the sizes (a TwinrotorInputError naming the option), the work's limits and each
+    measured: no C compiler, the sizes (a TwinrotorInputError naming the option), the work's
+    limits and each
     scheme's closed loop (traced, so that a scheme file's error comes before the first
     figure). Returns the schemes."""
     from twinrotor.closed_loop import closed_loop
@@ -386,6 +387,11 @@ def check_benchmark(controllers, scenarios: int, duration: float,
     if workers is not None and workers < 1:
         raise TwinrotorInputError(f"--workers = {workers}: must be at least 1 (default: all "
                                   "cores)")
+    from twinrotor.codegen.build import compiler
+
+    if compiler() is None:
+        raise TwinrotorInputError("bench measures the compiled loop, and no C compiler was found "
+                                  "($CC, cc, gcc or clang on PATH)")
     schemes = [resolve_scheme(c) for c in controllers]
     seen = set()
     for sc in schemes:
