@@ -35,8 +35,15 @@ def _check_out(out: Path, force: bool) -> str | None:
     runs."""
     if out.is_dir():
         return f"--out {out} is a directory; give the record's file name"
+    if out.exists() and not out.is_file():
+        return f"--out {out} exists and is not a regular file; give a record file's name"
     if out.exists() and not force:
         return f"--out {out} exists; --force replaces it"
+    for parent in out.parents:  # the first that exists must be a folder
+        if parent.exists():
+            if not parent.is_dir():
+                return f"--out {out}: {parent} is not a directory"
+            break
     try:  # its folder made, and a file written there and removed: as the record will be
         out.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=out.parent, prefix=".bench-record-"):
@@ -64,12 +71,19 @@ def main(argv=None) -> int:
     cmd = [sys.executable, "-m", "twinrotor", "bench", "--json", *bench_args]
     load0 = os.getloadavg()
     # the bench's messages (its warnings, a refusal) go to this terminal; its figures to the record
-    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
+    except KeyboardInterrupt:  # the bench, in this terminal's group, was interrupted too
+        print("bench_record: interrupted; no record written", file=sys.stderr)
+        return 130
     load1 = os.getloadavg()
     if proc.returncode != 0:
-        print(f"bench_record: twinrotor bench exited {proc.returncode}; no record written",
+        status = proc.returncode if proc.returncode > 0 else 128 - proc.returncode
+        print("bench_record: twinrotor bench "
+              + (f"exited {proc.returncode}" if proc.returncode > 0
+                 else f"was ended by signal {-proc.returncode}") + "; no record written",
               file=sys.stderr)
-        return proc.returncode
+        return status
     results = json.loads(proc.stdout)
     record = {
         "date": start.strftime("%Y-%m-%d"),
@@ -84,9 +98,10 @@ def main(argv=None) -> int:
         "results": results,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    tmp.replace(out)  # whole or absent
+    with tempfile.NamedTemporaryFile("w", dir=out.parent, prefix=f".{out.name}.",
+                                     delete=False) as fh:
+        fh.write(json.dumps(record, indent=1) + "\n")
+    os.replace(fh.name, out)  # whole or absent
     print(f"wrote {out} ({len(results)} schemes, load {load0[0]:.1f} -> {load1[0]:.1f})")
     return 0
 

@@ -30,7 +30,8 @@ def main(argv=None):
     ap.add_argument("--duration", type=seconds, default=30.0)
     ap.add_argument("--chunk-size", type=whole(1), default=500)
     ap.add_argument("--workers", type=whole(1, 64), default=None,
-                    help="Dask worker processes, and local threads (default: all cores)")
+                    help="Dask worker processes (one thread each), and the local run's threads "
+                         "(default: all cores)")
     args = ap.parse_args(argv)
     from twinrotor.errors import TwinrotorInputError
 
@@ -59,12 +60,13 @@ def _main(args):
     sweep = Sweep(axes=(("controller", (args.controller,)),
                         ("disturbance.seed", range(args.scenarios))),
                   base=base, chunk_size=args.chunk_size)  # checked here, before anything runs
+    sweep.check_table()  # its whole table held at the end: within the memory limit
     warm = Sweep(axes=(("controller", (args.controller,)),
                        ("disturbance.seed", range(4 * workers))), base=base, chunk_size=4)
     n_steps = sweep.base_config().n_steps
     run_sweep(warm, progress=False)  # the loop built and loaded here
     t0 = time.perf_counter()
-    local = run_sweep(sweep, progress=False)
+    local = run_sweep(sweep, workers=workers, progress=False)
     t_local = time.perf_counter() - t0
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                       dashboard_address=None, host="127.0.0.1") as cluster:
@@ -84,7 +86,7 @@ def _main(args):
     steps = args.scenarios * n_steps
     print(f"\n{args.scenarios} scenarios x {args.duration:g} s of {args.controller} "
           f"({steps:.3g} steps) in {sweep.n_chunks} chunks of {args.chunk_size}:")
-    print(f"  local threads ({default_threads()})           {t_local:8.2f} s  "
+    print(f"  local threads ({workers})           {t_local:8.2f} s  "
           f"{steps / t_local / 1e6:8.1f} M steps/s")
     print(f"  Dask LocalCluster ({workers} processes x 1 thread) {t_cluster:8.2f} s  "
           f"{steps / t_cluster / 1e6:8.1f} M steps/s")

@@ -69,9 +69,10 @@ def main(argv=None):
     from twinrotor.errors import TwinrotorInputError
 
     try:  # the scheme and the instruction set, before anything is timed
-        resolve_scheme(args.controller)
+        from twinrotor.closed_loop import closed_loop
         from twinrotor.codegen.lanes import isa_name
 
+        closed_loop(resolve_scheme(args.controller)).step_without_log  # a scheme file traced
         isa_name()
     except TwinrotorInputError as exc:
         print(f"latency: {exc}", file=sys.stderr)

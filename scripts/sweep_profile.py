@@ -53,6 +53,7 @@ def _main(args):
     from twinrotor.codegen.loop import compiled_loop, default_threads
     from twinrotor.engines import sweep as sw
     from twinrotor.engines.bench import machine
+    from twinrotor.limits import Work, check_work
 
     m = machine()
     print(f"machine: {m['cpu']}, {m['cores']} cores, ISA {m['isa']} ({m['lanes']} lanes); "
@@ -63,6 +64,10 @@ def _main(args):
                      base=tuple(over.items()), chunk_size=args.chunk_size)
     base = sweep.base_config()
     loop = closed_loop(args.controller, base)
+    # the table of every scenario (the sweep's) and their parameter rows, before they are made
+    w = sweep.work(held=args.scenarios)
+    check_work(Work(w.what, w.scenarios, w.samples, held=w.held, values=args.scenarios * len(loop.P)),
+               hint="fewer --scenarios or a shorter --duration")
     P = np.array([loop.vector(base.with_overrides({"disturbance.seed": s}))
                   for s in range(args.scenarios)])
     runner = compiled_loop(loop)

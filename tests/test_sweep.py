@@ -245,6 +245,25 @@ def test_bench_refuses_without_a_c_compiler(tmp_path):
     assert proc.stdout == ""
 
 
+def test_bench_refuses_when_the_loop_does_not_compile(tmp_path):
+    """A C compiler that answers --version but compiles nothing: `bench` exits 2 before it
+    measures anything, naming the scheme whose loop did not build, instead of timing the VM's
+    fallback under the compiled loop's names (an empty build cache of its own)."""
+    cc = tmp_path / "bin" / "cc"
+    cc.parent.mkdir()
+    cc.write_text('#!/bin/sh\nif [ "$1" = "--version" ]; then echo "fakecc 1.0"; exit 0; fi\n'
+                  "exit 1\n")
+    cc.chmod(0o755)
+    env = {k: v for k, v in os.environ.items() if k != "CC"}
+    env.update(PATH=str(cc.parent), TWINROTOR_CACHE=str(tmp_path / "cache"))
+    proc = subprocess.run([sys.executable, "-m", "twinrotor", "bench", "--controller", "pid",
+                           "--scenarios", "16", "--duration", "0.5"], capture_output=True,
+                          text=True, env=env, timeout=300)
+    assert proc.returncode == 2 and "the C of pid's loop did not build" in proc.stderr, \
+        proc.stderr
+    assert proc.stdout == ""
+
+
 def test_bench_keeps_what_it_measured_when_a_later_scheme_fails(monkeypatch, capsys):
     """A scheme that fails during its measurement (here: the second, by a stand-in
     run_benchmark) leaves the first scheme's figures printed, and says how far the run got;
@@ -301,7 +320,7 @@ def test_bench_record_checks_its_output_before_the_bench(tmp_path):
     script = Path(__file__).resolve().parents[1] / "scripts" / "bench_record.py"
     (tmp_path / "afile").write_text("kept")
     for out, needle in ((tmp_path, "is a directory"), (tmp_path / "afile", "--force"),
-                        (tmp_path / "afile" / "x.json", "cannot write there")):
+                        (tmp_path / "afile" / "x.json", "is not a directory")):
         proc = subprocess.run([sys.executable, str(script), "--out", str(out)],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
@@ -645,6 +664,8 @@ def test_cluster_bench_script_finds_the_tables_equal():
     ("latency.py", ["--repeat", "0"], "--repeat"),
     ("latency.py", ["--controller", "nosuch", "--no-cold"], "unknown controller 'nosuch'"),
     ("lookup_bench.py", ["--scenarios", "100000000"], "exceeds the limit"),
+    ("sweep_profile.py", ["--scenarios", "100000000", "--duration", "0.5"], "of memory exceeds"),
+    ("cluster_bench.py", ["--scenarios", "100000000", "--duration", "0.5"], "of memory exceeds"),
 ])
 def test_benchmark_scripts_refuse_bad_arguments_with_exit_2(script, args, needle):
     """The benchmark scripts refuse a bad size, a scheme that does not exist and work over the

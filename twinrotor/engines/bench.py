@@ -384,9 +384,10 @@ def check_benchmark(controllers, scenarios: int, duration: float,
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise TwinrotorInputError(f"--duration = {duration}: must be a finite number of "
                                   "seconds > 0")
-    if workers is not None and workers < 1:
-        raise TwinrotorInputError(f"--workers = {workers}: must be at least 1 (default: all "
-                                  "cores)")
+    if workers is not None and (not isinstance(workers, (int, np.integer))
+                                or not 1 <= workers <= MAX_WORKERS):
+        raise TwinrotorInputError(f"--workers = {workers}: must be a whole number from 1 to "
+                                  f"{MAX_WORKERS} (default: all cores)")
     from twinrotor.codegen.build import compiler
 
     if compiler() is None:
@@ -402,13 +403,24 @@ def check_benchmark(controllers, scenarios: int, duration: float,
         seen.add(key)
     base = Config().with_overrides({"disturbance.kind": "random", "sim.duration": float(duration)})
     base.validate()
+    from twinrotor.codegen.loop import CompiledLoop, compiled_loop
+
     for sc in schemes:
         cl = closed_loop(sc, base)
         cl.step_without_log  # traced here: a scheme file's error before any figure
         check_work(Work(f"bench --scenarios {scenarios} of {sc.name} (run twice)", 2 * scenarios,
                         base.n_steps, held=scenarios, values=_HELD_ROWS * scenarios * len(cl.P)),
                    hint="fewer --scenarios or a shorter --duration")
+    for sc in schemes:  # built here (and kept in the cache): a failed build before any figure
+        if not isinstance(compiled_loop(closed_loop(sc, base)), CompiledLoop):
+            raise TwinrotorInputError(f"bench measures the compiled loop, and the C of "
+                                      f"{sc.name}'s loop did not build (see the warning above); "
+                                      "the CasADi VM is not timed under the compiled loop's name")
     return schemes
+
+
+#: The most threads ``bench --workers`` takes.
+MAX_WORKERS = 256
 
 
 #: Parameter rows (len(P) values a scenario) :func:`run_benchmark` holds at once: the scheme's,
@@ -437,17 +449,10 @@ def run_benchmark(controller="pid-afc-il", scenarios: int = 1000, duration: floa
     from twinrotor.codegen.loop import compiled_loop, default_threads
     from twinrotor.engines.sweep import Sweep, run_sweep
 
-    from twinrotor.limits import Work, check_work
-
-    scheme = resolve_scheme(controller)
+    scheme = check_benchmark([controller], scenarios, duration, workers)[0]
     over = {"disturbance.kind": "random", "sim.duration": float(duration)}
     base = Config().with_overrides(over)
-    base.validate()
     cl = closed_loop(scheme, base)
-    # the scenarios run twice (all cores, then as a sweep), their P rows held
-    check_work(Work(f"bench --scenarios {scenarios} (run twice)", 2 * scenarios, base.n_steps,
-                    held=scenarios, values=_HELD_ROWS * scenarios * len(cl.P)),
-               hint="fewer --scenarios or a shorter --duration")
     n = base.n_steps
     P = np.array([cl.vector(base.with_overrides({"disturbance.seed": s})) for s in range(scenarios)])
     import datetime
