@@ -261,6 +261,7 @@ def test_example_controller_equals_hand_written_loop():
      "nope.k"),
     ("import twinrotor as tr\nclass S(tr.Scheme):\n    name = 'bad-code'\n"
      "    def step(self, ctx):\n        return undefined_name\nSCHEME = S()\n", "NameError"),
+    ("import sys\nsys.exit(0)\n", "line 2: exits when it is loaded (SystemExit 0)"),
 ])
 def test_broken_user_file_one_line_exit_2(tmp_path, text, needle):
     """A broken scheme file (syntax error, exception, no SCHEME, a class instead of an instance,

@@ -867,10 +867,13 @@ def load_plugin(path) -> dict:
         exec(code, module.__dict__)
     except TwinrotorInputError as exc:
         raise TwinrotorInputError(f"{path}: {exc}") from None
-    except Exception as exc:  # the user's code failed: one line, where and what
+    except (Exception, SystemExit) as exc:  # the user's code failed (or exited): where and what
         tb = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == str(p)]
         where = f", line {tb[-1].lineno}" if tb else ""
-        raise TwinrotorInputError(f"{path}{where}: {type(exc).__name__}: {exc}") from None
+        what = (f"exits when it is loaded (SystemExit {exc.code!r}); a plugin defines its "
+                "components and returns" if isinstance(exc, SystemExit)
+                else f"{type(exc).__name__}: {exc}")
+        raise TwinrotorInputError(f"{path}{where}: {what}") from None
     ns = module.__dict__
     items = list(ns.get("COMPONENTS", ()))
     if "SCHEME" in ns:
