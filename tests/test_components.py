@@ -262,6 +262,9 @@ def test_example_controller_equals_hand_written_loop():
     ("import twinrotor as tr\nclass S(tr.Scheme):\n    name = 'bad-code'\n"
      "    def step(self, ctx):\n        return undefined_name\nSCHEME = S()\n", "NameError"),
     ("import sys\nsys.exit(0)\n", "line 2: exits when it is loaded (SystemExit 0)"),
+    ("import twinrotor as tr\nclass S(tr.Scheme):\n    name = 'exits'\n"
+     "    def step(self, ctx):\n        raise SystemExit(3)\nSCHEME = S()\n",
+     "line 5: step of scheme 'exits' exits (SystemExit 3)"),
 ])
 def test_broken_user_file_one_line_exit_2(tmp_path, text, needle):
     """A broken scheme file (syntax error, exception, no SCHEME, a class instead of an instance,
@@ -274,6 +277,21 @@ def test_broken_user_file_one_line_exit_2(tmp_path, text, needle):
     assert "Traceback" not in proc.stderr and needle in proc.stderr
     assert str(path) in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_relative_scheme_path_names_the_line_of_the_fault(tmp_path):
+    """A scheme file given by a path relative to the working directory is reported at the line
+    of its fault (the `if` on a symbol, line 6), as the same file given by its absolute path."""
+    (tmp_path / "branch.py").write_text(
+        "import twinrotor as tr\nclass S(tr.Scheme):\n    name = 'branchy'\n"
+        "    def step(self, ctx):\n        x = ctx.e\n        if x[0] > 0:\n"
+        "            return x\n        return -x\nSCHEME = S()\n")
+    for given in ("branch.py", str(tmp_path / "branch.py")):
+        proc = subprocess.run([sys.executable, "-m", "twinrotor", "simulate", "--controller",
+                               given, "--duration", "1"], capture_output=True, text=True,
+                              cwd=tmp_path, timeout=120)
+        assert proc.returncode == 2 and "line 6: step of scheme 'branchy' branches" in \
+            proc.stderr, (given, proc.stderr)
 
 
 # ------------------------------------------------------------------------------------------------

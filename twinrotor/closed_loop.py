@@ -454,7 +454,7 @@ class ClosedLoop:
             if f"scheme {self.scheme.name!r}" in msg:  # already names the scheme: add the file
                 raise TwinrotorInputError(f"{src}: {msg}" if src else msg) from None
             raise TwinrotorInputError(f"{self._where()}: {msg}") from None
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # a user's step that exits: said, not obeyed
             if getattr(self.scheme, "source", None) is None:
                 raise
             raise user_code_error(self.scheme, what, exc) from None

@@ -856,19 +856,20 @@ def load_plugin(path) -> dict:
     except UnicodeDecodeError:
         raise TwinrotorInputError(f"{path}: not a UTF-8 Python file") from None
     name = f"twinrotor_plugin_{key[1][:16]}"
+    real = str(p.resolve())  # the name its frames carry (a relative path's lines found too)
     try:
-        code = compile(source, str(p), "exec")
+        code = compile(source, real, "exec")
     except SyntaxError as exc:
         raise TwinrotorInputError(f"{path}, line {exc.lineno}: syntax error: {exc.msg}") from None
     module = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader=None))
-    module.__file__ = str(p)
+    module.__file__ = real
     sys.modules[name] = module
     try:
         exec(code, module.__dict__)
     except TwinrotorInputError as exc:
         raise TwinrotorInputError(f"{path}: {exc}") from None
     except (Exception, SystemExit) as exc:  # the user's code failed (or exited): where and what
-        tb = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == str(p)]
+        tb = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == real]
         where = f", line {tb[-1].lineno}" if tb else ""
         what = (f"exits when it is loaded (SystemExit {exc.code!r}); a plugin defines its "
                 "components and returns" if isinstance(exc, SystemExit)

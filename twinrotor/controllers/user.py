@@ -111,6 +111,9 @@ def user_code_error(scheme, what, exc):
     if "truth value" in str(exc) and ("SX" in str(exc) or "MX" in str(exc) or "symbolic" in str(exc)):
         return TwinrotorInputError(f"{where}: {what} of scheme {scheme.name!r} branches on a "
                                    f"symbolic value; {IF_ELSE_HINT}")
+    if isinstance(exc, SystemExit):
+        return TwinrotorInputError(f"{where}: {what} of scheme {scheme.name!r} exits "
+                                   f"(SystemExit {exc.code!r}); it returns the voltages")
     return TwinrotorInputError(f"{where}: {what} of scheme {scheme.name!r} failed: "
                                f"{type(exc).__name__}: {exc}")
 
