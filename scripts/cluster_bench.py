@@ -20,7 +20,7 @@ import pickle
 import sys
 import time
 
-from twinrotor.cli.common import seconds, whole
+from twinrotor.cli.common import run_script, seconds, whole
 
 
 def main(argv=None):
@@ -33,13 +33,7 @@ def main(argv=None):
                     help="Dask worker processes (one thread each), and the local run's threads "
                          "(default: all cores)")
     args = ap.parse_args(argv)
-    from twinrotor.errors import TwinrotorInputError
-
-    try:
-        return _main(args)
-    except TwinrotorInputError as exc:
-        print(f"cluster_bench: {exc}", file=sys.stderr)
-        return 2
+    return run_script("cluster_bench", _main, args)
 
 
 def _main(args):

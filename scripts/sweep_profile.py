@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from twinrotor.cli.common import seconds, whole
+from twinrotor.cli.common import run_script, seconds, whole
 
 
 def main(argv=None):
@@ -35,13 +35,7 @@ def main(argv=None):
     ap.add_argument("--chunk-size", type=whole(1), default=200)
     ap.add_argument("--repeat", type=whole(1, 1000), default=5)
     args = ap.parse_args(argv)
-    from twinrotor.errors import TwinrotorInputError
-
-    try:
-        return _main(args)
-    except TwinrotorInputError as exc:
-        print(f"sweep_profile: {exc}", file=sys.stderr)
-        return 2
+    return run_script("sweep_profile", _main, args)
 
 
 def _main(args):

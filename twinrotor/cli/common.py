@@ -13,7 +13,7 @@ from twinrotor.errors import TwinrotorInputError
 __all__ = [
     'EXIT_INTERNAL', 'debug_flag', 'Parser', 'load_user_files', 'check_environment',
     'showwarning', 'run_command', 'decoder_errors', 'fail', 'CONTROLLER_HELP', 'plugin_arg', 'force_arg', 'out_dir',
-    'config_arg', 'choice', 'whole', 'seconds', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
+    'config_arg', 'choice', 'whole', 'seconds', 'run_script', 'base_config', 'spread_needs_draws', 'split_pair', 'split',
     'out_file', 'input_paths', 'log_args', 'log_notes', 'protocol_args', 'protocol_of',
 ]
 
@@ -239,6 +239,16 @@ def seconds(text):
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"{text}: must be a finite number of seconds above 0")
     return v
+
+
+def run_script(name: str, func, *args) -> int:
+    """``func(*args)`` for a script of ``scripts/``: refused input (TwinrotorInputError) is one
+    line on standard error, ``name: message``, and exit 2; otherwise func's status."""
+    try:
+        return int(func(*args) or 0)
+    except TwinrotorInputError as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
 
 
 def base_config(args):
