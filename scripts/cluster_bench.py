@@ -37,7 +37,6 @@ def main(argv=None):
 
 
 def _main(args):
-
     import pandas as pd
     from dask.distributed import LocalCluster
 

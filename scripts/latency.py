@@ -24,7 +24,7 @@ import sys
 import tempfile
 import time
 
-from twinrotor.cli.common import whole
+from twinrotor.cli.common import run_script, whole
 
 _FIRST = r"""
 import json, resource, time
@@ -58,25 +58,25 @@ print(json.dumps({"import": t1 - t0, "symbolic": t3 - t2, "build": t4 - t3,
 """
 
 
+def _check(controller):
+    """The scheme (a file's step traced) and the instruction set, before anything is timed."""
+    from twinrotor.closed_loop import closed_loop  # the built-in schemes registered
+    from twinrotor.codegen.lanes import isa_name
+    from twinrotor.controllers.user import resolve_scheme
+
+    closed_loop(resolve_scheme(controller)).step_without_log
+    isa_name()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="pid-afc")
     ap.add_argument("--repeat", type=whole(1, 1000), default=10)
     ap.add_argument("--no-cold", action="store_true", help="skip the empty-cache first run")
     args = ap.parse_args(argv)
-    import twinrotor.closed_loop  # noqa: F401 - the built-in schemes registered
-    from twinrotor.controllers.user import resolve_scheme
-    from twinrotor.errors import TwinrotorInputError
-
-    try:  # the scheme and the instruction set, before anything is timed
-        from twinrotor.closed_loop import closed_loop
-        from twinrotor.codegen.lanes import isa_name
-
-        closed_loop(resolve_scheme(args.controller)).step_without_log  # a scheme file traced
-        isa_name()
-    except TwinrotorInputError as exc:
-        print(f"latency: {exc}", file=sys.stderr)
-        return 2
+    status = run_script("latency", _check, args.controller)
+    if status:
+        return status
 
     import twinrotor as tr
     from twinrotor.engines.bench import machine

@@ -15,6 +15,7 @@ figures, and only ratios measured in one run mean anything.
 
 import argparse
 import cProfile
+import dataclasses
 import io
 import json
 import os
@@ -39,7 +40,6 @@ def main(argv=None):
 
 
 def _main(args):
-
     import numpy as np
 
     import twinrotor as tr
@@ -47,7 +47,7 @@ def _main(args):
     from twinrotor.codegen.loop import compiled_loop, default_threads
     from twinrotor.engines import sweep as sw
     from twinrotor.engines.bench import machine
-    from twinrotor.limits import Work, check_work
+    from twinrotor.limits import check_work
 
     m = machine()
     print(f"machine: {m['cpu']}, {m['cores']} cores, ISA {m['isa']} ({m['lanes']} lanes); "
@@ -59,8 +59,8 @@ def _main(args):
     base = sweep.base_config()
     loop = closed_loop(args.controller, base)
     # the table of every scenario (the sweep's) and their parameter rows, before they are made
-    w = sweep.work(held=args.scenarios)
-    check_work(Work(w.what, w.scenarios, w.samples, held=w.held, values=args.scenarios * len(loop.P)),
+    check_work(dataclasses.replace(sweep.work(held=args.scenarios),
+                                   values=args.scenarios * len(loop.P)),
                hint="fewer --scenarios or a shorter --duration")
     P = np.array([loop.vector(base.with_overrides({"disturbance.seed": s}))
                   for s in range(args.scenarios)])
