@@ -455,12 +455,26 @@ VECTOR_TRIG_LIBS = ("-lmvec",)
 #: GCC's flag for the lane step of a large scheme (an MPC's solve): GCC leaves a loop with more
 #: than 1000 memory references (its ``loop-max-datarefs-for-datadeps``) scalar; no value changes.
 GCC_LANE_FLAGS = ("--param=loop-max-datarefs-for-datadeps=4000",)
+#: GCC's instruction scheduling before register allocation, with the registers' pressure in view
+#: (``-fschedule-insns``, off by default on x86-64, and ``-fsched-pressure``) for a lane step of
+#: at most :data:`SCHED_MAX_INSTRUCTIONS` instructions: the same operations in another order, so
+#: no value changes. On the 2-core AVX-512 EPYC (benchmarks page) it ran ADRC's and PID+DOB's
+#: loops about 7 % faster, ST-PID-AFC's 3 %, PID-AFC's within 2 % either way; on an MPC's step
+#: (its solve, about 25,000 instructions) it tripled the build (16 s to 50 s), which a larger
+#: step is spared.
+GCC_SCHED_FLAGS = ("-fschedule-insns", "-fsched-pressure")
+SCHED_MAX_INSTRUCTIONS = 10_000
 
 
-def _lane_flags() -> tuple:
-    """:data:`LANE_FLAGS`, and :data:`GCC_LANE_FLAGS` unless the compiler is clang."""
+def _lane_flags(loop: ClosedLoop | None = None) -> tuple:
+    """:data:`LANE_FLAGS`, and unless the compiler is clang :data:`GCC_LANE_FLAGS` and, for
+    ``loop``'s step if it is small enough, :data:`GCC_SCHED_FLAGS`."""
     cc = compiler()
-    return LANE_FLAGS + (() if cc is None or "clang" in cc[1].lower() else GCC_LANE_FLAGS)
+    if cc is None or "clang" in cc[1].lower():
+        return LANE_FLAGS
+    small = (loop is not None
+             and loop.step_without_log.n_instructions() <= SCHED_MAX_INSTRUCTIONS)
+    return LANE_FLAGS + GCC_LANE_FLAGS + (GCC_SCHED_FLAGS if small else ())
 
 
 @functools.lru_cache(maxsize=None)
@@ -481,7 +495,7 @@ def _cached(loop, backend):
     main = files.pop("twinrotor_loop.c")
     laned = "#define TR_L " in files["tr_driver.c"]
     backend = backend if laned else "c-scalar"
-    flags = (_lane_flags() + isa + (VECTOR_TRIG_FLAGS if vector else ())) if laned else ()
+    flags = (_lane_flags(loop) + isa + (VECTOR_TRIG_FLAGS if vector else ())) if laned else ()
     tag = {"c": "", "c-exact": "_exact", "c-scalar": "_scalar"}[backend]
     lib = build_shared(main, "twinrotor_loop_" + c_identifier(loop.scheme.name) + tag,
                        extra_sources=files, extra_flags=flags,
