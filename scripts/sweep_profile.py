@@ -3,7 +3,7 @@
 
 The bench's scenarios by default (``twinrotor bench``: PID-AFC under the random disturbance,
 1,000 seeds of 30 s at 1 ms): the compiled loop on all cores (``c-all``, the parameter rows
-ready) and ``run_sweep`` of the same scenarios (chunks of 200, the sweep's default), alternated ``--repeat`` times,
+ready) and ``run_sweep`` of the same scenarios (chunks of the sweep's default size, 400), alternated ``--repeat`` times,
 the fastest of each and their ratio; then one sweep taken apart, its phases timed one after
 another (no overlap): the scenarios' configurations and parameter rows, the compiled loop, the
 metrics and the table, writing each chunk as Parquet; and the largest Python costs of the
@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from twinrotor.cli.common import run_script, seconds, whole
+from twinrotor.engines.sweep import DEFAULT_CHUNK_SIZE
 
 
 def main(argv=None):
@@ -33,7 +34,7 @@ def main(argv=None):
     ap.add_argument("--controller", default="pid-afc")
     ap.add_argument("--scenarios", type=whole(1), default=1000)
     ap.add_argument("--duration", type=seconds, default=30.0)
-    ap.add_argument("--chunk-size", type=whole(1), default=200)
+    ap.add_argument("--chunk-size", type=whole(1), default=DEFAULT_CHUNK_SIZE)
     ap.add_argument("--repeat", type=whole(1, 1000), default=5)
     args = ap.parse_args(argv)
     return run_script("sweep_profile", _main, args)

@@ -35,7 +35,7 @@ def add_parser(sub):
                    help="override a parameter in every scenario (repeatable)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time per scenario (s)")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s)")
-    p.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default 200; a multiple of 8 keeps every SIMD lane busy)")
+    p.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default 400; a multiple of 8 keeps every SIMD lane busy)")
     p.add_argument("--out", metavar="DIR", help="result directory (default sweeps/<digest>)")
     force_arg(p)
     p.add_argument("--format", default="parquet", type=choice(("parquet", "csv"), "format"),
@@ -64,7 +64,9 @@ def run(args) -> int:
 
     from twinrotor.model import PARAM_NAMES
     from twinrotor.params import parse_assignments
-    from twinrotor.engines.sweep import Sweep, check_output, load_sweep_toml, plot_sweep, run_sweep
+    from twinrotor.engines.sweep import (
+        DEFAULT_CHUNK_SIZE, Sweep, check_output, load_sweep_toml, plot_sweep, run_sweep,
+    )
 
     sw = load_sweep_toml(args.file) if args.file else None
     axes = dict(sw.axes) if sw else {}
@@ -76,7 +78,7 @@ def run(args) -> int:
     base = cfg.overrides()
     base.update(dict(sw.base) if sw else {})
     draws, spread, mc_seed = ((sw.draws, dict(sw.spread), sw.mc_seed) if sw else (0, {}, 0))
-    chunk = sw.chunk_size if sw else 200
+    chunk = sw.chunk_size if sw else DEFAULT_CHUNK_SIZE
     if args.controller:
         axes["controller"] = tuple(split(args.controller))
     if args.disturbance:

@@ -71,7 +71,15 @@ from twinrotor.result import metric_findings_many
 from twinrotor.trailer import append_trailer, check_csv
 
 __all__ = ["Sweep", "run_sweep", "check_output", "check_sizes", "run_chunk", "load_sweep_toml",
-           "plot_sweep", "sweep_figure", "scenario_warnings", "warnings_column"]
+           "plot_sweep", "sweep_figure", "scenario_warnings", "warnings_column",
+           "DEFAULT_CHUNK_SIZE"]
+
+#: Scenarios per chunk unless a sweep says otherwise: 50 groups of 8 lanes. Each chunk's end
+#: costs the compiled loop a little (its last groups, its threads), which larger chunks share
+#: out: against the compiled loop's 1,000 scenarios in one call, sweeps in chunks of 400 ran at
+#: 0.948, 0.963, 0.966 and 0.937 (PID-AFC-RLS, PID, PID-AFC, SMC) and in chunks of 200 at 0.926,
+#: 0.958, 0.943 and 0.924 (docs/benchmarks.md).
+DEFAULT_CHUNK_SIZE = 400
 
 _FORMATS = ("parquet", "csv")
 #: The names a sweep writes in its directory (:class:`twinrotor.outdir.OutputDir`).
@@ -100,7 +108,8 @@ class Sweep:
         Seed of the draws (draw j uses ``numpy.random.default_rng([mc_seed, j])``, the same for
         every axis combination: common random numbers).
     chunk_size : int
-        Scenarios per chunk (the unit of resumption and of distribution). The compiled loop
+        Scenarios per chunk (the unit of resumption and of distribution; default
+        :data:`DEFAULT_CHUNK_SIZE`). The compiled loop
         runs a chunk's scenarios in groups of the SIMD lanes (8 with AVX-512, 4 with AVX2): a
         multiple of 8 leaves no lane of a chunk's last group idle (250 scenarios run 32 groups
         for 31.25 groups' work).
@@ -126,7 +135,7 @@ class Sweep:
     draws: int = 0
     spread: tuple = ()
     mc_seed: int = 0
-    chunk_size: int = 200
+    chunk_size: int = DEFAULT_CHUNK_SIZE
     plugins: tuple = ()
     config: str = dataclasses.field(default="default", compare=False)
 
@@ -362,7 +371,7 @@ class Sweep:
                               for k, v in d["axes"]),
                    base=tuple((k, v) for k, v in d.get("base", ())),
                    draws=int(d.get("draws", 0)), spread=tuple((k, v) for k, v in d.get("spread", ())),
-                   mc_seed=int(d.get("mc_seed", 0)), chunk_size=int(d.get("chunk_size", 200)),
+                   mc_seed=int(d.get("mc_seed", 0)), chunk_size=int(d.get("chunk_size", DEFAULT_CHUNK_SIZE)),
                    plugins=tuple(d.get("plugins", ())))
 
     def digest(self) -> str:
@@ -412,7 +421,7 @@ def load_sweep_toml(path) -> Sweep:
         seed = 0
         spread = { m_h = 0.1, J_p = 0.2 }
         [sweep]
-        chunk_size = 200
+        chunk_size = 400
 
     is read and run by
 
@@ -457,7 +466,7 @@ def load_sweep_toml(path) -> Sweep:
                      base=tuple(tables["base"].items()),
                      draws=mc.get("draws", 0), spread=tuple(spread.items()),
                      mc_seed=mc.get("seed", 0),
-                     chunk_size=tables["sweep"].get("chunk_size", 200),
+                     chunk_size=tables["sweep"].get("chunk_size", DEFAULT_CHUNK_SIZE),
                      plugins=tuple(str((path.parent / p)) for p in plugins))
     except TwinrotorInputError as exc:
         raise TwinrotorInputError(f"sweep file {path}: {exc}") from None
