@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from twinrotor.cli.common import run_script, seconds, whole
-from twinrotor.engines.sweep import DEFAULT_CHUNK_SIZE
+from twinrotor.limits import DEFAULT_CHUNK_SIZE
 
 
 def main(argv=None):

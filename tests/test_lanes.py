@@ -203,24 +203,25 @@ def test_scheduled_lanes_carry_fewer_values_and_compute_the_same():
         _same_bits(got, want, f"schedule={schedule}")
 
 
-
-def test_scheduling_flags_for_small_steps_only():
+def test_scheduling_flags_for_small_steps_only(monkeypatch):
     """GCC's scheduling before register allocation (no value changes: every scheme's loop built
     with it is checked against the VM above) is asked for a step of at most
     SCHED_MAX_INSTRUCTIONS instructions and not for a larger one (the MPC's solve, whose build
-    it would triple); clang gets neither GCC flag."""
+    it would triple); clang, or no compiler, gets neither GCC flag."""
     from twinrotor.codegen import loop as loop_mod
 
     small, large = closed_loop("pid-afc"), closed_loop("mpc")
     assert (small.step_without_log.n_instructions() <= loop_mod.SCHED_MAX_INSTRUCTIONS
             < large.step_without_log.n_instructions())
-    cc = loop_mod.compiler()
-    if cc is None or "clang" in cc[1].lower():
-        assert not set(loop_mod.GCC_SCHED_FLAGS) & set(loop_mod._lane_flags(small))
-    else:
-        assert set(loop_mod.GCC_SCHED_FLAGS) <= set(loop_mod._lane_flags(small))
-        assert not set(loop_mod.GCC_SCHED_FLAGS) & set(loop_mod._lane_flags(large))
-        assert set(loop_mod.GCC_LANE_FLAGS) <= set(loop_mod._lane_flags(large))
+    gcc = ("/usr/bin/gcc", "gcc (Debian 12.2.0-14) 12.2.0")
+    monkeypatch.setattr(loop_mod, "compiler", lambda: gcc)
+    assert set(loop_mod.GCC_SCHED_FLAGS) <= set(loop_mod._lane_flags(small))
+    assert not set(loop_mod.GCC_SCHED_FLAGS) & set(loop_mod._lane_flags(large))
+    assert set(loop_mod.GCC_LANE_FLAGS) <= set(loop_mod._lane_flags(large))
+    for cc in (("/usr/bin/clang", "Debian clang version 17.0.6"), None):
+        monkeypatch.setattr(loop_mod, "compiler", lambda cc=cc: cc)
+        assert loop_mod._lane_flags(small) == loop_mod.LANE_FLAGS
+
 
 def test_lane_writer_declines_an_operation_it_does_not_know():
     """An operation outside its table (atan2) makes the writer return None, and a loop holding

@@ -34,7 +34,15 @@ from twinrotor.errors import TwinrotorInputError
 __all__ = ["MAX_SAMPLES", "MAX_MEMORY", "SCENARIO_BYTES", "LOG_SAMPLE_BYTES", "MAX_DEPTH",
            "MAX_OPERATIONS", "MAX_TABLE_VALUES", "Work",
            "check_work", "check_npy_file", "check_csv_file", "log_work", "limit_text",
-           "nesting_depth", "check_depth", "loads_json"]
+           "nesting_depth", "check_depth", "loads_json", "DEFAULT_CHUNK_SIZE"]
+
+#: Scenarios per chunk of a sweep unless it says otherwise (what a sweep holds in memory at once,
+#: and its unit of resumption and distribution): 50 groups of 8 lanes. Each chunk's end costs the
+#: compiled loop a little (its last groups, its threads), which larger chunks share out: against
+#: the compiled loop's 1,000 scenarios in one call, sweeps in chunks of 400 ran at 0.948, 0.963,
+#: 0.966 and 0.937 (PID-AFC-RLS, PID, PID-AFC, SMC) and in chunks of 200 at 0.926, 0.958, 0.943
+#: and 0.924 (docs/benchmarks.md).
+DEFAULT_CHUNK_SIZE = 400
 
 #: At most this many closed-loop samples (scenarios x samples per scenario) in one command.
 MAX_SAMPLES = 3e11

@@ -9,6 +9,7 @@ from twinrotor.cli.common import (
     choice, config_arg, force_arg, input_paths, out_file, plugin_arg, split, spread_needs_draws,
 )
 from twinrotor.errors import TwinrotorInputError
+from twinrotor.limits import DEFAULT_CHUNK_SIZE
 
 __all__ = ["add_parser", "run"]
 
@@ -35,7 +36,9 @@ def add_parser(sub):
                    help="override a parameter in every scenario (repeatable)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time per scenario (s)")
     p.add_argument("--dt", type=float, metavar="S", help="sampling period (s)")
-    p.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default 400; a multiple of 8 keeps every SIMD lane busy)")
+    p.add_argument("--chunk-size", type=int, default=None,
+                   help=f"scenarios per chunk (default {DEFAULT_CHUNK_SIZE}; a multiple of 8 keeps "
+                        "every SIMD lane busy)")
     p.add_argument("--out", metavar="DIR", help="result directory (default sweeps/<digest>)")
     force_arg(p)
     p.add_argument("--format", default="parquet", type=choice(("parquet", "csv"), "format"),
@@ -64,9 +67,7 @@ def run(args) -> int:
 
     from twinrotor.model import PARAM_NAMES
     from twinrotor.params import parse_assignments
-    from twinrotor.engines.sweep import (
-        DEFAULT_CHUNK_SIZE, Sweep, check_output, load_sweep_toml, plot_sweep, run_sweep,
-    )
+    from twinrotor.engines.sweep import Sweep, check_output, load_sweep_toml, plot_sweep, run_sweep
 
     sw = load_sweep_toml(args.file) if args.file else None
     axes = dict(sw.axes) if sw else {}

@@ -62,7 +62,7 @@ from twinrotor.components import (
 )
 from twinrotor.controllers.user import is_scheme_file, resolve_scheme
 from twinrotor.errors import TwinrotorInputError
-from twinrotor.limits import Work, check_work, loads_json
+from twinrotor.limits import DEFAULT_CHUNK_SIZE, Work, check_work, loads_json
 from twinrotor.metrics import AXES, column_units, metric_columns
 from twinrotor.model.plant import PARAM_NAMES
 from twinrotor.outdir import OutputDir, atomic_path, write_text
@@ -71,15 +71,7 @@ from twinrotor.result import metric_findings_many
 from twinrotor.trailer import append_trailer, check_csv
 
 __all__ = ["Sweep", "run_sweep", "check_output", "check_sizes", "run_chunk", "load_sweep_toml",
-           "plot_sweep", "sweep_figure", "scenario_warnings", "warnings_column",
-           "DEFAULT_CHUNK_SIZE"]
-
-#: Scenarios per chunk unless a sweep says otherwise: 50 groups of 8 lanes. Each chunk's end
-#: costs the compiled loop a little (its last groups, its threads), which larger chunks share
-#: out: against the compiled loop's 1,000 scenarios in one call, sweeps in chunks of 400 ran at
-#: 0.948, 0.963, 0.966 and 0.937 (PID-AFC-RLS, PID, PID-AFC, SMC) and in chunks of 200 at 0.926,
-#: 0.958, 0.943 and 0.924 (docs/benchmarks.md).
-DEFAULT_CHUNK_SIZE = 400
+           "plot_sweep", "sweep_figure", "scenario_warnings", "warnings_column"]
 
 _FORMATS = ("parquet", "csv")
 #: The names a sweep writes in its directory (:class:`twinrotor.outdir.OutputDir`).
@@ -109,7 +101,7 @@ class Sweep:
         every axis combination: common random numbers).
     chunk_size : int
         Scenarios per chunk (the unit of resumption and of distribution; default
-        :data:`DEFAULT_CHUNK_SIZE`). The compiled loop
+        :data:`twinrotor.limits.DEFAULT_CHUNK_SIZE`). The compiled loop
         runs a chunk's scenarios in groups of the SIMD lanes (8 with AVX-512, 4 with AVX2): a
         multiple of 8 leaves no lane of a chunk's last group idle (250 scenarios run 32 groups
         for 31.25 groups' work).
@@ -371,7 +363,8 @@ class Sweep:
                               for k, v in d["axes"]),
                    base=tuple((k, v) for k, v in d.get("base", ())),
                    draws=int(d.get("draws", 0)), spread=tuple((k, v) for k, v in d.get("spread", ())),
-                   mc_seed=int(d.get("mc_seed", 0)), chunk_size=int(d.get("chunk_size", DEFAULT_CHUNK_SIZE)),
+                   mc_seed=int(d.get("mc_seed", 0)),
+                   chunk_size=int(d.get("chunk_size", DEFAULT_CHUNK_SIZE)),
                    plugins=tuple(d.get("plugins", ())))
 
     def digest(self) -> str:
