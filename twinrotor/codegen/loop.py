@@ -466,14 +466,13 @@ GCC_SCHED_FLAGS = ("-fschedule-insns", "-fsched-pressure")
 SCHED_MAX_INSTRUCTIONS = 10_000
 
 
-def _lane_flags(loop: ClosedLoop | None = None) -> tuple:
-    """:data:`LANE_FLAGS`, and unless the compiler is clang :data:`GCC_LANE_FLAGS` and, for
-    ``loop``'s step if it is small enough, :data:`GCC_SCHED_FLAGS`."""
+def _lane_flags(loop: ClosedLoop) -> tuple:
+    """:data:`LANE_FLAGS`, and unless the compiler is clang :data:`GCC_LANE_FLAGS` and, if
+    ``loop``'s step is small enough, :data:`GCC_SCHED_FLAGS`."""
     cc = compiler()
     if cc is None or "clang" in cc[1].lower():
         return LANE_FLAGS
-    small = (loop is not None
-             and loop.step_without_log.n_instructions() <= SCHED_MAX_INSTRUCTIONS)
+    small = loop.step_without_log.n_instructions() <= SCHED_MAX_INSTRUCTIONS
     return LANE_FLAGS + GCC_LANE_FLAGS + (GCC_SCHED_FLAGS if small else ())
 
 

@@ -405,14 +405,14 @@ def check_benchmark(controllers, scenarios: int, duration: float,
     base.validate()
     from twinrotor.codegen.loop import CompiledLoop, compiled_loop
 
-    for sc in schemes:
-        cl = closed_loop(sc, base)
+    loops = [closed_loop(sc, base) for sc in schemes]
+    for sc, cl in zip(schemes, loops):
         cl.step_without_log  # traced here: a scheme file's error before any figure
         check_work(Work(f"bench --scenarios {scenarios} of {sc.name} (run twice)", 2 * scenarios,
                         base.n_steps, held=scenarios, values=_HELD_ROWS * scenarios * len(cl.P)),
                    hint="fewer --scenarios or a shorter --duration")
-    for sc in schemes:  # built here (and kept in the cache): a failed build before any figure
-        if not isinstance(compiled_loop(closed_loop(sc, base)), CompiledLoop):
+    for sc, cl in zip(schemes, loops):  # built here (and cached): a failed build before any figure
+        if not isinstance(compiled_loop(cl), CompiledLoop):
             raise TwinrotorInputError(f"bench measures the compiled loop, and the C of "
                                       f"{sc.name}'s loop did not build (see the warning above); "
                                       "the CasADi VM is not timed under the compiled loop's name")
